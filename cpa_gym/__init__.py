@@ -1,0 +1,13 @@
+"""cpa-gym: the Constant Pitch Angle bicycle as a validated model and a Gymnasium benchmark.
+
+``import cpa_gym`` registers ``CPABicycle-v0`` with Gymnasium.
+"""
+
+from .params import BicycleParameters
+from .model.bicycle import CPABicycle, STATE_NAMES
+from .integrate import simulate
+
+__all__ = ["BicycleParameters", "CPABicycle", "STATE_NAMES", "simulate"]
+__version__ = "0.1.0"
+
+from . import envs  # noqa: E402,F401  (registers CPABicycle-v0)

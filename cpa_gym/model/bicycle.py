@@ -1,0 +1,283 @@
+"""Numeric CPA bicycle: state derivative, energy and kinematics on the generated kernel.
+
+State vector (thesis units and signs; roll positive leaning left, steer positive to the left)::
+
+    index  0  1  2      3      4      5    6    7          8        9
+           x  y  theta  chi_f  alpha  psi  chi  alpha_dot  psi_dot  chi_dot
+
+x, y: rear contact point (m); theta: heading (rad); chi_f, chi: front sphere and rear wheel
+angles (rad); alpha, psi: roll and steer (rad); rates in rad/s.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from ..params import BicycleParameters
+from . import _kernel
+
+__all__ = ["CPABicycle", "STATE_NAMES", "Status", "state_derivative_into", "SINGULAR_EPS"]
+
+STATE_NAMES = ("x", "y", "theta", "chi_f", "alpha", "psi", "chi", "alpha_dot", "psi_dot",
+               "chi_dot")
+N_STATE = 10
+
+#: The model refuses states whose constraint margin (see ``constraint_margin``) is below this.
+SINGULAR_EPS = 1e-6
+
+_LAM = _kernel.PARAMETERS.index("lam")
+_RR = _kernel.PARAMETERS.index("R")
+_r = _kernel.PARAMETERS.index("r")
+_W = _kernel.PARAMETERS.index("w")
+
+
+# Return codes of the compiled kernels (plain ints so numba sees constants).
+OK = 0
+CAPSIZE = 1      # |alpha| reached the roll limit (at most pi/2, where the model ends)
+SINGULAR = 2     # constraint margin below the limit: theta_dot / chi_f_dot blow up
+NONFINITE = 3    # a non-finite number appeared in the state, torques or result
+
+
+class Status:
+    """Return codes of the compiled kernels (0 means success)."""
+    OK, CAPSIZE, SINGULAR, NONFINITE = OK, CAPSIZE, SINGULAR, NONFINITE
+    names = {OK: "ok", CAPSIZE: "capsize", SINGULAR: "singular", NONFINITE: "nonfinite"}
+
+
+@njit(cache=True)
+def _margin(sa, ca, sp, cp, slam):
+    """min(a_hat / w, cos^2 alpha_tilde): both vanish where the constraints are singular."""
+    a = ca * cp - slam * sa * sp
+    s_tilde = ca * slam * sp + sa * cp
+    c2 = 1.0 - s_tilde * s_tilde
+    return a if a < c2 else c2
+
+
+@njit(cache=True)
+def state_derivative_into(state, Ts, Tr, p, out, min_margin):
+    """Write d(state)/dt into ``out``; return a ``Status`` code (out is untouched on failure)."""
+    for i in range(N_STATE):
+        if not math.isfinite(state[i]):
+            return NONFINITE
+    if not (math.isfinite(Ts) and math.isfinite(Tr)):
+        return NONFINITE
+    al, ps = state[4], state[5]
+    if abs(al) >= 0.5 * math.pi:
+        return CAPSIZE
+    sa, ca, sp, cp = math.sin(al), math.cos(al), math.sin(ps), math.cos(ps)
+    if _margin(sa, ca, sp, cp, math.sin(p[_LAM])) < min_margin:
+        return SINGULAR
+    ad, pd, cd = state[7], state[8], state[9]
+    M00, M01, M02, M11, M12, M22, f0, f1, f2 = _kernel.mass_forcing(
+        sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p)
+    # Symmetric 3x3 solve by cofactors (M is positive definite on the domain).
+    c00 = M11 * M22 - M12 * M12
+    c01 = M02 * M12 - M01 * M22
+    c02 = M01 * M12 - M02 * M11
+    c11 = M00 * M22 - M02 * M02
+    c12 = M01 * M02 - M00 * M12
+    c22 = M00 * M11 - M01 * M01
+    det = M00 * c00 + M01 * c01 + M02 * c02
+    add = (c00 * f0 + c01 * f1 + c02 * f2) / det
+    pdd = (c01 * f0 + c11 * f1 + c12 * f2) / det
+    cdd = (c02 * f0 + c12 * f1 + c22 * f2) / det
+    th_d, chif_d, v_f, v_l = _kernel.dependent(sa, ca, sp, cp, ad, pd, cd, p)
+    st, ct = math.sin(state[2]), math.cos(state[2])
+    out[0] = v_f * ct - v_l * st
+    out[1] = v_f * st + v_l * ct
+    out[2] = th_d
+    out[3] = chif_d
+    out[4] = ad
+    out[5] = pd
+    out[6] = cd
+    out[7] = add
+    out[8] = pdd
+    out[9] = cdd
+    for i in range(N_STATE):
+        if not math.isfinite(out[i]):
+            return NONFINITE
+    return OK
+
+
+@njit(cache=True)
+def _derivative_batch(states, Ts, Tr, P, out, status, min_margin):
+    for k in range(states.shape[0]):
+        status[k] = state_derivative_into(states[k], Ts[k], Tr[k], P[k], out[k], min_margin)
+
+
+@njit(cache=True)
+def _energy(state, p):
+    sa, ca = math.sin(state[4]), math.cos(state[4])
+    sp, cp = math.sin(state[5]), math.cos(state[5])
+    return _kernel.energy(sa, ca, sp, cp, state[7], state[8], state[9], p)[0]
+
+
+@njit(cache=True)
+def _dependent(state, p):
+    sa, ca = math.sin(state[4]), math.cos(state[4])
+    sp, cp = math.sin(state[5]), math.cos(state[5])
+    return _kernel.dependent(sa, ca, sp, cp, state[7], state[8], state[9], p)
+
+
+class CPABicycle:
+    """The CPA bicycle of the thesis, as a numeric model.
+
+    Parameters
+    ----------
+    params : BicycleParameters, str or None
+        Physical parameters (default: ``BicycleParameters.thesis()``), or a preset name.
+    steer_axis : {"consistent", "appendix"}
+        ``"consistent"``: the steering axis passes through the front sphere's centre E, as in
+        chapter 3 of the thesis. ``"appendix"``: the pivot of the Appendix A listing
+        (``B + w cos(lambda) x_3``), which puts the axis ``R sin(lambda)`` away from E; use it
+        to reproduce the published numbers.
+
+    Inputs are a steer torque ``T_s`` (N m, about the steering axis, positive turning the
+    handlebar left) and a rear-wheel drive torque ``T_r`` (N m, positive driving forward).
+    """
+
+    def __init__(self, params: BicycleParameters | str | None = None,
+                 steer_axis: str = "consistent"):
+        if params is None:
+            params = BicycleParameters.thesis()
+        elif isinstance(params, str):
+            params = BicycleParameters.preset(params)
+        elif not isinstance(params, BicycleParameters):
+            raise TypeError(f"params must be a BicycleParameters, a preset name or None, "
+                            f"got {type(params).__name__}")
+        if steer_axis not in ("consistent", "appendix"):
+            raise ValueError(f"steer_axis must be 'consistent' or 'appendix', got {steer_axis!r}")
+        self.params = params
+        self.steer_axis = steer_axis
+        self.p = params.numeric_vector(steer_axis)
+        self.p.setflags(write=False)
+
+    def __repr__(self):
+        return f"CPABicycle(steer_axis={self.steer_axis!r}, params={self.params!r})"
+
+    # ------------------------------------------------------------------ validation
+    @staticmethod
+    def _as_state(state):
+        s = np.asarray(state, dtype=np.float64)
+        if s.shape != (N_STATE,):
+            raise ValueError(f"state must have shape (10,) in the order {STATE_NAMES}, "
+                             f"got shape {s.shape}")
+        return s
+
+    @staticmethod
+    def _as_torque(name, v):
+        try:
+            v = float(v)
+        except (TypeError, ValueError):
+            raise TypeError(f"{name} must be a real number, got {type(v).__name__}") from None
+        if not math.isfinite(v):
+            raise ValueError(f"{name} must be finite, got {v}")
+        return v
+
+    def check_state(self, state) -> np.ndarray:
+        """Return the state as float64, or raise ``ValueError`` saying why it is outside the
+        model's domain (non-finite, |alpha| >= pi/2, or singular constraints)."""
+        s = self._as_state(state)
+        bad = [STATE_NAMES[i] for i in range(N_STATE) if not math.isfinite(s[i])]
+        if bad:
+            raise ValueError(f"state has non-finite entries: {', '.join(bad)}")
+        if abs(s[4]) >= 0.5 * math.pi:
+            raise ValueError(f"roll alpha = {s[4]:.6g} rad is outside (-pi/2, pi/2): "
+                             "the bicycle lies on the ground")
+        m = self.constraint_margin(s)
+        if m < SINGULAR_EPS:
+            raise ValueError(f"state is at the constraint singularity (margin {m:.3g} < "
+                             f"{SINGULAR_EPS}): a_hat = w (cos alpha cos psi - sin lambda "
+                             "sin alpha sin psi) or cos(front camber) vanishes")
+        return s
+
+    def _raise_status(self, status, state):
+        self.check_state(state)  # explains domain errors
+        raise FloatingPointError(f"non-finite derivative at state {state!r} "
+                                 f"({Status.names.get(int(status), status)})")
+
+    # ------------------------------------------------------------------ dynamics
+    def state_derivative(self, state, steer_torque=0.0, wheel_torque=0.0) -> np.ndarray:
+        """d(state)/dt, shape (10,)."""
+        s = self.check_state(state)
+        Ts = self._as_torque("steer_torque", steer_torque)
+        Tr = self._as_torque("wheel_torque", wheel_torque)
+        out = np.empty(N_STATE)
+        st = state_derivative_into(s, Ts, Tr, self.p, out, SINGULAR_EPS)
+        if st != Status.OK:
+            self._raise_status(st, s)
+        return out
+
+    def state_derivative_batch(self, states, steer_torque=0.0, wheel_torque=0.0) -> np.ndarray:
+        """Batched derivative: states (N, 10), torques scalars or (N,); returns (N, 10)."""
+        S = np.ascontiguousarray(states, dtype=np.float64)
+        if S.ndim != 2 or S.shape[1] != N_STATE:
+            raise ValueError(f"states must have shape (N, 10), got {S.shape}")
+        n = S.shape[0]
+        Ts = np.ascontiguousarray(np.broadcast_to(np.asarray(steer_torque, float), (n,)))
+        Tr = np.ascontiguousarray(np.broadcast_to(np.asarray(wheel_torque, float), (n,)))
+        out = np.empty_like(S)
+        status = np.zeros(n, dtype=np.int64)
+        P = np.ascontiguousarray(np.broadcast_to(self.p, (n, self.p.size)))
+        _derivative_batch(S, Ts, Tr, P, out, status, SINGULAR_EPS)
+        bad = np.flatnonzero(status)
+        if bad.size:
+            k = int(bad[0])
+            if not (math.isfinite(Ts[k]) and math.isfinite(Tr[k])):
+                raise ValueError(f"torques for state {k} are not finite: {Ts[k]}, {Tr[k]}")
+            try:
+                self.check_state(S[k])
+            except ValueError as e:
+                raise ValueError(f"states[{k}]: {e}") from None
+            raise FloatingPointError(f"non-finite derivative for states[{k}]")
+        return out
+
+    # ------------------------------------------------------------------ kinematics, energy
+    def energy(self, state) -> float:
+        """Kinetic plus potential energy (J); potential measured from the ground."""
+        return float(_energy(self.check_state(state), self.p))
+
+    def dependent_velocities(self, state) -> np.ndarray:
+        """(x_dot, y_dot, theta_dot, chi_f_dot) from the no-slip constraints."""
+        s = self.check_state(state)
+        th_d, chif_d, v_f, v_l = _dependent(s, self.p)
+        c, si = math.cos(s[2]), math.sin(s[2])
+        return np.array([v_f * c - v_l * si, v_f * si + v_l * c, th_d, chif_d])
+
+    def forward_speed(self, state) -> float:
+        """Speed of the rear contact along the heading, (R + r cos alpha) chi_dot (m/s)."""
+        s = self._as_state(state)
+        return float((self.params.R + self.params.r * math.cos(s[4])) * s[9])
+
+    def front_contact(self, state) -> np.ndarray:
+        """(x_f, y_f): the front contact point, always a wheelbase ahead along the heading."""
+        s = self._as_state(state)
+        w = self.params.wheelbase
+        return np.array([s[0] + w * math.cos(s[2]), s[1] + w * math.sin(s[2])])
+
+    def a_hat(self, state) -> float:
+        """a_hat = w (cos alpha cos psi - sin lambda sin alpha sin psi) (thesis, section 3.3.1)."""
+        s = self._as_state(state)
+        lam = self.params.caster
+        return float(self.params.wheelbase * (math.cos(s[4]) * math.cos(s[5])
+                                              - math.sin(lam) * math.sin(s[4]) * math.sin(s[5])))
+
+    def constraint_margin(self, state) -> float:
+        """Distance to the constraint singularity: min(a_hat / w, cos^2(front camber)).
+        1 upright; the dependent velocities diverge as it goes to 0."""
+        s = self._as_state(state)
+        return float(_margin(math.sin(s[4]), math.cos(s[4]), math.sin(s[5]), math.cos(s[5]),
+                             math.sin(self.params.caster)))
+
+    def upright_state(self, chi_dot: float, **overrides) -> np.ndarray:
+        """Upright straight running at rear-wheel rate chi_dot, with named entries replaced."""
+        s = np.zeros(N_STATE)
+        s[9] = chi_dot
+        for k, v in overrides.items():
+            if k not in STATE_NAMES:
+                raise ValueError(f"unknown state entry {k!r}; known: {STATE_NAMES}")
+            s[STATE_NAMES.index(k)] = v
+        return s

@@ -1,0 +1,319 @@
+"""Symbolic derivation of the CPA bicycle's equations of motion (development time only).
+
+Run ``python -m cpa_gym.model.derive`` to regenerate ``cpa_gym/model/_kernel.py``;
+``python -m cpa_gym.model.derive --check`` exits non-zero if the committed file differs.
+
+Route (Lagrange-d'Alembert in Maggi's form, from first principles):
+
+1. Rotation matrices of thesis section 3.1.1 (alias convention: rows are the body axes in
+   the inertial frame), body positions built along the kinematic chain, velocities by the
+   chain rule and angular velocities from ``[w]x = -dR/dt R^T``.
+2. The four no-slip conditions: the material point of each wheel at its contact has zero
+   velocity (torus: contact ``-R k_A - r Z`` from the hub; sphere: ``-r Z`` from its centre).
+   They are linear in the velocities and give ``qdot = S(q) u`` for the free speeds
+   ``u = (alpha_dot, psi_dot, chi_dot)``.
+3. The unconstrained kinetic energy ``T(q, qdot)`` of the four bodies with full inertia
+   tensors, and the potential ``V(q)``. With momenta ``p = dT/dqdot`` evaluated on the
+   constraint, ``S^T (dp/dt - dT/dq + dV/dq - Q) = 0`` gives ``M(q) udot = f(q, u)``.
+4. The Lagrangian is invariant under the planar motion group and the wheel spins, so the
+   result depends on (alpha, psi, u) only; we set theta = 0 after differentiating and emit
+   code in (sin alpha, cos alpha, sin psi, cos psi, u), common subexpressions eliminated.
+
+The front sphere's spin angle chi_f is the thesis's: the sphere's angular velocity is that
+of the camber frame S_F (y axis = the front frame's y axis, x axis horizontal) plus
+chi_f_dot about that y axis (thesis: R_Er = R_yE(chi_f) R~2(-alpha~) R~1(theta~)).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import sympy as sp
+from sympy.printing.pycode import PythonCodePrinter
+
+KERNEL_PATH = Path(__file__).with_name("_kernel.py")
+
+# Parameter symbols, in the order of the kernel's parameter vector.
+PARAMETERS = (
+    "g", "w", "lam", "R", "r",
+    "m1", "I1x", "I1y",
+    "m2", "phi", "l2", "I2xx", "I2yy", "I2zz", "I2xy", "I2xz", "I2yz",
+    "m3", "ws", "l3", "h3", "I3xx", "I3yy", "I3zz", "I3xy", "I3xz", "I3yz",
+    "m4", "I4", "nu",
+)
+P = {n: sp.Symbol(n, real=True) for n in PARAMETERS}
+
+al, ps, chi = sp.symbols("alpha psi chi", real=True)
+thd, chifd, ald, psd, chid = sp.symbols("theta_d chi_f_d alpha_d psi_d chi_d", real=True)
+Ts, Tr = sp.symbols("Ts Tr", real=True)
+U = (ald, psd, chid)
+
+
+# --------------------------------------------------------------------------- kinematics
+# The Lagrangian is invariant under rigid motions of the ground plane, so everything is
+# written in the heading frame (theta = 0): the rear contact moves with (v_f, v_l), the
+# forward and lateral components of (x_d, y_d), and the yaw rate theta_d rotates the whole
+# bicycle about the vertical. This keeps theta out of every expression.
+vf, vl = sp.symbols("v_f v_l", real=True)
+NU = (vf, vl, thd, chifd, ald, psd, chid)   # body velocities, in the order of Q_COORDS
+SHAPE = (al, ps)
+
+
+def _rz(a):
+    return sp.Matrix([[sp.cos(a), sp.sin(a), 0], [-sp.sin(a), sp.cos(a), 0], [0, 0, 1]])
+
+
+def _rx_neg(a):  # thesis R2(-alpha): rotation by -alpha about x (alias)
+    return sp.Matrix([[1, 0, 0], [0, sp.cos(a), -sp.sin(a)], [0, sp.sin(a), sp.cos(a)]])
+
+
+def _ry(a):  # alias rotation by +a about y (thesis Ay1)
+    return sp.Matrix([[sp.cos(a), 0, -sp.sin(a)], [0, 1, 0], [sp.sin(a), 0, sp.cos(a)]])
+
+
+def _ry_neg(a):  # thesis R3(-mu), Aym, Aye
+    return _ry(-a)
+
+
+def _axes(Rm):
+    """Body axes (i, j, k) in inertial components: the rows of an alias rotation matrix."""
+    return [Rm[i, :].T for i in range(3)]
+
+
+def _shape_rate(expr):
+    """Time derivative of an expression in the shape (alpha, psi, chi) along the motion."""
+    return sp.diff(expr, al) * ald + sp.diff(expr, ps) * psd + sp.diff(expr, chi) * chid
+
+
+def _omega_body(Rm):
+    """Angular velocity in body components of R = Rm Rz(theta), at theta = 0:
+    [w]x = -dR/dt R^T gives w = w(Rm) + theta_d Rm Z."""
+    W = -(Rm.applyfunc(_shape_rate) * Rm.T)
+    return sp.Matrix([W[2, 1], W[0, 2], W[1, 0]]) + thd * Rm * Zhat
+
+
+def _point_velocity(rho):
+    """Velocity (heading-frame components) of the point A' + rho(alpha, psi, chi)."""
+    return sp.Matrix([vf, vl, 0]) + rho.applyfunc(_shape_rate) + (thd * Zhat).cross(rho)
+
+
+def _tensor(pre):
+    g = lambda k: P[pre + k]  # noqa: E731
+    return sp.Matrix([[g("xx"), g("xy"), g("xz")],
+                      [g("xy"), g("yy"), g("yz")],
+                      [g("xz"), g("yz"), g("zz")]])
+
+
+Zhat = sp.Matrix([0, 0, 1])
+
+
+def kinematics():
+    """Frames, points (relative to the rear contact A') and angular velocities of the four
+    bodies, in heading-frame components."""
+    lam, phi = P["lam"], P["phi"]
+    R_A = _rx_neg(al)                              # rear plane (roll; yaw is factored out)
+    R_B = _ry_neg(phi) * R_A                       # rear frame, pitched by phi
+    R_Br = _ry(chi) * R_A                          # rear wheel
+    R_3 = _ry_neg(lam) * R_A                       # steering frame before steer
+    R_D = _rz(ps) * R_3                            # front frame
+    iA, jA, kA = _axes(R_A)
+    iB, _, _ = _axes(R_B)
+    i3, _, k3 = _axes(R_3)
+    iD, jD, kD = _axes(R_D)
+
+    B = P["r"] * Zhat + P["R"] * kA                # rear hub
+    G = B + P["l2"] * iB                           # rear-frame mass centre
+    pivot = B + P["ws"] * i3                       # a point of the steering axis
+    H = pivot + P["l3"] * iD + P["h3"] * kD        # front-frame mass centre
+    E = P["r"] * Zhat + P["w"] * iA                # sphere centre, at height r
+
+    # The torus is axisymmetric about its axle, so its angular velocity (inertial
+    # components) and kinetic energy do not depend on chi: evaluate them at chi = 0.
+    w_rw = (R_Br.T * _omega_body(R_Br)).subs(chi, 0)  # inertial (heading-frame) components
+    R_Br = R_Br.subs(chi, 0)
+    w_rf = R_B.T * _omega_body(R_B)
+    w_ff = R_D.T * _omega_body(R_D)
+    # Sphere: the camber frame S_F shares y = jD and has a horizontal x axis, so
+    # w_SF = w_ff + c jD with w_SF . (jD - (jD.Z) Z) = 0; the spin chi_f is about jD.
+    jD_h = jD - jD[2] * Zhat
+    c = -(w_ff.dot(jD_h)) / (1 - jD[2] ** 2)
+    w_sph = w_ff + (c + chifd) * jD
+    return dict(R_A=R_A, R_B=R_B, R_Br=R_Br, R_D=R_D, iA=iA, jA=jA, kA=kA, i3=i3, k3=k3,
+                iD=iD, jD=jD, kD=kD, B=B, G=G, pivot=pivot, H=H, E=E,
+                w_rw=w_rw, w_rf=w_rf, w_ff=w_ff, w_sph=w_sph)
+
+
+def _cramer2(a, b):
+    det = a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]
+    return ((b[0] * a[1, 1] - a[0, 1] * b[1]) / det, (a[0, 0] * b[1] - b[0] * a[1, 0]) / det)
+
+
+def slip_velocities(K):
+    """Velocity of the material point of each wheel at its contact (must vanish)."""
+    rear = _point_velocity(K["B"]) + K["w_rw"].cross(-P["R"] * K["kA"] - P["r"] * Zhat)
+    front = _point_velocity(K["E"]) + K["w_sph"].cross(-P["r"] * Zhat)
+    return rear, front
+
+
+def constraints(K):
+    """Solve the four horizontal no-slip conditions for (v_f, v_l, theta_d, chi_f_d).
+
+    The rear pair turns out to involve only (v_f, v_l) (checked numerically in
+    ``self_check``), so the two 2x2 blocks are solved in turn by Cramer's rule."""
+    rear, front = slip_velocities(K)
+    eqs = [rear[0], rear[1], front[0], front[1]]
+    dep = (vf, vl, thd, chifd)
+    A = sp.Matrix([[sp.diff(e, d) for d in dep] for e in eqs])
+    b = -sp.Matrix([e.xreplace({d: 0 for d in dep}) for e in eqs])
+    sol = dict(zip((vf, vl), _cramer2(A[:2, :2], b[:2, 0])))
+    b_front = b[2:, 0] - A[2:, :2] * sp.Matrix([sol[vf], sol[vl]])
+    sol.update(zip((thd, chifd), _cramer2(A[2:, 2:], b_front)))
+    return sol, dict(A=A, b=b, rear=rear, front=front)
+
+
+def energies(K):
+    """Unconstrained kinetic energy T(shape, body velocities) and potential V(shape)."""
+    def trans(m, pt):
+        v = _point_velocity(pt)
+        return m * v.dot(v) / 2
+
+    def rot(Rm, w_inertial, Itens):
+        wb = Rm * w_inertial
+        return (wb.T * Itens * wb)[0, 0] / 2
+
+    I1 = sp.diag(P["I1x"], P["I1y"], P["I1x"])
+    T = (trans(P["m1"], K["B"]) + rot(K["R_Br"], K["w_rw"], I1)
+         + trans(P["m2"], K["G"]) + rot(K["R_B"], K["w_rf"], _tensor("I2"))
+         + trans(P["m3"], K["H"]) + rot(K["R_D"], K["w_ff"], _tensor("I3"))
+         + trans(P["m4"], K["E"]) + P["I4"] * K["w_sph"].dot(K["w_sph"]) / 2)
+    V = P["g"] * (P["m1"] * K["B"][2] + P["m2"] * K["G"][2] + P["m3"] * K["H"][2]
+                  + P["m4"] * K["E"][2])
+    return T, V
+
+
+def equations():
+    """Lagrange-d'Alembert (Maggi) equations M(alpha, psi) udot = f(alpha, psi, u).
+
+    With body momenta p_k = dT/dnu_k evaluated on the constraint, the Euler-Lagrange
+    residuals in the heading frame are (translation and yaw of SE(2) as quasi-velocities):
+        v_f: dp_f/dt - theta_d p_l          v_l: dp_l/dt + theta_d p_f
+        theta: dp_th/dt - (p_f v_l - p_l v_f)
+        chi_f: dp_chif/dt   alpha, psi: dp/dt - dT/dq + dV/dq - Q   chi: dp_chi/dt - Q_chi
+    and the equations are S^T residual = 0 with nu = S(alpha, psi) u."""
+    K = kinematics()
+    sol, _ = constraints(K)
+    T, V = energies(K)
+    on_c = lambda e: e.xreplace(sol)  # noqa: E731
+    nu_c = [on_c(v) for v in NU]
+    S = sp.Matrix([[sp.diff(v, uk) for uk in U] for v in nu_c])
+
+    p = [on_c(sp.diff(T, v)) for v in NU]
+    pf, pl = p[0], p[1]
+    vf_c, vl_c, thd_c = nu_c[0], nu_c[1], nu_c[2]
+    pdot_free = [_shape_rate(pk) for pk in p]       # dp/dq . qdot (p depends on alpha, psi)
+    dp_du = sp.Matrix([[sp.diff(pk, uk) for uk in U] for pk in p])
+    dTdq = {al: on_c(sp.diff(T, al)), ps: on_c(sp.diff(T, ps))}
+    resid = [
+        pdot_free[0] - thd_c * pl,
+        pdot_free[1] + thd_c * pf,
+        pdot_free[2] - (pf * vl_c - pl * vf_c),
+        pdot_free[3],
+        pdot_free[4] - dTdq[al] + sp.diff(V, al),
+        pdot_free[5] - dTdq[ps] + sp.diff(V, ps) - (Ts - P["nu"] * psd),
+        pdot_free[6] - Tr,
+    ]
+    M = S.T * dp_du
+    f = -(S.T * sp.Matrix(resid))
+    return dict(M=M, f=f, sol=sol, T=on_c(T), T_free=T, V=V, K=K, S=S)
+
+
+# --------------------------------------------------------------------------- code generation
+sa, ca, s_p, c_p = sp.symbols("sa ca sp cp", real=True)
+
+
+def _trig_to_symbols(e):
+    return e.subs({sp.sin(al): sa, sp.cos(al): ca, sp.sin(ps): s_p, sp.cos(ps): c_p})
+
+
+def kernel_expressions(eq=None):
+    """The expressions the kernel evaluates."""
+    eq = eq or equations()
+    M, f, sol = eq["M"], eq["f"], eq["sol"]
+    t = _trig_to_symbols
+    return {
+        "mass": [t(M[i, j]) for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))],
+        "forcing": [t(f[i]) for i in range(3)],
+        # Dependent velocities; (v_f, v_l) is the rear contact's velocity in the heading frame.
+        "dependent": [t(sol[thd]), t(sol[chifd]), t(sol[vf]), t(sol[vl])],
+        "energy": [t(eq["T"] + eq["V"])],
+    }
+
+
+HEADER = '''"""GENERATED by cpa_gym/model/derive.py -- do not edit by hand.
+
+Regenerate with ``python -m cpa_gym.model.derive`` (sympy {sympy_version});
+``python -m cpa_gym.model.derive --check`` verifies this file matches the derivation.
+
+Inputs: sa, ca, sp, cp = sin/cos of roll alpha and steer psi; ad, pd, cd = alpha_dot,
+psi_dot, chi_dot; Ts, Tr = steer and rear-wheel torques; p = parameter vector (PARAMETERS).
+"""
+# flake8: noqa
+import math
+
+from numba import njit
+
+PARAMETERS = {parameters!r}
+
+'''
+
+
+def _emit(name, args, exprs, outputs):
+    repl, red = sp.cse(exprs, symbols=sp.numbered_symbols("x"))
+    printer = PythonCodePrinter({"standard": "python3"})
+    lines = ["@njit(cache=True)", f"def {name}({', '.join(args)}, p):"]
+    used = set().union(*(e.free_symbols for e in exprs)) | {s for _, e in repl for s in e.free_symbols}
+    for i, n in enumerate(PARAMETERS):
+        if P[n] in used:
+            lines.append(f"    {n} = p[{i}]")
+    for s, e in repl:
+        lines.append(f"    {s} = {printer.doprint(e)}")
+    for o, e in zip(outputs, red):
+        lines.append(f"    {o} = {printer.doprint(e)}")
+    lines.append(f"    return {', '.join(outputs)}" + ("," if len(outputs) == 1 else ""))
+    return "\n".join(lines) + "\n"
+
+
+def generate_source(exprs=None) -> str:
+    exprs = exprs or kernel_expressions()
+    rename = {ald: sp.Symbol("ad"), psd: sp.Symbol("pd"), chid: sp.Symbol("cd")}
+    R = lambda es: [sp.sympify(e).xreplace(rename) for e in es]  # noqa: E731
+    trig = ["sa", "ca", "sp", "cp"]
+    src = HEADER.format(sympy_version=sp.__version__, parameters=PARAMETERS)
+    src += "\n" + _emit("mass_forcing", trig + ["ad", "pd", "cd", "Ts", "Tr"],
+                        R(exprs["mass"] + exprs["forcing"]),
+                        ["M00", "M01", "M02", "M11", "M12", "M22", "f0", "f1", "f2"])
+    src += "\n\n" + _emit("dependent", trig + ["ad", "pd", "cd"], R(exprs["dependent"]),
+                          ["theta_d", "chi_f_d", "v_fwd", "v_lat"])
+    src += "\n\n" + _emit("energy", trig + ["ad", "pd", "cd"], R(exprs["energy"]), ["E"])
+    return src
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--check", action="store_true",
+                    help="do not write; exit 1 if the committed kernel differs")
+    args = ap.parse_args(argv)
+    src = generate_source()
+    if args.check:
+        same = KERNEL_PATH.exists() and KERNEL_PATH.read_text() == src
+        print("kernel matches the derivation" if same else "kernel DIFFERS from the derivation")
+        return 0 if same else 1
+    KERNEL_PATH.write_text(src)
+    print(f"wrote {KERNEL_PATH}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
