@@ -14,7 +14,13 @@ from scipy.integrate import solve_ivp
 from .model.bicycle import (_LAM, CAPSIZE, N_STATE, NONFINITE, OK, SINGULAR, SINGULAR_EPS,
                             CPABicycle, Status, _margin, state_derivative_into)
 
-__all__ = ["rk4_step", "rk4_step_batch", "simulate", "SimulationResult", "Status"]
+__all__ = ["rk4_step", "rk4_step_batch", "simulate", "SimulationResult", "Status",
+           "DEFAULT_DT", "DEFAULT_SUBSTEPS"]
+
+#: Control period and RK4 substeps used by the environments: a 5 ms RK4 step tracks the
+#: DOP853 reference to ~3e-9 rad over 2 s at 70 rad/s (tests/test_integrate.py).
+DEFAULT_DT = 0.02
+DEFAULT_SUBSTEPS = 4
 
 @njit(cache=True)
 def _rk4_core(state, Ts, Tr, p, dt, substeps, max_roll, min_margin, out, k1, k2, k3, k4, tmp):

@@ -160,8 +160,9 @@ def slip_velocities(K):
 def constraints(K):
     """Solve the four horizontal no-slip conditions for (v_f, v_l, theta_d, chi_f_d).
 
-    The rear pair turns out to involve only (v_f, v_l) (checked numerically in
-    ``self_check``), so the two 2x2 blocks are solved in turn by Cramer's rule."""
+    The rear pair involves only (v_f, v_l) (tests/test_derivation.py checks this and that
+    the vertical components vanish identically), so the two 2x2 blocks are solved in turn
+    by Cramer's rule."""
     rear, front = slip_velocities(K)
     eqs = [rear[0], rear[1], front[0], front[1]]
     dep = (vf, vl, thd, chifd)
@@ -258,6 +259,8 @@ Regenerate with ``python -m cpa_gym.model.derive`` (sympy {sympy_version});
 
 Inputs: sa, ca, sp, cp = sin/cos of roll alpha and steer psi; ad, pd, cd = alpha_dot,
 psi_dot, chi_dot; Ts, Tr = steer and rear-wheel torques; p = parameter vector (PARAMETERS).
+The linearisation about upright running (linear_upright) is not generated: it is taken
+exactly from ``mass_forcing`` by complex-step differentiation in cpa_gym/analysis/linear.py.
 """
 # flake8: noqa
 import math

@@ -1,0 +1,48 @@
+"""The committed kernel is what the derivation generates, and the derivation's kinematic
+claims hold."""
+
+import numpy as np
+import pytest
+
+sympy = pytest.importorskip("sympy")
+
+from cpa_gym.model import derive  # noqa: E402
+
+
+def _numeric(expr, vals):
+    return float(sympy.sympify(expr).xreplace(vals).evalf())
+
+
+def _random_values(rng):
+    from cpa_gym import BicycleParameters
+    vals = {derive.P[n]: v for n, v in
+            zip(derive.PARAMETERS, BicycleParameters.thesis().numeric_vector())}
+    for s in (derive.al, derive.ps, derive.chi, derive.vf, derive.vl, derive.thd,
+              derive.chifd, derive.ald, derive.psd, derive.chid):
+        vals[s] = rng.uniform(-1, 1)
+    return vals
+
+
+def test_rear_constraints_do_not_involve_yaw_or_front_spin_and_vertical_slip_vanishes():
+    K = derive.kinematics()
+    sol, info = derive.constraints(K)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        vals = _random_values(rng)
+        for i in range(2):
+            for j in (2, 3):
+                assert _numeric(info["A"][i, j], vals) == pytest.approx(0, abs=1e-14)
+        assert _numeric(info["rear"][2], vals) == pytest.approx(0, abs=1e-14)
+        assert _numeric(info["front"][2], vals) == pytest.approx(0, abs=1e-14)
+        # The solved dependent velocities make all four horizontal slips vanish.
+        on = {**vals, **{k: _numeric(v, vals) for k, v in sol.items()}}
+        for comp in (info["rear"][0], info["rear"][1], info["front"][0], info["front"][1]):
+            assert _numeric(comp, on) == pytest.approx(0, abs=1e-12)
+
+
+@pytest.mark.slow
+def test_committed_kernel_matches_derivation():
+    """Regenerating from first principles gives the committed file, byte for byte
+    (takes a few minutes: the full symbolic derivation)."""
+    assert derive.KERNEL_PATH.read_text() == derive.generate_source(), (
+        "cpa_gym/model/_kernel.py is stale: run `python -m cpa_gym.model.derive`")
