@@ -5,6 +5,8 @@ Regenerate with ``python -m cpa_gym.model.derive`` (sympy 1.14.0);
 
 Inputs: sa, ca, sp, cp = sin/cos of roll alpha and steer psi; ad, pd, cd = alpha_dot,
 psi_dot, chi_dot; Ts, Tr = steer and rear-wheel torques; p = parameter vector (PARAMETERS).
+The linearisation about upright running (linear_upright) is not generated: it is taken
+exactly from ``mass_forcing`` by complex-step differentiation in cpa_gym/analysis/linear.py.
 """
 # flake8: noqa
 import math
