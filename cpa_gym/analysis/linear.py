@@ -70,7 +70,10 @@ def self_stable_range(bike: CPABicycle, chi_max: float = 300.0, n_grid: int = 60
     """(weave, capsize) rear-wheel rates in rad/s bounding the speeds at which upright running
     is asymptotically stable: all eigenvalues have negative real part for weave < chi_dot <
     capsize. The first stable interval on (0, chi_max] is returned; the bounds are roots of
-    the largest real part found with Brent's method to ``xtol``.
+    the largest real part found with Brent's method to ``xtol``. The weave speed is 0 if
+    upright running is stable down to standstill, the capsize speed inf if it stays stable up
+    to ``chi_max``. A stable interval narrower than the grid spacing ``chi_max / n_grid`` can
+    be missed.
 
     Raises ``ValueError`` if no self-stable speed exists below ``chi_max``."""
     grid = np.linspace(chi_max / n_grid, chi_max, n_grid)
@@ -79,10 +82,13 @@ def self_stable_range(bike: CPABicycle, chi_max: float = 300.0, n_grid: int = 60
     if stable.size == 0:
         raise ValueError(f"no self-stable speed below chi_dot = {chi_max} rad/s")
     i0 = stable[0]
-    if i0 == 0:
-        raise ValueError("stable already at the lowest grid speed; refine the grid")
     fn = lambda c: max_real_part(bike, c)  # noqa: E731
-    weave = brentq(fn, grid[i0 - 1], grid[i0], xtol=xtol)
+    if i0 == 0:
+        # Stable from the lowest grid speed: the band starts at standstill or below grid[0].
+        f0 = fn(0.0)
+        weave = 0.0 if f0 < 0 else brentq(fn, 0.0, grid[0], xtol=xtol)
+    else:
+        weave = brentq(fn, grid[i0 - 1], grid[i0], xtol=xtol)
     after = np.flatnonzero(f[i0:] >= 0)
     if after.size == 0:
         return weave, float("inf")

@@ -1,0 +1,243 @@
+"""Steer-torque-only control of the linearised roll/steer system: controllability against
+speed, the lowest speed at which steering can balance the bicycle, and LQR gains.
+
+State x = (alpha, psi, alpha_dot, psi_dot) (rad, rad/s), input u = T_s (N m), the linear
+model of :func:`cpa_gym.analysis.linear.linearize` about upright running at ``chi_dot``.
+
+What "steering can balance" means
+---------------------------------
+In the rank sense the CPA bicycle is controllable from the steer torque at every speed we
+checked, except at one isolated very low speed (about 0.9 rad/s for the thesis parameters)
+where one of the two unstable *real* (capsize-like) modes has a left eigenvector orthogonal
+to B: the PBH rank drops there and rises again on both sides. An isolated rank loss is not a
+threshold, so it does not answer "how slowly can one still balance?". What does happen as the
+speed falls is that the unstable modes become ever harder to reach: the steer torque needed to
+catch a lean grows without bound near that speed.
+
+We therefore use a quantitative, weight-free criterion:
+
+* For each speed, take the *minimum-energy stabilising* controller: the LQR with Q = 0 and
+  R = 1, i.e. the stabilising solution P of A'P + PA - PBB'P = 0. It is the steer torque
+  history of least integral of T_s^2 that brings the bicycle back to upright from x0, and
+  it does nothing when the bicycle is self-stable (P = 0). Its cost x0' P x0 is the least
+  control energy (N^2 m^2 s) any steer-torque controller needs.
+* Apply it to a roll perturbation of ``roll0`` (default 5 deg, other states 0) and take the
+  peak |T_s| along the linear closed-loop response: the *minimum balancing torque*
+  ``T_min(chi_dot)``.
+* ``steer_controllability_limit(bike)`` is the lowest speed chi_c such that
+  T_min(chi_dot) <= ``torque_bound`` (default 1 N m) for every chi_dot in [chi_c, chi_max]:
+  below chi_c, even the controller that spends the least steer-torque energy needs more than
+  the bound to catch a 5 deg lean. (It is a statement about the minimum-energy controller,
+  not a proof that no other controller could stay below the bound with a lower peak.) It is
+  found on a grid and refined with Brent's method to ``xtol``.
+
+``controllability_sweep`` reports alongside it the Kalman-rank, the condition number of the
+normalised controllability matrix, the PBH smallest singular value and the normalised modal
+controllability |w^H B| / (|w| |B|) of each unstable mode.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import scipy.linalg as sla
+from scipy.optimize import brentq
+
+from ..model.bicycle import CPABicycle
+from .linear import linearize
+
+__all__ = ["steer_system", "controllability_matrix", "kalman_rank", "pbh_unstable",
+           "modal_controllability", "min_energy_gain", "min_balancing_torque",
+           "steer_controllability_limit", "lqr_gain", "controllability_sweep",
+           "ControllabilitySweep", "DEFAULT_Q", "DEFAULT_R"]
+
+#: Default LQR weights (Bryson's rule): 1 / (acceptable deviation)^2 with 5 deg roll,
+#: 10 deg steer, 1 rad/s roll rate, 2 rad/s steer rate and 1 N m steer torque.
+DEFAULT_Q = np.diag([1 / math.radians(5) ** 2, 1 / math.radians(10) ** 2, 1.0, 0.25])
+DEFAULT_R = np.array([[1.0]])
+
+
+def steer_system(bike: CPABicycle, chi_dot: float) -> tuple[np.ndarray, np.ndarray]:
+    """(A, b) of the upright linearisation with the steer torque as the only input (b: 4x1)."""
+    A, B = linearize(bike, chi_dot)
+    return A, B[:, :1].copy()
+
+
+def controllability_matrix(A, b) -> np.ndarray:
+    n = A.shape[0]
+    cols = [b]
+    for _ in range(n - 1):
+        cols.append(A @ cols[-1])
+    return np.hstack(cols)
+
+
+def kalman_rank(A, b, rtol: float = 1e-10) -> int:
+    """Rank of [b, Ab, A^2b, A^3b] with each column scaled to unit norm (scale-free)."""
+    C = controllability_matrix(A, b)
+    C = C / np.linalg.norm(C, axis=0)
+    s = np.linalg.svd(C, compute_uv=False)
+    return int(np.sum(s > rtol * s[0]))
+
+
+def _normalised_cond(A, b) -> float:
+    C = controllability_matrix(A, b)
+    C = C / np.linalg.norm(C, axis=0)
+    s = np.linalg.svd(C, compute_uv=False)
+    return float(s[0] / s[-1]) if s[-1] > 0 else math.inf
+
+
+def modal_controllability(A, b) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues of A and, for each, |w^H b| / (|w| |b|) with w its left eigenvector:
+    0 means that mode cannot be influenced by the steer torque (PBH rank loss)."""
+    ev, W = sla.eig(A, left=True, right=False)
+    m = np.abs(W.conj().T @ b[:, 0]) / (np.linalg.norm(W, axis=0) * np.linalg.norm(b))
+    o = np.lexsort((-ev.imag, -ev.real))
+    return ev[o], m[o]
+
+
+def pbh_unstable(A, b) -> np.ndarray:
+    """Smallest singular value of [A - lambda I, b] for each eigenvalue with Re >= 0
+    (empty if none): stabilisable iff all are > 0."""
+    ev = np.linalg.eigvals(A)
+    n = A.shape[0]
+    out = [np.linalg.svd(np.hstack([A - lam * np.eye(n), b]), compute_uv=False)[-1]
+           for lam in ev if lam.real >= 0]
+    return np.array(out)
+
+
+def min_energy_gain(A, b) -> np.ndarray:
+    """Gain K (1x4) of the minimum-energy stabilising controller u = -K x (LQR, Q = 0, R = 1):
+    it moves each unstable pole to its mirror image and leaves stable poles alone (K = 0 when
+    A is stable). Raises ``np.linalg.LinAlgError`` if (A, b) is not stabilisable or A has an
+    eigenvalue on the imaginary axis."""
+    if np.all(np.linalg.eigvals(A).real < 0):
+        return np.zeros((1, A.shape[0]))
+    P = sla.solve_continuous_are(A, b, np.zeros_like(A), np.eye(1))
+    return b.T @ P
+
+
+def _peak_response(A, b, K, x0, t_end=None, n=2000):
+    Acl = A - b @ K
+    slow = np.max(np.linalg.eigvals(Acl).real)
+    if t_end is None:
+        t_end = min(60.0, max(5.0, 8.0 / max(-slow, 1e-3)))
+    t = np.linspace(0.0, t_end, n + 1)
+    lam, V = np.linalg.eig(Acl)
+    if np.linalg.cond(V) < 1e6:  # diagonalisable: x(t) = V exp(lam t) V^-1 x0, vectorised
+        c = np.linalg.solve(V, x0)
+        xs = (np.exp(np.outer(t, lam)) * c) @ V.T
+        xs = xs.real
+    else:  # (nearly) defective closed loop: step with the exact transition matrix
+        E = sla.expm(Acl * (t_end / n))
+        xs = np.empty((n + 1, A.shape[0]))
+        xs[0] = x0
+        for k in range(n):
+            xs[k + 1] = E @ xs[k]
+    return float(np.max(np.abs(xs @ K[0]))), float(np.max(np.abs(xs[:, 1])))
+
+
+def min_balancing_torque(bike: CPABicycle, chi_dot: float, roll0: float = math.radians(5.0),
+                         return_steer: bool = False):
+    """Peak |T_s| (N m) of the minimum-energy stabilising controller recovering a roll
+    perturbation ``roll0`` (rad) in the linear model at ``chi_dot`` (0 when self-stable;
+    inf where an unstable mode is uncontrollable). With ``return_steer`` also the peak
+    |psi| (rad) of that recovery."""
+    A, b = steer_system(bike, chi_dot)
+    try:
+        K = min_energy_gain(A, b)
+    except (np.linalg.LinAlgError, ValueError):
+        return (math.inf, math.inf) if return_steer else math.inf
+    pu, pp = _peak_response(A, b, K, np.array([roll0, 0.0, 0.0, 0.0]))
+    return (pu, pp) if return_steer else pu
+
+
+def steer_controllability_limit(bike: CPABicycle, torque_bound: float = 1.0,
+                                roll0: float = math.radians(5.0), chi_max: float = 300.0,
+                                n_grid: int = 100, xtol: float = 1e-6) -> float:
+    """Lowest rear-wheel rate chi_c (rad/s) such that for every chi_dot in [chi_c, chi_max]
+    the minimum-energy stabilising steer torque recovering a ``roll0`` lean peaks at no more
+    than ``torque_bound`` N m (see the module docstring for why this and not a rank test).
+
+    Returns 0.0 if the bound holds down to standstill; raises ``ValueError`` if it fails even
+    at ``chi_max``."""
+    if not (torque_bound > 0 and math.isfinite(torque_bound)):
+        raise ValueError(f"torque_bound must be positive and finite, got {torque_bound}")
+    grid = np.linspace(0.0, chi_max, n_grid + 1)
+    f = np.array([min_balancing_torque(bike, c, roll0) - torque_bound for c in grid])
+    bad = np.flatnonzero(~(f <= 0))  # NaN counts as bad
+    if bad.size == 0:
+        return 0.0
+    j = bad[-1]
+    if j == grid.size - 1:
+        raise ValueError(f"the minimum balancing torque exceeds {torque_bound} N m at "
+                         f"chi_dot = {chi_max} rad/s")
+
+    def fn(c):
+        v = min_balancing_torque(bike, c, roll0) - torque_bound
+        return v if math.isfinite(v) else 1e300
+    return float(brentq(fn, grid[j], grid[j + 1], xtol=xtol))
+
+
+def lqr_gain(bike: CPABicycle, chi_dot: float, Q=None, R=None) -> np.ndarray:
+    """Steer-torque LQR gain K (1x4) for u = T_s = -K x, x = (alpha, psi, alpha_dot, psi_dot),
+    about upright running at ``chi_dot`` rad/s (``scipy.linalg.solve_continuous_are``).
+
+    Q: 4x4 (default ``DEFAULT_Q``, Bryson's rule); R: scalar or 1x1 (default 1, i.e.
+    1 / (1 N m)^2). Raises ``ValueError`` for bad weights and ``np.linalg.LinAlgError`` if
+    the Riccati equation has no stabilising solution."""
+    A, b = steer_system(bike, chi_dot)
+    Q = DEFAULT_Q if Q is None else np.asarray(Q, dtype=float)
+    R = DEFAULT_R if R is None else np.atleast_2d(np.asarray(R, dtype=float))
+    if Q.shape != (4, 4) or not np.allclose(Q, Q.T) or np.min(np.linalg.eigvalsh(Q)) < 0:
+        raise ValueError(f"Q must be a symmetric positive semi-definite 4x4 matrix, got {Q!r}")
+    if R.shape != (1, 1) or not R[0, 0] > 0:
+        raise ValueError(f"R must be a positive scalar, got {R!r}")
+    P = sla.solve_continuous_are(A, b, Q, R)
+    K = np.linalg.solve(R, b.T @ P)
+    if np.max(np.linalg.eigvals(A - b @ K).real) >= 0:
+        raise np.linalg.LinAlgError(f"LQR at chi_dot = {chi_dot} is not stabilising")
+    return K
+
+
+@dataclasses.dataclass
+class ControllabilitySweep:
+    chi_dot: np.ndarray
+    kalman_rank: np.ndarray
+    cond: np.ndarray            # condition number of the column-normalised [b Ab A^2b A^3b]
+    pbh_min: np.ndarray         # min over unstable modes of sigma_min[A - lambda I, b] (NaN: none)
+    modal_min: np.ndarray       # min over unstable modes of |w^H b|/(|w||b|) (NaN: none)
+    n_unstable: np.ndarray
+    min_torque: np.ndarray      # min_balancing_torque (N m)
+    min_torque_steer: np.ndarray  # peak |psi| of that recovery (rad)
+
+    def as_dict(self) -> dict:
+        return {k: np.asarray(v).tolist() for k, v in dataclasses.asdict(self).items()}
+
+
+def controllability_sweep(bike: CPABicycle, chi_dots, roll0: float = math.radians(5.0),
+                          progress: bool = False) -> ControllabilitySweep:
+    chi_dots = np.asarray(chi_dots, dtype=float).ravel()
+    n = chi_dots.size
+    cols = {k: np.full(n, np.nan) for k in ("cond", "pbh_min", "modal_min", "min_torque",
+                                              "min_torque_steer")}
+    rank = np.zeros(n, dtype=int)
+    nun = np.zeros(n, dtype=int)
+    it = range(n)
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(it, desc="controllability", unit="speed")
+    for i in it:
+        A, b = steer_system(bike, chi_dots[i])
+        rank[i] = kalman_rank(A, b)
+        cols["cond"][i] = _normalised_cond(A, b)
+        ev, m = modal_controllability(A, b)
+        un = ev.real >= 0
+        nun[i] = int(un.sum())
+        if un.any():
+            cols["pbh_min"][i] = float(np.min(pbh_unstable(A, b)))
+            cols["modal_min"][i] = float(np.min(m[un]))
+        cols["min_torque"][i], cols["min_torque_steer"][i] = min_balancing_torque(
+            bike, chi_dots[i], roll0, return_steer=True)
+    return ControllabilitySweep(chi_dot=chi_dots, kalman_rank=rank, n_unstable=nun, **cols)
