@@ -1,0 +1,129 @@
+"""Stable-Baselines3 ``VecEnv`` for ``CPABicycle-v0`` on the batched compiled RK4.
+
+The only module of ``cpa_gym`` that imports stable-baselines3 (and so torch); import it
+explicitly: ``from cpa_gym.envs.sb3 import make_sb3_vec_env``.
+
+SB3 semantics: a sub-environment that terminates or truncates is reset in the same step;
+its last observation is in ``infos[i]["terminal_observation"]`` and
+``infos[i]["TimeLimit.truncated"]`` says whether the end was the time limit. ``seed(s)``
+(applied at the next ``reset``) seeds sub-environment i with ``s + i``, exactly as
+``CPABicycleEnv`` seeded with ``s + i``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
+
+from .bicycle import _EnvConfig
+from .vector import _BatchCore
+
+__all__ = ["CPABicycleSB3VecEnv", "make_sb3_vec_env"]
+
+
+class CPABicycleSB3VecEnv(VecEnv):
+    """N sub-environments of ``CPABicycle-v0`` advanced by one compiled call per step.
+
+    Takes ``num_envs`` plus the keywords of ``CPABicycleEnv`` (no rendering). ``infos[i]``
+    is empty except on the step an episode ends, where it holds ``terminal_observation``,
+    ``TimeLimit.truncated``, ``reason``, ``state``, ``speed``, ``target_speed``,
+    ``weave_speed`` and ``time`` of the episode that ended.
+    """
+
+    def __init__(self, num_envs: int = 1, render_mode: str | None = None, **env_kwargs):
+        if render_mode is not None:
+            raise ValueError(f"render_mode: CPABicycleSB3VecEnv does not render, got "
+                             f"{render_mode!r}")
+        cfg = _EnvConfig(**env_kwargs)
+        self._core = _BatchCore(num_envs, cfg)
+        self.render_mode = None
+        self.dt = cfg.dt
+        self.weave_speed = cfg.weave_speed
+        self._actions = None
+        super().__init__(self._core.n, cfg.observation_space(), cfg.action_space())
+
+    @property
+    def cfg(self) -> _EnvConfig:
+        return self._core.cfg
+
+    # ------------------------------------------------------------------ VecEnv API
+    def reset(self) -> np.ndarray:
+        core = self._core
+        for i in range(self.num_envs):
+            opts = core.cfg.check_options(self._options[i] or None)
+            core.reset_env(i, self._seeds[i], opts)
+            self.reset_infos[i] = {"target_speed": float(core.targets[i]),
+                                   "weave_speed": core.cfg.weave_speed}
+        self._reset_seeds()
+        self._reset_options()
+        return core.obs.copy()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = actions
+
+    def step_wait(self):
+        core = self._core
+        reward, terminated, truncated = core.step(self._actions)
+        dones = terminated | truncated
+        obs = core.obs.copy()
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        ended = np.flatnonzero(dones)
+        if ended.size:
+            reasons = core.reasons(terminated, truncated)
+            for i in ended:
+                i = int(i)
+                infos[i] = {"terminal_observation": obs[i].copy(),
+                            "TimeLimit.truncated": bool(truncated[i] and not terminated[i]),
+                            "reason": reasons[i], "state": core.states[i].copy(),
+                            "speed": float(core.feat[i, 1]),
+                            "target_speed": float(core.targets[i]),
+                            "weave_speed": core.cfg.weave_speed,
+                            "time": float(core.steps[i] * core.cfg.dt)}
+                core.reset_env(i)
+                obs[i] = core.obs[i]
+        return obs, reward.astype(np.float32), dones, infos
+
+    def close(self) -> None:
+        pass
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        return [None] * self.num_envs
+
+    def _indices(self, indices: VecEnvIndices) -> list[int]:
+        return list(self._get_indices(indices))
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        value = getattr(self, attr_name)       # AttributeError if absent, as SB3 expects
+        return [value for _ in self._indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        if indices is not None and len(self._indices(indices)) != self.num_envs:
+            raise ValueError("set_attr: the sub-environments share one configuration; "
+                             "set attributes on all of them (indices=None)")
+        setattr(self, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None,
+                   **method_kwargs) -> list[Any]:
+        method = getattr(self, method_name)
+        return [method(*method_args, **method_kwargs) for _ in self._indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper],
+                       indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._indices(indices)]
+
+    def __repr__(self):
+        return f"CPABicycleSB3VecEnv(num_envs={self.num_envs})"
+
+
+def make_sb3_vec_env(num_envs: int, seed: int | None = None, **env_kwargs) -> CPABicycleSB3VecEnv:
+    """A ``CPABicycleSB3VecEnv`` with ``num_envs`` sub-environments; with ``seed``,
+    sub-environment i is seeded with ``seed + i`` at the first reset. Wrap it in
+    ``VecMonitor`` for episode statistics (and ``VecNormalize`` as usual)."""
+    venv = CPABicycleSB3VecEnv(num_envs, **env_kwargs)
+    if seed is not None:
+        venv.seed(int(seed))
+    return venv
