@@ -43,7 +43,9 @@ def parse_args(argv=None):
     ap.add_argument("--env-kwargs", type=json.loads, default={},
                     help='JSON dict of CPABicycleEnv keywords, e.g. \'{"obs_noise": 0.01}\'')
     ap.add_argument("--out", type=Path, help="output directory (default runs/<algo>-seed<seed>)")
-    ap.add_argument("--resume", type=Path, help="checkpoint .zip to continue from")
+    ap.add_argument("--resume", type=Path,
+                    help="checkpoint .zip to continue from, or a run directory (its newest "
+                         "complete checkpoint)")
     ap.add_argument("--tensorboard", action="store_true", help="write TensorBoard logs")
     ap.add_argument("--eval-episodes", type=int, default=200,
                     help="episodes of the final evaluation (0 skips it)")
@@ -54,8 +56,15 @@ def parse_args(argv=None):
         ap.error("--timesteps must be positive")
     if a.n_envs is not None and a.n_envs < 1:
         ap.error("--n-envs must be positive")
-    if a.resume is not None and not a.resume.exists():
-        ap.error(f"--resume: no such checkpoint {a.resume}")
+    if a.resume is not None:
+        if not a.resume.exists():
+            ap.error(f"--resume: no such checkpoint {a.resume}")
+        if a.resume.is_dir():
+            from agents.callbacks import latest_checkpoint
+            try:
+                a.resume = latest_checkpoint(a.resume)
+            except FileNotFoundError as e:
+                ap.error(f"--resume: {e}")
     if not isinstance(a.env_kwargs, dict):
         ap.error("--env-kwargs must be a JSON object")
     a.out = a.out or Path("runs") / f"{a.algo}-seed{a.seed}"
@@ -125,9 +134,12 @@ def main(argv=None) -> int:
     eval_venv = VecMonitor(make_sb3_vec_env(4, seed=args.seed + 1_000_000, **args.env_kwargs))
     algo_cls = {"ppo": PPO, "sac": SAC, "td3": TD3}[args.algo]
     if args.resume:
-        venv = VecNormalize.load(str(vecnormalize_for(args.resume)), venv)
-        venv.training = True
-        model = algo_cls.load(args.resume, env=venv, device="cpu")
+        try:
+            venv = VecNormalize.load(str(vecnormalize_for(args.resume)), venv)
+            venv.training = True
+            model = algo_cls.load(args.resume, env=venv, device="cpu")
+        except Exception as e:  # a damaged or foreign checkpoint: say which and why
+            raise SystemExit(f"train.py: cannot resume from {args.resume}: {e}") from e
         print(f"resumed from {args.resume} at {model.num_timesteps} steps")
     else:
         venv = VecNormalize(venv, gamma=hp.get("gamma", 0.99), **norm)

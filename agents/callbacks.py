@@ -7,7 +7,7 @@ from pathlib import Path
 
 from stable_baselines3.common.callbacks import BaseCallback
 
-__all__ = ["AtomicCheckpointCallback"]
+__all__ = ["AtomicCheckpointCallback", "latest_checkpoint"]
 
 
 class AtomicCheckpointCallback(BaseCallback):
@@ -40,3 +40,22 @@ class AtomicCheckpointCallback(BaseCallback):
                     self.model.save(f)
             self._write(model_path, save)
         return True
+
+
+def latest_checkpoint(directory) -> Path:
+    """The newest checkpoint zip in ``directory`` (or its ``checkpoints/``) that has its
+    VecNormalize statistics beside it."""
+    d = Path(directory)
+    if (d / "checkpoints").is_dir():
+        d = d / "checkpoints"
+    best = None
+    for z in d.glob("*_steps.zip"):
+        prefix, _, rest = z.name.rpartition("_")
+        head, _, steps = prefix.rpartition("_")
+        if not steps.isdigit() or not (d / f"{head}_vecnormalize_{steps}_steps.pkl").exists():
+            continue
+        if best is None or int(steps) > best[0]:
+            best = (int(steps), z)
+    if best is None:
+        raise FileNotFoundError(f"no complete checkpoint (zip + VecNormalize pair) in {d}")
+    return best[1]

@@ -105,3 +105,56 @@ def test_train_saves_loads_resumes_and_evaluates(tmp_path):
     assert "resumed from" in r.stdout
     meta = json.loads((out2 / "meta.json").read_text())
     assert meta["timesteps"] >= 3072
+
+
+@pytest.mark.slow
+def test_killed_run_resumes_from_its_last_checkpoint_with_its_statistics(tmp_path):
+    """SIGKILL a training run after a few checkpoints, resume from the run directory: the
+    newest complete checkpoint is used and its VecNormalize statistics carry on (the
+    observation count continues from the checkpoint's instead of restarting)."""
+    import pickle
+    import signal
+    import time
+
+    from agents.callbacks import latest_checkpoint
+
+    out = tmp_path / "run"
+    base = [sys.executable, str(ROOT / "train.py"), "--n-envs", "4", "--checkpoint-every",
+            "512", "--eval-episodes", "0", "--no-progress", "--out", str(out)]
+    proc = subprocess.Popen(base + ["--timesteps", "10000000"], cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 300
+        while time.time() < deadline:
+            if len(list((out / "checkpoints").glob("ckpt_vecnormalize_*.pkl"))) >= 3:
+                break
+            time.sleep(0.2)
+        else:
+            pytest.fail("no checkpoints written")
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    ckpt = latest_checkpoint(out)
+    steps = int(ckpt.name.split("_")[1])
+    with open(ckpt.with_name(f"ckpt_vecnormalize_{steps}_steps.pkl"), "rb") as f:
+        saved = pickle.load(f)
+    r = subprocess.run(base[:-1] + [str(tmp_path / "resumed"), "--resume", str(out),
+                                    "--timesteps", str(steps + 1024)],
+                       capture_output=True, text=True, cwd=ROOT, timeout=600)
+    assert r.returncode == 0, r.stderr
+    assert f"resumed from {ckpt}" in r.stdout
+    with open(tmp_path / "resumed" / "vecnormalize.pkl", "rb") as f:
+        final = pickle.load(f)
+    # 1024 more env steps on 4 envs = 256 more batches of 4 observations.
+    assert final.obs_rms.count == pytest.approx(saved.obs_rms.count + 1024, abs=8)
+
+
+def test_resume_rejects_a_corrupt_checkpoint(tmp_path):
+    ck = tmp_path / "ckpt_100_steps.zip"
+    ck.write_bytes(b"garbage")
+    (tmp_path / "ckpt_vecnormalize_100_steps.pkl").write_bytes(b"garbage")
+    r = subprocess.run([sys.executable, str(ROOT / "train.py"), "--resume", str(ck),
+                        "--out", str(tmp_path / "o"), "--no-progress"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert r.returncode != 0
+    assert "cannot resume from" in r.stderr
