@@ -99,11 +99,15 @@ class BicycleParameters:
                     set_(f.name, self._as_float(f.name, v))
             else:
                 set_(f.name, self._as_float(f.name, v))
-        if self.I_rear_wheel is None:
-            m, R, r = self.m_rear_wheel, self.R, self.r
-            set_("I_rear_wheel", ((5 / 8 * r**2 + R**2 / 2) * m, (3 / 4 * r**2 + R**2) * m))
-        if self.I_front_wheel is None:
-            set_("I_front_wheel", 2 / 5 * self.m_front_wheel * self.r**2)
+        try:
+            if self.I_rear_wheel is None:
+                m, R, r = self.m_rear_wheel, self.R, self.r
+                set_("I_rear_wheel", ((5 / 8 * r**2 + R**2 / 2) * m, (3 / 4 * r**2 + R**2) * m))
+            if self.I_front_wheel is None:
+                set_("I_front_wheel", 2 / 5 * self.m_front_wheel * self.r**2)
+        except OverflowError:
+            raise ValueError(f"R, r or the wheel masses are too large: the default wheel "
+                             f"inertias overflow (R={self.R}, r={self.r})") from None
         self._validate()
 
     @staticmethod
@@ -150,12 +154,14 @@ class BicycleParameters:
             self._check_tensor(name, _tensor(getattr(self, name)))
         iyy, ixx = self.I_rear_wheel[1], self.I_rear_wheel[0]
         if ixx <= 0 or iyy <= 0:
-            raise ValueError(f"I_rear_wheel must be positive, got {self.I_rear_wheel}")
+            raise ValueError(f"I_rear_wheel must be positive, got {self.I_rear_wheel} (the "
+                             "default is the homogeneous torus of m_rear_wheel, R and r)")
         if iyy > 2 * ixx * (1 + 1e-12):
             raise ValueError(f"I_rear_wheel violates the triangle inequality: axial {iyy} > "
                              f"2 x diametral {ixx}")
         if self.I_front_wheel <= 0:
-            raise ValueError(f"I_front_wheel must be positive, got {self.I_front_wheel}")
+            raise ValueError(f"I_front_wheel must be positive, got {self.I_front_wheel} (the "
+                             "default is the homogeneous sphere, 2/5 m_front_wheel r^2)")
         if abs(math.cos(self.epsilon)) < 1e-6:
             raise ValueError("caster and rear-frame pitch give a steering axis parallel to the "
                              "rear-frame axis (cos(caster - pitch) = 0): geometry cannot be built")

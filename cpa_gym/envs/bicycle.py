@@ -46,6 +46,9 @@ W_SPEED = 0.5
 W_ROLL = 0.25
 W_EFFORT = 0.05
 
+#: Longest episode (steps) with observation noise, which is drawn for the whole episode at reset.
+MAX_NOISE_STEPS = 10**6
+
 REASONS = {CAPSIZE: "capsize", SINGULAR: "singular"}   # anything else non-OK -> "singular"
 
 
@@ -118,6 +121,10 @@ class _EnvConfig:
             if not math.isfinite(self.weave_speed):
                 raise ValueError("speed_range: these parameters have no self-stable speed, so "
                                  "the default (0.6-0.95 x weave speed) is undefined; pass one")
+            if not self.weave_speed > 0:
+                raise ValueError("speed_range: these parameters are self-stable from standstill "
+                                 "(weave speed 0), so the default (0.6-0.95 x weave speed) is "
+                                 "empty; pass one")
             lo, hi = 0.6 * self.weave_speed, 0.95 * self.weave_speed
         else:
             try:
@@ -147,7 +154,10 @@ class _EnvConfig:
             raise ValueError(f"substeps: dt / substeps = {self.dt / self.substeps:.3g} s is "
                              "too coarse for RK4 on this model (needs <= 0.02 s)")
         self.time_limit = _real("time_limit", time_limit, 0.0, lo_open=True)
-        self.max_steps = max(1, int(math.ceil(self.time_limit / self.dt - 1e-9)))
+        n_steps = self.time_limit / self.dt
+        if not n_steps < 2.0**62:
+            raise ValueError(f"time_limit: time_limit / dt = {n_steps:.3g} steps is too many")
+        self.max_steps = max(1, int(math.ceil(n_steps - 1e-9)))
         if self.max_roll <= self.init_roll:
             raise ValueError(f"max_roll ({self.max_roll}) must exceed init_roll ({self.init_roll})")
 
@@ -161,8 +171,11 @@ class _EnvConfig:
         self.obs_high64 = self.obs_high.astype(np.float64)
         self.obs_low64 = self.obs_low.astype(np.float64)
 
-        noise = np.asarray(obs_noise, dtype=np.float64) if not isinstance(obs_noise, bool) \
-            else np.array(np.nan)
+        try:
+            noise = np.asarray(obs_noise, dtype=np.float64) if not isinstance(obs_noise, bool) \
+                else np.array(np.nan)
+        except (TypeError, ValueError):
+            noise = np.array(np.nan)        # not numeric: rejected with the message below
         if noise.ndim == 0:
             noise = np.full(N_OBS, float(noise))
         if noise.shape != (N_OBS,) or not np.all(np.isfinite(noise)) or np.any(noise < 0):
@@ -170,6 +183,10 @@ class _EnvConfig:
                              f"{N_OBS} standard deviations (order {OBS_NAMES}), got {obs_noise!r}")
         self.obs_noise = noise
         self.has_noise = bool(np.any(noise > 0))
+        if self.has_noise and self.max_steps > MAX_NOISE_STEPS:
+            raise ValueError(f"time_limit: with obs_noise the whole episode's noise is drawn at "
+                             f"reset, so time_limit / dt = {self.max_steps} steps must be <= "
+                             f"{MAX_NOISE_STEPS}")
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self) -> spaces.Box:
@@ -185,7 +202,7 @@ class _EnvConfig:
             return {}
         if not isinstance(options, dict):
             raise ValueError(f"options must be a dict or None, got {type(options).__name__}")
-        unknown = sorted(set(options) - set(RESET_OPTION_KEYS))
+        unknown = sorted(set(options) - set(RESET_OPTION_KEYS), key=repr)   # keys of any type
         if unknown:
             raise ValueError(f"unknown reset option(s) {unknown}; known: {RESET_OPTION_KEYS}")
         out = {}
@@ -514,7 +531,8 @@ class CPABicycleEnv(gym.Env):
         return self._obs.copy(), info
 
     def step(self, action):
-        if type(action) is np.ndarray and action.shape == (2,) and action.dtype.kind == "f":
+        if type(action) is np.ndarray and action.shape == (2,) and (
+                action.dtype == np.float64 or action.dtype == np.float32):
             a = action                      # fast path (float32 or float64, no copy)
         else:
             a = _as_action(action, (2,))

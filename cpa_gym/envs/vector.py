@@ -78,7 +78,11 @@ class _BatchCore:
         if seed is None or isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
             seeds = [None if seed is None else int(seed) + i for i in range(n)]
         else:
-            seeds = list(seed)
+            try:
+                seeds = list(seed)
+            except TypeError:
+                raise ValueError(f"seed must be an int, None or a sequence of {n} ints/None, "
+                                 f"got {type(seed).__name__}") from None
             if len(seeds) != n:
                 raise ValueError(f"seed must be an int, None or a sequence of {n} ints/None, "
                                  f"got length {len(seeds)}")
@@ -94,7 +98,11 @@ class _BatchCore:
             raise ValueError(f"options must be a dict or None, got {type(options).__name__}")
         out = [dict() for _ in range(self.n)]
         for k, v in options.items():
-            arr = np.asarray(v) if not isinstance(v, (int, float)) else None
+            try:
+                arr = np.asarray(v) if not isinstance(v, (int, float)) else None
+            except (TypeError, ValueError):
+                raise ValueError(f"options[{k!r}] must be a scalar or a sequence of {self.n} "
+                                 f"numbers, got {v!r}") from None
             if arr is not None and arr.ndim == 1:
                 if arr.shape[0] != self.n:
                     raise ValueError(f"options[{k!r}] must be a scalar or have length "

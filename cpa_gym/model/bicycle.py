@@ -161,7 +161,11 @@ class CPABicycle:
     # ------------------------------------------------------------------ validation
     @staticmethod
     def _as_state(state):
-        s = np.asarray(state, dtype=np.float64)
+        try:
+            s = np.asarray(state, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"state must be 10 real numbers in the order {STATE_NAMES}, "
+                             f"got {type(state).__name__}") from None
         if s.shape != (N_STATE,):
             raise ValueError(f"state must have shape (10,) in the order {STATE_NAMES}, "
                              f"got shape {s.shape}")
@@ -196,8 +200,10 @@ class CPABicycle:
 
     def _raise_status(self, status, state):
         self.check_state(state)  # explains domain errors
-        raise FloatingPointError(f"non-finite derivative at state {state!r} "
-                                 f"({Status.names.get(int(status), status)})")
+        # In the domain but the derivative overflows: rates (or torques) far too large.
+        raise ValueError(f"state: non-finite derivative at state {state!r} "
+                         f"({Status.names.get(int(status), status)}): the rates alpha_dot, "
+                         "psi_dot, chi_dot or the torques are too large")
 
     # ------------------------------------------------------------------ dynamics
     def state_derivative(self, state, steer_torque=0.0, wheel_torque=0.0) -> np.ndarray:
@@ -232,7 +238,8 @@ class CPABicycle:
                 self.check_state(S[k])
             except ValueError as e:
                 raise ValueError(f"states[{k}]: {e}") from None
-            raise FloatingPointError(f"non-finite derivative for states[{k}]")
+            raise ValueError(f"states[{k}]: non-finite derivative: the rates alpha_dot, "
+                             "psi_dot, chi_dot or the torques are too large")
         return out
 
     # ------------------------------------------------------------------ kinematics, energy

@@ -314,7 +314,12 @@ def main(argv=None):
         print("kernel matches the derivation" if same else "kernel DIFFERS from the derivation")
         return 0 if same else 1
     KERNEL_PATH.write_text(src)
-    print(f"wrote {KERNEL_PATH}")
+    # numba's on-disk cache of a function is keyed on its own source file only, so the
+    # compiled callers of the kernel (model, integrator, envs) would keep the old code.
+    stale = list(KERNEL_PATH.parents[1].rglob("*.nb[ic]"))
+    for f in stale:
+        f.unlink()
+    print(f"wrote {KERNEL_PATH}; removed {len(stale)} numba cache files")
     return 0
 
 
