@@ -21,6 +21,16 @@ CHAPTER5_SPEEDS = (70.0, 65.0, 55.0)
 _COLORS = {70.0: "tab:blue", 65.0: "tab:green", 55.0: "tab:red"}
 
 
+
+def _save(fig, path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
 def _plt():
     import matplotlib
     matplotlib.use("Agg", force=True)
@@ -93,11 +103,7 @@ def eigenvalue_figure(bike: CPABicycle, path, chi_max: float = 150.0, n: int = 6
     a1.legend(loc="lower left", fontsize=8, markerscale=4)
     _speed_axis(a1, bike)
     fig.suptitle(f"Eigenvalues of upright running, {_title(bike)}", fontsize=11)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def controllability_figure(bike: CPABicycle, sweep, limit: float, path, torque_bound=1.0,
@@ -123,11 +129,7 @@ def controllability_figure(bike: CPABicycle, sweep, limit: float, path, torque_b
         _band(ax, band, label=False)
     _speed_axis(a1, bike)
     fig.suptitle(f"Balancing with steer torque alone, {_title(bike)}", fontsize=11)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def passive_figure(bike: CPABicycle, result, path, band=None) -> Path:
@@ -159,11 +161,7 @@ def passive_figure(bike: CPABicycle, result, path, band=None) -> Path:
     fig.suptitle(f"Passive (zero torque) runs: {result.n_runs} per speed, |α0|, |ψ0| ≤ "
                  f"{math.degrees(result.roll_amplitude):.0f}°/{math.degrees(result.steer_amplitude):.0f}°,"
                  f" {result.t_end:g} s\n{_title(bike)}", fontsize=10)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def turns_figure(bike: CPABicycle, branch, path, published=None, band=None) -> Path:
@@ -189,11 +187,7 @@ def turns_figure(bike: CPABicycle, branch, path, published=None, band=None) -> P
         _band(ax, band, label=False)
     _speed_axis(a1, bike)
     fig.suptitle(f"Steady turns without torque (eqs. 4.8-4.9), {_title(bike)}", fontsize=11)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def chapter5_runs(bike: CPABicycle, speeds=CHAPTER5_SPEEDS, alpha0=math.radians(10.0),
@@ -230,11 +224,7 @@ def chapter5_figures(bike: CPABicycle, out_dir, runs=None) -> list[Path]:
     axes[-1].set_xlabel("time (s)")
     fig.suptitle(f"Passive runs from α = 10°, ψ = −5° (thesis §5.1), {_title(bike)}",
                  fontsize=10)
-    fig.tight_layout()
-    p = out_dir / "chapter5_time_histories.png"
-    fig.savefig(p)
-    plt.close(fig)
-    paths.append(p)
+    paths.append(_save(fig, out_dir / "chapter5_time_histories.png"))
     # paths
     fig, ax = plt.subplots(figsize=(7.5, 5.0))
     for c, r in runs.items():
@@ -246,11 +236,7 @@ def chapter5_figures(bike: CPABicycle, out_dir, runs=None) -> list[Path]:
     ax.set_aspect("equal", adjustable="datalim")
     ax.legend(fontsize=8)
     ax.set_title(f"Path of the rear contact point, {_title(bike)}", fontsize=10)
-    fig.tight_layout()
-    p = out_dir / "chapter5_paths.png"
-    fig.savefig(p)
-    plt.close(fig)
-    paths.append(p)
+    paths.append(_save(fig, out_dir / "chapter5_paths.png"))
     # phase portraits
     fig, axes = plt.subplots(1, len(runs), figsize=(4.0 * len(runs), 4.0))
     axes = np.atleast_1d(axes)
@@ -267,9 +253,5 @@ def chapter5_figures(bike: CPABicycle, out_dir, runs=None) -> list[Path]:
         ax.legend(fontsize=7, loc="upper right")
     axes[0].set_ylabel("$\\dot\\alpha$ (rad/s)")
     fig.suptitle(f"Roll phase portraits (thesis fig. 5.5), {_title(bike)}", fontsize=10)
-    fig.tight_layout()
-    p = out_dir / "chapter5_phase.png"
-    fig.savefig(p)
-    plt.close(fig)
-    paths.append(p)
+    paths.append(_save(fig, out_dir / "chapter5_phase.png"))
     return paths
