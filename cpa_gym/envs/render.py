@@ -59,9 +59,12 @@ class BicycleRenderer:
         s.fill(BG)
         w, h = self.size
         split, bottom = int(w * 0.45), int(h * 0.78)
-        self._rear_view(d, pg.Rect(0, 0, split, bottom))
-        self._top_view(d, pg.Rect(split, 0, w - split, bottom))
-        self._speed_bar(d, pg.Rect(0, bottom, w, h - bottom))
+        for view, rect in ((self._rear_view, pg.Rect(0, 0, split, bottom)),
+                           (self._top_view, pg.Rect(split, 0, w - split, bottom)),
+                           (self._speed_bar, pg.Rect(0, bottom, w, h - bottom))):
+            s.set_clip(rect)  # a steep lean must not draw over the next panel
+            view(d, rect)
+        s.set_clip(None)
         pg.draw.line(s, GREY, (split, 8), (split, bottom - 8), 1)
         pg.draw.line(s, GREY, (8, bottom), (w - 8, bottom), 1)
         if self.mode == "human":
