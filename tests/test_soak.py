@@ -65,8 +65,8 @@ def check_finite(obs, rew, info, where):
     assert np.all(np.isfinite(obs)), f"{where}: non-finite observation"
     assert np.all(np.isfinite(rew)), f"{where}: non-finite reward"
     for k, v in info.items():
-        if k == "weave_speed" and np.all(v == np.inf):
-            continue    # documented: inf for a bicycle that is never self-stable
+        if k == "weave_speed" and v is None:
+            continue    # documented: None for a bicycle that is never self-stable
         if isinstance(v, np.ndarray) and v.dtype.kind == "f":
             assert np.all(np.isfinite(v)), f"{where}: non-finite info[{k!r}]"
 

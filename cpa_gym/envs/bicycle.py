@@ -188,6 +188,12 @@ class _EnvConfig:
                              f"reset, so time_limit / dt = {self.max_steps} steps must be <= "
                              f"{MAX_NOISE_STEPS}")
 
+    @property
+    def weave_speed_info(self):
+        """The weave speed as ``info`` reports it: m/s, or None for a bicycle that is never
+        self-stable (so no inf reaches ``info``)."""
+        return self.weave_speed if math.isfinite(self.weave_speed) else None
+
     # ------------------------------------------------------------------ spaces
     def observation_space(self) -> spaces.Box:
         return spaces.Box(self.obs_low, self.obs_high, dtype=np.float32)
@@ -468,8 +474,8 @@ class CPABicycleEnv(gym.Env):
 
     `state` (the full float64 10-vector `(x, y, theta, chi_f, alpha, psi, chi, alpha_dot,
     psi_dot, chi_dot)`), `energy` (J), `position` (x, y of the rear contact, m), `heading`
-    (rad), `speed`, `target_speed`, `weave_speed` (m/s), `time` (s), and on the final step
-    `reason` in {"capsize", "singular", "time_limit"}.
+    (rad), `speed`, `target_speed`, `weave_speed` (m/s; None if never self-stable), `time` (s),
+    and on the final step `reason` in {"capsize", "singular", "time_limit"}.
 
     ## Vectorized environment
 
@@ -590,7 +596,7 @@ class CPABicycleEnv(gym.Env):
         energy, speed, _, reward = self._feat.tolist()
         return {"state": s.copy(), "energy": energy, "position": (x, y), "heading": th,
                 "speed": speed, "target_speed": self._target,
-                "weave_speed": self.weave_speed, "time": self._steps * self.cfg.dt,
+                "weave_speed": self.cfg.weave_speed_info, "time": self._steps * self.cfg.dt,
                 "_reward": reward}
 
     def _render_data(self) -> dict:

@@ -57,7 +57,7 @@ class CPABicycleSB3VecEnv(VecEnv):
             opts = core.cfg.check_options(self._options[i] or None)
             core.reset_env(i, self._seeds[i], opts)
             self.reset_infos[i] = {"target_speed": float(core.targets[i]),
-                                   "weave_speed": core.cfg.weave_speed}
+                                   "weave_speed": core.cfg.weave_speed_info}
         self._reset_seeds()
         self._reset_options()
         return core.obs.copy()
@@ -81,7 +81,7 @@ class CPABicycleSB3VecEnv(VecEnv):
                             "reason": reasons[i], "state": core.states[i].copy(),
                             "speed": float(core.feat[i, 1]),
                             "target_speed": float(core.targets[i]),
-                            "weave_speed": core.cfg.weave_speed,
+                            "weave_speed": core.cfg.weave_speed_info,
                             "time": float(core.steps[i] * core.cfg.dt)}
                 core.reset_env(i)
                 obs[i] = core.obs[i]

@@ -148,7 +148,8 @@ class _BatchCore:
         return {"state": s.copy(), "energy": self.feat[:, 0].copy(),
                 "position": s[:, :2].copy(), "heading": s[:, 2].copy(),
                 "speed": self.feat[:, 1].copy(), "target_speed": self.targets.copy(),
-                "weave_speed": np.full(self.n, self.cfg.weave_speed),
+                "weave_speed": (None if self.cfg.weave_speed_info is None
+                                else np.full(self.n, self.cfg.weave_speed)),
                 "time": self.steps * self.cfg.dt}
 
 
