@@ -75,9 +75,13 @@ def main():
     bike = gym.make("CPABicycle-v0")
     print("\nsingle env through gymnasium.make, random actions")
     res = {}
+    rounds = 5  # alternate the two envs in short rounds and keep each one's best rate, so a
+    #            burst of load from elsewhere on the machine does not land on one side only
     for label, inloop in (("pre-drawn actions", False), ("action_space.sample() per step", True)):
-        rc = rate_single(cart, s, inloop)
-        rb = rate_single(bike, s, inloop)
+        rc = rb = 0.0
+        for _ in range(rounds):
+            rc = max(rc, rate_single(cart, s / rounds, inloop))
+            rb = max(rb, rate_single(bike, s / rounds, inloop))
         res[inloop] = rb
         print(f"  {label:32s} CartPole-v1 {rc:9.0f} steps/s   CPABicycle-v0 {rb:9.0f} steps/s"
               f"   ratio {rb / rc:.2f}  (goal >= 0.5)")
@@ -92,7 +96,7 @@ def main():
     print("\nnative vector env (gymnasium.make_vec), env-steps per second")
     for N in (1, 16, 256):
         venv = gym.make_vec("CPABicycle-v0", num_envs=N)
-        r = rate_vector(venv, s)
+        r = max(rate_vector(venv, s / 3) for _ in range(3))
         print(f"  N = {N:4d}: {r:10.0f} env-steps/s   {r / single:5.2f} x single env"
               + ("   (goal >= 4)" if N == 256 else ""))
         venv.close()
