@@ -15,9 +15,13 @@ Route (Lagrange-d'Alembert in Maggi's form, from first principles):
 3. The unconstrained kinetic energy ``T(q, qdot)`` of the four bodies with full inertia
    tensors, and the potential ``V(q)``. With momenta ``p = dT/dqdot`` evaluated on the
    constraint, ``S^T (dp/dt - dT/dq + dV/dq - Q) = 0`` gives ``M(q) udot = f(q, u)``.
-4. The Lagrangian is invariant under the planar motion group and the wheel spins, so the
-   result depends on (alpha, psi, u) only; we set theta = 0 after differentiating and emit
-   code in (sin alpha, cos alpha, sin psi, cos psi, u), common subexpressions eliminated.
+4. The Lagrangian is invariant under the planar motion group and the wheel spins, so
+   everything is written in the heading frame: the rear contact's velocity enters as the
+   quasi-velocities (v_f, v_l), the yaw rate as theta_d, and the Euler-Lagrange residuals of
+   x, y, theta take their SE(2) form (see ``equations``). The result depends on
+   (alpha, psi, u) only and is emitted in (sin alpha, cos alpha, sin psi, cos psi, u), common
+   subexpressions eliminated. (The torus is axisymmetric, so its spin angle chi is set to 0
+   after differentiating.)
 
 The front sphere's spin angle chi_f is the thesis's: the sphere's angular velocity is that
 of the camber frame S_F (y axis = the front frame's y axis, x axis horizontal) plus
