@@ -70,9 +70,18 @@ def test_self_stable_range_brackets_sign_changes(axis):
     assert all(max_real_part(b, c) < 0 for c in mid)
 
 
-def test_self_stable_range_values(bike, appendix, band):
-    assert band == pytest.approx((68.0055, 84.3325), abs=1e-3)
-    assert self_stable_range(appendix) == pytest.approx((67.7892, 74.1637), abs=1e-3)
+def test_self_stable_range_agrees_with_finite_differences_and_the_thesis(bike, appendix, band):
+    """Independent checks, not pinned outputs: the roots of the largest real part of the
+    central-difference Jacobian of the nonlinear model give the same speeds, and chapter 5's
+    passive runs (a limit cycle at 65 rad/s, asymptotically stable at 70) put the weave
+    speed between 65 and 70 rad/s for both variants."""
+    from scipy.optimize import brentq
+
+    for b, (weave, capsize) in ((bike, band), (appendix, self_stable_range(appendix))):
+        fd = lambda c: float(np.max(np.linalg.eigvals(numerical_jacobian(b, c)).real))  # noqa
+        assert brentq(fd, weave - 0.5, weave + 0.5) == pytest.approx(weave, abs=1e-4)
+        assert brentq(fd, capsize - 0.5, capsize + 0.5) == pytest.approx(capsize, abs=1e-4)
+        assert 65.0 < weave < 70.0 < capsize
 
 
 @pytest.mark.parametrize("where", ["inside", "below", "above"])

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from cpa_gym.envs import CPABicycleEnv, CPABicycleVectorEnv
+from envref import next_step_reference
 
 CALM = {"alpha": 0.0, "psi": 0.0, "alpha_dot": 0.0, "psi_dot": 0.0}
 
@@ -92,28 +93,9 @@ def test_fault_ends_episode_with_reason_and_env_recovers(name):
     assert np.all(np.isfinite(obs2)) and math.isfinite(r2) and np.all(np.isfinite(info2["state"]))
 
 
-def single_refs(kw, seed, row_opts, actions):
-    """NEXT_STEP autoreset over single envs (sub-env i seeded seed + i with row_opts[i])."""
-    envs = [CPABicycleEnv(**kw) for _ in row_opts]
-    first = [e.reset(seed=seed + i, options=o) for i, (e, o) in enumerate(zip(envs, row_opts))]
-    done = [False] * len(envs)
-    steps = []
-    for a in actions:
-        row = []
-        for i, e in enumerate(envs):
-            if done[i]:
-                o, info = e.reset()
-                row.append((o, 0.0, False, False, info))
-            else:
-                row.append(e.step(a[i]))
-        done = [x[2] or x[3] for x in row]
-        steps.append(row)
-    return first, steps
-
-
 def check_vector_against_refs(venv, kw, seed, row_opts, actions):
     n = venv.num_envs
-    first, ref = single_refs(kw, seed, row_opts, actions)
+    first, ref = next_step_reference(kw, seed, row_opts, actions)
     options = {k: [o[k] for o in row_opts] for k in row_opts[0]}
     obs, info = venv.reset(seed=seed, options=options)
     np.testing.assert_array_equal(obs, np.stack([f[0] for f in first]))

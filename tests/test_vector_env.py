@@ -9,25 +9,7 @@ from gymnasium.vector import AutoresetMode
 
 import cpa_gym  # noqa: F401  (registration)
 from cpa_gym.envs import CPABicycleEnv, CPABicycleVectorEnv
-
-
-def single_episodes_next_step(seed, n_envs, actions, **kw):
-    """What NEXT_STEP autoreset over single envs seeded seed + i produces."""
-    envs = [CPABicycleEnv(**kw) for _ in range(n_envs)]
-    obs0 = np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(envs)])
-    done = np.zeros(n_envs, bool)
-    steps = []
-    for a in actions:
-        row = []
-        for i, e in enumerate(envs):
-            if done[i]:
-                o, info = e.reset()
-                row.append((o, 0.0, False, False, info))
-            else:
-                row.append(e.step(a[i]))
-        done = np.array([r[2] or r[3] for r in row])
-        steps.append(row)
-    return obs0, steps
+from envref import next_step_reference
 
 
 @pytest.mark.parametrize("kw", [{}, {"obs_noise": 0.01, "time_limit": 0.6},
@@ -36,7 +18,8 @@ def test_vector_matches_single_env(kw):
     n, seed, T = 4, 100, 160
     rng = np.random.default_rng(1)
     actions = rng.uniform(-1, 1, (T, n, 2)).astype(np.float32)
-    obs0, ref = single_episodes_next_step(seed, n, actions, **kw)
+    first, ref = next_step_reference(kw, seed, [None] * n, actions)
+    obs0 = np.stack([o for o, _ in first])
     venv = CPABicycleVectorEnv(num_envs=n, **kw)
     obs, info = venv.reset(seed=seed)
     np.testing.assert_array_equal(obs, obs0)
