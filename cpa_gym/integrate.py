@@ -11,11 +11,11 @@ import numpy as np
 from numba import njit
 from scipy.integrate import solve_ivp
 
-from .model.bicycle import (_LAM, CAPSIZE, N_STATE, NONFINITE, OK, SINGULAR, SINGULAR_EPS,
-                            CPABicycle, Status, _margin, state_derivative_into)
+from .model.bicycle import (ALPHA, N_STATE, PSI, SINGULAR_EPS, CPABicycle, Status,
+                            constraint_margin_of, state_derivative_into)
 
-__all__ = ["rk4_step", "rk4_step_batch", "simulate", "SimulationResult", "Status",
-           "DEFAULT_DT", "DEFAULT_SUBSTEPS"]
+__all__ = ["rk4_step", "rk4_step_batch", "simulate", "SimulationResult", "DEFAULT_DT",
+           "DEFAULT_SUBSTEPS"]
 
 #: Control period and RK4 substeps used by the environments: a 5 ms RK4 step tracks the
 #: DOP853 reference to ~3e-9 rad over 2 s at 70 rad/s (tests/test_integrate.py).
@@ -33,7 +33,6 @@ def _rk4_core(state, Ts, Tr, p, dt, substeps, max_roll, min_margin, out, k1, k2,
     h = dt / substeps
     for i in range(N_STATE):
         out[i] = state[i]
-    slam = math.sin(p[_LAM])
     for _ in range(substeps):
         st = state_derivative_into(out, Ts, Tr, p, k1, min_margin)
         if st != 0:
@@ -56,15 +55,14 @@ def _rk4_core(state, Ts, Tr, p, dt, substeps, max_roll, min_margin, out, k1, k2,
         for i in range(N_STATE):
             tmp[i] = out[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
             if not math.isfinite(tmp[i]):
-                return NONFINITE
+                return Status.NONFINITE
         for i in range(N_STATE):
             out[i] = tmp[i]
-        if abs(out[4]) > max_roll:
-            return CAPSIZE
-        if _margin(math.sin(out[4]), math.cos(out[4]), math.sin(out[5]), math.cos(out[5]),
-                   slam) < min_margin:
-            return SINGULAR
-    return OK
+        if abs(out[ALPHA]) > max_roll:
+            return Status.CAPSIZE
+        if constraint_margin_of(out, p) < min_margin:
+            return Status.SINGULAR
+    return Status.OK
 
 
 @njit(cache=True)
@@ -96,21 +94,27 @@ def rk4_step_batch(states, Ts, Tr, P, dt, substeps, max_roll, min_margin, out, s
 # --------------------------------------------------------------------------- reference
 @dataclasses.dataclass
 class SimulationResult:
-    """Output of ``simulate``: times t (n,), states y (n, 10) and why the run ended
-    (``"time_limit"``, ``"capsize"`` or ``"singular"``) with the time it did."""
+    """Output of ``simulate``: times t (n,), ``states`` (n, 10), one row per time, and why
+    the run ended (``"time_limit"``, ``"capsize"`` or ``"singular"``) with the time it did.
+    ``y`` is the same data in ``solve_ivp``'s layout, (10, n)."""
     t: np.ndarray
-    y: np.ndarray
+    states: np.ndarray
     reason: str
     t_end: float
     solver: object = dataclasses.field(repr=False, default=None)
 
     @property
+    def y(self) -> np.ndarray:
+        """States in ``scipy.integrate.solve_ivp``'s layout: (10, n), one column per time."""
+        return self.states.T
+
+    @property
     def alpha(self):
-        return self.y[:, 4]
+        return self.states[:, ALPHA]
 
     @property
     def psi(self):
-        return self.y[:, 5]
+        return self.states[:, PSI]
 
 
 def _torque(v, name):
@@ -170,4 +174,4 @@ def simulate(bike: CPABicycle, state0, t_end: float, steer_torque: float | Calla
             reason, t_stop = "capsize", float(sol.t_events[0][0])
         else:
             reason, t_stop = "singular", float(sol.t_events[1][0])
-    return SimulationResult(t=sol.t, y=sol.y.T.copy(), reason=reason, t_end=t_stop, solver=sol)
+    return SimulationResult(t=sol.t, states=sol.y.T.copy(), reason=reason, t_end=t_stop, solver=sol)

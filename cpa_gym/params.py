@@ -43,7 +43,18 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["BicycleParameters"]
+__all__ = ["BicycleParameters", "KERNEL_PARAMETERS"]
+
+#: The symbols of the derivation, in the order of the generated kernel's parameter vector.
+#: Defined here, at the bottom of the layers: the derivation (``cpa_gym.model.derive``) reads
+#: it and writes it into the generated kernel, and ``numeric_vector`` fills it.
+KERNEL_PARAMETERS = (
+    "g", "w", "lam", "R", "r",
+    "m1", "I1x", "I1y",
+    "m2", "phi", "l2", "I2xx", "I2yy", "I2zz", "I2xy", "I2xz", "I2yz",
+    "m3", "ws", "l3", "h3", "I3xx", "I3yy", "I3zz", "I3xy", "I3xz", "I3yz",
+    "m4", "I4", "nu",
+)
 
 _INERTIA_FIELDS = ("I_rear_frame", "I_front_frame")
 
@@ -234,9 +245,8 @@ class BicycleParameters:
         return dx * math.cos(lam) + dz * math.sin(lam), -dx * math.sin(lam) + dz * math.cos(lam)
 
     def numeric_vector(self, steer_axis: str = "consistent") -> np.ndarray:
-        """Flat float64 array in the order of the generated kernel's parameter vector."""
-        from .model import _kernel
-
+        """Flat float64 array in the order of the generated kernel's parameter vector
+        (``KERNEL_PARAMETERS``)."""
         l3, h3 = self.front_frame_offsets(steer_axis)
         vals = {
             "g": self.gravity, "w": self.wheelbase, "lam": self.caster, "R": self.R,
@@ -249,7 +259,7 @@ class BicycleParameters:
         for pre, tens in (("I2", self.I_rear_frame), ("I3", self.I_front_frame)):
             for k, v in zip(("xx", "yy", "zz", "xy", "xz", "yz"), tens):
                 vals[pre + k] = v
-        return np.array([vals[n] for n in _kernel.PARAMETERS], dtype=np.float64)
+        return np.array([vals[n] for n in KERNEL_PARAMETERS], dtype=np.float64)
 
     # ------------------------------------------------------------------ JSON
     def to_dict(self) -> dict:

@@ -55,11 +55,14 @@ def test_import_does_not_load_torch_or_sb3():
     assert out.stdout.split() == ["False", "False"]
 
 
-@pytest.mark.parametrize("env_id", ["CPABicycle-v0", "cpa_gym:CPABicycle-v0"])
+@pytest.mark.parametrize("env_id", ["CPABicycle-v0", "cpa_gym:CPABicycle-v0",
+                                    "CPABicycleFullRange-v0"])
 def test_make(env_id):
     e = gym.make(env_id)
     spec = gym.spec("CPABicycle-v0")
-    assert spec.max_episode_steps == 500 and spec.reward_threshold is not None
+    # The episode length has one home, the env's own time_limit: no TimeLimit wrapper.
+    assert spec.max_episode_steps is None
+    assert spec.reward_threshold == 0.95 * e.unwrapped.cfg.max_return == 475.0
     assert spec.vector_entry_point == "cpa_gym.envs.vector:CPABicycleVectorEnv"
     assert isinstance(e.unwrapped, CPABicycleEnv)
     assert e.unwrapped.dt == 0.02 and e.metadata["render_fps"] == 50
@@ -108,7 +111,7 @@ def test_default_speed_range_from_weave_speed(env):
 
     chi_w = self_stable_range(env.bike)[0]
     assert w == pytest.approx((p.R + p.r) * chi_w, rel=1e-12)
-    lo, hi = env.cfg.speed_range
+    lo, hi = env.cfg.target_speeds
     assert lo == pytest.approx(0.6 * w) and hi == pytest.approx(0.95 * w)
     for s in range(20):
         _, info = env.reset(seed=s)
@@ -163,7 +166,21 @@ def test_reward_favours_target_speed_not_weave_speed():
     r_fast = e.step(zero)[1]
     assert r_target == pytest.approx(1.0, abs=1e-6)
     assert r_fast < 0.55
-    # 500 steps above the weave speed earn less than ~280; balancing at the target ~500.
+    # A whole episode riding (passively, self-stable) above the weave speed earns less than
+    # 280; balancing at the target (upright running is an equilibrium) earns 500.
+    returns = {}
+    for name, chi_dot in (("fast", 1.05 * w / rim), ("target", 0.6 * w / rim)):
+        e.reset(seed=0, options={"alpha": 0.0, "psi": 0.0, "alpha_dot": 0.0, "psi_dot": 0.0,
+                                 "target_speed": 0.6 * w, "chi_dot": chi_dot})
+        total, done = 0.0, False
+        while not done:
+            _, r, term, trunc, _ = e.step(zero)
+            total += r
+            done = term or trunc
+        assert trunc and not term
+        returns[name] = total
+    assert returns["fast"] < 280.0
+    assert returns["target"] == pytest.approx(500.0, abs=1e-6)
     rng = np.random.default_rng(0)
     e.reset(seed=1)
     for _ in range(300):
@@ -229,9 +246,11 @@ def test_make_time_limit_matches_env():
 # --------------------------------------------------------------------------- actions
 def test_action_validation(env):
     env.reset(seed=0)
-    for bad in (np.zeros(3), np.zeros((1, 2)), 0.0, [0.0], "ab"):
+    for bad in (np.zeros(3), np.zeros((1, 2)), 0.0, [0.0]):
         with pytest.raises(ValueError, match="action"):
             env.step(bad)
+    with pytest.raises(TypeError, match="action"):
+        env.step("ab")
     for bad in ([np.nan, 0.0], [0.0, np.inf]):
         with pytest.raises(ValueError, match="finite"):
             env.step(np.array(bad))
@@ -280,9 +299,9 @@ def test_zero_action_follows_dop853():
         obs, r, term, trunc, info = e.step(np.zeros(2, np.float32))
         assert not term
         alphas.append(info["state"][4])
-    err = np.max(np.abs(np.array(alphas) - ref.y[:, 4]))
+    err = np.max(np.abs(np.array(alphas) - ref.states[:, 4]))
     assert err < 1e-6, err
-    np.testing.assert_allclose(info["state"][[0, 1, 2]], ref.y[-1, [0, 1, 2]], atol=1e-6)
+    np.testing.assert_allclose(info["state"][[0, 1, 2]], ref.states[-1, [0, 1, 2]], atol=1e-6)
 
 
 def _lqr_gain(bike, chi):
@@ -393,7 +412,9 @@ def test_options_set_exact_state(env):
     ({"psi": 1.5}, "min_margin"),                    # too close to the singularity
 ])
 def test_bad_options(env, opts, match):
-    with pytest.raises(ValueError, match=match):
+    # Python's rule: a value of the wrong type is a TypeError, a wrong value a ValueError.
+    wrong_type = any(isinstance(v, str) for v in opts.values())
+    with pytest.raises(TypeError if wrong_type else ValueError, match=match):
         env.reset(seed=0, options=opts)
 
 
@@ -425,7 +446,9 @@ def test_bad_options(env, opts, match):
     ({"render_mode": "ascii"}, "render_mode"),
 ])
 def test_bad_keywords(kw, match):
-    with pytest.raises(ValueError, match=match):
+    wrong_type = {"params": 3, "speed_range": 2.0, "init_steer_rate": "x", "substeps": 2.5}
+    is_type_error = any(wrong_type.get(k, object()) == v for k, v in kw.items())
+    with pytest.raises(TypeError if is_type_error else ValueError, match=match):
         CPABicycleEnv(**kw)
 
 

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from cpa_gym import CPABicycle, simulate
-from cpa_gym.integrate import (DEFAULT_DT, DEFAULT_SUBSTEPS, Status, rk4_step,
+from cpa_gym.integrate import (DEFAULT_DT, DEFAULT_SUBSTEPS, rk4_step,
                                rk4_step_batch)
-from cpa_gym.model.bicycle import SINGULAR_EPS
+from cpa_gym.model.bicycle import SINGULAR_EPS, Status
 
 
 def run_rk4(bike, s0, n, Ts=0.0, Tr=0.0, dt=DEFAULT_DT, substeps=DEFAULT_SUBSTEPS):
@@ -28,8 +28,8 @@ def test_rk4_tracks_dop853(axis):
     t = np.arange(n + 1) * DEFAULT_DT
     ref = simulate(bike, s0, t[-1], t_eval=t, rtol=1e-12, atol=1e-12)
     traj = run_rk4(bike, s0, n)
-    assert np.max(np.abs(traj[:, 4] - ref.y[:, 4])) <= 1e-6
-    assert np.max(np.abs(traj[:, 5] - ref.y[:, 5])) <= 1e-6
+    assert np.max(np.abs(traj[:, 4] - ref.states[:, 4])) <= 1e-6
+    assert np.max(np.abs(traj[:, 5] - ref.states[:, 5])) <= 1e-6
 
 
 def test_rk4_with_torques_tracks_dop853():
@@ -40,7 +40,7 @@ def test_rk4_with_torques_tracks_dop853():
     ref = simulate(bike, s0, t[-1], steer_torque=0.05, wheel_torque=0.2, t_eval=t,
                    rtol=1e-12, atol=1e-12)
     traj = run_rk4(bike, s0, n, Ts=0.05, Tr=0.2)
-    np.testing.assert_allclose(traj, ref.y, atol=1e-6)
+    np.testing.assert_allclose(traj, ref.states, atol=1e-6)
 
 
 def test_batch_equals_single_steps():

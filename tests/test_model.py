@@ -98,7 +98,7 @@ def test_energy_conserved(axis):
     s0 = bike.upright_state(70.0, alpha=math.radians(10), psi=math.radians(-5))
     res = simulate(bike, s0, 10.0, rtol=1e-12, atol=1e-12, t_eval=np.linspace(0, 10, 201))
     assert res.reason == "time_limit"
-    E = np.array([bike.energy(s) for s in res.y])
+    E = np.array([bike.energy(s) for s in res.states])
     assert np.max(np.abs(E - E[0])) / E[0] <= 1e-10
 
 

@@ -265,7 +265,7 @@ def test_actions_are_clipped_or_rejected(action, seed):
     TWIN.reset(seed=seed)
     try:
         out = ENV.step(action)
-    except ValueError as e:
+    except (ValueError, TypeError) as e:   # wrong type: TypeError; wrong value: ValueError
         assert "action" in str(e), (action, str(e))
         with np.errstate(all="ignore"):
             try:
@@ -294,7 +294,7 @@ def test_vector_actions_are_clipped_or_rejected(action):
     venv.reset(seed=0)
     try:
         obs, rew, term, trunc, info = venv.step(action)
-    except ValueError as e:
+    except (ValueError, TypeError) as e:   # wrong type: TypeError; wrong value: ValueError
         assert "action" in str(e), (action, str(e))
         return
     assert np.all(np.isfinite(obs)) and venv.observation_space.contains(obs)
@@ -331,7 +331,7 @@ def test_reset_options_work_or_name_the_option(opts, acts):
     env = ENV
     try:
         obs, info = env.reset(seed=1, options=opts)
-    except ValueError as e:
+    except (ValueError, TypeError) as e:   # wrong type: TypeError; wrong value: ValueError
         if isinstance(opts, dict):
             check_option_error(opts, e)
         else:
@@ -364,7 +364,7 @@ def test_vector_reset_options_work_or_name_the_option(opts):
     venv = VENV
     try:
         obs, info = venv.reset(seed=2, options=opts)
-    except ValueError as e:
+    except (ValueError, TypeError) as e:   # wrong type: TypeError; wrong value: ValueError
         check_option_error(opts, e)
         return
     assert np.all(np.isfinite(obs)) and venv.observation_space.contains(obs)
@@ -397,7 +397,7 @@ keyword_value = st.one_of(
 def test_env_keywords_work_or_name_the_keyword(kw, acts):
     try:
         env = CPABicycleEnv(**kw)
-    except ValueError as e:
+    except (ValueError, TypeError) as e:   # wrong type: TypeError; wrong value: ValueError
         assert names_one_of(str(e), kw), (kw, str(e))
         return
     obs, info = env.reset(seed=0)

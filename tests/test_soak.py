@@ -118,7 +118,7 @@ def test_soak_million_vector_steps():
             if k == 0 and t == 50:
                 rss_warm = current_rss_mb()
         log.append(f"set {k}: weave {venv.weave_speed:.3g} m/s, speed_range "
-                   f"{tuple(round(x, 3) for x in venv.cfg.speed_range)}, {kw['time_limit']} s, "
+                   f"{tuple(round(x, 3) for x in venv.cfg.target_speeds)}, {kw['time_limit']} s, "
                    f"noise {kw['obs_noise']}")
         venv.close()
     elapsed = time.perf_counter() - t0

@@ -43,10 +43,10 @@ import math
 
 import numpy as np
 import scipy.linalg as sla
-from scipy.optimize import brentq
 
 from ..model.bicycle import CPABicycle
-from .linear import linearize
+from ..model.linear import (min_balancing_torque, min_energy_gain, steer_controllability_limit,
+                            steer_system)
 
 __all__ = ["steer_system", "controllability_matrix", "kalman_rank", "pbh_unstable",
            "modal_controllability", "min_energy_gain", "min_balancing_torque",
@@ -57,12 +57,6 @@ __all__ = ["steer_system", "controllability_matrix", "kalman_rank", "pbh_unstabl
 #: 10 deg steer, 1 rad/s roll rate, 2 rad/s steer rate and 1 N m steer torque.
 DEFAULT_Q = np.diag([1 / math.radians(5) ** 2, 1 / math.radians(10) ** 2, 1.0, 0.25])
 DEFAULT_R = np.array([[1.0]])
-
-
-def steer_system(bike: CPABicycle, chi_dot: float) -> tuple[np.ndarray, np.ndarray]:
-    """(A, b) of the upright linearisation with the steer torque as the only input (b: 4x1)."""
-    A, B = linearize(bike, chi_dot)
-    return A, B[:, :1].copy()
 
 
 def controllability_matrix(A, b) -> np.ndarray:
@@ -105,79 +99,6 @@ def pbh_unstable(A, b) -> np.ndarray:
     out = [np.linalg.svd(np.hstack([A - lam * np.eye(n), b]), compute_uv=False)[-1]
            for lam in ev if lam.real >= 0]
     return np.array(out)
-
-
-def min_energy_gain(A, b) -> np.ndarray:
-    """Gain K (1x4) of the minimum-energy stabilising controller u = -K x (LQR, Q = 0, R = 1):
-    it moves each unstable pole to its mirror image and leaves stable poles alone (K = 0 when
-    A is stable). Raises ``np.linalg.LinAlgError`` if (A, b) is not stabilisable or A has an
-    eigenvalue on the imaginary axis."""
-    if np.all(np.linalg.eigvals(A).real < 0):
-        return np.zeros((1, A.shape[0]))
-    P = sla.solve_continuous_are(A, b, np.zeros_like(A), np.eye(1))
-    return b.T @ P
-
-
-def _peak_response(A, b, K, x0, t_end=None, n=2000):
-    Acl = A - b @ K
-    slow = np.max(np.linalg.eigvals(Acl).real)
-    if t_end is None:
-        t_end = min(60.0, max(5.0, 8.0 / max(-slow, 1e-3)))
-    t = np.linspace(0.0, t_end, n + 1)
-    lam, V = np.linalg.eig(Acl)
-    if np.linalg.cond(V) < 1e6:  # diagonalisable: x(t) = V exp(lam t) V^-1 x0, vectorised
-        c = np.linalg.solve(V, x0)
-        xs = (np.exp(np.outer(t, lam)) * c) @ V.T
-        xs = xs.real
-    else:  # (nearly) defective closed loop: step with the exact transition matrix
-        E = sla.expm(Acl * (t_end / n))
-        xs = np.empty((n + 1, A.shape[0]))
-        xs[0] = x0
-        for k in range(n):
-            xs[k + 1] = E @ xs[k]
-    return float(np.max(np.abs(xs @ K[0]))), float(np.max(np.abs(xs[:, 1])))
-
-
-def min_balancing_torque(bike: CPABicycle, chi_dot: float, roll0: float = math.radians(5.0),
-                         return_steer: bool = False):
-    """Peak |T_s| (N m) of the minimum-energy stabilising controller recovering a roll
-    perturbation ``roll0`` (rad) in the linear model at ``chi_dot`` (0 when self-stable;
-    inf where an unstable mode is uncontrollable). With ``return_steer`` also the peak
-    |psi| (rad) of that recovery."""
-    A, b = steer_system(bike, chi_dot)
-    try:
-        K = min_energy_gain(A, b)
-    except (np.linalg.LinAlgError, ValueError):
-        return (math.inf, math.inf) if return_steer else math.inf
-    pu, pp = _peak_response(A, b, K, np.array([roll0, 0.0, 0.0, 0.0]))
-    return (pu, pp) if return_steer else pu
-
-
-def steer_controllability_limit(bike: CPABicycle, torque_bound: float = 1.0,
-                                roll0: float = math.radians(5.0), chi_max: float = 300.0,
-                                n_grid: int = 100, xtol: float = 1e-6) -> float:
-    """Lowest rear-wheel rate chi_c (rad/s) such that for every chi_dot in [chi_c, chi_max]
-    the minimum-energy stabilising steer torque recovering a ``roll0`` lean peaks at no more
-    than ``torque_bound`` N m (see the module docstring for why this and not a rank test).
-
-    Returns 0.0 if the bound holds down to standstill; raises ``ValueError`` if it fails even
-    at ``chi_max``."""
-    if not (torque_bound > 0 and math.isfinite(torque_bound)):
-        raise ValueError(f"torque_bound must be positive and finite, got {torque_bound}")
-    grid = np.linspace(0.0, chi_max, n_grid + 1)
-    f = np.array([min_balancing_torque(bike, c, roll0) - torque_bound for c in grid])
-    bad = np.flatnonzero(~(f <= 0))  # NaN counts as bad
-    if bad.size == 0:
-        return 0.0
-    j = bad[-1]
-    if j == grid.size - 1:
-        raise ValueError(f"the minimum balancing torque exceeds {torque_bound} N m at "
-                         f"chi_dot = {chi_max} rad/s")
-
-    def fn(c):
-        v = min_balancing_torque(bike, c, roll0) - torque_bound
-        return v if math.isfinite(v) else 1e300
-    return float(brentq(fn, grid[j], grid[j + 1], xtol=xtol))
 
 
 def lqr_gain(bike: CPABicycle, chi_dot: float, Q=None, R=None) -> np.ndarray:

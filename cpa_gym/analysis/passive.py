@@ -18,9 +18,9 @@ import warnings
 
 import numpy as np
 
-from ..integrate import DEFAULT_DT, DEFAULT_SUBSTEPS, Status, rk4_step_batch
-from ..model.bicycle import CPABicycle
-from .linear import max_real_part
+from ..integrate import DEFAULT_DT, DEFAULT_SUBSTEPS, rk4_step_batch
+from ..model.bicycle import CPABicycle, Status
+from ..model.linear import max_real_part
 
 __all__ = ["PassiveResult", "passive_monte_carlo", "passive_runs"]
 

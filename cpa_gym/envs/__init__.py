@@ -1,24 +1,44 @@
-"""Gymnasium environments of cpa-gym; importing this module registers ``CPABicycle-v0``.
+"""Gymnasium environments of cpa-gym; importing this module registers ``CPABicycle-v0`` and
+``CPABicycleFullRange-v0``.
 
 ``cpa_gym.envs.sb3`` (the Stable-Baselines3 VecEnv) is not imported here, so ``import cpa_gym``
 never imports torch or stable-baselines3.
 """
 
+import math
+
 from gymnasium.envs.registration import register, registry
 
-from .bicycle import OBS_NAMES, RESET_OPTION_KEYS, CPABicycleEnv, weave_speed
+from .bicycle import CPABicycleEnv
+from .core import BatchCore
+from .task import (FEATURE_NAMES, INFO_KEYS, N_OBS, OBS_NAMES, RESET_OPTION_KEYS, TaskConfig,
+                   episode_steps, weave_speed)
 from .vector import CPABicycleVectorEnv
 
-__all__ = ["CPABicycleEnv", "CPABicycleVectorEnv", "OBS_NAMES", "RESET_OPTION_KEYS",
-           "weave_speed", "ENV_ID"]
+__all__ = ["CPABicycleEnv", "CPABicycleVectorEnv", "TaskConfig", "BatchCore", "OBS_NAMES",
+           "N_OBS", "RESET_OPTION_KEYS", "INFO_KEYS", "FEATURE_NAMES", "weave_speed",
+           "ENV_ID", "FULL_RANGE_ENV_ID", "ENV_IDS", "TASKS"]
 
 ENV_ID = "CPABicycle-v0"
+FULL_RANGE_ENV_ID = "CPABicycleFullRange-v0"
 
-if ENV_ID not in registry:
-    register(
-        id=ENV_ID,
-        entry_point="cpa_gym.envs.bicycle:CPABicycleEnv",
-        vector_entry_point="cpa_gym.envs.vector:CPABicycleVectorEnv",
-        max_episode_steps=500,      # 10 s at the default control period of 0.02 s
-        reward_threshold=475.0,     # 95 % of the maximum return of 500
-    )
+#: Each registered task: its keywords on top of ``TaskConfig``'s defaults.
+TASKS = {
+    ENV_ID: {},
+    FULL_RANGE_ENV_ID: {"speed_range": "full", "init_roll": math.radians(20.0)},
+}
+ENV_IDS = tuple(TASKS)
+
+for _id, _kwargs in TASKS.items():
+    if _id not in registry:
+        register(
+            id=_id,
+            entry_point="cpa_gym.envs.bicycle:CPABicycleEnv",
+            vector_entry_point="cpa_gym.envs.vector:CPABicycleVectorEnv",
+            kwargs=dict(_kwargs),
+            # No max_episode_steps: the environment truncates itself at time_limit, the one
+            # home of the episode length. 95 % of the maximum return of one episode:
+            # (TaskConfig.max_return without building one: that would analyse the bicycle.)
+            reward_threshold=0.95 * episode_steps(TaskConfig.default("time_limit"),
+                                                  TaskConfig.default("dt")),
+        )

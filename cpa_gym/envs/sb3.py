@@ -19,8 +19,8 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
-from .bicycle import _EnvConfig
-from .vector import _BatchCore
+from .core import BatchCore, row_info
+from .task import TaskConfig
 
 __all__ = ["CPABicycleSB3VecEnv", "make_sb3_vec_env"]
 
@@ -28,18 +28,20 @@ __all__ = ["CPABicycleSB3VecEnv", "make_sb3_vec_env"]
 class CPABicycleSB3VecEnv(VecEnv):
     """N sub-environments of ``CPABicycle-v0`` advanced by one compiled call per step.
 
-    Takes ``num_envs`` plus the keywords of ``CPABicycleEnv`` (no rendering). ``infos[i]``
-    is empty except on the step an episode ends, where it holds ``terminal_observation``,
-    ``TimeLimit.truncated``, ``reason``, ``state``, ``speed``, ``target_speed``,
-    ``weave_speed`` and ``time`` of the episode that ended.
+    Takes ``num_envs`` plus the keywords of ``CPABicycleEnv`` (no rendering).
+    ``reset_infos[i]`` holds the single environment's reset ``info``. ``infos[i]`` of a step
+    is empty except on the step an episode ends (building N dicts every step would cost more
+    than the physics), where it holds the single environment's keys
+    (``cpa_gym.envs.INFO_KEYS``) for the episode that ended, plus ``terminal_observation``,
+    ``TimeLimit.truncated`` and ``reason``.
     """
 
-    def __init__(self, num_envs: int = 1, render_mode: str | None = None, **env_kwargs):
+    def __init__(self, num_envs: int = 1, render_mode: str | None = None, **task_kwargs):
         if render_mode is not None:
             raise ValueError(f"render_mode: CPABicycleSB3VecEnv does not render, got "
                              f"{render_mode!r}")
-        cfg = _EnvConfig(**env_kwargs)
-        self._core = _BatchCore(num_envs, cfg)
+        cfg = TaskConfig(**task_kwargs)
+        self._core = BatchCore(num_envs, cfg)
         self.render_mode = None
         self.dt = cfg.dt
         self.weave_speed = cfg.weave_speed
@@ -47,17 +49,17 @@ class CPABicycleSB3VecEnv(VecEnv):
         super().__init__(self._core.n, cfg.observation_space(), cfg.action_space())
 
     @property
-    def cfg(self) -> _EnvConfig:
+    def cfg(self) -> TaskConfig:
         return self._core.cfg
 
     # ------------------------------------------------------------------ VecEnv API
     def reset(self) -> np.ndarray:
         core = self._core
+        opts = [core.cfg.check_options(self._options[i] or None) for i in range(self.num_envs)]
         for i in range(self.num_envs):
-            opts = core.cfg.check_options(self._options[i] or None)
-            core.reset_env(i, self._seeds[i], opts)
-            self.reset_infos[i] = {"target_speed": float(core.targets[i]),
-                                   "weave_speed": core.cfg.weave_speed_info}
+            core.reset_env(i, self._seeds[i], opts[i])
+        info = core.info()
+        self.reset_infos = [row_info(info, i) for i in range(self.num_envs)]
         self._reset_seeds()
         self._reset_options()
         return core.obs.copy()
@@ -74,15 +76,13 @@ class CPABicycleSB3VecEnv(VecEnv):
         ended = np.flatnonzero(dones)
         if ended.size:
             reasons = core.reasons(terminated, truncated)
+            info = core.info()
             for i in ended:
                 i = int(i)
-                infos[i] = {"terminal_observation": obs[i].copy(),
-                            "TimeLimit.truncated": bool(truncated[i] and not terminated[i]),
-                            "reason": reasons[i], "state": core.states[i].copy(),
-                            "speed": float(core.feat[i, 1]),
-                            "target_speed": float(core.targets[i]),
-                            "weave_speed": core.cfg.weave_speed_info,
-                            "time": float(core.steps[i] * core.cfg.dt)}
+                infos[i] = row_info(info, i)
+                infos[i].update({"terminal_observation": obs[i].copy(),
+                                 "TimeLimit.truncated": bool(truncated[i] and not terminated[i]),
+                                 "reason": reasons[i]})
                 core.reset_env(i)
                 obs[i] = core.obs[i]
         return obs, reward.astype(np.float32), dones, infos

@@ -11,6 +11,7 @@ angles (rad); alpha, psi: roll and steer (rad); rates in rad/s.
 
 from __future__ import annotations
 
+import enum
 import math
 
 import numpy as np
@@ -19,32 +20,33 @@ from numba import njit
 from ..params import BicycleParameters
 from . import _kernel
 
-__all__ = ["CPABicycle", "STATE_NAMES", "Status", "state_derivative_into", "SINGULAR_EPS"]
+__all__ = ["CPABicycle", "STATE_NAMES", "N_STATE", "Status", "state_derivative_into",
+           "constraint_margin_of", "rolling_speed", "observables", "SINGULAR_EPS",
+           "X", "Y", "THETA", "CHI_F", "ALPHA", "PSI", "CHI", "ALPHA_DOT", "PSI_DOT", "CHI_DOT"]
 
 STATE_NAMES = ("x", "y", "theta", "chi_f", "alpha", "psi", "chi", "alpha_dot", "psi_dot",
                "chi_dot")
-N_STATE = 10
+N_STATE = len(STATE_NAMES)
+#: Named indices into the state vector (plain ints, so compiled code sees constants).
+X, Y, THETA, CHI_F, ALPHA, PSI, CHI, ALPHA_DOT, PSI_DOT, CHI_DOT = range(N_STATE)
 
 #: The model refuses states whose constraint margin (see ``constraint_margin``) is below this.
 SINGULAR_EPS = 1e-6
 
+# Parameter-vector slots the compiled helpers below need; the order is the kernel's.
 _LAM = _kernel.PARAMETERS.index("lam")
-_RR = _kernel.PARAMETERS.index("R")
-_r = _kernel.PARAMETERS.index("r")
-_W = _kernel.PARAMETERS.index("w")
+_R_TORUS = _kernel.PARAMETERS.index("R")
+_R_CROWN = _kernel.PARAMETERS.index("r")
 
 
-# Return codes of the compiled kernels (plain ints so numba sees constants).
-OK = 0
-CAPSIZE = 1      # |alpha| reached the roll limit (at most pi/2, where the model ends)
-SINGULAR = 2     # constraint margin below the limit: theta_dot / chi_f_dot blow up
-NONFINITE = 3    # a non-finite number appeared in the state, torques or result
-
-
-class Status:
-    """Return codes of the compiled kernels (0 means success)."""
-    OK, CAPSIZE, SINGULAR, NONFINITE = OK, CAPSIZE, SINGULAR, NONFINITE
-    names = {OK: "ok", CAPSIZE: "capsize", SINGULAR: "singular", NONFINITE: "nonfinite"}
+class Status(enum.IntEnum):
+    """Outcome codes of every compiled model, integrator and environment step (0: success).
+    Compiled code returns and stores these members directly (numba supports IntEnum)."""
+    OK = 0
+    CAPSIZE = 1      # |alpha| reached the roll limit (at most pi/2, where the model ends)
+    SINGULAR = 2     # constraint margin below the limit: theta_dot / chi_f_dot blow up
+    NONFINITE = 3    # a non-finite number appeared in the state, torques or result
+    BAD_ACTION = 4   # an environment step was given a non-finite action (nothing moved)
 
 
 @njit(cache=True)
@@ -57,19 +59,43 @@ def _margin(sa, ca, sp, cp, slam):
 
 
 @njit(cache=True)
+def constraint_margin_of(state, p):
+    """``CPABicycle.constraint_margin`` for compiled callers: state (10,), parameter vector p."""
+    return _margin(math.sin(state[ALPHA]), math.cos(state[ALPHA]), math.sin(state[PSI]),
+                   math.cos(state[PSI]), math.sin(p[_LAM]))
+
+
+@njit(cache=True)
+def rolling_speed(state, p):
+    """Forward speed of the rear contact, (R + r cos alpha) chi_dot (m/s)."""
+    return (p[_R_TORUS] + p[_R_CROWN] * math.cos(state[ALPHA])) * state[CHI_DOT]
+
+
+@njit(cache=True)
+def observables(state, p):
+    """(energy J, forward speed m/s, yaw rate rad/s): what the environments report."""
+    sa, ca = math.sin(state[ALPHA]), math.cos(state[ALPHA])
+    sp, cp = math.sin(state[PSI]), math.cos(state[PSI])
+    ad, pd, cd = state[ALPHA_DOT], state[PSI_DOT], state[CHI_DOT]
+    th_d = _kernel.dependent(sa, ca, sp, cp, ad, pd, cd, p)[0]
+    energy = _kernel.energy(sa, ca, sp, cp, ad, pd, cd, p)[0]
+    return energy, (p[_R_TORUS] + p[_R_CROWN] * ca) * cd, th_d
+
+
+@njit(cache=True)
 def state_derivative_into(state, Ts, Tr, p, out, min_margin):
     """Write d(state)/dt into ``out``; return a ``Status`` code (out is untouched on failure)."""
     for i in range(N_STATE):
         if not math.isfinite(state[i]):
-            return NONFINITE
+            return Status.NONFINITE
     if not (math.isfinite(Ts) and math.isfinite(Tr)):
-        return NONFINITE
+        return Status.NONFINITE
     al, ps = state[4], state[5]
     if abs(al) >= 0.5 * math.pi:
-        return CAPSIZE
+        return Status.CAPSIZE
     sa, ca, sp, cp = math.sin(al), math.cos(al), math.sin(ps), math.cos(ps)
     if _margin(sa, ca, sp, cp, math.sin(p[_LAM])) < min_margin:
-        return SINGULAR
+        return Status.SINGULAR
     ad, pd, cd = state[7], state[8], state[9]
     M00, M01, M02, M11, M12, M22, f0, f1, f2 = _kernel.mass_forcing(
         sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p)
@@ -98,8 +124,8 @@ def state_derivative_into(state, Ts, Tr, p, out, min_margin):
     out[9] = cdd
     for i in range(N_STATE):
         if not math.isfinite(out[i]):
-            return NONFINITE
-    return OK
+            return Status.NONFINITE
+    return Status.OK
 
 
 @njit(cache=True)
@@ -202,7 +228,7 @@ class CPABicycle:
         self.check_state(state)  # explains domain errors
         # In the domain but the derivative overflows: rates (or torques) far too large.
         raise ValueError(f"state: non-finite derivative at state {state!r} "
-                         f"({Status.names.get(int(status), status)}): the rates alpha_dot, "
+                         f"({Status(int(status)).name.lower()}): the rates alpha_dot, "
                          "psi_dot, chi_dot or the torques are too large")
 
     # ------------------------------------------------------------------ dynamics

@@ -1,0 +1,96 @@
+"""The compiled environment step shared by every front end (single, vector, SB3).
+
+One call advances N sub-environments: it checks and clips the actions, integrates, observes
+and scores every row. Rows are independent, so row i of an N-row call is bitwise the same
+as a 1-row call on row i alone; that is what makes the front ends agree.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from ..integrate import rk4_step_batch
+from ..model.bicycle import ALPHA, ALPHA_DOT, PSI, PSI_DOT, Status, observables
+from .task import FEATURE_NAMES, OBS_NAMES
+
+__all__ = ["observe", "step_batch", "F_ENERGY", "F_SPEED", "F_YAW_RATE", "F_REWARD",
+           "F_REWARD_SPEED", "F_REWARD_ROLL", "F_REWARD_EFFORT"]
+
+# Feature slots (columns of ``feat``), named after FEATURE_NAMES.
+(F_ENERGY, F_SPEED, F_YAW_RATE, F_REWARD, F_REWARD_SPEED, F_REWARD_ROLL,
+ F_REWARD_EFFORT) = range(len(FEATURE_NAMES))
+_N_OBS = len(OBS_NAMES)
+
+
+@njit(cache=True)
+def observe(state, p, target, noise, lo, hi, obs, feat):
+    """Write the observation of ``state`` (plus ``noise``, clipped into [lo, hi]) into
+    ``obs`` (float32, OBS_NAMES order) and energy, speed and yaw rate into ``feat``."""
+    energy, v, yaw_rate = observables(state, p)
+    raw = (state[ALPHA], state[PSI], state[ALPHA_DOT], state[PSI_DOT], v, target, v - target,
+           yaw_rate)
+    for i in range(_N_OBS):
+        x = raw[i] + noise[i]
+        if not math.isfinite(x):
+            x = 0.0
+        if x < lo[i]:
+            x = lo[i]
+        elif x > hi[i]:
+            x = hi[i]
+        obs[i] = x
+    feat[F_ENERGY] = energy
+    feat[F_SPEED] = v
+    feat[F_YAW_RATE] = yaw_rate
+
+
+@njit(cache=True)
+def _score(alpha, v, target, a0, a1, k, feat):
+    """The reward and its three terms into ``feat`` (see the environment docstring)."""
+    e = (v - target) / target
+    r_speed = -k.speed_reward_weight * (1.0 - math.exp(-(e / k.speed_tolerance) ** 2))
+    r_roll = -k.roll_cost_weight * (alpha / k.max_roll) ** 2
+    r_effort = -k.ctrl_cost_weight * (a0 * a0 + a1 * a1)
+    feat[F_REWARD_SPEED] = r_speed
+    feat[F_REWARD_ROLL] = r_roll
+    feat[F_REWARD_EFFORT] = r_effort
+    feat[F_REWARD] = 1.0 + r_speed + r_roll + r_effort
+
+
+@njit(cache=True)
+def step_batch(states, actions, P, task, targets, noise, lo, hi, out, status, obs, feat,
+               torques):
+    """Advance every row by one control step.
+
+    states (N, 10) -> out (N, 10); actions (N, 2) in [-1, 1] (clipped); P (N, n_params);
+    task: a ``TASK_DTYPE`` record array of shape (1,); targets (N,); noise (N, 8);
+    lo, hi: observation bounds; obs (N, 8) float32; feat (N, n_features); torques (N, 2)
+    scratch; status (N,) gets a ``Status`` per row. Returns False, with ``Status.BAD_ACTION``
+    on the offending rows and nothing else touched, if any action is not finite."""
+    k = task[0]
+    n = states.shape[0]
+    ok = True
+    for i in range(n):
+        if math.isfinite(actions[i, 0]) and math.isfinite(actions[i, 1]):
+            status[i] = Status.OK
+        else:
+            status[i] = Status.BAD_ACTION
+            ok = False
+    if not ok:
+        return False
+    for i in range(n):
+        torques[i, 0] = min(1.0, max(-1.0, actions[i, 0])) * k.max_steer_torque
+        torques[i, 1] = min(1.0, max(-1.0, actions[i, 1])) * k.max_wheel_torque
+    rk4_step_batch(states, torques[:, 0], torques[:, 1], P, k.dt, int(k.substeps), k.max_roll,
+                   k.min_margin, out, status)
+    for i in range(n):
+        observe(out[i], P[i], targets[i], noise[i], lo, hi, obs[i], feat[i])
+        _score(out[i, ALPHA], feat[i, F_SPEED], targets[i],
+               min(1.0, max(-1.0, actions[i, 0])), min(1.0, max(-1.0, actions[i, 1])),
+               k, feat[i])
+        if status[i] != Status.OK:
+            # The failing step scores 0 (falling is never worth more than riding); its terms
+            # still describe the last accepted state.
+            feat[i, F_REWARD] = 0.0
+    return True

@@ -1,0 +1,201 @@
+"""``BatchCore``: N episodes of the CPA bicycle task as (N, ...) arrays, advanced by one
+compiled call, and the one function that builds ``info`` from them.
+
+The single environment is a ``BatchCore`` of one row, the Gymnasium vector environment and
+the SB3 VecEnv are ``BatchCore``s of N rows; they differ only in how they present the rows
+(scalars, next-step autoreset, same-step autoreset). Sub-environment i seeded with s + i
+therefore reproduces, bitwise, the single environment seeded with s + i.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium.utils import seeding
+
+from ..model.bicycle import N_STATE, THETA, Status
+from .compiled import (F_ENERGY, F_REWARD, F_REWARD_EFFORT, F_REWARD_ROLL, F_REWARD_SPEED,
+                       F_SPEED, observe, step_batch)
+from .task import FEATURE_NAMES, INFO_KEYS, N_OBS, TaskConfig
+
+__all__ = ["BatchCore", "as_actions", "row_info", "REASONS"]
+
+#: ``info["reason"]`` for each way an episode ends.
+REASONS = {Status.CAPSIZE: "capsize", Status.SINGULAR: "singular",
+           Status.NONFINITE: "singular"}     # non-finite: not seen on the domain; as singular
+TIME_LIMIT = "time_limit"
+
+
+def as_actions(action, shape) -> np.ndarray:
+    """``action`` as float64 of ``shape``; ``TypeError``/``ValueError`` saying what is wrong."""
+    if type(action) is np.ndarray and action.shape == shape and (
+            action.dtype == np.float64 or action.dtype == np.float32):
+        return action                      # fast path: no copy
+    try:
+        a = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError) as e:   # keep numpy's verdict: None is a type, "x" a value
+        raise type(e)(f"action must be a numeric array of shape {shape}, "
+                      f"got {type(action).__name__}") from None
+    if a.shape != shape:
+        raise ValueError(f"action must have shape {shape}, got {a.shape}")
+    return a
+
+
+def _count(name, v, lo=1) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+        raise TypeError(f"{name} must be a positive integer, got {v!r}")
+    if v < lo:
+        raise ValueError(f"{name} must be a positive integer, got {v!r}")
+    return int(v)
+
+
+class BatchCore:
+    """N independent episodes of one ``TaskConfig``, advanced together.
+
+    Arrays (row i = sub-environment i): ``states`` (N, 10), ``obs`` (N, 8) float32,
+    ``feat`` (N, len(FEATURE_NAMES)), ``targets`` (N,), ``steps`` (N,), ``status`` (N,)."""
+
+    def __init__(self, num_envs: int, cfg: TaskConfig, max_episode_steps: int | None = None):
+        if not isinstance(cfg, TaskConfig):
+            raise TypeError(f"cfg must be a TaskConfig, got {type(cfg).__name__}")
+        self.n = n = _count("num_envs", num_envs)
+        self.cfg = cfg
+        self.max_steps = cfg.max_steps
+        if max_episode_steps is not None:
+            self.max_steps = min(self.max_steps,
+                                 _count("max_episode_steps", max_episode_steps))
+        self.states = np.zeros((n, N_STATE))
+        self.next = np.zeros((n, N_STATE))
+        self.status = np.zeros(n, dtype=np.int64)
+        self.obs = np.zeros((n, N_OBS), dtype=np.float32)
+        self.feat = np.zeros((n, len(FEATURE_NAMES)))
+        self.targets = np.ones(n)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.P = np.ascontiguousarray(np.tile(cfg.p, (n, 1)))
+        self.torques = np.zeros((n, 2))
+        self.task = cfg.constants.reshape(1)
+        self.rngs: list[np.random.Generator | None] = [None] * n
+        self.seeds: list[int | None] = [None] * n
+        self._rows = np.arange(n)
+        self._zero_noise = np.zeros((n, N_OBS))
+        self.noise = np.zeros((n, cfg.max_steps + 1, N_OBS)) if cfg.has_noise else None
+
+    # ------------------------------------------------------------------ episodes
+    def reset_env(self, i: int, seed: int | None = None, opts: dict | None = None):
+        """Start a new episode in row i (a new generator from ``seed`` if given); ``opts``
+        must already be validated (``TaskConfig.check_options``)."""
+        if seed is not None or self.rngs[i] is None:
+            self.rngs[i], self.seeds[i] = seeding.np_random(seed)
+        state, target, noise = self.cfg.draw_episode(self.rngs[i], opts or {})
+        self.states[i] = state
+        self.targets[i] = target
+        self.steps[i] = 0
+        self.status[i] = Status.OK
+        self.feat[i, F_REWARD:] = 0.0
+        if noise is not None:
+            self.noise[i] = noise
+        nz = self._zero_noise[i] if noise is None else self.noise[i, 0]
+        cfg = self.cfg
+        observe(self.states[i], self.P[i], target, nz, cfg.obs_low64, cfg.obs_high64,
+                self.obs[i], self.feat[i])
+
+    def reset_all(self, seed=None, options=None):
+        n = self.n
+        if seed is None or isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+            seeds = [None if seed is None else int(seed) + i for i in range(n)]
+        else:
+            try:
+                seeds = list(seed)
+            except TypeError:
+                raise TypeError(f"seed must be an int, None or a sequence of {n} ints/None, "
+                                f"got {type(seed).__name__}") from None
+            if len(seeds) != n:
+                raise ValueError(f"seed must be an int, None or a sequence of {n} ints/None, "
+                                 f"got length {len(seeds)}")
+        per_env = self.split_options(options)
+        for i in range(n):
+            self.reset_env(i, seeds[i], per_env[i])
+
+    def split_options(self, options) -> list[dict]:
+        """Validated options for every row: scalar values apply to all, (N,) arrays one per
+        row. All rows are checked before any is used, so a bad option changes nothing."""
+        if options is None:
+            return [{}] * self.n
+        if not isinstance(options, dict):
+            raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
+        out = [dict() for _ in range(self.n)]
+        for k, v in options.items():
+            try:
+                arr = np.asarray(v) if not isinstance(v, (int, float)) else None
+            except (TypeError, ValueError):
+                raise ValueError(f"options[{k!r}] must be a scalar or a sequence of {self.n} "
+                                 f"numbers, got {v!r}") from None
+            if arr is not None and arr.ndim == 1:
+                if arr.shape[0] != self.n:
+                    raise ValueError(f"options[{k!r}] must be a scalar or have length "
+                                     f"{self.n}, got shape {arr.shape}")
+                for i in range(self.n):
+                    out[i][k] = arr[i].item()
+            else:
+                for i in range(self.n):
+                    out[i][k] = v
+        return [self.cfg.check_options(o) for o in out]
+
+    # ------------------------------------------------------------------ dynamics
+    def step(self, actions):
+        """Advance every row; returns (reward, terminated, truncated) as fresh arrays and
+        leaves the observations in ``self.obs`` (status in ``self.status``)."""
+        a = as_actions(actions, (self.n, 2))
+        cfg = self.cfg
+        if self.noise is None:
+            noise = self._zero_noise
+        else:
+            noise = self.noise[self._rows, np.minimum(self.steps + 1, cfg.max_steps)]
+        if not step_batch(self.states, a, self.P, self.task, self.targets, noise,
+                          cfg.obs_low64, cfg.obs_high64, self.next, self.status, self.obs,
+                          self.feat, self.torques):
+            k = int(np.flatnonzero(self.status == Status.BAD_ACTION)[0])
+            raise ValueError(f"actions must be finite, got {a[k]} for sub-environment {k}")
+        self.states, self.next = self.next, self.states
+        self.steps += 1
+        terminated = self.status != Status.OK
+        truncated = ~terminated & (self.steps >= self.max_steps)
+        return self.feat[:, F_REWARD].copy(), terminated, truncated
+
+    def reasons(self, terminated, truncated) -> np.ndarray:
+        r = np.full(self.n, "", dtype=object)
+        for i in np.flatnonzero(terminated):
+            r[i] = REASONS[Status(int(self.status[i]))]
+        r[truncated] = TIME_LIMIT
+        return r
+
+    # ------------------------------------------------------------------ info
+    def info(self) -> dict[str, np.ndarray]:
+        """``info`` of every row as arrays over rows (keys ``INFO_KEYS``); the one place
+        where ``info`` is built."""
+        s, f = self.states, self.feat
+        weave = self.cfg.weave_speed_info
+        return {"state": s.copy(), "energy": f[:, F_ENERGY].copy(),
+                "position": s[:, :2].copy(), "heading": s[:, THETA].copy(),
+                "speed": f[:, F_SPEED].copy(), "target_speed": self.targets.copy(),
+                "weave_speed": None if weave is None else np.full(self.n, weave),
+                "time": self.steps * self.cfg.dt,
+                "reward_speed": f[:, F_REWARD_SPEED].copy(),
+                "reward_roll": f[:, F_REWARD_ROLL].copy(),
+                "reward_effort": f[:, F_REWARD_EFFORT].copy()}
+
+
+def row_info(info: dict, i: int) -> dict:
+    """Row i of ``BatchCore.info()`` as Python scalars (``state`` a (10,) array,
+    ``position`` an (x, y) tuple): the single environment's and SB3's per-env ``info``."""
+    out = {}
+    for k in INFO_KEYS:
+        v = info[k]
+        if v is None:
+            out[k] = None
+        elif k == "state":
+            out[k] = v[i].copy()
+        elif k == "position":
+            out[k] = (float(v[i, 0]), float(v[i, 1]))
+        else:
+            out[k] = v[i].item()
+    return out

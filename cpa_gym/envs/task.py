@@ -1,0 +1,373 @@
+"""The task of the CPA bicycle environments: one validated, documented configuration type.
+
+``TaskConfig`` holds every keyword of ``CPABicycle-v0`` (its field defaults are the single
+home of the environment's defaults, and the environment docstring's keyword table is
+generated from the same fields), plus everything derived from them: the bicycle, the target
+speed range, the observation bounds, the constants the compiled step reads. The single
+environment, the Gymnasium vector environment and the Stable-Baselines3 VecEnv all build
+their episodes from a ``TaskConfig``, which is how they stay bitwise identical.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from ..integrate import DEFAULT_DT, DEFAULT_SUBSTEPS
+from ..model.bicycle import (ALPHA, ALPHA_DOT, CHI_DOT, N_STATE, PSI, PSI_DOT, SINGULAR_EPS,
+                             CPABicycle)
+from ..model.linear import characteristic_speeds
+from ..params import BicycleParameters
+
+__all__ = ["TaskConfig", "OBS_NAMES", "N_OBS", "RESET_OPTION_KEYS", "INFO_KEYS",
+           "FEATURE_NAMES", "TASK_DTYPE", "SPEED_RANGES", "weave_speed", "episode_steps"]
+
+#: Observation components, in order.
+OBS_NAMES = ("roll", "steer", "roll_rate", "steer_rate", "speed", "target_speed",
+             "speed_error", "yaw_rate")
+N_OBS = len(OBS_NAMES)
+
+#: Keys ``reset(options=...)`` accepts.
+RESET_OPTION_KEYS = ("alpha", "psi", "alpha_dot", "psi_dot", "chi_dot", "target_speed")
+_OPTION_INDEX = {"alpha": ALPHA, "psi": PSI, "alpha_dot": ALPHA_DOT, "psi_dot": PSI_DOT,
+                 "chi_dot": CHI_DOT}
+
+#: Per-environment quantities the compiled step writes next to the observation (one row
+#: per sub-environment); ``info`` is built from them.
+FEATURE_NAMES = ("energy", "speed", "yaw_rate", "reward", "reward_speed", "reward_roll",
+                 "reward_effort")
+
+#: Keys of ``info`` after ``reset`` and every ``step`` (``reason`` is added on the step an
+#: episode ends), the same in the single, vector and SB3 environments.
+INFO_KEYS = ("state", "energy", "position", "heading", "speed", "target_speed",
+             "weave_speed", "time", "reward_speed", "reward_roll", "reward_effort")
+
+#: Named target-speed ranges ``speed_range`` accepts, as functions of the bicycle's
+#: characteristic speeds (m/s): never hard-coded numbers, so they follow the bicycle.
+SPEED_RANGES = {
+    "default": lambda s: (0.6 * s.weave, 0.95 * s.weave),
+    "full": lambda s: (s.steer_limit, 0.95 * s.weave),
+}
+
+#: Fixed observation bounds for the angles and rates (rad, rad/s); the speed bounds depend
+#: on the bicycle.
+ROLL_BOUND = 0.5 * math.pi          # the model's domain ends at |alpha| = pi/2
+STEER_BOUND = 0.5 * math.pi         # margin >= min_margin keeps |psi| below ~pi/2
+ROLL_RATE_BOUND = 20.0
+STEER_RATE_BOUND = 50.0
+YAW_RATE_BOUND = 20.0
+
+#: Longest episode (steps) with observation noise, which is drawn for the whole episode at reset.
+MAX_NOISE_STEPS = 10**6
+
+#: The constants of the compiled step, as one record (a numpy structured scalar: named
+#: fields, and cheap to pass to compiled code).
+TASK_DTYPE = np.dtype([(n, np.float64) for n in (
+    "max_steer_torque", "max_wheel_torque", "dt", "substeps", "max_roll", "min_margin",
+    "speed_reward_weight", "speed_tolerance", "roll_cost_weight", "ctrl_cost_weight")])
+
+
+def episode_steps(time_limit: float, dt: float) -> int:
+    """Control steps in an episode of ``time_limit`` seconds (at least 1)."""
+    n_steps = time_limit / dt
+    if not n_steps < 2.0**62:
+        raise ValueError(f"time_limit: time_limit / dt = {n_steps:.3g} steps is too many")
+    return max(1, int(math.ceil(n_steps - 1e-9)))
+
+
+def _doc(text: str, default_doc: str | None = None, type_: str = "float") -> dict:
+    return {"doc": text, "default_doc": default_doc, "type": type_}
+
+
+def weave_speed(params: BicycleParameters | str | None = None,
+                steer_axis: str = "consistent") -> float:
+    """Weave (lowest self-stable) forward speed in m/s, ``(R + r) * chi_dot_weave``;
+    ``inf`` if upright running is never self-stable. Cached per parameter set."""
+    return characteristic_speeds(_as_params(params), _as_axis(steer_axis)).weave
+
+
+def _as_params(params) -> BicycleParameters:
+    if params is None:
+        return BicycleParameters.thesis()
+    if isinstance(params, str):
+        try:
+            return BicycleParameters.preset(params)
+        except ValueError as e:
+            raise ValueError(f"params: {e}") from None
+    if isinstance(params, BicycleParameters):
+        return params
+    raise TypeError(f"params must be a BicycleParameters, a preset name or None, "
+                    f"got {type(params).__name__}")
+
+
+def _as_axis(steer_axis) -> str:
+    if steer_axis not in ("consistent", "appendix"):
+        raise ValueError(f"steer_axis must be 'consistent' or 'appendix', got {steer_axis!r}")
+    return steer_axis
+
+
+def _real(name, v, lo=None, hi=None, lo_open=False, hi_open=False) -> float:
+    """A finite float in the given bounds; ``TypeError`` for a non-number, ``ValueError``
+    for a number out of bounds."""
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+        raise TypeError(f"{name} must be a real number, got {type(v).__name__}")
+    v = float(v)
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {v}")
+    if lo is not None and (v < lo or (lo_open and v == lo)):
+        raise ValueError(f"{name} must be {'>' if lo_open else '>='} {lo}, got {v}")
+    if hi is not None and (v > hi or (hi_open and v == hi)):
+        raise ValueError(f"{name} must be {'<' if hi_open else '<='} {hi}, got {v}")
+    return v
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class TaskConfig:
+    """The task of ``CPABicycle-v0``: every keyword the environments accept, validated on
+    construction (``TypeError`` for a wrong type, ``ValueError`` for a wrong value, naming
+    the keyword), and what follows from them.
+
+    Derived attributes: ``params`` (the resolved ``BicycleParameters``), ``bike``
+    (``CPABicycle``), ``p`` (its parameter vector), ``speeds`` (its
+    ``CharacteristicSpeeds``), ``weave_speed`` (m/s), ``target_speeds`` (the resolved
+    (low, high) target range, m/s), ``rim`` (upright rolling radius R + r), ``max_steps``,
+    ``speed_bound``, ``obs_low``/``obs_high``, ``obs_noise`` (8 standard deviations),
+    ``constants`` (the ``TASK_DTYPE`` record of the compiled step).
+    """
+
+    params: Any = dataclasses.field(default=None, metadata=_doc(
+        "physical parameters or a preset name", "thesis bike", "BicycleParameters or str"))
+    steer_axis: str = dataclasses.field(default="consistent", metadata=_doc(
+        '"consistent" or "appendix" steering-axis pivot', None, "str"))
+    speed_range: Any = dataclasses.field(default="default", metadata=_doc(
+        'target speeds: (low, high) m/s, "default" (0.6-0.95 x weave speed) or "full" '
+        "(steer-only limit to 0.95 x weave speed)", None, "str or (float, float)"))
+    init_roll: float = dataclasses.field(default=math.radians(3.0), metadata=_doc(
+        "half-width of the initial roll draw (rad)", "3 deg"))
+    init_steer: float = dataclasses.field(default=math.radians(3.0), metadata=_doc(
+        "half-width of the initial steer draw (rad)", "3 deg"))
+    init_roll_rate: float = dataclasses.field(default=math.radians(5.0), metadata=_doc(
+        "half-width of the initial roll-rate draw (rad/s)", "5 deg/s"))
+    init_steer_rate: float = dataclasses.field(default=math.radians(5.0), metadata=_doc(
+        "half-width of the initial steer-rate draw (rad/s)", "5 deg/s"))
+    max_steer_torque: float = dataclasses.field(default=1.0, metadata=_doc(
+        "steer torque at action +1 (N m)"))
+    max_wheel_torque: float = dataclasses.field(default=0.5, metadata=_doc(
+        "rear-wheel torque at action +1 (N m)"))
+    max_roll: float = dataclasses.field(default=math.radians(45.0), metadata=_doc(
+        "capsize threshold, in (0, 80 deg] (rad)", "45 deg"))
+    min_margin: float = dataclasses.field(default=0.25, metadata=_doc(
+        "constraint-margin threshold"))
+    dt: float = dataclasses.field(default=DEFAULT_DT, metadata=_doc("control period (s)"))
+    substeps: int = dataclasses.field(default=DEFAULT_SUBSTEPS, metadata=_doc(
+        "integrator steps per control period", None, "int"))
+    obs_noise: Any = dataclasses.field(default=0.0, metadata=_doc(
+        "observation noise standard deviation(s)", None, "float or 8 floats"))
+    time_limit: float = dataclasses.field(default=10.0, metadata=_doc(
+        "simulated seconds before truncation"))
+    speed_reward_weight: float = dataclasses.field(default=0.5, metadata=_doc(
+        "weight of the speed term of the reward"))
+    speed_tolerance: float = dataclasses.field(default=0.1, metadata=_doc(
+        "relative speed error at which the speed term has lost 1 - 1/e of its weight"))
+    roll_cost_weight: float = dataclasses.field(default=0.25, metadata=_doc(
+        "weight of (roll / max_roll)^2 in the reward"))
+    ctrl_cost_weight: float = dataclasses.field(default=0.025, metadata=_doc(
+        "weight of |action|^2 in the reward"))
+
+    def __post_init__(self):
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
+        params = _as_params(self.params)
+        set_("params", params)
+        _as_axis(self.steer_axis)
+        bike = CPABicycle(params, self.steer_axis)
+        set_("bike", bike)
+        set_("p", np.ascontiguousarray(bike.p, dtype=np.float64))
+        set_("rim", params.R + params.r)
+        speeds = characteristic_speeds(params, self.steer_axis, 1.0)
+        set_("speeds", speeds)
+        set_("weave_speed", speeds.weave)
+        set_("target_speeds", self._resolve_speed_range(speeds))
+        for name, hi in (("init_roll", math.radians(30.0)), ("init_steer", math.radians(30.0)),
+                         ("init_roll_rate", ROLL_RATE_BOUND),
+                         ("init_steer_rate", STEER_RATE_BOUND)):
+            set_(name, _real(name, getattr(self, name), 0.0, hi))
+        set_("max_steer_torque", _real("max_steer_torque", self.max_steer_torque, 0.0,
+                                       lo_open=True))
+        set_("max_wheel_torque", _real("max_wheel_torque", self.max_wheel_torque, 0.0))
+        set_("max_roll", _real("max_roll", self.max_roll, 0.0, math.radians(80.0),
+                               lo_open=True))
+        set_("min_margin", _real("min_margin", self.min_margin, SINGULAR_EPS, 0.9))
+        set_("dt", _real("dt", self.dt, 0.0, 0.1, lo_open=True))
+        sub = self.substeps
+        if isinstance(sub, bool) or not isinstance(sub, (int, np.integer)):
+            raise TypeError(f"substeps must be a positive integer, got {sub!r}")
+        if not 1 <= sub <= 1000:
+            raise ValueError(f"substeps must lie in [1, 1000], got {sub}")
+        set_("substeps", int(sub))
+        if self.dt / self.substeps > 0.02:
+            raise ValueError(f"substeps: dt / substeps = {self.dt / self.substeps:.3g} s is "
+                             "too coarse for the integrator on this model (needs <= 0.02 s)")
+        set_("time_limit", _real("time_limit", self.time_limit, 0.0, lo_open=True))
+        set_("max_steps", episode_steps(self.time_limit, self.dt))
+        if self.max_roll <= self.init_roll:
+            raise ValueError(f"max_roll ({self.max_roll}) must exceed init_roll ({self.init_roll})")
+        for name in ("speed_reward_weight", "roll_cost_weight", "ctrl_cost_weight"):
+            set_(name, _real(name, getattr(self, name), 0.0))
+        set_("speed_tolerance", _real("speed_tolerance", self.speed_tolerance, 0.0,
+                                      lo_open=True))
+        self._set_observation_bounds()
+        self._set_noise()
+        c = np.zeros((), dtype=TASK_DTYPE)
+        for name in TASK_DTYPE.names:
+            c[name] = getattr(self, name)
+        set_("constants", c)
+
+    def _resolve_speed_range(self, speeds) -> tuple[float, float]:
+        sr = self.speed_range
+        if sr is None:
+            sr = "default"
+        if isinstance(sr, str):
+            if sr not in SPEED_RANGES:
+                raise ValueError(f"speed_range must be a pair (low, high) in m/s or one of "
+                                 f"{sorted(SPEED_RANGES)}, got {sr!r}")
+            if not math.isfinite(speeds.weave):
+                raise ValueError(f"speed_range: these parameters have no self-stable speed, "
+                                 f"so {sr!r} (relative to the weave speed) is undefined; pass "
+                                 "(low, high) in m/s")
+            lo, hi = SPEED_RANGES[sr](speeds)
+            if not (math.isfinite(lo) and 0 < lo <= hi):
+                raise ValueError(f"speed_range {sr!r} is empty for these parameters (weave "
+                                 f"speed {speeds.weave:.4g} m/s, steer-only limit "
+                                 f"{speeds.steer_limit:.4g} m/s); pass (low, high) in m/s")
+            return float(lo), float(hi)
+        try:
+            lo, hi = sr
+        except (TypeError, ValueError):
+            raise TypeError(f"speed_range must be a pair (low, high) in m/s or one of "
+                            f"{sorted(SPEED_RANGES)}, got {sr!r}") from None
+        lo = _real("speed_range[0]", lo, 0.0, lo_open=True)
+        hi = _real("speed_range[1]", hi, 0.0, lo_open=True)
+        if hi < lo:
+            raise ValueError(f"speed_range must have low <= high, got ({lo}, {hi})")
+        return lo, hi
+
+    def _set_observation_bounds(self):
+        hi = self.target_speeds[1]
+        vmax = 2.0 * max(hi, self.weave_speed if math.isfinite(self.weave_speed) else 0.0)
+        high = np.array([ROLL_BOUND, STEER_BOUND, ROLL_RATE_BOUND, STEER_RATE_BOUND,
+                         vmax, vmax, vmax, YAW_RATE_BOUND], dtype=np.float32)
+        low = -high
+        low[OBS_NAMES.index("target_speed")] = 0.0
+        object.__setattr__(self, "speed_bound", vmax)
+        object.__setattr__(self, "obs_high", high)
+        object.__setattr__(self, "obs_low", low)
+        object.__setattr__(self, "obs_high64", high.astype(np.float64))
+        object.__setattr__(self, "obs_low64", low.astype(np.float64))
+
+    def _set_noise(self):
+        v = self.obs_noise
+        try:
+            noise = np.asarray(v, dtype=np.float64) if not isinstance(v, bool) \
+                else np.array(np.nan)
+        except (TypeError, ValueError):
+            raise TypeError(f"obs_noise must be a non-negative finite scalar or a sequence of "
+                            f"{N_OBS} standard deviations, got {v!r}") from None
+        if noise.ndim == 0:
+            noise = np.full(N_OBS, float(noise))
+        if noise.shape != (N_OBS,) or not np.all(np.isfinite(noise)) or np.any(noise < 0):
+            raise ValueError(f"obs_noise must be a non-negative finite scalar or a sequence of "
+                             f"{N_OBS} standard deviations (order {OBS_NAMES}), got {v!r}")
+        object.__setattr__(self, "obs_noise", noise)
+        object.__setattr__(self, "has_noise", bool(np.any(noise > 0)))
+        if self.has_noise and self.max_steps > MAX_NOISE_STEPS:
+            raise ValueError(f"time_limit: with obs_noise the whole episode's noise is drawn at "
+                             f"reset, so time_limit / dt = {self.max_steps} steps must be <= "
+                             f"{MAX_NOISE_STEPS}")
+
+    # ------------------------------------------------------------------ reporting
+    @property
+    def weave_speed_info(self):
+        """The weave speed as ``info`` reports it: m/s, or None for a bicycle that is never
+        self-stable (so no inf reaches ``info``)."""
+        return self.weave_speed if math.isfinite(self.weave_speed) else None
+
+    @property
+    def max_return(self) -> float:
+        """The largest possible return of an episode (1 per step)."""
+        return float(self.max_steps)
+
+    @classmethod
+    def default(cls, name: str):
+        """The default of keyword ``name`` (without building a configuration)."""
+        return cls.__dataclass_fields__[name].default
+
+    @classmethod
+    def keyword_table(cls) -> str:
+        """The markdown table of keywords for the environment docstring, from the fields."""
+        rows = ["| Parameter | Type | Default | Description |", "|---|---|---|---|"]
+        for f in dataclasses.fields(cls):
+            m = f.metadata
+            default = m["default_doc"] or repr(f.default)
+            rows.append(f"| `{f.name}` | {m['type']} | {default} | {m['doc']} |")
+        rows.append("| `render_mode` | str or None | None | \"human\" or \"rgb_array\" "
+                    "(single environment only) |")
+        return "\n".join(rows)
+
+    # ------------------------------------------------------------------ spaces
+    def observation_space(self) -> spaces.Box:
+        return spaces.Box(self.obs_low, self.obs_high, dtype=np.float32)
+
+    @staticmethod
+    def action_space() -> spaces.Box:
+        return spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
+
+    # ------------------------------------------------------------------ episodes
+    def check_options(self, options) -> dict:
+        """Validated ``reset`` options (a dict, possibly empty)."""
+        if options is None:
+            return {}
+        if not isinstance(options, dict):
+            raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
+        unknown = sorted(set(options) - set(RESET_OPTION_KEYS), key=repr)   # keys of any type
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {unknown}; known: {RESET_OPTION_KEYS}")
+        lim = {"alpha": (-self.max_roll, self.max_roll), "psi": (-STEER_BOUND, STEER_BOUND),
+               "alpha_dot": (-ROLL_RATE_BOUND, ROLL_RATE_BOUND),
+               "psi_dot": (-STEER_RATE_BOUND, STEER_RATE_BOUND),
+               "chi_dot": (0.0, self.speed_bound / self.rim),
+               "target_speed": (0.0, self.speed_bound)}
+        out = {}
+        for k, v in options.items():
+            lo, hi = lim[k]
+            out[k] = _real(f"options[{k!r}]", v, lo, hi, lo_open=True, hi_open=True)
+        return out
+
+    def draw_episode(self, rng: np.random.Generator, opts: dict):
+        """Initial state (10,), target speed and the episode's noise block (or None) from
+        ``rng``.
+
+        Everything is always drawn in the same order (target, then perturbations, then noise)
+        and options override afterwards, so the stream does not depend on the options."""
+        lo, hi = self.target_speeds
+        target = float(rng.uniform(lo, hi))
+        pert = rng.uniform(-1.0, 1.0, size=4) * np.array(
+            [self.init_roll, self.init_steer, self.init_roll_rate, self.init_steer_rate])
+        noise = None
+        if self.has_noise:
+            noise = rng.standard_normal((self.max_steps + 1, N_OBS)) * self.obs_noise
+        target = opts.get("target_speed", target)
+        state = np.zeros(N_STATE)
+        state[[ALPHA, PSI, ALPHA_DOT, PSI_DOT]] = pert
+        state[CHI_DOT] = target / self.rim
+        for k, i in _OPTION_INDEX.items():
+            if k in opts:
+                state[i] = opts[k]
+        m = self.bike.constraint_margin(state)
+        if m < self.min_margin:
+            raise ValueError(f"options: initial roll/steer give constraint margin {m:.3g} below "
+                             f"min_margin = {self.min_margin}")
+        return state, target, noise
