@@ -1,5 +1,12 @@
-"""Time integration: a compiled fixed-step RK4 (what the environments use) and a
-``solve_ivp`` reference (``simulate``) with capsize and singularity events."""
+"""Time integration: a compiled fixed-step explicit Runge-Kutta integrator over blocks of
+lanes (what the environments use) and a ``solve_ivp`` reference (``simulate``) with capsize
+and singularity events.
+
+The fixed-step method is chosen by measurement (``benchmarks/bench_integrators.py``): over a
+0.02 s control step with constant torques, Verner's 8th-order "most efficient" method in one
+step (12 derivative evaluations) tracks DOP853 at rtol = atol = 1e-13 to ~1e-11 rad of roll
+over 2 s with random torques, where RK4 with 4 substeps (16 evaluations) was ~3e-6.
+"""
 
 from __future__ import annotations
 
@@ -8,87 +15,203 @@ import math
 from typing import Callable
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 from scipy.integrate import solve_ivp
 
-from .model.bicycle import (ALPHA, N_STATE, PSI, SINGULAR_EPS, CPABicycle, Status,
-                            constraint_margin_of, state_derivative_into)
+from .model._kernel_lanes import derivative_lanes_shared
+from .model.bicycle import (ALPHA, ALPHA_DOT, CHI, CHI_DOT, CHI_F, N_STATE, PSI, PSI_DOT,
+                            SINGULAR_EPS, THETA, CPABicycle, Status, margin_from_trig,
+                            state_derivative_into)
+from .model.bicycle import X as X_
+from .model.bicycle import Y as Y_
+from .params import KERNEL_INDEX
+from .tableaux import TABLEAUX, Tableau
 
-__all__ = ["rk4_step", "rk4_step_batch", "simulate", "SimulationResult", "DEFAULT_DT",
-           "DEFAULT_SUBSTEPS"]
+__all__ = ["erk_batch", "erk_batch_threaded", "step_states", "simulate", "SimulationResult",
+           "METHODS", "DEFAULT_METHOD", "DEFAULT_DT", "DEFAULT_SUBSTEPS", "BLOCK", "tableau"]
 
-#: Control period and RK4 substeps used by the environments: a 5 ms RK4 step tracks the
-#: DOP853 reference to ~3e-9 rad over 2 s at 70 rad/s (tests/test_integrate.py).
+#: The fixed-step methods the environments can use (Butcher tableaux, ``cpa_gym.tableaux``).
+METHODS = tuple(TABLEAUX)
+#: Control period, method and steps per control period used by the environments.
 DEFAULT_DT = 0.02
-DEFAULT_SUBSTEPS = 4
+DEFAULT_METHOD = "vern8"
+DEFAULT_SUBSTEPS = 1
 
-@njit(cache=True)
-def _rk4_core(state, Ts, Tr, p, dt, substeps, max_roll, min_margin, out, k1, k2, k3, k4, tmp):
-    """Advance ``state`` by ``substeps`` RK4 steps of ``dt / substeps`` with constant torques.
 
-    On success ``out`` holds the new state and the return value is ``Status.OK``. On a
-    fault the integration stops: ``out`` holds the last accepted state (the start of the
-    failing substep, or the first substep state past the roll limit) and the status says why.
-    """
-    h = dt / substeps
-    for i in range(N_STATE):
-        out[i] = state[i]
+def tableau(method: str) -> Tableau:
+    """The Butcher tableau of a fixed-step method by name (``METHODS``)."""
+    if not isinstance(method, str):
+        raise TypeError(f"method must be a string, one of {METHODS}, got "
+                        f"{type(method).__name__}")
+    if method not in TABLEAUX:
+        raise ValueError(f"unknown integration method {method!r}; known: {METHODS}")
+    return TABLEAUX[method]
+
+# --------------------------------------------------------------------------- block ERK
+#: Lanes integrated together: the lane kernel vectorises across them, and a block's scratch
+#: arrays (about 30 rows of BLOCK doubles) stay in the L1/L2 cache.
+BLOCK = 64
+
+_HALF_PI = 0.5 * math.pi
+_LAM = KERNEL_INDEX["lam"]
+
+
+@njit(cache=True, error_model="numpy")
+def _erk_block(S, T, p, A, b, h, substeps, max_roll, min_margin, out, status, i0, i1):
+    """Rows i0..i1-1 of ``erk_batch``, as one structure-of-arrays block of lanes."""
+    nb = i1 - i0
+    st = A.shape[0]
+    Y = np.empty((N_STATE, nb))          # accepted state, one column per lane
+    Z = np.empty((N_STATE, nb))          # stage state
+    K = np.empty((st, N_STATE, nb))      # stage derivatives
+    X = np.empty((9, nb))                # lane-kernel inputs (LANE_INPUTS)
+    D = np.empty((7, nb))                # lane-kernel outputs (LANE_DERIVATIVE)
+    code = np.empty(nb, dtype=np.int64)
+    slam = math.sin(p[_LAM])
+    for l in range(nb):
+        for r in range(N_STATE):
+            Y[r, l] = S[i0 + l, r]
+        code[l] = Status.OK
+        if not (math.isfinite(T[i0 + l, 0]) and math.isfinite(T[i0 + l, 1])):
+            code[l] = Status.NONFINITE
     for _ in range(substeps):
-        st = state_derivative_into(out, Ts, Tr, p, k1, min_margin)
-        if st != 0:
-            return st
-        for i in range(N_STATE):
-            tmp[i] = out[i] + 0.5 * h * k1[i]
-        st = state_derivative_into(tmp, Ts, Tr, p, k2, min_margin)
-        if st != 0:
-            return st
-        for i in range(N_STATE):
-            tmp[i] = out[i] + 0.5 * h * k2[i]
-        st = state_derivative_into(tmp, Ts, Tr, p, k3, min_margin)
-        if st != 0:
-            return st
-        for i in range(N_STATE):
-            tmp[i] = out[i] + h * k3[i]
-        st = state_derivative_into(tmp, Ts, Tr, p, k4, min_margin)
-        if st != 0:
-            return st
-        for i in range(N_STATE):
-            tmp[i] = out[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-            if not math.isfinite(tmp[i]):
-                return Status.NONFINITE
-        for i in range(N_STATE):
-            out[i] = tmp[i]
-        if abs(out[ALPHA]) > max_roll:
-            return Status.CAPSIZE
-        if constraint_margin_of(out, p) < min_margin:
-            return Status.SINGULAR
-    return Status.OK
+        for s in range(st):
+            # Stage state Z = Y + h sum_j A[s, j] K[j] (terms with A[s, j] = 0 skipped).
+            for r in range(N_STATE):
+                for l in range(nb):
+                    Z[r, l] = 0.0
+                for j in range(s):
+                    a = A[s, j]
+                    if a != 0.0:
+                        for l in range(nb):
+                            Z[r, l] += a * K[j, r, l]
+                for l in range(nb):
+                    Z[r, l] = Y[r, l] + h * Z[r, l]
+            # The model's domain, lane by lane (as state_derivative_into checks it).
+            for l in range(nb):
+                if code[l] == Status.OK:
+                    for r in range(N_STATE):
+                        if not math.isfinite(Z[r, l]):
+                            code[l] = Status.NONFINITE
+                    if code[l] == Status.OK:
+                        al, ps = Z[ALPHA, l], Z[PSI, l]
+                        if abs(al) >= _HALF_PI:
+                            code[l] = Status.CAPSIZE
+                        else:
+                            sa, ca, sp, cp = math.sin(al), math.cos(al), math.sin(ps), math.cos(ps)
+                            if margin_from_trig(sa, ca, sp, cp, slam) < min_margin:
+                                code[l] = Status.SINGULAR
+                if code[l] == Status.OK:
+                    X[0, l], X[1, l], X[2, l], X[3, l] = sa, ca, sp, cp
+                    X[4, l], X[5, l], X[6, l] = Z[ALPHA_DOT, l], Z[PSI_DOT, l], Z[CHI_DOT, l]
+                    X[7, l], X[8, l] = T[i0 + l, 0], T[i0 + l, 1]
+                else:                    # a stopped lane rides along at a harmless point
+                    X[0, l], X[1, l], X[2, l], X[3, l] = 0.0, 1.0, 0.0, 1.0
+                    X[4, l], X[5, l], X[6, l], X[7, l], X[8, l] = 0.0, 0.0, 0.0, 0.0, 0.0
+            derivative_lanes_shared(X, p, D)
+            for l in range(nb):
+                th = Z[THETA, l]
+                ct, sn = math.cos(th), math.sin(th)
+                K[s, X_, l] = D[5, l] * ct - D[6, l] * sn
+                K[s, Y_, l] = D[5, l] * sn + D[6, l] * ct
+                K[s, THETA, l] = D[3, l]
+                K[s, CHI_F, l] = D[4, l]
+                K[s, ALPHA, l] = Z[ALPHA_DOT, l]
+                K[s, PSI, l] = Z[PSI_DOT, l]
+                K[s, CHI, l] = Z[CHI_DOT, l]
+                K[s, ALPHA_DOT, l] = D[0, l]
+                K[s, PSI_DOT, l] = D[1, l]
+                K[s, CHI_DOT, l] = D[2, l]
+                if code[l] == Status.OK:
+                    for r in range(N_STATE):
+                        if not math.isfinite(K[s, r, l]):
+                            code[l] = Status.NONFINITE
+        # New state Y + h sum_s b[s] K[s], accepted lane by lane.
+        for r in range(N_STATE):
+            for l in range(nb):
+                Z[r, l] = 0.0
+            for s in range(st):
+                bs = b[s]
+                if bs != 0.0:
+                    for l in range(nb):
+                        Z[r, l] += bs * K[s, r, l]
+            for l in range(nb):
+                Z[r, l] = Y[r, l] + h * Z[r, l]
+        for l in range(nb):
+            if code[l] != Status.OK:
+                continue
+            for r in range(N_STATE):
+                if not math.isfinite(Z[r, l]):
+                    code[l] = Status.NONFINITE
+            if code[l] != Status.OK:
+                continue
+            for r in range(N_STATE):
+                Y[r, l] = Z[r, l]
+            al, ps = Y[ALPHA, l], Y[PSI, l]
+            if abs(al) > max_roll:
+                code[l] = Status.CAPSIZE
+            elif margin_from_trig(math.sin(al), math.cos(al), math.sin(ps), math.cos(ps),
+                                  slam) < min_margin:
+                code[l] = Status.SINGULAR
+    for l in range(nb):
+        for r in range(N_STATE):
+            out[i0 + l, r] = Y[r, l]
+        status[i0 + l] = code[l]
 
 
 @njit(cache=True)
-def rk4_step(state, Ts, Tr, p, dt, substeps, max_roll, min_margin, out):
-    """One control step of the compiled RK4; see ``_rk4_core``. Returns a ``Status`` code."""
-    k1 = np.empty(N_STATE)
-    k2 = np.empty(N_STATE)
-    k3 = np.empty(N_STATE)
-    k4 = np.empty(N_STATE)
-    tmp = np.empty(N_STATE)
-    return _rk4_core(state, Ts, Tr, p, dt, substeps, max_roll, min_margin, out,
-                     k1, k2, k3, k4, tmp)
+def erk_batch(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status):
+    """One control step of ``dt`` for every row: ``substeps`` explicit Runge-Kutta steps of
+    the tableau (A, b) with the torques held constant.
+
+    S (N, 10) states, T (N, 2) torques (steer, wheel), p the parameter vector (shared by all
+    rows); writes out (N, 10) and status (N,). A row that leaves the model's domain or the
+    limits stops where it is: out holds its last accepted state (the start of the failing
+    substep, or the first substep state past ``max_roll`` / below ``min_margin``) and status
+    says why (``Status``). Rows are independent: any N, any split into blocks, gives each
+    row the same bits."""
+    n = S.shape[0]
+    h = dt / substeps
+    for i0 in range(0, n, BLOCK):
+        _erk_block(S, T, p, A, b, h, substeps, max_roll, min_margin, out, status, i0,
+                   min(i0 + BLOCK, n))
 
 
-@njit(cache=True)
-def rk4_step_batch(states, Ts, Tr, P, dt, substeps, max_roll, min_margin, out, status):
-    """``rk4_step`` for each row: states (N, 10), Ts, Tr (N,), P (N, n_params);
-    writes out (N, 10) and status (N,). One compiled call for the whole batch."""
-    k1 = np.empty(N_STATE)
-    k2 = np.empty(N_STATE)
-    k3 = np.empty(N_STATE)
-    k4 = np.empty(N_STATE)
-    tmp = np.empty(N_STATE)
-    for n in range(states.shape[0]):
-        status[n] = _rk4_core(states[n], Ts[n], Tr[n], P[n], dt, substeps, max_roll,
-                              min_margin, out[n], k1, k2, k3, k4, tmp)
+@njit(cache=True, parallel=True)
+def erk_batch_threaded(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status):
+    """``erk_batch`` with its blocks spread over numba's threads (``cpa_gym.threads``);
+    bitwise the same result."""
+    n = S.shape[0]
+    h = dt / substeps
+    nblocks = (n + BLOCK - 1) // BLOCK
+    for k in prange(nblocks):
+        i0 = k * BLOCK
+        _erk_block(S, T, p, A, b, h, substeps, max_roll, min_margin, out, status, i0,
+                   min(i0 + BLOCK, n))
+
+
+def step_states(p, states, steer_torque=0.0, wheel_torque=0.0, dt: float = DEFAULT_DT,
+                method: str = DEFAULT_METHOD, substeps: int = DEFAULT_SUBSTEPS,
+                max_roll: float = 0.5 * math.pi, min_margin: float = SINGULAR_EPS):
+    """One control step of ``erk_batch`` from Python: states (10,) or (N, 10), torques scalars
+    or (N,); returns (new states, ``Status`` codes) of the same leading shape."""
+    S = np.ascontiguousarray(states, dtype=np.float64)
+    single = S.ndim == 1
+    S = np.atleast_2d(S)
+    if S.ndim != 2 or S.shape[1] != N_STATE:
+        raise ValueError(f"states must have shape (10,) or (N, 10), got {np.shape(states)}")
+    n = S.shape[0]
+    T = np.empty((n, 2))
+    T[:, 0] = np.broadcast_to(np.asarray(steer_torque, dtype=np.float64), (n,))
+    T[:, 1] = np.broadcast_to(np.asarray(wheel_torque, dtype=np.float64), (n,))
+    tb = tableau(method)
+    out = np.empty_like(S)
+    status = np.zeros(n, dtype=np.int64)
+    erk_batch(S, T, np.ascontiguousarray(p, dtype=np.float64), tb.A, tb.b, float(dt),
+              int(substeps), float(max_roll), float(min_margin), out, status)
+    if single:
+        return out[0], Status(int(status[0]))
+    return out, status
 
 
 # --------------------------------------------------------------------------- reference

@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["BicycleParameters", "KERNEL_PARAMETERS"]
+__all__ = ["BicycleParameters", "KERNEL_PARAMETERS", "KERNEL_INDEX"]
 
 #: The symbols of the derivation, in the order of the generated kernel's parameter vector.
 #: Defined here, at the bottom of the layers: the derivation (``cpa_gym.model.derive``) reads
@@ -55,6 +55,8 @@ KERNEL_PARAMETERS = (
     "m3", "ws", "l3", "h3", "I3xx", "I3yy", "I3zz", "I3xy", "I3xz", "I3yz",
     "m4", "I4", "nu",
 )
+#: Position of each symbol in the kernel's parameter vector.
+KERNEL_INDEX = {name: i for i, name in enumerate(KERNEL_PARAMETERS)}
 
 _INERTIA_FIELDS = ("I_rear_frame", "I_front_frame")
 

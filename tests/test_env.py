@@ -15,7 +15,7 @@ import scipy.linalg as sl
 
 import cpa_gym
 from cpa_gym.envs import CPABicycleEnv, weave_speed
-from cpa_gym.integrate import rk4_step, simulate
+from cpa_gym.integrate import simulate, step_states
 
 DEG = math.pi / 180
 
@@ -270,15 +270,15 @@ def test_actions_are_clipped():
 def test_zero_action_is_zero_torque(env):
     _, info = env.reset(seed=11)
     s0 = info["state"]
-    out = np.empty(10)
-    rk4_step(s0, 0.0, 0.0, env.cfg.p, env.dt, env.cfg.substeps, env.cfg.max_roll,
-             env.cfg.min_margin, out)
+    cfg = env.cfg
+    out, _ = step_states(cfg.p, s0, 0.0, 0.0, cfg.dt, cfg.integrator, cfg.substeps,
+                         cfg.max_roll, cfg.min_margin)
     _, _, _, _, info = env.step(np.zeros(2, np.float32))
     np.testing.assert_array_equal(info["state"], out)
     # and a = (1, 1) is (max_steer_torque, max_wheel_torque)
     _, info = env.reset(seed=11)
-    rk4_step(s0, env.cfg.max_steer_torque, env.cfg.max_wheel_torque, env.cfg.p, env.dt,
-             env.cfg.substeps, env.cfg.max_roll, env.cfg.min_margin, out)
+    out, _ = step_states(cfg.p, s0, cfg.max_steer_torque, cfg.max_wheel_torque, cfg.dt,
+                         cfg.integrator, cfg.substeps, cfg.max_roll, cfg.min_margin)
     _, _, _, _, info = env.step(np.ones(2))
     np.testing.assert_array_equal(info["state"], out)
 

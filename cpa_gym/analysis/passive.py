@@ -18,7 +18,7 @@ import warnings
 
 import numpy as np
 
-from ..integrate import DEFAULT_DT, DEFAULT_SUBSTEPS, rk4_step_batch
+from ..integrate import DEFAULT_DT, DEFAULT_METHOD, DEFAULT_SUBSTEPS, erk_batch, tableau
 from ..model.bicycle import CPABicycle, Status
 from ..model.linear import max_real_part
 
@@ -81,7 +81,7 @@ class PassiveResult:
 
 def passive_runs(bike: CPABicycle, states0: np.ndarray, t_end: float, dt: float = DEFAULT_DT,
                  substeps: int = DEFAULT_SUBSTEPS, max_roll: float = math.radians(60.0),
-                 min_margin: float = 0.05):
+                 min_margin: float = 0.05, method: str = DEFAULT_METHOD):
     """Integrate the zero-torque runs ``states0`` (N, 10) together until ``t_end``.
 
     Returns (roll history (n_steps + 1, N) with NaN after a fall, status (N,), fail_time (N,)
@@ -89,8 +89,8 @@ def passive_runs(bike: CPABicycle, states0: np.ndarray, t_end: float, dt: float 
     S = np.ascontiguousarray(states0, dtype=np.float64).copy()
     N = S.shape[0]
     n_steps = int(round(t_end / dt))
-    P = np.ascontiguousarray(np.tile(bike.p, (N, 1)))
-    Ts = np.zeros(N)
+    tb = tableau(method)
+    T = np.zeros((N, 2))
     out = np.empty_like(S)
     st = np.zeros(N, dtype=np.int64)
     status = np.zeros(N, dtype=np.int64)
@@ -102,7 +102,7 @@ def passive_runs(bike: CPABicycle, states0: np.ndarray, t_end: float, dt: float 
         if active.size == 0:
             break
         if active.size == N:
-            rk4_step_batch(S, Ts, Ts, P, dt, substeps, max_roll, min_margin, out, st)
+            erk_batch(S, T, bike.p, tb.A, tb.b, dt, substeps, max_roll, min_margin, out, st)
             S, out = out, S
             ok = st == Status.OK
             if not ok.all():
@@ -115,8 +115,8 @@ def passive_runs(bike: CPABicycle, states0: np.ndarray, t_end: float, dt: float 
             sa = np.ascontiguousarray(S[active])
             oa = np.empty_like(sa)
             sta = np.zeros(active.size, dtype=np.int64)
-            rk4_step_batch(sa, Ts[:active.size], Ts[:active.size], P[:active.size], dt,
-                           substeps, max_roll, min_margin, oa, sta)
+            erk_batch(sa, T[:active.size], bike.p, tb.A, tb.b, dt, substeps, max_roll,
+                      min_margin, oa, sta)
             S[active] = oa
             ok = sta == Status.OK
             bad = active[~ok]

@@ -11,11 +11,11 @@ import math
 
 from numba import njit
 
-from ..integrate import rk4_step_batch
+from ..integrate import erk_batch, erk_batch_threaded
 from ..model.bicycle import ALPHA, ALPHA_DOT, PSI, PSI_DOT, Status, observables
 from .task import FEATURE_NAMES, OBS_NAMES
 
-__all__ = ["observe", "step_batch", "F_ENERGY", "F_SPEED", "F_YAW_RATE", "F_REWARD",
+__all__ = ["observe", "step_batch", "step_batch_threaded", "F_ENERGY", "F_SPEED", "F_YAW_RATE", "F_REWARD",
            "F_REWARD_SPEED", "F_REWARD_ROLL", "F_REWARD_EFFORT"]
 
 # Feature slots (columns of ``feat``), named after FEATURE_NAMES.
@@ -59,33 +59,30 @@ def _score(alpha, v, target, a0, a1, k, feat):
 
 
 @njit(cache=True)
-def step_batch(states, actions, P, task, targets, noise, lo, hi, out, status, obs, feat,
-               torques):
-    """Advance every row by one control step.
-
-    states (N, 10) -> out (N, 10); actions (N, 2) in [-1, 1] (clipped); P (N, n_params);
-    task: a ``TASK_DTYPE`` record array of shape (1,); targets (N,); noise (N, 8);
-    lo, hi: observation bounds; obs (N, 8) float32; feat (N, n_features); torques (N, 2)
-    scratch; status (N,) gets a ``Status`` per row. Returns False, with ``Status.BAD_ACTION``
-    on the offending rows and nothing else touched, if any action is not finite."""
+def _prepare(actions, task, status, torques):
+    """Check the actions (``Status.BAD_ACTION`` on non-finite rows) and clip and scale them
+    to torques; False if any row is bad (then nothing else is touched)."""
     k = task[0]
-    n = states.shape[0]
     ok = True
-    for i in range(n):
+    for i in range(actions.shape[0]):
         if math.isfinite(actions[i, 0]) and math.isfinite(actions[i, 1]):
             status[i] = Status.OK
         else:
             status[i] = Status.BAD_ACTION
             ok = False
-    if not ok:
-        return False
-    for i in range(n):
-        torques[i, 0] = min(1.0, max(-1.0, actions[i, 0])) * k.max_steer_torque
-        torques[i, 1] = min(1.0, max(-1.0, actions[i, 1])) * k.max_wheel_torque
-    rk4_step_batch(states, torques[:, 0], torques[:, 1], P, k.dt, int(k.substeps), k.max_roll,
-                   k.min_margin, out, status)
-    for i in range(n):
-        observe(out[i], P[i], targets[i], noise[i], lo, hi, obs[i], feat[i])
+    if ok:
+        for i in range(actions.shape[0]):
+            torques[i, 0] = min(1.0, max(-1.0, actions[i, 0])) * k.max_steer_torque
+            torques[i, 1] = min(1.0, max(-1.0, actions[i, 1])) * k.max_wheel_torque
+    return ok
+
+
+@njit(cache=True)
+def _finish(out, actions, p, task, targets, noise, lo, hi, status, obs, feat):
+    """Observe and score every row after the integration."""
+    k = task[0]
+    for i in range(out.shape[0]):
+        observe(out[i], p, targets[i], noise[i], lo, hi, obs[i], feat[i])
         _score(out[i, ALPHA], feat[i, F_SPEED], targets[i],
                min(1.0, max(-1.0, actions[i, 0])), min(1.0, max(-1.0, actions[i, 1])),
                k, feat[i])
@@ -93,4 +90,39 @@ def step_batch(states, actions, P, task, targets, noise, lo, hi, out, status, ob
             # The failing step scores 0 (falling is never worth more than riding); its terms
             # still describe the last accepted state.
             feat[i, F_REWARD] = 0.0
+
+
+@njit(cache=True)
+def step_batch(states, actions, p, A, b, task, targets, noise, lo, hi, out, status, obs, feat,
+               torques):
+    """Advance every row by one control step: one compiled call.
+
+    states (N, 10) -> out (N, 10); actions (N, 2) in [-1, 1] (clipped); p the parameter
+    vector; (A, b) the integrator's Butcher tableau; task: a ``TASK_DTYPE`` record array of
+    shape (1,); targets (N,); noise (N, 8); lo, hi: observation bounds; obs (N, 8) float32;
+    feat (N, n_features); torques (N, 2) scratch; status (N,) gets a ``Status`` per row.
+    Returns False, with ``Status.BAD_ACTION`` on the offending rows and nothing else touched,
+    if any action is not finite."""
+    if not _prepare(actions, task, status, torques):
+        return False
+    k = task[0]
+    erk_batch(states, torques, p, A, b, k.dt, int(k.substeps), k.max_roll, k.min_margin, out,
+              status)
+    _finish(out, actions, p, task, targets, noise, lo, hi, status, obs, feat)
+    return True
+
+
+def step_batch_threaded(states, actions, p, A, b, task, targets, noise, lo, hi, out, status,
+                        obs, feat, torques):
+    """``step_batch`` with the integration spread over numba's threads: the same bits.
+
+    Three compiled calls instead of one, because the parallel integrator must be entered
+    through its own dispatcher: numba launches its threading layer there (a parallel loop
+    compiled into a cached caller crashes a fresh process that has not launched it)."""
+    if not _prepare(actions, task, status, torques):
+        return False
+    k = task[0]
+    erk_batch_threaded(states, torques, p, A, b, float(k["dt"]), int(k["substeps"]),
+                       float(k["max_roll"]), float(k["min_margin"]), out, status)
+    _finish(out, actions, p, task, targets, noise, lo, hi, status, obs, feat)
     return True

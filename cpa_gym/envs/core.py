@@ -9,12 +9,14 @@ therefore reproduces, bitwise, the single environment seeded with s + i.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from gymnasium.utils import seeding
 
+from .. import threads
 from ..model.bicycle import N_STATE, THETA, Status
 from .compiled import (F_ENERGY, F_REWARD, F_REWARD_EFFORT, F_REWARD_ROLL, F_REWARD_SPEED,
-                       F_SPEED, observe, step_batch)
+                       F_SPEED, observe, step_batch, step_batch_threaded)
 from .task import FEATURE_NAMES, INFO_KEYS, N_OBS, TaskConfig
 
 __all__ = ["BatchCore", "as_actions", "row_info", "REASONS"]
@@ -32,9 +34,9 @@ def as_actions(action, shape) -> np.ndarray:
         return action                      # fast path: no copy
     try:
         a = np.asarray(action, dtype=np.float64)
-    except (TypeError, ValueError) as e:   # keep numpy's verdict: None is a type, "x" a value
-        raise type(e)(f"action must be a numeric array of shape {shape}, "
-                      f"got {type(action).__name__}") from None
+    except (TypeError, ValueError):        # not numbers at all: a wrong type
+        raise TypeError(f"action must be a numeric array of shape {shape}, "
+                        f"got {type(action).__name__}") from None
     if a.shape != shape:
         raise ValueError(f"action must have shape {shape}, got {a.shape}")
     return a
@@ -54,10 +56,12 @@ class BatchCore:
     Arrays (row i = sub-environment i): ``states`` (N, 10), ``obs`` (N, 8) float32,
     ``feat`` (N, len(FEATURE_NAMES)), ``targets`` (N,), ``steps`` (N,), ``status`` (N,)."""
 
-    def __init__(self, num_envs: int, cfg: TaskConfig, max_episode_steps: int | None = None):
+    def __init__(self, num_envs: int, cfg: TaskConfig, max_episode_steps: int | None = None,
+                 num_threads: int | None = 1):
         if not isinstance(cfg, TaskConfig):
             raise TypeError(f"cfg must be a TaskConfig, got {type(cfg).__name__}")
         self.n = n = _count("num_envs", num_envs)
+        self.num_threads = threads.resolve(num_threads, n)
         self.cfg = cfg
         self.max_steps = cfg.max_steps
         if max_episode_steps is not None:
@@ -70,7 +74,6 @@ class BatchCore:
         self.feat = np.zeros((n, len(FEATURE_NAMES)))
         self.targets = np.ones(n)
         self.steps = np.zeros(n, dtype=np.int64)
-        self.P = np.ascontiguousarray(np.tile(cfg.p, (n, 1)))
         self.torques = np.zeros((n, 2))
         self.task = cfg.constants.reshape(1)
         self.rngs: list[np.random.Generator | None] = [None] * n
@@ -95,7 +98,7 @@ class BatchCore:
             self.noise[i] = noise
         nz = self._zero_noise[i] if noise is None else self.noise[i, 0]
         cfg = self.cfg
-        observe(self.states[i], self.P[i], target, nz, cfg.obs_low64, cfg.obs_high64,
+        observe(self.states[i], cfg.p, target, nz, cfg.obs_low64, cfg.obs_high64,
                 self.obs[i], self.feat[i])
 
     def reset_all(self, seed=None, options=None):
@@ -150,9 +153,13 @@ class BatchCore:
             noise = self._zero_noise
         else:
             noise = self.noise[self._rows, np.minimum(self.steps + 1, cfg.max_steps)]
-        if not step_batch(self.states, a, self.P, self.task, self.targets, noise,
-                          cfg.obs_low64, cfg.obs_high64, self.next, self.status, self.obs,
-                          self.feat, self.torques):
+        step = step_batch
+        if self.num_threads > 1:
+            numba.set_num_threads(self.num_threads)   # per calling thread (numba's rule)
+            step = step_batch_threaded
+        if not step(self.states, a, cfg.p, cfg.tableau.A, cfg.tableau.b, self.task,
+                    self.targets, noise, cfg.obs_low64, cfg.obs_high64, self.next,
+                    self.status, self.obs, self.feat, self.torques):
             k = int(np.flatnonzero(self.status == Status.BAD_ACTION)[0])
             raise ValueError(f"actions must be finite, got {a[k]} for sub-environment {k}")
         self.states, self.next = self.next, self.states

@@ -28,7 +28,8 @@ __all__ = ["CPABicycleSB3VecEnv", "make_sb3_vec_env"]
 class CPABicycleSB3VecEnv(VecEnv):
     """N sub-environments of ``CPABicycle-v0`` advanced by one compiled call per step.
 
-    Takes ``num_envs`` plus the keywords of ``CPABicycleEnv`` (no rendering).
+    Takes ``num_envs``, ``num_threads`` (as ``CPABicycleVectorEnv``) and the keywords of
+    ``CPABicycleEnv`` (no rendering).
     ``reset_infos[i]`` holds the single environment's reset ``info``. ``infos[i]`` of a step
     is empty except on the step an episode ends (building N dicts every step would cost more
     than the physics), where it holds the single environment's keys
@@ -36,12 +37,13 @@ class CPABicycleSB3VecEnv(VecEnv):
     ``TimeLimit.truncated`` and ``reason``.
     """
 
-    def __init__(self, num_envs: int = 1, render_mode: str | None = None, **task_kwargs):
+    def __init__(self, num_envs: int = 1, render_mode: str | None = None,
+                 num_threads: int | None = None, **task_kwargs):
         if render_mode is not None:
             raise ValueError(f"render_mode: CPABicycleSB3VecEnv does not render, got "
                              f"{render_mode!r}")
         cfg = TaskConfig(**task_kwargs)
-        self._core = BatchCore(num_envs, cfg)
+        self._core = BatchCore(num_envs, cfg, num_threads=num_threads)
         self.render_mode = None
         self.dt = cfg.dt
         self.weave_speed = cfg.weave_speed

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from ..integrate import DEFAULT_DT, DEFAULT_SUBSTEPS
+from ..integrate import DEFAULT_DT, DEFAULT_METHOD, DEFAULT_SUBSTEPS, METHODS, tableau
 from ..model.bicycle import (ALPHA, ALPHA_DOT, CHI_DOT, N_STATE, PSI, PSI_DOT, SINGULAR_EPS,
                              CPABicycle)
 from ..model.linear import characteristic_speeds
@@ -163,6 +163,8 @@ class TaskConfig:
     min_margin: float = dataclasses.field(default=0.25, metadata=_doc(
         "constraint-margin threshold"))
     dt: float = dataclasses.field(default=DEFAULT_DT, metadata=_doc("control period (s)"))
+    integrator: str = dataclasses.field(default=DEFAULT_METHOD, metadata=_doc(
+        f"fixed-step method, one of {', '.join(METHODS)}", None, "str"))
     substeps: int = dataclasses.field(default=DEFAULT_SUBSTEPS, metadata=_doc(
         "integrator steps per control period", None, "int"))
     obs_noise: Any = dataclasses.field(default=0.0, metadata=_doc(
@@ -211,6 +213,10 @@ class TaskConfig:
         if self.dt / self.substeps > 0.02:
             raise ValueError(f"substeps: dt / substeps = {self.dt / self.substeps:.3g} s is "
                              "too coarse for the integrator on this model (needs <= 0.02 s)")
+        try:
+            set_("tableau", tableau(self.integrator))
+        except (TypeError, ValueError) as e:
+            raise type(e)(f"integrator: {e}") from None
         set_("time_limit", _real("time_limit", self.time_limit, 0.0, lo_open=True))
         set_("max_steps", episode_steps(self.time_limit, self.dt))
         if self.max_roll <= self.init_roll:

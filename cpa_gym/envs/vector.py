@@ -23,8 +23,10 @@ class CPABicycleVectorEnv(VectorEnv):
     """``CPABicycle-v0`` for N sub-environments in one process and one compiled call per step.
 
     Accepts every keyword of ``CPABicycleEnv`` (except ``render_mode``: only ``None``) plus
-    ``num_envs`` and ``max_episode_steps`` (the step cap ``gymnasium.make_vec`` passes from the
-    registration; the episode is truncated at ``min(time_limit / dt, max_episode_steps)``).
+    ``num_envs``, ``max_episode_steps`` (an optional step cap; the episode is truncated at
+    ``min(time_limit / dt, max_episode_steps)``) and ``num_threads`` (threads of the compiled
+    step; None: ``cpa_gym.threads.default_threads``, all cores with numba's tbb layer from
+    64 environments per thread; any count gives the same bits).
 
     Autoreset is ``NEXT_STEP``: after a sub-environment terminates or truncates, the next
     ``step`` ignores its action, resets it and returns the first observation of the new
@@ -42,12 +44,13 @@ class CPABicycleVectorEnv(VectorEnv):
                 "autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None,
-                 render_mode: str | None = None, **task_kwargs):
+                 render_mode: str | None = None, num_threads: int | None = None,
+                 **task_kwargs):
         if render_mode is not None:
             raise ValueError(f"render_mode: CPABicycleVectorEnv does not render, got "
                              f"{render_mode!r}; render a single CPABicycleEnv instead")
         cfg = TaskConfig(**task_kwargs)
-        self._core = BatchCore(num_envs, cfg, max_episode_steps)
+        self._core = BatchCore(num_envs, cfg, max_episode_steps, num_threads)
         self.num_envs = self._core.n
         self.render_mode = None
         self.dt = cfg.dt

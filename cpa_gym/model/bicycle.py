@@ -17,11 +17,12 @@ import math
 import numpy as np
 from numba import njit
 
-from ..params import BicycleParameters
+from ..params import KERNEL_INDEX, BicycleParameters
 from . import _kernel
 
 __all__ = ["CPABicycle", "STATE_NAMES", "N_STATE", "Status", "state_derivative_into",
-           "constraint_margin_of", "rolling_speed", "observables", "SINGULAR_EPS",
+           "constraint_margin_of", "margin_from_trig", "rolling_speed", "observables",
+           "SINGULAR_EPS",
            "X", "Y", "THETA", "CHI_F", "ALPHA", "PSI", "CHI", "ALPHA_DOT", "PSI_DOT", "CHI_DOT"]
 
 STATE_NAMES = ("x", "y", "theta", "chi_f", "alpha", "psi", "chi", "alpha_dot", "psi_dot",
@@ -33,10 +34,10 @@ X, Y, THETA, CHI_F, ALPHA, PSI, CHI, ALPHA_DOT, PSI_DOT, CHI_DOT = range(N_STATE
 #: The model refuses states whose constraint margin (see ``constraint_margin``) is below this.
 SINGULAR_EPS = 1e-6
 
-# Parameter-vector slots the compiled helpers below need; the order is the kernel's.
-_LAM = _kernel.PARAMETERS.index("lam")
-_R_TORUS = _kernel.PARAMETERS.index("R")
-_R_CROWN = _kernel.PARAMETERS.index("r")
+# Parameter-vector slots the compiled helpers below need.
+_LAM = KERNEL_INDEX["lam"]
+_R_TORUS = KERNEL_INDEX["R"]
+_R_CROWN = KERNEL_INDEX["r"]
 
 
 class Status(enum.IntEnum):
@@ -50,7 +51,7 @@ class Status(enum.IntEnum):
 
 
 @njit(cache=True)
-def _margin(sa, ca, sp, cp, slam):
+def margin_from_trig(sa, ca, sp, cp, slam):
     """min(a_hat / w, cos^2 alpha_tilde): both vanish where the constraints are singular."""
     a = ca * cp - slam * sa * sp
     s_tilde = ca * slam * sp + sa * cp
@@ -61,8 +62,8 @@ def _margin(sa, ca, sp, cp, slam):
 @njit(cache=True)
 def constraint_margin_of(state, p):
     """``CPABicycle.constraint_margin`` for compiled callers: state (10,), parameter vector p."""
-    return _margin(math.sin(state[ALPHA]), math.cos(state[ALPHA]), math.sin(state[PSI]),
-                   math.cos(state[PSI]), math.sin(p[_LAM]))
+    return margin_from_trig(math.sin(state[ALPHA]), math.cos(state[ALPHA]),
+                            math.sin(state[PSI]), math.cos(state[PSI]), math.sin(p[_LAM]))
 
 
 @njit(cache=True)
@@ -94,7 +95,7 @@ def state_derivative_into(state, Ts, Tr, p, out, min_margin):
     if abs(al) >= 0.5 * math.pi:
         return Status.CAPSIZE
     sa, ca, sp, cp = math.sin(al), math.cos(al), math.sin(ps), math.cos(ps)
-    if _margin(sa, ca, sp, cp, math.sin(p[_LAM])) < min_margin:
+    if margin_from_trig(sa, ca, sp, cp, math.sin(p[_LAM])) < min_margin:
         return Status.SINGULAR
     ad, pd, cd = state[7], state[8], state[9]
     M00, M01, M02, M11, M12, M22, f0, f1, f2 = _kernel.mass_forcing(
@@ -302,8 +303,8 @@ class CPABicycle:
         """Distance to the constraint singularity: min(a_hat / w, cos^2(front camber)).
         1 upright; the dependent velocities diverge as it goes to 0."""
         s = self._as_state(state)
-        return float(_margin(math.sin(s[4]), math.cos(s[4]), math.sin(s[5]), math.cos(s[5]),
-                             math.sin(self.params.caster)))
+        return float(margin_from_trig(math.sin(s[ALPHA]), math.cos(s[ALPHA]), math.sin(s[PSI]),
+                                      math.cos(s[PSI]), math.sin(self.params.caster)))
 
     def upright_state(self, chi_dot: float, **overrides) -> np.ndarray:
         """Upright straight running at rear-wheel rate chi_dot, with named entries replaced."""
