@@ -1,24 +1,32 @@
-"""Steps per second of CPABicycle-v0 against CartPole-v1, and of the native vector env.
+"""Step rates of CPABicycle-v0 (single env, native vector env, SB3 VecEnv) against
+CartPole-v1's single-env rate, measured side by side in one process.
 
-    PYTHONPATH=. python benchmarks/bench_env.py [--seconds 2]
+    python benchmarks/bench_env.py [--seconds 1] [--rounds 5] [--sizes 1 16 256 1024]
 
-Goals: the single env (through ``gymnasium.make``, random actions) at least half of
-CartPole-v1's rate; the vector env at N = 256 at least 4x the single env per env-step.
+Every rate is env-steps per second with uniformly random actions drawn before the timing
+(``Box.sample()`` costs ~17 us, more than a step). Each measurement alternates short rounds
+of CartPole and the environment under test and keeps each one's best round, so a burst of
+load from elsewhere on the machine does not land on one side only. Ratios are against
+``gymnasium.make("CartPole-v1")`` (wrapped, as users step it) in the same run.
+
+Also reported: the non-physics overhead of a vector step per env-step (the step's time minus
+the integrator's alone on the same batch), and the effect of ``num_threads``.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import gymnasium as gym
 import numpy as np
 
 import cpa_gym  # noqa: F401  (registers CPABicycle-v0)
+from cpa_gym.integrate import erk_batch, erk_batch_threaded
 
 
-def rate_single(env, seconds, sample_in_loop, seed=0):
-    """Env steps per second with uniformly random actions (resetting on episode end)."""
+def rate_single(env, seconds, seed=0):
     rng = np.random.default_rng(seed)
     space = env.action_space
     if isinstance(space, gym.spaces.Discrete):
@@ -29,8 +37,7 @@ def rate_single(env, seconds, sample_in_loop, seed=0):
     n, t0 = 0, time.perf_counter()
     while True:
         for k in range(1024):
-            a = space.sample() if sample_in_loop else pool[k]
-            _, _, term, trunc, _ = env.step(a)
+            _, _, term, trunc, _ = env.step(pool[k])
             if term or trunc:
                 env.reset()
         n += 1024
@@ -39,85 +46,123 @@ def rate_single(env, seconds, sample_in_loop, seed=0):
             return n / dt
 
 
-def rate_vector(venv, seconds, seed=0):
-    """Env steps per second (num_envs x vector steps per second); NEXT_STEP autoreset."""
+def rate_gym_vector(venv, seconds, seed=0):
     rng = np.random.default_rng(seed)
     N = venv.num_envs
-    pool = rng.uniform(-1, 1, (64, N, 2)).astype(np.float32)
+    pool = rng.uniform(-1, 1, (16, N, 2)).astype(np.float32)
     venv.reset(seed=seed)
     n, t0 = 0, time.perf_counter()
     while True:
-        for k in range(64):
+        for k in range(16):
             venv.step(pool[k])
-        n += 64
+        n += 16
         dt = time.perf_counter() - t0
         if dt > seconds:
             return n * N / dt
 
 
+def rate_sb3(venv, seconds, seed=0):
+    rng = np.random.default_rng(seed)
+    N = venv.num_envs
+    pool = rng.uniform(-1, 1, (16, N, 2)).astype(np.float32)
+    venv.reset()
+    n, t0 = 0, time.perf_counter()
+    while True:
+        for k in range(16):
+            venv.step(pool[k])
+        n += 16
+        dt = time.perf_counter() - t0
+        if dt > seconds:
+            return n * N / dt
+
+
+def rate_integrator(core, seconds, threaded):
+    """Env-steps per second of the integrator alone on a core's batch (no env work)."""
+    cfg = core.cfg
+    S = core.states.copy()
+    out = np.empty_like(S)
+    st = np.zeros(core.n, np.int64)
+    T = np.random.default_rng(0).uniform(-0.1, 0.1, (core.n, 2))
+    f = erk_batch_threaded if threaded else erk_batch
+    args = (S, T, cfg.p, cfg.tableau.A, cfg.tableau.b, cfg.dt, cfg.substeps, cfg.max_roll,
+            cfg.min_margin, out, st)
+    f(*args)
+    n, t0 = 0, time.perf_counter()
+    while True:
+        for _ in range(16):
+            f(*args)
+        n += 16
+        dt = time.perf_counter() - t0
+        if dt > seconds:
+            return n * core.n / dt
+
+
+def best_pair(fn_ref, fn, rounds, seconds):
+    """Best rate of each over alternating rounds."""
+    a = b = 0.0
+    for _ in range(rounds):
+        a = max(a, fn_ref(seconds / rounds))
+        b = max(b, fn(seconds / rounds))
+    return a, b
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=2.0, help="timing per measurement")
+    ap.add_argument("--seconds", type=float, default=1.0, help="timing per measurement")
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--sizes", type=int, nargs="+", default=[1, 16, 256, 1024])
     args = ap.parse_args()
-    s = args.seconds
+    s, rounds = args.seconds, args.rounds
+    print(f"machine: {os.cpu_count()} cores; load average {os.getloadavg()[0]:.2f} at start")
 
-    # warm up numba (compiled kernels load from cache or compile here, not in the timing)
     t0 = time.perf_counter()
     warm = gym.make("CPABicycle-v0")
     warm.reset(seed=0)
     warm.step(warm.action_space.sample())
-    v = gym.make_vec("CPABicycle-v0", num_envs=2)
-    v.reset(seed=0)
-    v.step(v.action_space.sample())
-    print(f"warm-up (numba load/compile, weave speed): {time.perf_counter() - t0:.2f} s")
+    for nt in (1, 2):
+        v = gym.make_vec("CPABicycle-v0", num_envs=256, num_threads=nt)
+        v.reset(seed=0)
+        v.step(v.action_space.sample())
+    print(f"warm-up (numba cache load or compile, weave speed): {time.perf_counter() - t0:.2f} s")
 
     cart = gym.make("CartPole-v1")
     bike = gym.make("CPABicycle-v0")
-    print("\nsingle env through gymnasium.make, random actions")
-    res = {}
-    rounds = 5  # alternate the two envs in short rounds and keep each one's best rate, so a
-    #            burst of load from elsewhere on the machine does not land on one side only
-    for label, inloop in (("pre-drawn actions", False), ("action_space.sample() per step", True)):
-        rc = rb = 0.0
-        for _ in range(rounds):
-            rc = max(rc, rate_single(cart, s / rounds, inloop))
-            rb = max(rb, rate_single(bike, s / rounds, inloop))
-        res[inloop] = rb
-        print(f"  {label:32s} CartPole-v1 {rc:9.0f} steps/s   CPABicycle-v0 {rb:9.0f} steps/s"
-              f"   ratio {rb / rc:.2f}  (goal >= 0.5)")
-    for sub in (2,):
-        e = gym.make("CPABicycle-v0", substeps=sub)
-        rb = rate_single(e, s, False)
-        rc = rate_single(cart, s, False)
-        print(f"  (for reference, substeps={sub} instead of 4: {rb:9.0f} steps/s, ratio "
-              f"{rb / rc:.2f})")
-    single = res[False]
-
-    print("\nnative vector env (gymnasium.make_vec), env-steps per second")
-    for N in (1, 16, 256):
-        venv = gym.make_vec("CPABicycle-v0", num_envs=N)
-        r = max(rate_vector(venv, s / 3) for _ in range(3))
-        print(f"  N = {N:4d}: {r:10.0f} env-steps/s   {r / single:5.2f} x single env"
-              + ("   (goal >= 4)" if N == 256 else ""))
-        venv.close()
+    rc, rb = best_pair(lambda t: rate_single(cart, t), lambda t: rate_single(bike, t),
+                       rounds, 2 * s)
+    print(f"\nCartPole-v1 (gymnasium.make): {rc:9.0f} steps/s")
+    print(f"| what | N | threads | env-steps/s | x CartPole-v1 |\n|---|---|---|---|---|")
+    print(f"| CPABicycle-v0, gymnasium.make | 1 | 1 | {rb:.0f} | {rb / rc:.2f} |")
 
     try:
         from cpa_gym.envs.sb3 import make_sb3_vec_env
     except ImportError:
-        return
-    print("\nSB3 VecEnv, env-steps per second")
-    for N in (16, 256):
-        venv = make_sb3_vec_env(N, seed=0)
-        venv.reset()
-        rng = np.random.default_rng(0)
-        pool = rng.uniform(-1, 1, (64, N, 2)).astype(np.float32)
-        n, t0 = 0, time.perf_counter()
-        while time.perf_counter() - t0 < s:
-            for k in range(64):
-                venv.step(pool[k])
-            n += 64
-        r = n * N / (time.perf_counter() - t0)
-        print(f"  N = {N:4d}: {r:10.0f} env-steps/s   {r / single:5.2f} x single env")
+        make_sb3_vec_env = None
+    overhead = []
+    for N in args.sizes:
+        for nt in sorted({1, None}, key=lambda x: x or 0):
+            venv = gym.make_vec("CPABicycle-v0", num_envs=N, num_threads=nt)
+            used = venv.unwrapped._core.num_threads
+            if nt is None and used == 1:
+                venv.close()
+                continue
+            rcv, rv = best_pair(lambda t: rate_single(cart, t),
+                                lambda t: rate_gym_vector(venv, t), rounds, s)
+            print(f"| native vector env (make_vec) | {N} | {used} | {rv:.0f} | {rv / rcv:.2f} |")
+            core = venv.unwrapped._core
+            ri = max(rate_integrator(core, s / rounds, used > 1) for _ in range(rounds))
+            overhead.append((N, used, 1e6 / rv - 1e6 / ri, 1e6 / ri))
+            venv.close()
+            if make_sb3_vec_env is not None:
+                sb = make_sb3_vec_env(N, seed=0, num_threads=nt)
+                rcs, rs = best_pair(lambda t: rate_single(cart, t), lambda t: rate_sb3(sb, t),
+                                    rounds, s)
+                print(f"| SB3 VecEnv (make_sb3_vec_env) | {N} | {used} | {rs:.0f} | "
+                      f"{rs / rcs:.2f} |")
+    print("\nper env-step: integrator alone vs everything else in a native vector step")
+    print("| N | threads | integrator (us) | non-physics overhead (us) |\n|---|---|---|---|")
+    for N, used, ov, phys in overhead:
+        print(f"| {N} | {used} | {phys:.3f} | {ov:.3f} |")
+    print(f"\nload average {os.getloadavg()[0]:.2f} at end")
 
 
 if __name__ == "__main__":

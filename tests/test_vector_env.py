@@ -150,3 +150,23 @@ def test_sb3_vec_env_checker_and_ppo():
     action, _ = model.predict(obs, deterministic=True)
     assert action.shape == (4, 2)
     venv.close()
+
+
+def test_info_of_one_row_is_that_row_of_the_batch_info():
+    """The single env's and SB3's per-env info are row i of the vector env's info."""
+    from cpa_gym.envs import INFO_KEYS
+    venv = CPABicycleVectorEnv(num_envs=3)
+    venv.reset(seed=4)
+    venv.step(np.full((3, 2), 0.3))
+    core = venv._core
+    cols = core.info()
+    assert set(cols) == set(INFO_KEYS)
+    for i in range(3):
+        row = core.info(i)
+        assert set(row) == set(INFO_KEYS)
+        for k in INFO_KEYS:
+            if cols[k] is None:
+                assert row[k] is None
+            else:
+                np.testing.assert_array_equal(np.asarray(row[k]), cols[k][i], err_msg=k)
+        assert isinstance(row["energy"], float) and isinstance(row["position"], tuple)

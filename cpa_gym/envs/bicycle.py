@@ -14,7 +14,8 @@ import numpy as np
 
 from ..integrate import DEFAULT_DT
 from ..model.bicycle import Status
-from .core import REASONS, TIME_LIMIT, BatchCore, as_actions, row_info
+from .compiled import F_REWARD, F_SPEED
+from .core import REASONS, TIME_LIMIT, BatchCore, as_actions
 from .task import TaskConfig
 
 __all__ = ["CPABicycleEnv"]
@@ -206,23 +207,24 @@ class CPABicycleEnv(gym.Env):
         self._path = [(float(core.states[0, 0]), float(core.states[0, 1]))]
         if self.render_mode == "human":
             self.render()
-        return core.obs[0].copy(), row_info(core.info(), 0)
+        return core.obs[0].copy(), core.info(0)
 
     def step(self, action):
-        a = as_actions(action, (2,))
         core = self._core
-        reward, terminated, truncated = core.step(a.reshape(1, 2))
-        info = row_info(core.info(), 0)
-        terminated, truncated = bool(terminated[0]), bool(truncated[0])
+        core.advance(as_actions(action, (2,)).reshape(1, 2))
+        info = core.info(0)
+        status = int(core.status[0])
+        terminated = status != Status.OK
+        truncated = not terminated and int(core.steps[0]) >= core.max_steps
         if terminated:
-            info["reason"] = REASONS[Status(int(core.status[0]))]
+            info["reason"] = REASONS[Status(status)]
         elif truncated:
             info["reason"] = TIME_LIMIT
         if self.render_mode is not None:
             self._path.append(info["position"])
             if self.render_mode == "human":
                 self.render()
-        return core.obs[0].copy(), float(reward[0]), terminated, truncated, info
+        return core.obs[0].copy(), float(core.feat[0, F_REWARD]), terminated, truncated, info
 
     def render(self):
         if self.render_mode is None:
@@ -245,7 +247,7 @@ class CPABicycleEnv(gym.Env):
         cfg, core = self.cfg, self._core
         state = core.states[0]
         return {"state": state, "params": cfg.params, "path": self._path,
-                "speed": float(core.info()["speed"][0]), "target_speed": self.target_speed,
+                "speed": float(core.feat[0, F_SPEED]), "target_speed": self.target_speed,
                 "weave_speed": self.weave_speed, "speed_bound": cfg.speed_bound,
                 "time": int(core.steps[0]) * cfg.dt, "max_roll": cfg.max_roll,
                 "front_contact": cfg.bike.front_contact(state)}

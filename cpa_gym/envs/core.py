@@ -17,9 +17,9 @@ from .. import threads
 from ..model.bicycle import N_STATE, THETA, Status
 from .compiled import (F_ENERGY, F_REWARD, F_REWARD_EFFORT, F_REWARD_ROLL, F_REWARD_SPEED,
                        F_SPEED, observe, step_batch, step_batch_threaded)
-from .task import FEATURE_NAMES, INFO_KEYS, N_OBS, TaskConfig
+from .task import FEATURE_NAMES, N_OBS, TaskConfig
 
-__all__ = ["BatchCore", "as_actions", "row_info", "REASONS"]
+__all__ = ["BatchCore", "as_actions", "REASONS", "TIME_LIMIT"]
 
 #: ``info["reason"]`` for each way an episode ends.
 REASONS = {Status.CAPSIZE: "capsize", Status.SINGULAR: "singular",
@@ -147,7 +147,14 @@ class BatchCore:
     def step(self, actions):
         """Advance every row; returns (reward, terminated, truncated) as fresh arrays and
         leaves the observations in ``self.obs`` (status in ``self.status``)."""
-        a = as_actions(actions, (self.n, 2))
+        self.advance(as_actions(actions, (self.n, 2)))
+        terminated = self.status != Status.OK
+        truncated = ~terminated & (self.steps >= self.max_steps)
+        return self.feat[:, F_REWARD].copy(), terminated, truncated
+
+    def advance(self, a):
+        """The compiled step on float (N, 2) actions ``a``, then the state swap and the step
+        count (no flags: the single environment reads row 0 itself)."""
         cfg = self.cfg
         if self.noise is None:
             noise = self._zero_noise
@@ -164,9 +171,6 @@ class BatchCore:
             raise ValueError(f"actions must be finite, got {a[k]} for sub-environment {k}")
         self.states, self.next = self.next, self.states
         self.steps += 1
-        terminated = self.status != Status.OK
-        truncated = ~terminated & (self.steps >= self.max_steps)
-        return self.feat[:, F_REWARD].copy(), terminated, truncated
 
     def reasons(self, terminated, truncated) -> np.ndarray:
         r = np.full(self.n, "", dtype=object)
@@ -176,11 +180,23 @@ class BatchCore:
         return r
 
     # ------------------------------------------------------------------ info
-    def info(self) -> dict[str, np.ndarray]:
-        """``info`` of every row as arrays over rows (keys ``INFO_KEYS``); the one place
-        where ``info`` is built."""
-        s, f = self.states, self.feat
+    def info(self, row: int | None = None) -> dict:
+        """``info`` (keys ``INFO_KEYS``): of every row as arrays over rows, or of one ``row``
+        as Python scalars (``state`` a (10,) array, ``position`` an (x, y) tuple), as the
+        single environment and SB3's per-env dicts report it. The one place where ``info``
+        is built."""
         weave = self.cfg.weave_speed_info
+        if row is not None:
+            s = self.states[row]
+            x, y, heading = s[:3].tolist()
+            f = self.feat[row].tolist()
+            return {"state": s.copy(), "energy": f[F_ENERGY], "position": (x, y),
+                    "heading": heading, "speed": f[F_SPEED],
+                    "target_speed": float(self.targets[row]), "weave_speed": weave,
+                    "time": int(self.steps[row]) * self.cfg.dt,
+                    "reward_speed": f[F_REWARD_SPEED], "reward_roll": f[F_REWARD_ROLL],
+                    "reward_effort": f[F_REWARD_EFFORT]}
+        s, f = self.states, self.feat
         return {"state": s.copy(), "energy": f[:, F_ENERGY].copy(),
                 "position": s[:, :2].copy(), "heading": s[:, THETA].copy(),
                 "speed": f[:, F_SPEED].copy(), "target_speed": self.targets.copy(),
@@ -189,20 +205,3 @@ class BatchCore:
                 "reward_speed": f[:, F_REWARD_SPEED].copy(),
                 "reward_roll": f[:, F_REWARD_ROLL].copy(),
                 "reward_effort": f[:, F_REWARD_EFFORT].copy()}
-
-
-def row_info(info: dict, i: int) -> dict:
-    """Row i of ``BatchCore.info()`` as Python scalars (``state`` a (10,) array,
-    ``position`` an (x, y) tuple): the single environment's and SB3's per-env ``info``."""
-    out = {}
-    for k in INFO_KEYS:
-        v = info[k]
-        if v is None:
-            out[k] = None
-        elif k == "state":
-            out[k] = v[i].copy()
-        elif k == "position":
-            out[k] = (float(v[i, 0]), float(v[i, 1]))
-        else:
-            out[k] = v[i].item()
-    return out

@@ -19,7 +19,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 
-from .core import BatchCore, row_info
+from .core import BatchCore
 from .task import TaskConfig
 
 __all__ = ["CPABicycleSB3VecEnv", "make_sb3_vec_env"]
@@ -60,8 +60,7 @@ class CPABicycleSB3VecEnv(VecEnv):
         opts = [core.cfg.check_options(self._options[i] or None) for i in range(self.num_envs)]
         for i in range(self.num_envs):
             core.reset_env(i, self._seeds[i], opts[i])
-        info = core.info()
-        self.reset_infos = [row_info(info, i) for i in range(self.num_envs)]
+        self.reset_infos = [core.info(i) for i in range(self.num_envs)]
         self._reset_seeds()
         self._reset_options()
         return core.obs.copy()
@@ -78,10 +77,9 @@ class CPABicycleSB3VecEnv(VecEnv):
         ended = np.flatnonzero(dones)
         if ended.size:
             reasons = core.reasons(terminated, truncated)
-            info = core.info()
             for i in ended:
                 i = int(i)
-                infos[i] = row_info(info, i)
+                infos[i] = core.info(i)
                 infos[i].update({"terminal_observation": obs[i].copy(),
                                  "TimeLimit.truncated": bool(truncated[i] and not terminated[i]),
                                  "reason": reasons[i]})
