@@ -195,8 +195,33 @@ def test_cli_stability(tmp_path):
     out = _cli("stability", "--out", str(tmp_path), "--quiet")
     assert out.returncode == 0, out.stderr
     assert "self-stable range" in out.stdout
-    for f in ("stability.json", "eigenvalues.csv", "controllability.csv", "eigenvalues.png"):
-        assert (tmp_path / f).stat().st_size > 0
+    # The files hold what the library computes (the physics itself is checked elsewhere
+    # against independent computations): the range, eigenvalue rows, the steer-only limit.
+    import csv
+    import json
+
+    import matplotlib.image
+
+    bike = CPABicycle()
+    d = json.loads((tmp_path / "stability.json").read_text())
+    weave, capsize = self_stable_range(bike)
+    assert d["self_stable_range_rad_s"] == pytest.approx([weave, capsize], rel=1e-12)
+    rim = bike.params.R + bike.params.r
+    assert d["self_stable_range_m_s"] == pytest.approx([rim * weave, rim * capsize], rel=1e-12)
+    assert d["steer_controllability_limit_rad_s"] == pytest.approx(
+        steer_controllability_limit(bike), rel=1e-9)
+    rows = list(csv.DictReader(open(tmp_path / "eigenvalues.csv")))
+    assert len(rows) > 100
+    for r in rows[::40]:
+        chi = float(r["chi_dot"])
+        ev = eigenvalues(bike, chi)
+        got = np.array([float(r[f"re{k}"]) + 1j * float(r[f"im{k}"]) for k in range(4)])
+        np.testing.assert_allclose(np.sort_complex(got), np.sort_complex(ev), atol=1e-9)
+        assert float(r["speed"]) == pytest.approx(rim * chi)
+    ctrl = list(csv.DictReader(open(tmp_path / "controllability.csv")))
+    assert {int(r["kalman_rank"]) for r in ctrl} <= {3, 4} and len(ctrl) > 100
+    img = matplotlib.image.imread(tmp_path / "eigenvalues.png")
+    assert img.shape[0] > 200 and img.shape[1] > 200 and img.std() > 0.01   # not blank
 
 
 @pytest.mark.parametrize("bad", [["stability", "--params", "/nonexistent/params.json"],
