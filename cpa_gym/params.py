@@ -298,3 +298,158 @@ class BicycleParameters:
         if name not in presets:
             raise ValueError(f"unknown parameter preset {name!r}; known: {sorted(presets)}")
         return presets[name]()
+
+    # ------------------------------------------------------------------ random bicycles
+    #: Fields that ``sample`` perturbs by default: masses, centre-of-mass positions, inertia
+    #: tensors, wheelbase, caster, R and r (not gravity, steer damping or the wheel inertias).
+    SAMPLE_FIELDS = ("wheelbase", "caster", "R", "r", "m_rear_wheel", "m_rear_frame",
+                     "x_rear_frame", "z_rear_frame", "I_rear_frame", "m_front_frame",
+                     "x_front_frame", "z_front_frame", "I_front_frame", "m_front_wheel")
+    #: Layout of the factor vector that ``sample`` draws at every attempt: (field, number of
+    #: factors), in this order, for every field whether selected or not (23 factors).
+    SAMPLE_LAYOUT = (("gravity", 1), ("wheelbase", 1), ("caster", 1), ("R", 1), ("r", 1),
+                     ("m_rear_wheel", 1), ("m_rear_frame", 1), ("x_rear_frame", 1),
+                     ("z_rear_frame", 1), ("I_rear_frame", 3), ("m_front_frame", 1),
+                     ("x_front_frame", 1), ("z_front_frame", 1), ("I_front_frame", 3),
+                     ("m_front_wheel", 1), ("I_rear_wheel", 2), ("I_front_wheel", 1),
+                     ("steer_damping", 1))
+    #: Attempts ``sample`` makes before it gives up on a spread.
+    SAMPLE_ATTEMPTS = 100
+
+    @classmethod
+    def sample(cls, rng, spread: float = 0.2, base: "BicycleParameters | None" = None,
+               fields=None, *, max_attempts: int = SAMPLE_ATTEMPTS) -> "BicycleParameters":
+        """A random bicycle near ``base`` (default: the thesis bicycle).
+
+        Every selected field (``fields``, default ``SAMPLE_FIELDS``; any field name may be
+        given) is scaled by its own factor drawn uniformly from [1 - spread, 1 + spread);
+        unselected fields keep the base's values exactly. The caster is scaled as an angle.
+        ``spread`` must lie in [0, 1); ``spread == 0`` (or no fields) returns ``base`` itself
+        and draws nothing.
+
+        Inertia tensors (``I_rear_frame``, ``I_front_frame``) get three factors, one per
+        principal *second moment* of the body's mass distribution (the eigenvalues of
+        S = tr(I)/2 - I, in ascending order), with the principal axes kept: the body is
+        stretched or squeezed along its own principal axes, and I' = tr(S') - S'. Since the
+        second moments stay positive, every drawn tensor is positive definite and satisfies
+        the triangle inequality, products of inertia follow the axes (a product that is zero
+        in the base stays exactly zero), and each principal moment of inertia, a sum of two
+        second moments, changes by a factor between its two factors, so also inside
+        [1 - spread, 1 + spread].
+
+        Wheel inertias: if the base's are the defaults (homogeneous torus and sphere derived
+        from the wheel masses, R and r), they are recomputed from the drawn masses and radii,
+        unless ``fields`` names them. Named explicitly, ``I_front_wheel`` gets one factor and
+        ``I_rear_wheel`` two, on the torus's second moments in its plane (I_axial / 2) and
+        along its axle (I_diametral - I_axial / 2), the same way as the tensors. A base with
+        non-default wheel inertias keeps them unless they are named.
+
+        Draw order (stable; the environments draw a bicycle from each episode's seed): each
+        attempt makes exactly one call ``rng.uniform(1 - spread, 1 + spread, size=23)`` whose
+        entries are assigned by ``SAMPLE_LAYOUT``, the same positions whether a field is
+        selected or not (so selecting fewer fields leaves the others' factors unchanged). A
+        draw that fails validation is discarded and redrawn, up to ``max_attempts`` times;
+        then ``ValueError`` names the spread. The same generator state (or the same integer
+        seed, passed to ``numpy.random.default_rng``) gives the same bicycle.
+
+        ``rng``: a ``numpy.random.Generator`` (advanced in place) or a non-negative int seed;
+        anything else is a ``TypeError``.
+        """
+        if isinstance(spread, bool) or not isinstance(spread, (int, float, np.integer,
+                                                               np.floating)):
+            raise TypeError(f"spread must be a real number, got {type(spread).__name__}")
+        spread = float(spread)
+        if not 0.0 <= spread < 1.0:
+            raise ValueError(f"spread must lie in [0, 1), got {spread}")
+        if base is None:
+            base = cls.thesis()
+        elif not isinstance(base, BicycleParameters):
+            raise TypeError(f"base must be a BicycleParameters or None, got "
+                            f"{type(base).__name__}")
+        known = tuple(name for name, _ in cls.SAMPLE_LAYOUT)
+        if fields is None:
+            fields = cls.SAMPLE_FIELDS
+        elif isinstance(fields, str):
+            fields = (fields,)
+        try:
+            fields = tuple(fields)
+        except TypeError:
+            raise TypeError(f"fields must be a sequence of field names or None, got "
+                            f"{type(fields).__name__}") from None
+        for name in fields:
+            if not isinstance(name, str):
+                raise TypeError(f"fields must be field names (str), got {name!r}")
+        unknown = sorted(set(fields) - set(known))
+        if unknown:
+            raise ValueError(f"unknown field(s) to sample: {', '.join(unknown)}; known: "
+                             f"{', '.join(known)}")
+        if isinstance(max_attempts, bool) or not isinstance(max_attempts, (int, np.integer)) \
+                or max_attempts < 1:
+            raise ValueError(f"max_attempts must be a positive integer, got {max_attempts!r}")
+        if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool):
+            if rng < 0:
+                raise ValueError(f"a seed must be a non-negative integer, got {rng}")
+            rng = np.random.default_rng(int(rng))
+        elif not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a numpy.random.Generator or an int seed, got "
+                            f"{type(rng).__name__}")
+        selected = set(fields)
+        if spread == 0.0 or not selected:
+            return base
+
+        m1, R, r = base.m_rear_wheel, base.R, base.r
+        derived_rear = "I_rear_wheel" not in selected and all(
+            math.isclose(a, b, rel_tol=1e-12, abs_tol=0.0) for a, b in zip(
+                base.I_rear_wheel, ((5 / 8 * r**2 + R**2 / 2) * m1, (3 / 4 * r**2 + R**2) * m1)))
+        derived_front = "I_front_wheel" not in selected and math.isclose(
+            base.I_front_wheel, 2 / 5 * base.m_front_wheel * r**2, rel_tol=1e-12, abs_tol=0.0)
+        size = sum(width for _, width in cls.SAMPLE_LAYOUT)
+        last = None
+        for _ in range(int(max_attempts)):
+            k = rng.uniform(1.0 - spread, 1.0 + spread, size=size)
+            changes, i = {}, 0
+            for name, width in cls.SAMPLE_LAYOUT:
+                f, i = k[i:i + width], i + width
+                if name not in selected:
+                    continue
+                v = getattr(base, name)
+                if name in _INERTIA_FIELDS:
+                    changes[name] = cls._scale_tensor(v, f)
+                elif name == "I_rear_wheel":
+                    changes[name] = cls._scale_wheel(v, f)
+                else:
+                    changes[name] = v * float(f[0])
+            if derived_rear:
+                changes["I_rear_wheel"] = None
+            if derived_front:
+                changes["I_front_wheel"] = None
+            try:
+                return dataclasses.replace(base, **changes)
+            except ValueError as e:
+                last = e
+        raise ValueError(f"spread {spread} produced no valid bicycle in {max_attempts} "
+                         f"attempts (fields: {', '.join(sorted(selected))}); last violation: "
+                         f"{last}. Use a smaller spread or fewer fields.")
+
+    @staticmethod
+    def _scale_tensor(c, f) -> tuple:
+        """Scale the principal second moments of the tensor ``c`` (six entries) by ``f``
+        (three factors, ascending second moments), keeping the principal axes."""
+        t = _tensor(c)
+        s, V = np.linalg.eigh(np.trace(t) / 2 * np.eye(3) - t)
+        S = (V * (s * np.asarray(f, dtype=float))) @ V.T
+        t2 = np.trace(S) * np.eye(3) - S
+        out = [t2[0, 0], t2[1, 1], t2[2, 2], t2[0, 1], t2[0, 2], t2[1, 2]]
+        tol = 1e-12 * float(np.trace(t))
+        for j in (3, 4, 5):   # a product zero by symmetry stays zero (not rounding noise)
+            if c[j] == 0.0 and abs(out[j]) <= tol:
+                out[j] = 0.0
+        return tuple(float(x) for x in out)
+
+    @staticmethod
+    def _scale_wheel(c, f) -> tuple:
+        """Scale an axisymmetric wheel's (diametral, axial) moments through its second
+        moments in its plane (factor ``f[0]``) and along its axle (``f[1]``)."""
+        diam, axial = c
+        s_plane, s_axle = axial / 2, diam - axial / 2
+        return (f[0] * s_plane + f[1] * s_axle, 2 * f[0] * s_plane)

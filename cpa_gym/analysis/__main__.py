@@ -1,6 +1,7 @@
-"""Command line: ``python -m cpa_gym.analysis stability|turns|passive|figures``.
+"""Command line: ``python -m cpa_gym.analysis stability|turns|passive|figures|population``.
 
-Prints tables and writes CSV, JSON (and PNG for ``figures`` and ``stability``) into ``--out``.
+Prints tables and writes CSV, JSON (and PNG for ``figures``, ``stability`` and
+``population``) into ``--out``.
 """
 
 from __future__ import annotations
@@ -223,8 +224,45 @@ def cmd_figures(bike, out: Path, args) -> dict:
     return {"figures": [str(p) for p in paths]}
 
 
+def cmd_population(bike, out: Path, args) -> dict:
+    import time
+
+    from .population import population, population_figure
+
+    if args.seed < 0:
+        build_parser().error(f"argument --seed: must be non-negative, got {args.seed}")
+    t0 = time.perf_counter()
+    try:
+        res = population(args.n, args.spread, args.seed, base=bike.params, fields=args.fields,
+                         steer_axis=bike.steer_axis, torque_bound=args.torque_bound,
+                         progress=not args.quiet)
+    except ValueError as e:  # the spread cannot produce a valid bicycle from this base
+        build_parser().error(f"argument --spread: {e}")
+    elapsed = time.perf_counter() - t0
+    summary = res.summary()
+    print(f"{res.n} bicycles, every field of {', '.join(res.fields)}\n  scaled by "
+          f"U[1 - {res.spread:g}, 1 + {res.spread:g}] (seed {res.seed}); "
+          f"steer-only limit at {res.torque_bound:g} N m\n")
+    print(res.table())
+    print(f"\nnever self-stable (below 300 rad/s): {summary['never_self_stable_fraction']:.1%}"
+          f"; capsize above 300 rad/s: {summary['capsize_above_300_rad_s_fraction']:.1%}; "
+          f"steer-only limit undefined: {summary['steer_limit_undefined_fraction']:.1%}")
+    mid = summary["stable_at_nominal_mid_band"]
+    print(f"self-stable at the nominal band's centre ({mid['speed']:.3f} m/s): "
+          f"{mid['fraction']:.1%}; weave speed below the steer-only limit: "
+          f"{summary['weave_below_steer_limit_fraction']:.1%}")
+    print(f"({elapsed:.1f} s)")
+    summary["seconds"] = elapsed
+    rows = res.rows()
+    _write_csv(out / "population.csv", rows)
+    _write_json(out / "population.json", {**summary, "bicycles": [
+        {**r, "params": p.to_dict()} for r, p in zip(rows, res.params)]})
+    population_figure(res, out / "population.png")
+    return summary
+
+
 COMMANDS = {"stability": cmd_stability, "turns": cmd_turns, "passive": cmd_passive,
-            "figures": cmd_figures}
+            "figures": cmd_figures, "population": cmd_population}
 
 
 def _range(s):
@@ -249,13 +287,36 @@ def _positive(typ):
     return f
 
 
+def _spread(s):
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {s!r}") from None
+    if not 0 <= v < 1:
+        raise argparse.ArgumentTypeError(f"must lie in [0, 1), got {s!r}")
+    return v
+
+
+def _fields(s):
+    from ..params import BicycleParameters
+    names = tuple(n.strip() for n in s.split(",") if n.strip())
+    known = [n for n, _ in BicycleParameters.SAMPLE_LAYOUT]
+    unknown = [n for n in names if n not in known]
+    if not names or unknown:
+        raise argparse.ArgumentTypeError(f"unknown field(s) {', '.join(unknown) or s!r}; "
+                                         f"known: {', '.join(known)}")
+    return names
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m cpa_gym.analysis",
                                 description="Stability analysis of the CPA bicycle.")
     p.add_argument("command", choices=sorted(COMMANDS),
                    help="stability: eigenvalues, self-stable range, controllability, LQR; "
                         "turns: steady turns over speed; passive: zero-torque Monte Carlo; "
-                        "figures: all of them plus the chapter-5 runs, as PNG")
+                        "figures: all of them plus the chapter-5 runs, as PNG; "
+                        "population: weave, capsize and steer-only speeds of random "
+                        "bicycles")
     p.add_argument("--params", metavar="FILE", help="BicycleParameters JSON (default: thesis)")
     p.add_argument("--steer-axis", choices=("consistent", "appendix"), default="consistent")
     p.add_argument("--out", default="out/analysis", help="output directory (default %(default)s)")
@@ -280,7 +341,15 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--steer", type=_positive(float), default=2.0,
                    help="max |psi0| of the perturbations, deg")
     g.add_argument("--t-end", type=_positive(float), default=10.0, help="run length, s")
-    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--seed", type=int, default=0, help="random seed (passive, population)")
+    g = p.add_argument_group("population")
+    g.add_argument("--spread", type=_spread, default=0.2,
+                   help="relative spread of every sampled field, in [0, 1) (default "
+                        "%(default)s); --params gives the base bicycle")
+    g.add_argument("-n", "--bicycles", dest="n", type=_positive(int), default=200,
+                   help="number of bicycles (default %(default)s)")
+    g.add_argument("--fields", type=_fields, default=None, metavar="F1,F2,...",
+                   help="fields to sample (default: BicycleParameters.SAMPLE_FIELDS)")
     return p
 
 

@@ -26,6 +26,7 @@ import math
 
 import numpy as np
 import scipy.linalg as sla
+import threadpoolctl
 from scipy.optimize import brentq
 
 from ..params import BicycleParameters
@@ -35,7 +36,7 @@ from .bicycle import CPABicycle
 __all__ = ["linearize", "eigenvalues", "max_real_part", "self_stable_range", "steer_system",
            "min_energy_gain", "min_balancing_torque", "steer_controllability_limit",
            "CharacteristicSpeeds", "characteristic_speeds", "stable_range_of",
-           "steer_limit_of"]
+           "steer_limit_of", "single_threaded_blas"]
 
 
 _H = 1e-30  # complex step: f(x + ih) = f(x) + ih f'(x) + O(h^2), no cancellation
@@ -217,12 +218,20 @@ class CharacteristicSpeeds:
     torque_bound: float
 
 
+def single_threaded_blas():
+    """BLAS on one thread for the block: the 4x4 solves of this module are far too small to
+    share, and on a busy machine each waits ~15 ms for BLAS's other threads (the steer-only
+    limit took 3.7 s, 0.3 s on one thread; the results are the same bits)."""
+    return threadpoolctl.threadpool_limits(1, user_api="blas")
+
+
 @functools.lru_cache(maxsize=256)
 def stable_range_of(params: BicycleParameters, steer_axis: str = "consistent"):
     """``self_stable_range`` (rad/s) of a parameter set, cached; (inf, inf) if never
     self-stable."""
     try:
-        return self_stable_range(CPABicycle(params, steer_axis))
+        with single_threaded_blas():
+            return self_stable_range(CPABicycle(params, steer_axis))
     except ValueError:
         return math.inf, math.inf
 
@@ -233,7 +242,8 @@ def steer_limit_of(params: BicycleParameters, steer_axis: str = "consistent",
     """``steer_controllability_limit`` (rad/s) of a parameter set, cached; inf if the bound
     is exceeded even at the top of the search range."""
     try:
-        return steer_controllability_limit(CPABicycle(params, steer_axis), torque_bound)
+        with single_threaded_blas():
+            return steer_controllability_limit(CPABicycle(params, steer_axis), torque_bound)
     except ValueError:
         return math.inf
 
