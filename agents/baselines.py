@@ -1,5 +1,5 @@
-"""Baseline controllers for CPABicycle-v0, with the same ``predict`` interface as the
-trained policies (a batch of observations in, a batch of actions in [-1, 1] out).
+"""Baseline controllers for the CPA bicycle tasks, with the same ``predict`` interface as
+the trained policies (a batch of observations in, a batch of actions in [-1, 1] out).
 
 * ``PassivePolicy``: zero torques: the bicycle's own self-stability.
 * ``LQRPolicy``: what a control engineer would build: a gain-scheduled LQR on the linearised
@@ -13,9 +13,11 @@ import numpy as np
 
 from cpa_gym import CPABicycle
 from cpa_gym.analysis.control import lqr_gain
-from cpa_gym.envs.bicycle import OBS_NAMES
+from cpa_gym.envs import OBS_NAMES
 
-__all__ = ["PassivePolicy", "LQRPolicy", "make_baseline"]
+from .tasks import task_info
+
+__all__ = ["BASELINES", "PassivePolicy", "LQRPolicy", "make_baseline"]
 
 _I = {n: i for i, n in enumerate(OBS_NAMES)}
 
@@ -61,9 +63,9 @@ class LQRPolicy:
 
     @classmethod
     def from_env(cls, env, **kw) -> "LQRPolicy":
-        u = env.unwrapped
-        cfg = u.cfg
-        return cls(cfg.bike, cfg.max_steer_torque, cfg.max_wheel_torque, u.dt, **kw)
+        """For the bicycle, torque limits and control period of a (single or vector) env."""
+        t = task_info(env)
+        return cls(t.bike, t.max_steer_torque, t.max_wheel_torque, t.dt, **kw)
 
     def reset(self, n_envs: int) -> None:
         self.integral = np.zeros(n_envs)
@@ -94,9 +96,17 @@ class LQRPolicy:
         return np.clip(act, -1.0, 1.0).astype(np.float32)
 
 
+_FACTORIES = {PassivePolicy.name: lambda env: PassivePolicy(),
+              LQRPolicy.name: LQRPolicy.from_env}
+
+#: The baseline controllers, by the name the CLIs and reports use.
+BASELINES = tuple(_FACTORIES)
+
+
 def make_baseline(name: str, env):
-    if name == "passive":
-        return PassivePolicy()
-    if name == "lqr":
-        return LQRPolicy.from_env(env)
-    raise ValueError(f"unknown baseline {name!r}; known: passive, lqr")
+    """The baseline ``name`` (one of ``BASELINES``) for the task of ``env``."""
+    if not isinstance(name, str):
+        raise TypeError(f"baseline name must be a string, got {type(name).__name__}")
+    if name not in _FACTORIES:
+        raise ValueError(f"unknown baseline {name!r}; known: {', '.join(BASELINES)}")
+    return _FACTORIES[name](env)

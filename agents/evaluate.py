@@ -1,117 +1,258 @@
-"""Evaluate policies on CPABicycle-v0 and compare them.
+"""Evaluate policies on the CPA bicycle tasks and compare them.
 
-    python -m agents.evaluate --policy passive|lqr|PATH --episodes N --seed S \
-        [--speeds V1 V2 ...] [--max-roll DEG] --json OUT [--plot PNG] [--strip PNG]
-    python -m agents.evaluate --compare A.json B.json ... --plot PNG
+    python -m agents.evaluate --policy passive|lqr|PATH [...] [--env ID] --episodes N --seed S \
+        [--speeds V1 V2 ...] [--max-roll DEG] [--json OUT] [--plot PNG] [--strip PNG]
+    python -m agents.evaluate --atlas OUT.png [--policy ...] [--episodes N] [--speeds ...] \
+        [--rolls DEG ...]
+    python -m agents.evaluate --compare A.json B.json ... [--plot PNG]
 
-An episode *succeeds* when it runs to its time limit, the forward speed never exceeds the
-weave speed (the bicycle's lowest self-stable speed), and the mean speed is within 5% of the
-target. Reported per episode and aggregated: success, time upright, RMS roll, control effort
-(RMS steer and wheel torque). ``--speeds`` (m/s) evaluates ``--episodes`` episodes at each
-target speed instead of drawing targets from the environment's default range. ``--max-roll``
-sets the largest initial roll perturbation (degrees; the initial roll is uniform within
-plus/minus it): it is not the capsize threshold, which stays the environment's.
+Two measures per episode, reported side by side:
+
+* *survived*: the episode reached its time limit (no capsize, no constraint singularity);
+* *balanced* (the ``success`` of the reports): it survived, its RMS roll over the last
+  ``BALANCE_WINDOW`` (2 s) is at most ``BALANCE_MAX_RMS_ROLL_DEG`` (2 degrees), and its mean
+  speed over the same window is within ``BALANCE_SPEED_TOL`` (5 %) of the target.
+
+Why these: just below the weave speed the passive bicycle settles onto the stable weave limit
+cycle of its Hopf bifurcation (at 0.95 x the weave speed: 12-14 degrees RMS roll, a period of
+about 4.2 s), which neither falls nor drifts off the target speed in 10 s, so survival alone
+calls it ridden. On 200 default episodes the RMS roll over the last 2 s is ~0 for the LQR,
+0.54 degrees on average for the shipped PPO (at most 1.84, near 0.95 x the weave speed, where
+it leaves a small weave of its own), and at least 3.9 for every passive episode that survives:
+2 degrees separates them, and is a sixth of the limit cycle's weave. The last 2 s judge the state
+the episode ends in, not the transient of the initial perturbation, and are about half a
+weave period, over which the mean square of a sinusoid is half its squared amplitude whatever
+its phase, so a weave cannot pass by being caught near a zero crossing. The speed is judged on
+the same window: an episode starts at its target speed, so a whole-episode mean would hide a
+late drift (e.g. speeding up towards the self-stable range). The old condition "the speed
+never exceeds the weave speed" is gone: with targets at most 0.95 x the weave speed, the 5 %
+window keeps the final mean speed below it anyway, and it made any task with targets above
+the weave speed unwinnable.
+
+Evaluation runs on the task's native vector env (``gymnasium.make_vec(...,
+vectorization_mode="vector_entry_point")``), ``batch`` episodes at a time with one batched
+policy call per step; episode k is reset with seed ``seed + k`` (``seed + k + i * episodes``
+for the i-th of ``speeds``), so the results are bitwise those of single envs stepped in a
+Python loop with the same batched policy calls. ``--max-roll`` sets the largest *initial*
+roll (degrees; uniform within plus/minus it), not the capsize threshold.
+
+The atlas (``--atlas OUT.png``, and ``OUT.json`` beside it) is the balanced rate of each
+policy (by default the shipped ones, LQR and passive) over target speed x initial roll, with
+the weave speed and the steer-only balancing limit marked; its cells at initial roll R are
+the evaluation of ``--speeds ... --max-roll R`` with the same seeds.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 
-import cpa_gym  # noqa: F401  (registers CPABicycle-v0)
+from cpa_gym import STATE_NAMES
 
-__all__ = ["evaluate", "summarize", "make_policy", "success_plot", "episode_strip"]
+from .tasks import (DEFAULT_ENV_ID, TaskInfo, check_env_id, env_ids, make_env, make_vec_env,
+                    steer_only_limit, task_info)
 
-SPEED_TOL = 0.05
+__all__ = ["evaluate", "episode_result", "summarize", "make_policy", "format_table",
+           "format_speed_table", "make_report", "write_report", "read_report", "success_plot",
+           "episode_strip", "atlas", "atlas_plot", "BALANCE_WINDOW", "BALANCE_MAX_RMS_ROLL_DEG",
+           "BALANCE_SPEED_TOL", "ATLAS_SPEEDS", "ATLAS_ROLLS_DEG"]
+
+BALANCE_WINDOW = 2.0              # s, the end of the episode that is judged
+BALANCE_MAX_RMS_ROLL_DEG = 2.0    # degrees, RMS roll over that window
+BALANCE_SPEED_TOL = 0.05          # relative error of the mean speed over that window
+
+ATLAS_SPEEDS = (0.55, 0.8, 1.2, 1.8, 2.45, 3.0, 3.5, 3.88)   # m/s
+ATLAS_ROLLS_DEG = (3.0, 10.0, 20.0)
+
+_ROLL = STATE_NAMES.index("alpha")
+DEFAULT_BATCH = 500
 
 
+# --------------------------------------------------------------------------- policies
 def make_policy(spec: str, env):
-    from .baselines import make_baseline
+    """``passive`` or ``lqr`` (for the task of ``env``), else the path of a trained policy."""
+    from .baselines import BASELINES, make_baseline
 
-    if spec in ("passive", "lqr"):
+    if spec in BASELINES:
         return make_baseline(spec, env)
     from .policies import load_policy
 
     return load_policy(spec)
 
 
-def _make_env(env_kwargs, render_mode=None):
-    return gym.make("CPABicycle-v0", render_mode=render_mode, **(env_kwargs or {})).unwrapped
+# --------------------------------------------------------------------------- episodes
+def episode_result(seed: int, target: float, roll, speed, actions, reason: str,
+                   task: TaskInfo) -> dict:
+    """The measures of one episode from its per-step roll (rad), speed (m/s) and actions
+    (steps x 2, as sent), all of the steps the episode ran."""
+    roll, speed = np.asarray(roll, np.float64), np.asarray(speed, np.float64)
+    n = roll.shape[0]
+    w = min(n, max(1, int(round(BALANCE_WINDOW / task.dt))))
+    a = np.clip(np.asarray(actions, np.float64).reshape(n, 2), -1.0, 1.0)
+    survived = reason == "time_limit"
+    final_rms = math.degrees(math.sqrt(float(np.mean(roll[n - w:] ** 2)))) if n else math.nan
+    final_v = float(np.mean(speed[n - w:])) if n else math.nan
+    balanced = bool(survived and final_rms <= BALANCE_MAX_RMS_ROLL_DEG
+                    and abs(final_v - target) <= BALANCE_SPEED_TOL * target)
+    rms = (lambda x: math.sqrt(float(np.mean(x ** 2))) if n else math.nan)
+    return dict(seed=int(seed), target_speed=float(target), success=balanced,
+                survived=bool(survived), reason=reason, time_upright=n * task.dt,
+                rms_roll_deg=math.degrees(rms(roll)), final_rms_roll_deg=final_rms,
+                mean_speed=float(np.mean(speed)) if n else math.nan, final_mean_speed=final_v,
+                max_speed=float(np.max(speed)) if n else math.nan,
+                rms_steer_torque=rms(a[:, 0]) * task.max_steer_torque,
+                rms_wheel_torque=rms(a[:, 1]) * task.max_wheel_torque,
+                weave_speed=task.weave_speed)
+
+
+def _jobs(episodes, seed, speeds):
+    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)):
+        raise TypeError(f"episodes must be an int, got {type(episodes).__name__}")
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed must be an int, got {type(seed).__name__}")
+    if speeds is None:
+        return [(seed + k, None) for k in range(episodes)]
+    speeds = [float(v) for v in np.atleast_1d(np.asarray(speeds, dtype=np.float64))]
+    for v in speeds:
+        if not (math.isfinite(v) and v > 0):
+            raise ValueError(f"speeds must be positive and finite (m/s), got {v}")
+    return [(seed + k + i * episodes, v) for i, v in enumerate(speeds) for k in range(episodes)]
+
+
+class _Progress:
+    """A tqdm bar in env steps (shown only when the work lasts more than 2 s)."""
+
+    def __init__(self, progress, total: int, desc: str | None):
+        self.own = progress is True
+        if progress is True:
+            from tqdm.auto import tqdm
+
+            # disable=None: no bar when stderr is not a terminal (logs, CI, captured output)
+            self.bar = tqdm(total=total, desc=desc, unit="step", unit_scale=True, delay=2.0,
+                            file=sys.stderr, dynamic_ncols=True, leave=False, disable=None)
+        else:
+            self.bar = progress or None
+
+    def update(self, n):
+        if self.bar is not None:
+            self.bar.update(n)
+
+    def close(self):
+        if self.own:
+            self.bar.close()
 
 
 def evaluate(policy, episodes: int, seed: int = 0, env_kwargs: dict | None = None,
-             speeds=None, batch: int = 50) -> list[dict]:
-    """Run ``episodes`` episodes (per speed when ``speeds`` is given), ``batch`` at a time
-    with one batched policy call per step. Episode k uses reset seed ``seed + k``."""
-    if episodes < 1:
-        raise ValueError(f"episodes must be >= 1, got {episodes}")
-    jobs = [(seed + k, None) for k in range(episodes)] if speeds is None else [
-        (seed + k + i * episodes, float(v)) for i, v in enumerate(speeds) for k in range(episodes)]
+             speeds=None, *, env_id: str = DEFAULT_ENV_ID, options: dict | None = None,
+             batch: int = DEFAULT_BATCH, progress=False, desc: str | None = None) -> list[dict]:
+    """Run ``episodes`` episodes (per target speed when ``speeds`` is given) of ``policy`` on
+    ``env_id`` with ``env_kwargs``; one result dict per episode (see ``episode_result``).
+
+    ``options``: reset options (scalars) for every episode, e.g. ``{"alpha": 0.2}``.
+    ``progress``: True for a progress bar, or a tqdm bar to advance (in env steps)."""
+    jobs = _jobs(episodes, seed, speeds)
+    if options is not None and not isinstance(options, dict):
+        raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
+    if options and "target_speed" in options and speeds is not None:
+        raise ValueError("options['target_speed'] and speeds both set the target speed")
+    if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)):
+        raise TypeError(f"batch must be an int, got {type(batch).__name__}")
+    if batch < 1:
+        raise ValueError(f"batch must be >= 1, got {batch}")
+    probe = make_vec_env(env_id, 1, env_kwargs)
+    max_steps = task_info(probe).max_steps
+    probe.close()
+    bar = _Progress(progress, len(jobs) * max_steps, desc)
     results = []
-    for start in range(0, len(jobs), batch):
-        results += _run_batch(policy, jobs[start:start + batch], env_kwargs)
+    try:
+        with _one_torch_thread():
+            for start in range(0, len(jobs), batch):
+                results += _run_batch(policy, jobs[start:start + batch], env_id, env_kwargs,
+                                      options, bar)
+    finally:
+        bar.close()
     return results
 
 
-def _run_batch(policy, jobs, env_kwargs):
-    envs = [_make_env(env_kwargs) for _ in jobs]
-    obs = np.stack([e.reset(seed=s, options=None if v is None else {"target_speed": v})[0]
-                    for e, (s, v) in zip(envs, jobs)])
-    n = len(envs)
-    weave = envs[0].cfg.weave_speed
-    max_ts, max_tr = envs[0].cfg.max_steer_torque, envs[0].cfg.max_wheel_torque
-    rec = [dict(seed=s, target_speed=float(e.target_speed), steps=0, roll2=0.0, ts2=0.0,
-                tr2=0.0, vsum=0.0, vmax=-math.inf, reason=None) for e, (s, _) in zip(envs, jobs)]
+@contextlib.contextmanager
+def _one_torch_thread():
+    """A policy network of this size on a few hundred rows is 25x faster on one thread than
+    on two busy cores (thread hand-offs dominate), and training uses one thread too, so
+    evaluation does not depend on the core count."""
+    torch = sys.modules.get("torch")     # only if a policy brought it in
+    if torch is None:
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _run_batch(policy, jobs, env_id, env_kwargs, options, bar) -> list[dict]:
+    n = len(jobs)
+    venv = make_vec_env(env_id, n, env_kwargs)
+    task = task_info(venv)
+    opts = dict(options or {})
+    if jobs[0][1] is not None:
+        opts["target_speed"] = np.array([v for _, v in jobs])
+    obs, info = venv.reset(seed=[s for s, _ in jobs], options=opts or None)
+    targets = np.asarray(info["target_speed"], np.float64).copy()
+    cap = task.max_steps
+    roll, speed = np.zeros((n, cap)), np.zeros((n, cap))
+    actions = np.zeros((n, cap, 2), np.float32)
+    steps = np.zeros(n, dtype=np.int64)
+    reasons = [""] * n
     alive = np.ones(n, bool)
-    start = np.ones(n, bool)
     policy.reset(n)
+    t = 0
     while alive.any():
-        act = policy.predict(obs, episode_start=start)
-        start[:] = False
-        for i in np.flatnonzero(alive):
-            o, _, term, trunc, info = envs[i].step(act[i])
-            obs[i] = o
-            r = rec[i]
-            r["steps"] += 1
-            a = np.clip(act[i], -1, 1)
-            r["roll2"] += info["state"][4] ** 2
-            r["ts2"] += (a[0] * max_ts) ** 2
-            r["tr2"] += (a[1] * max_tr) ** 2
-            r["vsum"] += info["speed"]
-            r["vmax"] = max(r["vmax"], info["speed"])
-            if term or trunc:
-                r["reason"] = info["reason"]
-                alive[i] = False
-    out = []
-    dt = envs[0].dt
-    for e, r in zip(envs, rec):
-        k = max(r["steps"], 1)
-        mean_v = r["vsum"] / k
-        ok = (r["reason"] == "time_limit" and r["vmax"] <= weave
-              and abs(mean_v - r["target_speed"]) <= SPEED_TOL * r["target_speed"])
-        out.append(dict(seed=r["seed"], target_speed=r["target_speed"], success=bool(ok),
-                        reason=r["reason"], time_upright=r["steps"] * dt,
-                        rms_roll_deg=math.degrees(math.sqrt(r["roll2"] / k)),
-                        rms_steer_torque=math.sqrt(r["ts2"] / k),
-                        rms_wheel_torque=math.sqrt(r["tr2"] / k), mean_speed=mean_v,
-                        max_speed=r["vmax"], weave_speed=weave))
-        e.close()
-    return out
+        if t >= cap:
+            raise RuntimeError(f"{env_id}: episodes ran past their {cap}-step time limit")
+        act = np.asarray(policy.predict(obs, episode_start=np.full(n, t == 0)), np.float32)
+        # NEXT_STEP autoreset: a row whose episode ended is reset by this step; it stays out
+        # of the record (alive is False) and its action is ignored.
+        obs, _, _, _, info = venv.step(act)
+        roll[alive, t] = info["state"][alive, _ROLL]
+        speed[alive, t] = info["speed"][alive]
+        actions[alive, t] = act[alive]
+        t += 1
+        if "_reason" in info:
+            ended = np.asarray(info["_reason"], bool) & alive
+            for i in np.flatnonzero(ended):
+                reasons[i] = str(info["reason"][i])
+                steps[i] = t
+            alive &= ~ended
+        bar.update(n)
+    venv.close()
+    bar.update(n * (cap - t))
+    return [episode_result(s, targets[i], roll[i, :steps[i]], speed[i, :steps[i]],
+                           actions[i, :steps[i]], reasons[i], task)
+            for i, (s, _) in enumerate(jobs)]
 
 
+# --------------------------------------------------------------------------- reports
 def summarize(results: list[dict]) -> dict:
+    """Means over episodes, overall and per target speed: ``success`` (balanced) and
+    ``survival`` are fractions in [0, 1]."""
     def agg(rs):
-        return dict(episodes=len(rs), success_rate=float(np.mean([r["success"] for r in rs])),
-                    time_upright=float(np.mean([r["time_upright"] for r in rs])),
-                    rms_roll_deg=float(np.mean([r["rms_roll_deg"] for r in rs])),
-                    rms_steer_torque=float(np.mean([r["rms_steer_torque"] for r in rs])),
-                    rms_wheel_torque=float(np.mean([r["rms_wheel_torque"] for r in rs])))
+        m = (lambda k: float(np.mean([r[k] for r in rs])))
+        return dict(episodes=len(rs), success=m("success"), survival=m("survived"),
+                    time_upright=m("time_upright"), rms_roll_deg=m("rms_roll_deg"),
+                    final_rms_roll_deg=float(np.mean([r["final_rms_roll_deg"] for r in rs
+                                                      if r["survived"]] or [math.nan])),
+                    rms_steer_torque=m("rms_steer_torque"),
+                    rms_wheel_torque=m("rms_wheel_torque"))
     by_speed = {}
     for r in results:
         by_speed.setdefault(round(r["target_speed"], 6), []).append(r)
@@ -119,9 +260,70 @@ def summarize(results: list[dict]) -> dict:
                 by_speed={str(k): agg(v) for k, v in sorted(by_speed.items())})
 
 
-def success_plot(reports: dict, png, weave_speed=None, n_bins: int = 8) -> None:
-    """Success rate against target speed, one line per policy. ``reports`` maps a policy
-    name to its list of episode results."""
+def format_table(summaries: dict) -> str:
+    """One line per policy of ``{name: summarize(...)}``."""
+    head = (f"{'policy':<12} {'episodes':>8} {'balanced':>8} {'survived':>8} {'upright s':>9} "
+            f"{'RMS roll':>9} {'last 2 s':>9} {'RMS Ts':>7} {'RMS Tr':>7}")
+    lines = [head, "-" * len(head)]
+    for name, s in summaries.items():
+        o = s["overall"]
+        last = "-" if math.isnan(o["final_rms_roll_deg"]) else f"{o['final_rms_roll_deg']:.2f}d"
+        lines.append(f"{name:<12} {o['episodes']:>8d} {o['success']:>8.1%} {o['survival']:>8.1%} "
+                     f"{o['time_upright']:>9.2f} {o['rms_roll_deg']:>8.2f}d {last:>9} "
+                     f"{o['rms_steer_torque']:>7.3f} {o['rms_wheel_torque']:>7.3f}")
+    return "\n".join(lines)
+
+
+def format_speed_table(summaries: dict) -> str:
+    """Balanced / survived per target speed (rows) and policy (columns)."""
+    names = list(summaries)
+    speeds = sorted({k for s in summaries.values() for k in s["by_speed"]}, key=float)
+    head = f"{'target m/s':>10} " + " ".join(f"{n + ' bal/surv':>22}" for n in names)
+    lines = [head, "-" * len(head)]
+    for v in speeds:
+        cells = []
+        for n in names:
+            s = summaries[n]["by_speed"].get(v)
+            cells.append(f"{'':>22}" if s is None else
+                         f"{s['success']:>10.1%} / {s['survival']:>7.1%}  ")
+        lines.append(f"{float(v):>10.3f} " + " ".join(cells))
+    return "\n".join(lines)
+
+
+def make_report(reports: dict, **context) -> dict:
+    """The JSON layout of ``--json`` and train.py's eval.json: ``context`` (env_id, seed,
+    ...) and, per policy, its summary and per-episode results."""
+    return dict(context, policies={name: dict(summary=summarize(rs), episodes=rs)
+                                   for name, rs in reports.items()})
+
+
+def write_report(path: Path, report: dict) -> None:
+    from .rundir import atomic_write
+
+    atomic_write(Path(path), lambda p: p.write_text(json.dumps(report, indent=1, default=str)))
+
+
+def read_report(path: Path) -> tuple[dict, dict]:
+    """(context, {policy: episodes}) of a report written by ``write_report``."""
+    d = json.loads(Path(path).read_text())
+    if not isinstance(d, dict) or "policies" not in d:
+        raise ValueError(f"{path} is not an evaluation report (no 'policies')")
+    context = {k: v for k, v in d.items() if k != "policies"}
+    return context, {k: v["episodes"] for k, v in d["policies"].items()}
+
+
+# --------------------------------------------------------------------------- figures
+def _mark_speeds(ax, weave_speed=None, steer_only=None, y=0.5):
+    for v, label in ((weave_speed, " weave speed"), (steer_only, " steer-only limit")):
+        if v is not None and math.isfinite(v):
+            ax.axvline(v, color="k", ls="--", lw=1)
+            ax.text(v, y, label, rotation=90, va="center", ha="right", fontsize=8)
+
+
+def success_plot(reports: dict, png, weave_speed=None, n_bins: int = 8, steer_only=None,
+                 title: str | None = None) -> None:
+    """Balanced (solid) and survival (dotted) rate against target speed, per policy.
+    ``reports`` maps a policy name to its list of episode results."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -130,49 +332,50 @@ def success_plot(reports: dict, png, weave_speed=None, n_bins: int = 8) -> None:
     all_v = np.concatenate([[r["target_speed"] for r in rs] for rs in reports.values()])
     distinct = np.unique(np.round(all_v, 6))
     edges = None if distinct.size <= 12 else np.linspace(all_v.min(), all_v.max(), n_bins + 1)
-    for name, rs in reports.items():
-        v = np.array([r["target_speed"] for r in rs])
-        s = np.array([r["success"] for r in rs], float)
+    def rate(v, s):
         if edges is None:
             xs = np.unique(np.round(v, 6))
-            ys = [s[np.isclose(v, x, atol=1e-6)].mean() for x in xs]
-        else:
-            idx = np.clip(np.digitize(v, edges) - 1, 0, n_bins - 1)
-            xs = 0.5 * (edges[1:] + edges[:-1])
-            ys = [s[idx == b].mean() if np.any(idx == b) else np.nan for b in range(n_bins)]
-        ax.plot(xs, ys, "o-", label=name)
-    if weave_speed:
-        ax.axvline(weave_speed, color="k", ls="--", lw=1)
-        ax.text(weave_speed, 0.5, " weave speed", rotation=90, va="center")
+            return xs, [s[np.isclose(v, x, atol=1e-6)].mean() for x in xs]
+        idx = np.clip(np.digitize(v, edges) - 1, 0, n_bins - 1)
+        return (0.5 * (edges[1:] + edges[:-1]),
+                [s[idx == b].mean() if np.any(idx == b) else np.nan for b in range(n_bins)])
+
+    for name, rs in reports.items():
+        v = np.array([r["target_speed"] for r in rs])
+        (line,) = ax.plot(*rate(v, np.array([r["success"] for r in rs], float)), "o-",
+                          label=name, ms=4)
+        ax.plot(*rate(v, np.array([r["survived"] for r in rs], float)), "o:", ms=3,
+                color=line.get_color())
+    _mark_speeds(ax, weave_speed, steer_only)
     ax.set_xlabel("target speed (m/s)")
-    ax.set_ylabel("success rate")
+    ax.set_ylabel("rate (solid: balanced, dotted: survived)")
     ax.set_ylim(-0.03, 1.03)
     ax.grid(alpha=0.3)
     ax.legend()
-    ax.set_title("CPABicycle-v0: success rate against target speed")
+    ax.set_title(title or "balanced and survival rate against target speed")
     fig.tight_layout()
     fig.savefig(png, dpi=120)
     plt.close(fig)
 
 
-def episode_strip(policy, png, seed: int = 0, env_kwargs=None, n_frames: int = 6) -> None:
+def episode_strip(policy, png, seed: int = 0, env_kwargs=None, n_frames: int = 6, *,
+                  env_id: str = DEFAULT_ENV_ID) -> None:
     """A strip of rendered frames of one episode (rgb_array), evenly spaced in time."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    env = _make_env(env_kwargs, render_mode="rgb_array")
+    env = make_env(env_id, env_kwargs, render_mode="rgb_array")
+    task = task_info(env)
     obs, _ = env.reset(seed=seed)
     policy.reset(1)
     frames, t = [env.render()], [0.0]
-    every = max(1, env.cfg.max_steps // (n_frames - 1))
-    start = True
-    for k in range(1, env.cfg.max_steps + 1):
-        obs, _, term, trunc, info = env.step(policy.predict(obs, [start])[0])
-        start = False
+    every = max(1, task.max_steps // (n_frames - 1))
+    for k in range(1, task.max_steps + 1):
+        obs, _, term, trunc, info = env.step(policy.predict(obs, [k == 1])[0])
         if k % every == 0 or term or trunc:
             frames.append(env.render())
-            t.append(k * env.dt)
+            t.append(k * task.dt)
         if term or trunc:
             break
     env.close()
@@ -187,73 +390,237 @@ def episode_strip(policy, png, seed: int = 0, env_kwargs=None, n_frames: int = 6
     plt.close(fig)
 
 
-def _table(rows: dict) -> str:
-    head = f"{'policy':<10} {'episodes':>8} {'success':>8} {'upright s':>9} " \
-           f"{'RMS roll':>9} {'RMS Ts':>7} {'RMS Tr':>7}"
-    lines = [head, "-" * len(head)]
-    for name, s in rows.items():
-        o = s["overall"]
-        lines.append(f"{name:<10} {o['episodes']:>8d} {o['success_rate']:>8.1%} "
-                     f"{o['time_upright']:>9.2f} {o['rms_roll_deg']:>8.2f}d "
-                     f"{o['rms_steer_torque']:>7.3f} {o['rms_wheel_torque']:>7.3f}")
-    return "\n".join(lines)
+# --------------------------------------------------------------------------- atlas
+def atlas(policies: dict, episodes: int, seed: int, speeds=ATLAS_SPEEDS,
+          rolls_deg=ATLAS_ROLLS_DEG, env_id: str = DEFAULT_ENV_ID, env_kwargs=None,
+          progress=False) -> dict:
+    """Balanced and survival rate of each policy (``{name: policy}``) per initial roll
+    (``init_roll``, degrees) and target speed; the same seeds in every cell row."""
+    speeds = [float(v) for v in speeds]
+    rolls_deg = [float(r) for r in rolls_deg]
+    kw = dict(env_kwargs or {})
+    probe = make_env(env_id, kw)
+    task = task_info(probe)
+    probe.close()
+    total = len(policies) * len(rolls_deg) * len(speeds) * episodes * task.max_steps
+    bar = _Progress(progress, total, "atlas")
+    out = dict(env_id=env_id, env_kwargs=kw, seed=seed, episodes_per_cell=episodes,
+               speeds=speeds, rolls_deg=rolls_deg, weave_speed=task.weave_speed,
+               steer_only_limit=steer_only_limit(task), policies={})
+    try:
+        for name, policy in policies.items():
+            rows = {"success": [], "survival": []}
+            for roll in rolls_deg:
+                res = evaluate(policy, episodes, seed, {**kw, "init_roll": math.radians(roll)},
+                               speeds, env_id=env_id, progress=bar.bar)
+                by = summarize(res)["by_speed"]
+                cells = [by[str(round(v, 6))] for v in speeds]
+                rows["success"].append([c["success"] for c in cells])
+                rows["survival"].append([c["survival"] for c in cells])
+            out["policies"][name] = rows
+    finally:
+        bar.close()
+    return out
+
+
+def atlas_plot(data: dict, png) -> None:
+    """One heat map per policy: balanced rate (colour and %, survival in brackets) over
+    target speed x initial roll, the weave speed and steer-only limit marked. The speed axis
+    is numeric (cells span the midpoints between grid speeds) so the marks sit where they are."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.transforms import blended_transform_factory
+
+    speeds, rolls = np.array(data["speeds"]), np.array(data["rolls_deg"])
+    half = 0.5 * np.diff(speeds) if len(speeds) > 1 else np.array([0.25])
+    xe = np.concatenate([[speeds[0] - half[0]], speeds[:-1] + half, [speeds[-1] + half[-1]]])
+    ye = np.arange(len(rolls) + 1) - 0.5
+    names = list(data["policies"])
+    fig, axes = plt.subplots(len(names), 1, figsize=(12, 1.2 + 0.9 * len(rolls) * len(names)),
+                             sharex=True, squeeze=False, layout="constrained")
+    marks = [(v, label) for v, label in ((data.get("steer_only_limit"), "steer-only limit"),
+                                         (data.get("weave_speed"), "weave speed"))
+             if v is not None and math.isfinite(v)]
+    lo = min([xe[0]] + [v - 0.1 for v, _ in marks])
+    hi = max([xe[-1]] + [v + 0.1 for v, _ in marks])
+    for k, (ax, name) in enumerate(zip(axes[:, 0], names)):
+        s = np.array(data["policies"][name]["success"])
+        sv = np.array(data["policies"][name]["survival"])
+        mesh = ax.pcolormesh(xe, ye, s, cmap="RdYlGn", vmin=0, vmax=1, shading="flat",
+                             edgecolors="w", linewidth=0.5)
+        for j in range(len(rolls)):
+            for i in range(len(speeds)):
+                ax.text(speeds[i], j, f"{s[j, i]:.0%}\n({sv[j, i]:.0%})", ha="center",
+                        va="center", fontsize=7, zorder=4,
+                        bbox=dict(boxstyle="round,pad=0.15", fc="w", alpha=0.55, lw=0))
+        for v, label in marks:
+            ax.axvline(v, color="k", ls="--", lw=1.2)
+            if k == 0:
+                ax.text(v, 1.02, label, transform=blended_transform_factory(ax.transData,
+                                                                             ax.transAxes),
+                        ha="center", va="bottom", fontsize=8)
+        ax.set_xlim(lo, hi)
+        ax.set_yticks(range(len(rolls)), [f"±{r:g}°" for r in rolls])
+        ax.set_ylabel("initial roll")
+        ax.set_title(f"{name}: balanced (survived)", fontsize=10)
+    axes[-1, 0].set_xlabel("target speed (m/s)")
+    axes[-1, 0].set_xticks(speeds, [f"{v:g}" for v in speeds])
+    fig.colorbar(mesh, ax=axes[:, 0].tolist(), label="balanced rate", shrink=0.8)
+    fig.suptitle(f"{data['env_id']}: balanced rate, {data['episodes_per_cell']} episodes per "
+                 f"cell (seeds from {data['seed']})")
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------------- CLI
+def json_object(text: str) -> dict:
+    """argparse type of ``--env-kwargs``: a JSON object."""
+    try:
+        v = json.loads(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"not valid JSON ({e}): {text!r}") from None
+    if not isinstance(v, dict):
+        raise argparse.ArgumentTypeError(f"must be a JSON object {{...}}, got {text!r}")
+    return v
+
+
+def one_line(e: BaseException) -> str:
+    return " ".join(str(e).split())
+
+
+def check_task(ap, env_id, env_kwargs, flag="--env-kwargs"):
+    """Build the task once, turning a bad id or keyword into an argparse error."""
+    import gymnasium as gym
+
+    try:
+        check_env_id(env_id)
+    except (TypeError, ValueError) as e:
+        ap.error(f"--env: {one_line(e)}")
+    try:
+        return make_env(env_id, env_kwargs)
+    except (TypeError, ValueError, gym.error.Error) as e:
+        ap.error(f"{flag}: {one_line(e)}")
+
+
+def _policy_name(spec, policy, taken) -> str:
+    from .baselines import BASELINES
+
+    name = spec if spec in BASELINES else getattr(policy, "name", "trained")
+    return name if name not in taken else str(spec)
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m agents.evaluate", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--policy", help="passive, lqr, or the path of a trained run")
-    ap.add_argument("--episodes", type=int, default=100)
-    ap.add_argument("--seed", type=int, default=10_000)
-    ap.add_argument("--speeds", type=float, nargs="+", help="target speeds, m/s")
-    ap.add_argument("--max-roll", type=float, help="largest initial roll perturbation, deg")
-    ap.add_argument("--env-kwargs", type=json.loads, default={}, help="JSON dict")
+    ap = argparse.ArgumentParser(prog="python -m agents.evaluate",
+                                 description=__doc__.split("\n\n")[0])
+    ap.add_argument("--policy", nargs="+", metavar="P",
+                    help="passive, lqr, or the path of a trained run / model file")
+    ap.add_argument("--env", default=DEFAULT_ENV_ID, metavar="ID",
+                    help=f"task id ({', '.join(env_ids())}); default {DEFAULT_ENV_ID}")
+    ap.add_argument("--episodes", type=int,
+                    help="episodes (per target speed; per atlas cell); default 100, atlas 40")
+    ap.add_argument("--seed", type=int, default=10_000, help="episode k uses seed + k")
+    ap.add_argument("--speeds", type=float, nargs="+", metavar="V", help="target speeds, m/s")
+    ap.add_argument("--max-roll", type=float, metavar="DEG",
+                    help="largest initial roll perturbation, degrees")
+    ap.add_argument("--rolls", type=float, nargs="+", metavar="DEG",
+                    help=f"atlas initial rolls, degrees (default {ATLAS_ROLLS_DEG})")
+    ap.add_argument("--env-kwargs", type=json_object, default={}, metavar="JSON",
+                    help="JSON object of environment keywords")
     ap.add_argument("--json", type=Path, help="write per-episode results and summary here")
-    ap.add_argument("--plot", type=Path, help="PNG of success rate against speed")
+    ap.add_argument("--plot", type=Path, help="PNG of balanced/survival rate against speed")
     ap.add_argument("--strip", type=Path, help="PNG strip of frames of one episode")
-    ap.add_argument("--compare", type=Path, nargs="+", help="JSON files to plot together")
+    ap.add_argument("--compare", type=Path, nargs="+", help="report JSON files to plot together")
+    ap.add_argument("--atlas", type=Path, metavar="PNG",
+                    help="balanced-rate atlas over target speed x initial roll (+ JSON beside)")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = ap.parse_args(argv)
+
     if a.compare:
-        reports = {}
+        reports, weave = {}, None
         for f in a.compare:
-            if not f.exists():
-                ap.error(f"--compare: no such file {f}")
-            d = json.loads(f.read_text())
-            reports[d["policy"]] = d["episodes"]
-        weave = next(iter(reports.values()))[0]["weave_speed"]
+            try:
+                ctx, rs = read_report(f)
+            except (OSError, ValueError, KeyError) as e:
+                ap.error(f"--compare: {one_line(e)}")
+            reports.update(rs)
+            weave = weave or ctx.get("weave_speed")
         if a.plot:
             success_plot(reports, a.plot, weave)
-        print(_table({k: summarize(v) for k, v in reports.items()}))
+        print(format_table({k: summarize(v) for k, v in reports.items()}))
         return 0
-    if not a.policy:
-        ap.error("--policy is required (or use --compare)")
-    if a.episodes < 1:
-        ap.error("--episodes must be >= 1")
+    if a.episodes is not None and a.episodes < 1:
+        ap.error(f"--episodes must be >= 1, got {a.episodes}")
+    if a.atlas is None and not a.policy:
+        ap.error("--policy is required (or use --atlas or --compare)")
     kw = dict(a.env_kwargs)
+    probe = check_task(ap, a.env, kw)
     if a.max_roll is not None:
-        if not 0 <= a.max_roll <= 30:
-            ap.error("--max-roll must lie in [0, 30] degrees")
+        if not math.isfinite(a.max_roll) or a.max_roll < 0:
+            ap.error(f"--max-roll must be a non-negative number of degrees, got {a.max_roll}")
         kw["init_roll"] = math.radians(a.max_roll)
-    probe = _make_env(kw)
-    try:
-        policy = make_policy(a.policy, probe)
-    except (ValueError, FileNotFoundError) as e:
-        ap.error(str(e))
-    name = a.policy if a.policy in ("passive", "lqr") else getattr(policy, "name", "trained")
-    results = evaluate(policy, a.episodes, a.seed, kw, a.speeds)
-    summ = summarize(results)
-    print(_table({name: summ}))
+        probe = check_task(ap, a.env, kw, f"--max-roll {a.max_roll:g} degrees "
+                                          f"(init_roll {kw['init_roll']:.4g} rad)")
+    for v in a.speeds or ():
+        try:
+            _jobs(1, 0, [v])
+            probe.reset(seed=0, options={"target_speed": v})
+        except (TypeError, ValueError) as e:
+            ap.error(f"--speeds: {v:g} m/s: {one_line(e)}")
+    for r in a.rolls or ():
+        try:
+            make_env(a.env, {**kw, "init_roll": math.radians(r)}).close()
+        except (TypeError, ValueError, OverflowError) as e:
+            ap.error(f"--rolls: {r:g} degrees (init_roll {math.radians(r):.4g} rad): "
+                     f"{one_line(e)}")
+    specs = list(a.policy or [])
+    if a.atlas is not None and not specs:
+        from .baselines import BASELINES
+        from .policies import shipped_policies
+
+        specs = [str(p) for p in shipped_policies().values()] + list(BASELINES)
+    policies = {}
+    for spec in specs:
+        try:
+            pol = make_policy(spec, probe)
+        except (OSError, ValueError, TypeError) as e:
+            ap.error(f"--policy {spec}: {one_line(e)}")
+        policies[_policy_name(spec, pol, policies)] = pol
+    task = task_info(probe)
+    progress = not a.no_progress
+
+    if a.atlas is not None:
+        data = atlas(policies, a.episodes or 40, a.seed, a.speeds or ATLAS_SPEEDS,
+                     a.rolls or ATLAS_ROLLS_DEG, a.env, kw, progress=progress)
+        a.atlas.parent.mkdir(parents=True, exist_ok=True)
+        atlas_plot(data, a.atlas)
+        jpath = a.atlas.with_suffix(".json")
+        from .rundir import atomic_write
+
+        atomic_write(jpath, lambda p: p.write_text(json.dumps(data, indent=1)))
+        for name, rows in data["policies"].items():
+            print(f"{name}: balanced rate per target speed {data['speeds']} m/s")
+            for roll, s, sv in zip(data["rolls_deg"], rows["success"], rows["survival"]):
+                print(f"  ±{roll:g}°: " + " ".join(f"{x:4.0%}({y:.0%})" for x, y in zip(s, sv)))
+        print(f"wrote {a.atlas} and {jpath}")
+        return 0
+
+    episodes = a.episodes or 100
+    reports = {name: evaluate(pol, episodes, a.seed, kw, a.speeds, env_id=a.env,
+                              progress=progress, desc=name)
+               for name, pol in policies.items()}
+    summaries = {k: summarize(v) for k, v in reports.items()}
+    print(format_table(summaries))
     if a.speeds:
-        for v, s in summ["by_speed"].items():
-            print(f"  target {float(v):6.3f} m/s: success {s['success_rate']:6.1%}")
+        print(format_speed_table(summaries))
     if a.json:
-        a.json.parent.mkdir(parents=True, exist_ok=True)
-        a.json.write_text(json.dumps(dict(policy=name, args=vars(a) | {
-            "json": str(a.json), "plot": str(a.plot), "strip": str(a.strip),
-            "compare": None}, summary=summ, episodes=results), indent=1, default=str))
+        write_report(a.json, make_report(reports, env_id=a.env, env_kwargs=kw, seed=a.seed,
+                                         episodes_per_speed=episodes, speeds=a.speeds,
+                                         weave_speed=task.weave_speed))
     if a.plot:
-        success_plot({name: results}, a.plot, probe.cfg.weave_speed)
+        success_plot(reports, a.plot, task.weave_speed, title=a.env)
     if a.strip:
-        episode_strip(policy, a.strip, a.seed, kw)
+        episode_strip(next(iter(policies.values())), a.strip, a.seed, kw, env_id=a.env)
     return 0
 
 

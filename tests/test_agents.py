@@ -11,8 +11,11 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from agents.baselines import LQRPolicy, PassivePolicy  # noqa: E402
-from agents.evaluate import _make_env, evaluate, main as evaluate_main, summarize  # noqa: E402
+from agents.evaluate import evaluate, main as evaluate_main, summarize  # noqa: E402
 from agents.policies import load_policy  # noqa: E402
+from agents.rundir import (checkpoint_model, checkpoint_stats, checkpoint_steps,  # noqa: E402
+                           stats_for)
+from agents.tasks import make_env, task_info  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PRETRAINED = ROOT / "agents" / "pretrained" / "ppo"
@@ -21,31 +24,32 @@ FRESH_SEED = 7_000_000  # disjoint from training (0..), EvalCallback (1e6..) and
 
 @pytest.fixture(scope="module")
 def env():
-    return _make_env({})
+    return make_env()
 
 
 @pytest.mark.slow
 def test_shipped_ppo_balances_below_the_weave_speed():
-    """100 fresh-seed episodes at targets drawn from the default range: >= 95% success."""
-    res = evaluate(load_policy(PRETRAINED), 100, FRESH_SEED)
-    assert all(r["max_speed"] <= r["weave_speed"] for r in res if r["success"])
-    assert summarize(res)["overall"]["success_rate"] >= 0.95
+    """100 fresh-seed episodes at targets drawn from the default range: >= 95% balanced and
+    every one survives."""
+    s = summarize(evaluate(load_policy(PRETRAINED), 100, FRESH_SEED))["overall"]
+    assert s["success"] >= 0.95
+    assert s["survival"] == 1.0
 
 
 def test_passive_fails_where_lqr_succeeds_at_low_speed(env):
-    speeds = [0.6 * env.cfg.weave_speed]
-    passive = summarize(evaluate(PassivePolicy(), 10, FRESH_SEED, speeds=speeds))
-    lqr = summarize(evaluate(LQRPolicy.from_env(env), 10, FRESH_SEED, speeds=speeds))
-    assert passive["overall"]["success_rate"] == 0.0
-    assert lqr["overall"]["success_rate"] == 1.0
+    speeds = [0.6 * task_info(env).weave_speed]
+    passive = summarize(evaluate(PassivePolicy(), 10, FRESH_SEED, speeds=speeds))["overall"]
+    lqr = summarize(evaluate(LQRPolicy.from_env(env), 10, FRESH_SEED, speeds=speeds))["overall"]
+    assert passive["success"] == 0.0 and passive["survival"] == 0.0
+    assert lqr["success"] == 1.0 and lqr["survival"] == 1.0
 
 
 def test_lqr_gain_schedule_interpolates_the_analysis_gains(env):
     from cpa_gym.analysis.control import lqr_gain
     pol = LQRPolicy.from_env(env)
     for chi in (20.0, 55.5, 64.0):
-        np.testing.assert_allclose(pol.gain(np.array([chi]))[0], lqr_gain(env.cfg.bike, chi).ravel(),
-                                   rtol=2e-2)
+        np.testing.assert_allclose(pol.gain(np.array([chi]))[0],
+                                   lqr_gain(task_info(env).bike, chi).ravel(), rtol=2e-2)
 
 
 def test_load_policy_rejects_corrupt_and_mismatched_files(tmp_path):
@@ -62,8 +66,8 @@ def test_load_policy_rejects_corrupt_and_mismatched_files(tmp_path):
     other = tmp_path / "other"
     other.mkdir()
     m.save(other / "model.zip")
-    with pytest.raises(ValueError, match="not CPABicycle-v0"):
-        load_policy(other)
+    with pytest.raises(ValueError, match="not the CPA bicycle tasks"):
+        load_policy(other, normalize=False)
 
 
 def test_evaluate_cli_writes_json_and_rejects_bad_arguments(tmp_path, capsys):
@@ -72,7 +76,8 @@ def test_evaluate_cli_writes_json_and_rejects_bad_arguments(tmp_path, capsys):
                           "--max-roll", "10", "--json", str(out), "--plot",
                           str(tmp_path / "p.png")]) == 0
     d = json.loads(out.read_text())
-    assert d["policy"] == "lqr" and len(d["episodes"]) == 3
+    assert list(d["policies"]) == ["lqr"] and len(d["policies"]["lqr"]["episodes"]) == 3
+    assert d["policies"]["lqr"]["summary"]["by_speed"]["2.5"]["episodes"] == 3
     assert (tmp_path / "p.png").stat().st_size > 1000
     for bad in (["--policy", "lqr", "--episodes", "0"], ["--policy", "lqr", "--max-roll", "45"],
                 ["--policy", str(tmp_path / "missing")], ["--episodes", "3"]):
@@ -91,10 +96,14 @@ def test_train_saves_loads_resumes_and_evaluates(tmp_path):
     assert r.returncode == 0, r.stderr
     for f in ("model.zip", "vecnormalize.pkl", "meta.json", "eval.json", "success_vs_speed.png"):
         assert (out / f).exists(), f
-    assert "passive" in r.stdout and "lqr" in r.stdout
-    ckpt = out / "checkpoints" / "ckpt_1024_steps.zip"
-    assert ckpt.exists() and (out / "checkpoints" / "ckpt_vecnormalize_1024_steps.pkl").exists()
-    assert not list((out / "checkpoints").glob(".*tmp*"))   # atomic writes leave no debris
+    table = {line.split()[0]: line.split() for line in r.stdout.splitlines()
+             if line.split() and line.split()[0] in ("ppo", "lqr", "passive")}
+    assert set(table) == {"ppo", "lqr", "passive"}
+    assert table["lqr"][1:4] == ["4", "100.0%", "100.0%"]     # episodes, balanced, survived
+    ckpt = checkpoint_model(out, 1024)
+    assert ckpt.exists() and checkpoint_stats(out, 1024).exists()
+    for d in (out, out / "checkpoints", out / "eval"):      # atomic writes leave no debris
+        assert not list(d.glob(".*tmp*"))
     policy = load_policy(out)
     assert policy.predict(np.zeros((3, 8), np.float32)).shape == (3, 2)
 
@@ -116,7 +125,7 @@ def test_killed_run_resumes_from_its_last_checkpoint_with_its_statistics(tmp_pat
     import signal
     import time
 
-    from agents.callbacks import latest_checkpoint
+    from agents.rundir import latest_checkpoint
 
     out = tmp_path / "run"
     base = [sys.executable, str(ROOT / "train.py"), "--n-envs", "4", "--checkpoint-every",
@@ -126,7 +135,8 @@ def test_killed_run_resumes_from_its_last_checkpoint_with_its_statistics(tmp_pat
     try:
         deadline = time.time() + 300
         while time.time() < deadline:
-            if len(list((out / "checkpoints").glob("ckpt_vecnormalize_*.pkl"))) >= 3:
+            if len([z for z in (out / "checkpoints").glob("*.zip")
+                    if checkpoint_steps(z) and stats_for(z).exists()]) >= 3:
                 break
             time.sleep(0.2)
         else:
@@ -135,8 +145,8 @@ def test_killed_run_resumes_from_its_last_checkpoint_with_its_statistics(tmp_pat
         proc.send_signal(signal.SIGKILL)
         proc.wait()
     ckpt = latest_checkpoint(out)
-    steps = int(ckpt.name.split("_")[1])
-    with open(ckpt.with_name(f"ckpt_vecnormalize_{steps}_steps.pkl"), "rb") as f:
+    steps = checkpoint_steps(ckpt)
+    with open(stats_for(ckpt), "rb") as f:
         saved = pickle.load(f)
     r = subprocess.run(base[:-1] + [str(tmp_path / "resumed"), "--resume", str(out),
                                     "--timesteps", str(steps + 1024)],
@@ -150,9 +160,10 @@ def test_killed_run_resumes_from_its_last_checkpoint_with_its_statistics(tmp_pat
 
 
 def test_resume_rejects_a_corrupt_checkpoint(tmp_path):
-    ck = tmp_path / "ckpt_100_steps.zip"
+    ck = checkpoint_model(tmp_path, 100)
+    ck.parent.mkdir()
     ck.write_bytes(b"garbage")
-    (tmp_path / "ckpt_vecnormalize_100_steps.pkl").write_bytes(b"garbage")
+    checkpoint_stats(tmp_path, 100).write_bytes(b"garbage")
     r = subprocess.run([sys.executable, str(ROOT / "train.py"), "--resume", str(ck),
                         "--out", str(tmp_path / "o"), "--no-progress"],
                        capture_output=True, text=True, cwd=ROOT, timeout=300)

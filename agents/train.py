@@ -1,0 +1,407 @@
+"""Train a Stable-Baselines3 agent to balance the CPA bicycle below its self-stable speed.
+
+    python train.py                      # PPO on CPABicycle-v0, defaults of configs/ppo.yaml
+    python train.py --env CPABicycleFullRange-v0
+    python train.py --algo sac --seed 1 --timesteps 100000 --out runs/sac1
+    python train.py --resume runs/ppo-seed0             # its newest complete checkpoint
+    cpa-gym-train ...                    # the same, installed (python -m cpa_gym_agents.train)
+
+Trains on the task's batched SB3 VecEnv (one compiled call steps every sub-environment),
+normalises observations and rewards with VecNormalize (its statistics are saved beside every
+model file), evaluates during training (EvalCallback, the best model kept with its
+statistics) and checkpoints atomically. At the end it evaluates the agent and the baselines
+on the same fresh seeds and prints a table of both measures (balanced, survived).
+
+Everything is validated (task id and keywords, by building the task once; algorithm and its
+config block; numbers; the output folder) before anything is written. An existing non-empty
+``--out`` is refused unless ``--overwrite`` (which removes what an earlier run wrote there)
+or ``--resume`` continues the run that lives there. The layout of ``--out`` is
+``agents.rundir``'s; ``meta.json`` records the command, versions, CPU and training time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import inspect
+import json
+import math
+import os
+import platform
+import shlex
+import sys
+import time
+from pathlib import Path
+
+from . import rundir
+from .algos import (ALGOS, ZOO_KEYS, algo_class, algo_of_model, config_env_ids, hyperparams,
+                    learning_starts)
+from .evaluate import check_task, json_object, one_line
+from .tasks import DEFAULT_ENV_ID, env_ids
+
+__all__ = ["TrainPlan", "parse_args", "train", "final_evaluation", "main", "versions",
+           "cpu_model", "EVAL_CALLBACK_SEED", "FINAL_EVAL_SEED"]
+
+# Seed offsets: training uses seed + i, EvalCallback seed + 1e6 + i, the final evaluation
+# seed + 2e6 + k, so the final evaluation is on episodes no part of training has seen.
+EVAL_CALLBACK_SEED = 1_000_000
+FINAL_EVAL_SEED = 2_000_000
+
+
+class UsageError(Exception):
+    """A bad command-line value found after parsing; ``main`` reports it as argparse does."""
+
+
+@dataclasses.dataclass
+class TrainPlan:
+    """A validated training run: everything ``train`` needs, nothing written yet."""
+
+    algo: str
+    env_id: str
+    env_kwargs: dict
+    seed: int
+    total_timesteps: int
+    n_envs: int
+    algo_kwargs: dict               # keywords of the SB3 class
+    policy: str
+    normalize: dict
+    noise_type: str | None
+    noise_std: float
+    out: Path
+    overwrite: bool = False
+    resume: Path | None = None
+    tensorboard: bool = False
+    checkpoint_every: int = 100_000
+    eval_episodes: int = 200
+    progress: bool = True
+    command: str = ""
+    warnings: list = dataclasses.field(default_factory=list)
+
+    def meta(self) -> dict:
+        return dict(algo=self.algo, name=self.algo, env_id=self.env_id,
+                    env_kwargs=self.env_kwargs, seed=self.seed, n_envs=self.n_envs,
+                    hyperparams=dict(self.algo_kwargs, policy=self.policy,
+                                     normalize=self.normalize, noise_type=self.noise_type,
+                                     noise_std=self.noise_std),
+                    resumed_from=None if self.resume is None else str(self.resume),
+                    command=self.command)
+
+
+# --------------------------------------------------------------------------- provenance
+def versions() -> dict:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for dist in ("numpy", "numba", "torch", "stable-baselines3", "gymnasium", "scipy",
+                 "cpa-gym"):
+        try:
+            out[dist] = version(dist)
+        except PackageNotFoundError:
+            out[dist] = None
+    return out
+
+
+def cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.lower().startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _now() -> str:
+    return datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+
+
+# --------------------------------------------------------------------------- arguments
+def _prog() -> str:
+    base = os.path.basename(sys.argv[0] or "")
+    return "python train.py" if base in ("train.py", "", "-c") or base.endswith(".py") \
+        else base
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog=_prog(), description=__doc__.split("\n\n")[0])
+    ap.add_argument("--algo", choices=tuple(ALGOS),
+                    help="default ppo (a resumed run: the checkpoint's)")
+    ap.add_argument("--env", metavar="ID",
+                    help=f"task id ({', '.join(env_ids())}); default {DEFAULT_ENV_ID} (a "
+                         f"resumed run: its own)")
+    ap.add_argument("--seed", type=int, help="default 0 (a resumed run: its own)")
+    ap.add_argument("--timesteps", type=int, help="override n_timesteps of the config")
+    ap.add_argument("--n-envs", type=int, help="override n_envs of the config")
+    ap.add_argument("--env-kwargs", type=json_object, metavar="JSON",
+                    help='JSON object of environment keywords, e.g. \'{"obs_noise": 0.01}\'')
+    ap.add_argument("--hyperparams", type=json_object, default={}, metavar="JSON",
+                    help="JSON object overriding keys of the config block")
+    ap.add_argument("--out", type=Path,
+                    help="run directory (default runs/<algo>-seed<seed>, for other tasks "
+                         "runs/<env>-<algo>-seed<seed>; a resumed run: its own)")
+    ap.add_argument("--overwrite", action="store_true",
+                    help="replace what an earlier run wrote into a non-empty --out")
+    ap.add_argument("--resume", type=Path, metavar="CHECKPOINT_OR_RUN_DIR",
+                    help="checkpoint .zip to continue from, or a run directory (its newest "
+                         "complete checkpoint)")
+    ap.add_argument("--tensorboard", action="store_true", help="write TensorBoard logs")
+    ap.add_argument("--eval-episodes", type=int, default=200,
+                    help="episodes of the final evaluation (0 skips it)")
+    ap.add_argument("--checkpoint-every", type=int, default=100_000,
+                    help="env steps between checkpoints (and EvalCallback evaluations)")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bars")
+    return ap
+
+
+def _resume_source(ap, path: Path):
+    """(checkpoint, its algorithm, its run's meta.json contents) for ``--resume``."""
+    import zipfile
+
+    if not path.exists():
+        ap.error(f"--resume: cannot resume from {path}: no such file or directory")
+    if path.is_dir():
+        try:
+            path = rundir.latest_checkpoint(path)
+        except FileNotFoundError as e:
+            ap.error(f"--resume: cannot resume from {path}: {one_line(e)}")
+    if not zipfile.is_zipfile(path):
+        ap.error(f"--resume: cannot resume from {path}: not an SB3 model file (not a zip "
+                 f"archive)")
+    if not rundir.stats_for(path).is_file():
+        ap.error(f"--resume: cannot resume from {path}: its VecNormalize statistics "
+                 f"{rundir.stats_for(path)} are missing")
+    meta_path = rundir.run_dir_of(path) / rundir.META
+    try:
+        meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
+    except ValueError as e:
+        ap.error(f"--resume: {meta_path} is not valid JSON: {one_line(e)}")
+    return path, algo_of_model(path) or meta.get("algo"), meta
+
+
+def parse_args(argv=None, ap: argparse.ArgumentParser | None = None) -> TrainPlan:
+    """Parse and validate the command line (argparse errors, exit 2, for every bad value)."""
+    ap = ap or build_parser()
+    a = ap.parse_args(argv)
+    resume, meta = None, {}
+    if a.resume is not None:
+        resume, algo_saved, meta = _resume_source(ap, a.resume)
+        if a.algo and algo_saved and a.algo != algo_saved:
+            ap.error(f"--algo {a.algo}: the checkpoint {resume} was written by {algo_saved}")
+        algo = a.algo or algo_saved or "ppo"
+    else:
+        algo = a.algo or "ppo"
+    seed = a.seed if a.seed is not None else int(meta.get("seed") or 0)
+    env_id = a.env or meta.get("env_id") or DEFAULT_ENV_ID
+    env_kwargs = a.env_kwargs if a.env_kwargs is not None else dict(meta.get("env_kwargs") or {})
+    check_task(ap, env_id, env_kwargs).close()   # the task's own validation, once
+
+    try:
+        hp = hyperparams(algo, env_id)
+    except ValueError as e:
+        ap.error(f"--env {env_id}: {one_line(e)} (configured: "
+                 f"{', '.join(config_env_ids(algo))})")
+    sig = inspect.signature(algo_class(algo).__init__).parameters
+    allowed = set(sig) - {"self", "env", "policy", "seed", "device", "verbose",
+                          "tensorboard_log", "_init_setup_model"}
+    for k in a.hyperparams:
+        if k not in allowed and k not in ZOO_KEYS:
+            ap.error(f"--hyperparams: {ALGOS[algo]} has no hyperparameter {k!r}")
+    hp.update(a.hyperparams)
+    for k in hp:
+        if k not in allowed and k not in ZOO_KEYS:
+            ap.error(f"--algo {algo} --env {env_id}: the config block has an unknown key {k!r}")
+
+    for flag, v, lo in (("--timesteps", a.timesteps, 1), ("--n-envs", a.n_envs, 1),
+                        ("--checkpoint-every", a.checkpoint_every, 1),
+                        ("--eval-episodes", a.eval_episodes, 0)):
+        if v is not None and v < lo:
+            ap.error(f"{flag} must be >= {lo}, got {v}")
+    try:
+        total = a.timesteps or int(float(hp.pop("n_timesteps")))
+        n_envs = a.n_envs or int(meta.get("n_envs") or hp.pop("n_envs", 1))
+    except (KeyError, TypeError, ValueError) as e:
+        ap.error(f"--algo {algo} --env {env_id}: bad n_timesteps/n_envs in the config: "
+                 f"{one_line(e)}")
+    hp.pop("n_timesteps", None)
+    hp.pop("n_envs", None)
+    if total < 1 or n_envs < 1:
+        ap.error(f"--timesteps / --n-envs must be >= 1, got {total} / {n_envs}")
+    normalize = dict(hp.pop("normalize", {"norm_obs": True, "norm_reward": True}))
+    policy = hp.pop("policy", "MlpPolicy")
+    noise_type, noise_std = hp.pop("noise_type", None), float(hp.pop("noise_std", 0.1))
+    if noise_type not in (None, "normal"):
+        ap.error(f"--hyperparams: noise_type must be 'normal' or absent, got {noise_type!r}")
+
+    plan_warnings = []
+    starts = learning_starts(algo, hp)
+    if total <= starts:
+        plan_warnings.append(
+            f"--timesteps {total} does not exceed {ALGOS[algo]}'s learning_starts ({starts}): "
+            f"the agent will not be updated a single time; train for more than {starts} steps")
+
+    if a.out is not None:
+        out = a.out
+    elif resume is not None:
+        out = rundir.run_dir_of(resume)
+    else:
+        out = rundir.default_run_dir(env_id, algo, seed)
+    if out.exists() and not out.is_dir():
+        ap.error(f"--out: {out} exists and is not a directory")
+    own_run = resume is not None and out.resolve() == rundir.run_dir_of(resume).resolve()
+    if a.overwrite and resume is not None and out.resolve() in resume.resolve().parents:
+        ap.error(f"--overwrite: it would delete {resume}, which --resume reads; resume into "
+                 f"its own run directory without --overwrite, or pick another --out")
+    if not rundir.is_empty(out) and not (a.overwrite or own_run):
+        ap.error(f"--out: {out} already holds files; pass --overwrite to replace what an "
+                 f"earlier run wrote there, or --resume to continue that run")
+
+    cmd = " ".join([_prog(), shlex.join(sys.argv[1:] if argv is None else list(argv))])
+    return TrainPlan(algo=algo, env_id=env_id, env_kwargs=env_kwargs, seed=seed,
+                     total_timesteps=total, n_envs=n_envs, algo_kwargs=hp, policy=policy,
+                     normalize=normalize, noise_type=noise_type, noise_std=noise_std, out=out,
+                     overwrite=a.overwrite, resume=resume, tensorboard=a.tensorboard,
+                     checkpoint_every=a.checkpoint_every, eval_episodes=a.eval_episodes,
+                     progress=not a.no_progress, command=cmd.strip(),
+                     warnings=plan_warnings)
+
+
+# --------------------------------------------------------------------------- training
+def _build(plan: TrainPlan):
+    """The training env and the model (fresh or resumed), in memory only."""
+    import numpy as np
+    from stable_baselines3.common.noise import NormalActionNoise
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    from .tasks import make_sb3_env
+
+    cls = algo_class(plan.algo)
+    venv = VecMonitor(make_sb3_env(plan.env_id, plan.n_envs, plan.seed, plan.env_kwargs))
+    if plan.resume is not None:
+        try:
+            venv = VecNormalize.load(str(rundir.stats_for(plan.resume)), venv)
+            venv.training = True
+            model = cls.load(plan.resume, env=venv, device="cpu")
+        except Exception as e:  # a damaged or foreign checkpoint: say which and why
+            raise UsageError(f"--resume: cannot resume from {plan.resume}: {one_line(e)}") \
+                from e
+        return venv, model
+    venv = VecNormalize(venv, gamma=plan.algo_kwargs.get("gamma", 0.99), **plan.normalize)
+    kw = dict(plan.algo_kwargs)
+    if plan.noise_type == "normal":
+        kw["action_noise"] = NormalActionNoise(np.zeros(2), plan.noise_std * np.ones(2))
+    tb = str(plan.out / rundir.TENSORBOARD) if plan.tensorboard else None
+    try:
+        model = cls(plan.policy, venv, seed=plan.seed, device="cpu", verbose=0,
+                    tensorboard_log=tb, **kw)
+    except (TypeError, ValueError, AssertionError) as e:
+        raise UsageError(f"--hyperparams: {ALGOS[plan.algo]} rejects the hyperparameters of "
+                         f"{plan.env_id}: {one_line(e)}") from e
+    return venv, model
+
+
+def train(plan: TrainPlan, callback=None):
+    """Run ``plan``: returns (model, training VecNormalize, meta). ``callback``: an extra SB3
+    callback, run after the checkpoint and evaluation callbacks at every step."""
+    import torch
+    from stable_baselines3.common.callbacks import CallbackList, EvalCallback
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    from .callbacks import AtomicCheckpointCallback, SaveBestWithStatistics, save_model_and_stats
+    from .tasks import make_sb3_env
+
+    for w in plan.warnings:
+        print(f"train.py: warning: {w}", file=sys.stderr, flush=True)
+    # Two cores: one for the env batch, one for torch; also what makes reruns bit-identical.
+    torch.set_num_threads(1)
+    venv, model = _build(plan)
+    if plan.resume is not None:
+        print(f"resumed from {plan.resume} at {model.num_timesteps} steps", flush=True)
+    eval_venv = VecNormalize(
+        VecMonitor(make_sb3_env(plan.env_id, 4, plan.seed + EVAL_CALLBACK_SEED,
+                                plan.env_kwargs)),
+        training=False, norm_reward=False, clip_obs=plan.normalize.get("clip_obs", 10.0))
+
+    out = plan.out
+    if plan.overwrite:
+        rundir.clear_artifacts(out)
+    out.mkdir(parents=True, exist_ok=True)
+    meta = dict(plan.meta(), status="training", started=_now(), versions=versions(),
+                cpu=cpu_model(), platform=platform.platform(),
+                torch_threads=torch.get_num_threads())
+    write_meta(out, meta)
+
+    every = max(plan.checkpoint_every // plan.n_envs, 1)
+    callbacks = [AtomicCheckpointCallback(every, out),
+                 EvalCallback(eval_venv, n_eval_episodes=8, eval_freq=every,
+                              best_model_save_path=None,
+                              callback_on_new_best=SaveBestWithStatistics(out),
+                              log_path=str(out / rundir.EVAL_DIR), deterministic=True,
+                              verbose=0)]
+    if callback is not None:
+        callbacks.append(callback)
+    t0 = time.time()
+    remaining = plan.total_timesteps - (model.num_timesteps if plan.resume else 0)
+    model.learn(max(remaining, 0), callback=CallbackList(callbacks),
+                progress_bar=plan.progress, reset_num_timesteps=plan.resume is None,
+                tb_log_name=plan.algo)
+    train_time = time.time() - t0
+    save_model_and_stats(model, out / rundir.MODEL)
+    meta.update(status="done", finished=_now(), timesteps=int(model.num_timesteps),
+                train_seconds=round(train_time, 1))
+    write_meta(out, meta)
+    return model, venv, meta
+
+
+def write_meta(out: Path, meta: dict) -> None:
+    rundir.atomic_write(out / rundir.META, lambda p: p.write_text(json.dumps(meta, indent=2)))
+
+
+def final_evaluation(plan: TrainPlan) -> dict:
+    """The trained policy (loaded back from disk) and the baselines on the same fresh
+    seeds; prints the table, writes eval.json and the plot. Returns the summaries."""
+    from .baselines import BASELINES, make_baseline
+    from .evaluate import (evaluate, format_table, make_report, success_plot, summarize,
+                           write_report)
+    from .policies import load_policy
+    from .tasks import make_env, steer_only_limit, task_info
+
+    out, n = plan.out, plan.eval_episodes
+    probe = make_env(plan.env_id, plan.env_kwargs)
+    task = task_info(probe)
+    seed = FINAL_EVAL_SEED + plan.seed
+    policies = {plan.algo: load_policy(out)}
+    policies.update({b: make_baseline(b, probe) for b in BASELINES})
+    reports = {name: evaluate(pol, n, seed, plan.env_kwargs, env_id=plan.env_id,
+                              progress=plan.progress, desc=f"final evaluation: {name}")
+               for name, pol in policies.items()}
+    summaries = {k: summarize(v) for k, v in reports.items()}
+    print(f"\nEvaluation on {plan.env_id}: {n} episodes, seeds {seed}...{seed + n - 1}, target "
+          f"speeds from the task's range (balanced: survived, last 2 s RMS roll <= 2 deg and "
+          f"mean speed within 5 %):")
+    print(format_table(summaries))
+    write_report(out / rundir.EVAL_JSON,
+                 make_report(reports, env_id=plan.env_id, env_kwargs=plan.env_kwargs, seed=seed,
+                             episodes_per_speed=n, weave_speed=task.weave_speed))
+    lim = steer_only_limit(task)
+    success_plot(reports, out / rundir.EVAL_PLOT, task.weave_speed,
+                 steer_only=lim if math.isfinite(lim) else None, title=plan.env_id)
+    return summaries
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
+    plan = parse_args(argv, ap)
+    try:
+        model, _, meta = train(plan)
+    except UsageError as e:
+        ap.error(str(e))
+    print(f"trained {model.num_timesteps} steps in {meta['train_seconds']:.0f} s -> {plan.out}")
+    if plan.eval_episodes > 0:
+        final_evaluation(plan)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,146 @@
+"""Command lines: every bad value is one argparse error line naming its flag (exit 2, no
+traceback), validated before anything is written; an existing run is never overwritten
+silently (issue 9, bugs 3 and 4); a run too short to learn says so."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from agents import rundir  # noqa: E402
+from agents.evaluate import main as evaluate_main  # noqa: E402
+from agents.train import main as train_main, parse_args  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY_PPO = json.dumps({"n_steps": 64, "batch_size": 64, "n_epochs": 1})
+
+
+def _usage_error(main, argv, capsys, flag):
+    """Run ``main(argv)``: exit status 2 and a last stderr line naming ``flag``."""
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 2, err
+    assert "Traceback" not in err
+    last = err.strip().splitlines()[-1]
+    assert " error: " in last and flag in last.split(" error: ", 1)[1], err
+    return last
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["--policy", "lqr", "--speeds", "-1"], "--speeds"),
+    (["--policy", "lqr", "--speeds", "2.5", "1e9"], "--speeds"),
+    (["--policy", "lqr", "--env-kwargs", '{"foo": 1}'], "--env-kwargs"),
+    (["--policy", "lqr", "--env-kwargs", '{"dt": -1}'], "--env-kwargs"),
+    (["--policy", "lqr", "--env-kwargs", "{bad json"], "--env-kwargs"),
+    (["--policy", "lqr", "--env-kwargs", "[1, 2]"], "--env-kwargs"),
+    (["--policy", "README.md"], "--policy"),
+    (["--policy", "no/such/run"], "--policy"),
+    (["--policy", "lqr", "--env", "NoSuchTask-v0"], "--env"),
+    (["--policy", "lqr", "--episodes", "0"], "--episodes"),
+    (["--policy", "lqr", "--max-roll", "45"], "--max-roll"),
+    (["--policy", "lqr", "--max-roll", "-3"], "--max-roll"),
+    (["--atlas", "x.png", "--rolls", "40"], "--rolls"),
+    (["--compare", "no_such_report.json"], "--compare"),
+    (["--episodes", "3"], "--policy"),
+])
+def test_evaluate_cli_rejects_bad_values_in_one_line(argv, flag, capsys, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    last = _usage_error(evaluate_main, argv, capsys, flag)
+    if argv[1] == "README.md":
+        assert "README.zip" not in last and "not an SB3 model file" in last
+
+
+@pytest.mark.parametrize("argv, flag", [
+    (["--env-kwargs", '{"dt": -1}'], "--env-kwargs"),
+    (["--env-kwargs", '{"foo": 1}'], "--env-kwargs"),
+    (["--env-kwargs", "not json"], "--env-kwargs"),
+    (["--env", "NoSuchTask-v0"], "--env"),
+    (["--algo", "dqn"], "--algo"),
+    (["--timesteps", "0"], "--timesteps"),
+    (["--n-envs", "0"], "--n-envs"),
+    (["--checkpoint-every", "0"], "--checkpoint-every"),
+    (["--eval-episodes", "-1"], "--eval-episodes"),
+    (["--hyperparams", '{"no_such_key": 1}'], "--hyperparams"),
+    (["--hyperparams", '{"noise_type": "pink"}'], "--hyperparams"),
+    (["--resume", "no/such/checkpoint.zip"], "--resume"),
+])
+def test_train_cli_rejects_bad_values_before_writing_anything(argv, flag, capsys, tmp_path):
+    out = tmp_path / "run"
+    _usage_error(train_main, argv + ["--out", str(out), "--no-progress"], capsys, flag)
+    assert not out.exists()
+
+
+def test_bad_values_from_a_real_shell_are_one_line_too(tmp_path):
+    for cmd, flag in (([sys.executable, "-m", "agents.evaluate", "--policy", "lqr", "--speeds",
+                        "-1"], "--speeds"),
+                      ([sys.executable, "train.py", "--env-kwargs", '{"dt": -1}', "--out",
+                        str(tmp_path / "r")], "--env-kwargs")):
+        r = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=300)
+        assert r.returncode == 2, r.stderr
+        assert "Traceback" not in r.stderr
+        assert flag in r.stderr.strip().splitlines()[-1]
+    assert not (tmp_path / "r").exists()
+
+
+def _earlier_run(out: Path) -> None:
+    (out / "checkpoints").mkdir(parents=True)
+    for name in ("model.zip", "vecnormalize.pkl", "eval.json"):
+        (out / name).write_text("an earlier run")
+    (out / "meta.json").write_text('{"algo": "sac"}')
+    rundir.checkpoint_model(out, 100).write_text("old")
+    rundir.checkpoint_stats(out, 100).write_text("old")
+    (out / "notes.txt").write_text("the user's")
+
+
+def test_an_existing_run_is_refused_unless_overwrite(tmp_path, capsys):
+    out = tmp_path / "run"
+    _earlier_run(out)
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    _usage_error(train_main, ["--out", str(out), "--no-progress"], capsys, "--out")
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+    assert train_main(["--out", str(out), "--overwrite", "--timesteps", "256", "--n-envs", "4",
+                       "--hyperparams", TINY_PPO, "--eval-episodes", "0", "--no-progress"]) == 0
+    assert (out / "notes.txt").read_text() == "the user's"          # not ours: kept
+    assert not (out / "eval.json").exists()                          # the earlier run's: gone
+    assert not rundir.checkpoint_model(out, 100).exists()
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["algo"] == "ppo" and meta["status"] == "done" and meta["timesteps"] >= 256
+    assert (out / "model.zip").read_bytes()[:2] == b"PK"
+
+
+def test_resume_continues_its_own_run_without_overwrite(tmp_path, capsys):
+    out = tmp_path / "run"
+    common = ["--n-envs", "4", "--hyperparams", TINY_PPO, "--eval-episodes", "0",
+              "--checkpoint-every", "256", "--no-progress"]
+    assert train_main(["--out", str(out), "--timesteps", "512", *common]) == 0
+    plan = parse_args(["--resume", str(out), "--timesteps", "768", *common])
+    assert plan.out == out and plan.resume == rundir.checkpoint_model(out, 512)
+    assert plan.algo == "ppo" and plan.env_id == "CPABicycle-v0"
+    # Into another run's folder it needs --overwrite, which may not delete its own source.
+    other = tmp_path / "other"
+    _earlier_run(other)
+    _usage_error(train_main, ["--resume", str(out), "--out", str(other), *common], capsys,
+                 "--out")
+    _usage_error(train_main, ["--resume", str(out), "--overwrite", *common], capsys,
+                 "--overwrite")
+    _usage_error(train_main, ["--resume", str(out), "--algo", "sac", *common], capsys,
+                 "--algo")
+
+
+def test_too_few_timesteps_for_an_off_policy_update_warns(tmp_path, capsys):
+    plan = parse_args(["--algo", "sac", "--timesteps", "5000", "--out", str(tmp_path / "s")])
+    assert len(plan.warnings) == 1 and "learning_starts (5000)" in plan.warnings[0]
+    assert not parse_args(["--algo", "sac", "--timesteps", "5001",
+                           "--out", str(tmp_path / "s")]).warnings
+    assert not parse_args(["--timesteps", "64", "--out", str(tmp_path / "p")]).warnings  # PPO
+    assert train_main(["--algo", "sac", "--timesteps", "64", "--n-envs", "4",
+                       "--eval-episodes", "0", "--no-progress", "--out",
+                       str(tmp_path / "s")]) == 0
+    err = capsys.readouterr().err
+    assert "warning: --timesteps 64 does not exceed SAC's learning_starts (5000)" in err

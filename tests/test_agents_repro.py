@@ -1,0 +1,59 @@
+"""Reproduction (issue 11): on one machine, a run is a function of its command line: the same
+seed gives bit-identical weights and statistics, in this process or a fresh interpreter;
+meta.json records what a rerun elsewhere would need to match."""
+
+import json
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from agents.train import parse_args, train  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+ARGS = ["--timesteps", "1024", "--n-envs", "4", "--checkpoint-every", "512", "--eval-episodes",
+        "0", "--no-progress", "--hyperparams",
+        json.dumps({"n_steps": 64, "batch_size": 64, "n_epochs": 2})]
+
+
+def _weights(run: Path):
+    from stable_baselines3 import PPO
+
+    model = PPO.load(run / "model.zip", device="cpu")
+    with open(run / "vecnormalize.pkl", "rb") as f:
+        vn = pickle.load(f)
+    w = {k: v.numpy().copy() for k, v in model.policy.state_dict().items()}
+    w.update(obs_mean=vn.obs_rms.mean, obs_var=vn.obs_rms.var, ret_var=vn.ret_rms.var)
+    return w
+
+
+def _identical(a, b) -> bool:
+    return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) and a[k].dtype == b[k].dtype
+                                        for k in a)
+
+
+@pytest.mark.slow
+def test_same_seed_gives_bit_identical_weights_in_process_and_in_a_fresh_interpreter(tmp_path):
+    train(parse_args([*ARGS, "--seed", "3", "--out", str(tmp_path / "a")]))
+    r = subprocess.run([sys.executable, "train.py", *ARGS, "--seed", "3", "--out",
+                        str(tmp_path / "b")], capture_output=True, text=True, cwd=ROOT,
+                       timeout=600)
+    assert r.returncode == 0, r.stderr
+    a, b = _weights(tmp_path / "a"), _weights(tmp_path / "b")
+    assert _identical(a, b)
+    # Not vacuous: another seed trains other weights.
+    train(parse_args([*ARGS, "--seed", "4", "--out", str(tmp_path / "c")]))
+    assert not _identical(a, _weights(tmp_path / "c"))
+
+    meta = json.loads((tmp_path / "b" / "meta.json").read_text())
+    for dist in ("python", "numpy", "numba", "torch", "stable-baselines3", "gymnasium"):
+        assert meta["versions"][dist], dist
+    assert meta["cpu"] and meta["torch_threads"] == 1
+    assert meta["train_seconds"] > 0 and meta["status"] == "done"
+    assert meta["command"].startswith("python train.py") and "--seed 3" in meta["command"]
+    assert meta["seed"] == 3 and meta["env_id"] == "CPABicycle-v0" and meta["timesteps"] >= 1024

@@ -1,0 +1,93 @@
+"""The wheel (issue 9, bug 2): a non-editable install holds the shipped policy, the configs
+and the training entry point, under cpa_gym_agents (never a generic top-level "agents"), and
+the shipped policy loads from it and acts exactly as in the repository."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SOURCES = ("pyproject.toml", "README.md", "train.py", "cpa_gym", "agents")
+_JUNK = shutil.ignore_patterns("__pycache__", "*.pyc", "*.nbi", "*.nbc", "*.egg-info")
+
+
+@pytest.fixture(scope="module")
+def wheel(tmp_path_factory):
+    """A wheel built from a copy of the sources (the build never touches the repository)."""
+    tmp = tmp_path_factory.mktemp("wheel")
+    src = tmp / "src"
+    src.mkdir()
+    for name in SOURCES:
+        p = ROOT / name
+        if p.is_dir():
+            shutil.copytree(p, src / name, ignore=_JUNK)
+        else:
+            shutil.copy(p, src / name)
+    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
+                        "--no-index", "-q", "-w", str(tmp / "dist"), str(src)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    (whl,) = (tmp / "dist").glob("cpa_gym-*.whl")
+    return whl
+
+
+def test_wheel_holds_the_shipped_policy_configs_and_entry_points(wheel):
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for f in ("pretrained/ppo/model.zip", "pretrained/ppo/vecnormalize.pkl",
+              "pretrained/ppo/meta.json", "pretrained/README.md", "configs/ppo.yaml",
+              "configs/sac.yaml", "configs/td3.yaml", "train.py", "evaluate.py", "rundir.py"):
+        assert f"cpa_gym_agents/{f}" in names, f
+    top = {n.split("/")[0] for n in names}
+    assert top == {"cpa_gym", "cpa_gym_agents", "cpa_gym-0.1.0.dist-info"}, top  # no "agents"
+    # pyproject lists cpa_gym's subpackages by hand: every one of them must be in the wheel.
+    for init in (ROOT / "cpa_gym").rglob("__init__.py"):
+        rel = init.relative_to(ROOT).as_posix()
+        assert rel in names, f"{rel} missing: add its package to [tool.setuptools] packages"
+    entry = zipfile.ZipFile(wheel).read("cpa_gym-0.1.0.dist-info/entry_points.txt").decode()
+    assert "cpa-gym-train = cpa_gym_agents.train:main" in entry
+    assert "cpa-gym-evaluate = cpa_gym_agents.evaluate:main" in entry
+
+
+@pytest.mark.slow
+def test_installed_wheel_loads_the_shipped_policy_and_runs_its_entry_points(wheel, tmp_path):
+    site = tmp_path / "site"
+    r = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-index", "-q",
+                        "--target", str(site), str(wheel)], capture_output=True, text=True,
+                       timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    elsewhere = tmp_path / "elsewhere"          # not the repository: nothing found by accident
+    elsewhere.mkdir()
+    env = dict(os.environ, PYTHONPATH=str(site))
+    obs = np.linspace(-0.3, 3.0, 5 * 8, dtype=np.float32).reshape(5, 8)
+    code = f"""
+import json, numpy as np, cpa_gym, cpa_gym_agents
+from cpa_gym_agents import PRETRAINED_DIR, load_policy, shipped_policies
+for m in (cpa_gym, cpa_gym_agents):
+    assert m.__file__.startswith({str(site)!r}), m.__file__
+assert list(shipped_policies()) == ["ppo"], shipped_policies()
+p = load_policy(PRETRAINED_DIR / "ppo")
+assert p.vec_normalize is not None
+obs = np.array({obs.tolist()!r}, dtype=np.float32)
+print(json.dumps(p.predict(obs).tolist()))
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       cwd=elsewhere, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr
+    from agents import load_policy
+
+    expected = load_policy(ROOT / "agents" / "pretrained" / "ppo").predict(obs)
+    np.testing.assert_array_equal(np.array(json.loads(r.stdout), np.float32), expected)
+
+    for cmd in ([sys.executable, "-m", "cpa_gym_agents.train", "--help"],
+                [sys.executable, "-m", "cpa_gym_agents.evaluate", "--help"],
+                [str(site / "bin" / "cpa-gym-train"), "--help"]):
+        r = subprocess.run(cmd, capture_output=True, text=True, cwd=elsewhere, env=env,
+                           timeout=600)
+        assert r.returncode == 0 and "--env" in r.stdout, (cmd, r.stderr)
