@@ -4,17 +4,18 @@ Regenerate with ``python -m cpa_gym.model.derive`` (sympy 1.14.0), which writes 
 file and _kernel.py; ``python -m cpa_gym.model.derive --check`` verifies both match the
 derivation.
 
-Lane-vectorised kernels: the cse'd expressions of _kernel.py, printed as the body of a loop
+Lane-vectorised kernels: the cse'd expressions of _kernel.py printed as the body of a loop
 over lanes (structure of arrays; error_model="numpy", no fastmath), so that LLVM vectorises
-across lanes. Each lane's result is bit-identical to the scalar path (_kernel.mass_forcing
-plus the cofactor solve of bicycle.state_derivative_into, _kernel.dependent,
-_kernel.energy); tests/test_kernel_lanes.py checks it. Nothing is checked per lane: a
-singular or non-finite lane gives inf/nan in its own columns only.
+the loop across lanes. Each lane's results are bit-identical to the scalar path
+(_kernel.mass_forcing with the cofactor solve of bicycle.state_derivative_into,
+_kernel.dependent, _kernel.energy); tests/test_kernel_lanes.py checks it. Nothing is
+checked per lane: a singular or non-finite lane gives inf/nan in its own column only.
 
-X: float64 (9, n), rows LANE_INPUTS = sin/cos of roll and steer, the three rates, the two
-torques (dependent_* and energy_* read rows 0-6 only). out: preallocated float64.
-The unsuffixed functions take P (N_PARAMS, n), one parameter vector (PARAMETERS order) per
-lane, as a column; the *_shared ones take one vector p (N_PARAMS,) for all lanes.
+X: float64 (9, n), rows LANE_INPUTS: sin/cos of roll alpha and steer psi, the rates
+alpha_dot, psi_dot, chi_dot and the torques Ts, Tr (dependent_* and energy_* read rows 0-6
+only). out: a preallocated float64 array; it must not overlap X or P.
+Parameters: the unsuffixed functions take P (N_PARAMS, n), one parameter vector (PARAMETERS
+order) per lane, as a column; the *_shared functions take one vector p (N_PARAMS,) for all.
 """
 # flake8: noqa
 import math
@@ -31,7 +32,8 @@ LANE_DERIVATIVE = LANE_ACCEL + LANE_DEPENDENT
 
 @njit(cache=True, error_model="numpy")
 def accel_lanes(X, P, out):
-    """out (3, n): alpha_dd, psi_dd, chi_dd (LANE_ACCEL), the solved accelerations."""
+    """out (3, n): LANE_ACCEL = alpha_dd, psi_dd, chi_dd, the accelerations
+    (_kernel.mass_forcing and the cofactor solve)."""
     for i in range(X.shape[1]):
         g = P[0, i]
         w = P[1, i]
@@ -1094,7 +1096,7 @@ def accel_lanes(X, P, out):
 
 @njit(cache=True, error_model="numpy")
 def dependent_lanes(X, P, out):
-    """out (4, n): theta_d, chi_f_d, v_fwd, v_lat (LANE_DEPENDENT), as _kernel.dependent."""
+    """out (4, n): LANE_DEPENDENT = theta_d, chi_f_d, v_fwd, v_lat (_kernel.dependent)."""
     for i in range(X.shape[1]):
         w = P[1, i]
         lam = P[2, i]
@@ -1160,7 +1162,7 @@ def dependent_lanes(X, P, out):
 
 @njit(cache=True, error_model="numpy")
 def energy_lanes(X, P, out):
-    """out (n,): kinetic plus potential energy, as _kernel.energy."""
+    """out (n,): kinetic plus potential energy (_kernel.energy)."""
     for i in range(X.shape[1]):
         g = P[0, i]
         w = P[1, i]
@@ -1304,7 +1306,8 @@ def energy_lanes(X, P, out):
 
 @njit(cache=True, error_model="numpy")
 def accel_lanes_shared(X, p, out):
-    """out (3, n): alpha_dd, psi_dd, chi_dd (LANE_ACCEL), the solved accelerations."""
+    """out (3, n): LANE_ACCEL = alpha_dd, psi_dd, chi_dd, the accelerations
+    (_kernel.mass_forcing and the cofactor solve)."""
     g = p[0]
     w = p[1]
     lam = p[2]
@@ -2367,7 +2370,7 @@ def accel_lanes_shared(X, p, out):
 
 @njit(cache=True, error_model="numpy")
 def dependent_lanes_shared(X, p, out):
-    """out (4, n): theta_d, chi_f_d, v_fwd, v_lat (LANE_DEPENDENT), as _kernel.dependent."""
+    """out (4, n): LANE_DEPENDENT = theta_d, chi_f_d, v_fwd, v_lat (_kernel.dependent)."""
     w = p[1]
     lam = p[2]
     R = p[3]
@@ -2433,7 +2436,7 @@ def dependent_lanes_shared(X, p, out):
 
 @njit(cache=True, error_model="numpy")
 def energy_lanes_shared(X, p, out):
-    """out (n,): kinetic plus potential energy, as _kernel.energy."""
+    """out (n,): kinetic plus potential energy (_kernel.energy)."""
     g = p[0]
     w = p[1]
     lam = p[2]
@@ -2577,7 +2580,8 @@ def energy_lanes_shared(X, p, out):
 
 @njit(cache=True, error_model="numpy")
 def derivative_lanes_shared(X, p, out):
-    """out (7, n): LANE_DERIVATIVE = accel_lanes_shared's and dependent_lanes_shared's rows, in one loop."""
+    """out (7, n): LANE_DERIVATIVE = LANE_ACCEL + LANE_DEPENDENT, accel_lanes_shared's and
+    dependent_lanes_shared's rows from one loop."""
     g = p[0]
     w = p[1]
     lam = p[2]

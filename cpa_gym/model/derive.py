@@ -1,7 +1,8 @@
 """Symbolic derivation of the CPA bicycle's equations of motion (development time only).
 
-Run ``python -m cpa_gym.model.derive`` to regenerate ``cpa_gym/model/_kernel.py``;
-``python -m cpa_gym.model.derive --check`` exits non-zero if the committed file differs.
+Run ``python -m cpa_gym.model.derive`` to regenerate ``cpa_gym/model/_kernel.py`` (the
+scalar kernel) and ``cpa_gym/model/_kernel_lanes.py`` (the same expressions as loops over
+lanes); ``python -m cpa_gym.model.derive --check`` exits non-zero if a committed file differs.
 
 Route (Lagrange-d'Alembert in Maggi's form, from first principles):
 
@@ -31,22 +32,21 @@ chi_f_dot about that y axis (thesis: R_Er = R_yE(chi_f) R~2(-alpha~) R~1(theta~)
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 
 import sympy as sp
 from sympy.printing.pycode import PythonCodePrinter
 
+from ..params import KERNEL_PARAMETERS
+
 KERNEL_PATH = Path(__file__).with_name("_kernel.py")
 
 # Parameter symbols, in the order of the kernel's parameter vector.
-PARAMETERS = (
-    "g", "w", "lam", "R", "r",
-    "m1", "I1x", "I1y",
-    "m2", "phi", "l2", "I2xx", "I2yy", "I2zz", "I2xy", "I2xz", "I2yz",
-    "m3", "ws", "l3", "h3", "I3xx", "I3yy", "I3zz", "I3xy", "I3xz", "I3yz",
-    "m4", "I4", "nu",
-)
+# The parameter symbols, in the order of the kernel's parameter vector: defined by
+# cpa_gym.params (the bottom layer), which fills the vector.
+PARAMETERS = KERNEL_PARAMETERS
 P = {n: sp.Symbol(n, real=True) for n in PARAMETERS}
 
 al, ps, chi = sp.symbols("alpha psi chi", real=True)
@@ -276,14 +276,23 @@ PARAMETERS = {parameters!r}
 '''
 
 
-def _emit(name, args, exprs, outputs):
-    repl, red = sp.cse(exprs, symbols=sp.numbered_symbols("x"))
+def _cse(exprs):
+    return sp.cse(exprs, symbols=sp.numbered_symbols("x"))
+
+
+def _used_parameters(exprs, repl):
+    """(index, name) of the parameters the cse'd expressions use, in PARAMETERS order."""
+    used = set().union(*(e.free_symbols for e in exprs))
+    used |= {s for _, e in repl for s in e.free_symbols}
+    return [(i, n) for i, n in enumerate(PARAMETERS) if P[n] in used]
+
+
+def _emit(name, args, exprs, outputs, cse=None):
+    repl, red = cse if cse is not None else _cse(exprs)
     printer = PythonCodePrinter({"standard": "python3"})
     lines = ["@njit(cache=True)", f"def {name}({', '.join(args)}, p):"]
-    used = set().union(*(e.free_symbols for e in exprs)) | {s for _, e in repl for s in e.free_symbols}
-    for i, n in enumerate(PARAMETERS):
-        if P[n] in used:
-            lines.append(f"    {n} = p[{i}]")
+    for i, n in _used_parameters(exprs, repl):
+        lines.append(f"    {n} = p[{i}]")
     for s, e in repl:
         lines.append(f"    {s} = {printer.doprint(e)}")
     for o, e in zip(outputs, red):
@@ -292,38 +301,238 @@ def _emit(name, args, exprs, outputs):
     return "\n".join(lines) + "\n"
 
 
-def generate_source(exprs=None) -> str:
+# ----------------------------------------------------------------- lane-vectorised kernels
+# The same cse'd expressions as the scalar kernel, printed as the body of a loop over lanes
+# (structure of arrays), so that LLVM vectorises the loop across lanes. Every line prints as
+# in the scalar kernel, so each lane does the scalar kernel's floating-point operations in
+# the same order (bit-identical results; tests/test_kernel_lanes.py checks it), except:
+#  * x**(-n), n >= 2, prints as (1.0/(x*x)) or (1.0/x**n): numba evaluates x**(-n) as
+#    1.0/(1.0*x**n), x**n by repeated squaring, so this is the same number, but it keeps a
+#    zero check in x**(-n) (a branch that stops vectorisation) even with error_model="numpy";
+#  * the functions compile with error_model="numpy" (division by zero gives inf/nan instead
+#    of raising, so the loop body has no branches);
+#  * each scalar function's cse symbols get their own prefix (x, y, z; renamed in the printed
+#    text, because renaming the sympy symbols could reorder the printed terms).
+# No fastmath: contracting a*b + c into an FMA changes the last bit.
+#
+# Each function writes few output rows: LLVM vectorises the loop only after checking at run
+# time that the rows written overlap neither each other nor the rows read, and gives up
+# beyond 128 such checks (rows written x rows read + pairs of rows written). accel_lanes
+# with per-lane parameters writes 3 rows and reads 9 + 30: 3 * 39 + 3 = 120 checks. So the
+# accelerations and the dependent velocities are two functions (one loop writing all 7
+# rows would need 7 * 39 + 21 = 294 and run scalar; with shared parameters it reads 9 rows,
+# 7 * 9 + 21 = 84, and derivative_lanes_shared does both in one loop).
+# tests/test_kernel_lanes.py checks that every lane function vectorises.
+
+LANES_PATH = Path(__file__).with_name("_kernel_lanes.py")
+
+#: Rows of the lane kernels' input X: float64 (9, n); the kernels without torques read rows 0-6.
+LANE_INPUTS = ("sa", "ca", "sp", "cp", "ad", "pd", "cd", "Ts", "Tr")
+#: Rows of the outputs of ``accel_lanes``, ``dependent_lanes`` and ``derivative_lanes_shared``.
+LANE_ACCEL = ("alpha_dd", "psi_dd", "chi_dd")
+LANE_DEPENDENT = ("theta_d", "chi_f_d", "v_fwd", "v_lat")
+LANE_DERIVATIVE = LANE_ACCEL + LANE_DEPENDENT
+
+_MASS = ("M00", "M01", "M02", "M11", "M12", "M22", "f0", "f1", "f2")
+
+# The symmetric 3x3 cofactor solve of bicycle.state_derivative_into, operation for operation.
+_SOLVE = """\
+c00 = M11 * M22 - M12 * M12
+c01 = M02 * M12 - M01 * M22
+c02 = M01 * M12 - M02 * M11
+c11 = M00 * M22 - M02 * M02
+c12 = M01 * M02 - M00 * M12
+c22 = M00 * M11 - M01 * M01
+det = M00 * c00 + M01 * c01 + M02 * c02
+alpha_dd = (c00 * f0 + c01 * f1 + c02 * f2) / det
+psi_dd = (c01 * f0 + c11 * f1 + c12 * f2) / det
+chi_dd = (c02 * f0 + c12 * f1 + c22 * f2) / det""".splitlines()
+
+
+class _LanePrinter(PythonCodePrinter):
+    """PythonCodePrinter, with negative integer powers printed without numba's zero check."""
+
+    def _print_Pow(self, expr, rational=False):
+        b, e = expr.base, expr.exp
+        if e.is_Integer and e < -1 and not rational:
+            if e == -2 and b.is_Symbol:
+                x = self._print(b)
+                return f"(1.0/({x}*{x}))"
+            return f"(1.0/{self._print(sp.Pow(b, -e, evaluate=False))})"
+        return super()._print_Pow(expr, rational)
+
+
+class _LaneBlock:
+    """One scalar kernel function's cse output, printed for a lane loop.
+
+    ``const``: the assignments that depend on parameters only (computed once, before the
+    loop, when the parameters are shared); ``body``: the rest, then the outputs. Entries are
+    (name, printed expression, names of the parameters it reads)."""
+
+    def __init__(self, outputs, cse, prefix):
+        repl, red = cse
+        printer = _LanePrinter({"standard": "python3"})
+        pnames = {P[n]: n for n in PARAMETERS}
+        rename = lambda text: re.sub(r"\bx(\d+)\b", prefix + r"\1", text)  # noqa: E731
+        const = set()
+        self.const, self.body = [], []
+        for s, e in list(repl) + list(zip(map(sp.Symbol, outputs), red)):
+            line = (rename(str(s)), rename(printer.doprint(e)),
+                    {pnames[q] for q in e.free_symbols if q in pnames})
+            if str(s) not in outputs and e.free_symbols <= set(pnames) | const:
+                const.add(s)
+                self.const.append(line)
+            else:
+                self.body.append(line)
+            assert "**(-" not in line[1], line
+
+    def params(self):
+        used = set().union(*(ps for _, _, ps in self.const + self.body))
+        return [(i, n) for i, n in enumerate(PARAMETERS) if n in used]
+
+
+def _lane_function(name, doc, blocks, n_in, outputs, shared):
+    """A loop over lanes whose body is ``blocks`` ((block, lines after it) pairs), then the
+    stores of ``outputs``. ``shared``: one parameter vector p for all lanes, loaded and its
+    parameter-only terms computed before the loop; otherwise P (N_PARAMS, n), one parameter
+    vector per lane (column), read inside the loop."""
+    params = sorted({q for b, _ in blocks for q in b.params()})
+    head = [f"{nm} = p[{i}]" if shared else f"{nm} = P[{i}, i]" for i, nm in params]
+    head += [f"{s} = {t}" for b, _ in blocks for s, t, _ in b.const]
+    loop = [f"{nm} = X[{k}, i]" for k, nm in enumerate(LANE_INPUTS[:n_in])]
+    for b, after in blocks:
+        loop += [f"{s} = {t}" for s, t, _ in b.body] + after
+    if len(outputs) == 1:
+        loop.append(f"out[i] = {outputs[0]}")
+    else:
+        loop += [f"out[{k}, i] = {nm}" for k, nm in enumerate(outputs)]
+    L = ['@njit(cache=True, error_model="numpy")',
+         f"def {name}{'_shared' if shared else ''}(X, {'p' if shared else 'P'}, out):",
+         f'    """{doc}"""']
+    if shared:
+        L += ["    " + ln for ln in head]
+    else:
+        loop = head + loop
+    L.append("    for i in range(X.shape[1]):")
+    L += ["        " + ln for ln in loop]
+    return "\n".join(L) + "\n"
+
+
+LANES_HEADER = '''"""GENERATED by cpa_gym/model/derive.py -- do not edit by hand.
+
+Regenerate with ``python -m cpa_gym.model.derive`` (sympy {sympy_version}), which writes this
+file and _kernel.py; ``python -m cpa_gym.model.derive --check`` verifies both match the
+derivation.
+
+Lane-vectorised kernels: the cse'd expressions of _kernel.py printed as the body of a loop
+over lanes (structure of arrays; error_model="numpy", no fastmath), so that LLVM vectorises
+the loop across lanes. Each lane's results are bit-identical to the scalar path
+(_kernel.mass_forcing with the cofactor solve of bicycle.state_derivative_into,
+_kernel.dependent, _kernel.energy); tests/test_kernel_lanes.py checks it. Nothing is
+checked per lane: a singular or non-finite lane gives inf/nan in its own column only.
+
+X: float64 (9, n), rows LANE_INPUTS: sin/cos of roll alpha and steer psi, the rates
+alpha_dot, psi_dot, chi_dot and the torques Ts, Tr (dependent_* and energy_* read rows 0-6
+only). out: a preallocated float64 array; it must not overlap X or P.
+Parameters: the unsuffixed functions take P (N_PARAMS, n), one parameter vector (PARAMETERS
+order) per lane, as a column; the *_shared functions take one vector p (N_PARAMS,) for all.
+"""
+# flake8: noqa
+import math
+
+from numba import njit
+
+PARAMETERS = {parameters!r}
+N_PARAMS = {n_params}
+LANE_INPUTS = {inputs!r}
+LANE_ACCEL = {accel!r}
+LANE_DEPENDENT = {dependent!r}
+LANE_DERIVATIVE = LANE_ACCEL + LANE_DEPENDENT
+
+'''
+
+
+def _lanes_source(mf, dep, en):
+    """The source of _kernel_lanes.py from the cse output ``(repl, red)`` of the scalar
+    kernel's three functions."""
+    bmf = _LaneBlock(_MASS, mf, "x")
+    bdep = _LaneBlock(LANE_DEPENDENT, dep, "y")
+    ben = _LaneBlock(["E"], en, "z")
+    taken = {"X", "p", "P", "out", "i"} | set(PARAMETERS) | set(LANE_INPUTS)
+    for b in (bmf, bdep, ben):
+        for s, _, _ in b.const + b.body:
+            assert s not in taken, s
+    fns = []
+    for shared in (False, True):
+        fns.append(_lane_function(
+            "accel_lanes", "out (3, n): LANE_ACCEL = alpha_dd, psi_dd, chi_dd, the "
+            "accelerations\n    (_kernel.mass_forcing and the cofactor solve).",
+            [(bmf, _SOLVE)], 9, LANE_ACCEL, shared))
+        fns.append(_lane_function(
+            "dependent_lanes", "out (4, n): LANE_DEPENDENT = theta_d, chi_f_d, v_fwd, v_lat "
+            "(_kernel.dependent).", [(bdep, [])], 7, LANE_DEPENDENT, shared))
+        fns.append(_lane_function(
+            "energy_lanes", "out (n,): kinetic plus potential energy (_kernel.energy).",
+            [(ben, [])], 7, ["E"], shared))
+    # Both in one loop, for shared parameters only (with per-lane parameters this loop would
+    # need 294 run-time overlap checks and would not vectorise).
+    fns.append(_lane_function(
+        "derivative_lanes", "out (7, n): LANE_DERIVATIVE = LANE_ACCEL + LANE_DEPENDENT, "
+        "accel_lanes_shared's and\n    dependent_lanes_shared's rows from one loop.",
+        [(bmf, _SOLVE), (bdep, [])], 9, LANE_ACCEL + LANE_DEPENDENT, True))
+    src = LANES_HEADER.format(sympy_version=sp.__version__, parameters=PARAMETERS,
+                              n_params=len(PARAMETERS), inputs=LANE_INPUTS, accel=LANE_ACCEL,
+                              dependent=LANE_DEPENDENT)
+    return src + "\n" + "\n\n".join(fns)
+
+
+def generate_sources(exprs=None) -> dict:
+    """{KERNEL_PATH: scalar kernel source, LANES_PATH: lane kernel source}, from one cse of
+    each function."""
     exprs = exprs or kernel_expressions()
     rename = {ald: sp.Symbol("ad"), psd: sp.Symbol("pd"), chid: sp.Symbol("cd")}
     R = lambda es: [sp.sympify(e).xreplace(rename) for e in es]  # noqa: E731
+    mf = R(exprs["mass"] + exprs["forcing"])
+    dep = R(exprs["dependent"])
+    en = R(exprs["energy"])
+    mf, dep, en = ((e, _cse(e)) for e in (mf, dep, en))
     trig = ["sa", "ca", "sp", "cp"]
     src = HEADER.format(sympy_version=sp.__version__, parameters=PARAMETERS)
-    src += "\n" + _emit("mass_forcing", trig + ["ad", "pd", "cd", "Ts", "Tr"],
-                        R(exprs["mass"] + exprs["forcing"]),
-                        ["M00", "M01", "M02", "M11", "M12", "M22", "f0", "f1", "f2"])
-    src += "\n\n" + _emit("dependent", trig + ["ad", "pd", "cd"], R(exprs["dependent"]),
-                          ["theta_d", "chi_f_d", "v_fwd", "v_lat"])
-    src += "\n\n" + _emit("energy", trig + ["ad", "pd", "cd"], R(exprs["energy"]), ["E"])
-    return src
+    src += "\n" + _emit("mass_forcing", trig + ["ad", "pd", "cd", "Ts", "Tr"], mf[0],
+                        list(_MASS), mf[1])
+    src += "\n\n" + _emit("dependent", trig + ["ad", "pd", "cd"], dep[0], list(LANE_DEPENDENT),
+                          dep[1])
+    src += "\n\n" + _emit("energy", trig + ["ad", "pd", "cd"], en[0], ["E"], en[1])
+    return {KERNEL_PATH: src, LANES_PATH: _lanes_source(mf[1], dep[1], en[1])}
+
+
+def generate_source(exprs=None) -> str:
+    """The scalar kernel's source (``generate_sources`` gives both files)."""
+    return generate_sources(exprs)[KERNEL_PATH]
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--check", action="store_true",
-                    help="do not write; exit 1 if the committed kernel differs")
+                    help="do not write; exit 1 if a committed kernel file differs")
     args = ap.parse_args(argv)
-    src = generate_source()
+    sources = generate_sources()
     if args.check:
-        same = KERNEL_PATH.exists() and KERNEL_PATH.read_text() == src
-        print("kernel matches the derivation" if same else "kernel DIFFERS from the derivation")
-        return 0 if same else 1
-    KERNEL_PATH.write_text(src)
+        status = 0
+        for path, src in sources.items():
+            same = path.exists() and path.read_text() == src
+            print(f"{path.name} matches the derivation" if same
+                  else f"{path.name} DIFFERS from the derivation")
+            status |= not same
+        return status
+    for path, src in sources.items():
+        path.write_text(src)
     # numba's on-disk cache of a function is keyed on its own source file only, so the
     # compiled callers of the kernel (model, integrator, envs) would keep the old code.
     stale = list(KERNEL_PATH.parents[1].rglob("*.nb[ic]"))
     for f in stale:
         f.unlink()
-    print(f"wrote {KERNEL_PATH}; removed {len(stale)} numba cache files")
+    print(f"wrote {', '.join(str(p) for p in sources)}; removed {len(stale)} numba cache files")
     return 0
 
 
