@@ -1,23 +1,42 @@
-"""Benchmark of the dynamics core: compiled derivative, one RK4 control step, and one RK4
-control step against a CartPole-v1 step, all measured side by side in this process.
+"""Benchmark of the dynamics core, measured side by side in this process: the scalar
+derivative, the lane kernel per evaluation, one control step of the default integrator
+(alone and per env in a batch), against an unwrapped CartPole-v1 step; then the kernel's
+floating-point operations per evaluation and the GFLOP/s it achieves against the core's peak.
 
-    python benchmarks/bench_core.py
+    python benchmarks/bench_core.py [--rounds 7]
+
+The flop count and the peak come from ``benchmarks/bench_kernel_lanes.py`` (its docstring
+says how: the generated loop body is parsed and counted, the packed instructions of the
+compiled loop are counted, the peak is 2 add + 2 multiply pipes of the CPU's vector width at
+the clock measured with a dependent-add chain, and a synthetic multiply/add loop gives a
+reachable ceiling).
 """
 
+from __future__ import annotations
+
+import argparse
+import os
+import sys
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+from numba import njit
 
 from cpa_gym import CPABicycle
-from cpa_gym.integrate import DEFAULT_DT, DEFAULT_SUBSTEPS, rk4_step, rk4_step_batch
+from cpa_gym.integrate import DEFAULT_DT, DEFAULT_METHOD, DEFAULT_SUBSTEPS, erk_batch, tableau
+from cpa_gym.model._kernel_lanes import derivative_lanes_shared
 from cpa_gym.model.bicycle import SINGULAR_EPS, state_derivative_into
 
+sys.path.insert(0, str(Path(__file__).parent))
+import bench_kernel_lanes as lanes  # noqa: E402
 
-def per_call(fn, n, repeat=5):
-    fn()  # compile / warm up
+
+def per_call(fn, n, rounds):
+    fn()
     best = np.inf
-    for _ in range(repeat):
+    for _ in range(rounds):
         t0 = time.perf_counter()
         for _ in range(n):
             fn()
@@ -25,35 +44,77 @@ def per_call(fn, n, repeat=5):
     return best
 
 
+@njit(cache=True)
+def _lane_evals(X, p, D, reps):
+    for _ in range(reps):
+        derivative_lanes_shared(X, p, D)
+
+
 def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rounds", type=int, default=7)
+    a = ap.parse_args()
+    print(f"load average {os.getloadavg()[0]:.2f}; {lanes._cpu()}")
     bike = CPABicycle()
+    p = bike.p
     s = bike.upright_state(60.0, alpha=0.1, psi=-0.05, alpha_dot=0.2)
     out = np.empty(10)
-    p = bike.p
-    t_deriv = per_call(lambda: state_derivative_into(s, 0.1, 0.0, p, out, SINGULAR_EPS), 20000)
-    t_rk4 = per_call(lambda: rk4_step(s, 0.1, 0.0, p, DEFAULT_DT, DEFAULT_SUBSTEPS, 1.5,
-                                      SINGULAR_EPS, out), 20000)
+    t_der = per_call(lambda: state_derivative_into(s, 0.1, 0.0, p, out, SINGULAR_EPS), 20000,
+                     a.rounds)
+
     n = 256
+    rng = np.random.default_rng(0)
     S = np.tile(s, (n, 1))
-    P = np.tile(p, (n, 1))
-    Ts, Tr = np.zeros(n), np.zeros(n)
-    O, st = np.empty_like(S), np.zeros(n, np.int64)
-    t_batch = per_call(lambda: rk4_step_batch(S, Ts, Tr, P, DEFAULT_DT, DEFAULT_SUBSTEPS, 1.5,
-                                              SINGULAR_EPS, O, st), 500)
+    S[:, 4] += rng.uniform(-0.05, 0.05, n)
+    T = np.zeros((n, 2))
+    X = np.empty((9, n))
+    X[0], X[1], X[2], X[3] = np.sin(S[:, 4]), np.cos(S[:, 4]), np.sin(S[:, 5]), np.cos(S[:, 5])
+    X[4], X[5], X[6], X[7], X[8] = S[:, 7], S[:, 8], S[:, 9], 0.1, 0.0
+    D = np.empty((7, n))
+    t_lane = per_call(lambda: _lane_evals(X, p, D, 20), 50, a.rounds) / (20 * n)
+
+    tb = tableau(DEFAULT_METHOD)
+    o1, st1 = np.empty((1, 10)), np.zeros(1, np.int64)
+    S1, T1 = S[:1].copy(), T[:1].copy()
+    t_step1 = per_call(lambda: erk_batch(S1, T1, p, tb.A, tb.b, DEFAULT_DT, DEFAULT_SUBSTEPS,
+                                         1.5, SINGULAR_EPS, o1, st1), 3000, a.rounds)
+    on, stn = np.empty_like(S), np.zeros(n, np.int64)
+    t_stepn = per_call(lambda: erk_batch(S, T, p, tb.A, tb.b, DEFAULT_DT, DEFAULT_SUBSTEPS,
+                                         1.5, SINGULAR_EPS, on, stn), 100, a.rounds) / n
+
     cart = gym.make("CartPole-v1").unwrapped
     cart.reset(seed=0)
 
     def cart_step():
-        _, _, term, _, _ = cart.step(1)
-        if term:
+        if cart.step(0)[2]:
             cart.reset()
-    t_cart = per_call(cart_step, 20000)
-    print(f"compiled state derivative        {t_deriv * 1e6:8.3f} us/call")
-    print(f"RK4 control step ({DEFAULT_SUBSTEPS} substeps)     {t_rk4 * 1e6:8.3f} us/step"
-          f"  ({t_rk4 / t_deriv:.1f} derivative calls)")
-    print(f"RK4 batch of {n}, per env          {t_batch / n * 1e6:8.3f} us/step")
-    print(f"CartPole-v1 step (unwrapped)      {t_cart * 1e6:8.3f} us/step")
-    print(f"ratio RK4 control step / CartPole step = {t_rk4 / t_cart:.2f}")
+    t_cart = per_call(cart_step, 20000, a.rounds)
+
+    evals = tb.stages * DEFAULT_SUBSTEPS
+    print(f"\ndefault integrator: {DEFAULT_METHOD} x {DEFAULT_SUBSTEPS} "
+          f"({evals} evaluations per {DEFAULT_DT} s control step)")
+    print("| what | time |\n|---|---|")
+    print(f"| scalar derivative `state_derivative_into` (called from Python) | "
+          f"{t_der * 1e6:.3f} us |")
+    print(f"| lane kernel `derivative_lanes_shared`, per lane and evaluation (n = {n}) | "
+          f"{t_lane * 1e9:.0f} ns |")
+    print(f"| control step, 1 env (`erk_batch`, N = 1) | {t_step1 * 1e6:.2f} us |")
+    print(f"| control step per env in a batch of {n} | {t_stepn * 1e6:.2f} us |")
+    print(f"| unwrapped CartPole-v1 step | {t_cart * 1e6:.2f} us |")
+    print(f"\none-env control step / CartPole step: {t_step1 / t_cart:.2f}; "
+          f"per env in a batch of {n}: {t_stepn / t_cart:.2f}")
+
+    flops = sum(lanes.source_flops(derivative_lanes_shared, shared=True).values())
+    clock = lanes.measured_clock() * 1e9
+    width = 8 if "avx512f" in open("/proc/cpuinfo").read() else 4
+    peak = 2 * 2 * width * clock
+    synth = lanes.synthetic_gflops("mix")
+    achieved = flops / t_lane / 1e9
+    print(f"\nflops per kernel evaluation (generated source, counted): {flops}")
+    print(f"achieved: {achieved:.1f} GFLOP/s on one core; peak without FMA "
+          f"(2 add + 2 mul pipes x {width} doubles x {clock / 1e9:.2f} GHz measured): "
+          f"{peak / 1e9:.1f} GFLOP/s -> {achieved / (peak / 1e9):.0%}; synthetic mul/add "
+          f"loop {synth:.1f} GFLOP/s -> {achieved / synth:.0%}")
 
 
 if __name__ == "__main__":
