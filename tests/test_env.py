@@ -518,3 +518,29 @@ def test_render_without_mode_warns(env):
     env.reset(seed=0)
     with pytest.warns(UserWarning, match="render_mode"):
         assert env.render() is None
+
+
+def test_reward_terms_add_up_and_the_upright_term_follows_its_formula():
+    e = CPABicycleEnv(upright_cost_weight=0.3, upright_scale=math.radians(5.0))
+    _, info = e.reset(seed=2, options={"alpha": math.radians(5.0)})
+    assert info["reward_upright"] == 0.0                 # nothing scored before a step
+    _, r, term, _, info = e.step(np.array([0.2, -0.1]))
+    assert not term
+    alpha = info["state"][4]
+    assert info["reward_upright"] == pytest.approx(
+        -0.3 * (1 - math.exp(-(alpha / math.radians(5.0)) ** 2)), rel=1e-12)
+    assert r == pytest.approx(1 + info["reward_speed"] + info["reward_roll"]
+                              + info["reward_effort"] + info["reward_upright"], abs=1e-12)
+    assert CPABicycleEnv().reset(seed=2)[1]["reward_upright"] == 0.0   # off by default
+
+
+def test_log_uniform_targets_cover_the_range_geometrically():
+    lo, hi = 0.5, 4.0
+    e = CPABicycleEnv(speed_range=(lo, hi), target_distribution="log-uniform")
+    t = np.array([e.reset(seed=s)[1]["target_speed"] for s in range(400)])
+    assert np.all((lo <= t) & (t <= hi))
+    # Half of a log-uniform draw lies below the geometric mean (2 here, not the mean 2.25).
+    assert abs(np.mean(t < math.sqrt(lo * hi)) - 0.5) < 0.08
+    assert abs(np.mean(t < 0.5 * (lo + hi)) - 0.5) > 0.02
+    with pytest.raises(ValueError, match="target_distribution"):
+        CPABicycleEnv(target_distribution="normal")

@@ -15,10 +15,11 @@ CPABicycle-v0:
   max_grad_norm: 0.5
   policy_kwargs: {net_arch: [64, 64], log_std_init: -1.0}
 
-# Full-range task: a copy of the CPABicycle-v0 block until it is tuned.
+# Full-range task (targets from the steer-only limit to 0.95 x weave, +-20 deg starts):
+# a wider network, a smaller initial action noise and 5x the steps of CPABicycle-v0.
 CPABicycleFullRange-v0:
   n_envs: 16
-  n_timesteps: 600000
+  n_timesteps: 3000000
   policy: MlpPolicy
   normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
   n_steps: 256
@@ -30,4 +31,4 @@ CPABicycleFullRange-v0:
   clip_range: 0.2
   ent_coef: 0.0
   max_grad_norm: 0.5
-  policy_kwargs: {net_arch: [64, 64], log_std_init: -1.0}
+  policy_kwargs: {net_arch: [256, 256], log_std_init: -1.5}

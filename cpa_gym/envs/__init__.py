@@ -25,7 +25,8 @@ FULL_RANGE_ENV_ID = "CPABicycleFullRange-v0"
 #: Each registered task: its keywords on top of ``TaskConfig``'s defaults.
 TASKS = {
     ENV_ID: {},
-    FULL_RANGE_ENV_ID: {"speed_range": "full", "init_roll": math.radians(20.0)},
+    FULL_RANGE_ENV_ID: {"speed_range": "full", "init_roll": math.radians(20.0),
+                        "target_distribution": "log-uniform", "upright_cost_weight": 0.3},
 }
 ENV_IDS = tuple(TASKS)
 

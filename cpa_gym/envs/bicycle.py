@@ -88,12 +88,16 @@ class CPABicycleEnv(gym.Env):
 
     Per step, with `e = (speed - target) / target`, `a` the clipped action:
 
-        r = 1 + reward_speed + reward_roll + reward_effort
-        reward_speed  = -speed_reward_weight * (1 - exp(-(e / speed_tolerance)^2))
-        reward_roll   = -roll_cost_weight * (alpha / max_roll)^2
-        reward_effort = -ctrl_cost_weight * |a|^2
+        r = 1 + reward_speed + reward_roll + reward_effort + reward_upright
+        reward_speed   = -speed_reward_weight * (1 - exp(-(e / speed_tolerance)^2))
+        reward_roll    = -roll_cost_weight * (alpha / max_roll)^2
+        reward_effort  = -ctrl_cost_weight * |a|^2
+        reward_upright = -upright_cost_weight * (1 - exp(-(alpha / upright_scale)^2))
 
-    With the default weights (0.5, 0.1, 0.25, 0.025) `r` lies in [0.2, 1]: 1 for
+    The upright term is off by default (`upright_cost_weight = 0`); it is a shaping term
+    for training, which punishes a small steady lean (5 degrees costs 63 % of its weight)
+    where the roll term barely does. With the default weights (0.5, 0.1, 0.25, 0.025)
+    `r` lies in [0.2, 1]: 1 for
     balancing upright at the target speed without effort; a 10 % speed error costs 0.32 of
     it and a large error 0.5 (riding at the weave speed from a target at 0.6 x weave halves
     the return), a 10 degree lean about 0.012, full torques 0.05. Every surviving step is
@@ -118,10 +122,15 @@ class CPABicycleEnv(gym.Env):
     the steer-only balancing limit (the lowest speed at which the minimum-energy steer
     controller catches a 5 degree lean with at most `max_steer_torque`; 0.551 m/s for the
     thesis bike) up to 0.95 x the weave speed (3.876 m/s), both computed for the chosen
-    parameters, and `init_roll` = 20 degrees: a rider letting go at a lean, not a nudge.
-    Steer and rates start as in `CPABicycle-v0` (3 degrees, 5 degrees/s): a larger steer
-    offset at low speed is a turn, not a perturbation, and the roll already carries the
-    hard part. Dynamics, torque limits, reward and time limit are `CPABicycle-v0`'s.
+    parameters, drawn log-uniformly (`target_distribution="log-uniform"`: the bicycle's
+    time scales change by factors of speed, so each factor gets the same share of episodes,
+    and the hard low speeds are not a small corner), and `init_roll` = 20 degrees: a rider
+    letting go at a lean, not a nudge. Steer and rates start as in `CPABicycle-v0` (3
+    degrees, 5 degrees/s): a larger steer offset at low speed is a turn, not a
+    perturbation, and the roll already carries the hard part. Its reward adds the upright
+    term (`upright_cost_weight=0.3`), because this task is judged on riding upright, and
+    `CPABicycle-v0`'s roll term lets a policy lean 10 degrees for almost nothing.
+    Dynamics, torque limits and time limit are `CPABicycle-v0`'s.
 
     ## Episode End
 
@@ -163,7 +172,8 @@ class CPABicycleEnv(gym.Env):
     `state` (the full float64 10-vector `(x, y, theta, chi_f, alpha, psi, chi, alpha_dot,
     psi_dot, chi_dot)`), `energy` (J), `position` (x, y of the rear contact, m), `heading`
     (rad), `speed`, `target_speed`, `weave_speed` (m/s; None if never self-stable), `time`
-    (s), the reward terms `reward_speed`, `reward_roll`, `reward_effort` (0 after `reset`),
+    (s), the reward terms `reward_speed`, `reward_roll`, `reward_effort`, `reward_upright`
+    (0 after `reset`),
     and on the final step `reason` in {"capsize", "singular", "time_limit"}. The same keys
     (as arrays over sub-environments) in the vector environments.
 

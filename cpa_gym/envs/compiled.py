@@ -16,11 +16,11 @@ from ..model.bicycle import ALPHA, ALPHA_DOT, PSI, PSI_DOT, Status, observables
 from .task import FEATURE_NAMES, OBS_NAMES
 
 __all__ = ["observe", "step_batch", "step_batch_threaded", "F_ENERGY", "F_SPEED", "F_YAW_RATE", "F_REWARD",
-           "F_REWARD_SPEED", "F_REWARD_ROLL", "F_REWARD_EFFORT"]
+           "F_REWARD_SPEED", "F_REWARD_ROLL", "F_REWARD_EFFORT", "F_REWARD_UPRIGHT"]
 
 # Feature slots (columns of ``feat``), named after FEATURE_NAMES.
 (F_ENERGY, F_SPEED, F_YAW_RATE, F_REWARD, F_REWARD_SPEED, F_REWARD_ROLL,
- F_REWARD_EFFORT) = range(len(FEATURE_NAMES))
+ F_REWARD_EFFORT, F_REWARD_UPRIGHT) = range(len(FEATURE_NAMES))
 _N_OBS = len(OBS_NAMES)
 
 
@@ -52,10 +52,12 @@ def _score(alpha, v, target, a0, a1, k, feat):
     r_speed = -k.speed_reward_weight * (1.0 - math.exp(-(e / k.speed_tolerance) ** 2))
     r_roll = -k.roll_cost_weight * (alpha / k.max_roll) ** 2
     r_effort = -k.ctrl_cost_weight * (a0 * a0 + a1 * a1)
+    r_upright = -k.upright_cost_weight * (1.0 - math.exp(-(alpha / k.upright_scale) ** 2))
     feat[F_REWARD_SPEED] = r_speed
     feat[F_REWARD_ROLL] = r_roll
     feat[F_REWARD_EFFORT] = r_effort
-    feat[F_REWARD] = 1.0 + r_speed + r_roll + r_effort
+    feat[F_REWARD_UPRIGHT] = r_upright
+    feat[F_REWARD] = 1.0 + r_speed + r_roll + r_effort + r_upright
 
 
 @njit(cache=True)

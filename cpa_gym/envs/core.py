@@ -16,7 +16,7 @@ from gymnasium.utils import seeding
 from .. import threads
 from ..model.bicycle import N_STATE, THETA, Status
 from .compiled import (F_ENERGY, F_REWARD, F_REWARD_EFFORT, F_REWARD_ROLL, F_REWARD_SPEED,
-                       F_SPEED, observe, step_batch, step_batch_threaded)
+                       F_REWARD_UPRIGHT, F_SPEED, observe, step_batch, step_batch_threaded)
 from .task import FEATURE_NAMES, N_OBS, TaskConfig
 
 __all__ = ["BatchCore", "as_actions", "REASONS", "TIME_LIMIT"]
@@ -195,7 +195,7 @@ class BatchCore:
                     "target_speed": float(self.targets[row]), "weave_speed": weave,
                     "time": int(self.steps[row]) * self.cfg.dt,
                     "reward_speed": f[F_REWARD_SPEED], "reward_roll": f[F_REWARD_ROLL],
-                    "reward_effort": f[F_REWARD_EFFORT]}
+                    "reward_effort": f[F_REWARD_EFFORT], "reward_upright": f[F_REWARD_UPRIGHT]}
         s, f = self.states, self.feat
         return {"state": s.copy(), "energy": f[:, F_ENERGY].copy(),
                 "position": s[:, :2].copy(), "heading": s[:, THETA].copy(),
@@ -204,4 +204,5 @@ class BatchCore:
                 "time": self.steps * self.cfg.dt,
                 "reward_speed": f[:, F_REWARD_SPEED].copy(),
                 "reward_roll": f[:, F_REWARD_ROLL].copy(),
-                "reward_effort": f[:, F_REWARD_EFFORT].copy()}
+                "reward_effort": f[:, F_REWARD_EFFORT].copy(),
+                "reward_upright": f[:, F_REWARD_UPRIGHT].copy()}

@@ -24,6 +24,7 @@ from ..model.linear import characteristic_speeds
 from ..params import BicycleParameters
 
 __all__ = ["TaskConfig", "OBS_NAMES", "N_OBS", "RESET_OPTION_KEYS", "INFO_KEYS",
+           "TARGET_DISTRIBUTIONS",
            "FEATURE_NAMES", "TASK_DTYPE", "SPEED_RANGES", "weave_speed", "episode_steps"]
 
 #: Observation components, in order.
@@ -39,12 +40,13 @@ _OPTION_INDEX = {"alpha": ALPHA, "psi": PSI, "alpha_dot": ALPHA_DOT, "psi_dot": 
 #: Per-environment quantities the compiled step writes next to the observation (one row
 #: per sub-environment); ``info`` is built from them.
 FEATURE_NAMES = ("energy", "speed", "yaw_rate", "reward", "reward_speed", "reward_roll",
-                 "reward_effort")
+                 "reward_effort", "reward_upright")
 
 #: Keys of ``info`` after ``reset`` and every ``step`` (``reason`` is added on the step an
 #: episode ends), the same in the single, vector and SB3 environments.
 INFO_KEYS = ("state", "energy", "position", "heading", "speed", "target_speed",
-             "weave_speed", "time", "reward_speed", "reward_roll", "reward_effort")
+             "weave_speed", "time", "reward_speed", "reward_roll", "reward_effort",
+             "reward_upright")
 
 #: Named target-speed ranges ``speed_range`` accepts, as functions of the bicycle's
 #: characteristic speeds (m/s): never hard-coded numbers, so they follow the bicycle.
@@ -68,7 +70,12 @@ MAX_NOISE_STEPS = 10**6
 #: fields, and cheap to pass to compiled code).
 TASK_DTYPE = np.dtype([(n, np.float64) for n in (
     "max_steer_torque", "max_wheel_torque", "dt", "substeps", "max_roll", "min_margin",
-    "speed_reward_weight", "speed_tolerance", "roll_cost_weight", "ctrl_cost_weight")])
+    "speed_reward_weight", "speed_tolerance", "roll_cost_weight", "ctrl_cost_weight",
+    "upright_cost_weight", "upright_scale")])
+
+#: Distributions of the target speed over ``speed_range`` that ``target_distribution``
+#: accepts; each consumes exactly one uniform draw, so the episode stream stays aligned.
+TARGET_DISTRIBUTIONS = ("uniform", "log-uniform")
 
 
 def episode_steps(time_limit: float, dt: float) -> int:
@@ -179,6 +186,13 @@ class TaskConfig:
         "weight of (roll / max_roll)^2 in the reward"))
     ctrl_cost_weight: float = dataclasses.field(default=0.025, metadata=_doc(
         "weight of |action|^2 in the reward"))
+    upright_cost_weight: float = dataclasses.field(default=0.0, metadata=_doc(
+        "weight of 1 - exp(-(roll / upright_scale)^2) in the reward (0: off)"))
+    upright_scale: float = dataclasses.field(default=math.radians(5.0), metadata=_doc(
+        "roll at which the upright term has reached 1 - 1/e of its weight (rad)", "5 deg"))
+    target_distribution: str = dataclasses.field(default="uniform", metadata=_doc(
+        'distribution of the target over speed_range: "uniform" or "log-uniform"', None,
+        "str"))
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
@@ -221,10 +235,17 @@ class TaskConfig:
         set_("max_steps", episode_steps(self.time_limit, self.dt))
         if self.max_roll <= self.init_roll:
             raise ValueError(f"max_roll ({self.max_roll}) must exceed init_roll ({self.init_roll})")
-        for name in ("speed_reward_weight", "roll_cost_weight", "ctrl_cost_weight"):
+        for name in ("speed_reward_weight", "roll_cost_weight", "ctrl_cost_weight",
+                     "upright_cost_weight"):
             set_(name, _real(name, getattr(self, name), 0.0))
-        set_("speed_tolerance", _real("speed_tolerance", self.speed_tolerance, 0.0,
-                                      lo_open=True))
+        for name in ("speed_tolerance", "upright_scale"):
+            set_(name, _real(name, getattr(self, name), 0.0, lo_open=True))
+        if not isinstance(self.target_distribution, str):
+            raise TypeError(f"target_distribution must be a string, got "
+                            f"{type(self.target_distribution).__name__}")
+        if self.target_distribution not in TARGET_DISTRIBUTIONS:
+            raise ValueError(f"target_distribution must be one of {TARGET_DISTRIBUTIONS}, "
+                             f"got {self.target_distribution!r}")
         self._set_observation_bounds()
         self._set_noise()
         c = np.zeros((), dtype=TASK_DTYPE)
@@ -359,7 +380,10 @@ class TaskConfig:
         Everything is always drawn in the same order (target, then perturbations, then noise)
         and options override afterwards, so the stream does not depend on the options."""
         lo, hi = self.target_speeds
-        target = float(rng.uniform(lo, hi))
+        if self.target_distribution == "uniform":
+            target = float(rng.uniform(lo, hi))
+        else:
+            target = float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
         pert = rng.uniform(-1.0, 1.0, size=4) * np.array(
             [self.init_roll, self.init_steer, self.init_roll_rate, self.init_steer_rate])
         noise = None
