@@ -1,0 +1,58 @@
+"""rl-baselines3-zoo runs on our configs unchanged (issue 13, item 1): the README's zoo
+commands, with only the budgets shrunk (``-n``, trial counts)."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("rl_zoo3")
+optuna = pytest.importorskip("optuna")
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF = "agents/configs/ppo.yaml"
+
+
+def _run(args, timeout=600):
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+    r = subprocess.run([sys.executable, "-m", *args], cwd=ROOT, capture_output=True,
+                       text=True, timeout=timeout, env=env)
+    assert r.returncode == 0, (r.stdout[-3000:], r.stderr[-3000:])
+    return r.stdout + r.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env_id, extra", [
+    ("CPABicycle-v0", []),                                  # the config block as it is
+    ("CPABicycleFullRange-v0", ["--hyperparams", "n_envs:4"]),   # smaller first rollout
+])
+def test_zoo_train_then_enjoy(tmp_path, env_id, extra):
+    logs = tmp_path / "logs"
+    out = _run(["rl_zoo3.train", "--algo", "ppo", "--env", env_id, "--gym-packages", "cpa_gym",
+                "--conf-file", CONF, "-f", str(logs), "-n", "4096", "--seed", "0",
+                "--eval-freq", "-1", "--log-interval", "-1", *extra])
+    assert "Normalization activated" in out          # our normalize block, read by the zoo
+    run = logs / "ppo" / f"{env_id}_1"
+    assert (run / f"{env_id}.zip").is_file()
+    assert (run / env_id / "vecnormalize.pkl").is_file()
+    out = _run(["rl_zoo3.enjoy", "--algo", "ppo", "--env", env_id, "--gym-packages", "cpa_gym",
+                "-f", str(logs), "--exp-id", "1", "-n", "200", "--no-render",
+                "--deterministic"])
+    assert "Loading running average" in out          # replays with the saved statistics
+
+
+@pytest.mark.slow
+def test_zoo_optimize_two_trials_into_sqlite(tmp_path):
+    db = tmp_path / "study.db"
+    _run(["rl_zoo3.train", "--algo", "ppo", "--env", "CPABicycle-v0", "--gym-packages",
+          "cpa_gym", "--conf-file", CONF, "-f", str(tmp_path / "logs"), "-optimize",
+          "--n-trials", "2", "--n-jobs", "1", "--sampler", "random", "--pruner", "none",
+          "--storage", f"sqlite:///{db}", "--study-name", "cpa-ppo", "-n", "1024",
+          "--n-evaluations", "1", "--eval-episodes", "2", "--hyperparams", "n_envs:1",
+          "--seed", "0"])
+    study = optuna.load_study(study_name="cpa-ppo", storage=f"sqlite:///{db}")
+    done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(done) == 2
+    assert all(t.value is not None for t in done)
