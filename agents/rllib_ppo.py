@@ -35,13 +35,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import shutil
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+from .ray_cluster import init_ray
 
 __all__ = ["build_config", "train", "export", "export_check", "main"]
 
@@ -80,21 +81,6 @@ def build_config(env_id: str = DEFAULT_ENV_ID, *, seed: int = 0, num_envs: int =
                 fcnet_hiddens=list(hidden), fcnet_activation="tanh", vf_share_layers=False))
             .framework("torch")
             .debugging(seed=seed, log_level="ERROR"))
-
-
-def init_ray(num_cpus: int | None = 2):
-    """Connect to ``RAY_ADDRESS`` if set, else start a local Ray limited to ``num_cpus``."""
-    import ray
-
-    if ray.is_initialized():
-        return
-    env_vars = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    if os.environ.get("RAY_ADDRESS"):
-        ray.init(address=os.environ["RAY_ADDRESS"], runtime_env={"env_vars": env_vars},
-                 log_to_driver=False)
-    else:
-        ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False,
-                 runtime_env={"env_vars": env_vars})
 
 
 def train(config, iterations: int | None = None, timesteps: int | None = None,

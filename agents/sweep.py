@@ -214,20 +214,6 @@ def run_trial(config: dict) -> None:
 
 
 # --------------------------------------------------------------------------- the sweep
-def _init_ray(num_cpus):
-    import ray
-
-    env_vars = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    if ray.is_initialized():
-        return
-    if os.environ.get("RAY_ADDRESS"):
-        ray.init(address=os.environ["RAY_ADDRESS"], runtime_env={"env_vars": env_vars},
-                 log_to_driver=False)
-    else:
-        ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False,
-                 runtime_env={"env_vars": env_vars})
-
-
 def _cpus() -> int:
     try:
         return len(os.sched_getaffinity(0))
@@ -260,7 +246,9 @@ def run_sweep(spec: dict, out: Path, *, num_cpus: int | None = None, fresh: bool
     out.mkdir(parents=True, exist_ok=True)
     copy.write_text(yaml.safe_dump(frozen, sort_keys=False))
 
-    _init_ray(num_cpus or _cpus())
+    from .ray_cluster import init_ray
+
+    init_ray(num_cpus or _cpus())
     # this module's package (agents, or cpa_gym_agents when installed): the trial imports
     # the train module by name, so it also works when this file runs as __main__
     package = __spec__.parent if __spec__ is not None and __spec__.parent else "cpa_gym_agents"

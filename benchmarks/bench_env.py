@@ -46,26 +46,16 @@ def rate_single(env, seconds, seed=0):
             return n / dt
 
 
-def rate_gym_vector(venv, seconds, seed=0):
+def rate_vector(venv, seconds, seed=0):
+    """Env-steps per second of a Gymnasium VectorEnv or an SB3 VecEnv (their ``reset``
+    differs: SB3's takes no seed, it was seeded at construction)."""
     rng = np.random.default_rng(seed)
     N = venv.num_envs
     pool = rng.uniform(-1, 1, (16, N, 2)).astype(np.float32)
-    venv.reset(seed=seed)
-    n, t0 = 0, time.perf_counter()
-    while True:
-        for k in range(16):
-            venv.step(pool[k])
-        n += 16
-        dt = time.perf_counter() - t0
-        if dt > seconds:
-            return n * N / dt
-
-
-def rate_sb3(venv, seconds, seed=0):
-    rng = np.random.default_rng(seed)
-    N = venv.num_envs
-    pool = rng.uniform(-1, 1, (16, N, 2)).astype(np.float32)
-    venv.reset()
+    if hasattr(venv, "step_async"):
+        venv.reset()
+    else:
+        venv.reset(seed=seed)
     n, t0 = 0, time.perf_counter()
     while True:
         for k in range(16):
@@ -130,7 +120,7 @@ def main():
     rc, rb = best_pair(lambda t: rate_single(cart, t), lambda t: rate_single(bike, t),
                        rounds, 2 * s)
     print(f"\nCartPole-v1 (gymnasium.make): {rc:9.0f} steps/s")
-    print(f"| what | N | threads | env-steps/s | x CartPole-v1 |\n|---|---|---|---|---|")
+    print("| what | N | threads | env-steps/s | x CartPole-v1 |\n|---|---|---|---|---|")
     print(f"| CPABicycle-v0, gymnasium.make | 1 | 1 | {rb:.0f} | {rb / rc:.2f} |")
 
     try:
@@ -146,7 +136,7 @@ def main():
                 venv.close()
                 continue
             rcv, rv = best_pair(lambda t: rate_single(cart, t),
-                                lambda t: rate_gym_vector(venv, t), rounds, s)
+                                lambda t: rate_vector(venv, t), rounds, s)
             print(f"| native vector env (make_vec) | {N} | {used} | {rv:.0f} | {rv / rcv:.2f} |")
             core = venv.unwrapped._core
             ri = max(rate_integrator(core, s / rounds, used > 1) for _ in range(rounds))
@@ -154,7 +144,7 @@ def main():
             venv.close()
             if make_sb3_vec_env is not None:
                 sb = make_sb3_vec_env(N, seed=0, num_threads=nt)
-                rcs, rs = best_pair(lambda t: rate_single(cart, t), lambda t: rate_sb3(sb, t),
+                rcs, rs = best_pair(lambda t: rate_single(cart, t), lambda t: rate_vector(sb, t),
                                     rounds, s)
                 print(f"| SB3 VecEnv (make_sb3_vec_env) | {N} | {used} | {rs:.0f} | "
                       f"{rs / rcs:.2f} |")

@@ -57,6 +57,22 @@ _LAM = KERNEL_INDEX["lam"]
 
 
 @njit(cache=True, error_model="numpy")
+def _combine(Y, K, coef, ns, h, Z):
+    """Z = Y + h sum_{j < ns} coef[j] K[j], lane by lane (terms with coef[j] = 0 skipped)."""
+    nb = Y.shape[1]
+    for r in range(N_STATE):
+        for l in range(nb):
+            Z[r, l] = 0.0
+        for j in range(ns):
+            a = coef[j]
+            if a != 0.0:
+                for l in range(nb):
+                    Z[r, l] += a * K[j, r, l]
+        for l in range(nb):
+            Z[r, l] = Y[r, l] + h * Z[r, l]
+
+
+@njit(cache=True, error_model="numpy")
 def _erk_block(S, T, p, A, b, h, substeps, max_roll, min_margin, out, status, i0, i1):
     """Rows i0..i1-1 of ``erk_batch``, as one structure-of-arrays block of lanes."""
     nb = i1 - i0
@@ -76,17 +92,7 @@ def _erk_block(S, T, p, A, b, h, substeps, max_roll, min_margin, out, status, i0
             code[l] = Status.NONFINITE
     for _ in range(substeps):
         for s in range(st):
-            # Stage state Z = Y + h sum_j A[s, j] K[j] (terms with A[s, j] = 0 skipped).
-            for r in range(N_STATE):
-                for l in range(nb):
-                    Z[r, l] = 0.0
-                for j in range(s):
-                    a = A[s, j]
-                    if a != 0.0:
-                        for l in range(nb):
-                            Z[r, l] += a * K[j, r, l]
-                for l in range(nb):
-                    Z[r, l] = Y[r, l] + h * Z[r, l]
+            _combine(Y, K, A[s], s, h, Z)     # stage state
             # The model's domain, lane by lane (as state_derivative_into checks it).
             for l in range(nb):
                 if code[l] == Status.OK:
@@ -126,17 +132,7 @@ def _erk_block(S, T, p, A, b, h, substeps, max_roll, min_margin, out, status, i0
                     for r in range(N_STATE):
                         if not math.isfinite(K[s, r, l]):
                             code[l] = Status.NONFINITE
-        # New state Y + h sum_s b[s] K[s], accepted lane by lane.
-        for r in range(N_STATE):
-            for l in range(nb):
-                Z[r, l] = 0.0
-            for s in range(st):
-                bs = b[s]
-                if bs != 0.0:
-                    for l in range(nb):
-                        Z[r, l] += bs * K[s, r, l]
-            for l in range(nb):
-                Z[r, l] = Y[r, l] + h * Z[r, l]
+        _combine(Y, K, b, st, h, Z)           # new state, accepted lane by lane below
         for l in range(nb):
             if code[l] != Status.OK:
                 continue
