@@ -41,7 +41,9 @@ def wheel(tmp_path_factory):
 def test_wheel_holds_the_shipped_policy_configs_and_entry_points(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
     for f in ("pretrained/ppo/model.zip", "pretrained/ppo/vecnormalize.pkl",
-              "pretrained/ppo/meta.json", "pretrained/README.md", "configs/ppo.yaml",
+              "pretrained/ppo/meta.json", "pretrained/full-range/model.zip",
+              "pretrained/full-range/vecnormalize.pkl", "pretrained/full-range/meta.json",
+              "pretrained/README.md", "configs/ppo.yaml",
               "configs/sac.yaml", "configs/td3.yaml", "train.py", "evaluate.py", "rundir.py"):
         assert f"cpa_gym_agents/{f}" in names, f
     top = {n.split("/")[0] for n in names}
@@ -71,19 +73,24 @@ import json, numpy as np, cpa_gym, cpa_gym_agents
 from cpa_gym_agents import PRETRAINED_DIR, load_policy, shipped_policies
 for m in (cpa_gym, cpa_gym_agents):
     assert m.__file__.startswith({str(site)!r}), m.__file__
-assert list(shipped_policies()) == ["ppo"], shipped_policies()
-p = load_policy(PRETRAINED_DIR / "ppo")
-assert p.vec_normalize is not None
+assert sorted(shipped_policies()) == ["full-range", "ppo"], shipped_policies()
 obs = np.array({obs.tolist()!r}, dtype=np.float32)
-print(json.dumps(p.predict(obs).tolist()))
+out = {{}}
+for name in ("ppo", "full-range"):
+    p = load_policy(PRETRAINED_DIR / name)
+    assert p.vec_normalize is not None
+    out[name] = p.predict(obs).tolist()
+print(json.dumps(out))
 """
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        cwd=elsewhere, env=env, timeout=600)
     assert r.returncode == 0, r.stderr
     from agents import load_policy
 
-    expected = load_policy(ROOT / "agents" / "pretrained" / "ppo").predict(obs)
-    np.testing.assert_array_equal(np.array(json.loads(r.stdout), np.float32), expected)
+    got = json.loads(r.stdout)
+    for name in ("ppo", "full-range"):
+        expected = load_policy(ROOT / "agents" / "pretrained" / name).predict(obs)
+        np.testing.assert_array_equal(np.array(got[name], np.float32), expected)
 
     for cmd in ([sys.executable, "-m", "cpa_gym_agents.train", "--help"],
                 [sys.executable, "-m", "cpa_gym_agents.evaluate", "--help"],
