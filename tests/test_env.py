@@ -71,11 +71,12 @@ def test_make(env_id):
     e.close()
 
 
-def test_gymnasium_checker_no_warnings():
+@pytest.mark.parametrize("env_id", ["CPABicycle-v0", "CPABicycleFullRange-v0"])
+def test_gymnasium_checker_no_warnings(env_id):
     from gymnasium.utils.env_checker import check_env
 
     for mode in (None, "rgb_array"):
-        e = gym.make("CPABicycle-v0", render_mode=mode)
+        e = gym.make(env_id, render_mode=mode)
         with warnings.catch_warnings(record=True) as w:
             warnings.simplefilter("always")
             check_env(e.unwrapped, skip_render_check=False)
@@ -83,10 +84,11 @@ def test_gymnasium_checker_no_warnings():
         e.close()
 
 
-def test_sb3_checker_no_warnings():
+@pytest.mark.parametrize("env_id", ["CPABicycle-v0", "CPABicycleFullRange-v0"])
+def test_sb3_checker_no_warnings(env_id):
     from stable_baselines3.common.env_checker import check_env
 
-    e = CPABicycleEnv()
+    e = gym.make(env_id).unwrapped
     with warnings.catch_warnings(record=True) as w:
         warnings.simplefilter("always")
         check_env(e, warn=True)
