@@ -69,7 +69,8 @@ def test_installed_wheel_loads_the_shipped_policy_and_runs_its_entry_points(whee
     env = dict(os.environ, PYTHONPATH=str(site))
     obs = np.linspace(-0.3, 3.0, 5 * 8, dtype=np.float32).reshape(5, 8)
     code = f"""
-import json, numpy as np, cpa_gym, cpa_gym_agents
+import json, numpy as np, torch, cpa_gym, cpa_gym_agents
+torch.set_num_threads(1)    # the thread count changes the last bits of a matrix product
 from cpa_gym_agents import PRETRAINED_DIR, load_policy, shipped_policies
 for m in (cpa_gym, cpa_gym_agents):
     assert m.__file__.startswith({str(site)!r}), m.__file__
@@ -87,10 +88,17 @@ print(json.dumps(out))
     assert r.returncode == 0, r.stderr
     from agents import load_policy
 
+    import torch
+
     got = json.loads(r.stdout)
-    for name in ("ppo", "full-range"):
-        expected = load_policy(ROOT / "agents" / "pretrained" / name).predict(obs)
-        np.testing.assert_array_equal(np.array(got[name], np.float32), expected)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)                 # as in the subprocess: the same bits
+    try:
+        for name in ("ppo", "full-range"):
+            expected = load_policy(ROOT / "agents" / "pretrained" / name).predict(obs)
+            np.testing.assert_array_equal(np.array(got[name], np.float32), expected)
+    finally:
+        torch.set_num_threads(threads)
 
     for cmd in ([sys.executable, "-m", "cpa_gym_agents.train", "--help"],
                 [sys.executable, "-m", "cpa_gym_agents.evaluate", "--help"],
