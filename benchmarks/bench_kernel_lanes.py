@@ -42,7 +42,7 @@ from numba import njit
 from cpa_gym import BicycleParameters
 from cpa_gym.model import _kernel
 from cpa_gym.model import _kernel_lanes as KL
-from cpa_gym.model.bicycle import SINGULAR_EPS, state_derivative_into
+from cpa_gym.model.bicycle import SINGULAR_EPS, accelerations, state_derivative_into
 
 LANE_COUNTS = (16, 64, 256, 1024)
 
@@ -58,46 +58,24 @@ def _scalar_path(S, T, p, out):
 
 
 @njit(cache=True)
+def _scalar_lane(X, i, p, out):
+    sa, ca, sp, cp = X[0, i], X[1, i], X[2, i], X[3, i]
+    ad, pd, cd, Ts, Tr = X[4, i], X[5, i], X[6, i], X[7, i], X[8, i]
+    out[0, i], out[1, i], out[2, i] = accelerations(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p)
+    out[3, i], out[4, i], out[5, i], out[6, i] = _kernel.dependent(
+        sa, ca, sp, cp, ad, pd, cd, p)
+
+
+@njit(cache=True)
 def _scalar_kernels(X, p, out):
     for i in range(X.shape[1]):
-        sa, ca, sp, cp = X[0, i], X[1, i], X[2, i], X[3, i]
-        ad, pd, cd, Ts, Tr = X[4, i], X[5, i], X[6, i], X[7, i], X[8, i]
-        M00, M01, M02, M11, M12, M22, f0, f1, f2 = _kernel.mass_forcing(
-            sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p)
-        c00 = M11 * M22 - M12 * M12
-        c01 = M02 * M12 - M01 * M22
-        c02 = M01 * M12 - M02 * M11
-        c11 = M00 * M22 - M02 * M02
-        c12 = M01 * M02 - M00 * M12
-        c22 = M00 * M11 - M01 * M01
-        det = M00 * c00 + M01 * c01 + M02 * c02
-        out[0, i] = (c00 * f0 + c01 * f1 + c02 * f2) / det
-        out[1, i] = (c01 * f0 + c11 * f1 + c12 * f2) / det
-        out[2, i] = (c02 * f0 + c12 * f1 + c22 * f2) / det
-        out[3, i], out[4, i], out[5, i], out[6, i] = _kernel.dependent(
-            sa, ca, sp, cp, ad, pd, cd, p)
+        _scalar_lane(X, i, p, out)
 
 
 @njit(cache=True)
 def _scalar_kernels_per_lane(X, Prows, out):
     for i in range(X.shape[1]):
-        p = Prows[i]
-        sa, ca, sp, cp = X[0, i], X[1, i], X[2, i], X[3, i]
-        ad, pd, cd, Ts, Tr = X[4, i], X[5, i], X[6, i], X[7, i], X[8, i]
-        M00, M01, M02, M11, M12, M22, f0, f1, f2 = _kernel.mass_forcing(
-            sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p)
-        c00 = M11 * M22 - M12 * M12
-        c01 = M02 * M12 - M01 * M22
-        c02 = M01 * M12 - M02 * M11
-        c11 = M00 * M22 - M02 * M02
-        c12 = M01 * M02 - M00 * M12
-        c22 = M00 * M11 - M01 * M01
-        det = M00 * c00 + M01 * c01 + M02 * c02
-        out[0, i] = (c00 * f0 + c01 * f1 + c02 * f2) / det
-        out[1, i] = (c01 * f0 + c11 * f1 + c12 * f2) / det
-        out[2, i] = (c02 * f0 + c12 * f1 + c22 * f2) / det
-        out[3, i], out[4, i], out[5, i], out[6, i] = _kernel.dependent(
-            sa, ca, sp, cp, ad, pd, cd, p)
+        _scalar_lane(X, i, Prows[i], out)
 
 
 @njit(cache=True)

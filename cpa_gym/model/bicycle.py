@@ -21,7 +21,7 @@ from ..params import KERNEL_INDEX, BicycleParameters
 from . import _kernel
 
 __all__ = ["CPABicycle", "STATE_NAMES", "N_STATE", "Status", "state_derivative_into",
-           "constraint_margin_of", "margin_from_trig", "rolling_speed", "observables",
+           "accelerations", "constraint_margin_of", "margin_from_trig", "rolling_speed", "observables",
            "SINGULAR_EPS",
            "X", "Y", "THETA", "CHI_F", "ALPHA", "PSI", "CHI", "ALPHA_DOT", "PSI_DOT", "CHI_DOT"]
 
@@ -84,6 +84,24 @@ def observables(state, p):
 
 
 @njit(cache=True)
+def accelerations(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p):
+    """(alpha_ddot, psi_ddot, chi_ddot): the generated M udot = f solved by cofactors (M is
+    symmetric positive definite on the domain). The lane kernels inline the same arithmetic
+    (tests/test_kernel_lanes.py checks the bits)."""
+    M00, M01, M02, M11, M12, M22, f0, f1, f2 = _kernel.mass_forcing(
+        sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p)
+    c00 = M11 * M22 - M12 * M12
+    c01 = M02 * M12 - M01 * M22
+    c02 = M01 * M12 - M02 * M11
+    c11 = M00 * M22 - M02 * M02
+    c12 = M01 * M02 - M00 * M12
+    c22 = M00 * M11 - M01 * M01
+    det = M00 * c00 + M01 * c01 + M02 * c02
+    return ((c00 * f0 + c01 * f1 + c02 * f2) / det, (c01 * f0 + c11 * f1 + c12 * f2) / det,
+            (c02 * f0 + c12 * f1 + c22 * f2) / det)
+
+
+@njit(cache=True)
 def state_derivative_into(state, Ts, Tr, p, out, min_margin):
     """Write d(state)/dt into ``out``; return a ``Status`` code (out is untouched on failure)."""
     for i in range(N_STATE):
@@ -98,19 +116,7 @@ def state_derivative_into(state, Ts, Tr, p, out, min_margin):
     if margin_from_trig(sa, ca, sp, cp, math.sin(p[_LAM])) < min_margin:
         return Status.SINGULAR
     ad, pd, cd = state[7], state[8], state[9]
-    M00, M01, M02, M11, M12, M22, f0, f1, f2 = _kernel.mass_forcing(
-        sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p)
-    # Symmetric 3x3 solve by cofactors (M is positive definite on the domain).
-    c00 = M11 * M22 - M12 * M12
-    c01 = M02 * M12 - M01 * M22
-    c02 = M01 * M12 - M02 * M11
-    c11 = M00 * M22 - M02 * M02
-    c12 = M01 * M02 - M00 * M12
-    c22 = M00 * M11 - M01 * M01
-    det = M00 * c00 + M01 * c01 + M02 * c02
-    add = (c00 * f0 + c01 * f1 + c02 * f2) / det
-    pdd = (c01 * f0 + c11 * f1 + c12 * f2) / det
-    cdd = (c02 * f0 + c12 * f1 + c22 * f2) / det
+    add, pdd, cdd = accelerations(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p)
     th_d, chif_d, v_f, v_l = _kernel.dependent(sa, ca, sp, cp, ad, pd, cd, p)
     st, ct = math.sin(state[2]), math.cos(state[2])
     out[0] = v_f * ct - v_l * st
