@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit, prange
 from scipy.integrate import solve_ivp
 
-from .model._kernel_lanes import derivative_lanes_shared
+from .model._kernel_lanes import accel_lanes, dependent_lanes, derivative_lanes_shared
 from .model.bicycle import (ALPHA, ALPHA_DOT, CHI, CHI_DOT, CHI_F, N_STATE, PSI, PSI_DOT,
                             SINGULAR_EPS, THETA, CPABicycle, Status, margin_from_trig,
                             state_derivative_into)
@@ -73,9 +73,12 @@ def _combine(Y, K, coef, ns, h, Z):
 
 
 @njit(cache=True, error_model="numpy")
-def _erk_block(S, T, p, A, b, h, substeps, max_roll, min_margin, out, status, i0, i1):
-    """Rows i0..i1-1 of ``erk_batch``, as one structure-of-arrays block of lanes."""
+def _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0, i1):
+    """Rows i0..i1-1 of ``erk_batch``, as one structure-of-arrays block of lanes. P is
+    (1, N_PARAMS) (one bicycle for all rows) or (N, N_PARAMS) (row i rides bicycle P[i])."""
     nb = i1 - i0
+    shared = P.shape[0] == 1
+    p = P[0]
     st = A.shape[0]
     Y = np.empty((N_STATE, nb))          # accepted state, one column per lane
     Z = np.empty((N_STATE, nb))          # stage state
@@ -83,7 +86,22 @@ def _erk_block(S, T, p, A, b, h, substeps, max_roll, min_margin, out, status, i0
     X = np.empty((9, nb))                # lane-kernel inputs (LANE_INPUTS)
     D = np.empty((7, nb))                # lane-kernel outputs (LANE_DERIVATIVE)
     code = np.empty(nb, dtype=np.int64)
-    slam = math.sin(p[_LAM])
+    slam = np.empty(nb)
+    if shared:
+        PB = np.empty((1, 1))            # unused
+        DA = np.empty((1, 1))
+        DB = np.empty((1, 1))
+        s0 = math.sin(p[_LAM])
+        for l in range(nb):
+            slam[l] = s0
+    else:                                # this block's parameters, one column per lane
+        PB = np.empty((P.shape[1], nb))
+        DA = np.empty((3, nb))
+        DB = np.empty((4, nb))
+        for l in range(nb):
+            for r in range(P.shape[1]):
+                PB[r, l] = P[i0 + l, r]
+            slam[l] = math.sin(PB[_LAM, l])
     for l in range(nb):
         for r in range(N_STATE):
             Y[r, l] = S[i0 + l, r]
@@ -105,7 +123,7 @@ def _erk_block(S, T, p, A, b, h, substeps, max_roll, min_margin, out, status, i0
                             code[l] = Status.CAPSIZE
                         else:
                             sa, ca, sp, cp = math.sin(al), math.cos(al), math.sin(ps), math.cos(ps)
-                            if margin_from_trig(sa, ca, sp, cp, slam) < min_margin:
+                            if margin_from_trig(sa, ca, sp, cp, slam[l]) < min_margin:
                                 code[l] = Status.SINGULAR
                 if code[l] == Status.OK:
                     X[0, l], X[1, l], X[2, l], X[3, l] = sa, ca, sp, cp
@@ -114,7 +132,14 @@ def _erk_block(S, T, p, A, b, h, substeps, max_roll, min_margin, out, status, i0
                 else:                    # a stopped lane rides along at a harmless point
                     X[0, l], X[1, l], X[2, l], X[3, l] = 0.0, 1.0, 0.0, 1.0
                     X[4, l], X[5, l], X[6, l], X[7, l], X[8, l] = 0.0, 0.0, 0.0, 0.0, 0.0
-            derivative_lanes_shared(X, p, D)
+            if shared:
+                derivative_lanes_shared(X, p, D)
+            else:
+                accel_lanes(X, PB, DA)
+                dependent_lanes(X, PB, DB)
+                for l in range(nb):
+                    D[0, l], D[1, l], D[2, l] = DA[0, l], DA[1, l], DA[2, l]
+                    D[3, l], D[4, l], D[5, l], D[6, l] = DB[0, l], DB[1, l], DB[2, l], DB[3, l]
             for l in range(nb):
                 th = Z[THETA, l]
                 ct, sn = math.cos(th), math.sin(th)
@@ -147,7 +172,7 @@ def _erk_block(S, T, p, A, b, h, substeps, max_roll, min_margin, out, status, i0
             if abs(al) > max_roll:
                 code[l] = Status.CAPSIZE
             elif margin_from_trig(math.sin(al), math.cos(al), math.sin(ps), math.cos(ps),
-                                  slam) < min_margin:
+                                  slam[l]) < min_margin:
                 code[l] = Status.SINGULAR
     for l in range(nb):
         for r in range(N_STATE):
@@ -160,16 +185,19 @@ def erk_batch(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status):
     """One control step of ``dt`` for every row: ``substeps`` explicit Runge-Kutta steps of
     the tableau (A, b) with the torques held constant.
 
-    S (N, 10) states, T (N, 2) torques (steer, wheel), p the parameter vector (shared by all
-    rows); writes out (N, 10) and status (N,). A row that leaves the model's domain or the
+    S (N, 10) states, T (N, 2) torques (steer, wheel), p the parameters: one vector
+    (N_PARAMS,) shared by all rows, or (1, N_PARAMS) the same, or (N, N_PARAMS), one bicycle
+    per row; writes out (N, 10) and status (N,). A row that leaves the model's domain or the
     limits stops where it is: out holds its last accepted state (the start of the failing
     substep, or the first substep state past ``max_roll`` / below ``min_margin``) and status
     says why (``Status``). Rows are independent: any N, any split into blocks, gives each
-    row the same bits."""
+    row the same bits, and a row with its own parameter vector gets the bits of a one-row
+    call with that vector shared."""
+    P = _as_rows(p)
     n = S.shape[0]
     h = dt / substeps
     for i0 in range(0, n, BLOCK):
-        _erk_block(S, T, p, A, b, h, substeps, max_roll, min_margin, out, status, i0,
+        _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0,
                    min(i0 + BLOCK, n))
 
 
@@ -177,13 +205,20 @@ def erk_batch(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status):
 def erk_batch_threaded(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status):
     """``erk_batch`` with its blocks spread over numba's threads (``cpa_gym.threads``);
     bitwise the same result."""
+    P = _as_rows(p)
     n = S.shape[0]
     h = dt / substeps
     nblocks = (n + BLOCK - 1) // BLOCK
     for k in prange(nblocks):
         i0 = k * BLOCK
-        _erk_block(S, T, p, A, b, h, substeps, max_roll, min_margin, out, status, i0,
+        _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0,
                    min(i0 + BLOCK, n))
+
+
+@njit(cache=True)
+def _as_rows(p):
+    """Parameters as rows: (N_PARAMS,) -> (1, N_PARAMS); 2-D arrays unchanged."""
+    return np.atleast_2d(p)
 
 
 def step_states(p, states, steer_torque=0.0, wheel_torque=0.0, dt: float = DEFAULT_DT,

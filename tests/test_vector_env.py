@@ -152,10 +152,12 @@ def test_sb3_vec_env_checker_and_ppo():
     venv.close()
 
 
-def test_info_of_one_row_is_that_row_of_the_batch_info():
-    """The single env's and SB3's per-env info are row i of the vector env's info."""
+@pytest.mark.parametrize("spread", [0.0, 0.2])
+def test_info_of_one_row_is_that_row_of_the_batch_info(spread):
+    """The single env's and SB3's per-env info are row i of the vector env's info (with a
+    fixed bicycle, and with one drawn per episode)."""
     from cpa_gym.envs import INFO_KEYS
-    venv = CPABicycleVectorEnv(num_envs=3)
+    venv = CPABicycleVectorEnv(num_envs=3, param_spread=spread)
     venv.reset(seed=4)
     venv.step(np.full((3, 2), 0.3))
     core = venv._core
@@ -167,6 +169,11 @@ def test_info_of_one_row_is_that_row_of_the_batch_info():
         for k in INFO_KEYS:
             if cols[k] is None:
                 assert row[k] is None
+            elif k == "params":
+                assert set(row[k]) == set(cols[k])
+                for name, v in row[k].items():
+                    np.testing.assert_array_equal(np.asarray(v), cols[k][name][i],
+                                                  err_msg=name)
             else:
                 np.testing.assert_array_equal(np.asarray(row[k]), cols[k][i], err_msg=k)
         assert isinstance(row["energy"], float) and isinstance(row["position"], tuple)

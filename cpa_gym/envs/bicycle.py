@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 
 from ..integrate import DEFAULT_DT
-from ..model.bicycle import Status
+from ..model.bicycle import CPABicycle, Status
 from .compiled import F_REWARD, F_SPEED
 from .core import REASONS, TIME_LIMIT, BatchCore, as_actions
 from .task import TaskConfig
@@ -30,7 +30,8 @@ class CPABicycleEnv(gym.Env):
     no-slip constraints are explicit. The model is the validated nonlinear one of
     ``cpa_gym.model`` (three degrees of freedom, roll ``alpha``, steer ``psi`` and rear-wheel
     angle ``chi``, plus the kinematic ``x``, ``y``, heading ``theta`` and front-sphere angle),
-    integrated with a compiled fixed-step RK4 (``substeps`` steps per control period).
+    integrated with a compiled fixed-step Runge-Kutta method (``integrator``, default
+    Verner's 8th order, one step per control period; ``cpa_gym.integrate``).
 
     Above its *weave speed* the upright bicycle balances itself; below it, it falls over.
     The task is to **balance the bicycle at a target forward speed below the weave speed**,
@@ -214,6 +215,10 @@ class CPABicycleEnv(gym.Env):
         core = self._core
         core.rngs[0] = self.np_random          # the env's own generator draws the episode
         core.reset_env(0, None, opts)
+        if self.cfg.randomised:              # this episode's bicycle
+            ep = core.bikes[0]
+            self.bike = CPABicycle(ep.params, self.cfg.steer_axis)
+            self.weave_speed = ep.weave_speed
         self._path = [(float(core.states[0, 0]), float(core.states[0, 1]))]
         if self.render_mode == "human":
             self.render()
@@ -256,11 +261,11 @@ class CPABicycleEnv(gym.Env):
     def _render_data(self) -> dict:
         cfg, core = self.cfg, self._core
         state = core.states[0]
-        return {"state": state, "params": cfg.params, "path": self._path,
+        return {"state": state, "params": self.bike.params, "path": self._path,
                 "speed": float(core.feat[0, F_SPEED]), "target_speed": self.target_speed,
                 "weave_speed": self.weave_speed, "speed_bound": cfg.speed_bound,
                 "time": int(core.steps[0]) * cfg.dt, "max_roll": cfg.max_roll,
-                "front_contact": cfg.bike.front_contact(state)}
+                "front_contact": self.bike.front_contact(state)}
 
     @property
     def state(self) -> np.ndarray:

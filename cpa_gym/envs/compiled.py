@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 from ..integrate import erk_batch, erk_batch_threaded
@@ -83,8 +84,11 @@ def _prepare(actions, task, status, torques):
 def _finish(out, actions, p, task, targets, noise, lo, hi, status, obs, feat):
     """Observe and score every row after the integration."""
     k = task[0]
+    P = np.atleast_2d(p)
+    per_row = P.shape[0] > 1
     for i in range(out.shape[0]):
-        observe(out[i], p, targets[i], noise[i], lo, hi, obs[i], feat[i])
+        observe(out[i], P[i] if per_row else P[0], targets[i], noise[i], lo, hi, obs[i],
+                feat[i])
         _score(out[i, ALPHA], feat[i, F_SPEED], targets[i],
                min(1.0, max(-1.0, actions[i, 0])), min(1.0, max(-1.0, actions[i, 1])),
                k, feat[i])
@@ -99,8 +103,8 @@ def step_batch(states, actions, p, A, b, task, targets, noise, lo, hi, out, stat
                torques):
     """Advance every row by one control step: one compiled call.
 
-    states (N, 10) -> out (N, 10); actions (N, 2) in [-1, 1] (clipped); p the parameter
-    vector; (A, b) the integrator's Butcher tableau; task: a ``TASK_DTYPE`` record array of
+    states (N, 10) -> out (N, 10); actions (N, 2) in [-1, 1] (clipped); p the parameters,
+    (N_PARAMS,) or (1, N_PARAMS) for one bicycle, (N, N_PARAMS) for one per row; (A, b) the integrator's Butcher tableau; task: a ``TASK_DTYPE`` record array of
     shape (1,); targets (N,); noise (N, 8); lo, hi: observation bounds; obs (N, 8) float32;
     feat (N, n_features); torques (N, 2) scratch; status (N,) gets a ``Status`` per row.
     Returns False, with ``Status.BAD_ACTION`` on the offending rows and nothing else touched,

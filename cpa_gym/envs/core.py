@@ -70,12 +70,19 @@ class BatchCore:
         self.states = np.zeros((n, N_STATE))
         self.next = np.zeros((n, N_STATE))
         self.status = np.zeros(n, dtype=np.int64)
-        self.obs = np.zeros((n, N_OBS), dtype=np.float32)
+        self.obs = np.zeros((n, cfg.n_obs), dtype=np.float32)
         self.feat = np.zeros((n, len(FEATURE_NAMES)))
         self.targets = np.ones(n)
         self.steps = np.zeros(n, dtype=np.int64)
         self.torques = np.zeros((n, 2))
         self.task = cfg.constants.reshape(1)
+        # Parameters: one shared row for a fixed bicycle, one row per sub-environment when
+        # each episode draws its own (the compiled step takes either).
+        self.P = np.array(cfg.p[None, :] if not cfg.randomised else np.tile(cfg.p, (n, 1)))
+        self.bikes = [cfg.nominal] * n
+        self.weave = np.full(n, cfg.nominal.weave_speed)
+        self.param_rows = np.tile(cfg.nominal.flat, (n, 1))   # info["params"], flattened
+        self._param_slices = _param_slices(cfg.nominal.info)
         self.rngs: list[np.random.Generator | None] = [None] * n
         self.seeds: list[int | None] = [None] * n
         self._rows = np.arange(n)
@@ -88,7 +95,13 @@ class BatchCore:
         must already be validated (``TaskConfig.check_options``)."""
         if seed is not None or self.rngs[i] is None:
             self.rngs[i], self.seeds[i] = seeding.np_random(seed)
-        state, target, noise = self.cfg.draw_episode(self.rngs[i], opts or {})
+        cfg = self.cfg
+        bike, state, target, noise = cfg.draw_episode(self.rngs[i], opts or {})
+        if cfg.randomised:
+            self.P[i] = bike.p
+            self.bikes[i] = bike
+            self.weave[i] = bike.weave_speed
+            self.param_rows[i] = bike.flat
         self.states[i] = state
         self.targets[i] = target
         self.steps[i] = 0
@@ -97,9 +110,10 @@ class BatchCore:
         if noise is not None:
             self.noise[i] = noise
         nz = self._zero_noise[i] if noise is None else self.noise[i, 0]
-        cfg = self.cfg
-        observe(self.states[i], cfg.p, target, nz, cfg.obs_low64, cfg.obs_high64,
+        observe(self.states[i], bike.p, target, nz, cfg.obs_low64, cfg.obs_high64,
                 self.obs[i], self.feat[i])
+        if cfg.observe_params:
+            self.obs[i, N_OBS:] = cfg.param_observation(bike)
 
     def reset_all(self, seed=None, options=None):
         n = self.n
@@ -164,7 +178,7 @@ class BatchCore:
         if self.num_threads > 1:
             numba.set_num_threads(self.num_threads)   # per calling thread (numba's rule)
             step = step_batch_threaded
-        if not step(self.states, a, cfg.p, cfg.tableau.A, cfg.tableau.b, self.task,
+        if not step(self.states, a, self.P, cfg.tableau.A, cfg.tableau.b, self.task,
                     self.targets, noise, cfg.obs_low64, cfg.obs_high64, self.next,
                     self.status, self.obs, self.feat, self.torques):
             k = int(np.flatnonzero(self.status == Status.BAD_ACTION)[0])
@@ -185,24 +199,53 @@ class BatchCore:
         as Python scalars (``state`` a (10,) array, ``position`` an (x, y) tuple), as the
         single environment and SB3's per-env dicts report it. The one place where ``info``
         is built."""
-        weave = self.cfg.weave_speed_info
         if row is not None:
             s = self.states[row]
             x, y, heading = s[:3].tolist()
             f = self.feat[row].tolist()
+            bike = self.bikes[row]
             return {"state": s.copy(), "energy": f[F_ENERGY], "position": (x, y),
                     "heading": heading, "speed": f[F_SPEED],
-                    "target_speed": float(self.targets[row]), "weave_speed": weave,
+                    "target_speed": float(self.targets[row]),
+                    "weave_speed": bike.weave_speed_info,
                     "time": int(self.steps[row]) * self.cfg.dt,
                     "reward_speed": f[F_REWARD_SPEED], "reward_roll": f[F_REWARD_ROLL],
-                    "reward_effort": f[F_REWARD_EFFORT], "reward_upright": f[F_REWARD_UPRIGHT]}
+                    "reward_effort": f[F_REWARD_EFFORT], "reward_upright": f[F_REWARD_UPRIGHT],
+                    "params": _copy_params(bike.info)}
         s, f = self.states, self.feat
+        weave = self.weave
+        if not np.all(np.isfinite(weave)):     # never self-stable: no inf reaches info
+            weave = None if not self.cfg.randomised else np.where(np.isfinite(weave), weave,
+                                                                  np.nan)
         return {"state": s.copy(), "energy": f[:, F_ENERGY].copy(),
                 "position": s[:, :2].copy(), "heading": s[:, THETA].copy(),
                 "speed": f[:, F_SPEED].copy(), "target_speed": self.targets.copy(),
-                "weave_speed": None if weave is None else np.full(self.n, weave),
+                "weave_speed": None if weave is None else weave.copy(),
                 "time": self.steps * self.cfg.dt,
                 "reward_speed": f[:, F_REWARD_SPEED].copy(),
                 "reward_roll": f[:, F_REWARD_ROLL].copy(),
                 "reward_effort": f[:, F_REWARD_EFFORT].copy(),
-                "reward_upright": f[:, F_REWARD_UPRIGHT].copy()}
+                "reward_upright": f[:, F_REWARD_UPRIGHT].copy(),
+                "params": self._params_info()}
+
+    def _params_info(self) -> dict:
+        """``info["params"]`` over rows: each ``BicycleParameters.to_dict`` key as an (N,)
+        array, (N, k) for the tensors."""
+        rows = self.param_rows
+        return {k: (rows[:, a] if w == 0 else rows[:, a:a + w]).copy()
+                for k, (a, w) in self._param_slices.items()}
+
+
+def _param_slices(d: dict) -> dict:
+    """Key -> (first column, width; 0 for a scalar) of the flattened ``to_dict`` values."""
+    out, a = {}, 0
+    for k, v in d.items():
+        w = len(v) if isinstance(v, tuple) else 0
+        out[k] = (a, w)
+        a += max(w, 1)
+    return out
+
+
+def _copy_params(d: dict) -> dict:
+    """A fresh (shallow) copy: values are floats and tuples, so a caller may edit it."""
+    return dict(d)

@@ -19,18 +19,35 @@ from gymnasium import spaces
 
 from ..integrate import DEFAULT_DT, DEFAULT_METHOD, DEFAULT_SUBSTEPS, METHODS, tableau
 from ..model.bicycle import (ALPHA, ALPHA_DOT, CHI_DOT, N_STATE, PSI, PSI_DOT, SINGULAR_EPS,
-                             CPABicycle)
-from ..model.linear import characteristic_speeds
+                             CPABicycle, constraint_margin_of)
+from ..model.linear import CharacteristicSpeeds, characteristic_speeds
+from ..model.speeds import speeds_of
 from ..params import BicycleParameters
 
-__all__ = ["TaskConfig", "OBS_NAMES", "N_OBS", "RESET_OPTION_KEYS", "INFO_KEYS",
-           "TARGET_DISTRIBUTIONS",
-           "FEATURE_NAMES", "TASK_DTYPE", "SPEED_RANGES", "weave_speed", "episode_steps"]
+__all__ = ["TaskConfig", "EpisodeBicycle", "OBS_NAMES", "N_OBS", "PARAM_OBS_NAMES",
+           "RESET_OPTION_KEYS", "INFO_KEYS", "TARGET_DISTRIBUTIONS", "FEATURE_NAMES",
+           "TASK_DTYPE", "SPEED_RANGES", "BICYCLE_ATTEMPTS", "SPREAD_SPEED_HEADROOM",
+           "weave_speed", "episode_steps"]
 
 #: Observation components, in order.
 OBS_NAMES = ("roll", "steer", "roll_rate", "steer_rate", "speed", "target_speed",
              "speed_error", "yaw_rate")
 N_OBS = len(OBS_NAMES)
+
+#: The parameter summary that ``observe_params=True`` appends to the observation, in order:
+#: the episode bicycle's weave speed and steer-only balancing limit (m/s, as
+#: ``cpa_gym.model.linear.characteristic_speeds`` defines them), wheelbase (m), trail (m)
+#: and total mass (kg). Constant over an episode, noise-free.
+PARAM_OBS_NAMES = ("weave_speed", "steer_limit", "wheelbase", "trail", "total_mass")
+
+#: Bicycles a reset with ``param_spread > 0`` draws, at most, to find one the task is
+#: defined for (see ``TaskConfig.draw_bicycle``) before it raises.
+BICYCLE_ATTEMPTS = 100
+
+#: With ``param_spread > 0`` the speed bounds of the observation are this many times the
+#: nominal bicycle's, so that the drawn bicycles' speeds fit (a draw whose speeds would not
+#: is redrawn).
+SPREAD_SPEED_HEADROOM = 2.0
 
 #: Keys ``reset(options=...)`` accepts.
 RESET_OPTION_KEYS = ("alpha", "psi", "alpha_dot", "psi_dot", "chi_dot", "target_speed")
@@ -46,7 +63,7 @@ FEATURE_NAMES = ("energy", "speed", "yaw_rate", "reward", "reward_speed", "rewar
 #: episode ends), the same in the single, vector and SB3 environments.
 INFO_KEYS = ("state", "energy", "position", "heading", "speed", "target_speed",
              "weave_speed", "time", "reward_speed", "reward_roll", "reward_effort",
-             "reward_upright")
+             "reward_upright", "params")
 
 #: Named target-speed ranges ``speed_range`` accepts, as functions of the bicycle's
 #: characteristic speeds (m/s): never hard-coded numbers, so they follow the bicycle.
@@ -133,6 +150,41 @@ def _real(name, v, lo=None, hi=None, lo_open=False, hi_open=False) -> float:
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
+class EpisodeBicycle:
+    """The bicycle of one episode: its ``params``, parameter vector ``p``, characteristic
+    speeds (m/s; ``steer_limit`` nan where the task did not need it), target-speed range
+    (m/s), ``summary`` (the ``PARAM_OBS_NAMES`` values) and ``info`` (``params.to_dict()``,
+    what ``info["params"]`` reports)."""
+    params: BicycleParameters
+    p: np.ndarray
+    weave_speed: float
+    steer_limit: float
+    target_speeds: tuple
+    summary: np.ndarray
+    info: dict
+    flat: np.ndarray
+
+    @classmethod
+    def of(cls, params, p, weave, steer_limit, target_speeds):
+        summary = np.array([weave, steer_limit, params.wheelbase, params.trail,
+                            params.total_mass])
+        p = np.ascontiguousarray(p, dtype=np.float64)
+        p.setflags(write=False)
+        # Tensors as tuples: the dict can be handed out with a shallow copy.
+        info = {k: (tuple(v) if isinstance(v, list) else v)
+                for k, v in params.to_dict().items()}
+        flat = np.array([x for v in info.values()
+                         for x in (v if isinstance(v, tuple) else (v,))], dtype=np.float64)
+        return cls(params, p, float(weave), float(steer_limit),
+                   (float(target_speeds[0]), float(target_speeds[1])), summary, info, flat)
+
+    @property
+    def weave_speed_info(self):
+        """The weave speed as ``info`` reports it: m/s, or None if never self-stable."""
+        return self.weave_speed if math.isfinite(self.weave_speed) else None
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
 class TaskConfig:
     """The task of ``CPABicycle-v0``: every keyword the environments accept, validated on
     construction (``TypeError`` for a wrong type, ``ValueError`` for a wrong value, naming
@@ -193,6 +245,12 @@ class TaskConfig:
     target_distribution: str = dataclasses.field(default="uniform", metadata=_doc(
         'distribution of the target over speed_range: "uniform" or "log-uniform"', None,
         "str"))
+    param_spread: float = dataclasses.field(default=0.0, metadata=_doc(
+        "ride a new bicycle each episode: `BicycleParameters.sample(rng, param_spread, "
+        "params)` from the episode's seed (0: always `params`)"))
+    observe_params: bool = dataclasses.field(default=False, metadata=_doc(
+        "append the episode bicycle's summary (`PARAM_OBS_NAMES`) to the observation",
+        None, "bool"))
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
@@ -246,8 +304,24 @@ class TaskConfig:
         if self.target_distribution not in TARGET_DISTRIBUTIONS:
             raise ValueError(f"target_distribution must be one of {TARGET_DISTRIBUTIONS}, "
                              f"got {self.target_distribution!r}")
+        spread = self.param_spread
+        if isinstance(spread, bool) or not isinstance(spread, (int, float, np.integer,
+                                                               np.floating)):
+            raise TypeError(f"param_spread must be a real number, got "
+                            f"{type(spread).__name__}")
+        if not 0.0 <= float(spread) < 1.0:
+            raise ValueError(f"param_spread must lie in [0, 1), got {spread}")
+        set_("param_spread", float(spread))
+        set_("randomised", self.param_spread > 0.0)
+        if not isinstance(self.observe_params, (bool, np.bool_)):
+            raise TypeError(f"observe_params must be True or False, got "
+                            f"{self.observe_params!r}")
+        set_("observe_params", bool(self.observe_params))
+        set_("n_obs", N_OBS + (len(PARAM_OBS_NAMES) if self.observe_params else 0))
         self._set_observation_bounds()
         self._set_noise()
+        set_("nominal", EpisodeBicycle.of(params, self.p, speeds.weave, speeds.steer_limit,
+                                          self.target_speeds))
         c = np.zeros((), dtype=TASK_DTYPE)
         for name in TASK_DTYPE.names:
             c[name] = getattr(self, name)
@@ -285,10 +359,20 @@ class TaskConfig:
     def _set_observation_bounds(self):
         hi = self.target_speeds[1]
         vmax = 2.0 * max(hi, self.weave_speed if math.isfinite(self.weave_speed) else 0.0)
-        high = np.array([ROLL_BOUND, STEER_BOUND, ROLL_RATE_BOUND, STEER_RATE_BOUND,
-                         vmax, vmax, vmax, YAW_RATE_BOUND], dtype=np.float32)
-        low = -high
+        if self.randomised:
+            vmax *= SPREAD_SPEED_HEADROOM
+        high = [ROLL_BOUND, STEER_BOUND, ROLL_RATE_BOUND, STEER_RATE_BOUND, vmax, vmax, vmax,
+                YAW_RATE_BOUND]
+        low = [-h for h in high]
         low[OBS_NAMES.index("target_speed")] = 0.0
+        if self.observe_params:
+            # Each summary value of a drawn bicycle lies within a factor (1 + spread)^2 < 4
+            # of the nominal's (speeds: the headroom above); 0 from below.
+            p = self.params
+            high += [vmax, vmax, 4.0 * p.wheelbase, 4.0 * abs(p.trail), 4.0 * p.total_mass]
+            low += [0.0, 0.0, 0.0, -4.0 * abs(p.trail), 0.0]
+        high = np.array(high, dtype=np.float32)
+        low = np.array(low, dtype=np.float32)
         object.__setattr__(self, "speed_bound", vmax)
         object.__setattr__(self, "obs_high", high)
         object.__setattr__(self, "obs_low", low)
@@ -373,13 +457,64 @@ class TaskConfig:
             out[k] = _real(f"options[{k!r}]", v, lo, hi, lo_open=True, hi_open=True)
         return out
 
-    def draw_episode(self, rng: np.random.Generator, opts: dict):
-        """Initial state (10,), target speed and the episode's noise block (or None) from
-        ``rng``.
+    def param_observation(self, bike: EpisodeBicycle) -> np.ndarray:
+        """The ``PARAM_OBS_NAMES`` values of ``bike`` as observed: clipped into the bounds
+        (an infinite weave speed, never self-stable, shows as the upper bound; an undefined
+        steer-only limit as 0)."""
+        lo, hi = self.obs_low64[N_OBS:], self.obs_high64[N_OBS:]
+        s = np.where(np.isnan(bike.summary), 0.0, bike.summary)
+        return np.clip(s, lo, hi)
 
-        Everything is always drawn in the same order (target, then perturbations, then noise)
-        and options override afterwards, so the stream does not depend on the options."""
-        lo, hi = self.target_speeds
+    def draw_bicycle(self, rng: np.random.Generator) -> EpisodeBicycle:
+        """The bicycle of an episode: ``params`` itself when ``param_spread`` is 0 (nothing
+        is drawn), else ``BicycleParameters.sample(rng, param_spread, base=params)``.
+
+        A drawn bicycle is kept only if the task is defined for it; otherwise it is redrawn
+        from the same stream, at most ``BICYCLE_ATTEMPTS`` times (then ``RuntimeError``).
+        With a named ``speed_range`` ("default", "full") the range is computed from the
+        drawn bicycle's own weave speed and steer-only limit (``cpa_gym.model.speeds``,
+        the definitions of ``cpa_gym.model.linear``), and it must be non-empty. With a
+        (low, high) range in m/s the range is that. Either way a kept bicycle is
+        self-stable somewhere below 300 rad/s (the task is "balance below the self-stable
+        speed", and ``info`` reports that speed; never-self-stable draws are about half of
+        a +-20 % population, ``python -m cpa_gym.analysis population``), and its speeds fit
+        the observation bounds (``SPREAD_SPEED_HEADROOM`` x the nominal's)."""
+        if not self.randomised:
+            return self.nominal
+        named = isinstance(self.speed_range, str) or self.speed_range is None
+        need_limit = self.observe_params or self.speed_range == "full"
+        for _ in range(BICYCLE_ATTEMPTS):
+            params = BicycleParameters.sample(rng, self.param_spread, base=self.params)
+            p = params.numeric_vector(self.steer_axis)
+            weave, capsize, limit = speeds_of(p, 1.0, need_limit)
+            rim = params.R + params.r
+            weave, capsize, limit = rim * weave, rim * capsize, rim * limit
+            if not math.isfinite(weave):
+                continue
+            if named:
+                s = CharacteristicSpeeds(weave, capsize, limit, weave / rim, capsize / rim,
+                                         limit / rim, 1.0)
+                lo, hi = SPEED_RANGES[self.speed_range or "default"](s)
+                if not (math.isfinite(lo) and 0.0 < lo < hi):
+                    continue
+            else:
+                lo, hi = self.target_speeds
+            if 2.0 * max(hi, weave if math.isfinite(weave) else 0.0) > self.speed_bound:
+                continue
+            return EpisodeBicycle.of(params, p, weave, limit, (lo, hi))
+        raise RuntimeError(f"param_spread={self.param_spread}: no bicycle the task is defined "
+                           f"for in {BICYCLE_ATTEMPTS} draws (self-stable, with a non-empty "
+                           f"speed range {self.speed_range!r} inside the observation bounds)")
+
+    def draw_episode(self, rng: np.random.Generator, opts: dict):
+        """Bicycle (``EpisodeBicycle``), initial state (10,), target speed and the episode's
+        noise block (or None) from ``rng``.
+
+        Everything is always drawn in the same order (bicycle, if ``param_spread`` > 0,
+        then target, then perturbations, then noise) and options override afterwards, so
+        the stream does not depend on the options."""
+        bike = self.draw_bicycle(rng)
+        lo, hi = bike.target_speeds
         if self.target_distribution == "uniform":
             target = float(rng.uniform(lo, hi))
         else:
@@ -392,12 +527,12 @@ class TaskConfig:
         target = opts.get("target_speed", target)
         state = np.zeros(N_STATE)
         state[[ALPHA, PSI, ALPHA_DOT, PSI_DOT]] = pert
-        state[CHI_DOT] = target / self.rim
+        state[CHI_DOT] = target / (bike.params.R + bike.params.r)
         for k, i in _OPTION_INDEX.items():
             if k in opts:
                 state[i] = opts[k]
-        m = self.bike.constraint_margin(state)
+        m = constraint_margin_of(state, bike.p)
         if m < self.min_margin:
             raise ValueError(f"options: initial roll/steer give constraint margin {m:.3g} below "
                              f"min_margin = {self.min_margin}")
-        return state, target, noise
+        return bike, state, target, noise
