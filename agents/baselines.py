@@ -4,7 +4,9 @@ the trained policies (a batch of observations in, a batch of actions in [-1, 1] 
 * ``PassivePolicy``: zero torques: the bicycle's own self-stability.
 * ``LQRPolicy``: what a control engineer would build: a gain-scheduled LQR on the linearised
   roll/steer dynamics (``cpa_gym.analysis``) acting on the steer torque, and a PI loop on
-  the rear-wheel torque holding the target speed.
+  the rear-wheel torque holding the target speed. ``lqr`` is designed for the bicycle the
+  environment rides; ``lqr-nominal`` for the thesis bicycle whatever the environment rides
+  (``nominal_lqr``).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from cpa_gym.envs import OBS_NAMES
 
 from .tasks import task_info
 
-__all__ = ["BASELINES", "PassivePolicy", "LQRPolicy", "make_baseline"]
+__all__ = ["BASELINES", "PassivePolicy", "LQRPolicy", "nominal_lqr", "make_baseline"]
 
 _I = {n: i for i, n in enumerate(OBS_NAMES)}
 
@@ -96,8 +98,23 @@ class LQRPolicy:
         return np.clip(act, -1.0, 1.0).astype(np.float32)
 
 
+def nominal_lqr(env) -> LQRPolicy:
+    """``LQRPolicy`` designed for the *nominal* bicycle (the task's default parameters, the
+    thesis bicycle) with ``env``'s torque limits and control period, whatever bicycle
+    ``env`` rides: the controller an engineer would have built without measuring this
+    bicycle (model mismatch), beside ``lqr``, designed for the bicycle ridden (an oracle)."""
+    from cpa_gym import BicycleParameters
+
+    t = task_info(env)
+    bike = CPABicycle(BicycleParameters.thesis(), t.bike.steer_axis)
+    pol = LQRPolicy(bike, t.max_steer_torque, t.max_wheel_torque, t.dt)
+    pol.name = "lqr-nominal"
+    return pol
+
+
 _FACTORIES = {PassivePolicy.name: lambda env: PassivePolicy(),
-              LQRPolicy.name: LQRPolicy.from_env}
+              LQRPolicy.name: LQRPolicy.from_env,
+              "lqr-nominal": nominal_lqr}
 
 #: The baseline controllers, by the name the CLIs and reports use.
 BASELINES = tuple(_FACTORIES)

@@ -1,7 +1,8 @@
 """Evaluate policies on the CPA bicycle tasks and compare them.
 
-    python -m agents.evaluate --policy passive|lqr|PATH [...] [--env ID] --episodes N --seed S \
-        [--speeds V1 V2 ...] [--max-roll DEG] [--json OUT] [--plot PNG] [--strip PNG]
+    python -m agents.evaluate --policy passive|lqr|lqr-nominal|PATH [...] [--env ID] \
+        [--params FILE.json] --episodes N --seed S [--speeds V1 V2 ...] [--max-roll DEG] \
+        [--json OUT] [--plot PNG] [--strip PNG]
     python -m agents.evaluate --atlas OUT.png [--policy ...] [--episodes N] [--speeds ...] \
         [--rolls DEG ...]
     python -m agents.evaluate --compare A.json B.json ... [--plot PNG]
@@ -527,6 +528,9 @@ def main(argv=None):
                     help=f"atlas initial rolls, degrees (default {ATLAS_ROLLS_DEG})")
     ap.add_argument("--env-kwargs", type=json_object, default={}, metavar="JSON",
                     help="JSON object of environment keywords")
+    ap.add_argument("--params", type=Path, metavar="FILE.json",
+                    help="ride this bicycle (BicycleParameters.save_json's file) instead of "
+                         "the task's; lqr is designed for it, lqr-nominal is not")
     ap.add_argument("--json", type=Path, help="write per-episode results and summary here")
     ap.add_argument("--plot", type=Path, help="PNG of balanced/survival rate against speed")
     ap.add_argument("--strip", type=Path, help="PNG strip of frames of one episode")
@@ -554,6 +558,15 @@ def main(argv=None):
     if a.atlas is None and not a.policy:
         ap.error("--policy is required (or use --atlas or --compare)")
     kw = dict(a.env_kwargs)
+    if a.params is not None:
+        if "params" in kw:
+            ap.error("--params: the bicycle is also set in --env-kwargs; give it once")
+        from cpa_gym import BicycleParameters
+
+        try:
+            kw["params"] = BicycleParameters.load_json(a.params)
+        except (OSError, ValueError, TypeError, KeyError) as e:
+            ap.error(f"--params: {a.params}: {one_line(e)}")
     probe = check_task(ap, a.env, kw)
     if a.max_roll is not None:
         if not math.isfinite(a.max_roll) or a.max_roll < 0:
@@ -614,6 +627,8 @@ def main(argv=None):
     if a.speeds:
         print(format_speed_table(summaries))
     if a.json:
+        if a.params is not None:       # the file's name and its values, not the object
+            kw = {**kw, "params": {"file": str(a.params), **kw["params"].to_dict()}}
         write_report(a.json, make_report(reports, env_id=a.env, env_kwargs=kw, seed=a.seed,
                                          episodes_per_speed=episodes, speeds=a.speeds,
                                          weave_speed=task.weave_speed))
