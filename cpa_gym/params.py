@@ -37,6 +37,7 @@ with the opposite sign.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 from pathlib import Path
@@ -59,6 +60,17 @@ KERNEL_PARAMETERS = (
 KERNEL_INDEX = {name: i for i, name in enumerate(KERNEL_PARAMETERS)}
 
 _INERTIA_FIELDS = ("I_rear_frame", "I_front_frame")
+
+
+@functools.lru_cache(maxsize=64)
+def _second_moments(c: tuple):
+    """(tensor, principal second moments, principal axes) of inertia entries ``c``: cached,
+    because ``sample`` scales the same base tensors at every draw."""
+    t = _tensor(c)
+    s, V = np.linalg.eigh(np.trace(t) / 2 * np.eye(3) - t)
+    for a in (t, s, V):
+        a.setflags(write=False)
+    return t, s, V
 
 
 def _tensor(c):
@@ -265,10 +277,11 @@ class BicycleParameters:
 
     # ------------------------------------------------------------------ JSON
     def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        for k, v in d.items():
-            if isinstance(v, tuple):
-                d[k] = list(v)
+        """Field name -> value (tensors as lists): the JSON layout of ``save_json``."""
+        d = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            d[f.name] = list(v) if isinstance(v, tuple) else v
         return d
 
     @classmethod
@@ -435,8 +448,7 @@ class BicycleParameters:
     def _scale_tensor(c, f) -> tuple:
         """Scale the principal second moments of the tensor ``c`` (six entries) by ``f``
         (three factors, ascending second moments), keeping the principal axes."""
-        t = _tensor(c)
-        s, V = np.linalg.eigh(np.trace(t) / 2 * np.eye(3) - t)
+        t, s, V = _second_moments(tuple(c))
         S = (V * (s * np.asarray(f, dtype=float))) @ V.T
         t2 = np.trace(S) * np.eye(3) - S
         out = [t2[0, 0], t2[1, 1], t2[2, 2], t2[0, 1], t2[0, 2], t2[1, 2]]

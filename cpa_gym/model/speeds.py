@@ -51,9 +51,10 @@ LIMIT_GRID = 100
 _H = 1e-30           # complex step
 _CHI_REF = 100.0     # second linearisation speed: K2 ~ K0 / chi^2 there, no cancellation
 _T_SAMPLES = 2000    # time grid of the peak-torque search (linear._peak_response)
+_STRIDE = 4          # grid points per stride of the steer-limit scan
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _acc_columns(p, chi):
     """M0^-1 df/d(alpha, psi, alpha_dot, psi_dot, T_s) at upright running (3 x 5)."""
     o = _kernel.mass_forcing(0.0, 1.0, 0.0, 1.0, 0.0, 0.0, chi, 0.0, 0.0, p)
@@ -73,7 +74,7 @@ def _acc_columns(p, chi):
     return np.linalg.solve(M, F)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def canonical(p):
     """(K0, K2, C0, C1, b) of the canonical form above (2 x 2 matrices, b (2,))."""
     a0 = _acc_columns(p, 0.0)
@@ -86,7 +87,7 @@ def canonical(p):
     return K0.copy(), K2.copy(), C0.copy(), C1.copy(), b
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _coefficients(K0, K2, C0, C1, chi):
     """(a3, a2, a1, a0) of det(s^2 I + s C + K) = s^4 + a3 s^3 + a2 s^2 + a1 s + a0 at
     ``chi``, and the entries of K and C."""
@@ -102,7 +103,7 @@ def _coefficients(K0, K2, C0, C1, chi):
     return a3, a2, a1, a0, k00, k01, k10, k11, c00, c01, c10, c11
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _hurwitz(K0, K2, C0, C1, chi):
     """The smallest Routh-Hurwitz quantity of det(s^2 I + s C + K): > 0 iff stable."""
     a3, a2, a1, a0 = _coefficients(K0, K2, C0, C1, chi)[:4]
@@ -111,7 +112,7 @@ def _hurwitz(K0, K2, C0, C1, chi):
     return min(min(a3, d2), min(d3, a0))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _brent_hurwitz(K0, K2, C0, C1, a, b, xtol):
     """Root of ``_hurwitz`` in [a, b] (a sign change) by bisection to ``xtol``: the function
     is only piecewise smooth (a min), where bisection's guarantee is what counts."""
@@ -126,7 +127,7 @@ def _brent_hurwitz(K0, K2, C0, C1, a, b, xtol):
     return 0.5 * (a + b)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def stable_range(K0, K2, C0, C1, xtol=1e-9):
     """(weave, capsize) rear-wheel rates (rad/s) of the first self-stable interval on
     (0, CHI_MAX] (weave 0: stable from standstill; capsize inf: stable up to CHI_MAX);
@@ -154,7 +155,7 @@ def stable_range(K0, K2, C0, C1, xtol=1e-9):
     return weave, inf
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _expm(A):
     """exp(A) of a small matrix: scaling and squaring of a degree-20 Taylor polynomial."""
     n = A.shape[0]
@@ -179,7 +180,7 @@ def _expm(A):
     return E
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _solve4(M, y):
     """x with M x = y (4 x 4, Gaussian elimination with partial pivoting; M and y are
     overwritten); None-free: a singular M gives inf/nan, which the callers test."""
@@ -193,6 +194,10 @@ def _solve4(M, y):
             for j in range(n):
                 M[k, j], M[piv, j] = M[piv, j], M[k, j]
             y[k], y[piv] = y[piv], y[k]
+        if M[k, k] == 0:             # singular (numba raises on a complex 0 division)
+            for i in range(n):
+                y[i] = math.nan
+            return y
         for i in range(k + 1, n):
             f = M[i, k] / M[k, k]
             for j in range(k, n):
@@ -206,7 +211,7 @@ def _solve4(M, y):
     return y
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _norm1(M):
     m = 0.0
     for j in range(M.shape[1]):
@@ -217,7 +222,7 @@ def _norm1(M):
     return m
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def peak_balancing_torque(K0, K2, C0, C1, b, chi, roll0):
     """``linear.min_balancing_torque``: the peak |T_s| (N m) with which the minimum-energy
     stabilising controller recovers a ``roll0`` lean at ``chi`` rad/s in the linear model
@@ -279,6 +284,8 @@ def peak_balancing_torque(K0, K2, C0, C1, b, chi, roll0):
         else:
             x, y = Q11, -Q10
         nrm = math.sqrt(abs(x) ** 2 + abs(y) ** 2)
+        if nrm == 0.0:
+            nrm = math.nan           # no mode shape: treated as defective below
         V[0, i], V[1, i], V[2, i], V[3, i] = x / nrm, y / nrm, m * x / nrm, m * y / nrm
     Vinv = np.empty((4, 4), dtype=np.complex128)
     for j in range(4):
@@ -292,7 +299,7 @@ def peak_balancing_torque(K0, K2, C0, C1, b, chi, roll0):
     dt = t_end / _T_SAMPLES
     cond = _norm1(V) * _norm1(Vinv)
     peak = 0.0
-    if math.isfinite(cond) and cond < 1e6:
+    if cond < 1e6:                   # False for nan
         z = np.empty(4, dtype=np.complex128)
         step = np.empty(4, dtype=np.complex128)
         for i in range(4):
@@ -320,13 +327,13 @@ def peak_balancing_torque(K0, K2, C0, C1, b, chi, roll0):
     return peak
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _excess(K0, K2, C0, C1, b, chi, roll0, bound):
     v = peak_balancing_torque(K0, K2, C0, C1, b, chi, roll0) - bound
     return v if math.isfinite(v) else 1e300
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _brentq(K0, K2, C0, C1, b, roll0, bound, xa, xb, xtol, rtol=8.881784197001252e-16,
             maxiter=100):
     """scipy.optimize.brentq (scipy's C brentq, transcribed) on ``_excess``."""
@@ -373,27 +380,48 @@ def _brentq(K0, K2, C0, C1, b, roll0, bound, xa, xb, xtol, rtol=8.88178419700125
     return xcur
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def steer_limit(K0, K2, C0, C1, b, weave, torque_bound=1.0, roll0=math.radians(5.0),
                 xtol=1e-6):
     """``linear.steer_controllability_limit`` (rad/s) for a bicycle whose weave speed is
     ``weave`` rad/s (finite): the lowest chi_c from which on the minimum-energy torque stays
     within ``torque_bound``; 0 if it holds down to standstill."""
-    j = -1
+    # The last bad grid point below the weave speed, in strides of _STRIDE points and then
+    # point by point inside the stride where the first bad one was found (so a bad island
+    # narrower than a stride above the first bad stride point would be missed: the tests
+    # compare with linear.steer_controllability_limit, which scans every point).
+    top = -1
     for i in range(LIMIT_GRID, -1, -1):
-        c = CHI_MAX * i / LIMIT_GRID
-        if c >= weave:
-            continue
-        if not _excess(K0, K2, C0, C1, b, c, roll0, torque_bound) <= 0:
-            j = i
+        if CHI_MAX * i / LIMIT_GRID < weave:
+            top = i
             break
+    j = -1
+    i = top
+    while i >= 0:
+        if not _excess(K0, K2, C0, C1, b, CHI_MAX * i / LIMIT_GRID, roll0, torque_bound) <= 0:
+            j = i
+            for k in range(min(i + _STRIDE - 1, top), i, -1):
+                if not _excess(K0, K2, C0, C1, b, CHI_MAX * k / LIMIT_GRID, roll0,
+                               torque_bound) <= 0:
+                    j = k
+                    break
+            break
+        i -= _STRIDE
+    if j < 0:
+        for k in range(min(i + _STRIDE - 1, top), -1, -1):   # the points below the last stride
+            if k < 0:
+                break
+            if not _excess(K0, K2, C0, C1, b, CHI_MAX * k / LIMIT_GRID, roll0,
+                           torque_bound) <= 0:
+                j = k
+                break
     if j < 0:
         return 0.0
     return _brentq(K0, K2, C0, C1, b, roll0, torque_bound, CHI_MAX * j / LIMIT_GRID,
                    CHI_MAX * (j + 1) / LIMIT_GRID, xtol)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def speeds_of(p, torque_bound, need_limit):
     """(weave, capsize, steer limit) rear-wheel rates (rad/s) of parameter vector ``p``;
     the limit only if ``need_limit`` and the bicycle is self-stable (else nan)."""
