@@ -79,7 +79,19 @@ class CPABicycleEnv(gym.Env):
     | 6   | speed error (speed - target)                  | m/s   | -v_max          | v_max        |
     | 7   | yaw (heading) rate `theta_dot`                | rad/s | -20             | 20           |
 
-    `v_max = 2 * max(weave speed, speed_range[1])` (8.16 m/s for the thesis bike).
+    With `observe_params=True` five more entries follow, constant over an episode and
+    noise-free: a summary of the bicycle ridden (`cpa_gym.envs.task.PARAM_OBS_NAMES`):
+
+    | Num | Observation                                   | Unit  | Min             | Max          |
+    |-----|-----------------------------------------------|-------|-----------------|--------------|
+    | 8   | its weave speed                               | m/s   | 0               | v_max        |
+    | 9   | its steer-only balancing limit                | m/s   | 0               | v_max        |
+    | 10  | its wheelbase                                 | m     | 0               | 4 x nominal  |
+    | 11  | its trail                                     | m     | -4 x nominal    | 4 x nominal  |
+    | 12  | its total mass                                | kg    | 0               | 4 x nominal  |
+
+    `v_max = 2 * max(weave speed, speed_range[1])` (8.16 m/s for the thesis bike), twice
+    that with `param_spread > 0`.
     Observations are clipped into these bounds, so they always lie in the space. With
     `obs_noise`, independent Gaussian noise (standard deviation per component, or one
     scalar for all) from `self.np_random` is added before clipping; the whole episode's
@@ -133,6 +145,22 @@ class CPABicycleEnv(gym.Env):
     `CPABicycle-v0`'s roll term lets a policy lean 10 degrees for almost nothing.
     Dynamics, torque limits and time limit are `CPABicycle-v0`'s.
 
+    ## Randomised bicycles
+
+    With `param_spread=s > 0` every episode rides its own bicycle: `reset` draws
+    `BicycleParameters.sample(rng, s, base=params)` from the episode's generator (each mass,
+    centre-of-mass position, inertia tensor, the wheelbase, caster, R and r scaled by its
+    own factor in [1 - s, 1 + s]) *before* the target, and the named speed ranges follow that
+    bicycle's own weave speed and steer-only limit (`cpa_gym.model.speeds`, compiled: about
+    a millisecond a reset). A bicycle that is never self-stable below 300 rad/s (about half
+    of a +-20 % population), whose named range is empty, or whose speeds exceed the
+    observation bounds is redrawn from the same stream (`TaskConfig.draw_bicycle`).
+    `info["params"]` is the bicycle as a plain dict (`BicycleParameters.to_dict`'s keys,
+    tensors as tuples), `info["weave_speed"]` its weave speed. In the vector environments
+    every row has its own parameter vector inside the one compiled step, and row i still
+    reproduces the single environment seeded with s + i bit for bit. `param_spread=0` (the
+    default) draws nothing and is the fixed-bicycle task, bit for bit.
+
     ## Episode End
 
     1. Termination (`reason = "capsize"`): `|alpha| > max_roll` (default 45 degrees). In a
@@ -174,7 +202,7 @@ class CPABicycleEnv(gym.Env):
     psi_dot, chi_dot)`), `energy` (J), `position` (x, y of the rear contact, m), `heading`
     (rad), `speed`, `target_speed`, `weave_speed` (m/s; None if never self-stable), `time`
     (s), the reward terms `reward_speed`, `reward_roll`, `reward_effort`, `reward_upright`
-    (0 after `reset`),
+    (0 after `reset`), `params` (the bicycle ridden, a plain dict),
     and on the final step `reason` in {"capsize", "singular", "time_limit"}. The same keys
     (as arrays over sub-environments) in the vector environments.
 

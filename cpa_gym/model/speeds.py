@@ -165,6 +165,8 @@ def _expm(A):
         for j in range(n):
             s += abs(A[i, j])
         norm = max(norm, s)
+    if not math.isfinite(norm):
+        return np.full((n, n), math.nan)
     k = 0
     while norm > 0.5:
         norm *= 0.5
