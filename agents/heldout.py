@@ -2,7 +2,7 @@
 
     python -m agents.heldout [--policy P ...] [--bicycles FILE] [--episodes K] [--seed S] \
         [--max-roll DEG] [--json OUT]
-    python -m agents.heldout --draw FILE [-n 100]      # (re)draw the committed set
+    python -m agents.heldout --draw FILE [-n 100] [--draw-seed S]   # (re)draw the set
 
 **The set.** ``HELD_OUT_FILE`` holds ``HELD_OUT_N`` = 100 bicycles, bicycle i drawn as the
 randomised full-range task draws an episode's bicycle (``TaskConfig.draw_bicycle``,
@@ -65,9 +65,9 @@ def draw_heldout(n: int = HELD_OUT_N, seed: int = HELD_OUT_SEED,
     return [cfg.draw_bicycle(np.random.default_rng([seed, i])).params for i in range(n)]
 
 
-def save_heldout(path: Path, bicycles) -> None:
+def save_heldout(path: Path, bicycles, seed: int = HELD_OUT_SEED) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    data = {"seed": HELD_OUT_SEED, "spread": HELD_OUT_SPREAD, "env_id": ENV_ID,
+    data = {"seed": seed, "spread": HELD_OUT_SPREAD, "env_id": ENV_ID,
             "rule": "agents.heldout.draw_heldout", "bicycles": [b.to_dict() for b in bicycles]}
     path.write_text(json.dumps(data, indent=1) + "\n")
 
@@ -158,6 +158,9 @@ def main(argv=None):
     ap.add_argument("--json", type=Path)
     ap.add_argument("--draw", type=Path, metavar="FILE",
                     help="draw the held-out set into FILE and exit")
+    ap.add_argument("--draw-seed", type=int, default=HELD_OUT_SEED,
+                    help="seed of --draw (another seed draws a validation set: choose "
+                         "between candidate policies on it, never on the held-out set)")
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
     if a.n is not None and a.n < 1:
@@ -167,8 +170,8 @@ def main(argv=None):
     if not (math.isfinite(a.max_roll) and 0 <= a.max_roll < 30):
         ap.error(f"--max-roll must lie in [0, 30) degrees, got {a.max_roll}")
     if a.draw is not None:
-        bikes = draw_heldout(a.n or HELD_OUT_N)
-        save_heldout(a.draw, bikes)
+        bikes = draw_heldout(a.n or HELD_OUT_N, a.draw_seed)
+        save_heldout(a.draw, bikes, a.draw_seed)
         print(f"wrote {len(bikes)} bicycles to {a.draw}")
         return 0
     try:

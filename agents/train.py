@@ -361,6 +361,8 @@ def write_meta(out: Path, meta: dict) -> None:
 def final_evaluation(plan: TrainPlan) -> dict:
     """The trained policy (loaded back from disk) and the baselines on the same fresh
     seeds; prints the table, writes eval.json and the plot. Returns the summaries."""
+    from cpa_gym import BicycleParameters
+
     from .baselines import BASELINES, make_baseline
     from .evaluate import (evaluate, format_table, make_report, success_plot, summarize,
                            write_report)
@@ -372,7 +374,11 @@ def final_evaluation(plan: TrainPlan) -> dict:
     task = task_info(probe)
     seed = FINAL_EVAL_SEED + plan.seed
     policies = {plan.algo: load_policy(out)}
-    policies.update({b: make_baseline(b, probe) for b in BASELINES})
+    # lqr-nominal is lqr unless the bicycle differs from the thesis's; with param_spread the
+    # lqr row is the nominal design too (one gain schedule for every drawn bicycle).
+    names = [b for b in BASELINES if b != "lqr-nominal"
+             or task.bike.params != BicycleParameters.thesis()]
+    policies.update({b: make_baseline(b, probe) for b in names})
     reports = {name: evaluate(pol, n, seed, plan.env_kwargs, env_id=plan.env_id,
                               progress=plan.progress, desc=f"final evaluation: {name}")
                for name, pol in policies.items()}

@@ -72,8 +72,12 @@ def test_evaluate_cli_rides_the_bicycle_of_a_params_file(tmp_path):
 @pytest.mark.slow
 def test_shipped_robust_policy_balances_held_out_bicycles():
     """The shipped robust policy on the last 10 held-out bicycles, every grid speed, +-3
-    degree starts, on episode seeds no other measurement uses: at least 95 % balanced at
-    every grid speed (20 episodes each), as the issue's target asks over the whole set."""
+    degree starts, on episode seeds no measurement in the README uses (20 episodes per
+    speed). The README measures it over the whole set (400 episodes per speed): 96.0 %
+    balanced at the lowest grid speed, 100 % at every other. The thresholds are the 1 %
+    binomial quantiles of those rates on 20 episodes: >= 16/20 at the lowest speed
+    (P(X <= 15) = 0.08 % for p = 0.96), 19/20 elsewhere (a rate of 100 % on 2,800
+    episodes), so the test fails for a broken or swapped policy, not by bad luck."""
     from agents.policies import PRETRAINED_DIR, load_policy
 
     pol = load_policy(PRETRAINED_DIR / "robust")
@@ -81,5 +85,5 @@ def test_shipped_robust_policy_balances_held_out_bicycles():
                            seed=9_900_000)["robust"]
     assert len(res) == 10 * len(ATLAS_SPEEDS) * 2
     for v in ATLAS_SPEEDS:
-        rate = np.mean([r["success"] for r in res if r["grid_speed"] == v])
-        assert rate >= 0.95, (v, rate)
+        ok = sum(r["success"] for r in res if r["grid_speed"] == v)
+        assert ok >= (16 if v == ATLAS_SPEEDS[0] else 19), (v, ok)
