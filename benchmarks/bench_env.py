@@ -88,11 +88,14 @@ def rate_integrator(core, seconds, threaded):
 
 
 def best_pair(fn_ref, fn, rounds, seconds):
-    """Best rate of each over alternating rounds."""
-    a = b = 0.0
+    """Best result of each over alternating rounds (results: numbers, or tuples compared by
+    their first entry first)."""
+    a = b = None
     for _ in range(rounds):
-        a = max(a, fn_ref(seconds / rounds))
-        b = max(b, fn(seconds / rounds))
+        ra = fn_ref(seconds / rounds)
+        a = ra if a is None else max(a, ra)
+        rb = fn(seconds / rounds)
+        b = rb if b is None else max(b, rb)
     return a, b
 
 

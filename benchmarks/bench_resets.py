@@ -31,6 +31,8 @@ import cpa_gym  # noqa: F401  (registers the tasks)
 from cpa_gym.analysis.control import lqr_gain
 from cpa_gym.envs import OBS_NAMES
 
+from bench_env import best_pair    # the same alternating-rounds rule (benchmarks/ is on the path)
+
 _X = [OBS_NAMES.index(n) for n in ("roll", "steer", "roll_rate", "steer_rate")]
 
 
@@ -58,15 +60,7 @@ def episode_rate(venv, seconds, actions):
         dt = time.perf_counter() - t0
         if dt > seconds:
             steps = n * venv.num_envs
-            return steps / dt, steps / max(ends, 1)
-
-
-def best_pair(fa, fb, rounds, seconds):
-    a = b = (0.0, 0.0)
-    for _ in range(rounds):
-        a = max(a, fa(seconds / rounds))
-        b = max(b, fb(seconds / rounds))
-    return a, b
+            return steps / dt, (steps / ends if ends else float("inf"))
 
 
 def main():
@@ -115,8 +109,9 @@ def main():
             (rf, lf), (rd, ld) = best_pair(lambda t: episode_rate(vf, t, fn),
                                            lambda t: episode_rate(vd, t, fn), a.rounds,
                                            a.seconds)
-            print(f"| {env_id} | {name} | {rf:.0f} ({lf:.0f} steps) | {rd:.0f} ({ld:.0f} steps)"
-                  f" | {rf / rd:.2f} |")
+            el = (lambda x: f"{x:.0f} steps" if np.isfinite(x) else "none ended")  # noqa: E731
+            print(f"| {env_id} | {name} | {rf:.0f} ({el(lf)}) | {rd:.0f} ({el(ld)}) | "
+                  f"{rf / rd:.2f} |")
         vf.close()
         vd.close()
     print(f"\nload average {os.getloadavg()[0]:.2f} at end")

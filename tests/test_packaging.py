@@ -43,7 +43,8 @@ def test_wheel_holds_the_shipped_policy_configs_and_entry_points(wheel):
     for f in ("pretrained/ppo/model.zip", "pretrained/ppo/vecnormalize.pkl",
               "pretrained/ppo/meta.json", "pretrained/full-range/model.zip",
               "pretrained/full-range/vecnormalize.pkl", "pretrained/full-range/meta.json",
-              "pretrained/README.md", "configs/ppo.yaml",
+              "pretrained/robust/model.zip", "pretrained/robust/vecnormalize.pkl",
+              "pretrained/robust/meta.json", "heldout/bicycles.json", "pretrained/README.md", "configs/ppo.yaml",
               "configs/sac.yaml", "configs/td3.yaml", "train.py", "evaluate.py", "rundir.py"):
         assert f"cpa_gym_agents/{f}" in names, f
     top = {n.split("/")[0] for n in names}
@@ -74,10 +75,10 @@ torch.set_num_threads(1)    # the thread count changes the last bits of a matrix
 from cpa_gym_agents import PRETRAINED_DIR, load_policy, shipped_policies
 for m in (cpa_gym, cpa_gym_agents):
     assert m.__file__.startswith({str(site)!r}), m.__file__
-assert sorted(shipped_policies()) == ["full-range", "ppo"], shipped_policies()
+assert sorted(shipped_policies()) == ["full-range", "ppo", "robust"], shipped_policies()
 obs = np.array({obs.tolist()!r}, dtype=np.float32)
 out = {{}}
-for name in ("ppo", "full-range"):
+for name in ("ppo", "full-range", "robust"):
     p = load_policy(PRETRAINED_DIR / name)
     assert p.vec_normalize is not None
     out[name] = p.predict(obs).tolist()
@@ -94,7 +95,7 @@ print(json.dumps(out))
     threads = torch.get_num_threads()
     torch.set_num_threads(1)                 # as in the subprocess: the same bits
     try:
-        for name in ("ppo", "full-range"):
+        for name in ("ppo", "full-range", "robust"):
             expected = load_policy(ROOT / "agents" / "pretrained" / name).predict(obs)
             np.testing.assert_array_equal(np.array(got[name], np.float32), expected)
     finally:
