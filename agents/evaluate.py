@@ -591,7 +591,9 @@ def main(argv=None):
         from .baselines import BASELINES
         from .policies import shipped_policies
 
-        specs = [str(p) for p in shipped_policies().values()] + list(BASELINES)
+        # lqr-nominal is lqr on the nominal bicycle: listed only for another bicycle.
+        specs = [str(p) for p in shipped_policies().values()] + [
+            b for b in BASELINES if b != "lqr-nominal" or "params" in kw]
     policies = {}
     for spec in specs:
         try:

@@ -128,7 +128,7 @@ def test_atlas_draws_every_shipped_policy_and_baseline(tmp_path, task):
                           "1.0", "3.0", "--rolls", "3", "20", "--no-progress"]) == 0
     d = json.loads(png.with_suffix(".json").read_text())
     assert png.stat().st_size > 10_000
-    assert set(d["policies"]) == {"full-range", "ppo", "lqr", "passive"}
+    assert set(d["policies"]) == {"full-range", "ppo", "robust", "lqr", "passive"}
     assert d["speeds"] == [1.0, 3.0] and d["rolls_deg"] == [3.0, 20.0]
     assert d["weave_speed"] == task.weave_speed
     assert d["steer_only_limit"] == pytest.approx(0.551, abs=0.002)
