@@ -83,6 +83,7 @@ class BatchCore:
         self.weave = np.full(n, cfg.nominal.weave_speed)
         self.param_rows = np.tile(cfg.nominal.flat, (n, 1))   # info["params"], flattened
         self._param_slices = _param_slices(cfg.nominal.info)
+        self._params_view = None          # info["params"] over rows, until the next reset
         self.rngs: list[np.random.Generator | None] = [None] * n
         self.seeds: list[int | None] = [None] * n
         self._rows = np.arange(n)
@@ -102,6 +103,7 @@ class BatchCore:
             self.bikes[i] = bike
             self.weave[i] = bike.weave_speed
             self.param_rows[i] = bike.flat
+            self._params_view = None
         self.states[i] = state
         self.targets[i] = target
         self.steps[i] = 0
@@ -230,10 +232,18 @@ class BatchCore:
 
     def _params_info(self) -> dict:
         """``info["params"]`` over rows: each ``BicycleParameters.to_dict`` key as an (N,)
-        array, (N, k) for the tensors."""
-        rows = self.param_rows
-        return {k: (rows[:, a] if w == 0 else rows[:, a:a + w]).copy()
-                for k, (a, w) in self._param_slices.items()}
+        array, (N, k) for the tensors. Read-only arrays, built again only after a reset
+        that drew a new bicycle (copying 18 arrays every step cost more than a small
+        batch's physics)."""
+        if self._params_view is None:
+            rows = self.param_rows
+            view = {}
+            for k, (a, w) in self._param_slices.items():
+                arr = (rows[:, a] if w == 0 else rows[:, a:a + w]).copy()
+                arr.setflags(write=False)
+                view[k] = arr
+            self._params_view = view
+        return dict(self._params_view)
 
 
 def _param_slices(d: dict) -> dict:

@@ -36,7 +36,8 @@ class CPABicycleVectorEnv(VectorEnv):
 
     ``infos`` holds the single environment's keys (``cpa_gym.envs.INFO_KEYS``) as arrays
     over sub-environments with Gymnasium's ``_key`` masks (``state`` (N, 10), ``position``
-    (N, 2), ``params`` a dict of (N,) arrays ((N, k) for the tensors), the others (N,)), and ``reason`` ("capsize", "singular", "time_limit"; masked by
+    (N, 2), ``params`` a dict of read-only (N,) arrays ((N, k) for the tensors), the others
+    (N,)), and ``reason`` ("capsize", "singular", "time_limit"; masked by
     ``_reason``) for sub-environments whose episode ended on this step.
     """
 
