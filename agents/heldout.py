@@ -86,22 +86,18 @@ def grid_speeds(bicycle_range, nominal_range, speeds=ATLAS_SPEEDS) -> list[float
     return [lo * (hi / lo) ** x for x in u]
 
 
-def _full_range(params) -> tuple[float, float]:
-    return make_env(ENV_ID, {"params": params}).unwrapped.cfg.target_speeds
-
-
 def evaluate_heldout(policies: dict, bicycles, episodes: int = 4, seed: int = 9_600_000,
                      max_roll_deg: float = 3.0, speeds=ATLAS_SPEEDS, progress=False) -> dict:
     """{policy name: per-episode results} over ``bicycles`` at the mapped grid ``speeds``.
 
     ``policies``: name -> a loaded policy, or a baseline name (built per bicycle). Each result
     gets ``bicycle`` (index) and ``grid_speed`` (the nominal speed it maps from)."""
-    nominal = _full_range(BicycleParameters.thesis())
+    nominal = task_info(make_env(ENV_ID)).target_speeds
     out = {name: [] for name in policies}
     for i, b in enumerate(bicycles):
         kw = {"params": b, "init_roll": math.radians(max_roll_deg)}
-        vs = grid_speeds(_full_range(b), nominal, speeds)
         env = make_env(ENV_ID, kw)
+        vs = grid_speeds(task_info(env).target_speeds, nominal, speeds)
         for name, pol in policies.items():
             p = make_policy(pol, env) if isinstance(pol, str) else pol
             res = evaluate(p, episodes, seed + 1000 * i, kw, vs, env_id=ENV_ID)

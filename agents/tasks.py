@@ -78,6 +78,7 @@ class TaskInfo:
     weave_speed: float        # m/s (inf if never self-stable)
     rim: float                # upright rolling radius R + r, m (speed = rim * chi_dot)
     steer_limit: float        # steer-only balancing limit, m/s (inf if none)
+    target_speeds: tuple      # the task's target-speed range (low, high), m/s
 
 
 def task_info(env) -> TaskInfo:
@@ -90,7 +91,8 @@ def task_info(env) -> TaskInfo:
                     max_steer_torque=float(cfg.max_steer_torque),
                     max_wheel_torque=float(cfg.max_wheel_torque),
                     weave_speed=float(cfg.weave_speed), rim=float(cfg.rim),
-                    steer_limit=float(cfg.speeds.steer_limit))
+                    steer_limit=float(cfg.speeds.steer_limit),
+                    target_speeds=tuple(cfg.target_speeds))
 
 
 def steer_only_limit(info: TaskInfo) -> float:

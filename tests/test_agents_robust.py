@@ -76,7 +76,7 @@ def test_shipped_robust_policy_balances_held_out_bicycles():
     speed). The README measures it over the whole set (400 episodes per speed): 96.0 %
     balanced at the lowest grid speed, 100 % at every other. The thresholds are the 1 %
     binomial quantiles of those rates on 20 episodes: >= 16/20 at the lowest speed
-    (P(X <= 15) = 0.08 % for p = 0.96), 19/20 elsewhere (a rate of 100 % on 2,800
+    (P(X <= 15) = 0.1 % for p = 0.96), 19/20 elsewhere (a rate of 100 % on 2,800
     episodes), so the test fails for a broken or swapped policy, not by bad luck."""
     from agents.policies import PRETRAINED_DIR, load_policy
 

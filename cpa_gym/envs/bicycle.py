@@ -151,9 +151,10 @@ class CPABicycleEnv(gym.Env):
     `BicycleParameters.sample(rng, s, base=params)` from the episode's generator (each mass,
     centre-of-mass position, inertia tensor, the wheelbase, caster, R and r scaled by its
     own factor in [1 - s, 1 + s]) *before* the target, and the named speed ranges follow that
-    bicycle's own weave speed and steer-only limit (`cpa_gym.model.speeds`, compiled: about
-    a millisecond a reset). A bicycle that is never self-stable below 300 rad/s (about half
-    of a +-20 % population), whose named range is empty, or whose speeds exceed the
+    bicycle's own weave speed and steer-only limit (`cpa_gym.model.speeds`, compiled; a
+    reset on a drawn bicycle takes 0.37-0.65 ms, `benchmarks/bench_resets.py`). A bicycle
+    that is never self-stable below 300 rad/s (about half of a +-20 % population), whose
+    named range is empty, or whose speeds exceed the
     observation bounds is redrawn from the same stream (`TaskConfig.draw_bicycle`).
     `info["params"]` is the bicycle as a plain dict (`BicycleParameters.to_dict`'s keys,
     tensors as tuples), `info["weave_speed"]` its weave speed. In the vector environments

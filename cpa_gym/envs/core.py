@@ -213,7 +213,7 @@ class BatchCore:
                     "time": int(self.steps[row]) * self.cfg.dt,
                     "reward_speed": f[F_REWARD_SPEED], "reward_roll": f[F_REWARD_ROLL],
                     "reward_effort": f[F_REWARD_EFFORT], "reward_upright": f[F_REWARD_UPRIGHT],
-                    "params": _copy_params(bike.info)}
+                    "params": dict(bike.info)}   # floats and tuples: a shallow copy is one
         s, f = self.states, self.feat
         weave = self.weave
         if not np.all(np.isfinite(weave)):     # never self-stable: no inf reaches info
@@ -254,8 +254,3 @@ def _param_slices(d: dict) -> dict:
         out[k] = (a, w)
         a += max(w, 1)
     return out
-
-
-def _copy_params(d: dict) -> dict:
-    """A fresh (shallow) copy: values are floats and tuples, so a caller may edit it."""
-    return dict(d)

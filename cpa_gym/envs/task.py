@@ -486,14 +486,13 @@ class TaskConfig:
         for _ in range(BICYCLE_ATTEMPTS):
             params = BicycleParameters.sample(rng, self.param_spread, base=self.params)
             p = params.numeric_vector(self.steer_axis)
-            weave, capsize, limit = speeds_of(p, 1.0, need_limit)
-            rim = params.R + params.r
-            weave, capsize, limit = rim * weave, rim * capsize, rim * limit
-            if not math.isfinite(weave):
+            w, c, lim = speeds_of(p, 1.0, need_limit)        # rad/s
+            if not math.isfinite(w):
                 continue
+            rim = params.R + params.r
+            s = CharacteristicSpeeds(rim * w, rim * c, rim * lim, w, c, lim, 1.0)
+            weave, limit = s.weave, s.steer_limit
             if named:
-                s = CharacteristicSpeeds(weave, capsize, limit, weave / rim, capsize / rim,
-                                         limit / rim, 1.0)
                 lo, hi = SPEED_RANGES[self.speed_range or "default"](s)
                 if not (math.isfinite(lo) and 0.0 < lo < hi):
                     continue

@@ -30,8 +30,8 @@ import threadpoolctl
 from scipy.optimize import brentq
 
 from ..params import BicycleParameters
-from . import _kernel
 from .bicycle import CPABicycle
+from .speeds import upright_columns
 
 __all__ = ["linearize", "eigenvalues", "max_real_part", "self_stable_range", "steer_system",
            "min_energy_gain", "min_balancing_torque", "steer_controllability_limit",
@@ -39,37 +39,13 @@ __all__ = ["linearize", "eigenvalues", "max_real_part", "self_stable_range", "st
            "steer_limit_of", "single_threaded_blas"]
 
 
-_H = 1e-30  # complex step: f(x + ih) = f(x) + ih f'(x) + O(h^2), no cancellation
-
-
-def _mass_and_forcing(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p):
-    # The compiled kernel, specialised once for complex arguments (numba caches it): the
-    # kernel applies math functions to parameters only, so it is plain complex arithmetic
-    # in the state, and ~100 times faster than its pure-Python form.
-    out = _kernel.mass_forcing(complex(sa), complex(ca), complex(sp), complex(cp),
-                               complex(ad), complex(pd), complex(cd), complex(Ts),
-                               complex(Tr), p)
-    M = np.array([[out[0], out[1], out[2]], [out[1], out[3], out[4]],
-                  [out[2], out[4], out[5]]])
-    return M, np.array(out[6:9])
-
-
 def linearize(bike: CPABicycle, chi_dot: float) -> tuple[np.ndarray, np.ndarray]:
-    """(A, B) with dx/dt = A x + B (T_s, T_r) about upright running at ``chi_dot`` rad/s."""
+    """(A, B) with dx/dt = A x + B (T_s, T_r) about upright running at ``chi_dot`` rad/s
+    (``speeds.upright_columns``: complex-step derivatives of the compiled kernel)."""
     chi_dot = float(chi_dot)
     if not np.isfinite(chi_dot):
         raise ValueError(f"chi_dot must be finite, got {chi_dot}")
-    p = bike.p
-    M0, _ = _mass_and_forcing(0.0, 1.0, 0.0, 1.0, 0.0, 0.0, chi_dot, 0.0, 0.0, p)
-    M0 = M0.real
-    # At upright f = 0, so d(M^-1 f) = M^-1 df. Along alpha = i h: sin -> i h, cos -> 1 + O(h^2).
-    cols = []
-    for k in range(6):  # alpha, psi, alpha_dot, psi_dot, T_s, T_r
-        z = [0.0] * 6
-        z[k] = 1j * _H
-        _, f = _mass_and_forcing(z[0], 1.0, z[1], 1.0, z[2], z[3], chi_dot, z[4], z[5], p)
-        cols.append(f.imag / _H)
-    acc = np.linalg.solve(M0, np.array(cols).T)
+    acc = upright_columns(bike.p, chi_dot)
     A = np.zeros((4, 4))
     A[0, 2] = A[1, 3] = 1.0
     A[2:, :] = acc[:2, :4]

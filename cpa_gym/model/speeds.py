@@ -1,6 +1,6 @@
 """The characteristic speeds of one bicycle, compiled: what an environment that draws a new
-bicycle at every reset needs in well under a millisecond (``cpa_gym.model.linear`` takes
-~0.5 s per bicycle, fine for analysis, not for a reset).
+bicycle at every reset needs, in ~0.05 ms (never self-stable) to ~0.4 ms (all three speeds;
+``cpa_gym.model.linear`` takes ~0.5 s per bicycle, fine for analysis, not for a reset).
 
 Same definitions as ``cpa_gym.model.linear`` (tests compare the two over a population of
 drawn bicycles), computed from the canonical form of the upright linearisation. About
@@ -12,16 +12,17 @@ through by the inverse mass matrix, are
 the form of the Whipple-bicycle benchmark (M q'' + v C1 q' + (g K0 + v^2 K2) q = f): the
 damping is affine in the speed (C0 is the optional steer damping), the stiffness affine in
 its square and the input does not depend on it. ``canonical`` reads the four matrices and b
-off two complex-step linearisations of the generated kernel (at chi_dot = 0 and 100 rad/s;
-a test checks the form at other speeds to rounding). Then
+off two linearisations (``upright_columns`` at chi_dot = 0 and 100 rad/s; a test checks the
+form at other speeds to rounding). Then
 
 * **weave and capsize speeds** (``self_stable_range``): upright running is stable exactly
   when the characteristic polynomial s^4 + a3 s^3 + a2 s^2 + a1 s + a0 = det(s^2 I + s C +
   K) is Hurwitz, i.e. when a3, a3 a2 - a1, (a3 a2 - a1) a1 - a3^2 a0 and a0 are all
   positive (Routh-Hurwitz). The smallest of the four is continuous in chi_dot and has the
   sign of stability, so its roots are the boundaries: the same 600-point grid on
-  (0, 300] rad/s as ``linear.self_stable_range``, then Brent's method to the same
-  tolerance, on polynomial arithmetic instead of eigenvalues.
+  (0, 300] rad/s as ``linear.self_stable_range``, then bisection (the minimum is only
+  piecewise smooth) to its Brent tolerance, on polynomial arithmetic instead of
+  eigenvalues.
 * **steer-only limit** (``steer_controllability_limit``): the peak steer torque of the
   minimum-energy stabilising controller (each unstable pole mirrored; single input, so
   the gain follows from Ackermann's formula instead of a Riccati solve) recovering a
@@ -41,7 +42,7 @@ from numba import njit
 
 from . import _kernel
 
-__all__ = ["canonical", "stable_range", "peak_balancing_torque", "steer_limit",
+__all__ = ["upright_columns", "canonical", "stable_range", "peak_balancing_torque", "steer_limit",
            "speeds_of", "CHI_MAX", "STABLE_GRID", "LIMIT_GRID"]
 
 #: Upper end of the speed searches (rad/s) and the grids, as in ``cpa_gym.model.linear``.
@@ -55,19 +56,24 @@ _STRIDE = 4          # grid points per stride of the steer-limit scan
 
 
 @njit(cache=True, error_model="numpy")
-def _acc_columns(p, chi):
-    """M0^-1 df/d(alpha, psi, alpha_dot, psi_dot, T_s) at upright running (3 x 5)."""
+def upright_columns(p, chi):
+    """M0^-1 df/d(alpha, psi, alpha_dot, psi_dot, T_s, T_r) at upright running at ``chi``
+    rad/s (3 x 6): the exact first-order part of the generated equations of motion, by
+    complex-step differentiation of the generated kernel (plain arithmetic in sin/cos of
+    roll and steer, so a complex perturbation gives derivatives to machine precision, with
+    no finite-difference cancellation). At upright f = 0, so d(M^-1 f) = M^-1 df; along
+    alpha = i h, sin -> i h and cos -> 1 + O(h^2). ``linear.linearize`` is built on it."""
     o = _kernel.mass_forcing(0.0, 1.0, 0.0, 1.0, 0.0, 0.0, chi, 0.0, 0.0, p)
     M = np.empty((3, 3))
     M[0, 0], M[0, 1], M[0, 2] = o[0], o[1], o[2]
     M[1, 0], M[1, 1], M[1, 2] = o[1], o[3], o[4]
     M[2, 0], M[2, 1], M[2, 2] = o[2], o[4], o[5]
-    F = np.empty((3, 5))
-    for k in range(5):
-        z = np.zeros(5, dtype=np.complex128)
+    F = np.empty((3, 6))
+    for k in range(6):
+        z = np.zeros(6, dtype=np.complex128)
         z[k] = 1j * _H
         f = _kernel.mass_forcing(z[0], 1.0 + 0j, z[1], 1.0 + 0j, z[2], z[3], chi + 0j, z[4],
-                                 0j, p)
+                                 z[5], p)
         F[0, k] = f[6].imag / _H
         F[1, k] = f[7].imag / _H
         F[2, k] = f[8].imag / _H
@@ -77,8 +83,8 @@ def _acc_columns(p, chi):
 @njit(cache=True, error_model="numpy")
 def canonical(p):
     """(K0, K2, C0, C1, b) of the canonical form above (2 x 2 matrices, b (2,))."""
-    a0 = _acc_columns(p, 0.0)
-    a1 = _acc_columns(p, _CHI_REF)
+    a0 = upright_columns(p, 0.0)
+    a1 = upright_columns(p, _CHI_REF)
     K0 = -a0[:2, 0:2]
     C0 = -a0[:2, 2:4]
     K2 = (-a1[:2, 0:2] - K0) / (_CHI_REF * _CHI_REF)
@@ -113,7 +119,7 @@ def _hurwitz(K0, K2, C0, C1, chi):
 
 
 @njit(cache=True, error_model="numpy")
-def _brent_hurwitz(K0, K2, C0, C1, a, b, xtol):
+def _bisect_hurwitz(K0, K2, C0, C1, a, b, xtol):
     """Root of ``_hurwitz`` in [a, b] (a sign change) by bisection to ``xtol``: the function
     is only piecewise smooth (a min), where bisection's guarantee is what counts."""
     fa = _hurwitz(K0, K2, C0, C1, a)
@@ -144,14 +150,14 @@ def stable_range(K0, K2, C0, C1, xtol=1e-9):
     g0 = CHI_MAX / STABLE_GRID
     if i0 == 0:
         weave = 0.0 if _hurwitz(K0, K2, C0, C1, 0.0) > 0 else \
-            _brent_hurwitz(K0, K2, C0, C1, 0.0, g0, xtol)
+            _bisect_hurwitz(K0, K2, C0, C1, 0.0, g0, xtol)
     else:
-        weave = _brent_hurwitz(K0, K2, C0, C1, CHI_MAX * i0 / STABLE_GRID,
+        weave = _bisect_hurwitz(K0, K2, C0, C1, CHI_MAX * i0 / STABLE_GRID,
                                CHI_MAX * (i0 + 1) / STABLE_GRID, xtol)
     for j in range(i0 + 1, STABLE_GRID):
         c = CHI_MAX * (j + 1) / STABLE_GRID
         if not _hurwitz(K0, K2, C0, C1, c) > 0:
-            return weave, _brent_hurwitz(K0, K2, C0, C1, CHI_MAX * j / STABLE_GRID, c, xtol)
+            return weave, _bisect_hurwitz(K0, K2, C0, C1, CHI_MAX * j / STABLE_GRID, c, xtol)
     return weave, inf
 
 
@@ -411,8 +417,6 @@ def steer_limit(K0, K2, C0, C1, b, weave, torque_bound=1.0, roll0=math.radians(5
         i -= _STRIDE
     if j < 0:
         for k in range(min(i + _STRIDE - 1, top), -1, -1):   # the points below the last stride
-            if k < 0:
-                break
             if not _excess(K0, K2, C0, C1, b, CHI_MAX * k / LIMIT_GRID, roll0,
                            torque_bound) <= 0:
                 j = k
