@@ -191,7 +191,8 @@ def main(argv=None):
             ap.error(f"--policy {spec}: {one_line(e)}")
     reports = evaluate_heldout(policies, bikes, a.episodes, a.seed, a.max_roll,
                                progress=not a.no_progress)
-    print(f"{len(bikes)} held-out bicycles ({a.bicycles}), ±{a.max_roll:g}° initial roll, "
+    kind = "held-out bicycles" if a.bicycles.resolve() == HELD_OUT_FILE.resolve() else "bicycles"
+    print(f"{len(bikes)} {kind} ({a.bicycles}), ±{a.max_roll:g}° initial roll, "
           f"{a.episodes} episodes per bicycle and grid speed")
     print(format_heldout(reports))
     if a.json:
