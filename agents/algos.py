@@ -2,7 +2,7 @@
 
 ``agents/configs/<algo>.yaml`` uses the rl-baselines3-zoo layout: one block per environment
 id, holding the algorithm's keywords plus the zoo's own keys (``n_envs``, ``n_timesteps``,
-``policy``, ``normalize``, ``noise_type``, ``noise_std``).
+``policy``, ``normalize``, ``noise_type``, ``noise_std``, ``frame_stack``).
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ ALGOS = {"ppo": "PPO", "sac": "SAC", "td3": "TD3"}
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 
 #: Keys of a config block that are the zoo's, not the algorithm's keywords.
-ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "noise_type", "noise_std")
+ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "noise_type", "noise_std",
+            "frame_stack")
 
 
 

@@ -59,10 +59,10 @@ from cpa_gym import STATE_NAMES
 from .tasks import (DEFAULT_ENV_ID, TaskInfo, check_env_id, env_ids, make_env, make_vec_env,
                     steer_only_limit, task_info)
 
-__all__ = ["evaluate", "episode_result", "summarize", "make_policy", "format_table",
-           "format_speed_table", "make_report", "write_report", "read_report", "success_plot",
-           "episode_strip", "atlas", "atlas_plot", "BALANCE_WINDOW", "BALANCE_MAX_RMS_ROLL_DEG",
-           "BALANCE_SPEED_TOL", "ATLAS_SPEEDS", "ATLAS_ROLLS_DEG"]
+__all__ = ["evaluate", "policy_env_kwargs", "episode_result", "summarize", "make_policy",
+           "format_table", "format_speed_table", "make_report", "write_report", "read_report",
+           "success_plot", "episode_strip", "atlas", "atlas_plot", "BALANCE_WINDOW",
+           "BALANCE_MAX_RMS_ROLL_DEG", "BALANCE_SPEED_TOL", "ATLAS_SPEEDS", "ATLAS_ROLLS_DEG"]
 
 BALANCE_WINDOW = 2.0              # s, the end of the episode that is judged
 BALANCE_MAX_RMS_ROLL_DEG = 2.0    # degrees, RMS roll over that window
@@ -85,6 +85,19 @@ def make_policy(spec: str, env):
     from .policies import load_policy
 
     return load_policy(spec)
+
+
+def policy_env_kwargs(policy, env_kwargs: dict | None) -> dict:
+    """``env_kwargs`` plus the keywords ``policy``'s observation needs (its ``env_kwargs``,
+    e.g. ``{"observe_params": True}``); ValueError where the two disagree."""
+    kw = dict(env_kwargs or {})
+    for k, v in (getattr(policy, "env_kwargs", None) or {}).items():
+        if k in kw and kw[k] != v:
+            raise ValueError(f"policy {getattr(policy, 'name', policy)!r} needs the env "
+                             f"keyword {k}={v!r} (what it was trained to observe), but the "
+                             f"env keywords say {k}={kw[k]!r}")
+        kw[k] = v
+    return kw
 
 
 # --------------------------------------------------------------------------- episodes
@@ -160,6 +173,7 @@ def evaluate(policy, episodes: int, seed: int = 0, env_kwargs: dict | None = Non
     ``options``: reset options (scalars) for every episode, e.g. ``{"alpha": 0.2}``.
     ``progress``: True for a progress bar, or a tqdm bar to advance (in env steps)."""
     jobs = _jobs(episodes, seed, speeds)
+    env_kwargs = policy_env_kwargs(policy, env_kwargs)
     if options is not None and not isinstance(options, dict):
         raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
     if options and "target_speed" in options and speeds is not None:
@@ -366,7 +380,7 @@ def episode_strip(policy, png, seed: int = 0, env_kwargs=None, n_frames: int = 6
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    env = make_env(env_id, env_kwargs, render_mode="rgb_array")
+    env = make_env(env_id, policy_env_kwargs(policy, env_kwargs), render_mode="rgb_array")
     task = task_info(env)
     obs, _ = env.reset(seed=seed)
     policy.reset(1)
@@ -599,6 +613,10 @@ def main(argv=None):
         try:
             pol = make_policy(spec, probe)
         except (OSError, ValueError, TypeError) as e:
+            ap.error(f"--policy {spec}: {one_line(e)}")
+        try:
+            check_task(ap, a.env, policy_env_kwargs(pol, kw)).close()
+        except ValueError as e:
             ap.error(f"--policy {spec}: {one_line(e)}")
         policies[_policy_name(spec, pol, policies)] = pol
     task = task_info(probe)

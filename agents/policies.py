@@ -12,6 +12,14 @@ statistics a policy sees observations on the wrong scale (the shipped PPO then c
 every episode), so missing statistics are an error; ``normalize=False`` loads the raw
 policy on purpose.
 
+What a policy observes comes with it. A policy trained with ``observe_params=True`` sees 13
+numbers a step (``OBS_NAMES`` then ``PARAM_OBS_NAMES``), and its ``env_kwargs`` say so
+(``{"observe_params": True}``): ``agents.evaluate`` builds its environments with them. A
+policy trained with ``frame_stack`` k > 1 (the rl-baselines3-zoo key, SB3's
+``VecFrameStack`` over ``VecNormalize``) sees its last k normalised observations, oldest
+first, zeros before the episode's first; ``predict`` keeps that history itself (per row,
+cleared where ``episode_start`` is true), exactly as ``VecFrameStack`` did in training.
+
 The shipped policies are in ``PRETRAINED_DIR`` (``shipped_policies()`` lists them), inside
 the package, so they are found in an installed wheel as well as in the repository.
 
@@ -43,21 +51,55 @@ def shipped_policies() -> dict[str, Path]:
 
 
 class SB3Policy:
-    """An SB3 model plus its VecNormalize (``None``: observations go in raw)."""
+    """An SB3 model plus its VecNormalize (``None``: observations go in raw).
 
-    def __init__(self, model, vec_normalize=None, name: str = "sb3"):
+    ``frame_stack``: how many observations the model sees at once (see the module
+    docstring); ``env_kwargs``: the environment keywords its observation needs."""
+
+    def __init__(self, model, vec_normalize=None, name: str = "sb3", frame_stack: int = 1,
+                 env_kwargs: dict | None = None):
         self.model, self.vec_normalize, self.name = model, vec_normalize, name
+        n = int(model.observation_space.shape[0])
+        if isinstance(frame_stack, bool) or not isinstance(frame_stack, (int, np.integer)) \
+                or frame_stack < 1 or n % frame_stack:
+            raise ValueError(f"frame_stack must be a positive divisor of the model's "
+                             f"{n} observations, got {frame_stack!r}")
+        self.frame_stack, self.obs_size = int(frame_stack), n // int(frame_stack)
+        self.env_kwargs = dict(env_kwargs or {})
+        self._stack = None
 
     def reset(self, n_envs: int) -> None:
-        pass
+        self._stack = None
 
     def normalize(self, obs):
         # VecNormalize's own method, so loaded policies act exactly as in training.
         return obs if self.vec_normalize is None else self.vec_normalize.normalize_obs(obs)
 
+    def stacked(self, obs, episode_start=None):
+        """``obs`` (rows x obs_size, normalised) appended to each row's history, as
+        ``VecFrameStack`` does: (rows x frame_stack * obs_size)."""
+        n, k = obs.shape[0], self.frame_stack
+        new = self._stack is None or self._stack.shape[0] != n
+        if new:
+            self._stack = np.zeros((n, k * self.obs_size), np.float32)
+        else:
+            self._stack = np.roll(self._stack, -self.obs_size, axis=1)
+            if episode_start is not None:
+                self._stack[np.asarray(episode_start, bool).reshape(n)] = 0.0
+        self._stack[:, -self.obs_size:] = obs
+        return self._stack.copy()
+
     def predict(self, obs, episode_start=None):
         obs = np.atleast_2d(np.asarray(obs, dtype=np.float32))
-        act, _ = self.model.predict(self.normalize(obs), deterministic=True)
+        if obs.ndim != 2 or obs.shape[1] != self.obs_size:
+            need = "".join(f", {k}={v!r}" for k, v in self.env_kwargs.items())
+            raise ValueError(f"policy {self.name!r} observes {self.obs_size} numbers a step"
+                             f"{' (env keywords' + need + ')' if need else ''}; got "
+                             f"observations of shape {obs.shape}")
+        x = self.normalize(obs)
+        if self.frame_stack > 1:
+            x = self.stacked(x, episode_start)
+        act, _ = self.model.predict(x, deterministic=True)
         return np.clip(np.asarray(act, dtype=np.float32).reshape(obs.shape[0], -1), -1, 1)
 
 
@@ -100,13 +142,7 @@ def load_policy(path, algo: str | None = None, device: str = "cpu",
         model = algo_class(algo).load(model_path, device=device)
     except Exception as e:  # SB3 raises many types for a damaged archive
         raise ValueError(f"could not load {algo.upper()} model from {model_path}: {e}") from e
-    from cpa_gym.envs import OBS_NAMES
-
-    n_obs = len(OBS_NAMES)
-    if model.observation_space.shape != (n_obs,) or model.action_space.shape != (2,):
-        raise ValueError(f"{model_path} was trained on observations {model.observation_space}"
-                         f" and actions {model.action_space}, not the CPA bicycle tasks' "
-                         f"({n_obs},) and (2,)")
+    k, n_obs, env_kwargs = _observation_of(model, model_path, meta)
     vn = None
     if normalize:
         try:
@@ -118,4 +154,32 @@ def load_policy(path, algo: str | None = None, device: str = "cpu",
         if not hasattr(vn, "normalize_obs") or np.shape(getattr(rms, "mean", None)) != (n_obs,):
             raise ValueError(f"{stats_path} does not hold VecNormalize observation statistics "
                              f"for {n_obs} observations")
-    return SB3Policy(model, vn, name=meta.get("name", algo))
+    return SB3Policy(model, vn, name=meta.get("name", algo), frame_stack=k,
+                     env_kwargs=env_kwargs)
+
+
+def _observation_of(model, model_path, meta) -> tuple[int, int, dict]:
+    """(frame_stack, observations per frame, env keywords) of a loaded model: the frame
+    stack from the run's meta.json (1 without one), the rest from the model's shape."""
+    from cpa_gym.envs.task import OBS_NAMES, PARAM_OBS_NAMES
+
+    hp = meta.get("hyperparams") or {}
+    k = hp.get("frame_stack") or 1
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise ValueError(f"meta.json of {model_path}: frame_stack must be a positive int, "
+                         f"got {k!r}")
+    shape = model.observation_space.shape
+    sizes = {len(OBS_NAMES): False, len(OBS_NAMES) + len(PARAM_OBS_NAMES): True}
+    per = shape[0] // k if len(shape) == 1 and shape[0] % k == 0 else None
+    if per not in sizes or model.action_space.shape != (2,):
+        per_frame = " or ".join(map(str, sizes))
+        raise ValueError(
+            f"{model_path} was trained on observations {model.observation_space} and actions "
+            f"{model.action_space}, not the CPA bicycle tasks' ({k} x {per_frame},) and (2,) "
+            f"(frame_stack {k}, from its meta.json)")
+    observe = sizes[per]
+    said = (meta.get("env_kwargs") or {}).get("observe_params", False)
+    if bool(said) != observe:
+        raise ValueError(f"{model_path} observes {per} numbers a step, but its meta.json says "
+                         f"observe_params={said!r}")
+    return k, per, ({"observe_params": True} if observe else {})

@@ -69,6 +69,7 @@ class TrainPlan:
     noise_type: str | None
     noise_std: float
     out: Path
+    frame_stack: int = 1            # observations the policy sees at once (VecFrameStack)
     overwrite: bool = False
     resume: Path | None = None
     tensorboard: bool = False
@@ -83,7 +84,8 @@ class TrainPlan:
                     env_kwargs=self.env_kwargs, seed=self.seed, n_envs=self.n_envs,
                     hyperparams=dict(self.algo_kwargs, policy=self.policy,
                                      normalize=self.normalize, noise_type=self.noise_type,
-                                     noise_std=self.noise_std),
+                                     noise_std=self.noise_std,
+                                     frame_stack=self.frame_stack),
                     resumed_from=None if self.resume is None else str(self.resume),
                     command=self.command)
 
@@ -233,6 +235,12 @@ def parse_args(argv=None, ap: argparse.ArgumentParser | None = None) -> TrainPla
     noise_type, noise_std = hp.pop("noise_type", None), float(hp.pop("noise_std", 0.1))
     if noise_type not in (None, "normal"):
         ap.error(f"--hyperparams: noise_type must be 'normal' or absent, got {noise_type!r}")
+    # A resumed run keeps the history length its checkpoint was trained with.
+    frame_stack = hp.pop("frame_stack", (meta.get("hyperparams") or {}).get("frame_stack"))
+    frame_stack = 1 if frame_stack is None else frame_stack
+    if isinstance(frame_stack, bool) or not isinstance(frame_stack, int) or frame_stack < 1:
+        ap.error(f"--hyperparams: frame_stack must be a positive int (1: no history), got "
+                 f"{frame_stack!r}")
 
     plan_warnings = []
     starts = learning_starts(algo, hp)
@@ -261,6 +269,7 @@ def parse_args(argv=None, ap: argparse.ArgumentParser | None = None) -> TrainPla
     return TrainPlan(algo=algo, env_id=env_id, env_kwargs=env_kwargs, seed=seed,
                      total_timesteps=total, n_envs=n_envs, algo_kwargs=hp, policy=policy,
                      normalize=normalize, noise_type=noise_type, noise_std=noise_std, out=out,
+                     frame_stack=frame_stack,
                      overwrite=a.overwrite, resume=resume, tensorboard=a.tensorboard,
                      checkpoint_every=a.checkpoint_every, eval_episodes=a.eval_episodes,
                      progress=not a.no_progress, command=cmd.strip(),
@@ -268,6 +277,14 @@ def parse_args(argv=None, ap: argparse.ArgumentParser | None = None) -> TrainPla
 
 
 # --------------------------------------------------------------------------- training
+def _stack(venv, k: int):
+    """rl-baselines3-zoo's order: the frames stacked are the normalised observations, so
+    the VecNormalize statistics stay those of one observation."""
+    from stable_baselines3.common.vec_env import VecFrameStack
+
+    return venv if k == 1 else VecFrameStack(venv, k)
+
+
 def _build(plan: TrainPlan):
     """The training env and the model (fresh or resumed), in memory only."""
     import numpy as np
@@ -282,12 +299,14 @@ def _build(plan: TrainPlan):
         try:
             venv = VecNormalize.load(str(rundir.stats_for(plan.resume)), venv)
             venv.training = True
+            venv = _stack(venv, plan.frame_stack)
             model = cls.load(plan.resume, env=venv, device="cpu")
         except Exception as e:  # a damaged or foreign checkpoint: say which and why
             raise UsageError(f"--resume: cannot resume from {plan.resume}: {one_line(e)}") \
                 from e
         return venv, model
     venv = VecNormalize(venv, gamma=plan.algo_kwargs.get("gamma", 0.99), **plan.normalize)
+    venv = _stack(venv, plan.frame_stack)
     kw = dict(plan.algo_kwargs)
     if plan.noise_type == "normal":
         kw["action_noise"] = NormalActionNoise(np.zeros(2), plan.noise_std * np.ones(2))
@@ -318,10 +337,11 @@ def train(plan: TrainPlan, callback=None):
     venv, model = _build(plan)
     if plan.resume is not None:
         print(f"resumed from {plan.resume} at {model.num_timesteps} steps", flush=True)
-    eval_venv = VecNormalize(
+    eval_venv = _stack(VecNormalize(
         VecMonitor(make_sb3_env(plan.env_id, 4, plan.seed + EVAL_CALLBACK_SEED,
                                 plan.env_kwargs)),
-        training=False, norm_reward=False, clip_obs=plan.normalize.get("clip_obs", 10.0))
+        training=False, norm_reward=False, clip_obs=plan.normalize.get("clip_obs", 10.0)),
+        plan.frame_stack)
 
     out = plan.out
     if plan.overwrite:
