@@ -4,6 +4,8 @@
     python train.py --env CPABicycleFullRange-v0
     python train.py --algo sac --seed 1 --timesteps 100000 --out runs/sac1
     python train.py --resume runs/ppo-seed0             # its newest complete checkpoint
+    python train.py --env CPABicycleFullRange-v0 --hyperparams '{"frame_stack": 4}'
+                                         # the policy sees its last 4 observations
     cpa-gym-train ...                    # the same, installed (python -m cpa_gym_agents.train)
 
 Trains on the task's batched SB3 VecEnv (one compiled call steps every sub-environment),
@@ -11,6 +13,9 @@ normalises observations and rewards with VecNormalize (its statistics are saved 
 model file), evaluates during training (EvalCallback, the best model kept with its
 statistics) and checkpoints atomically. At the end it evaluates the agent and the baselines
 on the same fresh seeds and prints a table of both measures (balanced, survived).
+``frame_stack`` k (a config or ``--hyperparams`` key, as in rl-baselines3-zoo) stacks the last
+k normalised observations with SB3's ``VecFrameStack``; ``load_policy`` keeps that history
+itself.
 
 Everything is validated (task id and keywords, by building the task once; algorithm and its
 config block; numbers; the output folder) before anything is written. An existing non-empty
