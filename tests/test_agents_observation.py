@@ -122,3 +122,15 @@ def test_frame_stack_is_validated_and_kept_on_resume(stacked, capsys):
         assert "frame_stack must be a positive int" in capsys.readouterr().err
     plan = parse_args(["--resume", str(stacked), "--timesteps", "1024", "--no-progress"])
     assert plan.frame_stack == 3
+
+
+def test_the_evaluate_cli_rides_an_observing_policy_and_names_a_conflict(observing, capsys):
+    from agents.evaluate import main as evaluate_main
+
+    assert evaluate_main(["--policy", str(observing), "--env", ENV, "--episodes", "2",
+                          "--env-kwargs", '{"time_limit": 0.4}', "--no-progress"]) == 0
+    assert "ppo" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        evaluate_main(["--policy", str(observing), "--env", ENV, "--episodes", "1",
+                       "--env-kwargs", '{"observe_params": false}', "--no-progress"])
+    assert "needs the env keyword observe_params=True" in capsys.readouterr().err
