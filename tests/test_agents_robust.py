@@ -73,13 +73,14 @@ def test_evaluate_cli_rides_the_bicycle_of_a_params_file(tmp_path):
 def test_shipped_robust_policy_balances_held_out_bicycles():
     """The shipped robust policy on the last 10 held-out bicycles, every grid speed, +-3
     degree starts, on episode seeds no measurement in the README uses (20 episodes per
-    speed). The README measures it over the whole set (400 episodes per speed): 93.8 %
-    balanced at the lowest grid speed, 98.5 % at 0.8, 100 % at every other. The thresholds
-    are the 1 % binomial quantiles of those rates on 20 episodes: >= 16/20 at the lowest
-    speed (P(X <= 15) = 0.7 % for p = 0.938), >= 18/20 at 0.8 (P(X <= 17) = 0.3 % for
-    p = 0.985), 19/20 elsewhere (a rate of 100 % on 2,400 episodes), so the test fails for a
-    broken or swapped policy, not by bad luck. (Failures cluster on bicycles, so the
-    binomial is a rough guide, not an exact one.)"""
+    speed). The README measures it over the whole set (400 episodes per speed): 98.2 %
+    balanced at the lowest grid speed, 100 % at every other. The thresholds are the 1 %
+    binomial quantiles of those rates on 20 episodes: >= 18/20 at the lowest speed
+    (P(X <= 17) = 0.5 % for p = 0.982), 19/20 elsewhere (a rate of 100 % on 2,800
+    episodes), so the test fails for a broken or swapped policy, not by bad luck. (Failures
+    cluster on bicycles: one of these ten, held-out bicycle 91, is among the three it fails
+    at the lowest speed in the README's measurement; if it fails both its episodes here the
+    count is 18.)"""
     from agents.policies import PRETRAINED_DIR, load_policy
 
     pol = load_policy(PRETRAINED_DIR / "robust")
@@ -88,4 +89,4 @@ def test_shipped_robust_policy_balances_held_out_bicycles():
     assert len(res) == 10 * len(ATLAS_SPEEDS) * 2
     for v in ATLAS_SPEEDS:
         ok = sum(r["success"] for r in res if r["grid_speed"] == v)
-        assert ok >= {ATLAS_SPEEDS[0]: 16, ATLAS_SPEEDS[1]: 18}.get(v, 19), (v, ok)
+        assert ok >= (18 if v == ATLAS_SPEEDS[0] else 19), (v, ok)
