@@ -173,13 +173,14 @@ def _observation_of(model, model_path, meta) -> tuple[int, int, dict]:
     per = shape[0] // k if len(shape) == 1 and shape[0] % k == 0 else None
     if per not in sizes or model.action_space.shape != (2,):
         per_frame = " or ".join(map(str, sizes))
+        where = "from its meta.json" if meta else "no meta.json beside it, so 1"
         raise ValueError(
             f"{model_path} was trained on observations {model.observation_space} and actions "
             f"{model.action_space}, not the CPA bicycle tasks' ({k} x {per_frame},) and (2,) "
-            f"(frame_stack {k}, from its meta.json)")
+            f"(frame_stack {k}: {where})")
     observe = sizes[per]
     said = (meta.get("env_kwargs") or {}).get("observe_params", False)
-    if bool(said) != observe:
+    if meta and bool(said) != observe:   # without a meta.json the shape alone decides
         raise ValueError(f"{model_path} observes {per} numbers a step, but its meta.json says "
                          f"observe_params={said!r}")
     return k, per, ({"observe_params": True} if observe else {})

@@ -80,6 +80,12 @@ def test_a_meta_json_that_contradicts_the_model_is_refused(observing, tmp_path):
     (d / "meta.json").write_text(json.dumps(meta))
     with pytest.raises(ValueError, match="observes 13 numbers a step, but its meta.json"):
         load_policy(d)
+    # Without a meta.json the model's shape alone says what it observes.
+    lone = tmp_path / "lone"
+    lone.mkdir()
+    for f in ("model.zip", "vecnormalize.pkl"):
+        shutil.copy(observing / f, lone / f)
+    assert load_policy(lone).env_kwargs == {"observe_params": True}
 
 
 def test_a_stacked_policy_sees_exactly_what_vecframestack_showed_it_in_training(stacked):
