@@ -45,7 +45,7 @@ def stacked(tmp_path_factory):
     return _train(tmp_path_factory.mktemp("stack") / "run", SHORT, frame_stack=3)
 
 
-def test_train_py_completes_for_a_policy_that_observes_the_bicycle(observing, capsys):
+def test_train_py_completes_for_a_policy_that_observes_the_bicycle(observing):
     report = json.loads((observing / "eval.json").read_text())
     assert report["policies"]["ppo"]["summary"]["overall"]["episodes"] == 4
     pol = load_policy(observing)
@@ -95,12 +95,11 @@ def test_a_stacked_policy_sees_exactly_what_vecframestack_showed_it_in_training(
     # Training's chain (VecFrameStack over VecNormalize, the run's own statistics) beside the
     # policy's own history fed the raw observations of an identical env, over episodes that
     # end and reset (0.6 s each).
-    kw = {**SHORT, "speed_range": "full", "target_distribution": "log-uniform"}
     vn = load_policy(stacked).vec_normalize
-    vn.set_venv(VecMonitor(make_sb3_env(ENV, 4, 321, kw)))
+    vn.set_venv(VecMonitor(make_sb3_env(ENV, 4, 321, SHORT)))
     vn.training = False
     chain = VecFrameStack(vn, 3)
-    twin = make_sb3_env(ENV, 4, 321, kw)
+    twin = make_sb3_env(ENV, 4, 321, SHORT)
     want, raw = chain.reset(), twin.reset()
     pol.reset(4)
     acting.reset(4)
