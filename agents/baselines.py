@@ -3,18 +3,22 @@ the trained policies (a batch of observations in, a batch of actions in [-1, 1] 
 
 * ``PassivePolicy``: zero torques: the bicycle's own self-stability.
 * ``LQRPolicy``: what a control engineer would build: a gain-scheduled LQR on the linearised
-  roll/steer dynamics (``cpa_gym.analysis``) acting on the steer torque, and a PI loop on
-  the rear-wheel torque holding the target speed. ``lqr`` is designed for the bicycle the
+  roll/steer dynamics augmented with the heading error (``cpa_gym.analysis``) acting on the
+  steer torque, and a PI loop on the rear-wheel torque holding the target speed. It holds the
+  commanded heading on the tasks that have one (observation ``heading_error``) and the
+  heading at reset on the others (integrating the observed yaw rate). ``lqr`` is designed for the bicycle the
   environment rides; ``lqr-nominal`` for the thesis bicycle whatever the environment rides
   (``nominal_lqr``).
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from cpa_gym import CPABicycle
-from cpa_gym.analysis.control import lqr_gain
+from cpa_gym.analysis.control import heading_lqr_gain
 from cpa_gym.envs import OBS_NAMES
 
 from .tasks import task_info
@@ -38,53 +42,97 @@ class PassivePolicy:
 
 
 class LQRPolicy:
-    """Gain-scheduled LQR on steer torque plus a PI speed loop on the rear-wheel torque.
+    """Gain-scheduled LQR on steer torque, with the heading error as a fifth state, plus a PI
+    speed loop on the rear-wheel torque.
 
-    The steer gain K(chi_dot) (u = -K x, x = roll, steer and their rates) is the LQR of the
-    upright linearisation at each rear-wheel rate of a grid, interpolated linearly in the
-    measured speed, with the weights of ``cpa_gym.analysis.control.lqr_gain`` (Bryson's
-    rule: 5 deg of roll, 10 deg of steer, 1 rad/s and 2 rad/s of their rates cost as much as
-    1 N m of steer torque). The speed loop ``T_r = kp e + ki int(e)`` with e the
-    speed error (m/s) has kp = 1 N m s/m and ki = 0.5 N m/m: with the bicycle's ~10 kg on
-    a 0.06 m rolling radius, a 1 m/s error accelerates it at ~1.7 m/s^2, a time constant of
-    about half a second, slow next to the roll loop. Both torques saturate at the
-    environment's limits (the integrator does not wind up past saturation)."""
+    The steer gain K(chi_dot) (u = -K x, x = roll, steer, their rates and the heading error
+    theta - theta_command) is the LQR of the upright linearisation augmented with the
+    linearised yaw rate (``cpa_gym.analysis.control.heading_lqr_gain``) at each rear-wheel
+    rate of a grid, interpolated linearly in the measured speed, with Bryson's rule weights:
+    5 deg of roll, 10 deg of steer, 1 rad/s and 2 rad/s of their rates and 20 deg of heading
+    cost as much as 1 N m of steer torque (a tolerance of 45 deg turned too slowly to settle a
+    45 deg command in 10 s at 0.8 m/s or below; measured with ``agents.evaluate``). The
+    heading error fed back may be clipped to +-``heading_clip`` (default pi: not clipped;
+    clips of 5-20 deg only slowed the turns, and did not help recoveries). On a
+    task with a commanded heading the error is the observation ``heading_error``; on one
+    without (the -v0 tasks) it is the observed yaw rate integrated from the episode's start
+    (trapezoidal rule), i.e. the heading at reset is held. ``heading=False`` drops the heading
+    loop (the 4-state LQR of the same weights).
+
+    The speed loop ``T_r = kp e + ki int(e)`` with e the speed error (m/s) has kp = 1 N m s/m
+    and ki = 0.5 N m/m: with the bicycle's ~10 kg on a 0.06 m rolling radius, a 1 m/s error
+    accelerates it at ~1.7 m/s^2, a time constant of about half a second, slow next to the
+    roll loop. Both torques saturate at the environment's limits (the integrator does not
+    wind up past saturation)."""
 
     name = "lqr"
 
     def __init__(self, bike: CPABicycle, max_steer_torque: float, max_wheel_torque: float,
-                 dt: float, kp: float = 1.0, ki: float = 0.5, chi_grid=None):
+                 dt: float, kp: float = 1.0, ki: float = 0.5, chi_grid=None,
+                 heading: bool = True, heading_clip: float = math.pi,
+                 observes_heading: bool = False):
         self.bike = bike
         self.max_ts, self.max_tr, self.dt = float(max_steer_torque), float(max_wheel_torque), dt
         self.kp, self.ki = kp, ki
         self.rim = bike.params.R + bike.params.r
         self.chi_grid = np.linspace(2.0, 160.0, 160) if chi_grid is None else np.asarray(chi_grid)
-        self.gains = np.array([lqr_gain(bike, c).ravel()
-                               for c in self.chi_grid])
+        self.heading = bool(heading)
+        self.heading_clip = float(heading_clip)
+        self.observes_heading = bool(observes_heading)
+        gains = np.array([heading_lqr_gain(bike, c).ravel() for c in self.chi_grid])
+        if not self.heading:
+            from cpa_gym.analysis.control import lqr_gain
+
+            gains = np.array([np.r_[lqr_gain(bike, c).ravel(), 0.0] for c in self.chi_grid])
+        self.gains = gains
         self.integral = np.zeros(0)
+        self.yaw = np.zeros(0)
+        self.last_rate = np.zeros(0)
 
     @classmethod
     def from_env(cls, env, **kw) -> "LQRPolicy":
-        """For the bicycle, torque limits and control period of a (single or vector) env."""
+        """For the bicycle, torque limits and control period of a (single or vector) env;
+        the heading error is observed where the task has a commanded heading."""
         t = task_info(env)
+        kw.setdefault("observes_heading", t.heading_task)
         return cls(t.bike, t.max_steer_torque, t.max_wheel_torque, t.dt, **kw)
 
     def reset(self, n_envs: int) -> None:
         self.integral = np.zeros(n_envs)
+        self.yaw = np.zeros(n_envs)
+        self.last_rate = np.full(n_envs, np.nan)
 
     def gain(self, chi_dot):
         chi = np.clip(chi_dot, self.chi_grid[0], self.chi_grid[-1])
-        return np.stack([np.interp(chi, self.chi_grid, self.gains[:, j]) for j in range(4)],
+        return np.stack([np.interp(chi, self.chi_grid, self.gains[:, j]) for j in range(5)],
                         axis=-1)
+
+    def _heading_error(self, obs, start):
+        if self.observes_heading:
+            return obs[:, _I["heading_error"]]
+        # Heading change since the episode's start from the observed yaw rate: the first
+        # observation of an episode is at the reset heading.
+        rate = obs[:, _I["yaw_rate"]]
+        self.yaw[start] = 0.0
+        self.last_rate[start] = np.nan
+        prev = np.where(np.isnan(self.last_rate), rate, self.last_rate)
+        step = ~start & ~np.isnan(self.last_rate)
+        self.yaw[step] += 0.5 * (prev[step] + rate[step]) * self.dt
+        self.last_rate = rate.copy()
+        return self.yaw
 
     def predict(self, obs, episode_start=None):
         obs = np.atleast_2d(np.asarray(obs, dtype=np.float64))
         n = obs.shape[0]
         if self.integral.shape != (n,):
             self.reset(n)
-        if episode_start is not None:
-            self.integral[np.asarray(episode_start, bool)] = 0.0
-        x = obs[:, [_I["roll"], _I["steer"], _I["roll_rate"], _I["steer_rate"]]]
+        start = (np.zeros(n, bool) if episode_start is None
+                 else np.asarray(episode_start, bool).reshape(n))
+        self.integral[start] = 0.0
+        e_h = self._heading_error(obs, start) if self.heading else np.zeros(n)
+        x = np.column_stack([obs[:, [_I["roll"], _I["steer"], _I["roll_rate"],
+                                     _I["steer_rate"]]],
+                             np.clip(e_h, -self.heading_clip, self.heading_clip)])
         v, target = obs[:, _I["speed"]], obs[:, _I["target_speed"]]
         K = self.gain(v / self.rim)
         ts = -np.sum(K * x, axis=1)
@@ -107,7 +155,8 @@ def nominal_lqr(env) -> LQRPolicy:
 
     t = task_info(env)
     bike = CPABicycle(BicycleParameters.thesis(), t.bike.steer_axis)
-    pol = LQRPolicy(bike, t.max_steer_torque, t.max_wheel_torque, t.dt)
+    pol = LQRPolicy(bike, t.max_steer_torque, t.max_wheel_torque, t.dt,
+                    observes_heading=t.heading_task)
     pol.name = "lqr-nominal"
     return pol
 

@@ -11,8 +11,17 @@ Two measures per episode, reported side by side:
 
 * *survived*: the episode reached its time limit (no capsize, no constraint singularity);
 * *balanced* (the ``success`` of the reports): it survived, its RMS roll over the last
-  ``BALANCE_WINDOW`` (2 s) is at most ``BALANCE_MAX_RMS_ROLL_DEG`` (2 degrees), and its mean
-  speed over the same window is within ``BALANCE_SPEED_TOL`` (5 %) of the target.
+  ``BALANCE_WINDOW`` (2 s) is at most ``BALANCE_MAX_RMS_ROLL_DEG`` (2 degrees), its mean
+  speed over the same window is within ``BALANCE_SPEED_TOL`` (5 %) of the target, and its
+  RMS heading error over the same window (``heading_rms_deg``) is at most
+  ``BALANCE_MAX_RMS_HEADING_DEG`` (5 degrees): against the commanded heading where the task
+  has one (``info["target_heading"]``, the -v1 tasks), else against the heading at reset.
+
+The heading criterion is there because a steady turn is an equilibrium too: a policy can stay
+upright below the weave speed by riding circles (the -v0 full-range policy turns 280 degrees
+in 10 s at 0.6 m/s), which is not the straight upright running whose loss of stability
+defines the weave speed. 5 degrees RMS over the last 2 s is what a rider holding a line
+does; a steady turn at 1 degree of steer leaves it within 2 s at 0.8 m/s.
 
 Why these: just below the weave speed the passive bicycle settles onto the stable weave limit
 cycle of its Hopf bifurcation (at 0.95 x the weave speed: 12-14 degrees RMS roll, a period of
@@ -55,6 +64,7 @@ from pathlib import Path
 import numpy as np
 
 from cpa_gym import STATE_NAMES
+from cpa_gym.envs.task import wrap_angle
 
 from .tasks import (DEFAULT_ENV_ID, TaskInfo, check_env_id, env_ids, make_env, make_vec_env,
                     steer_only_limit, task_info)
@@ -62,11 +72,13 @@ from .tasks import (DEFAULT_ENV_ID, TaskInfo, check_env_id, env_ids, make_env, m
 __all__ = ["evaluate", "policy_env_kwargs", "episode_result", "summarize", "make_policy",
            "format_table", "format_speed_table", "make_report", "write_report", "read_report",
            "success_plot", "episode_strip", "atlas", "atlas_plot", "BALANCE_WINDOW",
-           "BALANCE_MAX_RMS_ROLL_DEG", "BALANCE_SPEED_TOL", "ATLAS_SPEEDS", "ATLAS_ROLLS_DEG"]
+           "BALANCE_MAX_RMS_ROLL_DEG", "BALANCE_SPEED_TOL", "BALANCE_MAX_RMS_HEADING_DEG",
+           "ATLAS_SPEEDS", "ATLAS_ROLLS_DEG"]
 
 BALANCE_WINDOW = 2.0              # s, the end of the episode that is judged
 BALANCE_MAX_RMS_ROLL_DEG = 2.0    # degrees, RMS roll over that window
 BALANCE_SPEED_TOL = 0.05          # relative error of the mean speed over that window
+BALANCE_MAX_RMS_HEADING_DEG = 5.0  # degrees, RMS heading error over that window
 
 ATLAS_SPEEDS = (0.55, 0.8, 1.2, 1.8, 2.45, 3.0, 3.5, 3.88)   # m/s
 ATLAS_ROLLS_DEG = (3.0, 10.0, 20.0)
@@ -102,9 +114,12 @@ def policy_env_kwargs(policy, env_kwargs: dict | None) -> dict:
 
 # --------------------------------------------------------------------------- episodes
 def episode_result(seed: int, target: float, roll, speed, actions, reason: str,
-                   task: TaskInfo) -> dict:
-    """The measures of one episode from its per-step roll (rad), speed (m/s) and actions
-    (steps x 2, as sent), all of the steps the episode ran."""
+                   task: TaskInfo, heading_error=None) -> dict:
+    """The measures of one episode from its per-step roll (rad), speed (m/s), actions
+    (steps x 2, as sent) and heading error (rad, wrapped to (-pi, pi]: against the commanded
+    heading, or the heading at reset), all of the steps the episode ran. Without
+    ``heading_error`` (None) the heading criterion is not applied and ``heading_rms_deg`` is
+    nan."""
     roll, speed = np.asarray(roll, np.float64), np.asarray(speed, np.float64)
     n = roll.shape[0]
     w = min(n, max(1, int(round(BALANCE_WINDOW / task.dt))))
@@ -112,12 +127,22 @@ def episode_result(seed: int, target: float, roll, speed, actions, reason: str,
     survived = reason == "time_limit"
     final_rms = math.degrees(math.sqrt(float(np.mean(roll[n - w:] ** 2)))) if n else math.nan
     final_v = float(np.mean(speed[n - w:])) if n else math.nan
+    heading_rms = math.nan
+    if heading_error is not None:
+        he = np.asarray(heading_error, np.float64)
+        if he.shape != (n,):
+            raise ValueError(f"heading_error must have one value per step ({n}), got shape "
+                             f"{he.shape}")
+        heading_rms = math.degrees(math.sqrt(float(np.mean(he[n - w:] ** 2)))) if n \
+            else math.nan
+    heading_ok = heading_error is None or heading_rms <= BALANCE_MAX_RMS_HEADING_DEG
     balanced = bool(survived and final_rms <= BALANCE_MAX_RMS_ROLL_DEG
-                    and abs(final_v - target) <= BALANCE_SPEED_TOL * target)
+                    and abs(final_v - target) <= BALANCE_SPEED_TOL * target and heading_ok)
     rms = (lambda x: math.sqrt(float(np.mean(x ** 2))) if n else math.nan)
     return dict(seed=int(seed), target_speed=float(target), success=balanced,
                 survived=bool(survived), reason=reason, time_upright=n * task.dt,
                 rms_roll_deg=math.degrees(rms(roll)), final_rms_roll_deg=final_rms,
+                heading_rms_deg=heading_rms,
                 mean_speed=float(np.mean(speed)) if n else math.nan, final_mean_speed=final_v,
                 max_speed=float(np.max(speed)) if n else math.nan,
                 rms_steer_torque=rms(a[:, 0]) * task.max_steer_torque,
@@ -224,7 +249,9 @@ def _run_batch(policy, jobs, env_id, env_kwargs, options, bar) -> list[dict]:
     obs, info = venv.reset(seed=[s for s, _ in jobs], options=opts or None)
     targets = np.asarray(info["target_speed"], np.float64).copy()
     cap = task.max_steps
-    roll, speed = np.zeros((n, cap)), np.zeros((n, cap))
+    roll, speed, heading = np.zeros((n, cap)), np.zeros((n, cap)), np.zeros((n, cap))
+    commanded = "heading_error" in info
+    heading0 = np.asarray(info["heading"], np.float64).copy()
     actions = np.zeros((n, cap, 2), np.float32)
     steps = np.zeros(n, dtype=np.int64)
     reasons = [""] * n
@@ -240,6 +267,8 @@ def _run_batch(policy, jobs, env_id, env_kwargs, options, bar) -> list[dict]:
         obs, _, _, _, info = venv.step(act)
         roll[alive, t] = info["state"][alive, _ROLL]
         speed[alive, t] = info["speed"][alive]
+        heading[alive, t] = (info["heading_error"][alive] if commanded else
+                             wrap_angle(info["heading"][alive] - heading0[alive]))
         actions[alive, t] = act[alive]
         t += 1
         if "_reason" in info:
@@ -252,7 +281,7 @@ def _run_batch(policy, jobs, env_id, env_kwargs, options, bar) -> list[dict]:
     venv.close()
     bar.update(n * (cap - t))
     return [episode_result(s, targets[i], roll[i, :steps[i]], speed[i, :steps[i]],
-                           actions[i, :steps[i]], reasons[i], task)
+                           actions[i, :steps[i]], reasons[i], task, heading[i, :steps[i]])
             for i, (s, _) in enumerate(jobs)]
 
 
@@ -266,6 +295,9 @@ def summarize(results: list[dict]) -> dict:
                     time_upright=m("time_upright"), rms_roll_deg=m("rms_roll_deg"),
                     final_rms_roll_deg=float(np.mean([r["final_rms_roll_deg"] for r in rs
                                                       if r["survived"]] or [math.nan])),
+                    heading_rms_deg=float(np.mean([r.get("heading_rms_deg", math.nan)
+                                                   for r in rs if r["survived"]]
+                                                  or [math.nan])),
                     rms_steer_torque=m("rms_steer_torque"),
                     rms_wheel_torque=m("rms_wheel_torque"))
     by_speed = {}
@@ -276,15 +308,21 @@ def summarize(results: list[dict]) -> dict:
 
 
 def format_table(summaries: dict) -> str:
-    """One line per policy of ``{name: summarize(...)}``."""
-    head = (f"{'policy':<12} {'episodes':>8} {'balanced':>8} {'survived':>8} {'upright s':>9} "
-            f"{'RMS roll':>9} {'last 2 s':>9} {'RMS Ts':>7} {'RMS Tr':>7}")
+    """One line per policy of ``{name: summarize(...)}``: rates over episodes, mean time
+    upright (s), RMS roll over the episode and over its last 2 s (degrees), RMS heading error
+    over the last 2 s (degrees) and RMS torques (N m); the last-2-s columns average the
+    episodes that survived."""
+    head = (f"{'policy':<12} {'episodes':>8} {'balanced':>8} {'survived':>8} "
+            f"{'upright s':>9} {'roll deg':>8} {'last 2 s':>8} {'hdg last 2 s':>12} "
+            f"{'Ts N m':>7} {'Tr N m':>7}")
     lines = [head, "-" * len(head)]
+    fmt = (lambda x, w: f"{'-':>{w}}" if not math.isfinite(x) else f"{x:>{w}.2f}")
     for name, s in summaries.items():
         o = s["overall"]
-        last = "-" if math.isnan(o["final_rms_roll_deg"]) else f"{o['final_rms_roll_deg']:.2f}d"
         lines.append(f"{name:<12} {o['episodes']:>8d} {o['success']:>8.1%} {o['survival']:>8.1%} "
-                     f"{o['time_upright']:>9.2f} {o['rms_roll_deg']:>8.2f}d {last:>9} "
+                     f"{o['time_upright']:>9.2f} {o['rms_roll_deg']:>8.2f} "
+                     f"{fmt(o['final_rms_roll_deg'], 8)} "
+                     f"{fmt(o.get('heading_rms_deg', math.nan), 12)} "
                      f"{o['rms_steer_torque']:>7.3f} {o['rms_wheel_torque']:>7.3f}")
     return "\n".join(lines)
 

@@ -79,6 +79,7 @@ class TaskInfo:
     rim: float                # upright rolling radius R + r, m (speed = rim * chi_dot)
     steer_limit: float        # steer-only balancing limit, m/s (inf if none)
     target_speeds: tuple      # the task's target-speed range (low, high), m/s
+    heading_task: bool = False  # the task commands a heading (observation heading_error)
 
 
 def task_info(env) -> TaskInfo:
@@ -92,7 +93,8 @@ def task_info(env) -> TaskInfo:
                     max_wheel_torque=float(cfg.max_wheel_torque),
                     weave_speed=float(cfg.weave_speed), rim=float(cfg.rim),
                     steer_limit=float(cfg.speeds.steer_limit),
-                    target_speeds=tuple(cfg.target_speeds))
+                    target_speeds=tuple(cfg.target_speeds),
+                    heading_task=bool(cfg.heading_task))
 
 
 def steer_only_limit(info: TaskInfo) -> float:

@@ -71,7 +71,8 @@ def test_make(env_id):
     e.close()
 
 
-@pytest.mark.parametrize("env_id", ["CPABicycle-v0", "CPABicycleFullRange-v0"])
+@pytest.mark.parametrize("env_id", ["CPABicycle-v0", "CPABicycleFullRange-v0", "CPABicycle-v1",
+                                    "CPABicycleFullRange-v1"])
 def test_gymnasium_checker_no_warnings(env_id):
     from gymnasium.utils.env_checker import check_env
 
@@ -84,7 +85,8 @@ def test_gymnasium_checker_no_warnings(env_id):
         e.close()
 
 
-@pytest.mark.parametrize("env_id", ["CPABicycle-v0", "CPABicycleFullRange-v0"])
+@pytest.mark.parametrize("env_id", ["CPABicycle-v0", "CPABicycleFullRange-v0", "CPABicycle-v1",
+                                    "CPABicycleFullRange-v1"])
 def test_sb3_checker_no_warnings(env_id):
     from stable_baselines3.common.env_checker import check_env
 

@@ -12,6 +12,7 @@ import pytest
 import cpa_gym  # noqa: F401
 from cpa_gym import BicycleParameters, CPABicycle
 from cpa_gym.envs import N_OBS, TaskConfig
+from cpa_gym.envs.task import N_BALANCE_OBS
 from cpa_gym.envs.task import PARAM_OBS_NAMES
 from cpa_gym.envs.vector import CPABicycleVectorEnv
 from cpa_gym.model import speeds
@@ -154,18 +155,20 @@ def test_every_info_value_stays_finite_with_drawn_bicycles():
     _walk_finite(vinfo)
 
 
-def test_observe_params_appends_the_documented_summary():
-    env = gym.make(FULL, param_spread=0.2, observe_params=True)
-    assert env.observation_space.shape == (N_OBS + len(PARAM_OBS_NAMES),)
+@pytest.mark.parametrize("env_id", [FULL, "CPABicycleFullRange-v1"])
+def test_observe_params_appends_the_documented_summary(env_id):
+    env = gym.make(env_id, param_spread=0.2, observe_params=True)
+    base = N_OBS if env_id.endswith("-v1") else N_BALANCE_OBS     # heading_error in v1
+    assert env.observation_space.shape == (base + len(PARAM_OBS_NAMES),)
     obs, info = env.reset(seed=5)
     params = BicycleParameters.from_dict(info["params"])
     ref = characteristic_speeds(params)
     expect = [ref.weave, ref.steer_limit, params.wheelbase, params.trail, params.total_mass]
-    np.testing.assert_allclose(obs[N_OBS:], np.array(expect, np.float32), rtol=1e-6)
+    np.testing.assert_allclose(obs[base:], np.array(expect, np.float32), rtol=1e-6)
     o2, *_ = env.step(np.zeros(2))
-    assert np.array_equal(o2[N_OBS:], obs[N_OBS:])            # constant over the episode
-    blind = gym.make(FULL, param_spread=0.2)
-    assert blind.observation_space.shape == (N_OBS,)           # off by default
+    assert np.array_equal(o2[base:], obs[base:])              # constant over the episode
+    blind = gym.make(env_id, param_spread=0.2)
+    assert blind.observation_space.shape == (base,)            # off by default
 
 
 @pytest.mark.parametrize("kw, err", [({"param_spread": -0.1}, ValueError),

@@ -32,3 +32,36 @@ CPABicycleFullRange-v0:
   ent_coef: 0.0
   max_grad_norm: 0.5
   policy_kwargs: {net_arch: [256, 256], log_std_init: -1.5}
+
+# The -v1 tasks (a commanded heading, observed as heading_error): the -v0 recipes.
+CPABicycle-v1:
+  n_envs: 16
+  n_timesteps: 600000
+  policy: MlpPolicy
+  normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
+  n_steps: 256
+  batch_size: 1024
+  n_epochs: 10
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: 3.0e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  max_grad_norm: 0.5
+  policy_kwargs: {net_arch: [64, 64], log_std_init: -1.0}
+
+CPABicycleFullRange-v1:
+  n_envs: 16
+  n_timesteps: 3000000
+  policy: MlpPolicy
+  normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
+  n_steps: 256
+  batch_size: 1024
+  n_epochs: 10
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: 3.0e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  max_grad_norm: 0.5
+  policy_kwargs: {net_arch: [256, 256], log_std_init: -1.5}

@@ -45,18 +45,23 @@ import numpy as np
 import scipy.linalg as sla
 
 from ..model.bicycle import CPABicycle
-from ..model.linear import (min_balancing_torque, min_energy_gain, steer_controllability_limit,
-                            steer_system)
+from ..model.linear import (heading_system, min_balancing_torque, min_energy_gain,
+                            steer_controllability_limit, steer_system)
 
 __all__ = ["steer_system", "controllability_matrix", "kalman_rank", "pbh_unstable",
            "modal_controllability", "min_energy_gain", "min_balancing_torque",
-           "steer_controllability_limit", "lqr_gain", "controllability_sweep",
-           "ControllabilitySweep", "DEFAULT_Q", "DEFAULT_R"]
+           "steer_controllability_limit", "lqr_gain", "heading_lqr_gain",
+           "controllability_sweep", "ControllabilitySweep", "DEFAULT_Q", "DEFAULT_R",
+           "DEFAULT_HEADING_WEIGHT"]
 
 #: Default LQR weights (Bryson's rule): 1 / (acceptable deviation)^2 with 5 deg roll,
 #: 10 deg steer, 1 rad/s roll rate, 2 rad/s steer rate and 1 N m steer torque.
 DEFAULT_Q = np.diag([1 / math.radians(5) ** 2, 1 / math.radians(10) ** 2, 1.0, 0.25])
 DEFAULT_R = np.array([[1.0]])
+#: Weight of the heading error in ``heading_lqr_gain``: 1 / (20 deg)^2, Bryson's rule with a
+#: tolerance four times the roll's: heading is the slow outer quantity, and a tight heading
+#: weight trades roll for heading at low speed, where roll is what keeps the bicycle up.
+DEFAULT_HEADING_WEIGHT = 1 / math.radians(20) ** 2
 
 
 def controllability_matrix(A, b) -> np.ndarray:
@@ -119,6 +124,31 @@ def lqr_gain(bike: CPABicycle, chi_dot: float, Q=None, R=None) -> np.ndarray:
     K = np.linalg.solve(R, b.T @ P)
     if np.max(np.linalg.eigvals(A - b @ K).real) >= 0:
         raise np.linalg.LinAlgError(f"LQR at chi_dot = {chi_dot} is not stabilising")
+    return K
+
+
+def heading_lqr_gain(bike: CPABicycle, chi_dot: float, Q=None, R=None,
+                     heading_weight: float = DEFAULT_HEADING_WEIGHT) -> np.ndarray:
+    """Steer-torque LQR gain K (1x5) on the upright linearisation augmented with the heading
+    error (``cpa_gym.model.linear.heading_system``): u = T_s = -K (alpha, psi, alpha_dot,
+    psi_dot, theta - theta_command). Q (4x4, default ``DEFAULT_Q``) weighs the balance
+    states as in ``lqr_gain``, ``heading_weight`` (1/rad^2) the heading error."""
+    A, b = heading_system(bike, chi_dot)
+    Q4 = DEFAULT_Q if Q is None else np.asarray(Q, dtype=float)
+    R = DEFAULT_R if R is None else np.atleast_2d(np.asarray(R, dtype=float))
+    if Q4.shape != (4, 4) or not np.allclose(Q4, Q4.T) or np.min(np.linalg.eigvalsh(Q4)) < 0:
+        raise ValueError(f"Q must be a symmetric positive semi-definite 4x4 matrix, got {Q4!r}")
+    if R.shape != (1, 1) or not R[0, 0] > 0:
+        raise ValueError(f"R must be a positive scalar, got {R!r}")
+    if not (math.isfinite(heading_weight) and heading_weight > 0):
+        raise ValueError(f"heading_weight must be positive and finite, got {heading_weight!r}")
+    Q = np.zeros((5, 5))
+    Q[:4, :4] = Q4
+    Q[4, 4] = heading_weight
+    P = sla.solve_continuous_are(A, b, Q, R)
+    K = np.linalg.solve(R, b.T @ P)
+    if np.max(np.linalg.eigvals(A - b @ K).real) >= 0:
+        raise np.linalg.LinAlgError(f"heading LQR at chi_dot = {chi_dot} is not stabilising")
     return K
 
 

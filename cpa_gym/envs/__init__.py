@@ -1,5 +1,6 @@
-"""Gymnasium environments of cpa-gym; importing this module registers ``CPABicycle-v0`` and
-``CPABicycleFullRange-v0``.
+"""Gymnasium environments of cpa-gym; importing this module registers ``CPABicycle-v0``,
+``CPABicycleFullRange-v0`` and their versions with a commanded heading, ``CPABicycle-v1`` and
+``CPABicycleFullRange-v1``.
 
 ``cpa_gym.envs.sb3`` (the Stable-Baselines3 VecEnv) is not imported here, so ``import cpa_gym``
 never imports torch or stable-baselines3.
@@ -17,16 +18,26 @@ from .vector import CPABicycleVectorEnv
 
 __all__ = ["CPABicycleEnv", "CPABicycleVectorEnv", "TaskConfig", "BatchCore", "OBS_NAMES",
            "N_OBS", "RESET_OPTION_KEYS", "INFO_KEYS", "FEATURE_NAMES", "weave_speed",
-           "ENV_ID", "FULL_RANGE_ENV_ID", "ENV_IDS", "TASKS"]
+           "ENV_ID", "FULL_RANGE_ENV_ID", "HEADING_ENV_ID", "FULL_RANGE_HEADING_ENV_ID",
+           "ENV_IDS", "TASKS"]
 
 ENV_ID = "CPABicycle-v0"
 FULL_RANGE_ENV_ID = "CPABicycleFullRange-v0"
+HEADING_ENV_ID = "CPABicycle-v1"
+FULL_RANGE_HEADING_ENV_ID = "CPABicycleFullRange-v1"
+
+_FULL_RANGE = {"speed_range": "full", "init_roll": math.radians(20.0),
+               "target_distribution": "log-uniform", "upright_cost_weight": 0.3}
+#: v1: every episode has a commanded heading (the heading at reset unless a reset option or
+#: heading_command="random" says otherwise), observed as heading_error and rewarded.
+_HEADING = {"heading_command": "hold", "heading_cost_weight": 0.5}
 
 #: Each registered task: its keywords on top of ``TaskConfig``'s defaults.
 TASKS = {
     ENV_ID: {},
-    FULL_RANGE_ENV_ID: {"speed_range": "full", "init_roll": math.radians(20.0),
-                        "target_distribution": "log-uniform", "upright_cost_weight": 0.3},
+    FULL_RANGE_ENV_ID: dict(_FULL_RANGE),
+    HEADING_ENV_ID: dict(_HEADING),
+    FULL_RANGE_HEADING_ENV_ID: {**_FULL_RANGE, **_HEADING},
 }
 ENV_IDS = tuple(TASKS)
 

@@ -13,22 +13,25 @@ import numpy as np
 from numba import njit
 
 from ..integrate import erk_batch, erk_batch_threaded
-from ..model.bicycle import ALPHA, ALPHA_DOT, PSI, PSI_DOT, Status, observables
-from .task import FEATURE_NAMES, OBS_NAMES
+from ..model.bicycle import ALPHA, ALPHA_DOT, PSI, PSI_DOT, THETA, Status, observables
+from .task import FEATURE_NAMES, HEADING_ERROR, N_BALANCE_OBS
 
-__all__ = ["observe", "step_batch", "step_batch_threaded", "F_ENERGY", "F_SPEED", "F_YAW_RATE", "F_REWARD",
-           "F_REWARD_SPEED", "F_REWARD_ROLL", "F_REWARD_EFFORT", "F_REWARD_UPRIGHT"]
+__all__ = ["observe", "observe_heading", "heading_error", "step_batch", "step_batch_threaded",
+           "F_ENERGY", "F_SPEED", "F_YAW_RATE", "F_REWARD", "F_REWARD_SPEED", "F_REWARD_ROLL",
+           "F_REWARD_EFFORT", "F_REWARD_UPRIGHT", "F_REWARD_HEADING"]
 
 # Feature slots (columns of ``feat``), named after FEATURE_NAMES.
 (F_ENERGY, F_SPEED, F_YAW_RATE, F_REWARD, F_REWARD_SPEED, F_REWARD_ROLL,
- F_REWARD_EFFORT, F_REWARD_UPRIGHT) = range(len(FEATURE_NAMES))
-_N_OBS = len(OBS_NAMES)
+ F_REWARD_EFFORT, F_REWARD_UPRIGHT, F_REWARD_HEADING) = range(len(FEATURE_NAMES))
+_N_OBS = N_BALANCE_OBS
+_TWO_PI = 2.0 * math.pi
 
 
 @njit(cache=True)
 def observe(state, p, target, noise, lo, hi, obs, feat):
-    """Write the observation of ``state`` (plus ``noise``, clipped into [lo, hi]) into
-    ``obs`` (float32, OBS_NAMES order) and energy, speed and yaw rate into ``feat``."""
+    """Write the balance observation of ``state`` (plus ``noise``, clipped into [lo, hi])
+    into ``obs`` (float32, BALANCE_OBS_NAMES order) and energy, speed and yaw rate into
+    ``feat``."""
     energy, v, yaw_rate = observables(state, p)
     raw = (state[ALPHA], state[PSI], state[ALPHA_DOT], state[PSI_DOT], v, target, v - target,
            yaw_rate)
@@ -47,8 +50,25 @@ def observe(state, p, target, noise, lo, hi, obs, feat):
 
 
 @njit(cache=True)
+def heading_error(theta, command):
+    """``theta - command`` wrapped to (-pi, pi] (rad)."""
+    d = theta - command
+    return d - _TWO_PI * math.ceil((d - math.pi) / _TWO_PI)
+
+
+@njit(cache=True)
+def observe_heading(state, command, noise, lo, hi, obs):
+    """Write the heading error of ``state`` against ``command`` (plus ``noise``, clipped
+    into [lo, hi]) into ``obs[HEADING_ERROR]``."""
+    x = heading_error(state[THETA], command) + noise
+    if not math.isfinite(x):
+        x = 0.0
+    obs[HEADING_ERROR] = min(hi, max(lo, x))
+
+
+@njit(cache=True)
 def _score(alpha, v, target, a0, a1, k, feat):
-    """The reward and its three terms into ``feat`` (see the environment docstring)."""
+    """The reward and its terms into ``feat`` (see the environment docstring)."""
     e = (v - target) / target
     r_speed = -k.speed_reward_weight * (1.0 - math.exp(-(e / k.speed_tolerance) ** 2))
     r_roll = -k.roll_cost_weight * (alpha / k.max_roll) ** 2
@@ -59,6 +79,18 @@ def _score(alpha, v, target, a0, a1, k, feat):
     feat[F_REWARD_EFFORT] = r_effort
     feat[F_REWARD_UPRIGHT] = r_upright
     feat[F_REWARD] = 1.0 + r_speed + r_roll + r_effort + r_upright
+
+
+@njit(cache=True)
+def _score_heading(theta, command, k, feat):
+    """The heading term (a pseudo-Huber cost of the heading error, 1 at half a turn) added
+    to the reward in ``feat``."""
+    e = heading_error(theta, command) / k.heading_scale
+    full = math.pi / k.heading_scale
+    r = -k.heading_cost_weight * (math.sqrt(1.0 + e * e) - 1.0) / (
+        math.sqrt(1.0 + full * full) - 1.0)
+    feat[F_REWARD_HEADING] = r
+    feat[F_REWARD] += r
 
 
 @njit(cache=True)
@@ -81,7 +113,7 @@ def _prepare(actions, task, status, torques):
 
 
 @njit(cache=True)
-def _finish(out, actions, p, task, targets, noise, lo, hi, status, obs, feat):
+def _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, obs, feat):
     """Observe and score every row after the integration."""
     k = task[0]
     P = np.atleast_2d(p)
@@ -92,6 +124,10 @@ def _finish(out, actions, p, task, targets, noise, lo, hi, status, obs, feat):
         _score(out[i, ALPHA], feat[i, F_SPEED], targets[i],
                min(1.0, max(-1.0, actions[i, 0])), min(1.0, max(-1.0, actions[i, 1])),
                k, feat[i])
+        if k.heading_task != 0.0:
+            observe_heading(out[i], headings[i], noise[i, HEADING_ERROR], lo[HEADING_ERROR],
+                            hi[HEADING_ERROR], obs[i])
+            _score_heading(out[i, THETA], headings[i], k, feat[i])
         if status[i] != Status.OK:
             # The failing step scores 0 (falling is never worth more than riding); its terms
             # still describe the last accepted state.
@@ -99,13 +135,14 @@ def _finish(out, actions, p, task, targets, noise, lo, hi, status, obs, feat):
 
 
 @njit(cache=True)
-def step_batch(states, actions, p, A, b, task, targets, noise, lo, hi, out, status, obs, feat,
-               torques):
+def step_batch(states, actions, p, A, b, task, targets, headings, noise, lo, hi, out, status,
+               obs, feat, torques):
     """Advance every row by one control step: one compiled call.
 
     states (N, 10) -> out (N, 10); actions (N, 2) in [-1, 1] (clipped); p the parameters,
     (N_PARAMS,) or (1, N_PARAMS) for one bicycle, (N, N_PARAMS) for one per row; (A, b) the integrator's Butcher tableau; task: a ``TASK_DTYPE`` record array of
-    shape (1,); targets (N,); noise (N, 8); lo, hi: observation bounds; obs (N, 8) float32;
+    shape (1,); targets (N,); headings (N,) the commanded headings (read only by a heading
+    task); noise (N, 8 or 9); lo, hi: observation bounds; obs (N, n_obs) float32;
     feat (N, n_features); torques (N, 2) scratch; status (N,) gets a ``Status`` per row.
     Returns False, with ``Status.BAD_ACTION`` on the offending rows and nothing else touched,
     if any action is not finite."""
@@ -114,12 +151,12 @@ def step_batch(states, actions, p, A, b, task, targets, noise, lo, hi, out, stat
     k = task[0]
     erk_batch(states, torques, p, A, b, k.dt, int(k.substeps), k.max_roll, k.min_margin, out,
               status)
-    _finish(out, actions, p, task, targets, noise, lo, hi, status, obs, feat)
+    _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, obs, feat)
     return True
 
 
-def step_batch_threaded(states, actions, p, A, b, task, targets, noise, lo, hi, out, status,
-                        obs, feat, torques):
+def step_batch_threaded(states, actions, p, A, b, task, targets, headings, noise, lo, hi, out,
+                        status, obs, feat, torques):
     """``step_batch`` with the integration spread over numba's threads: the same bits.
 
     Three compiled calls instead of one, because the parallel integrator must be entered
@@ -130,5 +167,5 @@ def step_batch_threaded(states, actions, p, A, b, task, targets, noise, lo, hi, 
     k = task[0]
     erk_batch_threaded(states, torques, p, A, b, float(k["dt"]), int(k["substeps"]),
                        float(k["max_roll"]), float(k["min_margin"]), out, status)
-    _finish(out, actions, p, task, targets, noise, lo, hi, status, obs, feat)
+    _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, obs, feat)
     return True

@@ -15,9 +15,10 @@ from gymnasium.utils import seeding
 
 from .. import threads
 from ..model.bicycle import N_STATE, THETA, Status
-from .compiled import (F_ENERGY, F_REWARD, F_REWARD_EFFORT, F_REWARD_ROLL, F_REWARD_SPEED,
-                       F_REWARD_UPRIGHT, F_SPEED, observe, step_batch, step_batch_threaded)
-from .task import FEATURE_NAMES, N_OBS, TaskConfig
+from .compiled import (F_ENERGY, F_REWARD, F_REWARD_EFFORT, F_REWARD_HEADING, F_REWARD_ROLL,
+                       F_REWARD_SPEED, F_REWARD_UPRIGHT, F_SPEED, observe, observe_heading,
+                       step_batch, step_batch_threaded)
+from .task import FEATURE_NAMES, HEADING_ERROR, TaskConfig, wrap_angle
 
 __all__ = ["BatchCore", "as_actions", "REASONS", "TIME_LIMIT"]
 
@@ -53,8 +54,9 @@ def _count(name, v, lo=1) -> int:
 class BatchCore:
     """N independent episodes of one ``TaskConfig``, advanced together.
 
-    Arrays (row i = sub-environment i): ``states`` (N, 10), ``obs`` (N, 8) float32,
-    ``feat`` (N, len(FEATURE_NAMES)), ``targets`` (N,), ``steps`` (N,), ``status`` (N,)."""
+    Arrays (row i = sub-environment i): ``states`` (N, 10), ``obs`` (N, n_obs) float32,
+    ``feat`` (N, len(FEATURE_NAMES)), ``targets`` (N,), ``headings`` (N,: the commanded
+    headings, 0 without a heading task), ``steps`` (N,), ``status`` (N,)."""
 
     def __init__(self, num_envs: int, cfg: TaskConfig, max_episode_steps: int | None = None,
                  num_threads: int | None = 1):
@@ -73,6 +75,10 @@ class BatchCore:
         self.obs = np.zeros((n, cfg.n_obs), dtype=np.float32)
         self.feat = np.zeros((n, len(FEATURE_NAMES)))
         self.targets = np.ones(n)
+        self.headings = np.zeros(n)
+        self._heading_first = np.zeros(n)
+        self._heading_changes = (np.zeros((n, cfg.heading_changes + 1))
+                                 if cfg.heading_changes else None)
         self.steps = np.zeros(n, dtype=np.int64)
         self.torques = np.zeros((n, 2))
         self.task = cfg.constants.reshape(1)
@@ -87,8 +93,8 @@ class BatchCore:
         self.rngs: list[np.random.Generator | None] = [None] * n
         self.seeds: list[int | None] = [None] * n
         self._rows = np.arange(n)
-        self._zero_noise = np.zeros((n, N_OBS))
-        self.noise = np.zeros((n, cfg.max_steps + 1, N_OBS)) if cfg.has_noise else None
+        self._zero_noise = np.zeros((n, cfg.n_base_obs))
+        self.noise = np.zeros((n, cfg.max_steps + 1, cfg.n_base_obs)) if cfg.has_noise else None
 
     # ------------------------------------------------------------------ episodes
     def reset_env(self, i: int, seed: int | None = None, opts: dict | None = None):
@@ -98,6 +104,7 @@ class BatchCore:
             self.rngs[i], self.seeds[i] = seeding.np_random(seed)
         cfg = self.cfg
         bike, state, target, noise = cfg.draw_episode(self.rngs[i], opts or {})
+        first, changes = cfg.draw_headings(self.rngs[i], opts or {})
         if cfg.randomised:
             self.P[i] = bike.p
             self.bikes[i] = bike
@@ -114,8 +121,15 @@ class BatchCore:
         nz = self._zero_noise[i] if noise is None else self.noise[i, 0]
         observe(self.states[i], bike.p, target, nz, cfg.obs_low64, cfg.obs_high64,
                 self.obs[i], self.feat[i])
+        if cfg.heading_task:
+            self._heading_first[i] = self.headings[i] = first
+            if changes is not None:
+                self._heading_changes[i] = changes
+            observe_heading(self.states[i], first, nz[HEADING_ERROR],
+                            cfg.obs_low64[HEADING_ERROR], cfg.obs_high64[HEADING_ERROR],
+                            self.obs[i])
         if cfg.observe_params:
-            self.obs[i, N_OBS:] = cfg.param_observation(bike)
+            self.obs[i, cfg.n_base_obs:] = cfg.param_observation(bike)
 
     def reset_all(self, seed=None, options=None):
         n = self.n
@@ -176,13 +190,16 @@ class BatchCore:
             noise = self._zero_noise
         else:
             noise = self.noise[self._rows, np.minimum(self.steps + 1, cfg.max_steps)]
+        if self._heading_changes is not None:      # the command of the step's end
+            k = np.minimum(self.steps + 1, cfg.max_steps) // cfg.heading_steps
+            self.headings = self._heading_first + self._heading_changes[self._rows, k]
         step = step_batch
         if self.num_threads > 1:
             numba.set_num_threads(self.num_threads)   # per calling thread (numba's rule)
             step = step_batch_threaded
         if not step(self.states, a, self.P, cfg.tableau.A, cfg.tableau.b, self.task,
-                    self.targets, noise, cfg.obs_low64, cfg.obs_high64, self.next,
-                    self.status, self.obs, self.feat, self.torques):
+                    self.targets, self.headings, noise, cfg.obs_low64, cfg.obs_high64,
+                    self.next, self.status, self.obs, self.feat, self.torques):
             k = int(np.flatnonzero(self.status == Status.BAD_ACTION)[0])
             raise ValueError(f"actions must be finite, got {a[k]} for sub-environment {k}")
         self.states, self.next = self.next, self.states
@@ -213,7 +230,8 @@ class BatchCore:
                     "time": int(self.steps[row]) * self.cfg.dt,
                     "reward_speed": f[F_REWARD_SPEED], "reward_roll": f[F_REWARD_ROLL],
                     "reward_effort": f[F_REWARD_EFFORT], "reward_upright": f[F_REWARD_UPRIGHT],
-                    "params": dict(bike.info)}   # floats and tuples: a shallow copy is one
+                    "params": dict(bike.info),   # floats and tuples: a shallow copy is one
+                    **self._heading_info(row)}
         s, f = self.states, self.feat
         weave = self.weave
         if not np.all(np.isfinite(weave)):     # never self-stable: no inf reaches info
@@ -228,7 +246,22 @@ class BatchCore:
                 "reward_roll": f[:, F_REWARD_ROLL].copy(),
                 "reward_effort": f[:, F_REWARD_EFFORT].copy(),
                 "reward_upright": f[:, F_REWARD_UPRIGHT].copy(),
-                "params": self._params_info()}
+                "params": self._params_info(), **self._heading_info(None)}
+
+    def _heading_info(self, row) -> dict:
+        """The ``HEADING_INFO_KEYS`` of ``info`` (none without a heading task): the command,
+        the noise-free heading error (rad, wrapped to (-pi, pi]) and the heading term."""
+        if not self.cfg.heading_task:
+            return {}
+        rows = slice(None) if row is None else row
+        cmd = self.headings[rows]
+        err = wrap_angle(self.states[rows, THETA] - cmd)
+        r = self.feat[rows, F_REWARD_HEADING]
+        if row is not None:
+            return {"target_heading": float(cmd), "heading_error": float(err),
+                    "reward_heading": float(r)}
+        return {"target_heading": cmd.copy(), "heading_error": err,
+                "reward_heading": r.copy()}
 
     def _params_info(self) -> dict:
         """``info["params"]`` over rows: each ``BicycleParameters.to_dict`` key as an (N,)

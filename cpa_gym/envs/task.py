@@ -24,15 +24,25 @@ from ..model.linear import CharacteristicSpeeds, characteristic_speeds
 from ..model.speeds import speeds_of
 from ..params import BicycleParameters
 
-__all__ = ["TaskConfig", "EpisodeBicycle", "OBS_NAMES", "N_OBS", "PARAM_OBS_NAMES",
-           "RESET_OPTION_KEYS", "INFO_KEYS", "TARGET_DISTRIBUTIONS", "FEATURE_NAMES",
+__all__ = ["TaskConfig", "EpisodeBicycle", "OBS_NAMES", "N_OBS", "BALANCE_OBS_NAMES",
+           "N_BALANCE_OBS", "PARAM_OBS_NAMES", "RESET_OPTION_KEYS", "HEADING_OPTION_KEYS",
+           "INFO_KEYS", "HEADING_INFO_KEYS", "TARGET_DISTRIBUTIONS", "FEATURE_NAMES",
+           "HEADING_COMMANDS", "wrap_angle",
            "TASK_DTYPE", "SPEED_RANGES", "BICYCLE_ATTEMPTS", "SPREAD_SPEED_HEADROOM",
            "weave_speed", "episode_steps"]
 
-#: Observation components, in order.
+#: Observation components, in order. The ``-v0`` tasks observe the first eight
+#: (``BALANCE_OBS_NAMES``); tasks with a commanded heading (``heading_command`` set, the
+#: ``-v1`` tasks) all nine.
 OBS_NAMES = ("roll", "steer", "roll_rate", "steer_rate", "speed", "target_speed",
-             "speed_error", "yaw_rate")
+             "speed_error", "yaw_rate", "heading_error")
 N_OBS = len(OBS_NAMES)
+BALANCE_OBS_NAMES = OBS_NAMES[:8]
+N_BALANCE_OBS = len(BALANCE_OBS_NAMES)
+HEADING_ERROR = OBS_NAMES.index("heading_error")
+
+#: What ``heading_command`` accepts besides None (no commanded heading: the -v0 tasks).
+HEADING_COMMANDS = ("hold", "random")
 
 #: The parameter summary that ``observe_params=True`` appends to the observation, in order:
 #: the episode bicycle's weave speed and steer-only balancing limit (m/s, as
@@ -51,19 +61,23 @@ SPREAD_SPEED_HEADROOM = 2.0
 
 #: Keys ``reset(options=...)`` accepts.
 RESET_OPTION_KEYS = ("alpha", "psi", "alpha_dot", "psi_dot", "chi_dot", "target_speed")
+#: More keys ``reset(options=...)`` accepts where the task has a commanded heading.
+HEADING_OPTION_KEYS = ("target_heading",)
 _OPTION_INDEX = {"alpha": ALPHA, "psi": PSI, "alpha_dot": ALPHA_DOT, "psi_dot": PSI_DOT,
                  "chi_dot": CHI_DOT}
 
 #: Per-environment quantities the compiled step writes next to the observation (one row
 #: per sub-environment); ``info`` is built from them.
 FEATURE_NAMES = ("energy", "speed", "yaw_rate", "reward", "reward_speed", "reward_roll",
-                 "reward_effort", "reward_upright")
+                 "reward_effort", "reward_upright", "reward_heading")
 
 #: Keys of ``info`` after ``reset`` and every ``step`` (``reason`` is added on the step an
 #: episode ends), the same in the single, vector and SB3 environments.
 INFO_KEYS = ("state", "energy", "position", "heading", "speed", "target_speed",
              "weave_speed", "time", "reward_speed", "reward_roll", "reward_effort",
              "reward_upright", "params")
+#: More keys of ``info`` where the task has a commanded heading.
+HEADING_INFO_KEYS = ("target_heading", "heading_error", "reward_heading")
 
 #: Named target-speed ranges ``speed_range`` accepts, as functions of the bicycle's
 #: characteristic speeds (m/s): never hard-coded numbers, so they follow the bicycle.
@@ -88,11 +102,17 @@ MAX_NOISE_STEPS = 10**6
 TASK_DTYPE = np.dtype([(n, np.float64) for n in (
     "max_steer_torque", "max_wheel_torque", "dt", "substeps", "max_roll", "min_margin",
     "speed_reward_weight", "speed_tolerance", "roll_cost_weight", "ctrl_cost_weight",
-    "upright_cost_weight", "upright_scale")])
+    "upright_cost_weight", "upright_scale", "heading_task", "heading_cost_weight",
+    "heading_scale")])
 
 #: Distributions of the target speed over ``speed_range`` that ``target_distribution``
 #: accepts; each consumes exactly one uniform draw, so the episode stream stays aligned.
 TARGET_DISTRIBUTIONS = ("uniform", "log-uniform")
+
+
+def wrap_angle(x):
+    """``x`` (rad, scalar or array) wrapped to (-pi, pi]."""
+    return x - 2.0 * np.pi * np.ceil((x - np.pi) / (2.0 * np.pi))
 
 
 def episode_steps(time_limit: float, dt: float) -> int:
@@ -227,7 +247,8 @@ class TaskConfig:
     substeps: int = dataclasses.field(default=DEFAULT_SUBSTEPS, metadata=_doc(
         "integrator steps per control period", None, "int"))
     obs_noise: Any = dataclasses.field(default=0.0, metadata=_doc(
-        "observation noise standard deviation(s)", None, "float or 8 floats"))
+        "observation noise standard deviation(s)", None,
+        "float or 8 floats (9 with a heading_command)"))
     time_limit: float = dataclasses.field(default=10.0, metadata=_doc(
         "simulated seconds before truncation"))
     speed_reward_weight: float = dataclasses.field(default=0.5, metadata=_doc(
@@ -251,6 +272,20 @@ class TaskConfig:
     observe_params: bool = dataclasses.field(default=False, metadata=_doc(
         "append the episode bicycle's summary (`PARAM_OBS_NAMES`) to the observation",
         None, "bool"))
+    heading_command: Any = dataclasses.field(default=None, metadata=_doc(
+        'commanded heading: None (none, the -v0 tasks), "hold" (the heading at reset, or '
+        'the `target_heading` reset option) or "random" (a new command every '
+        "`heading_interval` s)", None, "str or None"))
+    heading_interval: float = dataclasses.field(default=3.0, metadata=_doc(
+        'seconds between the commands of heading_command="random"'))
+    heading_range: float = dataclasses.field(default=math.radians(45.0), metadata=_doc(
+        'largest change of a heading_command="random" command, in [0, pi] (rad)',
+        "45 deg"))
+    heading_cost_weight: float = dataclasses.field(default=0.0, metadata=_doc(
+        "weight of the heading term of the reward (needs a heading_command)"))
+    heading_scale: float = dataclasses.field(default=math.radians(5.0), metadata=_doc(
+        "heading error below which the heading term is quadratic, above which linear (rad)",
+        "5 deg"))
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
@@ -317,7 +352,14 @@ class TaskConfig:
             raise TypeError(f"observe_params must be True or False, got "
                             f"{self.observe_params!r}")
         set_("observe_params", bool(self.observe_params))
-        set_("n_obs", N_OBS + (len(PARAM_OBS_NAMES) if self.observe_params else 0))
+        self._set_heading()
+        set_("n_base_obs", N_BALANCE_OBS + (1 if self.heading_task else 0))
+        set_("n_obs", self.n_base_obs + (len(PARAM_OBS_NAMES) if self.observe_params else 0))
+        set_("obs_names", OBS_NAMES[:self.n_base_obs]
+             + (PARAM_OBS_NAMES if self.observe_params else ()))
+        set_("option_keys", RESET_OPTION_KEYS
+             + (HEADING_OPTION_KEYS if self.heading_task else ()))
+        set_("info_keys", INFO_KEYS + (HEADING_INFO_KEYS if self.heading_task else ()))
         self._set_observation_bounds()
         self._set_noise()
         set_("nominal", EpisodeBicycle.of(params, self.p, speeds.weave, speeds.steer_limit,
@@ -326,6 +368,31 @@ class TaskConfig:
         for name in TASK_DTYPE.names:
             c[name] = getattr(self, name)
         set_("constants", c)
+
+    def _set_heading(self):
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
+        hc = self.heading_command
+        if hc is not None and not isinstance(hc, str):
+            raise TypeError(f"heading_command must be None or one of {HEADING_COMMANDS}, got "
+                            f"{type(hc).__name__}")
+        if hc is not None and hc not in HEADING_COMMANDS:
+            raise ValueError(f"heading_command must be None or one of {HEADING_COMMANDS}, got "
+                             f"{hc!r}")
+        set_("heading_task", hc is not None)
+        set_("heading_interval", _real("heading_interval", self.heading_interval, 0.0,
+                                       lo_open=True))
+        set_("heading_range", _real("heading_range", self.heading_range, 0.0, math.pi))
+        set_("heading_cost_weight", _real("heading_cost_weight", self.heading_cost_weight,
+                                          0.0))
+        set_("heading_scale", _real("heading_scale", self.heading_scale, 0.0, lo_open=True))
+        if self.heading_cost_weight > 0 and not self.heading_task:
+            raise ValueError(f"heading_cost_weight = {self.heading_cost_weight} needs a "
+                             f"commanded heading: set heading_command to one of "
+                             f"{HEADING_COMMANDS}")
+        # Commands change at control steps m, 2m, ... (m >= 1): whole control periods.
+        m = max(1, int(round(self.heading_interval / self.dt)))
+        set_("heading_steps", m)
+        set_("heading_changes", self.max_steps // m if hc == "random" else 0)
 
     def _resolve_speed_range(self, speeds) -> tuple[float, float]:
         sr = self.speed_range
@@ -362,7 +429,7 @@ class TaskConfig:
         if self.randomised:
             vmax *= SPREAD_SPEED_HEADROOM
         high = [ROLL_BOUND, STEER_BOUND, ROLL_RATE_BOUND, STEER_RATE_BOUND, vmax, vmax, vmax,
-                YAW_RATE_BOUND]
+                YAW_RATE_BOUND] + ([math.pi] if self.heading_task else [])
         low = [-h for h in high]
         low[OBS_NAMES.index("target_speed")] = 0.0
         if self.observe_params:
@@ -380,18 +447,18 @@ class TaskConfig:
         object.__setattr__(self, "obs_low64", low.astype(np.float64))
 
     def _set_noise(self):
-        v = self.obs_noise
+        v, n = self.obs_noise, self.n_base_obs
         try:
             noise = np.asarray(v, dtype=np.float64) if not isinstance(v, bool) \
                 else np.array(np.nan)
         except (TypeError, ValueError):
             raise TypeError(f"obs_noise must be a non-negative finite scalar or a sequence of "
-                            f"{N_OBS} standard deviations, got {v!r}") from None
+                            f"{n} standard deviations, got {v!r}") from None
         if noise.ndim == 0:
-            noise = np.full(N_OBS, float(noise))
-        if noise.shape != (N_OBS,) or not np.all(np.isfinite(noise)) or np.any(noise < 0):
+            noise = np.full(n, float(noise))
+        if noise.shape != (n,) or not np.all(np.isfinite(noise)) or np.any(noise < 0):
             raise ValueError(f"obs_noise must be a non-negative finite scalar or a sequence of "
-                             f"{N_OBS} standard deviations (order {OBS_NAMES}), got {v!r}")
+                             f"{n} standard deviations (order {OBS_NAMES[:n]}), got {v!r}")
         object.__setattr__(self, "obs_noise", noise)
         object.__setattr__(self, "has_noise", bool(np.any(noise > 0)))
         if self.has_noise and self.max_steps > MAX_NOISE_STEPS:
@@ -443,9 +510,14 @@ class TaskConfig:
             return {}
         if not isinstance(options, dict):
             raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
-        unknown = sorted(set(options) - set(RESET_OPTION_KEYS), key=repr)   # keys of any type
+        unknown = sorted(set(options) - set(self.option_keys), key=repr)   # keys of any type
         if unknown:
-            raise ValueError(f"unknown reset option(s) {unknown}; known: {RESET_OPTION_KEYS}")
+            why = ""
+            if not self.heading_task and "target_heading" in unknown:
+                why = (" (target_heading needs a task with a commanded heading: the -v1 "
+                       "tasks, or heading_command='hold' or 'random')")
+            raise ValueError(f"unknown reset option(s) {unknown}; known: "
+                             f"{self.option_keys}{why}")
         lim = {"alpha": (-self.max_roll, self.max_roll), "psi": (-STEER_BOUND, STEER_BOUND),
                "alpha_dot": (-ROLL_RATE_BOUND, ROLL_RATE_BOUND),
                "psi_dot": (-STEER_RATE_BOUND, STEER_RATE_BOUND),
@@ -453,6 +525,9 @@ class TaskConfig:
                "target_speed": (0.0, self.speed_bound)}
         out = {}
         for k, v in options.items():
+            if k == "target_heading":     # absolute, in the frame of info["heading"]
+                out[k] = _real(f"options[{k!r}]", v)
+                continue
             lo, hi = lim[k]
             out[k] = _real(f"options[{k!r}]", v, lo, hi, lo_open=True, hi_open=True)
         return out
@@ -461,7 +536,7 @@ class TaskConfig:
         """The ``PARAM_OBS_NAMES`` values of ``bike`` as observed: clipped into the bounds
         (an infinite weave speed, never self-stable, shows as the upper bound; an undefined
         steer-only limit as 0)."""
-        lo, hi = self.obs_low64[N_OBS:], self.obs_high64[N_OBS:]
+        lo, hi = self.obs_low64[self.n_base_obs:], self.obs_high64[self.n_base_obs:]
         s = np.where(np.isnan(bike.summary), 0.0, bike.summary)
         return np.clip(s, lo, hi)
 
@@ -522,7 +597,7 @@ class TaskConfig:
             [self.init_roll, self.init_steer, self.init_roll_rate, self.init_steer_rate])
         noise = None
         if self.has_noise:
-            noise = rng.standard_normal((self.max_steps + 1, N_OBS)) * self.obs_noise
+            noise = rng.standard_normal((self.max_steps + 1, self.n_base_obs)) * self.obs_noise
         target = opts.get("target_speed", target)
         state = np.zeros(N_STATE)
         state[[ALPHA, PSI, ALPHA_DOT, PSI_DOT]] = pert
@@ -535,3 +610,19 @@ class TaskConfig:
             raise ValueError(f"options: initial roll/steer give constraint margin {m:.3g} below "
                              f"min_margin = {self.min_margin}")
         return bike, state, target, noise
+
+
+    def draw_headings(self, rng: np.random.Generator, opts: dict):
+        """The commanded heading at reset (the ``target_heading`` option, else the heading at
+        reset, 0) and, with ``heading_command="random"``, the cumulative changes (rad) that
+        take effect at control steps m, 2m, ... (m = ``heading_steps``): each uniform in
+        +-``heading_range``, drawn from ``rng`` after everything ``draw_episode`` draws
+        (so the rest of the episode does not depend on the commands). None without a
+        heading task."""
+        if not self.heading_task:
+            return None, None
+        first = float(opts.get("target_heading", 0.0))
+        if self.heading_changes == 0:
+            return first, None
+        steps = rng.uniform(-self.heading_range, self.heading_range, size=self.heading_changes)
+        return first, np.concatenate([[0.0], np.cumsum(steps)])

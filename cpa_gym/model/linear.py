@@ -34,6 +34,7 @@ from .bicycle import CPABicycle
 from .speeds import upright_columns
 
 __all__ = ["linearize", "eigenvalues", "max_real_part", "self_stable_range", "steer_system",
+           "yaw_rate_row", "heading_system",
            "min_energy_gain", "min_balancing_torque", "steer_controllability_limit",
            "CharacteristicSpeeds", "characteristic_speeds", "stable_range_of",
            "steer_limit_of", "single_threaded_blas"]
@@ -100,6 +101,40 @@ def steer_system(bike: CPABicycle, chi_dot: float) -> tuple[np.ndarray, np.ndarr
     """(A, b) of the upright linearisation with the steer torque as the only input (b: 4x1)."""
     A, B = linearize(bike, chi_dot)
     return A, B[:, :1].copy()
+
+
+def yaw_rate_row(bike: CPABicycle, chi_dot: float) -> np.ndarray:
+    """Row c (4,) of the linearised yaw rate about upright running at ``chi_dot`` rad/s,
+    theta_dot = c . (alpha, psi, alpha_dot, psi_dot): complex-step derivatives of the
+    generated dependent-velocity kernel (the same as ``linearize``). Kinematics says
+    c = (0, v cos(lambda) / w, 0, trail cos(lambda) / w) with v = (R + r) chi_dot
+    (tests/test_heading.py checks it)."""
+    from . import _kernel
+
+    chi = complex(float(chi_dot))
+    dep = _kernel.dependent.py_func          # plain arithmetic: complex inputs pass through
+    row = np.zeros(4)
+    for k in range(4):
+        z = [0j, 0j, 0j, 0j]
+        z[k] = 1j * _COMPLEX_STEP
+        th = dep(z[0], 1.0 + 0j, z[1], 1.0 + 0j, z[2], z[3], chi, bike.p)[0]
+        row[k] = th.imag / _COMPLEX_STEP
+    return row
+
+
+_COMPLEX_STEP = 1e-30
+
+
+def heading_system(bike: CPABicycle, chi_dot: float) -> tuple[np.ndarray, np.ndarray]:
+    """(A, b) of the upright linearisation augmented with the heading error (5 states:
+    alpha, psi, alpha_dot, psi_dot, theta - theta_command), steer torque the only input."""
+    A4, b4 = steer_system(bike, chi_dot)
+    A = np.zeros((5, 5))
+    A[:4, :4] = A4
+    A[4, :4] = yaw_rate_row(bike, chi_dot)
+    b = np.zeros((5, 1))
+    b[:4] = b4
+    return A, b
 
 
 def min_energy_gain(A, b) -> np.ndarray:
