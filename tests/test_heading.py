@@ -153,16 +153,15 @@ def test_random_commands_single_and_vector_agree_bit_for_bit():
 
 
 # --------------------------------------------------------------------------- reward
-def test_heading_term_is_the_documented_pseudo_huber_cost():
+def test_heading_term_is_the_documented_cost():
     env = gym.make(V1)
     cfg = env.unwrapped.cfg
     assert cfg.heading_cost_weight == 0.5 and cfg.heading_scale == pytest.approx(
         math.radians(5.0))
     _, info = env.reset(seed=2, options={"target_heading": 1.0})
     _, r, _, _, info = env.step(np.array([0.1, 0.0]))
-    e = info["heading_error"] / cfg.heading_scale
-    full = math.pi / cfg.heading_scale
-    expect = -0.5 * (math.sqrt(1 + e * e) - 1) / (math.sqrt(1 + full * full) - 1)
+    e = info["heading_error"]
+    expect = -0.5 * 0.5 * (1 - math.exp(-(e / cfg.heading_scale) ** 2) + abs(e) / math.pi)
     assert info["reward_heading"] == pytest.approx(expect, rel=1e-12)
     parts = sum(info[k] for k in ("reward_speed", "reward_roll", "reward_effort",
                                   "reward_upright", "reward_heading"))

@@ -83,12 +83,12 @@ def _score(alpha, v, target, a0, a1, k, feat):
 
 @njit(cache=True)
 def _score_heading(theta, command, k, feat):
-    """The heading term (a pseudo-Huber cost of the heading error, 1 at half a turn) added
-    to the reward in ``feat``."""
-    e = heading_error(theta, command) / k.heading_scale
-    full = math.pi / k.heading_scale
-    r = -k.heading_cost_weight * (math.sqrt(1.0 + e * e) - 1.0) / (
-        math.sqrt(1.0 + full * full) - 1.0)
+    """The heading term added to the reward in ``feat``: half a Gaussian well of width
+    ``heading_scale`` (precision near the command) and half a linear cost (a gradient
+    towards a command far away), 0 at the command and 1 at half a turn, times the weight."""
+    e = heading_error(theta, command)
+    r = -k.heading_cost_weight * 0.5 * (1.0 - math.exp(-(e / k.heading_scale) ** 2)
+                                        + abs(e) / math.pi)
     feat[F_REWARD_HEADING] = r
     feat[F_REWARD] += r
 
