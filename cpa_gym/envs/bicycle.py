@@ -1,4 +1,5 @@
-"""``CPABicycle-v0``: balance the CPA bicycle at a target speed below its self-stable speed.
+"""``CPABicycle-v1`` (and ``-v0``): balance the CPA bicycle at a target speed below its
+self-stable speed, on a commanded heading.
 
 The task configuration is ``TaskConfig`` (``task.py``), the compiled step ``compiled.py``,
 the episode arrays ``BatchCore`` (``core.py``); this module is the single-environment front
@@ -34,8 +35,12 @@ class CPABicycleEnv(gym.Env):
     Verner's 8th order, one step per control period; ``cpa_gym.integrate``).
 
     Above its *weave speed* the upright bicycle balances itself; below it, it falls over.
-    The task is to **balance the bicycle at a target forward speed below the weave speed**,
+    The task is to **balance the bicycle at a target forward speed below the weave speed,
+    riding straight on a commanded heading** (`CPABicycle-v1`; `-v0` has no heading),
     using a steer torque and a rear-wheel drive torque. Each episode draws its own target.
+    Straight upright running is the motion whose loss of stability defines the weave speed;
+    a steady turn is another equilibrium, and without a heading a policy can stay upright
+    by riding circles.
     Riding faster than the weave speed (where balancing is free) is not rewarded: the reward
     favours the target speed, and ``info["weave_speed"]`` lets an evaluation check that the
     speed stayed below it.
@@ -65,8 +70,8 @@ class CPABicycleEnv(gym.Env):
 
     ## Observation Space
 
-    A `ndarray` with shape `(8,)`, `float32`, what a real bicycle could sense (IMU, steer
-    encoder, wheel encoder):
+    A `ndarray` with shape `(9,)` (`(8,)` in `-v0`: no heading error), `float32`, what a
+    real bicycle could sense (IMU, steer encoder, wheel encoder, compass):
 
     | Num | Observation                                   | Unit  | Min             | Max          |
     |-----|-----------------------------------------------|-------|-----------------|--------------|
@@ -78,17 +83,19 @@ class CPABicycleEnv(gym.Env):
     | 5   | target speed                                  | m/s   | 0               | v_max        |
     | 6   | speed error (speed - target)                  | m/s   | -v_max          | v_max        |
     | 7   | yaw (heading) rate `theta_dot`                | rad/s | -20             | 20           |
+    | 8   | heading error `theta - command`, in (-pi, pi] | rad   | -pi             | pi           |
 
-    With `observe_params=True` five more entries follow, constant over an episode and
-    noise-free: a summary of the bicycle ridden (`cpa_gym.envs.task.PARAM_OBS_NAMES`):
+    With `observe_params=True` five more entries follow (from Num 9; from 8 in `-v0`),
+    constant over an episode and noise-free: a summary of the bicycle ridden
+    (`cpa_gym.envs.task.PARAM_OBS_NAMES`):
 
     | Num | Observation                                   | Unit  | Min             | Max          |
     |-----|-----------------------------------------------|-------|-----------------|--------------|
-    | 8   | its weave speed                               | m/s   | 0               | v_max        |
-    | 9   | its steer-only balancing limit                | m/s   | 0               | v_max        |
-    | 10  | its wheelbase                                 | m     | 0               | 4 x nominal  |
-    | 11  | its trail                                     | m     | -4 x nominal    | 4 x nominal  |
-    | 12  | its total mass                                | kg    | 0               | 4 x nominal  |
+    | 9   | its weave speed                               | m/s   | 0               | v_max        |
+    | 10  | its steer-only balancing limit                | m/s   | 0               | v_max        |
+    | 11  | its wheelbase                                 | m     | 0               | 4 x nominal  |
+    | 12  | its trail                                     | m     | -4 x nominal    | 4 x nominal  |
+    | 13  | its total mass                                | kg    | 0               | 4 x nominal  |
 
     `v_max = 2 * max(weave speed, speed_range[1])` (8.16 m/s for the thesis bike), twice
     that with `param_spread > 0`.
@@ -99,13 +106,20 @@ class CPABicycleEnv(gym.Env):
 
     ## Rewards
 
-    Per step, with `e = (speed - target) / target`, `a` the clipped action:
+    Per step, with `e = (speed - target) / target`, `a` the clipped action, `h` the
+    heading error (observation 8):
 
-        r = 1 + reward_speed + reward_roll + reward_effort + reward_upright
+        r = 1 + reward_speed + reward_roll + reward_effort + reward_upright + reward_heading
         reward_speed   = -speed_reward_weight * (1 - exp(-(e / speed_tolerance)^2))
         reward_roll    = -roll_cost_weight * (alpha / max_roll)^2
         reward_effort  = -ctrl_cost_weight * |a|^2
         reward_upright = -upright_cost_weight * (1 - exp(-(alpha / upright_scale)^2))
+        reward_heading = -heading_cost_weight * (1 - exp(-(h / heading_scale)^2) + |h| / pi) / 2
+
+    The heading term (`-v1`: weight 0.5, `heading_scale` 5 degrees; absent in `-v0`) is
+    half a Gaussian well, which makes a few degrees off the command cost as much as a few
+    degrees of lean (5 degrees: 0.17), and half a linear cost, which still points towards
+    a command far away (45 degrees: 0.31, half a turn: 0.5).
 
     The upright term is off by default (`upright_cost_weight = 0`); it is a shaping term
     for training, which punishes a small steady lean (5 degrees costs 63 % of its weight)
@@ -117,6 +131,16 @@ class CPABicycleEnv(gym.Env):
     worth more than falling, and the terminating step (capsize or singularity) earns 0 (its
     three terms in `info` still describe the last accepted state). The maximum return is
     500 over the default 10 s.
+
+    ## Commanded heading (`-v1`)
+
+    Every episode has a commanded heading: by default the heading at reset (0: ride
+    straight on), or the reset option `target_heading` (rad, absolute, the frame of
+    `info["heading"]`). With `heading_command="random"` (for training turns) a new command
+    is drawn from the episode's generator every `heading_interval` seconds (rounded to
+    whole control steps), uniform within +-`heading_range` of the current one; the draws
+    come after everything else a reset draws, so the rest of the episode is that of
+    `"hold"`. `heading_command=None` is the `-v0` task.
 
     ## Starting State
 
@@ -131,7 +155,8 @@ class CPABicycleEnv(gym.Env):
 
     ## The full-range task
 
-    `CPABicycleFullRange-v0` is this environment with `speed_range="full"`: targets from
+    `CPABicycleFullRange-v1` (`-v0` without the heading) is this environment with
+    `speed_range="full"`: targets from
     the steer-only balancing limit (the lowest speed at which the minimum-energy steer
     controller catches a 5 degree lean with at most `max_steer_torque`; 0.551 m/s for the
     thesis bike) up to 0.95 x the weave speed (3.876 m/s), both computed for the chosen
@@ -194,8 +219,8 @@ class CPABicycleEnv(gym.Env):
     A wrong type raises `TypeError` and a bad value `ValueError`, naming the argument.
     `TaskConfig` (`cpa_gym.envs.TaskConfig`) holds these keywords and what follows from them
     (`env.cfg`). `reset(options=...)` may fix any of
-    `alpha`, `psi`, `alpha_dot`, `psi_dot`, `chi_dot` (rad, rad/s) and `target_speed` (m/s);
-    the others are drawn as usual.
+    `alpha`, `psi`, `alpha_dot`, `psi_dot`, `chi_dot` (rad, rad/s), `target_speed` (m/s)
+    and, in `-v1`, `target_heading` (rad); the others are drawn as usual.
 
     ## Info
 
@@ -203,9 +228,11 @@ class CPABicycleEnv(gym.Env):
     psi_dot, chi_dot)`), `energy` (J), `position` (x, y of the rear contact, m), `heading`
     (rad), `speed`, `target_speed`, `weave_speed` (m/s; None if never self-stable), `time`
     (s), the reward terms `reward_speed`, `reward_roll`, `reward_effort`, `reward_upright`
-    (0 after `reset`), `params` (the bicycle ridden, a plain dict),
-    and on the final step `reason` in {"capsize", "singular", "time_limit"}. The same keys
-    (as arrays over sub-environments) in the vector environments.
+    (0 after `reset`), `params` (the bicycle ridden, a plain dict), in `-v1`
+    `target_heading` (the command, rad), `heading_error` (rad, noise-free) and
+    `reward_heading`, and on the final step `reason` in {"capsize", "singular",
+    "time_limit"}. The same keys (as arrays over sub-environments) in the vector
+    environments.
 
     ## Vectorized environment
 
@@ -215,7 +242,14 @@ class CPABicycleEnv(gym.Env):
 
     ## Version History
 
-    * v0: Initial version (`CPABicycle-v0`, `CPABicycleFullRange-v0`).
+    * v1: a commanded heading in every episode (`heading_command="hold"`, the heading at
+      reset, or the reset option `target_heading`; `"random"` for training turns), the
+      observation `heading_error` (9 numbers), the reward term `reward_heading`
+      (`heading_cost_weight` 0.5) and `info` keys `target_heading`, `heading_error`,
+      `reward_heading`. Dynamics, torques, targets and the rest of the reward are v0's. The
+      success measure of `agents.evaluate` judges the heading in both versions.
+    * v0: Initial version (`CPABicycle-v0`, `CPABicycleFullRange-v0`); unchanged bit for
+      bit since (`tests/test_heading.py`).
     """
 
 
