@@ -158,6 +158,10 @@ def main(argv=None):
                     help="seed of --draw (another seed draws a validation set: choose "
                          "between candidate policies on it, never on the held-out set)")
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--trust-pickle", action="store_true",
+                    help="also load SB3 .zip/.pkl policy files: they are pickles, and loading "
+                         "one runs the code it holds (only for files you trust; python -m "
+                         "agents.export converts one)")
     a = ap.parse_args(argv)
     if a.n is not None and a.n < 1:
         ap.error(f"-n must be >= 1, got {a.n}")
@@ -186,7 +190,7 @@ def main(argv=None):
             continue
         path = shipped.get(spec, spec)
         try:
-            policies[str(spec)] = load_policy(path)
+            policies[str(spec)] = load_policy(path, trust_pickle=a.trust_pickle)
         except (OSError, ValueError, TypeError) as e:
             ap.error(f"--policy {spec}: {one_line(e)}")
     reports = evaluate_heldout(policies, bikes, a.episodes, a.seed, a.max_roll,

@@ -19,7 +19,10 @@ computation (actor MLP -> mean of the diagonal Gaussian, clipped to [-1, 1]) is 
 SB3 ``PPO`` ``MlpPolicy`` of the same shape, and the filter's running mean / std into a
 ``VecNormalize``, so the directory is an ordinary run directory (``agents.rundir``)::
 
-    OUT/model.zip + vecnormalize.pkl   the exported policy (load_policy / agents.evaluate)
+    OUT/model.zip + vecnormalize.pkl   the exported policy as SB3 files (pickles)
+    OUT/policy.json + policy.npz + normalize.npz
+                                       the same in the safe format (agents.export), which
+                                       load_policy / agents.evaluate read
     OUT/meta.json                      how it was made (algo "ppo", source "rllib")
     OUT/rllib_checkpoint/              RLlib's own checkpoint (Algorithm.from_checkpoint)
     OUT/eval.json, success_vs_speed.png  the final evaluation (as train.py writes them)
@@ -179,6 +182,9 @@ def export(algo, out: Path, env_id: str, seed: int, meta: dict | None = None,
              exported="actor MLP + mean of the Gaussian head; MeanStdFilter -> VecNormalize")
     rundir.atomic_write(out / rundir.META, lambda p: p.write_text(json.dumps(m, indent=2)))
     venv.close()
+    from .export import export_policy
+
+    export_policy(out)      # what load_policy reads: no unpickling
     return out
 
 

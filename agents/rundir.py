@@ -3,7 +3,11 @@ and ``load_policy`` and ``--resume`` read.
 
     RUN/
       meta.json                         how the run was made (written first, completed last)
-      model.zip + vecnormalize.pkl      the final model and its VecNormalize statistics
+      model.zip + vecnormalize.pkl      the final model and its VecNormalize statistics (pickles)
+      policy.json + policy.npz + normalize.npz
+                                        the same final policy in the safe format, which loads
+                                        without unpickling (``agents.export``; what
+                                        ``load_policy`` reads when it is there)
       checkpoints/ckpt_<N>_steps.zip + checkpoints/ckpt_vecnormalize_<N>_steps.pkl
       eval/best_model.zip + eval/best_model_vecnormalize.pkl, eval/evaluations.npz
       eval.json, success_vs_speed.png   the final evaluation
@@ -11,6 +15,13 @@ and ``load_policy`` and ``--resume`` read.
 
 Every model file has its statistics beside it, found by ``stats_for``; the checkpoint names
 are SB3's ``CheckpointCallback`` names, so runs written before this module still resume.
+
+The safe format (``SAFE_FILES``; the shipped policies are only these three and a meta.json):
+``policy.json`` says how to rebuild the network (algorithm, SB3 policy class and keywords,
+observation and action spaces as plain numbers, where it was exported from),
+``policy.npz`` holds the network's tensors and ``normalize.npz`` the VecNormalize statistics
+(numbers only; both are read with ``numpy.load(..., allow_pickle=False)``). Checkpoints and
+``eval/best_model.zip`` stay pickles only: they are for ``--resume`` and for exporting.
 """
 
 from __future__ import annotations
@@ -20,7 +31,8 @@ import re
 import shutil
 from pathlib import Path
 
-__all__ = ["MODEL", "STATS", "META", "EVAL_JSON", "EVAL_PLOT", "CHECKPOINTS", "EVAL_DIR",
+__all__ = ["MODEL", "STATS", "META", "POLICY_JSON", "POLICY_WEIGHTS", "NORMALIZE", "SAFE_FILES",
+           "EVAL_JSON", "EVAL_PLOT", "CHECKPOINTS", "EVAL_DIR",
            "BEST_MODEL", "TENSORBOARD", "checkpoint_model", "checkpoint_stats",
            "checkpoint_steps", "stats_for", "run_dir_of", "model_file", "latest_checkpoint",
            "best_model", "default_run_dir", "artifacts", "clear_artifacts", "is_empty",
@@ -29,6 +41,10 @@ __all__ = ["MODEL", "STATS", "META", "EVAL_JSON", "EVAL_PLOT", "CHECKPOINTS", "E
 MODEL = "model.zip"
 STATS = "vecnormalize.pkl"
 META = "meta.json"
+POLICY_JSON = "policy.json"         # the safe format: how to rebuild the network
+POLICY_WEIGHTS = "policy.npz"       # its tensors (numpy arrays only)
+NORMALIZE = "normalize.npz"         # its VecNormalize statistics (numpy arrays only)
+SAFE_FILES = (POLICY_JSON, POLICY_WEIGHTS, NORMALIZE)
 EVAL_JSON = "eval.json"
 EVAL_PLOT = "success_vs_speed.png"
 CHECKPOINTS = "checkpoints"
@@ -95,7 +111,8 @@ def model_file(path) -> Path:
     alt = p.with_name(p.name + ".zip")
     if p.suffix != ".zip" and alt.is_file():
         return alt
-    raise FileNotFoundError(f"no policy at {p} (expected a run directory or an SB3 model .zip)")
+    raise FileNotFoundError(f"no policy at {p} (expected a policy or run directory, a "
+                            f"{POLICY_JSON} or an SB3 model .zip)")
 
 
 def latest_checkpoint(directory) -> Path:
@@ -128,7 +145,8 @@ def artifacts(run) -> list[Path]:
     """The files and folders of ``run`` that train.py writes (and ``--overwrite`` removes);
     anything else in the folder is the user's and is left alone."""
     run = Path(run)
-    found = [run / n for n in (META, MODEL, STATS, EVAL_JSON, EVAL_PLOT, TENSORBOARD)]
+    found = [run / n for n in (META, MODEL, STATS, *SAFE_FILES, EVAL_JSON, EVAL_PLOT,
+                               TENSORBOARD)]
     ck = run / CHECKPOINTS
     if ck.is_dir():
         found += [f for f in ck.iterdir() if checkpoint_steps(f) is not None

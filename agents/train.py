@@ -6,6 +6,7 @@
     python train.py --resume runs/ppo-seed0             # its newest complete checkpoint
     python train.py --env CPABicycleFullRange-v0 --hyperparams '{"frame_stack": 4}'
                                          # the policy sees its last 4 observations
+    python train.py --export agents/pretrained/mine   # + a pickle-free copy to ship
     cpa-gym-train ...                    # the same, installed (python -m cpa_gym_agents.train)
 
 Trains on the task's batched SB3 VecEnv (one compiled call steps every sub-environment),
@@ -22,6 +23,13 @@ config block; numbers; the output folder) before anything is written. An existin
 ``--out`` is refused unless ``--overwrite`` (which removes what an earlier run wrote there)
 or ``--resume`` continues the run that lives there. The layout of ``--out`` is
 ``agents.rundir``'s; ``meta.json`` records the command, versions, CPU and training time.
+
+The final model is also written in the safe format beside ``model.zip`` (``policy.json``,
+``policy.npz``, ``normalize.npz``; ``agents.export``, checked to act exactly as the saved
+model), so ``load_policy`` and ``agents.evaluate`` read the run without unpickling anything;
+checkpoints and the best model stay SB3 pickles only (for ``--resume``; ``python -m
+agents.export`` converts one). ``--export DIR`` also writes the safe files and the run's
+meta.json into DIR: a folder with no pickle in it, e.g. to ship the policy.
 """
 
 from __future__ import annotations
@@ -75,6 +83,7 @@ class TrainPlan:
     noise_std: float
     out: Path
     frame_stack: int = 1            # observations the policy sees at once (VecFrameStack)
+    export: Path | None = None      # --export: a pickle-free copy of the final policy
     overwrite: bool = False
     resume: Path | None = None
     tensorboard: bool = False
@@ -148,6 +157,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--out", type=Path,
                     help="run directory (default runs/<algo>-seed<seed>, for other tasks "
                          "runs/<env>-<algo>-seed<seed>; a resumed run: its own)")
+    ap.add_argument("--export", type=Path, metavar="DIR",
+                    help="also write the final policy in the safe format (no pickles: "
+                         "policy.json, policy.npz, normalize.npz and meta.json) into DIR, "
+                         "e.g. to ship it; refused if DIR holds files, unless --overwrite")
     ap.add_argument("--overwrite", action="store_true",
                     help="replace what an earlier run wrote into a non-empty --out")
     ap.add_argument("--resume", type=Path, metavar="CHECKPOINT_OR_RUN_DIR",
@@ -270,11 +283,22 @@ def parse_args(argv=None, ap: argparse.ArgumentParser | None = None) -> TrainPla
         ap.error(f"--out: {out} already holds files; pass --overwrite to replace what an "
                  f"earlier run wrote there, or --resume to continue that run")
 
+    export = a.export
+    if export is not None and export.resolve() != out.resolve():
+        if export.exists() and not export.is_dir():
+            ap.error(f"--export: {export} exists and is not a directory")
+        if not rundir.is_empty(export) and not a.overwrite:
+            ap.error(f"--export: {export} already holds files; pass --overwrite to replace "
+                     f"the policy files there")
+        if export.resolve() in out.resolve().parents or out.resolve() in export.resolve().parents:
+            ap.error(f"--export: {export} must not contain, or be inside, the run directory "
+                     f"{out}")
+
     cmd = " ".join([_prog(), shlex.join(sys.argv[1:] if argv is None else list(argv))])
     return TrainPlan(algo=algo, env_id=env_id, env_kwargs=env_kwargs, seed=seed,
                      total_timesteps=total, n_envs=n_envs, algo_kwargs=hp, policy=policy,
                      normalize=normalize, noise_type=noise_type, noise_std=noise_std, out=out,
-                     frame_stack=frame_stack,
+                     frame_stack=frame_stack, export=export,
                      overwrite=a.overwrite, resume=resume, tensorboard=a.tensorboard,
                      checkpoint_every=a.checkpoint_every, eval_episodes=a.eval_episodes,
                      progress=not a.no_progress, command=cmd.strip(),
@@ -333,6 +357,7 @@ def train(plan: TrainPlan, callback=None):
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     from .callbacks import AtomicCheckpointCallback, SaveBestWithStatistics, save_model_and_stats
+    from .export import export_policy
     from .tasks import make_sb3_env
 
     for w in plan.warnings:
@@ -376,6 +401,10 @@ def train(plan: TrainPlan, callback=None):
     meta.update(status="done", finished=_now(), timesteps=int(model.num_timesteps),
                 train_seconds=round(train_time, 1))
     write_meta(out, meta)
+    # The safe format beside model.zip (what load_policy reads), checked against it.
+    export_policy(out)
+    if plan.export is not None and plan.export.resolve() != out.resolve():
+        export_policy(out, plan.export)
     return model, venv, meta
 
 
@@ -429,6 +458,8 @@ def main(argv=None) -> int:
     except UsageError as e:
         ap.error(str(e))
     print(f"trained {model.num_timesteps} steps in {meta['train_seconds']:.0f} s -> {plan.out}")
+    if plan.export is not None:
+        print(f"exported the policy (no pickles) -> {plan.export}")
     if plan.eval_episodes > 0:
         final_evaluation(plan)
     return 0

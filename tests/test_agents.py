@@ -67,7 +67,7 @@ def test_load_policy_rejects_corrupt_and_mismatched_files(tmp_path):
     other.mkdir()
     m.save(other / "model.zip")
     with pytest.raises(ValueError, match="not the CPA bicycle tasks"):
-        load_policy(other, normalize=False)
+        load_policy(other, normalize=False, trust_pickle=True)   # an SB3 .zip is a pickle
 
 
 def test_evaluate_cli_writes_json_and_rejects_bad_arguments(tmp_path, capsys):

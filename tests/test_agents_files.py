@@ -1,5 +1,7 @@
 """Every model file train.py writes loads back with its own VecNormalize statistics, and a
-policy without statistics is an error unless asked for raw (issue 9, bug 1)."""
+policy without statistics is an error unless asked for raw (issue 9, bug 1). The final model
+is also written in the safe format (and with --export, into a folder of its own), which
+loads without trust_pickle; the SB3 pickles load only with it (issue 20, item 6)."""
 
 import json
 import shutil
@@ -13,7 +15,7 @@ pytest.importorskip("stable_baselines3")
 from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 
 from agents import rundir  # noqa: E402
-from agents.policies import load_policy  # noqa: E402
+from agents.policies import PickleRefusedError, load_policy  # noqa: E402
 from agents.tasks import make_vec_env  # noqa: E402
 from agents.train import parse_args, train  # noqa: E402
 
@@ -65,7 +67,7 @@ def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("roundtrip") / "run"
     plan = parse_args(["--timesteps", "1024", "--n-envs", "4", "--checkpoint-every", "256",
                        "--eval-episodes", "0", "--no-progress", "--hyperparams", TINY_PPO,
-                       "--out", str(out)])
+                       "--out", str(out), "--export", str(out.parent / "shipped")])
     rec = _RecordWhatWasSaved(out)
     model, venv, _ = train(plan, callback=rec)
     rec.expected[out / rundir.MODEL] = _in_memory_actions(model, venv)
@@ -79,8 +81,20 @@ def test_every_kind_of_file_train_writes_loads_with_its_statistics(run):
     assert set(kinds.values()) <= set(expected), sorted(map(str, expected))
     for kind, f in kinds.items():
         assert rundir.stats_for(f).is_file(), kind
-        got = load_policy(f).predict(OBS)
+        got = load_policy(f, trust_pickle=True).predict(OBS)
         np.testing.assert_array_equal(got, np.clip(expected[f], -1, 1), err_msg=kind)
+        if kind != "final":         # pickles only: refused unless trusted
+            with pytest.raises(PickleRefusedError, match="trust_pickle=True"):
+                load_policy(f)
+    # The final model in the safe format, beside model.zip and in --export's folder: the
+    # same actions, and what the run directory (or its model.zip) loads without trust.
+    shipped = out.parent / "shipped"
+    assert sorted(p.name for p in shipped.iterdir()) == sorted((*rundir.SAFE_FILES, rundir.META))
+    for f in (out, out / rundir.MODEL, shipped):
+        pol = load_policy(f)
+        assert not pol.pickled
+        np.testing.assert_array_equal(pol.predict(OBS), np.clip(expected[kinds["final"]], -1, 1),
+                                      err_msg=str(f))
     # The run directory and a model path without ".zip" name the same files.
     np.testing.assert_array_equal(load_policy(out).predict(OBS),
                                   load_policy(out / "model").predict(OBS))
@@ -98,8 +112,8 @@ def test_a_policy_without_its_statistics_is_an_error_unless_loaded_raw(run, tmp_
         lone = d / src.name
         shutil.copy(src, lone)                       # the model without its statistics
         with pytest.raises(FileNotFoundError, match="normalize=False"):
-            load_policy(lone)
-        assert load_policy(lone, normalize=False).vec_normalize is None
+            load_policy(lone, trust_pickle=True)
+        assert load_policy(lone, normalize=False, trust_pickle=True).vec_normalize is None
     with pytest.raises(TypeError, match="normalize"):
         load_policy(out, normalize="yes")
 
@@ -109,7 +123,7 @@ def test_a_path_that_is_not_a_model_says_so(tmp_path):
         load_policy(ROOT / "README.md")
     with pytest.raises(FileNotFoundError, match="no policy at .*nothing.*shipped policies"):
         load_policy(tmp_path / "nothing")
-    with pytest.raises(FileNotFoundError, match="without a model.zip"):
+    with pytest.raises(FileNotFoundError, match="without a policy.json or a model.zip"):
         load_policy(tmp_path)
     with pytest.raises(TypeError, match="path"):
         load_policy(3)

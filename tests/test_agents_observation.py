@@ -83,9 +83,13 @@ def test_a_meta_json_that_contradicts_the_model_is_refused(observing, tmp_path):
     # Without a meta.json the model's shape alone says what it observes.
     lone = tmp_path / "lone"
     lone.mkdir()
-    for f in ("model.zip", "vecnormalize.pkl"):
+    for f in ("policy.json", "policy.npz", "normalize.npz"):
         shutil.copy(observing / f, lone / f)
     assert load_policy(lone).env_kwargs == {"observe_params": True}
+    (lone / "policy.json").unlink()
+    for f in ("model.zip", "vecnormalize.pkl"):       # the same for SB3's own files
+        shutil.copy(observing / f, lone / f)
+    assert load_policy(lone, trust_pickle=True).env_kwargs == {"observe_params": True}
 
 
 def test_a_stacked_policy_sees_exactly_what_vecframestack_showed_it_in_training(stacked):

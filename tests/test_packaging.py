@@ -40,13 +40,16 @@ def wheel(tmp_path_factory):
 
 def test_wheel_holds_the_shipped_policy_configs_and_entry_points(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
-    for f in ("pretrained/ppo/model.zip", "pretrained/ppo/vecnormalize.pkl",
-              "pretrained/ppo/meta.json", "pretrained/full-range/model.zip",
-              "pretrained/full-range/vecnormalize.pkl", "pretrained/full-range/meta.json",
-              "pretrained/robust/model.zip", "pretrained/robust/vecnormalize.pkl",
-              "pretrained/robust/meta.json", "heldout/bicycles.json", "pretrained/README.md", "configs/ppo.yaml",
-              "configs/sac.yaml", "configs/td3.yaml", "train.py", "evaluate.py", "rundir.py"):
+    shipped = [f"pretrained/{p}/{f}" for p in ("ppo", "full-range", "robust")
+               for f in ("policy.json", "policy.npz", "normalize.npz", "meta.json")]
+    for f in (*shipped, "heldout/bicycles.json", "pretrained/README.md", "configs/ppo.yaml",
+              "configs/sac.yaml", "configs/td3.yaml", "train.py", "evaluate.py", "rundir.py",
+              "export.py"):
         assert f"cpa_gym_agents/{f}" in names, f
+    # No shipped policy is a pickle (issue 20, item 6).
+    pickles = [n for n in names if n.startswith("cpa_gym_agents/pretrained/")
+               and n.endswith((".zip", ".pkl", ".pt", ".pth"))]
+    assert pickles == [], pickles
     top = {n.split("/")[0] for n in names}
     assert top == {"cpa_gym", "cpa_gym_agents", "cpa_gym-0.1.0.dist-info"}, top  # no "agents"
     # pyproject lists cpa_gym's subpackages by hand: every one of them must be in the wheel.
@@ -80,7 +83,7 @@ obs = np.array({obs.tolist()!r}, dtype=np.float32)
 out = {{}}
 for name in ("ppo", "full-range", "robust"):
     p = load_policy(PRETRAINED_DIR / name)
-    assert p.vec_normalize is not None
+    assert p.vec_normalize is not None and not p.pickled
     out[name] = p.predict(obs).tolist()
 print(json.dumps(out))
 """
