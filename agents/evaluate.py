@@ -69,7 +69,8 @@ from cpa_gym.envs.task import wrap_angle
 from .tasks import (DEFAULT_ENV_ID, TaskInfo, check_env_id, env_ids, make_env, make_vec_env,
                     steer_only_limit, task_info)
 
-__all__ = ["evaluate", "policy_env_kwargs", "episode_result", "summarize", "make_policy",
+__all__ = ["evaluate", "policy_env_kwargs", "policy_task", "describe_run", "trajectories",
+           "trajectory_plot", "TRAJECTORY_SPEEDS", "episode_result", "summarize", "make_policy",
            "format_table", "format_speed_table", "make_report", "write_report", "read_report",
            "success_plot", "episode_strip", "atlas", "atlas_plot", "BALANCE_WINDOW",
            "BALANCE_MAX_RMS_ROLL_DEG", "BALANCE_SPEED_TOL", "BALANCE_MAX_RMS_HEADING_DEG",
@@ -82,21 +83,42 @@ BALANCE_MAX_RMS_HEADING_DEG = 5.0  # degrees, RMS heading error over that window
 
 ATLAS_SPEEDS = (0.55, 0.8, 1.2, 1.8, 2.45, 3.0, 3.5, 3.88)   # m/s
 ATLAS_ROLLS_DEG = (3.0, 10.0, 20.0)
+TRAJECTORY_SPEEDS = (0.6, 1.2, 2.4)   # m/s
 
 _ROLL = STATE_NAMES.index("alpha")
 DEFAULT_BATCH = 500
 
 
 # --------------------------------------------------------------------------- policies
-def make_policy(spec: str, env):
-    """``passive`` or ``lqr`` (for the task of ``env``), else the path of a trained policy."""
+def make_policy(spec: str, env, trust_pickle: bool = False):
+    """``passive`` or ``lqr`` (for the task of ``env``), else the path of a trained policy
+    (``trust_pickle``: see ``load_policy``)."""
     from .baselines import BASELINES, make_baseline
 
     if spec in BASELINES:
         return make_baseline(spec, env)
     from .policies import load_policy
 
-    return load_policy(spec)
+    return load_policy(spec, trust_pickle=trust_pickle)
+
+
+def policy_task(specs) -> str | None:
+    """The task the first trained policy of ``specs`` was trained on (its run's
+    ``meta.json`` ``env_id``), None if none says."""
+    from .baselines import BASELINES
+
+    for spec in specs:
+        if spec in BASELINES:
+            continue
+        p = Path(spec)
+        meta = (p if p.is_dir() else p.parent) / "meta.json"
+        try:
+            env_id = json.loads(meta.read_text()).get("env_id")
+        except (OSError, ValueError, AttributeError):
+            continue
+        if isinstance(env_id, str):
+            return env_id
+    return None
 
 
 def policy_env_kwargs(policy, env_kwargs: dict | None) -> dict:
@@ -446,7 +468,7 @@ def episode_strip(policy, png, seed: int = 0, env_kwargs=None, n_frames: int = 6
 # --------------------------------------------------------------------------- atlas
 def atlas(policies: dict, episodes: int, seed: int, speeds=ATLAS_SPEEDS,
           rolls_deg=ATLAS_ROLLS_DEG, env_id: str = DEFAULT_ENV_ID, env_kwargs=None,
-          progress=False) -> dict:
+          progress=False, options: dict | None = None) -> dict:
     """Balanced and survival rate of each policy (``{name: policy}``) per initial roll
     (``init_roll``, degrees) and target speed; the same seeds in every cell row."""
     speeds = [float(v) for v in speeds]
@@ -457,7 +479,8 @@ def atlas(policies: dict, episodes: int, seed: int, speeds=ATLAS_SPEEDS,
     probe.close()
     total = len(policies) * len(rolls_deg) * len(speeds) * episodes * task.max_steps
     bar = _Progress(progress, total, "atlas")
-    out = dict(env_id=env_id, env_kwargs=kw, seed=seed, episodes_per_cell=episodes,
+    out = dict(env_id=env_id, env_kwargs=kw, options=dict(options or {}), seed=seed,
+               episodes_per_cell=episodes,
                speeds=speeds, rolls_deg=rolls_deg, weave_speed=task.weave_speed,
                steer_only_limit=steer_only_limit(task), policies={})
     try:
@@ -465,7 +488,7 @@ def atlas(policies: dict, episodes: int, seed: int, speeds=ATLAS_SPEEDS,
             rows = {"success": [], "survival": []}
             for roll in rolls_deg:
                 res = evaluate(policy, episodes, seed, {**kw, "init_roll": math.radians(roll)},
-                               speeds, env_id=env_id, progress=bar.bar)
+                               speeds, env_id=env_id, progress=bar.bar, options=options)
                 by = summarize(res)["by_speed"]
                 cells = [by[str(round(v, 6))] for v in speeds]
                 rows["success"].append([c["success"] for c in cells])
@@ -526,6 +549,89 @@ def atlas_plot(data: dict, png) -> None:
     plt.close(fig)
 
 
+def describe_run(env_id, env_kwargs, task: TaskInfo, episodes, seed, speeds, options) -> str:
+    """One line saying what an evaluation runs: task, starts, seeds and commanded heading."""
+    from cpa_gym.envs import TaskConfig
+
+    kw = dict(env_kwargs or {})
+    import gymnasium as gym
+
+    spec = dict(gym.spec(env_id).kwargs)
+    roll = kw.get("init_roll", spec.get("init_roll", TaskConfig.default("init_roll")))
+    n = episodes * (len(speeds) if speeds else 1)
+    where = (f"at {', '.join(f'{v:g}' for v in speeds)} m/s" if speeds else
+             f"targets in [{task.target_speeds[0]:.3g}, {task.target_speeds[1]:.3g}] m/s")
+    head = "heading at reset" if not task.heading_task else "commanded heading 0 deg"
+    if options and "target_heading" in options:
+        head = f"commanded heading {math.degrees(options['target_heading']):+g} deg"
+    return (f"{env_id}: {episodes} episodes {'per speed ' if speeds else ''}{where}, initial "
+            f"roll uniform in +-{math.degrees(roll):g} deg, seeds {seed}..{seed + n - 1}; "
+            f"balanced = survived {task.max_steps * task.dt:g} s, last {BALANCE_WINDOW:g} s: "
+            f"RMS roll <= {BALANCE_MAX_RMS_ROLL_DEG:g} deg, mean speed within "
+            f"{BALANCE_SPEED_TOL:.0%}, RMS heading error <= {BALANCE_MAX_RMS_HEADING_DEG:g} "
+            f"deg ({head})")
+
+
+def trajectories(policy, speeds, seed: int = 0, env_id: str = DEFAULT_ENV_ID,
+                 env_kwargs=None, options=None) -> list[dict]:
+    """One episode of ``policy`` per target speed (seed ``seed + i``): the rear contact's
+    (x, y) per step (m), the commanded heading (rad) and how the episode ended."""
+    out = []
+    kw = policy_env_kwargs(policy, env_kwargs)
+    for i, v in enumerate(speeds):
+        venv = make_vec_env(env_id, 1, kw)
+        obs, info = venv.reset(seed=seed + i, options={**(options or {}),
+                                                        "target_speed": float(v)})
+        policy.reset(1)
+        xy, reason, t = [np.asarray(info["position"][0], float)], "", 0
+        head = float(np.asarray(info.get("target_heading", info["heading"]))[0])
+        while not reason:
+            obs, _, term, trunc, info = venv.step(
+                np.asarray(policy.predict(obs, episode_start=np.array([t == 0])), np.float32))
+            xy.append(np.asarray(info["position"][0], float))
+            t += 1
+            if term[0] or trunc[0]:
+                reason = str(info["reason"][0])
+        venv.close()
+        out.append(dict(speed=float(v), xy=np.array(xy), reason=reason, heading=head,
+                        seed=seed + i))
+    return out
+
+
+def trajectory_plot(policies: dict, png, speeds=TRAJECTORY_SPEEDS, seed: int = 0,
+                    env_id: str = DEFAULT_ENV_ID, env_kwargs=None, options=None) -> None:
+    """Top view (x, y) of one episode of each policy (``{name: policy}``) per target speed,
+    one panel per speed, with the commanded heading's line from the start."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = {name: trajectories(p, speeds, seed, env_id, env_kwargs, options)
+            for name, p in policies.items()}
+    fig, axes = plt.subplots(1, len(speeds), figsize=(4.2 * len(speeds), 4.2), squeeze=False)
+    for j, (ax, v) in enumerate(zip(axes[0], speeds)):
+        span = 1.0
+        for name, rs in runs.items():
+            r = rs[j]
+            (line,) = ax.plot(r["xy"][:, 0], r["xy"][:, 1], lw=1.5,
+                              label=f"{name} ({r['reason']})")
+            ax.plot(*r["xy"][-1], "o", color=line.get_color(), ms=4)
+            span = max(span, float(np.ptp(r["xy"], axis=0).max()))
+        h = next(iter(runs.values()))[j]["heading"]
+        ax.plot([0, span * math.cos(h)], [0, span * math.sin(h)], "k--", lw=0.8,
+                label="commanded heading")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title(f"{v:g} m/s")
+        ax.set_xlabel("x (m)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="best")
+    axes[0, 0].set_ylabel("y (m)")
+    fig.suptitle(f"{env_id}: top view of one episode per policy (seeds from {seed})")
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+
+
 # --------------------------------------------------------------------------- CLI
 def json_object(text: str) -> dict:
     """argparse type of ``--env-kwargs``: a JSON object."""
@@ -568,8 +674,19 @@ def main(argv=None):
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("--policy", nargs="+", metavar="P",
                     help="passive, lqr, or the path of a trained run / model file")
-    ap.add_argument("--env", default=DEFAULT_ENV_ID, metavar="ID",
-                    help=f"task id ({', '.join(env_ids())}); default {DEFAULT_ENV_ID}")
+    ap.add_argument("--env", metavar="ID",
+                    help=f"task id ({', '.join(env_ids())}); default: the task the first "
+                         f"trained policy was trained on (its meta.json), else "
+                         f"{DEFAULT_ENV_ID}")
+    ap.add_argument("--target-heading", type=float, metavar="DEG",
+                    help="commanded heading, degrees left of the heading at reset (tasks with "
+                         "a commanded heading: the -v1 tasks)")
+    ap.add_argument("--trust-pickle", action="store_true",
+                    help="load SB3 .zip/.pkl policy files (pickles: loading one runs the code "
+                         "it holds; only for files from a source you trust)")
+    ap.add_argument("--trajectories", type=Path, metavar="PNG",
+                    help="top view (x, y) of one episode per policy at each of --speeds "
+                         f"(default {TRAJECTORY_SPEEDS} m/s)")
     ap.add_argument("--episodes", type=int,
                     help="episodes (per target speed; per atlas cell); default 100, atlas 40")
     ap.add_argument("--seed", type=int, default=10_000, help="episode k uses seed + k")
@@ -619,7 +736,19 @@ def main(argv=None):
             kw["params"] = BicycleParameters.load_json(a.params)
         except (OSError, ValueError, TypeError, KeyError) as e:
             ap.error(f"--params: {a.params}: {one_line(e)}")
+    if a.env is None:
+        a.env = policy_task(a.policy or []) or DEFAULT_ENV_ID
     probe = check_task(ap, a.env, kw)
+    options = None
+    if a.target_heading is not None:
+        if not math.isfinite(a.target_heading):
+            ap.error(f"--target-heading must be a finite number of degrees, got "
+                     f"{a.target_heading}")
+        if not task_info(probe).heading_task:
+            ap.error(f"--target-heading: {a.env} has no commanded heading (use a -v1 task, "
+                     f"or --env-kwargs '{{\"heading_command\": \"hold\"}}')")
+        # The heading at reset is 0 (the env starts every episode at x = y = theta = 0).
+        options = {"target_heading": math.radians(a.target_heading)}
     if a.max_roll is not None:
         if not math.isfinite(a.max_roll) or a.max_roll < 0:
             ap.error(f"--max-roll must be a non-negative number of degrees, got {a.max_roll}")
@@ -649,7 +778,7 @@ def main(argv=None):
     policies = {}
     for spec in specs:
         try:
-            pol = make_policy(spec, probe)
+            pol = make_policy(spec, probe, trust_pickle=a.trust_pickle)
         except (OSError, ValueError, TypeError) as e:
             ap.error(f"--policy {spec}: {one_line(e)}")
         try:
@@ -662,7 +791,8 @@ def main(argv=None):
 
     if a.atlas is not None:
         data = atlas(policies, a.episodes or 40, a.seed, a.speeds or ATLAS_SPEEDS,
-                     a.rolls or ATLAS_ROLLS_DEG, a.env, kw, progress=progress)
+                     a.rolls or ATLAS_ROLLS_DEG, a.env, kw, progress=progress,
+                     options=options)
         a.atlas.parent.mkdir(parents=True, exist_ok=True)
         atlas_plot(data, a.atlas)
         jpath = a.atlas.with_suffix(".json")
@@ -676,9 +806,16 @@ def main(argv=None):
         print(f"wrote {a.atlas} and {jpath}")
         return 0
 
+    if a.trajectories is not None:
+        trajectory_plot(policies, a.trajectories, a.speeds or TRAJECTORY_SPEEDS, a.seed,
+                        env_id=a.env, env_kwargs=kw, options=options)
+        print(f"wrote {a.trajectories}")
+        if not (a.json or a.plot or a.strip or a.episodes):
+            return 0
     episodes = a.episodes or 100
+    print(describe_run(a.env, kw, task, episodes, a.seed, a.speeds, options))
     reports = {name: evaluate(pol, episodes, a.seed, kw, a.speeds, env_id=a.env,
-                              progress=progress, desc=name)
+                              progress=progress, desc=name, options=options)
                for name, pol in policies.items()}
     summaries = {k: summarize(v) for k, v in reports.items()}
     print(format_table(summaries))
@@ -689,7 +826,8 @@ def main(argv=None):
             kw = {**kw, "params": {"file": str(a.params), **kw["params"].to_dict()}}
         write_report(a.json, make_report(reports, env_id=a.env, env_kwargs=kw, seed=a.seed,
                                          episodes_per_speed=episodes, speeds=a.speeds,
-                                         weave_speed=task.weave_speed))
+                                         weave_speed=task.weave_speed,
+                                         options=options or {}))
     if a.plot:
         success_plot(reports, a.plot, task.weave_speed, title=a.env)
     if a.strip:

@@ -47,7 +47,7 @@ def _reference_loop(policy, jobs, env_kwargs):
              for e, (s, v) in zip(envs, jobs)]
     obs = np.stack([o for o, _ in first])
     n, task = len(jobs), task_info(envs[0])
-    rec = [dict(roll=[], speed=[], act=[], reason=None) for _ in jobs]
+    rec = [dict(roll=[], speed=[], act=[], heading=[], reason=None) for _ in jobs]
     alive = np.ones(n, bool)
     policy.reset(n)
     t = 0
@@ -59,11 +59,16 @@ def _reference_loop(policy, jobs, env_kwargs):
             rec[i]["roll"].append(info["state"][4])
             rec[i]["speed"].append(info["speed"])
             rec[i]["act"].append(act[i])
+            # -v0: judged against the heading at reset, wrapped to (-pi, pi]
+            d = info["heading"] - first[i][1]["heading"]
+            rec[i]["heading"].append(math.remainder(d, 2 * math.pi) if abs(
+                math.remainder(d, 2 * math.pi)) < math.pi else math.pi)
             if term or trunc:
                 rec[i]["reason"], alive[i] = info["reason"], False
         t += 1
     return [episode_result(s, info["target_speed"], r["roll"], r["speed"], r["act"],
-                           r["reason"], task) for (s, _), (_, info), r in zip(jobs, first, rec)]
+                           r["reason"], task, r["heading"])
+            for (s, _), (_, info), r in zip(jobs, first, rec)]
 
 
 @pytest.mark.parametrize("which", ["lqr", "ppo", "passive"])
