@@ -60,6 +60,14 @@ __all__ = ["TrainPlan", "parse_args", "train", "final_evaluation", "main", "vers
 # seed + 2e6 + k, so the final evaluation is on episodes no part of training has seen.
 EVAL_CALLBACK_SEED = 1_000_000
 FINAL_EVAL_SEED = 2_000_000
+#: torch threads of the update; benchmarks/bench_train.py measures the choice.
+DEFAULT_TORCH_THREADS = 1
+#: Keywords of a run's env_kwargs that say which bicycle it rides and what it senses: the
+#: final evaluation keeps them. The others (episode length, starts, heading commands, reward
+#: weights) shape training, and the evaluation is on the registered task instead.
+EVAL_KEEP_KEYS = ("params", "steer_axis", "param_spread", "observe_params", "obs_noise",
+                  "max_steer_torque", "max_wheel_torque", "dt", "integrator", "substeps",
+                  "speed_range", "max_roll", "min_margin")
 
 
 class UsageError(Exception):
@@ -89,6 +97,7 @@ class TrainPlan:
     tensorboard: bool = False
     checkpoint_every: int = 100_000
     eval_episodes: int = 200
+    torch_threads: int = 1
     progress: bool = True
     command: str = ""
     warnings: list = dataclasses.field(default_factory=list)
@@ -171,6 +180,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="episodes of the final evaluation (0 skips it)")
     ap.add_argument("--checkpoint-every", type=int, default=100_000,
                     help="env steps between checkpoints (and EvalCallback evaluations)")
+    ap.add_argument("--torch-threads", type=int, default=DEFAULT_TORCH_THREADS, metavar="N",
+                    help=f"threads of torch's update (default {DEFAULT_TORCH_THREADS}: "
+                         "benchmarks/bench_train.py measures why)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bars")
     return ap
 
@@ -235,7 +247,8 @@ def parse_args(argv=None, ap: argparse.ArgumentParser | None = None) -> TrainPla
 
     for flag, v, lo in (("--timesteps", a.timesteps, 1), ("--n-envs", a.n_envs, 1),
                         ("--checkpoint-every", a.checkpoint_every, 1),
-                        ("--eval-episodes", a.eval_episodes, 0)):
+                        ("--eval-episodes", a.eval_episodes, 0),
+                        ("--torch-threads", a.torch_threads, 1)):
         if v is not None and v < lo:
             ap.error(f"{flag} must be >= {lo}, got {v}")
     try:
@@ -302,6 +315,7 @@ def parse_args(argv=None, ap: argparse.ArgumentParser | None = None) -> TrainPla
                      overwrite=a.overwrite, resume=resume, tensorboard=a.tensorboard,
                      checkpoint_every=a.checkpoint_every, eval_episodes=a.eval_episodes,
                      progress=not a.no_progress, command=cmd.strip(),
+                     torch_threads=a.torch_threads,
                      warnings=plan_warnings)
 
 
@@ -362,8 +376,9 @@ def train(plan: TrainPlan, callback=None):
 
     for w in plan.warnings:
         print(f"train.py: warning: {w}", file=sys.stderr, flush=True)
-    # Two cores: one for the env batch, one for torch; also what makes reruns bit-identical.
-    torch.set_num_threads(1)
+    # Fixed per run, so a rerun on the same machine is bit-identical (the thread count
+    # changes the last bits of a matrix product).
+    torch.set_num_threads(plan.torch_threads)
     venv, model = _build(plan)
     if plan.resume is not None:
         print(f"resumed from {plan.resume} at {model.num_timesteps} steps", flush=True)
@@ -418,13 +433,14 @@ def final_evaluation(plan: TrainPlan) -> dict:
     from cpa_gym import BicycleParameters
 
     from .baselines import BASELINES, make_baseline
-    from .evaluate import (evaluate, format_table, make_report, success_plot, summarize,
-                           write_report)
+    from .evaluate import (describe_run, evaluate, format_table, make_report, success_plot,
+                           summarize, write_report)
     from .policies import load_policy
     from .tasks import make_env, steer_only_limit, task_info
 
     out, n = plan.out, plan.eval_episodes
-    probe = make_env(plan.env_id, plan.env_kwargs)
+    kw = {k: v for k, v in plan.env_kwargs.items() if k in EVAL_KEEP_KEYS}
+    probe = make_env(plan.env_id, kw)
     task = task_info(probe)
     seed = FINAL_EVAL_SEED + plan.seed
     policies = {plan.algo: load_policy(out)}
@@ -433,16 +449,16 @@ def final_evaluation(plan: TrainPlan) -> dict:
     names = [b for b in BASELINES if b != "lqr-nominal"
              or task.bike.params != BicycleParameters.thesis()]
     policies.update({b: make_baseline(b, probe) for b in names})
-    reports = {name: evaluate(pol, n, seed, plan.env_kwargs, env_id=plan.env_id,
+    reports = {name: evaluate(pol, n, seed, kw, env_id=plan.env_id,
                               progress=plan.progress, desc=f"final evaluation: {name}")
                for name, pol in policies.items()}
     summaries = {k: summarize(v) for k, v in reports.items()}
-    print(f"\nEvaluation on {plan.env_id}: {n} episodes, seeds {seed}...{seed + n - 1}, target "
-          f"speeds from the task's range (balanced: survived, last 2 s RMS roll <= 2 deg and "
-          f"mean speed within 5 %):")
+    dropped = sorted(set(plan.env_kwargs) - set(kw))
+    print(f"\n{describe_run(plan.env_id, kw, task, n, seed, None, None)}"
+          + (f" (the training keywords {', '.join(dropped)} not applied)" if dropped else ""))
     print(format_table(summaries))
     write_report(out / rundir.EVAL_JSON,
-                 make_report(reports, env_id=plan.env_id, env_kwargs=plan.env_kwargs, seed=seed,
+                 make_report(reports, env_id=plan.env_id, env_kwargs=kw, seed=seed,
                              episodes_per_speed=n, weave_speed=task.weave_speed))
     lim = steer_only_limit(task)
     success_plot(reports, out / rundir.EVAL_PLOT, task.weave_speed,

@@ -1,0 +1,133 @@
+"""Search PPO recipes for the time to solve a task, with Optuna.
+
+    python -m agents.search agents/configs/recipes/full_range.yaml --trials 12 --jobs 2
+    python -m agents.search CONFIG --trials 12 --study runs/search/full_range.db  # resumes
+
+The objective of a trial is its *time to solve* in env steps (machine-independent): one
+``agents.train`` run of the sampled recipe, checked against the task's targets every
+``check.every`` steps (``agents.solve``), stopped at the first check it passes. A trial that
+does not solve within the budget ``timesteps`` scores the budget plus the budget times the
+share of grid cells (speed x start) that missed their target at its last check, so that
+unsolved trials are ranked too. Wall-clock seconds (training only) are recorded beside it, as
+trial attributes, with the CPU.
+
+Searched (the PPO recipe space of rl-baselines3-zoo's ``sample_ppo_params``, narrowed to what
+the 2-core machine can run): n_envs, n_steps (their product is the rollout), batch_size (a
+fraction of the rollout), n_epochs, network width (two hidden layers), learning rate and torch
+threads. Fixed: the config's ``train_env_kwargs``, gamma 0.99, GAE 0.95, clip 0.2,
+log_std_init -1.5, VecNormalize. One seed per trial: the winner is then judged over seeds with
+``python -m agents.seeds`` before it becomes a recipe.
+
+Trials run in ``--jobs`` processes sharing the study's SQLite file (Optuna's RDB storage), so
+a search can be stopped and resumed; the TPE sampler is seeded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+
+__all__ = ["sample_recipe", "objective", "main"]
+
+
+def sample_recipe(trial) -> dict:
+    """A recipe (``agents.seeds`` layout) from an Optuna trial."""
+    n_envs = trial.suggest_categorical("n_envs", [16, 64, 128, 256])
+    n_steps = trial.suggest_categorical("n_steps", [16, 32, 64, 128, 256])
+    rollout = n_envs * n_steps
+    if not 1024 <= rollout <= 32768:     # under 30 or over 1000 updates in a 1M budget
+        import optuna
+
+        raise optuna.TrialPruned(f"rollout {rollout} outside [1024, 32768]")
+    minibatches = trial.suggest_categorical("minibatches", [1, 2, 4, 8])
+    batch = max(64, rollout // minibatches)
+    width = trial.suggest_categorical("width", [64, 128, 256])
+    return dict(
+        n_envs=n_envs,
+        torch_threads=trial.suggest_categorical("torch_threads", [1, 2]),
+        hyperparams=dict(
+            n_steps=n_steps, batch_size=batch,
+            n_epochs=trial.suggest_int("n_epochs", 3, 10),
+            learning_rate=trial.suggest_float("learning_rate", 1e-4, 2e-3, log=True),
+            policy_kwargs=dict(net_arch=[width, width], log_std_init=-1.5)))
+
+
+def objective(trial, cfg: dict, out_root: Path) -> float:
+    from .seeds import run_one
+
+    recipe = sample_recipe(trial)
+    name = f"trial{trial.number}"
+    cfg = dict(cfg, recipes={name: recipe})
+    r = run_one(cfg, name, int(cfg.get("search_seed", 0)), out_root)
+    trial.set_user_attr("seconds", r["seconds"])
+    trial.set_user_attr("solved", r["solved"])
+    trial.set_user_attr("cpu", r["cpu"])
+    trial.set_user_attr("recipe", recipe)
+    if r["solved"]:
+        return float(r["steps"])
+    last = json.loads((out_root / f"{name}-seed{r['seed']}" / "solve.json").read_text())
+    why = last["history"][-1]["why"] if last.get("history") else ["all"]
+    cells = 2 * len(last.get("speeds") or [1])
+    return float(r["budget"]) * (1.0 + min(len(why), cells) / cells)
+
+
+def _worker(cfg, storage, study_name, n_trials, out_root, sampler_seed):
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.load_study(study_name=study_name, storage=storage,
+                              sampler=optuna.samplers.TPESampler(seed=sampler_seed,
+                                                                 n_startup_trials=6))
+    study.optimize(lambda t: objective(t, cfg, out_root), n_trials=n_trials)
+
+
+def main(argv=None) -> int:
+    import optuna
+
+    from .seeds import load_config
+
+    ap = argparse.ArgumentParser(prog="python -m agents.search",
+                                 description=__doc__.split("\n\n")[0])
+    ap.add_argument("config", type=Path, help="recipes YAML of agents.seeds (env, "
+                                              "train_env_kwargs, timesteps, check)")
+    ap.add_argument("--trials", type=int, default=12, help="trials in all (default 12)")
+    ap.add_argument("--jobs", type=int, default=2, help="trials at once (default 2)")
+    ap.add_argument("--study", type=Path, help="SQLite file (default runs/search/NAME.db)")
+    ap.add_argument("--out", type=Path, help="run directories (default runs/search/NAME)")
+    ap.add_argument("--seed", type=int, default=0, help="sampler seed")
+    a = ap.parse_args(argv)
+    try:
+        cfg = load_config(a.config)
+    except (OSError, ValueError) as e:
+        ap.error(f"{a.config}: {' '.join(str(e).split())}")
+    out = a.out or Path("runs") / "search" / cfg["name"]
+    db = a.study or Path("runs") / "search" / f"{cfg['name']}.db"
+    db.parent.mkdir(parents=True, exist_ok=True)
+    storage = f"sqlite:///{db}"
+    study = optuna.create_study(study_name=cfg["name"], storage=storage, direction="minimize",
+                                load_if_exists=True)
+    todo = max(0, a.trials - len(study.trials))
+    per = [todo // a.jobs + (1 if i < todo % a.jobs else 0) for i in range(a.jobs)]
+    print(f"{todo} trials on {cfg['env']} ({len(study.trials)} already in {db}), budget "
+          f"{cfg['timesteps']:,d} steps each, {a.jobs} at a time", flush=True)
+    with ProcessPoolExecutor(max_workers=a.jobs, mp_context=get_context("spawn")) as pool:
+        fs = [pool.submit(_worker, cfg, storage, cfg["name"], k, out, a.seed + i)
+              for i, k in enumerate(per) if k]
+        for f in fs:
+            f.result()
+    study = optuna.load_study(study_name=cfg["name"], storage=storage)
+    done = sorted((t for t in study.trials if t.value is not None), key=lambda t: t.value)
+    print(f"{'trial':>5} {'steps (objective)':>17} {'solved':>6} {'train s':>8}  recipe")
+    for t in done:
+        print(f"{t.number:>5} {t.value:>17,.0f} {'yes' if t.user_attrs.get('solved') else 'no':>6} "
+              f"{t.user_attrs.get('seconds', float('nan')):>8.0f}  "
+              f"{json.dumps(t.user_attrs.get('recipe'))}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,168 @@
+"""When is a task solved? The full-range targets as one check, and a training callback that
+applies it periodically, so that a recipe is judged by its *time to solve* (env steps and
+wall-clock until the policy meets the targets), not by its return.
+
+The full-range targets (README, "Targets"), on the batched vector env of the task, with the
+heading criterion of ``agents.evaluate`` (balanced = survived, upright, at speed, on the
+commanded heading):
+
+* from +-3 deg of initial roll: balanced in at least ``min_rate`` (default 99 %) of the
+  episodes at every speed of ``FULL_RANGE_GRID``;
+* from +-20 deg: at every grid speed at least the heading-holding LQR's rate on the same
+  episodes, and strictly above it wherever the LQR's is below 90 %.
+
+A periodic check uses few episodes per speed (``episodes``, default 20) on seeds that
+training never uses; a policy that passes it is confirmed on more episodes and other seeds
+before any claim (``agents.seeds`` does both).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .evaluate import evaluate, summarize
+
+__all__ = ["FULL_RANGE_GRID", "SMALL_ROLL_DEG", "LARGE_ROLL_DEG", "SolveCheck", "LivePolicy",
+           "SolveCallback", "meets_targets"]
+
+FULL_RANGE_GRID = (0.56, 0.8, 1.2, 1.8, 2.45, 3.0, 3.5, 3.88)   # m/s
+SMALL_ROLL_DEG = 3.0
+LARGE_ROLL_DEG = 20.0
+LQR_HIGH = 0.9            # where the LQR balances less often than this, the policy must beat it
+SOLVE_JSON = "solve.json"
+
+
+def _rates(results, speeds) -> list[float]:
+    by = summarize(results)["by_speed"]
+    return [by[str(round(float(v), 6))]["success"] for v in speeds]
+
+
+def meets_targets(small, large, lqr_large, min_rate: float = 0.99) -> tuple[bool, list[str]]:
+    """Whether per-speed balanced rates meet the targets, and the reasons they do not."""
+    why = []
+    for i, r in enumerate(small):
+        if r < min_rate:
+            why.append(f"speed {i}: {r:.0%} < {min_rate:.0%} from +-{SMALL_ROLL_DEG:g} deg")
+    for i, (r, q) in enumerate(zip(large, lqr_large)):
+        if r < q or (q < LQR_HIGH and r <= q):
+            why.append(f"speed {i}: {r:.0%} vs LQR {q:.0%} from +-{LARGE_ROLL_DEG:g} deg")
+    return not why, why
+
+
+@dataclasses.dataclass
+class SolveCheck:
+    """The targets on ``episodes`` episodes per grid speed from seed ``seed`` (episode k of
+    speed i: seed + k + i * episodes, as ``agents.evaluate``), on the task ``env_id`` with
+    ``env_kwargs`` (the evaluation task: the registered one, not a training variant)."""
+
+    env_id: str = "CPABicycleFullRange-v1"
+    env_kwargs: dict | None = None
+    episodes: int = 20
+    seed: int = 5_000_000
+    speeds: tuple = FULL_RANGE_GRID
+    min_rate: float = 0.99
+
+    def __post_init__(self):
+        from .baselines import make_baseline
+        from .tasks import make_env
+
+        self.kw = dict(self.env_kwargs or {})
+        lqr = make_baseline("lqr", make_env(self.env_id, self.kw))
+        self.lqr_large = self.run(lqr, LARGE_ROLL_DEG)
+
+    def run(self, policy, roll_deg: float) -> list[float]:
+        res = evaluate(policy, self.episodes, self.seed, {**self.kw,
+                                                          "init_roll": math.radians(roll_deg)},
+                       list(self.speeds), env_id=self.env_id)
+        return _rates(res, self.speeds)
+
+    def __call__(self, policy) -> dict:
+        small = self.run(policy, SMALL_ROLL_DEG)
+        large = self.run(policy, LARGE_ROLL_DEG)
+        ok, why = meets_targets(small, large, self.lqr_large, self.min_rate)
+        return dict(solved=ok, small=small, large=large, lqr_large=list(self.lqr_large),
+                    why=why)
+
+
+class LivePolicy:
+    """The policy of a model that is still training: its current VecNormalize statistics
+    (read, not updated) and deterministic actions, behind ``predict``/``reset``."""
+
+    def __init__(self, model, env_kwargs: dict | None = None):
+        self.model, self.env_kwargs, self.name = model, dict(env_kwargs or {}), "training"
+
+    def reset(self, n_envs: int) -> None:
+        pass
+
+    def predict(self, obs, episode_start=None):
+        obs = np.atleast_2d(np.asarray(obs, dtype=np.float32))
+        vn = self.model.get_vec_normalize_env()
+        x = obs if vn is None else vn.normalize_obs(obs)
+        act, _ = self.model.predict(x, deterministic=True)
+        return np.clip(np.asarray(act, np.float32).reshape(obs.shape[0], -1), -1.0, 1.0)
+
+
+def _callback_base():
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    return BaseCallback
+
+
+class SolveCallback(_callback_base()):
+    """Every ``every`` env steps, apply ``check`` (a ``SolveCheck``) to the training policy;
+    record each check (steps, wall-clock seconds since training started, of which the checks'
+    own, the rates) in ``run_dir/solve.json``; ``solved_at`` is the first check that passed
+    (steps, seconds of training without the checks). With ``stop=True`` training stops there.
+    """
+
+    def __init__(self, check: SolveCheck, every: int, run_dir=None, stop: bool = False,
+                 env_kwargs: dict | None = None, verbose: int = 0):
+        super().__init__(verbose)
+        self.check, self.every, self.stop = check, int(every), bool(stop)
+        self.run_dir = None if run_dir is None else Path(run_dir)
+        self.policy_kwargs = env_kwargs
+        self.history: list[dict] = []
+        self.solved_at: dict | None = None
+        self._last = 0
+        self._t0 = None
+        self._check_seconds = 0.0
+
+    def _on_training_start(self) -> None:
+        self._t0 = time.perf_counter()
+        self._last = self.num_timesteps
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps - self._last < self.every:
+            return True
+        self._last = self.num_timesteps
+        t = time.perf_counter()
+        out = self.check(LivePolicy(self.model, self.policy_kwargs))
+        self._check_seconds += time.perf_counter() - t
+        wall = time.perf_counter() - self._t0
+        rec = dict(steps=int(self.num_timesteps), seconds=wall,
+                   train_seconds=wall - self._check_seconds, **out)
+        self.history.append(rec)
+        if out["solved"] and self.solved_at is None:
+            self.solved_at = rec
+        if self.verbose:
+            print(f"solve check at {rec['steps']} steps: "
+                  f"{'solved' if out['solved'] else '; '.join(out['why'][:2])}", flush=True)
+        self._write()
+        return not (self.stop and out["solved"])
+
+    def _write(self):
+        if self.run_dir is None:
+            return
+        from .rundir import atomic_write
+
+        data = dict(env_id=self.check.env_id, episodes=self.check.episodes,
+                    seed=self.check.seed, speeds=list(self.check.speeds),
+                    every=self.every, solved_at=self.solved_at, history=self.history)
+        atomic_write(self.run_dir / SOLVE_JSON,
+                     lambda p: p.write_text(json.dumps(data, indent=1)))
