@@ -83,9 +83,14 @@ class PickleRefusedError(ValueError):
     """A policy file that is a pickle, not loaded because ``trust_pickle`` is false."""
 
 
-def shipped_policies() -> dict[str, Path]:
-    """The policies shipped in ``PRETRAINED_DIR``, by folder name."""
-    return {d.name: d for d in sorted(PRETRAINED_DIR.iterdir())
+def shipped_policies(version: str | None = None) -> dict[str, Path]:
+    """The policies shipped in ``PRETRAINED_DIR``, by folder name: those of the current
+    tasks (-v1), or with ``version="v0"`` those of the -v0 tasks (``PRETRAINED_DIR/v0``,
+    kept unchanged so that their numbers stay reproducible)."""
+    root = PRETRAINED_DIR if version is None else PRETRAINED_DIR / version
+    if version is not None and (not isinstance(version, str) or not root.is_dir()):
+        raise ValueError(f"no shipped policies of version {version!r} (known: v0)")
+    return {d.name: d for d in sorted(root.iterdir())
             if d.is_dir() and ((d / rundir.POLICY_JSON).is_file()
                                or (d / rundir.MODEL).is_file())}
 

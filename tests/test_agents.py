@@ -18,7 +18,7 @@ from agents.rundir import (checkpoint_model, checkpoint_stats, checkpoint_steps,
 from agents.tasks import make_env, task_info  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-PRETRAINED = ROOT / "agents" / "pretrained" / "ppo"
+PRETRAINED = ROOT / "agents" / "pretrained" / "v0" / "ppo"   # a CPABicycle-v0 policy
 FRESH_SEED = 7_000_000  # disjoint from training (0..), EvalCallback (1e6..) and train.py's eval
 
 
@@ -28,11 +28,14 @@ def env():
 
 
 @pytest.mark.slow
-def test_shipped_ppo_balances_below_the_weave_speed():
-    """100 fresh-seed episodes at targets drawn from the default range: >= 95% balanced and
-    every one survives."""
-    s = summarize(evaluate(load_policy(PRETRAINED), 100, FRESH_SEED))["overall"]
-    assert s["success"] >= 0.95
+def test_shipped_ppo_balances_below_the_weave_speed_on_course():
+    """The shipped ppo on CPABicycle-v1, 200 episodes on seeds only this test uses, targets
+    drawn from the default range: >= 99 % balanced (heading criterion included), all
+    survive."""
+    policy = load_policy(ROOT / "agents" / "pretrained" / "ppo")
+    assert policy.env_id == "CPABicycle-v1"
+    s = summarize(evaluate(policy, 200, 9_100_000, env_id="CPABicycle-v1"))["overall"]
+    assert s["success"] >= 0.99, s
     assert s["survival"] == 1.0
 
 
@@ -45,11 +48,16 @@ def test_passive_fails_where_lqr_succeeds_at_low_speed(env):
 
 
 def test_lqr_gain_schedule_interpolates_the_analysis_gains(env):
-    from cpa_gym.analysis.control import lqr_gain
+    from cpa_gym.analysis.control import heading_lqr_gain, lqr_gain
     pol = LQRPolicy.from_env(env)
+    bike = task_info(env).bike
     for chi in (20.0, 55.5, 64.0):
         np.testing.assert_allclose(pol.gain(np.array([chi]))[0],
-                                   lqr_gain(task_info(env).bike, chi).ravel(), rtol=2e-2)
+                                   heading_lqr_gain(bike, chi).ravel(), rtol=2e-2)
+    flat = LQRPolicy.from_env(env, heading=False)        # the 4-state LQR, no heading loop
+    for chi in (20.0, 55.5, 64.0):
+        np.testing.assert_allclose(flat.gain(np.array([chi]))[0],
+                                   np.r_[lqr_gain(bike, chi).ravel(), 0.0], rtol=2e-2)
 
 
 def test_load_policy_rejects_corrupt_and_mismatched_files(tmp_path):

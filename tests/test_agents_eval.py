@@ -17,7 +17,7 @@ from agents.policies import load_policy  # noqa: E402
 from agents.tasks import make_env, task_info  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-PRETRAINED = ROOT / "agents" / "pretrained" / "ppo"
+PRETRAINED = ROOT / "agents" / "pretrained" / "v0" / "ppo"   # a CPABicycle-v0 policy
 FRESH_SEED = 7_000_000
 
 

@@ -168,9 +168,9 @@ def test_shipped_policies_act_as_their_pickled_files_did():
     """The actions the shipped model.zip + vecnormalize.pkl gave before the conversion
     (tests/shipped_policy_actions.json, computed from them with SB3 itself)."""
     expected = json.loads(EXPECTED.read_text())["policies"]
-    assert sorted(expected) == sorted(shipped_policies()) == ["full-range", "ppo", "robust"]
+    assert sorted(expected) == sorted(shipped_policies("v0")) == ["full-range", "ppo", "robust"]
     for name, d in expected.items():
-        got = load_policy(PRETRAINED_DIR / name).predict(np.array(d["obs"], np.float32))
+        got = load_policy(PRETRAINED_DIR / "v0" / name).predict(np.array(d["obs"], np.float32))
         np.testing.assert_allclose(got, np.array(d["actions"], np.float32), rtol=0, atol=1e-6,
                                    err_msg=name)
 
@@ -190,7 +190,9 @@ sys.addaudithook(_audit)
 def test_no_shipped_policy_is_a_pickle_and_loading_one_unpickles_nothing(monkeypatch):
     import cloudpickle
 
-    for d in shipped_policies().values():
+    shipped = {**{f"v0/{k}": v for k, v in shipped_policies("v0").items()},
+               **shipped_policies()}
+    for d in shipped.values():
         assert sorted(p.name for p in d.iterdir()) == sorted((*rundir.SAFE_FILES, rundir.META))
         for f in (rundir.POLICY_WEIGHTS, rundir.NORMALIZE):
             with np.load(d / f, allow_pickle=False) as z:
@@ -210,10 +212,12 @@ def test_no_shipped_policy_is_a_pickle_and_loading_one_unpickles_nothing(monkeyp
     monkeypatch.setattr(torch, "load", refuse)
     _UNPICKLED[:] = ["watching"]
     try:
-        for name, d in shipped_policies().items():
+        for name, d in shipped.items():
             pol = load_policy(d)
             assert not pol.pickled and pol.vec_normalize is not None
-            assert pol.predict(OBS[:5]).shape == (5, 2)
+            obs = np.zeros((5, pol.obs_size), np.float32)
+            obs[:, :OBS.shape[1]] = OBS[:5, :pol.obs_size]
+            assert pol.predict(obs).shape == (5, 2)
     finally:
         seen, _UNPICKLED[:] = _UNPICKLED[1:], []
     assert seen == []          # not one global resolved by any unpickler
