@@ -212,14 +212,17 @@ class _Progress:
 
 
 def evaluate(policy, episodes: int, seed: int = 0, env_kwargs: dict | None = None,
-             speeds=None, *, env_id: str = DEFAULT_ENV_ID, options: dict | None = None,
+             speeds=None, *, env_id: str | None = None, options: dict | None = None,
              batch: int = DEFAULT_BATCH, progress=False, desc: str | None = None) -> list[dict]:
     """Run ``episodes`` episodes (per target speed when ``speeds`` is given) of ``policy`` on
     ``env_id`` with ``env_kwargs``; one result dict per episode (see ``episode_result``).
 
-    ``options``: reset options (scalars) for every episode, e.g. ``{"alpha": 0.2}``.
+    ``env_id`` None: the task the policy was trained on (``policy.env_id``), else
+    ``DEFAULT_ENV_ID``. ``options``: reset options (scalars) for every episode, e.g.
+    ``{"alpha": 0.2}``.
     ``progress``: True for a progress bar, or a tqdm bar to advance (in env steps)."""
     jobs = _jobs(episodes, seed, speeds)
+    env_id = env_id or getattr(policy, "env_id", None) or DEFAULT_ENV_ID
     env_kwargs = policy_env_kwargs(policy, env_kwargs)
     if options is not None and not isinstance(options, dict):
         raise TypeError(f"options must be a dict or None, got {type(options).__name__}")

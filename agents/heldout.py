@@ -23,7 +23,8 @@ below their steer-only limit and others above their weave speed.
 (``agents.policies.load_policy``; default the shipped ``robust`` and ``full-range``), ``lqr``
 designed for each bicycle (an oracle that knows the parameters) and ``lqr-nominal``,
 designed for the thesis bicycle and applied to each (``agents.baselines``). Each bicycle is
-evaluated with ``agents.evaluate.evaluate`` on ``CPABicycleFullRange-v0`` with ``params``
+evaluated with ``agents.evaluate.evaluate`` on ``--env`` (default
+``CPABicycleFullRange-v1``; ``CPABicycleFullRange-v0`` for the v0 policies) with ``params``
 set to it and ``init_roll`` = ``--max-roll`` (default 3 degrees), ``K`` episodes per grid
 speed, episode seeds ``seed + 1000 i + ...`` for bicycle i; "balanced" is
 ``agents.evaluate``'s measure.
@@ -45,13 +46,15 @@ from .evaluate import ATLAS_SPEEDS, evaluate, make_policy, one_line, summarize
 from .tasks import make_env, task_info
 
 __all__ = ["HELD_OUT_FILE", "HELD_OUT_SEED", "HELD_OUT_N", "HELD_OUT_SPREAD", "ENV_ID",
+           "EVAL_ENV_ID",
            "draw_heldout", "load_heldout", "grid_speeds", "evaluate_heldout", "format_heldout"]
 
 HELD_OUT_FILE = Path(__file__).with_name("heldout") / "bicycles.json"
 HELD_OUT_SEED = 20_261_213
 HELD_OUT_N = 100
 HELD_OUT_SPREAD = 0.2
-ENV_ID = "CPABicycleFullRange-v0"
+ENV_ID = "CPABicycleFullRange-v0"      # the task whose draws made the set (bicycles only)
+EVAL_ENV_ID = "CPABicycleFullRange-v1"  # the task they are ridden on by default
 DEFAULT_POLICIES = ("robust", "full-range", "lqr", "lqr-nominal")
 
 
@@ -87,20 +90,26 @@ def grid_speeds(bicycle_range, nominal_range, speeds=ATLAS_SPEEDS) -> list[float
 
 
 def evaluate_heldout(policies: dict, bicycles, episodes: int = 4, seed: int = 9_600_000,
-                     max_roll_deg: float = 3.0, speeds=ATLAS_SPEEDS, progress=False) -> dict:
+                     max_roll_deg: float = 3.0, speeds=ATLAS_SPEEDS, progress=False,
+                     env_id: str = EVAL_ENV_ID) -> dict:
     """{policy name: per-episode results} over ``bicycles`` at the mapped grid ``speeds``.
 
     ``policies``: name -> a loaded policy, or a baseline name (built per bicycle). Each result
     gets ``bicycle`` (index) and ``grid_speed`` (the nominal speed it maps from)."""
-    nominal = task_info(make_env(ENV_ID)).target_speeds
+    nominal = task_info(make_env(env_id)).target_speeds
     out = {name: [] for name in policies}
     for i, b in enumerate(bicycles):
         kw = {"params": b, "init_roll": math.radians(max_roll_deg)}
-        env = make_env(ENV_ID, kw)
+        env = make_env(env_id, kw)
         vs = grid_speeds(task_info(env).target_speeds, nominal, speeds)
         for name, pol in policies.items():
             p = make_policy(pol, env) if isinstance(pol, str) else pol
-            res = evaluate(p, episodes, seed + 1000 * i, kw, vs, env_id=ENV_ID)
+            own = getattr(p, "env_id", None)     # a trained policy rides its own task's version
+            if own is not None and own != env_id and own.split("-")[0] == env_id.split("-")[0]:
+                ride = own
+            else:
+                ride = env_id
+            res = evaluate(p, episodes, seed + 1000 * i, kw, vs, env_id=ride)
             for r in res:
                 j = min(range(len(vs)), key=lambda k: abs(vs[k] - r["target_speed"]))
                 r["bicycle"], r["grid_speed"] = i, float(speeds[j])
@@ -158,6 +167,9 @@ def main(argv=None):
                     help="seed of --draw (another seed draws a validation set: choose "
                          "between candidate policies on it, never on the held-out set)")
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--env", default=EVAL_ENV_ID, metavar="ID",
+                    help=f"the task the bicycles are ridden on (default {EVAL_ENV_ID}; the v0 "
+                         f"policies: {ENV_ID})")
     ap.add_argument("--trust-pickle", action="store_true",
                     help="also load SB3 .zip/.pkl policy files: they are pickles, and loading "
                          "one runs the code it holds (only for files you trust; python -m "
@@ -194,9 +206,9 @@ def main(argv=None):
         except (OSError, ValueError, TypeError) as e:
             ap.error(f"--policy {spec}: {one_line(e)}")
     reports = evaluate_heldout(policies, bikes, a.episodes, a.seed, a.max_roll,
-                               progress=not a.no_progress)
+                               progress=not a.no_progress, env_id=a.env)
     kind = "held-out bicycles" if a.bicycles.resolve() == HELD_OUT_FILE.resolve() else "bicycles"
-    print(f"{len(bikes)} {kind} ({a.bicycles}), ±{a.max_roll:g}° initial roll, "
+    print(f"{a.env}: {len(bikes)} {kind} ({a.bicycles}), ±{a.max_roll:g}° initial roll, "
           f"{a.episodes} episodes per bicycle and grid speed")
     print(format_heldout(reports))
     if a.json:

@@ -15,10 +15,25 @@ import gymnasium as gym
 
 import cpa_gym  # noqa: F401  (registers the tasks)
 
-__all__ = ["DEFAULT_ENV_ID", "env_ids", "check_env_id", "make_env", "make_vec_env",
+__all__ = ["DEFAULT_ENV_ID", "TRAIN_ENV_ID", "TRAINING_ENV_KWARGS", "env_ids", "check_env_id", "make_env", "make_vec_env",
            "make_sb3_env", "TaskInfo", "task_info", "steer_only_limit"]
 
 DEFAULT_ENV_ID = "CPABicycle-v0"
+#: What ``python train.py`` trains without ``--env``: the whole speed range, on course.
+TRAIN_ENV_ID = "CPABicycleFullRange-v1"
+
+#: The training variant of each -v1 task, train.py's ``--env-kwargs`` when none is given
+#: (``--env-kwargs '{}'`` trains on the task itself): heading commands that change within
+#: +-60 deg every few seconds, so that a policy learns to turn as well as to hold a heading;
+#: for the full-range task also 25 deg starts and 6 s episodes (more falls to learn from
+#: per env step). Evaluation is always on the registered task.
+TRAINING_ENV_KWARGS = {
+    "CPABicycle-v1": {"heading_command": "random", "heading_interval": 3.0,
+                      "heading_range": 1.047198},
+    "CPABicycleFullRange-v1": {"init_roll": 0.436332, "time_limit": 6.0,
+                               "heading_command": "random", "heading_interval": 2.0,
+                               "heading_range": 1.047198},
+}
 
 
 def env_ids() -> list[str]:

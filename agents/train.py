@@ -1,7 +1,8 @@
 """Train a Stable-Baselines3 agent to balance the CPA bicycle below its self-stable speed.
 
-    python train.py                      # PPO on CPABicycle-v0, defaults of configs/ppo.yaml
-    python train.py --env CPABicycleFullRange-v0
+    python train.py                      # PPO on CPABicycleFullRange-v1, configs/ppo.yaml
+    python train.py --env CPABicycle-v1  # 2.45-3.88 m/s only
+    python train.py --env CPABicycleFullRange-v0 --env-kwargs '{}'   # the -v0 task
     python train.py --algo sac --seed 1 --timesteps 100000 --out runs/sac1
     python train.py --resume runs/ppo-seed0             # its newest complete checkpoint
     python train.py --env CPABicycleFullRange-v0 --hyperparams '{"frame_stack": 4}'
@@ -51,7 +52,7 @@ from . import rundir
 from .algos import (ALGOS, ZOO_KEYS, algo_class, algo_of_model, config_env_ids, hyperparams,
                     learning_starts)
 from .evaluate import check_task, json_object, one_line
-from .tasks import DEFAULT_ENV_ID, env_ids
+from .tasks import TRAIN_ENV_ID, TRAINING_ENV_KWARGS, env_ids
 
 __all__ = ["TrainPlan", "parse_args", "train", "final_evaluation", "main", "versions",
            "cpu_model", "EVAL_CALLBACK_SEED", "FINAL_EVAL_SEED"]
@@ -154,7 +155,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--algo", choices=tuple(ALGOS),
                     help="default ppo (a resumed run: the checkpoint's)")
     ap.add_argument("--env", metavar="ID",
-                    help=f"task id ({', '.join(env_ids())}); default {DEFAULT_ENV_ID} (a "
+                    help=f"task id ({', '.join(env_ids())}); default {TRAIN_ENV_ID} (a "
                          f"resumed run: its own)")
     ap.add_argument("--seed", type=int, help="default 0 (a resumed run: its own)")
     ap.add_argument("--timesteps", type=int, help="override n_timesteps of the config")
@@ -225,8 +226,13 @@ def parse_args(argv=None, ap: argparse.ArgumentParser | None = None) -> TrainPla
     else:
         algo = a.algo or "ppo"
     seed = a.seed if a.seed is not None else int(meta.get("seed") or 0)
-    env_id = a.env or meta.get("env_id") or DEFAULT_ENV_ID
-    env_kwargs = a.env_kwargs if a.env_kwargs is not None else dict(meta.get("env_kwargs") or {})
+    env_id = a.env or meta.get("env_id") or TRAIN_ENV_ID
+    if a.env_kwargs is not None:
+        env_kwargs = a.env_kwargs
+    elif resume is not None:
+        env_kwargs = dict(meta.get("env_kwargs") or {})
+    else:
+        env_kwargs = dict(TRAINING_ENV_KWARGS.get(env_id, {}))
     check_task(ap, env_id, env_kwargs).close()   # the task's own validation, once
 
     try:
@@ -466,9 +472,45 @@ def final_evaluation(plan: TrainPlan) -> dict:
     return summaries
 
 
+def _announce(argv) -> None:
+    """The first line, before anything slow: what is about to happen."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    env = next((args[i + 1] for i, x in enumerate(args[:-1]) if x == "--env"), TRAIN_ENV_ID)
+    print(f"{_prog()}: training on {env}; checking the command line and loading the model "
+          f"(the first run on a machine compiles it: about a minute, then cached)",
+          flush=True)
+
+
+def next_steps(plan: TrainPlan) -> str:
+    """The commands that load, evaluate and record a video of the run ``plan`` wrote."""
+    out = shlex.quote(str(plan.out))
+    return "\n".join([
+        "Next:",
+        f"  load it:      python -c \"from cpa_gym_agents import load_policy; "
+        f"p = load_policy('{plan.out}'); print(p.predict([0.0] * p.obs_size))\"",
+        f"  evaluate it:  python -m cpa_gym_agents.evaluate --policy {out} lqr --speeds "
+        + " ".join(f"{v:g}" for v in (0.56, 0.8, 1.2, 1.8, 2.45, 3.0, 3.5, 3.88))
+        + " --episodes 50",
+        f"  watch it:     python -m cpa_gym_agents.video --policy {out} --speed 0.8 --out videos/",
+        f"  top view:     python -m cpa_gym_agents.evaluate --policy {out} lqr --trajectories "
+        f"trajectories.png"])
+
+
 def main(argv=None) -> int:
+    _announce(argv)
     ap = build_parser()
+    from cpa_gym.warmup import warm_up
+
+    warm_up(TRAINING_ENV_KWARGS.get(TRAIN_ENV_ID), threaded=True, file=sys.stdout,
+            prefix="  compiling: ")
     plan = parse_args(argv, ap)
+    rollout = plan.n_envs * int(plan.algo_kwargs.get("n_steps", 1)) if plan.algo == "ppo" \
+        else plan.n_envs
+    steps = -(-plan.total_timesteps // rollout) * rollout
+    print(f"{plan.algo.upper()} on {plan.env_id} {json.dumps(plan.env_kwargs)}: {steps:,d} env "
+          f"steps (--timesteps {plan.total_timesteps:,d} rounded up to whole rollouts of "
+          f"{rollout:,d} = {plan.n_envs} envs x {rollout // plan.n_envs} steps) -> {plan.out}",
+          flush=True)
     try:
         model, _, meta = train(plan)
     except UsageError as e:
@@ -478,6 +520,7 @@ def main(argv=None) -> int:
         print(f"exported the policy (no pickles) -> {plan.export}")
     if plan.eval_episodes > 0:
         final_evaluation(plan)
+    print(next_steps(plan))
     return 0
 
 

@@ -121,7 +121,7 @@ def test_resume_continues_its_own_run_without_overwrite(tmp_path, capsys):
     assert train_main(["--out", str(out), "--timesteps", "512", *common]) == 0
     plan = parse_args(["--resume", str(out), "--timesteps", "768", *common])
     assert plan.out == out and plan.resume == rundir.checkpoint_model(out, 512)
-    assert plan.algo == "ppo" and plan.env_id == "CPABicycle-v0"
+    assert plan.algo == "ppo" and plan.env_id == "CPABicycleFullRange-v1"   # the main job
     # Into another run's folder it needs --overwrite, which may not delete its own source.
     other = tmp_path / "other"
     _earlier_run(other)

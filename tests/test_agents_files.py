@@ -65,8 +65,8 @@ class _RecordWhatWasSaved(BaseCallback):
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("roundtrip") / "run"
-    plan = parse_args(["--timesteps", "1024", "--n-envs", "4", "--checkpoint-every", "256",
-                       "--eval-episodes", "0", "--no-progress", "--hyperparams", TINY_PPO,
+    plan = parse_args(["--env", "CPABicycle-v0", "--timesteps", "1024", "--n-envs", "4",
+                       "--checkpoint-every", "256", "--eval-episodes", "0", "--no-progress", "--hyperparams", TINY_PPO,
                        "--out", str(out), "--export", str(out.parent / "shipped")])
     rec = _RecordWhatWasSaved(out)
     model, venv, _ = train(plan, callback=rec)

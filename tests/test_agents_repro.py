@@ -56,4 +56,24 @@ def test_same_seed_gives_bit_identical_weights_in_process_and_in_a_fresh_interpr
     assert meta["cpu"] and meta["torch_threads"] == 1
     assert meta["train_seconds"] > 0 and meta["status"] == "done"
     assert meta["command"].startswith("python train.py") and "--seed 3" in meta["command"]
-    assert meta["seed"] == 3 and meta["env_id"] == "CPABicycle-v0" and meta["timesteps"] >= 1024
+    assert meta["seed"] == 3 and meta["env_id"] == "CPABicycleFullRange-v1"  # the main job's
+    assert meta["timesteps"] >= 1024
+
+
+@pytest.mark.slow
+def test_torch_threads_flag_is_recorded_and_a_two_thread_run_is_bit_reproducible(tmp_path):
+    args = [*ARGS, "--seed", "5", "--torch-threads", "2"]
+    train(parse_args([*args, "--out", str(tmp_path / "a")]))
+    train(parse_args([*args, "--out", str(tmp_path / "b")]))
+    assert _identical(_weights(tmp_path / "a"), _weights(tmp_path / "b"))
+    meta = json.loads((tmp_path / "a" / "meta.json").read_text())
+    assert meta["torch_threads"] == 2
+    import torch
+
+    assert torch.get_num_threads() == 2          # train() set it; restore the suite's
+    torch.set_num_threads(1)
+
+
+def test_torch_threads_flag_is_validated():
+    with pytest.raises(SystemExit):
+        parse_args([*ARGS, "--torch-threads", "0", "--out", "/nonexistent/x"])

@@ -1,0 +1,12 @@
+# The full-range recipes of full_range.yaml with a budget long enough to solve
+# CPABicycleFullRange-v1 (6M steps): python -m agents.seeds agents/configs/recipes/full_range_long.yaml
+name: full_range_long
+env: CPABicycleFullRange-v1
+train_env_kwargs: {init_roll: 0.436332, time_limit: 6.0, heading_command: random,
+                   heading_interval: 2.0, heading_range: 1.047198}
+timesteps: 6000000
+check: {every: 250000, episodes: 20}
+confirm: {episodes: 50}
+recipes:
+  today: {n_envs: 16, hyperparams: {n_steps: 256, batch_size: 1024, n_epochs: 10}}
+  wide: {n_envs: 256, hyperparams: {n_steps: 32, batch_size: 4096, n_epochs: 5}}
