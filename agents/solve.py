@@ -38,9 +38,9 @@ LQR_HIGH = 0.9            # where the LQR balances less often than this, the pol
 SOLVE_JSON = "solve.json"
 
 
-def _rates(results, speeds) -> list[float]:
+def _rates(results, speeds, key="success") -> list[float]:
     by = summarize(results)["by_speed"]
-    return [by[str(round(float(v), 6))]["success"] for v in speeds]
+    return [by[str(round(float(v), 6))][key] for v in speeds]
 
 
 def meets_targets(small, large, lqr_large, min_rate: float = 0.99) -> tuple[bool, list[str]]:
@@ -76,18 +76,21 @@ class SolveCheck:
         lqr = make_baseline("lqr", make_env(self.env_id, self.kw))
         self.lqr_large = self.run(lqr, LARGE_ROLL_DEG)
 
-    def run(self, policy, roll_deg: float) -> list[float]:
+    def run(self, policy, roll_deg: float, key: str = "success") -> list[float]:
         res = evaluate(policy, self.episodes, self.seed, {**self.kw,
                                                           "init_roll": math.radians(roll_deg)},
                        list(self.speeds), env_id=self.env_id)
-        return _rates(res, self.speeds)
+        self._last = res
+        return _rates(res, self.speeds, key)
 
     def __call__(self, policy) -> dict:
         small = self.run(policy, SMALL_ROLL_DEG)
+        small_survived = _rates(self._last, self.speeds, "survival")
         large = self.run(policy, LARGE_ROLL_DEG)
+        large_survived = _rates(self._last, self.speeds, "survival")
         ok, why = meets_targets(small, large, self.lqr_large, self.min_rate)
         return dict(solved=ok, small=small, large=large, lqr_large=list(self.lqr_large),
-                    why=why)
+                    small_survived=small_survived, large_survived=large_survived, why=why)
 
 
 class LivePolicy:

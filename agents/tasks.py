@@ -23,16 +23,16 @@ DEFAULT_ENV_ID = "CPABicycle-v0"
 TRAIN_ENV_ID = "CPABicycleFullRange-v1"
 
 #: The training variant of each -v1 task, train.py's ``--env-kwargs`` when none is given
-#: (``--env-kwargs '{}'`` trains on the task itself): heading commands that change within
-#: +-60 deg every few seconds, so that a policy learns to turn as well as to hold a heading;
-#: for the full-range task also 25 deg starts and 6 s episodes (more falls to learn from
-#: per env step). Evaluation is always on the registered task.
+#: (``--env-kwargs '{}'`` trains on the task itself): the first half of each episode holds
+#: the heading at reset, at 5 s a new command within +-45 deg arrives, so a policy learns to
+#: hold and to turn (a command every 2 s within +-60 deg asked for turns that take longer
+#: than 2 s at low speed, and trained slower); for the full-range task also 25 deg starts.
+#: Evaluation is always on the registered task.
 TRAINING_ENV_KWARGS = {
-    "CPABicycle-v1": {"heading_command": "random", "heading_interval": 3.0,
-                      "heading_range": 1.047198},
-    "CPABicycleFullRange-v1": {"init_roll": 0.436332, "time_limit": 6.0,
-                               "heading_command": "random", "heading_interval": 2.0,
-                               "heading_range": 1.047198},
+    "CPABicycle-v1": {"heading_command": "random", "heading_interval": 5.0,
+                      "heading_range": 0.785398},
+    "CPABicycleFullRange-v1": {"init_roll": 0.436332, "heading_command": "random",
+                               "heading_interval": 5.0, "heading_range": 0.785398},
 }
 
 

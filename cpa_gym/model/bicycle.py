@@ -168,6 +168,8 @@ class CPABicycle:
         (``B + w cos(lambda) x_3``), which puts the axis ``R sin(lambda)`` away from E; use it
         to reproduce the published numbers.
 
+    Notes
+    -----
     Inputs are a steer torque ``T_s`` (N m, about the steering axis, positive turning the
     handlebar left) and a rear-wheel drive torque ``T_r`` (N m, positive driving forward).
     """

@@ -2,10 +2,11 @@
 # targets): python -m agents.seeds agents/configs/recipes/full_range.yaml --seeds 5
 name: full_range
 env: CPABicycleFullRange-v1
-# The training variant of the task: 25 deg starts, 6 s episodes, a new heading command
-# within +-60 deg every 2 s (so that the policy learns to turn as well as to hold).
-train_env_kwargs: {init_roll: 0.436332, time_limit: 6.0, heading_command: random,
-                   heading_interval: 2.0, heading_range: 1.047198}
+# The training variant of the task (agents.tasks.TRAINING_ENV_KWARGS): 25 deg starts and a
+# new heading command within +-45 deg at 5 s (the first half holds the heading at reset, the
+# second half turns: a policy learns both).
+train_env_kwargs: {init_roll: 0.436332, heading_command: random, heading_interval: 5.0,
+                   heading_range: 0.785398}
 timesteps: 1000000
 check: {every: 100000, episodes: 20}
 confirm: {episodes: 50}

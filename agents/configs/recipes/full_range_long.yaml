@@ -2,8 +2,8 @@
 # CPABicycleFullRange-v1 (6M steps): python -m agents.seeds agents/configs/recipes/full_range_long.yaml
 name: full_range_long
 env: CPABicycleFullRange-v1
-train_env_kwargs: {init_roll: 0.436332, time_limit: 6.0, heading_command: random,
-                   heading_interval: 2.0, heading_range: 1.047198}
+train_env_kwargs: {init_roll: 0.436332, heading_command: random, heading_interval: 5.0,
+                   heading_range: 0.785398}
 timesteps: 6000000
 check: {every: 250000, episodes: 20}
 confirm: {episodes: 50}
