@@ -1,5 +1,6 @@
-"""Baseline controllers for the CPA bicycle tasks, with the same ``predict`` interface as
-the trained policies (a batch of observations in, a batch of actions in [-1, 1] out).
+"""Baseline controllers for the CPA bicycle tasks, with the same interface as the trained
+policies: ``act`` (a batch of observations in, a batch of actions in [-1, 1] out) and SB3's
+``predict`` (``agents.acting``).
 
 * ``PassivePolicy``: zero torques: the bicycle's own self-stability.
 * ``LQRPolicy``: what a control engineer would build: a gain-scheduled LQR on the linearised
@@ -21,6 +22,7 @@ from cpa_gym import CPABicycle
 from cpa_gym.analysis.control import heading_lqr_gain
 from cpa_gym.envs import OBS_NAMES
 
+from .acting import SB3Predict
 from .tasks import task_info
 
 __all__ = ["BASELINES", "PassivePolicy", "LQRPolicy", "nominal_lqr", "make_baseline"]
@@ -28,7 +30,7 @@ __all__ = ["BASELINES", "PassivePolicy", "LQRPolicy", "nominal_lqr", "make_basel
 _I = {n: i for i, n in enumerate(OBS_NAMES)}
 
 
-class PassivePolicy:
+class PassivePolicy(SB3Predict):
     """Zero steer and wheel torque."""
 
     name = "passive"
@@ -36,12 +38,12 @@ class PassivePolicy:
     def reset(self, n_envs: int) -> None:
         pass
 
-    def predict(self, obs, episode_start=None):
+    def act(self, obs, episode_start=None, deterministic=True):
         obs = np.atleast_2d(obs)
         return np.zeros((obs.shape[0], 2), dtype=np.float32)
 
 
-class LQRPolicy:
+class LQRPolicy(SB3Predict):
     """Gain-scheduled LQR on steer torque, with the heading error as a fifth state, plus a PI
     speed loop on the rear-wheel torque.
 
@@ -121,7 +123,7 @@ class LQRPolicy:
         self.last_rate = rate.copy()
         return self.yaw
 
-    def predict(self, obs, episode_start=None):
+    def act(self, obs, episode_start=None, deterministic=True):
         obs = np.atleast_2d(np.asarray(obs, dtype=np.float64))
         n = obs.shape[0]
         if self.integral.shape != (n,):

@@ -286,7 +286,7 @@ def _run_batch(policy, jobs, env_id, env_kwargs, options, bar) -> list[dict]:
     while alive.any():
         if t >= cap:
             raise RuntimeError(f"{env_id}: episodes ran past their {cap}-step time limit")
-        act = np.asarray(policy.predict(obs, episode_start=np.full(n, t == 0)), np.float32)
+        act = np.asarray(policy.act(obs, episode_start=np.full(n, t == 0)), np.float32)
         # NEXT_STEP autoreset: a row whose episode ended is reset by this step; it stays out
         # of the record (alive is False) and its action is ignored.
         obs, _, _, _, info = venv.step(act)
@@ -450,7 +450,7 @@ def episode_strip(policy, png, seed: int = 0, env_kwargs=None, n_frames: int = 6
     frames, t = [env.render()], [0.0]
     every = max(1, task.max_steps // (n_frames - 1))
     for k in range(1, task.max_steps + 1):
-        obs, _, term, trunc, info = env.step(policy.predict(obs, [k == 1])[0])
+        obs, _, term, trunc, info = env.step(policy.act(obs, [k == 1])[0])
         if k % every == 0 or term or trunc:
             frames.append(env.render())
             t.append(k * task.dt)
@@ -590,7 +590,7 @@ def trajectories(policy, speeds, seed: int = 0, env_id: str = DEFAULT_ENV_ID,
         head = float(np.asarray(info.get("target_heading", info["heading"]))[0])
         while not reason:
             obs, _, term, trunc, info = venv.step(
-                np.asarray(policy.predict(obs, episode_start=np.array([t == 0])), np.float32))
+                np.asarray(policy.act(obs, episode_start=np.array([t == 0])), np.float32))
             xy.append(np.asarray(info["position"][0], float))
             t += 1
             if term[0] or trunc[0]:
@@ -739,8 +739,16 @@ def main(argv=None):
             kw["params"] = BicycleParameters.load_json(a.params)
         except (OSError, ValueError, TypeError, KeyError) as e:
             ap.error(f"--params: {a.params}: {one_line(e)}")
+    specs = list(a.policy or [])
+    if a.atlas is not None and not specs:
+        from .baselines import BASELINES
+        from .policies import shipped_policies
+
+        # lqr-nominal is lqr on the nominal bicycle: listed only for another bicycle.
+        specs = [str(p) for p in shipped_policies().values()] + [
+            b for b in BASELINES if b != "lqr-nominal" or "params" in kw]
     if a.env is None:
-        a.env = policy_task(a.policy or []) or DEFAULT_ENV_ID
+        a.env = policy_task(specs) or DEFAULT_ENV_ID
     probe = check_task(ap, a.env, kw)
     options = None
     if a.target_heading is not None:
@@ -770,14 +778,6 @@ def main(argv=None):
         except (TypeError, ValueError, OverflowError) as e:
             ap.error(f"--rolls: {r:g} degrees (init_roll {math.radians(r):.4g} rad): "
                      f"{one_line(e)}")
-    specs = list(a.policy or [])
-    if a.atlas is not None and not specs:
-        from .baselines import BASELINES
-        from .policies import shipped_policies
-
-        # lqr-nominal is lqr on the nominal bicycle: listed only for another bicycle.
-        specs = [str(p) for p in shipped_policies().values()] + [
-            b for b in BASELINES if b != "lqr-nominal" or "params" in kw]
     policies = {}
     for spec in specs:
         try:

@@ -157,7 +157,7 @@ def max_action_difference(a: SB3Policy, b: SB3Policy, obs: np.ndarray, rows: int
     blocks = [obs[i:i + rows] for i in range(0, n, rows)] + ([obs[n:]] if n < len(obs) else [])
     for i, x in enumerate(blocks):
         start = None if i == 0 or len(x) != rows else rng.random(rows) < 0.1
-        worst = max(worst, float(np.max(np.abs(a.predict(x, start) - b.predict(x, start)))))
+        worst = max(worst, float(np.max(np.abs(a.act(x, start) - b.act(x, start)))))
     return worst
 
 

@@ -3,7 +3,7 @@
 A policy is a network plus the VecNormalize statistics it was trained with. Load one with::
 
     from agents import load_policy
-    policy = load_policy("agents/pretrained/ppo")      # then policy.predict(obs) -> actions
+    policy = load_policy("agents/pretrained/ppo")   # then action, _ = policy.predict(obs)
 
 It comes in one of two forms (``agents.rundir`` has the names):
 
@@ -58,6 +58,7 @@ from pathlib import Path
 import numpy as np
 
 from . import rundir
+from .acting import SB3Predict
 from .algos import algo_class, algo_of_model, check_algo
 
 __all__ = ["SB3Policy", "load_policy", "PRETRAINED_DIR", "shipped_policies",
@@ -95,8 +96,11 @@ def shipped_policies(version: str | None = None) -> dict[str, Path]:
                                or (d / rundir.MODEL).is_file())}
 
 
-class SB3Policy:
+class SB3Policy(SB3Predict):
     """An SB3 policy network plus its VecNormalize (``None``: observations go in raw).
+
+    ``act(obs, episode_start)`` maps a batch of raw observations to a batch of actions in
+    [-1, 1]; ``predict`` is SB3's convention on top of it (``agents.acting``).
 
     ``model`` is anything with SB3's ``predict(obs, deterministic=True)`` and spaces: the
     loaded algorithm (``.zip`` files) or SB3's policy module rebuilt from the safe files.
@@ -140,7 +144,7 @@ class SB3Policy:
         self._stack[:, -self.obs_size:] = obs
         return self._stack.copy()
 
-    def predict(self, obs, episode_start=None):
+    def act(self, obs, episode_start=None, deterministic=True):
         obs = np.atleast_2d(np.asarray(obs, dtype=np.float32))
         if obs.ndim != 2 or obs.shape[1] != self.obs_size:
             need = "".join(f", {k}={v!r}" for k, v in self.env_kwargs.items())
@@ -150,7 +154,7 @@ class SB3Policy:
         x = self.normalize(obs)
         if self.frame_stack > 1:
             x = self.stacked(x, episode_start)
-        act, _ = self.model.predict(x, deterministic=True)
+        act, _ = self.model.predict(x, deterministic=bool(deterministic))
         return np.clip(np.asarray(act, dtype=np.float32).reshape(obs.shape[0], -1), -1, 1)
 
 

@@ -206,7 +206,7 @@ def export_check(algo, out: Path, obs) -> float:
         d = module.forward_inference({"obs": torch.as_tensor(x, dtype=torch.float32)})
     n_act = 2
     ref = np.clip(d["action_dist_inputs"].numpy()[:, :n_act], -1, 1)
-    got = load_policy(out).predict(obs)
+    got = load_policy(out).act(obs)
     return float(np.max(np.abs(ref - got)))
 
 

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .acting import SB3Predict
 from .evaluate import evaluate, summarize
 
 __all__ = ["FULL_RANGE_GRID", "SMALL_ROLL_DEG", "LARGE_ROLL_DEG", "SolveCheck", "LivePolicy",
@@ -93,7 +94,7 @@ class SolveCheck:
                     small_survived=small_survived, large_survived=large_survived, why=why)
 
 
-class LivePolicy:
+class LivePolicy(SB3Predict):
     """The policy of a model that is still training: its current VecNormalize statistics
     (read, not updated) and deterministic actions, behind ``predict``/``reset``."""
 
@@ -103,7 +104,7 @@ class LivePolicy:
     def reset(self, n_envs: int) -> None:
         pass
 
-    def predict(self, obs, episode_start=None):
+    def act(self, obs, episode_start=None, deterministic=True):
         obs = np.atleast_2d(np.asarray(obs, dtype=np.float32))
         vn = self.model.get_vec_normalize_env()
         x = obs if vn is None else vn.normalize_obs(obs)

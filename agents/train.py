@@ -487,7 +487,7 @@ def next_steps(plan: TrainPlan) -> str:
     return "\n".join([
         "Next:",
         f"  load it:      python -c \"from cpa_gym_agents import load_policy; "
-        f"p = load_policy('{plan.out}'); print(p.predict([0.0] * p.obs_size))\"",
+        f"p = load_policy('{plan.out}'); print(p.predict([0.0] * p.obs_size)[0])\"",
         f"  evaluate it:  python -m cpa_gym_agents.evaluate --policy {out} lqr --speeds "
         + " ".join(f"{v:g}" for v in (0.56, 0.8, 1.2, 1.8, 2.45, 3.0, 3.5, 3.88))
         + " --episodes 50",

@@ -48,7 +48,7 @@ def record(policy, out, env_id: str, episodes: int = 1, seed: int = 0, options=N
         policy.reset(1)
         done, first = False, True
         while not done:
-            act = np.asarray(policy.predict(obs[None], np.array([first]))[0], np.float32)
+            act = np.asarray(policy.act(obs[None], np.array([first]))[0], np.float32)
             obs, _, term, trunc, _ = env.step(act)
             done, first = term or trunc, False
     env.close()

@@ -113,7 +113,7 @@ def test_train_saves_loads_resumes_and_evaluates(tmp_path):
     for d in (out, out / "checkpoints", out / "eval"):      # atomic writes leave no debris
         assert not list(d.glob(".*tmp*"))
     policy = load_policy(out)
-    assert policy.predict(np.zeros((3, 8), np.float32)).shape == (3, 2)
+    assert policy.act(np.zeros((3, 8), np.float32)).shape == (3, 2)
 
     out2 = tmp_path / "resumed"
     r = subprocess.run(cmd[:-1] + [str(out2), "--resume", str(ckpt), "--timesteps", "3072"],
@@ -177,3 +177,30 @@ def test_resume_rejects_a_corrupt_checkpoint(tmp_path):
                        capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert r.returncode != 0
     assert "cannot resume from" in r.stderr
+
+
+def test_predict_follows_sb3s_convention_for_policies_and_baselines(env):
+    """One observation in, (action, state) out, as SB3's model.predict: code written for an
+    SB3 model runs unchanged; a batch gives a batch; act() is the batch form."""
+    policy = load_policy(ROOT / "agents" / "pretrained" / "ppo")
+    v1 = make_env("CPABicycle-v1")
+    obs, _ = v1.reset(seed=3)
+    action, state = policy.predict(obs, deterministic=True)
+    assert action.shape == (2,) and state is None
+    np.testing.assert_array_equal(action, policy.act(obs[None])[0])
+    batch, _ = policy.predict(np.stack([obs, obs]))
+    assert batch.shape == (2, 2)
+    sampled, _ = policy.predict(obs, deterministic=False)      # SB3's stochastic actions
+    assert sampled.shape == (2,) and not np.array_equal(sampled, action)
+    for base in (PassivePolicy(), LQRPolicy.from_env(env)):
+        o, _ = env.reset(seed=0)
+        a, s = base.predict(o, episode_start=[True])
+        assert a.shape == (2,) and s is None
+    with pytest.raises(ValueError, match="one flag per observation"):
+        policy.predict(obs, episode_start=[True, False])
+    # The loop of SB3's documentation, unchanged:
+    obs, _ = v1.reset(seed=4)
+    for _ in range(5):
+        action, _states = policy.predict(obs, deterministic=True)
+        obs, reward, terminated, truncated, info = v1.step(action)
+    assert not terminated

@@ -52,7 +52,7 @@ def _reference_loop(policy, jobs, env_kwargs):
     policy.reset(n)
     t = 0
     while alive.any():
-        act = policy.predict(obs, episode_start=np.full(n, t == 0))
+        act = policy.act(obs, episode_start=np.full(n, t == 0))
         for i in np.flatnonzero(alive):
             o, _, term, trunc, info = envs[i].step(act[i])
             obs[i] = o
@@ -141,8 +141,10 @@ def test_atlas_draws_every_shipped_policy_and_baseline(tmp_path, task):
         assert np.shape(rows["success"]) == np.shape(rows["survival"]) == (2, 2)
         assert np.all(np.array(rows["success"]) <= np.array(rows["survival"]))
     # A cell of row R is the evaluation of --speeds ... --max-roll R with the same seeds.
-    lqr = summarize(evaluate(LQRPolicy.from_env(make_env()), 2, 9,
-                             {"init_roll": math.radians(20)}, [1.0, 3.0]))["by_speed"]
+    assert d["env_id"] == "CPABicycleFullRange-v1"           # the shipped policies' task
+    lqr = summarize(evaluate(LQRPolicy.from_env(make_env(d["env_id"])), 2, 9,
+                             {"init_roll": math.radians(20)}, [1.0, 3.0],
+                             env_id=d["env_id"]))["by_speed"]
     assert d["policies"]["lqr"]["survival"][1] == [lqr["1.0"]["survival"], lqr["3.0"]["survival"]]
     assert len(ATLAS_SPEEDS) == 8
 

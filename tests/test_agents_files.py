@@ -81,7 +81,7 @@ def test_every_kind_of_file_train_writes_loads_with_its_statistics(run):
     assert set(kinds.values()) <= set(expected), sorted(map(str, expected))
     for kind, f in kinds.items():
         assert rundir.stats_for(f).is_file(), kind
-        got = load_policy(f, trust_pickle=True).predict(OBS)
+        got = load_policy(f, trust_pickle=True).act(OBS)
         np.testing.assert_array_equal(got, np.clip(expected[f], -1, 1), err_msg=kind)
         if kind != "final":         # pickles only: refused unless trusted
             with pytest.raises(PickleRefusedError, match="trust_pickle=True"):
@@ -93,14 +93,14 @@ def test_every_kind_of_file_train_writes_loads_with_its_statistics(run):
     for f in (out, out / rundir.MODEL, shipped):
         pol = load_policy(f)
         assert not pol.pickled
-        np.testing.assert_array_equal(pol.predict(OBS), np.clip(expected[kinds["final"]], -1, 1),
+        np.testing.assert_array_equal(pol.act(OBS), np.clip(expected[kinds["final"]], -1, 1),
                                       err_msg=str(f))
     # The run directory and a model path without ".zip" name the same files.
-    np.testing.assert_array_equal(load_policy(out).predict(OBS),
-                                  load_policy(out / "model").predict(OBS))
+    np.testing.assert_array_equal(load_policy(out).act(OBS),
+                                  load_policy(out / "model").act(OBS))
     # Not vacuous: the statistics change the actions, and the files differ from each other.
-    raw = load_policy(out, normalize=False).predict(OBS)
-    assert not np.array_equal(raw, load_policy(out).predict(OBS))
+    raw = load_policy(out, normalize=False).act(OBS)
+    assert not np.array_equal(raw, load_policy(out).act(OBS))
     assert not np.array_equal(expected[kinds["final"]], expected[kinds["checkpoint 256"]])
 
 

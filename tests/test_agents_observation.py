@@ -64,7 +64,7 @@ def test_an_observing_policy_gets_environments_that_show_it_the_bicycle(observin
     # The plain 8-number observation is refused with the reason, not a shape error deep in torch.
     obs, _ = make_vec_env(ENV, 2).reset(seed=0)
     with pytest.raises(ValueError, match="observes 13 numbers a step.*observe_params=True"):
-        pol.predict(obs)
+        pol.act(obs)
     # The held-out evaluation builds each bicycle's env itself: it must pass the keyword too.
     out = evaluate_heldout({"obs": pol}, load_heldout()[:1], episodes=1, speeds=(0.55, 3.0))
     assert len(out["obs"]) == 2
@@ -114,7 +114,7 @@ def test_a_stacked_policy_sees_exactly_what_vecframestack_showed_it_in_training(
         np.testing.assert_array_equal(pol.stacked(pol.normalize(raw.astype(np.float32)), start),
                                       want)
         np.testing.assert_array_equal(
-            acting.predict(raw, start),
+            acting.act(raw, start),
             np.clip(acting.model.predict(want, deterministic=True)[0], -1, 1))
         act = rng.uniform(-1, 1, (4, 2)).astype(np.float32)
         want, _, _, _ = chain.step(act)

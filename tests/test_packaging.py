@@ -84,7 +84,7 @@ out = {{}}
 for name in ("ppo", "full-range", "robust"):
     p = load_policy(PRETRAINED_DIR / name)
     assert p.vec_normalize is not None and not p.pickled
-    out[name] = p.predict(obs).tolist()
+    out[name] = p.act(obs).tolist()
 print(json.dumps(out))
 """
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
@@ -99,7 +99,7 @@ print(json.dumps(out))
     torch.set_num_threads(1)                 # as in the subprocess: the same bits
     try:
         for name in ("ppo", "full-range", "robust"):
-            expected = load_policy(ROOT / "agents" / "pretrained" / name).predict(obs)
+            expected = load_policy(ROOT / "agents" / "pretrained" / name).act(obs)
             np.testing.assert_array_equal(np.array(got[name], np.float32), expected)
     finally:
         torch.set_num_threads(threads)

@@ -129,15 +129,15 @@ def test_round_trip_writes_numbers_only_and_loads_without_the_pickles(ppo_run, t
     assert torch.equal(torch.get_rng_state(), rng_before)   # building it drew nothing of ours
     assert (pol.name, pol.env_id, pol.frame_stack, pol.obs_size, pol.env_kwargs, pol.pickled) \
         == ("tiny", ENV, 1, 8, {}, False)
-    np.testing.assert_array_equal(pol.predict(OBS), want)
-    np.testing.assert_array_equal(load_policy(safe / rundir.POLICY_JSON).predict(OBS), want)
+    np.testing.assert_array_equal(pol.act(OBS), want)
+    np.testing.assert_array_equal(load_policy(safe / rundir.POLICY_JSON).act(OBS), want)
     # normalize is VecNormalize's, bit for bit, and the statistics are the run's.
     np.testing.assert_array_equal(pol.normalize(OBS), venv.normalize_obs(OBS))
     assert pol.normalize(OBS).dtype == np.float32
     pol.reset(4)
-    assert pol.predict(OBS[:4], np.ones(4, bool)).shape == (4, 2)
+    assert pol.act(OBS[:4], np.ones(4, bool)).shape == (4, 2)
     raw = load_policy(safe, normalize=False)
-    assert raw.vec_normalize is None and not np.array_equal(raw.predict(OBS), want)
+    assert raw.vec_normalize is None and not np.array_equal(raw.act(OBS), want)
     (safe / rundir.NORMALIZE).unlink()
     with pytest.raises(FileNotFoundError, match="normalize=False"):
         load_policy(safe)
@@ -154,12 +154,12 @@ def test_the_export_acts_exactly_as_the_sb3_model(algo, ppo_run, tmp_path):
         want = _sb3_actions(*_save_sb3_run(src, algo))
     trusted = load_policy(src, trust_pickle=True)
     assert trusted.pickled
-    np.testing.assert_array_equal(trusted.predict(OBS), want)
+    np.testing.assert_array_equal(trusted.act(OBS), want)
     export_policy(src)
     safe = load_policy(_safe_copy(src, tmp_path / "safe"))
     assert not safe.pickled and type(safe.model) is type(trusted.model.policy)
     # The same bits as the SB3 model (the target is 1e-6; it is SB3's own module and ops).
-    np.testing.assert_array_equal(safe.predict(OBS), want)
+    np.testing.assert_array_equal(safe.act(OBS), want)
     # The run directory (model.zip and the safe files together) loads the safe files.
     assert not load_policy(src).pickled and not load_policy(src / rundir.MODEL).pickled
 
@@ -170,7 +170,7 @@ def test_shipped_policies_act_as_their_pickled_files_did():
     expected = json.loads(EXPECTED.read_text())["policies"]
     assert sorted(expected) == sorted(shipped_policies("v0")) == ["full-range", "ppo", "robust"]
     for name, d in expected.items():
-        got = load_policy(PRETRAINED_DIR / "v0" / name).predict(np.array(d["obs"], np.float32))
+        got = load_policy(PRETRAINED_DIR / "v0" / name).act(np.array(d["obs"], np.float32))
         np.testing.assert_allclose(got, np.array(d["actions"], np.float32), rtol=0, atol=1e-6,
                                    err_msg=name)
 
@@ -217,7 +217,7 @@ def test_no_shipped_policy_is_a_pickle_and_loading_one_unpickles_nothing(monkeyp
             assert not pol.pickled and pol.vec_normalize is not None
             obs = np.zeros((5, pol.obs_size), np.float32)
             obs[:, :OBS.shape[1]] = OBS[:5, :pol.obs_size]
-            assert pol.predict(obs).shape == (5, 2)
+            assert pol.act(obs).shape == (5, 2)
     finally:
         seen, _UNPICKLED[:] = _UNPICKLED[1:], []
     assert seen == []          # not one global resolved by any unpickler
@@ -313,10 +313,10 @@ def test_sb3_files_load_only_when_trusted_and_say_how_to_convert(ppo_run, tmp_pa
         load_policy(lone)
     pol = load_policy(lone, trust_pickle=True)
     assert pol.pickled and pol.env_id == ENV
-    np.testing.assert_array_equal(pol.predict(OBS), want)
+    np.testing.assert_array_equal(pol.act(OBS), want)
     # The command the message gives converts it; afterwards it loads untrusted.
     assert export_main([str(lone)]) == 0
-    np.testing.assert_array_equal(load_policy(lone).predict(OBS), want)
+    np.testing.assert_array_equal(load_policy(lone).act(OBS), want)
 
 
 # --------------------------------------------------------------------------- the CLI, errors
@@ -335,7 +335,7 @@ def test_the_export_cli_and_its_refusals(ppo_run, tmp_path, capsys):
     assert export_main([str(ck), "--out", str(out)]) == 0
     assert "largest difference 0" in capsys.readouterr().out
     assert sorted(p.name for p in out.iterdir()) == sorted((*rundir.SAFE_FILES, rundir.META))
-    np.testing.assert_array_equal(load_policy(out).predict(OBS), want)
+    np.testing.assert_array_equal(load_policy(out).act(OBS), want)
     assert json.loads((out / rundir.POLICY_JSON).read_text())["source"]["model"] == str(ck)
     for bad in ([str(ROOT / "README.md"), "--out", str(tmp_path / "x")],
                 [str(tmp_path / "nothing")], [str(src), "--check", "-1"]):

@@ -15,3 +15,7 @@ recipes:
   today: {n_envs: 16, hyperparams: {n_steps: 256, batch_size: 1024, n_epochs: 10}}
   # large rollouts of the batched env, fewer epochs (throughput 2.4-2.8x today's)
   wide: {n_envs: 256, hyperparams: {n_steps: 32, batch_size: 4096, n_epochs: 5}}
+  # today's rollout and gradient steps per sample, collected by 4x the envs, on a network
+  # of half the width (a quarter of the update's multiply-adds)
+  mid: {n_envs: 64, hyperparams: {n_steps: 64, batch_size: 1024, n_epochs: 10,
+                                   policy_kwargs: {net_arch: [128, 128], log_std_init: -1.5}}}
