@@ -766,12 +766,17 @@ def main(argv=None):
         kw["init_roll"] = math.radians(a.max_roll)
         probe = check_task(ap, a.env, kw, f"--max-roll {a.max_roll:g} degrees "
                                           f"(init_roll {kw['init_roll']:.4g} rad)")
+    lo, hi = task_info(probe).target_speeds
     for v in a.speeds or ():
         try:
             _jobs(1, 0, [v])
             probe.reset(seed=0, options={"target_speed": v})
         except (TypeError, ValueError) as e:
             ap.error(f"--speeds: {v:g} m/s: {one_line(e)}")
+        if not lo - 5e-3 <= v <= hi + 5e-3:     # the grids round the range's ends to 0.01
+            print(f"warning: --speeds {v:g} m/s lies outside {a.env}'s target range "
+                  f"[{lo:.3f}, {hi:.3f}] m/s (steer-only limit to 0.95 x weave speed for the "
+                  f"full-range task); evaluated anyway", file=sys.stderr)
     for r in a.rolls or ():
         try:
             make_env(a.env, {**kw, "init_roll": math.radians(r)}).close()

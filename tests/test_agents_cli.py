@@ -144,3 +144,24 @@ def test_too_few_timesteps_for_an_off_policy_update_warns(tmp_path, capsys):
                        str(tmp_path / "s")]) == 0
     err = capsys.readouterr().err
     assert "warning: --timesteps 64 does not exceed SAC's learning_starts (5000)" in err
+
+
+def test_a_target_speed_outside_the_task_range_warns_with_the_range(capsys):
+    from agents.evaluate import main as evaluate_main
+
+    assert evaluate_main(["--policy", "passive", "--env", "CPABicycleFullRange-v1",
+                          "--speeds", "0.1", "--episodes", "1", "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert "--speeds 0.1 m/s lies outside CPABicycleFullRange-v1's target range" in err
+    assert "[0.551, 3.876]" in err
+    assert evaluate_main(["--policy", "passive", "--env", "CPABicycleFullRange-v1",
+                          "--speeds", "0.56", "--episodes", "1", "--no-progress"]) == 0
+    assert "warning" not in capsys.readouterr().err
+
+
+def test_the_agents_import_from_outside_the_repository(tmp_path):
+    code = ("import cpa_gym_agents as a, numpy as np; p = a.load_policy(a.PRETRAINED_DIR / "
+            "'ppo'); act, _ = p.predict(np.zeros(p.obs_size, np.float32)); print(act.shape)")
+    r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                       text=True, timeout=300)
+    assert r.returncode == 0 and r.stdout.strip() == "(2,)", r.stderr

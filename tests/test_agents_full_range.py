@@ -1,5 +1,7 @@
-"""The shipped full-range policy (issue 11) on seeds that neither training (0.., EvalCallback
-1e6.., train.py's final evaluation 2e6..) nor the README's tables (7e6.., 8e6..) use."""
+"""The shipped full-range policy on CPABicycleFullRange-v1 against its targets, on episode
+seeds that neither training (0.., EvalCallback 1e6.., the final evaluation 2e6.., the solve
+checks 5e6.., the confirmation 7e6..) nor the README's tables (8e6..) use. Balanced includes
+the heading criterion (RMS heading error <= 5 deg over the last 2 s)."""
 
 import math
 from pathlib import Path
@@ -8,51 +10,53 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from agents.baselines import LQRPolicy  # noqa: E402
+from agents.baselines import make_baseline  # noqa: E402
 from agents.evaluate import evaluate, summarize  # noqa: E402
 from agents.policies import load_policy  # noqa: E402
+from agents.solve import FULL_RANGE_GRID, LQR_HIGH  # noqa: E402
 from agents.tasks import make_env  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 FULL_RANGE = ROOT / "agents" / "pretrained" / "full-range"
+ENV = "CPABicycleFullRange-v1"
 HIDDEN_SEED = 9_400_000
-SPEEDS = (0.55, 0.8, 1.2, 1.8, 2.45, 3.0, 3.5, 3.88)   # m/s, the issue's grid
 
 
-def _by_speed(policy, episodes, seed, env_kwargs=None):
-    res = evaluate(policy, episodes, seed, env_kwargs, speeds=SPEEDS)
-    return {float(k): v for k, v in summarize(res)["by_speed"].items()}
+def _rates(policy, episodes, seed, roll_deg, options=None, speeds=FULL_RANGE_GRID):
+    res = evaluate(policy, episodes, seed, {"init_roll": math.radians(roll_deg)}, speeds,
+                   env_id=ENV, options=options)
+    return {float(k): v["success"] for k, v in summarize(res)["by_speed"].items()}
 
 
-@pytest.mark.slow
-def test_full_range_policy_balances_every_speed_from_the_default_start():
-    by = _by_speed(load_policy(FULL_RANGE), 10, HIDDEN_SEED)
-    for v in SPEEDS:
-        assert by[v]["success"] == 1.0, (v, by[v])
-
-
-@pytest.mark.slow
-def test_full_range_policy_balances_the_default_task():
-    s = summarize(evaluate(load_policy(FULL_RANGE), 100, HIDDEN_SEED + 1000))["overall"]
-    assert s["success"] >= 0.99 and s["survival"] == 1.0
+@pytest.fixture(scope="module")
+def policy():
+    p = load_policy(FULL_RANGE)
+    assert p.env_id == ENV
+    return p
 
 
 @pytest.mark.slow
-def test_full_range_policy_catches_20_degree_starts_at_least_as_often_as_lqr():
-    """Same seeds for both, from a +-20 deg start. Where the LQR fails (0.55 and 0.8 m/s) the
-    policy balances more episodes than the LQR at 0.55 m/s and at least as many over both
-    speeds together; at 0.8 m/s alone the two are level (84.5 % each on 200 other fresh
-    episodes), so that speed alone is not asserted. From 1.2 m/s up it balances every one."""
-    kw = {"init_roll": math.radians(20.0)}
-    policy, lqr = load_policy(FULL_RANGE), LQRPolicy.from_env(make_env())
-    slow = (0.55, 0.8)
+def test_full_range_policy_balances_every_grid_speed_on_course_from_3_degrees(policy):
+    by = _rates(policy, 25, HIDDEN_SEED, 3.0)
+    for v in FULL_RANGE_GRID:
+        assert by[v] >= 0.96, (v, by)       # >= 24 of 25 (the target, 99 %, on 400 in README)
 
-    def rates(p, episodes, speeds):
-        res = evaluate(p, episodes, HIDDEN_SEED + 2000, kw, speeds=speeds)
-        return {float(k): v["success"] for k, v in summarize(res)["by_speed"].items()}
 
-    pol, ref = rates(policy, 40, slow), rates(lqr, 40, slow)
-    assert pol[0.55] > ref[0.55], (pol, ref)
-    assert pol[0.55] + pol[0.8] >= ref[0.55] + ref[0.8], (pol, ref)
-    fast = rates(policy, 10, SPEEDS[2:])
-    assert all(fast[v] == 1.0 for v in SPEEDS[2:]), fast
+@pytest.mark.slow
+def test_full_range_policy_catches_20_degree_starts_as_often_as_the_heading_lqr(policy):
+    """Same episodes for both; where the LQR balances less than 90 % the policy must be
+    above it."""
+    lqr = make_baseline("lqr", make_env(ENV))
+    pol = _rates(policy, 25, HIDDEN_SEED + 1000, 20.0)
+    ref = _rates(lqr, 25, HIDDEN_SEED + 1000, 20.0)
+    for v in FULL_RANGE_GRID:
+        assert pol[v] >= ref[v] and (ref[v] >= LQR_HIGH or pol[v] > ref[v]), (v, pol, ref)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("turn_deg", [45.0, -45.0])
+def test_full_range_policy_turns_where_told(policy, turn_deg):
+    by = _rates(policy, 20, HIDDEN_SEED + 2000, 3.0,
+                options={"target_heading": math.radians(turn_deg)})
+    for v in FULL_RANGE_GRID[1:]:           # from 0.8 m/s (0.56 is reported, not a target)
+        assert by[v] >= 0.95, (v, by)

@@ -161,7 +161,8 @@ def test_heading_term_is_the_documented_cost():
     _, info = env.reset(seed=2, options={"target_heading": 1.0})
     _, r, _, _, info = env.step(np.array([0.1, 0.0]))
     e = info["heading_error"]
-    expect = -0.5 * 0.5 * (1 - math.exp(-(e / cfg.heading_scale) ** 2) + abs(e) / math.pi)
+    s = cfg.heading_scale
+    expect = -0.5 * 0.5 * (2 - math.exp(-(e / s) ** 2) - math.exp(-(e / (6 * s)) ** 2))
     assert info["reward_heading"] == pytest.approx(expect, rel=1e-12)
     parts = sum(info[k] for k in ("reward_speed", "reward_roll", "reward_effort",
                                   "reward_upright", "reward_heading"))

@@ -81,14 +81,19 @@ def _score(alpha, v, target, a0, a1, k, feat):
     feat[F_REWARD] = 1.0 + r_speed + r_roll + r_effort + r_upright
 
 
+#: The wide well of the heading term, in units of ``heading_scale``.
+HEADING_WIDE = 6.0
+
+
 @njit(cache=True)
 def _score_heading(theta, command, k, feat):
-    """The heading term added to the reward in ``feat``: half a Gaussian well of width
-    ``heading_scale`` (precision near the command) and half a linear cost (a gradient
-    towards a command far away), 0 at the command and 1 at half a turn, times the weight."""
-    e = heading_error(theta, command)
-    r = -k.heading_cost_weight * 0.5 * (1.0 - math.exp(-(e / k.heading_scale) ** 2)
-                                        + abs(e) / math.pi)
+    """The heading term added to the reward in ``feat``: the mean of a narrow Gaussian well
+    of width ``heading_scale`` (precision near the command) and a wide one six times as wide
+    (a pull back from tens of degrees off), 0 at the command and nearly 1 at half a turn,
+    times the weight."""
+    e = heading_error(theta, command) / k.heading_scale
+    w = e / HEADING_WIDE
+    r = -k.heading_cost_weight * 0.5 * ((1.0 - math.exp(-e * e)) + (1.0 - math.exp(-w * w)))
     feat[F_REWARD_HEADING] = r
     feat[F_REWARD] += r
 

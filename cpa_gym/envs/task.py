@@ -284,8 +284,8 @@ class TaskConfig:
     heading_cost_weight: float = dataclasses.field(default=0.0, metadata=_doc(
         "weight of the heading term of the reward (needs a heading_command)"))
     heading_scale: float = dataclasses.field(default=math.radians(5.0), metadata=_doc(
-        "heading error at which the Gaussian half of the heading term has lost 1 - 1/e of "
-        "its weight (rad)", "5 deg"))
+        "width of the narrow well of the heading term (the wide one is 6 times it) (rad)",
+        "5 deg"))
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
