@@ -37,6 +37,7 @@ SMALL_ROLL_DEG = 3.0
 LARGE_ROLL_DEG = 20.0
 LQR_HIGH = 0.9            # where the LQR balances less often than this, the policy must beat it
 SOLVE_JSON = "solve.json"
+BEST_DIR = "solve_best"          # RUN/solve_best/model.zip: the best check's model
 
 
 def _rates(results, speeds, key="success") -> list[float]:
@@ -123,6 +124,8 @@ class SolveCallback(_callback_base()):
     record each check (steps, wall-clock seconds since training started, of which the checks'
     own, the rates) in ``run_dir/solve.json``; ``solved_at`` is the first check that passed
     (steps, seconds of training without the checks). With ``stop=True`` training stops there.
+    The model of the best check so far (fewest cells missing their target) is kept in
+    ``run_dir/solve_best/`` (``model.zip`` and its statistics).
     """
 
     def __init__(self, check: SolveCheck, every: int, run_dir=None, stop: bool = False,
@@ -133,6 +136,7 @@ class SolveCallback(_callback_base()):
         self.policy_kwargs = env_kwargs
         self.history: list[dict] = []
         self.solved_at: dict | None = None
+        self.best: dict | None = None
         self._last = 0
         self._t0 = None
         self._check_seconds = 0.0
@@ -154,6 +158,14 @@ class SolveCallback(_callback_base()):
         self.history.append(rec)
         if out["solved"] and self.solved_at is None:
             self.solved_at = rec
+        if self.run_dir is not None and (self.best is None or len(out["why"]) <
+                                         len(self.best["why"])):
+            # The best check so far (fewest missed cells), kept: PPO's deterministic policy
+            # can lose a speed between two checks.
+            from .callbacks import save_model_and_stats
+
+            self.best = rec
+            save_model_and_stats(self.model, self.run_dir / BEST_DIR / "model.zip")
         if self.verbose:
             print(f"solve check at {rec['steps']} steps: "
                   f"{'solved' if out['solved'] else '; '.join(out['why'][:2])}", flush=True)
@@ -167,6 +179,7 @@ class SolveCallback(_callback_base()):
 
         data = dict(env_id=self.check.env_id, episodes=self.check.episodes,
                     seed=self.check.seed, speeds=list(self.check.speeds),
-                    every=self.every, solved_at=self.solved_at, history=self.history)
+                    every=self.every, solved_at=self.solved_at, best=self.best,
+                    history=self.history)
         atomic_write(self.run_dir / SOLVE_JSON,
                      lambda p: p.write_text(json.dumps(data, indent=1)))

@@ -326,6 +326,36 @@ def parse_args(argv=None, ap: argparse.ArgumentParser | None = None) -> TrainPla
 
 
 # --------------------------------------------------------------------------- training
+class LinearSchedule:
+    """rl-baselines3-zoo's ``lin_<x>``: ``x`` times SB3's remaining progress (1 at the start
+    of training, 0 at its end)."""
+
+    def __init__(self, start: float):
+        self.start = float(start)
+
+    def __call__(self, progress_remaining: float) -> float:
+        return progress_remaining * self.start
+
+    def __repr__(self):
+        return f"lin_{self.start:g}"
+
+
+def _schedules(kw: dict) -> dict:
+    """The zoo's ``lin_<x>`` strings of learning_rate / clip_range as schedules."""
+    out = dict(kw)
+    for k in ("learning_rate", "clip_range"):
+        v = out.get(k)
+        if isinstance(v, str):
+            if not v.startswith("lin_"):
+                raise UsageError(f"--hyperparams: {k} must be a number or 'lin_<number>', "
+                                 f"got {v!r}")
+            try:
+                out[k] = LinearSchedule(float(v[4:]))
+            except ValueError:
+                raise UsageError(f"--hyperparams: {k} {v!r}: not 'lin_<number>'") from None
+    return out
+
+
 def _stack(venv, k: int):
     """rl-baselines3-zoo's order: the frames stacked are the normalised observations, so
     the VecNormalize statistics stay those of one observation."""
@@ -356,7 +386,7 @@ def _build(plan: TrainPlan):
         return venv, model
     venv = VecNormalize(venv, gamma=plan.algo_kwargs.get("gamma", 0.99), **plan.normalize)
     venv = _stack(venv, plan.frame_stack)
-    kw = dict(plan.algo_kwargs)
+    kw = _schedules(plan.algo_kwargs)
     if plan.noise_type == "normal":
         kw["action_noise"] = NormalActionNoise(np.zeros(2), plan.noise_std * np.ones(2))
     tb = str(plan.out / rundir.TENSORBOARD) if plan.tensorboard else None
