@@ -19,7 +19,7 @@ import math
 import numpy as np
 
 from cpa_gym import CPABicycle
-from cpa_gym.analysis.control import heading_lqr_gain
+from cpa_gym.analysis.control import heading_lqr_gain, lqr_gain
 from cpa_gym.envs import OBS_NAMES
 
 from .acting import SB3Predict
@@ -48,12 +48,18 @@ class LQRPolicy(SB3Predict):
     speed loop on the rear-wheel torque.
 
     The steer gain K(chi_dot) (u = -K x, x = roll, steer, their rates and the heading error
-    theta - theta_command) is the LQR of the upright linearisation augmented with the
-    linearised yaw rate (``cpa_gym.analysis.control.heading_lqr_gain``) at each rear-wheel
-    rate of a grid, interpolated linearly in the measured speed, with Bryson's rule weights:
-    5 deg of roll, 10 deg of steer, 1 rad/s and 2 rad/s of their rates and 20 deg of heading
-    cost as much as 1 N m of steer torque (a tolerance of 45 deg turned too slowly to settle a
-    45 deg command in 10 s at 0.8 m/s or below; measured with ``agents.evaluate``). The
+    theta - theta_command) is, at each rear-wheel rate of a grid and interpolated linearly in
+    the measured speed: for the balance states the LQR of the upright linearisation
+    (``cpa_gym.analysis.control.lqr_gain``), for the heading error the heading column of the
+    LQR of that linearisation augmented with the linearised yaw rate (``heading_lqr_gain``).
+    Bryson's rule weights: 5 deg of roll, 10 deg of steer, 1 rad/s and 2 rad/s of their rates
+    and 20 deg of heading cost as much as 1 N m of steer torque (a tolerance of 45 deg turned
+    too slowly to settle a 45 deg command in 10 s at 0.8 m/s or below). Measured with
+    ``agents.evaluate`` (24 episodes per cell, seeds from 50000): the augmented LQR's own
+    balance gains, retuned for the heading, caught 21 / 62 % of +-20 deg starts at 0.56 /
+    0.8 m/s, the 4-state balance gains with its heading column 25 / 83 %, both turning 45 deg
+    in every episode; the closed loop of the mix is stable at every speed of the grid
+    (tests/test_heading.py). The
     heading error fed back may be clipped to +-``heading_clip`` (default pi: not clipped;
     clips of 5-20 deg only slowed the turns, and did not help recoveries). On a
     task with a commanded heading the error is the observation ``heading_error``; on one
@@ -81,12 +87,11 @@ class LQRPolicy(SB3Predict):
         self.heading = bool(heading)
         self.heading_clip = float(heading_clip)
         self.observes_heading = bool(observes_heading)
-        gains = np.array([heading_lqr_gain(bike, c).ravel() for c in self.chi_grid])
-        if not self.heading:
-            from cpa_gym.analysis.control import lqr_gain
-
-            gains = np.array([np.r_[lqr_gain(bike, c).ravel(), 0.0] for c in self.chi_grid])
-        self.gains = gains
+        # Balance gains of the 4-state LQR, heading gain of the heading-augmented one.
+        heading_gain = [heading_lqr_gain(bike, c)[0, 4] if self.heading else 0.0
+                        for c in self.chi_grid]
+        self.gains = np.array([np.r_[lqr_gain(bike, c).ravel(), k]
+                               for c, k in zip(self.chi_grid, heading_gain)])
         self.integral = np.zeros(0)
         self.yaw = np.zeros(0)
         self.last_rate = np.zeros(0)

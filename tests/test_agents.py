@@ -52,8 +52,10 @@ def test_lqr_gain_schedule_interpolates_the_analysis_gains(env):
     pol = LQRPolicy.from_env(env)
     bike = task_info(env).bike
     for chi in (20.0, 55.5, 64.0):
-        np.testing.assert_allclose(pol.gain(np.array([chi]))[0],
-                                   heading_lqr_gain(bike, chi).ravel(), rtol=2e-2)
+        np.testing.assert_allclose(pol.gain(np.array([chi]))[0][:4],
+                                   lqr_gain(bike, chi).ravel(), rtol=2e-2)
+        np.testing.assert_allclose(pol.gain(np.array([chi]))[0][4],
+                                   heading_lqr_gain(bike, chi)[0, 4], rtol=2e-2)
     flat = LQRPolicy.from_env(env, heading=False)        # the 4-state LQR, no heading loop
     for chi in (20.0, 55.5, 64.0):
         np.testing.assert_allclose(flat.gain(np.array([chi]))[0],

@@ -311,3 +311,15 @@ def test_lqr_holds_the_heading_at_reset_on_v0_by_integrating_the_yaw_rate():
     # Without the loop a 0.1 rad start ends on another heading (the old baseline's drift).
     assert np.mean([r["heading_rms_deg"] for r in drift]) > 3 * np.mean(
         [r["heading_rms_deg"] for r in res])
+
+
+def test_the_lqr_closed_loop_with_its_heading_column_is_stable_at_every_grid_speed():
+    from agents.baselines import LQRPolicy
+    from agents.tasks import make_env
+    from cpa_gym.model.linear import heading_system
+
+    pol = LQRPolicy.from_env(make_env(V1))
+    for chi, K in zip(pol.chi_grid, pol.gains):
+        A, b = heading_system(pol.bike, chi)
+        assert np.max(np.linalg.eigvals(A - b @ K[None]).real) < -0.05, chi
+    assert np.all(pol.gains[:, 4] < 0)     # left of the command: counter-steer left first
