@@ -40,7 +40,8 @@ def wheel(tmp_path_factory):
 
 def test_wheel_holds_the_shipped_policy_configs_and_entry_points(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
-    shipped = [f"pretrained/{p}/{f}" for p in ("ppo", "full-range", "robust")
+    shipped = [f"pretrained/{p}/{f}" for p in ("ppo", "full-range", "robust", "v0/ppo",
+                                                "v0/full-range", "v0/robust")
                for f in ("policy.json", "policy.npz", "normalize.npz", "meta.json")]
     for f in (*shipped, "heldout/bicycles.json", "pretrained/README.md", "configs/ppo.yaml",
               "configs/sac.yaml", "configs/td3.yaml", "train.py", "evaluate.py", "rundir.py",
@@ -71,7 +72,7 @@ def test_installed_wheel_loads_the_shipped_policy_and_runs_its_entry_points(whee
     elsewhere = tmp_path / "elsewhere"          # not the repository: nothing found by accident
     elsewhere.mkdir()
     env = dict(os.environ, PYTHONPATH=str(site))
-    obs = np.linspace(-0.3, 3.0, 5 * 8, dtype=np.float32).reshape(5, 8)
+    obs = np.linspace(-0.3, 3.0, 5 * 9, dtype=np.float32).reshape(5, 9)    # the -v1 tasks
     code = f"""
 import json, numpy as np, torch, cpa_gym, cpa_gym_agents
 torch.set_num_threads(1)    # the thread count changes the last bits of a matrix product
@@ -79,6 +80,7 @@ from cpa_gym_agents import PRETRAINED_DIR, load_policy, shipped_policies
 for m in (cpa_gym, cpa_gym_agents):
     assert m.__file__.startswith({str(site)!r}), m.__file__
 assert sorted(shipped_policies()) == ["full-range", "ppo", "robust"], shipped_policies()
+assert sorted(shipped_policies("v0")) == ["full-range", "ppo", "robust"]
 obs = np.array({obs.tolist()!r}, dtype=np.float32)
 out = {{}}
 for name in ("ppo", "full-range", "robust"):
