@@ -33,7 +33,10 @@ CPABicycleFullRange-v0:
   max_grad_norm: 0.5
   policy_kwargs: {net_arch: [256, 256], log_std_init: -1.5}
 
-# The -v1 tasks (a commanded heading, observed as heading_error): the -v0 recipes.
+# The -v1 tasks (a commanded heading, observed as heading_error): the -v0 recipes; for the
+# full range with the learning rate decaying linearly to 0 (the zoo's lin_), which solved
+# CPABicycleFullRange-v1 for both seeds tried, at 1.75M and 2.5M steps
+# (agents/configs/recipes/full_range_long.yaml, recipe today-lin; docs/agents.md).
 CPABicycle-v1:
   n_envs: 16
   n_timesteps: 600000
@@ -60,7 +63,7 @@ CPABicycleFullRange-v1:
   n_epochs: 10
   gamma: 0.99
   gae_lambda: 0.95
-  learning_rate: 3.0e-4
+  learning_rate: lin_3.0e-4
   clip_range: 0.2
   ent_coef: 0.0
   max_grad_norm: 0.5
