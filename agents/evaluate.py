@@ -668,7 +668,14 @@ def check_task(ap, env_id, env_kwargs, flag="--env-kwargs"):
 def _policy_name(spec, policy, taken) -> str:
     from .baselines import BASELINES
 
+    from .policies import PRETRAINED_DIR
+
     name = spec if spec in BASELINES else getattr(policy, "name", "trained")
+    try:                                  # a shipped policy goes by its folder's name
+        rel = Path(spec).resolve().relative_to(PRETRAINED_DIR.resolve())
+        name = rel.as_posix()
+    except (ValueError, OSError):
+        pass
     return name if name not in taken else str(spec)
 
 
