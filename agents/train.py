@@ -537,8 +537,9 @@ def main(argv=None) -> int:
     rollout = plan.n_envs * int(plan.algo_kwargs.get("n_steps", 1)) if plan.algo == "ppo" \
         else plan.n_envs
     steps = -(-plan.total_timesteps // rollout) * rollout
-    print(f"{plan.algo.upper()} on {plan.env_id} {json.dumps(plan.env_kwargs)}: {steps:,d} env "
-          f"steps (--timesteps {plan.total_timesteps:,d} rounded up to whole rollouts of "
+    what = "env steps in all, counting the resumed ones" if plan.resume else "env steps"
+    print(f"{plan.algo.upper()} on {plan.env_id} {json.dumps(plan.env_kwargs)}: {steps:,d} {what} "
+          f"(--timesteps {plan.total_timesteps:,d} rounded up to whole rollouts of "
           f"{rollout:,d} = {plan.n_envs} envs x {rollout // plan.n_envs} steps) -> {plan.out}",
           flush=True)
     try:
