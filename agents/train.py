@@ -129,14 +129,25 @@ def versions() -> dict:
 
 
 def cpu_model() -> str:
+    """The CPU's model name, with its family and model numbers and whether it has AVX-512
+    (virtual machines often report only "AMD EPYC", which spans Zen 1 to Zen 4)."""
+    fields = {}
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
-                if line.lower().startswith("model name"):
-                    return line.split(":", 1)[1].strip()
+                if not line.strip():
+                    break                       # the first processor is enough
+                k, _, v = line.partition(":")
+                fields[k.strip().lower()] = v.strip()
     except OSError:
-        pass
-    return platform.processor() or platform.machine()
+        return platform.processor() or platform.machine()
+    name = fields.get("model name") or platform.processor() or platform.machine()
+    extra = []
+    if "cpu family" in fields and "model" in fields:
+        extra.append(f"family {fields['cpu family']} model {fields['model']}")
+    if "flags" in fields:
+        extra.append("AVX-512" if "avx512f" in fields["flags"].split() else "no AVX-512")
+    return f"{name} ({', '.join(extra)})" if extra else name
 
 
 def _now() -> str:

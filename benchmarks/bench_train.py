@@ -29,6 +29,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 PREVIOUS = dict(n_envs=16, n_steps=256, batch_size=1024, n_epochs=10, net=256)
+#: Candidates measured on the way (docs/agents.md): faster per step, not solved in 2M steps.
+CANDIDATES = {"wide": dict(n_envs=256, n_steps=32, batch_size=4096, n_epochs=5, net=256),
+              "mid": dict(n_envs=64, n_steps=64, batch_size=1024, n_epochs=10, net=128)}
 PINNED_PREVIOUS_RATE = 3690.0
 PINNED_PREVIOUS_UPDATE_SHARE = 0.77
 ENV = "CPABicycleFullRange-v1"
@@ -100,6 +103,7 @@ def main(argv=None) -> int:
 
     configs = {("previous", t): PREVIOUS for t in a.threads}
     configs.update({("shipped", t): shipped_recipe() for t in a.threads})
+    configs.update({(name, t): r for name, r in CANDIDATES.items() for t in a.threads})
     stop, burners = mp.Event(), []
     if a.load:
         burners = [mp.Process(target=_burn, args=(stop,)) for _ in range(os.cpu_count() or 2)]
