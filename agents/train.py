@@ -391,6 +391,10 @@ def _build(plan: TrainPlan):
             venv.training = True
             venv = _stack(venv, plan.frame_stack)
             model = cls.load(plan.resume, env=venv, device="cpu")
+            if model.seed != plan.seed:
+                # SB3's load reseeds everything with the checkpoint's own seed; a resume
+                # that asks for another one (--seed) gets it.
+                model.set_random_seed(plan.seed)
         except Exception as e:  # a damaged or foreign checkpoint: say which and why
             raise UsageError(f"--resume: cannot resume from {plan.resume}: {one_line(e)}") \
                 from e

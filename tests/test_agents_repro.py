@@ -77,3 +77,21 @@ def test_torch_threads_flag_is_recorded_and_a_two_thread_run_is_bit_reproducible
 def test_torch_threads_flag_is_validated():
     with pytest.raises(SystemExit):
         parse_args([*ARGS, "--torch-threads", "0", "--out", "/nonexistent/x"])
+
+
+@pytest.mark.slow
+def test_a_resumed_run_with_another_seed_trains_other_weights(tmp_path):
+    """--seed on --resume reseeds (SB3's load alone reseeds with the checkpoint's seed, so
+    two fine-tunings that asked for seeds 20 and 21 were one run)."""
+    base = [*ARGS, "--seed", "3", "--timesteps", "512"]
+    train(parse_args([*base, "--out", str(tmp_path / "a")]))
+    ckpt = tmp_path / "a" / "model.zip"
+    runs = {}
+    for s in (20, 21, 20):
+        out = tmp_path / f"r{s}-{len(runs)}"
+        train(parse_args([*ARGS, "--resume", str(ckpt), "--seed", str(s), "--timesteps",
+                          "1024", "--out", str(out)]))
+        runs[(s, len(runs))] = _weights(out)
+    (a, b, c) = runs.values()
+    assert not _identical(a, b)
+    assert _identical(a, c)
