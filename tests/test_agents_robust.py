@@ -71,22 +71,24 @@ def test_evaluate_cli_rides_the_bicycle_of_a_params_file(tmp_path):
 
 @pytest.mark.slow
 def test_shipped_robust_policy_balances_held_out_bicycles():
-    """The shipped robust policy on the last 10 held-out bicycles, every grid speed, +-3
-    degree starts, on episode seeds no measurement in the README uses (20 episodes per
-    speed). The README measures it over the whole set (400 episodes per speed): 98.2 %
-    balanced at the lowest grid speed, 100 % at every other. The thresholds are the 1 %
-    binomial quantiles of those rates on 20 episodes: >= 18/20 at the lowest speed
-    (P(X <= 17) = 0.5 % for p = 0.982), 19/20 elsewhere (a rate of 100 % on 2,800
-    episodes), so the test fails for a broken or swapped policy, not by bad luck. (Failures
-    cluster on bicycles: one of these ten, held-out bicycle 91, is among the three it fails
-    at the lowest speed in the README's measurement; if it fails both its episodes here the
-    count is 18.)"""
+    """The shipped robust policy (CPABicycleFullRange-v1) on the last 10 held-out bicycles,
+    every grid speed, +-3 degree starts, on episode seeds no measurement in the docs uses (20
+    episodes per speed). The docs measure it over the whole set (400 episodes per speed):
+    77.0 % balanced at the lowest grid speed, 96.5 % at 0.8, 100 / 100 / 99.5 % at 1.2 / 1.8 /
+    2.45, 96.0 / 95.2 / 94.5 % at 3.0 / 3.5 / 3.88 (the target, >= 95 % at every speed, is
+    not met). Failures cluster on bicycles (most of these ten either always or never fail
+    a speed), so the thresholds are the 1 % quantiles of the Poisson-binomial count whose
+    per-episode rates are each bicycle's own held-out rate at that speed (the docs'
+    evaluation, other seeds): the test fails for a broken or swapped policy, not by bad
+    luck."""
     from agents.policies import PRETRAINED_DIR, load_policy
 
     pol = load_policy(PRETRAINED_DIR / "robust")
+    assert pol.env_id == "CPABicycleFullRange-v1"
     res = evaluate_heldout({"robust": pol}, load_heldout()[-10:], episodes=2,
                            seed=9_900_000)["robust"]
     assert len(res) == 10 * len(ATLAS_SPEEDS) * 2
+    floor = dict(zip(ATLAS_SPEEDS, (16, 18, 20, 20, 18, 18, 17, 17)))
     for v in ATLAS_SPEEDS:
         ok = sum(r["success"] for r in res if r["grid_speed"] == v)
-        assert ok >= (18 if v == ATLAS_SPEEDS[0] else 19), (v, ok)
+        assert ok >= floor[v], (v, ok)
