@@ -99,7 +99,8 @@ def test_evaluate_cli_writes_json_and_rejects_bad_arguments(tmp_path, capsys):
 @pytest.mark.slow
 def test_train_saves_loads_resumes_and_evaluates(tmp_path):
     out = tmp_path / "run"
-    cmd = [sys.executable, str(ROOT / "train.py"), "--timesteps", "2048", "--n-envs", "4",
+    cmd = [sys.executable, str(ROOT / "train.py"), "--env", "CPABicycle-v1", "--timesteps",
+           "2048", "--n-envs", "4",
            "--checkpoint-every", "1024", "--eval-episodes", "4", "--no-progress", "--out",
            str(out)]
     r = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, timeout=600)
@@ -115,7 +116,7 @@ def test_train_saves_loads_resumes_and_evaluates(tmp_path):
     for d in (out, out / "checkpoints", out / "eval"):      # atomic writes leave no debris
         assert not list(d.glob(".*tmp*"))
     policy = load_policy(out)
-    assert policy.act(np.zeros((3, 8), np.float32)).shape == (3, 2)
+    assert policy.act(np.zeros((3, 9), np.float32)).shape == (3, 2)
 
     out2 = tmp_path / "resumed"
     r = subprocess.run(cmd[:-1] + [str(out2), "--resume", str(ckpt), "--timesteps", "3072"],
