@@ -106,6 +106,26 @@ def pbh_unstable(A, b) -> np.ndarray:
     return np.array(out)
 
 
+def _weights(Q, R) -> tuple[np.ndarray, np.ndarray]:
+    """The balance-state weight Q (4x4) and input weight R (1x1), defaults filled in and
+    checked (``ValueError`` naming what is wrong)."""
+    Q = DEFAULT_Q if Q is None else np.asarray(Q, dtype=float)
+    R = DEFAULT_R if R is None else np.atleast_2d(np.asarray(R, dtype=float))
+    if Q.shape != (4, 4) or not np.allclose(Q, Q.T) or np.min(np.linalg.eigvalsh(Q)) < 0:
+        raise ValueError(f"Q must be a symmetric positive semi-definite 4x4 matrix, got {Q!r}")
+    if R.shape != (1, 1) or not R[0, 0] > 0:
+        raise ValueError(f"R must be a positive scalar, got {R!r}")
+    return Q, R
+
+
+def _lqr(A, b, Q, R, what: str) -> np.ndarray:
+    P = sla.solve_continuous_are(A, b, Q, R)
+    K = np.linalg.solve(R, b.T @ P)
+    if np.max(np.linalg.eigvals(A - b @ K).real) >= 0:
+        raise np.linalg.LinAlgError(f"{what} is not stabilising")
+    return K
+
+
 def lqr_gain(bike: CPABicycle, chi_dot: float, Q=None, R=None) -> np.ndarray:
     """Steer-torque LQR gain K (1x4) for u = T_s = -K x, x = (alpha, psi, alpha_dot, psi_dot),
     about upright running at ``chi_dot`` rad/s (``scipy.linalg.solve_continuous_are``).
@@ -114,17 +134,8 @@ def lqr_gain(bike: CPABicycle, chi_dot: float, Q=None, R=None) -> np.ndarray:
     1 / (1 N m)^2). Raises ``ValueError`` for bad weights and ``np.linalg.LinAlgError`` if
     the Riccati equation has no stabilising solution."""
     A, b = steer_system(bike, chi_dot)
-    Q = DEFAULT_Q if Q is None else np.asarray(Q, dtype=float)
-    R = DEFAULT_R if R is None else np.atleast_2d(np.asarray(R, dtype=float))
-    if Q.shape != (4, 4) or not np.allclose(Q, Q.T) or np.min(np.linalg.eigvalsh(Q)) < 0:
-        raise ValueError(f"Q must be a symmetric positive semi-definite 4x4 matrix, got {Q!r}")
-    if R.shape != (1, 1) or not R[0, 0] > 0:
-        raise ValueError(f"R must be a positive scalar, got {R!r}")
-    P = sla.solve_continuous_are(A, b, Q, R)
-    K = np.linalg.solve(R, b.T @ P)
-    if np.max(np.linalg.eigvals(A - b @ K).real) >= 0:
-        raise np.linalg.LinAlgError(f"LQR at chi_dot = {chi_dot} is not stabilising")
-    return K
+    Q, R = _weights(Q, R)
+    return _lqr(A, b, Q, R, f"LQR at chi_dot = {chi_dot}")
 
 
 def heading_lqr_gain(bike: CPABicycle, chi_dot: float, Q=None, R=None,
@@ -134,22 +145,13 @@ def heading_lqr_gain(bike: CPABicycle, chi_dot: float, Q=None, R=None,
     psi_dot, theta - theta_command). Q (4x4, default ``DEFAULT_Q``) weighs the balance
     states as in ``lqr_gain``, ``heading_weight`` (1/rad^2) the heading error."""
     A, b = heading_system(bike, chi_dot)
-    Q4 = DEFAULT_Q if Q is None else np.asarray(Q, dtype=float)
-    R = DEFAULT_R if R is None else np.atleast_2d(np.asarray(R, dtype=float))
-    if Q4.shape != (4, 4) or not np.allclose(Q4, Q4.T) or np.min(np.linalg.eigvalsh(Q4)) < 0:
-        raise ValueError(f"Q must be a symmetric positive semi-definite 4x4 matrix, got {Q4!r}")
-    if R.shape != (1, 1) or not R[0, 0] > 0:
-        raise ValueError(f"R must be a positive scalar, got {R!r}")
+    Q4, R = _weights(Q, R)
     if not (math.isfinite(heading_weight) and heading_weight > 0):
         raise ValueError(f"heading_weight must be positive and finite, got {heading_weight!r}")
     Q = np.zeros((5, 5))
     Q[:4, :4] = Q4
     Q[4, 4] = heading_weight
-    P = sla.solve_continuous_are(A, b, Q, R)
-    K = np.linalg.solve(R, b.T @ P)
-    if np.max(np.linalg.eigvals(A - b @ K).real) >= 0:
-        raise np.linalg.LinAlgError(f"heading LQR at chi_dot = {chi_dot} is not stabilising")
-    return K
+    return _lqr(A, b, Q, R, f"heading LQR at chi_dot = {chi_dot}")
 
 
 @dataclasses.dataclass
