@@ -61,7 +61,8 @@ __all__ = ["TrainPlan", "parse_args", "train", "final_evaluation", "main", "vers
 # seed + 2e6 + k, so the final evaluation is on episodes no part of training has seen.
 EVAL_CALLBACK_SEED = 1_000_000
 FINAL_EVAL_SEED = 2_000_000
-#: torch threads of the update; benchmarks/bench_train.py measures the choice.
+#: torch threads of the update. benchmarks/bench_train.py on 2 cores: 2 threads are 1.4x
+#: faster idle and 2.4x slower with the other core busy; 1 is never much slower.
 DEFAULT_TORCH_THREADS = 1
 #: Keywords of a run's env_kwargs that say which bicycle it rides and what it senses: the
 #: final evaluation keeps them. The others (episode length, starts, heading commands, reward
