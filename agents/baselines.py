@@ -7,14 +7,12 @@ policies: ``act`` (a batch of observations in, a batch of actions in [-1, 1] out
   roll/steer dynamics augmented with the heading error (``cpa_gym.analysis``) acting on the
   steer torque, and a PI loop on the rear-wheel torque holding the target speed. It holds the
   commanded heading on the tasks that have one (observation ``heading_error``) and the
-  heading at reset on the others (integrating the observed yaw rate). ``lqr`` is designed for the bicycle the
-  environment rides; ``lqr-nominal`` for the thesis bicycle whatever the environment rides
-  (``nominal_lqr``).
+  heading at reset on the others (integrating the observed yaw rate). ``lqr`` is designed
+  for the bicycle the environment rides; ``lqr-nominal`` for the thesis bicycle whatever the
+  environment rides (``nominal_lqr``).
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 
@@ -53,16 +51,14 @@ class LQRPolicy(SB3Predict):
     (``cpa_gym.analysis.control.lqr_gain``), for the heading error the heading column of the
     LQR of that linearisation augmented with the linearised yaw rate (``heading_lqr_gain``).
     Bryson's rule weights: 5 deg of roll, 10 deg of steer, 1 rad/s and 2 rad/s of their rates
-    and 20 deg of heading cost as much as 1 N m of steer torque (a tolerance of 45 deg turned
-    too slowly to settle a 45 deg command in 10 s at 0.8 m/s or below). Measured with
-    ``agents.evaluate`` (24 episodes per cell, seeds from 50000): the augmented LQR's own
-    balance gains, retuned for the heading, caught 21 / 62 % of +-20 deg starts at 0.56 /
-    0.8 m/s, the 4-state balance gains with its heading column 25 / 83 %, both turning 45 deg
-    in every episode; the closed loop of the mix is stable at every speed of the grid
-    (tests/test_heading.py). The
-    heading error fed back may be clipped to +-``heading_clip`` (default pi: not clipped;
-    clips of 5-20 deg only slowed the turns, and did not help recoveries). On a
-    task with a commanded heading the error is the observation ``heading_error``; on one
+    and 20 deg of heading cost as much as 1 N m of steer torque. Measured with
+    ``agents.evaluate`` on CPABicycleFullRange-v1 (24 episodes per cell, seeds from 50000):
+    the augmented LQR's own balance gains, retuned for the heading, caught 21 / 62 % of
+    +-20 deg starts at 0.56 / 0.8 m/s, the 4-state balance gains with its heading column
+    25 / 83 %, both settling a 45 deg turn in every episode at 0.56, 0.8 and 1.2 m/s; with a
+    heading tolerance of 45 deg instead of 20 the turn settled in 0 / 46 / 100 % of them.
+    The closed loop of the mix is stable at every speed of the grid (tests/test_heading.py).
+    On a task with a commanded heading the error is the observation ``heading_error``; on one
     without (the -v0 tasks) it is the observed yaw rate integrated from the episode's start
     (trapezoidal rule), i.e. the heading at reset is held. ``heading=False`` drops the heading
     loop (the 4-state LQR of the same weights).
@@ -77,15 +73,13 @@ class LQRPolicy(SB3Predict):
 
     def __init__(self, bike: CPABicycle, max_steer_torque: float, max_wheel_torque: float,
                  dt: float, kp: float = 1.0, ki: float = 0.5, chi_grid=None,
-                 heading: bool = True, heading_clip: float = math.pi,
-                 observes_heading: bool = False):
+                 heading: bool = True, observes_heading: bool = False):
         self.bike = bike
         self.max_ts, self.max_tr, self.dt = float(max_steer_torque), float(max_wheel_torque), dt
         self.kp, self.ki = kp, ki
         self.rim = bike.params.R + bike.params.r
         self.chi_grid = np.linspace(2.0, 160.0, 160) if chi_grid is None else np.asarray(chi_grid)
         self.heading = bool(heading)
-        self.heading_clip = float(heading_clip)
         self.observes_heading = bool(observes_heading)
         # Balance gains of the 4-state LQR, heading gain of the heading-augmented one.
         heading_gain = [heading_lqr_gain(bike, c)[0, 4] if self.heading else 0.0
@@ -138,8 +132,7 @@ class LQRPolicy(SB3Predict):
         self.integral[start] = 0.0
         e_h = self._heading_error(obs, start) if self.heading else np.zeros(n)
         x = np.column_stack([obs[:, [_I["roll"], _I["steer"], _I["roll_rate"],
-                                     _I["steer_rate"]]],
-                             np.clip(e_h, -self.heading_clip, self.heading_clip)])
+                                     _I["steer_rate"]]], e_h])
         v, target = obs[:, _I["speed"]], obs[:, _I["target_speed"]]
         K = self.gain(v / self.rim)
         ts = -np.sum(K * x, axis=1)

@@ -18,10 +18,11 @@ Two measures per episode, reported side by side:
   has one (``info["target_heading"]``, the -v1 tasks), else against the heading at reset.
 
 The heading criterion is there because a steady turn is an equilibrium too: a policy can stay
-upright below the weave speed by riding circles (the -v0 full-range policy turns 280 degrees
-in 10 s at 0.6 m/s), which is not the straight upright running whose loss of stability
-defines the weave speed. 5 degrees RMS over the last 2 s is what a rider holding a line
-does; a steady turn at 1 degree of steer leaves it within 2 s at 0.8 m/s.
+upright below the weave speed by riding circles (the -v0 full-range policy does at 0.56 and
+0.8 m/s: 0 % balanced there from +-3 degrees, every episode survived), which is not the
+straight upright running whose loss of stability defines the weave speed. A steady turn at
+1 degree of steer at 0.8 m/s turns at 1 degree/s (the linearised yaw rate
+v cos(lambda) psi / w), so it ends 8-10 degrees off in the last 2 s of an episode and fails.
 
 Why these: just below the weave speed the passive bicycle settles onto the stable weave limit
 cycle of its Hopf bifurcation (at 0.95 x the weave speed: 12-14 degrees RMS roll, a period of
@@ -110,8 +111,10 @@ def policy_task(specs) -> str | None:
     for spec in specs:
         if spec in BASELINES:
             continue
+        from .rundir import META
+
         p = Path(spec)
-        meta = (p if p.is_dir() else p.parent) / "meta.json"
+        meta = (p if p.is_dir() else p.parent) / META
         try:
             env_id = json.loads(meta.read_text()).get("env_id")
         except (OSError, ValueError, AttributeError):
@@ -554,13 +557,12 @@ def atlas_plot(data: dict, png) -> None:
 
 def describe_run(env_id, env_kwargs, task: TaskInfo, episodes, seed, speeds, options) -> str:
     """One line saying what an evaluation runs: task, starts, seeds and commanded heading."""
-    from cpa_gym.envs import TaskConfig
-
-    kw = dict(env_kwargs or {})
     import gymnasium as gym
 
-    spec = dict(gym.spec(env_id).kwargs)
-    roll = kw.get("init_roll", spec.get("init_roll", TaskConfig.default("init_roll")))
+    from cpa_gym.envs import TaskConfig
+
+    kw = {**gym.spec(env_id).kwargs, **(env_kwargs or {})}
+    roll = kw.get("init_roll", TaskConfig.default("init_roll"))
     n = episodes * (len(speeds) if speeds else 1)
     where = (f"at {', '.join(f'{v:g}' for v in speeds)} m/s" if speeds else
              f"targets in [{task.target_speeds[0]:.3g}, {task.target_speeds[1]:.3g}] m/s")
@@ -782,8 +784,7 @@ def main(argv=None):
             ap.error(f"--speeds: {v:g} m/s: {one_line(e)}")
         if not lo - 5e-3 <= v <= hi + 5e-3:     # the grids round the range's ends to 0.01
             print(f"warning: --speeds {v:g} m/s lies outside {a.env}'s target range "
-                  f"[{lo:.3f}, {hi:.3f}] m/s (steer-only limit to 0.95 x weave speed for the "
-                  f"full-range task); evaluated anyway", file=sys.stderr)
+                  f"[{lo:.3f}, {hi:.3f}] m/s; evaluated anyway", file=sys.stderr)
     for r in a.rolls or ():
         try:
             make_env(a.env, {**kw, "init_roll": math.radians(r)}).close()

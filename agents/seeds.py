@@ -16,8 +16,8 @@ The report, per recipe: each seed's steps to solve, seconds and final rates, and
 interquartile mean (IQM) over seeds of steps and seconds with a 95 % bootstrap interval (the
 statistics of Agarwal et al. 2021, "Deep RL at the edge of the statistical precipice", as
 ``rliable`` computes them for one task: the IQM is ``scipy.stats.trim_mean(x, 0.25)``,
-the interval the percentile bootstrap over seeds; ``rliable`` itself cannot be installed
-beside this project's pandas). An unsolved seed counts as the budget: the IQM is then a
+the interval the percentile bootstrap over seeds; ``rliable`` 1.2.0 itself needs
+``arch < 8``, and arch 7.2.0 fails to import beside the pandas 3.1.2 the ``ray`` extra pins). An unsolved seed counts as the budget: the IQM is then a
 lower bound, and the report says how many seeds solved.
 
 The YAML::
@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
@@ -94,16 +93,17 @@ def run_one(cfg: dict, name: str, seed: int, out_root: Path) -> dict:
     import warnings
 
     warnings.filterwarnings("ignore", message=".*is out of date")
-    from .solve import LivePolicy, SolveCallback, SolveCheck
+    from .solve import SolveCallback, SolveCheck, live_policy
     from .train import parse_args, train
 
     out = out_root / f"{name}-seed{seed}"
     plan = parse_args(_train_argv(cfg, cfg["recipes"][name], seed, out))
     check = SolveCheck(cfg["env"], episodes=int(cfg["check"]["episodes"]), seed=CHECK_SEED)
-    cb = SolveCallback(check, int(cfg["check"]["every"]), run_dir=out, stop=True)
+    cb = SolveCallback(check, int(cfg["check"]["every"]), run_dir=out, stop=True,
+                       frame_stack=plan.frame_stack)
     model, _, meta = train(plan, callback=cb)
     confirm = SolveCheck(cfg["env"], episodes=int(cfg["confirm"]["episodes"]),
-                         seed=CONFIRM_SEED)(LivePolicy(model))
+                         seed=CONFIRM_SEED)(live_policy(model, plan.frame_stack))
     solved = cb.solved_at
     res = dict(recipe=name, seed=seed, solved=solved is not None,
                steps=int(solved["steps"]) if solved else int(model.num_timesteps),

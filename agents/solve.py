@@ -24,12 +24,10 @@ import math
 import time
 from pathlib import Path
 
-import numpy as np
 
-from .acting import SB3Predict
 from .evaluate import evaluate, summarize
 
-__all__ = ["FULL_RANGE_GRID", "SMALL_ROLL_DEG", "LARGE_ROLL_DEG", "SolveCheck", "LivePolicy",
+__all__ = ["FULL_RANGE_GRID", "SMALL_ROLL_DEG", "LARGE_ROLL_DEG", "SolveCheck", "live_policy",
            "SolveCallback", "meets_targets"]
 
 FULL_RANGE_GRID = (0.56, 0.8, 1.2, 1.8, 2.45, 3.0, 3.5, 3.88)   # m/s
@@ -95,22 +93,14 @@ class SolveCheck:
                     small_survived=small_survived, large_survived=large_survived, why=why)
 
 
-class LivePolicy(SB3Predict):
-    """The policy of a model that is still training: its current VecNormalize statistics
-    (read, not updated) and deterministic actions, behind ``predict``/``reset``."""
+def live_policy(model, frame_stack: int = 1, env_kwargs: dict | None = None):
+    """The policy of a model that is still training, as ``load_policy`` would give it: its
+    VecNormalize (the training one: its current statistics, read, not updated) and
+    deterministic actions."""
+    from .policies import SB3Policy
 
-    def __init__(self, model, env_kwargs: dict | None = None):
-        self.model, self.env_kwargs, self.name = model, dict(env_kwargs or {}), "training"
-
-    def reset(self, n_envs: int) -> None:
-        pass
-
-    def act(self, obs, episode_start=None, deterministic=True):
-        obs = np.atleast_2d(np.asarray(obs, dtype=np.float32))
-        vn = self.model.get_vec_normalize_env()
-        x = obs if vn is None else vn.normalize_obs(obs)
-        act, _ = self.model.predict(x, deterministic=True)
-        return np.clip(np.asarray(act, np.float32).reshape(obs.shape[0], -1), -1.0, 1.0)
+    return SB3Policy(model, model.get_vec_normalize_env(), name="training",
+                     frame_stack=frame_stack, env_kwargs=env_kwargs)
 
 
 def _callback_base():
@@ -129,11 +119,11 @@ class SolveCallback(_callback_base()):
     """
 
     def __init__(self, check: SolveCheck, every: int, run_dir=None, stop: bool = False,
-                 env_kwargs: dict | None = None, verbose: int = 0):
+                 env_kwargs: dict | None = None, frame_stack: int = 1, verbose: int = 0):
         super().__init__(verbose)
         self.check, self.every, self.stop = check, int(every), bool(stop)
         self.run_dir = None if run_dir is None else Path(run_dir)
-        self.policy_kwargs = env_kwargs
+        self.policy_kwargs, self.frame_stack = env_kwargs, frame_stack
         self.history: list[dict] = []
         self.solved_at: dict | None = None
         self.best: dict | None = None
@@ -150,7 +140,7 @@ class SolveCallback(_callback_base()):
             return True
         self._last = self.num_timesteps
         t = time.perf_counter()
-        out = self.check(LivePolicy(self.model, self.policy_kwargs))
+        out = self.check(live_policy(self.model, self.frame_stack, self.policy_kwargs))
         self._check_seconds += time.perf_counter() - t
         wall = time.perf_counter() - self._t0
         rec = dict(steps=int(self.num_timesteps), seconds=wall,

@@ -61,8 +61,8 @@ __all__ = ["TrainPlan", "parse_args", "train", "final_evaluation", "main", "vers
 # seed + 2e6 + k, so the final evaluation is on episodes no part of training has seen.
 EVAL_CALLBACK_SEED = 1_000_000
 FINAL_EVAL_SEED = 2_000_000
-#: torch threads of the update. benchmarks/bench_train.py on 2 cores: 2 threads are 1.4x
-#: faster idle and 2.4x slower with the other core busy; 1 is never much slower.
+#: torch threads of the update. benchmarks/bench_train.py on 2 cores, shipped recipe: 2
+#: threads are 1.4x faster idle and 2.3x slower on a loaded machine; 1 is never much slower.
 DEFAULT_TORCH_THREADS = 1
 #: Keywords of a run's env_kwargs that say which bicycle it rides and what it senses: the
 #: final evaluation keeps them. The others (episode length, starts, heading commands, reward
@@ -338,22 +338,11 @@ def parse_args(argv=None, ap: argparse.ArgumentParser | None = None) -> TrainPla
 
 
 # --------------------------------------------------------------------------- training
-class LinearSchedule:
-    """rl-baselines3-zoo's ``lin_<x>``: ``x`` times SB3's remaining progress (1 at the start
-    of training, 0 at its end)."""
-
-    def __init__(self, start: float):
-        self.start = float(start)
-
-    def __call__(self, progress_remaining: float) -> float:
-        return progress_remaining * self.start
-
-    def __repr__(self):
-        return f"lin_{self.start:g}"
-
-
 def _schedules(kw: dict) -> dict:
-    """The zoo's ``lin_<x>`` strings of learning_rate / clip_range as schedules."""
+    """The zoo's ``lin_<x>`` strings of learning_rate / clip_range as SB3's schedules:
+    ``x`` at the start of training, falling linearly to 0 at its end."""
+    from stable_baselines3.common.utils import LinearSchedule
+
     out = dict(kw)
     for k in ("learning_rate", "clip_range"):
         v = out.get(k)
@@ -362,7 +351,7 @@ def _schedules(kw: dict) -> dict:
                 raise UsageError(f"--hyperparams: {k} must be a number or 'lin_<number>', "
                                  f"got {v!r}")
             try:
-                out[k] = LinearSchedule(float(v[4:]))
+                out[k] = LinearSchedule(float(v[4:]), 0.0, 1.0)
             except ValueError:
                 raise UsageError(f"--hyperparams: {k} {v!r}: not 'lin_<number>'") from None
     return out
@@ -523,7 +512,7 @@ def _announce(argv) -> None:
     args = sys.argv[1:] if argv is None else list(argv)
     env = next((args[i + 1] for i, x in enumerate(args[:-1]) if x == "--env"), TRAIN_ENV_ID)
     print(f"{_prog()}: training on {env}; checking the command line and loading the model "
-          f"(the first run on a machine compiles it: about a minute, then cached)",
+          f"(the first run on a machine compiles it: one to three minutes, then cached)",
           flush=True)
 
 
@@ -545,6 +534,7 @@ def next_steps(plan: TrainPlan) -> str:
 def main(argv=None) -> int:
     _announce(argv)
     ap = build_parser()
+    ap.parse_args(argv)                  # --help and malformed flags before any compilation
     from cpa_gym.warmup import warm_up
 
     warm_up(TRAINING_ENV_KWARGS.get(TRAIN_ENV_ID), threaded=True, file=sys.stdout,

@@ -5,8 +5,9 @@ epochs of minibatch gradient steps), for 1 and 2 torch threads.
 
     python benchmarks/bench_train.py [--rounds 3] [--rollouts 2] [--threads 1 2]
 
-Each configuration trains a fresh model for ``--rollouts`` rollouts per round (after one
-warm-up rollout that also compiles nothing new: the kernels are cached), rounds alternate
+Each configuration trains a fresh model on the task's training variant
+(``agents.tasks.TRAINING_ENV_KWARGS``) for ``--rollouts`` rollouts per round, after one
+untimed warm-up rollout (torch's first passes, numba's cache load); rounds alternate
 between configurations so that load from elsewhere lands on all of them, and each keeps its
 best round. The ratio against the previous recipe is what to compare across machines; the
 absolute rates depend on the CPU (printed). Pinned for reference, the previous recipe as
@@ -51,11 +52,11 @@ def _model(recipe: dict, threads: int):
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    from agents.tasks import make_sb3_env
+    from agents.tasks import TRAINING_ENV_KWARGS, make_sb3_env
 
     torch.set_num_threads(threads)
-    venv = VecNormalize(VecMonitor(make_sb3_env(ENV, recipe["n_envs"], 0, {
-        "heading_command": "random", "time_limit": 6.0})))
+    venv = VecNormalize(VecMonitor(make_sb3_env(ENV, recipe["n_envs"], 0,
+                                                TRAINING_ENV_KWARGS[ENV])))
     model = PPO("MlpPolicy", venv, n_steps=recipe["n_steps"], batch_size=recipe["batch_size"],
                 n_epochs=recipe["n_epochs"], seed=0, device="cpu", verbose=0,
                 policy_kwargs=dict(net_arch=[recipe["net"]] * 2, log_std_init=-1.5))

@@ -1,9 +1,9 @@
 """Compile the model's kernels up front, saying what is happening.
 
 numba compiles each kernel on its first call and caches the machine code beside the source
-(``cache=True``), so the first run on a machine spends about a minute (2-core AMD EPYC,
-idle; three under load) in compilation and later runs load the cache in well under a
-second. ``warm_up`` makes those first calls on purpose, stage by stage, so that a command
+(``cache=True``), so the first run on a machine spends minutes in compilation (183 s for
+a full-range task's analysis, reset and step on a 2-core AMD EPYC with two trainings
+running; about a minute idle) and later runs load the cache in about a second. ``warm_up`` makes those first calls on purpose, stage by stage, so that a command
 line tool can report progress instead of sitting silent.
 """
 

@@ -24,7 +24,7 @@ def _task_page(env_id: str) -> str:
             f"Registered keywords on top of the defaults below (reward threshold "
             f"{spec.reward_threshold:g}):\n\n| keyword | value |\n|---|---|\n{kws}\n\n"
             f"The environment class is the same for every task; its documentation "
-            f"follows.\n\n" + body.replace("## ", "## ") + "\n")
+            f"follows.\n\n" + body + "\n")
 
 
 def on_files(files, config):

@@ -95,3 +95,17 @@ def test_a_resumed_run_with_another_seed_trains_other_weights(tmp_path):
     (a, b, c) = runs.values()
     assert not _identical(a, b)
     assert _identical(a, c)
+
+
+def test_lin_schedules_decay_the_learning_rate_to_zero_and_bad_ones_are_refused(tmp_path):
+    from agents.train import UsageError
+
+    hp = {"n_steps": 64, "batch_size": 64, "n_epochs": 1, "learning_rate": "lin_3e-4"}
+    args = [*ARGS[:-1], json.dumps(hp), "--timesteps", "256", "--seed", "0"]
+    model, _, _ = train(parse_args([*args, "--out", str(tmp_path / "lin")]))
+    assert model.lr_schedule(1.0) == pytest.approx(3e-4)
+    assert model.lr_schedule(0.25) == pytest.approx(0.75e-4)
+    assert model.lr_schedule(0.0) == 0.0
+    bad = json.dumps({**hp, "learning_rate": "exp_3e-4"})
+    with pytest.raises(UsageError, match="lin_<number>"):
+        train(parse_args([*ARGS[:-1], bad, "--out", str(tmp_path / "bad")]))

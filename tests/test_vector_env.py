@@ -152,21 +152,25 @@ def test_sb3_vec_env_checker_and_ppo():
     venv.close()
 
 
-@pytest.mark.parametrize("spread", [0.0, 0.2])
-def test_info_of_one_row_is_that_row_of_the_batch_info(spread):
+@pytest.mark.parametrize("spread, heading", [(0.0, None), (0.2, None), (0.0, "random")])
+def test_info_of_one_row_is_that_row_of_the_batch_info(spread, heading):
     """The single env's and SB3's per-env info are row i of the vector env's info (with a
-    fixed bicycle, and with one drawn per episode)."""
+    fixed bicycle, with one drawn per episode, and with random heading commands)."""
     from cpa_gym.envs import INFO_KEYS
-    venv = CPABicycleVectorEnv(num_envs=3, param_spread=spread)
+    from cpa_gym.envs.task import HEADING_INFO_KEYS
+    venv = CPABicycleVectorEnv(num_envs=3, param_spread=spread, heading_command=heading,
+                               heading_interval=0.02)
     venv.reset(seed=4)
     venv.step(np.full((3, 2), 0.3))
     core = venv._core
+    keys = core.cfg.info_keys
+    assert set(keys) == set(INFO_KEYS) | (set(HEADING_INFO_KEYS) if heading else set())
     cols = core.info()
-    assert set(cols) == set(INFO_KEYS)
+    assert set(cols) == set(keys)
     for i in range(3):
         row = core.info(i)
-        assert set(row) == set(INFO_KEYS)
-        for k in INFO_KEYS:
+        assert set(row) == set(keys)
+        for k in keys:
             if cols[k] is None:
                 assert row[k] is None
             elif k == "params":

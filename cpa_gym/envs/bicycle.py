@@ -120,9 +120,8 @@ class CPABicycleEnv(gym.Env):
     The heading term (`-v1`: weight 0.5, `heading_scale` 5 degrees; absent in `-v0`) is the
     mean of two Gaussian wells: the narrow one makes a few degrees off the command cost as
     much as a few degrees of lean (5 degrees: 0.17), the wide one (30 degrees) pulls back
-    from tens of degrees off (15 degrees: 0.31, 30: 0.41, 45: 0.47; half a turn: 0.5). A
-    linear far-field term instead of the wide well gave a gradient too weak to learn from:
-    PPO policies then left 10-30 degree errors nearly uncorrected.
+    from tens of degrees off (15 degrees: 0.31, 30: 0.41, 45: 0.47; half a turn: 0.5), where
+    a narrow well alone would be flat and give a policy nothing to follow.
 
     The upright term is off by default (`upright_cost_weight = 0`); it is a shaping term
     for training, which punishes a small steady lean (5 degrees costs 63 % of its weight)

@@ -355,8 +355,6 @@ class TaskConfig:
         self._set_heading()
         set_("n_base_obs", N_BALANCE_OBS + (1 if self.heading_task else 0))
         set_("n_obs", self.n_base_obs + (len(PARAM_OBS_NAMES) if self.observe_params else 0))
-        set_("obs_names", OBS_NAMES[:self.n_base_obs]
-             + (PARAM_OBS_NAMES if self.observe_params else ()))
         set_("option_keys", RESET_OPTION_KEYS
              + (HEADING_OPTION_KEYS if self.heading_task else ()))
         set_("info_keys", INFO_KEYS + (HEADING_INFO_KEYS if self.heading_task else ()))

@@ -1,0 +1,69 @@
+"""Recipes judged by their time to solve: the targets as one check (agents.solve), recipes
+over seeds (agents.seeds) and the Optuna search (agents.search), end to end on tiny budgets."""
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from agents.seeds import iqm_interval, load_config, main as seeds_main  # noqa: E402
+from agents.solve import LQR_HIGH, meets_targets  # noqa: E402
+
+TINY = """
+name: tiny
+env: CPABicycleFullRange-v1
+train_env_kwargs: {time_limit: 1.0}
+timesteps: 2048
+check: {every: 1024, episodes: 1}
+confirm: {episodes: 1}
+recipes:
+  small: {n_envs: 4, hyperparams: {n_steps: 256, batch_size: 256, n_epochs: 1,
+                                   policy_kwargs: {net_arch: [16, 16]}}}
+"""
+
+
+def test_targets_from_3_degrees_and_against_the_lqr_from_20():
+    ok, why = meets_targets([1.0, 1.0], [0.5, 1.0], [0.3, 1.0])
+    assert ok and why == []
+    ok, why = meets_targets([1.0, 0.98], [0.5, 1.0], [0.3, 1.0])    # 98 % < 99 %
+    assert not ok and "speed 1: 98%" in why[0]
+    ok, why = meets_targets([1.0, 1.0], [0.3, 1.0], [0.3, 1.0])     # level where LQR < 90 %
+    assert not ok and "speed 0" in why[0] and 0.3 < LQR_HIGH
+    assert meets_targets([1.0], [0.95], [0.95])[0]                   # level where LQR >= 90 %
+    assert not meets_targets([1.0], [0.9], [0.95])[0]
+
+
+def test_iqm_is_the_interquartile_mean_with_a_bootstrap_interval():
+    x = [1.0, 2.0, 3.0, 4.0, 100.0, 5.0, 6.0, 7.0]
+    m, lo, hi = iqm_interval(x)
+    assert m == pytest.approx(np.mean(sorted(x)[2:6]))       # the middle half
+    assert lo <= m <= hi and hi < 100
+    assert iqm_interval([7.0, 7.0]) == (7.0, 7.0, 7.0)
+
+
+@pytest.mark.slow
+def test_seeds_and_search_run_end_to_end(tmp_path, capsys):
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(TINY)
+    assert load_config(cfg)["recipes"]["small"]["n_envs"] == 4
+    out = tmp_path / "seeds"
+    assert seeds_main([str(cfg), "--seeds", "2", "--jobs", "1", "--out", str(out), "--json",
+                       str(tmp_path / "r.json")]) == 0
+    text = capsys.readouterr().out
+    assert "recipe small" in text and "IQM env steps" in text and "95 % CI" in text
+    res = json.loads((tmp_path / "r.json").read_text())
+    assert sorted(r["seed"] for r in res) == [0, 1]
+    for r in res:                          # 2048 steps cannot solve the task: both say so
+        assert not r["solved"] and r["steps"] == r["timesteps"] >= 2048
+        solve = json.loads((out / f"small-seed{r['seed']}" / "solve.json").read_text())
+        assert [h["steps"] for h in solve["history"]] == [1024, 2048]
+        assert (out / f"small-seed{r['seed']}" / "solve_best" / "model.zip").is_file()
+    assert "solved 0/2 seeds" in text
+    from agents.search import main as search_main
+
+    assert search_main([str(cfg), "--trials", "2", "--jobs", "1", "--study",
+                        str(tmp_path / "s.db"), "--out", str(tmp_path / "search")]) == 0
+    text = capsys.readouterr().out
+    assert "steps (objective)" in text
