@@ -10,6 +10,8 @@ policies: ``act`` (a batch of observations in, a batch of actions in [-1, 1] out
   heading at reset on the others (integrating the observed yaw rate). ``lqr`` is designed
   for the bicycle the environment rides; ``lqr-nominal`` for the thesis bicycle whatever the
   environment rides (``nominal_lqr``).
+* ``PathLQRPolicy`` (``path-lqr``, the path task): pure pursuit on the observed course,
+  commanding the heading of ``lqr``.
 """
 
 from __future__ import annotations
@@ -23,7 +25,8 @@ from cpa_gym.envs import OBS_NAMES
 from .acting import SB3Predict
 from .tasks import task_info
 
-__all__ = ["BASELINES", "PassivePolicy", "LQRPolicy", "nominal_lqr", "make_baseline"]
+__all__ = ["BASELINES", "PassivePolicy", "LQRPolicy", "PathLQRPolicy", "nominal_lqr",
+           "make_baseline"]
 
 _I = {n: i for i, n in enumerate(OBS_NAMES)}
 
@@ -161,9 +164,73 @@ def nominal_lqr(env) -> LQRPolicy:
     return pol
 
 
+class PathLQRPolicy(LQRPolicy):
+    """Pure pursuit commanding the heading-holding ``LQRPolicy`` (the path task).
+
+    Each step the commanded heading is the bearing, from the rear contact, of the course
+    point ``lookahead(v) = lookahead + lookahead_time * v`` metres of arc ahead of the
+    nearest point; the LQR's heading error is the heading minus that bearing. Pure pursuit
+    rather than Stanley because its output is a heading, which is what the inner loop
+    takes: Stanley's law is a front-wheel steer angle, and here the steer angle belongs to
+    the balance loop (a bicycle steers into the fall to turn; it cannot be set directly).
+
+    The course ahead comes from the observation alone: the curvature at the nearest point
+    and at the ``preview`` distances, linear in between and constant beyond, integrated to
+    the look-ahead point in the tangent frame of the nearest point, where the bicycle is at
+    (0, lateral error) with heading ``course_heading_error``. Look-ahead 1.5 m + 0.4 s x
+    speed, chosen on random training courses (``python -m agents.path_tuning``; seeds the
+    evaluation does not use)."""
+
+    name = "path-lqr"
+
+    def __init__(self, bike, max_steer_torque, max_wheel_torque, dt, preview,
+                 lookahead: float = 1.5, lookahead_time: float = 0.4, **kw):
+        super().__init__(bike, max_steer_torque, max_wheel_torque, dt, observes_heading=True,
+                         **kw)
+        self.preview = np.r_[0.0, np.asarray(preview, dtype=np.float64)]
+        self.lookahead, self.lookahead_time = float(lookahead), float(lookahead_time)
+        n_base = _I["heading_error"]
+        self._i_head, self._i_lat = n_base, n_base + 1
+        self._i_kappa = np.arange(n_base + 2, n_base + 3 + len(preview))
+
+    @classmethod
+    def from_env(cls, env, **kw) -> "PathLQRPolicy":
+        t = task_info(env)
+        cfg = getattr(env, "unwrapped", env).cfg
+        if not hasattr(cfg, "preview"):
+            raise ValueError("path-lqr needs the path task (CPABicyclePath-v0)")
+        return cls(t.bike, t.max_steer_torque, t.max_wheel_torque, t.dt, cfg.preview, **kw)
+
+    def lookahead_point(self, obs):
+        """(X, Y): the look-ahead point in the tangent frame of the nearest point, per row."""
+        v = np.maximum(obs[:, _I["speed"]], 0.0)
+        L = self.lookahead + self.lookahead_time * v
+        kap = obs[:, self._i_kappa]
+        s = np.linspace(0.0, 1.0, 41)[None, :] * L[:, None]            # (n, 41)
+        # Curvature linear between the preview distances, constant beyond the last.
+        grid = self.preview
+        j = np.clip(np.searchsorted(grid, s, side="right") - 1, 0, len(grid) - 2)
+        f = np.clip((s - grid[j]) / (grid[j + 1] - grid[j]), 0.0, 1.0)
+        rows = np.arange(len(L))[:, None]
+        k_s = kap[rows, j] + f * (kap[rows, j + 1] - kap[rows, j])
+        ds = np.diff(s, axis=1)
+        phi = np.concatenate([np.zeros((len(L), 1)),
+                              np.cumsum(0.5 * (k_s[:, 1:] + k_s[:, :-1]) * ds, axis=1)], axis=1)
+        X = np.sum(0.5 * (np.cos(phi[:, 1:]) + np.cos(phi[:, :-1])) * ds, axis=1)
+        Y = np.sum(0.5 * (np.sin(phi[:, 1:]) + np.sin(phi[:, :-1])) * ds, axis=1)
+        return X, Y
+
+    def _heading_error(self, obs, start):
+        X, Y = self.lookahead_point(obs)
+        bearing = np.arctan2(Y - obs[:, self._i_lat], X)
+        e = obs[:, self._i_head] - bearing
+        return e - 2.0 * np.pi * np.ceil((e - np.pi) / (2.0 * np.pi))
+
+
 _FACTORIES = {PassivePolicy.name: lambda env: PassivePolicy(),
               LQRPolicy.name: LQRPolicy.from_env,
-              "lqr-nominal": nominal_lqr}
+              "lqr-nominal": nominal_lqr,
+              PathLQRPolicy.name: PathLQRPolicy.from_env}
 
 #: The baseline controllers, by the name the CLIs and reports use.
 BASELINES = tuple(_FACTORIES)

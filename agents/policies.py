@@ -503,6 +503,15 @@ def normalize_arrays(vn) -> dict:
     return out
 
 
+def _is_path_task(meta) -> bool:
+    """Whether a run's meta.json names the path-following task."""
+    import gymnasium as gym
+
+    env_id = meta.get("env_id")
+    return bool(env_id) and env_id in gym.registry and str(
+        gym.registry[env_id].entry_point).startswith("cpa_gym.envs.path:")
+
+
 def _observation_of(model, model_path, meta) -> tuple[int, int, dict]:
     """(frame_stack, observations per frame, env keywords) of a loaded model: the frame
     stack from the run's meta.json (1 without one), the rest from the model's shape."""
@@ -514,6 +523,15 @@ def _observation_of(model, model_path, meta) -> tuple[int, int, dict]:
         raise ValueError(f"meta.json of {model_path}: frame_stack must be a positive int, "
                          f"got {k!r}")
     shape = model.observation_space.shape
+    if _is_path_task(meta):
+        from cpa_gym.envs import PathConfig
+
+        kw = {key: v for key, v in (meta.get("env_kwargs") or {}).items() if key == "preview"}
+        per = PathConfig.from_kwargs(**kw).n_obs
+        if shape != (k * per,) or model.action_space.shape != (2,):
+            raise ValueError(f"{model_path} was trained on observations "
+                             f"{model.observation_space}, not the path task's ({k} x {per},)")
+        return k, per, kw
     # The 8 balance numbers, + 1 on tasks with a commanded heading (heading_error), each
     # + the bicycle's summary with observe_params.
     base, extra = len(OBS_NAMES[:8]), len(PARAM_OBS_NAMES)

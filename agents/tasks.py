@@ -77,8 +77,8 @@ def make_sb3_env(env_id: str, num_envs: int, seed: int | None, env_kwargs: dict 
     """The SB3 VecEnv of the task: the registration's keywords, then ``env_kwargs``."""
     from cpa_gym.envs.sb3 import make_sb3_vec_env
 
-    spec = gym.spec(check_env_id(env_id))
-    return make_sb3_vec_env(num_envs, seed=seed, **{**spec.kwargs, **_kwargs(env_kwargs)})
+    return make_sb3_vec_env(num_envs, seed=seed, env_id=check_env_id(env_id),
+                            **_kwargs(env_kwargs))
 
 
 @dataclasses.dataclass(frozen=True)

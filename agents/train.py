@@ -96,6 +96,8 @@ class TrainPlan:
     export: Path | None = None      # --export: a pickle-free copy of the final policy
     overwrite: bool = False
     resume: Path | None = None
+    init_from: Path | None = None   # --init-from: a trained policy to start from
+    warm_start: dict | None = None  # what --init-from copied (set when the model is built)
     tensorboard: bool = False
     checkpoint_every: int = 100_000
     eval_episodes: int = 200
@@ -112,6 +114,7 @@ class TrainPlan:
                                      noise_std=self.noise_std,
                                      frame_stack=self.frame_stack),
                     resumed_from=None if self.resume is None else str(self.resume),
+                    init_from=None if self.init_from is None else str(self.init_from),
                     command=self.command)
 
 
@@ -188,6 +191,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--resume", type=Path, metavar="CHECKPOINT_OR_RUN_DIR",
                     help="checkpoint .zip to continue from, or a run directory (its newest "
                          "complete checkpoint)")
+    ap.add_argument("--init-from", type=Path, metavar="POLICY_DIR",
+                    help="start from this trained policy (safe format, e.g. "
+                         "agents/pretrained/full-range), also of another task: weights where "
+                         "the shapes agree, observations matched by name (agents.warmstart)")
     ap.add_argument("--tensorboard", action="store_true", help="write TensorBoard logs")
     ap.add_argument("--eval-episodes", type=int, default=200,
                     help="episodes of the final evaluation (0 skips it)")
@@ -325,12 +332,21 @@ def parse_args(argv=None, ap: argparse.ArgumentParser | None = None) -> TrainPla
             ap.error(f"--export: {export} must not contain, or be inside, the run directory "
                      f"{out}")
 
+    init = a.init_from
+    if init is not None:
+        if resume is not None:
+            ap.error("--init-from: not with --resume (a resumed run has its own weights)")
+        if not (init / "policy.npz").is_file() or not (init / "normalize.npz").is_file():
+            ap.error(f"--init-from: {init} has no policy.npz and normalize.npz (a policy in "
+                     f"the safe format: a shipped policy, or a run directory)")
+
     cmd = " ".join([_prog(), shlex.join(sys.argv[1:] if argv is None else list(argv))])
     return TrainPlan(algo=algo, env_id=env_id, env_kwargs=env_kwargs, seed=seed,
                      total_timesteps=total, n_envs=n_envs, algo_kwargs=hp, policy=policy,
                      normalize=normalize, noise_type=noise_type, noise_std=noise_std, out=out,
                      frame_stack=frame_stack, export=export,
-                     overwrite=a.overwrite, resume=resume, tensorboard=a.tensorboard,
+                     overwrite=a.overwrite, resume=resume, init_from=init,
+                     tensorboard=a.tensorboard,
                      checkpoint_every=a.checkpoint_every, eval_episodes=a.eval_episodes,
                      progress=not a.no_progress, command=cmd.strip(),
                      torch_threads=a.torch_threads,
@@ -401,7 +417,34 @@ def _build(plan: TrainPlan):
     except (TypeError, ValueError, AssertionError) as e:
         raise UsageError(f"--hyperparams: {ALGOS[plan.algo]} rejects the hyperparameters of "
                          f"{plan.env_id}: {one_line(e)}") from e
+    if plan.init_from is not None:
+        _warm_start(plan, model, venv)
     return venv, model
+
+
+def _warm_start(plan: TrainPlan, model, venv) -> None:
+    """--init-from: the source policy's weights and statistics (``agents.warmstart``)."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from .tasks import make_env
+    from .warmstart import init_from, obs_names_of
+
+    meta_file = plan.init_from / rundir.META
+    meta = json.loads(meta_file.read_text()) if meta_file.is_file() else {}
+    src_env = meta.get("env_id")
+    if not src_env:
+        raise UsageError(f"--init-from: {plan.init_from} has no meta.json naming its task")
+    src_kw = {k: v for k, v in (meta.get("env_kwargs") or {}).items() if k in EVAL_KEEP_KEYS}
+    src = make_env(src_env, src_kw).unwrapped.cfg
+    new = make_env(plan.env_id, plan.env_kwargs).unwrapped.cfg
+    norm = venv
+    while not isinstance(norm, VecNormalize):
+        norm = norm.venv
+    try:
+        plan.warm_start = init_from(model, norm, plan.init_from, obs_names_of(new),
+                                    obs_names_of(src))
+    except ValueError as e:
+        raise UsageError(one_line(e)) from e
 
 
 def train(plan: TrainPlan, callback=None):
@@ -433,7 +476,8 @@ def train(plan: TrainPlan, callback=None):
     if plan.overwrite:
         rundir.clear_artifacts(out)
     out.mkdir(parents=True, exist_ok=True)
-    meta = dict(plan.meta(), status="training", started=_now(), versions=versions(),
+    meta = dict(plan.meta(), warm_start=plan.warm_start, status="training", started=_now(),
+                versions=versions(),
                 cpu=cpu_model(), platform=platform.platform(),
                 torch_threads=torch.get_num_threads())
     write_meta(out, meta)

@@ -68,3 +68,21 @@ CPABicycleFullRange-v1:
   ent_coef: 0.0
   max_grad_norm: 0.5
   policy_kwargs: {net_arch: [256, 256], log_std_init: -1.5}
+
+# The path task: the full-range recipe, started from the shipped full-range policy
+# (train.py --init-from agents/pretrained/full-range; agents/pretrained/path/meta.json).
+CPABicyclePath-v0:
+  n_envs: 16
+  n_timesteps: 2000000
+  policy: MlpPolicy
+  normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
+  n_steps: 256
+  batch_size: 1024
+  n_epochs: 10
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: lin_1.0e-4
+  clip_range: 0.2
+  ent_coef: 0.0
+  max_grad_norm: 0.5
+  policy_kwargs: {net_arch: [256, 256], log_std_init: -1.5}

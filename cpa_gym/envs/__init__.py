@@ -1,6 +1,6 @@
 """Gymnasium environments of cpa-gym; importing this module registers ``CPABicycle-v0``,
 ``CPABicycleFullRange-v0`` and their versions with a commanded heading, ``CPABicycle-v1`` and
-``CPABicycleFullRange-v1``.
+``CPABicycleFullRange-v1``, and the path-following task ``CPABicyclePath-v0``.
 
 ``cpa_gym.envs.sb3`` (the Stable-Baselines3 VecEnv) is not imported here, so ``import cpa_gym``
 never imports torch or stable-baselines3.
@@ -14,17 +14,20 @@ from .bicycle import CPABicycleEnv
 from .core import BatchCore
 from .task import (FEATURE_NAMES, INFO_KEYS, N_OBS, OBS_NAMES, RESET_OPTION_KEYS, TaskConfig,
                    episode_steps, weave_speed)
+from .path import CPABicyclePathEnv, CPABicyclePathVectorEnv, PathConfig
 from .vector import CPABicycleVectorEnv
 
 __all__ = ["CPABicycleEnv", "CPABicycleVectorEnv", "TaskConfig", "BatchCore", "OBS_NAMES",
            "N_OBS", "RESET_OPTION_KEYS", "INFO_KEYS", "FEATURE_NAMES", "weave_speed",
            "ENV_ID", "FULL_RANGE_ENV_ID", "HEADING_ENV_ID", "FULL_RANGE_HEADING_ENV_ID",
-           "ENV_IDS", "TASKS"]
+           "ENV_IDS", "TASKS", "PATH_ENV_ID", "CPABicyclePathEnv", "CPABicyclePathVectorEnv",
+           "PathConfig"]
 
 ENV_ID = "CPABicycle-v0"
 FULL_RANGE_ENV_ID = "CPABicycleFullRange-v0"
 HEADING_ENV_ID = "CPABicycle-v1"
 FULL_RANGE_HEADING_ENV_ID = "CPABicycleFullRange-v1"
+PATH_ENV_ID = "CPABicyclePath-v0"
 
 _FULL_RANGE = {"speed_range": "full", "init_roll": math.radians(20.0),
                "target_distribution": "log-uniform", "upright_cost_weight": 0.3}
@@ -39,7 +42,7 @@ TASKS = {
     HEADING_ENV_ID: dict(_HEADING),
     FULL_RANGE_HEADING_ENV_ID: {**_FULL_RANGE, **_HEADING},
 }
-ENV_IDS = tuple(TASKS)
+ENV_IDS = tuple(TASKS) + (PATH_ENV_ID,)
 
 for _id, _kwargs in TASKS.items():
     if _id not in registry:
@@ -54,3 +57,9 @@ for _id, _kwargs in TASKS.items():
             reward_threshold=0.95 * episode_steps(TaskConfig.default("time_limit"),
                                                   TaskConfig.default("dt")),
         )
+
+if PATH_ENV_ID not in registry:
+    # Its defaults live in PathConfig (full-range targets, course "random"); no reward
+    # threshold, as the episode length follows the target speed.
+    register(id=PATH_ENV_ID, entry_point="cpa_gym.envs.path:CPABicyclePathEnv",
+             vector_entry_point="cpa_gym.envs.path:CPABicyclePathVectorEnv", kwargs={})

@@ -14,9 +14,9 @@ import gymnasium as gym
 import numpy as np
 
 from ..integrate import DEFAULT_DT
-from ..model.bicycle import CPABicycle, Status
-from .compiled import F_REWARD, F_SPEED
-from .core import REASONS, TIME_LIMIT, BatchCore, as_actions
+from ..model.bicycle import CPABicycle
+from .compiled import F_SPEED
+from .core import BatchCore, as_actions
 from .task import TaskConfig
 
 __all__ = ["CPABicycleEnv"]
@@ -261,7 +261,7 @@ class CPABicycleEnv(gym.Env):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of "
                              f"{self.metadata['render_modes']}, got {render_mode!r}")
-        self.cfg = TaskConfig(**task_kwargs)
+        self.cfg = self._configure(task_kwargs)
         self.render_mode = render_mode
         self.metadata = dict(self.metadata, render_fps=1.0 / self.cfg.dt)
         self.observation_space = self.cfg.observation_space()
@@ -269,9 +269,16 @@ class CPABicycleEnv(gym.Env):
         self.bike = self.cfg.bike
         self.dt = self.cfg.dt
         self.weave_speed = self.cfg.weave_speed
-        self._core = BatchCore(1, self.cfg)
+        self._core = self._make_core(self.cfg)
         self._path: list[tuple[float, float]] = []
         self._renderer = None
+
+    def _configure(self, task_kwargs):
+        """The task's configuration from the keywords (a subclass's task overrides it)."""
+        return TaskConfig(**task_kwargs)
+
+    def _make_core(self, cfg):
+        return BatchCore(1, cfg)
 
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -291,20 +298,16 @@ class CPABicycleEnv(gym.Env):
 
     def step(self, action):
         core = self._core
-        core.advance(as_actions(action, (2,)).reshape(1, 2))
+        reward, terminated, truncated = core.step(as_actions(action, (2,)).reshape(1, 2))
         info = core.info(0)
-        status = int(core.status[0])
-        terminated = status != Status.OK
-        truncated = not terminated and int(core.steps[0]) >= core.max_steps
-        if terminated:
-            info["reason"] = REASONS[Status(status)]
-        elif truncated:
-            info["reason"] = TIME_LIMIT
+        terminated, truncated = bool(terminated[0]), bool(truncated[0])
+        if terminated or truncated:
+            info["reason"] = core.reasons(np.array([terminated]), np.array([truncated]))[0]
         if self.render_mode is not None:
             self._path.append(info["position"])
             if self.render_mode == "human":
                 self.render()
-        return core.obs[0].copy(), float(core.feat[0, F_REWARD]), terminated, truncated, info
+        return core.obs[0].copy(), float(reward[0]), terminated, truncated, info
 
     def render(self):
         if self.render_mode is None:

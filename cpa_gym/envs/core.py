@@ -60,7 +60,9 @@ class BatchCore:
 
     def __init__(self, num_envs: int, cfg: TaskConfig, max_episode_steps: int | None = None,
                  num_threads: int | None = 1):
-        if not isinstance(cfg, TaskConfig):
+        # A TaskConfig, or a task built on one (the path task's PathConfig).
+        if not isinstance(cfg, TaskConfig) and not isinstance(getattr(cfg, "task", None),
+                                                              TaskConfig):
             raise TypeError(f"cfg must be a TaskConfig, got {type(cfg).__name__}")
         self.n = n = _count("num_envs", num_envs)
         self.num_threads = threads.resolve(num_threads, n)

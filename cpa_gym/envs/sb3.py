@@ -1,4 +1,4 @@
-"""Stable-Baselines3 ``VecEnv`` for ``CPABicycle-v0`` on the batched compiled RK4.
+"""Stable-Baselines3 ``VecEnv`` of the CPA bicycle tasks on the batched compiled step.
 
 The only module of ``cpa_gym`` that imports stable-baselines3 (and so torch); import it
 explicitly: ``from cpa_gym.envs.sb3 import make_sb3_vec_env``.
@@ -22,7 +22,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices
 from .core import BatchCore
 from .task import TaskConfig
 
-__all__ = ["CPABicycleSB3VecEnv", "make_sb3_vec_env"]
+__all__ = ["CPABicycleSB3VecEnv", "CPABicyclePathSB3VecEnv", "make_sb3_vec_env"]
 
 
 class CPABicycleSB3VecEnv(VecEnv):
@@ -42,13 +42,19 @@ class CPABicycleSB3VecEnv(VecEnv):
         if render_mode is not None:
             raise ValueError(f"render_mode: CPABicycleSB3VecEnv does not render, got "
                              f"{render_mode!r}")
-        cfg = TaskConfig(**task_kwargs)
-        self._core = BatchCore(num_envs, cfg, num_threads=num_threads)
+        cfg = self._configure(task_kwargs)
+        self._core = self._make_core(cfg, num_envs, num_threads)
         self.render_mode = None
         self.dt = cfg.dt
         self.weave_speed = cfg.weave_speed
         self._actions = None
         super().__init__(self._core.n, cfg.observation_space(), cfg.action_space())
+
+    def _configure(self, task_kwargs):
+        return TaskConfig(**task_kwargs)
+
+    def _make_core(self, cfg, num_envs, num_threads):
+        return BatchCore(num_envs, cfg, num_threads=num_threads)
 
     @property
     def cfg(self) -> TaskConfig:
@@ -119,11 +125,43 @@ class CPABicycleSB3VecEnv(VecEnv):
         return f"CPABicycleSB3VecEnv(num_envs={self.num_envs})"
 
 
-def make_sb3_vec_env(num_envs: int, seed: int | None = None, **env_kwargs) -> CPABicycleSB3VecEnv:
-    """A ``CPABicycleSB3VecEnv`` with ``num_envs`` sub-environments; with ``seed``,
-    sub-environment i is seeded with ``seed + i`` at the first reset. Wrap it in
-    ``VecMonitor`` for episode statistics (and ``VecNormalize`` as usual)."""
-    venv = CPABicycleSB3VecEnv(num_envs, **env_kwargs)
+class CPABicyclePathSB3VecEnv(CPABicycleSB3VecEnv):
+    """``CPABicyclePath-v0`` as a Stable-Baselines3 ``VecEnv`` (as ``CPABicycleSB3VecEnv``)."""
+
+    def _configure(self, task_kwargs):
+        from .path import PathConfig
+
+        return PathConfig.from_kwargs(**task_kwargs)
+
+    def _make_core(self, cfg, num_envs, num_threads):
+        from .path import PathCore
+
+        return PathCore(num_envs, cfg, num_threads=num_threads)
+
+    def __repr__(self):
+        return f"CPABicyclePathSB3VecEnv(num_envs={self.num_envs})"
+
+
+#: The SB3 VecEnv of each native vector env (a registration's ``vector_entry_point``).
+_SB3_CLASSES = {"cpa_gym.envs.vector:CPABicycleVectorEnv": CPABicycleSB3VecEnv,
+                "cpa_gym.envs.path:CPABicyclePathVectorEnv": CPABicyclePathSB3VecEnv}
+
+
+def make_sb3_vec_env(num_envs: int, seed: int | None = None, env_id: str | None = None,
+                     **env_kwargs) -> CPABicycleSB3VecEnv:
+    """An SB3 VecEnv with ``num_envs`` sub-environments: of the registered task ``env_id``
+    (its registered keywords, then ``env_kwargs``), or without ``env_id`` of
+    ``CPABicycleEnv(**env_kwargs)``; with ``seed``, sub-environment i is seeded with
+    ``seed + i`` at the first reset. Wrap it in ``VecMonitor`` for episode statistics (and
+    ``VecNormalize`` as usual)."""
+    cls = CPABicycleSB3VecEnv
+    if env_id is not None:
+        spec = gym.spec(env_id)
+        cls = _SB3_CLASSES.get(str(spec.vector_entry_point))
+        if cls is None:
+            raise ValueError(f"env_id {env_id!r} is not a cpa_gym task")
+        env_kwargs = {**spec.kwargs, **env_kwargs}
+    venv = cls(num_envs, **env_kwargs)
     if seed is not None:
         venv.seed(int(seed))
     return venv

@@ -50,8 +50,8 @@ class CPABicycleVectorEnv(VectorEnv):
         if render_mode is not None:
             raise ValueError(f"render_mode: CPABicycleVectorEnv does not render, got "
                              f"{render_mode!r}; render a single CPABicycleEnv instead")
-        cfg = TaskConfig(**task_kwargs)
-        self._core = BatchCore(num_envs, cfg, max_episode_steps, num_threads)
+        cfg = self._configure(task_kwargs)
+        self._core = self._make_core(cfg, num_envs, max_episode_steps, num_threads)
         self.num_envs = self._core.n
         self.render_mode = None
         self.dt = cfg.dt
@@ -63,6 +63,13 @@ class CPABicycleVectorEnv(VectorEnv):
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._prev_done = np.zeros(self.num_envs, dtype=bool)
         self._true = np.ones(self.num_envs, dtype=bool)
+
+    def _configure(self, task_kwargs):
+        """The task's configuration from the keywords (a subclass's task overrides it)."""
+        return TaskConfig(**task_kwargs)
+
+    def _make_core(self, cfg, num_envs, max_episode_steps, num_threads):
+        return BatchCore(num_envs, cfg, max_episode_steps, num_threads)
 
     @property
     def cfg(self) -> TaskConfig:

@@ -1,0 +1,167 @@
+"""Evaluation on the path task (``CPABicyclePath-v0``): completion, lateral and heading
+errors and time, per course and target speed, and the top-view figure of the courses.
+
+``evaluate_path`` runs a batch of episodes of one course and one speed in the native vector
+env (one compiled call per step for the whole batch; episode j is seeded ``seed + j``, so
+any policy meets the same starts). ``agents.evaluate --env CPABicyclePath-v0 --course NAME``
+prints ``path_table``; ``path_figure`` draws the four named courses with traces.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from cpa_gym.envs.courses import COURSE_NAMES, named_course
+from cpa_gym.envs.path import FINISHED
+
+from .tasks import make_vec_env
+
+__all__ = ["PATH_ENV_ID", "PathResult", "evaluate_path", "path_table", "path_figure",
+           "PATH_SPEEDS", "path_targets_met"]
+
+PATH_ENV_ID = "CPABicyclePath-v0"
+#: The speeds of the path targets (m/s), and the lowest of the full range reported beside.
+PATH_SPEEDS = (0.56, 0.8, 1.5, 2.5, 3.5)
+#: The targets: completion per course and speed, RMS lateral error over the course (m).
+TARGET_COMPLETION = 0.95
+TARGET_RMS_LATERAL = {"straight": 0.15}
+TARGET_RMS_LATERAL_OTHER = 0.25
+
+
+@dataclasses.dataclass
+class PathResult:
+    """Episodes of one course at one target speed: per episode the end ``reason``, RMS and
+    max lateral error (m) and RMS heading error to the tangent (rad) over the whole
+    episode, its duration (s), and (with ``trace``) the rear-contact path."""
+
+    course: str
+    speed: float
+    reasons: list
+    rms_lateral: np.ndarray
+    max_lateral: np.ndarray
+    rms_heading: np.ndarray
+    time: np.ndarray
+    traces: list | None = None
+
+    @property
+    def episodes(self) -> int:
+        return len(self.reasons)
+
+    @property
+    def completion(self) -> float:
+        return float(np.mean([r == FINISHED for r in self.reasons]))
+
+    def summary(self) -> dict:
+        done = np.array([r == FINISHED for r in self.reasons])
+        return {"course": self.course, "speed": self.speed, "episodes": self.episodes,
+                "completion": self.completion,
+                "rms_lateral_m": float(np.mean(self.rms_lateral)),
+                "max_lateral_m": float(np.max(self.max_lateral)),
+                "rms_heading_deg": float(np.degrees(np.mean(self.rms_heading))),
+                "time_s": float(np.mean(self.time[done])) if done.any() else math.nan,
+                "reasons": {r: self.reasons.count(r) for r in sorted(set(self.reasons))}}
+
+
+def evaluate_path(policy, course: str, speed: float, episodes: int, seed: int,
+                  env_kwargs: dict | None = None, trace: bool = False,
+                  options: dict | None = None) -> PathResult:
+    """``episodes`` episodes of ``policy`` on ``course`` at target ``speed`` (m/s), episode
+    j seeded ``seed + j``; the errors are averaged over each whole episode."""
+    env = make_vec_env(PATH_ENV_ID, episodes, {**(env_kwargs or {}), "course": course})
+    try:
+        obs, info = env.reset(seed=seed, options={**(options or {}), "target_speed": speed})
+        n = episodes
+        policy.reset(n)
+        live = np.ones(n, bool)
+        start = np.ones(n, bool)
+        sum_lat2, max_lat = np.zeros(n), np.zeros(n)
+        sum_head2, steps = np.zeros(n), np.zeros(n)
+        reasons = [""] * n
+        t_end = np.zeros(n)
+        paths = [[(0.0, 0.0)] for _ in range(n)] if trace else None
+        while live.any():
+            act = policy.act(obs, episode_start=start)
+            start[:] = False
+            obs, _, term, trunc, info = env.step(act)
+            lat, head = info["lateral_error"], info["course_heading_error"]
+            idx = np.flatnonzero(live)
+            sum_lat2[idx] += lat[idx] ** 2
+            sum_head2[idx] += head[idx] ** 2
+            max_lat[idx] = np.maximum(max_lat[idx], np.abs(lat[idx]))
+            steps[idx] += 1
+            if trace:
+                for i in idx:
+                    paths[i].append(tuple(info["position"][i]))
+            ended = live & (term | trunc)
+            for i in np.flatnonzero(ended):
+                reasons[i] = str(info["reason"][i])
+                t_end[i] = float(info["time"][i])
+            live &= ~ended
+    finally:
+        env.close()
+    return PathResult(course, float(speed), reasons, np.sqrt(sum_lat2 / steps), max_lat,
+                      np.sqrt(sum_head2 / steps), t_end,
+                      [np.array(p) for p in paths] if trace else None)
+
+
+def path_targets_met(summary: dict, baseline: dict | None = None) -> bool:
+    """Whether one (course, speed) summary meets the path targets (and is no worse than
+    the baseline's summary on RMS lateral error, if given)."""
+    lim = TARGET_RMS_LATERAL.get(summary["course"], TARGET_RMS_LATERAL_OTHER)
+    ok = summary["completion"] >= TARGET_COMPLETION and summary["rms_lateral_m"] <= lim
+    if baseline is not None:
+        ok = ok and summary["rms_lateral_m"] <= baseline["rms_lateral_m"]
+    return ok
+
+
+def path_table(rows: dict[str, list[dict]]) -> str:
+    """Markdown table: one row per policy, course and speed."""
+    out = ["| policy | course | speed (m/s) | episodes | finished | RMS lateral (m) | "
+           "max lateral (m) | RMS heading (deg) | time (s) |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    for name, summaries in rows.items():
+        for s in summaries:
+            out.append(f"| {name} | {s['course']} | {s['speed']:g} | {s['episodes']} | "
+                       f"{100 * s['completion']:.0f} % | {s['rms_lateral_m']:.3f} | "
+                       f"{s['max_lateral_m']:.2f} | {s['rms_heading_deg']:.1f} | "
+                       f"{s['time_s']:.1f} |")
+    return "\n".join(out)
+
+
+def path_figure(traces: dict, out, speeds=(0.8, 2.5)) -> None:
+    """Top view of the four named courses with the traces ``traces[(name, course, speed)]``
+    (arrays (k, 2) of rear-contact positions), one panel per course."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 2, figsize=(11, 8))
+    styles = {}
+    colours = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown"]
+    for ax, course in zip(axes.ravel(), COURSE_NAMES):
+        c = named_course(course)
+        inside = (c.s >= 0) & (c.s <= c.length)
+        ax.plot(c.points[inside, 0], c.points[inside, 1], color="0.6", lw=6, alpha=0.5,
+                label="course")
+        for (name, crs, v), xy in traces.items():
+            if crs != course:
+                continue
+            key = (name, v)
+            if key not in styles:
+                styles[key] = (colours[len(styles) % len(colours)])
+            ax.plot(xy[:, 0], xy[:, 1], color=styles[key], lw=1.2,
+                    ls="-" if v == speeds[0] else "--", label=f"{name}, {v:g} m/s")
+        ax.set_title(course)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+        ax.grid(alpha=0.3)
+    handles, labels = axes.ravel()[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 5))
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
