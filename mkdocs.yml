@@ -12,6 +12,7 @@ nav:
   - Tasks:
       - CPABicycle-v1: tasks/CPABicycle-v1.md
       - CPABicycleFullRange-v1: tasks/CPABicycleFullRange-v1.md
+      - CPABicyclePath-v0: tasks/CPABicyclePath-v0.md
       - CPABicycle-v0: tasks/CPABicycle-v0.md
       - CPABicycleFullRange-v0: tasks/CPABicycleFullRange-v0.md
   - Using the environments: using.md

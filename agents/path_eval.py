@@ -165,3 +165,94 @@ def path_figure(traces: dict, out, speeds=(0.8, 2.5)) -> None:
     fig.tight_layout(rect=(0, 0.06, 1, 1))
     fig.savefig(out, dpi=110)
     plt.close(fig)
+
+
+# --------------------------------------------------------------------------- CLI
+#: First seed of the path evaluation's episodes (training and tuning never use these).
+EVAL_SEED = 8_000_000
+
+
+def main(argv=None) -> int:
+    """``python -m agents.evaluate --env CPABicyclePath-v0 ...`` (or ``-m agents.path_eval``)."""
+    import argparse
+    import json
+    import time
+    from pathlib import Path
+
+    from .evaluate import make_policy, _policy_name
+    from .tasks import make_env
+    from .train import cpu_model
+
+    ap = argparse.ArgumentParser(prog="python -m agents.evaluate --env CPABicyclePath-v0",
+                                 description="Path following: completion, lateral and heading "
+                                             "errors and time per course and speed.")
+    ap.add_argument("--env", default=PATH_ENV_ID, choices=[PATH_ENV_ID])
+    ap.add_argument("--policy", nargs="+", metavar="P", default=["path", "path-lqr"],
+                    help="shipped policy names, run directories or baselines (default: path "
+                         "path-lqr)")
+    ap.add_argument("--course", nargs="+", choices=COURSE_NAMES, default=list(COURSE_NAMES))
+    ap.add_argument("--speeds", type=float, nargs="+", metavar="V", default=list(PATH_SPEEDS))
+    ap.add_argument("--episodes", type=int, default=50, help="per course and speed")
+    ap.add_argument("--seed", type=int, default=EVAL_SEED, help="episode j uses seed + j")
+    ap.add_argument("--figure", type=Path, metavar="PNG",
+                    help="top view of the courses with the first episode's trace of each "
+                         "policy at 0.8 and 2.5 m/s")
+    ap.add_argument("--json", type=Path, help="write the summaries here")
+    ap.add_argument("--trust-pickle", action="store_true",
+                    help="allow loading pickled (.zip/.pkl) policies")
+    a = ap.parse_args(argv)
+    if a.episodes < 1:
+        ap.error(f"--episodes must be >= 1, got {a.episodes}")
+    probe = make_env(PATH_ENV_ID)
+    lo, hi = probe.unwrapped.cfg.target_speeds
+    for v in a.speeds:
+        if not 0.0 < v:
+            ap.error(f"--speeds must be positive, got {v:g}")
+        if not lo - 1e-9 <= v <= hi + 1e-9:
+            print(f"warning: {v:g} m/s lies outside the task's target range "
+                  f"[{lo:.3g}, {hi:.3g}] m/s", flush=True)
+    policies, names = {}, []
+    for spec in a.policy:
+        pol = make_policy(spec, probe, trust_pickle=a.trust_pickle)
+        name = _policy_name(spec, pol, names)
+        names.append(name)
+        policies[name] = pol
+    print(f"task {PATH_ENV_ID}; courses {', '.join(a.course)}; {a.episodes} episodes per "
+          f"course and speed from +-3 deg starts, seeds {a.seed}..{a.seed + a.episodes - 1}; "
+          f"errors averaged over each whole episode; finished = reached 40 m; "
+          f"{cpu_model()}", flush=True)
+    t0 = time.time()
+    rows = {n: [] for n in policies}
+    traces = {}
+    for course in a.course:
+        for v in a.speeds:
+            for name, pol in policies.items():
+                r = evaluate_path(pol, course, v, a.episodes, a.seed,
+                                  trace=a.figure is not None and v in (0.8, 2.5))
+                rows[name].append(r.summary())
+                if r.traces:
+                    traces[(name, course, v)] = r.traces[0]
+    print(path_table(rows))
+    base = next((n for n in rows if n == "path-lqr"), None)
+    for name, summaries in rows.items():
+        if name == base:
+            continue
+        ref = {(s["course"], s["speed"]): s for s in rows[base]} if base else {}
+        miss = [f"{s['course']} {s['speed']:g}" for s in summaries
+                if s["speed"] != 0.56 and not path_targets_met(
+                    s, ref.get((s["course"], s["speed"])))]
+        print(f"{name}: targets {'met' if not miss else 'missed at ' + ', '.join(miss)} "
+              f"(finished >= 95 %, RMS lateral <= 0.15 m straight / 0.25 m others"
+              f"{', and <= path-lqr' if base else ''}; 0.56 m/s reported, not judged)")
+    print(f"({time.time() - t0:.0f} s)")
+    if a.figure is not None:
+        path_figure(traces, a.figure)
+        print(f"figure: {a.figure}")
+    if a.json is not None:
+        a.json.write_text(json.dumps({"env_id": PATH_ENV_ID, "seed": a.seed,
+                                      "episodes": a.episodes, "summaries": rows}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

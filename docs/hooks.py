@@ -7,24 +7,28 @@ from mkdocs.structure.files import File
 
 
 def _task_page(env_id: str) -> str:
+    import importlib
+
     import gymnasium as gym
 
     import cpa_gym  # noqa: F401  (registration)
-    from cpa_gym.envs import TASKS, CPABicycleEnv
 
     spec = gym.spec(env_id)
-    doc = CPABicycleEnv.__doc__ or ""
+    module, name = str(spec.entry_point).split(":")
+    cls = getattr(importlib.import_module(module), name)
+    doc = cls.__doc__ or ""
     lines = doc.split("\n")
     indent = min(len(x) - len(x.lstrip()) for x in lines if x.strip())
     body = "\n".join(x[indent:] for x in lines).strip()
-    kw = TASKS[env_id]
-    kws = "\n".join(f"| `{k}` | `{v!r}` |" for k, v in kw.items()) or "| (none) | |"
+    kws = "\n".join(f"| `{k}` | `{v!r}` |" for k, v in spec.kwargs.items()) or "| (none) | |"
+    threshold = ("" if spec.reward_threshold is None
+                 else f" (reward threshold {spec.reward_threshold:g})")
     return (f"# {env_id}\n\n```python\nimport gymnasium as gym, cpa_gym\n"
             f"env = gym.make(\"{env_id}\")\n```\n\n"
-            f"Registered keywords on top of the defaults below (reward threshold "
-            f"{spec.reward_threshold:g}):\n\n| keyword | value |\n|---|---|\n{kws}\n\n"
-            f"The environment class is the same for every task; its documentation "
-            f"follows.\n\n" + body + "\n")
+            f"Registered keywords on top of the defaults below{threshold}:\n\n"
+            f"| keyword | value |\n|---|---|\n{kws}\n\n"
+            f"The environment class is `{module}.{name}`; its documentation follows.\n\n"
+            + body + "\n")
 
 
 def on_files(files, config):
