@@ -42,7 +42,10 @@ import numpy as np
 
 from cpa_gym import BicycleParameters
 
-from .evaluate import ATLAS_SPEEDS, evaluate, make_policy, one_line, summarize
+from .atlas import ATLAS_SPEEDS
+from .cli import make_policy, one_line
+from .episodes import evaluate
+from .metrics import summarize
 from .tasks import make_env, task_info
 
 __all__ = ["HELD_OUT_FILE", "HELD_OUT_SEED", "HELD_OUT_N", "HELD_OUT_SPREAD", "ENV_ID",

@@ -237,7 +237,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
 
-    from .evaluate import check_task, json_object
+    from .cli import check_task, json_object
 
     try:
         env_kwargs = json_object(a.env_kwargs)

@@ -25,7 +25,8 @@ import time
 from pathlib import Path
 
 
-from .evaluate import evaluate, summarize
+from .episodes import evaluate
+from .metrics import summarize
 
 __all__ = ["FULL_RANGE_GRID", "SMALL_ROLL_DEG", "LARGE_ROLL_DEG", "SolveCheck", "live_policy",
            "SolveCallback", "meets_targets"]

@@ -51,7 +51,7 @@ from pathlib import Path
 from . import rundir
 from .algos import (ALGOS, ZOO_KEYS, algo_class, algo_of_model, config_env_ids, hyperparams,
                     learning_starts)
-from .evaluate import check_task, json_object, one_line
+from .cli import check_task, json_object, one_line
 from .tasks import TRAIN_ENV_ID, TRAINING_ENV_KWARGS, env_ids
 
 __all__ = ["TrainPlan", "parse_args", "train", "final_evaluation", "main", "versions",
@@ -474,8 +474,10 @@ def final_evaluation(plan: TrainPlan) -> dict:
     from cpa_gym import BicycleParameters
 
     from .baselines import BASELINES, make_baseline
-    from .evaluate import (describe_run, evaluate, format_table, make_report, success_plot,
-                           summarize, write_report)
+    from .episodes import evaluate
+    from .figures import success_plot
+    from .metrics import summarize
+    from .reports import describe_run, format_table, make_report, write_report
     from .policies import load_policy
     from .tasks import make_env, steer_only_limit, task_info
 

@@ -26,7 +26,7 @@ def record(policy, out, env_id: str, episodes: int = 1, seed: int = 0, options=N
     import gymnasium as gym
     import numpy as np
 
-    from .evaluate import policy_env_kwargs
+    from .episodes import policy_env_kwargs
     from .tasks import make_env
 
     try:
@@ -56,7 +56,7 @@ def record(policy, out, env_id: str, episodes: int = 1, seed: int = 0, options=N
 
 
 def main(argv=None) -> int:
-    from .evaluate import make_policy, one_line, policy_task
+    from .cli import make_policy, one_line, policy_task
     from .tasks import DEFAULT_ENV_ID, make_env, task_info
 
     ap = argparse.ArgumentParser(prog="python -m agents.video",
