@@ -91,7 +91,7 @@ class LQRPolicy(SB3Predict):
         self.last_rate = np.zeros(0)
 
     @classmethod
-    def from_env(cls, env, **kw) -> "LQRPolicy":
+    def from_env(cls, env, **kw) -> LQRPolicy:
         """For the bicycle, torque limits and control period of a (single or vector) env;
         the heading error is observed where the task has a commanded heading."""
         t = task_info(env)

@@ -47,7 +47,7 @@ def policy_task(specs) -> str | None:
 
 
 def json_object(text: str) -> dict:
-    """argparse type of ``--env-kwargs``: a JSON object."""
+    """Argparse type of ``--env-kwargs``: a JSON object."""
     try:
         v = json.loads(text)
     except ValueError as e:

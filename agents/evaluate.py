@@ -30,10 +30,22 @@ from .atlas import ATLAS_ROLLS_DEG, ATLAS_SPEEDS, atlas, atlas_plot
 from .cli import check_task, json_object, make_policy, one_line, policy_task
 from .episodes import DEFAULT_BATCH, episode_jobs, evaluate, policy_env_kwargs, trajectories
 from .figures import TRAJECTORY_SPEEDS, episode_strip, success_plot, trajectory_plot
-from .metrics import (BALANCE_MAX_RMS_HEADING_DEG, BALANCE_MAX_RMS_ROLL_DEG, BALANCE_SPEED_TOL,
-                      BALANCE_WINDOW, episode_result, summarize)
-from .reports import (describe_run, format_speed_table, format_table, make_report, read_report,
-                      write_report)
+from .metrics import (
+    BALANCE_MAX_RMS_HEADING_DEG,
+    BALANCE_MAX_RMS_ROLL_DEG,
+    BALANCE_SPEED_TOL,
+    BALANCE_WINDOW,
+    episode_result,
+    summarize,
+)
+from .reports import (
+    describe_run,
+    format_speed_table,
+    format_table,
+    make_report,
+    read_report,
+    write_report,
+)
 from .tasks import DEFAULT_ENV_ID, env_ids, make_env, task_info
 
 __all__ = ["evaluate", "policy_env_kwargs", "policy_task", "describe_run", "trajectories",
@@ -47,7 +59,6 @@ __all__ = ["evaluate", "policy_env_kwargs", "policy_task", "describe_run", "traj
 
 def _policy_name(spec, policy, taken) -> str:
     from .baselines import BASELINES
-
     from .policies import PRETRAINED_DIR
 
     name = spec if spec in BASELINES else getattr(policy, "name", "trained")

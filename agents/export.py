@@ -42,8 +42,18 @@ import numpy as np
 
 from . import rundir
 from .algos import ALGOS, algo_class
-from .policies import (ACTIVATIONS, FORMAT, FORMAT_VERSION, POLICY_CLASS, SB3Policy,
-                       _load_pickled, load_policy, normalize_arrays, sha256_of, space_to_json)
+from .policies import (
+    ACTIVATIONS,
+    FORMAT,
+    FORMAT_VERSION,
+    POLICY_CLASS,
+    SB3Policy,
+    _load_pickled,
+    load_policy,
+    normalize_arrays,
+    sha256_of,
+    space_to_json,
+)
 
 __all__ = ["export_policy", "policy_spec", "check_observations", "max_action_difference",
            "TOLERANCE", "main"]

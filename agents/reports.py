@@ -7,8 +7,13 @@ import json
 import math
 from pathlib import Path
 
-from .metrics import (BALANCE_MAX_RMS_HEADING_DEG, BALANCE_MAX_RMS_ROLL_DEG, BALANCE_SPEED_TOL,
-                      BALANCE_WINDOW, summarize)
+from .metrics import (
+    BALANCE_MAX_RMS_HEADING_DEG,
+    BALANCE_MAX_RMS_ROLL_DEG,
+    BALANCE_SPEED_TOL,
+    BALANCE_WINDOW,
+    summarize,
+)
 from .tasks import TaskInfo
 
 __all__ = ["format_table", "format_speed_table", "describe_run", "make_report", "write_report",

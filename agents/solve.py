@@ -24,7 +24,6 @@ import math
 import time
 from pathlib import Path
 
-
 from .episodes import evaluate
 from .metrics import summarize
 

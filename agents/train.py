@@ -49,8 +49,15 @@ import time
 from pathlib import Path
 
 from . import rundir
-from .algos import (ALGOS, ZOO_KEYS, algo_class, algo_of_model, config_env_ids, hyperparams,
-                    learning_starts)
+from .algos import (
+    ALGOS,
+    ZOO_KEYS,
+    algo_class,
+    algo_of_model,
+    config_env_ids,
+    hyperparams,
+    learning_starts,
+)
 from .cli import check_task, json_object, one_line
 from .tasks import TRAIN_ENV_ID, TRAINING_ENV_KWARGS, env_ids
 
@@ -477,8 +484,8 @@ def final_evaluation(plan: TrainPlan) -> dict:
     from .episodes import evaluate
     from .figures import success_plot
     from .metrics import summarize
-    from .reports import describe_run, format_table, make_report, write_report
     from .policies import load_policy
+    from .reports import describe_run, format_table, make_report, write_report
     from .tasks import make_env, steer_only_limit, task_info
 
     out, n = plan.out, plan.eval_episodes

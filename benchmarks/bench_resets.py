@@ -26,12 +26,11 @@ import time
 
 import gymnasium as gym
 import numpy as np
+from bench_env import best_pair  # the same alternating-rounds rule (benchmarks/ is on the path)
 
 import cpa_gym  # noqa: F401  (registers the tasks)
 from cpa_gym.analysis.control import lqr_gain
 from cpa_gym.envs import OBS_NAMES
-
-from bench_env import best_pair    # the same alternating-rounds rule (benchmarks/ is on the path)
 
 _X = [OBS_NAMES.index(n) for n in ("roll", "steer", "roll_rate", "steer_rate")]
 

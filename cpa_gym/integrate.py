@@ -12,16 +12,29 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 from numba import njit, prange
 from scipy.integrate import solve_ivp
 
 from .model._kernel_lanes import accel_lanes, dependent_lanes, derivative_lanes_shared
-from .model.bicycle import (ALPHA, ALPHA_DOT, CHI, CHI_DOT, CHI_F, N_STATE, PSI, PSI_DOT,
-                            SINGULAR_EPS, THETA, CPABicycle, Status, margin_from_trig,
-                            state_derivative_into)
+from .model.bicycle import (
+    ALPHA,
+    ALPHA_DOT,
+    CHI,
+    CHI_DOT,
+    CHI_F,
+    N_STATE,
+    PSI,
+    PSI_DOT,
+    SINGULAR_EPS,
+    THETA,
+    CPABicycle,
+    Status,
+    margin_from_trig,
+    state_derivative_into,
+)
 from .model.bicycle import X as X_
 from .model.bicycle import Y as Y_
 from .params import KERNEL_INDEX
@@ -251,6 +264,7 @@ class SimulationResult:
     """Output of ``simulate``: times t (n,), ``states`` (n, 10), one row per time, and why
     the run ended (``"time_limit"``, ``"capsize"`` or ``"singular"``) with the time it did.
     ``y`` is the same data in ``solve_ivp``'s layout, (10, n)."""
+
     t: np.ndarray
     states: np.ndarray
     reason: str

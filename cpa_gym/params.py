@@ -103,11 +103,11 @@ class BicycleParameters:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def thesis(cls, **overrides) -> "BicycleParameters":
+    def thesis(cls, **overrides) -> BicycleParameters:
         """The example bicycle of Table 4.1 / Appendix A (steer damping 0)."""
         return cls(**overrides)
 
-    def replace(self, **changes) -> "BicycleParameters":
+    def replace(self, **changes) -> BicycleParameters:
         return dataclasses.replace(self, **changes)
 
     def __post_init__(self):
@@ -285,7 +285,7 @@ class BicycleParameters:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "BicycleParameters":
+    def from_dict(cls, d: dict) -> BicycleParameters:
         if not isinstance(d, dict):
             raise TypeError(f"parameters must be a JSON object, got {type(d).__name__}")
         names = {f.name for f in dataclasses.fields(cls)}
@@ -298,7 +298,7 @@ class BicycleParameters:
         Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
 
     @classmethod
-    def load_json(cls, path) -> "BicycleParameters":
+    def load_json(cls, path) -> BicycleParameters:
         try:
             d = json.loads(Path(path).read_text())
         except json.JSONDecodeError as e:
@@ -306,7 +306,7 @@ class BicycleParameters:
         return cls.from_dict(d)
 
     @classmethod
-    def preset(cls, name: str) -> "BicycleParameters":
+    def preset(cls, name: str) -> BicycleParameters:
         presets = {"thesis": cls.thesis}
         if name not in presets:
             raise ValueError(f"unknown parameter preset {name!r}; known: {sorted(presets)}")
@@ -330,8 +330,8 @@ class BicycleParameters:
     SAMPLE_ATTEMPTS = 100
 
     @classmethod
-    def sample(cls, rng, spread: float = 0.2, base: "BicycleParameters | None" = None,
-               fields=None, *, max_attempts: int = SAMPLE_ATTEMPTS) -> "BicycleParameters":
+    def sample(cls, rng, spread: float = 0.2, base: BicycleParameters | None = None,
+               fields=None, *, max_attempts: int = SAMPLE_ATTEMPTS) -> BicycleParameters:
         """A random bicycle near ``base`` (default: the thesis bicycle).
 
         Every selected field (``fields``, default ``SAMPLE_FIELDS``; any field name may be

@@ -32,6 +32,7 @@ __all__ = ["Tableau", "TABLEAUX"]
 @dataclasses.dataclass(frozen=True, eq=False)
 class Tableau:
     """An explicit Runge-Kutta method: ``A`` (s, s), ``b`` (s,), ``c`` (s,) read-only float64."""
+
     name: str
     A: np.ndarray
     b: np.ndarray

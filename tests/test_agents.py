@@ -11,10 +11,10 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from agents.baselines import LQRPolicy, PassivePolicy  # noqa: E402
-from agents.evaluate import evaluate, main as evaluate_main, summarize  # noqa: E402
+from agents.evaluate import evaluate, summarize  # noqa: E402
+from agents.evaluate import main as evaluate_main
 from agents.policies import load_policy  # noqa: E402
-from agents.rundir import (checkpoint_model, checkpoint_stats, checkpoint_steps,  # noqa: E402
-                           stats_for)
+from agents.rundir import checkpoint_model, checkpoint_stats, checkpoint_steps, stats_for  # noqa: E402
 from agents.tasks import make_env, task_info  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

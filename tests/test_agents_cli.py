@@ -13,7 +13,8 @@ pytest.importorskip("stable_baselines3")
 
 from agents import rundir  # noqa: E402
 from agents.evaluate import main as evaluate_main  # noqa: E402
-from agents.train import main as train_main, parse_args  # noqa: E402
+from agents.train import main as train_main  # noqa: E402
+from agents.train import parse_args
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY_PPO = json.dumps({"n_steps": 64, "batch_size": 64, "n_epochs": 1})

@@ -11,8 +11,14 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from agents.baselines import LQRPolicy, PassivePolicy  # noqa: E402
-from agents.evaluate import (ATLAS_SPEEDS, BALANCE_MAX_RMS_ROLL_DEG, episode_result,  # noqa: E402
-                             evaluate, main as evaluate_main, summarize)
+from agents.evaluate import (  # noqa: E402
+    ATLAS_SPEEDS,
+    BALANCE_MAX_RMS_ROLL_DEG,
+    episode_result,
+    evaluate,
+    summarize,
+)
+from agents.evaluate import main as evaluate_main
 from agents.policies import load_policy  # noqa: E402
 from agents.tasks import make_env, task_info  # noqa: E402
 

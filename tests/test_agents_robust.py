@@ -13,9 +13,14 @@ import numpy as np
 import pytest
 
 from agents.baselines import make_baseline
-from agents.heldout import (HELD_OUT_FILE, HELD_OUT_N, draw_heldout, evaluate_heldout,
-                            grid_speeds, load_heldout)
 from agents.evaluate import ATLAS_SPEEDS
+from agents.heldout import (
+    HELD_OUT_N,
+    draw_heldout,
+    evaluate_heldout,
+    grid_speeds,
+    load_heldout,
+)
 from agents.tasks import make_env
 from cpa_gym import BicycleParameters
 from cpa_gym.model.linear import characteristic_speeds

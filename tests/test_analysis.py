@@ -9,12 +9,26 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cpa_gym.analysis import (eigenvalues, linearize, linearize_turn, lqr_gain,
-                              max_real_part, numerical_jacobian, passive_monte_carlo,
-                              self_stable_range, steady_turn, steady_turn_branch,
-                              steer_controllability_limit, SteadyTurnError)
-from cpa_gym.analysis.control import (kalman_rank, min_balancing_torque, modal_controllability,
-                                      steer_system)
+from cpa_gym.analysis import (
+    SteadyTurnError,
+    eigenvalues,
+    linearize,
+    linearize_turn,
+    lqr_gain,
+    max_real_part,
+    numerical_jacobian,
+    passive_monte_carlo,
+    self_stable_range,
+    steady_turn,
+    steady_turn_branch,
+    steer_controllability_limit,
+)
+from cpa_gym.analysis.control import (
+    kalman_rank,
+    min_balancing_torque,
+    modal_controllability,
+    steer_system,
+)
 from cpa_gym.integrate import simulate
 from cpa_gym.model.bicycle import CPABicycle
 

@@ -11,9 +11,9 @@ import math
 
 import numpy as np
 import pytest
+from envref import next_step_reference
 
 from cpa_gym.envs import CPABicycleEnv, CPABicycleVectorEnv
-from envref import next_step_reference
 
 CALM = {"alpha": 0.0, "psi": 0.0, "alpha_dot": 0.0, "psi_dot": 0.0}
 

@@ -4,8 +4,16 @@ import numpy as np
 import pytest
 
 from cpa_gym import CPABicycle, simulate
-from cpa_gym.integrate import (BLOCK, DEFAULT_DT, DEFAULT_METHOD, METHODS, erk_batch,
-                               erk_batch_threaded, step_states, tableau)
+from cpa_gym.integrate import (
+    BLOCK,
+    DEFAULT_DT,
+    DEFAULT_METHOD,
+    METHODS,
+    erk_batch,
+    erk_batch_threaded,
+    step_states,
+    tableau,
+)
 from cpa_gym.model.bicycle import SINGULAR_EPS, Status
 
 

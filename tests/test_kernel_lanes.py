@@ -3,7 +3,7 @@ lane and bit for bit, what the scalar path gives: ``state_derivative_into`` (the
 ``_kernel.mass_forcing`` and its cofactor solve) for the accelerations, ``_kernel.dependent``
 and ``_kernel.energy``; for one shared parameter vector and for one parameter vector per
 lane; and their loops vectorise. (Bit for bit: the float64 results are compared as uint64,
-which also tells -0.0 from 0.0.)"""
+which also tells -0.0 from 0.0)."""
 
 import dataclasses
 import math
@@ -14,7 +14,8 @@ import pytest
 from numba import njit
 
 from cpa_gym import BicycleParameters
-from cpa_gym.model import _kernel, _kernel_lanes as KL
+from cpa_gym.model import _kernel
+from cpa_gym.model import _kernel_lanes as KL
 from cpa_gym.model.bicycle import SINGULAR_EPS, state_derivative_into
 
 LANE_COUNTS = (1, 3, 8, 257)
@@ -157,7 +158,7 @@ def test_lane_kernels_bit_identical_to_scalar_path(parameter_pool, n, per_lane):
 
 
 def test_upright_rest_and_rolling_exactly(parameter_pool):
-    """alpha = psi = 0 and rates 0 (and pure rolling) are compared in every case above;
+    """Alpha = psi = 0 and rates 0 (and pure rolling) are compared in every case above;
     here explicitly for every parameter vector, all lanes special."""
     for k in range(len(parameter_pool)):
         pool = parameter_pool[k:k + 1]

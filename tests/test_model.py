@@ -93,7 +93,7 @@ def test_rear_contact_velocity_eq_3_9():
 
 @pytest.mark.parametrize("axis", AXES)
 def test_energy_conserved(axis):
-    """nu = 0, no torque, alpha = 10 deg, psi = -5 deg, chi_dot = 70, 10 s of DOP853."""
+    """Nu = 0, no torque, alpha = 10 deg, psi = -5 deg, chi_dot = 70, 10 s of DOP853."""
     bike = CPABicycle(None, axis)
     s0 = bike.upright_state(70.0, alpha=math.radians(10), psi=math.radians(-5))
     res = simulate(bike, s0, 10.0, rtol=1e-12, atol=1e-12, t_eval=np.linspace(0, 10, 201))
@@ -228,7 +228,7 @@ def test_chapter5_capsizes_at_55(chapter5):
 def test_geometry_claim_pivot_offset():
     """The appendix pivot B + w cos(lambda) x3 misses the sphere centre E by R sin(lambda);
     the consistent pivot puts E on the steering axis. Checked on the symbolic kinematics."""
-    sympy = pytest.importorskip("sympy")
+    pytest.importorskip("sympy")
     from cpa_gym.model import derive
     K = derive.kinematics()
     p = BicycleParameters.thesis()

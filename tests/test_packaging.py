@@ -92,9 +92,9 @@ print(json.dumps(out))
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        cwd=elsewhere, env=env, timeout=600)
     assert r.returncode == 0, r.stderr
-    from agents import load_policy
-
     import torch
+
+    from agents import load_policy
 
     got = json.loads(r.stdout)
     threads = torch.get_num_threads()

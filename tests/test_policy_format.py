@@ -22,9 +22,15 @@ from stable_baselines3 import PPO, SAC, TD3  # noqa: E402
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize  # noqa: E402
 
 from agents import rundir  # noqa: E402
-from agents.export import export_policy, main as export_main, policy_spec  # noqa: E402
-from agents.policies import (PRETRAINED_DIR, PickleRefusedError, _observation_of,  # noqa: E402
-                             load_policy, shipped_policies)
+from agents.export import export_policy, policy_spec  # noqa: E402
+from agents.export import main as export_main
+from agents.policies import (  # noqa: E402
+    PRETRAINED_DIR,
+    PickleRefusedError,
+    _observation_of,
+    load_policy,
+    shipped_policies,
+)
 from agents.tasks import make_sb3_env, make_vec_env  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -11,10 +11,13 @@ import numpy as np
 import pytest
 
 from cpa_gym.analysis.__main__ import main
-from cpa_gym.analysis.population import (QUANTILES, PopulationResult,
-                                         draw_population, population)
-from cpa_gym.model.linear import (characteristic_speeds, single_threaded_blas, stable_range_of,
-                                  steer_limit_of)
+from cpa_gym.analysis.population import QUANTILES, PopulationResult, draw_population, population
+from cpa_gym.model.linear import (
+    characteristic_speeds,
+    single_threaded_blas,
+    stable_range_of,
+    steer_limit_of,
+)
 from cpa_gym.params import BicycleParameters
 
 ROOT = Path(__file__).resolve().parents[1]

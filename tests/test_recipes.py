@@ -8,7 +8,8 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from agents.seeds import iqm_interval, load_config, main as seeds_main  # noqa: E402
+from agents.seeds import iqm_interval, load_config  # noqa: E402
+from agents.seeds import main as seeds_main
 from agents.solve import LQR_HIGH, meets_targets  # noqa: E402
 
 TINY = """

@@ -3,7 +3,7 @@ order (and a violated one just above it), DOP853 equal to scipy's, and the obser
 convergence order on a nonlinear problem with an exact solution."""
 
 import math
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import pytest
@@ -19,7 +19,7 @@ COND_TOL = 1e-10
 
 
 # --------------------------------------------------------------------------- rooted trees
-@lru_cache(maxsize=None)
+@cache
 def trees(n):
     """All rooted trees with n vertices, each a sorted tuple of (order, subtree) children."""
     if n == 1:
@@ -107,7 +107,7 @@ def test_named_trees(name):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_all_order_conditions(name):
-    """b . Phi(t) = 1/gamma(t) for every rooted tree t up to the claimed order (200 trees at
+    """B . Phi(t) = 1/gamma(t) for every rooted tree t up to the claimed order (200 trees at
     order 8), and some tree of order p + 1 is violated: the claimed order is the order."""
     tab = TABLEAUX[name]
     for n in range(1, tab.order + 1):

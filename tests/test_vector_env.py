@@ -5,11 +5,11 @@ import warnings
 import gymnasium as gym
 import numpy as np
 import pytest
+from envref import next_step_reference
 from gymnasium.vector import AutoresetMode
 
 import cpa_gym  # noqa: F401  (registration)
 from cpa_gym.envs import CPABicycleEnv, CPABicycleVectorEnv
-from envref import next_step_reference
 
 
 @pytest.mark.parametrize("kw", [{}, {"obs_noise": 0.01, "time_limit": 0.6},

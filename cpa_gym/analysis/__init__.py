@@ -6,12 +6,22 @@ Figures live in ``cpa_gym.analysis.figures`` (imported on demand: matplotlib is 
 ``import cpa_gym.analysis``).
 """
 
-from .control import (controllability_sweep, lqr_gain, min_balancing_torque,
-                      steer_controllability_limit)
+from .control import (
+                      controllability_sweep,
+                      lqr_gain,
+                      min_balancing_torque,
+                      steer_controllability_limit,
+)
 from .linear import eigenvalues, linearize, max_real_part, numerical_jacobian, self_stable_range
 from .passive import PassiveResult, passive_monte_carlo
-from .turns import (SteadyTurnError, TurnBranch, TurnLinearization, linearize_turn,
-                    steady_turn, steady_turn_branch)
+from .turns import (
+                      SteadyTurnError,
+                      TurnBranch,
+                      TurnLinearization,
+                      linearize_turn,
+                      steady_turn,
+                      steady_turn_branch,
+)
 
 __all__ = ["eigenvalues", "linearize", "max_real_part", "numerical_jacobian",
            "self_stable_range", "steady_turn", "steady_turn_branch", "SteadyTurnError",

@@ -45,8 +45,13 @@ import numpy as np
 import scipy.linalg as sla
 
 from ..model.bicycle import CPABicycle
-from ..model.linear import (heading_system, min_balancing_torque, min_energy_gain,
-                            steer_controllability_limit, steer_system)
+from ..model.linear import (
+    heading_system,
+    min_balancing_torque,
+    min_energy_gain,
+    steer_controllability_limit,
+    steer_system,
+)
 
 __all__ = ["steer_system", "controllability_matrix", "kalman_rank", "pbh_unstable",
            "modal_controllability", "min_energy_gain", "min_balancing_torque",

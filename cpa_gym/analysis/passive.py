@@ -29,6 +29,7 @@ __all__ = ["PassiveResult", "passive_monte_carlo", "passive_runs"]
 class PassiveResult:
     """Results of :func:`passive_monte_carlo`. Per-speed arrays have shape (S,), per-run
     arrays (S, n_runs). Angles in rad, times in s, rates in rad/s."""
+
     chi_dot: np.ndarray
     n_runs: int
     t_end: float

@@ -41,6 +41,7 @@ class PopulationResult:
     """Characteristic speeds (m/s) of ``n`` random bicycles; ``inf`` where undefined
     (weave and capsize both ``inf``: never self-stable; capsize ``inf``: stable up to
     300 rad/s; steer limit ``inf``: the torque bound is exceeded even at 300 rad/s)."""
+
     spread: float
     seed: int
     steer_axis: str

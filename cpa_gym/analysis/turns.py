@@ -112,6 +112,7 @@ def turn_kinematics(bike: CPABicycle, chi_dot: float, alpha0: float, psi0: float
 @dataclasses.dataclass
 class TurnBranch:
     """A continued branch of steady turns: arrays over ``chi_dot`` (NaN where not converged)."""
+
     chi_dot: np.ndarray
     alpha0: np.ndarray
     psi0: np.ndarray
@@ -171,6 +172,7 @@ class TurnLinearization:
     the other four, ``transverse_eigenvalues`` (the turn is then stable relative to the family:
     perturbed motion settles on a nearby turn at a slightly different speed).
     """
+
     chi_dot: float
     alpha0: float
     psi0: float

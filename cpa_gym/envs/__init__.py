@@ -12,8 +12,16 @@ from gymnasium.envs.registration import register, registry
 
 from .bicycle import CPABicycleEnv
 from .core import BatchCore
-from .task import (FEATURE_NAMES, INFO_KEYS, N_OBS, OBS_NAMES, RESET_OPTION_KEYS, TaskConfig,
-                   episode_steps, weave_speed)
+from .task import (
+    FEATURE_NAMES,
+    INFO_KEYS,
+    N_OBS,
+    OBS_NAMES,
+    RESET_OPTION_KEYS,
+    TaskConfig,
+    episode_steps,
+    weave_speed,
+)
 from .vector import CPABicycleVectorEnv
 
 __all__ = ["CPABicycleEnv", "CPABicycleVectorEnv", "TaskConfig", "BatchCore", "OBS_NAMES",

@@ -252,8 +252,7 @@ class CPABicycleEnv(gym.Env):
       success measure of `agents.evaluate` judges the heading in both versions.
     * v0: Initial version (`CPABicycle-v0`, `CPABicycleFullRange-v0`); unchanged bit for
       bit since (`tests/test_heading.py`).
-    """
-
+    """  # noqa: D400  (Gymnasium's layout: this is the task page, opening with its heading)
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": int(round(1 / DEFAULT_DT))}
 

@@ -15,9 +15,20 @@ from gymnasium.utils import seeding
 
 from .. import threads
 from ..model.bicycle import N_STATE, THETA, Status
-from .compiled import (F_ENERGY, F_REWARD, F_REWARD_EFFORT, F_REWARD_HEADING, F_REWARD_ROLL,
-                       F_REWARD_SPEED, F_REWARD_UPRIGHT, F_SPEED, observe, observe_heading,
-                       step_batch, step_batch_threaded)
+from .compiled import (
+    F_ENERGY,
+    F_REWARD,
+    F_REWARD_EFFORT,
+    F_REWARD_HEADING,
+    F_REWARD_ROLL,
+    F_REWARD_SPEED,
+    F_REWARD_UPRIGHT,
+    F_SPEED,
+    observe,
+    observe_heading,
+    step_batch,
+    step_batch_threaded,
+)
 from .task import FEATURE_NAMES, HEADING_ERROR, TaskConfig, wrap_angle
 
 __all__ = ["BatchCore", "as_actions", "REASONS", "TIME_LIMIT"]

@@ -18,8 +18,17 @@ import numpy as np
 from gymnasium import spaces
 
 from ..integrate import DEFAULT_DT, DEFAULT_METHOD, DEFAULT_SUBSTEPS, METHODS, tableau
-from ..model.bicycle import (ALPHA, ALPHA_DOT, CHI_DOT, N_STATE, PSI, PSI_DOT, SINGULAR_EPS,
-                             CPABicycle, constraint_margin_of)
+from ..model.bicycle import (
+    ALPHA,
+    ALPHA_DOT,
+    CHI_DOT,
+    N_STATE,
+    PSI,
+    PSI_DOT,
+    SINGULAR_EPS,
+    CPABicycle,
+    constraint_margin_of,
+)
 from ..model.linear import CharacteristicSpeeds, characteristic_speeds
 from ..model.speeds import speeds_of
 from ..params import BicycleParameters
@@ -175,6 +184,7 @@ class EpisodeBicycle:
     speeds (m/s; ``steer_limit`` nan where the task did not need it), target-speed range
     (m/s), ``summary`` (the ``PARAM_OBS_NAMES`` values) and ``info`` (``params.to_dict()``,
     what ``info["params"]`` reports)."""
+
     params: BicycleParameters
     p: np.ndarray
     weave_speed: float

@@ -43,6 +43,7 @@ _R_CROWN = KERNEL_INDEX["r"]
 class Status(enum.IntEnum):
     """Outcome codes of every compiled model, integrator and environment step (0: success).
     Compiled code returns and stores these members directly (numba supports IntEnum)."""
+
     OK = 0
     CAPSIZE = 1      # |alpha| reached the roll limit (at most pi/2, where the model ends)
     SINGULAR = 2     # constraint margin below the limit: theta_dot / chi_f_dot blow up

@@ -220,6 +220,7 @@ class CharacteristicSpeeds:
     ``capsize``: where self-stability ends (``inf``: not below 300 rad/s);
     ``steer_limit``: steer-only balancing limit at ``torque_bound`` N m (``inf`` if the bound
     is exceeded even at 300 rad/s)."""
+
     weave: float
     capsize: float
     steer_limit: float

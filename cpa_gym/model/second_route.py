@@ -61,7 +61,7 @@ _PARAM_NAMES = (
 )
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _build():
     """Derive Kane's equations symbolically and lambdify them (once per process)."""
     t = me.dynamicsymbols._t

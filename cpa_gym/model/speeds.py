@@ -190,7 +190,7 @@ def _expm(A):
 
 @njit(cache=True, error_model="numpy")
 def _solve4(M, y):
-    """x with M x = y (4 x 4, Gaussian elimination with partial pivoting; M and y are
+    """X with M x = y (4 x 4, Gaussian elimination with partial pivoting; M and y are
     overwritten); None-free: a singular M gives inf/nan, which the callers test."""
     n = 4
     for k in range(n):
