@@ -70,7 +70,7 @@ def _policy_name(spec, policy, taken) -> str:
     return name if name not in taken else str(spec)
 
 
-def main(argv=None):
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m agents.evaluate",
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("--policy", nargs="+", metavar="P",
@@ -108,25 +108,26 @@ def main(argv=None):
     ap.add_argument("--atlas", type=Path, metavar="PNG",
                     help="balanced-rate atlas over target speed x initial roll (+ JSON beside)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
-    a = ap.parse_args(argv)
+    return ap
 
-    if a.compare:
-        reports, weave = {}, None
-        for f in a.compare:
-            try:
-                ctx, rs = read_report(f)
-            except (OSError, ValueError, KeyError) as e:
-                ap.error(f"--compare: {one_line(e)}")
-            reports.update(rs)
-            weave = weave or ctx.get("weave_speed")
-        if a.plot:
-            success_plot(reports, a.plot, weave)
-        print(format_table({k: summarize(v) for k, v in reports.items()}))
-        return 0
-    if a.episodes is not None and a.episodes < 1:
-        ap.error(f"--episodes must be >= 1, got {a.episodes}")
-    if a.atlas is None and not a.policy:
-        ap.error("--policy is required (or use --atlas or --compare)")
+
+def _compare(ap, a) -> int:
+    reports, weave = {}, None
+    for f in a.compare:
+        try:
+            ctx, rs = read_report(f)
+        except (OSError, ValueError, KeyError) as e:
+            ap.error(f"--compare: {one_line(e)}")
+        reports.update(rs)
+        weave = weave or ctx.get("weave_speed")
+    if a.plot:
+        success_plot(reports, a.plot, weave)
+    print(format_table({k: summarize(v) for k, v in reports.items()}))
+    return 0
+
+
+def _env_kwargs(ap, a) -> dict:
+    """--env-kwargs with the bicycle of --params."""
     kw = dict(a.env_kwargs)
     if a.params is not None:
         if "params" in kw:
@@ -137,6 +138,11 @@ def main(argv=None):
             kw["params"] = BicycleParameters.load_json(a.params)
         except (OSError, ValueError, TypeError, KeyError) as e:
             ap.error(f"--params: {a.params}: {one_line(e)}")
+    return kw
+
+
+def _policy_specs(a, kw) -> list[str]:
+    """--policy, or for an atlas without it the shipped policies and the baselines."""
     specs = list(a.policy or [])
     if a.atlas is not None and not specs:
         from .baselines import BASELINES
@@ -145,25 +151,35 @@ def main(argv=None):
         # lqr-nominal is lqr on the nominal bicycle: listed only for another bicycle.
         specs = [str(p) for p in shipped_policies().values()] + [
             b for b in BASELINES if b != "lqr-nominal" or "params" in kw]
-    if a.env is None:
-        a.env = policy_task(specs) or DEFAULT_ENV_ID
-    probe = check_task(ap, a.env, kw)
-    options = None
-    if a.target_heading is not None:
-        if not math.isfinite(a.target_heading):
-            ap.error(f"--target-heading must be a finite number of degrees, got "
-                     f"{a.target_heading}")
-        if not task_info(probe).heading_task:
-            ap.error(f"--target-heading: {a.env} has no commanded heading (use a -v1 task, "
-                     f"or --env-kwargs '{{\"heading_command\": \"hold\"}}')")
-        # The heading at reset is 0 (the env starts every episode at x = y = theta = 0).
-        options = {"target_heading": math.radians(a.target_heading)}
-    if a.max_roll is not None:
-        if not math.isfinite(a.max_roll) or a.max_roll < 0:
-            ap.error(f"--max-roll must be a non-negative number of degrees, got {a.max_roll}")
-        kw["init_roll"] = math.radians(a.max_roll)
-        probe = check_task(ap, a.env, kw, f"--max-roll {a.max_roll:g} degrees "
-                                          f"(init_roll {kw['init_roll']:.4g} rad)")
+    return specs
+
+
+def _heading_options(ap, a, probe) -> dict | None:
+    """The reset options of --target-heading (None without it)."""
+    if a.target_heading is None:
+        return None
+    if not math.isfinite(a.target_heading):
+        ap.error(f"--target-heading must be a finite number of degrees, got "
+                 f"{a.target_heading}")
+    if not task_info(probe).heading_task:
+        ap.error(f"--target-heading: {a.env} has no commanded heading (use a -v1 task, "
+                 f"or --env-kwargs '{{\"heading_command\": \"hold\"}}')")
+    # The heading at reset is 0 (the env starts every episode at x = y = theta = 0).
+    return {"target_heading": math.radians(a.target_heading)}
+
+
+def _apply_max_roll(ap, a, kw, probe):
+    """``kw`` with --max-roll's init_roll, and the task built from it."""
+    if a.max_roll is None:
+        return probe
+    if not math.isfinite(a.max_roll) or a.max_roll < 0:
+        ap.error(f"--max-roll must be a non-negative number of degrees, got {a.max_roll}")
+    kw["init_roll"] = math.radians(a.max_roll)
+    return check_task(ap, a.env, kw, f"--max-roll {a.max_roll:g} degrees "
+                                     f"(init_roll {kw['init_roll']:.4g} rad)")
+
+
+def _check_speeds_and_rolls(ap, a, kw, probe) -> None:
     lo, hi = task_info(probe).target_speeds
     for v in a.speeds or ():
         try:
@@ -180,6 +196,9 @@ def main(argv=None):
         except (TypeError, ValueError, OverflowError) as e:
             ap.error(f"--rolls: {r:g} degrees (init_roll {math.radians(r):.4g} rad): "
                      f"{one_line(e)}")
+
+
+def _load_policies(ap, a, specs, kw, probe) -> dict:
     policies = {}
     for spec in specs:
         try:
@@ -191,32 +210,28 @@ def main(argv=None):
         except ValueError as e:
             ap.error(f"--policy {spec}: {one_line(e)}")
         policies[_policy_name(spec, pol, policies)] = pol
-    task = task_info(probe)
-    progress = not a.no_progress
+    return policies
 
-    if a.atlas is not None:
-        data = atlas(policies, a.episodes or 40, a.seed, a.speeds or ATLAS_SPEEDS,
-                     a.rolls or ATLAS_ROLLS_DEG, a.env, kw, progress=progress,
-                     options=options)
-        a.atlas.parent.mkdir(parents=True, exist_ok=True)
-        atlas_plot(data, a.atlas)
-        jpath = a.atlas.with_suffix(".json")
-        from .rundir import atomic_write
 
-        atomic_write(jpath, lambda p: p.write_text(json.dumps(data, indent=1)))
-        for name, rows in data["policies"].items():
-            print(f"{name}: balanced rate per target speed {data['speeds']} m/s")
-            for roll, s, sv in zip(data["rolls_deg"], rows["success"], rows["survival"]):
-                print(f"  ±{roll:g}°: " + " ".join(f"{x:4.0%}({y:.0%})" for x, y in zip(s, sv)))
-        print(f"wrote {a.atlas} and {jpath}")
-        return 0
+def _run_atlas(a, policies, kw, options, progress) -> int:
+    data = atlas(policies, a.episodes or 40, a.seed, a.speeds or ATLAS_SPEEDS,
+                 a.rolls or ATLAS_ROLLS_DEG, a.env, kw, progress=progress,
+                 options=options)
+    a.atlas.parent.mkdir(parents=True, exist_ok=True)
+    atlas_plot(data, a.atlas)
+    jpath = a.atlas.with_suffix(".json")
+    from .rundir import atomic_write
 
-    if a.trajectories is not None:
-        trajectory_plot(policies, a.trajectories, a.speeds or TRAJECTORY_SPEEDS, a.seed,
-                        env_id=a.env, env_kwargs=kw, options=options)
-        print(f"wrote {a.trajectories}")
-        if not (a.json or a.plot or a.strip or a.episodes):
-            return 0
+    atomic_write(jpath, lambda p: p.write_text(json.dumps(data, indent=1)))
+    for name, rows in data["policies"].items():
+        print(f"{name}: balanced rate per target speed {data['speeds']} m/s")
+        for roll, s, sv in zip(data["rolls_deg"], rows["success"], rows["survival"]):
+            print(f"  ±{roll:g}°: " + " ".join(f"{x:4.0%}({y:.0%})" for x, y in zip(s, sv)))
+    print(f"wrote {a.atlas} and {jpath}")
+    return 0
+
+
+def _run_evaluation(a, policies, kw, options, task, progress) -> int:
     episodes = a.episodes or 100
     print(describe_run(a.env, kw, task, episodes, a.seed, a.speeds, options))
     reports = {name: evaluate(pol, episodes, a.seed, kw, a.speeds, env_id=a.env,
@@ -238,6 +253,38 @@ def main(argv=None):
     if a.strip:
         episode_strip(next(iter(policies.values())), a.strip, a.seed, kw, env_id=a.env)
     return 0
+
+
+def main(argv=None) -> int:
+    """The command line (see the module's docstring); returns the exit status."""
+    ap = _parser()
+    a = ap.parse_args(argv)
+    if a.compare:
+        return _compare(ap, a)
+    if a.episodes is not None and a.episodes < 1:
+        ap.error(f"--episodes must be >= 1, got {a.episodes}")
+    if a.atlas is None and not a.policy:
+        ap.error("--policy is required (or use --atlas or --compare)")
+    kw = _env_kwargs(ap, a)
+    specs = _policy_specs(a, kw)
+    if a.env is None:
+        a.env = policy_task(specs) or DEFAULT_ENV_ID
+    probe = check_task(ap, a.env, kw)
+    options = _heading_options(ap, a, probe)
+    probe = _apply_max_roll(ap, a, kw, probe)
+    _check_speeds_and_rolls(ap, a, kw, probe)
+    policies = _load_policies(ap, a, specs, kw, probe)
+    task = task_info(probe)
+    progress = not a.no_progress
+    if a.atlas is not None:
+        return _run_atlas(a, policies, kw, options, progress)
+    if a.trajectories is not None:
+        trajectory_plot(policies, a.trajectories, a.speeds or TRAJECTORY_SPEEDS, a.seed,
+                        env_id=a.env, env_kwargs=kw, options=options)
+        print(f"wrote {a.trajectories}")
+        if not (a.json or a.plot or a.strip or a.episodes):
+            return 0
+    return _run_evaluation(a, policies, kw, options, task, progress)
 
 
 if __name__ == "__main__":

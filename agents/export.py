@@ -206,6 +206,35 @@ def export_policy(source, out=None, *, normalize: bool = True, check: int = 2000
     ``normalize=False`` too). Returns {"out", "files", "observations", "max_abs_difference"};
     raises ValueError (and keeps nothing of it) if the export acts differently from the SB3
     model by more than ``TOLERANCE`` on ``check`` observations."""
+    model_path, out = _export_paths(source, out, check)
+    sb3 = _load_pickled(model_path, None, "cpu", normalize)
+    spec = policy_spec(sb3.model)
+    weights = {k: v.detach().cpu().numpy() for k, v in sb3.model.policy.state_dict().items()}
+    norm = None if sb3.vec_normalize is None else normalize_arrays(sb3.vec_normalize)
+    stats_path = rundir.stats_for(model_path)
+    same = out.resolve() == model_path.parent.resolve()
+    spec["source"] = {
+        "model": model_path.name if same else str(model_path),
+        "model_sha256": sha256_of(model_path),
+        "stats": None if norm is None else (stats_path.name if same else str(stats_path)),
+        "stats_sha256": None if norm is None else sha256_of(stats_path)}
+    spec["versions"] = _versions()
+    spec_path = _write_export(out, model_path, spec, weights, norm)
+
+    diff = 0.0
+    if check:
+        diff = _check_export(sb3, out, spec_path, model_path, normalize, check, seed)
+        spec["check"] = {"observations": check, "seed": seed, "max_abs_difference": diff,
+                         "tolerance": TOLERANCE}
+        _write_json(spec_path, spec)
+    files = [spec_path, out / rundir.POLICY_WEIGHTS] + ([out / rundir.NORMALIZE] if norm else [])
+    if (out / rundir.META).is_file():
+        files.append(out / rundir.META)
+    return {"out": out, "files": files, "observations": check, "max_abs_difference": diff}
+
+
+def _export_paths(source, out, check) -> tuple[Path, Path]:
+    """(the model file to export, the directory to write), checked."""
     src = Path(source)
     if src.is_dir():
         model_path = src / rundir.MODEL
@@ -225,20 +254,11 @@ def export_policy(source, out=None, *, normalize: bool = True, check: int = 2000
         raise ValueError(f"--out: {out} exists and is not a directory")
     if isinstance(check, bool) or not isinstance(check, int) or check < 0:
         raise ValueError(f"check must be a non-negative int, got {check!r}")
+    return model_path, out
 
-    sb3 = _load_pickled(model_path, None, "cpu", normalize)
-    spec = policy_spec(sb3.model)
-    weights = {k: v.detach().cpu().numpy() for k, v in sb3.model.policy.state_dict().items()}
-    norm = None if sb3.vec_normalize is None else normalize_arrays(sb3.vec_normalize)
-    stats_path = rundir.stats_for(model_path)
-    same = out.resolve() == model_path.parent.resolve()
-    spec["source"] = {
-        "model": model_path.name if same else str(model_path),
-        "model_sha256": sha256_of(model_path),
-        "stats": None if norm is None else (stats_path.name if same else str(stats_path)),
-        "stats_sha256": None if norm is None else sha256_of(stats_path)}
-    spec["versions"] = _versions()
 
+def _write_export(out: Path, model_path: Path, spec: dict, weights: dict, norm) -> Path:
+    """Write the export's files into ``out`` (policy.json last); returns policy.json's path."""
     out.mkdir(parents=True, exist_ok=True)
     spec_path = out / rundir.POLICY_JSON
     if spec_path.exists():
@@ -252,27 +272,24 @@ def export_policy(source, out=None, *, normalize: bool = True, check: int = 2000
     if run_meta.is_file() and run_meta.resolve() != (out / rundir.META).resolve():
         rundir.atomic_write(out / rundir.META, lambda p: shutil.copyfile(run_meta, p))
     _write_json(spec_path, spec)
+    return spec_path
 
-    diff = 0.0
-    if check:
-        try:
-            safe = load_policy(out, normalize=normalize)
-            diff = max_action_difference(sb3, safe, check_observations(sb3, check, seed))
-        except Exception:
-            spec_path.unlink()
-            raise
-        if not diff <= TOLERANCE:
-            spec_path.unlink()
-            raise ValueError(f"the export of {model_path} acts differently from the SB3 model "
-                             f"(largest action difference {diff:.3g} > {TOLERANCE:g} on {check} "
-                             f"observations): not written")
-        spec["check"] = {"observations": check, "seed": seed, "max_abs_difference": diff,
-                         "tolerance": TOLERANCE}
-        _write_json(spec_path, spec)
-    files = [spec_path, out / rundir.POLICY_WEIGHTS] + ([out / rundir.NORMALIZE] if norm else [])
-    if (out / rundir.META).is_file():
-        files.append(out / rundir.META)
-    return {"out": out, "files": files, "observations": check, "max_abs_difference": diff}
+
+def _check_export(sb3, out, spec_path, model_path, normalize, check, seed) -> float:
+    """The largest action difference of the export from the SB3 model on ``check``
+    observations; policy.json is removed if it is too large or the check fails."""
+    try:
+        safe = load_policy(out, normalize=normalize)
+        diff = max_action_difference(sb3, safe, check_observations(sb3, check, seed))
+    except Exception:
+        spec_path.unlink()
+        raise
+    if not diff <= TOLERANCE:
+        spec_path.unlink()
+        raise ValueError(f"the export of {model_path} acts differently from the SB3 model "
+                         f"(largest action difference {diff:.3g} > {TOLERANCE:g} on {check} "
+                         f"observations): not written")
+    return diff
 
 
 def _one_line(e: BaseException) -> str:

@@ -232,10 +232,9 @@ def _resume_source(ap, path: Path):
     return path, algo_of_model(path) or meta.get("algo"), meta
 
 
-def parse_args(argv=None, ap: argparse.ArgumentParser | None = None) -> TrainPlan:
-    """Parse and validate the command line (argparse errors, exit 2, for every bad value)."""
-    ap = ap or build_parser()
-    a = ap.parse_args(argv)
+def _run_source(ap, a):
+    """(resume, meta, algo, seed, env_id, env_kwargs): the flags, else what --resume's run
+    says, else the defaults; the task is built once to validate it."""
     resume, meta = None, {}
     if a.resume is not None:
         resume, algo_saved, meta = _resume_source(ap, a.resume)
@@ -253,7 +252,11 @@ def parse_args(argv=None, ap: argparse.ArgumentParser | None = None) -> TrainPla
     else:
         env_kwargs = dict(TRAINING_ENV_KWARGS.get(env_id, {}))
     check_task(ap, env_id, env_kwargs).close()   # the task's own validation, once
+    return resume, meta, algo, seed, env_id, env_kwargs
 
+
+def _config_hyperparams(ap, a, algo, env_id) -> dict:
+    """The config block of (algo, env_id) updated with --hyperparams, every key checked."""
     try:
         hp = hyperparams(algo, env_id)
     except ValueError as e:
@@ -269,7 +272,11 @@ def parse_args(argv=None, ap: argparse.ArgumentParser | None = None) -> TrainPla
     for k in hp:
         if k not in allowed and k not in ZOO_KEYS:
             ap.error(f"--algo {algo} --env {env_id}: the config block has an unknown key {k!r}")
+    return hp
 
+
+def _step_counts(ap, a, hp, meta, algo, env_id) -> tuple[int, int]:
+    """(total timesteps, n_envs), taking n_timesteps and n_envs out of ``hp``."""
     for flag, v, lo in (("--timesteps", a.timesteps, 1), ("--n-envs", a.n_envs, 1),
                         ("--checkpoint-every", a.checkpoint_every, 1),
                         ("--eval-episodes", a.eval_episodes, 0),
@@ -286,6 +293,11 @@ def parse_args(argv=None, ap: argparse.ArgumentParser | None = None) -> TrainPla
     hp.pop("n_envs", None)
     if total < 1 or n_envs < 1:
         ap.error(f"--timesteps / --n-envs must be >= 1, got {total} / {n_envs}")
+    return total, n_envs
+
+
+def _policy_settings(ap, hp, meta) -> dict:
+    """The TrainPlan fields that ``hp`` holds beside the algorithm's keywords (taken out)."""
     normalize = dict(hp.pop("normalize", {"norm_obs": True, "norm_reward": True}))
     policy = hp.pop("policy", "MlpPolicy")
     noise_type, noise_std = hp.pop("noise_type", None), float(hp.pop("noise_std", 0.1))
@@ -297,14 +309,12 @@ def parse_args(argv=None, ap: argparse.ArgumentParser | None = None) -> TrainPla
     if isinstance(frame_stack, bool) or not isinstance(frame_stack, int) or frame_stack < 1:
         ap.error(f"--hyperparams: frame_stack must be a positive int (1: no history), got "
                  f"{frame_stack!r}")
+    return dict(normalize=normalize, policy=policy, noise_type=noise_type,
+                noise_std=noise_std, frame_stack=frame_stack)
 
-    plan_warnings = []
-    starts = learning_starts(algo, hp)
-    if total <= starts:
-        plan_warnings.append(
-            f"--timesteps {total} does not exceed {ALGOS[algo]}'s learning_starts ({starts}): "
-            f"the agent will not be updated a single time; train for more than {starts} steps")
 
+def _out_dir(ap, a, resume, env_id, algo, seed) -> Path:
+    """--out (else the resumed run's directory, else the default), checked to be writable."""
     if a.out is not None:
         out = a.out
     elif resume is not None:
@@ -320,23 +330,43 @@ def parse_args(argv=None, ap: argparse.ArgumentParser | None = None) -> TrainPla
     if not rundir.is_empty(out) and not (a.overwrite or own_run):
         ap.error(f"--out: {out} already holds files; pass --overwrite to replace what an "
                  f"earlier run wrote there, or --resume to continue that run")
+    return out
 
-    export = a.export
+
+def _check_export(ap, export, out, overwrite) -> None:
     if export is not None and export.resolve() != out.resolve():
         if export.exists() and not export.is_dir():
             ap.error(f"--export: {export} exists and is not a directory")
-        if not rundir.is_empty(export) and not a.overwrite:
+        if not rundir.is_empty(export) and not overwrite:
             ap.error(f"--export: {export} already holds files; pass --overwrite to replace "
                      f"the policy files there")
         if export.resolve() in out.resolve().parents or out.resolve() in export.resolve().parents:
             ap.error(f"--export: {export} must not contain, or be inside, the run directory "
                      f"{out}")
 
+
+def parse_args(argv=None, ap: argparse.ArgumentParser | None = None) -> TrainPlan:
+    """Parse and validate the command line (argparse errors, exit 2, for every bad value)."""
+    ap = ap or build_parser()
+    a = ap.parse_args(argv)
+    resume, meta, algo, seed, env_id, env_kwargs = _run_source(ap, a)
+    hp = _config_hyperparams(ap, a, algo, env_id)
+    total, n_envs = _step_counts(ap, a, hp, meta, algo, env_id)
+    settings = _policy_settings(ap, hp, meta)
+
+    plan_warnings = []
+    starts = learning_starts(algo, hp)
+    if total <= starts:
+        plan_warnings.append(
+            f"--timesteps {total} does not exceed {ALGOS[algo]}'s learning_starts ({starts}): "
+            f"the agent will not be updated a single time; train for more than {starts} steps")
+
+    out = _out_dir(ap, a, resume, env_id, algo, seed)
+    _check_export(ap, a.export, out, a.overwrite)
     cmd = " ".join([_prog(), shlex.join(sys.argv[1:] if argv is None else list(argv))])
     return TrainPlan(algo=algo, env_id=env_id, env_kwargs=env_kwargs, seed=seed,
-                     total_timesteps=total, n_envs=n_envs, algo_kwargs=hp, policy=policy,
-                     normalize=normalize, noise_type=noise_type, noise_std=noise_std, out=out,
-                     frame_stack=frame_stack, export=export,
+                     total_timesteps=total, n_envs=n_envs, algo_kwargs=hp, **settings,
+                     out=out, export=a.export,
                      overwrite=a.overwrite, resume=resume, tensorboard=a.tensorboard,
                      checkpoint_every=a.checkpoint_every, eval_episodes=a.eval_episodes,
                      progress=not a.no_progress, command=cmd.strip(),

@@ -86,6 +86,110 @@ def _combine(Y, K, coef, ns, h, Z):
 
 
 @njit(cache=True, error_model="numpy")
+def _stage_inputs(Z, T, i0, slam, min_margin, code, X):
+    """The lane-kernel inputs X of stage state Z, lane by lane; a lane that leaves the
+    model's domain (as state_derivative_into checks it) is stopped in ``code``."""
+    nb = Z.shape[1]
+    for l in range(nb):
+        if code[l] == Status.OK:
+            for r in range(N_STATE):
+                if not math.isfinite(Z[r, l]):
+                    code[l] = Status.NONFINITE
+            if code[l] == Status.OK:
+                al, ps = Z[ALPHA, l], Z[PSI, l]
+                if abs(al) >= _HALF_PI:
+                    code[l] = Status.CAPSIZE
+                else:
+                    sa, ca, sp, cp = math.sin(al), math.cos(al), math.sin(ps), math.cos(ps)
+                    if margin_from_trig(sa, ca, sp, cp, slam[l]) < min_margin:
+                        code[l] = Status.SINGULAR
+        if code[l] == Status.OK:
+            X[0, l], X[1, l], X[2, l], X[3, l] = sa, ca, sp, cp
+            X[4, l], X[5, l], X[6, l] = Z[ALPHA_DOT, l], Z[PSI_DOT, l], Z[CHI_DOT, l]
+            X[7, l], X[8, l] = T[i0 + l, 0], T[i0 + l, 1]
+        else:                    # a stopped lane rides along at a harmless point
+            X[0, l], X[1, l], X[2, l], X[3, l] = 0.0, 1.0, 0.0, 1.0
+            X[4, l], X[5, l], X[6, l], X[7, l], X[8, l] = 0.0, 0.0, 0.0, 0.0, 0.0
+
+
+@njit(cache=True, error_model="numpy")
+def _stage_derivative(X, Z, p, PB, DA, DB, D, shared, K, s, code):
+    """Stage ``s``'s derivatives K[s] of stage state Z with lane-kernel inputs X; a lane
+    whose derivative is not finite is stopped in ``code``."""
+    nb = Z.shape[1]
+    if shared:
+        derivative_lanes_shared(X, p, D)
+    else:
+        accel_lanes(X, PB, DA)
+        dependent_lanes(X, PB, DB)
+        for l in range(nb):
+            D[0, l], D[1, l], D[2, l] = DA[0, l], DA[1, l], DA[2, l]
+            D[3, l], D[4, l], D[5, l], D[6, l] = DB[0, l], DB[1, l], DB[2, l], DB[3, l]
+    for l in range(nb):
+        th = Z[THETA, l]
+        ct, sn = math.cos(th), math.sin(th)
+        K[s, X_, l] = D[5, l] * ct - D[6, l] * sn
+        K[s, Y_, l] = D[5, l] * sn + D[6, l] * ct
+        K[s, THETA, l] = D[3, l]
+        K[s, CHI_F, l] = D[4, l]
+        K[s, ALPHA, l] = Z[ALPHA_DOT, l]
+        K[s, PSI, l] = Z[PSI_DOT, l]
+        K[s, CHI, l] = Z[CHI_DOT, l]
+        K[s, ALPHA_DOT, l] = D[0, l]
+        K[s, PSI_DOT, l] = D[1, l]
+        K[s, CHI_DOT, l] = D[2, l]
+        if code[l] == Status.OK:
+            for r in range(N_STATE):
+                if not math.isfinite(K[s, r, l]):
+                    code[l] = Status.NONFINITE
+
+
+@njit(cache=True, error_model="numpy")
+def _accept(Y, Z, slam, max_roll, min_margin, code):
+    """Accept the substep's new state Z into Y lane by lane, stopping a lane whose state is
+    not finite (Y kept) or is past ``max_roll`` / below ``min_margin`` (Y = Z)."""
+    for l in range(Y.shape[1]):
+        if code[l] != Status.OK:
+            continue
+        for r in range(N_STATE):
+            if not math.isfinite(Z[r, l]):
+                code[l] = Status.NONFINITE
+        if code[l] != Status.OK:
+            continue
+        for r in range(N_STATE):
+            Y[r, l] = Z[r, l]
+        al, ps = Y[ALPHA, l], Y[PSI, l]
+        if abs(al) > max_roll:
+            code[l] = Status.CAPSIZE
+        elif margin_from_trig(math.sin(al), math.cos(al), math.sin(ps), math.cos(ps),
+                              slam[l]) < min_margin:
+            code[l] = Status.SINGULAR
+
+
+@njit(cache=True, error_model="numpy")
+def _block_parameters(P, i0, nb, shared):
+    """(PB, DA, DB, sin(caster) per lane): this block's parameters, one column per lane,
+    and the per-lane kernel outputs, for a block whose rows have bicycles of their own."""
+    slam = np.empty(nb)
+    if shared:
+        PB = np.empty((1, 1))            # unused
+        DA = np.empty((1, 1))
+        DB = np.empty((1, 1))
+        s0 = math.sin(P[0][_LAM])
+        for l in range(nb):
+            slam[l] = s0
+    else:
+        PB = np.empty((P.shape[1], nb))
+        DA = np.empty((3, nb))
+        DB = np.empty((4, nb))
+        for l in range(nb):
+            for r in range(P.shape[1]):
+                PB[r, l] = P[i0 + l, r]
+            slam[l] = math.sin(PB[_LAM, l])
+    return PB, DA, DB, slam
+
+
+@njit(cache=True, error_model="numpy")
 def _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0, i1):
     """Rows i0..i1-1 of ``erk_batch``, as one structure-of-arrays block of lanes. P is
     (1, N_PARAMS) (one bicycle for all rows) or (N, N_PARAMS) (row i rides bicycle P[i])."""
@@ -99,22 +203,7 @@ def _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0
     X = np.empty((9, nb))                # lane-kernel inputs (LANE_INPUTS)
     D = np.empty((7, nb))                # lane-kernel outputs (LANE_DERIVATIVE)
     code = np.empty(nb, dtype=np.int64)
-    slam = np.empty(nb)
-    if shared:
-        PB = np.empty((1, 1))            # unused
-        DA = np.empty((1, 1))
-        DB = np.empty((1, 1))
-        s0 = math.sin(p[_LAM])
-        for l in range(nb):
-            slam[l] = s0
-    else:                                # this block's parameters, one column per lane
-        PB = np.empty((P.shape[1], nb))
-        DA = np.empty((3, nb))
-        DB = np.empty((4, nb))
-        for l in range(nb):
-            for r in range(P.shape[1]):
-                PB[r, l] = P[i0 + l, r]
-            slam[l] = math.sin(PB[_LAM, l])
+    PB, DA, DB, slam = _block_parameters(P, i0, nb, shared)
     for l in range(nb):
         for r in range(N_STATE):
             Y[r, l] = S[i0 + l, r]
@@ -124,69 +213,10 @@ def _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0
     for _ in range(substeps):
         for s in range(st):
             _combine(Y, K, A[s], s, h, Z)     # stage state
-            # The model's domain, lane by lane (as state_derivative_into checks it).
-            for l in range(nb):
-                if code[l] == Status.OK:
-                    for r in range(N_STATE):
-                        if not math.isfinite(Z[r, l]):
-                            code[l] = Status.NONFINITE
-                    if code[l] == Status.OK:
-                        al, ps = Z[ALPHA, l], Z[PSI, l]
-                        if abs(al) >= _HALF_PI:
-                            code[l] = Status.CAPSIZE
-                        else:
-                            sa, ca, sp, cp = math.sin(al), math.cos(al), math.sin(ps), math.cos(ps)
-                            if margin_from_trig(sa, ca, sp, cp, slam[l]) < min_margin:
-                                code[l] = Status.SINGULAR
-                if code[l] == Status.OK:
-                    X[0, l], X[1, l], X[2, l], X[3, l] = sa, ca, sp, cp
-                    X[4, l], X[5, l], X[6, l] = Z[ALPHA_DOT, l], Z[PSI_DOT, l], Z[CHI_DOT, l]
-                    X[7, l], X[8, l] = T[i0 + l, 0], T[i0 + l, 1]
-                else:                    # a stopped lane rides along at a harmless point
-                    X[0, l], X[1, l], X[2, l], X[3, l] = 0.0, 1.0, 0.0, 1.0
-                    X[4, l], X[5, l], X[6, l], X[7, l], X[8, l] = 0.0, 0.0, 0.0, 0.0, 0.0
-            if shared:
-                derivative_lanes_shared(X, p, D)
-            else:
-                accel_lanes(X, PB, DA)
-                dependent_lanes(X, PB, DB)
-                for l in range(nb):
-                    D[0, l], D[1, l], D[2, l] = DA[0, l], DA[1, l], DA[2, l]
-                    D[3, l], D[4, l], D[5, l], D[6, l] = DB[0, l], DB[1, l], DB[2, l], DB[3, l]
-            for l in range(nb):
-                th = Z[THETA, l]
-                ct, sn = math.cos(th), math.sin(th)
-                K[s, X_, l] = D[5, l] * ct - D[6, l] * sn
-                K[s, Y_, l] = D[5, l] * sn + D[6, l] * ct
-                K[s, THETA, l] = D[3, l]
-                K[s, CHI_F, l] = D[4, l]
-                K[s, ALPHA, l] = Z[ALPHA_DOT, l]
-                K[s, PSI, l] = Z[PSI_DOT, l]
-                K[s, CHI, l] = Z[CHI_DOT, l]
-                K[s, ALPHA_DOT, l] = D[0, l]
-                K[s, PSI_DOT, l] = D[1, l]
-                K[s, CHI_DOT, l] = D[2, l]
-                if code[l] == Status.OK:
-                    for r in range(N_STATE):
-                        if not math.isfinite(K[s, r, l]):
-                            code[l] = Status.NONFINITE
+            _stage_inputs(Z, T, i0, slam, min_margin, code, X)
+            _stage_derivative(X, Z, p, PB, DA, DB, D, shared, K, s, code)
         _combine(Y, K, b, st, h, Z)           # new state, accepted lane by lane below
-        for l in range(nb):
-            if code[l] != Status.OK:
-                continue
-            for r in range(N_STATE):
-                if not math.isfinite(Z[r, l]):
-                    code[l] = Status.NONFINITE
-            if code[l] != Status.OK:
-                continue
-            for r in range(N_STATE):
-                Y[r, l] = Z[r, l]
-            al, ps = Y[ALPHA, l], Y[PSI, l]
-            if abs(al) > max_roll:
-                code[l] = Status.CAPSIZE
-            elif margin_from_trig(math.sin(al), math.cos(al), math.sin(ps), math.cos(ps),
-                                  slam[l]) < min_margin:
-                code[l] = Status.SINGULAR
+        _accept(Y, Z, slam, max_roll, min_margin, code)
     for l in range(nb):
         for r in range(N_STATE):
             out[i0 + l, r] = Y[r, l]

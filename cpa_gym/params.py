@@ -368,6 +368,31 @@ class BicycleParameters:
         ``rng``: a ``numpy.random.Generator`` (advanced in place) or a non-negative int seed;
         anything else is a ``TypeError``.
         """
+        spread, base, selected, rng = cls._sample_arguments(rng, spread, base, fields,
+                                                            max_attempts)
+        if spread == 0.0 or not selected:
+            return base
+        derived_rear, derived_front = cls._derived_wheels(base, selected)
+        size = sum(width for _, width in cls.SAMPLE_LAYOUT)
+        last = None
+        for _ in range(int(max_attempts)):
+            changes = cls._scaled_fields(base, selected,
+                                         rng.uniform(1.0 - spread, 1.0 + spread, size=size))
+            if derived_rear:
+                changes["I_rear_wheel"] = None
+            if derived_front:
+                changes["I_front_wheel"] = None
+            try:
+                return dataclasses.replace(base, **changes)
+            except ValueError as e:
+                last = e
+        raise ValueError(f"spread {spread} produced no valid bicycle in {max_attempts} "
+                         f"attempts (fields: {', '.join(sorted(selected))}); last violation: "
+                         f"{last}. Use a smaller spread or fewer fields.")
+
+    @classmethod
+    def _sample_arguments(cls, rng, spread, base, fields, max_attempts):
+        """``sample``'s arguments checked: (spread, base, the selected fields, generator)."""
         if isinstance(spread, bool) or not isinstance(spread, (int, float, np.integer,
                                                                np.floating)):
             raise TypeError(f"spread must be a real number, got {type(spread).__name__}")
@@ -379,6 +404,22 @@ class BicycleParameters:
         elif not isinstance(base, BicycleParameters):
             raise TypeError(f"base must be a BicycleParameters or None, got "
                             f"{type(base).__name__}")
+        fields = cls._sample_fields(fields)
+        if isinstance(max_attempts, bool) or not isinstance(max_attempts, (int, np.integer)) \
+                or max_attempts < 1:
+            raise ValueError(f"max_attempts must be a positive integer, got {max_attempts!r}")
+        if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool):
+            if rng < 0:
+                raise ValueError(f"a seed must be a non-negative integer, got {rng}")
+            rng = np.random.default_rng(int(rng))
+        elif not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rng must be a numpy.random.Generator or an int seed, got "
+                            f"{type(rng).__name__}")
+        return spread, base, set(fields), rng
+
+    @classmethod
+    def _sample_fields(cls, fields) -> tuple:
+        """``sample``'s ``fields`` as a tuple of known field names."""
         known = tuple(name for name, _ in cls.SAMPLE_LAYOUT)
         if fields is None:
             fields = cls.SAMPLE_FIELDS
@@ -396,53 +437,36 @@ class BicycleParameters:
         if unknown:
             raise ValueError(f"unknown field(s) to sample: {', '.join(unknown)}; known: "
                              f"{', '.join(known)}")
-        if isinstance(max_attempts, bool) or not isinstance(max_attempts, (int, np.integer)) \
-                or max_attempts < 1:
-            raise ValueError(f"max_attempts must be a positive integer, got {max_attempts!r}")
-        if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool):
-            if rng < 0:
-                raise ValueError(f"a seed must be a non-negative integer, got {rng}")
-            rng = np.random.default_rng(int(rng))
-        elif not isinstance(rng, np.random.Generator):
-            raise TypeError(f"rng must be a numpy.random.Generator or an int seed, got "
-                            f"{type(rng).__name__}")
-        selected = set(fields)
-        if spread == 0.0 or not selected:
-            return base
+        return fields
 
+    @staticmethod
+    def _derived_wheels(base, selected) -> tuple[bool, bool]:
+        """Whether the rear and front wheel inertias are recomputed from the drawn bicycle:
+        not named in ``selected``, and the base's are the defaults."""
         m1, R, r = base.m_rear_wheel, base.R, base.r
         derived_rear = "I_rear_wheel" not in selected and all(
             math.isclose(a, b, rel_tol=1e-12, abs_tol=0.0) for a, b in zip(
                 base.I_rear_wheel, ((5 / 8 * r**2 + R**2 / 2) * m1, (3 / 4 * r**2 + R**2) * m1)))
         derived_front = "I_front_wheel" not in selected and math.isclose(
             base.I_front_wheel, 2 / 5 * base.m_front_wheel * r**2, rel_tol=1e-12, abs_tol=0.0)
-        size = sum(width for _, width in cls.SAMPLE_LAYOUT)
-        last = None
-        for _ in range(int(max_attempts)):
-            k = rng.uniform(1.0 - spread, 1.0 + spread, size=size)
-            changes, i = {}, 0
-            for name, width in cls.SAMPLE_LAYOUT:
-                f, i = k[i:i + width], i + width
-                if name not in selected:
-                    continue
-                v = getattr(base, name)
-                if name in _INERTIA_FIELDS:
-                    changes[name] = cls._scale_tensor(v, f)
-                elif name == "I_rear_wheel":
-                    changes[name] = cls._scale_wheel(v, f)
-                else:
-                    changes[name] = v * float(f[0])
-            if derived_rear:
-                changes["I_rear_wheel"] = None
-            if derived_front:
-                changes["I_front_wheel"] = None
-            try:
-                return dataclasses.replace(base, **changes)
-            except ValueError as e:
-                last = e
-        raise ValueError(f"spread {spread} produced no valid bicycle in {max_attempts} "
-                         f"attempts (fields: {', '.join(sorted(selected))}); last violation: "
-                         f"{last}. Use a smaller spread or fewer fields.")
+        return derived_rear, derived_front
+
+    @classmethod
+    def _scaled_fields(cls, base, selected, k) -> dict:
+        """The selected fields of ``base`` scaled by the factors ``k`` (``SAMPLE_LAYOUT``)."""
+        changes, i = {}, 0
+        for name, width in cls.SAMPLE_LAYOUT:
+            f, i = k[i:i + width], i + width
+            if name not in selected:
+                continue
+            v = getattr(base, name)
+            if name in _INERTIA_FIELDS:
+                changes[name] = cls._scale_tensor(v, f)
+            elif name == "I_rear_wheel":
+                changes[name] = cls._scale_wheel(v, f)
+            else:
+                changes[name] = v * float(f[0])
+        return changes
 
     @staticmethod
     def _scale_tensor(c, f) -> tuple:

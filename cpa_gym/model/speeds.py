@@ -231,22 +231,9 @@ def _norm1(M):
 
 
 @njit(cache=True, error_model="numpy")
-def peak_balancing_torque(K0, K2, C0, C1, b, chi, roll0):
-    """``linear.min_balancing_torque``: the peak |T_s| (N m) with which the minimum-energy
-    stabilising controller recovers a ``roll0`` lean at ``chi`` rad/s in the linear model
-    (0 if self-stable, inf if an unstable mode is uncontrollable or on the axis).
-
-    No Riccati solve and no eigenvector routine: the closed-loop poles are the open-loop
-    ones with unstable real parts mirrored; the gain g = (g_q, g_qdot) that places them
-    solves a 4 x 4 linear system, because det(Q(s) + b (g_q + s g_qdot)^T) = det Q(s) +
-    (g_q + s g_qdot)^T adj(Q(s)) b is affine in g (Q(s) = s^2 I + s C + K); and each
-    closed-loop mode's shape is (q, mu q) with q spanning the null space of the 2 x 2
-    closed-loop Q(mu)."""
-    a3, a2, a1, a0, k00, k01, k10, k11, c00, c01, c10, c11 = _coefficients(
-        K0, K2, C0, C1, chi)
-    d2 = a3 * a2 - a1
-    if min(min(a3, d2), min(d2 * a1 - a3 * a3 * a0, a0)) > 0:
-        return 0.0                                    # self-stable: K = 0
+def _mirrored_poles(a3, a2, a1, a0):
+    """(mu, ok): the roots of s^4 + a3 s^3 + a2 s^2 + a1 s + a0 with their real parts made
+    negative; ok is False if a root lies on the imaginary axis."""
     comp = np.zeros((4, 4), dtype=np.complex128)      # companion matrix of the quartic
     comp[0, 0], comp[0, 1], comp[0, 2], comp[0, 3] = -a3, -a2, -a1, -a0
     comp[1, 0] = comp[2, 1] = comp[3, 2] = 1.0
@@ -254,8 +241,15 @@ def peak_balancing_torque(K0, K2, C0, C1, b, chi, roll0):
     mu = np.empty(4, dtype=np.complex128)
     for i in range(4):
         if lam[i].real == 0.0:
-            return math.inf
+            return mu, False
         mu[i] = complex(-abs(lam[i].real), lam[i].imag)
+    return mu, True
+
+
+@njit(cache=True, error_model="numpy")
+def _placing_gain(mu, a3, a2, a1, a0, k00, k01, k10, k11, c00, c01, c10, c11, b):
+    """(g, ok): the gain (g_q, g_qdot) that places the closed-loop poles at ``mu``; ok is
+    False if an unstable mode is uncontrollable."""
     d = np.zeros(5, dtype=np.complex128)              # prod (s - mu_i), highest power first
     d[0] = 1.0
     for i in range(4):
@@ -278,10 +272,13 @@ def peak_balancing_torque(K0, K2, C0, C1, b, chi, roll0):
     g = _solve4(M, rhs)
     for i in range(4):
         if not math.isfinite(g[i]) or abs(M[i, i]) <= 1e-14 * scale:
-            return math.inf                           # an unstable mode is uncontrollable
-    # Closed loop: K' = K + b g_q^T, C' = C + b g_qdot^T.
-    q00, q01, q10, q11 = k00 + b0 * g[0], k01 + b0 * g[1], k10 + b1 * g[0], k11 + b1 * g[1]
-    e00, e01, e10, e11 = c00 + b0 * g[2], c01 + b0 * g[3], c10 + b1 * g[2], c11 + b1 * g[3]
+            return g, False
+    return g, True
+
+
+@njit(cache=True, error_model="numpy")
+def _mode_shapes(mu, q00, q01, q10, q11, e00, e01, e10, e11):
+    """The closed-loop modes (q, mu q) as columns, q spanning the null space of Q(mu)."""
     V = np.empty((4, 4), dtype=np.complex128)
     for i in range(4):
         m = mu[i]
@@ -295,6 +292,74 @@ def peak_balancing_torque(K0, K2, C0, C1, b, chi, roll0):
         if nrm == 0.0:
             nrm = math.nan           # no mode shape: treated as defective below
         V[0, i], V[1, i], V[2, i], V[3, i] = x / nrm, y / nrm, m * x / nrm, m * y / nrm
+    return V
+
+
+@njit(cache=True, error_model="numpy")
+def _modal_peak(mu, V, Vinv, g, roll0, dt):
+    """Peak |g . x(t)| on the time grid, summing the closed loop's modes."""
+    peak = 0.0
+    z = np.empty(4, dtype=np.complex128)
+    step = np.empty(4, dtype=np.complex128)
+    for i in range(4):
+        ci = Vinv[i, 0] * roll0                    # x0 = (roll0, 0, 0, 0)
+        kv = g[0] * V[0, i] + g[1] * V[1, i] + g[2] * V[2, i] + g[3] * V[3, i]
+        z[i] = kv * ci
+        step[i] = np.exp(mu[i] * dt)
+    for k in range(_T_SAMPLES + 1):
+        u = 0.0
+        for i in range(4):
+            u += z[i].real
+            z[i] = z[i] * step[i]
+        peak = max(peak, abs(u))
+    return peak
+
+
+@njit(cache=True, error_model="numpy")
+def _stepped_peak(q00, q01, q10, q11, e00, e01, e10, e11, g, roll0, dt):
+    """Peak |g . x(t)| on the time grid, stepping the exact transition matrix."""
+    Acl = np.zeros((4, 4))
+    Acl[0, 2] = Acl[1, 3] = 1.0
+    Acl[2, 0], Acl[2, 1], Acl[3, 0], Acl[3, 1] = -q00, -q01, -q10, -q11
+    Acl[2, 2], Acl[2, 3], Acl[3, 2], Acl[3, 3] = -e00, -e01, -e10, -e11
+    E = _expm(Acl * dt)
+    x = np.zeros(4)
+    x[0] = roll0
+    peak = 0.0
+    for k in range(_T_SAMPLES + 1):
+        peak = max(peak, abs(g[0] * x[0] + g[1] * x[1] + g[2] * x[2] + g[3] * x[3]))
+        x = E @ x
+    return peak
+
+
+@njit(cache=True, error_model="numpy")
+def peak_balancing_torque(K0, K2, C0, C1, b, chi, roll0):
+    """``linear.min_balancing_torque``: the peak |T_s| (N m) with which the minimum-energy
+    stabilising controller recovers a ``roll0`` lean at ``chi`` rad/s in the linear model
+    (0 if self-stable, inf if an unstable mode is uncontrollable or on the axis).
+
+    No Riccati solve and no eigenvector routine: the closed-loop poles are the open-loop
+    ones with unstable real parts mirrored; the gain g = (g_q, g_qdot) that places them
+    solves a 4 x 4 linear system, because det(Q(s) + b (g_q + s g_qdot)^T) = det Q(s) +
+    (g_q + s g_qdot)^T adj(Q(s)) b is affine in g (Q(s) = s^2 I + s C + K); and each
+    closed-loop mode's shape is (q, mu q) with q spanning the null space of the 2 x 2
+    closed-loop Q(mu)."""
+    a3, a2, a1, a0, k00, k01, k10, k11, c00, c01, c10, c11 = _coefficients(
+        K0, K2, C0, C1, chi)
+    d2 = a3 * a2 - a1
+    if min(min(a3, d2), min(d2 * a1 - a3 * a3 * a0, a0)) > 0:
+        return 0.0                                    # self-stable: K = 0
+    mu, ok = _mirrored_poles(a3, a2, a1, a0)
+    if not ok:
+        return math.inf
+    g, ok = _placing_gain(mu, a3, a2, a1, a0, k00, k01, k10, k11, c00, c01, c10, c11, b)
+    if not ok:
+        return math.inf                               # an unstable mode is uncontrollable
+    # Closed loop: K' = K + b g_q^T, C' = C + b g_qdot^T.
+    b0, b1 = b[0], b[1]
+    q00, q01, q10, q11 = k00 + b0 * g[0], k01 + b0 * g[1], k10 + b1 * g[0], k11 + b1 * g[1]
+    e00, e01, e10, e11 = c00 + b0 * g[2], c01 + b0 * g[3], c10 + b1 * g[2], c11 + b1 * g[3]
+    V = _mode_shapes(mu, q00, q01, q10, q11, e00, e01, e10, e11)
     Vinv = np.empty((4, 4), dtype=np.complex128)
     for j in range(4):
         e = np.zeros(4, dtype=np.complex128)
@@ -306,33 +371,10 @@ def peak_balancing_torque(K0, K2, C0, C1, b, chi, roll0):
     t_end = min(60.0, max(5.0, 8.0 / max(-slow, 1e-3)))
     dt = t_end / _T_SAMPLES
     cond = _norm1(V) * _norm1(Vinv)
-    peak = 0.0
     if cond < 1e6:                   # False for nan
-        z = np.empty(4, dtype=np.complex128)
-        step = np.empty(4, dtype=np.complex128)
-        for i in range(4):
-            ci = Vinv[i, 0] * roll0                    # x0 = (roll0, 0, 0, 0)
-            kv = g[0] * V[0, i] + g[1] * V[1, i] + g[2] * V[2, i] + g[3] * V[3, i]
-            z[i] = kv * ci
-            step[i] = np.exp(mu[i] * dt)
-        for k in range(_T_SAMPLES + 1):
-            u = 0.0
-            for i in range(4):
-                u += z[i].real
-                z[i] = z[i] * step[i]
-            peak = max(peak, abs(u))
-    else:     # (nearly) defective closed loop: the exact transition matrix, stepped
-        Acl = np.zeros((4, 4))
-        Acl[0, 2] = Acl[1, 3] = 1.0
-        Acl[2, 0], Acl[2, 1], Acl[3, 0], Acl[3, 1] = -q00, -q01, -q10, -q11
-        Acl[2, 2], Acl[2, 3], Acl[3, 2], Acl[3, 3] = -e00, -e01, -e10, -e11
-        E = _expm(Acl * dt)
-        x = np.zeros(4)
-        x[0] = roll0
-        for k in range(_T_SAMPLES + 1):
-            peak = max(peak, abs(g[0] * x[0] + g[1] * x[1] + g[2] * x[2] + g[3] * x[3]))
-            x = E @ x
-    return peak
+        return _modal_peak(mu, V, Vinv, g, roll0, dt)
+    # (nearly) defective closed loop: the exact transition matrix, stepped
+    return _stepped_peak(q00, q01, q10, q11, e00, e01, e10, e11, g, roll0, dt)
 
 
 @njit(cache=True, error_model="numpy")
