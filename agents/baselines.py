@@ -194,7 +194,7 @@ class PathLQRPolicy(LQRPolicy):
         self._i_kappa = np.arange(n_base + 2, n_base + 3 + len(preview))
 
     @classmethod
-    def from_env(cls, env, **kw) -> "PathLQRPolicy":
+    def from_env(cls, env, **kw) -> PathLQRPolicy:
         t = task_info(env)
         cfg = getattr(env, "unwrapped", env).cfg
         if not hasattr(cfg, "preview"):

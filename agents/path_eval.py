@@ -48,13 +48,16 @@ class PathResult:
 
     @property
     def episodes(self) -> int:
+        """Number of episodes."""
         return len(self.reasons)
 
     @property
     def completion(self) -> float:
+        """Fraction of episodes that reached the course's end."""
         return float(np.mean([r == FINISHED for r in self.reasons]))
 
     def summary(self) -> dict:
+        """Means over the episodes (max for the max lateral error), as the tables print."""
         done = np.array([r == FINISHED for r in self.reasons])
         return {"course": self.course, "speed": self.speed, "episodes": self.episodes,
                 "completion": self.completion,
@@ -179,7 +182,7 @@ def main(argv=None) -> int:
     import time
     from pathlib import Path
 
-    from .evaluate import make_policy, _policy_name
+    from .evaluate import _policy_name, make_policy
     from .tasks import make_env
     from .train import cpu_model
 

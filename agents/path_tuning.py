@@ -42,6 +42,7 @@ def score(lookahead: float, lookahead_time: float, episodes: int, seed: int,
 
 
 def main(argv=None) -> int:
+    """The command line (see the module docstring)."""
     ap = argparse.ArgumentParser(prog="python -m agents.path_tuning", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=16, help="per speed (default 16)")

@@ -11,8 +11,13 @@ from scipy.integrate import quad
 
 import cpa_gym  # noqa: F401  (registration)
 from cpa_gym.envs import CPABicyclePathEnv, CPABicyclePathVectorEnv, PathConfig
-from cpa_gym.envs.courses import (COURSE_LENGTH, COURSE_NAMES, MAX_RANDOM_CURVATURE,
-                                  named_course, random_course)
+from cpa_gym.envs.courses import (
+    COURSE_LENGTH,
+    COURSE_NAMES,
+    MAX_RANDOM_CURVATURE,
+    named_course,
+    random_course,
+)
 
 ENV_ID = "CPABicyclePath-v0"
 

@@ -68,10 +68,12 @@ class Course:
 
     @property
     def s(self) -> np.ndarray:
+        """Arc lengths of the points (m)."""
         return _S
 
     @property
     def length(self) -> float:
+        """Length of the course proper (m), without the extensions."""
         return COURSE_LENGTH
 
     def project(self, x: float, y: float, hint: float = 0.0) -> tuple[float, float, float]:

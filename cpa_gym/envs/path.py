@@ -23,8 +23,16 @@ from ..model.bicycle import THETA, Status
 from .bicycle import CPABicycleEnv
 from .compiled import F_REWARD, heading_error
 from .core import REASONS, TIME_LIMIT, BatchCore
-from .courses import (BACK, COURSE_LENGTH, COURSES, DS, N_POINTS, curvature_at, make_course,
-                      nearest_point)
+from .courses import (
+    BACK,
+    COURSE_LENGTH,
+    COURSES,
+    DS,
+    N_POINTS,
+    curvature_at,
+    make_course,
+    nearest_point,
+)
 from .task import BALANCE_OBS_NAMES, N_BALANCE_OBS, TaskConfig, _real, episode_steps
 from .vector import CPABicycleVectorEnv
 
@@ -103,6 +111,7 @@ class PathConfig:
         "full range", "dict"))
 
     def __post_init__(self):
+        """Validate the path keywords and build the balance task and the derived values."""
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
         if not isinstance(self.course, str):
             raise TypeError(f"course must be a string, one of {COURSES}, got "
@@ -151,6 +160,7 @@ class PathConfig:
         set_("previews", np.array(preview, dtype=np.float64))
 
     def __getattr__(self, name):
+        """The balance task's attribute ``name``."""
         # The balance task's attributes (bike, dt, max_steps, ...): only reached when the
         # normal lookup fails; "task" itself and dunders never delegate (copy, pickle).
         if name == "task" or name.startswith("__"):
@@ -180,6 +190,7 @@ class PathConfig:
         return "\n".join(rows)
 
     def observation_space(self) -> spaces.Box:
+        """The observation space (balance entries, then the course entries)."""
         return spaces.Box(self.obs_low, self.obs_high, dtype=np.float32)
 
     def check_options(self, options) -> dict:
@@ -281,6 +292,8 @@ class PathCore(BatchCore):
         self._first_seg = int(round(BACK / DS))
 
     def reset_env(self, i: int, seed: int | None = None, opts: dict | None = None):
+        """Start a new episode in row i (``BatchCore.reset_env``) and its course: the
+        ``course`` option, else the configured one, drawn after everything else."""
         opts = opts or {}
         super().reset_env(i, seed, opts)
         course = make_course(opts.get("course", self.cfg.course), self.rngs[i])
@@ -298,6 +311,7 @@ class PathCore(BatchCore):
                     self.feat[rows, F_REWARD])
 
     def step(self, actions):
+        """Advance and track every row; (reward, terminated, truncated)."""
         from .core import as_actions
 
         self.advance(as_actions(actions, (self.n, 2)))
@@ -327,6 +341,7 @@ class PathCore(BatchCore):
         return self.feat[:, F_REWARD].copy(), terminated, truncated
 
     def reasons(self, terminated, truncated) -> np.ndarray:
+        """``info["reason"]`` per row: the balance reasons, "off_course", "finished"."""
         r = np.full(self.n, "", dtype=object)
         for i in np.flatnonzero(terminated):
             status = Status(int(self.status[i]))
@@ -336,6 +351,7 @@ class PathCore(BatchCore):
         return r
 
     def info(self, row: int | None = None) -> dict:
+        """``BatchCore.info`` plus the ``PATH_INFO_KEYS``."""
         d = super().info(row)
         t = self.track
         if row is not None:
@@ -354,7 +370,7 @@ class PathCore(BatchCore):
 
 
 class CPABicyclePathEnv(CPABicycleEnv):
-    """
+    """# noqa: D400  (Gymnasium's layout: this is the task page, opening with its heading)
     ## Description
 
     The CPA bicycle of `CPABicycle-v1` (same model, integrator, torque limits and
@@ -455,7 +471,7 @@ class CPABicyclePathEnv(CPABicycleEnv):
     ## Version History
 
     * v0: Initial version.
-    """
+    """  # noqa: D400  (Gymnasium's layout: this is the task page, opening with its heading)
 
     def _configure(self, task_kwargs):
         return PathConfig.from_kwargs(**task_kwargs)
@@ -485,4 +501,5 @@ class CPABicyclePathVectorEnv(CPABicycleVectorEnv):
         return PathCore(num_envs, cfg, max_episode_steps, num_threads)
 
     def __repr__(self):
+        """Name and size."""
         return f"CPABicyclePathVectorEnv(num_envs={self.num_envs})"
