@@ -177,14 +177,16 @@ class PathLQRPolicy(LQRPolicy):
     The course ahead comes from the observation alone: the curvature at the nearest point
     and at the ``preview`` distances, linear in between and constant beyond, integrated to
     the look-ahead point in the tangent frame of the nearest point, where the bicycle is at
-    (0, lateral error) with heading ``course_heading_error``. Look-ahead 1.5 m + 0.4 s x
-    speed, chosen on random training courses (``python -m agents.path_tuning``; seeds the
-    evaluation does not use)."""
+    (0, lateral error) with heading ``course_heading_error``. Look-ahead 2 m + 1.6 s x
+    speed: the best of a 5 x 7 grid (0.5-3 m, 0-2 s) on 16 random courses per speed at
+    0.8, 1.5, 2.5 and 3.5 m/s (``python -m agents.path_tuning``, seeds from 7,000,000, which
+    no evaluation uses): mean RMS lateral error 0.28 m, all finished; 1.5 m + 0.4 s, a
+    first guess, scored 0.60 m with 83 % finished."""
 
     name = "path-lqr"
 
     def __init__(self, bike, max_steer_torque, max_wheel_torque, dt, preview,
-                 lookahead: float = 1.5, lookahead_time: float = 0.4, **kw):
+                 lookahead: float = 2.0, lookahead_time: float = 1.6, **kw):
         super().__init__(bike, max_steer_torque, max_wheel_torque, dt, observes_heading=True,
                          **kw)
         self.preview = np.r_[0.0, np.asarray(preview, dtype=np.float64)]

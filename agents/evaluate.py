@@ -255,8 +255,30 @@ def _run_evaluation(a, policies, kw, options, task, progress) -> int:
     return 0
 
 
+def _path_task_requested(args) -> bool:
+    """Whether a command line asks for the path task: ``--env CPABicyclePath-v0``, or no
+    ``--env`` and a first trained policy that was trained on it."""
+    from .path_eval import PATH_ENV_ID
+
+    if "--env" in args[:-1]:
+        return args[args.index("--env") + 1] == PATH_ENV_ID
+    if "--policy" not in args:
+        return False
+    specs = []
+    for x in args[args.index("--policy") + 1:]:
+        if x.startswith("--"):
+            break
+        specs.append(x)
+    return policy_task(specs) == PATH_ENV_ID
+
+
 def main(argv=None) -> int:
     """The command line (see the module's docstring); returns the exit status."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    if _path_task_requested(args):          # its own measures and flags (--course)
+        from .path_eval import main as path_main
+
+        return path_main(args)
     ap = _parser()
     a = ap.parse_args(argv)
     if a.compare:

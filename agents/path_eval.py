@@ -183,6 +183,7 @@ def main(argv=None) -> int:
     from pathlib import Path
 
     from .evaluate import _policy_name, make_policy
+    from .policies import PRETRAINED_DIR
     from .tasks import make_env
     from .train import cpu_model
 
@@ -190,9 +191,10 @@ def main(argv=None) -> int:
                                  description="Path following: completion, lateral and heading "
                                              "errors and time per course and speed.")
     ap.add_argument("--env", default=PATH_ENV_ID, choices=[PATH_ENV_ID])
-    ap.add_argument("--policy", nargs="+", metavar="P", default=["path", "path-lqr"],
-                    help="shipped policy names, run directories or baselines (default: path "
-                         "path-lqr)")
+    ap.add_argument("--policy", nargs="+", metavar="P",
+                    default=[str(PRETRAINED_DIR / "path"), "path-lqr"],
+                    help="policy or run directories, or baselines (default: the shipped path "
+                         "policy and path-lqr)")
     ap.add_argument("--course", nargs="+", choices=COURSE_NAMES, default=list(COURSE_NAMES))
     ap.add_argument("--speeds", type=float, nargs="+", metavar="V", default=list(PATH_SPEEDS))
     ap.add_argument("--episodes", type=int, default=50, help="per course and speed")

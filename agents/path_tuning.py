@@ -48,7 +48,8 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=16, help="per speed (default 16)")
     ap.add_argument("--seed", type=int, default=TUNING_SEED)
     ap.add_argument("--lookahead", type=float, nargs="+", default=[0.5, 1.0, 1.5, 2.0, 3.0])
-    ap.add_argument("--lookahead-time", type=float, nargs="+", default=[0.0, 0.2, 0.4, 0.8])
+    ap.add_argument("--lookahead-time", type=float, nargs="+",
+                    default=[0.0, 0.2, 0.4, 0.8, 1.2, 1.6, 2.0])
     a = ap.parse_args(argv)
     t0 = time.time()
     rows = []

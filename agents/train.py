@@ -552,6 +552,36 @@ def write_meta(out: Path, meta: dict) -> None:
     rundir.atomic_write(out / rundir.META, lambda p: p.write_text(json.dumps(meta, indent=2)))
 
 
+#: Episodes per course and speed of the path task's final evaluation, at most.
+PATH_EVAL_EPISODES = 10
+
+
+def final_path_evaluation(plan: TrainPlan) -> dict:
+    """The path task's final evaluation: the trained policy and ``path-lqr`` on the named
+    courses at ``PATH_SPEEDS`` (``agents.path_eval``), fresh seeds; writes eval.json."""
+    from .baselines import make_baseline
+    from .path_eval import COURSE_NAMES, PATH_SPEEDS, evaluate_path, path_table
+    from .policies import load_policy
+    from .reports import write_report
+    from .tasks import make_env
+
+    n = min(plan.eval_episodes, PATH_EVAL_EPISODES)
+    seed = FINAL_EVAL_SEED + plan.seed
+    kw = {k: v for k, v in plan.env_kwargs.items() if k in EVAL_KEEP_KEYS + ("preview",)}
+    policies = {plan.algo: load_policy(plan.out),
+                "path-lqr": make_baseline("path-lqr", make_env(plan.env_id, kw))}
+    rows = {name: [evaluate_path(pol, c, v, n, seed, kw).summary()
+                   for c in COURSE_NAMES for v in PATH_SPEEDS]
+            for name, pol in policies.items()}
+    print(f"\n{plan.env_id}: {n} episodes per course and speed, seeds {seed}.."
+          f"{seed + n - 1}, +-3 deg starts")
+    print(path_table(rows))
+    write_report(plan.out / rundir.EVAL_JSON, {"env_id": plan.env_id, "env_kwargs": kw,
+                                                "seed": seed, "episodes": n,
+                                                "summaries": rows})
+    return rows
+
+
 def final_evaluation(plan: TrainPlan) -> dict:
     """The trained policy (loaded back from disk) and the baselines on the same fresh
     seeds; prints the table, writes eval.json and the plot. Returns the summaries."""
@@ -609,12 +639,25 @@ def next_steps(plan: TrainPlan) -> str:
         "Next:",
         f"  load it:      python -c \"from cpa_gym_agents import load_policy; "
         f"p = load_policy('{plan.out}'); print(p.predict([0.0] * p.obs_size)[0])\"",
+        *(_path_steps(out) if plan.env_id == "CPABicyclePath-v0" else _balance_steps(out))])
+
+
+def _balance_steps(out: str) -> list[str]:
+    return [
         f"  evaluate it:  python -m cpa_gym_agents.evaluate --policy {out} lqr --speeds "
         + " ".join(f"{v:g}" for v in (0.56, 0.8, 1.2, 1.8, 2.45, 3.0, 3.5, 3.88))
         + " --episodes 50",
         f"  watch it:     python -m cpa_gym_agents.video --policy {out} --speed 0.8 --out videos/",
         f"  top view:     python -m cpa_gym_agents.evaluate --policy {out} lqr --trajectories "
-        f"trajectories.png"])
+        f"trajectories.png"]
+
+
+def _path_steps(out: str) -> list[str]:
+    return [
+        f"  evaluate it:  python -m cpa_gym_agents.evaluate --env CPABicyclePath-v0 --policy "
+        f"{out} path-lqr --episodes 50",
+        f"  top view:     python -m cpa_gym_agents.evaluate --env CPABicyclePath-v0 --policy "
+        f"{out} path-lqr --episodes 1 --figure courses.png"]
 
 
 def main(argv=None) -> int:
@@ -642,7 +685,10 @@ def main(argv=None) -> int:
     if plan.export is not None:
         print(f"exported the policy (no pickles) -> {plan.export}")
     if plan.eval_episodes > 0:
-        final_evaluation(plan)
+        if plan.env_id == "CPABicyclePath-v0":
+            final_path_evaluation(plan)
+        else:
+            final_evaluation(plan)
     print(next_steps(plan))
     return 0
 
