@@ -22,6 +22,7 @@ TYRE = (20, 20, 20)
 GREEN = (40, 160, 60)
 RED = (200, 40, 40)
 PATH = (90, 90, 200)
+COURSE = (215, 215, 205)
 
 
 def _import_pygame():
@@ -159,6 +160,11 @@ class BicycleRenderer:
                 pg.draw.line(s, (230, 230, 225), (gx, rect.y + 24), (gx, rect.bottom - 4))
             if rect.y + 24 < gy < rect.bottom:
                 pg.draw.line(s, (230, 230, 225), (rect.x + 4, gy), (rect.right - 4, gy))
+        course = d.get("course")
+        if course is not None:        # the path task's course, clipped to the view
+            view = np.all(np.abs(course - centre) <= span / 2 + 0.5, axis=1)
+            if view.sum() >= 2:
+                pg.draw.lines(s, COURSE, False, [sp(q) for q in course[view][::5]], 6)
         if len(path) >= 2:
             pg.draw.lines(s, PATH, False, [sp(q) for q in path], 2)
         theta, psi = float(st[2]), float(st[5])
