@@ -17,6 +17,7 @@ import sys
 import numpy as np
 
 from cpa_gym import STATE_NAMES
+from cpa_gym.checks import is_integer
 from cpa_gym.envs.task import wrap_angle
 
 from .metrics import episode_result
@@ -44,11 +45,11 @@ def policy_env_kwargs(policy, env_kwargs: dict | None) -> dict:
 
 def episode_jobs(episodes, seed, speeds) -> list[tuple[int, float | None]]:
     """(seed, target speed or None) of every episode of an evaluation, checked."""
-    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)):
+    if not is_integer(episodes):
         raise TypeError(f"episodes must be an int, got {type(episodes).__name__}")
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+    if not is_integer(seed):
         raise TypeError(f"seed must be an int, got {type(seed).__name__}")
     if speeds is None:
         return [(seed + k, None) for k in range(episodes)]
@@ -99,7 +100,7 @@ def evaluate(policy, episodes: int, seed: int = 0, env_kwargs: dict | None = Non
         raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
     if options and "target_speed" in options and speeds is not None:
         raise ValueError("options['target_speed'] and speeds both set the target speed")
-    if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)):
+    if not is_integer(batch):
         raise TypeError(f"batch must be an int, got {type(batch).__name__}")
     if batch < 1:
         raise ValueError(f"batch must be >= 1, got {batch}")

@@ -235,6 +235,8 @@ def export_policy(source, out=None, *, normalize: bool = True, check: int = 2000
 
 def _export_paths(source, out, check) -> tuple[Path, Path]:
     """(the model file to export, the directory to write), checked."""
+    from cpa_gym.checks import is_integer
+
     src = Path(source)
     if src.is_dir():
         model_path = src / rundir.MODEL
@@ -252,7 +254,7 @@ def _export_paths(source, out, check) -> tuple[Path, Path]:
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out: {out} exists and is not a directory")
-    if isinstance(check, bool) or not isinstance(check, int) or check < 0:
+    if not is_integer(check) or check < 0:
         raise ValueError(f"check must be a non-negative int, got {check!r}")
     return model_path, out
 

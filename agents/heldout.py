@@ -152,7 +152,7 @@ def format_heldout(reports: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None):
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m agents.heldout",
                                  description=__doc__.split("\n\n")[1])
     ap.add_argument("--policy", nargs="+", metavar="P",
@@ -177,6 +177,31 @@ def main(argv=None):
                     help="also load SB3 .zip/.pkl policy files: they are pickles, and loading "
                          "one runs the code it holds (only for files you trust; python -m "
                          "agents.export converts one)")
+    return ap
+
+
+def _load_policies(ap, a) -> dict:
+    """--policy's policies by name (a baseline stays its name: built per bicycle)."""
+    from .baselines import BASELINES
+    from .policies import load_policy, shipped_policies
+
+    shipped = shipped_policies()
+    policies = {}
+    for spec in a.policy or DEFAULT_POLICIES:
+        if spec in BASELINES:
+            policies[spec] = spec
+            continue
+        path = shipped.get(spec, spec)
+        try:
+            policies[str(spec)] = load_policy(path, trust_pickle=a.trust_pickle)
+        except (OSError, ValueError, TypeError) as e:
+            ap.error(f"--policy {spec}: {one_line(e)}")
+    return policies
+
+
+def main(argv=None) -> int:
+    """The command line (see the module's docstring); returns the exit status."""
+    ap = _parser()
     a = ap.parse_args(argv)
     if a.n is not None and a.n < 1:
         ap.error(f"-n must be >= 1, got {a.n}")
@@ -194,20 +219,7 @@ def main(argv=None):
     except (OSError, ValueError, KeyError, TypeError) as e:
         ap.error(f"--bicycles: {one_line(e)}")
     bikes = bikes[:a.n] if a.n else bikes
-    from .baselines import BASELINES
-    from .policies import load_policy, shipped_policies
-
-    shipped = shipped_policies()
-    policies = {}
-    for spec in a.policy or DEFAULT_POLICIES:
-        if spec in BASELINES:
-            policies[spec] = spec
-            continue
-        path = shipped.get(spec, spec)
-        try:
-            policies[str(spec)] = load_policy(path, trust_pickle=a.trust_pickle)
-        except (OSError, ValueError, TypeError) as e:
-            ap.error(f"--policy {spec}: {one_line(e)}")
+    policies = _load_policies(ap, a)
     reports = evaluate_heldout(policies, bikes, a.episodes, a.seed, a.max_roll,
                                progress=not a.no_progress, env_id=a.env)
     kind = "held-out bicycles" if a.bicycles.resolve() == HELD_OUT_FILE.resolve() else "bicycles"

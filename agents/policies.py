@@ -112,10 +112,11 @@ class SB3Policy(SB3Predict):
     def __init__(self, model, vec_normalize=None, name: str = "sb3", frame_stack: int = 1,
                  env_kwargs: dict | None = None, env_id: str | None = None,
                  pickled: bool = False):
+        from cpa_gym.checks import is_integer  # not at the top: loading a policy needs no env
+
         self.model, self.vec_normalize, self.name = model, vec_normalize, name
         n = int(model.observation_space.shape[0])
-        if isinstance(frame_stack, bool) or not isinstance(frame_stack, (int, np.integer)) \
-                or frame_stack < 1 or n % frame_stack:
+        if not is_integer(frame_stack) or frame_stack < 1 or n % frame_stack:
             raise ValueError(f"frame_stack must be a positive divisor of the model's "
                              f"{n} observations, got {frame_stack!r}")
         self.frame_stack, self.obs_size = int(frame_stack), n // int(frame_stack)
@@ -506,11 +507,12 @@ def normalize_arrays(vn) -> dict:
 def _observation_of(model, model_path, meta) -> tuple[int, int, dict]:
     """(frame_stack, observations per frame, env keywords) of a loaded model: the frame
     stack from the run's meta.json (1 without one), the rest from the model's shape."""
+    from cpa_gym.checks import is_integer
     from cpa_gym.envs.task import OBS_NAMES, PARAM_OBS_NAMES
 
     hp = meta.get("hyperparams") or {}
     k = hp.get("frame_stack") or 1
-    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+    if not is_integer(k) or k < 1:
         raise ValueError(f"meta.json of {model_path}: frame_stack must be a positive int, "
                          f"got {k!r}")
     shape = model.observation_space.shape

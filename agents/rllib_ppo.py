@@ -210,7 +210,7 @@ def export_check(algo, out: Path, obs) -> float:
     return float(np.max(np.abs(ref - got)))
 
 
-def main(argv=None) -> int:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m agents.rllib_ppo",
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("--env", default=DEFAULT_ENV_ID, metavar="ID")
@@ -235,8 +235,13 @@ def main(argv=None) -> int:
     ap.add_argument("--eval-episodes", type=int, default=200,
                     help="episodes of the final evaluation (0 skips it)")
     ap.add_argument("--no-progress", action="store_true")
-    a = ap.parse_args(argv)
+    return ap
 
+
+def _checked_args(ap, a) -> tuple[dict, Path]:
+    """(env keywords, output directory) of the command line, checked; --overwrite clears
+    the directory."""
+    from . import rundir
     from .cli import check_task, json_object
 
     try:
@@ -250,14 +255,19 @@ def main(argv=None) -> int:
             ap.error(f"{flag} must be >= 1, got {v}")
     out = a.out or Path("runs") / (f"rllib-ppo-seed{a.seed}" if a.env == DEFAULT_ENV_ID
                                    else f"{a.env}-rllib-ppo-seed{a.seed}")
-    from . import rundir
-
     if not rundir.is_empty(out) and not a.overwrite:
         ap.error(f"--out: {out} already holds files; pass --overwrite to replace them")
     if a.overwrite and out.is_dir():
         rundir.clear_artifacts(out)
         shutil.rmtree(out / "rllib_checkpoint", ignore_errors=True)
+    return env_kwargs, out
 
+
+def main(argv=None) -> int:
+    """The command line (see the module's docstring); returns the exit status."""
+    ap = _parser()
+    a = ap.parse_args(argv)
+    env_kwargs, out = _checked_args(ap, a)
     init_ray(a.num_cpus)
     cfg = build_config(a.env, seed=a.seed, num_envs=a.num_envs,
                        num_env_runners=a.num_env_runners,

@@ -221,6 +221,25 @@ def _cpus() -> int:
         return os.cpu_count() or 1
 
 
+def _trial_rows(grid) -> tuple[list, list]:
+    """(one row of metrics per finished trial, one row per failed trial) of a Tune result
+    grid."""
+    rows, errors = [], []
+    for res in grid:
+        trial = res.config["trial"]
+        if res.error is not None or not res.metrics or "success" not in res.metrics:
+            errors.append(dict(run_dir=trial["run_dir"], error=str(res.error)))
+            continue
+        m = res.metrics
+        rows.append(dict(env_id=trial["env_id"], seed=trial["seed"], grid=trial["grid"],
+                         tag=trial["tag"], run_dir=trial["run_dir"],
+                         **{k: m[k] for k in ("success", "survival", "time_upright",
+                                              "rms_roll_deg", "episodes", "reused",
+                                              "trial_seconds") if k in m},
+                         **{k: m[k] for k in m if k.endswith("_success")}))
+    return rows, errors
+
+
 def run_sweep(spec: dict, out: Path, *, num_cpus: int | None = None, fresh: bool = False,
               verbose: int = 1) -> dict:
     """Run (or resume) the sweep; returns the results dict written to sweep_results.json."""
@@ -268,20 +287,7 @@ def run_sweep(spec: dict, out: Path, *, num_cpus: int | None = None, fresh: bool
             run_config=tune.RunConfig(name=spec["name"], storage_path=str(storage),
                                       verbose=verbose,
                                       failure_config=tune.FailureConfig(max_failures=0)))
-    grid = tuner.fit()
-    rows, errors = [], []
-    for res in grid:
-        trial = res.config["trial"]
-        if res.error is not None or not res.metrics or "success" not in res.metrics:
-            errors.append(dict(run_dir=trial["run_dir"], error=str(res.error)))
-            continue
-        m = res.metrics
-        rows.append(dict(env_id=trial["env_id"], seed=trial["seed"], grid=trial["grid"],
-                         tag=trial["tag"], run_dir=trial["run_dir"],
-                         **{k: m[k] for k in ("success", "survival", "time_upright",
-                                              "rms_roll_deg", "episodes", "reused",
-                                              "trial_seconds") if k in m},
-                         **{k: m[k] for k in m if k.endswith("_success")}))
+    rows, errors = _trial_rows(tuner.fit())
     rows.sort(key=lambda r: (r["env_id"], r["tag"], r["seed"]))
     results = dict(name=spec["name"], algo=spec["algo"], spec=frozen, experiment=str(exp),
                    trials=rows, errors=errors, groups=summarize_trials(rows),

@@ -48,6 +48,8 @@ import sys
 import time
 from pathlib import Path
 
+from cpa_gym.checks import is_integer
+
 from . import rundir
 from .algos import (
     ALGOS,
@@ -306,7 +308,7 @@ def _policy_settings(ap, hp, meta) -> dict:
     # A resumed run keeps the history length its checkpoint was trained with.
     frame_stack = hp.pop("frame_stack", (meta.get("hyperparams") or {}).get("frame_stack"))
     frame_stack = 1 if frame_stack is None else frame_stack
-    if isinstance(frame_stack, bool) or not isinstance(frame_stack, int) or frame_stack < 1:
+    if not is_integer(frame_stack) or frame_stack < 1:
         ap.error(f"--hyperparams: frame_stack must be a positive int (1: no history), got "
                  f"{frame_stack!r}")
     return dict(normalize=normalize, policy=policy, noise_type=noise_type,

@@ -27,7 +27,15 @@ from numba import njit
 from cpa_gym import CPABicycle
 from cpa_gym.integrate import DEFAULT_DT, DEFAULT_METHOD, DEFAULT_SUBSTEPS, erk_batch, tableau
 from cpa_gym.model._kernel_lanes import derivative_lanes_shared
-from cpa_gym.model.bicycle import SINGULAR_EPS, state_derivative_into
+from cpa_gym.model.bicycle import (
+    ALPHA,
+    ALPHA_DOT,
+    CHI_DOT,
+    PSI,
+    PSI_DOT,
+    SINGULAR_EPS,
+    state_derivative_into,
+)
 
 sys.path.insert(0, str(Path(__file__).parent))
 import bench_kernel_lanes as lanes  # noqa: E402
@@ -50,6 +58,22 @@ def _lane_evals(X, p, D, reps):
         derivative_lanes_shared(X, p, D)
 
 
+def _print_flops(t_lane):
+    """The kernel's flops per evaluation and the GFLOP/s they achieve in ``t_lane`` s,
+    against the core's peak and a synthetic multiply/add loop."""
+    flops = sum(lanes.source_flops(derivative_lanes_shared, shared=True).values())
+    clock = lanes.measured_clock() * 1e9
+    width = 8 if "avx512f" in open("/proc/cpuinfo").read() else 4
+    peak = 2 * 2 * width * clock
+    synth = lanes.synthetic_gflops("mix")
+    achieved = flops / t_lane / 1e9
+    print(f"\nflops per kernel evaluation (generated source, counted): {flops}")
+    print(f"achieved: {achieved:.1f} GFLOP/s on one core; peak without FMA "
+          f"(2 add + 2 mul pipes x {width} doubles x {clock / 1e9:.2f} GHz measured): "
+          f"{peak / 1e9:.1f} GFLOP/s -> {achieved / (peak / 1e9):.0%}; synthetic mul/add "
+          f"loop {synth:.1f} GFLOP/s -> {achieved / synth:.0%}")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=7)
@@ -65,11 +89,12 @@ def main():
     n = 256
     rng = np.random.default_rng(0)
     S = np.tile(s, (n, 1))
-    S[:, 4] += rng.uniform(-0.05, 0.05, n)
+    S[:, ALPHA] += rng.uniform(-0.05, 0.05, n)
     T = np.zeros((n, 2))
     X = np.empty((9, n))
-    X[0], X[1], X[2], X[3] = np.sin(S[:, 4]), np.cos(S[:, 4]), np.sin(S[:, 5]), np.cos(S[:, 5])
-    X[4], X[5], X[6], X[7], X[8] = S[:, 7], S[:, 8], S[:, 9], 0.1, 0.0
+    X[0], X[1] = np.sin(S[:, ALPHA]), np.cos(S[:, ALPHA])
+    X[2], X[3] = np.sin(S[:, PSI]), np.cos(S[:, PSI])
+    X[4], X[5], X[6], X[7], X[8] = S[:, ALPHA_DOT], S[:, PSI_DOT], S[:, CHI_DOT], 0.1, 0.0
     D = np.empty((7, n))
     t_lane = per_call(lambda: _lane_evals(X, p, D, 20), 50, a.rounds) / (20 * n)
 
@@ -104,17 +129,7 @@ def main():
     print(f"\none-env control step / CartPole step: {t_step1 / t_cart:.2f}; "
           f"per env in a batch of {n}: {t_stepn / t_cart:.2f}")
 
-    flops = sum(lanes.source_flops(derivative_lanes_shared, shared=True).values())
-    clock = lanes.measured_clock() * 1e9
-    width = 8 if "avx512f" in open("/proc/cpuinfo").read() else 4
-    peak = 2 * 2 * width * clock
-    synth = lanes.synthetic_gflops("mix")
-    achieved = flops / t_lane / 1e9
-    print(f"\nflops per kernel evaluation (generated source, counted): {flops}")
-    print(f"achieved: {achieved:.1f} GFLOP/s on one core; peak without FMA "
-          f"(2 add + 2 mul pipes x {width} doubles x {clock / 1e9:.2f} GHz measured): "
-          f"{peak / 1e9:.1f} GFLOP/s -> {achieved / (peak / 1e9):.0%}; synthetic mul/add "
-          f"loop {synth:.1f} GFLOP/s -> {achieved / synth:.0%}")
+    _print_flops(t_lane)
 
 
 if __name__ == "__main__":

@@ -299,7 +299,8 @@ def fmt(e):
     return "fault" if not np.isfinite(e) else f"{e:.1e}"
 
 
-def main(argv=None):
+def _parser() -> argparse.ArgumentParser:
+    """The command line."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true",
                     help="2 runs per case and speed (smoke test: underestimates worst cases)")
@@ -310,30 +311,12 @@ def main(argv=None):
                     help="stop comparing past this roll (env default 45)")
     ap.add_argument("--min-margin", type=float, default=0.25,
                     help="stop comparing below this constraint margin (env default 0.25)")
-    args = ap.parse_args(argv)
-    runs_per = args.runs or (2 if args.quick else 8)
-    rounds = args.rounds or (3 if args.quick else 7)
-    max_roll = math.radians(args.max_roll_deg)
+    return ap
 
-    bike = CPABicycle()
-    rng = np.random.default_rng(args.seed)
-    runs = draw_runs(rng, runs_per, bike)
-    t0 = time.perf_counter()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        refs = [reference(bike, run, max_roll, args.min_margin) for run in runs]
-    t_ref = time.perf_counter() - t0
-    compared = np.array([ref.shape[0] - 1 for ref in refs])
 
-    methods = METHODS + [REFERENCE_CHECK]
-    errs = {m: method_errors(bike, runs, refs, *m) for m in methods}
-    case_of = np.array([CASES.index((r["start"], r["torque"])) for r in runs])
-    speed_of = np.array([r["chi_dot"] for r in runs])
-    check = generic_vs_production(bike, runs, refs)
-    timing = time_methods(bike, runs, methods, rounds, max_roll, args.min_margin)
-    base_key = "production" if "production" in timing else BASELINE
-    base = timing[base_key]
-
+def _print_setup(args, runs_per, rounds, t_ref, compared, case_of, check, timing, base_key,
+                 base):
+    """What was compared, against what, and the timing baseline."""
     print(f"# Fixed-step integrators, dt = {DT} s, {N_STEPS} control steps "
           f"({runs_per} runs x {len(SPEEDS)} speeds x {len(CASES)} cases; seed {args.seed})\n")
     print(f"Reference: solve_ivp DOP853 rtol = atol = 1e-13, restarted every control step "
@@ -352,6 +335,9 @@ def main(argv=None):
     print(f"- derivative evaluation: {timing['derivative'] * 1e6:.3f} us; cost column: best "
           f"of {rounds} rounds per control step, ratio to {base_name} = {base * 1e6:.2f} us\n")
 
+
+def _print_roll_table(methods, errs, case_of, timing, base, base_key) -> list:
+    """The roll-error and cost table; its rows (method, evaluations, error per case, time)."""
     hdr = ("| method | substeps | evals/step | roll err, moderate, T=0 | moderate, random T | "
            "violent, T=0 | violent, random T | us/step | cost vs rk4 x4 |")
     print(hdr)
@@ -369,7 +355,11 @@ def main(argv=None):
               + f" | {t * 1e6:.2f} | {t / base:.2f} |")
     if base_key == "production":
         print(f"| rk4_step (today's code) | 4 | 16 | | | | | {base * 1e6:.2f} | 1.00 |")
+    return rows
 
+
+def _print_state_tables(methods, errs, case_of, speed_of) -> None:
+    """The other states' errors, the roll error by speed, and the FSAL tableaux."""
     print("\nMax |error| over all four cases, other states:\n")
     print("| method | substeps | " + " | ".join(f"{n} ({u})" for n, _, u in STATE_COLS) + " |")
     print("|---|---:|" + "---:|" * len(STATE_COLS))
@@ -396,6 +386,9 @@ def main(argv=None):
     print("\nTableaux whose last evaluated stage is f(y_new) (FSAL: reusable as the next k1, "
           f"but only if the torques did not change): {', '.join(sorted(set(reuse))) or 'none'}")
 
+
+def _print_recommendation(rows, base) -> int:
+    """The cheapest method meeting the roll target, with a 10x margin if one does."""
     # Recommendation: fewest evaluations (then the smaller error: at equal evaluations the
     # measured costs differ by less than the timing noise) meeting the target in all four
     # cases with a 10x margin; else the cheapest meeting it at all.
@@ -415,6 +408,38 @@ def main(argv=None):
           f"error {worst:.1e} rad ({TARGET / worst:.0f}x below {TARGET:g}), cost "
           f"{t / base:.2f} x today's rk4 x4.")
     return 0
+
+
+def main(argv=None):
+    args = _parser().parse_args(argv)
+    runs_per = args.runs or (2 if args.quick else 8)
+    rounds = args.rounds or (3 if args.quick else 7)
+    max_roll = math.radians(args.max_roll_deg)
+
+    bike = CPABicycle()
+    rng = np.random.default_rng(args.seed)
+    runs = draw_runs(rng, runs_per, bike)
+    t0 = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        refs = [reference(bike, run, max_roll, args.min_margin) for run in runs]
+    t_ref = time.perf_counter() - t0
+    compared = np.array([ref.shape[0] - 1 for ref in refs])
+
+    methods = METHODS + [REFERENCE_CHECK]
+    errs = {m: method_errors(bike, runs, refs, *m) for m in methods}
+    case_of = np.array([CASES.index((r["start"], r["torque"])) for r in runs])
+    speed_of = np.array([r["chi_dot"] for r in runs])
+    check = generic_vs_production(bike, runs, refs)
+    timing = time_methods(bike, runs, methods, rounds, max_roll, args.min_margin)
+    base_key = "production" if "production" in timing else BASELINE
+    base = timing[base_key]
+
+    _print_setup(args, runs_per, rounds, t_ref, compared, case_of, check, timing, base_key,
+                 base)
+    rows = _print_roll_table(methods, errs, case_of, timing, base, base_key)
+    _print_state_tables(methods, errs, case_of, speed_of)
+    return _print_recommendation(rows, base)
 
 
 if __name__ == "__main__":

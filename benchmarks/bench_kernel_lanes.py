@@ -42,7 +42,16 @@ from numba import njit
 from cpa_gym import BicycleParameters
 from cpa_gym.model import _kernel
 from cpa_gym.model import _kernel_lanes as KL
-from cpa_gym.model.bicycle import SINGULAR_EPS, accelerations, state_derivative_into
+from cpa_gym.model.bicycle import (
+    ALPHA,
+    ALPHA_DOT,
+    CHI_DOT,
+    PSI,
+    PSI_DOT,
+    SINGULAR_EPS,
+    accelerations,
+    state_derivative_into,
+)
 
 LANE_COUNTS = (16, 64, 256, 1024)
 
@@ -88,11 +97,11 @@ def _scalar_energy(X, p, out):
 @njit(cache=True)
 def _inputs(S, T, X):
     for i in range(S.shape[0]):
-        X[0, i] = math.sin(S[i, 4])
-        X[1, i] = math.cos(S[i, 4])
-        X[2, i] = math.sin(S[i, 5])
-        X[3, i] = math.cos(S[i, 5])
-        X[4, i], X[5, i], X[6, i] = S[i, 7], S[i, 8], S[i, 9]
+        X[0, i] = math.sin(S[i, ALPHA])
+        X[1, i] = math.cos(S[i, ALPHA])
+        X[2, i] = math.sin(S[i, PSI])
+        X[3, i] = math.cos(S[i, PSI])
+        X[4, i], X[5, i], X[6, i] = S[i, ALPHA_DOT], S[i, PSI_DOT], S[i, CHI_DOT]
         X[7, i], X[8, i] = T[0, i], T[1, i]
 
 
@@ -268,21 +277,15 @@ def best_times(fns, n, rounds, target=0.02):
     return best
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rounds", type=int, default=15)
-    args = ap.parse_args(argv)
-    rng = np.random.default_rng(0)
-    p = BicycleParameters.thesis().numeric_vector()
-    bikes = _random_bicycles(rng, 64)
-    print(f"load average at start: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
-
+def _lane_times(rng, p, bikes, rounds) -> list:
+    """(n, best time per function, whether the lane and scalar kernels agree bit for bit)
+    per lane count."""
     rows = []
     for n in LANE_COUNTS:
         S = np.zeros((n, 10))
-        S[:, 4:6] = rng.uniform(-1, 1, (n, 2))
-        S[:, 7:9] = rng.uniform(-5, 5, (n, 2))
-        S[:, 9] = rng.uniform(-150, 150, n)
+        S[:, ALPHA:PSI + 1] = rng.uniform(-1, 1, (n, 2))
+        S[:, ALPHA_DOT:PSI_DOT + 1] = rng.uniform(-5, 5, (n, 2))
+        S[:, CHI_DOT] = rng.uniform(-150, 150, n)
         T = rng.uniform(-2, 2, (2, n))
         X = np.empty((9, n))
         _inputs(S, T, X)
@@ -304,14 +307,17 @@ def main(argv=None):
             "energy_lanes_shared": lambda: KL.energy_lanes_shared(X, p, e["sh"]),
             "energy_lanes (P)": lambda: KL.energy_lanes(X, P, e["pl"]),
         }
-        t = best_times(fns, n, args.rounds)
+        t = best_times(fns, n, rounds)
         same = (np.array_equal(o["kern"].view(np.uint64), o["d7"].view(np.uint64))
                 and np.array_equal(o["kern"].view(np.uint64), o["sh"].view(np.uint64))
                 and np.array_equal(o["kpl"].view(np.uint64), o["pl"].view(np.uint64))
                 and np.array_equal(e["s"].view(np.uint64), e["sh"].view(np.uint64)))
         rows.append((n, t, same))
+    return rows
 
-    print("\nTime per evaluation per lane (ns), best of", args.rounds, "rounds")
+
+def _print_times(rows, rounds) -> None:
+    print("\nTime per evaluation per lane (ns), best of", rounds, "rounds")
     names = list(rows[0][1])
     print(f"{'':30s}" + "".join(f"{'n=' + str(n):>10s}" for n, _, _ in rows))
     for k in names:
@@ -336,7 +342,10 @@ def main(argv=None):
         print(f"{label:55s}" + "".join(f"{t[a] / t[b]:8.2f}" for _, t, _ in rows))
     print("bit-identical lane vs scalar kernels at every n:", all(s for _, _, s in rows))
 
-    # ------------------------------------------------------------------ flops, vectorisation
+
+def _flop_counts() -> dict:
+    """Per lane function: (flops counted in the source, in the vector loop's machine code,
+    doubles per instruction), printed as a table."""
     n = 16
     X = np.full((9, n), 0.5)
     P = np.full((KL.N_PARAMS, n), 0.5)
@@ -364,7 +373,11 @@ def main(argv=None):
                 f" = {mtot} on {reg}mm ({_WIDTH[reg]} doubles)") if reg else "NOT VECTORISED"
         print(f"{name:26s}{c['add']:10d}{c['sub']:6d}{c['mul']:6d}{c['div']:5d}{c['call']:6d}"
               f"{tot:7d}   {desc}")
+    return flops
 
+
+def _print_peak(flops, rows) -> None:
+    """The CPU, its nominal and synthetic peak, and what the lane kernels achieve."""
     cpu = _cpu()
     mhz = float(cpu.get("cpu MHz", "nan"))
     ghz = measured_clock()
@@ -409,6 +422,19 @@ def main(argv=None):
         print(f"  {name:30s} {g_src:5.1f} / {g_mc:5.1f} GFLOP/s = {g_mc / peak:4.0%} nominal, "
               f"{g_mc / speak:4.0%} synthetic (machine-code count); "
               f"{t[name] * ghz * 1e9:4.0f} cycles per lane")
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rounds", type=int, default=15)
+    args = ap.parse_args(argv)
+    rng = np.random.default_rng(0)
+    p = BicycleParameters.thesis().numeric_vector()
+    bikes = _random_bicycles(rng, 64)
+    print(f"load average at start: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+    rows = _lane_times(rng, p, bikes, args.rounds)
+    _print_times(rows, args.rounds)
+    _print_peak(_flop_counts(), rows)
     print(f"load average at end: {os.getloadavg()[0]:.2f}")
 
 

@@ -355,7 +355,7 @@ def simulate(bike: CPABicycle, state0, t_end: float, steer_torque: float | Calla
         return buf.copy()
 
     def capsize(t, s):
-        return capsize_roll - abs(s[4])
+        return capsize_roll - abs(s[ALPHA])
     capsize.terminal = True
 
     def singular(t, s):

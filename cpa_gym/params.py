@@ -44,6 +44,8 @@ from pathlib import Path
 
 import numpy as np
 
+from . import checks
+
 __all__ = ["BicycleParameters", "KERNEL_PARAMETERS", "KERNEL_INDEX"]
 
 #: The symbols of the derivation, in the order of the generated kernel's parameter vector.
@@ -137,12 +139,7 @@ class BicycleParameters:
 
     @staticmethod
     def _as_float(name, v):
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-            raise TypeError(f"{name} must be a real number, got {type(v).__name__}")
-        v = float(v)
-        if not math.isfinite(v):
-            raise ValueError(f"{name} must be finite, got {v}")
-        return v
+        return checks.real(name, v)
 
     @classmethod
     def _as_floats(cls, name, v, n):
@@ -244,9 +241,8 @@ class BicycleParameters:
         ``appendix``: the Appendix A listing's ``w cos(lambda)``, which misses E by R sin(lambda)."""
         if steer_axis == "consistent":
             return self.wheelbase * math.cos(self.caster) - self.R * math.sin(self.caster)
-        if steer_axis == "appendix":
-            return self.wheelbase * math.cos(self.caster)
-        raise ValueError(f"steer_axis must be 'consistent' or 'appendix', got {steer_axis!r}")
+        checks.steer_axis(steer_axis)
+        return self.wheelbase * math.cos(self.caster)
 
     def front_frame_offsets(self, steer_axis: str = "consistent") -> tuple[float, float]:
         """(l3, h3): front-frame mass centre from the pivot point, along x_D and the steering
@@ -393,8 +389,7 @@ class BicycleParameters:
     @classmethod
     def _sample_arguments(cls, rng, spread, base, fields, max_attempts):
         """``sample``'s arguments checked: (spread, base, the selected fields, generator)."""
-        if isinstance(spread, bool) or not isinstance(spread, (int, float, np.integer,
-                                                               np.floating)):
+        if not checks.is_real(spread):
             raise TypeError(f"spread must be a real number, got {type(spread).__name__}")
         spread = float(spread)
         if not 0.0 <= spread < 1.0:
@@ -405,10 +400,9 @@ class BicycleParameters:
             raise TypeError(f"base must be a BicycleParameters or None, got "
                             f"{type(base).__name__}")
         fields = cls._sample_fields(fields)
-        if isinstance(max_attempts, bool) or not isinstance(max_attempts, (int, np.integer)) \
-                or max_attempts < 1:
+        if not checks.is_integer(max_attempts) or max_attempts < 1:
             raise ValueError(f"max_attempts must be a positive integer, got {max_attempts!r}")
-        if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool):
+        if checks.is_integer(rng):
             if rng < 0:
                 raise ValueError(f"a seed must be a non-negative integer, got {rng}")
             rng = np.random.default_rng(int(rng))

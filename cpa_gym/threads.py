@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import ctypes
 import glob
-import numbers
 import os
 import sys
 import warnings
 
 import numba
+
+from . import checks
 
 __all__ = ["tbb_available", "resolve", "default_threads", "MIN_ENVS_PER_THREAD"]
 
@@ -77,7 +78,7 @@ def resolve(num_threads, n_envs: int) -> int:
     more than one thread without tbb warns and falls back to 1 (same results, slower)."""
     if num_threads is None:
         return default_threads(n_envs)
-    if isinstance(num_threads, bool) or not isinstance(num_threads, numbers.Integral):
+    if not checks.is_integer(num_threads):
         raise TypeError(f"num_threads must be a positive integer or None, got {num_threads!r}")
     if num_threads < 1:
         raise ValueError(f"num_threads must be a positive integer or None, got {num_threads}")

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..model.bicycle import CPABicycle
+from ..model.bicycle import ALPHA_DOT, CPABicycle, X, Y
 
 __all__ = ["eigenvalue_figure", "passive_figure", "turns_figure", "chapter5_runs",
            "chapter5_figures", "controllability_figure", "CHAPTER5_SPEEDS"]
@@ -228,9 +228,9 @@ def chapter5_figures(bike: CPABicycle, out_dir, runs=None) -> list[Path]:
     # paths
     fig, ax = plt.subplots(figsize=(7.5, 5.0))
     for c, r in runs.items():
-        ax.plot(r.states[:, 0], r.states[:, 1], color=_COLORS.get(c), label=f"{c:g} rad/s"
+        ax.plot(r.states[:, X], r.states[:, Y], color=_COLORS.get(c), label=f"{c:g} rad/s"
                 + ("" if r.reason == "time_limit" else f" ({r.reason})"))
-        ax.plot(r.states[-1, 0], r.states[-1, 1], "o", ms=3, color=_COLORS.get(c))
+        ax.plot(r.states[-1, X], r.states[-1, Y], "o", ms=3, color=_COLORS.get(c))
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_aspect("equal", adjustable="datalim")
@@ -241,7 +241,7 @@ def chapter5_figures(bike: CPABicycle, out_dir, runs=None) -> list[Path]:
     fig, axes = plt.subplots(1, len(runs), figsize=(4.0 * len(runs), 4.0))
     axes = np.atleast_1d(axes)
     for ax, (c, r) in zip(axes, runs.items()):
-        a, ad = r.alpha, r.states[:, 7]
+        a, ad = r.alpha, r.states[:, ALPHA_DOT]
         ax.plot(a, ad, lw=0.7, color=_COLORS.get(c))
         ax.plot(a[0], ad[0], "ko", ms=4, label="start")
         if c == 65.0 and r.reason == "time_limit":

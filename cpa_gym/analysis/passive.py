@@ -19,7 +19,7 @@ import warnings
 import numpy as np
 
 from ..integrate import DEFAULT_DT, DEFAULT_METHOD, DEFAULT_SUBSTEPS, erk_batch, tableau
-from ..model.bicycle import CPABicycle, Status
+from ..model.bicycle import ALPHA, ALPHA_DOT, CHI_DOT, N_STATE, PSI, PSI_DOT, CPABicycle, Status
 from ..model.linear import max_real_part
 
 __all__ = ["PassiveResult", "passive_monte_carlo", "passive_runs"]
@@ -97,7 +97,7 @@ def passive_runs(bike: CPABicycle, states0: np.ndarray, t_end: float, dt: float 
     status = np.zeros(N, dtype=np.int64)
     fail_time = np.full(N, np.nan)
     roll = np.full((n_steps + 1, N), np.nan)
-    roll[0] = S[:, 4]
+    roll[0] = S[:, ALPHA]
     active = np.arange(N)
     for k in range(1, n_steps + 1):
         if active.size == 0:
@@ -111,7 +111,7 @@ def passive_runs(bike: CPABicycle, states0: np.ndarray, t_end: float, dt: float 
                 status[bad] = st[bad]
                 fail_time[bad] = k * dt
                 active = np.flatnonzero(ok)
-            roll[k, active] = S[active, 4]
+            roll[k, active] = S[active, ALPHA]
         else:
             sa = np.ascontiguousarray(S[active])
             oa = np.empty_like(sa)
@@ -124,8 +124,31 @@ def passive_runs(bike: CPABicycle, states0: np.ndarray, t_end: float, dt: float 
             status[bad] = sta[~ok]
             fail_time[bad] = k * dt
             active = active[ok]
-            roll[k, active] = S[active, 4]
+            roll[k, active] = S[active, ALPHA]
     return roll, status, fail_time
+
+
+def _amplitudes(roll, st, nw, dt):
+    """(initial amplitude, final amplitude, growth rate) per run of one speed's roll
+    histories: the largest |roll| over the first and the last ``nw`` steps, and the rate of
+    the log of their ratio (inf for a run that fell)."""
+    n_runs = roll.shape[1]
+    fin_amp, growth = np.full(n_runs, np.nan), np.full(n_runs, np.nan)
+    init_amp = np.nanmax(np.abs(roll[:nw + 1]), axis=0)
+    alive = st == Status.OK
+    fin_amp[alive] = np.max(np.abs(roll[-nw - 1:, alive]), axis=0)
+    elapsed = (roll.shape[0] - 1 - nw) * dt
+    with np.errstate(divide="ignore"):
+        growth[alive] = np.log(fin_amp[alive] / init_amp[alive]) / elapsed
+    growth[~alive] = np.inf
+    return init_amp, fin_amp, growth
+
+
+def _medians(*arrays):
+    """Medians over the runs (axis 1) ignoring NaN; NaN for a row with none."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows give NaN medians
+        return tuple(np.nanmedian(a, axis=1) for a in arrays)
 
 
 def passive_monte_carlo(bike: CPABicycle, chi_dots, n_runs: int = 200,
@@ -159,33 +182,21 @@ def passive_monte_carlo(bike: CPABicycle, chi_dots, n_runs: int = 200,
     S_ = chi_dots.size
     shape = (S_, n_runs)
     status = np.zeros(shape, dtype=np.int64)
-    fail_time = np.full(shape, np.nan)
-    init_amp = np.full(shape, np.nan)
-    fin_amp = np.full(shape, np.nan)
-    growth = np.full(shape, np.nan)
+    fail_time, init_amp, fin_amp, growth = (np.full(shape, np.nan) for _ in range(4))
     nw = max(1, int(round(window / dt)))
     it = range(S_)
     if progress:
         from tqdm import tqdm
         it = tqdm(it, desc="passive Monte Carlo", unit="speed")
     for i in it:
-        X0 = np.zeros((n_runs, 10))
-        X0[:, 4], X0[:, 5], X0[:, 7], X0[:, 8] = a0, p0, ad0, pd0
-        X0[:, 9] = chi_dots[i]
+        X0 = np.zeros((n_runs, N_STATE))
+        X0[:, ALPHA], X0[:, PSI], X0[:, ALPHA_DOT], X0[:, PSI_DOT] = a0, p0, ad0, pd0
+        X0[:, CHI_DOT] = chi_dots[i]
         roll, st, tf = passive_runs(bike, X0, t_end, dt, substeps)
         status[i], fail_time[i] = st, tf
-        init_amp[i] = np.nanmax(np.abs(roll[:nw + 1]), axis=0)
-        alive = st == Status.OK
-        fin_amp[i, alive] = np.max(np.abs(roll[-nw - 1:, alive]), axis=0)
-        elapsed = (roll.shape[0] - 1 - nw) * dt
-        with np.errstate(divide="ignore"):
-            growth[i, alive] = np.log(fin_amp[i, alive] / init_amp[i, alive]) / elapsed
-        growth[i, ~alive] = np.inf
+        init_amp[i], fin_amp[i], growth[i] = _amplitudes(roll, st, nw, dt)
     fell = status != Status.OK
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows give NaN medians
-        med_tc = np.nanmedian(np.where(fell, fail_time, np.nan), axis=1)
-        med_fa = np.nanmedian(fin_amp, axis=1)
+    med_tc, med_fa = _medians(np.where(fell, fail_time, np.nan), fin_amp)
     return PassiveResult(
         chi_dot=chi_dots, n_runs=n_runs, t_end=float(t_end), dt=float(dt),
         seed=None if user_rng else seed,

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import checks
 from ..params import BicycleParameters
 
 __all__ = ["PopulationResult", "draw_population", "population", "population_figure",
@@ -141,9 +142,9 @@ def draw_population(n: int, spread: float = 0.2, seed: int = 0,
                     base: BicycleParameters | None = None, fields=None) -> list:
     """Bicycle ``i`` is ``BicycleParameters.sample(default_rng([seed, i]), spread, base,
     fields)``."""
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+    if not checks.is_integer(n) or n < 1:
         raise ValueError(f"n must be a positive integer, got {n!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+    if not checks.is_integer(seed) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     return [BicycleParameters.sample(np.random.default_rng([int(seed), i]), spread, base,
                                      fields) for i in range(int(n))]
@@ -158,8 +159,7 @@ def population(n: int = 200, spread: float = 0.2, seed: int = 0,
     process pool over the bicycles did not pay on the shared two-core machine: 40 bicycles
     took 28 s on two workers against 24 s on one)."""
     from ..model.linear import characteristic_speeds
-    if steer_axis not in ("consistent", "appendix"):
-        raise ValueError(f"steer_axis must be 'consistent' or 'appendix', got {steer_axis!r}")
+    checks.steer_axis(steer_axis)
     torque_bound = float(torque_bound)
     base = BicycleParameters.thesis() if base is None else base
     bikes = draw_population(n, spread, seed, base, fields)

@@ -16,7 +16,7 @@ import math
 import numpy as np
 from scipy.optimize import root
 
-from ..model.bicycle import CPABicycle
+from ..model.bicycle import CHI_DOT, CPABicycle
 
 __all__ = ["SteadyTurnError", "steady_turn", "steady_turn_state",
            "steady_turn_residual", "steady_turn_branch", "TurnBranch", "turn_kinematics",
@@ -106,7 +106,7 @@ def turn_kinematics(bike: CPABicycle, chi_dot: float, alpha0: float, psi0: float
     v = bike.forward_speed(s)
     radius = v / th_d if th_d != 0 else math.inf
     return {"yaw_rate": th_d, "speed": v, "radius": radius,
-            "chi_ddot": float(bike.state_derivative(s)[9])}
+            "chi_ddot": float(bike.state_derivative(s)[CHI_DOT])}
 
 
 @dataclasses.dataclass

@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 from ..integrate import DEFAULT_DT
-from ..model.bicycle import CPABicycle, Status
+from ..model.bicycle import CPABicycle, Status, X, Y
 from .compiled import F_REWARD, F_SPEED
 from .core import REASONS, TIME_LIMIT, BatchCore, as_actions
 from .task import TaskConfig
@@ -283,7 +283,7 @@ class CPABicycleEnv(gym.Env):
             ep = core.bikes[0]
             self.bike = CPABicycle(ep.params, self.cfg.steer_axis)
             self.weave_speed = ep.weave_speed
-        self._path = [(float(core.states[0, 0]), float(core.states[0, 1]))]
+        self._path = [(float(core.states[0, X]), float(core.states[0, Y]))]
         if self.render_mode == "human":
             self.render()
         return core.obs[0].copy(), core.info(0)

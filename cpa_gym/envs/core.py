@@ -14,6 +14,7 @@ import numpy as np
 from gymnasium.utils import seeding
 
 from .. import threads
+from ..checks import count, is_integer
 from ..model.bicycle import N_STATE, THETA, Status
 from .compiled import (
     F_ENERGY,
@@ -54,14 +55,6 @@ def as_actions(action, shape) -> np.ndarray:
     return a
 
 
-def _count(name, v, lo=1) -> int:
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
-        raise TypeError(f"{name} must be a positive integer, got {v!r}")
-    if v < lo:
-        raise ValueError(f"{name} must be a positive integer, got {v!r}")
-    return int(v)
-
-
 class BatchCore:
     """N independent episodes of one ``TaskConfig``, advanced together.
 
@@ -73,13 +66,13 @@ class BatchCore:
                  num_threads: int | None = 1):
         if not isinstance(cfg, TaskConfig):
             raise TypeError(f"cfg must be a TaskConfig, got {type(cfg).__name__}")
-        self.n = n = _count("num_envs", num_envs)
+        self.n = n = count("num_envs", num_envs)
         self.num_threads = threads.resolve(num_threads, n)
         self.cfg = cfg
         self.max_steps = cfg.max_steps
         if max_episode_steps is not None:
             self.max_steps = min(self.max_steps,
-                                 _count("max_episode_steps", max_episode_steps))
+                                 count("max_episode_steps", max_episode_steps))
         self.states = np.zeros((n, N_STATE))
         self.next = np.zeros((n, N_STATE))
         self.status = np.zeros(n, dtype=np.int64)
@@ -144,7 +137,7 @@ class BatchCore:
 
     def reset_all(self, seed=None, options=None):
         n = self.n
-        if seed is None or isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+        if seed is None or is_integer(seed):
             seeds = [None if seed is None else int(seed) + i for i in range(n)]
         else:
             try:

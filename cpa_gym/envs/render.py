@@ -10,6 +10,8 @@ import os
 
 import numpy as np
 
+from ..model.bicycle import ALPHA, PSI, THETA
+
 __all__ = ["BicycleRenderer"]
 
 WIDTH, HEIGHT = 640, 420
@@ -95,7 +97,7 @@ class BicycleRenderer:
         cos(psi) and the bar end that comes towards the viewer is drawn thicker."""
         pg, s = self.pg, self.surf
         st, p = d["state"], d["params"]
-        alpha, psi = float(st[4]), float(st[5])
+        alpha, psi = float(st[ALPHA]), float(st[PSI])
         self._text("rear view", (rect.x + 8, rect.y + 6), GREY)
         ground = rect.bottom - 30
         cx = rect.centerx
@@ -161,7 +163,7 @@ class BicycleRenderer:
                 pg.draw.line(s, (230, 230, 225), (rect.x + 4, gy), (rect.right - 4, gy))
         if len(path) >= 2:
             pg.draw.lines(s, PATH, False, [sp(q) for q in path], 2)
-        theta, psi = float(st[2]), float(st[5])
+        theta, psi = float(st[THETA]), float(st[PSI])
         rear = st[:2]
         pg.draw.line(s, FRAME, sp(rear), sp(front), 4)
         wl = 0.12

@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from .. import checks
+from ..checks import real
 from ..integrate import DEFAULT_DT, DEFAULT_METHOD, DEFAULT_SUBSTEPS, METHODS, tableau
 from ..model.bicycle import (
     ALPHA,
@@ -136,46 +138,17 @@ def _doc(text: str, default_doc: str | None = None, type_: str = "float") -> dic
     return {"doc": text, "default_doc": default_doc, "type": type_}
 
 
+def _derived():
+    """A ``TaskConfig`` attribute that ``__post_init__`` computes from the keywords."""
+    return dataclasses.field(init=False, repr=False)
+
+
 def weave_speed(params: BicycleParameters | str | None = None,
                 steer_axis: str = "consistent") -> float:
     """Weave (lowest self-stable) forward speed in m/s, ``(R + r) * chi_dot_weave``;
     ``inf`` if upright running is never self-stable. Cached per parameter set."""
-    return characteristic_speeds(_as_params(params), _as_axis(steer_axis)).weave
-
-
-def _as_params(params) -> BicycleParameters:
-    if params is None:
-        return BicycleParameters.thesis()
-    if isinstance(params, str):
-        try:
-            return BicycleParameters.preset(params)
-        except ValueError as e:
-            raise ValueError(f"params: {e}") from None
-    if isinstance(params, BicycleParameters):
-        return params
-    raise TypeError(f"params must be a BicycleParameters, a preset name or None, "
-                    f"got {type(params).__name__}")
-
-
-def _as_axis(steer_axis) -> str:
-    if steer_axis not in ("consistent", "appendix"):
-        raise ValueError(f"steer_axis must be 'consistent' or 'appendix', got {steer_axis!r}")
-    return steer_axis
-
-
-def _real(name, v, lo=None, hi=None, lo_open=False, hi_open=False) -> float:
-    """A finite float in the given bounds; ``TypeError`` for a non-number, ``ValueError``
-    for a number out of bounds."""
-    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-        raise TypeError(f"{name} must be a real number, got {type(v).__name__}")
-    v = float(v)
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {v}")
-    if lo is not None and (v < lo or (lo_open and v == lo)):
-        raise ValueError(f"{name} must be {'>' if lo_open else '>='} {lo}, got {v}")
-    if hi is not None and (v > hi or (hi_open and v == hi)):
-        raise ValueError(f"{name} must be {'<' if hi_open else '<='} {hi}, got {v}")
-    return v
+    return characteristic_speeds(checks.parameters(params),
+                                 checks.steer_axis(steer_axis)).weave
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -297,88 +270,130 @@ class TaskConfig:
         "width of the narrow well of the heading term (the wide one is 6 times it) (rad)",
         "5 deg"))
 
+    # Derived in __post_init__ (not keywords: keyword_table skips them).
+    bike: CPABicycle = _derived()
+    p: np.ndarray = _derived()
+    rim: float = _derived()
+    speeds: CharacteristicSpeeds = _derived()
+    weave_speed: float = _derived()
+    target_speeds: tuple = _derived()
+    tableau: Any = _derived()
+    max_steps: int = _derived()
+    randomised: bool = _derived()
+    heading_task: bool = _derived()
+    heading_steps: int = _derived()
+    heading_changes: int = _derived()
+    n_base_obs: int = _derived()
+    n_obs: int = _derived()
+    option_keys: tuple = _derived()
+    info_keys: tuple = _derived()
+    speed_bound: float = _derived()
+    obs_low: np.ndarray = _derived()
+    obs_high: np.ndarray = _derived()
+    obs_low64: np.ndarray = _derived()
+    obs_high64: np.ndarray = _derived()
+    has_noise: bool = _derived()
+    nominal: EpisodeBicycle = _derived()
+    constants: np.ndarray = _derived()
+
     def __post_init__(self):
-        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
-        params = _as_params(self.params)
-        set_("params", params)
-        _as_axis(self.steer_axis)
+        self._set_bicycle()
+        self._check_limits()
+        self._check_integration()
+        self._check_reward()
+        self._check_randomisation()
+        self._set_heading()
+        self._set("n_base_obs", N_BALANCE_OBS + (1 if self.heading_task else 0))
+        self._set("n_obs", self.n_base_obs
+                  + (len(PARAM_OBS_NAMES) if self.observe_params else 0))
+        self._set("option_keys", RESET_OPTION_KEYS
+                  + (HEADING_OPTION_KEYS if self.heading_task else ()))
+        self._set("info_keys", INFO_KEYS + (HEADING_INFO_KEYS if self.heading_task else ()))
+        self._set_observation_bounds()
+        self._set_noise()
+        self._set("nominal", EpisodeBicycle.of(self.params, self.p, self.speeds.weave,
+                                               self.speeds.steer_limit, self.target_speeds))
+        c = np.zeros((), dtype=TASK_DTYPE)
+        for name in TASK_DTYPE.names:
+            c[name] = getattr(self, name)
+        self._set("constants", c)
+
+    def _set(self, name, value):
+        object.__setattr__(self, name, value)       # frozen dataclass: only while building
+
+    def _set_bicycle(self):
+        params = checks.parameters(self.params)
+        self._set("params", params)
+        checks.steer_axis(self.steer_axis)
         bike = CPABicycle(params, self.steer_axis)
-        set_("bike", bike)
-        set_("p", np.ascontiguousarray(bike.p, dtype=np.float64))
-        set_("rim", params.R + params.r)
+        self._set("bike", bike)
+        self._set("p", np.ascontiguousarray(bike.p, dtype=np.float64))
+        self._set("rim", params.R + params.r)
         speeds = characteristic_speeds(params, self.steer_axis, 1.0)
-        set_("speeds", speeds)
-        set_("weave_speed", speeds.weave)
-        set_("target_speeds", self._resolve_speed_range(speeds))
+        self._set("speeds", speeds)
+        self._set("weave_speed", speeds.weave)
+        self._set("target_speeds", self._resolve_speed_range(speeds))
+
+    def _check_limits(self):
         for name, hi in (("init_roll", math.radians(30.0)), ("init_steer", math.radians(30.0)),
                          ("init_roll_rate", ROLL_RATE_BOUND),
                          ("init_steer_rate", STEER_RATE_BOUND)):
-            set_(name, _real(name, getattr(self, name), 0.0, hi))
-        set_("max_steer_torque", _real("max_steer_torque", self.max_steer_torque, 0.0,
-                                       lo_open=True))
-        set_("max_wheel_torque", _real("max_wheel_torque", self.max_wheel_torque, 0.0))
-        set_("max_roll", _real("max_roll", self.max_roll, 0.0, math.radians(80.0),
-                               lo_open=True))
-        set_("min_margin", _real("min_margin", self.min_margin, SINGULAR_EPS, 0.9))
-        set_("dt", _real("dt", self.dt, 0.0, 0.1, lo_open=True))
+            self._set(name, real(name, getattr(self, name), 0.0, hi))
+        self._set("max_steer_torque", real("max_steer_torque", self.max_steer_torque, 0.0,
+                                           lo_open=True))
+        self._set("max_wheel_torque", real("max_wheel_torque", self.max_wheel_torque, 0.0))
+        self._set("max_roll", real("max_roll", self.max_roll, 0.0, math.radians(80.0),
+                                   lo_open=True))
+        self._set("min_margin", real("min_margin", self.min_margin, SINGULAR_EPS, 0.9))
+
+    def _check_integration(self):
+        self._set("dt", real("dt", self.dt, 0.0, 0.1, lo_open=True))
         sub = self.substeps
-        if isinstance(sub, bool) or not isinstance(sub, (int, np.integer)):
+        if not checks.is_integer(sub):
             raise TypeError(f"substeps must be a positive integer, got {sub!r}")
         if not 1 <= sub <= 1000:
             raise ValueError(f"substeps must lie in [1, 1000], got {sub}")
-        set_("substeps", int(sub))
+        self._set("substeps", int(sub))
         if self.dt / self.substeps > 0.02:
             raise ValueError(f"substeps: dt / substeps = {self.dt / self.substeps:.3g} s is "
                              "too coarse for the integrator on this model (needs <= 0.02 s)")
         try:
-            set_("tableau", tableau(self.integrator))
+            self._set("tableau", tableau(self.integrator))
         except (TypeError, ValueError) as e:
             raise type(e)(f"integrator: {e}") from None
-        set_("time_limit", _real("time_limit", self.time_limit, 0.0, lo_open=True))
-        set_("max_steps", episode_steps(self.time_limit, self.dt))
+        self._set("time_limit", real("time_limit", self.time_limit, 0.0, lo_open=True))
+        self._set("max_steps", episode_steps(self.time_limit, self.dt))
         if self.max_roll <= self.init_roll:
             raise ValueError(f"max_roll ({self.max_roll}) must exceed init_roll ({self.init_roll})")
+
+    def _check_reward(self):
         for name in ("speed_reward_weight", "roll_cost_weight", "ctrl_cost_weight",
                      "upright_cost_weight"):
-            set_(name, _real(name, getattr(self, name), 0.0))
+            self._set(name, real(name, getattr(self, name), 0.0))
         for name in ("speed_tolerance", "upright_scale"):
-            set_(name, _real(name, getattr(self, name), 0.0, lo_open=True))
+            self._set(name, real(name, getattr(self, name), 0.0, lo_open=True))
         if not isinstance(self.target_distribution, str):
             raise TypeError(f"target_distribution must be a string, got "
                             f"{type(self.target_distribution).__name__}")
         if self.target_distribution not in TARGET_DISTRIBUTIONS:
             raise ValueError(f"target_distribution must be one of {TARGET_DISTRIBUTIONS}, "
                              f"got {self.target_distribution!r}")
+
+    def _check_randomisation(self):
         spread = self.param_spread
-        if isinstance(spread, bool) or not isinstance(spread, (int, float, np.integer,
-                                                               np.floating)):
+        if not checks.is_real(spread):
             raise TypeError(f"param_spread must be a real number, got "
                             f"{type(spread).__name__}")
         if not 0.0 <= float(spread) < 1.0:
             raise ValueError(f"param_spread must lie in [0, 1), got {spread}")
-        set_("param_spread", float(spread))
-        set_("randomised", self.param_spread > 0.0)
+        self._set("param_spread", float(spread))
+        self._set("randomised", self.param_spread > 0.0)
         if not isinstance(self.observe_params, (bool, np.bool_)):
             raise TypeError(f"observe_params must be True or False, got "
                             f"{self.observe_params!r}")
-        set_("observe_params", bool(self.observe_params))
-        self._set_heading()
-        set_("n_base_obs", N_BALANCE_OBS + (1 if self.heading_task else 0))
-        set_("n_obs", self.n_base_obs + (len(PARAM_OBS_NAMES) if self.observe_params else 0))
-        set_("option_keys", RESET_OPTION_KEYS
-             + (HEADING_OPTION_KEYS if self.heading_task else ()))
-        set_("info_keys", INFO_KEYS + (HEADING_INFO_KEYS if self.heading_task else ()))
-        self._set_observation_bounds()
-        self._set_noise()
-        set_("nominal", EpisodeBicycle.of(params, self.p, speeds.weave, speeds.steer_limit,
-                                          self.target_speeds))
-        c = np.zeros((), dtype=TASK_DTYPE)
-        for name in TASK_DTYPE.names:
-            c[name] = getattr(self, name)
-        set_("constants", c)
+        self._set("observe_params", bool(self.observe_params))
 
     def _set_heading(self):
-        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
         hc = self.heading_command
         if hc is not None and not isinstance(hc, str):
             raise TypeError(f"heading_command must be None or one of {HEADING_COMMANDS}, got "
@@ -386,21 +401,21 @@ class TaskConfig:
         if hc is not None and hc not in HEADING_COMMANDS:
             raise ValueError(f"heading_command must be None or one of {HEADING_COMMANDS}, got "
                              f"{hc!r}")
-        set_("heading_task", hc is not None)
-        set_("heading_interval", _real("heading_interval", self.heading_interval, 0.0,
+        self._set("heading_task", hc is not None)
+        self._set("heading_interval", real("heading_interval", self.heading_interval, 0.0,
                                        lo_open=True))
-        set_("heading_range", _real("heading_range", self.heading_range, 0.0, math.pi))
-        set_("heading_cost_weight", _real("heading_cost_weight", self.heading_cost_weight,
+        self._set("heading_range", real("heading_range", self.heading_range, 0.0, math.pi))
+        self._set("heading_cost_weight", real("heading_cost_weight", self.heading_cost_weight,
                                           0.0))
-        set_("heading_scale", _real("heading_scale", self.heading_scale, 0.0, lo_open=True))
+        self._set("heading_scale", real("heading_scale", self.heading_scale, 0.0, lo_open=True))
         if self.heading_cost_weight > 0 and not self.heading_task:
             raise ValueError(f"heading_cost_weight = {self.heading_cost_weight} needs a "
                              f"commanded heading: set heading_command to one of "
                              f"{HEADING_COMMANDS}")
         # Commands change at control steps m, 2m, ... (m >= 1): whole control periods.
         m = max(1, int(round(self.heading_interval / self.dt)))
-        set_("heading_steps", m)
-        set_("heading_changes", self.max_steps // m if hc == "random" else 0)
+        self._set("heading_steps", m)
+        self._set("heading_changes", self.max_steps // m if hc == "random" else 0)
 
     def _resolve_speed_range(self, speeds) -> tuple[float, float]:
         sr = self.speed_range
@@ -425,8 +440,8 @@ class TaskConfig:
         except (TypeError, ValueError):
             raise TypeError(f"speed_range must be a pair (low, high) in m/s or one of "
                             f"{sorted(SPEED_RANGES)}, got {sr!r}") from None
-        lo = _real("speed_range[0]", lo, 0.0, lo_open=True)
-        hi = _real("speed_range[1]", hi, 0.0, lo_open=True)
+        lo = real("speed_range[0]", lo, 0.0, lo_open=True)
+        hi = real("speed_range[1]", hi, 0.0, lo_open=True)
         if hi < lo:
             raise ValueError(f"speed_range must have low <= high, got ({lo}, {hi})")
         return lo, hi
@@ -448,11 +463,11 @@ class TaskConfig:
             low += [0.0, 0.0, 0.0, -4.0 * abs(p.trail), 0.0]
         high = np.array(high, dtype=np.float32)
         low = np.array(low, dtype=np.float32)
-        object.__setattr__(self, "speed_bound", vmax)
-        object.__setattr__(self, "obs_high", high)
-        object.__setattr__(self, "obs_low", low)
-        object.__setattr__(self, "obs_high64", high.astype(np.float64))
-        object.__setattr__(self, "obs_low64", low.astype(np.float64))
+        self._set("speed_bound", vmax)
+        self._set("obs_high", high)
+        self._set("obs_low", low)
+        self._set("obs_high64", high.astype(np.float64))
+        self._set("obs_low64", low.astype(np.float64))
 
     def _set_noise(self):
         v, n = self.obs_noise, self.n_base_obs
@@ -467,8 +482,8 @@ class TaskConfig:
         if noise.shape != (n,) or not np.all(np.isfinite(noise)) or np.any(noise < 0):
             raise ValueError(f"obs_noise must be a non-negative finite scalar or a sequence of "
                              f"{n} standard deviations (order {OBS_NAMES[:n]}), got {v!r}")
-        object.__setattr__(self, "obs_noise", noise)
-        object.__setattr__(self, "has_noise", bool(np.any(noise > 0)))
+        self._set("obs_noise", noise)
+        self._set("has_noise", bool(np.any(noise > 0)))
         if self.has_noise and self.max_steps > MAX_NOISE_STEPS:
             raise ValueError(f"time_limit: with obs_noise the whole episode's noise is drawn at "
                              f"reset, so time_limit / dt = {self.max_steps} steps must be <= "
@@ -496,6 +511,8 @@ class TaskConfig:
         """The markdown table of keywords for the environment docstring, from the fields."""
         rows = ["| Parameter | Type | Default | Description |", "|---|---|---|---|"]
         for f in dataclasses.fields(cls):
+            if not f.init:
+                continue
             m = f.metadata
             default = m["default_doc"] or repr(f.default)
             rows.append(f"| `{f.name}` | {m['type']} | {default} | {m['doc']} |")
@@ -534,10 +551,10 @@ class TaskConfig:
         out = {}
         for k, v in options.items():
             if k == "target_heading":     # absolute, in the frame of info["heading"]
-                out[k] = _real(f"options[{k!r}]", v)
+                out[k] = real(f"options[{k!r}]", v)
                 continue
             lo, hi = lim[k]
-            out[k] = _real(f"options[{k!r}]", v, lo, hi, lo_open=True, hi_open=True)
+            out[k] = real(f"options[{k!r}]", v, lo, hi, lo_open=True, hi_open=True)
         return out
 
     def param_observation(self, bike: EpisodeBicycle) -> np.ndarray:

@@ -12,6 +12,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from ..checks import is_integer
 from .bicycle import CPABicycleEnv
 from .core import BatchCore
 from .task import TaskConfig
@@ -69,7 +70,7 @@ class CPABicycleVectorEnv(VectorEnv):
         return self._core.cfg
 
     def reset(self, *, seed: int | list | None = None, options: dict[str, Any] | None = None):
-        if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+        if is_integer(seed):
             super().reset(seed=int(seed))
         self._core.reset_all(seed, options)
         self._prev_done[:] = False

@@ -17,6 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
+from .. import checks
 from ..params import KERNEL_INDEX, BicycleParameters
 from . import _kernel
 
@@ -110,26 +111,26 @@ def state_derivative_into(state, Ts, Tr, p, out, min_margin):
             return Status.NONFINITE
     if not (math.isfinite(Ts) and math.isfinite(Tr)):
         return Status.NONFINITE
-    al, ps = state[4], state[5]
+    al, ps = state[ALPHA], state[PSI]
     if abs(al) >= 0.5 * math.pi:
         return Status.CAPSIZE
     sa, ca, sp, cp = math.sin(al), math.cos(al), math.sin(ps), math.cos(ps)
     if margin_from_trig(sa, ca, sp, cp, math.sin(p[_LAM])) < min_margin:
         return Status.SINGULAR
-    ad, pd, cd = state[7], state[8], state[9]
+    ad, pd, cd = state[ALPHA_DOT], state[PSI_DOT], state[CHI_DOT]
     add, pdd, cdd = accelerations(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p)
     th_d, chif_d, v_f, v_l = _kernel.dependent(sa, ca, sp, cp, ad, pd, cd, p)
-    st, ct = math.sin(state[2]), math.cos(state[2])
-    out[0] = v_f * ct - v_l * st
-    out[1] = v_f * st + v_l * ct
-    out[2] = th_d
-    out[3] = chif_d
-    out[4] = ad
-    out[5] = pd
-    out[6] = cd
-    out[7] = add
-    out[8] = pdd
-    out[9] = cdd
+    st, ct = math.sin(state[THETA]), math.cos(state[THETA])
+    out[X] = v_f * ct - v_l * st
+    out[Y] = v_f * st + v_l * ct
+    out[THETA] = th_d
+    out[CHI_F] = chif_d
+    out[ALPHA] = ad
+    out[PSI] = pd
+    out[CHI] = cd
+    out[ALPHA_DOT] = add
+    out[PSI_DOT] = pdd
+    out[CHI_DOT] = cdd
     for i in range(N_STATE):
         if not math.isfinite(out[i]):
             return Status.NONFINITE
@@ -144,16 +145,16 @@ def _derivative_batch(states, Ts, Tr, P, out, status, min_margin):
 
 @njit(cache=True)
 def _energy(state, p):
-    sa, ca = math.sin(state[4]), math.cos(state[4])
-    sp, cp = math.sin(state[5]), math.cos(state[5])
-    return _kernel.energy(sa, ca, sp, cp, state[7], state[8], state[9], p)[0]
+    sa, ca = math.sin(state[ALPHA]), math.cos(state[ALPHA])
+    sp, cp = math.sin(state[PSI]), math.cos(state[PSI])
+    return _kernel.energy(sa, ca, sp, cp, state[ALPHA_DOT], state[PSI_DOT], state[CHI_DOT], p)[0]
 
 
 @njit(cache=True)
 def _dependent(state, p):
-    sa, ca = math.sin(state[4]), math.cos(state[4])
-    sp, cp = math.sin(state[5]), math.cos(state[5])
-    return _kernel.dependent(sa, ca, sp, cp, state[7], state[8], state[9], p)
+    sa, ca = math.sin(state[ALPHA]), math.cos(state[ALPHA])
+    sp, cp = math.sin(state[PSI]), math.cos(state[PSI])
+    return _kernel.dependent(sa, ca, sp, cp, state[ALPHA_DOT], state[PSI_DOT], state[CHI_DOT], p)
 
 
 class CPABicycle:
@@ -177,15 +178,8 @@ class CPABicycle:
 
     def __init__(self, params: BicycleParameters | str | None = None,
                  steer_axis: str = "consistent"):
-        if params is None:
-            params = BicycleParameters.thesis()
-        elif isinstance(params, str):
-            params = BicycleParameters.preset(params)
-        elif not isinstance(params, BicycleParameters):
-            raise TypeError(f"params must be a BicycleParameters, a preset name or None, "
-                            f"got {type(params).__name__}")
-        if steer_axis not in ("consistent", "appendix"):
-            raise ValueError(f"steer_axis must be 'consistent' or 'appendix', got {steer_axis!r}")
+        params = checks.parameters(params, prefix="")
+        checks.steer_axis(steer_axis)
         self.params = params
         self.steer_axis = steer_axis
         self.p = params.numeric_vector(steer_axis)
@@ -224,8 +218,8 @@ class CPABicycle:
         bad = [STATE_NAMES[i] for i in range(N_STATE) if not math.isfinite(s[i])]
         if bad:
             raise ValueError(f"state has non-finite entries: {', '.join(bad)}")
-        if abs(s[4]) >= 0.5 * math.pi:
-            raise ValueError(f"roll alpha = {s[4]:.6g} rad is outside (-pi/2, pi/2): "
+        if abs(s[ALPHA]) >= 0.5 * math.pi:
+            raise ValueError(f"roll alpha = {s[ALPHA]:.6g} rad is outside (-pi/2, pi/2): "
                              "the bicycle lies on the ground")
         m = self.constraint_margin(s)
         if m < SINGULAR_EPS:
@@ -287,26 +281,26 @@ class CPABicycle:
         """(x_dot, y_dot, theta_dot, chi_f_dot) from the no-slip constraints."""
         s = self.check_state(state)
         th_d, chif_d, v_f, v_l = _dependent(s, self.p)
-        c, si = math.cos(s[2]), math.sin(s[2])
+        c, si = math.cos(s[THETA]), math.sin(s[THETA])
         return np.array([v_f * c - v_l * si, v_f * si + v_l * c, th_d, chif_d])
 
     def forward_speed(self, state) -> float:
         """Speed of the rear contact along the heading, (R + r cos alpha) chi_dot (m/s)."""
         s = self._as_state(state)
-        return float((self.params.R + self.params.r * math.cos(s[4])) * s[9])
+        return float((self.params.R + self.params.r * math.cos(s[ALPHA])) * s[CHI_DOT])
 
     def front_contact(self, state) -> np.ndarray:
         """(x_f, y_f): the front contact point, always a wheelbase ahead along the heading."""
         s = self._as_state(state)
         w = self.params.wheelbase
-        return np.array([s[0] + w * math.cos(s[2]), s[1] + w * math.sin(s[2])])
+        return np.array([s[X] + w * math.cos(s[THETA]), s[Y] + w * math.sin(s[THETA])])
 
     def a_hat(self, state) -> float:
         """a_hat = w (cos alpha cos psi - sin lambda sin alpha sin psi) (thesis, section 3.3.1)."""
         s = self._as_state(state)
         lam = self.params.caster
-        return float(self.params.wheelbase * (math.cos(s[4]) * math.cos(s[5])
-                                              - math.sin(lam) * math.sin(s[4]) * math.sin(s[5])))
+        return float(self.params.wheelbase * (math.cos(s[ALPHA]) * math.cos(s[PSI])
+                                              - math.sin(lam) * math.sin(s[ALPHA]) * math.sin(s[PSI])))
 
     def constraint_margin(self, state) -> float:
         """Distance to the constraint singularity: min(a_hat / w, cos^2(front camber)).
@@ -318,7 +312,7 @@ class CPABicycle:
     def upright_state(self, chi_dot: float, **overrides) -> np.ndarray:
         """Upright straight running at rear-wheel rate chi_dot, with named entries replaced."""
         s = np.zeros(N_STATE)
-        s[9] = chi_dot
+        s[CHI_DOT] = chi_dot
         for k, v in overrides.items():
             if k not in STATE_NAMES:
                 raise ValueError(f"unknown state entry {k!r}; known: {STATE_NAMES}")

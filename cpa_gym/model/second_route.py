@@ -44,6 +44,7 @@ front-sphere spin angle beta.
 from __future__ import annotations
 
 import functools
+from types import SimpleNamespace
 
 import numpy as np
 import sympy as sp
@@ -61,30 +62,28 @@ _PARAM_NAMES = (
 )
 
 
-@functools.cache
-def _build():
-    """Derive Kane's equations symbolically and lambdify them (once per process)."""
+def _coordinates():
+    """The parameter, torque, coordinate and speed symbols and the kinematic equations."""
     t = me.dynamicsymbols._t
     ps = sp.symbols(_PARAM_NAMES, real=True)
     P_ = dict(zip(_PARAM_NAMES, ps))
-    g, w, lam, R, r = (P_[k] for k in ("g", "w", "lam", "R", "r"))
-    m1, I1x, I1y = P_["m1"], P_["I1x"], P_["I1y"]
-    m2, phi, l2 = P_["m2"], P_["phi"], P_["l2"]
-    m3, ws, l3, h3 = P_["m3"], P_["ws"], P_["l3"], P_["h3"]
-    m4, I4, nu = P_["m4"], P_["I4"], P_["nu"]
     Ts, Tr = sp.symbols("T_s T_r", real=True)
-
     x, y, theta, beta, alpha, psi, chi = me.dynamicsymbols("x y theta beta alpha psi chi")
     ua, up, uc, ux, uy, ut, ub = me.dynamicsymbols("u_alpha u_psi u_chi u_x u_y u_theta u_beta")
     q = [x, y, theta, beta, alpha, psi, chi]
-    u_ind = [ua, up, uc]
-    u_dep = [ux, uy, ut, ub]
     # speed paired with each coordinate (same order as q)
     u_of_q = [ux, uy, ut, ub, ua, up, uc]
-    kdes = [qi.diff(t) - ui for qi, ui in zip(q, u_of_q)]
-    qd_map = {qi.diff(t): ui for qi, ui in zip(q, u_of_q)}
+    return SimpleNamespace(
+        ps=ps, P=P_, Ts=Ts, Tr=Tr, q=q, u=dict(zip("xytbapc", u_of_q)),
+        u_ind=[ua, up, uc], u_dep=[ux, uy, ut, ub],
+        kdes=[qi.diff(t) - ui for qi, ui in zip(q, u_of_q)],
+        qd_map={qi.diff(t): ui for qi, ui in zip(q, u_of_q)})
 
-    # ---------------------------------------------------------------- frames
+
+def _frames(c):
+    """The reference frames, their angular velocities written explicitly in the speeds."""
+    x, y, theta, beta, alpha, psi, chi = c.q
+    u, lam, phi = c.u, c.P["lam"], c.P["phi"]
     N = me.ReferenceFrame("N")
     Hd = me.ReferenceFrame("Hd")          # heading frame (intermediate of A)
     Hd.orient_axis(N, N.z, theta)
@@ -103,101 +102,126 @@ def _build():
 
     # Angular velocities written explicitly in the speeds (same as orient_axis would give
     # with q' -> u, but keeps every expression free of q').
-    Hd.set_ang_vel(N, ut * N.z)
-    A.set_ang_vel(Hd, -ua * Hd.x)
+    Hd.set_ang_vel(N, u["t"] * N.z)
+    A.set_ang_vel(Hd, -u["a"] * Hd.x)
     B.set_ang_vel(A, 0 * A.y)
-    Wr.set_ang_vel(A, uc * A.y)
+    Wr.set_ang_vel(A, u["c"] * A.y)
     S.set_ang_vel(A, 0 * A.y)
-    D.set_ang_vel(S, up * S.z)
-    F.set_ang_vel(D, ub * D.y)
+    D.set_ang_vel(S, u["p"] * S.z)
+    F.set_ang_vel(D, u["b"] * D.y)
+    return SimpleNamespace(N=N, A=A, B=B, Wr=Wr, S=S, D=D, F=F)
 
-    # ---------------------------------------------------------------- points
+
+def _points(c, f):
+    """The points (origin, rear contact, hub, mass centres, sphere centre) and the rolling
+    constraints' velocity equations."""
+    x, y = c.q[0], c.q[1]
+    P_, N, A = c.P, f.N, f.A
+    R, r = P_["R"], P_["r"]
     O = me.Point("O")
     O.set_vel(N, 0)
     Ap = O.locatenew("Ap", x * N.x + y * N.y)
-    Ap.set_vel(N, ux * N.x + uy * N.y)
+    Ap.set_vel(N, c.u["x"] * N.x + c.u["y"] * N.y)
 
     def _vel_from_pos(pt):
         v = pt.pos_from(O).dt(N)
-        v = me.msubs(v, qd_map)
+        v = me.msubs(v, c.qd_map)
         pt.set_vel(N, v)
         return v
 
     B0 = Ap.locatenew("B0", r * N.z + R * A.z)
     _vel_from_pos(B0)
-    G = B0.locatenew("G", l2 * B.x)
-    G.v2pt_theory(B0, N, B)
-    Pp = B0.locatenew("P", ws * S.x)
-    Pp.v2pt_theory(B0, N, S)
-    Hc = Pp.locatenew("H", l3 * D.x + h3 * D.z)
-    Hc.v2pt_theory(Pp, N, D)
-    E = Ap.locatenew("E", r * N.z + w * A.x)
+    G = B0.locatenew("G", P_["l2"] * f.B.x)
+    G.v2pt_theory(B0, N, f.B)
+    Pp = B0.locatenew("P", P_["ws"] * f.S.x)
+    Pp.v2pt_theory(B0, N, f.S)
+    Hc = Pp.locatenew("H", P_["l3"] * f.D.x + P_["h3"] * f.D.z)
+    Hc.v2pt_theory(Pp, N, f.D)
+    E = Ap.locatenew("E", r * N.z + P_["w"] * A.x)
     _vel_from_pos(E)
 
-    # ---------------------------------------------------------------- rolling constraints
-    v_rear = B0.vel(N) + Wr.ang_vel_in(N).cross(-R * A.z - r * N.z)
-    v_front = E.vel(N) + F.ang_vel_in(N).cross(-r * N.z)
+    v_rear = B0.vel(N) + f.Wr.ang_vel_in(N).cross(-R * A.z - r * N.z)
+    v_front = E.vel(N) + f.F.ang_vel_in(N).cross(-r * N.z)
     vel_con = [v_rear.dot(N.x), v_rear.dot(N.y), v_front.dot(N.x), v_front.dot(N.y)]
-    vel_con = [sp.expand(me.msubs(c, qd_map)) for c in vel_con]
+    vel_con = [sp.expand(me.msubs(v, c.qd_map)) for v in vel_con]
+    return SimpleNamespace(O=O, B0=B0, G=G, Hc=Hc, E=E, vel_con=vel_con)
 
-    # ---------------------------------------------------------------- bodies
+
+def _bodies_and_loads(c, f, pt):
+    """The four rigid bodies, and the gravity, steer-torque and wheel-torque loads."""
+    P_, N = c.P, f.N
+    g, nu = P_["g"], P_["nu"]
+    m1, m2, m3, m4 = P_["m1"], P_["m2"], P_["m3"], P_["m4"]
     comps = ("xx", "yy", "zz", "xy", "xz", "yz")
-    I2xx, I2yy, I2zz, I2xy, I2xz, I2yz = (P_["I2" + c] for c in comps)
-    I3xx, I3yy, I3zz, I3xy, I3xz, I3yz = (P_["I3" + c] for c in comps)
-    rear_wheel = me.RigidBody("rear_wheel", B0, Wr, m1, (me.inertia(Wr, I1x, I1y, I1x), B0))
+    I2xx, I2yy, I2zz, I2xy, I2xz, I2yz = (P_["I2" + k] for k in comps)
+    I3xx, I3yy, I3zz, I3xy, I3xz, I3yz = (P_["I3" + k] for k in comps)
+    I1x, I1y, I4 = P_["I1x"], P_["I1y"], P_["I4"]
+    rear_wheel = me.RigidBody("rear_wheel", pt.B0, f.Wr, m1,
+                              (me.inertia(f.Wr, I1x, I1y, I1x), pt.B0))
     rear_frame = me.RigidBody(
-        "rear_frame", G, B, m2,
-        (me.inertia(B, I2xx, I2yy, I2zz, ixy=I2xy, iyz=I2yz, izx=I2xz), G))
+        "rear_frame", pt.G, f.B, m2,
+        (me.inertia(f.B, I2xx, I2yy, I2zz, ixy=I2xy, iyz=I2yz, izx=I2xz), pt.G))
     front_frame = me.RigidBody(
-        "front_frame", Hc, D, m3,
-        (me.inertia(D, I3xx, I3yy, I3zz, ixy=I3xy, iyz=I3yz, izx=I3xz), Hc))
-    front_wheel = me.RigidBody("front_wheel", E, F, m4, (me.inertia(F, I4, I4, I4), E))
+        "front_frame", pt.Hc, f.D, m3,
+        (me.inertia(f.D, I3xx, I3yy, I3zz, ixy=I3xy, iyz=I3yz, izx=I3xz), pt.Hc))
+    front_wheel = me.RigidBody("front_wheel", pt.E, f.F, m4, (me.inertia(f.F, I4, I4, I4), pt.E))
     bodies = [rear_wheel, rear_frame, front_frame, front_wheel]
 
-    # ---------------------------------------------------------------- loads
-    Tsteer = (Ts - nu * up) * D.z
+    Tsteer = (c.Ts - nu * c.u["p"]) * f.D.z
     loads = [
-        (B0, -m1 * g * N.z),
-        (G, -m2 * g * N.z),
-        (Hc, -m3 * g * N.z),
-        (E, -m4 * g * N.z),
-        (D, Tsteer),
-        (B, -Tsteer),
-        (Wr, Tr * A.y),
-        (B, -Tr * A.y),
+        (pt.B0, -m1 * g * N.z),
+        (pt.G, -m2 * g * N.z),
+        (pt.Hc, -m3 * g * N.z),
+        (pt.E, -m4 * g * N.z),
+        (f.D, Tsteer),
+        (f.B, -Tsteer),
+        (f.Wr, c.Tr * f.A.y),
+        (f.B, -c.Tr * f.A.y),
     ]
+    return bodies, loads
 
-    # ---------------------------------------------------------------- Kane
-    kane = me.KanesMethod(
-        N, q_ind=q, u_ind=u_ind, kd_eqs=kdes, u_dependent=u_dep, velocity_constraints=vel_con)
+
+@functools.cache
+def _build():
+    """Derive Kane's equations symbolically and lambdify them (once per process)."""
+    c = _coordinates()
+    f = _frames(c)
+    pt = _points(c, f)
+    bodies, loads = _bodies_and_loads(c, f, pt)
+    P_, N = c.P, f.N
+
+    kane = me.KanesMethod(N, q_ind=c.q, u_ind=c.u_ind, kd_eqs=c.kdes, u_dependent=c.u_dep,
+                          velocity_constraints=pt.vel_con)
     kane.kanes_equations(bodies, loads)
     MM = kane.mass_matrix      # 7 x 7: 3 dynamic rows + 4 differentiated constraints
     FF = kane.forcing          # 7 x 1
     u_all = list(kane.u)       # u_ind + u_dep
-    if u_all != u_ind + u_dep:  # pragma: no cover - sanity
+    if u_all != c.u_ind + c.u_dep:  # pragma: no cover - sanity
         raise RuntimeError("unexpected speed ordering in KanesMethod")
 
     # Constraint matrix  K u = 0  (the constraints are homogeneous in the speeds).
-    K, rhs = sp.linear_eq_to_matrix(vel_con, u_all)
+    K, rhs = sp.linear_eq_to_matrix(pt.vel_con, u_all)
     if any(sp.simplify(e) != 0 for e in rhs):  # tiny expressions
         raise RuntimeError("velocity constraints are not homogeneous")
 
     # Replace dynamicsymbols by plain symbols for lambdify.
     qs = sp.symbols("q0:7", real=True)
     us = sp.symbols("u0:7", real=True)
-    sub = dict(zip(q, qs))
+    sub = dict(zip(c.q, qs))
     sub.update(dict(zip(u_all, us)))
     MMs = me.msubs(MM, sub)
     FFs = me.msubs(FF, sub)
     Ks = me.msubs(K, sub)
-    args = (qs, us, ps, (Ts, Tr))
+    ps = c.ps
+    args = (qs, us, ps, (c.Ts, c.Tr))
     f_dyn = sp.lambdify(args, [MMs, FFs], modules="numpy", cse=True)
     f_con = sp.lambdify((qs, ps), Ks, modules="numpy", cse=True)
 
     # Total mechanical energy (kinetic + gravitational), for conservation checks.
     energy = sum(b.kinetic_energy(N) for b in bodies)
-    energy += g * sum(m * pt.pos_from(O).dot(N.z)
-                      for m, pt in ((m1, B0), (m2, G), (m3, Hc), (m4, E)))
+    energy += P_["g"] * sum(m * p.pos_from(pt.O).dot(N.z)
+                            for m, p in ((P_["m1"], pt.B0), (P_["m2"], pt.G),
+                                         (P_["m3"], pt.Hc), (P_["m4"], pt.E)))
     f_energy = sp.lambdify((qs, us, ps), me.msubs(energy, sub), modules="numpy", cse=True)
     return f_dyn, f_con, f_energy
 
