@@ -27,6 +27,7 @@ ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "noise_type", "noise
 
 
 def check_algo(name) -> str:
+    """The lower-case algorithm name of ``name`` (``ALGOS``), else TypeError / ValueError."""
     if not isinstance(name, str):
         raise TypeError(f"algo must be a string, got {type(name).__name__}")
     algo = name.lower()
@@ -36,6 +37,7 @@ def check_algo(name) -> str:
 
 
 def algo_class(name: str):
+    """The Stable-Baselines3 class of algorithm ``name``."""
     import stable_baselines3 as sb3
 
     return getattr(sb3, ALGOS[check_algo(name)])
@@ -63,6 +65,7 @@ def _config_file(algo: str) -> Path:
 
 
 def config_env_ids(algo: str) -> list[str]:
+    """The task ids that ``algo``'s config file has a block for."""
     import yaml
 
     with open(_config_file(algo)) as f:

@@ -34,9 +34,10 @@ class PassivePolicy(SB3Predict):
     name = "passive"
 
     def reset(self, n_envs: int) -> None:
-        pass
+        """Nothing to reset: the passive policy has no state."""
 
     def act(self, obs, episode_start=None, deterministic=True):
+        """Zero torques, one row per observation row."""
         obs = np.atleast_2d(obs)
         return np.zeros((obs.shape[0], 2), dtype=np.float32)
 
@@ -99,11 +100,14 @@ class LQRPolicy(SB3Predict):
         return cls(t.bike, t.max_steer_torque, t.max_wheel_torque, t.dt, **kw)
 
     def reset(self, n_envs: int) -> None:
+        """Clear the heading integrators and yaw-rate memories for ``n_envs`` episodes."""
         self.integral = np.zeros(n_envs)
         self.yaw = np.zeros(n_envs)
         self.last_rate = np.full(n_envs, np.nan)
 
     def gain(self, chi_dot):
+        """The gain row(s) at rear-wheel rate(s) ``chi_dot``, interpolated in the schedule (clamped
+        to its ends)."""
         chi = np.clip(chi_dot, self.chi_grid[0], self.chi_grid[-1])
         return np.stack([np.interp(chi, self.chi_grid, self.gains[:, j]) for j in range(5)],
                         axis=-1)
@@ -123,6 +127,8 @@ class LQRPolicy(SB3Predict):
         return self.yaw
 
     def act(self, obs, episode_start=None, deterministic=True):
+        """Actions in [-1, 1] for a batch of observations (SB3's ``predict`` convention without the
+        state)."""
         obs = np.atleast_2d(np.asarray(obs, dtype=np.float64))
         n = obs.shape[0]
         if self.integral.shape != (n,):

@@ -58,6 +58,7 @@ def json_object(text: str) -> dict:
 
 
 def one_line(e: BaseException) -> str:
+    """``e``'s message on one line (whitespace runs collapsed), for argparse errors."""
     return " ".join(str(e).split())
 
 

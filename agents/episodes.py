@@ -75,10 +75,12 @@ class StepProgress:
             self.bar = progress or None
 
     def update(self, n):
+        """Advance the bar by ``n`` env steps."""
         if self.bar is not None:
             self.bar.update(n)
 
     def close(self):
+        """Close the bar if this object made it."""
         if self.own:
             self.bar.close()
 

@@ -299,6 +299,7 @@ def _one_line(e: BaseException) -> str:
 
 
 def main(argv=None) -> int:
+    """The command line (see the module's docstring); returns the exit status."""
     ap = argparse.ArgumentParser(prog="python -m agents.export",
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("source", type=Path,

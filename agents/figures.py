@@ -17,6 +17,7 @@ TRAJECTORY_SPEEDS = (0.6, 1.2, 2.4)   # m/s
 
 
 def mark_speeds(ax, weave_speed=None, steer_only=None, y=0.5):
+    """Dashed, labelled vertical lines at the weave speed and the steer-only limit."""
     for v, label in ((weave_speed, " weave speed"), (steer_only, " steer-only limit")):
         if v is not None and math.isfinite(v):
             ax.axvline(v, color="k", ls="--", lw=1)

@@ -79,6 +79,7 @@ def save_heldout(path: Path, bicycles, seed: int = HELD_OUT_SEED) -> None:
 
 
 def load_heldout(path: Path = HELD_OUT_FILE) -> list[BicycleParameters]:
+    """The bicycles of a held-out file written by ``save_heldout``."""
     data = json.loads(Path(path).read_text())
     return [BicycleParameters.from_dict(d) for d in data["bicycles"]]
 
@@ -134,6 +135,7 @@ def by_grid(results) -> dict:
 
 
 def format_heldout(reports: dict) -> str:
+    """A markdown table of balanced (survived) rates per grid speed and policy."""
     names = list(reports)
     grids = {n: by_grid(r) for n, r in reports.items()}
     speeds = sorted({v for g in grids.values() for v in g})

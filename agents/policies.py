@@ -125,10 +125,12 @@ class SB3Policy(SB3Predict):
         self._stack = None
 
     def reset(self, n_envs: int) -> None:
+        """Clear the frame-stack history (``n_envs`` episodes start)."""
         self._stack = None
 
     def normalize(self, obs):
         # VecNormalize's own method, so loaded policies act exactly as in training.
+        """``obs`` normalised with the training statistics (unchanged without them)."""
         return obs if self.vec_normalize is None else self.vec_normalize.normalize_obs(obs)
 
     def stacked(self, obs, episode_start=None):
@@ -146,6 +148,8 @@ class SB3Policy(SB3Predict):
         return self._stack.copy()
 
     def act(self, obs, episode_start=None, deterministic=True):
+        """Deterministic actions in [-1, 1] for a batch of observations; ``episode_start`` marks
+        rows whose frame stack restarts."""
         obs = np.atleast_2d(np.asarray(obs, dtype=np.float32))
         if obs.ndim != 2 or obs.shape[1] != self.obs_size:
             need = "".join(f", {k}={v!r}" for k, v in self.env_kwargs.items())

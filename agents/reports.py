@@ -86,6 +86,7 @@ def make_report(reports: dict, **context) -> dict:
 
 
 def write_report(path: Path, report: dict) -> None:
+    """Write ``report`` (``make_report``'s layout) to ``path`` as JSON, atomically."""
     from .rundir import atomic_write
 
     atomic_write(Path(path), lambda p: p.write_text(json.dumps(report, indent=1, default=str)))

@@ -58,10 +58,12 @@ _CKPT_STATS = re.compile(rf"{_PREFIX}_vecnormalize_(\d+)_steps\.pkl")
 
 
 def checkpoint_model(run, steps: int) -> Path:
+    """The checkpoint model file of ``run`` after ``steps`` env steps."""
     return Path(run) / CHECKPOINTS / f"{_PREFIX}_{int(steps)}_steps.zip"
 
 
 def checkpoint_stats(run, steps: int) -> Path:
+    """The VecNormalize statistics saved with that checkpoint."""
     return Path(run) / CHECKPOINTS / f"{_PREFIX}_vecnormalize_{int(steps)}_steps.pkl"
 
 
@@ -72,6 +74,7 @@ def checkpoint_steps(path) -> int | None:
 
 
 def best_model(run) -> Path:
+    """The best model the evaluation callback kept in ``run``."""
     return Path(run) / EVAL_DIR / BEST_MODEL
 
 
@@ -136,6 +139,7 @@ def latest_checkpoint(directory) -> Path:
 
 def default_run_dir(env_id: str, algo: str, seed: int) -> Path:
     # The default task keeps the historical name so the documented commands stay true.
+    """``runs/<task>-<algo>-seed<seed>`` (the default task without its id)."""
     if env_id == "CPABicycle-v0":
         return Path("runs") / f"{algo}-seed{seed}"
     return Path("runs") / f"{env_id}-{algo}-seed{seed}"
@@ -172,6 +176,7 @@ def clear_artifacts(run) -> None:
 
 
 def is_empty(run) -> bool:
+    """Whether ``run`` is missing or an empty directory."""
     run = Path(run)
     return not run.exists() or (run.is_dir() and not any(run.iterdir()))
 

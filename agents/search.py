@@ -57,6 +57,7 @@ def sample_recipe(trial) -> dict:
 
 
 def objective(trial, cfg: dict, out_root: Path) -> float:
+    """One Optuna trial: a sampled recipe trained over the config's seeds; returns its score."""
     from .seeds import run_one
 
     recipe = sample_recipe(trial)
@@ -86,6 +87,7 @@ def _worker(cfg, storage, study_name, n_trials, out_root, sampler_seed):
 
 
 def main(argv=None) -> int:
+    """The command line (see the module's docstring); returns the exit status."""
     import optuna
 
     from .seeds import load_config

@@ -51,6 +51,7 @@ _KEYS = {"env", "train_env_kwargs", "timesteps", "check", "confirm", "recipes", 
 
 
 def load_config(path) -> dict:
+    """The recipes YAML file ``path``, checked (see the module's docstring)."""
     import yaml
 
     d = yaml.safe_load(Path(path).read_text())
@@ -157,6 +158,7 @@ def report(results: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
+    """The command line (see the module's docstring); returns the exit status."""
     ap = argparse.ArgumentParser(prog="python -m agents.seeds",
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("config", type=Path, help="recipes YAML (see the module docstring)")

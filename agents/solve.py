@@ -69,6 +69,7 @@ class SolveCheck:
     min_rate: float = 0.99
 
     def __post_init__(self):
+        """Build the probe env and the LQR reference once."""
         from .baselines import make_baseline
         from .tasks import make_env
 
@@ -77,6 +78,8 @@ class SolveCheck:
         self.lqr_large = self.run(lqr, LARGE_ROLL_DEG)
 
     def run(self, policy, roll_deg: float, key: str = "success") -> list[float]:
+        """Per target speed, the rate ``key`` of ``policy`` from initial rolls of +-``roll_deg``
+        degrees."""
         res = evaluate(policy, self.episodes, self.seed, {**self.kw,
                                                           "init_roll": math.radians(roll_deg)},
                        list(self.speeds), env_id=self.env_id)
@@ -84,6 +87,8 @@ class SolveCheck:
         return _rates(res, self.speeds, key)
 
     def __call__(self, policy) -> dict:
+        """The balanced and survived rates of ``policy`` on the small- and large-roll grids, and
+        whether they meet the targets."""
         small = self.run(policy, SMALL_ROLL_DEG)
         small_survived = _rates(self._last, self.speeds, "survival")
         large = self.run(policy, LARGE_ROLL_DEG)

@@ -322,6 +322,7 @@ def summarize_trials(rows: list[dict]) -> list[dict]:
 
 
 def format_results(results: dict) -> str:
+    """A text table of the sweep's groups: mean +- standard deviation over seeds."""
     def pm(m, sd):
         return f"{m:6.1%} ± {sd:5.1%}" if math.isfinite(sd) else f"{m:6.1%}        "
 
@@ -340,6 +341,7 @@ def format_results(results: dict) -> str:
 
 
 def main(argv=None) -> int:
+    """The command line (see the module's docstring); returns the exit status."""
     ap = argparse.ArgumentParser(prog="python -m agents.sweep",
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("config", type=Path, help="sweep YAML (see agents/configs/sweeps/)")

@@ -43,6 +43,8 @@ def env_ids() -> list[str]:
 
 
 def check_env_id(env_id) -> str:
+    """``env_id`` if it names a registered CPA bicycle task, else TypeError / ValueError listing
+    them."""
     if not isinstance(env_id, str):
         raise TypeError(f"env_id must be a string, got {type(env_id).__name__}")
     known = env_ids()

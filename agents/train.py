@@ -114,6 +114,7 @@ class TrainPlan:
     warnings: list = dataclasses.field(default_factory=list)
 
     def meta(self) -> dict:
+        """The run's meta.json content: what was trained, how, and from which command."""
         return dict(algo=self.algo, name=self.algo, env_id=self.env_id,
                     env_kwargs=self.env_kwargs, seed=self.seed, n_envs=self.n_envs,
                     hyperparams=dict(self.algo_kwargs, policy=self.policy,
@@ -126,6 +127,7 @@ class TrainPlan:
 
 # --------------------------------------------------------------------------- provenance
 def versions() -> dict:
+    """Versions of Python and the packages a run depends on."""
     from importlib.metadata import PackageNotFoundError, version
 
     out = {"python": platform.python_version()}
@@ -573,6 +575,7 @@ def next_steps(plan: TrainPlan) -> str:
 
 
 def main(argv=None) -> int:
+    """The command line (see the module's docstring); returns the exit status."""
     _announce(argv)
     ap = build_parser()
     ap.parse_args(argv)                  # --help and malformed flags before any compilation

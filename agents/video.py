@@ -56,6 +56,7 @@ def record(policy, out, env_id: str, episodes: int = 1, seed: int = 0, options=N
 
 
 def main(argv=None) -> int:
+    """The command line (see the module's docstring); returns the exit status."""
     from .cli import make_policy, one_line, policy_task
     from .tasks import DEFAULT_ENV_ID, make_env, task_info
 

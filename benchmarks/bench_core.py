@@ -42,6 +42,7 @@ import bench_kernel_lanes as lanes  # noqa: E402
 
 
 def per_call(fn, n, rounds):
+    """Best over ``rounds`` of the mean time (s) of ``n`` calls of ``fn``."""
     fn()
     best = np.inf
     for _ in range(rounds):
@@ -75,6 +76,7 @@ def _print_flops(t_lane):
 
 
 def main():
+    """Run the benchmark and print its tables."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=7)
     a = ap.parse_args()

@@ -27,6 +27,7 @@ from cpa_gym.integrate import erk_batch, erk_batch_threaded
 
 
 def rate_single(env, seconds, seed=0):
+    """Steps per second of ``env`` with random actions over about ``seconds`` s."""
     rng = np.random.default_rng(seed)
     space = env.action_space
     if isinstance(space, gym.spaces.Discrete):
@@ -100,6 +101,7 @@ def best_pair(fn_ref, fn, rounds, seconds):
 
 
 def main():
+    """Run the benchmark and print its tables."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=1.0, help="timing per measurement")
     ap.add_argument("--rounds", type=int, default=5)

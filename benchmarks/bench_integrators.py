@@ -296,6 +296,7 @@ def time_methods(bike, runs, methods, rounds, max_roll, min_margin):
 
 # --------------------------------------------------------------------------- report
 def fmt(e):
+    """An error for the tables ("fault" where the method failed)."""
     return "fault" if not np.isfinite(e) else f"{e:.1e}"
 
 
@@ -411,6 +412,7 @@ def _print_recommendation(rows, base) -> int:
 
 
 def main(argv=None):
+    """Run the comparison and print its tables and recommendation; returns the exit status."""
     args = _parser().parse_args(argv)
     runs_per = args.runs or (2 if args.quick else 8)
     rounds = args.rounds or (3 if args.quick else 7)

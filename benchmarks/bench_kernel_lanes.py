@@ -235,6 +235,7 @@ def _synthetic(kind, chains=12, steps=16):
 
 
 def synthetic_gflops(kind, rounds=15, n=512):
+    """GFLOP/s of the synthetic lane loop ``kind`` (mul, add or mix), best of ``rounds``."""
     f, ops = _synthetic(kind)
     X, out = np.random.default_rng(0).random((4, n)), np.empty(n)
     f(X, out)
@@ -259,6 +260,8 @@ def _cpu():
 
 # --------------------------------------------------------------------------- timing
 def best_times(fns, n, rounds, target=0.02):
+    """Best time per call and lane (s) of each function in ``fns`` over ``n`` lanes, repeated to
+    last about ``target`` s a round."""
     for f in fns.values():
         f()
     reps = {}
@@ -425,6 +428,7 @@ def _print_peak(flops, rows) -> None:
 
 
 def main(argv=None):
+    """Run the benchmark and print its tables."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=15)
     args = ap.parse_args(argv)

@@ -36,6 +36,7 @@ _X = [OBS_NAMES.index(n) for n in ("roll", "steer", "roll_rate", "steer_rate")]
 
 
 def resets_per_second(env, seconds):
+    """Resets per second of ``env`` over about ``seconds`` s."""
     n, t0 = 0, time.perf_counter()
     env.reset(seed=n)
     while True:
@@ -63,6 +64,7 @@ def episode_rate(venv, seconds, actions):
 
 
 def main():
+    """Run the benchmark and print its table."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=2.0)
     ap.add_argument("--rounds", type=int, default=4)

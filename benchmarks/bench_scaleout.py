@@ -33,6 +33,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 def sweep_vs_sequential(n_trials: int, timesteps: int, eval_episodes: int, num_cpus: int,
                         tmp: Path) -> dict:
+    """Wall time of ``n_trials`` trials as a Ray Tune sweep and one after the other."""
     import ray
 
     from agents import sweep, train
@@ -58,6 +59,7 @@ def sweep_vs_sequential(n_trials: int, timesteps: int, eval_episodes: int, num_c
 
 
 def sb3_steps_per_s(steps: int) -> dict:
+    """SB3 PPO env steps per second on the vector env (one learn call of ``steps``)."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
@@ -78,6 +80,7 @@ def sb3_steps_per_s(steps: int) -> dict:
 
 
 def rllib_steps_per_s(steps: int, num_env_runners: int) -> dict:
+    """RLlib PPO env steps per second with ``num_env_runners`` remote runners."""
     import ray
 
     from agents import rllib_ppo
@@ -101,6 +104,7 @@ def rllib_steps_per_s(steps: int, num_env_runners: int) -> dict:
 
 
 def main(argv=None) -> int:
+    """Run the benchmark and print (and optionally write) its results; returns the exit status."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--trials", type=int, default=8)

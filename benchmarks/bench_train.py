@@ -39,6 +39,7 @@ ENV = "CPABicycleFullRange-v1"
 
 
 def shipped_recipe() -> dict:
+    """The shipped full-range PPO recipe (config block) as keyword arguments."""
     from agents.algos import hyperparams
 
     hp = hyperparams("ppo", ENV)
@@ -74,6 +75,8 @@ def _model(recipe: dict, threads: int):
 
 
 def measure(recipe: dict, threads: int, rollouts: int) -> dict:
+    """Env steps per second of ``rollouts`` timed rollouts and updates of ``recipe`` on ``threads``
+    torch threads."""
     model, clock = _model(recipe, threads)
     per = recipe["n_envs"] * recipe["n_steps"]
     model.learn(per)                                   # warm-up rollout + update
@@ -91,6 +94,7 @@ def _burn(stop):
 
 
 def main(argv=None) -> int:
+    """Run the benchmark and print its table; returns the exit status."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--rollouts", type=int, default=2, help="timed rollouts per round")

@@ -308,10 +308,12 @@ class SimulationResult:
 
     @property
     def alpha(self):
+        """Roll angle per sample (rad)."""
         return self.states[:, ALPHA]
 
     @property
     def psi(self):
+        """Steer angle per sample (rad)."""
         return self.states[:, PSI]
 
 

@@ -110,9 +110,11 @@ class BicycleParameters:
         return cls(**overrides)
 
     def replace(self, **changes) -> BicycleParameters:
+        """A copy with ``changes`` applied (and validated)."""
         return dataclasses.replace(self, **changes)
 
     def __post_init__(self):
+        """Convert every field to float (tensors to tuples) and validate the bicycle."""
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
@@ -233,6 +235,7 @@ class BicycleParameters:
 
     @property
     def total_mass(self) -> float:
+        """Total mass of the four bodies (kg)."""
         return self.m_rear_wheel + self.m_rear_frame + self.m_front_frame + self.m_front_wheel
 
     def steer_pivot(self, steer_axis: str = "consistent") -> float:
@@ -282,6 +285,7 @@ class BicycleParameters:
 
     @classmethod
     def from_dict(cls, d: dict) -> BicycleParameters:
+        """The parameters of a ``to_dict`` mapping; unknown keys are a ValueError."""
         if not isinstance(d, dict):
             raise TypeError(f"parameters must be a JSON object, got {type(d).__name__}")
         names = {f.name for f in dataclasses.fields(cls)}
@@ -291,10 +295,12 @@ class BicycleParameters:
         return cls(**d)
 
     def save_json(self, path) -> None:
+        """Write the parameters to ``path`` as JSON (``to_dict``)."""
         Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
 
     @classmethod
     def load_json(cls, path) -> BicycleParameters:
+        """The parameters of a JSON file written by ``save_json``."""
         try:
             d = json.loads(Path(path).read_text())
         except json.JSONDecodeError as e:
@@ -303,6 +309,7 @@ class BicycleParameters:
 
     @classmethod
     def preset(cls, name: str) -> BicycleParameters:
+        """The parameters of the named preset ("thesis")."""
         presets = {"thesis": cls.thesis}
         if name not in presets:
             raise ValueError(f"unknown parameter preset {name!r}; known: {sorted(presets)}")

@@ -46,6 +46,7 @@ class Tableau:
         return int(self.b.size)
 
     def __repr__(self):
+        """Name, order and stage count."""
         return f"Tableau({self.name!r}, order={self.order}, stages={self.stages})"
 
 

@@ -62,20 +62,11 @@ def _band_or_none(bike):
 
 
 # --------------------------------------------------------------------------- commands
-def cmd_stability(bike, out: Path, args) -> dict:
-    from .control import controllability_sweep, lqr_gain, steer_controllability_limit
-    from .figures import controllability_figure, eigenvalue_figure
-    from .linear import eigenvalues, self_stable_range
+def _eigenvalue_tables(bike, out: Path, args, k) -> dict:
+    """eigenvalues.csv over the speed grid, and the eigenvalues at ``REPORT_SPEEDS``
+    (printed and returned); ``k`` converts rad/s to m/s."""
+    from .linear import eigenvalues
 
-    k = bike.params.R + bike.params.r
-    try:
-        weave, capsize = self_stable_range(bike)
-        band = (weave, capsize)
-        print(f"self-stable range: {weave:.6f} < chi_dot < {capsize:.6f} rad/s  "
-              f"({weave * k:.4f} < v < {capsize * k:.4f} m/s)")
-    except ValueError as e:
-        band = None
-        print(f"self-stable range: none ({e})")
     print(f"\n{'chi_dot':>8} {'v (m/s)':>8}  eigenvalues (1/s)")
     grid = np.linspace(0.0, args.chi_max, int(args.n_speeds))
     rows = []
@@ -91,6 +82,25 @@ def cmd_stability(bike, out: Path, args) -> dict:
         ev = eigenvalues(bike, c)
         report[str(c)] = [[z.real, z.imag] for z in ev]
         print(f"{c:8.1f} {c * k:8.3f}  {_fmt_ev(ev)}")
+    return report
+
+
+def cmd_stability(bike, out: Path, args) -> dict:
+    """Eigenvalues, self-stable range, controllability and LQR: tables and figures in ``out``."""
+    from .control import controllability_sweep, lqr_gain, steer_controllability_limit
+    from .figures import controllability_figure, eigenvalue_figure
+    from .linear import self_stable_range
+
+    k = bike.params.R + bike.params.r
+    try:
+        weave, capsize = self_stable_range(bike)
+        band = (weave, capsize)
+        print(f"self-stable range: {weave:.6f} < chi_dot < {capsize:.6f} rad/s  "
+              f"({weave * k:.4f} < v < {capsize * k:.4f} m/s)")
+    except ValueError as e:
+        band = None
+        print(f"self-stable range: none ({e})")
+    report = _eigenvalue_tables(bike, out, args, k)
     limit = steer_controllability_limit(bike, torque_bound=args.torque_bound)
     print(f"\nsteer-only balancing limit: {limit:.4f} rad/s ({limit * k:.4f} m/s): below it the "
           f"minimum-energy stabilising\n  steer torque to recover a 5 deg lean peaks above "
@@ -125,6 +135,7 @@ def cmd_stability(bike, out: Path, args) -> dict:
 
 
 def cmd_turns(bike, out: Path, args) -> dict:
+    """Steady turns and their stability: tables and figures in ``out``."""
     from .figures import turns_figure
     from .turns import TurnBranch, linearize_turn, steady_turn, steady_turn_branch
 
@@ -176,6 +187,7 @@ def cmd_turns(bike, out: Path, args) -> dict:
 
 
 def cmd_passive(bike, out: Path, args) -> dict:
+    """Zero-torque Monte Carlo over speed: tables and a figure in ``out``."""
     from .figures import passive_figure
     from .passive import passive_monte_carlo
 
@@ -201,6 +213,7 @@ def cmd_passive(bike, out: Path, args) -> dict:
 
 
 def cmd_figures(bike, out: Path, args) -> dict:
+    """Every analysis and the chapter-5 figures."""
     from .figures import chapter5_figures, chapter5_runs
     paths = []
     print("stability ..."); cmd_stability(bike, out, args)
@@ -225,6 +238,7 @@ def cmd_figures(bike, out: Path, args) -> dict:
 
 
 def cmd_population(bike, out: Path, args) -> dict:
+    """Characteristic speeds of a population of drawn bicycles: tables and a figure in ``out``."""
     import time
 
     from .population import population, population_figure
@@ -309,6 +323,7 @@ def _fields(s):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The command line of ``python -m cpa_gym.analysis``."""
     p = argparse.ArgumentParser(prog="python -m cpa_gym.analysis",
                                 description="Stability analysis of the CPA bicycle.")
     p.add_argument("command", choices=sorted(COMMANDS),
@@ -354,6 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    """The command line; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
     from ..model.bicycle import CPABicycle

@@ -70,6 +70,7 @@ DEFAULT_HEADING_WEIGHT = 1 / math.radians(20) ** 2
 
 
 def controllability_matrix(A, b) -> np.ndarray:
+    """The Kalman controllability matrix [b, Ab, ..., A^(n-1) b]."""
     n = A.shape[0]
     cols = [b]
     for _ in range(n - 1):
@@ -161,6 +162,8 @@ def heading_lqr_gain(bike: CPABicycle, chi_dot: float, Q=None, R=None,
 
 @dataclasses.dataclass
 class ControllabilitySweep:
+    """Controllability measures of the steer-torque input per rear-wheel rate ``chi_dot``."""
+
     chi_dot: np.ndarray
     kalman_rank: np.ndarray
     cond: np.ndarray            # condition number of the column-normalised [b Ab A^2b A^3b]
@@ -171,11 +174,14 @@ class ControllabilitySweep:
     min_torque_steer: np.ndarray  # peak |psi| of that recovery (rad)
 
     def as_dict(self) -> dict:
+        """The sweep as JSON-ready lists."""
         return {k: np.asarray(v).tolist() for k, v in dataclasses.asdict(self).items()}
 
 
 def controllability_sweep(bike: CPABicycle, chi_dots, roll0: float = math.radians(5.0),
                           progress: bool = False) -> ControllabilitySweep:
+    """``ControllabilitySweep`` of ``bike`` at each of ``chi_dots`` (rad/s), with the minimum
+    balancing torque from a ``roll0`` lean."""
     chi_dots = np.asarray(chi_dots, dtype=float).ravel()
     n = chi_dots.size
     cols = {k: np.full(n, np.nan) for k in ("cond", "pbh_min", "modal_min", "min_torque",

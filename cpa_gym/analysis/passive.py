@@ -59,9 +59,11 @@ class PassiveResult:
 
     @property
     def linearly_stable(self) -> np.ndarray:
+        """Whether the linearised bicycle is stable at each speed."""
         return self.max_real_part < 0
 
     def summary_rows(self) -> list[dict]:
+        """One summary dict per speed."""
         return [{"chi_dot": float(c), "max_real_part": float(m), "survival": float(s),
                  "decay_fraction": float(d), "median_capsize_time": float(tc),
                  "median_final_amplitude": float(fa), "median_growth_rate": float(g)}
@@ -71,6 +73,7 @@ class PassiveResult:
                     self.median_growth_rate)]
 
     def as_dict(self, per_run: bool = False) -> dict:
+        """The result as JSON-ready values (the per-run arrays only if ``per_run``)."""
         d = {k: (v.tolist() if isinstance(v, np.ndarray) else v)
              for k, v in dataclasses.asdict(self).items()}
         if not per_run:

@@ -59,6 +59,7 @@ class PopulationResult:
 
     @property
     def n(self) -> int:
+        """The number of bicycles."""
         return len(self.params)
 
     @property
@@ -91,6 +92,8 @@ class PopulationResult:
         return float(np.mean((self.weave < speed) & (speed < self.capsize)))
 
     def table(self) -> str:
+        """A text table of the quantiles of the characteristic speeds against the nominal
+        bicycle's."""
         nom = {"weave": self.nominal.weave, "capsize": self.nominal.capsize,
                "steer_limit": self.nominal.steer_limit,
                "band": self.nominal.capsize - self.nominal.weave}
@@ -108,6 +111,7 @@ class PopulationResult:
         return "\n".join(lines)
 
     def rows(self) -> list[dict]:
+        """One dict per bicycle: its characteristic speeds and whether it is self-stable."""
         return [{"index": i, "weave": self.weave[i], "capsize": self.capsize[i],
                  "steer_limit": self.steer_limit[i], "weave_chi_dot": self.weave_chi_dot[i],
                  "capsize_chi_dot": self.capsize_chi_dot[i],
@@ -115,6 +119,7 @@ class PopulationResult:
                  "self_stable": bool(self.self_stable[i])} for i in range(self.n)]
 
     def summary(self) -> dict:
+        """The population's settings and quantiles, JSON-ready."""
         nom = self.nominal
         mid = 0.5 * (nom.weave + nom.capsize)
         return {

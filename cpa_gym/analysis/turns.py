@@ -125,6 +125,7 @@ class TurnBranch:
     trivial: np.ndarray
 
     def as_dict(self) -> dict:
+        """The branch as JSON-ready lists."""
         return {k: np.asarray(v).tolist() for k, v in dataclasses.asdict(self).items()}
 
 
@@ -185,6 +186,7 @@ class TurnLinearization:
 
     @property
     def stable(self) -> bool:
+        """Whether every transverse eigenvalue has a negative real part."""
         return bool(np.all(self.transverse_eigenvalues.real < 0))
 
 

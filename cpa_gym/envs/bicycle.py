@@ -274,6 +274,7 @@ class CPABicycleEnv(gym.Env):
 
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start an episode (Gymnasium's ``reset``); ``options`` as ``RESET_OPTION_KEYS``."""
         super().reset(seed=seed)
         opts = self.cfg.check_options(options)
         core = self._core
@@ -289,6 +290,7 @@ class CPABicycleEnv(gym.Env):
         return core.obs[0].copy(), core.info(0)
 
     def step(self, action):
+        """Advance one control period (Gymnasium's ``step``)."""
         core = self._core
         core.advance(as_actions(action, (2,)).reshape(1, 2))
         info = core.info(0)
@@ -306,6 +308,7 @@ class CPABicycleEnv(gym.Env):
         return core.obs[0].copy(), float(core.feat[0, F_REWARD]), terminated, truncated, info
 
     def render(self):
+        """The current frame (``rgb_array``) or draw it in a window (``human``)."""
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode="
                             "'rgb_array' or 'human' to the constructor")
@@ -317,6 +320,7 @@ class CPABicycleEnv(gym.Env):
         return self._renderer.draw(self._render_data())
 
     def close(self):
+        """Close the render window, if any."""
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
@@ -338,9 +342,11 @@ class CPABicycleEnv(gym.Env):
 
     @property
     def target_speed(self) -> float:
+        """The episode's target speed (m/s)."""
         return float(self._core.targets[0])
 
     def __getstate__(self):
+        """The env's state for pickling, without the renderer."""
         d = self.__dict__.copy()
         d["_renderer"] = None       # pygame surfaces do not pickle; recreated on render()
         return d

@@ -136,6 +136,8 @@ class BatchCore:
             self.obs[i, cfg.n_base_obs:] = cfg.param_observation(bike)
 
     def reset_all(self, seed=None, options=None):
+        """Reset every row: ``seed`` an int (row i gets seed + i), None or one per row; ``options``
+        a dict or one per row."""
         n = self.n
         if seed is None or is_integer(seed):
             seeds = [None if seed is None else int(seed) + i for i in range(n)]
@@ -210,6 +212,7 @@ class BatchCore:
         self.steps += 1
 
     def reasons(self, terminated, truncated) -> np.ndarray:
+        """The end reason of each row ("" where the episode goes on)."""
         r = np.full(self.n, "", dtype=object)
         for i in np.flatnonzero(terminated):
             r[i] = REASONS[Status(int(self.status[i]))]

@@ -56,6 +56,7 @@ class BicycleRenderer:
 
     # ------------------------------------------------------------------ public
     def draw(self, d: dict):
+        """Draw the frame described by ``d`` (state, target and heading)."""
         pg = self.pg
         s = self.surf
         s.fill(BG)
@@ -83,6 +84,7 @@ class BicycleRenderer:
         return np.transpose(pg.surfarray.array3d(s), (1, 0, 2)).copy()
 
     def close(self):
+        """Close the window, if any."""
         if self.window is not None:
             self.pg.display.quit()
             self.window = None

@@ -52,10 +52,12 @@ class CPABicycleSB3VecEnv(VecEnv):
 
     @property
     def cfg(self) -> TaskConfig:
+        """The task configuration shared by the sub-environments."""
         return self._core.cfg
 
     # ------------------------------------------------------------------ VecEnv API
     def reset(self) -> np.ndarray:
+        """Reset every sub-environment (SB3's ``VecEnv.reset``)."""
         core = self._core
         opts = [core.cfg.check_options(self._options[i] or None) for i in range(self.num_envs)]
         for i in range(self.num_envs):
@@ -66,9 +68,11 @@ class CPABicycleSB3VecEnv(VecEnv):
         return core.obs.copy()
 
     def step_async(self, actions: np.ndarray) -> None:
+        """Store the actions of the next ``step_wait``."""
         self._actions = actions
 
     def step_wait(self):
+        """Advance every sub-environment one control period, resetting the ones that end."""
         core = self._core
         reward, terminated, truncated = core.step(self._actions)
         dones = terminated | truncated
@@ -88,19 +92,22 @@ class CPABicycleSB3VecEnv(VecEnv):
         return obs, reward.astype(np.float32), dones, infos
 
     def close(self) -> None:
-        pass
+        """Nothing to close: no rendering, no subprocesses."""
 
     def get_images(self) -> Sequence[np.ndarray | None]:
+        """No images: the SB3 env does not render."""
         return [None] * self.num_envs
 
     def _indices(self, indices: VecEnvIndices) -> list[int]:
         return list(self._get_indices(indices))
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """The attribute ``attr_name`` once per selected sub-environment (they share one)."""
         value = getattr(self, attr_name)       # AttributeError if absent, as SB3 expects
         return [value for _ in self._indices(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        """Set ``attr_name`` on the env (all sub-environments share one configuration)."""
         if indices is not None and len(self._indices(indices)) != self.num_envs:
             raise ValueError("set_attr: the sub-environments share one configuration; "
                              "set attributes on all of them (indices=None)")
@@ -108,14 +115,17 @@ class CPABicycleSB3VecEnv(VecEnv):
 
     def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None,
                    **method_kwargs) -> list[Any]:
+        """Call ``method_name`` once per selected sub-environment."""
         method = getattr(self, method_name)
         return [method(*method_args, **method_kwargs) for _ in self._indices(indices)]
 
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper],
                        indices: VecEnvIndices = None) -> list[bool]:
+        """False per sub-environment: none is wrapped."""
         return [False for _ in self._indices(indices)]
 
     def __repr__(self):
+        """The class and the number of sub-environments."""
         return f"CPABicycleSB3VecEnv(num_envs={self.num_envs})"
 
 

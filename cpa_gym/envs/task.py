@@ -169,6 +169,7 @@ class EpisodeBicycle:
 
     @classmethod
     def of(cls, params, p, weave, steer_limit, target_speeds):
+        """The ``EpisodeBicycle`` of ``params`` with parameter vector ``p`` and its speeds."""
         summary = np.array([weave, steer_limit, params.wheelbase, params.trail,
                             params.total_mass])
         p = np.ascontiguousarray(p, dtype=np.float64)
@@ -297,6 +298,7 @@ class TaskConfig:
     constants: np.ndarray = _derived()
 
     def __post_init__(self):
+        """Validate the keywords and compute the derived attributes."""
         self._set_bicycle()
         self._check_limits()
         self._check_integration()
@@ -522,10 +524,12 @@ class TaskConfig:
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self) -> spaces.Box:
+        """The observation space: ``obs_low`` to ``obs_high``, float32."""
         return spaces.Box(self.obs_low, self.obs_high, dtype=np.float32)
 
     @staticmethod
     def action_space() -> spaces.Box:
+        """The action space: two numbers in [-1, 1] (steer, wheel torque)."""
         return spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
 
     # ------------------------------------------------------------------ episodes

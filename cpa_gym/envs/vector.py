@@ -67,9 +67,11 @@ class CPABicycleVectorEnv(VectorEnv):
 
     @property
     def cfg(self) -> TaskConfig:
+        """The task configuration shared by the sub-environments."""
         return self._core.cfg
 
     def reset(self, *, seed: int | list | None = None, options: dict[str, Any] | None = None):
+        """Reset every sub-environment (Gymnasium's ``VectorEnv.reset``)."""
         if is_integer(seed):
             super().reset(seed=int(seed))
         self._core.reset_all(seed, options)
@@ -77,6 +79,7 @@ class CPABicycleVectorEnv(VectorEnv):
         return self._core.obs.copy(), self._infos(None, None)
 
     def step(self, actions):
+        """Advance every sub-environment one control period (next-step autoreset)."""
         core = self._core
         reward, terminated, truncated = core.step(actions)
         reasons = core.reasons(terminated, truncated) if (terminated.any() or
@@ -104,7 +107,8 @@ class CPABicycleVectorEnv(VectorEnv):
         return info
 
     def close_extras(self, **kwargs):
-        pass
+        """Nothing to close: no rendering, no subprocesses."""
 
     def __repr__(self):
+        """The class and the number of sub-environments."""
         return f"CPABicycleVectorEnv(num_envs={self.num_envs})"

@@ -186,6 +186,7 @@ class CPABicycle:
         self.p.setflags(write=False)
 
     def __repr__(self):
+        """The steering axis and the parameters."""
         return f"CPABicycle(steer_axis={self.steer_axis!r}, params={self.params!r})"
 
     # ------------------------------------------------------------------ validation

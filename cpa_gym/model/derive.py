@@ -512,6 +512,7 @@ def generate_source(exprs=None) -> str:
 
 
 def main(argv=None):
+    """Write the generated kernels (``--check``: compare instead); returns the exit status."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--check", action="store_true",
                     help="do not write; exit 1 if a committed kernel file differs")

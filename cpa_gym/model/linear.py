@@ -62,6 +62,7 @@ def eigenvalues(bike: CPABicycle, chi_dot: float) -> np.ndarray:
 
 
 def max_real_part(bike: CPABicycle, chi_dot: float) -> float:
+    """The largest real part of the linearised eigenvalues at ``chi_dot`` rad/s."""
     return float(np.max(eigenvalues(bike, chi_dot).real))
 
 
