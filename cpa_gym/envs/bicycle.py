@@ -214,6 +214,9 @@ class CPABicycleEnv(gym.Env):
     >>> import gymnasium as gym, cpa_gym
     >>> env = gym.make("CPABicycle-v0", render_mode="rgb_array", obs_noise=0.001)
     >>> obs, info = env.reset(seed=0, options={"alpha": 0.1, "target_speed": 3.0})
+    >>> obs.shape, info["target_speed"]
+    ((8,), 3.0)
+
     ```
 
     {keyword_table}

@@ -122,12 +122,20 @@ TARGET_DISTRIBUTIONS = ("uniform", "log-uniform")
 
 
 def wrap_angle(x):
-    """``x`` (rad, scalar or array) wrapped to (-pi, pi]."""
+    """``x`` (rad, scalar or array) wrapped to (-pi, pi].
+
+    >>> float(wrap_angle(3 * math.pi / 2)), float(wrap_angle(math.pi))
+    (-1.5707963267948966, 3.141592653589793)
+    """
     return x - 2.0 * np.pi * np.ceil((x - np.pi) / (2.0 * np.pi))
 
 
 def episode_steps(time_limit: float, dt: float) -> int:
-    """Control steps in an episode of ``time_limit`` seconds (at least 1)."""
+    """Control steps in an episode of ``time_limit`` seconds (at least 1).
+
+    >>> episode_steps(10.0, 0.02), episode_steps(0.001, 0.02)
+    (500, 1)
+    """
     n_steps = time_limit / dt
     if not n_steps < 2.0**62:
         raise ValueError(f"time_limit: time_limit / dt = {n_steps:.3g} steps is too many")

@@ -311,7 +311,12 @@ class CPABicycle:
                                       math.cos(s[PSI]), math.sin(self.params.caster)))
 
     def upright_state(self, chi_dot: float, **overrides) -> np.ndarray:
-        """Upright straight running at rear-wheel rate chi_dot, with named entries replaced."""
+        """Upright straight running at rear-wheel rate chi_dot, with named entries replaced.
+
+        >>> s = CPABicycle().upright_state(60.0, alpha=0.1)
+        >>> float(s[ALPHA]), float(s[CHI_DOT]), round(CPABicycle().forward_speed(s), 3)
+        (0.1, 60.0, 3.597)
+        """
         s = np.zeros(N_STATE)
         s[CHI_DOT] = chi_dot
         for k, v in overrides.items():
