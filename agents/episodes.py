@@ -16,9 +16,9 @@ import sys
 
 import numpy as np
 
-from cpa_gym import STATE_NAMES
 from cpa_gym.checks import is_integer
 from cpa_gym.envs.task import wrap_angle
+from cpa_gym.model.bicycle import ALPHA
 
 from .metrics import episode_result
 from .tasks import DEFAULT_ENV_ID, make_vec_env, task_info
@@ -26,7 +26,6 @@ from .tasks import DEFAULT_ENV_ID, make_vec_env, task_info
 __all__ = ["evaluate", "policy_env_kwargs", "episode_jobs", "trajectories", "StepProgress",
            "DEFAULT_BATCH"]
 
-_ROLL = STATE_NAMES.index("alpha")
 DEFAULT_BATCH = 500
 
 
@@ -164,7 +163,7 @@ def _run_batch(policy, jobs, env_id, env_kwargs, options, bar) -> list[dict]:
         # NEXT_STEP autoreset: a row whose episode ended is reset by this step; it stays out
         # of the record (alive is False) and its action is ignored.
         obs, _, _, _, info = venv.step(act)
-        roll[alive, t] = info["state"][alive, _ROLL]
+        roll[alive, t] = info["state"][alive, ALPHA]
         speed[alive, t] = info["speed"][alive]
         heading[alive, t] = (info["heading_error"][alive] if commanded else
                              wrap_angle(info["heading"][alive] - heading0[alive]))

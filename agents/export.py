@@ -294,10 +294,6 @@ def _check_export(sb3, out, spec_path, model_path, normalize, check, seed) -> fl
     return diff
 
 
-def _one_line(e: BaseException) -> str:
-    return " ".join(str(e).split()) or type(e).__name__
-
-
 def main(argv=None) -> int:
     """The command line (see the module's docstring); returns the exit status."""
     ap = argparse.ArgumentParser(prog="python -m agents.export",
@@ -319,7 +315,9 @@ def main(argv=None) -> int:
     try:
         r = export_policy(a.source, a.out, normalize=not a.no_normalize, check=a.check)
     except (OSError, ValueError, TypeError) as e:
-        ap.error(_one_line(e))
+        from .cli import one_line
+
+        ap.error(one_line(e) or type(e).__name__)
     print(f"wrote {', '.join(str(f) for f in r['files'])}")
     if a.check:
         print(f"checked: on {r['observations']} observations its actions equal the SB3 "
