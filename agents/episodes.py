@@ -16,8 +16,9 @@ import sys
 
 import numpy as np
 
-from cpa_gym import STATE_NAMES
+from cpa_gym.checks import is_integer
 from cpa_gym.envs.task import wrap_angle
+from cpa_gym.model.bicycle import ALPHA
 
 from .metrics import episode_result
 from .tasks import DEFAULT_ENV_ID, make_vec_env, task_info
@@ -25,7 +26,6 @@ from .tasks import DEFAULT_ENV_ID, make_vec_env, task_info
 __all__ = ["evaluate", "policy_env_kwargs", "episode_jobs", "trajectories", "StepProgress",
            "DEFAULT_BATCH"]
 
-_ROLL = STATE_NAMES.index("alpha")
 DEFAULT_BATCH = 500
 
 
@@ -44,11 +44,11 @@ def policy_env_kwargs(policy, env_kwargs: dict | None) -> dict:
 
 def episode_jobs(episodes, seed, speeds) -> list[tuple[int, float | None]]:
     """(seed, target speed or None) of every episode of an evaluation, checked."""
-    if isinstance(episodes, bool) or not isinstance(episodes, (int, np.integer)):
+    if not is_integer(episodes):
         raise TypeError(f"episodes must be an int, got {type(episodes).__name__}")
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+    if not is_integer(seed):
         raise TypeError(f"seed must be an int, got {type(seed).__name__}")
     if speeds is None:
         return [(seed + k, None) for k in range(episodes)]
@@ -74,10 +74,12 @@ class StepProgress:
             self.bar = progress or None
 
     def update(self, n):
+        """Advance the bar by ``n`` env steps."""
         if self.bar is not None:
             self.bar.update(n)
 
     def close(self):
+        """Close the bar if this object made it."""
         if self.own:
             self.bar.close()
 
@@ -99,7 +101,7 @@ def evaluate(policy, episodes: int, seed: int = 0, env_kwargs: dict | None = Non
         raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
     if options and "target_speed" in options and speeds is not None:
         raise ValueError("options['target_speed'] and speeds both set the target speed")
-    if isinstance(batch, bool) or not isinstance(batch, (int, np.integer)):
+    if not is_integer(batch):
         raise TypeError(f"batch must be an int, got {type(batch).__name__}")
     if batch < 1:
         raise ValueError(f"batch must be >= 1, got {batch}")
@@ -161,7 +163,7 @@ def _run_batch(policy, jobs, env_id, env_kwargs, options, bar) -> list[dict]:
         # NEXT_STEP autoreset: a row whose episode ended is reset by this step; it stays out
         # of the record (alive is False) and its action is ignored.
         obs, _, _, _, info = venv.step(act)
-        roll[alive, t] = info["state"][alive, _ROLL]
+        roll[alive, t] = info["state"][alive, ALPHA]
         speed[alive, t] = info["speed"][alive]
         heading[alive, t] = (info["heading_error"][alive] if commanded else
                              wrap_angle(info["heading"][alive] - heading0[alive]))

@@ -235,6 +235,8 @@ def export_policy(source, out=None, *, normalize: bool = True, check: int = 2000
 
 def _export_paths(source, out, check) -> tuple[Path, Path]:
     """(the model file to export, the directory to write), checked."""
+    from cpa_gym.checks import is_integer
+
     src = Path(source)
     if src.is_dir():
         model_path = src / rundir.MODEL
@@ -252,7 +254,7 @@ def _export_paths(source, out, check) -> tuple[Path, Path]:
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out: {out} exists and is not a directory")
-    if isinstance(check, bool) or not isinstance(check, int) or check < 0:
+    if not is_integer(check) or check < 0:
         raise ValueError(f"check must be a non-negative int, got {check!r}")
     return model_path, out
 
@@ -292,11 +294,8 @@ def _check_export(sb3, out, spec_path, model_path, normalize, check, seed) -> fl
     return diff
 
 
-def _one_line(e: BaseException) -> str:
-    return " ".join(str(e).split()) or type(e).__name__
-
-
 def main(argv=None) -> int:
+    """The command line (see the module's docstring); returns the exit status."""
     ap = argparse.ArgumentParser(prog="python -m agents.export",
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("source", type=Path,
@@ -316,7 +315,9 @@ def main(argv=None) -> int:
     try:
         r = export_policy(a.source, a.out, normalize=not a.no_normalize, check=a.check)
     except (OSError, ValueError, TypeError) as e:
-        ap.error(_one_line(e))
+        from .cli import one_line
+
+        ap.error(one_line(e) or type(e).__name__)
     print(f"wrote {', '.join(str(f) for f in r['files'])}")
     if a.check:
         print(f"checked: on {r['observations']} observations its actions equal the SB3 "

@@ -112,10 +112,11 @@ class SB3Policy(SB3Predict):
     def __init__(self, model, vec_normalize=None, name: str = "sb3", frame_stack: int = 1,
                  env_kwargs: dict | None = None, env_id: str | None = None,
                  pickled: bool = False):
+        from cpa_gym.checks import is_integer  # not at the top: loading a policy needs no env
+
         self.model, self.vec_normalize, self.name = model, vec_normalize, name
         n = int(model.observation_space.shape[0])
-        if isinstance(frame_stack, bool) or not isinstance(frame_stack, (int, np.integer)) \
-                or frame_stack < 1 or n % frame_stack:
+        if not is_integer(frame_stack) or frame_stack < 1 or n % frame_stack:
             raise ValueError(f"frame_stack must be a positive divisor of the model's "
                              f"{n} observations, got {frame_stack!r}")
         self.frame_stack, self.obs_size = int(frame_stack), n // int(frame_stack)
@@ -124,10 +125,12 @@ class SB3Policy(SB3Predict):
         self._stack = None
 
     def reset(self, n_envs: int) -> None:
+        """Clear the frame-stack history (``n_envs`` episodes start)."""
         self._stack = None
 
     def normalize(self, obs):
         # VecNormalize's own method, so loaded policies act exactly as in training.
+        """``obs`` normalised with the training statistics (unchanged without them)."""
         return obs if self.vec_normalize is None else self.vec_normalize.normalize_obs(obs)
 
     def stacked(self, obs, episode_start=None):
@@ -145,6 +148,8 @@ class SB3Policy(SB3Predict):
         return self._stack.copy()
 
     def act(self, obs, episode_start=None, deterministic=True):
+        """Deterministic actions in [-1, 1] for a batch of observations; ``episode_start`` marks
+        rows whose frame stack restarts."""
         obs = np.atleast_2d(np.asarray(obs, dtype=np.float32))
         if obs.ndim != 2 or obs.shape[1] != self.obs_size:
             need = "".join(f", {k}={v!r}" for k, v in self.env_kwargs.items())
@@ -515,11 +520,12 @@ def _is_path_task(meta) -> bool:
 def _observation_of(model, model_path, meta) -> tuple[int, int, dict]:
     """(frame_stack, observations per frame, env keywords) of a loaded model: the frame
     stack from the run's meta.json (1 without one), the rest from the model's shape."""
+    from cpa_gym.checks import is_integer
     from cpa_gym.envs.task import OBS_NAMES, PARAM_OBS_NAMES
 
     hp = meta.get("hyperparams") or {}
     k = hp.get("frame_stack") or 1
-    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+    if not is_integer(k) or k < 1:
         raise ValueError(f"meta.json of {model_path}: frame_stack must be a positive int, "
                          f"got {k!r}")
     shape = model.observation_space.shape

@@ -221,6 +221,25 @@ def _cpus() -> int:
         return os.cpu_count() or 1
 
 
+def _trial_rows(grid) -> tuple[list, list]:
+    """(one row of metrics per finished trial, one row per failed trial) of a Tune result
+    grid."""
+    rows, errors = [], []
+    for res in grid:
+        trial = res.config["trial"]
+        if res.error is not None or not res.metrics or "success" not in res.metrics:
+            errors.append(dict(run_dir=trial["run_dir"], error=str(res.error)))
+            continue
+        m = res.metrics
+        rows.append(dict(env_id=trial["env_id"], seed=trial["seed"], grid=trial["grid"],
+                         tag=trial["tag"], run_dir=trial["run_dir"],
+                         **{k: m[k] for k in ("success", "survival", "time_upright",
+                                              "rms_roll_deg", "episodes", "reused",
+                                              "trial_seconds") if k in m},
+                         **{k: m[k] for k in m if k.endswith("_success")}))
+    return rows, errors
+
+
 def run_sweep(spec: dict, out: Path, *, num_cpus: int | None = None, fresh: bool = False,
               verbose: int = 1) -> dict:
     """Run (or resume) the sweep; returns the results dict written to sweep_results.json."""
@@ -268,20 +287,7 @@ def run_sweep(spec: dict, out: Path, *, num_cpus: int | None = None, fresh: bool
             run_config=tune.RunConfig(name=spec["name"], storage_path=str(storage),
                                       verbose=verbose,
                                       failure_config=tune.FailureConfig(max_failures=0)))
-    grid = tuner.fit()
-    rows, errors = [], []
-    for res in grid:
-        trial = res.config["trial"]
-        if res.error is not None or not res.metrics or "success" not in res.metrics:
-            errors.append(dict(run_dir=trial["run_dir"], error=str(res.error)))
-            continue
-        m = res.metrics
-        rows.append(dict(env_id=trial["env_id"], seed=trial["seed"], grid=trial["grid"],
-                         tag=trial["tag"], run_dir=trial["run_dir"],
-                         **{k: m[k] for k in ("success", "survival", "time_upright",
-                                              "rms_roll_deg", "episodes", "reused",
-                                              "trial_seconds") if k in m},
-                         **{k: m[k] for k in m if k.endswith("_success")}))
+    rows, errors = _trial_rows(tuner.fit())
     rows.sort(key=lambda r: (r["env_id"], r["tag"], r["seed"]))
     results = dict(name=spec["name"], algo=spec["algo"], spec=frozen, experiment=str(exp),
                    trials=rows, errors=errors, groups=summarize_trials(rows),
@@ -316,6 +322,7 @@ def summarize_trials(rows: list[dict]) -> list[dict]:
 
 
 def format_results(results: dict) -> str:
+    """A text table of the sweep's groups: mean +- standard deviation over seeds."""
     def pm(m, sd):
         return f"{m:6.1%} ± {sd:5.1%}" if math.isfinite(sd) else f"{m:6.1%}        "
 
@@ -334,6 +341,7 @@ def format_results(results: dict) -> str:
 
 
 def main(argv=None) -> int:
+    """The command line (see the module's docstring); returns the exit status."""
     ap = argparse.ArgumentParser(prog="python -m agents.sweep",
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("config", type=Path, help="sweep YAML (see agents/configs/sweeps/)")

@@ -48,6 +48,8 @@ import sys
 import time
 from pathlib import Path
 
+from cpa_gym.checks import is_integer
+
 from . import rundir
 from .algos import (
     ALGOS,
@@ -114,6 +116,7 @@ class TrainPlan:
     warnings: list = dataclasses.field(default_factory=list)
 
     def meta(self) -> dict:
+        """The run's meta.json content: what was trained, how, and from which command."""
         return dict(algo=self.algo, name=self.algo, env_id=self.env_id,
                     env_kwargs=self.env_kwargs, seed=self.seed, n_envs=self.n_envs,
                     hyperparams=dict(self.algo_kwargs, policy=self.policy,
@@ -127,6 +130,7 @@ class TrainPlan:
 
 # --------------------------------------------------------------------------- provenance
 def versions() -> dict:
+    """Versions of Python and the packages a run depends on."""
     from importlib.metadata import PackageNotFoundError, version
 
     out = {"python": platform.python_version()}
@@ -313,7 +317,7 @@ def _policy_settings(ap, hp, meta) -> dict:
     # A resumed run keeps the history length its checkpoint was trained with.
     frame_stack = hp.pop("frame_stack", (meta.get("hyperparams") or {}).get("frame_stack"))
     frame_stack = 1 if frame_stack is None else frame_stack
-    if isinstance(frame_stack, bool) or not isinstance(frame_stack, int) or frame_stack < 1:
+    if not is_integer(frame_stack) or frame_stack < 1:
         ap.error(f"--hyperparams: frame_stack must be a positive int (1: no history), got "
                  f"{frame_stack!r}")
     return dict(normalize=normalize, policy=policy, noise_type=noise_type,
@@ -661,6 +665,7 @@ def _path_steps(out: str) -> list[str]:
 
 
 def main(argv=None) -> int:
+    """The command line (see the module's docstring); returns the exit status."""
     _announce(argv)
     ap = build_parser()
     ap.parse_args(argv)                  # --help and malformed flags before any compilation

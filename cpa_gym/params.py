@@ -44,6 +44,8 @@ from pathlib import Path
 
 import numpy as np
 
+from . import checks
+
 __all__ = ["BicycleParameters", "KERNEL_PARAMETERS", "KERNEL_INDEX"]
 
 #: The symbols of the derivation, in the order of the generated kernel's parameter vector.
@@ -108,9 +110,11 @@ class BicycleParameters:
         return cls(**overrides)
 
     def replace(self, **changes) -> BicycleParameters:
+        """A copy with ``changes`` applied (and validated)."""
         return dataclasses.replace(self, **changes)
 
     def __post_init__(self):
+        """Convert every field to float (tensors to tuples) and validate the bicycle."""
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
@@ -137,12 +141,7 @@ class BicycleParameters:
 
     @staticmethod
     def _as_float(name, v):
-        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
-            raise TypeError(f"{name} must be a real number, got {type(v).__name__}")
-        v = float(v)
-        if not math.isfinite(v):
-            raise ValueError(f"{name} must be finite, got {v}")
-        return v
+        return checks.real(name, v)
 
     @classmethod
     def _as_floats(cls, name, v, n):
@@ -236,6 +235,7 @@ class BicycleParameters:
 
     @property
     def total_mass(self) -> float:
+        """Total mass of the four bodies (kg)."""
         return self.m_rear_wheel + self.m_rear_frame + self.m_front_frame + self.m_front_wheel
 
     def steer_pivot(self, steer_axis: str = "consistent") -> float:
@@ -244,9 +244,8 @@ class BicycleParameters:
         ``appendix``: the Appendix A listing's ``w cos(lambda)``, which misses E by R sin(lambda)."""
         if steer_axis == "consistent":
             return self.wheelbase * math.cos(self.caster) - self.R * math.sin(self.caster)
-        if steer_axis == "appendix":
-            return self.wheelbase * math.cos(self.caster)
-        raise ValueError(f"steer_axis must be 'consistent' or 'appendix', got {steer_axis!r}")
+        checks.steer_axis(steer_axis)
+        return self.wheelbase * math.cos(self.caster)
 
     def front_frame_offsets(self, steer_axis: str = "consistent") -> tuple[float, float]:
         """(l3, h3): front-frame mass centre from the pivot point, along x_D and the steering
@@ -286,6 +285,7 @@ class BicycleParameters:
 
     @classmethod
     def from_dict(cls, d: dict) -> BicycleParameters:
+        """The parameters of a ``to_dict`` mapping; unknown keys are a ValueError."""
         if not isinstance(d, dict):
             raise TypeError(f"parameters must be a JSON object, got {type(d).__name__}")
         names = {f.name for f in dataclasses.fields(cls)}
@@ -295,10 +295,12 @@ class BicycleParameters:
         return cls(**d)
 
     def save_json(self, path) -> None:
+        """Write the parameters to ``path`` as JSON (``to_dict``)."""
         Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
 
     @classmethod
     def load_json(cls, path) -> BicycleParameters:
+        """The parameters of a JSON file written by ``save_json``."""
         try:
             d = json.loads(Path(path).read_text())
         except json.JSONDecodeError as e:
@@ -307,6 +309,7 @@ class BicycleParameters:
 
     @classmethod
     def preset(cls, name: str) -> BicycleParameters:
+        """The parameters of the named preset ("thesis")."""
         presets = {"thesis": cls.thesis}
         if name not in presets:
             raise ValueError(f"unknown parameter preset {name!r}; known: {sorted(presets)}")
@@ -393,8 +396,7 @@ class BicycleParameters:
     @classmethod
     def _sample_arguments(cls, rng, spread, base, fields, max_attempts):
         """``sample``'s arguments checked: (spread, base, the selected fields, generator)."""
-        if isinstance(spread, bool) or not isinstance(spread, (int, float, np.integer,
-                                                               np.floating)):
+        if not checks.is_real(spread):
             raise TypeError(f"spread must be a real number, got {type(spread).__name__}")
         spread = float(spread)
         if not 0.0 <= spread < 1.0:
@@ -405,10 +407,9 @@ class BicycleParameters:
             raise TypeError(f"base must be a BicycleParameters or None, got "
                             f"{type(base).__name__}")
         fields = cls._sample_fields(fields)
-        if isinstance(max_attempts, bool) or not isinstance(max_attempts, (int, np.integer)) \
-                or max_attempts < 1:
+        if not checks.is_integer(max_attempts) or max_attempts < 1:
             raise ValueError(f"max_attempts must be a positive integer, got {max_attempts!r}")
-        if isinstance(rng, (int, np.integer)) and not isinstance(rng, bool):
+        if checks.is_integer(rng):
             if rng < 0:
                 raise ValueError(f"a seed must be a non-negative integer, got {rng}")
             rng = np.random.default_rng(int(rng))

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import checks
 from ..params import BicycleParameters
 
 __all__ = ["PopulationResult", "draw_population", "population", "population_figure",
@@ -58,6 +59,7 @@ class PopulationResult:
 
     @property
     def n(self) -> int:
+        """The number of bicycles."""
         return len(self.params)
 
     @property
@@ -90,6 +92,8 @@ class PopulationResult:
         return float(np.mean((self.weave < speed) & (speed < self.capsize)))
 
     def table(self) -> str:
+        """A text table of the quantiles of the characteristic speeds against the nominal
+        bicycle's."""
         nom = {"weave": self.nominal.weave, "capsize": self.nominal.capsize,
                "steer_limit": self.nominal.steer_limit,
                "band": self.nominal.capsize - self.nominal.weave}
@@ -107,6 +111,7 @@ class PopulationResult:
         return "\n".join(lines)
 
     def rows(self) -> list[dict]:
+        """One dict per bicycle: its characteristic speeds and whether it is self-stable."""
         return [{"index": i, "weave": self.weave[i], "capsize": self.capsize[i],
                  "steer_limit": self.steer_limit[i], "weave_chi_dot": self.weave_chi_dot[i],
                  "capsize_chi_dot": self.capsize_chi_dot[i],
@@ -114,6 +119,7 @@ class PopulationResult:
                  "self_stable": bool(self.self_stable[i])} for i in range(self.n)]
 
     def summary(self) -> dict:
+        """The population's settings and quantiles, JSON-ready."""
         nom = self.nominal
         mid = 0.5 * (nom.weave + nom.capsize)
         return {
@@ -141,9 +147,9 @@ def draw_population(n: int, spread: float = 0.2, seed: int = 0,
                     base: BicycleParameters | None = None, fields=None) -> list:
     """Bicycle ``i`` is ``BicycleParameters.sample(default_rng([seed, i]), spread, base,
     fields)``."""
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+    if not checks.is_integer(n) or n < 1:
         raise ValueError(f"n must be a positive integer, got {n!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+    if not checks.is_integer(seed) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     return [BicycleParameters.sample(np.random.default_rng([int(seed), i]), spread, base,
                                      fields) for i in range(int(n))]
@@ -158,8 +164,7 @@ def population(n: int = 200, spread: float = 0.2, seed: int = 0,
     process pool over the bicycles did not pay on the shared two-core machine: 40 bicycles
     took 28 s on two workers against 24 s on one)."""
     from ..model.linear import characteristic_speeds
-    if steer_axis not in ("consistent", "appendix"):
-        raise ValueError(f"steer_axis must be 'consistent' or 'appendix', got {steer_axis!r}")
+    checks.steer_axis(steer_axis)
     torque_bound = float(torque_bound)
     base = BicycleParameters.thesis() if base is None else base
     bikes = draw_population(n, spread, seed, base, fields)

@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 from ..integrate import DEFAULT_DT
-from ..model.bicycle import CPABicycle
+from ..model.bicycle import CPABicycle, X, Y
 from .compiled import F_SPEED
 from .core import BatchCore, as_actions
 from .task import TaskConfig
@@ -214,6 +214,9 @@ class CPABicycleEnv(gym.Env):
     >>> import gymnasium as gym, cpa_gym
     >>> env = gym.make("CPABicycle-v0", render_mode="rgb_array", obs_noise=0.001)
     >>> obs, info = env.reset(seed=0, options={"alpha": 0.1, "target_speed": 3.0})
+    >>> obs.shape, info["target_speed"]
+    ((8,), 3.0)
+
     ```
 
     {keyword_table}
@@ -281,6 +284,7 @@ class CPABicycleEnv(gym.Env):
 
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Start an episode (Gymnasium's ``reset``); ``options`` as ``RESET_OPTION_KEYS``."""
         super().reset(seed=seed)
         opts = self.cfg.check_options(options)
         core = self._core
@@ -290,12 +294,13 @@ class CPABicycleEnv(gym.Env):
             ep = core.bikes[0]
             self.bike = CPABicycle(ep.params, self.cfg.steer_axis)
             self.weave_speed = ep.weave_speed
-        self._path = [(float(core.states[0, 0]), float(core.states[0, 1]))]
+        self._path = [(float(core.states[0, X]), float(core.states[0, Y]))]
         if self.render_mode == "human":
             self.render()
         return core.obs[0].copy(), core.info(0)
 
     def step(self, action):
+        """Advance one control period (Gymnasium's ``step``)."""
         core = self._core
         reward, terminated, truncated = core.step(as_actions(action, (2,)).reshape(1, 2))
         info = core.info(0)
@@ -309,6 +314,7 @@ class CPABicycleEnv(gym.Env):
         return core.obs[0].copy(), float(reward[0]), terminated, truncated, info
 
     def render(self):
+        """The current frame (``rgb_array``) or draw it in a window (``human``)."""
         if self.render_mode is None:
             gym.logger.warn("render() called without a render_mode; pass render_mode="
                             "'rgb_array' or 'human' to the constructor")
@@ -320,6 +326,7 @@ class CPABicycleEnv(gym.Env):
         return self._renderer.draw(self._render_data())
 
     def close(self):
+        """Close the render window, if any."""
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
@@ -341,9 +348,11 @@ class CPABicycleEnv(gym.Env):
 
     @property
     def target_speed(self) -> float:
+        """The episode's target speed (m/s)."""
         return float(self._core.targets[0])
 
     def __getstate__(self):
+        """The env's state for pickling, without the renderer."""
         d = self.__dict__.copy()
         d["_renderer"] = None       # pygame surfaces do not pickle; recreated on render()
         return d

@@ -14,6 +14,7 @@ import numpy as np
 from gymnasium.utils import seeding
 
 from .. import threads
+from ..checks import count, is_integer
 from ..model.bicycle import N_STATE, THETA, Status
 from .compiled import (
     F_ENERGY,
@@ -54,14 +55,6 @@ def as_actions(action, shape) -> np.ndarray:
     return a
 
 
-def _count(name, v, lo=1) -> int:
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
-        raise TypeError(f"{name} must be a positive integer, got {v!r}")
-    if v < lo:
-        raise ValueError(f"{name} must be a positive integer, got {v!r}")
-    return int(v)
-
-
 class BatchCore:
     """N independent episodes of one ``TaskConfig``, advanced together.
 
@@ -75,13 +68,13 @@ class BatchCore:
         if not isinstance(cfg, TaskConfig) and not isinstance(getattr(cfg, "task", None),
                                                               TaskConfig):
             raise TypeError(f"cfg must be a TaskConfig, got {type(cfg).__name__}")
-        self.n = n = _count("num_envs", num_envs)
+        self.n = n = count("num_envs", num_envs)
         self.num_threads = threads.resolve(num_threads, n)
         self.cfg = cfg
         self.max_steps = cfg.max_steps
         if max_episode_steps is not None:
             self.max_steps = min(self.max_steps,
-                                 _count("max_episode_steps", max_episode_steps))
+                                 count("max_episode_steps", max_episode_steps))
         self.states = np.zeros((n, N_STATE))
         self.next = np.zeros((n, N_STATE))
         self.status = np.zeros(n, dtype=np.int64)
@@ -145,8 +138,10 @@ class BatchCore:
             self.obs[i, cfg.n_base_obs:] = cfg.param_observation(bike)
 
     def reset_all(self, seed=None, options=None):
+        """Reset every row: ``seed`` an int (row i gets seed + i), None or one per row; ``options``
+        a dict or one per row."""
         n = self.n
-        if seed is None or isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+        if seed is None or is_integer(seed):
             seeds = [None if seed is None else int(seed) + i for i in range(n)]
         else:
             try:
@@ -219,6 +214,7 @@ class BatchCore:
         self.steps += 1
 
     def reasons(self, terminated, truncated) -> np.ndarray:
+        """The end reason of each row ("" where the episode goes on)."""
         r = np.full(self.n, "", dtype=object)
         for i in np.flatnonzero(terminated):
             r[i] = REASONS[Status(int(self.status[i]))]

@@ -19,7 +19,8 @@ import numpy as np
 from gymnasium import spaces
 from numba import njit
 
-from ..model.bicycle import THETA, Status
+from ..checks import real
+from ..model.bicycle import THETA, X, Y, Status
 from .bicycle import CPABicycleEnv
 from .compiled import F_REWARD, heading_error
 from .core import REASONS, TIME_LIMIT, BatchCore
@@ -33,7 +34,7 @@ from .courses import (
     make_course,
     nearest_point,
 )
-from .task import BALANCE_OBS_NAMES, N_BALANCE_OBS, TaskConfig, _real, episode_steps
+from .task import BALANCE_OBS_NAMES, N_BALANCE_OBS, TaskConfig, _derived, episode_steps
 from .vector import CPABicycleVectorEnv
 
 __all__ = ["PathConfig", "PathCore", "CPABicyclePathEnv", "CPABicyclePathVectorEnv",
@@ -110,6 +111,16 @@ class PathConfig:
         "the balance task's keywords (a dict; those of `CPABicycle-v1` not listed here)",
         "full range", "dict"))
 
+    obs_names: tuple = _derived()
+    n_obs: int = _derived()
+    option_keys: tuple = _derived()
+    info_keys: tuple = _derived()
+    obs_low: np.ndarray = _derived()
+    obs_high: np.ndarray = _derived()
+    path_obs_high: np.ndarray = _derived()
+    path_constants: np.ndarray = _derived()
+    previews: np.ndarray = _derived()
+
     def __post_init__(self):
         """Validate the path keywords and build the balance task and the derived values."""
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
@@ -123,14 +134,14 @@ class PathConfig:
         except TypeError:
             raise TypeError(f"preview must be a sequence of distances (m), got "
                             f"{self.preview!r}") from None
-        preview = tuple(_real(f"preview[{i}]", d, 0.0, 10.0) for i, d in enumerate(preview))
+        preview = tuple(real(f"preview[{i}]", d, 0.0, 10.0) for i, d in enumerate(preview))
         set_("preview", preview)
-        set_("off_course", _real("off_course", self.off_course, 0.0, 3.0, lo_open=True))
-        set_("time_margin", _real("time_margin", self.time_margin, 0.0))
+        set_("off_course", real("off_course", self.off_course, 0.0, 3.0, lo_open=True))
+        set_("time_margin", real("time_margin", self.time_margin, 0.0))
         for name in ("lateral_cost_weight", "course_heading_cost_weight", "progress_weight"):
-            set_(name, _real(name, getattr(self, name), 0.0))
-        set_("lateral_scale", _real("lateral_scale", self.lateral_scale, 0.0, lo_open=True))
-        set_("course_heading_scale", _real("course_heading_scale", self.course_heading_scale,
+            set_(name, real(name, getattr(self, name), 0.0))
+        set_("lateral_scale", real("lateral_scale", self.lateral_scale, 0.0, lo_open=True))
+        set_("course_heading_scale", real("course_heading_scale", self.course_heading_scale,
                                            0.0, lo_open=True))
         base = dict(self.task or {})
         for k, why in _REFUSED.items():
@@ -182,7 +193,7 @@ class PathConfig:
         """The markdown table of the path keywords, for the environment docstring."""
         rows = ["| Parameter | Type | Default | Description |", "|---|---|---|---|"]
         for f in dataclasses.fields(cls):
-            if f.name == "task":
+            if f.name == "task" or not f.init:
                 continue
             m = f.metadata
             rows.append(f"| `{f.name}` | {m['type']} | {m['default_doc'] or repr(f.default)} "
@@ -238,7 +249,7 @@ def track_batch(states, courses, seg, targets, previews, k, dt, first, status, h
     nb = obs.shape[1] - 3 - previews.shape[0]
     for i in range(states.shape[0]):
         pts = courses[i]
-        seg[i] = nearest_point(pts, states[i, 0], states[i, 1], seg[i], scratch)
+        seg[i] = nearest_point(pts, states[i, X], states[i, Y], seg[i], scratch)
         lat, s, tangent = scratch[0], scratch[1], scratch[2]
         he = heading_error(states[i, THETA], tangent)
         kap = curvature_at(pts, s)

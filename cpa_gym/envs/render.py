@@ -10,6 +10,8 @@ import os
 
 import numpy as np
 
+from ..model.bicycle import ALPHA, PSI, THETA
+
 __all__ = ["BicycleRenderer"]
 
 WIDTH, HEIGHT = 640, 420
@@ -55,6 +57,7 @@ class BicycleRenderer:
 
     # ------------------------------------------------------------------ public
     def draw(self, d: dict):
+        """Draw the frame described by ``d`` (state, target and heading)."""
         pg = self.pg
         s = self.surf
         s.fill(BG)
@@ -82,6 +85,7 @@ class BicycleRenderer:
         return np.transpose(pg.surfarray.array3d(s), (1, 0, 2)).copy()
 
     def close(self):
+        """Close the window, if any."""
         if self.window is not None:
             self.pg.display.quit()
             self.window = None
@@ -96,7 +100,7 @@ class BicycleRenderer:
         cos(psi) and the bar end that comes towards the viewer is drawn thicker."""
         pg, s = self.pg, self.surf
         st, p = d["state"], d["params"]
-        alpha, psi = float(st[4]), float(st[5])
+        alpha, psi = float(st[ALPHA]), float(st[PSI])
         self._text("rear view", (rect.x + 8, rect.y + 6), GREY)
         ground = rect.bottom - 30
         cx = rect.centerx
@@ -167,7 +171,7 @@ class BicycleRenderer:
                 pg.draw.lines(s, COURSE, False, [sp(q) for q in course[view][::5]], 6)
         if len(path) >= 2:
             pg.draw.lines(s, PATH, False, [sp(q) for q in path], 2)
-        theta, psi = float(st[2]), float(st[5])
+        theta, psi = float(st[THETA]), float(st[PSI])
         rear = st[:2]
         pg.draw.line(s, FRAME, sp(rear), sp(front), 4)
         wl = 0.12

@@ -12,6 +12,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from ..checks import is_integer
 from .bicycle import CPABicycleEnv
 from .core import BatchCore
 from .task import TaskConfig
@@ -73,16 +74,19 @@ class CPABicycleVectorEnv(VectorEnv):
 
     @property
     def cfg(self) -> TaskConfig:
+        """The task configuration shared by the sub-environments."""
         return self._core.cfg
 
     def reset(self, *, seed: int | list | None = None, options: dict[str, Any] | None = None):
-        if isinstance(seed, (int, np.integer)) and not isinstance(seed, bool):
+        """Reset every sub-environment (Gymnasium's ``VectorEnv.reset``)."""
+        if is_integer(seed):
             super().reset(seed=int(seed))
         self._core.reset_all(seed, options)
         self._prev_done[:] = False
         return self._core.obs.copy(), self._infos(None, None)
 
     def step(self, actions):
+        """Advance every sub-environment one control period (next-step autoreset)."""
         core = self._core
         reward, terminated, truncated = core.step(actions)
         reasons = core.reasons(terminated, truncated) if (terminated.any() or
@@ -110,7 +114,8 @@ class CPABicycleVectorEnv(VectorEnv):
         return info
 
     def close_extras(self, **kwargs):
-        pass
+        """Nothing to close: no rendering, no subprocesses."""
 
     def __repr__(self):
+        """The class and the number of sub-environments."""
         return f"CPABicycleVectorEnv(num_envs={self.num_envs})"
