@@ -14,7 +14,12 @@ from agents.baselines import LQRPolicy, PassivePolicy  # noqa: E402
 from agents.evaluate import evaluate, summarize  # noqa: E402
 from agents.evaluate import main as evaluate_main
 from agents.policies import load_policy  # noqa: E402
-from agents.rundir import checkpoint_model, checkpoint_stats, checkpoint_steps, stats_for  # noqa: E402
+from agents.rundir import (  # noqa: E402
+    checkpoint_model,
+    checkpoint_stats,
+    checkpoint_steps,
+    stats_for,
+)
 from agents.tasks import make_env, task_info  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

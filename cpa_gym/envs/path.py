@@ -455,6 +455,9 @@ class CPABicyclePathEnv(CPABicycleEnv):
     >>> import gymnasium as gym, cpa_gym
     >>> env = gym.make("CPABicyclePath-v0", course="slalom")
     >>> obs, info = env.reset(seed=0, options={"target_speed": 0.8, "course": "circle"})
+    >>> obs.shape, info["course"], round(float(obs[10]), 4)
+    ((14,), 'circle', 0.1667)
+
     ```
 
     The path keywords:
