@@ -20,7 +20,7 @@ from gymnasium import spaces
 from numba import njit
 
 from ..checks import real
-from ..model.bicycle import THETA, X, Y, Status
+from ..model.bicycle import THETA, Status, X, Y
 from .bicycle import CPABicycleEnv
 from .compiled import F_REWARD, heading_error
 from .core import REASONS, TIME_LIMIT, BatchCore
