@@ -19,7 +19,7 @@ from cpa_gym.envs.path import FINISHED
 
 from .tasks import make_vec_env
 
-__all__ = ["PATH_ENV_ID", "PathResult", "evaluate_path", "path_table", "path_figure",
+__all__ = ["PATH_ENV_ID", "PathResult", "evaluate_path", "evaluate_paths", "path_table", "path_figure",
            "PATH_SPEEDS", "path_targets_met"]
 
 PATH_ENV_ID = "CPABicyclePath-v0"
@@ -73,41 +73,73 @@ def evaluate_path(policy, course: str, speed: float, episodes: int, seed: int,
                   options: dict | None = None) -> PathResult:
     """``episodes`` episodes of ``policy`` on ``course`` at target ``speed`` (m/s), episode
     j seeded ``seed + j``; the errors are averaged over each whole episode."""
-    env = make_vec_env(PATH_ENV_ID, episodes, {**(env_kwargs or {}), "course": course})
+    return evaluate_paths(policy, [course], [speed], episodes, seed, env_kwargs, trace,
+                          options)[(course, float(speed))]
+
+
+def evaluate_paths(policy, courses, speeds, episodes: int, seed: int,
+                   env_kwargs: dict | None = None, trace: bool = False,
+                   options: dict | None = None) -> dict:
+    """``evaluate_path`` for every course and speed, as one batch in one vector env (one
+    compiled call and one policy call per step for all of them): {(course, speed):
+    PathResult}. Episode j of every cell is seeded ``seed + j``."""
+    from .episodes import _one_torch_thread
+
+    cells = [(c, float(v)) for c in courses for v in speeds]
+    n = len(cells) * episodes
+    row_course = [c for c, _ in cells for _ in range(episodes)]
+    row_speed = np.array([v for _, v in cells for _ in range(episodes)])
+    seeds = [seed + j for _ in cells for j in range(episodes)]
+    env = make_vec_env(PATH_ENV_ID, n, env_kwargs)
     try:
-        obs, info = env.reset(seed=seed, options={**(options or {}), "target_speed": speed})
-        n = episodes
-        policy.reset(n)
-        live = np.ones(n, bool)
-        start = np.ones(n, bool)
-        sum_lat2, max_lat = np.zeros(n), np.zeros(n)
-        sum_head2, steps = np.zeros(n), np.zeros(n)
-        reasons = [""] * n
-        t_end = np.zeros(n)
-        paths = [[(0.0, 0.0)] for _ in range(n)] if trace else None
-        while live.any():
-            act = policy.act(obs, episode_start=start)
-            start[:] = False
-            obs, _, term, trunc, info = env.step(act)
-            lat, head = info["lateral_error"], info["course_heading_error"]
-            idx = np.flatnonzero(live)
-            sum_lat2[idx] += lat[idx] ** 2
-            sum_head2[idx] += head[idx] ** 2
-            max_lat[idx] = np.maximum(max_lat[idx], np.abs(lat[idx]))
-            steps[idx] += 1
-            if trace:
-                for i in idx:
-                    paths[i].append(tuple(info["position"][i]))
-            ended = live & (term | trunc)
-            for i in np.flatnonzero(ended):
-                reasons[i] = str(info["reason"][i])
-                t_end[i] = float(info["time"][i])
-            live &= ~ended
+        with _one_torch_thread():
+            obs, info = env.reset(seed=seeds, options={**(options or {}),
+                                                       "target_speed": row_speed,
+                                                       "course": row_course})
+            out = _ride_batch(policy, env, obs, n, trace)
     finally:
         env.close()
-    return PathResult(course, float(speed), reasons, np.sqrt(sum_lat2 / steps), max_lat,
-                      np.sqrt(sum_head2 / steps), t_end,
-                      [np.array(p) for p in paths] if trace else None)
+    reasons, rms_lat, max_lat, rms_head, t_end, paths = out
+    results = {}
+    for k, (c, v) in enumerate(cells):
+        sl = slice(k * episodes, (k + 1) * episodes)
+        results[(c, v)] = PathResult(c, v, reasons[sl], rms_lat[sl], max_lat[sl],
+                                     rms_head[sl], t_end[sl],
+                                     paths[sl] if trace else None)
+    return results
+
+
+def _ride_batch(policy, env, obs, n, trace):
+    """Step every row until its episode ends; per row the end reason, RMS and max lateral
+    error, RMS heading error, end time and (with ``trace``) the path."""
+    policy.reset(n)
+    live = np.ones(n, bool)
+    start = np.ones(n, bool)
+    sum_lat2, max_lat = np.zeros(n), np.zeros(n)
+    sum_head2, steps = np.zeros(n), np.zeros(n)
+    reasons = [""] * n
+    t_end = np.zeros(n)
+    paths = [[(0.0, 0.0)] for _ in range(n)] if trace else None
+    while live.any():
+        act = policy.act(obs, episode_start=start)
+        start[:] = False
+        obs, _, term, trunc, info = env.step(act)
+        lat, head = info["lateral_error"], info["course_heading_error"]
+        idx = np.flatnonzero(live)
+        sum_lat2[idx] += lat[idx] ** 2
+        sum_head2[idx] += head[idx] ** 2
+        max_lat[idx] = np.maximum(max_lat[idx], np.abs(lat[idx]))
+        steps[idx] += 1
+        if trace:
+            for i in idx:
+                paths[i].append(tuple(info["position"][i]))
+        ended = live & (term | trunc)
+        for i in np.flatnonzero(ended):
+            reasons[i] = str(info["reason"][i])
+            t_end[i] = float(info["time"][i])
+        live &= ~ended
+    return (reasons, np.sqrt(sum_lat2 / steps), max_lat, np.sqrt(sum_head2 / steps), t_end,
+            [np.array(p) for p in paths] if trace else None)
 
 
 def path_targets_met(summary: dict, baseline: dict | None = None) -> bool:
@@ -229,14 +261,13 @@ def main(argv=None) -> int:
     t0 = time.time()
     rows = {n: [] for n in policies}
     traces = {}
-    for course in a.course:
-        for v in a.speeds:
-            for name, pol in policies.items():
-                r = evaluate_path(pol, course, v, a.episodes, a.seed,
-                                  trace=a.figure is not None and v in (0.8, 2.5))
-                rows[name].append(r.summary())
-                if r.traces:
-                    traces[(name, course, v)] = r.traces[0]
+    for name, pol in policies.items():
+        res = evaluate_paths(pol, a.course, a.speeds, a.episodes, a.seed,
+                             trace=a.figure is not None)
+        for (course, v), r in res.items():
+            rows[name].append(r.summary())
+            if r.traces and v in (0.8, 2.5):
+                traces[(name, course, v)] = r.traces[0]
     print(path_table(rows))
     base = next((n for n in rows if n == "path-lqr"), None)
     for name, summaries in rows.items():
