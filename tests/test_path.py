@@ -270,3 +270,28 @@ def test_warm_start_acts_as_its_source_on_shared_observations(tmp_path):
     venv.training = False
     a_new, _ = model.predict(venv.normalize_obs(obs14), deterministic=True)
     np.testing.assert_allclose(np.clip(a_new, -1, 1), source.act(obs9), atol=1e-6)
+
+
+def test_evaluate_cli_runs_the_path_evaluation(capsys, tmp_path):
+    import json
+
+    from cpa_gym_agents.evaluate import main
+
+    out = tmp_path / "path.json"
+    assert main(["--env", ENV_ID, "--policy", "path-lqr", "--course", "lane-change",
+                 "--speeds", "2.5", "0.3", "--episodes", "2", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "task CPABicyclePath-v0; courses lane-change; 2 episodes" in text
+    assert "0.3 m/s lies outside the task's target range" in text
+    rows = json.loads(out.read_text())["summaries"]["path-lqr"]
+    assert [(r["course"], r["speed"], r["episodes"]) for r in rows] == [
+        ("lane-change", 2.5, 2), ("lane-change", 0.3, 2)]
+    assert rows[0]["completion"] == 1.0
+
+
+def test_init_from_is_checked(tmp_path):
+    from cpa_gym_agents.train import parse_args
+
+    with pytest.raises(SystemExit):
+        parse_args(["--env", ENV_ID, "--init-from", str(tmp_path), "--out",
+                    str(tmp_path / "run")])
