@@ -70,7 +70,9 @@ CPABicycleFullRange-v1:
   policy_kwargs: {net_arch: [256, 256], log_std_init: -1.5}
 
 # The path task: the full-range recipe, started from the shipped full-range policy
-# (train.py --init-from agents/pretrained/full-range; agents/pretrained/path/meta.json).
+# (train.py --init-from agents/pretrained/full-range; agents/pretrained/path/meta.json),
+# with gamma 0.995: at 0.8 m/s getting back onto a course takes seconds, longer than the
+# 2 s horizon of gamma 0.99.
 CPABicyclePath-v0:
   n_envs: 16
   n_timesteps: 2000000
@@ -79,7 +81,7 @@ CPABicyclePath-v0:
   n_steps: 256
   batch_size: 1024
   n_epochs: 10
-  gamma: 0.99
+  gamma: 0.995
   gae_lambda: 0.95
   learning_rate: lin_1.0e-4
   clip_range: 0.2

@@ -97,11 +97,11 @@ class PathConfig:
         "lateral error that ends the episode (m)"))
     time_margin: float = dataclasses.field(default=10.0, metadata=_doc(
         "seconds beyond course length / target speed before truncation"))
-    lateral_cost_weight: float = dataclasses.field(default=0.5, metadata=_doc(
+    lateral_cost_weight: float = dataclasses.field(default=1.0, metadata=_doc(
         "weight of the lateral-error term of the reward"))
     lateral_scale: float = dataclasses.field(default=0.25, metadata=_doc(
         "width of the narrow well of the lateral term (the wide one is 6 times it) (m)"))
-    course_heading_cost_weight: float = dataclasses.field(default=0.25, metadata=_doc(
+    course_heading_cost_weight: float = dataclasses.field(default=0.1, metadata=_doc(
         "weight of the heading-error term (heading against the course tangent)"))
     course_heading_scale: float = dataclasses.field(default=math.radians(5.0), metadata=_doc(
         "width of the narrow well of the heading term (rad)", "5 deg"))
@@ -430,7 +430,10 @@ class CPABicyclePathEnv(CPABicycleEnv):
         W(u) = (2 - exp(-u^2) - exp(-(u / 6)^2)) / 2
 
     `W` is the two-well shape of `CPABicycle-v1`'s heading term: precise near the course
-    and a pull back from far off it. The progress term is 0 when the course is covered at
+    and a pull back from far off it. The heading weight is small (0.1 against the lateral
+    term's 1.0) because getting back onto a course needs a heading error for a while: with
+    the weights 0.25 and 0.5 (and gamma 0.99) the same training left the circle at 0.56
+    and 0.8 m/s in every episode (the two recipes: `docs/paths.md`). The progress term is 0 when the course is covered at
     the target speed and costs its full weight when riding back along it. The step that
     capsizes or leaves the course earns 0.
 
