@@ -30,7 +30,7 @@ from numba import njit
 
 __all__ = ["COURSE_NAMES", "COURSES", "COURSE_LENGTH", "DS", "BACK", "AHEAD", "N_POINTS",
            "MAX_RANDOM_CURVATURE", "Course", "named_course", "random_course", "make_course",
-           "nearest_point", "curvature_at"]
+           "nearest_point", "curvature_at", "CX", "CY", "CHEADING", "CKAPPA"]
 
 #: The named courses, in the order of the docs and the evaluation.
 COURSE_NAMES = ("straight", "circle", "lane-change", "slalom")
@@ -53,6 +53,9 @@ NAMED_SHARE = 0.4
 SEGMENT_LENGTHS = (4.0, 12.0)
 MIN_RANDOM_CURVATURE = 1.0 / 40.0
 STRAIGHT_SHARE = 0.3
+
+#: Columns of a course's points.
+CX, CY, CHEADING, CKAPPA = range(4)
 
 _CIRCLE_RADIUS = 6.0
 _SLALOM_K = 2.0 * math.pi / 12.0
@@ -92,14 +95,14 @@ def _extend(s, x, y, th, kap, s0, s1):
     after s1 along the end tangent (curvature 0)."""
     out = np.empty((s.size, 4))
     inside = (s >= s0) & (s <= s1)
-    out[inside, 0], out[inside, 1], out[inside, 2], out[inside, 3] = x, y, th, kap
+    out[inside, CX], out[inside, CY], out[inside, CHEADING], out[inside, CKAPPA] = x, y, th, kap
     i0, i1 = np.flatnonzero(inside)[[0, -1]]
     for sel, i, ref in ((s < s0, i0, s0), (s > s1, i1, s1)):
         d = s[sel] - ref
-        out[sel, 0] = out[i, 0] + d * math.cos(out[i, 2])
-        out[sel, 1] = out[i, 1] + d * math.sin(out[i, 2])
-        out[sel, 2] = out[i, 2]
-        out[sel, 3] = 0.0
+        out[sel, CX] = out[i, CX] + d * math.cos(out[i, CHEADING])
+        out[sel, CY] = out[i, CY] + d * math.sin(out[i, CHEADING])
+        out[sel, CHEADING] = out[i, CHEADING]
+        out[sel, CKAPPA] = 0.0
     return out
 
 
@@ -165,7 +168,8 @@ def _chain(segments) -> np.ndarray:
         s0 += length
         if s0 >= COURSE_LENGTH:
             break
-    return _extend(_S, out[:, 0], out[:, 1], out[:, 2], out[:, 3], 0.0, COURSE_LENGTH)
+    return _extend(_S, out[:, CX], out[:, CY], out[:, CHEADING], out[:, CKAPPA], 0.0,
+                   COURSE_LENGTH)
 
 
 def _build(name: str) -> np.ndarray:
@@ -249,8 +253,8 @@ def nearest_point(points, x, y, k, out):
     jb = lo
     tb = 0.0
     for j in range(lo, hi + 1):
-        ax, ay = points[j, 0], points[j, 1]
-        dx, dy = points[j + 1, 0] - ax, points[j + 1, 1] - ay
+        ax, ay = points[j, CX], points[j, CY]
+        dx, dy = points[j + 1, CX] - ax, points[j + 1, CY] - ay
         qx, qy = x - ax, y - ay
         L2 = dx * dx + dy * dy
         t = (qx * dx + qy * dy) / L2
@@ -262,12 +266,12 @@ def nearest_point(points, x, y, k, out):
         d2 = ex * ex + ey * ey
         if d2 < best:
             best, jb, tb = d2, j, t
-    ax, ay = points[jb, 0], points[jb, 1]
-    dx, dy = points[jb + 1, 0] - ax, points[jb + 1, 1] - ay
+    ax, ay = points[jb, CX], points[jb, CY]
+    dx, dy = points[jb + 1, CX] - ax, points[jb + 1, CY] - ay
     cross = dx * (y - ay) - dy * (x - ax)
     out[0] = math.copysign(math.sqrt(best), cross) if best > 0.0 else 0.0
     out[1] = -BACK + (jb + tb) * DS
-    out[2] = points[jb, 2] + tb * (points[jb + 1, 2] - points[jb, 2])
+    out[2] = points[jb, CHEADING] + tb * (points[jb + 1, CHEADING] - points[jb, CHEADING])
     return jb
 
 
@@ -278,9 +282,9 @@ def curvature_at(points, s):
     u = (s + BACK) / DS
     n = points.shape[0]
     if u <= 0.0:
-        return points[0, 3]
+        return points[0, CKAPPA]
     if u >= n - 1:
-        return points[n - 1, 3]
+        return points[n - 1, CKAPPA]
     j = int(u)
     f = u - j
-    return points[j, 3] + f * (points[j + 1, 3] - points[j, 3])
+    return points[j, CKAPPA] + f * (points[j + 1, CKAPPA] - points[j, CKAPPA])
