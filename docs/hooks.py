@@ -28,7 +28,7 @@ def _task_page(env_id: str) -> str:
 
 
 def on_files(files, config):
-    """Add one generated page per registered task."""
+    """Add the generated task pages to the site."""
     from cpa_gym.envs import ENV_IDS
 
     for env_id in ENV_IDS:
