@@ -20,7 +20,7 @@ from cpa_gym.envs.path import FINISHED
 from .tasks import make_vec_env
 
 __all__ = ["PATH_ENV_ID", "PathResult", "evaluate_path", "evaluate_paths", "path_table", "path_figure",
-           "PATH_SPEEDS", "path_targets_met"]
+           "PATH_SPEEDS", "path_targets_met", "targets_report"]
 
 PATH_ENV_ID = "CPABicyclePath-v0"
 #: The speeds of the path targets (m/s), and the lowest of the full range reported beside.
@@ -207,17 +207,11 @@ def path_figure(traces: dict, out, speeds=(0.8, 2.5)) -> None:
 EVAL_SEED = 8_000_000
 
 
-def main(argv=None) -> int:
-    """``python -m agents.evaluate --env CPABicyclePath-v0 ...`` (or ``-m agents.path_eval``)."""
+def _parser():
     import argparse
-    import json
-    import time
     from pathlib import Path
 
-    from .evaluate import _policy_name, make_policy
     from .policies import PRETRAINED_DIR
-    from .tasks import make_env
-    from .train import cpu_model
 
     ap = argparse.ArgumentParser(prog="python -m agents.evaluate --env CPABicyclePath-v0",
                                  description="Path following: completion, lateral and heading "
@@ -237,7 +231,14 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, help="write the summaries here")
     ap.add_argument("--trust-pickle", action="store_true",
                     help="allow loading pickled (.zip/.pkl) policies")
-    a = ap.parse_args(argv)
+    return ap
+
+
+def _policies(ap, a) -> dict:
+    """The policies of ``--policy`` by report name, after checking the speeds."""
+    from .evaluate import _policy_name, make_policy
+    from .tasks import make_env
+
     if a.episodes < 1:
         ap.error(f"--episodes must be >= 1, got {a.episodes}")
     probe = make_env(PATH_ENV_ID)
@@ -248,12 +249,44 @@ def main(argv=None) -> int:
         if not lo - 1e-9 <= v <= hi + 1e-9:
             print(f"warning: {v:g} m/s lies outside the task's target range "
                   f"[{lo:.3g}, {hi:.3g}] m/s", flush=True)
-    policies, names = {}, []
+    policies = {}
     for spec in a.policy:
         pol = make_policy(spec, probe, trust_pickle=a.trust_pickle)
-        name = _policy_name(spec, pol, names)
-        names.append(name)
-        policies[name] = pol
+        policies[_policy_name(spec, pol, list(policies))] = pol
+    return policies
+
+
+def targets_report(rows: dict) -> list[str]:
+    """One line per policy other than path-lqr: where it misses the absolute targets, and
+    where its RMS lateral error exceeds path-lqr's (0.56 m/s is reported, not judged)."""
+    base = {(s["course"], s["speed"]): s for s in rows.get("path-lqr", [])}
+    lines = []
+    for name, summaries in rows.items():
+        if name == "path-lqr":
+            continue
+        judged = [s for s in summaries if s["speed"] != 0.56]
+        miss = [f"{s['course']} {s['speed']:g}" for s in judged if not path_targets_met(s)]
+        worse = [f"{s['course']} {s['speed']:g}" for s in judged
+                 if (s["course"], s["speed"]) in base
+                 and s["rms_lateral_m"] > base[(s["course"], s["speed"])]["rms_lateral_m"]]
+        lines.append(f"{name}: finished >= 95 % and RMS lateral <= 0.15 m (straight) / 0.25 m "
+                     f"(others): {'met' if not miss else 'missed at ' + ', '.join(miss)}")
+        if base:
+            lines.append(f"{name}: RMS lateral <= path-lqr's: "
+                         f"{'met' if not worse else 'missed at ' + ', '.join(worse)}")
+    return lines
+
+
+def main(argv=None) -> int:
+    """``python -m agents.evaluate --env CPABicyclePath-v0 ...`` (or ``-m agents.path_eval``)."""
+    import json
+    import time
+
+    from .train import cpu_model
+
+    ap = _parser()
+    a = ap.parse_args(argv)
+    policies = _policies(ap, a)
     print(f"task {PATH_ENV_ID}; courses {', '.join(a.course)}; {a.episodes} episodes per "
           f"course and speed from +-3 deg starts, seeds {a.seed}..{a.seed + a.episodes - 1}; "
           f"errors averaged over each whole episode; finished = reached 40 m; "
@@ -269,17 +302,7 @@ def main(argv=None) -> int:
             if r.traces and v in (0.8, 2.5):
                 traces[(name, course, v)] = r.traces[0]
     print(path_table(rows))
-    base = next((n for n in rows if n == "path-lqr"), None)
-    for name, summaries in rows.items():
-        if name == base:
-            continue
-        ref = {(s["course"], s["speed"]): s for s in rows[base]} if base else {}
-        miss = [f"{s['course']} {s['speed']:g}" for s in summaries
-                if s["speed"] != 0.56 and not path_targets_met(
-                    s, ref.get((s["course"], s["speed"])))]
-        print(f"{name}: targets {'met' if not miss else 'missed at ' + ', '.join(miss)} "
-              f"(finished >= 95 %, RMS lateral <= 0.15 m straight / 0.25 m others"
-              f"{', and <= path-lqr' if base else ''}; 0.56 m/s reported, not judged)")
+    print("\n".join(targets_report(rows)))
     print(f"({time.time() - t0:.0f} s)")
     if a.figure is not None:
         path_figure(traces, a.figure)
