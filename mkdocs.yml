@@ -20,6 +20,7 @@ nav:
   - Integration: integration.md
   - Self-stability and analysis: analysis.md
   - Agents and results: agents.md
+  - Following a path: paths.md
   - Agents on the -v0 tasks: agents-v0.md
   - Benchmarks: benchmarks.md
   - Scaling out: scaling.md

@@ -191,7 +191,10 @@ def path_figure(traces: dict, out, speeds=(0.8, 2.5)) -> None:
             ax.plot(xy[:, 0], xy[:, 1], color=styles[key], lw=1.2,
                     ls="-" if v == speeds[0] else "--", label=f"{name}, {v:g} m/s")
         ax.set_title(course)
-        ax.set_aspect("equal", adjustable="datalim")
+        if course == "circle":
+            ax.set_aspect("equal", adjustable="datalim")
+        else:                         # flat courses: y stretched so the errors show
+            ax.set_ylim(-1.5, 3.5)
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
         ax.grid(alpha=0.3)

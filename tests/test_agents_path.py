@@ -1,0 +1,58 @@
+"""The shipped path policy on CPABicyclePath-v0, on episode seeds that neither training
+(0.., 1e6.., 2e6..), the look-ahead tuning (7e6..), the checkpoint selection (7.5e6..) nor
+the documented tables (8e6..) use: what docs/paths.md says it does, at 10 episodes per
+course and speed.
+
+The issue's targets it misses, which this test does not hide but does not assert either
+(docs/paths.md): the RMS lateral error on the circle and the slalom at 2.5 and 3.5 m/s,
+the slalom at 3.5 m/s (no episode finished), RMS errors no larger than path-lqr's on every
+course and speed (above it on the straight and the lane change at 0.8, 2.5, 3.5 m/s and
+more), and the slalom at 0.56 m/s (about half the episodes steer into the singular margin
+at its first bend).
+"""
+
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from agents.path_eval import evaluate_paths  # noqa: E402
+from agents.policies import load_policy  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+HIDDEN_SEED = 9_800_000
+EPISODES = 10
+#: (course, speeds) where docs/paths.md reports every episode finished.
+FINISHES = {"straight": (0.8, 1.5, 2.5, 3.5), "circle": (0.8, 1.5, 2.5, 3.5),
+            "lane-change": (0.8, 1.5, 2.5, 3.5), "slalom": (0.8, 1.5)}
+#: (course, speeds) where it reports the RMS lateral target met (0.15 m straight, 0.25 m).
+ON_TARGET = {"straight": (0.56, 0.8, 1.5, 2.5, 3.5), "circle": (0.56, 0.8, 1.5),
+             "lane-change": (0.56, 0.8, 1.5, 2.5, 3.5), "slalom": (0.8, 1.5)}
+
+
+@pytest.fixture(scope="module")
+def results():
+    policy = load_policy(ROOT / "agents" / "pretrained" / "path")
+    assert policy.env_id == "CPABicyclePath-v0"
+    return evaluate_paths(policy, list(FINISHES), (0.56, 0.8, 1.5, 2.5, 3.5), EPISODES,
+                          HIDDEN_SEED)
+
+
+@pytest.mark.slow
+def test_path_policy_finishes_where_the_docs_say(results):
+    low = {(c, v): results[(c, v)].completion for c, vs in FINISHES.items() for v in vs
+           if results[(c, v)].completion < 0.9}
+    assert not low, f"finished fewer than 9 of {EPISODES}: {low}"
+
+
+@pytest.mark.slow
+def test_path_policy_meets_the_lateral_targets_where_the_docs_say(results):
+    over = {}
+    for c, vs in ON_TARGET.items():
+        lim = 0.15 if c == "straight" else 0.25
+        for v in vs:
+            rms = float(results[(c, v)].rms_lateral.mean())
+            if rms > lim:
+                over[(c, v)] = round(rms, 3)
+    assert not over, f"mean RMS lateral error above the target: {over}"
