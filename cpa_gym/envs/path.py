@@ -34,7 +34,15 @@ from .courses import (
     make_course,
     nearest_point,
 )
-from .task import BALANCE_OBS_NAMES, N_BALANCE_OBS, TaskConfig, _derived, episode_steps
+from .task import (
+    BALANCE_OBS_NAMES,
+    N_BALANCE_OBS,
+    TaskConfig,
+    _derived,
+    _doc,
+    episode_steps,
+    keyword_rows,
+)
 from .vector import CPABicycleVectorEnv
 
 __all__ = ["PathConfig", "PathCore", "CPABicyclePathEnv", "CPABicyclePathVectorEnv",
@@ -75,10 +83,6 @@ def path_obs_names(preview) -> tuple[str, ...]:
     """Observation names of the path task with preview distances ``preview`` (m)."""
     return BALANCE_OBS_NAMES + ("course_heading_error", "lateral_error", "curvature") + tuple(
         f"curvature_ahead_{d:g}m" for d in preview)
-
-
-def _doc(text, default_doc=None, type_="float"):
-    return {"doc": text, "default_doc": default_doc, "type": type_}
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -191,14 +195,7 @@ class PathConfig:
     @classmethod
     def keyword_table(cls) -> str:
         """The markdown table of the path keywords, for the environment docstring."""
-        rows = ["| Parameter | Type | Default | Description |", "|---|---|---|---|"]
-        for f in dataclasses.fields(cls):
-            if f.name == "task" or not f.init:
-                continue
-            m = f.metadata
-            rows.append(f"| `{f.name}` | {m['type']} | {m['default_doc'] or repr(f.default)} "
-                        f"| {m['doc']} |")
-        return "\n".join(rows)
+        return "\n".join(keyword_rows(cls, skip=("task",)))
 
     def observation_space(self) -> spaces.Box:
         """The observation space (balance entries, then the course entries)."""

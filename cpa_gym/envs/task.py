@@ -146,6 +146,19 @@ def _doc(text: str, default_doc: str | None = None, type_: str = "float") -> dic
     return {"doc": text, "default_doc": default_doc, "type": type_}
 
 
+def keyword_rows(cls, skip=()) -> list[str]:
+    """Markdown table rows (header first) of the keyword fields of the configuration
+    dataclass ``cls`` (fields with ``_doc`` metadata; derived fields and ``skip`` left out)."""
+    rows = ["| Parameter | Type | Default | Description |", "|---|---|---|---|"]
+    for f in dataclasses.fields(cls):
+        if not f.init or f.name in skip:
+            continue
+        m = f.metadata
+        default = m["default_doc"] or repr(f.default)
+        rows.append(f"| `{f.name}` | {m['type']} | {default} | {m['doc']} |")
+    return rows
+
+
 def _derived():
     """A ``TaskConfig`` attribute that ``__post_init__`` computes from the keywords."""
     return dataclasses.field(init=False, repr=False)
@@ -519,13 +532,7 @@ class TaskConfig:
     @classmethod
     def keyword_table(cls) -> str:
         """The markdown table of keywords for the environment docstring, from the fields."""
-        rows = ["| Parameter | Type | Default | Description |", "|---|---|---|---|"]
-        for f in dataclasses.fields(cls):
-            if not f.init:
-                continue
-            m = f.metadata
-            default = m["default_doc"] or repr(f.default)
-            rows.append(f"| `{f.name}` | {m['type']} | {default} | {m['doc']} |")
+        rows = keyword_rows(cls)
         rows.append("| `render_mode` | str or None | None | \"human\" or \"rgb_array\" "
                     "(single environment only) |")
         return "\n".join(rows)
