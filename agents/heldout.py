@@ -1,4 +1,4 @@
-"""Policies on bicycles they have never seen: the held-out set of issue 12.
+"""Policies on bicycles they have never seen: the held-out set.
 
     python -m agents.heldout [--policy P ...] [--bicycles FILE] [--episodes K] [--seed S] \
         [--max-roll DEG] [--json OUT]

@@ -49,7 +49,7 @@ N_STEPS = 100                      # 2 s
 N = 10                             # state size
 ALPHA = 4                          # roll index
 SPEEDS = (10.0, 30.0, 50.0, 68.0)  # chi_dot, rad/s
-TARGET = 1e-8                      # rad, max roll error with random torques (issue 10)
+TARGET = 1e-8                      # rad, max roll error with random torques
 
 #: (tableau, substeps) in the table, in order of evaluations per control step.
 METHODS = [("cashkarp", 1), ("tsit5", 1), ("rk4", 2), ("vern6", 1), ("vern7", 1),

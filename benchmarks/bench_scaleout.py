@@ -1,4 +1,4 @@
-"""Scale-out measurements (issue 13, item 4).
+"""Scale-out measurements.
 
     python benchmarks/bench_scaleout.py                 # defaults below (a few minutes)
     python benchmarks/bench_scaleout.py --quick         # smaller budgets

@@ -1,6 +1,6 @@
 """Command lines: every bad value is one argparse error line naming its flag (exit 2, no
 traceback), validated before anything is written; an existing run is never overwritten
-silently (issue 9, bugs 3 and 4); a run too short to learn says so."""
+silently; a run too short to learn says so."""
 
 import json
 import subprocess

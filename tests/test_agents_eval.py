@@ -1,4 +1,4 @@
-"""Evaluation (issue 11): "balanced" means upright, survival is its own number, the batched
+"""Evaluation: "balanced" means upright, survival is its own number, the batched
 vector-env evaluation equals single envs bit for bit, reports and the atlas."""
 
 import json
@@ -113,7 +113,7 @@ def test_lqr_ridden_episodes_are_balanced_across_the_range(task):
 def test_passive_balanced_rate_on_the_default_task_is_at_most_5_percent():
     s = summarize(evaluate(PassivePolicy(), 200, FRESH_SEED))["overall"]
     assert s["success"] <= 0.05
-    assert s["survival"] >= 0.1        # the weave survives: what the old measure counted
+    assert s["survival"] >= 0.1        # the weave survives: survival alone counts it
 
 
 def test_report_json_has_success_and_survival_per_policy_and_speed(tmp_path):

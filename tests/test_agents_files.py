@@ -1,7 +1,7 @@
 """Every model file train.py writes loads back with its own VecNormalize statistics, and a
-policy without statistics is an error unless asked for raw (issue 9, bug 1). The final model
+policy without statistics is an error unless asked for raw. The final model
 is also written in the safe format (and with --export, into a folder of its own), which
-loads without trust_pickle; the SB3 pickles load only with it (issue 20, item 6)."""
+loads without trust_pickle; the SB3 pickles load only with it."""
 
 import json
 import shutil

@@ -35,7 +35,7 @@ def _train(out, env_kwargs, frame_stack=None, eval_episodes=0):
 
 @pytest.fixture(scope="module")
 def observing(tmp_path_factory):
-    # The final evaluation table is where train.py used to fail for such a run.
+    # The final evaluation table needs the observation keywords of such a run.
     return _train(tmp_path_factory.mktemp("obs") / "run", {**SHORT, "observe_params": True},
                   eval_episodes=4)
 

@@ -1,4 +1,4 @@
-"""Reproduction (issue 11): on one machine, a run is a function of its command line: the same
+"""Reproduction: on one machine, a run is a function of its command line: the same
 seed gives bit-identical weights and statistics, in this process or a fresh interpreter;
 meta.json records what a rerun elsewhere would need to match."""
 

@@ -1,4 +1,4 @@
-"""Riding bicycles never seen in training (issue 12): the committed held-out set, the grid
+"""Riding bicycles never seen in training: the committed held-out set, the grid
 mapped onto each bicycle, the nominal and oracle LQR, ``agents.evaluate --params`` and the
 shipped robust policy."""
 

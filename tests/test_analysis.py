@@ -1,5 +1,5 @@
 """Stability analysis: linearisation, self-stable range, steady turns, steer controllability,
-LQR, passive Monte Carlo and the CLI (issue 4)."""
+LQR, passive Monte Carlo and the CLI."""
 
 import math
 import subprocess

@@ -250,7 +250,7 @@ def test_the_measure_fails_a_hand_built_circle_and_passes_a_straight_run():
     assert episode_result(0, 3.0, roll, speed, act, "time_limit", task, edge)["success"]
     assert not episode_result(0, 3.0, roll, speed, act, "time_limit", task,
                               edge * 1.01)["success"]
-    # A steady turn that passes the old criterion (roll, speed) fails the new one.
+    # A steady turn that passes a criterion of roll and speed alone fails the heading criterion.
     slow_turn = np.radians(10.0) * t                                    # 10 deg/s
     assert not episode_result(0, 3.0, roll, speed, act, "time_limit", task,
                               wrap_angle(slow_turn))["success"]
@@ -308,7 +308,7 @@ def test_lqr_holds_the_heading_at_reset_on_v0_by_integrating_the_yaw_rate():
     no_loop = make_baseline("lqr", make_env("CPABicycle-v0"))
     no_loop.heading = False
     drift = evaluate(no_loop, 6, 7, {"init_roll": 0.1}, [2.5], env_id="CPABicycle-v0")
-    # Without the loop a 0.1 rad start ends on another heading (the old baseline's drift).
+    # Without the loop a 0.1 rad start ends on another heading (a balance-only LQR drifts).
     assert np.mean([r["heading_rms_deg"] for r in drift]) > 3 * np.mean(
         [r["heading_rms_deg"] for r in res])
 

@@ -42,7 +42,7 @@ def test_default_method_tracks_dop853(axis):
 
 
 def test_default_method_with_random_torques_is_within_1e_8_of_dop853():
-    """The integrator's target (issue 10): <= 1e-8 rad of roll over 2 s against DOP853 at
+    """The integrator's target: <= 1e-8 rad of roll over 2 s against DOP853 at
     rtol = atol = 1e-13 restarted at every control step (the torques jump there), with
     random torques |Ts| <= 1 N m, |Tr| <= 0.5 N m redrawn every step, at a low and a middle
     speed, until the reference leaves the env's limits."""

@@ -1,4 +1,4 @@
-"""The wheel (issue 9, bug 2): a non-editable install holds the shipped policy, the configs
+"""The wheel: a non-editable install holds the shipped policy, the configs
 and the training entry point, under cpa_gym_agents (never a generic top-level "agents"), and
 the shipped policy loads from it and acts exactly as in the repository."""
 
@@ -47,7 +47,7 @@ def test_wheel_holds_the_shipped_policy_configs_and_entry_points(wheel):
               "configs/sac.yaml", "configs/td3.yaml", "train.py", "evaluate.py", "rundir.py",
               "export.py"):
         assert f"cpa_gym_agents/{f}" in names, f
-    # No shipped policy is a pickle (issue 20, item 6).
+    # No shipped policy is a pickle.
     pickles = [n for n in names if n.startswith("cpa_gym_agents/pretrained/")
                and n.endswith((".zip", ".pkl", ".pt", ".pth"))]
     assert pickles == [], pickles

@@ -1,4 +1,4 @@
-"""A new bicycle every episode (issue 12): ``param_spread``, ``observe_params``, the compiled
+"""A new bicycle every episode: ``param_spread``, ``observe_params``, the compiled
 characteristic speeds they rely on, and the per-row parameters of the batched step."""
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ def test_compiled_speeds_match_the_eigenvalue_analysis():
 
 
 def test_zero_spread_rides_the_fixed_bicycle_and_draws_nothing_more():
-    """param_spread=0 is the old task: one shared parameter row, the nominal bicycle, and an
+    """param_spread=0 is the fixed-bicycle task: one shared parameter row, the nominal bicycle, and an
     episode stream whose first draw is still the target speed."""
     env = gym.make("CPABicycle-v0", param_spread=0.0)
     cfg = env.unwrapped.cfg

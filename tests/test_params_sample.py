@@ -1,4 +1,4 @@
-"""BicycleParameters.sample: random bicycles near a base (issue 12, point 1)."""
+"""BicycleParameters.sample: random bicycles near a base."""
 
 import dataclasses
 import math

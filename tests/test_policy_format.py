@@ -1,4 +1,4 @@
-"""Policy files that cannot run code (issue 20, item 6): the safe format (policy.json +
+"""Policy files that cannot run code: the safe format (policy.json +
 policy.npz + normalize.npz) round-trips and acts exactly as the SB3 model it was exported
 from; the shipped policies are in it and load without a single unpickling; SB3's pickles load
 only with trust_pickle=True, and a planted pickle that would write a file is refused with

@@ -1,4 +1,4 @@
-"""Characteristic speeds over a population of random bicycles (issue 12, point 4)."""
+"""Characteristic speeds over a population of random bicycles."""
 
 import csv
 import json

@@ -1,4 +1,4 @@
-"""Ray (issue 13, item 2): a Tune sweep of train.py runs that finishes, is interrupted and
+"""Ray: a Tune sweep of train.py runs that finishes, is interrupted and
 resumes without redoing finished trials; RLlib PPO through the native vector env, exported
 to a policy agents.evaluate reads."""
 

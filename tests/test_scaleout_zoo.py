@@ -1,4 +1,4 @@
-"""rl-baselines3-zoo runs on our configs unchanged (issue 13, item 1): the README's zoo
+"""rl-baselines3-zoo runs on our configs unchanged: the README's zoo
 commands, with only the budgets shrunk (``-n``, trial counts)."""
 
 import os

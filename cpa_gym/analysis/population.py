@@ -1,4 +1,4 @@
-"""The characteristic speeds over a population of random bicycles (issue 12).
+"""The characteristic speeds over a population of random bicycles .
 
 ``population(n, spread, seed)`` draws ``n`` bicycles with ``BicycleParameters.sample`` and
 computes each one's weave speed, capsize speed and steer-only balancing limit with

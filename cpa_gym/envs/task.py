@@ -517,7 +517,7 @@ class TaskConfig:
     def weave_speed_info(self):
         """The weave speed as ``info`` reports it: m/s, or None for a bicycle that is never
         self-stable (so no inf reaches ``info``)."""
-        return self.weave_speed if math.isfinite(self.weave_speed) else None
+        return self.nominal.weave_speed_info
 
     @property
     def max_return(self) -> float:
