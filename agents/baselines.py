@@ -25,7 +25,7 @@ from cpa_gym.envs import OBS_NAMES
 from .acting import SB3Predict
 from .tasks import task_info
 
-__all__ = ["BASELINES", "PassivePolicy", "LQRPolicy", "PathLQRPolicy", "nominal_lqr",
+__all__ = ["BASELINES", "BALANCE_BASELINES", "PassivePolicy", "LQRPolicy", "PathLQRPolicy", "nominal_lqr",
            "make_baseline"]
 
 _I = {n: i for i, n in enumerate(OBS_NAMES)}
@@ -243,6 +243,8 @@ _FACTORIES = {PassivePolicy.name: lambda env: PassivePolicy(),
 
 #: The baseline controllers, by the name the CLIs and reports use.
 BASELINES = tuple(_FACTORIES)
+#: Those for the balance tasks (every task but the path task, which has ``path-lqr``).
+BALANCE_BASELINES = (PassivePolicy.name, LQRPolicy.name, "lqr-nominal")
 
 
 def make_baseline(name: str, env):

@@ -145,12 +145,15 @@ def _policy_specs(a, kw) -> list[str]:
     """--policy, or for an atlas without it the shipped policies and the baselines."""
     specs = list(a.policy or [])
     if a.atlas is not None and not specs:
-        from .baselines import BASELINES
+        from .baselines import BALANCE_BASELINES
+        from .path_eval import PATH_ENV_ID
         from .policies import shipped_policies
 
-        # lqr-nominal is lqr on the nominal bicycle: listed only for another bicycle.
-        specs = [str(p) for p in shipped_policies().values()] + [
-            b for b in BASELINES if b != "lqr-nominal" or "params" in kw]
+        # lqr-nominal is lqr on the nominal bicycle: listed only for another bicycle. The
+        # atlas is of the balance tasks: the path policy is not in it.
+        specs = [str(p) for p in shipped_policies().values()
+                 if policy_task([str(p)]) != PATH_ENV_ID] + [
+            b for b in BALANCE_BASELINES if b != "lqr-nominal" or "params" in kw]
     return specs
 
 

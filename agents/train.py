@@ -591,7 +591,7 @@ def final_evaluation(plan: TrainPlan) -> dict:
     seeds; prints the table, writes eval.json and the plot. Returns the summaries."""
     from cpa_gym import BicycleParameters
 
-    from .baselines import BASELINES, make_baseline
+    from .baselines import BALANCE_BASELINES, make_baseline
     from .episodes import evaluate
     from .figures import success_plot
     from .metrics import summarize
@@ -607,7 +607,7 @@ def final_evaluation(plan: TrainPlan) -> dict:
     policies = {plan.algo: load_policy(out)}
     # lqr-nominal is lqr unless the bicycle differs from the thesis's; with param_spread the
     # lqr row is the nominal design too (one gain schedule for every drawn bicycle).
-    names = [b for b in BASELINES if b != "lqr-nominal"
+    names = [b for b in BALANCE_BASELINES if b != "lqr-nominal"
              or task.bike.params != BicycleParameters.thesis()]
     policies.update({b: make_baseline(b, probe) for b in names})
     reports = {name: evaluate(pol, n, seed, kw, env_id=plan.env_id,
