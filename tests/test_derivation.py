@@ -42,10 +42,10 @@ def test_rear_constraints_do_not_involve_yaw_or_front_spin_and_vertical_slip_van
 
 @pytest.mark.slow
 def test_committed_kernel_matches_derivation():
-    """Regenerating from first principles gives the committed files, the scalar kernel and
-    the lane kernels, byte for byte (takes a few minutes: one full symbolic derivation)."""
+    """Regenerating from first principles gives the committed files, the scalar kernel, the
+    lane kernels and the CasADi form, byte for byte (takes a few minutes: one full symbolic derivation)."""
     sources = derive.generate_sources()
-    assert set(sources) == {derive.KERNEL_PATH, derive.LANES_PATH}
+    assert set(sources) == {derive.KERNEL_PATH, derive.LANES_PATH, derive.CASADI_PATH}
     for path, src in sources.items():
         assert path.read_text() == src, (
             f"cpa_gym/model/{path.name} is stale: run `python -m cpa_gym.model.derive`")

@@ -8,7 +8,8 @@ import pkgutil
 import pytest
 
 # Written by cpa_gym/model/derive.py; their docstrings hold no examples.
-GENERATED = {"cpa_gym.model._kernel", "cpa_gym.model._kernel_lanes"}
+GENERATED = {"cpa_gym.model._kernel", "cpa_gym.model._kernel_lanes",
+             "cpa_gym.model._kernel_casadi"}
 
 
 def _modules(package: str) -> list[str]:

@@ -11,7 +11,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 MAX_FUNCTION_LINES = 60
 # Written by cpa_gym/model/derive.py; the generator, not these files, is the code.
-GENERATED = {"cpa_gym/model/_kernel.py", "cpa_gym/model/_kernel_lanes.py"}
+GENERATED = {"cpa_gym/model/_kernel.py", "cpa_gym/model/_kernel_lanes.py",
+             "cpa_gym/model/_kernel_casadi.py"}
 
 
 def _sources():

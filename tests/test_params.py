@@ -121,11 +121,12 @@ def test_preset_unknown():
 
 
 def test_parameter_order_has_one_home():
-    """params.KERNEL_PARAMETERS is what the derivation reads and what it wrote into both
-    generated kernels."""
-    from cpa_gym.model import _kernel, _kernel_lanes
+    """params.KERNEL_PARAMETERS is what the derivation reads and what it wrote into the
+    three generated kernels."""
+    from cpa_gym.model import _kernel, _kernel_casadi, _kernel_lanes
     from cpa_gym.params import KERNEL_PARAMETERS
-    assert _kernel.PARAMETERS == KERNEL_PARAMETERS == _kernel_lanes.PARAMETERS
+    assert (_kernel.PARAMETERS == KERNEL_PARAMETERS == _kernel_lanes.PARAMETERS
+            == _kernel_casadi.PARAMETERS)
     sympy = pytest.importorskip("sympy")  # noqa: F841
     from cpa_gym.model import derive
     assert derive.PARAMETERS is KERNEL_PARAMETERS

@@ -1,0 +1,93 @@
+"""The CPA bicycle's state derivative as CasADi expressions (for optimal control with IPOPT).
+
+Built on ``_kernel_casadi``, which the derivation writes from the same cse as the numba
+kernel (``python -m cpa_gym.model.derive --check`` covers it). The functions here take a
+math namespace ``m``: ``casadi`` for symbolic (SX/MX) arguments, ``math`` (the default) for
+floats, so the same code is checked against ``bicycle.state_derivative_into`` on numbers
+(tests/test_casadi_model.py: equal to 1e-13).
+
+State layout, torques and parameter vector as in ``cpa_gym.model.bicycle``: state (10,) =
+x, y, theta, chi_f, alpha, psi, chi, alpha_dot, psi_dot, chi_dot; Ts the steer torque, Tr
+the rear-wheel torque (the steer damping nu is inside the generated forcing, as in the
+kernel); p the parameter vector (``CPABicycle(...).p``). Unlike ``state_derivative_into``
+nothing is checked: the domain (|alpha| < pi/2, constraint margin above the limit) is the
+caller's to impose, e.g. as NLP constraints on ``margin_terms``.
+
+>>> import numpy as np
+>>> from cpa_gym import CPABicycle
+>>> bike = CPABicycle()
+>>> s = bike.upright_state(60.0, alpha=0.1, psi=-0.05, alpha_dot=0.3)
+>>> xd = state_derivative(s, 0.5, 0.1, bike.p)
+>>> bool(np.allclose(xd, bike.state_derivative(s, 0.5, 0.1), rtol=1e-13, atol=1e-13))
+True
+>>> min(margin_terms(s, bike.p)) == bike.constraint_margin(s)
+True
+"""
+
+from __future__ import annotations
+
+import math
+
+from ..params import KERNEL_INDEX
+from . import _kernel_casadi as _k
+from .bicycle import ALPHA, ALPHA_DOT, CHI_DOT, N_STATE, PSI, PSI_DOT, THETA
+
+__all__ = ["accelerations", "state_derivative", "margin_terms", "derivative_function",
+           "N_TORQUES"]
+
+#: Torque inputs of ``derivative_function``: (Ts, Tr).
+N_TORQUES = 2
+_LAM = KERNEL_INDEX["lam"]
+
+
+def accelerations(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p, m=math):
+    """(alpha_ddot, psi_ddot, chi_ddot): M udot = f solved by the cofactors of
+    ``bicycle.accelerations`` (the same operations in the same order)."""
+    M00, M01, M02, M11, M12, M22, f0, f1, f2 = _k.mass_forcing(
+        sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p, m)
+    c00 = M11 * M22 - M12 * M12
+    c01 = M02 * M12 - M01 * M22
+    c02 = M01 * M12 - M02 * M11
+    c11 = M00 * M22 - M02 * M02
+    c12 = M01 * M02 - M00 * M12
+    c22 = M00 * M11 - M01 * M01
+    det = M00 * c00 + M01 * c01 + M02 * c02
+    return ((c00 * f0 + c01 * f1 + c02 * f2) / det, (c01 * f0 + c11 * f1 + c12 * f2) / det,
+            (c02 * f0 + c12 * f1 + c22 * f2) / det)
+
+
+def state_derivative(state, Ts, Tr, p, m=math) -> list:
+    """d(state)/dt as a list of 10 entries (floats, or CasADi expressions with m = casadi),
+    as ``bicycle.state_derivative_into`` computes it."""
+    al, ps = state[ALPHA], state[PSI]
+    sa, ca, sp, cp = m.sin(al), m.cos(al), m.sin(ps), m.cos(ps)
+    ad, pd, cd = state[ALPHA_DOT], state[PSI_DOT], state[CHI_DOT]
+    add, pdd, cdd = accelerations(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p, m)
+    th_d, chif_d, v_f, v_l = _k.dependent(sa, ca, sp, cp, ad, pd, cd, p, m)
+    st, ct = m.sin(state[THETA]), m.cos(state[THETA])
+    return [v_f * ct - v_l * st, v_f * st + v_l * ct, th_d, chif_d, ad, pd, cd, add, pdd, cdd]
+
+
+def margin_terms(state, p, m=math) -> tuple:
+    """(a_hat / w, cos^2 of the front camber): the two terms whose minimum is the constraint
+    margin (``bicycle.margin_from_trig``). Smooth, so an NLP can bound each from below."""
+    al, ps = state[ALPHA], state[PSI]
+    sa, ca, sp, cp = m.sin(al), m.cos(al), m.sin(ps), m.cos(ps)
+    slam = m.sin(p[_LAM])
+    s_tilde = ca * slam * sp + sa * cp
+    return ca * cp - slam * sa * sp, 1.0 - s_tilde * s_tilde
+
+
+def derivative_function(name: str = "cpa_state_derivative", symbol: str = "SX"):
+    """A ``casadi.Function`` (x (10,), T (2,) = (Ts, Tr), p (N_PARAMS,)) -> xdot (10,).
+
+    ``symbol``: "SX" (scalar expression graph, fastest for these expressions) or "MX"."""
+    import casadi
+
+    S = getattr(casadi, symbol)
+    x = S.sym("x", N_STATE)
+    T = S.sym("T", N_TORQUES)
+    p = S.sym("p", len(_k.PARAMETERS))
+    xdot = casadi.vertcat(*state_derivative(x, T[0], T[1], p, casadi))
+    return casadi.Function(name, [x, T, p], [xdot], ["x", "T", "p"], ["xdot"])
+
