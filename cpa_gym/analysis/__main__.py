@@ -1,4 +1,4 @@
-"""Command line: ``python -m cpa_gym.analysis stability|turns|passive|figures|population``.
+"""Command line: ``python -m cpa_gym.analysis stability|turns|passive|figures|population|recoverable``.
 
 Prints tables and writes CSV, JSON (and PNG for ``figures``, ``stability`` and
 ``population``) into ``--out``.
@@ -275,8 +275,32 @@ def cmd_population(bike, out: Path, args) -> dict:
     return summary
 
 
+def cmd_recoverable(bike, out: Path, args) -> dict:
+    """Largest recoverable initial roll per speed, both signs (``recoverable``), as JSON."""
+    from .recoverable import max_recoverable_roll
+
+    rows, report = [], {"speeds": list(args.speeds), "horizon_s": args.horizon,
+                        "params": bike.params.to_dict(), "steer_axis": bike.steer_axis}
+    for v in args.speeds:
+        res = {sign: max_recoverable_roll(bike.params, bike.steer_axis, v, args.horizon, sign,
+                                          math.radians(args.roll_tol))
+               for sign in (1, -1)}
+        rows.append({"positive": math.degrees(res[1]["alpha_star"]),
+                     "negative": math.degrees(res[-1]["alpha_star"]),
+                     "verdicts": res[1]["verdicts"] + res[-1]["verdicts"]})
+        print(f"v = {v:g} m/s: alpha* = +{rows[-1]['positive']:.2f} / "
+              f"-{rows[-1]['negative']:.2f} deg")
+    report["max_initial_roll_deg"] = [{"positive": r["positive"], "negative": r["negative"]}
+                                      for r in rows]
+    report["roll_tolerance_deg"] = args.roll_tol
+    report["verdicts"] = [r["verdicts"] for r in rows]
+    _write_json(Path(args.json) if args.json else out / "recoverable.json", report)
+    return report
+
+
 COMMANDS = {"stability": cmd_stability, "turns": cmd_turns, "passive": cmd_passive,
-            "figures": cmd_figures, "population": cmd_population}
+            "figures": cmd_figures, "population": cmd_population,
+            "recoverable": cmd_recoverable}
 
 
 def _range(s):
@@ -331,7 +355,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "turns: steady turns over speed; passive: zero-torque Monte Carlo; "
                         "figures: all of them plus the chapter-5 runs, as PNG; "
                         "population: weave, capsize and steer-only speeds of random "
-                        "bicycles")
+                        "bicycles; recoverable: largest initial roll from which IPOPT "
+                        "finds a recovery within the env's limits (needs casadi)")
     p.add_argument("--params", metavar="FILE", help="BicycleParameters JSON (default: thesis)")
     p.add_argument("--steer-axis", choices=("consistent", "appendix"), default="consistent")
     p.add_argument("--out", default="out/analysis", help="output directory (default %(default)s)")
@@ -365,6 +390,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="number of bicycles (default %(default)s)")
     g.add_argument("--fields", type=_fields, default=None, metavar="F1,F2,...",
                    help="fields to sample (default: BicycleParameters.SAMPLE_FIELDS)")
+    g = p.add_argument_group("recoverable")
+    g.add_argument("--speeds", type=_positive(float), nargs="+", metavar="V",
+                   default=[0.56, 0.8, 1.2, 1.8, 2.45], help="target speeds, m/s")
+    g.add_argument("--horizon", type=_positive(float), default=3.0,
+                   help="seconds to reach upright straight running (default %(default)s)")
+    g.add_argument("--roll-tol", type=_positive(float), default=0.5,
+                   help="bisection tolerance on the initial roll, deg (default %(default)s)")
+    g.add_argument("--json", metavar="OUT", help="JSON report (default OUT/recoverable.json)")
     return p
 
 

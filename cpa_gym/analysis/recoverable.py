@@ -1,6 +1,8 @@
-"""Recoverability by direct multiple shooting (IPOPT): can any torque history within the
-environment's limits bring the bicycle from an initial state back to upright straight running
-at the target speed, without meeting a termination condition on the way?
+"""Recoverable initial states, by direct multiple shooting with IPOPT (``analysis recoverable``).
+
+Can any torque history within the environment's limits bring the bicycle from an initial
+state back to upright straight running at the target speed, without meeting a termination
+condition on the way?
 
 The decision problem is the environment's own: piecewise-constant torques per control step
 (``dt``, within ``max_steer_torque`` and ``max_wheel_torque``), and one step of the
@@ -42,6 +44,8 @@ SPEED_TOLERANCE = 0.05
 # difference of integrators cannot make a confirmed ride miss the real limits.
 BOX_FRACTION = 0.98
 PATH_BACKOFF = 1e-6
+# IPOPT on the NLP expanded to one SX graph (faster evaluations than MX calling SX).
+EXPAND = True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,7 +66,7 @@ class Limits:
 
 
 def _stage_sum(x, h, coef, K):
-    """x + h sum_j coef[j] K[j] over the non-zero coefficients (the integrator's combine)."""
+    """The stage state x + h sum_j coef[j] K[j], over the non-zero coefficients."""
     acc = 0
     for a, k in zip(coef, K):
         if a != 0.0:
@@ -163,6 +167,7 @@ class _NLP:
             U[1, :] / limits.max_wheel_torque)
         nlp = {"x": dec, "p": x0, "f": effort / n, "g": casadi.vertcat(*g)}
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": 300,
+                "expand": EXPAND,
                 "ipopt.tol": 1e-9, "ipopt.constr_viol_tol": 1e-9}
         self.solver = casadi.nlpsol("recover", "ipopt", nlp, opts)
         self._bounds()
@@ -244,3 +249,42 @@ def ride_in_env(env_kwargs: dict, roll: float, speed: float, torques) -> dict:
     speed_ok = abs(info["speed"] - speed) <= SPEED_TOLERANCE * speed
     return {"ended": ended, "final": final, "speed": info["speed"],
             "upright": bool(box.all() and speed_ok and not ended)}
+
+
+def build_nlp(params, steer_axis: str, speed: float, horizon: float) -> tuple:
+    """(NLP, env keywords, (R, r)) for the default task (``TaskConfig``'s limits and integrator) on
+    ``params``, at ``speed`` (m/s) over ``horizon`` (s)."""
+    from ..envs.task import TaskConfig
+
+    env_kwargs = {"params": params, "steer_axis": steer_axis}
+    cfg = TaskConfig(**env_kwargs)
+    if cfg.substeps != 1:
+        raise ValueError("the NLP takes one integrator step per control step")
+    rim = (cfg.params.R, cfg.params.r)
+    nlp = _NLP(cfg.p, Limits.of(cfg), cfg.tableau.A, cfg.tableau.b, speed, horizon, rim)
+    return nlp, env_kwargs, rim
+
+
+def max_recoverable_roll(params, steer_axis: str, speed: float, horizon: float, sign: int,
+                         tol: float = math.radians(0.5), log=print) -> dict:
+    """The largest initial roll sign * alpha* (rad; steer and rates zero) from which
+    ``solve_recovery`` finds a recovery that the env ride confirms, by bisection on
+    [0, max_roll] to ``tol``. Returns alpha* (rad, magnitude) and every verdict."""
+    nlp, env_kwargs, rim = build_nlp(params, steer_axis, speed, horizon)
+    lo, hi, warm, verdicts = 0.0, nlp.limits.max_roll, None, []
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        r = solve_recovery(nlp, initial_state(sign * mid, speed, rim), warm)
+        ride = ride_in_env(env_kwargs, sign * mid, speed, r.torques) if r.recoverable else None
+        ok = bool(ride and ride["upright"])
+        verdicts.append({"roll_deg": math.degrees(sign * mid), "ipopt": r.statuses,
+                         "confirmed": ok, "seconds": r.seconds,
+                         "ride_ended": ride["ended"] if ride else None})
+        log(f"  v = {speed:g} m/s, roll {math.degrees(sign * mid):+7.3f} deg: "
+            f"{'recoverable (ride confirms)' if ok else 'not recoverable'} "
+            f"[{', '.join(r.statuses)}; {r.seconds:.0f} s]")
+        if ok:
+            lo, warm = mid, (r.states, r.torques)
+        else:
+            hi = mid
+    return {"alpha_star": lo, "verdicts": verdicts}
