@@ -44,8 +44,6 @@ SPEED_TOLERANCE = 0.05
 # difference of integrators cannot make a confirmed ride miss the real limits.
 BOX_FRACTION = 0.98
 PATH_BACKOFF = 1e-6
-# IPOPT on the NLP expanded to one SX graph (faster evaluations than MX calling SX).
-EXPAND = True
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,8 +77,8 @@ def step_function(p, dt: float, A, b, full: bool = False):
     ``casadi.Function`` (x, T) -> (x_next, stages) for the parameter vector ``p`` (numbers).
 
     ``full``: x is the 10-entry state; else the five ``RIDE_STATES``. ``stages`` (5, s):
-    roll, steer (their sines enter the margins) and nothing else is needed of the stage
-    states, but all five ride states of each stage are returned, one column per stage."""
+    the ride states of the s stage states, one column per stage (the NLP bounds their roll
+    and constraint margins)."""
     import casadi
 
     from ..model.casadi_model import state_derivative
@@ -139,7 +137,8 @@ class _NLP:
     """The multiple-shooting NLP of one bicycle, speed and horizon; ``x0`` is a parameter,
     so the same NLP decides every initial state at that speed."""
 
-    def __init__(self, p, limits: Limits, A, b, speed: float, horizon: float, rim):
+    def __init__(self, p, limits: Limits, A, b, speed: float, horizon: float, rim,
+                 ipopt_options=None):
         import casadi
 
         self.n = n = int(round(horizon / limits.dt))
@@ -167,8 +166,7 @@ class _NLP:
             U[1, :] / limits.max_wheel_torque)
         nlp = {"x": dec, "p": x0, "f": effort / n, "g": casadi.vertcat(*g)}
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": 300,
-                "expand": EXPAND,
-                "ipopt.tol": 1e-9, "ipopt.constr_viol_tol": 1e-9}
+                "ipopt.tol": 1e-9, "ipopt.constr_viol_tol": 1e-9, **(ipopt_options or {})}
         self.solver = casadi.nlpsol("recover", "ipopt", nlp, opts)
         self._bounds()
 
