@@ -22,7 +22,8 @@ from ..params import KERNEL_INDEX, BicycleParameters
 from . import _kernel
 
 __all__ = ["CPABicycle", "STATE_NAMES", "N_STATE", "Status", "state_derivative_into",
-           "accelerations", "constraint_margin_of", "margin_from_trig", "rolling_speed", "observables",
+           "accelerations", "constraint_margin_of", "margin_from_trig", "margin_terms_of_trig",
+           "solve_symmetric3", "rolling_speed", "observables",
            "SINGULAR_EPS",
            "X", "Y", "THETA", "CHI_F", "ALPHA", "PSI", "CHI", "ALPHA_DOT", "PSI_DOT", "CHI_DOT"]
 
@@ -52,12 +53,22 @@ class Status(enum.IntEnum):
     BAD_ACTION = 4   # an environment step was given a non-finite action (nothing moved)
 
 
+def margin_terms_of_trig(sa, ca, sp, cp, slam):
+    """(a_hat / w, cos^2 alpha_tilde), the two terms of the constraint margin. Plain Python
+    on purpose: ``casadi_model`` builds them on symbols, the compiled callers use
+    ``_margin_terms``."""
+    a = ca * cp - slam * sa * sp
+    s_tilde = ca * slam * sp + sa * cp
+    return a, 1.0 - s_tilde * s_tilde
+
+
+_margin_terms = njit(cache=True)(margin_terms_of_trig)
+
+
 @njit(cache=True)
 def margin_from_trig(sa, ca, sp, cp, slam):
     """min(a_hat / w, cos^2 alpha_tilde): both vanish where the constraints are singular."""
-    a = ca * cp - slam * sa * sp
-    s_tilde = ca * slam * sp + sa * cp
-    c2 = 1.0 - s_tilde * s_tilde
+    a, c2 = _margin_terms(sa, ca, sp, cp, slam)
     return a if a < c2 else c2
 
 
@@ -85,13 +96,9 @@ def observables(state, p):
     return energy, (p[_R_TORUS] + p[_R_CROWN] * ca) * cd, th_d
 
 
-@njit(cache=True)
-def accelerations(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p):
-    """(alpha_ddot, psi_ddot, chi_ddot): the generated M udot = f solved by cofactors (M is
-    symmetric positive definite on the domain). The lane kernels inline the same arithmetic
-    (tests/test_kernel_lanes.py checks the bits)."""
-    M00, M01, M02, M11, M12, M22, f0, f1, f2 = _kernel.mass_forcing(
-        sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p)
+def solve_symmetric3(M00, M01, M02, M11, M12, M22, f0, f1, f2):
+    """U with M u = f for the symmetric 3x3 M (upper triangle given), by cofactors. Plain
+    Python on purpose: ``casadi_model`` runs it on symbols, compiled code uses ``_solve3``."""
     c00 = M11 * M22 - M12 * M12
     c01 = M02 * M12 - M01 * M22
     c02 = M01 * M12 - M02 * M11
@@ -101,6 +108,17 @@ def accelerations(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p):
     det = M00 * c00 + M01 * c01 + M02 * c02
     return ((c00 * f0 + c01 * f1 + c02 * f2) / det, (c01 * f0 + c11 * f1 + c12 * f2) / det,
             (c02 * f0 + c12 * f1 + c22 * f2) / det)
+
+
+_solve3 = njit(cache=True)(solve_symmetric3)
+
+
+@njit(cache=True)
+def accelerations(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p):
+    """(alpha_ddot, psi_ddot, chi_ddot): the generated M udot = f solved by cofactors (M is
+    symmetric positive definite on the domain). The lane kernels inline the same arithmetic
+    (tests/test_kernel_lanes.py checks the bits)."""
+    return _solve3(*_kernel.mass_forcing(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p))
 
 
 @njit(cache=True)

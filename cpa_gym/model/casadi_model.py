@@ -30,7 +30,17 @@ import math
 
 from ..params import KERNEL_INDEX
 from . import _kernel_casadi as _k
-from .bicycle import ALPHA, ALPHA_DOT, CHI_DOT, N_STATE, PSI, PSI_DOT, THETA
+from .bicycle import (
+    ALPHA,
+    ALPHA_DOT,
+    CHI_DOT,
+    N_STATE,
+    PSI,
+    PSI_DOT,
+    THETA,
+    margin_terms_of_trig,
+    solve_symmetric3,
+)
 
 __all__ = ["accelerations", "state_derivative", "margin_terms", "derivative_function",
            "N_TORQUES"]
@@ -43,17 +53,7 @@ _LAM = KERNEL_INDEX["lam"]
 def accelerations(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p, m=math):
     """(alpha_ddot, psi_ddot, chi_ddot): M udot = f solved by the cofactors of
     ``bicycle.accelerations`` (the same operations in the same order)."""
-    M00, M01, M02, M11, M12, M22, f0, f1, f2 = _k.mass_forcing(
-        sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p, m)
-    c00 = M11 * M22 - M12 * M12
-    c01 = M02 * M12 - M01 * M22
-    c02 = M01 * M12 - M02 * M11
-    c11 = M00 * M22 - M02 * M02
-    c12 = M01 * M02 - M00 * M12
-    c22 = M00 * M11 - M01 * M01
-    det = M00 * c00 + M01 * c01 + M02 * c02
-    return ((c00 * f0 + c01 * f1 + c02 * f2) / det, (c01 * f0 + c11 * f1 + c12 * f2) / det,
-            (c02 * f0 + c12 * f1 + c22 * f2) / det)
+    return solve_symmetric3(*_k.mass_forcing(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p, m))
 
 
 def state_derivative(state, Ts, Tr, p, m=math) -> list:
@@ -73,9 +73,7 @@ def margin_terms(state, p, m=math) -> tuple:
     margin (``bicycle.margin_from_trig``). Smooth, so an NLP can bound each from below."""
     al, ps = state[ALPHA], state[PSI]
     sa, ca, sp, cp = m.sin(al), m.cos(al), m.sin(ps), m.cos(ps)
-    slam = m.sin(p[_LAM])
-    s_tilde = ca * slam * sp + sa * cp
-    return ca * cp - slam * sa * sp, 1.0 - s_tilde * s_tilde
+    return margin_terms_of_trig(sa, ca, sp, cp, m.sin(p[_LAM]))
 
 
 def derivative_function(name: str = "cpa_state_derivative", symbol: str = "SX"):
