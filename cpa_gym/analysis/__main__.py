@@ -276,25 +276,28 @@ def cmd_population(bike, out: Path, args) -> dict:
 
 
 def cmd_recoverable(bike, out: Path, args) -> dict:
-    """Largest recoverable initial roll per speed, both signs (``recoverable``), as JSON."""
+    """Largest recoverable initial roll per speed (``recoverable``), as JSON."""
     from .recoverable import max_recoverable_roll
 
-    rows, report = [], {"speeds": list(args.speeds), "horizon_s": args.horizon,
-                        "params": bike.params.to_dict(), "steer_axis": bike.steer_axis}
+    report = {"speeds": list(args.speeds), "horizon_s": args.horizon,
+              "params": bike.params.to_dict(), "steer_axis": bike.steer_axis,
+              "roll_tolerance_deg": args.roll_tol, "max_initial_roll_deg": [],
+              "bracket_deg": [], "mirror_agrees": [], "verdicts": []}
     for v in args.speeds:
-        res = {sign: max_recoverable_roll(bike.params, bike.steer_axis, v, args.horizon, sign,
-                                          math.radians(args.roll_tol))
-               for sign in (1, -1)}
-        rows.append({"positive": math.degrees(res[1]["alpha_star"]),
-                     "negative": math.degrees(res[-1]["alpha_star"]),
-                     "verdicts": res[1]["verdicts"] + res[-1]["verdicts"]})
-        print(f"v = {v:g} m/s: alpha* = +{rows[-1]['positive']:.2f} / "
-              f"-{rows[-1]['negative']:.2f} deg")
-    report["max_initial_roll_deg"] = [{"positive": r["positive"], "negative": r["negative"]}
-                                      for r in rows]
-    report["roll_tolerance_deg"] = args.roll_tol
-    report["verdicts"] = [r["verdicts"] for r in rows]
-    _write_json(Path(args.json) if args.json else out / "recoverable.json", report)
+        res = max_recoverable_roll(bike.params, bike.steer_axis, v, args.horizon,
+                                   math.radians(args.roll_tol))
+        report["max_initial_roll_deg"].append(math.degrees(res["alpha_star"]))
+        report["bracket_deg"].append([math.degrees(b) for b in res["bracket"]])
+        report["mirror_agrees"].append(res["mirror_agrees"])
+        report["verdicts"].append(res["verdicts"])
+        lo, hi = report["bracket_deg"][-1]
+        print(f"v = {v:g} m/s: alpha* = {lo:.2f} deg (not recoverable from {hi:.2f}; "
+              f"negative roll {'agrees' if res['mirror_agrees'] else 'DISAGREES'})", flush=True)
+        path = Path(args.json) if args.json else out / "recoverable.json"
+        _write_json(path, report)
+    from .figures import recoverable_figure
+
+    print(f"figure: {recoverable_figure([report], path.with_suffix('.png'))}")
     return report
 
 

@@ -15,7 +15,8 @@ import numpy as np
 from ..model.bicycle import ALPHA_DOT, CPABicycle, X, Y
 
 __all__ = ["eigenvalue_figure", "passive_figure", "turns_figure", "chapter5_runs",
-           "chapter5_figures", "controllability_figure", "CHAPTER5_SPEEDS"]
+           "chapter5_figures", "controllability_figure", "recoverable_figure",
+           "CHAPTER5_SPEEDS"]
 
 CHAPTER5_SPEEDS = (70.0, 65.0, 55.0)
 _COLORS = {70.0: "tab:blue", 65.0: "tab:green", 55.0: "tab:red"}
@@ -255,3 +256,31 @@ def chapter5_figures(bike: CPABicycle, out_dir, runs=None) -> list[Path]:
     fig.suptitle(f"Roll phase portraits (thesis fig. 5.5), {_title(bike)}", fontsize=10)
     paths.append(_save(fig, out_dir / "chapter5_phase.png"))
     return paths
+
+
+def recoverable_figure(reports, path, controllers=None) -> Path:
+    """The recoverable region over target speed x initial roll: alpha*(v) of each
+    ``recoverable`` report (one per horizon), its bracket shaded, every verdict marked
+    (dot: recoverable and confirmed by the ride; cross: no guess solved). ``controllers``:
+    {name: (speeds, largest recovered roll, deg)} drawn as dashed lines (``agents.ceiling``)."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.8, 4.2))
+    colors = ["tab:blue", "tab:green", "tab:purple", "tab:brown"]
+    for rep, c in zip(reports, colors):
+        v = np.asarray(rep["speeds"], dtype=np.float64)
+        lo, hi = np.asarray(rep["bracket_deg"], dtype=np.float64).T
+        ax.fill_between(v, lo, hi, color=c, alpha=0.2, lw=0)
+        ax.plot(v, lo, "-", color=c, lw=1.6, label=f"$\\alpha^*$, {rep['horizon_s']:g} s horizon")
+        for s, verdicts in zip(v, rep["verdicts"]):
+            for d in verdicts:
+                ax.plot(s, abs(d["roll_deg"]), "o" if d["recoverable"] else "x", ms=4,
+                        color=c, mfc=c if d["recoverable"] else "none", alpha=0.7)
+    for (name, (v, roll)), ls in zip((controllers or {}).items(), ["--", ":", "-."]):
+        ax.plot(v, roll, ls, color="0.3", lw=1.3, label=f"{name} (largest recovered)")
+    ax.axhline(45.0, color="tab:red", lw=0.8, ls=":", label="max_roll (episode ends)")
+    ax.set_xlabel("target speed (m/s)")
+    ax.set_ylabel("initial roll (deg), steer and rates zero")
+    ax.set_ylim(0, 47)
+    ax.legend(fontsize=8, loc="lower right")
+    ax.set_title("Recoverable within the torque limits (IPOPT, multiple shooting)", fontsize=10)
+    return _save(fig, path)

@@ -44,6 +44,12 @@ SPEED_TOLERANCE = 0.05
 # difference of integrators cannot make a confirmed ride miss the real limits.
 BOX_FRACTION = 0.98
 PATH_BACKOFF = 1e-6
+#: Steer bound (rad) on the NLP's nodes and stage states, so that IPOPT's iterates stay on
+#: this side of the steer fold; it cuts no state whose margin is above the env's limit
+#: (those have |psi| < 1.52 rad on the thesis bicycle, by a grid over roll and steer).
+STEER_LIMIT = 0.5 * math.pi
+#: Weight of the mean squared torques (as fractions of their limits) in the NLP's objective.
+EFFORT_WEIGHT = 0.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,66 +140,53 @@ def _guess(kind, x0, x_goal, n):
 
 
 class _NLP:
-    """The multiple-shooting NLP of one bicycle, speed and horizon; ``x0`` is a parameter,
-    so the same NLP decides every initial state at that speed."""
+    """The recovery NLP of one bicycle, speed and horizon (``shooting.LiftedShooting`` with
+    the torque effort as objective); ``x0`` is a parameter, so the same NLP decides every
+    initial state at that speed."""
 
     def __init__(self, p, limits: Limits, A, b, speed: float, horizon: float, rim,
-                 ipopt_options=None):
-        import casadi
+                 ipopt_options=None, compile=True, effort=EFFORT_WEIGHT):
+        from .shooting import LiftedShooting
 
         self.n = n = int(round(horizon / limits.dt))
         self.limits, self.speed = limits, speed
-        R_torus, r_crown = rim
-        F = step_function(p, limits.dt, A, b).map(n)
-        X = casadi.MX.sym("X", 5, n + 1)
-        U = casadi.MX.sym("U", 2, n)
-        x0 = casadi.MX.sym("x0", 5)
-        x_next, stages = F(X[:, :n], U)
-        lam = float(p[2])
-        sl = math.sin(lam)
-        al, ps = stages[0, :], stages[1, :]
-        sa, ca, sp, cp = casadi.sin(al), casadi.cos(al), casadi.sin(ps), casadi.cos(ps)
-        s_tilde = ca * sl * sp + sa * cp
-        margins = casadi.vertcat(casadi.vec(ca * cp - sl * sa * sp),
-                                 casadi.vec(1.0 - s_tilde * s_tilde))
-        xN = X[:, n]
-        speed_N = (R_torus + r_crown * casadi.cos(xN[0])) * xN[4]
-        g = [casadi.vec(X[:, 0] - x0), casadi.vec(X[:, 1:] - x_next), margins,
-             casadi.vec(casadi.horzcat(X[0, 1:], al)), xN[:4], speed_N]
-        self.n_margin, self.n_roll = int(margins.numel()), n + int(al.numel())
-        dec = casadi.vertcat(casadi.vec(X), casadi.vec(U))
-        effort = casadi.sumsqr(U[0, :] / limits.max_steer_torque) + casadi.sumsqr(
-            U[1, :] / limits.max_wheel_torque)
-        nlp = {"x": dec, "p": x0, "f": effort / n, "g": casadi.vertcat(*g)}
-        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": 300,
-                "ipopt.tol": 1e-9, "ipopt.constr_viol_tol": 1e-9, **(ipopt_options or {})}
-        self.solver = casadi.nlpsol("recover", "ipopt", nlp, opts)
+        u_weight = [effort / (n * limits.max_steer_torque ** 2),
+                    effort / (n * limits.max_wheel_torque ** 2)]
+        self.shooting = LiftedShooting(p, limits.dt, A, b, n, u_weight, rim=rim,
+                                       ipopt_options=ipopt_options, compile=compile)
+        self.solver = self.shooting.solver
         self._bounds()
 
     def _bounds(self):
-        n, lim = self.n, self.limits
-        box = np.array(UPRIGHT_BOX) * BOX_FRACTION
-        tol = SPEED_TOLERANCE * BOX_FRACTION
+        sh, lim = self.shooting, self.limits
+        L, nS = sh.layout, sh.n * sh.S
         roll = lim.max_roll - PATH_BACKOFF
-        eq = np.zeros(5 * (n + 1))
-        self.lbg = np.concatenate([eq, np.full(self.n_margin, lim.min_margin + PATH_BACKOFF),
-                                   np.full(self.n_roll, -roll), -box,
+        lbx, ubx = np.full(L.size, -np.inf), np.full(L.size, np.inf)
+        for idx in (L.X(np.arange(self.n + 1), 0), L.Z(np.arange(nS), 0)):
+            lbx[idx], ubx[idx] = -roll, roll
+        for idx in (L.X(np.arange(self.n + 1), 1), L.Z(np.arange(nS), 1)):
+            lbx[idx], ubx[idx] = -STEER_LIMIT, STEER_LIMIT
+        for c, T in enumerate((lim.max_steer_torque, lim.max_wheel_torque)):
+            lbx[L.U(np.arange(self.n), c)], ubx[L.U(np.arange(self.n), c)] = -T, T
+        box = np.array(UPRIGHT_BOX) * BOX_FRACTION
+        for c in range(4):
+            lbx[L.X(self.n, c)], ubx[L.X(self.n, c)] = -box[c], box[c]
+        tol = SPEED_TOLERANCE * BOX_FRACTION
+        self.lbx, self.ubx = lbx, ubx
+        self.lbg = np.concatenate([np.zeros(sh.M0), np.full(2 * nS, lim.min_margin + PATH_BACKOFF),
                                    [self.speed * (1 - tol)]])
-        self.ubg = np.concatenate([eq, np.full(self.n_margin, np.inf),
-                                   np.full(self.n_roll, roll), box, [self.speed * (1 + tol)]])
-        u_max = np.tile([lim.max_steer_torque, lim.max_wheel_torque], n)
-        self.lbx = np.concatenate([np.full(5 * (n + 1), -np.inf), -u_max])
-        self.ubx = np.concatenate([np.full(5 * (n + 1), np.inf), u_max])
+        self.ubg = np.concatenate([np.zeros(sh.M0), np.full(2 * nS, np.inf),
+                                   [self.speed * (1 + tol)]])
 
     def solve(self, x0, X, U):
-        """(success, IPOPT status, ride states (n + 1, 5), torques (n, 2)) from guess X, U."""
-        n = self.n
-        z0 = np.concatenate([X.reshape(-1), U.reshape(-1)])   # column-major vec of (5, n+1)
+        """(success, IPOPT status, ride states (n + 1, 5), torques (n, 2)) from guess X, U
+        (the stage values of the guess are those of one explicit step from each node)."""
+        sh = self.shooting
+        Z, Acc = sh.stage_values(X, U)
+        z0 = sh.layout.pack(X, U, Z, Acc)
         sol = self.solver(x0=z0, p=x0, lbg=self.lbg, ubg=self.ubg, lbx=self.lbx, ubx=self.ubx)
         status = self.solver.stats()["return_status"]
-        z = np.array(sol["x"]).ravel()
-        Xs = z[:5 * (n + 1)].reshape(n + 1, 5)
-        Us = z[5 * (n + 1):].reshape(n, 2)
+        Xs, Us, _, _ = sh.layout.unpack(np.array(sol["x"]).ravel())
         ok = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
         return ok, status, Xs, Us
 
@@ -263,26 +256,40 @@ def build_nlp(params, steer_axis: str, speed: float, horizon: float) -> tuple:
     return nlp, env_kwargs, rim
 
 
-def max_recoverable_roll(params, steer_axis: str, speed: float, horizon: float, sign: int,
+def _verdict(nlp, env_kwargs, rim, speed, roll, warm, log) -> tuple[dict, Recovery]:
+    r = solve_recovery(nlp, initial_state(roll, speed, rim), warm)
+    ride = ride_in_env(env_kwargs, roll, speed, r.torques) if r.recoverable else None
+    ok = bool(ride and ride["upright"])
+    log(f"  v = {speed:g} m/s, roll {math.degrees(roll):+7.3f} deg: "
+        f"{'recoverable (ride confirms)' if ok else 'not recoverable'} "
+        f"[{', '.join(r.statuses)}; {r.seconds:.0f} s]")
+    return {"roll_deg": math.degrees(roll), "recoverable": ok, "ipopt": r.statuses,
+            "seconds": r.seconds, "ride_ended": ride["ended"] if ride else None}, r
+
+
+def max_recoverable_roll(params, steer_axis: str, speed: float, horizon: float,
                          tol: float = math.radians(0.5), log=print) -> dict:
-    """The largest initial roll sign * alpha* (rad; steer and rates zero) from which
-    ``solve_recovery`` finds a recovery that the env ride confirms, by bisection on
-    [0, max_roll] to ``tol``. Returns alpha* (rad, magnitude) and every verdict."""
+    """The largest initial roll alpha* (rad; steer and rates zero) from which
+    ``solve_recovery`` finds a recovery that the env ride confirms: bisection on
+    [0, max_roll] to ``tol`` for positive roll, then both ends of the final bracket decided
+    again with negative roll (the mirror image; a symmetric bicycle must give the same
+    verdicts). Returns alpha*, the bracket, whether the mirror agreed, and every verdict."""
     nlp, env_kwargs, rim = build_nlp(params, steer_axis, speed, horizon)
     lo, hi, warm, verdicts = 0.0, nlp.limits.max_roll, None, []
     while hi - lo > tol:
         mid = 0.5 * (lo + hi)
-        r = solve_recovery(nlp, initial_state(sign * mid, speed, rim), warm)
-        ride = ride_in_env(env_kwargs, sign * mid, speed, r.torques) if r.recoverable else None
-        ok = bool(ride and ride["upright"])
-        verdicts.append({"roll_deg": math.degrees(sign * mid), "ipopt": r.statuses,
-                         "confirmed": ok, "seconds": r.seconds,
-                         "ride_ended": ride["ended"] if ride else None})
-        log(f"  v = {speed:g} m/s, roll {math.degrees(sign * mid):+7.3f} deg: "
-            f"{'recoverable (ride confirms)' if ok else 'not recoverable'} "
-            f"[{', '.join(r.statuses)}; {r.seconds:.0f} s]")
-        if ok:
+        v, r = _verdict(nlp, env_kwargs, rim, speed, mid, warm, log)
+        verdicts.append(v)
+        if v["recoverable"]:
             lo, warm = mid, (r.states, r.torques)
         else:
             hi = mid
-    return {"alpha_star": lo, "verdicts": verdicts}
+    mirror = []
+    for roll, expect in ((-lo, True), (-hi, False)):
+        if roll == 0.0 or abs(roll) >= nlp.limits.max_roll:
+            continue        # upright is recoverable and max_roll ends the episode: no solve
+        v, _ = _verdict(nlp, env_kwargs, rim, speed, roll, None, log)
+        verdicts.append(v)
+        mirror.append(v["recoverable"] == expect)
+    return {"alpha_star": lo, "bracket": (lo, hi), "mirror_agrees": all(mirror),
+            "verdicts": verdicts}

@@ -1,0 +1,88 @@
+"""cpa_gym.analysis.shooting: the hand-assembled Jacobian and Hessian of the stage-lifted
+NLP equal CasADi's automatic derivatives of the same constraints and objective, the
+compiled stage functions equal their symbolic originals, and the explicit Runge-Kutta
+steps of the environment satisfy the lifted equations."""
+
+import numpy as np
+import pytest
+
+from cpa_gym import BicycleParameters, CPABicycle
+from cpa_gym.integrate import step_states, tableau
+
+casadi = pytest.importorskip("casadi")
+
+from cpa_gym.analysis import shooting  # noqa: E402
+from cpa_gym.model.bicycle import ALPHA, ALPHA_DOT, CHI_DOT, PSI, PSI_DOT  # noqa: E402
+
+RIDE = [ALPHA, PSI, ALPHA_DOT, PSI_DOT, CHI_DOT]
+
+
+def _nlp(draw, n=3, compile=False):
+    rng = np.random.default_rng(draw)
+    params = BicycleParameters.thesis() if draw == 0 else BicycleParameters.sample(rng, 0.2)
+    bike = CPABicycle(params)
+    tb = tableau("vern8")
+    nlp = shooting.LiftedShooting(bike.p, 0.02, tb.A, tb.b, n, [0.3, 2.0],
+                                  x_weight=[1.0, 2.0, 0.5, 0.1, 1e-2],
+                                  x_ref=[0.0, 0.0, 0.0, 0.0, 20.0],
+                                  rim=(params.R, params.r), compile=compile)
+    return nlp, bike, rng
+
+
+@pytest.mark.parametrize("draw", [0, 1])
+def test_assembled_derivatives_equal_casadi_autodiff(draw):
+    nlp, _, rng = _nlp(draw)
+    L = nlp.layout
+    auto_jac = casadi.Function("aj", [nlp.w, nlp.x0], [casadi.jacobian(nlp.g, nlp.w)])
+    lam_f, lam_g = casadi.MX.sym("lf"), casadi.MX.sym("lg", nlp.n_g)
+    lag = lam_f * nlp.f + casadi.dot(lam_g, nlp.g)
+    auto_hess = casadi.Function("ah", [nlp.w, nlp.x0, lam_f, lam_g],
+                                [casadi.triu(casadi.hessian(lag, nlp.w)[0])])
+    for _ in range(3):
+        w = rng.normal(scale=0.4, size=L.size)
+        w[L.X(np.arange(L.n + 1), 4)] = rng.uniform(5, 40)
+        x0 = rng.normal(size=5)
+        lg = rng.normal(size=nlp.n_g)
+        J = casadi.densify(nlp.jac_g(w, x0)[1])
+        J_ref = casadi.densify(auto_jac(w, x0))
+        assert float(casadi.norm_inf(J - J_ref)) <= 1e-12 * float(casadi.norm_inf(J_ref))
+        H = casadi.densify(nlp.hess_lag(w, x0, 0.7, lg))
+        H_ref = casadi.densify(auto_hess(w, x0, 0.7, lg))
+        assert float(casadi.norm_inf(H - H_ref)) <= 1e-12 * float(casadi.norm_inf(H_ref))
+
+
+def test_compiled_stage_functions_equal_the_symbolic_ones():
+    compiled, symbolic = shooting.stage_functions(True), shooting.stage_functions(False)
+    if not compiled.compiled:
+        pytest.skip("no C compiler here")
+    p = CPABicycle().p
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        w, mu = rng.normal(size=10), rng.normal(size=3)
+        for name, args in (("res", (w, p)), ("jac", (w, p)), ("hess", (w, mu, p)),
+                           ("margin", (w[:2], 0.3)), ("margin_jac", (w[:2], 0.3)),
+                           ("margin_hess", (w[:2], mu[:2], 0.3))):
+            a = np.array(getattr(compiled, name)(*args))
+            b = np.array(getattr(symbolic, name)(*args))
+            assert np.array_equal(a, b), name
+
+
+@pytest.mark.parametrize("draw", [0, 2])
+def test_environment_steps_satisfy_the_lifted_equations(draw):
+    """Nodes from the environment's own integrator (step_states), stage values from one
+    explicit step per node: every equality row (X_0, stages, steps, residuals) vanishes
+    to round-off, so a solution of the NLP is a sequence of environment steps."""
+    n = 4
+    nlp, bike, rng = _nlp(draw, n)
+    s = bike.upright_state(25.0, alpha=0.3, psi=-0.1, alpha_dot=0.4, psi_dot=-0.2)
+    U = rng.uniform(-1, 1, (n, 2))
+    X = [s[RIDE]]
+    for k in range(n):
+        s, status = step_states(bike.p, s, U[k, 0], U[k, 1])
+        assert status == 0
+        X.append(s[RIDE])
+    X = np.array(X)
+    Z, A = nlp.stage_values(X, U)
+    g = np.array(nlp.jac_g(nlp.layout.pack(X, U, Z, A), X[0])[0]).ravel()
+    scale = np.abs(X).max()
+    assert np.abs(g[:nlp.M0]).max() <= 1e-10 * scale
