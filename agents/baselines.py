@@ -239,7 +239,14 @@ class PathLQRPolicy(LQRPolicy):
 _FACTORIES = {PassivePolicy.name: lambda env: PassivePolicy(),
               LQRPolicy.name: LQRPolicy.from_env,
               "lqr-nominal": nominal_lqr,
-              PathLQRPolicy.name: PathLQRPolicy.from_env}
+              PathLQRPolicy.name: PathLQRPolicy.from_env,
+              "mpc": lambda env: _mpc(env)}
+
+def _mpc(env):
+    from .mpc import MPCPolicy      # needs casadi (the dev extra)
+
+    return MPCPolicy.from_env(env)
+
 
 #: The baseline controllers, by the name the CLIs and reports use.
 BASELINES = tuple(_FACTORIES)

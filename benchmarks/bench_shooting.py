@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import platform
 import time
 
@@ -34,6 +35,16 @@ def nested(cfg, n):
     g = casadi.vertcat(casadi.vec(X[:, 0] - x0), casadi.vec(X[:, 1:] - x_next),
                        casadi.vec(stages[0, :]), casadi.vec(stages[1, :]))
     return casadi.vertcat(casadi.vec(X), casadi.vec(U)), x0, g
+
+
+def cpu() -> str:
+    """The CPU as /proc/cpuinfo names it (model name, family, model), else the platform's."""
+    try:
+        info = dict(line.split(":", 1) for line in open("/proc/cpuinfo") if ":" in line)
+        return (f"{info['model name'].strip()} (family {info['cpu family'].strip()}, model "
+                f"{info['model'].strip()}), {os.cpu_count()} cores")
+    except (OSError, KeyError):
+        return platform.processor() or platform.machine()
 
 
 def best(f, args, rounds):
@@ -73,9 +84,10 @@ def main():
     ll = np.ones(sh.n_g)
 
     t_jn, t_hn = best(jac_n, (wn, x0), a.rounds), best(hess_n, (wn, x0, ln), a.rounds)
-    t_jl = best(sh.jac_g, (wl, x0), a.rounds)
-    t_hl = best(sh.hess_lag, (wl, x0, 1.0, ll), a.rounds)
-    print(f"{platform.processor() or platform.machine()}, {n} steps of 0.02 s, Verner 8; "
+    pl = np.r_[x0, np.zeros(5)]
+    t_jl = best(sh.jac_g, (wl, pl), a.rounds)
+    t_hl = best(sh.hess_lag, (wl, pl, 1.0, ll), a.rounds)
+    print(f"{cpu()}, {n} steps of 0.02 s, Verner 8; "
           f"lifted stage functions compiled: {sh.fn.compiled}")
     print(f"{'':24s}{'nested (CasADi AD)':>20s}{'lifted':>12s}{'ratio':>8s}")
     print(f"{'Jacobian of g (s)':24s}{t_jn:20.3f}{t_jl:12.4f}{t_jn / t_jl:8.1f}")

@@ -23,9 +23,7 @@ def _nlp(draw, n=3, compile=False):
     bike = CPABicycle(params)
     tb = tableau("vern8")
     nlp = shooting.LiftedShooting(bike.p, 0.02, tb.A, tb.b, n, [0.3, 2.0],
-                                  x_weight=[1.0, 2.0, 0.5, 0.1, 1e-2],
-                                  x_ref=[0.0, 0.0, 0.0, 0.0, 20.0],
-                                  rim=(params.R, params.r), compile=compile)
+                                  x_weight=[1.0, 2.0, 0.5, 0.1, 1e-2], rim=(params.R, params.r), compile=compile)
     return nlp, bike, rng
 
 
@@ -33,15 +31,15 @@ def _nlp(draw, n=3, compile=False):
 def test_assembled_derivatives_equal_casadi_autodiff(draw):
     nlp, _, rng = _nlp(draw)
     L = nlp.layout
-    auto_jac = casadi.Function("aj", [nlp.w, nlp.x0], [casadi.jacobian(nlp.g, nlp.w)])
+    auto_jac = casadi.Function("aj", [nlp.w, nlp.P], [casadi.jacobian(nlp.g, nlp.w)])
     lam_f, lam_g = casadi.MX.sym("lf"), casadi.MX.sym("lg", nlp.n_g)
     lag = lam_f * nlp.f + casadi.dot(lam_g, nlp.g)
-    auto_hess = casadi.Function("ah", [nlp.w, nlp.x0, lam_f, lam_g],
+    auto_hess = casadi.Function("ah", [nlp.w, nlp.P, lam_f, lam_g],
                                 [casadi.triu(casadi.hessian(lag, nlp.w)[0])])
     for _ in range(3):
         w = rng.normal(scale=0.4, size=L.size)
         w[L.X(np.arange(L.n + 1), 4)] = rng.uniform(5, 40)
-        x0 = rng.normal(size=5)
+        x0 = np.r_[rng.normal(size=5), 0.1, -0.2, 0.0, 0.3, 20.0]   # state, reference
         lg = rng.normal(size=nlp.n_g)
         J = casadi.densify(nlp.jac_g(w, x0)[1])
         J_ref = casadi.densify(auto_jac(w, x0))
@@ -83,6 +81,6 @@ def test_environment_steps_satisfy_the_lifted_equations(draw):
         X.append(s[RIDE])
     X = np.array(X)
     Z, A = nlp.stage_values(X, U)
-    g = np.array(nlp.jac_g(nlp.layout.pack(X, U, Z, A), X[0])[0]).ravel()
+    g = np.array(nlp.jac_g(nlp.layout.pack(X, U, Z, A), np.r_[X[0], np.zeros(5)])[0]).ravel()
     scale = np.abs(X).max()
     assert np.abs(g[:nlp.M0]).max() <= 1e-10 * scale

@@ -184,7 +184,8 @@ class _NLP:
         sh = self.shooting
         Z, Acc = sh.stage_values(X, U)
         z0 = sh.layout.pack(X, U, Z, Acc)
-        sol = self.solver(x0=z0, p=x0, lbg=self.lbg, ubg=self.ubg, lbx=self.lbx, ubx=self.ubx)
+        sol = self.solver(x0=z0, p=np.r_[x0, np.zeros(5)], lbg=self.lbg, ubg=self.ubg,
+                          lbx=self.lbx, ubx=self.ubx)
         status = self.solver.stats()["return_status"]
         Xs, Us, _, _ = sh.layout.unpack(np.array(sol["x"]).ravel())
         ok = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")

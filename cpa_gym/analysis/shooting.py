@@ -239,13 +239,14 @@ class LiftedShooting:
     """The NLP  min f(w)  s.t. the dynamics, margins and terminal speed, of ``n`` steps of
     ``h`` s with tableau (A, b) for the parameter vector ``p``; x0 is the NLP parameter.
 
-    ``u_weight`` (2,) and ``x_weight`` (5,): f = sum_k (u_weight . U_k^2) + sum over nodes
-    1..n of x_weight . (X_k - x_ref)^2, with ``x_ref`` (5,) fixed here (zeros by default).
+    The NLP's parameter is (x0, x_ref), 10 numbers: the initial ride state and the nodes'
+    reference. ``u_weight`` (2,) and ``x_weight`` (5,): f = sum_k (u_weight . U_k^2) + sum
+    over nodes 1..n of x_weight . (X_k - x_ref)^2.
     ``rim`` = (R, r): the terminal speed is (R + r cos alpha_n) chi_dot_n. ``solver``: the
     ``casadi.nlpsol`` (IPOPT) with ``jac_g`` and ``hess_lag`` given; ``ipopt_options``
     are merged into its options."""
 
-    def __init__(self, p, h, A, b, n, u_weight, x_weight=None, x_ref=None, rim=(0.0, 0.0),
+    def __init__(self, p, h, A, b, n, u_weight, x_weight=None, rim=(0.0, 0.0),
                  ipopt_options=None, compile=True):
         import casadi
 
@@ -266,14 +267,16 @@ class LiftedShooting:
         self.n_g = self.M0 + 2 * nS + 1
         self.iN = (int(L.X(self.n, 0)), int(L.X(self.n, 4)))
         self.w = casadi.MX.sym("w", L.size)
-        self.x0 = casadi.MX.sym("x0", N_RIDE)
+        # the NLP's parameter: the initial ride state, then the reference of the nodes
+        self.P = casadi.MX.sym("p", 2 * N_RIDE)
+        self.x0, self.xr = self.P[:N_RIDE], self.P[N_RIDE:]
         self.g = self._constraints()
-        self.f = self._objective(u_weight, x_weight, x_ref)
+        self.f = self._objective(u_weight, x_weight)
         jac, hess, lam_f, lam_g = self._jacobian(), *self._hessian()
         F = casadi.Function
-        self.jac_g = F("nlp_jac_g", [self.w, self.x0], [self.g, jac], ["x", "p"],
+        self.jac_g = F("nlp_jac_g", [self.w, self.P], [self.g, jac], ["x", "p"],
                        ["g", "jac_g_x"])
-        self.hess_lag = F("nlp_hess_l", [self.w, self.x0, lam_f, lam_g], [hess],
+        self.hess_lag = F("nlp_hess_l", [self.w, self.P, lam_f, lam_g], [hess],
                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": 100,
                 "ipopt.tol": 1e-9, "ipopt.constr_viol_tol": 1e-9,
@@ -282,7 +285,7 @@ class LiftedShooting:
                 # must not differentiate g for the bound and parameter multipliers
                 "no_nlp_grad": True, "calc_lam_p": False, "calc_lam_x": False,
                 "calc_f": False, "calc_g": False, **(ipopt_options or {})}
-        self.solver = casadi.nlpsol("lifted", "ipopt", {"x": self.w, "p": self.x0,
+        self.solver = casadi.nlpsol("lifted", "ipopt", {"x": self.w, "p": self.P,
                                                         "f": self.f, "g": self.g}, opts)
 
     def _stage_inputs(self):
@@ -309,20 +312,25 @@ class LiftedShooting:
                               casadi.vec(self.fn.margin.map(nS)(Q, sl)),
                               (R_t + r_c * casadi.cos(w[ia])) * w[ic])
 
-    def _objective(self, u_weight, x_weight, x_ref):
+    def _objective(self, u_weight, x_weight):
         import casadi
 
         L, n = self.layout, self.n
-        diag, ref = np.zeros(L.size), np.zeros(L.size)
+        diag = np.zeros(L.size)
         for c in range(N_U):
             diag[L.U(np.arange(n), c)] = float(u_weight[c])
+        # the reference of node entry (k, c) is xr[c]: w - E xr with E a constant 0/1 matrix
+        rows, cols = [], []
         if x_weight is not None:
-            xr = np.zeros(N_RIDE) if x_ref is None else np.asarray(x_ref, np.float64)
             for c in range(N_RIDE):
                 idx = L.X(np.arange(1, n + 1), c)
-                diag[idx], ref[idx] = float(x_weight[c]), xr[c]
-        self.diag, self.ref = diag, ref
-        dw = self.w - casadi.DM(ref)
+                diag[idx] = float(x_weight[c])
+                rows += idx.tolist()
+                cols += [c] * n
+        self.diag = diag
+        E = casadi.DM(casadi.Sparsity.triplet(L.size, N_RIDE, rows, cols), 1.0) if rows else \
+            casadi.DM(L.size, N_RIDE)
+        dw = self.w - casadi.mtimes(E, self.xr)
         return casadi.dot(casadi.DM(diag) * dw, dw)
 
     def _jacobian(self):

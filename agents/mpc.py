@@ -1,0 +1,139 @@
+"""``mpc``: nonlinear model-predictive control on the exact CPA model (CasADi + IPOPT).
+
+At every control step, for each bicycle of the batch, IPOPT solves the stage-lifted
+multiple-shooting problem of ``cpa_gym.analysis.shooting`` from the observed ride state
+(roll, steer, their rates, and the rear-wheel rate from the observed speed, which is
+(R + r cos roll) chi_dot): ``HORIZON_STEPS`` steps of the control period with RK4 and
+piecewise-constant torques within the env's limits, |roll| <= max_roll and both
+constraint-margin terms >= min_margin at every stage, and the cost
+
+    sum_k  x_k' Q x_k + u_k' R u_k,    x = (roll, steer, roll rate, steer rate, chi_dot - target)
+
+with Bryson's weights of the ``lqr`` baseline (5 deg, 10 deg, 1 rad/s, 2 rad/s, 1 N m of
+steer torque) and 0.1 m/s of speed error per 0.5 N m of rear-wheel torque. The first torque
+is applied; the next solve starts from the previous solution shifted by one step. If IPOPT
+fails, the first torque of its last iterate is applied (it is within the limits; the count
+is in ``failures``). The model's heading is not predicted (it is cyclic in these states):
+this controller holds no heading, so it is judged on the upright criterion, not on the
+heading-inclusive balanced rate.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from cpa_gym.envs import OBS_NAMES
+from cpa_gym.integrate import tableau
+
+from .acting import SB3Predict
+from .tasks import task_info
+
+__all__ = ["MPCPolicy", "HORIZON_STEPS"]
+
+_I = {n: i for i, n in enumerate(OBS_NAMES)}
+#: Prediction horizon in control steps (0.02 s each).
+HORIZON_STEPS = 40
+#: Bryson scales: roll, steer (rad), their rates (rad/s), speed error (m/s); torques (N m).
+STATE_SCALE = (math.radians(5.0), math.radians(10.0), 1.0, 2.0, 0.1)
+TORQUE_SCALE = (1.0, 0.5)
+
+
+class MPCPolicy(SB3Predict):
+    """Nonlinear MPC (see the module docstring); ``seconds`` and ``solves`` count the time
+    spent in IPOPT and the solves made, ``failures`` the solves IPOPT did not finish."""
+
+    name = "mpc"
+
+    def __init__(self, bike, max_steer_torque, max_wheel_torque, dt, max_roll, min_margin,
+                 horizon_steps: int = HORIZON_STEPS, method: str = "rk4", max_iter: int = 30):
+        from cpa_gym.analysis.shooting import LiftedShooting
+
+        self.bike, self.dt = bike, float(dt)
+        self.max_t = np.array([max_steer_torque, max_wheel_torque], dtype=np.float64)
+        R, r = bike.params.R, bike.params.r
+        self.rim = (R, r)
+        tb = tableau(method)
+        x_w = [1.0 / s ** 2 for s in STATE_SCALE]
+        x_w[4] = 1.0 / (STATE_SCALE[4] / (R + r)) ** 2      # speed error in chi_dot units
+        u_w = [1.0 / s ** 2 for s in TORQUE_SCALE]
+        n = int(horizon_steps)
+        self.sh = LiftedShooting(bike.p, dt, tb.A, tb.b, n, u_w, x_weight=x_w, rim=self.rim,
+                                 ipopt_options={"ipopt.max_iter": int(max_iter),
+                                                "ipopt.tol": 1e-6,
+                                                "ipopt.constr_viol_tol": 1e-8})
+        L, nS = self.sh.layout, n * tb.stages
+        lbx, ubx = np.full(L.size, -np.inf), np.full(L.size, np.inf)
+        for idx in (L.X(np.arange(n + 1), 0), L.Z(np.arange(nS), 0)):
+            lbx[idx], ubx[idx] = -max_roll, max_roll
+        for idx in (L.X(np.arange(n + 1), 1), L.Z(np.arange(nS), 1)):
+            lbx[idx], ubx[idx] = -0.5 * math.pi, 0.5 * math.pi
+        for c in range(2):
+            lbx[L.U(np.arange(n), c)], ubx[L.U(np.arange(n), c)] = -self.max_t[c], self.max_t[c]
+        self.lbx, self.ubx = lbx, ubx
+        self.lbg = np.r_[np.zeros(self.sh.M0), np.full(2 * nS, min_margin), -np.inf]
+        self.ubg = np.r_[np.zeros(self.sh.M0), np.full(2 * nS, np.inf), np.inf]
+        self.warm: list = []
+        self.seconds, self.solves, self.failures = 0.0, 0, 0
+
+    @classmethod
+    def from_env(cls, env, **kw) -> MPCPolicy:
+        """For the bicycle, limits and control period of a (single or vector) env."""
+        t = task_info(env)
+        cfg = getattr(env, "unwrapped", env).cfg
+        return cls(t.bike, t.max_steer_torque, t.max_wheel_torque, t.dt, float(cfg.max_roll),
+                   float(cfg.min_margin), **kw)
+
+    def reset(self, n_envs: int) -> None:
+        """Forget the warm starts of ``n_envs`` episodes."""
+        self.warm = [None] * n_envs
+
+    def _shifted(self, w):
+        """The previous solution one step on (the last step repeated)."""
+        X, U, Z, A = self.sh.layout.unpack(w)
+        S = self.sh.S
+        return self.sh.layout.pack(np.vstack([X[1:], X[-1:]]), np.vstack([U[1:], U[-1:]]),
+                                   np.vstack([Z[S:], Z[-S:]]), np.vstack([A[S:], A[-S:]]))
+
+    def _cold(self, x):
+        X = np.repeat(x[None, :], self.sh.n + 1, axis=0)
+        U = np.zeros((self.sh.n, 2))
+        Z, A = self.sh.stage_values(X, U)
+        return self.sh.layout.pack(X, U, Z, A)
+
+    def solve(self, x, chi_ref, warm=None):
+        """(torques (2,) N m, the solution vector) from ride state ``x`` (5,)."""
+        w0 = self._shifted(warm) if warm is not None else self._cold(x)
+        t = time.perf_counter()
+        sol = self.sh.solver(x0=w0, p=np.r_[x, 0.0, 0.0, 0.0, 0.0, chi_ref], lbx=self.lbx,
+                             ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
+        self.seconds += time.perf_counter() - t
+        self.solves += 1
+        if not self.sh.solver.stats()["success"]:
+            self.failures += 1
+        w = np.array(sol["x"]).ravel()
+        return np.clip(self.sh.layout.unpack(w)[1][0], -self.max_t, self.max_t), w
+
+    def act(self, obs, episode_start=None, deterministic=True):
+        """Actions in [-1, 1] for a batch of observations (one IPOPT solve per row)."""
+        obs = np.atleast_2d(np.asarray(obs, dtype=np.float64))
+        n = obs.shape[0]
+        if len(self.warm) != n:
+            self.reset(n)
+        start = (np.zeros(n, bool) if episode_start is None
+                 else np.asarray(episode_start, bool).reshape(n))
+        R, r = self.rim
+        out = np.zeros((n, 2))
+        for i in range(n):
+            if start[i]:
+                self.warm[i] = None
+            roll = obs[i, _I["roll"]]
+            chi = obs[i, _I["speed"]] / (R + r * math.cos(roll))
+            x = np.array([roll, obs[i, _I["steer"]], obs[i, _I["roll_rate"]],
+                          obs[i, _I["steer_rate"]], chi])
+            chi_ref = obs[i, _I["target_speed"]] / (R + r)
+            T, self.warm[i] = self.solve(x, chi_ref, self.warm[i])
+            out[i] = T / self.max_t
+        return np.clip(out, -1.0, 1.0).astype(np.float32)
