@@ -242,8 +242,9 @@ _FACTORIES = {PassivePolicy.name: lambda env: PassivePolicy(),
               PathLQRPolicy.name: PathLQRPolicy.from_env,
               "mpc": lambda env: _mpc(env)}
 
+
 def _mpc(env):
-    from .mpc import MPCPolicy      # needs casadi (the dev extra)
+    from .mpc import MPCPolicy  # needs casadi (the dev extra)
 
     return MPCPolicy.from_env(env)
 

@@ -8,9 +8,10 @@ A controller's recovery is a torque history within the limits, so no controller 
 recover a roll the optimiser called unrecoverable: a controller above the ceiling means a
 false "not recoverable" verdict (or a bug in one of the two), and the command says so.
 
-``python -m agents.ceiling REPORT.json [--policy lqr agents/pretrained/full-range ...]
-[--step 0.25]`` prints, per speed, alpha*, each controller's largest recovered roll on a
-grid of ``--step`` degrees and the gap.
+``python -m agents.ceiling REPORT.json [--policy lqr agents/pretrained/full-range mpc ...]
+[--step 0.25] [--bisect mpc] [--json OUT] [--figure PNG]`` prints, per speed, alpha*, each
+controller's largest recovered roll (on a grid of ``--step`` degrees, or by bisection for
+the slow ones) and the gap.
 """
 
 from __future__ import annotations
@@ -27,7 +28,8 @@ from cpa_gym.model.bicycle import ALPHA, ALPHA_DOT, PSI, PSI_DOT
 
 from .tasks import make_vec_env, task_info
 
-__all__ = ["recovered_at_horizon", "largest_recovered_roll", "ceiling_rows"]
+__all__ = ["recovered_at_horizon", "largest_recovered_roll", "bisect_recovered_roll",
+           "ceiling_rows"]
 
 DEFAULT_ENV_ID = "CPABicycleFullRange-v1"
 
@@ -71,14 +73,32 @@ def largest_recovered_roll(policy, speed, horizon, step_deg=0.25, max_deg=45.0, 
     return float(below), float(grid[ok].max()) if ok.any() else float("nan")
 
 
-def ceiling_rows(report: dict, policies: dict, step_deg=0.25) -> list[dict]:
+def bisect_recovered_roll(policy, speed, horizon, tol_deg=0.5, max_deg=45.0, **kw):
+    """(largest recovered roll, smallest not recovered), degrees, by bisection on
+    [0, max_deg]: for controllers too slow for a grid (``mpc``). It assumes the recovered
+    rolls form an interval from zero; the grid of ``largest_recovered_roll`` does not."""
+    lo, hi = 0.0, float(max_deg)
+    while hi - lo > tol_deg:
+        mid = 0.5 * (lo + hi)
+        if recovered_at_horizon(policy, speed, [mid], horizon, **kw)[0]:
+            lo = mid
+        else:
+            hi = mid
+    return lo, hi
+
+
+def ceiling_rows(report: dict, policies: dict, step_deg=0.25, bisect=()) -> list[dict]:
     """One row per speed of a ``recoverable`` report: alpha*, the first unrecoverable roll,
-    and each policy's largest recovered roll (contiguous and any)."""
+    and each policy's (largest recovered roll with every smaller one, largest recovered at
+    all); for the names in ``bisect`` (bisection to ``step_deg``): (largest recovered,
+    smallest not recovered)."""
     rows = []
     for v, (lo, hi) in zip(report["speeds"], report["bracket_deg"]):
         row = {"speed": v, "alpha_star": lo, "not_recoverable_from": hi}
         for name, pol in policies.items():
-            row[name] = largest_recovered_roll(pol, v, report["horizon_s"], step_deg)
+            row[name] = (bisect_recovered_roll(pol, v, report["horizon_s"], step_deg)
+                         if name in bisect else
+                         largest_recovered_roll(pol, v, report["horizon_s"], step_deg))
         rows.append(row)
     return rows
 
@@ -101,6 +121,11 @@ def main(argv=None) -> int:
     p.add_argument("report", help="JSON of python -m cpa_gym.analysis recoverable")
     p.add_argument("--policy", nargs="+", default=["lqr", "agents/pretrained/full-range"])
     p.add_argument("--step", type=float, default=0.25, help="roll grid, deg (default 0.25)")
+    p.add_argument("--bisect", nargs="*", default=["mpc"], metavar="NAME",
+                   help="policies measured by bisection instead of the grid (default: mpc)")
+    p.add_argument("--json", metavar="OUT", help="write the rows as JSON")
+    p.add_argument("--figure", metavar="PNG", help="the recoverable region with the "
+                   "controllers' largest recovered rolls")
     p.add_argument("--env", default=DEFAULT_ENV_ID)
     a = p.parse_args(argv)
     with open(a.report) as f:
@@ -108,12 +133,25 @@ def main(argv=None) -> int:
     probe = make_vec_env(a.env, 1, {})
     policies = {spec.rstrip("/").split("/")[-1]: make_policy(spec, probe) for spec in a.policy}
     probe.close()
-    rows = ceiling_rows(report, policies, a.step)
+    rows = ceiling_rows(report, policies, a.step, a.bisect)
     print(f"horizon {report['horizon_s']:g} s; largest initial roll recovered with every "
-          f"smaller one on a {a.step:g} deg grid, and its gap to alpha*")
+          f"smaller one on a {a.step:g} deg grid (by bisection for {', '.join(a.bisect)}), "
+          "and its gap to alpha*")
     print(_table(rows, list(policies)))
-    bad = [(r["speed"], n, r[n][1]) for r in rows for n in policies
-           if math.isfinite(r[n][1]) and r[n][1] >= r["not_recoverable_from"]]
+    if a.json:
+        with open(a.json, "w") as f:
+            json.dump({"report": a.report, "horizon_s": report["horizon_s"], "step_deg": a.step,
+                       "bisect": a.bisect, "rows": rows}, f, indent=1)
+    if a.figure:
+        from cpa_gym.analysis.figures import recoverable_figure
+
+        ctl = {n: ([r["speed"] for r in rows], [r[n][0] for r in rows]) for n in policies}
+        print(f"figure: {recoverable_figure([report], a.figure, ctl)}")
+    def top(r, n):      # the largest roll the policy was seen to recover
+        return r[n][0] if n in a.bisect else r[n][1]
+
+    bad = [(r["speed"], n, top(r, n)) for r in rows for n in policies
+           if math.isfinite(top(r, n)) and top(r, n) >= r["not_recoverable_from"]]
     for v, n, roll in bad:
         print(f"ABOVE THE CEILING: {n} recovers {roll:.2f} deg at {v:g} m/s", file=sys.stderr)
     return 1 if bad else 0

@@ -260,7 +260,8 @@ def chapter5_figures(bike: CPABicycle, out_dir, runs=None) -> list[Path]:
 
 def recoverable_figure(reports, path, controllers=None) -> Path:
     """The recoverable region over target speed x initial roll: alpha*(v) of each
-    ``recoverable`` report (one per horizon), its bracket shaded, every verdict marked
+    ``recoverable`` report (one per horizon), the region below it lightly and the bisection's
+    last bracket darker shaded, every verdict marked
     (dot: recoverable and confirmed by the ride; cross: no guess solved). ``controllers``:
     {name: (speeds, largest recovered roll, deg)} drawn as dashed lines (``agents.ceiling``)."""
     plt = _plt()
@@ -269,9 +270,10 @@ def recoverable_figure(reports, path, controllers=None) -> Path:
     for rep, c in zip(reports, colors):
         v = np.asarray(rep["speeds"], dtype=np.float64)
         lo, hi = np.asarray(rep["bracket_deg"], dtype=np.float64).T
-        ax.fill_between(v, lo, hi, color=c, alpha=0.2, lw=0)
+        ax.fill_between(v, 0.0, lo, color=c, alpha=0.08, lw=0)
+        ax.fill_between(v, lo, hi, color=c, alpha=0.35, lw=0)
         ax.plot(v, lo, "-", color=c, lw=1.6, label=f"$\\alpha^*$, {rep['horizon_s']:g} s horizon")
-        for s, verdicts in zip(v, rep["verdicts"]):
+        for s, verdicts in zip(v, rep.get("verdicts", [])):
             for d in verdicts:
                 ax.plot(s, abs(d["roll_deg"]), "o" if d["recoverable"] else "x", ms=4,
                         color=c, mfc=c if d["recoverable"] else "none", alpha=0.7)
