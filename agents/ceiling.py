@@ -9,7 +9,7 @@ recover a roll the optimiser called unrecoverable: a controller above the ceilin
 false "not recoverable" verdict (or a bug in one of the two), and the command says so.
 
 ``python -m agents.ceiling REPORT.json [--policy lqr agents/pretrained/full-range mpc ...]
-[--step 0.25] [--bisect mpc] [--json OUT] [--figure PNG]`` prints, per speed, alpha*, each
+[--step 0.25] [--bisect mpc] [--json OUT] [--figure PNG [--also REPORT ...]]`` prints, per speed, alpha*, each
 controller's largest recovered roll (on a grid of ``--step`` degrees, or by bisection for
 the slow ones) and the gap.
 """
@@ -119,6 +119,8 @@ def main(argv=None) -> int:
 
     p = argparse.ArgumentParser(prog="python -m agents.ceiling", description=__doc__.split("\n\n")[0])
     p.add_argument("report", help="JSON of python -m cpa_gym.analysis recoverable")
+    p.add_argument("--also", nargs="*", default=[], metavar="REPORT",
+                   help="more reports (other horizons) to draw in the figure")
     p.add_argument("--policy", nargs="+", default=["lqr", "agents/pretrained/full-range"])
     p.add_argument("--step", type=float, default=0.25, help="roll grid, deg (default 0.25)")
     p.add_argument("--bisect", nargs="*", default=["mpc"], metavar="NAME",
@@ -146,7 +148,11 @@ def main(argv=None) -> int:
         from cpa_gym.analysis.figures import recoverable_figure
 
         ctl = {n: ([r["speed"] for r in rows], [r[n][0] for r in rows]) for n in policies}
-        print(f"figure: {recoverable_figure([report], a.figure, ctl)}")
+        others = []
+        for path in a.also:
+            with open(path) as f:
+                others.append(json.load(f))
+        print(f"figure: {recoverable_figure([report, *others], a.figure, ctl)}")
     def top(r, n):      # the largest roll the policy was seen to recover
         return r[n][0] if n in a.bisect else r[n][1]
 

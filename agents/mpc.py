@@ -34,8 +34,8 @@ from .tasks import task_info
 __all__ = ["MPCPolicy", "HORIZON_STEPS"]
 
 _I = {n: i for i, n in enumerate(OBS_NAMES)}
-#: Prediction horizon in control steps (0.02 s each): 1.2 s. ``python -m agents.mpc_tuning``
-#: at 0.56 m/s (2-core AMD EPYC, 2026-12-17, three other jobs running): from an initial roll
+#: Prediction horizon in control steps (0.02 s each): 1.2 s. ``python -m agents.mpc_tuning
+#: --max-roll 20`` at 0.56 m/s (2-core AMD EPYC, 2026-12-17, three other jobs running): from an initial roll
 #: alone, 20 steps recover nothing into the box at 3 s, 40 steps 15.94 deg, 60 steps 16.56 deg
 #: (the optimum alpha* lies in [16.52, 16.88]), at 86 / 182 / 231 ms per solve.
 HORIZON_STEPS = 60

@@ -1,8 +1,8 @@
 """The MPC's horizon, by measurement: for each horizon, the largest initial roll the ``mpc``
 brings into the recovery box at 3 s (``agents.ceiling.bisect_recovered_roll``, 0.5 deg on
-[0, 20]) and its time per solve.
+[0, --max-roll]) and its time per solve.
 
-    python -m agents.mpc_tuning [--speed 0.56] [--horizons 20 40 60]
+    python -m agents.mpc_tuning [--speed 0.56] [--horizons 20 40 60] [--max-roll 45]
 """
 
 from __future__ import annotations
@@ -22,12 +22,13 @@ def main(argv=None) -> int:
     p.add_argument("--speed", type=float, default=0.56, help="target speed, m/s")
     p.add_argument("--horizons", type=int, nargs="+", default=[20, 40, 60],
                    help="prediction horizons, control steps")
+    p.add_argument("--max-roll", type=float, default=45.0, help="bisection's upper end, deg")
     a = p.parse_args(argv)
     venv = make_vec_env("CPABicycleFullRange-v1", 1, {})
     for steps in a.horizons:
         mpc = MPCPolicy.from_env(venv, horizon_steps=steps)
         t = time.perf_counter()
-        lo, hi = bisect_recovered_roll(mpc, a.speed, 3.0, 0.5, 20.0)
+        lo, hi = bisect_recovered_roll(mpc, a.speed, 3.0, 0.5, a.max_roll)
         print(f"{a.speed:g} m/s, horizon {steps} steps: recovers {lo:.2f} deg (not {hi:.2f}); "
               f"{mpc.seconds / mpc.solves * 1e3:.0f} ms per solve, {mpc.failures} of "
               f"{mpc.solves} solves unfinished; {time.perf_counter() - t:.0f} s", flush=True)
