@@ -1,6 +1,7 @@
 """No controller beats the optimum: the LQR (and, slow-marked, the MPC) ridden from an initial
 roll never reaches the recovery box from a roll that the committed ``recoverable`` report
-(docs/data/recoverable_3s.json, from ``python -m cpa_gym.analysis recoverable``) calls
+(docs/data/recoverable_3s.json and _5s.json, from ``python -m cpa_gym.analysis
+recoverable``) calls
 unrecoverable, and agents.ceiling's measure agrees with a hand-rolled episode."""
 
 import json
@@ -15,11 +16,11 @@ from agents.ceiling import largest_recovered_roll, recovered_at_horizon
 from agents.tasks import make_vec_env
 from cpa_gym.analysis.recoverable import SPEED_TOLERANCE, UPRIGHT_BOX
 
-REPORT = Path(__file__).resolve().parents[1] / "docs" / "data" / "recoverable_3s.json"
+DATA = Path(__file__).resolve().parents[1] / "docs" / "data"
 
 
-def _report():
-    with open(REPORT) as f:
+def _report(name="recoverable_3s.json"):
+    with open(DATA / name) as f:
         return json.load(f)
 
 
@@ -30,9 +31,12 @@ def _lqr():
     return pol
 
 
-def test_the_lqr_never_recovers_a_roll_called_unrecoverable():
-    rep, lqr = _report(), _lqr()
-    assert rep["horizon_s"] == 3.0 and len(rep["speeds"]) == len(rep["bracket_deg"])
+@pytest.mark.parametrize("name, horizon", [("recoverable_3s.json", 3.0),
+                                           ("recoverable_5s.json", 5.0)])
+def test_the_lqr_never_recovers_a_roll_called_unrecoverable(name, horizon):
+    rep, lqr = _report(name), _lqr()
+    assert rep["horizon_s"] == horizon and len(rep["speeds"]) == len(rep["bracket_deg"])
+    assert all(rep["mirror_agrees"])
     for v, (lo, hi) in zip(rep["speeds"], rep["bracket_deg"]):
         assert hi - lo <= rep["roll_tolerance_deg"] + 1e-9
         rolls = np.arange(0.0, 45.0, 0.5)
