@@ -1,8 +1,7 @@
 """The controllers beside the ceiling: from an initial roll alone (steer and rates zero, at
 the target speed), which rolls does each controller bring into the recovery box of
-``cpa_gym.analysis.recoverable`` (``UPRIGHT_BOX``, speed within ``SPEED_TOLERANCE``) at the
-horizon without the episode ending, against alpha*(v) of
-``python -m cpa_gym.analysis recoverable``.
+``cpa_gym.analysis.recoverable`` (``in_recovery_box``) at the horizon without the episode
+ending, against alpha*(v) of ``python -m cpa_gym.analysis recoverable``.
 
 A controller's recovery is a torque history within the limits, so no controller may
 recover a roll the optimiser called unrecoverable: a controller above the ceiling means a
@@ -23,8 +22,7 @@ import sys
 
 import numpy as np
 
-from cpa_gym.analysis.recoverable import SPEED_TOLERANCE, UPRIGHT_BOX
-from cpa_gym.model.bicycle import ALPHA, ALPHA_DOT, PSI, PSI_DOT
+from cpa_gym.analysis.recoverable import in_recovery_box
 
 from .tasks import make_vec_env, task_info
 
@@ -55,11 +53,9 @@ def recovered_at_horizon(policy, speed: float, rolls_deg, horizon: float,
         act = np.asarray(policy.act(obs, episode_start=np.full(n, t == 0)), np.float32)
         obs, _, term, trunc, info = venv.step(act)
         alive &= ~(np.asarray(term) | np.asarray(trunc))
-    s = np.asarray(info["state"])
-    box = np.all(np.abs(s[:, [ALPHA, PSI, ALPHA_DOT, PSI_DOT]]) <= np.array(UPRIGHT_BOX), axis=1)
-    fast = np.abs(np.asarray(info["speed"]) - speed) <= SPEED_TOLERANCE * speed
+    ok = alive & in_recovery_box(info["state"], info["speed"], speed)
     venv.close()
-    return alive & box & fast
+    return ok
 
 
 def largest_recovered_roll(policy, speed, horizon, step_deg=0.25, max_deg=45.0, **kw):

@@ -27,6 +27,7 @@ import numpy as np
 
 from cpa_gym.envs import OBS_NAMES
 from cpa_gym.integrate import tableau
+from cpa_gym.params import KERNEL_INDEX
 
 from .acting import SB3Predict
 from .tasks import task_info
@@ -34,6 +35,7 @@ from .tasks import task_info
 __all__ = ["MPCPolicy", "HORIZON_STEPS"]
 
 _I = {n: i for i, n in enumerate(OBS_NAMES)}
+_LAM = KERNEL_INDEX["lam"]
 #: Prediction horizon in control steps (0.02 s each): 1.2 s. ``python -m agents.mpc_tuning
 #: --max-roll 20`` at 0.56 m/s (2-core AMD EPYC, 2026-12-17, three other jobs running): from an initial roll
 #: alone, 20 steps recover nothing into the box at 3 s, 40 steps 15.94 deg, 60 steps 16.56 deg
@@ -52,9 +54,9 @@ class MPCPolicy(SB3Predict):
 
     def __init__(self, bike, max_steer_torque, max_wheel_torque, dt, max_roll, min_margin,
                  horizon_steps: int = HORIZON_STEPS, method: str = "rk4", max_iter: int = 30):
+        from cpa_gym.analysis.recoverable import steer_limit
         from cpa_gym.analysis.shooting import LiftedShooting
 
-        self.bike, self.dt = bike, float(dt)
         self.max_t = np.array([max_steer_torque, max_wheel_torque], dtype=np.float64)
         R, r = bike.params.R, bike.params.r
         self.rim = (R, r)
@@ -67,17 +69,9 @@ class MPCPolicy(SB3Predict):
                                  ipopt_options={"ipopt.max_iter": int(max_iter),
                                                 "ipopt.tol": 1e-6,
                                                 "ipopt.constr_viol_tol": 1e-8})
-        L, nS = self.sh.layout, n * tb.stages
-        lbx, ubx = np.full(L.size, -np.inf), np.full(L.size, np.inf)
-        for idx in (L.X(np.arange(n + 1), 0), L.Z(np.arange(nS), 0)):
-            lbx[idx], ubx[idx] = -max_roll, max_roll
-        for idx in (L.X(np.arange(n + 1), 1), L.Z(np.arange(nS), 1)):
-            lbx[idx], ubx[idx] = -0.5 * math.pi, 0.5 * math.pi
-        for c in range(2):
-            lbx[L.U(np.arange(n), c)], ubx[L.U(np.arange(n), c)] = -self.max_t[c], self.max_t[c]
-        self.lbx, self.ubx = lbx, ubx
-        self.lbg = np.r_[np.zeros(self.sh.M0), np.full(2 * nS, min_margin), -np.inf]
-        self.ubg = np.r_[np.zeros(self.sh.M0), np.full(2 * nS, np.inf), np.inf]
+        steer = steer_limit(math.sin(bike.p[_LAM]), max_roll, min_margin)
+        self.lbx, self.ubx = self.sh.variable_bounds(max_roll, steer, self.max_t)
+        self.lbg, self.ubg = self.sh.constraint_bounds(min_margin)
         self.warm: list = []
         self.seconds, self.solves, self.failures = 0.0, 0, 0
 

@@ -64,3 +64,21 @@ def test_command_line_parses():
                                    "--json", "x.json"])
     assert a.command == "recoverable" and a.speeds == [0.8, 1.2] and a.horizon == 2.0
     assert a.json == "x.json"
+
+
+@pytest.mark.parametrize("lam", [0.2, 0.349, 0.45, 0.6])
+def test_the_steer_bound_cuts_no_admissible_state(lam):
+    """Random (roll, steer) pairs with both margin terms >= min_margin and |roll| <= max_roll
+    all lie within the NLP's steer bound, which is at least pi/2."""
+    from cpa_gym.model.bicycle import margin_terms_of_trig
+
+    max_roll, min_margin = math.radians(45.0), 0.25
+    bound = rc.steer_limit(math.sin(lam), max_roll, min_margin)
+    assert bound >= 0.5 * math.pi
+    rng = np.random.default_rng(int(lam * 1000))
+    a, s = rng.uniform(-max_roll, max_roll, 200_000), rng.uniform(-math.pi, math.pi, 200_000)
+    m = np.minimum(*margin_terms_of_trig(np.sin(a), np.cos(a), np.sin(s), np.cos(s),
+                                         math.sin(lam)))
+    admissible = m >= min_margin
+    assert admissible.sum() > 1000
+    assert np.abs(s[admissible]).max() <= bound

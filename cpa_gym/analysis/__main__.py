@@ -1,7 +1,7 @@
 """Command line: ``python -m cpa_gym.analysis stability|turns|passive|figures|population|recoverable``.
 
-Prints tables and writes CSV, JSON (and PNG for ``figures``, ``stability`` and
-``population``) into ``--out``.
+Prints tables and writes CSV, JSON (and PNG for ``figures``, ``stability``, ``population``
+and ``recoverable``) into ``--out`` (``recoverable``: beside ``--json`` if given).
 """
 
 from __future__ import annotations
@@ -277,15 +277,18 @@ def cmd_population(bike, out: Path, args) -> dict:
 
 def cmd_recoverable(bike, out: Path, args) -> dict:
     """Largest recoverable initial roll per speed (``recoverable``), as JSON."""
+    from .figures import recoverable_figure
     from .recoverable import max_recoverable_roll
 
-    report = {"speeds": list(args.speeds), "horizon_s": args.horizon,
+    path = Path(args.json) if args.json else out / "recoverable.json"
+    report = {"speeds": [], "horizon_s": args.horizon,
               "params": bike.params.to_dict(), "steer_axis": bike.steer_axis,
               "roll_tolerance_deg": args.roll_tol, "max_initial_roll_deg": [],
               "bracket_deg": [], "mirror_agrees": [], "verdicts": []}
     for v in args.speeds:
         res = max_recoverable_roll(bike.params, bike.steer_axis, v, args.horizon,
                                    math.radians(args.roll_tol))
+        report["speeds"].append(v)
         report["max_initial_roll_deg"].append(math.degrees(res["alpha_star"]))
         report["bracket_deg"].append([math.degrees(b) for b in res["bracket"]])
         report["mirror_agrees"].append(res["mirror_agrees"])
@@ -293,10 +296,7 @@ def cmd_recoverable(bike, out: Path, args) -> dict:
         lo, hi = report["bracket_deg"][-1]
         print(f"v = {v:g} m/s: alpha* = {lo:.2f} deg (not recoverable from {hi:.2f}; "
               f"negative roll {'agrees' if res['mirror_agrees'] else 'DISAGREES'})", flush=True)
-        path = Path(args.json) if args.json else out / "recoverable.json"
-        _write_json(path, report)
-    from .figures import recoverable_figure
-
+        _write_json(path, report)     # after every speed: a stopped run keeps what it had
     print(f"figure: {recoverable_figure([report], path.with_suffix('.png'))}")
     return report
 

@@ -7,8 +7,10 @@ condition on the way?
 The decision problem is the environment's own: piecewise-constant torques per control step
 (``dt``, within ``max_steer_torque`` and ``max_wheel_torque``), and one step of the
 environment's fixed-step method (its Butcher tableau, Verner 8 by default) per control
-step, written in CasADi on ``cpa_gym.model.casadi_model`` (``step_function``; equal to
-``cpa_gym.integrate.step_states`` to 1e-8, tests/test_recoverable.py). Every integrator
+step, in the stage-lifted form of ``cpa_gym.analysis.shooting`` (whose equations the
+environment's own steps satisfy to round-off, tests/test_shooting.py; ``step_function``
+is the same step as one CasADi expression, equal to ``cpa_gym.integrate.step_states`` to
+1e-8, tests/test_recoverable.py). Every integrator
 stage state and every accepted state keeps |roll| <= ``max_roll`` and both constraint-margin
 terms >= ``min_margin`` (the environment checks |roll| < pi/2 only at the stages, so this is
 on the safe side). At the horizon the state must lie in ``UPRIGHT_BOX`` and the forward
@@ -28,10 +30,12 @@ import math
 
 import numpy as np
 
-from ..model.bicycle import ALPHA, ALPHA_DOT, CHI_DOT, N_STATE, PSI, PSI_DOT
+from ..model.bicycle import ALPHA, ALPHA_DOT, CHI_DOT, N_STATE, PSI, PSI_DOT, margin_terms_of_trig
+from ..params import KERNEL_INDEX
 
 __all__ = ["RIDE_STATES", "UPRIGHT_BOX", "SPEED_TOLERANCE", "Limits", "step_function",
-           "Recovery", "solve_recovery", "ride_in_env"]
+           "Recovery", "solve_recovery", "ride_in_env", "in_recovery_box", "steer_limit",
+           "max_recoverable_roll"]
 
 #: The states the NLP carries (the others are cyclic), in this order.
 RIDE_STATES = (ALPHA, PSI, ALPHA_DOT, PSI_DOT, CHI_DOT)
@@ -39,18 +43,25 @@ RIDE_STATES = (ALPHA, PSI, ALPHA_DOT, PSI_DOT, CHI_DOT)
 UPRIGHT_BOX = (math.radians(1.0), math.radians(5.0), math.radians(2.0), math.radians(10.0))
 #: Largest relative error of the forward speed at the horizon.
 SPEED_TOLERANCE = 0.05
+_LAM = KERNEL_INDEX["lam"]
 # The NLP's box is this fraction of UPRIGHT_BOX / SPEED_TOLERANCE and its path limits are
 # backed off by PATH_BACKOFF, so that IPOPT's 1e-8 constraint tolerance and the 1e-8
 # difference of integrators cannot make a confirmed ride miss the real limits.
 BOX_FRACTION = 0.98
 PATH_BACKOFF = 1e-6
-#: Steer bound (rad) on the NLP's nodes and stage states, so that IPOPT's iterates stay on
-#: this side of the steer fold; it cuts no state whose margin is above the env's limit
-#: (those have |psi| < 1.52 rad on the thesis bicycle, by a grid over roll and steer).
-STEER_LIMIT = 0.5 * math.pi
-#: Weight of the mean squared torques (as fractions of their limits) in the NLP's objective.
-EFFORT_WEIGHT = 0.0
-
+def steer_limit(sin_lam: float, max_roll: float, min_margin: float) -> float:
+    """Steer bound (rad) for the NLP's nodes and stage states, so that IPOPT's iterates stay
+    near the admissible states: the largest |psi| at which both margin terms reach
+    ``min_margin`` for some |roll| <= ``max_roll`` (a grid of 0.5 deg x 0.0005 rad, plus two
+    grid steps), and at least pi/2. It cuts no admissible state: with max_roll 45 deg and
+    min_margin 0.25 the largest admissible |psi| is 1.559 rad on the thesis bicycle (caster
+    0.349 rad), so the bound is pi/2 there; a caster of 0.45 rad needs 1.65 rad."""
+    a = np.radians(np.arange(-90, 91)) * (max_roll / (0.5 * np.pi))
+    psi = np.arange(0.0, np.pi, 0.0005)
+    m = np.minimum(*margin_terms_of_trig(np.sin(a)[:, None], np.cos(a)[:, None],
+                                         np.sin(psi)[None, :], np.cos(psi)[None, :], sin_lam))
+    ok = (m >= min_margin).any(axis=0)
+    return max(0.5 * math.pi, float(psi[ok].max()) + 0.001) if ok.any() else 0.5 * math.pi
 
 @dataclasses.dataclass(frozen=True)
 class Limits:
@@ -140,43 +151,36 @@ def _guess(kind, x0, x_goal, n):
 
 
 class _NLP:
-    """The recovery NLP of one bicycle, speed and horizon (``shooting.LiftedShooting`` with
-    the torque effort as objective); ``x0`` is a parameter, so the same NLP decides every
-    initial state at that speed."""
+    """The recovery NLP of one bicycle, speed and horizon (``shooting.LiftedShooting``);
+    ``x0`` is a parameter, so the same NLP decides every initial state at that speed.
+
+    It is a feasibility problem: no objective, so IPOPT stops at the first point that meets
+    every constraint. (With the mean squared torques as objective it reached a feasible
+    point as soon, then spent hundreds of iterations lowering the effort.)"""
 
     def __init__(self, p, limits: Limits, A, b, speed: float, horizon: float, rim,
-                 ipopt_options=None, compile=True, effort=EFFORT_WEIGHT):
+                 ipopt_options=None, compile=True):
         from .shooting import LiftedShooting
 
         self.n = n = int(round(horizon / limits.dt))
         self.limits, self.speed = limits, speed
-        u_weight = [effort / (n * limits.max_steer_torque ** 2),
-                    effort / (n * limits.max_wheel_torque ** 2)]
-        self.shooting = LiftedShooting(p, limits.dt, A, b, n, u_weight, rim=rim,
+        self.shooting = LiftedShooting(p, limits.dt, A, b, n, (0.0, 0.0), rim=rim,
                                        ipopt_options=ipopt_options, compile=compile)
         self.solver = self.shooting.solver
         self._bounds()
 
     def _bounds(self):
         sh, lim = self.shooting, self.limits
-        L, nS = sh.layout, sh.n * sh.S
-        roll = lim.max_roll - PATH_BACKOFF
-        lbx, ubx = np.full(L.size, -np.inf), np.full(L.size, np.inf)
-        for idx in (L.X(np.arange(self.n + 1), 0), L.Z(np.arange(nS), 0)):
-            lbx[idx], ubx[idx] = -roll, roll
-        for idx in (L.X(np.arange(self.n + 1), 1), L.Z(np.arange(nS), 1)):
-            lbx[idx], ubx[idx] = -STEER_LIMIT, STEER_LIMIT
-        for c, T in enumerate((lim.max_steer_torque, lim.max_wheel_torque)):
-            lbx[L.U(np.arange(self.n), c)], ubx[L.U(np.arange(self.n), c)] = -T, T
+        steer = steer_limit(math.sin(float(sh.p[_LAM])), lim.max_roll, lim.min_margin)
+        self.lbx, self.ubx = sh.variable_bounds(lim.max_roll - PATH_BACKOFF, steer,
+                                                (lim.max_steer_torque, lim.max_wheel_torque))
         box = np.array(UPRIGHT_BOX) * BOX_FRACTION
         for c in range(4):
-            lbx[L.X(self.n, c)], ubx[L.X(self.n, c)] = -box[c], box[c]
+            idx = sh.layout.X(self.n, c)
+            self.lbx[idx], self.ubx[idx] = -box[c], box[c]
         tol = SPEED_TOLERANCE * BOX_FRACTION
-        self.lbx, self.ubx = lbx, ubx
-        self.lbg = np.concatenate([np.zeros(sh.M0), np.full(2 * nS, lim.min_margin + PATH_BACKOFF),
-                                   [self.speed * (1 - tol)]])
-        self.ubg = np.concatenate([np.zeros(sh.M0), np.full(2 * nS, np.inf),
-                                   [self.speed * (1 + tol)]])
+        self.lbg, self.ubg = sh.constraint_bounds(
+            lim.min_margin + PATH_BACKOFF, (self.speed * (1 - tol), self.speed * (1 + tol)))
 
     def solve(self, x0, X, U):
         """(success, IPOPT status, ride states (n + 1, 5), torques (n, 2)) from guess X, U
@@ -190,6 +194,15 @@ class _NLP:
         Xs, Us, _, _ = sh.layout.unpack(np.array(sol["x"]).ravel())
         ok = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
         return ok, status, Xs, Us
+
+
+def in_recovery_box(states, speed, target) -> np.ndarray:
+    """Whether full states (..., 10) at forward speed(s) ``speed`` lie in ``UPRIGHT_BOX``
+    with the speed within ``SPEED_TOLERANCE`` of ``target``."""
+    s = np.asarray(states, dtype=np.float64)
+    box = np.all(np.abs(s[..., [ALPHA, PSI, ALPHA_DOT, PSI_DOT]]) <= np.array(UPRIGHT_BOX),
+                 axis=-1)
+    return box & (np.abs(np.asarray(speed) - target) <= SPEED_TOLERANCE * target)
 
 
 def initial_state(roll: float, speed: float, rim) -> np.ndarray:
@@ -236,11 +249,8 @@ def ride_in_env(env_kwargs: dict, roll: float, speed: float, torques) -> dict:
             ended = info.get("reason", "ended")
             break
     s = info["state"]
-    final = s[list(RIDE_STATES)]
-    box = np.abs(final[:4]) <= np.array(UPRIGHT_BOX)
-    speed_ok = abs(info["speed"] - speed) <= SPEED_TOLERANCE * speed
-    return {"ended": ended, "final": final, "speed": info["speed"],
-            "upright": bool(box.all() and speed_ok and not ended)}
+    return {"ended": ended, "final": s[list(RIDE_STATES)], "speed": info["speed"],
+            "upright": bool(in_recovery_box(s, info["speed"], speed) and not ended)}
 
 
 def build_nlp(params, steer_axis: str, speed: float, horizon: float) -> tuple:

@@ -22,8 +22,9 @@ evaluates the same functions, slower). ``python benchmarks/bench_shooting.py`` t
 Decision vector w = (X (n+1, 5), U (n, 2), Z (n S, 5), a (n S, 3)), each row-major, stage
 row i = k S + s. Constraints g = (linear rows: X_0 = x0, the stage and step equations;
 stage residuals (3 per stage); the two constraint-margin terms of every stage state;
-the terminal forward speed). Simple bounds carry the torque limits and the roll/steer
-limits of nodes and stage states, so IPOPT's iterates never leave the model's domain.
+the terminal forward speed). ``variable_bounds`` puts the torque limits and the roll and
+steer limits of nodes and stage states into simple bounds, which IPOPT's iterates never
+leave, so they stay inside the model's domain.
 """
 
 from __future__ import annotations
@@ -375,6 +376,26 @@ class LiftedShooting:
                               casadi.vec(self.fn.hess.map(nS)(W, MU, pv)),
                               casadi.vec(self.fn.margin_hess.map(nS)(Q, NU, sl)), hspeed)
         return casadi.MX(sp, casadi.mtimes(P, vals)), lam_f, lam_g
+
+    def variable_bounds(self, max_roll, steer_limit, max_torques) -> tuple:
+        """(lbx, ubx): |roll| <= ``max_roll`` and |steer| <= ``steer_limit`` at every node
+        and stage state, |T_c| <= ``max_torques[c]``; every other variable free."""
+        L, nodes, stages = self.layout, np.arange(self.n + 1), np.arange(self.n * self.S)
+        lbx, ubx = np.full(L.size, -np.inf), np.full(L.size, np.inf)
+        for c, bound in ((0, max_roll), (1, steer_limit)):
+            for idx in (L.X(nodes, c), L.Z(stages, c)):
+                lbx[idx], ubx[idx] = -bound, bound
+        for c in range(N_U):
+            idx = L.U(np.arange(self.n), c)
+            lbx[idx], ubx[idx] = -max_torques[c], max_torques[c]
+        return lbx, ubx
+
+    def constraint_bounds(self, min_margin, speed=(-np.inf, np.inf)) -> tuple:
+        """(lbg, ubg): the equations hold, both margin terms >= ``min_margin`` at every
+        stage, the terminal forward speed within ``speed`` (low, high)."""
+        nS = self.n * self.S
+        return (np.r_[np.zeros(self.M0), np.full(2 * nS, min_margin), speed[0]],
+                np.r_[np.zeros(self.M0), np.full(2 * nS, np.inf), speed[1]])
 
     def stage_values(self, X, U):
         """(Z (n S, 5), a (n S, 3)): the stages of one explicit step from each node X_k with
