@@ -26,9 +26,39 @@ from .acting import SB3Predict
 from .tasks import task_info
 
 __all__ = ["BASELINES", "BALANCE_BASELINES", "PassivePolicy", "LQRPolicy", "PathLQRPolicy", "nominal_lqr",
-           "make_baseline"]
+           "make_baseline", "YawIntegral"]
 
 _I = {n: i for i, n in enumerate(OBS_NAMES)}
+
+
+class YawIntegral:
+    """The heading change since each episode's start, from the observed yaw rate
+    (trapezoidal rule, control period ``dt``): the heading error of a controller that holds
+    the heading at reset on a task without a commanded heading. The first observation of an
+    episode is at the reset heading."""
+
+    def __init__(self, dt: float):
+        self.dt = float(dt)
+        self.reset(0)
+
+    def reset(self, n_envs: int) -> None:
+        """Zero the integrals of ``n_envs`` episodes."""
+        self.yaw = np.zeros(n_envs)
+        self.last_rate = np.full(n_envs, np.nan)
+
+    def __call__(self, obs, start) -> np.ndarray:
+        """The integrals after observations ``obs`` (rows), ``start`` marking the rows whose
+        episode has just begun."""
+        rate = obs[:, _I["yaw_rate"]]
+        if self.yaw.shape != rate.shape:
+            self.reset(rate.shape[0])
+        self.yaw[start] = 0.0
+        self.last_rate[start] = np.nan
+        prev = np.where(np.isnan(self.last_rate), rate, self.last_rate)
+        step = ~start & ~np.isnan(self.last_rate)
+        self.yaw[step] += 0.5 * (prev[step] + rate[step]) * self.dt
+        self.last_rate = rate.copy()
+        return self.yaw
 
 
 class PassivePolicy(SB3Predict):
@@ -91,8 +121,7 @@ class LQRPolicy(SB3Predict):
         self.gains = np.array([np.r_[lqr_gain(bike, c).ravel(), k]
                                for c, k in zip(self.chi_grid, heading_gain)])
         self.integral = np.zeros(0)
-        self.yaw = np.zeros(0)
-        self.last_rate = np.zeros(0)
+        self.yaw_integral = YawIntegral(dt)
 
     @classmethod
     def from_env(cls, env, **kw) -> LQRPolicy:
@@ -105,8 +134,7 @@ class LQRPolicy(SB3Predict):
     def reset(self, n_envs: int) -> None:
         """Clear the heading integrators and yaw-rate memories for ``n_envs`` episodes."""
         self.integral = np.zeros(n_envs)
-        self.yaw = np.zeros(n_envs)
-        self.last_rate = np.full(n_envs, np.nan)
+        self.yaw_integral.reset(n_envs)
 
     def gain(self, chi_dot):
         """The gain row(s) at rear-wheel rate(s) ``chi_dot``, interpolated in the schedule (clamped
@@ -118,16 +146,7 @@ class LQRPolicy(SB3Predict):
     def _heading_error(self, obs, start):
         if self.observes_heading:
             return obs[:, _I["heading_error"]]
-        # Heading change since the episode's start from the observed yaw rate: the first
-        # observation of an episode is at the reset heading.
-        rate = obs[:, _I["yaw_rate"]]
-        self.yaw[start] = 0.0
-        self.last_rate[start] = np.nan
-        prev = np.where(np.isnan(self.last_rate), rate, self.last_rate)
-        step = ~start & ~np.isnan(self.last_rate)
-        self.yaw[step] += 0.5 * (prev[step] + rate[step]) * self.dt
-        self.last_rate = rate.copy()
-        return self.yaw
+        return self.yaw_integral(obs, start)
 
     def act(self, obs, episode_start=None, deterministic=True):
         """Actions in [-1, 1] for a batch of observations (SB3's ``predict`` convention without the

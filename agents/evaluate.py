@@ -107,6 +107,11 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--compare", type=Path, nargs="+", help="report JSON files to plot together")
     ap.add_argument("--atlas", type=Path, metavar="PNG",
                     help="balanced-rate atlas over target speed x initial roll (+ JSON beside)")
+    ap.add_argument("--ceiling", type=Path, nargs="+", metavar="FILE.json",
+                    help="reports of python -m agents.state_ceiling on these initial states "
+                         "(the one of this task and --max-roll is used; in the atlas, one per "
+                         "roll): the fraction recoverable beside each policy's rates (also "
+                         "with --compare); exit 1 if a policy ends upright where it is not")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     return ap
 
@@ -118,12 +123,21 @@ def _compare(ap, a) -> int:
             ctx, rs = read_report(f)
         except (OSError, ValueError, KeyError) as e:
             ap.error(f"--compare: {one_line(e)}")
-        reports.update(rs)
+        for name, episodes in rs.items():     # one policy's episodes may span files
+            reports.setdefault(name, []).extend(episodes)
         weave = weave or ctx.get("weave_speed")
     if a.plot:
         success_plot(reports, a.plot, weave)
     print(format_table({k: summarize(v) for k, v in reports.items()}))
-    return 0
+    return _ceiling(a, reports, ctx.get("env_id"), (ctx.get("env_kwargs") or {}).get("init_roll"))
+
+
+def _ceiling(a, reports, env_id=None, init_roll=None) -> int:
+    if not a.ceiling:
+        return 0
+    from .state_ceiling import print_ceiling
+
+    return print_ceiling(a.ceiling, reports, env_id, init_roll)
 
 
 def _env_kwargs(ap, a) -> dict:
@@ -217,21 +231,35 @@ def _load_policies(ap, a, specs, kw, probe) -> dict:
 
 
 def _run_atlas(a, policies, kw, options, progress) -> int:
+    ceilings = ()
+    if a.ceiling:
+        from .state_ceiling import load_reports
+
+        ceilings = load_reports(a.ceiling)
     data = atlas(policies, a.episodes or 40, a.seed, a.speeds or ATLAS_SPEEDS,
                  a.rolls or ATLAS_ROLLS_DEG, a.env, kw, progress=progress,
-                 options=options)
+                 options=options, ceilings=ceilings)
     a.atlas.parent.mkdir(parents=True, exist_ok=True)
     atlas_plot(data, a.atlas)
     jpath = a.atlas.with_suffix(".json")
     from .rundir import atomic_write
 
     atomic_write(jpath, lambda p: p.write_text(json.dumps(data, indent=1)))
+    fmt = (lambda x: "   -" if x is None else f"{x:4.0%}")
+    if "ceiling" in data:
+        print(f"ceiling: recoverable fraction per target speed {data['speeds']} m/s")
+        for roll, row in zip(data["rolls_deg"], data["ceiling"]["recoverable"]):
+            print(f"  ±{roll:g}°: " + " ".join(fmt(x) for x in row))
     for name, rows in data["policies"].items():
-        print(f"{name}: balanced rate per target speed {data['speeds']} m/s")
-        for roll, s, sv in zip(data["rolls_deg"], rows["success"], rows["survival"]):
-            print(f"  ±{roll:g}°: " + " ".join(f"{x:4.0%}({y:.0%})" for x, y in zip(s, sv)))
+        print(f"{name}: balanced (upright) rate per target speed {data['speeds']} m/s")
+        for roll, s, u in zip(data["rolls_deg"], rows["success"], rows["upright"]):
+            print(f"  ±{roll:g}°: " + " ".join(f"{x:4.0%}({y:.0%})" for x, y in zip(s, u)))
     print(f"wrote {a.atlas} and {jpath}")
-    return 0
+    above = data.get("ceiling", {}).get("above", [])
+    for name, seed, v, roll in above:
+        print(f"ABOVE THE CEILING: {name} ends upright from seed {seed} at {v:g} m/s, "
+              f"±{roll:g}°, which its report calls unrecoverable", file=sys.stderr)
+    return 1 if above else 0
 
 
 def _run_evaluation(a, policies, kw, options, task, progress) -> int:
@@ -244,6 +272,10 @@ def _run_evaluation(a, policies, kw, options, task, progress) -> int:
     print(format_table(summaries))
     if a.speeds:
         print(format_speed_table(summaries))
+    for name, pol in policies.items():       # controllers that count their solver time
+        if getattr(pol, "solves", 0):
+            print(f"{name}: {pol.solves} solves, {1e3 * pol.seconds / pol.solves:.0f} ms per "
+                  f"solve (one per control step), {pol.failures} unfinished")
     if a.json:
         if a.params is not None:       # the file's name and its values, not the object
             kw = {**kw, "params": {"file": str(a.params), **kw["params"].to_dict()}}
@@ -255,7 +287,14 @@ def _run_evaluation(a, policies, kw, options, task, progress) -> int:
         success_plot(reports, a.plot, task.weave_speed, title=a.env)
     if a.strip:
         episode_strip(next(iter(policies.values())), a.strip, a.seed, kw, env_id=a.env)
-    return 0
+    return _ceiling(a, reports, a.env, _init_roll(a.env, kw))
+
+
+def _init_roll(env_id, kw) -> float:
+    env = make_env(env_id, kw)
+    roll = float(env.unwrapped.cfg.init_roll)
+    env.close()
+    return roll
 
 
 def _path_task_requested(args) -> bool:

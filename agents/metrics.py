@@ -1,8 +1,10 @@
 """What one episode of a policy measures, and their means over episodes.
 
-Two measures per episode, reported side by side:
+Three measures per episode, reported side by side:
 
 * *survived*: the episode reached its time limit (no capsize, no constraint singularity);
+* *upright*: balanced without the heading criterion (survived, and the roll and speed
+  criteria below): the bicycle ends upright at its speed, in whatever direction;
 * *balanced* (the ``success`` of the reports): it survived, its RMS roll over the last
   ``BALANCE_WINDOW`` (2 s) is at most ``BALANCE_MAX_RMS_ROLL_DEG`` (2 degrees), its mean
   speed over the same window is within ``BALANCE_SPEED_TOL`` (5 %) of the target, and its
@@ -74,11 +76,12 @@ def episode_result(seed: int, target: float, roll, speed, actions, reason: str,
         heading_rms = math.degrees(math.sqrt(float(np.mean(he[n - w:] ** 2)))) if n \
             else math.nan
     heading_ok = heading_error is None or heading_rms <= BALANCE_MAX_RMS_HEADING_DEG
-    balanced = bool(survived and final_rms <= BALANCE_MAX_RMS_ROLL_DEG
-                    and abs(final_v - target) <= BALANCE_SPEED_TOL * target and heading_ok)
+    upright = bool(survived and final_rms <= BALANCE_MAX_RMS_ROLL_DEG
+                   and abs(final_v - target) <= BALANCE_SPEED_TOL * target)
+    balanced = upright and heading_ok
     rms = (lambda x: math.sqrt(float(np.mean(x ** 2))) if n else math.nan)
     return dict(seed=int(seed), target_speed=float(target), success=balanced,
-                survived=bool(survived), reason=reason, time_upright=n * task.dt,
+                upright=upright, survived=bool(survived), reason=reason, time_upright=n * task.dt,
                 rms_roll_deg=math.degrees(rms(roll)), final_rms_roll_deg=final_rms,
                 heading_rms_deg=heading_rms,
                 mean_speed=float(np.mean(speed)) if n else math.nan, final_mean_speed=final_v,
@@ -89,11 +92,13 @@ def episode_result(seed: int, target: float, roll, speed, actions, reason: str,
 
 
 def summarize(results: list[dict]) -> dict:
-    """Means over episodes, overall and per target speed: ``success`` (balanced) and
-    ``survival`` are fractions in [0, 1]."""
+    """Means over episodes, overall and per target speed: ``success`` (balanced),
+    ``upright`` and ``survival`` are fractions in [0, 1]."""
     def agg(rs):
         m = (lambda k: float(np.mean([r[k] for r in rs])))
-        return dict(episodes=len(rs), success=m("success"), survival=m("survived"),
+        return dict(episodes=len(rs), success=m("success"),
+                    upright=float(np.mean([r.get("upright", math.nan) for r in rs])),
+                    survival=m("survived"),
                     time_upright=m("time_upright"), rms_roll_deg=m("rms_roll_deg"),
                     final_rms_roll_deg=float(np.mean([r["final_rms_roll_deg"] for r in rs
                                                       if r["survived"]] or [math.nan])),

@@ -7,15 +7,18 @@ multiple-shooting problem of ``cpa_gym.analysis.shooting`` from the observed rid
 piecewise-constant torques within the env's limits, |roll| <= max_roll and both
 constraint-margin terms >= min_margin at every stage, and the cost
 
-    sum_k  x_k' Q x_k + u_k' R u_k,    x = (roll, steer, roll rate, steer rate, chi_dot - target)
+    sum_k  x_k' Q x_k + q_h e_k^2 + u_k' R u_k,
+    x = (roll, steer, roll rate, steer rate, chi_dot - target),  e = heading error
 
-with Bryson's weights of the ``lqr`` baseline (5 deg, 10 deg, 1 rad/s, 2 rad/s, 1 N m of
-steer torque) and 0.1 m/s of speed error per 0.5 N m of rear-wheel torque. The first torque
-is applied; the next solve starts from the previous solution shifted by one step. If IPOPT
+with Bryson's weights of the ``lqr`` baseline (5 deg, 10 deg, 1 rad/s, 2 rad/s, 20 deg of
+heading, 1 N m of steer torque) and 0.1 m/s of speed error per 0.5 N m of rear-wheel torque.
+The heading is predicted by the exact model too (its nodes and the stage yaw rates from the
+no-slip constraints, ``LiftedShooting(heading=True)``), from the observed ``heading_error``
+on the tasks with a commanded heading, else from the observed yaw rate integrated since
+the episode's start (the heading at reset is held, as ``lqr`` does). The first torque is
+applied; the next solve starts from the previous solution shifted by one step. If IPOPT
 fails, the first torque of its last iterate is applied (it is within the limits; the count
-is in ``failures``). The model's heading is not predicted (it is cyclic in these states):
-this controller holds no heading, so it is judged on the upright criterion, not on the
-heading-inclusive balanced rate.
+is in ``failures``). ``heading=False`` drops the heading from the prediction and the cost.
 """
 
 from __future__ import annotations
@@ -30,9 +33,10 @@ from cpa_gym.integrate import tableau
 from cpa_gym.params import KERNEL_INDEX
 
 from .acting import SB3Predict
+from .baselines import YawIntegral
 from .tasks import task_info
 
-__all__ = ["MPCPolicy", "HORIZON_STEPS"]
+__all__ = ["MPCPolicy", "HORIZON_STEPS", "HEADING_SCALE"]
 
 _I = {n: i for i, n in enumerate(OBS_NAMES)}
 _LAM = KERNEL_INDEX["lam"]
@@ -43,6 +47,7 @@ _LAM = KERNEL_INDEX["lam"]
 HORIZON_STEPS = 60
 #: Bryson scales: roll, steer (rad), their rates (rad/s), speed error (m/s); torques (N m).
 STATE_SCALE = (math.radians(5.0), math.radians(10.0), 1.0, 2.0, 0.1)
+HEADING_SCALE = math.radians(5.0)
 TORQUE_SCALE = (1.0, 0.5)
 
 
@@ -53,7 +58,9 @@ class MPCPolicy(SB3Predict):
     name = "mpc"
 
     def __init__(self, bike, max_steer_torque, max_wheel_torque, dt, max_roll, min_margin,
-                 horizon_steps: int = HORIZON_STEPS, method: str = "rk4", max_iter: int = 30):
+                 horizon_steps: int = HORIZON_STEPS, method: str = "rk4", max_iter: int = 30,
+                 heading: bool = True, observes_heading: bool = False,
+                 heading_scale: float = HEADING_SCALE):
         from cpa_gym.analysis.recoverable import steer_limit
         from cpa_gym.analysis.shooting import LiftedShooting
 
@@ -65,10 +72,13 @@ class MPCPolicy(SB3Predict):
         x_w[4] = 1.0 / (STATE_SCALE[4] / (R + r)) ** 2      # speed error in chi_dot units
         u_w = [1.0 / s ** 2 for s in TORQUE_SCALE]
         n = int(horizon_steps)
+        self.heading, self.observes_heading = bool(heading), bool(observes_heading)
+        self.yaw_integral = YawIntegral(dt)
         self.sh = LiftedShooting(bike.p, dt, tb.A, tb.b, n, u_w, x_weight=x_w, rim=self.rim,
                                  ipopt_options={"ipopt.max_iter": int(max_iter),
                                                 "ipopt.tol": 1e-6,
-                                                "ipopt.constr_viol_tol": 1e-8})
+                                                "ipopt.constr_viol_tol": 1e-8},
+                                 heading=self.heading, heading_weight=1.0 / heading_scale ** 2)
         steer = steer_limit(math.sin(bike.p[_LAM]), max_roll, min_margin)
         self.lbx, self.ubx = self.sh.variable_bounds(max_roll, steer, self.max_t)
         self.lbg, self.ubg = self.sh.constraint_bounds(min_margin)
@@ -80,31 +90,42 @@ class MPCPolicy(SB3Predict):
         """For the bicycle, limits and control period of a (single or vector) env."""
         t = task_info(env)
         cfg = getattr(env, "unwrapped", env).cfg
+        kw.setdefault("observes_heading", t.heading_task)
         return cls(t.bike, t.max_steer_torque, t.max_wheel_torque, t.dt, float(cfg.max_roll),
                    float(cfg.min_margin), **kw)
 
     def reset(self, n_envs: int) -> None:
-        """Forget the warm starts of ``n_envs`` episodes."""
+        """Forget the warm starts and heading integrals of ``n_envs`` episodes."""
         self.warm = [None] * n_envs
+        self.yaw_integral.reset(n_envs)
 
     def _shifted(self, w):
         """The previous solution one step on (the last step repeated)."""
-        X, U, Z, A = self.sh.layout.unpack(w)
-        S = self.sh.S
-        return self.sh.layout.pack(np.vstack([X[1:], X[-1:]]), np.vstack([U[1:], U[-1:]]),
-                                   np.vstack([Z[S:], Z[-S:]]), np.vstack([A[S:], A[-S:]]))
+        L, S = self.sh.layout, self.sh.S
+        X, U, Z, A = L.unpack(w)
+        extra = ()
+        if L.heading:
+            Th, Y = L.unpack_heading(w)
+            extra = (np.r_[Th[1:], Th[-1]], np.r_[Y[S:], Y[-S:]])
+        return L.pack(np.vstack([X[1:], X[-1:]]), np.vstack([U[1:], U[-1:]]),
+                      np.vstack([Z[S:], Z[-S:]]), np.vstack([A[S:], A[-S:]]), *extra)
 
-    def _cold(self, x):
+    def _cold(self, x, heading_error):
         X = np.repeat(x[None, :], self.sh.n + 1, axis=0)
         U = np.zeros((self.sh.n, 2))
         Z, A = self.sh.stage_values(X, U)
-        return self.sh.layout.pack(X, U, Z, A)
+        extra = self.sh.heading_values(Z, heading_error) if self.heading else ()
+        return self.sh.layout.pack(X, U, Z, A, *extra)
 
-    def solve(self, x, chi_ref, warm=None):
-        """(torques (2,) N m, the solution vector) from ride state ``x`` (5,)."""
-        w0 = self._shifted(warm) if warm is not None else self._cold(x)
+    def solve(self, x, chi_ref, warm=None, heading_error=0.0):
+        """(torques (2,) N m, the solution vector) from ride state ``x`` (5,) and the heading
+        error (rad; ignored without the heading)."""
+        w0 = self._shifted(warm) if warm is not None else self._cold(x, heading_error)
+        p = np.r_[x, 0.0, 0.0, 0.0, 0.0, chi_ref]
+        if self.heading:
+            p = np.r_[p, heading_error, 0.0]
         t = time.perf_counter()
-        sol = self.sh.solver(x0=w0, p=np.r_[x, 0.0, 0.0, 0.0, 0.0, chi_ref], lbx=self.lbx,
+        sol = self.sh.solver(x0=w0, p=p, lbx=self.lbx,
                              ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
         self.seconds += time.perf_counter() - t
         self.solves += 1
@@ -123,6 +144,10 @@ class MPCPolicy(SB3Predict):
                  else np.asarray(episode_start, bool).reshape(n))
         R, r = self.rim
         out = np.zeros((n, 2))
+        e_h = np.zeros(n)
+        if self.heading:
+            e_h = (obs[:, _I["heading_error"]] if self.observes_heading
+                   else self.yaw_integral(obs, start))
         for i in range(n):
             if start[i]:
                 self.warm[i] = None
@@ -131,6 +156,6 @@ class MPCPolicy(SB3Predict):
             x = np.array([roll, obs[i, _I["steer"]], obs[i, _I["roll_rate"]],
                           obs[i, _I["steer_rate"]], chi])
             chi_ref = obs[i, _I["target_speed"]] / (R + r)
-            T, self.warm[i] = self.solve(x, chi_ref, self.warm[i])
+            T, self.warm[i] = self.solve(x, chi_ref, self.warm[i], float(e_h[i]))
             out[i] = T / self.max_t
         return np.clip(out, -1.0, 1.0).astype(np.float32)

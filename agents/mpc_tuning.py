@@ -3,15 +3,20 @@ brings into the recovery box at 3 s (``agents.ceiling.bisect_recovered_roll``, 0
 [0, --max-roll]) and its time per solve.
 
     python -m agents.mpc_tuning [--speed 0.56] [--horizons 20 40 60] [--max-roll 45]
+                                [--heading-scales DEG ...]
+
+``--heading-scales``: the Bryson scale of the heading error, one line per scale (at the
+first horizon).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import time
 
 from .ceiling import bisect_recovered_roll
-from .mpc import MPCPolicy
+from .mpc import HEADING_SCALE, MPCPolicy
 from .tasks import make_vec_env
 
 
@@ -23,13 +28,17 @@ def main(argv=None) -> int:
     p.add_argument("--horizons", type=int, nargs="+", default=[20, 40, 60],
                    help="prediction horizons, control steps")
     p.add_argument("--max-roll", type=float, default=45.0, help="bisection's upper end, deg")
+    p.add_argument("--heading-scales", type=float, nargs="*", default=[], metavar="DEG",
+                   help="heading-error scales to compare (at the first horizon)")
     a = p.parse_args(argv)
     venv = make_vec_env("CPABicycleFullRange-v1", 1, {})
-    for steps in a.horizons:
-        mpc = MPCPolicy.from_env(venv, horizon_steps=steps)
+    runs = ([(a.horizons[0], h) for h in a.heading_scales] if a.heading_scales else
+            [(h, math.degrees(HEADING_SCALE)) for h in a.horizons])
+    for steps, scale in runs:
+        mpc = MPCPolicy.from_env(venv, horizon_steps=steps, heading_scale=math.radians(scale))
         t = time.perf_counter()
         lo, hi = bisect_recovered_roll(mpc, a.speed, 3.0, 0.5, a.max_roll)
-        print(f"{a.speed:g} m/s, horizon {steps} steps: recovers {lo:.2f} deg (not {hi:.2f}); "
+        print(f"{a.speed:g} m/s, horizon {steps} steps, heading scale {scale:g} deg: recovers {lo:.2f} deg (not {hi:.2f}); "
               f"{mpc.seconds / mpc.solves * 1e3:.0f} ms per solve, {mpc.failures} of "
               f"{mpc.solves} solves unfinished; {time.perf_counter() - t:.0f} s", flush=True)
     return 0

@@ -21,18 +21,19 @@ __all__ = ["format_table", "format_speed_table", "describe_run", "make_report", 
 
 
 def format_table(summaries: dict) -> str:
-    """One line per policy of ``{name: summarize(...)}``: rates over episodes, mean time
-    upright (s), RMS roll over the episode and over its last 2 s (degrees), RMS heading error
+    """One line per policy of ``{name: summarize(...)}``: rates over episodes (balanced,
+    upright, survived), mean time before the episode ended (s), RMS roll over the episode and over its last 2 s (degrees), RMS heading error
     over the last 2 s (degrees) and RMS torques (N m); the last-2-s columns average the
     episodes that survived."""
-    head = (f"{'policy':<12} {'episodes':>8} {'balanced':>8} {'survived':>8} "
-            f"{'upright s':>9} {'roll deg':>8} {'last 2 s':>8} {'hdg last 2 s':>12} "
+    head = (f"{'policy':<12} {'episodes':>8} {'balanced':>8} {'upright':>8} {'survived':>8} "
+            f"{'time s':>9} {'roll deg':>8} {'last 2 s':>8} {'hdg last 2 s':>12} "
             f"{'Ts N m':>7} {'Tr N m':>7}")
     lines = [head, "-" * len(head)]
     fmt = (lambda x, w: f"{'-':>{w}}" if not math.isfinite(x) else f"{x:>{w}.2f}")
     for name, s in summaries.items():
         o = s["overall"]
-        lines.append(f"{name:<12} {o['episodes']:>8d} {o['success']:>8.1%} {o['survival']:>8.1%} "
+        lines.append(f"{name:<12} {o['episodes']:>8d} {o['success']:>8.1%} "
+                     f"{o.get('upright', math.nan):>8.1%} {o['survival']:>8.1%} "
                      f"{o['time_upright']:>9.2f} {o['rms_roll_deg']:>8.2f} "
                      f"{fmt(o['final_rms_roll_deg'], 8)} "
                      f"{fmt(o.get('heading_rms_deg', math.nan), 12)} "
@@ -41,17 +42,18 @@ def format_table(summaries: dict) -> str:
 
 
 def format_speed_table(summaries: dict) -> str:
-    """Balanced / survived per target speed (rows) and policy (columns)."""
+    """Balanced / upright / survived per target speed (rows) and policy (columns)."""
     names = list(summaries)
     speeds = sorted({k for s in summaries.values() for k in s["by_speed"]}, key=float)
-    head = f"{'target m/s':>10} " + " ".join(f"{n + ' bal/surv':>22}" for n in names)
+    head = f"{'target m/s':>10} " + " ".join(f"{n + ' bal/upr/surv':>30}" for n in names)
     lines = [head, "-" * len(head)]
     for v in speeds:
         cells = []
         for n in names:
             s = summaries[n]["by_speed"].get(v)
-            cells.append(f"{'':>22}" if s is None else
-                         f"{s['success']:>10.1%} / {s['survival']:>7.1%}  ")
+            cells.append(f"{'':>30}" if s is None else
+                         f"{s['success']:>10.1%} / {s.get('upright', math.nan):>7.1%} / "
+                         f"{s['survival']:>7.1%}")
         lines.append(f"{float(v):>10.3f} " + " ".join(cells))
     return "\n".join(lines)
 

@@ -93,3 +93,27 @@ def test_largest_recovered_roll_reads_the_grid():
     below, anywhere = largest_recovered_roll(Always(), 1.2, 0.04, step_deg=5.0)
     # two steps without torque: only the upright start ends in the box
     assert below == 0.0 and anywhere == 0.0
+
+
+@pytest.mark.slow
+def test_mpc_turns_to_a_commanded_heading_and_holds_it():
+    """The MPC predicts the heading with the exact model (``LiftedShooting(heading=True)``):
+    commanded 20 deg to the left at 1.2 m/s it turns there, upright, within 4 s."""
+    pytest.importorskip("casadi")
+    from agents.tasks import make_env
+
+    env = make_env("CPABicycleFullRange-v1", {})
+    mpc = make_baseline("mpc", env)
+    opts = {"alpha": 0.0, "psi": 0.0, "alpha_dot": 0.0, "psi_dot": 0.0, "target_speed": 1.2}
+    _, info = env.reset(seed=3, options=opts)
+    obs, info = env.reset(seed=3, options={**opts, "target_heading": info["heading"] +
+                                           math.radians(20.0)})
+    mpc.reset(1)
+    errors = []
+    for t in range(200):
+        a = mpc.act(obs[None, :], episode_start=np.array([t == 0]))[0]
+        obs, _, term, trunc, info = env.step(a)
+        assert not (term or trunc)
+        errors.append(info["heading_error"])
+    assert abs(errors[0]) > math.radians(15.0)
+    assert abs(errors[-1]) < math.radians(1.0) and abs(info["state"][4]) < math.radians(2.0)

@@ -240,7 +240,11 @@ def test_the_measure_fails_a_hand_built_circle_and_passes_a_straight_run():
     circling = wrap_angle(math.radians(30.0) * t)                      # 30 deg/s, upright
     r = episode_result(0, 3.0, roll, speed, act, "time_limit", task, circling)
     assert r["survived"] and r["final_rms_roll_deg"] == 0 and not r["success"]
+    assert r["upright"]               # upright at its speed, in the wrong direction
     assert r["heading_rms_deg"] > 90
+    fallen = episode_result(0, 3.0, roll + math.radians(3.0), speed, act, "time_limit", task,
+                            circling)
+    assert not fallen["upright"] and not fallen["success"]
     rng = np.random.default_rng(0)
     straight = np.radians(1.0) * rng.standard_normal(n)               # 1 deg of jitter
     r = episode_result(0, 3.0, roll, speed, act, "time_limit", task, straight)

@@ -1,7 +1,7 @@
 """cpa_gym.analysis.shooting: the hand-assembled Jacobian and Hessian of the stage-lifted
 NLP equal CasADi's automatic derivatives of the same constraints and objective, the
 compiled stage functions equal their symbolic originals, and the explicit Runge-Kutta
-steps of the environment satisfy the lifted equations."""
+steps of the environment satisfy the lifted equations, with and without the heading."""
 
 import numpy as np
 import pytest
@@ -12,24 +12,29 @@ from cpa_gym.integrate import step_states, tableau
 casadi = pytest.importorskip("casadi")
 
 from cpa_gym.analysis import shooting  # noqa: E402
-from cpa_gym.model.bicycle import ALPHA, ALPHA_DOT, CHI_DOT, PSI, PSI_DOT  # noqa: E402
+from cpa_gym.model.bicycle import ALPHA, ALPHA_DOT, CHI_DOT, PSI, PSI_DOT, THETA  # noqa: E402
 
 RIDE = [ALPHA, PSI, ALPHA_DOT, PSI_DOT, CHI_DOT]
 
 
-def _nlp(draw, n=3, compile=False):
+def _nlp(draw, n=3, compile=False, heading=False):
     rng = np.random.default_rng(draw)
     params = BicycleParameters.thesis() if draw == 0 else BicycleParameters.sample(rng, 0.2)
     bike = CPABicycle(params)
     tb = tableau("vern8")
     nlp = shooting.LiftedShooting(bike.p, 0.02, tb.A, tb.b, n, [0.3, 2.0],
-                                  x_weight=[1.0, 2.0, 0.5, 0.1, 1e-2], rim=(params.R, params.r), compile=compile)
+                                  x_weight=[1.0, 2.0, 0.5, 0.1, 1e-2], rim=(params.R, params.r),
+                                  compile=compile, heading=heading, heading_weight=3.0)
     return nlp, bike, rng
 
 
-@pytest.mark.parametrize("draw", [0, 1])
-def test_assembled_derivatives_equal_casadi_autodiff(draw):
-    nlp, _, rng = _nlp(draw)
+def _parameter(nlp, x0, ref, theta0=0.4, theta_ref=-0.3):
+    return np.r_[x0, ref, [theta0, theta_ref] if nlp.layout.heading else []]
+
+
+@pytest.mark.parametrize("draw, heading", [(0, False), (1, False), (0, True), (1, True)])
+def test_assembled_derivatives_equal_casadi_autodiff(draw, heading):
+    nlp, _, rng = _nlp(draw, heading=heading)
     L = nlp.layout
     auto_jac = casadi.Function("aj", [nlp.w, nlp.P], [casadi.jacobian(nlp.g, nlp.w)])
     lam_f, lam_g = casadi.MX.sym("lf"), casadi.MX.sym("lg", nlp.n_g)
@@ -39,7 +44,7 @@ def test_assembled_derivatives_equal_casadi_autodiff(draw):
     for _ in range(3):
         w = rng.normal(scale=0.4, size=L.size)
         w[L.X(np.arange(L.n + 1), 4)] = rng.uniform(5, 40)
-        x0 = np.r_[rng.normal(size=5), 0.1, -0.2, 0.0, 0.3, 20.0]   # state, reference
+        x0 = _parameter(nlp, rng.normal(size=5), [0.1, -0.2, 0.0, 0.3, 20.0])
         lg = rng.normal(size=nlp.n_g)
         J = casadi.densify(nlp.jac_g(w, x0)[1])
         J_ref = casadi.densify(auto_jac(w, x0))
@@ -59,28 +64,38 @@ def test_compiled_stage_functions_equal_the_symbolic_ones():
         w, mu = rng.normal(size=10), rng.normal(size=3)
         for name, args in (("res", (w, p)), ("jac", (w, p)), ("hess", (w, mu, p)),
                            ("margin", (w[:2], 0.3)), ("margin_jac", (w[:2], 0.3)),
-                           ("margin_hess", (w[:2], mu[:2], 0.3))):
+                           ("margin_hess", (w[:2], mu[:2], 0.3)), ("yaw", (w[:5], p)),
+                           ("yaw_jac", (w[:5], p)), ("yaw_hess", (w[:5], mu[0], p))):
             a = np.array(getattr(compiled, name)(*args))
             b = np.array(getattr(symbolic, name)(*args))
             assert np.array_equal(a, b), name
 
 
-@pytest.mark.parametrize("draw", [0, 2])
-def test_environment_steps_satisfy_the_lifted_equations(draw):
+@pytest.mark.parametrize("draw, heading", [(0, False), (2, False), (0, True), (2, True)])
+def test_environment_steps_satisfy_the_lifted_equations(draw, heading):
     """Nodes from the environment's own integrator (step_states), stage values from one
-    explicit step per node: every equality row (X_0, stages, steps, residuals) vanishes
-    to round-off, so a solution of the NLP is a sequence of environment steps."""
+    explicit step per node: every equality row (X_0, stages, steps, residuals; the heading
+    steps and yaw residuals too) vanishes to round-off, so a solution of the NLP is a
+    sequence of environment steps, and its headings are the environment's."""
     n = 4
-    nlp, bike, rng = _nlp(draw, n)
+    nlp, bike, rng = _nlp(draw, n, heading=heading)
     s = bike.upright_state(25.0, alpha=0.3, psi=-0.1, alpha_dot=0.4, psi_dot=-0.2)
+    s[THETA] = 2.5
     U = rng.uniform(-1, 1, (n, 2))
-    X = [s[RIDE]]
+    X, theta = [s[RIDE]], [s[THETA]]
     for k in range(n):
         s, status = step_states(bike.p, s, U[k, 0], U[k, 1])
         assert status == 0
         X.append(s[RIDE])
+        theta.append(s[THETA])
     X = np.array(X)
     Z, A = nlp.stage_values(X, U)
-    g = np.array(nlp.jac_g(nlp.layout.pack(X, U, Z, A), np.r_[X[0], np.zeros(5)])[0]).ravel()
+    extra = ()
+    if heading:
+        extra = nlp.heading_values(Z, theta[0])
+        assert np.abs(extra[0] - theta).max() <= 1e-13 * abs(theta[0])
+    w = nlp.layout.pack(X, U, Z, A, *extra)
+    g = np.array(nlp.jac_g(w, _parameter(nlp, X[0], np.zeros(5), theta[0]))[0]).ravel()
     scale = np.abs(X).max()
     assert np.abs(g[:nlp.M0]).max() <= 1e-10 * scale
+    assert np.abs(g[nlp.Y0:]).max(initial=0.0) <= 1e-12 * scale

@@ -34,6 +34,7 @@ from ..model.bicycle import ALPHA, ALPHA_DOT, CHI_DOT, N_STATE, PSI, PSI_DOT, ma
 from ..params import KERNEL_INDEX
 
 __all__ = ["RIDE_STATES", "UPRIGHT_BOX", "SPEED_TOLERANCE", "Limits", "step_function",
+           "nlp_for_config",
            "Recovery", "solve_recovery", "ride_in_env", "in_recovery_box", "steer_limit",
            "max_recoverable_roll"]
 
@@ -260,11 +261,18 @@ def build_nlp(params, steer_axis: str, speed: float, horizon: float) -> tuple:
 
     env_kwargs = {"params": params, "steer_axis": steer_axis}
     cfg = TaskConfig(**env_kwargs)
+    return nlp_for_config(cfg, speed, horizon), env_kwargs, (cfg.params.R, cfg.params.r)
+
+
+def nlp_for_config(cfg, speed: float, horizon: float) -> _NLP:
+    """The recovery NLP of a task's ``TaskConfig`` (its bicycle, limits and integrator) at
+    ``speed`` (m/s) over ``horizon`` (s)."""
     if cfg.substeps != 1:
         raise ValueError("the NLP takes one integrator step per control step")
+    if cfg.param_spread:
+        raise ValueError("the NLP is of one bicycle: the task's param_spread must be 0")
     rim = (cfg.params.R, cfg.params.r)
-    nlp = _NLP(cfg.p, Limits.of(cfg), cfg.tableau.A, cfg.tableau.b, speed, horizon, rim)
-    return nlp, env_kwargs, rim
+    return _NLP(cfg.p, Limits.of(cfg), cfg.tableau.A, cfg.tableau.b, speed, horizon, rim)
 
 
 def _verdict(nlp, env_kwargs, rim, speed, roll, warm, log) -> tuple[dict, Recovery]:

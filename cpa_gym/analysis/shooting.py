@@ -25,6 +25,15 @@ stage residuals (3 per stage); the two constraint-margin terms of every stage st
 the terminal forward speed). ``variable_bounds`` puts the torque limits and the roll and
 steer limits of nodes and stage states into simple bounds, which IPOPT's iterates never
 leave, so they stay inside the model's domain.
+
+With ``heading=True`` the heading theta joins the nodes (it is cyclic: nothing depends on
+it, so only its nodes are needed) and the yaw rate of every stage is a variable y_ks:
+
+    theta_k+1 = theta_k + h sum_s b_s y_ks,      y_ks - theta_dot(Z_ks) = 0
+
+(theta_dot from the no-slip constraints, ``_kernel_casadi.dependent``; these are the
+environment's own heading steps). w gains (Theta (n+1), y (n S)) at its end, g the yaw
+residuals at its end, and the NLP parameter (theta_0, theta_ref) after (x0, x_ref).
 """
 
 from __future__ import annotations
@@ -47,6 +56,13 @@ __all__ = ["Layout", "StageFunctions", "stage_functions", "LiftedShooting"]
 N_RIDE, N_U, N_ACC = 5, 2, 3
 N_LOCAL = N_RIDE + N_U + N_ACC       # variables of one stage residual: Z, U, a
 _TRIL = [(a, b) for a in range(N_LOCAL) for b in range(a + 1)]
+_TRIL_RIDE = [(a, b) for a in range(N_RIDE) for b in range(a + 1)]
+
+
+def _yaw_rate(z, p, m):
+    """theta_dot of ride state z (5): the heading rate the no-slip constraints imply."""
+    al, ps, ad, pd, cd = (z[i] for i in range(N_RIDE))
+    return _k.dependent(m.sin(al), m.cos(al), m.sin(ps), m.cos(ps), ad, pd, cd, p, m)[0]
 
 
 def _residual(w, p, m):
@@ -64,7 +80,9 @@ class StageFunctions:
     """``res`` (w (10,), p) -> r (3,), ``jac`` -> dr/dw (3, 10) dense, ``hess`` (w, mu (3,),
     p) -> the 55 lower-triangle entries of d2(mu . r)/dw2 in ``_TRIL`` order; ``margin``
     (alpha, psi, sin lam) -> both margin terms, ``margin_jac`` (2, 2), ``margin_hess``
-    (alpha, psi, mu (2,), sin lam) -> (aa, pa, pp). ``compiled`` says whether C code runs them."""
+    (alpha, psi, mu (2,), sin lam) -> (aa, pa, pp); ``yaw`` (z (5,), p) -> theta_dot,
+    ``yaw_jac`` (1, 5), ``yaw_hess`` (z, mu, p) -> the 15 lower-triangle entries of
+    d2(mu theta_dot)/dz2. ``compiled`` says whether C code runs them."""
 
     def __init__(self, funcs: dict, compiled: bool):
         self.__dict__.update(funcs)
@@ -87,6 +105,9 @@ def _symbolic_functions():
     m = casadi.vertcat(*margin_terms_of_trig(casadi.sin(q[0]), casadi.cos(q[0]),
                                              casadi.sin(q[1]), casadi.cos(q[1]), sl))
     Hm = casadi.hessian(casadi.dot(nu, m), q)[0]
+    z, mu1 = casadi.SX.sym("z", N_RIDE), casadi.SX.sym("mu1")
+    y = _yaw_rate(z, p, casadi)
+    Hy = casadi.hessian(mu1 * y, z)[0]
     F = casadi.Function
     return {"res": F("cpa_stage_res", [w, p], [r]),
             "jac": F("cpa_stage_jac", [w, p], [J]),
@@ -94,7 +115,11 @@ def _symbolic_functions():
             "margin": F("cpa_margin", [q, sl], [m]),
             "margin_jac": F("cpa_margin_jac", [q, sl], [casadi.densify(casadi.jacobian(m, q))]),
             "margin_hess": F("cpa_margin_hess", [q, nu, sl],
-                             [casadi.vertcat(Hm[0, 0], Hm[1, 0], Hm[1, 1])])}
+                             [casadi.vertcat(Hm[0, 0], Hm[1, 0], Hm[1, 1])]),
+            "yaw": F("cpa_yaw", [z, p], [y]),
+            "yaw_jac": F("cpa_yaw_jac", [z, p], [casadi.densify(casadi.jacobian(y, z))]),
+            "yaw_hess": F("cpa_yaw_hess", [z, mu1, p],
+                          [casadi.vertcat(*[Hy[a, b] for a, b in _TRIL_RIDE])])}
 
 
 def _cache_dir() -> Path:
@@ -143,13 +168,16 @@ def stage_functions(compile: bool = True) -> StageFunctions:
 
 
 class Layout:
-    """Indices of the decision vector of ``n`` steps of an ``S``-stage method."""
+    """Indices of the decision vector of ``n`` steps of an ``S``-stage method (with the
+    heading nodes and stage yaw rates at the end if ``heading``)."""
 
-    def __init__(self, n: int, S: int):
-        self.n, self.S = n, S
+    def __init__(self, n: int, S: int, heading: bool = False):
+        self.n, self.S, self.heading = n, S, bool(heading)
         self.nX, self.nU = N_RIDE * (n + 1), N_U * n
         self.nZ, self.nA = N_RIDE * n * S, N_ACC * n * S
-        self.size = self.nX + self.nU + self.nZ + self.nA
+        self.base = self.nX + self.nU + self.nZ + self.nA
+        self.nTh, self.nY = ((n + 1), n * S) if self.heading else (0, 0)
+        self.size = self.base + self.nTh + self.nY
 
     def X(self, k, c):
         """Index of entry c of node k."""
@@ -167,21 +195,39 @@ class Layout:
         """Index of acceleration c of stage i."""
         return self.nX + self.nU + self.nZ + N_ACC * np.asarray(i) + c
 
+    def Th(self, k):
+        """Index of the heading of node k."""
+        return self.base + np.asarray(k)
+
+    def Y(self, i):
+        """Index of the yaw rate of stage i."""
+        return self.base + self.nTh + np.asarray(i)
+
     def K(self, i, c):
         """Index of the c-th entry of the stage derivative K_i: the stage's roll and steer
         rates, then its three accelerations."""
         return self.Z(i, 2 + c) if c < 2 else self.A(i, c - 2)
 
-    def pack(self, X, U, Z, A) -> np.ndarray:
-        """The decision vector of nodes, torques, stage states and accelerations."""
-        return np.concatenate([np.ravel(X), np.ravel(U), np.ravel(Z), np.ravel(A)])
+    def pack(self, X, U, Z, A, Th=(), Y=()) -> np.ndarray:
+        """The decision vector of nodes, torques, stage states and accelerations (and, with
+        the heading, the node headings ``Th`` and stage yaw rates ``Y``)."""
+        w = np.concatenate([np.ravel(X), np.ravel(U), np.ravel(Z), np.ravel(A),
+                            np.ravel(Th), np.ravel(Y)])
+        if w.size != self.size:
+            raise ValueError(f"decision vector of {w.size} numbers, expected {self.size}")
+        return w
 
     def unpack(self, w):
         """(X, U, Z, a) of a decision vector, as arrays of rows."""
         w = np.asarray(w, dtype=np.float64).ravel()
         o1, o2, o3 = self.nX, self.nX + self.nU, self.nX + self.nU + self.nZ
         return (w[:o1].reshape(-1, N_RIDE), w[o1:o2].reshape(-1, N_U),
-                w[o2:o3].reshape(-1, N_RIDE), w[o3:].reshape(-1, N_ACC))
+                w[o2:o3].reshape(-1, N_RIDE), w[o3:self.base].reshape(-1, N_ACC))
+
+    def unpack_heading(self, w):
+        """(node headings (n + 1,), stage yaw rates (n S,)) of a decision vector."""
+        w = np.asarray(w, dtype=np.float64).ravel()
+        return w[self.base:self.base + self.nTh], w[self.base + self.nTh:]
 
 
 def _linear_rows(L: Layout, A, b, h):
@@ -210,6 +256,11 @@ def _linear_rows(L: Layout, A, b, h):
         for c in range(N_RIDE):
             eq(int(L.X(k + 1, c)), [(int(L.X(k, c)), 1.0)] + [
                 (int(L.K(k * S + s, c)), h * float(b[s])) for s in range(S) if b[s] != 0.0])
+    if L.heading:       # theta_0 (= theta0), then the heading steps
+        eq(int(L.Th(0)), [])
+        for k in range(n):
+            eq(int(L.Th(k + 1)), [(int(L.Th(k)), 1.0)] + [
+                (int(L.Y(k * S + s)), h * float(b[s])) for s in range(S) if b[s] != 0.0])
     return np.array(rows), np.array(cols), np.array(vals), r
 
 
@@ -245,15 +296,18 @@ class LiftedShooting:
     over nodes 1..n of x_weight . (X_k - x_ref)^2.
     ``rim`` = (R, r): the terminal speed is (R + r cos alpha_n) chi_dot_n. ``solver``: the
     ``casadi.nlpsol`` (IPOPT) with ``jac_g`` and ``hess_lag`` given; ``ipopt_options``
-    are merged into its options."""
+    are merged into its options.
+    ``heading``: also the heading (module docstring); the parameter is then (x0, x_ref,
+    theta_0, theta_ref), 12 numbers, and ``heading_weight`` weighs (Theta_k - theta_ref)^2
+    of nodes 1..n in f."""
 
     def __init__(self, p, h, A, b, n, u_weight, x_weight=None, rim=(0.0, 0.0),
-                 ipopt_options=None, compile=True):
+                 ipopt_options=None, compile=True, heading=False, heading_weight=0.0):
         import casadi
 
         self.p, self.h, self.n, self.S = np.asarray(p, np.float64), float(h), int(n), len(b)
         self.A, self.b, self.rim = A, b, (float(rim[0]), float(rim[1]))
-        L = self.layout = Layout(self.n, self.S)
+        L = self.layout = Layout(self.n, self.S, heading)
         self.fn = stage_functions(compile)
         nS = self.n * self.S
         self.lin = _linear_rows(L, A, b, self.h)
@@ -265,14 +319,17 @@ class LiftedShooting:
                                    [L.A(i, c) for c in range(N_ACC)])
         self.qloc = np.column_stack([L.Z(i, 0), L.Z(i, 1)])
         self.R0, self.M0 = n_lin, n_lin + 3 * nS
-        self.n_g = self.M0 + 2 * nS + 1
+        self.iS = self.M0 + 2 * nS            # the terminal speed's row
+        self.Y0 = self.iS + 1                 # the first yaw residual's row
+        self.n_g = self.Y0 + L.nY
         self.iN = (int(L.X(self.n, 0)), int(L.X(self.n, 4)))
         self.w = casadi.MX.sym("w", L.size)
-        # the NLP's parameter: the initial ride state, then the reference of the nodes
-        self.P = casadi.MX.sym("p", 2 * N_RIDE)
-        self.x0, self.xr = self.P[:N_RIDE], self.P[N_RIDE:]
+        # the NLP's parameter: the initial ride state, then the reference of the nodes (then
+        # the initial heading and its reference)
+        self.P = casadi.MX.sym("p", 2 * N_RIDE + (2 if L.heading else 0))
+        self.x0, self.xr = self.P[:N_RIDE], self.P[N_RIDE:2 * N_RIDE]
         self.g = self._constraints()
-        self.f = self._objective(u_weight, x_weight)
+        self.f = self._objective(u_weight, x_weight, heading_weight)
         jac, hess, lam_f, lam_g = self._jacobian(), *self._hessian()
         F = casadi.Function
         self.jac_g = F("nlp_jac_g", [self.w, self.P], [self.g, jac], ["x", "p"],
@@ -304,23 +361,37 @@ class LiftedShooting:
         lr, lc, lv, n_lin = self.lin
         Lsp, PL = _assembly(lr, lc, (n_lin, self.layout.size))
         Lmat = casadi.DM(Lsp, np.array(casadi.mtimes(PL, casadi.DM(lv))).ravel())
-        rhs = casadi.vertcat(self.x0, casadi.DM.zeros(n_lin - N_RIDE))
+        L, nS, w = self.layout, self.n * self.S, self.w
+        if L.heading:   # the rows of theta_0 and the heading steps come last
+            n_ride = n_lin - L.nTh
+            rhs = casadi.vertcat(self.x0, casadi.DM.zeros(n_ride - N_RIDE),
+                                 self.P[2 * N_RIDE], casadi.DM.zeros(self.n))
+        else:
+            rhs = casadi.vertcat(self.x0, casadi.DM.zeros(n_lin - N_RIDE))
         W, Q, pv, sl = self._stage_inputs()
-        nS, w = self.n * self.S, self.w
         (ia, ic), (R_t, r_c) = self.iN, self.rim
-        return casadi.vertcat(casadi.mtimes(Lmat, w) - rhs,
-                              casadi.vec(self.fn.res.map(nS)(W, pv)),
-                              casadi.vec(self.fn.margin.map(nS)(Q, sl)),
-                              (R_t + r_c * casadi.cos(w[ia])) * w[ic])
+        g = [casadi.mtimes(Lmat, w) - rhs, casadi.vec(self.fn.res.map(nS)(W, pv)),
+             casadi.vec(self.fn.margin.map(nS)(Q, sl)), (R_t + r_c * casadi.cos(w[ia])) * w[ic]]
+        if L.heading:
+            g.append(w[L.Y(np.arange(nS)).tolist()] -
+                     casadi.vec(self.fn.yaw.map(nS)(self._ride_inputs(), pv)))
+        return casadi.vertcat(*g)
 
-    def _objective(self, u_weight, x_weight):
+    def _ride_inputs(self):
+        """The ride states of every stage, (5, n S)."""
+        import casadi
+
+        ride = self.loc[:, :N_RIDE].ravel().tolist()
+        return casadi.reshape(self.w[ride], N_RIDE, self.n * self.S)
+
+    def _objective(self, u_weight, x_weight, heading_weight):
         import casadi
 
         L, n = self.layout, self.n
         diag = np.zeros(L.size)
         for c in range(N_U):
             diag[L.U(np.arange(n), c)] = float(u_weight[c])
-        # the reference of node entry (k, c) is xr[c]: w - E xr with E a constant 0/1 matrix
+        # the reference of node entry (k, c) is ref[c]: w - E ref with E a constant 0/1 matrix
         rows, cols = [], []
         if x_weight is not None:
             for c in range(N_RIDE):
@@ -328,10 +399,18 @@ class LiftedShooting:
                 diag[idx] = float(x_weight[c])
                 rows += idx.tolist()
                 cols += [c] * n
+        ref = self.xr
+        if L.heading:
+            idx = L.Th(np.arange(1, n + 1))
+            diag[idx] = float(heading_weight)
+            rows += idx.tolist()
+            cols += [N_RIDE] * n
+            ref = casadi.vertcat(self.xr, self.P[2 * N_RIDE + 1])
         self.diag = diag
-        E = casadi.DM(casadi.Sparsity.triplet(L.size, N_RIDE, rows, cols), 1.0) if rows else \
-            casadi.DM(L.size, N_RIDE)
-        dw = self.w - casadi.mtimes(E, self.xr)
+        n_ref = ref.shape[0]
+        E = casadi.DM(casadi.Sparsity.triplet(L.size, n_ref, rows, cols), 1.0) if rows else \
+            casadi.DM(L.size, n_ref)
+        dw = self.w - casadi.mtimes(E, ref)
         return casadi.dot(casadi.DM(diag) * dw, dw)
 
     def _jacobian(self):
@@ -343,14 +422,19 @@ class LiftedShooting:
         nS, i, w = self.n * self.S, np.arange(self.n * self.S), self.w
         (ia, ic), (R_t, r_c) = self.iN, self.rim
         rows = [lr, self.R0 + 3 * np.repeat(i, 3 * N_LOCAL) + np.tile(np.arange(3), N_LOCAL * nS),
-                self.M0 + 2 * np.repeat(i, 4) + np.tile([0, 1], 2 * nS), [self.n_g - 1] * 2]
+                self.M0 + 2 * np.repeat(i, 4) + np.tile([0, 1], 2 * nS), [self.iS] * 2]
         cols = [lc, np.repeat(self.loc.ravel(), 3), np.repeat(self.qloc.ravel(), 2), [ia, ic]]
-        sp, P = _assembly(np.concatenate(rows), np.concatenate(cols), (self.n_g, self.layout.size))
         W, Q, pv, sl = self._stage_inputs()
         dspeed = casadi.vertcat(-r_c * casadi.sin(w[ia]) * w[ic], R_t + r_c * casadi.cos(w[ia]))
-        vals = casadi.vertcat(casadi.DM(lv), casadi.vec(self.fn.jac.map(nS)(W, pv)),
-                              casadi.vec(self.fn.margin_jac.map(nS)(Q, sl)), dspeed)
-        return casadi.MX(sp, casadi.mtimes(P, vals))
+        vals = [casadi.DM(lv), casadi.vec(self.fn.jac.map(nS)(W, pv)),
+                casadi.vec(self.fn.margin_jac.map(nS)(Q, sl)), dspeed]
+        if self.layout.heading:     # d(y_i - theta_dot(Z_i)): 1 on y_i, -yaw_jac on Z_i
+            rows += [self.Y0 + i, self.Y0 + np.repeat(i, N_RIDE)]
+            cols += [self.layout.Y(i), self.loc[:, :N_RIDE].ravel()]
+            vals += [casadi.DM.ones(nS), -casadi.vec(self.fn.yaw_jac.map(nS)(
+                self._ride_inputs(), pv))]
+        sp, P = _assembly(np.concatenate(rows), np.concatenate(cols), (self.n_g, self.layout.size))
+        return casadi.MX(sp, casadi.mtimes(P, casadi.vertcat(*vals)))
 
     def _hessian(self):
         """(upper triangle of the Hessian of the Lagrangian as an MX, lam_f, lam_g)."""
@@ -367,15 +451,21 @@ class LiftedShooting:
                 np.column_stack([L.Z(i, 0), L.Z(i, 1), L.Z(i, 1)]).ravel(), [ia, ic]]
         cols = [od, self.loc[:, tri[:, 1]].ravel(),
                 np.column_stack([L.Z(i, 0), L.Z(i, 0), L.Z(i, 1)]).ravel(), [ia, ia]]
+        W, Q, pv, sl = self._stage_inputs()
+        hspeed = lam_g[self.iS] * casadi.vertcat(-r_c * casadi.cos(w[ia]) * w[ic],
+                                                 -r_c * casadi.sin(w[ia]))
+        vals = [lam_f * casadi.DM(2.0 * self.diag[od]),
+                casadi.vec(self.fn.hess.map(nS)(W, MU, pv)),
+                casadi.vec(self.fn.margin_hess.map(nS)(Q, NU, sl)), hspeed]
+        if L.heading:       # the yaw residuals y - theta_dot(z): -mu d2 theta_dot / dz2
+            tri5 = np.array(_TRIL_RIDE)
+            rows.append(self.loc[:, tri5[:, 0]].ravel())
+            cols.append(self.loc[:, tri5[:, 1]].ravel())
+            MY = casadi.reshape(-lam_g[self.Y0:self.n_g], 1, nS)
+            vals.append(casadi.vec(self.fn.yaw_hess.map(nS)(self._ride_inputs(), MY, pv)))
         sp, P = _assembly(np.concatenate(rows), np.concatenate(cols), (L.size, L.size),
                           upper=True)
-        W, Q, pv, sl = self._stage_inputs()
-        hspeed = lam_g[self.n_g - 1] * casadi.vertcat(-r_c * casadi.cos(w[ia]) * w[ic],
-                                                      -r_c * casadi.sin(w[ia]))
-        vals = casadi.vertcat(lam_f * casadi.DM(2.0 * self.diag[od]),
-                              casadi.vec(self.fn.hess.map(nS)(W, MU, pv)),
-                              casadi.vec(self.fn.margin_hess.map(nS)(Q, NU, sl)), hspeed)
-        return casadi.MX(sp, casadi.mtimes(P, vals)), lam_f, lam_g
+        return casadi.MX(sp, casadi.mtimes(P, casadi.vertcat(*vals))), lam_f, lam_g
 
     def variable_bounds(self, max_roll, steer_limit, max_torques) -> tuple:
         """(lbx, ubx): |roll| <= ``max_roll`` and |steer| <= ``steer_limit`` at every node
@@ -393,9 +483,9 @@ class LiftedShooting:
     def constraint_bounds(self, min_margin, speed=(-np.inf, np.inf)) -> tuple:
         """(lbg, ubg): the equations hold, both margin terms >= ``min_margin`` at every
         stage, the terminal forward speed within ``speed`` (low, high)."""
-        nS = self.n * self.S
-        return (np.r_[np.zeros(self.M0), np.full(2 * nS, min_margin), speed[0]],
-                np.r_[np.zeros(self.M0), np.full(2 * nS, np.inf), speed[1]])
+        nS, nY = self.n * self.S, self.layout.nY
+        return (np.r_[np.zeros(self.M0), np.full(2 * nS, min_margin), speed[0], np.zeros(nY)],
+                np.r_[np.zeros(self.M0), np.full(2 * nS, np.inf), speed[1], np.zeros(nY)])
 
     def stage_values(self, X, U):
         """(Z (n S, 5), a (n S, 3)): the stages of one explicit step from each node X_k with
@@ -418,3 +508,13 @@ class LiftedShooting:
                 Z[k * S + s], Acc[k * S + s] = z, a
                 Ks.append(np.concatenate([z[2:4], a]))
         return Z, Acc
+
+    def heading_values(self, Z, theta0=0.0):
+        """(node headings (n + 1,), stage yaw rates (n S,)) of stage states ``Z`` (n S, 5)
+        from heading ``theta0``: the explicit steps' heading."""
+        Y = np.array([_k.dependent(math.sin(z[0]), math.cos(z[0]), math.sin(z[1]),
+                                       math.cos(z[1]), z[2], z[3], z[4], self.p, math)[0]
+                      for z in np.asarray(Z, np.float64)])
+        b = np.asarray(self.b, np.float64)
+        steps = self.h * (Y.reshape(self.n, self.S) @ b)
+        return np.r_[theta0, theta0 + np.cumsum(steps)], Y

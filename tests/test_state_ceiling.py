@@ -1,0 +1,147 @@
+"""agents.state_ceiling: the ceiling on an evaluation's own initial states. The states are
+the evaluation's, a certificate is a ride that ends in the recovery box, and no controller
+ends upright from a state the committed report calls unrecoverable."""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents.baselines import make_baseline
+from agents.episodes import evaluate
+from agents.state_ceiling import (
+    ceiling_rows,
+    certified,
+    format_ceiling_table,
+    initial_states,
+    ride_torques,
+)
+from agents.tasks import make_env, make_vec_env
+from cpa_gym.analysis.recoverable import RIDE_STATES, in_recovery_box
+
+ROOT = Path(__file__).resolve().parents[1]
+REPORT = ROOT / "docs" / "data" / "ceiling_states_20deg.json"
+ENV = "CPABicycleFullRange-v1"
+KW = {"init_roll": math.radians(20.0)}
+
+
+def test_initial_states_are_the_evaluations_resets():
+    seeds, targets, states = initial_states(ENV, 3, 123, [0.56, 2.45], KW)
+    assert list(seeds) == [123, 124, 125, 126, 127, 128]
+    assert list(targets) == [0.56] * 3 + [2.45] * 3
+    for s, v, x in zip(seeds, targets, states):
+        env = make_env(ENV, KW)
+        _, info = env.reset(seed=int(s), options={"target_speed": float(v)})
+        assert np.array_equal(info["state"], x)
+    assert np.abs(np.degrees(states[:, 0])).max() <= 20.0
+
+
+def test_a_certificate_is_a_ride_that_ends_in_the_box():
+    venv = make_vec_env(ENV, 1, KW)
+    lqr = make_baseline("lqr", venv)
+    venv.close()
+    ok = certified(lqr, ENV, 4, 77, [0.8], 3.0, KW)
+    for k in range(4):          # the same episodes ridden one by one in the single env
+        env = make_env(ENV, KW)
+        obs, info = env.reset(seed=77 + k, options={"target_speed": 0.8})
+        lqr.reset(1)
+        ended = False
+        for t in range(150):
+            a = lqr.act(obs[None, :], episode_start=np.array([t == 0]))[0]
+            obs, _, term, trunc, info = env.step(a)
+            ended |= term or trunc
+        assert ok[k] == (not ended and bool(in_recovery_box(info["state"], info["speed"], 0.8)))
+    assert ok.any()
+
+
+def test_zero_torques_from_a_lean_do_not_recover():
+    assert not ride_torques(ENV, 5, 0.56, np.zeros((150, 2)), KW)
+
+
+def test_ceiling_rows_match_seeds_and_flag_a_controller_above_the_ceiling():
+    report = {"states": [{"seed": 1, "target_speed": 0.5, "recoverable": True},
+                         {"seed": 2, "target_speed": 0.5, "recoverable": False}]}
+    ep = (lambda s, b, u: {"seed": s, "target_speed": 0.5, "success": b, "upright": u})
+    rows, bad = ceiling_rows(report, {"a": [ep(1, True, True), ep(2, False, False),
+                                             ep(3, True, True)],
+                                       "b": [ep(1, False, True), ep(2, False, True)]})
+    assert rows == [{"speed": 0.5, "states": 2, "ceiling": 0.5,
+                     "a": {"episodes": 2, "balanced": 0.5, "upright": 0.5},
+                     "b": {"episodes": 2, "balanced": 0.0, "upright": 1.0}}]
+    assert bad == [("b", 2, 0.5)]
+    text = format_ceiling_table(rows, ["a", "b"], 3.0)
+    assert "| 0.5 | 2 | 50% | 50% / 50% (+0) | 0% / 100% (-50) |" in text
+    with pytest.raises(ValueError, match="no 'upright' measure"):
+        ceiling_rows(report, {"old": [{"seed": 1, "target_speed": 0.5, "success": True}]})
+
+
+def _report():
+    if not REPORT.exists():
+        pytest.skip(f"{REPORT} not computed here")
+    return json.loads(REPORT.read_text())
+
+
+def test_the_committed_report_covers_the_evaluation_states():
+    rep = _report()
+    seeds, targets, states = initial_states(rep["env_id"], rep["episodes_per_speed"],
+                                            rep["seed"], [float(v) for v in rep["by_speed"]],
+                                            rep["env_kwargs"])
+    assert [s["seed"] for s in rep["states"]] == seeds.tolist()
+    ride = np.array([s["ride_state"] for s in rep["states"]])
+    assert np.array_equal(ride, states[:, list(RIDE_STATES)])
+    for s in rep["states"]:
+        if s["decided_by"] in ("optimiser", "not recoverable"):
+            assert s["ipopt_statuses"], s
+        if s["decided_by"] == "not recoverable":    # every guess was tried
+            assert len(s["ipopt_statuses"]) == 3, s
+
+
+@pytest.mark.slow
+def test_no_controller_ends_upright_where_the_report_says_unrecoverable():
+    """The ceiling is at least every controller's upright rate on the same states: a
+    controller that ends upright from a state the optimiser gave up on means a false
+    verdict (or a recovery slower than the horizon)."""
+    from agents.cli import make_policy
+
+    rep = _report()
+    speeds = [float(v) for v in rep["by_speed"]]
+    probe = make_vec_env(rep["env_id"], 1, rep["env_kwargs"])
+    pols = {n: make_policy(n, probe) for n in ("lqr", "passive", "agents/pretrained/full-range")}
+    probe.close()
+    results = {n: evaluate(p, rep["episodes_per_speed"], rep["seed"], rep["env_kwargs"], speeds,
+                           env_id=rep["env_id"]) for n, p in pols.items()}
+    rows, bad = ceiling_rows(rep, results)
+    assert not bad
+    assert len(rows) == len(speeds)
+    for r in rows:
+        for n in pols:
+            assert r[n]["upright"] <= r["ceiling"]
+
+
+def test_the_atlas_gains_the_ceiling_and_flags_a_controller_above_it(tmp_path):
+    from agents.atlas import atlas, atlas_plot
+    from agents.state_ceiling import load_reports, state_ceiling
+
+    venv = make_vec_env(ENV, 1, {})
+    lqr = make_baseline("lqr", venv)
+    venv.close()
+    kw3 = {"init_roll": math.radians(3.0)}
+    rep = state_ceiling(ENV, 2, 5, [0.8, 2.45], 3.0, {"lqr": lqr}, kw3, log=lambda *_: None)
+    assert rep["by_speed"]["0.8"]["decided_by"] == {"lqr": 2}
+    path = tmp_path / "c3.json"
+    path.write_text(json.dumps(rep))
+    data = atlas({"lqr": lqr}, 2, 5, [0.8, 2.45], [3.0, 10.0], ENV,
+                 ceilings=load_reports([path]))
+    assert data["ceiling"]["recoverable"] == [[1.0, 1.0], [None, None]]
+    assert data["ceiling"]["above"] == []
+    assert data["policies"]["lqr"]["upright"] == [[1.0, 1.0], [1.0, 1.0]]
+    atlas_plot(data, tmp_path / "atlas.png")
+    assert (tmp_path / "atlas.png").stat().st_size > 0
+    # A report that (falsely) calls a state the LQR recovers unrecoverable is caught.
+    rep["states"][0]["recoverable"] = False
+    path.write_text(json.dumps(rep))
+    data = atlas({"lqr": lqr}, 2, 5, [0.8, 2.45], [3.0], ENV, ceilings=load_reports([path]))
+    assert data["ceiling"]["recoverable"] == [[0.5, 1.0]]
+    assert data["ceiling"]["above"] == [("lqr", 5, 0.8, 3.0)]
