@@ -117,7 +117,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _compare(ap, a) -> int:
-    reports, weave = {}, None
+    reports, weave, contexts = {}, None, []
     for f in a.compare:
         try:
             ctx, rs = read_report(f)
@@ -126,9 +126,16 @@ def _compare(ap, a) -> int:
         for name, episodes in rs.items():     # one policy's episodes may span files
             reports.setdefault(name, []).extend(episodes)
         weave = weave or ctx.get("weave_speed")
+        contexts.append(dict(ctx, file=str(f)))
     if a.plot:
         success_plot(reports, a.plot, weave)
     print(format_table({k: summarize(v) for k, v in reports.items()}))
+    if len({c.get("env_id") for c in contexts}) == 1:
+        print(format_speed_table({k: summarize(v) for k, v in reports.items()}))
+    if a.json:      # the merged report: the files' contexts under "sources"
+        write_report(a.json, make_report(reports, env_id=ctx.get("env_id"),
+                                         env_kwargs=ctx.get("env_kwargs"),
+                                         weave_speed=weave, sources=contexts))
     return _ceiling(a, reports, ctx.get("env_id"), (ctx.get("env_kwargs") or {}).get("init_roll"))
 
 

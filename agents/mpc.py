@@ -43,10 +43,14 @@ _LAM = KERNEL_INDEX["lam"]
 #: Prediction horizon in control steps (0.02 s each): 1.2 s. ``python -m agents.mpc_tuning
 #: --max-roll 20`` at 0.56 m/s (2-core AMD EPYC, 2026-12-17, three other jobs running): from an initial roll
 #: alone, 20 steps recover nothing into the box at 3 s, 40 steps 15.94 deg, 60 steps 16.56 deg
-#: (the optimum alpha* lies in [16.52, 16.88]), at 86 / 182 / 231 ms per solve.
+#: (the optimum alpha* lies in [16.52, 16.88]), at 86 / 182 / 231 ms per solve; measured before
+#: the heading was predicted.
 HORIZON_STEPS = 60
 #: Bryson scales: roll, steer (rad), their rates (rad/s), speed error (m/s); torques (N m).
 STATE_SCALE = (math.radians(5.0), math.radians(10.0), 1.0, 2.0, 0.1)
+#: Bryson scale of the heading error (rad). One episode from +-20 deg at 0.56 m/s (seed
+#: 8000000, CPABicycleFullRange-v1): 20 / 10 / 5 deg left 6.5 / 1.2 / 0.0 deg RMS heading
+#: error over its last 2 s.
 HEADING_SCALE = math.radians(5.0)
 TORQUE_SCALE = (1.0, 0.5)
 

@@ -42,7 +42,7 @@ from cpa_gym.analysis.recoverable import (
     solve_recovery,
 )
 
-from .episodes import episode_jobs
+from .episodes import episode_jobs, policy_env_kwargs
 from .tasks import make_vec_env, task_info
 
 __all__ = ["initial_states", "certified", "state_ceiling", "ride_torques", "ceiling_by_seed",
@@ -77,7 +77,7 @@ def certified(policy, env_id, episodes, seed, speeds, horizon, env_kwargs=None,
     """For each of those episodes, whether ``policy`` ridden from its reset is in the
     recovery box at ``horizon`` s with no termination before."""
     jobs = episode_jobs(episodes, seed, speeds)
-    venv, obs, info = _reset(env_id, jobs, env_kwargs, options)
+    venv, obs, info = _reset(env_id, jobs, policy_env_kwargs(policy, env_kwargs), options)
     n, target = len(jobs), np.asarray(info["target_speed"], np.float64).copy()
     steps = int(round(horizon / task_info(venv).dt))
     policy.reset(n)

@@ -38,6 +38,16 @@ def test_initial_states_are_the_evaluations_resets():
     assert np.abs(np.degrees(states[:, 0])).max() <= 20.0
 
 
+def test_a_commanded_turn_starts_from_the_same_states():
+    """So the ceiling of the +-3 deg starts is also that of the 45 deg turns' starts."""
+    kw = {"init_roll": math.radians(3.0)}
+    straight = initial_states(ENV, 3, 8_000_000, [0.56, 3.0], kw)[2]
+    for h in (45.0, -45.0):
+        turn = initial_states(ENV, 3, 8_000_000, [0.56, 3.0], kw,
+                              {"target_heading": math.radians(h)})[2]
+        assert np.array_equal(straight, turn)
+
+
 def test_a_certificate_is_a_ride_that_ends_in_the_box():
     venv = make_vec_env(ENV, 1, KW)
     lqr = make_baseline("lqr", venv)
@@ -145,3 +155,31 @@ def test_the_atlas_gains_the_ceiling_and_flags_a_controller_above_it(tmp_path):
     data = atlas({"lqr": lqr}, 2, 5, [0.8, 2.45], [3.0], ENV, ceilings=load_reports([path]))
     assert data["ceiling"]["recoverable"] == [[0.5, 1.0]]
     assert data["ceiling"]["above"] == [("lqr", 5, 0.8, 3.0)]
+
+
+def test_evaluate_prints_the_ceiling_of_merged_reports(tmp_path, capsys):
+    from agents.evaluate import main
+    from agents.state_ceiling import state_ceiling
+
+    venv = make_vec_env(ENV, 1, {})
+    lqr = make_baseline("lqr", venv)
+    venv.close()
+    kw3 = {"init_roll": math.radians(3.0)}
+    rep = state_ceiling(ENV, 2, 40, [0.8], 3.0, {"lqr": lqr}, kw3, log=lambda *_: None)
+    (tmp_path / "c.json").write_text(json.dumps(rep))
+    for k, v in enumerate(("0.8", "2.45")):      # two runs of two episodes: one report each
+        assert main(["--policy", "lqr", "--env", ENV, "--speeds", v, "--episodes", "2",
+                     "--seed", str(40 + 2 * k), "--max-roll", "3", "--no-progress",
+                     "--json", str(tmp_path / f"r{k}.json")]) == 0
+    capsys.readouterr()
+    assert main(["--compare", str(tmp_path / "r0.json"), str(tmp_path / "r1.json"),
+                 "--json", str(tmp_path / "m.json"), "--ceiling", str(tmp_path / "c.json")]) == 0
+    out = capsys.readouterr().out
+    assert "| 0.8 | 2 | 100% | 100% / 100% (+0) |" in out     # 2.45 m/s has no verdicts
+    merged = json.loads((tmp_path / "m.json").read_text())
+    assert len(merged["policies"]["lqr"]["episodes"]) == 4 and len(merged["sources"]) == 2
+    # Another initial-roll range has other states: no report matches, and it says so.
+    assert main(["--policy", "lqr", "--env", ENV, "--speeds", "0.8", "--episodes", "2",
+                 "--seed", "40", "--max-roll", "20", "--no-progress",
+                 "--ceiling", str(tmp_path / "c.json")]) == 1
+    assert "no report among" in capsys.readouterr().err
