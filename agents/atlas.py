@@ -9,7 +9,6 @@ evaluation of ``--speeds ... --max-roll R`` with the same seeds.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 
@@ -91,8 +90,7 @@ def _maps(data: dict) -> list:
     ceiling = data.get("ceiling")
     maps = []
     if ceiling:
-        sources = "; ".join(sorted({Path(p).name for p in ceiling["reports"] if p}))
-        maps.append((f"ceiling: initial states recoverable within the horizon ({sources})",
+        maps.append(("ceiling: the cell's initial states recoverable within the horizon",
                      np.array([[math.nan if c is None else c for c in row]
                                for row in ceiling["recoverable"]]), None))
     for name, d in data["policies"].items():
@@ -144,7 +142,7 @@ def atlas_plot(data: dict, png) -> None:
         ax.set_xlim(lo, hi)
         ax.set_yticks(range(len(rolls)), [f"±{r:g}°" for r in rolls])
         ax.set_ylabel("initial roll")
-        ax.set_title(title, fontsize=10)
+        ax.set_title(title, fontsize=10, pad=14 if k == 0 and marks else 6)
     axes[-1, 0].set_xlabel("target speed (m/s)")
     axes[-1, 0].set_xticks(speeds, [f"{v:g}" for v in speeds])
     fig.colorbar(mesh, ax=axes[:, 0].tolist(), label="rate", shrink=0.8)

@@ -183,3 +183,21 @@ def test_evaluate_prints_the_ceiling_of_merged_reports(tmp_path, capsys):
                  "--seed", "40", "--max-roll", "20", "--no-progress",
                  "--ceiling", str(tmp_path / "c.json")]) == 1
     assert "no report among" in capsys.readouterr().err
+
+
+def test_the_committed_mpc_runs_end_upright_exactly_where_the_ceiling_says():
+    """``docs/data/mpc_20deg.json`` (``agents.evaluate --policy mpc`` on some of the same
+    starts, merged with ``--compare ... --json``): the MPC, an independent method, ends
+    upright from every start the ceiling calls recoverable and from none of the others."""
+    from agents.reports import read_report
+
+    path = ROOT / "docs" / "data" / "mpc_20deg.json"
+    if not path.exists():
+        pytest.skip(f"{path} not computed here")
+    _, runs = read_report(path)
+    rows, bad = ceiling_rows(_report(), runs)
+    assert not bad
+    verdict = {(s["seed"], s["target_speed"]): s["recoverable"] for s in _report()["states"]}
+    for e in runs["mpc"]:
+        assert e["upright"] == verdict[(e["seed"], e["target_speed"])], e["seed"]
+    assert {round(r["speed"], 2) for r in rows} == {0.56, 0.8, 1.2, 1.8, 2.45, 3.0, 3.5, 3.88}
