@@ -271,6 +271,7 @@ def _run_atlas(a, policies, kw, options, progress) -> int:
 
 def _run_evaluation(a, policies, kw, options, task, progress) -> int:
     episodes = a.episodes or 100
+    init_roll = _init_roll(a.env, kw) if a.ceiling else None
     print(describe_run(a.env, kw, task, episodes, a.seed, a.speeds, options))
     reports = {name: evaluate(pol, episodes, a.seed, kw, a.speeds, env_id=a.env,
                               progress=progress, desc=name, options=options)
@@ -294,7 +295,7 @@ def _run_evaluation(a, policies, kw, options, task, progress) -> int:
         success_plot(reports, a.plot, task.weave_speed, title=a.env)
     if a.strip:
         episode_strip(next(iter(policies.values())), a.strip, a.seed, kw, env_id=a.env)
-    return _ceiling(a, reports, a.env, _init_roll(a.env, kw))
+    return _ceiling(a, reports, a.env, init_roll)
 
 
 def _init_roll(env_id, kw) -> float:
