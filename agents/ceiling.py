@@ -26,8 +26,8 @@ from cpa_gym.analysis.recoverable import in_recovery_box
 
 from .tasks import make_vec_env, task_info
 
-__all__ = ["recovered_at_horizon", "largest_recovered_roll", "bisect_recovered_roll",
-           "ceiling_rows"]
+__all__ = ["recovered_at_horizon", "in_box_at_horizon", "largest_recovered_roll",
+           "bisect_recovered_roll", "ceiling_rows"]
 
 DEFAULT_ENV_ID = "CPABicycleFullRange-v1"
 
@@ -47,15 +47,23 @@ def recovered_at_horizon(policy, speed: float, rolls_deg, horizon: float,
     obs, info = venv.reset(seed=list(range(n)), options={
         "alpha": rolls, "psi": 0.0, "alpha_dot": 0.0, "psi_dot": 0.0,
         "chi_dot": speed / rim, "target_speed": speed})
+    ok = in_box_at_horizon(policy, venv, obs, steps, speed)
+    venv.close()
+    return ok
+
+
+def in_box_at_horizon(policy, venv, obs, steps: int, target) -> np.ndarray:
+    """Ride ``policy`` ``steps`` control steps in the vector env ``venv`` from its
+    observations ``obs`` just after reset: per env, whether it is in the recovery box at
+    target speed(s) ``target`` at the end with no termination before."""
+    n = len(obs)
     policy.reset(n)
     alive = np.ones(n, bool)
     for t in range(steps):
         act = np.asarray(policy.act(obs, episode_start=np.full(n, t == 0)), np.float32)
         obs, _, term, trunc, info = venv.step(act)
         alive &= ~(np.asarray(term) | np.asarray(trunc))
-    ok = alive & in_recovery_box(info["state"], info["speed"], speed)
-    venv.close()
-    return ok
+    return alive & in_recovery_box(info["state"], info["speed"], target)
 
 
 def largest_recovered_roll(policy, speed, horizon, step_deg=0.25, max_deg=45.0, **kw):

@@ -10,8 +10,9 @@ constraint-margin terms >= min_margin at every stage, and the cost
     sum_k  x_k' Q x_k + q_h e_k^2 + u_k' R u_k,
     x = (roll, steer, roll rate, steer rate, chi_dot - target),  e = heading error
 
-with Bryson's weights of the ``lqr`` baseline (5 deg, 10 deg, 1 rad/s, 2 rad/s, 20 deg of
-heading, 1 N m of steer torque) and 0.1 m/s of speed error per 0.5 N m of rear-wheel torque.
+with Bryson's weights of the ``lqr`` baseline (5 deg, 10 deg, 1 rad/s, 2 rad/s, 1 N m of
+steer torque), ``HEADING_SCALE`` (5 deg) of heading error and 0.1 m/s of speed error per
+0.5 N m of rear-wheel torque.
 The heading is predicted by the exact model too (its nodes and the stage yaw rates from the
 no-slip constraints, ``LiftedShooting(heading=True)``), from the observed ``heading_error``
 on the tasks with a commanded heading, else from the observed yaw rate integrated since
@@ -48,9 +49,10 @@ _LAM = KERNEL_INDEX["lam"]
 HORIZON_STEPS = 60
 #: Bryson scales: roll, steer (rad), their rates (rad/s), speed error (m/s); torques (N m).
 STATE_SCALE = (math.radians(5.0), math.radians(10.0), 1.0, 2.0, 0.1)
-#: Bryson scale of the heading error (rad). One episode from +-20 deg at 0.56 m/s (seed
-#: 8000000, CPABicycleFullRange-v1): 20 / 10 / 5 deg left 6.5 / 1.2 / 0.0 deg RMS heading
-#: error over its last 2 s.
+#: Bryson scale of the heading error (rad). ``python -m agents.mpc_tuning --horizons 60
+#: --heading-scales 20 10 5 --episode-seed 8000000`` (one episode from +-20 deg at 0.56 m/s,
+#: CPABicycleFullRange-v1): 20 / 10 / 5 deg left 6.5 / 1.2 / 0.0 deg RMS heading error over
+#: its last 2 s.
 HEADING_SCALE = math.radians(5.0)
 TORQUE_SCALE = (1.0, 0.5)
 

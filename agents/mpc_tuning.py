@@ -6,7 +6,9 @@ brings into the recovery box at 3 s (``agents.ceiling.bisect_recovered_roll``, 0
                                 [--heading-scales DEG ...]
 
 ``--heading-scales``: the Bryson scale of the heading error, one line per scale (at the
-first horizon).
+first horizon). ``--episode-seed S``: instead of the bisection, one evaluation episode of
+``CPABicycleFullRange-v1`` from +-20 deg (``agents.evaluate``'s seed S) at ``--speed``, and
+its RMS heading error over the last 2 s.
 """
 
 from __future__ import annotations
@@ -16,12 +18,13 @@ import math
 import time
 
 from .ceiling import bisect_recovered_roll
+from .episodes import evaluate
 from .mpc import HEADING_SCALE, MPCPolicy
 from .tasks import make_vec_env
 
 
 def main(argv=None) -> int:
-    """Print one line per horizon."""
+    """Print one line per horizon (or per heading scale)."""
     p = argparse.ArgumentParser(prog="python -m agents.mpc_tuning",
                                 description=__doc__.split("\n\n")[0])
     p.add_argument("--speed", type=float, default=0.56, help="target speed, m/s")
@@ -30,6 +33,8 @@ def main(argv=None) -> int:
     p.add_argument("--max-roll", type=float, default=45.0, help="bisection's upper end, deg")
     p.add_argument("--heading-scales", type=float, nargs="*", default=[], metavar="DEG",
                    help="heading-error scales to compare (at the first horizon)")
+    p.add_argument("--episode-seed", type=int, metavar="S",
+                   help="ride one +-20 deg evaluation episode (seed S) instead of bisecting")
     a = p.parse_args(argv)
     venv = make_vec_env("CPABicycleFullRange-v1", 1, {})
     runs = ([(a.horizons[0], h) for h in a.heading_scales] if a.heading_scales else
@@ -37,8 +42,15 @@ def main(argv=None) -> int:
     for steps, scale in runs:
         mpc = MPCPolicy.from_env(venv, horizon_steps=steps, heading_scale=math.radians(scale))
         t = time.perf_counter()
-        lo, hi = bisect_recovered_roll(mpc, a.speed, 3.0, 0.5, a.max_roll)
-        print(f"{a.speed:g} m/s, horizon {steps} steps, heading scale {scale:g} deg: recovers {lo:.2f} deg (not {hi:.2f}); "
+        if a.episode_seed is not None:
+            r = evaluate(mpc, 1, a.episode_seed, {"init_roll": math.radians(20.0)}, [a.speed],
+                         env_id="CPABicycleFullRange-v1")[0]
+            what = (f"seed {a.episode_seed}: {'upright' if r['upright'] else 'not upright'}, "
+                    f"{r['heading_rms_deg']:.2f} deg RMS heading error over the last 2 s")
+        else:
+            lo, hi = bisect_recovered_roll(mpc, a.speed, 3.0, 0.5, a.max_roll)
+            what = f"recovers {lo:.2f} deg (not {hi:.2f})"
+        print(f"{a.speed:g} m/s, horizon {steps} steps, heading scale {scale:g} deg: {what}; "
               f"{mpc.seconds / mpc.solves * 1e3:.0f} ms per solve, {mpc.failures} of "
               f"{mpc.solves} solves unfinished; {time.perf_counter() - t:.0f} s", flush=True)
     return 0

@@ -22,9 +22,9 @@ __all__ = ["format_table", "format_speed_table", "describe_run", "make_report", 
 
 def format_table(summaries: dict) -> str:
     """One line per policy of ``{name: summarize(...)}``: rates over episodes (balanced,
-    upright, survived), mean time before the episode ended (s), RMS roll over the episode and over its last 2 s (degrees), RMS heading error
-    over the last 2 s (degrees) and RMS torques (N m); the last-2-s columns average the
-    episodes that survived."""
+    upright, survived), mean time before the episode ended (s), RMS roll over the episode
+    and over its last 2 s (degrees), RMS heading error over the last 2 s (degrees) and RMS
+    torques (N m); the last-2-s columns average the episodes that survived."""
     head = (f"{'policy':<12} {'episodes':>8} {'balanced':>8} {'upright':>8} {'survived':>8} "
             f"{'time s':>9} {'roll deg':>8} {'last 2 s':>8} {'hdg last 2 s':>12} "
             f"{'Ts N m':>7} {'Tr N m':>7}")

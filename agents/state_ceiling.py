@@ -42,6 +42,7 @@ from cpa_gym.analysis.recoverable import (
     solve_recovery,
 )
 
+from .ceiling import in_box_at_horizon
 from .episodes import episode_jobs, policy_env_kwargs
 from .tasks import make_vec_env, task_info
 
@@ -78,15 +79,9 @@ def certified(policy, env_id, episodes, seed, speeds, horizon, env_kwargs=None,
     recovery box at ``horizon`` s with no termination before."""
     jobs = episode_jobs(episodes, seed, speeds)
     venv, obs, info = _reset(env_id, jobs, policy_env_kwargs(policy, env_kwargs), options)
-    n, target = len(jobs), np.asarray(info["target_speed"], np.float64).copy()
+    target = np.asarray(info["target_speed"], np.float64).copy()
     steps = int(round(horizon / task_info(venv).dt))
-    policy.reset(n)
-    alive = np.ones(n, bool)
-    for t in range(steps):
-        act = np.asarray(policy.act(obs, episode_start=np.full(n, t == 0)), np.float32)
-        obs, _, term, trunc, info = venv.step(act)
-        alive &= ~(np.asarray(term) | np.asarray(trunc))
-    ok = alive & in_recovery_box(info["state"], info["speed"], target)
+    ok = in_box_at_horizon(policy, venv, obs, steps, target)
     venv.close()
     return ok
 

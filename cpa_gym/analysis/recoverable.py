@@ -50,6 +50,8 @@ _LAM = KERNEL_INDEX["lam"]
 # difference of integrators cannot make a confirmed ride miss the real limits.
 BOX_FRACTION = 0.98
 PATH_BACKOFF = 1e-6
+
+
 def steer_limit(sin_lam: float, max_roll: float, min_margin: float) -> float:
     """Steer bound (rad) for the NLP's nodes and stage states, so that IPOPT's iterates stay
     near the admissible states: the largest |psi| at which both margin terms reach
@@ -63,6 +65,7 @@ def steer_limit(sin_lam: float, max_roll: float, min_margin: float) -> float:
                                          np.sin(psi)[None, :], np.cos(psi)[None, :], sin_lam))
     ok = (m >= min_margin).any(axis=0)
     return max(0.5 * math.pi, float(psi[ok].max()) + 0.001) if ok.any() else 0.5 * math.pi
+
 
 @dataclasses.dataclass(frozen=True)
 class Limits:

@@ -512,9 +512,7 @@ class LiftedShooting:
     def heading_values(self, Z, theta0=0.0):
         """(node headings (n + 1,), stage yaw rates (n S,)) of stage states ``Z`` (n S, 5)
         from heading ``theta0``: the explicit steps' heading."""
-        Y = np.array([_k.dependent(math.sin(z[0]), math.cos(z[0]), math.sin(z[1]),
-                                       math.cos(z[1]), z[2], z[3], z[4], self.p, math)[0]
-                      for z in np.asarray(Z, np.float64)])
+        Y = np.array([_yaw_rate(z, self.p, math) for z in np.asarray(Z, np.float64)])
         b = np.asarray(self.b, np.float64)
         steps = self.h * (Y.reshape(self.n, self.S) @ b)
         return np.r_[theta0, theta0 + np.cumsum(steps)], Y
