@@ -13,10 +13,17 @@ trial attributes, with the CPU.
 
 Searched (the PPO recipe space of rl-baselines3-zoo's ``sample_ppo_params``, narrowed to what
 the 2-core machine can run): n_envs, n_steps (their product is the rollout), batch_size (a
-fraction of the rollout), n_epochs, network width (two hidden layers), learning rate and torch
-threads. Fixed: the config's ``train_env_kwargs``, gamma 0.99, GAE 0.95, clip 0.2,
-log_std_init -1.5, VecNormalize. One seed per trial: the winner is then judged over seeds with
-``python -m agents.seeds`` before it becomes a recipe.
+fraction of the rollout), n_epochs, network width (two hidden layers), learning rate and its
+schedule (constant, or linear to 0 over the budget), gamma, and torch threads (only with
+``--jobs 1``: two trials side by side on two cores with two torch threads each
+oversubscribe them, which ``benchmarks/bench_train.py`` measured up to 4.8x slower). Fixed:
+the config's ``train_env_kwargs``, GAE 0.95, clip 0.2, log_std_init -1.5, VecNormalize. One
+seed per trial: the winner is then judged over seeds with ``python -m agents.seeds`` before
+it becomes a recipe.
+
+Two objectives, both minimised: the env steps to solve (machine-independent) and the
+training seconds to solve (the wall-clock; comparable between the trials of one search on one
+machine). The table lists every trial by steps and marks the Pareto front of the two.
 
 Trials run in ``--jobs`` processes sharing the study's SQLite file (Optuna's RDB storage), so
 a search can be stopped and resumed; the TPE sampler is seeded.
@@ -31,11 +38,12 @@ from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
 
-__all__ = ["sample_recipe", "objective", "main"]
+__all__ = ["sample_recipe", "objective", "format_trials", "main"]
 
 
-def sample_recipe(trial) -> dict:
-    """A recipe (``agents.seeds`` layout) from an Optuna trial."""
+def sample_recipe(trial, threads: tuple = (1, 2)) -> dict:
+    """A recipe (``agents.seeds`` layout) from an Optuna trial; ``threads``: the torch thread
+    counts to choose from."""
     n_envs = trial.suggest_categorical("n_envs", [16, 64, 128, 256])
     n_steps = trial.suggest_categorical("n_steps", [16, 32, 64, 128, 256])
     rollout = n_envs * n_steps
@@ -46,21 +54,26 @@ def sample_recipe(trial) -> dict:
     minibatches = trial.suggest_categorical("minibatches", [1, 2, 4, 8])
     batch = max(64, rollout // minibatches)
     width = trial.suggest_categorical("width", [64, 128, 256])
+    lr = trial.suggest_float("learning_rate", 1e-4, 2e-3, log=True)
+    if trial.suggest_categorical("lr_schedule", ["constant", "linear"]) == "linear":
+        lr = f"lin_{lr:.3e}"
     return dict(
         n_envs=n_envs,
-        torch_threads=trial.suggest_categorical("torch_threads", [1, 2]),
+        torch_threads=trial.suggest_categorical("torch_threads", list(threads)),
         hyperparams=dict(
             n_steps=n_steps, batch_size=batch,
             n_epochs=trial.suggest_int("n_epochs", 3, 10),
-            learning_rate=trial.suggest_float("learning_rate", 1e-4, 2e-3, log=True),
+            gamma=trial.suggest_categorical("gamma", [0.99, 0.995]),
+            learning_rate=lr,
             policy_kwargs=dict(net_arch=[width, width], log_std_init=-1.5)))
 
 
-def objective(trial, cfg: dict, out_root: Path) -> float:
-    """One Optuna trial: a sampled recipe trained over the config's seeds; returns its score."""
+def objective(trial, cfg: dict, out_root: Path, threads: tuple = (1, 2)) -> tuple:
+    """One Optuna trial: a sampled recipe trained on the config's search seed; returns its
+    scores (steps, seconds)."""
     from .seeds import run_one
 
-    recipe = sample_recipe(trial)
+    recipe = sample_recipe(trial, threads)
     name = f"trial{trial.number}"
     cfg = dict(cfg, recipes={name: recipe})
     r = run_one(cfg, name, int(cfg.get("search_seed", 0)), out_root)
@@ -69,21 +82,37 @@ def objective(trial, cfg: dict, out_root: Path) -> float:
     trial.set_user_attr("cpu", r["cpu"])
     trial.set_user_attr("recipe", recipe)
     if r["solved"]:
-        return float(r["steps"])
+        return float(r["steps"]), float(r["seconds"])
     last = json.loads((out_root / f"{name}-seed{r['seed']}" / "solve.json").read_text())
     why = last["history"][-1]["why"] if last.get("history") else ["all"]
     cells = 2 * len(last.get("speeds") or [1])
-    return float(r["budget"]) * (1.0 + min(len(why), cells) / cells)
+    missed = 1.0 + min(len(why), cells) / cells
+    return float(r["budget"]) * missed, float(r["seconds"]) * missed
 
 
-def _worker(cfg, storage, study_name, n_trials, out_root, sampler_seed):
+def format_trials(study) -> str:
+    """Every finished trial of ``study``, fewest env steps first; ``*`` marks the Pareto front
+    of (steps, seconds)."""
+    front = {t.number for t in study.best_trials}
+    done = sorted((t for t in study.trials if t.values is not None), key=lambda t: t.values)
+    lines = [f"{'trial':>5} {'steps (objective)':>17} {'train s (objective)':>19} "
+             f"{'solved':>6} {'front':>5}  recipe"]
+    for t in done:
+        lines.append(f"{t.number:>5} {t.values[0]:>17,.0f} {t.values[1]:>19,.0f} "
+                     f"{'yes' if t.user_attrs.get('solved') else 'no':>6} "
+                     f"{'*' if t.number in front else '':>5}  "
+                     f"{json.dumps(t.user_attrs.get('recipe'))}")
+    return "\n".join(lines)
+
+
+def _worker(cfg, storage, study_name, n_trials, out_root, sampler_seed, threads):
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     study = optuna.load_study(study_name=study_name, storage=storage,
                               sampler=optuna.samplers.TPESampler(seed=sampler_seed,
                                                                  n_startup_trials=6))
-    study.optimize(lambda t: objective(t, cfg, out_root), n_trials=n_trials)
+    study.optimize(lambda t: objective(t, cfg, out_root, threads), n_trials=n_trials)
 
 
 def main(argv=None) -> int:
@@ -110,24 +139,20 @@ def main(argv=None) -> int:
     db = a.study or Path("runs") / "search" / f"{cfg['name']}.db"
     db.parent.mkdir(parents=True, exist_ok=True)
     storage = f"sqlite:///{db}"
-    study = optuna.create_study(study_name=cfg["name"], storage=storage, direction="minimize",
-                                load_if_exists=True)
+    study = optuna.create_study(study_name=cfg["name"], storage=storage,
+                                directions=["minimize", "minimize"], load_if_exists=True)
+    threads = (1, 2) if a.jobs == 1 else (1,)
     todo = max(0, a.trials - len(study.trials))
     per = [todo // a.jobs + (1 if i < todo % a.jobs else 0) for i in range(a.jobs)]
     print(f"{todo} trials on {cfg['env']} ({len(study.trials)} already in {db}), budget "
           f"{cfg['timesteps']:,d} steps each, {a.jobs} at a time", flush=True)
     with ProcessPoolExecutor(max_workers=a.jobs, mp_context=get_context("spawn")) as pool:
-        fs = [pool.submit(_worker, cfg, storage, cfg["name"], k, out, a.seed + i)
+        fs = [pool.submit(_worker, cfg, storage, cfg["name"], k, out, a.seed + i, threads)
               for i, k in enumerate(per) if k]
         for f in fs:
             f.result()
     study = optuna.load_study(study_name=cfg["name"], storage=storage)
-    done = sorted((t for t in study.trials if t.value is not None), key=lambda t: t.value)
-    print(f"{'trial':>5} {'steps (objective)':>17} {'solved':>6} {'train s':>8}  recipe")
-    for t in done:
-        print(f"{t.number:>5} {t.value:>17,.0f} {'yes' if t.user_attrs.get('solved') else 'no':>6} "
-              f"{t.user_attrs.get('seconds', float('nan')):>8.0f}  "
-              f"{json.dumps(t.user_attrs.get('recipe'))}")
+    print(format_trials(study))
     return 0
 
 

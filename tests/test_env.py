@@ -538,6 +538,21 @@ def test_reward_terms_add_up_and_the_upright_term_follows_its_formula():
     assert CPABicycleEnv().reset(seed=2)[1]["reward_upright"] == 0.0   # off by default
 
 
+@pytest.mark.parametrize("target", [0.8, 1.2, 3.0])
+def test_upright_speed_widens_the_upright_scale_in_proportion_above_it(target):
+    scale, ref = math.radians(5.0), 1.2
+    e = CPABicycleEnv(speed_range="full", upright_cost_weight=0.3, upright_scale=scale,
+                      upright_speed=ref)
+    _, info = e.reset(seed=2, options={"alpha": math.radians(5.0), "target_speed": target})
+    _, _, term, _, info = e.step(np.array([0.2, -0.1]))
+    assert not term
+    widened = scale * max(1.0, target / ref)
+    assert info["reward_upright"] == pytest.approx(
+        -0.3 * (1 - math.exp(-(info["state"][4] / widened) ** 2)), rel=1e-12)
+    with pytest.raises(ValueError, match="upright_speed must be >= 0"):
+        CPABicycleEnv(upright_speed=-1.0)
+
+
 def test_log_uniform_targets_cover_the_range_geometrically():
     lo, hi = 0.5, 4.0
     e = CPABicycleEnv(speed_range=(lo, hi), target_distribution="log-uniform")

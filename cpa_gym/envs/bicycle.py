@@ -113,7 +113,8 @@ class CPABicycleEnv(gym.Env):
         reward_speed   = -speed_reward_weight * (1 - exp(-(e / speed_tolerance)^2))
         reward_roll    = -roll_cost_weight * (alpha / max_roll)^2
         reward_effort  = -ctrl_cost_weight * |a|^2
-        reward_upright = -upright_cost_weight * (1 - exp(-(alpha / upright_scale)^2))
+        reward_upright = -upright_cost_weight * (1 - exp(-(alpha / s_up)^2)),
+                         s_up = upright_scale * max(1, target / upright_speed)  (0: off)
         reward_heading = -heading_cost_weight * (2 - exp(-(h / heading_scale)^2)
                                                    - exp(-(h / (6 heading_scale))^2)) / 2
 
@@ -125,7 +126,11 @@ class CPABicycleEnv(gym.Env):
 
     The upright term is off by default (`upright_cost_weight = 0`); it is a shaping term
     for training, which punishes a small steady lean (5 degrees costs 63 % of its weight)
-    where the roll term barely does. With the default weights (0.5, 0.1, 0.25, 0.025)
+    where the roll term barely does. With `upright_speed` set (default 0, off), the lean it
+    tolerates grows in proportion to the target above that speed: a steady turn at yaw rate
+    w leans by atan(w v / g), so a fixed scale would make a turn cost more the faster the
+    bicycle rides (at 3.5 m/s a 45 degree turn within 2 s needs about 8 degrees of lean,
+    at 0.8 m/s under 2). With the default weights (0.5, 0.1, 0.25, 0.025)
     `r` lies in [0.2, 1]: 1 for
     balancing upright at the target speed without effort; a 10 % speed error costs 0.32 of
     it and a large error 0.5 (riding at the weave speed from a target at 0.6 x weave halves

@@ -73,7 +73,10 @@ def _score(alpha, v, target, a0, a1, k, feat):
     r_speed = -k.speed_reward_weight * (1.0 - math.exp(-(e / k.speed_tolerance) ** 2))
     r_roll = -k.roll_cost_weight * (alpha / k.max_roll) ** 2
     r_effort = -k.ctrl_cost_weight * (a0 * a0 + a1 * a1)
-    r_upright = -k.upright_cost_weight * (1.0 - math.exp(-(alpha / k.upright_scale) ** 2))
+    scale = k.upright_scale
+    if k.upright_speed > 0.0 and target > k.upright_speed:
+        scale *= target / k.upright_speed
+    r_upright = -k.upright_cost_weight * (1.0 - math.exp(-(alpha / scale) ** 2))
     feat[F_REWARD_SPEED] = r_speed
     feat[F_REWARD_ROLL] = r_roll
     feat[F_REWARD_EFFORT] = r_effort

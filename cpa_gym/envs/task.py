@@ -113,8 +113,8 @@ MAX_NOISE_STEPS = 10**6
 TASK_DTYPE = np.dtype([(n, np.float64) for n in (
     "max_steer_torque", "max_wheel_torque", "dt", "substeps", "max_roll", "min_margin",
     "speed_reward_weight", "speed_tolerance", "roll_cost_weight", "ctrl_cost_weight",
-    "upright_cost_weight", "upright_scale", "heading_task", "heading_cost_weight",
-    "heading_scale")])
+    "upright_cost_weight", "upright_scale", "upright_speed", "heading_task",
+    "heading_cost_weight", "heading_scale")])
 
 #: Distributions of the target speed over ``speed_range`` that ``target_distribution``
 #: accepts; each consumes exactly one uniform draw, so the episode stream stays aligned.
@@ -268,6 +268,10 @@ class TaskConfig:
         "weight of 1 - exp(-(roll / upright_scale)^2) in the reward (0: off)"))
     upright_scale: float = dataclasses.field(default=math.radians(5.0), metadata=_doc(
         "roll at which the upright term has reached 1 - 1/e of its weight (rad)", "5 deg"))
+    upright_speed: float = dataclasses.field(default=0.0, metadata=_doc(
+        "target speed above which upright_scale grows in proportion to the target, so that "
+        "a turn at a given yaw rate, whose lean grows with the speed, costs the same at every "
+        "speed (m/s; 0: off)"))
     target_distribution: str = dataclasses.field(default="uniform", metadata=_doc(
         'distribution of the target over speed_range: "uniform" or "log-uniform"', None,
         "str"))
@@ -395,6 +399,7 @@ class TaskConfig:
             self._set(name, real(name, getattr(self, name), 0.0))
         for name in ("speed_tolerance", "upright_scale"):
             self._set(name, real(name, getattr(self, name), 0.0, lo_open=True))
+        self._set("upright_speed", real("upright_speed", self.upright_speed, 0.0))
         if not isinstance(self.target_distribution, str):
             raise TypeError(f"target_distribution must be a string, got "
                             f"{type(self.target_distribution).__name__}")
