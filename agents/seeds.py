@@ -25,10 +25,11 @@ The YAML::
     env: CPABicycleFullRange-v1        # the task the targets are checked on (registered)
     train_env_kwargs: {...}            # train.py --env-kwargs (a training variant)
     timesteps: 1000000                 # budget per run
-    check: {every: 100000, episodes: 20}
+    check: {every: 100000, episodes: 20}   # turn_deg: 45 adds the turning target
     confirm: {episodes: 50}
     recipes:                           # name -> train.py --n-envs and --hyperparams
       today: {n_envs: 16, hyperparams: {n_steps: 256, batch_size: 1024, n_epochs: 10}}
+      # init_from: a fine-tuning recipe (train.py --init-from), from a trained policy
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ RESULT_JSON = "seed_result.json"
 CHECK_SEED = 5_000_000
 CONFIRM_SEED = 7_000_000
 _KEYS = {"env", "train_env_kwargs", "timesteps", "check", "confirm", "recipes", "name"}
+RECIPE_KEYS = {"n_envs", "hyperparams", "torch_threads", "init_from"}
 
 
 def load_config(path) -> dict:
@@ -67,9 +69,9 @@ def load_config(path) -> dict:
     d["confirm"] = {"episodes": 50, **(d.get("confirm") or {})}
     d.setdefault("name", Path(path).stem)
     for name, r in d["recipes"].items():
-        if not isinstance(r, dict) or set(r) - {"n_envs", "hyperparams", "torch_threads"}:
-            raise ValueError(f"{path}: recipe {name!r} must be a mapping with n_envs, "
-                             f"hyperparams and torch_threads only")
+        if not isinstance(r, dict) or set(r) - RECIPE_KEYS:
+            raise ValueError(f"{path}: recipe {name!r} must be a mapping with "
+                             f"{', '.join(sorted(RECIPE_KEYS))} only")
     return d
 
 
@@ -85,6 +87,8 @@ def _train_argv(cfg: dict, recipe: dict, seed: int, out: Path) -> list[str]:
         argv += ["--hyperparams", json.dumps(recipe["hyperparams"])]
     if "torch_threads" in recipe:
         argv += ["--torch-threads", str(recipe["torch_threads"])]
+    if "init_from" in recipe:
+        argv += ["--init-from", str(recipe["init_from"])]
     return argv
 
 
@@ -99,12 +103,14 @@ def run_one(cfg: dict, name: str, seed: int, out_root: Path) -> dict:
 
     out = out_root / f"{name}-seed{seed}"
     plan = parse_args(_train_argv(cfg, cfg["recipes"][name], seed, out))
-    check = SolveCheck(cfg["env"], episodes=int(cfg["check"]["episodes"]), seed=CHECK_SEED)
+    turn = cfg["check"].get("turn_deg")
+    check = SolveCheck(cfg["env"], episodes=int(cfg["check"]["episodes"]), seed=CHECK_SEED,
+                       turn_deg=turn)
     cb = SolveCallback(check, int(cfg["check"]["every"]), run_dir=out, stop=True,
                        frame_stack=plan.frame_stack)
     model, _, meta = train(plan, callback=cb)
     confirm = SolveCheck(cfg["env"], episodes=int(cfg["confirm"]["episodes"]),
-                         seed=CONFIRM_SEED)(live_policy(model, plan.frame_stack))
+                         seed=CONFIRM_SEED, turn_deg=turn)(live_policy(model, plan.frame_stack))
     solved = cb.solved_at
     res = dict(recipe=name, seed=seed, solved=solved is not None,
                steps=int(solved["steps"]) if solved else int(model.num_timesteps),
@@ -132,6 +138,15 @@ def iqm_interval(x, confidence: float = 0.95, reps: int = 5000, seed: int = 0):
     return iqm, float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 
+def _min_turn(turns: dict) -> float:
+    """The lowest balanced rate after a turn, over both directions and the grid speeds the
+    turning target covers."""
+    from .solve import FULL_RANGE_GRID, TURN_MIN_SPEED
+
+    return min(x for rates in turns.values() for v, x in zip(FULL_RANGE_GRID, rates)
+               if v >= TURN_MIN_SPEED - 1e-9)
+
+
 def report(results: list[dict]) -> str:
     """The table of ``results`` (``run_one``'s), per recipe."""
     lines = []
@@ -139,12 +154,14 @@ def report(results: list[dict]) -> str:
         rs = sorted((r for r in results if r["recipe"] == name), key=lambda r: r["seed"])
         lines.append(f"recipe {name}: n_envs {rs[0]['n_envs']}, {rs[0]['hyperparams']}")
         lines.append(f"  {'seed':>4} {'solved':>6} {'steps':>9} {'train s':>8} "
-                     f"{'min +-3 deg':>11} {'min +-20 deg':>12} {'LQR +-20 deg':>12}")
+                     f"{'min +-3 deg':>11} {'min +-20 deg':>12} {'LQR +-20 deg':>12}"
+                     + (f" {'min turn':>8}" if "turns" in rs[0]["confirm"] else ""))
         for r in rs:
             c = r["confirm"]
             lines.append(f"  {r['seed']:>4} {'yes' if r['solved'] else 'no':>6} "
                          f"{r['steps']:>9,d} {r['seconds']:>8.0f} {min(c['small']):>11.0%} "
-                         f"{min(c['large']):>12.0%} {min(c['lqr_large']):>12.0%}")
+                         f"{min(c['large']):>12.0%} {min(c['lqr_large']):>12.0%}"
+                         + (f" {_min_turn(c['turns']):>8.0%}" if "turns" in c else ""))
         n_ok = sum(r["solved"] for r in rs)
         for key, unit in (("steps", "env steps"), ("seconds", "s")):
             m, lo, hi = iqm_interval([r[key] for r in rs])

@@ -9,7 +9,10 @@ commanded heading):
 * from +-3 deg of initial roll: balanced in at least ``min_rate`` (default 99 %) of the
   episodes at every speed of ``FULL_RANGE_GRID``;
 * from +-20 deg: at every grid speed at least the heading-holding LQR's rate on the same
-  episodes, and strictly above it wherever the LQR's is below 90 %.
+  episodes, and strictly above it wherever the LQR's is below 90 %;
+* with ``turn_deg`` set (the heading task's turning target, off by default): from +-3 deg
+  with the command ``turn_deg`` left and right of the heading at reset, balanced in at least
+  95 % of the episodes at every grid speed from 0.8 m/s.
 
 A periodic check uses few episodes per speed (``episodes``, default 20) on seeds that
 training never uses; a policy that passes it is confirmed on more episodes and other seeds
@@ -34,6 +37,8 @@ FULL_RANGE_GRID = (0.56, 0.8, 1.2, 1.8, 2.45, 3.0, 3.5, 3.88)   # m/s
 SMALL_ROLL_DEG = 3.0
 LARGE_ROLL_DEG = 20.0
 LQR_HIGH = 0.9            # where the LQR balances less often than this, the policy must beat it
+TURN_RATE = 0.95          # the turning target: balanced after a turn of turn_deg ...
+TURN_MIN_SPEED = 0.8      # ... at every grid speed from this one (m/s)
 SOLVE_JSON = "solve.json"
 BEST_DIR = "solve_best"          # RUN/solve_best/model.zip: the best check's model
 
@@ -43,9 +48,16 @@ def _rates(results, speeds, key="success") -> list[float]:
     return [by[str(round(float(v), 6))][key] for v in speeds]
 
 
-def meets_targets(small, large, lqr_large, min_rate: float = 0.99) -> tuple[bool, list[str]]:
-    """Whether per-speed balanced rates meet the targets, and the reasons they do not."""
+def meets_targets(small, large, lqr_large, min_rate: float = 0.99, turns=None,
+                  speeds=FULL_RANGE_GRID) -> tuple[bool, list[str]]:
+    """Whether per-speed balanced rates meet the targets, and the reasons they do not;
+    ``turns``: {degrees: per-speed rates} of the turning target (``speeds`` says which
+    speeds it covers)."""
     why = []
+    for deg, rates in (turns or {}).items():
+        for i, (v, r) in enumerate(zip(speeds, rates)):
+            if v >= TURN_MIN_SPEED - 1e-9 and r < TURN_RATE:
+                why.append(f"speed {i}: {r:.0%} < {TURN_RATE:.0%} turning {deg:+g} deg")
     for i, r in enumerate(small):
         if r < min_rate:
             why.append(f"speed {i}: {r:.0%} < {min_rate:.0%} from +-{SMALL_ROLL_DEG:g} deg")
@@ -67,6 +79,7 @@ class SolveCheck:
     seed: int = 5_000_000
     speeds: tuple = FULL_RANGE_GRID
     min_rate: float = 0.99
+    turn_deg: float | None = None
 
     def __post_init__(self):
         """Build the probe env and the LQR reference once."""
@@ -77,12 +90,14 @@ class SolveCheck:
         lqr = make_baseline("lqr", make_env(self.env_id, self.kw))
         self.lqr_large = self.run(lqr, LARGE_ROLL_DEG)
 
-    def run(self, policy, roll_deg: float, key: str = "success") -> list[float]:
+    def run(self, policy, roll_deg: float, key: str = "success",
+            turn_deg: float | None = None) -> list[float]:
         """Per target speed, the rate ``key`` of ``policy`` from initial rolls of +-``roll_deg``
-        degrees."""
+        degrees (with a command ``turn_deg`` left of the heading at reset, if given)."""
+        opts = None if turn_deg is None else {"target_heading": math.radians(turn_deg)}
         res = evaluate(policy, self.episodes, self.seed, {**self.kw,
                                                           "init_roll": math.radians(roll_deg)},
-                       list(self.speeds), env_id=self.env_id)
+                       list(self.speeds), env_id=self.env_id, options=opts)
         self._last = res
         return _rates(res, self.speeds, key)
 
@@ -93,9 +108,16 @@ class SolveCheck:
         small_survived = _rates(self._last, self.speeds, "survival")
         large = self.run(policy, LARGE_ROLL_DEG)
         large_survived = _rates(self._last, self.speeds, "survival")
-        ok, why = meets_targets(small, large, self.lqr_large, self.min_rate)
-        return dict(solved=ok, small=small, large=large, lqr_large=list(self.lqr_large),
-                    small_survived=small_survived, large_survived=large_survived, why=why)
+        turns = None
+        if self.turn_deg is not None:
+            turns = {d: self.run(policy, SMALL_ROLL_DEG, turn_deg=d)
+                     for d in (self.turn_deg, -self.turn_deg)}
+        ok, why = meets_targets(small, large, self.lqr_large, self.min_rate, turns, self.speeds)
+        out = dict(solved=ok, small=small, large=large, lqr_large=list(self.lqr_large),
+                   small_survived=small_survived, large_survived=large_survived, why=why)
+        if turns is not None:
+            out["turns"] = {f"{d:+g}": r for d, r in turns.items()}
+        return out
 
 
 def live_policy(model, frame_stack: int = 1, env_kwargs: dict | None = None):

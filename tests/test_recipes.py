@@ -17,7 +17,7 @@ name: tiny
 env: CPABicycleFullRange-v1
 train_env_kwargs: {time_limit: 1.0}
 timesteps: 2048
-check: {every: 1024, episodes: 1}
+check: {every: 1024, episodes: 1, turn_deg: 45}
 confirm: {episodes: 1}
 recipes:
   small: {n_envs: 4, hyperparams: {n_steps: 256, batch_size: 256, n_epochs: 1,
@@ -34,6 +34,24 @@ def test_targets_from_3_degrees_and_against_the_lqr_from_20():
     assert not ok and "speed 0" in why[0] and 0.3 < LQR_HIGH
     assert meets_targets([1.0], [0.95], [0.95])[0]                   # level where LQR >= 90 %
     assert not meets_targets([1.0], [0.9], [0.95])[0]
+
+
+def test_the_turning_target_counts_from_0_8_m_s_in_both_directions():
+    speeds = (0.56, 0.8, 3.88)
+    good = [1.0, 1.0, 1.0]
+    base = ([1.0] * 3, [1.0] * 3, [1.0] * 3)
+    assert meets_targets(*base, turns={45.0: [0.0, 0.95, 1.0], -45.0: good}, speeds=speeds)[0]
+    ok, why = meets_targets(*base, turns={45.0: good, -45.0: [1.0, 1.0, 0.94]}, speeds=speeds)
+    assert not ok and why == ["speed 2: 94% < 95% turning -45 deg"]
+    assert not meets_targets(*base, turns={45.0: [1.0, 0.9, 1.0]}, speeds=speeds)[0]
+
+
+def test_a_fine_tuning_recipe_starts_from_its_policy():
+    from agents.seeds import _train_argv
+
+    argv = _train_argv({"env": "CPABicycleFullRange-v1", "timesteps": 10, "train_env_kwargs": {}},
+                       {"init_from": "agents/pretrained/full-range"}, 3, "out")
+    assert argv[argv.index("--init-from") + 1] == "agents/pretrained/full-range"
 
 
 def test_iqm_is_the_interquartile_mean_with_a_bootstrap_interval():
@@ -54,6 +72,7 @@ def test_seeds_and_search_run_end_to_end(tmp_path, capsys):
                        str(tmp_path / "r.json")]) == 0
     text = capsys.readouterr().out
     assert "recipe small" in text and "IQM env steps" in text and "95 % CI" in text
+    assert "min turn" in text
     res = json.loads((tmp_path / "r.json").read_text())
     assert sorted(r["seed"] for r in res) == [0, 1]
     for r in res:                          # 2048 steps cannot solve the task: both say so
