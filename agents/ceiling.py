@@ -111,7 +111,8 @@ def _table(rows, names) -> str:
     head = "| speed (m/s) | alpha* (deg) | " + " | ".join(f"{n} (deg), gap" for n in names) + " |"
     lines = [head, "|" + "---|" * (2 + len(names))]
     for r in rows:
-        cells = [f"{r[n][0]:.2f}, {r['alpha_star'] - r[n][0]:+.2f}" for n in names]
+        cells = [f"{r[n][0]:.2f}, {r['alpha_star'] - r[n][0]:+.2f}" if np.isfinite(r[n][0])
+                 else "none (not even 0)" for n in names]
         lines.append(f"| {r['speed']:g} | {r['alpha_star']:.2f} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -45,7 +45,7 @@ def test_full_range_policy_balances_every_grid_speed_on_course_from_3_degrees(po
 @pytest.mark.slow
 def test_full_range_policy_catches_20_degree_starts_as_often_as_the_heading_lqr(policy):
     """Same episodes for both. At 0.56 m/s the policy is above the LQR (200 other episodes:
-    63.0 % against 37.0 %); at 0.8 m/s the two are level (83.5 % against 82.0 %), so that
+    56.5 % against 37.0 %); at 0.8 m/s the two are level (83.0 % against 82.0 %), so that
     speed alone is not asserted (the target, above the LQR wherever it is below 90 %, is
     not met there), only both slow speeds together; from 1.2 m/s both balance every one."""
     lqr = make_baseline("lqr", make_env(ENV))
@@ -59,15 +59,14 @@ def test_full_range_policy_catches_20_degree_starts_as_often_as_the_heading_lqr(
 
 @pytest.mark.slow
 @pytest.mark.parametrize("turn_deg", [45.0, -45.0])
-def test_full_range_policy_turns_where_told_up_to_2_45_m_s(policy, turn_deg):
-    """The target (>= 95 % from 0.8 m/s up) holds to 2.45 m/s; from 3 m/s up the policy
-    settles a 45 deg turn too slowly (README), which this test does not hide: it checks only
-    that those episodes survive."""
+def test_full_range_policy_turns_where_told_at_every_grid_speed(policy, turn_deg):
+    """The target: >= 95 % balanced from 0.8 m/s up (0.56 m/s is reported, not a target:
+    there every turn survives)."""
     res = evaluate(policy, 20, HIDDEN_SEED + 2000, {"init_roll": math.radians(3.0)},
                    FULL_RANGE_GRID, env_id=ENV,
                    options={"target_heading": math.radians(turn_deg)})
     by = {float(k): v for k, v in summarize(res)["by_speed"].items()}
     for v in FULL_RANGE_GRID:
         assert by[v]["survival"] == 1.0, (v, by[v])
-        if 0.8 <= v <= 2.45:
+        if v >= 0.8:
             assert by[v]["success"] >= 0.95, (v, by[v])
