@@ -2,6 +2,7 @@
 
     python -m agents.search agents/configs/recipes/full_range.yaml --trials 12 --jobs 2
     python -m agents.search CONFIG --trials 12 --study runs/search/full_range.db  # resumes
+    python -m agents.search CONFIG --enqueue '{"n_envs": 16, "n_steps": 256, ...}'  # a reference
 
 The objective of a trial is its *time to solve* in env steps (machine-independent): one
 ``agents.train`` run of the sampled recipe, checked against the task's targets every
@@ -130,6 +131,9 @@ def main(argv=None) -> int:
     ap.add_argument("--study", type=Path, help="SQLite file (default runs/search/NAME.db)")
     ap.add_argument("--out", type=Path, help="run directories (default runs/search/NAME)")
     ap.add_argument("--seed", type=int, default=0, help="sampler seed")
+    ap.add_argument("--enqueue", type=json.loads, action="append", default=[], metavar="JSON",
+                    help="a trial's parameters (the names of sample_recipe) to run before "
+                         "the sampled ones, e.g. the shipped recipe as a reference; repeatable")
     a = ap.parse_args(argv)
     try:
         cfg = load_config(a.config)
@@ -142,6 +146,8 @@ def main(argv=None) -> int:
     study = optuna.create_study(study_name=cfg["name"], storage=storage,
                                 directions=["minimize", "minimize"], load_if_exists=True)
     threads = (1, 2) if a.jobs == 1 else (1,)
+    for params in a.enqueue:
+        study.enqueue_trial(params, skip_if_exists=True)
     todo = max(0, a.trials - len(study.trials))
     per = [todo // a.jobs + (1 if i < todo % a.jobs else 0) for i in range(a.jobs)]
     print(f"{todo} trials on {cfg['env']} ({len(study.trials)} already in {db}), budget "

@@ -83,7 +83,15 @@ def test_seeds_and_search_run_end_to_end(tmp_path, capsys):
     assert "solved 0/2 seeds" in text
     from agents.search import main as search_main
 
+    ref = {"n_envs": 16, "n_steps": 64, "minibatches": 1, "width": 64, "learning_rate": 3e-4,
+           "lr_schedule": "linear", "torch_threads": 1, "n_epochs": 3, "gamma": 0.99}
     assert search_main([str(cfg), "--trials", "2", "--jobs", "1", "--study",
-                        str(tmp_path / "s.db"), "--out", str(tmp_path / "search")]) == 0
+                        str(tmp_path / "s.db"), "--out", str(tmp_path / "search"),
+                        "--enqueue", json.dumps(ref)]) == 0
     text = capsys.readouterr().out
-    assert "steps (objective)" in text
+    assert "steps (objective)" in text and "train s (objective)" in text
+    import optuna
+
+    trials = optuna.load_study(study_name="tiny", storage=f"sqlite:///{tmp_path / 's.db'}").trials
+    assert len(trials) == 2 and trials[0].params == ref           # the reference ran first
+    assert trials[0].user_attrs["recipe"]["hyperparams"]["learning_rate"] == "lin_3.000e-04"
