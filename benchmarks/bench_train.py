@@ -30,9 +30,12 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 PREVIOUS = dict(n_envs=16, n_steps=256, batch_size=1024, n_epochs=10, net=256)
-#: Candidates measured on the way (docs/agents.md): faster per step, not solved in 2M steps.
+#: Candidates measured on the way (docs/agents.md): "wide" and "mid" were faster per step
+#: and not solved in 2M steps; "fast" is the Optuna search's best (recipe "fast" of
+#: agents/configs/recipes/full_range.yaml).
 CANDIDATES = {"wide": dict(n_envs=256, n_steps=32, batch_size=4096, n_epochs=5, net=256),
-              "mid": dict(n_envs=64, n_steps=64, batch_size=1024, n_epochs=10, net=128)}
+              "mid": dict(n_envs=64, n_steps=64, batch_size=1024, n_epochs=10, net=128),
+              "fast": dict(n_envs=64, n_steps=16, batch_size=128, n_epochs=3, net=64)}
 PINNED_PREVIOUS_RATE = 3690.0
 PINNED_PREVIOUS_UPDATE_SHARE = 0.77
 ENV = "CPABicycleFullRange-v1"
@@ -74,11 +77,16 @@ def _model(recipe: dict, threads: int):
     return model, clock
 
 
+#: Fewest env steps timed per round: a recipe with short rollouts times more of them.
+MIN_TIMED_STEPS = 8192
+
+
 def measure(recipe: dict, threads: int, rollouts: int) -> dict:
     """Env steps per second of ``rollouts`` timed rollouts and updates of ``recipe`` on ``threads``
-    torch threads."""
+    torch threads (more if they are fewer than ``MIN_TIMED_STEPS`` env steps)."""
     model, clock = _model(recipe, threads)
     per = recipe["n_envs"] * recipe["n_steps"]
+    rollouts = max(rollouts, -(-MIN_TIMED_STEPS // per))
     model.learn(per)                                   # warm-up rollout + update
     clock.update(collect=0.0, update=0.0)
     t = time.perf_counter()

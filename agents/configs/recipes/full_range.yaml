@@ -19,3 +19,9 @@ recipes:
   # of half the width (a quarter of the update's multiply-adds)
   mid: {n_envs: 64, hyperparams: {n_steps: 64, batch_size: 1024, n_epochs: 10,
                                    policy_kwargs: {net_arch: [128, 128], log_std_init: -1.5}}}
+  # trial 9 of the Optuna search (python -m agents.search agents/configs/recipes/full_range.yaml
+  # --trials 16 --seed 28 ...; docs/agents.md): 64 envs x 16 steps, 8 minibatches of 128,
+  # 3 epochs, a constant learning rate of 2e-3, 64 x 64
+  fast: {n_envs: 64, hyperparams: {n_steps: 16, batch_size: 128, n_epochs: 3,
+                                   learning_rate: 0.0019763586596845068,
+                                   policy_kwargs: {net_arch: [64, 64], log_std_init: -1.5}}}
