@@ -146,11 +146,12 @@ def main(argv=None) -> int:
     study = optuna.create_study(study_name=cfg["name"], storage=storage,
                                 directions=["minimize", "minimize"], load_if_exists=True)
     threads = (1, 2) if a.jobs == 1 else (1,)
-    for params in a.enqueue:
+    before = len(study.trials)
+    todo = max(0, a.trials - before)
+    for params in a.enqueue:       # run first, as part of the ``todo`` trials
         study.enqueue_trial(params, skip_if_exists=True)
-    todo = max(0, a.trials - len(study.trials))
     per = [todo // a.jobs + (1 if i < todo % a.jobs else 0) for i in range(a.jobs)]
-    print(f"{todo} trials on {cfg['env']} ({len(study.trials)} already in {db}), budget "
+    print(f"{todo} trials on {cfg['env']} ({before} already in {db}), budget "
           f"{cfg['timesteps']:,d} steps each, {a.jobs} at a time", flush=True)
     with ProcessPoolExecutor(max_workers=a.jobs, mp_context=get_context("spawn")) as pool:
         fs = [pool.submit(_worker, cfg, storage, cfg["name"], k, out, a.seed + i, threads)
