@@ -25,3 +25,8 @@ recipes:
   fast: {n_envs: 64, hyperparams: {n_steps: 16, batch_size: 128, n_epochs: 3,
                                    learning_rate: 0.0019763586596845068,
                                    policy_kwargs: {net_arch: [64, 64], log_std_init: -1.5}}}
+  # fast with the learning rate decaying linearly from 2e-3 to 0 over the budget: its two
+  # unsolved seeds fell at whole speeds between checks at a constant rate
+  fast-lin: {n_envs: 64, hyperparams: {n_steps: 16, batch_size: 128, n_epochs: 3,
+                                       learning_rate: lin_2.0e-3,
+                                       policy_kwargs: {net_arch: [64, 64], log_std_init: -1.5}}}
