@@ -2,6 +2,7 @@
 over seeds (agents.seeds) and the Optuna search (agents.search), end to end on tiny budgets."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -44,6 +45,16 @@ def test_the_turning_target_counts_from_0_8_m_s_in_both_directions():
     ok, why = meets_targets(*base, turns={45.0: good, -45.0: [1.0, 1.0, 0.94]}, speeds=speeds)
     assert not ok and why == ["speed 2: 94% < 95% turning -45 deg"]
     assert not meets_targets(*base, turns={45.0: [1.0, 0.9, 1.0]}, speeds=speeds)[0]
+
+
+@pytest.mark.parametrize("path", sorted((Path(__file__).resolve().parents[1] / "agents" /
+                                         "configs" / "recipes").glob("*.yaml")))
+def test_every_shipped_recipe_names_its_learning_rate_and_network(path):
+    """Keys a recipe leaves out come from ppo.yaml's block, which changes with the shipped
+    recipe: these two would change what a documented recipe means."""
+    for name, r in load_config(path)["recipes"].items():
+        hp = r.get("hyperparams", {})
+        assert "learning_rate" in hp and "net_arch" in hp.get("policy_kwargs", {}), (path, name)
 
 
 def test_a_fine_tuning_recipe_starts_from_its_policy():

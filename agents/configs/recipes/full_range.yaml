@@ -10,15 +10,19 @@ train_env_kwargs: {init_roll: 0.436332, heading_command: random, heading_interva
 timesteps: 1000000
 check: {every: 100000, episodes: 20}
 confirm: {episodes: 50}
+# Every recipe names its learning rate and network: the rest comes from ppo.yaml's block of
+# the task (gamma 0.99, GAE 0.95, clip 0.2, ...), which may change.
 recipes:
-  # ppo.yaml's CPABicycleFullRange-v1 block (the -v0 recipe), for reference
-  today: {n_envs: 16, hyperparams: {n_steps: 256, batch_size: 1024, n_epochs: 10}}
+  # ppo.yaml's CPABicycleFullRange-v0 block (the -v0 recipe: a constant 3e-4), for reference
+  today: {n_envs: 16, hyperparams: {n_steps: 256, batch_size: 1024, n_epochs: 10,
+                                    learning_rate: 3.0e-4, policy_kwargs: {net_arch: [256, 256], log_std_init: -1.5}}}
   # large rollouts of the batched env, fewer epochs (throughput 2.4-2.8x today's)
-  wide: {n_envs: 256, hyperparams: {n_steps: 32, batch_size: 4096, n_epochs: 5}}
+  wide: {n_envs: 256, hyperparams: {n_steps: 32, batch_size: 4096, n_epochs: 5,
+                                    learning_rate: 3.0e-4, policy_kwargs: {net_arch: [256, 256], log_std_init: -1.5}}}
   # today's rollout and gradient steps per sample, collected by 4x the envs, on a network
   # of half the width (a quarter of the update's multiply-adds)
   mid: {n_envs: 64, hyperparams: {n_steps: 64, batch_size: 1024, n_epochs: 10,
-                                   policy_kwargs: {net_arch: [128, 128], log_std_init: -1.5}}}
+                                   learning_rate: 3.0e-4, policy_kwargs: {net_arch: [128, 128], log_std_init: -1.5}}}
   # trial 9 of the Optuna search (python -m agents.search agents/configs/recipes/full_range.yaml
   # --trials 16 --seed 28 ...; docs/agents.md): 64 envs x 16 steps, 8 minibatches of 128,
   # 3 epochs, a constant learning rate of 2e-3, 64 x 64

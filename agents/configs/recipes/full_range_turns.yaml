@@ -12,4 +12,4 @@ confirm: {episodes: 50}
 recipes:
   finetune: {n_envs: 16, init_from: agents/pretrained/full-range,
              hyperparams: {n_steps: 256, batch_size: 1024, n_epochs: 10,
-                           learning_rate: lin_1.0e-4}}
+                           learning_rate: lin_1.0e-4, policy_kwargs: {net_arch: [256, 256], log_std_init: -1.5}}}
