@@ -138,13 +138,11 @@ def iqm_interval(x, confidence: float = 0.95, reps: int = 5000, seed: int = 0):
     return iqm, float(res.confidence_interval.low), float(res.confidence_interval.high)
 
 
-def _min_turn(turns: dict) -> float:
-    """The lowest balanced rate after a turn, over both directions and the grid speeds the
-    turning target covers."""
-    from .solve import FULL_RANGE_GRID, TURN_MIN_SPEED
+def _min_turn(confirm: dict) -> float:
+    """The lowest balanced rate of a check's turning cells that the target judges."""
+    from .solve import judged_turns
 
-    return min(x for rates in turns.values() for v, x in zip(FULL_RANGE_GRID, rates)
-               if v >= TURN_MIN_SPEED - 1e-9)
+    return min(r for _, _, r in judged_turns(confirm["turns"], confirm["speeds"]))
 
 
 def report(results: list[dict]) -> str:
@@ -161,7 +159,7 @@ def report(results: list[dict]) -> str:
             lines.append(f"  {r['seed']:>4} {'yes' if r['solved'] else 'no':>6} "
                          f"{r['steps']:>9,d} {r['seconds']:>8.0f} {min(c['small']):>11.0%} "
                          f"{min(c['large']):>12.0%} {min(c['lqr_large']):>12.0%}"
-                         + (f" {_min_turn(c['turns']):>8.0%}" if "turns" in c else ""))
+                         + (f" {_min_turn(c):>8.0%}" if "turns" in c else ""))
         n_ok = sum(r["solved"] for r in rs)
         for key, unit in (("steps", "env steps"), ("seconds", "s")):
             m, lo, hi = iqm_interval([r[key] for r in rs])

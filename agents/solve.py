@@ -31,7 +31,7 @@ from .episodes import evaluate
 from .metrics import summarize
 
 __all__ = ["FULL_RANGE_GRID", "SMALL_ROLL_DEG", "LARGE_ROLL_DEG", "SolveCheck", "live_policy",
-           "SolveCallback", "meets_targets"]
+           "SolveCallback", "meets_targets", "judged_turns"]
 
 FULL_RANGE_GRID = (0.56, 0.8, 1.2, 1.8, 2.45, 3.0, 3.5, 3.88)   # m/s
 SMALL_ROLL_DEG = 3.0
@@ -48,16 +48,22 @@ def _rates(results, speeds, key="success") -> list[float]:
     return [by[str(round(float(v), 6))][key] for v in speeds]
 
 
+def judged_turns(turns: dict, speeds=FULL_RANGE_GRID) -> list[tuple]:
+    """(degrees, speed index, rate) of every cell of ``turns`` ({degrees: per-speed rates})
+    that the turning target judges: the speeds from ``TURN_MIN_SPEED`` up."""
+    return [(deg, i, r) for deg, rates in turns.items()
+            for i, (v, r) in enumerate(zip(speeds, rates)) if v >= TURN_MIN_SPEED - 1e-9]
+
+
 def meets_targets(small, large, lqr_large, min_rate: float = 0.99, turns=None,
                   speeds=FULL_RANGE_GRID) -> tuple[bool, list[str]]:
     """Whether per-speed balanced rates meet the targets, and the reasons they do not;
     ``turns``: {degrees: per-speed rates} of the turning target (``speeds`` says which
     speeds it covers)."""
     why = []
-    for deg, rates in (turns or {}).items():
-        for i, (v, r) in enumerate(zip(speeds, rates)):
-            if v >= TURN_MIN_SPEED - 1e-9 and r < TURN_RATE:
-                why.append(f"speed {i}: {r:.0%} < {TURN_RATE:.0%} turning {deg:+g} deg")
+    for deg, i, r in judged_turns(turns or {}, speeds):
+        if r < TURN_RATE:
+            why.append(f"speed {i}: {r:.0%} < {TURN_RATE:.0%} turning {deg:+g} deg")
     for i, r in enumerate(small):
         if r < min_rate:
             why.append(f"speed {i}: {r:.0%} < {min_rate:.0%} from +-{SMALL_ROLL_DEG:g} deg")
@@ -117,6 +123,7 @@ class SolveCheck:
                    small_survived=small_survived, large_survived=large_survived, why=why)
         if turns is not None:
             out["turns"] = {f"{d:+g}": r for d, r in turns.items()}
+            out["speeds"] = list(self.speeds)
         return out
 
 
