@@ -46,7 +46,6 @@ import numpy as np
 __all__ = ["load_config", "run_one", "iqm_interval", "report", "main"]
 
 RESULT_JSON = "seed_result.json"
-CHECK_SEED = 5_000_000
 CONFIRM_SEED = 7_000_000
 _KEYS = {"env", "train_env_kwargs", "timesteps", "check", "confirm", "recipes", "name"}
 RECIPE_KEYS = {"n_envs", "hyperparams", "torch_threads", "init_from"}
@@ -78,7 +77,8 @@ def load_config(path) -> dict:
 def _train_argv(cfg: dict, recipe: dict, seed: int, out: Path) -> list[str]:
     argv = ["--env", cfg["env"], "--seed", str(seed), "--timesteps", str(cfg["timesteps"]),
             "--out", str(out), "--overwrite", "--no-progress", "--eval-episodes", "0",
-            "--checkpoint-every", str(max(int(cfg["timesteps"]), 1))]
+            "--checkpoint-every", str(max(int(cfg["timesteps"]), 1)),
+            "--solve-every", "0"]        # run_one adds its own check, with the YAML's settings
     if cfg["train_env_kwargs"]:
         argv += ["--env-kwargs", json.dumps(cfg["train_env_kwargs"])]
     if "n_envs" in recipe:
@@ -98,7 +98,7 @@ def run_one(cfg: dict, name: str, seed: int, out_root: Path) -> dict:
     import warnings
 
     warnings.filterwarnings("ignore", message=".*is out of date")
-    from .solve import SolveCallback, SolveCheck, live_policy
+    from .solve import CHECK_SEED, SolveCallback, SolveCheck, live_policy
     from .train import parse_args, train
 
     out = out_root / f"{name}-seed{seed}"

@@ -29,9 +29,10 @@ from pathlib import Path
 
 from .episodes import evaluate
 from .metrics import summarize
+from .tasks import SOLVE_ENV_IDS
 
 __all__ = ["FULL_RANGE_GRID", "SMALL_ROLL_DEG", "LARGE_ROLL_DEG", "SolveCheck", "live_policy",
-           "SolveCallback", "meets_targets", "judged_turns"]
+           "SolveCallback", "meets_targets", "judged_turns", "CHECK_SEED", "SOLVE_ENV_IDS"]
 
 FULL_RANGE_GRID = (0.56, 0.8, 1.2, 1.8, 2.45, 3.0, 3.5, 3.88)   # m/s
 SMALL_ROLL_DEG = 3.0
@@ -40,6 +41,10 @@ LQR_HIGH = 0.9            # where the LQR balances less often than this, the pol
 TURN_RATE = 0.95          # the turning target: balanced after a turn of turn_deg ...
 TURN_MIN_SPEED = 0.8      # ... at every grid speed from this one (m/s)
 SOLVE_JSON = "solve.json"
+#: First seed of the periodic checks (``train.py`` and ``agents.seeds`` alike, so that a
+#: ``python train.py --seed S`` run stops where seed S of a recipe report did).
+CHECK_SEED = 5_000_000
+
 BEST_DIR = "solve_best"          # RUN/solve_best/model.zip: the best check's model
 
 

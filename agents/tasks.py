@@ -15,12 +15,15 @@ import gymnasium as gym
 
 import cpa_gym  # noqa: F401  (registers the tasks)
 
-__all__ = ["DEFAULT_ENV_ID", "TRAIN_ENV_ID", "TRAINING_ENV_KWARGS", "env_ids", "check_env_id", "make_env", "make_vec_env",
+__all__ = ["DEFAULT_ENV_ID", "TRAIN_ENV_ID", "TRAINING_ENV_KWARGS", "SOLVE_ENV_IDS", "env_ids", "check_env_id", "make_env", "make_vec_env",
            "make_sb3_env", "TaskInfo", "task_info", "steer_only_limit"]
 
 DEFAULT_ENV_ID = "CPABicycle-v0"
 #: What ``python train.py`` trains without ``--env``: the whole speed range, on course.
 TRAIN_ENV_ID = "CPABicycleFullRange-v1"
+#: The tasks whose speed range holds the full-range grid, so that ``agents.solve``'s targets
+#: are defined for them (train.py checks them during training by default).
+SOLVE_ENV_IDS = ("CPABicycleFullRange-v1", "CPABicycleFullRange-v0")
 
 #: The training variant of each -v1 task, train.py's ``--env-kwargs`` when none is given
 #: (``--env-kwargs '{}'`` trains on the task itself): the first half of each episode holds

@@ -61,7 +61,7 @@ from .algos import (
     learning_starts,
 )
 from .cli import check_task, json_object, one_line
-from .tasks import TRAIN_ENV_ID, TRAINING_ENV_KWARGS, env_ids
+from .tasks import SOLVE_ENV_IDS, TRAIN_ENV_ID, TRAINING_ENV_KWARGS, env_ids
 
 __all__ = ["TrainPlan", "parse_args", "train", "final_evaluation", "main", "versions",
            "cpu_model", "EVAL_CALLBACK_SEED", "FINAL_EVAL_SEED"]
@@ -73,6 +73,9 @@ FINAL_EVAL_SEED = 2_000_000
 #: torch threads of the update. benchmarks/bench_train.py on 2 cores, shipped recipe: 2
 #: threads are 1.4x faster idle and 2.3x slower on a loaded machine; 1 is never much slower.
 DEFAULT_TORCH_THREADS = 1
+#: Env steps between the checks of the targets on the full-range tasks (agents.solve): the
+#: recipe report's (agents/configs/recipes/full_range.yaml).
+SOLVE_EVERY = 100_000
 #: Keywords of a run's env_kwargs that say which bicycle it rides and what it senses: the
 #: final evaluation keeps them. The others (episode length, starts, heading commands, reward
 #: weights) shape training, and the evaluation is on the registered task instead.
@@ -111,6 +114,8 @@ class TrainPlan:
     checkpoint_every: int = 100_000
     eval_episodes: int = 200
     torch_threads: int = 1
+    solve_every: int = 0            # env steps between checks of the targets (0: none)
+    solve_episodes: int = 20        # episodes per grid speed and start of each check
     progress: bool = True
     command: str = ""
     warnings: list = dataclasses.field(default_factory=list)
@@ -214,6 +219,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--torch-threads", type=int, default=DEFAULT_TORCH_THREADS, metavar="N",
                     help=f"threads of torch's update (default {DEFAULT_TORCH_THREADS}: "
                          "benchmarks/bench_train.py measures why)")
+    ap.add_argument("--solve-every", type=int, metavar="STEPS",
+                    help="check the task's targets (agents.solve) every STEPS env steps and "
+                         "stop at the first check passed; 0: no checks, train the whole "
+                         f"budget (default {SOLVE_EVERY:,d} on {', '.join(SOLVE_ENV_IDS)}, "
+                         "else 0)")
+    ap.add_argument("--solve-episodes", type=int, default=20, metavar="N",
+                    help="episodes per grid speed and start of each check (default 20)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bars")
     return ap
 
@@ -291,7 +303,9 @@ def _step_counts(ap, a, hp, meta, algo, env_id) -> tuple[int, int]:
     for flag, v, lo in (("--timesteps", a.timesteps, 1), ("--n-envs", a.n_envs, 1),
                         ("--checkpoint-every", a.checkpoint_every, 1),
                         ("--eval-episodes", a.eval_episodes, 0),
-                        ("--torch-threads", a.torch_threads, 1)):
+                        ("--torch-threads", a.torch_threads, 1),
+                        ("--solve-every", a.solve_every, 0),
+                        ("--solve-episodes", a.solve_episodes, 1)):
         if v is not None and v < lo:
             ap.error(f"{flag} must be >= {lo}, got {v}")
     try:
@@ -385,6 +399,12 @@ def parse_args(argv=None, ap: argparse.ArgumentParser | None = None) -> TrainPla
     out = _out_dir(ap, a, resume, env_id, algo, seed)
     _check_export(ap, a.export, out, a.overwrite)
     _check_init_from(ap, a.init_from, resume)
+    solve_every = a.solve_every
+    if solve_every is None:
+        solve_every = SOLVE_EVERY if env_id in SOLVE_ENV_IDS else 0
+    elif solve_every and env_id not in SOLVE_ENV_IDS:
+        ap.error(f"--solve-every: the targets are defined for {', '.join(SOLVE_ENV_IDS)} "
+                 f"only, not {env_id}; pass 0 or leave it out")
     cmd = " ".join([_prog(), shlex.join(sys.argv[1:] if argv is None else list(argv))])
     return TrainPlan(algo=algo, env_id=env_id, env_kwargs=env_kwargs, seed=seed,
                      total_timesteps=total, n_envs=n_envs, algo_kwargs=hp, **settings,
@@ -393,8 +413,8 @@ def parse_args(argv=None, ap: argparse.ArgumentParser | None = None) -> TrainPla
                      tensorboard=a.tensorboard,
                      checkpoint_every=a.checkpoint_every, eval_episodes=a.eval_episodes,
                      progress=not a.no_progress, command=cmd.strip(),
-                     torch_threads=a.torch_threads,
-                     warnings=plan_warnings)
+                     torch_threads=a.torch_threads, solve_every=solve_every,
+                     solve_episodes=a.solve_episodes, warnings=plan_warnings)
 
 
 # --------------------------------------------------------------------------- training
@@ -627,6 +647,46 @@ def final_evaluation(plan: TrainPlan) -> dict:
     return summaries
 
 
+def solve_callback(plan: TrainPlan):
+    """The ``agents.solve.SolveCallback`` of ``plan`` (None without checks): the targets on
+    the registered task (the bicycle keywords of the run kept), seeds ``CHECK_SEED``..,
+    stopping at the first check passed."""
+    if not plan.solve_every:
+        return None
+    from .solve import CHECK_SEED, SolveCallback, SolveCheck
+
+    kw = {k: v for k, v in plan.env_kwargs.items() if k in EVAL_KEEP_KEYS}
+    check = SolveCheck(plan.env_id, kw, episodes=plan.solve_episodes, seed=CHECK_SEED)
+    return SolveCallback(check, plan.solve_every, run_dir=plan.out, stop=True,
+                         frame_stack=plan.frame_stack, verbose=1)
+
+
+def _report_solve(plan: TrainPlan, cb, meta: dict) -> None:
+    """Say whether the run passed a check (and record it in meta.json)."""
+    from .solve import BEST_DIR, SOLVE_JSON
+
+    s = cb.solved_at
+    meta["solved_at"] = None if s is None else dict(steps=s["steps"],
+                                                    train_seconds=round(s["train_seconds"], 1))
+    write_meta(plan.out, meta)
+    if s is not None:
+        print(f"passed the targets' check at {s['steps']:,d} env steps "
+              f"({s['train_seconds']:.0f} s of training, checks excluded): stopped there; "
+              f"every check is in {plan.out / SOLVE_JSON}", flush=True)
+    elif cb.history:
+        last, best = cb.history[-1], cb.best
+        print(f"train.py: warning: no check passed within {plan.total_timesteps:,d} steps; "
+              f"the last ({last['steps']:,d} steps) missed {len(last['why'])} cell(s): "
+              f"{'; '.join(last['why'][:3])}. The check that missed fewest "
+              f"({best['steps']:,d} steps, {len(best['why'])} cell(s)) kept its model in "
+              f"{plan.out / BEST_DIR}; train more (--resume {plan.out} --timesteps N) or "
+              f"another --seed", file=sys.stderr, flush=True)
+    else:
+        print(f"train.py: warning: the run ended before its first check "
+              f"({plan.solve_every:,d} steps): the targets were not checked",
+              file=sys.stderr, flush=True)
+
+
 def _announce(argv) -> None:
     """The first line, before anything slow: what is about to happen."""
     args = sys.argv[1:] if argv is None else list(argv)
@@ -682,11 +742,18 @@ def main(argv=None) -> int:
           f"(--timesteps {plan.total_timesteps:,d} rounded up to whole rollouts of "
           f"{rollout:,d} = {plan.n_envs} envs x {rollout // plan.n_envs} steps) -> {plan.out}",
           flush=True)
+    cb = solve_callback(plan)
+    if cb is not None:
+        print(f"checking the targets every {plan.solve_every:,d} env steps on "
+              f"{plan.solve_episodes} episodes per grid speed and start (agents.solve; "
+              f"--solve-every 0: none); training stops at the first check passed", flush=True)
     try:
-        model, _, meta = train(plan)
+        model, _, meta = train(plan, callback=cb)
     except UsageError as e:
         ap.error(str(e))
     print(f"trained {model.num_timesteps} steps in {meta['train_seconds']:.0f} s -> {plan.out}")
+    if cb is not None:
+        _report_solve(plan, cb, meta)
     if plan.export is not None:
         print(f"exported the policy (no pickles) -> {plan.export}")
     if plan.eval_episodes > 0:

@@ -31,11 +31,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 PREVIOUS = dict(n_envs=16, n_steps=256, batch_size=1024, n_epochs=10, net=256)
 #: Candidates measured on the way (docs/agents.md): "wide" and "mid" were faster per step
-#: and not solved in 2M steps; "fast" is the Optuna search's best (recipe "fast" of
-#: agents/configs/recipes/full_range.yaml).
+#: and not solved in 2M steps. The shipped recipe is the Optuna search's best ("fast-lin" of
+#: agents/configs/recipes/full_range.yaml; its learning rate does not change the work).
 CANDIDATES = {"wide": dict(n_envs=256, n_steps=32, batch_size=4096, n_epochs=5, net=256),
-              "mid": dict(n_envs=64, n_steps=64, batch_size=1024, n_epochs=10, net=128),
-              "fast": dict(n_envs=64, n_steps=16, batch_size=128, n_epochs=3, net=64)}
+              "mid": dict(n_envs=64, n_steps=64, batch_size=1024, n_epochs=10, net=128)}
 PINNED_PREVIOUS_RATE = 3690.0
 PINNED_PREVIOUS_UPDATE_SHARE = 0.77
 ENV = "CPABicycleFullRange-v1"

@@ -69,6 +69,9 @@ def test_evaluate_cli_rejects_bad_values_in_one_line(argv, flag, capsys, monkeyp
     (["--hyperparams", '{"no_such_key": 1}'], "--hyperparams"),
     (["--hyperparams", '{"noise_type": "pink"}'], "--hyperparams"),
     (["--resume", "no/such/checkpoint.zip"], "--resume"),
+    (["--solve-every", "-1"], "--solve-every"),
+    (["--solve-episodes", "0"], "--solve-episodes"),
+    (["--env", "CPABicycle-v1", "--solve-every", "1000"], "--solve-every"),   # no grid there
 ])
 def test_train_cli_rejects_bad_values_before_writing_anything(argv, flag, capsys, tmp_path):
     out = tmp_path / "run"
@@ -166,3 +169,65 @@ def test_the_agents_import_from_outside_the_repository(tmp_path):
     r = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
                        text=True, timeout=300)
     assert r.returncode == 0 and r.stdout.strip() == "(2,)", r.stderr
+
+
+def test_the_main_job_trains_the_searched_recipe_and_checks_the_targets(tmp_path, capsys):
+    """``python train.py`` with no flags: the full-range task, recipe fast-lin of
+    agents/configs/recipes/full_range.yaml, checked against the targets every 100k steps
+    with the seeds agents.seeds checks on (so seed S stops where the report's seed S did)."""
+    import yaml
+
+    from agents.seeds import _train_argv, load_config
+    from agents.solve import CHECK_SEED
+
+    plan = parse_args(["--out", str(tmp_path / "main")])
+    assert plan.env_id == "CPABicycleFullRange-v1" and plan.algo == "ppo"
+    assert plan.solve_every == 100_000 and plan.solve_episodes == 20
+    cfg = load_config(ROOT / "agents/configs/recipes/full_range.yaml")
+    recipe = parse_args(_train_argv(cfg, cfg["recipes"]["fast-lin"], 0, tmp_path / "r"))
+    assert recipe.solve_every == 0                    # agents.seeds adds its own check
+    for field in ("n_envs", "total_timesteps", "env_kwargs", "algo_kwargs", "normalize",
+                  "seed"):
+        assert getattr(plan, field) == getattr(recipe, field), field
+    assert cfg["check"] == {"every": plan.solve_every, "episodes": plan.solve_episodes}
+    assert yaml.safe_load((ROOT / "agents/configs/ppo.yaml").read_text())[
+        "CPABicycleFullRange-v1"]["n_envs"] == 64
+    assert not parse_args(["--env", "CPABicycle-v1", "--out", str(tmp_path / "v")]).solve_every
+
+    # A tiny budget: two checks, neither passed. The run says so, names the cells, records
+    # every check with the seeds it used, and still writes, evaluates and exports.
+    out = tmp_path / "tiny"
+    capsys.readouterr()
+    assert train_main(["--out", str(out), "--timesteps", "2048", "--solve-every", "1024",
+                       "--solve-episodes", "1", "--eval-episodes", "1", "--no-progress"]) == 0
+    cap = capsys.readouterr()
+    assert "rounded up to whole rollouts of 1,024 = 64 envs x 16 steps" in cap.out
+    assert "checking the targets every 1,024 env steps" in cap.out
+    assert "no check passed within 2,048 steps" in cap.err and "from +-3 deg" in cap.err
+    solve = json.loads((out / "solve.json").read_text())
+    assert [h["steps"] for h in solve["history"]] == [1024, 2048]
+    assert solve["seed"] == CHECK_SEED and solve["solved_at"] is None
+    assert json.loads((out / "meta.json").read_text())["solved_at"] is None
+    assert (out / "solve_best" / "model.zip").is_file() and (out / "policy.npz").is_file()
+    assert "evaluate it:" in cap.out
+
+
+def test_training_stops_at_the_first_check_passed(tmp_path, capsys, monkeypatch):
+    """The stop itself, with a check that passes from its second call on."""
+    import agents.solve as solve
+
+    calls = []
+
+    def fake_call(self, policy):
+        calls.append(1)
+        ok = len(calls) >= 2
+        return dict(solved=ok, why=[] if ok else ["speed 0: 0% < 99% from +-3 deg"])
+
+    monkeypatch.setattr(solve.SolveCheck, "__post_init__", lambda self: None)
+    monkeypatch.setattr(solve.SolveCheck, "__call__", fake_call)
+    out = tmp_path / "run"
+    assert train_main(["--out", str(out), "--timesteps", "8192", "--solve-every", "1024",
+                       "--eval-episodes", "0", "--no-progress"]) == 0
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["timesteps"] == 2048 and meta["solved_at"]["steps"] == 2048
+    assert "passed the targets' check at 2,048 env steps" in capsys.readouterr().out

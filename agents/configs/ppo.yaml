@@ -33,10 +33,12 @@ CPABicycleFullRange-v0:
   max_grad_norm: 0.5
   policy_kwargs: {net_arch: [256, 256], log_std_init: -1.5}
 
-# The -v1 tasks (a commanded heading, observed as heading_error): the -v0 recipes; for the
-# full range with the learning rate decaying linearly to 0 (the zoo's lin_), which solved
-# CPABicycleFullRange-v1 for both seeds tried, at 1.75M and 2.5M steps
-# (agents/configs/recipes/full_range_long.yaml, recipe today-lin; docs/agents.md).
+# The -v1 tasks (a commanded heading, observed as heading_error). CPABicycle-v1: the -v0
+# recipe. CPABicycleFullRange-v1: recipe fast-lin of agents/configs/recipes/full_range.yaml
+# (found by agents.search, judged over seeds by agents.seeds; docs/agents.md): 64 envs x 16
+# steps, 8 minibatches of 128, 3 epochs, 64 x 64, the learning rate decaying linearly from
+# 2e-3 to 0 over the 1M budget (the schedule follows --timesteps). train.py checks the
+# targets every 100k steps and stops at the first check passed (--solve-every).
 CPABicycle-v1:
   n_envs: 16
   n_timesteps: 600000
@@ -54,20 +56,20 @@ CPABicycle-v1:
   policy_kwargs: {net_arch: [64, 64], log_std_init: -1.0}
 
 CPABicycleFullRange-v1:
-  n_envs: 16
-  n_timesteps: 3000000
+  n_envs: 64
+  n_timesteps: 1000000
   policy: MlpPolicy
   normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
-  n_steps: 256
-  batch_size: 1024
-  n_epochs: 10
+  n_steps: 16
+  batch_size: 128
+  n_epochs: 3
   gamma: 0.99
   gae_lambda: 0.95
-  learning_rate: lin_3.0e-4
+  learning_rate: lin_2.0e-3
   clip_range: 0.2
   ent_coef: 0.0
   max_grad_norm: 0.5
-  policy_kwargs: {net_arch: [256, 256], log_std_init: -1.5}
+  policy_kwargs: {net_arch: [64, 64], log_std_init: -1.5}
 
 # The path task: the full-range recipe, started from the shipped full-range policy
 # (train.py --init-from agents/pretrained/full-range; agents/pretrained/path/meta.json),
