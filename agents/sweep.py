@@ -6,7 +6,9 @@
 
 Each trial is one ``agents.train.main([...])`` call (the code path of ``python train.py``) that
 writes the usual run directory (``agents.rundir``) to ``OUT/runs/<task>-<algo>-<hp>-seed<S>``,
-its final evaluation included (``eval.json``). The sweep ends with one table, the mean +- sd
+its final evaluation included (``eval.json``). A ``CPABicycleFullRange-v1`` trial stops at
+its first passing check of the targets, as ``python train.py`` does (``train_args:
+[--solve-every, "0"]`` trains every trial to its budget). The sweep ends with one table, the mean +- sd
 over seeds of the balanced rate (``success`` of eval.json) and of the survival rate, per task
 and hyperparameter combination, and writes it with every trial's numbers to
 ``OUT/sweep_results.json``.

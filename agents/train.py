@@ -13,7 +13,9 @@
 Trains on the task's batched SB3 VecEnv (one compiled call steps every sub-environment),
 normalises observations and rewards with VecNormalize (its statistics are saved beside every
 model file), evaluates during training (EvalCallback, the best model kept with its
-statistics) and checkpoints atomically. At the end it evaluates the agent and the baselines
+statistics) and checkpoints atomically. On ``CPABicycleFullRange-v1`` it also checks the
+full-range targets every 100k env steps (``agents.solve``; ``--solve-every``) and stops at
+the first check passed. At the end it evaluates the agent and the baselines
 on the same fresh seeds and prints a table of both measures (balanced, survived).
 ``frame_stack`` k (a config or ``--hyperparams`` key, as in rl-baselines3-zoo) stacks the last
 k normalised observations with SB3's ``VecFrameStack``; ``load_policy`` keeps that history
@@ -220,10 +222,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help=f"threads of torch's update (default {DEFAULT_TORCH_THREADS}: "
                          "benchmarks/bench_train.py measures why)")
     ap.add_argument("--solve-every", type=int, metavar="STEPS",
-                    help="check the task's targets (agents.solve) every STEPS env steps and "
-                         "stop at the first check passed; 0: no checks, train the whole "
-                         f"budget (default {SOLVE_EVERY:,d} on {', '.join(SOLVE_ENV_IDS)}, "
-                         "else 0)")
+                    help="check the full-range targets (agents.solve; defined on "
+                         f"{', '.join(SOLVE_ENV_IDS)}) every STEPS env steps and stop at the "
+                         "first check passed; 0: no checks, train the whole budget (default "
+                         f"{SOLVE_EVERY:,d} on {TRAIN_ENV_ID}, else 0)")
     ap.add_argument("--solve-episodes", type=int, default=20, metavar="N",
                     help="episodes per grid speed and start of each check (default 20)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -401,7 +403,7 @@ def parse_args(argv=None, ap: argparse.ArgumentParser | None = None) -> TrainPla
     _check_init_from(ap, a.init_from, resume)
     solve_every = a.solve_every
     if solve_every is None:
-        solve_every = SOLVE_EVERY if env_id in SOLVE_ENV_IDS else 0
+        solve_every = SOLVE_EVERY if env_id == TRAIN_ENV_ID else 0
     elif solve_every and env_id not in SOLVE_ENV_IDS:
         ap.error(f"--solve-every: the targets are defined for {', '.join(SOLVE_ENV_IDS)} "
                  f"only, not {env_id}; pass 0 or leave it out")

@@ -192,7 +192,8 @@ def test_the_main_job_trains_the_searched_recipe_and_checks_the_targets(tmp_path
     assert cfg["check"] == {"every": plan.solve_every, "episodes": plan.solve_episodes}
     assert yaml.safe_load((ROOT / "agents/configs/ppo.yaml").read_text())[
         "CPABicycleFullRange-v1"]["n_envs"] == 64
-    assert not parse_args(["--env", "CPABicycle-v1", "--out", str(tmp_path / "v")]).solve_every
+    for other in ("CPABicycle-v1", "CPABicycleFullRange-v0"):     # checks on request only
+        assert not parse_args(["--env", other, "--out", str(tmp_path / "v")]).solve_every
 
     # A tiny budget: two checks, neither passed. The run says so, names the cells, records
     # every check with the seeds it used, and still writes, evaluates and exports.
