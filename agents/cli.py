@@ -8,8 +8,6 @@ import argparse
 import json
 from pathlib import Path
 
-from .tasks import check_env_id, make_env
-
 __all__ = ["make_policy", "policy_task", "json_object", "one_line", "check_task"]
 
 
@@ -65,6 +63,8 @@ def one_line(e: BaseException) -> str:
 def check_task(ap, env_id, env_kwargs, flag="--env-kwargs"):
     """Build the task once, turning a bad id or keyword into an argparse error."""
     import gymnasium as gym
+
+    from .tasks import check_env_id, make_env
 
     try:
         check_env_id(env_id)

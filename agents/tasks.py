@@ -15,28 +15,11 @@ import gymnasium as gym
 
 import cpa_gym  # noqa: F401  (registers the tasks)
 
-__all__ = ["DEFAULT_ENV_ID", "TRAIN_ENV_ID", "TRAINING_ENV_KWARGS", "SOLVE_ENV_IDS", "env_ids", "check_env_id", "make_env", "make_vec_env",
-           "make_sb3_env", "TaskInfo", "task_info", "steer_only_limit"]
+from .task_ids import DEFAULT_ENV_ID, SOLVE_ENV_IDS, TRAIN_ENV_ID, TRAINING_ENV_KWARGS
 
-DEFAULT_ENV_ID = "CPABicycle-v0"
-#: What ``python train.py`` trains without ``--env``: the whole speed range, on course.
-TRAIN_ENV_ID = "CPABicycleFullRange-v1"
-#: The tasks whose speed range holds the full-range grid, so that ``agents.solve``'s targets
-#: are defined for them (train.py checks them during training by default).
-SOLVE_ENV_IDS = ("CPABicycleFullRange-v1", "CPABicycleFullRange-v0")
-
-#: The training variant of each -v1 task, train.py's ``--env-kwargs`` when none is given
-#: (``--env-kwargs '{}'`` trains on the task itself): the first half of each episode holds
-#: the heading at reset, at 5 s a new command within +-45 deg arrives, so a policy learns to
-#: hold and to turn (a command every 2 s within +-60 deg asked for turns that take longer
-#: than 2 s at low speed, and trained slower); for the full-range task also 25 deg starts.
-#: Evaluation is always on the registered task.
-TRAINING_ENV_KWARGS = {
-    "CPABicycle-v1": {"heading_command": "random", "heading_interval": 5.0,
-                      "heading_range": 0.785398},
-    "CPABicycleFullRange-v1": {"init_roll": 0.436332, "heading_command": "random",
-                               "heading_interval": 5.0, "heading_range": 0.785398},
-}
+__all__ = ["DEFAULT_ENV_ID", "TRAIN_ENV_ID", "TRAINING_ENV_KWARGS", "SOLVE_ENV_IDS", "env_ids",
+           "check_env_id", "make_env", "make_vec_env", "make_sb3_env", "TaskInfo", "task_info",
+           "steer_only_limit"]
 
 
 def env_ids() -> list[str]:

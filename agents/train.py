@@ -50,8 +50,8 @@ import sys
 import time
 from pathlib import Path
 
-from cpa_gym.checks import is_integer
-
+# Only plain data at import: main() prints its first line before numba and the model load
+# (agents.tasks, agents.cli's task checks and cpa_gym are imported where they are used).
 from . import rundir
 from .algos import (
     ALGOS,
@@ -63,7 +63,7 @@ from .algos import (
     learning_starts,
 )
 from .cli import check_task, json_object, one_line
-from .tasks import SOLVE_ENV_IDS, TRAIN_ENV_ID, TRAINING_ENV_KWARGS, env_ids
+from .task_ids import SOLVE_ENV_IDS, TRAIN_ENV_ID, TRAINING_ENV_KWARGS
 
 __all__ = ["TrainPlan", "parse_args", "train", "final_evaluation", "main", "versions",
            "cpu_model", "EVAL_CALLBACK_SEED", "FINAL_EVAL_SEED"]
@@ -184,6 +184,8 @@ def _prog() -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .tasks import env_ids
+
     ap = argparse.ArgumentParser(prog=_prog(), description=__doc__.split("\n\n")[0])
     ap.add_argument("--algo", choices=tuple(ALGOS),
                     help="default ppo (a resumed run: the checkpoint's)")
@@ -325,6 +327,8 @@ def _step_counts(ap, a, hp, meta, algo, env_id) -> tuple[int, int]:
 
 def _policy_settings(ap, hp, meta) -> dict:
     """The TrainPlan fields that ``hp`` holds beside the algorithm's keywords (taken out)."""
+    from cpa_gym.checks import is_integer
+
     normalize = dict(hp.pop("normalize", {"norm_obs": True, "norm_reward": True}))
     policy = hp.pop("policy", "MlpPolicy")
     noise_type, noise_std = hp.pop("noise_type", None), float(hp.pop("noise_std", 0.1))

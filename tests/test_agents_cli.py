@@ -232,3 +232,17 @@ def test_training_stops_at_the_first_check_passed(tmp_path, capsys, monkeypatch)
     meta = json.loads((out / "meta.json").read_text())
     assert meta["timesteps"] == 2048 and meta["solved_at"]["steps"] == 2048
     assert "passed the targets' check at 2,048 env steps" in capsys.readouterr().out
+
+
+def test_train_py_says_what_it_does_before_loading_the_model():
+    """The first line of ``python train.py`` is printed before numba, torch or the model is
+    imported (they take seconds, and the first run compiles for minutes)."""
+    code = ("import sys; from agents.train import _announce; _announce([]); "
+            "print(sorted(m for m in ('numba', 'torch', 'cpa_gym', 'stable_baselines3') "
+            "if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    first, loaded = r.stdout.splitlines()
+    assert "training on CPABicycleFullRange-v1" in first and "compiles" in first
+    assert loaded == "[]"

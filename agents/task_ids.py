@@ -1,0 +1,25 @@
+"""The task ids and training variants train.py and the reports name: plain data, no imports,
+so that a command line can say what it is about to do before it loads the model
+(``agents.tasks`` re-exports them beside the functions that build the tasks)."""
+
+__all__ = ["DEFAULT_ENV_ID", "TRAIN_ENV_ID", "TRAINING_ENV_KWARGS", "SOLVE_ENV_IDS"]
+
+DEFAULT_ENV_ID = "CPABicycle-v0"
+#: What ``python train.py`` trains without ``--env``: the whole speed range, on course.
+TRAIN_ENV_ID = "CPABicycleFullRange-v1"
+#: The tasks whose speed range holds the full-range grid, so that ``agents.solve``'s targets
+#: are defined for them (train.py checks them during training on ``TRAIN_ENV_ID``).
+SOLVE_ENV_IDS = ("CPABicycleFullRange-v1", "CPABicycleFullRange-v0")
+
+#: The training variant of each -v1 task, train.py's ``--env-kwargs`` when none is given
+#: (``--env-kwargs '{}'`` trains on the task itself): the first half of each episode holds
+#: the heading at reset, at 5 s a new command within +-45 deg arrives, so a policy learns to
+#: hold and to turn (a command every 2 s within +-60 deg asked for turns that take longer
+#: than 2 s at low speed, and trained slower); for the full-range task also 25 deg starts.
+#: Evaluation is always on the registered task.
+TRAINING_ENV_KWARGS = {
+    "CPABicycle-v1": {"heading_command": "random", "heading_interval": 5.0,
+                      "heading_range": 0.785398},
+    "CPABicycleFullRange-v1": {"init_roll": 0.436332, "heading_command": "random",
+                               "heading_interval": 5.0, "heading_range": 0.785398},
+}
