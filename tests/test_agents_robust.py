@@ -79,13 +79,13 @@ def test_shipped_robust_policy_balances_held_out_bicycles():
     """The shipped robust policy (CPABicycleFullRange-v1) on the last 10 held-out bicycles,
     every grid speed, +-3 degree starts, on episode seeds no measurement in the docs uses (20
     episodes per speed). The docs measure it over the whole set (400 episodes per speed):
-    77.0 % balanced at the lowest grid speed, 96.5 % at 0.8, 100 / 100 / 99.5 % at 1.2 / 1.8 /
-    2.45, 96.0 / 95.2 / 94.5 % at 3.0 / 3.5 / 3.88 (the target, >= 95 % at every speed, is
-    not met). Failures cluster on bicycles (most of these ten either always or never fail
-    a speed), so the thresholds are the 1 % quantiles of the Poisson-binomial count whose
-    per-episode rates are each bicycle's own held-out rate at that speed (the docs'
-    evaluation, other seeds): the test fails for a broken or swapped policy, not by bad
-    luck."""
+    84.2 % balanced at the lowest grid speed, 99.5 % at 0.8, 100 % from 1.2 to 3.5 and
+    99.8 % at 3.88 (the target, >= 95 % at every speed, is not met at the lowest). Failures
+    cluster on bicycles, so the thresholds are the 1 % quantiles of the Poisson-binomial
+    count whose per-episode rates are each bicycle's own held-out rate at that speed (the
+    docs' evaluation, other seeds), estimated as (k + 1/2) / (n + 1) from its k of n so that
+    4 of 4 is not taken for certainty: the test fails for a broken or swapped policy, not by
+    bad luck."""
     from agents.policies import PRETRAINED_DIR, load_policy
 
     pol = load_policy(PRETRAINED_DIR / "robust")
@@ -93,7 +93,7 @@ def test_shipped_robust_policy_balances_held_out_bicycles():
     res = evaluate_heldout({"robust": pol}, load_heldout()[-10:], episodes=2,
                            seed=9_900_000)["robust"]
     assert len(res) == 10 * len(ATLAS_SPEEDS) * 2
-    floor = dict(zip(ATLAS_SPEEDS, (16, 18, 20, 20, 18, 18, 17, 17)))
+    floor = dict(zip(ATLAS_SPEEDS, (11, 14, 14, 14, 14, 14, 14, 14)))
     for v in ATLAS_SPEEDS:
         ok = sum(r["success"] for r in res if r["grid_speed"] == v)
         assert ok >= floor[v], (v, ok)
