@@ -4,12 +4,13 @@ measure, and the heading-holding LQR."""
 
 from __future__ import annotations
 
-import hashlib
 import math
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
+import v0_episodes  # tests/v0_episodes.py
 
 import cpa_gym  # noqa: F401  (registration)
 from cpa_gym import CPABicycle
@@ -170,57 +171,25 @@ def test_heading_term_is_the_documented_cost():
     assert -0.5 <= info["reward_heading"] < 0
 
 
-# --------------------------------------------------------------------------- v0's bits
-V0_DIGESTS = {
-    # sha256 of single- and vector-env episodes (DIGEST below), recorded on main before the
-    # -v1 tasks were added (AMD EPYC, numba 0.68.1): -v0 must not change by a bit.
-    ("CPABicycle-v0", ()): "eb48a7221a3396a653f69725d63b3b583700c7511c84b917d7acd2fdb7b3ca08",
-    ("CPABicycle-v0", (("obs_noise", 0.01), ("time_limit", 1.0))):
-        "eb497ac19deb609a0d16092fc33aeb9be052948088300e08b44d4326999771dc",
-    ("CPABicycleFullRange-v0", (("time_limit", 2.0),)):
-        "37cf73da30aeb8af49f17a8ab5364243ecd67f1c26abff76fe08ff8003942ede",
-    ("CPABicycleFullRange-v0", (("param_spread", 0.2), ("observe_params", True),
-                                ("time_limit", 1.0))):
-        "94b6a8a1041328e7e90175d1fe13e57f3b8dc93a7866c07ce992ebd8e6e0faa1",
-}
+# --------------------------------------------------------------------------- v0 unchanged
+V0_BEFORE_V1 = Path(__file__).with_name("data") / "v0_episodes_before_v1.npz"
 
 
-def _digest(env_id, kw, seed=7, n_steps=600, n_envs=3):
-    h = hashlib.sha256()
-    env = gym.make(env_id, **kw)
-    obs, info = env.reset(seed=seed)
-    rng = np.random.default_rng(seed)
-
-    def upd(obs, info):
-        h.update(np.asarray(obs).tobytes())
-        h.update(info["state"].tobytes())
-        h.update(np.float64(info["energy"]).tobytes())
-        for k in ("reward_speed", "reward_roll", "reward_effort", "reward_upright", "speed"):
-            h.update(np.float64(info[k]).tobytes())
-    upd(obs, info)
-    for _ in range(n_steps):
-        obs, r, term, trunc, info = env.step(0.3 * rng.standard_normal(2))
-        upd(obs, info)
-        h.update(np.float64(r).tobytes())
-        h.update(bytes([term, trunc]))
-        if term or trunc:
-            h.update(info["reason"].encode())
-            obs, info = env.reset()
-            upd(obs, info)
-    venv = gym.make_vec(env_id, num_envs=n_envs, vectorization_mode="vector_entry_point", **kw)
-    obs, info = venv.reset(seed=seed)
-    h.update(obs.tobytes())
-    for _ in range(n_steps):
-        obs, r, term, trunc, info = venv.step(0.3 * rng.standard_normal((n_envs, 2)))
-        for x in (obs, r, term, trunc, info["state"]):
-            h.update(x.tobytes())
-    return h.hexdigest()
-
-
-@pytest.mark.parametrize("case", list(V0_DIGESTS), ids=lambda c: f"{c[0]}{dict(c[1])}")
-def test_v0_episodes_are_bit_for_bit_those_recorded_before_v1(case):
-    env_id, kw = case
-    assert _digest(env_id, dict(kw)) == V0_DIGESTS[case]
+@pytest.mark.parametrize("case", list(v0_episodes.CASES))
+def test_v0_episodes_are_those_recorded_before_v1(case):
+    """-v0 behaves as before the -v1 tasks were added: the same single- and vector-env
+    episodes (observations, states, energy, reward terms, ends) as recorded by the commit
+    before them (tests/v0_episodes.py says how). Relative 1e-9: the last bits differ between
+    CPUs; a change of the task shows up as a difference of order one."""
+    ref = np.load(V0_BEFORE_V1)
+    got = v0_episodes.episodes(case.split()[0], v0_episodes.CASES[case])
+    for k, v in got.items():
+        want = ref[f"{case}/{k}"]
+        assert v.shape == want.shape, k
+        if k.endswith("flags"):
+            np.testing.assert_array_equal(v, want, err_msg=k)
+        else:
+            np.testing.assert_allclose(v, want, rtol=1e-9, atol=1e-12, err_msg=k)
 
 
 # --------------------------------------------------------------------------- the measure
