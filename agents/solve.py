@@ -29,10 +29,9 @@ from pathlib import Path
 
 from .episodes import evaluate
 from .metrics import summarize
-from .tasks import SOLVE_ENV_IDS
 
 __all__ = ["FULL_RANGE_GRID", "SMALL_ROLL_DEG", "LARGE_ROLL_DEG", "SolveCheck", "live_policy",
-           "SolveCallback", "meets_targets", "judged_turns", "CHECK_SEED", "SOLVE_ENV_IDS"]
+           "SolveCallback", "meets_targets", "judged_turns", "CHECK_SEED"]
 
 FULL_RANGE_GRID = (0.56, 0.8, 1.2, 1.8, 2.45, 3.0, 3.5, 3.88)   # m/s
 SMALL_ROLL_DEG = 3.0
@@ -44,7 +43,6 @@ SOLVE_JSON = "solve.json"
 #: First seed of the periodic checks (``train.py`` and ``agents.seeds`` alike, so that a
 #: ``python train.py --seed S`` run stops where seed S of a recipe report did).
 CHECK_SEED = 5_000_000
-
 BEST_DIR = "solve_best"          # RUN/solve_best/model.zip: the best check's model
 
 

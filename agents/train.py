@@ -50,8 +50,8 @@ import sys
 import time
 from pathlib import Path
 
-# Only plain data at import: main() prints its first line before numba and the model load
-# (agents.tasks, agents.cli's task checks and cpa_gym are imported where they are used).
+# Nothing that loads numba, torch or the model at import, so that main() prints its first
+# line at once (agents.tasks and cpa_gym are imported where they are used).
 from . import rundir
 from .algos import (
     ALGOS,
@@ -75,8 +75,8 @@ FINAL_EVAL_SEED = 2_000_000
 #: torch threads of the update. benchmarks/bench_train.py on 2 cores, shipped recipe: 2
 #: threads are 1.4x faster idle and 2.3x slower on a loaded machine; 1 is never much slower.
 DEFAULT_TORCH_THREADS = 1
-#: Env steps between the checks of the targets on the full-range tasks (agents.solve): the
-#: recipe report's (agents/configs/recipes/full_range.yaml).
+#: Env steps between the checks of the targets on TRAIN_ENV_ID by default (agents.solve):
+#: the recipe report's (agents/configs/recipes/full_range.yaml).
 SOLVE_EVERY = 100_000
 #: Keywords of a run's env_kwargs that say which bicycle it rides and what it senses: the
 #: final evaluation keeps them. The others (episode length, starts, heading commands, reward

@@ -83,9 +83,8 @@ def test_shipped_robust_policy_balances_held_out_bicycles():
     99.8 % at 3.88 (the target, >= 95 % at every speed, is not met at the lowest). Failures
     cluster on bicycles, so the thresholds are the 1 % quantiles of the Poisson-binomial
     count whose per-episode rates are each bicycle's own held-out rate at that speed (the
-    docs' evaluation, other seeds), estimated as (k + 1/2) / (n + 1) from its k of n so that
-    4 of 4 is not taken for certainty: the test fails for a broken or swapped policy, not by
-    bad luck."""
+    docs' evaluation, other seeds): the test fails for a broken or swapped policy, not by bad
+    luck."""
     from agents.policies import PRETRAINED_DIR, load_policy
 
     pol = load_policy(PRETRAINED_DIR / "robust")
@@ -93,7 +92,7 @@ def test_shipped_robust_policy_balances_held_out_bicycles():
     res = evaluate_heldout({"robust": pol}, load_heldout()[-10:], episodes=2,
                            seed=9_900_000)["robust"]
     assert len(res) == 10 * len(ATLAS_SPEEDS) * 2
-    floor = dict(zip(ATLAS_SPEEDS, (11, 14, 14, 14, 14, 14, 14, 14)))
+    floor = dict(zip(ATLAS_SPEEDS, (16, 20, 20, 20, 20, 20, 20, 20)))
     for v in ATLAS_SPEEDS:
         ok = sum(r["success"] for r in res if r["grid_speed"] == v)
         assert ok >= floor[v], (v, ok)

@@ -179,14 +179,18 @@ V0_BEFORE_V1 = Path(__file__).with_name("data") / "v0_episodes_before_v1.npz"
 def test_v0_episodes_are_those_recorded_before_v1(case):
     """-v0 behaves as before the -v1 tasks were added: the same single- and vector-env
     episodes (observations, states, energy, reward terms, ends) as recorded by the commit
-    before them (tests/v0_episodes.py says how). Relative 1e-9: the last bits differ between
-    CPUs; a change of the task shows up as a difference of order one."""
+    before them (tests/v0_episodes.py says how): bit for bit on the CPU that recorded them,
+    to a relative 1e-9 on others, whose C library computes some functions to other last bits
+    (a change of the task shows up as a difference of order one)."""
+    from agents.train import cpu_model
+
     ref = np.load(V0_BEFORE_V1)
+    exact = str(ref["cpu"]) == cpu_model()
     got = v0_episodes.episodes(case.split()[0], v0_episodes.CASES[case])
     for k, v in got.items():
         want = ref[f"{case}/{k}"]
         assert v.shape == want.shape, k
-        if k.endswith("flags"):
+        if exact or k.endswith("flags"):
             np.testing.assert_array_equal(v, want, err_msg=k)
         else:
             np.testing.assert_allclose(v, want, rtol=1e-9, atol=1e-12, err_msg=k)
