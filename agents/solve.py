@@ -152,7 +152,8 @@ class SolveCallback(_callback_base()):
     own, the rates) in ``run_dir/solve.json``; ``solved_at`` is the first check that passed
     (steps, seconds of training without the checks). With ``stop=True`` training stops there.
     The model of the best check so far (fewest cells missing their target) is kept in
-    ``run_dir/solve_best/`` (``model.zip`` and its statistics).
+    ``run_dir/solve_best/`` (``model.zip`` and its statistics). A resumed run keeps the
+    earlier checks up to the step it resumes from.
     """
 
     def __init__(self, check: SolveCheck, every: int, run_dir=None, stop: bool = False,
@@ -171,6 +172,31 @@ class SolveCallback(_callback_base()):
     def _on_training_start(self) -> None:
         self._t0 = time.perf_counter()
         self._last = self.num_timesteps
+        self._keep_earlier_checks()
+
+    def _keep_earlier_checks(self) -> None:
+        """A resumed run (``num_timesteps`` > 0) keeps the checks its ``solve.json`` holds up
+        to the step it resumes from, when they were made the same way; their seconds count
+        from the start of their own part of the training."""
+        path = None if self.run_dir is None else self.run_dir / SOLVE_JSON
+        if not self.num_timesteps or path is None or not path.is_file():
+            return
+        try:
+            old = json.loads(path.read_text())
+        except (OSError, ValueError):
+            return
+        same = (old.get("env_id") == self.check.env_id
+                and old.get("episodes") == self.check.episodes
+                and old.get("seed") == self.check.seed
+                and old.get("speeds") == list(self.check.speeds)
+                and old.get("every") == self.every)
+        if not same:
+            return
+        self.history = [r for r in old.get("history", []) if r["steps"] <= self.num_timesteps]
+        self.solved_at = next((r for r in self.history if r.get("solved")), None)
+        best = old.get("best")
+        if best is not None and best["steps"] <= self.num_timesteps:
+            self.best = best
 
     def _on_step(self) -> bool:
         if self.num_timesteps - self._last < self.every:

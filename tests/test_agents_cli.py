@@ -234,6 +234,24 @@ def test_training_stops_at_the_first_check_passed(tmp_path, capsys, monkeypatch)
     assert "passed the targets' check at 2,048 env steps" in capsys.readouterr().out
 
 
+def test_a_resumed_run_keeps_its_earlier_checks(tmp_path, monkeypatch):
+    """``--resume`` of a run with checks, into its own directory, from its checkpoint at
+    2,048 steps: ``solve.json`` keeps the checks up to there and adds the new ones."""
+    import agents.solve as solve
+
+    monkeypatch.setattr(solve.SolveCheck, "__post_init__", lambda self: None)
+    monkeypatch.setattr(solve.SolveCheck, "__call__", lambda self, policy: dict(
+        solved=False, why=["speed 0: 0% < 99% from +-3 deg"]))
+    out = tmp_path / "run"
+    base = ["--out", str(out), "--solve-every", "1024", "--checkpoint-every", "2048",
+            "--eval-episodes", "0", "--no-progress"]
+    assert train_main(base + ["--timesteps", "3072"]) == 0
+    steps = lambda: [h["steps"] for h in json.loads((out / "solve.json").read_text())["history"]]
+    assert steps() == [1024, 2048, 3072]
+    assert train_main(base + ["--timesteps", "4096", "--resume", str(out)]) == 0
+    assert steps() == [1024, 2048, 3072, 4096]
+
+
 def test_train_py_says_what_it_does_before_loading_the_model():
     """The first line of ``python train.py`` is printed before numba, torch or the model is
     imported (they take seconds, and the first run compiles for minutes)."""
