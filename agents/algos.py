@@ -17,6 +17,8 @@ __all__ = ["ALGOS", "CONFIG_DIR", "ZOO_KEYS", "check_algo", "algo_class", "algo_
 
 #: Lower-case name -> the stable-baselines3 class name.
 ALGOS = {"ppo": "PPO", "sac": "SAC", "td3": "TD3"}
+#: The ``policy`` hyperparameter of a left-right symmetric PPO policy (``agents.mirror``).
+MIRROR_POLICY = "MirrorMlpPolicy"
 
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 

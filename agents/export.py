@@ -41,7 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from . import rundir
-from .algos import ALGOS, algo_class
+from .algos import ALGOS, MIRROR_POLICY, algo_class
 from .policies import (
     ACTIVATIONS,
     FORMAT,
@@ -51,6 +51,7 @@ from .policies import (
     _load_pickled,
     load_policy,
     normalize_arrays,
+    policy_class_name,
     sha256_of,
     space_to_json,
 )
@@ -99,9 +100,10 @@ def policy_spec(model) -> dict:
 
     algo = _algo_of(model)
     cls = type(model.policy)
-    if algo_class(algo).policy_aliases.get(POLICY_CLASS) is not cls:
-        raise ValueError(f"only {ALGOS[algo]}'s {POLICY_CLASS} can be exported; this model's "
-                         f"policy is {cls.__module__}.{cls.__name__}")
+    class_name = policy_class_name(algo, cls)
+    if class_name is None:
+        raise ValueError(f"only {ALGOS[algo]}'s {POLICY_CLASS} (or PPO's {MIRROR_POLICY}) can "
+                         f"be exported; this model's policy is {cls.__module__}.{cls.__name__}")
     kw = {}
     for k, v in model.policy._get_constructor_parameters().items():
         if k in _NOT_EXPORTED:
@@ -120,7 +122,7 @@ def policy_spec(model) -> dict:
         else:
             kw[k] = _plain(v, k)
     return {"format": FORMAT, "format_version": FORMAT_VERSION, "algo": algo,
-            "policy_class": POLICY_CLASS, "policy_kwargs": kw,
+            "policy_class": class_name, "policy_kwargs": kw,
             "observation_space": space_to_json(model.policy.observation_space),
             "action_space": space_to_json(model.policy.action_space)}
 

@@ -59,7 +59,7 @@ import numpy as np
 
 from . import rundir
 from .acting import SB3Predict
-from .algos import algo_class, algo_of_model, check_algo
+from .algos import MIRROR_POLICY, algo_class, algo_of_model, check_algo
 
 __all__ = ["SB3Policy", "load_policy", "PRETRAINED_DIR", "shipped_policies",
            "PickleRefusedError", "FORMAT", "FORMAT_VERSION", "ACTIVATIONS"]
@@ -390,10 +390,10 @@ def _build_network(spec: dict, weights_path: Path, device):
 
     where = str(weights_path.with_name(rundir.POLICY_JSON))
     algo = check_algo(spec.get("algo"))
-    if spec.get("policy_class") != POLICY_CLASS:
-        raise ValueError(f"{where}: policy_class must be {POLICY_CLASS!r}, got "
-                         f"{spec.get('policy_class')!r}")
-    cls = algo_class(algo).policy_aliases[POLICY_CLASS]
+    cls = policy_class_of(algo, spec.get("policy_class"))
+    if cls is None:
+        raise ValueError(f"{where}: policy_class must be {POLICY_CLASS!r} (or {MIRROR_POLICY!r} "
+                         f"for PPO), got {spec.get('policy_class')!r}")
     obs_space = space_from_json(spec.get("observation_space"), where)
     act_space = space_from_json(spec.get("action_space"), where)
     kwargs = _policy_kwargs(spec.get("policy_kwargs", {}), where)
@@ -427,6 +427,26 @@ def _build_network(spec: dict, weights_path: Path, device):
     net = net.to(device)
     net.set_training_mode(False)
     return net
+
+
+def policy_class_of(algo: str, name):
+    """The SB3 policy class a policy.json's ``policy_class`` names for ``algo`` (None if
+    it may not name it): the algorithm's ``MlpPolicy``, or PPO's ``MirrorMlpPolicy``."""
+    if name == POLICY_CLASS:
+        return algo_class(algo).policy_aliases[POLICY_CLASS]
+    if name == MIRROR_POLICY and algo == "ppo":
+        from .mirror import MirrorActorCriticPolicy
+
+        return MirrorActorCriticPolicy
+    return None
+
+
+def policy_class_name(algo: str, cls) -> str | None:
+    """policy.json's name of the SB3 policy class ``cls`` of ``algo`` (None: not exportable)."""
+    for name in (POLICY_CLASS, MIRROR_POLICY):
+        if policy_class_of(algo, name) is cls:
+            return name
+    return None
 
 
 def _no_schedule(_progress: float) -> float:

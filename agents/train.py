@@ -55,6 +55,7 @@ from pathlib import Path
 from . import rundir
 from .algos import (
     ALGOS,
+    MIRROR_POLICY,
     ZOO_KEYS,
     algo_class,
     algo_of_model,
@@ -331,6 +332,9 @@ def _policy_settings(ap, hp, meta) -> dict:
 
     normalize = dict(hp.pop("normalize", {"norm_obs": True, "norm_reward": True}))
     policy = hp.pop("policy", "MlpPolicy")
+    if policy not in ("MlpPolicy", MIRROR_POLICY):
+        ap.error(f"--hyperparams: policy must be MlpPolicy or {MIRROR_POLICY} (PPO's, left-right "
+                 f"symmetric: agents.mirror), got {policy!r}")
     noise_type, noise_std = hp.pop("noise_type", None), float(hp.pop("noise_std", 0.1))
     if noise_type not in (None, "normal"):
         ap.error(f"--hyperparams: noise_type must be 'normal' or absent, got {noise_type!r}")
@@ -476,13 +480,16 @@ def _build(plan: TrainPlan):
                 from e
         return venv, model
     venv = VecNormalize(venv, gamma=plan.algo_kwargs.get("gamma", 0.99), **plan.normalize)
-    venv = _stack(venv, plan.frame_stack)
     kw = _schedules(plan.algo_kwargs)
+    policy = plan.policy
+    if policy == MIRROR_POLICY:
+        policy = _mirrored(plan, venv, kw)
+    venv = _stack(venv, plan.frame_stack)
     if plan.noise_type == "normal":
         kw["action_noise"] = NormalActionNoise(np.zeros(2), plan.noise_std * np.ones(2))
     tb = str(plan.out / rundir.TENSORBOARD) if plan.tensorboard else None
     try:
-        model = cls(plan.policy, venv, seed=plan.seed, device="cpu", verbose=0,
+        model = cls(policy, venv, seed=plan.seed, device="cpu", verbose=0,
                     tensorboard_log=tb, **kw)
     except (TypeError, ValueError, AssertionError) as e:
         raise UsageError(f"--hyperparams: {ALGOS[plan.algo]} rejects the hyperparameters of "
@@ -490,6 +497,31 @@ def _build(plan: TrainPlan):
     if plan.init_from is not None:
         _warm_start(plan, model, venv)
     return venv, model
+
+
+def _mirrored(plan: TrainPlan, vec_normalize, kw: dict):
+    """``policy: MirrorMlpPolicy`` (``agents.mirror``): the policy class, with the task's
+    observation signs added to ``kw``'s policy_kwargs, and mirrored statistics."""
+    from .mirror import MirrorActorCriticPolicy, mirror_normalizer, obs_signs
+    from .tasks import make_env
+    from .warmstart import obs_names_of
+
+    if plan.algo != "ppo":
+        raise UsageError(f"--hyperparams: policy {MIRROR_POLICY} is PPO's (an actor-critic "
+                         f"policy), not {ALGOS[plan.algo]}'s")
+    names = obs_names_of(make_env(plan.env_id, plan.env_kwargs).unwrapped.cfg)
+    try:
+        signs = obs_signs(names)
+    except ValueError as e:
+        raise UsageError(f"--hyperparams: policy {MIRROR_POLICY}: {one_line(e)}") from e
+    pk = dict(kw.get("policy_kwargs") or {})
+    if pk.get("share_features_extractor") is False:
+        raise UsageError(f"--hyperparams: policy {MIRROR_POLICY} needs a shared features "
+                         f"extractor")
+    pk["obs_signs"] = signs * plan.frame_stack
+    kw["policy_kwargs"] = pk
+    mirror_normalizer(vec_normalize, signs)
+    return MirrorActorCriticPolicy
 
 
 def _warm_start(plan: TrainPlan, model, venv) -> None:

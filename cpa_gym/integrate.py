@@ -113,18 +113,10 @@ def _stage_inputs(Z, T, i0, slam, min_margin, code, X):
 
 
 @njit(cache=True, error_model="numpy")
-def _stage_derivative(X, Z, p, PB, DA, DB, D, shared, K, s, code):
-    """Stage ``s``'s derivatives K[s] of stage state Z with lane-kernel inputs X; a lane
-    whose derivative is not finite is stopped in ``code``."""
+def _stage_rates(Z, D, K, s, code):
+    """K[s] from stage state Z and the lane kernel's outputs D; a lane whose derivative is
+    not finite is stopped in ``code``."""
     nb = Z.shape[1]
-    if shared:
-        derivative_lanes_shared(X, p, D)
-    else:
-        accel_lanes(X, PB, DA)
-        dependent_lanes(X, PB, DB)
-        for l in range(nb):
-            D[0, l], D[1, l], D[2, l] = DA[0, l], DA[1, l], DA[2, l]
-            D[3, l], D[4, l], D[5, l], D[6, l] = DB[0, l], DB[1, l], DB[2, l], DB[3, l]
     for l in range(nb):
         th = Z[THETA, l]
         ct, sn = math.cos(th), math.sin(th)
@@ -142,6 +134,25 @@ def _stage_derivative(X, Z, p, PB, DA, DB, D, shared, K, s, code):
             for r in range(N_STATE):
                 if not math.isfinite(K[s, r, l]):
                     code[l] = Status.NONFINITE
+
+
+@njit(cache=True, error_model="numpy")
+def _stage_derivative_shared(X, Z, p, D, K, s, code):
+    """Stage ``s``'s derivatives K[s], every lane riding the bicycle ``p``."""
+    derivative_lanes_shared(X, p, D)
+    _stage_rates(Z, D, K, s, code)
+
+
+@njit(cache=True, error_model="numpy")
+def _stage_derivative_lanes(X, Z, PB, DA, DB, D, K, s, code):
+    """Stage ``s``'s derivatives K[s], lane l riding the bicycle of column PB[:, l]."""
+    nb = Z.shape[1]
+    accel_lanes(X, PB, DA)
+    dependent_lanes(X, PB, DB)
+    for l in range(nb):
+        D[0, l], D[1, l], D[2, l] = DA[0, l], DA[1, l], DA[2, l]
+        D[3, l], D[4, l], D[5, l], D[6, l] = DB[0, l], DB[1, l], DB[2, l], DB[3, l]
+    _stage_rates(Z, D, K, s, code)
 
 
 @njit(cache=True, error_model="numpy")
@@ -167,35 +178,32 @@ def _accept(Y, Z, slam, max_roll, min_margin, code):
 
 
 @njit(cache=True, error_model="numpy")
-def _block_parameters(P, i0, nb, shared):
-    """(PB, DA, DB, sin(caster) per lane): this block's parameters, one column per lane,
-    and the per-lane kernel outputs, for a block whose rows have bicycles of their own."""
-    slam = np.empty(nb)
-    if shared:
-        PB = np.empty((1, 1))            # unused
-        DA = np.empty((1, 1))
-        DB = np.empty((1, 1))
-        s0 = math.sin(P[0][_LAM])
-        for l in range(nb):
-            slam[l] = s0
-    else:
-        PB = np.empty((P.shape[1], nb))
-        DA = np.empty((3, nb))
-        DB = np.empty((4, nb))
-        for l in range(nb):
-            for r in range(P.shape[1]):
-                PB[r, l] = P[i0 + l, r]
-            slam[l] = math.sin(PB[_LAM, l])
-    return PB, DA, DB, slam
+def _load_block(S, T, i0, nb, Y, code):
+    for l in range(nb):
+        for r in range(N_STATE):
+            Y[r, l] = S[i0 + l, r]
+        code[l] = Status.OK
+        if not (math.isfinite(T[i0 + l, 0]) and math.isfinite(T[i0 + l, 1])):
+            code[l] = Status.NONFINITE
 
 
 @njit(cache=True, error_model="numpy")
-def _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0, i1):
-    """Rows i0..i1-1 of ``erk_batch``, as one structure-of-arrays block of lanes. P is
-    (1, N_PARAMS) (one bicycle for all rows) or (N, N_PARAMS) (row i rides bicycle P[i])."""
+def _store_block(Y, code, i0, nb, out, status):
+    for l in range(nb):
+        for r in range(N_STATE):
+            out[i0 + l, r] = Y[r, l]
+        status[i0 + l] = code[l]
+
+
+# The integrator exists twice, for one bicycle shared by every row and for a bicycle per
+# row, rather than one function that branches at run time: numba compiles both branches of
+# a run-time test, and LLVM inlines the lane kernel into the block, so one function cost a
+# first run the compilation of both kernels twice over. Same arithmetic, same bits.
+@njit(cache=True, error_model="numpy")
+def _erk_block_shared(S, T, p, A, b, h, substeps, max_roll, min_margin, out, status, i0, i1):
+    """Rows i0..i1-1 of ``erk_batch`` on the one bicycle ``p`` (N_PARAMS,), as one
+    structure-of-arrays block of lanes."""
     nb = i1 - i0
-    shared = P.shape[0] == 1
-    p = P[0]
     st = A.shape[0]
     Y = np.empty((N_STATE, nb))          # accepted state, one column per lane
     Z = np.empty((N_STATE, nb))          # stage state
@@ -203,27 +211,101 @@ def _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0
     X = np.empty((9, nb))                # lane-kernel inputs (LANE_INPUTS)
     D = np.empty((7, nb))                # lane-kernel outputs (LANE_DERIVATIVE)
     code = np.empty(nb, dtype=np.int64)
-    PB, DA, DB, slam = _block_parameters(P, i0, nb, shared)
+    slam = np.empty(nb)
+    s0 = math.sin(p[_LAM])
     for l in range(nb):
-        for r in range(N_STATE):
-            Y[r, l] = S[i0 + l, r]
-        code[l] = Status.OK
-        if not (math.isfinite(T[i0 + l, 0]) and math.isfinite(T[i0 + l, 1])):
-            code[l] = Status.NONFINITE
+        slam[l] = s0
+    _load_block(S, T, i0, nb, Y, code)
     for _ in range(substeps):
         for s in range(st):
             _combine(Y, K, A[s], s, h, Z)     # stage state
             _stage_inputs(Z, T, i0, slam, min_margin, code, X)
-            _stage_derivative(X, Z, p, PB, DA, DB, D, shared, K, s, code)
+            _stage_derivative_shared(X, Z, p, D, K, s, code)
         _combine(Y, K, b, st, h, Z)           # new state, accepted lane by lane below
         _accept(Y, Z, slam, max_roll, min_margin, code)
+    _store_block(Y, code, i0, nb, out, status)
+
+
+@njit(cache=True, error_model="numpy")
+def _erk_block_lanes(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0, i1):
+    """Rows i0..i1-1 of ``erk_batch``, row i riding the bicycle P[i] (P: (N, N_PARAMS))."""
+    nb = i1 - i0
+    st = A.shape[0]
+    Y = np.empty((N_STATE, nb))
+    Z = np.empty((N_STATE, nb))
+    K = np.empty((st, N_STATE, nb))
+    X = np.empty((9, nb))
+    D = np.empty((7, nb))
+    code = np.empty(nb, dtype=np.int64)
+    PB = np.empty((P.shape[1], nb))      # this block's parameters, one column per lane
+    DA = np.empty((3, nb))
+    DB = np.empty((4, nb))
+    slam = np.empty(nb)
     for l in range(nb):
-        for r in range(N_STATE):
-            out[i0 + l, r] = Y[r, l]
-        status[i0 + l] = code[l]
+        for r in range(P.shape[1]):
+            PB[r, l] = P[i0 + l, r]
+        slam[l] = math.sin(PB[_LAM, l])
+    _load_block(S, T, i0, nb, Y, code)
+    for _ in range(substeps):
+        for s in range(st):
+            _combine(Y, K, A[s], s, h, Z)
+            _stage_inputs(Z, T, i0, slam, min_margin, code, X)
+            _stage_derivative_lanes(X, Z, PB, DA, DB, D, K, s, code)
+        _combine(Y, K, b, st, h, Z)
+        _accept(Y, Z, slam, max_roll, min_margin, code)
+    _store_block(Y, code, i0, nb, out, status)
 
 
 @njit(cache=True)
+def _erk_shared(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status):
+    n = S.shape[0]
+    h = dt / substeps
+    for i0 in range(0, n, BLOCK):
+        _erk_block_shared(S, T, p, A, b, h, substeps, max_roll, min_margin, out, status, i0,
+                          min(i0 + BLOCK, n))
+
+
+@njit(cache=True)
+def _erk_lanes(S, T, P, A, b, dt, substeps, max_roll, min_margin, out, status):
+    n = S.shape[0]
+    h = dt / substeps
+    for i0 in range(0, n, BLOCK):
+        _erk_block_lanes(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0,
+                         min(i0 + BLOCK, n))
+
+
+@njit(cache=True, parallel=True)
+def _erk_shared_threaded(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status):
+    n = S.shape[0]
+    h = dt / substeps
+    nblocks = (n + BLOCK - 1) // BLOCK
+    for k in prange(nblocks):
+        i0 = k * BLOCK
+        _erk_block_shared(S, T, p, A, b, h, substeps, max_roll, min_margin, out, status, i0,
+                          min(i0 + BLOCK, n))
+
+
+@njit(cache=True, parallel=True)
+def _erk_lanes_threaded(S, T, P, A, b, dt, substeps, max_roll, min_margin, out, status):
+    n = S.shape[0]
+    h = dt / substeps
+    nblocks = (n + BLOCK - 1) // BLOCK
+    for k in prange(nblocks):
+        i0 = k * BLOCK
+        _erk_block_lanes(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0,
+                         min(i0 + BLOCK, n))
+
+
+def shared_parameters(p):
+    """The one parameter vector (N_PARAMS,) of ``p`` if it is one bicycle for every row
+    ((N_PARAMS,) or (1, N_PARAMS)), else None (one bicycle per row)."""
+    if p.ndim == 1:
+        return p
+    if p.ndim == 2 and p.shape[0] == 1:
+        return p[0]
+    return None
+
+
 def erk_batch(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status):
     """One control step of ``dt`` for every row: ``substeps`` explicit Runge-Kutta steps of
     the tableau (A, b) with the torques held constant.
@@ -236,32 +318,21 @@ def erk_batch(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status):
     says why (``Status``). Rows are independent: any N, any split into blocks, gives each
     row the same bits, and a row with its own parameter vector gets the bits of a one-row
     call with that vector shared."""
-    P = _as_rows(p)
-    n = S.shape[0]
-    h = dt / substeps
-    for i0 in range(0, n, BLOCK):
-        _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0,
-                   min(i0 + BLOCK, n))
+    one = shared_parameters(p)
+    if one is not None:
+        _erk_shared(S, T, one, A, b, dt, substeps, max_roll, min_margin, out, status)
+    else:
+        _erk_lanes(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status)
 
 
-@njit(cache=True, parallel=True)
 def erk_batch_threaded(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status):
     """``erk_batch`` with its blocks spread over numba's threads (``cpa_gym.threads``);
     bitwise the same result."""
-    P = _as_rows(p)
-    n = S.shape[0]
-    h = dt / substeps
-    nblocks = (n + BLOCK - 1) // BLOCK
-    for k in prange(nblocks):
-        i0 = k * BLOCK
-        _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0,
-                   min(i0 + BLOCK, n))
-
-
-@njit(cache=True)
-def _as_rows(p):
-    """Parameters as rows: (N_PARAMS,) -> (1, N_PARAMS); 2-D arrays unchanged."""
-    return np.atleast_2d(p)
+    one = shared_parameters(p)
+    if one is not None:
+        _erk_shared_threaded(S, T, one, A, b, dt, substeps, max_roll, min_margin, out, status)
+    else:
+        _erk_lanes_threaded(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status)
 
 
 def step_states(p, states, steer_torque=0.0, wheel_torque=0.0, dt: float = DEFAULT_DT,

@@ -38,6 +38,20 @@ def test_canonical_form_reproduces_the_linearisation_at_any_speed():
             assert np.allclose(B[2:, 0], b, rtol=1e-12, atol=0)
 
 
+def test_the_python_route_of_the_linearisation_gives_the_compiled_bits():
+    """``speeds.upright_columns_python`` (the kernel's Python source on Python complex
+    numbers, used while the compiled complex specialisation is not cached) and the compiled
+    ``upright_columns`` agree bit for bit, on drawn bicycles (damped or not) over the speed
+    range of the analyses."""
+    for params in [BicycleParameters.thesis(), BicycleParameters.thesis(steer_damping=0.3)] \
+            + _bikes(6, seed=47):
+        p = np.ascontiguousarray(CPABicycle(params).p, dtype=np.float64)
+        for chi in (0.0, 0.5, 2.0, 9.17890438476526, 37.0, 68.0, 100.0, 160.0, 299.5):
+            py, nb = speeds.upright_columns_python(p, chi), speeds.upright_columns(p, chi)
+            assert np.array_equal(py, nb), (params, chi, np.max(np.abs(py - nb)))
+            assert np.array_equal(speeds.columns(p, chi), nb)
+
+
 def test_compiled_speeds_match_the_eigenvalue_analysis():
     """Weave, capsize (Routh-Hurwitz) and steer-only limit (Ackermann gain, modal response,
     strided scan below the weave speed) agree with cpa_gym.model.linear (eigenvalues,

@@ -142,10 +142,10 @@ def _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, obs
             feat[i, F_REWARD] = 0.0
 
 
-@njit(cache=True)
 def step_batch(states, actions, p, A, b, task, targets, headings, noise, lo, hi, out, status,
                obs, feat, torques):
-    """Advance every row by one control step: one compiled call.
+    """Advance every row by one control step: three compiled calls (the actions' check and
+    scaling, the integrator for one bicycle or for one per row, the observation and reward).
 
     states (N, 10) -> out (N, 10); actions (N, 2) in [-1, 1] (clipped); p the parameters,
     (N_PARAMS,) or (1, N_PARAMS) for one bicycle, (N, N_PARAMS) for one per row; (A, b) the integrator's Butcher tableau; task: a ``TASK_DTYPE`` record array of
@@ -157,8 +157,8 @@ def step_batch(states, actions, p, A, b, task, targets, headings, noise, lo, hi,
     if not _prepare(actions, task, status, torques):
         return False
     k = task[0]
-    erk_batch(states, torques, p, A, b, k.dt, int(k.substeps), k.max_roll, k.min_margin, out,
-              status)
+    erk_batch(states, torques, p, A, b, float(k["dt"]), int(k["substeps"]),
+              float(k["max_roll"]), float(k["min_margin"]), out, status)
     _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, obs, feat)
     return True
 
@@ -166,10 +166,9 @@ def step_batch(states, actions, p, A, b, task, targets, headings, noise, lo, hi,
 def step_batch_threaded(states, actions, p, A, b, task, targets, headings, noise, lo, hi, out,
                         status, obs, feat, torques):
     """``step_batch`` with the integration spread over numba's threads: the same bits.
-
-    Three compiled calls instead of one, because the parallel integrator must be entered
-    through its own dispatcher: numba launches its threading layer there (a parallel loop
-    compiled into a cached caller crashes a fresh process that has not launched it)."""
+    The parallel integrator is entered through its own dispatcher, never from compiled
+    code: numba launches its threading layer there (a parallel loop compiled into a cached
+    caller crashes a fresh process that has not launched it)."""
     if not _prepare(actions, task, status, torques):
         return False
     k = task[0]

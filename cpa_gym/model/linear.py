@@ -31,7 +31,7 @@ from scipy.optimize import brentq
 
 from ..params import BicycleParameters
 from .bicycle import CPABicycle
-from .speeds import upright_columns
+from .speeds import columns
 
 __all__ = ["linearize", "eigenvalues", "max_real_part", "self_stable_range", "steer_system",
            "yaw_rate_row", "heading_system",
@@ -42,11 +42,12 @@ __all__ = ["linearize", "eigenvalues", "max_real_part", "self_stable_range", "st
 
 def linearize(bike: CPABicycle, chi_dot: float) -> tuple[np.ndarray, np.ndarray]:
     """(A, B) with dx/dt = A x + B (T_s, T_r) about upright running at ``chi_dot`` rad/s
-    (``speeds.upright_columns``: complex-step derivatives of the compiled kernel)."""
+    (``speeds.upright_columns``: complex-step derivatives of the generated kernel, compiled
+    or not, ``speeds.columns``)."""
     chi_dot = float(chi_dot)
     if not np.isfinite(chi_dot):
         raise ValueError(f"chi_dot must be finite, got {chi_dot}")
-    acc = upright_columns(bike.p, chi_dot)
+    acc = columns(bike.p, chi_dot)
     A = np.zeros((4, 4))
     A[0, 2] = A[1, 3] = 1.0
     A[2:, :] = acc[:2, :4]

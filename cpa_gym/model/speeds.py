@@ -42,7 +42,7 @@ from numba import njit
 
 from . import _kernel
 
-__all__ = ["upright_columns", "canonical", "stable_range", "peak_balancing_torque", "steer_limit",
+__all__ = ["upright_columns", "upright_columns_python", "columns", "canonical", "stable_range", "peak_balancing_torque", "steer_limit",
            "speeds_of", "CHI_MAX", "STABLE_GRID", "LIMIT_GRID"]
 
 #: Upper end of the speed searches (rad/s) and the grids, as in ``cpa_gym.model.linear``.
@@ -78,6 +78,64 @@ def upright_columns(p, chi):
         F[1, k] = f[7].imag / _H
         F[2, k] = f[8].imag / _H
     return np.linalg.solve(M, F)
+
+
+def upright_columns_python(p, chi):
+    """``upright_columns`` evaluated by the Python source of the generated kernel
+    (``mass_forcing.py_func``), with Python complex numbers: the same arithmetic in the same
+    order, so the same bits (a test compares the two), without compiling the kernel for
+    complex arguments (about two minutes on a 2-core machine, the largest part of a first
+    run's compilation). ~20 ms per call instead of ~0.1 ms."""
+    mf = _kernel.mass_forcing.py_func
+    chi = float(chi)
+    o = mf(0.0, 1.0, 0.0, 1.0, 0.0, 0.0, chi, 0.0, 0.0, p)
+    M = np.empty((3, 3))
+    M[0, 0], M[0, 1], M[0, 2] = o[0], o[1], o[2]
+    M[1, 0], M[1, 1], M[1, 2] = o[1], o[3], o[4]
+    M[2, 0], M[2, 1], M[2, 2] = o[2], o[4], o[5]
+    F = np.empty((3, 6))
+    for k in range(6):
+        z = [0j] * 6
+        z[k] = 1j * _H
+        f = mf(z[0], 1.0 + 0j, z[1], 1.0 + 0j, z[2], z[3], chi + 0j, z[4], z[5], p)
+        F[0, k] = f[6].imag / _H
+        F[1, k] = f[7].imag / _H
+        F[2, k] = f[8].imag / _H
+    return np.linalg.solve(M, F)
+
+
+_PROBED = []
+
+
+def _cached_machine_code() -> bool:
+    """True if ``upright_columns`` is compiled in this process or its machine code is in
+    numba's cache (then loaded). The probe reads the cache the way numba's dispatcher does
+    before compiling; should numba's internals differ, it answers False, which is only
+    slower."""
+    if upright_columns.signatures:
+        return True
+    if _PROBED:
+        return False
+    _PROBED.append(True)
+    try:
+        from numba import typeof
+
+        sig = (typeof(np.zeros(1)), typeof(0.0))
+        if upright_columns._cache.load_overload(sig, upright_columns.targetctx) is None:
+            return False
+        upright_columns.compile(sig)
+    except Exception:       # noqa: BLE001 (a private API: any failure means "not cached")
+        return False
+    return bool(upright_columns.signatures)
+
+
+def columns(p, chi):
+    """``upright_columns(p, chi)`` by whichever route gives it without compiling: the
+    compiled one when its machine code is loaded or cached, else the Python one (the same
+    bits). Randomised tasks, which need ~0.1 ms per bicycle, compile it (``speeds_of``)."""
+    if _cached_machine_code():
+        return upright_columns(np.ascontiguousarray(p, dtype=np.float64), float(chi))
+    return upright_columns_python(p, chi)
 
 
 @njit(cache=True, error_model="numpy")
