@@ -14,9 +14,10 @@ the averages over an observation and its mirror image:
 
     mean(x) = (f(x) + Ma f(Mo x)) / 2,        value(x) = (v(x) + v(Mo x)) / 2,
 
-with Mo, Ma the diagonal sign matrices of ``obs_signs`` and ``act_signs``: exactly
-equivariant (and the value exactly invariant) by construction, whatever the weights, so
-straight upright running at the commanded heading gets exactly zero steer torque. The
+with Mo, Ma the diagonal sign matrices of ``obs_signs`` and ``act_signs``: equivariant (and
+the value invariant) by construction, whatever the weights, to rounding (the two halves of
+a batch may take different paths through torch's matrix products: ~1e-9 of the limit), so
+straight upright running at the commanded heading gets no steer torque. The
 mirror acts on the normalised observation, so VecNormalize must keep the odd
 observations' means at zero (``MirrorRunningMeanStd``: each batch counted with its mirror
 image); then the policy is equivariant in the raw observations too. The network's tensors
