@@ -35,6 +35,7 @@ form at other speeds to rounding). Then
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -129,13 +130,26 @@ def _cached_machine_code() -> bool:
     return bool(upright_columns.signatures)
 
 
+#: Python-route evaluations a process makes before it compiles ``upright_columns`` after all
+#: (~40 s of them): a first run of a nominal task (its speed range and LQR schedule, ~1,000)
+#: never compiles, an analysis of many bicycles compiles once and then runs ~200x faster.
+PYTHON_ROUTE_CALLS = 2000
+
+
 def columns(p, chi):
-    """``upright_columns(p, chi)`` by whichever route gives it without compiling: the
-    compiled one when its machine code is loaded or cached, else the Python one (the same
-    bits). Randomised tasks, which need ~0.1 ms per bicycle, compile it (``speeds_of``)."""
-    if _cached_machine_code():
-        return upright_columns(np.ascontiguousarray(p, dtype=np.float64), float(chi))
-    return upright_columns_python(p, chi)
+    """``upright_columns(p, chi)``, compiled when its machine code is loaded or cached (or
+    after ``PYTHON_ROUTE_CALLS`` Python evaluations in this process), else by the Python
+    route (the same bits). Randomised tasks compile it anyway (``speeds_of``)."""
+    p = np.ascontiguousarray(p, dtype=np.float64)
+    if _cached_machine_code() or _python_columns.cache_info().misses >= PYTHON_ROUTE_CALLS:
+        return upright_columns(p, float(chi))
+    return _python_columns(p.tobytes(), float(chi)).copy()
+
+
+@functools.lru_cache(maxsize=4096)
+def _python_columns(p_bytes, chi):
+    # Memoised: an LQR schedule and the speed searches ask for the same points again.
+    return upright_columns_python(np.frombuffer(p_bytes, dtype=np.float64), chi)
 
 
 @njit(cache=True, error_model="numpy")
