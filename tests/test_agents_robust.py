@@ -79,8 +79,8 @@ def test_shipped_robust_policy_balances_held_out_bicycles():
     """The shipped robust policy (CPABicycleFullRange-v1) on the last 10 held-out bicycles,
     every grid speed, +-3 degree starts, on episode seeds no measurement in the docs uses (20
     episodes per speed). The docs measure it over the whole set (400 episodes per speed):
-    84.2 % balanced at the lowest grid speed, 99.5 % at 0.8, 100 % from 1.2 to 3.5 and
-    99.8 % at 3.88 (the target, >= 95 % at every speed, is not met at the lowest). Failures
+    98.5 % balanced at the lowest grid speed and 100 % at every other (the target is >= 95 %
+    at every speed); its six failures are on two bicycles, neither among these ten. Failures
     cluster on bicycles, so the thresholds are the 1 % quantiles of the Poisson-binomial
     count whose per-episode rates are each bicycle's own held-out rate at that speed (the
     docs' evaluation, other seeds): the test fails for a broken or swapped policy, not by bad
@@ -92,7 +92,7 @@ def test_shipped_robust_policy_balances_held_out_bicycles():
     res = evaluate_heldout({"robust": pol}, load_heldout()[-10:], episodes=2,
                            seed=9_900_000)["robust"]
     assert len(res) == 10 * len(ATLAS_SPEEDS) * 2
-    floor = dict(zip(ATLAS_SPEEDS, (16, 20, 20, 20, 20, 20, 20, 20)))
+    floor = dict(zip(ATLAS_SPEEDS, (20, 20, 20, 20, 20, 20, 20, 20)))
     for v in ATLAS_SPEEDS:
         ok = sum(r["success"] for r in res if r["grid_speed"] == v)
         assert ok >= floor[v], (v, ok)
