@@ -730,7 +730,7 @@ def _announce(argv) -> None:
     args = sys.argv[1:] if argv is None else list(argv)
     env = next((args[i + 1] for i, x in enumerate(args[:-1]) if x == "--env"), TRAIN_ENV_ID)
     print(f"{_prog()}: training on {env}; checking the command line and loading the model "
-          f"(the first run on a machine compiles it: one to three minutes, then cached)",
+          f"(the first run on a machine compiles it: about a minute and a quarter on 2 cores, then cached)",
           flush=True)
 
 

@@ -12,7 +12,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ..integrate import erk_batch, erk_batch_threaded
+from ..integrate import _erk_lanes, _erk_shared, erk_batch_threaded, shared_parameters
 from ..model.bicycle import ALPHA, ALPHA_DOT, PSI, PSI_DOT, THETA, Status, observables
 from .task import FEATURE_NAMES, HEADING_ERROR, N_BALANCE_OBS
 
@@ -142,10 +142,34 @@ def _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, obs
             feat[i, F_REWARD] = 0.0
 
 
+@njit(cache=True)
+def _step_shared(states, actions, p, one, A, b, task, targets, headings, noise, lo, hi, out,
+                 status, obs, feat, torques):
+    if not _prepare(actions, task, status, torques):
+        return False
+    k = task[0]
+    _erk_shared(states, torques, one, A, b, k.dt, int(k.substeps), k.max_roll, k.min_margin,
+                out, status)
+    _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, obs, feat)
+    return True
+
+
+@njit(cache=True)
+def _step_lanes(states, actions, p, A, b, task, targets, headings, noise, lo, hi, out, status,
+                obs, feat, torques):
+    if not _prepare(actions, task, status, torques):
+        return False
+    k = task[0]
+    _erk_lanes(states, torques, p, A, b, k.dt, int(k.substeps), k.max_roll, k.min_margin, out,
+               status)
+    _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, obs, feat)
+    return True
+
+
 def step_batch(states, actions, p, A, b, task, targets, headings, noise, lo, hi, out, status,
                obs, feat, torques):
-    """Advance every row by one control step: three compiled calls (the actions' check and
-    scaling, the integrator for one bicycle or for one per row, the observation and reward).
+    """Advance every row by one control step: one compiled call, for one bicycle or for one
+    per row (the integrator is compiled separately for each, ``cpa_gym.integrate``).
 
     states (N, 10) -> out (N, 10); actions (N, 2) in [-1, 1] (clipped); p the parameters,
     (N_PARAMS,) or (1, N_PARAMS) for one bicycle, (N, N_PARAMS) for one per row; (A, b) the integrator's Butcher tableau; task: a ``TASK_DTYPE`` record array of
@@ -154,13 +178,12 @@ def step_batch(states, actions, p, A, b, task, targets, headings, noise, lo, hi,
     feat (N, n_features); torques (N, 2) scratch; status (N,) gets a ``Status`` per row.
     Returns False, with ``Status.BAD_ACTION`` on the offending rows and nothing else touched,
     if any action is not finite."""
-    if not _prepare(actions, task, status, torques):
-        return False
-    k = task[0]
-    erk_batch(states, torques, p, A, b, float(k["dt"]), int(k["substeps"]),
-              float(k["max_roll"]), float(k["min_margin"]), out, status)
-    _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, obs, feat)
-    return True
+    one = shared_parameters(p)
+    if one is not None:
+        return _step_shared(states, actions, p, one, A, b, task, targets, headings, noise, lo,
+                            hi, out, status, obs, feat, torques)
+    return _step_lanes(states, actions, p, A, b, task, targets, headings, noise, lo, hi, out,
+                       status, obs, feat, torques)
 
 
 def step_batch_threaded(states, actions, p, A, b, task, targets, headings, noise, lo, hi, out,
