@@ -6,6 +6,7 @@
     python train.py --algo sac --seed 1 --timesteps 100000 --out runs/sac1
     python train.py --resume runs/ppo-seed0             # its newest complete checkpoint
     python train.py --env CPABicycleFullRange-v0 --hyperparams '{"frame_stack": 4}'
+    python train.py --hyperparams '{"policy": "MirrorMlpPolicy"}'   # left-right symmetric
                                          # the policy sees its last 4 observations
     python train.py --export agents/pretrained/mine   # + a pickle-free copy to ship
     cpa-gym-train ...                    # the same, installed (python -m cpa_gym_agents.train)
@@ -19,7 +20,8 @@ the first check passed. At the end it evaluates the agent and the baselines
 on the same fresh seeds and prints a table of both measures (balanced, survived).
 ``frame_stack`` k (a config or ``--hyperparams`` key, as in rl-baselines3-zoo) stacks the last
 k normalised observations with SB3's ``VecFrameStack``; ``load_policy`` keeps that history
-itself.
+itself. ``policy: MirrorMlpPolicy`` (PPO) trains a left-right symmetric policy
+(``agents.mirror``; how ``agents/pretrained/robust`` was trained).
 
 Everything is validated (task id and keywords, by building the task once; algorithm and its
 config block; numbers; the output folder) before anything is written. An existing non-empty
