@@ -16,6 +16,7 @@ from collections.abc import Callable
 
 import numpy as np
 from numba import njit, prange
+from numba.extending import overload
 from scipy.integrate import solve_ivp
 
 from .model._kernel_lanes import accel_lanes, dependent_lanes, derivative_lanes_shared
@@ -155,6 +156,52 @@ def _stage_derivative_lanes(X, Z, PB, DA, DB, D, K, s, code):
     _stage_rates(Z, D, K, s, code)
 
 
+def _stage_derivative(X, Z, P, PB, DA, DB, D, K, s, code):
+    """Stage ``s``'s derivatives K[s]: ``_stage_derivative_shared`` when P is one vector
+    (N_PARAMS,), ``_stage_derivative_lanes`` when it is (N, N_PARAMS). Compiled only (an
+    overload): the choice is made when numba types P, so each specialisation of the block
+    compiles one lane kernel, not both (a run-time branch compiles, and LLVM inlines, both)."""
+    raise NotImplementedError("compiled code only")
+
+
+@overload(_stage_derivative, jit_options={"error_model": "numpy"})
+def _stage_derivative_impl(X, Z, P, PB, DA, DB, D, K, s, code):
+    if P.ndim == 1:
+        return lambda X, Z, P, PB, DA, DB, D, K, s, code: _stage_derivative_shared(
+            X, Z, P, D, K, s, code)
+    return lambda X, Z, P, PB, DA, DB, D, K, s, code: _stage_derivative_lanes(
+        X, Z, PB, DA, DB, D, K, s, code)
+
+
+def _block_parameters(P, i0, nb):
+    """(PB, DA, DB, sin(caster) per lane) of rows i0..i0+nb-1: for one bicycle (P
+    (N_PARAMS,)) only the caster, for a bicycle per row (P (N, N_PARAMS)) also this block's
+    parameters, one column per lane, and the per-lane kernel outputs. Compiled only."""
+    raise NotImplementedError("compiled code only")
+
+
+@overload(_block_parameters, jit_options={"error_model": "numpy"})
+def _block_parameters_impl(P, i0, nb):
+    if P.ndim == 1:
+        def shared(P, i0, nb):
+            slam = np.empty(nb)
+            s0 = math.sin(P[_LAM])
+            for l in range(nb):
+                slam[l] = s0
+            return np.empty((1, 1)), np.empty((1, 1)), np.empty((1, 1)), slam   # unused
+        return shared
+
+    def lanes(P, i0, nb):
+        PB = np.empty((P.shape[1], nb))
+        slam = np.empty(nb)
+        for l in range(nb):
+            for r in range(P.shape[1]):
+                PB[r, l] = P[i0 + l, r]
+            slam[l] = math.sin(PB[_LAM, l])
+        return PB, np.empty((3, nb)), np.empty((4, nb)), slam
+    return lanes
+
+
 @njit(cache=True, error_model="numpy")
 def _accept(Y, Z, slam, max_roll, min_margin, code):
     """Accept the substep's new state Z into Y lane by lane, stopping a lane whose state is
@@ -195,14 +242,11 @@ def _store_block(Y, code, i0, nb, out, status):
         status[i0 + l] = code[l]
 
 
-# The integrator exists twice, for one bicycle shared by every row and for a bicycle per
-# row, rather than one function that branches at run time: numba compiles both branches of
-# a run-time test, and LLVM inlines the lane kernel into the block, so one function cost a
-# first run the compilation of both kernels twice over. Same arithmetic, same bits.
 @njit(cache=True, error_model="numpy")
-def _erk_block_shared(S, T, p, A, b, h, substeps, max_roll, min_margin, out, status, i0, i1):
-    """Rows i0..i1-1 of ``erk_batch`` on the one bicycle ``p`` (N_PARAMS,), as one
-    structure-of-arrays block of lanes."""
+def _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0, i1):
+    """Rows i0..i1-1 of ``erk_batch``, as one structure-of-arrays block of lanes. P is one
+    vector (N_PARAMS,) for every row or (N, N_PARAMS), row i riding the bicycle P[i]; numba
+    compiles the block once for each."""
     nb = i1 - i0
     st = A.shape[0]
     Y = np.empty((N_STATE, nb))          # accepted state, one column per lane
@@ -211,99 +255,42 @@ def _erk_block_shared(S, T, p, A, b, h, substeps, max_roll, min_margin, out, sta
     X = np.empty((9, nb))                # lane-kernel inputs (LANE_INPUTS)
     D = np.empty((7, nb))                # lane-kernel outputs (LANE_DERIVATIVE)
     code = np.empty(nb, dtype=np.int64)
-    slam = np.empty(nb)
-    s0 = math.sin(p[_LAM])
-    for l in range(nb):
-        slam[l] = s0
+    PB, DA, DB, slam = _block_parameters(P, i0, nb)
     _load_block(S, T, i0, nb, Y, code)
     for _ in range(substeps):
         for s in range(st):
             _combine(Y, K, A[s], s, h, Z)     # stage state
             _stage_inputs(Z, T, i0, slam, min_margin, code, X)
-            _stage_derivative_shared(X, Z, p, D, K, s, code)
+            _stage_derivative(X, Z, P, PB, DA, DB, D, K, s, code)
         _combine(Y, K, b, st, h, Z)           # new state, accepted lane by lane below
         _accept(Y, Z, slam, max_roll, min_margin, code)
     _store_block(Y, code, i0, nb, out, status)
 
 
-@njit(cache=True, error_model="numpy")
-def _erk_block_lanes(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0, i1):
-    """Rows i0..i1-1 of ``erk_batch``, row i riding the bicycle P[i] (P: (N, N_PARAMS))."""
-    nb = i1 - i0
-    st = A.shape[0]
-    Y = np.empty((N_STATE, nb))
-    Z = np.empty((N_STATE, nb))
-    K = np.empty((st, N_STATE, nb))
-    X = np.empty((9, nb))
-    D = np.empty((7, nb))
-    code = np.empty(nb, dtype=np.int64)
-    PB = np.empty((P.shape[1], nb))      # this block's parameters, one column per lane
-    DA = np.empty((3, nb))
-    DB = np.empty((4, nb))
-    slam = np.empty(nb)
-    for l in range(nb):
-        for r in range(P.shape[1]):
-            PB[r, l] = P[i0 + l, r]
-        slam[l] = math.sin(PB[_LAM, l])
-    _load_block(S, T, i0, nb, Y, code)
-    for _ in range(substeps):
-        for s in range(st):
-            _combine(Y, K, A[s], s, h, Z)
-            _stage_inputs(Z, T, i0, slam, min_margin, code, X)
-            _stage_derivative_lanes(X, Z, PB, DA, DB, D, K, s, code)
-        _combine(Y, K, b, st, h, Z)
-        _accept(Y, Z, slam, max_roll, min_margin, code)
-    _store_block(Y, code, i0, nb, out, status)
-
-
 @njit(cache=True)
-def _erk_shared(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status):
+def _erk(S, T, P, A, b, dt, substeps, max_roll, min_margin, out, status):
     n = S.shape[0]
     h = dt / substeps
     for i0 in range(0, n, BLOCK):
-        _erk_block_shared(S, T, p, A, b, h, substeps, max_roll, min_margin, out, status, i0,
-                          min(i0 + BLOCK, n))
-
-
-@njit(cache=True)
-def _erk_lanes(S, T, P, A, b, dt, substeps, max_roll, min_margin, out, status):
-    n = S.shape[0]
-    h = dt / substeps
-    for i0 in range(0, n, BLOCK):
-        _erk_block_lanes(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0,
-                         min(i0 + BLOCK, n))
+        _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0,
+                   min(i0 + BLOCK, n))
 
 
 @njit(cache=True, parallel=True)
-def _erk_shared_threaded(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status):
+def _erk_threaded(S, T, P, A, b, dt, substeps, max_roll, min_margin, out, status):
     n = S.shape[0]
     h = dt / substeps
     nblocks = (n + BLOCK - 1) // BLOCK
     for k in prange(nblocks):
         i0 = k * BLOCK
-        _erk_block_shared(S, T, p, A, b, h, substeps, max_roll, min_margin, out, status, i0,
-                          min(i0 + BLOCK, n))
+        _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0,
+                   min(i0 + BLOCK, n))
 
 
-@njit(cache=True, parallel=True)
-def _erk_lanes_threaded(S, T, P, A, b, dt, substeps, max_roll, min_margin, out, status):
-    n = S.shape[0]
-    h = dt / substeps
-    nblocks = (n + BLOCK - 1) // BLOCK
-    for k in prange(nblocks):
-        i0 = k * BLOCK
-        _erk_block_lanes(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0,
-                         min(i0 + BLOCK, n))
-
-
-def shared_parameters(p):
-    """The one parameter vector (N_PARAMS,) of ``p`` if it is one bicycle for every row
-    ((N_PARAMS,) or (1, N_PARAMS)), else None (one bicycle per row)."""
-    if p.ndim == 1:
-        return p
-    if p.ndim == 2 and p.shape[0] == 1:
-        return p[0]
-    return None
+def integrator_parameters(p):
+    """``p`` as the compiled integrator takes it: one vector (N_PARAMS,) when it is one
+    bicycle for every row ((N_PARAMS,) or (1, N_PARAMS)), else (N, N_PARAMS) unchanged."""
+    return p[0] if p.ndim == 2 and p.shape[0] == 1 else p
 
 
 def erk_batch(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status):
@@ -318,21 +305,14 @@ def erk_batch(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status):
     says why (``Status``). Rows are independent: any N, any split into blocks, gives each
     row the same bits, and a row with its own parameter vector gets the bits of a one-row
     call with that vector shared."""
-    one = shared_parameters(p)
-    if one is not None:
-        _erk_shared(S, T, one, A, b, dt, substeps, max_roll, min_margin, out, status)
-    else:
-        _erk_lanes(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status)
+    _erk(S, T, integrator_parameters(p), A, b, dt, substeps, max_roll, min_margin, out, status)
 
 
 def erk_batch_threaded(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status):
     """``erk_batch`` with its blocks spread over numba's threads (``cpa_gym.threads``);
     bitwise the same result."""
-    one = shared_parameters(p)
-    if one is not None:
-        _erk_shared_threaded(S, T, one, A, b, dt, substeps, max_roll, min_margin, out, status)
-    else:
-        _erk_lanes_threaded(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status)
+    _erk_threaded(S, T, integrator_parameters(p), A, b, dt, substeps, max_roll, min_margin,
+                  out, status)
 
 
 def step_states(p, states, steer_torque=0.0, wheel_torque=0.0, dt: float = DEFAULT_DT,

@@ -12,7 +12,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ..integrate import _erk_lanes, _erk_shared, erk_batch_threaded, shared_parameters
+from ..integrate import _erk, erk_batch_threaded, integrator_parameters
 from ..model.bicycle import ALPHA, ALPHA_DOT, PSI, PSI_DOT, THETA, Status, observables
 from .task import FEATURE_NAMES, HEADING_ERROR, N_BALANCE_OBS
 
@@ -143,25 +143,13 @@ def _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, obs
 
 
 @njit(cache=True)
-def _step_shared(states, actions, p, one, A, b, task, targets, headings, noise, lo, hi, out,
-                 status, obs, feat, torques):
+def _step(states, actions, p, q, A, b, task, targets, headings, noise, lo, hi, out, status,
+          obs, feat, torques):
     if not _prepare(actions, task, status, torques):
         return False
     k = task[0]
-    _erk_shared(states, torques, one, A, b, k.dt, int(k.substeps), k.max_roll, k.min_margin,
-                out, status)
-    _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, obs, feat)
-    return True
-
-
-@njit(cache=True)
-def _step_lanes(states, actions, p, A, b, task, targets, headings, noise, lo, hi, out, status,
-                obs, feat, torques):
-    if not _prepare(actions, task, status, torques):
-        return False
-    k = task[0]
-    _erk_lanes(states, torques, p, A, b, k.dt, int(k.substeps), k.max_roll, k.min_margin, out,
-               status)
+    _erk(states, torques, q, A, b, k.dt, int(k.substeps), k.max_roll, k.min_margin, out,
+         status)
     _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, obs, feat)
     return True
 
@@ -178,12 +166,8 @@ def step_batch(states, actions, p, A, b, task, targets, headings, noise, lo, hi,
     feat (N, n_features); torques (N, 2) scratch; status (N,) gets a ``Status`` per row.
     Returns False, with ``Status.BAD_ACTION`` on the offending rows and nothing else touched,
     if any action is not finite."""
-    one = shared_parameters(p)
-    if one is not None:
-        return _step_shared(states, actions, p, one, A, b, task, targets, headings, noise, lo,
-                            hi, out, status, obs, feat, torques)
-    return _step_lanes(states, actions, p, A, b, task, targets, headings, noise, lo, hi, out,
-                       status, obs, feat, torques)
+    return _step(states, actions, p, integrator_parameters(p), A, b, task, targets, headings,
+                 noise, lo, hi, out, status, obs, feat, torques)
 
 
 def step_batch_threaded(states, actions, p, A, b, task, targets, headings, noise, lo, hi, out,

@@ -57,6 +57,17 @@ _STRIDE = 4          # grid points per stride of the steer-limit scan
 
 
 @njit(cache=True, error_model="numpy")
+def _mass_matrix(o):
+    """The symmetric 3 x 3 mass matrix from the kernel's outputs (M00, M01, M02, M11, M12,
+    M22, ...)."""
+    M = np.empty((3, 3))
+    M[0, 0], M[0, 1], M[0, 2] = o[0], o[1], o[2]
+    M[1, 0], M[1, 1], M[1, 2] = o[1], o[3], o[4]
+    M[2, 0], M[2, 1], M[2, 2] = o[2], o[4], o[5]
+    return M
+
+
+@njit(cache=True, error_model="numpy")
 def upright_columns(p, chi):
     """M0^-1 df/d(alpha, psi, alpha_dot, psi_dot, T_s, T_r) at upright running at ``chi``
     rad/s (3 x 6): the exact first-order part of the generated equations of motion, by
@@ -65,10 +76,7 @@ def upright_columns(p, chi):
     no finite-difference cancellation). At upright f = 0, so d(M^-1 f) = M^-1 df; along
     alpha = i h, sin -> i h and cos -> 1 + O(h^2). ``linear.linearize`` is built on it."""
     o = _kernel.mass_forcing(0.0, 1.0, 0.0, 1.0, 0.0, 0.0, chi, 0.0, 0.0, p)
-    M = np.empty((3, 3))
-    M[0, 0], M[0, 1], M[0, 2] = o[0], o[1], o[2]
-    M[1, 0], M[1, 1], M[1, 2] = o[1], o[3], o[4]
-    M[2, 0], M[2, 1], M[2, 2] = o[2], o[4], o[5]
+    M = _mass_matrix(o)
     F = np.empty((3, 6))
     for k in range(6):
         z = np.zeros(6, dtype=np.complex128)
@@ -90,10 +98,7 @@ def upright_columns_python(p, chi):
     mf = _kernel.mass_forcing.py_func
     chi = float(chi)
     o = mf(0.0, 1.0, 0.0, 1.0, 0.0, 0.0, chi, 0.0, 0.0, p)
-    M = np.empty((3, 3))
-    M[0, 0], M[0, 1], M[0, 2] = o[0], o[1], o[2]
-    M[1, 0], M[1, 1], M[1, 2] = o[1], o[3], o[4]
-    M[2, 0], M[2, 1], M[2, 2] = o[2], o[4], o[5]
+    M = _mass_matrix(o)
     F = np.empty((3, 6))
     for k in range(6):
         z = [0j] * 6
