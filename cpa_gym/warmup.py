@@ -1,7 +1,7 @@
 """Compile the model's kernels up front, saying what is happening.
 
 numba compiles each kernel on its first call and caches the machine code beside the source
-(``cache=True``), so the first run on a machine spends about a minute in compilation (72 s
+(``cache=True``), so the first run on a machine spends about a minute in compilation (69 s
 for a nominal full-range task's analysis, reset and step on an idle 2-core Intel Xeon; the
 analysis runs the model's Python source instead of compiling it for complex numbers,
 ``cpa_gym.model.speeds.columns``) and later runs load the cache in about a second. ``warm_up`` makes those first calls on purpose, stage by stage, so that a command
