@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .algos import MIRROR_POLICY
+
 __all__ = ["RENAMED", "column_map", "init_from", "obs_names_of"]
 
 #: Observation of the new task -> the source task's observation with the same meaning.
@@ -46,6 +48,12 @@ def column_map(new_names, source_names) -> list[int | None]:
     return [src.get(RENAMED.get(n, n), src.get(n)) for n in new_names]
 
 
+def _is_mirror(policy) -> bool:
+    from .mirror import MirrorActorCriticPolicy
+
+    return isinstance(policy, MirrorActorCriticPolicy)
+
+
 def init_from(model, venv, source: Path, new_names, source_names) -> dict:
     """Copy the safe-format policy in ``source`` (``policy.npz``, ``normalize.npz``) into
     ``model`` (an SB3 model, built, not trained) and the VecNormalize ``venv``. Returns a
@@ -60,6 +68,12 @@ def init_from(model, venv, source: Path, new_names, source_names) -> dict:
         raise ValueError(f"--init-from {source}: the policy observes "
                          f"{spec['observation_space']['shape'][0]} numbers, not the "
                          f"{len(source_names)} of its task")
+    if spec.get("policy_class") == MIRROR_POLICY and not _is_mirror(model.policy):
+        # The tensors would load, but without the mirror average they act differently.
+        raise ValueError(f"--init-from {source}: the policy is a {MIRROR_POLICY}; train one "
+                         f"too (--hyperparams '{{\"policy\": \"{MIRROR_POLICY}\"}}'), or "
+                         f"start from the plain MlpPolicy it was symmetrized from "
+                         f"(its meta.json, symmetrized_from)")
     state = model.policy.state_dict()
     copied, widened = [], []
     for k, target in state.items():

@@ -43,17 +43,14 @@ def test_full_range_policy_balances_every_grid_speed_on_course_from_3_degrees(po
 
 
 @pytest.mark.slow
-def test_full_range_policy_catches_20_degree_starts_as_often_as_the_heading_lqr(policy):
-    """Same episodes for both. At 0.56 m/s the policy is above the LQR (200 other episodes:
-    56.5 % against 37.0 %); at 0.8 m/s the two are level (83.0 % against 82.0 %), so that
-    speed alone is not asserted (the target, above the LQR wherever it is below 90 %, is
-    not met there), only both slow speeds together; from 1.2 m/s both balance every one."""
+def test_full_range_policy_catches_20_degree_starts_more_often_than_the_heading_lqr(policy):
+    """The target, on the same 50 episodes per speed for both: at least the LQR's rate at
+    every grid speed, and above it wherever the LQR is below 90 % (0.56 and 0.8 m/s; from
+    1.2 m/s both balance every one)."""
     lqr = make_baseline("lqr", make_env(ENV))
-    pol = _rates(policy, 25, HIDDEN_SEED + 1000, 20.0)
-    ref = _rates(lqr, 25, HIDDEN_SEED + 1000, 20.0)
-    assert pol[0.56] > ref[0.56], (pol, ref)
-    assert pol[0.56] + pol[0.8] >= ref[0.56] + ref[0.8], (pol, ref)
-    for v in FULL_RANGE_GRID[2:]:
+    pol = _rates(policy, 50, HIDDEN_SEED + 1000, 20.0)
+    ref = _rates(lqr, 50, HIDDEN_SEED + 1000, 20.0)
+    for v in FULL_RANGE_GRID:
         assert pol[v] >= ref[v] and (ref[v] >= LQR_HIGH or pol[v] > ref[v]), (v, pol, ref)
 
 

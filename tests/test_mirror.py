@@ -2,14 +2,18 @@
 format, and the mirror they assume is the environment's own symmetry."""
 
 import json
+import shutil
 
 import gymnasium as gym
 import numpy as np
 import pytest
+from stable_baselines3.common.running_mean_std import RunningMeanStd
 
 import cpa_gym  # noqa: F401
 from agents.mirror import ACTION_SIGNS, MirrorRunningMeanStd, obs_signs
-from agents.policies import load_policy
+from agents.policies import PRETRAINED_DIR, load_policy
+from agents.symmetrize import main as symmetrize_main
+from agents.symmetrize import symmetric_statistics, symmetrize
 from agents.train import main as train_main
 from cpa_gym.envs import OBS_NAMES
 from cpa_gym.envs.path import path_obs_names
@@ -95,3 +99,75 @@ def test_bad_mirror_requests_fail_with_one_line(tmp_path, capsys, argv, err):
         train_main(argv + ["--timesteps", "64", "--out", str(tmp_path / "x"), "--no-progress",
                            "--solve-every", "0", "--eval-episodes", "0"])
     assert err in capsys.readouterr().err
+
+
+PLAIN = PRETRAINED_DIR / "base" / "full-range-turns"
+
+
+def test_symmetric_statistics_are_those_the_mirrored_statistics_would_have_counted():
+    signs = [-1.0, 1.0, -1.0]
+    x = np.random.default_rng(4).normal(loc=(0.7, 2.0, -0.3), scale=(0.5, 1.0, 2.0),
+                                        size=(400, 3))
+    plain, mirrored = RunningMeanStd(shape=(3,)), MirrorRunningMeanStd(signs)
+    plain.update(x)
+    mirrored.update(x)
+    got = symmetric_statistics({"obs_mean": plain.mean, "obs_var": plain.var}, signs)
+    # Equal but for the prior (count 1e-4) each starts with, weighed against 400 or 800 rows.
+    np.testing.assert_allclose(got["obs_mean"], mirrored.mean, rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(got["obs_var"], mirrored.var, rtol=1e-5)
+
+
+def test_symmetrize_averages_a_plain_policy_over_the_mirror(tmp_path):
+    """The symmetrized policy is the average of the plain one over each observation and its
+    mirror image: checked through load_policy on a copy of the plain policy that normalises
+    with the symmetric statistics, where neither action is clipped."""
+    out = tmp_path / "sym"
+    symmetrize(PLAIN, out, check=200)
+    spec = json.loads((out / "policy.json").read_text())
+    assert spec["policy_class"] == "MirrorMlpPolicy" and spec["check"]["observations"] == 200
+    with np.load(PLAIN / "policy.npz") as a, np.load(out / "policy.npz") as b:
+        assert a.files == b.files and all(np.array_equal(a[k], b[k]) for k in a.files)
+    same_stats = tmp_path / "plain"
+    shutil.copytree(PLAIN, same_stats)
+    shutil.copyfile(out / "normalize.npz", same_stats / "normalize.npz")
+    sym, plain = load_policy(out), load_policy(same_stats)
+    signs = np.array(obs_signs(OBS_NAMES), np.float32)
+    ma = np.array(ACTION_SIGNS, np.float32)
+    rng = np.random.default_rng(5)
+    obs = rng.normal(0, 0.05, (400, 9)).astype(np.float32)
+    obs[:, 4] = obs[:, 5] = rng.uniform(0.6, 3.8, 400)
+    a, b = plain.act(obs), plain.act(obs * signs)
+    inside = np.all(np.abs(a) < 0.999, axis=1) & np.all(np.abs(b) < 0.999, axis=1)
+    assert inside.sum() > 100
+    np.testing.assert_allclose(sym.act(obs)[inside], (0.5 * (a + ma * b))[inside],
+                               rtol=0, atol=1e-6)
+    np.testing.assert_allclose(sym.act(obs * signs), ma * sym.act(obs), rtol=0, atol=1e-6)
+    straight = np.zeros((3, 9), np.float32)
+    straight[:, 4] = straight[:, 5] = (0.6, 1.5, 3.0)
+    assert np.abs(plain.act(straight)[:, 0]).max() > 0.01         # the plain one's torque
+    assert np.abs(sym.act(straight)[:, 0]).max() < 1e-6
+
+
+def test_symmetrize_refuses_what_it_cannot_do(tmp_path, capsys):
+    with pytest.raises(ValueError, match="another directory"):
+        symmetrize(PLAIN, PLAIN)
+    with pytest.raises(ValueError, match="MirrorMlpPolicy already"):
+        symmetrize(PRETRAINED_DIR / "full-range", tmp_path / "x")
+    with pytest.raises(SystemExit):
+        symmetrize_main([str(tmp_path / "none"), "--out", str(tmp_path / "y")])
+    assert "not a policy directory" in capsys.readouterr().err
+    assert not (tmp_path / "y").exists()
+
+
+def test_a_mirror_policy_is_not_warm_started_into_a_plain_one():
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from agents.tasks import make_sb3_env
+    from agents.warmstart import init_from
+
+    venv = VecNormalize(make_sb3_env("CPABicycleFullRange-v1", 2, 0))
+    model = PPO("MlpPolicy", venv, seed=0, device="cpu",
+                policy_kwargs={"net_arch": [256, 256], "log_std_init": -1.5})
+    with pytest.raises(ValueError, match="is a MirrorMlpPolicy; train one too"):
+        init_from(model, venv, PRETRAINED_DIR / "full-range", OBS_NAMES, OBS_NAMES)

@@ -242,7 +242,8 @@ def test_path_lqr_follows_the_circle_at_low_speed():
 
 
 def test_warm_start_acts_as_its_source_on_shared_observations(tmp_path):
-    """A path policy initialised from the shipped full-range one acts exactly as the source
+    """A path policy initialised from the first-stage full-range one (base/full-range, the
+    shipped path policy's source) acts exactly as the source
     does when the new observations carry no information (zero weights on them)."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
@@ -251,7 +252,7 @@ def test_warm_start_acts_as_its_source_on_shared_observations(tmp_path):
     from cpa_gym_agents.policies import PRETRAINED_DIR, load_policy
     from cpa_gym_agents.warmstart import column_map, init_from, obs_names_of
 
-    src_dir = PRETRAINED_DIR / "full-range"
+    src_dir = PRETRAINED_DIR / "base" / "full-range"
     source = load_policy(src_dir)
     src_names = obs_names_of(gym.make("CPABicycleFullRange-v1").unwrapped.cfg)
     new_cfg = CPABicyclePathEnv().cfg

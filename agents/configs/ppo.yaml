@@ -72,7 +72,7 @@ CPABicycleFullRange-v1:
   policy_kwargs: {net_arch: [64, 64], log_std_init: -1.5}
 
 # The path task: the full-range recipe, started from the shipped full-range policy
-# (train.py --init-from agents/pretrained/full-range; agents/pretrained/path/meta.json),
+# (train.py --init-from agents/pretrained/base/full-range; agents/pretrained/path/meta.json),
 # with gamma 0.995: at 0.8 m/s getting back onto a course takes seconds, longer than the
 # 2 s horizon of gamma 0.99.
 CPABicyclePath-v0:

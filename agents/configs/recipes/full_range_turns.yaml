@@ -10,6 +10,6 @@ timesteps: 1000000
 check: {every: 50000, episodes: 20, turn_deg: 45}
 confirm: {episodes: 50}
 recipes:
-  finetune: {n_envs: 16, init_from: agents/pretrained/full-range,
+  finetune: {n_envs: 16, init_from: agents/pretrained/base/full-range,
              hyperparams: {n_steps: 256, batch_size: 1024, n_epochs: 10,
                            learning_rate: lin_1.0e-4, policy_kwargs: {net_arch: [256, 256], log_std_init: -1.5}}}
