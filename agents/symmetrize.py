@@ -118,15 +118,7 @@ def _reference(source: Path, obs: np.ndarray, norm: dict, signs, act_signs) -> n
     return np.clip(0.5 * (means(z) + ma * means(z * ms)), -1.0, 1.0)
 
 
-def symmetrize(source, out, *, check: int = 2000, seed: int = 0) -> dict:
-    """Write the symmetric version of the safe-format PPO policy ``source`` into ``out``
-    (module docstring). Returns {"out", "observations", "max_abs_difference",
-    "max_asymmetry"}; raises ValueError, keeping nothing, if the check fails."""
-    from .export import _versions, _write_json, _write_npz, check_observations
-    from .mirror import ACTION_SIGNS, obs_signs
-    from .policies import load_policy, sha256_of
-
-    source, out = Path(source), Path(out)
+def _check_arguments(source: Path, out: Path, check) -> None:
     if not source.is_dir():
         raise FileNotFoundError(f"{source} is not a policy directory")
     if out.resolve() == source.resolve():
@@ -135,6 +127,34 @@ def symmetrize(source, out, *, check: int = 2000, seed: int = 0) -> dict:
         raise ValueError(f"--out: {out} exists and is not a directory")
     if not isinstance(check, int) or isinstance(check, bool) or check < 1:
         raise ValueError(f"check must be a positive int, got {check!r}")
+
+
+def _differences(source: Path, out: Path, norm: dict, signs, check: int, seed: int):
+    """(largest difference from the mirror average of the source network, largest
+    asymmetry) of the policy written in ``out``, on ``check`` observations."""
+    from .export import check_observations
+    from .mirror import ACTION_SIGNS
+    from .policies import load_policy
+
+    sym = load_policy(out)
+    obs = check_observations(sym, check, seed).astype(np.float64)
+    got = sym.act(obs.astype(np.float32)).astype(np.float64)
+    want = _reference(source, obs, norm, signs, ACTION_SIGNS)
+    mirrored = sym.act((obs * np.asarray(signs)).astype(np.float32)).astype(np.float64)
+    return (float(np.max(np.abs(got - want))),
+            float(np.max(np.abs(mirrored - np.asarray(ACTION_SIGNS) * got))))
+
+
+def symmetrize(source, out, *, check: int = 2000, seed: int = 0) -> dict:
+    """Write the symmetric version of the safe-format PPO policy ``source`` into ``out``
+    (module docstring). Returns {"out", "observations", "max_abs_difference",
+    "max_asymmetry"}; raises ValueError, keeping nothing, if the check fails."""
+    from .export import _versions, _write_json, _write_npz
+    from .mirror import ACTION_SIGNS, obs_signs
+    from .policies import sha256_of
+
+    source, out = Path(source), Path(out)
+    _check_arguments(source, out, check)
     spec, weights, norm, meta = _read(source)
     signs = obs_signs(_obs_names(meta, source))
     if len(signs) != spec["observation_space"]["shape"][0]:
@@ -162,13 +182,7 @@ def symmetrize(source, out, *, check: int = 2000, seed: int = 0) -> dict:
     _write_json(out / rundir.META, new_meta)
     _write_json(spec_path, new_spec)
     try:
-        sym = load_policy(out)
-        obs = check_observations(sym, check, seed).astype(np.float64)
-        got = sym.act(obs.astype(np.float32)).astype(np.float64)
-        want = _reference(source, obs, new_norm, signs, ACTION_SIGNS)
-        diff = float(np.max(np.abs(got - want)))
-        mirrored = sym.act((obs * np.asarray(signs)).astype(np.float32)).astype(np.float64)
-        asym = float(np.max(np.abs(mirrored - np.asarray(ACTION_SIGNS) * got)))
+        diff, asym = _differences(source, out, new_norm, signs, check, seed)
     except Exception:
         spec_path.unlink()
         raise
