@@ -19,9 +19,10 @@ sides.
 
 The result is checked before it is kept, on ``--check`` observations (those
 ``agents.export`` checks on): its actions equal the clipped average of the source
-network's action means over each normalised observation and its mirror image, computed
-here from the source's own network and the new statistics in NumPy (``TOLERANCE``), and
-mirroring an observation mirrors the action. ``meta.json`` is the source's, with a
+network's action means over each normalised observation and its mirror image (the source
+network loaded on its own, the normalisation, average and clipping done here in NumPy;
+``TOLERANCE``), and mirroring an observation mirrors the action. If not, ``policy.json`` is
+removed, so nothing loadable is left. ``meta.json`` is the source's, with a
 ``symmetrized_from`` record (the command, the source and its files' SHA-256).
 """
 
@@ -148,7 +149,8 @@ def _differences(source: Path, out: Path, norm: dict, signs, check: int, seed: i
 def symmetrize(source, out, *, check: int = 2000, seed: int = 0) -> dict:
     """Write the symmetric version of the safe-format PPO policy ``source`` into ``out``
     (module docstring). Returns {"out", "observations", "max_abs_difference",
-    "max_asymmetry"}; raises ValueError, keeping nothing, if the check fails."""
+    "max_asymmetry"}; raises ValueError, and removes ``out``'s policy.json, if the check
+    fails."""
     from .export import _versions, _write_json, _write_npz
     from .mirror import ACTION_SIGNS, obs_signs
     from .policies import sha256_of
