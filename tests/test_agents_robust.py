@@ -79,12 +79,11 @@ def test_shipped_robust_policy_balances_held_out_bicycles():
     """The shipped robust policy (CPABicycleFullRange-v1) on the last 10 held-out bicycles,
     every grid speed, +-3 degree starts, on episode seeds no measurement in the docs uses (20
     episodes per speed). The docs measure it over the whole set (400 episodes per speed):
-    98.5 % balanced at the lowest grid speed and 100 % at every other (the target is >= 95 %
-    at every speed); its six failures are on two bicycles, neither among these ten. Failures
+    100 % balanced at every grid speed (the target is >= 95 % at every speed). Failures
     cluster on bicycles, so the thresholds are the 1 % quantiles of the Poisson-binomial
     count whose per-episode rates are each bicycle's own held-out rate at that speed (the
-    docs' evaluation, other seeds): the test fails for a broken or swapped policy, not by bad
-    luck."""
+    docs' evaluation, other seeds; every one of those rates is 1, so every floor is all 20):
+    the test fails for a broken or swapped policy, not by bad luck."""
     from agents.policies import PRETRAINED_DIR, load_policy
 
     pol = load_policy(PRETRAINED_DIR / "robust")
