@@ -34,3 +34,9 @@ recipes:
   fast-lin: {n_envs: 64, hyperparams: {n_steps: 16, batch_size: 128, n_epochs: 3,
                                        learning_rate: lin_2.0e-3,
                                        policy_kwargs: {net_arch: [64, 64], log_std_init: -1.5}}}
+  # fast-lin with minibatches of 256 (half as many gradient steps per rollout): on the Intel
+  # Xeon a gradient step of the 64 x 64 network costs the same for 128 or 256 samples (the
+  # optimiser's and autograd's overhead), so this doubles the update's throughput there
+  fast-lin-b256: {n_envs: 64, hyperparams: {n_steps: 16, batch_size: 256, n_epochs: 3,
+                                            learning_rate: lin_2.0e-3,
+                                            policy_kwargs: {net_arch: [64, 64], log_std_init: -1.5}}}
