@@ -546,7 +546,7 @@ def _warm_start(plan: TrainPlan, model, venv) -> None:
         norm = norm.venv
     try:
         plan.warm_start = init_from(model, norm, plan.init_from, obs_names_of(new),
-                                    obs_names_of(src))
+                                    obs_names_of(src), same_task=src_env == plan.env_id)
     except ValueError as e:
         raise UsageError(one_line(e)) from e
 

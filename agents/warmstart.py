@@ -54,10 +54,16 @@ def _is_mirror(policy) -> bool:
     return isinstance(policy, MirrorActorCriticPolicy)
 
 
-def init_from(model, venv, source: Path, new_names, source_names) -> dict:
+def init_from(model, venv, source: Path, new_names, source_names,
+              same_task: bool = False) -> dict:
     """Copy the safe-format policy in ``source`` (``policy.npz``, ``normalize.npz``) into
     ``model`` (an SB3 model, built, not trained) and the VecNormalize ``venv``. Returns a
-    summary (what was copied) for the run's meta.json."""
+    summary (what was copied) for the run's meta.json.
+
+    ``same_task``: the source was trained on the new run's task (the same env id), so its
+    rewards are the new run's and its return statistics are copied too. Otherwise they start
+    afresh; for a fine-tune that would rescale the rewards the critic was trained on, and
+    the first updates undo much of what the policy knew."""
     import torch
 
     source = Path(source)
@@ -104,5 +110,12 @@ def init_from(model, venv, source: Path, new_names, source_names) -> dict:
         if i is not None:
             mean[j], var[j] = norm["obs_mean"][i], norm["obs_var"][i]
     rms.mean, rms.var, rms.count = mean, var, WARM_COUNT
+    returns = "fresh"
+    if same_task and bool(norm["norm_reward"]) and venv.norm_reward:
+        ret = venv.ret_rms
+        ret.mean, ret.var = float(norm["ret_mean"]), float(norm["ret_var"])
+        ret.count = float(norm["ret_count"])
+        returns = "copied"
     return {"source": str(source), "copied": copied, "widened": widened,
-            "new_observations": [n for n, i in zip(new_names, cols) if i is None]}
+            "new_observations": [n for n, i in zip(new_names, cols) if i is None],
+            "return_statistics": returns}

@@ -273,6 +273,38 @@ def test_warm_start_acts_as_its_source_on_shared_observations(tmp_path):
     np.testing.assert_allclose(np.clip(a_new, -1, 1), source.act(obs9), atol=1e-6)
 
 
+def test_init_from_the_same_task_keeps_the_return_statistics():
+    """A fine-tune of the shipped path policy on its own task starts with its return
+    statistics (the rewards the critic learnt); from another task they start afresh."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from cpa_gym.envs.sb3 import make_sb3_vec_env
+    from cpa_gym_agents.policies import PRETRAINED_DIR, load_policy
+    from cpa_gym_agents.warmstart import init_from
+
+    src_dir = PRETRAINED_DIR / "path"
+    norm = np.load(src_dir / "normalize.npz")
+    names = CPABicyclePathEnv().cfg.obs_names
+    for same in (True, False):
+        venv = VecNormalize(make_sb3_vec_env(2, seed=0, env_id=ENV_ID))
+        model = PPO("MlpPolicy", venv, seed=0, device="cpu",
+                    policy_kwargs={"net_arch": [256, 256], "log_std_init": -1.5})
+        summary = init_from(model, venv, src_dir, names, names, same_task=same)
+        if same:
+            assert summary["return_statistics"] == "copied"
+            assert venv.ret_rms.var == float(norm["ret_var"]) != 1.0
+            assert venv.ret_rms.count == float(norm["ret_count"])
+        else:
+            assert summary["return_statistics"] == "fresh"
+            assert venv.ret_rms.var == 1.0
+    obs = np.random.default_rng(1).normal(0, 0.2, (16, len(names))).astype(np.float32)
+    obs[:, 4:6] = 1.5
+    venv.training = False
+    a, _ = model.predict(venv.normalize_obs(obs), deterministic=True)
+    np.testing.assert_allclose(np.clip(a, -1, 1), load_policy(src_dir).act(obs), atol=1e-6)
+
+
 def test_evaluate_cli_runs_the_path_evaluation(capsys, tmp_path):
     import json
 
