@@ -103,19 +103,24 @@ def init_from(model, venv, source: Path, new_names, source_names,
             raise ValueError(f"--init-from {source}: {k} has shape {tuple(w.shape)}, the new "
                              f"model {tuple(target.shape)}: not the same architecture")
     model.policy.load_state_dict(state)
-    norm = np.load(source / "normalize.npz")
-    rms = venv.obs_rms
-    mean, var = np.zeros(len(new_names)), np.ones(len(new_names))
-    for j, i in enumerate(cols):
-        if i is not None:
-            mean[j], var[j] = norm["obs_mean"][i], norm["obs_var"][i]
-    rms.mean, rms.var, rms.count = mean, var, WARM_COUNT
-    returns = "fresh"
-    if same_task and bool(norm["norm_reward"]) and venv.norm_reward:
-        ret = venv.ret_rms
-        ret.mean, ret.var = float(norm["ret_mean"]), float(norm["ret_var"])
-        ret.count = float(norm["ret_count"])
-        returns = "copied"
+    returns = _copy_statistics(venv, np.load(source / "normalize.npz"), cols, same_task)
     return {"source": str(source), "copied": copied, "widened": widened,
             "new_observations": [n for n, i in zip(new_names, cols) if i is None],
             "return_statistics": returns}
+
+
+def _copy_statistics(venv, norm, cols, same_task: bool) -> str:
+    """The source's observation statistics into ``venv`` by ``cols`` (new observations at
+    mean 0, variance 1), at ``WARM_COUNT``; its return statistics too if ``same_task``.
+    Returns "copied" or "fresh" (the return statistics)."""
+    mean, var = np.zeros(len(cols)), np.ones(len(cols))
+    for j, i in enumerate(cols):
+        if i is not None:
+            mean[j], var[j] = norm["obs_mean"][i], norm["obs_var"][i]
+    venv.obs_rms.mean, venv.obs_rms.var, venv.obs_rms.count = mean, var, WARM_COUNT
+    if not (same_task and bool(norm["norm_reward"]) and venv.norm_reward):
+        return "fresh"
+    ret = venv.ret_rms
+    ret.mean, ret.var, ret.count = (float(norm["ret_mean"]), float(norm["ret_var"]),
+                                    float(norm["ret_count"]))
+    return "copied"
