@@ -107,6 +107,7 @@ def weight_average(run, out, steps) -> dict:
     """Write the average of ``run``'s checkpoints after ``steps`` (a list of ints) env steps
     and its end into ``out`` (module docstring). Returns {"out", "averaged" (file names),
     "largest_change" (the largest |difference| of a tensor entry from the end's)}."""
+    from .export import _versions, _write_json, _write_npz
     from .policies import FORMAT, load_policy, sha256_of
 
     run, out = Path(run), Path(out)
@@ -125,28 +126,33 @@ def weight_average(run, out, steps) -> dict:
         raise ValueError(f"{end[0]} is not a {FORMAT} file")
     with np.load(end[1], allow_pickle=False) as z:
         final = {k: z[k] for k in z.files}
-    sets = [checkpoint_weights(p) for p in ckpts] + [final]
-    names = [str(p) for p in ckpts] + [str(end[1])]
-    avg = average_weights([final] + sets[:-1], [names[-1]] + names[:-1])
+    files = [str(p) for p in ckpts] + [str(end[1])]          # in the order of training
+    avg = average_weights([final] + [checkpoint_weights(p) for p in ckpts],
+                          files[-1:] + files[:-1])
     out.mkdir(parents=True, exist_ok=True)
     if (out / rundir.POLICY_JSON).exists():
         (out / rundir.POLICY_JSON).unlink()     # nothing loadable until the rest is written
-    np.savez(out / rundir.POLICY_WEIGHTS, **avg)
-    shutil.copyfile(end[2], out / rundir.NORMALIZE)
+    _write_npz(out / rundir.POLICY_WEIGHTS, avg)
+    rundir.atomic_write(out / rundir.NORMALIZE, lambda p: shutil.copyfile(end[2], p))
     meta = json.loads(end[3].read_text())
     meta["weight_average"] = {
         "command": shlex.join(["python", "-m", "agents.weight_average", str(run), "--steps",
                                *map(str, sorted(steps)), "--out", str(out)]),
-        "files": [{"file": n, "sha256": sha256_of(Path(n))} for n in names],
+        "files": [{"file": n, "sha256": sha256_of(Path(n))} for n in files],
         "statistics": {"file": str(end[2]), "sha256": sha256_of(end[2])}}
-    (out / rundir.META).write_text(json.dumps(meta, indent=1) + "\n")
+    _write_json(out / rundir.META, meta)
     # The end's export check compared it with the end's SB3 model, not this policy.
     spec.pop("check", None)
     spec["source"] = {"weight_average": meta["weight_average"]}
-    (out / rundir.POLICY_JSON).write_text(json.dumps(spec, indent=1) + "\n")
-    load_policy(out)        # it loads, or the error says why
+    spec["versions"] = _versions()
+    _write_json(out / rundir.POLICY_JSON, spec)
+    try:
+        load_policy(out)        # it loads, or the error says why and nothing loadable is left
+    except Exception:
+        (out / rundir.POLICY_JSON).unlink()
+        raise
     change = max(float(np.max(np.abs(avg[k].astype(np.float64) - final[k]))) for k in avg)
-    return {"out": out, "averaged": names, "largest_change": change}
+    return {"out": out, "averaged": files, "largest_change": change}
 
 
 def main(argv=None) -> int:

@@ -108,6 +108,12 @@ def test_bad_arguments_say_what_is_wrong(run, tmp_path, capsys):
         weight_average(d, tmp_path / "x", [1000, 1000])
     with pytest.raises(ValueError, match="other than the run"):
         weight_average(d, d, [1000])
+    spec = json.loads((d / rundir.POLICY_JSON).read_text())
+    spec["policy_kwargs"]["activation_fn"] = "NoSuchActivation"
+    (d / rundir.POLICY_JSON).write_text(json.dumps(spec))
+    with pytest.raises(ValueError, match="NoSuchActivation"):
+        weight_average(d, tmp_path / "z", [1000])
+    assert not (tmp_path / "z" / rundir.POLICY_JSON).exists()    # nothing loadable left
     (d / rundir.POLICY_JSON).unlink()
     assert main([str(d), "--steps", "1000", "--out", str(tmp_path / "y")]) == 2
     assert "agents.export" in capsys.readouterr().err

@@ -36,10 +36,11 @@ recipes:
                                        policy_kwargs: {net_arch: [64, 64], log_std_init: -1.5}}}
   # fast-lin with minibatches of 256 (half as many gradient steps per rollout): on the Intel
   # Xeon a gradient step of the 64 x 64 network costs about the same for 128 or 256 samples
-  # (the optimiser's and autograd's overhead): 3.19x the previous recipe's env-steps/s there,
-  # fast-lin 1.97x in the same run. Seeds 0 and 1 did not solve in 1M steps (20 and 50 %
-  # from +-20 deg at 0.56 m/s, 65 and 80 % at 0.8 m/s, where the LQR has 35 and 85 %), so it
-  # cannot meet 4 of 5; the other seeds were not run (docs/agents.md)
+  # (the optimiser's and autograd's overhead): 2.95-3.36x the previous recipe's env-steps/s
+  # there, fast-lin 1.69-2.62x in the same three runs of benchmarks/bench_train.py. Seeds 0
+  # and 1 did not solve in 1M steps (20 and 50 % from +-20 deg at 0.56 m/s, 65 and 80 % at
+  # 0.8 m/s, where the LQR has 35 and 85 %), so it cannot meet 4 of 5; the other seeds were
+  # not run (docs/agents.md)
   fast-lin-b256: {n_envs: 64, hyperparams: {n_steps: 16, batch_size: 256, n_epochs: 3,
                                             learning_rate: lin_2.0e-3,
                                             policy_kwargs: {net_arch: [64, 64], log_std_init: -1.5}}}
