@@ -459,6 +459,22 @@ def _stack(venv, k: int):
 
 def _build(plan: TrainPlan):
     """The training env and the model (fresh or resumed), in memory only."""
+    venv, model = _build_model(plan)
+    if not plan.tensorboard:
+        quiet_logger(model)
+    return venv, model
+
+
+def quiet_logger(model) -> None:
+    """Give ``model`` a logger with no outputs. SB3's default one for ``verbose=0`` makes an
+    empty ``SB3-<date>`` directory in the temporary directory at every ``learn`` call."""
+    from stable_baselines3.common.logger import Logger
+
+    model.set_logger(Logger(folder=None, output_formats=[]))
+
+
+def _build_model(plan: TrainPlan):
+    """``_build``'s env and model, with SB3's own logger."""
     import numpy as np
     from stable_baselines3.common.noise import NormalActionNoise
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize

@@ -60,6 +60,7 @@ def _model(recipe: dict, threads: int):
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     from agents.tasks import TRAINING_ENV_KWARGS, make_sb3_env
+    from agents.train import quiet_logger
 
     torch.set_num_threads(threads)
     venv = VecNormalize(VecMonitor(make_sb3_env(ENV, recipe["n_envs"], 0,
@@ -67,6 +68,7 @@ def _model(recipe: dict, threads: int):
     model = PPO("MlpPolicy", venv, n_steps=recipe["n_steps"], batch_size=recipe["batch_size"],
                 n_epochs=recipe["n_epochs"], seed=0, device="cpu", verbose=0,
                 policy_kwargs=dict(net_arch=[recipe["net"]] * 2, log_std_init=-1.5))
+    quiet_logger(model)
     clock = {"collect": 0.0, "update": 0.0}
     for name, attr in (("collect", "collect_rollouts"), ("update", "train")):
         inner = getattr(model, attr)

@@ -5,6 +5,7 @@ loads without trust_pickle; the SB3 pickles load only with it."""
 
 import json
 import shutil
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -69,13 +70,28 @@ def run(tmp_path_factory):
                        "--checkpoint-every", "256", "--eval-episodes", "0", "--no-progress", "--hyperparams", TINY_PPO,
                        "--out", str(out), "--export", str(out.parent / "shipped")])
     rec = _RecordWhatWasSaved(out)
-    model, venv, _ = train(plan, callback=rec)
+    scratch = tmp_path_factory.mktemp("tempdir")
+    with pytest.MonkeyPatch.context() as mp:     # where SB3's default logger would write
+        mp.delenv("SB3_LOGDIR", raising=False)
+        mp.setattr(tempfile, "tempdir", str(scratch))
+        model, venv, _ = train(plan, callback=rec)
     rec.expected[out / rundir.MODEL] = _in_memory_actions(model, venv)
-    return out, rec.expected
+    return out, rec.expected, scratch
+
+
+def test_training_leaves_no_sb3_log_directory_in_the_temporary_directory(run, monkeypatch, tmp_path):
+    assert list(run[2].glob("SB3-*")) == []
+    # Not vacuous: SB3's own logger for verbose=0 would have made a directory there.
+    from stable_baselines3.common.utils import configure_logger
+
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    configure_logger(verbose=0)
+    assert len(list(tmp_path.glob("SB3-*"))) == 1
 
 
 def test_every_kind_of_file_train_writes_loads_with_its_statistics(run):
-    out, expected = run
+    out, expected, _ = run
     kinds = {"final": out / rundir.MODEL, "best": rundir.best_model(out)}
     kinds.update({f"checkpoint {s}": rundir.checkpoint_model(out, s) for s in (256, 512, 1024)})
     assert set(kinds.values()) <= set(expected), sorted(map(str, expected))
@@ -105,7 +121,7 @@ def test_every_kind_of_file_train_writes_loads_with_its_statistics(run):
 
 
 def test_a_policy_without_its_statistics_is_an_error_unless_loaded_raw(run, tmp_path):
-    out, _ = run
+    out, _, _ = run
     for src in (out / rundir.MODEL, rundir.checkpoint_model(out, 512), rundir.best_model(out)):
         d = tmp_path / src.parent.name
         d.mkdir(exist_ok=True)
