@@ -7,7 +7,8 @@ warm-started policy acts at first exactly as the source does on the observations
 share, and learns what the new ones are for. The observation statistics of VecNormalize
 follow the same map (new observations start at mean 0, variance 1, with a small count so
 that their statistics are learned in the first rollouts); the return statistics start
-afresh, since the rewards differ.
+afresh, since the rewards differ. A fine-tune on the source's own task (``same_task``)
+keeps all of the source's statistics, their counts included, as ``--resume`` would.
 
 Observation names: ``cpa_gym.envs.OBS_NAMES`` (the balance tasks, 8 or 9 numbers) and
 ``PathConfig.obs_names`` (the path task), where the heading error to the course tangent
@@ -111,13 +112,20 @@ def init_from(model, venv, source: Path, new_names, source_names,
 
 def _copy_statistics(venv, norm, cols, same_task: bool) -> str:
     """The source's observation statistics into ``venv`` by ``cols`` (new observations at
-    mean 0, variance 1), at ``WARM_COUNT``; its return statistics too if ``same_task``.
-    Returns "copied" or "fresh" (the return statistics)."""
+    mean 0, variance 1), at ``WARM_COUNT``; if ``same_task``, at the source's own count, and
+    its return statistics too. Returns "copied" or "fresh" (the return statistics).
+
+    A fine-tune keeps the source's count because the statistics are the policy's input
+    scaling: restarted at ``WARM_COUNT`` they follow the fine-tune's first few hundred
+    thousand steps, and a fine-tune with another speed draw then feeds the copied network
+    inputs shifted by about one standard deviation (the path policy's speeds, under a
+    uniform draw), which it has not learnt to read."""
     mean, var = np.zeros(len(cols)), np.ones(len(cols))
     for j, i in enumerate(cols):
         if i is not None:
             mean[j], var[j] = norm["obs_mean"][i], norm["obs_var"][i]
-    venv.obs_rms.mean, venv.obs_rms.var, venv.obs_rms.count = mean, var, WARM_COUNT
+    count = float(norm["obs_count"]) if same_task else WARM_COUNT
+    venv.obs_rms.mean, venv.obs_rms.var, venv.obs_rms.count = mean, var, count
     if not (same_task and bool(norm["norm_reward"]) and venv.norm_reward):
         return "fresh"
     ret = venv.ret_rms

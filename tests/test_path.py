@@ -275,13 +275,15 @@ def test_warm_start_acts_as_its_source_on_shared_observations(tmp_path):
 
 def test_init_from_the_same_task_keeps_the_return_statistics():
     """A fine-tune of the shipped path policy on its own task starts with its return
-    statistics (the rewards the critic learnt); from another task they start afresh."""
+    statistics (the rewards the critic learnt) and its observation statistics at their own
+    count (so that they move as slowly as in the source's training); from another task the
+    return statistics start afresh and the observation count is WARM_COUNT."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
     from cpa_gym.envs.sb3 import make_sb3_vec_env
     from cpa_gym_agents.policies import PRETRAINED_DIR, load_policy
-    from cpa_gym_agents.warmstart import init_from
+    from cpa_gym_agents.warmstart import WARM_COUNT, init_from
 
     src_dir = PRETRAINED_DIR / "path"
     norm = np.load(src_dir / "normalize.npz")
@@ -295,9 +297,13 @@ def test_init_from_the_same_task_keeps_the_return_statistics():
             assert summary["return_statistics"] == "copied"
             assert venv.ret_rms.var == float(norm["ret_var"]) != 1.0
             assert venv.ret_rms.count == float(norm["ret_count"])
+            assert venv.obs_rms.count == float(norm["obs_count"]) > 10 * WARM_COUNT
         else:
             assert summary["return_statistics"] == "fresh"
             assert venv.ret_rms.var == 1.0
+            assert venv.obs_rms.count == WARM_COUNT
+        np.testing.assert_array_equal(venv.obs_rms.mean, norm["obs_mean"])
+        np.testing.assert_array_equal(venv.obs_rms.var, norm["obs_var"])
     obs = np.random.default_rng(1).normal(0, 0.2, (16, len(names))).astype(np.float32)
     obs[:, 4:6] = 1.5
     venv.training = False
