@@ -462,7 +462,28 @@ def _build(plan: TrainPlan):
     venv, model = _build_model(plan)
     if not plan.tensorboard:
         quiet_logger(model)
+    foreach_optimizers(model)
     return venv, model
+
+
+def foreach_optimizers(model) -> int:
+    """Switch the model's Adam optimizers to torch's multi-tensor ("foreach") step; returns
+    how many parameter groups were switched. On the CPU it runs the same kernels in the
+    same order as the default single-tensor step, so the weights are the same bit for bit
+    (tests/test_agents_repro.py), in a fraction of the Python overhead; with the shipped
+    recipe's 64 x 64 networks that overhead is most of an optimizer step."""
+    import torch
+
+    switched = 0
+    for opt in (getattr(obj, "optimizer", None) for obj in
+                (model.policy, getattr(model, "actor", None), getattr(model, "critic", None))):
+        if not isinstance(opt, torch.optim.Adam):
+            continue
+        for group in opt.param_groups:
+            if not group.get("foreach"):
+                group["foreach"] = True
+                switched += 1
+    return switched
 
 
 def quiet_logger(model) -> None:

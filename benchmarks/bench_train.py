@@ -1,7 +1,10 @@
 """Training throughput of the shipped full-range recipe against the previous one, measured
 side by side in one run: env-steps per second of PPO training and the share of it spent
 collecting rollouts (policy inference + the batched physics) versus updating (PPO's
-epochs of minibatch gradient steps), for 1 and 2 torch threads.
+epochs of minibatch gradient steps), for 1 and 2 torch threads. The shipped recipe runs as
+train.py runs it, with Adam's multi-tensor step (``agents.train.foreach_optimizers``: the
+same weights bit for bit); "shipped-1t" is the same recipe with the single-tensor step, as
+the previous recipe ran.
 
     python benchmarks/bench_train.py [--rounds 3] [--rollouts 2] [--threads 1 2]
 
@@ -29,7 +32,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-PREVIOUS = dict(n_envs=16, n_steps=256, batch_size=1024, n_epochs=10, net=256)
+PREVIOUS = dict(n_envs=16, n_steps=256, batch_size=1024, n_epochs=10, net=256, foreach=False)
 #: Candidates measured on the way (docs/agents.md): "wide" and "mid" were faster per step
 #: and not solved in 2M steps. The shipped recipe is the Optuna search's best ("fast-lin" of
 #: agents/configs/recipes/full_range.yaml; its learning rate does not change the work).
@@ -51,7 +54,7 @@ def shipped_recipe() -> dict:
     hp = hyperparams("ppo", ENV)
     return dict(n_envs=int(hp["n_envs"]), n_steps=int(hp["n_steps"]),
                 batch_size=int(hp["batch_size"]), n_epochs=int(hp["n_epochs"]),
-                net=int(hp["policy_kwargs"]["net_arch"][0]))
+                net=int(hp["policy_kwargs"]["net_arch"][0]), foreach=True)
 
 
 def _model(recipe: dict, threads: int):
@@ -60,7 +63,7 @@ def _model(recipe: dict, threads: int):
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     from agents.tasks import TRAINING_ENV_KWARGS, make_sb3_env
-    from agents.train import quiet_logger
+    from agents.train import foreach_optimizers, quiet_logger
 
     torch.set_num_threads(threads)
     venv = VecNormalize(VecMonitor(make_sb3_env(ENV, recipe["n_envs"], 0,
@@ -69,6 +72,8 @@ def _model(recipe: dict, threads: int):
                 n_epochs=recipe["n_epochs"], seed=0, device="cpu", verbose=0,
                 policy_kwargs=dict(net_arch=[recipe["net"]] * 2, log_std_init=-1.5))
     quiet_logger(model)
+    if recipe.get("foreach", True):
+        foreach_optimizers(model)
     clock = {"collect": 0.0, "update": 0.0}
     for name, attr in (("collect", "collect_rollouts"), ("update", "train")):
         inner = getattr(model, attr)
@@ -121,6 +126,7 @@ def main(argv=None) -> int:
 
     configs = {("previous", t): PREVIOUS for t in a.threads}
     configs.update({("shipped", t): shipped_recipe() for t in a.threads})
+    configs.update({("shipped-1t", t): dict(shipped_recipe(), foreach=False) for t in a.threads})
     configs.update({(name, t): r for name, r in CANDIDATES.items() for t in a.threads})
     stop, burners = mp.Event(), []
     if a.load:

@@ -109,3 +109,20 @@ def test_lin_schedules_decay_the_learning_rate_to_zero_and_bad_ones_are_refused(
     bad = json.dumps({**hp, "learning_rate": "exp_3e-4"})
     with pytest.raises(UsageError, match="lin_<number>"):
         train(parse_args([*ARGS[:-1], bad, "--out", str(tmp_path / "bad")]))
+
+
+def test_the_foreach_adam_step_trains_the_same_weights_bit_for_bit(tmp_path, monkeypatch):
+    import agents.train as train_mod
+
+    def weights(model, venv):
+        w = {k: v.numpy().copy() for k, v in model.policy.state_dict().items()}
+        w.update(obs_mean=venv.obs_rms.mean.copy(), ret_var=np.array(venv.ret_rms.var))
+        return w
+
+    model, venv, _ = train(parse_args([*ARGS, "--out", str(tmp_path / "foreach")]))
+    assert [g["foreach"] for g in model.policy.optimizer.param_groups] == [True]
+    fast = weights(model, venv)
+    monkeypatch.setattr(train_mod, "foreach_optimizers", lambda model: 0)
+    model, venv, _ = train(parse_args([*ARGS, "--out", str(tmp_path / "single")]))
+    assert not model.policy.optimizer.param_groups[0]["foreach"]
+    assert _identical(fast, weights(model, venv))
