@@ -4,11 +4,11 @@ the documented tables (8e6..) use: what docs/paths.md says it does, at 10 episod
 course and speed.
 
 The issue's targets it misses, which this test does not hide but does not assert either
-(docs/paths.md): the RMS lateral error on the circle and the slalom at 2.5 and 3.5 m/s,
-the slalom at 3.5 m/s (no episode finished), RMS errors no larger than path-lqr's on every
-course and speed (above it on the straight and the lane change at 0.8, 2.5, 3.5 m/s and
-more), and the slalom at 0.56 m/s (about half the episodes steer into the singular margin
-at its first bend).
+(docs/paths.md): the RMS lateral error on the circle at 3.5 m/s and the slalom at 2.5 and
+3.5 m/s, the slalom at 3.5 m/s (no episode finished), RMS errors no larger than path-lqr's
+on every course and speed (above it on the straight, the circle and the lane change at
+0.8 m/s, and the slalom at 3.5 m/s), and the slalom at 0.56 m/s (about a quarter of the
+episodes steer into the singular margin).
 """
 
 from pathlib import Path
@@ -25,9 +25,9 @@ HIDDEN_SEED = 9_800_000
 EPISODES = 10
 #: (course, speeds) where docs/paths.md reports every episode finished.
 FINISHES = {"straight": (0.8, 1.5, 2.5, 3.5), "circle": (0.8, 1.5, 2.5, 3.5),
-            "lane-change": (0.8, 1.5, 2.5, 3.5), "slalom": (0.8, 1.5)}
+            "lane-change": (0.8, 1.5, 2.5, 3.5), "slalom": (0.8, 1.5, 2.5)}
 #: (course, speeds) where it reports the RMS lateral target met (0.15 m straight, 0.25 m).
-ON_TARGET = {"straight": (0.56, 0.8, 1.5, 2.5, 3.5), "circle": (0.56, 0.8, 1.5),
+ON_TARGET = {"straight": (0.56, 0.8, 1.5, 2.5, 3.5), "circle": (0.56, 0.8, 1.5, 2.5),
              "lane-change": (0.56, 0.8, 1.5, 2.5, 3.5), "slalom": (0.8, 1.5)}
 
 
