@@ -470,8 +470,8 @@ def foreach_optimizers(model) -> int:
     """Switch the model's Adam optimizers to torch's multi-tensor ("foreach") step; returns
     how many parameter groups were switched. On the CPU it runs the same kernels in the
     same order as the default single-tensor step, so the weights are the same bit for bit
-    (tests/test_agents_repro.py), in a fraction of the Python overhead; with the shipped
-    recipe's 64 x 64 networks that overhead is most of an optimizer step."""
+    (tests/test_agents_repro.py), with less Python overhead per step, which is what an
+    optimizer step of the shipped recipe's 64 x 64 networks mostly costs."""
     import torch
 
     switched = 0

@@ -3,7 +3,7 @@ side by side in one run: env-steps per second of PPO training and the share of i
 collecting rollouts (policy inference + the batched physics) versus updating (PPO's
 epochs of minibatch gradient steps), for 1 and 2 torch threads. The shipped recipe runs as
 train.py runs it, with Adam's multi-tensor step (``agents.train.foreach_optimizers``: the
-same weights bit for bit); "shipped-1t" is the same recipe with the single-tensor step, as
+same weights bit for bit); "no-foreach" is the same recipe with the single-tensor step, as
 the previous recipe ran.
 
     python benchmarks/bench_train.py [--rounds 3] [--rollouts 2] [--threads 1 2]
@@ -126,7 +126,7 @@ def main(argv=None) -> int:
 
     configs = {("previous", t): PREVIOUS for t in a.threads}
     configs.update({("shipped", t): shipped_recipe() for t in a.threads})
-    configs.update({("shipped-1t", t): dict(shipped_recipe(), foreach=False) for t in a.threads})
+    configs.update({("no-foreach", t): dict(shipped_recipe(), foreach=False) for t in a.threads})
     configs.update({(name, t): r for name, r in CANDIDATES.items() for t in a.threads})
     stop, burners = mp.Event(), []
     if a.load:
