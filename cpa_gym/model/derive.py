@@ -293,7 +293,7 @@ def _emit(name, args, exprs, outputs, cse=None):
     repl, red = cse if cse is not None else _cse(exprs)
     printer = PythonCodePrinter({"standard": "python3"})
     lines = ["@njit(cache=True)", f"def {name}({', '.join(args)}, p):"]
-    for i, n in _used_parameters(exprs, repl):
+    for i, n in _used_parameters(red, repl):
         lines.append(f"    {n} = p[{i}]")
     for s, e in repl:
         lines.append(f"    {s} = {printer.doprint(e)}")
