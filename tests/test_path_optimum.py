@@ -112,13 +112,14 @@ def _published(name="path_optimum.json"):
     return json.loads((Path(__file__).parents[1] / "docs" / "data" / name).read_text())
 
 
-@pytest.mark.parametrize("name", ["path_optimum.json", "path_optimum_roll3.json"])
-def test_the_published_optimum_is_what_the_paths_page_says(name):
+@pytest.mark.parametrize("name, cells", [("path_optimum.json", 16),
+                                         ("path_optimum_roll3.json", 7)])
+def test_the_published_optimum_is_what_the_paths_page_says(name, cells):
     """Every cell solved, a ride of the environment, and the page's table is the file's."""
     from pathlib import Path
 
     rows = _published(name)["rows"]
-    assert len(rows) == 16 and all(r["success"] for r in rows)
+    assert len(rows) == cells and all(r["success"] for r in rows)
     assert max(r["defect_position_m"] for r in rows) < 1e-5
     page = (Path(__file__).parents[1] / "docs" / "paths.md").read_text()
     for r in rows:

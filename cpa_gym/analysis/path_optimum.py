@@ -318,6 +318,9 @@ def solve_path_optimum(cfg, course: str, speed: float, guess_states, guess_torqu
                          f"tangent (x, y, theta = 0), got {start[[X, Y, THETA]]}")
     nlp = PathOptimumNLP(cfg, course, speed, **kw)
     status, ok, Xc, U, seconds = nlp.solve(guess_states, guess_torques)
+    # IPOPT may pass a bound by its relaxation (1e-8 relative); the environment clips too.
+    umax = np.array([cfg.max_steer_torque, cfg.max_wheel_torque])
+    U = np.clip(U, -umax, umax)
     init_roll = float(start[ALPHA])
     S = _full(Xc)
     if not np.all(np.isfinite(S)) or not np.all(np.isfinite(U)):
