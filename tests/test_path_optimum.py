@@ -77,9 +77,15 @@ def _solve(course, speed, intervals, length):
     return cfg, guess, opt
 
 
+@pytest.fixture(scope="module")
+def short_slalom():
+    """8 m of the slalom at 3.5 m/s, two collocation intervals per control step."""
+    return _solve("slalom", 3.5, 2, 8.0)
+
+
 @pytest.mark.slow
-def test_a_short_slalom_optimum_is_a_ride_of_the_environment_within_its_limits():
-    cfg, guess, opt = _solve("slalom", 3.5, 2, 8.0)
+def test_a_short_slalom_optimum_is_a_ride_of_the_environment_within_its_limits(short_slalom):
+    cfg, guess, opt = short_slalom
     assert opt.success, opt.status
     n = opt.torques.shape[0]
     assert n == math.ceil(8.0 / 3.5 / cfg.dt)
@@ -97,9 +103,9 @@ def test_a_short_slalom_optimum_is_a_ride_of_the_environment_within_its_limits()
 
 
 @pytest.mark.slow
-def test_the_optimum_does_not_depend_on_the_collocation_step():
+def test_the_optimum_does_not_depend_on_the_collocation_step(short_slalom):
     one = _solve("slalom", 3.5, 1, 8.0)[2]
-    two = _solve("slalom", 3.5, 2, 8.0)[2]
+    two = short_slalom[2]
     assert one.success and two.success
     assert one.rms_lateral == pytest.approx(two.rms_lateral, abs=1e-4)
     assert two.defect_ride < one.defect_ride / 4     # fourth order: 16 times smaller
