@@ -34,8 +34,6 @@ chi_f_dot about that y axis (thesis: R_Er = R_yE(chi_f) R~2(-alpha~) R~1(theta~)
 from __future__ import annotations
 
 import argparse
-import multiprocessing
-import os
 import re
 import sys
 from pathlib import Path
@@ -202,31 +200,6 @@ def energies(K):
     return T, V
 
 
-_DIFF_VARS = (al, ps, chi) + U
-_WORK = []
-
-
-def _derivatives_of(k):
-    return [sp.diff(_WORK[0][k], v) for v in _DIFF_VARS]
-
-
-def _momentum_derivatives(p) -> dict:
-    """{(k, v): dp_k/dv} for the shape angles and the free speeds: most of the derivation's
-    time, so the momenta are shared out over the CPUs (forked workers, which inherit them;
-    the same expressions as in one process, so the same generated files)."""
-    _WORK[:] = [p]
-    try:
-        workers = min(len(p), os.cpu_count() or 1)
-        if workers > 1 and "fork" in multiprocessing.get_all_start_methods():
-            with multiprocessing.get_context("fork").Pool(workers) as pool:
-                rows = pool.map(_derivatives_of, range(len(p)), chunksize=1)
-        else:
-            rows = [_derivatives_of(k) for k in range(len(p))]
-    finally:
-        _WORK.clear()
-    return {(k, v): e for k, row in enumerate(rows) for v, e in zip(_DIFF_VARS, row)}
-
-
 def equations():
     """Lagrange-d'Alembert (Maggi) equations M(alpha, psi) udot = f(alpha, psi, u).
 
@@ -246,10 +219,8 @@ def equations():
     p = [on_c(sp.diff(T, v)) for v in NU]
     pf, pl = p[0], p[1]
     vf_c, vl_c, thd_c = nu_c[0], nu_c[1], nu_c[2]
-    d = _momentum_derivatives(p)
-    # dp/dq . qdot, as _shape_rate forms it (p depends on alpha, psi)
-    pdot_free = [d[k, al] * ald + d[k, ps] * psd + d[k, chi] * chid for k in range(len(p))]
-    dp_du = sp.Matrix([[d[k, uk] for uk in U] for k in range(len(p))])
+    pdot_free = [_shape_rate(pk) for pk in p]       # dp/dq . qdot (p depends on alpha, psi)
+    dp_du = sp.Matrix([[sp.diff(pk, uk) for uk in U] for pk in p])
     dTdq = {al: on_c(sp.diff(T, al)), ps: on_c(sp.diff(T, ps))}
     resid = [
         pdot_free[0] - thd_c * pl,
