@@ -49,7 +49,7 @@ import time
 
 import numpy as np
 
-from ..envs.courses import COURSE_LENGTH, COURSE_NAMES, named_course
+from ..envs.courses import _CIRCLE_RADIUS, _SLALOM_K, COURSE_LENGTH, COURSE_NAMES, named_course
 from ..model.bicycle import (
     ALPHA,
     ALPHA_DOT,
@@ -71,8 +71,7 @@ _IX, _IY, _ITH, _IA, _IP, _IAD, _IPD, _ICD = range(len(CARRIED))
 N_X, N_U = len(CARRIED), 2
 #: Relative weight of the torques in the objective (m^2 per (torque / limit)^2).
 TORQUE_WEIGHT = 1e-6
-_CIRCLE = (0.0, 6.0, 6.0)       # centre x, centre y, radius (``cpa_gym.envs.courses``)
-_SLALOM_K = 2.0 * math.pi / 12.0
+_CIRCLE = (0.0, _CIRCLE_RADIUS, _CIRCLE_RADIUS)       # centre x, centre y, radius
 
 
 def _graph(name, m):
