@@ -8,6 +8,11 @@ history within the path task's limits achieves from its upright start at that sp
 
     course  speed  optimum RMS / max   path-lqr RMS   agents/pretrained/path RMS ...
 
+``--from-json IN ...`` prints (and with ``--figure`` draws) earlier results without solving;
+with ``--policy`` too it rides those policies again from each row's start and replaces
+their entries (``--json OUT`` writes the result): a new policy against optima already
+solved.
+
 The optimum is a local one with the whole course known in advance: a reachable error, so a
 controller that does worse has room to improve; not a bound nothing can beat.
 """
@@ -176,13 +181,32 @@ def _fill_paths(rows, init_roll: float) -> None:
     probe.close()
 
 
+def reride_rows(rows, policies) -> None:
+    """Ride each of ``policies`` again from the start of every row (its course, speed and
+    initial roll) and put the ride in the row's ``policies``, replacing an entry of the same
+    name; the optimum's entries are left as they are."""
+    import gymnasium as gym
+
+    probe = gym.make(PATH_ENV_ID)
+    loaded = {spec: _load(spec, probe) for spec in policies}
+    probe.close()
+    for r in rows:
+        for spec, pol in loaded.items():
+            rd = ride(pol, r["course"], r["speed"], math.radians(r["init_roll_deg"]))
+            r["policies"][spec] = {**{k: rd[k] for k in ("rms_lateral", "max_lateral",
+                                                         "reason")},
+                                   "path_xy": _xy(rd["states"])}
+
+
 def main(argv=None) -> int:
     """The command line (module docstring); returns the exit status."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--courses", nargs="+", default=list(COURSE_NAMES), choices=COURSE_NAMES)
     ap.add_argument("--speeds", nargs="+", type=float, default=list(DEFAULT_SPEEDS))
-    ap.add_argument("--policy", nargs="+", default=list(DEFAULT_POLICIES),
-                    help="baselines or policy directories; the first one's ride starts IPOPT")
+    ap.add_argument("--policy", nargs="+", default=None,
+                    help="baselines or policy directories; the first one's ride starts IPOPT "
+                         f"(default {' '.join(DEFAULT_POLICIES)}); with --from-json: ride "
+                         "these again")
     ap.add_argument("--init-roll", type=float, default=0.0, help="initial roll (deg)")
     ap.add_argument("--json", metavar="OUT", help="write the rows as JSON")
     ap.add_argument("--figure", metavar="PNG", help="top view of the courses at --figure-speed")
@@ -190,8 +214,13 @@ def main(argv=None) -> int:
     ap.add_argument("--from-json", metavar="IN", nargs="+",
                     help="draw and print the rows of earlier --json files instead of solving")
     a = ap.parse_args(argv)
+    command = "python -m agents.path_ceiling " + " ".join(
+        sys.argv[1:] if argv is None else argv)
     if a.from_json:
-        rows = [r for f in a.from_json for r in json.load(open(f))["rows"]]
+        loaded = [json.load(open(f)) for f in a.from_json]
+        rows = [r for d in loaded for r in d["rows"]]
+        if a.policy:
+            reride_rows(rows, a.policy)
         policies = list(rows[0]["policies"])
         for r in rows:
             print(_line(r, policies))
@@ -199,7 +228,12 @@ def main(argv=None) -> int:
             _fill_paths([r for r in rows if abs(r["speed"] - a.figure_speed) < 1e-9],
                         math.radians(a.init_roll))
             figure(rows, a.figure, a.figure_speed)
+        if a.json:
+            commands = [c for d in loaded for c in d.get("commands", [d.get("command")]) if c]
+            with open(a.json, "w") as fh:
+                json.dump({"commands": commands + [command], "rows": rows}, fh)
         return 0
+    a.policy = a.policy or list(DEFAULT_POLICIES)
     print(f"{'course':<12} {'speed':>5}  {'optimum RMS/max':>14}  "
           + "  ".join(a.policy) + "   (RMS lateral m; * = did not finish)")
     rows = ceiling_rows(a.courses, a.speeds, a.policy, math.radians(a.init_roll))
@@ -207,8 +241,7 @@ def main(argv=None) -> int:
         figure(rows, a.figure, a.figure_speed)
     if a.json:
         with open(a.json, "w") as fh:
-            json.dump({"command": "python -m agents.path_ceiling " + " ".join(
-                sys.argv[1:] if argv is None else argv), "rows": rows}, fh)
+            json.dump({"command": command, "rows": rows}, fh)
     return 0
 
 

@@ -128,8 +128,15 @@ def test_the_published_optimum_is_what_the_paths_page_says(name, cells):
     assert len(rows) == cells and all(r["success"] for r in rows)
     assert max(r["defect_position_m"] for r in rows) < 1e-5
     page = (Path(__file__).parents[1] / "docs" / "paths.md").read_text()
+    def ridden(p):
+        return f"{p['rms_lateral']:.3f}" + ("" if p["reason"] == "finished"
+                                           else f" ({p['reason']})")
+
     for r in rows:
-        cell = f"| {r['course']} | {r['speed']:g} | {r['rms_lateral_m']:.3f} / "
+        pol = r["policies"]
+        cell = (f"| {r['course']} | {r['speed']:g} | {r['rms_lateral_m']:.3f} / "
+                f"{r['max_lateral_m']:.2f} | {ridden(pol['path-lqr'])} | "
+                f"{ridden(pol['agents/pretrained/path'])} |")
         assert cell in page, cell
 
 
@@ -141,3 +148,22 @@ def test_the_published_slalom_optimum_at_3_5_m_s_is_reproduced():
     assert opt.success
     assert opt.rms_lateral == pytest.approx(row["rms_lateral_m"], abs=1e-3)
     assert opt.rms_lateral < 0.25        # the path issue's target is within the limits
+
+
+def test_a_published_ride_is_ridden_again_from_its_own_start():
+    """``--from-json --policy`` rides a policy again from each row's start, its lean
+    included: path-lqr's ride of the circle at 1.5 m/s from -3 deg comes out as published."""
+    import copy
+
+    from agents.path_ceiling import reride_rows
+
+    row = next(r for r in _published("path_optimum_roll3.json")["rows"]
+               if (r["course"], r["speed"]) == ("circle", 1.5))
+    published = row["policies"]["path-lqr"]
+    again = copy.deepcopy(row)
+    reride_rows([again], ["path-lqr"])
+    got = again["policies"]["path-lqr"]
+    assert got["reason"] == published["reason"]
+    assert got["rms_lateral"] == pytest.approx(published["rms_lateral"], rel=1e-9)
+    assert got["path_xy"] == published["path_xy"]
+    assert again["rms_lateral_m"] == row["rms_lateral_m"]     # the optimum left alone
