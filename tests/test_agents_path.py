@@ -4,11 +4,9 @@ the documented tables (8e6..) use: what docs/paths.md says it does, at 10 episod
 course and speed.
 
 The issue's targets it misses, which this test does not hide but does not assert either
-(docs/paths.md): the RMS lateral error on the circle at 3.5 m/s and the slalom at 2.5 and
-3.5 m/s, the slalom at 3.5 m/s (no episode finished), RMS errors no larger than path-lqr's
-on every course and speed (above it on the straight, the circle and the lane change at
-0.8 m/s, and the slalom at 3.5 m/s), and the slalom at 0.56 m/s (about a quarter of the
-episodes steer into the singular margin).
+(docs/paths.md): the RMS lateral error on the circle and the slalom at 3.5 m/s, and RMS
+errors no larger than path-lqr's on every course and speed (above it on the circle at
+0.8 m/s and the slalom at 3.5 m/s).
 """
 
 from pathlib import Path
@@ -23,12 +21,12 @@ from agents.policies import load_policy  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 HIDDEN_SEED = 9_800_000
 EPISODES = 10
-#: (course, speeds) where docs/paths.md reports every episode finished.
-FINISHES = {"straight": (0.8, 1.5, 2.5, 3.5), "circle": (0.8, 1.5, 2.5, 3.5),
-            "lane-change": (0.8, 1.5, 2.5, 3.5), "slalom": (0.8, 1.5, 2.5)}
+#: (course, speeds) where docs/paths.md reports at least 98 % finished: every cell.
+FINISHES = {c: (0.56, 0.8, 1.5, 2.5, 3.5) for c in ("straight", "circle", "lane-change",
+                                                     "slalom")}
 #: (course, speeds) where it reports the RMS lateral target met (0.15 m straight, 0.25 m).
 ON_TARGET = {"straight": (0.56, 0.8, 1.5, 2.5, 3.5), "circle": (0.56, 0.8, 1.5, 2.5),
-             "lane-change": (0.56, 0.8, 1.5, 2.5, 3.5), "slalom": (0.8, 1.5)}
+             "lane-change": (0.56, 0.8, 1.5, 2.5, 3.5), "slalom": (0.56, 0.8, 1.5, 2.5)}
 
 
 @pytest.fixture(scope="module")
@@ -56,3 +54,29 @@ def test_path_policy_meets_the_lateral_targets_where_the_docs_say(results):
             if rms > lim:
                 over[(c, v)] = round(rms, 3)
     assert not over, f"mean RMS lateral error above the target: {over}"
+
+
+#: (course, speeds) where docs/paths.md reports the RMS lateral error at or below path-lqr's.
+AT_OR_BELOW_BASELINE = {"straight": (0.8, 1.5, 2.5, 3.5), "circle": (1.5, 2.5, 3.5),
+                        "lane-change": (0.8, 1.5, 2.5, 3.5), "slalom": (0.8, 1.5, 2.5)}
+
+
+@pytest.mark.slow
+def test_path_policy_is_at_or_below_the_baseline_where_the_docs_say(results):
+    """The baseline ridden on the same episodes (same seeds, so the same starts)."""
+    import gymnasium as gym
+
+    from agents.baselines import make_baseline
+
+    probe = gym.make("CPABicyclePath-v0")
+    lqr = make_baseline("path-lqr", probe)
+    probe.close()
+    base = evaluate_paths(lqr, list(AT_OR_BELOW_BASELINE), (0.8, 1.5, 2.5, 3.5), EPISODES,
+                          HIDDEN_SEED)
+    above = {}
+    for c, vs in AT_OR_BELOW_BASELINE.items():
+        for v in vs:
+            mine, theirs = (float(r[(c, v)].rms_lateral.mean()) for r in (results, base))
+            if mine > theirs:
+                above[(c, v)] = (round(mine, 3), round(theirs, 3))
+    assert not above, f"RMS lateral error above path-lqr's (policy, baseline): {above}"
