@@ -51,7 +51,9 @@ def ride(policy, course: str, speed: float, init_roll: float = 0.0,
 
     import cpa_gym  # noqa: F401  (registers the environments)
 
-    env = gym.make(PATH_ENV_ID, course=course, **(env_kwargs or {}))
+    from .episodes import policy_env_kwargs
+
+    env = gym.make(PATH_ENV_ID, course=course, **policy_env_kwargs(policy, env_kwargs))
     try:
         obs, info = env.reset(seed=0, options=start_options(speed, init_roll))
         cfg = env.unwrapped.cfg

@@ -82,8 +82,11 @@ def evaluate_paths(policy, courses, speeds, episodes: int, seed: int,
                    options: dict | None = None) -> dict:
     """``evaluate_path`` for every course and speed, as one batch in one vector env (one
     compiled call and one policy call per step for all of them): {(course, speed):
-    PathResult}. Episode j of every cell is seeded ``seed + j``."""
-    from .episodes import _one_torch_thread
+    PathResult}. Episode j of every cell is seeded ``seed + j``. The environment gets the
+    keywords the policy's observation needs (``policy_env_kwargs``: a longer ``preview``)."""
+    from .episodes import _one_torch_thread, policy_env_kwargs
+
+    env_kwargs = policy_env_kwargs(policy, env_kwargs)
 
     cells = [(c, float(v)) for c in courses for v in speeds]
     n = len(cells) * episodes

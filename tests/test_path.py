@@ -328,6 +328,31 @@ def test_evaluate_cli_runs_the_path_evaluation(capsys, tmp_path):
     assert rows[0]["completion"] == 1.0
 
 
+def test_path_evaluations_give_a_policy_the_preview_it_observes():
+    """A policy trained with a longer preview is ridden in an environment that shows it,
+    by the table (``evaluate_paths``) and by the optimum's rides alike."""
+    from agents.path_ceiling import ride
+    from agents.path_eval import evaluate_paths
+
+    class Still:
+        env_kwargs = {"preview": (1.0, 2.0, 4.0, 8.0)}
+        seen = set()
+
+        def reset(self, n):
+            pass
+
+        def act(self, obs, episode_start=None):
+            self.seen.add(np.asarray(obs).shape[-1])
+            return np.zeros((len(obs), 2), np.float32)
+
+    pol = Still()
+    evaluate_paths(pol, ["straight"], [2.5], 1, 0)
+    ride(pol, "straight", 2.5)
+    assert pol.seen == {PathConfig().n_obs + 1}
+    with pytest.raises(ValueError, match="preview"):
+        evaluate_paths(pol, ["straight"], [2.5], 1, 0, env_kwargs={"preview": (1.0, 2.0)})
+
+
 def test_init_from_is_checked(tmp_path):
     from cpa_gym_agents.train import parse_args
 
