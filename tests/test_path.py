@@ -2,6 +2,7 @@
 end reasons, single vs vector vs SB3 bit for bit, the checkers, bad input, the baseline
 and the warm start."""
 
+import json
 import math
 
 import gymnasium as gym
@@ -282,16 +283,24 @@ def test_init_from_the_same_task_keeps_the_return_statistics():
     from stable_baselines3.common.vec_env import VecNormalize
 
     from cpa_gym.envs.sb3 import make_sb3_vec_env
+    from cpa_gym_agents.mirror import MirrorActorCriticPolicy, mirror_normalizer, obs_signs
     from cpa_gym_agents.policies import PRETRAINED_DIR, load_policy
     from cpa_gym_agents.warmstart import WARM_COUNT, init_from
 
     src_dir = PRETRAINED_DIR / "path"
     norm = np.load(src_dir / "normalize.npz")
-    names = CPABicyclePathEnv().cfg.obs_names
+    source = load_policy(src_dir)
+    names = CPABicyclePathEnv(**source.env_kwargs).cfg.obs_names    # its preview
+    mirror = json.loads((src_dir / "policy.json").read_text())["policy_class"] == (
+        "MirrorMlpPolicy")
     for same in (True, False):
-        venv = VecNormalize(make_sb3_vec_env(2, seed=0, env_id=ENV_ID))
-        model = PPO("MlpPolicy", venv, seed=0, device="cpu",
-                    policy_kwargs={"net_arch": [256, 256], "log_std_init": -1.5})
+        venv = VecNormalize(make_sb3_vec_env(2, seed=0, env_id=ENV_ID, **source.env_kwargs))
+        kw = {"net_arch": [256, 256], "log_std_init": -1.5}
+        if mirror:     # the shipped policy's own kind, as train.py builds it
+            kw["obs_signs"] = obs_signs(names)
+            mirror_normalizer(venv, kw["obs_signs"])
+        model = PPO(MirrorActorCriticPolicy if mirror else "MlpPolicy", venv, seed=0,
+                    device="cpu", policy_kwargs=kw)
         summary = init_from(model, venv, src_dir, names, names, same_task=same)
         if same:
             assert summary["return_statistics"] == "copied"
@@ -308,7 +317,7 @@ def test_init_from_the_same_task_keeps_the_return_statistics():
     obs[:, 4:6] = 1.5
     venv.training = False
     a, _ = model.predict(venv.normalize_obs(obs), deterministic=True)
-    np.testing.assert_allclose(np.clip(a, -1, 1), load_policy(src_dir).act(obs), atol=1e-6)
+    np.testing.assert_allclose(np.clip(a, -1, 1), source.act(obs), atol=1e-6)
 
 
 def test_evaluate_cli_runs_the_path_evaluation(capsys, tmp_path):
