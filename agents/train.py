@@ -575,7 +575,9 @@ def _warm_start(plan: TrainPlan, model, venv) -> None:
     src_env = meta.get("env_id")
     if not src_env:
         raise UsageError(f"--init-from: {plan.init_from} has no meta.json naming its task")
-    src_kw = {k: v for k, v in (meta.get("env_kwargs") or {}).items() if k in EVAL_KEEP_KEYS}
+    # preview too: it sets how many numbers the source observes
+    src_kw = {k: v for k, v in (meta.get("env_kwargs") or {}).items()
+              if k in EVAL_KEEP_KEYS + ("preview",)}
     src = make_env(src_env, src_kw).unwrapped.cfg
     new = make_env(plan.env_id, plan.env_kwargs).unwrapped.cfg
     norm = venv

@@ -368,3 +368,22 @@ def test_init_from_is_checked(tmp_path):
     with pytest.raises(SystemExit):
         parse_args(["--env", ENV_ID, "--init-from", str(tmp_path), "--out",
                     str(tmp_path / "run")])
+
+
+def test_init_from_a_policy_with_a_longer_preview(tmp_path):
+    """A fine-tune of a policy trained with a longer preview, on that preview, copies every
+    weight: the source's observation is built with the preview of its own meta.json."""
+    from cpa_gym_agents.policies import load_policy
+    from cpa_gym_agents.train import main as train_main
+
+    kw = json.dumps({"preview": [1.0, 2.0, 4.0, 8.0]})
+    common = ["--env", ENV_ID, "--env-kwargs", kw, "--n-envs", "4", "--timesteps", "256",
+              "--hyperparams", json.dumps({"n_steps": 64, "batch_size": 64, "n_epochs": 1,
+                                           "policy_kwargs": {"net_arch": [16, 16]}}),
+              "--eval-episodes", "0", "--no-progress"]
+    src, dst = tmp_path / "src", tmp_path / "dst"
+    assert train_main([*common, "--out", str(src)]) == 0
+    assert train_main([*common, "--init-from", str(src), "--out", str(dst)]) == 0
+    warm = json.loads((dst / "meta.json").read_text())["warm_start"]
+    assert warm["new_observations"] == [] and warm["widened"] == []
+    assert load_policy(dst).obs_size == PathConfig(preview=(1, 2, 4, 8)).n_obs
