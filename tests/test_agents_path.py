@@ -4,9 +4,8 @@ the documented tables (8e6..) use: what docs/paths.md says it does, at 10 episod
 course and speed.
 
 The issue's targets it misses, which this test does not hide but does not assert either
-(docs/paths.md): the RMS lateral error on the circle and the slalom at 3.5 m/s, and RMS
-errors no larger than path-lqr's on every course and speed (above it on the circle at
-0.8 m/s and the slalom at 3.5 m/s).
+(docs/paths.md): on the slalom at 3.5 m/s, the share of episodes finished (78 % of the
+table's 50) and the RMS lateral error (0.40 m).
 """
 
 from pathlib import Path
@@ -21,11 +20,11 @@ from agents.policies import load_policy  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 HIDDEN_SEED = 9_800_000
 EPISODES = 10
-#: (course, speeds) where docs/paths.md reports at least 98 % finished: every cell.
-FINISHES = {c: (0.56, 0.8, 1.5, 2.5, 3.5) for c in ("straight", "circle", "lane-change",
-                                                     "slalom")}
+#: (course, speeds) where docs/paths.md reports every episode finished.
+FINISHES = {"straight": (0.56, 0.8, 1.5, 2.5, 3.5), "circle": (0.56, 0.8, 1.5, 2.5, 3.5),
+            "lane-change": (0.56, 0.8, 1.5, 2.5, 3.5), "slalom": (0.56, 0.8, 1.5, 2.5)}
 #: (course, speeds) where it reports the RMS lateral target met (0.15 m straight, 0.25 m).
-ON_TARGET = {"straight": (0.56, 0.8, 1.5, 2.5, 3.5), "circle": (0.56, 0.8, 1.5, 2.5),
+ON_TARGET = {"straight": (0.56, 0.8, 1.5, 2.5, 3.5), "circle": (0.56, 0.8, 1.5, 2.5, 3.5),
              "lane-change": (0.56, 0.8, 1.5, 2.5, 3.5), "slalom": (0.56, 0.8, 1.5, 2.5)}
 
 
@@ -57,8 +56,8 @@ def test_path_policy_meets_the_lateral_targets_where_the_docs_say(results):
 
 
 #: (course, speeds) where docs/paths.md reports the RMS lateral error at or below path-lqr's.
-AT_OR_BELOW_BASELINE = {"straight": (0.8, 1.5, 2.5, 3.5), "circle": (1.5, 2.5, 3.5),
-                        "lane-change": (0.8, 1.5, 2.5, 3.5), "slalom": (0.8, 1.5, 2.5)}
+AT_OR_BELOW_BASELINE = {c: (0.8, 1.5, 2.5, 3.5) for c in ("straight", "circle", "lane-change",
+                                                           "slalom")}
 
 
 @pytest.mark.slow
