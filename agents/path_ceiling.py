@@ -107,11 +107,9 @@ def ceiling_rows(courses, speeds, policies, init_roll: float = 0.0, log=print) -
             rides = {spec: ride(pol, course, v, init_roll) for spec, pol in loaded.items()}
             guess = rides[policies[0]]
             opt = solve_path_optimum(cfg, course, v, guess["states"], guess["torques"])
-            # paths every 5th node (0.1 s), to the millimetre: enough to draw them
-            row = {**opt.summary(), "policies": {
-                spec: {**{k: r[k] for k in ("rms_lateral", "max_lateral", "reason")},
-                       "path_xy": _xy(r["states"])} for spec, r in rides.items()},
-                "path_xy": _xy(opt.states)}
+            row = {**opt.summary(),
+                   "policies": {spec: _entry(r) for spec, r in rides.items()},
+                   "path_xy": _xy(opt.states)}
             rows.append(row)
             log(_line(row, policies))
     probe.close()
@@ -119,7 +117,14 @@ def ceiling_rows(courses, speeds, policies, init_roll: float = 0.0, log=print) -
 
 
 def _xy(states):
+    # every 5th node (0.1 s), to the millimetre: enough to draw them
     return np.round(np.asarray(states)[::5][:, [X, Y]], 3).tolist()
+
+
+def _entry(r) -> dict:
+    """A row's record of one ride (``ride``'s result)."""
+    return {**{k: r[k] for k in ("rms_lateral", "max_lateral", "reason")},
+            "path_xy": _xy(r["states"])}
 
 
 def figure(rows, png, speed: float) -> None:
@@ -169,7 +174,12 @@ def _line(row, policies) -> str:
             f"[{row['seconds']:.0f} s, defect {row['defect_position_m']:.1e} m]")
 
 
-def _fill_paths(rows, init_roll: float) -> None:
+def _ride_row(pol, row) -> dict:
+    """``pol`` ridden from the start of ``row`` (its course, speed and initial roll)."""
+    return _entry(ride(pol, row["course"], row["speed"], math.radians(row["init_roll_deg"])))
+
+
+def _fill_paths(rows) -> None:
     """Ride the policies of rows written without their paths (deterministic: the same
     start gives the same ride)."""
     import gymnasium as gym
@@ -178,15 +188,15 @@ def _fill_paths(rows, init_roll: float) -> None:
     for r in rows:
         for spec, pr in r["policies"].items():
             if "path_xy" not in pr:
-                pol = loaded.setdefault(spec, _load(spec, probe))
-                pr["path_xy"] = _xy(ride(pol, r["course"], r["speed"], init_roll)["states"])
+                pr["path_xy"] = _ride_row(loaded.setdefault(spec, _load(spec, probe)),
+                                          r)["path_xy"]
     probe.close()
 
 
 def reride_rows(rows, policies) -> None:
-    """Ride each of ``policies`` again from the start of every row (its course, speed and
-    initial roll) and put the ride in the row's ``policies``, replacing an entry of the same
-    name; the optimum's entries are left as they are."""
+    """Ride each of ``policies`` again from the start of every row and put the ride in the
+    row's ``policies``, replacing an entry of the same name; the optimum's entries are left
+    as they are."""
     import gymnasium as gym
 
     probe = gym.make(PATH_ENV_ID)
@@ -194,10 +204,7 @@ def reride_rows(rows, policies) -> None:
     probe.close()
     for r in rows:
         for spec, pol in loaded.items():
-            rd = ride(pol, r["course"], r["speed"], math.radians(r["init_roll_deg"]))
-            r["policies"][spec] = {**{k: rd[k] for k in ("rms_lateral", "max_lateral",
-                                                         "reason")},
-                                   "path_xy": _xy(rd["states"])}
+            r["policies"][spec] = _ride_row(pol, r)
 
 
 def main(argv=None) -> int:
@@ -209,7 +216,9 @@ def main(argv=None) -> int:
                     help="baselines or policy directories; the first one's ride starts IPOPT "
                          f"(default {' '.join(DEFAULT_POLICIES)}); with --from-json: ride "
                          "these again")
-    ap.add_argument("--init-roll", type=float, default=0.0, help="initial roll (deg)")
+    ap.add_argument("--init-roll", type=float, default=0.0,
+                    help="initial roll (deg) of the cells solved (--from-json rides start "
+                         "from each row's own)")
     ap.add_argument("--json", metavar="OUT", help="write the rows as JSON")
     ap.add_argument("--figure", metavar="PNG", help="top view of the courses at --figure-speed")
     ap.add_argument("--figure-speed", type=float, default=3.5)
@@ -227,8 +236,7 @@ def main(argv=None) -> int:
         for r in rows:
             print(_line(r, policies))
         if a.figure:
-            _fill_paths([r for r in rows if abs(r["speed"] - a.figure_speed) < 1e-9],
-                        math.radians(a.init_roll))
+            _fill_paths([r for r in rows if abs(r["speed"] - a.figure_speed) < 1e-9])
             figure(rows, a.figure, a.figure_speed)
         if a.json:
             commands = [c for d in loaded for c in d.get("commands", [d.get("command")]) if c]

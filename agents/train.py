@@ -87,6 +87,9 @@ SOLVE_EVERY = 100_000
 EVAL_KEEP_KEYS = ("params", "steer_axis", "param_spread", "observe_params", "obs_noise",
                   "max_steer_torque", "max_wheel_torque", "dt", "integrator", "substeps",
                   "speed_range", "max_roll", "min_margin")
+#: ... and the path task's preview, which sets how many numbers a policy observes: kept
+#: wherever a run's policy is ridden or read again.
+POLICY_KEEP_KEYS = EVAL_KEEP_KEYS + ("preview",)
 
 
 class UsageError(Exception):
@@ -575,9 +578,7 @@ def _warm_start(plan: TrainPlan, model, venv) -> None:
     src_env = meta.get("env_id")
     if not src_env:
         raise UsageError(f"--init-from: {plan.init_from} has no meta.json naming its task")
-    # preview too: it sets how many numbers the source observes
-    src_kw = {k: v for k, v in (meta.get("env_kwargs") or {}).items()
-              if k in EVAL_KEEP_KEYS + ("preview",)}
+    src_kw = {k: v for k, v in (meta.get("env_kwargs") or {}).items() if k in POLICY_KEEP_KEYS}
     src = make_env(src_env, src_kw).unwrapped.cfg
     new = make_env(plan.env_id, plan.env_kwargs).unwrapped.cfg
     norm = venv
@@ -670,7 +671,7 @@ def final_path_evaluation(plan: TrainPlan) -> dict:
 
     n = min(plan.eval_episodes, PATH_EVAL_EPISODES)
     seed = FINAL_EVAL_SEED + plan.seed
-    kw = {k: v for k, v in plan.env_kwargs.items() if k in EVAL_KEEP_KEYS + ("preview",)}
+    kw = {k: v for k, v in plan.env_kwargs.items() if k in POLICY_KEEP_KEYS}
     policies = {plan.algo: load_policy(plan.out),
                 "path-lqr": make_baseline("path-lqr", make_env(plan.env_id, kw))}
     rows = {name: [evaluate_path(pol, c, v, n, seed, kw).summary()
