@@ -3,9 +3,9 @@
 the documented tables (8e6..) use: what docs/paths.md says it does, at 10 episodes per
 course and speed.
 
-The issue's targets it misses, which this test does not hide but does not assert either
-(docs/paths.md): on the slalom at 3.5 m/s, the share of episodes finished (78 % of the
-table's 50) and the RMS lateral error (0.40 m).
+The issue's target it misses, which this test does not hide but does not assert either
+(docs/paths.md): on the slalom at 3.5 m/s, the RMS lateral error (0.295 m on the table's
+50 episodes, against 0.25 m).
 """
 
 from pathlib import Path
@@ -22,7 +22,7 @@ HIDDEN_SEED = 9_800_000
 EPISODES = 10
 #: (course, speeds) where docs/paths.md reports every episode finished.
 FINISHES = {"straight": (0.56, 0.8, 1.5, 2.5, 3.5), "circle": (0.56, 0.8, 1.5, 2.5, 3.5),
-            "lane-change": (0.56, 0.8, 1.5, 2.5, 3.5), "slalom": (0.56, 0.8, 1.5, 2.5)}
+            "lane-change": (0.56, 0.8, 1.5, 2.5, 3.5), "slalom": (0.56, 0.8, 1.5, 2.5, 3.5)}
 #: (course, speeds) where it reports the RMS lateral target met (0.15 m straight, 0.25 m).
 ON_TARGET = {"straight": (0.56, 0.8, 1.5, 2.5, 3.5), "circle": (0.56, 0.8, 1.5, 2.5, 3.5),
              "lane-change": (0.56, 0.8, 1.5, 2.5, 3.5), "slalom": (0.56, 0.8, 1.5, 2.5)}
