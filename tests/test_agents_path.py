@@ -3,9 +3,9 @@
 the documented tables (8e6..) use: what docs/paths.md says it does, at 10 episodes per
 course and speed.
 
-The issue's target it misses, which this test does not hide but does not assert either
-(docs/paths.md): on the slalom at 3.5 m/s, the RMS lateral error (0.295 m on the table's
-50 episodes, against 0.25 m).
+Every target of the issue is asserted. The slalom at 3.5 m/s meets its RMS target with
+little margin (docs/paths.md: 0.249 m on the table's 50 episodes, 95 % interval
+0.244-0.254 m; 0.244 m on these 10), so a retrained policy may well miss it there.
 """
 
 from pathlib import Path
@@ -25,7 +25,7 @@ FINISHES = {"straight": (0.56, 0.8, 1.5, 2.5, 3.5), "circle": (0.56, 0.8, 1.5, 2
             "lane-change": (0.56, 0.8, 1.5, 2.5, 3.5), "slalom": (0.56, 0.8, 1.5, 2.5, 3.5)}
 #: (course, speeds) where it reports the RMS lateral target met (0.15 m straight, 0.25 m).
 ON_TARGET = {"straight": (0.56, 0.8, 1.5, 2.5, 3.5), "circle": (0.56, 0.8, 1.5, 2.5, 3.5),
-             "lane-change": (0.56, 0.8, 1.5, 2.5, 3.5), "slalom": (0.56, 0.8, 1.5, 2.5)}
+             "lane-change": (0.56, 0.8, 1.5, 2.5, 3.5), "slalom": (0.56, 0.8, 1.5, 2.5, 3.5)}
 
 
 @pytest.fixture(scope="module")
