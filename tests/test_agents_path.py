@@ -20,12 +20,12 @@ from agents.policies import load_policy  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 HIDDEN_SEED = 9_800_000
 EPISODES = 10
-#: (course, speeds) where docs/paths.md reports every episode finished.
-FINISHES = {"straight": (0.56, 0.8, 1.5, 2.5, 3.5), "circle": (0.56, 0.8, 1.5, 2.5, 3.5),
-            "lane-change": (0.56, 0.8, 1.5, 2.5, 3.5), "slalom": (0.56, 0.8, 1.5, 2.5, 3.5)}
-#: (course, speeds) where it reports the RMS lateral target met (0.15 m straight, 0.25 m).
-ON_TARGET = {"straight": (0.56, 0.8, 1.5, 2.5, 3.5), "circle": (0.56, 0.8, 1.5, 2.5, 3.5),
-             "lane-change": (0.56, 0.8, 1.5, 2.5, 3.5), "slalom": (0.56, 0.8, 1.5, 2.5, 3.5)}
+COURSES = ("straight", "circle", "lane-change", "slalom")
+#: (course, speeds) where docs/paths.md reports every episode finished: every cell.
+FINISHES = {c: (0.56, 0.8, 1.5, 2.5, 3.5) for c in COURSES}
+#: (course, speeds) where it reports the RMS lateral target met (0.15 m straight, 0.25 m):
+#: every cell.
+ON_TARGET = {c: (0.56, 0.8, 1.5, 2.5, 3.5) for c in COURSES}
 
 
 @pytest.fixture(scope="module")
@@ -56,8 +56,7 @@ def test_path_policy_meets_the_lateral_targets_where_the_docs_say(results):
 
 
 #: (course, speeds) where docs/paths.md reports the RMS lateral error at or below path-lqr's.
-AT_OR_BELOW_BASELINE = {c: (0.8, 1.5, 2.5, 3.5) for c in ("straight", "circle", "lane-change",
-                                                           "slalom")}
+AT_OR_BELOW_BASELINE = {c: (0.8, 1.5, 2.5, 3.5) for c in COURSES}
 
 
 @pytest.mark.slow
