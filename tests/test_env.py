@@ -563,3 +563,28 @@ def test_log_uniform_targets_cover_the_range_geometrically():
     assert abs(np.mean(t < 0.5 * (lo + hi)) - 0.5) > 0.02
     with pytest.raises(ValueError, match="target_distribution"):
         CPABicycleEnv(target_distribution="normal")
+
+
+@pytest.mark.parametrize("dist", ["uniform", "log-uniform"])
+def test_target_power_moves_the_draw_to_the_low_end(dist):
+    lo, hi = 0.5, 4.0
+    plain = CPABicycleEnv(speed_range=(lo, hi), target_distribution=dist)
+    one = CPABicycleEnv(speed_range=(lo, hi), target_distribution=dist, target_power=1.0)
+    two = CPABicycleEnv(speed_range=(lo, hi), target_distribution=dist, target_power=2.0)
+    seeds = range(2000)
+    t1 = np.array([plain.reset(seed=s)[1]["target_speed"] for s in seeds])
+    assert np.array_equal(t1, [one.reset(seed=s)[1]["target_speed"] for s in seeds])
+    t2 = np.array([two.reset(seed=s)[1]["target_speed"] for s in seeds])
+    assert np.all((lo <= t2) & (t2 <= hi))
+    # Position in the range, on the scale the distribution is uniform on.
+    pos = (lambda t: (t - lo) / (hi - lo)) if dist == "uniform" else (
+        lambda t: np.log(t / lo) / math.log(hi / lo))
+    # The same uniform draw, raised to the power: the episode stream stays aligned.
+    np.testing.assert_allclose(pos(t2), pos(t1) ** 2, rtol=1e-9, atol=1e-12)
+    # P(U^2 < 1/5) = sqrt(1/5) = 0.447, against 0.2 for the plain draw (2000 draws: sd 0.011).
+    assert abs(np.mean(pos(t2) < 0.2) - math.sqrt(0.2)) < 0.04
+    assert abs(np.mean(pos(t1) < 0.2) - 0.2) < 0.04
+    with pytest.raises(ValueError, match="target_power must be > 0"):
+        CPABicycleEnv(target_power=0.0)
+    with pytest.raises(TypeError, match="target_power must be a real number"):
+        CPABicycleEnv(target_power="2")

@@ -275,6 +275,11 @@ class TaskConfig:
     target_distribution: str = dataclasses.field(default="uniform", metadata=_doc(
         'distribution of the target over speed_range: "uniform" or "log-uniform"', None,
         "str"))
+    target_power: float = dataclasses.field(default=1.0, metadata=_doc(
+        "the target's position in speed_range (0 at the low end, 1 at the high end, on the "
+        "log scale if log-uniform) is U ** target_power for U uniform in [0, 1): 1 draws "
+        "as target_distribution says, 2 gives the low end more episodes (a fifth of the "
+        "range, the lowest, gets 45 % instead of 20 %)"))
     param_spread: float = dataclasses.field(default=0.0, metadata=_doc(
         "ride a new bicycle each episode: `BicycleParameters.sample(rng, param_spread, "
         "params)` from the episode's seed (0: always `params`)"))
@@ -406,6 +411,7 @@ class TaskConfig:
         if self.target_distribution not in TARGET_DISTRIBUTIONS:
             raise ValueError(f"target_distribution must be one of {TARGET_DISTRIBUTIONS}, "
                              f"got {self.target_distribution!r}")
+        self._set("target_power", real("target_power", self.target_power, 0.0, lo_open=True))
 
     def _check_randomisation(self):
         spread = self.param_spread
@@ -638,7 +644,14 @@ class TaskConfig:
         the stream does not depend on the options."""
         bike = self.draw_bicycle(rng)
         lo, hi = bike.target_speeds
-        if self.target_distribution == "uniform":
+        if self.target_power != 1.0:
+            # One uniform draw either way, so the episode stream stays aligned.
+            u = float(rng.random()) ** self.target_power
+            if self.target_distribution == "uniform":
+                target = lo + (hi - lo) * u
+            else:
+                target = math.exp(math.log(lo) + (math.log(hi) - math.log(lo)) * u)
+        elif self.target_distribution == "uniform":
             target = float(rng.uniform(lo, hi))
         else:
             target = float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
