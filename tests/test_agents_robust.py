@@ -79,10 +79,11 @@ def test_shipped_robust_policy_balances_held_out_bicycles():
     """The shipped robust policy (CPABicycleFullRange-v1) on the last 10 held-out bicycles,
     every grid speed, +-3 degree starts, on episode seeds no measurement in the docs uses (20
     episodes per speed). The docs measure it over the whole set (400 episodes per speed):
-    100 % balanced at every grid speed (the target is >= 95 % at every speed). Failures
-    cluster on bicycles, so the thresholds are the 1 % quantiles of the Poisson-binomial
-    count whose per-episode rates are each bicycle's own held-out rate at that speed (the
-    docs' evaluation, other seeds; every one of those rates is 1, so every floor is all 20):
+    100 % balanced at every grid speed but the highest, 99.0 % there, all four failures on
+    one bicycle (48; the target is >= 95 % at every speed). Failures cluster on bicycles,
+    so the thresholds are the 1 % quantiles of the Poisson-binomial count whose per-episode
+    rates are each bicycle's own held-out rate at that speed (the docs' evaluation, other
+    seeds; for these ten bicycles every one of those rates is 1, so every floor is all 20):
     the test fails for a broken or swapped policy, not by bad luck."""
     from agents.policies import PRETRAINED_DIR, load_policy
 
