@@ -569,11 +569,16 @@ def test_log_uniform_targets_cover_the_range_geometrically():
 def test_target_power_moves_the_draw_to_the_low_end(dist):
     lo, hi = 0.5, 4.0
     plain = CPABicycleEnv(speed_range=(lo, hi), target_distribution=dist)
-    one = CPABicycleEnv(speed_range=(lo, hi), target_distribution=dist, target_power=1.0)
     two = CPABicycleEnv(speed_range=(lo, hi), target_distribution=dist, target_power=2.0)
+    # The default draws what numpy's uniform draws from the same stream, bit for bit.
+    for s in range(200):
+        got = plain.cfg.draw_episode(np.random.default_rng(s), {})[2]
+        rng = np.random.default_rng(s)
+        want = (float(rng.uniform(lo, hi)) if dist == "uniform"
+                else math.exp(rng.uniform(math.log(lo), math.log(hi))))
+        assert got == want, (s, got, want)
     seeds = range(2000)
     t1 = np.array([plain.reset(seed=s)[1]["target_speed"] for s in seeds])
-    assert np.array_equal(t1, [one.reset(seed=s)[1]["target_speed"] for s in seeds])
     t2 = np.array([two.reset(seed=s)[1]["target_speed"] for s in seeds])
     assert np.all((lo <= t2) & (t2 <= hi))
     # Position in the range, on the scale the distribution is uniform on.

@@ -644,17 +644,13 @@ class TaskConfig:
         the stream does not depend on the options."""
         bike = self.draw_bicycle(rng)
         lo, hi = bike.target_speeds
-        if self.target_power != 1.0:
-            # One uniform draw either way, so the episode stream stays aligned.
-            u = float(rng.random()) ** self.target_power
-            if self.target_distribution == "uniform":
-                target = lo + (hi - lo) * u
-            else:
-                target = math.exp(math.log(lo) + (math.log(hi) - math.log(lo)) * u)
-        elif self.target_distribution == "uniform":
-            target = float(rng.uniform(lo, hi))
+        # The position in the range, on the scale the distribution is uniform on. At power 1
+        # this is bit for bit numpy's uniform(lo, hi), which computes lo + (hi - lo) * random().
+        u = float(rng.random()) ** self.target_power
+        if self.target_distribution == "uniform":
+            target = lo + (hi - lo) * u
         else:
-            target = float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+            target = math.exp(math.log(lo) + (math.log(hi) - math.log(lo)) * u)
         pert = rng.uniform(-1.0, 1.0, size=4) * np.array(
             [self.init_roll, self.init_steer, self.init_roll_rate, self.init_steer_rate])
         noise = None
