@@ -118,7 +118,7 @@ def run_one(cfg: dict, name: str, seed: int, out_root: Path) -> dict:
                float(cb.history[-1]["train_seconds"]) if cb.history else meta["train_seconds"],
                timesteps=int(model.num_timesteps), budget=int(cfg["timesteps"]),
                confirm=confirm, cpu=meta.get("cpu"), torch_threads=meta.get("torch_threads"),
-               n_envs=plan.n_envs, hyperparams=plan.algo_kwargs)
+               n_envs=plan.n_envs, policy=plan.policy, hyperparams=plan.algo_kwargs)
     (out / RESULT_JSON).write_text(json.dumps(res, indent=1, default=str))
     return res
 
@@ -150,7 +150,8 @@ def report(results: list[dict]) -> str:
     lines = []
     for name in dict.fromkeys(r["recipe"] for r in results):
         rs = sorted((r for r in results if r["recipe"] == name), key=lambda r: r["seed"])
-        lines.append(f"recipe {name}: n_envs {rs[0]['n_envs']}, {rs[0]['hyperparams']}")
+        lines.append(f"recipe {name}: {rs[0].get('policy', 'MlpPolicy')}, n_envs "
+                     f"{rs[0]['n_envs']}, {rs[0]['hyperparams']}")
         lines.append(f"  {'seed':>4} {'solved':>6} {'steps':>9} {'train s':>8} "
                      f"{'min +-3 deg':>11} {'min +-20 deg':>12} {'LQR +-20 deg':>12}"
                      + (f" {'min turn':>8}" if "turns" in rs[0]["confirm"] else ""))

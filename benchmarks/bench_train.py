@@ -38,10 +38,14 @@ PREVIOUS = dict(n_envs=16, n_steps=256, batch_size=1024, n_epochs=10, net=256, f
 #: agents/configs/recipes/full_range.yaml; its learning rate does not change the work).
 #: "b256" and "b512" are the shipped recipe with larger minibatches: faster on CPUs where a
 #: gradient step's overhead dominates; fast-lin-b256 did not solve in 1M steps on 2 seeds.
+#: "mirror" is the shipped recipe with the left-right symmetric policy (agents.mirror),
+#: which runs the network twice per sample.
 CANDIDATES = {"wide": dict(n_envs=256, n_steps=32, batch_size=4096, n_epochs=5, net=256),
               "mid": dict(n_envs=64, n_steps=64, batch_size=1024, n_epochs=10, net=128),
               "b256": dict(n_envs=64, n_steps=16, batch_size=256, n_epochs=3, net=64),
-              "b512": dict(n_envs=64, n_steps=16, batch_size=512, n_epochs=3, net=64)}
+              "b512": dict(n_envs=64, n_steps=16, batch_size=512, n_epochs=3, net=64),
+              "mirror": dict(n_envs=64, n_steps=16, batch_size=128, n_epochs=3, net=64,
+                             policy="MirrorMlpPolicy")}
 PINNED_PREVIOUS_RATE = 3690.0
 PINNED_PREVIOUS_UPDATE_SHARE = 0.77
 ENV = "CPABicycleFullRange-v1"
@@ -54,7 +58,8 @@ def shipped_recipe() -> dict:
     hp = hyperparams("ppo", ENV)
     return dict(n_envs=int(hp["n_envs"]), n_steps=int(hp["n_steps"]),
                 batch_size=int(hp["batch_size"]), n_epochs=int(hp["n_epochs"]),
-                net=int(hp["policy_kwargs"]["net_arch"][0]), foreach=True)
+                net=int(hp["policy_kwargs"]["net_arch"][0]), foreach=True,
+                policy=hp.get("policy", "MlpPolicy"))
 
 
 def _model(recipe: dict, threads: int):
@@ -68,9 +73,18 @@ def _model(recipe: dict, threads: int):
     torch.set_num_threads(threads)
     venv = VecNormalize(VecMonitor(make_sb3_env(ENV, recipe["n_envs"], 0,
                                                 TRAINING_ENV_KWARGS[ENV])))
-    model = PPO("MlpPolicy", venv, n_steps=recipe["n_steps"], batch_size=recipe["batch_size"],
+    policy, pk = "MlpPolicy", dict(net_arch=[recipe["net"]] * 2, log_std_init=-1.5)
+    if recipe.get("policy", "MlpPolicy") == "MirrorMlpPolicy":   # as train.py builds it
+        from agents.mirror import MirrorActorCriticPolicy, mirror_normalizer, obs_signs
+        from agents.tasks import make_env
+        from agents.warmstart import obs_names_of
+
+        signs = obs_signs(obs_names_of(make_env(ENV, TRAINING_ENV_KWARGS[ENV]).unwrapped.cfg))
+        mirror_normalizer(venv, signs)
+        policy, pk = MirrorActorCriticPolicy, dict(pk, obs_signs=signs)
+    model = PPO(policy, venv, n_steps=recipe["n_steps"], batch_size=recipe["batch_size"],
                 n_epochs=recipe["n_epochs"], seed=0, device="cpu", verbose=0,
-                policy_kwargs=dict(net_arch=[recipe["net"]] * 2, log_std_init=-1.5))
+                policy_kwargs=pk)
     quiet_logger(model)
     if recipe.get("foreach", True):
         foreach_optimizers(model)

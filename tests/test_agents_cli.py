@@ -172,8 +172,8 @@ def test_the_agents_import_from_outside_the_repository(tmp_path):
 
 
 def test_the_main_job_trains_the_searched_recipe_and_checks_the_targets(tmp_path, capsys):
-    """``python train.py`` with no flags: the full-range task, recipe fast-lin of
-    agents/configs/recipes/full_range.yaml, checked against the targets every 100k steps
+    """``python train.py`` with no flags: the full-range task, recipe fast-lin-mirror of
+    agents/configs/recipes/full_range.yaml (a symmetric policy), checked against the targets every 100k steps
     with the seeds agents.seeds checks on (so seed S stops where the report's seed S did)."""
     import yaml
 
@@ -184,14 +184,15 @@ def test_the_main_job_trains_the_searched_recipe_and_checks_the_targets(tmp_path
     assert plan.env_id == "CPABicycleFullRange-v1" and plan.algo == "ppo"
     assert plan.solve_every == 100_000 and plan.solve_episodes == 20
     cfg = load_config(ROOT / "agents/configs/recipes/full_range.yaml")
-    recipe = parse_args(_train_argv(cfg, cfg["recipes"]["fast-lin"], 0, tmp_path / "r"))
+    recipe = parse_args(_train_argv(cfg, cfg["recipes"]["fast-lin-mirror"], 0, tmp_path / "r"))
     assert recipe.solve_every == 0                    # agents.seeds adds its own check
     for field in ("n_envs", "total_timesteps", "env_kwargs", "algo_kwargs", "normalize",
-                  "seed"):
+                  "seed", "policy"):
         assert getattr(plan, field) == getattr(recipe, field), field
     assert cfg["check"] == {"every": plan.solve_every, "episodes": plan.solve_episodes}
     assert yaml.safe_load((ROOT / "agents/configs/ppo.yaml").read_text())[
         "CPABicycleFullRange-v1"]["n_envs"] == 64
+    assert plan.policy == "MirrorMlpPolicy"
     for other in ("CPABicycle-v1", "CPABicycleFullRange-v0"):     # checks on request only
         assert not parse_args(["--env", other, "--out", str(tmp_path / "v")]).solve_every
 
