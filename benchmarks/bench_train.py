@@ -34,18 +34,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 PREVIOUS = dict(n_envs=16, n_steps=256, batch_size=1024, n_epochs=10, net=256, foreach=False)
 #: Candidates measured on the way (docs/agents.md): "wide" and "mid" were faster per step
-#: and not solved in 2M steps. The shipped recipe is the Optuna search's best ("fast-lin" of
-#: agents/configs/recipes/full_range.yaml; its learning rate does not change the work).
-#: "b256" and "b512" are the shipped recipe with larger minibatches: faster on CPUs where a
-#: gradient step's overhead dominates; fast-lin-b256 did not solve in 1M steps on 2 seeds.
-#: "mirror" is the shipped recipe with the left-right symmetric policy (agents.mirror),
-#: which runs the network twice per sample.
+#: and not solved in 2M steps. The shipped recipe is the Optuna search's best with the
+#: left-right symmetric policy ("fast-lin-mirror" of agents/configs/recipes/full_range.yaml;
+#: its learning rate does not change the work), which runs the network twice per sample;
+#: "plain" is the same with SB3's MlpPolicy ("fast-lin"). "b256" and "b512" are "plain" with
+#: larger minibatches: faster on CPUs where a gradient step's overhead dominates;
+#: fast-lin-b256 did not solve in 1M steps on 2 seeds.
 CANDIDATES = {"wide": dict(n_envs=256, n_steps=32, batch_size=4096, n_epochs=5, net=256),
               "mid": dict(n_envs=64, n_steps=64, batch_size=1024, n_epochs=10, net=128),
               "b256": dict(n_envs=64, n_steps=16, batch_size=256, n_epochs=3, net=64),
               "b512": dict(n_envs=64, n_steps=16, batch_size=512, n_epochs=3, net=64),
-              "mirror": dict(n_envs=64, n_steps=16, batch_size=128, n_epochs=3, net=64,
-                             policy="MirrorMlpPolicy")}
+              "plain": dict(n_envs=64, n_steps=16, batch_size=128, n_epochs=3, net=64,
+                            policy="MlpPolicy")}
 PINNED_PREVIOUS_RATE = 3690.0
 PINNED_PREVIOUS_UPDATE_SHARE = 0.77
 ENV = "CPABicycleFullRange-v1"
