@@ -525,7 +525,7 @@ def _build_model(plan: TrainPlan):
     kw = _schedules(plan.algo_kwargs)
     policy = plan.policy
     if policy == MIRROR_POLICY:
-        policy = _mirrored(plan, venv, kw)
+        policy = mirrored_policy(plan, venv, kw)
     venv = _stack(venv, plan.frame_stack)
     if plan.noise_type == "normal":
         kw["action_noise"] = NormalActionNoise(np.zeros(2), plan.noise_std * np.ones(2))
@@ -541,7 +541,7 @@ def _build_model(plan: TrainPlan):
     return venv, model
 
 
-def _mirrored(plan: TrainPlan, vec_normalize, kw: dict):
+def mirrored_policy(plan: TrainPlan, vec_normalize, kw: dict):
     """``policy: MirrorMlpPolicy`` (``agents.mirror``): the policy class, with the task's
     observation signs added to ``kw``'s policy_kwargs, and mirrored statistics."""
     from .mirror import MirrorActorCriticPolicy, mirror_normalizer, obs_signs

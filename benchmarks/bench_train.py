@@ -67,24 +67,19 @@ def _model(recipe: dict, threads: int):
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
+    from agents.algos import MIRROR_POLICY
     from agents.tasks import TRAINING_ENV_KWARGS, make_sb3_env
-    from agents.train import foreach_optimizers, quiet_logger
+    from agents.train import foreach_optimizers, mirrored_policy, parse_args, quiet_logger
 
     torch.set_num_threads(threads)
     venv = VecNormalize(VecMonitor(make_sb3_env(ENV, recipe["n_envs"], 0,
                                                 TRAINING_ENV_KWARGS[ENV])))
-    policy, pk = "MlpPolicy", dict(net_arch=[recipe["net"]] * 2, log_std_init=-1.5)
-    if recipe.get("policy", "MlpPolicy") == "MirrorMlpPolicy":   # as train.py builds it
-        from agents.mirror import MirrorActorCriticPolicy, mirror_normalizer, obs_signs
-        from agents.tasks import make_env
-        from agents.warmstart import obs_names_of
-
-        signs = obs_signs(obs_names_of(make_env(ENV, TRAINING_ENV_KWARGS[ENV]).unwrapped.cfg))
-        mirror_normalizer(venv, signs)
-        policy, pk = MirrorActorCriticPolicy, dict(pk, obs_signs=signs)
+    policy = recipe.get("policy", "MlpPolicy")
+    kw = {"policy_kwargs": dict(net_arch=[recipe["net"]] * 2, log_std_init=-1.5)}
+    if policy == MIRROR_POLICY:                      # built as train.py builds it
+        policy = mirrored_policy(parse_args(["--env", ENV]), venv, kw)
     model = PPO(policy, venv, n_steps=recipe["n_steps"], batch_size=recipe["batch_size"],
-                n_epochs=recipe["n_epochs"], seed=0, device="cpu", verbose=0,
-                policy_kwargs=pk)
+                n_epochs=recipe["n_epochs"], seed=0, device="cpu", verbose=0, **kw)
     quiet_logger(model)
     if recipe.get("foreach", True):
         foreach_optimizers(model)

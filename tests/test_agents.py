@@ -171,14 +171,13 @@ def test_killed_run_resumes_from_its_last_checkpoint_with_its_statistics(tmp_pat
     assert f"resumed from {ckpt}" in r.stdout
     with open(tmp_path / "resumed" / "vecnormalize.pkl", "rb") as f:
         final = pickle.load(f)
-    # 1024 more env steps on 4 envs = 256 more batches of 4 observations; the symmetric
-    # policy's statistics count each observation with its mirror image, twice.
+    # The task's recipe trains the symmetric policy, whose statistics count each observation
+    # with its mirror image: 1024 more env steps on 4 envs = 256 more batches of 8.
     from agents.mirror import MirrorRunningMeanStd
 
-    per_obs = 2 if isinstance(saved.obs_rms, MirrorRunningMeanStd) else 1
-    assert type(final.obs_rms) is type(saved.obs_rms)
-    assert final.obs_rms.count == pytest.approx(saved.obs_rms.count + 1024 * per_obs,
-                                                abs=8 * per_obs)
+    assert isinstance(saved.obs_rms, MirrorRunningMeanStd)
+    assert isinstance(final.obs_rms, MirrorRunningMeanStd)
+    assert final.obs_rms.count == pytest.approx(saved.obs_rms.count + 2 * 1024, abs=16)
 
 
 def test_resume_rejects_a_corrupt_checkpoint(tmp_path):

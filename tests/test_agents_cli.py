@@ -173,8 +173,9 @@ def test_the_agents_import_from_outside_the_repository(tmp_path):
 
 def test_the_main_job_trains_the_searched_recipe_and_checks_the_targets(tmp_path, capsys):
     """``python train.py`` with no flags: the full-range task, recipe fast-lin-mirror of
-    agents/configs/recipes/full_range.yaml (a symmetric policy), checked against the targets every 100k steps
-    with the seeds agents.seeds checks on (so seed S stops where the report's seed S did)."""
+    agents/configs/recipes/full_range.yaml (a symmetric policy), checked against the targets
+    every 100k steps with the seeds agents.seeds checks on (so seed S stops where the
+    report's seed S did)."""
     import yaml
 
     from agents.seeds import _train_argv, load_config
