@@ -6,7 +6,7 @@ and ``load_policy`` and ``--resume`` read.
       model.zip + vecnormalize.pkl      the final model and its VecNormalize statistics (pickles)
       policy.json + policy.npz + normalize.npz
                                         the same final policy in the safe format, which loads
-                                        without unpickling (``agents.export``; what
+                                        without unpickling (``cpa_gym_agents.policies.export``; what
                                         ``load_policy`` reads when it is there)
       checkpoints/ckpt_<N>_steps.zip + checkpoints/ckpt_vecnormalize_<N>_steps.pkl
       eval/best_model.zip + eval/best_model_vecnormalize.pkl, eval/evaluations.npz

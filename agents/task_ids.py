@@ -1,13 +1,24 @@
 """The task ids and training variants train.py and the reports name: plain data, no imports,
 so that a command line can say what it is about to do before it loads the model
-(``agents.tasks`` re-exports them beside the functions that build the tasks)."""
+(``cpa_gym_agents.tasks`` re-exports them beside the functions that build the tasks)."""
 
-__all__ = ["DEFAULT_ENV_ID", "TRAIN_ENV_ID", "TRAINING_ENV_KWARGS", "SOLVE_ENV_IDS"]
+__all__ = ["EVALUATE_ENV_ID", "TRAIN_ENV_ID", "CEILING_ENV_ID", "HELDOUT_ENV_ID", "PATH_ENV_ID",
+           "SCALEOUT_ENV_ID", "TRAINING_ENV_KWARGS", "SOLVE_ENV_IDS"]
 
-DEFAULT_ENV_ID = "CPABicycle-v0"
+#: What evaluation, videos and the episode runners ride when neither the command nor the
+#: policy's run names a task.
+EVALUATE_ENV_ID = "CPABicycle-v0"
 #: What ``python train.py`` trains without ``--env``: the whole speed range, on course.
 TRAIN_ENV_ID = "CPABicycleFullRange-v1"
-#: The tasks whose speed range holds the full-range grid, so that ``agents.solve``'s targets
+#: What the optimal-control ceilings (roll, states) and the MPC tuning solve on by default.
+CEILING_ENV_ID = "CPABicycleFullRange-v1"
+#: The task the held-out bicycles are ridden on by default.
+HELDOUT_ENV_ID = "CPABicycleFullRange-v1"
+#: The path-following task (evaluated by its own tables: ``evaluation.paths``).
+PATH_ENV_ID = "CPABicyclePath-v0"
+#: What a Ray Tune sweep and RLlib PPO train when no task is named.
+SCALEOUT_ENV_ID = "CPABicycle-v0"
+#: The tasks whose speed range holds the full-range grid, so that ``cpa_gym_agents.training.solved``'s targets
 #: are defined for them (train.py checks them during training on ``TRAIN_ENV_ID``).
 SOLVE_ENV_IDS = ("CPABicycleFullRange-v1", "CPABicycleFullRange-v0")
 

@@ -14,10 +14,12 @@ import math
 import gymnasium as gym
 
 import cpa_gym  # noqa: F401  (registers the tasks)
+from cpa_gym.envs.task import OBS_NAMES, PARAM_OBS_NAMES
 
-from .task_ids import DEFAULT_ENV_ID, SOLVE_ENV_IDS, TRAIN_ENV_ID, TRAINING_ENV_KWARGS
+from .cli import one_line
+from .task_ids import EVALUATE_ENV_ID
 
-__all__ = ["DEFAULT_ENV_ID", "TRAIN_ENV_ID", "TRAINING_ENV_KWARGS", "SOLVE_ENV_IDS", "env_ids",
+__all__ = ["env_ids", "obs_names_of", "check_task",
            "check_env_id", "make_env", "make_vec_env", "make_sb3_env", "TaskInfo", "task_info",
            "steer_only_limit"]
 
@@ -47,7 +49,7 @@ def _kwargs(env_kwargs) -> dict:
     return dict(env_kwargs)
 
 
-def make_env(env_id: str = DEFAULT_ENV_ID, env_kwargs: dict | None = None,
+def make_env(env_id: str = EVALUATE_ENV_ID, env_kwargs: dict | None = None,
              render_mode: str | None = None) -> gym.Env:
     """``gymnasium.make(env_id, **env_kwargs)``; raises the env's TypeError / ValueError for
     bad keywords, so building one is also how the keywords are validated."""
@@ -105,3 +107,24 @@ def steer_only_limit(info: TaskInfo) -> float:
     within 1 N m recovers a 5 degree lean (``cpa_gym.model.linear``; nan if none exists)."""
     v = float(info.steer_limit)
     return v if math.isfinite(v) else math.nan
+
+
+def obs_names_of(cfg) -> tuple[str, ...]:
+    """The observation names of a task configuration (``TaskConfig`` or ``PathConfig``)."""
+    names = getattr(cfg, "obs_names", None)
+    if names is not None:
+        return tuple(names)
+
+    return OBS_NAMES[:cfg.n_base_obs] + (PARAM_OBS_NAMES if cfg.observe_params else ())
+
+
+def check_task(ap, env_id, env_kwargs, flag="--env-kwargs"):
+    """Build the task once, turning a bad id or keyword into an argparse error."""
+    try:
+        check_env_id(env_id)
+    except (TypeError, ValueError) as e:
+        ap.error(f"--env: {one_line(e)}")
+    try:
+        return make_env(env_id, env_kwargs)
+    except (TypeError, ValueError, gym.error.Error) as e:
+        ap.error(f"{flag}: {one_line(e)}")

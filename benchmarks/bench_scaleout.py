@@ -5,10 +5,10 @@
     python benchmarks/bench_scaleout.py --json out/bench_scaleout.json
 
 1. Sweep: 8 short train.py trials (8 seeds of PPO on CPABicycle-v0) through a local Ray Tune
-   sweep (``agents.sweep``, 1 CPU a trial, ``--num-cpus`` CPUs) against the same 8 trials
-   run one after another in one process (``agents.train.main`` with the same arguments):
+   sweep (``cpa_gym_agents.scaleout.sweep``, 1 CPU a trial, ``--num-cpus`` CPUs) against the same 8 trials
+   run one after another in one process (``cpa_gym_agents.training.main.main`` with the same arguments):
    wall-clock times and their ratio. Ray's start-up is inside its time.
-2. Throughput: RLlib PPO (``agents.rllib_ppo``: native vector env, 16 envs x 256 steps a
+2. Throughput: RLlib PPO (``cpa_gym_agents.scaleout.rllib``: native vector env, 16 envs x 256 steps a
    rollout, minibatch 1024, 10 epochs) against SB3 PPO with the same settings on the batched
    SB3 VecEnv (train.py's path): env steps per second of training, sampling and updates
    included, after one warm-up iteration each. RLlib once sampling in the driver
@@ -36,7 +36,8 @@ def sweep_vs_sequential(n_trials: int, timesteps: int, eval_episodes: int, num_c
     """Wall time of ``n_trials`` trials as a Ray Tune sweep and one after the other."""
     import ray
 
-    from agents import sweep, train
+    from cpa_gym_agents.scaleout import sweep
+    from cpa_gym_agents.training import main as train
 
     spec = dict(name="bench", algo="ppo", tasks=["CPABicycle-v0"], seeds=list(range(n_trials)),
                 timesteps=timesteps, eval_episodes=eval_episodes,
@@ -64,7 +65,7 @@ def sb3_steps_per_s(steps: int) -> dict:
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    from agents.tasks import make_sb3_env
+    from cpa_gym_agents.tasks import make_sb3_env
 
     torch.set_num_threads(1)
     venv = VecNormalize(VecMonitor(make_sb3_env("CPABicycle-v0", 16, 0)))
@@ -83,7 +84,7 @@ def rllib_steps_per_s(steps: int, num_env_runners: int) -> dict:
     """RLlib PPO env steps per second with ``num_env_runners`` remote runners."""
     import ray
 
-    from agents import rllib_ppo
+    from cpa_gym_agents.scaleout import rllib as rllib_ppo
 
     rllib_ppo.init_ray(2)
     cfg = rllib_ppo.build_config("CPABicycle-v0", num_envs=16, num_env_runners=num_env_runners,

@@ -2,14 +2,14 @@
 side by side in one run: env-steps per second of PPO training and the share of it spent
 collecting rollouts (policy inference + the batched physics) versus updating (PPO's
 epochs of minibatch gradient steps), for 1 and 2 torch threads. The shipped recipe runs as
-train.py runs it, with Adam's multi-tensor step (``agents.train.foreach_optimizers``: the
+train.py runs it, with Adam's multi-tensor step (``cpa_gym_agents.training.train.foreach_optimizers``: the
 same weights bit for bit); "no-foreach" is the same recipe with the single-tensor step, as
 the previous recipe ran.
 
     python benchmarks/bench_train.py [--rounds 3] [--rollouts 2] [--threads 1 2]
 
 Each configuration trains a fresh model on the task's training variant
-(``agents.tasks.TRAINING_ENV_KWARGS``) for ``--rollouts`` rollouts per round, after one
+(``cpa_gym_agents.tasks.TRAINING_ENV_KWARGS``) for ``--rollouts`` rollouts per round, after one
 untimed warm-up rollout (torch's first passes, numba's cache load); rounds alternate
 between configurations so that load from elsewhere lands on all of them, and each keeps its
 best round. The ratio against the previous recipe is what to compare across machines; the
@@ -28,6 +28,7 @@ import multiprocessing as mp
 import os
 import sys
 import time
+import warnings
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -53,7 +54,7 @@ ENV = "CPABicycleFullRange-v1"
 
 def shipped_recipe() -> dict:
     """The shipped full-range PPO recipe (config block) as keyword arguments."""
-    from agents.algos import hyperparams
+    from cpa_gym_agents.policies.algos import hyperparams
 
     hp = hyperparams("ppo", ENV)
     return dict(n_envs=int(hp["n_envs"]), n_steps=int(hp["n_steps"]),
@@ -67,9 +68,14 @@ def _model(recipe: dict, threads: int):
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    from agents.algos import MIRROR_POLICY
-    from agents.tasks import TRAINING_ENV_KWARGS, make_sb3_env
-    from agents.train import foreach_optimizers, mirrored_policy, parse_args, quiet_logger
+    from cpa_gym_agents.policies.algos import MIRROR_POLICY
+    from cpa_gym_agents.tasks import TRAINING_ENV_KWARGS, make_sb3_env
+    from cpa_gym_agents.training.train import (
+        foreach_optimizers,
+        mirrored_policy,
+        parse_args,
+        quiet_logger,
+    )
 
     torch.set_num_threads(threads)
     venv = VecNormalize(VecMonitor(make_sb3_env(ENV, recipe["n_envs"], 0,
@@ -128,10 +134,9 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--load", action="store_true", help="one busy process per core beside")
     a = ap.parse_args(argv)
-    import warnings
 
     warnings.filterwarnings("ignore")
-    from agents.train import cpu_model
+    from cpa_gym_agents.provenance import cpu_model
 
     configs = {("previous", t): PREVIOUS for t in a.threads}
     configs.update({("shipped", t): shipped_recipe() for t in a.threads})

@@ -8,6 +8,6 @@ from .model.bicycle import STATE_NAMES, CPABicycle
 from .params import BicycleParameters
 
 __all__ = ["BicycleParameters", "CPABicycle", "STATE_NAMES", "simulate"]
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 from . import envs  # noqa: E402,F401  (registers CPABicycle-v0)

@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-__all__ = ["is_integer", "is_real", "real", "count", "parameters", "steer_axis",
+__all__ = ["is_integer", "is_real", "real", "count", "steer_axis",
            "STEER_AXES"]
 
 #: The steering-axis pivots a bicycle can be built with (``BicycleParameters.steer_pivot``).
@@ -64,26 +64,6 @@ def count(name: str, v, lo: int = 1) -> int:
     if v < lo:
         raise ValueError(f"{name} must be a positive integer, got {v!r}")
     return int(v)
-
-
-def parameters(params, prefix: str = "params: "):
-    """The ``BicycleParameters`` of ``params``: itself, a preset's (by name) or the thesis
-    bicycle's (None); an unknown preset's ``ValueError`` starts with ``prefix``."""
-    from .params import BicycleParameters
-
-    if params is None:
-        return BicycleParameters.thesis()
-    if isinstance(params, str):
-        if not prefix:
-            return BicycleParameters.preset(params)
-        try:
-            return BicycleParameters.preset(params)
-        except ValueError as e:
-            raise ValueError(f"{prefix}{e}") from None
-    if isinstance(params, BicycleParameters):
-        return params
-    raise TypeError(f"params must be a BicycleParameters, a preset name or None, "
-                    f"got {type(params).__name__}")
 
 
 def steer_axis(v) -> str:

@@ -46,7 +46,7 @@ import numpy as np
 
 from . import checks
 
-__all__ = ["BicycleParameters", "KERNEL_PARAMETERS", "KERNEL_INDEX"]
+__all__ = ["BicycleParameters", "KERNEL_PARAMETERS", "KERNEL_INDEX", "as_parameters"]
 
 #: The symbols of the derivation, in the order of the generated kernel's parameter vector.
 #: Defined here, at the bottom of the layers: the derivation (``cpa_gym.model.derive``) reads
@@ -490,3 +490,21 @@ class BicycleParameters:
         diam, axial = c
         s_plane, s_axle = axial / 2, diam - axial / 2
         return (f[0] * s_plane + f[1] * s_axle, 2 * f[0] * s_plane)
+
+
+def as_parameters(params, prefix: str = "params: "):
+    """The ``BicycleParameters`` of ``params``: itself, a preset's (by name) or the thesis
+    bicycle's (None); an unknown preset's ``ValueError`` starts with ``prefix``."""
+    if params is None:
+        return BicycleParameters.thesis()
+    if isinstance(params, str):
+        if not prefix:
+            return BicycleParameters.preset(params)
+        try:
+            return BicycleParameters.preset(params)
+        except ValueError as e:
+            raise ValueError(f"{prefix}{e}") from None
+    if isinstance(params, BicycleParameters):
+        return params
+    raise TypeError(f"params must be a BicycleParameters, a preset name or None, "
+                    f"got {type(params).__name__}")

@@ -10,17 +10,18 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from agents.baselines import LQRPolicy, PassivePolicy  # noqa: E402
-from agents.evaluate import evaluate, summarize  # noqa: E402
-from agents.evaluate import main as evaluate_main
-from agents.policies import load_policy  # noqa: E402
-from agents.rundir import (  # noqa: E402
+from cpa_gym_agents.evaluation.evaluate import main as evaluate_main
+from cpa_gym_agents.policies.baselines import LQRPolicy, PassivePolicy  # noqa: E402
+from cpa_gym_agents.policies.loading import load_policy  # noqa: E402
+from cpa_gym_agents.rollouts.episodes import evaluate  # noqa: E402
+from cpa_gym_agents.rollouts.metrics import summarize  # noqa: E402
+from cpa_gym_agents.rundir import (  # noqa: E402
     checkpoint_model,
     checkpoint_stats,
     checkpoint_steps,
     stats_for,
 )
-from agents.tasks import make_env, task_info  # noqa: E402
+from cpa_gym_agents.tasks import make_env, task_info  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PRETRAINED = ROOT / "agents" / "pretrained" / "v0" / "ppo"   # a CPABicycle-v0 policy
@@ -141,7 +142,7 @@ def test_killed_run_resumes_from_its_last_checkpoint_with_its_statistics(tmp_pat
     import signal
     import time
 
-    from agents.rundir import latest_checkpoint
+    from cpa_gym_agents.rundir import latest_checkpoint
 
     out = tmp_path / "run"
     base = [sys.executable, str(ROOT / "train.py"), "--n-envs", "4", "--checkpoint-every",
@@ -173,7 +174,7 @@ def test_killed_run_resumes_from_its_last_checkpoint_with_its_statistics(tmp_pat
         final = pickle.load(f)
     # The task's recipe trains the symmetric policy, whose statistics count each observation
     # with its mirror image: 1024 more env steps on 4 envs = 256 more batches of 8.
-    from agents.mirror import MirrorRunningMeanStd
+    from cpa_gym_agents.policies.mirror import MirrorRunningMeanStd
 
     assert isinstance(saved.obs_rms, MirrorRunningMeanStd)
     assert isinstance(final.obs_rms, MirrorRunningMeanStd)

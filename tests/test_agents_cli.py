@@ -11,10 +11,10 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from agents import rundir  # noqa: E402
-from agents.evaluate import main as evaluate_main  # noqa: E402
-from agents.train import main as train_main  # noqa: E402
-from agents.train import parse_args
+from cpa_gym_agents import rundir  # noqa: E402
+from cpa_gym_agents.evaluation.evaluate import main as evaluate_main  # noqa: E402
+from cpa_gym_agents.training.main import main as train_main  # noqa: E402
+from cpa_gym_agents.training.train import parse_args
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY_PPO = json.dumps({"n_steps": 64, "batch_size": 64, "n_epochs": 1})
@@ -80,7 +80,7 @@ def test_train_cli_rejects_bad_values_before_writing_anything(argv, flag, capsys
 
 
 def test_bad_values_from_a_real_shell_are_one_line_too(tmp_path):
-    for cmd, flag in (([sys.executable, "-m", "agents.evaluate", "--policy", "lqr", "--speeds",
+    for cmd, flag in (([sys.executable, "-m", "cpa_gym_agents", "evaluate", "--policy", "lqr", "--speeds",
                         "-1"], "--speeds"),
                       ([sys.executable, "train.py", "--env-kwargs", '{"dt": -1}', "--out",
                         str(tmp_path / "r")], "--env-kwargs")):
@@ -151,7 +151,7 @@ def test_too_few_timesteps_for_an_off_policy_update_warns(tmp_path, capsys):
 
 
 def test_a_target_speed_outside_the_task_range_warns_with_the_range(capsys):
-    from agents.evaluate import main as evaluate_main
+    from cpa_gym_agents.evaluation.evaluate import main as evaluate_main
 
     assert evaluate_main(["--policy", "passive", "--env", "CPABicycleFullRange-v1",
                           "--speeds", "0.1", "--episodes", "1", "--no-progress"]) == 0
@@ -174,19 +174,19 @@ def test_the_agents_import_from_outside_the_repository(tmp_path):
 def test_the_main_job_trains_the_searched_recipe_and_checks_the_targets(tmp_path, capsys):
     """``python train.py`` with no flags: the full-range task, recipe fast-lin-mirror of
     agents/configs/recipes/full_range.yaml (a symmetric policy), checked against the targets
-    every 100k steps with the seeds agents.seeds checks on (so seed S stops where the
+    every 100k steps with the seeds cpa_gym_agents.selection.seeds checks on (so seed S stops where the
     report's seed S did)."""
     import yaml
 
-    from agents.seeds import _train_argv, load_config
-    from agents.solve import CHECK_SEED
+    from cpa_gym_agents.selection.seeds import _train_argv, load_config
+    from cpa_gym_agents.training.solved import CHECK_SEED
 
     plan = parse_args(["--out", str(tmp_path / "main")])
     assert plan.env_id == "CPABicycleFullRange-v1" and plan.algo == "ppo"
     assert plan.solve_every == 100_000 and plan.solve_episodes == 20
     cfg = load_config(ROOT / "agents/configs/recipes/full_range.yaml")
     recipe = parse_args(_train_argv(cfg, cfg["recipes"]["fast-lin-mirror"], 0, tmp_path / "r"))
-    assert recipe.solve_every == 0                    # agents.seeds adds its own check
+    assert recipe.solve_every == 0                    # cpa_gym_agents.selection.seeds adds its own check
     for field in ("n_envs", "total_timesteps", "env_kwargs", "algo_kwargs", "normalize",
                   "seed", "policy"):
         assert getattr(plan, field) == getattr(recipe, field), field
@@ -217,7 +217,7 @@ def test_the_main_job_trains_the_searched_recipe_and_checks_the_targets(tmp_path
 
 def test_training_stops_at_the_first_check_passed(tmp_path, capsys, monkeypatch):
     """The stop itself, with a check that passes from its second call on."""
-    import agents.solve as solve
+    import cpa_gym_agents.training.solved as solve
 
     calls = []
 
@@ -239,7 +239,7 @@ def test_training_stops_at_the_first_check_passed(tmp_path, capsys, monkeypatch)
 def test_a_resumed_run_keeps_its_earlier_checks(tmp_path, monkeypatch):
     """``--resume`` of a run with checks, into its own directory, from its checkpoint at
     2,048 steps: ``solve.json`` keeps the checks up to there and adds the new ones."""
-    import agents.solve as solve
+    import cpa_gym_agents.training.solved as solve
 
     monkeypatch.setattr(solve.SolveCheck, "__post_init__", lambda self: None)
     monkeypatch.setattr(solve.SolveCheck, "__call__", lambda self, policy: dict(
@@ -257,7 +257,7 @@ def test_a_resumed_run_keeps_its_earlier_checks(tmp_path, monkeypatch):
 def test_train_py_says_what_it_does_before_loading_the_model():
     """The first line of ``python train.py`` is printed before numba, torch or the model is
     imported (they take seconds, and the first run compiles for minutes)."""
-    code = ("import sys; from agents.train import _announce; _announce([]); "
+    code = ("import sys; from cpa_gym_agents.training.main import _announce; _announce([]); "
             "print(sorted(m for m in ('numba', 'torch', 'cpa_gym', 'stable_baselines3') "
             "if m in sys.modules))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,

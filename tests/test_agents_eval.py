@@ -10,17 +10,13 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from agents.baselines import LQRPolicy, PassivePolicy  # noqa: E402
-from agents.evaluate import (  # noqa: E402
-    ATLAS_SPEEDS,
-    BALANCE_MAX_RMS_ROLL_DEG,
-    episode_result,
-    evaluate,
-    summarize,
-)
-from agents.evaluate import main as evaluate_main
-from agents.policies import load_policy  # noqa: E402
-from agents.tasks import make_env, task_info  # noqa: E402
+from cpa_gym_agents.evaluation.atlas import ATLAS_SPEEDS  # noqa: E402
+from cpa_gym_agents.evaluation.evaluate import main as evaluate_main
+from cpa_gym_agents.policies.baselines import LQRPolicy, PassivePolicy  # noqa: E402
+from cpa_gym_agents.policies.loading import load_policy  # noqa: E402
+from cpa_gym_agents.rollouts.episodes import evaluate  # noqa: E402
+from cpa_gym_agents.rollouts.metrics import BALANCE_MAX_RMS_ROLL_DEG, episode_result, summarize  # noqa: E402
+from cpa_gym_agents.tasks import make_env, task_info  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 PRETRAINED = ROOT / "agents" / "pretrained" / "v0" / "ppo"   # a CPABicycle-v0 policy
@@ -170,8 +166,8 @@ def test_progress_bar_counts_every_env_step(task):
 def test_env_id_selects_the_task_for_training_and_evaluation(tmp_path):
     """--env builds the same task everywhere: the SB3 training env (from the registration's
     keywords) starts exactly where the single env of that id does."""
-    from agents.tasks import make_sb3_env
-    from agents.train import parse_args
+    from cpa_gym_agents.tasks import make_sb3_env
+    from cpa_gym_agents.training.train import parse_args
 
     full = "CPABicycleFullRange-v0"
     plan = parse_args(["--env", full, "--out", str(tmp_path / "f")])

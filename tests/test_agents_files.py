@@ -15,10 +15,10 @@ pytest.importorskip("stable_baselines3")
 
 from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
 
-from agents import rundir  # noqa: E402
-from agents.policies import PickleRefusedError, load_policy  # noqa: E402
-from agents.tasks import make_vec_env  # noqa: E402
-from agents.train import parse_args, train  # noqa: E402
+from cpa_gym_agents import rundir  # noqa: E402
+from cpa_gym_agents.policies.loading import PickleRefusedError, load_policy  # noqa: E402
+from cpa_gym_agents.tasks import make_vec_env  # noqa: E402
+from cpa_gym_agents.training.train import parse_args, train  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY_PPO = json.dumps({"n_steps": 64, "batch_size": 64, "n_epochs": 2})

@@ -10,11 +10,12 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from agents.baselines import make_baseline  # noqa: E402
-from agents.evaluate import evaluate, summarize  # noqa: E402
-from agents.policies import load_policy  # noqa: E402
-from agents.solve import FULL_RANGE_GRID, LQR_HIGH  # noqa: E402
-from agents.tasks import make_env  # noqa: E402
+from cpa_gym_agents.policies.baselines import make_baseline  # noqa: E402
+from cpa_gym_agents.policies.loading import load_policy  # noqa: E402
+from cpa_gym_agents.rollouts.episodes import evaluate  # noqa: E402
+from cpa_gym_agents.rollouts.metrics import summarize  # noqa: E402
+from cpa_gym_agents.tasks import make_env  # noqa: E402
+from cpa_gym_agents.training.solved import FULL_RANGE_GRID, LQR_HIGH  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 FULL_RANGE = ROOT / "agents" / "pretrained" / "full-range"

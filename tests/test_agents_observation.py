@@ -12,12 +12,12 @@ pytest.importorskip("stable_baselines3")
 
 from stable_baselines3.common.vec_env import VecFrameStack, VecMonitor  # noqa: E402
 
-from agents.evaluate import evaluate, policy_env_kwargs  # noqa: E402
-from agents.heldout import evaluate_heldout, load_heldout  # noqa: E402
-from agents.policies import load_policy  # noqa: E402
-from agents.tasks import make_sb3_env, make_vec_env  # noqa: E402
-from agents.train import main as train_main  # noqa: E402
-from agents.train import parse_args  # noqa: E402
+from cpa_gym_agents.policies.loading import load_policy  # noqa: E402
+from cpa_gym_agents.rollouts.episodes import evaluate, policy_env_kwargs  # noqa: E402
+from cpa_gym_agents.selection.heldout import evaluate_heldout, load_heldout  # noqa: E402
+from cpa_gym_agents.tasks import make_sb3_env, make_vec_env  # noqa: E402
+from cpa_gym_agents.training.main import main as train_main  # noqa: E402
+from cpa_gym_agents.training.train import parse_args  # noqa: E402
 
 ENV = "CPABicycleFullRange-v0"
 TINY_PPO = {"n_steps": 64, "batch_size": 64, "n_epochs": 1}
@@ -134,7 +134,7 @@ def test_frame_stack_is_validated_and_kept_on_resume(stacked, capsys):
 
 
 def test_the_evaluate_cli_rides_an_observing_policy_and_names_a_conflict(observing, capsys):
-    from agents.evaluate import main as evaluate_main
+    from cpa_gym_agents.evaluation.evaluate import main as evaluate_main
 
     assert evaluate_main(["--policy", str(observing), "--env", ENV, "--episodes", "2",
                           "--env-kwargs", '{"time_limit": 0.4}', "--no-progress"]) == 0

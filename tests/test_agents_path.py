@@ -14,8 +14,8 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from agents.path_eval import evaluate_paths  # noqa: E402
-from agents.policies import load_policy  # noqa: E402
+from cpa_gym_agents.policies.loading import load_policy  # noqa: E402
+from cpa_gym_agents.rollouts.paths import evaluate_paths  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 HIDDEN_SEED = 9_800_000
@@ -64,7 +64,7 @@ def test_path_policy_is_at_or_below_the_baseline_where_the_docs_say(results):
     """The baseline ridden on the same episodes (same seeds, so the same starts)."""
     import gymnasium as gym
 
-    from agents.baselines import make_baseline
+    from cpa_gym_agents.policies.registry import make_baseline
 
     probe = gym.make("CPABicyclePath-v0")
     lqr = make_baseline("path-lqr", probe)

@@ -13,7 +13,7 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from agents.train import parse_args, train  # noqa: E402
+from cpa_gym_agents.training.train import parse_args, train  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 ARGS = ["--timesteps", "1024", "--n-envs", "4", "--checkpoint-every", "512", "--eval-episodes",
@@ -98,7 +98,7 @@ def test_a_resumed_run_with_another_seed_trains_other_weights(tmp_path):
 
 
 def test_lin_schedules_decay_the_learning_rate_to_zero_and_bad_ones_are_refused(tmp_path):
-    from agents.train import UsageError
+    from cpa_gym_agents.training.train import UsageError
 
     hp = {"n_steps": 64, "batch_size": 64, "n_epochs": 1, "learning_rate": "lin_3e-4"}
     args = [*ARGS[:-1], json.dumps(hp), "--timesteps", "256", "--seed", "0"]
@@ -112,7 +112,7 @@ def test_lin_schedules_decay_the_learning_rate_to_zero_and_bad_ones_are_refused(
 
 
 def test_the_foreach_adam_step_trains_the_same_weights_bit_for_bit(tmp_path, monkeypatch):
-    import agents.train as train_mod
+    import cpa_gym_agents.training.train as train_mod
 
     def weights(model, venv):
         w = {k: v.numpy().copy() for k, v in model.policy.state_dict().items()}

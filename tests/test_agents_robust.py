@@ -1,5 +1,5 @@
 """Riding bicycles never seen in training: the committed held-out set, the grid
-mapped onto each bicycle, the nominal and oracle LQR, ``agents.evaluate --params`` and the
+mapped onto each bicycle, the nominal and oracle LQR, ``cpa_gym_agents.evaluation.evaluate --params`` and the
 shipped robust policy."""
 
 from __future__ import annotations
@@ -12,18 +12,18 @@ import sys
 import numpy as np
 import pytest
 
-from agents.baselines import make_baseline
-from agents.evaluate import ATLAS_SPEEDS
-from agents.heldout import (
+from cpa_gym import BicycleParameters
+from cpa_gym.model.linear import characteristic_speeds
+from cpa_gym_agents.evaluation.atlas import ATLAS_SPEEDS
+from cpa_gym_agents.policies.registry import make_baseline
+from cpa_gym_agents.selection.heldout import (
     HELD_OUT_N,
     draw_heldout,
     evaluate_heldout,
     grid_speeds,
     load_heldout,
 )
-from agents.tasks import make_env
-from cpa_gym import BicycleParameters
-from cpa_gym.model.linear import characteristic_speeds
+from cpa_gym_agents.tasks import make_env
 
 FULL = "CPABicycleFullRange-v0"
 
@@ -60,7 +60,7 @@ def test_evaluate_cli_rides_the_bicycle_of_a_params_file(tmp_path):
     f = tmp_path / "bike.json"
     b.save_json(f)
     out = tmp_path / "r.json"
-    r = subprocess.run([sys.executable, "-m", "agents.evaluate", "--policy", "lqr",
+    r = subprocess.run([sys.executable, "-m", "cpa_gym_agents", "evaluate", "--policy", "lqr",
                         "lqr-nominal", "--env", FULL, "--params", str(f), "--episodes", "3",
                         "--no-progress", "--json", str(out)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
@@ -68,7 +68,7 @@ def test_evaluate_cli_rides_the_bicycle_of_a_params_file(tmp_path):
     assert rep["env_kwargs"]["params"]["file"] == str(f)
     assert rep["env_kwargs"]["params"]["wheelbase"] == b.wheelbase
     assert rep["weave_speed"] == pytest.approx(characteristic_speeds(b).weave)
-    bad = subprocess.run([sys.executable, "-m", "agents.evaluate", "--policy", "lqr",
+    bad = subprocess.run([sys.executable, "-m", "cpa_gym_agents", "evaluate", "--policy", "lqr",
                           "--params", str(tmp_path / "missing.json")], capture_output=True,
                          text=True)
     assert bad.returncode == 2 and "--params" in bad.stderr
@@ -85,7 +85,7 @@ def test_shipped_robust_policy_balances_held_out_bicycles():
     rates are each bicycle's own held-out rate at that speed (the docs' evaluation, other
     seeds; for these ten bicycles every one of those rates is 1, so every floor is all 20):
     the test fails for a broken or swapped policy, not by bad luck."""
-    from agents.policies import PRETRAINED_DIR, load_policy
+    from cpa_gym_agents.policies.loading import PRETRAINED_DIR, load_policy
 
     pol = load_policy(PRETRAINED_DIR / "robust")
     assert pol.env_id == "CPABicycleFullRange-v1"

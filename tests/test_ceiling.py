@@ -2,7 +2,7 @@
 roll never reaches the recovery box from a roll that the committed ``recoverable`` report
 (docs/data/recoverable_3s.json and _5s.json, from ``python -m cpa_gym.analysis
 recoverable``) calls
-unrecoverable, and agents.ceiling's measure agrees with a hand-rolled episode."""
+unrecoverable, and cpa_gym_agents.ceilings.roll's measure agrees with a hand-rolled episode."""
 
 import json
 import math
@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.baselines import make_baseline
-from agents.ceiling import largest_recovered_roll, recovered_at_horizon
-from agents.tasks import make_vec_env
 from cpa_gym.analysis.recoverable import SPEED_TOLERANCE, UPRIGHT_BOX
+from cpa_gym_agents.ceilings.roll import largest_recovered_roll, recovered_at_horizon
+from cpa_gym_agents.policies.registry import make_baseline
+from cpa_gym_agents.tasks import make_vec_env
 
 DATA = Path(__file__).resolve().parents[1] / "docs" / "data"
 
@@ -100,7 +100,7 @@ def test_mpc_turns_to_a_commanded_heading_and_holds_it():
     """The MPC predicts the heading with the exact model (``LiftedShooting(heading=True)``):
     commanded 20 deg to the left at 1.2 m/s it turns there, upright, within 4 s."""
     pytest.importorskip("casadi")
-    from agents.tasks import make_env
+    from cpa_gym_agents.tasks import make_env
 
     env = make_env("CPABicycleFullRange-v1", {})
     mpc = make_baseline("mpc", env)

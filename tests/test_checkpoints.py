@@ -1,4 +1,4 @@
-"""``agents.checkpoints``: the best late checkpoint of a run on a check set of bicycles."""
+"""``cpa_gym_agents.selection.checkpoints``: the best late checkpoint of a run on a check set of bicycles."""
 
 from __future__ import annotations
 
@@ -8,11 +8,11 @@ import pickle
 import numpy as np
 import pytest
 
-from agents import rundir
-from agents.checkpoints import candidates, check_checkpoints, main, rank_key
-from agents.heldout import draw_heldout, evaluate_heldout, save_heldout
-from agents.policies import load_policy
-from agents.train import parse_args, train
+from cpa_gym_agents import rundir
+from cpa_gym_agents.policies.loading import load_policy
+from cpa_gym_agents.selection.checkpoints import candidates, check_checkpoints, main, rank_key
+from cpa_gym_agents.selection.heldout import draw_heldout, evaluate_heldout, save_heldout
+from cpa_gym_agents.training.train import parse_args, train
 
 TINY_PPO = json.dumps({"n_steps": 64, "batch_size": 64, "n_epochs": 1})
 
@@ -121,4 +121,4 @@ def test_without_trust_pickle_nothing_is_loaded(tmp_path, capsys):
     assert not (tmp_path / "pwned").exists()
     with pytest.raises(SystemExit):
         main([str(d), "--trust-pickle", "--bicycles", str(tmp_path / "none.json")])
-    assert "agents.heldout --draw" in capsys.readouterr().err
+    assert "cpa_gym_agents.selection.heldout --draw" in capsys.readouterr().err

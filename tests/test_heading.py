@@ -182,7 +182,7 @@ def test_v0_episodes_are_those_recorded_before_v1(case):
     before them (tests/v0_episodes.py says how): bit for bit on the CPU that recorded them,
     to a relative 1e-9 on others, whose C library computes some functions to other last bits
     (a change of the task shows up as a difference of order one)."""
-    from agents.train import cpu_model
+    from cpa_gym_agents.provenance import cpu_model
 
     ref = np.load(V0_BEFORE_V1)
     exact = str(ref["cpu"]) == cpu_model()
@@ -198,13 +198,13 @@ def test_v0_episodes_are_those_recorded_before_v1(case):
 
 # --------------------------------------------------------------------------- the measure
 def _task():
-    from agents.tasks import make_env, task_info
+    from cpa_gym_agents.tasks import make_env, task_info
 
     return task_info(make_env("CPABicycle-v0"))
 
 
 def test_the_measure_fails_a_hand_built_circle_and_passes_a_straight_run():
-    from agents.evaluate import BALANCE_MAX_RMS_HEADING_DEG, episode_result
+    from cpa_gym_agents.rollouts.metrics import BALANCE_MAX_RMS_HEADING_DEG, episode_result
 
     task = _task()
     n = task.max_steps
@@ -234,9 +234,9 @@ def test_the_measure_fails_a_hand_built_circle_and_passes_a_straight_run():
 
 
 def test_evaluate_judges_v0_against_the_heading_at_reset_and_v1_against_the_command():
-    from agents.baselines import LQRPolicy
-    from agents.evaluate import evaluate
-    from agents.tasks import make_env
+    from cpa_gym_agents.policies.baselines import LQRPolicy
+    from cpa_gym_agents.rollouts.episodes import evaluate
+    from cpa_gym_agents.tasks import make_env
 
     class Circle(LQRPolicy):
         """The heading LQR tracking a heading that turns at 10 deg/s: upright circling."""
@@ -254,9 +254,9 @@ def test_evaluate_judges_v0_against_the_heading_at_reset_and_v1_against_the_comm
 
 
 def evaluate_lqr(env_id, options, speeds=(1.2, 3.0), episodes=4):
-    from agents.baselines import make_baseline
-    from agents.evaluate import evaluate
-    from agents.tasks import make_env
+    from cpa_gym_agents.policies.registry import make_baseline
+    from cpa_gym_agents.rollouts.episodes import evaluate
+    from cpa_gym_agents.tasks import make_env
 
     return evaluate(make_baseline("lqr", make_env(env_id)), episodes, 100, None, list(speeds),
                     env_id=env_id, options=options)
@@ -275,9 +275,9 @@ def test_linearised_yaw_rate_is_the_kinematic_one():
 
 
 def test_lqr_holds_the_heading_at_reset_on_v0_by_integrating_the_yaw_rate():
-    from agents.baselines import make_baseline
-    from agents.evaluate import evaluate
-    from agents.tasks import make_env
+    from cpa_gym_agents.policies.registry import make_baseline
+    from cpa_gym_agents.rollouts.episodes import evaluate
+    from cpa_gym_agents.tasks import make_env
 
     res = evaluate(make_baseline("lqr", make_env("CPABicycle-v0")), 6, 7, {"init_roll": 0.1},
                    [2.5], env_id="CPABicycle-v0")
@@ -291,9 +291,9 @@ def test_lqr_holds_the_heading_at_reset_on_v0_by_integrating_the_yaw_rate():
 
 
 def test_the_lqr_closed_loop_with_its_heading_column_is_stable_at_every_grid_speed():
-    from agents.baselines import LQRPolicy
-    from agents.tasks import make_env
     from cpa_gym.model.linear import heading_system
+    from cpa_gym_agents.policies.baselines import LQRPolicy
+    from cpa_gym_agents.tasks import make_env
 
     pol = LQRPolicy.from_env(make_env(V1))
     for chi, K in zip(pol.chi_grid, pol.gains):

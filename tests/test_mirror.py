@@ -1,4 +1,4 @@
-"""Left-right symmetric policies (agents.mirror): exact by construction, kept by the safe
+"""Left-right symmetric policies (cpa_gym_agents.policies.mirror): exact by construction, kept by the safe
 format, and the mirror they assume is the environment's own symmetry."""
 
 import json
@@ -10,13 +10,13 @@ import pytest
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 
 import cpa_gym  # noqa: F401
-from agents.mirror import ACTION_SIGNS, MirrorRunningMeanStd, obs_signs
-from agents.policies import PRETRAINED_DIR, load_policy
-from agents.symmetrize import main as symmetrize_main
-from agents.symmetrize import symmetric_statistics, symmetrize
-from agents.train import main as train_main
 from cpa_gym.envs import OBS_NAMES
 from cpa_gym.envs.path import path_obs_names
+from cpa_gym_agents.policies.loading import PRETRAINED_DIR, load_policy
+from cpa_gym_agents.policies.mirror import ACTION_SIGNS, MirrorRunningMeanStd, obs_signs
+from cpa_gym_agents.policies.symmetrize import main as symmetrize_main
+from cpa_gym_agents.policies.symmetrize import symmetric_statistics, symmetrize
+from cpa_gym_agents.training.main import main as train_main
 
 
 @pytest.fixture(scope="module")
@@ -163,8 +163,8 @@ def test_a_mirror_policy_is_not_warm_started_into_a_plain_one():
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from agents.tasks import make_sb3_env
-    from agents.warmstart import init_from
+    from cpa_gym_agents.tasks import make_sb3_env
+    from cpa_gym_agents.training.warmstart import init_from
 
     venv = VecNormalize(make_sb3_env("CPABicycleFullRange-v1", 2, 0))
     model = PPO("MlpPolicy", venv, seed=0, device="cpu",

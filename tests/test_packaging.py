@@ -13,6 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import cpa_gym
+
 ROOT = Path(__file__).resolve().parents[1]
 SOURCES = ("pyproject.toml", "README.md", "train.py", "cpa_gym", "agents")
 _JUNK = shutil.ignore_patterns("__pycache__", "*.pyc", "*.nbi", "*.nbc", "*.egg-info")
@@ -44,22 +46,27 @@ def test_wheel_holds_the_shipped_policy_configs_and_entry_points(wheel):
                                                 "v0/full-range", "v0/robust")
                for f in ("policy.json", "policy.npz", "normalize.npz", "meta.json")]
     for f in (*shipped, "heldout/bicycles.json", "pretrained/README.md", "configs/ppo.yaml",
-              "configs/sac.yaml", "configs/td3.yaml", "train.py", "evaluate.py", "rundir.py",
-              "export.py"):
+              "configs/sac.yaml", "configs/td3.yaml", "training/train.py",
+              "evaluation/evaluate.py", "rundir.py", "policies/export.py", "__main__.py"):
         assert f"cpa_gym_agents/{f}" in names, f
     # No shipped policy is a pickle.
     pickles = [n for n in names if n.startswith("cpa_gym_agents/pretrained/")
                and n.endswith((".zip", ".pkl", ".pt", ".pth"))]
     assert pickles == [], pickles
     top = {n.split("/")[0] for n in names}
-    assert top == {"cpa_gym", "cpa_gym_agents", "cpa_gym-0.1.0.dist-info"}, top  # no "agents"
-    # pyproject lists cpa_gym's subpackages by hand: every one of them must be in the wheel.
+    dist_info = f"cpa_gym-{cpa_gym.__version__}.dist-info"
+    assert top == {"cpa_gym", "cpa_gym_agents", dist_info}, top  # no "agents"
+    # pyproject lists the subpackages by hand: every one of them must be in the wheel.
     for init in (ROOT / "cpa_gym").rglob("__init__.py"):
         rel = init.relative_to(ROOT).as_posix()
         assert rel in names, f"{rel} missing: add its package to [tool.setuptools] packages"
-    entry = zipfile.ZipFile(wheel).read("cpa_gym-0.1.0.dist-info/entry_points.txt").decode()
-    assert "cpa-gym-train = cpa_gym_agents.train:main" in entry
-    assert "cpa-gym-evaluate = cpa_gym_agents.evaluate:main" in entry
+    for init in (ROOT / "agents").rglob("__init__.py"):
+        rel = "cpa_gym_agents/" + init.relative_to(ROOT / "agents").as_posix()
+        assert rel in names, f"{rel} missing: add its package to [tool.setuptools] packages"
+    entry = zipfile.ZipFile(wheel).read(f"{dist_info}/entry_points.txt").decode()
+    assert "cpa-gym-agents = cpa_gym_agents.__main__:main" in entry
+    assert "cpa-gym-train = cpa_gym_agents.training.main:main" in entry
+    assert "cpa-gym-evaluate = cpa_gym_agents.evaluation.evaluate:main" in entry
 
 
 @pytest.mark.slow
@@ -94,7 +101,7 @@ print(json.dumps(out))
     assert r.returncode == 0, r.stderr
     import torch
 
-    from agents import load_policy
+    from cpa_gym_agents import load_policy
 
     got = json.loads(r.stdout)
     threads = torch.get_num_threads()
@@ -106,8 +113,8 @@ print(json.dumps(out))
     finally:
         torch.set_num_threads(threads)
 
-    for cmd in ([sys.executable, "-m", "cpa_gym_agents.train", "--help"],
-                [sys.executable, "-m", "cpa_gym_agents.evaluate", "--help"],
+    for cmd in ([sys.executable, "-m", "cpa_gym_agents", "train", "--help"],
+                [sys.executable, "-m", "cpa_gym_agents", "evaluate", "--help"],
                 [str(site / "bin" / "cpa-gym-train"), "--help"]):
         r = subprocess.run(cmd, capture_output=True, text=True, cwd=elsewhere, env=env,
                            timeout=600)

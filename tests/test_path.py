@@ -112,7 +112,7 @@ def _ride(env, policy, seed, options):
 
 
 def test_end_reasons():
-    from cpa_gym_agents.baselines import make_baseline
+    from cpa_gym_agents.policies.registry import make_baseline
 
     env = gym.make(ENV_ID, course="straight")
     lqr = make_baseline("path-lqr", env)
@@ -234,8 +234,8 @@ def test_time_limit_follows_the_target_speed():
 
 # --------------------------------------------------------------------------- agents
 def test_path_lqr_follows_the_circle_at_low_speed():
-    from cpa_gym_agents.baselines import make_baseline
-    from cpa_gym_agents.path_eval import evaluate_path
+    from cpa_gym_agents.policies.registry import make_baseline
+    from cpa_gym_agents.rollouts.paths import evaluate_path
 
     env = gym.make(ENV_ID)
     r = evaluate_path(make_baseline("path-lqr", env), "circle", 0.8, 4, 123)
@@ -250,8 +250,9 @@ def test_warm_start_acts_as_its_source_on_shared_observations(tmp_path):
     from stable_baselines3.common.vec_env import VecNormalize
 
     from cpa_gym.envs.sb3 import make_sb3_vec_env
-    from cpa_gym_agents.policies import PRETRAINED_DIR, load_policy
-    from cpa_gym_agents.warmstart import column_map, init_from, obs_names_of
+    from cpa_gym_agents.policies.loading import PRETRAINED_DIR, load_policy
+    from cpa_gym_agents.tasks import obs_names_of
+    from cpa_gym_agents.training.warmstart import column_map, init_from
 
     src_dir = PRETRAINED_DIR / "base" / "full-range"
     source = load_policy(src_dir)
@@ -283,9 +284,13 @@ def test_init_from_the_same_task_keeps_the_return_statistics():
     from stable_baselines3.common.vec_env import VecNormalize
 
     from cpa_gym.envs.sb3 import make_sb3_vec_env
-    from cpa_gym_agents.mirror import MirrorActorCriticPolicy, mirror_normalizer, obs_signs
-    from cpa_gym_agents.policies import PRETRAINED_DIR, load_policy
-    from cpa_gym_agents.warmstart import WARM_COUNT, init_from
+    from cpa_gym_agents.policies.loading import PRETRAINED_DIR, load_policy
+    from cpa_gym_agents.policies.mirror import (
+        MirrorActorCriticPolicy,
+        mirror_normalizer,
+        obs_signs,
+    )
+    from cpa_gym_agents.training.warmstart import WARM_COUNT, init_from
 
     src_dir = PRETRAINED_DIR / "path"
     norm = np.load(src_dir / "normalize.npz")
@@ -323,7 +328,7 @@ def test_init_from_the_same_task_keeps_the_return_statistics():
 def test_evaluate_cli_runs_the_path_evaluation(capsys, tmp_path):
     import json
 
-    from cpa_gym_agents.evaluate import main
+    from cpa_gym_agents.evaluation.evaluate import main
 
     out = tmp_path / "path.json"
     assert main(["--env", ENV_ID, "--policy", "path-lqr", "--course", "lane-change",
@@ -340,8 +345,8 @@ def test_evaluate_cli_runs_the_path_evaluation(capsys, tmp_path):
 def test_path_evaluations_give_a_policy_the_preview_it_observes():
     """A policy trained with a longer preview is ridden in an environment that shows it,
     by the table (``evaluate_paths``) and by the optimum's rides alike."""
-    from agents.path_ceiling import ride
-    from agents.path_eval import evaluate_paths
+    from cpa_gym_agents.ceilings.paths import ride
+    from cpa_gym_agents.rollouts.paths import evaluate_paths
 
     class Still:
         env_kwargs = {"preview": (1.0, 2.0, 4.0, 8.0)}
@@ -363,7 +368,7 @@ def test_path_evaluations_give_a_policy_the_preview_it_observes():
 
 
 def test_init_from_is_checked(tmp_path):
-    from cpa_gym_agents.train import parse_args
+    from cpa_gym_agents.training.train import parse_args
 
     with pytest.raises(SystemExit):
         parse_args(["--env", ENV_ID, "--init-from", str(tmp_path), "--out",
@@ -373,8 +378,8 @@ def test_init_from_is_checked(tmp_path):
 def test_init_from_a_policy_with_a_longer_preview(tmp_path):
     """A fine-tune of a policy trained with a longer preview, on that preview, copies every
     weight: the source's observation is built with the preview of its own meta.json."""
-    from cpa_gym_agents.policies import load_policy
-    from cpa_gym_agents.train import main as train_main
+    from cpa_gym_agents.policies.loading import load_policy
+    from cpa_gym_agents.training.main import main as train_main
 
     kw = json.dumps({"preview": [1.0, 2.0, 4.0, 8.0]})
     common = ["--env", ENV_ID, "--env-kwargs", kw, "--n-envs", "4", "--timesteps", "256",

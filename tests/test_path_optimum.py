@@ -67,7 +67,7 @@ def test_bad_input_is_refused_with_the_reason():
 
 
 def _solve(course, speed, intervals, length):
-    from agents.path_ceiling import _load, ride
+    from cpa_gym_agents.ceilings.paths import _load, ride
 
     env = gym.make(ENV_ID)
     cfg = env.unwrapped.cfg
@@ -155,7 +155,7 @@ def test_a_published_ride_is_ridden_again_from_its_own_start():
     included: path-lqr's ride of the circle at 1.5 m/s from -3 deg comes out as published."""
     import copy
 
-    from agents.path_ceiling import reride_rows
+    from cpa_gym_agents.ceilings.paths import reride_rows
 
     row = next(r for r in _published("path_optimum_roll3.json")["rows"]
                if (r["course"], r["speed"]) == ("circle", 1.5))

@@ -21,17 +21,17 @@ import torch  # noqa: E402
 from stable_baselines3 import PPO, SAC, TD3  # noqa: E402
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize  # noqa: E402
 
-from agents import rundir  # noqa: E402
-from agents.export import export_policy, policy_spec  # noqa: E402
-from agents.export import main as export_main
-from agents.policies import (  # noqa: E402
+from cpa_gym_agents import rundir  # noqa: E402
+from cpa_gym_agents.policies.export import export_policy, policy_spec  # noqa: E402
+from cpa_gym_agents.policies.export import main as export_main
+from cpa_gym_agents.policies.loading import (  # noqa: E402
     PRETRAINED_DIR,
     PickleRefusedError,
     _observation_of,
     load_policy,
     shipped_policies,
 )
-from agents.tasks import make_sb3_env, make_vec_env  # noqa: E402
+from cpa_gym_agents.tasks import make_sb3_env, make_vec_env  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = "CPABicycle-v0"
@@ -261,7 +261,7 @@ def _planted_run(d: Path) -> tuple[Path, Path, Path]:
 
 
 def test_a_planted_pickle_is_refused_with_the_reason_and_runs_nothing(tmp_path, capsys):
-    from agents.heldout import main as heldout_main
+    from cpa_gym_agents.selection.heldout import main as heldout_main
 
     run, stats_marker, model_marker = _planted_run(tmp_path / "planted")
     for path in (run, run / rundir.MODEL, run / "model", rundir.checkpoint_model(run, 100),
@@ -270,7 +270,7 @@ def test_a_planted_pickle_is_refused_with_the_reason_and_runs_nothing(tmp_path, 
             with pytest.raises(PickleRefusedError) as e:
                 load_policy(path, normalize=normalize)
             msg = str(e.value)
-            for words in ("is a pickle", "runs whatever code it holds", "python -m agents.export",
+            for words in ("is a pickle", "runs whatever code it holds", "python -m cpa_gym_agents export",
                           "trust_pickle=True", "--trust-pickle"):
                 assert words in msg, (words, msg)
             assert isinstance(e.value, ValueError)
@@ -315,7 +315,7 @@ def test_sb3_files_load_only_when_trusted_and_say_how_to_convert(ppo_run, tmp_pa
     lone.mkdir()
     for f in (rundir.MODEL, rundir.STATS, rundir.META):
         shutil.copy(run / f, lone / f)
-    with pytest.raises(PickleRefusedError, match=f"python -m agents.export {lone}`"):
+    with pytest.raises(PickleRefusedError, match=f"python -m cpa_gym_agents export {lone}`"):
         load_policy(lone)
     pol = load_policy(lone, trust_pickle=True)
     assert pol.pickled and pol.env_id == ENV
@@ -362,7 +362,7 @@ def test_a_stale_export_is_an_error_not_the_older_policy(ppo_run, tmp_path):
     export_policy(src, check=0)
     other, _ = _save_sb3_run(tmp_path / "other", "ppo")
     shutil.copy(tmp_path / "other" / rundir.MODEL, src / rundir.MODEL)   # a rerun's model
-    with pytest.raises(ValueError, match="exported from another model.zip.*agents.export"):
+    with pytest.raises(ValueError, match="exported from another model.zip.*cpa_gym_agents.policies.export"):
         load_policy(src)
     export_policy(src)
     assert not load_policy(src).pickled
@@ -411,7 +411,7 @@ def test_observation_widths_of_every_task():
 
 
 def test_train_py_export_flag_is_validated_before_anything_is_written(tmp_path, capsys):
-    from agents.train import parse_args
+    from cpa_gym_agents.training.train import parse_args
 
     full = tmp_path / "full"
     full.mkdir()

@@ -1,5 +1,5 @@
-"""Recipes judged by their time to solve: the targets as one check (agents.solve), recipes
-over seeds (agents.seeds) and the Optuna search (agents.search), end to end on tiny budgets."""
+"""Recipes judged by their time to solve: the targets as one check (cpa_gym_agents.training.solved), recipes
+over seeds (cpa_gym_agents.selection.seeds) and the Optuna search (cpa_gym_agents.selection.search), end to end on tiny budgets."""
 
 import json
 from pathlib import Path
@@ -9,9 +9,9 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from agents.seeds import iqm_interval, load_config  # noqa: E402
-from agents.seeds import main as seeds_main
-from agents.solve import LQR_HIGH, meets_targets  # noqa: E402
+from cpa_gym_agents.selection.seeds import iqm_interval, load_config  # noqa: E402
+from cpa_gym_agents.selection.seeds import main as seeds_main
+from cpa_gym_agents.training.solved import LQR_HIGH, meets_targets  # noqa: E402
 
 TINY = """
 name: tiny
@@ -58,7 +58,7 @@ def test_every_shipped_recipe_names_its_learning_rate_and_network(path):
 
 
 def test_a_fine_tuning_recipe_starts_from_its_policy():
-    from agents.seeds import _train_argv
+    from cpa_gym_agents.selection.seeds import _train_argv
 
     argv = _train_argv({"env": "CPABicycleFullRange-v1", "timesteps": 10, "train_env_kwargs": {}},
                        {"init_from": "agents/pretrained/full-range"}, 3, "out")
@@ -92,7 +92,7 @@ def test_seeds_and_search_run_end_to_end(tmp_path, capsys):
         assert [h["steps"] for h in solve["history"]] == [1024, 2048]
         assert (out / f"small-seed{r['seed']}" / "solve_best" / "model.zip").is_file()
     assert "solved 0/2 seeds" in text
-    from agents.search import main as search_main
+    from cpa_gym_agents.selection.search import main as search_main
 
     ref = {"n_envs": 16, "n_steps": 64, "minibatches": 1, "width": 64, "learning_rate": 3e-4,
            "lr_schedule": "linear", "torch_threads": 1, "n_epochs": 3, "gamma": 0.99}

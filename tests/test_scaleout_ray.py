@@ -1,6 +1,6 @@
 """Ray: a Tune sweep of train.py runs that finishes, is interrupted and
 resumes without redoing finished trials; RLlib PPO through the native vector env, exported
-to a policy agents.evaluate reads."""
+to a policy cpa_gym_agents.evaluation.evaluate reads."""
 
 import json
 import math
@@ -25,7 +25,7 @@ SMOKE = ROOT / "agents" / "configs" / "sweeps" / "smoke.yaml"
 def _sweep(args, **kw):
     env = dict(os.environ, OMP_NUM_THREADS="1", RAY_ADDRESS="")
     env.pop("RAY_ADDRESS")
-    return subprocess.Popen([sys.executable, "-m", "agents.sweep", *args], cwd=ROOT, env=env,
+    return subprocess.Popen([sys.executable, "-m", "cpa_gym_agents", "sweep", *args], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
 
 
@@ -97,8 +97,8 @@ def test_sweep_smoke_config_runs_concurrently(tmp_path):
 def test_rllib_ppo_two_iterations_export_evaluates(tmp_path, capsys):
     import ray
 
-    from agents import rllib_ppo
-    from agents.evaluate import main as evaluate_main
+    from cpa_gym_agents.scaleout import rllib as rllib_ppo
+    from cpa_gym_agents.evaluation.evaluate import main as evaluate_main
 
     out = tmp_path / "rllib"
     try:

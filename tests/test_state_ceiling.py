@@ -1,4 +1,4 @@
-"""agents.state_ceiling: the ceiling on an evaluation's own initial states. The states are
+"""cpa_gym_agents.ceilings.states: the ceiling on an evaluation's own initial states. The states are
 the evaluation's, a certificate is a ride that ends in the recovery box, and no controller
 ends upright from a state the committed report calls unrecoverable."""
 
@@ -9,17 +9,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.baselines import make_baseline
-from agents.episodes import evaluate
-from agents.state_ceiling import (
+from cpa_gym.analysis.recoverable import RIDE_STATES, in_recovery_box
+from cpa_gym_agents.ceilings.states import (
     ceiling_rows,
     certified,
     format_ceiling_table,
     initial_states,
     ride_torques,
 )
-from agents.tasks import make_env, make_vec_env
-from cpa_gym.analysis.recoverable import RIDE_STATES, in_recovery_box
+from cpa_gym_agents.policies.registry import make_baseline
+from cpa_gym_agents.rollouts.episodes import evaluate
+from cpa_gym_agents.tasks import make_env, make_vec_env
 
 ROOT = Path(__file__).resolve().parents[1]
 REPORT = ROOT / "docs" / "data" / "ceiling_states_20deg.json"
@@ -113,7 +113,7 @@ def test_no_controller_ends_upright_where_the_report_says_unrecoverable():
     """The ceiling is at least every controller's upright rate on the same states: a
     controller that ends upright from a state the optimiser gave up on means a false
     verdict (or a recovery slower than the horizon)."""
-    from agents.cli import make_policy
+    from cpa_gym_agents.policies.registry import make_policy
 
     rep = _report()
     speeds = [float(v) for v in rep["by_speed"]]
@@ -131,8 +131,8 @@ def test_no_controller_ends_upright_where_the_report_says_unrecoverable():
 
 
 def test_the_atlas_gains_the_ceiling_and_flags_a_controller_above_it(tmp_path):
-    from agents.atlas import atlas, atlas_plot
-    from agents.state_ceiling import load_reports, state_ceiling
+    from cpa_gym_agents.ceilings.states import load_reports, state_ceiling
+    from cpa_gym_agents.evaluation.atlas import atlas, atlas_plot
 
     venv = make_vec_env(ENV, 1, {})
     lqr = make_baseline("lqr", venv)
@@ -158,8 +158,8 @@ def test_the_atlas_gains_the_ceiling_and_flags_a_controller_above_it(tmp_path):
 
 
 def test_evaluate_prints_the_ceiling_of_merged_reports(tmp_path, capsys):
-    from agents.evaluate import main
-    from agents.state_ceiling import state_ceiling
+    from cpa_gym_agents.ceilings.states import state_ceiling
+    from cpa_gym_agents.evaluation.evaluate import main
 
     venv = make_vec_env(ENV, 1, {})
     lqr = make_baseline("lqr", venv)
@@ -186,10 +186,10 @@ def test_evaluate_prints_the_ceiling_of_merged_reports(tmp_path, capsys):
 
 
 def test_the_committed_mpc_runs_end_upright_exactly_where_the_ceiling_says():
-    """``docs/data/mpc_20deg.json`` (``agents.evaluate --policy mpc`` on some of the same
+    """``docs/data/mpc_20deg.json`` (``cpa_gym_agents.evaluation.evaluate --policy mpc`` on some of the same
     starts, merged with ``--compare ... --json``): the MPC, an independent method, ends
     upright from every start the ceiling calls recoverable and from none of the others."""
-    from agents.reports import read_report
+    from cpa_gym_agents.evaluation.reports import read_report
 
     path = ROOT / "docs" / "data" / "mpc_20deg.json"
     if not path.exists():

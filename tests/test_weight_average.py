@@ -1,4 +1,4 @@
-"""``agents.weight_average``: the mean of a run's checkpoint weights, read without running a
+"""``cpa_gym_agents.selection.averaging``: the mean of a run's checkpoint weights, read without running a
 pickle, written in the safe format."""
 
 from __future__ import annotations
@@ -13,9 +13,14 @@ import numpy as np
 import pytest
 import torch
 
-from agents import rundir
-from agents.policies import PRETRAINED_DIR, load_policy
-from agents.weight_average import average_weights, checkpoint_weights, main, weight_average
+from cpa_gym_agents import rundir
+from cpa_gym_agents.policies.loading import PRETRAINED_DIR, load_policy
+from cpa_gym_agents.selection.averaging import (
+    average_weights,
+    checkpoint_weights,
+    main,
+    weight_average,
+)
 
 
 def _zip_with(path, payload: bytes):
@@ -116,4 +121,4 @@ def test_bad_arguments_say_what_is_wrong(run, tmp_path, capsys):
     assert not (tmp_path / "z" / rundir.POLICY_JSON).exists()    # nothing loadable left
     (d / rundir.POLICY_JSON).unlink()
     assert main([str(d), "--steps", "1000", "--out", str(tmp_path / "y")]) == 2
-    assert "agents.export" in capsys.readouterr().err
+    assert "cpa_gym_agents.policies.export" in capsys.readouterr().err

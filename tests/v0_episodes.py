@@ -5,7 +5,7 @@ Recorded with ``python tests/v0_episodes.py tests/data/v0_episodes_before_v1.npz
 checkout of 95c16b7^ (the commit before the -v1 tasks; ``PYTHONPATH`` set to that checkout),
 on a 2-core Intel Xeon @ 2.00 GHz (family 6 model 85, AVX-512), numba 0.68.1. Arrays instead
 of a hash because the last bits differ between CPUs (glibc picks its libm routines by the
-CPU's features): the file records the CPU (``cpu``, ``agents.train.cpu_model``), and the test
+CPU's features): the file records the CPU (``cpu``, ``cpa_gym_agents.provenance.cpu_model``), and the test
 asks for the same bits on that CPU and a relative 1e-9 on others.
 """
 import sys
@@ -55,7 +55,7 @@ def episodes(env_id, kw, seed=7, n_steps=200, n_envs=3):
 
 def record(path) -> int:
     """Write every case's arrays to ``path`` (npz); returns how many numbers."""
-    from agents.train import cpu_model
+    from cpa_gym_agents.provenance import cpu_model
 
     out = {"cpu": np.array(cpu_model())}
     for name, kw in CASES.items():

@@ -33,7 +33,7 @@ from ..model.bicycle import (
 )
 from ..model.linear import CharacteristicSpeeds, characteristic_speeds
 from ..model.speeds import speeds_of
-from ..params import BicycleParameters
+from ..params import BicycleParameters, as_parameters
 
 __all__ = ["TaskConfig", "EpisodeBicycle", "OBS_NAMES", "N_OBS", "BALANCE_OBS_NAMES",
            "N_BALANCE_OBS", "PARAM_OBS_NAMES", "RESET_OPTION_KEYS", "HEADING_OPTION_KEYS",
@@ -168,7 +168,7 @@ def weave_speed(params: BicycleParameters | str | None = None,
                 steer_axis: str = "consistent") -> float:
     """Weave (lowest self-stable) forward speed in m/s, ``(R + r) * chi_dot_weave``;
     ``inf`` if upright running is never self-stable. Cached per parameter set."""
-    return characteristic_speeds(checks.parameters(params),
+    return characteristic_speeds(as_parameters(params),
                                  checks.steer_axis(steer_axis)).weave
 
 
@@ -354,7 +354,7 @@ class TaskConfig:
         object.__setattr__(self, name, value)       # frozen dataclass: only while building
 
     def _set_bicycle(self):
-        params = checks.parameters(self.params)
+        params = as_parameters(self.params)
         self._set("params", params)
         checks.steer_axis(self.steer_axis)
         bike = CPABicycle(params, self.steer_axis)

@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 
 from .. import checks
-from ..params import KERNEL_INDEX, BicycleParameters
+from ..params import KERNEL_INDEX, BicycleParameters, as_parameters
 from . import _kernel
 
 __all__ = ["CPABicycle", "STATE_NAMES", "N_STATE", "Status", "state_derivative_into",
@@ -196,7 +196,7 @@ class CPABicycle:
 
     def __init__(self, params: BicycleParameters | str | None = None,
                  steer_axis: str = "consistent"):
-        params = checks.parameters(params, prefix="")
+        params = as_parameters(params, prefix="")
         checks.steer_axis(steer_axis)
         self.params = params
         self.steer_axis = steer_axis

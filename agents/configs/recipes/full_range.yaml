@@ -1,5 +1,5 @@
 # PPO recipes for CPABicycleFullRange-v1, judged by their time to solve (agents.solve's
-# targets): python -m agents.seeds agents/configs/recipes/full_range.yaml --seeds 5
+# targets): python -m cpa_gym_agents seeds agents/configs/recipes/full_range.yaml --seeds 5
 name: full_range
 env: CPABicycleFullRange-v1
 # The training variant of the task (agents.tasks.TRAINING_ENV_KWARGS): 25 deg starts and a
@@ -23,7 +23,7 @@ recipes:
   # of half the width (a quarter of the update's multiply-adds)
   mid: {n_envs: 64, hyperparams: {n_steps: 64, batch_size: 1024, n_epochs: 10,
                                    learning_rate: 3.0e-4, policy_kwargs: {net_arch: [128, 128], log_std_init: -1.5}}}
-  # trial 9 of the Optuna search (python -m agents.search agents/configs/recipes/full_range.yaml
+  # trial 9 of the Optuna search (python -m cpa_gym_agents search agents/configs/recipes/full_range.yaml
   # --trials 16 --seed 28 ...; docs/agents.md): 64 envs x 16 steps, 8 minibatches of 128,
   # 3 epochs, a constant learning rate of 2e-3, 64 x 64
   fast: {n_envs: 64, hyperparams: {n_steps: 16, batch_size: 128, n_epochs: 3,

@@ -1,5 +1,5 @@
 # The full-range recipes of full_range.yaml with a budget long enough to solve
-# CPABicycleFullRange-v1 (3M steps): python -m agents.seeds agents/configs/recipes/full_range_long.yaml
+# CPABicycleFullRange-v1 (3M steps): python -m cpa_gym_agents seeds agents/configs/recipes/full_range_long.yaml
 name: full_range_long
 env: CPABicycleFullRange-v1
 train_env_kwargs: {init_roll: 0.436332, heading_command: random, heading_interval: 5.0,

@@ -1,7 +1,7 @@
 # Fine-tuning the shipped full-range policy to turn at speed: the training variant with the
 # upright term's scale growing with the target above 1.2 m/s (TaskConfig upright_speed), and
 # the turning target (+-45 deg, >= 95 % from 0.8 m/s) added to the checks:
-#   python -m agents.seeds agents/configs/recipes/full_range_turns.yaml --seeds 2
+#   python -m cpa_gym_agents seeds agents/configs/recipes/full_range_turns.yaml --seeds 2
 name: full_range_turns
 env: CPABicycleFullRange-v1
 train_env_kwargs: {init_roll: 0.436332, heading_command: random, heading_interval: 5.0,

@@ -1,7 +1,7 @@
 # A hyperparameter grid: 3 learning rates x 2 clip ranges x 3 seeds on the default task,
 # 200k steps a run (the grid keys override agents/configs/ppo.yaml's block, like
 # train.py --hyperparams).
-#   python -m agents.sweep agents/configs/sweeps/ppo_lr.yaml
+#   python -m cpa_gym_agents sweep agents/configs/sweeps/ppo_lr.yaml
 name: ppo-lr
 algo: ppo
 tasks: [CPABicycle-v0]

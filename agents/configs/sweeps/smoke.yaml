@@ -1,5 +1,5 @@
 # A 2-trial sweep small enough for a test (tests/test_scaleout_ray.py runs exactly this):
-#   python -m agents.sweep agents/configs/sweeps/smoke.yaml --out runs/sweeps/smoke
+#   python -m cpa_gym_agents sweep agents/configs/sweeps/smoke.yaml --out runs/sweeps/smoke
 name: smoke
 algo: ppo
 tasks: [CPABicycle-v0]
