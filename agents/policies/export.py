@@ -46,14 +46,12 @@ from cpa_gym.checks import is_integer
 from .. import rundir
 from ..provenance import policy_versions
 from .algos import ALGOS, MIRROR_POLICY, algo_class
-from .loading import (
+from .loading import SB3Policy, _load_pickled, load_policy
+from .safe_format import (
     ACTIVATIONS,
     FORMAT,
     FORMAT_VERSION,
     POLICY_CLASS,
-    SB3Policy,
-    _load_pickled,
-    load_policy,
     normalize_arrays,
     policy_class_name,
     sha256_of,

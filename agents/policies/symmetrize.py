@@ -41,8 +41,9 @@ from ..provenance import policy_versions
 from ..tasks import make_env, obs_names_of
 from .algos import MIRROR_POLICY
 from .export import _write_json, _write_npz, check_observations
-from .loading import FORMAT, POLICY_CLASS, load_policy, sha256_of
+from .loading import load_policy
 from .mirror import ACTION_SIGNS, obs_signs
+from .safe_format import FORMAT, POLICY_CLASS, sha256_of
 
 __all__ = ["TOLERANCE", "symmetric_statistics", "symmetrize", "main"]
 

@@ -41,7 +41,8 @@ from cpa_gym.checks import is_integer
 
 from .. import rundir
 from ..policies.export import _write_json, _write_npz
-from ..policies.loading import FORMAT, load_policy, sha256_of
+from ..policies.loading import load_policy
+from ..policies.safe_format import FORMAT, sha256_of
 from ..provenance import policy_versions
 
 __all__ = ["checkpoint_weights", "average_weights", "weight_average", "main"]
