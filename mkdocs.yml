@@ -22,6 +22,7 @@ nav:
   - Agents and results: agents.md
   - Following a path: paths.md
   - Agents on the -v0 tasks: agents-v0.md
+  - How the shipped policies were chosen: selection.md
   - Benchmarks: benchmarks.md
   - Scaling out: scaling.md
   - Reliability and security: reliability.md
