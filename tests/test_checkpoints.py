@@ -121,4 +121,4 @@ def test_without_trust_pickle_nothing_is_loaded(tmp_path, capsys):
     assert not (tmp_path / "pwned").exists()
     with pytest.raises(SystemExit):
         main([str(d), "--trust-pickle", "--bicycles", str(tmp_path / "none.json")])
-    assert "cpa_gym_agents.selection.heldout --draw" in capsys.readouterr().err
+    assert "python -m cpa_gym_agents heldout --draw" in capsys.readouterr().err

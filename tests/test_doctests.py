@@ -18,12 +18,12 @@ def _modules(package: str) -> list[str]:
     return [n for n in names if n not in GENERATED]
 
 
-MODULES = _modules("cpa_gym") + _modules("agents")
+MODULES = _modules("cpa_gym") + _modules("cpa_gym_agents")
 
 
 @pytest.mark.parametrize("name", MODULES)
 def test_docstring_examples(name):
-    if name.startswith("agents"):
+    if name.startswith("cpa_gym_agents"):
         pytest.importorskip("stable_baselines3")
     module = importlib.import_module(name)
     finder = doctest.DocTestFinder(exclude_empty=True)

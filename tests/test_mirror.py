@@ -93,6 +93,7 @@ def test_every_tasks_observations_have_a_mirror_image():
 @pytest.mark.parametrize("argv, err", [
     (["--algo", "sac", "--hyperparams", '{"policy": "MirrorMlpPolicy"}'], "PPO's"),
     (["--hyperparams", '{"policy": "CnnPolicy"}'], "policy must be MlpPolicy or MirrorMlpPolicy"),
+    (["--hyperparams", '{"callback": "my.Callback"}'], "takes no rl-zoo callback"),
 ])
 def test_bad_mirror_requests_fail_with_one_line(tmp_path, capsys, argv, err):
     with pytest.raises(SystemExit):

@@ -362,7 +362,7 @@ def test_a_stale_export_is_an_error_not_the_older_policy(ppo_run, tmp_path):
     export_policy(src, check=0)
     other, _ = _save_sb3_run(tmp_path / "other", "ppo")
     shutil.copy(tmp_path / "other" / rundir.MODEL, src / rundir.MODEL)   # a rerun's model
-    with pytest.raises(ValueError, match="exported from another model.zip.*cpa_gym_agents.policies.export"):
+    with pytest.raises(ValueError, match="exported from another model.zip.*python -m cpa_gym_agents export"):
         load_policy(src)
     export_policy(src)
     assert not load_policy(src).pickled

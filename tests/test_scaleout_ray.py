@@ -97,8 +97,8 @@ def test_sweep_smoke_config_runs_concurrently(tmp_path):
 def test_rllib_ppo_two_iterations_export_evaluates(tmp_path, capsys):
     import ray
 
-    from cpa_gym_agents.scaleout import rllib as rllib_ppo
     from cpa_gym_agents.evaluation.evaluate import main as evaluate_main
+    from cpa_gym_agents.scaleout import rllib as rllib_ppo
 
     out = tmp_path / "rllib"
     try:

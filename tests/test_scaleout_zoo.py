@@ -56,3 +56,38 @@ def test_zoo_optimize_two_trials_into_sqlite(tmp_path):
     done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     assert len(done) == 2
     assert all(t.value is not None for t in done)
+
+
+@pytest.mark.slow
+def test_zoo_trains_and_enjoys_the_symmetric_full_range_recipe(tmp_path):
+    """The issue's command, small: the shipped CPABicycleFullRange-v1 block names the
+    symmetric policy by a class path and a callback the zoo imports; the saved model is
+    equivariant under the mirror and its statistics keep the odd observations at mean 0."""
+    import pickle
+
+    import numpy as np
+    from stable_baselines3 import PPO
+
+    from cpa_gym.envs import OBS_NAMES
+    from cpa_gym_agents.policies.mirror import ACTION_SIGNS, MirrorActorCriticPolicy, obs_signs
+
+    env_id, logs = "CPABicycleFullRange-v1", tmp_path / "logs"
+    _run(["rl_zoo3.train", "--algo", "ppo", "--env", env_id, "--gym-packages", "cpa_gym",
+          "cpa_gym_agents", "--conf-file", CONF, "-f", str(logs), "-n", "2048", "--seed", "0",
+          "--eval-freq", "-1", "--log-interval", "-1", "--hyperparams", "n_envs:4"])
+    run = logs / "ppo" / f"{env_id}_1"
+    model = PPO.load(run / f"{env_id}.zip", device="cpu")
+    assert isinstance(model.policy, MirrorActorCriticPolicy)
+    signs = np.array(obs_signs(OBS_NAMES), np.float32)
+    assert model.policy.obs_signs == list(signs)
+    with open(run / env_id / "vecnormalize.pkl", "rb") as f:
+        stats = pickle.load(f).obs_rms
+    assert stats.count > 2048 and np.all(stats.mean[signs < 0] == 0.0)
+    obs = np.random.default_rng(0).normal(size=(16, signs.size)).astype(np.float32)
+    a, _ = model.predict(obs, deterministic=True)
+    b, _ = model.predict(obs * signs, deterministic=True)
+    np.testing.assert_allclose(b, a * np.array(ACTION_SIGNS, np.float32), atol=1e-6)
+    out = _run(["rl_zoo3.enjoy", "--algo", "ppo", "--env", env_id, "--gym-packages", "cpa_gym",
+                "cpa_gym_agents", "-f", str(logs), "--exp-id", "1", "-n", "200", "--no-render",
+                "--deterministic"])
+    assert "Loading running average" in out

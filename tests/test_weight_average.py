@@ -121,4 +121,4 @@ def test_bad_arguments_say_what_is_wrong(run, tmp_path, capsys):
     assert not (tmp_path / "z" / rundir.POLICY_JSON).exists()    # nothing loadable left
     (d / rundir.POLICY_JSON).unlink()
     assert main([str(d), "--steps", "1000", "--out", str(tmp_path / "y")]) == 2
-    assert "cpa_gym_agents.policies.export" in capsys.readouterr().err
+    assert "python -m cpa_gym_agents export" in capsys.readouterr().err

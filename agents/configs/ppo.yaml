@@ -35,11 +35,13 @@ CPABicycleFullRange-v0:
 
 # The -v1 tasks (a commanded heading, observed as heading_error). CPABicycle-v1: the -v0
 # recipe. CPABicycleFullRange-v1: recipe fast-lin-mirror of
-# agents/configs/recipes/full_range.yaml (found by agents.search, judged over seeds by
-# agents.seeds; docs/agents.md): 64 envs x 16 steps, 8 minibatches of 128, 3 epochs, 64 x 64,
-# the learning rate decaying linearly from 2e-3 to 0 over the 1M budget (the schedule follows
-# --timesteps), and the left-right symmetric policy (agents.mirror). train.py checks the
-# targets every 100k steps and stops at the first check passed (--solve-every).
+# agents/configs/recipes/full_range.yaml (found by `python -m cpa_gym_agents search`, judged
+# over seeds by `python -m cpa_gym_agents seeds`; docs/agents.md): 64 envs x 16 steps, 8
+# minibatches of 128, 3 epochs, 64 x 64, the learning rate decaying linearly from 2e-3 to 0
+# over the 1M budget (the schedule follows --timesteps), and the left-right symmetric policy
+# (cpa_gym_agents.policies.mirror), named by the class path and callback rl-baselines3-zoo
+# imports; train.py reads them as MirrorMlpPolicy, checks the targets every 100k steps and
+# stops at the first check passed (--solve-every).
 CPABicycle-v1:
   n_envs: 16
   n_timesteps: 600000
@@ -59,7 +61,8 @@ CPABicycle-v1:
 CPABicycleFullRange-v1:
   n_envs: 64
   n_timesteps: 1000000
-  policy: MirrorMlpPolicy
+  policy: cpa_gym_agents.policies.mirror.MirrorMlpPolicy
+  callback: cpa_gym_agents.policies.mirror.MirrorCallback
   normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
   n_steps: 16
   batch_size: 128

@@ -14,19 +14,25 @@ from pathlib import Path
 
 import yaml
 
-__all__ = ["ALGOS", "CONFIG_DIR", "ZOO_KEYS", "check_algo", "algo_class", "algo_of_model",
+__all__ = ["ALGOS", "CONFIG_DIR", "ZOO_KEYS", "MIRROR_POLICY", "MIRROR_POLICY_PATH",
+           "MIRROR_CALLBACK_PATH", "check_algo", "algo_class", "algo_of_model",
            "hyperparams", "config_env_ids", "learning_starts"]
 
 #: Lower-case name -> the stable-baselines3 class name.
 ALGOS = {"ppo": "PPO", "sac": "SAC", "td3": "TD3"}
 #: The ``policy`` hyperparameter of a left-right symmetric PPO policy (``cpa_gym_agents.policies.mirror``).
 MIRROR_POLICY = "MirrorMlpPolicy"
+#: The same policy by the class path rl-baselines3-zoo imports (``policy:`` in a config
+#: block), and the callback that gives it the task's mirror on the zoo's side; train.py reads
+#: both as ``MIRROR_POLICY`` (it sets the mirror up itself).
+MIRROR_POLICY_PATH = "cpa_gym_agents.policies.mirror.MirrorMlpPolicy"
+MIRROR_CALLBACK_PATH = "cpa_gym_agents.policies.mirror.MirrorCallback"
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 
 #: Keys of a config block that are the zoo's, not the algorithm's keywords.
 ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "noise_type", "noise_std",
-            "frame_stack")
+            "frame_stack", "callback")
 
 
 

@@ -29,13 +29,17 @@ from __future__ import annotations
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.running_mean_std import RunningMeanStd
+from stable_baselines3.common.vec_env import VecNormalize, unwrap_vec_wrapper
 
+from ..tasks import obs_names_of
 from .algos import MIRROR_POLICY
 
-__all__ = ["MIRROR_POLICY", "MirrorActorCriticPolicy", "MirrorRunningMeanStd", "ODD_OBS",
-           "EVEN_OBS", "ACTION_SIGNS", "obs_signs", "mirror_normalizer"]
+__all__ = ["MIRROR_POLICY", "MirrorActorCriticPolicy", "MirrorMlpPolicy", "MirrorCallback",
+           "MirrorRunningMeanStd", "ODD_OBS", "EVEN_OBS", "ACTION_SIGNS", "obs_signs",
+           "mirror_normalizer"]
 
 #: Observations that change sign in the mirror image (``curvature*`` too).
 ODD_OBS = frozenset({"roll", "steer", "roll_rate", "steer_rate", "yaw_rate", "heading_error",
@@ -78,13 +82,23 @@ class MirrorActorCriticPolicy(ActorCriticPolicy):
     def __init__(self, observation_space, action_space, lr_schedule, *args, obs_signs=None,
                  act_signs=ACTION_SIGNS, **kwargs):
         super().__init__(observation_space, action_space, lr_schedule, *args, **kwargs)
-        if obs_signs is None:
+        if obs_signs is None and not self._signs_later:
             raise ValueError("MirrorMlpPolicy needs obs_signs, one per observation")
-        self.obs_signs = _signs(obs_signs, int(np.prod(observation_space.shape)), "obs_signs")
         self.act_signs = _signs(act_signs, int(np.prod(action_space.shape)), "act_signs")
         # Plain tensors, not buffers: the state_dict stays MlpPolicy's.
-        self._mo = th.tensor(self.obs_signs, dtype=th.float32)
         self._ma = th.tensor(self.act_signs, dtype=th.float32)
+        self.obs_signs, self._mo = None, None
+        if obs_signs is not None:
+            self.set_obs_signs(obs_signs)
+
+    #: Whether ``obs_signs`` may come after construction (``MirrorMlpPolicy``).
+    _signs_later = False
+
+    def set_obs_signs(self, obs_signs) -> None:
+        """The mirror's sign of each observation (-1 or 1)."""
+        self.obs_signs = _signs(obs_signs, int(np.prod(self.observation_space.shape)),
+                                "obs_signs")
+        self._mo = th.tensor(self.obs_signs, dtype=th.float32)
 
     def _get_constructor_parameters(self) -> dict:
         data = super()._get_constructor_parameters()
@@ -92,6 +106,10 @@ class MirrorActorCriticPolicy(ActorCriticPolicy):
         return data
 
     def _mean_and_value(self, obs):
+        if self._mo is None:
+            raise RuntimeError("MirrorMlpPolicy has no obs_signs yet: give them to the "
+                               "constructor, or train with MirrorCallback (it reads them off "
+                               "the task at the start of training)")
         n = obs.shape[0]
         x = self.extract_features(obs)                     # flattened, as float
         both = th.cat([x, x * self._mo.to(x.device)], dim=0)
@@ -124,6 +142,44 @@ class MirrorActorCriticPolicy(ActorCriticPolicy):
     def predict_values(self, obs):
         """The symmetrised value estimate at ``obs``."""
         return self._mean_and_value(obs)[1]
+
+
+class MirrorMlpPolicy(MirrorActorCriticPolicy):
+    """``MirrorActorCriticPolicy`` by the class path rl-baselines3-zoo imports
+    (``policy: cpa_gym_agents.policies.mirror.MirrorMlpPolicy``): the zoo builds it without
+    ``obs_signs``, and ``MirrorCallback`` gives it the task's at the start of training."""
+
+    _signs_later = True
+
+
+class MirrorCallback(BaseCallback):
+    """What train.py does for ``policy: MirrorMlpPolicy``, as an SB3 callback for
+    rl-baselines3-zoo (``callback: cpa_gym_agents.policies.mirror.MirrorCallback``): at the
+    start of training, before the first observation is normalised, the policy gets the
+    mirror's sign of each of the task's observations and VecNormalize mirrored statistics."""
+
+    def _on_training_start(self) -> None:
+        venv = self.model.get_env()
+        names = obs_names_of(venv.get_attr("cfg", [0])[0])
+        signs = obs_signs(names)
+        policy = self.model.policy
+        if not isinstance(policy, MirrorActorCriticPolicy):
+            raise TypeError(f"MirrorCallback needs a MirrorMlpPolicy, got "
+                            f"{type(policy).__name__}")
+        n_obs = int(np.prod(policy.observation_space.shape))
+        if n_obs % len(signs):
+            raise ValueError(f"the policy sees {n_obs} numbers, not a stack of the task's "
+                             f"{len(signs)} observations {names}")
+        if policy.obs_signs is None:
+            policy.set_obs_signs(signs * (n_obs // len(signs)))
+            # The model saves (and load rebuilds the policy from) its policy_kwargs.
+            self.model.policy_kwargs["obs_signs"] = list(policy.obs_signs)
+        normalizer = unwrap_vec_wrapper(venv, VecNormalize)
+        if normalizer is not None and not isinstance(normalizer.obs_rms, MirrorRunningMeanStd):
+            mirror_normalizer(normalizer, signs)
+
+    def _on_step(self) -> bool:
+        return True
 
 
 class MirrorRunningMeanStd(RunningMeanStd):

@@ -13,9 +13,8 @@ the end's observation statistics and its ``policy.json``.
 Why: late in a PPO run the weights wander about a good region, and the deterministic
 policy's success at the hardest speeds moves by several points between checkpoints 100k
 steps apart. Their mean (stochastic weight averaging, Izmailov et al. 2018, here with the
-run's own schedule) is the centre of that wandering. ``agents/heldout/SELECTION.md``, tenth
-round, has what it did for the robust recipe: not a better count over seeds, one better
-policy.
+run's own schedule) is the centre of that wandering. ``docs/selection.md`` has what it did
+for the robust recipe: not a better count over seeds, one better policy.
 
 No pickle is run. A checkpoint is SB3's zip, and only its ``policy.pth`` is read, with
 ``torch.load(weights_only=True)``, which builds tensors and refuses any other object; the

@@ -15,7 +15,7 @@ of roll. The kept candidate has the highest minimum over grid speeds of the bala
 
 Why: late in a PPO run on the randomised task the weights wander about a good region, and
 the lowest speed's balanced rate moves by 5-20 points between checkpoints 200k steps apart
-(``agents/heldout/SELECTION.md``, ninth round), so where a run happens to stop decides as
+(``docs/selection.md``), so where a run happens to stop decides as
 much as the recipe. Keeping the best late checkpoint on bicycles of its own is the usual
 remedy; the check set must not be the set the result is reported on.
 

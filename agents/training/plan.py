@@ -22,7 +22,9 @@ from .. import rundir
 from ..cli import json_object, one_line, prog
 from ..policies.algos import (
     ALGOS,
+    MIRROR_CALLBACK_PATH,
     MIRROR_POLICY,
+    MIRROR_POLICY_PATH,
     ZOO_KEYS,
     algo_class,
     algo_of_model,
@@ -257,6 +259,11 @@ def _policy_settings(ap, hp, meta) -> dict:
     """The TrainPlan fields that ``hp`` holds beside the algorithm's keywords (taken out)."""
     normalize = dict(hp.pop("normalize", {"norm_obs": True, "norm_reward": True}))
     policy = hp.pop("policy", "MlpPolicy")
+    policy = MIRROR_POLICY if policy == MIRROR_POLICY_PATH else policy
+    callback = hp.pop("callback", None)   # the zoo's side of the mirror: train.py's own below
+    if callback not in (None, MIRROR_CALLBACK_PATH):
+        ap.error(f"--hyperparams: train.py takes no rl-zoo callback but {MIRROR_CALLBACK_PATH} "
+                 f"(the symmetric policy's, which it sets up itself), got {callback!r}")
     if policy not in ("MlpPolicy", MIRROR_POLICY):
         ap.error(f"--hyperparams: policy must be MlpPolicy or {MIRROR_POLICY} (PPO's, left-right "
                  f"symmetric: cpa_gym_agents.policies.mirror), got {policy!r}")

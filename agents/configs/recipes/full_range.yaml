@@ -44,7 +44,7 @@ recipes:
   fast-lin-b256: {n_envs: 64, hyperparams: {n_steps: 16, batch_size: 256, n_epochs: 3,
                                             learning_rate: lin_2.0e-3,
                                             policy_kwargs: {net_arch: [64, 64], log_std_init: -1.5}}}
-  # fast-lin with the left-right symmetric policy (agents.mirror), which the robust recipe
+  # fast-lin with the left-right symmetric policy (cpa_gym_agents.policies.mirror), which the robust recipe
   # needed at the lowest speeds: a plain network can hold a standing steer torque off by a
   # standing heading error, and on AMD EPYCs seed 0 of fast-lin never passed the +-3 deg
   # cells at 0.56 and 0.8 m/s. Each update runs the network twice per sample.
