@@ -34,13 +34,31 @@ from .task_ids import (
 #: The public names that need the model (numba), loaded on first use: every command imports
 #: this package first, and ``python train.py`` says what it is about to do before the
 #: seconds of loading numba and the model (PEP 562 module ``__getattr__``).
-_LAZY = {"load_policy": "policies.loading", "shipped_policies": "policies.loading",
-         "PRETRAINED_DIR": "policies.loading", "PickleRefusedError": "policies.loading",
-         "make_baseline": "policies.registry", "BASELINES": "policies.registry"}
+_LAZY = {
+    "load_policy": "policies.loading",
+    "shipped_policies": "policies.loading",
+    "PRETRAINED_DIR": "policies.loading",
+    "PickleRefusedError": "policies.loading",
+    "make_baseline": "policies.registry",
+    "BASELINES": "policies.registry",
+}
 
-__all__ = ["load_policy", "make_baseline", "shipped_policies", "PRETRAINED_DIR",
-           "PickleRefusedError", "BASELINES", "cpu_model", "versions", "EVALUATE_ENV_ID",
-           "TRAIN_ENV_ID", "CEILING_ENV_ID", "HELDOUT_ENV_ID", "PATH_ENV_ID", "SCALEOUT_ENV_ID"]
+__all__ = [
+    "load_policy",
+    "make_baseline",
+    "shipped_policies",
+    "PRETRAINED_DIR",
+    "PickleRefusedError",
+    "BASELINES",
+    "cpu_model",
+    "versions",
+    "EVALUATE_ENV_ID",
+    "TRAIN_ENV_ID",
+    "CEILING_ENV_ID",
+    "HELDOUT_ENV_ID",
+    "PATH_ENV_ID",
+    "SCALEOUT_ENV_ID",
+]
 
 
 def __getattr__(name: str):

@@ -37,8 +37,11 @@ COMMANDS = {
 
 def _usage() -> str:
     width = max(map(len, COMMANDS))
-    lines = ["usage: python -m cpa_gym_agents COMMAND [ARGS ...]   (COMMAND --help for its own)",
-             "", "commands:"]
+    lines = [
+        "usage: python -m cpa_gym_agents COMMAND [ARGS ...]   (COMMAND --help for its own)",
+        "",
+        "commands:",
+    ]
     lines += [f"  {name:<{width}}  {summary}" for name, (_, summary) in COMMANDS.items()]
     return "\n".join(lines)
 
@@ -53,8 +56,10 @@ def main(argv=None) -> int:
     if name not in COMMANDS:
         close = [c for c in COMMANDS if c.replace("-", "_") == name.replace("-", "_")]
         hint = f" (did you mean {close[0]!r}?)" if close else ""
-        print(f"{_usage()}\n\npython -m cpa_gym_agents: error: unknown command {name!r}{hint}",
-              file=sys.stderr)
+        print(
+            f"{_usage()}\n\npython -m cpa_gym_agents: error: unknown command {name!r}{hint}",
+            file=sys.stderr,
+        )
         return 2
     module = importlib.import_module(f"{__package__ or 'cpa_gym_agents'}.{COMMANDS[name][0]}")
     return module.main(rest) or 0

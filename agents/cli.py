@@ -1,6 +1,7 @@
-"""Helpers shared by the command lines (cpa_gym_agents.evaluation.evaluate, train.py, cpa_gym_agents.selection.heldout,
-cpa_gym_agents.evaluation.video, cpa_gym_agents.scaleout.rllib): policies named on the command line, the task they were
-trained on, JSON keyword arguments, and one-line argparse errors."""
+"""Helpers shared by the command lines (cpa_gym_agents.evaluation.evaluate, train.py,
+cpa_gym_agents.selection.heldout, cpa_gym_agents.evaluation.video, cpa_gym_agents.scaleout.rllib):
+policies named on the command line, the task they were trained on, JSON keyword arguments, and
+one-line argparse errors."""
 
 from __future__ import annotations
 

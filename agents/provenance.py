@@ -46,7 +46,7 @@ def cpu_model() -> str:
         with open("/proc/cpuinfo") as f:
             for line in f:
                 if not line.strip():
-                    break                       # the first processor is enough
+                    break  # the first processor is enough
                 k, _, v = line.partition(":")
                 fields[k.strip().lower()] = v.strip()
     except OSError:

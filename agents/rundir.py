@@ -26,24 +26,48 @@ observation and action spaces as plain numbers, where it was exported from),
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
 from pathlib import Path
 
-__all__ = ["MODEL", "STATS", "META", "POLICY_JSON", "POLICY_WEIGHTS", "NORMALIZE", "SAFE_FILES",
-           "EVAL_JSON", "EVAL_PLOT", "CHECKPOINTS", "EVAL_DIR",
-           "BEST_MODEL", "TENSORBOARD", "checkpoint_model", "checkpoint_stats",
-           "checkpoint_steps", "stats_for", "run_dir_of", "model_file", "latest_checkpoint",
-           "best_model", "default_run_dir", "artifacts", "clear_artifacts", "is_empty",
-           "atomic_write"]
+__all__ = [
+    "MODEL",
+    "STATS",
+    "META",
+    "POLICY_JSON",
+    "POLICY_WEIGHTS",
+    "NORMALIZE",
+    "SAFE_FILES",
+    "EVAL_JSON",
+    "EVAL_PLOT",
+    "CHECKPOINTS",
+    "EVAL_DIR",
+    "BEST_MODEL",
+    "TENSORBOARD",
+    "checkpoint_model",
+    "checkpoint_stats",
+    "checkpoint_steps",
+    "stats_for",
+    "run_dir_of",
+    "model_file",
+    "latest_checkpoint",
+    "best_model",
+    "default_run_dir",
+    "artifacts",
+    "clear_artifacts",
+    "is_empty",
+    "write_meta",
+    "atomic_write",
+]
 
 MODEL = "model.zip"
 STATS = "vecnormalize.pkl"
 META = "meta.json"
-POLICY_JSON = "policy.json"         # the safe format: how to rebuild the network
-POLICY_WEIGHTS = "policy.npz"       # its tensors (numpy arrays only)
-NORMALIZE = "normalize.npz"         # its VecNormalize statistics (numpy arrays only)
+POLICY_JSON = "policy.json"  # the safe format: how to rebuild the network
+POLICY_WEIGHTS = "policy.npz"  # its tensors (numpy arrays only)
+NORMALIZE = "normalize.npz"  # its VecNormalize statistics (numpy arrays only)
 SAFE_FILES = (POLICY_JSON, POLICY_WEIGHTS, NORMALIZE)
 EVAL_JSON = "eval.json"
 EVAL_PLOT = "success_vs_speed.png"
@@ -114,8 +138,10 @@ def model_file(path) -> Path:
     alt = p.with_name(p.name + ".zip")
     if p.suffix != ".zip" and alt.is_file():
         return alt
-    raise FileNotFoundError(f"no policy at {p} (expected a policy or run directory, a "
-                            f"{POLICY_JSON} or an SB3 model .zip)")
+    raise FileNotFoundError(
+        f"no policy at {p} (expected a policy or run directory, a "
+        f"{POLICY_JSON} or an SB3 model .zip)"
+    )
 
 
 def latest_checkpoint(directory) -> Path:
@@ -132,8 +158,9 @@ def latest_checkpoint(directory) -> Path:
         if best is None or steps > best[0]:
             best = (steps, z)
     if best is None:
-        raise FileNotFoundError(f"no complete checkpoint (model zip + VecNormalize statistics) "
-                                f"in {d}")
+        raise FileNotFoundError(
+            f"no complete checkpoint (model zip + VecNormalize statistics) in {d}"
+        )
     return best[1]
 
 
@@ -149,12 +176,14 @@ def artifacts(run) -> list[Path]:
     """The files and folders of ``run`` that train.py writes (and ``--overwrite`` removes);
     anything else in the folder is the user's and is left alone."""
     run = Path(run)
-    found = [run / n for n in (META, MODEL, STATS, *SAFE_FILES, EVAL_JSON, EVAL_PLOT,
-                               TENSORBOARD)]
+    found = [run / n for n in (META, MODEL, STATS, *SAFE_FILES, EVAL_JSON, EVAL_PLOT, TENSORBOARD)]
     ck = run / CHECKPOINTS
     if ck.is_dir():
-        found += [f for f in ck.iterdir() if checkpoint_steps(f) is not None
-                  or _CKPT_STATS.fullmatch(f.name)]
+        found += [
+            f
+            for f in ck.iterdir()
+            if checkpoint_steps(f) is not None or _CKPT_STATS.fullmatch(f.name)
+        ]
     ev = run / EVAL_DIR
     best = ev / BEST_MODEL
     found += [best, stats_for(best), ev / EVAL_LOG]
@@ -193,3 +222,8 @@ def atomic_write(path: Path, write) -> None:
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def write_meta(run, meta: dict) -> None:
+    """Write (atomically) the run's ``meta.json``."""
+    atomic_write(Path(run) / META, lambda p: p.write_text(json.dumps(meta, indent=2)))

@@ -2,8 +2,16 @@
 so that a command line can say what it is about to do before it loads the model
 (``cpa_gym_agents.tasks`` re-exports them beside the functions that build the tasks)."""
 
-__all__ = ["EVALUATE_ENV_ID", "TRAIN_ENV_ID", "CEILING_ENV_ID", "HELDOUT_ENV_ID", "PATH_ENV_ID",
-           "SCALEOUT_ENV_ID", "TRAINING_ENV_KWARGS", "SOLVE_ENV_IDS"]
+__all__ = [
+    "EVALUATE_ENV_ID",
+    "TRAIN_ENV_ID",
+    "CEILING_ENV_ID",
+    "HELDOUT_ENV_ID",
+    "PATH_ENV_ID",
+    "SCALEOUT_ENV_ID",
+    "TRAINING_ENV_KWARGS",
+    "SOLVE_ENV_IDS",
+]
 
 #: What evaluation, videos and the episode runners ride when neither the command nor the
 #: policy's run names a task.
@@ -18,8 +26,9 @@ HELDOUT_ENV_ID = "CPABicycleFullRange-v1"
 PATH_ENV_ID = "CPABicyclePath-v0"
 #: What a Ray Tune sweep and RLlib PPO train when no task is named.
 SCALEOUT_ENV_ID = "CPABicycle-v0"
-#: The tasks whose speed range holds the full-range grid, so that ``cpa_gym_agents.training.solved``'s targets
-#: are defined for them (train.py checks them during training on ``TRAIN_ENV_ID``).
+# : The tasks whose speed range holds the full-range grid, so that
+# ``cpa_gym_agents.training.solved``'s targets : are defined for them (train.py checks them during
+# training on ``TRAIN_ENV_ID``).
 SOLVE_ENV_IDS = ("CPABicycleFullRange-v1", "CPABicycleFullRange-v0")
 
 #: The training variant of each -v1 task, train.py's ``--env-kwargs`` when none is given
@@ -29,8 +38,15 @@ SOLVE_ENV_IDS = ("CPABicycleFullRange-v1", "CPABicycleFullRange-v0")
 #: than 2 s at low speed, and trained slower); for the full-range task also 25 deg starts.
 #: Evaluation is always on the registered task.
 TRAINING_ENV_KWARGS = {
-    "CPABicycle-v1": {"heading_command": "random", "heading_interval": 5.0,
-                      "heading_range": 0.785398},
-    "CPABicycleFullRange-v1": {"init_roll": 0.436332, "heading_command": "random",
-                               "heading_interval": 5.0, "heading_range": 0.785398},
+    "CPABicycle-v1": {
+        "heading_command": "random",
+        "heading_interval": 5.0,
+        "heading_range": 0.785398,
+    },
+    "CPABicycleFullRange-v1": {
+        "init_roll": 0.436332,
+        "heading_command": "random",
+        "heading_interval": 5.0,
+        "heading_range": 0.785398,
+    },
 }

@@ -19,15 +19,25 @@ from cpa_gym.envs.task import OBS_NAMES, PARAM_OBS_NAMES
 from .cli import one_line
 from .task_ids import EVALUATE_ENV_ID
 
-__all__ = ["env_ids", "obs_names_of", "check_task",
-           "check_env_id", "make_env", "make_vec_env", "make_sb3_env", "TaskInfo", "task_info",
-           "steer_only_limit"]
+__all__ = [
+    "env_ids",
+    "obs_names_of",
+    "check_task",
+    "check_env_id",
+    "make_env",
+    "make_vec_env",
+    "make_sb3_env",
+    "TaskInfo",
+    "task_info",
+    "steer_only_limit",
+]
 
 
 def env_ids() -> list[str]:
     """The registered ids of cpa_gym's tasks (those with cpa_gym's native vector env)."""
-    return sorted(k for k, s in gym.registry.items()
-                  if str(s.vector_entry_point or "").startswith("cpa_gym."))
+    return sorted(
+        k for k, s in gym.registry.items() if str(s.vector_entry_point or "").startswith("cpa_gym.")
+    )
 
 
 def check_env_id(env_id) -> str:
@@ -49,8 +59,9 @@ def _kwargs(env_kwargs) -> dict:
     return dict(env_kwargs)
 
 
-def make_env(env_id: str = EVALUATE_ENV_ID, env_kwargs: dict | None = None,
-             render_mode: str | None = None) -> gym.Env:
+def make_env(
+    env_id: str = EVALUATE_ENV_ID, env_kwargs: dict | None = None, render_mode: str | None = None
+) -> gym.Env:
     """``gymnasium.make(env_id, **env_kwargs)``; raises the env's TypeError / ValueError for
     bad keywords, so building one is also how the keywords are validated."""
     return gym.make(check_env_id(env_id), render_mode=render_mode, **_kwargs(env_kwargs))
@@ -59,31 +70,34 @@ def make_env(env_id: str = EVALUATE_ENV_ID, env_kwargs: dict | None = None,
 def make_vec_env(env_id: str, num_envs: int, env_kwargs: dict | None = None):
     """The native vector env: one compiled call steps every sub-environment. NEXT_STEP
     autoreset; sub-environment i reproduces the single env seeded with seed + i bitwise."""
-    return gym.make_vec(check_env_id(env_id), num_envs=num_envs,
-                        vectorization_mode="vector_entry_point", **_kwargs(env_kwargs))
+    return gym.make_vec(
+        check_env_id(env_id),
+        num_envs=num_envs,
+        vectorization_mode="vector_entry_point",
+        **_kwargs(env_kwargs),
+    )
 
 
 def make_sb3_env(env_id: str, num_envs: int, seed: int | None, env_kwargs: dict | None = None):
     """The SB3 VecEnv of the task: the registration's keywords, then ``env_kwargs``."""
     from cpa_gym.envs.sb3 import make_sb3_vec_env
 
-    return make_sb3_vec_env(num_envs, seed=seed, env_id=check_env_id(env_id),
-                            **_kwargs(env_kwargs))
+    return make_sb3_vec_env(num_envs, seed=seed, env_id=check_env_id(env_id), **_kwargs(env_kwargs))
 
 
 @dataclasses.dataclass(frozen=True)
 class TaskInfo:
     """What the baselines and the evaluation need to know about a task."""
 
-    bike: object              # cpa_gym.CPABicycle
-    dt: float                 # control period, s
-    max_steps: int            # steps of a full-length episode
-    max_steer_torque: float   # N m at action +1
-    max_wheel_torque: float   # N m at action +1
-    weave_speed: float        # m/s (inf if never self-stable)
-    rim: float                # upright rolling radius R + r, m (speed = rim * chi_dot)
-    steer_limit: float        # steer-only balancing limit, m/s (inf if none)
-    target_speeds: tuple      # the task's target-speed range (low, high), m/s
+    bike: object  # cpa_gym.CPABicycle
+    dt: float  # control period, s
+    max_steps: int  # steps of a full-length episode
+    max_steer_torque: float  # N m at action +1
+    max_wheel_torque: float  # N m at action +1
+    weave_speed: float  # m/s (inf if never self-stable)
+    rim: float  # upright rolling radius R + r, m (speed = rim * chi_dot)
+    steer_limit: float  # steer-only balancing limit, m/s (inf if none)
+    target_speeds: tuple  # the task's target-speed range (low, high), m/s
     heading_task: bool = False  # the task commands a heading (observation heading_error)
 
 
@@ -93,13 +107,18 @@ def task_info(env) -> TaskInfo:
     cfg = getattr(u, "cfg", None)
     if cfg is None:
         raise TypeError(f"{type(u).__name__} is not a cpa_gym environment (no configuration)")
-    return TaskInfo(bike=cfg.bike, dt=float(cfg.dt), max_steps=int(cfg.max_steps),
-                    max_steer_torque=float(cfg.max_steer_torque),
-                    max_wheel_torque=float(cfg.max_wheel_torque),
-                    weave_speed=float(cfg.weave_speed), rim=float(cfg.rim),
-                    steer_limit=float(cfg.speeds.steer_limit),
-                    target_speeds=tuple(cfg.target_speeds),
-                    heading_task=bool(cfg.heading_task))
+    return TaskInfo(
+        bike=cfg.bike,
+        dt=float(cfg.dt),
+        max_steps=int(cfg.max_steps),
+        max_steer_torque=float(cfg.max_steer_torque),
+        max_wheel_torque=float(cfg.max_wheel_torque),
+        weave_speed=float(cfg.weave_speed),
+        rim=float(cfg.rim),
+        steer_limit=float(cfg.speeds.steer_limit),
+        target_speeds=tuple(cfg.target_speeds),
+        heading_task=bool(cfg.heading_task),
+    )
 
 
 def steer_only_limit(info: TaskInfo) -> float:
@@ -115,7 +134,7 @@ def obs_names_of(cfg) -> tuple[str, ...]:
     if names is not None:
         return tuple(names)
 
-    return OBS_NAMES[:cfg.n_base_obs] + (PARAM_OBS_NAMES if cfg.observe_params else ())
+    return OBS_NAMES[: cfg.n_base_obs] + (PARAM_OBS_NAMES if cfg.observe_params else ())
 
 
 def check_task(ap, env_id, env_kwargs, flag="--env-kwargs"):

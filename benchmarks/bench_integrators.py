@@ -207,7 +207,7 @@ def method_errors(bike, runs, refs, name, substeps):
     tab = TABLEAUX[name]
     errs = np.empty((len(runs), N))
     traj = np.empty((N_STEPS + 1, N))
-    for r, (run, ref) in enumerate(zip(runs, refs)):
+    for r, (run, ref) in enumerate(zip(runs, refs, strict=False)):
         n = ref.shape[0] - 1
         if n == 0:
             errs[r] = 0.0
@@ -232,7 +232,7 @@ def generic_vs_production(bike, runs, refs):
     a, b = np.empty((N_STEPS + 1, N)), np.empty((N_STEPS + 1, N))
     worst = 0.0
     try:
-        for run, ref in zip(runs, refs):
+        for run, ref in zip(runs, refs, strict=False):
             n = ref.shape[0] - 1
             if n == 0:
                 continue

@@ -5,10 +5,11 @@
     python benchmarks/bench_scaleout.py --json out/bench_scaleout.json
 
 1. Sweep: 8 short train.py trials (8 seeds of PPO on CPABicycle-v0) through a local Ray Tune
-   sweep (``cpa_gym_agents.scaleout.sweep``, 1 CPU a trial, ``--num-cpus`` CPUs) against the same 8 trials
-   run one after another in one process (``cpa_gym_agents.training.main.main`` with the same arguments):
-   wall-clock times and their ratio. Ray's start-up is inside its time.
-2. Throughput: RLlib PPO (``cpa_gym_agents.scaleout.rllib``: native vector env, 16 envs x 256 steps a
+   sweep (``cpa_gym_agents.scaleout.sweep``, 1 CPU a trial, ``--num-cpus`` CPUs) against the same 8
+   trials run one after another in one process (``cpa_gym_agents.training.main.main`` with the same
+   arguments): wall-clock times and their ratio. Ray's start-up is inside its time.
+2. Throughput: RLlib PPO (``cpa_gym_agents.scaleout.rllib``: native vector env, 16 envs x 256 steps
+a
    rollout, minibatch 1024, 10 epochs) against SB3 PPO with the same settings on the batched
    SB3 VecEnv (train.py's path): env steps per second of training, sampling and updates
    included, after one warm-up iteration each. RLlib once sampling in the driver
@@ -31,19 +32,29 @@ sys.path.insert(0, str(ROOT))
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def sweep_vs_sequential(n_trials: int, timesteps: int, eval_episodes: int, num_cpus: int,
-                        tmp: Path) -> dict:
+def sweep_vs_sequential(
+    n_trials: int, timesteps: int, eval_episodes: int, num_cpus: int, tmp: Path
+) -> dict:
     """Wall time of ``n_trials`` trials as a Ray Tune sweep and one after the other."""
     import ray
 
     from cpa_gym_agents.scaleout import sweep
     from cpa_gym_agents.training import main as train
 
-    spec = dict(name="bench", algo="ppo", tasks=["CPABicycle-v0"], seeds=list(range(n_trials)),
-                timesteps=timesteps, eval_episodes=eval_episodes,
-                hyperparams={"n_envs": 8, "n_steps": 256, "batch_size": 512, "n_epochs": 4},
-                grid={}, train_args=["--checkpoint-every", str(10 * timesteps)],
-                cpus_per_trial=1.0, max_concurrent_trials=None, out=None)
+    spec = dict(
+        name="bench",
+        algo="ppo",
+        tasks=["CPABicycle-v0"],
+        seeds=list(range(n_trials)),
+        timesteps=timesteps,
+        eval_episodes=eval_episodes,
+        hyperparams={"n_envs": 8, "n_steps": 256, "batch_size": 512, "n_epochs": 4},
+        grid={},
+        train_args=["--checkpoint-every", str(10 * timesteps)],
+        cpus_per_trial=1.0,
+        max_concurrent_trials=None,
+        out=None,
+    )
     t0 = time.time()
     for tr in sweep.trial_specs(spec, tmp / "seq"):
         train.main(tr["argv"] + ["--out", tr["run_dir"]])
@@ -54,9 +65,15 @@ def sweep_vs_sequential(n_trials: int, timesteps: int, eval_episodes: int, num_c
     par = time.time() - t0
     ray.shutdown()
     assert len(res["trials"]) == n_trials, res["errors"]
-    return dict(trials=n_trials, timesteps=timesteps, eval_episodes=eval_episodes,
-                num_cpus=num_cpus, sequential_s=round(seq, 1), ray_s=round(par, 1),
-                speedup=round(seq / par, 2))
+    return dict(
+        trials=n_trials,
+        timesteps=timesteps,
+        eval_episodes=eval_episodes,
+        num_cpus=num_cpus,
+        sequential_s=round(seq, 1),
+        ray_s=round(par, 1),
+        speedup=round(seq / par, 2),
+    )
 
 
 def sb3_steps_per_s(steps: int) -> dict:
@@ -69,10 +86,18 @@ def sb3_steps_per_s(steps: int) -> dict:
 
     torch.set_num_threads(1)
     venv = VecNormalize(VecMonitor(make_sb3_env("CPABicycle-v0", 16, 0)))
-    model = PPO("MlpPolicy", venv, n_steps=256, batch_size=1024, n_epochs=10, seed=0,
-                device="cpu", verbose=0,
-                policy_kwargs=dict(net_arch=[64, 64], log_std_init=-1.0))
-    model.learn(16 * 256)                                  # warm-up (numba, torch)
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=256,
+        batch_size=1024,
+        n_epochs=10,
+        seed=0,
+        device="cpu",
+        verbose=0,
+        policy_kwargs=dict(net_arch=[64, 64], log_std_init=-1.0),
+    )
+    model.learn(16 * 256)  # warm-up (numba, torch)
     t0 = time.time()
     model.learn(steps, reset_num_timesteps=False)
     dt = time.time() - t0
@@ -87,10 +112,16 @@ def rllib_steps_per_s(steps: int, num_env_runners: int) -> dict:
     from cpa_gym_agents.scaleout import rllib as rllib_ppo
 
     rllib_ppo.init_ray(2)
-    cfg = rllib_ppo.build_config("CPABicycle-v0", num_envs=16, num_env_runners=num_env_runners,
-                                 rollout_fragment_length=256, train_batch=4096,
-                                 minibatch=1024, epochs=10)
-    algo, _ = rllib_ppo.train(cfg, iterations=1, log=lambda *a: None)   # warm-up
+    cfg = rllib_ppo.build_config(
+        "CPABicycle-v0",
+        num_envs=16,
+        num_env_runners=num_env_runners,
+        rollout_fragment_length=256,
+        train_batch=4096,
+        minibatch=1024,
+        epochs=10,
+    )
+    algo, _ = rllib_ppo.train(cfg, iterations=1, log=lambda *a: None)  # warm-up
     s0 = algo.train()["env_runners"]["num_env_steps_sampled_lifetime"]
     t0 = time.time()
     n = 0
@@ -100,8 +131,12 @@ def rllib_steps_per_s(steps: int, num_env_runners: int) -> dict:
     dt = time.time() - t0
     algo.stop()
     ray.shutdown()
-    return dict(num_env_runners=num_env_runners, env_steps=int(n), seconds=round(dt, 2),
-                steps_per_s=round(n / dt))
+    return dict(
+        num_env_runners=num_env_runners,
+        env_steps=int(n),
+        seconds=round(dt, 2),
+        steps_per_s=round(n / dt),
+    )
 
 
 def main(argv=None) -> int:
@@ -119,17 +154,23 @@ def main(argv=None) -> int:
         out = dict(machine=dict(cpus=os.cpu_count(), load_avg=os.getloadavg()))
         if a.only != "throughput":
             out["sweep"] = sweep_vs_sequential(a.trials, timesteps, eval_eps, a.num_cpus, tmp)
-            print(f"sweep of {a.trials} trials ({timesteps} steps + {eval_eps}-episode "
-              f"evaluations each): one after another {out['sweep']['sequential_s']} s, Ray on "
-              f"{a.num_cpus} CPUs {out['sweep']['ray_s']} s, ratio "
-              f"{out['sweep']['speedup']}x", flush=True)
+            print(
+                f"sweep of {a.trials} trials ({timesteps} steps + {eval_eps}-episode "
+                f"evaluations each): one after another {out['sweep']['sequential_s']} s, Ray on "
+                f"{a.num_cpus} CPUs {out['sweep']['ray_s']} s, ratio "
+                f"{out['sweep']['speedup']}x",
+                flush=True,
+            )
         if a.only != "sweep":
             out["sb3_ppo"] = sb3_steps_per_s(steps)
             print(f"SB3 PPO:   {out['sb3_ppo']['steps_per_s']} env steps/s", flush=True)
             out["rllib_ppo"] = [rllib_steps_per_s(steps, r) for r in (0, 1)]
             for r in out["rllib_ppo"]:
-                print(f"RLlib PPO ({r['num_env_runners']} remote EnvRunners): "
-                      f"{r['steps_per_s']} env steps/s", flush=True)
+                print(
+                    f"RLlib PPO ({r['num_env_runners']} remote EnvRunners): "
+                    f"{r['steps_per_s']} env steps/s",
+                    flush=True,
+                )
         out["machine"]["load_avg_after"] = os.getloadavg()
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -1,10 +1,9 @@
-"""Training throughput of the shipped full-range recipe against the previous one, measured
-side by side in one run: env-steps per second of PPO training and the share of it spent
-collecting rollouts (policy inference + the batched physics) versus updating (PPO's
-epochs of minibatch gradient steps), for 1 and 2 torch threads. The shipped recipe runs as
-train.py runs it, with Adam's multi-tensor step (``cpa_gym_agents.training.train.foreach_optimizers``: the
-same weights bit for bit); "no-foreach" is the same recipe with the single-tensor step, as
-the previous recipe ran.
+"""Training throughput of the shipped full-range recipe against the previous one, measured side by
+side in one run: env-steps per second of PPO training and the share of it spent collecting rollouts
+(policy inference + the batched physics) versus updating (PPO's epochs of minibatch gradient steps),
+for 1 and 2 torch threads. The shipped recipe runs as train.py runs it, with Adam's multi-tensor
+step (``cpa_gym_agents.training.train.foreach_optimizers``: the same weights bit for bit);
+"no-foreach" is the same recipe with the single-tensor step, as the previous recipe ran.
 
     python benchmarks/bench_train.py [--rounds 3] [--rollouts 2] [--threads 1 2]
 
@@ -41,12 +40,13 @@ PREVIOUS = dict(n_envs=16, n_steps=256, batch_size=1024, n_epochs=10, net=256, f
 #: "plain" is the same with SB3's MlpPolicy ("fast-lin"). "b256" and "b512" are "plain" with
 #: larger minibatches: faster on CPUs where a gradient step's overhead dominates;
 #: fast-lin-b256 did not solve in 1M steps on 2 seeds.
-CANDIDATES = {"wide": dict(n_envs=256, n_steps=32, batch_size=4096, n_epochs=5, net=256),
-              "mid": dict(n_envs=64, n_steps=64, batch_size=1024, n_epochs=10, net=128),
-              "b256": dict(n_envs=64, n_steps=16, batch_size=256, n_epochs=3, net=64),
-              "b512": dict(n_envs=64, n_steps=16, batch_size=512, n_epochs=3, net=64),
-              "plain": dict(n_envs=64, n_steps=16, batch_size=128, n_epochs=3, net=64,
-                            policy="MlpPolicy")}
+CANDIDATES = {
+    "wide": dict(n_envs=256, n_steps=32, batch_size=4096, n_epochs=5, net=256),
+    "mid": dict(n_envs=64, n_steps=64, batch_size=1024, n_epochs=10, net=128),
+    "b256": dict(n_envs=64, n_steps=16, batch_size=256, n_epochs=3, net=64),
+    "b512": dict(n_envs=64, n_steps=16, batch_size=512, n_epochs=3, net=64),
+    "plain": dict(n_envs=64, n_steps=16, batch_size=128, n_epochs=3, net=64, policy="MlpPolicy"),
+}
 PINNED_PREVIOUS_RATE = 3690.0
 PINNED_PREVIOUS_UPDATE_SHARE = 0.77
 ENV = "CPABicycleFullRange-v1"
@@ -57,10 +57,15 @@ def shipped_recipe() -> dict:
     from cpa_gym_agents.policies.algos import hyperparams
 
     hp = hyperparams("ppo", ENV)
-    return dict(n_envs=int(hp["n_envs"]), n_steps=int(hp["n_steps"]),
-                batch_size=int(hp["batch_size"]), n_epochs=int(hp["n_epochs"]),
-                net=int(hp["policy_kwargs"]["net_arch"][0]), foreach=True,
-                policy=hp.get("policy", "MlpPolicy"))
+    return dict(
+        n_envs=int(hp["n_envs"]),
+        n_steps=int(hp["n_steps"]),
+        batch_size=int(hp["batch_size"]),
+        n_epochs=int(hp["n_epochs"]),
+        net=int(hp["policy_kwargs"]["net_arch"][0]),
+        foreach=True,
+        policy=hp.get("policy", "MlpPolicy"),
+    )
 
 
 def _model(recipe: dict, threads: int):
@@ -78,14 +83,24 @@ def _model(recipe: dict, threads: int):
     )
 
     torch.set_num_threads(threads)
-    venv = VecNormalize(VecMonitor(make_sb3_env(ENV, recipe["n_envs"], 0,
-                                                TRAINING_ENV_KWARGS[ENV])))
+    venv = VecNormalize(
+        VecMonitor(make_sb3_env(ENV, recipe["n_envs"], 0, TRAINING_ENV_KWARGS[ENV]))
+    )
     policy = recipe.get("policy", "MlpPolicy")
     kw = {"policy_kwargs": dict(net_arch=[recipe["net"]] * 2, log_std_init=-1.5)}
-    if policy == MIRROR_POLICY:                      # built as train.py builds it
+    if policy == MIRROR_POLICY:  # built as train.py builds it
         policy = mirrored_policy(parse_args(["--env", ENV]), venv, kw)
-    model = PPO(policy, venv, n_steps=recipe["n_steps"], batch_size=recipe["batch_size"],
-                n_epochs=recipe["n_epochs"], seed=0, device="cpu", verbose=0, **kw)
+    model = PPO(
+        policy,
+        venv,
+        n_steps=recipe["n_steps"],
+        batch_size=recipe["batch_size"],
+        n_epochs=recipe["n_epochs"],
+        seed=0,
+        device="cpu",
+        verbose=0,
+        **kw,
+    )
     quiet_logger(model)
     if recipe.get("foreach", True):
         foreach_optimizers(model)
@@ -98,6 +113,7 @@ def _model(recipe: dict, threads: int):
             out = _inner(*a, **k)
             clock[_name] += time.perf_counter() - t
             return out
+
         setattr(model, attr, timed)
     return model, clock
 
@@ -112,13 +128,14 @@ def measure(recipe: dict, threads: int, rollouts: int) -> dict:
     model, clock = _model(recipe, threads)
     per = recipe["n_envs"] * recipe["n_steps"]
     rollouts = max(rollouts, -(-MIN_TIMED_STEPS // per))
-    model.learn(per)                                   # warm-up rollout + update
+    model.learn(per)  # warm-up rollout + update
     clock.update(collect=0.0, update=0.0)
     t = time.perf_counter()
     model.learn(per * rollouts, reset_num_timesteps=False)
     wall = time.perf_counter() - t
-    return dict(rate=per * rollouts / wall, update=clock["update"] / wall,
-                collect=clock["collect"] / wall)
+    return dict(
+        rate=per * rollouts / wall, update=clock["update"] / wall, collect=clock["collect"] / wall
+    )
 
 
 def _burn(stop):
@@ -158,18 +175,26 @@ def main(argv=None) -> int:
         stop.set()
         for p in burners:
             p.join()
-    print(f"CPU: {cpu_model()}, {os.cpu_count()} cores{', loaded (--load)' if a.load else ''}"
-          f"; best of {a.rounds} rounds of {a.rollouts} rollouts")
-    print(f"{'recipe':<10} {'threads':>7} {'env-steps/s':>12} {'vs previous, 1 thread':>22} "
-          f"{'update':>7} {'collect':>8}  recipe")
+    print(
+        f"CPU: {cpu_model()}, {os.cpu_count()} cores{', loaded (--load)' if a.load else ''}"
+        f"; best of {a.rounds} rounds of {a.rollouts} rollouts"
+    )
+    print(
+        f"{'recipe':<10} {'threads':>7} {'env-steps/s':>12} {'vs previous, 1 thread':>22} "
+        f"{'update':>7} {'collect':>8}  recipe"
+    )
     ref = best[("previous", a.threads[0])]["rate"]
     for (name, t), m in best.items():
         r = configs[(name, t)]
-        print(f"{name:<10} {t:>7d} {m['rate']:>12,.0f} {m['rate'] / ref:>21.2f}x "
-              f"{m['update']:>7.0%} {m['collect']:>8.0%}  {r}")
-    print(f"pinned: the previous recipe measured {PINNED_PREVIOUS_RATE:,.0f} env-steps/s with "
-          f"{PINNED_PREVIOUS_UPDATE_SHARE:.0%} in the update (2-core AMD EPYC, idle); this "
-          f"run: {ref:,.0f} ({ref / PINNED_PREVIOUS_RATE:.2f}x of that)")
+        print(
+            f"{name:<10} {t:>7d} {m['rate']:>12,.0f} {m['rate'] / ref:>21.2f}x "
+            f"{m['update']:>7.0%} {m['collect']:>8.0%}  {r}"
+        )
+    print(
+        f"pinned: the previous recipe measured {PINNED_PREVIOUS_RATE:,.0f} env-steps/s with "
+        f"{PINNED_PREVIOUS_UPDATE_SHARE:.0%} in the update (2-core AMD EPYC, idle); this "
+        f"run: {ref:,.0f} ({ref / PINNED_PREVIOUS_RATE:.2f}x of that)"
+    )
     return 0
 
 

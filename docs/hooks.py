@@ -21,14 +21,16 @@ def _task_page(env_id: str) -> str:
     indent = min(len(x) - len(x.lstrip()) for x in lines if x.strip())
     body = "\n".join(x[indent:] for x in lines).strip()
     kws = "\n".join(f"| `{k}` | `{v!r}` |" for k, v in spec.kwargs.items()) or "| (none) | |"
-    threshold = ("" if spec.reward_threshold is None
-                 else f" (reward threshold {spec.reward_threshold:g})")
-    return (f"# {env_id}\n\n```python\nimport gymnasium as gym, cpa_gym\n"
-            f"env = gym.make(\"{env_id}\")\n```\n\n"
-            f"Registered keywords on top of the defaults below{threshold}:\n\n"
-            f"| keyword | value |\n|---|---|\n{kws}\n\n"
-            f"The environment class is `{module}.{name}`; its documentation follows.\n\n"
-            + body + "\n")
+    threshold = (
+        "" if spec.reward_threshold is None else f" (reward threshold {spec.reward_threshold:g})"
+    )
+    return (
+        f"# {env_id}\n\n```python\nimport gymnasium as gym, cpa_gym\n"
+        f'env = gym.make("{env_id}")\n```\n\n'
+        f"Registered keywords on top of the defaults below{threshold}:\n\n"
+        f"| keyword | value |\n|---|---|\n{kws}\n\n"
+        f"The environment class is `{module}.{name}`; its documentation follows.\n\n" + body + "\n"
+    )
 
 
 def on_files(files, config):

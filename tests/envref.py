@@ -8,7 +8,10 @@ def next_step_reference(kw, seed, row_opts, actions):
     actions[t][i]; a finished env is reset on the next step (reward 0, flags False), as a
     NEXT_STEP vector env does. Returns (the first (obs, info) per env, steps[t][i])."""
     envs = [CPABicycleEnv(**kw) for _ in row_opts]
-    first = [e.reset(seed=seed + i, options=o) for i, (e, o) in enumerate(zip(envs, row_opts))]
+    first = [
+        e.reset(seed=seed + i, options=o)
+        for i, (e, o) in enumerate(zip(envs, row_opts, strict=False))
+    ]
     done = [False] * len(envs)
     steps = []
     for a in actions:

@@ -19,7 +19,7 @@ from cpa_gym_agents.rollouts.metrics import BALANCE_MAX_RMS_ROLL_DEG, episode_re
 from cpa_gym_agents.tasks import make_env, task_info  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-PRETRAINED = ROOT / "agents" / "pretrained" / "v0" / "ppo"   # a CPABicycle-v0 policy
+PRETRAINED = ROOT / "agents" / "pretrained" / "v0" / "ppo"  # a CPABicycle-v0 policy
 FRESH_SEED = 7_000_000
 
 
@@ -45,8 +45,10 @@ def _single_env_reference(policy, jobs, env_kwargs=None):
 
 def _reference_loop(policy, jobs, env_kwargs):
     envs = [make_env("CPABicycle-v0", env_kwargs) for _ in jobs]
-    first = [e.reset(seed=s, options=None if v is None else {"target_speed": v})
-             for e, (s, v) in zip(envs, jobs)]
+    first = [
+        e.reset(seed=s, options=None if v is None else {"target_speed": v})
+        for e, (s, v) in zip(envs, jobs, strict=False)
+    ]
     obs = np.stack([o for o, _ in first])
     n, task = len(jobs), task_info(envs[0])
     rec = [dict(roll=[], speed=[], act=[], heading=[], reason=None) for _ in jobs]
@@ -63,27 +65,43 @@ def _reference_loop(policy, jobs, env_kwargs):
             rec[i]["act"].append(act[i])
             # -v0: judged against the heading at reset, wrapped to (-pi, pi]
             d = info["heading"] - first[i][1]["heading"]
-            rec[i]["heading"].append(math.remainder(d, 2 * math.pi) if abs(
-                math.remainder(d, 2 * math.pi)) < math.pi else math.pi)
+            rec[i]["heading"].append(
+                math.remainder(d, 2 * math.pi)
+                if abs(math.remainder(d, 2 * math.pi)) < math.pi
+                else math.pi
+            )
             if term or trunc:
                 rec[i]["reason"], alive[i] = info["reason"], False
         t += 1
-    return [episode_result(s, info["target_speed"], r["roll"], r["speed"], r["act"],
-                           r["reason"], task, r["heading"])
-            for (s, _), (_, info), r in zip(jobs, first, rec)]
+    return [
+        episode_result(
+            s,
+            info["target_speed"],
+            r["roll"],
+            r["speed"],
+            r["act"],
+            r["reason"],
+            task,
+            r["heading"],
+        )
+        for (s, _), (_, info), r in zip(jobs, first, rec, strict=False)
+    ]
 
 
 @pytest.mark.parametrize("which", ["lqr", "ppo", "passive"])
 def test_vector_evaluation_equals_single_envs_bit_for_bit(which, task):
     env = make_env()
-    policy = {"lqr": lambda: LQRPolicy.from_env(env), "passive": PassivePolicy,
-              "ppo": lambda: load_policy(PRETRAINED)}[which]()
+    policy = {
+        "lqr": lambda: LQRPolicy.from_env(env),
+        "passive": PassivePolicy,
+        "ppo": lambda: load_policy(PRETRAINED),
+    }[which]()
     speeds = [0.8, 0.6 * task.weave_speed, 0.93 * task.weave_speed]
     got = evaluate(policy, 3, 4321, {"init_roll": math.radians(10)}, speeds)
     jobs = [(4321 + k + i * 3, v) for i, v in enumerate(speeds) for k in range(3)]
-    assert [r["seed"] for r in got] == [s for s, _ in jobs]      # episode k keeps seed + k
+    assert [r["seed"] for r in got] == [s for s, _ in jobs]  # episode k keeps seed + k
     ref = _single_env_reference(policy, jobs, {"init_roll": math.radians(10)})
-    assert got == ref                                             # every float, bitwise
+    assert got == ref  # every float, bitwise
     assert len({r["reason"] for r in got}) > 1 or which == "lqr"  # episodes of both kinds
 
 
@@ -91,8 +109,9 @@ def test_the_passive_weave_limit_cycle_survives_but_is_not_balanced(task):
     """Just below the weave speed the passive bicycle settles onto the stable weave of the
     Hopf bifurcation (RMS roll ~12 degrees at 0.95 x weave): it never falls, so survival
     counts it; balanced must not."""
-    res = evaluate(PassivePolicy(), 10, FRESH_SEED, speeds=[0.95 * task.weave_speed],
-                   options={"alpha": 0.2})
+    res = evaluate(
+        PassivePolicy(), 10, FRESH_SEED, speeds=[0.95 * task.weave_speed], options={"alpha": 0.2}
+    )
     assert all(r["survived"] for r in res)
     assert not any(r["success"] for r in res)
     assert min(r["final_rms_roll_deg"] for r in res) > 3 * BALANCE_MAX_RMS_ROLL_DEG
@@ -109,13 +128,31 @@ def test_lqr_ridden_episodes_are_balanced_across_the_range(task):
 def test_passive_balanced_rate_on_the_default_task_is_at_most_5_percent():
     s = summarize(evaluate(PassivePolicy(), 200, FRESH_SEED))["overall"]
     assert s["success"] <= 0.05
-    assert s["survival"] >= 0.1        # the weave survives: survival alone counts it
+    assert s["survival"] >= 0.1  # the weave survives: survival alone counts it
 
 
 def test_report_json_has_success_and_survival_per_policy_and_speed(tmp_path):
     out = tmp_path / "r.json"
-    assert evaluate_main(["--policy", "lqr", "passive", "--episodes", "2", "--seed", "5",
-                          "--speeds", "1.0", "3.8", "--json", str(out), "--no-progress"]) == 0
+    assert (
+        evaluate_main(
+            [
+                "--policy",
+                "lqr",
+                "passive",
+                "--episodes",
+                "2",
+                "--seed",
+                "5",
+                "--speeds",
+                "1.0",
+                "3.8",
+                "--json",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     d = json.loads(out.read_text())
     assert d["env_id"] == "CPABicycle-v0" and set(d["policies"]) == {"lqr", "passive"}
     for p in d["policies"].values():
@@ -123,16 +160,36 @@ def test_report_json_has_success_and_survival_per_policy_and_speed(tmp_path):
         assert set(p["summary"]["by_speed"]) == {"1.0", "3.8"}
         for b in blocks:
             assert 0.0 <= b["success"] <= b["survival"] <= 1.0
-        assert all(isinstance(e["success"], bool) and isinstance(e["survived"], bool)
-                   for e in p["episodes"])
+        assert all(
+            isinstance(e["success"], bool) and isinstance(e["survived"], bool)
+            for e in p["episodes"]
+        )
     assert d["policies"]["lqr"]["summary"]["overall"]["success"] == 1.0
     assert d["policies"]["passive"]["summary"]["by_speed"]["1.0"]["survival"] == 0.0
 
 
 def test_atlas_draws_every_shipped_policy_and_baseline(tmp_path, task):
     png = tmp_path / "atlas.png"
-    assert evaluate_main(["--atlas", str(png), "--episodes", "2", "--seed", "9", "--speeds",
-                          "1.0", "3.0", "--rolls", "3", "20", "--no-progress"]) == 0
+    assert (
+        evaluate_main(
+            [
+                "--atlas",
+                str(png),
+                "--episodes",
+                "2",
+                "--seed",
+                "9",
+                "--speeds",
+                "1.0",
+                "3.0",
+                "--rolls",
+                "3",
+                "20",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     d = json.loads(png.with_suffix(".json").read_text())
     assert png.stat().st_size > 10_000
     assert set(d["policies"]) == {"full-range", "ppo", "robust", "lqr", "passive"}
@@ -143,10 +200,17 @@ def test_atlas_draws_every_shipped_policy_and_baseline(tmp_path, task):
         assert np.shape(rows["success"]) == np.shape(rows["survival"]) == (2, 2)
         assert np.all(np.array(rows["success"]) <= np.array(rows["survival"]))
     # A cell of row R is the evaluation of --speeds ... --max-roll R with the same seeds.
-    assert d["env_id"] == "CPABicycleFullRange-v1"           # the shipped policies' task
-    lqr = summarize(evaluate(LQRPolicy.from_env(make_env(d["env_id"])), 2, 9,
-                             {"init_roll": math.radians(20)}, [1.0, 3.0],
-                             env_id=d["env_id"]))["by_speed"]
+    assert d["env_id"] == "CPABicycleFullRange-v1"  # the shipped policies' task
+    lqr = summarize(
+        evaluate(
+            LQRPolicy.from_env(make_env(d["env_id"])),
+            2,
+            9,
+            {"init_roll": math.radians(20)},
+            [1.0, 3.0],
+            env_id=d["env_id"],
+        )
+    )["by_speed"]
     assert d["policies"]["lqr"]["survival"][1] == [lqr["1.0"]["survival"], lqr["3.0"]["survival"]]
     assert len(ATLAS_SPEEDS) == 8
 
@@ -178,8 +242,22 @@ def test_env_id_selects_the_task_for_training_and_evaluation(tmp_path):
         o, _ = make_env(full).reset(seed=11 + i)
         np.testing.assert_array_equal(obs[i], o)
     lo, hi = sorted(make_env(full).reset(seed=s)[1]["target_speed"] for s in range(200))[::199]
-    assert lo < 0.8 and hi > 3.5                       # the full range, not 2.45-3.88
+    assert lo < 0.8 and hi > 3.5  # the full range, not 2.45-3.88
     out = tmp_path / "full.json"
-    assert evaluate_main(["--env", full, "--policy", "lqr", "--episodes", "3", "--json",
-                          str(out), "--no-progress"]) == 0
+    assert (
+        evaluate_main(
+            [
+                "--env",
+                full,
+                "--policy",
+                "lqr",
+                "--episodes",
+                "3",
+                "--json",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert json.loads(out.read_text())["env_id"] == full

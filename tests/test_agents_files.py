@@ -58,20 +58,39 @@ class _RecordWhatWasSaved(BaseCallback):
                 st = f.stat()
                 if self.seen.get(f) != (st.st_ino, st.st_mtime_ns):
                     self.seen[f] = (st.st_ino, st.st_mtime_ns)
-                    self.expected[f] = _in_memory_actions(self.model,
-                                                          self.model.get_vec_normalize_env())
+                    self.expected[f] = _in_memory_actions(
+                        self.model, self.model.get_vec_normalize_env()
+                    )
         return True
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("roundtrip") / "run"
-    plan = parse_args(["--env", "CPABicycle-v0", "--timesteps", "1024", "--n-envs", "4",
-                       "--checkpoint-every", "256", "--eval-episodes", "0", "--no-progress", "--hyperparams", TINY_PPO,
-                       "--out", str(out), "--export", str(out.parent / "shipped")])
+    plan = parse_args(
+        [
+            "--env",
+            "CPABicycle-v0",
+            "--timesteps",
+            "1024",
+            "--n-envs",
+            "4",
+            "--checkpoint-every",
+            "256",
+            "--eval-episodes",
+            "0",
+            "--no-progress",
+            "--hyperparams",
+            TINY_PPO,
+            "--out",
+            str(out),
+            "--export",
+            str(out.parent / "shipped"),
+        ]
+    )
     rec = _RecordWhatWasSaved(out)
     scratch = tmp_path_factory.mktemp("tempdir")
-    with pytest.MonkeyPatch.context() as mp:     # where SB3's default logger would write
+    with pytest.MonkeyPatch.context() as mp:  # where SB3's default logger would write
         mp.delenv("SB3_LOGDIR", raising=False)
         mp.setattr(tempfile, "tempdir", str(scratch))
         model, venv, _ = train(plan, callback=rec)
@@ -79,7 +98,9 @@ def run(tmp_path_factory):
     return out, rec.expected, scratch
 
 
-def test_training_leaves_no_sb3_log_directory_in_the_temporary_directory(run, monkeypatch, tmp_path):
+def test_training_leaves_no_sb3_log_directory_in_the_temporary_directory(
+    run, monkeypatch, tmp_path
+):
     assert list(run[2].glob("SB3-*")) == []
     # Not vacuous: SB3's own logger for verbose=0 would have made a directory there.
     from stable_baselines3.common.utils import configure_logger
@@ -99,7 +120,7 @@ def test_every_kind_of_file_train_writes_loads_with_its_statistics(run):
         assert rundir.stats_for(f).is_file(), kind
         got = load_policy(f, trust_pickle=True).act(OBS)
         np.testing.assert_array_equal(got, np.clip(expected[f], -1, 1), err_msg=kind)
-        if kind != "final":         # pickles only: refused unless trusted
+        if kind != "final":  # pickles only: refused unless trusted
             with pytest.raises(PickleRefusedError, match="trust_pickle=True"):
                 load_policy(f)
     # The final model in the safe format, beside model.zip and in --export's folder: the
@@ -109,11 +130,11 @@ def test_every_kind_of_file_train_writes_loads_with_its_statistics(run):
     for f in (out, out / rundir.MODEL, shipped):
         pol = load_policy(f)
         assert not pol.pickled
-        np.testing.assert_array_equal(pol.act(OBS), np.clip(expected[kinds["final"]], -1, 1),
-                                      err_msg=str(f))
+        np.testing.assert_array_equal(
+            pol.act(OBS), np.clip(expected[kinds["final"]], -1, 1), err_msg=str(f)
+        )
     # The run directory and a model path without ".zip" name the same files.
-    np.testing.assert_array_equal(load_policy(out).act(OBS),
-                                  load_policy(out / "model").act(OBS))
+    np.testing.assert_array_equal(load_policy(out).act(OBS), load_policy(out / "model").act(OBS))
     # Not vacuous: the statistics change the actions, and the files differ from each other.
     raw = load_policy(out, normalize=False).act(OBS)
     assert not np.array_equal(raw, load_policy(out).act(OBS))
@@ -126,7 +147,7 @@ def test_a_policy_without_its_statistics_is_an_error_unless_loaded_raw(run, tmp_
         d = tmp_path / src.parent.name
         d.mkdir(exist_ok=True)
         lone = d / src.name
-        shutil.copy(src, lone)                       # the model without its statistics
+        shutil.copy(src, lone)  # the model without its statistics
         with pytest.raises(FileNotFoundError, match="normalize=False"):
             load_policy(lone, trust_pickle=True)
         assert load_policy(lone, normalize=False, trust_pickle=True).vec_normalize is None
@@ -147,12 +168,14 @@ def test_a_path_that_is_not_a_model_says_so(tmp_path):
 
 def test_run_directory_names_have_one_definition(tmp_path):
     ck = rundir.checkpoint_model(tmp_path, 4096)
-    assert ck == tmp_path / "checkpoints" / "ckpt_4096_steps.zip"       # SB3's names
+    assert ck == tmp_path / "checkpoints" / "ckpt_4096_steps.zip"  # SB3's names
     assert rundir.stats_for(ck) == tmp_path / "checkpoints" / "ckpt_vecnormalize_4096_steps.pkl"
     assert rundir.checkpoint_steps(ck) == 4096 and rundir.checkpoint_steps("model.zip") is None
     assert rundir.stats_for(tmp_path / "model.zip") == tmp_path / "vecnormalize.pkl"
-    assert rundir.stats_for(rundir.best_model(tmp_path)) == \
-        tmp_path / "eval" / "best_model_vecnormalize.pkl"
+    assert (
+        rundir.stats_for(rundir.best_model(tmp_path))
+        == tmp_path / "eval" / "best_model_vecnormalize.pkl"
+    )
     for f in (ck, rundir.best_model(tmp_path), tmp_path / "model.zip"):
         assert rundir.run_dir_of(f) == tmp_path
     # latest_checkpoint skips a zip whose statistics were never written (killed mid-save).

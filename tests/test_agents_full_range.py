@@ -24,8 +24,15 @@ HIDDEN_SEED = 9_400_000
 
 
 def _rates(policy, episodes, seed, roll_deg, options=None, speeds=FULL_RANGE_GRID):
-    res = evaluate(policy, episodes, seed, {"init_roll": math.radians(roll_deg)}, speeds,
-                   env_id=ENV, options=options)
+    res = evaluate(
+        policy,
+        episodes,
+        seed,
+        {"init_roll": math.radians(roll_deg)},
+        speeds,
+        env_id=ENV,
+        options=options,
+    )
     return {float(k): v["success"] for k, v in summarize(res)["by_speed"].items()}
 
 
@@ -40,7 +47,7 @@ def policy():
 def test_full_range_policy_balances_every_grid_speed_on_course_from_3_degrees(policy):
     by = _rates(policy, 25, HIDDEN_SEED, 3.0)
     for v in FULL_RANGE_GRID:
-        assert by[v] >= 0.96, (v, by)       # >= 24 of 25 (the target, 99 %, on 400 in README)
+        assert by[v] >= 0.96, (v, by)  # >= 24 of 25 (the target, 99 %, on 400 in README)
 
 
 @pytest.mark.slow
@@ -60,9 +67,15 @@ def test_full_range_policy_catches_20_degree_starts_more_often_than_the_heading_
 def test_full_range_policy_turns_where_told_at_every_grid_speed(policy, turn_deg):
     """The target: >= 95 % balanced from 0.8 m/s up (0.56 m/s is reported, not a target:
     there every turn survives)."""
-    res = evaluate(policy, 20, HIDDEN_SEED + 2000, {"init_roll": math.radians(3.0)},
-                   FULL_RANGE_GRID, env_id=ENV,
-                   options={"target_heading": math.radians(turn_deg)})
+    res = evaluate(
+        policy,
+        20,
+        HIDDEN_SEED + 2000,
+        {"init_roll": math.radians(3.0)},
+        FULL_RANGE_GRID,
+        env_id=ENV,
+        options={"target_heading": math.radians(turn_deg)},
+    )
     by = {float(k): v for k, v in summarize(res)["by_speed"].items()}
     for v in FULL_RANGE_GRID:
         assert by[v]["survival"] == 1.0, (v, by[v])

@@ -26,9 +26,25 @@ SHORT = {"param_spread": 0.2, "time_limit": 0.6}
 
 def _train(out, env_kwargs, frame_stack=None, eval_episodes=0):
     hp = dict(TINY_PPO, **({} if frame_stack is None else {"frame_stack": frame_stack}))
-    argv = ["--env", ENV, "--timesteps", "512", "--n-envs", "4", "--checkpoint-every", "256",
-            "--eval-episodes", str(eval_episodes), "--no-progress", "--hyperparams",
-            json.dumps(hp), "--env-kwargs", json.dumps(env_kwargs), "--out", str(out)]
+    argv = [
+        "--env",
+        ENV,
+        "--timesteps",
+        "512",
+        "--n-envs",
+        "4",
+        "--checkpoint-every",
+        "256",
+        "--eval-episodes",
+        str(eval_episodes),
+        "--no-progress",
+        "--hyperparams",
+        json.dumps(hp),
+        "--env-kwargs",
+        json.dumps(env_kwargs),
+        "--out",
+        str(out),
+    ]
     assert train_main(argv) == 0
     return out
 
@@ -36,8 +52,9 @@ def _train(out, env_kwargs, frame_stack=None, eval_episodes=0):
 @pytest.fixture(scope="module")
 def observing(tmp_path_factory):
     # The final evaluation table needs the observation keywords of such a run.
-    return _train(tmp_path_factory.mktemp("obs") / "run", {**SHORT, "observe_params": True},
-                  eval_episodes=4)
+    return _train(
+        tmp_path_factory.mktemp("obs") / "run", {**SHORT, "observe_params": True}, eval_episodes=4
+    )
 
 
 @pytest.fixture(scope="module")
@@ -57,8 +74,10 @@ def test_an_observing_policy_gets_environments_that_show_it_the_bicycle(observin
     # evaluate() adds observe_params itself; naming it False is a conflict, said as such.
     rs = evaluate(pol, 2, 5, {"time_limit": 0.4}, env_id=ENV)
     assert len(rs) == 2 and all(np.isfinite(r["rms_roll_deg"]) for r in rs)
-    assert policy_env_kwargs(pol, {"time_limit": 0.4}) == {"time_limit": 0.4,
-                                                          "observe_params": True}
+    assert policy_env_kwargs(pol, {"time_limit": 0.4}) == {
+        "time_limit": 0.4,
+        "observe_params": True,
+    }
     with pytest.raises(ValueError, match="observe_params=True .* observe_params=False"):
         evaluate(pol, 1, 0, {"observe_params": False}, env_id=ENV)
     # The plain 8-number observation is refused with the reason, not a shape error deep in torch.
@@ -87,7 +106,7 @@ def test_a_meta_json_that_contradicts_the_model_is_refused(observing, tmp_path):
         shutil.copy(observing / f, lone / f)
     assert load_policy(lone).env_kwargs == {"observe_params": True}
     (lone / "policy.json").unlink()
-    for f in ("model.zip", "vecnormalize.pkl"):       # the same for SB3's own files
+    for f in ("model.zip", "vecnormalize.pkl"):  # the same for SB3's own files
         shutil.copy(observing / f, lone / f)
     assert load_policy(lone, trust_pickle=True).env_kwargs == {"observe_params": True}
 
@@ -111,23 +130,33 @@ def test_a_stacked_policy_sees_exactly_what_vecframestack_showed_it_in_training(
     rng = np.random.default_rng(3)
     resets = 0
     for _ in range(80):
-        np.testing.assert_array_equal(pol.stacked(pol.normalize(raw.astype(np.float32)), start),
-                                      want)
+        np.testing.assert_array_equal(
+            pol.stacked(pol.normalize(raw.astype(np.float32)), start), want
+        )
         np.testing.assert_array_equal(
             acting.act(raw, start),
-            np.clip(acting.model.predict(want, deterministic=True)[0], -1, 1))
+            np.clip(acting.model.predict(want, deterministic=True)[0], -1, 1),
+        )
         act = rng.uniform(-1, 1, (4, 2)).astype(np.float32)
         want, _, _, _ = chain.step(act)
         raw, _, start, _ = twin.step(act)
         resets += int(start.sum())
-    assert resets >= 4    # the history was cleared at episode starts, not only at the first
+    assert resets >= 4  # the history was cleared at episode starts, not only at the first
 
 
 def test_frame_stack_is_validated_and_kept_on_resume(stacked, capsys):
     for bad in (0, -2, 2.5, True, "4"):
         with pytest.raises(SystemExit):
-            parse_args(["--env", ENV, "--hyperparams", json.dumps({"frame_stack": bad}),
-                        "--out", "/nonexistent/x"])
+            parse_args(
+                [
+                    "--env",
+                    ENV,
+                    "--hyperparams",
+                    json.dumps({"frame_stack": bad}),
+                    "--out",
+                    "/nonexistent/x",
+                ]
+            )
         assert "frame_stack must be a positive int" in capsys.readouterr().err
     plan = parse_args(["--resume", str(stacked), "--timesteps", "1024", "--no-progress"])
     assert plan.frame_stack == 3
@@ -136,10 +165,35 @@ def test_frame_stack_is_validated_and_kept_on_resume(stacked, capsys):
 def test_the_evaluate_cli_rides_an_observing_policy_and_names_a_conflict(observing, capsys):
     from cpa_gym_agents.evaluation.evaluate import main as evaluate_main
 
-    assert evaluate_main(["--policy", str(observing), "--env", ENV, "--episodes", "2",
-                          "--env-kwargs", '{"time_limit": 0.4}', "--no-progress"]) == 0
+    assert (
+        evaluate_main(
+            [
+                "--policy",
+                str(observing),
+                "--env",
+                ENV,
+                "--episodes",
+                "2",
+                "--env-kwargs",
+                '{"time_limit": 0.4}',
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert "ppo" in capsys.readouterr().out
     with pytest.raises(SystemExit):
-        evaluate_main(["--policy", str(observing), "--env", ENV, "--episodes", "1",
-                       "--env-kwargs", '{"observe_params": false}', "--no-progress"])
+        evaluate_main(
+            [
+                "--policy",
+                str(observing),
+                "--env",
+                ENV,
+                "--episodes",
+                "1",
+                "--env-kwargs",
+                '{"observe_params": false}',
+                "--no-progress",
+            ]
+        )
     assert "needs the env keyword observe_params=True" in capsys.readouterr().err

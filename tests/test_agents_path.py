@@ -32,14 +32,17 @@ ON_TARGET = {c: (0.56, 0.8, 1.5, 2.5, 3.5) for c in COURSES}
 def results():
     policy = load_policy(ROOT / "agents" / "pretrained" / "path")
     assert policy.env_id == "CPABicyclePath-v0"
-    return evaluate_paths(policy, list(FINISHES), (0.56, 0.8, 1.5, 2.5, 3.5), EPISODES,
-                          HIDDEN_SEED)
+    return evaluate_paths(policy, list(FINISHES), (0.56, 0.8, 1.5, 2.5, 3.5), EPISODES, HIDDEN_SEED)
 
 
 @pytest.mark.slow
 def test_path_policy_finishes_where_the_docs_say(results):
-    low = {(c, v): results[(c, v)].completion for c, vs in FINISHES.items() for v in vs
-           if results[(c, v)].completion < 0.9}
+    low = {
+        (c, v): results[(c, v)].completion
+        for c, vs in FINISHES.items()
+        for v in vs
+        if results[(c, v)].completion < 0.9
+    }
     assert not low, f"finished fewer than 9 of {EPISODES}: {low}"
 
 
@@ -69,8 +72,9 @@ def test_path_policy_is_at_or_below_the_baseline_where_the_docs_say(results):
     probe = gym.make("CPABicyclePath-v0")
     lqr = make_baseline("path-lqr", probe)
     probe.close()
-    base = evaluate_paths(lqr, list(AT_OR_BELOW_BASELINE), (0.8, 1.5, 2.5, 3.5), EPISODES,
-                          HIDDEN_SEED)
+    base = evaluate_paths(
+        lqr, list(AT_OR_BELOW_BASELINE), (0.8, 1.5, 2.5, 3.5), EPISODES, HIDDEN_SEED
+    )
     above = {}
     for c, vs in AT_OR_BELOW_BASELINE.items():
         for v in vs:

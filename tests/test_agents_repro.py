@@ -16,9 +16,19 @@ pytest.importorskip("stable_baselines3")
 from cpa_gym_agents.training.train import parse_args, train  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-ARGS = ["--timesteps", "1024", "--n-envs", "4", "--checkpoint-every", "512", "--eval-episodes",
-        "0", "--no-progress", "--hyperparams",
-        json.dumps({"n_steps": 64, "batch_size": 64, "n_epochs": 2})]
+ARGS = [
+    "--timesteps",
+    "1024",
+    "--n-envs",
+    "4",
+    "--checkpoint-every",
+    "512",
+    "--eval-episodes",
+    "0",
+    "--no-progress",
+    "--hyperparams",
+    json.dumps({"n_steps": 64, "batch_size": 64, "n_epochs": 2}),
+]
 
 
 def _weights(run: Path):
@@ -33,16 +43,21 @@ def _weights(run: Path):
 
 
 def _identical(a, b) -> bool:
-    return a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) and a[k].dtype == b[k].dtype
-                                        for k in a)
+    return a.keys() == b.keys() and all(
+        np.array_equal(a[k], b[k]) and a[k].dtype == b[k].dtype for k in a
+    )
 
 
 @pytest.mark.slow
 def test_same_seed_gives_bit_identical_weights_in_process_and_in_a_fresh_interpreter(tmp_path):
     train(parse_args([*ARGS, "--seed", "3", "--out", str(tmp_path / "a")]))
-    r = subprocess.run([sys.executable, "train.py", *ARGS, "--seed", "3", "--out",
-                        str(tmp_path / "b")], capture_output=True, text=True, cwd=ROOT,
-                       timeout=600)
+    r = subprocess.run(
+        [sys.executable, "train.py", *ARGS, "--seed", "3", "--out", str(tmp_path / "b")],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr
     a, b = _weights(tmp_path / "a"), _weights(tmp_path / "b")
     assert _identical(a, b)
@@ -70,7 +85,7 @@ def test_torch_threads_flag_is_recorded_and_a_two_thread_run_is_bit_reproducible
     assert meta["torch_threads"] == 2
     import torch
 
-    assert torch.get_num_threads() == 2          # train() set it; restore the suite's
+    assert torch.get_num_threads() == 2  # train() set it; restore the suite's
     torch.set_num_threads(1)
 
 
@@ -89,8 +104,21 @@ def test_a_resumed_run_with_another_seed_trains_other_weights(tmp_path):
     runs = {}
     for s in (20, 21, 20):
         out = tmp_path / f"r{s}-{len(runs)}"
-        train(parse_args([*ARGS, "--resume", str(ckpt), "--seed", str(s), "--timesteps",
-                          "1024", "--out", str(out)]))
+        train(
+            parse_args(
+                [
+                    *ARGS,
+                    "--resume",
+                    str(ckpt),
+                    "--seed",
+                    str(s),
+                    "--timesteps",
+                    "1024",
+                    "--out",
+                    str(out),
+                ]
+            )
+        )
         runs[(s, len(runs))] = _weights(out)
     (a, b, c) = runs.values()
     assert not _identical(a, b)

@@ -1,6 +1,6 @@
-"""Riding bicycles never seen in training: the committed held-out set, the grid
-mapped onto each bicycle, the nominal and oracle LQR, ``cpa_gym_agents.evaluation.evaluate --params`` and the
-shipped robust policy."""
+"""Riding bicycles never seen in training: the committed held-out set, the grid mapped onto each
+bicycle, the nominal and oracle LQR, ``cpa_gym_agents.evaluation.evaluate --params`` and the shipped
+robust policy."""
 
 from __future__ import annotations
 
@@ -33,7 +33,7 @@ def test_committed_held_out_set_is_what_its_rule_draws():
     assert len(bikes) == HELD_OUT_N
     assert bikes[:3] == draw_heldout(3)
     assert len({b.wheelbase for b in bikes}) == HELD_OUT_N
-    for b in bikes[:3]:                 # self-stable, with a full range (eigenvalue analysis)
+    for b in bikes[:3]:  # self-stable, with a full range (eigenvalue analysis)
         s = characteristic_speeds(b)
         assert math.isfinite(s.weave) and 0 < s.steer_limit < 0.95 * s.weave
 
@@ -42,7 +42,7 @@ def test_grid_follows_each_bicycle_range_by_position():
     nominal = (0.5, 4.0)
     assert grid_speeds(nominal, nominal, (0.5, 1.0, 4.0)) == pytest.approx([0.5, 1.0, 4.0])
     v = grid_speeds((1.0, 8.0), nominal, (0.5, math.sqrt(2.0), 4.0))
-    assert v == pytest.approx([1.0, 8.0 ** 0.5, 8.0])     # ends to ends, middle to middle
+    assert v == pytest.approx([1.0, 8.0**0.5, 8.0])  # ends to ends, middle to middle
 
 
 def test_nominal_lqr_is_the_oracle_on_the_nominal_bicycle_only():
@@ -60,17 +60,47 @@ def test_evaluate_cli_rides_the_bicycle_of_a_params_file(tmp_path):
     f = tmp_path / "bike.json"
     b.save_json(f)
     out = tmp_path / "r.json"
-    r = subprocess.run([sys.executable, "-m", "cpa_gym_agents", "evaluate", "--policy", "lqr",
-                        "lqr-nominal", "--env", FULL, "--params", str(f), "--episodes", "3",
-                        "--no-progress", "--json", str(out)], capture_output=True, text=True)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cpa_gym_agents",
+            "evaluate",
+            "--policy",
+            "lqr",
+            "lqr-nominal",
+            "--env",
+            FULL,
+            "--params",
+            str(f),
+            "--episodes",
+            "3",
+            "--no-progress",
+            "--json",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
     rep = json.loads(out.read_text())
     assert rep["env_kwargs"]["params"]["file"] == str(f)
     assert rep["env_kwargs"]["params"]["wheelbase"] == b.wheelbase
     assert rep["weave_speed"] == pytest.approx(characteristic_speeds(b).weave)
-    bad = subprocess.run([sys.executable, "-m", "cpa_gym_agents", "evaluate", "--policy", "lqr",
-                          "--params", str(tmp_path / "missing.json")], capture_output=True,
-                         text=True)
+    bad = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cpa_gym_agents",
+            "evaluate",
+            "--policy",
+            "lqr",
+            "--params",
+            str(tmp_path / "missing.json"),
+        ],
+        capture_output=True,
+        text=True,
+    )
     assert bad.returncode == 2 and "--params" in bad.stderr
 
 
@@ -89,10 +119,11 @@ def test_shipped_robust_policy_balances_held_out_bicycles():
 
     pol = load_policy(PRETRAINED_DIR / "robust")
     assert pol.env_id == "CPABicycleFullRange-v1"
-    res = evaluate_heldout({"robust": pol}, load_heldout()[-10:], episodes=2,
-                           seed=9_900_000)["robust"]
+    res = evaluate_heldout({"robust": pol}, load_heldout()[-10:], episodes=2, seed=9_900_000)[
+        "robust"
+    ]
     assert len(res) == 10 * len(ATLAS_SPEEDS) * 2
-    floor = dict(zip(ATLAS_SPEEDS, (20, 20, 20, 20, 20, 20, 20, 20)))
+    floor = dict(zip(ATLAS_SPEEDS, (20, 20, 20, 20, 20, 20, 20, 20), strict=False))
     for v in ATLAS_SPEEDS:
         ok = sum(r["success"] for r in res if r["grid_speed"] == v)
         assert ok >= floor[v], (v, ok)

@@ -171,8 +171,15 @@ def test_lqr_gain_stabilises(bike):
 def test_lqr_recovers_nonlinear_lean(bike):
     K = lqr_gain(bike, 50.0)
     s0 = bike.upright_state(50.0, alpha=math.radians(5.0))
-    r = simulate(bike, s0, 6.0, steer_torque=lambda t, s: float(-(K @ s[[4, 5, 7, 8]])[0]),
-                 t_eval=np.linspace(0, 6, 601), rtol=1e-8, atol=1e-8)
+    r = simulate(
+        bike,
+        s0,
+        6.0,
+        steer_torque=lambda t, s: float(-(K @ s[[4, 5, 7, 8]])[0]),
+        t_eval=np.linspace(0, 6, 601),
+        rtol=1e-8,
+        atol=1e-8,
+    )
     assert r.reason == "time_limit" and abs(r.alpha[-1]) < math.radians(0.1)
 
 
@@ -185,24 +192,32 @@ def test_passive_monte_carlo(bike, band):
     assert res.median_growth_rate[1] < 0 < res.median_growth_rate[0]
     # reproducible with the same seed
     res2 = passive_monte_carlo(bike, [50.0], n_runs=20, t_end=4.0, seed=1)
-    res3 = passive_monte_carlo(bike, [50.0], n_runs=20, t_end=4.0,
-                               rng=np.random.default_rng(1))
+    res3 = passive_monte_carlo(bike, [50.0], n_runs=20, t_end=4.0, rng=np.random.default_rng(1))
     np.testing.assert_array_equal(res2.alpha0, res3.alpha0)
     assert res2.as_dict()["survival"] == res3.as_dict()["survival"]
 
 
 def test_import_does_not_load_matplotlib():
     code = "import cpa_gym.analysis, sys; print('matplotlib' in sys.modules)"
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
-                         text=True, env={"PYTHONPATH": str(ROOT), "PATH": ""})
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        env={"PYTHONPATH": str(ROOT), "PATH": ""},
+    )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "False"
 
 
 def _cli(*args, cwd=ROOT):
-    return subprocess.run([sys.executable, "-m", "cpa_gym.analysis", *args], cwd=cwd,
-                          capture_output=True, text=True, env={"PYTHONPATH": str(ROOT),
-                                                               "PATH": ""})
+    return subprocess.run(
+        [sys.executable, "-m", "cpa_gym.analysis", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        env={"PYTHONPATH": str(ROOT), "PATH": ""},
+    )
 
 
 def test_cli_stability(tmp_path):
@@ -223,7 +238,8 @@ def test_cli_stability(tmp_path):
     rim = bike.params.R + bike.params.r
     assert d["self_stable_range_m_s"] == pytest.approx([rim * weave, rim * capsize], rel=1e-12)
     assert d["steer_controllability_limit_rad_s"] == pytest.approx(
-        steer_controllability_limit(bike), rel=1e-9)
+        steer_controllability_limit(bike), rel=1e-9
+    )
     rows = list(csv.DictReader(open(tmp_path / "eigenvalues.csv")))
     assert len(rows) > 100
     for r in rows[::40]:
@@ -235,13 +251,18 @@ def test_cli_stability(tmp_path):
     ctrl = list(csv.DictReader(open(tmp_path / "controllability.csv")))
     assert {int(r["kalman_rank"]) for r in ctrl} <= {3, 4} and len(ctrl) > 100
     img = matplotlib.image.imread(tmp_path / "eigenvalues.png")
-    assert img.shape[0] > 200 and img.shape[1] > 200 and img.std() > 0.01   # not blank
+    assert img.shape[0] > 200 and img.shape[1] > 200 and img.std() > 0.01  # not blank
 
 
-@pytest.mark.parametrize("bad", [["stability", "--params", "/nonexistent/params.json"],
-                                 ["stability", "--steer-axis", "sideways"],
-                                 ["wobble"],
-                                 ["passive", "--runs", "-3"]])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        ["stability", "--params", "/nonexistent/params.json"],
+        ["stability", "--steer-axis", "sideways"],
+        ["wobble"],
+        ["passive", "--runs", "-3"],
+    ],
+)
 def test_cli_rejects_bad_arguments(tmp_path, bad):
     out = _cli(*bad, "--out", str(tmp_path))
     assert out.returncode == 2

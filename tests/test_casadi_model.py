@@ -49,7 +49,7 @@ def _states(rng, n):
     S[:, 6] = rng.uniform(-3, 3, n)
     S[:, 7:9] = rng.uniform(-5, 5, (n, 2))
     S[:, 9] = rng.uniform(-150, 150, n)
-    S[:4, 4:10] = 0.0                       # upright: at rest and rolling
+    S[:4, 4:10] = 0.0  # upright: at rest and rolling
     S[1:4, 9] = (30.0, -80.0, 150.0)
     T = rng.uniform(-2, 2, (n, 2))
     T[:4] = 0.0
@@ -63,10 +63,14 @@ def cases():
     pool = _bicycles()
     S, T = _states(rng, N_STATES)
     P = pool[rng.integers(0, len(pool), N_STATES)]
-    P[: len(pool)] = pool                   # every bicycle at least once
+    P[: len(pool)] = pool  # every bicycle at least once
     ref = np.empty_like(S)
-    ok = np.array([state_derivative_into(S[i], T[i, 0], T[i, 1], P[i], ref[i], SINGULAR_EPS)
-                   == 0 for i in range(N_STATES)])
+    ok = np.array(
+        [
+            state_derivative_into(S[i], T[i, 0], T[i, 1], P[i], ref[i], SINGULAR_EPS) == 0
+            for i in range(N_STATES)
+        ]
+    )
     assert ok.mean() > 0.9, ok.mean()
     S, T, P, ref = S[ok], T[ok], P[ok], ref[ok]
     return S, T, P, ref, _scales(S, T, P, ref)
@@ -75,11 +79,11 @@ def cases():
 def _scales(S, T, P, ref):
     """(n, 10): what each entry's error is measured against (the module docstring)."""
     scale = np.maximum(1.0, np.abs(ref))
-    for i, (s, t, p) in enumerate(zip(S, T, P)):
+    for i, (s, t, p) in enumerate(zip(S, T, P, strict=False)):
         args = (math.sin(s[4]), math.cos(s[4]), math.sin(s[5]), math.cos(s[5]), s[7], s[8], s[9])
         M00, M01, M02, M11, M12, M22, *f = _kernel.mass_forcing(*args, t[0], t[1], p)
         M = np.array([[M00, M01, M02], [M01, M11, M12], [M02, M12, M22]])
-        C = np.linalg.det(M) * np.linalg.inv(M)         # the cofactors (M symmetric)
+        C = np.linalg.det(M) * np.linalg.inv(M)  # the cofactors (M symmetric)
         terms = np.abs(C) @ np.abs(f) / abs(np.linalg.det(M))
         scale[i, 7:] = np.maximum(1.0, terms)
     return scale
@@ -89,8 +93,9 @@ def _assert_close(got, ref, scale=None):
     scale = np.maximum(1.0, np.abs(ref)) if scale is None else scale
     err = np.abs(got - ref) / scale
     i, j = np.unravel_index(np.argmax(err), err.shape)
-    assert err[i, j] <= TOL, (f"state {i}, entry {j}: {got[i, j]!r} vs numba {ref[i, j]!r} "
-                              f"(scaled error {err[i, j]:.3g})")
+    assert err[i, j] <= TOL, (
+        f"state {i}, entry {j}: {got[i, j]!r} vs numba {ref[i, j]!r} (scaled error {err[i, j]:.3g})"
+    )
 
 
 @pytest.mark.parametrize("symbol", ["SX", "MX"])
@@ -103,29 +108,37 @@ def test_casadi_function_equals_the_numba_derivative(cases, symbol):
 
 def test_float_path_equals_the_numba_derivative(cases):
     S, T, P, ref, scale = cases
-    got = np.array([cm.state_derivative(s, t[0], t[1], p) for s, t, p in zip(S, T, P)])
+    got = np.array(
+        [cm.state_derivative(s, t[0], t[1], p) for s, t, p in zip(S, T, P, strict=False)]
+    )
     _assert_close(got, ref, scale)
 
 
 def test_generated_functions_equal_the_kernel_on_floats(cases):
     """mass_forcing, dependent and energy themselves, not only through the solve."""
     S, T, P, _, _ = cases
-    for s, t, p in zip(S[:300], T, P):
+    for s, t, p in zip(S[:300], T, P, strict=False):
         args = (math.sin(s[4]), math.cos(s[4]), math.sin(s[5]), math.cos(s[5]), s[7], s[8], s[9])
-        pairs = [(_kernel_casadi.mass_forcing(*args, t[0], t[1], p, math),
-                  _kernel.mass_forcing(*args, t[0], t[1], p)),
-                 (_kernel_casadi.dependent(*args, p, math), _kernel.dependent(*args, p)),
-                 (_kernel_casadi.energy(*args, p, math), _kernel.energy(*args, p))]
+        pairs = [
+            (
+                _kernel_casadi.mass_forcing(*args, t[0], t[1], p, math),
+                _kernel.mass_forcing(*args, t[0], t[1], p),
+            ),
+            (_kernel_casadi.dependent(*args, p, math), _kernel.dependent(*args, p)),
+            (_kernel_casadi.energy(*args, p, math), _kernel.energy(*args, p)),
+        ]
         for got, ref in pairs:
             _assert_close(np.array([got]), np.array([ref]))
 
 
 def test_margin_terms_give_the_constraint_margin(cases):
     from cpa_gym.model.bicycle import constraint_margin_of
+
     S, _, P, _, _ = cases
-    for s, p in zip(S[:300], P):
-        assert min(cm.margin_terms(s, p)) == pytest.approx(constraint_margin_of(s, p),
-                                                           rel=0, abs=1e-15)
+    for s, p in zip(S[:300], P, strict=False):
+        assert min(cm.margin_terms(s, p)) == pytest.approx(
+            constraint_margin_of(s, p), rel=0, abs=1e-15
+        )
 
 
 def test_jacobian_matches_central_differences_of_the_numba_derivative(cases):
@@ -135,7 +148,7 @@ def test_jacobian_matches_central_differences_of_the_numba_derivative(cases):
     x, u, p = casadi.SX.sym("x", 10), casadi.SX.sym("u", 2), casadi.SX.sym("p", P.shape[1])
     jac = casadi.Function("J", [x, u, p], [casadi.jacobian(f(x, u, p), casadi.vertcat(x, u))])
     out = np.empty(10)
-    for s, t, pv in zip(S[:20], T, P):
+    for s, t, pv in zip(S[:20], T, P, strict=False):
         J = np.array(jac(s, t, pv))
         z0 = np.concatenate([s, t])
         for k in range(12):

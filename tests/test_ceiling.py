@@ -31,18 +31,19 @@ def _lqr():
     return pol
 
 
-@pytest.mark.parametrize("name, horizon", [("recoverable_3s.json", 3.0),
-                                           ("recoverable_5s.json", 5.0)])
+@pytest.mark.parametrize(
+    "name, horizon", [("recoverable_3s.json", 3.0), ("recoverable_5s.json", 5.0)]
+)
 def test_the_lqr_never_recovers_a_roll_called_unrecoverable(name, horizon):
     rep, lqr = _report(name), _lqr()
     assert rep["horizon_s"] == horizon and len(rep["speeds"]) == len(rep["bracket_deg"])
     assert all(rep["mirror_agrees"])
-    for v, (lo, hi) in zip(rep["speeds"], rep["bracket_deg"]):
+    for v, (lo, hi) in zip(rep["speeds"], rep["bracket_deg"], strict=False):
         assert hi - lo <= rep["roll_tolerance_deg"] + 1e-9
         rolls = np.arange(0.0, 45.0, 0.5)
         ok = recovered_at_horizon(lqr, v, rolls, rep["horizon_s"])
         assert not ok[rolls >= hi].any(), (v, rolls[ok].max(), hi)
-        assert ok[0], v           # upright stays upright
+        assert ok[0], v  # upright stays upright
 
 
 def test_recovered_at_horizon_matches_a_single_env_episode():
@@ -53,9 +54,17 @@ def test_recovered_at_horizon_matches_a_single_env_episode():
     got = recovered_at_horizon(lqr, v, [roll], horizon)[0]
     env = gym.make("CPABicycleFullRange-v1")
     rim = env.unwrapped.cfg.rim
-    obs, info = env.reset(seed=0, options={"alpha": math.radians(roll), "psi": 0.0,
-                                           "alpha_dot": 0.0, "psi_dot": 0.0,
-                                           "chi_dot": v / rim, "target_speed": v})
+    obs, info = env.reset(
+        seed=0,
+        options={
+            "alpha": math.radians(roll),
+            "psi": 0.0,
+            "alpha_dot": 0.0,
+            "psi_dot": 0.0,
+            "chi_dot": v / rim,
+            "target_speed": v,
+        },
+    )
     lqr.reset(1)
     for t in range(int(round(horizon / env.unwrapped.cfg.dt))):
         a = lqr.act(obs[None], episode_start=np.array([t == 0]))[0]
@@ -106,8 +115,9 @@ def test_mpc_turns_to_a_commanded_heading_and_holds_it():
     mpc = make_baseline("mpc", env)
     opts = {"alpha": 0.0, "psi": 0.0, "alpha_dot": 0.0, "psi_dot": 0.0, "target_speed": 1.2}
     _, info = env.reset(seed=3, options=opts)
-    obs, info = env.reset(seed=3, options={**opts, "target_heading": info["heading"] +
-                                           math.radians(20.0)})
+    obs, info = env.reset(
+        seed=3, options={**opts, "target_heading": info["heading"] + math.radians(20.0)}
+    )
     mpc.reset(1)
     errors = []
     for t in range(200):

@@ -1,4 +1,5 @@
-"""``cpa_gym_agents.selection.checkpoints``: the best late checkpoint of a run on a check set of bicycles."""
+"""``cpa_gym_agents.selection.checkpoints``: the best late checkpoint of a run on a check set of
+bicycles."""
 
 from __future__ import annotations
 
@@ -21,9 +22,29 @@ TINY_PPO = json.dumps({"n_steps": 64, "batch_size": 64, "n_epochs": 1})
 def run(tmp_path_factory):
     """A 1024-step run of the full-range task with checkpoints every 256 steps."""
     out = tmp_path_factory.mktemp("ckpt") / "run"
-    train(parse_args(["--env", "CPABicycleFullRange-v1", "--timesteps", "1024", "--n-envs", "4",
-                      "--checkpoint-every", "256", "--eval-episodes", "0", "--solve-every", "0",
-                      "--no-progress", "--hyperparams", TINY_PPO, "--out", str(out)]))
+    train(
+        parse_args(
+            [
+                "--env",
+                "CPABicycleFullRange-v1",
+                "--timesteps",
+                "1024",
+                "--n-envs",
+                "4",
+                "--checkpoint-every",
+                "256",
+                "--eval-episodes",
+                "0",
+                "--solve-every",
+                "0",
+                "--no-progress",
+                "--hyperparams",
+                TINY_PPO,
+                "--out",
+                str(out),
+            ]
+        )
+    )
     return out
 
 
@@ -61,8 +82,11 @@ def test_candidates_say_what_is_missing(tmp_path):
 
 def _results(rates: dict) -> list[dict]:
     """Episodes with the given balanced fraction per grid speed (10 each)."""
-    return [{"grid_speed": v, "success": i < round(10 * p), "survived": True}
-            for v, p in rates.items() for i in range(10)]
+    return [
+        {"grid_speed": v, "success": i < round(10 * p), "survived": True}
+        for v, p in rates.items()
+        for i in range(10)
+    ]
 
 
 def test_rank_is_the_worst_grid_speed_then_the_overall_rate_then_the_later():
@@ -70,10 +94,10 @@ def test_rank_is_the_worst_grid_speed_then_the_overall_rate_then_the_later():
     b = rank_key(_results({0.55: 1.0, 0.8: 0.8}), 200)
     c = rank_key(_results({0.55: 0.8, 0.8: 0.9}), 300)
     assert a[:2] == pytest.approx((0.9, 0.95)) and b[:2] == pytest.approx((0.8, 0.9))
-    assert max([a, b, c])[2] == 100                  # the worst speed decides first
-    assert max([b, c])[2] == 200                     # then the overall rate
+    assert max([a, b, c])[2] == 100  # the worst speed decides first
+    assert max([b, c])[2] == 200  # then the overall rate
     d = rank_key(_results({0.55: 0.9, 0.8: 1.0}), 400)
-    assert max([a, d])[2] == 400                     # then the later checkpoint
+    assert max([a, d])[2] == 400  # then the later checkpoint
     with pytest.raises(ValueError, match="no episodes"):
         rank_key([], 1)
 
@@ -87,14 +111,31 @@ def test_the_kept_candidate_is_the_best_and_exports_to_the_same_actions(run, tmp
     assert result["kept"] == max(keys, key=keys.get)
     # the rates are those of the candidate ridden on its own, model file by model file
     for s, m in candidates(run, (0.25, 0.5)).items():
-        alone = evaluate_heldout({"p": load_policy(m, trust_pickle=True)}, bikes, 1,
-                                 5_000_000)["p"]
+        alone = evaluate_heldout({"p": load_policy(m, trust_pickle=True)}, bikes, 1, 5_000_000)["p"]
         assert keys[s] == rank_key(alone, s)
     save_heldout(tmp_path / "check.json", bikes, 777)
     dest = tmp_path / "kept"
-    assert main([str(run), "--trust-pickle", "--bicycles", str(tmp_path / "check.json"),
-                 "--episodes", "1", "--fractions", "0.25", "0.5", "--no-progress",
-                 "--export", str(dest), "--json", str(tmp_path / "c.json")]) == 0
+    assert (
+        main(
+            [
+                str(run),
+                "--trust-pickle",
+                "--bicycles",
+                str(tmp_path / "check.json"),
+                "--episodes",
+                "1",
+                "--fractions",
+                "0.25",
+                "0.5",
+                "--no-progress",
+                "--export",
+                str(dest),
+                "--json",
+                str(tmp_path / "c.json"),
+            ]
+        )
+        == 0
+    )
     assert f"kept: {result['model']}" in capsys.readouterr().out
     assert json.loads((tmp_path / "c.json").read_text())["kept"] == result["kept"]
     obs = np.random.default_rng(0).normal(size=(20, load_policy(dest).obs_size))
@@ -105,6 +146,7 @@ def test_the_kept_candidate_is_the_best_and_exports_to_the_same_actions(run, tmp
 class _Payload:
     def __reduce__(self):
         import pathlib
+
         return (pathlib.Path.write_text, (pathlib.Path(self.target), "ran"))
 
 

@@ -15,10 +15,25 @@ def _numeric(expr, vals):
 
 def _random_values(rng):
     from cpa_gym import BicycleParameters
-    vals = {derive.P[n]: v for n, v in
-            zip(derive.PARAMETERS, BicycleParameters.thesis().numeric_vector())}
-    for s in (derive.al, derive.ps, derive.chi, derive.vf, derive.vl, derive.thd,
-              derive.chifd, derive.ald, derive.psd, derive.chid):
+
+    vals = {
+        derive.P[n]: v
+        for n, v in zip(
+            derive.PARAMETERS, BicycleParameters.thesis().numeric_vector(), strict=False
+        )
+    }
+    for s in (
+        derive.al,
+        derive.ps,
+        derive.chi,
+        derive.vf,
+        derive.vl,
+        derive.thd,
+        derive.chifd,
+        derive.ald,
+        derive.psd,
+        derive.chid,
+    ):
         vals[s] = rng.uniform(-1, 1)
     return vals
 
@@ -42,10 +57,12 @@ def test_rear_constraints_do_not_involve_yaw_or_front_spin_and_vertical_slip_van
 
 @pytest.mark.slow
 def test_committed_kernel_matches_derivation():
-    """Regenerating from first principles gives the committed files, the scalar kernel, the
-    lane kernels and the CasADi form, byte for byte (takes a few minutes: one full symbolic derivation)."""
+    """Regenerating from first principles gives the committed files, the scalar kernel, the lane
+    kernels and the CasADi form, byte for byte (takes a few minutes: one full symbolic
+    derivation)."""
     sources = derive.generate_sources()
     assert set(sources) == {derive.KERNEL_PATH, derive.LANES_PATH, derive.CASADI_PATH}
     for path, src in sources.items():
         assert path.read_text() == src, (
-            f"cpa_gym/model/{path.name} is stale: run `python -m cpa_gym.model.derive`")
+            f"cpa_gym/model/{path.name} is stale: run `python -m cpa_gym.model.derive`"
+        )

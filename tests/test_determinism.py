@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # Executed here and in a subprocess: a seeded run of several episodes (with autoresets at
 # the env's own time limit, and capsizes from the random actions), hashed.
-DIGEST_CODE = r'''
+DIGEST_CODE = r"""
 import hashlib
 import numpy as np
 from cpa_gym.envs import CPABicycleEnv
@@ -41,7 +41,7 @@ def single_digest(seed, n_steps, **kw):
             obs, info = env.reset()
             h.update(obs.tobytes()); h.update(info["state"].tobytes())
     return h.hexdigest(), ends
-'''
+"""
 KW = {"obs_noise": 0.01, "time_limit": 1.0, "speed_range": (2.0, 3.0)}
 SEED, STEPS = 2024, 400
 
@@ -54,17 +54,26 @@ def test_same_seed_same_digest_in_process():
     d1, ends = single_digest(SEED, STEPS, **KW)
     d2, _ = single_digest(SEED, STEPS, **KW)
     assert d1 == d2
-    assert len(ends) >= 3, ends                     # several episodes, through resets
+    assert len(ends) >= 3, ends  # several episodes, through resets
     assert single_digest(SEED + 1, STEPS, **KW)[0] != d1
 
 
 def test_same_seed_same_digest_in_a_fresh_interpreter():
     here, ends = single_digest(SEED, STEPS, **KW)
     code = DIGEST_CODE + f"\nprint(single_digest({SEED}, {STEPS}, **{KW!r})[0])\n"
-    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
-               PYTHONHASHSEED="123")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         env=env, cwd=str(ROOT), timeout=300)
+    env = dict(
+        os.environ,
+        PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""),
+        PYTHONHASHSEED="123",
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=str(ROOT),
+        timeout=300,
+    )
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.strip().splitlines()[-1] == here
 
@@ -81,8 +90,8 @@ def vector_rollout(venv, seed, actions):
 
 def assert_same_traj(a, b):
     assert len(a) == len(b)
-    for t, (x, y) in enumerate(zip(a, b)):
-        for u, v in zip(x[:5], y[:5]):
+    for t, (x, y) in enumerate(zip(a, b, strict=False)):
+        for u, v in zip(x[:5], y[:5], strict=False):
             np.testing.assert_array_equal(np.asarray(u), np.asarray(v), err_msg=f"step {t}")
         if len(x) > 5:
             rx, ry = x[5], y[5]

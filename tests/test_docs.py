@@ -24,16 +24,27 @@ def test_python_blocks_run_from_the_repository_root(page, tmp_path):
     blocks = _python_blocks(ROOT / page)
     assert blocks, f"{page} has no python block"
     for code in blocks:
-        r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
-                           text=True, timeout=600, env={**os.environ, "MPLBACKEND": "Agg"})
+        r = subprocess.run(
+            [sys.executable, "-c", code],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=600,
+            env={**os.environ, "MPLBACKEND": "Agg"},
+        )
         assert r.returncode == 0, f"{page}:\n{code}\n{r.stderr[-2000:]}"
 
 
 def test_the_site_builds_strictly(tmp_path):
     pytest.importorskip("mkdocs")
-    r = subprocess.run([sys.executable, "-m", "mkdocs", "build", "--strict", "-d",
-                        str(tmp_path / "site")], cwd=ROOT, capture_output=True, text=True,
-                       timeout=600, env={**os.environ, "NO_MKDOCS_2_WARNING": "1"})
+    r = subprocess.run(
+        [sys.executable, "-m", "mkdocs", "build", "--strict", "-d", str(tmp_path / "site")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        env={**os.environ, "NO_MKDOCS_2_WARNING": "1"},
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     for env_id in ("CPABicycle-v1", "CPABicycleFullRange-v1", "CPABicycle-v0"):
         page = (tmp_path / "site" / "tasks" / env_id / "index.html").read_text()

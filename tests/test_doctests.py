@@ -8,8 +8,7 @@ import pkgutil
 import pytest
 
 # Written by cpa_gym/model/derive.py; their docstrings hold no examples.
-GENERATED = {"cpa_gym.model._kernel", "cpa_gym.model._kernel_lanes",
-             "cpa_gym.model._kernel_casadi"}
+GENERATED = {"cpa_gym.model._kernel", "cpa_gym.model._kernel_lanes", "cpa_gym.model._kernel_casadi"}
 
 
 def _modules(package: str) -> list[str]:
@@ -38,6 +37,9 @@ def test_docstring_examples(name):
 def test_the_examples_are_there():
     """The modules this file is for do hold examples (so the tests above check something)."""
     finder = doctest.DocTestFinder(exclude_empty=True)
-    n = sum(len(t.examples) for name in ("cpa_gym.checks", "cpa_gym.envs.bicycle")
-            for t in finder.find(importlib.import_module(name), name))
+    n = sum(
+        len(t.examples)
+        for name in ("cpa_gym.checks", "cpa_gym.envs.bicycle")
+        for t in finder.find(importlib.import_module(name), name)
+    )
     assert n >= 5, n

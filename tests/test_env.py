@@ -41,7 +41,7 @@ def rollout(e, seed, n, action_seed=123, options=None):
 
 def assert_same(a, b):
     assert len(a) == len(b)
-    for x, y in zip(a, b):
+    for x, y in zip(a, b, strict=False):
         np.testing.assert_array_equal(x[0], y[0])
         assert x[1:-1] == y[1:-1]
         np.testing.assert_array_equal(x[-1]["state"], y[-1]["state"])
@@ -50,13 +50,19 @@ def assert_same(a, b):
 # --------------------------------------------------------------------------- registration
 def test_import_does_not_load_torch_or_sb3():
     code = "import sys, cpa_gym; print('torch' in sys.modules, 'stable_baselines3' in sys.modules)"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True, cwd=str(__import__("pathlib").Path(cpa_gym.__file__).parents[1]))
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=str(__import__("pathlib").Path(cpa_gym.__file__).parents[1]),
+    )
     assert out.stdout.split() == ["False", "False"]
 
 
-@pytest.mark.parametrize("env_id", ["CPABicycle-v0", "cpa_gym:CPABicycle-v0",
-                                    "CPABicycleFullRange-v0"])
+@pytest.mark.parametrize(
+    "env_id", ["CPABicycle-v0", "cpa_gym:CPABicycle-v0", "CPABicycleFullRange-v0"]
+)
 def test_make(env_id):
     e = gym.make(env_id)
     spec = gym.spec("CPABicycle-v0")
@@ -71,8 +77,9 @@ def test_make(env_id):
     e.close()
 
 
-@pytest.mark.parametrize("env_id", ["CPABicycle-v0", "CPABicycleFullRange-v0", "CPABicycle-v1",
-                                    "CPABicycleFullRange-v1"])
+@pytest.mark.parametrize(
+    "env_id", ["CPABicycle-v0", "CPABicycleFullRange-v0", "CPABicycle-v1", "CPABicycleFullRange-v1"]
+)
 def test_gymnasium_checker_no_warnings(env_id):
     from gymnasium.utils.env_checker import check_env
 
@@ -85,8 +92,9 @@ def test_gymnasium_checker_no_warnings(env_id):
         e.close()
 
 
-@pytest.mark.parametrize("env_id", ["CPABicycle-v0", "CPABicycleFullRange-v0", "CPABicycle-v1",
-                                    "CPABicycleFullRange-v1"])
+@pytest.mark.parametrize(
+    "env_id", ["CPABicycle-v0", "CPABicycleFullRange-v0", "CPABicycle-v1", "CPABicycleFullRange-v1"]
+)
 def test_sb3_checker_no_warnings(env_id):
     from stable_baselines3.common.env_checker import check_env
 
@@ -140,14 +148,22 @@ def test_info_contents(env):
     assert info["heading"] == info["state"][2]
     assert info["speed"] == pytest.approx(env.bike.forward_speed(info["state"]))
     assert type(r) is float and type(term) is bool and type(trunc) is bool
-    info["state"][4] = 1.0                      # a copy: the env is not affected
+    info["state"][4] = 1.0  # a copy: the env is not affected
     assert env.state[4] != 1.0
 
 
 def test_observation_layout(env):
-    obs, info = env.reset(seed=0, options={"alpha": 0.1, "psi": -0.05, "alpha_dot": 0.2,
-                                           "psi_dot": -0.3, "chi_dot": 50.0,
-                                           "target_speed": 3.2})
+    obs, info = env.reset(
+        seed=0,
+        options={
+            "alpha": 0.1,
+            "psi": -0.05,
+            "alpha_dot": 0.2,
+            "psi_dot": -0.3,
+            "chi_dot": 50.0,
+            "target_speed": 3.2,
+        },
+    )
     s = info["state"]
     v = env.bike.forward_speed(s)
     yaw = env.bike.dependent_velocities(s)[2]
@@ -162,11 +178,28 @@ def test_reward_favours_target_speed_not_weave_speed():
     w = e.weave_speed
     rim = e.cfg.rim
     zero = np.zeros(2, np.float32)
-    e.reset(seed=0, options={"alpha": 0.0, "psi": 0.0, "alpha_dot": 0.0, "psi_dot": 0.0,
-                             "target_speed": 0.6 * w})
+    e.reset(
+        seed=0,
+        options={
+            "alpha": 0.0,
+            "psi": 0.0,
+            "alpha_dot": 0.0,
+            "psi_dot": 0.0,
+            "target_speed": 0.6 * w,
+        },
+    )
     r_target = e.step(zero)[1]
-    e.reset(seed=0, options={"alpha": 0.0, "psi": 0.0, "alpha_dot": 0.0, "psi_dot": 0.0,
-                             "target_speed": 0.6 * w, "chi_dot": 1.05 * w / rim})
+    e.reset(
+        seed=0,
+        options={
+            "alpha": 0.0,
+            "psi": 0.0,
+            "alpha_dot": 0.0,
+            "psi_dot": 0.0,
+            "target_speed": 0.6 * w,
+            "chi_dot": 1.05 * w / rim,
+        },
+    )
     r_fast = e.step(zero)[1]
     assert r_target == pytest.approx(1.0, abs=1e-6)
     assert r_fast < 0.55
@@ -174,8 +207,17 @@ def test_reward_favours_target_speed_not_weave_speed():
     # 280; balancing at the target (upright running is an equilibrium) earns 500.
     returns = {}
     for name, chi_dot in (("fast", 1.05 * w / rim), ("target", 0.6 * w / rim)):
-        e.reset(seed=0, options={"alpha": 0.0, "psi": 0.0, "alpha_dot": 0.0, "psi_dot": 0.0,
-                                 "target_speed": 0.6 * w, "chi_dot": chi_dot})
+        e.reset(
+            seed=0,
+            options={
+                "alpha": 0.0,
+                "psi": 0.0,
+                "alpha_dot": 0.0,
+                "psi_dot": 0.0,
+                "target_speed": 0.6 * w,
+                "chi_dot": chi_dot,
+            },
+        )
         total, done = 0.0, False
         while not done:
             _, r, term, trunc, _ = e.step(zero)
@@ -199,9 +241,17 @@ def test_reward_favours_target_speed_not_weave_speed():
 def test_capsize_terminates():
     e = CPABicycleEnv()
     w = e.weave_speed
-    e.reset(seed=0, options={"alpha": 10 * DEG, "psi": 0.0, "alpha_dot": 0.0, "psi_dot": 0.0,
-                             "target_speed": 0.6 * w})
-    for k in range(500):
+    e.reset(
+        seed=0,
+        options={
+            "alpha": 10 * DEG,
+            "psi": 0.0,
+            "alpha_dot": 0.0,
+            "psi_dot": 0.0,
+            "target_speed": 0.6 * w,
+        },
+    )
+    for _k in range(500):
         obs, r, term, trunc, info = e.step(np.zeros(2))
         if term or trunc:
             break
@@ -212,9 +262,11 @@ def test_capsize_terminates():
 
 def test_singular_terminates():
     e = CPABicycleEnv()
-    e.reset(seed=0, options={"alpha": 0.0, "psi": 1.3, "alpha_dot": 0.0, "psi_dot": 3.0,
-                             "chi_dot": 20.0})
-    for k in range(100):
+    e.reset(
+        seed=0,
+        options={"alpha": 0.0, "psi": 1.3, "alpha_dot": 0.0, "psi_dot": 3.0, "chi_dot": 20.0},
+    )
+    for _k in range(100):
         obs, r, term, trunc, info = e.step(np.array([1.0, 0.0]))
         if term or trunc:
             break
@@ -227,8 +279,16 @@ def test_singular_terminates():
 def test_time_limit_truncates():
     e = CPABicycleEnv(time_limit=0.2)
     w = e.weave_speed
-    e.reset(seed=0, options={"alpha": 0.0, "psi": 0.0, "alpha_dot": 0.0, "psi_dot": 0.0,
-                             "target_speed": 0.9 * w})
+    e.reset(
+        seed=0,
+        options={
+            "alpha": 0.0,
+            "psi": 0.0,
+            "alpha_dot": 0.0,
+            "psi_dot": 0.0,
+            "target_speed": 0.9 * w,
+        },
+    )
     flags = [e.step(np.zeros(2))[2:5] for _ in range(10)]
     assert all(not t and not tr for t, tr, _ in flags[:-1])
     term, trunc, info = flags[-1]
@@ -238,9 +298,17 @@ def test_time_limit_truncates():
 
 def test_make_time_limit_matches_env():
     e = gym.make("CPABicycle-v0")
-    e.reset(seed=0, options={"alpha": 0.0, "psi": 0.0, "alpha_dot": 0.0, "psi_dot": 0.0,
-                             "target_speed": 0.9 * weave_speed()})
-    for k in range(500):
+    e.reset(
+        seed=0,
+        options={
+            "alpha": 0.0,
+            "psi": 0.0,
+            "alpha_dot": 0.0,
+            "psi_dot": 0.0,
+            "target_speed": 0.9 * weave_speed(),
+        },
+    )
+    for k in range(500):  # noqa: B007  (k is read after the loop)
         obs, r, term, trunc, info = e.step(np.zeros(2))
         if term or trunc:
             break
@@ -258,7 +326,7 @@ def test_action_validation(env):
     for bad in ([np.nan, 0.0], [0.0, np.inf]):
         with pytest.raises(ValueError, match="finite"):
             env.step(np.array(bad))
-    env.step([0.1, 0.2])                         # lists are fine
+    env.step([0.1, 0.2])  # lists are fine
 
 
 def test_actions_are_clipped():
@@ -275,14 +343,24 @@ def test_zero_action_is_zero_torque(env):
     _, info = env.reset(seed=11)
     s0 = info["state"]
     cfg = env.cfg
-    out, _ = step_states(cfg.p, s0, 0.0, 0.0, cfg.dt, cfg.integrator, cfg.substeps,
-                         cfg.max_roll, cfg.min_margin)
+    out, _ = step_states(
+        cfg.p, s0, 0.0, 0.0, cfg.dt, cfg.integrator, cfg.substeps, cfg.max_roll, cfg.min_margin
+    )
     _, _, _, _, info = env.step(np.zeros(2, np.float32))
     np.testing.assert_array_equal(info["state"], out)
     # and a = (1, 1) is (max_steer_torque, max_wheel_torque)
     _, info = env.reset(seed=11)
-    out, _ = step_states(cfg.p, s0, cfg.max_steer_torque, cfg.max_wheel_torque, cfg.dt,
-                         cfg.integrator, cfg.substeps, cfg.max_roll, cfg.min_margin)
+    out, _ = step_states(
+        cfg.p,
+        s0,
+        cfg.max_steer_torque,
+        cfg.max_wheel_torque,
+        cfg.dt,
+        cfg.integrator,
+        cfg.substeps,
+        cfg.max_roll,
+        cfg.min_margin,
+    )
     _, _, _, _, info = env.step(np.ones(2))
     np.testing.assert_array_equal(info["state"], out)
 
@@ -292,14 +370,23 @@ def test_zero_action_follows_dop853():
     e = CPABicycleEnv()
     chi = 70.0
     v = (e.cfg.params.R + e.cfg.params.r) * chi
-    _, info = e.reset(seed=0, options={"alpha": 10 * DEG, "psi": -5 * DEG, "alpha_dot": 0.0,
-                                       "psi_dot": 0.0, "chi_dot": chi, "target_speed": v})
+    _, info = e.reset(
+        seed=0,
+        options={
+            "alpha": 10 * DEG,
+            "psi": -5 * DEG,
+            "alpha_dot": 0.0,
+            "psi_dot": 0.0,
+            "chi_dot": chi,
+            "target_speed": v,
+        },
+    )
     n = int(round(2.0 / e.dt))
     t = e.dt * np.arange(n + 1)
     ref = simulate(e.bike, info["state"], 2.0, rtol=1e-12, atol=1e-12, t_eval=t)
     assert ref.reason == "time_limit" and len(ref.t) == n + 1
     alphas = [info["state"][4]]
-    for k in range(n):
+    for _k in range(n):
         obs, r, term, trunc, info = e.step(np.zeros(2, np.float32))
         assert not term
         alphas.append(info["state"][4])
@@ -327,9 +414,15 @@ def test_default_steer_limit_balances_worst_perturbation(frac):
     K = _lqr_gain(e.bike, v / cfg.rim)
     peak = 0.0
     for sg in itertools.product((-1, 1), repeat=4):
-        obs, _ = e.reset(options={"alpha": sg[0] * cfg.init_roll, "psi": sg[1] * cfg.init_steer,
-                                  "alpha_dot": sg[2] * cfg.init_roll_rate,
-                                  "psi_dot": sg[3] * cfg.init_steer_rate, "target_speed": v})
+        obs, _ = e.reset(
+            options={
+                "alpha": sg[0] * cfg.init_roll,
+                "psi": sg[1] * cfg.init_steer,
+                "alpha_dot": sg[2] * cfg.init_roll_rate,
+                "psi_dot": sg[3] * cfg.init_steer_rate,
+                "target_speed": v,
+            }
+        )
         ret = 0.0
         while True:
             ts = -K @ obs[:4].astype(float)
@@ -356,7 +449,7 @@ def test_observation_noise():
     e = CPABicycleEnv(**kw)
     assert_same(rollout(e, 3, 200), rollout(CPABicycleEnv(**kw), 3, 200))
     obs, info = e.reset(seed=0)
-    assert obs[5] == np.float32(info["target_speed"])           # zero std: exact
+    assert obs[5] == np.float32(info["target_speed"])  # zero std: exact
     diffs = []
     for _ in range(200):
         obs, r, term, trunc, info = e.step(np.zeros(2))
@@ -365,7 +458,7 @@ def test_observation_noise():
         if term or trunc:
             break
     assert 0.005 < np.std(diffs) < 0.02
-    big = CPABicycleEnv(obs_noise=100.0)                      # clipping keeps obs in the box
+    big = CPABicycleEnv(obs_noise=100.0)  # clipping keeps obs in the box
     obs, _ = big.reset(seed=0)
     assert big.observation_space.contains(obs)
     for _ in range(5):
@@ -388,8 +481,14 @@ def test_pickle_and_deepcopy():
 
 # --------------------------------------------------------------------------- reset options
 def test_options_set_exact_state(env):
-    opts = {"alpha": 0.1, "psi": -0.2, "alpha_dot": 0.3, "psi_dot": -0.4, "chi_dot": 55.0,
-            "target_speed": 3.0}
+    opts = {
+        "alpha": 0.1,
+        "psi": -0.2,
+        "alpha_dot": 0.3,
+        "psi_dot": -0.4,
+        "chi_dot": 55.0,
+        "target_speed": 3.0,
+    }
     _, info = env.reset(seed=0, options=opts)
     np.testing.assert_array_equal(info["state"][[4, 5, 7, 8, 9]], [0.1, -0.2, 0.3, -0.4, 55.0])
     assert info["target_speed"] == 3.0
@@ -403,18 +502,21 @@ def test_options_set_exact_state(env):
     assert i3["state"][9] == pytest.approx(3.3 / env.cfg.rim)
 
 
-@pytest.mark.parametrize("opts, match", [
-    ({"roll": 0.1}, "unknown reset option"),
-    ({"alpha": float("nan")}, "alpha"),
-    ({"psi": float("inf")}, "psi"),
-    ({"alpha": 1.0}, "alpha"),                       # beyond max_roll
-    ({"chi_dot": -5.0}, "chi_dot"),
-    ({"target_speed": 0.0}, "target_speed"),
-    ({"target_speed": 1e3}, "target_speed"),
-    ({"alpha_dot": 1e3}, "alpha_dot"),
-    ({"psi_dot": "fast"}, "psi_dot"),
-    ({"psi": 1.5}, "min_margin"),                    # too close to the singularity
-])
+@pytest.mark.parametrize(
+    "opts, match",
+    [
+        ({"roll": 0.1}, "unknown reset option"),
+        ({"alpha": float("nan")}, "alpha"),
+        ({"psi": float("inf")}, "psi"),
+        ({"alpha": 1.0}, "alpha"),  # beyond max_roll
+        ({"chi_dot": -5.0}, "chi_dot"),
+        ({"target_speed": 0.0}, "target_speed"),
+        ({"target_speed": 1e3}, "target_speed"),
+        ({"alpha_dot": 1e3}, "alpha_dot"),
+        ({"psi_dot": "fast"}, "psi_dot"),
+        ({"psi": 1.5}, "min_margin"),  # too close to the singularity
+    ],
+)
 def test_bad_options(env, opts, match):
     # Python's rule: a value of the wrong type is a TypeError, a wrong value a ValueError.
     wrong_type = any(isinstance(v, str) for v in opts.values())
@@ -423,32 +525,35 @@ def test_bad_options(env, opts, match):
 
 
 # --------------------------------------------------------------------------- keywords
-@pytest.mark.parametrize("kw, match", [
-    ({"params": "nope"}, "params"),
-    ({"params": 3}, "params"),
-    ({"steer_axis": "left"}, "steer_axis"),
-    ({"speed_range": (3.0, 2.0)}, "speed_range"),
-    ({"speed_range": (0.0, 2.0)}, r"speed_range\[0\]"),
-    ({"speed_range": 2.0}, "speed_range"),
-    ({"init_roll": -0.1}, "init_roll"),
-    ({"init_steer": float("nan")}, "init_steer"),
-    ({"init_roll_rate": -1.0}, "init_roll_rate"),
-    ({"init_steer_rate": "x"}, "init_steer_rate"),
-    ({"max_steer_torque": 0.0}, "max_steer_torque"),
-    ({"max_wheel_torque": -1.0}, "max_wheel_torque"),
-    ({"max_roll": 2.0}, "max_roll"),
-    ({"max_roll": 0.01}, "max_roll"),
-    ({"min_margin": 0.0}, "min_margin"),
-    ({"dt": 0.0}, "dt"),
-    ({"dt": float("inf")}, "dt"),
-    ({"substeps": 0}, "substeps"),
-    ({"substeps": 2.5}, "substeps"),
-    ({"dt": 0.1, "substeps": 1}, "substeps"),
-    ({"obs_noise": -0.1}, "obs_noise"),
-    ({"obs_noise": [0.1, 0.2]}, "obs_noise"),
-    ({"time_limit": -1.0}, "time_limit"),
-    ({"render_mode": "ascii"}, "render_mode"),
-])
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        ({"params": "nope"}, "params"),
+        ({"params": 3}, "params"),
+        ({"steer_axis": "left"}, "steer_axis"),
+        ({"speed_range": (3.0, 2.0)}, "speed_range"),
+        ({"speed_range": (0.0, 2.0)}, r"speed_range\[0\]"),
+        ({"speed_range": 2.0}, "speed_range"),
+        ({"init_roll": -0.1}, "init_roll"),
+        ({"init_steer": float("nan")}, "init_steer"),
+        ({"init_roll_rate": -1.0}, "init_roll_rate"),
+        ({"init_steer_rate": "x"}, "init_steer_rate"),
+        ({"max_steer_torque": 0.0}, "max_steer_torque"),
+        ({"max_wheel_torque": -1.0}, "max_wheel_torque"),
+        ({"max_roll": 2.0}, "max_roll"),
+        ({"max_roll": 0.01}, "max_roll"),
+        ({"min_margin": 0.0}, "min_margin"),
+        ({"dt": 0.0}, "dt"),
+        ({"dt": float("inf")}, "dt"),
+        ({"substeps": 0}, "substeps"),
+        ({"substeps": 2.5}, "substeps"),
+        ({"dt": 0.1, "substeps": 1}, "substeps"),
+        ({"obs_noise": -0.1}, "obs_noise"),
+        ({"obs_noise": [0.1, 0.2]}, "obs_noise"),
+        ({"time_limit": -1.0}, "time_limit"),
+        ({"render_mode": "ascii"}, "render_mode"),
+    ],
+)
 def test_bad_keywords(kw, match):
     wrong_type = {"params": 3, "speed_range": 2.0, "init_steer_rate": "x", "substeps": 2.5}
     is_type_error = any(wrong_type.get(k, object()) == v for k, v in kw.items())
@@ -457,9 +562,18 @@ def test_bad_keywords(kw, match):
 
 
 def test_keywords_take_effect():
-    e = CPABicycleEnv(params="thesis", steer_axis="appendix", speed_range=(1.0, 1.5),
-                      init_roll=0.0, init_steer=0.0, init_roll_rate=0.0, init_steer_rate=0.0,
-                      dt=0.01, substeps=2, time_limit=0.05)
+    e = CPABicycleEnv(
+        params="thesis",
+        steer_axis="appendix",
+        speed_range=(1.0, 1.5),
+        init_roll=0.0,
+        init_steer=0.0,
+        init_roll_rate=0.0,
+        init_steer_rate=0.0,
+        dt=0.01,
+        substeps=2,
+        time_limit=0.05,
+    )
     assert e.dt == 0.01 and e.metadata["render_fps"] == 100
     assert e.weave_speed == weave_speed("thesis", "appendix")
     _, info = e.reset(seed=0)
@@ -487,8 +601,8 @@ def test_rgb_frame_shows_a_bicycle():
     f2 = e.render()
     h, w = f0.shape[:2]
     rear = (slice(0, int(0.78 * h)), slice(0, int(0.45 * w)))
-    assert np.mean(np.any(f0[rear] != f1[rear], axis=-1)) > 0.01      # lean shows
-    assert np.mean(np.any(f0[rear] != f2[rear], axis=-1)) > 0.001     # steer shows
+    assert np.mean(np.any(f0[rear] != f1[rear], axis=-1)) > 0.01  # lean shows
+    assert np.mean(np.any(f0[rear] != f2[rear], axis=-1)) > 0.001  # steer shows
     for _ in range(20):
         e.step(np.array([0.5, 0.2]))
     assert not np.array_equal(e.render(), f2)
@@ -498,8 +612,12 @@ def test_rgb_frame_shows_a_bicycle():
 def test_record_video_writes_mp4(tmp_path):
     from gymnasium.wrappers import RecordVideo
 
-    e = RecordVideo(gym.make("CPABicycle-v0", render_mode="rgb_array"), str(tmp_path / "v"),
-                    episode_trigger=lambda ep: True, disable_logger=True)
+    e = RecordVideo(
+        gym.make("CPABicycle-v0", render_mode="rgb_array"),
+        str(tmp_path / "v"),
+        episode_trigger=lambda ep: True,
+        disable_logger=True,
+    )
     e.reset(seed=0)
     for _ in range(30):
         obs, r, term, trunc, info = e.step(e.action_space.sample() * 0.1)
@@ -527,28 +645,37 @@ def test_render_without_mode_warns(env):
 def test_reward_terms_add_up_and_the_upright_term_follows_its_formula():
     e = CPABicycleEnv(upright_cost_weight=0.3, upright_scale=math.radians(5.0))
     _, info = e.reset(seed=2, options={"alpha": math.radians(5.0)})
-    assert info["reward_upright"] == 0.0                 # nothing scored before a step
+    assert info["reward_upright"] == 0.0  # nothing scored before a step
     _, r, term, _, info = e.step(np.array([0.2, -0.1]))
     assert not term
     alpha = info["state"][4]
     assert info["reward_upright"] == pytest.approx(
-        -0.3 * (1 - math.exp(-(alpha / math.radians(5.0)) ** 2)), rel=1e-12)
-    assert r == pytest.approx(1 + info["reward_speed"] + info["reward_roll"]
-                              + info["reward_effort"] + info["reward_upright"], abs=1e-12)
-    assert CPABicycleEnv().reset(seed=2)[1]["reward_upright"] == 0.0   # off by default
+        -0.3 * (1 - math.exp(-((alpha / math.radians(5.0)) ** 2))), rel=1e-12
+    )
+    assert r == pytest.approx(
+        1
+        + info["reward_speed"]
+        + info["reward_roll"]
+        + info["reward_effort"]
+        + info["reward_upright"],
+        abs=1e-12,
+    )
+    assert CPABicycleEnv().reset(seed=2)[1]["reward_upright"] == 0.0  # off by default
 
 
 @pytest.mark.parametrize("target", [0.8, 1.2, 3.0])
 def test_upright_speed_widens_the_upright_scale_in_proportion_above_it(target):
     scale, ref = math.radians(5.0), 1.2
-    e = CPABicycleEnv(speed_range="full", upright_cost_weight=0.3, upright_scale=scale,
-                      upright_speed=ref)
+    e = CPABicycleEnv(
+        speed_range="full", upright_cost_weight=0.3, upright_scale=scale, upright_speed=ref
+    )
     _, info = e.reset(seed=2, options={"alpha": math.radians(5.0), "target_speed": target})
     _, _, term, _, info = e.step(np.array([0.2, -0.1]))
     assert not term
     widened = scale * max(1.0, target / ref)
     assert info["reward_upright"] == pytest.approx(
-        -0.3 * (1 - math.exp(-(info["state"][4] / widened) ** 2)), rel=1e-12)
+        -0.3 * (1 - math.exp(-((info["state"][4] / widened) ** 2))), rel=1e-12
+    )
     with pytest.raises(ValueError, match="upright_speed must be >= 0"):
         CPABicycleEnv(upright_speed=-1.0)
 
@@ -574,16 +701,22 @@ def test_target_power_moves_the_draw_to_the_low_end(dist):
     for s in range(200):
         got = plain.cfg.draw_episode(np.random.default_rng(s), {})[2]
         rng = np.random.default_rng(s)
-        want = (float(rng.uniform(lo, hi)) if dist == "uniform"
-                else math.exp(rng.uniform(math.log(lo), math.log(hi))))
+        want = (
+            float(rng.uniform(lo, hi))
+            if dist == "uniform"
+            else math.exp(rng.uniform(math.log(lo), math.log(hi)))
+        )
         assert got == want, (s, got, want)
     seeds = range(2000)
     t1 = np.array([plain.reset(seed=s)[1]["target_speed"] for s in seeds])
     t2 = np.array([two.reset(seed=s)[1]["target_speed"] for s in seeds])
     assert np.all((lo <= t2) & (t2 <= hi))
     # Position in the range, on the scale the distribution is uniform on.
-    pos = (lambda t: (t - lo) / (hi - lo)) if dist == "uniform" else (
-        lambda t: np.log(t / lo) / math.log(hi / lo))
+    pos = (
+        (lambda t: (t - lo) / (hi - lo))
+        if dist == "uniform"
+        else (lambda t: np.log(t / lo) / math.log(hi / lo))
+    )
     # The same uniform draw, raised to the power: the episode stream stays aligned.
     np.testing.assert_allclose(pos(t2), pos(t1) ** 2, rtol=1e-9, atol=1e-12)
     # P(U^2 < 1/5) = sqrt(1/5) = 0.447, against 0.2 for the plain draw (2000 draws: sd 0.011).

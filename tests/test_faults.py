@@ -22,11 +22,21 @@ FAULTS = {
     # roll rate at the bound from a 29 degree lean: past 45 degrees inside the first step
     "capsize_roll_rate": ({}, {"alpha": 0.5, "alpha_dot": 19.5}, [0.0, 0.0], "capsize", 1),
     # a capsize threshold just above the initial roll range: falls over within a few steps
-    "capsize_tiny_max_roll": ({"max_roll": 0.06, "speed_range": (1.0, 1.2)},
-                              {"alpha": 0.05, "alpha_dot": 0.5}, [0.0, 0.0], "capsize", 20),
+    "capsize_tiny_max_roll": (
+        {"max_roll": 0.06, "speed_range": (1.0, 1.2)},
+        {"alpha": 0.05, "alpha_dot": 0.5},
+        [0.0, 0.0],
+        "capsize",
+        20,
+    ),
     # large steer, large steer rate and full steer torque: through the margin in one step
-    "singular_steer": ({}, {"psi": 1.2, "psi_dot": 40.0, "chi_dot": 30.0}, [1.0, 0.0],
-                       "singular", 1),
+    "singular_steer": (
+        {},
+        {"psi": 1.2, "psi_dot": 40.0, "chi_dot": 30.0},
+        [1.0, 0.0],
+        "singular",
+        1,
+    ),
     # an absurd (but valid) torque scale makes the derivative overflow in the first
     # substep: a non-finite integration result, reported as "singular"
     "nonfinite_torque": ({"max_steer_torque": 1e300}, {}, [1.0, 0.0], "singular", 1),
@@ -45,7 +55,7 @@ def run_to_fault(env, opts, action, max_steps, seed=3):
 def episode(env, seed, n, options=None):
     out = [env.reset(seed=seed, options=options)]
     rng = np.random.default_rng(seed)
-    scale = 0.3 if env.cfg.max_steer_torque < 1e3 else 0.0    # 1e300 N m: zero torque only
+    scale = 0.3 if env.cfg.max_steer_torque < 1e3 else 0.0  # 1e300 N m: zero torque only
     for _ in range(n):
         out.append(env.step(rng.uniform(-scale, scale, 2)))
         if out[-1][2] or out[-1][3]:
@@ -55,7 +65,7 @@ def episode(env, seed, n, options=None):
 
 def assert_same_episode(a, b):
     assert len(a) == len(b)
-    for x, y in zip(a, b):
+    for x, y in zip(a, b, strict=False):
         np.testing.assert_array_equal(x[0], y[0])
         np.testing.assert_array_equal(x[-1]["state"], y[-1]["state"])
         assert x[1:-1] == y[1:-1]
@@ -75,12 +85,12 @@ def test_fault_ends_episode_with_reason_and_env_recovers(name):
     cfg = env.cfg
     if reason == "capsize":
         assert abs(s[4]) > cfg.max_roll
-        assert cfg.bike.constraint_margin(s) > 0      # still in the model's domain
+        assert cfg.bike.constraint_margin(s) > 0  # still in the model's domain
     elif name == "singular_steer":
         assert cfg.min_margin <= cfg.bike.constraint_margin(s) < cfg.min_margin + 0.2
-    else:   # non-finite in the first substep: the start state is kept, nothing moved
+    else:  # non-finite in the first substep: the start state is kept, nothing moved
         np.testing.assert_array_equal(s, info0["state"])
-    cfg.bike.check_state(s)                             # the model accepts it
+    cfg.bike.check_state(s)  # the model accepts it
     # The next reset gives a normal episode, bit for bit the one a fresh env gives.
     after = episode(env, 11, 40, CALM)
     assert after[0][1]["time"] == 0.0 and "reason" not in after[0][1]
@@ -118,19 +128,21 @@ def check_vector_against_refs(venv, kw, seed, row_opts, actions):
 def test_vector_env_faulting_sub_envs_autoreset_others_unaffected():
     kw = {}
     seed = 40
-    row_opts = [dict(CALM, chi_dot=60.0),
-                {"alpha": 0.0, "psi": 1.2, "alpha_dot": 0.0, "psi_dot": 40.0, "chi_dot": 30.0},
-                {"alpha": 0.5, "psi": 0.0, "alpha_dot": 19.5, "psi_dot": 0.0, "chi_dot": 60.0},
-                dict(CALM, chi_dot=65.0)]
+    row_opts = [
+        dict(CALM, chi_dot=60.0),
+        {"alpha": 0.0, "psi": 1.2, "alpha_dot": 0.0, "psi_dot": 40.0, "chi_dot": 30.0},
+        {"alpha": 0.5, "psi": 0.0, "alpha_dot": 19.5, "psi_dot": 0.0, "chi_dot": 60.0},
+        dict(CALM, chi_dot=65.0),
+    ]
     rng = np.random.default_rng(0)
     T = 40
     actions = rng.uniform(-0.2, 0.2, (T, 4, 2))
-    actions[0, 1] = [1.0, 0.0]                 # full steer torque into the singularity
+    actions[0, 1] = [1.0, 0.0]  # full steer torque into the singularity
     venv = CPABicycleVectorEnv(num_envs=4, **kw)
     ended = check_vector_against_refs(venv, kw, seed, row_opts, actions)
     assert ended.get(1, [None])[0] == (0, "singular"), ended
     assert ended.get(2, [None])[0] == (0, "capsize"), ended
-    assert 0 not in ended and 3 not in ended, ended       # the others ran on untouched
+    assert 0 not in ended and 3 not in ended, ended  # the others ran on untouched
 
 
 def test_vector_env_nonfinite_fault_in_one_row():
@@ -139,8 +151,8 @@ def test_vector_env_nonfinite_fault_in_one_row():
     row_opts = [dict(CALM, chi_dot=60.0)] * 3
     T = 15
     actions = np.zeros((T, 3, 2))
-    actions[:, 0] = [1.0, 0.0]                 # 1e300 N m: overflows in the first substep
-    actions[:, 2] = [1e-302, 0.1]              # 0.01 N m: fine
+    actions[:, 0] = [1.0, 0.0]  # 1e300 N m: overflows in the first substep
+    actions[:, 2] = [1e-302, 0.1]  # 0.01 N m: fine
     venv = CPABicycleVectorEnv(num_envs=3, **kw)
     ended = check_vector_against_refs(venv, kw, seed, row_opts, actions)
     assert [r for _, r in ended[0]] and all(r == "singular" for _, r in ended[0]), ended
@@ -152,7 +164,7 @@ def test_vector_env_tiny_max_roll_every_row_capsizes_and_restarts():
     venv.reset(seed=5, options={"alpha": 0.055, "alpha_dot": 0.5})
     counts = np.zeros(8, int)
     pending = np.zeros(8, bool)
-    for t in range(300):
+    for _t in range(300):
         obs, rew, term, trunc, info = venv.step(np.zeros((8, 2)))
         assert np.all(np.isfinite(obs)) and np.all(np.isfinite(info["state"]))
         assert not np.any((term | trunc) & pending)
@@ -162,4 +174,4 @@ def test_vector_env_tiny_max_roll_every_row_capsizes_and_restarts():
             assert np.all(np.abs(info["state"][term, 4]) > 0.06)
         counts += term
         pending = term | trunc
-    assert np.all(counts >= 2), counts          # every row fell, restarted and fell again
+    assert np.all(counts >= 2), counts  # every row fell, restarted and fell again

@@ -18,12 +18,10 @@ PACKAGES = {"cpa_gym": ROOT / "cpa_gym", "cpa_gym_agents": ROOT / "agents"}
 #: from the rooms before it. The root's own modules (task ids, provenance, task helpers, run
 #: directories, command-line helpers) are the foundation; the package's front
 #: (``__init__``: the public names; ``__main__``: the command dispatcher) sits on top.
-ROOMS = ("", "policies", "rollouts", "ceilings", "evaluation", "training", "selection",
-         "scaleout")
+ROOMS = ("", "policies", "rollouts", "ceilings", "evaluation", "training", "selection", "scaleout")
 FRONT = ("cpa_gym_agents", "cpa_gym_agents.__main__")
 MAX_MODULE_LINES = 500
-GENERATED = {"cpa_gym.model._kernel", "cpa_gym.model._kernel_lanes",
-             "cpa_gym.model._kernel_casadi"}
+GENERATED = {"cpa_gym.model._kernel", "cpa_gym.model._kernel_lanes", "cpa_gym.model._kernel_casadi"}
 
 
 def _modules() -> dict[str, Path]:
@@ -52,15 +50,16 @@ def _edges(name: str, path: Path, mods: dict[str, Path]) -> set[str]:
             base = node.module or ""
             if node.level:
                 anchor = here.split(".")
-                anchor = anchor[:len(anchor) - node.level + 1]
+                anchor = anchor[: len(anchor) - node.level + 1]
                 base = ".".join(anchor + ([base] if base else []))
-            targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in mods else base
-                       for a in node.names]
+            targets = [
+                f"{base}.{a.name}" if f"{base}.{a.name}" in mods else base for a in node.names
+            ]
         else:
             continue
         for t in targets:
             t = t.replace("agents.", "cpa_gym_agents.", 1) if t.startswith("agents.") else t
-            while t and t not in mods:   # `import a.b.c` depends on the nearest module
+            while t and t not in mods:  # `import a.b.c` depends on the nearest module
                 t = t.rpartition(".")[0]
             if t and t != name:
                 out.add(t)
@@ -83,8 +82,11 @@ def _room(name: str) -> int:
 
 def test_the_rooms_are_the_agents_subpackages(graph):
     _, mods = graph
-    subs = {n.split(".")[1] for n in mods if n.startswith("cpa_gym_agents.") and
-            _is_package(".".join(n.split(".")[:2]), mods)}
+    subs = {
+        n.split(".")[1]
+        for n in mods
+        if n.startswith("cpa_gym_agents.") and _is_package(".".join(n.split(".")[:2]), mods)
+    }
     assert subs == set(ROOMS) - {""}
 
 
@@ -122,15 +124,25 @@ def test_no_import_circles(graph):
 
 def test_rooms_import_only_from_rooms_below(graph):
     g, _ = graph
-    upward = [f"{a} -> {b}" for a, bs in sorted(g.items()) if a.startswith("cpa_gym_agents")
-              for b in sorted(bs) if b.startswith("cpa_gym_agents") and _room(b) > _room(a)]
+    upward = [
+        f"{a} -> {b}"
+        for a, bs in sorted(g.items())
+        if a.startswith("cpa_gym_agents")
+        for b in sorted(bs)
+        if b.startswith("cpa_gym_agents") and _room(b) > _room(a)
+    ]
     assert not upward, "imports from a room above:\n" + "\n".join(upward)
 
 
 def test_cpa_gym_never_imports_the_agents(graph):
     g, _ = graph
-    bad = [f"{a} -> {b}" for a, bs in g.items() if a.startswith("cpa_gym.")
-           for b in bs if b.startswith("cpa_gym_agents")]
+    bad = [
+        f"{a} -> {b}"
+        for a, bs in g.items()
+        if a.startswith("cpa_gym.")
+        for b in bs
+        if b.startswith("cpa_gym_agents")
+    ]
     assert not bad, bad
 
 
@@ -147,6 +159,9 @@ def test_the_walk_sees_a_planted_circle(tmp_path):
 
 def test_no_module_is_longer_than_500_lines(graph):
     _, mods = graph
-    long = [f"{n} ({len(p.read_text().splitlines())} lines)" for n, p in sorted(mods.items())
-            if n not in GENERATED and len(p.read_text().splitlines()) > MAX_MODULE_LINES]
+    long = [
+        f"{n} ({len(p.read_text().splitlines())} lines)"
+        for n, p in sorted(mods.items())
+        if n not in GENERATED and len(p.read_text().splitlines()) > MAX_MODULE_LINES
+    ]
     assert not long, "modules over 500 lines:\n" + "\n".join(long)

@@ -50,14 +50,14 @@ def test_default_method_with_random_torques_is_within_1e_8_of_dop853():
     rng = np.random.default_rng(3)
     worst = 0.0
     for chi in (15.0, 50.0):
-        s0 = bike.upright_state(chi, alpha=math.radians(2), psi=math.radians(-2),
-                                alpha_dot=0.05)
+        s0 = bike.upright_state(chi, alpha=math.radians(2), psi=math.radians(-2), alpha_dot=0.05)
         n = int(round(2.0 / DEFAULT_DT))
         Ts, Tr = rng.uniform(-1, 1, n), rng.uniform(-0.5, 0.5, n)
         ref, s = [s0], s0
         for k in range(n):
-            r = simulate(bike, s, DEFAULT_DT, Ts[k], Tr[k], rtol=1e-13, atol=1e-13,
-                         capsize_roll=1.5)
+            r = simulate(
+                bike, s, DEFAULT_DT, Ts[k], Tr[k], rtol=1e-13, atol=1e-13, capsize_roll=1.5
+            )
             if r.reason != "time_limit" or abs(r.states[-1, 4]) > math.radians(45):
                 break
             s = r.states[-1]
@@ -74,8 +74,9 @@ def test_default_method_with_torques_tracks_dop853():
     s0 = bike.upright_state(50.0, alpha=0.05)
     n = 50
     t = np.arange(n + 1) * DEFAULT_DT
-    ref = simulate(bike, s0, t[-1], steer_torque=0.05, wheel_torque=0.2, t_eval=t,
-                   rtol=1e-12, atol=1e-12)
+    ref = simulate(
+        bike, s0, t[-1], steer_torque=0.05, wheel_torque=0.2, t_eval=t, rtol=1e-12, atol=1e-12
+    )
     traj = run_fixed(bike, s0, n, Ts=0.05, Tr=0.2)
     np.testing.assert_allclose(traj, ref.states, atol=1e-6)
 
@@ -110,18 +111,23 @@ def test_rows_are_independent_of_batch_size_blocks_and_threads(method):
 def test_fault_in_one_row_leaves_the_others_alone():
     bike = CPABicycle()
     S = np.tile(bike.upright_state(40.0, alpha=0.05), (5, 1))
-    S[2, 4] = 0.58                     # will pass max_roll = 0.6 within the step
+    S[2, 4] = 0.58  # will pass max_roll = 0.6 within the step
     S[2, 7] = 3.0
-    S[3, 5] = 1.4                      # constraint margin below 0.25
+    S[3, 5] = 1.4  # constraint margin below 0.25
     T = np.zeros((5, 2))
     T[4, 0] = np.nan
     out, st = step_states(bike.p, S, T[:, 0], T[:, 1], max_roll=0.6, min_margin=0.25)
-    assert [Status(int(x)) for x in st] == [Status.OK, Status.OK, Status.CAPSIZE,
-                                            Status.SINGULAR, Status.NONFINITE]
+    assert [Status(int(x)) for x in st] == [
+        Status.OK,
+        Status.OK,
+        Status.CAPSIZE,
+        Status.SINGULAR,
+        Status.NONFINITE,
+    ]
     np.testing.assert_array_equal(out[0], out[1])
     ok_alone, _ = step_states(bike.p, S[0], 0.0, 0.0, max_roll=0.6, min_margin=0.25)
     np.testing.assert_array_equal(out[0], ok_alone)
-    np.testing.assert_array_equal(out[3], S[3])      # stopped before its first stage
+    np.testing.assert_array_equal(out[3], S[3])  # stopped before its first stage
     np.testing.assert_array_equal(out[4], S[4])
 
 

@@ -67,8 +67,9 @@ def _random_parameters(rng, steer_axis):
             v = getattr(base, f.name)
             if isinstance(v, tuple):
                 scale = max(abs(x) for x in v)
-                ch[f.name] = tuple(x * rng.uniform(0.8, 1.2) + 0.01 * scale * rng.uniform(-1, 1)
-                                   for x in v)
+                ch[f.name] = tuple(
+                    x * rng.uniform(0.8, 1.2) + 0.01 * scale * rng.uniform(-1, 1) for x in v
+                )
             elif isinstance(v, float):
                 ch[f.name] = v * rng.uniform(0.8, 1.2)
         ch["steer_damping"] = rng.uniform(0.0, 0.5)
@@ -97,7 +98,7 @@ def _random_states(rng, n, special):
     if special:  # upright exactly, at rest / rolling, with and without torques
         k = min(n, 4)
         S[:k, 4:10] = 0.0
-        S[1:k, 9] = (30.0, -80.0, 150.0)[:k - 1]
+        S[1:k, 9] = (30.0, -80.0, 150.0)[: k - 1]
         Ts[:k], Tr[:k] = 0.0, 0.0
         if n > 4:
             S[4, 4:10] = 0.0
@@ -109,8 +110,10 @@ def _bits_equal(name, lane, ref, ok):
     same = a.view(np.uint64) == b.view(np.uint64)
     if not same.all():
         idx = np.argwhere(~same)[0]
-        pytest.fail(f"{name}: lane kernel differs from the scalar path at {tuple(idx)}: "
-                    f"{a[tuple(idx)]!r} vs {b[tuple(idx)]!r}")
+        pytest.fail(
+            f"{name}: lane kernel differs from the scalar path at {tuple(idx)}: "
+            f"{a[tuple(idx)]!r} vs {b[tuple(idx)]!r}"
+        )
 
 
 def _run_case(rng, n, pool, per_lane, special):
@@ -161,7 +164,7 @@ def test_upright_rest_and_rolling_exactly(parameter_pool):
     """Alpha = psi = 0 and rates 0 (and pure rolling) are compared in every case above;
     here explicitly for every parameter vector, all lanes special."""
     for k in range(len(parameter_pool)):
-        pool = parameter_pool[k:k + 1]
+        pool = parameter_pool[k : k + 1]
         for per_lane in (False, True):
             assert _run_case(np.random.default_rng(k), 4, pool, per_lane, special=True) == 4
 
@@ -177,7 +180,7 @@ def test_a_bad_lane_does_not_touch_the_others(parameter_pool):
     good = np.empty((3, n))
     KL.accel_lanes(X, P, good)
     X[4, 5] = np.nan
-    X[1, 20] = 0.0   # cos(alpha) = 0 with sin(alpha) unchanged: off the model's domain
+    X[1, 20] = 0.0  # cos(alpha) = 0 with sin(alpha) unchanged: off the model's domain
     bad = np.empty((3, n))
     KL.accel_lanes(X, P, bad)
     others = np.ones(n, dtype=np.bool_)
@@ -195,14 +198,24 @@ def test_lane_module_constants():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["accel_lanes", "accel_lanes_shared", "dependent_lanes",
-                                  "dependent_lanes_shared", "energy_lanes",
-                                  "energy_lanes_shared", "derivative_lanes_shared"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "accel_lanes",
+        "accel_lanes_shared",
+        "dependent_lanes",
+        "dependent_lanes_shared",
+        "energy_lanes",
+        "energy_lanes_shared",
+        "derivative_lanes_shared",
+    ],
+)
 def test_lane_loops_vectorise(name):
     """The compiled loop does packed double-precision arithmetic (LLVM vectorised it). Each
     function is compiled afresh from its Python source: numba does not show the machine
     code of cached functions."""
     from numba import njit as _njit
+
     fn = _njit(error_model="numpy")(getattr(KL, name).py_func)
     n = 16
     X = np.full((9, n), 0.5)

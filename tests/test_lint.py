@@ -11,8 +11,11 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 MAX_FUNCTION_LINES = 60
 # Written by cpa_gym/model/derive.py; the generator, not these files, is the code.
-GENERATED = {"cpa_gym/model/_kernel.py", "cpa_gym/model/_kernel_lanes.py",
-             "cpa_gym/model/_kernel_casadi.py"}
+GENERATED = {
+    "cpa_gym/model/_kernel.py",
+    "cpa_gym/model/_kernel_lanes.py",
+    "cpa_gym/model/_kernel_casadi.py",
+}
 
 
 def _sources():
@@ -24,8 +27,13 @@ def _sources():
 
 def test_ruff_check_is_clean():
     pytest.importorskip("ruff")
-    r = subprocess.run([sys.executable, "-m", "ruff", "check", "--no-cache", "."], cwd=ROOT,
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-m", "ruff", "check", "--no-cache", "."],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
 
 

@@ -1,5 +1,5 @@
-"""Left-right symmetric policies (cpa_gym_agents.policies.mirror): exact by construction, kept by the safe
-format, and the mirror they assume is the environment's own symmetry."""
+"""Left-right symmetric policies (cpa_gym_agents.policies.mirror): exact by construction, kept by
+the safe format, and the mirror they assume is the environment's own symmetry."""
 
 import json
 import shutil
@@ -22,9 +22,24 @@ from cpa_gym_agents.training.main import main as train_main
 @pytest.fixture(scope="module")
 def mirrored_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("mirror") / "run"
-    assert train_main(["--timesteps", "2048", "--hyperparams", '{"policy": "MirrorMlpPolicy"}',
-                       "--solve-every", "0", "--eval-episodes", "0", "--no-progress",
-                       "--out", str(out)]) == 0
+    assert (
+        train_main(
+            [
+                "--timesteps",
+                "2048",
+                "--hyperparams",
+                '{"policy": "MirrorMlpPolicy"}',
+                "--solve-every",
+                "0",
+                "--eval-episodes",
+                "0",
+                "--no-progress",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     return out
 
 
@@ -36,8 +51,13 @@ def test_the_mirror_is_the_environments_symmetry():
     ma = np.array(ACTION_SIGNS)
     env_a, env_b = gym.make("CPABicycleFullRange-v1"), gym.make("CPABicycleFullRange-v1")
     opts = {"target_speed": 0.9, "alpha": 0.05, "psi": -0.02, "alpha_dot": 0.1, "psi_dot": 0.2}
-    mirrored = {"target_speed": 0.9, "alpha": -0.05, "psi": 0.02, "alpha_dot": -0.1,
-                "psi_dot": -0.2}
+    mirrored = {
+        "target_speed": 0.9,
+        "alpha": -0.05,
+        "psi": 0.02,
+        "alpha_dot": -0.1,
+        "psi_dot": -0.2,
+    }
     oa, _ = env_a.reset(seed=3, options=opts)
     ob, _ = env_b.reset(seed=3, options=mirrored)
     np.testing.assert_allclose(ob, signs * oa, rtol=0, atol=1e-7)
@@ -60,13 +80,14 @@ def test_a_mirrored_policy_is_exactly_symmetric_and_survives_the_safe_format(mir
     signs = np.array(obs_signs(OBS_NAMES), np.float32)
     a = safe.act(obs)
     # Equal to rounding: the two halves of the batch may take different GEMM paths.
-    np.testing.assert_allclose(a, np.array(ACTION_SIGNS, np.float32) * safe.act(obs * signs),
-                               rtol=0, atol=1e-6)
-    assert np.abs(a).max() > 1e-3                          # not trivially zero
+    np.testing.assert_allclose(
+        a, np.array(ACTION_SIGNS, np.float32) * safe.act(obs * signs), rtol=0, atol=1e-6
+    )
+    assert np.abs(a).max() > 1e-3  # not trivially zero
     np.testing.assert_array_equal(a, pickled.act(obs))
     straight = np.zeros((3, 9), np.float32)
     straight[:, 4] = straight[:, 5] = (0.6, 1.5, 3.0)
-    assert np.all(np.abs(safe.act(straight)[:, 0]) < 1e-6)   # no standing steer torque
+    assert np.all(np.abs(safe.act(straight)[:, 0]) < 1e-6)  # no standing steer torque
     with np.load(mirrored_run / "normalize.npz") as z:
         assert np.all(z["obs_mean"][signs < 0] == 0.0)
 
@@ -84,21 +105,39 @@ def test_mirrored_statistics_count_each_batch_with_its_image():
 def test_every_tasks_observations_have_a_mirror_image():
     assert obs_signs(OBS_NAMES) == [-1, -1, -1, -1, 1, 1, 1, -1, -1]
     path = obs_signs(path_obs_names((1.0, 2.0, 4.0)))
-    assert path[-5:] == [-1.0] * 5                      # heading and lateral error, curvatures
+    assert path[-5:] == [-1.0] * 5  # heading and lateral error, curvatures
     assert obs_signs(OBS_NAMES[:2], frame_stack=3) == [-1.0, -1.0] * 3
     with pytest.raises(ValueError, match="'wind'.*mirror image is not known"):
         obs_signs(("roll", "wind"))
 
 
-@pytest.mark.parametrize("argv, err", [
-    (["--algo", "sac", "--hyperparams", '{"policy": "MirrorMlpPolicy"}'], "PPO's"),
-    (["--hyperparams", '{"policy": "CnnPolicy"}'], "policy must be MlpPolicy or MirrorMlpPolicy"),
-    (["--hyperparams", '{"callback": "my.Callback"}'], "takes no rl-zoo callback"),
-])
+@pytest.mark.parametrize(
+    "argv, err",
+    [
+        (["--algo", "sac", "--hyperparams", '{"policy": "MirrorMlpPolicy"}'], "PPO's"),
+        (
+            ["--hyperparams", '{"policy": "CnnPolicy"}'],
+            "policy must be MlpPolicy or MirrorMlpPolicy",
+        ),
+        (["--hyperparams", '{"callback": "my.Callback"}'], "takes no rl-zoo callback"),
+    ],
+)
 def test_bad_mirror_requests_fail_with_one_line(tmp_path, capsys, argv, err):
     with pytest.raises(SystemExit):
-        train_main(argv + ["--timesteps", "64", "--out", str(tmp_path / "x"), "--no-progress",
-                           "--solve-every", "0", "--eval-episodes", "0"])
+        train_main(
+            argv
+            + [
+                "--timesteps",
+                "64",
+                "--out",
+                str(tmp_path / "x"),
+                "--no-progress",
+                "--solve-every",
+                "0",
+                "--eval-episodes",
+                "0",
+            ]
+        )
     assert err in capsys.readouterr().err
 
 
@@ -107,8 +146,7 @@ PLAIN = PRETRAINED_DIR / "base" / "full-range-turns"
 
 def test_symmetric_statistics_are_those_the_mirrored_statistics_would_have_counted():
     signs = [-1.0, 1.0, -1.0]
-    x = np.random.default_rng(4).normal(loc=(0.7, 2.0, -0.3), scale=(0.5, 1.0, 2.0),
-                                        size=(400, 3))
+    x = np.random.default_rng(4).normal(loc=(0.7, 2.0, -0.3), scale=(0.5, 1.0, 2.0), size=(400, 3))
     plain, mirrored = RunningMeanStd(shape=(3,)), MirrorRunningMeanStd(signs)
     plain.update(x)
     mirrored.update(x)
@@ -140,12 +178,13 @@ def test_symmetrize_averages_a_plain_policy_over_the_mirror(tmp_path):
     a, b = plain.act(obs), plain.act(obs * signs)
     inside = np.all(np.abs(a) < 0.999, axis=1) & np.all(np.abs(b) < 0.999, axis=1)
     assert inside.sum() > 100
-    np.testing.assert_allclose(sym.act(obs)[inside], (0.5 * (a + ma * b))[inside],
-                               rtol=0, atol=1e-6)
+    np.testing.assert_allclose(
+        sym.act(obs)[inside], (0.5 * (a + ma * b))[inside], rtol=0, atol=1e-6
+    )
     np.testing.assert_allclose(sym.act(obs * signs), ma * sym.act(obs), rtol=0, atol=1e-6)
     straight = np.zeros((3, 9), np.float32)
     straight[:, 4] = straight[:, 5] = (0.6, 1.5, 3.0)
-    assert np.abs(plain.act(straight)[:, 0]).max() > 0.01         # the plain one's torque
+    assert np.abs(plain.act(straight)[:, 0]).max() > 0.01  # the plain one's torque
     assert np.abs(sym.act(straight)[:, 0]).max() < 1e-6
 
 
@@ -168,7 +207,12 @@ def test_a_mirror_policy_is_not_warm_started_into_a_plain_one():
     from cpa_gym_agents.training.warmstart import init_from
 
     venv = VecNormalize(make_sb3_env("CPABicycleFullRange-v1", 2, 0))
-    model = PPO("MlpPolicy", venv, seed=0, device="cpu",
-                policy_kwargs={"net_arch": [256, 256], "log_std_init": -1.5})
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        seed=0,
+        device="cpu",
+        policy_kwargs={"net_arch": [256, 256], "log_std_init": -1.5},
+    )
     with pytest.raises(ValueError, match="is a MirrorMlpPolicy; train one too"):
         init_from(model, venv, PRETRAINED_DIR / "full-range", OBS_NAMES, OBS_NAMES)

@@ -70,10 +70,11 @@ def test_constraint_coefficients_equal_thesis(axis):
         al, ps = rng.uniform(-1, 1, 2)
         base = bike.upright_state(0.0, alpha=al, psi=ps, theta=rng.uniform(-3, 3))
 
-        def dep(ad, pd, cd):
+        def dep(ad, pd, cd, base=base):
             s = base.copy()
             s[7:] = ad, pd, cd
             return bike.dependent_velocities(s)
+
         m_hat, p_hat, g_hat, h_hat, l_hat = thesis_coefficients(p, al, ps)
         # theta_dot = chi_dot m + psi_dot p ; chi_f_dot = chi_dot g + alpha_dot h + psi_dot l
         np.testing.assert_allclose(dep(0, 0, 1)[2:], [m_hat, g_hat], rtol=1e-12, atol=1e-12)
@@ -87,8 +88,12 @@ def test_rear_contact_velocity_eq_3_9():
     s = bike.upright_state(50.0, alpha=0.3, psi=0.2, theta=0.7, alpha_dot=0.4)
     xd, yd = bike.dependent_velocities(s)[:2]
     th = s[2]
-    assert xd == pytest.approx(-p.r * 0.4 * math.sin(th) + (p.R + p.r * math.cos(0.3)) * 50 * math.cos(th))
-    assert yd == pytest.approx(p.r * 0.4 * math.cos(th) + (p.R + p.r * math.cos(0.3)) * 50 * math.sin(th))
+    assert xd == pytest.approx(
+        -p.r * 0.4 * math.sin(th) + (p.R + p.r * math.cos(0.3)) * 50 * math.cos(th)
+    )
+    assert yd == pytest.approx(
+        p.r * 0.4 * math.cos(th) + (p.R + p.r * math.cos(0.3)) * 50 * math.sin(th)
+    )
 
 
 @pytest.mark.parametrize("axis", AXES)
@@ -106,9 +111,11 @@ def energy_rate(bike, s, f, h=1e-30):
     """dE/dt = grad E . f by complex-step differentiation of the generated energy
     expression (exact to rounding: no finite-difference cancellation)."""
     from cpa_gym.model import _kernel
+
     z = s + 1j * h * f
-    E = _kernel.energy.py_func(cmath.sin(z[4]), cmath.cos(z[4]), cmath.sin(z[5]),
-                               cmath.cos(z[5]), z[7], z[8], z[9], bike.p)[0]
+    E = _kernel.energy.py_func(
+        cmath.sin(z[4]), cmath.cos(z[4]), cmath.sin(z[5]), cmath.cos(z[5]), z[7], z[8], z[9], bike.p
+    )[0]
     return E.imag / h
 
 
@@ -145,7 +152,7 @@ def test_upright_straight_running_is_an_equilibrium(axis, chi_dot):
     np.testing.assert_array_equal(d[[2, 4, 5]], 0.0)
     assert np.max(np.abs(d[7:])) < 1e-12
     p = bike.params
-    assert d[3] == pytest.approx((p.R + p.r) / p.r * chi_dot)   # thesis: chi_f_dot = (R+r)/r chi0
+    assert d[3] == pytest.approx((p.R + p.r) / p.r * chi_dot)  # thesis: chi_f_dot = (R+r)/r chi0
 
 
 @pytest.mark.parametrize("axis", AXES)
@@ -166,6 +173,7 @@ def test_mirror_symmetry(axis):
 def steady_turn(bike, chi0, guess=(0.5, 0.5)):
     def F(x):
         return bike.state_derivative(bike.upright_state(chi0, alpha=x[0], psi=x[1]))[7:9]
+
     sol = root(F, guess, tol=1e-13)
     assert np.max(np.abs(F(sol.x))) < 1e-10, sol.message
     return sol.x
@@ -201,6 +209,7 @@ def chapter5():
     def run(chi_dot, t_end=40.0):
         s0 = bike.upright_state(chi_dot, alpha=math.radians(10), psi=math.radians(-5))
         return simulate(bike, s0, t_end, t_eval=np.linspace(0, t_end, int(t_end * 100) + 1))
+
     return run
 
 
@@ -215,8 +224,8 @@ def test_chapter5_limit_cycle_at_65(chapter5):
     res = chapter5(65.0)
     assert res.reason == "time_limit"
     late, later = roll_peaks(res, 20, 30), roll_peaks(res, 30, 40)
-    assert later > 0.1                      # does not decay towards upright
-    assert abs(later / late - 1) < 0.02     # a settled oscillation: neither grows nor decays
+    assert later > 0.1  # does not decay towards upright
+    assert abs(later / late - 1) < 0.02  # a settled oscillation: neither grows nor decays
     assert later < 0.5
 
 
@@ -230,11 +239,14 @@ def test_geometry_claim_pivot_offset():
     the consistent pivot puts E on the steering axis. Checked on the symbolic kinematics."""
     pytest.importorskip("sympy")
     from cpa_gym.model import derive
+
     K = derive.kinematics()
     p = BicycleParameters.thesis()
     rng = np.random.default_rng(5)
     for axis, expected in (("consistent", 0.0), ("appendix", p.R * math.sin(p.caster))):
-        vals = {derive.P[n]: v for n, v in zip(derive.PARAMETERS, p.numeric_vector(axis))}
+        vals = {
+            derive.P[n]: v for n, v in zip(derive.PARAMETERS, p.numeric_vector(axis), strict=False)
+        }
         for _ in range(3):
             vals[derive.al], vals[derive.ps] = rng.uniform(-1, 1, 2)
             E = np.array(K["E"].evalf(subs=vals), dtype=float).ravel()
@@ -244,12 +256,15 @@ def test_geometry_claim_pivot_offset():
             assert dist == pytest.approx(expected, abs=1e-12)
 
 
-@pytest.mark.parametrize("bad,msg", [
-    ({"alpha": math.pi / 2}, "roll"),
-    ({"alpha": -2.0}, "roll"),
-    ({"psi": float("nan")}, "psi"),
-    ({"chi_dot": float("inf")}, "chi_dot"),
-])
+@pytest.mark.parametrize(
+    "bad,msg",
+    [
+        ({"alpha": math.pi / 2}, "roll"),
+        ({"alpha": -2.0}, "roll"),
+        ({"psi": float("nan")}, "psi"),
+        ({"chi_dot": float("inf")}, "chi_dot"),
+    ],
+)
 def test_out_of_domain_states_raise(bad, msg):
     bike = CPABicycle()
     s = bike.upright_state(50.0)

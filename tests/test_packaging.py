@@ -32,9 +32,24 @@ def wheel(tmp_path_factory):
             shutil.copytree(p, src / name, ignore=_JUNK)
         else:
             shutil.copy(p, src / name)
-    r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
-                        "--no-index", "-q", "-w", str(tmp / "dist"), str(src)],
-                       capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "--no-index",
+            "-q",
+            "-w",
+            str(tmp / "dist"),
+            str(src),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     (whl,) = (tmp / "dist").glob("cpa_gym-*.whl")
     return whl
@@ -42,16 +57,32 @@ def wheel(tmp_path_factory):
 
 def test_wheel_holds_the_shipped_policy_configs_and_entry_points(wheel):
     names = set(zipfile.ZipFile(wheel).namelist())
-    shipped = [f"pretrained/{p}/{f}" for p in ("ppo", "full-range", "robust", "v0/ppo",
-                                                "v0/full-range", "v0/robust")
-               for f in ("policy.json", "policy.npz", "normalize.npz", "meta.json")]
-    for f in (*shipped, "heldout/bicycles.json", "pretrained/README.md", "configs/ppo.yaml",
-              "configs/sac.yaml", "configs/td3.yaml", "training/train.py",
-              "evaluation/evaluate.py", "rundir.py", "policies/export.py", "__main__.py"):
+    shipped = [
+        f"pretrained/{p}/{f}"
+        for p in ("ppo", "full-range", "robust", "v0/ppo", "v0/full-range", "v0/robust")
+        for f in ("policy.json", "policy.npz", "normalize.npz", "meta.json")
+    ]
+    for f in (
+        *shipped,
+        "heldout/bicycles.json",
+        "pretrained/README.md",
+        "configs/ppo.yaml",
+        "configs/sac.yaml",
+        "configs/td3.yaml",
+        "training/train.py",
+        "evaluation/evaluate.py",
+        "rundir.py",
+        "policies/export.py",
+        "__main__.py",
+    ):
         assert f"cpa_gym_agents/{f}" in names, f
     # No shipped policy is a pickle.
-    pickles = [n for n in names if n.startswith("cpa_gym_agents/pretrained/")
-               and n.endswith((".zip", ".pkl", ".pt", ".pth"))]
+    pickles = [
+        n
+        for n in names
+        if n.startswith("cpa_gym_agents/pretrained/")
+        and n.endswith((".zip", ".pkl", ".pt", ".pth"))
+    ]
     assert pickles == [], pickles
     top = {n.split("/")[0] for n in names}
     dist_info = f"cpa_gym-{cpa_gym.__version__}.dist-info"
@@ -72,14 +103,28 @@ def test_wheel_holds_the_shipped_policy_configs_and_entry_points(wheel):
 @pytest.mark.slow
 def test_installed_wheel_loads_the_shipped_policy_and_runs_its_entry_points(wheel, tmp_path):
     site = tmp_path / "site"
-    r = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-index", "-q",
-                        "--target", str(site), str(wheel)], capture_output=True, text=True,
-                       timeout=600)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "install",
+            "--no-deps",
+            "--no-index",
+            "-q",
+            "--target",
+            str(site),
+            str(wheel),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stdout + r.stderr
-    elsewhere = tmp_path / "elsewhere"          # not the repository: nothing found by accident
+    elsewhere = tmp_path / "elsewhere"  # not the repository: nothing found by accident
     elsewhere.mkdir()
     env = dict(os.environ, PYTHONPATH=str(site))
-    obs = np.linspace(-0.3, 3.0, 5 * 9, dtype=np.float32).reshape(5, 9)    # the -v1 tasks
+    obs = np.linspace(-0.3, 3.0, 5 * 9, dtype=np.float32).reshape(5, 9)  # the -v1 tasks
     code = f"""
 import json, numpy as np, torch, cpa_gym, cpa_gym_agents
 torch.set_num_threads(1)    # the thread count changes the last bits of a matrix product
@@ -96,8 +141,14 @@ for name in ("ppo", "full-range", "robust"):
     out[name] = p.act(obs).tolist()
 print(json.dumps(out))
 """
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       cwd=elsewhere, env=env, timeout=600)
+    r = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        cwd=elsewhere,
+        env=env,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr
     import torch
 
@@ -105,7 +156,7 @@ print(json.dumps(out))
 
     got = json.loads(r.stdout)
     threads = torch.get_num_threads()
-    torch.set_num_threads(1)                 # as in the subprocess: the same bits
+    torch.set_num_threads(1)  # as in the subprocess: the same bits
     try:
         for name in ("ppo", "full-range", "robust"):
             expected = load_policy(ROOT / "agents" / "pretrained" / name).act(obs)
@@ -113,9 +164,10 @@ print(json.dumps(out))
     finally:
         torch.set_num_threads(threads)
 
-    for cmd in ([sys.executable, "-m", "cpa_gym_agents", "train", "--help"],
-                [sys.executable, "-m", "cpa_gym_agents", "evaluate", "--help"],
-                [str(site / "bin" / "cpa-gym-train"), "--help"]):
-        r = subprocess.run(cmd, capture_output=True, text=True, cwd=elsewhere, env=env,
-                           timeout=600)
+    for cmd in (
+        [sys.executable, "-m", "cpa_gym_agents", "train", "--help"],
+        [sys.executable, "-m", "cpa_gym_agents", "evaluate", "--help"],
+        [str(site / "bin" / "cpa-gym-train"), "--help"],
+    ):
+        r = subprocess.run(cmd, capture_output=True, text=True, cwd=elsewhere, env=env, timeout=600)
         assert r.returncode == 0 and "--env" in r.stdout, (cmd, r.stderr)

@@ -43,8 +43,10 @@ def test_the_python_route_of_the_linearisation_gives_the_compiled_bits():
     numbers, used while the compiled complex specialisation is not cached) and the compiled
     ``upright_columns`` agree bit for bit, on drawn bicycles (damped or not) over the speed
     range of the analyses."""
-    for params in [BicycleParameters.thesis(), BicycleParameters.thesis(steer_damping=0.3)] \
-            + _bikes(6, seed=47):
+    for params in [
+        BicycleParameters.thesis(),
+        BicycleParameters.thesis(steer_damping=0.3),
+    ] + _bikes(6, seed=47):
         p = np.ascontiguousarray(CPABicycle(params).p, dtype=np.float64)
         for chi in (0.0, 0.5, 2.0, 9.17890438476526, 37.0, 68.0, 100.0, 160.0, 299.5):
             py, nb = speeds.upright_columns_python(p, chi), speeds.upright_columns(p, chi)
@@ -75,8 +77,8 @@ def test_compiled_speeds_match_the_eigenvalue_analysis():
 
 
 def test_zero_spread_rides_the_fixed_bicycle_and_draws_nothing_more():
-    """param_spread=0 is the fixed-bicycle task: one shared parameter row, the nominal bicycle, and an
-    episode stream whose first draw is still the target speed."""
+    """param_spread=0 is the fixed-bicycle task: one shared parameter row, the nominal bicycle, and
+    an episode stream whose first draw is still the target speed."""
     env = gym.make("CPABicycle-v0", param_spread=0.0)
     cfg = env.unwrapped.cfg
     obs, info = env.reset(seed=123)
@@ -84,8 +86,9 @@ def test_zero_spread_rides_the_fixed_bicycle_and_draws_nothing_more():
     assert core.P.shape == (1, cfg.p.size) and np.array_equal(core.P[0], cfg.p)
     lo, hi = cfg.target_speeds
     assert info["target_speed"] == np.random.default_rng(123).uniform(lo, hi)
-    assert info["params"] == {k: (tuple(v) if isinstance(v, list) else v)
-                              for k, v in cfg.params.to_dict().items()}
+    assert info["params"] == {
+        k: (tuple(v) if isinstance(v, list) else v) for k, v in cfg.params.to_dict().items()
+    }
 
 
 @pytest.mark.parametrize("env_id", ["CPABicycle-v0", FULL])
@@ -136,7 +139,7 @@ def test_batched_envs_with_per_row_bicycles_match_single_envs_bit_for_bit():
                 assert info["weave_speed"][i] == si["weave_speed"]
         done = term | trunc
         ends += int(done.sum())
-    assert ends >= 3          # some rows rode more than one bicycle
+    assert ends >= 3  # some rows rode more than one bicycle
 
 
 def _walk_finite(x, path="info"):
@@ -171,7 +174,7 @@ def test_every_info_value_stays_finite_with_drawn_bicycles():
 @pytest.mark.parametrize("env_id", [FULL, "CPABicycleFullRange-v1"])
 def test_observe_params_appends_the_documented_summary(env_id):
     env = gym.make(env_id, param_spread=0.2, observe_params=True)
-    base = N_OBS if env_id.endswith("-v1") else N_BALANCE_OBS     # heading_error in v1
+    base = N_OBS if env_id.endswith("-v1") else N_BALANCE_OBS  # heading_error in v1
     assert env.observation_space.shape == (base + len(PARAM_OBS_NAMES),)
     obs, info = env.reset(seed=5)
     params = BicycleParameters.from_dict(info["params"])
@@ -179,16 +182,21 @@ def test_observe_params_appends_the_documented_summary(env_id):
     expect = [ref.weave, ref.steer_limit, params.wheelbase, params.trail, params.total_mass]
     np.testing.assert_allclose(obs[base:], np.array(expect, np.float32), rtol=1e-6)
     o2, *_ = env.step(np.zeros(2))
-    assert np.array_equal(o2[base:], obs[base:])              # constant over the episode
+    assert np.array_equal(o2[base:], obs[base:])  # constant over the episode
     blind = gym.make(env_id, param_spread=0.2)
-    assert blind.observation_space.shape == (base,)            # off by default
+    assert blind.observation_space.shape == (base,)  # off by default
 
 
-@pytest.mark.parametrize("kw, err", [({"param_spread": -0.1}, ValueError),
-                                     ({"param_spread": 1.0}, ValueError),
-                                     ({"param_spread": "0.2"}, TypeError),
-                                     ({"param_spread": True}, TypeError),
-                                     ({"observe_params": "yes"}, TypeError)])
+@pytest.mark.parametrize(
+    "kw, err",
+    [
+        ({"param_spread": -0.1}, ValueError),
+        ({"param_spread": 1.0}, ValueError),
+        ({"param_spread": "0.2"}, TypeError),
+        ({"param_spread": True}, TypeError),
+        ({"observe_params": "yes"}, TypeError),
+    ],
+)
 def test_bad_randomisation_keywords_fail_loudly(kw, err):
     with pytest.raises(err, match=next(iter(kw))):
         TaskConfig(**kw)

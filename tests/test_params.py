@@ -1,3 +1,4 @@
+import dataclasses
 import math
 
 import numpy as np
@@ -11,14 +12,19 @@ def test_thesis_values_match_table_4_1():
     assert p.wheelbase == 0.750 and p.caster == pytest.approx(math.radians(20))
     assert (p.R, p.r) == (0.05, 0.01)
     assert (p.m_rear_wheel, p.m_rear_frame, p.m_front_frame, p.m_front_wheel) == (
-        0.35, 6.425, 2.412, 0.3)
+        0.35,
+        6.425,
+        2.412,
+        0.3,
+    )
     assert (p.x_rear_frame, p.z_rear_frame) == (0.5044, 0.4279)
     assert (p.x_front_frame, p.z_front_frame) == (0.7338, 0.3022)
     assert p.I_rear_frame == (0.06460, 2.59262, 2.54642, 0.0, 0.23102, 0.0)
     assert p.I_front_frame == (0.03797, 0.03807, 0.00185, 0.0, -0.00393, 0.0)
     # Appendix lines 553-554 and 586: homogeneous torus and sphere.
-    assert p.I_rear_wheel == pytest.approx(((5 / 8 * 1e-4 + 0.5 * 0.0025) * 0.35,
-                                            (3 / 4 * 1e-4 + 0.0025) * 0.35))
+    assert p.I_rear_wheel == pytest.approx(
+        ((5 / 8 * 1e-4 + 0.5 * 0.0025) * 0.35, (3 / 4 * 1e-4 + 0.0025) * 0.35)
+    )
     assert p.I_front_wheel == pytest.approx(2 / 5 * 1e-4 * 0.3)
     assert p.steer_damping == 0.0
 
@@ -74,23 +80,44 @@ def test_json_errors(tmp_path):
         BicycleParameters.from_dict({"wheel_base": 1.0})
 
 
-@pytest.mark.parametrize("field", ["gravity", "wheelbase", "R", "r", "m_rear_wheel",
-                                   "m_rear_frame", "m_front_frame", "m_front_wheel"])
+@pytest.mark.parametrize(
+    "field",
+    [
+        "gravity",
+        "wheelbase",
+        "R",
+        "r",
+        "m_rear_wheel",
+        "m_rear_frame",
+        "m_front_frame",
+        "m_front_wheel",
+    ],
+)
 @pytest.mark.parametrize("value", [0.0, -1.0])
 def test_non_positive_scalars_name_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         BicycleParameters.thesis(**{field: value})
 
 
-@pytest.mark.parametrize("field,value", [
-    ("caster", math.pi / 2), ("caster", -2.0), ("steer_damping", -0.1),
-    ("z_rear_frame", -0.1), ("z_front_frame", 0.0), ("x_rear_frame", -0.2),
-    ("wheelbase", 0.06), ("I_front_wheel", -1.0), ("I_rear_wheel", (1.0, 3.0)),
-    ("I_rear_frame", (1.0, 1.0, 1.0, 2.0, 0.0, 0.0)),   # not positive definite
-    ("I_front_frame", (0.1, 0.1, 0.5, 0.0, 0.0, 0.0)),  # triangle inequality
-    ("I_front_frame", (0.1, 0.1)),                       # wrong length
-    ("m_front_frame", float("nan")), ("R", float("inf")),
-])
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("caster", math.pi / 2),
+        ("caster", -2.0),
+        ("steer_damping", -0.1),
+        ("z_rear_frame", -0.1),
+        ("z_front_frame", 0.0),
+        ("x_rear_frame", -0.2),
+        ("wheelbase", 0.06),
+        ("I_front_wheel", -1.0),
+        ("I_rear_wheel", (1.0, 3.0)),
+        ("I_rear_frame", (1.0, 1.0, 1.0, 2.0, 0.0, 0.0)),  # not positive definite
+        ("I_front_frame", (0.1, 0.1, 0.5, 0.0, 0.0, 0.0)),  # triangle inequality
+        ("I_front_frame", (0.1, 0.1)),  # wrong length
+        ("m_front_frame", float("nan")),
+        ("R", float("inf")),
+    ],
+)
 def test_invalid_values_name_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         BicycleParameters.thesis(**{field: value})
@@ -110,7 +137,7 @@ def test_wrong_types_raise_type_error():
 
 def test_frozen():
     p = BicycleParameters.thesis()
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         p.wheelbase = 1.0
     assert np.isfinite(p.numeric_vector()).all()
 
@@ -125,8 +152,14 @@ def test_parameter_order_has_one_home():
     three generated kernels."""
     from cpa_gym.model import _kernel, _kernel_casadi, _kernel_lanes
     from cpa_gym.params import KERNEL_PARAMETERS
-    assert (_kernel.PARAMETERS == KERNEL_PARAMETERS == _kernel_lanes.PARAMETERS
-            == _kernel_casadi.PARAMETERS)
+
+    assert (
+        _kernel.PARAMETERS
+        == KERNEL_PARAMETERS
+        == _kernel_lanes.PARAMETERS
+        == _kernel_casadi.PARAMETERS
+    )
     sympy = pytest.importorskip("sympy")  # noqa: F841
     from cpa_gym.model import derive
+
     assert derive.PARAMETERS is KERNEL_PARAMETERS

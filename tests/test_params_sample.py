@@ -11,8 +11,11 @@ from hypothesis import strategies as st
 from cpa_gym.params import BicycleParameters, _tensor
 
 THESIS = BicycleParameters.thesis()
-SCALARS = tuple(name for name, width in BicycleParameters.SAMPLE_LAYOUT
-                if width == 1 and name != "I_front_wheel")
+SCALARS = tuple(
+    name
+    for name, width in BicycleParameters.SAMPLE_LAYOUT
+    if width == 1 and name != "I_front_wheel"
+)
 TENSORS = ("I_rear_frame", "I_front_frame")
 ALL = tuple(name for name, _ in BicycleParameters.SAMPLE_LAYOUT)
 TOL = 1e-12
@@ -79,7 +82,7 @@ def _check_factors(p, base, spread, fields):
 def test_always_valid_and_inside_the_spread(seed, spread):
     p = BicycleParameters.sample(seed, spread)
     assert isinstance(p, BicycleParameters)
-    BicycleParameters(**dataclasses.asdict(p))          # passes validation again
+    BicycleParameters(**dataclasses.asdict(p))  # passes validation again
     _check_factors(p, THESIS, spread, BicycleParameters.SAMPLE_FIELDS)
     for name in TENSORS:
         ev = np.linalg.eigvalsh(_tensor(getattr(p, name)))
@@ -87,8 +90,10 @@ def test_always_valid_and_inside_the_spread(seed, spread):
 
 
 @settings(max_examples=60, derandomize=True, deadline=None)
-@given(seed=st.integers(0, 2**32 - 1),
-       fields=st.lists(st.sampled_from(ALL), min_size=1, max_size=6, unique=True))
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    fields=st.lists(st.sampled_from(ALL), min_size=1, max_size=6, unique=True),
+)
 def test_selected_fields_only(seed, fields):
     p = BicycleParameters.sample(seed, 0.3, fields=fields)
     _check_factors(p, THESIS, 0.3, fields)
@@ -108,8 +113,9 @@ def test_reproducible_and_documented_draw_order():
     ref.uniform(size=23)
     assert BicycleParameters.sample(ref) == b2
     assert sum(w for _, w in BicycleParameters.SAMPLE_LAYOUT) == 23
-    assert [f.name for f in dataclasses.fields(BicycleParameters)] == \
-        [n for n, _ in BicycleParameters.SAMPLE_LAYOUT]
+    assert [f.name for f in dataclasses.fields(BicycleParameters)] == [
+        n for n, _ in BicycleParameters.SAMPLE_LAYOUT
+    ]
     # the factors are the documented uniform draw, by position in SAMPLE_LAYOUT
     k = np.random.default_rng(99).uniform(0.8, 1.2, size=23)
     p = BicycleParameters.sample(99, 0.2)
@@ -152,11 +158,16 @@ def test_wheel_inertias():
 
 
 def test_other_base():
-    base = THESIS.replace(wheelbase=1.0, caster=math.radians(30), m_rear_frame=9.0,
-                          steer_damping=0.1)
+    base = THESIS.replace(
+        wheelbase=1.0, caster=math.radians(30), m_rear_frame=9.0, steer_damping=0.1
+    )
     for seed in range(20):
-        _check_factors(BicycleParameters.sample(seed, 0.25, base=base), base, 0.25,
-                       BicycleParameters.SAMPLE_FIELDS)
+        _check_factors(
+            BicycleParameters.sample(seed, 0.25, base=base),
+            base,
+            0.25,
+            BicycleParameters.SAMPLE_FIELDS,
+        )
 
 
 @pytest.mark.parametrize("spread", [0.9, 0.99])
@@ -170,7 +181,7 @@ def test_extreme_spread_works_or_fails_clearly(spread):
         else:
             ok += 1
             _check_factors(p, THESIS, spread, BicycleParameters.SAMPLE_FIELDS)
-    assert ok == 100   # r >= R rejects ~10 % of the draws at 0.9: 100 attempts always suffice
+    assert ok == 100  # r >= R rejects ~10 % of the draws at 0.9: 100 attempts always suffice
 
 
 def test_attempt_bound_and_error():
@@ -183,7 +194,7 @@ def test_attempt_bound_and_error():
             BicycleParameters.sample(rng, 0.5, base=base, fields=["r"], max_attempts=3)
         except ValueError as e:
             failures.append((seed, str(e), rng))
-    assert 5 < len(failures) < 50          # ~ 1/8 of the seeds fail three times
+    assert 5 < len(failures) < 50  # ~ 1/8 of the seeds fail three times
     seed, msg, rng = failures[0]
     assert msg.startswith("spread 0.5 produced no valid bicycle in 3 attempts")
     assert "r (crown radius" in msg and "smaller spread" in msg
@@ -196,27 +207,34 @@ def test_attempt_bound_and_error():
     assert p.r < p.R
 
 
-@pytest.mark.parametrize("kwargs, exc, match", [
-    ({"spread": 1.0}, ValueError, r"spread must lie in \[0, 1\)"),
-    ({"spread": -0.1}, ValueError, r"spread must lie in \[0, 1\)"),
-    ({"spread": float("nan")}, ValueError, r"spread must lie in \[0, 1\)"),
-    ({"spread": "0.2"}, TypeError, "spread must be a real number"),
-    ({"spread": True}, TypeError, "spread must be a real number"),
-    ({"fields": ["wheelbase", "mass"]}, ValueError,
-     "unknown field.*mass.*known: gravity, wheelbase, caster"),
-    ({"fields": "spokes"}, ValueError, "unknown field.*spokes"),
-    ({"fields": [1]}, TypeError, "field names"),
-    ({"fields": 3}, TypeError, "fields must be"),
-    ({"base": {"R": 0.05}}, TypeError, "base must be a BicycleParameters"),
-    ({"max_attempts": 0}, ValueError, "max_attempts"),
-])
+@pytest.mark.parametrize(
+    "kwargs, exc, match",
+    [
+        ({"spread": 1.0}, ValueError, r"spread must lie in \[0, 1\)"),
+        ({"spread": -0.1}, ValueError, r"spread must lie in \[0, 1\)"),
+        ({"spread": float("nan")}, ValueError, r"spread must lie in \[0, 1\)"),
+        ({"spread": "0.2"}, TypeError, "spread must be a real number"),
+        ({"spread": True}, TypeError, "spread must be a real number"),
+        (
+            {"fields": ["wheelbase", "mass"]},
+            ValueError,
+            "unknown field.*mass.*known: gravity, wheelbase, caster",
+        ),
+        ({"fields": "spokes"}, ValueError, "unknown field.*spokes"),
+        ({"fields": [1]}, TypeError, "field names"),
+        ({"fields": 3}, TypeError, "fields must be"),
+        ({"base": {"R": 0.05}}, TypeError, "base must be a BicycleParameters"),
+        ({"max_attempts": 0}, ValueError, "max_attempts"),
+    ],
+)
 def test_argument_errors(kwargs, exc, match):
     with pytest.raises(exc, match=match):
         BicycleParameters.sample(0, **kwargs)
 
 
-@pytest.mark.parametrize("rng", [None, 1.5, "0", True, np.random.RandomState(0),
-                                 np.random.default_rng(0).bit_generator])
+@pytest.mark.parametrize(
+    "rng", [None, 1.5, "0", True, np.random.RandomState(0), np.random.default_rng(0).bit_generator]
+)
 def test_rng_type_errors(rng):
     with pytest.raises(TypeError, match="rng must be a numpy.random.Generator or an int seed"):
         BicycleParameters.sample(rng)

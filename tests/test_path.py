@@ -35,7 +35,7 @@ def test_circle_distance_and_sign_match_the_closed_form():
         r = 6.0 - d
         x, y = r * math.sin(phi), 6.0 - r * math.cos(phi)
         lat, s, tangent = c.project(x, y, hint=6.0 * phi + rng.uniform(-0.5, 0.5))
-        assert lat == pytest.approx(d, abs=2e-5)          # chord error DS^2 / (8 R) = 8e-6
+        assert lat == pytest.approx(d, abs=2e-5)  # chord error DS^2 / (8 R) = 8e-6
         # Off the circle by d, the projection onto a chord of angle DS / R misplaces the
         # arc length by up to |d| DS / (2 R) (2.5 mm at 1.5 m) and the tangent by DS / R.
         assert s == pytest.approx(6.0 * phi, abs=abs(d) * 0.02 / 12 + 1e-9)
@@ -50,16 +50,38 @@ def test_straight_distance_is_y_and_left_is_positive():
         assert tangent == 0.0
 
 
-@pytest.mark.parametrize("name, f, df", [
-    ("lane-change",
-     lambda x: 0.0 if x < 10 else 2.0 if x > 30 else
-     2 * (10 * ((x - 10) / 20) ** 3 - 15 * ((x - 10) / 20) ** 4 + 6 * ((x - 10) / 20) ** 5),
-     lambda x: 0.0 if x < 10 or x > 30 else
-     2 * (30 * ((x - 10) / 20) ** 2 - 60 * ((x - 10) / 20) ** 3 + 30 * ((x - 10) / 20) ** 4)
-     / 20),
-    ("slalom", lambda x: 1 - math.cos(2 * math.pi * x / 12),
-     lambda x: 2 * math.pi / 12 * math.sin(2 * math.pi * x / 12)),
-])
+@pytest.mark.parametrize(
+    "name, f, df",
+    [
+        (
+            "lane-change",
+            lambda x: (
+                0.0
+                if x < 10
+                else 2.0
+                if x > 30
+                else 2
+                * (10 * ((x - 10) / 20) ** 3 - 15 * ((x - 10) / 20) ** 4 + 6 * ((x - 10) / 20) ** 5)
+            ),
+            lambda x: (
+                0.0
+                if x < 10 or x > 30
+                else 2
+                * (
+                    30 * ((x - 10) / 20) ** 2
+                    - 60 * ((x - 10) / 20) ** 3
+                    + 30 * ((x - 10) / 20) ** 4
+                )
+                / 20
+            ),
+        ),
+        (
+            "slalom",
+            lambda x: 1 - math.cos(2 * math.pi * x / 12),
+            lambda x: 2 * math.pi / 12 * math.sin(2 * math.pi * x / 12),
+        ),
+    ],
+)
 def test_graph_courses_lie_on_their_curves_at_their_arc_lengths(name, f, df):
     """Every stored point is on y = f(x), and its arc length is the quadrature of
     sqrt(1 + f'^2) (scipy.quad: another integrator than the course's)."""
@@ -78,7 +100,7 @@ def test_named_course_ends_and_extensions():
     for name in COURSE_NAMES:
         c = named_course(name)
         steps = np.hypot(*np.diff(c.points[:, :2], axis=0).T)
-        assert np.allclose(steps, steps[0], atol=1e-5)          # arc-length spacing
+        assert np.allclose(steps, steps[0], atol=1e-5)  # arc-length spacing
         assert c.points[np.searchsorted(c.s, 0.0), :2] == pytest.approx([0.0, 0.0], abs=1e-12)
     end = named_course("circle").points[np.searchsorted(named_course("circle").s, 40.0)]
     assert end[:2] == pytest.approx([6 * math.sin(40 / 6), 6 - 6 * math.cos(40 / 6)], abs=1e-9)
@@ -94,7 +116,7 @@ def test_random_courses_obey_the_curvature_bound_and_continuous_heading():
         if c.name == "chain":
             assert np.abs(c.points[inside, 3]).max() <= MAX_RANDOM_CURVATURE + 1e-12
         dth = np.abs(np.diff(c.points[:, 2]))
-        assert dth.max() <= 0.02 * 0.28 + 1e-9          # heading continuous: DS * |kappa|
+        assert dth.max() <= 0.02 * 0.28 + 1e-9  # heading continuous: DS * |kappa|
     assert "chain" in names and len(names) >= 3
 
 
@@ -126,8 +148,9 @@ def test_end_reasons():
     assert info["time"] == pytest.approx(40.0 / 2.5, abs=0.02)
     # Steering to balance without any course: the straight course is left at 0.3 m.
     env = gym.make(ENV_ID, course="circle", off_course=0.3)
-    te, tr, info = _ride(env, make_baseline("lqr", gym.make("CPABicycle-v0")), 3,
-                         {"target_speed": 2.0})
+    te, tr, info = _ride(
+        env, make_baseline("lqr", gym.make("CPABicycle-v0")), 3, {"target_speed": 2.0}
+    )
     assert (te, tr, info["reason"]) == (True, False, "off_course")
     assert abs(info["lateral_error"]) > 0.3
     # No control at 0.8 m/s: it falls.
@@ -202,10 +225,24 @@ def test_info_and_observation_agree():
         obs, r, te, tr, info = env.step(np.zeros(2))
     assert obs[names.index("lateral_error")] == pytest.approx(info["lateral_error"], abs=1e-6)
     assert obs[names.index("course_heading_error")] == pytest.approx(
-        info["course_heading_error"], abs=1e-6)
-    assert r == pytest.approx(1 + sum(info[k] for k in (
-        "reward_speed", "reward_roll", "reward_effort", "reward_upright", "reward_lateral",
-        "reward_course_heading", "reward_progress")), abs=1e-12)
+        info["course_heading_error"], abs=1e-6
+    )
+    assert r == pytest.approx(
+        1
+        + sum(
+            info[k]
+            for k in (
+                "reward_speed",
+                "reward_roll",
+                "reward_effort",
+                "reward_upright",
+                "reward_lateral",
+                "reward_course_heading",
+                "reward_progress",
+            )
+        ),
+        abs=1e-12,
+    )
 
 
 def test_bad_input_is_refused_with_a_reason():
@@ -260,12 +297,21 @@ def test_warm_start_acts_as_its_source_on_shared_observations(tmp_path):
     new_cfg = CPABicyclePathEnv().cfg
     assert column_map(new_cfg.obs_names, src_names)[:9] == list(range(9))
     venv = VecNormalize(make_sb3_vec_env(2, seed=0, env_id=ENV_ID))
-    model = PPO("MlpPolicy", venv, seed=0, device="cpu",
-                policy_kwargs={"net_arch": [256, 256], "log_std_init": -1.5})
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        seed=0,
+        device="cpu",
+        policy_kwargs={"net_arch": [256, 256], "log_std_init": -1.5},
+    )
     summary = init_from(model, venv, src_dir, new_cfg.obs_names, src_names)
-    assert summary["new_observations"] == ["lateral_error", "curvature",
-                                           "curvature_ahead_1m", "curvature_ahead_2m",
-                                           "curvature_ahead_4m"]
+    assert summary["new_observations"] == [
+        "lateral_error",
+        "curvature",
+        "curvature_ahead_1m",
+        "curvature_ahead_2m",
+        "curvature_ahead_4m",
+    ]
     rng = np.random.default_rng(0)
     obs9 = rng.normal(0, 0.1, (16, 9)).astype(np.float32)
     obs9[:, 4:6] = 1.5
@@ -295,17 +341,23 @@ def test_init_from_the_same_task_keeps_the_return_statistics():
     src_dir = PRETRAINED_DIR / "path"
     norm = np.load(src_dir / "normalize.npz")
     source = load_policy(src_dir)
-    names = CPABicyclePathEnv(**source.env_kwargs).cfg.obs_names    # its preview
+    names = CPABicyclePathEnv(**source.env_kwargs).cfg.obs_names  # its preview
     mirror = json.loads((src_dir / "policy.json").read_text())["policy_class"] == (
-        "MirrorMlpPolicy")
+        "MirrorMlpPolicy"
+    )
     for same in (True, False):
         venv = VecNormalize(make_sb3_vec_env(2, seed=0, env_id=ENV_ID, **source.env_kwargs))
         kw = {"net_arch": [256, 256], "log_std_init": -1.5}
-        if mirror:     # the shipped policy's own kind, as train.py builds it
+        if mirror:  # the shipped policy's own kind, as train.py builds it
             kw["obs_signs"] = obs_signs(names)
             mirror_normalizer(venv, kw["obs_signs"])
-        model = PPO(MirrorActorCriticPolicy if mirror else "MlpPolicy", venv, seed=0,
-                    device="cpu", policy_kwargs=kw)
+        model = PPO(
+            MirrorActorCriticPolicy if mirror else "MlpPolicy",
+            venv,
+            seed=0,
+            device="cpu",
+            policy_kwargs=kw,
+        )
         summary = init_from(model, venv, src_dir, names, names, same_task=same)
         if same:
             assert summary["return_statistics"] == "copied"
@@ -331,14 +383,34 @@ def test_evaluate_cli_runs_the_path_evaluation(capsys, tmp_path):
     from cpa_gym_agents.evaluation.evaluate import main
 
     out = tmp_path / "path.json"
-    assert main(["--env", ENV_ID, "--policy", "path-lqr", "--course", "lane-change",
-                 "--speeds", "2.5", "0.3", "--episodes", "2", "--json", str(out)]) == 0
+    assert (
+        main(
+            [
+                "--env",
+                ENV_ID,
+                "--policy",
+                "path-lqr",
+                "--course",
+                "lane-change",
+                "--speeds",
+                "2.5",
+                "0.3",
+                "--episodes",
+                "2",
+                "--json",
+                str(out),
+            ]
+        )
+        == 0
+    )
     text = capsys.readouterr().out
     assert "task CPABicyclePath-v0; courses lane-change; 2 episodes" in text
     assert "0.3 m/s lies outside the task's target range" in text
     rows = json.loads(out.read_text())["summaries"]["path-lqr"]
     assert [(r["course"], r["speed"], r["episodes"]) for r in rows] == [
-        ("lane-change", 2.5, 2), ("lane-change", 0.3, 2)]
+        ("lane-change", 2.5, 2),
+        ("lane-change", 0.3, 2),
+    ]
     assert rows[0]["completion"] == 1.0
 
 
@@ -371,8 +443,7 @@ def test_init_from_is_checked(tmp_path):
     from cpa_gym_agents.training.train import parse_args
 
     with pytest.raises(SystemExit):
-        parse_args(["--env", ENV_ID, "--init-from", str(tmp_path), "--out",
-                    str(tmp_path / "run")])
+        parse_args(["--env", ENV_ID, "--init-from", str(tmp_path), "--out", str(tmp_path / "run")])
 
 
 def test_init_from_a_policy_with_a_longer_preview(tmp_path):
@@ -382,10 +453,28 @@ def test_init_from_a_policy_with_a_longer_preview(tmp_path):
     from cpa_gym_agents.training.main import main as train_main
 
     kw = json.dumps({"preview": [1.0, 2.0, 4.0, 8.0]})
-    common = ["--env", ENV_ID, "--env-kwargs", kw, "--n-envs", "4", "--timesteps", "256",
-              "--hyperparams", json.dumps({"n_steps": 64, "batch_size": 64, "n_epochs": 1,
-                                           "policy_kwargs": {"net_arch": [16, 16]}}),
-              "--eval-episodes", "0", "--no-progress"]
+    common = [
+        "--env",
+        ENV_ID,
+        "--env-kwargs",
+        kw,
+        "--n-envs",
+        "4",
+        "--timesteps",
+        "256",
+        "--hyperparams",
+        json.dumps(
+            {
+                "n_steps": 64,
+                "batch_size": 64,
+                "n_epochs": 1,
+                "policy_kwargs": {"net_arch": [16, 16]},
+            }
+        ),
+        "--eval-episodes",
+        "0",
+        "--no-progress",
+    ]
     src, dst = tmp_path / "src", tmp_path / "dst"
     assert train_main([*common, "--out", str(src)]) == 0
     assert train_main([*common, "--init-from", str(src), "--out", str(dst)]) == 0

@@ -39,7 +39,7 @@ def test_the_foot_of_the_perpendicular_gives_the_environments_lateral_error(cour
         # a point off the curve along its normal at x
         t = np.array([1.0, dg(x)]) / math.hypot(1.0, dg(x))
         px, py = x - off * t[1], g(x) + off * t[0]
-        xi = brentq(lambda u: (px - u) + (py - g(u)) * dg(u), x - 1.5, x + 1.5)
+        xi = brentq(lambda u, px=px, py=py: (px - u) + (py - g(u)) * dg(u), x - 1.5, x + 1.5)
         e = ((py - g(xi)) - dg(xi) * (px - xi)) / math.hypot(1.0, dg(xi))
         hint = c.project(x, g(x), x)[1]
         assert e == pytest.approx(c.project(px, py, hint)[0], abs=2e-5)
@@ -47,11 +47,11 @@ def test_the_foot_of_the_perpendicular_gives_the_environments_lateral_error(cour
 
 
 def test_lateral_errors_of_a_ride_follow_the_course_and_its_sign():
-    ang = np.linspace(0.0, 5.0, 200)             # radians around the circle, radius 5.8
+    ang = np.linspace(0.0, 5.0, 200)  # radians around the circle, radius 5.8
     states = np.zeros((ang.size, 10))
     states[:, X], states[:, Y] = 5.8 * np.sin(ang), 6.0 - 5.8 * np.cos(ang)
     e = lateral_errors("circle", states)
-    assert np.allclose(e, 0.2, atol=1e-5)        # inside a left circle is left of it: +
+    assert np.allclose(e, 0.2, atol=1e-5)  # inside a left circle is left of it: +
 
 
 def test_bad_input_is_refused_with_the_reason():
@@ -72,8 +72,9 @@ def _solve(course, speed, intervals, length):
     env = gym.make(ENV_ID)
     cfg = env.unwrapped.cfg
     guess = ride(_load("path-lqr", env), course, speed)
-    opt = solve_path_optimum(cfg, course, speed, guess["states"], guess["torques"],
-                             intervals=intervals, length=length)
+    opt = solve_path_optimum(
+        cfg, course, speed, guess["states"], guess["torques"], intervals=intervals, length=length
+    )
     return cfg, guess, opt
 
 
@@ -99,7 +100,7 @@ def test_a_short_slalom_optimum_is_a_ride_of_the_environment_within_its_limits(s
     assert np.all(np.abs(v / 3.5 - 1.0) <= 0.05 + 1e-7)
     # IPOPT started from the baseline's ride: the optimum is no worse over the same steps.
     e_guess = np.r_[0.0, guess["lateral"][:n]]
-    assert opt.rms_lateral < np.sqrt(np.mean(e_guess ** 2))
+    assert opt.rms_lateral < np.sqrt(np.mean(e_guess**2))
 
 
 @pytest.mark.slow
@@ -108,7 +109,7 @@ def test_the_optimum_does_not_depend_on_the_collocation_step(short_slalom):
     two = short_slalom[2]
     assert one.success and two.success
     assert one.rms_lateral == pytest.approx(two.rms_lateral, abs=1e-4)
-    assert two.defect_ride < one.defect_ride / 4     # fourth order: 16 times smaller
+    assert two.defect_ride < one.defect_ride / 4  # fourth order: 16 times smaller
 
 
 def _published(name="path_optimum.json"):
@@ -118,8 +119,7 @@ def _published(name="path_optimum.json"):
     return json.loads((Path(__file__).parents[1] / "docs" / "data" / name).read_text())
 
 
-@pytest.mark.parametrize("name, cells", [("path_optimum.json", 16),
-                                         ("path_optimum_roll3.json", 7)])
+@pytest.mark.parametrize("name, cells", [("path_optimum.json", 16), ("path_optimum_roll3.json", 7)])
 def test_the_published_optimum_is_what_the_paths_page_says(name, cells):
     """Every cell solved, a ride of the environment, and the page's table is the file's."""
     from pathlib import Path
@@ -128,26 +128,29 @@ def test_the_published_optimum_is_what_the_paths_page_says(name, cells):
     assert len(rows) == cells and all(r["success"] for r in rows)
     assert max(r["defect_position_m"] for r in rows) < 1e-5
     page = (Path(__file__).parents[1] / "docs" / "paths.md").read_text()
+
     def ridden(p):
-        return f"{p['rms_lateral']:.3f}" + ("" if p["reason"] == "finished"
-                                           else f" ({p['reason']})")
+        return f"{p['rms_lateral']:.3f}" + (
+            "" if p["reason"] == "finished" else f" ({p['reason']})"
+        )
 
     for r in rows:
         pol = r["policies"]
-        cell = (f"| {r['course']} | {r['speed']:g} | {r['rms_lateral_m']:.3f} / "
-                f"{r['max_lateral_m']:.2f} | {ridden(pol['path-lqr'])} | "
-                f"{ridden(pol['agents/pretrained/path'])} |")
+        cell = (
+            f"| {r['course']} | {r['speed']:g} | {r['rms_lateral_m']:.3f} / "
+            f"{r['max_lateral_m']:.2f} | {ridden(pol['path-lqr'])} | "
+            f"{ridden(pol['agents/pretrained/path'])} |"
+        )
         assert cell in page, cell
 
 
 @pytest.mark.slow
 def test_the_published_slalom_optimum_at_3_5_m_s_is_reproduced():
-    row = next(r for r in _published()["rows"] if (r["course"], r["speed"]) ==
-               ("slalom", 3.5))
+    row = next(r for r in _published()["rows"] if (r["course"], r["speed"]) == ("slalom", 3.5))
     opt = _solve("slalom", 3.5, 1, 40.0)[2]
     assert opt.success
     assert opt.rms_lateral == pytest.approx(row["rms_lateral_m"], abs=1e-3)
-    assert opt.rms_lateral < 0.25        # the path issue's target is within the limits
+    assert opt.rms_lateral < 0.25  # the path issue's target is within the limits
 
 
 def test_a_published_ride_is_ridden_again_from_its_own_start():
@@ -157,8 +160,11 @@ def test_a_published_ride_is_ridden_again_from_its_own_start():
 
     from cpa_gym_agents.ceilings.paths import reride_rows
 
-    row = next(r for r in _published("path_optimum_roll3.json")["rows"]
-               if (r["course"], r["speed"]) == ("circle", 1.5))
+    row = next(
+        r
+        for r in _published("path_optimum_roll3.json")["rows"]
+        if (r["course"], r["speed"]) == ("circle", 1.5)
+    )
     published = row["policies"]["path-lqr"]
     again = copy.deepcopy(row)
     reride_rows([again], ["path-lqr"])
@@ -166,4 +172,4 @@ def test_a_published_ride_is_ridden_again_from_its_own_start():
     assert got["reason"] == published["reason"]
     assert got["rms_lateral"] == pytest.approx(published["rms_lateral"], rel=1e-9)
     assert got["path_xy"] == published["path_xy"]
-    assert again["rms_lateral_m"] == row["rms_lateral_m"]     # the optimum left alone
+    assert again["rms_lateral_m"] == row["rms_lateral_m"]  # the optimum left alone

@@ -73,7 +73,7 @@ def _save_sb3_run(run: Path, algo: str, learn: int = 0, name: str = "tiny"):
     model = cls("MlpPolicy", venv, seed=0, device="cpu", policy_kwargs=pk, **kw)
     if learn:
         model.learn(learn)
-    else:                      # untrained, but statistics that are not the identity
+    else:  # untrained, but statistics that are not the identity
         venv.reset()
         rng = np.random.default_rng(1)
         for _ in range(30):
@@ -81,8 +81,9 @@ def _save_sb3_run(run: Path, algo: str, learn: int = 0, name: str = "tiny"):
     run.mkdir(parents=True, exist_ok=True)
     model.save(run / rundir.MODEL)
     venv.save(str(run / rundir.STATS))
-    (run / rundir.META).write_text(json.dumps({"algo": algo, "name": name, "env_id": ENV,
-                                               "env_kwargs": {}}))
+    (run / rundir.META).write_text(
+        json.dumps({"algo": algo, "name": name, "env_id": ENV, "env_kwargs": {}})
+    )
     return model, venv
 
 
@@ -127,14 +128,23 @@ def test_round_trip_writes_numbers_only_and_loads_without_the_pickles(ppo_run, t
     with np.load(safe / rundir.NORMALIZE, allow_pickle=False) as z:
         np.testing.assert_array_equal(z["obs_mean"], venv.obs_rms.mean)
         np.testing.assert_array_equal(z["obs_var"], venv.obs_rms.var)
-        assert (float(z["epsilon"]), float(z["clip_obs"]), bool(z["norm_obs"])) == \
-            (venv.epsilon, venv.clip_obs, True)
+        assert (float(z["epsilon"]), float(z["clip_obs"]), bool(z["norm_obs"])) == (
+            venv.epsilon,
+            venv.clip_obs,
+            True,
+        )
 
     rng_before = torch.get_rng_state()
     pol = load_policy(safe)
-    assert torch.equal(torch.get_rng_state(), rng_before)   # building it drew nothing of ours
-    assert (pol.name, pol.env_id, pol.frame_stack, pol.obs_size, pol.env_kwargs, pol.pickled) \
-        == ("tiny", ENV, 1, 8, {}, False)
+    assert torch.equal(torch.get_rng_state(), rng_before)  # building it drew nothing of ours
+    assert (pol.name, pol.env_id, pol.frame_stack, pol.obs_size, pol.env_kwargs, pol.pickled) == (
+        "tiny",
+        ENV,
+        1,
+        8,
+        {},
+        False,
+    )
     np.testing.assert_array_equal(pol.act(OBS), want)
     np.testing.assert_array_equal(load_policy(safe / rundir.POLICY_JSON).act(OBS), want)
     # normalize is VecNormalize's, bit for bit, and the statistics are the run's.
@@ -177,8 +187,9 @@ def test_shipped_policies_act_as_their_pickled_files_did():
     assert sorted(expected) == sorted(shipped_policies("v0")) == ["full-range", "ppo", "robust"]
     for name, d in expected.items():
         got = load_policy(PRETRAINED_DIR / "v0" / name).act(np.array(d["obs"], np.float32))
-        np.testing.assert_allclose(got, np.array(d["actions"], np.float32), rtol=0, atol=1e-6,
-                                   err_msg=name)
+        np.testing.assert_allclose(
+            got, np.array(d["actions"], np.float32), rtol=0, atol=1e-6, err_msg=name
+        )
 
 
 # --------------------------------------------------------------------------- no pickles
@@ -196,8 +207,7 @@ sys.addaudithook(_audit)
 def test_no_shipped_policy_is_a_pickle_and_loading_one_unpickles_nothing(monkeypatch):
     import cloudpickle
 
-    shipped = {**{f"v0/{k}": v for k, v in shipped_policies("v0").items()},
-               **shipped_policies()}
+    shipped = {**{f"v0/{k}": v for k, v in shipped_policies("v0").items()}, **shipped_policies()}
     for d in shipped.values():
         assert sorted(p.name for p in d.iterdir()) == sorted((*rundir.SAFE_FILES, rundir.META))
         for f in (rundir.POLICY_WEIGHTS, rundir.NORMALIZE):
@@ -218,15 +228,15 @@ def test_no_shipped_policy_is_a_pickle_and_loading_one_unpickles_nothing(monkeyp
     monkeypatch.setattr(torch, "load", refuse)
     _UNPICKLED[:] = ["watching"]
     try:
-        for name, d in shipped.items():
+        for _name, d in shipped.items():
             pol = load_policy(d)
             assert not pol.pickled and pol.vec_normalize is not None
             obs = np.zeros((5, pol.obs_size), np.float32)
-            obs[:, :OBS.shape[1]] = OBS[:5, :pol.obs_size]
+            obs[:, : OBS.shape[1]] = OBS[:5, : pol.obs_size]
             assert pol.act(obs).shape == (5, 2)
     finally:
         seen, _UNPICKLED[:] = _UNPICKLED[1:], []
-    assert seen == []          # not one global resolved by any unpickler
+    assert seen == []  # not one global resolved by any unpickler
 
 
 # --------------------------------------------------------------------------- refusals
@@ -247,9 +257,13 @@ def _planted_run(d: Path) -> tuple[Path, Path, Path]:
     stats_marker, model_marker = d.parent / "stats_ran", d.parent / "model_ran"
     (d / rundir.STATS).write_bytes(pickle.dumps(_Plant(stats_marker)))
     payload = base64.b64encode(pickle.dumps(_Plant(model_marker))).decode()
-    data = {"policy_class": {":type:": "<class 'abc.ABCMeta'>", ":serialized:": payload},
-            "observation_space": {":type:": "<class 'gymnasium.spaces.box.Box'>",
-                                  ":serialized:": payload}}
+    data = {
+        "policy_class": {":type:": "<class 'abc.ABCMeta'>", ":serialized:": payload},
+        "observation_space": {
+            ":type:": "<class 'gymnasium.spaces.box.Box'>",
+            ":serialized:": payload,
+        },
+    }
     with zipfile.ZipFile(d / rundir.MODEL, "w") as z:
         z.writestr("data", json.dumps(data))
         z.writestr("_stable_baselines3_version", "2.9.2")
@@ -264,18 +278,29 @@ def test_a_planted_pickle_is_refused_with_the_reason_and_runs_nothing(tmp_path, 
     from cpa_gym_agents.selection.heldout import main as heldout_main
 
     run, stats_marker, model_marker = _planted_run(tmp_path / "planted")
-    for path in (run, run / rundir.MODEL, run / "model", rundir.checkpoint_model(run, 100),
-                 rundir.best_model(run)):
+    for path in (
+        run,
+        run / rundir.MODEL,
+        run / "model",
+        rundir.checkpoint_model(run, 100),
+        rundir.best_model(run),
+    ):
         for normalize in (True, False):
             with pytest.raises(PickleRefusedError) as e:
                 load_policy(path, normalize=normalize)
             msg = str(e.value)
-            for words in ("is a pickle", "runs whatever code it holds", "python -m cpa_gym_agents export",
-                          "trust_pickle=True", "--trust-pickle"):
+            for words in (
+                "is a pickle",
+                "runs whatever code it holds",
+                "python -m cpa_gym_agents export",
+                "trust_pickle=True",
+                "--trust-pickle",
+            ):
                 assert words in msg, (words, msg)
             assert isinstance(e.value, ValueError)
-    assert "--out DIR" in str(pytest.raises(PickleRefusedError, load_policy,
-                                            rundir.best_model(run)).value)
+    assert "--out DIR" in str(
+        pytest.raises(PickleRefusedError, load_policy, rundir.best_model(run)).value
+    )
     with pytest.raises(SystemExit):
         heldout_main(["--policy", str(run), "-n", "1", "--no-progress"])
     assert "is a pickle" in capsys.readouterr().err
@@ -301,7 +326,7 @@ def test_a_pickle_planted_in_the_safe_files_is_refused_by_numpy(ppo_run, tmp_pat
         with np.load(safe / f, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
         key = sorted(arrays)[0]
-        arrays[key] = np.array([_Plant(marker)], dtype=object)    # numpy pickles this one
+        arrays[key] = np.array([_Plant(marker)], dtype=object)  # numpy pickles this one
         with open(safe / f, "wb") as fh:
             np.savez(fh, **arrays)
         with pytest.raises(ValueError, match="allow_pickle"):
@@ -335,7 +360,7 @@ def test_the_export_cli_and_its_refusals(ppo_run, tmp_path, capsys):
     shutil.copy(src / rundir.MODEL, ck)
     shutil.copy(src / rundir.STATS, rundir.stats_for(ck))
     with pytest.raises(SystemExit):
-        export_main([str(ck)])                             # where would it go?
+        export_main([str(ck)])  # where would it go?
     assert "--out" in capsys.readouterr().err
     out = tmp_path / "shipped" / "mine"
     assert export_main([str(ck), "--out", str(out)]) == 0
@@ -343,15 +368,22 @@ def test_the_export_cli_and_its_refusals(ppo_run, tmp_path, capsys):
     assert sorted(p.name for p in out.iterdir()) == sorted((*rundir.SAFE_FILES, rundir.META))
     np.testing.assert_array_equal(load_policy(out).act(OBS), want)
     assert json.loads((out / rundir.POLICY_JSON).read_text())["source"]["model"] == str(ck)
-    for bad in ([str(ROOT / "README.md"), "--out", str(tmp_path / "x")],
-                [str(tmp_path / "nothing")], [str(src), "--check", "-1"]):
+    for bad in (
+        [str(ROOT / "README.md"), "--out", str(tmp_path / "x")],
+        [str(tmp_path / "nothing")],
+        [str(src), "--check", "-1"],
+    ):
         with pytest.raises(SystemExit) as e:
             export_main(bad)
         assert e.value.code == 2
     capsys.readouterr()
     # A network the safe format cannot describe is refused, with the reason.
-    m = PPO("MlpPolicy", make_sb3_env(ENV, 1, 0, {}), device="cpu",
-            policy_kwargs=dict(activation_fn=torch.nn.Hardswish))
+    m = PPO(
+        "MlpPolicy",
+        make_sb3_env(ENV, 1, 0, {}),
+        device="cpu",
+        policy_kwargs=dict(activation_fn=torch.nn.Hardswish),
+    )
     with pytest.raises(ValueError, match="activation_fn"):
         policy_spec(m)
 
@@ -361,23 +393,30 @@ def test_a_stale_export_is_an_error_not_the_older_policy(ppo_run, tmp_path):
     shutil.copytree(ppo_run[0], src)
     export_policy(src, check=0)
     other, _ = _save_sb3_run(tmp_path / "other", "ppo")
-    shutil.copy(tmp_path / "other" / rundir.MODEL, src / rundir.MODEL)   # a rerun's model
-    with pytest.raises(ValueError, match="exported from another model.zip.*python -m cpa_gym_agents export"):
+    shutil.copy(tmp_path / "other" / rundir.MODEL, src / rundir.MODEL)  # a rerun's model
+    with pytest.raises(
+        ValueError, match="exported from another model.zip.*python -m cpa_gym_agents export"
+    ):
         load_policy(src)
     export_policy(src)
     assert not load_policy(src).pickled
 
 
-@pytest.mark.parametrize("damage, match", [
-    (lambda s: s.update(format="something else"), "not a cpa_gym_agents.policy file"),
-    (lambda s: s.update(algo="a2c"), "unknown algorithm"),
-    (lambda s: s.update(policy_class="CnnPolicy"), "policy_class must be 'MlpPolicy'"),
-    (lambda s: s["policy_kwargs"].update(activation_fn="Exec"), "activation_fn 'Exec'"),
-    (lambda s: s["policy_kwargs"].update(net_arch=[16]), "does not hold the tensors"),
-    (lambda s: s["policy_kwargs"].update(no_such_keyword=1), "rejects the policy_kwargs"),
-    (lambda s: s["observation_space"].update(shape=[5], low=[0] * 5, high=[1] * 5),
-     "the network needs"),
-])
+@pytest.mark.parametrize(
+    "damage, match",
+    [
+        (lambda s: s.update(format="something else"), "not a cpa_gym_agents.policy file"),
+        (lambda s: s.update(algo="a2c"), "unknown algorithm"),
+        (lambda s: s.update(policy_class="CnnPolicy"), "policy_class must be 'MlpPolicy'"),
+        (lambda s: s["policy_kwargs"].update(activation_fn="Exec"), "activation_fn 'Exec'"),
+        (lambda s: s["policy_kwargs"].update(net_arch=[16]), "does not hold the tensors"),
+        (lambda s: s["policy_kwargs"].update(no_such_keyword=1), "rejects the policy_kwargs"),
+        (
+            lambda s: s["observation_space"].update(shape=[5], low=[0] * 5, high=[1] * 5),
+            "the network needs",
+        ),
+    ],
+)
 def test_a_damaged_policy_json_is_refused_with_the_reason(ppo_run, tmp_path, damage, match):
     src = tmp_path / "run"
     shutil.copytree(ppo_run[0], src)
@@ -399,11 +438,15 @@ def test_observation_widths_of_every_task():
         class M:
             observation_space = spaces.Box(-1, 1, (n,), np.float32)
             action_space = spaces.Box(-1, 1, (2,), np.float32)
+
         return M
 
     for n, observe in ((8, False), (9, False), (13, True), (14, True)):
-        assert _observation_of(fake(n), "m", {}) == (1, n, {"observe_params": True} if observe
-                                                       else {})
+        assert _observation_of(fake(n), "m", {}) == (
+            1,
+            n,
+            {"observe_params": True} if observe else {},
+        )
     assert _observation_of(fake(27), "m", {"hyperparams": {"frame_stack": 3}})[:2] == (3, 9)
     for n in (7, 10, 12, 15):
         with pytest.raises(ValueError, match="not the CPA bicycle tasks"):
@@ -416,8 +459,11 @@ def test_train_py_export_flag_is_validated_before_anything_is_written(tmp_path, 
     full = tmp_path / "full"
     full.mkdir()
     (full / "notes.txt").write_text("the user's")
-    for export, words in ((full, "already holds files"), (full / "notes.txt", "not a directory"),
-                          (tmp_path / "run" / "sub", "inside, the run directory")):
+    for export, words in (
+        (full, "already holds files"),
+        (full / "notes.txt", "not a directory"),
+        (tmp_path / "run" / "sub", "inside, the run directory"),
+    ):
         with pytest.raises(SystemExit):
             parse_args(["--out", str(tmp_path / "run"), "--export", str(export)])
         assert words in capsys.readouterr().err

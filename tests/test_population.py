@@ -25,9 +25,13 @@ SPEEDS = ("weave", "capsize", "steer_limit")
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "cpa_gym.analysis", *args], cwd=ROOT,
-                          capture_output=True, text=True,
-                          env={"PYTHONPATH": str(ROOT), "PATH": ""})
+    return subprocess.run(
+        [sys.executable, "-m", "cpa_gym.analysis", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        env={"PYTHONPATH": str(ROOT), "PATH": ""},
+    )
 
 
 def _uncached(params, steer_axis="consistent"):
@@ -40,15 +44,16 @@ def _uncached(params, steer_axis="consistent"):
 
 def _same(a, b, k):
     """Equal to the root-finders' tolerances (xtol 1e-9 and 1e-6 rad/s, in m/s)."""
-    for x, y, tol in zip(a, b, (1e-9, 1e-9, 1e-6)):
+    for x, y, tol in zip(a, b, (1e-9, 1e-9, 1e-6), strict=False):
         assert (x == y) or abs(x - y) <= 2 * tol * k, (a, b)
 
 
 @pytest.fixture(scope="module")
 def cli_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("population")
-    res = _cli("population", "--spread", "0.2", "-n", "6", "--seed", "3", "--out", str(out),
-               "--quiet")
+    res = _cli(
+        "population", "--spread", "0.2", "-n", "6", "--seed", "3", "--out", str(out), "--quiet"
+    )
     assert res.returncode == 0, res.stderr
     return out, res.stdout
 
@@ -77,8 +82,8 @@ def test_cli_values_are_characteristic_speeds_of_the_same_draws(cli_run):
     rows = list(csv.DictReader(open(out / "population.csv")))
     d = json.loads((out / "population.json").read_text())
     bikes = draw_population(6, 0.2, 3)
-    for r, b, j in zip(rows, bikes, d["bicycles"]):
-        assert BicycleParameters.from_dict(j["params"]) == b   # the drawn parameters
+    for r, b, j in zip(rows, bikes, d["bicycles"], strict=False):
+        assert BicycleParameters.from_dict(j["params"]) == b  # the drawn parameters
         got = tuple(float(r[k]) for k in SPEEDS)
         with single_threaded_blas():
             ref = _uncached(b)
@@ -94,13 +99,15 @@ def test_one_thread_does_not_change_the_values():
     b = draw_population(1, 0.2, 3)[0]
     s = characteristic_speeds(b)
     res = population(1, 0.2, 3)
-    _same((res.weave[0], res.capsize[0], res.steer_limit[0]),
-          (s.weave, s.capsize, s.steer_limit), b.R + b.r)
+    _same(
+        (res.weave[0], res.capsize[0], res.steer_limit[0]),
+        (s.weave, s.capsize, s.steer_limit),
+        b.R + b.r,
+    )
 
 
 def test_spread_zero_gives_the_nominal_bicycle(tmp_path, capsys):
-    assert main(["population", "--spread", "0", "-n", "4", "--out", str(tmp_path),
-                 "--quiet"]) == 0
+    assert main(["population", "--spread", "0", "-n", "4", "--out", str(tmp_path), "--quiet"]) == 0
     rows = list(csv.DictReader(open(tmp_path / "population.csv")))
     nom = characteristic_speeds()
     assert len(rows) == 4
@@ -109,8 +116,10 @@ def test_spread_zero_gives_the_nominal_bicycle(tmp_path, capsys):
     d = json.loads((tmp_path / "population.json").read_text())
     assert d["quantiles"]["weave"] == [nom.weave] * 5
     assert d["never_self_stable_fraction"] == 0.0
-    assert all(BicycleParameters.from_dict(b["params"]) == BicycleParameters.thesis()
-               for b in d["bicycles"])
+    assert all(
+        BicycleParameters.from_dict(b["params"]) == BicycleParameters.thesis()
+        for b in d["bicycles"]
+    )
     assert "4.080" in capsys.readouterr().out
 
 
@@ -130,10 +139,21 @@ def test_quantiles_with_undefined_speeds():
     inf = math.inf
     nom = characteristic_speeds()
     z = np.zeros(5)
-    res = PopulationResult(0.2, 0, "consistent", 1.0, (), (None,) * 5,
-                           np.array([1.0, 2.0, 3.0, inf, inf]),
-                           np.array([4.0, 3.0, inf, inf, inf]),
-                           np.array([0.5, 0.5, 0.5, 0.5, inf]), z, z, z, nom)
+    res = PopulationResult(
+        0.2,
+        0,
+        "consistent",
+        1.0,
+        (),
+        (None,) * 5,
+        np.array([1.0, 2.0, 3.0, inf, inf]),
+        np.array([4.0, 3.0, inf, inf, inf]),
+        np.array([0.5, 0.5, 0.5, 0.5, inf]),
+        z,
+        z,
+        z,
+        nom,
+    )
     assert res.quantiles("weave")[0] == 1.0 and res.quantiles("weave")[2] == 3.0
     assert res.quantiles("weave")[3:] == [inf, inf]
     assert res.quantiles("band")[0] == 1.0 and res.quantiles("band")[-1] == inf
@@ -144,22 +164,34 @@ def test_quantiles_with_undefined_speeds():
 
 def test_single_threaded_blas_restores():
     import threadpoolctl
-    before = [p["num_threads"] for p in threadpoolctl.threadpool_info()
-              if p["user_api"] == "blas"]
+
+    before = [p["num_threads"] for p in threadpoolctl.threadpool_info() if p["user_api"] == "blas"]
     with single_threaded_blas():
-        assert all(p["num_threads"] == 1 for p in threadpoolctl.threadpool_info()
-                   if p["user_api"] == "blas")
-    assert [p["num_threads"] for p in threadpoolctl.threadpool_info()
-            if p["user_api"] == "blas"] == before
+        assert all(
+            p["num_threads"] == 1
+            for p in threadpoolctl.threadpool_info()
+            if p["user_api"] == "blas"
+        )
+    assert [
+        p["num_threads"] for p in threadpoolctl.threadpool_info() if p["user_api"] == "blas"
+    ] == before
 
 
-@pytest.mark.parametrize("bad, flag", [
-    (["--spread", "1"], "--spread"), (["--spread", "-0.1"], "--spread"),
-    (["--spread", "lots"], "--spread"), (["-n", "0"], "-n"), (["-n", "2.5"], "-n"),
-    (["--fields", "wheelbase,spokes"], "--fields"), (["--fields", ","], "--fields"),
-    (["--seed", "-4"], "--seed"), (["--steer-axis", "sideways"], "--steer-axis"),
-    (["--torque-bound", "0"], "--torque-bound"),
-])
+@pytest.mark.parametrize(
+    "bad, flag",
+    [
+        (["--spread", "1"], "--spread"),
+        (["--spread", "-0.1"], "--spread"),
+        (["--spread", "lots"], "--spread"),
+        (["-n", "0"], "-n"),
+        (["-n", "2.5"], "-n"),
+        (["--fields", "wheelbase,spokes"], "--fields"),
+        (["--fields", ","], "--fields"),
+        (["--seed", "-4"], "--seed"),
+        (["--steer-axis", "sideways"], "--steer-axis"),
+        (["--torque-bound", "0"], "--torque-bound"),
+    ],
+)
 def test_cli_rejects_bad_arguments(tmp_path, capsys, bad, flag):
     with pytest.raises(SystemExit) as e:
         main(["population", "-n", "1", "--out", str(tmp_path), "--quiet", *bad])

@@ -19,8 +19,12 @@ from hypothesis import strategies as st
 from cpa_gym import STATE_NAMES, BicycleParameters, CPABicycle
 from cpa_gym.envs import RESET_OPTION_KEYS, CPABicycleEnv, CPABicycleVectorEnv
 
-SETTINGS = dict(deadline=None, derandomize=True, database=None,
-                suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
+SETTINGS = dict(
+    deadline=None,
+    derandomize=True,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much],
+)
 
 THESIS = BicycleParameters.thesis()
 FIELDS = [f.name for f in dataclasses.fields(BicycleParameters)]
@@ -72,18 +76,19 @@ def assert_step_ok(env, obs, reward, terminated, truncated, info):
 
 
 def names_one_of(msg: str, names) -> bool:
-    return any(re.search(rf"(?<![A-Za-z0-9_]){re.escape(n)}(?![A-Za-z0-9_])", msg)
-               for n in names)
+    return any(re.search(rf"(?<![A-Za-z0-9_]){re.escape(n)}(?![A-Za-z0-9_])", msg) for n in names)
 
 
 # --------------------------------------------------------------------------- strategies
 nasty_floats = st.one_of(
-    st.sampled_from([0.0, -0.0, -1.0, math.nan, math.inf, -math.inf, 1e300, -1e300, 1e-300,
-                     5e-324, 1e30]),
+    st.sampled_from(
+        [0.0, -0.0, -1.0, math.nan, math.inf, -math.inf, 1e300, -1e300, 1e-300, 5e-324, 1e30]
+    ),
     st.floats(allow_nan=True, allow_infinity=True),
 )
-wrong_types = st.sampled_from(["1.0", None, [1.0], True, False, object(), {"a": 1}, b"1",
-                               complex(1.0, 0.0)])
+wrong_types = st.sampled_from(
+    ["1.0", None, [1.0], True, False, object(), {"a": 1}, b"1", complex(1.0, 0.0)]
+)
 
 
 @st.composite
@@ -91,15 +96,23 @@ def field_value(draw, name):
     """A replacement for one field: a scale of the thesis value, a nasty float or a wrong type
     (for the tuple fields also wrong lengths, wrong entry types and single perturbed entries)."""
     base = getattr(THESIS, name)
-    kind = draw(st.sampled_from(["scale", "nasty", "type", "entry", "length"]
-                                if name in TUPLE_LEN else ["scale", "nasty", "type"]))
+    kind = draw(
+        st.sampled_from(
+            ["scale", "nasty", "type", "entry", "length"]
+            if name in TUPLE_LEN
+            else ["scale", "nasty", "type"]
+        )
+    )
     if kind == "type":
         return draw(wrong_types)
     if name not in TUPLE_LEN:
         if kind == "scale":
             return base * draw(st.floats(-3.0, 3.0))
-        return draw(st.one_of(nasty_floats, st.integers(-10, 10), st.just(np.float32(base)),
-                              st.just(np.int64(1))))
+        return draw(
+            st.one_of(
+                nasty_floats, st.integers(-10, 10), st.just(np.float32(base)), st.just(np.int64(1))
+            )
+        )
     base = tuple(base)
     if kind == "length":
         n = draw(st.integers(0, 8).filter(lambda k: k != len(base)))
@@ -117,16 +130,15 @@ def field_value(draw, name):
 
 @st.composite
 def perturbed_params(draw, max_fields=3):
-    names = draw(st.lists(st.sampled_from(FIELDS), min_size=1, max_size=max_fields,
-                          unique=True))
+    names = draw(st.lists(st.sampled_from(FIELDS), min_size=1, max_size=max_fields, unique=True))
     return {n: draw(field_value(n)) for n in names}
 
 
 # --------------------------------------------------------------------------- parameters
 @settings(max_examples=400, **SETTINGS)
 @given(perturbed_params())
-@example({"R": 1e300})                  # default wheel inertia overflowed (OverflowError)
-@example({"r": 1e-234})                 # default I_front_wheel underflows to 0
+@example({"R": 1e300})  # default wheel inertia overflowed (OverflowError)
+@example({"r": 1e-234})  # default I_front_wheel underflows to 0
 @example({"r": 1e300, "m_front_wheel": 1e300})
 def test_parameters_validate_or_name_the_field(changes):
     try:
@@ -140,7 +152,7 @@ def test_parameters_validate_or_name_the_field(changes):
     # Valid: every stored number is finite, derived geometry is finite, JSON round trip exact.
     for name in FIELDS:
         v = getattr(p, name)
-        for x in (v if isinstance(v, tuple) else (v,)):
+        for x in v if isinstance(v, tuple) else (v,):
             assert type(x) is float and math.isfinite(x), (name, v)
     vec = p.numeric_vector()
     assert np.all(np.isfinite(vec)), vec
@@ -148,8 +160,12 @@ def test_parameters_validate_or_name_the_field(changes):
 
 
 @settings(max_examples=150, **SETTINGS)
-@given(perturbed_params(max_fields=2), st.floats(0.0, 100.0), st.floats(-0.5, 0.5),
-       st.floats(-0.5, 0.5))
+@given(
+    perturbed_params(max_fields=2),
+    st.floats(0.0, 100.0),
+    st.floats(-0.5, 0.5),
+    st.floats(-0.5, 0.5),
+)
 def test_valid_parameters_give_a_finite_derivative_or_a_value_error(changes, chi_dot, a, p):
     try:
         params = BicycleParameters(**changes)
@@ -159,7 +175,7 @@ def test_valid_parameters_give_a_finite_derivative_or_a_value_error(changes, chi
     s = bike.upright_state(chi_dot, alpha=a, psi=p, alpha_dot=0.3, psi_dot=-0.2)
     try:
         d = bike.state_derivative(s, 0.1, 0.05)
-    except ValueError as e:        # absurd magnitudes (1e300 kg) overflow: said loudly
+    except ValueError as e:  # absurd magnitudes (1e300 kg) overflow: said loudly
         assert "state" in str(e)
         return
     assert d.shape == (10,) and np.all(np.isfinite(d))
@@ -174,15 +190,15 @@ BIKE = CPABicycle()
 
 @settings(max_examples=600, **SETTINGS)
 @given(st.lists(state_entry, min_size=10, max_size=10), torque, torque)
-@example([0, 0, 0, 0, 0.1, 0.1, 0, 1e200, 1e200, 1e200], 0.0, 0.0)   # overflowing rates
-@example([0, 0, 0, 0, 0.1, 0.1, 0, 1.0, 1.0, 50.0], 1e308, 0.0)       # overflowing torque
+@example([0, 0, 0, 0, 0.1, 0.1, 0, 1e200, 1e200, 1e200], 0.0, 0.0)  # overflowing rates
+@example([0, 0, 0, 0, 0.1, 0.1, 0, 1.0, 1.0, 50.0], 1e308, 0.0)  # overflowing torque
 def test_state_derivative_is_finite_or_a_value_error(entries, ts, tr):
     s = np.array(entries, dtype=np.float64)
     try:
         d = BIKE.state_derivative(s, ts, tr)
     except (ValueError, TypeError) as e:
         assert names_one_of(str(e), STATE_ERROR_NAMES), (entries, ts, tr, str(e))
-        if isinstance(e, TypeError):        # only a non-numeric torque is a TypeError
+        if isinstance(e, TypeError):  # only a non-numeric torque is a TypeError
             assert "torque" in str(e)
         return
     assert d.shape == (10,) and d.dtype == np.float64 and np.all(np.isfinite(d))
@@ -191,9 +207,15 @@ def test_state_derivative_is_finite_or_a_value_error(entries, ts, tr):
 
 
 @settings(max_examples=150, **SETTINGS)
-@given(st.one_of(st.lists(state_entry, max_size=14).filter(lambda v: len(v) != 10),
-                 st.lists(st.one_of(wrong_types, state_entry), min_size=10, max_size=10),
-                 wrong_types, st.just(np.zeros((2, 10))), st.just(np.zeros((10, 1)))))
+@given(
+    st.one_of(
+        st.lists(state_entry, max_size=14).filter(lambda v: len(v) != 10),
+        st.lists(st.one_of(wrong_types, state_entry), min_size=10, max_size=10),
+        wrong_types,
+        st.just(np.zeros((2, 10))),
+        st.just(np.zeros((10, 1))),
+    )
+)
 @example("abcdefghij")
 @example([object()] * 10)
 def test_malformed_states_raise_value_error_naming_the_state(state):
@@ -207,8 +229,10 @@ def test_malformed_states_raise_value_error_naming_the_state(state):
 
 
 @settings(max_examples=100, **SETTINGS)
-@given(st.lists(st.lists(state_entry, min_size=10, max_size=10), min_size=1, max_size=6),
-       st.floats(-5, 5))
+@given(
+    st.lists(st.lists(state_entry, min_size=10, max_size=10), min_size=1, max_size=6),
+    st.floats(-5, 5),
+)
 def test_batch_derivative_agrees_with_single_or_names_the_row(rows, ts):
     S = np.array(rows, dtype=np.float64)
     try:
@@ -217,7 +241,7 @@ def test_batch_derivative_agrees_with_single_or_names_the_row(rows, ts):
         k = int(re.search(r"states\[(\d+)\]", str(e)).group(1))
         with pytest.raises(ValueError):
             BIKE.state_derivative(S[k], ts)
-        for j in range(k):                     # the first bad row is reported
+        for j in range(k):  # the first bad row is reported
             BIKE.state_derivative(S[j], ts)
         return
     for j in range(len(rows)):
@@ -240,12 +264,14 @@ def actions(draw):
     if kind == "list":
         return a
     if kind == "dtype":
-        dt = draw(st.sampled_from([np.float16, np.float32, np.float64, np.int32, np.int64,
-                                   np.longdouble]))
+        dt = draw(
+            st.sampled_from([np.float16, np.float32, np.float64, np.int32, np.int64, np.longdouble])
+        )
         with np.errstate(all="ignore"):
             if np.dtype(dt).kind == "i":
-                return np.array([0 if not math.isfinite(x) else int(np.clip(x, -1e9, 1e9))
-                                 for x in a], dtype=dt)
+                return np.array(
+                    [0 if not math.isfinite(x) else int(np.clip(x, -1e9, 1e9)) for x in a], dtype=dt
+                )
             return np.array(a, dtype=dt)
     dt = draw(st.sampled_from([np.float32, np.float64]))
     with np.errstate(over="ignore"):
@@ -258,14 +284,14 @@ TWIN = CPABicycleEnv()
 
 @settings(max_examples=400, **SETTINGS)
 @given(actions(), st.integers(0, 3))
-@example(np.array([0.5, 2.0], dtype=np.float16), 0)   # numba has no float16 (was a crash)
+@example(np.array([0.5, 2.0], dtype=np.float16), 0)  # numba has no float16 (was a crash)
 @example(np.array([0.5, -3.0], dtype=np.longdouble), 0)
 def test_actions_are_clipped_or_rejected(action, seed):
     ENV.reset(seed=seed)
     TWIN.reset(seed=seed)
     try:
         out = ENV.step(action)
-    except (ValueError, TypeError) as e:   # wrong type: TypeError; wrong value: ValueError
+    except (ValueError, TypeError) as e:  # wrong type: TypeError; wrong value: ValueError
         assert "action" in str(e), (action, str(e))
         with np.errstate(all="ignore"):
             try:
@@ -284,17 +310,21 @@ def test_actions_are_clipped_or_rejected(action, seed):
 
 
 @settings(max_examples=150, **SETTINGS)
-@given(st.one_of(
-    st.lists(st.lists(action_entry, min_size=2, max_size=2), min_size=3, max_size=3),
-    st.lists(st.lists(action_entry, min_size=2, max_size=2), min_size=1, max_size=5)
-    .filter(lambda v: len(v) != 3),
-    wrong_types))
+@given(
+    st.one_of(
+        st.lists(st.lists(action_entry, min_size=2, max_size=2), min_size=3, max_size=3),
+        st.lists(st.lists(action_entry, min_size=2, max_size=2), min_size=1, max_size=5).filter(
+            lambda v: len(v) != 3
+        ),
+        wrong_types,
+    )
+)
 def test_vector_actions_are_clipped_or_rejected(action):
     venv = VENV
     venv.reset(seed=0)
     try:
         obs, rew, term, trunc, info = venv.step(action)
-    except (ValueError, TypeError) as e:   # wrong type: TypeError; wrong value: ValueError
+    except (ValueError, TypeError) as e:  # wrong type: TypeError; wrong value: ValueError
         assert "action" in str(e), (action, str(e))
         return
     assert np.all(np.isfinite(obs)) and venv.observation_space.contains(obs)
@@ -307,12 +337,24 @@ VENV = CPABicycleVectorEnv(num_envs=3)
 
 # --------------------------------------------------------------------------- reset options
 option_value = st.one_of(
-    st.floats(-1.6, 1.6), st.floats(-60.0, 60.0), st.floats(0.0, 200.0), nasty_floats,
-    st.integers(-5, 100), wrong_types, st.just(np.float32(0.1)), st.just(np.array(0.1)),
-    st.just(np.array([0.1, 0.2])))
-option_key = st.one_of(st.sampled_from(RESET_OPTION_KEYS), st.sampled_from(RESET_OPTION_KEYS),
-                       st.text(max_size=6), st.integers(-2, 2), st.none(),
-                       st.sampled_from(["Alpha", "alpha ", "seed", "options"]))
+    st.floats(-1.6, 1.6),
+    st.floats(-60.0, 60.0),
+    st.floats(0.0, 200.0),
+    nasty_floats,
+    st.integers(-5, 100),
+    wrong_types,
+    st.just(np.float32(0.1)),
+    st.just(np.array(0.1)),
+    st.just(np.array([0.1, 0.2])),
+)
+option_key = st.one_of(
+    st.sampled_from(RESET_OPTION_KEYS),
+    st.sampled_from(RESET_OPTION_KEYS),
+    st.text(max_size=6),
+    st.integers(-2, 2),
+    st.none(),
+    st.sampled_from(["Alpha", "alpha ", "seed", "options"]),
+)
 OPT_INDEX = {"alpha": 4, "psi": 5, "alpha_dot": 7, "psi_dot": 8, "chi_dot": 9}
 
 
@@ -323,15 +365,21 @@ def check_option_error(opts, e):
 
 
 @settings(max_examples=500, **SETTINGS)
-@given(st.one_of(st.dictionaries(option_key, option_value, max_size=4),
-                 st.none(), wrong_types, st.just([("alpha", 0.1)])),
-       st.lists(st.lists(st.floats(-2, 2), min_size=2, max_size=2), max_size=8))
-@example({1: 0.0, "foo": 1.0}, [])                           # keys of mixed types
+@given(
+    st.one_of(
+        st.dictionaries(option_key, option_value, max_size=4),
+        st.none(),
+        wrong_types,
+        st.just([("alpha", 0.1)]),
+    ),
+    st.lists(st.lists(st.floats(-2, 2), min_size=2, max_size=2), max_size=8),
+)
+@example({1: 0.0, "foo": 1.0}, [])  # keys of mixed types
 def test_reset_options_work_or_name_the_option(opts, acts):
     env = ENV
     try:
         obs, info = env.reset(seed=1, options=opts)
-    except (ValueError, TypeError) as e:   # wrong type: TypeError; wrong value: ValueError
+    except (ValueError, TypeError) as e:  # wrong type: TypeError; wrong value: ValueError
         if isinstance(opts, dict):
             check_option_error(opts, e)
         else:
@@ -340,7 +388,7 @@ def test_reset_options_work_or_name_the_option(opts, acts):
     assert np.all(np.isfinite(obs)) and env.observation_space.contains(obs)
     assert_all_finite(info)
     assert "reason" not in info and info["time"] == 0.0
-    for k, v in (opts or {}).items():          # an accepted option is applied exactly
+    for k, v in (opts or {}).items():  # an accepted option is applied exactly
         if k == "target_speed":
             assert info["target_speed"] == float(v)
         else:
@@ -353,18 +401,25 @@ def test_reset_options_work_or_name_the_option(opts, acts):
 
 
 @settings(max_examples=200, **SETTINGS)
-@given(st.dictionaries(st.sampled_from(RESET_OPTION_KEYS + ("beta",)),
-                       st.one_of(option_value,
-                                 st.lists(st.floats(-0.5, 0.5), min_size=3, max_size=3),
-                                 st.lists(st.floats(-0.5, 0.5), min_size=1, max_size=5),
-                                 st.just([0.1, [0.2, 0.3], 0.1]),
-                                 st.just(["a", "b", "c"])), max_size=3))
+@given(
+    st.dictionaries(
+        st.sampled_from(RESET_OPTION_KEYS + ("beta",)),
+        st.one_of(
+            option_value,
+            st.lists(st.floats(-0.5, 0.5), min_size=3, max_size=3),
+            st.lists(st.floats(-0.5, 0.5), min_size=1, max_size=5),
+            st.just([0.1, [0.2, 0.3], 0.1]),
+            st.just(["a", "b", "c"]),
+        ),
+        max_size=3,
+    )
+)
 @example({"alpha": [0.1, [0.2, 0.3], 0.1]})
 def test_vector_reset_options_work_or_name_the_option(opts):
     venv = VENV
     try:
         obs, info = venv.reset(seed=2, options=opts)
-    except (ValueError, TypeError) as e:   # wrong type: TypeError; wrong value: ValueError
+    except (ValueError, TypeError) as e:  # wrong type: TypeError; wrong value: ValueError
         check_option_error(opts, e)
         return
     assert np.all(np.isfinite(obs)) and venv.observation_space.contains(obs)
@@ -376,28 +431,50 @@ def test_vector_reset_options_work_or_name_the_option(opts):
 
 
 # --------------------------------------------------------------------------- env keywords
-KEYWORDS = ("params", "steer_axis", "speed_range", "init_roll", "init_steer", "init_roll_rate",
-            "init_steer_rate", "max_steer_torque", "max_wheel_torque", "max_roll", "min_margin",
-            "dt", "substeps", "obs_noise", "time_limit")
+KEYWORDS = (
+    "params",
+    "steer_axis",
+    "speed_range",
+    "init_roll",
+    "init_steer",
+    "init_roll_rate",
+    "init_steer_rate",
+    "max_steer_torque",
+    "max_wheel_torque",
+    "max_roll",
+    "min_margin",
+    "dt",
+    "substeps",
+    "obs_noise",
+    "time_limit",
+)
 keyword_value = st.one_of(
-    st.floats(-1.0, 2.0), st.floats(0.0, 1e3), nasty_floats, st.integers(-3, 2000),
-    wrong_types, st.sampled_from(["thesis", "consistent", "appendix", "bogus", ""]),
-    st.tuples(st.floats(-1, 6), st.floats(-1, 6)), st.lists(st.floats(0, 0.1), max_size=9),
-    st.just([1, [2, 3]]))
+    st.floats(-1.0, 2.0),
+    st.floats(0.0, 1e3),
+    nasty_floats,
+    st.integers(-3, 2000),
+    wrong_types,
+    st.sampled_from(["thesis", "consistent", "appendix", "bogus", ""]),
+    st.tuples(st.floats(-1, 6), st.floats(-1, 6)),
+    st.lists(st.floats(0, 0.1), max_size=9),
+    st.just([1, [2, 3]]),
+)
 
 
 @settings(max_examples=400, **SETTINGS)
-@given(st.dictionaries(st.sampled_from(KEYWORDS), keyword_value, min_size=1, max_size=3),
-       st.lists(st.lists(st.floats(-1, 1), min_size=2, max_size=2), max_size=5))
-@example({"time_limit": 1e300, "obs_noise": 0.01}, [])      # noise block would not fit
-@example({"time_limit": 1e308, "dt": 1e-300}, [])           # time_limit / dt overflows
+@given(
+    st.dictionaries(st.sampled_from(KEYWORDS), keyword_value, min_size=1, max_size=3),
+    st.lists(st.lists(st.floats(-1, 1), min_size=2, max_size=2), max_size=5),
+)
+@example({"time_limit": 1e300, "obs_noise": 0.01}, [])  # noise block would not fit
+@example({"time_limit": 1e308, "dt": 1e-300}, [])  # time_limit / dt overflows
 @example({"obs_noise": "abc"}, [])
 @example({"obs_noise": [1, [2, 3]]}, [])
-@example({"time_limit": 1e300}, [[0.0, 0.0]])               # no noise: a very long episode is fine
+@example({"time_limit": 1e300}, [[0.0, 0.0]])  # no noise: a very long episode is fine
 def test_env_keywords_work_or_name_the_keyword(kw, acts):
     try:
         env = CPABicycleEnv(**kw)
-    except (ValueError, TypeError) as e:   # wrong type: TypeError; wrong value: ValueError
+    except (ValueError, TypeError) as e:  # wrong type: TypeError; wrong value: ValueError
         assert names_one_of(str(e), kw), (kw, str(e))
         return
     obs, info = env.reset(seed=0)
@@ -412,16 +489,25 @@ def test_env_keywords_work_or_name_the_keyword(kw, acts):
 
 # --------------------------------------------------------------------------- whole episodes
 @settings(max_examples=60, **SETTINGS)
-@given(st.fixed_dictionaries({}, optional={
-    "alpha": st.floats(-0.78, 0.78), "psi": st.floats(-1.5, 1.5),
-    "alpha_dot": st.floats(-19.9, 19.9), "psi_dot": st.floats(-49.9, 49.9),
-    "chi_dot": st.floats(0.01, 136.0), "target_speed": st.floats(1e-3, 8.1)}),
-    st.integers(0, 2**32 - 1))
+@given(
+    st.fixed_dictionaries(
+        {},
+        optional={
+            "alpha": st.floats(-0.78, 0.78),
+            "psi": st.floats(-1.5, 1.5),
+            "alpha_dot": st.floats(-19.9, 19.9),
+            "psi_dot": st.floats(-49.9, 49.9),
+            "chi_dot": st.floats(0.01, 136.0),
+            "target_speed": st.floats(1e-3, 8.1),
+        },
+    ),
+    st.integers(0, 2**32 - 1),
+)
 def test_extreme_starts_never_leak_non_finite_numbers(opts, seed):
     env = ENV
     try:
         obs, info = env.reset(seed=seed, options=opts)
-    except ValueError as e:            # start too close to the singularity
+    except ValueError as e:  # start too close to the singularity
         assert "margin" in str(e) and "options" in str(e)
         return
     assert_all_finite(info)

@@ -60,8 +60,10 @@ def test_a_recoverable_verdict_is_confirmed_by_the_env():
 
 def test_command_line_parses():
     from cpa_gym.analysis.__main__ import build_parser
-    a = build_parser().parse_args(["recoverable", "--speeds", "0.8", "1.2", "--horizon", "2",
-                                   "--json", "x.json"])
+
+    a = build_parser().parse_args(
+        ["recoverable", "--speeds", "0.8", "1.2", "--horizon", "2", "--json", "x.json"]
+    )
     assert a.command == "recoverable" and a.speeds == [0.8, 1.2] and a.horizon == 2.0
     assert a.json == "x.json"
 
@@ -77,8 +79,7 @@ def test_the_steer_bound_cuts_no_admissible_state(lam):
     assert bound >= 0.5 * math.pi
     rng = np.random.default_rng(int(lam * 1000))
     a, s = rng.uniform(-max_roll, max_roll, 200_000), rng.uniform(-math.pi, math.pi, 200_000)
-    m = np.minimum(*margin_terms_of_trig(np.sin(a), np.cos(a), np.sin(s), np.cos(s),
-                                         math.sin(lam)))
+    m = np.minimum(*margin_terms_of_trig(np.sin(a), np.cos(a), np.sin(s), np.cos(s), math.sin(lam)))
     admissible = m >= min_margin
     assert admissible.sum() > 1000
     assert np.abs(s[admissible]).max() <= bound

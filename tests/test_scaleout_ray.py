@@ -25,8 +25,15 @@ SMOKE = ROOT / "agents" / "configs" / "sweeps" / "smoke.yaml"
 def _sweep(args, **kw):
     env = dict(os.environ, OMP_NUM_THREADS="1", RAY_ADDRESS="")
     env.pop("RAY_ADDRESS")
-    return subprocess.Popen([sys.executable, "-m", "cpa_gym_agents", "sweep", *args], cwd=ROOT, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
+    return subprocess.Popen(
+        [sys.executable, "-m", "cpa_gym_agents", "sweep", *args],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        **kw,
+    )
 
 
 def _started(run: Path) -> str:
@@ -49,7 +56,7 @@ def test_sweep_is_killed_then_resumes_without_redoing_finished_trials(tmp_path):
         assert p.poll() is None, p.communicate()[0][-3000:]
         assert time.time() - t0 < 300, "the first trial did not finish in 300 s"
         time.sleep(0.1)
-    os.killpg(p.pid, signal.SIGKILL)        # the driver, its local Ray and the trial, at once
+    os.killpg(p.pid, signal.SIGKILL)  # the driver, its local Ray and the trial, at once
     p.communicate(timeout=60)
     first = _started(runs[0])
     interrupted = not (runs[1] / "eval.json").is_file()
@@ -57,7 +64,7 @@ def test_sweep_is_killed_then_resumes_without_redoing_finished_trials(tmp_path):
     p = _sweep([str(cfg), "--out", str(out), "--verbose", "0"])
     log = p.communicate(timeout=600)[0]
     assert p.returncode == 0, log[-3000:]
-    assert _started(runs[0]) == first       # the finished trial was not trained again
+    assert _started(runs[0]) == first  # the finished trial was not trained again
     res = json.loads((out / "sweep_results.json").read_text())
     assert res["n_trials"] == 2 and len(res["trials"]) == 2 and not res["errors"]
     if interrupted:
@@ -81,8 +88,17 @@ def test_sweep_is_killed_then_resumes_without_redoing_finished_trials(tmp_path):
 @pytest.mark.slow
 def test_sweep_smoke_config_runs_concurrently(tmp_path):
     """The README's single-machine command, as it is (2 trials at once on 2 CPUs)."""
-    p = _sweep([str(SMOKE.relative_to(ROOT)), "--out", str(tmp_path / "smoke"), "--verbose",
-                "0", "--num-cpus", "2"])
+    p = _sweep(
+        [
+            str(SMOKE.relative_to(ROOT)),
+            "--out",
+            str(tmp_path / "smoke"),
+            "--verbose",
+            "0",
+            "--num-cpus",
+            "2",
+        ]
+    )
     log = p.communicate(timeout=600)[0]
     assert p.returncode == 0, log[-3000:]
     res = json.loads((tmp_path / "smoke" / "sweep_results.json").read_text())
@@ -102,15 +118,30 @@ def test_rllib_ppo_two_iterations_export_evaluates(tmp_path, capsys):
 
     out = tmp_path / "rllib"
     try:
-        rc = rllib_ppo.main(["--iterations", "2", "--num-envs", "8",
-                             "--rollout-fragment-length", "64", "--minibatch", "128",
-                             "--epochs", "2", "--out", str(out), "--eval-episodes", "0"])
+        rc = rllib_ppo.main(
+            [
+                "--iterations",
+                "2",
+                "--num-envs",
+                "8",
+                "--rollout-fragment-length",
+                "64",
+                "--minibatch",
+                "128",
+                "--epochs",
+                "2",
+                "--out",
+                str(out),
+                "--eval-episodes",
+                "0",
+            ]
+        )
     finally:
         ray.shutdown()
     assert rc == 0
     text = capsys.readouterr().out
     diff = float(re.search(r"max \|action difference\| (\S+)\)", text).group(1))
-    assert diff < 1e-5, text                 # the export acts as the RLModule does
+    assert diff < 1e-5, text  # the export acts as the RLModule does
     meta = json.loads((out / "meta.json").read_text())
     assert meta["source"] == "rllib" and meta["obs_filter"] is True
     assert len(meta["history"]) == 2
@@ -119,8 +150,20 @@ def test_rllib_ppo_two_iterations_export_evaluates(tmp_path, capsys):
     assert meta["history"][-1]["env_steps"] >= 1024
     assert (out / "rllib_checkpoint").is_dir()
 
-    rc = evaluate_main(["--policy", str(out), "lqr", "--episodes", "4", "--seed", "7000000",
-                        "--json", str(tmp_path / "e.json"), "--no-progress"])
+    rc = evaluate_main(
+        [
+            "--policy",
+            str(out),
+            "lqr",
+            "--episodes",
+            "4",
+            "--seed",
+            "7000000",
+            "--json",
+            str(tmp_path / "e.json"),
+            "--no-progress",
+        ]
+    )
     assert rc == 0
     rep = json.loads((tmp_path / "e.json").read_text())
     assert set(rep["policies"]) == {"rllib-ppo", "lqr"}

@@ -17,41 +17,119 @@ CONF = "agents/configs/ppo.yaml"
 
 def _run(args, timeout=600):
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
-    r = subprocess.run([sys.executable, "-m", *args], cwd=ROOT, capture_output=True,
-                       text=True, timeout=timeout, env=env)
+    r = subprocess.run(
+        [sys.executable, "-m", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env,
+    )
     assert r.returncode == 0, (r.stdout[-3000:], r.stderr[-3000:])
     return r.stdout + r.stderr
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("env_id, extra", [
-    ("CPABicycle-v0", []),                                  # the config block as it is
-    ("CPABicycleFullRange-v0", ["--hyperparams", "n_envs:4"]),   # smaller first rollout
-])
+@pytest.mark.parametrize(
+    "env_id, extra",
+    [
+        ("CPABicycle-v0", []),  # the config block as it is
+        ("CPABicycleFullRange-v0", ["--hyperparams", "n_envs:4"]),  # smaller first rollout
+    ],
+)
 def test_zoo_train_then_enjoy(tmp_path, env_id, extra):
     logs = tmp_path / "logs"
-    out = _run(["rl_zoo3.train", "--algo", "ppo", "--env", env_id, "--gym-packages", "cpa_gym",
-                "--conf-file", CONF, "-f", str(logs), "-n", "4096", "--seed", "0",
-                "--eval-freq", "-1", "--log-interval", "-1", *extra])
-    assert "Normalization activated" in out          # our normalize block, read by the zoo
+    out = _run(
+        [
+            "rl_zoo3.train",
+            "--algo",
+            "ppo",
+            "--env",
+            env_id,
+            "--gym-packages",
+            "cpa_gym",
+            "--conf-file",
+            CONF,
+            "-f",
+            str(logs),
+            "-n",
+            "4096",
+            "--seed",
+            "0",
+            "--eval-freq",
+            "-1",
+            "--log-interval",
+            "-1",
+            *extra,
+        ]
+    )
+    assert "Normalization activated" in out  # our normalize block, read by the zoo
     run = logs / "ppo" / f"{env_id}_1"
     assert (run / f"{env_id}.zip").is_file()
     assert (run / env_id / "vecnormalize.pkl").is_file()
-    out = _run(["rl_zoo3.enjoy", "--algo", "ppo", "--env", env_id, "--gym-packages", "cpa_gym",
-                "-f", str(logs), "--exp-id", "1", "-n", "200", "--no-render",
-                "--deterministic"])
-    assert "Loading running average" in out          # replays with the saved statistics
+    out = _run(
+        [
+            "rl_zoo3.enjoy",
+            "--algo",
+            "ppo",
+            "--env",
+            env_id,
+            "--gym-packages",
+            "cpa_gym",
+            "-f",
+            str(logs),
+            "--exp-id",
+            "1",
+            "-n",
+            "200",
+            "--no-render",
+            "--deterministic",
+        ]
+    )
+    assert "Loading running average" in out  # replays with the saved statistics
 
 
 @pytest.mark.slow
 def test_zoo_optimize_two_trials_into_sqlite(tmp_path):
     db = tmp_path / "study.db"
-    _run(["rl_zoo3.train", "--algo", "ppo", "--env", "CPABicycle-v0", "--gym-packages",
-          "cpa_gym", "--conf-file", CONF, "-f", str(tmp_path / "logs"), "-optimize",
-          "--n-trials", "2", "--n-jobs", "1", "--sampler", "random", "--pruner", "none",
-          "--storage", f"sqlite:///{db}", "--study-name", "cpa-ppo", "-n", "1024",
-          "--n-evaluations", "1", "--eval-episodes", "2", "--hyperparams", "n_envs:1",
-          "--seed", "0"])
+    _run(
+        [
+            "rl_zoo3.train",
+            "--algo",
+            "ppo",
+            "--env",
+            "CPABicycle-v0",
+            "--gym-packages",
+            "cpa_gym",
+            "--conf-file",
+            CONF,
+            "-f",
+            str(tmp_path / "logs"),
+            "-optimize",
+            "--n-trials",
+            "2",
+            "--n-jobs",
+            "1",
+            "--sampler",
+            "random",
+            "--pruner",
+            "none",
+            "--storage",
+            f"sqlite:///{db}",
+            "--study-name",
+            "cpa-ppo",
+            "-n",
+            "1024",
+            "--n-evaluations",
+            "1",
+            "--eval-episodes",
+            "2",
+            "--hyperparams",
+            "n_envs:1",
+            "--seed",
+            "0",
+        ]
+    )
     study = optuna.load_study(study_name="cpa-ppo", storage=f"sqlite:///{db}")
     done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     assert len(done) == 2
@@ -72,9 +150,32 @@ def test_zoo_trains_and_enjoys_the_symmetric_full_range_recipe(tmp_path):
     from cpa_gym_agents.policies.mirror import ACTION_SIGNS, MirrorActorCriticPolicy, obs_signs
 
     env_id, logs = "CPABicycleFullRange-v1", tmp_path / "logs"
-    _run(["rl_zoo3.train", "--algo", "ppo", "--env", env_id, "--gym-packages", "cpa_gym",
-          "cpa_gym_agents", "--conf-file", CONF, "-f", str(logs), "-n", "2048", "--seed", "0",
-          "--eval-freq", "-1", "--log-interval", "-1", "--hyperparams", "n_envs:4"])
+    _run(
+        [
+            "rl_zoo3.train",
+            "--algo",
+            "ppo",
+            "--env",
+            env_id,
+            "--gym-packages",
+            "cpa_gym",
+            "cpa_gym_agents",
+            "--conf-file",
+            CONF,
+            "-f",
+            str(logs),
+            "-n",
+            "2048",
+            "--seed",
+            "0",
+            "--eval-freq",
+            "-1",
+            "--log-interval",
+            "-1",
+            "--hyperparams",
+            "n_envs:4",
+        ]
+    )
     run = logs / "ppo" / f"{env_id}_1"
     model = PPO.load(run / f"{env_id}.zip", device="cpu")
     assert isinstance(model.policy, MirrorActorCriticPolicy)
@@ -87,7 +188,24 @@ def test_zoo_trains_and_enjoys_the_symmetric_full_range_recipe(tmp_path):
     a, _ = model.predict(obs, deterministic=True)
     b, _ = model.predict(obs * signs, deterministic=True)
     np.testing.assert_allclose(b, a * np.array(ACTION_SIGNS, np.float32), atol=1e-6)
-    out = _run(["rl_zoo3.enjoy", "--algo", "ppo", "--env", env_id, "--gym-packages", "cpa_gym",
-                "cpa_gym_agents", "-f", str(logs), "--exp-id", "1", "-n", "200", "--no-render",
-                "--deterministic"])
+    out = _run(
+        [
+            "rl_zoo3.enjoy",
+            "--algo",
+            "ppo",
+            "--env",
+            env_id,
+            "--gym-packages",
+            "cpa_gym",
+            "cpa_gym_agents",
+            "-f",
+            str(logs),
+            "--exp-id",
+            "1",
+            "-n",
+            "200",
+            "--no-render",
+            "--deterministic",
+        ]
+    )
     assert "Loading running average" in out

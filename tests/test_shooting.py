@@ -22,9 +22,19 @@ def _nlp(draw, n=3, compile=False, heading=False):
     params = BicycleParameters.thesis() if draw == 0 else BicycleParameters.sample(rng, 0.2)
     bike = CPABicycle(params)
     tb = tableau("vern8")
-    nlp = shooting.LiftedShooting(bike.p, 0.02, tb.A, tb.b, n, [0.3, 2.0],
-                                  x_weight=[1.0, 2.0, 0.5, 0.1, 1e-2], rim=(params.R, params.r),
-                                  compile=compile, heading=heading, heading_weight=3.0)
+    nlp = shooting.LiftedShooting(
+        bike.p,
+        0.02,
+        tb.A,
+        tb.b,
+        n,
+        [0.3, 2.0],
+        x_weight=[1.0, 2.0, 0.5, 0.1, 1e-2],
+        rim=(params.R, params.r),
+        compile=compile,
+        heading=heading,
+        heading_weight=3.0,
+    )
     return nlp, bike, rng
 
 
@@ -39,8 +49,9 @@ def test_assembled_derivatives_equal_casadi_autodiff(draw, heading):
     auto_jac = casadi.Function("aj", [nlp.w, nlp.P], [casadi.jacobian(nlp.g, nlp.w)])
     lam_f, lam_g = casadi.MX.sym("lf"), casadi.MX.sym("lg", nlp.n_g)
     lag = lam_f * nlp.f + casadi.dot(lam_g, nlp.g)
-    auto_hess = casadi.Function("ah", [nlp.w, nlp.P, lam_f, lam_g],
-                                [casadi.triu(casadi.hessian(lag, nlp.w)[0])])
+    auto_hess = casadi.Function(
+        "ah", [nlp.w, nlp.P, lam_f, lam_g], [casadi.triu(casadi.hessian(lag, nlp.w)[0])]
+    )
     for _ in range(3):
         w = rng.normal(scale=0.4, size=L.size)
         w[L.X(np.arange(L.n + 1), 4)] = rng.uniform(5, 40)
@@ -62,10 +73,17 @@ def test_compiled_stage_functions_equal_the_symbolic_ones():
     rng = np.random.default_rng(5)
     for _ in range(20):
         w, mu = rng.normal(size=10), rng.normal(size=3)
-        for name, args in (("res", (w, p)), ("jac", (w, p)), ("hess", (w, mu, p)),
-                           ("margin", (w[:2], 0.3)), ("margin_jac", (w[:2], 0.3)),
-                           ("margin_hess", (w[:2], mu[:2], 0.3)), ("yaw", (w[:5], p)),
-                           ("yaw_jac", (w[:5], p)), ("yaw_hess", (w[:5], mu[0], p))):
+        for name, args in (
+            ("res", (w, p)),
+            ("jac", (w, p)),
+            ("hess", (w, mu, p)),
+            ("margin", (w[:2], 0.3)),
+            ("margin_jac", (w[:2], 0.3)),
+            ("margin_hess", (w[:2], mu[:2], 0.3)),
+            ("yaw", (w[:5], p)),
+            ("yaw_jac", (w[:5], p)),
+            ("yaw_hess", (w[:5], mu[0], p)),
+        ):
             a = np.array(getattr(compiled, name)(*args))
             b = np.array(getattr(symbolic, name)(*args))
             assert np.array_equal(a, b), name
@@ -97,5 +115,5 @@ def test_environment_steps_satisfy_the_lifted_equations(draw, heading):
     w = nlp.layout.pack(X, U, Z, A, *extra)
     g = np.array(nlp.jac_g(w, _parameter(nlp, X[0], np.zeros(5), theta[0]))[0]).ravel()
     scale = np.abs(X).max()
-    assert np.abs(g[:nlp.M0]).max() <= 1e-10 * scale
-    assert np.abs(g[nlp.Y0:]).max(initial=0.0) <= 1e-12 * scale
+    assert np.abs(g[: nlp.M0]).max() <= 1e-10 * scale
+    assert np.abs(g[nlp.Y0 :]).max(initial=0.0) <= 1e-12 * scale

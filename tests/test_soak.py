@@ -37,7 +37,7 @@ def current_rss_mb() -> float:
 
 
 def peak_rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024   # KB on Linux
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KB on Linux
 
 
 def perturbed_parameters(rng, frac=0.2):
@@ -49,7 +49,7 @@ def perturbed_parameters(rng, frac=0.2):
         for f in dataclasses.fields(base):
             v = getattr(base, f.name)
             if f.name in ("I_rear_wheel", "I_front_wheel"):
-                continue                     # keep the homogeneous-wheel defaults
+                continue  # keep the homogeneous-wheel defaults
             if isinstance(v, tuple):
                 changes[f.name] = tuple(x * (1 + rng.uniform(-frac, frac)) for x in v)
             else:
@@ -66,7 +66,7 @@ def check_finite(obs, rew, info, where):
     assert np.all(np.isfinite(rew)), f"{where}: non-finite reward"
     for k, v in info.items():
         if k == "weave_speed" and v is None:
-            continue    # documented: None for a bicycle that is never self-stable
+            continue  # documented: None for a bicycle that is never self-stable
         if isinstance(v, np.ndarray) and v.dtype.kind == "f":
             assert np.all(np.isfinite(v)), f"{where}: non-finite info[{k!r}]"
 
@@ -82,19 +82,22 @@ def test_soak_million_vector_steps():
     log = []
     for k in range(N_SETS):
         params = perturbed_parameters(rng)
-        kw = dict(params=params, time_limit=float(rng.choice([1.0, 2.5, 5.0, 10.0])),
-                  obs_noise=float(rng.choice([0.0, 0.01])))
+        kw = dict(
+            params=params,
+            time_limit=float(rng.choice([1.0, 2.5, 5.0, 10.0])),
+            obs_noise=float(rng.choice([0.0, 0.01])),
+        )
         try:
             venv = CPABicycleVectorEnv(num_envs=N_ENVS, **kw)
-        except ValueError as e:              # no self-stable speed: give a target range
+        except ValueError as e:  # no self-stable speed: give a target range
             assert "speed_range" in str(e)
             venv = CPABicycleVectorEnv(num_envs=N_ENVS, speed_range=(1.5, 3.5), **kw)
         obs, info = venv.reset(seed=1000 * k)
         check_finite(obs, np.zeros(1), info, f"set {k} reset")
         assert venv.observation_space.contains(obs)
-        pending = np.zeros(N_ENVS, bool)     # ended on the previous step (autoreset now)
+        pending = np.zeros(N_ENVS, bool)  # ended on the previous step (autoreset now)
         for t in range(steps_per_set):
-            actions = rng.uniform(-1.5, 1.5, (N_ENVS, 2))   # beyond [-1, 1]: clipped
+            actions = rng.uniform(-1.5, 1.5, (N_ENVS, 2))  # beyond [-1, 1]: clipped
             obs, rew, term, trunc, info = venv.step(actions)
             total += N_ENVS
             check_finite(obs, rew, info, f"set {k} step {t}")
@@ -117,16 +120,20 @@ def test_soak_million_vector_steps():
             pending = ended
             if k == 0 and t == 50:
                 rss_warm = current_rss_mb()
-        log.append(f"set {k}: weave {venv.weave_speed:.3g} m/s, speed_range "
-                   f"{tuple(round(x, 3) for x in venv.cfg.target_speeds)}, {kw['time_limit']} s, "
-                   f"noise {kw['obs_noise']}")
+        log.append(
+            f"set {k}: weave {venv.weave_speed:.3g} m/s, speed_range "
+            f"{tuple(round(x, 3) for x in venv.cfg.target_speeds)}, {kw['time_limit']} s, "
+            f"noise {kw['obs_noise']}"
+        )
         venv.close()
     elapsed = time.perf_counter() - t0
     rss_end = current_rss_mb()
     growth = rss_end - rss_warm
-    summary = (f"{total} steps in {elapsed:.1f} s, {episodes} episodes ended: {dict(reasons)}; "
-               f"RSS after warm-up {rss_warm:.1f} MB, at end {rss_end:.1f} MB "
-               f"(growth {growth:+.1f} MB), peak RSS {peak_rss_mb():.1f} MB")
+    summary = (
+        f"{total} steps in {elapsed:.1f} s, {episodes} episodes ended: {dict(reasons)}; "
+        f"RSS after warm-up {rss_warm:.1f} MB, at end {rss_end:.1f} MB "
+        f"(growth {growth:+.1f} MB), peak RSS {peak_rss_mb():.1f} MB"
+    )
     print("\n" + "\n".join(log) + "\n" + summary)
     assert total >= TOTAL_STEPS, summary
     assert sum(reasons.values()) == episodes and episodes > 0, summary

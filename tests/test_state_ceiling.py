@@ -31,7 +31,7 @@ def test_initial_states_are_the_evaluations_resets():
     seeds, targets, states = initial_states(ENV, 3, 123, [0.56, 2.45], KW)
     assert list(seeds) == [123, 124, 125, 126, 127, 128]
     assert list(targets) == [0.56] * 3 + [2.45] * 3
-    for s, v, x in zip(seeds, targets, states):
+    for s, v, x in zip(seeds, targets, states, strict=False):
         env = make_env(ENV, KW)
         _, info = env.reset(seed=int(s), options={"target_speed": float(v)})
         assert np.array_equal(info["state"], x)
@@ -43,8 +43,9 @@ def test_a_commanded_turn_starts_from_the_same_states():
     kw = {"init_roll": math.radians(3.0)}
     straight = initial_states(ENV, 3, 8_000_000, [0.56, 3.0], kw)[2]
     for h in (45.0, -45.0):
-        turn = initial_states(ENV, 3, 8_000_000, [0.56, 3.0], kw,
-                              {"target_heading": math.radians(h)})[2]
+        turn = initial_states(
+            ENV, 3, 8_000_000, [0.56, 3.0], kw, {"target_heading": math.radians(h)}
+        )[2]
         assert np.array_equal(straight, turn)
 
 
@@ -53,7 +54,7 @@ def test_a_certificate_is_a_ride_that_ends_in_the_box():
     lqr = make_baseline("lqr", venv)
     venv.close()
     ok = certified(lqr, ENV, 4, 77, [0.8], 3.0, KW)
-    for k in range(4):          # the same episodes ridden one by one in the single env
+    for k in range(4):  # the same episodes ridden one by one in the single env
         env = make_env(ENV, KW)
         obs, info = env.reset(seed=77 + k, options={"target_speed": 0.8})
         lqr.reset(1)
@@ -71,15 +72,32 @@ def test_zero_torques_from_a_lean_do_not_recover():
 
 
 def test_ceiling_rows_match_seeds_and_flag_a_controller_above_the_ceiling():
-    report = {"states": [{"seed": 1, "target_speed": 0.5, "recoverable": True},
-                         {"seed": 2, "target_speed": 0.5, "recoverable": False}]}
-    ep = (lambda s, b, u: {"seed": s, "target_speed": 0.5, "success": b, "upright": u})
-    rows, bad = ceiling_rows(report, {"a": [ep(1, True, True), ep(2, False, False),
-                                             ep(3, True, True)],
-                                       "b": [ep(1, False, True), ep(2, False, True)]})
-    assert rows == [{"speed": 0.5, "states": 2, "ceiling": 0.5,
-                     "a": {"episodes": 2, "balanced": 0.5, "upright": 0.5},
-                     "b": {"episodes": 2, "balanced": 0.0, "upright": 1.0}}]
+    report = {
+        "states": [
+            {"seed": 1, "target_speed": 0.5, "recoverable": True},
+            {"seed": 2, "target_speed": 0.5, "recoverable": False},
+        ]
+    }
+
+    def ep(s, b, u):
+        return {"seed": s, "target_speed": 0.5, "success": b, "upright": u}
+
+    rows, bad = ceiling_rows(
+        report,
+        {
+            "a": [ep(1, True, True), ep(2, False, False), ep(3, True, True)],
+            "b": [ep(1, False, True), ep(2, False, True)],
+        },
+    )
+    assert rows == [
+        {
+            "speed": 0.5,
+            "states": 2,
+            "ceiling": 0.5,
+            "a": {"episodes": 2, "balanced": 0.5, "upright": 0.5},
+            "b": {"episodes": 2, "balanced": 0.0, "upright": 1.0},
+        }
+    ]
     assert bad == [("b", 2, 0.5)]
     text = format_ceiling_table(rows, ["a", "b"], 3.0)
     assert "| 0.5 | 2 | 50% | 50% / 50% (+0) | 0% / 100% (-50) |" in text
@@ -95,16 +113,20 @@ def _report():
 
 def test_the_committed_report_covers_the_evaluation_states():
     rep = _report()
-    seeds, targets, states = initial_states(rep["env_id"], rep["episodes_per_speed"],
-                                            rep["seed"], [float(v) for v in rep["by_speed"]],
-                                            rep["env_kwargs"])
+    seeds, targets, states = initial_states(
+        rep["env_id"],
+        rep["episodes_per_speed"],
+        rep["seed"],
+        [float(v) for v in rep["by_speed"]],
+        rep["env_kwargs"],
+    )
     assert [s["seed"] for s in rep["states"]] == seeds.tolist()
     ride = np.array([s["ride_state"] for s in rep["states"]])
     assert np.array_equal(ride, states[:, list(RIDE_STATES)])
     for s in rep["states"]:
         if s["decided_by"] in ("optimiser", "not recoverable"):
             assert s["ipopt_statuses"], s
-        if s["decided_by"] == "not recoverable":    # every guess was tried
+        if s["decided_by"] == "not recoverable":  # every guess was tried
             assert len(s["ipopt_statuses"]) == 3, s
 
 
@@ -120,8 +142,17 @@ def test_no_controller_ends_upright_where_the_report_says_unrecoverable():
     probe = make_vec_env(rep["env_id"], 1, rep["env_kwargs"])
     pols = {n: make_policy(n, probe) for n in ("lqr", "passive", "agents/pretrained/full-range")}
     probe.close()
-    results = {n: evaluate(p, rep["episodes_per_speed"], rep["seed"], rep["env_kwargs"], speeds,
-                           env_id=rep["env_id"]) for n, p in pols.items()}
+    results = {
+        n: evaluate(
+            p,
+            rep["episodes_per_speed"],
+            rep["seed"],
+            rep["env_kwargs"],
+            speeds,
+            env_id=rep["env_id"],
+        )
+        for n, p in pols.items()
+    }
     rows, bad = ceiling_rows(rep, results)
     assert not bad
     assert len(rows) == len(speeds)
@@ -142,8 +173,7 @@ def test_the_atlas_gains_the_ceiling_and_flags_a_controller_above_it(tmp_path):
     assert rep["by_speed"]["0.8"]["decided_by"] == {"lqr": 2}
     path = tmp_path / "c3.json"
     path.write_text(json.dumps(rep))
-    data = atlas({"lqr": lqr}, 2, 5, [0.8, 2.45], [3.0, 10.0], ENV,
-                 ceilings=load_reports([path]))
+    data = atlas({"lqr": lqr}, 2, 5, [0.8, 2.45], [3.0, 10.0], ENV, ceilings=load_reports([path]))
     assert data["ceiling"]["recoverable"] == [[1.0, 1.0], [None, None]]
     assert data["ceiling"]["above"] == []
     assert data["policies"]["lqr"]["upright"] == [[1.0, 1.0], [1.0, 1.0]]
@@ -167,27 +197,77 @@ def test_evaluate_prints_the_ceiling_of_merged_reports(tmp_path, capsys):
     kw3 = {"init_roll": math.radians(3.0)}
     rep = state_ceiling(ENV, 2, 40, [0.8], 3.0, {"lqr": lqr}, kw3, log=lambda *_: None)
     (tmp_path / "c.json").write_text(json.dumps(rep))
-    for k, v in enumerate(("0.8", "2.45")):      # two runs of two episodes: one report each
-        assert main(["--policy", "lqr", "--env", ENV, "--speeds", v, "--episodes", "2",
-                     "--seed", str(40 + 2 * k), "--max-roll", "3", "--no-progress",
-                     "--json", str(tmp_path / f"r{k}.json")]) == 0
+    for k, v in enumerate(("0.8", "2.45")):  # two runs of two episodes: one report each
+        assert (
+            main(
+                [
+                    "--policy",
+                    "lqr",
+                    "--env",
+                    ENV,
+                    "--speeds",
+                    v,
+                    "--episodes",
+                    "2",
+                    "--seed",
+                    str(40 + 2 * k),
+                    "--max-roll",
+                    "3",
+                    "--no-progress",
+                    "--json",
+                    str(tmp_path / f"r{k}.json"),
+                ]
+            )
+            == 0
+        )
     capsys.readouterr()
-    assert main(["--compare", str(tmp_path / "r0.json"), str(tmp_path / "r1.json"),
-                 "--json", str(tmp_path / "m.json"), "--ceiling", str(tmp_path / "c.json")]) == 0
+    assert (
+        main(
+            [
+                "--compare",
+                str(tmp_path / "r0.json"),
+                str(tmp_path / "r1.json"),
+                "--json",
+                str(tmp_path / "m.json"),
+                "--ceiling",
+                str(tmp_path / "c.json"),
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
-    assert "| 0.8 | 2 | 100% | 100% / 100% (+0) |" in out     # 2.45 m/s has no verdicts
+    assert "| 0.8 | 2 | 100% | 100% / 100% (+0) |" in out  # 2.45 m/s has no verdicts
     merged = json.loads((tmp_path / "m.json").read_text())
     assert len(merged["policies"]["lqr"]["episodes"]) == 4 and len(merged["sources"]) == 2
     # Another initial-roll range has other states: no report matches, and it says so.
-    assert main(["--policy", "lqr", "--env", ENV, "--speeds", "0.8", "--episodes", "2",
-                 "--seed", "40", "--max-roll", "20", "--no-progress",
-                 "--ceiling", str(tmp_path / "c.json")]) == 1
+    assert (
+        main(
+            [
+                "--policy",
+                "lqr",
+                "--env",
+                ENV,
+                "--speeds",
+                "0.8",
+                "--episodes",
+                "2",
+                "--seed",
+                "40",
+                "--max-roll",
+                "20",
+                "--no-progress",
+                "--ceiling",
+                str(tmp_path / "c.json"),
+            ]
+        )
+        == 1
+    )
     assert "no report among" in capsys.readouterr().err
 
 
 def test_the_committed_mpc_runs_end_upright_exactly_where_the_ceiling_says():
-    """``docs/data/mpc_20deg.json`` (``cpa_gym_agents.evaluation.evaluate --policy mpc`` on some of the same
-    starts, merged with ``--compare ... --json``): the MPC, an independent method, ends
+    """``docs/data/mpc_20deg.json`` (``cpa_gym_agents.evaluation.evaluate --policy mpc`` on some of
+    the same starts, merged with ``--compare ... --json``): the MPC, an independent method, ends
     upright from every start the ceiling calls recoverable and from none of the others."""
     from cpa_gym_agents.evaluation.reports import read_report
 

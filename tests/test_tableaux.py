@@ -25,7 +25,7 @@ def trees(n):
     if n == 1:
         return ((),)
 
-    def forests(rem, cap):          # multisets of trees of total order rem, keys <= cap
+    def forests(rem, cap):  # multisets of trees of total order rem, keys <= cap
         if rem == 0:
             yield ()
             return
@@ -36,6 +36,7 @@ def trees(n):
                     continue
                 for rest in forests(rem - k, key):
                     yield (key,) + rest
+
     return tuple(sorted(set(forests(n - 1, None))))
 
 
@@ -117,6 +118,7 @@ def test_all_order_conditions(name):
 
 def test_dop853_is_scipys():
     from scipy.integrate._ivp import dop853_coefficients as d
+
     tab = TABLEAUX["dop853"]
     n = d.N_STAGES
     assert tab.stages == n == 12
@@ -171,8 +173,16 @@ def test_pendulum_exact_solution():
 # Steps over [0, 5] for the pair (n, 2n): errors well above rounding (~1e-14) and inside the
 # asymptotic range. The tuned pairs (Tsit5, Verner) have small principal error coefficients,
 # so at usable step sizes their observed order lies between p and p + 1.
-STEPS = {"rk4": 20, "cashkarp": 20, "tsit5": 20, "vern6": 10, "vern7": 20,
-         "cooper_verner8": 20, "dop853": 10, "vern8": 10}
+STEPS = {
+    "rk4": 20,
+    "cashkarp": 20,
+    "tsit5": 20,
+    "vern6": 10,
+    "vern7": 20,
+    "cooper_verner8": 20,
+    "dop853": 10,
+    "vern8": 10,
+}
 
 
 @pytest.mark.parametrize("name", NAMES)

@@ -11,7 +11,7 @@ import pytest
 from cpa_gym import threads
 from cpa_gym.envs import CPABicycleVectorEnv
 
-N = 2 * threads.MIN_ENVS_PER_THREAD + 3     # several blocks per thread, a partial last one
+N = 2 * threads.MIN_ENVS_PER_THREAD + 3  # several blocks per thread, a partial last one
 STEPS = 40
 
 
@@ -28,8 +28,9 @@ def _digest(num_threads, seed=0, n=N, steps=STEPS):
     return h.hexdigest()
 
 
-needs_tbb = pytest.mark.skipif(not threads.tbb_available(),
-                               reason="numba's tbb threading layer is not available")
+needs_tbb = pytest.mark.skipif(
+    not threads.tbb_available(), reason="numba's tbb threading layer is not available"
+)
 
 
 @needs_tbb
@@ -84,8 +85,17 @@ def test_default_threads_follow_the_batch_size():
     assert threads.resolve(1, 10_000) == 1
 
 
-@pytest.mark.parametrize("bad, err", [(0, ValueError), (-2, ValueError), (1.5, TypeError),
-                                      (True, TypeError), ("2", TypeError), (10**6, ValueError)])
+@pytest.mark.parametrize(
+    "bad, err",
+    [
+        (0, ValueError),
+        (-2, ValueError),
+        (1.5, TypeError),
+        (True, TypeError),
+        ("2", TypeError),
+        (10**6, ValueError),
+    ],
+)
 def test_bad_thread_counts_are_named(bad, err):
     with pytest.raises(err, match="num_threads"):
         CPABicycleVectorEnv(4, num_threads=bad)

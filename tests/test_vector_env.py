@@ -12,8 +12,10 @@ import cpa_gym  # noqa: F401  (registration)
 from cpa_gym.envs import CPABicycleEnv, CPABicycleVectorEnv
 
 
-@pytest.mark.parametrize("kw", [{}, {"obs_noise": 0.01, "time_limit": 0.6},
-                                {"speed_range": (1.0, 1.5), "time_limit": 1.0}])
+@pytest.mark.parametrize(
+    "kw",
+    [{}, {"obs_noise": 0.01, "time_limit": 0.6}, {"speed_range": (1.0, 1.5), "time_limit": 1.0}],
+)
 def test_vector_matches_single_env(kw):
     n, seed, T = 4, 100, 160
     rng = np.random.default_rng(1)
@@ -38,7 +40,7 @@ def test_vector_matches_single_env(kw):
                 assert info["_reason"][i] and info["reason"][i] == inf["reason"]
             elif "_reason" in info:
                 assert not info["_reason"][i]
-    assert n_done >= 3          # the comparison went through autoresets
+    assert n_done >= 3  # the comparison went through autoresets
 
 
 def test_make_vec_uses_native_vector_env():
@@ -55,18 +57,23 @@ def test_make_vec_uses_native_vector_env():
 
 
 def test_vector_time_limit_and_max_episode_steps():
-    venv = CPABicycleVectorEnv(num_envs=2, time_limit=0.1,
-                               init_roll=0.0, init_steer=0.0, init_roll_rate=0.0,
-                               init_steer_rate=0.0)
+    venv = CPABicycleVectorEnv(
+        num_envs=2,
+        time_limit=0.1,
+        init_roll=0.0,
+        init_steer=0.0,
+        init_roll_rate=0.0,
+        init_steer_rate=0.0,
+    )
     venv.reset(seed=0)
-    for k in range(5):
+    for _k in range(5):
         obs, r, term, trunc, info = venv.step(np.zeros((2, 2)))
     assert trunc.all() and not term.any() and list(info["reason"]) == ["time_limit"] * 2
-    obs, r, term, trunc, info = venv.step(np.zeros((2, 2)))   # autoreset step
+    obs, r, term, trunc, info = venv.step(np.zeros((2, 2)))  # autoreset step
     assert not trunc.any() and np.all(r == 0) and np.all(info["time"] == 0)
     capped = gym.make_vec("CPABicycle-v0", num_envs=2, max_episode_steps=3)
     capped.reset(seed=0)
-    for k in range(3):
+    for _k in range(3):
         trunc = capped.step(np.zeros((2, 2)))[3]
     assert trunc.all()
 
@@ -110,11 +117,12 @@ def test_sb3_vec_env_matches_single_env():
     assert isinstance(venv, CPABicycleSB3VecEnv)
     envs = [CPABicycleEnv(**kw) for _ in range(n)]
     obs = venv.reset()
-    np.testing.assert_array_equal(obs, np.stack([e.reset(seed=seed + i)[0]
-                                                 for i, e in enumerate(envs)]))
+    np.testing.assert_array_equal(
+        obs, np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(envs)])
+    )
     rng = np.random.default_rng(2)
     n_trunc = n_term = 0
-    for t in range(T):
+    for _t in range(T):
         a = rng.uniform(-1, 1, (n, 2)).astype(np.float32)
         obs, rew, dones, infos = venv.step(a)
         assert rew.dtype == np.float32 and dones.dtype == bool
@@ -142,9 +150,17 @@ def test_sb3_vec_env_checker_and_ppo():
     assert venv.get_attr("render_mode") == [None] * 4
     assert venv.env_is_wrapped(gym.Wrapper) == [False] * 4
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)    # PPO's batch-size advice
-        model = PPO("MlpPolicy", venv, n_steps=64, batch_size=64, n_epochs=1, seed=0,
-                    device="cpu", verbose=0)
+        warnings.simplefilter("ignore", UserWarning)  # PPO's batch-size advice
+        model = PPO(
+            "MlpPolicy",
+            venv,
+            n_steps=64,
+            batch_size=64,
+            n_epochs=1,
+            seed=0,
+            device="cpu",
+            verbose=0,
+        )
         model.learn(total_timesteps=256)
     obs = venv.reset()
     action, _ = model.predict(obs, deterministic=True)
@@ -158,8 +174,10 @@ def test_info_of_one_row_is_that_row_of_the_batch_info(spread, heading):
     fixed bicycle, with one drawn per episode, and with random heading commands)."""
     from cpa_gym.envs import INFO_KEYS
     from cpa_gym.envs.task import HEADING_INFO_KEYS
-    venv = CPABicycleVectorEnv(num_envs=3, param_spread=spread, heading_command=heading,
-                               heading_interval=0.02)
+
+    venv = CPABicycleVectorEnv(
+        num_envs=3, param_spread=spread, heading_command=heading, heading_interval=0.02
+    )
     venv.reset(seed=4)
     venv.step(np.full((3, 2), 0.3))
     core = venv._core
@@ -176,8 +194,7 @@ def test_info_of_one_row_is_that_row_of_the_batch_info(spread, heading):
             elif k == "params":
                 assert set(row[k]) == set(cols[k])
                 for name, v in row[k].items():
-                    np.testing.assert_array_equal(np.asarray(v), cols[k][name][i],
-                                                  err_msg=name)
+                    np.testing.assert_array_equal(np.asarray(v), cols[k][name][i], err_msg=name)
             else:
                 np.testing.assert_array_equal(np.asarray(row[k]), cols[k][i], err_msg=k)
         assert isinstance(row["energy"], float) and isinstance(row["position"], tuple)

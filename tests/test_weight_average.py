@@ -1,5 +1,5 @@
-"""``cpa_gym_agents.selection.averaging``: the mean of a run's checkpoint weights, read without running a
-pickle, written in the safe format."""
+"""``cpa_gym_agents.selection.averaging``: the mean of a run's checkpoint weights, read without
+running a pickle, written in the safe format."""
 
 from __future__ import annotations
 
@@ -45,8 +45,10 @@ def run(tmp_path):
         end = {k: z[k] for k in z.files}
     (d / rundir.CHECKPOINTS).mkdir()
     for steps, shift in ((1000, 1.0), (2000, 2.0)):
-        _zip_with(rundir.checkpoint_model(d, steps),
-                  _state_dict_bytes({k: v + np.float32(shift) for k, v in end.items()}))
+        _zip_with(
+            rundir.checkpoint_model(d, steps),
+            _state_dict_bytes({k: v + np.float32(shift) for k, v in end.items()}),
+        )
     return d, end
 
 
@@ -62,7 +64,10 @@ def test_average_is_the_elementwise_mean_and_loads(run, tmp_path):
     meta = json.loads((out / rundir.META).read_text())
     files = [f["file"] for f in meta["weight_average"]["files"]]
     assert [n.rsplit("/", 1)[-1] for n in files] == [
-        "ckpt_1000_steps.zip", "ckpt_2000_steps.zip", "policy.npz"]
+        "ckpt_1000_steps.zip",
+        "ckpt_2000_steps.zip",
+        "policy.npz",
+    ]
     assert "--steps 1000 2000" in meta["weight_average"]["command"]
     assert (out / rundir.NORMALIZE).read_bytes() == (d / rundir.NORMALIZE).read_bytes()
     pol = load_policy(out)
@@ -74,8 +79,7 @@ def test_average_of_one_checkpoint_equal_to_the_end_is_the_end(run, tmp_path):
     _zip_with(rundir.checkpoint_model(d, 3000), _state_dict_bytes(end))
     weight_average(d, tmp_path / "same", [3000])
     obs = np.random.default_rng(0).normal(size=(200, 9)).astype(np.float32)
-    np.testing.assert_array_equal(load_policy(tmp_path / "same").act(obs),
-                                  load_policy(d).act(obs))
+    np.testing.assert_array_equal(load_policy(tmp_path / "same").act(obs), load_policy(d).act(obs))
 
 
 def test_mismatched_tensors_are_refused():
@@ -89,6 +93,7 @@ def test_mismatched_tensors_are_refused():
 class _Planted:
     def __reduce__(self):
         import pathlib
+
         return (pathlib.Path.touch, (pathlib.Path(_Planted.target),))
 
 
@@ -99,7 +104,7 @@ def test_a_planted_pickle_is_refused_and_runs_nothing(tmp_path):
     with pytest.raises(ValueError, match="not a plain state_dict"):
         checkpoint_weights(bad)
     assert not (tmp_path / "pwned").exists()
-    pickle.loads(pickle.dumps(_Planted()))          # the payload does run when unpickled
+    pickle.loads(pickle.dumps(_Planted()))  # the payload does run when unpickled
     assert (tmp_path / "pwned").exists()
 
 
@@ -118,7 +123,7 @@ def test_bad_arguments_say_what_is_wrong(run, tmp_path, capsys):
     (d / rundir.POLICY_JSON).write_text(json.dumps(spec))
     with pytest.raises(ValueError, match="NoSuchActivation"):
         weight_average(d, tmp_path / "z", [1000])
-    assert not (tmp_path / "z" / rundir.POLICY_JSON).exists()    # nothing loadable left
+    assert not (tmp_path / "z" / rundir.POLICY_JSON).exists()  # nothing loadable left
     (d / rundir.POLICY_JSON).unlink()
     assert main([str(d), "--steps", "1000", "--out", str(tmp_path / "y")]) == 2
     assert "python -m cpa_gym_agents export" in capsys.readouterr().err

@@ -28,8 +28,9 @@ TUNING_SEED = 7_000_000
 SPEEDS = (0.8, 1.5, 2.5, 3.5)
 
 
-def score(lookahead: float, lookahead_time: float, episodes: int, seed: int,
-          speeds=SPEEDS) -> tuple[float, float]:
+def score(
+    lookahead: float, lookahead_time: float, episodes: int, seed: int, speeds=SPEEDS
+) -> tuple[float, float]:
     """(mean score (m), completion) of path-lqr with this look-ahead on random courses."""
     pol = make_baseline("path-lqr", make_env(PATH_ENV_ID))
     pol.lookahead, pol.lookahead_time = lookahead, lookahead_time
@@ -44,24 +45,31 @@ def score(lookahead: float, lookahead_time: float, episodes: int, seed: int,
 
 def main(argv=None) -> int:
     """The command line (see the module docstring)."""
-    ap = argparse.ArgumentParser(prog="python -m cpa_gym_agents path-tuning", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        prog="python -m cpa_gym_agents path-tuning",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("--episodes", type=int, default=16, help="per speed (default 16)")
     ap.add_argument("--seed", type=int, default=TUNING_SEED)
     ap.add_argument("--lookahead", type=float, nargs="+", default=[0.5, 1.0, 1.5, 2.0, 3.0])
-    ap.add_argument("--lookahead-time", type=float, nargs="+",
-                    default=[0.0, 0.2, 0.4, 0.8, 1.2, 1.6, 2.0])
+    ap.add_argument(
+        "--lookahead-time", type=float, nargs="+", default=[0.0, 0.2, 0.4, 0.8, 1.2, 1.6, 2.0]
+    )
     a = ap.parse_args(argv)
     t0 = time.time()
     rows = []
     for L0, T in itertools.product(a.lookahead, a.lookahead_time):
         s, c = score(L0, T, a.episodes, a.seed)
         rows.append((s, c, L0, T))
-        print(f"L0 {L0:4.2f} m  T {T:4.2f} s: score {s:.3f} m, finished {100 * c:.0f} %",
-              flush=True)
-    print(f"\nbest first ({a.episodes} random courses per speed, speeds "
-          f"{', '.join(f'{v:g}' for v in SPEEDS)} m/s, seeds from {a.seed}; "
-          f"{time.time() - t0:.0f} s):")
+        print(
+            f"L0 {L0:4.2f} m  T {T:4.2f} s: score {s:.3f} m, finished {100 * c:.0f} %", flush=True
+        )
+    print(
+        f"\nbest first ({a.episodes} random courses per speed, speeds "
+        f"{', '.join(f'{v:g}' for v in SPEEDS)} m/s, seeds from {a.seed}; "
+        f"{time.time() - t0:.0f} s):"
+    )
     for s, c, L0, T in sorted(rows):
         print(f"  L0 {L0:4.2f} m  T {T:4.2f} s  score {s:.3f} m  finished {100 * c:.0f} %")
     return 0

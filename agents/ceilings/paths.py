@@ -45,12 +45,18 @@ def start_options(speed: float, init_roll: float = 0.0) -> dict:
     """Reset options of the path task for the optimum's start: target ``speed``, roll
     ``init_roll`` (rad), steer and rates zero (the wheel rate that gives the target speed
     upright)."""
-    return {"target_speed": float(speed), "alpha": float(init_roll), "psi": 0.0,
-            "alpha_dot": 0.0, "psi_dot": 0.0}
+    return {
+        "target_speed": float(speed),
+        "alpha": float(init_roll),
+        "psi": 0.0,
+        "alpha_dot": 0.0,
+        "psi_dot": 0.0,
+    }
 
 
-def ride(policy, course: str, speed: float, init_roll: float = 0.0,
-         env_kwargs: dict | None = None) -> dict:
+def ride(
+    policy, course: str, speed: float, init_roll: float = 0.0, env_kwargs: dict | None = None
+) -> dict:
     """One episode of ``policy`` on ``course`` from ``start_options``: the states (m, 10) in
     the course frame, the torques (m - 1, 2) N m, the lateral errors of the steps (m - 1,),
     the end reason."""
@@ -80,9 +86,14 @@ def ride(policy, course: str, speed: float, init_roll: float = 0.0,
     dx, dy = S[:, X] - x0, S[:, Y] - y0
     S[:, X], S[:, Y], S[:, THETA] = c * dx + s * dy, -s * dx + c * dy, S[:, THETA] - th0
     e = np.array(lateral)
-    return {"states": S, "torques": np.array(torques), "lateral": e, "reason": info["reason"],
-            "rms_lateral": float(np.sqrt(np.mean(e ** 2))), "max_lateral": float(
-                np.abs(e).max())}
+    return {
+        "states": S,
+        "torques": np.array(torques),
+        "lateral": e,
+        "reason": info["reason"],
+        "rms_lateral": float(np.sqrt(np.mean(e**2))),
+        "max_lateral": float(np.abs(e).max()),
+    }
 
 
 def _load(spec, env):
@@ -102,9 +113,11 @@ def ceiling_rows(courses, speeds, policies, init_roll: float = 0.0, log=print) -
             rides = {spec: ride(pol, course, v, init_roll) for spec, pol in loaded.items()}
             guess = rides[policies[0]]
             opt = solve_path_optimum(cfg, course, v, guess["states"], guess["torques"])
-            row = {**opt.summary(),
-                   "policies": {spec: _entry(r) for spec, r in rides.items()},
-                   "path_xy": _xy(opt.states)}
+            row = {
+                **opt.summary(),
+                "policies": {spec: _entry(r) for spec, r in rides.items()},
+                "path_xy": _xy(opt.states),
+            }
             rows.append(row)
             log(_line(row, policies))
     probe.close()
@@ -118,34 +131,35 @@ def _xy(states):
 
 def _entry(r) -> dict:
     """A row's record of one ride (``ride``'s result)."""
-    return {**{k: r[k] for k in ("rms_lateral", "max_lateral", "reason")},
-            "path_xy": _xy(r["states"])}
+    return {
+        **{k: r[k] for k in ("rms_lateral", "max_lateral", "reason")},
+        "path_xy": _xy(r["states"]),
+    }
 
 
 def figure(rows, png, speed: float) -> None:
     """Top view of each course at ``speed``: the course, the optimum and every policy's
     ride (a cross where it ended early)."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
 
     sel = [r for r in rows if abs(r["speed"] - speed) < 1e-9]
     if not sel:
         raise ValueError(f"no row at {speed} m/s to draw")
     fig, axes = plt.subplots(len(sel), 1, figsize=(8, 2.4 * len(sel)), squeeze=False)
-    for ax, r in zip(axes[:, 0], sel):
+    for ax, r in zip(axes[:, 0], sel, strict=False):
         c = named_course(r["course"])
         inside = (c.s >= 0) & (c.s <= c.length)
-        ax.plot(c.points[inside, CX], c.points[inside, CY], color="0.75", lw=6,
-                label="course")
+        ax.plot(c.points[inside, CX], c.points[inside, CY], color="0.75", lw=6, label="course")
         xy = np.array(r["path_xy"])
-        ax.plot(xy[:, 0], xy[:, 1], "k-", lw=1.5,
-                label=f"optimum ({r['rms_lateral_m']:.3f} m RMS)")
+        ax.plot(xy[:, 0], xy[:, 1], "k-", lw=1.5, label=f"optimum ({r['rms_lateral_m']:.3f} m RMS)")
         for name, pr in r["policies"].items():
             xy = np.array(pr["path_xy"])
-            (ln,) = ax.plot(xy[:, 0], xy[:, 1], lw=1,
-                            label=f"{name.split('/')[-1]} ({pr['rms_lateral']:.3f} m)")
+            (ln,) = ax.plot(
+                xy[:, 0], xy[:, 1], lw=1, label=f"{name.split('/')[-1]} ({pr['rms_lateral']:.3f} m)"
+            )
             if pr["reason"] != "finished":
                 ax.plot(xy[-1, 0], xy[-1, 1], "x", color=ln.get_color(), ms=9, mew=2)
         ax.set_aspect("equal", adjustable="datalim")
@@ -159,13 +173,20 @@ def figure(rows, png, speed: float) -> None:
 
 
 def _line(row, policies) -> str:
-    opt = (f"{row['rms_lateral_m']:.3f} / {row['max_lateral_m']:.2f}" if row["success"]
-           else f"({row['status']})")
-    pol = "  ".join(f"{row['policies'][p]['rms_lateral']:6.3f}"
-                    + ("" if row["policies"][p]["reason"] == "finished" else "*")
-                    for p in policies)
-    return (f"{row['course']:<12} {row['speed']:5.2f}  {opt:>14}  {pol}   "
-            f"[{row['seconds']:.0f} s, defect {row['defect_position_m']:.1e} m]")
+    opt = (
+        f"{row['rms_lateral_m']:.3f} / {row['max_lateral_m']:.2f}"
+        if row["success"]
+        else f"({row['status']})"
+    )
+    pol = "  ".join(
+        f"{row['policies'][p]['rms_lateral']:6.3f}"
+        + ("" if row["policies"][p]["reason"] == "finished" else "*")
+        for p in policies
+    )
+    return (
+        f"{row['course']:<12} {row['speed']:5.2f}  {opt:>14}  {pol}   "
+        f"[{row['seconds']:.0f} s, defect {row['defect_position_m']:.1e} m]"
+    )
 
 
 def _ride_row(pol, row) -> dict:
@@ -180,8 +201,7 @@ def _fill_paths(rows) -> None:
     for r in rows:
         for spec, pr in r["policies"].items():
             if "path_xy" not in pr:
-                pr["path_xy"] = _ride_row(loaded.setdefault(spec, _load(spec, probe)),
-                                          r)["path_xy"]
+                pr["path_xy"] = _ride_row(loaded.setdefault(spec, _load(spec, probe)), r)["path_xy"]
     probe.close()
 
 
@@ -202,21 +222,33 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--courses", nargs="+", default=list(COURSE_NAMES), choices=COURSE_NAMES)
     ap.add_argument("--speeds", nargs="+", type=float, default=list(DEFAULT_SPEEDS))
-    ap.add_argument("--policy", nargs="+", default=None,
-                    help="baselines or policy directories; the first one's ride starts IPOPT "
-                         f"(default {' '.join(DEFAULT_POLICIES)}); with --from-json: ride "
-                         "these again")
-    ap.add_argument("--init-roll", type=float, default=0.0,
-                    help="initial roll (deg) of the cells solved (--from-json rides start "
-                         "from each row's own)")
+    ap.add_argument(
+        "--policy",
+        nargs="+",
+        default=None,
+        help="baselines or policy directories; the first one's ride starts IPOPT "
+        f"(default {' '.join(DEFAULT_POLICIES)}); with --from-json: ride "
+        "these again",
+    )
+    ap.add_argument(
+        "--init-roll",
+        type=float,
+        default=0.0,
+        help="initial roll (deg) of the cells solved (--from-json rides start from each row's own)",
+    )
     ap.add_argument("--json", metavar="OUT", help="write the rows as JSON")
     ap.add_argument("--figure", metavar="PNG", help="top view of the courses at --figure-speed")
     ap.add_argument("--figure-speed", type=float, default=3.5)
-    ap.add_argument("--from-json", metavar="IN", nargs="+",
-                    help="draw and print the rows of earlier --json files instead of solving")
+    ap.add_argument(
+        "--from-json",
+        metavar="IN",
+        nargs="+",
+        help="draw and print the rows of earlier --json files instead of solving",
+    )
     a = ap.parse_args(argv)
     command = "python -m cpa_gym_agents path-ceiling " + " ".join(
-        sys.argv[1:] if argv is None else argv)
+        sys.argv[1:] if argv is None else argv
+    )
     if a.from_json:
         loaded = [json.load(open(f)) for f in a.from_json]
         rows = [r for d in loaded for r in d["rows"]]
@@ -234,8 +266,11 @@ def main(argv=None) -> int:
                 json.dump({"commands": commands + [command], "rows": rows}, fh)
         return 0
     a.policy = a.policy or list(DEFAULT_POLICIES)
-    print(f"{'course':<12} {'speed':>5}  {'optimum RMS/max':>14}  "
-          + "  ".join(a.policy) + "   (RMS lateral m; * = did not finish)")
+    print(
+        f"{'course':<12} {'speed':>5}  {'optimum RMS/max':>14}  "
+        + "  ".join(a.policy)
+        + "   (RMS lateral m; * = did not finish)"
+    )
     rows = ceiling_rows(a.courses, a.speeds, a.policy, math.radians(a.init_roll))
     if a.figure:
         figure(rows, a.figure, a.figure_speed)

@@ -8,10 +8,9 @@ recover a roll the optimiser called unrecoverable: a controller above the ceilin
 false "not recoverable" verdict (or a bug in one of the two), and the command says so.
 
 ``python -m cpa_gym_agents ceiling REPORT.json [--policy lqr agents/pretrained/full-range mpc ...]
-[--step 0.25] [--bisect mpc] [--json OUT] [--figure PNG [--also REPORT ...]]`` prints, per speed, alpha*, each
-controller's largest recovered roll (on a grid of ``--step`` degrees, or by bisection for
-the slow ones) and the gap.
-"""
+[--step 0.25] [--bisect mpc] [--json OUT] [--figure PNG [--also REPORT ...]]`` prints, per speed,
+alpha*, each controller's largest recovered roll (on a grid of ``--step`` degrees, or by bisection
+for the slow ones) and the gap."""
 
 from __future__ import annotations
 
@@ -28,13 +27,18 @@ from ..policies.registry import make_policy
 from ..task_ids import CEILING_ENV_ID
 from ..tasks import make_vec_env, task_info
 
-__all__ = ["recovered_at_horizon", "in_box_at_horizon", "largest_recovered_roll",
-           "bisect_recovered_roll", "ceiling_rows"]
+__all__ = [
+    "recovered_at_horizon",
+    "in_box_at_horizon",
+    "largest_recovered_roll",
+    "bisect_recovered_roll",
+    "ceiling_rows",
+]
 
 
-
-def recovered_at_horizon(policy, speed: float, rolls_deg, horizon: float,
-                         env_id: str = CEILING_ENV_ID, env_kwargs=None) -> np.ndarray:
+def recovered_at_horizon(
+    policy, speed: float, rolls_deg, horizon: float, env_id: str = CEILING_ENV_ID, env_kwargs=None
+) -> np.ndarray:
     """For each initial roll (degrees), whether ``policy`` ridden from it (steer and rates
     zero, rear-wheel rate target / (R + r)) is in the recovery box at ``horizon`` seconds
     with no termination before."""
@@ -45,9 +49,17 @@ def recovered_at_horizon(policy, speed: float, rolls_deg, horizon: float,
     task = task_info(venv)
     rim = task.rim
     steps = int(round(horizon / task.dt))
-    obs, info = venv.reset(seed=list(range(n)), options={
-        "alpha": rolls, "psi": 0.0, "alpha_dot": 0.0, "psi_dot": 0.0,
-        "chi_dot": speed / rim, "target_speed": speed})
+    obs, info = venv.reset(
+        seed=list(range(n)),
+        options={
+            "alpha": rolls,
+            "psi": 0.0,
+            "alpha_dot": 0.0,
+            "psi_dot": 0.0,
+            "chi_dot": speed / rim,
+            "target_speed": speed,
+        },
+    )
     ok = in_box_at_horizon(policy, venv, obs, steps, speed)
     venv.close()
     return ok
@@ -73,8 +85,11 @@ def largest_recovered_roll(policy, speed, horizon, step_deg=0.25, max_deg=45.0, 
     grid = np.arange(0.0, max_deg, step_deg)
     ok = recovered_at_horizon(policy, speed, grid, horizon, **kw)
     first_fail = np.flatnonzero(~ok)
-    below = grid[first_fail[0] - 1] if len(first_fail) and first_fail[0] > 0 else (
-        grid[-1] if not len(first_fail) else float("nan"))
+    below = (
+        grid[first_fail[0] - 1]
+        if len(first_fail) and first_fail[0] > 0
+        else (grid[-1] if not len(first_fail) else float("nan"))
+    )
     return float(below), float(grid[ok].max()) if ok.any() else float("nan")
 
 
@@ -98,12 +113,14 @@ def ceiling_rows(report: dict, policies: dict, step_deg=0.25, bisect=()) -> list
     all); for the names in ``bisect`` (bisection to ``step_deg``): (largest recovered,
     smallest not recovered)."""
     rows = []
-    for v, (lo, hi) in zip(report["speeds"], report["bracket_deg"]):
+    for v, (lo, hi) in zip(report["speeds"], report["bracket_deg"], strict=False):
         row = {"speed": v, "alpha_star": lo, "not_recoverable_from": hi}
         for name, pol in policies.items():
-            row[name] = (bisect_recovered_roll(pol, v, report["horizon_s"], step_deg)
-                         if name in bisect else
-                         largest_recovered_roll(pol, v, report["horizon_s"], step_deg))
+            row[name] = (
+                bisect_recovered_roll(pol, v, report["horizon_s"], step_deg)
+                if name in bisect
+                else largest_recovered_roll(pol, v, report["horizon_s"], step_deg)
+            )
         rows.append(row)
     return rows
 
@@ -112,8 +129,12 @@ def _table(rows, names) -> str:
     head = "| speed (m/s) | alpha* (deg) | " + " | ".join(f"{n} (deg), gap" for n in names) + " |"
     lines = [head, "|" + "---|" * (2 + len(names))]
     for r in rows:
-        cells = [f"{r[n][0]:.2f}, {r['alpha_star'] - r[n][0]:+.2f}" if np.isfinite(r[n][0])
-                 else "none (not even 0)" for n in names]
+        cells = [
+            f"{r[n][0]:.2f}, {r['alpha_star'] - r[n][0]:+.2f}"
+            if np.isfinite(r[n][0])
+            else "none (not even 0)"
+            for n in names
+        ]
         lines.append(f"| {r['speed']:g} | {r['alpha_star']:.2f} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -121,17 +142,32 @@ def _table(rows, names) -> str:
 def main(argv=None) -> int:
     """The command line; exit status 1 if a controller recovered a roll the report calls
     unrecoverable."""
-    p = argparse.ArgumentParser(prog="python -m cpa_gym_agents ceiling", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(
+        prog="python -m cpa_gym_agents ceiling", description=__doc__.split("\n\n")[0]
+    )
     p.add_argument("report", help="JSON of python -m cpa_gym.analysis recoverable")
-    p.add_argument("--also", nargs="*", default=[], metavar="REPORT",
-                   help="more reports (other horizons) to draw in the figure")
+    p.add_argument(
+        "--also",
+        nargs="*",
+        default=[],
+        metavar="REPORT",
+        help="more reports (other horizons) to draw in the figure",
+    )
     p.add_argument("--policy", nargs="+", default=["lqr", "agents/pretrained/full-range"])
     p.add_argument("--step", type=float, default=0.25, help="roll grid, deg (default 0.25)")
-    p.add_argument("--bisect", nargs="*", default=["mpc"], metavar="NAME",
-                   help="policies measured by bisection instead of the grid (default: mpc)")
+    p.add_argument(
+        "--bisect",
+        nargs="*",
+        default=["mpc"],
+        metavar="NAME",
+        help="policies measured by bisection instead of the grid (default: mpc)",
+    )
     p.add_argument("--json", metavar="OUT", help="write the rows as JSON")
-    p.add_argument("--figure", metavar="PNG", help="the recoverable region with the "
-                   "controllers' largest recovered rolls")
+    p.add_argument(
+        "--figure",
+        metavar="PNG",
+        help="the recoverable region with the controllers' largest recovered rolls",
+    )
     p.add_argument("--env", default=CEILING_ENV_ID)
     a = p.parse_args(argv)
     with open(a.report) as f:
@@ -140,14 +176,25 @@ def main(argv=None) -> int:
     policies = {spec.rstrip("/").split("/")[-1]: make_policy(spec, probe) for spec in a.policy}
     probe.close()
     rows = ceiling_rows(report, policies, a.step, a.bisect)
-    print(f"horizon {report['horizon_s']:g} s; largest initial roll recovered with every "
-          f"smaller one on a {a.step:g} deg grid (by bisection for {', '.join(a.bisect)}), "
-          "and its gap to alpha*")
+    print(
+        f"horizon {report['horizon_s']:g} s; largest initial roll recovered with every "
+        f"smaller one on a {a.step:g} deg grid (by bisection for {', '.join(a.bisect)}), "
+        "and its gap to alpha*"
+    )
     print(_table(rows, list(policies)))
     if a.json:
         with open(a.json, "w") as f:
-            json.dump({"report": a.report, "horizon_s": report["horizon_s"], "step_deg": a.step,
-                       "bisect": a.bisect, "rows": rows}, f, indent=1)
+            json.dump(
+                {
+                    "report": a.report,
+                    "horizon_s": report["horizon_s"],
+                    "step_deg": a.step,
+                    "bisect": a.bisect,
+                    "rows": rows,
+                },
+                f,
+                indent=1,
+            )
     if a.figure:
         from cpa_gym.analysis.figures import recoverable_figure
 
@@ -157,11 +204,16 @@ def main(argv=None) -> int:
             with open(path) as f:
                 others.append(json.load(f))
         print(f"figure: {recoverable_figure([report, *others], a.figure, ctl)}")
-    def top(r, n):      # the largest roll the policy was seen to recover
+
+    def top(r, n):  # the largest roll the policy was seen to recover
         return r[n][0] if n in a.bisect else r[n][1]
 
-    bad = [(r["speed"], n, top(r, n)) for r in rows for n in policies
-           if math.isfinite(top(r, n)) and top(r, n) >= r["not_recoverable_from"]]
+    bad = [
+        (r["speed"], n, top(r, n))
+        for r in rows
+        for n in policies
+        if math.isfinite(top(r, n)) and top(r, n) >= r["not_recoverable_from"]
+    ]
     for v, n, roll in bad:
         print(f"ABOVE THE CEILING: {n} recovers {roll:.2f} deg at {v:g} m/s", file=sys.stderr)
     return 1 if bad else 0

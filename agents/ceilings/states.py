@@ -2,8 +2,8 @@
 the limits brings into the recovery box (``cpa_gym.analysis.recoverable``) within the
 horizon, beside the balanced and upright rates of the controllers ridden from them.
 
-The states are those ``cpa_gym_agents.evaluation.evaluate`` draws (the same task, seeds, speeds and reset
-options: the state at reset of episode seed + k). Each is decided in two ways, in order:
+The states are those ``cpa_gym_agents.evaluation.evaluate`` draws (the same task, seeds, speeds and
+reset options: the state at reset of episode seed + k). Each is decided in two ways, in order:
 
 1. **a certificate**: a controller (``--certify``, by default ``lqr`` and the shipped
    ``full-range``) ridden from it in the environment is in the box at the horizon with no
@@ -13,11 +13,11 @@ options: the state at reset of episode seed + k). Each is decided in two ways, i
    guesses of ``recoverable.GUESSES``); a "recoverable" verdict counts only when its
    torques, ridden in the environment from the same state, end in the box.
 
-The fraction recoverable is then an upper bound on every controller's rate of reaching the
-box within the horizon from these states. The balanced and upright rates judge the end of
-a 10 s episode instead, which a controller could in principle reach after a slower recovery;
-``cpa_gym_agents.evaluation.evaluate --ceiling FILE`` prints both side by side, and every state a controller
-ends upright from but the ceiling calls unrecoverable is listed (a test checks that there
+The fraction recoverable is then an upper bound on every controller's rate of reaching the box
+within the horizon from these states. The balanced and upright rates judge the end of a 10 s episode
+instead, which a controller could in principle reach after a slower recovery;
+``cpa_gym_agents.evaluation.evaluate --ceiling FILE`` prints both side by side, and every state a
+controller ends upright from but the ceiling calls unrecoverable is listed (a test checks that there
 is none for the shipped policies and baselines).
 
 ``python -m cpa_gym_agents state-ceiling [--env ID] [--episodes N] [--seed S] [--speeds V ...]
@@ -49,8 +49,18 @@ from ..task_ids import CEILING_ENV_ID
 from ..tasks import make_vec_env, task_info
 from .roll import in_box_at_horizon
 
-__all__ = ["initial_states", "certified", "state_ceiling", "ride_torques", "ceiling_by_seed",
-           "ceiling_rows", "format_ceiling_table", "load_reports", "report_for", "print_ceiling"]
+__all__ = [
+    "initial_states",
+    "certified",
+    "state_ceiling",
+    "ride_torques",
+    "ceiling_by_seed",
+    "ceiling_rows",
+    "format_ceiling_table",
+    "load_reports",
+    "report_for",
+    "print_ceiling",
+]
 
 FULL_RANGE_SPEEDS = (0.56, 0.8, 1.2, 1.8, 2.45, 3.0, 3.5, 3.88)
 
@@ -69,14 +79,18 @@ def initial_states(env_id, episodes, seed, speeds, env_kwargs=None, options=None
     ``cpa_gym_agents.evaluation.evaluate`` runs with the same arguments."""
     jobs = episode_jobs(episodes, seed, speeds)
     venv, _, info = _reset(env_id, jobs, env_kwargs, options)
-    out = (np.array([s for s, _ in jobs]), np.asarray(info["target_speed"], np.float64).copy(),
-           np.asarray(info["state"], np.float64).copy())
+    out = (
+        np.array([s for s, _ in jobs]),
+        np.asarray(info["target_speed"], np.float64).copy(),
+        np.asarray(info["state"], np.float64).copy(),
+    )
     venv.close()
     return out
 
 
-def certified(policy, env_id, episodes, seed, speeds, horizon, env_kwargs=None,
-              options=None) -> np.ndarray:
+def certified(
+    policy, env_id, episodes, seed, speeds, horizon, env_kwargs=None, options=None
+) -> np.ndarray:
     """For each of those episodes, whether ``policy`` ridden from its reset is in the
     recovery box at ``horizon`` s with no termination before."""
     jobs = episode_jobs(episodes, seed, speeds)
@@ -111,9 +125,17 @@ def _nlp_for(env_id, env_kwargs, speed, horizon):
     return nlp_for_config(cfg, speed, horizon)
 
 
-def state_ceiling(env_id=CEILING_ENV_ID, episodes=50, seed=8_000_000,
-                  speeds=FULL_RANGE_SPEEDS, horizon=3.0, certifiers=None, env_kwargs=None,
-                  options=None, log=print) -> dict:
+def state_ceiling(
+    env_id=CEILING_ENV_ID,
+    episodes=50,
+    seed=8_000_000,
+    speeds=FULL_RANGE_SPEEDS,
+    horizon=3.0,
+    certifiers=None,
+    env_kwargs=None,
+    options=None,
+    log=print,
+) -> dict:
     """The verdict on every initial state of the evaluation (module docstring);
     ``certifiers``: ``{name: policy}`` ridden first."""
     seeds, targets, states = initial_states(env_id, episodes, seed, speeds, env_kwargs, options)
@@ -133,50 +155,98 @@ def state_ceiling(env_id=CEILING_ENV_ID, episodes=50, seed=8_000_000,
             x0 = states[i, list(RIDE_STATES)]
             r = solve_recovery(nlp, x0)
             seconds[i], statuses[i] = r.seconds, r.statuses
-            ridden = r.recoverable and ride_torques(env_id, seeds[i], v, r.torques, env_kwargs,
-                                                    options)
+            ridden = r.recoverable and ride_torques(
+                env_id, seeds[i], v, r.torques, env_kwargs, options
+            )
             how[i] = "optimiser" if ridden else "not recoverable"
-            log(f"  v = {v:g} m/s, seed {seeds[i]}, roll {math.degrees(x0[0]):+7.2f} deg: "
-                f"{how[i]} [{', '.join(r.statuses)}; {r.seconds:.0f} s]")
-    return _report(env_id, episodes, seed, horizon, env_kwargs, options, seeds, targets,
-                   states, how, seconds, statuses, list(certifiers or {}))
+            log(
+                f"  v = {v:g} m/s, seed {seeds[i]}, roll {math.degrees(x0[0]):+7.2f} deg: "
+                f"{how[i]} [{', '.join(r.statuses)}; {r.seconds:.0f} s]"
+            )
+    return _report(
+        env_id,
+        episodes,
+        seed,
+        horizon,
+        env_kwargs,
+        options,
+        seeds,
+        targets,
+        states,
+        how,
+        seconds,
+        statuses,
+        list(certifiers or {}),
+    )
 
 
-def _report(env_id, episodes, seed, horizon, env_kwargs, options, seeds, targets, states,
-            how, seconds, statuses, certifiers) -> dict:
+def _report(
+    env_id,
+    episodes,
+    seed,
+    horizon,
+    env_kwargs,
+    options,
+    seeds,
+    targets,
+    states,
+    how,
+    seconds,
+    statuses,
+    certifiers,
+) -> dict:
     by_speed = {}
     for v in sorted(set(targets.tolist())):
         idx = np.flatnonzero(targets == v)
         rec = [bool(how[i] != "not recoverable") for i in idx]
-        by_speed[f"{v:g}"] = {"episodes": len(idx), "recoverable": float(np.mean(rec)),
-                              "decided_by": {k: int(np.sum(how[idx] == k))
-                                             for k in sorted(set(how[idx].tolist()))}}
+        by_speed[f"{v:g}"] = {
+            "episodes": len(idx),
+            "recoverable": float(np.mean(rec)),
+            "decided_by": {k: int(np.sum(how[idx] == k)) for k in sorted(set(how[idx].tolist()))},
+        }
     ride = list(RIDE_STATES)
-    return {"env_id": env_id, "episodes_per_speed": episodes, "seed": seed,
-            "horizon_s": horizon, "env_kwargs": dict(env_kwargs or {}),
-            "options": {k: (v.tolist() if hasattr(v, "tolist") else v)
-                        for k, v in (options or {}).items()},
-            "certifiers": certifiers, "by_speed": by_speed,
-            "states": [{"seed": int(s), "target_speed": float(v),
-                        "ride_state": [float(x) for x in st[ride]],
-                        "recoverable": bool(h != "not recoverable"), "decided_by": str(h),
-                        "ipopt_statuses": list(stt), "seconds": float(sec)}
-                       for s, v, st, h, stt, sec in zip(seeds, targets, states, how, statuses,
-                                                       seconds)]}
+    return {
+        "env_id": env_id,
+        "episodes_per_speed": episodes,
+        "seed": seed,
+        "horizon_s": horizon,
+        "env_kwargs": dict(env_kwargs or {}),
+        "options": {
+            k: (v.tolist() if hasattr(v, "tolist") else v) for k, v in (options or {}).items()
+        },
+        "certifiers": certifiers,
+        "by_speed": by_speed,
+        "states": [
+            {
+                "seed": int(s),
+                "target_speed": float(v),
+                "ride_state": [float(x) for x in st[ride]],
+                "recoverable": bool(h != "not recoverable"),
+                "decided_by": str(h),
+                "ipopt_statuses": list(stt),
+                "seconds": float(sec),
+            }
+            for s, v, st, h, stt, sec in zip(
+                seeds, targets, states, how, statuses, seconds, strict=False
+            )
+        ],
+    }
 
 
 def ceiling_by_seed(report: dict) -> dict:
     """{(seed, target speed): recoverable} of a ``state_ceiling`` report."""
-    return {(int(s["seed"]), round(float(s["target_speed"]), 6)): bool(s["recoverable"])
-            for s in report["states"]}
+    return {
+        (int(s["seed"]), round(float(s["target_speed"]), 6)): bool(s["recoverable"])
+        for s in report["states"]
+    }
 
 
 def ceiling_rows(report: dict, results: dict) -> tuple[list[dict], list[tuple]]:
     """(one row per speed, violations) for ``{policy: episode results}`` (of
-    ``cpa_gym_agents.evaluation.evaluate``) against a ``state_ceiling`` report: over the episodes the report
-    decided (matched by seed and target speed), the fraction recoverable and each policy's
-    balanced and upright rates. A violation (policy, seed, speed) is an episode a policy ends
-    upright from a state the report calls unrecoverable."""
+    ``cpa_gym_agents.evaluation.evaluate``) against a ``state_ceiling`` report: over the episodes
+    the report decided (matched by seed and target speed), the fraction recoverable and each
+    policy's balanced and upright rates. A violation (policy, seed, speed) is an episode a policy
+    ends upright from a state the report calls unrecoverable."""
     verdict = ceiling_by_seed(report)
     rows, bad = {}, []
     for name, rs in results.items():
@@ -185,8 +255,10 @@ def ceiling_rows(report: dict, results: dict) -> tuple[list[dict], list[tuple]]:
             if key not in verdict:
                 continue
             if "upright" not in r:
-                raise ValueError(f"{name}: its episodes have no 'upright' measure (a report "
-                                 "from before it existed): run cpa_gym_agents.evaluation.evaluate again")
+                raise ValueError(
+                    f"{name}: its episodes have no 'upright' measure (a report "
+                    "from before it existed): run cpa_gym_agents.evaluation.evaluate again"
+                )
             row = rows.setdefault(key[1], {"speed": key[1], "seeds": set(), "ceiling": []})
             if key[0] not in row["seeds"]:
                 row["seeds"].add(key[0])
@@ -201,8 +273,11 @@ def ceiling_rows(report: dict, results: dict) -> tuple[list[dict], list[tuple]]:
         for name in results:
             if name in row:
                 b, u = np.array(row[name]).T
-                o[name] = {"episodes": len(b), "balanced": float(b.mean()),
-                           "upright": float(u.mean())}
+                o[name] = {
+                    "episodes": len(b),
+                    "balanced": float(b.mean()),
+                    "upright": float(u.mean()),
+                }
         out.append(o)
     return out, bad
 
@@ -210,19 +285,26 @@ def ceiling_rows(report: dict, results: dict) -> tuple[list[dict], list[tuple]]:
 def format_ceiling_table(rows: list[dict], names, horizon) -> str:
     """Markdown: per speed the states, the fraction recoverable within ``horizon`` s, and
     each policy's balanced / upright rate with the gap ceiling - upright (points)."""
-    lines = [f"| speed (m/s) | states | recoverable in {horizon:g} s | "
-             + " | ".join(f"{n}: balanced / upright (gap)" for n in names) + " |",
-             "|" + "---|" * (3 + len(names))]
+    lines = [
+        f"| speed (m/s) | states | recoverable in {horizon:g} s | "
+        + " | ".join(f"{n}: balanced / upright (gap)" for n in names)
+        + " |",
+        "|" + "---|" * (3 + len(names)),
+    ]
     for r in rows:
         cells = []
         for n in names:
             c = r.get(n)
-            cells.append("-" if c is None else
-                         f"{c['balanced']:.0%} / {c['upright']:.0%} "
-                         f"({100 * (r['ceiling'] - c['upright']):+.0f})"
-                         + ("" if c["episodes"] == r["states"] else f" [{c['episodes']}]"))
-        lines.append(f"| {r['speed']:g} | {r['states']} | {r['ceiling']:.0%} | "
-                     + " | ".join(cells) + " |")
+            cells.append(
+                "-"
+                if c is None
+                else f"{c['balanced']:.0%} / {c['upright']:.0%} "
+                f"({100 * (r['ceiling'] - c['upright']):+.0f})"
+                + ("" if c["episodes"] == r["states"] else f" [{c['episodes']}]")
+            )
+        lines.append(
+            f"| {r['speed']:g} | {r['states']} | {r['ceiling']:.0%} | " + " | ".join(cells) + " |"
+        )
     return "\n".join(lines)
 
 
@@ -243,8 +325,7 @@ def report_for(reports, env_id: str, init_roll: float):
     (rad), or None: the same seeds give other states under another range."""
     for rep in reports:
         r = rep["env_kwargs"].get("init_roll")
-        if rep["env_id"] == env_id and r is not None and math.isclose(r, init_roll,
-                                                                       rel_tol=1e-12):
+        if rep["env_id"] == env_id and r is not None and math.isclose(r, init_roll, rel_tol=1e-12):
             return rep
     return None
 
@@ -255,37 +336,58 @@ def print_ceiling(paths, results: dict, env_id: str, init_roll: float) -> int:
     calls unrecoverable."""
     report = report_for(load_reports(paths), env_id, init_roll)
     if report is None:
-        print(f"ceiling: no report among {', '.join(map(str, paths))} is of {env_id} with "
-              f"initial roll +-{math.degrees(init_roll):g} deg", file=sys.stderr)
+        print(
+            f"ceiling: no report among {', '.join(map(str, paths))} is of {env_id} with "
+            f"initial roll +-{math.degrees(init_roll):g} deg",
+            file=sys.stderr,
+        )
         return 1
     path = report["path"]
     rows, bad = ceiling_rows(report, results)
     if not rows:
-        print(f"ceiling: no episode here has a verdict in {path} (other seeds or speeds?)",
-              file=sys.stderr)
+        print(
+            f"ceiling: no episode here has a verdict in {path} (other seeds or speeds?)",
+            file=sys.stderr,
+        )
         return 1
-    print(f"ceiling ({path}: {report['env_id']}, states recoverable within "
-          f"{report['horizon_s']:g} s); [n]: episodes of that policy where fewer")
+    print(
+        f"ceiling ({path}: {report['env_id']}, states recoverable within "
+        f"{report['horizon_s']:g} s); [n]: episodes of that policy where fewer"
+    )
     print(format_ceiling_table(rows, list(results), report["horizon_s"]))
     for name, seed, v in bad:
-        print(f"ABOVE THE CEILING: {name} ends upright from seed {seed} at {v:g} m/s, which "
-              "the report calls unrecoverable", file=sys.stderr)
+        print(
+            f"ABOVE THE CEILING: {name} ends upright from seed {seed} at {v:g} m/s, which "
+            "the report calls unrecoverable",
+            file=sys.stderr,
+        )
     return 1 if bad else 0
 
 
 def main(argv=None) -> int:
     """The command line."""
-    p = argparse.ArgumentParser(prog="python -m cpa_gym_agents state-ceiling",
-                                description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(
+        prog="python -m cpa_gym_agents state-ceiling", description=__doc__.split("\n\n")[0]
+    )
     p.add_argument("--env", default=CEILING_ENV_ID)
     p.add_argument("--episodes", type=int, default=50, help="per speed (default 50)")
     p.add_argument("--seed", type=int, default=8_000_000, help="episode k uses seed + k")
     p.add_argument("--speeds", type=float, nargs="+", default=list(FULL_RANGE_SPEEDS))
-    p.add_argument("--max-roll", type=float, default=20.0, metavar="DEG",
-                   help="largest initial roll, degrees (the env's init_roll; default 20)")
+    p.add_argument(
+        "--max-roll",
+        type=float,
+        default=20.0,
+        metavar="DEG",
+        help="largest initial roll, degrees (the env's init_roll; default 20)",
+    )
     p.add_argument("--horizon", type=float, default=3.0, help="seconds (default 3)")
-    p.add_argument("--certify", nargs="*", default=["lqr", "agents/pretrained/full-range"],
-                   metavar="P", help="controllers whose rides certify states first")
+    p.add_argument(
+        "--certify",
+        nargs="*",
+        default=["lqr", "agents/pretrained/full-range"],
+        metavar="P",
+        help="controllers whose rides certify states first",
+    )
     p.add_argument("--env-kwargs", type=json_object, default={})
     p.add_argument("--json", required=True, metavar="OUT")
     a = p.parse_args(argv)
@@ -301,8 +403,11 @@ def main(argv=None) -> int:
     print(f"| speed (m/s) | states | recoverable within {a.horizon:g} s | decided by |")
     print("|---|---|---|---|")
     for v, s in rep["by_speed"].items():
-        print(f"| {v} | {s['episodes']} | {s['recoverable']:.1%} | "
-              + ", ".join(f"{k} {n}" for k, n in s["decided_by"].items()) + " |")
+        print(
+            f"| {v} | {s['episodes']} | {s['recoverable']:.1%} | "
+            + ", ".join(f"{k} {n}" for k, n in s["decided_by"].items())
+            + " |"
+        )
     print(f"{rep['seconds']:.0f} s; wrote {a.json}")
     return 0
 

@@ -1,10 +1,9 @@
 """The balanced-rate atlas: each policy's balanced and survival rate over target speed x
 initial roll, with the weave speed and the steer-only balancing limit marked.
 
-The atlas (``python -m cpa_gym_agents evaluate --atlas OUT.png``, and ``OUT.json`` beside it) covers by
-default the shipped policies, the LQR and passive; its cells at initial roll R are the
-evaluation of ``--speeds ... --max-roll R`` with the same seeds.
-"""
+The atlas (``python -m cpa_gym_agents evaluate --atlas OUT.png``, and ``OUT.json`` beside it) covers
+by default the shipped policies, the LQR and passive; its cells at initial roll R are the evaluation
+of ``--speeds ... --max-roll R`` with the same seeds."""
 
 from __future__ import annotations
 
@@ -20,13 +19,22 @@ from ..tasks import make_env, steer_only_limit, task_info
 
 __all__ = ["atlas", "atlas_plot", "ATLAS_SPEEDS", "ATLAS_ROLLS_DEG"]
 
-ATLAS_SPEEDS = (0.55, 0.8, 1.2, 1.8, 2.45, 3.0, 3.5, 3.88)   # m/s
+ATLAS_SPEEDS = (0.55, 0.8, 1.2, 1.8, 2.45, 3.0, 3.5, 3.88)  # m/s
 ATLAS_ROLLS_DEG = (3.0, 10.0, 20.0)
 
 
-def atlas(policies: dict, episodes: int, seed: int, speeds=ATLAS_SPEEDS,
-          rolls_deg=ATLAS_ROLLS_DEG, env_id: str = EVALUATE_ENV_ID, env_kwargs=None,
-          progress=False, options: dict | None = None, ceilings=()) -> dict:
+def atlas(
+    policies: dict,
+    episodes: int,
+    seed: int,
+    speeds=ATLAS_SPEEDS,
+    rolls_deg=ATLAS_ROLLS_DEG,
+    env_id: str = EVALUATE_ENV_ID,
+    env_kwargs=None,
+    progress=False,
+    options: dict | None = None,
+    ceilings=(),
+) -> dict:
     """Balanced, upright and survival rate of each policy (``{name: policy}``) per initial
     roll (``init_roll``, degrees) and target speed; the same seeds in every cell row.
     ``ceilings``: ``cpa_gym_agents.ceilings.states`` reports; a row whose states one of them decided
@@ -39,17 +47,33 @@ def atlas(policies: dict, episodes: int, seed: int, speeds=ATLAS_SPEEDS,
     probe.close()
     total = len(policies) * len(rolls_deg) * len(speeds) * episodes * task.max_steps
     bar = StepProgress(progress, total, "atlas")
-    out = dict(env_id=env_id, env_kwargs=kw, options=dict(options or {}), seed=seed,
-               episodes_per_cell=episodes,
-               speeds=speeds, rolls_deg=rolls_deg, weave_speed=task.weave_speed,
-               steer_only_limit=steer_only_limit(task), policies={})
+    out = dict(
+        env_id=env_id,
+        env_kwargs=kw,
+        options=dict(options or {}),
+        seed=seed,
+        episodes_per_cell=episodes,
+        speeds=speeds,
+        rolls_deg=rolls_deg,
+        weave_speed=task.weave_speed,
+        steer_only_limit=steer_only_limit(task),
+        policies={},
+    )
     results = {}
     try:
         for name, policy in policies.items():
             rows = {"success": [], "upright": [], "survival": []}
             for roll in rolls_deg:
-                res = evaluate(policy, episodes, seed, {**kw, "init_roll": math.radians(roll)},
-                               speeds, env_id=env_id, progress=bar.bar, options=options)
+                res = evaluate(
+                    policy,
+                    episodes,
+                    seed,
+                    {**kw, "init_roll": math.radians(roll)},
+                    speeds,
+                    env_id=env_id,
+                    progress=bar.bar,
+                    options=options,
+                )
                 results.setdefault(roll, {})[name] = res
                 by = summarize(res)["by_speed"]
                 cells = [by[str(round(v, 6))] for v in speeds]
@@ -90,9 +114,15 @@ def _maps(data: dict) -> list:
     ceiling = data.get("ceiling")
     maps = []
     if ceiling:
-        maps.append(("ceiling: the cell's initial states recoverable within the horizon",
-                     np.array([[math.nan if c is None else c for c in row]
-                               for row in ceiling["recoverable"]]), None))
+        maps.append(
+            (
+                "ceiling: the cell's initial states recoverable within the horizon",
+                np.array(
+                    [[math.nan if c is None else c for c in row] for row in ceiling["recoverable"]]
+                ),
+                None,
+            )
+        )
     for name, d in data["policies"].items():
         second = "upright" if "upright" in d else "survival"
         maps.append((f"{name}: balanced ({second})", np.array(d["success"]), np.array(d[second])))
@@ -106,6 +136,7 @@ def atlas_plot(data: dict, png) -> None:
     initial states that is recoverable. The speed axis is numeric (cells span the midpoints
     between grid speeds) so the marks sit where they are."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.transforms import blended_transform_factory
@@ -115,30 +146,63 @@ def atlas_plot(data: dict, png) -> None:
     xe = np.concatenate([[speeds[0] - half[0]], speeds[:-1] + half, [speeds[-1] + half[-1]]])
     ye = np.arange(len(rolls) + 1) - 0.5
     maps = _maps(data)
-    fig, axes = plt.subplots(len(maps), 1, figsize=(12, 1.2 + 0.9 * len(rolls) * len(maps)),
-                             sharex=True, squeeze=False, layout="constrained")
-    marks = [(v, label) for v, label in ((data.get("steer_only_limit"), "steer-only limit"),
-                                         (data.get("weave_speed"), "weave speed"))
-             if v is not None and math.isfinite(v)]
+    fig, axes = plt.subplots(
+        len(maps),
+        1,
+        figsize=(12, 1.2 + 0.9 * len(rolls) * len(maps)),
+        sharex=True,
+        squeeze=False,
+        layout="constrained",
+    )
+    marks = [
+        (v, label)
+        for v, label in (
+            (data.get("steer_only_limit"), "steer-only limit"),
+            (data.get("weave_speed"), "weave speed"),
+        )
+        if v is not None and math.isfinite(v)
+    ]
     lo = min([xe[0]] + [v - 0.1 for v, _ in marks])
     hi = max([xe[-1]] + [v + 0.1 for v, _ in marks])
-    for k, (ax, (title, s, sv)) in enumerate(zip(axes[:, 0], maps)):
-        mesh = ax.pcolormesh(xe, ye, np.ma.masked_invalid(s), cmap="RdYlGn", vmin=0, vmax=1,
-                             shading="flat", edgecolors="w", linewidth=0.5)
+    for k, (ax, (title, s, sv)) in enumerate(zip(axes[:, 0], maps, strict=False)):
+        mesh = ax.pcolormesh(
+            xe,
+            ye,
+            np.ma.masked_invalid(s),
+            cmap="RdYlGn",
+            vmin=0,
+            vmax=1,
+            shading="flat",
+            edgecolors="w",
+            linewidth=0.5,
+        )
         for j in range(len(rolls)):
             for i in range(len(speeds)):
                 if not math.isfinite(s[j, i]):
                     continue
                 label = f"{s[j, i]:.0%}" + ("" if sv is None else f"\n({sv[j, i]:.0%})")
-                ax.text(speeds[i], j, label, ha="center",
-                        va="center", fontsize=7, zorder=4,
-                        bbox=dict(boxstyle="round,pad=0.15", fc="w", alpha=0.55, lw=0))
+                ax.text(
+                    speeds[i],
+                    j,
+                    label,
+                    ha="center",
+                    va="center",
+                    fontsize=7,
+                    zorder=4,
+                    bbox=dict(boxstyle="round,pad=0.15", fc="w", alpha=0.55, lw=0),
+                )
         for v, label in marks:
             ax.axvline(v, color="k", ls="--", lw=1.2)
             if k == 0:
-                ax.text(v, 1.02, label, transform=blended_transform_factory(ax.transData,
-                                                                             ax.transAxes),
-                        ha="center", va="bottom", fontsize=8)
+                ax.text(
+                    v,
+                    1.02,
+                    label,
+                    transform=blended_transform_factory(ax.transData, ax.transAxes),
+                    ha="center",
+                    va="bottom",
+                    fontsize=8,
+                )
         ax.set_xlim(lo, hi)
         ax.set_yticks(range(len(rolls)), [f"±{r:g}°" for r in rolls])
         ax.set_ylabel("initial roll")
@@ -146,7 +210,9 @@ def atlas_plot(data: dict, png) -> None:
     axes[-1, 0].set_xlabel("target speed (m/s)")
     axes[-1, 0].set_xticks(speeds, [f"{v:g}" for v in speeds])
     fig.colorbar(mesh, ax=axes[:, 0].tolist(), label="rate", shrink=0.8)
-    fig.suptitle(f"{data['env_id']}: rates, {data['episodes_per_cell']} episodes per "
-                 f"cell (seeds from {data['seed']})")
+    fig.suptitle(
+        f"{data['env_id']}: rates, {data['episodes_per_cell']} episodes per "
+        f"cell (seeds from {data['seed']})"
+    )
     fig.savefig(png, dpi=120)
     plt.close(fig)

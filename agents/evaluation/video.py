@@ -29,23 +29,37 @@ from ..tasks import make_env, task_info
 __all__ = ["record", "main"]
 
 
-def record(policy, out, env_id: str, episodes: int = 1, seed: int = 0, options=None,
-           name_prefix: str = "policy", env_kwargs=None) -> list[Path]:
+def record(
+    policy,
+    out,
+    env_id: str,
+    episodes: int = 1,
+    seed: int = 0,
+    options=None,
+    name_prefix: str = "policy",
+    env_kwargs=None,
+) -> list[Path]:
     """Ride ``episodes`` episodes of ``policy`` (``predict`` on one observation) and write
     them as MP4 files into ``out``; returns the files written."""
     try:
         import moviepy  # noqa: F401
     except ImportError:
-        raise ImportError("recording a video needs moviepy: pip install -e '.[video]' "
-                          "(or the 'dev' extra)") from None
+        raise ImportError(
+            "recording a video needs moviepy: pip install -e '.[video]' (or the 'dev' extra)"
+        ) from None
     out = Path(out)
     before = set(out.glob("*.mp4")) if out.is_dir() else set()
     env = make_env(env_id, policy_env_kwargs(policy, env_kwargs), render_mode="rgb_array")
 
-    with warnings.catch_warnings():   # "overwriting existing videos": only ours, by prefix
+    with warnings.catch_warnings():  # "overwriting existing videos": only ours, by prefix
         warnings.simplefilter("ignore")
-        env = gym.wrappers.RecordVideo(env, str(out), episode_trigger=lambda k: True,
-                                       name_prefix=name_prefix, disable_logger=True)
+        env = gym.wrappers.RecordVideo(
+            env,
+            str(out),
+            episode_trigger=lambda k: True,
+            name_prefix=name_prefix,
+            disable_logger=True,
+        )
     for k in range(episodes):
         obs, _ = env.reset(seed=seed + k, options=options)
         policy.reset(1)
@@ -60,18 +74,26 @@ def record(policy, out, env_id: str, episodes: int = 1, seed: int = 0, options=N
 
 def main(argv=None) -> int:
     """The command line (see the module's docstring); returns the exit status."""
-    ap = argparse.ArgumentParser(prog="python -m cpa_gym_agents video",
-                                 description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(
+        prog="python -m cpa_gym_agents video", description=__doc__.split("\n\n")[0]
+    )
     ap.add_argument("--policy", required=True, help="passive, lqr, or a trained policy's path")
     ap.add_argument("--out", type=Path, default=Path("videos"), help="folder (default videos/)")
     ap.add_argument("--env", help="task id (default: the policy's own task)")
     ap.add_argument("--episodes", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--speed", type=float, help="target speed, m/s (default: drawn)")
-    ap.add_argument("--target-heading", type=float, metavar="DEG",
-                    help="commanded heading, degrees left of the heading at reset")
-    ap.add_argument("--trust-pickle", action="store_true",
-                    help="load SB3 .zip/.pkl files (pickles: only from a source you trust)")
+    ap.add_argument(
+        "--target-heading",
+        type=float,
+        metavar="DEG",
+        help="commanded heading, degrees left of the heading at reset",
+    )
+    ap.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help="load SB3 .zip/.pkl files (pickles: only from a source you trust)",
+    )
     a = ap.parse_args(argv)
     env_id = a.env or policy_task([a.policy]) or EVALUATE_ENV_ID
     try:
@@ -87,8 +109,15 @@ def main(argv=None) -> int:
             ap.error(f"--target-heading: {env_id} has no commanded heading (use a -v1 task)")
         opts["target_heading"] = math.radians(a.target_heading)
     try:
-        files = record(policy, a.out, env_id, a.episodes, a.seed, opts or None,
-                       name_prefix=Path(a.policy).name or "policy")
+        files = record(
+            policy,
+            a.out,
+            env_id,
+            a.episodes,
+            a.seed,
+            opts or None,
+            name_prefix=Path(a.policy).name or "policy",
+        )
     except (ImportError, ValueError) as e:
         ap.error(one_line(e))
     for f in files:

@@ -31,7 +31,9 @@ class SB3Predict:
         if episode_start is not None:
             start = np.asarray(episode_start, bool).reshape(-1)
             if start.shape[0] != batch.shape[0]:
-                raise ValueError(f"episode_start must have one flag per observation "
-                                 f"({batch.shape[0]}), got {start.shape[0]}")
+                raise ValueError(
+                    f"episode_start must have one flag per observation "
+                    f"({batch.shape[0]}), got {start.shape[0]}"
+                )
         act = self.act(batch, episode_start=start, deterministic=deterministic)
         return (act[0] if single else act), state

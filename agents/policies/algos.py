@@ -14,13 +14,25 @@ from pathlib import Path
 
 import yaml
 
-__all__ = ["ALGOS", "CONFIG_DIR", "ZOO_KEYS", "MIRROR_POLICY", "MIRROR_POLICY_PATH",
-           "MIRROR_CALLBACK_PATH", "check_algo", "algo_class", "algo_of_model",
-           "hyperparams", "config_env_ids", "learning_starts"]
+__all__ = [
+    "ALGOS",
+    "CONFIG_DIR",
+    "ZOO_KEYS",
+    "MIRROR_POLICY",
+    "MIRROR_POLICY_PATH",
+    "MIRROR_CALLBACK_PATH",
+    "check_algo",
+    "algo_class",
+    "algo_of_model",
+    "hyperparams",
+    "config_env_ids",
+    "learning_starts",
+]
 
 #: Lower-case name -> the stable-baselines3 class name.
 ALGOS = {"ppo": "PPO", "sac": "SAC", "td3": "TD3"}
-#: The ``policy`` hyperparameter of a left-right symmetric PPO policy (``cpa_gym_agents.policies.mirror``).
+# : The ``policy`` hyperparameter of a left-right symmetric PPO policy
+# (``cpa_gym_agents.policies.mirror``).
 MIRROR_POLICY = "MirrorMlpPolicy"
 #: The same policy by the class path rl-baselines3-zoo imports (``policy:`` in a config
 #: block), and the callback that gives it the task's mirror on the zoo's side; train.py reads
@@ -31,9 +43,16 @@ MIRROR_CALLBACK_PATH = "cpa_gym_agents.policies.mirror.MirrorCallback"
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 
 #: Keys of a config block that are the zoo's, not the algorithm's keywords.
-ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "noise_type", "noise_std",
-            "frame_stack", "callback")
-
+ZOO_KEYS = (
+    "n_envs",
+    "n_timesteps",
+    "policy",
+    "normalize",
+    "noise_type",
+    "noise_std",
+    "frame_stack",
+    "callback",
+)
 
 
 def check_algo(name) -> str:
@@ -86,8 +105,10 @@ def hyperparams(algo: str, env_id: str) -> dict:
     with open(path) as f:
         blocks = yaml.safe_load(f) or {}
     if env_id not in blocks:
-        raise ValueError(f"{path.name} has no hyperparameters for {env_id!r} (blocks: "
-                         f"{', '.join(blocks)}); add an {env_id}: block")
+        raise ValueError(
+            f"{path.name} has no hyperparameters for {env_id!r} (blocks: "
+            f"{', '.join(blocks)}); add an {env_id}: block"
+        )
     return dict(blocks[env_id])
 
 

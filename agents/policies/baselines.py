@@ -78,23 +78,22 @@ class LQRPolicy(SB3Predict):
     """Gain-scheduled LQR on steer torque, with the heading error as a fifth state, plus a PI
     speed loop on the rear-wheel torque.
 
-    The steer gain K(chi_dot) (u = -K x, x = roll, steer, their rates and the heading error
-    theta - theta_command) is, at each rear-wheel rate of a grid and interpolated linearly in
-    the measured speed: for the balance states the LQR of the upright linearisation
-    (``cpa_gym.analysis.control.lqr_gain``), for the heading error the heading column of the
-    LQR of that linearisation augmented with the linearised yaw rate (``heading_lqr_gain``).
-    Bryson's rule weights: 5 deg of roll, 10 deg of steer, 1 rad/s and 2 rad/s of their rates
-    and 20 deg of heading cost as much as 1 N m of steer torque. Measured with
-    ``cpa_gym_agents.evaluation.evaluate`` on CPABicycleFullRange-v1 (24 episodes per cell, seeds from 50000):
-    the augmented LQR's own balance gains, retuned for the heading, caught 21 / 62 % of
-    +-20 deg starts at 0.56 / 0.8 m/s, the 4-state balance gains with its heading column
-    25 / 83 %, both settling a 45 deg turn in every episode at 0.56, 0.8 and 1.2 m/s; with a
-    heading tolerance of 45 deg instead of 20 the turn settled in 0 / 46 / 100 % of them.
-    The closed loop of the mix is stable at every speed of the grid (tests/test_heading.py).
-    On a task with a commanded heading the error is the observation ``heading_error``; on one
-    without (the -v0 tasks) it is the observed yaw rate integrated from the episode's start
-    (trapezoidal rule), i.e. the heading at reset is held. ``heading=False`` drops the heading
-    loop (the 4-state LQR of the same weights).
+    The steer gain K(chi_dot) (u = -K x, x = roll, steer, their rates and the heading error theta -
+    theta_command) is, at each rear-wheel rate of a grid and interpolated linearly in the measured
+    speed: for the balance states the LQR of the upright linearisation
+    (``cpa_gym.analysis.control.lqr_gain``), for the heading error the heading column of the LQR of
+    that linearisation augmented with the linearised yaw rate (``heading_lqr_gain``). Bryson's rule
+    weights: 5 deg of roll, 10 deg of steer, 1 rad/s and 2 rad/s of their rates and 20 deg of
+    heading cost as much as 1 N m of steer torque. Measured with
+    ``cpa_gym_agents.evaluation.evaluate`` on CPABicycleFullRange-v1 (24 episodes per cell, seeds
+    from 50000): the augmented LQR's own balance gains, retuned for the heading, caught 21 / 62 % of
+    +-20 deg starts at 0.56 / 0.8 m/s, the 4-state balance gains with its heading column 25 / 83 %,
+    both settling a 45 deg turn in every episode at 0.56, 0.8 and 1.2 m/s; with a heading tolerance
+    of 45 deg instead of 20 the turn settled in 0 / 46 / 100 % of them. The closed loop of the mix
+    is stable at every speed of the grid (tests/test_heading.py). On a task with a commanded heading
+    the error is the observation ``heading_error``; on one without (the -v0 tasks) it is the
+    observed yaw rate integrated from the episode's start (trapezoidal rule), i.e. the heading at
+    reset is held. ``heading=False`` drops the heading loop (the 4-state LQR of the same weights).
 
     The speed loop ``T_r = kp e + ki int(e)`` with e the speed error (m/s) has kp = 1 N m s/m
     and ki = 0.5 N m/m: with the bicycle's ~10 kg on a 0.06 m rolling radius, a 1 m/s error
@@ -104,9 +103,18 @@ class LQRPolicy(SB3Predict):
 
     name = "lqr"
 
-    def __init__(self, bike: CPABicycle, max_steer_torque: float, max_wheel_torque: float,
-                 dt: float, kp: float = 1.0, ki: float = 0.5, chi_grid=None,
-                 heading: bool = True, observes_heading: bool = False):
+    def __init__(
+        self,
+        bike: CPABicycle,
+        max_steer_torque: float,
+        max_wheel_torque: float,
+        dt: float,
+        kp: float = 1.0,
+        ki: float = 0.5,
+        chi_grid=None,
+        heading: bool = True,
+        observes_heading: bool = False,
+    ):
         self.bike = bike
         self.max_ts, self.max_tr, self.dt = float(max_steer_torque), float(max_wheel_torque), dt
         self.kp, self.ki = kp, ki
@@ -115,10 +123,15 @@ class LQRPolicy(SB3Predict):
         self.heading = bool(heading)
         self.observes_heading = bool(observes_heading)
         # Balance gains of the 4-state LQR, heading gain of the heading-augmented one.
-        heading_gain = [heading_lqr_gain(bike, c)[0, 4] if self.heading else 0.0
-                        for c in self.chi_grid]
-        self.gains = np.array([np.r_[lqr_gain(bike, c).ravel(), k]
-                               for c, k in zip(self.chi_grid, heading_gain)])
+        heading_gain = [
+            heading_lqr_gain(bike, c)[0, 4] if self.heading else 0.0 for c in self.chi_grid
+        ]
+        self.gains = np.array(
+            [
+                np.r_[lqr_gain(bike, c).ravel(), k]
+                for c, k in zip(self.chi_grid, heading_gain, strict=False)
+            ]
+        )
         self.integral = np.zeros(0)
         self.yaw_integral = YawIntegral(dt)
 
@@ -139,8 +152,9 @@ class LQRPolicy(SB3Predict):
         """The gain row(s) at rear-wheel rate(s) ``chi_dot``, interpolated in the schedule (clamped
         to its ends)."""
         chi = np.clip(chi_dot, self.chi_grid[0], self.chi_grid[-1])
-        return np.stack([np.interp(chi, self.chi_grid, self.gains[:, j]) for j in range(5)],
-                        axis=-1)
+        return np.stack(
+            [np.interp(chi, self.chi_grid, self.gains[:, j]) for j in range(5)], axis=-1
+        )
 
     def _heading_error(self, obs, start):
         if self.observes_heading:
@@ -154,12 +168,16 @@ class LQRPolicy(SB3Predict):
         n = obs.shape[0]
         if self.integral.shape != (n,):
             self.reset(n)
-        start = (np.zeros(n, bool) if episode_start is None
-                 else np.asarray(episode_start, bool).reshape(n))
+        start = (
+            np.zeros(n, bool)
+            if episode_start is None
+            else np.asarray(episode_start, bool).reshape(n)
+        )
         self.integral[start] = 0.0
         e_h = self._heading_error(obs, start) if self.heading else np.zeros(n)
-        x = np.column_stack([obs[:, [_I["roll"], _I["steer"], _I["roll_rate"],
-                                     _I["steer_rate"]]], e_h])
+        x = np.column_stack(
+            [obs[:, [_I["roll"], _I["steer"], _I["roll_rate"], _I["steer_rate"]]], e_h]
+        )
         v, target = obs[:, _I["speed"]], obs[:, _I["target_speed"]]
         K = self.gain(v / self.rim)
         ts = -np.sum(K * x, axis=1)
@@ -180,8 +198,9 @@ def nominal_lqr(env) -> LQRPolicy:
     bicycle (model mismatch), beside ``lqr``, designed for the bicycle ridden (an oracle)."""
     t = task_info(env)
     bike = CPABicycle(BicycleParameters.thesis(), t.bike.steer_axis)
-    pol = LQRPolicy(bike, t.max_steer_torque, t.max_wheel_torque, t.dt,
-                    observes_heading=t.heading_task)
+    pol = LQRPolicy(
+        bike, t.max_steer_torque, t.max_wheel_torque, t.dt, observes_heading=t.heading_task
+    )
     pol.name = "lqr-nominal"
     return pol
 
@@ -207,10 +226,18 @@ class PathLQRPolicy(LQRPolicy):
 
     name = "path-lqr"
 
-    def __init__(self, bike, max_steer_torque, max_wheel_torque, dt, preview,
-                 lookahead: float = 2.0, lookahead_time: float = 1.6, **kw):
-        super().__init__(bike, max_steer_torque, max_wheel_torque, dt, observes_heading=True,
-                         **kw)
+    def __init__(
+        self,
+        bike,
+        max_steer_torque,
+        max_wheel_torque,
+        dt,
+        preview,
+        lookahead: float = 2.0,
+        lookahead_time: float = 1.6,
+        **kw,
+    ):
+        super().__init__(bike, max_steer_torque, max_wheel_torque, dt, observes_heading=True, **kw)
         self.preview = np.r_[0.0, np.asarray(preview, dtype=np.float64)]
         self.lookahead, self.lookahead_time = float(lookahead), float(lookahead_time)
         n_base = _I["heading_error"]
@@ -231,7 +258,7 @@ class PathLQRPolicy(LQRPolicy):
         v = np.maximum(obs[:, _I["speed"]], 0.0)
         L = self.lookahead + self.lookahead_time * v
         kap = obs[:, self._i_kappa]
-        s = np.linspace(0.0, 1.0, 41)[None, :] * L[:, None]            # (n, 41)
+        s = np.linspace(0.0, 1.0, 41)[None, :] * L[:, None]  # (n, 41)
         # Curvature linear between the preview distances, constant beyond the last.
         grid = self.preview
         j = np.clip(np.searchsorted(grid, s, side="right") - 1, 0, len(grid) - 2)
@@ -239,8 +266,10 @@ class PathLQRPolicy(LQRPolicy):
         rows = np.arange(len(L))[:, None]
         k_s = kap[rows, j] + f * (kap[rows, j + 1] - kap[rows, j])
         ds = np.diff(s, axis=1)
-        phi = np.concatenate([np.zeros((len(L), 1)),
-                              np.cumsum(0.5 * (k_s[:, 1:] + k_s[:, :-1]) * ds, axis=1)], axis=1)
+        phi = np.concatenate(
+            [np.zeros((len(L), 1)), np.cumsum(0.5 * (k_s[:, 1:] + k_s[:, :-1]) * ds, axis=1)],
+            axis=1,
+        )
         X = np.sum(0.5 * (np.cos(phi[:, 1:]) + np.cos(phi[:, :-1])) * ds, axis=1)
         Y = np.sum(0.5 * (np.sin(phi[:, 1:]) + np.sin(phi[:, :-1])) * ds, axis=1)
         return X, Y

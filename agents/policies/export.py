@@ -58,14 +58,25 @@ from .safe_format import (
     space_to_json,
 )
 
-__all__ = ["export_policy", "policy_spec", "check_observations", "max_action_difference",
-           "TOLERANCE", "main"]
+__all__ = [
+    "export_policy",
+    "policy_spec",
+    "check_observations",
+    "max_action_difference",
+    "TOLERANCE",
+    "main",
+]
 
 #: The largest |action difference| an export may have from its SB3 model.
 TOLERANCE = 1e-6
 # Constructor keywords that do not change what the policy computes: not exported.
-_NOT_EXPORTED = ("observation_space", "action_space", "lr_schedule", "optimizer_class",
-                 "optimizer_kwargs")
+_NOT_EXPORTED = (
+    "observation_space",
+    "action_space",
+    "lr_schedule",
+    "optimizer_class",
+    "optimizer_kwargs",
+)
 
 
 def _plain(v, key: str):
@@ -83,8 +94,10 @@ def _plain(v, key: str):
         return [_plain(x, key) for x in v]
     if isinstance(v, dict) and all(isinstance(k, str) for k in v):
         return {k: _plain(x, f"{key}.{k}") for k, x in v.items()}
-    raise ValueError(f"policy keyword {key}={v!r} cannot be written as JSON: only plain "
-                     f"numbers, strings, lists and objects can be exported")
+    raise ValueError(
+        f"policy keyword {key}={v!r} cannot be written as JSON: only plain "
+        f"numbers, strings, lists and objects can be exported"
+    )
 
 
 def _algo_of(model) -> str:
@@ -104,8 +117,10 @@ def policy_spec(model) -> dict:
     cls = type(model.policy)
     class_name = policy_class_name(algo, cls)
     if class_name is None:
-        raise ValueError(f"only {ALGOS[algo]}'s {POLICY_CLASS} (or PPO's {MIRROR_POLICY}) can "
-                         f"be exported; this model's policy is {cls.__module__}.{cls.__name__}")
+        raise ValueError(
+            f"only {ALGOS[algo]}'s {POLICY_CLASS} (or PPO's {MIRROR_POLICY}) can "
+            f"be exported; this model's policy is {cls.__module__}.{cls.__name__}"
+        )
     kw = {}
     for k, v in model.policy._get_constructor_parameters().items():
         if k in _NOT_EXPORTED:
@@ -113,20 +128,27 @@ def policy_spec(model) -> dict:
         if k == "activation_fn":
             name = getattr(v, "__name__", None)
             if name not in ACTIVATIONS or getattr(nn, name) is not v:
-                raise ValueError(f"activation_fn {v!r} is not one of torch.nn's "
-                                 f"{', '.join(ACTIVATIONS)}")
+                raise ValueError(
+                    f"activation_fn {v!r} is not one of torch.nn's {', '.join(ACTIVATIONS)}"
+                )
             kw[k] = name
         elif k == "features_extractor_class":
             if v is not FlattenExtractor:
-                raise ValueError(f"features_extractor_class {v!r}: only SB3's FlattenExtractor "
-                                 f"can be exported")
+                raise ValueError(
+                    f"features_extractor_class {v!r}: only SB3's FlattenExtractor can be exported"
+                )
             kw[k] = "FlattenExtractor"
         else:
             kw[k] = _plain(v, k)
-    return {"format": FORMAT, "format_version": FORMAT_VERSION, "algo": algo,
-            "policy_class": class_name, "policy_kwargs": kw,
-            "observation_space": space_to_json(model.policy.observation_space),
-            "action_space": space_to_json(model.policy.action_space)}
+    return {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "algo": algo,
+        "policy_class": class_name,
+        "policy_kwargs": kw,
+        "observation_space": space_to_json(model.policy.observation_space),
+        "action_space": space_to_json(model.policy.action_space),
+    }
 
 
 def _frame_space(policy: SB3Policy):
@@ -157,8 +179,9 @@ def check_observations(policy: SB3Policy, n: int, seed: int = 0) -> np.ndarray:
     return np.concatenate([uniform, near]).astype(np.float32)
 
 
-def max_action_difference(a: SB3Policy, b: SB3Policy, obs: np.ndarray, rows: int = 50,
-                          seed: int = 0) -> float:
+def max_action_difference(
+    a: SB3Policy, b: SB3Policy, obs: np.ndarray, rows: int = 50, seed: int = 0
+) -> float:
     """Largest |a - b| over the actions of ``obs`` fed ``rows`` at a time in order (so a
     frame-stacking policy's history fills and is cleared at random episode starts)."""
     rng = np.random.default_rng(seed)
@@ -166,7 +189,7 @@ def max_action_difference(a: SB3Policy, b: SB3Policy, obs: np.ndarray, rows: int
     b.reset(rows)
     worst = 0.0
     n = len(obs) // rows * rows
-    blocks = [obs[i:i + rows] for i in range(0, n, rows)] + ([obs[n:]] if n < len(obs) else [])
+    blocks = [obs[i : i + rows] for i in range(0, n, rows)] + ([obs[n:]] if n < len(obs) else [])
     for i, x in enumerate(blocks):
         start = None if i == 0 or len(x) != rows else rng.random(rows) < 0.1
         worst = max(worst, float(np.max(np.abs(a.act(x, start) - b.act(x, start)))))
@@ -175,8 +198,9 @@ def max_action_difference(a: SB3Policy, b: SB3Policy, obs: np.ndarray, rows: int
 
 def _write_npz(path: Path, arrays: dict) -> None:
     def write(tmp):
-        with open(tmp, "wb") as f:      # a file object: numpy adds no ".npz" to the name
+        with open(tmp, "wb") as f:  # a file object: numpy adds no ".npz" to the name
             np.savez(f, **arrays)
+
     rundir.atomic_write(path, write)
 
 
@@ -185,8 +209,9 @@ def _write_json(path: Path, data: dict) -> None:
     rundir.atomic_write(path, lambda p: p.write_text(text))
 
 
-def export_policy(source, out=None, *, normalize: bool = True, check: int = 2000,
-                  seed: int = 0) -> dict:
+def export_policy(
+    source, out=None, *, normalize: bool = True, check: int = 2000, seed: int = 0
+) -> dict:
     """Write the safe format of the SB3 policy ``source`` (a run directory, whose
     ``model.zip`` is exported, or a model file) into ``out`` (default: the run directory;
     required for a model file other than a run's ``model.zip``), with the run's meta.json
@@ -207,15 +232,20 @@ def export_policy(source, out=None, *, normalize: bool = True, check: int = 2000
         "model": model_path.name if same else str(model_path),
         "model_sha256": sha256_of(model_path),
         "stats": None if norm is None else (stats_path.name if same else str(stats_path)),
-        "stats_sha256": None if norm is None else sha256_of(stats_path)}
+        "stats_sha256": None if norm is None else sha256_of(stats_path),
+    }
     spec["versions"] = policy_versions()
     spec_path = _write_export(out, model_path, spec, weights, norm)
 
     diff = 0.0
     if check:
         diff = _check_export(sb3, out, spec_path, model_path, normalize, check, seed)
-        spec["check"] = {"observations": check, "seed": seed, "max_abs_difference": diff,
-                         "tolerance": TOLERANCE}
+        spec["check"] = {
+            "observations": check,
+            "seed": seed,
+            "max_abs_difference": diff,
+            "tolerance": TOLERANCE,
+        }
         _write_json(spec_path, spec)
     files = [spec_path, out / rundir.POLICY_WEIGHTS] + ([out / rundir.NORMALIZE] if norm else [])
     if (out / rundir.META).is_file():
@@ -236,8 +266,10 @@ def _export_paths(source, out, check) -> tuple[Path, Path]:
         raise ValueError(f"{model_path} is not an SB3 model file (not a zip archive)")
     if out is None:
         if model_path.name != rundir.MODEL:
-            raise ValueError(f"{model_path} is not a run's final {rundir.MODEL}: say where its "
-                             f"export goes (--out DIR)")
+            raise ValueError(
+                f"{model_path} is not a run's final {rundir.MODEL}: say where its "
+                f"export goes (--out DIR)"
+            )
         out = model_path.parent
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -252,12 +284,12 @@ def _write_export(out: Path, model_path: Path, spec: dict, weights: dict, norm) 
     out.mkdir(parents=True, exist_ok=True)
     spec_path = out / rundir.POLICY_JSON
     if spec_path.exists():
-        spec_path.unlink()    # until the new export is complete and checked, none is there
+        spec_path.unlink()  # until the new export is complete and checked, none is there
     _write_npz(out / rundir.POLICY_WEIGHTS, weights)
     if norm is not None:
         _write_npz(out / rundir.NORMALIZE, norm)
     elif (out / rundir.NORMALIZE).exists():
-        (out / rundir.NORMALIZE).unlink()          # an earlier export's: not this policy's
+        (out / rundir.NORMALIZE).unlink()  # an earlier export's: not this policy's
     run_meta = rundir.run_dir_of(model_path) / rundir.META
     if run_meta.is_file() and run_meta.resolve() != (out / rundir.META).resolve():
         rundir.atomic_write(out / rundir.META, lambda p: shutil.copyfile(run_meta, p))
@@ -276,27 +308,44 @@ def _check_export(sb3, out, spec_path, model_path, normalize, check, seed) -> fl
         raise
     if not diff <= TOLERANCE:
         spec_path.unlink()
-        raise ValueError(f"the export of {model_path} acts differently from the SB3 model "
-                         f"(largest action difference {diff:.3g} > {TOLERANCE:g} on {check} "
-                         f"observations): not written")
+        raise ValueError(
+            f"the export of {model_path} acts differently from the SB3 model "
+            f"(largest action difference {diff:.3g} > {TOLERANCE:g} on {check} "
+            f"observations): not written"
+        )
     return diff
 
 
 def main(argv=None) -> int:
     """The command line (see the module's docstring); returns the exit status."""
-    ap = argparse.ArgumentParser(prog="python -m cpa_gym_agents export",
-                                 description=__doc__.split("\n\n")[0])
-    ap.add_argument("source", type=Path,
-                    help="run directory (its model.zip) or SB3 model file to convert; it is "
-                         "unpickled, so convert only files you trust")
-    ap.add_argument("--out", type=Path,
-                    help="directory to write into (default: beside the run's model.zip; "
-                         "needed for a checkpoint or best model)")
-    ap.add_argument("--no-normalize", action="store_true",
-                    help="export a model that has no VecNormalize statistics")
-    ap.add_argument("--check", type=int, default=2000, metavar="N",
-                    help="observations on which the export must act as the SB3 model "
-                         "(default 2000; 0 skips the check)")
+    ap = argparse.ArgumentParser(
+        prog="python -m cpa_gym_agents export", description=__doc__.split("\n\n")[0]
+    )
+    ap.add_argument(
+        "source",
+        type=Path,
+        help="run directory (its model.zip) or SB3 model file to convert; it is "
+        "unpickled, so convert only files you trust",
+    )
+    ap.add_argument(
+        "--out",
+        type=Path,
+        help="directory to write into (default: beside the run's model.zip; "
+        "needed for a checkpoint or best model)",
+    )
+    ap.add_argument(
+        "--no-normalize",
+        action="store_true",
+        help="export a model that has no VecNormalize statistics",
+    )
+    ap.add_argument(
+        "--check",
+        type=int,
+        default=2000,
+        metavar="N",
+        help="observations on which the export must act as the SB3 model "
+        "(default 2000; 0 skips the check)",
+    )
     a = ap.parse_args(argv)
     if a.check < 0:
         ap.error(f"--check must be >= 0, got {a.check}")
@@ -308,8 +357,10 @@ def main(argv=None) -> int:
         ap.error(one_line(e) or type(e).__name__)
     print(f"wrote {', '.join(str(f) for f in r['files'])}")
     if a.check:
-        print(f"checked: on {r['observations']} observations its actions equal the SB3 "
-              f"model's (largest difference {r['max_abs_difference']:.3g})")
+        print(
+            f"checked: on {r['observations']} observations its actions equal the SB3 "
+            f"model's (largest difference {r['max_abs_difference']:.3g})"
+        )
     return 0
 
 

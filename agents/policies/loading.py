@@ -8,11 +8,11 @@ A policy is a network plus the VecNormalize statistics it was trained with. Load
 It comes in one of two forms (``cpa_gym_agents.rundir`` has the names):
 
 * the safe format, ``policy.json`` + ``policy.npz`` + ``normalize.npz``: JSON saying how to
-  rebuild the network and two numpy archives of numbers, read with ``allow_pickle=False``.
-  Nothing in them is code; ``load_policy`` builds SB3's own policy class from the JSON and
-  loads the tensors into it, so the actions are SB3's, bit for bit. The shipped policies are
-  in this form, train.py writes it beside every final ``model.zip``, and ``python -m
-  cpa_gym_agents.policies.export RUN`` converts an existing run (``cpa_gym_agents.policies.export``);
+  rebuild the network and two numpy archives of numbers, read with ``allow_pickle=False``. Nothing
+  in them is code; ``load_policy`` builds SB3's own policy class from the JSON and loads the tensors
+  into it, so the actions are SB3's, bit for bit. The shipped policies are in this form, train.py
+  writes it beside every final ``model.zip``, and ``python -m cpa_gym_agents.policies.export RUN``
+  converts an existing run (``cpa_gym_agents.policies.export``);
 * SB3's own files, ``model.zip`` + ``vecnormalize.pkl`` (and every checkpoint and
   ``eval/best_model.zip`` with its statistics, ``cpa_gym_agents.rundir.stats_for``). These are
   pickles: they load only with ``trust_pickle=True`` (see Security below).
@@ -23,17 +23,16 @@ pickles only where there are no safe files. Without its statistics a policy sees
 observations on the wrong scale (the shipped PPO then capsizes every episode), so missing
 statistics are an error; ``normalize=False`` loads the raw policy on purpose.
 
-What a policy observes comes with it. A step is 8 numbers (``OBS_NAMES[:8]``), 9 on a task
-with a commanded heading (its heading error appended); a policy trained with
-``observe_params=True`` also sees the bicycle's summary (``PARAM_OBS_NAMES``), 13 or 14
-numbers, and its ``env_kwargs`` say so (``{"observe_params": True}``): ``cpa_gym_agents.evaluation.evaluate``
-builds its environments with them. A policy trained with ``frame_stack`` k > 1 (the
-rl-baselines3-zoo key, SB3's ``VecFrameStack`` over ``VecNormalize``) sees its last k
-normalised observations, oldest first, zeros before the episode's first; ``predict`` keeps
-that history itself (per row, cleared where ``episode_start`` is true), exactly as
-``VecFrameStack`` did in training. The frame stack is read from the run's ``meta.json``
-(and so is ``policy.env_id``, the task it was trained on, None without one); the width of a
-step from the network, checked against meta.json's ``env_kwargs``.
+What a policy observes comes with it. A step is 8 numbers (``OBS_NAMES[:8]``), 9 on a task with a
+commanded heading (its heading error appended); a policy trained with ``observe_params=True`` also
+sees the bicycle's summary (``PARAM_OBS_NAMES``), 13 or 14 numbers, and its ``env_kwargs`` say so
+(``{"observe_params": True}``): ``cpa_gym_agents.evaluation.evaluate`` builds its environments with
+them. A policy trained with ``frame_stack`` k > 1 (the rl-baselines3-zoo key, SB3's
+``VecFrameStack`` over ``VecNormalize``) sees its last k normalised observations, oldest first,
+zeros before the episode's first; ``predict`` keeps that history itself (per row, cleared where
+``episode_start`` is true), exactly as ``VecFrameStack`` did in training. The frame stack is read
+from the run's ``meta.json`` (and so is ``policy.env_id``, the task it was trained on, None without
+one); the width of a step from the network, checked against meta.json's ``env_kwargs``.
 
 The shipped policies are in ``PRETRAINED_DIR`` (``shipped_policies()`` lists them), inside
 the package, so they are found in an installed wheel as well as in the repository.
@@ -71,10 +70,10 @@ from .safe_format import (
     sha256_of,
 )
 
-__all__ = ["SB3Policy", "load_policy", "PRETRAINED_DIR", "shipped_policies",
-           "PickleRefusedError"]
+__all__ = ["SB3Policy", "load_policy", "PRETRAINED_DIR", "shipped_policies", "PickleRefusedError"]
 
 PRETRAINED_DIR = Path(__file__).resolve().parents[1] / "pretrained"
+
 
 class PickleRefusedError(ValueError):
     """A policy file that is a pickle, not loaded because ``trust_pickle`` is false."""
@@ -87,9 +86,11 @@ def shipped_policies(version: str | None = None) -> dict[str, Path]:
     root = PRETRAINED_DIR if version is None else PRETRAINED_DIR / version
     if version is not None and (not isinstance(version, str) or not root.is_dir()):
         raise ValueError(f"no shipped policies of version {version!r} (known: v0)")
-    return {d.name: d for d in sorted(root.iterdir())
-            if d.is_dir() and ((d / rundir.POLICY_JSON).is_file()
-                               or (d / rundir.MODEL).is_file())}
+    return {
+        d.name: d
+        for d in sorted(root.iterdir())
+        if d.is_dir() and ((d / rundir.POLICY_JSON).is_file() or (d / rundir.MODEL).is_file())
+    }
 
 
 class SB3Policy(SB3Predict):
@@ -105,15 +106,24 @@ class SB3Policy(SB3Predict):
     the task it was trained on (None if not recorded); ``pickled``: whether it was loaded
     from pickles (``trust_pickle=True``)."""
 
-    def __init__(self, model, vec_normalize=None, name: str = "sb3", frame_stack: int = 1,
-                 env_kwargs: dict | None = None, env_id: str | None = None,
-                 pickled: bool = False):
+    def __init__(
+        self,
+        model,
+        vec_normalize=None,
+        name: str = "sb3",
+        frame_stack: int = 1,
+        env_kwargs: dict | None = None,
+        env_id: str | None = None,
+        pickled: bool = False,
+    ):
 
         self.model, self.vec_normalize, self.name = model, vec_normalize, name
         n = int(model.observation_space.shape[0])
         if not is_integer(frame_stack) or frame_stack < 1 or n % frame_stack:
-            raise ValueError(f"frame_stack must be a positive divisor of the model's "
-                             f"{n} observations, got {frame_stack!r}")
+            raise ValueError(
+                f"frame_stack must be a positive divisor of the model's "
+                f"{n} observations, got {frame_stack!r}"
+            )
         self.frame_stack, self.obs_size = int(frame_stack), n // int(frame_stack)
         self.env_kwargs = dict(env_kwargs or {})
         self.env_id, self.pickled = env_id, bool(pickled)
@@ -139,7 +149,7 @@ class SB3Policy(SB3Predict):
             self._stack = np.roll(self._stack, -self.obs_size, axis=1)
             if episode_start is not None:
                 self._stack[np.asarray(episode_start, bool).reshape(n)] = 0.0
-        self._stack[:, -self.obs_size:] = obs
+        self._stack[:, -self.obs_size :] = obs
         return self._stack.copy()
 
     def act(self, obs, episode_start=None, deterministic=True):
@@ -148,9 +158,11 @@ class SB3Policy(SB3Predict):
         obs = np.atleast_2d(np.asarray(obs, dtype=np.float32))
         if obs.ndim != 2 or obs.shape[1] != self.obs_size:
             need = "".join(f", {k}={v!r}" for k, v in self.env_kwargs.items())
-            raise ValueError(f"policy {self.name!r} observes {self.obs_size} numbers a step"
-                             f"{' (env keywords' + need + ')' if need else ''}; got "
-                             f"observations of shape {obs.shape}")
+            raise ValueError(
+                f"policy {self.name!r} observes {self.obs_size} numbers a step"
+                f"{' (env keywords' + need + ')' if need else ''}; got "
+                f"observations of shape {obs.shape}"
+            )
         x = self.normalize(obs)
         if self.frame_stack > 1:
             x = self.stacked(x, episode_start)
@@ -163,8 +175,13 @@ def _not_found(e: FileNotFoundError, path) -> FileNotFoundError:
     return FileNotFoundError(f"{e}; the shipped policies ({names}) are in {PRETRAINED_DIR}")
 
 
-def load_policy(path, algo: str | None = None, device: str = "cpu",
-                normalize: bool = True, trust_pickle: bool = False) -> SB3Policy:
+def load_policy(
+    path,
+    algo: str | None = None,
+    device: str = "cpu",
+    normalize: bool = True,
+    trust_pickle: bool = False,
+) -> SB3Policy:
     """Load a trained policy (see the module docstring).
 
     ``algo`` defaults to the policy's own record (policy.json, else meta.json, else what the
@@ -198,8 +215,10 @@ def _locate(path) -> tuple[Path | None, Path | None]:
         return p.parent, None
     try:
         if p.is_dir() and not (p / rundir.MODEL).exists():
-            raise FileNotFoundError(f"{p} is a directory without a {rundir.POLICY_JSON} or a "
-                                    f"{rundir.MODEL} (not a policy or run directory)")
+            raise FileNotFoundError(
+                f"{p} is a directory without a {rundir.POLICY_JSON} or a "
+                f"{rundir.MODEL} (not a policy or run directory)"
+            )
         model_path = rundir.model_file(p)
     except FileNotFoundError as e:
         raise _not_found(e, path) from None
@@ -214,13 +233,18 @@ def _refusal(model_path: Path) -> str:
     what = f"{model_path} is a pickle (an SB3 model .zip holds pickled Python objects"
     what += f"; {stats.name} beside it is a pickle too)" if stats.exists() else ")"
     run = model_path.parent if model_path.name == rundir.MODEL else None
-    convert = (f"python -m cpa_gym_agents export {run}" if run is not None
-               else f"python -m cpa_gym_agents export {model_path} --out DIR")
-    return (f"{what}: loading it runs whatever code it holds, so it is not loaded unless you "
-            f"trust its source. If you do, convert it once with `{convert}` (writes "
-            f"{', '.join(rundir.SAFE_FILES)}, which load without unpickling), or load it as it "
-            f"is with load_policy(..., trust_pickle=True) (on the command line: "
-            f"--trust-pickle)")
+    convert = (
+        f"python -m cpa_gym_agents export {run}"
+        if run is not None
+        else f"python -m cpa_gym_agents export {model_path} --out DIR"
+    )
+    return (
+        f"{what}: loading it runs whatever code it holds, so it is not loaded unless you "
+        f"trust its source. If you do, convert it once with `{convert}` (writes "
+        f"{', '.join(rundir.SAFE_FILES)}, which load without unpickling), or load it as it "
+        f"is with load_policy(..., trust_pickle=True) (on the command line: "
+        f"--trust-pickle)"
+    )
 
 
 def _read_json(path: Path, what: str) -> dict:
@@ -246,7 +270,8 @@ def _load_pickled(model_path: Path, algo, device, normalize) -> SB3Policy:
         raise FileNotFoundError(
             f"{model_path} has no VecNormalize statistics (expected {stats_path}); without "
             f"them the policy sees unnormalised observations. Pass normalize=False to load "
-            f"it raw on purpose")
+            f"it raw on purpose"
+        )
     meta = _read_meta(rundir.run_dir_of(model_path))
     algo = check_algo(algo or meta.get("algo") or algo_of_model(model_path) or "ppo")
     try:
@@ -263,11 +288,21 @@ def _load_pickled(model_path: Path, algo, device, normalize) -> SB3Policy:
             raise ValueError(f"could not read VecNormalize statistics {stats_path}: {e}") from e
         rms = getattr(vn, "obs_rms", None)
         if not hasattr(vn, "normalize_obs") or (
-                getattr(vn, "norm_obs", True) and np.shape(getattr(rms, "mean", None)) != (n_obs,)):
-            raise ValueError(f"{stats_path} does not hold VecNormalize observation statistics "
-                             f"for {n_obs} observations")
-    return SB3Policy(model, vn, name=meta.get("name", algo), frame_stack=k,
-                     env_kwargs=env_kwargs, env_id=meta.get("env_id"), pickled=True)
+            getattr(vn, "norm_obs", True) and np.shape(getattr(rms, "mean", None)) != (n_obs,)
+        ):
+            raise ValueError(
+                f"{stats_path} does not hold VecNormalize observation statistics "
+                f"for {n_obs} observations"
+            )
+    return SB3Policy(
+        model,
+        vn,
+        name=meta.get("name", algo),
+        frame_stack=k,
+        env_kwargs=env_kwargs,
+        env_id=meta.get("env_id"),
+        pickled=True,
+    )
 
 
 # --------------------------------------------------------------------------- safe format
@@ -280,18 +315,22 @@ def _check_fresh(d: Path, spec: dict) -> None:
         f = d / name
         want = src.get(key)
         if src.get("model") == rundir.MODEL and want and f.is_file() and sha256_of(f) != want:
-            raise ValueError(f"{d / rundir.POLICY_JSON} was exported from another {name} than "
-                             f"the one beside it; re-export with `python -m cpa_gym_agents export "
-                             f"{d}`")
+            raise ValueError(
+                f"{d / rundir.POLICY_JSON} was exported from another {name} than "
+                f"the one beside it; re-export with `python -m cpa_gym_agents export "
+                f"{d}`"
+            )
 
 
 def _load_safe(d: Path, algo, device, normalize) -> SB3Policy:
     spec_path = d / rundir.POLICY_JSON
     spec = _read_json(spec_path, "policy.json")
     if spec.get("format") != FORMAT or spec.get("format_version") != FORMAT_VERSION:
-        raise ValueError(f"{spec_path} is not a {FORMAT} file of version {FORMAT_VERSION} "
-                         f"(format {spec.get('format')!r}, version "
-                         f"{spec.get('format_version')!r})")
+        raise ValueError(
+            f"{spec_path} is not a {FORMAT} file of version {FORMAT_VERSION} "
+            f"(format {spec.get('format')!r}, version "
+            f"{spec.get('format_version')!r})"
+        )
     saved = check_algo(spec.get("algo"))
     if algo is not None and check_algo(algo) != saved:
         raise ValueError(f"{spec_path} is a {saved.upper()} policy, not {check_algo(algo)}")
@@ -306,17 +345,28 @@ def _load_safe(d: Path, algo, device, normalize) -> SB3Policy:
             raise FileNotFoundError(
                 f"{spec_path} has no VecNormalize statistics (expected {stats_path}); without "
                 f"them the policy sees unnormalised observations. Pass normalize=False to load "
-                f"it raw on purpose")
+                f"it raw on purpose"
+            )
         vn = read_normalize(stats_path, n_obs, net.action_space)
-    return SB3Policy(net, vn, name=meta.get("name", saved), frame_stack=k,
-                     env_kwargs=env_kwargs, env_id=meta.get("env_id"), pickled=False)
+    return SB3Policy(
+        net,
+        vn,
+        name=meta.get("name", saved),
+        frame_stack=k,
+        env_kwargs=env_kwargs,
+        env_id=meta.get("env_id"),
+        pickled=False,
+    )
 
 
 def _is_path_task(meta) -> bool:
     """Whether a run's meta.json names the path-following task."""
     env_id = meta.get("env_id")
-    return bool(env_id) and env_id in gym.registry and str(
-        gym.registry[env_id].entry_point).startswith("cpa_gym.envs.path:")
+    return (
+        bool(env_id)
+        and env_id in gym.registry
+        and str(gym.registry[env_id].entry_point).startswith("cpa_gym.envs.path:")
+    )
 
 
 def _observation_of(model, model_path, meta) -> tuple[int, int, dict]:
@@ -325,8 +375,9 @@ def _observation_of(model, model_path, meta) -> tuple[int, int, dict]:
     hp = meta.get("hyperparams") or {}
     k = hp.get("frame_stack") or 1
     if not is_integer(k) or k < 1:
-        raise ValueError(f"meta.json of {model_path}: frame_stack must be a positive int, "
-                         f"got {k!r}")
+        raise ValueError(
+            f"meta.json of {model_path}: frame_stack must be a positive int, got {k!r}"
+        )
     shape = model.observation_space.shape
     if _is_path_task(meta):
         from cpa_gym.envs import PathConfig
@@ -334,8 +385,10 @@ def _observation_of(model, model_path, meta) -> tuple[int, int, dict]:
         kw = {key: v for key, v in (meta.get("env_kwargs") or {}).items() if key == "preview"}
         per = PathConfig.from_kwargs(**kw).n_obs
         if shape != (k * per,) or model.action_space.shape != (2,):
-            raise ValueError(f"{model_path} was trained on observations "
-                             f"{model.observation_space}, not the path task's ({k} x {per},)")
+            raise ValueError(
+                f"{model_path} was trained on observations "
+                f"{model.observation_space}, not the path task's ({k} x {per},)"
+            )
         return k, per, kw
     # The 8 balance numbers, + 1 on tasks with a commanded heading (heading_error), each
     # + the bicycle's summary with observe_params.
@@ -348,10 +401,13 @@ def _observation_of(model, model_path, meta) -> tuple[int, int, dict]:
         raise ValueError(
             f"{model_path} was trained on observations {model.observation_space} and actions "
             f"{model.action_space}, not the CPA bicycle tasks' ({k} x {per_frame},) and (2,) "
-            f"(frame_stack {k}: {where})")
+            f"(frame_stack {k}: {where})"
+        )
     observe = sizes[per]
     said = (meta.get("env_kwargs") or {}).get("observe_params", False)
-    if meta and bool(said) != observe:   # without a meta.json the shape alone decides
-        raise ValueError(f"{model_path} observes {per} numbers a step, but its meta.json says "
-                         f"observe_params={said!r}")
+    if meta and bool(said) != observe:  # without a meta.json the shape alone decides
+        raise ValueError(
+            f"{model_path} observes {per} numbers a step, but its meta.json says "
+            f"observe_params={said!r}"
+        )
     return k, per, ({"observe_params": True} if observe else {})

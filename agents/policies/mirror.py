@@ -37,16 +37,46 @@ from stable_baselines3.common.vec_env import VecNormalize, unwrap_vec_wrapper
 from ..tasks import obs_names_of
 from .algos import MIRROR_POLICY
 
-__all__ = ["MIRROR_POLICY", "MirrorActorCriticPolicy", "MirrorMlpPolicy", "MirrorCallback",
-           "MirrorRunningMeanStd", "ODD_OBS", "EVEN_OBS", "ACTION_SIGNS", "obs_signs",
-           "mirror_normalizer"]
+__all__ = [
+    "MIRROR_POLICY",
+    "MirrorActorCriticPolicy",
+    "MirrorMlpPolicy",
+    "MirrorCallback",
+    "MirrorRunningMeanStd",
+    "ODD_OBS",
+    "EVEN_OBS",
+    "ACTION_SIGNS",
+    "obs_signs",
+    "mirror_normalizer",
+]
 
 #: Observations that change sign in the mirror image (``curvature*`` too).
-ODD_OBS = frozenset({"roll", "steer", "roll_rate", "steer_rate", "yaw_rate", "heading_error",
-                     "course_heading_error", "lateral_error"})
+ODD_OBS = frozenset(
+    {
+        "roll",
+        "steer",
+        "roll_rate",
+        "steer_rate",
+        "yaw_rate",
+        "heading_error",
+        "course_heading_error",
+        "lateral_error",
+    }
+)
 #: Observations the mirror leaves alone.
-EVEN_OBS = frozenset({"speed", "target_speed", "speed_error", "progress", "weave_speed",
-                      "steer_limit", "wheelbase", "trail", "total_mass"})
+EVEN_OBS = frozenset(
+    {
+        "speed",
+        "target_speed",
+        "speed_error",
+        "progress",
+        "weave_speed",
+        "steer_limit",
+        "wheelbase",
+        "trail",
+        "total_mass",
+    }
+)
 #: The actions' signs in the mirror image: (steer torque, wheel torque).
 ACTION_SIGNS = (-1.0, 1.0)
 
@@ -61,9 +91,11 @@ def obs_signs(names, frame_stack: int = 1) -> list[float]:
         elif n in EVEN_OBS:
             out.append(1.0)
         else:
-            raise ValueError(f"observation {n!r}: its mirror image is not known (odd: "
-                             f"{', '.join(sorted(ODD_OBS))}, curvature*; even: "
-                             f"{', '.join(sorted(EVEN_OBS))})")
+            raise ValueError(
+                f"observation {n!r}: its mirror image is not known (odd: "
+                f"{', '.join(sorted(ODD_OBS))}, curvature*; even: "
+                f"{', '.join(sorted(EVEN_OBS))})"
+            )
     return out * int(frame_stack)
 
 
@@ -79,8 +111,16 @@ class MirrorActorCriticPolicy(ActorCriticPolicy):
     docstring). ``obs_signs`` (one per observation) and ``act_signs`` (one per action) say
     which numbers the mirror negates."""
 
-    def __init__(self, observation_space, action_space, lr_schedule, *args, obs_signs=None,
-                 act_signs=ACTION_SIGNS, **kwargs):
+    def __init__(
+        self,
+        observation_space,
+        action_space,
+        lr_schedule,
+        *args,
+        obs_signs=None,
+        act_signs=ACTION_SIGNS,
+        **kwargs,
+    ):
         super().__init__(observation_space, action_space, lr_schedule, *args, **kwargs)
         if obs_signs is None and not self._signs_later:
             raise ValueError("MirrorMlpPolicy needs obs_signs, one per observation")
@@ -96,8 +136,7 @@ class MirrorActorCriticPolicy(ActorCriticPolicy):
 
     def set_obs_signs(self, obs_signs) -> None:
         """The mirror's sign of each observation (-1 or 1)."""
-        self.obs_signs = _signs(obs_signs, int(np.prod(self.observation_space.shape)),
-                                "obs_signs")
+        self.obs_signs = _signs(obs_signs, int(np.prod(self.observation_space.shape)), "obs_signs")
         self._mo = th.tensor(self.obs_signs, dtype=th.float32)
 
     def _get_constructor_parameters(self) -> dict:
@@ -107,11 +146,13 @@ class MirrorActorCriticPolicy(ActorCriticPolicy):
 
     def _mean_and_value(self, obs):
         if self._mo is None:
-            raise RuntimeError("MirrorMlpPolicy has no obs_signs yet: give them to the "
-                               "constructor, or train with MirrorCallback (it reads them off "
-                               "the task at the start of training)")
+            raise RuntimeError(
+                "MirrorMlpPolicy has no obs_signs yet: give them to the "
+                "constructor, or train with MirrorCallback (it reads them off "
+                "the task at the start of training)"
+            )
         n = obs.shape[0]
-        x = self.extract_features(obs)                     # flattened, as float
+        x = self.extract_features(obs)  # flattened, as float
         both = th.cat([x, x * self._mo.to(x.device)], dim=0)
         latent_pi, latent_vf = self.mlp_extractor(both)
         mean, value = self.action_net(latent_pi), self.value_net(latent_vf)
@@ -164,12 +205,13 @@ class MirrorCallback(BaseCallback):
         signs = obs_signs(names)
         policy = self.model.policy
         if not isinstance(policy, MirrorActorCriticPolicy):
-            raise TypeError(f"MirrorCallback needs a MirrorMlpPolicy, got "
-                            f"{type(policy).__name__}")
+            raise TypeError(f"MirrorCallback needs a MirrorMlpPolicy, got {type(policy).__name__}")
         n_obs = int(np.prod(policy.observation_space.shape))
         if n_obs % len(signs):
-            raise ValueError(f"the policy sees {n_obs} numbers, not a stack of the task's "
-                             f"{len(signs)} observations {names}")
+            raise ValueError(
+                f"the policy sees {n_obs} numbers, not a stack of the task's "
+                f"{len(signs)} observations {names}"
+            )
         if policy.obs_signs is None:
             policy.set_obs_signs(signs * (n_obs // len(signs)))
             # The model saves (and load rebuilds the policy from) its policy_kwargs.

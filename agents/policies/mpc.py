@@ -43,11 +43,11 @@ __all__ = ["MPCPolicy", "HORIZON_STEPS", "HEADING_SCALE"]
 
 _I = {n: i for i, n in enumerate(OBS_NAMES)}
 _LAM = KERNEL_INDEX["lam"]
-#: Prediction horizon in control steps (0.02 s each): 1.2 s. ``python -m cpa_gym_agents mpc-tuning
-#: --max-roll 20`` at 0.56 m/s (2-core AMD EPYC, 2026-12-17, three other jobs running): from an initial roll
-#: alone, 20 steps recover nothing into the box at 3 s, 40 steps 15.94 deg, 60 steps 16.56 deg
-#: (the optimum alpha* lies in [16.52, 16.88]), at 86 / 182 / 231 ms per solve; measured before
-#: the heading was predicted.
+# : Prediction horizon in control steps (0.02 s each): 1.2 s. ``python -m cpa_gym_agents mpc-tuning
+# : --max-roll 20`` at 0.56 m/s (2-core AMD EPYC, 2026-12-17, three other jobs running): from an
+# initial roll : alone, 20 steps recover nothing into the box at 3 s, 40 steps 15.94 deg, 60 steps
+# 16.56 deg : (the optimum alpha* lies in [16.52, 16.88]), at 86 / 182 / 231 ms per solve; measured
+# before : the heading was predicted.
 HORIZON_STEPS = 60
 #: Bryson scales: roll, steer (rad), their rates (rad/s), speed error (m/s); torques (N m).
 STATE_SCALE = (math.radians(5.0), math.radians(10.0), 1.0, 2.0, 0.1)
@@ -65,26 +65,49 @@ class MPCPolicy(SB3Predict):
 
     name = "mpc"
 
-    def __init__(self, bike, max_steer_torque, max_wheel_torque, dt, max_roll, min_margin,
-                 horizon_steps: int = HORIZON_STEPS, method: str = "rk4", max_iter: int = 30,
-                 heading: bool = True, observes_heading: bool = False,
-                 heading_scale: float = HEADING_SCALE):
+    def __init__(
+        self,
+        bike,
+        max_steer_torque,
+        max_wheel_torque,
+        dt,
+        max_roll,
+        min_margin,
+        horizon_steps: int = HORIZON_STEPS,
+        method: str = "rk4",
+        max_iter: int = 30,
+        heading: bool = True,
+        observes_heading: bool = False,
+        heading_scale: float = HEADING_SCALE,
+    ):
 
         self.max_t = np.array([max_steer_torque, max_wheel_torque], dtype=np.float64)
         R, r = bike.params.R, bike.params.r
         self.rim = (R, r)
         tb = tableau(method)
-        x_w = [1.0 / s ** 2 for s in STATE_SCALE]
-        x_w[4] = 1.0 / (STATE_SCALE[4] / (R + r)) ** 2      # speed error in chi_dot units
-        u_w = [1.0 / s ** 2 for s in TORQUE_SCALE]
+        x_w = [1.0 / s**2 for s in STATE_SCALE]
+        x_w[4] = 1.0 / (STATE_SCALE[4] / (R + r)) ** 2  # speed error in chi_dot units
+        u_w = [1.0 / s**2 for s in TORQUE_SCALE]
         n = int(horizon_steps)
         self.heading, self.observes_heading = bool(heading), bool(observes_heading)
         self.yaw_integral = YawIntegral(dt)
-        self.sh = LiftedShooting(bike.p, dt, tb.A, tb.b, n, u_w, x_weight=x_w, rim=self.rim,
-                                 ipopt_options={"ipopt.max_iter": int(max_iter),
-                                                "ipopt.tol": 1e-6,
-                                                "ipopt.constr_viol_tol": 1e-8},
-                                 heading=self.heading, heading_weight=1.0 / heading_scale ** 2)
+        self.sh = LiftedShooting(
+            bike.p,
+            dt,
+            tb.A,
+            tb.b,
+            n,
+            u_w,
+            x_weight=x_w,
+            rim=self.rim,
+            ipopt_options={
+                "ipopt.max_iter": int(max_iter),
+                "ipopt.tol": 1e-6,
+                "ipopt.constr_viol_tol": 1e-8,
+            },
+            heading=self.heading,
+            heading_weight=1.0 / heading_scale**2,
+        )
         steer = steer_limit(math.sin(bike.p[_LAM]), max_roll, min_margin)
         self.lbx, self.ubx = self.sh.variable_bounds(max_roll, steer, self.max_t)
         self.lbg, self.ubg = self.sh.constraint_bounds(min_margin)
@@ -97,8 +120,15 @@ class MPCPolicy(SB3Predict):
         t = task_info(env)
         cfg = getattr(env, "unwrapped", env).cfg
         kw.setdefault("observes_heading", t.heading_task)
-        return cls(t.bike, t.max_steer_torque, t.max_wheel_torque, t.dt, float(cfg.max_roll),
-                   float(cfg.min_margin), **kw)
+        return cls(
+            t.bike,
+            t.max_steer_torque,
+            t.max_wheel_torque,
+            t.dt,
+            float(cfg.max_roll),
+            float(cfg.min_margin),
+            **kw,
+        )
 
     def reset(self, n_envs: int) -> None:
         """Forget the warm starts and heading integrals of ``n_envs`` episodes."""
@@ -113,8 +143,13 @@ class MPCPolicy(SB3Predict):
         if L.heading:
             Th, Y = L.unpack_heading(w)
             extra = (np.r_[Th[1:], Th[-1]], np.r_[Y[S:], Y[-S:]])
-        return L.pack(np.vstack([X[1:], X[-1:]]), np.vstack([U[1:], U[-1:]]),
-                      np.vstack([Z[S:], Z[-S:]]), np.vstack([A[S:], A[-S:]]), *extra)
+        return L.pack(
+            np.vstack([X[1:], X[-1:]]),
+            np.vstack([U[1:], U[-1:]]),
+            np.vstack([Z[S:], Z[-S:]]),
+            np.vstack([A[S:], A[-S:]]),
+            *extra,
+        )
 
     def _cold(self, x, heading_error):
         X = np.repeat(x[None, :], self.sh.n + 1, axis=0)
@@ -131,8 +166,7 @@ class MPCPolicy(SB3Predict):
         if self.heading:
             p = np.r_[p, heading_error, 0.0]
         t = time.perf_counter()
-        sol = self.sh.solver(x0=w0, p=p, lbx=self.lbx,
-                             ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
+        sol = self.sh.solver(x0=w0, p=p, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
         self.seconds += time.perf_counter() - t
         self.solves += 1
         if not self.sh.solver.stats()["success"]:
@@ -146,21 +180,28 @@ class MPCPolicy(SB3Predict):
         n = obs.shape[0]
         if len(self.warm) != n:
             self.reset(n)
-        start = (np.zeros(n, bool) if episode_start is None
-                 else np.asarray(episode_start, bool).reshape(n))
+        start = (
+            np.zeros(n, bool)
+            if episode_start is None
+            else np.asarray(episode_start, bool).reshape(n)
+        )
         R, r = self.rim
         out = np.zeros((n, 2))
         e_h = np.zeros(n)
         if self.heading:
-            e_h = (obs[:, _I["heading_error"]] if self.observes_heading
-                   else self.yaw_integral(obs, start))
+            e_h = (
+                obs[:, _I["heading_error"]]
+                if self.observes_heading
+                else self.yaw_integral(obs, start)
+            )
         for i in range(n):
             if start[i]:
                 self.warm[i] = None
             roll = obs[i, _I["roll"]]
             chi = obs[i, _I["speed"]] / (R + r * math.cos(roll))
-            x = np.array([roll, obs[i, _I["steer"]], obs[i, _I["roll_rate"]],
-                          obs[i, _I["steer_rate"]], chi])
+            x = np.array(
+                [roll, obs[i, _I["steer"]], obs[i, _I["roll_rate"]], obs[i, _I["steer_rate"]], chi]
+            )
             chi_ref = obs[i, _I["target_speed"]] / (R + r)
             T, self.warm[i] = self.solve(x, chi_ref, self.warm[i], float(e_h[i]))
             out[i] = T / self.max_t

@@ -14,13 +14,22 @@ from .baselines import LQRPolicy, PassivePolicy, PathLQRPolicy, nominal_lqr
 from .loading import PRETRAINED_DIR, load_policy
 from .mpc import MPCPolicy
 
-__all__ = ["BASELINES", "BALANCE_BASELINES", "make_baseline", "make_policy", "policy_name", "policy_task"]
+__all__ = [
+    "BASELINES",
+    "BALANCE_BASELINES",
+    "make_baseline",
+    "make_policy",
+    "policy_name",
+    "policy_task",
+]
 
-_FACTORIES = {PassivePolicy.name: lambda env: PassivePolicy(),
-              LQRPolicy.name: LQRPolicy.from_env,
-              "lqr-nominal": nominal_lqr,
-              PathLQRPolicy.name: PathLQRPolicy.from_env,
-              "mpc": MPCPolicy.from_env}
+_FACTORIES = {
+    PassivePolicy.name: lambda env: PassivePolicy(),
+    LQRPolicy.name: LQRPolicy.from_env,
+    "lqr-nominal": nominal_lqr,
+    PathLQRPolicy.name: PathLQRPolicy.from_env,
+    "mpc": MPCPolicy.from_env,
+}
 
 #: The baseline controllers, by the name the CLIs and reports use.
 BASELINES = tuple(_FACTORIES)
@@ -68,7 +77,7 @@ def policy_name(spec, policy, taken) -> str:
     """The name a report gives the policy ``spec``: the baseline's, a shipped policy's folder
     (relative to ``PRETRAINED_DIR``), else the policy's own; ``spec`` itself if ``taken``."""
     name = spec if spec in BASELINES else getattr(policy, "name", "trained")
-    try:                                  # a shipped policy goes by its folder's name
+    try:  # a shipped policy goes by its folder's name
         rel = Path(spec).resolve().relative_to(PRETRAINED_DIR.resolve())
         name = rel.as_posix()
     except (ValueError, OSError):

@@ -24,8 +24,14 @@ from ..task_ids import EVALUATE_ENV_ID
 from ..tasks import make_vec_env, task_info
 from .metrics import episode_result
 
-__all__ = ["evaluate", "policy_env_kwargs", "episode_jobs", "trajectories", "StepProgress",
-           "DEFAULT_BATCH"]
+__all__ = [
+    "evaluate",
+    "policy_env_kwargs",
+    "episode_jobs",
+    "trajectories",
+    "StepProgress",
+    "DEFAULT_BATCH",
+]
 
 DEFAULT_BATCH = 500
 
@@ -36,9 +42,11 @@ def policy_env_kwargs(policy, env_kwargs: dict | None) -> dict:
     kw = dict(env_kwargs or {})
     for k, v in (getattr(policy, "env_kwargs", None) or {}).items():
         if k in kw and kw[k] != v:
-            raise ValueError(f"policy {getattr(policy, 'name', policy)!r} needs the env "
-                             f"keyword {k}={v!r} (what it was trained to observe), but the "
-                             f"env keywords say {k}={kw[k]!r}")
+            raise ValueError(
+                f"policy {getattr(policy, 'name', policy)!r} needs the env "
+                f"keyword {k}={v!r} (what it was trained to observe), but the "
+                f"env keywords say {k}={kw[k]!r}"
+            )
         kw[k] = v
     return kw
 
@@ -69,8 +77,17 @@ class StepProgress:
             from tqdm.auto import tqdm
 
             # disable=None: no bar when stderr is not a terminal (logs, CI, captured output)
-            self.bar = tqdm(total=total, desc=desc, unit="step", unit_scale=True, delay=2.0,
-                            file=sys.stderr, dynamic_ncols=True, leave=False, disable=None)
+            self.bar = tqdm(
+                total=total,
+                desc=desc,
+                unit="step",
+                unit_scale=True,
+                delay=2.0,
+                file=sys.stderr,
+                dynamic_ncols=True,
+                leave=False,
+                disable=None,
+            )
         else:
             self.bar = progress or None
 
@@ -85,9 +102,19 @@ class StepProgress:
             self.bar.close()
 
 
-def evaluate(policy, episodes: int, seed: int = 0, env_kwargs: dict | None = None,
-             speeds=None, *, env_id: str | None = None, options: dict | None = None,
-             batch: int = DEFAULT_BATCH, progress=False, desc: str | None = None) -> list[dict]:
+def evaluate(
+    policy,
+    episodes: int,
+    seed: int = 0,
+    env_kwargs: dict | None = None,
+    speeds=None,
+    *,
+    env_id: str | None = None,
+    options: dict | None = None,
+    batch: int = DEFAULT_BATCH,
+    progress=False,
+    desc: str | None = None,
+) -> list[dict]:
     """Run ``episodes`` episodes (per target speed when ``speeds`` is given) of ``policy`` on
     ``env_id`` with ``env_kwargs``; one result dict per episode (see ``episode_result``).
 
@@ -114,8 +141,9 @@ def evaluate(policy, episodes: int, seed: int = 0, env_kwargs: dict | None = Non
     try:
         with _one_torch_thread():
             for start in range(0, len(jobs), batch):
-                results += _run_batch(policy, jobs[start:start + batch], env_id, env_kwargs,
-                                      options, bar)
+                results += _run_batch(
+                    policy, jobs[start : start + batch], env_id, env_kwargs, options, bar
+                )
     finally:
         bar.close()
     return results
@@ -126,7 +154,7 @@ def _one_torch_thread():
     """A policy network of this size on a few hundred rows is 25x faster on one thread than
     on two busy cores (thread hand-offs dominate), and training uses one thread too, so
     evaluation does not depend on the core count."""
-    torch = sys.modules.get("torch")     # only if a policy brought it in
+    torch = sys.modules.get("torch")  # only if a policy brought it in
     if torch is None:
         yield
         return
@@ -166,8 +194,11 @@ def _run_batch(policy, jobs, env_id, env_kwargs, options, bar) -> list[dict]:
         obs, _, _, _, info = venv.step(act)
         roll[alive, t] = info["state"][alive, ALPHA]
         speed[alive, t] = info["speed"][alive]
-        heading[alive, t] = (info["heading_error"][alive] if commanded else
-                             wrap_angle(info["heading"][alive] - heading0[alive]))
+        heading[alive, t] = (
+            info["heading_error"][alive]
+            if commanded
+            else wrap_angle(info["heading"][alive] - heading0[alive])
+        )
         actions[alive, t] = act[alive]
         t += 1
         if "_reason" in info:
@@ -179,32 +210,44 @@ def _run_batch(policy, jobs, env_id, env_kwargs, options, bar) -> list[dict]:
         bar.update(n)
     venv.close()
     bar.update(n * (cap - t))
-    return [episode_result(s, targets[i], roll[i, :steps[i]], speed[i, :steps[i]],
-                           actions[i, :steps[i]], reasons[i], task, heading[i, :steps[i]])
-            for i, (s, _) in enumerate(jobs)]
+    return [
+        episode_result(
+            s,
+            targets[i],
+            roll[i, : steps[i]],
+            speed[i, : steps[i]],
+            actions[i, : steps[i]],
+            reasons[i],
+            task,
+            heading[i, : steps[i]],
+        )
+        for i, (s, _) in enumerate(jobs)
+    ]
 
 
-def trajectories(policy, speeds, seed: int = 0, env_id: str = EVALUATE_ENV_ID,
-                 env_kwargs=None, options=None) -> list[dict]:
+def trajectories(
+    policy, speeds, seed: int = 0, env_id: str = EVALUATE_ENV_ID, env_kwargs=None, options=None
+) -> list[dict]:
     """One episode of ``policy`` per target speed (seed ``seed + i``): the rear contact's
     (x, y) per step (m), the commanded heading (rad) and how the episode ended."""
     out = []
     kw = policy_env_kwargs(policy, env_kwargs)
     for i, v in enumerate(speeds):
         venv = make_vec_env(env_id, 1, kw)
-        obs, info = venv.reset(seed=seed + i, options={**(options or {}),
-                                                        "target_speed": float(v)})
+        obs, info = venv.reset(seed=seed + i, options={**(options or {}), "target_speed": float(v)})
         policy.reset(1)
         xy, reason, t = [np.asarray(info["position"][0], float)], "", 0
         head = float(np.asarray(info.get("target_heading", info["heading"]))[0])
         while not reason:
             obs, _, term, trunc, info = venv.step(
-                np.asarray(policy.act(obs, episode_start=np.array([t == 0])), np.float32))
+                np.asarray(policy.act(obs, episode_start=np.array([t == 0])), np.float32)
+            )
             xy.append(np.asarray(info["position"][0], float))
             t += 1
             if term[0] or trunc[0]:
                 reason = str(info["reason"][0])
         venv.close()
-        out.append(dict(speed=float(v), xy=np.array(xy), reason=reason, heading=head,
-                        seed=seed + i))
+        out.append(
+            dict(speed=float(v), xy=np.array(xy), reason=reason, heading=head, seed=seed + i)
+        )
     return out

@@ -44,17 +44,24 @@ import numpy as np
 
 from ..tasks import TaskInfo
 
-__all__ = ["BALANCE_WINDOW", "BALANCE_MAX_RMS_ROLL_DEG", "BALANCE_SPEED_TOL",
-           "BALANCE_MAX_RMS_HEADING_DEG", "episode_result", "summarize"]
+__all__ = [
+    "BALANCE_WINDOW",
+    "BALANCE_MAX_RMS_ROLL_DEG",
+    "BALANCE_SPEED_TOL",
+    "BALANCE_MAX_RMS_HEADING_DEG",
+    "episode_result",
+    "summarize",
+]
 
-BALANCE_WINDOW = 2.0              # s, the end of the episode that is judged
-BALANCE_MAX_RMS_ROLL_DEG = 2.0    # degrees, RMS roll over that window
-BALANCE_SPEED_TOL = 0.05          # relative error of the mean speed over that window
+BALANCE_WINDOW = 2.0  # s, the end of the episode that is judged
+BALANCE_MAX_RMS_ROLL_DEG = 2.0  # degrees, RMS roll over that window
+BALANCE_SPEED_TOL = 0.05  # relative error of the mean speed over that window
 BALANCE_MAX_RMS_HEADING_DEG = 5.0  # degrees, RMS heading error over that window
 
 
-def episode_result(seed: int, target: float, roll, speed, actions, reason: str,
-                   task: TaskInfo, heading_error=None) -> dict:
+def episode_result(
+    seed: int, target: float, roll, speed, actions, reason: str, task: TaskInfo, heading_error=None
+) -> dict:
     """The measures of one episode from its per-step roll (rad), speed (m/s), actions
     (steps x 2, as sent) and heading error (rad, wrapped to (-pi, pi]: against the commanded
     heading, or the heading at reset), all of the steps the episode ran. Without
@@ -65,50 +72,77 @@ def episode_result(seed: int, target: float, roll, speed, actions, reason: str,
     w = min(n, max(1, int(round(BALANCE_WINDOW / task.dt))))
     a = np.clip(np.asarray(actions, np.float64).reshape(n, 2), -1.0, 1.0)
     survived = reason == "time_limit"
-    final_rms = math.degrees(math.sqrt(float(np.mean(roll[n - w:] ** 2)))) if n else math.nan
-    final_v = float(np.mean(speed[n - w:])) if n else math.nan
+    final_rms = math.degrees(math.sqrt(float(np.mean(roll[n - w :] ** 2)))) if n else math.nan
+    final_v = float(np.mean(speed[n - w :])) if n else math.nan
     heading_rms = math.nan
     if heading_error is not None:
         he = np.asarray(heading_error, np.float64)
         if he.shape != (n,):
-            raise ValueError(f"heading_error must have one value per step ({n}), got shape "
-                             f"{he.shape}")
-        heading_rms = math.degrees(math.sqrt(float(np.mean(he[n - w:] ** 2)))) if n \
-            else math.nan
+            raise ValueError(
+                f"heading_error must have one value per step ({n}), got shape {he.shape}"
+            )
+        heading_rms = math.degrees(math.sqrt(float(np.mean(he[n - w :] ** 2)))) if n else math.nan
     heading_ok = heading_error is None or heading_rms <= BALANCE_MAX_RMS_HEADING_DEG
-    upright = bool(survived and final_rms <= BALANCE_MAX_RMS_ROLL_DEG
-                   and abs(final_v - target) <= BALANCE_SPEED_TOL * target)
+    upright = bool(
+        survived
+        and final_rms <= BALANCE_MAX_RMS_ROLL_DEG
+        and abs(final_v - target) <= BALANCE_SPEED_TOL * target
+    )
     balanced = upright and heading_ok
-    rms = (lambda x: math.sqrt(float(np.mean(x ** 2))) if n else math.nan)
-    return dict(seed=int(seed), target_speed=float(target), success=balanced,
-                upright=upright, survived=bool(survived), reason=reason, time_upright=n * task.dt,
-                rms_roll_deg=math.degrees(rms(roll)), final_rms_roll_deg=final_rms,
-                heading_rms_deg=heading_rms,
-                mean_speed=float(np.mean(speed)) if n else math.nan, final_mean_speed=final_v,
-                max_speed=float(np.max(speed)) if n else math.nan,
-                rms_steer_torque=rms(a[:, 0]) * task.max_steer_torque,
-                rms_wheel_torque=rms(a[:, 1]) * task.max_wheel_torque,
-                weave_speed=task.weave_speed)
+
+    def rms(x):
+        return math.sqrt(float(np.mean(x**2))) if n else math.nan
+
+    return dict(
+        seed=int(seed),
+        target_speed=float(target),
+        success=balanced,
+        upright=upright,
+        survived=bool(survived),
+        reason=reason,
+        time_upright=n * task.dt,
+        rms_roll_deg=math.degrees(rms(roll)),
+        final_rms_roll_deg=final_rms,
+        heading_rms_deg=heading_rms,
+        mean_speed=float(np.mean(speed)) if n else math.nan,
+        final_mean_speed=final_v,
+        max_speed=float(np.max(speed)) if n else math.nan,
+        rms_steer_torque=rms(a[:, 0]) * task.max_steer_torque,
+        rms_wheel_torque=rms(a[:, 1]) * task.max_wheel_torque,
+        weave_speed=task.weave_speed,
+    )
 
 
 def summarize(results: list[dict]) -> dict:
     """Means over episodes, overall and per target speed: ``success`` (balanced),
     ``upright`` and ``survival`` are fractions in [0, 1]."""
+
     def agg(rs):
-        m = (lambda k: float(np.mean([r[k] for r in rs])))
-        return dict(episodes=len(rs), success=m("success"),
-                    upright=float(np.mean([r.get("upright", math.nan) for r in rs])),
-                    survival=m("survived"),
-                    time_upright=m("time_upright"), rms_roll_deg=m("rms_roll_deg"),
-                    final_rms_roll_deg=float(np.mean([r["final_rms_roll_deg"] for r in rs
-                                                      if r["survived"]] or [math.nan])),
-                    heading_rms_deg=float(np.mean([r.get("heading_rms_deg", math.nan)
-                                                   for r in rs if r["survived"]]
-                                                  or [math.nan])),
-                    rms_steer_torque=m("rms_steer_torque"),
-                    rms_wheel_torque=m("rms_wheel_torque"))
+        def m(k):
+            return float(np.mean([r[k] for r in rs]))
+
+        return dict(
+            episodes=len(rs),
+            success=m("success"),
+            upright=float(np.mean([r.get("upright", math.nan) for r in rs])),
+            survival=m("survived"),
+            time_upright=m("time_upright"),
+            rms_roll_deg=m("rms_roll_deg"),
+            final_rms_roll_deg=float(
+                np.mean([r["final_rms_roll_deg"] for r in rs if r["survived"]] or [math.nan])
+            ),
+            heading_rms_deg=float(
+                np.mean(
+                    [r.get("heading_rms_deg", math.nan) for r in rs if r["survived"]] or [math.nan]
+                )
+            ),
+            rms_steer_torque=m("rms_steer_torque"),
+            rms_wheel_torque=m("rms_wheel_torque"),
+        )
+
     by_speed = {}
     for r in results:
         by_speed.setdefault(round(r["target_speed"], 6), []).append(r)
-    return dict(overall=agg(results),
-                by_speed={str(k): agg(v) for k, v in sorted(by_speed.items())})
+    return dict(
+        overall=agg(results), by_speed={str(k): agg(v) for k, v in sorted(by_speed.items())}
+    )

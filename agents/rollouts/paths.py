@@ -50,27 +50,46 @@ class PathResult:
     def summary(self) -> dict:
         """Means over the episodes (max for the max lateral error), as the tables print."""
         done = np.array([r == FINISHED for r in self.reasons])
-        return {"course": self.course, "speed": self.speed, "episodes": self.episodes,
-                "completion": self.completion,
-                "rms_lateral_m": float(np.mean(self.rms_lateral)),
-                "max_lateral_m": float(np.max(self.max_lateral)),
-                "rms_heading_deg": float(np.degrees(np.mean(self.rms_heading))),
-                "time_s": float(np.mean(self.time[done])) if done.any() else math.nan,
-                "reasons": {r: self.reasons.count(r) for r in sorted(set(self.reasons))}}
+        return {
+            "course": self.course,
+            "speed": self.speed,
+            "episodes": self.episodes,
+            "completion": self.completion,
+            "rms_lateral_m": float(np.mean(self.rms_lateral)),
+            "max_lateral_m": float(np.max(self.max_lateral)),
+            "rms_heading_deg": float(np.degrees(np.mean(self.rms_heading))),
+            "time_s": float(np.mean(self.time[done])) if done.any() else math.nan,
+            "reasons": {r: self.reasons.count(r) for r in sorted(set(self.reasons))},
+        }
 
 
-def evaluate_path(policy, course: str, speed: float, episodes: int, seed: int,
-                  env_kwargs: dict | None = None, trace: bool = False,
-                  options: dict | None = None) -> PathResult:
+def evaluate_path(
+    policy,
+    course: str,
+    speed: float,
+    episodes: int,
+    seed: int,
+    env_kwargs: dict | None = None,
+    trace: bool = False,
+    options: dict | None = None,
+) -> PathResult:
     """``episodes`` episodes of ``policy`` on ``course`` at target ``speed`` (m/s), episode
     j seeded ``seed + j``; the errors are averaged over each whole episode."""
-    return evaluate_paths(policy, [course], [speed], episodes, seed, env_kwargs, trace,
-                          options)[(course, float(speed))]
+    return evaluate_paths(policy, [course], [speed], episodes, seed, env_kwargs, trace, options)[
+        (course, float(speed))
+    ]
 
 
-def evaluate_paths(policy, courses, speeds, episodes: int, seed: int,
-                   env_kwargs: dict | None = None, trace: bool = False,
-                   options: dict | None = None) -> dict:
+def evaluate_paths(
+    policy,
+    courses,
+    speeds,
+    episodes: int,
+    seed: int,
+    env_kwargs: dict | None = None,
+    trace: bool = False,
+    options: dict | None = None,
+) -> dict:
     """``evaluate_path`` for every course and speed, as one batch in one vector env (one
     compiled call and one policy call per step for all of them): {(course, speed):
     PathResult}. Episode j of every cell is seeded ``seed + j``. The environment gets the
@@ -85,9 +104,10 @@ def evaluate_paths(policy, courses, speeds, episodes: int, seed: int,
     env = make_vec_env(PATH_ENV_ID, n, env_kwargs)
     try:
         with _one_torch_thread():
-            obs, info = env.reset(seed=seeds, options={**(options or {}),
-                                                       "target_speed": row_speed,
-                                                       "course": row_course})
+            obs, info = env.reset(
+                seed=seeds,
+                options={**(options or {}), "target_speed": row_speed, "course": row_course},
+            )
             out = _ride_batch(policy, env, obs, n, trace)
     finally:
         env.close()
@@ -95,9 +115,16 @@ def evaluate_paths(policy, courses, speeds, episodes: int, seed: int,
     results = {}
     for k, (c, v) in enumerate(cells):
         sl = slice(k * episodes, (k + 1) * episodes)
-        results[(c, v)] = PathResult(c, v, reasons[sl], rms_lat[sl], max_lat[sl],
-                                     rms_head[sl], t_end[sl],
-                                     paths[sl] if trace else None)
+        results[(c, v)] = PathResult(
+            c,
+            v,
+            reasons[sl],
+            rms_lat[sl],
+            max_lat[sl],
+            rms_head[sl],
+            t_end[sl],
+            paths[sl] if trace else None,
+        )
     return results
 
 
@@ -130,5 +157,11 @@ def _ride_batch(policy, env, obs, n, trace):
             reasons[i] = str(info["reason"][i])
             t_end[i] = float(info["time"][i])
         live &= ~ended
-    return (reasons, np.sqrt(sum_lat2 / steps), max_lat, np.sqrt(sum_head2 / steps), t_end,
-            [np.array(p) for p in paths] if trace else None)
+    return (
+        reasons,
+        np.sqrt(sum_lat2 / steps),
+        max_lat,
+        np.sqrt(sum_head2 / steps),
+        t_end,
+        [np.array(p) for p in paths] if trace else None,
+    )

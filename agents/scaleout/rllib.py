@@ -1,8 +1,9 @@
 """RLlib's PPO on a CPA bicycle task, through the task's native vector env, exported as a policy
 that ``cpa_gym_agents.evaluation.evaluate`` / ``load_policy`` read like any other run directory.
 
-    python -m cpa_gym_agents rllib-ppo                                  # CPABicycle-v0, defaults below
-    python -m cpa_gym_agents rllib-ppo --iterations 50 --num-env-runners 1 --out runs/rllib-ppo-seed0
+    python -m cpa_gym_agents rllib-ppo                    # CPABicycle-v0, defaults below
+    python -m cpa_gym_agents rllib-ppo --iterations 50 --num-env-runners 1 \
+        --out runs/rllib-ppo-seed0
     python -m cpa_gym_agents evaluate --policy runs/rllib-ppo-seed0 --episodes 500 --seed 7000000
 
 Sampling: each EnvRunner builds ``gymnasium.make_vec("cpa_gym:CPABicycle-v0", num_envs=N,
@@ -21,8 +22,8 @@ SB3 ``PPO`` ``MlpPolicy`` of the same shape, and the filter's running mean / std
 
     OUT/model.zip + vecnormalize.pkl   the exported policy as SB3 files (pickles)
     OUT/policy.json + policy.npz + normalize.npz
-                                       the same in the safe format (cpa_gym_agents.policies.export), which
-                                       load_policy / cpa_gym_agents.evaluation.evaluate read
+                                       the same in the safe format (cpa_gym_agents.policies.export),
+                                       which load_policy / cpa_gym_agents.evaluation.evaluate read
     OUT/meta.json                      how it was made (algo "ppo", source "rllib")
     OUT/rllib_checkpoint/              RLlib's own checkpoint (Algorithm.from_checkpoint)
     OUT/eval.json, success_vs_speed.png  the final evaluation (as train.py writes them)
@@ -57,12 +58,24 @@ from .ray_cluster import init_ray
 __all__ = ["build_config", "train", "export", "export_check", "main"]
 
 
-
-def build_config(env_id: str = SCALEOUT_ENV_ID, *, seed: int = 0, num_envs: int = 16,
-                 num_env_runners: int = 0, rollout_fragment_length: int = 256,
-                 train_batch: int | None = None, minibatch: int = 1024, epochs: int = 10,
-                 lr: float = 3e-4, gamma: float = 0.99, lam: float = 0.95, clip: float = 0.2,
-                 hidden=(64, 64), obs_filter: bool = True, env_kwargs: dict | None = None):
+def build_config(
+    env_id: str = SCALEOUT_ENV_ID,
+    *,
+    seed: int = 0,
+    num_envs: int = 16,
+    num_env_runners: int = 0,
+    rollout_fragment_length: int = 256,
+    train_batch: int | None = None,
+    minibatch: int = 1024,
+    epochs: int = 10,
+    lr: float = 3e-4,
+    gamma: float = 0.99,
+    lam: float = 0.95,
+    clip: float = 0.2,
+    hidden=(64, 64),
+    obs_filter: bool = True,
+    env_kwargs: dict | None = None,
+):
     """The PPOConfig; the defaults mirror ``agents/configs/ppo.yaml`` (16 envs x 256 steps a
     rollout, minibatch 1024, 10 epochs, 64x64 tanh networks)."""
     from ray.rllib.algorithms.ppo import PPOConfig
@@ -70,30 +83,45 @@ def build_config(env_id: str = SCALEOUT_ENV_ID, *, seed: int = 0, num_envs: int 
 
     if train_batch is None:
         train_batch = num_envs * rollout_fragment_length * max(num_env_runners, 1)
-    runners = dict(num_env_runners=num_env_runners, num_envs_per_env_runner=num_envs,
-                   gym_env_vectorize_mode="vector_entry_point",
-                   rollout_fragment_length=rollout_fragment_length,
-                   num_cpus_per_env_runner=1)
+    runners = dict(
+        num_env_runners=num_env_runners,
+        num_envs_per_env_runner=num_envs,
+        gym_env_vectorize_mode="vector_entry_point",
+        rollout_fragment_length=rollout_fragment_length,
+        num_cpus_per_env_runner=1,
+    )
     if obs_filter:
         from ray.rllib.connectors.env_to_module import MeanStdFilter
 
-        runners["env_to_module_connector"] = (
-            lambda env, spaces=None, device=None: MeanStdFilter(clip_by_value=10.0))
-    return (PPOConfig()
-            .environment(f"cpa_gym:{env_id}", env_config=dict(env_kwargs or {}))
-            .env_runners(**runners)
-            .learners(num_learners=0)
-            .training(train_batch_size_per_learner=train_batch, minibatch_size=minibatch,
-                      num_epochs=epochs, lr=lr, gamma=gamma, lambda_=lam, clip_param=clip,
-                      vf_clip_param=math.inf)
-            .rl_module(model_config=DefaultModelConfig(
-                fcnet_hiddens=list(hidden), fcnet_activation="tanh", vf_share_layers=False))
-            .framework("torch")
-            .debugging(seed=seed, log_level="ERROR"))
+        runners["env_to_module_connector"] = lambda env, spaces=None, device=None: MeanStdFilter(
+            clip_by_value=10.0
+        )
+    return (
+        PPOConfig()
+        .environment(f"cpa_gym:{env_id}", env_config=dict(env_kwargs or {}))
+        .env_runners(**runners)
+        .learners(num_learners=0)
+        .training(
+            train_batch_size_per_learner=train_batch,
+            minibatch_size=minibatch,
+            num_epochs=epochs,
+            lr=lr,
+            gamma=gamma,
+            lambda_=lam,
+            clip_param=clip,
+            vf_clip_param=math.inf,
+        )
+        .rl_module(
+            model_config=DefaultModelConfig(
+                fcnet_hiddens=list(hidden), fcnet_activation="tanh", vf_share_layers=False
+            )
+        )
+        .framework("torch")
+        .debugging(seed=seed, log_level="ERROR")
+    )
 
 
-def train(config, iterations: int | None = None, timesteps: int | None = None,
-          log=print):
+def train(config, iterations: int | None = None, timesteps: int | None = None, log=print):
     """Build the algorithm and train it for ``iterations`` (or until ``timesteps`` env steps);
     returns (algorithm, list of per-iteration dicts: return, steps, seconds)."""
     import torch
@@ -107,13 +135,18 @@ def train(config, iterations: int | None = None, timesteps: int | None = None,
         r = algo.train()
         er = r.get("env_runners", {})
         steps = int(er.get("num_env_steps_sampled_lifetime", 0))
-        row = dict(iteration=it, episode_return_mean=float(er.get("episode_return_mean",
-                                                                  math.nan)),
-                   episode_len_mean=float(er.get("episode_len_mean", math.nan)),
-                   env_steps=steps, seconds=round(time.time() - t0, 2))
+        row = dict(
+            iteration=it,
+            episode_return_mean=float(er.get("episode_return_mean", math.nan)),
+            episode_len_mean=float(er.get("episode_len_mean", math.nan)),
+            env_steps=steps,
+            seconds=round(time.time() - t0, 2),
+        )
         history.append(row)
-        log(f"iter {it:4d}  env steps {steps:9d}  return {row['episode_return_mean']:9.2f}  "
-            f"len {row['episode_len_mean']:7.1f}  {row['seconds']:7.1f} s")
+        log(
+            f"iter {it:4d}  env steps {steps:9d}  return {row['episode_return_mean']:9.2f}  "
+            f"len {row['episode_len_mean']:7.1f}  {row['seconds']:7.1f} s"
+        )
         if iterations is not None and it >= iterations:
             break
         if timesteps is not None and steps >= timesteps:
@@ -132,18 +165,26 @@ def _obs_filter_stats(algo):
         if isinstance(c, MeanStdFilter) and c._filters:
             f = next(iter(c._filters.values()))
             rs = f.running_stats
-            return (np.asarray(rs.mean, np.float64), np.asarray(rs.std, np.float64),
-                    f.clip if f.clip else math.inf)
+            return (
+                np.asarray(rs.mean, np.float64),
+                np.asarray(rs.std, np.float64),
+                f.clip if f.clip else math.inf,
+            )
     return None
 
 
-def export(algo, out: Path, env_id: str, seed: int, meta: dict | None = None,
-           env_kwargs: dict | None = None) -> Path:
+def export(
+    algo,
+    out: Path,
+    env_id: str,
+    seed: int,
+    meta: dict | None = None,
+    env_kwargs: dict | None = None,
+) -> Path:
     """Write the deterministic policy of ``algo`` as an SB3 run directory at ``out``."""
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
-
 
     module = algo.get_module()
     actor = [m for m in module.encoder.actor_encoder.net.mlp if isinstance(m, torch.nn.Linear)]
@@ -153,7 +194,7 @@ def export(algo, out: Path, env_id: str, seed: int, meta: dict | None = None,
     n_act, n_obs = venv.action_space.shape[0], venv.observation_space.shape[0]
     vn = VecNormalize(venv, training=False, norm_obs=True, norm_reward=False)
     stats = _obs_filter_stats(algo)
-    if stats is None:                  # raw observations: identity statistics
+    if stats is None:  # raw observations: identity statistics
         mean, std, clip = np.zeros(n_obs), np.ones(n_obs) - 1e-8, math.inf
     else:
         mean, std, clip = stats
@@ -161,9 +202,14 @@ def export(algo, out: Path, env_id: str, seed: int, meta: dict | None = None,
     vn.obs_rms.mean = mean.astype(np.float64)
     vn.obs_rms.var = np.maximum((std + 1e-8) ** 2 - vn.epsilon, 0.0)
     vn.clip_obs = float(clip)
-    model = PPO("MlpPolicy", vn, seed=seed, device="cpu", verbose=0,
-                policy_kwargs=dict(net_arch=dict(pi=hidden, vf=hidden),
-                                   activation_fn=torch.nn.Tanh))
+    model = PPO(
+        "MlpPolicy",
+        vn,
+        seed=seed,
+        device="cpu",
+        verbose=0,
+        policy_kwargs=dict(net_arch=dict(pi=hidden, vf=hidden), activation_fn=torch.nn.Tanh),
+    )
     pol = model.policy
     sb3_actor = [m for m in pol.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
     with torch.no_grad():
@@ -180,13 +226,21 @@ def export(algo, out: Path, env_id: str, seed: int, meta: dict | None = None,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     save_model_and_stats(model, out / rundir.MODEL)
-    m = dict(meta or {}, algo="ppo", name="rllib-ppo", source="rllib", env_id=env_id,
-             env_kwargs=dict(env_kwargs or {}), seed=seed, obs_filter=stats is not None,
-             exported="actor MLP + mean of the Gaussian head; MeanStdFilter -> VecNormalize")
+    m = dict(
+        meta or {},
+        algo="ppo",
+        name="rllib-ppo",
+        source="rllib",
+        env_id=env_id,
+        env_kwargs=dict(env_kwargs or {}),
+        seed=seed,
+        obs_filter=stats is not None,
+        exported="actor MLP + mean of the Gaussian head; MeanStdFilter -> VecNormalize",
+    )
     rundir.atomic_write(out / rundir.META, lambda p: p.write_text(json.dumps(m, indent=2)))
     venv.close()
 
-    export_policy(out)      # what load_policy reads: no unpickling
+    export_policy(out)  # what load_policy reads: no unpickling
     return out
 
 
@@ -194,7 +248,6 @@ def export_check(algo, out: Path, obs) -> float:
     """Largest |difference| between the exported policy's actions and the RLModule's
     deterministic actions (its Gaussian mean, filtered observations, clipped) on ``obs``."""
     import torch
-
 
     obs = np.atleast_2d(np.asarray(obs, np.float32))
     stats = _obs_filter_stats(algo)
@@ -212,18 +265,22 @@ def export_check(algo, out: Path, obs) -> float:
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m cpa_gym_agents rllib-ppo",
-                                 description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(
+        prog="python -m cpa_gym_agents rllib-ppo", description=__doc__.split("\n\n")[0]
+    )
     ap.add_argument("--env", default=SCALEOUT_ENV_ID, metavar="ID")
     ap.add_argument("--env-kwargs", default="{}", metavar="JSON")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--iterations", type=int, help="training iterations (default: until "
-                    "--timesteps)")
-    ap.add_argument("--timesteps", type=int, default=600_000,
-                    help="env steps (ignored with --iterations)")
+    ap.add_argument(
+        "--iterations", type=int, help="training iterations (default: until --timesteps)"
+    )
+    ap.add_argument(
+        "--timesteps", type=int, default=600_000, help="env steps (ignored with --iterations)"
+    )
     ap.add_argument("--num-envs", type=int, default=16, help="sub-envs per EnvRunner")
-    ap.add_argument("--num-env-runners", type=int, default=0,
-                    help="remote EnvRunners (0: sample in the driver)")
+    ap.add_argument(
+        "--num-env-runners", type=int, default=0, help="remote EnvRunners (0: sample in the driver)"
+    )
     ap.add_argument("--rollout-fragment-length", type=int, default=256)
     ap.add_argument("--train-batch", type=int, help="default num_envs x fragment x runners")
     ap.add_argument("--minibatch", type=int, default=1024)
@@ -233,8 +290,12 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--num-cpus", type=int, default=2, help="CPUs of a local Ray")
     ap.add_argument("--out", type=Path)
     ap.add_argument("--overwrite", action="store_true")
-    ap.add_argument("--eval-episodes", type=int, default=200,
-                    help="episodes of the final evaluation (0 skips it)")
+    ap.add_argument(
+        "--eval-episodes",
+        type=int,
+        default=200,
+        help="episodes of the final evaluation (0 skips it)",
+    )
     ap.add_argument("--no-progress", action="store_true")
     return ap
 
@@ -247,12 +308,17 @@ def _checked_args(ap, a) -> tuple[dict, Path]:
     except argparse.ArgumentTypeError as e:
         ap.error(f"--env-kwargs: {e}")
     check_task(ap, a.env, env_kwargs).close()
-    for flag, v in (("--num-envs", a.num_envs), ("--epochs", a.epochs),
-                    ("--minibatch", a.minibatch), ("--timesteps", a.timesteps)):
+    for flag, v in (
+        ("--num-envs", a.num_envs),
+        ("--epochs", a.epochs),
+        ("--minibatch", a.minibatch),
+        ("--timesteps", a.timesteps),
+    ):
         if v < 1:
             ap.error(f"{flag} must be >= 1, got {v}")
-    out = a.out or Path("runs") / (f"rllib-ppo-seed{a.seed}" if a.env == SCALEOUT_ENV_ID
-                                   else f"{a.env}-rllib-ppo-seed{a.seed}")
+    out = a.out or Path("runs") / (
+        f"rllib-ppo-seed{a.seed}" if a.env == SCALEOUT_ENV_ID else f"{a.env}-rllib-ppo-seed{a.seed}"
+    )
     if not rundir.is_empty(out) and not a.overwrite:
         ap.error(f"--out: {out} already holds files; pass --overwrite to replace them")
     if a.overwrite and out.is_dir():
@@ -267,36 +333,63 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     env_kwargs, out = _checked_args(ap, a)
     init_ray(a.num_cpus)
-    cfg = build_config(a.env, seed=a.seed, num_envs=a.num_envs,
-                       num_env_runners=a.num_env_runners,
-                       rollout_fragment_length=a.rollout_fragment_length,
-                       train_batch=a.train_batch, minibatch=a.minibatch, epochs=a.epochs,
-                       lr=a.lr, obs_filter=not a.no_obs_filter, env_kwargs=env_kwargs)
+    cfg = build_config(
+        a.env,
+        seed=a.seed,
+        num_envs=a.num_envs,
+        num_env_runners=a.num_env_runners,
+        rollout_fragment_length=a.rollout_fragment_length,
+        train_batch=a.train_batch,
+        minibatch=a.minibatch,
+        epochs=a.epochs,
+        lr=a.lr,
+        obs_filter=not a.no_obs_filter,
+        env_kwargs=env_kwargs,
+    )
     t0 = time.time()
     algo, history = train(cfg, a.iterations, None if a.iterations else a.timesteps)
     seconds = time.time() - t0
-    meta = dict(command=" ".join(["python -m cpa_gym_agents rllib-ppo", *(argv or sys.argv[1:])]),
-                iterations=len(history), timesteps=history[-1]["env_steps"],
-                train_seconds=round(seconds, 1), history=history,
-                config=dict(num_envs=a.num_envs, num_env_runners=a.num_env_runners,
-                            rollout_fragment_length=a.rollout_fragment_length,
-                            train_batch=cfg.train_batch_size_per_learner,
-                            minibatch=a.minibatch, epochs=a.epochs, lr=a.lr,
-                            obs_filter=not a.no_obs_filter))
+    meta = dict(
+        command=" ".join(["python -m cpa_gym_agents rllib-ppo", *(argv or sys.argv[1:])]),
+        iterations=len(history),
+        timesteps=history[-1]["env_steps"],
+        train_seconds=round(seconds, 1),
+        history=history,
+        config=dict(
+            num_envs=a.num_envs,
+            num_env_runners=a.num_env_runners,
+            rollout_fragment_length=a.rollout_fragment_length,
+            train_batch=cfg.train_batch_size_per_learner,
+            minibatch=a.minibatch,
+            epochs=a.epochs,
+            lr=a.lr,
+            obs_filter=not a.no_obs_filter,
+        ),
+    )
     export(algo, out, a.env, a.seed, meta, env_kwargs)
     algo.save(str((out / "rllib_checkpoint").resolve()))
     probe = np.random.default_rng(a.seed).normal(size=(64, 8)).astype(np.float32)
-    print(f"trained {history[-1]['env_steps']} env steps in {seconds:.0f} s -> {out} "
-          f"(export check: max |action difference| {export_check(algo, out, probe):.2e})")
+    print(
+        f"trained {history[-1]['env_steps']} env steps in {seconds:.0f} s -> {out} "
+        f"(export check: max |action difference| {export_check(algo, out, probe):.2e})"
+    )
     algo.stop()
     if a.eval_episodes > 0:
         from types import SimpleNamespace
 
         from ..training.train import final_evaluation
 
-        final_evaluation(SimpleNamespace(out=out, eval_episodes=a.eval_episodes,
-                                         env_id=a.env, env_kwargs=env_kwargs, seed=a.seed,
-                                         algo="rllib-ppo", progress=not a.no_progress))
+        final_evaluation(
+            SimpleNamespace(
+                out=out,
+                eval_episodes=a.eval_episodes,
+                env_id=a.env,
+                env_kwargs=env_kwargs,
+                seed=a.seed,
+                algo="rllib-ppo",
+                progress=not a.no_progress,
+            )
+        )
     return 0
 
 

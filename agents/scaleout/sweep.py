@@ -4,14 +4,14 @@
     RAY_ADDRESS=HEAD:6379 python -m cpa_gym_agents sweep agents/configs/sweeps/ppo_seeds.yaml
     python -m cpa_gym_agents sweep SWEEP.yaml --out runs/sweeps/mine --num-cpus 2 --fresh
 
-Each trial is one ``cpa_gym_agents.training.main.main([...])`` call (the code path of ``python train.py``) that
-writes the usual run directory (``cpa_gym_agents.rundir``) to ``OUT/runs/<task>-<algo>-<hp>-seed<S>``,
-its final evaluation included (``eval.json``). A ``CPABicycleFullRange-v1`` trial stops at
-its first passing check of the targets, as ``python train.py`` does (``train_args:
-[--solve-every, "0"]`` trains every trial to its budget). The sweep ends with one table, the mean +- sd
-over seeds of the balanced rate (``success`` of eval.json) and of the survival rate, per task
-and hyperparameter combination, and writes it with every trial's numbers to
-``OUT/sweep_results.json``.
+Each trial is one ``cpa_gym_agents.training.main.main([...])`` call (the code path of ``python
+train.py``) that writes the usual run directory (``cpa_gym_agents.rundir``) to
+``OUT/runs/<task>-<algo>-<hp>-seed<S>``, its final evaluation included (``eval.json``). A
+``CPABicycleFullRange-v1`` trial stops at its first passing check of the targets, as ``python
+train.py`` does (``train_args: [--solve-every, "0"]`` trains every trial to its budget). The sweep
+ends with one table, the mean +- sd over seeds of the balanced rate (``success`` of eval.json) and
+of the survival rate, per task and hyperparameter combination, and writes it with every trial's
+numbers to ``OUT/sweep_results.json``.
 
 Ray: with ``RAY_ADDRESS`` set it joins that cluster (``ray start --head`` on one machine,
 ``ray start --address=HEAD:6379`` on the others); else it starts a local Ray with
@@ -65,13 +65,32 @@ from ..task_ids import SCALEOUT_ENV_ID
 from ..tasks import check_env_id
 from .ray_cluster import init_ray
 
-__all__ = ["load_sweep", "trial_specs", "run_trial", "run_sweep", "summarize_trials",
-           "format_results", "main"]
+__all__ = [
+    "load_sweep",
+    "trial_specs",
+    "run_trial",
+    "run_sweep",
+    "summarize_trials",
+    "format_results",
+    "main",
+]
 
 RESULTS_JSON = "sweep_results.json"
 SPEC_COPY = "sweep.yaml"
-_KEYS = {"name", "algo", "tasks", "seeds", "timesteps", "eval_episodes", "hyperparams",
-         "grid", "train_args", "cpus_per_trial", "max_concurrent_trials", "out"}
+_KEYS = {
+    "name",
+    "algo",
+    "tasks",
+    "seeds",
+    "timesteps",
+    "eval_episodes",
+    "hyperparams",
+    "grid",
+    "train_args",
+    "cpus_per_trial",
+    "max_concurrent_trials",
+    "out",
+}
 
 
 class SweepError(ValueError):
@@ -89,18 +108,20 @@ def load_sweep(path) -> dict:
     if unknown:
         raise SweepError(f"{path}: unknown keys {sorted(unknown)}; known: {sorted(_KEYS)}")
 
-    out = dict(name=str(spec.get("name") or Path(path).stem),
-               algo=check_algo(spec.get("algo", "ppo")),
-               tasks=list(spec.get("tasks") or [SCALEOUT_ENV_ID]),
-               seeds=[int(s) for s in spec.get("seeds", [0])],
-               timesteps=spec.get("timesteps"), eval_episodes=int(spec.get("eval_episodes",
-                                                                          200)),
-               hyperparams=dict(spec.get("hyperparams") or {}),
-               grid=dict(spec.get("grid") or {}),
-               train_args=[str(a) for a in spec.get("train_args") or []],
-               cpus_per_trial=float(spec.get("cpus_per_trial", 1)),
-               max_concurrent_trials=spec.get("max_concurrent_trials"),
-               out=spec.get("out"))
+    out = dict(
+        name=str(spec.get("name") or Path(path).stem),
+        algo=check_algo(spec.get("algo", "ppo")),
+        tasks=list(spec.get("tasks") or [SCALEOUT_ENV_ID]),
+        seeds=[int(s) for s in spec.get("seeds", [0])],
+        timesteps=spec.get("timesteps"),
+        eval_episodes=int(spec.get("eval_episodes", 200)),
+        hyperparams=dict(spec.get("hyperparams") or {}),
+        grid=dict(spec.get("grid") or {}),
+        train_args=[str(a) for a in spec.get("train_args") or []],
+        cpus_per_trial=float(spec.get("cpus_per_trial", 1)),
+        max_concurrent_trials=spec.get("max_concurrent_trials"),
+        out=spec.get("out"),
+    )
     if not re.fullmatch(r"[A-Za-z0-9_.-]+", out["name"]):
         raise SweepError(f"{path}: name {out['name']!r}: use letters, digits, '_', '.', '-'")
     for t in out["tasks"]:
@@ -125,8 +146,11 @@ def _tag(hp: dict) -> str:
 def trial_specs(spec: dict, out: Path) -> list[dict]:
     """One dict per trial: task x grid combination x seed, with its train.py argv."""
     keys = list(spec["grid"])
-    combos = [dict(zip(keys, vals)) for vals in itertools.product(*spec["grid"].values())] \
-        if keys else [{}]
+    combos = (
+        [dict(zip(keys, vals, strict=False)) for vals in itertools.product(*spec["grid"].values())]
+        if keys
+        else [{}]
+    )
     trials = []
     for env_id in spec["tasks"]:
         for combo in combos:
@@ -134,15 +158,33 @@ def trial_specs(spec: dict, out: Path) -> list[dict]:
                 tag = _tag(combo)
                 run = out / "runs" / f"{env_id}-{spec['algo']}-{tag}-seed{seed}"
                 hp = dict(spec["hyperparams"], **combo)
-                argv = ["--algo", spec["algo"], "--env", env_id, "--seed", str(seed),
-                        "--eval-episodes", str(spec["eval_episodes"]), "--no-progress"]
+                argv = [
+                    "--algo",
+                    spec["algo"],
+                    "--env",
+                    env_id,
+                    "--seed",
+                    str(seed),
+                    "--eval-episodes",
+                    str(spec["eval_episodes"]),
+                    "--no-progress",
+                ]
                 if spec["timesteps"] is not None:
                     argv += ["--timesteps", str(spec["timesteps"])]
                 if hp:
                     argv += ["--hyperparams", json.dumps(hp)]
                 argv += spec["train_args"]
-                trials.append(dict(env_id=env_id, seed=seed, grid=combo, tag=tag, algo=spec["algo"],
-                                   run_dir=str(run.resolve()), argv=argv))
+                trials.append(
+                    dict(
+                        env_id=env_id,
+                        seed=seed,
+                        grid=combo,
+                        tag=tag,
+                        algo=spec["algo"],
+                        run_dir=str(run.resolve()),
+                        argv=argv,
+                    )
+                )
     return trials
 
 
@@ -154,8 +196,11 @@ def _finished(run: Path, trial: dict) -> bool:
         words = shlex.split(meta.get("command", ""))
     except (OSError, ValueError):
         return False
-    return (meta.get("status") == "done" and (run / "eval.json").is_file()
-            and _strip_out(words) == trial["argv"])
+    return (
+        meta.get("status") == "done"
+        and (run / "eval.json").is_file()
+        and _strip_out(words) == trial["argv"]
+    )
 
 
 def _strip_out(words: list[str]) -> list[str]:
@@ -180,8 +225,13 @@ def _summary(run: Path, algo: str) -> dict:
     rep = json.loads((run / "eval.json").read_text())
     pols = rep["policies"]
     o = pols[algo]["summary"]["overall"]
-    row = dict(success=o["success"], survival=o["survival"], time_upright=o["time_upright"],
-               rms_roll_deg=o["rms_roll_deg"], episodes=o["episodes"])
+    row = dict(
+        success=o["success"],
+        survival=o["survival"],
+        time_upright=o["time_upright"],
+        rms_roll_deg=o["rms_roll_deg"],
+        episodes=o["episodes"],
+    )
     for b in ("lqr", "passive"):
         if b in pols:
             row[f"{b}_success"] = pols[b]["summary"]["overall"]["success"]
@@ -195,7 +245,7 @@ def run_trial(config: dict) -> None:
     trial = config["trial"]
     try:
         train = importlib.import_module(config["train_module"])
-    except ImportError:   # a node without the driver's folder: the installed package
+    except ImportError:  # a node without the driver's folder: the installed package
         train = importlib.import_module("cpa_gym_agents.training.main")
     run = Path(trial["run_dir"])
     t0, skipped = time.time(), False
@@ -214,8 +264,9 @@ def run_trial(config: dict) -> None:
         if rc:
             raise RuntimeError(f"train.py {' '.join(argv)} exited {rc}")
     row = _summary(run, trial["algo"])
-    tune.report(dict(row, run_dir=str(run), reused=skipped,
-                     trial_seconds=round(time.time() - t0, 1)))
+    tune.report(
+        dict(row, run_dir=str(run), reused=skipped, trial_seconds=round(time.time() - t0, 1))
+    )
 
 
 # --------------------------------------------------------------------------- the sweep
@@ -236,17 +287,35 @@ def _trial_rows(grid) -> tuple[list, list]:
             errors.append(dict(run_dir=trial["run_dir"], error=str(res.error)))
             continue
         m = res.metrics
-        rows.append(dict(env_id=trial["env_id"], seed=trial["seed"], grid=trial["grid"],
-                         tag=trial["tag"], run_dir=trial["run_dir"],
-                         **{k: m[k] for k in ("success", "survival", "time_upright",
-                                              "rms_roll_deg", "episodes", "reused",
-                                              "trial_seconds") if k in m},
-                         **{k: m[k] for k in m if k.endswith("_success")}))
+        rows.append(
+            dict(
+                env_id=trial["env_id"],
+                seed=trial["seed"],
+                grid=trial["grid"],
+                tag=trial["tag"],
+                run_dir=trial["run_dir"],
+                **{
+                    k: m[k]
+                    for k in (
+                        "success",
+                        "survival",
+                        "time_upright",
+                        "rms_roll_deg",
+                        "episodes",
+                        "reused",
+                        "trial_seconds",
+                    )
+                    if k in m
+                },
+                **{k: m[k] for k in m if k.endswith("_success")},
+            )
+        )
     return rows, errors
 
 
-def run_sweep(spec: dict, out: Path, *, num_cpus: int | None = None, fresh: bool = False,
-              verbose: int = 1) -> dict:
+def run_sweep(
+    spec: dict, out: Path, *, num_cpus: int | None = None, fresh: bool = False, verbose: int = 1
+) -> dict:
     """Run (or resume) the sweep; returns the results dict written to sweep_results.json."""
     from ray import tune
 
@@ -262,38 +331,54 @@ def run_sweep(spec: dict, out: Path, *, num_cpus: int | None = None, fresh: bool
     if resume and copy.is_file():
         before = yaml.safe_load(copy.read_text())
         if before != frozen:
-            raise SweepError(f"{exp} holds a sweep of a different configuration (see {copy}); "
-                             f"pass --fresh to start over, or another --out")
+            raise SweepError(
+                f"{exp} holds a sweep of a different configuration (see {copy}); "
+                f"pass --fresh to start over, or another --out"
+            )
     out.mkdir(parents=True, exist_ok=True)
     copy.write_text(yaml.safe_dump(frozen, sort_keys=False))
-
 
     init_ray(num_cpus or _cpus())
     # this module's root package (agents, or cpa_gym_agents when installed): the trial
     # imports the training command by name, so it also works when this file runs as __main__
-    package = (__spec__.parent.rpartition(".")[0] if __spec__ is not None and __spec__.parent
-               else "") or "cpa_gym_agents"
+    package = (
+        __spec__.parent.rpartition(".")[0] if __spec__ is not None and __spec__.parent else ""
+    ) or "cpa_gym_agents"
     trainable = tune.with_resources(run_trial, {"cpu": spec["cpus_per_trial"]})
     param_space = {"trial": tune.grid_search(trials), "train_module": f"{package}.training.main"}
     if resume:
         print(f"resuming the sweep in {exp}", flush=True)
-        tuner = tune.Tuner.restore(str(exp), trainable, resume_errored=True,
-                                   param_space=param_space)
+        tuner = tune.Tuner.restore(
+            str(exp), trainable, resume_errored=True, param_space=param_space
+        )
     else:
         tuner = tune.Tuner(
-            trainable, param_space=param_space,
+            trainable,
+            param_space=param_space,
             # reuse_actors: the next trial runs in a finished trial's worker, whose torch,
             # SB3 and compiled kernels are loaded already (seconds a trial)
-            tune_config=tune.TuneConfig(max_concurrent_trials=spec["max_concurrent_trials"],
-                                        reuse_actors=True),
-            run_config=tune.RunConfig(name=spec["name"], storage_path=str(storage),
-                                      verbose=verbose,
-                                      failure_config=tune.FailureConfig(max_failures=0)))
+            tune_config=tune.TuneConfig(
+                max_concurrent_trials=spec["max_concurrent_trials"], reuse_actors=True
+            ),
+            run_config=tune.RunConfig(
+                name=spec["name"],
+                storage_path=str(storage),
+                verbose=verbose,
+                failure_config=tune.FailureConfig(max_failures=0),
+            ),
+        )
     rows, errors = _trial_rows(tuner.fit())
     rows.sort(key=lambda r: (r["env_id"], r["tag"], r["seed"]))
-    results = dict(name=spec["name"], algo=spec["algo"], spec=frozen, experiment=str(exp),
-                   trials=rows, errors=errors, groups=summarize_trials(rows),
-                   n_trials=len(trials))
+    results = dict(
+        name=spec["name"],
+        algo=spec["algo"],
+        spec=frozen,
+        experiment=str(exp),
+        trials=rows,
+        errors=errors,
+        groups=summarize_trials(rows),
+        n_trials=len(trials),
+    )
 
     atomic_write(out / RESULTS_JSON, lambda p: p.write_text(json.dumps(results, indent=1)))
     return results
@@ -324,32 +409,44 @@ def summarize_trials(rows: list[dict]) -> list[dict]:
 
 def format_results(results: dict) -> str:
     """A text table of the sweep's groups: mean +- standard deviation over seeds."""
+
     def pm(m, sd):
         return f"{m:6.1%} ± {sd:5.1%}" if math.isfinite(sd) else f"{m:6.1%}        "
 
-    head = (f"{'task':<24} {'hyperparameters':<40} {'seeds':>5} {'balanced':>15} "
-            f"{'survived':>15}")
-    lines = [f"sweep {results['name']} ({results['algo']}): mean ± sd over seeds", head,
-             "-" * len(head)]
+    head = f"{'task':<24} {'hyperparameters':<40} {'seeds':>5} {'balanced':>15} {'survived':>15}"
+    lines = [
+        f"sweep {results['name']} ({results['algo']}): mean ± sd over seeds",
+        head,
+        "-" * len(head),
+    ]
     for g in results["groups"]:
-        lines.append(f"{g['env_id']:<24} {g['tag'][:40]:<40} {len(g['seeds']):>5} "
-                     f"{pm(g['success_mean'], g['success_sd']):>15} "
-                     f"{pm(g['survival_mean'], g['survival_sd']):>15}")
+        lines.append(
+            f"{g['env_id']:<24} {g['tag'][:40]:<40} {len(g['seeds']):>5} "
+            f"{pm(g['success_mean'], g['success_sd']):>15} "
+            f"{pm(g['survival_mean'], g['survival_sd']):>15}"
+        )
     if results["errors"]:
-        lines.append(f"{len(results['errors'])} trial(s) failed: "
-                     + ", ".join(Path(e['run_dir']).name for e in results["errors"]))
+        lines.append(
+            f"{len(results['errors'])} trial(s) failed: "
+            + ", ".join(Path(e["run_dir"]).name for e in results["errors"])
+        )
     return "\n".join(lines)
 
 
 def main(argv=None) -> int:
     """The command line (see the module's docstring); returns the exit status."""
-    ap = argparse.ArgumentParser(prog="python -m cpa_gym_agents sweep",
-                                 description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(
+        prog="python -m cpa_gym_agents sweep", description=__doc__.split("\n\n")[0]
+    )
     ap.add_argument("config", type=Path, help="sweep YAML (see agents/configs/sweeps/)")
-    ap.add_argument("--out", type=Path, help="output folder (default: the YAML's out, else "
-                                             "runs/sweeps/<name>)")
-    ap.add_argument("--num-cpus", type=int, help="CPUs of a local Ray (default: all this "
-                                                 "process may use; ignored with RAY_ADDRESS)")
+    ap.add_argument(
+        "--out", type=Path, help="output folder (default: the YAML's out, else runs/sweeps/<name>)"
+    )
+    ap.add_argument(
+        "--num-cpus",
+        type=int,
+        help="CPUs of a local Ray (default: all this process may use; ignored with RAY_ADDRESS)",
+    )
     ap.add_argument("--fresh", action="store_true", help="do not resume an earlier sweep")
     ap.add_argument("--verbose", type=int, default=1, help="Tune's verbosity (0-3)")
     a = ap.parse_args(argv)
@@ -359,8 +456,7 @@ def main(argv=None) -> int:
         ap.error(f"{a.config}: {e}")
     out = a.out or Path(spec["out"] or Path("runs") / "sweeps" / spec["name"])
     try:
-        results = run_sweep(spec, out, num_cpus=a.num_cpus, fresh=a.fresh,
-                            verbose=a.verbose)
+        results = run_sweep(spec, out, num_cpus=a.num_cpus, fresh=a.fresh, verbose=a.verbose)
     except SweepError as e:
         ap.error(str(e))
     print(format_results(results))

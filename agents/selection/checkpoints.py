@@ -3,15 +3,15 @@
     python -m cpa_gym_agents checkpoints RUN --trust-pickle [--bicycles FILE] [--episodes 2] \
         [--seed 5000000] [--fractions 0.5 0.6 0.7 0.8 0.9] [--export DEST] [--json OUT]
 
-``RUN`` is a finished ``train.py`` run with checkpoints (``checkpoints/ckpt_<steps>_steps.zip``
-and their VecNormalize statistics). The candidates are the checkpoint nearest each of
-``--fractions`` of the run's steps, and the end of the run. Each rides every bicycle of
-``--bicycles`` (a file ``python -m cpa_gym_agents heldout --draw FILE --draw-seed S`` wrote; by default
-the check set ``out/heldout/check100.json``, ``--draw-seed 6161``, which shares no bicycle
-with the validation or held-out sets) at each bicycle's own grid speeds
-(``cpa_gym_agents.selection.heldout.grid_speeds``), ``--episodes`` episodes per bicycle and speed from ±3°
-of roll. The kept candidate has the highest minimum over grid speeds of the balanced rate
-(``cpa_gym_agents.evaluation.evaluate``'s measure); ties go to the higher overall rate, then the later one.
+``RUN`` is a finished ``train.py`` run with checkpoints (``checkpoints/ckpt_<steps>_steps.zip`` and
+their VecNormalize statistics). The candidates are the checkpoint nearest each of ``--fractions`` of
+the run's steps, and the end of the run. Each rides every bicycle of ``--bicycles`` (a file ``python
+-m cpa_gym_agents heldout --draw FILE --draw-seed S`` wrote; by default the check set
+``out/heldout/check100.json``, ``--draw-seed 6161``, which shares no bicycle with the validation or
+held-out sets) at each bicycle's own grid speeds (``cpa_gym_agents.selection.heldout.grid_speeds``),
+``--episodes`` episodes per bicycle and speed from ±3° of roll. The kept candidate has the highest
+minimum over grid speeds of the balanced rate (``cpa_gym_agents.evaluation.evaluate``'s measure);
+ties go to the higher overall rate, then the later one.
 
 Why: late in a PPO run on the randomised task the weights wander about a good region, and
 the lowest speed's balanced rate moves by 5-20 points between checkpoints 200k steps apart
@@ -79,12 +79,21 @@ def rank_key(results, steps: int) -> tuple[float, float, int]:
     if not results:
         raise ValueError("no episodes to rank a candidate by")
     grid = by_grid(results)
-    return (min(s for s, _, _ in grid.values()),
-            sum(bool(r["success"]) for r in results) / len(results), steps)
+    return (
+        min(s for s, _, _ in grid.values()),
+        sum(bool(r["success"]) for r in results) / len(results),
+        steps,
+    )
 
 
-def check_checkpoints(run, bicycles, episodes: int = 2, seed: int = CHECK_SEED,
-                      fractions=FRACTIONS, progress: bool = False) -> dict:
+def check_checkpoints(
+    run,
+    bicycles,
+    episodes: int = 2,
+    seed: int = CHECK_SEED,
+    fractions=FRACTIONS,
+    progress: bool = False,
+) -> dict:
     """{steps: (rank key, per-grid-speed rates)} for every candidate of ``run``, and which
     one is kept: ``{"candidates": ..., "kept": steps, "model": path}``."""
     models = candidates(run, fractions)
@@ -99,31 +108,49 @@ def format_check(result) -> str:
     """A markdown table of each candidate's balanced rate per grid speed, and which is kept."""
     rows = result["candidates"]
     speeds = sorted({v for _, g in rows.values() for v in g})
-    lines = ["| steps | " + " | ".join(f"{v:g}" for v in speeds) + " | min | all | |",
-             "|" + "---|" * (len(speeds) + 4)]
+    lines = [
+        "| steps | " + " | ".join(f"{v:g}" for v in speeds) + " | min | all | |",
+        "|" + "---|" * (len(speeds) + 4),
+    ]
     for s, ((lo, allr, _), g) in rows.items():
         mark = "kept" if s == result["kept"] else ""
-        lines.append(f"| {s:,} | " + " | ".join(f"{g[v][0]:.1%}" for v in speeds)
-                     + f" | {lo:.1%} | {allr:.1%} | {mark} |")
+        lines.append(
+            f"| {s:,} | "
+            + " | ".join(f"{g[v][0]:.1%}" for v in speeds)
+            + f" | {lo:.1%} | {allr:.1%} | {mark} |"
+        )
     return "\n".join(lines)
 
 
 def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="python -m cpa_gym_agents checkpoints",
-                                 description=__doc__.split("\n\n")[1])
+    ap = argparse.ArgumentParser(
+        prog="python -m cpa_gym_agents checkpoints", description=__doc__.split("\n\n")[1]
+    )
     ap.add_argument("run", type=Path)
-    ap.add_argument("--bicycles", type=Path, default=CHECK_FILE, metavar="FILE",
-                    help=f"the check set (default {CHECK_FILE}: python -m cpa_gym_agents heldout "
-                         f"--draw {CHECK_FILE} -n 100 --draw-seed {CHECK_DRAW_SEED})")
+    ap.add_argument(
+        "--bicycles",
+        type=Path,
+        default=CHECK_FILE,
+        metavar="FILE",
+        help=f"the check set (default {CHECK_FILE}: python -m cpa_gym_agents heldout "
+        f"--draw {CHECK_FILE} -n 100 --draw-seed {CHECK_DRAW_SEED})",
+    )
     ap.add_argument("--episodes", type=int, default=2, help="episodes per bicycle and speed")
     ap.add_argument("--seed", type=int, default=CHECK_SEED)
     ap.add_argument("--fractions", type=float, nargs="+", default=list(FRACTIONS))
-    ap.add_argument("--export", type=Path, metavar="DEST",
-                    help="write the kept candidate here in the safe format")
+    ap.add_argument(
+        "--export",
+        type=Path,
+        metavar="DEST",
+        help="write the kept candidate here in the safe format",
+    )
     ap.add_argument("--json", type=Path)
-    ap.add_argument("--trust-pickle", action="store_true",
-                    help="required: checkpoints are SB3 pickles, and loading one runs the code "
-                         "it holds (only for your own runs)")
+    ap.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help="required: checkpoints are SB3 pickles, and loading one runs the code "
+        "it holds (only for your own runs)",
+    )
     ap.add_argument("--no-progress", action="store_true")
     return ap
 
@@ -133,33 +160,56 @@ def main(argv=None) -> int:
     ap = _parser()
     a = ap.parse_args(argv)
     if not a.trust_pickle:
-        ap.error("checkpoints are SB3 pickles and loading one runs the code it holds: "
-                 "pass --trust-pickle if RUN is your own")
+        ap.error(
+            "checkpoints are SB3 pickles and loading one runs the code it holds: "
+            "pass --trust-pickle if RUN is your own"
+        )
     if a.episodes < 1:
         ap.error(f"--episodes must be >= 1, got {a.episodes}")
     if not a.bicycles.is_file():
-        ap.error(f"--bicycles {a.bicycles}: no such file (python -m cpa_gym_agents heldout --draw "
-                 f"{CHECK_FILE} -n 100 --draw-seed {CHECK_DRAW_SEED} draws the check set)")
+        ap.error(
+            f"--bicycles {a.bicycles}: no such file (python -m cpa_gym_agents heldout --draw "
+            f"{CHECK_FILE} -n 100 --draw-seed {CHECK_DRAW_SEED} draws the check set)"
+        )
     try:
         bikes = load_heldout(a.bicycles)
-        result = check_checkpoints(a.run, bikes, a.episodes, a.seed, a.fractions,
-                                   progress=not a.no_progress)
+        result = check_checkpoints(
+            a.run, bikes, a.episodes, a.seed, a.fractions, progress=not a.no_progress
+        )
     except (OSError, ValueError, KeyError, TypeError) as e:
         ap.error(one_line(e))
-    print(f"{a.run}: {len(result['candidates'])} candidates on {len(bikes)} bicycles "
-          f"({a.bicycles}), {a.episodes} episodes per bicycle and grid speed, balanced rate")
+    print(
+        f"{a.run}: {len(result['candidates'])} candidates on {len(bikes)} bicycles "
+        f"({a.bicycles}), {a.episodes} episodes per bicycle and grid speed, balanced rate"
+    )
     print(format_check(result))
     print(f"kept: {result['model']}")
     if a.json:
         a.json.parent.mkdir(parents=True, exist_ok=True)
-        a.json.write_text(json.dumps(
-            {"run": str(a.run), "bicycles": str(a.bicycles), "episodes": a.episodes,
-             "seed": a.seed, "kept": result["kept"], "model": str(result["model"]),
-             "candidates": {str(s): {"min": k[0], "overall": k[1],
-                                     "grid": {str(v): list(t) for v, t in g.items()}}
-                            for s, (k, g) in result["candidates"].items()}}, indent=1))
+        a.json.write_text(
+            json.dumps(
+                {
+                    "run": str(a.run),
+                    "bicycles": str(a.bicycles),
+                    "episodes": a.episodes,
+                    "seed": a.seed,
+                    "kept": result["kept"],
+                    "model": str(result["model"]),
+                    "candidates": {
+                        str(s): {
+                            "min": k[0],
+                            "overall": k[1],
+                            "grid": {str(v): list(t) for v, t in g.items()},
+                        }
+                        for s, (k, g) in result["candidates"].items()
+                    },
+                },
+                indent=1,
+            )
+        )
     if a.export:
         from ..policies.export import export_policy
+
         export_policy(result["model"], a.export)
         print(f"exported to {a.export}")
     return 0

@@ -37,8 +37,9 @@ class AtomicCheckpointCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         if self.n_calls % self.save_freq == 0:
-            save_model_and_stats(self.model, rundir.checkpoint_model(self.run_dir,
-                                                                     self.num_timesteps))
+            save_model_and_stats(
+                self.model, rundir.checkpoint_model(self.run_dir, self.num_timesteps)
+            )
         return True
 
 

@@ -20,10 +20,12 @@ def _announce(argv) -> None:
     """The first line, before anything slow: what is about to happen."""
     args = sys.argv[1:] if argv is None else list(argv)
     env = next((args[i + 1] for i, x in enumerate(args[:-1]) if x == "--env"), TRAIN_ENV_ID)
-    print(f"{prog('python train.py')}: training on {env}; checking the command line and loading the model "
-          f"(the first run on a machine compiles it: about a minute and a quarter on 2 cores, then cached)",
-          flush=True)
-
+    print(
+        f"{prog('python train.py')}: training on {env}; checking the command line and loading "
+        f"the model (the first run on a machine compiles it: about a minute and a quarter on 2 "
+        f"cores, then cached)",
+        flush=True,
+    )
 
 
 def main(argv=None) -> int:

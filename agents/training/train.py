@@ -11,17 +11,16 @@
     python train.py --export agents/pretrained/mine   # + a pickle-free copy to ship
     cpa-gym-train ...                    # the same, installed (python -m cpa_gym_agents train)
 
-Trains on the task's batched SB3 VecEnv (one compiled call steps every sub-environment),
-normalises observations and rewards with VecNormalize (its statistics are saved beside every
-model file), evaluates during training (EvalCallback, the best model kept with its
-statistics) and checkpoints atomically. On ``CPABicycleFullRange-v1`` it also checks the
-full-range targets every 100k env steps (``cpa_gym_agents.training.solved``; ``--solve-every``) and stops at
-the first check passed. At the end it evaluates the agent and the baselines
-on the same fresh seeds and prints a table of both measures (balanced, survived).
-``frame_stack`` k (a config or ``--hyperparams`` key, as in rl-baselines3-zoo) stacks the last
-k normalised observations with SB3's ``VecFrameStack``; ``load_policy`` keeps that history
-itself. ``policy: MirrorMlpPolicy`` (PPO) trains a left-right symmetric policy
-(``cpa_gym_agents.policies.mirror``; how ``agents/pretrained/robust`` was trained).
+Trains on the task's batched SB3 VecEnv (one compiled call steps every sub-environment), normalises
+observations and rewards with VecNormalize (its statistics are saved beside every model file),
+evaluates during training (EvalCallback, the best model kept with its statistics) and checkpoints
+atomically. On ``CPABicycleFullRange-v1`` it also checks the full-range targets every 100k env steps
+(``cpa_gym_agents.training.solved``; ``--solve-every``) and stops at the first check passed. At the
+end it evaluates the agent and the baselines on the same fresh seeds and prints a table of both
+measures (balanced, survived). ``frame_stack`` k (a config or ``--hyperparams`` key, as in
+rl-baselines3-zoo) stacks the last k normalised observations with SB3's ``VecFrameStack``;
+``load_policy`` keeps that history itself. ``policy: MirrorMlpPolicy`` (PPO) trains a left-right
+symmetric policy (``cpa_gym_agents.policies.mirror``; how ``agents/pretrained/robust`` was trained).
 
 Everything is validated (task id and keywords, by building the task once; algorithm and its
 config block; numbers; the output folder) before anything is written. An existing non-empty
@@ -30,70 +29,54 @@ or ``--resume`` continues the run that lives there. The layout of ``--out`` is
 ``cpa_gym_agents.rundir``'s; ``meta.json`` records the command, versions, CPU and training time.
 
 The final model is also written in the safe format beside ``model.zip`` (``policy.json``,
-``policy.npz``, ``normalize.npz``; ``cpa_gym_agents.policies.export``, checked to act exactly as the saved
-model), so ``load_policy`` and ``cpa_gym_agents.evaluation.evaluate`` read the run without unpickling anything;
-checkpoints and the best model stay SB3 pickles only (for ``--resume``; ``python -m
-cpa_gym_agents.policies.export`` converts one). ``--export DIR`` also writes the safe files and the run's
-meta.json into DIR: a folder with no pickle in it, e.g. to ship the policy.
-"""
+``policy.npz``, ``normalize.npz``; ``cpa_gym_agents.policies.export``, checked to act exactly as the
+saved model), so ``load_policy`` and ``cpa_gym_agents.evaluation.evaluate`` read the run without
+unpickling anything; checkpoints and the best model stay SB3 pickles only (for ``--resume``;
+``python -m cpa_gym_agents.policies.export`` converts one). ``--export DIR`` also writes the safe
+files and the run's meta.json into DIR: a folder with no pickle in it, e.g. to ship the policy."""
 
 from __future__ import annotations
 
 import json
-import math
 import platform
-import shlex
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-from cpa_gym import BicycleParameters
-from cpa_gym.envs.courses import COURSE_NAMES
 from cpa_gym.warmup import warm_up
 
 from .. import rundir
 from ..cli import one_line
-from ..evaluation.figures import success_plot
-from ..evaluation.paths import PATH_SPEEDS, path_table
-from ..evaluation.reports import describe_run, format_table, make_report, write_report
 from ..policies.algos import (
     ALGOS,
     MIRROR_POLICY,
     algo_class,
 )
 from ..policies.export import export_policy
-from ..policies.loading import load_policy
 from ..policies.mirror import MirrorActorCriticPolicy, mirror_normalizer, obs_signs
-from ..policies.registry import BALANCE_BASELINES, make_baseline
 from ..provenance import cpu_model, utc_now, versions
-from ..rollouts.episodes import evaluate
-from ..rollouts.metrics import summarize
-from ..rollouts.paths import evaluate_path
 from ..task_ids import PATH_ENV_ID, TRAIN_ENV_ID, TRAINING_ENV_KWARGS
 from ..tasks import (
     make_env,
     make_sb3_env,
     obs_names_of,
-    steer_only_limit,
-    task_info,
 )
 from .callbacks import AtomicCheckpointCallback, SaveBestWithStatistics, save_model_and_stats
 from .plan import (
     EVAL_CALLBACK_SEED,
     EVAL_KEEP_KEYS,
-    FINAL_EVAL_SEED,
     POLICY_KEEP_KEYS,
     TrainPlan,
     UsageError,
     build_parser,
     parse_args,
 )
-from .solved import BEST_DIR, CHECK_SEED, SOLVE_JSON, SolveCallback, SolveCheck
+from .results import final_evaluation, final_path_evaluation, next_steps, report_solve
+from .solved import CHECK_SEED, SolveCallback, SolveCheck
 from .warmstart import init_from
 
-__all__ = ["TrainPlan", "parse_args", "train", "final_evaluation", "run"]
+__all__ = ["TrainPlan", "parse_args", "train", "run"]
 
 
 # --------------------------------------------------------------------------- training
@@ -107,8 +90,9 @@ def _schedules(kw: dict) -> dict:
         v = out.get(k)
         if isinstance(v, str):
             if not v.startswith("lin_"):
-                raise UsageError(f"--hyperparams: {k} must be a number or 'lin_<number>', "
-                                 f"got {v!r}")
+                raise UsageError(
+                    f"--hyperparams: {k} must be a number or 'lin_<number>', got {v!r}"
+                )
             try:
                 out[k] = LinearSchedule(float(v[4:]), 0.0, 1.0)
             except ValueError:
@@ -142,8 +126,10 @@ def foreach_optimizers(model) -> int:
     import torch
 
     switched = 0
-    for opt in (getattr(obj, "optimizer", None) for obj in
-                (model.policy, getattr(model, "actor", None), getattr(model, "critic", None))):
+    for opt in (
+        getattr(obj, "optimizer", None)
+        for obj in (model.policy, getattr(model, "actor", None), getattr(model, "critic", None))
+    ):
         if not isinstance(opt, torch.optim.Adam):
             continue
         for group in opt.param_groups:
@@ -166,7 +152,6 @@ def _build_model(plan: TrainPlan):
     from stable_baselines3.common.noise import NormalActionNoise
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-
     cls = algo_class(plan.algo)
     venv = VecMonitor(make_sb3_env(plan.env_id, plan.n_envs, plan.seed, plan.env_kwargs))
     if plan.resume is not None:
@@ -180,8 +165,7 @@ def _build_model(plan: TrainPlan):
                 # that asks for another one (--seed) gets it.
                 model.set_random_seed(plan.seed)
         except Exception as e:  # a damaged or foreign checkpoint: say which and why
-            raise UsageError(f"--resume: cannot resume from {plan.resume}: {one_line(e)}") \
-                from e
+            raise UsageError(f"--resume: cannot resume from {plan.resume}: {one_line(e)}") from e
         return venv, model
     venv = VecNormalize(venv, gamma=plan.algo_kwargs.get("gamma", 0.99), **plan.normalize)
     kw = _schedules(plan.algo_kwargs)
@@ -193,22 +177,25 @@ def _build_model(plan: TrainPlan):
         kw["action_noise"] = NormalActionNoise(np.zeros(2), plan.noise_std * np.ones(2))
     tb = str(plan.out / rundir.TENSORBOARD) if plan.tensorboard else None
     try:
-        model = cls(policy, venv, seed=plan.seed, device="cpu", verbose=0,
-                    tensorboard_log=tb, **kw)
+        model = cls(policy, venv, seed=plan.seed, device="cpu", verbose=0, tensorboard_log=tb, **kw)
     except (TypeError, ValueError, AssertionError) as e:
-        raise UsageError(f"--hyperparams: {ALGOS[plan.algo]} rejects the hyperparameters of "
-                         f"{plan.env_id}: {one_line(e)}") from e
+        raise UsageError(
+            f"--hyperparams: {ALGOS[plan.algo]} rejects the hyperparameters of "
+            f"{plan.env_id}: {one_line(e)}"
+        ) from e
     if plan.init_from is not None:
         _warm_start(plan, model, venv)
     return venv, model
 
 
 def mirrored_policy(plan: TrainPlan, vec_normalize, kw: dict):
-    """``policy: MirrorMlpPolicy`` (``cpa_gym_agents.policies.mirror``): the policy class, with the task's
-    observation signs added to ``kw``'s policy_kwargs, and mirrored statistics."""
+    """``policy: MirrorMlpPolicy`` (``cpa_gym_agents.policies.mirror``): the policy class, with the
+    task's observation signs added to ``kw``'s policy_kwargs, and mirrored statistics."""
     if plan.algo != "ppo":
-        raise UsageError(f"--hyperparams: policy {MIRROR_POLICY} is PPO's (an actor-critic "
-                         f"policy), not {ALGOS[plan.algo]}'s")
+        raise UsageError(
+            f"--hyperparams: policy {MIRROR_POLICY} is PPO's (an actor-critic "
+            f"policy), not {ALGOS[plan.algo]}'s"
+        )
     names = obs_names_of(make_env(plan.env_id, plan.env_kwargs).unwrapped.cfg)
     try:
         signs = obs_signs(names)
@@ -216,8 +203,7 @@ def mirrored_policy(plan: TrainPlan, vec_normalize, kw: dict):
         raise UsageError(f"--hyperparams: policy {MIRROR_POLICY}: {one_line(e)}") from e
     pk = dict(kw.get("policy_kwargs") or {})
     if pk.get("share_features_extractor") is False:
-        raise UsageError(f"--hyperparams: policy {MIRROR_POLICY} needs a shared features "
-                         f"extractor")
+        raise UsageError(f"--hyperparams: policy {MIRROR_POLICY} needs a shared features extractor")
     pk["obs_signs"] = signs * plan.frame_stack
     kw["policy_kwargs"] = pk
     mirror_normalizer(vec_normalize, signs)
@@ -225,9 +211,9 @@ def mirrored_policy(plan: TrainPlan, vec_normalize, kw: dict):
 
 
 def _warm_start(plan: TrainPlan, model, venv) -> None:
-    """--init-from: the source policy's weights and statistics (``cpa_gym_agents.training.warmstart``)."""
+    """--init-from: the source policy's weights and statistics
+    (``cpa_gym_agents.training.warmstart``)."""
     from stable_baselines3.common.vec_env import VecNormalize
-
 
     meta_file = plan.init_from / rundir.META
     meta = json.loads(meta_file.read_text()) if meta_file.is_file() else {}
@@ -241,8 +227,14 @@ def _warm_start(plan: TrainPlan, model, venv) -> None:
     while not isinstance(norm, VecNormalize):
         norm = norm.venv
     try:
-        plan.warm_start = init_from(model, norm, plan.init_from, obs_names_of(new),
-                                    obs_names_of(src), same_task=src_env == plan.env_id)
+        plan.warm_start = init_from(
+            model,
+            norm,
+            plan.init_from,
+            obs_names_of(new),
+            obs_names_of(src),
+            same_task=src_env == plan.env_id,
+        )
     except ValueError as e:
         raise UsageError(one_line(e)) from e
 
@@ -254,7 +246,6 @@ def train(plan: TrainPlan, callback=None):
     from stable_baselines3.common.callbacks import CallbackList, EvalCallback
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-
     for w in plan.warnings:
         print(f"train.py: warning: {w}", file=sys.stderr, flush=True)
     # Fixed per run, so a rerun on the same machine is bit-identical (the thread count
@@ -263,41 +254,68 @@ def train(plan: TrainPlan, callback=None):
     venv, model = _build(plan)
     if plan.resume is not None:
         print(f"resumed from {plan.resume} at {model.num_timesteps} steps", flush=True)
-    eval_venv = _stack(VecNormalize(
-        VecMonitor(make_sb3_env(plan.env_id, 4, plan.seed + EVAL_CALLBACK_SEED,
-                                plan.env_kwargs)),
-        training=False, norm_reward=False, clip_obs=plan.normalize.get("clip_obs", 10.0)),
-        plan.frame_stack)
+    eval_venv = _stack(
+        VecNormalize(
+            VecMonitor(
+                make_sb3_env(plan.env_id, 4, plan.seed + EVAL_CALLBACK_SEED, plan.env_kwargs)
+            ),
+            training=False,
+            norm_reward=False,
+            clip_obs=plan.normalize.get("clip_obs", 10.0),
+        ),
+        plan.frame_stack,
+    )
 
     out = plan.out
     if plan.overwrite:
         rundir.clear_artifacts(out)
     out.mkdir(parents=True, exist_ok=True)
-    meta = dict(plan.meta(), warm_start=plan.warm_start, status="training", started=utc_now(),
-                versions=versions(),
-                cpu=cpu_model(), platform=platform.platform(),
-                torch_threads=torch.get_num_threads())
-    write_meta(out, meta)
+    meta = dict(
+        plan.meta(),
+        warm_start=plan.warm_start,
+        status="training",
+        started=utc_now(),
+        versions=versions(),
+        cpu=cpu_model(),
+        platform=platform.platform(),
+        torch_threads=torch.get_num_threads(),
+    )
+    rundir.write_meta(out, meta)
 
     every = max(plan.checkpoint_every // plan.n_envs, 1)
-    callbacks = [AtomicCheckpointCallback(every, out),
-                 EvalCallback(eval_venv, n_eval_episodes=8, eval_freq=every,
-                              best_model_save_path=None,
-                              callback_on_new_best=SaveBestWithStatistics(out),
-                              log_path=str(out / rundir.EVAL_DIR), deterministic=True,
-                              verbose=0)]
+    callbacks = [
+        AtomicCheckpointCallback(every, out),
+        EvalCallback(
+            eval_venv,
+            n_eval_episodes=8,
+            eval_freq=every,
+            best_model_save_path=None,
+            callback_on_new_best=SaveBestWithStatistics(out),
+            log_path=str(out / rundir.EVAL_DIR),
+            deterministic=True,
+            verbose=0,
+        ),
+    ]
     if callback is not None:
         callbacks.append(callback)
     t0 = time.time()
     remaining = plan.total_timesteps - (model.num_timesteps if plan.resume else 0)
-    model.learn(max(remaining, 0), callback=CallbackList(callbacks),
-                progress_bar=plan.progress, reset_num_timesteps=plan.resume is None,
-                tb_log_name=plan.algo)
+    model.learn(
+        max(remaining, 0),
+        callback=CallbackList(callbacks),
+        progress_bar=plan.progress,
+        reset_num_timesteps=plan.resume is None,
+        tb_log_name=plan.algo,
+    )
     train_time = time.time() - t0
     save_model_and_stats(model, out / rundir.MODEL)
-    meta.update(status="done", finished=utc_now(), timesteps=int(model.num_timesteps),
-                train_seconds=round(train_time, 1))
-    write_meta(out, meta)
+    meta.update(
+        status="done",
+        finished=utc_now(),
+        timesteps=int(model.num_timesteps),
+        train_seconds=round(train_time, 1),
+    )
+    rundir.write_meta(out, meta)
     # The safe format beside model.zip (what load_policy reads), checked against it.
     export_policy(out)
     if plan.export is not None and plan.export.resolve() != out.resolve():
@@ -305,159 +323,65 @@ def train(plan: TrainPlan, callback=None):
     return model, venv, meta
 
 
-def write_meta(out: Path, meta: dict) -> None:
-    rundir.atomic_write(out / rundir.META, lambda p: p.write_text(json.dumps(meta, indent=2)))
-
-
 #: Episodes per course and speed of the path task's final evaluation, at most.
-PATH_EVAL_EPISODES = 10
-
-
-def final_path_evaluation(plan: TrainPlan) -> dict:
-    """The path task's final evaluation: the trained policy and ``path-lqr`` on the named
-    courses at ``PATH_SPEEDS`` (``cpa_gym_agents.evaluation.paths``), fresh seeds; writes eval.json."""
-    n = min(plan.eval_episodes, PATH_EVAL_EPISODES)
-    seed = FINAL_EVAL_SEED + plan.seed
-    kw = {k: v for k, v in plan.env_kwargs.items() if k in POLICY_KEEP_KEYS}
-    policies = {plan.algo: load_policy(plan.out),
-                "path-lqr": make_baseline("path-lqr", make_env(plan.env_id, kw))}
-    rows = {name: [evaluate_path(pol, c, v, n, seed, kw).summary()
-                   for c in COURSE_NAMES for v in PATH_SPEEDS]
-            for name, pol in policies.items()}
-    print(f"\n{plan.env_id}: {n} episodes per course and speed, seeds {seed}.."
-          f"{seed + n - 1}, +-3 deg starts")
-    print(path_table(rows))
-    write_report(plan.out / rundir.EVAL_JSON, {"env_id": plan.env_id, "env_kwargs": kw,
-                                                "seed": seed, "episodes": n,
-                                                "summaries": rows})
-    return rows
-
-
-def final_evaluation(plan: TrainPlan) -> dict:
-    """The trained policy (loaded back from disk) and the baselines on the same fresh
-    seeds; prints the table, writes eval.json and the plot. Returns the summaries."""
-    out, n = plan.out, plan.eval_episodes
-    kw = {k: v for k, v in plan.env_kwargs.items() if k in EVAL_KEEP_KEYS}
-    probe = make_env(plan.env_id, kw)
-    task = task_info(probe)
-    seed = FINAL_EVAL_SEED + plan.seed
-    policies = {plan.algo: load_policy(out)}
-    # lqr-nominal is lqr unless the bicycle differs from the thesis's; with param_spread the
-    # lqr row is the nominal design too (one gain schedule for every drawn bicycle).
-    names = [b for b in BALANCE_BASELINES if b != "lqr-nominal"
-             or task.bike.params != BicycleParameters.thesis()]
-    policies.update({b: make_baseline(b, probe) for b in names})
-    reports = {name: evaluate(pol, n, seed, kw, env_id=plan.env_id,
-                              progress=plan.progress, desc=f"final evaluation: {name}")
-               for name, pol in policies.items()}
-    summaries = {k: summarize(v) for k, v in reports.items()}
-    dropped = sorted(set(plan.env_kwargs) - set(kw))
-    print(f"\n{describe_run(plan.env_id, kw, task, n, seed, None, None)}"
-          + (f" (the training keywords {', '.join(dropped)} not applied)" if dropped else ""))
-    print(format_table(summaries))
-    write_report(out / rundir.EVAL_JSON,
-                 make_report(reports, env_id=plan.env_id, env_kwargs=kw, seed=seed,
-                             episodes_per_speed=n, weave_speed=task.weave_speed))
-    lim = steer_only_limit(task)
-    success_plot(reports, out / rundir.EVAL_PLOT, task.weave_speed,
-                 steer_only=lim if math.isfinite(lim) else None, title=plan.env_id)
-    return summaries
-
-
 def solve_callback(plan: TrainPlan):
-    """The ``cpa_gym_agents.training.solved.SolveCallback`` of ``plan`` (None without checks): the targets on
-    the registered task (the bicycle keywords of the run kept), seeds ``CHECK_SEED``..,
+    """The ``cpa_gym_agents.training.solved.SolveCallback`` of ``plan`` (None without checks): the
+    targets on the registered task (the bicycle keywords of the run kept), seeds ``CHECK_SEED``..,
     stopping at the first check passed."""
     if not plan.solve_every:
         return None
 
     kw = {k: v for k, v in plan.env_kwargs.items() if k in EVAL_KEEP_KEYS}
     check = SolveCheck(plan.env_id, kw, episodes=plan.solve_episodes, seed=CHECK_SEED)
-    return SolveCallback(check, plan.solve_every, run_dir=plan.out, stop=True,
-                         frame_stack=plan.frame_stack, verbose=1)
-
-
-def _report_solve(plan: TrainPlan, cb, meta: dict) -> None:
-    """Say whether the run passed a check (and record it in meta.json)."""
-    s = cb.solved_at
-    meta["solved_at"] = None if s is None else dict(steps=s["steps"],
-                                                    train_seconds=round(s["train_seconds"], 1))
-    write_meta(plan.out, meta)
-    if s is not None:
-        print(f"passed the targets' check at {s['steps']:,d} env steps "
-              f"({s['train_seconds']:.0f} s of training, checks excluded): stopped there; "
-              f"every check is in {plan.out / SOLVE_JSON}", flush=True)
-    elif cb.history:
-        last, best = cb.history[-1], cb.best
-        print(f"train.py: warning: no check passed within {plan.total_timesteps:,d} steps; "
-              f"the last ({last['steps']:,d} steps) missed {len(last['why'])} cell(s): "
-              f"{'; '.join(last['why'][:3])}. The check that missed fewest "
-              f"({best['steps']:,d} steps, {len(best['why'])} cell(s)) kept its model in "
-              f"{plan.out / BEST_DIR}; train more (--resume {plan.out} --timesteps N) or "
-              f"another --seed", file=sys.stderr, flush=True)
-    else:
-        print(f"train.py: warning: the run ended before its first check "
-              f"({plan.solve_every:,d} steps): the targets were not checked",
-              file=sys.stderr, flush=True)
-
-
-def next_steps(plan: TrainPlan) -> str:
-    """The commands that load, evaluate and record a video of the run ``plan`` wrote."""
-    out = shlex.quote(str(plan.out))
-    return "\n".join([
-        "Next:",
-        f"  load it:      python -c \"from cpa_gym_agents import load_policy; "
-        f"p = load_policy('{plan.out}'); print(p.predict([0.0] * p.obs_size)[0])\"",
-        *(_path_steps(out) if plan.env_id == PATH_ENV_ID else _balance_steps(out))])
-
-
-def _balance_steps(out: str) -> list[str]:
-    return [
-        f"  evaluate it:  python -m cpa_gym_agents evaluate --policy {out} lqr --speeds "
-        + " ".join(f"{v:g}" for v in (0.56, 0.8, 1.2, 1.8, 2.45, 3.0, 3.5, 3.88))
-        + " --episodes 50",
-        f"  watch it:     python -m cpa_gym_agents video --policy {out} --speed 0.8 --out videos/",
-        f"  top view:     python -m cpa_gym_agents evaluate --policy {out} lqr --trajectories "
-        f"trajectories.png"]
-
-
-def _path_steps(out: str) -> list[str]:
-    return [
-        f"  evaluate it:  python -m cpa_gym_agents evaluate --env CPABicyclePath-v0 --policy "
-        f"{out} path-lqr --episodes 50",
-        f"  top view:     python -m cpa_gym_agents evaluate --env CPABicyclePath-v0 --policy "
-        f"{out} path-lqr --episodes 1 --figure courses.png"]
+    return SolveCallback(
+        check,
+        plan.solve_every,
+        run_dir=plan.out,
+        stop=True,
+        frame_stack=plan.frame_stack,
+        verbose=1,
+    )
 
 
 def run(argv=None) -> int:
     """The command line (see the module's docstring) after its first line
     (``training.main``); returns the exit status."""
     ap = build_parser()
-    ap.parse_args(argv)                  # --help and malformed flags before any compilation
+    ap.parse_args(argv)  # --help and malformed flags before any compilation
 
-    warm_up(TRAINING_ENV_KWARGS.get(TRAIN_ENV_ID), threaded=True, file=sys.stdout,
-            prefix="  compiling: ")
+    warm_up(
+        TRAINING_ENV_KWARGS.get(TRAIN_ENV_ID),
+        threaded=True,
+        file=sys.stdout,
+        prefix="  compiling: ",
+    )
     plan = parse_args(argv, ap)
-    rollout = plan.n_envs * int(plan.algo_kwargs.get("n_steps", 1)) if plan.algo == "ppo" \
-        else plan.n_envs
+    rollout = (
+        plan.n_envs * int(plan.algo_kwargs.get("n_steps", 1)) if plan.algo == "ppo" else plan.n_envs
+    )
     steps = -(-plan.total_timesteps // rollout) * rollout
     what = "env steps in all, counting the resumed ones" if plan.resume else "env steps"
-    print(f"{plan.algo.upper()} on {plan.env_id} {json.dumps(plan.env_kwargs)}: {steps:,d} {what} "
-          f"(--timesteps {plan.total_timesteps:,d} rounded up to whole rollouts of "
-          f"{rollout:,d} = {plan.n_envs} envs x {rollout // plan.n_envs} steps) -> {plan.out}",
-          flush=True)
+    print(
+        f"{plan.algo.upper()} on {plan.env_id} {json.dumps(plan.env_kwargs)}: {steps:,d} {what} "
+        f"(--timesteps {plan.total_timesteps:,d} rounded up to whole rollouts of "
+        f"{rollout:,d} = {plan.n_envs} envs x {rollout // plan.n_envs} steps) -> {plan.out}",
+        flush=True,
+    )
     cb = solve_callback(plan)
     if cb is not None:
-        print(f"checking the targets every {plan.solve_every:,d} env steps on "
-              f"{plan.solve_episodes} episodes per grid speed and start (cpa_gym_agents.training.solved; "
-              f"--solve-every 0: none); training stops at the first check passed", flush=True)
+        print(
+            f"checking the targets every {plan.solve_every:,d} env steps on "
+            f"{plan.solve_episodes} episodes per grid speed and start (training.solved; "
+            f"--solve-every 0: none); training stops at the first check passed",
+            flush=True,
+        )
     try:
         model, _, meta = train(plan, callback=cb)
     except UsageError as e:
         ap.error(str(e))
     print(f"trained {model.num_timesteps} steps in {meta['train_seconds']:.0f} s -> {plan.out}")
     if cb is not None:
-        _report_solve(plan, cb, meta)
+        report_solve(plan, cb, meta)
     if plan.export is not None:
         print(f"exported the policy (no pickles) -> {plan.export}")
     if plan.eval_episodes > 0:

@@ -45,8 +45,7 @@ def _is_mirror(policy) -> bool:
     return isinstance(policy, MirrorActorCriticPolicy)
 
 
-def init_from(model, venv, source: Path, new_names, source_names,
-              same_task: bool = False) -> dict:
+def init_from(model, venv, source: Path, new_names, source_names, same_task: bool = False) -> dict:
     """Copy the safe-format policy in ``source`` (``policy.npz``, ``normalize.npz``) into
     ``model`` (an SB3 model, built, not trained) and the VecNormalize ``venv``. Returns a
     summary (what was copied) for the run's meta.json.
@@ -62,24 +61,34 @@ def init_from(model, venv, source: Path, new_names, source_names,
     weights = dict(np.load(source / "policy.npz"))
     cols = column_map(new_names, source_names)
     if len(source_names) != spec["observation_space"]["shape"][0]:
-        raise ValueError(f"--init-from {source}: the policy observes "
-                         f"{spec['observation_space']['shape'][0]} numbers, not the "
-                         f"{len(source_names)} of its task")
+        raise ValueError(
+            f"--init-from {source}: the policy observes "
+            f"{spec['observation_space']['shape'][0]} numbers, not the "
+            f"{len(source_names)} of its task"
+        )
     if spec.get("policy_class") == MIRROR_POLICY and not _is_mirror(model.policy):
         # The tensors would load, but without the mirror average they act differently.
-        raise ValueError(f"--init-from {source}: the policy is a {MIRROR_POLICY}; train one "
-                         f"too (--hyperparams '{{\"policy\": \"{MIRROR_POLICY}\"}}'), or "
-                         f"start from the plain MlpPolicy it was symmetrized from "
-                         f"(its meta.json, symmetrized_from)")
+        raise ValueError(
+            f"--init-from {source}: the policy is a {MIRROR_POLICY}; train one "
+            f'too (--hyperparams \'{{"policy": "{MIRROR_POLICY}"}}\'), or '
+            f"start from the plain MlpPolicy it was symmetrized from "
+            f"(its meta.json, symmetrized_from)"
+        )
     state = model.policy.state_dict()
     copied, widened = [], []
     for k, target in state.items():
         if k not in weights:
-            raise ValueError(f"--init-from {source}: the policy has no {k!r}; is it of the "
-                             f"same algorithm and architecture?")
+            raise ValueError(
+                f"--init-from {source}: the policy has no {k!r}; is it of the "
+                f"same algorithm and architecture?"
+            )
         w = torch.as_tensor(weights[k], dtype=target.dtype)
-        first = target.ndim == 2 and target.shape[1] == len(new_names) \
-            and w.ndim == 2 and w.shape == (target.shape[0], len(source_names))
+        first = (
+            target.ndim == 2
+            and target.shape[1] == len(new_names)
+            and w.ndim == 2
+            and w.shape == (target.shape[0], len(source_names))
+        )
         if first and cols != list(range(len(new_names))):
             wide = torch.zeros_like(target)
             for j, i in enumerate(cols):
@@ -91,13 +100,19 @@ def init_from(model, venv, source: Path, new_names, source_names,
             state[k] = w
             copied.append(k)
         else:
-            raise ValueError(f"--init-from {source}: {k} has shape {tuple(w.shape)}, the new "
-                             f"model {tuple(target.shape)}: not the same architecture")
+            raise ValueError(
+                f"--init-from {source}: {k} has shape {tuple(w.shape)}, the new "
+                f"model {tuple(target.shape)}: not the same architecture"
+            )
     model.policy.load_state_dict(state)
     returns = _copy_statistics(venv, np.load(source / "normalize.npz"), cols, same_task)
-    return {"source": str(source), "copied": copied, "widened": widened,
-            "new_observations": [n for n, i in zip(new_names, cols) if i is None],
-            "return_statistics": returns}
+    return {
+        "source": str(source),
+        "copied": copied,
+        "widened": widened,
+        "new_observations": [n for n, i in zip(new_names, cols, strict=False) if i is None],
+        "return_statistics": returns,
+    }
 
 
 def _copy_statistics(venv, norm, cols, same_task: bool) -> str:
@@ -119,6 +134,9 @@ def _copy_statistics(venv, norm, cols, same_task: bool) -> str:
     if not (same_task and bool(norm["norm_reward"]) and venv.norm_reward):
         return "fresh"
     ret = venv.ret_rms
-    ret.mean, ret.var, ret.count = (float(norm["ret_mean"]), float(norm["ret_var"]),
-                                    float(norm["ret_count"]))
+    ret.mean, ret.var, ret.count = (
+        float(norm["ret_mean"]),
+        float(norm["ret_var"]),
+        float(norm["ret_count"]),
+    )
     return "copied"
