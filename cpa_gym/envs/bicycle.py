@@ -307,16 +307,15 @@ class CPABicycleEnv(gym.Env):
     def step(self, action):
         """Advance one control period (Gymnasium's ``step``)."""
         core = self._core
-        reward, terminated, truncated = core.step(as_actions(action, (2,)).reshape(1, 2))
+        reward, terminated, truncated, reason = core.step_one(as_actions(action, (2,)))
         info = core.info(0)
-        terminated, truncated = bool(terminated[0]), bool(truncated[0])
         if terminated or truncated:
-            info["reason"] = core.reasons(np.array([terminated]), np.array([truncated]))[0]
+            info["reason"] = reason
         if self.render_mode is not None:
             self._path.append(info["position"])
             if self.render_mode == "human":
                 self.render()
-        return core.obs[0].copy(), float(reward[0]), terminated, truncated, info
+        return core.obs[0].copy(), reward, terminated, truncated, info
 
     def render(self):
         """The current frame (``rgb_array``) or draw it in a window (``human``)."""

@@ -121,8 +121,9 @@ def _prepare(actions, task, status, torques):
 
 
 @njit(cache=True)
-def _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, obs, feat):
-    """Observe and score every row after the integration."""
+def _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, steps, obs,
+            feat):
+    """Observe and score every row after the integration, and count its step."""
     k = task[0]
     P = np.atleast_2d(p)
     per_row = P.shape[0] > 1
@@ -140,22 +141,23 @@ def _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, obs
             # The failing step scores 0 (falling is never worth more than riding); its terms
             # still describe the last accepted state.
             feat[i, F_REWARD] = 0.0
+        steps[i] += 1
 
 
 @njit(cache=True)
 def _step(states, actions, p, q, A, b, task, targets, headings, noise, lo, hi, out, status,
-          obs, feat, torques):
+          steps, obs, feat, torques):
     if not _prepare(actions, task, status, torques):
         return False
     k = task[0]
     _erk(states, torques, q, A, b, k.dt, int(k.substeps), k.max_roll, k.min_margin, out,
          status)
-    _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, obs, feat)
+    _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, steps, obs, feat)
     return True
 
 
 def step_batch(states, actions, p, A, b, task, targets, headings, noise, lo, hi, out, status,
-               obs, feat, torques):
+               steps, obs, feat, torques):
     """Advance every row by one control step: one compiled call, for one bicycle or for one
     per row (the integrator is compiled separately for each, ``cpa_gym.integrate``).
 
@@ -163,15 +165,17 @@ def step_batch(states, actions, p, A, b, task, targets, headings, noise, lo, hi,
     (N_PARAMS,) or (1, N_PARAMS) for one bicycle, (N, N_PARAMS) for one per row; (A, b) the integrator's Butcher tableau; task: a ``TASK_DTYPE`` record array of
     shape (1,); targets (N,); headings (N,) the commanded headings (read only by a heading
     task); noise (N, 8 or 9); lo, hi: observation bounds; obs (N, n_obs) float32;
-    feat (N, n_features); torques (N, 2) scratch; status (N,) gets a ``Status`` per row.
+    feat (N, n_features); torques (N, 2) scratch; status (N,) gets a ``Status`` per row;
+    steps (N,) int64, the step counts, each one more (counted here: an in-place numpy add
+    costs a single environment's step more than its observation and reward).
     Returns False, with ``Status.BAD_ACTION`` on the offending rows and nothing else touched,
     if any action is not finite."""
     return _step(states, actions, p, integrator_parameters(p), A, b, task, targets, headings,
-                 noise, lo, hi, out, status, obs, feat, torques)
+                 noise, lo, hi, out, status, steps, obs, feat, torques)
 
 
 def step_batch_threaded(states, actions, p, A, b, task, targets, headings, noise, lo, hi, out,
-                        status, obs, feat, torques):
+                        status, steps, obs, feat, torques):
     """``step_batch`` with the integration spread over numba's threads: the same bits.
     The parallel integrator is entered through its own dispatcher, never from compiled
     code: numba launches its threading layer there (a parallel loop compiled into a cached
@@ -181,5 +185,5 @@ def step_batch_threaded(states, actions, p, A, b, task, targets, headings, noise
     k = task[0]
     erk_batch_threaded(states, torques, p, A, b, float(k["dt"]), int(k["substeps"]),
                        float(k["max_roll"]), float(k["min_margin"]), out, status)
-    _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, obs, feat)
+    _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, steps, obs, feat)
     return True

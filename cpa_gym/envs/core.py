@@ -40,11 +40,16 @@ REASONS = {Status.CAPSIZE: "capsize", Status.SINGULAR: "singular",
 TIME_LIMIT = "time_limit"
 
 
+_F64, _F32 = np.dtype(np.float64), np.dtype(np.float32)
+_OK = int(Status.OK)        # comparing an array with the enum member costs 4 us a step
+
+
 def as_actions(action, shape) -> np.ndarray:
     """``action`` as float64 of ``shape``; ``TypeError``/``ValueError`` saying what is wrong."""
-    if type(action) is np.ndarray and action.shape == shape and (
-            action.dtype == np.float64 or action.dtype == np.float32):
-        return action                      # fast path: no copy
+    if type(action) is np.ndarray and action.shape == shape:
+        dt = action.dtype       # `is` first: the builtin dtypes are singletons, `==` is slow
+        if dt is _F64 or dt is _F32 or dt == _F64 or dt == _F32:
+            return action                  # fast path: no copy
     try:
         a = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError):        # not numbers at all: a wrong type
@@ -186,13 +191,28 @@ class BatchCore:
         """Advance every row; returns (reward, terminated, truncated) as fresh arrays and
         leaves the observations in ``self.obs`` (status in ``self.status``)."""
         self.advance(as_actions(actions, (self.n, 2)))
-        terminated = self.status != Status.OK
+        terminated = self.status != _OK
         truncated = ~terminated & (self.steps >= self.max_steps)
         return self.feat[:, F_REWARD].copy(), terminated, truncated
 
+    def step_one(self, action) -> tuple[float, bool, bool, str]:
+        """``step`` of a one-row core on a checked (2,) action, as Python scalars: (reward,
+        terminated, truncated, reason; "" while the episode goes on). The single
+        environment's step: the same flags and reason as ``step`` and ``reasons`` give row
+        0, read from scalars (their array operations cost more than the compiled step's
+        observation and reward together)."""
+        self.advance(action.reshape(1, 2))
+        reward = float(self.feat[0, F_REWARD])
+        status = int(self.status[0])
+        if status != _OK:
+            return reward, True, False, REASONS[Status(status)]
+        if int(self.steps[0]) >= self.max_steps:
+            return reward, False, True, TIME_LIMIT
+        return reward, False, False, ""
+
     def advance(self, a):
-        """The compiled step on float (N, 2) actions ``a``, then the state swap and the step
-        count (no flags: the single environment reads row 0 itself)."""
+        """The compiled step on float (N, 2) actions ``a`` (which counts the step), then the
+        state swap (no flags: ``step`` and ``step_one`` compute them)."""
         cfg = self.cfg
         if self.noise is None:
             noise = self._zero_noise
@@ -207,11 +227,10 @@ class BatchCore:
             step = step_batch_threaded
         if not step(self.states, a, self.P, cfg.tableau.A, cfg.tableau.b, self.task,
                     self.targets, self.headings, noise, cfg.obs_low64, cfg.obs_high64,
-                    self.next, self.status, self.obs, self.feat, self.torques):
+                    self.next, self.status, self.steps, self.obs, self.feat, self.torques):
             k = int(np.flatnonzero(self.status == Status.BAD_ACTION)[0])
             raise ValueError(f"actions must be finite, got {a[k]} for sub-environment {k}")
         self.states, self.next = self.next, self.states
-        self.steps += 1
 
     def reasons(self, terminated, truncated) -> np.ndarray:
         """The end reason of each row ("" where the episode goes on)."""

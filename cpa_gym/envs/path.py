@@ -326,6 +326,13 @@ class PathCore(BatchCore):
         self._track_all()
         return self.flags()
 
+    def step_one(self, action):
+        """``BatchCore.step_one`` of the path task: its own flags and reasons, of row 0."""
+        reward, terminated, truncated = self.step(action.reshape(1, 2))
+        ended = bool(terminated[0]), bool(truncated[0])
+        reason = self.reasons(terminated, truncated)[0] if any(ended) else ""
+        return float(reward[0]), *ended, reason
+
     def advance_tracked(self, a):
         """``advance`` and the course tracking: what the single environment calls."""
         self.advance(a)
@@ -341,7 +348,7 @@ class PathCore(BatchCore):
 
     def flags(self):
         """(reward, terminated, truncated) of the last step, as fresh arrays."""
-        failed = self.status != Status.OK
+        failed = self.status != Status.OK.value   # a plain int: comparing with the member is slow
         off = ~failed & (np.abs(self.track[:, P_LATERAL]) > self.cfg.off_course)
         terminated = failed | off
         finished = ~terminated & (self.track[:, P_PROGRESS] >= COURSE_LENGTH)
