@@ -9,6 +9,8 @@ therefore reproduces, bitwise, the single environment seeded with s + i.
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 from gymnasium.utils import seeding
@@ -248,7 +250,7 @@ class BatchCore:
         is built."""
         if row is not None:
             s = self.states[row]
-            x, y, heading = s[:3].tolist()
+            x, y, heading = s.tolist()[:3]      # one tolist: each numpy call costs
             f = self.feat[row].tolist()
             bike = self.bikes[row]
             return {"state": s.copy(), "energy": f[F_ENERGY], "position": (x, y),
@@ -281,15 +283,15 @@ class BatchCore:
         the noise-free heading error (rad, wrapped to (-pi, pi]) and the heading term."""
         if not self.cfg.heading_task:
             return {}
-        rows = slice(None) if row is None else row
-        cmd = self.headings[rows]
-        err = wrap_angle(self.states[rows, THETA] - cmd)
-        r = self.feat[rows, F_REWARD_HEADING]
         if row is not None:
-            return {"target_heading": float(cmd), "heading_error": float(err),
-                    "reward_heading": float(r)}
-        return {"target_heading": cmd.copy(), "heading_error": err,
-                "reward_heading": r.copy()}
+            cmd = float(self.headings[row])
+            return {"target_heading": cmd,
+                    "heading_error": _wrap_float(float(self.states[row, THETA]) - cmd),
+                    "reward_heading": float(self.feat[row, F_REWARD_HEADING])}
+        cmd = self.headings
+        return {"target_heading": cmd.copy(),
+                "heading_error": wrap_angle(self.states[:, THETA] - cmd),
+                "reward_heading": self.feat[:, F_REWARD_HEADING].copy()}
 
     def _params_info(self) -> dict:
         """``info["params"]`` over rows: each ``BicycleParameters.to_dict`` key as an (N,)
@@ -305,6 +307,17 @@ class BatchCore:
                 view[k] = arr
             self._params_view = view
         return dict(self._params_view)
+
+
+def _wrap_float(x: float) -> float:
+    """``float(wrap_angle(x))`` for a Python float, bit for bit, without numpy's per-call
+    cost on scalars: the same operations in the same order on Python floats. math.ceil's
+    integer is exact as a float; copysign restores the -0.0 that np.ceil gives in (-1, 0)
+    (it decides the sign of a zero result). Non-finite x (math.ceil raises) goes to numpy."""
+    if not math.isfinite(x):
+        return float(wrap_angle(x))
+    q = (x - math.pi) / (2.0 * math.pi)
+    return x - 2.0 * math.pi * math.copysign(math.ceil(q), q)
 
 
 def _param_slices(d: dict) -> dict:
