@@ -1,5 +1,6 @@
 """Step rates of CPABicycle-v0 (single env, native vector env, SB3 VecEnv) against
-CartPole-v1's single-env rate, measured side by side in one process.
+CartPole-v1's single-env rate, measured side by side in one process; also the single env
+of CPABicycle-v1 and CPABicycleFullRange-v1.
 
     python benchmarks/bench_env.py [--seconds 1] [--rounds 5] [--sizes 1 16 256 1024]
 
@@ -24,6 +25,9 @@ import numpy as np
 
 import cpa_gym  # noqa: F401  (registers CPABicycle-v0)
 from cpa_gym.integrate import erk_batch, erk_batch_threaded
+
+#: The single environments timed (each against CartPole-v1 in rounds of its own).
+SINGLE_IDS = ("CPABicycle-v0", "CPABicycle-v1", "CPABicycleFullRange-v1")
 
 
 def rate_single(env, seconds, seed=0):
@@ -111,9 +115,10 @@ def main():
     print(f"machine: {os.cpu_count()} cores; load average {os.getloadavg()[0]:.2f} at start")
 
     t0 = time.perf_counter()
-    warm = gym.make("CPABicycle-v0")
-    warm.reset(seed=0)
-    warm.step(warm.action_space.sample())
+    for env_id in SINGLE_IDS:
+        warm = gym.make(env_id)
+        warm.reset(seed=0)
+        warm.step(warm.action_space.sample())
     for nt in (1, 2):
         v = gym.make_vec("CPABicycle-v0", num_envs=256, num_threads=nt)
         v.reset(seed=0)
@@ -121,12 +126,16 @@ def main():
     print(f"warm-up (numba cache load or compile, weave speed): {time.perf_counter() - t0:.2f} s")
 
     cart = gym.make("CartPole-v1")
-    bike = gym.make("CPABicycle-v0")
-    rc, rb = best_pair(lambda t: rate_single(cart, t), lambda t: rate_single(bike, t),
-                       rounds, 2 * s)
-    print(f"\nCartPole-v1 (gymnasium.make): {rc:9.0f} steps/s")
+    singles = []
+    for env_id in SINGLE_IDS:      # gymnasium.make's default wrappers included
+        bike = gym.make(env_id)
+        singles.append((env_id, *best_pair(lambda t: rate_single(cart, t),
+                                           lambda t, b=bike: rate_single(b, t), rounds, 2 * s)))
+        bike.close()
+    print(f"\nCartPole-v1 (gymnasium.make): {max(r[1] for r in singles):9.0f} steps/s (best)")
     print("| what | N | threads | env-steps/s | x CartPole-v1 |\n|---|---|---|---|---|")
-    print(f"| CPABicycle-v0, gymnasium.make | 1 | 1 | {rb:.0f} | {rb / rc:.2f} |")
+    for env_id, rc, rb in singles:
+        print(f"| {env_id}, gymnasium.make | 1 | 1 | {rb:.0f} | {rb / rc:.2f} |")
 
     try:
         from cpa_gym.envs.sb3 import make_sb3_vec_env
