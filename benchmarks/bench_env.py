@@ -104,6 +104,22 @@ def best_pair(fn_ref, fn, rounds, seconds):
     return a, b
 
 
+def print_single_rates(cart, rounds, seconds):
+    """Print the rates of ``SINGLE_IDS`` (gymnasium.make's default wrappers included), each
+    against ``cart`` in alternating rounds of its own, as the head of the table."""
+    singles = []
+    for env_id in SINGLE_IDS:
+        bike = gym.make(env_id)
+        singles.append((env_id, *best_pair(lambda t: rate_single(cart, t),
+                                           lambda t, b=bike: rate_single(b, t), rounds,
+                                           seconds)))
+        bike.close()
+    print(f"\nCartPole-v1 (gymnasium.make): {max(r[1] for r in singles):9.0f} steps/s (best)")
+    print("| what | N | threads | env-steps/s | x CartPole-v1 |\n|---|---|---|---|---|")
+    for env_id, rc, rb in singles:
+        print(f"| {env_id}, gymnasium.make | 1 | 1 | {rb:.0f} | {rb / rc:.2f} |")
+
+
 def main():
     """Run the benchmark and print its tables."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -126,16 +142,7 @@ def main():
     print(f"warm-up (numba cache load or compile, weave speed): {time.perf_counter() - t0:.2f} s")
 
     cart = gym.make("CartPole-v1")
-    singles = []
-    for env_id in SINGLE_IDS:      # gymnasium.make's default wrappers included
-        bike = gym.make(env_id)
-        singles.append((env_id, *best_pair(lambda t: rate_single(cart, t),
-                                           lambda t, b=bike: rate_single(b, t), rounds, 2 * s)))
-        bike.close()
-    print(f"\nCartPole-v1 (gymnasium.make): {max(r[1] for r in singles):9.0f} steps/s (best)")
-    print("| what | N | threads | env-steps/s | x CartPole-v1 |\n|---|---|---|---|---|")
-    for env_id, rc, rb in singles:
-        print(f"| {env_id}, gymnasium.make | 1 | 1 | {rb:.0f} | {rb / rc:.2f} |")
+    print_single_rates(cart, rounds, 2 * s)
 
     try:
         from cpa_gym.envs.sb3 import make_sb3_vec_env
