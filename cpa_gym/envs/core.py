@@ -9,6 +9,8 @@ therefore reproduces, bitwise, the single environment seeded with s + i.
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 from gymnasium.utils import seeding
@@ -40,11 +42,16 @@ REASONS = {Status.CAPSIZE: "capsize", Status.SINGULAR: "singular",
 TIME_LIMIT = "time_limit"
 
 
+_F64, _F32 = np.dtype(np.float64), np.dtype(np.float32)
+_OK = int(Status.OK)        # comparing an array with the enum member costs 4 us a step
+
+
 def as_actions(action, shape) -> np.ndarray:
     """``action`` as float64 of ``shape``; ``TypeError``/``ValueError`` saying what is wrong."""
-    if type(action) is np.ndarray and action.shape == shape and (
-            action.dtype == np.float64 or action.dtype == np.float32):
-        return action                      # fast path: no copy
+    if type(action) is np.ndarray and action.shape == shape:
+        dt = action.dtype       # `is` first: the builtin dtypes are singletons, `==` is slow
+        if dt is _F64 or dt is _F32 or dt == _F64 or dt == _F32:
+            return action                  # fast path: no copy
     try:
         a = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError):        # not numbers at all: a wrong type
@@ -186,13 +193,28 @@ class BatchCore:
         """Advance every row; returns (reward, terminated, truncated) as fresh arrays and
         leaves the observations in ``self.obs`` (status in ``self.status``)."""
         self.advance(as_actions(actions, (self.n, 2)))
-        terminated = self.status != Status.OK
+        terminated = self.status != _OK
         truncated = ~terminated & (self.steps >= self.max_steps)
         return self.feat[:, F_REWARD].copy(), terminated, truncated
 
+    def step_one(self, action) -> tuple[float, bool, bool, str]:
+        """``step`` of a one-row core on a checked (2,) action, as Python scalars: (reward,
+        terminated, truncated, reason; "" while the episode goes on). The single
+        environment's step: the same flags and reason as ``step`` and ``reasons`` give row
+        0, read from scalars (their array operations cost more than the compiled step's
+        observation and reward together)."""
+        self.advance(action.reshape(1, 2))
+        reward = float(self.feat[0, F_REWARD])
+        status = int(self.status[0])
+        if status != _OK:
+            return reward, True, False, REASONS[Status(status)]
+        if int(self.steps[0]) >= self.max_steps:
+            return reward, False, True, TIME_LIMIT
+        return reward, False, False, ""
+
     def advance(self, a):
-        """The compiled step on float (N, 2) actions ``a``, then the state swap and the step
-        count (no flags: the single environment reads row 0 itself)."""
+        """The compiled step on float (N, 2) actions ``a`` (which counts the step), then the
+        state swap (no flags: ``step`` and ``step_one`` compute them)."""
         cfg = self.cfg
         if self.noise is None:
             noise = self._zero_noise
@@ -207,11 +229,10 @@ class BatchCore:
             step = step_batch_threaded
         if not step(self.states, a, self.P, cfg.tableau.A, cfg.tableau.b, self.task,
                     self.targets, self.headings, noise, cfg.obs_low64, cfg.obs_high64,
-                    self.next, self.status, self.obs, self.feat, self.torques):
+                    self.next, self.status, self.steps, self.obs, self.feat, self.torques):
             k = int(np.flatnonzero(self.status == Status.BAD_ACTION)[0])
             raise ValueError(f"actions must be finite, got {a[k]} for sub-environment {k}")
         self.states, self.next = self.next, self.states
-        self.steps += 1
 
     def reasons(self, terminated, truncated) -> np.ndarray:
         """The end reason of each row ("" where the episode goes on)."""
@@ -229,7 +250,7 @@ class BatchCore:
         is built."""
         if row is not None:
             s = self.states[row]
-            x, y, heading = s[:3].tolist()
+            x, y, heading = s.tolist()[:3]      # one tolist: each numpy call costs
             f = self.feat[row].tolist()
             bike = self.bikes[row]
             return {"state": s.copy(), "energy": f[F_ENERGY], "position": (x, y),
@@ -262,15 +283,15 @@ class BatchCore:
         the noise-free heading error (rad, wrapped to (-pi, pi]) and the heading term."""
         if not self.cfg.heading_task:
             return {}
-        rows = slice(None) if row is None else row
-        cmd = self.headings[rows]
-        err = wrap_angle(self.states[rows, THETA] - cmd)
-        r = self.feat[rows, F_REWARD_HEADING]
         if row is not None:
-            return {"target_heading": float(cmd), "heading_error": float(err),
-                    "reward_heading": float(r)}
-        return {"target_heading": cmd.copy(), "heading_error": err,
-                "reward_heading": r.copy()}
+            cmd = float(self.headings[row])
+            return {"target_heading": cmd,
+                    "heading_error": _wrap_float(float(self.states[row, THETA]) - cmd),
+                    "reward_heading": float(self.feat[row, F_REWARD_HEADING])}
+        cmd = self.headings
+        return {"target_heading": cmd.copy(),
+                "heading_error": wrap_angle(self.states[:, THETA] - cmd),
+                "reward_heading": self.feat[:, F_REWARD_HEADING].copy()}
 
     def _params_info(self) -> dict:
         """``info["params"]`` over rows: each ``BicycleParameters.to_dict`` key as an (N,)
@@ -286,6 +307,17 @@ class BatchCore:
                 view[k] = arr
             self._params_view = view
         return dict(self._params_view)
+
+
+def _wrap_float(x: float) -> float:
+    """``float(wrap_angle(x))`` for a Python float, bit for bit, without numpy's per-call
+    cost on scalars: the same operations in the same order on Python floats. math.ceil's
+    integer is exact as a float; copysign restores the -0.0 that np.ceil gives in (-1, 0)
+    (it decides the sign of a zero result). Non-finite x (math.ceil raises) goes to numpy."""
+    if not math.isfinite(x):
+        return float(wrap_angle(x))
+    q = (x - math.pi) / (2.0 * math.pi)
+    return x - 2.0 * math.pi * math.copysign(math.ceil(q), q)
 
 
 def _param_slices(d: dict) -> dict:
