@@ -22,14 +22,7 @@ The shipped policies are in a format that cannot run code (JSON + numpy arrays);
 import importlib
 
 from .provenance import cpu_model, versions
-from .task_ids import (
-    CEILING_ENV_ID,
-    EVALUATE_ENV_ID,
-    HELDOUT_ENV_ID,
-    PATH_ENV_ID,
-    SCALEOUT_ENV_ID,
-    TRAIN_ENV_ID,
-)
+from .task_ids import CEILING_ENV_ID, EVALUATE_ENV_ID, HELDOUT_ENV_ID, SCALEOUT_ENV_ID, TRAIN_ENV_ID
 
 #: The public names that need the model (numba), loaded on first use: every command imports
 #: this package first, and ``python train.py`` says what it is about to do before the
@@ -56,7 +49,6 @@ __all__ = [
     "TRAIN_ENV_ID",
     "CEILING_ENV_ID",
     "HELDOUT_ENV_ID",
-    "PATH_ENV_ID",
     "SCALEOUT_ENV_ID",
 ]
 

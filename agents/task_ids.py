@@ -7,7 +7,6 @@ __all__ = [
     "TRAIN_ENV_ID",
     "CEILING_ENV_ID",
     "HELDOUT_ENV_ID",
-    "PATH_ENV_ID",
     "SCALEOUT_ENV_ID",
     "TRAINING_ENV_KWARGS",
     "SOLVE_ENV_IDS",
@@ -22,8 +21,6 @@ TRAIN_ENV_ID = "CPABicycleFullRange-v1"
 CEILING_ENV_ID = "CPABicycleFullRange-v1"
 #: The task the held-out bicycles are ridden on by default.
 HELDOUT_ENV_ID = "CPABicycleFullRange-v1"
-#: The path-following task (evaluated by its own tables: ``evaluation.paths``).
-PATH_ENV_ID = "CPABicyclePath-v0"
 #: What a Ray Tune sweep and RLlib PPO train when no task is named.
 SCALEOUT_ENV_ID = "CPABicycle-v0"
 # : The tasks whose speed range holds the full-range grid, so that

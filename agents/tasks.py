@@ -14,7 +14,7 @@ import math
 import gymnasium as gym
 
 import cpa_gym  # noqa: F401  (registers the tasks)
-from cpa_gym.envs.task import OBS_NAMES, PARAM_OBS_NAMES
+from cpa_gym.envs.spec import OBS_NAMES, PARAM_OBS_NAMES
 
 from .cli import one_line
 from .task_ids import EVALUATE_ENV_ID

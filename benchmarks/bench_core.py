@@ -69,10 +69,12 @@ def _print_flops(t_lane):
     synth = lanes.synthetic_gflops("mix")
     achieved = flops / t_lane / 1e9
     print(f"\nflops per kernel evaluation (generated source, counted): {flops}")
-    print(f"achieved: {achieved:.1f} GFLOP/s on one core; peak without FMA "
-          f"(2 add + 2 mul pipes x {width} doubles x {clock / 1e9:.2f} GHz measured): "
-          f"{peak / 1e9:.1f} GFLOP/s -> {achieved / (peak / 1e9):.0%}; synthetic mul/add "
-          f"loop {synth:.1f} GFLOP/s -> {achieved / synth:.0%}")
+    print(
+        f"achieved: {achieved:.1f} GFLOP/s on one core; peak without FMA "
+        f"(2 add + 2 mul pipes x {width} doubles x {clock / 1e9:.2f} GHz measured): "
+        f"{peak / 1e9:.1f} GFLOP/s -> {achieved / (peak / 1e9):.0%}; synthetic mul/add "
+        f"loop {synth:.1f} GFLOP/s -> {achieved / synth:.0%}"
+    )
 
 
 def main():
@@ -85,8 +87,9 @@ def main():
     p = bike.p
     s = bike.upright_state(60.0, alpha=0.1, psi=-0.05, alpha_dot=0.2)
     out = np.empty(10)
-    t_der = per_call(lambda: state_derivative_into(s, 0.1, 0.0, p, out, SINGULAR_EPS), 20000,
-                     a.rounds)
+    t_der = per_call(
+        lambda: state_derivative_into(s, 0.1, 0.0, p, out, SINGULAR_EPS), 20000, a.rounds
+    )
 
     n = 256
     rng = np.random.default_rng(0)
@@ -103,11 +106,24 @@ def main():
     tb = tableau(DEFAULT_METHOD)
     o1, st1 = np.empty((1, 10)), np.zeros(1, np.int64)
     S1, T1 = S[:1].copy(), T[:1].copy()
-    t_step1 = per_call(lambda: erk_batch(S1, T1, p, tb.A, tb.b, DEFAULT_DT, DEFAULT_SUBSTEPS,
-                                         1.5, SINGULAR_EPS, o1, st1), 3000, a.rounds)
+    t_step1 = per_call(
+        lambda: erk_batch(
+            S1, T1, p, tb.A, tb.b, DEFAULT_DT, DEFAULT_SUBSTEPS, 1.5, SINGULAR_EPS, o1, st1
+        ),
+        3000,
+        a.rounds,
+    )
     on, stn = np.empty_like(S), np.zeros(n, np.int64)
-    t_stepn = per_call(lambda: erk_batch(S, T, p, tb.A, tb.b, DEFAULT_DT, DEFAULT_SUBSTEPS,
-                                         1.5, SINGULAR_EPS, on, stn), 100, a.rounds) / n
+    t_stepn = (
+        per_call(
+            lambda: erk_batch(
+                S, T, p, tb.A, tb.b, DEFAULT_DT, DEFAULT_SUBSTEPS, 1.5, SINGULAR_EPS, on, stn
+            ),
+            100,
+            a.rounds,
+        )
+        / n
+    )
 
     cart = gym.make("CartPole-v1").unwrapped
     cart.reset(seed=0)
@@ -115,21 +131,29 @@ def main():
     def cart_step():
         if cart.step(0)[2]:
             cart.reset()
+
     t_cart = per_call(cart_step, 20000, a.rounds)
 
     evals = tb.stages * DEFAULT_SUBSTEPS
-    print(f"\ndefault integrator: {DEFAULT_METHOD} x {DEFAULT_SUBSTEPS} "
-          f"({evals} evaluations per {DEFAULT_DT} s control step)")
+    print(
+        f"\ndefault integrator: {DEFAULT_METHOD} x {DEFAULT_SUBSTEPS} "
+        f"({evals} evaluations per {DEFAULT_DT} s control step)"
+    )
     print("| what | time |\n|---|---|")
-    print(f"| scalar derivative `state_derivative_into` (called from Python) | "
-          f"{t_der * 1e6:.3f} us |")
-    print(f"| lane kernel `derivative_lanes_shared`, per lane and evaluation (n = {n}) | "
-          f"{t_lane * 1e9:.0f} ns |")
+    print(
+        f"| scalar derivative `state_derivative_into` (called from Python) | {t_der * 1e6:.3f} us |"
+    )
+    print(
+        f"| lane kernel `derivative_lanes_shared`, per lane and evaluation (n = {n}) | "
+        f"{t_lane * 1e9:.0f} ns |"
+    )
     print(f"| control step, 1 env (`erk_batch`, N = 1) | {t_step1 * 1e6:.2f} us |")
     print(f"| control step per env in a batch of {n} | {t_stepn * 1e6:.2f} us |")
     print(f"| unwrapped CartPole-v1 step | {t_cart * 1e6:.2f} us |")
-    print(f"\none-env control step / CartPole step: {t_step1 / t_cart:.2f}; "
-          f"per env in a batch of {n}: {t_stepn / t_cart:.2f}")
+    print(
+        f"\none-env control step / CartPole step: {t_step1 / t_cart:.2f}; "
+        f"per env in a batch of {n}: {t_stepn / t_cart:.2f}"
+    )
 
     _print_flops(t_lane)
 

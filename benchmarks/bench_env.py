@@ -79,8 +79,19 @@ def rate_integrator(core, seconds, threaded):
     st = np.zeros(core.n, np.int64)
     T = np.random.default_rng(0).uniform(-0.1, 0.1, (core.n, 2))
     f = erk_batch_threaded if threaded else erk_batch
-    args = (S, T, cfg.p, cfg.tableau.A, cfg.tableau.b, cfg.dt, cfg.substeps, cfg.max_roll,
-            cfg.min_margin, out, st)
+    args = (
+        S,
+        T,
+        cfg.p,
+        cfg.tableau.A,
+        cfg.tableau.b,
+        cfg.dt,
+        cfg.substeps,
+        cfg.max_roll,
+        cfg.min_margin,
+        out,
+        st,
+    )
     f(*args)
     n, t0 = 0, time.perf_counter()
     while True:
@@ -110,9 +121,17 @@ def print_single_rates(cart, rounds, seconds):
     singles = []
     for env_id in SINGLE_IDS:
         bike = gym.make(env_id)
-        singles.append((env_id, *best_pair(lambda t: rate_single(cart, t),
-                                           lambda t, b=bike: rate_single(b, t), rounds,
-                                           seconds)))
+        singles.append(
+            (
+                env_id,
+                *best_pair(
+                    lambda t: rate_single(cart, t),
+                    lambda t, b=bike: rate_single(b, t),
+                    rounds,
+                    seconds,
+                ),
+            )
+        )
         bike.close()
     print(f"\nCartPole-v1 (gymnasium.make): {max(r[1] for r in singles):9.0f} steps/s (best)")
     print("| what | N | threads | env-steps/s | x CartPole-v1 |\n|---|---|---|---|---|")
@@ -156,8 +175,9 @@ def main():
             if nt is None and used == 1:
                 venv.close()
                 continue
-            rcv, rv = best_pair(lambda t: rate_single(cart, t),
-                                lambda t: rate_vector(venv, t), rounds, s)
+            rcv, rv = best_pair(
+                lambda t: rate_single(cart, t), lambda t: rate_vector(venv, t), rounds, s
+            )
             print(f"| native vector env (make_vec) | {N} | {used} | {rv:.0f} | {rv / rcv:.2f} |")
             core = venv.unwrapped._core
             ri = max(rate_integrator(core, s / rounds, used > 1) for _ in range(rounds))
@@ -165,10 +185,12 @@ def main():
             venv.close()
             if make_sb3_vec_env is not None:
                 sb = make_sb3_vec_env(N, seed=0, num_threads=nt)
-                rcs, rs = best_pair(lambda t: rate_single(cart, t), lambda t: rate_vector(sb, t),
-                                    rounds, s)
-                print(f"| SB3 VecEnv (make_sb3_vec_env) | {N} | {used} | {rs:.0f} | "
-                      f"{rs / rcs:.2f} |")
+                rcs, rs = best_pair(
+                    lambda t: rate_single(cart, t), lambda t: rate_vector(sb, t), rounds, s
+                )
+                print(
+                    f"| SB3 VecEnv (make_sb3_vec_env) | {N} | {used} | {rs:.0f} | {rs / rcs:.2f} |"
+                )
     print("\nper env-step: integrator alone vs everything else in a native vector step")
     print("| N | threads | integrator (us) | non-physics overhead (us) |\n|---|---|---|---|")
     for N, used, ov, phys in overhead:

@@ -45,23 +45,39 @@ from cpa_gym.model.bicycle import SINGULAR_EPS, state_derivative_into
 from cpa_gym.tableaux import TABLEAUX
 
 DT = 0.02
-N_STEPS = 100                      # 2 s
-N = 10                             # state size
-ALPHA = 4                          # roll index
+N_STEPS = 100  # 2 s
+N = 10  # state size
+ALPHA = 4  # roll index
 SPEEDS = (10.0, 30.0, 50.0, 68.0)  # chi_dot, rad/s
-TARGET = 1e-8                      # rad, max roll error with random torques
+TARGET = 1e-8  # rad, max roll error with random torques
 
 #: (tableau, substeps) in the table, in order of evaluations per control step.
-METHODS = [("cashkarp", 1), ("tsit5", 1), ("rk4", 2), ("vern6", 1), ("vern7", 1),
-           ("cooper_verner8", 1), ("rk4", 3), ("tsit5", 2), ("dop853", 1), ("vern8", 1),
-           ("rk4", 4)]
+METHODS = [
+    ("cashkarp", 1),
+    ("tsit5", 1),
+    ("rk4", 2),
+    ("vern6", 1),
+    ("vern7", 1),
+    ("cooper_verner8", 1),
+    ("rk4", 3),
+    ("tsit5", 2),
+    ("dop853", 1),
+    ("vern8", 1),
+    ("rk4", 4),
+]
 #: Far more accurate than the reference: what the reference's own error looks like.
 REFERENCE_CHECK = ("dop853", 4)
 BASELINE = ("rk4", 4)
-CASES = [("moderate", "zero"), ("moderate", "random"), ("violent", "zero"),
-         ("violent", "random")]
-STATE_COLS = [("psi", 5, "rad"), ("alpha_dot", 7, "rad/s"), ("psi_dot", 8, "rad/s"),
-              ("chi_dot", 9, "rad/s"), ("theta", 2, "rad"), ("x", 0, "m"), ("y", 1, "m")]
+CASES = [("moderate", "zero"), ("moderate", "random"), ("violent", "zero"), ("violent", "random")]
+STATE_COLS = [
+    ("psi", 5, "rad"),
+    ("alpha_dot", 7, "rad/s"),
+    ("psi_dot", 8, "rad/s"),
+    ("chi_dot", 9, "rad/s"),
+    ("theta", 2, "rad"),
+    ("x", 0, "m"),
+    ("y", 1, "m"),
+]
 
 
 # --------------------------------------------------------------------------- compiled
@@ -109,8 +125,9 @@ def rk_trajectory(state0, Ts, Tr, p, dt, substeps, A, b, max_roll, min_margin, t
     for m in range(N):
         traj[0, m] = state0[m]
     for k in range(Ts.shape[0]):
-        st = rk_control_step(traj[k], Ts[k], Tr[k], p, dt, substeps, A, b, max_roll,
-                             min_margin, traj[k + 1], K, tmp)
+        st = rk_control_step(
+            traj[k], Ts[k], Tr[k], p, dt, substeps, A, b, max_roll, min_margin, traj[k + 1], K, tmp
+        )
         if st != 0:
             return k, st
     return Ts.shape[0], 0
@@ -129,11 +146,11 @@ def _production_rk4_trajectory():
         for m in range(N):
             traj[0, m] = state0[m]
         for k in range(Ts.shape[0]):
-            st = rk4_step(traj[k], Ts[k], Tr[k], p, dt, substeps, max_roll, min_margin,
-                          traj[k + 1])
+            st = rk4_step(traj[k], Ts[k], Tr[k], p, dt, substeps, max_roll, min_margin, traj[k + 1])
             if st != 0:
                 return k
         return Ts.shape[0]
+
     return run
 
 
@@ -162,7 +179,7 @@ def draw_runs(rng, runs_per, bike):
                 else:
                     sign = rng.choice((-1.0, 1.0))
                     s[4] = sign * math.radians(rng.uniform(20.0, 30.0))
-                    s[7] = sign * rng.uniform(0.0, 1.0)          # falling further
+                    s[7] = sign * rng.uniform(0.0, 1.0)  # falling further
                     s[5] = math.radians(rng.uniform(-10.0, 10.0))
                     s[8] = rng.uniform(-1.0, 1.0)
                 bike.check_state(s)
@@ -188,6 +205,7 @@ def reference(bike, run, max_roll, min_margin, rtol=1e-13):
             if state_derivative_into(x, ts, tr, p, buf, SINGULAR_EPS) != 0:
                 raise FloatingPointError("reference left the model's domain")
             return buf.copy()
+
         try:
             sol = solve_ivp(rhs, (0.0, DT), y, method="DOP853", rtol=rtol, atol=rtol)
         except FloatingPointError:
@@ -213,12 +231,23 @@ def method_errors(bike, runs, refs, name, substeps):
             errs[r] = 0.0
             continue
         # Limits a little wider than the reference's: a method must not stop before it.
-        done, _ = rk_trajectory(run["s0"], run["Ts"][:n], run["Tr"][:n], bike.p, DT, substeps,
-                                tab.A, tab.b, 0.5 * math.pi, SINGULAR_EPS, traj)
+        done, _ = rk_trajectory(
+            run["s0"],
+            run["Ts"][:n],
+            run["Tr"][:n],
+            bike.p,
+            DT,
+            substeps,
+            tab.A,
+            tab.b,
+            0.5 * math.pi,
+            SINGULAR_EPS,
+            traj,
+        )
         if done < n:
             errs[r] = np.inf
             continue
-        errs[r] = np.max(np.abs(traj[:n + 1] - ref), axis=0)
+        errs[r] = np.max(np.abs(traj[: n + 1] - ref), axis=0)
     return errs
 
 
@@ -236,13 +265,33 @@ def generic_vs_production(bike, runs, refs):
             n = ref.shape[0] - 1
             if n == 0:
                 continue
-            d1, _ = rk_trajectory(run["s0"], run["Ts"][:n], run["Tr"][:n], bike.p, DT, 4, tab.A,
-                                  tab.b, 0.5 * math.pi, SINGULAR_EPS, a)
-            d2 = prod(run["s0"], run["Ts"][:n], run["Tr"][:n], bike.p, DT, 4, 0.5 * math.pi,
-                      SINGULAR_EPS, b)
+            d1, _ = rk_trajectory(
+                run["s0"],
+                run["Ts"][:n],
+                run["Tr"][:n],
+                bike.p,
+                DT,
+                4,
+                tab.A,
+                tab.b,
+                0.5 * math.pi,
+                SINGULAR_EPS,
+                a,
+            )
+            d2 = prod(
+                run["s0"],
+                run["Ts"][:n],
+                run["Tr"][:n],
+                bike.p,
+                DT,
+                4,
+                0.5 * math.pi,
+                SINGULAR_EPS,
+                b,
+            )
             m = min(d1, d2) + 1
             worst = max(worst, float(np.max(np.abs(a[:m] - b[:m]))))
-    except Exception:           # the integrator is being rewritten: skip the check
+    except Exception:  # the integrator is being rewritten: skip the check
         return None
     return worst
 
@@ -257,23 +306,34 @@ def time_methods(bike, runs, methods, rounds, max_roll, min_margin):
     jobs = {}
     for name, sub in methods:
         tab = TABLEAUX[name]
-        jobs[(name, sub)] = (lambda run, tab=tab, sub=sub: rk_trajectory(
-            run["s0"], run["Ts"], run["Tr"], bike.p, DT, sub, tab.A, tab.b, max_roll,
-            min_margin, traj))
+        jobs[(name, sub)] = lambda run, tab=tab, sub=sub: rk_trajectory(
+            run["s0"],
+            run["Ts"],
+            run["Tr"],
+            bike.p,
+            DT,
+            sub,
+            tab.A,
+            tab.b,
+            max_roll,
+            min_margin,
+            traj,
+        )
     if prod is not None:
-        jobs["production"] = (lambda run: prod(run["s0"], run["Ts"], run["Tr"], bike.p, DT,
-                                               4, max_roll, min_margin, traj))
+        jobs["production"] = lambda run: prod(
+            run["s0"], run["Ts"], run["Tr"], bike.p, DT, 4, max_roll, min_margin, traj
+        )
     states = np.array([r["s0"] for r in sel])
     Ts = np.array([r["Ts"][0] for r in sel])
     Tr = np.array([r["Tr"][0] for r in sel])
     dbuf = np.empty(N)
     reps = max(1, 20000 // len(sel))
     jobs["derivative"] = lambda run: _derivative_loop(states, Ts, Tr, bike.p, dbuf, reps)
-    for key in list(jobs):              # compile / warm up
+    for key in list(jobs):  # compile / warm up
         try:
             jobs[key](sel[0])
         except Exception:
-            if key != "production":     # rk4_step changed under us: time the generic rk4 x4
+            if key != "production":  # rk4_step changed under us: time the generic rk4 x4
                 raise
             del jobs[key]
     best = {k: np.inf for k in jobs}
@@ -303,44 +363,69 @@ def fmt(e):
 def _parser() -> argparse.ArgumentParser:
     """The command line."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true",
-                    help="2 runs per case and speed (smoke test: underestimates worst cases)")
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="2 runs per case and speed (smoke test: underestimates worst cases)",
+    )
     ap.add_argument("--runs", type=int, default=None, help="runs per case and speed (8)")
     ap.add_argument("--rounds", type=int, default=None, help="timing rounds (7; quick 3)")
     ap.add_argument("--seed", type=int, default=2024)
-    ap.add_argument("--max-roll-deg", type=float, default=45.0,
-                    help="stop comparing past this roll (env default 45)")
-    ap.add_argument("--min-margin", type=float, default=0.25,
-                    help="stop comparing below this constraint margin (env default 0.25)")
+    ap.add_argument(
+        "--max-roll-deg",
+        type=float,
+        default=45.0,
+        help="stop comparing past this roll (env default 45)",
+    )
+    ap.add_argument(
+        "--min-margin",
+        type=float,
+        default=0.25,
+        help="stop comparing below this constraint margin (env default 0.25)",
+    )
     return ap
 
 
-def _print_setup(args, runs_per, rounds, t_ref, compared, case_of, check, timing, base_key,
-                 base):
+def _print_setup(args, runs_per, rounds, t_ref, compared, case_of, check, timing, base_key, base):
     """What was compared, against what, and the timing baseline."""
-    print(f"# Fixed-step integrators, dt = {DT} s, {N_STEPS} control steps "
-          f"({runs_per} runs x {len(SPEEDS)} speeds x {len(CASES)} cases; seed {args.seed})\n")
-    print(f"Reference: solve_ivp DOP853 rtol = atol = 1e-13, restarted every control step "
-          f"({t_ref:.0f} s). Comparison stops where the reference leaves the env's domain "
-          f"(|roll| > {args.max_roll_deg:g} deg or margin < {args.min_margin:g}).")
+    print(
+        f"# Fixed-step integrators, dt = {DT} s, {N_STEPS} control steps "
+        f"({runs_per} runs x {len(SPEEDS)} speeds x {len(CASES)} cases; seed {args.seed})\n"
+    )
+    print(
+        f"Reference: solve_ivp DOP853 rtol = atol = 1e-13, restarted every control step "
+        f"({t_ref:.0f} s). Comparison stops where the reference leaves the env's domain "
+        f"(|roll| > {args.max_roll_deg:g} deg or margin < {args.min_margin:g})."
+    )
     for c, (start, torque) in enumerate(CASES):
         sel = case_of == c
-        print(f"- {start}, {torque} torque: {compared[sel].sum()} of "
-              f"{sel.sum() * N_STEPS} control steps compared; full 2 s in "
-              f"{(compared[sel] == N_STEPS).sum()} of {sel.sum()} runs")
+        print(
+            f"- {start}, {torque} torque: {compared[sel].sum()} of "
+            f"{sel.sum() * N_STEPS} control steps compared; full 2 s in "
+            f"{(compared[sel] == N_STEPS).sum()} of {sel.sum()} runs"
+        )
     if check is not None:
-        print(f"- the generic kernel's rk4 x4 against cpa_gym.integrate.rk4_step x4 over the same "
-              f"steps: max |difference| {check:.1e} (rounding only)")
-    base_name = ("cpa_gym.integrate.rk4_step x4 (today)" if base_key == "production"
-                 else "the generic rk4 x4 (rk4_step not callable)")
-    print(f"- derivative evaluation: {timing['derivative'] * 1e6:.3f} us; cost column: best "
-          f"of {rounds} rounds per control step, ratio to {base_name} = {base * 1e6:.2f} us\n")
+        print(
+            f"- the generic kernel's rk4 x4 against cpa_gym.integrate.rk4_step x4 over the same "
+            f"steps: max |difference| {check:.1e} (rounding only)"
+        )
+    base_name = (
+        "cpa_gym.integrate.rk4_step x4 (today)"
+        if base_key == "production"
+        else "the generic rk4 x4 (rk4_step not callable)"
+    )
+    print(
+        f"- derivative evaluation: {timing['derivative'] * 1e6:.3f} us; cost column: best "
+        f"of {rounds} rounds per control step, ratio to {base_name} = {base * 1e6:.2f} us\n"
+    )
 
 
 def _print_roll_table(methods, errs, case_of, timing, base, base_key) -> list:
     """The roll-error and cost table; its rows (method, evaluations, error per case, time)."""
-    hdr = ("| method | substeps | evals/step | roll err, moderate, T=0 | moderate, random T | "
-           "violent, T=0 | violent, random T | us/step | cost vs rk4 x4 |")
+    hdr = (
+        "| method | substeps | evals/step | roll err, moderate, T=0 | moderate, random T | "
+        "violent, T=0 | violent, random T | us/step | cost vs rk4 x4 |"
+    )
     print(hdr)
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     rows = []
@@ -352,8 +437,11 @@ def _print_roll_table(methods, errs, case_of, timing, base, base_key) -> list:
         t = timing[m]
         rows.append((m, evals, by_case, t))
         label = name + (" (reference check)" if m == REFERENCE_CHECK else "")
-        print(f"| {label} | {sub} | {evals} | " + " | ".join(fmt(x) for x in by_case)
-              + f" | {t * 1e6:.2f} | {t / base:.2f} |")
+        print(
+            f"| {label} | {sub} | {evals} | "
+            + " | ".join(fmt(x) for x in by_case)
+            + f" | {t * 1e6:.2f} | {t / base:.2f} |"
+        )
     if base_key == "production":
         print(f"| rk4_step (today's code) | 4 | 16 | | | | | {base * 1e6:.2f} | 1.00 |")
     return rows
@@ -366,8 +454,11 @@ def _print_state_tables(methods, errs, case_of, speed_of) -> None:
     print("|---|---:|" + "---:|" * len(STATE_COLS))
     for m in methods:
         e = errs[m]
-        print(f"| {m[0]} | {m[1]} | " + " | ".join(fmt(np.max(e[:, i])) for _, i, _ in STATE_COLS)
-              + " |")
+        print(
+            f"| {m[0]} | {m[1]} | "
+            + " | ".join(fmt(np.max(e[:, i])) for _, i, _ in STATE_COLS)
+            + " |"
+        )
 
     print("\nMax roll error by speed (random torques, moderate / violent):\n")
     print("| method | substeps | " + " | ".join(f"chi_dot {s:g}" for s in SPEEDS) + " |")
@@ -381,11 +472,16 @@ def _print_state_tables(methods, errs, case_of, speed_of) -> None:
             cells.append(f"{fmt(mo)} / {fmt(vi)}")
         print(f"| {m[0]} | {m[1]} | " + " | ".join(cells) + " |")
 
-    reuse = [f"{m[0]}" for m in methods
-             if np.array_equal(TABLEAUX[m[0]].A[-1, :-1], TABLEAUX[m[0]].b[:-1])
-             and TABLEAUX[m[0]].b[-1] == 0.0]
-    print("\nTableaux whose last evaluated stage is f(y_new) (FSAL: reusable as the next k1, "
-          f"but only if the torques did not change): {', '.join(sorted(set(reuse))) or 'none'}")
+    reuse = [
+        f"{m[0]}"
+        for m in methods
+        if np.array_equal(TABLEAUX[m[0]].A[-1, :-1], TABLEAUX[m[0]].b[:-1])
+        and TABLEAUX[m[0]].b[-1] == 0.0
+    ]
+    print(
+        "\nTableaux whose last evaluated stage is f(y_new) (FSAL: reusable as the next k1, "
+        f"but only if the torques did not change): {', '.join(sorted(set(reuse))) or 'none'}"
+    )
 
 
 def _print_recommendation(rows, base) -> int:
@@ -393,21 +489,30 @@ def _print_recommendation(rows, base) -> int:
     # Recommendation: fewest evaluations (then the smaller error: at equal evaluations the
     # measured costs differ by less than the timing noise) meeting the target in all four
     # cases with a 10x margin; else the cheapest meeting it at all.
-    cand = [(ev, t, m, max(bc)) for m, ev, bc, t in rows if m != REFERENCE_CHECK
-            and ev < 16 and max(bc) <= TARGET]
+    cand = [
+        (ev, t, m, max(bc))
+        for m, ev, bc, t in rows
+        if m != REFERENCE_CHECK and ev < 16 and max(bc) <= TARGET
+    ]
     print()
     if not cand:
         print(f"No method under 16 evaluations meets {TARGET:g} rad.")
         return 0
     safe = [c for c in cand if c[3] <= TARGET / 10] or cand
     ev, t, m, worst = min(safe, key=lambda c: (c[0], c[3]))
-    print(f"Meeting {TARGET:g} rad (roll, every case) under 16 evaluations: "
-          + ", ".join(f"{c[2][0]} x{c[2][1]} ({c[0]} evals, worst {c[3]:.1e}, "
-                      f"{TARGET / c[3]:.0f}x margin, cost {c[1] / base:.2f})"
-                      for c in sorted(cand)))
-    print(f"Recommendation: {m[0]} x{m[1]}: {ev} evaluations per control step, worst roll "
-          f"error {worst:.1e} rad ({TARGET / worst:.0f}x below {TARGET:g}), cost "
-          f"{t / base:.2f} x today's rk4 x4.")
+    print(
+        f"Meeting {TARGET:g} rad (roll, every case) under 16 evaluations: "
+        + ", ".join(
+            f"{c[2][0]} x{c[2][1]} ({c[0]} evals, worst {c[3]:.1e}, "
+            f"{TARGET / c[3]:.0f}x margin, cost {c[1] / base:.2f})"
+            for c in sorted(cand)
+        )
+    )
+    print(
+        f"Recommendation: {m[0]} x{m[1]}: {ev} evaluations per control step, worst roll "
+        f"error {worst:.1e} rad ({TARGET / worst:.0f}x below {TARGET:g}), cost "
+        f"{t / base:.2f} x today's rk4 x4."
+    )
     return 0
 
 
@@ -437,8 +542,7 @@ def main(argv=None):
     base_key = "production" if "production" in timing else BASELINE
     base = timing[base_key]
 
-    _print_setup(args, runs_per, rounds, t_ref, compared, case_of, check, timing, base_key,
-                 base)
+    _print_setup(args, runs_per, rounds, t_ref, compared, case_of, check, timing, base_key, base)
     rows = _print_roll_table(methods, errs, case_of, timing, base, base_key)
     _print_state_tables(methods, errs, case_of, speed_of)
     return _print_recommendation(rows, base)

@@ -71,8 +71,7 @@ def _scalar_lane(X, i, p, out):
     sa, ca, sp, cp = X[0, i], X[1, i], X[2, i], X[3, i]
     ad, pd, cd, Ts, Tr = X[4, i], X[5, i], X[6, i], X[7, i], X[8, i]
     out[0, i], out[1, i], out[2, i] = accelerations(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p)
-    out[3, i], out[4, i], out[5, i], out[6, i] = _kernel.dependent(
-        sa, ca, sp, cp, ad, pd, cd, p)
+    out[3, i], out[4, i], out[5, i], out[6, i] = _kernel.dependent(sa, ca, sp, cp, ad, pd, cd, p)
 
 
 @njit(cache=True)
@@ -90,8 +89,7 @@ def _scalar_kernels_per_lane(X, Prows, out):
 @njit(cache=True)
 def _scalar_energy(X, p, out):
     for i in range(X.shape[1]):
-        out[i] = _kernel.energy(X[0, i], X[1, i], X[2, i], X[3, i], X[4, i], X[5, i],
-                                X[6, i], p)[0]
+        out[i] = _kernel.energy(X[0, i], X[1, i], X[2, i], X[3, i], X[4, i], X[5, i], X[6, i], p)[0]
 
 
 @njit(cache=True)
@@ -168,14 +166,14 @@ def source_flops(fn, shared):
     tree = ast.parse(inspect.getsource(fn.py_func))
     body = tree.body[0].body
     invariant = set(KL.PARAMETERS) if shared else set()
-    for st in body:                       # before the loop: parameters, parameter-only terms
+    for st in body:  # before the loop: parameters, parameter-only terms
         if isinstance(st, ast.Assign):
             invariant.add(st.targets[0].id)
     loop = next(st for st in body if isinstance(st, ast.For))
     c = _Counter(invariant)
     for st in loop.body:
         if isinstance(st, ast.Assign) and isinstance(st.targets[0], ast.Name):
-            if isinstance(st.value, ast.Subscript):   # a load from X or P
+            if isinstance(st.value, ast.Subscript):  # a load from X or P
                 continue
             if c.inv(st.value):
                 c.invariant.add(st.targets[0].id)
@@ -203,7 +201,7 @@ def machine_code(fn, args):
 @njit(cache=True)
 def _add_chain(x, c, n):
     for _ in range(n):
-        x = x + c          # each add waits for the previous one: no reordering without fastmath
+        x = x + c  # each add waits for the previous one: no reordering without fastmath
     return x
 
 
@@ -286,8 +284,8 @@ def _lane_times(rng, p, bikes, rounds) -> list:
     rows = []
     for n in LANE_COUNTS:
         S = np.zeros((n, 10))
-        S[:, ALPHA:PSI + 1] = rng.uniform(-1, 1, (n, 2))
-        S[:, ALPHA_DOT:PSI_DOT + 1] = rng.uniform(-5, 5, (n, 2))
+        S[:, ALPHA : PSI + 1] = rng.uniform(-1, 1, (n, 2))
+        S[:, ALPHA_DOT : PSI_DOT + 1] = rng.uniform(-5, 5, (n, 2))
         S[:, CHI_DOT] = rng.uniform(-150, 150, n)
         T = rng.uniform(-2, 2, (2, n))
         X = np.empty((9, n))
@@ -303,18 +301,23 @@ def _lane_times(rng, p, bikes, rounds) -> list:
             "derivative_lanes_shared": lambda: KL.derivative_lanes_shared(X, p, o["d7"]),
             "accel+dependent_lanes_shared": lambda: (
                 KL.accel_lanes_shared(X, p, o["sh"][:3]),
-                KL.dependent_lanes_shared(X, p, o["sh"][3:])),
+                KL.dependent_lanes_shared(X, p, o["sh"][3:]),
+            ),
             "accel+dependent_lanes (P)": lambda: (
-                KL.accel_lanes(X, P, o["pl"][:3]), KL.dependent_lanes(X, P, o["pl"][3:])),
+                KL.accel_lanes(X, P, o["pl"][:3]),
+                KL.dependent_lanes(X, P, o["pl"][3:]),
+            ),
             "scalar energy": lambda: _scalar_energy(X, p, e["s"]),
             "energy_lanes_shared": lambda: KL.energy_lanes_shared(X, p, e["sh"]),
             "energy_lanes (P)": lambda: KL.energy_lanes(X, P, e["pl"]),
         }
         t = best_times(fns, n, rounds)
-        same = (np.array_equal(o["kern"].view(np.uint64), o["d7"].view(np.uint64))
-                and np.array_equal(o["kern"].view(np.uint64), o["sh"].view(np.uint64))
-                and np.array_equal(o["kpl"].view(np.uint64), o["pl"].view(np.uint64))
-                and np.array_equal(e["s"].view(np.uint64), e["sh"].view(np.uint64)))
+        same = (
+            np.array_equal(o["kern"].view(np.uint64), o["d7"].view(np.uint64))
+            and np.array_equal(o["kern"].view(np.uint64), o["sh"].view(np.uint64))
+            and np.array_equal(o["kpl"].view(np.uint64), o["pl"].view(np.uint64))
+            and np.array_equal(e["s"].view(np.uint64), e["sh"].view(np.uint64))
+        )
         rows.append((n, t, same))
     return rows
 
@@ -328,16 +331,27 @@ def _print_times(rows, rounds) -> None:
     print("\nRatios (larger = the second is faster)")
     ratios = [
         ("scalar path / derivative_lanes_shared", "scalar path", "derivative_lanes_shared"),
-        ("scalar kernels / derivative_lanes_shared", "scalar kernels",
-         "derivative_lanes_shared"),
-        ("scalar kernels / accel+dependent_lanes_shared", "scalar kernels",
-         "accel+dependent_lanes_shared"),
-        ("scalar kernels per-lane p / accel+dependent_lanes (P)",
-         "scalar kernels, per-lane p", "accel+dependent_lanes (P)"),
-        ("per-lane (P) / shared (accel+dependent)", "accel+dependent_lanes (P)",
-         "accel+dependent_lanes_shared"),
-        ("accel+dependent_shared / derivative_lanes_shared", "accel+dependent_lanes_shared",
-         "derivative_lanes_shared"),
+        ("scalar kernels / derivative_lanes_shared", "scalar kernels", "derivative_lanes_shared"),
+        (
+            "scalar kernels / accel+dependent_lanes_shared",
+            "scalar kernels",
+            "accel+dependent_lanes_shared",
+        ),
+        (
+            "scalar kernels per-lane p / accel+dependent_lanes (P)",
+            "scalar kernels, per-lane p",
+            "accel+dependent_lanes (P)",
+        ),
+        (
+            "per-lane (P) / shared (accel+dependent)",
+            "accel+dependent_lanes (P)",
+            "accel+dependent_lanes_shared",
+        ),
+        (
+            "accel+dependent_shared / derivative_lanes_shared",
+            "accel+dependent_lanes_shared",
+            "derivative_lanes_shared",
+        ),
         ("scalar energy / energy_lanes_shared", "scalar energy", "energy_lanes_shared"),
         ("energy_lanes (P) / energy_lanes_shared", "energy_lanes (P)", "energy_lanes_shared"),
     ]
@@ -353,16 +367,20 @@ def _flop_counts() -> dict:
     X = np.full((9, n), 0.5)
     P = np.full((KL.N_PARAMS, n), 0.5)
     pv = np.full(KL.N_PARAMS, 0.5)
-    funcs = {"derivative_lanes_shared": (KL.derivative_lanes_shared, (X, pv, np.empty((7, n)))),
-             "accel_lanes_shared": (KL.accel_lanes_shared, (X, pv, np.empty((3, n)))),
-             "dependent_lanes_shared": (KL.dependent_lanes_shared, (X, pv, np.empty((4, n)))),
-             "accel_lanes": (KL.accel_lanes, (X, P, np.empty((3, n)))),
-             "dependent_lanes": (KL.dependent_lanes, (X, P, np.empty((4, n)))),
-             "energy_lanes_shared": (KL.energy_lanes_shared, (X, pv, np.empty(n))),
-             "energy_lanes": (KL.energy_lanes, (X, P, np.empty(n)))}
+    funcs = {
+        "derivative_lanes_shared": (KL.derivative_lanes_shared, (X, pv, np.empty((7, n)))),
+        "accel_lanes_shared": (KL.accel_lanes_shared, (X, pv, np.empty((3, n)))),
+        "dependent_lanes_shared": (KL.dependent_lanes_shared, (X, pv, np.empty((4, n)))),
+        "accel_lanes": (KL.accel_lanes, (X, P, np.empty((3, n)))),
+        "dependent_lanes": (KL.dependent_lanes, (X, P, np.empty((4, n)))),
+        "energy_lanes_shared": (KL.energy_lanes_shared, (X, pv, np.empty(n))),
+        "energy_lanes": (KL.energy_lanes, (X, P, np.empty(n))),
+    }
     print("\nFloating-point operations per lane and evaluation")
-    print(f"{'':26s}{'source: +':>10s}{'-':>6s}{'*':>6s}{'/':>5s}{'calls':>6s}{'total':>7s}"
-          f"   machine code (vector loop): per lane by op, width")
+    print(
+        f"{'':26s}{'source: +':>10s}{'-':>6s}{'*':>6s}{'/':>5s}{'calls':>6s}{'total':>7s}"
+        f"   machine code (vector loop): per lane by op, width"
+    )
     flops = {}
     for name, (fn, a) in funcs.items():
         c = source_flops(fn, name.endswith("_shared"))
@@ -372,10 +390,18 @@ def _flop_counts() -> dict:
         reg = max(vec, key=lambda r: sum(vec[r].values())) if vec else None
         mtot = sum(vec[reg].values()) if reg else 0
         flops[name] = (tot, mtot, _WIDTH[reg] if reg else 1)
-        desc = (", ".join(f"{k} {v}" for k, v in sorted(vec[reg].items())) +
-                f" = {mtot} on {reg}mm ({_WIDTH[reg]} doubles)") if reg else "NOT VECTORISED"
-        print(f"{name:26s}{c['add']:10d}{c['sub']:6d}{c['mul']:6d}{c['div']:5d}{c['call']:6d}"
-              f"{tot:7d}   {desc}")
+        desc = (
+            (
+                ", ".join(f"{k} {v}" for k, v in sorted(vec[reg].items()))
+                + f" = {mtot} on {reg}mm ({_WIDTH[reg]} doubles)"
+            )
+            if reg
+            else "NOT VECTORISED"
+        )
+        print(
+            f"{name:26s}{c['add']:10d}{c['sub']:6d}{c['mul']:6d}{c['div']:5d}{c['call']:6d}"
+            f"{tot:7d}   {desc}"
+        )
     return flops
 
 
@@ -387,10 +413,12 @@ def _print_peak(flops, rows) -> None:
     fam, model = int(cpu.get("cpu family", 0)), int(cpu.get("model", 0))
     flags = cpu.get("flags", "").split()
     width = flops["derivative_lanes_shared"][2]
-    print(f"\nCPU: {cpu.get('model name')}, family {fam} model {model}, "
-          f"avx512f={'avx512f' in flags}, avx2={'avx2' in flags}, fma={'fma' in flags}; "
-          f"the lane loops run {width} doubles per instruction. Clock: {mhz / 1e3:.2f} GHz "
-          f"in /proc/cpuinfo, {ghz:.2f} GHz measured (dependent adds, 3 cycles each)")
+    print(
+        f"\nCPU: {cpu.get('model name')}, family {fam} model {model}, "
+        f"avx512f={'avx512f' in flags}, avx2={'avx2' in flags}, fma={'fma' in flags}; "
+        f"the lane loops run {width} doubles per instruction. Clock: {mhz / 1e3:.2f} GHz "
+        f"in /proc/cpuinfo, {ghz:.2f} GHz measured (dependent adds, 3 cycles each)"
+    )
     # Peak without FMA: the code has no fused multiply-adds (contraction changes the last bit),
     # so a multiply and an add are separate instructions. AMD Zen (family 23 = Zen 1/2,
     # family 25 = Zen 3/4): two FP pipes multiply and two others add, each 128 bits wide on
@@ -403,28 +431,37 @@ def _print_peak(flops, rows) -> None:
     peak = peak_cycle * ghz
     syn = {k: synthetic_gflops(k) for k in ("mul", "add", "mix")}
     ghz2 = measured_clock()
-    print(f"nominal peak: (2 multiply + 2 add pipes) x {per_pipe} doubles = {peak_cycle} "
-          f"FLOP/cycle/core without FMA, x {ghz:.2f} GHz = {peak:.1f} GFLOP/s per core "
-          f"(clock measured again after: {ghz2:.2f} GHz)")
-    print("measured on synthetic lane loops (12 independent chains): "
-          + ", ".join(f"{k} {v:.1f} GFLOP/s" for k, v in syn.items())
-          + f"; i.e. {syn['mul'] / ghz:.1f} multiplies, {syn['add'] / ghz:.1f} adds, "
-          f"{syn['mix'] / ghz:.1f} mixed per cycle")
+    print(
+        f"nominal peak: (2 multiply + 2 add pipes) x {per_pipe} doubles = {peak_cycle} "
+        f"FLOP/cycle/core without FMA, x {ghz:.2f} GHz = {peak:.1f} GFLOP/s per core "
+        f"(clock measured again after: {ghz2:.2f} GHz)"
+    )
+    print(
+        "measured on synthetic lane loops (12 independent chains): "
+        + ", ".join(f"{k} {v:.1f} GFLOP/s" for k, v in syn.items())
+        + f"; i.e. {syn['mul'] / ghz:.1f} multiplies, {syn['add'] / ghz:.1f} adds, "
+        f"{syn['mix'] / ghz:.1f} mixed per cycle"
+    )
     speak = syn["mix"]
     t = rows[-1][1]
-    print(f"\nAchieved at n = {rows[-1][0]}, one core (operations counted in the source / in "
-          f"the machine code), as a fraction of the nominal peak / of the synthetic mixed "
-          f"loop's {speak:.1f} GFLOP/s:")
+    print(
+        f"\nAchieved at n = {rows[-1][0]}, one core (operations counted in the source / in "
+        f"the machine code), as a fraction of the nominal peak / of the synthetic mixed "
+        f"loop's {speak:.1f} GFLOP/s:"
+    )
     both = lambda a, b: (flops[a][0] + flops[b][0], flops[a][1] + flops[b][1])  # noqa: E731
     for name, fl in (
-            ("derivative_lanes_shared", flops["derivative_lanes_shared"][:2]),
-            ("accel+dependent_lanes_shared", both("accel_lanes_shared", "dependent_lanes_shared")),
-            ("accel+dependent_lanes (P)", both("accel_lanes", "dependent_lanes")),
-            ("energy_lanes_shared", flops["energy_lanes_shared"][:2])):
+        ("derivative_lanes_shared", flops["derivative_lanes_shared"][:2]),
+        ("accel+dependent_lanes_shared", both("accel_lanes_shared", "dependent_lanes_shared")),
+        ("accel+dependent_lanes (P)", both("accel_lanes", "dependent_lanes")),
+        ("energy_lanes_shared", flops["energy_lanes_shared"][:2]),
+    ):
         g_src, g_mc = fl[0] / t[name] * 1e-9, fl[1] / t[name] * 1e-9
-        print(f"  {name:30s} {g_src:5.1f} / {g_mc:5.1f} GFLOP/s = {g_mc / peak:4.0%} nominal, "
-              f"{g_mc / speak:4.0%} synthetic (machine-code count); "
-              f"{t[name] * ghz * 1e9:4.0f} cycles per lane")
+        print(
+            f"  {name:30s} {g_src:5.1f} / {g_mc:5.1f} GFLOP/s = {g_mc / peak:4.0%} nominal, "
+            f"{g_mc / speak:4.0%} synthetic (machine-code count); "
+            f"{t[name] * ghz * 1e9:4.0f} cycles per lane"
+        )
 
 
 def main(argv=None):

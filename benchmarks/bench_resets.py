@@ -80,8 +80,12 @@ def main():
     print("|---|---|---|---|")
     for env_id in ("CPABicycle-v0", "CPABicycleFullRange-v0"):
         fixed, drawn = gym.make(env_id), gym.make(env_id, param_spread=0.2)
-        (rf,), (rd,) = best_pair(lambda t: (resets_per_second(fixed, t),),
-                                 lambda t: (resets_per_second(drawn, t),), a.rounds, a.seconds)
+        (rf,), (rd,) = best_pair(
+            lambda t: (resets_per_second(fixed, t),),
+            lambda t: (resets_per_second(drawn, t),),
+            a.rounds,
+            a.seconds,
+        )
         print(f"| {env_id} | {rf:.0f} | {rd:.0f} | {1e6 / rf:.0f} / {1e6 / rd:.0f} |")
 
     N = a.num_envs
@@ -107,12 +111,16 @@ def main():
             return act
 
         for name, fn in (("random", random_actions), ("linear feedback", feedback)):
-            (rf, lf), (rd, ld) = best_pair(lambda t: episode_rate(vf, t, fn),
-                                           lambda t: episode_rate(vd, t, fn), a.rounds,
-                                           a.seconds)
-            el = (lambda x: f"{x:.0f} steps" if np.isfinite(x) else "none ended")  # noqa: E731
-            print(f"| {env_id} | {name} | {rf:.0f} ({el(lf)}) | {rd:.0f} ({el(ld)}) | "
-                  f"{rf / rd:.2f} |")
+            (rf, lf), (rd, ld) = best_pair(
+                lambda t: episode_rate(vf, t, fn),
+                lambda t: episode_rate(vd, t, fn),
+                a.rounds,
+                a.seconds,
+            )
+            el = lambda x: f"{x:.0f} steps" if np.isfinite(x) else "none ended"  # noqa: E731
+            print(
+                f"| {env_id} | {name} | {rf:.0f} ({el(lf)}) | {rd:.0f} ({el(ld)}) | {rf / rd:.2f} |"
+            )
         vf.close()
         vd.close()
     print(f"\nload average {os.getloadavg()[0]:.2f} at end")

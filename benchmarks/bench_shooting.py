@@ -32,8 +32,12 @@ def nested(cfg, n):
     F = rc.step_function(cfg.p, cfg.dt, cfg.tableau.A, cfg.tableau.b).map(n)
     X, U, x0 = casadi.MX.sym("X", 5, n + 1), casadi.MX.sym("U", 2, n), casadi.MX.sym("x0", 5)
     x_next, stages = F(X[:, :n], U)
-    g = casadi.vertcat(casadi.vec(X[:, 0] - x0), casadi.vec(X[:, 1:] - x_next),
-                       casadi.vec(stages[0, :]), casadi.vec(stages[1, :]))
+    g = casadi.vertcat(
+        casadi.vec(X[:, 0] - x0),
+        casadi.vec(X[:, 1:] - x_next),
+        casadi.vec(stages[0, :]),
+        casadi.vec(stages[1, :]),
+    )
     return casadi.vertcat(casadi.vec(X), casadi.vec(U)), x0, g
 
 
@@ -41,8 +45,10 @@ def cpu() -> str:
     """The CPU as /proc/cpuinfo names it (model name, family, model), else the platform's."""
     try:
         info = dict(line.split(":", 1) for line in open("/proc/cpuinfo") if ":" in line)
-        return (f"{info['model name'].strip()} (family {info['cpu family'].strip()}, model "
-                f"{info['model'].strip()}), {os.cpu_count()} cores")
+        return (
+            f"{info['model name'].strip()} (family {info['cpu family'].strip()}, model "
+            f"{info['model'].strip()}), {os.cpu_count()} cores"
+        )
     except (OSError, KeyError):
         return platform.processor() or platform.machine()
 
@@ -73,9 +79,10 @@ def main():
     w, p, g = nested(cfg, n)
     lam = casadi.MX.sym("lam", g.numel())
     jac_n = casadi.Function("jn", [w, p], [casadi.jacobian(g, w)])
-    hess_n = casadi.Function("hn", [w, p, lam], [casadi.triu(casadi.hessian(
-        casadi.dot(lam, g), w)[0])])
-    wn = np.concatenate([X.ravel(), U.ravel()])   # column-major vec of (5, n + 1), (2, n)
+    hess_n = casadi.Function(
+        "hn", [w, p, lam], [casadi.triu(casadi.hessian(casadi.dot(lam, g), w)[0])]
+    )
+    wn = np.concatenate([X.ravel(), U.ravel()])  # column-major vec of (5, n + 1), (2, n)
     ln = np.ones(g.numel())
 
     sh = LiftedShooting(cfg.p, cfg.dt, cfg.tableau.A, cfg.tableau.b, n, [0.0, 0.0], rim=rim)
@@ -87,8 +94,9 @@ def main():
     pl = np.r_[x0, np.zeros(5)]
     t_jl = best(sh.jac_g, (wl, pl), a.rounds)
     t_hl = best(sh.hess_lag, (wl, pl, 1.0, ll), a.rounds)
-    print(f"{cpu()}, {n} steps of 0.02 s, Verner 8; "
-          f"lifted stage functions compiled: {sh.fn.compiled}")
+    print(
+        f"{cpu()}, {n} steps of 0.02 s, Verner 8; lifted stage functions compiled: {sh.fn.compiled}"
+    )
     print(f"{'':24s}{'nested (CasADi AD)':>20s}{'lifted':>12s}{'ratio':>8s}")
     print(f"{'Jacobian of g (s)':24s}{t_jn:20.3f}{t_jl:12.4f}{t_jn / t_jl:8.1f}")
     print(f"{'Hessian of Lagrangian (s)':24s}{t_hn:20.3f}{t_hl:12.4f}{t_hn / t_hl:8.1f}")

@@ -22,8 +22,7 @@ import math
 
 import numpy as np
 
-__all__ = ["is_integer", "is_real", "real", "count", "steer_axis",
-           "STEER_AXES"]
+__all__ = ["is_integer", "is_real", "real", "count", "steer_axis", "STEER_AXES"]
 
 #: The steering-axis pivots a bicycle can be built with (``BicycleParameters.steer_pivot``).
 STEER_AXES = ("consistent", "appendix")
@@ -37,7 +36,8 @@ def is_integer(v) -> bool:
 def is_real(v) -> bool:
     """Whether ``v`` is a real number (Python or numpy int or float), not a bool."""
     return not isinstance(v, (bool, np.bool_)) and isinstance(
-        v, (int, float, np.integer, np.floating))
+        v, (int, float, np.integer, np.floating)
+    )
 
 
 def real(name: str, v, lo=None, hi=None, lo_open: bool = False, hi_open: bool = False) -> float:

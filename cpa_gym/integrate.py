@@ -41,8 +41,19 @@ from .model.bicycle import Y as Y_
 from .params import KERNEL_INDEX
 from .tableaux import TABLEAUX, Tableau
 
-__all__ = ["erk_batch", "erk_batch_threaded", "step_states", "simulate", "SimulationResult",
-           "METHODS", "DEFAULT_METHOD", "DEFAULT_DT", "DEFAULT_SUBSTEPS", "BLOCK", "tableau"]
+__all__ = [
+    "erk_batch",
+    "erk_batch_threaded",
+    "step_states",
+    "simulate",
+    "SimulationResult",
+    "METHODS",
+    "DEFAULT_METHOD",
+    "DEFAULT_DT",
+    "DEFAULT_SUBSTEPS",
+    "BLOCK",
+    "tableau",
+]
 
 #: The fixed-step methods the environments can use (Butcher tableaux, ``cpa_gym.tableaux``).
 METHODS = tuple(TABLEAUX)
@@ -55,11 +66,11 @@ DEFAULT_SUBSTEPS = 1
 def tableau(method: str) -> Tableau:
     """The Butcher tableau of a fixed-step method by name (``METHODS``)."""
     if not isinstance(method, str):
-        raise TypeError(f"method must be a string, one of {METHODS}, got "
-                        f"{type(method).__name__}")
+        raise TypeError(f"method must be a string, one of {METHODS}, got {type(method).__name__}")
     if method not in TABLEAUX:
         raise ValueError(f"unknown integration method {method!r}; known: {METHODS}")
     return TABLEAUX[method]
+
 
 # --------------------------------------------------------------------------- block ERK
 #: Lanes integrated together: the lane kernel vectorises across them, and a block's scratch
@@ -75,15 +86,15 @@ def _combine(Y, K, coef, ns, h, Z):
     """Z = Y + h sum_{j < ns} coef[j] K[j], lane by lane (terms with coef[j] = 0 skipped)."""
     nb = Y.shape[1]
     for r in range(N_STATE):
-        for l in range(nb):
-            Z[r, l] = 0.0
+        for lane in range(nb):
+            Z[r, lane] = 0.0
         for j in range(ns):
             a = coef[j]
             if a != 0.0:
-                for l in range(nb):
-                    Z[r, l] += a * K[j, r, l]
-        for l in range(nb):
-            Z[r, l] = Y[r, l] + h * Z[r, l]
+                for lane in range(nb):
+                    Z[r, lane] += a * K[j, r, lane]
+        for lane in range(nb):
+            Z[r, lane] = Y[r, lane] + h * Z[r, lane]
 
 
 @njit(cache=True, error_model="numpy")
@@ -91,26 +102,30 @@ def _stage_inputs(Z, T, i0, slam, min_margin, code, X):
     """The lane-kernel inputs X of stage state Z, lane by lane; a lane that leaves the
     model's domain (as state_derivative_into checks it) is stopped in ``code``."""
     nb = Z.shape[1]
-    for l in range(nb):
-        if code[l] == Status.OK:
+    for lane in range(nb):
+        if code[lane] == Status.OK:
             for r in range(N_STATE):
-                if not math.isfinite(Z[r, l]):
-                    code[l] = Status.NONFINITE
-            if code[l] == Status.OK:
-                al, ps = Z[ALPHA, l], Z[PSI, l]
+                if not math.isfinite(Z[r, lane]):
+                    code[lane] = Status.NONFINITE
+            if code[lane] == Status.OK:
+                al, ps = Z[ALPHA, lane], Z[PSI, lane]
                 if abs(al) >= _HALF_PI:
-                    code[l] = Status.CAPSIZE
+                    code[lane] = Status.CAPSIZE
                 else:
                     sa, ca, sp, cp = math.sin(al), math.cos(al), math.sin(ps), math.cos(ps)
-                    if margin_from_trig(sa, ca, sp, cp, slam[l]) < min_margin:
-                        code[l] = Status.SINGULAR
-        if code[l] == Status.OK:
-            X[0, l], X[1, l], X[2, l], X[3, l] = sa, ca, sp, cp
-            X[4, l], X[5, l], X[6, l] = Z[ALPHA_DOT, l], Z[PSI_DOT, l], Z[CHI_DOT, l]
-            X[7, l], X[8, l] = T[i0 + l, 0], T[i0 + l, 1]
-        else:                    # a stopped lane rides along at a harmless point
-            X[0, l], X[1, l], X[2, l], X[3, l] = 0.0, 1.0, 0.0, 1.0
-            X[4, l], X[5, l], X[6, l], X[7, l], X[8, l] = 0.0, 0.0, 0.0, 0.0, 0.0
+                    if margin_from_trig(sa, ca, sp, cp, slam[lane]) < min_margin:
+                        code[lane] = Status.SINGULAR
+        if code[lane] == Status.OK:
+            X[0, lane], X[1, lane], X[2, lane], X[3, lane] = sa, ca, sp, cp
+            X[4, lane], X[5, lane], X[6, lane] = (
+                Z[ALPHA_DOT, lane],
+                Z[PSI_DOT, lane],
+                Z[CHI_DOT, lane],
+            )
+            X[7, lane], X[8, lane] = T[i0 + lane, 0], T[i0 + lane, 1]
+        else:  # a stopped lane rides along at a harmless point
+            X[0, lane], X[1, lane], X[2, lane], X[3, lane] = 0.0, 1.0, 0.0, 1.0
+            X[4, lane], X[5, lane], X[6, lane], X[7, lane], X[8, lane] = 0.0, 0.0, 0.0, 0.0, 0.0
 
 
 @njit(cache=True, error_model="numpy")
@@ -118,23 +133,23 @@ def _stage_rates(Z, D, K, s, code):
     """K[s] from stage state Z and the lane kernel's outputs D; a lane whose derivative is
     not finite is stopped in ``code``."""
     nb = Z.shape[1]
-    for l in range(nb):
-        th = Z[THETA, l]
+    for lane in range(nb):
+        th = Z[THETA, lane]
         ct, sn = math.cos(th), math.sin(th)
-        K[s, X_, l] = D[5, l] * ct - D[6, l] * sn
-        K[s, Y_, l] = D[5, l] * sn + D[6, l] * ct
-        K[s, THETA, l] = D[3, l]
-        K[s, CHI_F, l] = D[4, l]
-        K[s, ALPHA, l] = Z[ALPHA_DOT, l]
-        K[s, PSI, l] = Z[PSI_DOT, l]
-        K[s, CHI, l] = Z[CHI_DOT, l]
-        K[s, ALPHA_DOT, l] = D[0, l]
-        K[s, PSI_DOT, l] = D[1, l]
-        K[s, CHI_DOT, l] = D[2, l]
-        if code[l] == Status.OK:
+        K[s, X_, lane] = D[5, lane] * ct - D[6, lane] * sn
+        K[s, Y_, lane] = D[5, lane] * sn + D[6, lane] * ct
+        K[s, THETA, lane] = D[3, lane]
+        K[s, CHI_F, lane] = D[4, lane]
+        K[s, ALPHA, lane] = Z[ALPHA_DOT, lane]
+        K[s, PSI, lane] = Z[PSI_DOT, lane]
+        K[s, CHI, lane] = Z[CHI_DOT, lane]
+        K[s, ALPHA_DOT, lane] = D[0, lane]
+        K[s, PSI_DOT, lane] = D[1, lane]
+        K[s, CHI_DOT, lane] = D[2, lane]
+        if code[lane] == Status.OK:
             for r in range(N_STATE):
-                if not math.isfinite(K[s, r, l]):
-                    code[l] = Status.NONFINITE
+                if not math.isfinite(K[s, r, lane]):
+                    code[lane] = Status.NONFINITE
 
 
 @njit(cache=True, error_model="numpy")
@@ -146,13 +161,18 @@ def _stage_derivative_shared(X, Z, p, D, K, s, code):
 
 @njit(cache=True, error_model="numpy")
 def _stage_derivative_lanes(X, Z, PB, DA, DB, D, K, s, code):
-    """Stage ``s``'s derivatives K[s], lane l riding the bicycle of column PB[:, l]."""
+    """Stage ``s``'s derivatives K[s], lane lane riding the bicycle of column PB[:, lane]."""
     nb = Z.shape[1]
     accel_lanes(X, PB, DA)
     dependent_lanes(X, PB, DB)
-    for l in range(nb):
-        D[0, l], D[1, l], D[2, l] = DA[0, l], DA[1, l], DA[2, l]
-        D[3, l], D[4, l], D[5, l], D[6, l] = DB[0, l], DB[1, l], DB[2, l], DB[3, l]
+    for lane in range(nb):
+        D[0, lane], D[1, lane], D[2, lane] = DA[0, lane], DA[1, lane], DA[2, lane]
+        D[3, lane], D[4, lane], D[5, lane], D[6, lane] = (
+            DB[0, lane],
+            DB[1, lane],
+            DB[2, lane],
+            DB[3, lane],
+        )
     _stage_rates(Z, D, K, s, code)
 
 
@@ -168,9 +188,11 @@ def _stage_derivative(X, Z, P, PB, DA, DB, D, K, s, code):
 def _stage_derivative_impl(X, Z, P, PB, DA, DB, D, K, s, code):
     if P.ndim == 1:
         return lambda X, Z, P, PB, DA, DB, D, K, s, code: _stage_derivative_shared(
-            X, Z, P, D, K, s, code)
+            X, Z, P, D, K, s, code
+        )
     return lambda X, Z, P, PB, DA, DB, D, K, s, code: _stage_derivative_lanes(
-        X, Z, PB, DA, DB, D, K, s, code)
+        X, Z, PB, DA, DB, D, K, s, code
+    )
 
 
 def _block_parameters(P, i0, nb):
@@ -183,22 +205,25 @@ def _block_parameters(P, i0, nb):
 @overload(_block_parameters, jit_options={"error_model": "numpy"})
 def _block_parameters_impl(P, i0, nb):
     if P.ndim == 1:
+
         def shared(P, i0, nb):
             slam = np.empty(nb)
             s0 = math.sin(P[_LAM])
-            for l in range(nb):
-                slam[l] = s0
-            return np.empty((1, 1)), np.empty((1, 1)), np.empty((1, 1)), slam   # unused
+            for lane in range(nb):
+                slam[lane] = s0
+            return np.empty((1, 1)), np.empty((1, 1)), np.empty((1, 1)), slam  # unused
+
         return shared
 
     def lanes(P, i0, nb):
         PB = np.empty((P.shape[1], nb))
         slam = np.empty(nb)
-        for l in range(nb):
+        for lane in range(nb):
             for r in range(P.shape[1]):
-                PB[r, l] = P[i0 + l, r]
-            slam[l] = math.sin(PB[_LAM, l])
+                PB[r, lane] = P[i0 + lane, r]
+            slam[lane] = math.sin(PB[_LAM, lane])
         return PB, np.empty((3, nb)), np.empty((4, nb)), slam
+
     return lanes
 
 
@@ -206,40 +231,42 @@ def _block_parameters_impl(P, i0, nb):
 def _accept(Y, Z, slam, max_roll, min_margin, code):
     """Accept the substep's new state Z into Y lane by lane, stopping a lane whose state is
     not finite (Y kept) or is past ``max_roll`` / below ``min_margin`` (Y = Z)."""
-    for l in range(Y.shape[1]):
-        if code[l] != Status.OK:
+    for lane in range(Y.shape[1]):
+        if code[lane] != Status.OK:
             continue
         for r in range(N_STATE):
-            if not math.isfinite(Z[r, l]):
-                code[l] = Status.NONFINITE
-        if code[l] != Status.OK:
+            if not math.isfinite(Z[r, lane]):
+                code[lane] = Status.NONFINITE
+        if code[lane] != Status.OK:
             continue
         for r in range(N_STATE):
-            Y[r, l] = Z[r, l]
-        al, ps = Y[ALPHA, l], Y[PSI, l]
+            Y[r, lane] = Z[r, lane]
+        al, ps = Y[ALPHA, lane], Y[PSI, lane]
         if abs(al) > max_roll:
-            code[l] = Status.CAPSIZE
-        elif margin_from_trig(math.sin(al), math.cos(al), math.sin(ps), math.cos(ps),
-                              slam[l]) < min_margin:
-            code[l] = Status.SINGULAR
+            code[lane] = Status.CAPSIZE
+        elif (
+            margin_from_trig(math.sin(al), math.cos(al), math.sin(ps), math.cos(ps), slam[lane])
+            < min_margin
+        ):
+            code[lane] = Status.SINGULAR
 
 
 @njit(cache=True, error_model="numpy")
 def _load_block(S, T, i0, nb, Y, code):
-    for l in range(nb):
+    for lane in range(nb):
         for r in range(N_STATE):
-            Y[r, l] = S[i0 + l, r]
-        code[l] = Status.OK
-        if not (math.isfinite(T[i0 + l, 0]) and math.isfinite(T[i0 + l, 1])):
-            code[l] = Status.NONFINITE
+            Y[r, lane] = S[i0 + lane, r]
+        code[lane] = Status.OK
+        if not (math.isfinite(T[i0 + lane, 0]) and math.isfinite(T[i0 + lane, 1])):
+            code[lane] = Status.NONFINITE
 
 
 @njit(cache=True, error_model="numpy")
 def _store_block(Y, code, i0, nb, out, status):
-    for l in range(nb):
+    for lane in range(nb):
         for r in range(N_STATE):
-            out[i0 + l, r] = Y[r, l]
-        status[i0 + l] = code[l]
+            out[i0 + lane, r] = Y[r, lane]
+        status[i0 + lane] = code[lane]
 
 
 @njit(cache=True, error_model="numpy")
@@ -249,20 +276,20 @@ def _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0
     compiles the block once for each."""
     nb = i1 - i0
     st = A.shape[0]
-    Y = np.empty((N_STATE, nb))          # accepted state, one column per lane
-    Z = np.empty((N_STATE, nb))          # stage state
-    K = np.empty((st, N_STATE, nb))      # stage derivatives
-    X = np.empty((9, nb))                # lane-kernel inputs (LANE_INPUTS)
-    D = np.empty((7, nb))                # lane-kernel outputs (LANE_DERIVATIVE)
+    Y = np.empty((N_STATE, nb))  # accepted state, one column per lane
+    Z = np.empty((N_STATE, nb))  # stage state
+    K = np.empty((st, N_STATE, nb))  # stage derivatives
+    X = np.empty((9, nb))  # lane-kernel inputs (LANE_INPUTS)
+    D = np.empty((7, nb))  # lane-kernel outputs (LANE_DERIVATIVE)
     code = np.empty(nb, dtype=np.int64)
     PB, DA, DB, slam = _block_parameters(P, i0, nb)
     _load_block(S, T, i0, nb, Y, code)
     for _ in range(substeps):
         for s in range(st):
-            _combine(Y, K, A[s], s, h, Z)     # stage state
+            _combine(Y, K, A[s], s, h, Z)  # stage state
             _stage_inputs(Z, T, i0, slam, min_margin, code, X)
             _stage_derivative(X, Z, P, PB, DA, DB, D, K, s, code)
-        _combine(Y, K, b, st, h, Z)           # new state, accepted lane by lane below
+        _combine(Y, K, b, st, h, Z)  # new state, accepted lane by lane below
         _accept(Y, Z, slam, max_roll, min_margin, code)
     _store_block(Y, code, i0, nb, out, status)
 
@@ -272,8 +299,9 @@ def _erk(S, T, P, A, b, dt, substeps, max_roll, min_margin, out, status):
     n = S.shape[0]
     h = dt / substeps
     for i0 in range(0, n, BLOCK):
-        _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0,
-                   min(i0 + BLOCK, n))
+        _erk_block(
+            S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0, min(i0 + BLOCK, n)
+        )
 
 
 @njit(cache=True, parallel=True)
@@ -283,8 +311,9 @@ def _erk_threaded(S, T, P, A, b, dt, substeps, max_roll, min_margin, out, status
     nblocks = (n + BLOCK - 1) // BLOCK
     for k in prange(nblocks):
         i0 = k * BLOCK
-        _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0,
-                   min(i0 + BLOCK, n))
+        _erk_block(
+            S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0, min(i0 + BLOCK, n)
+        )
 
 
 def integrator_parameters(p):
@@ -311,13 +340,22 @@ def erk_batch(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status):
 def erk_batch_threaded(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status):
     """``erk_batch`` with its blocks spread over numba's threads (``cpa_gym.threads``);
     bitwise the same result."""
-    _erk_threaded(S, T, integrator_parameters(p), A, b, dt, substeps, max_roll, min_margin,
-                  out, status)
+    _erk_threaded(
+        S, T, integrator_parameters(p), A, b, dt, substeps, max_roll, min_margin, out, status
+    )
 
 
-def step_states(p, states, steer_torque=0.0, wheel_torque=0.0, dt: float = DEFAULT_DT,
-                method: str = DEFAULT_METHOD, substeps: int = DEFAULT_SUBSTEPS,
-                max_roll: float = 0.5 * math.pi, min_margin: float = SINGULAR_EPS):
+def step_states(
+    p,
+    states,
+    steer_torque=0.0,
+    wheel_torque=0.0,
+    dt: float = DEFAULT_DT,
+    method: str = DEFAULT_METHOD,
+    substeps: int = DEFAULT_SUBSTEPS,
+    max_roll: float = 0.5 * math.pi,
+    min_margin: float = SINGULAR_EPS,
+):
     """One control step of ``erk_batch`` from Python: states (10,) or (N, 10), torques scalars
     or (N,); returns (new states, ``Status`` codes) of the same leading shape."""
     S = np.ascontiguousarray(states, dtype=np.float64)
@@ -332,8 +370,19 @@ def step_states(p, states, steer_torque=0.0, wheel_torque=0.0, dt: float = DEFAU
     tb = tableau(method)
     out = np.empty_like(S)
     status = np.zeros(n, dtype=np.int64)
-    erk_batch(S, T, np.ascontiguousarray(p, dtype=np.float64), tb.A, tb.b, float(dt),
-              int(substeps), float(max_roll), float(min_margin), out, status)
+    erk_batch(
+        S,
+        T,
+        np.ascontiguousarray(p, dtype=np.float64),
+        tb.A,
+        tb.b,
+        float(dt),
+        int(substeps),
+        float(max_roll),
+        float(min_margin),
+        out,
+        status,
+    )
     if single:
         return out[0], Status(int(status[0]))
     return out, status
@@ -375,11 +424,20 @@ def _torque(v, name):
     return lambda t, s: v
 
 
-def simulate(bike: CPABicycle, state0, t_end: float, steer_torque: float | Callable = 0.0,
-             wheel_torque: float | Callable = 0.0, method: str = "DOP853",
-             rtol: float = 1e-10, atol: float = 1e-10, t_eval=None,
-             capsize_roll: float = math.radians(60.0), min_margin: float = 0.05,
-             max_step: float = np.inf) -> SimulationResult:
+def simulate(
+    bike: CPABicycle,
+    state0,
+    t_end: float,
+    steer_torque: float | Callable = 0.0,
+    wheel_torque: float | Callable = 0.0,
+    method: str = "DOP853",
+    rtol: float = 1e-10,
+    atol: float = 1e-10,
+    t_eval=None,
+    capsize_roll: float = math.radians(60.0),
+    min_margin: float = 0.05,
+    max_step: float = np.inf,
+) -> SimulationResult:
     """Integrate the nonlinear model with ``scipy.integrate.solve_ivp`` (reference solutions).
 
     Torques are constants or callables ``f(t, state) -> float``. The run stops at a capsize
@@ -400,8 +458,7 @@ def simulate(bike: CPABicycle, state0, t_end: float, steer_torque: float | Calla
     buf = np.empty(N_STATE)
 
     def rhs(t, s):
-        st = state_derivative_into(s, float(Ts_f(t, s)), float(Tr_f(t, s)), p, buf,
-                                   SINGULAR_EPS)
+        st = state_derivative_into(s, float(Ts_f(t, s)), float(Tr_f(t, s)), p, buf, SINGULAR_EPS)
         if st != Status.OK:
             bike.check_state(s)
             raise FloatingPointError(f"non-finite derivative at t={t}")
@@ -409,14 +466,25 @@ def simulate(bike: CPABicycle, state0, t_end: float, steer_torque: float | Calla
 
     def capsize(t, s):
         return capsize_roll - abs(s[ALPHA])
+
     capsize.terminal = True
 
     def singular(t, s):
         return bike.constraint_margin(s) - min_margin
+
     singular.terminal = True
 
-    sol = solve_ivp(rhs, (0.0, t_end), y0, method=method, rtol=rtol, atol=atol,
-                    t_eval=t_eval, events=(capsize, singular), max_step=max_step)
+    sol = solve_ivp(
+        rhs,
+        (0.0, t_end),
+        y0,
+        method=method,
+        rtol=rtol,
+        atol=atol,
+        t_eval=t_eval,
+        events=(capsize, singular),
+        max_step=max_step,
+    )
     if sol.status == -1:
         raise RuntimeError(f"solve_ivp failed: {sol.message}")
     reason, t_stop = "time_limit", t_end

@@ -52,11 +52,36 @@ __all__ = ["BicycleParameters", "KERNEL_PARAMETERS", "KERNEL_INDEX", "as_paramet
 #: Defined here, at the bottom of the layers: the derivation (``cpa_gym.model.derive``) reads
 #: it and writes it into the generated kernel, and ``numeric_vector`` fills it.
 KERNEL_PARAMETERS = (
-    "g", "w", "lam", "R", "r",
-    "m1", "I1x", "I1y",
-    "m2", "phi", "l2", "I2xx", "I2yy", "I2zz", "I2xy", "I2xz", "I2yz",
-    "m3", "ws", "l3", "h3", "I3xx", "I3yy", "I3zz", "I3xy", "I3xz", "I3yz",
-    "m4", "I4", "nu",
+    "g",
+    "w",
+    "lam",
+    "R",
+    "r",
+    "m1",
+    "I1x",
+    "I1y",
+    "m2",
+    "phi",
+    "l2",
+    "I2xx",
+    "I2yy",
+    "I2zz",
+    "I2xy",
+    "I2xz",
+    "I2yz",
+    "m3",
+    "ws",
+    "l3",
+    "h3",
+    "I3xx",
+    "I3yy",
+    "I3zz",
+    "I3xy",
+    "I3xz",
+    "I3yz",
+    "m4",
+    "I4",
+    "nu",
 )
 #: Position of each symbol in the kernel's parameter vector.
 KERNEL_INDEX = {name: i for i, name in enumerate(KERNEL_PARAMETERS)}
@@ -135,8 +160,10 @@ class BicycleParameters:
             if self.I_front_wheel is None:
                 set_("I_front_wheel", 2 / 5 * self.m_front_wheel * self.r**2)
         except OverflowError:
-            raise ValueError(f"R, r or the wheel masses are too large: the default wheel "
-                             f"inertias overflow (R={self.R}, r={self.r})") from None
+            raise ValueError(
+                f"R, r or the wheel masses are too large: the default wheel "
+                f"inertias overflow (R={self.R}, r={self.r})"
+            ) from None
         self._validate()
 
     @staticmethod
@@ -154,8 +181,16 @@ class BicycleParameters:
         return tuple(cls._as_float(f"{name}[{i}]", x) for i, x in enumerate(seq))
 
     def _validate(self):
-        for name in ("gravity", "wheelbase", "R", "r", "m_rear_wheel", "m_rear_frame",
-                     "m_front_frame", "m_front_wheel"):
+        for name in (
+            "gravity",
+            "wheelbase",
+            "R",
+            "r",
+            "m_rear_wheel",
+            "m_rear_frame",
+            "m_front_frame",
+            "m_front_wheel",
+        ):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         if self.steer_damping < 0:
@@ -163,32 +198,47 @@ class BicycleParameters:
         if not -math.pi / 2 < self.caster < math.pi / 2:
             raise ValueError(f"caster must lie in (-pi/2, pi/2) rad, got {self.caster}")
         if self.r >= self.R:
-            raise ValueError(f"r (crown radius {self.r}) must be smaller than R ({self.R}): "
-                             "the rear wheel must be a ring torus")
+            raise ValueError(
+                f"r (crown radius {self.r}) must be smaller than R ({self.R}): "
+                "the rear wheel must be a ring torus"
+            )
         if self.wheelbase <= self.R + 2 * self.r:
-            raise ValueError(f"wheelbase {self.wheelbase} too short: the front sphere would "
-                             f"overlap the rear wheel (needs > R + 2r = {self.R + 2 * self.r})")
+            raise ValueError(
+                f"wheelbase {self.wheelbase} too short: the front sphere would "
+                f"overlap the rear wheel (needs > R + 2r = {self.R + 2 * self.r})"
+            )
         if self.x_rear_frame <= 0:
-            raise ValueError("x_rear_frame must be positive: the rear-frame axis S_B is defined "
-                             "from the hub towards the rear-frame centre of mass")
+            raise ValueError(
+                "x_rear_frame must be positive: the rear-frame axis S_B is defined "
+                "from the hub towards the rear-frame centre of mass"
+            )
         for name in ("z_rear_frame", "z_front_frame"):
             if getattr(self, name) <= 0:
-                raise ValueError(f"{name} must be above the ground (> 0), got {getattr(self, name)}")
+                raise ValueError(
+                    f"{name} must be above the ground (> 0), got {getattr(self, name)}"
+                )
         for name in _INERTIA_FIELDS:
             self._check_tensor(name, _tensor(getattr(self, name)))
         iyy, ixx = self.I_rear_wheel[1], self.I_rear_wheel[0]
         if ixx <= 0 or iyy <= 0:
-            raise ValueError(f"I_rear_wheel must be positive, got {self.I_rear_wheel} (the "
-                             "default is the homogeneous torus of m_rear_wheel, R and r)")
+            raise ValueError(
+                f"I_rear_wheel must be positive, got {self.I_rear_wheel} (the "
+                "default is the homogeneous torus of m_rear_wheel, R and r)"
+            )
         if iyy > 2 * ixx * (1 + 1e-12):
-            raise ValueError(f"I_rear_wheel violates the triangle inequality: axial {iyy} > "
-                             f"2 x diametral {ixx}")
+            raise ValueError(
+                f"I_rear_wheel violates the triangle inequality: axial {iyy} > 2 x diametral {ixx}"
+            )
         if self.I_front_wheel <= 0:
-            raise ValueError(f"I_front_wheel must be positive, got {self.I_front_wheel} (the "
-                             "default is the homogeneous sphere, 2/5 m_front_wheel r^2)")
+            raise ValueError(
+                f"I_front_wheel must be positive, got {self.I_front_wheel} (the "
+                "default is the homogeneous sphere, 2/5 m_front_wheel r^2)"
+            )
         if abs(math.cos(self.epsilon)) < 1e-6:
-            raise ValueError("caster and rear-frame pitch give a steering axis parallel to the "
-                             "rear-frame axis (cos(caster - pitch) = 0): geometry cannot be built")
+            raise ValueError(
+                "caster and rear-frame pitch give a steering axis parallel to the "
+                "rear-frame axis (cos(caster - pitch) = 0): geometry cannot be built"
+            )
 
     @staticmethod
     def _check_tensor(name, t):
@@ -211,7 +261,7 @@ class BicycleParameters:
         return self.caster - self.pitch
 
     @property
-    def l(self) -> float:
+    def l(self) -> float:  # noqa: E743  (the thesis's name for |BC|)
         """|BC|: hub B to the steering axis along x_B (thesis line 559)."""
         lam, eps = self.caster, self.epsilon
         return (-self.R * math.sin(lam) + self.wheelbase * math.cos(lam)) / math.cos(eps)
@@ -239,9 +289,9 @@ class BicycleParameters:
         return self.m_rear_wheel + self.m_rear_frame + self.m_front_frame + self.m_front_wheel
 
     def steer_pivot(self, steer_axis: str = "consistent") -> float:
-        """Distance from the hub B to the steering axis, measured perpendicular to the axis in
-        the rear plane. ``consistent``: the axis passes through the sphere centre E;
-        ``appendix``: the Appendix A listing's ``w cos(lambda)``, which misses E by R sin(lambda)."""
+        """Distance from the hub B to the steering axis, measured perpendicular to the axis in the
+        rear plane. ``consistent``: the axis passes through the sphere centre E; ``appendix``: the
+        Appendix A listing's ``w cos(lambda)``, which misses E by R sin(lambda)."""
         if steer_axis == "consistent":
             return self.wheelbase * math.cos(self.caster) - self.R * math.sin(self.caster)
         checks.steer_axis(steer_axis)
@@ -262,15 +312,27 @@ class BicycleParameters:
         (``KERNEL_PARAMETERS``)."""
         l3, h3 = self.front_frame_offsets(steer_axis)
         vals = {
-            "g": self.gravity, "w": self.wheelbase, "lam": self.caster, "R": self.R,
-            "r": self.r, "m1": self.m_rear_wheel, "I1x": self.I_rear_wheel[0],
-            "I1y": self.I_rear_wheel[1], "m2": self.m_rear_frame, "phi": self.pitch,
-            "l2": self.l2, "m3": self.m_front_frame, "ws": self.steer_pivot(steer_axis),
-            "l3": l3, "h3": h3, "m4": self.m_front_wheel, "I4": self.I_front_wheel,
+            "g": self.gravity,
+            "w": self.wheelbase,
+            "lam": self.caster,
+            "R": self.R,
+            "r": self.r,
+            "m1": self.m_rear_wheel,
+            "I1x": self.I_rear_wheel[0],
+            "I1y": self.I_rear_wheel[1],
+            "m2": self.m_rear_frame,
+            "phi": self.pitch,
+            "l2": self.l2,
+            "m3": self.m_front_frame,
+            "ws": self.steer_pivot(steer_axis),
+            "l3": l3,
+            "h3": h3,
+            "m4": self.m_front_wheel,
+            "I4": self.I_front_wheel,
             "nu": self.steer_damping,
         }
         for pre, tens in (("I2", self.I_rear_frame), ("I3", self.I_front_frame)):
-            for k, v in zip(("xx", "yy", "zz", "xy", "xz", "yz"), tens):
+            for k, v in zip(("xx", "yy", "zz", "xy", "xz", "yz"), tens, strict=False):
                 vals[pre + k] = v
         return np.array([vals[n] for n in KERNEL_PARAMETERS], dtype=np.float64)
 
@@ -318,23 +380,57 @@ class BicycleParameters:
     # ------------------------------------------------------------------ random bicycles
     #: Fields that ``sample`` perturbs by default: masses, centre-of-mass positions, inertia
     #: tensors, wheelbase, caster, R and r (not gravity, steer damping or the wheel inertias).
-    SAMPLE_FIELDS = ("wheelbase", "caster", "R", "r", "m_rear_wheel", "m_rear_frame",
-                     "x_rear_frame", "z_rear_frame", "I_rear_frame", "m_front_frame",
-                     "x_front_frame", "z_front_frame", "I_front_frame", "m_front_wheel")
+    SAMPLE_FIELDS = (
+        "wheelbase",
+        "caster",
+        "R",
+        "r",
+        "m_rear_wheel",
+        "m_rear_frame",
+        "x_rear_frame",
+        "z_rear_frame",
+        "I_rear_frame",
+        "m_front_frame",
+        "x_front_frame",
+        "z_front_frame",
+        "I_front_frame",
+        "m_front_wheel",
+    )
     #: Layout of the factor vector that ``sample`` draws at every attempt: (field, number of
     #: factors), in this order, for every field whether selected or not (23 factors).
-    SAMPLE_LAYOUT = (("gravity", 1), ("wheelbase", 1), ("caster", 1), ("R", 1), ("r", 1),
-                     ("m_rear_wheel", 1), ("m_rear_frame", 1), ("x_rear_frame", 1),
-                     ("z_rear_frame", 1), ("I_rear_frame", 3), ("m_front_frame", 1),
-                     ("x_front_frame", 1), ("z_front_frame", 1), ("I_front_frame", 3),
-                     ("m_front_wheel", 1), ("I_rear_wheel", 2), ("I_front_wheel", 1),
-                     ("steer_damping", 1))
+    SAMPLE_LAYOUT = (
+        ("gravity", 1),
+        ("wheelbase", 1),
+        ("caster", 1),
+        ("R", 1),
+        ("r", 1),
+        ("m_rear_wheel", 1),
+        ("m_rear_frame", 1),
+        ("x_rear_frame", 1),
+        ("z_rear_frame", 1),
+        ("I_rear_frame", 3),
+        ("m_front_frame", 1),
+        ("x_front_frame", 1),
+        ("z_front_frame", 1),
+        ("I_front_frame", 3),
+        ("m_front_wheel", 1),
+        ("I_rear_wheel", 2),
+        ("I_front_wheel", 1),
+        ("steer_damping", 1),
+    )
     #: Attempts ``sample`` makes before it gives up on a spread.
     SAMPLE_ATTEMPTS = 100
 
     @classmethod
-    def sample(cls, rng, spread: float = 0.2, base: BicycleParameters | None = None,
-               fields=None, *, max_attempts: int = SAMPLE_ATTEMPTS) -> BicycleParameters:
+    def sample(
+        cls,
+        rng,
+        spread: float = 0.2,
+        base: BicycleParameters | None = None,
+        fields=None,
+        *,
+        max_attempts: int = SAMPLE_ATTEMPTS,
+    ) -> BicycleParameters:
         """A random bicycle near ``base`` (default: the thesis bicycle).
 
         Every selected field (``fields``, default ``SAMPLE_FIELDS``; any field name may be
@@ -371,16 +467,16 @@ class BicycleParameters:
         ``rng``: a ``numpy.random.Generator`` (advanced in place) or a non-negative int seed;
         anything else is a ``TypeError``.
         """
-        spread, base, selected, rng = cls._sample_arguments(rng, spread, base, fields,
-                                                            max_attempts)
+        spread, base, selected, rng = cls._sample_arguments(rng, spread, base, fields, max_attempts)
         if spread == 0.0 or not selected:
             return base
         derived_rear, derived_front = cls._derived_wheels(base, selected)
         size = sum(width for _, width in cls.SAMPLE_LAYOUT)
         last = None
         for _ in range(int(max_attempts)):
-            changes = cls._scaled_fields(base, selected,
-                                         rng.uniform(1.0 - spread, 1.0 + spread, size=size))
+            changes = cls._scaled_fields(
+                base, selected, rng.uniform(1.0 - spread, 1.0 + spread, size=size)
+            )
             if derived_rear:
                 changes["I_rear_wheel"] = None
             if derived_front:
@@ -389,9 +485,11 @@ class BicycleParameters:
                 return dataclasses.replace(base, **changes)
             except ValueError as e:
                 last = e
-        raise ValueError(f"spread {spread} produced no valid bicycle in {max_attempts} "
-                         f"attempts (fields: {', '.join(sorted(selected))}); last violation: "
-                         f"{last}. Use a smaller spread or fewer fields.")
+        raise ValueError(
+            f"spread {spread} produced no valid bicycle in {max_attempts} "
+            f"attempts (fields: {', '.join(sorted(selected))}); last violation: "
+            f"{last}. Use a smaller spread or fewer fields."
+        )
 
     @classmethod
     def _sample_arguments(cls, rng, spread, base, fields, max_attempts):
@@ -404,8 +502,7 @@ class BicycleParameters:
         if base is None:
             base = cls.thesis()
         elif not isinstance(base, BicycleParameters):
-            raise TypeError(f"base must be a BicycleParameters or None, got "
-                            f"{type(base).__name__}")
+            raise TypeError(f"base must be a BicycleParameters or None, got {type(base).__name__}")
         fields = cls._sample_fields(fields)
         if not checks.is_integer(max_attempts) or max_attempts < 1:
             raise ValueError(f"max_attempts must be a positive integer, got {max_attempts!r}")
@@ -414,8 +511,9 @@ class BicycleParameters:
                 raise ValueError(f"a seed must be a non-negative integer, got {rng}")
             rng = np.random.default_rng(int(rng))
         elif not isinstance(rng, np.random.Generator):
-            raise TypeError(f"rng must be a numpy.random.Generator or an int seed, got "
-                            f"{type(rng).__name__}")
+            raise TypeError(
+                f"rng must be a numpy.random.Generator or an int seed, got {type(rng).__name__}"
+            )
         return spread, base, set(fields), rng
 
     @classmethod
@@ -429,15 +527,17 @@ class BicycleParameters:
         try:
             fields = tuple(fields)
         except TypeError:
-            raise TypeError(f"fields must be a sequence of field names or None, got "
-                            f"{type(fields).__name__}") from None
+            raise TypeError(
+                f"fields must be a sequence of field names or None, got {type(fields).__name__}"
+            ) from None
         for name in fields:
             if not isinstance(name, str):
                 raise TypeError(f"fields must be field names (str), got {name!r}")
         unknown = sorted(set(fields) - set(known))
         if unknown:
-            raise ValueError(f"unknown field(s) to sample: {', '.join(unknown)}; known: "
-                             f"{', '.join(known)}")
+            raise ValueError(
+                f"unknown field(s) to sample: {', '.join(unknown)}; known: {', '.join(known)}"
+            )
         return fields
 
     @staticmethod
@@ -446,10 +546,16 @@ class BicycleParameters:
         not named in ``selected``, and the base's are the defaults."""
         m1, R, r = base.m_rear_wheel, base.R, base.r
         derived_rear = "I_rear_wheel" not in selected and all(
-            math.isclose(a, b, rel_tol=1e-12, abs_tol=0.0) for a, b in zip(
-                base.I_rear_wheel, ((5 / 8 * r**2 + R**2 / 2) * m1, (3 / 4 * r**2 + R**2) * m1)))
+            math.isclose(a, b, rel_tol=1e-12, abs_tol=0.0)
+            for a, b in zip(
+                base.I_rear_wheel,
+                ((5 / 8 * r**2 + R**2 / 2) * m1, (3 / 4 * r**2 + R**2) * m1),
+                strict=False,
+            )
+        )
         derived_front = "I_front_wheel" not in selected and math.isclose(
-            base.I_front_wheel, 2 / 5 * base.m_front_wheel * r**2, rel_tol=1e-12, abs_tol=0.0)
+            base.I_front_wheel, 2 / 5 * base.m_front_wheel * r**2, rel_tol=1e-12, abs_tol=0.0
+        )
         return derived_rear, derived_front
 
     @classmethod
@@ -457,7 +563,7 @@ class BicycleParameters:
         """The selected fields of ``base`` scaled by the factors ``k`` (``SAMPLE_LAYOUT``)."""
         changes, i = {}, 0
         for name, width in cls.SAMPLE_LAYOUT:
-            f, i = k[i:i + width], i + width
+            f, i = k[i : i + width], i + width
             if name not in selected:
                 continue
             v = getattr(base, name)
@@ -478,7 +584,7 @@ class BicycleParameters:
         t2 = np.trace(S) * np.eye(3) - S
         out = [t2[0, 0], t2[1, 1], t2[2, 2], t2[0, 1], t2[0, 2], t2[1, 2]]
         tol = 1e-12 * float(np.trace(t))
-        for j in (3, 4, 5):   # a product zero by symmetry stays zero (not rounding noise)
+        for j in (3, 4, 5):  # a product zero by symmetry stays zero (not rounding noise)
             if c[j] == 0.0 and abs(out[j]) <= tol:
                 out[j] = 0.0
         return tuple(float(x) for x in out)
@@ -506,5 +612,6 @@ def as_parameters(params, prefix: str = "params: "):
             raise ValueError(f"{prefix}{e}") from None
     if isinstance(params, BicycleParameters):
         return params
-    raise TypeError(f"params must be a BicycleParameters, a preset name or None, "
-                    f"got {type(params).__name__}")
+    raise TypeError(
+        f"params must be a BicycleParameters, a preset name or None, got {type(params).__name__}"
+    )

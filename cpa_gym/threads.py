@@ -54,11 +54,12 @@ def tbb_available() -> bool:
         try:
             _preload_libtbb()
             from numba.np.ufunc import tbbpool  # noqa: F401  (the layer's extension)
+
             ok = True
         except (ImportError, OSError) as e:
             why = str(e)
         layer = numba.config.THREADING_LAYER
-        if ok and layer not in ("tbb", "safe"):   # "safe" is numba's name for tbb only
+        if ok and layer not in ("tbb", "safe"):  # "safe" is numba's name for tbb only
             ok, why = False, f"NUMBA_THREADING_LAYER is {layer!r}, not tbb"
         _status["tbb"], _status["why"] = ok, why
     return _status["tbb"]
@@ -84,12 +85,15 @@ def resolve(num_threads, n_envs: int) -> int:
         raise ValueError(f"num_threads must be a positive integer or None, got {num_threads}")
     limit = numba.config.NUMBA_NUM_THREADS
     if num_threads > limit:
-        raise ValueError(f"num_threads = {num_threads} exceeds numba's NUMBA_NUM_THREADS = "
-                         f"{limit}")
+        raise ValueError(f"num_threads = {num_threads} exceeds numba's NUMBA_NUM_THREADS = {limit}")
     if num_threads > 1 and not tbb_available():
-        warnings.warn(f"num_threads={num_threads}: numba's tbb threading layer is not "
-                      f"available ({_status.get('why')}); the other layers are not both "
-                      "thread- and fork-safe, so the step runs on one thread. Install the "
-                      "'tbb' package to use threads.", RuntimeWarning, stacklevel=3)
+        warnings.warn(
+            f"num_threads={num_threads}: numba's tbb threading layer is not "
+            f"available ({_status.get('why')}); the other layers are not both "
+            "thread- and fork-safe, so the step runs on one thread. Install the "
+            "'tbb' package to use threads.",
+            RuntimeWarning,
+            stacklevel=3,
+        )
         return 1
     return int(num_threads)

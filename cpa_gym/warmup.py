@@ -1,12 +1,12 @@
 """Compile the model's kernels up front, saying what is happening.
 
 numba compiles each kernel on its first call and caches the machine code beside the source
-(``cache=True``), so the first run on a machine spends about a minute in compilation (69 s
-for a nominal full-range task's analysis, reset and step on an idle 2-core Intel Xeon; the
-analysis runs the model's Python source instead of compiling it for complex numbers,
-``cpa_gym.model.speeds.columns``) and later runs load the cache in about a second. ``warm_up`` makes those first calls on purpose, stage by stage, so that a command
-line tool can report progress instead of sitting silent.
-"""
+(``cache=True``), so the first run on a machine spends about a minute in compilation (69 s for a
+nominal full-range task's analysis, reset and step on an idle 2-core Intel Xeon; the analysis runs
+the model's Python source instead of compiling it for complex numbers,
+``cpa_gym.model.speeds.columns``) and later runs load the cache in about a second. ``warm_up`` makes
+those first calls on purpose, stage by stage, so that a command line tool can report progress
+instead of sitting silent."""
 
 from __future__ import annotations
 
@@ -16,10 +16,12 @@ import time
 __all__ = ["warm_up", "STAGES"]
 
 #: What is compiled, in the order a task needs it.
-STAGES = ("the task's analysis (characteristic speeds, steer-only limit)",
-          "the episode reset",
-          "the control step (Verner-8 over a batch of bicycles)",
-          "the multi-threaded control step")
+STAGES = (
+    "the task's analysis (characteristic speeds, steer-only limit)",
+    "the episode reset",
+    "the control step (Verner-8 over a batch of bicycles)",
+    "the multi-threaded control step",
+)
 
 
 def _stages(env_kwargs, threaded):
@@ -53,8 +55,9 @@ def _stages(env_kwargs, threaded):
     return out
 
 
-def warm_up(env_kwargs: dict | None = None, threaded: bool = False, file=sys.stderr,
-            prefix: str = "") -> float:
+def warm_up(
+    env_kwargs: dict | None = None, threaded: bool = False, file=sys.stderr, prefix: str = ""
+) -> float:
     """Compile (or load from the cache) every kernel a task of ``env_kwargs`` uses, printing
     one line per stage to ``file`` (None: silent); returns the seconds it took."""
     t0 = time.perf_counter()
@@ -62,8 +65,7 @@ def warm_up(env_kwargs: dict | None = None, threaded: bool = False, file=sys.std
     for k, fn in enumerate(stages):
         t = time.perf_counter()
         if file is not None:
-            print(f"{prefix}[{k + 1}/{len(stages)}] {STAGES[k]} ...", end="", file=file,
-                  flush=True)
+            print(f"{prefix}[{k + 1}/{len(stages)}] {STAGES[k]} ...", end="", file=file, flush=True)
         fn()
         if file is not None:
             print(f" {time.perf_counter() - t:.1f} s", file=file, flush=True)

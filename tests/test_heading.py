@@ -16,7 +16,7 @@ import cpa_gym  # noqa: F401  (registration)
 from cpa_gym import CPABicycle
 from cpa_gym.envs import CPABicycleEnv, CPABicycleVectorEnv, TaskConfig
 from cpa_gym.envs.compiled import heading_error
-from cpa_gym.envs.task import HEADING_ERROR, N_BALANCE_OBS, N_OBS, OBS_NAMES, wrap_angle
+from cpa_gym.envs.spec import HEADING_ERROR, N_BALANCE_OBS, N_OBS, OBS_NAMES, wrap_angle
 from cpa_gym.model.linear import yaw_rate_row
 
 V1 = "CPABicycle-v1"

@@ -12,7 +12,7 @@ import pytest
 import cpa_gym  # noqa: F401
 from cpa_gym import BicycleParameters, CPABicycle
 from cpa_gym.envs import N_OBS, TaskConfig
-from cpa_gym.envs.task import N_BALANCE_OBS, PARAM_OBS_NAMES
+from cpa_gym.envs.spec import N_BALANCE_OBS, PARAM_OBS_NAMES
 from cpa_gym.envs.vector import CPABicycleVectorEnv
 from cpa_gym.model import speeds
 from cpa_gym.model.linear import characteristic_speeds, linearize

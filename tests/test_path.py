@@ -331,11 +331,7 @@ def test_init_from_the_same_task_keeps_the_return_statistics():
 
     from cpa_gym.envs.sb3 import make_sb3_vec_env
     from cpa_gym_agents.policies.loading import PRETRAINED_DIR, load_policy
-    from cpa_gym_agents.policies.mirror import (
-        MirrorActorCriticPolicy,
-        mirror_normalizer,
-        obs_signs,
-    )
+    from cpa_gym_agents.policies.mirror import MirrorActorCriticPolicy, mirror_normalizer, obs_signs
     from cpa_gym_agents.training.warmstart import WARM_COUNT, init_from
 
     src_dir = PRETRAINED_DIR / "path"

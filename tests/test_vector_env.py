@@ -173,7 +173,7 @@ def test_info_of_one_row_is_that_row_of_the_batch_info(spread, heading):
     """The single env's and SB3's per-env info are row i of the vector env's info (with a
     fixed bicycle, with one drawn per episode, and with random heading commands)."""
     from cpa_gym.envs import INFO_KEYS
-    from cpa_gym.envs.task import HEADING_INFO_KEYS
+    from cpa_gym.envs.spec import HEADING_INFO_KEYS
 
     venv = CPABicycleVectorEnv(
         num_envs=3, param_spread=spread, heading_command=heading, heading_interval=0.02

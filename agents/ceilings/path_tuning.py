@@ -16,9 +16,10 @@ import time
 
 import numpy as np
 
+from cpa_gym.envs import PATH_ENV_ID
+
 from ..policies.registry import make_baseline
 from ..rollouts.paths import evaluate_path
-from ..task_ids import PATH_ENV_ID
 from ..tasks import make_env
 
 __all__ = ["score", "main"]

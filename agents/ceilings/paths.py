@@ -29,13 +29,13 @@ import numpy as np
 
 import cpa_gym  # noqa: F401  (registers the environments)
 from cpa_gym.analysis.path_optimum import solve_path_optimum
+from cpa_gym.envs import PATH_ENV_ID
 from cpa_gym.envs.courses import COURSE_NAMES, CX, CY, named_course
 from cpa_gym.model.bicycle import THETA, X, Y
 
 from ..policies.loading import load_policy
 from ..policies.registry import BASELINES, make_baseline
 from ..rollouts.episodes import policy_env_kwargs
-from ..task_ids import PATH_ENV_ID
 
 DEFAULT_SPEEDS = (0.8, 1.5, 2.5, 3.5)
 DEFAULT_POLICIES = ("path-lqr", "agents/pretrained/path")

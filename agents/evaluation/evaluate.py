@@ -26,19 +26,15 @@ import math
 import sys
 from pathlib import Path
 
+from cpa_gym.envs import PATH_ENV_ID
+
 from ..ceilings.states import print_ceiling
 from ..cli import json_object, one_line
 from ..policies.registry import make_policy, policy_name, policy_task
-from ..rollouts.episodes import (
-    episode_jobs,
-    evaluate,
-    policy_env_kwargs,
-)
-from ..rollouts.metrics import (
-    summarize,
-)
+from ..rollouts.episodes import episode_jobs, evaluate, policy_env_kwargs
+from ..rollouts.metrics import summarize
 from ..rundir import atomic_write
-from ..task_ids import EVALUATE_ENV_ID, PATH_ENV_ID
+from ..task_ids import EVALUATE_ENV_ID
 from ..tasks import check_task, env_ids, make_env, task_info
 from .atlas import ATLAS_ROLLS_DEG, ATLAS_SPEEDS, atlas, atlas_plot
 from .figures import TRAJECTORY_SPEEDS, episode_strip, success_plot, trajectory_plot

@@ -13,13 +13,13 @@ import json
 import time
 from pathlib import Path
 
+from cpa_gym.envs import PATH_ENV_ID
 from cpa_gym.envs.courses import COURSE_NAMES, named_course
 
 from ..policies.loading import PRETRAINED_DIR
 from ..policies.registry import make_policy, policy_name
 from ..provenance import cpu_model
 from ..rollouts.paths import evaluate_paths
-from ..task_ids import PATH_ENV_ID
 from ..tasks import make_env
 
 __all__ = ["path_table", "path_figure", "PATH_SPEEDS", "path_targets_met", "targets_report"]

@@ -57,18 +57,12 @@ import gymnasium as gym
 import numpy as np
 
 from cpa_gym.checks import is_integer
-from cpa_gym.envs.task import OBS_NAMES, PARAM_OBS_NAMES
+from cpa_gym.envs.spec import OBS_NAMES, PARAM_OBS_NAMES
 
 from .. import rundir
 from .acting import SB3Predict
 from .algos import algo_class, algo_of_model, check_algo
-from .safe_format import (
-    FORMAT,
-    FORMAT_VERSION,
-    _build_network,
-    read_normalize,
-    sha256_of,
-)
+from .safe_format import FORMAT, FORMAT_VERSION, _build_network, read_normalize, sha256_of
 
 __all__ = ["SB3Policy", "load_policy", "PRETRAINED_DIR", "shipped_policies", "PickleRefusedError"]
 

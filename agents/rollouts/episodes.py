@@ -17,7 +17,7 @@ import sys
 import numpy as np
 
 from cpa_gym.checks import is_integer
-from cpa_gym.envs.task import wrap_angle
+from cpa_gym.envs.spec import wrap_angle
 from cpa_gym.model.bicycle import ALPHA
 
 from ..task_ids import EVALUATE_ENV_ID

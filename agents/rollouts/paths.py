@@ -13,9 +13,9 @@ import math
 
 import numpy as np
 
+from cpa_gym.envs import PATH_ENV_ID
 from cpa_gym.envs.path import FINISHED
 
-from ..task_ids import PATH_ENV_ID
 from ..tasks import make_vec_env
 from .episodes import _one_torch_thread, policy_env_kwargs
 

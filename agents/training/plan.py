@@ -33,10 +33,7 @@ from ..policies.algos import (
     learning_starts,
 )
 from ..task_ids import SOLVE_ENV_IDS, TRAIN_ENV_ID, TRAINING_ENV_KWARGS
-from ..tasks import (
-    check_task,
-    env_ids,
-)
+from ..tasks import check_task, env_ids
 
 #: The parser's description: the first paragraph of the training command's docstring.
 _DESCRIPTION = (

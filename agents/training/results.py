@@ -9,6 +9,7 @@ import shlex
 import sys
 
 from cpa_gym import BicycleParameters
+from cpa_gym.envs import PATH_ENV_ID
 from cpa_gym.envs.courses import COURSE_NAMES
 
 from .. import rundir
@@ -20,18 +21,8 @@ from ..policies.registry import BALANCE_BASELINES, make_baseline
 from ..rollouts.episodes import evaluate
 from ..rollouts.metrics import summarize
 from ..rollouts.paths import evaluate_path
-from ..task_ids import PATH_ENV_ID
-from ..tasks import (
-    make_env,
-    steer_only_limit,
-    task_info,
-)
-from .plan import (
-    EVAL_KEEP_KEYS,
-    FINAL_EVAL_SEED,
-    POLICY_KEEP_KEYS,
-    TrainPlan,
-)
+from ..tasks import make_env, steer_only_limit, task_info
+from .plan import EVAL_KEEP_KEYS, FINAL_EVAL_SEED, POLICY_KEEP_KEYS, TrainPlan
 from .solved import BEST_DIR, SOLVE_JSON
 
 __all__ = ["final_evaluation", "final_path_evaluation", "report_solve", "next_steps"]

@@ -44,24 +44,17 @@ import time
 
 import numpy as np
 
+from cpa_gym.envs import PATH_ENV_ID
 from cpa_gym.warmup import warm_up
 
 from .. import rundir
 from ..cli import one_line
-from ..policies.algos import (
-    ALGOS,
-    MIRROR_POLICY,
-    algo_class,
-)
+from ..policies.algos import ALGOS, MIRROR_POLICY, algo_class
 from ..policies.export import export_policy
 from ..policies.mirror import MirrorActorCriticPolicy, mirror_normalizer, obs_signs
 from ..provenance import cpu_model, utc_now, versions
-from ..task_ids import PATH_ENV_ID, TRAIN_ENV_ID, TRAINING_ENV_KWARGS
-from ..tasks import (
-    make_env,
-    make_sb3_env,
-    obs_names_of,
-)
+from ..task_ids import TRAIN_ENV_ID, TRAINING_ENV_KWARGS
+from ..tasks import make_env, make_sb3_env, obs_names_of
 from .callbacks import AtomicCheckpointCallback, SaveBestWithStatistics, save_model_and_stats
 from .plan import (
     EVAL_CALLBACK_SEED,

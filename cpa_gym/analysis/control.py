@@ -53,11 +53,23 @@ from ..model.linear import (
     steer_system,
 )
 
-__all__ = ["steer_system", "controllability_matrix", "kalman_rank", "pbh_unstable",
-           "modal_controllability", "min_energy_gain", "min_balancing_torque",
-           "steer_controllability_limit", "lqr_gain", "heading_lqr_gain",
-           "controllability_sweep", "ControllabilitySweep", "DEFAULT_Q", "DEFAULT_R",
-           "DEFAULT_HEADING_WEIGHT"]
+__all__ = [
+    "steer_system",
+    "controllability_matrix",
+    "kalman_rank",
+    "pbh_unstable",
+    "modal_controllability",
+    "min_energy_gain",
+    "min_balancing_torque",
+    "steer_controllability_limit",
+    "lqr_gain",
+    "heading_lqr_gain",
+    "controllability_sweep",
+    "ControllabilitySweep",
+    "DEFAULT_Q",
+    "DEFAULT_R",
+    "DEFAULT_HEADING_WEIGHT",
+]
 
 #: Default LQR weights (Bryson's rule): 1 / (acceptable deviation)^2 with 5 deg roll,
 #: 10 deg steer, 1 rad/s roll rate, 2 rad/s steer rate and 1 N m steer torque.
@@ -107,8 +119,11 @@ def pbh_unstable(A, b) -> np.ndarray:
     (empty if none): stabilisable iff all are > 0."""
     ev = np.linalg.eigvals(A)
     n = A.shape[0]
-    out = [np.linalg.svd(np.hstack([A - lam * np.eye(n), b]), compute_uv=False)[-1]
-           for lam in ev if lam.real >= 0]
+    out = [
+        np.linalg.svd(np.hstack([A - lam * np.eye(n), b]), compute_uv=False)[-1]
+        for lam in ev
+        if lam.real >= 0
+    ]
     return np.array(out)
 
 
@@ -144,8 +159,9 @@ def lqr_gain(bike: CPABicycle, chi_dot: float, Q=None, R=None) -> np.ndarray:
     return _lqr(A, b, Q, R, f"LQR at chi_dot = {chi_dot}")
 
 
-def heading_lqr_gain(bike: CPABicycle, chi_dot: float, Q=None, R=None,
-                     heading_weight: float = DEFAULT_HEADING_WEIGHT) -> np.ndarray:
+def heading_lqr_gain(
+    bike: CPABicycle, chi_dot: float, Q=None, R=None, heading_weight: float = DEFAULT_HEADING_WEIGHT
+) -> np.ndarray:
     """Steer-torque LQR gain K (1x5) on the upright linearisation augmented with the heading
     error (``cpa_gym.model.linear.heading_system``): u = T_s = -K (alpha, psi, alpha_dot,
     psi_dot, theta - theta_command). Q (4x4, default ``DEFAULT_Q``) weighs the balance
@@ -166,11 +182,11 @@ class ControllabilitySweep:
 
     chi_dot: np.ndarray
     kalman_rank: np.ndarray
-    cond: np.ndarray            # condition number of the column-normalised [b Ab A^2b A^3b]
-    pbh_min: np.ndarray         # min over unstable modes of sigma_min[A - lambda I, b] (NaN: none)
-    modal_min: np.ndarray       # min over unstable modes of |w^H b|/(|w||b|) (NaN: none)
+    cond: np.ndarray  # condition number of the column-normalised [b Ab A^2b A^3b]
+    pbh_min: np.ndarray  # min over unstable modes of sigma_min[A - lambda I, b] (NaN: none)
+    modal_min: np.ndarray  # min over unstable modes of |w^H b|/(|w||b|) (NaN: none)
     n_unstable: np.ndarray
-    min_torque: np.ndarray      # min_balancing_torque (N m)
+    min_torque: np.ndarray  # min_balancing_torque (N m)
     min_torque_steer: np.ndarray  # peak |psi| of that recovery (rad)
 
     def as_dict(self) -> dict:
@@ -178,19 +194,23 @@ class ControllabilitySweep:
         return {k: np.asarray(v).tolist() for k, v in dataclasses.asdict(self).items()}
 
 
-def controllability_sweep(bike: CPABicycle, chi_dots, roll0: float = math.radians(5.0),
-                          progress: bool = False) -> ControllabilitySweep:
+def controllability_sweep(
+    bike: CPABicycle, chi_dots, roll0: float = math.radians(5.0), progress: bool = False
+) -> ControllabilitySweep:
     """``ControllabilitySweep`` of ``bike`` at each of ``chi_dots`` (rad/s), with the minimum
     balancing torque from a ``roll0`` lean."""
     chi_dots = np.asarray(chi_dots, dtype=float).ravel()
     n = chi_dots.size
-    cols = {k: np.full(n, np.nan) for k in ("cond", "pbh_min", "modal_min", "min_torque",
-                                              "min_torque_steer")}
+    cols = {
+        k: np.full(n, np.nan)
+        for k in ("cond", "pbh_min", "modal_min", "min_torque", "min_torque_steer")
+    }
     rank = np.zeros(n, dtype=int)
     nun = np.zeros(n, dtype=int)
     it = range(n)
     if progress:
         from tqdm import tqdm
+
         it = tqdm(it, desc="controllability", unit="speed")
     for i in it:
         A, b = steer_system(bike, chi_dots[i])
@@ -203,5 +223,6 @@ def controllability_sweep(bike: CPABicycle, chi_dots, roll0: float = math.radian
             cols["pbh_min"][i] = float(np.min(pbh_unstable(A, b)))
             cols["modal_min"][i] = float(np.min(m[un]))
         cols["min_torque"][i], cols["min_torque_steer"][i] = min_balancing_torque(
-            bike, chi_dots[i], roll0, return_steer=True)
+            bike, chi_dots[i], roll0, return_steer=True
+        )
     return ControllabilitySweep(chi_dot=chi_dots, kalman_rank=rank, n_unstable=nun, **cols)

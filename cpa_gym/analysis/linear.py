@@ -1,13 +1,12 @@
 """Linearisation about upright straight running, eigenvalues against speed, and the
 self-stable speed range (weave and capsize speeds).
 
-The linear model is the exact first-order part of the generated equations of motion,
-obtained by complex-step differentiation of the generated kernel (its pure-Python form is
-plain arithmetic in sin/cos of roll and steer, so a complex perturbation gives derivatives
-to machine precision, with no finite-difference cancellation). Tests check it against an
-independent central-difference Jacobian of the nonlinear model. State x = (alpha, psi, alpha_dot, psi_dot), inputs (steer torque, wheel
-torque); the rear-wheel rate chi_dot is the speed parameter (forward speed (R + r) chi_dot).
-"""
+The linear model is the exact first-order part of the generated equations of motion, obtained by
+complex-step differentiation of the generated kernel (its pure-Python form is plain arithmetic in
+sin/cos of roll and steer, so a complex perturbation gives derivatives to machine precision, with no
+finite-difference cancellation). Tests check it against an independent central-difference Jacobian
+of the nonlinear model. State x = (alpha, psi, alpha_dot, psi_dot), inputs (steer torque, wheel
+torque); the rear-wheel rate chi_dot is the speed parameter (forward speed (R + r) chi_dot)."""
 
 from __future__ import annotations
 
@@ -16,8 +15,7 @@ import numpy as np
 from ..model.bicycle import CPABicycle
 from ..model.linear import eigenvalues, linearize, max_real_part, self_stable_range
 
-__all__ = ["linearize", "eigenvalues", "max_real_part", "self_stable_range",
-           "numerical_jacobian"]
+__all__ = ["linearize", "eigenvalues", "max_real_part", "self_stable_range", "numerical_jacobian"]
 
 
 def numerical_jacobian(bike: CPABicycle, chi_dot: float, h: float = 1e-6) -> np.ndarray:

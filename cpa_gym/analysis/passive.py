@@ -40,22 +40,22 @@ class PassiveResult:
     rate_amplitude: float
     window: float
     # per speed
-    survival: np.ndarray             # fraction of runs that survived to t_end
-    decay_fraction: np.ndarray       # fraction of runs whose roll amplitude decayed
+    survival: np.ndarray  # fraction of runs that survived to t_end
+    decay_fraction: np.ndarray  # fraction of runs whose roll amplitude decayed
     median_capsize_time: np.ndarray  # over fallen runs (NaN if none fell)
     median_final_amplitude: np.ndarray  # over survivors (NaN if none survived)
     median_growth_rate: np.ndarray
-    max_real_part: np.ndarray        # largest real part of the upright linearisation
+    max_real_part: np.ndarray  # largest real part of the upright linearisation
     # per run
     alpha0: np.ndarray
     psi0: np.ndarray
     alpha_dot0: np.ndarray
     psi_dot0: np.ndarray
-    status: np.ndarray               # integrate.Status codes (0: survived)
-    fail_time: np.ndarray            # NaN for survivors
-    initial_amplitude: np.ndarray    # max |alpha| over the first `window` s
-    final_amplitude: np.ndarray      # max |alpha| over the last `window` s (NaN if fallen)
-    growth_rate: np.ndarray          # +inf if fallen
+    status: np.ndarray  # integrate.Status codes (0: survived)
+    fail_time: np.ndarray  # NaN for survivors
+    initial_amplitude: np.ndarray  # max |alpha| over the first `window` s
+    final_amplitude: np.ndarray  # max |alpha| over the last `window` s (NaN if fallen)
+    growth_rate: np.ndarray  # +inf if fallen
 
     @property
     def linearly_stable(self) -> np.ndarray:
@@ -64,28 +64,59 @@ class PassiveResult:
 
     def summary_rows(self) -> list[dict]:
         """One summary dict per speed."""
-        return [{"chi_dot": float(c), "max_real_part": float(m), "survival": float(s),
-                 "decay_fraction": float(d), "median_capsize_time": float(tc),
-                 "median_final_amplitude": float(fa), "median_growth_rate": float(g)}
-                for c, m, s, d, tc, fa, g in zip(
-                    self.chi_dot, self.max_real_part, self.survival, self.decay_fraction,
-                    self.median_capsize_time, self.median_final_amplitude,
-                    self.median_growth_rate)]
+        return [
+            {
+                "chi_dot": float(c),
+                "max_real_part": float(m),
+                "survival": float(s),
+                "decay_fraction": float(d),
+                "median_capsize_time": float(tc),
+                "median_final_amplitude": float(fa),
+                "median_growth_rate": float(g),
+            }
+            for c, m, s, d, tc, fa, g in zip(
+                self.chi_dot,
+                self.max_real_part,
+                self.survival,
+                self.decay_fraction,
+                self.median_capsize_time,
+                self.median_final_amplitude,
+                self.median_growth_rate, strict=False,
+            )
+        ]
 
     def as_dict(self, per_run: bool = False) -> dict:
         """The result as JSON-ready values (the per-run arrays only if ``per_run``)."""
-        d = {k: (v.tolist() if isinstance(v, np.ndarray) else v)
-             for k, v in dataclasses.asdict(self).items()}
+        d = {
+            k: (v.tolist() if isinstance(v, np.ndarray) else v)
+            for k, v in dataclasses.asdict(self).items()
+        }
         if not per_run:
-            for k in ("alpha0", "psi0", "alpha_dot0", "psi_dot0", "status", "fail_time",
-                      "initial_amplitude", "final_amplitude", "growth_rate"):
+            for k in (
+                "alpha0",
+                "psi0",
+                "alpha_dot0",
+                "psi_dot0",
+                "status",
+                "fail_time",
+                "initial_amplitude",
+                "final_amplitude",
+                "growth_rate",
+            ):
                 d.pop(k)
         return d
 
 
-def passive_runs(bike: CPABicycle, states0: np.ndarray, t_end: float, dt: float = DEFAULT_DT,
-                 substeps: int = DEFAULT_SUBSTEPS, max_roll: float = math.radians(60.0),
-                 min_margin: float = 0.05, method: str = DEFAULT_METHOD):
+def passive_runs(
+    bike: CPABicycle,
+    states0: np.ndarray,
+    t_end: float,
+    dt: float = DEFAULT_DT,
+    substeps: int = DEFAULT_SUBSTEPS,
+    max_roll: float = math.radians(60.0),
+    min_margin: float = 0.05,
+    method: str = DEFAULT_METHOD,
+):
     """Integrate the zero-torque runs ``states0`` (N, 10) together until ``t_end``.
 
     Returns (roll history (n_steps + 1, N) with NaN after a fall, status (N,), fail_time (N,)
@@ -119,8 +150,19 @@ def passive_runs(bike: CPABicycle, states0: np.ndarray, t_end: float, dt: float 
             sa = np.ascontiguousarray(S[active])
             oa = np.empty_like(sa)
             sta = np.zeros(active.size, dtype=np.int64)
-            erk_batch(sa, T[:active.size], bike.p, tb.A, tb.b, dt, substeps, max_roll,
-                      min_margin, oa, sta)
+            erk_batch(
+                sa,
+                T[: active.size],
+                bike.p,
+                tb.A,
+                tb.b,
+                dt,
+                substeps,
+                max_roll,
+                min_margin,
+                oa,
+                sta,
+            )
             S[active] = oa
             ok = sta == Status.OK
             bad = active[~ok]
@@ -137,9 +179,9 @@ def _amplitudes(roll, st, nw, dt):
     the log of their ratio (inf for a run that fell)."""
     n_runs = roll.shape[1]
     fin_amp, growth = np.full(n_runs, np.nan), np.full(n_runs, np.nan)
-    init_amp = np.nanmax(np.abs(roll[:nw + 1]), axis=0)
+    init_amp = np.nanmax(np.abs(roll[: nw + 1]), axis=0)
     alive = st == Status.OK
-    fin_amp[alive] = np.max(np.abs(roll[-nw - 1:, alive]), axis=0)
+    fin_amp[alive] = np.max(np.abs(roll[-nw - 1 :, alive]), axis=0)
     elapsed = (roll.shape[0] - 1 - nw) * dt
     with np.errstate(divide="ignore"):
         growth[alive] = np.log(fin_amp[alive] / init_amp[alive]) / elapsed
@@ -154,14 +196,21 @@ def _medians(*arrays):
         return tuple(np.nanmedian(a, axis=1) for a in arrays)
 
 
-def passive_monte_carlo(bike: CPABicycle, chi_dots, n_runs: int = 200,
-                        roll_amplitude: float = math.radians(2.0),
-                        steer_amplitude: float = math.radians(2.0),
-                        rate_amplitude: float = 0.0, t_end: float = 10.0,
-                        dt: float = DEFAULT_DT, substeps: int = DEFAULT_SUBSTEPS,
-                        window: float = 1.0, seed: int | None = 0,
-                        rng: np.random.Generator | None = None,
-                        progress: bool = False) -> PassiveResult:
+def passive_monte_carlo(
+    bike: CPABicycle,
+    chi_dots,
+    n_runs: int = 200,
+    roll_amplitude: float = math.radians(2.0),
+    steer_amplitude: float = math.radians(2.0),
+    rate_amplitude: float = 0.0,
+    t_end: float = 10.0,
+    dt: float = DEFAULT_DT,
+    substeps: int = DEFAULT_SUBSTEPS,
+    window: float = 1.0,
+    seed: int | None = 0,
+    rng: np.random.Generator | None = None,
+    progress: bool = False,
+) -> PassiveResult:
     """Zero-torque Monte Carlo over ``chi_dots`` (rad/s).
 
     Each run starts upright-running at chi_dot with alpha0, psi0 uniform in +-roll_amplitude,
@@ -190,6 +239,7 @@ def passive_monte_carlo(bike: CPABicycle, chi_dots, n_runs: int = 200,
     it = range(S_)
     if progress:
         from tqdm import tqdm
+
         it = tqdm(it, desc="passive Monte Carlo", unit="speed")
     for i in it:
         X0 = np.zeros((n_runs, N_STATE))
@@ -201,15 +251,28 @@ def passive_monte_carlo(bike: CPABicycle, chi_dots, n_runs: int = 200,
     fell = status != Status.OK
     med_tc, med_fa = _medians(np.where(fell, fail_time, np.nan), fin_amp)
     return PassiveResult(
-        chi_dot=chi_dots, n_runs=n_runs, t_end=float(t_end), dt=float(dt),
+        chi_dot=chi_dots,
+        n_runs=n_runs,
+        t_end=float(t_end),
+        dt=float(dt),
         seed=None if user_rng else seed,
-        roll_amplitude=float(roll_amplitude), steer_amplitude=float(steer_amplitude),
-        rate_amplitude=float(rate_amplitude), window=float(window),
-        survival=1.0 - fell.mean(axis=1), decay_fraction=(growth < 0).mean(axis=1),
-        median_capsize_time=med_tc, median_final_amplitude=med_fa,
+        roll_amplitude=float(roll_amplitude),
+        steer_amplitude=float(steer_amplitude),
+        rate_amplitude=float(rate_amplitude),
+        window=float(window),
+        survival=1.0 - fell.mean(axis=1),
+        decay_fraction=(growth < 0).mean(axis=1),
+        median_capsize_time=med_tc,
+        median_final_amplitude=med_fa,
         median_growth_rate=np.median(growth, axis=1),
         max_real_part=np.array([max_real_part(bike, c) for c in chi_dots]),
-        alpha0=np.tile(a0, (S_, 1)), psi0=np.tile(p0, (S_, 1)),
-        alpha_dot0=np.tile(ad0, (S_, 1)), psi_dot0=np.tile(pd0, (S_, 1)),
-        status=status, fail_time=fail_time, initial_amplitude=init_amp,
-        final_amplitude=fin_amp, growth_rate=growth)
+        alpha0=np.tile(a0, (S_, 1)),
+        psi0=np.tile(p0, (S_, 1)),
+        alpha_dot0=np.tile(ad0, (S_, 1)),
+        psi_dot0=np.tile(pd0, (S_, 1)),
+        status=status,
+        fail_time=fail_time,
+        initial_amplitude=init_amp,
+        final_amplitude=fin_amp,
+        growth_rate=growth,
+    )

@@ -50,20 +50,16 @@ import time
 import numpy as np
 
 from ..envs.courses import _CIRCLE_RADIUS, _SLALOM_K, COURSE_LENGTH, COURSE_NAMES, named_course
-from ..model.bicycle import (
-    ALPHA,
-    ALPHA_DOT,
-    CHI_DOT,
-    N_STATE,
-    PSI,
-    PSI_DOT,
-    THETA,
-    X,
-    Y,
-)
+from ..model.bicycle import ALPHA, ALPHA_DOT, CHI_DOT, N_STATE, PSI, PSI_DOT, THETA, X, Y
 
-__all__ = ["CARRIED", "PathOptimum", "PathOptimumNLP", "defects", "lateral_errors",
-           "solve_path_optimum"]
+__all__ = [
+    "CARRIED",
+    "PathOptimum",
+    "PathOptimumNLP",
+    "defects",
+    "lateral_errors",
+    "solve_path_optimum",
+]
 
 #: The states the NLP carries, in this order (the others are cyclic).
 CARRIED = (X, Y, THETA, ALPHA, PSI, ALPHA_DOT, PSI_DOT, CHI_DOT)
@@ -71,21 +67,22 @@ _IX, _IY, _ITH, _IA, _IP, _IAD, _IPD, _ICD = range(len(CARRIED))
 N_X, N_U = len(CARRIED), 2
 #: Relative weight of the torques in the objective (m^2 per (torque / limit)^2).
 TORQUE_WEIGHT = 1e-6
-_CIRCLE = (0.0, _CIRCLE_RADIUS, _CIRCLE_RADIUS)       # centre x, centre y, radius
+_CIRCLE = (0.0, _CIRCLE_RADIUS, _CIRCLE_RADIUS)  # centre x, centre y, radius
 
 
 def _graph(name, m):
     """(g, g') of the courses given as y = g(x), in the math namespace ``m``."""
     if name == "slalom":
-        return (lambda x: 1.0 - m.cos(_SLALOM_K * x),
-                lambda x: _SLALOM_K * m.sin(_SLALOM_K * x))
+        return (lambda x: 1.0 - m.cos(_SLALOM_K * x), lambda x: _SLALOM_K * m.sin(_SLALOM_K * x))
 
     def u(x):
         return m.fmin(m.fmax((x - 10.0) / 20.0, 0.0), 1.0)
 
     # g' = 0 where u is clipped: the quintic's derivative vanishes at u = 0 and u = 1.
-    return (lambda x: 2.0 * (10 * u(x) ** 3 - 15 * u(x) ** 4 + 6 * u(x) ** 5),
-            lambda x: 0.1 * (30 * u(x) ** 2 - 60 * u(x) ** 3 + 30 * u(x) ** 4))
+    return (
+        lambda x: 2.0 * (10 * u(x) ** 3 - 15 * u(x) ** 4 + 6 * u(x) ** 5),
+        lambda x: 0.1 * (30 * u(x) ** 2 - 60 * u(x) ** 3 + 30 * u(x) ** 4),
+    )
 
 
 def _full_state(z, m_zero=0.0):
@@ -107,8 +104,7 @@ def _functions(p):
     pv = casadi.DM(np.asarray(p, dtype=np.float64))
     d = state_derivative(_full_state(z), u[0], u[1], pv, casadi)
     f = casadi.Function("f", [z, u], [casadi.vertcat(*[d[i] for i in CARRIED])])
-    g = casadi.Function("margin", [z], [casadi.vertcat(*margin_terms(_full_state(z), pv,
-                                                                       casadi))])
+    g = casadi.Function("margin", [z], [casadi.vertcat(*margin_terms(_full_state(z), pv, casadi))])
     R, r = float(p[KERNEL_INDEX["R"]]), float(p[KERNEL_INDEX["r"]])
     v = casadi.Function("speed", [z], [(R + r * casadi.cos(z[_IA])) * z[_ICD]])
     return f, g, v
@@ -139,23 +135,38 @@ class PathOptimum:
 
     def summary(self) -> dict:
         """The scalars, as JSON-ready numbers."""
-        return {"course": self.course, "speed": self.speed,
-                "init_roll_deg": math.degrees(self.init_roll), "status": self.status,
-                "success": self.success, "seconds": round(self.seconds, 1),
-                "steps": int(self.torques.shape[0]), "intervals": self.intervals,
-                "rms_lateral_m": self.rms_lateral, "max_lateral_m": self.max_lateral,
-                "max_abs_steer_torque": float(np.abs(self.torques[:, 0]).max()),
-                "max_abs_roll_deg": float(np.degrees(np.abs(self.states[:, ALPHA]).max())),
-                "defect_position_m": self.defect_position, "defect_ride": self.defect_ride}
+        return {
+            "course": self.course,
+            "speed": self.speed,
+            "init_roll_deg": math.degrees(self.init_roll),
+            "status": self.status,
+            "success": self.success,
+            "seconds": round(self.seconds, 1),
+            "steps": int(self.torques.shape[0]),
+            "intervals": self.intervals,
+            "rms_lateral_m": self.rms_lateral,
+            "max_lateral_m": self.max_lateral,
+            "max_abs_steer_torque": float(np.abs(self.torques[:, 0]).max()),
+            "max_abs_roll_deg": float(np.degrees(np.abs(self.states[:, ALPHA]).max())),
+            "defect_position_m": self.defect_position,
+            "defect_ride": self.defect_ride,
+        }
 
 
 class PathOptimumNLP:
     """The collocation NLP of one course and speed for a task's ``TaskConfig`` ``cfg``
     (its bicycle and limits; one bicycle, ``param_spread`` 0)."""
 
-    def __init__(self, cfg, course: str, speed: float, speed_tolerance: float = 0.05,
-                 intervals: int = 1, length: float = COURSE_LENGTH,
-                 ipopt_options: dict | None = None):
+    def __init__(
+        self,
+        cfg,
+        course: str,
+        speed: float,
+        speed_tolerance: float = 0.05,
+        intervals: int = 1,
+        length: float = COURSE_LENGTH,
+        ipopt_options: dict | None = None,
+    ):
         import casadi
 
         if course not in COURSE_NAMES:
@@ -171,15 +182,15 @@ class PathOptimumNLP:
         self.cfg, self.course, self.speed = cfg, course, float(speed)
         self.h, self.m = float(cfg.dt), int(intervals)
         self.n = n = int(math.ceil(length / self.speed / self.h - 1e-9))
-        N, h = n * self.m, self.h / self.m      # collocation intervals and their length
+        N, h = n * self.m, self.h / self.m  # collocation intervals and their length
         self.graph = course in ("lane-change", "slalom")
         f, g, vfun = _functions(cfg.p)
 
         Xs = casadi.MX.sym("X", N_X, N + 1)
         Xm = casadi.MX.sym("Xm", N_X, N)
         U = casadi.MX.sym("U", N_U, n)
-        Ui = casadi.reshape(casadi.repmat(U, self.m, 1), N_U, N)   # each step's torque, m times
-        Xc = Xs[:, ::self.m]                                         # the control steps' nodes
+        Ui = casadi.reshape(casadi.repmat(U, self.m, 1), N_U, N)  # each step's torque, m times
+        Xc = Xs[:, :: self.m]  # the control steps' nodes
         Xi = casadi.MX.sym("xi", n + 1) if self.graph else None
         fmap = f.map(N)
         f0, f1, fm = fmap(Xs[:, :N], Ui), fmap(Xs[:, 1:], Ui), fmap(Xm, Ui)
@@ -189,26 +200,39 @@ class PathOptimumNLP:
         speeds = vfun.map(n)(Xc[:, 1:])
         e, ortho = self._lateral(Xc, Xi)
         umax = np.array([cfg.max_steer_torque, cfg.max_wheel_torque])
-        J = casadi.sumsqr(e) / (n + 1) + TORQUE_WEIGHT * casadi.sumsqr(
-            U / casadi.DM(umax)) / n
+        J = casadi.sumsqr(e) / (n + 1) + TORQUE_WEIGHT * casadi.sumsqr(U / casadi.DM(umax)) / n
         parts = [casadi.vec(mid), casadi.vec(simpson), casadi.vec(margins), casadi.vec(speeds)]
         if ortho is not None:
             parts.append(ortho)
-        w = casadi.vertcat(casadi.vec(Xs), casadi.vec(Xm), casadi.vec(U),
-                           *([Xi] if self.graph else []))
+        w = casadi.vertcat(
+            casadi.vec(Xs), casadi.vec(Xm), casadi.vec(U), *([Xi] if self.graph else [])
+        )
         self.sizes = [N_X * (N + 1), N_X * N, N_U * n] + ([n + 1] if self.graph else [])
-        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": 1000,
-                "ipopt.tol": 1e-8, "ipopt.mu_strategy": "adaptive", **(ipopt_options or {})}
-        self.solver = casadi.nlpsol("path", "ipopt", {"x": w, "f": J,
-                                                      "g": casadi.vertcat(*parts)}, opts)
+        opts = {
+            "ipopt.print_level": 0,
+            "print_time": False,
+            "ipopt.max_iter": 1000,
+            "ipopt.tol": 1e-8,
+            "ipopt.mu_strategy": "adaptive",
+            **(ipopt_options or {}),
+        }
+        self.solver = casadi.nlpsol(
+            "path", "ipopt", {"x": w, "f": J, "g": casadi.vertcat(*parts)}, opts
+        )
         n_eq, n_mg = 2 * N_X * N, 2 * (2 * N + 1)
         v = self.speed
-        self.lbg = np.r_[np.zeros(n_eq), np.full(n_mg, cfg.min_margin),
-                         np.full(n, v * (1 - speed_tolerance)),
-                         np.zeros(n + 1 if self.graph else 0)]
-        self.ubg = np.r_[np.zeros(n_eq), np.full(n_mg, np.inf),
-                         np.full(n, v * (1 + speed_tolerance)),
-                         np.zeros(n + 1 if self.graph else 0)]
+        self.lbg = np.r_[
+            np.zeros(n_eq),
+            np.full(n_mg, cfg.min_margin),
+            np.full(n, v * (1 - speed_tolerance)),
+            np.zeros(n + 1 if self.graph else 0),
+        ]
+        self.ubg = np.r_[
+            np.zeros(n_eq),
+            np.full(n_mg, np.inf),
+            np.full(n, v * (1 + speed_tolerance)),
+            np.zeros(n + 1 if self.graph else 0),
+        ]
 
     def _lateral(self, Xs, Xi):
         """(lateral errors of the nodes, orthogonality residuals or None) as MX."""
@@ -251,10 +275,10 @@ class PathOptimumNLP:
         n, m = self.n, self.m
         S = np.asarray(states, np.float64)[:, list(CARRIED)]
         T = np.asarray(torques, np.float64)
-        S = np.vstack([S, np.repeat(S[-1:], max(0, n + 1 - len(S)), 0)])[:n + 1]
+        S = np.vstack([S, np.repeat(S[-1:], max(0, n + 1 - len(S)), 0)])[: n + 1]
         T = np.vstack([T, np.zeros((max(0, n - len(T)), N_U))])[:n]
         x0 = S[0].copy()
-        t = np.arange(n * m + 1) / m                 # in control steps
+        t = np.arange(n * m + 1) / m  # in control steps
         Sf = np.column_stack([np.interp(t, np.arange(n + 1), S[:, c]) for c in range(N_X)])
         guess = [Sf.T.ravel("F"), (0.5 * (Sf[:-1] + Sf[1:])).T.ravel("F"), T.T.ravel("F")]
         if self.graph:
@@ -266,9 +290,9 @@ class PathOptimumNLP:
         seconds = time.perf_counter() - t0
         stats = self.solver.stats()
         w = np.asarray(sol["x"]).ravel()
-        Xs = w[:self.sizes[0]].reshape(n * m + 1, N_X)[::m]
+        Xs = w[: self.sizes[0]].reshape(n * m + 1, N_X)[::m]
         o = self.sizes[0] + self.sizes[1]
-        U = w[o:o + self.sizes[2]].reshape(n, N_U)
+        U = w[o : o + self.sizes[2]].reshape(n, N_U)
         return stats["return_status"], bool(stats["success"]), Xs, U, seconds
 
 
@@ -285,14 +309,23 @@ def defects(cfg, states, torques) -> tuple[float, float]:
     from ..integrate import step_states
 
     S = np.asarray(states, np.float64)
-    nxt, status = step_states(cfg.p, S[:-1], torques[:, 0], torques[:, 1], dt=cfg.dt,
-                              method=cfg.integrator, substeps=cfg.substeps)
+    nxt, status = step_states(
+        cfg.p,
+        S[:-1],
+        torques[:, 0],
+        torques[:, 1],
+        dt=cfg.dt,
+        method=cfg.integrator,
+        substeps=cfg.substeps,
+    )
     if np.any(status != 0):
-        raise ValueError("the environment's step left the model's domain from a node of the "
-                         "solution")
+        raise ValueError(
+            "the environment's step left the model's domain from a node of the solution"
+        )
     d = np.abs(nxt - S[1:])
-    return float(d[:, [X, Y]].max()), float(d[:, [THETA, ALPHA, PSI, ALPHA_DOT, PSI_DOT,
-                                                    CHI_DOT]].max())
+    return float(d[:, [X, Y]].max()), float(
+        d[:, [THETA, ALPHA, PSI, ALPHA_DOT, PSI_DOT, CHI_DOT]].max()
+    )
 
 
 def lateral_errors(course: str, states) -> np.ndarray:
@@ -306,15 +339,18 @@ def lateral_errors(course: str, states) -> np.ndarray:
     return np.array(out)
 
 
-def solve_path_optimum(cfg, course: str, speed: float, guess_states, guess_torques,
-                       **kw) -> PathOptimum:
+def solve_path_optimum(
+    cfg, course: str, speed: float, guess_states, guess_torques, **kw
+) -> PathOptimum:
     """Build and solve the NLP (``PathOptimumNLP``; ``kw`` go to it) from a guess, a ride of
     the course in its frame (states (m, 10), torques (m - 1, 2)) whose first state is the
     start, and check the solution."""
     start = np.asarray(guess_states, np.float64)[0]
     if abs(start[X]) + abs(start[Y]) + abs(start[THETA]) > 1e-12:
-        raise ValueError("the guess must start at the course's origin along its start "
-                         f"tangent (x, y, theta = 0), got {start[[X, Y, THETA]]}")
+        raise ValueError(
+            "the guess must start at the course's origin along its start "
+            f"tangent (x, y, theta = 0), got {start[[X, Y, THETA]]}"
+        )
     nlp = PathOptimumNLP(cfg, course, speed, **kw)
     status, ok, Xc, U, seconds = nlp.solve(guess_states, guess_torques)
     # IPOPT may pass a bound by its relaxation (1e-8 relative); the environment clips too.
@@ -323,10 +359,24 @@ def solve_path_optimum(cfg, course: str, speed: float, guess_states, guess_torqu
     init_roll = float(start[ALPHA])
     S = _full(Xc)
     if not np.all(np.isfinite(S)) or not np.all(np.isfinite(U)):
-        raise RuntimeError(f"IPOPT returned non-finite values ({status}) for {course} at "
-                           f"{speed} m/s")
+        raise RuntimeError(
+            f"IPOPT returned non-finite values ({status}) for {course} at {speed} m/s"
+        )
     e = lateral_errors(course, S)
     dp, dr = defects(cfg, S, U) if ok else (math.nan, math.nan)
-    return PathOptimum(course, float(speed), float(init_roll), status, ok, seconds, S, U, e,
-                       float(np.sqrt(np.mean(e ** 2))), float(np.abs(e).max()), dp, dr,
-                       nlp.m)
+    return PathOptimum(
+        course,
+        float(speed),
+        float(init_roll),
+        status,
+        ok,
+        seconds,
+        S,
+        U,
+        e,
+        float(np.sqrt(np.mean(e**2))),
+        float(np.abs(e).max()),
+        dp,
+        dr,
+        nlp.m,
+    )

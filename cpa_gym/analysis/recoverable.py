@@ -33,10 +33,20 @@ import numpy as np
 from ..model.bicycle import ALPHA, ALPHA_DOT, CHI_DOT, N_STATE, PSI, PSI_DOT, margin_terms_of_trig
 from ..params import KERNEL_INDEX
 
-__all__ = ["RIDE_STATES", "UPRIGHT_BOX", "SPEED_TOLERANCE", "Limits", "step_function",
-           "nlp_for_config",
-           "Recovery", "solve_recovery", "ride_in_env", "in_recovery_box", "steer_limit",
-           "max_recoverable_roll"]
+__all__ = [
+    "RIDE_STATES",
+    "UPRIGHT_BOX",
+    "SPEED_TOLERANCE",
+    "Limits",
+    "step_function",
+    "nlp_for_config",
+    "Recovery",
+    "solve_recovery",
+    "ride_in_env",
+    "in_recovery_box",
+    "steer_limit",
+    "max_recoverable_roll",
+]
 
 #: The states the NLP carries (the others are cyclic), in this order.
 RIDE_STATES = (ALPHA, PSI, ALPHA_DOT, PSI_DOT, CHI_DOT)
@@ -61,8 +71,15 @@ def steer_limit(sin_lam: float, max_roll: float, min_margin: float) -> float:
     0.349 rad), so the bound is pi/2 there; a caster of 0.45 rad needs 1.65 rad."""
     a = np.radians(np.arange(-90, 91)) * (max_roll / (0.5 * np.pi))
     psi = np.arange(0.0, np.pi, 0.0005)
-    m = np.minimum(*margin_terms_of_trig(np.sin(a)[:, None], np.cos(a)[:, None],
-                                         np.sin(psi)[None, :], np.cos(psi)[None, :], sin_lam))
+    m = np.minimum(
+        *margin_terms_of_trig(
+            np.sin(a)[:, None],
+            np.cos(a)[:, None],
+            np.sin(psi)[None, :],
+            np.cos(psi)[None, :],
+            sin_lam,
+        )
+    )
     ok = (m >= min_margin).any(axis=0)
     return max(0.5 * math.pi, float(psi[ok].max()) + 0.001) if ok.any() else 0.5 * math.pi
 
@@ -80,14 +97,19 @@ class Limits:
     @classmethod
     def of(cls, cfg) -> Limits:
         """The limits of a ``TaskConfig`` (or anything with those attributes)."""
-        return cls(float(cfg.dt), float(cfg.max_steer_torque), float(cfg.max_wheel_torque),
-                   float(cfg.max_roll), float(cfg.min_margin))
+        return cls(
+            float(cfg.dt),
+            float(cfg.max_steer_torque),
+            float(cfg.max_wheel_torque),
+            float(cfg.max_roll),
+            float(cfg.min_margin),
+        )
 
 
 def _stage_sum(x, h, coef, K):
     """The stage state x + h sum_j coef[j] K[j], over the non-zero coefficients."""
     acc = 0
-    for a, k in zip(coef, K):
+    for a, k in zip(coef, K, strict=False):
         if a != 0.0:
             acc = acc + float(a) * k
     return x + h * acc
@@ -123,8 +145,9 @@ def step_function(p, dt: float, A, b, full: bool = False):
         stages.append(z if not full else casadi.vertcat(*[z[i] for i in RIDE_STATES]))
         K.append(f(z))
     x_next = _stage_sum(x, dt, b, K)
-    return casadi.Function("erk_step", [x, T], [x_next, casadi.horzcat(*stages)],
-                           ["x", "T"], ["x_next", "stages"])
+    return casadi.Function(
+        "erk_step", [x, T], [x_next, casadi.horzcat(*stages)], ["x", "T"], ["x_next", "stages"]
+    )
 
 
 @dataclasses.dataclass
@@ -147,8 +170,11 @@ GUESSES = ("line", "hold", "upright")
 
 
 def _guess(kind, x0, x_goal, n):
-    w = np.linspace(0.0, 1.0, n + 1)[:, None] if kind == "line" else (
-        np.zeros((n + 1, 1)) if kind == "hold" else np.ones((n + 1, 1)))
+    w = (
+        np.linspace(0.0, 1.0, n + 1)[:, None]
+        if kind == "line"
+        else (np.zeros((n + 1, 1)) if kind == "hold" else np.ones((n + 1, 1)))
+    )
     X = (1 - w) * x0[None, :] + w * x_goal[None, :]
     X[0] = x0
     return X, np.zeros((n, 2))
@@ -162,29 +188,42 @@ class _NLP:
     every constraint. (With the mean squared torques as objective it reached a feasible
     point as soon, then spent hundreds of iterations lowering the effort.)"""
 
-    def __init__(self, p, limits: Limits, A, b, speed: float, horizon: float, rim,
-                 ipopt_options=None, compile=True):
+    def __init__(
+        self,
+        p,
+        limits: Limits,
+        A,
+        b,
+        speed: float,
+        horizon: float,
+        rim,
+        ipopt_options=None,
+        compile=True,
+    ):
         from .shooting import LiftedShooting
 
         self.n = n = int(round(horizon / limits.dt))
         self.limits, self.speed = limits, speed
-        self.shooting = LiftedShooting(p, limits.dt, A, b, n, (0.0, 0.0), rim=rim,
-                                       ipopt_options=ipopt_options, compile=compile)
+        self.shooting = LiftedShooting(
+            p, limits.dt, A, b, n, (0.0, 0.0), rim=rim, ipopt_options=ipopt_options, compile=compile
+        )
         self.solver = self.shooting.solver
         self._bounds()
 
     def _bounds(self):
         sh, lim = self.shooting, self.limits
         steer = steer_limit(math.sin(float(sh.p[_LAM])), lim.max_roll, lim.min_margin)
-        self.lbx, self.ubx = sh.variable_bounds(lim.max_roll - PATH_BACKOFF, steer,
-                                                (lim.max_steer_torque, lim.max_wheel_torque))
+        self.lbx, self.ubx = sh.variable_bounds(
+            lim.max_roll - PATH_BACKOFF, steer, (lim.max_steer_torque, lim.max_wheel_torque)
+        )
         box = np.array(UPRIGHT_BOX) * BOX_FRACTION
         for c in range(4):
             idx = sh.layout.X(self.n, c)
             self.lbx[idx], self.ubx[idx] = -box[c], box[c]
         tol = SPEED_TOLERANCE * BOX_FRACTION
         self.lbg, self.ubg = sh.constraint_bounds(
-            lim.min_margin + PATH_BACKOFF, (self.speed * (1 - tol), self.speed * (1 + tol)))
+            lim.min_margin + PATH_BACKOFF, (self.speed * (1 - tol), self.speed * (1 + tol))
+        )
 
     def solve(self, x0, X, U):
         """(success, IPOPT status, ride states (n + 1, 5), torques (n, 2)) from guess X, U
@@ -192,8 +231,9 @@ class _NLP:
         sh = self.shooting
         Z, Acc = sh.stage_values(X, U)
         z0 = sh.layout.pack(X, U, Z, Acc)
-        sol = self.solver(x0=z0, p=np.r_[x0, np.zeros(5)], lbg=self.lbg, ubg=self.ubg,
-                          lbx=self.lbx, ubx=self.ubx)
+        sol = self.solver(
+            x0=z0, p=np.r_[x0, np.zeros(5)], lbg=self.lbg, ubg=self.ubg, lbx=self.lbx, ubx=self.ubx
+        )
         status = self.solver.stats()["return_status"]
         Xs, Us, _, _ = sh.layout.unpack(np.array(sol["x"]).ravel())
         ok = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -204,8 +244,7 @@ def in_recovery_box(states, speed, target) -> np.ndarray:
     """Whether full states (..., 10) at forward speed(s) ``speed`` lie in ``UPRIGHT_BOX``
     with the speed within ``SPEED_TOLERANCE`` of ``target``."""
     s = np.asarray(states, dtype=np.float64)
-    box = np.all(np.abs(s[..., [ALPHA, PSI, ALPHA_DOT, PSI_DOT]]) <= np.array(UPRIGHT_BOX),
-                 axis=-1)
+    box = np.all(np.abs(s[..., [ALPHA, PSI, ALPHA_DOT, PSI_DOT]]) <= np.array(UPRIGHT_BOX), axis=-1)
     return box & (np.abs(np.asarray(speed) - target) <= SPEED_TOLERANCE * target)
 
 
@@ -222,8 +261,7 @@ def solve_recovery(nlp: _NLP, x0, warm=None) -> Recovery:
 
     t = time.perf_counter()
     goal = np.array([0.0, 0.0, 0.0, 0.0, x0[4]])
-    guesses = ([warm] if warm is not None else []) + [_guess(k, x0, goal, nlp.n)
-                                                    for k in GUESSES]
+    guesses = ([warm] if warm is not None else []) + [_guess(k, x0, goal, nlp.n) for k in GUESSES]
     statuses = []
     for X, U in guesses:
         X = np.array(X, dtype=np.float64)
@@ -243,8 +281,17 @@ def ride_in_env(env_kwargs: dict, roll: float, speed: float, torques) -> dict:
 
     env = CPABicycleEnv(**env_kwargs)
     rim = env.cfg.rim
-    env.reset(seed=0, options={"alpha": roll, "psi": 0.0, "alpha_dot": 0.0, "psi_dot": 0.0,
-                               "chi_dot": speed / rim, "target_speed": speed})
+    env.reset(
+        seed=0,
+        options={
+            "alpha": roll,
+            "psi": 0.0,
+            "alpha_dot": 0.0,
+            "psi_dot": 0.0,
+            "chi_dot": speed / rim,
+            "target_speed": speed,
+        },
+    )
     scale = np.array([env.cfg.max_steer_torque, env.cfg.max_wheel_torque])
     info, ended = None, ""
     for T in np.asarray(torques, dtype=np.float64):
@@ -253,8 +300,12 @@ def ride_in_env(env_kwargs: dict, roll: float, speed: float, torques) -> dict:
             ended = info.get("reason", "ended")
             break
     s = info["state"]
-    return {"ended": ended, "final": s[list(RIDE_STATES)], "speed": info["speed"],
-            "upright": bool(in_recovery_box(s, info["speed"], speed) and not ended)}
+    return {
+        "ended": ended,
+        "final": s[list(RIDE_STATES)],
+        "speed": info["speed"],
+        "upright": bool(in_recovery_box(s, info["speed"], speed) and not ended),
+    }
 
 
 def build_nlp(params, steer_axis: str, speed: float, horizon: float) -> tuple:
@@ -282,15 +333,23 @@ def _verdict(nlp, env_kwargs, rim, speed, roll, warm, log) -> tuple[dict, Recove
     r = solve_recovery(nlp, initial_state(roll, speed, rim), warm)
     ride = ride_in_env(env_kwargs, roll, speed, r.torques) if r.recoverable else None
     ok = bool(ride and ride["upright"])
-    log(f"  v = {speed:g} m/s, roll {math.degrees(roll):+7.3f} deg: "
+    log(
+        f"  v = {speed:g} m/s, roll {math.degrees(roll):+7.3f} deg: "
         f"{'recoverable (ride confirms)' if ok else 'not recoverable'} "
-        f"[{', '.join(r.statuses)}; {r.seconds:.0f} s]")
-    return {"roll_deg": math.degrees(roll), "recoverable": ok, "ipopt": r.statuses,
-            "seconds": r.seconds, "ride_ended": ride["ended"] if ride else None}, r
+        f"[{', '.join(r.statuses)}; {r.seconds:.0f} s]"
+    )
+    return {
+        "roll_deg": math.degrees(roll),
+        "recoverable": ok,
+        "ipopt": r.statuses,
+        "seconds": r.seconds,
+        "ride_ended": ride["ended"] if ride else None,
+    }, r
 
 
-def max_recoverable_roll(params, steer_axis: str, speed: float, horizon: float,
-                         tol: float = math.radians(0.5), log=print) -> dict:
+def max_recoverable_roll(
+    params, steer_axis: str, speed: float, horizon: float, tol: float = math.radians(0.5), log=print
+) -> dict:
     """The largest initial roll alpha* (rad; steer and rates zero) from which
     ``solve_recovery`` finds a recovery that the env ride confirms: bisection on
     [0, max_roll] to ``tol`` for positive roll, then both ends of the final bracket decided
@@ -309,9 +368,13 @@ def max_recoverable_roll(params, steer_axis: str, speed: float, horizon: float,
     mirror = []
     for roll, expect in ((-lo, True), (-hi, False)):
         if roll == 0.0 or abs(roll) >= nlp.limits.max_roll:
-            continue        # upright is recoverable and max_roll ends the episode: no solve
+            continue  # upright is recoverable and max_roll ends the episode: no solve
         v, _ = _verdict(nlp, env_kwargs, rim, speed, roll, None, log)
         verdicts.append(v)
         mirror.append(v["recoverable"] == expect)
-    return {"alpha_star": lo, "bracket": (lo, hi), "mirror_agrees": all(mirror),
-            "verdicts": verdicts}
+    return {
+        "alpha_star": lo,
+        "bracket": (lo, hi),
+        "mirror_agrees": all(mirror),
+        "verdicts": verdicts,
+    }

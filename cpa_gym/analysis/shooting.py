@@ -54,7 +54,7 @@ from ..model.bicycle import margin_terms_of_trig
 __all__ = ["Layout", "StageFunctions", "stage_functions", "LiftedShooting"]
 
 N_RIDE, N_U, N_ACC = 5, 2, 3
-N_LOCAL = N_RIDE + N_U + N_ACC       # variables of one stage residual: Z, U, a
+N_LOCAL = N_RIDE + N_U + N_ACC  # variables of one stage residual: Z, U, a
 _TRIL = [(a, b) for a in range(N_LOCAL) for b in range(a + 1)]
 _TRIL_RIDE = [(a, b) for a in range(N_RIDE) for b in range(a + 1)]
 
@@ -71,9 +71,13 @@ def _residual(w, p, m):
     Ts, Tr = w[5], w[6]
     a0, a1, a2 = w[7], w[8], w[9]
     M00, M01, M02, M11, M12, M22, f0, f1, f2 = _k.mass_forcing(
-        m.sin(al), m.cos(al), m.sin(ps), m.cos(ps), ad, pd, cd, Ts, Tr, p, m)
-    return (M00 * a0 + M01 * a1 + M02 * a2 - f0, M01 * a0 + M11 * a1 + M12 * a2 - f1,
-            M02 * a0 + M12 * a1 + M22 * a2 - f2)
+        m.sin(al), m.cos(al), m.sin(ps), m.cos(ps), ad, pd, cd, Ts, Tr, p, m
+    )
+    return (
+        M00 * a0 + M01 * a1 + M02 * a2 - f0,
+        M01 * a0 + M11 * a1 + M12 * a2 - f1,
+        M02 * a0 + M12 * a1 + M22 * a2 - f2,
+    )
 
 
 class StageFunctions:
@@ -99,27 +103,34 @@ def _symbolic_functions():
     J = casadi.densify(casadi.jacobian(r, w))
     H = casadi.hessian(casadi.dot(mu, r), w)[0]
     h = casadi.vertcat(*[H[a, b] for a, b in _TRIL])
-    q = casadi.SX.sym("q", 2)            # alpha, psi
+    q = casadi.SX.sym("q", 2)  # alpha, psi
     sl = casadi.SX.sym("sl")
     nu = casadi.SX.sym("nu", 2)
-    m = casadi.vertcat(*margin_terms_of_trig(casadi.sin(q[0]), casadi.cos(q[0]),
-                                             casadi.sin(q[1]), casadi.cos(q[1]), sl))
+    m = casadi.vertcat(
+        *margin_terms_of_trig(
+            casadi.sin(q[0]), casadi.cos(q[0]), casadi.sin(q[1]), casadi.cos(q[1]), sl
+        )
+    )
     Hm = casadi.hessian(casadi.dot(nu, m), q)[0]
     z, mu1 = casadi.SX.sym("z", N_RIDE), casadi.SX.sym("mu1")
     y = _yaw_rate(z, p, casadi)
     Hy = casadi.hessian(mu1 * y, z)[0]
     F = casadi.Function
-    return {"res": F("cpa_stage_res", [w, p], [r]),
-            "jac": F("cpa_stage_jac", [w, p], [J]),
-            "hess": F("cpa_stage_hess", [w, mu, p], [h]),
-            "margin": F("cpa_margin", [q, sl], [m]),
-            "margin_jac": F("cpa_margin_jac", [q, sl], [casadi.densify(casadi.jacobian(m, q))]),
-            "margin_hess": F("cpa_margin_hess", [q, nu, sl],
-                             [casadi.vertcat(Hm[0, 0], Hm[1, 0], Hm[1, 1])]),
-            "yaw": F("cpa_yaw", [z, p], [y]),
-            "yaw_jac": F("cpa_yaw_jac", [z, p], [casadi.densify(casadi.jacobian(y, z))]),
-            "yaw_hess": F("cpa_yaw_hess", [z, mu1, p],
-                          [casadi.vertcat(*[Hy[a, b] for a, b in _TRIL_RIDE])])}
+    return {
+        "res": F("cpa_stage_res", [w, p], [r]),
+        "jac": F("cpa_stage_jac", [w, p], [J]),
+        "hess": F("cpa_stage_hess", [w, mu, p], [h]),
+        "margin": F("cpa_margin", [q, sl], [m]),
+        "margin_jac": F("cpa_margin_jac", [q, sl], [casadi.densify(casadi.jacobian(m, q))]),
+        "margin_hess": F(
+            "cpa_margin_hess", [q, nu, sl], [casadi.vertcat(Hm[0, 0], Hm[1, 0], Hm[1, 1])]
+        ),
+        "yaw": F("cpa_yaw", [z, p], [y]),
+        "yaw_jac": F("cpa_yaw_jac", [z, p], [casadi.densify(casadi.jacobian(y, z))]),
+        "yaw_hess": F(
+            "cpa_yaw_hess", [z, mu1, p], [casadi.vertcat(*[Hy[a, b] for a, b in _TRIL_RIDE])]
+        ),
+    }
 
 
 def _cache_dir() -> Path:
@@ -145,8 +156,11 @@ def _compile(funcs: dict):
         with tempfile.TemporaryDirectory() as d:
             c, tmp = Path(d) / "cpa_stage.c", Path(d) / "cpa_stage.so"
             c.write_text(src)
-            done = subprocess.run([cc, "-O2", "-fPIC", "-shared", str(c), "-o", str(tmp)],
-                                  capture_output=True, text=True)
+            done = subprocess.run(
+                [cc, "-O2", "-fPIC", "-shared", str(c), "-o", str(tmp)],
+                capture_output=True,
+                text=True,
+            )
             if done.returncode != 0:
                 return None
             os.replace(tmp, so.with_suffix(f".{os.getpid()}.tmp"))
@@ -211,8 +225,9 @@ class Layout:
     def pack(self, X, U, Z, A, Th=(), Y=()) -> np.ndarray:
         """The decision vector of nodes, torques, stage states and accelerations (and, with
         the heading, the node headings ``Th`` and stage yaw rates ``Y``)."""
-        w = np.concatenate([np.ravel(X), np.ravel(U), np.ravel(Z), np.ravel(A),
-                            np.ravel(Th), np.ravel(Y)])
+        w = np.concatenate(
+            [np.ravel(X), np.ravel(U), np.ravel(Z), np.ravel(A), np.ravel(Th), np.ravel(Y)]
+        )
         if w.size != self.size:
             raise ValueError(f"decision vector of {w.size} numbers, expected {self.size}")
         return w
@@ -221,13 +236,17 @@ class Layout:
         """(X, U, Z, a) of a decision vector, as arrays of rows."""
         w = np.asarray(w, dtype=np.float64).ravel()
         o1, o2, o3 = self.nX, self.nX + self.nU, self.nX + self.nU + self.nZ
-        return (w[:o1].reshape(-1, N_RIDE), w[o1:o2].reshape(-1, N_U),
-                w[o2:o3].reshape(-1, N_RIDE), w[o3:self.base].reshape(-1, N_ACC))
+        return (
+            w[:o1].reshape(-1, N_RIDE),
+            w[o1:o2].reshape(-1, N_U),
+            w[o2:o3].reshape(-1, N_RIDE),
+            w[o3 : self.base].reshape(-1, N_ACC),
+        )
 
     def unpack_heading(self, w):
         """(node headings (n + 1,), stage yaw rates (n S,)) of a decision vector."""
         w = np.asarray(w, dtype=np.float64).ravel()
-        return w[self.base:self.base + self.nTh], w[self.base + self.nTh:]
+        return w[self.base : self.base + self.nTh], w[self.base + self.nTh :]
 
 
 def _linear_rows(L: Layout, A, b, h):
@@ -250,17 +269,29 @@ def _linear_rows(L: Layout, A, b, h):
         for s in range(S):
             i = k * S + s
             for c in range(N_RIDE):
-                eq(int(L.Z(i, c)), [(int(L.X(k, c)), 1.0)] + [
-                    (int(L.K(k * S + j, c)), h * float(A[s][j]))
-                    for j in range(s) if A[s][j] != 0.0])
+                eq(
+                    int(L.Z(i, c)),
+                    [(int(L.X(k, c)), 1.0)]
+                    + [
+                        (int(L.K(k * S + j, c)), h * float(A[s][j]))
+                        for j in range(s)
+                        if A[s][j] != 0.0
+                    ],
+                )
         for c in range(N_RIDE):
-            eq(int(L.X(k + 1, c)), [(int(L.X(k, c)), 1.0)] + [
-                (int(L.K(k * S + s, c)), h * float(b[s])) for s in range(S) if b[s] != 0.0])
-    if L.heading:       # theta_0 (= theta0), then the heading steps
+            eq(
+                int(L.X(k + 1, c)),
+                [(int(L.X(k, c)), 1.0)]
+                + [(int(L.K(k * S + s, c)), h * float(b[s])) for s in range(S) if b[s] != 0.0],
+            )
+    if L.heading:  # theta_0 (= theta0), then the heading steps
         eq(int(L.Th(0)), [])
         for k in range(n):
-            eq(int(L.Th(k + 1)), [(int(L.Th(k)), 1.0)] + [
-                (int(L.Y(k * S + s)), h * float(b[s])) for s in range(S) if b[s] != 0.0])
+            eq(
+                int(L.Th(k + 1)),
+                [(int(L.Th(k)), 1.0)]
+                + [(int(L.Y(k * S + s)), h * float(b[s])) for s in range(S) if b[s] != 0.0],
+            )
     return np.array(rows), np.array(cols), np.array(vals), r
 
 
@@ -271,7 +302,7 @@ def _assembly(rows, cols, shape, upper=False):
     import scipy.sparse as sps
 
     rows, cols = np.asarray(rows), np.asarray(cols)
-    if upper:   # the upper triangle of a symmetric matrix
+    if upper:  # the upper triangle of a symmetric matrix
         rows, cols = np.minimum(rows, cols), np.maximum(rows, cols)
     m = sps.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=shape).tocsc()
     m.sum_duplicates()
@@ -281,10 +312,10 @@ def _assembly(rows, cols, shape, upper=False):
     lin = cols.astype(np.int64) * shape[0] + rows
     nz_lin = np.repeat(np.arange(shape[1]), np.diff(m.indptr)) * shape[0] + m.indices
     pos = np.searchsorted(nz_lin, lin)
-    P = sps.csc_matrix((np.ones(len(rows)), (pos, np.arange(len(rows)))),
-                       shape=(m.nnz, len(rows)))
-    return sp, casadi.DM(casadi.Sparsity(P.shape[0], P.shape[1], P.indptr.tolist(),
-                                         P.indices.tolist()), P.data)
+    P = sps.csc_matrix((np.ones(len(rows)), (pos, np.arange(len(rows)))), shape=(m.nnz, len(rows)))
+    return sp, casadi.DM(
+        casadi.Sparsity(P.shape[0], P.shape[1], P.indptr.tolist(), P.indices.tolist()), P.data
+    )
 
 
 class LiftedShooting:
@@ -301,8 +332,21 @@ class LiftedShooting:
     theta_0, theta_ref), 12 numbers, and ``heading_weight`` weighs (Theta_k - theta_ref)^2
     of nodes 1..n in f."""
 
-    def __init__(self, p, h, A, b, n, u_weight, x_weight=None, rim=(0.0, 0.0),
-                 ipopt_options=None, compile=True, heading=False, heading_weight=0.0):
+    def __init__(
+        self,
+        p,
+        h,
+        A,
+        b,
+        n,
+        u_weight,
+        x_weight=None,
+        rim=(0.0, 0.0),
+        ipopt_options=None,
+        compile=True,
+        heading=False,
+        heading_weight=0.0,
+    ):
         import casadi
 
         self.p, self.h, self.n, self.S = np.asarray(p, np.float64), float(h), int(n), len(b)
@@ -314,37 +358,54 @@ class LiftedShooting:
         self.n_lin = n_lin = self.lin[3]
         i = np.arange(nS)
         # the local variables of every stage residual (nS, 10) and its roll and steer (nS, 2)
-        self.loc = np.column_stack([L.Z(i, c) for c in range(N_RIDE)] +
-                                   [L.U(i // self.S, c) for c in range(N_U)] +
-                                   [L.A(i, c) for c in range(N_ACC)])
+        self.loc = np.column_stack(
+            [L.Z(i, c) for c in range(N_RIDE)]
+            + [L.U(i // self.S, c) for c in range(N_U)]
+            + [L.A(i, c) for c in range(N_ACC)]
+        )
         self.qloc = np.column_stack([L.Z(i, 0), L.Z(i, 1)])
         self.R0, self.M0 = n_lin, n_lin + 3 * nS
-        self.iS = self.M0 + 2 * nS            # the terminal speed's row
-        self.Y0 = self.iS + 1                 # the first yaw residual's row
+        self.iS = self.M0 + 2 * nS  # the terminal speed's row
+        self.Y0 = self.iS + 1  # the first yaw residual's row
         self.n_g = self.Y0 + L.nY
         self.iN = (int(L.X(self.n, 0)), int(L.X(self.n, 4)))
         self.w = casadi.MX.sym("w", L.size)
         # the NLP's parameter: the initial ride state, then the reference of the nodes (then
         # the initial heading and its reference)
         self.P = casadi.MX.sym("p", 2 * N_RIDE + (2 if L.heading else 0))
-        self.x0, self.xr = self.P[:N_RIDE], self.P[N_RIDE:2 * N_RIDE]
+        self.x0, self.xr = self.P[:N_RIDE], self.P[N_RIDE : 2 * N_RIDE]
         self.g = self._constraints()
         self.f = self._objective(u_weight, x_weight, heading_weight)
         jac, hess, lam_f, lam_g = self._jacobian(), *self._hessian()
         F = casadi.Function
-        self.jac_g = F("nlp_jac_g", [self.w, self.P], [self.g, jac], ["x", "p"],
-                       ["g", "jac_g_x"])
-        self.hess_lag = F("nlp_hess_l", [self.w, self.P, lam_f, lam_g], [hess],
-                          ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
-        opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": 100,
-                "ipopt.tol": 1e-9, "ipopt.constr_viol_tol": 1e-9,
-                "jac_g": self.jac_g, "hess_lag": self.hess_lag,
-                # the compiled stage functions have no derivatives of their own, so CasADi
-                # must not differentiate g for the bound and parameter multipliers
-                "no_nlp_grad": True, "calc_lam_p": False, "calc_lam_x": False,
-                "calc_f": False, "calc_g": False, **(ipopt_options or {})}
-        self.solver = casadi.nlpsol("lifted", "ipopt", {"x": self.w, "p": self.P,
-                                                        "f": self.f, "g": self.g}, opts)
+        self.jac_g = F("nlp_jac_g", [self.w, self.P], [self.g, jac], ["x", "p"], ["g", "jac_g_x"])
+        self.hess_lag = F(
+            "nlp_hess_l",
+            [self.w, self.P, lam_f, lam_g],
+            [hess],
+            ["x", "p", "lam_f", "lam_g"],
+            ["triu_hess_gamma_x_x"],
+        )
+        opts = {
+            "ipopt.print_level": 0,
+            "print_time": False,
+            "ipopt.max_iter": 100,
+            "ipopt.tol": 1e-9,
+            "ipopt.constr_viol_tol": 1e-9,
+            "jac_g": self.jac_g,
+            "hess_lag": self.hess_lag,
+            # the compiled stage functions have no derivatives of their own, so CasADi
+            # must not differentiate g for the bound and parameter multipliers
+            "no_nlp_grad": True,
+            "calc_lam_p": False,
+            "calc_lam_x": False,
+            "calc_f": False,
+            "calc_g": False,
+            **(ipopt_options or {}),
+        }
+        self.solver = casadi.nlpsol(
+            "lifted", "ipopt", {"x": self.w, "p": self.P, "f": self.f, "g": self.g}, opts
+        )
 
     def _stage_inputs(self):
         import casadi
@@ -362,19 +423,29 @@ class LiftedShooting:
         Lsp, PL = _assembly(lr, lc, (n_lin, self.layout.size))
         Lmat = casadi.DM(Lsp, np.array(casadi.mtimes(PL, casadi.DM(lv))).ravel())
         L, nS, w = self.layout, self.n * self.S, self.w
-        if L.heading:   # the rows of theta_0 and the heading steps come last
+        if L.heading:  # the rows of theta_0 and the heading steps come last
             n_ride = n_lin - L.nTh
-            rhs = casadi.vertcat(self.x0, casadi.DM.zeros(n_ride - N_RIDE),
-                                 self.P[2 * N_RIDE], casadi.DM.zeros(self.n))
+            rhs = casadi.vertcat(
+                self.x0,
+                casadi.DM.zeros(n_ride - N_RIDE),
+                self.P[2 * N_RIDE],
+                casadi.DM.zeros(self.n),
+            )
         else:
             rhs = casadi.vertcat(self.x0, casadi.DM.zeros(n_lin - N_RIDE))
         W, Q, pv, sl = self._stage_inputs()
         (ia, ic), (R_t, r_c) = self.iN, self.rim
-        g = [casadi.mtimes(Lmat, w) - rhs, casadi.vec(self.fn.res.map(nS)(W, pv)),
-             casadi.vec(self.fn.margin.map(nS)(Q, sl)), (R_t + r_c * casadi.cos(w[ia])) * w[ic]]
+        g = [
+            casadi.mtimes(Lmat, w) - rhs,
+            casadi.vec(self.fn.res.map(nS)(W, pv)),
+            casadi.vec(self.fn.margin.map(nS)(Q, sl)),
+            (R_t + r_c * casadi.cos(w[ia])) * w[ic],
+        ]
         if L.heading:
-            g.append(w[L.Y(np.arange(nS)).tolist()] -
-                     casadi.vec(self.fn.yaw.map(nS)(self._ride_inputs(), pv)))
+            g.append(
+                w[L.Y(np.arange(nS)).tolist()]
+                - casadi.vec(self.fn.yaw.map(nS)(self._ride_inputs(), pv))
+            )
         return casadi.vertcat(*g)
 
     def _ride_inputs(self):
@@ -408,8 +479,11 @@ class LiftedShooting:
             ref = casadi.vertcat(self.xr, self.P[2 * N_RIDE + 1])
         self.diag = diag
         n_ref = ref.shape[0]
-        E = casadi.DM(casadi.Sparsity.triplet(L.size, n_ref, rows, cols), 1.0) if rows else \
-            casadi.DM(L.size, n_ref)
+        E = (
+            casadi.DM(casadi.Sparsity.triplet(L.size, n_ref, rows, cols), 1.0)
+            if rows
+            else casadi.DM(L.size, n_ref)
+        )
         dw = self.w - casadi.mtimes(E, ref)
         return casadi.dot(casadi.DM(diag) * dw, dw)
 
@@ -421,18 +495,28 @@ class LiftedShooting:
         lr, lc, lv, _ = self.lin
         nS, i, w = self.n * self.S, np.arange(self.n * self.S), self.w
         (ia, ic), (R_t, r_c) = self.iN, self.rim
-        rows = [lr, self.R0 + 3 * np.repeat(i, 3 * N_LOCAL) + np.tile(np.arange(3), N_LOCAL * nS),
-                self.M0 + 2 * np.repeat(i, 4) + np.tile([0, 1], 2 * nS), [self.iS] * 2]
+        rows = [
+            lr,
+            self.R0 + 3 * np.repeat(i, 3 * N_LOCAL) + np.tile(np.arange(3), N_LOCAL * nS),
+            self.M0 + 2 * np.repeat(i, 4) + np.tile([0, 1], 2 * nS),
+            [self.iS] * 2,
+        ]
         cols = [lc, np.repeat(self.loc.ravel(), 3), np.repeat(self.qloc.ravel(), 2), [ia, ic]]
         W, Q, pv, sl = self._stage_inputs()
         dspeed = casadi.vertcat(-r_c * casadi.sin(w[ia]) * w[ic], R_t + r_c * casadi.cos(w[ia]))
-        vals = [casadi.DM(lv), casadi.vec(self.fn.jac.map(nS)(W, pv)),
-                casadi.vec(self.fn.margin_jac.map(nS)(Q, sl)), dspeed]
-        if self.layout.heading:     # d(y_i - theta_dot(Z_i)): 1 on y_i, -yaw_jac on Z_i
+        vals = [
+            casadi.DM(lv),
+            casadi.vec(self.fn.jac.map(nS)(W, pv)),
+            casadi.vec(self.fn.margin_jac.map(nS)(Q, sl)),
+            dspeed,
+        ]
+        if self.layout.heading:  # d(y_i - theta_dot(Z_i)): 1 on y_i, -yaw_jac on Z_i
             rows += [self.Y0 + i, self.Y0 + np.repeat(i, N_RIDE)]
             cols += [self.layout.Y(i), self.loc[:, :N_RIDE].ravel()]
-            vals += [casadi.DM.ones(nS), -casadi.vec(self.fn.yaw_jac.map(nS)(
-                self._ride_inputs(), pv))]
+            vals += [
+                casadi.DM.ones(nS),
+                -casadi.vec(self.fn.yaw_jac.map(nS)(self._ride_inputs(), pv)),
+            ]
         sp, P = _assembly(np.concatenate(rows), np.concatenate(cols), (self.n_g, self.layout.size))
         return casadi.MX(sp, casadi.mtimes(P, casadi.vertcat(*vals)))
 
@@ -444,27 +528,38 @@ class LiftedShooting:
         L = self.layout
         (ia, ic), r_c = self.iN, self.rim[1]
         lam_f, lam_g = casadi.MX.sym("lam_f"), casadi.MX.sym("lam_g", self.n_g)
-        MU = casadi.reshape(lam_g[self.R0:self.M0], 3, nS)
-        NU = casadi.reshape(lam_g[self.M0:self.M0 + 2 * nS], 2, nS)
+        MU = casadi.reshape(lam_g[self.R0 : self.M0], 3, nS)
+        NU = casadi.reshape(lam_g[self.M0 : self.M0 + 2 * nS], 2, nS)
         od, tri = np.flatnonzero(self.diag), np.array(_TRIL)
-        rows = [od, self.loc[:, tri[:, 0]].ravel(),
-                np.column_stack([L.Z(i, 0), L.Z(i, 1), L.Z(i, 1)]).ravel(), [ia, ic]]
-        cols = [od, self.loc[:, tri[:, 1]].ravel(),
-                np.column_stack([L.Z(i, 0), L.Z(i, 0), L.Z(i, 1)]).ravel(), [ia, ia]]
+        rows = [
+            od,
+            self.loc[:, tri[:, 0]].ravel(),
+            np.column_stack([L.Z(i, 0), L.Z(i, 1), L.Z(i, 1)]).ravel(),
+            [ia, ic],
+        ]
+        cols = [
+            od,
+            self.loc[:, tri[:, 1]].ravel(),
+            np.column_stack([L.Z(i, 0), L.Z(i, 0), L.Z(i, 1)]).ravel(),
+            [ia, ia],
+        ]
         W, Q, pv, sl = self._stage_inputs()
-        hspeed = lam_g[self.iS] * casadi.vertcat(-r_c * casadi.cos(w[ia]) * w[ic],
-                                                 -r_c * casadi.sin(w[ia]))
-        vals = [lam_f * casadi.DM(2.0 * self.diag[od]),
-                casadi.vec(self.fn.hess.map(nS)(W, MU, pv)),
-                casadi.vec(self.fn.margin_hess.map(nS)(Q, NU, sl)), hspeed]
-        if L.heading:       # the yaw residuals y - theta_dot(z): -mu d2 theta_dot / dz2
+        hspeed = lam_g[self.iS] * casadi.vertcat(
+            -r_c * casadi.cos(w[ia]) * w[ic], -r_c * casadi.sin(w[ia])
+        )
+        vals = [
+            lam_f * casadi.DM(2.0 * self.diag[od]),
+            casadi.vec(self.fn.hess.map(nS)(W, MU, pv)),
+            casadi.vec(self.fn.margin_hess.map(nS)(Q, NU, sl)),
+            hspeed,
+        ]
+        if L.heading:  # the yaw residuals y - theta_dot(z): -mu d2 theta_dot / dz2
             tri5 = np.array(_TRIL_RIDE)
             rows.append(self.loc[:, tri5[:, 0]].ravel())
             cols.append(self.loc[:, tri5[:, 1]].ravel())
-            MY = casadi.reshape(-lam_g[self.Y0:self.n_g], 1, nS)
+            MY = casadi.reshape(-lam_g[self.Y0 : self.n_g], 1, nS)
             vals.append(casadi.vec(self.fn.yaw_hess.map(nS)(self._ride_inputs(), MY, pv)))
-        sp, P = _assembly(np.concatenate(rows), np.concatenate(cols), (L.size, L.size),
-                          upper=True)
+        sp, P = _assembly(np.concatenate(rows), np.concatenate(cols), (L.size, L.size), upper=True)
         return casadi.MX(sp, casadi.mtimes(P, casadi.vertcat(*vals))), lam_f, lam_g
 
     def variable_bounds(self, max_roll, steer_limit, max_torques) -> tuple:
@@ -484,8 +579,10 @@ class LiftedShooting:
         """(lbg, ubg): the equations hold, both margin terms >= ``min_margin`` at every
         stage, the terminal forward speed within ``speed`` (low, high)."""
         nS, nY = self.n * self.S, self.layout.nY
-        return (np.r_[np.zeros(self.M0), np.full(2 * nS, min_margin), speed[0], np.zeros(nY)],
-                np.r_[np.zeros(self.M0), np.full(2 * nS, np.inf), speed[1], np.zeros(nY)])
+        return (
+            np.r_[np.zeros(self.M0), np.full(2 * nS, min_margin), speed[0], np.zeros(nY)],
+            np.r_[np.zeros(self.M0), np.full(2 * nS, np.inf), speed[1], np.zeros(nY)],
+        )
 
     def stage_values(self, X, U):
         """(Z (n S, 5), a (n S, 3)): the stages of one explicit step from each node X_k with
@@ -502,9 +599,20 @@ class LiftedShooting:
                 for j in range(s):
                     if self.A[s][j] != 0.0:
                         z = z + h * float(self.A[s][j]) * Ks[j]
-                a = np.array(accelerations(math.sin(z[0]), math.cos(z[0]), math.sin(z[1]),
-                                           math.cos(z[1]), z[2], z[3], z[4], U[k, 0], U[k, 1],
-                                           self.p))
+                a = np.array(
+                    accelerations(
+                        math.sin(z[0]),
+                        math.cos(z[0]),
+                        math.sin(z[1]),
+                        math.cos(z[1]),
+                        z[2],
+                        z[3],
+                        z[4],
+                        U[k, 0],
+                        U[k, 1],
+                        self.p,
+                    )
+                )
                 Z[k * S + s], Acc[k * S + s] = z, a
                 Ks.append(np.concatenate([z[2:4], a]))
         return Z, Acc

@@ -18,9 +18,18 @@ from scipy.optimize import root
 
 from ..model.bicycle import CHI_DOT, CPABicycle
 
-__all__ = ["SteadyTurnError", "steady_turn", "steady_turn_state",
-           "steady_turn_residual", "steady_turn_branch", "TurnBranch", "turn_kinematics",
-           "TurnLinearization", "linearize_turn", "REDUCED_INDEX"]
+__all__ = [
+    "SteadyTurnError",
+    "steady_turn",
+    "steady_turn_state",
+    "steady_turn_residual",
+    "steady_turn_branch",
+    "TurnBranch",
+    "turn_kinematics",
+    "TurnLinearization",
+    "linearize_turn",
+    "REDUCED_INDEX",
+]
 
 #: Indices in the 10-vector state of the reduced state (alpha, psi, alpha_dot, psi_dot, chi_dot).
 REDUCED_INDEX = (4, 5, 7, 8, 9)
@@ -41,8 +50,9 @@ def steady_turn_residual(bike: CPABicycle, chi_dot: float, z) -> np.ndarray:
     return d[[7, 8]]
 
 
-def steady_turn(bike: CPABicycle, chi_dot: float, guess=(0.5, 0.5), tol: float = 1e-12,
-                ) -> tuple[float, float]:
+def steady_turn(
+    bike: CPABicycle, chi_dot: float, guess=(0.5, 0.5), tol: float = 1e-12
+) -> tuple[float, float]:
     """Solve eqs. 4.8-4.9 for the steady turn ``(alpha0, psi0)`` (rad) at rear-wheel rate
     ``chi_dot`` (rad/s), starting from ``guess``.
 
@@ -94,7 +104,8 @@ def steady_turn(bike: CPABicycle, chi_dot: float, guess=(0.5, 0.5), tol: float =
         raise SteadyTurnError(
             f"steady turn at chi_dot = {chi_dot:g} rad/s did not converge from guess "
             f"{tuple(float(v) for v in g)}: reached (alpha0, psi0) = ({z[0]:.6g}, {z[1]:.6g}) with residual "
-            f"{resid:.3g} > {tol:g} ({sol.message.strip()}); try another guess")
+            f"{resid:.3g} > {tol:g} ({sol.message.strip()}); try another guess"
+        )
     return float(z[0]), float(z[1])
 
 
@@ -105,8 +116,12 @@ def turn_kinematics(bike: CPABicycle, chi_dot: float, alpha0: float, psi0: float
     th_d = float(bike.dependent_velocities(s)[2])
     v = bike.forward_speed(s)
     radius = v / th_d if th_d != 0 else math.inf
-    return {"yaw_rate": th_d, "speed": v, "radius": radius,
-            "chi_ddot": float(bike.state_derivative(s)[CHI_DOT])}
+    return {
+        "yaw_rate": th_d,
+        "speed": v,
+        "radius": radius,
+        "chi_ddot": float(bike.state_derivative(s)[CHI_DOT]),
+    }
 
 
 @dataclasses.dataclass
@@ -129,8 +144,9 @@ class TurnBranch:
         return {k: np.asarray(v).tolist() for k, v in dataclasses.asdict(self).items()}
 
 
-def steady_turn_branch(bike: CPABicycle, chi_dots, guess=(0.5, 0.5), tol: float = 1e-12,
-                       progress: bool = False) -> TurnBranch:
+def steady_turn_branch(
+    bike: CPABicycle, chi_dots, guess=(0.5, 0.5), tol: float = 1e-12, progress: bool = False
+) -> TurnBranch:
     """Continue the steady-turn solution over ``chi_dots`` (in the given order), each solve
     starting from the previous solution (the first from ``guess``). Speeds at which the solver
     fails are NaN and the next solve restarts from the last converged solution."""
@@ -143,6 +159,7 @@ def steady_turn_branch(bike: CPABicycle, chi_dots, guess=(0.5, 0.5), tol: float 
     it = range(n)
     if progress:
         from tqdm import tqdm
+
         it = tqdm(it, desc="steady turns", unit="speed")
     for i in it:
         try:
@@ -195,8 +212,13 @@ def _reduced_rhs(bike, z):
     return bike.state_derivative(s)[list(REDUCED_INDEX)]
 
 
-def linearize_turn(bike: CPABicycle, chi_dot: float, turn: tuple[float, float] | None = None,
-                   guess=(0.5, 0.5), h: float = 1e-6) -> TurnLinearization:
+def linearize_turn(
+    bike: CPABicycle,
+    chi_dot: float,
+    turn: tuple[float, float] | None = None,
+    guess=(0.5, 0.5),
+    h: float = 1e-6,
+) -> TurnLinearization:
     """Central-difference Jacobian of the nonlinear model in (alpha, psi, alpha_dot, psi_dot,
     chi_dot) about the steady turn at ``chi_dot`` (solved from ``guess`` unless ``turn`` =
     (alpha0, psi0) is given), with its eigenvalues and the neutral family direction."""
@@ -222,6 +244,14 @@ def linearize_turn(bike: CPABicycle, chi_dot: float, turn: tuple[float, float] |
     d = np.r_[(ap - am) / (2 * dc), 0.0, 0.0, 1.0]
     d /= np.linalg.norm(d)
     fam_res = float(np.linalg.norm(A @ d) / np.linalg.norm(A))
-    return TurnLinearization(chi_dot=float(chi_dot), alpha0=a0, psi0=p0, A=A, eigenvalues=ev,
-                             neutral_eigenvalue=neutral, family_direction=d,
-                             family_residual=fam_res, transverse_eigenvalues=transverse)
+    return TurnLinearization(
+        chi_dot=float(chi_dot),
+        alpha0=a0,
+        psi0=p0,
+        A=A,
+        eigenvalues=ev,
+        neutral_eigenvalue=neutral,
+        family_direction=d,
+        family_residual=fam_res,
+        transverse_eigenvalues=transverse,
+    )

@@ -11,25 +11,35 @@ import math
 from gymnasium.envs.registration import register, registry
 
 from .bicycle import CPABicycleEnv
+from .bicycles import weave_speed
 from .core import BatchCore
 from .path import CPABicyclePathEnv, CPABicyclePathVectorEnv, PathConfig
-from .task import (
-    FEATURE_NAMES,
-    INFO_KEYS,
-    N_OBS,
-    OBS_NAMES,
-    RESET_OPTION_KEYS,
-    TaskConfig,
-    episode_steps,
-    weave_speed,
-)
+from .spec import FEATURE_NAMES, INFO_KEYS, N_OBS, OBS_NAMES, RESET_OPTION_KEYS, episode_steps
+from .task import TaskConfig
 from .vector import CPABicycleVectorEnv
 
-__all__ = ["CPABicycleEnv", "CPABicycleVectorEnv", "TaskConfig", "BatchCore", "OBS_NAMES",
-           "N_OBS", "RESET_OPTION_KEYS", "INFO_KEYS", "FEATURE_NAMES", "weave_speed",
-           "ENV_ID", "FULL_RANGE_ENV_ID", "HEADING_ENV_ID", "FULL_RANGE_HEADING_ENV_ID",
-           "ENV_IDS", "TASKS", "PATH_ENV_ID", "CPABicyclePathEnv", "CPABicyclePathVectorEnv",
-           "PathConfig"]
+__all__ = [
+    "CPABicycleEnv",
+    "CPABicycleVectorEnv",
+    "TaskConfig",
+    "BatchCore",
+    "OBS_NAMES",
+    "N_OBS",
+    "RESET_OPTION_KEYS",
+    "INFO_KEYS",
+    "FEATURE_NAMES",
+    "weave_speed",
+    "ENV_ID",
+    "FULL_RANGE_ENV_ID",
+    "HEADING_ENV_ID",
+    "FULL_RANGE_HEADING_ENV_ID",
+    "ENV_IDS",
+    "TASKS",
+    "PATH_ENV_ID",
+    "CPABicyclePathEnv",
+    "CPABicyclePathVectorEnv",
+    "PathConfig",
+]
 
 ENV_ID = "CPABicycle-v0"
 FULL_RANGE_ENV_ID = "CPABicycleFullRange-v0"
@@ -37,8 +47,12 @@ HEADING_ENV_ID = "CPABicycle-v1"
 FULL_RANGE_HEADING_ENV_ID = "CPABicycleFullRange-v1"
 PATH_ENV_ID = "CPABicyclePath-v0"
 
-_FULL_RANGE = {"speed_range": "full", "init_roll": math.radians(20.0),
-               "target_distribution": "log-uniform", "upright_cost_weight": 0.3}
+_FULL_RANGE = {
+    "speed_range": "full",
+    "init_roll": math.radians(20.0),
+    "target_distribution": "log-uniform",
+    "upright_cost_weight": 0.3,
+}
 #: v1: every episode has a commanded heading (the heading at reset unless a reset option or
 #: heading_command="random" says otherwise), observed as heading_error and rewarded.
 _HEADING = {"heading_command": "hold", "heading_cost_weight": 0.5}
@@ -62,12 +76,16 @@ for _id, _kwargs in TASKS.items():
             # No max_episode_steps: the environment truncates itself at time_limit, the one
             # home of the episode length. 95 % of the maximum return of one episode:
             # (TaskConfig.max_return without building one: that would analyse the bicycle.)
-            reward_threshold=0.95 * episode_steps(TaskConfig.default("time_limit"),
-                                                  TaskConfig.default("dt")),
+            reward_threshold=0.95
+            * episode_steps(TaskConfig.default("time_limit"), TaskConfig.default("dt")),
         )
 
 if PATH_ENV_ID not in registry:
     # Its defaults live in PathConfig (full-range targets, course "random"); no reward
     # threshold, as the episode length follows the target speed.
-    register(id=PATH_ENV_ID, entry_point="cpa_gym.envs.path:CPABicyclePathEnv",
-             vector_entry_point="cpa_gym.envs.path:CPABicyclePathVectorEnv", kwargs={})
+    register(
+        id=PATH_ENV_ID,
+        entry_point="cpa_gym.envs.path:CPABicyclePathEnv",
+        vector_entry_point="cpa_gym.envs.path:CPABicyclePathVectorEnv",
+        kwargs={},
+    )

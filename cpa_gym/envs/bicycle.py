@@ -266,8 +266,10 @@ class CPABicycleEnv(gym.Env):
 
     def __init__(self, render_mode: str | None = None, **task_kwargs):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or one of "
-                             f"{self.metadata['render_modes']}, got {render_mode!r}")
+            raise ValueError(
+                f"render_mode must be None or one of "
+                f"{self.metadata['render_modes']}, got {render_mode!r}"
+            )
         self.cfg = self._configure(task_kwargs)
         self.render_mode = render_mode
         self.metadata = dict(self.metadata, render_fps=1.0 / self.cfg.dt)
@@ -293,9 +295,9 @@ class CPABicycleEnv(gym.Env):
         super().reset(seed=seed)
         opts = self.cfg.check_options(options)
         core = self._core
-        core.rngs[0] = self.np_random          # the env's own generator draws the episode
+        core.rngs[0] = self.np_random  # the env's own generator draws the episode
         core.reset_env(0, None, opts)
-        if self.cfg.randomised:              # this episode's bicycle
+        if self.cfg.randomised:  # this episode's bicycle
             ep = core.bikes[0]
             self.bike = CPABicycle(ep.params, self.cfg.steer_axis)
             self.weave_speed = ep.weave_speed
@@ -320,8 +322,10 @@ class CPABicycleEnv(gym.Env):
     def render(self):
         """The current frame (``rgb_array``) or draw it in a window (``human``)."""
         if self.render_mode is None:
-            gym.logger.warn("render() called without a render_mode; pass render_mode="
-                            "'rgb_array' or 'human' to the constructor")
+            gym.logger.warn(
+                "render() called without a render_mode; pass render_mode="
+                "'rgb_array' or 'human' to the constructor"
+            )
             return None
         if self._renderer is None:
             from .render import BicycleRenderer
@@ -339,11 +343,18 @@ class CPABicycleEnv(gym.Env):
     def _render_data(self) -> dict:
         cfg, core = self.cfg, self._core
         state = core.states[0]
-        return {"state": state, "params": self.bike.params, "path": self._path,
-                "speed": float(core.feat[0, F_SPEED]), "target_speed": self.target_speed,
-                "weave_speed": self.weave_speed, "speed_bound": cfg.speed_bound,
-                "time": int(core.steps[0]) * cfg.dt, "max_roll": cfg.max_roll,
-                "front_contact": self.bike.front_contact(state)}
+        return {
+            "state": state,
+            "params": self.bike.params,
+            "path": self._path,
+            "speed": float(core.feat[0, F_SPEED]),
+            "target_speed": self.target_speed,
+            "weave_speed": self.weave_speed,
+            "speed_bound": cfg.speed_bound,
+            "time": int(core.steps[0]) * cfg.dt,
+            "max_roll": cfg.max_roll,
+            "front_contact": self.bike.front_contact(state),
+        }
 
     @property
     def state(self) -> np.ndarray:
@@ -358,9 +369,10 @@ class CPABicycleEnv(gym.Env):
     def __getstate__(self):
         """The env's state for pickling, without the renderer."""
         d = self.__dict__.copy()
-        d["_renderer"] = None       # pygame surfaces do not pickle; recreated on render()
+        d["_renderer"] = None  # pygame surfaces do not pickle; recreated on render()
         return d
 
 
 CPABicycleEnv.__doc__ = CPABicycleEnv.__doc__.replace(
-    "{keyword_table}", TaskConfig.keyword_table().replace("\n", "\n    "))
+    "{keyword_table}", TaskConfig.keyword_table().replace("\n", "\n    ")
+)

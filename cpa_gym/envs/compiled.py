@@ -14,15 +14,37 @@ from numba import njit
 
 from ..integrate import _erk, erk_batch_threaded, integrator_parameters
 from ..model.bicycle import ALPHA, ALPHA_DOT, PSI, PSI_DOT, THETA, Status, observables
-from .task import FEATURE_NAMES, HEADING_ERROR, N_BALANCE_OBS
+from .spec import FEATURE_NAMES, HEADING_ERROR, N_BALANCE_OBS
 
-__all__ = ["observe", "observe_heading", "heading_error", "step_batch", "step_batch_threaded",
-           "F_ENERGY", "F_SPEED", "F_YAW_RATE", "F_REWARD", "F_REWARD_SPEED", "F_REWARD_ROLL",
-           "F_REWARD_EFFORT", "F_REWARD_UPRIGHT", "F_REWARD_HEADING"]
+__all__ = [
+    "observe",
+    "observe_heading",
+    "heading_error",
+    "step_batch",
+    "step_batch_threaded",
+    "F_ENERGY",
+    "F_SPEED",
+    "F_YAW_RATE",
+    "F_REWARD",
+    "F_REWARD_SPEED",
+    "F_REWARD_ROLL",
+    "F_REWARD_EFFORT",
+    "F_REWARD_UPRIGHT",
+    "F_REWARD_HEADING",
+]
 
 # Feature slots (columns of ``feat``), named after FEATURE_NAMES.
-(F_ENERGY, F_SPEED, F_YAW_RATE, F_REWARD, F_REWARD_SPEED, F_REWARD_ROLL,
- F_REWARD_EFFORT, F_REWARD_UPRIGHT, F_REWARD_HEADING) = range(len(FEATURE_NAMES))
+(
+    F_ENERGY,
+    F_SPEED,
+    F_YAW_RATE,
+    F_REWARD,
+    F_REWARD_SPEED,
+    F_REWARD_ROLL,
+    F_REWARD_EFFORT,
+    F_REWARD_UPRIGHT,
+    F_REWARD_HEADING,
+) = range(len(FEATURE_NAMES))
 _N_OBS = N_BALANCE_OBS
 _TWO_PI = 2.0 * math.pi
 
@@ -33,8 +55,16 @@ def observe(state, p, target, noise, lo, hi, obs, feat):
     into ``obs`` (float32, BALANCE_OBS_NAMES order) and energy, speed and yaw rate into
     ``feat``."""
     energy, v, yaw_rate = observables(state, p)
-    raw = (state[ALPHA], state[PSI], state[ALPHA_DOT], state[PSI_DOT], v, target, v - target,
-           yaw_rate)
+    raw = (
+        state[ALPHA],
+        state[PSI],
+        state[ALPHA_DOT],
+        state[PSI_DOT],
+        v,
+        target,
+        v - target,
+        yaw_rate,
+    )
     for i in range(_N_OBS):
         x = raw[i] + noise[i]
         if not math.isfinite(x):
@@ -70,13 +100,13 @@ def observe_heading(state, command, noise, lo, hi, obs):
 def _score(alpha, v, target, a0, a1, k, feat):
     """The reward and its terms into ``feat`` (see the environment docstring)."""
     e = (v - target) / target
-    r_speed = -k.speed_reward_weight * (1.0 - math.exp(-(e / k.speed_tolerance) ** 2))
+    r_speed = -k.speed_reward_weight * (1.0 - math.exp(-((e / k.speed_tolerance) ** 2)))
     r_roll = -k.roll_cost_weight * (alpha / k.max_roll) ** 2
     r_effort = -k.ctrl_cost_weight * (a0 * a0 + a1 * a1)
     scale = k.upright_scale
     if k.upright_speed > 0.0 and target > k.upright_speed:
         scale *= target / k.upright_speed
-    r_upright = -k.upright_cost_weight * (1.0 - math.exp(-(alpha / scale) ** 2))
+    r_upright = -k.upright_cost_weight * (1.0 - math.exp(-((alpha / scale) ** 2)))
     feat[F_REWARD_SPEED] = r_speed
     feat[F_REWARD_ROLL] = r_roll
     feat[F_REWARD_EFFORT] = r_effort
@@ -121,21 +151,31 @@ def _prepare(actions, task, status, torques):
 
 
 @njit(cache=True)
-def _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, steps, obs,
-            feat):
+def _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, steps, obs, feat):
     """Observe and score every row after the integration, and count its step."""
     k = task[0]
     P = np.atleast_2d(p)
     per_row = P.shape[0] > 1
     for i in range(out.shape[0]):
-        observe(out[i], P[i] if per_row else P[0], targets[i], noise[i], lo, hi, obs[i],
-                feat[i])
-        _score(out[i, ALPHA], feat[i, F_SPEED], targets[i],
-               min(1.0, max(-1.0, actions[i, 0])), min(1.0, max(-1.0, actions[i, 1])),
-               k, feat[i])
+        observe(out[i], P[i] if per_row else P[0], targets[i], noise[i], lo, hi, obs[i], feat[i])
+        _score(
+            out[i, ALPHA],
+            feat[i, F_SPEED],
+            targets[i],
+            min(1.0, max(-1.0, actions[i, 0])),
+            min(1.0, max(-1.0, actions[i, 1])),
+            k,
+            feat[i],
+        )
         if k.heading_task != 0.0:
-            observe_heading(out[i], headings[i], noise[i, HEADING_ERROR], lo[HEADING_ERROR],
-                            hi[HEADING_ERROR], obs[i])
+            observe_heading(
+                out[i],
+                headings[i],
+                noise[i, HEADING_ERROR],
+                lo[HEADING_ERROR],
+                hi[HEADING_ERROR],
+                obs[i],
+            )
             _score_heading(out[i, THETA], headings[i], k, feat[i])
         if status[i] != Status.OK:
             # The failing step scores 0 (falling is never worth more than riding); its terms
@@ -145,37 +185,106 @@ def _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, ste
 
 
 @njit(cache=True)
-def _step(states, actions, p, q, A, b, task, targets, headings, noise, lo, hi, out, status,
-          steps, obs, feat, torques):
+def _step(
+    states,
+    actions,
+    p,
+    q,
+    A,
+    b,
+    task,
+    targets,
+    headings,
+    noise,
+    lo,
+    hi,
+    out,
+    status,
+    steps,
+    obs,
+    feat,
+    torques,
+):
     if not _prepare(actions, task, status, torques):
         return False
     k = task[0]
-    _erk(states, torques, q, A, b, k.dt, int(k.substeps), k.max_roll, k.min_margin, out,
-         status)
+    _erk(states, torques, q, A, b, k.dt, int(k.substeps), k.max_roll, k.min_margin, out, status)
     _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, steps, obs, feat)
     return True
 
 
-def step_batch(states, actions, p, A, b, task, targets, headings, noise, lo, hi, out, status,
-               steps, obs, feat, torques):
+def step_batch(
+    states,
+    actions,
+    p,
+    A,
+    b,
+    task,
+    targets,
+    headings,
+    noise,
+    lo,
+    hi,
+    out,
+    status,
+    steps,
+    obs,
+    feat,
+    torques,
+):
     """Advance every row by one control step: one compiled call, for one bicycle or for one
     per row (the integrator is compiled separately for each, ``cpa_gym.integrate``).
 
     states (N, 10) -> out (N, 10); actions (N, 2) in [-1, 1] (clipped); p the parameters,
-    (N_PARAMS,) or (1, N_PARAMS) for one bicycle, (N, N_PARAMS) for one per row; (A, b) the integrator's Butcher tableau; task: a ``TASK_DTYPE`` record array of
-    shape (1,); targets (N,); headings (N,) the commanded headings (read only by a heading
-    task); noise (N, 8 or 9); lo, hi: observation bounds; obs (N, n_obs) float32;
-    feat (N, n_features); torques (N, 2) scratch; status (N,) gets a ``Status`` per row;
-    steps (N,) int64, the step counts, each one more (counted here: an in-place numpy add
-    costs a single environment's step more than its observation and reward).
-    Returns False, with ``Status.BAD_ACTION`` on the offending rows and nothing else touched,
-    if any action is not finite."""
-    return _step(states, actions, p, integrator_parameters(p), A, b, task, targets, headings,
-                 noise, lo, hi, out, status, steps, obs, feat, torques)
+    (N_PARAMS,) or (1, N_PARAMS) for one bicycle, (N, N_PARAMS) for one per row; (A, b) the
+    integrator's Butcher tableau; task: a ``TASK_DTYPE`` record array of shape (1,); targets (N,);
+    headings (N,) the commanded headings (read only by a heading task); noise (N, 8 or 9); lo, hi:
+    observation bounds; obs (N, n_obs) float32; feat (N, n_features); torques (N, 2) scratch; status
+    (N,) gets a ``Status`` per row; steps (N,) int64, the step counts, each one more (counted here:
+    an in-place numpy add costs a single environment's step more than its observation and reward).
+    Returns False, with ``Status.BAD_ACTION`` on the offending rows and nothing else touched, if any
+    action is not finite."""
+    return _step(
+        states,
+        actions,
+        p,
+        integrator_parameters(p),
+        A,
+        b,
+        task,
+        targets,
+        headings,
+        noise,
+        lo,
+        hi,
+        out,
+        status,
+        steps,
+        obs,
+        feat,
+        torques,
+    )
 
 
-def step_batch_threaded(states, actions, p, A, b, task, targets, headings, noise, lo, hi, out,
-                        status, steps, obs, feat, torques):
+def step_batch_threaded(
+    states,
+    actions,
+    p,
+    A,
+    b,
+    task,
+    targets,
+    headings,
+    noise,
+    lo,
+    hi,
+    out,
+    status,
+    steps,
+    obs,
+    feat,
+    torques,
+):
     """``step_batch`` with the integration spread over numba's threads: the same bits.
     The parallel integrator is entered through its own dispatcher, never from compiled
     code: numba launches its threading layer there (a parallel loop compiled into a cached
@@ -183,7 +292,18 @@ def step_batch_threaded(states, actions, p, A, b, task, targets, headings, noise
     if not _prepare(actions, task, status, torques):
         return False
     k = task[0]
-    erk_batch_threaded(states, torques, p, A, b, float(k["dt"]), int(k["substeps"]),
-                       float(k["max_roll"]), float(k["min_margin"]), out, status)
+    erk_batch_threaded(
+        states,
+        torques,
+        p,
+        A,
+        b,
+        float(k["dt"]),
+        int(k["substeps"]),
+        float(k["max_roll"]),
+        float(k["min_margin"]),
+        out,
+        status,
+    )
     _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, steps, obs, feat)
     return True

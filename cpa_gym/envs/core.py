@@ -32,31 +32,36 @@ from .compiled import (
     step_batch,
     step_batch_threaded,
 )
-from .task import FEATURE_NAMES, HEADING_ERROR, TaskConfig, wrap_angle
+from .spec import FEATURE_NAMES, HEADING_ERROR, wrap_angle
+from .task import TaskConfig
 
 __all__ = ["BatchCore", "as_actions", "REASONS", "TIME_LIMIT"]
 
 #: ``info["reason"]`` for each way an episode ends.
-REASONS = {Status.CAPSIZE: "capsize", Status.SINGULAR: "singular",
-           Status.NONFINITE: "singular"}     # non-finite: not seen on the domain; as singular
+REASONS = {
+    Status.CAPSIZE: "capsize",
+    Status.SINGULAR: "singular",
+    Status.NONFINITE: "singular",
+}  # non-finite: not seen on the domain; as singular
 TIME_LIMIT = "time_limit"
 
 
 _F64, _F32 = np.dtype(np.float64), np.dtype(np.float32)
-_OK = int(Status.OK)        # comparing an array with the enum member costs 4 us a step
+_OK = int(Status.OK)  # comparing an array with the enum member costs 4 us a step
 
 
 def as_actions(action, shape) -> np.ndarray:
     """``action`` as float64 of ``shape``; ``TypeError``/``ValueError`` saying what is wrong."""
     if type(action) is np.ndarray and action.shape == shape:
-        dt = action.dtype       # `is` first: the builtin dtypes are singletons, `==` is slow
+        dt = action.dtype  # `is` first: the builtin dtypes are singletons, `==` is slow
         if dt is _F64 or dt is _F32 or dt == _F64 or dt == _F32:
-            return action                  # fast path: no copy
+            return action  # fast path: no copy
     try:
         a = np.asarray(action, dtype=np.float64)
-    except (TypeError, ValueError):        # not numbers at all: a wrong type
-        raise TypeError(f"action must be a numeric array of shape {shape}, "
-                        f"got {type(action).__name__}") from None
+    except (TypeError, ValueError):  # not numbers at all: a wrong type
+        raise TypeError(
+            f"action must be a numeric array of shape {shape}, got {type(action).__name__}"
+        ) from None
     if a.shape != shape:
         raise ValueError(f"action must have shape {shape}, got {a.shape}")
     return a
@@ -69,19 +74,24 @@ class BatchCore:
     ``feat`` (N, len(FEATURE_NAMES)), ``targets`` (N,), ``headings`` (N,: the commanded
     headings, 0 without a heading task), ``steps`` (N,), ``status`` (N,)."""
 
-    def __init__(self, num_envs: int, cfg: TaskConfig, max_episode_steps: int | None = None,
-                 num_threads: int | None = 1):
+    def __init__(
+        self,
+        num_envs: int,
+        cfg: TaskConfig,
+        max_episode_steps: int | None = None,
+        num_threads: int | None = 1,
+    ):
         # A TaskConfig, or a task built on one (the path task's PathConfig).
-        if not isinstance(cfg, TaskConfig) and not isinstance(getattr(cfg, "task", None),
-                                                              TaskConfig):
+        if not isinstance(cfg, TaskConfig) and not isinstance(
+            getattr(cfg, "task", None), TaskConfig
+        ):
             raise TypeError(f"cfg must be a TaskConfig, got {type(cfg).__name__}")
         self.n = n = count("num_envs", num_envs)
         self.num_threads = threads.resolve(num_threads, n)
         self.cfg = cfg
         self.max_steps = cfg.max_steps
         if max_episode_steps is not None:
-            self.max_steps = min(self.max_steps,
-                                 count("max_episode_steps", max_episode_steps))
+            self.max_steps = min(self.max_steps, count("max_episode_steps", max_episode_steps))
         self.states = np.zeros((n, N_STATE))
         self.next = np.zeros((n, N_STATE))
         self.status = np.zeros(n, dtype=np.int64)
@@ -90,8 +100,9 @@ class BatchCore:
         self.targets = np.ones(n)
         self.headings = np.zeros(n)
         self._heading_first = np.zeros(n)
-        self._heading_changes = (np.zeros((n, cfg.heading_changes + 1))
-                                 if cfg.heading_changes else None)
+        self._heading_changes = (
+            np.zeros((n, cfg.heading_changes + 1)) if cfg.heading_changes else None
+        )
         self.steps = np.zeros(n, dtype=np.int64)
         self.torques = np.zeros((n, 2))
         self.task = cfg.constants.reshape(1)
@@ -100,9 +111,9 @@ class BatchCore:
         self.P = np.array(cfg.p[None, :] if not cfg.randomised else np.tile(cfg.p, (n, 1)))
         self.bikes = [cfg.nominal] * n
         self.weave = np.full(n, cfg.nominal.weave_speed)
-        self.param_rows = np.tile(cfg.nominal.flat, (n, 1))   # info["params"], flattened
+        self.param_rows = np.tile(cfg.nominal.flat, (n, 1))  # info["params"], flattened
         self._param_slices = _param_slices(cfg.nominal.info)
-        self._params_view = None          # info["params"] over rows, until the next reset
+        self._params_view = None  # info["params"] over rows, until the next reset
         self.rngs: list[np.random.Generator | None] = [None] * n
         self.seeds: list[int | None] = [None] * n
         self._rows = np.arange(n)
@@ -132,17 +143,30 @@ class BatchCore:
         if noise is not None:
             self.noise[i] = noise
         nz = self._zero_noise[i] if noise is None else self.noise[i, 0]
-        observe(self.states[i], bike.p, target, nz, cfg.obs_low64, cfg.obs_high64,
-                self.obs[i], self.feat[i])
+        observe(
+            self.states[i],
+            bike.p,
+            target,
+            nz,
+            cfg.obs_low64,
+            cfg.obs_high64,
+            self.obs[i],
+            self.feat[i],
+        )
         if cfg.heading_task:
             self._heading_first[i] = self.headings[i] = first
             if changes is not None:
                 self._heading_changes[i] = changes
-            observe_heading(self.states[i], first, nz[HEADING_ERROR],
-                            cfg.obs_low64[HEADING_ERROR], cfg.obs_high64[HEADING_ERROR],
-                            self.obs[i])
+            observe_heading(
+                self.states[i],
+                first,
+                nz[HEADING_ERROR],
+                cfg.obs_low64[HEADING_ERROR],
+                cfg.obs_high64[HEADING_ERROR],
+                self.obs[i],
+            )
         if cfg.observe_params:
-            self.obs[i, cfg.n_base_obs:] = cfg.param_observation(bike)
+            self.obs[i, cfg.n_base_obs :] = cfg.param_observation(bike)
 
     def reset_all(self, seed=None, options=None):
         """Reset every row: ``seed`` an int (row i gets seed + i), None or one per row; ``options``
@@ -154,11 +178,15 @@ class BatchCore:
             try:
                 seeds = list(seed)
             except TypeError:
-                raise TypeError(f"seed must be an int, None or a sequence of {n} ints/None, "
-                                f"got {type(seed).__name__}") from None
+                raise TypeError(
+                    f"seed must be an int, None or a sequence of {n} ints/None, "
+                    f"got {type(seed).__name__}"
+                ) from None
             if len(seeds) != n:
-                raise ValueError(f"seed must be an int, None or a sequence of {n} ints/None, "
-                                 f"got length {len(seeds)}")
+                raise ValueError(
+                    f"seed must be an int, None or a sequence of {n} ints/None, "
+                    f"got length {len(seeds)}"
+                )
         per_env = self.split_options(options)
         for i in range(n):
             self.reset_env(i, seeds[i], per_env[i])
@@ -175,12 +203,15 @@ class BatchCore:
             try:
                 arr = np.asarray(v) if not isinstance(v, (int, float)) else None
             except (TypeError, ValueError):
-                raise ValueError(f"options[{k!r}] must be a scalar or a sequence of {self.n} "
-                                 f"numbers, got {v!r}") from None
+                raise ValueError(
+                    f"options[{k!r}] must be a scalar or a sequence of {self.n} numbers, got {v!r}"
+                ) from None
             if arr is not None and arr.ndim == 1:
                 if arr.shape[0] != self.n:
-                    raise ValueError(f"options[{k!r}] must be a scalar or have length "
-                                     f"{self.n}, got shape {arr.shape}")
+                    raise ValueError(
+                        f"options[{k!r}] must be a scalar or have length "
+                        f"{self.n}, got shape {arr.shape}"
+                    )
                 for i in range(self.n):
                     out[i][k] = arr[i].item()
             else:
@@ -220,16 +251,32 @@ class BatchCore:
             noise = self._zero_noise
         else:
             noise = self.noise[self._rows, np.minimum(self.steps + 1, cfg.max_steps)]
-        if self._heading_changes is not None:      # the command of the step's end
+        if self._heading_changes is not None:  # the command of the step's end
             k = np.minimum(self.steps + 1, cfg.max_steps) // cfg.heading_steps
             self.headings = self._heading_first + self._heading_changes[self._rows, k]
         step = step_batch
         if self.num_threads > 1:
-            numba.set_num_threads(self.num_threads)   # per calling thread (numba's rule)
+            numba.set_num_threads(self.num_threads)  # per calling thread (numba's rule)
             step = step_batch_threaded
-        if not step(self.states, a, self.P, cfg.tableau.A, cfg.tableau.b, self.task,
-                    self.targets, self.headings, noise, cfg.obs_low64, cfg.obs_high64,
-                    self.next, self.status, self.steps, self.obs, self.feat, self.torques):
+        if not step(
+            self.states,
+            a,
+            self.P,
+            cfg.tableau.A,
+            cfg.tableau.b,
+            self.task,
+            self.targets,
+            self.headings,
+            noise,
+            cfg.obs_low64,
+            cfg.obs_high64,
+            self.next,
+            self.status,
+            self.steps,
+            self.obs,
+            self.feat,
+            self.torques,
+        ):
             k = int(np.flatnonzero(self.status == Status.BAD_ACTION)[0])
             raise ValueError(f"actions must be finite, got {a[k]} for sub-environment {k}")
         self.states, self.next = self.next, self.states
@@ -250,33 +297,45 @@ class BatchCore:
         is built."""
         if row is not None:
             s = self.states[row]
-            x, y, heading = s.tolist()[:3]      # one tolist: each numpy call costs
+            x, y, heading = s.tolist()[:3]  # one tolist: each numpy call costs
             f = self.feat[row].tolist()
             bike = self.bikes[row]
-            return {"state": s.copy(), "energy": f[F_ENERGY], "position": (x, y),
-                    "heading": heading, "speed": f[F_SPEED],
-                    "target_speed": float(self.targets[row]),
-                    "weave_speed": bike.weave_speed_info,
-                    "time": int(self.steps[row]) * self.cfg.dt,
-                    "reward_speed": f[F_REWARD_SPEED], "reward_roll": f[F_REWARD_ROLL],
-                    "reward_effort": f[F_REWARD_EFFORT], "reward_upright": f[F_REWARD_UPRIGHT],
-                    "params": dict(bike.info),   # floats and tuples: a shallow copy is one
-                    **self._heading_info(row)}
+            return {
+                "state": s.copy(),
+                "energy": f[F_ENERGY],
+                "position": (x, y),
+                "heading": heading,
+                "speed": f[F_SPEED],
+                "target_speed": float(self.targets[row]),
+                "weave_speed": bike.weave_speed_info,
+                "time": int(self.steps[row]) * self.cfg.dt,
+                "reward_speed": f[F_REWARD_SPEED],
+                "reward_roll": f[F_REWARD_ROLL],
+                "reward_effort": f[F_REWARD_EFFORT],
+                "reward_upright": f[F_REWARD_UPRIGHT],
+                "params": dict(bike.info),  # floats and tuples: a shallow copy is one
+                **self._heading_info(row),
+            }
         s, f = self.states, self.feat
         weave = self.weave
-        if not np.all(np.isfinite(weave)):     # never self-stable: no inf reaches info
-            weave = None if not self.cfg.randomised else np.where(np.isfinite(weave), weave,
-                                                                  np.nan)
-        return {"state": s.copy(), "energy": f[:, F_ENERGY].copy(),
-                "position": s[:, :2].copy(), "heading": s[:, THETA].copy(),
-                "speed": f[:, F_SPEED].copy(), "target_speed": self.targets.copy(),
-                "weave_speed": None if weave is None else weave.copy(),
-                "time": self.steps * self.cfg.dt,
-                "reward_speed": f[:, F_REWARD_SPEED].copy(),
-                "reward_roll": f[:, F_REWARD_ROLL].copy(),
-                "reward_effort": f[:, F_REWARD_EFFORT].copy(),
-                "reward_upright": f[:, F_REWARD_UPRIGHT].copy(),
-                "params": self._params_info(), **self._heading_info(None)}
+        if not np.all(np.isfinite(weave)):  # never self-stable: no inf reaches info
+            weave = None if not self.cfg.randomised else np.where(np.isfinite(weave), weave, np.nan)
+        return {
+            "state": s.copy(),
+            "energy": f[:, F_ENERGY].copy(),
+            "position": s[:, :2].copy(),
+            "heading": s[:, THETA].copy(),
+            "speed": f[:, F_SPEED].copy(),
+            "target_speed": self.targets.copy(),
+            "weave_speed": None if weave is None else weave.copy(),
+            "time": self.steps * self.cfg.dt,
+            "reward_speed": f[:, F_REWARD_SPEED].copy(),
+            "reward_roll": f[:, F_REWARD_ROLL].copy(),
+            "reward_effort": f[:, F_REWARD_EFFORT].copy(),
+            "reward_upright": f[:, F_REWARD_UPRIGHT].copy(),
+            "params": self._params_info(),
+            **self._heading_info(None),
+        }
 
     def _heading_info(self, row) -> dict:
         """The ``HEADING_INFO_KEYS`` of ``info`` (none without a heading task): the command,
@@ -285,13 +344,17 @@ class BatchCore:
             return {}
         if row is not None:
             cmd = float(self.headings[row])
-            return {"target_heading": cmd,
-                    "heading_error": _wrap_float(float(self.states[row, THETA]) - cmd),
-                    "reward_heading": float(self.feat[row, F_REWARD_HEADING])}
+            return {
+                "target_heading": cmd,
+                "heading_error": _wrap_float(float(self.states[row, THETA]) - cmd),
+                "reward_heading": float(self.feat[row, F_REWARD_HEADING]),
+            }
         cmd = self.headings
-        return {"target_heading": cmd.copy(),
-                "heading_error": wrap_angle(self.states[:, THETA] - cmd),
-                "reward_heading": self.feat[:, F_REWARD_HEADING].copy()}
+        return {
+            "target_heading": cmd.copy(),
+            "heading_error": wrap_angle(self.states[:, THETA] - cmd),
+            "reward_heading": self.feat[:, F_REWARD_HEADING].copy(),
+        }
 
     def _params_info(self) -> dict:
         """``info["params"]`` over rows: each ``BicycleParameters.to_dict`` key as an (N,)
@@ -302,7 +365,7 @@ class BatchCore:
             rows = self.param_rows
             view = {}
             for k, (a, w) in self._param_slices.items():
-                arr = (rows[:, a] if w == 0 else rows[:, a:a + w]).copy()
+                arr = (rows[:, a] if w == 0 else rows[:, a : a + w]).copy()
                 arr.setflags(write=False)
                 view[k] = arr
             self._params_view = view

@@ -28,9 +28,26 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["COURSE_NAMES", "COURSES", "COURSE_LENGTH", "DS", "BACK", "AHEAD", "N_POINTS",
-           "MAX_RANDOM_CURVATURE", "Course", "named_course", "random_course", "make_course",
-           "nearest_point", "curvature_at", "CX", "CY", "CHEADING", "CKAPPA"]
+__all__ = [
+    "COURSE_NAMES",
+    "COURSES",
+    "COURSE_LENGTH",
+    "DS",
+    "BACK",
+    "AHEAD",
+    "N_POINTS",
+    "MAX_RANDOM_CURVATURE",
+    "Course",
+    "named_course",
+    "random_course",
+    "make_course",
+    "nearest_point",
+    "curvature_at",
+    "CX",
+    "CY",
+    "CHEADING",
+    "CKAPPA",
+]
 
 #: The named courses, in the order of the docs and the evaluation.
 COURSE_NAMES = ("straight", "circle", "lane-change", "slalom")
@@ -168,8 +185,7 @@ def _chain(segments) -> np.ndarray:
         s0 += length
         if s0 >= COURSE_LENGTH:
             break
-    return _extend(_S, out[:, CX], out[:, CY], out[:, CHEADING], out[:, CKAPPA], 0.0,
-                   COURSE_LENGTH)
+    return _extend(_S, out[:, CX], out[:, CY], out[:, CHEADING], out[:, CKAPPA], 0.0, COURSE_LENGTH)
 
 
 def _build(name: str) -> np.ndarray:
@@ -181,8 +197,12 @@ def _build(name: str) -> np.ndarray:
         return _graph_course(_lane, _dlane, _d2lane, 45.0)
     if name == "slalom":
         k = _SLALOM_K
-        return _graph_course(lambda x: 1.0 - np.cos(k * x), lambda x: k * np.sin(k * x),
-                             lambda x: k * k * np.cos(k * x), 45.0)
+        return _graph_course(
+            lambda x: 1.0 - np.cos(k * x),
+            lambda x: k * np.sin(k * x),
+            lambda x: k * k * np.cos(k * x),
+            45.0,
+        )
     raise ValueError(f"course must be one of {COURSES}, got {name!r}")
 
 
@@ -192,8 +212,7 @@ _NAMED: dict[str, Course] = {}
 def named_course(name: str) -> Course:
     """The named course ``name`` (one of ``COURSE_NAMES``), built once per process."""
     if not isinstance(name, str):
-        raise TypeError(f"course must be a string, one of {COURSES}, got "
-                        f"{type(name).__name__}")
+        raise TypeError(f"course must be a string, one of {COURSES}, got {type(name).__name__}")
     if name not in COURSE_NAMES:
         raise ValueError(f"course must be one of {COURSES}, got {name!r}")
     if name not in _NAMED:
@@ -216,7 +235,7 @@ def random_course(rng: np.random.Generator) -> Course:
         length = float(rng.uniform(*SEGMENT_LENGTHS))
         if rng.uniform() < STRAIGHT_SHARE:
             kap = 0.0
-            rng.uniform()                      # same draws per segment either way
+            rng.uniform()  # same draws per segment either way
         else:
             kap = math.exp(rng.uniform(lo, hi)) * (1.0 if rng.uniform() < 0.5 else -1.0)
         segments.append((length, kap))

@@ -34,33 +34,50 @@ from .courses import (
     make_course,
     nearest_point,
 )
-from .task import (
-    BALANCE_OBS_NAMES,
-    N_BALANCE_OBS,
-    TaskConfig,
-    _derived,
-    _doc,
-    episode_steps,
-    keyword_rows,
-)
+from .spec import BALANCE_OBS_NAMES, N_BALANCE_OBS, episode_steps
+from .task import TaskConfig, _derived, _doc, keyword_rows
 from .vector import CPABicycleVectorEnv
 
-__all__ = ["PathConfig", "PathCore", "CPABicyclePathEnv", "CPABicyclePathVectorEnv",
-           "PATH_INFO_KEYS", "PATH_OPTION_KEYS", "PATH_FEATURE_NAMES", "FINISHED", "OFF_COURSE",
-           "path_obs_names"]
+__all__ = [
+    "PathConfig",
+    "PathCore",
+    "CPABicyclePathEnv",
+    "CPABicyclePathVectorEnv",
+    "PATH_INFO_KEYS",
+    "PATH_OPTION_KEYS",
+    "PATH_FEATURE_NAMES",
+    "FINISHED",
+    "OFF_COURSE",
+    "path_obs_names",
+]
 
 FINISHED = "finished"
 OFF_COURSE = "off_course"
 #: More keys of ``info`` in the path task.
-PATH_INFO_KEYS = ("course", "lateral_error", "progress", "course_heading_error",
-                  "reward_lateral", "reward_course_heading", "reward_progress")
+PATH_INFO_KEYS = (
+    "course",
+    "lateral_error",
+    "progress",
+    "course_heading_error",
+    "reward_lateral",
+    "reward_course_heading",
+    "reward_progress",
+)
 #: More keys ``reset(options=...)`` accepts in the path task.
 PATH_OPTION_KEYS = ("course",)
 #: Per-row path quantities (columns of ``PathCore.track``).
-PATH_FEATURE_NAMES = ("lateral_error", "progress", "course_heading_error", "curvature",
-                      "reward_lateral", "reward_course_heading", "reward_progress")
-(P_LATERAL, P_PROGRESS, P_HEADING, P_CURVATURE, P_R_LATERAL, P_R_HEADING,
- P_R_PROGRESS) = range(len(PATH_FEATURE_NAMES))
+PATH_FEATURE_NAMES = (
+    "lateral_error",
+    "progress",
+    "course_heading_error",
+    "curvature",
+    "reward_lateral",
+    "reward_course_heading",
+    "reward_progress",
+)
+(P_LATERAL, P_PROGRESS, P_HEADING, P_CURVATURE, P_R_LATERAL, P_R_HEADING, P_R_PROGRESS) = range(
+    len(PATH_FEATURE_NAMES)
+)
 #: The wide wells of the lateral and heading terms, in units of their scales.
 WIDE = 6.0
 #: Bound of the curvature observations (1/m): the courses stay below 0.28.
@@ -70,19 +87,23 @@ CURVATURE_BOUND = 1.0
 #: targets, drawn log-uniformly.
 _BASE_DEFAULTS = {"speed_range": "full", "target_distribution": "log-uniform"}
 #: Balance-task keywords that have no meaning here (the course sets heading and time).
-_REFUSED = {"time_limit": "the path task's time limit is course length / target speed + "
-                          "time_margin",
-            "heading_command": "the course commands the heading",
-            "heading_interval": "the course commands the heading",
-            "heading_range": "the course commands the heading",
-            "heading_cost_weight": "use course_heading_cost_weight",
-            "observe_params": "not supported by the path task"}
+_REFUSED = {
+    "time_limit": "the path task's time limit is course length / target speed + time_margin",
+    "heading_command": "the course commands the heading",
+    "heading_interval": "the course commands the heading",
+    "heading_range": "the course commands the heading",
+    "heading_cost_weight": "use course_heading_cost_weight",
+    "observe_params": "not supported by the path task",
+}
 
 
 def path_obs_names(preview) -> tuple[str, ...]:
     """Observation names of the path task with preview distances ``preview`` (m)."""
-    return BALANCE_OBS_NAMES + ("course_heading_error", "lateral_error", "curvature") + tuple(
-        f"curvature_ahead_{d:g}m" for d in preview)
+    return (
+        BALANCE_OBS_NAMES
+        + ("course_heading_error", "lateral_error", "curvature")
+        + tuple(f"curvature_ahead_{d:g}m" for d in preview)
+    )
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -91,29 +112,59 @@ class PathConfig:
     ``TaskConfig`` of the balance task it rides on (every other keyword goes there).
     Attributes it does not define are the balance task's (``cfg.bike``, ``cfg.dt``, ...)."""
 
-    course: str = dataclasses.field(default="random", metadata=_doc(
-        f"course: one of {', '.join(repr(c) for c in COURSES)} (see `cpa_gym.envs.courses`)",
-        None, "str"))
-    preview: Any = dataclasses.field(default=(1.0, 2.0, 4.0), metadata=_doc(
-        "distances ahead of the nearest point at which the curvature is observed (m)",
-        "(1, 2, 4)", "tuple of float"))
-    off_course: float = dataclasses.field(default=2.0, metadata=_doc(
-        "lateral error that ends the episode (m)"))
-    time_margin: float = dataclasses.field(default=10.0, metadata=_doc(
-        "seconds beyond course length / target speed before truncation"))
-    lateral_cost_weight: float = dataclasses.field(default=1.0, metadata=_doc(
-        "weight of the lateral-error term of the reward"))
-    lateral_scale: float = dataclasses.field(default=0.25, metadata=_doc(
-        "width of the narrow well of the lateral term (the wide one is 6 times it) (m)"))
-    course_heading_cost_weight: float = dataclasses.field(default=0.1, metadata=_doc(
-        "weight of the heading-error term (heading against the course tangent)"))
-    course_heading_scale: float = dataclasses.field(default=math.radians(5.0), metadata=_doc(
-        "width of the narrow well of the heading term (rad)", "5 deg"))
-    progress_weight: float = dataclasses.field(default=0.25, metadata=_doc(
-        "weight of the progress term: 0 when the course is covered at the target speed"))
-    task: Any = dataclasses.field(default=None, metadata=_doc(
-        "the balance task's keywords (a dict; those of `CPABicycle-v1` not listed here)",
-        "full range", "dict"))
+    course: str = dataclasses.field(
+        default="random",
+        metadata=_doc(
+            f"course: one of {', '.join(repr(c) for c in COURSES)} (see `cpa_gym.envs.courses`)",
+            None,
+            "str",
+        ),
+    )
+    preview: Any = dataclasses.field(
+        default=(1.0, 2.0, 4.0),
+        metadata=_doc(
+            "distances ahead of the nearest point at which the curvature is observed (m)",
+            "(1, 2, 4)",
+            "tuple of float",
+        ),
+    )
+    off_course: float = dataclasses.field(
+        default=2.0, metadata=_doc("lateral error that ends the episode (m)")
+    )
+    time_margin: float = dataclasses.field(
+        default=10.0, metadata=_doc("seconds beyond course length / target speed before truncation")
+    )
+    lateral_cost_weight: float = dataclasses.field(
+        default=1.0, metadata=_doc("weight of the lateral-error term of the reward")
+    )
+    lateral_scale: float = dataclasses.field(
+        default=0.25,
+        metadata=_doc(
+            "width of the narrow well of the lateral term (the wide one is 6 times it) (m)"
+        ),
+    )
+    course_heading_cost_weight: float = dataclasses.field(
+        default=0.1,
+        metadata=_doc("weight of the heading-error term (heading against the course tangent)"),
+    )
+    course_heading_scale: float = dataclasses.field(
+        default=math.radians(5.0),
+        metadata=_doc("width of the narrow well of the heading term (rad)", "5 deg"),
+    )
+    progress_weight: float = dataclasses.field(
+        default=0.25,
+        metadata=_doc(
+            "weight of the progress term: 0 when the course is covered at the target speed"
+        ),
+    )
+    task: Any = dataclasses.field(
+        default=None,
+        metadata=_doc(
+            "the balance task's keywords (a dict; those of `CPABicycle-v1` not listed here)",
+            "full range",
+            "dict",
+        ),
+    )
 
     obs_names: tuple = _derived()
     n_obs: int = _derived()
@@ -129,15 +180,17 @@ class PathConfig:
         """Validate the path keywords and build the balance task and the derived values."""
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
         if not isinstance(self.course, str):
-            raise TypeError(f"course must be a string, one of {COURSES}, got "
-                            f"{type(self.course).__name__}")
+            raise TypeError(
+                f"course must be a string, one of {COURSES}, got {type(self.course).__name__}"
+            )
         if self.course not in COURSES:
             raise ValueError(f"course must be one of {COURSES}, got {self.course!r}")
         try:
             preview = tuple(self.preview)
         except TypeError:
-            raise TypeError(f"preview must be a sequence of distances (m), got "
-                            f"{self.preview!r}") from None
+            raise TypeError(
+                f"preview must be a sequence of distances (m), got {self.preview!r}"
+            ) from None
         preview = tuple(real(f"preview[{i}]", d, 0.0, 10.0) for i, d in enumerate(preview))
         set_("preview", preview)
         set_("off_course", real("off_course", self.off_course, 0.0, 3.0, lo_open=True))
@@ -145,8 +198,10 @@ class PathConfig:
         for name in ("lateral_cost_weight", "course_heading_cost_weight", "progress_weight"):
             set_(name, real(name, getattr(self, name), 0.0))
         set_("lateral_scale", real("lateral_scale", self.lateral_scale, 0.0, lo_open=True))
-        set_("course_heading_scale", real("course_heading_scale", self.course_heading_scale,
-                                           0.0, lo_open=True))
+        set_(
+            "course_heading_scale",
+            real("course_heading_scale", self.course_heading_scale, 0.0, lo_open=True),
+        )
         base = dict(self.task or {})
         for k, why in _REFUSED.items():
             if k in base:
@@ -154,24 +209,38 @@ class PathConfig:
         base = {**_BASE_DEFAULTS, **base}
         probe = TaskConfig(**base)
         lo = probe.target_speeds[0]
-        if probe.randomised:     # drawn bicycles' ranges: within the speed headroom
+        if probe.randomised:  # drawn bicycles' ranges: within the speed headroom
             lo = lo / 2.0
         set_("task", TaskConfig(**base, time_limit=COURSE_LENGTH / lo + self.time_margin))
         set_("obs_names", path_obs_names(preview))
         set_("n_obs", len(self.obs_names))
         set_("option_keys", self.task.option_keys + PATH_OPTION_KEYS)
         set_("info_keys", self.task.info_keys + PATH_INFO_KEYS)
-        hi = np.concatenate([self.task.obs_high64,
-                             [math.pi, 2.0 * self.off_course, CURVATURE_BOUND],
-                             np.full(len(preview), CURVATURE_BOUND)])
+        hi = np.concatenate(
+            [
+                self.task.obs_high64,
+                [math.pi, 2.0 * self.off_course, CURVATURE_BOUND],
+                np.full(len(preview), CURVATURE_BOUND),
+            ]
+        )
         set_("path_obs_high", hi[N_BALANCE_OBS:].copy())
         set_("obs_high", hi.astype(np.float32))
         lo_ = -hi
         lo_[:N_BALANCE_OBS] = self.task.obs_low64
         set_("obs_low", lo_.astype(np.float32))
-        set_("path_constants", np.array([self.lateral_cost_weight, self.lateral_scale,
-                                    self.course_heading_cost_weight, self.course_heading_scale,
-                                    self.progress_weight, self.off_course]))
+        set_(
+            "path_constants",
+            np.array(
+                [
+                    self.lateral_cost_weight,
+                    self.lateral_scale,
+                    self.course_heading_cost_weight,
+                    self.course_heading_scale,
+                    self.progress_weight,
+                    self.off_course,
+                ]
+            ),
+        )
         set_("previews", np.array(preview, dtype=np.float64))
 
     def __getattr__(self, name):
@@ -189,8 +258,10 @@ class PathConfig:
         own = {f.name for f in dataclasses.fields(cls)} - {"task"}
         if "task" in kwargs:
             raise TypeError("pass the balance task's keywords flat, not as task=")
-        return cls(**{k: v for k, v in kwargs.items() if k in own},
-                   task={k: v for k, v in kwargs.items() if k not in own})
+        return cls(
+            **{k: v for k, v in kwargs.items() if k in own},
+            task={k: v for k, v in kwargs.items() if k not in own},
+        )
 
     @classmethod
     def keyword_table(cls) -> str:
@@ -212,8 +283,9 @@ class PathConfig:
         if "course" in options:
             c = options["course"]
             if not isinstance(c, str):
-                raise TypeError(f"options['course'] must be a string, one of {COURSES}, got "
-                                f"{type(c).__name__}")
+                raise TypeError(
+                    f"options['course'] must be a string, one of {COURSES}, got {type(c).__name__}"
+                )
             if c not in COURSES:
                 raise ValueError(f"options['course'] must be one of {COURSES}, got {c!r}")
             out["course"] = c
@@ -222,8 +294,10 @@ class PathConfig:
     def episode_limit(self, target: float) -> int:
         """Control steps of an episode at target speed ``target`` (m/s): course length /
         target + ``time_margin`` seconds, at most the balance task's ``max_steps``."""
-        return min(self.task.max_steps,
-                   episode_steps(COURSE_LENGTH / target + self.time_margin, self.task.dt))
+        return min(
+            self.task.max_steps,
+            episode_steps(COURSE_LENGTH / target + self.time_margin, self.task.dt),
+        )
 
 
 @njit(cache=True)
@@ -235,8 +309,9 @@ def _wells(e, scale):
 
 
 @njit(cache=True)
-def track_batch(states, courses, seg, targets, previews, k, dt, first, status, hi, obs,
-                track, reward):
+def track_batch(
+    states, courses, seg, targets, previews, k, dt, first, status, hi, obs, track, reward
+):
     """Find each row's nearest course point (around segment ``seg``), write the path
     observations (clipped into +-``hi``) after the balance ones and the ``track`` features;
     unless ``first`` (a reset), add the path terms to ``reward`` of rows still riding and
@@ -276,7 +351,7 @@ def track_batch(states, courses, seg, targets, previews, k, dt, first, status, h
         track[i, P_R_PROGRESS] = r_prog
         if status[i] == Status.OK:
             if abs(lat) > off:
-                reward[i] = 0.0      # leaving the course scores as falling does
+                reward[i] = 0.0  # leaving the course scores as falling does
             else:
                 reward[i] += r_lat + r_head + r_prog
 
@@ -286,8 +361,13 @@ class PathCore(BatchCore):
     ``course_names``), nearest segment ``seg``, path features ``track`` (N,
     len(PATH_FEATURE_NAMES)) and step limit ``limits``."""
 
-    def __init__(self, num_envs: int, cfg: PathConfig, max_episode_steps: int | None = None,
-                 num_threads: int | None = 1):
+    def __init__(
+        self,
+        num_envs: int,
+        cfg: PathConfig,
+        max_episode_steps: int | None = None,
+        num_threads: int | None = 1,
+    ):
         if not isinstance(cfg, PathConfig):
             raise TypeError(f"cfg must be a PathConfig, got {type(cfg).__name__}")
         super().__init__(num_envs, cfg, max_episode_steps, num_threads)
@@ -313,10 +393,21 @@ class PathCore(BatchCore):
 
     def _track(self, rows, first):
         cfg = self.cfg
-        track_batch(self.states[rows], self.courses[rows], self.seg[rows], self.targets[rows],
-                    cfg.previews, cfg.path_constants, cfg.dt, first, self.status[rows],
-                    cfg.path_obs_high, self.obs[rows], self.track[rows],
-                    self.feat[rows, F_REWARD])
+        track_batch(
+            self.states[rows],
+            self.courses[rows],
+            self.seg[rows],
+            self.targets[rows],
+            cfg.previews,
+            cfg.path_constants,
+            cfg.dt,
+            first,
+            self.status[rows],
+            cfg.path_obs_high,
+            self.obs[rows],
+            self.track[rows],
+            self.feat[rows, F_REWARD],
+        )
 
     def step(self, actions):
         """Advance and track every row; (reward, terminated, truncated)."""
@@ -341,14 +432,26 @@ class PathCore(BatchCore):
     def _track_all(self):
         cfg = self.cfg
         reward = self.feat[:, F_REWARD].copy()
-        track_batch(self.states, self.courses, self.seg, self.targets, cfg.previews,
-                    cfg.path_constants, cfg.dt, False, self.status, cfg.path_obs_high, self.obs,
-                    self.track, reward)
+        track_batch(
+            self.states,
+            self.courses,
+            self.seg,
+            self.targets,
+            cfg.previews,
+            cfg.path_constants,
+            cfg.dt,
+            False,
+            self.status,
+            cfg.path_obs_high,
+            self.obs,
+            self.track,
+            reward,
+        )
         self.feat[:, F_REWARD] = reward
 
     def flags(self):
         """(reward, terminated, truncated) of the last step, as fresh arrays."""
-        failed = self.status != Status.OK.value   # a plain int: comparing with the member is slow
+        failed = self.status != Status.OK.value  # a plain int: comparing with the member is slow
         off = ~failed & (np.abs(self.track[:, P_LATERAL]) > self.cfg.off_course)
         terminated = failed | off
         finished = ~terminated & (self.track[:, P_PROGRESS] >= COURSE_LENGTH)
@@ -371,16 +474,25 @@ class PathCore(BatchCore):
         t = self.track
         if row is not None:
             f = t[row].tolist()
-            d.update(course=self.course_names[row], lateral_error=f[P_LATERAL],
-                     progress=f[P_PROGRESS], course_heading_error=f[P_HEADING],
-                     reward_lateral=f[P_R_LATERAL], reward_course_heading=f[P_R_HEADING],
-                     reward_progress=f[P_R_PROGRESS])
+            d.update(
+                course=self.course_names[row],
+                lateral_error=f[P_LATERAL],
+                progress=f[P_PROGRESS],
+                course_heading_error=f[P_HEADING],
+                reward_lateral=f[P_R_LATERAL],
+                reward_course_heading=f[P_R_HEADING],
+                reward_progress=f[P_R_PROGRESS],
+            )
             return d
-        d.update(course=self.course_names.copy(), lateral_error=t[:, P_LATERAL].copy(),
-                 progress=t[:, P_PROGRESS].copy(), course_heading_error=t[:, P_HEADING].copy(),
-                 reward_lateral=t[:, P_R_LATERAL].copy(),
-                 reward_course_heading=t[:, P_R_HEADING].copy(),
-                 reward_progress=t[:, P_R_PROGRESS].copy())
+        d.update(
+            course=self.course_names.copy(),
+            lateral_error=t[:, P_LATERAL].copy(),
+            progress=t[:, P_PROGRESS].copy(),
+            course_heading_error=t[:, P_HEADING].copy(),
+            reward_lateral=t[:, P_R_LATERAL].copy(),
+            reward_course_heading=t[:, P_R_HEADING].copy(),
+            reward_progress=t[:, P_R_PROGRESS].copy(),
+        )
         return d
 
 
@@ -413,12 +525,12 @@ class CPABicyclePathEnv(CPABicycleEnv):
     observation of `CPABicycle-v0` (Num 0-7: roll, steer, their rates, speed, target speed,
     speed error, yaw rate; see that page), then the course relative to the bicycle:
 
-    | Num | Observation                                          | Unit  | Min   | Max  |
-    |-----|------------------------------------------------------|-------|-------|------|
-    | 8   | heading error to the course tangent, in (-pi, pi]    | rad   | -pi   | pi   |
-    | 9   | lateral error (positive: left of the course)         | m     | -2 off_course | 2 off_course |
-    | 10  | course curvature at the nearest point (positive: left) | 1/m | -1    | 1    |
-    | 11- | course curvature `preview` m ahead (default 1, 2, 4)  | 1/m   | -1    | 1    |
+    | Num | Observation | Unit | Min | Max |
+    | --- | --- | --- | --- | --- |
+    | 8 | heading error to the course tangent, in (-pi, pi] | rad | -pi | pi |
+    | 9 | lateral error (positive: left of the course) | m | -2 off_course | 2 off_course |
+    | 10 | course curvature at the nearest point (positive: left) | 1/m | -1 | 1 |
+    | 11- | course curvature `preview` m ahead (default 1, 2, 4) | 1/m | -1 | 1 |
 
     The course entries are noise-free; `obs_noise` applies to the balance entries.
 
@@ -433,13 +545,13 @@ class CPABicyclePathEnv(CPABicycleEnv):
         reward_progress       = -progress_weight * (1 - clip(ds / (target * dt), -1, 1)) / 2
         W(u) = (2 - exp(-u^2) - exp(-(u / 6)^2)) / 2
 
-    `W` is the two-well shape of `CPABicycle-v1`'s heading term: precise near the course
-    and a pull back from far off it. The heading weight is small (0.1 against the lateral
-    term's 1.0) because getting back onto a course needs a heading error for a while: with
-    the weights 0.25 and 0.5 (and gamma 0.99) the same training left the circle at 0.56
-    and 0.8 m/s in every episode (the two recipes: `docs/paths.md`). The progress term is 0 when the course is covered at
-    the target speed and costs its full weight when riding back along it. The step that
-    capsizes or leaves the course earns 0.
+    `W` is the two-well shape of `CPABicycle-v1`'s heading term: precise near the course and a pull
+    back from far off it. The heading weight is small (0.1 against the lateral term's 1.0) because
+    getting back onto a course needs a heading error for a while: with the weights 0.25 and 0.5 (and
+    gamma 0.99) the same training left the circle at 0.56 and 0.8 m/s in every episode (the two
+    recipes: `docs/paths.md`). The progress term is 0 when the course is covered at the target speed
+    and costs its full weight when riding back along it. The step that capsizes or leaves the course
+    earns 0.
 
     ## Starting State
 
@@ -507,7 +619,8 @@ class CPABicyclePathEnv(CPABicycleEnv):
 
 
 CPABicyclePathEnv.__doc__ = CPABicyclePathEnv.__doc__.replace(
-    "{path_keyword_table}", PathConfig.keyword_table().replace("\n", "\n    "))
+    "{path_keyword_table}", PathConfig.keyword_table().replace("\n", "\n    ")
+)
 
 
 class CPABicyclePathVectorEnv(CPABicycleVectorEnv):

@@ -63,9 +63,11 @@ class BicycleRenderer:
         s.fill(BG)
         w, h = self.size
         split, bottom = int(w * 0.45), int(h * 0.78)
-        for view, rect in ((self._rear_view, pg.Rect(0, 0, split, bottom)),
-                           (self._top_view, pg.Rect(split, 0, w - split, bottom)),
-                           (self._speed_bar, pg.Rect(0, bottom, w, h - bottom))):
+        for view, rect in (
+            (self._rear_view, pg.Rect(0, 0, split, bottom)),
+            (self._top_view, pg.Rect(split, 0, w - split, bottom)),
+            (self._speed_bar, pg.Rect(0, bottom, w, h - bottom)),
+        ):
             s.set_clip(rect)  # a steep lean must not draw over the next panel
             view(d, rect)
         s.set_clip(None)
@@ -105,10 +107,10 @@ class BicycleRenderer:
         ground = rect.bottom - 30
         cx = rect.centerx
         pg.draw.line(s, INK, (rect.x + 10, ground), (rect.right - 10, ground), 2)
-        top_m = max(p.z_rear_frame, p.z_front_frame) + 0.25     # handlebar height, m
+        top_m = max(p.z_rear_frame, p.z_front_frame) + 0.25  # handlebar height, m
         scale = (ground - rect.y - 50) / top_m
 
-        def pt(lat, up):    # bike-plane coordinates (lateral to the left, up) -> screen
+        def pt(lat, up):  # bike-plane coordinates (lateral to the left, up) -> screen
             x = -lat * math.cos(alpha) - up * math.sin(alpha)
             z = -lat * math.sin(alpha) + up * math.cos(alpha)
             return (cx + x * scale, ground - z * scale)
@@ -116,18 +118,22 @@ class BicycleRenderer:
         # max-roll guide lines
         for sgn in (-1, 1):
             a = sgn * d["max_roll"]
-            pg.draw.line(s, (225, 200, 200), (cx, ground),
-                         (cx - math.sin(a) * scale * top_m, ground - math.cos(a) * scale * top_m))
+            pg.draw.line(
+                s,
+                (225, 200, 200),
+                (cx, ground),
+                (cx - math.sin(a) * scale * top_m, ground - math.cos(a) * scale * top_m),
+            )
         rw = p.R + p.r
         pg.draw.line(s, TYRE, pt(0, 0), pt(0, 2 * rw), max(3, int(2 * p.r * scale) + 3))
-        pg.draw.line(s, FRAME, pt(0, rw), pt(0, top_m), 7)          # seat tube / frame
+        pg.draw.line(s, FRAME, pt(0, rw), pt(0, top_m), 7)  # seat tube / frame
         pg.draw.circle(s, FRAME, [int(v) for v in pt(0, p.z_rear_frame)], 9)
         # handlebar, rotated by psi about the (nearly upright) steering axis
         hw = 0.18
         c = math.cos(psi)
         left, right = pt(hw * c, top_m), pt(-hw * c, top_m)
         pg.draw.line(s, FORK, left, right, 5)
-        near = left if psi < 0 else right   # steering left brings the right end nearer
+        near = left if psi < 0 else right  # steering left brings the right end nearer
         pg.draw.circle(s, FORK, [int(v) for v in near], 7)
         self._text(f"roll  {math.degrees(alpha):+6.1f} deg", (rect.x + 8, rect.y + 26))
         self._text(f"steer {math.degrees(psi):+6.1f} deg", (rect.x + 8, rect.y + 44))
@@ -165,7 +171,7 @@ class BicycleRenderer:
             if rect.y + 24 < gy < rect.bottom:
                 pg.draw.line(s, (230, 230, 225), (rect.x + 4, gy), (rect.right - 4, gy))
         course = d.get("course")
-        if course is not None:        # the path task's course, clipped to the view
+        if course is not None:  # the path task's course, clipped to the view
             view = np.all(np.abs(course - centre) <= span / 2 + 0.5, axis=1)
             if view.sum() >= 2:
                 pg.draw.lines(s, COURSE, False, [sp(q) for q in course[view][::5]], 6)

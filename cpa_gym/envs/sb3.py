@@ -37,11 +37,17 @@ class CPABicycleSB3VecEnv(VecEnv):
     ``TimeLimit.truncated`` and ``reason``.
     """
 
-    def __init__(self, num_envs: int = 1, render_mode: str | None = None,
-                 num_threads: int | None = None, **task_kwargs):
+    def __init__(
+        self,
+        num_envs: int = 1,
+        render_mode: str | None = None,
+        num_threads: int | None = None,
+        **task_kwargs,
+    ):
         if render_mode is not None:
-            raise ValueError(f"render_mode: CPABicycleSB3VecEnv does not render, got "
-                             f"{render_mode!r}")
+            raise ValueError(
+                f"render_mode: CPABicycleSB3VecEnv does not render, got {render_mode!r}"
+            )
         cfg = self._configure(task_kwargs)
         self._core = self._make_core(cfg, num_envs, num_threads)
         self.render_mode = None
@@ -90,9 +96,13 @@ class CPABicycleSB3VecEnv(VecEnv):
             for i in ended:
                 i = int(i)
                 infos[i] = core.info(i)
-                infos[i].update({"terminal_observation": obs[i].copy(),
-                                 "TimeLimit.truncated": bool(truncated[i] and not terminated[i]),
-                                 "reason": reasons[i]})
+                infos[i].update(
+                    {
+                        "terminal_observation": obs[i].copy(),
+                        "TimeLimit.truncated": bool(truncated[i] and not terminated[i]),
+                        "reason": reasons[i],
+                    }
+                )
                 core.reset_env(i)
                 obs[i] = core.obs[i]
         return obs, reward.astype(np.float32), dones, infos
@@ -109,24 +119,28 @@ class CPABicycleSB3VecEnv(VecEnv):
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         """The attribute ``attr_name`` once per selected sub-environment (they share one)."""
-        value = getattr(self, attr_name)       # AttributeError if absent, as SB3 expects
+        value = getattr(self, attr_name)  # AttributeError if absent, as SB3 expects
         return [value for _ in self._indices(indices)]
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         """Set ``attr_name`` on the env (all sub-environments share one configuration)."""
         if indices is not None and len(self._indices(indices)) != self.num_envs:
-            raise ValueError("set_attr: the sub-environments share one configuration; "
-                             "set attributes on all of them (indices=None)")
+            raise ValueError(
+                "set_attr: the sub-environments share one configuration; "
+                "set attributes on all of them (indices=None)"
+            )
         setattr(self, attr_name, value)
 
-    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None,
-                   **method_kwargs) -> list[Any]:
+    def env_method(
+        self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs
+    ) -> list[Any]:
         """Call ``method_name`` once per selected sub-environment."""
         method = getattr(self, method_name)
         return [method(*method_args, **method_kwargs) for _ in self._indices(indices)]
 
-    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper],
-                       indices: VecEnvIndices = None) -> list[bool]:
+    def env_is_wrapped(
+        self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None
+    ) -> list[bool]:
         """False per sub-environment: none is wrapped."""
         return [False for _ in self._indices(indices)]
 
@@ -154,12 +168,15 @@ class CPABicyclePathSB3VecEnv(CPABicycleSB3VecEnv):
 
 
 #: The SB3 VecEnv of each native vector env (a registration's ``vector_entry_point``).
-_SB3_CLASSES = {"cpa_gym.envs.vector:CPABicycleVectorEnv": CPABicycleSB3VecEnv,
-                "cpa_gym.envs.path:CPABicyclePathVectorEnv": CPABicyclePathSB3VecEnv}
+_SB3_CLASSES = {
+    "cpa_gym.envs.vector:CPABicycleVectorEnv": CPABicycleSB3VecEnv,
+    "cpa_gym.envs.path:CPABicyclePathVectorEnv": CPABicyclePathSB3VecEnv,
+}
 
 
-def make_sb3_vec_env(num_envs: int, seed: int | None = None, env_id: str | None = None,
-                     **env_kwargs) -> CPABicycleSB3VecEnv:
+def make_sb3_vec_env(
+    num_envs: int, seed: int | None = None, env_id: str | None = None, **env_kwargs
+) -> CPABicycleSB3VecEnv:
     """An SB3 VecEnv with ``num_envs`` sub-environments: of the registered task ``env_id``
     (its registered keywords, then ``env_kwargs``), or without ``env_id`` of
     ``CPABicycleEnv(**env_kwargs)``; with ``seed``, sub-environment i is seeded with

@@ -34,112 +34,32 @@ from ..model.bicycle import (
 from ..model.linear import CharacteristicSpeeds, characteristic_speeds
 from ..model.speeds import speeds_of
 from ..params import BicycleParameters, as_parameters
+from .bicycles import EpisodeBicycle
+from .spec import (
+    _OPTION_INDEX,
+    BICYCLE_ATTEMPTS,
+    HEADING_COMMANDS,
+    HEADING_INFO_KEYS,
+    HEADING_OPTION_KEYS,
+    INFO_KEYS,
+    MAX_NOISE_STEPS,
+    N_BALANCE_OBS,
+    OBS_NAMES,
+    PARAM_OBS_NAMES,
+    RESET_OPTION_KEYS,
+    ROLL_BOUND,
+    ROLL_RATE_BOUND,
+    SPEED_RANGES,
+    SPREAD_SPEED_HEADROOM,
+    STEER_BOUND,
+    STEER_RATE_BOUND,
+    TARGET_DISTRIBUTIONS,
+    TASK_DTYPE,
+    YAW_RATE_BOUND,
+    episode_steps,
+)
 
-__all__ = ["TaskConfig", "EpisodeBicycle", "OBS_NAMES", "N_OBS", "BALANCE_OBS_NAMES",
-           "N_BALANCE_OBS", "PARAM_OBS_NAMES", "RESET_OPTION_KEYS", "HEADING_OPTION_KEYS",
-           "INFO_KEYS", "HEADING_INFO_KEYS", "TARGET_DISTRIBUTIONS", "FEATURE_NAMES",
-           "HEADING_COMMANDS", "wrap_angle",
-           "TASK_DTYPE", "SPEED_RANGES", "BICYCLE_ATTEMPTS", "SPREAD_SPEED_HEADROOM",
-           "weave_speed", "episode_steps"]
-
-#: Observation components, in order. The ``-v0`` tasks observe the first eight
-#: (``BALANCE_OBS_NAMES``); tasks with a commanded heading (``heading_command`` set, the
-#: ``-v1`` tasks) all nine.
-OBS_NAMES = ("roll", "steer", "roll_rate", "steer_rate", "speed", "target_speed",
-             "speed_error", "yaw_rate", "heading_error")
-N_OBS = len(OBS_NAMES)
-BALANCE_OBS_NAMES = OBS_NAMES[:8]
-N_BALANCE_OBS = len(BALANCE_OBS_NAMES)
-HEADING_ERROR = OBS_NAMES.index("heading_error")
-
-#: What ``heading_command`` accepts besides None (no commanded heading: the -v0 tasks).
-HEADING_COMMANDS = ("hold", "random")
-
-#: The parameter summary that ``observe_params=True`` appends to the observation, in order:
-#: the episode bicycle's weave speed and steer-only balancing limit (m/s, as
-#: ``cpa_gym.model.linear.characteristic_speeds`` defines them), wheelbase (m), trail (m)
-#: and total mass (kg). Constant over an episode, noise-free.
-PARAM_OBS_NAMES = ("weave_speed", "steer_limit", "wheelbase", "trail", "total_mass")
-
-#: Bicycles a reset with ``param_spread > 0`` draws, at most, to find one the task is
-#: defined for (see ``TaskConfig.draw_bicycle``) before it raises.
-BICYCLE_ATTEMPTS = 100
-
-#: With ``param_spread > 0`` the speed bounds of the observation are this many times the
-#: nominal bicycle's, so that the drawn bicycles' speeds fit (a draw whose speeds would not
-#: is redrawn).
-SPREAD_SPEED_HEADROOM = 2.0
-
-#: Keys ``reset(options=...)`` accepts.
-RESET_OPTION_KEYS = ("alpha", "psi", "alpha_dot", "psi_dot", "chi_dot", "target_speed")
-#: More keys ``reset(options=...)`` accepts where the task has a commanded heading.
-HEADING_OPTION_KEYS = ("target_heading",)
-_OPTION_INDEX = {"alpha": ALPHA, "psi": PSI, "alpha_dot": ALPHA_DOT, "psi_dot": PSI_DOT,
-                 "chi_dot": CHI_DOT}
-
-#: Per-environment quantities the compiled step writes next to the observation (one row
-#: per sub-environment); ``info`` is built from them.
-FEATURE_NAMES = ("energy", "speed", "yaw_rate", "reward", "reward_speed", "reward_roll",
-                 "reward_effort", "reward_upright", "reward_heading")
-
-#: Keys of ``info`` after ``reset`` and every ``step`` (``reason`` is added on the step an
-#: episode ends), the same in the single, vector and SB3 environments.
-INFO_KEYS = ("state", "energy", "position", "heading", "speed", "target_speed",
-             "weave_speed", "time", "reward_speed", "reward_roll", "reward_effort",
-             "reward_upright", "params")
-#: More keys of ``info`` where the task has a commanded heading.
-HEADING_INFO_KEYS = ("target_heading", "heading_error", "reward_heading")
-
-#: Named target-speed ranges ``speed_range`` accepts, as functions of the bicycle's
-#: characteristic speeds (m/s): never hard-coded numbers, so they follow the bicycle.
-SPEED_RANGES = {
-    "default": lambda s: (0.6 * s.weave, 0.95 * s.weave),
-    "full": lambda s: (s.steer_limit, 0.95 * s.weave),
-}
-
-#: Fixed observation bounds for the angles and rates (rad, rad/s); the speed bounds depend
-#: on the bicycle.
-ROLL_BOUND = 0.5 * math.pi          # the model's domain ends at |alpha| = pi/2
-STEER_BOUND = 0.5 * math.pi         # margin >= min_margin keeps |psi| below ~pi/2
-ROLL_RATE_BOUND = 20.0
-STEER_RATE_BOUND = 50.0
-YAW_RATE_BOUND = 20.0
-
-#: Longest episode (steps) with observation noise, which is drawn for the whole episode at reset.
-MAX_NOISE_STEPS = 10**6
-
-#: The constants of the compiled step, as one record (a numpy structured scalar: named
-#: fields, and cheap to pass to compiled code).
-TASK_DTYPE = np.dtype([(n, np.float64) for n in (
-    "max_steer_torque", "max_wheel_torque", "dt", "substeps", "max_roll", "min_margin",
-    "speed_reward_weight", "speed_tolerance", "roll_cost_weight", "ctrl_cost_weight",
-    "upright_cost_weight", "upright_scale", "upright_speed", "heading_task",
-    "heading_cost_weight", "heading_scale")])
-
-#: Distributions of the target speed over ``speed_range`` that ``target_distribution``
-#: accepts; each consumes exactly one uniform draw, so the episode stream stays aligned.
-TARGET_DISTRIBUTIONS = ("uniform", "log-uniform")
-
-
-def wrap_angle(x):
-    """``x`` (rad, scalar or array) wrapped to (-pi, pi].
-
-    >>> float(wrap_angle(3 * math.pi / 2)), float(wrap_angle(math.pi))
-    (-1.5707963267948966, 3.141592653589793)
-    """
-    return x - 2.0 * np.pi * np.ceil((x - np.pi) / (2.0 * np.pi))
-
-
-def episode_steps(time_limit: float, dt: float) -> int:
-    """Control steps in an episode of ``time_limit`` seconds (at least 1).
-
-    >>> episode_steps(10.0, 0.02), episode_steps(0.001, 0.02)
-    (500, 1)
-    """
-    n_steps = time_limit / dt
-    if not n_steps < 2.0**62:
-        raise ValueError(f"time_limit: time_limit / dt = {n_steps:.3g} steps is too many")
-    return max(1, int(math.ceil(n_steps - 1e-9)))
+__all__ = ["TaskConfig", "keyword_rows"]
 
 
 def _doc(text: str, default_doc: str | None = None, type_: str = "float") -> dict:
@@ -164,51 +84,6 @@ def _derived():
     return dataclasses.field(init=False, repr=False)
 
 
-def weave_speed(params: BicycleParameters | str | None = None,
-                steer_axis: str = "consistent") -> float:
-    """Weave (lowest self-stable) forward speed in m/s, ``(R + r) * chi_dot_weave``;
-    ``inf`` if upright running is never self-stable. Cached per parameter set."""
-    return characteristic_speeds(as_parameters(params),
-                                 checks.steer_axis(steer_axis)).weave
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class EpisodeBicycle:
-    """The bicycle of one episode: its ``params``, parameter vector ``p``, characteristic
-    speeds (m/s; ``steer_limit`` nan where the task did not need it), target-speed range
-    (m/s), ``summary`` (the ``PARAM_OBS_NAMES`` values) and ``info`` (``params.to_dict()``,
-    what ``info["params"]`` reports)."""
-
-    params: BicycleParameters
-    p: np.ndarray
-    weave_speed: float
-    steer_limit: float
-    target_speeds: tuple
-    summary: np.ndarray
-    info: dict
-    flat: np.ndarray
-
-    @classmethod
-    def of(cls, params, p, weave, steer_limit, target_speeds):
-        """The ``EpisodeBicycle`` of ``params`` with parameter vector ``p`` and its speeds."""
-        summary = np.array([weave, steer_limit, params.wheelbase, params.trail,
-                            params.total_mass])
-        p = np.ascontiguousarray(p, dtype=np.float64)
-        p.setflags(write=False)
-        # Tensors as tuples: the dict can be handed out with a shallow copy.
-        info = {k: (tuple(v) if isinstance(v, list) else v)
-                for k, v in params.to_dict().items()}
-        flat = np.array([x for v in info.values()
-                         for x in (v if isinstance(v, tuple) else (v,))], dtype=np.float64)
-        return cls(params, p, float(weave), float(steer_limit),
-                   (float(target_speeds[0]), float(target_speeds[1])), summary, info, flat)
-
-    @property
-    def weave_speed_info(self):
-        """The weave speed as ``info`` reports it: m/s, or None if never self-stable."""
-        return self.weave_speed if math.isfinite(self.weave_speed) else None
-
-
 @dataclasses.dataclass(frozen=True, eq=False)
 class TaskConfig:
     """The task of ``CPABicycle-v0``: every keyword the environments accept, validated on
@@ -223,83 +98,166 @@ class TaskConfig:
     ``constants`` (the ``TASK_DTYPE`` record of the compiled step).
     """
 
-    params: Any = dataclasses.field(default=None, metadata=_doc(
-        "physical parameters or a preset name", "thesis bike", "BicycleParameters or str"))
-    steer_axis: str = dataclasses.field(default="consistent", metadata=_doc(
-        '"consistent" or "appendix" steering-axis pivot', None, "str"))
-    speed_range: Any = dataclasses.field(default="default", metadata=_doc(
-        'target speeds: (low, high) m/s, "default" (0.6-0.95 x weave speed) or "full" '
-        "(steer-only limit to 0.95 x weave speed)", None, "str or (float, float)"))
-    init_roll: float = dataclasses.field(default=math.radians(3.0), metadata=_doc(
-        "half-width of the initial roll draw (rad)", "3 deg"))
-    init_steer: float = dataclasses.field(default=math.radians(3.0), metadata=_doc(
-        "half-width of the initial steer draw (rad)", "3 deg"))
-    init_roll_rate: float = dataclasses.field(default=math.radians(5.0), metadata=_doc(
-        "half-width of the initial roll-rate draw (rad/s)", "5 deg/s"))
-    init_steer_rate: float = dataclasses.field(default=math.radians(5.0), metadata=_doc(
-        "half-width of the initial steer-rate draw (rad/s)", "5 deg/s"))
-    max_steer_torque: float = dataclasses.field(default=1.0, metadata=_doc(
-        "steer torque at action +1 (N m)"))
-    max_wheel_torque: float = dataclasses.field(default=0.5, metadata=_doc(
-        "rear-wheel torque at action +1 (N m)"))
-    max_roll: float = dataclasses.field(default=math.radians(45.0), metadata=_doc(
-        "capsize threshold, in (0, 80 deg] (rad)", "45 deg"))
-    min_margin: float = dataclasses.field(default=0.25, metadata=_doc(
-        "constraint-margin threshold"))
+    params: Any = dataclasses.field(
+        default=None,
+        metadata=_doc(
+            "physical parameters or a preset name", "thesis bike", "BicycleParameters or str"
+        ),
+    )
+    steer_axis: str = dataclasses.field(
+        default="consistent",
+        metadata=_doc('"consistent" or "appendix" steering-axis pivot', None, "str"),
+    )
+    speed_range: Any = dataclasses.field(
+        default="default",
+        metadata=_doc(
+            'target speeds: (low, high) m/s, "default" (0.6-0.95 x weave speed) or "full" '
+            "(steer-only limit to 0.95 x weave speed)",
+            None,
+            "str or (float, float)",
+        ),
+    )
+    init_roll: float = dataclasses.field(
+        default=math.radians(3.0),
+        metadata=_doc("half-width of the initial roll draw (rad)", "3 deg"),
+    )
+    init_steer: float = dataclasses.field(
+        default=math.radians(3.0),
+        metadata=_doc("half-width of the initial steer draw (rad)", "3 deg"),
+    )
+    init_roll_rate: float = dataclasses.field(
+        default=math.radians(5.0),
+        metadata=_doc("half-width of the initial roll-rate draw (rad/s)", "5 deg/s"),
+    )
+    init_steer_rate: float = dataclasses.field(
+        default=math.radians(5.0),
+        metadata=_doc("half-width of the initial steer-rate draw (rad/s)", "5 deg/s"),
+    )
+    max_steer_torque: float = dataclasses.field(
+        default=1.0, metadata=_doc("steer torque at action +1 (N m)")
+    )
+    max_wheel_torque: float = dataclasses.field(
+        default=0.5, metadata=_doc("rear-wheel torque at action +1 (N m)")
+    )
+    max_roll: float = dataclasses.field(
+        default=math.radians(45.0),
+        metadata=_doc("capsize threshold, in (0, 80 deg] (rad)", "45 deg"),
+    )
+    min_margin: float = dataclasses.field(
+        default=0.25, metadata=_doc("constraint-margin threshold")
+    )
     dt: float = dataclasses.field(default=DEFAULT_DT, metadata=_doc("control period (s)"))
-    integrator: str = dataclasses.field(default=DEFAULT_METHOD, metadata=_doc(
-        f"fixed-step method, one of {', '.join(METHODS)}", None, "str"))
-    substeps: int = dataclasses.field(default=DEFAULT_SUBSTEPS, metadata=_doc(
-        "integrator steps per control period", None, "int"))
-    obs_noise: Any = dataclasses.field(default=0.0, metadata=_doc(
-        "observation noise standard deviation(s)", None,
-        "float or 8 floats (9 with a heading_command)"))
-    time_limit: float = dataclasses.field(default=10.0, metadata=_doc(
-        "simulated seconds before truncation"))
-    speed_reward_weight: float = dataclasses.field(default=0.5, metadata=_doc(
-        "weight of the speed term of the reward"))
-    speed_tolerance: float = dataclasses.field(default=0.1, metadata=_doc(
-        "relative speed error at which the speed term has lost 1 - 1/e of its weight"))
-    roll_cost_weight: float = dataclasses.field(default=0.25, metadata=_doc(
-        "weight of (roll / max_roll)^2 in the reward"))
-    ctrl_cost_weight: float = dataclasses.field(default=0.025, metadata=_doc(
-        "weight of |action|^2 in the reward"))
-    upright_cost_weight: float = dataclasses.field(default=0.0, metadata=_doc(
-        "weight of 1 - exp(-(roll / upright_scale)^2) in the reward (0: off)"))
-    upright_scale: float = dataclasses.field(default=math.radians(5.0), metadata=_doc(
-        "roll at which the upright term has reached 1 - 1/e of its weight (rad)", "5 deg"))
-    upright_speed: float = dataclasses.field(default=0.0, metadata=_doc(
-        "target speed above which upright_scale grows in proportion to the target, so that "
-        "a turn at a given yaw rate, whose lean grows with the speed, costs the same at every "
-        "speed (m/s; 0: off)"))
-    target_distribution: str = dataclasses.field(default="uniform", metadata=_doc(
-        'distribution of the target over speed_range: "uniform" or "log-uniform"', None,
-        "str"))
-    target_power: float = dataclasses.field(default=1.0, metadata=_doc(
-        "the target's position in speed_range (0 at the low end, 1 at the high end, on the "
-        "log scale if log-uniform) is U ** target_power for U uniform in [0, 1): 1 draws "
-        "as target_distribution says, 2 gives the low end more episodes (a fifth of the "
-        "range, the lowest, gets 45 % instead of 20 %)"))
-    param_spread: float = dataclasses.field(default=0.0, metadata=_doc(
-        "ride a new bicycle each episode: `BicycleParameters.sample(rng, param_spread, "
-        "params)` from the episode's seed (0: always `params`)"))
-    observe_params: bool = dataclasses.field(default=False, metadata=_doc(
-        "append the episode bicycle's summary (`PARAM_OBS_NAMES`) to the observation",
-        None, "bool"))
-    heading_command: Any = dataclasses.field(default=None, metadata=_doc(
-        'commanded heading: None (none, the -v0 tasks), "hold" (the heading at reset, or '
-        'the `target_heading` reset option) or "random" (a new command every '
-        "`heading_interval` s)", None, "str or None"))
-    heading_interval: float = dataclasses.field(default=3.0, metadata=_doc(
-        'seconds between the commands of heading_command="random"'))
-    heading_range: float = dataclasses.field(default=math.radians(45.0), metadata=_doc(
-        'largest change of a heading_command="random" command, in [0, pi] (rad)',
-        "45 deg"))
-    heading_cost_weight: float = dataclasses.field(default=0.0, metadata=_doc(
-        "weight of the heading term of the reward (needs a heading_command)"))
-    heading_scale: float = dataclasses.field(default=math.radians(5.0), metadata=_doc(
-        "width of the narrow well of the heading term (the wide one is 6 times it) (rad)",
-        "5 deg"))
+    integrator: str = dataclasses.field(
+        default=DEFAULT_METHOD,
+        metadata=_doc(f"fixed-step method, one of {', '.join(METHODS)}", None, "str"),
+    )
+    substeps: int = dataclasses.field(
+        default=DEFAULT_SUBSTEPS, metadata=_doc("integrator steps per control period", None, "int")
+    )
+    obs_noise: Any = dataclasses.field(
+        default=0.0,
+        metadata=_doc(
+            "observation noise standard deviation(s)",
+            None,
+            "float or 8 floats (9 with a heading_command)",
+        ),
+    )
+    time_limit: float = dataclasses.field(
+        default=10.0, metadata=_doc("simulated seconds before truncation")
+    )
+    speed_reward_weight: float = dataclasses.field(
+        default=0.5, metadata=_doc("weight of the speed term of the reward")
+    )
+    speed_tolerance: float = dataclasses.field(
+        default=0.1,
+        metadata=_doc(
+            "relative speed error at which the speed term has lost 1 - 1/e of its weight"
+        ),
+    )
+    roll_cost_weight: float = dataclasses.field(
+        default=0.25, metadata=_doc("weight of (roll / max_roll)^2 in the reward")
+    )
+    ctrl_cost_weight: float = dataclasses.field(
+        default=0.025, metadata=_doc("weight of |action|^2 in the reward")
+    )
+    upright_cost_weight: float = dataclasses.field(
+        default=0.0,
+        metadata=_doc("weight of 1 - exp(-(roll / upright_scale)^2) in the reward (0: off)"),
+    )
+    upright_scale: float = dataclasses.field(
+        default=math.radians(5.0),
+        metadata=_doc(
+            "roll at which the upright term has reached 1 - 1/e of its weight (rad)", "5 deg"
+        ),
+    )
+    upright_speed: float = dataclasses.field(
+        default=0.0,
+        metadata=_doc(
+            "target speed above which upright_scale grows in proportion to the target, so that "
+            "a turn at a given yaw rate, whose lean grows with the speed, costs the same at every "
+            "speed (m/s; 0: off)"
+        ),
+    )
+    target_distribution: str = dataclasses.field(
+        default="uniform",
+        metadata=_doc(
+            'distribution of the target over speed_range: "uniform" or "log-uniform"', None, "str"
+        ),
+    )
+    target_power: float = dataclasses.field(
+        default=1.0,
+        metadata=_doc(
+            "the target's position in speed_range (0 at the low end, 1 at the high end, on the "
+            "log scale if log-uniform) is U ** target_power for U uniform in [0, 1): 1 draws "
+            "as target_distribution says, 2 gives the low end more episodes (a fifth of the "
+            "range, the lowest, gets 45 % instead of 20 %)"
+        ),
+    )
+    param_spread: float = dataclasses.field(
+        default=0.0,
+        metadata=_doc(
+            "ride a new bicycle each episode: `BicycleParameters.sample(rng, param_spread, "
+            "params)` from the episode's seed (0: always `params`)"
+        ),
+    )
+    observe_params: bool = dataclasses.field(
+        default=False,
+        metadata=_doc(
+            "append the episode bicycle's summary (`PARAM_OBS_NAMES`) to the observation",
+            None,
+            "bool",
+        ),
+    )
+    heading_command: Any = dataclasses.field(
+        default=None,
+        metadata=_doc(
+            'commanded heading: None (none, the -v0 tasks), "hold" (the heading at reset, or '
+            'the `target_heading` reset option) or "random" (a new command every '
+            "`heading_interval` s)",
+            None,
+            "str or None",
+        ),
+    )
+    heading_interval: float = dataclasses.field(
+        default=3.0, metadata=_doc('seconds between the commands of heading_command="random"')
+    )
+    heading_range: float = dataclasses.field(
+        default=math.radians(45.0),
+        metadata=_doc(
+            'largest change of a heading_command="random" command, in [0, pi] (rad)', "45 deg"
+        ),
+    )
+    heading_cost_weight: float = dataclasses.field(
+        default=0.0,
+        metadata=_doc("weight of the heading term of the reward (needs a heading_command)"),
+    )
+    heading_scale: float = dataclasses.field(
+        default=math.radians(5.0),
+        metadata=_doc(
+            "width of the narrow well of the heading term (the wide one is 6 times it) (rad)",
+            "5 deg",
+        ),
+    )
 
     # Derived in __post_init__ (not keywords: keyword_table skips them).
     bike: CPABicycle = _derived()
@@ -336,22 +294,26 @@ class TaskConfig:
         self._check_randomisation()
         self._set_heading()
         self._set("n_base_obs", N_BALANCE_OBS + (1 if self.heading_task else 0))
-        self._set("n_obs", self.n_base_obs
-                  + (len(PARAM_OBS_NAMES) if self.observe_params else 0))
-        self._set("option_keys", RESET_OPTION_KEYS
-                  + (HEADING_OPTION_KEYS if self.heading_task else ()))
+        self._set("n_obs", self.n_base_obs + (len(PARAM_OBS_NAMES) if self.observe_params else 0))
+        self._set(
+            "option_keys", RESET_OPTION_KEYS + (HEADING_OPTION_KEYS if self.heading_task else ())
+        )
         self._set("info_keys", INFO_KEYS + (HEADING_INFO_KEYS if self.heading_task else ()))
         self._set_observation_bounds()
         self._set_noise()
-        self._set("nominal", EpisodeBicycle.of(self.params, self.p, self.speeds.weave,
-                                               self.speeds.steer_limit, self.target_speeds))
+        self._set(
+            "nominal",
+            EpisodeBicycle.of(
+                self.params, self.p, self.speeds.weave, self.speeds.steer_limit, self.target_speeds
+            ),
+        )
         c = np.zeros((), dtype=TASK_DTYPE)
         for name in TASK_DTYPE.names:
             c[name] = getattr(self, name)
         self._set("constants", c)
 
     def _set(self, name, value):
-        object.__setattr__(self, name, value)       # frozen dataclass: only while building
+        object.__setattr__(self, name, value)  # frozen dataclass: only while building
 
     def _set_bicycle(self):
         params = as_parameters(self.params)
@@ -367,15 +329,20 @@ class TaskConfig:
         self._set("target_speeds", self._resolve_speed_range(speeds))
 
     def _check_limits(self):
-        for name, hi in (("init_roll", math.radians(30.0)), ("init_steer", math.radians(30.0)),
-                         ("init_roll_rate", ROLL_RATE_BOUND),
-                         ("init_steer_rate", STEER_RATE_BOUND)):
+        for name, hi in (
+            ("init_roll", math.radians(30.0)),
+            ("init_steer", math.radians(30.0)),
+            ("init_roll_rate", ROLL_RATE_BOUND),
+            ("init_steer_rate", STEER_RATE_BOUND),
+        ):
             self._set(name, real(name, getattr(self, name), 0.0, hi))
-        self._set("max_steer_torque", real("max_steer_torque", self.max_steer_torque, 0.0,
-                                           lo_open=True))
+        self._set(
+            "max_steer_torque", real("max_steer_torque", self.max_steer_torque, 0.0, lo_open=True)
+        )
         self._set("max_wheel_torque", real("max_wheel_torque", self.max_wheel_torque, 0.0))
-        self._set("max_roll", real("max_roll", self.max_roll, 0.0, math.radians(80.0),
-                                   lo_open=True))
+        self._set(
+            "max_roll", real("max_roll", self.max_roll, 0.0, math.radians(80.0), lo_open=True)
+        )
         self._set("min_margin", real("min_margin", self.min_margin, SINGULAR_EPS, 0.9))
 
     def _check_integration(self):
@@ -387,8 +354,10 @@ class TaskConfig:
             raise ValueError(f"substeps must lie in [1, 1000], got {sub}")
         self._set("substeps", int(sub))
         if self.dt / self.substeps > 0.02:
-            raise ValueError(f"substeps: dt / substeps = {self.dt / self.substeps:.3g} s is "
-                             "too coarse for the integrator on this model (needs <= 0.02 s)")
+            raise ValueError(
+                f"substeps: dt / substeps = {self.dt / self.substeps:.3g} s is "
+                "too coarse for the integrator on this model (needs <= 0.02 s)"
+            )
         try:
             self._set("tableau", tableau(self.integrator))
         except (TypeError, ValueError) as e:
@@ -399,53 +368,64 @@ class TaskConfig:
             raise ValueError(f"max_roll ({self.max_roll}) must exceed init_roll ({self.init_roll})")
 
     def _check_reward(self):
-        for name in ("speed_reward_weight", "roll_cost_weight", "ctrl_cost_weight",
-                     "upright_cost_weight"):
+        for name in (
+            "speed_reward_weight",
+            "roll_cost_weight",
+            "ctrl_cost_weight",
+            "upright_cost_weight",
+        ):
             self._set(name, real(name, getattr(self, name), 0.0))
         for name in ("speed_tolerance", "upright_scale"):
             self._set(name, real(name, getattr(self, name), 0.0, lo_open=True))
         self._set("upright_speed", real("upright_speed", self.upright_speed, 0.0))
         if not isinstance(self.target_distribution, str):
-            raise TypeError(f"target_distribution must be a string, got "
-                            f"{type(self.target_distribution).__name__}")
+            raise TypeError(
+                f"target_distribution must be a string, got "
+                f"{type(self.target_distribution).__name__}"
+            )
         if self.target_distribution not in TARGET_DISTRIBUTIONS:
-            raise ValueError(f"target_distribution must be one of {TARGET_DISTRIBUTIONS}, "
-                             f"got {self.target_distribution!r}")
+            raise ValueError(
+                f"target_distribution must be one of {TARGET_DISTRIBUTIONS}, "
+                f"got {self.target_distribution!r}"
+            )
         self._set("target_power", real("target_power", self.target_power, 0.0, lo_open=True))
 
     def _check_randomisation(self):
         spread = self.param_spread
         if not checks.is_real(spread):
-            raise TypeError(f"param_spread must be a real number, got "
-                            f"{type(spread).__name__}")
+            raise TypeError(f"param_spread must be a real number, got {type(spread).__name__}")
         if not 0.0 <= float(spread) < 1.0:
             raise ValueError(f"param_spread must lie in [0, 1), got {spread}")
         self._set("param_spread", float(spread))
         self._set("randomised", self.param_spread > 0.0)
         if not isinstance(self.observe_params, (bool, np.bool_)):
-            raise TypeError(f"observe_params must be True or False, got "
-                            f"{self.observe_params!r}")
+            raise TypeError(f"observe_params must be True or False, got {self.observe_params!r}")
         self._set("observe_params", bool(self.observe_params))
 
     def _set_heading(self):
         hc = self.heading_command
         if hc is not None and not isinstance(hc, str):
-            raise TypeError(f"heading_command must be None or one of {HEADING_COMMANDS}, got "
-                            f"{type(hc).__name__}")
+            raise TypeError(
+                f"heading_command must be None or one of {HEADING_COMMANDS}, got "
+                f"{type(hc).__name__}"
+            )
         if hc is not None and hc not in HEADING_COMMANDS:
-            raise ValueError(f"heading_command must be None or one of {HEADING_COMMANDS}, got "
-                             f"{hc!r}")
+            raise ValueError(
+                f"heading_command must be None or one of {HEADING_COMMANDS}, got {hc!r}"
+            )
         self._set("heading_task", hc is not None)
-        self._set("heading_interval", real("heading_interval", self.heading_interval, 0.0,
-                                       lo_open=True))
+        self._set(
+            "heading_interval", real("heading_interval", self.heading_interval, 0.0, lo_open=True)
+        )
         self._set("heading_range", real("heading_range", self.heading_range, 0.0, math.pi))
-        self._set("heading_cost_weight", real("heading_cost_weight", self.heading_cost_weight,
-                                          0.0))
+        self._set("heading_cost_weight", real("heading_cost_weight", self.heading_cost_weight, 0.0))
         self._set("heading_scale", real("heading_scale", self.heading_scale, 0.0, lo_open=True))
         if self.heading_cost_weight > 0 and not self.heading_task:
-            raise ValueError(f"heading_cost_weight = {self.heading_cost_weight} needs a "
-                             f"commanded heading: set heading_command to one of "
-                             f"{HEADING_COMMANDS}")
+            raise ValueError(
+                f"heading_cost_weight = {self.heading_cost_weight} needs a "
+                f"commanded heading: set heading_command to one of "
+                f"{HEADING_COMMANDS}"
+            )
         # Commands change at control steps m, 2m, ... (m >= 1): whole control periods.
         m = max(1, int(round(self.heading_interval / self.dt)))
         self._set("heading_steps", m)
@@ -457,23 +437,31 @@ class TaskConfig:
             sr = "default"
         if isinstance(sr, str):
             if sr not in SPEED_RANGES:
-                raise ValueError(f"speed_range must be a pair (low, high) in m/s or one of "
-                                 f"{sorted(SPEED_RANGES)}, got {sr!r}")
+                raise ValueError(
+                    f"speed_range must be a pair (low, high) in m/s or one of "
+                    f"{sorted(SPEED_RANGES)}, got {sr!r}"
+                )
             if not math.isfinite(speeds.weave):
-                raise ValueError(f"speed_range: these parameters have no self-stable speed, "
-                                 f"so {sr!r} (relative to the weave speed) is undefined; pass "
-                                 "(low, high) in m/s")
+                raise ValueError(
+                    f"speed_range: these parameters have no self-stable speed, "
+                    f"so {sr!r} (relative to the weave speed) is undefined; pass "
+                    "(low, high) in m/s"
+                )
             lo, hi = SPEED_RANGES[sr](speeds)
             if not (math.isfinite(lo) and 0 < lo <= hi):
-                raise ValueError(f"speed_range {sr!r} is empty for these parameters (weave "
-                                 f"speed {speeds.weave:.4g} m/s, steer-only limit "
-                                 f"{speeds.steer_limit:.4g} m/s); pass (low, high) in m/s")
+                raise ValueError(
+                    f"speed_range {sr!r} is empty for these parameters (weave "
+                    f"speed {speeds.weave:.4g} m/s, steer-only limit "
+                    f"{speeds.steer_limit:.4g} m/s); pass (low, high) in m/s"
+                )
             return float(lo), float(hi)
         try:
             lo, hi = sr
         except (TypeError, ValueError):
-            raise TypeError(f"speed_range must be a pair (low, high) in m/s or one of "
-                            f"{sorted(SPEED_RANGES)}, got {sr!r}") from None
+            raise TypeError(
+                f"speed_range must be a pair (low, high) in m/s or one of "
+                f"{sorted(SPEED_RANGES)}, got {sr!r}"
+            ) from None
         lo = real("speed_range[0]", lo, 0.0, lo_open=True)
         hi = real("speed_range[1]", hi, 0.0, lo_open=True)
         if hi < lo:
@@ -485,8 +473,16 @@ class TaskConfig:
         vmax = 2.0 * max(hi, self.weave_speed if math.isfinite(self.weave_speed) else 0.0)
         if self.randomised:
             vmax *= SPREAD_SPEED_HEADROOM
-        high = [ROLL_BOUND, STEER_BOUND, ROLL_RATE_BOUND, STEER_RATE_BOUND, vmax, vmax, vmax,
-                YAW_RATE_BOUND] + ([math.pi] if self.heading_task else [])
+        high = [
+            ROLL_BOUND,
+            STEER_BOUND,
+            ROLL_RATE_BOUND,
+            STEER_RATE_BOUND,
+            vmax,
+            vmax,
+            vmax,
+            YAW_RATE_BOUND,
+        ] + ([math.pi] if self.heading_task else [])
         low = [-h for h in high]
         low[OBS_NAMES.index("target_speed")] = 0.0
         if self.observe_params:
@@ -506,22 +502,27 @@ class TaskConfig:
     def _set_noise(self):
         v, n = self.obs_noise, self.n_base_obs
         try:
-            noise = np.asarray(v, dtype=np.float64) if not isinstance(v, bool) \
-                else np.array(np.nan)
+            noise = np.asarray(v, dtype=np.float64) if not isinstance(v, bool) else np.array(np.nan)
         except (TypeError, ValueError):
-            raise TypeError(f"obs_noise must be a non-negative finite scalar or a sequence of "
-                            f"{n} standard deviations, got {v!r}") from None
+            raise TypeError(
+                f"obs_noise must be a non-negative finite scalar or a sequence of "
+                f"{n} standard deviations, got {v!r}"
+            ) from None
         if noise.ndim == 0:
             noise = np.full(n, float(noise))
         if noise.shape != (n,) or not np.all(np.isfinite(noise)) or np.any(noise < 0):
-            raise ValueError(f"obs_noise must be a non-negative finite scalar or a sequence of "
-                             f"{n} standard deviations (order {OBS_NAMES[:n]}), got {v!r}")
+            raise ValueError(
+                f"obs_noise must be a non-negative finite scalar or a sequence of "
+                f"{n} standard deviations (order {OBS_NAMES[:n]}), got {v!r}"
+            )
         self._set("obs_noise", noise)
         self._set("has_noise", bool(np.any(noise > 0)))
         if self.has_noise and self.max_steps > MAX_NOISE_STEPS:
-            raise ValueError(f"time_limit: with obs_noise the whole episode's noise is drawn at "
-                             f"reset, so time_limit / dt = {self.max_steps} steps must be <= "
-                             f"{MAX_NOISE_STEPS}")
+            raise ValueError(
+                f"time_limit: with obs_noise the whole episode's noise is drawn at "
+                f"reset, so time_limit / dt = {self.max_steps} steps must be <= "
+                f"{MAX_NOISE_STEPS}"
+            )
 
     # ------------------------------------------------------------------ reporting
     @property
@@ -544,8 +545,10 @@ class TaskConfig:
     def keyword_table(cls) -> str:
         """The markdown table of keywords for the environment docstring, from the fields."""
         rows = keyword_rows(cls)
-        rows.append("| `render_mode` | str or None | None | \"human\" or \"rgb_array\" "
-                    "(single environment only) |")
+        rows.append(
+            '| `render_mode` | str or None | None | "human" or "rgb_array" '
+            "(single environment only) |"
+        )
         return "\n".join(rows)
 
     # ------------------------------------------------------------------ spaces
@@ -565,22 +568,26 @@ class TaskConfig:
             return {}
         if not isinstance(options, dict):
             raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
-        unknown = sorted(set(options) - set(self.option_keys), key=repr)   # keys of any type
+        unknown = sorted(set(options) - set(self.option_keys), key=repr)  # keys of any type
         if unknown:
             why = ""
             if not self.heading_task and "target_heading" in unknown:
-                why = (" (target_heading needs a task with a commanded heading: the -v1 "
-                       "tasks, or heading_command='hold' or 'random')")
-            raise ValueError(f"unknown reset option(s) {unknown}; known: "
-                             f"{self.option_keys}{why}")
-        lim = {"alpha": (-self.max_roll, self.max_roll), "psi": (-STEER_BOUND, STEER_BOUND),
-               "alpha_dot": (-ROLL_RATE_BOUND, ROLL_RATE_BOUND),
-               "psi_dot": (-STEER_RATE_BOUND, STEER_RATE_BOUND),
-               "chi_dot": (0.0, self.speed_bound / self.rim),
-               "target_speed": (0.0, self.speed_bound)}
+                why = (
+                    " (target_heading needs a task with a commanded heading: the -v1 "
+                    "tasks, or heading_command='hold' or 'random')"
+                )
+            raise ValueError(f"unknown reset option(s) {unknown}; known: {self.option_keys}{why}")
+        lim = {
+            "alpha": (-self.max_roll, self.max_roll),
+            "psi": (-STEER_BOUND, STEER_BOUND),
+            "alpha_dot": (-ROLL_RATE_BOUND, ROLL_RATE_BOUND),
+            "psi_dot": (-STEER_RATE_BOUND, STEER_RATE_BOUND),
+            "chi_dot": (0.0, self.speed_bound / self.rim),
+            "target_speed": (0.0, self.speed_bound),
+        }
         out = {}
         for k, v in options.items():
-            if k == "target_heading":     # absolute, in the frame of info["heading"]
+            if k == "target_heading":  # absolute, in the frame of info["heading"]
                 out[k] = real(f"options[{k!r}]", v)
                 continue
             lo, hi = lim[k]
@@ -591,7 +598,7 @@ class TaskConfig:
         """The ``PARAM_OBS_NAMES`` values of ``bike`` as observed: clipped into the bounds
         (an infinite weave speed, never self-stable, shows as the upper bound; an undefined
         steer-only limit as 0)."""
-        lo, hi = self.obs_low64[self.n_base_obs:], self.obs_high64[self.n_base_obs:]
+        lo, hi = self.obs_low64[self.n_base_obs :], self.obs_high64[self.n_base_obs :]
         s = np.where(np.isnan(bike.summary), 0.0, bike.summary)
         return np.clip(s, lo, hi)
 
@@ -616,7 +623,7 @@ class TaskConfig:
         for _ in range(BICYCLE_ATTEMPTS):
             params = BicycleParameters.sample(rng, self.param_spread, base=self.params)
             p = params.numeric_vector(self.steer_axis)
-            w, c, lim = speeds_of(p, 1.0, need_limit)        # rad/s
+            w, c, lim = speeds_of(p, 1.0, need_limit)  # rad/s
             if not math.isfinite(w):
                 continue
             rim = params.R + params.r
@@ -631,9 +638,11 @@ class TaskConfig:
             if 2.0 * max(hi, weave if math.isfinite(weave) else 0.0) > self.speed_bound:
                 continue
             return EpisodeBicycle.of(params, p, weave, limit, (lo, hi))
-        raise RuntimeError(f"param_spread={self.param_spread}: no bicycle the task is defined "
-                           f"for in {BICYCLE_ATTEMPTS} draws (self-stable, with a non-empty "
-                           f"speed range {self.speed_range!r} inside the observation bounds)")
+        raise RuntimeError(
+            f"param_spread={self.param_spread}: no bicycle the task is defined "
+            f"for in {BICYCLE_ATTEMPTS} draws (self-stable, with a non-empty "
+            f"speed range {self.speed_range!r} inside the observation bounds)"
+        )
 
     def draw_episode(self, rng: np.random.Generator, opts: dict):
         """Bicycle (``EpisodeBicycle``), initial state (10,), target speed and the episode's
@@ -652,7 +661,8 @@ class TaskConfig:
         else:
             target = math.exp(math.log(lo) + (math.log(hi) - math.log(lo)) * u)
         pert = rng.uniform(-1.0, 1.0, size=4) * np.array(
-            [self.init_roll, self.init_steer, self.init_roll_rate, self.init_steer_rate])
+            [self.init_roll, self.init_steer, self.init_roll_rate, self.init_steer_rate]
+        )
         noise = None
         if self.has_noise:
             noise = rng.standard_normal((self.max_steps + 1, self.n_base_obs)) * self.obs_noise
@@ -665,10 +675,11 @@ class TaskConfig:
                 state[i] = opts[k]
         m = constraint_margin_of(state, bike.p)
         if m < self.min_margin:
-            raise ValueError(f"options: initial roll/steer give constraint margin {m:.3g} below "
-                             f"min_margin = {self.min_margin}")
+            raise ValueError(
+                f"options: initial roll/steer give constraint margin {m:.3g} below "
+                f"min_margin = {self.min_margin}"
+            )
         return bike, state, target, noise
-
 
     def draw_headings(self, rng: np.random.Generator, opts: dict):
         """The commanded heading at reset (the ``target_heading`` option, else the heading at

@@ -42,15 +42,25 @@ class CPABicycleVectorEnv(VectorEnv):
     ``_reason``) for sub-environments whose episode ended on this step.
     """
 
-    metadata = {"render_modes": [], "render_fps": CPABicycleEnv.metadata["render_fps"],
-                "autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata = {
+        "render_modes": [],
+        "render_fps": CPABicycleEnv.metadata["render_fps"],
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
+    }
 
-    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None,
-                 render_mode: str | None = None, num_threads: int | None = None,
-                 **task_kwargs):
+    def __init__(
+        self,
+        num_envs: int = 1,
+        max_episode_steps: int | None = None,
+        render_mode: str | None = None,
+        num_threads: int | None = None,
+        **task_kwargs,
+    ):
         if render_mode is not None:
-            raise ValueError(f"render_mode: CPABicycleVectorEnv does not render, got "
-                             f"{render_mode!r}; render a single CPABicycleEnv instead")
+            raise ValueError(
+                f"render_mode: CPABicycleVectorEnv does not render, got "
+                f"{render_mode!r}; render a single CPABicycleEnv instead"
+            )
         cfg = self._configure(task_kwargs)
         self._core = self._make_core(cfg, num_envs, max_episode_steps, num_threads)
         self.num_envs = self._core.n
@@ -89,10 +99,11 @@ class CPABicycleVectorEnv(VectorEnv):
         """Advance every sub-environment one control period (next-step autoreset)."""
         core = self._core
         reward, terminated, truncated = core.step(actions)
-        reasons = core.reasons(terminated, truncated) if (terminated.any() or
-                                                          truncated.any()) else None
+        reasons = (
+            core.reasons(terminated, truncated) if (terminated.any() or truncated.any()) else None
+        )
         done_before = np.flatnonzero(self._prev_done)
-        for i in done_before:           # rare: next-step autoreset
+        for i in done_before:  # rare: next-step autoreset
             core.reset_env(int(i))
         if done_before.size:
             reward[done_before] = 0.0
@@ -101,8 +112,13 @@ class CPABicycleVectorEnv(VectorEnv):
             if reasons is not None:
                 reasons[done_before] = ""
         self._prev_done = terminated | truncated
-        return (core.obs.copy(), reward, terminated, truncated,
-                self._infos(reasons, self._prev_done))
+        return (
+            core.obs.copy(),
+            reward,
+            terminated,
+            truncated,
+            self._infos(reasons, self._prev_done),
+        )
 
     def _infos(self, reasons, ended) -> dict:
         info = self._core.info()

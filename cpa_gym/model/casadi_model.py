@@ -42,8 +42,7 @@ from .bicycle import (
     solve_symmetric3,
 )
 
-__all__ = ["accelerations", "state_derivative", "margin_terms", "derivative_function",
-           "N_TORQUES"]
+__all__ = ["accelerations", "state_derivative", "margin_terms", "derivative_function", "N_TORQUES"]
 
 #: Torque inputs of ``derivative_function``: (Ts, Tr).
 N_TORQUES = 2
@@ -88,4 +87,3 @@ def derivative_function(name: str = "cpa_state_derivative", symbol: str = "SX"):
     p = S.sym("p", len(_k.PARAMETERS))
     xdot = casadi.vertcat(*state_derivative(x, T[0], T[1], p, casadi))
     return casadi.Function(name, [x, T, p], [xdot], ["x", "T", "p"], ["xdot"])
-

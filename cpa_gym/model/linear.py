@@ -33,11 +33,23 @@ from ..params import BicycleParameters
 from .bicycle import CPABicycle
 from .speeds import columns
 
-__all__ = ["linearize", "eigenvalues", "max_real_part", "self_stable_range", "steer_system",
-           "yaw_rate_row", "heading_system",
-           "min_energy_gain", "min_balancing_torque", "steer_controllability_limit",
-           "CharacteristicSpeeds", "characteristic_speeds", "stable_range_of",
-           "steer_limit_of", "single_threaded_blas"]
+__all__ = [
+    "linearize",
+    "eigenvalues",
+    "max_real_part",
+    "self_stable_range",
+    "steer_system",
+    "yaw_rate_row",
+    "heading_system",
+    "min_energy_gain",
+    "min_balancing_torque",
+    "steer_controllability_limit",
+    "CharacteristicSpeeds",
+    "characteristic_speeds",
+    "stable_range_of",
+    "steer_limit_of",
+    "single_threaded_blas",
+]
 
 
 def linearize(bike: CPABicycle, chi_dot: float) -> tuple[np.ndarray, np.ndarray]:
@@ -67,8 +79,9 @@ def max_real_part(bike: CPABicycle, chi_dot: float) -> float:
     return float(np.max(eigenvalues(bike, chi_dot).real))
 
 
-def self_stable_range(bike: CPABicycle, chi_max: float = 300.0, n_grid: int = 600,
-                      xtol: float = 1e-9) -> tuple[float, float]:
+def self_stable_range(
+    bike: CPABicycle, chi_max: float = 300.0, n_grid: int = 600, xtol: float = 1e-9
+) -> tuple[float, float]:
     """(weave, capsize) rear-wheel rates in rad/s bounding the speeds at which upright running
     is asymptotically stable: all eigenvalues have negative real part for weave < chi_dot <
     capsize. The first stable interval on (0, chi_max] is returned; the bounds are roots of
@@ -114,7 +127,7 @@ def yaw_rate_row(bike: CPABicycle, chi_dot: float) -> np.ndarray:
     from . import _kernel
 
     chi = complex(float(chi_dot))
-    dep = _kernel.dependent.py_func          # plain arithmetic: complex inputs pass through
+    dep = _kernel.dependent.py_func  # plain arithmetic: complex inputs pass through
     row = np.zeros(4)
     for k in range(4):
         z = [0j, 0j, 0j, 0j]
@@ -170,8 +183,9 @@ def _peak_response(A, b, K, x0, t_end=None, n=2000):
     return float(np.max(np.abs(xs @ K[0]))), float(np.max(np.abs(xs[:, 1])))
 
 
-def min_balancing_torque(bike: CPABicycle, chi_dot: float, roll0: float = math.radians(5.0),
-                         return_steer: bool = False):
+def min_balancing_torque(
+    bike: CPABicycle, chi_dot: float, roll0: float = math.radians(5.0), return_steer: bool = False
+):
     """Peak |T_s| (N m) of the minimum-energy stabilising controller recovering a roll
     perturbation ``roll0`` (rad) in the linear model at ``chi_dot`` (0 when self-stable;
     inf where an unstable mode is uncontrollable). With ``return_steer`` also the peak
@@ -185,9 +199,14 @@ def min_balancing_torque(bike: CPABicycle, chi_dot: float, roll0: float = math.r
     return (pu, pp) if return_steer else pu
 
 
-def steer_controllability_limit(bike: CPABicycle, torque_bound: float = 1.0,
-                                roll0: float = math.radians(5.0), chi_max: float = 300.0,
-                                n_grid: int = 100, xtol: float = 1e-6) -> float:
+def steer_controllability_limit(
+    bike: CPABicycle,
+    torque_bound: float = 1.0,
+    roll0: float = math.radians(5.0),
+    chi_max: float = 300.0,
+    n_grid: int = 100,
+    xtol: float = 1e-6,
+) -> float:
     """Lowest rear-wheel rate chi_c (rad/s) such that for every chi_dot in [chi_c, chi_max]
     the minimum-energy stabilising steer torque recovering a ``roll0`` lean peaks at no more
     than ``torque_bound`` N m (see the module docstring for why this and not a rank test).
@@ -203,15 +222,15 @@ def steer_controllability_limit(bike: CPABicycle, torque_bound: float = 1.0,
         return 0.0
     j = bad[-1]
     if j == grid.size - 1:
-        raise ValueError(f"the minimum balancing torque exceeds {torque_bound} N m at "
-                         f"chi_dot = {chi_max} rad/s")
+        raise ValueError(
+            f"the minimum balancing torque exceeds {torque_bound} N m at chi_dot = {chi_max} rad/s"
+        )
 
     def fn(c):
         v = min_balancing_torque(bike, c, roll0) - torque_bound
         return v if math.isfinite(v) else 1e300
+
     return float(brentq(fn, grid[j], grid[j + 1], xtol=xtol))
-
-
 
 
 @dataclasses.dataclass(frozen=True)
@@ -251,8 +270,9 @@ def stable_range_of(params: BicycleParameters, steer_axis: str = "consistent"):
 
 
 @functools.lru_cache(maxsize=256)
-def steer_limit_of(params: BicycleParameters, steer_axis: str = "consistent",
-                   torque_bound: float = 1.0) -> float:
+def steer_limit_of(
+    params: BicycleParameters, steer_axis: str = "consistent", torque_bound: float = 1.0
+) -> float:
     """``steer_controllability_limit`` (rad/s) of a parameter set, cached; inf if the bound
     is exceeded even at the top of the search range."""
     try:
@@ -266,18 +286,20 @@ def _characteristic(params: BicycleParameters, steer_axis: str, torque_bound: fl
     weave, capsize = stable_range_of(params, steer_axis)
     limit = steer_limit_of(params, steer_axis, torque_bound)
     rim = params.R + params.r
-    return CharacteristicSpeeds(rim * weave, rim * capsize, rim * limit, weave, capsize,
-                                limit, torque_bound)
+    return CharacteristicSpeeds(
+        rim * weave, rim * capsize, rim * limit, weave, capsize, limit, torque_bound
+    )
 
 
-def characteristic_speeds(params: BicycleParameters | None = None,
-                          steer_axis: str = "consistent",
-                          torque_bound: float = 1.0) -> CharacteristicSpeeds:
+def characteristic_speeds(
+    params: BicycleParameters | None = None,
+    steer_axis: str = "consistent",
+    torque_bound: float = 1.0,
+) -> CharacteristicSpeeds:
     """Weave, capsize and steer-only-limit speeds of a bicycle, cached per parameter set.
     Speeds convert with the upright rolling radius: v = (R + r) chi_dot."""
     if params is None:
         params = BicycleParameters.thesis()
     if not isinstance(params, BicycleParameters):
-        raise TypeError(f"params must be a BicycleParameters or None, got "
-                        f"{type(params).__name__}")
+        raise TypeError(f"params must be a BicycleParameters or None, got {type(params).__name__}")
     return _characteristic(params, steer_axis, float(torque_bound))

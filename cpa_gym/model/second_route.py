@@ -50,15 +50,44 @@ import numpy as np
 import sympy as sp
 from sympy.physics import mechanics as me
 
-__all__ = ["second_route_udot", "second_route_theta_dot", "second_route_speeds",
-           "second_route_energy"]
+__all__ = [
+    "second_route_udot",
+    "second_route_theta_dot",
+    "second_route_speeds",
+    "second_route_energy",
+]
 
 _PARAM_NAMES = (
-    "g", "w", "lam", "R", "r",
-    "m1", "I1x", "I1y",
-    "m2", "phi", "l2", "I2xx", "I2yy", "I2zz", "I2xy", "I2xz", "I2yz",
-    "m3", "ws", "l3", "h3", "I3xx", "I3yy", "I3zz", "I3xy", "I3xz", "I3yz",
-    "m4", "I4", "nu",
+    "g",
+    "w",
+    "lam",
+    "R",
+    "r",
+    "m1",
+    "I1x",
+    "I1y",
+    "m2",
+    "phi",
+    "l2",
+    "I2xx",
+    "I2yy",
+    "I2zz",
+    "I2xy",
+    "I2xz",
+    "I2yz",
+    "m3",
+    "ws",
+    "l3",
+    "h3",
+    "I3xx",
+    "I3yy",
+    "I3zz",
+    "I3xy",
+    "I3xz",
+    "I3yz",
+    "m4",
+    "I4",
+    "nu",
 )
 
 
@@ -66,7 +95,7 @@ def _coordinates():
     """The parameter, torque, coordinate and speed symbols and the kinematic equations."""
     t = me.dynamicsymbols._t
     ps = sp.symbols(_PARAM_NAMES, real=True)
-    P_ = dict(zip(_PARAM_NAMES, ps))
+    P_ = dict(zip(_PARAM_NAMES, ps, strict=False))
     Ts, Tr = sp.symbols("T_s T_r", real=True)
     x, y, theta, beta, alpha, psi, chi = me.dynamicsymbols("x y theta beta alpha psi chi")
     ua, up, uc, ux, uy, ut, ub = me.dynamicsymbols("u_alpha u_psi u_chi u_x u_y u_theta u_beta")
@@ -74,10 +103,17 @@ def _coordinates():
     # speed paired with each coordinate (same order as q)
     u_of_q = [ux, uy, ut, ub, ua, up, uc]
     return SimpleNamespace(
-        ps=ps, P=P_, Ts=Ts, Tr=Tr, q=q, u=dict(zip("xytbapc", u_of_q)),
-        u_ind=[ua, up, uc], u_dep=[ux, uy, ut, ub],
-        kdes=[qi.diff(t) - ui for qi, ui in zip(q, u_of_q)],
-        qd_map={qi.diff(t): ui for qi, ui in zip(q, u_of_q)})
+        ps=ps,
+        P=P_,
+        Ts=Ts,
+        Tr=Tr,
+        q=q,
+        u=dict(zip("xytbapc", u_of_q, strict=False)),
+        u_ind=[ua, up, uc],
+        u_dep=[ux, uy, ut, ub],
+        kdes=[qi.diff(t) - ui for qi, ui in zip(q, u_of_q, strict=False)],
+        qd_map={qi.diff(t): ui for qi, ui in zip(q, u_of_q, strict=False)},
+    )
 
 
 def _frames(c):
@@ -85,7 +121,7 @@ def _frames(c):
     x, y, theta, beta, alpha, psi, chi = c.q
     u, lam, phi = c.u, c.P["lam"], c.P["phi"]
     N = me.ReferenceFrame("N")
-    Hd = me.ReferenceFrame("Hd")          # heading frame (intermediate of A)
+    Hd = me.ReferenceFrame("Hd")  # heading frame (intermediate of A)
     Hd.orient_axis(N, N.z, theta)
     A = me.ReferenceFrame("A")
     A.orient_axis(Hd, Hd.x, -alpha)
@@ -118,13 +154,13 @@ def _points(c, f):
     x, y = c.q[0], c.q[1]
     P_, N, A = c.P, f.N, f.A
     R, r = P_["R"], P_["r"]
-    O = me.Point("O")
-    O.set_vel(N, 0)
-    Ap = O.locatenew("Ap", x * N.x + y * N.y)
+    origin = me.Point("O")
+    origin.set_vel(N, 0)
+    Ap = origin.locatenew("Ap", x * N.x + y * N.y)
     Ap.set_vel(N, c.u["x"] * N.x + c.u["y"] * N.y)
 
     def _vel_from_pos(pt):
-        v = pt.pos_from(O).dt(N)
+        v = pt.pos_from(origin).dt(N)
         v = me.msubs(v, c.qd_map)
         pt.set_vel(N, v)
         return v
@@ -144,7 +180,7 @@ def _points(c, f):
     v_front = E.vel(N) + f.F.ang_vel_in(N).cross(-r * N.z)
     vel_con = [v_rear.dot(N.x), v_rear.dot(N.y), v_front.dot(N.x), v_front.dot(N.y)]
     vel_con = [sp.expand(me.msubs(v, c.qd_map)) for v in vel_con]
-    return SimpleNamespace(O=O, B0=B0, G=G, Hc=Hc, E=E, vel_con=vel_con)
+    return SimpleNamespace(origin=origin, B0=B0, G=G, Hc=Hc, E=E, vel_con=vel_con)
 
 
 def _bodies_and_loads(c, f, pt):
@@ -156,14 +192,23 @@ def _bodies_and_loads(c, f, pt):
     I2xx, I2yy, I2zz, I2xy, I2xz, I2yz = (P_["I2" + k] for k in comps)
     I3xx, I3yy, I3zz, I3xy, I3xz, I3yz = (P_["I3" + k] for k in comps)
     I1x, I1y, I4 = P_["I1x"], P_["I1y"], P_["I4"]
-    rear_wheel = me.RigidBody("rear_wheel", pt.B0, f.Wr, m1,
-                              (me.inertia(f.Wr, I1x, I1y, I1x), pt.B0))
+    rear_wheel = me.RigidBody(
+        "rear_wheel", pt.B0, f.Wr, m1, (me.inertia(f.Wr, I1x, I1y, I1x), pt.B0)
+    )
     rear_frame = me.RigidBody(
-        "rear_frame", pt.G, f.B, m2,
-        (me.inertia(f.B, I2xx, I2yy, I2zz, ixy=I2xy, iyz=I2yz, izx=I2xz), pt.G))
+        "rear_frame",
+        pt.G,
+        f.B,
+        m2,
+        (me.inertia(f.B, I2xx, I2yy, I2zz, ixy=I2xy, iyz=I2yz, izx=I2xz), pt.G),
+    )
     front_frame = me.RigidBody(
-        "front_frame", pt.Hc, f.D, m3,
-        (me.inertia(f.D, I3xx, I3yy, I3zz, ixy=I3xy, iyz=I3yz, izx=I3xz), pt.Hc))
+        "front_frame",
+        pt.Hc,
+        f.D,
+        m3,
+        (me.inertia(f.D, I3xx, I3yy, I3zz, ixy=I3xy, iyz=I3yz, izx=I3xz), pt.Hc),
+    )
     front_wheel = me.RigidBody("front_wheel", pt.E, f.F, m4, (me.inertia(f.F, I4, I4, I4), pt.E))
     bodies = [rear_wheel, rear_frame, front_frame, front_wheel]
 
@@ -190,12 +235,18 @@ def _build():
     bodies, loads = _bodies_and_loads(c, f, pt)
     P_, N = c.P, f.N
 
-    kane = me.KanesMethod(N, q_ind=c.q, u_ind=c.u_ind, kd_eqs=c.kdes, u_dependent=c.u_dep,
-                          velocity_constraints=pt.vel_con)
+    kane = me.KanesMethod(
+        N,
+        q_ind=c.q,
+        u_ind=c.u_ind,
+        kd_eqs=c.kdes,
+        u_dependent=c.u_dep,
+        velocity_constraints=pt.vel_con,
+    )
     kane.kanes_equations(bodies, loads)
-    MM = kane.mass_matrix      # 7 x 7: 3 dynamic rows + 4 differentiated constraints
-    FF = kane.forcing          # 7 x 1
-    u_all = list(kane.u)       # u_ind + u_dep
+    MM = kane.mass_matrix  # 7 x 7: 3 dynamic rows + 4 differentiated constraints
+    FF = kane.forcing  # 7 x 1
+    u_all = list(kane.u)  # u_ind + u_dep
     if u_all != c.u_ind + c.u_dep:  # pragma: no cover - sanity
         raise RuntimeError("unexpected speed ordering in KanesMethod")
 
@@ -207,8 +258,8 @@ def _build():
     # Replace dynamicsymbols by plain symbols for lambdify.
     qs = sp.symbols("q0:7", real=True)
     us = sp.symbols("u0:7", real=True)
-    sub = dict(zip(c.q, qs))
-    sub.update(dict(zip(u_all, us)))
+    sub = dict(zip(c.q, qs, strict=False))
+    sub.update(dict(zip(u_all, us, strict=False)))
     MMs = me.msubs(MM, sub)
     FFs = me.msubs(FF, sub)
     Ks = me.msubs(K, sub)
@@ -219,9 +270,10 @@ def _build():
 
     # Total mechanical energy (kinetic + gravitational), for conservation checks.
     energy = sum(b.kinetic_energy(N) for b in bodies)
-    energy += P_["g"] * sum(m * p.pos_from(pt.O).dot(N.z)
-                            for m, p in ((P_["m1"], pt.B0), (P_["m2"], pt.G),
-                                         (P_["m3"], pt.Hc), (P_["m4"], pt.E)))
+    energy += P_["g"] * sum(
+        m * p.pos_from(pt.origin).dot(N.z)
+        for m, p in ((P_["m1"], pt.B0), (P_["m2"], pt.G), (P_["m3"], pt.Hc), (P_["m4"], pt.E))
+    )
     f_energy = sp.lambdify((qs, us, ps), me.msubs(energy, sub), modules="numpy", cse=True)
     return f_dyn, f_con, f_energy
 
@@ -229,15 +281,27 @@ def _build():
 def _param_vector(params, steer_axis):
     l3, h3 = params.front_frame_offsets(steer_axis)
     vals = {
-        "g": params.gravity, "w": params.wheelbase, "lam": params.caster,
-        "R": params.R, "r": params.r,
-        "m1": params.m_rear_wheel, "I1x": params.I_rear_wheel[0], "I1y": params.I_rear_wheel[1],
-        "m2": params.m_rear_frame, "phi": params.pitch, "l2": params.l2,
-        "m3": params.m_front_frame, "ws": params.steer_pivot(steer_axis), "l3": l3, "h3": h3,
-        "m4": params.m_front_wheel, "I4": params.I_front_wheel, "nu": params.steer_damping,
+        "g": params.gravity,
+        "w": params.wheelbase,
+        "lam": params.caster,
+        "R": params.R,
+        "r": params.r,
+        "m1": params.m_rear_wheel,
+        "I1x": params.I_rear_wheel[0],
+        "I1y": params.I_rear_wheel[1],
+        "m2": params.m_rear_frame,
+        "phi": params.pitch,
+        "l2": params.l2,
+        "m3": params.m_front_frame,
+        "ws": params.steer_pivot(steer_axis),
+        "l3": l3,
+        "h3": h3,
+        "m4": params.m_front_wheel,
+        "I4": params.I_front_wheel,
+        "nu": params.steer_damping,
     }
     for pre, tens in (("I2", params.I_rear_frame), ("I3", params.I_front_frame)):
-        for k, v in zip(("xx", "yy", "zz", "xy", "xz", "yz"), tens):
+        for k, v in zip(("xx", "yy", "zz", "xy", "xz", "yz"), tens, strict=False):
             vals[pre + k] = float(v)
     return [float(vals[n]) for n in _PARAM_NAMES]
 

@@ -43,17 +43,28 @@ from numba import njit
 
 from . import _kernel
 
-__all__ = ["upright_columns", "upright_columns_python", "columns", "canonical", "stable_range", "peak_balancing_torque", "steer_limit",
-           "speeds_of", "CHI_MAX", "STABLE_GRID", "LIMIT_GRID"]
+__all__ = [
+    "upright_columns",
+    "upright_columns_python",
+    "columns",
+    "canonical",
+    "stable_range",
+    "peak_balancing_torque",
+    "steer_limit",
+    "speeds_of",
+    "CHI_MAX",
+    "STABLE_GRID",
+    "LIMIT_GRID",
+]
 
 #: Upper end of the speed searches (rad/s) and the grids, as in ``cpa_gym.model.linear``.
 CHI_MAX = 300.0
 STABLE_GRID = 600
 LIMIT_GRID = 100
-_H = 1e-30           # complex step
-_CHI_REF = 100.0     # second linearisation speed: K2 ~ K0 / chi^2 there, no cancellation
-_T_SAMPLES = 2000    # time grid of the peak-torque search (linear._peak_response)
-_STRIDE = 4          # grid points per stride of the steer-limit scan
+_H = 1e-30  # complex step
+_CHI_REF = 100.0  # second linearisation speed: K2 ~ K0 / chi^2 there, no cancellation
+_T_SAMPLES = 2000  # time grid of the peak-torque search (linear._peak_response)
+_STRIDE = 4  # grid points per stride of the steer-limit scan
 
 
 @njit(cache=True, error_model="numpy")
@@ -81,8 +92,9 @@ def upright_columns(p, chi):
     for k in range(6):
         z = np.zeros(6, dtype=np.complex128)
         z[k] = 1j * _H
-        f = _kernel.mass_forcing(z[0], 1.0 + 0j, z[1], 1.0 + 0j, z[2], z[3], chi + 0j, z[4],
-                                 z[5], p)
+        f = _kernel.mass_forcing(
+            z[0], 1.0 + 0j, z[1], 1.0 + 0j, z[2], z[3], chi + 0j, z[4], z[5], p
+        )
         F[0, k] = f[6].imag / _H
         F[1, k] = f[7].imag / _H
         F[2, k] = f[8].imag / _H
@@ -130,7 +142,7 @@ def _cached_machine_code() -> bool:
         if upright_columns._cache.load_overload(sig, upright_columns.targetctx) is None:
             return False
         upright_columns.compile(sig)
-    except Exception:       # noqa: BLE001 (a private API: any failure means "not cached")
+    except Exception:  # noqa: BLE001 (a private API: any failure means "not cached")
         return False
     return bool(upright_columns.signatures)
 
@@ -226,11 +238,15 @@ def stable_range(K0, K2, C0, C1, xtol=1e-9):
         return inf, inf
     g0 = CHI_MAX / STABLE_GRID
     if i0 == 0:
-        weave = 0.0 if _hurwitz(K0, K2, C0, C1, 0.0) > 0 else \
-            _bisect_hurwitz(K0, K2, C0, C1, 0.0, g0, xtol)
+        weave = (
+            0.0
+            if _hurwitz(K0, K2, C0, C1, 0.0) > 0
+            else _bisect_hurwitz(K0, K2, C0, C1, 0.0, g0, xtol)
+        )
     else:
-        weave = _bisect_hurwitz(K0, K2, C0, C1, CHI_MAX * i0 / STABLE_GRID,
-                               CHI_MAX * (i0 + 1) / STABLE_GRID, xtol)
+        weave = _bisect_hurwitz(
+            K0, K2, C0, C1, CHI_MAX * i0 / STABLE_GRID, CHI_MAX * (i0 + 1) / STABLE_GRID, xtol
+        )
     for j in range(i0 + 1, STABLE_GRID):
         c = CHI_MAX * (j + 1) / STABLE_GRID
         if not _hurwitz(K0, K2, C0, C1, c) > 0:
@@ -279,7 +295,7 @@ def _solve4(M, y):
             for j in range(n):
                 M[k, j], M[piv, j] = M[piv, j], M[k, j]
             y[k], y[piv] = y[piv], y[k]
-        if M[k, k] == 0:             # singular (numba raises on a complex 0 division)
+        if M[k, k] == 0:  # singular (numba raises on a complex 0 division)
             for i in range(n):
                 y[i] = math.nan
             return y
@@ -311,7 +327,7 @@ def _norm1(M):
 def _mirrored_poles(a3, a2, a1, a0):
     """(mu, ok): the roots of s^4 + a3 s^3 + a2 s^2 + a1 s + a0 with their real parts made
     negative; ok is False if a root lies on the imaginary axis."""
-    comp = np.zeros((4, 4), dtype=np.complex128)      # companion matrix of the quartic
+    comp = np.zeros((4, 4), dtype=np.complex128)  # companion matrix of the quartic
     comp[0, 0], comp[0, 1], comp[0, 2], comp[0, 3] = -a3, -a2, -a1, -a0
     comp[1, 0] = comp[2, 1] = comp[3, 2] = 1.0
     lam = np.linalg.eigvals(comp)
@@ -327,7 +343,7 @@ def _mirrored_poles(a3, a2, a1, a0):
 def _placing_gain(mu, a3, a2, a1, a0, k00, k01, k10, k11, c00, c01, c10, c11, b):
     """(g, ok): the gain (g_q, g_qdot) that places the closed-loop poles at ``mu``; ok is
     False if an unstable mode is uncontrollable."""
-    d = np.zeros(5, dtype=np.complex128)              # prod (s - mu_i), highest power first
+    d = np.zeros(5, dtype=np.complex128)  # prod (s - mu_i), highest power first
     d[0] = 1.0
     for i in range(4):
         for j in range(4, 0, -1):
@@ -337,14 +353,18 @@ def _placing_gain(mu, a3, a2, a1, a0, k00, k01, k10, k11, c00, c01, c10, c11, b)
     w = np.empty((2, 3))
     w[0, 0], w[0, 1], w[0, 2] = k11 * b0 - k01 * b1, c11 * b0 - c01 * b1, b0
     w[1, 0], w[1, 1], w[1, 2] = -k10 * b0 + k00 * b1, -c10 * b0 + c00 * b1, b1
-    M = np.zeros((4, 4))                              # rows s^0..s^3; unknowns gq0 gq1 gd0 gd1
+    M = np.zeros((4, 4))  # rows s^0..s^3; unknowns gq0 gq1 gd0 gd1
     for i in range(2):
         for r in range(3):
-            M[r, i] += w[i, r]                        # g_q w(s)
-            M[r + 1, 2 + i] += w[i, r]                # s g_qdot w(s)
+            M[r, i] += w[i, r]  # g_q w(s)
+            M[r + 1, 2 + i] += w[i, r]  # s g_qdot w(s)
     rhs = np.empty(4)
-    rhs[0], rhs[1], rhs[2], rhs[3] = (d[4].real - a0, d[3].real - a1, d[2].real - a2,
-                                      d[1].real - a3)
+    rhs[0], rhs[1], rhs[2], rhs[3] = (
+        d[4].real - a0,
+        d[3].real - a1,
+        d[2].real - a2,
+        d[1].real - a3,
+    )
     scale = _norm1(M)
     g = _solve4(M, rhs)
     for i in range(4):
@@ -367,7 +387,7 @@ def _mode_shapes(mu, q00, q01, q10, q11, e00, e01, e10, e11):
             x, y = Q11, -Q10
         nrm = math.sqrt(abs(x) ** 2 + abs(y) ** 2)
         if nrm == 0.0:
-            nrm = math.nan           # no mode shape: treated as defective below
+            nrm = math.nan  # no mode shape: treated as defective below
         V[0, i], V[1, i], V[2, i], V[3, i] = x / nrm, y / nrm, m * x / nrm, m * y / nrm
     return V
 
@@ -379,11 +399,11 @@ def _modal_peak(mu, V, Vinv, g, roll0, dt):
     z = np.empty(4, dtype=np.complex128)
     step = np.empty(4, dtype=np.complex128)
     for i in range(4):
-        ci = Vinv[i, 0] * roll0                    # x0 = (roll0, 0, 0, 0)
+        ci = Vinv[i, 0] * roll0  # x0 = (roll0, 0, 0, 0)
         kv = g[0] * V[0, i] + g[1] * V[1, i] + g[2] * V[2, i] + g[3] * V[3, i]
         z[i] = kv * ci
         step[i] = np.exp(mu[i] * dt)
-    for k in range(_T_SAMPLES + 1):
+    for _k in range(_T_SAMPLES + 1):
         u = 0.0
         for i in range(4):
             u += z[i].real
@@ -403,7 +423,7 @@ def _stepped_peak(q00, q01, q10, q11, e00, e01, e10, e11, g, roll0, dt):
     x = np.zeros(4)
     x[0] = roll0
     peak = 0.0
-    for k in range(_T_SAMPLES + 1):
+    for _k in range(_T_SAMPLES + 1):
         peak = max(peak, abs(g[0] * x[0] + g[1] * x[1] + g[2] * x[2] + g[3] * x[3]))
         x = E @ x
     return peak
@@ -421,17 +441,16 @@ def peak_balancing_torque(K0, K2, C0, C1, b, chi, roll0):
     (g_q + s g_qdot)^T adj(Q(s)) b is affine in g (Q(s) = s^2 I + s C + K); and each
     closed-loop mode's shape is (q, mu q) with q spanning the null space of the 2 x 2
     closed-loop Q(mu)."""
-    a3, a2, a1, a0, k00, k01, k10, k11, c00, c01, c10, c11 = _coefficients(
-        K0, K2, C0, C1, chi)
+    a3, a2, a1, a0, k00, k01, k10, k11, c00, c01, c10, c11 = _coefficients(K0, K2, C0, C1, chi)
     d2 = a3 * a2 - a1
     if min(min(a3, d2), min(d2 * a1 - a3 * a3 * a0, a0)) > 0:
-        return 0.0                                    # self-stable: K = 0
+        return 0.0  # self-stable: K = 0
     mu, ok = _mirrored_poles(a3, a2, a1, a0)
     if not ok:
         return math.inf
     g, ok = _placing_gain(mu, a3, a2, a1, a0, k00, k01, k10, k11, c00, c01, c10, c11, b)
     if not ok:
-        return math.inf                               # an unstable mode is uncontrollable
+        return math.inf  # an unstable mode is uncontrollable
     # Closed loop: K' = K + b g_q^T, C' = C + b g_qdot^T.
     b0, b1 = b[0], b[1]
     q00, q01, q10, q11 = k00 + b0 * g[0], k01 + b0 * g[1], k10 + b1 * g[0], k11 + b1 * g[1]
@@ -448,7 +467,7 @@ def peak_balancing_torque(K0, K2, C0, C1, b, chi, roll0):
     t_end = min(60.0, max(5.0, 8.0 / max(-slow, 1e-3)))
     dt = t_end / _T_SAMPLES
     cond = _norm1(V) * _norm1(Vinv)
-    if cond < 1e6:                   # False for nan
+    if cond < 1e6:  # False for nan
         return _modal_peak(mu, V, Vinv, g, roll0, dt)
     # (nearly) defective closed loop: the exact transition matrix, stepped
     return _stepped_peak(q00, q01, q10, q11, e00, e01, e10, e11, g, roll0, dt)
@@ -461,8 +480,7 @@ def _excess(K0, K2, C0, C1, b, chi, roll0, bound):
 
 
 @njit(cache=True, error_model="numpy")
-def _brentq(K0, K2, C0, C1, b, roll0, bound, xa, xb, xtol, rtol=8.881784197001252e-16,
-            maxiter=100):
+def _brentq(K0, K2, C0, C1, b, roll0, bound, xa, xb, xtol, rtol=8.881784197001252e-16, maxiter=100):
     """scipy.optimize.brentq (scipy's C brentq, transcribed) on ``_excess``."""
     xpre, xcur = xa, xb
     xblk = 0.0
@@ -507,9 +525,12 @@ def _brentq(K0, K2, C0, C1, b, roll0, bound, xa, xb, xtol, rtol=8.88178419700125
     return xcur
 
 
+#: The initial roll (rad) of the fall ``steer_limit`` asks the steer torque to catch.
+STEER_LIMIT_ROLL0 = math.radians(5.0)
+
+
 @njit(cache=True, error_model="numpy")
-def steer_limit(K0, K2, C0, C1, b, weave, torque_bound=1.0, roll0=math.radians(5.0),
-                xtol=1e-6):
+def steer_limit(K0, K2, C0, C1, b, weave, torque_bound=1.0, roll0=STEER_LIMIT_ROLL0, xtol=1e-6):
     """``linear.steer_controllability_limit`` (rad/s) for a bicycle whose weave speed is
     ``weave`` rad/s (finite): the lowest chi_c from which on the minimum-energy torque stays
     within ``torque_bound``; 0 if it holds down to standstill."""
@@ -528,22 +549,33 @@ def steer_limit(K0, K2, C0, C1, b, weave, torque_bound=1.0, roll0=math.radians(5
         if not _excess(K0, K2, C0, C1, b, CHI_MAX * i / LIMIT_GRID, roll0, torque_bound) <= 0:
             j = i
             for k in range(min(i + _STRIDE - 1, top), i, -1):
-                if not _excess(K0, K2, C0, C1, b, CHI_MAX * k / LIMIT_GRID, roll0,
-                               torque_bound) <= 0:
+                if (
+                    not _excess(K0, K2, C0, C1, b, CHI_MAX * k / LIMIT_GRID, roll0, torque_bound)
+                    <= 0
+                ):
                     j = k
                     break
             break
         i -= _STRIDE
     if j < 0:
-        for k in range(min(i + _STRIDE - 1, top), -1, -1):   # the points below the last stride
-            if not _excess(K0, K2, C0, C1, b, CHI_MAX * k / LIMIT_GRID, roll0,
-                           torque_bound) <= 0:
+        for k in range(min(i + _STRIDE - 1, top), -1, -1):  # the points below the last stride
+            if not _excess(K0, K2, C0, C1, b, CHI_MAX * k / LIMIT_GRID, roll0, torque_bound) <= 0:
                 j = k
                 break
     if j < 0:
         return 0.0
-    return _brentq(K0, K2, C0, C1, b, roll0, torque_bound, CHI_MAX * j / LIMIT_GRID,
-                   CHI_MAX * (j + 1) / LIMIT_GRID, xtol)
+    return _brentq(
+        K0,
+        K2,
+        C0,
+        C1,
+        b,
+        roll0,
+        torque_bound,
+        CHI_MAX * j / LIMIT_GRID,
+        CHI_MAX * (j + 1) / LIMIT_GRID,
+        xtol,
+    )
 
 
 @njit(cache=True, error_model="numpy")
