@@ -192,6 +192,21 @@ def test_shipped_policies_act_as_their_pickled_files_did():
         )
 
 
+def test_a_policy_acts_on_one_torch_thread_whatever_the_caller_set():
+    """``act`` runs the network on one thread (fast on small batches, and the same bits on
+    any core count) and gives the caller's thread count back."""
+    policy = load_policy(PRETRAINED_DIR / "full-range")
+    obs = np.zeros((3, policy.obs_size), np.float32)
+    obs[:, 0] = (0.1, -0.1, 0.2)
+    one = policy.act(obs)
+    torch.set_num_threads(2)
+    seen = []
+    real = policy.model.predict
+    policy.model.predict = lambda *a, **k: (seen.append(torch.get_num_threads()), real(*a, **k))[1]
+    np.testing.assert_array_equal(policy.act(obs), one)
+    assert seen == [1] and torch.get_num_threads() == 2
+
+
 # --------------------------------------------------------------------------- no pickles
 _UNPICKLED = []
 

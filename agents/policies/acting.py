@@ -11,9 +11,12 @@ distribution, as SB3 does.
 
 from __future__ import annotations
 
+import contextlib
+import sys
+
 import numpy as np
 
-__all__ = ["SB3Predict"]
+__all__ = ["SB3Predict", "one_torch_thread"]
 
 
 class SB3Predict:
@@ -37,3 +40,21 @@ class SB3Predict:
                 )
         act = self.act(batch, episode_start=start, deterministic=deterministic)
         return (act[0] if single else act), state
+
+
+@contextlib.contextmanager
+def one_torch_thread():
+    """Run a policy's forward pass on one torch thread: a network of this size, on one row or
+    a few hundred, is 25-100x faster on one thread than on two busy cores (thread hand-offs
+    dominate), training uses one thread too, and the actions then do not depend on the core
+    count (a matrix product's last bits depend on how it is split between threads)."""
+    torch = sys.modules.get("torch")  # only if a policy brought it in
+    if torch is None:
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)

@@ -60,7 +60,7 @@ from cpa_gym.checks import is_integer
 from cpa_gym.envs.spec import OBS_NAMES, PARAM_OBS_NAMES
 
 from .. import rundir
-from .acting import SB3Predict
+from .acting import SB3Predict, one_torch_thread
 from .algos import algo_class, algo_of_model, check_algo
 from .safe_format import FORMAT, FORMAT_VERSION, _build_network, read_normalize, sha256_of
 
@@ -160,7 +160,8 @@ class SB3Policy(SB3Predict):
         x = self.normalize(obs)
         if self.frame_stack > 1:
             x = self.stacked(x, episode_start)
-        act, _ = self.model.predict(x, deterministic=bool(deterministic))
+        with one_torch_thread():
+            act, _ = self.model.predict(x, deterministic=bool(deterministic))
         return np.clip(np.asarray(act, dtype=np.float32).reshape(obs.shape[0], -1), -1, 1)
 
 

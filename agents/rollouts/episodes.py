@@ -10,7 +10,6 @@ Python loop with the same batched policy calls. The measures of each episode are
 
 from __future__ import annotations
 
-import contextlib
 import math
 import sys
 
@@ -20,6 +19,7 @@ from cpa_gym.checks import is_integer
 from cpa_gym.envs.spec import wrap_angle
 from cpa_gym.model.bicycle import ALPHA
 
+from ..policies.acting import one_torch_thread
 from ..task_ids import EVALUATE_ENV_ID
 from ..tasks import make_vec_env, task_info
 from .metrics import episode_result
@@ -139,7 +139,7 @@ def evaluate(
     bar = StepProgress(progress, len(jobs) * max_steps, desc)
     results = []
     try:
-        with _one_torch_thread():
+        with one_torch_thread():
             for start in range(0, len(jobs), batch):
                 results += _run_batch(
                     policy, jobs[start : start + batch], env_id, env_kwargs, options, bar
@@ -147,23 +147,6 @@ def evaluate(
     finally:
         bar.close()
     return results
-
-
-@contextlib.contextmanager
-def _one_torch_thread():
-    """A policy network of this size on a few hundred rows is 25x faster on one thread than
-    on two busy cores (thread hand-offs dominate), and training uses one thread too, so
-    evaluation does not depend on the core count."""
-    torch = sys.modules.get("torch")  # only if a policy brought it in
-    if torch is None:
-        yield
-        return
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
 
 
 def _run_batch(policy, jobs, env_id, env_kwargs, options, bar) -> list[dict]:

@@ -16,8 +16,9 @@ import numpy as np
 from cpa_gym.envs import PATH_ENV_ID
 from cpa_gym.envs.path import FINISHED
 
+from ..policies.acting import one_torch_thread
 from ..tasks import make_vec_env
-from .episodes import _one_torch_thread, policy_env_kwargs
+from .episodes import policy_env_kwargs
 
 __all__ = ["PathResult", "evaluate_path", "evaluate_paths"]
 
@@ -103,7 +104,7 @@ def evaluate_paths(
     seeds = [seed + j for _ in cells for j in range(episodes)]
     env = make_vec_env(PATH_ENV_ID, n, env_kwargs)
     try:
-        with _one_torch_thread():
+        with one_torch_thread():
             obs, info = env.reset(
                 seed=seeds,
                 options={**(options or {}), "target_speed": row_speed, "course": row_course},
