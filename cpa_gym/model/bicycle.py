@@ -23,7 +23,7 @@ from . import _kernel
 
 __all__ = ["CPABicycle", "STATE_NAMES", "N_STATE", "Status", "state_derivative_into",
            "accelerations", "constraint_margin_of", "margin_from_trig", "margin_terms_of_trig",
-           "solve_symmetric3", "rolling_speed", "observables",
+           "solve_symmetric3", "rolling_speed", "observables", "contact_forces_into",
            "SINGULAR_EPS",
            "X", "Y", "THETA", "CHI_F", "ALPHA", "PSI", "CHI", "ALPHA_DOT", "PSI_DOT", "CHI_DOT"]
 
@@ -152,6 +152,31 @@ def state_derivative_into(state, Ts, Tr, p, out, min_margin):
     for i in range(N_STATE):
         if not math.isfinite(out[i]):
             return Status.NONFINITE
+    return Status.OK
+
+
+@njit(cache=True)
+def contact_forces_into(state, Ts, Tr, p, out, min_margin):
+    """Write the ground's force on each wheel at its contact into ``out`` (2, 3): rows rear,
+    front; columns inertial x, y, z (N), at the state with the torques applied (the forces
+    depend on the accelerations). Return a ``Status`` code (out is untouched on failure)."""
+    d = np.empty(N_STATE)
+    st = state_derivative_into(state, Ts, Tr, p, d, min_margin)
+    if st != Status.OK:
+        return st
+    sa, ca = math.sin(state[ALPHA]), math.cos(state[ALPHA])
+    sp, cp = math.sin(state[PSI]), math.cos(state[PSI])
+    F = _kernel.contact_forces(sa, ca, sp, cp, state[ALPHA_DOT], state[PSI_DOT],
+                               state[CHI_DOT], d[ALPHA_DOT], d[PSI_DOT], d[CHI_DOT], p)
+    for k in range(6):
+        if not math.isfinite(F[k]):
+            return Status.NONFINITE
+    st_, ct = math.sin(state[THETA]), math.cos(state[THETA])
+    for w in range(2):  # heading frame (forward, left, up) to the inertial frame
+        fx, fy, fz = F[3 * w], F[3 * w + 1], F[3 * w + 2]
+        out[w, 0] = fx * ct - fy * st_
+        out[w, 1] = fx * st_ + fy * ct
+        out[w, 2] = fz
     return Status.OK
 
 
@@ -289,6 +314,27 @@ class CPABicycle:
                 raise ValueError(f"states[{k}]: {e}") from None
             raise ValueError(f"states[{k}]: non-finite derivative: the rates alpha_dot, "
                              "psi_dot, chi_dot or the torques are too large")
+        return out
+
+    def contact_forces(self, state, steer_torque=0.0, wheel_torque=0.0) -> np.ndarray:
+        """Force of the ground on each wheel at its contact point, shape (2, 3): rows rear,
+        front wheel; columns inertial x, y, z (N; z up, so the normal forces are the last
+        column, positive pressing the wheel up). Evaluated with the torques applied: the
+        forces depend on the accelerations they cause. The tangential components are what
+        rolling without slipping demands (the model has no friction limit).
+
+        >>> b = CPABicycle()
+        >>> F = b.contact_forces(np.zeros(10))
+        >>> bool(np.isclose(F[:, 2].sum(), b.params.total_mass * b.params.gravity))
+        True
+        """
+        s = self.check_state(state)
+        Ts = self._as_torque("steer_torque", steer_torque)
+        Tr = self._as_torque("wheel_torque", wheel_torque)
+        out = np.empty((2, 3))
+        st = contact_forces_into(s, Ts, Tr, self.p, out, SINGULAR_EPS)
+        if st != Status.OK:
+            self._raise_status(st, s)
         return out
 
     # ------------------------------------------------------------------ kinematics, energy

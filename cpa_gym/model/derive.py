@@ -233,7 +233,81 @@ def equations():
     ]
     M = S.T * dp_du
     f = -(S.T * sp.Matrix(resid))
-    return dict(M=M, f=f, sol=sol, T=on_c(T), T_free=T, V=V, K=K, S=S)
+    return dict(M=M, f=f, sol=sol, T=on_c(T), T_free=T, V=V, K=K, S=S, resid=resid,
+                dp_du=dp_du, nu_c=nu_c)
+
+
+# --------------------------------------------------------------------------- contact forces
+# Accelerations (alpha_dd, psi_dd, chi_dd): inputs of the contact forces, which are linear in
+# them (the kernel's mass_forcing and its solve give them).
+ACC = sp.symbols("alpha_dd psi_dd chi_dd", real=True)
+
+
+def _rate_with_acc(e):
+    """Time derivative along the motion of an expression in (alpha, psi, u): the shape rates
+    and the accelerations ACC."""
+    return _shape_rate(e) + sum(sp.diff(e, uk) * a for uk, a in zip(U, ACC))
+
+
+def contact_force_expressions(eq=None):
+    """The force of the ground on each wheel at its contact point, in heading-frame components
+    (x forward along the heading, y left, z up), as functions of (alpha, psi, u, ACC).
+
+    Tangential components: the multipliers of the four horizontal no-slip conditions. Every
+    Euler-Lagrange residual of the seven body velocities (``equations``' residuals with the
+    accelerations put in: dp/dt = dp/dq qdot + dp/du udot) equals the generalised constraint
+    force A^T lambda, where A is the Jacobian of the contact points' material velocities
+    (heading-frame components) in the body velocities, so lambda is the contact force itself.
+    The four dependent-velocity rows (v_f, v_l, theta_d, chi_f_d) give lambda through
+    A_dep^T, which is block triangular (the rear conditions involve v_f and v_l only).
+    The vertical components of the material velocities vanish identically in these seven
+    velocities, so the normal forces do no virtual work there (tests/test_derivation.py).
+
+    Normal components: the CPA coordinates have eliminated the height and the pitch of the
+    whole bicycle. Put back as two more holonomic coordinates, a vertical lift z of the whole
+    bicycle and a rigid rotation beta of it about the heading frame's y axis through the rear
+    contact A' (both zero along the motion), their constraints are the vertical velocities of
+    the material contact points: z moves both contacts up at zdot, beta moves the front
+    contact (w, 0, 0) at (0, 0, -w beta_dot) and the rear contact not at all, and neither
+    moves a contact horizontally, so the tangential multipliers do not enter. Internal torques
+    (Ts, Tr, steer damping) do no work in a rigid motion of the whole bicycle. The equations
+    of z and beta, in Kane's form (generalised inertia force of the bodies' mass-centre
+    accelerations a_i and rates of angular momentum dH_i/dt, partial velocities Z and
+    Y x rho_i, partial angular velocities 0 and Y), are
+        F_rz + F_fz = sum m_i (a_iz + g),
+        -w F_fz = Y . sum (rho_i x m_i a_i + dH_i/dt) - g sum m_i rho_ix,
+    rho_i being the mass centres relative to A' (a fixed point at this instant)."""
+    eq = eq or equations()
+    K, sol = eq["K"], eq["sol"]
+    on_c = lambda e: e.xreplace(sol)  # noqa: E731
+    _, info = constraints(K)
+    A = info["A"]
+    # Full residuals with the accelerations: resid = A^T lambda.
+    res = [eq["resid"][k] + sum(eq["dp_du"][k, j] * ACC[j] for j in range(3))
+           for k in range(len(NU))]
+    lam_f = _cramer2(A[2:, 2:].T, sp.Matrix(res[2:4]))
+    A_fr = A[2:, :2]
+    b_r = sp.Matrix(res[0:2]) - A_fr.T * sp.Matrix(lam_f)
+    lam_r = _cramer2(A[:2, :2].T, b_r)
+
+    thd_c = eq["nu_c"][2]
+    Yhat = sp.Matrix([0, 1, 0])
+    I1 = sp.diag(P["I1x"], P["I1y"], P["I1x"])
+    bodies = ((P["m1"], K["B"], K["R_Br"], I1, K["w_rw"]),
+              (P["m2"], K["G"], K["R_B"], _tensor("I2"), K["w_rf"]),
+              (P["m3"], K["H"], K["R_D"], _tensor("I3"), K["w_ff"]),
+              (P["m4"], K["E"], sp.eye(3), P["I4"] * sp.eye(3), K["w_sph"]))
+    fz_sum, moment_y = 0, 0
+    for m, rho, Rm, Ib, w in bodies:
+        v = on_c(_point_velocity(rho))
+        a = v.applyfunc(_rate_with_acc) + (thd_c * Zhat).cross(v)
+        H = on_c(Rm.T * Ib * Rm * w)                # heading-frame components, about rho
+        dH = H.applyfunc(_rate_with_acc) + (thd_c * Zhat).cross(H)
+        fz_sum += m * (a[2] + P["g"])
+        moment_y += Yhat.dot(rho.cross(m * a) + dH) - P["g"] * m * rho[0]
+    fz_f = -moment_y / P["w"]
+    fz_r = fz_sum - fz_f
+    return [lam_r[0], lam_r[1], fz_r, lam_f[0], lam_f[1], fz_f]
 
 
 # --------------------------------------------------------------------------- code generation
@@ -255,6 +329,8 @@ def kernel_expressions(eq=None):
         # Dependent velocities; (v_f, v_l) is the rear contact's velocity in the heading frame.
         "dependent": [t(sol[thd]), t(sol[chifd]), t(sol[vf]), t(sol[vl])],
         "energy": [t(eq["T"] + eq["V"])],
+        # Ground force on the rear and front wheel at its contact, heading-frame components.
+        "contact": [t(e) for e in contact_force_expressions(eq)],
     }
 
 
@@ -265,6 +341,8 @@ Regenerate with ``python -m cpa_gym.model.derive`` (sympy {sympy_version});
 
 Inputs: sa, ca, sp, cp = sin/cos of roll alpha and steer psi; ad, pd, cd = alpha_dot,
 psi_dot, chi_dot; Ts, Tr = steer and rear-wheel torques; p = parameter vector (PARAMETERS).
+contact_forces takes the accelerations add, pdd, cdd = alpha_ddot, psi_ddot, chi_ddot
+(mass_forcing solved) instead of the torques, which act between the bicycle's own bodies.
 The linearisation about upright running (linear_upright) is not generated: it is taken
 exactly from ``mass_forcing`` by complex-step differentiation in cpa_gym/analysis/linear.py.
 """
@@ -336,6 +414,15 @@ LANE_DEPENDENT = ("theta_d", "chi_f_d", "v_fwd", "v_lat")
 LANE_DERIVATIVE = LANE_ACCEL + LANE_DEPENDENT
 
 _MASS = ("M00", "M01", "M02", "M11", "M12", "M22", "f0", "f1", "f2")
+#: Outputs of ``contact_forces``: the ground's force on the rear (r) and front (f) wheel at
+#: its contact, heading-frame components (x forward along the heading, y left, z up), N.
+CONTACT = ("Frx", "Fry", "Frz", "Ffx", "Ffy", "Ffz")
+#: Inputs of ``contact_forces`` after the trigonometric ones: the rates and the accelerations.
+CONTACT_ARGS = ("ad", "pd", "cd", "add", "pdd", "cdd")
+#: Rows of the contact lane kernels' input X: float64 (12, n), LANE_INPUTS then LANE_ACCEL
+#: (accel_lanes' output), so one X serves both; the torque rows 7, 8 are not read.
+LANE_CONTACT_INPUTS = LANE_INPUTS + ("add", "pdd", "cdd")
+LANE_CONTACT = CONTACT
 
 # The symmetric 3x3 cofactor solve of bicycle.state_derivative_into, operation for operation.
 _SOLVE = """\
@@ -420,6 +507,47 @@ def _lane_function(name, doc, blocks, n_in, outputs, shared):
     return "\n".join(L) + "\n"
 
 
+def _contact_lane_functions(cse):
+    """contact_forces_lanes (P per lane) and contact_forces_lanes_shared.
+
+    The forces read 10 rows of X (not the torques): with per-lane parameters one loop
+    writing all 6 rows would need 6 * (10 + 30) + 15 = 255 run-time overlap checks and would
+    run scalar, so that function is two loops over the lanes, rear then front (each 3 * 40 + 3
+    = 123 checks), each doing the whole cse'd body (LLVM drops what its 3 outputs do not use);
+    with shared parameters one loop needs 6 * 10 + 15 = 75."""
+    block = _LaneBlock(CONTACT, cse, "k")
+    taken = {"X", "p", "P", "out", "i"} | set(PARAMETERS) | set(LANE_CONTACT_INPUTS)
+    for s, _, _ in block.const + block.body:
+        assert s not in taken, s
+    rows = [(k, nm) for k, nm in enumerate(LANE_CONTACT_INPUTS) if nm not in ("Ts", "Tr")]
+    doc = ("out (6, n): LANE_CONTACT = Frx, Fry, Frz, Ffx, Ffy, Ffz, the ground's force on "
+           "the rear and\n    front wheel at its contact in the heading frame (N; "
+           "_kernel.contact_forces); X (12, n):\n    LANE_CONTACT_INPUTS (rows 7, 8, the "
+           "torques, are not read).")
+    params = block.params()
+    fns = []
+    for shared in (False, True):
+        L = ['@njit(cache=True, error_model="numpy")',
+             f"def contact_forces_lanes{'_shared' if shared else ''}"
+             f"(X, {'p' if shared else 'P'}, out):", f'    """{doc}"""']
+        if shared:
+            L += [f"    {nm} = p[{i}]" for i, nm in params]
+            L += [f"    {s} = {t}" for s, t, _ in block.const]
+            groups = [range(6)]
+        else:
+            groups = [range(3), range(3, 6)]
+        for grp in groups:
+            loop = [] if shared else ([f"{nm} = P[{i}, i]" for i, nm in params]
+                                      + [f"{s} = {t}" for s, t, _ in block.const])
+            loop += [f"{nm} = X[{k}, i]" for k, nm in rows]
+            loop += [f"{s} = {t}" for s, t, _ in block.body]
+            loop += [f"out[{k}, i] = {CONTACT[k]}" for k in grp]
+            L.append("    for i in range(X.shape[1]):")
+            L += ["        " + ln for ln in loop]
+        fns.append("\n".join(L) + "\n")
+    return fns
+
+
 LANES_HEADER = '''"""GENERATED by cpa_gym/model/derive.py -- do not edit by hand.
 
 Regenerate with ``python -m cpa_gym.model.derive`` (sympy {sympy_version}), which writes this
@@ -450,13 +578,15 @@ LANE_INPUTS = {inputs!r}
 LANE_ACCEL = {accel!r}
 LANE_DEPENDENT = {dependent!r}
 LANE_DERIVATIVE = LANE_ACCEL + LANE_DEPENDENT
+LANE_CONTACT_INPUTS = {contact_inputs!r}
+LANE_CONTACT = {contact!r}
 
 '''
 
 
-def _lanes_source(mf, dep, en):
+def _lanes_source(mf, dep, en, contact):
     """The source of _kernel_lanes.py from the cse output ``(repl, red)`` of the scalar
-    kernel's three functions."""
+    kernel's four functions."""
     bmf = _LaneBlock(_MASS, mf, "x")
     bdep = _LaneBlock(LANE_DEPENDENT, dep, "y")
     ben = _LaneBlock(["E"], en, "z")
@@ -482,9 +612,11 @@ def _lanes_source(mf, dep, en):
         "derivative_lanes", "out (7, n): LANE_DERIVATIVE = LANE_ACCEL + LANE_DEPENDENT, "
         "accel_lanes_shared's and\n    dependent_lanes_shared's rows from one loop.",
         [(bmf, _SOLVE), (bdep, [])], 9, LANE_ACCEL + LANE_DEPENDENT, True))
+    fns += _contact_lane_functions(contact)
     src = LANES_HEADER.format(sympy_version=sp.__version__, parameters=PARAMETERS,
                               n_params=len(PARAMETERS), inputs=LANE_INPUTS, accel=LANE_ACCEL,
-                              dependent=LANE_DEPENDENT)
+                              dependent=LANE_DEPENDENT, contact_inputs=LANE_CONTACT_INPUTS,
+                              contact=LANE_CONTACT)
     return src + "\n" + "\n\n".join(fns)
 
 
@@ -496,6 +628,9 @@ def _lanes_source(mf, dep, en):
 # the module loads anywhere; cpa_gym/model/casadi_model.py is the public wrapper.
 
 CASADI_PATH = Path(__file__).with_name("_kernel_casadi.py")
+_CONTACT_DOC = ("Frx, Fry, Frz, Ffx, Ffy, Ffz: the ground's force on the rear and front "
+                "wheel at its contact,\n    heading-frame components (x forward, y left, z up), "
+                "N; add, pdd, cdd = the accelerations.")
 #: The name of the math-namespace argument of the CasADi-form functions.
 NAMESPACE_ARG = "m"
 
@@ -544,9 +679,9 @@ PARAMETERS = {parameters!r}
 '''
 
 
-def _casadi_source(mf, dep, en):
+def _casadi_source(mf, dep, en, contact):
     """The source of _kernel_casadi.py from the cse output ``(repl, red)`` of the scalar
-    kernel's three functions."""
+    kernel's four functions."""
     assert NAMESPACE_ARG not in PARAMETERS
     trig = ["sa", "ca", "sp", "cp"]
     src = CASADI_HEADER.format(sympy_version=sp.__version__, parameters=PARAMETERS)
@@ -559,6 +694,8 @@ def _casadi_source(mf, dep, en):
         "theta_d, chi_f_d, v_fwd, v_lat: the dependent velocities.", list(LANE_DEPENDENT), dep)
     src += "\n\n" + _emit_namespace(
         "energy", trig + ["ad", "pd", "cd"], "(E,): kinetic plus potential energy.", ["E"], en)
+    src += "\n\n" + _emit_namespace(
+        "contact_forces", trig + list(CONTACT_ARGS), _CONTACT_DOC, list(CONTACT), contact)
     return src
 
 
@@ -568,10 +705,12 @@ def generate_sources(exprs=None) -> dict:
     exprs = exprs or kernel_expressions()
     rename = {ald: sp.Symbol("ad"), psd: sp.Symbol("pd"), chid: sp.Symbol("cd")}
     R = lambda es: [sp.sympify(e).xreplace(rename) for e in es]  # noqa: E731
+    rename.update({a: sp.Symbol(n) for a, n in zip(ACC, ("add", "pdd", "cdd"))})
     mf = R(exprs["mass"] + exprs["forcing"])
     dep = R(exprs["dependent"])
     en = R(exprs["energy"])
-    mf, dep, en = ((e, _cse(e)) for e in (mf, dep, en))
+    contact = R(exprs["contact"])
+    mf, dep, en, contact = ((e, _cse(e)) for e in (mf, dep, en, contact))
     trig = ["sa", "ca", "sp", "cp"]
     src = HEADER.format(sympy_version=sp.__version__, parameters=PARAMETERS)
     src += "\n" + _emit("mass_forcing", trig + ["ad", "pd", "cd", "Ts", "Tr"], mf[0],
@@ -579,8 +718,10 @@ def generate_sources(exprs=None) -> dict:
     src += "\n\n" + _emit("dependent", trig + ["ad", "pd", "cd"], dep[0], list(LANE_DEPENDENT),
                           dep[1])
     src += "\n\n" + _emit("energy", trig + ["ad", "pd", "cd"], en[0], ["E"], en[1])
-    return {KERNEL_PATH: src, LANES_PATH: _lanes_source(mf[1], dep[1], en[1]),
-            CASADI_PATH: _casadi_source(mf[1], dep[1], en[1])}
+    src += "\n\n" + _emit("contact_forces", trig + list(CONTACT_ARGS), contact[0],
+                          list(CONTACT), contact[1])
+    return {KERNEL_PATH: src, LANES_PATH: _lanes_source(mf[1], dep[1], en[1], contact[1]),
+            CASADI_PATH: _casadi_source(mf[1], dep[1], en[1], contact[1])}
 
 
 def generate_source(exprs=None) -> str:
