@@ -293,3 +293,20 @@ def test_refuses_states_outside_the_domain():
     ps = math.atan2(math.cos(al), math.sin(lam) * math.sin(al))
     with pytest.raises(ValueError, match="singularity"):
         bike.contact_forces(bike.upright_state(40.0, alpha=al, psi=ps))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["contact_forces_lanes", "contact_forces_lanes_shared"])
+def test_contact_lane_loops_vectorise(name):
+    """The compiled loops do packed double-precision arithmetic (as in test_kernel_lanes.py:
+    compiled afresh, since numba does not show the machine code of cached functions)."""
+    import re
+
+    from numba import njit
+    fn = njit(error_model="numpy")(getattr(KL, name).py_func)
+    n = 16
+    params = np.full(KL.N_PARAMS, 0.5) if name.endswith("_shared") else np.full((KL.N_PARAMS, n), 0.5)
+    fn(np.full((12, n), 0.5), params, np.empty((6, n)))
+    asm = fn.inspect_asm(fn.signatures[0])
+    packed = len(re.findall(r"\bv?(mul|add|sub|div)pd\b", asm))
+    assert packed > 0, f"{name}: the lane loop did not vectorise (no packed double arithmetic)"
