@@ -31,7 +31,9 @@ AXES = ("consistent", "appendix")
 
 @functools.cache
 def _reference():
-    """Lambdified (G, v_G, H_G, front contact point) of (q, qdot, p)."""
+    """Lambdified functions of (q, qdot, p): G, v_G, H_G, the front contact point, and for
+    the rear wheel and the front sphere (angular momentum about its centre, its spin axis,
+    its centre) stacked."""
     t = me.dynamicsymbols._t
     names = ("g", "w", "lam", "R", "r", "m1", "I1x", "I1y", "m2", "phi", "l2", "I2xx", "I2yy",
              "I2zz", "I2xy", "I2xz", "I2yz", "m3", "ws", "l3", "h3", "I3xx", "I3yy", "I3zz",
@@ -93,7 +95,10 @@ def _reference():
         e = me.msubs(e, sub).xreplace(dict(zip(q, qs)))
         return sympy.lambdify((qs, qd, list(p.values())), e, modules="numpy", cse=True)
 
-    return lam(G), lam(vG), lam(HG), lam(E - p["r"] * Z)
+    Hw = Wr * bodies[0][3] * Wr.T * bodies[0][4]
+    return (lam(G), lam(vG), lam(HG), lam(E - p["r"] * Z),
+            lam(sympy.Matrix.vstack(Hw, A[:, 1], Bh)),
+            lam(sympy.Matrix.vstack(p["I4"] * w_sph, jD, E)))
 
 
 def _rate(fn, q, qd, qdd, pv, h=1e-30):
@@ -137,7 +142,7 @@ def _random_state(rng, bike):
 
 def _newton_euler(bike, s, Ts, Tr):
     """(sum F, M a_G - M g, sum (P_i - G) x F_i, dH_G/dt, force scale, moment scale)."""
-    fG, fvG, fH, fPf = _reference()
+    fG, fvG, fH, fPf = _reference()[:4]
     F = bike.contact_forces(s, Ts, Tr)
     qd, qdd = _qddot(bike, s, Ts, Tr)
     pv = list(bike.p)
@@ -183,6 +188,37 @@ def test_the_balance_sees_a_wrong_force():
     M, g = bike.params.total_mass, bike.params.gravity
     assert np.max(np.abs(sF - rF)) / fs < 1e-9
     assert np.max(np.abs(sF + [1e-6 * M * g, 0, 0] - rF)) / fs > 1e-8
+
+
+def test_wheel_spin_balances():
+    """Each wheel on its own: its bearing transmits no moment about its spin axis other than
+    the drive torque (rear: Tr about the axle y_A; front sphere: none about y_D), and gravity
+    and the bearing force act at its centre, so the moment of the contact force about the
+    centre, along the spin axis, is the rate of the wheel's angular momentum along it. With
+    the whole-bicycle balance (5 independent equations) this fixes all six components, in
+    particular how the longitudinal force is shared between the wheels."""
+    fw, fs = _reference()[4:6]
+    rng = np.random.default_rng(11)
+    worst = 0.0
+    for params, axis in _bicycles():
+        bike = CPABicycle(params.replace(steer_damping=0.2), steer_axis=axis)
+        for _ in range(3):
+            s = _random_state(rng, bike)
+            Ts, Tr = rng.uniform(-3, 3, 2)
+            F = bike.contact_forces(s, Ts, Tr)
+            qd, qdd = _qddot(bike, s, Ts, Tr)
+            pv, q = list(bike.p), s[:7]
+            Pr = np.array([s[0], s[1], 0.0])
+            Pf = np.asarray(_reference()[3](q, qd, pv), float).ravel()
+            for fn, P, Fi, drive in ((fw, Pr, F[0], Tr), (fs, Pf, F[1], 0.0)):
+                dH = _rate(fn, q, qd, qdd, pv)[:3]
+                val = np.asarray(fn(q, qd, pv), float).ravel()
+                axis_, centre = val[3:6], val[6:9]
+                lhs = axis_ @ np.cross(P - centre, Fi) + drive
+                scale = np.linalg.norm(P - centre) * np.linalg.norm(Fi) + abs(drive)
+                worst = max(worst, abs(lhs - axis_ @ dH) / scale)
+    print(f"worst relative residual of the wheels' spin balance {worst:.2e}")
+    assert worst < 1e-9
 
 
 def _static_normals(params):
