@@ -313,6 +313,25 @@ def test_generated_forms_agree():
     assert np.array_equal(out.view(np.uint64), ref[:, k].view(np.uint64))
 
 
+@pytest.mark.parametrize("axis", AXES)
+def test_casadi_model_contact_forces(axis):
+    """casadi_model.contact_forces on floats and on SX symbols equals CPABicycle's."""
+    casadi = pytest.importorskip("casadi")
+    from cpa_gym.model import casadi_model as cm
+    rng = np.random.default_rng(5)
+    bike = CPABicycle(BicycleParameters.sample(2), steer_axis=axis)
+    x, T = casadi.SX.sym("x", 10), casadi.SX.sym("T", 2)
+    fn = casadi.Function("F", [x, T], [casadi.vertcat(*cm.contact_forces(x, T[0], T[1], bike.p,
+                                                                          casadi))])
+    for _ in range(10):
+        s = _random_state(rng, bike)
+        Ts, Tr = rng.uniform(-3, 3, 2)
+        ref = bike.contact_forces(s, Ts, Tr).ravel()
+        tol = 1e-12 * np.max(np.abs(ref))
+        assert np.max(np.abs(np.array(cm.contact_forces(s, Ts, Tr, bike.p)) - ref)) <= tol
+        assert np.max(np.abs(np.array(fn(s, [Ts, Tr])).ravel() - ref)) <= tol
+
+
 def test_refuses_states_outside_the_domain():
     bike = CPABicycle()
     s = bike.upright_state(40.0)

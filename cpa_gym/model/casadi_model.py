@@ -42,8 +42,8 @@ from .bicycle import (
     solve_symmetric3,
 )
 
-__all__ = ["accelerations", "state_derivative", "margin_terms", "derivative_function",
-           "N_TORQUES"]
+__all__ = ["accelerations", "state_derivative", "contact_forces", "margin_terms",
+           "derivative_function", "N_TORQUES"]
 
 #: Torque inputs of ``derivative_function``: (Ts, Tr).
 N_TORQUES = 2
@@ -66,6 +66,24 @@ def state_derivative(state, Ts, Tr, p, m=math) -> list:
     th_d, chif_d, v_f, v_l = _k.dependent(sa, ca, sp, cp, ad, pd, cd, p, m)
     st, ct = m.sin(state[THETA]), m.cos(state[THETA])
     return [v_f * ct - v_l * st, v_f * st + v_l * ct, th_d, chif_d, ad, pd, cd, add, pdd, cdd]
+
+
+def contact_forces(state, Ts, Tr, p, m=math) -> list:
+    """The ground's force on the rear and front wheel at its contact, as a list of 6 entries
+    (rear x, y, z, front x, y, z; inertial components, N), as ``bicycle.contact_forces_into``
+    computes them: the accelerations of the torques, then ``contact_forces`` rotated by the
+    heading. An NLP can bound them (e.g. a friction cone)."""
+    al, ps = state[ALPHA], state[PSI]
+    sa, ca, sp, cp = m.sin(al), m.cos(al), m.sin(ps), m.cos(ps)
+    ad, pd, cd = state[ALPHA_DOT], state[PSI_DOT], state[CHI_DOT]
+    add, pdd, cdd = accelerations(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p, m)
+    F = _k.contact_forces(sa, ca, sp, cp, ad, pd, cd, add, pdd, cdd, p, m)
+    st, ct = m.sin(state[THETA]), m.cos(state[THETA])
+    out = []
+    for w in range(2):
+        fx, fy, fz = F[3 * w], F[3 * w + 1], F[3 * w + 2]
+        out += [fx * ct - fy * st, fx * st + fy * ct, fz]
+    return out
 
 
 def margin_terms(state, p, m=math) -> tuple:
