@@ -21,14 +21,34 @@ from .. import checks
 from ..params import KERNEL_INDEX, BicycleParameters, as_parameters
 from . import _kernel
 
-__all__ = ["CPABicycle", "STATE_NAMES", "N_STATE", "Status", "state_derivative_into",
-           "accelerations", "constraint_margin_of", "margin_from_trig", "margin_terms_of_trig",
-           "solve_symmetric3", "rolling_speed", "observables",
-           "SINGULAR_EPS",
-           "X", "Y", "THETA", "CHI_F", "ALPHA", "PSI", "CHI", "ALPHA_DOT", "PSI_DOT", "CHI_DOT"]
+__all__ = [
+    "CPABicycle",
+    "STATE_NAMES",
+    "N_STATE",
+    "Status",
+    "state_derivative_into",
+    "accelerations",
+    "constraint_margin_of",
+    "margin_from_trig",
+    "margin_terms_of_trig",
+    "solve_symmetric3",
+    "rolling_speed",
+    "observables",
+    "contact_forces_into",
+    "SINGULAR_EPS",
+    "X",
+    "Y",
+    "THETA",
+    "CHI_F",
+    "ALPHA",
+    "PSI",
+    "CHI",
+    "ALPHA_DOT",
+    "PSI_DOT",
+    "CHI_DOT",
+]
 
-STATE_NAMES = ("x", "y", "theta", "chi_f", "alpha", "psi", "chi", "alpha_dot", "psi_dot",
-               "chi_dot")
+STATE_NAMES = ("x", "y", "theta", "chi_f", "alpha", "psi", "chi", "alpha_dot", "psi_dot", "chi_dot")
 N_STATE = len(STATE_NAMES)
 #: Named indices into the state vector (plain ints, so compiled code sees constants).
 X, Y, THETA, CHI_F, ALPHA, PSI, CHI, ALPHA_DOT, PSI_DOT, CHI_DOT = range(N_STATE)
@@ -47,10 +67,10 @@ class Status(enum.IntEnum):
     Compiled code returns and stores these members directly (numba supports IntEnum)."""
 
     OK = 0
-    CAPSIZE = 1      # |alpha| reached the roll limit (at most pi/2, where the model ends)
-    SINGULAR = 2     # constraint margin below the limit: theta_dot / chi_f_dot blow up
-    NONFINITE = 3    # a non-finite number appeared in the state, torques or result
-    BAD_ACTION = 4   # an environment step was given a non-finite action (nothing moved)
+    CAPSIZE = 1  # |alpha| reached the roll limit (at most pi/2, where the model ends)
+    SINGULAR = 2  # constraint margin below the limit: theta_dot / chi_f_dot blow up
+    NONFINITE = 3  # a non-finite number appeared in the state, torques or result
+    BAD_ACTION = 4  # an environment step was given a non-finite action (nothing moved)
 
 
 def margin_terms_of_trig(sa, ca, sp, cp, slam):
@@ -75,8 +95,13 @@ def margin_from_trig(sa, ca, sp, cp, slam):
 @njit(cache=True)
 def constraint_margin_of(state, p):
     """``CPABicycle.constraint_margin`` for compiled callers: state (10,), parameter vector p."""
-    return margin_from_trig(math.sin(state[ALPHA]), math.cos(state[ALPHA]),
-                            math.sin(state[PSI]), math.cos(state[PSI]), math.sin(p[_LAM]))
+    return margin_from_trig(
+        math.sin(state[ALPHA]),
+        math.cos(state[ALPHA]),
+        math.sin(state[PSI]),
+        math.cos(state[PSI]),
+        math.sin(p[_LAM]),
+    )
 
 
 @njit(cache=True)
@@ -106,8 +131,11 @@ def solve_symmetric3(M00, M01, M02, M11, M12, M22, f0, f1, f2):
     c12 = M01 * M02 - M00 * M12
     c22 = M00 * M11 - M01 * M01
     det = M00 * c00 + M01 * c01 + M02 * c02
-    return ((c00 * f0 + c01 * f1 + c02 * f2) / det, (c01 * f0 + c11 * f1 + c12 * f2) / det,
-            (c02 * f0 + c12 * f1 + c22 * f2) / det)
+    return (
+        (c00 * f0 + c01 * f1 + c02 * f2) / det,
+        (c01 * f0 + c11 * f1 + c12 * f2) / det,
+        (c02 * f0 + c12 * f1 + c22 * f2) / det,
+    )
 
 
 _solve3 = njit(cache=True)(solve_symmetric3)
@@ -156,6 +184,42 @@ def state_derivative_into(state, Ts, Tr, p, out, min_margin):
 
 
 @njit(cache=True)
+def contact_forces_into(state, Ts, Tr, p, out, min_margin):
+    """Write the ground's force on each wheel at its contact into ``out`` (2, 3): rows rear,
+    front; columns inertial x, y, z (N), at the state with the torques applied (the forces
+    depend on the accelerations). Return a ``Status`` code (out is untouched on failure)."""
+    d = np.empty(N_STATE)
+    st = state_derivative_into(state, Ts, Tr, p, d, min_margin)
+    if st != Status.OK:
+        return st
+    sa, ca = math.sin(state[ALPHA]), math.cos(state[ALPHA])
+    sp, cp = math.sin(state[PSI]), math.cos(state[PSI])
+    F = _kernel.contact_forces(
+        sa,
+        ca,
+        sp,
+        cp,
+        state[ALPHA_DOT],
+        state[PSI_DOT],
+        state[CHI_DOT],
+        d[ALPHA_DOT],
+        d[PSI_DOT],
+        d[CHI_DOT],
+        p,
+    )
+    for k in range(6):
+        if not math.isfinite(F[k]):
+            return Status.NONFINITE
+    st_, ct = math.sin(state[THETA]), math.cos(state[THETA])
+    for w in range(2):  # heading frame (forward, left, up) to the inertial frame
+        fx, fy, fz = F[3 * w], F[3 * w + 1], F[3 * w + 2]
+        out[w, 0] = fx * ct - fy * st_
+        out[w, 1] = fx * st_ + fy * ct
+        out[w, 2] = fz
+    return Status.OK
+
+
+@njit(cache=True)
 def _derivative_batch(states, Ts, Tr, P, out, status, min_margin):
     for k in range(states.shape[0]):
         status[k] = state_derivative_into(states[k], Ts[k], Tr[k], P[k], out[k], min_margin)
@@ -194,8 +258,9 @@ class CPABicycle:
     handlebar left) and a rear-wheel drive torque ``T_r`` (N m, positive driving forward).
     """
 
-    def __init__(self, params: BicycleParameters | str | None = None,
-                 steer_axis: str = "consistent"):
+    def __init__(
+        self, params: BicycleParameters | str | None = None, steer_axis: str = "consistent"
+    ):
         params = as_parameters(params, prefix="")
         checks.steer_axis(steer_axis)
         self.params = params
@@ -213,11 +278,14 @@ class CPABicycle:
         try:
             s = np.asarray(state, dtype=np.float64)
         except (TypeError, ValueError):
-            raise ValueError(f"state must be 10 real numbers in the order {STATE_NAMES}, "
-                             f"got {type(state).__name__}") from None
+            raise ValueError(
+                f"state must be 10 real numbers in the order {STATE_NAMES}, "
+                f"got {type(state).__name__}"
+            ) from None
         if s.shape != (N_STATE,):
-            raise ValueError(f"state must have shape (10,) in the order {STATE_NAMES}, "
-                             f"got shape {s.shape}")
+            raise ValueError(
+                f"state must have shape (10,) in the order {STATE_NAMES}, got shape {s.shape}"
+            )
         return s
 
     @staticmethod
@@ -238,21 +306,27 @@ class CPABicycle:
         if bad:
             raise ValueError(f"state has non-finite entries: {', '.join(bad)}")
         if abs(s[ALPHA]) >= 0.5 * math.pi:
-            raise ValueError(f"roll alpha = {s[ALPHA]:.6g} rad is outside (-pi/2, pi/2): "
-                             "the bicycle lies on the ground")
+            raise ValueError(
+                f"roll alpha = {s[ALPHA]:.6g} rad is outside (-pi/2, pi/2): "
+                "the bicycle lies on the ground"
+            )
         m = self.constraint_margin(s)
         if m < SINGULAR_EPS:
-            raise ValueError(f"state is at the constraint singularity (margin {m:.3g} < "
-                             f"{SINGULAR_EPS}): a_hat = w (cos alpha cos psi - sin lambda "
-                             "sin alpha sin psi) or cos(front camber) vanishes")
+            raise ValueError(
+                f"state is at the constraint singularity (margin {m:.3g} < "
+                f"{SINGULAR_EPS}): a_hat = w (cos alpha cos psi - sin lambda "
+                "sin alpha sin psi) or cos(front camber) vanishes"
+            )
         return s
 
     def _raise_status(self, status, state):
         self.check_state(state)  # explains domain errors
         # In the domain but the derivative overflows: rates (or torques) far too large.
-        raise ValueError(f"state: non-finite derivative at state {state!r} "
-                         f"({Status(int(status)).name.lower()}): the rates alpha_dot, "
-                         "psi_dot, chi_dot or the torques are too large")
+        raise ValueError(
+            f"state: non-finite derivative at state {state!r} "
+            f"({Status(int(status)).name.lower()}): the rates alpha_dot, "
+            "psi_dot, chi_dot or the torques are too large"
+        )
 
     # ------------------------------------------------------------------ dynamics
     def state_derivative(self, state, steer_torque=0.0, wheel_torque=0.0) -> np.ndarray:
@@ -287,8 +361,31 @@ class CPABicycle:
                 self.check_state(S[k])
             except ValueError as e:
                 raise ValueError(f"states[{k}]: {e}") from None
-            raise ValueError(f"states[{k}]: non-finite derivative: the rates alpha_dot, "
-                             "psi_dot, chi_dot or the torques are too large")
+            raise ValueError(
+                f"states[{k}]: non-finite derivative: the rates alpha_dot, "
+                "psi_dot, chi_dot or the torques are too large"
+            )
+        return out
+
+    def contact_forces(self, state, steer_torque=0.0, wheel_torque=0.0) -> np.ndarray:
+        """Force of the ground on each wheel at its contact point, shape (2, 3): rows rear,
+        front wheel; columns inertial x, y, z (N; z up, so the normal forces are the last
+        column, positive pressing the wheel up). Evaluated with the torques applied: the
+        forces depend on the accelerations they cause. The tangential components are what
+        rolling without slipping demands (the model has no friction limit).
+
+        >>> b = CPABicycle()
+        >>> F = b.contact_forces(np.zeros(10))
+        >>> bool(np.isclose(F[:, 2].sum(), b.params.total_mass * b.params.gravity))
+        True
+        """
+        s = self.check_state(state)
+        Ts = self._as_torque("steer_torque", steer_torque)
+        Tr = self._as_torque("wheel_torque", wheel_torque)
+        out = np.empty((2, 3))
+        st = contact_forces_into(s, Ts, Tr, self.p, out, SINGULAR_EPS)
+        if st != Status.OK:
+            self._raise_status(st, s)
         return out
 
     # ------------------------------------------------------------------ kinematics, energy
@@ -318,15 +415,27 @@ class CPABicycle:
         """a_hat = w (cos alpha cos psi - sin lambda sin alpha sin psi) (thesis, section 3.3.1)."""
         s = self._as_state(state)
         lam = self.params.caster
-        return float(self.params.wheelbase * (math.cos(s[ALPHA]) * math.cos(s[PSI])
-                                              - math.sin(lam) * math.sin(s[ALPHA]) * math.sin(s[PSI])))
+        return float(
+            self.params.wheelbase
+            * (
+                math.cos(s[ALPHA]) * math.cos(s[PSI])
+                - math.sin(lam) * math.sin(s[ALPHA]) * math.sin(s[PSI])
+            )
+        )
 
     def constraint_margin(self, state) -> float:
         """Distance to the constraint singularity: min(a_hat / w, cos^2(front camber)).
         1 upright; the dependent velocities diverge as it goes to 0."""
         s = self._as_state(state)
-        return float(margin_from_trig(math.sin(s[ALPHA]), math.cos(s[ALPHA]), math.sin(s[PSI]),
-                                      math.cos(s[PSI]), math.sin(self.params.caster)))
+        return float(
+            margin_from_trig(
+                math.sin(s[ALPHA]),
+                math.cos(s[ALPHA]),
+                math.sin(s[PSI]),
+                math.cos(s[PSI]),
+                math.sin(self.params.caster),
+            )
+        )
 
     def upright_state(self, chi_dot: float, **overrides) -> np.ndarray:
         """Upright straight running at rear-wheel rate chi_dot, with named entries replaced.

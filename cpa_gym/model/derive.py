@@ -63,7 +63,7 @@ U = (ald, psd, chid)
 # forward and lateral components of (x_d, y_d), and the yaw rate theta_d rotates the whole
 # bicycle about the vertical. This keeps theta out of every expression.
 vf, vl = sp.symbols("v_f v_l", real=True)
-NU = (vf, vl, thd, chifd, ald, psd, chid)   # body velocities, in the order of Q_COORDS
+NU = (vf, vl, thd, chifd, ald, psd, chid)  # body velocities, in the order of Q_COORDS
 SHAPE = (al, ps)
 
 
@@ -107,9 +107,9 @@ def _point_velocity(rho):
 
 def _tensor(pre):
     g = lambda k: P[pre + k]  # noqa: E731
-    return sp.Matrix([[g("xx"), g("xy"), g("xz")],
-                      [g("xy"), g("yy"), g("yz")],
-                      [g("xz"), g("yz"), g("zz")]])
+    return sp.Matrix(
+        [[g("xx"), g("xy"), g("xz")], [g("xy"), g("yy"), g("yz")], [g("xz"), g("yz"), g("zz")]]
+    )
 
 
 Zhat = sp.Matrix([0, 0, 1])
@@ -119,21 +119,21 @@ def kinematics():
     """Frames, points (relative to the rear contact A') and angular velocities of the four
     bodies, in heading-frame components."""
     lam, phi = P["lam"], P["phi"]
-    R_A = _rx_neg(al)                              # rear plane (roll; yaw is factored out)
-    R_B = _ry_neg(phi) * R_A                       # rear frame, pitched by phi
-    R_Br = _ry(chi) * R_A                          # rear wheel
-    R_3 = _ry_neg(lam) * R_A                       # steering frame before steer
-    R_D = _rz(ps) * R_3                            # front frame
+    R_A = _rx_neg(al)  # rear plane (roll; yaw is factored out)
+    R_B = _ry_neg(phi) * R_A  # rear frame, pitched by phi
+    R_Br = _ry(chi) * R_A  # rear wheel
+    R_3 = _ry_neg(lam) * R_A  # steering frame before steer
+    R_D = _rz(ps) * R_3  # front frame
     iA, jA, kA = _axes(R_A)
     iB, _, _ = _axes(R_B)
     i3, _, k3 = _axes(R_3)
     iD, jD, kD = _axes(R_D)
 
-    B = P["r"] * Zhat + P["R"] * kA                # rear hub
-    G = B + P["l2"] * iB                           # rear-frame mass centre
-    pivot = B + P["ws"] * i3                       # a point of the steering axis
-    H = pivot + P["l3"] * iD + P["h3"] * kD        # front-frame mass centre
-    E = P["r"] * Zhat + P["w"] * iA                # sphere centre, at height r
+    B = P["r"] * Zhat + P["R"] * kA  # rear hub
+    G = B + P["l2"] * iB  # rear-frame mass centre
+    pivot = B + P["ws"] * i3  # a point of the steering axis
+    H = pivot + P["l3"] * iD + P["h3"] * kD  # front-frame mass centre
+    E = P["r"] * Zhat + P["w"] * iA  # sphere centre, at height r
 
     # The torus is axisymmetric about its axle, so its angular velocity (inertial
     # components) and kinetic energy do not depend on chi: evaluate them at chi = 0.
@@ -146,9 +146,29 @@ def kinematics():
     jD_h = jD - jD[2] * Zhat
     c = -(w_ff.dot(jD_h)) / (1 - jD[2] ** 2)
     w_sph = w_ff + (c + chifd) * jD
-    return dict(R_A=R_A, R_B=R_B, R_Br=R_Br, R_D=R_D, iA=iA, jA=jA, kA=kA, i3=i3, k3=k3,
-                iD=iD, jD=jD, kD=kD, B=B, G=G, pivot=pivot, H=H, E=E,
-                w_rw=w_rw, w_rf=w_rf, w_ff=w_ff, w_sph=w_sph)
+    return dict(
+        R_A=R_A,
+        R_B=R_B,
+        R_Br=R_Br,
+        R_D=R_D,
+        iA=iA,
+        jA=jA,
+        kA=kA,
+        i3=i3,
+        k3=k3,
+        iD=iD,
+        jD=jD,
+        kD=kD,
+        B=B,
+        G=G,
+        pivot=pivot,
+        H=H,
+        E=E,
+        w_rw=w_rw,
+        w_rf=w_rf,
+        w_ff=w_ff,
+        w_sph=w_sph,
+    )
 
 
 def _cramer2(a, b):
@@ -174,14 +194,15 @@ def constraints(K):
     dep = (vf, vl, thd, chifd)
     A = sp.Matrix([[sp.diff(e, d) for d in dep] for e in eqs])
     b = -sp.Matrix([e.xreplace({d: 0 for d in dep}) for e in eqs])
-    sol = dict(zip((vf, vl), _cramer2(A[:2, :2], b[:2, 0])))
+    sol = dict(zip((vf, vl), _cramer2(A[:2, :2], b[:2, 0]), strict=False))
     b_front = b[2:, 0] - A[2:, :2] * sp.Matrix([sol[vf], sol[vl]])
-    sol.update(zip((thd, chifd), _cramer2(A[2:, 2:], b_front)))
+    sol.update(zip((thd, chifd), _cramer2(A[2:, 2:], b_front), strict=False))
     return sol, dict(A=A, b=b, rear=rear, front=front)
 
 
 def energies(K):
     """Unconstrained kinetic energy T(shape, body velocities) and potential V(shape)."""
+
     def trans(m, pt):
         v = _point_velocity(pt)
         return m * v.dot(v) / 2
@@ -191,12 +212,19 @@ def energies(K):
         return (wb.T * Itens * wb)[0, 0] / 2
 
     I1 = sp.diag(P["I1x"], P["I1y"], P["I1x"])
-    T = (trans(P["m1"], K["B"]) + rot(K["R_Br"], K["w_rw"], I1)
-         + trans(P["m2"], K["G"]) + rot(K["R_B"], K["w_rf"], _tensor("I2"))
-         + trans(P["m3"], K["H"]) + rot(K["R_D"], K["w_ff"], _tensor("I3"))
-         + trans(P["m4"], K["E"]) + P["I4"] * K["w_sph"].dot(K["w_sph"]) / 2)
-    V = P["g"] * (P["m1"] * K["B"][2] + P["m2"] * K["G"][2] + P["m3"] * K["H"][2]
-                  + P["m4"] * K["E"][2])
+    T = (
+        trans(P["m1"], K["B"])
+        + rot(K["R_Br"], K["w_rw"], I1)
+        + trans(P["m2"], K["G"])
+        + rot(K["R_B"], K["w_rf"], _tensor("I2"))
+        + trans(P["m3"], K["H"])
+        + rot(K["R_D"], K["w_ff"], _tensor("I3"))
+        + trans(P["m4"], K["E"])
+        + P["I4"] * K["w_sph"].dot(K["w_sph"]) / 2
+    )
+    V = P["g"] * (
+        P["m1"] * K["B"][2] + P["m2"] * K["G"][2] + P["m3"] * K["H"][2] + P["m4"] * K["E"][2]
+    )
     return T, V
 
 
@@ -219,7 +247,7 @@ def equations():
     p = [on_c(sp.diff(T, v)) for v in NU]
     pf, pl = p[0], p[1]
     vf_c, vl_c, thd_c = nu_c[0], nu_c[1], nu_c[2]
-    pdot_free = [_shape_rate(pk) for pk in p]       # dp/dq . qdot (p depends on alpha, psi)
+    pdot_free = [_shape_rate(pk) for pk in p]  # dp/dq . qdot (p depends on alpha, psi)
     dp_du = sp.Matrix([[sp.diff(pk, uk) for uk in U] for pk in p])
     dTdq = {al: on_c(sp.diff(T, al)), ps: on_c(sp.diff(T, ps))}
     resid = [
@@ -233,7 +261,85 @@ def equations():
     ]
     M = S.T * dp_du
     f = -(S.T * sp.Matrix(resid))
-    return dict(M=M, f=f, sol=sol, T=on_c(T), T_free=T, V=V, K=K, S=S)
+    return dict(
+        M=M, f=f, sol=sol, T=on_c(T), T_free=T, V=V, K=K, S=S, resid=resid, dp_du=dp_du, nu_c=nu_c
+    )
+
+
+# --------------------------------------------------------------------------- contact forces
+# Accelerations (alpha_dd, psi_dd, chi_dd): inputs of the contact forces, which are linear in
+# them (the kernel's mass_forcing and its solve give them).
+ACC = sp.symbols("alpha_dd psi_dd chi_dd", real=True)
+
+
+def _rate_with_acc(e):
+    """Time derivative along the motion of an expression in (alpha, psi, u): the shape rates
+    and the accelerations ACC."""
+    return _shape_rate(e) + sum(sp.diff(e, uk) * a for uk, a in zip(U, ACC, strict=False))
+
+
+def contact_force_expressions(eq=None):
+    """The force of the ground on each wheel at its contact point, in heading-frame components
+    (x forward along the heading, y left, z up), as functions of (alpha, psi, u, ACC).
+
+    Tangential components: the multipliers of the four horizontal no-slip conditions. Every
+    Euler-Lagrange residual of the seven body velocities (``equations``' residuals with the
+    accelerations put in: dp/dt = dp/dq qdot + dp/du udot) equals the generalised constraint
+    force A^T lambda, where A is the Jacobian of the contact points' material velocities
+    (heading-frame components) in the body velocities, so lambda is the contact force itself.
+    The four dependent-velocity rows (v_f, v_l, theta_d, chi_f_d) give lambda through
+    A_dep^T, which is block triangular (the rear conditions involve v_f and v_l only).
+    The vertical components of the material velocities vanish identically in these seven
+    velocities, so the normal forces do no virtual work there (tests/test_derivation.py).
+
+    Normal components: the CPA coordinates have eliminated the height and the pitch of the
+    whole bicycle. Put back as two more holonomic coordinates, a vertical lift z of the whole
+    bicycle and a rigid rotation beta of it about the heading frame's y axis through the rear
+    contact A' (both zero along the motion), their constraints are the vertical velocities of
+    the material contact points: z moves both contacts up at zdot, beta moves the front
+    contact (w, 0, 0) at (0, 0, -w beta_dot) and the rear contact not at all, and neither
+    moves a contact horizontally, so the tangential multipliers do not enter. Internal torques
+    (Ts, Tr, steer damping) do no work in a rigid motion of the whole bicycle. The equations
+    of z and beta, in Kane's form (generalised inertia force of the bodies' mass-centre
+    accelerations a_i and rates of angular momentum dH_i/dt, partial velocities Z and
+    Y x rho_i, partial angular velocities 0 and Y), are
+        F_rz + F_fz = sum m_i (a_iz + g),
+        -w F_fz = Y . sum (rho_i x m_i a_i + dH_i/dt) - g sum m_i rho_ix,
+    rho_i being the mass centres relative to A' (a fixed point at this instant)."""
+    eq = eq or equations()
+    K, sol = eq["K"], eq["sol"]
+    on_c = lambda e: e.xreplace(sol)  # noqa: E731
+    _, info = constraints(K)
+    A = info["A"]
+    # Full residuals with the accelerations: resid = A^T lambda.
+    res = [
+        eq["resid"][k] + sum(eq["dp_du"][k, j] * ACC[j] for j in range(3)) for k in range(len(NU))
+    ]
+    lam_f = _cramer2(A[2:, 2:].T, sp.Matrix(res[2:4]))
+    A_fr = A[2:, :2]
+    b_r = sp.Matrix(res[0:2]) - A_fr.T * sp.Matrix(lam_f)
+    lam_r = _cramer2(A[:2, :2].T, b_r)
+
+    thd_c = eq["nu_c"][2]
+    Yhat = sp.Matrix([0, 1, 0])
+    I1 = sp.diag(P["I1x"], P["I1y"], P["I1x"])
+    bodies = (
+        (P["m1"], K["B"], K["R_Br"], I1, K["w_rw"]),
+        (P["m2"], K["G"], K["R_B"], _tensor("I2"), K["w_rf"]),
+        (P["m3"], K["H"], K["R_D"], _tensor("I3"), K["w_ff"]),
+        (P["m4"], K["E"], sp.eye(3), P["I4"] * sp.eye(3), K["w_sph"]),
+    )
+    fz_sum, moment_y = 0, 0
+    for m, rho, Rm, Ib, w in bodies:
+        v = on_c(_point_velocity(rho))
+        a = v.applyfunc(_rate_with_acc) + (thd_c * Zhat).cross(v)
+        H = on_c(Rm.T * Ib * Rm * w)  # heading-frame components, about rho
+        dH = H.applyfunc(_rate_with_acc) + (thd_c * Zhat).cross(H)
+        fz_sum += m * (a[2] + P["g"])
+        moment_y += Yhat.dot(rho.cross(m * a) + dH) - P["g"] * m * rho[0]
+    fz_f = -moment_y / P["w"]
+    fz_r = fz_sum - fz_f
+    return [lam_r[0], lam_r[1], fz_r, lam_f[0], lam_f[1], fz_f]
 
 
 # --------------------------------------------------------------------------- code generation
@@ -255,6 +361,8 @@ def kernel_expressions(eq=None):
         # Dependent velocities; (v_f, v_l) is the rear contact's velocity in the heading frame.
         "dependent": [t(sol[thd]), t(sol[chifd]), t(sol[vf]), t(sol[vl])],
         "energy": [t(eq["T"] + eq["V"])],
+        # Ground force on the rear and front wheel at its contact, heading-frame components.
+        "contact": [t(e) for e in contact_force_expressions(eq)],
     }
 
 
@@ -265,6 +373,8 @@ Regenerate with ``python -m cpa_gym.model.derive`` (sympy {sympy_version});
 
 Inputs: sa, ca, sp, cp = sin/cos of roll alpha and steer psi; ad, pd, cd = alpha_dot,
 psi_dot, chi_dot; Ts, Tr = steer and rear-wheel torques; p = parameter vector (PARAMETERS).
+contact_forces takes the accelerations add, pdd, cdd = alpha_ddot, psi_ddot, chi_ddot
+(mass_forcing solved) instead of the torques, which act between the bicycle's own bodies.
 The linearisation about upright running (linear_upright) is not generated: it is taken
 exactly from ``mass_forcing`` by complex-step differentiation in cpa_gym/analysis/linear.py.
 """
@@ -297,7 +407,7 @@ def _emit(name, args, exprs, outputs, cse=None):
         lines.append(f"    {n} = p[{i}]")
     for s, e in repl:
         lines.append(f"    {s} = {printer.doprint(e)}")
-    for o, e in zip(outputs, red):
+    for o, e in zip(outputs, red, strict=False):
         lines.append(f"    {o} = {printer.doprint(e)}")
     lines.append(f"    return {', '.join(outputs)}" + ("," if len(outputs) == 1 else ""))
     return "\n".join(lines) + "\n"
@@ -336,6 +446,15 @@ LANE_DEPENDENT = ("theta_d", "chi_f_d", "v_fwd", "v_lat")
 LANE_DERIVATIVE = LANE_ACCEL + LANE_DEPENDENT
 
 _MASS = ("M00", "M01", "M02", "M11", "M12", "M22", "f0", "f1", "f2")
+#: Outputs of ``contact_forces``: the ground's force on the rear (r) and front (f) wheel at
+#: its contact, heading-frame components (x forward along the heading, y left, z up), N.
+CONTACT = ("Frx", "Fry", "Frz", "Ffx", "Ffy", "Ffz")
+#: Inputs of ``contact_forces`` after the trigonometric ones: the rates and the accelerations.
+CONTACT_ARGS = ("ad", "pd", "cd", "add", "pdd", "cdd")
+#: Rows of the contact lane kernels' input X: float64 (12, n), LANE_INPUTS then LANE_ACCEL
+#: (accel_lanes' output), so one X serves both; the torque rows 7, 8 are not read.
+LANE_CONTACT_INPUTS = LANE_INPUTS + ("add", "pdd", "cdd")
+LANE_CONTACT = CONTACT
 
 # The symmetric 3x3 cofactor solve of bicycle.state_derivative_into, operation for operation.
 _SOLVE = """\
@@ -378,9 +497,12 @@ class _LaneBlock:
         rename = lambda text: re.sub(r"\bx(\d+)\b", prefix + r"\1", text)  # noqa: E731
         const = set()
         self.const, self.body = [], []
-        for s, e in list(repl) + list(zip(map(sp.Symbol, outputs), red)):
-            line = (rename(str(s)), rename(printer.doprint(e)),
-                    {pnames[q] for q in e.free_symbols if q in pnames})
+        for s, e in list(repl) + list(zip(map(sp.Symbol, outputs), red, strict=False)):
+            line = (
+                rename(str(s)),
+                rename(printer.doprint(e)),
+                {pnames[q] for q in e.free_symbols if q in pnames},
+            )
             if str(s) not in outputs and e.free_symbols <= set(pnames) | const:
                 const.add(s)
                 self.const.append(line)
@@ -408,9 +530,11 @@ def _lane_function(name, doc, blocks, n_in, outputs, shared):
         loop.append(f"out[i] = {outputs[0]}")
     else:
         loop += [f"out[{k}, i] = {nm}" for k, nm in enumerate(outputs)]
-    L = ['@njit(cache=True, error_model="numpy")',
-         f"def {name}{'_shared' if shared else ''}(X, {'p' if shared else 'P'}, out):",
-         f'    """{doc}"""']
+    L = [
+        '@njit(cache=True, error_model="numpy")',
+        f"def {name}{'_shared' if shared else ''}(X, {'p' if shared else 'P'}, out):",
+        f'    """{doc}"""',
+    ]
     if shared:
         L += ["    " + ln for ln in head]
     else:
@@ -418,6 +542,58 @@ def _lane_function(name, doc, blocks, n_in, outputs, shared):
     L.append("    for i in range(X.shape[1]):")
     L += ["        " + ln for ln in loop]
     return "\n".join(L) + "\n"
+
+
+def _contact_lane_functions(cse):
+    """contact_forces_lanes (P per lane) and contact_forces_lanes_shared.
+
+    The forces read 10 rows of X (not the torques): with per-lane parameters one loop
+    writing all 6 rows would need 6 * (10 + 30) + 15 = 255 run-time overlap checks and would
+    run scalar, so that function is two loops over the lanes, rear then front (each 3 * 40 + 3
+    = 123 checks), each doing the whole cse'd body (LLVM drops what its 3 outputs do not use);
+    with shared parameters one loop needs 6 * 10 + 15 = 75."""
+    block = _LaneBlock(CONTACT, cse, "k")
+    taken = {"X", "p", "P", "out", "i"} | set(PARAMETERS) | set(LANE_CONTACT_INPUTS)
+    for s, _, _ in block.const + block.body:
+        assert s not in taken, s
+    rows = [(k, nm) for k, nm in enumerate(LANE_CONTACT_INPUTS) if nm not in ("Ts", "Tr")]
+    doc = (
+        "out (6, n): LANE_CONTACT = Frx, Fry, Frz, Ffx, Ffy, Ffz, the ground's force on "
+        "the rear and\n    front wheel at its contact in the heading frame (N; "
+        "_kernel.contact_forces); X (12, n):\n    LANE_CONTACT_INPUTS (rows 7, 8, the "
+        "torques, are not read)."
+    )
+    params = block.params()
+    fns = []
+    for shared in (False, True):
+        L = [
+            '@njit(cache=True, error_model="numpy")',
+            f"def contact_forces_lanes{'_shared' if shared else ''}"
+            f"(X, {'p' if shared else 'P'}, out):",
+            f'    """{doc}"""',
+        ]
+        if shared:
+            L += [f"    {nm} = p[{i}]" for i, nm in params]
+            L += [f"    {s} = {t}" for s, t, _ in block.const]
+            groups = [range(6)]
+        else:
+            groups = [range(3), range(3, 6)]
+        for grp in groups:
+            loop = (
+                []
+                if shared
+                else (
+                    [f"{nm} = P[{i}, i]" for i, nm in params]
+                    + [f"{s} = {t}" for s, t, _ in block.const]
+                )
+            )
+            loop += [f"{nm} = X[{k}, i]" for k, nm in rows]
+            loop += [f"{s} = {t}" for s, t, _ in block.body]
+            loop += [f"out[{k}, i] = {CONTACT[k]}" for k in grp]
+            L.append("    for i in range(X.shape[1]):")
+            L += ["        " + ln for ln in loop]
+        fns.append("\n".join(L) + "\n")
+    return fns
 
 
 LANES_HEADER = '''"""GENERATED by cpa_gym/model/derive.py -- do not edit by hand.
@@ -450,13 +626,15 @@ LANE_INPUTS = {inputs!r}
 LANE_ACCEL = {accel!r}
 LANE_DEPENDENT = {dependent!r}
 LANE_DERIVATIVE = LANE_ACCEL + LANE_DEPENDENT
+LANE_CONTACT_INPUTS = {contact_inputs!r}
+LANE_CONTACT = {contact!r}
 
 '''
 
 
-def _lanes_source(mf, dep, en):
+def _lanes_source(mf, dep, en, contact):
     """The source of _kernel_lanes.py from the cse output ``(repl, red)`` of the scalar
-    kernel's three functions."""
+    kernel's four functions."""
     bmf = _LaneBlock(_MASS, mf, "x")
     bdep = _LaneBlock(LANE_DEPENDENT, dep, "y")
     ben = _LaneBlock(["E"], en, "z")
@@ -466,25 +644,61 @@ def _lanes_source(mf, dep, en):
             assert s not in taken, s
     fns = []
     for shared in (False, True):
-        fns.append(_lane_function(
-            "accel_lanes", "out (3, n): LANE_ACCEL = alpha_dd, psi_dd, chi_dd, the "
-            "accelerations\n    (_kernel.mass_forcing and the cofactor solve).",
-            [(bmf, _SOLVE)], 9, LANE_ACCEL, shared))
-        fns.append(_lane_function(
-            "dependent_lanes", "out (4, n): LANE_DEPENDENT = theta_d, chi_f_d, v_fwd, v_lat "
-            "(_kernel.dependent).", [(bdep, [])], 7, LANE_DEPENDENT, shared))
-        fns.append(_lane_function(
-            "energy_lanes", "out (n,): kinetic plus potential energy (_kernel.energy).",
-            [(ben, [])], 7, ["E"], shared))
+        fns.append(
+            _lane_function(
+                "accel_lanes",
+                "out (3, n): LANE_ACCEL = alpha_dd, psi_dd, chi_dd, the "
+                "accelerations\n    (_kernel.mass_forcing and the cofactor solve).",
+                [(bmf, _SOLVE)],
+                9,
+                LANE_ACCEL,
+                shared,
+            )
+        )
+        fns.append(
+            _lane_function(
+                "dependent_lanes",
+                "out (4, n): LANE_DEPENDENT = theta_d, chi_f_d, v_fwd, v_lat (_kernel.dependent).",
+                [(bdep, [])],
+                7,
+                LANE_DEPENDENT,
+                shared,
+            )
+        )
+        fns.append(
+            _lane_function(
+                "energy_lanes",
+                "out (n,): kinetic plus potential energy (_kernel.energy).",
+                [(ben, [])],
+                7,
+                ["E"],
+                shared,
+            )
+        )
     # Both in one loop, for shared parameters only (with per-lane parameters this loop would
     # need 294 run-time overlap checks and would not vectorise).
-    fns.append(_lane_function(
-        "derivative_lanes", "out (7, n): LANE_DERIVATIVE = LANE_ACCEL + LANE_DEPENDENT, "
-        "accel_lanes_shared's and\n    dependent_lanes_shared's rows from one loop.",
-        [(bmf, _SOLVE), (bdep, [])], 9, LANE_ACCEL + LANE_DEPENDENT, True))
-    src = LANES_HEADER.format(sympy_version=sp.__version__, parameters=PARAMETERS,
-                              n_params=len(PARAMETERS), inputs=LANE_INPUTS, accel=LANE_ACCEL,
-                              dependent=LANE_DEPENDENT)
+    fns.append(
+        _lane_function(
+            "derivative_lanes",
+            "out (7, n): LANE_DERIVATIVE = LANE_ACCEL + LANE_DEPENDENT, "
+            "accel_lanes_shared's and\n    dependent_lanes_shared's rows from one loop.",
+            [(bmf, _SOLVE), (bdep, [])],
+            9,
+            LANE_ACCEL + LANE_DEPENDENT,
+            True,
+        )
+    )
+    fns += _contact_lane_functions(contact)
+    src = LANES_HEADER.format(
+        sympy_version=sp.__version__,
+        parameters=PARAMETERS,
+        n_params=len(PARAMETERS),
+        inputs=LANE_INPUTS,
+        accel=LANE_ACCEL,
+        dependent=LANE_DEPENDENT,
+        contact_inputs=LANE_CONTACT_INPUTS,
+        contact=LANE_CONTACT,
+    )
     return src + "\n" + "\n\n".join(fns)
 
 
@@ -496,6 +710,11 @@ def _lanes_source(mf, dep, en):
 # the module loads anywhere; cpa_gym/model/casadi_model.py is the public wrapper.
 
 CASADI_PATH = Path(__file__).with_name("_kernel_casadi.py")
+_CONTACT_DOC = (
+    "Frx, Fry, Frz, Ffx, Ffy, Ffz: the ground's force on the rear and front "
+    "wheel at its contact,\n    heading-frame components (x forward, y left, z up), "
+    "N; add, pdd, cdd = the accelerations."
+)
 #: The name of the math-namespace argument of the CasADi-form functions.
 NAMESPACE_ARG = "m"
 
@@ -518,7 +737,7 @@ def _emit_namespace(name, args, doc, outputs, cse):
         lines.append(f"    {n} = p[{i}]")
     for s, e in repl:
         lines.append(f"    {s} = {printer.doprint(e)}")
-    for o, e in zip(outputs, red):
+    for o, e in zip(outputs, red, strict=False):
         lines.append(f"    {o} = {printer.doprint(e)}")
     lines.append(f"    return {', '.join(outputs)}" + ("," if len(outputs) == 1 else ""))
     return "\n".join(lines) + "\n"
@@ -544,21 +763,32 @@ PARAMETERS = {parameters!r}
 '''
 
 
-def _casadi_source(mf, dep, en):
+def _casadi_source(mf, dep, en, contact):
     """The source of _kernel_casadi.py from the cse output ``(repl, red)`` of the scalar
-    kernel's three functions."""
+    kernel's four functions."""
     assert NAMESPACE_ARG not in PARAMETERS
     trig = ["sa", "ca", "sp", "cp"]
     src = CASADI_HEADER.format(sympy_version=sp.__version__, parameters=PARAMETERS)
     src += "\n" + _emit_namespace(
-        "mass_forcing", trig + ["ad", "pd", "cd", "Ts", "Tr"],
+        "mass_forcing",
+        trig + ["ad", "pd", "cd", "Ts", "Tr"],
         "M00, M01, M02, M11, M12, M22 (the symmetric mass matrix) and f0, f1, f2: M udot = f.",
-        list(_MASS), mf)
+        list(_MASS),
+        mf,
+    )
     src += "\n\n" + _emit_namespace(
-        "dependent", trig + ["ad", "pd", "cd"],
-        "theta_d, chi_f_d, v_fwd, v_lat: the dependent velocities.", list(LANE_DEPENDENT), dep)
+        "dependent",
+        trig + ["ad", "pd", "cd"],
+        "theta_d, chi_f_d, v_fwd, v_lat: the dependent velocities.",
+        list(LANE_DEPENDENT),
+        dep,
+    )
     src += "\n\n" + _emit_namespace(
-        "energy", trig + ["ad", "pd", "cd"], "(E,): kinetic plus potential energy.", ["E"], en)
+        "energy", trig + ["ad", "pd", "cd"], "(E,): kinetic plus potential energy.", ["E"], en
+    )
+    src += "\n\n" + _emit_namespace(
+        "contact_forces", trig + list(CONTACT_ARGS), _CONTACT_DOC, list(CONTACT), contact
+    )
     return src
 
 
@@ -568,19 +798,29 @@ def generate_sources(exprs=None) -> dict:
     exprs = exprs or kernel_expressions()
     rename = {ald: sp.Symbol("ad"), psd: sp.Symbol("pd"), chid: sp.Symbol("cd")}
     R = lambda es: [sp.sympify(e).xreplace(rename) for e in es]  # noqa: E731
+    rename.update({a: sp.Symbol(n) for a, n in zip(ACC, ("add", "pdd", "cdd"), strict=False)})
     mf = R(exprs["mass"] + exprs["forcing"])
     dep = R(exprs["dependent"])
     en = R(exprs["energy"])
-    mf, dep, en = ((e, _cse(e)) for e in (mf, dep, en))
+    contact = R(exprs["contact"])
+    mf, dep, en, contact = ((e, _cse(e)) for e in (mf, dep, en, contact))
     trig = ["sa", "ca", "sp", "cp"]
     src = HEADER.format(sympy_version=sp.__version__, parameters=PARAMETERS)
-    src += "\n" + _emit("mass_forcing", trig + ["ad", "pd", "cd", "Ts", "Tr"], mf[0],
-                        list(_MASS), mf[1])
-    src += "\n\n" + _emit("dependent", trig + ["ad", "pd", "cd"], dep[0], list(LANE_DEPENDENT),
-                          dep[1])
+    src += "\n" + _emit(
+        "mass_forcing", trig + ["ad", "pd", "cd", "Ts", "Tr"], mf[0], list(_MASS), mf[1]
+    )
+    src += "\n\n" + _emit(
+        "dependent", trig + ["ad", "pd", "cd"], dep[0], list(LANE_DEPENDENT), dep[1]
+    )
     src += "\n\n" + _emit("energy", trig + ["ad", "pd", "cd"], en[0], ["E"], en[1])
-    return {KERNEL_PATH: src, LANES_PATH: _lanes_source(mf[1], dep[1], en[1]),
-            CASADI_PATH: _casadi_source(mf[1], dep[1], en[1])}
+    src += "\n\n" + _emit(
+        "contact_forces", trig + list(CONTACT_ARGS), contact[0], list(CONTACT), contact[1]
+    )
+    return {
+        KERNEL_PATH: src,
+        LANES_PATH: _lanes_source(mf[1], dep[1], en[1], contact[1]),
+        CASADI_PATH: _casadi_source(mf[1], dep[1], en[1], contact[1]),
+    }
 
 
 def generate_source(exprs=None) -> str:
@@ -591,16 +831,22 @@ def generate_source(exprs=None) -> str:
 def main(argv=None):
     """Write the generated kernels (``--check``: compare instead); returns the exit status."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--check", action="store_true",
-                    help="do not write; exit 1 if a committed kernel file differs")
+    ap.add_argument(
+        "--check",
+        action="store_true",
+        help="do not write; exit 1 if a committed kernel file differs",
+    )
     args = ap.parse_args(argv)
     sources = generate_sources()
     if args.check:
         status = 0
         for path, src in sources.items():
             same = path.exists() and path.read_text() == src
-            print(f"{path.name} matches the derivation" if same
-                  else f"{path.name} DIFFERS from the derivation")
+            print(
+                f"{path.name} matches the derivation"
+                if same
+                else f"{path.name} DIFFERS from the derivation"
+            )
             status |= not same
         return status
     for path, src in sources.items():
