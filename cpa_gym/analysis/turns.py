@@ -103,7 +103,8 @@ def steady_turn(
     if not (np.all(np.isfinite(z)) and resid <= tol and abs(z[0]) < 0.5 * math.pi):
         raise SteadyTurnError(
             f"steady turn at chi_dot = {chi_dot:g} rad/s did not converge from guess "
-            f"{tuple(float(v) for v in g)}: reached (alpha0, psi0) = ({z[0]:.6g}, {z[1]:.6g}) with residual "
+            f"{tuple(float(v) for v in g)}: reached (alpha0, psi0) = ({z[0]:.6g}, {z[1]:.6g}) "
+            f"with residual "
             f"{resid:.3g} > {tol:g} ({sol.message.strip()}); try another guess"
         )
     return float(z[0]), float(z[1])

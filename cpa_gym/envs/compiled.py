@@ -13,7 +13,16 @@ import numpy as np
 from numba import njit
 
 from ..integrate import _erk, erk_batch_threaded, integrator_parameters
-from ..model.bicycle import ALPHA, ALPHA_DOT, PSI, PSI_DOT, THETA, Status, observables
+from ..model.bicycle import (
+    ALPHA,
+    ALPHA_DOT,
+    PSI,
+    PSI_DOT,
+    THETA,
+    Status,
+    contact_forces_into,
+    observables,
+)
 from .spec import FEATURE_NAMES, HEADING_ERROR, N_BALANCE_OBS
 
 __all__ = [
@@ -22,6 +31,7 @@ __all__ = [
     "heading_error",
     "step_batch",
     "step_batch_threaded",
+    "contact_batch",
     "F_ENERGY",
     "F_SPEED",
     "F_YAW_RATE",
@@ -307,3 +317,26 @@ def step_batch_threaded(
     )
     _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, steps, obs, feat)
     return True
+
+
+@njit(cache=True)
+def contact_batch(states, torques, p, min_margin, forces, demand):
+    """The ground's force on each wheel of every row (``forces`` (N, 2, 3): rows rear, front;
+    columns inertial x, y, z; N) at its state with its torques (the forces depend on the
+    accelerations the torques cause), and each wheel's friction demand, |horizontal force| /
+    normal force (``demand`` (N, 2); inf where the normal force is not positive). A row whose
+    state the model refuses (a step that ended singular or non-finite) gets nan in both."""
+    P = np.atleast_2d(p)
+    per_row = P.shape[0] > 1
+    f = np.empty((2, 3))
+    for i in range(states.shape[0]):
+        st = contact_forces_into(
+            states[i], torques[i, 0], torques[i, 1], P[i] if per_row else P[0], f, min_margin
+        )
+        for w in range(2):
+            if st != Status.OK:
+                forces[i, w, :] = np.nan
+                demand[i, w] = np.nan
+                continue
+            forces[i, w, :] = f[w]
+            demand[i, w] = math.hypot(f[w, 0], f[w, 1]) / f[w, 2] if f[w, 2] > 0.0 else np.inf

@@ -27,6 +27,7 @@ from .compiled import (
     F_REWARD_SPEED,
     F_REWARD_UPRIGHT,
     F_SPEED,
+    contact_batch,
     observe,
     observe_heading,
     step_batch,
@@ -105,6 +106,11 @@ class BatchCore:
         )
         self.steps = np.zeros(n, dtype=np.int64)
         self.torques = np.zeros((n, 2))
+        # The ground's force on each wheel at the state the last step returned (or reset
+        # drew, with no torque yet), and each wheel's friction demand: info's contact keys.
+        self.forces = np.zeros((n, 2, 3))
+        self.demand = np.zeros((n, 2))
+        self._no_torque = np.zeros((1, 2))
         self.task = cfg.constants.reshape(1)
         # Parameters: one shared row for a fixed bicycle, one row per sub-environment when
         # each episode draws its own (the compiled step takes either).
@@ -167,6 +173,7 @@ class BatchCore:
             )
         if cfg.observe_params:
             self.obs[i, cfg.n_base_obs :] = cfg.param_observation(bike)
+        self._contact_at_reset(i)
 
     def reset_all(self, seed=None, options=None):
         """Reset every row: ``seed`` an int (row i gets seed + i), None or one per row; ``options``
@@ -280,6 +287,21 @@ class BatchCore:
             k = int(np.flatnonzero(self.status == Status.BAD_ACTION)[0])
             raise ValueError(f"actions must be finite, got {a[k]} for sub-environment {k}")
         self.states, self.next = self.next, self.states
+        contact_batch(
+            self.states, self.torques, self.P, self.cfg.min_margin, self.forces, self.demand
+        )
+
+    def _contact_at_reset(self, i: int) -> None:
+        """Row i's contact forces at its drawn state, before any torque acts."""
+        P = self.P[i : i + 1] if self.P.shape[0] > 1 else self.P
+        contact_batch(
+            self.states[i : i + 1],
+            self._no_torque,
+            P,
+            self.cfg.min_margin,
+            self.forces[i : i + 1],
+            self.demand[i : i + 1],
+        )
 
     def reasons(self, terminated, truncated) -> np.ndarray:
         """The end reason of each row ("" where the episode goes on)."""
@@ -314,6 +336,8 @@ class BatchCore:
                 "reward_effort": f[F_REWARD_EFFORT],
                 "reward_upright": f[F_REWARD_UPRIGHT],
                 "params": dict(bike.info),  # floats and tuples: a shallow copy is one
+                "contact_forces": self.forces[row].copy(),
+                "friction_demand": self.demand[row].copy(),
                 **self._heading_info(row),
             }
         s, f = self.states, self.feat
@@ -334,6 +358,8 @@ class BatchCore:
             "reward_effort": f[:, F_REWARD_EFFORT].copy(),
             "reward_upright": f[:, F_REWARD_UPRIGHT].copy(),
             "params": self._params_info(),
+            "contact_forces": self.forces.copy(),
+            "friction_demand": self.demand.copy(),
             **self._heading_info(None),
         }
 

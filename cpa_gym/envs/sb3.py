@@ -89,13 +89,19 @@ class CPABicycleSB3VecEnv(VecEnv):
         reward, terminated, truncated = core.step(self._actions)
         dones = terminated | truncated
         obs = core.obs.copy()
-        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+        # Every step's info holds the contact keys (views of one copy: cheap); the rest of
+        # info, as SB3's own VecEnvs give it, on the step an episode ends.
+        forces, demand = core.forces.copy(), core.demand.copy()
+        infos: list[dict[str, Any]] = [
+            {"contact_forces": forces[i], "friction_demand": demand[i]}
+            for i in range(self.num_envs)
+        ]
         ended = np.flatnonzero(dones)
         if ended.size:
             reasons = core.reasons(terminated, truncated)
             for i in ended:
                 i = int(i)
-                infos[i] = core.info(i)
+                infos[i] = core.info(i)  # its contact keys are the ones above
                 infos[i].update(
                     {
                         "terminal_observation": obs[i].copy(),

@@ -117,6 +117,8 @@ INFO_KEYS = (
     "reward_effort",
     "reward_upright",
     "params",
+    "contact_forces",
+    "friction_demand",
 )
 #: More keys of ``info`` where the task has a commanded heading.
 HEADING_INFO_KEYS = ("target_heading", "heading_error", "reward_heading")
