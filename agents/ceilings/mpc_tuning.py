@@ -23,8 +23,7 @@ from ..tasks import make_vec_env
 from .roll import bisect_recovered_roll
 
 
-def main(argv=None) -> int:
-    """Print one line per horizon (or per heading scale)."""
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m cpa_gym_agents mpc-tuning", description=__doc__.split("\n\n")[0]
     )
@@ -51,7 +50,23 @@ def main(argv=None) -> int:
         metavar="S",
         help="ride one +-20 deg evaluation episode (seed S) instead of bisecting",
     )
-    a = p.parse_args(argv)
+    return p
+
+
+def _episode_result(mpc, a) -> str:
+    """One +-20 deg evaluation episode (seed ``a.episode_seed``) at ``a.speed``, in words."""
+    r = evaluate(
+        mpc, 1, a.episode_seed, {"init_roll": math.radians(20.0)}, [a.speed], env_id=CEILING_ENV_ID
+    )[0]
+    return (
+        f"seed {a.episode_seed}: {'upright' if r['upright'] else 'not upright'}, "
+        f"{r['heading_rms_deg']:.2f} deg RMS heading error over the last 2 s"
+    )
+
+
+def main(argv=None) -> int:
+    """Print one line per horizon (or per heading scale)."""
+    a = _parser().parse_args(argv)
     venv = make_vec_env(CEILING_ENV_ID, 1, {})
     runs = (
         [(a.horizons[0], h) for h in a.heading_scales]
@@ -62,18 +77,7 @@ def main(argv=None) -> int:
         mpc = MPCPolicy.from_env(venv, horizon_steps=steps, heading_scale=math.radians(scale))
         t = time.perf_counter()
         if a.episode_seed is not None:
-            r = evaluate(
-                mpc,
-                1,
-                a.episode_seed,
-                {"init_roll": math.radians(20.0)},
-                [a.speed],
-                env_id=CEILING_ENV_ID,
-            )[0]
-            what = (
-                f"seed {a.episode_seed}: {'upright' if r['upright'] else 'not upright'}, "
-                f"{r['heading_rms_deg']:.2f} deg RMS heading error over the last 2 s"
-            )
+            what = _episode_result(mpc, a)
         else:
             lo, hi = bisect_recovered_roll(mpc, a.speed, 3.0, 0.5, a.max_roll)
             what = f"recovers {lo:.2f} deg (not {hi:.2f})"

@@ -217,8 +217,7 @@ def reride_rows(rows, policies) -> None:
             r["policies"][spec] = _ride_row(pol, r)
 
 
-def main(argv=None) -> int:
-    """The command line (module docstring); returns the exit status."""
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--courses", nargs="+", default=list(COURSE_NAMES), choices=COURSE_NAMES)
     ap.add_argument("--speeds", nargs="+", type=float, default=list(DEFAULT_SPEEDS))
@@ -245,25 +244,36 @@ def main(argv=None) -> int:
         nargs="+",
         help="draw and print the rows of earlier --json files instead of solving",
     )
-    a = ap.parse_args(argv)
+    return ap
+
+
+def _redraw_from_json(a, command) -> None:
+    """``--from-json``: print (and draw, and write) the rows of earlier runs, ridden again by
+    ``--policy`` if given."""
+    loaded = [json.load(open(f)) for f in a.from_json]
+    rows = [r for d in loaded for r in d["rows"]]
+    if a.policy:
+        reride_rows(rows, a.policy)
+    policies = list(rows[0]["policies"])
+    for r in rows:
+        print(_line(r, policies))
+    if a.figure:
+        _fill_paths([r for r in rows if abs(r["speed"] - a.figure_speed) < 1e-9])
+        figure(rows, a.figure, a.figure_speed)
+    if a.json:
+        commands = [c for d in loaded for c in d.get("commands", [d.get("command")]) if c]
+        with open(a.json, "w") as fh:
+            json.dump({"commands": commands + [command], "rows": rows}, fh)
+
+
+def main(argv=None) -> int:
+    """The command line (module docstring); returns the exit status."""
+    a = _parser().parse_args(argv)
     command = "python -m cpa_gym_agents path-ceiling " + " ".join(
         sys.argv[1:] if argv is None else argv
     )
     if a.from_json:
-        loaded = [json.load(open(f)) for f in a.from_json]
-        rows = [r for d in loaded for r in d["rows"]]
-        if a.policy:
-            reride_rows(rows, a.policy)
-        policies = list(rows[0]["policies"])
-        for r in rows:
-            print(_line(r, policies))
-        if a.figure:
-            _fill_paths([r for r in rows if abs(r["speed"] - a.figure_speed) < 1e-9])
-            figure(rows, a.figure, a.figure_speed)
-        if a.json:
-            commands = [c for d in loaded for c in d.get("commands", [d.get("command")]) if c]
-            with open(a.json, "w") as fh:
-                json.dump({"commands": commands + [command], "rows": rows}, fh)
+        _redraw_from_json(a, command)
         return 0
     a.policy = a.policy or list(DEFAULT_POLICIES)
     print(

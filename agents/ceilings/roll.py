@@ -139,9 +139,7 @@ def _table(rows, names) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None) -> int:
-    """The command line; exit status 1 if a controller recovered a roll the report calls
-    unrecoverable."""
+def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m cpa_gym_agents ceiling", description=__doc__.split("\n\n")[0]
     )
@@ -169,7 +167,54 @@ def main(argv=None) -> int:
         help="the recoverable region with the controllers' largest recovered rolls",
     )
     p.add_argument("--env", default=CEILING_ENV_ID)
-    a = p.parse_args(argv)
+    return p
+
+
+def _write_json(a, report, rows) -> None:
+    with open(a.json, "w") as f:
+        json.dump(
+            {
+                "report": a.report,
+                "horizon_s": report["horizon_s"],
+                "step_deg": a.step,
+                "bisect": a.bisect,
+                "rows": rows,
+            },
+            f,
+            indent=1,
+        )
+
+
+def _draw_figure(a, report, rows, policies) -> None:
+    """The recoverable region of ``report`` (and of ``--also``) with the controllers' rolls."""
+    from cpa_gym.analysis.figures import recoverable_figure
+
+    ctl = {n: ([r["speed"] for r in rows], [r[n][0] for r in rows]) for n in policies}
+    others = []
+    for path in a.also:
+        with open(path) as f:
+            others.append(json.load(f))
+    print(f"figure: {recoverable_figure([report, *others], a.figure, ctl)}")
+
+
+def _above_the_ceiling(rows, policies, bisected):
+    """(speed, policy, roll) wherever a policy recovered a roll the report calls unrecoverable."""
+
+    def top(r, n):  # the largest roll the policy was seen to recover
+        return r[n][0] if n in bisected else r[n][1]
+
+    return [
+        (r["speed"], n, top(r, n))
+        for r in rows
+        for n in policies
+        if math.isfinite(top(r, n)) and top(r, n) >= r["not_recoverable_from"]
+    ]
+
+
+def main(argv=None) -> int:
+    """The command line; exit status 1 if a controller recovered a roll the report calls
+    unrecoverable."""
+    a = _parser().parse_args(argv)
     with open(a.report) as f:
         report = json.load(f)
     probe = make_vec_env(a.env, 1, {})
@@ -183,37 +228,10 @@ def main(argv=None) -> int:
     )
     print(_table(rows, list(policies)))
     if a.json:
-        with open(a.json, "w") as f:
-            json.dump(
-                {
-                    "report": a.report,
-                    "horizon_s": report["horizon_s"],
-                    "step_deg": a.step,
-                    "bisect": a.bisect,
-                    "rows": rows,
-                },
-                f,
-                indent=1,
-            )
+        _write_json(a, report, rows)
     if a.figure:
-        from cpa_gym.analysis.figures import recoverable_figure
-
-        ctl = {n: ([r["speed"] for r in rows], [r[n][0] for r in rows]) for n in policies}
-        others = []
-        for path in a.also:
-            with open(path) as f:
-                others.append(json.load(f))
-        print(f"figure: {recoverable_figure([report, *others], a.figure, ctl)}")
-
-    def top(r, n):  # the largest roll the policy was seen to recover
-        return r[n][0] if n in a.bisect else r[n][1]
-
-    bad = [
-        (r["speed"], n, top(r, n))
-        for r in rows
-        for n in policies
-        if math.isfinite(top(r, n)) and top(r, n) >= r["not_recoverable_from"]
-    ]
+        _draw_figure(a, report, rows, policies)
+    bad = _above_the_ceiling(rows, policies, a.bisect)
     for v, n, roll in bad:
         print(f"ABOVE THE CEILING: {n} recovers {roll:.2f} deg at {v:g} m/s", file=sys.stderr)
     return 1 if bad else 0
