@@ -62,29 +62,39 @@ def atlas(
     results = {}
     try:
         for name, policy in policies.items():
-            rows = {"success": [], "upright": [], "survival": []}
-            for roll in rolls_deg:
-                res = evaluate(
-                    policy,
-                    episodes,
-                    seed,
-                    {**kw, "init_roll": math.radians(roll)},
-                    speeds,
-                    env_id=env_id,
-                    progress=bar.bar,
-                    options=options,
-                )
+            out["policies"][name], by_roll = _policy_rows(
+                policy, episodes, seed, speeds, rolls_deg, env_id, kw, bar, options
+            )
+            for roll, res in by_roll.items():
                 results.setdefault(roll, {})[name] = res
-                by = summarize(res)["by_speed"]
-                cells = [by[str(round(v, 6))] for v in speeds]
-                for key in rows:
-                    rows[key].append([c[key] for c in cells])
-            out["policies"][name] = rows
     finally:
         bar.close()
     if ceilings:
         out["ceiling"] = _ceiling_cells(ceilings, env_id, speeds, rolls_deg, results, episodes)
     return out
+
+
+def _policy_rows(policy, episodes, seed, speeds, rolls_deg, env_id, kw, bar, options):
+    """One policy's rates per initial roll (rows) and speed (columns), and its evaluation
+    results per roll."""
+    rows, by_roll = {"success": [], "upright": [], "survival": []}, {}
+    for roll in rolls_deg:
+        res = evaluate(
+            policy,
+            episodes,
+            seed,
+            {**kw, "init_roll": math.radians(roll)},
+            speeds,
+            env_id=env_id,
+            progress=bar.bar,
+            options=options,
+        )
+        by_roll[roll] = res
+        by = summarize(res)["by_speed"]
+        cells = [by[str(round(v, 6))] for v in speeds]
+        for key in rows:
+            rows[key].append([c[key] for c in cells])
+    return rows, by_roll
 
 
 def _ceiling_cells(reports, env_id, speeds, rolls_deg, results, episodes) -> dict:
@@ -129,6 +139,75 @@ def _maps(data: dict) -> list:
     return maps
 
 
+def _cell_edges(speeds, rolls):
+    """Heat-map cell edges: speeds at the midpoints between grid speeds, one row per roll."""
+    half = 0.5 * np.diff(speeds) if len(speeds) > 1 else np.array([0.25])
+    xe = np.concatenate([[speeds[0] - half[0]], speeds[:-1] + half, [speeds[-1] + half[-1]]])
+    ye = np.arange(len(rolls) + 1) - 0.5
+    return xe, ye
+
+
+def _speed_marks(data: dict) -> list:
+    """(speed, label) of the steer-only limit and the weave speed, where the atlas has them."""
+    return [
+        (v, label)
+        for v, label in (
+            (data.get("steer_only_limit"), "steer-only limit"),
+            (data.get("weave_speed"), "weave speed"),
+        )
+        if v is not None and math.isfinite(v)
+    ]
+
+
+def _draw_rates(ax, xe, ye, speeds, rolls, s, sv):
+    """One heat map of rates ``s`` with each cell's percentage (and ``sv``'s in brackets)."""
+    mesh = ax.pcolormesh(
+        xe,
+        ye,
+        np.ma.masked_invalid(s),
+        cmap="RdYlGn",
+        vmin=0,
+        vmax=1,
+        shading="flat",
+        edgecolors="w",
+        linewidth=0.5,
+    )
+    for j in range(len(rolls)):
+        for i in range(len(speeds)):
+            if not math.isfinite(s[j, i]):
+                continue
+            label = f"{s[j, i]:.0%}" + ("" if sv is None else f"\n({sv[j, i]:.0%})")
+            ax.text(
+                speeds[i],
+                j,
+                label,
+                ha="center",
+                va="center",
+                fontsize=7,
+                zorder=4,
+                bbox=dict(boxstyle="round,pad=0.15", fc="w", alpha=0.55, lw=0),
+            )
+    return mesh
+
+
+def _draw_marks(ax, marks, labelled: bool) -> None:
+    """The marked speeds as dashed lines, named above the axes if ``labelled``."""
+    from matplotlib.transforms import blended_transform_factory
+
+    for v, label in marks:
+        ax.axvline(v, color="k", ls="--", lw=1.2)
+        if labelled:
+            ax.text(
+                v,
+                1.02,
+                label,
+                transform=blended_transform_factory(ax.transData, ax.transAxes),
+                ha="center",
+                va="bottom",
+                fontsize=8,
+            )
+
+
 def atlas_plot(data: dict, png) -> None:
     """One heat map per policy: balanced rate (colour and %, upright in brackets; survival
     for atlases without it) over target speed x initial roll, the weave speed and
@@ -139,12 +218,9 @@ def atlas_plot(data: dict, png) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.transforms import blended_transform_factory
 
     speeds, rolls = np.array(data["speeds"]), np.array(data["rolls_deg"])
-    half = 0.5 * np.diff(speeds) if len(speeds) > 1 else np.array([0.25])
-    xe = np.concatenate([[speeds[0] - half[0]], speeds[:-1] + half, [speeds[-1] + half[-1]]])
-    ye = np.arange(len(rolls) + 1) - 0.5
+    xe, ye = _cell_edges(speeds, rolls)
     maps = _maps(data)
     fig, axes = plt.subplots(
         len(maps),
@@ -154,55 +230,12 @@ def atlas_plot(data: dict, png) -> None:
         squeeze=False,
         layout="constrained",
     )
-    marks = [
-        (v, label)
-        for v, label in (
-            (data.get("steer_only_limit"), "steer-only limit"),
-            (data.get("weave_speed"), "weave speed"),
-        )
-        if v is not None and math.isfinite(v)
-    ]
+    marks = _speed_marks(data)
     lo = min([xe[0]] + [v - 0.1 for v, _ in marks])
     hi = max([xe[-1]] + [v + 0.1 for v, _ in marks])
     for k, (ax, (title, s, sv)) in enumerate(zip(axes[:, 0], maps, strict=False)):
-        mesh = ax.pcolormesh(
-            xe,
-            ye,
-            np.ma.masked_invalid(s),
-            cmap="RdYlGn",
-            vmin=0,
-            vmax=1,
-            shading="flat",
-            edgecolors="w",
-            linewidth=0.5,
-        )
-        for j in range(len(rolls)):
-            for i in range(len(speeds)):
-                if not math.isfinite(s[j, i]):
-                    continue
-                label = f"{s[j, i]:.0%}" + ("" if sv is None else f"\n({sv[j, i]:.0%})")
-                ax.text(
-                    speeds[i],
-                    j,
-                    label,
-                    ha="center",
-                    va="center",
-                    fontsize=7,
-                    zorder=4,
-                    bbox=dict(boxstyle="round,pad=0.15", fc="w", alpha=0.55, lw=0),
-                )
-        for v, label in marks:
-            ax.axvline(v, color="k", ls="--", lw=1.2)
-            if k == 0:
-                ax.text(
-                    v,
-                    1.02,
-                    label,
-                    transform=blended_transform_factory(ax.transData, ax.transAxes),
-                    ha="center",
-                    va="bottom",
-                    fontsize=8,
-                )
+        mesh = _draw_rates(ax, xe, ye, speeds, rolls, s, sv)
+        _draw_marks(ax, marks, k == 0)
         ax.set_xlim(lo, hi)
         ax.set_yticks(range(len(rolls)), [f"±{r:g}°" for r in rolls])
         ax.set_ylabel("initial roll")
