@@ -50,10 +50,8 @@ from .reports import (
 __all__ = ["main"]
 
 
-def _parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
-        prog="python -m cpa_gym_agents evaluate", description=__doc__.split("\n\n")[0]
-    )
+def _add_policy_options(ap) -> None:
+    """The policies, the task they ride and whether pickled ones may load."""
     ap.add_argument(
         "--policy",
         nargs="+",
@@ -80,6 +78,10 @@ def _parser() -> argparse.ArgumentParser:
         help="load SB3 .zip/.pkl policy files (pickles: loading one runs the code "
         "it holds; only for files from a source you trust)",
     )
+
+
+def _add_episode_options(ap) -> None:
+    """Which episodes: how many, their seeds, speeds and initial rolls."""
     ap.add_argument(
         "--trajectories",
         type=Path,
@@ -104,6 +106,10 @@ def _parser() -> argparse.ArgumentParser:
         metavar="DEG",
         help=f"atlas initial rolls, degrees (default {ATLAS_ROLLS_DEG})",
     )
+
+
+def _add_bicycle_options(ap) -> None:
+    """The environment keywords and the bicycle ridden."""
     ap.add_argument(
         "--env-kwargs",
         type=json_object,
@@ -118,6 +124,10 @@ def _parser() -> argparse.ArgumentParser:
         help="ride this bicycle (BicycleParameters.save_json's file) instead of "
         "the task's; lqr is designed for it, lqr-nominal is not",
     )
+
+
+def _add_output_options(ap) -> None:
+    """Reports, figures, comparisons and the atlas."""
     ap.add_argument("--json", type=Path, help="write per-episode results and summary here")
     ap.add_argument("--plot", type=Path, help="PNG of balanced/survival rate against speed")
     ap.add_argument("--strip", type=Path, help="PNG strip of frames of one episode")
@@ -139,6 +149,16 @@ def _parser() -> argparse.ArgumentParser:
         "with --compare); exit 1 if a policy ends upright where it is not",
     )
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="python -m cpa_gym_agents evaluate", description=__doc__.split("\n\n")[0]
+    )
+    _add_policy_options(ap)
+    _add_episode_options(ap)
+    _add_bicycle_options(ap)
+    _add_output_options(ap)
     return ap
 
 
