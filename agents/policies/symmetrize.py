@@ -156,21 +156,9 @@ def _differences(source: Path, out: Path, norm: dict, signs, check: int, seed: i
     )
 
 
-def symmetrize(source, out, *, check: int = 2000, seed: int = 0) -> dict:
-    """Write the symmetric version of the safe-format PPO policy ``source`` into ``out``
-    (module docstring). Returns {"out", "observations", "max_abs_difference",
-    "max_asymmetry"}; raises ValueError, and removes ``out``'s policy.json, if the check
-    fails."""
-    source, out = Path(source), Path(out)
-    _check_arguments(source, out, check)
-    spec, weights, norm, meta = _read(source)
-    signs = obs_signs(_obs_names(meta, source))
-    if len(signs) != spec["observation_space"]["shape"][0]:
-        raise ValueError(
-            f"{source} observes {spec['observation_space']['shape'][0]} numbers, "
-            f"its task {len(signs)}"
-        )
-    new_norm = symmetric_statistics(norm, signs)
+def _symmetric_spec_and_meta(source: Path, out: Path, spec: dict, meta: dict, signs):
+    """The policy.json (without its check) and meta.json of the symmetric copy in ``out``:
+    the mirror policy class, its signs, and the source's file hashes."""
     new_spec = dict(
         spec,
         policy_class=MIRROR_POLICY,
@@ -192,6 +180,25 @@ def symmetrize(source, out, *, check: int = 2000, seed: int = 0) -> dict:
             **hashes,
         ),
     )
+    return new_spec, new_meta
+
+
+def symmetrize(source, out, *, check: int = 2000, seed: int = 0) -> dict:
+    """Write the symmetric version of the safe-format PPO policy ``source`` into ``out``
+    (module docstring). Returns {"out", "observations", "max_abs_difference",
+    "max_asymmetry"}; raises ValueError, and removes ``out``'s policy.json, if the check
+    fails."""
+    source, out = Path(source), Path(out)
+    _check_arguments(source, out, check)
+    spec, weights, norm, meta = _read(source)
+    signs = obs_signs(_obs_names(meta, source))
+    if len(signs) != spec["observation_space"]["shape"][0]:
+        raise ValueError(
+            f"{source} observes {spec['observation_space']['shape'][0]} numbers, "
+            f"its task {len(signs)}"
+        )
+    new_norm = symmetric_statistics(norm, signs)
+    new_spec, new_meta = _symmetric_spec_and_meta(source, out, spec, meta, signs)
 
     out.mkdir(parents=True, exist_ok=True)
     spec_path = out / rundir.POLICY_JSON
