@@ -58,6 +58,26 @@ from .ray_cluster import init_ray
 __all__ = ["build_config", "train", "export", "export_check", "main"]
 
 
+def _env_runner_settings(
+    num_envs: int, num_env_runners: int, rollout_fragment_length: int, obs_filter: bool
+) -> dict:
+    """PPOConfig.env_runners' keywords: the task's own vector env, and the MeanStdFilter."""
+    runners = dict(
+        num_env_runners=num_env_runners,
+        num_envs_per_env_runner=num_envs,
+        gym_env_vectorize_mode="vector_entry_point",
+        rollout_fragment_length=rollout_fragment_length,
+        num_cpus_per_env_runner=1,
+    )
+    if obs_filter:
+        from ray.rllib.connectors.env_to_module import MeanStdFilter
+
+        runners["env_to_module_connector"] = lambda env, spaces=None, device=None: MeanStdFilter(
+            clip_by_value=10.0
+        )
+    return runners
+
+
 def build_config(
     env_id: str = SCALEOUT_ENV_ID,
     *,
@@ -83,23 +103,12 @@ def build_config(
 
     if train_batch is None:
         train_batch = num_envs * rollout_fragment_length * max(num_env_runners, 1)
-    runners = dict(
-        num_env_runners=num_env_runners,
-        num_envs_per_env_runner=num_envs,
-        gym_env_vectorize_mode="vector_entry_point",
-        rollout_fragment_length=rollout_fragment_length,
-        num_cpus_per_env_runner=1,
-    )
-    if obs_filter:
-        from ray.rllib.connectors.env_to_module import MeanStdFilter
-
-        runners["env_to_module_connector"] = lambda env, spaces=None, device=None: MeanStdFilter(
-            clip_by_value=10.0
-        )
     return (
         PPOConfig()
         .environment(f"cpa_gym:{env_id}", env_config=dict(env_kwargs or {}))
-        .env_runners(**runners)
+        .env_runners(
+            **_env_runner_settings(num_envs, num_env_runners, rollout_fragment_length, obs_filter)
+        )
         .learners(num_learners=0)
         .training(
             train_batch_size_per_learner=train_batch,
@@ -173,6 +182,35 @@ def _obs_filter_stats(algo):
     return None
 
 
+def _normalize_as_the_filter(vn, stats, n_obs: int) -> None:
+    """Give VecNormalize ``vn`` the MeanStdFilter's statistics ``stats`` (identity if None)."""
+    if stats is None:  # raw observations: identity statistics
+        mean, std, clip = np.zeros(n_obs), np.ones(n_obs) - 1e-8, math.inf
+    else:
+        mean, std, clip = stats
+    # MeanStdFilter: (x - mean) / (std + 1e-8); VecNormalize: (x - mean) / sqrt(var + eps)
+    vn.obs_rms.mean = mean.astype(np.float64)
+    vn.obs_rms.var = np.maximum((std + 1e-8) ** 2 - vn.epsilon, 0.0)
+    vn.clip_obs = float(clip)
+
+
+def _copy_actor(pol, actor, head, n_act: int) -> None:
+    """Copy RLlib's actor layers and Gaussian head into the SB3 policy ``pol``."""
+    import torch
+
+    sb3_actor = [m for m in pol.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
+    with torch.no_grad():
+        for dst, src in zip(sb3_actor, actor, strict=True):
+            dst.weight.copy_(src.weight)
+            dst.bias.copy_(src.bias)
+        (last,) = head
+        pol.action_net.weight.copy_(last.weight[:n_act])
+        pol.action_net.bias.copy_(last.bias[:n_act])
+        # RLlib's log std is an output of the head, SB3's a parameter: its value at zero
+        # latent (only the stochastic policy uses it; predict here is deterministic).
+        pol.log_std.copy_(last.bias[n_act:])
+
+
 def export(
     algo,
     out: Path,
@@ -194,14 +232,7 @@ def export(
     n_act, n_obs = venv.action_space.shape[0], venv.observation_space.shape[0]
     vn = VecNormalize(venv, training=False, norm_obs=True, norm_reward=False)
     stats = _obs_filter_stats(algo)
-    if stats is None:  # raw observations: identity statistics
-        mean, std, clip = np.zeros(n_obs), np.ones(n_obs) - 1e-8, math.inf
-    else:
-        mean, std, clip = stats
-    # MeanStdFilter: (x - mean) / (std + 1e-8); VecNormalize: (x - mean) / sqrt(var + eps)
-    vn.obs_rms.mean = mean.astype(np.float64)
-    vn.obs_rms.var = np.maximum((std + 1e-8) ** 2 - vn.epsilon, 0.0)
-    vn.clip_obs = float(clip)
+    _normalize_as_the_filter(vn, stats, n_obs)
     model = PPO(
         "MlpPolicy",
         vn,
@@ -210,18 +241,7 @@ def export(
         verbose=0,
         policy_kwargs=dict(net_arch=dict(pi=hidden, vf=hidden), activation_fn=torch.nn.Tanh),
     )
-    pol = model.policy
-    sb3_actor = [m for m in pol.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
-    with torch.no_grad():
-        for dst, src in zip(sb3_actor, actor, strict=True):
-            dst.weight.copy_(src.weight)
-            dst.bias.copy_(src.bias)
-        (last,) = head
-        pol.action_net.weight.copy_(last.weight[:n_act])
-        pol.action_net.bias.copy_(last.bias[:n_act])
-        # RLlib's log std is an output of the head, SB3's a parameter: its value at zero
-        # latent (only the stochastic policy uses it; predict here is deterministic).
-        pol.log_std.copy_(last.bias[n_act:])
+    _copy_actor(model.policy, actor, head, n_act)
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -327,6 +347,27 @@ def _checked_args(ap, a) -> tuple[dict, Path]:
     return env_kwargs, out
 
 
+def _run_meta(a, argv, cfg, history, seconds) -> dict:
+    """What meta.json records of the run: its command, length and training settings."""
+    return dict(
+        command=" ".join(["python -m cpa_gym_agents rllib-ppo", *(argv or sys.argv[1:])]),
+        iterations=len(history),
+        timesteps=history[-1]["env_steps"],
+        train_seconds=round(seconds, 1),
+        history=history,
+        config=dict(
+            num_envs=a.num_envs,
+            num_env_runners=a.num_env_runners,
+            rollout_fragment_length=a.rollout_fragment_length,
+            train_batch=cfg.train_batch_size_per_learner,
+            minibatch=a.minibatch,
+            epochs=a.epochs,
+            lr=a.lr,
+            obs_filter=not a.no_obs_filter,
+        ),
+    )
+
+
 def main(argv=None) -> int:
     """The command line (see the module's docstring); returns the exit status."""
     ap = _parser()
@@ -349,23 +390,7 @@ def main(argv=None) -> int:
     t0 = time.time()
     algo, history = train(cfg, a.iterations, None if a.iterations else a.timesteps)
     seconds = time.time() - t0
-    meta = dict(
-        command=" ".join(["python -m cpa_gym_agents rllib-ppo", *(argv or sys.argv[1:])]),
-        iterations=len(history),
-        timesteps=history[-1]["env_steps"],
-        train_seconds=round(seconds, 1),
-        history=history,
-        config=dict(
-            num_envs=a.num_envs,
-            num_env_runners=a.num_env_runners,
-            rollout_fragment_length=a.rollout_fragment_length,
-            train_batch=cfg.train_batch_size_per_learner,
-            minibatch=a.minibatch,
-            epochs=a.epochs,
-            lr=a.lr,
-            obs_filter=not a.no_obs_filter,
-        ),
-    )
+    meta = _run_meta(a, argv, cfg, history, seconds)
     export(algo, out, a.env, a.seed, meta, env_kwargs)
     algo.save(str((out / "rllib_checkpoint").resolve()))
     probe = np.random.default_rng(a.seed).normal(size=(64, 8)).astype(np.float32)
