@@ -313,21 +313,14 @@ def _trial_rows(grid) -> tuple[list, list]:
     return rows, errors
 
 
-def run_sweep(
-    spec: dict, out: Path, *, num_cpus: int | None = None, fresh: bool = False, verbose: int = 1
-) -> dict:
-    """Run (or resume) the sweep; returns the results dict written to sweep_results.json."""
-    from ray import tune
-
-    out = Path(out).resolve()
-    storage = out / "tune"
-    exp = storage / spec["name"]
+def _prepare_out(spec: dict, out: Path, exp: Path, fresh: bool, can_restore) -> tuple[dict, bool]:
+    """(the spec as written to ``out``'s copy, whether the experiment ``exp`` resumes): a sweep
+    resumes only the configuration it was started with."""
     copy = out / SPEC_COPY
-    trials = trial_specs(spec, out)
     frozen = {k: v for k, v in spec.items() if k != "out"}
     if fresh and exp.exists():
         shutil.rmtree(exp)
-    resume = exp.exists() and tune.Tuner.can_restore(str(exp))
+    resume = exp.exists() and can_restore(str(exp))
     if resume and copy.is_file():
         before = yaml.safe_load(copy.read_text())
         if before != frozen:
@@ -337,8 +330,11 @@ def run_sweep(
             )
     out.mkdir(parents=True, exist_ok=True)
     copy.write_text(yaml.safe_dump(frozen, sort_keys=False))
+    return frozen, resume
 
-    init_ray(num_cpus or _cpus())
+
+def _tuner(tune, spec: dict, storage: Path, exp: Path, trials, resume: bool, verbose: int):
+    """The Tuner of the sweep's trials: restored from ``exp`` if ``resume``, else new."""
     # this module's root package (agents, or cpa_gym_agents when installed): the trial
     # imports the training command by name, so it also works when this file runs as __main__
     package = (
@@ -348,25 +344,38 @@ def run_sweep(
     param_space = {"trial": tune.grid_search(trials), "train_module": f"{package}.training.main"}
     if resume:
         print(f"resuming the sweep in {exp}", flush=True)
-        tuner = tune.Tuner.restore(
-            str(exp), trainable, resume_errored=True, param_space=param_space
-        )
-    else:
-        tuner = tune.Tuner(
-            trainable,
-            param_space=param_space,
-            # reuse_actors: the next trial runs in a finished trial's worker, whose torch,
-            # SB3 and compiled kernels are loaded already (seconds a trial)
-            tune_config=tune.TuneConfig(
-                max_concurrent_trials=spec["max_concurrent_trials"], reuse_actors=True
-            ),
-            run_config=tune.RunConfig(
-                name=spec["name"],
-                storage_path=str(storage),
-                verbose=verbose,
-                failure_config=tune.FailureConfig(max_failures=0),
-            ),
-        )
+        return tune.Tuner.restore(str(exp), trainable, resume_errored=True, param_space=param_space)
+    return tune.Tuner(
+        trainable,
+        param_space=param_space,
+        # reuse_actors: the next trial runs in a finished trial's worker, whose torch,
+        # SB3 and compiled kernels are loaded already (seconds a trial)
+        tune_config=tune.TuneConfig(
+            max_concurrent_trials=spec["max_concurrent_trials"], reuse_actors=True
+        ),
+        run_config=tune.RunConfig(
+            name=spec["name"],
+            storage_path=str(storage),
+            verbose=verbose,
+            failure_config=tune.FailureConfig(max_failures=0),
+        ),
+    )
+
+
+def run_sweep(
+    spec: dict, out: Path, *, num_cpus: int | None = None, fresh: bool = False, verbose: int = 1
+) -> dict:
+    """Run (or resume) the sweep; returns the results dict written to sweep_results.json."""
+    from ray import tune
+
+    out = Path(out).resolve()
+    storage = out / "tune"
+    exp = storage / spec["name"]
+    trials = trial_specs(spec, out)
+    frozen, resume = _prepare_out(spec, out, exp, fresh, tune.Tuner.can_restore)
+
+    init_ray(num_cpus or _cpus())
+    tuner = _tuner(tune, spec, storage, exp, trials, resume, verbose)
     rows, errors = _trial_rows(tuner.fit())
     rows.sort(key=lambda r: (r["env_id"], r["tag"], r["seed"]))
     results = dict(
