@@ -126,10 +126,7 @@ def _worker(cfg, storage, study_name, n_trials, out_root, sampler_seed, threads)
     study.optimize(lambda t: objective(t, cfg, out_root, threads), n_trials=n_trials)
 
 
-def main(argv=None) -> int:
-    """The command line (see the module's docstring); returns the exit status."""
-    import optuna
-
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="python -m cpa_gym_agents search", description=__doc__.split("\n\n")[0]
     )
@@ -153,6 +150,14 @@ def main(argv=None) -> int:
         help="a trial's parameters (the names of sample_recipe) to run before "
         "the sampled ones, e.g. the shipped recipe as a reference; repeatable",
     )
+    return ap
+
+
+def main(argv=None) -> int:
+    """The command line (see the module's docstring); returns the exit status."""
+    import optuna
+
+    ap = _parser()
     a = ap.parse_args(argv)
     try:
         cfg = load_config(a.config)
