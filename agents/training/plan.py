@@ -145,33 +145,8 @@ class TrainPlan:
 
 
 # --------------------------------------------------------------------------- arguments
-def build_parser() -> argparse.ArgumentParser:
-    """The parser of ``python train.py``'s options (``parse_args`` validates them)."""
-    ap = argparse.ArgumentParser(prog=prog("python train.py"), description=_DESCRIPTION)
-    ap.add_argument(
-        "--algo", choices=tuple(ALGOS), help="default ppo (a resumed run: the checkpoint's)"
-    )
-    ap.add_argument(
-        "--env",
-        metavar="ID",
-        help=f"task id ({', '.join(env_ids())}); default {TRAIN_ENV_ID} (a resumed run: its own)",
-    )
-    ap.add_argument("--seed", type=int, help="default 0 (a resumed run: its own)")
-    ap.add_argument("--timesteps", type=int, help="override n_timesteps of the config")
-    ap.add_argument("--n-envs", type=int, help="override n_envs of the config")
-    ap.add_argument(
-        "--env-kwargs",
-        type=json_object,
-        metavar="JSON",
-        help="JSON object of environment keywords, e.g. '{\"obs_noise\": 0.01}'",
-    )
-    ap.add_argument(
-        "--hyperparams",
-        type=json_object,
-        default={},
-        metavar="JSON",
-        help="JSON object overriding keys of the config block",
-    )
+def _add_run_dir_options(ap) -> None:
+    """Where the run is written, and what it starts from."""
     ap.add_argument(
         "--out",
         type=Path,
@@ -206,6 +181,10 @@ def build_parser() -> argparse.ArgumentParser:
         "agents/pretrained/full-range), also of another task: weights where "
         "the shapes agree, observations matched by name (cpa_gym_agents.training.warmstart)",
     )
+
+
+def _add_training_loop_options(ap) -> None:
+    """Logs, evaluations, checkpoints and the checks of the targets during training."""
     ap.add_argument("--tensorboard", action="store_true", help="write TensorBoard logs")
     ap.add_argument(
         "--eval-episodes",
@@ -244,6 +223,37 @@ def build_parser() -> argparse.ArgumentParser:
         help="episodes per grid speed and start of each check (default 20)",
     )
     ap.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of ``python train.py``'s options (``parse_args`` validates them)."""
+    ap = argparse.ArgumentParser(prog=prog("python train.py"), description=_DESCRIPTION)
+    ap.add_argument(
+        "--algo", choices=tuple(ALGOS), help="default ppo (a resumed run: the checkpoint's)"
+    )
+    ap.add_argument(
+        "--env",
+        metavar="ID",
+        help=f"task id ({', '.join(env_ids())}); default {TRAIN_ENV_ID} (a resumed run: its own)",
+    )
+    ap.add_argument("--seed", type=int, help="default 0 (a resumed run: its own)")
+    ap.add_argument("--timesteps", type=int, help="override n_timesteps of the config")
+    ap.add_argument("--n-envs", type=int, help="override n_envs of the config")
+    ap.add_argument(
+        "--env-kwargs",
+        type=json_object,
+        metavar="JSON",
+        help="JSON object of environment keywords, e.g. '{\"obs_noise\": 0.01}'",
+    )
+    ap.add_argument(
+        "--hyperparams",
+        type=json_object,
+        default={},
+        metavar="JSON",
+        help="JSON object overriding keys of the config block",
+    )
+    _add_run_dir_options(ap)
+    _add_training_loop_options(ap)
     return ap
 
 
