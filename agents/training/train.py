@@ -232,22 +232,12 @@ def _warm_start(plan: TrainPlan, model, venv) -> None:
         raise UsageError(one_line(e)) from e
 
 
-def train(plan: TrainPlan, callback=None):
-    """Run ``plan``: returns (model, training VecNormalize, meta). ``callback``: an extra SB3
-    callback, run after the checkpoint and evaluation callbacks at every step."""
-    import torch
-    from stable_baselines3.common.callbacks import CallbackList, EvalCallback
+def _eval_venv(plan: TrainPlan):
+    """The EvalCallback's environments: 4 of the task, seeds apart from training's, their
+    observations normalized with the training statistics (not updated)."""
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    for w in plan.warnings:
-        print(f"train.py: warning: {w}", file=sys.stderr, flush=True)
-    # Fixed per run, so a rerun on the same machine is bit-identical (the thread count
-    # changes the last bits of a matrix product).
-    torch.set_num_threads(plan.torch_threads)
-    venv, model = _build(plan)
-    if plan.resume is not None:
-        print(f"resumed from {plan.resume} at {model.num_timesteps} steps", flush=True)
-    eval_venv = _stack(
+    return _stack(
         VecNormalize(
             VecMonitor(
                 make_sb3_env(plan.env_id, 4, plan.seed + EVAL_CALLBACK_SEED, plan.env_kwargs)
@@ -258,6 +248,48 @@ def train(plan: TrainPlan, callback=None):
         ),
         plan.frame_stack,
     )
+
+
+def _callbacks(plan: TrainPlan, eval_venv, callback) -> list:
+    """Checkpoints and evaluations every ``plan.checkpoint_every`` env steps, then
+    ``callback`` (if any)."""
+    from stable_baselines3.common.callbacks import EvalCallback
+
+    out = plan.out
+    every = max(plan.checkpoint_every // plan.n_envs, 1)
+    callbacks = [
+        AtomicCheckpointCallback(every, out),
+        EvalCallback(
+            eval_venv,
+            n_eval_episodes=8,
+            eval_freq=every,
+            best_model_save_path=None,
+            callback_on_new_best=SaveBestWithStatistics(out),
+            log_path=str(out / rundir.EVAL_DIR),
+            deterministic=True,
+            verbose=0,
+        ),
+    ]
+    if callback is not None:
+        callbacks.append(callback)
+    return callbacks
+
+
+def train(plan: TrainPlan, callback=None):
+    """Run ``plan``: returns (model, training VecNormalize, meta). ``callback``: an extra SB3
+    callback, run after the checkpoint and evaluation callbacks at every step."""
+    import torch
+    from stable_baselines3.common.callbacks import CallbackList
+
+    for w in plan.warnings:
+        print(f"train.py: warning: {w}", file=sys.stderr, flush=True)
+    # Fixed per run, so a rerun on the same machine is bit-identical (the thread count
+    # changes the last bits of a matrix product).
+    torch.set_num_threads(plan.torch_threads)
+    venv, model = _build(plan)
+    if plan.resume is not None:
+        print(f"resumed from {plan.resume} at {model.num_timesteps} steps", flush=True)
+    eval_venv = _eval_venv(plan)
 
     out = plan.out
     if plan.overwrite:
@@ -275,22 +307,7 @@ def train(plan: TrainPlan, callback=None):
     )
     rundir.write_meta(out, meta)
 
-    every = max(plan.checkpoint_every // plan.n_envs, 1)
-    callbacks = [
-        AtomicCheckpointCallback(every, out),
-        EvalCallback(
-            eval_venv,
-            n_eval_episodes=8,
-            eval_freq=every,
-            best_model_save_path=None,
-            callback_on_new_best=SaveBestWithStatistics(out),
-            log_path=str(out / rundir.EVAL_DIR),
-            deterministic=True,
-            verbose=0,
-        ),
-    ]
-    if callback is not None:
-        callbacks.append(callback)
+    callbacks = _callbacks(plan, eval_venv, callback)
     t0 = time.time()
     remaining = plan.total_timesteps - (model.num_timesteps if plan.resume else 0)
     model.learn(
