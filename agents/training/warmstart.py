@@ -54,12 +54,26 @@ def init_from(model, venv, source: Path, new_names, source_names, same_task: boo
     rewards are the new run's and its return statistics are copied too. Otherwise they start
     afresh; for a fine-tune that would rescale the rewards the critic was trained on, and
     the first updates undo much of what the policy knew."""
-    import torch
-
     source = Path(source)
     spec = json.loads((source / "policy.json").read_text())
     weights = dict(np.load(source / "policy.npz"))
     cols = column_map(new_names, source_names)
+    _check_source(source, spec, model, source_names)
+    state, copied, widened = _mapped_state(model, weights, source, cols, len(source_names))
+    model.policy.load_state_dict(state)
+    returns = _copy_statistics(venv, np.load(source / "normalize.npz"), cols, same_task)
+    return {
+        "source": str(source),
+        "copied": copied,
+        "widened": widened,
+        "new_observations": [n for n, i in zip(new_names, cols, strict=False) if i is None],
+        "return_statistics": returns,
+    }
+
+
+def _check_source(source: Path, spec: dict, model, source_names) -> None:
+    """Refuse a source that does not observe its task's numbers, or is a mirror policy
+    loaded into a plain one."""
     if len(source_names) != spec["observation_space"]["shape"][0]:
         raise ValueError(
             f"--init-from {source}: the policy observes "
@@ -74,7 +88,15 @@ def init_from(model, venv, source: Path, new_names, source_names, same_task: boo
             f"start from the plain MlpPolicy it was symmetrized from "
             f"(its meta.json, symmetrized_from)"
         )
+
+
+def _mapped_state(model, weights: dict, source: Path, cols, n_source: int):
+    """(the model's state dict with the source's ``weights``, the keys copied as they are, the
+    first layers' keys, widened by the observation map ``cols``)."""
+    import torch
+
     state = model.policy.state_dict()
+    n_new = len(cols)
     copied, widened = [], []
     for k, target in state.items():
         if k not in weights:
@@ -85,11 +107,11 @@ def init_from(model, venv, source: Path, new_names, source_names, same_task: boo
         w = torch.as_tensor(weights[k], dtype=target.dtype)
         first = (
             target.ndim == 2
-            and target.shape[1] == len(new_names)
+            and target.shape[1] == n_new
             and w.ndim == 2
-            and w.shape == (target.shape[0], len(source_names))
+            and w.shape == (target.shape[0], n_source)
         )
-        if first and cols != list(range(len(new_names))):
+        if first and cols != list(range(n_new)):
             wide = torch.zeros_like(target)
             for j, i in enumerate(cols):
                 if i is not None:
@@ -104,15 +126,7 @@ def init_from(model, venv, source: Path, new_names, source_names, same_task: boo
                 f"--init-from {source}: {k} has shape {tuple(w.shape)}, the new "
                 f"model {tuple(target.shape)}: not the same architecture"
             )
-    model.policy.load_state_dict(state)
-    returns = _copy_statistics(venv, np.load(source / "normalize.npz"), cols, same_task)
-    return {
-        "source": str(source),
-        "copied": copied,
-        "widened": widened,
-        "new_observations": [n for n, i in zip(new_names, cols, strict=False) if i is None],
-        "return_statistics": returns,
-    }
+    return state, copied, widened
 
 
 def _copy_statistics(venv, norm, cols, same_task: bool) -> str:
