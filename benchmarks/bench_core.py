@@ -77,21 +77,9 @@ def _print_flops(t_lane):
     )
 
 
-def main():
-    """Run the benchmark and print its tables."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rounds", type=int, default=7)
-    a = ap.parse_args()
-    print(f"load average {os.getloadavg()[0]:.2f}; {lanes._cpu()}")
-    bike = CPABicycle()
-    p = bike.p
-    s = bike.upright_state(60.0, alpha=0.1, psi=-0.05, alpha_dot=0.2)
-    out = np.empty(10)
-    t_der = per_call(
-        lambda: state_derivative_into(s, 0.1, 0.0, p, out, SINGULAR_EPS), 20000, a.rounds
-    )
-
-    n = 256
+def _lane_inputs(s, n):
+    """``n`` copies of state ``s`` with rolls spread by +-0.05 rad, zero torques, and the
+    lane kernel's input array of them."""
     rng = np.random.default_rng(0)
     S = np.tile(s, (n, 1))
     S[:, ALPHA] += rng.uniform(-0.05, 0.05, n)
@@ -100,9 +88,12 @@ def main():
     X[0], X[1] = np.sin(S[:, ALPHA]), np.cos(S[:, ALPHA])
     X[2], X[3] = np.sin(S[:, PSI]), np.cos(S[:, PSI])
     X[4], X[5], X[6], X[7], X[8] = S[:, ALPHA_DOT], S[:, PSI_DOT], S[:, CHI_DOT], 0.1, 0.0
-    D = np.empty((7, n))
-    t_lane = per_call(lambda: _lane_evals(X, p, D, 20), 50, a.rounds) / (20 * n)
+    return S, T, X
 
+
+def _step_times(S, T, p, rounds):
+    """(time of one control step of one env, per env of a control step of all of ``S``)."""
+    n = len(S)
     tb = tableau(DEFAULT_METHOD)
     o1, st1 = np.empty((1, 10)), np.zeros(1, np.int64)
     S1, T1 = S[:1].copy(), T[:1].copy()
@@ -111,7 +102,7 @@ def main():
             S1, T1, p, tb.A, tb.b, DEFAULT_DT, DEFAULT_SUBSTEPS, 1.5, SINGULAR_EPS, o1, st1
         ),
         3000,
-        a.rounds,
+        rounds,
     )
     on, stn = np.empty_like(S), np.zeros(n, np.int64)
     t_stepn = (
@@ -120,11 +111,15 @@ def main():
                 S, T, p, tb.A, tb.b, DEFAULT_DT, DEFAULT_SUBSTEPS, 1.5, SINGULAR_EPS, on, stn
             ),
             100,
-            a.rounds,
+            rounds,
         )
         / n
     )
+    return t_step1, t_stepn
 
+
+def _cartpole_step_time(rounds):
+    """Time of one step of an unwrapped CartPole-v1 (reset when it ends)."""
     cart = gym.make("CartPole-v1").unwrapped
     cart.reset(seed=0)
 
@@ -132,9 +127,12 @@ def main():
         if cart.step(0)[2]:
             cart.reset()
 
-    t_cart = per_call(cart_step, 20000, a.rounds)
+    return per_call(cart_step, 20000, rounds)
 
-    evals = tb.stages * DEFAULT_SUBSTEPS
+
+def _print_times(n, t_der, t_lane, t_step1, t_stepn, t_cart):
+    """The table of times, and the control steps against CartPole's."""
+    evals = tableau(DEFAULT_METHOD).stages * DEFAULT_SUBSTEPS
     print(
         f"\ndefault integrator: {DEFAULT_METHOD} x {DEFAULT_SUBSTEPS} "
         f"({evals} evaluations per {DEFAULT_DT} s control step)"
@@ -154,6 +152,29 @@ def main():
         f"\none-env control step / CartPole step: {t_step1 / t_cart:.2f}; "
         f"per env in a batch of {n}: {t_stepn / t_cart:.2f}"
     )
+
+
+def main():
+    """Run the benchmark and print its tables."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rounds", type=int, default=7)
+    a = ap.parse_args()
+    print(f"load average {os.getloadavg()[0]:.2f}; {lanes._cpu()}")
+    bike = CPABicycle()
+    p = bike.p
+    s = bike.upright_state(60.0, alpha=0.1, psi=-0.05, alpha_dot=0.2)
+    out = np.empty(10)
+    t_der = per_call(
+        lambda: state_derivative_into(s, 0.1, 0.0, p, out, SINGULAR_EPS), 20000, a.rounds
+    )
+
+    n = 256
+    S, T, X = _lane_inputs(s, n)
+    D = np.empty((7, n))
+    t_lane = per_call(lambda: _lane_evals(X, p, D, 20), 50, a.rounds) / (20 * n)
+    t_step1, t_stepn = _step_times(S, T, p, a.rounds)
+    t_cart = _cartpole_step_time(a.rounds)
+    _print_times(n, t_der, t_lane, t_step1, t_stepn, t_cart)
 
     _print_flops(t_lane)
 

@@ -63,19 +63,8 @@ def episode_rate(venv, seconds, actions):
             return steps / dt, (steps / ends if ends else float("inf"))
 
 
-def main():
-    """Run the benchmark and print its table."""
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=2.0)
-    ap.add_argument("--rounds", type=int, default=4)
-    ap.add_argument("--num-envs", type=int, default=256)
-    a = ap.parse_args()
-    print(f"machine: {os.cpu_count()} cores; load average {os.getloadavg()[0]:.2f} at start")
-    t0 = time.perf_counter()
-    for env_id in ("CPABicycle-v0", "CPABicycleFullRange-v0"):
-        gym.make(env_id, param_spread=0.2).reset(seed=0)
-    print(f"warm-up (numba cache load or compile): {time.perf_counter() - t0:.2f} s")
-
+def _reset_table(a):
+    """Resets per second of each task, with the task's bicycle and with drawn bicycles."""
     print("\n| task | resets/s fixed | resets/s param_spread=0.2 | us per reset, fixed / drawn |")
     print("|---|---|---|---|")
     for env_id in ("CPABicycle-v0", "CPABicycleFullRange-v0"):
@@ -88,6 +77,10 @@ def main():
         )
         print(f"| {env_id} | {rf:.0f} | {rd:.0f} | {1e6 / rf:.0f} / {1e6 / rd:.0f} |")
 
+
+def _vector_table(a):
+    """Env-steps per second of the native vector env over whole episodes (random actions and
+    linear feedback), with the task's bicycle and with drawn ones."""
     N = a.num_envs
     print(f"\nnative vector env, N = {N}: env-steps/s over whole episodes (resets included)")
     print("| task | actions | fixed: steps/s (mean episode) | param_spread=0.2 | fixed / drawn |")
@@ -123,6 +116,23 @@ def main():
             )
         vf.close()
         vd.close()
+
+
+def main():
+    """Run the benchmark and print its table."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=2.0)
+    ap.add_argument("--rounds", type=int, default=4)
+    ap.add_argument("--num-envs", type=int, default=256)
+    a = ap.parse_args()
+    print(f"machine: {os.cpu_count()} cores; load average {os.getloadavg()[0]:.2f} at start")
+    t0 = time.perf_counter()
+    for env_id in ("CPABicycle-v0", "CPABicycleFullRange-v0"):
+        gym.make(env_id, param_spread=0.2).reset(seed=0)
+    print(f"warm-up (numba cache load or compile): {time.perf_counter() - t0:.2f} s")
+
+    _reset_table(a)
+    _vector_table(a)
     print(f"\nload average {os.getloadavg()[0]:.2f} at end")
 
 
