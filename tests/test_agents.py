@@ -1,8 +1,11 @@
 """Agents: baselines, the shipped policy, evaluation and a short train/save/resume cycle."""
 
 import json
+import pickle
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -13,12 +16,14 @@ pytest.importorskip("stable_baselines3")
 from cpa_gym_agents.evaluation.evaluate import main as evaluate_main
 from cpa_gym_agents.policies.baselines import LQRPolicy, PassivePolicy  # noqa: E402
 from cpa_gym_agents.policies.loading import load_policy  # noqa: E402
+from cpa_gym_agents.policies.mirror import MirrorRunningMeanStd  # noqa: E402
 from cpa_gym_agents.rollouts.episodes import evaluate  # noqa: E402
 from cpa_gym_agents.rollouts.metrics import summarize  # noqa: E402
 from cpa_gym_agents.rundir import (  # noqa: E402
     checkpoint_model,
     checkpoint_stats,
     checkpoint_steps,
+    latest_checkpoint,
     stats_for,
 )
 from cpa_gym_agents.tasks import make_env, task_info  # noqa: E402
@@ -181,17 +186,37 @@ def test_train_saves_loads_resumes_and_evaluates(tmp_path):
     assert meta["timesteps"] >= 3072
 
 
+def _complete_checkpoints(out):
+    """The checkpoints in ``out`` written with their statistics."""
+    return [
+        z
+        for z in (out / "checkpoints").glob("*.zip")
+        if checkpoint_steps(z) and stats_for(z).exists()
+    ]
+
+
+def _train_until_killed(cmd, out, checkpoints):
+    """Run the training command ``cmd`` until ``out`` holds ``checkpoints`` complete
+    checkpoints (fail after 300 s), then SIGKILL it."""
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 300
+        while time.time() < deadline:
+            if len(_complete_checkpoints(out)) >= checkpoints:
+                break
+            time.sleep(0.2)
+        else:
+            pytest.fail("no checkpoints written")
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+
+
 @pytest.mark.slow
 def test_killed_run_resumes_from_its_last_checkpoint_with_its_statistics(tmp_path):
     """SIGKILL a training run after a few checkpoints, resume from the run directory: the
     newest complete checkpoint is used and its VecNormalize statistics carry on (the
     observation count continues from the checkpoint's instead of restarting)."""
-    import pickle
-    import signal
-    import time
-
-    from cpa_gym_agents.rundir import latest_checkpoint
-
     out = tmp_path / "run"
     base = [
         sys.executable,
@@ -206,32 +231,7 @@ def test_killed_run_resumes_from_its_last_checkpoint_with_its_statistics(tmp_pat
         "--out",
         str(out),
     ]
-    proc = subprocess.Popen(
-        base + ["--timesteps", "10000000"],
-        cwd=ROOT,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
-    try:
-        deadline = time.time() + 300
-        while time.time() < deadline:
-            if (
-                len(
-                    [
-                        z
-                        for z in (out / "checkpoints").glob("*.zip")
-                        if checkpoint_steps(z) and stats_for(z).exists()
-                    ]
-                )
-                >= 3
-            ):
-                break
-            time.sleep(0.2)
-        else:
-            pytest.fail("no checkpoints written")
-    finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
+    _train_until_killed(base + ["--timesteps", "10000000"], out, checkpoints=3)
     ckpt = latest_checkpoint(out)
     steps = checkpoint_steps(ckpt)
     with open(stats_for(ckpt), "rb") as f:
@@ -250,8 +250,6 @@ def test_killed_run_resumes_from_its_last_checkpoint_with_its_statistics(tmp_pat
         final = pickle.load(f)
     # The task's recipe trains the symmetric policy, whose statistics count each observation
     # with its mirror image: 1024 more env steps on 4 envs = 256 more batches of 8.
-    from cpa_gym_agents.policies.mirror import MirrorRunningMeanStd
-
     assert isinstance(saved.obs_rms, MirrorRunningMeanStd)
     assert isinstance(final.obs_rms, MirrorRunningMeanStd)
     assert final.obs_rms.count == pytest.approx(saved.obs_rms.count + 2 * 1024, abs=16)
