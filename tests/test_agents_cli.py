@@ -8,12 +8,15 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 pytest.importorskip("stable_baselines3")
 
 from cpa_gym_agents import rundir  # noqa: E402
 from cpa_gym_agents.evaluation.evaluate import main as evaluate_main  # noqa: E402
+from cpa_gym_agents.selection.seeds import _train_argv, load_config  # noqa: E402
 from cpa_gym_agents.training.main import main as train_main  # noqa: E402
+from cpa_gym_agents.training.solved import CHECK_SEED  # noqa: E402
 from cpa_gym_agents.training.train import parse_args
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -269,16 +272,9 @@ def test_the_agents_import_from_outside_the_repository(tmp_path):
     assert r.returncode == 0 and r.stdout.strip() == "(2,)", r.stderr
 
 
-def test_the_main_job_trains_the_searched_recipe_and_checks_the_targets(tmp_path, capsys):
-    """``python train.py`` with no flags: the full-range task, recipe fast-lin-mirror of
-    agents/configs/recipes/full_range.yaml (a symmetric policy), checked against the targets every
-    100k steps with the seeds cpa_gym_agents.selection.seeds checks on (so seed S stops where the
-    report's seed S did)."""
-    import yaml
-
-    from cpa_gym_agents.selection.seeds import _train_argv, load_config
-    from cpa_gym_agents.training.solved import CHECK_SEED
-
+def _assert_the_main_job_is_the_searched_recipe(tmp_path):
+    """The plan of ``python train.py`` with no flags is the recipe's, checked every 100k steps
+    (on the full-range task only)."""
     plan = parse_args(["--out", str(tmp_path / "main")])
     assert plan.env_id == "CPABicycleFullRange-v1" and plan.algo == "ppo"
     assert plan.solve_every == 100_000 and plan.solve_episodes == 20
@@ -305,6 +301,14 @@ def test_the_main_job_trains_the_searched_recipe_and_checks_the_targets(tmp_path
     assert plan.policy == "MirrorMlpPolicy"
     for other in ("CPABicycle-v1", "CPABicycleFullRange-v0"):  # checks on request only
         assert not parse_args(["--env", other, "--out", str(tmp_path / "v")]).solve_every
+
+
+def test_the_main_job_trains_the_searched_recipe_and_checks_the_targets(tmp_path, capsys):
+    """``python train.py`` with no flags: the full-range task, recipe fast-lin-mirror of
+    agents/configs/recipes/full_range.yaml (a symmetric policy), checked against the targets every
+    100k steps with the seeds cpa_gym_agents.selection.seeds checks on (so seed S stops where the
+    report's seed S did)."""
+    _assert_the_main_job_is_the_searched_recipe(tmp_path)
 
     # A tiny budget: two checks, neither passed. The run says so, names the cells, records
     # every check with the seeds it used, and still writes, evaluates and exports.
