@@ -173,33 +173,42 @@ def test_observation_layout(env):
     assert np.all(np.isfinite(env.observation_space.high))
 
 
+def _reset_upright(e, target_speed, **options):
+    """Reset ``e`` (seed 0) upright and straight, at rest in roll and yaw, at ``target_speed``;
+    ``options``: more reset options."""
+    e.reset(
+        seed=0,
+        options={
+            "alpha": 0.0,
+            "psi": 0.0,
+            "alpha_dot": 0.0,
+            "psi_dot": 0.0,
+            "target_speed": target_speed,
+            **options,
+        },
+    )
+
+
+def _passive_return(e, zero):
+    """The return of the rest of ``e``'s episode with the action ``zero``; the episode must
+    run to its time limit."""
+    total, done = 0.0, False
+    while not done:
+        _, r, term, trunc, _ = e.step(zero)
+        total += r
+        done = term or trunc
+    assert trunc and not term
+    return total
+
+
 def test_reward_favours_target_speed_not_weave_speed():
     e = CPABicycleEnv()
     w = e.weave_speed
     rim = e.cfg.rim
     zero = np.zeros(2, np.float32)
-    e.reset(
-        seed=0,
-        options={
-            "alpha": 0.0,
-            "psi": 0.0,
-            "alpha_dot": 0.0,
-            "psi_dot": 0.0,
-            "target_speed": 0.6 * w,
-        },
-    )
+    _reset_upright(e, 0.6 * w)
     r_target = e.step(zero)[1]
-    e.reset(
-        seed=0,
-        options={
-            "alpha": 0.0,
-            "psi": 0.0,
-            "alpha_dot": 0.0,
-            "psi_dot": 0.0,
-            "target_speed": 0.6 * w,
-            "chi_dot": 1.05 * w / rim,
-        },
-    )
+    _reset_upright(e, 0.6 * w, chi_dot=1.05 * w / rim)
     r_fast = e.step(zero)[1]
     assert r_target == pytest.approx(1.0, abs=1e-6)
     assert r_fast < 0.55
@@ -207,24 +216,8 @@ def test_reward_favours_target_speed_not_weave_speed():
     # 280; balancing at the target (upright running is an equilibrium) earns 500.
     returns = {}
     for name, chi_dot in (("fast", 1.05 * w / rim), ("target", 0.6 * w / rim)):
-        e.reset(
-            seed=0,
-            options={
-                "alpha": 0.0,
-                "psi": 0.0,
-                "alpha_dot": 0.0,
-                "psi_dot": 0.0,
-                "target_speed": 0.6 * w,
-                "chi_dot": chi_dot,
-            },
-        )
-        total, done = 0.0, False
-        while not done:
-            _, r, term, trunc, _ = e.step(zero)
-            total += r
-            done = term or trunc
-        assert trunc and not term
-        returns[name] = total
+        _reset_upright(e, 0.6 * w, chi_dot=chi_dot)
+        returns[name] = _passive_return(e, zero)
     assert returns["fast"] < 280.0
     assert returns["target"] == pytest.approx(500.0, abs=1e-6)
     rng = np.random.default_rng(0)
