@@ -100,9 +100,8 @@ def test_wheel_holds_the_shipped_policy_configs_and_entry_points(wheel):
     assert "cpa-gym-evaluate = cpa_gym_agents.evaluation.evaluate:main" in entry
 
 
-@pytest.mark.slow
-def test_installed_wheel_loads_the_shipped_policy_and_runs_its_entry_points(wheel, tmp_path):
-    site = tmp_path / "site"
+def _pip_install(wheel, site):
+    """Install ``wheel`` alone (no dependencies, no index) into the directory ``site``."""
     r = subprocess.run(
         [
             sys.executable,
@@ -121,6 +120,30 @@ def test_installed_wheel_loads_the_shipped_policy_and_runs_its_entry_points(whee
         timeout=600,
     )
     assert r.returncode == 0, r.stdout + r.stderr
+
+
+def _assert_acts_as_the_repository_policies(got, obs):
+    """``got`` (the installed policies' actions on ``obs``) are bit for bit the actions of the
+    repository's shipped policies, with one torch thread."""
+    # Imported here: the other tests of this module need neither torch nor the agents.
+    import torch
+
+    from cpa_gym_agents import load_policy
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as in the subprocess: the same bits
+    try:
+        for name in ("ppo", "full-range", "robust"):
+            expected = load_policy(ROOT / "agents" / "pretrained" / name).act(obs)
+            np.testing.assert_array_equal(np.array(got[name], np.float32), expected)
+    finally:
+        torch.set_num_threads(threads)
+
+
+@pytest.mark.slow
+def test_installed_wheel_loads_the_shipped_policy_and_runs_its_entry_points(wheel, tmp_path):
+    site = tmp_path / "site"
+    _pip_install(wheel, site)
     elsewhere = tmp_path / "elsewhere"  # not the repository: nothing found by accident
     elsewhere.mkdir()
     env = dict(os.environ, PYTHONPATH=str(site))
@@ -150,19 +173,7 @@ print(json.dumps(out))
         timeout=600,
     )
     assert r.returncode == 0, r.stderr
-    import torch
-
-    from cpa_gym_agents import load_policy
-
-    got = json.loads(r.stdout)
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)  # as in the subprocess: the same bits
-    try:
-        for name in ("ppo", "full-range", "robust"):
-            expected = load_policy(ROOT / "agents" / "pretrained" / name).act(obs)
-            np.testing.assert_array_equal(np.array(got[name], np.float32), expected)
-    finally:
-        torch.set_num_threads(threads)
+    _assert_acts_as_the_repository_policies(json.loads(r.stdout), obs)
 
     for cmd in (
         [sys.executable, "-m", "cpa_gym_agents", "train", "--help"],
