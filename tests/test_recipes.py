@@ -10,6 +10,7 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
+from cpa_gym_agents.selection.search import main as search_main  # noqa: E402
 from cpa_gym_agents.selection.seeds import iqm_interval, load_config  # noqa: E402
 from cpa_gym_agents.selection.seeds import main as seeds_main
 from cpa_gym_agents.training.solved import LQR_HIGH, meets_targets  # noqa: E402
@@ -80,11 +81,8 @@ def test_iqm_is_the_interquartile_mean_with_a_bootstrap_interval():
     assert iqm_interval([7.0, 7.0]) == (7.0, 7.0, 7.0)
 
 
-@pytest.mark.slow
-def test_seeds_and_search_run_end_to_end(tmp_path, capsys):
-    cfg = tmp_path / "tiny.yaml"
-    cfg.write_text(TINY)
-    assert load_config(cfg)["recipes"]["small"]["n_envs"] == 4
+def _check_seeds_runs(cfg, tmp_path, capsys):
+    """``seeds`` on the tiny recipe: two seeds, neither solved, each with its checks."""
     out = tmp_path / "seeds"
     assert (
         seeds_main(
@@ -113,8 +111,10 @@ def test_seeds_and_search_run_end_to_end(tmp_path, capsys):
         assert [h["steps"] for h in solve["history"]] == [1024, 2048]
         assert (out / f"small-seed{r['seed']}" / "solve_best" / "model.zip").is_file()
     assert "solved 0/2 seeds" in text
-    from cpa_gym_agents.selection.search import main as search_main
 
+
+def _check_search_runs(cfg, tmp_path, capsys):
+    """``search`` on the tiny recipe: two trials, the enqueued reference first."""
     ref = {
         "n_envs": 16,
         "n_steps": 64,
@@ -151,3 +151,12 @@ def test_seeds_and_search_run_end_to_end(tmp_path, capsys):
     trials = optuna.load_study(study_name="tiny", storage=f"sqlite:///{tmp_path / 's.db'}").trials
     assert len(trials) == 2 and trials[0].params == ref  # the reference ran first
     assert trials[0].user_attrs["recipe"]["hyperparams"]["learning_rate"] == "lin_3.000e-04"
+
+
+@pytest.mark.slow
+def test_seeds_and_search_run_end_to_end(tmp_path, capsys):
+    cfg = tmp_path / "tiny.yaml"
+    cfg.write_text(TINY)
+    assert load_config(cfg)["recipes"]["small"]["n_envs"] == 4
+    _check_seeds_runs(cfg, tmp_path, capsys)
+    _check_search_runs(cfg, tmp_path, capsys)
