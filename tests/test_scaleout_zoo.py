@@ -11,6 +11,18 @@ import pytest
 pytest.importorskip("rl_zoo3")
 optuna = pytest.importorskip("optuna")
 
+import pickle  # noqa: E402
+
+import numpy as np  # noqa: E402
+from stable_baselines3 import PPO  # noqa: E402
+
+from cpa_gym.envs import OBS_NAMES  # noqa: E402
+from cpa_gym_agents.policies.mirror import (  # noqa: E402
+    ACTION_SIGNS,
+    MirrorActorCriticPolicy,
+    obs_signs,
+)
+
 ROOT = Path(__file__).resolve().parents[1]
 CONF = "agents/configs/ppo.yaml"
 
@@ -136,19 +148,27 @@ def test_zoo_optimize_two_trials_into_sqlite(tmp_path):
     assert all(t.value is not None for t in done)
 
 
+def _check_the_saved_model_is_symmetric(run, env_id):
+    """The zoo's model in ``run`` is a MirrorActorCriticPolicy, equivariant under the mirror,
+    its statistics' odd observations at mean 0."""
+    model = PPO.load(run / f"{env_id}.zip", device="cpu")
+    assert isinstance(model.policy, MirrorActorCriticPolicy)
+    signs = np.array(obs_signs(OBS_NAMES), np.float32)
+    assert model.policy.obs_signs == list(signs)
+    with open(run / env_id / "vecnormalize.pkl", "rb") as f:
+        stats = pickle.load(f).obs_rms
+    assert stats.count > 2048 and np.all(stats.mean[signs < 0] == 0.0)
+    obs = np.random.default_rng(0).normal(size=(16, signs.size)).astype(np.float32)
+    a, _ = model.predict(obs, deterministic=True)
+    b, _ = model.predict(obs * signs, deterministic=True)
+    np.testing.assert_allclose(b, a * np.array(ACTION_SIGNS, np.float32), atol=1e-6)
+
+
 @pytest.mark.slow
 def test_zoo_trains_and_enjoys_the_symmetric_full_range_recipe(tmp_path):
     """The issue's command, small: the shipped CPABicycleFullRange-v1 block names the
     symmetric policy by a class path and a callback the zoo imports; the saved model is
     equivariant under the mirror and its statistics keep the odd observations at mean 0."""
-    import pickle
-
-    import numpy as np
-    from stable_baselines3 import PPO
-
-    from cpa_gym.envs import OBS_NAMES
-    from cpa_gym_agents.policies.mirror import ACTION_SIGNS, MirrorActorCriticPolicy, obs_signs
-
     env_id, logs = "CPABicycleFullRange-v1", tmp_path / "logs"
     _run(
         [
@@ -176,18 +196,7 @@ def test_zoo_trains_and_enjoys_the_symmetric_full_range_recipe(tmp_path):
             "n_envs:4",
         ]
     )
-    run = logs / "ppo" / f"{env_id}_1"
-    model = PPO.load(run / f"{env_id}.zip", device="cpu")
-    assert isinstance(model.policy, MirrorActorCriticPolicy)
-    signs = np.array(obs_signs(OBS_NAMES), np.float32)
-    assert model.policy.obs_signs == list(signs)
-    with open(run / env_id / "vecnormalize.pkl", "rb") as f:
-        stats = pickle.load(f).obs_rms
-    assert stats.count > 2048 and np.all(stats.mean[signs < 0] == 0.0)
-    obs = np.random.default_rng(0).normal(size=(16, signs.size)).astype(np.float32)
-    a, _ = model.predict(obs, deterministic=True)
-    b, _ = model.predict(obs * signs, deterministic=True)
-    np.testing.assert_allclose(b, a * np.array(ACTION_SIGNS, np.float32), atol=1e-6)
+    _check_the_saved_model_is_symmetric(logs / "ppo" / f"{env_id}_1", env_id)
     out = _run(
         [
             "rl_zoo3.enjoy",
