@@ -71,6 +71,44 @@ def check_finite(obs, rew, info, where):
             assert np.all(np.isfinite(v)), f"{where}: non-finite info[{k!r}]"
 
 
+def soak_venv(rng):
+    """(a vector env of a randomly perturbed bicycle, time limit and observation noise, its
+    keywords); a bicycle that is never self-stable gets a target speed range."""
+    params = perturbed_parameters(rng)
+    kw = dict(
+        params=params,
+        time_limit=float(rng.choice([1.0, 2.5, 5.0, 10.0])),
+        obs_noise=float(rng.choice([0.0, 0.01])),
+    )
+    try:
+        venv = CPABicycleVectorEnv(num_envs=N_ENVS, **kw)
+    except ValueError as e:  # no self-stable speed: give a target range
+        assert "speed_range" in str(e)
+        venv = CPABicycleVectorEnv(num_envs=N_ENVS, speed_range=(1.5, 3.5), **kw)
+    return venv, kw
+
+
+def check_step(obs, rew, term, trunc, info, pending, where):
+    """Check one vector step (``pending``: the envs that ended on the previous one, reset
+    now); returns the envs whose episodes ended."""
+    check_finite(obs, rew, info, where)
+    assert np.all((rew >= 0) & (rew <= 1)), f"{where}: reward out of [0, 1]"
+    ended = term | trunc
+    assert not np.any(term & trunc)
+    assert not np.any(ended & pending), "an autoreset step reported an episode end"
+    assert np.all(rew[pending] == 0) and np.all(info["time"][pending] == 0)
+    if ended.any():
+        mask = info["_reason"]
+        np.testing.assert_array_equal(mask, ended)
+        r = info["reason"][ended]
+        assert set(r) <= REASONS, set(r)
+        assert all(x == "time_limit" for x in info["reason"][trunc])
+        assert all(x in ("capsize", "singular") for x in info["reason"][term])
+    else:
+        assert "_reason" not in info
+    return ended
+
+
 @pytest.mark.slow
 def test_soak_million_vector_steps():
     rng = np.random.default_rng(20240607)
@@ -81,17 +119,7 @@ def test_soak_million_vector_steps():
     t0 = time.perf_counter()
     log = []
     for k in range(N_SETS):
-        params = perturbed_parameters(rng)
-        kw = dict(
-            params=params,
-            time_limit=float(rng.choice([1.0, 2.5, 5.0, 10.0])),
-            obs_noise=float(rng.choice([0.0, 0.01])),
-        )
-        try:
-            venv = CPABicycleVectorEnv(num_envs=N_ENVS, **kw)
-        except ValueError as e:  # no self-stable speed: give a target range
-            assert "speed_range" in str(e)
-            venv = CPABicycleVectorEnv(num_envs=N_ENVS, speed_range=(1.5, 3.5), **kw)
+        venv, kw = soak_venv(rng)
         obs, info = venv.reset(seed=1000 * k)
         check_finite(obs, np.zeros(1), info, f"set {k} reset")
         assert venv.observation_space.contains(obs)
@@ -100,23 +128,10 @@ def test_soak_million_vector_steps():
             actions = rng.uniform(-1.5, 1.5, (N_ENVS, 2))  # beyond [-1, 1]: clipped
             obs, rew, term, trunc, info = venv.step(actions)
             total += N_ENVS
-            check_finite(obs, rew, info, f"set {k} step {t}")
-            assert np.all((rew >= 0) & (rew <= 1)), f"set {k} step {t}: reward out of [0, 1]"
-            ended = term | trunc
-            assert not np.any(term & trunc)
-            assert not np.any(ended & pending), "an autoreset step reported an episode end"
-            assert np.all(rew[pending] == 0) and np.all(info["time"][pending] == 0)
+            ended = check_step(obs, rew, term, trunc, info, pending, f"set {k} step {t}")
             if ended.any():
-                mask = info["_reason"]
-                np.testing.assert_array_equal(mask, ended)
-                r = info["reason"][ended]
-                assert set(r) <= REASONS, set(r)
-                assert all(x == "time_limit" for x in info["reason"][trunc])
-                assert all(x in ("capsize", "singular") for x in info["reason"][term])
-                reasons.update(r.tolist())
+                reasons.update(info["reason"][ended].tolist())
                 episodes += int(ended.sum())
-            else:
-                assert "_reason" not in info
             pending = ended
             if k == 0 and t == 50:
                 rss_warm = current_rss_mb()
