@@ -16,7 +16,9 @@ from cpa_gym_agents.ceilings.states import (
     format_ceiling_table,
     initial_states,
     ride_torques,
+    state_ceiling,
 )
+from cpa_gym_agents.evaluation.evaluate import main as evaluate_main
 from cpa_gym_agents.policies.registry import make_baseline
 from cpa_gym_agents.rollouts.episodes import evaluate
 from cpa_gym_agents.tasks import make_env, make_vec_env
@@ -187,10 +189,13 @@ def test_the_atlas_gains_the_ceiling_and_flags_a_controller_above_it(tmp_path):
     assert data["ceiling"]["above"] == [("lqr", 5, 0.8, 3.0)]
 
 
-def test_evaluate_prints_the_ceiling_of_merged_reports(tmp_path, capsys):
-    from cpa_gym_agents.ceilings.states import state_ceiling
-    from cpa_gym_agents.evaluation.evaluate import main
+def _evaluate_lqr(speeds, seed, max_roll, *more):
+    """``evaluate --policy lqr`` on ENV, two episodes per speed, without a progress bar."""
+    argv = ["--policy", "lqr", "--env", ENV, "--speeds", speeds, "--episodes", "2"]
+    return evaluate_main(argv + ["--seed", seed, "--max-roll", max_roll, "--no-progress", *more])
 
+
+def test_evaluate_prints_the_ceiling_of_merged_reports(tmp_path, capsys):
     venv = make_vec_env(ENV, 1, {})
     lqr = make_baseline("lqr", venv)
     venv.close()
@@ -198,31 +203,10 @@ def test_evaluate_prints_the_ceiling_of_merged_reports(tmp_path, capsys):
     rep = state_ceiling(ENV, 2, 40, [0.8], 3.0, {"lqr": lqr}, kw3, log=lambda *_: None)
     (tmp_path / "c.json").write_text(json.dumps(rep))
     for k, v in enumerate(("0.8", "2.45")):  # two runs of two episodes: one report each
-        assert (
-            main(
-                [
-                    "--policy",
-                    "lqr",
-                    "--env",
-                    ENV,
-                    "--speeds",
-                    v,
-                    "--episodes",
-                    "2",
-                    "--seed",
-                    str(40 + 2 * k),
-                    "--max-roll",
-                    "3",
-                    "--no-progress",
-                    "--json",
-                    str(tmp_path / f"r{k}.json"),
-                ]
-            )
-            == 0
-        )
+        assert _evaluate_lqr(v, str(40 + 2 * k), "3", "--json", str(tmp_path / f"r{k}.json")) == 0
     capsys.readouterr()
     assert (
-        main(
+        evaluate_main(
             [
                 "--compare",
                 str(tmp_path / "r0.json"),
@@ -240,28 +224,7 @@ def test_evaluate_prints_the_ceiling_of_merged_reports(tmp_path, capsys):
     merged = json.loads((tmp_path / "m.json").read_text())
     assert len(merged["policies"]["lqr"]["episodes"]) == 4 and len(merged["sources"]) == 2
     # Another initial-roll range has other states: no report matches, and it says so.
-    assert (
-        main(
-            [
-                "--policy",
-                "lqr",
-                "--env",
-                ENV,
-                "--speeds",
-                "0.8",
-                "--episodes",
-                "2",
-                "--seed",
-                "40",
-                "--max-roll",
-                "20",
-                "--no-progress",
-                "--ceiling",
-                str(tmp_path / "c.json"),
-            ]
-        )
-        == 1
-    )
+    assert _evaluate_lqr("0.8", "40", "20", "--ceiling", str(tmp_path / "c.json")) == 1
     assert "no report among" in capsys.readouterr().err
 
 
