@@ -22,6 +22,7 @@ import pytest
 from cpa_gym import BicycleParameters, CPABicycle
 from cpa_gym.model import _kernel, _kernel_casadi
 from cpa_gym.model import _kernel_lanes as KL
+from cpa_gym.params import KERNEL_PARAMETERS
 
 sympy = pytest.importorskip("sympy")
 from sympy.physics import mechanics as me  # noqa: E402
@@ -30,47 +31,12 @@ AXES = ("consistent", "appendix")
 
 
 @functools.cache
-def _reference():
-    """Lambdified functions of (q, qdot, p): G, v_G, H_G, the front contact point, and for
-    the rear wheel and the front sphere (angular momentum about its centre, its spin axis,
-    its centre) stacked."""
-    t = me.dynamicsymbols._t
-    names = (
-        "g",
-        "w",
-        "lam",
-        "R",
-        "r",
-        "m1",
-        "I1x",
-        "I1y",
-        "m2",
-        "phi",
-        "l2",
-        "I2xx",
-        "I2yy",
-        "I2zz",
-        "I2xy",
-        "I2xz",
-        "I2yz",
-        "m3",
-        "ws",
-        "l3",
-        "h3",
-        "I3xx",
-        "I3yy",
-        "I3zz",
-        "I3xy",
-        "I3xz",
-        "I3yz",
-        "m4",
-        "I4",
-        "nu",
-    )
-    p = dict(zip(names, sympy.symbols(names, real=True), strict=False))
-    q = me.dynamicsymbols("x y theta chi_f alpha psi chi")
+def _bodies(p, q, t, Z):
+    """The four bodies of the sympy reference, written afresh from the thesis's frames:
+    (rear-plane frame A, rear wheel frame, the sphere's angular velocity, the front frame's
+    y axis, the rear hub, the sphere centre, ((mass, centre, frame, inertia, angular
+    velocity) per body))."""
     x, y, th, chf, al, ps, ch = q
-    Z = sympy.Matrix([0, 0, 1])
 
     def rot(axis, a):
         """Active rotation by a about the unit vector axis (Rodrigues)."""
@@ -112,6 +78,19 @@ def _reference():
         (p["m3"], H3, D, tensor("I3"), omega(D)),
         (p["m4"], E, sympy.eye(3), p["I4"] * sympy.eye(3), w_sph),
     )
+    return A, Wr, w_sph, jD, Bh, E, bodies
+
+
+def _reference():
+    """Lambdified functions of (q, qdot, p): G, v_G, H_G, the front contact point, and for
+    the rear wheel and the front sphere (angular momentum about its centre, its spin axis,
+    its centre) stacked."""
+    t = me.dynamicsymbols._t
+    names = KERNEL_PARAMETERS  # the kernel parameter vector's order
+    p = dict(zip(names, sympy.symbols(names, real=True), strict=False))
+    q = me.dynamicsymbols("x y theta chi_f alpha psi chi")
+    Z = sympy.Matrix([0, 0, 1])
+    A, Wr, w_sph, jD, Bh, E, bodies = _bodies(p, q, t, Z)
     M = sum(b[0] for b in bodies)
     G = sum((b[0] * b[1] for b in bodies), sympy.zeros(3, 1)) / M
     vG = G.diff(t)
