@@ -6,7 +6,10 @@ Median of rounds, ns per evaluation over random states of the thesis bicycle:
   derivative for the accelerations, then ``_kernel.contact_forces``) and the generated
   ``_kernel.contact_forces`` alone (accelerations given);
 * lanes (shared parameters): ``derivative_lanes_shared`` against
-  ``contact_forces_lanes_shared``.
+  ``contact_forces_lanes_shared``;
+* in the environments: the contact forces' share of a step (``compiled.contact_batch``,
+  which every step runs for ``info["contact_forces"]``, timed alone on the same rows, against
+  the whole ``step``), for the single env and the native vector env.
 
     python benchmarks/bench_contact.py [--rounds 7] [--n 4096]
 """
@@ -97,6 +100,48 @@ def main(argv=None):
     print(f"lanes derivative (shared p)  {dl:8.1f} ns")
     print(f"lanes contact forces         {fl:8.1f} ns  ({fl / dl:.2f} x lane derivative)")
     assert math.isfinite(f)
+    _env_share(a.rounds)
+
+
+def _time(fn, reps, rounds):
+    ts = []
+    for _ in range(rounds):
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            fn()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts)) / reps
+
+
+def _env_share(rounds):
+    """The contact forces' share of a step, measured side by side in this process."""
+    import gymnasium as gym
+
+    import cpa_gym  # noqa: F401
+    from cpa_gym.envs.compiled import contact_batch
+
+    print("\nenvironment step (CPABicycleFullRange-v1): contact forces against the whole step")
+    for n in (1, 256):
+        if n == 1:
+            env = gym.make("CPABicycleFullRange-v1")
+            env.reset(seed=0)
+            core = env.unwrapped._core
+            a = np.array([0.1, 0.1], np.float32)
+            step = lambda: env.step(a)  # noqa: E731
+        else:
+            env = gym.make_vec("CPABicycleFullRange-v1", n, vectorization_mode="vector_entry_point")
+            env.reset(seed=0)
+            core = env._core
+            a = np.full((n, 2), 0.1, np.float32)
+            step = lambda: env.step(a)  # noqa: E731
+        args = (core.states, core.torques, core.P, core.cfg.min_margin, core.forces, core.demand)
+        reps = 2000 if n == 1 else 50
+        t_step = _time(step, reps, rounds)
+        t_contact = _time(lambda args=args: contact_batch(*args), reps, rounds)
+        print(
+            f"N = {n:4d}: step {t_step * 1e6 / n:7.2f} us/env-step, contact forces "
+            f"{t_contact * 1e6 / n:6.2f} us ({t_contact / t_step:.1%} of the step)"
+        )
 
 
 if __name__ == "__main__":

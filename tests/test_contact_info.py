@@ -85,3 +85,31 @@ def test_vector_and_sb3_envs_report_each_row_as_the_single_env_does():
         np.testing.assert_array_equal(vinfo["contact_forces"][i], sinfo["contact_forces"])
         np.testing.assert_array_equal(vinfo["friction_demand"][i], sinfo["friction_demand"])
         np.testing.assert_array_equal(infos[i]["contact_forces"], sinfo["contact_forces"])
+
+
+def test_drawn_bicycles_get_the_forces_of_their_own_parameters():
+    """With a bicycle drawn per episode the vector env evaluates every row with its own
+    parameters (the per-row lane kernels): each row as ``CPABicycle`` of that row's bicycle."""
+    from cpa_gym import BicycleParameters
+
+    n = 4
+    vec = gym.make_vec(
+        "CPABicycleFullRange-v1",
+        num_envs=n,
+        vectorization_mode="vector_entry_point",
+        param_spread=0.3,
+    )
+    vec.reset(seed=5)
+    cfg = vec.cfg
+    _, _, _, _, info = vec.step(ACTIONS[:n])
+    for i in range(n):
+        params = BicycleParameters.from_dict(
+            {k: np.asarray(v[i]).tolist() for k, v in info["params"].items()}
+        )
+        bike = CPABicycle(params, cfg.steer_axis)
+        a = np.clip(ACTIONS[i].astype(np.float64), -1.0, 1.0)
+        ref = bike.contact_forces(
+            info["state"][i], a[0] * cfg.max_steer_torque, a[1] * cfg.max_wheel_torque
+        )
+        np.testing.assert_array_equal(info["contact_forces"][i], ref)
+    assert len({float(f) for f in info["contact_forces"][:, 0, 2]}) == n  # different bicycles

@@ -13,16 +13,24 @@ import numpy as np
 from numba import njit
 
 from ..integrate import _erk, erk_batch_threaded, integrator_parameters
+from ..model._kernel_lanes import (
+    accel_lanes,
+    accel_lanes_shared,
+    contact_forces_lanes,
+    contact_forces_lanes_shared,
+)
 from ..model.bicycle import (
     ALPHA,
     ALPHA_DOT,
+    CHI_DOT,
     PSI,
     PSI_DOT,
     THETA,
     Status,
-    contact_forces_into,
+    margin_from_trig,
     observables,
 )
+from ..params import KERNEL_INDEX
 from .spec import FEATURE_NAMES, HEADING_ERROR, N_BALANCE_OBS
 
 __all__ = [
@@ -57,6 +65,7 @@ __all__ = [
 ) = range(len(FEATURE_NAMES))
 _N_OBS = N_BALANCE_OBS
 _TWO_PI = 2.0 * math.pi
+_LAM = KERNEL_INDEX["lam"]
 
 
 @njit(cache=True)
@@ -325,18 +334,68 @@ def contact_batch(states, torques, p, min_margin, forces, demand):
     columns inertial x, y, z; N) at its state with its torques (the forces depend on the
     accelerations the torques cause), and each wheel's friction demand, |horizontal force| /
     normal force (``demand`` (N, 2); inf where the normal force is not positive). A row whose
-    state the model refuses (a step that ended singular or non-finite) gets nan in both."""
+    state the model refuses (``state_derivative_into``'s checks) gets nan in both.
+
+    Through the lane kernels (accelerations, then forces, vectorised across rows): the same
+    bits as ``bicycle.contact_forces_into`` row by row, at a fraction of its cost."""
+    n = states.shape[0]
     P = np.atleast_2d(p)
     per_row = P.shape[0] > 1
-    f = np.empty((2, 3))
-    for i in range(states.shape[0]):
-        st = contact_forces_into(
-            states[i], torques[i, 0], torques[i, 1], P[i] if per_row else P[0], f, min_margin
-        )
+    X = np.empty((12, n))
+    ok = np.empty(n, np.bool_)
+    for i in range(n):
+        ok[i] = _contact_inputs(states[i], torques[i], P[i] if per_row else P[0], min_margin, X, i)
+    acc = np.empty((3, n))
+    F = np.empty((6, n))
+    if per_row:
+        PT = np.ascontiguousarray(P.T)
+        accel_lanes(X, PT, acc)
+        X[9:12] = acc
+        contact_forces_lanes(X, PT, F)
+    else:
+        accel_lanes_shared(X, P[0], acc)
+        X[9:12] = acc
+        contact_forces_lanes_shared(X, P[0], F)
+    for i in range(n):
+        good = ok[i]
+        for k in range(6):
+            good = good and math.isfinite(F[k, i])
+        for k in range(3):
+            good = good and math.isfinite(acc[k, i])
+        st, ct = math.sin(states[i, THETA]), math.cos(states[i, THETA])
         for w in range(2):
-            if st != Status.OK:
+            if not good:
                 forces[i, w, :] = np.nan
                 demand[i, w] = np.nan
                 continue
-            forces[i, w, :] = f[w]
-            demand[i, w] = math.hypot(f[w, 0], f[w, 1]) / f[w, 2] if f[w, 2] > 0.0 else np.inf
+            fx, fy, fz = F[3 * w, i], F[3 * w + 1, i], F[3 * w + 2, i]
+            forces[i, w, 0] = fx * ct - fy * st
+            forces[i, w, 1] = fx * st + fy * ct
+            forces[i, w, 2] = fz
+            h = math.hypot(forces[i, w, 0], forces[i, w, 1])
+            demand[i, w] = h / fz if fz > 0.0 else np.inf
+
+
+@njit(cache=True)
+def _contact_inputs(state, torque, p, min_margin, X, i):
+    """Column i of the lane kernels' input (sin/cos of roll and steer, the rates, the
+    torques); False (and a harmless column) where ``state_derivative_into`` would refuse the
+    state: not finite, capsized past the model's domain, or too near the singular set."""
+    good = math.isfinite(torque[0]) and math.isfinite(torque[1])
+    for k in range(state.shape[0]):
+        good = good and math.isfinite(state[k])
+    if good:
+        al, ps = state[ALPHA], state[PSI]
+        good = abs(al) < 0.5 * math.pi
+    if good:
+        sa, ca, sp, cp = math.sin(al), math.cos(al), math.sin(ps), math.cos(ps)
+        good = margin_from_trig(sa, ca, sp, cp, math.sin(p[_LAM])) >= min_margin
+    if not good:
+        sa, ca, sp, cp = 0.0, 1.0, 0.0, 1.0
+    X[0, i], X[1, i], X[2, i], X[3, i] = sa, ca, sp, cp
+    if good:
+        X[4, i], X[5, i], X[6, i] = state[ALPHA_DOT], state[PSI_DOT], state[CHI_DOT]
+        X[7, i], X[8, i] = torque[0], torque[1]
+    else:
+        X[4, i], X[5, i], X[6, i], X[7, i], X[8, i] = 0.0, 0.0, 0.0, 0.0, 0.0
+    return good
