@@ -30,7 +30,6 @@ from sympy.physics import mechanics as me  # noqa: E402
 AXES = ("consistent", "appendix")
 
 
-@functools.cache
 def _bodies(p, q, t, Z):
     """The four bodies of the sympy reference, written afresh from the thesis's frames:
     (rear-plane frame A, rear wheel frame, the sphere's angular velocity, the front frame's
@@ -81,6 +80,7 @@ def _bodies(p, q, t, Z):
     return A, Wr, w_sph, jD, Bh, E, bodies
 
 
+@functools.cache
 def _reference():
     """Lambdified functions of (q, qdot, p): G, v_G, H_G, the front contact point, and for
     the rear wheel and the front sphere (angular momentum about its centre, its spin axis,

@@ -6,7 +6,7 @@ import pytest
 
 sympy = pytest.importorskip("sympy")
 
-from cpa_gym.model import derive  # noqa: E402
+from cpa_gym.model import derive, symbols  # noqa: E402
 
 
 def _numeric(expr, vals):
@@ -17,22 +17,22 @@ def _random_values(rng):
     from cpa_gym import BicycleParameters
 
     vals = {
-        derive.P[n]: v
+        symbols.P[n]: v
         for n, v in zip(
-            derive.PARAMETERS, BicycleParameters.thesis().numeric_vector(), strict=False
+            symbols.PARAMETERS, BicycleParameters.thesis().numeric_vector(), strict=False
         )
     }
     for s in (
-        derive.al,
-        derive.ps,
-        derive.chi,
-        derive.vf,
-        derive.vl,
-        derive.thd,
-        derive.chifd,
-        derive.ald,
-        derive.psd,
-        derive.chid,
+        symbols.al,
+        symbols.ps,
+        symbols.chi,
+        symbols.vf,
+        symbols.vl,
+        symbols.thd,
+        symbols.chifd,
+        symbols.ald,
+        symbols.psd,
+        symbols.chid,
     ):
         vals[s] = rng.uniform(-1, 1)
     return vals

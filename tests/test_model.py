@@ -238,17 +238,18 @@ def test_geometry_claim_pivot_offset():
     """The appendix pivot B + w cos(lambda) x3 misses the sphere centre E by R sin(lambda);
     the consistent pivot puts E on the steering axis. Checked on the symbolic kinematics."""
     pytest.importorskip("sympy")
-    from cpa_gym.model import derive
+    from cpa_gym.model import derive, symbols
 
     K = derive.kinematics()
     p = BicycleParameters.thesis()
     rng = np.random.default_rng(5)
     for axis, expected in (("consistent", 0.0), ("appendix", p.R * math.sin(p.caster))):
         vals = {
-            derive.P[n]: v for n, v in zip(derive.PARAMETERS, p.numeric_vector(axis), strict=False)
+            symbols.P[n]: v
+            for n, v in zip(symbols.PARAMETERS, p.numeric_vector(axis), strict=False)
         }
         for _ in range(3):
-            vals[derive.al], vals[derive.ps] = rng.uniform(-1, 1, 2)
+            vals[symbols.al], vals[symbols.ps] = rng.uniform(-1, 1, 2)
             E = np.array(K["E"].evalf(subs=vals), dtype=float).ravel()
             piv = np.array(K["pivot"].evalf(subs=vals), dtype=float).ravel()
             k = np.array(K["kD"].evalf(subs=vals), dtype=float).ravel()

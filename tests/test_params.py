@@ -160,6 +160,6 @@ def test_parameter_order_has_one_home():
         == _kernel_casadi.PARAMETERS
     )
     sympy = pytest.importorskip("sympy")  # noqa: F841
-    from cpa_gym.model import derive
+    from cpa_gym.model import symbols
 
-    assert derive.PARAMETERS is KERNEL_PARAMETERS
+    assert symbols.PARAMETERS is KERNEL_PARAMETERS
