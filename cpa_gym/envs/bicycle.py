@@ -240,9 +240,13 @@ class CPABicycleEnv(gym.Env):
     (s), the reward terms `reward_speed`, `reward_roll`, `reward_effort`, `reward_upright`
     (0 after `reset`), `params` (the bicycle ridden, a plain dict), in `-v1`
     `target_heading` (the command, rad), `heading_error` (rad, noise-free) and
-    `reward_heading`, and on the final step `reason` in {"capsize", "singular",
+    `reward_heading`, `contact_forces` (the ground's force on each wheel at its contact, a
+    (2, 3) array: rows rear, front; columns the inertial x, y, z; N; at the state returned,
+    with the step's torques; after `reset` with none) and `friction_demand` (each wheel's
+    |horizontal force| / normal force, (2,): the friction coefficient the road must have for
+    the wheel not to slip), and on the final step `reason` in {"capsize", "singular",
     "time_limit"}. The same keys (as arrays over sub-environments) in the vector
-    environments.
+    environments; SB3's VecEnv gives the contact keys in every step's info.
 
     ## Vectorized environment
 
@@ -257,7 +261,9 @@ class CPABicycleEnv(gym.Env):
       observation `heading_error` (9 numbers), the reward term `reward_heading`
       (`heading_cost_weight` 0.5) and `info` keys `target_heading`, `heading_error`,
       `reward_heading`. Dynamics, torques, targets and the rest of the reward are v0's. The
-      success measure of `agents.evaluate` judges the heading in both versions.
+      success measure of `python -m cpa_gym_agents evaluate` judges the heading in both
+      versions. Both versions report `contact_forces` and `friction_demand` in `info` (added
+      in cpa-gym 0.2.0; nothing else changed).
     * v0: Initial version (`CPABicycle-v0`, `CPABicycleFullRange-v0`); unchanged bit for
       bit since (`tests/test_heading.py`).
     """  # noqa: D400  (Gymnasium's layout: this is the task page, opening with its heading)
