@@ -37,7 +37,6 @@ with the opposite sign.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import math
 from pathlib import Path
@@ -45,6 +44,16 @@ from pathlib import Path
 import numpy as np
 
 from . import checks
+from .params_sample import (
+    INERTIA_FIELDS,
+    SAMPLE_ATTEMPTS,
+    SAMPLE_FIELDS,
+    SAMPLE_LAYOUT,
+    as_generator,
+    sample_fields,
+    sample_near,
+)
+from .params_sample import inertia_tensor as _tensor
 
 __all__ = ["BicycleParameters", "KERNEL_PARAMETERS", "KERNEL_INDEX", "as_parameters"]
 
@@ -86,24 +95,6 @@ KERNEL_PARAMETERS = (
 #: Position of each symbol in the kernel's parameter vector.
 KERNEL_INDEX = {name: i for i, name in enumerate(KERNEL_PARAMETERS)}
 
-_INERTIA_FIELDS = ("I_rear_frame", "I_front_frame")
-
-
-@functools.lru_cache(maxsize=64)
-def _second_moments(c: tuple):
-    """(tensor, principal second moments, principal axes) of inertia entries ``c``: cached,
-    because ``sample`` scales the same base tensors at every draw."""
-    t = _tensor(c)
-    s, V = np.linalg.eigh(np.trace(t) / 2 * np.eye(3) - t)
-    for a in (t, s, V):
-        a.setflags(write=False)
-    return t, s, V
-
-
-def _tensor(c):
-    ixx, iyy, izz, ixy, ixz, iyz = c
-    return np.array([[ixx, ixy, ixz], [ixy, iyy, iyz], [ixz, iyz, izz]], dtype=float)
-
 
 @dataclasses.dataclass(frozen=True)
 class BicycleParameters:
@@ -143,7 +134,7 @@ class BicycleParameters:
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731 (frozen dataclass)
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if f.name in _INERTIA_FIELDS:
+            if f.name in INERTIA_FIELDS:
                 set_(f.name, self._as_floats(f.name, v, 6))
             elif f.name == "I_rear_wheel":
                 if v is not None:
@@ -217,7 +208,7 @@ class BicycleParameters:
                 raise ValueError(
                     f"{name} must be above the ground (> 0), got {getattr(self, name)}"
                 )
-        for name in _INERTIA_FIELDS:
+        for name in INERTIA_FIELDS:
             self._check_tensor(name, _tensor(getattr(self, name)))
         iyy, ixx = self.I_rear_wheel[1], self.I_rear_wheel[0]
         if ixx <= 0 or iyy <= 0:
@@ -380,46 +371,12 @@ class BicycleParameters:
     # ------------------------------------------------------------------ random bicycles
     #: Fields that ``sample`` perturbs by default: masses, centre-of-mass positions, inertia
     #: tensors, wheelbase, caster, R and r (not gravity, steer damping or the wheel inertias).
-    SAMPLE_FIELDS = (
-        "wheelbase",
-        "caster",
-        "R",
-        "r",
-        "m_rear_wheel",
-        "m_rear_frame",
-        "x_rear_frame",
-        "z_rear_frame",
-        "I_rear_frame",
-        "m_front_frame",
-        "x_front_frame",
-        "z_front_frame",
-        "I_front_frame",
-        "m_front_wheel",
-    )
+    SAMPLE_FIELDS = SAMPLE_FIELDS
     #: Layout of the factor vector that ``sample`` draws at every attempt: (field, number of
     #: factors), in this order, for every field whether selected or not (23 factors).
-    SAMPLE_LAYOUT = (
-        ("gravity", 1),
-        ("wheelbase", 1),
-        ("caster", 1),
-        ("R", 1),
-        ("r", 1),
-        ("m_rear_wheel", 1),
-        ("m_rear_frame", 1),
-        ("x_rear_frame", 1),
-        ("z_rear_frame", 1),
-        ("I_rear_frame", 3),
-        ("m_front_frame", 1),
-        ("x_front_frame", 1),
-        ("z_front_frame", 1),
-        ("I_front_frame", 3),
-        ("m_front_wheel", 1),
-        ("I_rear_wheel", 2),
-        ("I_front_wheel", 1),
-        ("steer_damping", 1),
-    )
+    SAMPLE_LAYOUT = SAMPLE_LAYOUT
     #: Attempts ``sample`` makes before it gives up on a spread.
-    SAMPLE_ATTEMPTS = 100
+    SAMPLE_ATTEMPTS = SAMPLE_ATTEMPTS
 
     @classmethod
     def sample(
@@ -468,28 +425,7 @@ class BicycleParameters:
         anything else is a ``TypeError``.
         """
         spread, base, selected, rng = cls._sample_arguments(rng, spread, base, fields, max_attempts)
-        if spread == 0.0 or not selected:
-            return base
-        derived_rear, derived_front = cls._derived_wheels(base, selected)
-        size = sum(width for _, width in cls.SAMPLE_LAYOUT)
-        last = None
-        for _ in range(int(max_attempts)):
-            changes = cls._scaled_fields(
-                base, selected, rng.uniform(1.0 - spread, 1.0 + spread, size=size)
-            )
-            if derived_rear:
-                changes["I_rear_wheel"] = None
-            if derived_front:
-                changes["I_front_wheel"] = None
-            try:
-                return dataclasses.replace(base, **changes)
-            except ValueError as e:
-                last = e
-        raise ValueError(
-            f"spread {spread} produced no valid bicycle in {max_attempts} "
-            f"attempts (fields: {', '.join(sorted(selected))}); last violation: "
-            f"{last}. Use a smaller spread or fewer fields."
-        )
+        return sample_near(base, rng, spread, selected, max_attempts)
 
     @classmethod
     def _sample_arguments(cls, rng, spread, base, fields, max_attempts):
@@ -503,99 +439,10 @@ class BicycleParameters:
             base = cls.thesis()
         elif not isinstance(base, BicycleParameters):
             raise TypeError(f"base must be a BicycleParameters or None, got {type(base).__name__}")
-        fields = cls._sample_fields(fields)
+        fields = sample_fields(fields)
         if not checks.is_integer(max_attempts) or max_attempts < 1:
             raise ValueError(f"max_attempts must be a positive integer, got {max_attempts!r}")
-        if checks.is_integer(rng):
-            if rng < 0:
-                raise ValueError(f"a seed must be a non-negative integer, got {rng}")
-            rng = np.random.default_rng(int(rng))
-        elif not isinstance(rng, np.random.Generator):
-            raise TypeError(
-                f"rng must be a numpy.random.Generator or an int seed, got {type(rng).__name__}"
-            )
-        return spread, base, set(fields), rng
-
-    @classmethod
-    def _sample_fields(cls, fields) -> tuple:
-        """``sample``'s ``fields`` as a tuple of known field names."""
-        known = tuple(name for name, _ in cls.SAMPLE_LAYOUT)
-        if fields is None:
-            fields = cls.SAMPLE_FIELDS
-        elif isinstance(fields, str):
-            fields = (fields,)
-        try:
-            fields = tuple(fields)
-        except TypeError:
-            raise TypeError(
-                f"fields must be a sequence of field names or None, got {type(fields).__name__}"
-            ) from None
-        for name in fields:
-            if not isinstance(name, str):
-                raise TypeError(f"fields must be field names (str), got {name!r}")
-        unknown = sorted(set(fields) - set(known))
-        if unknown:
-            raise ValueError(
-                f"unknown field(s) to sample: {', '.join(unknown)}; known: {', '.join(known)}"
-            )
-        return fields
-
-    @staticmethod
-    def _derived_wheels(base, selected) -> tuple[bool, bool]:
-        """Whether the rear and front wheel inertias are recomputed from the drawn bicycle:
-        not named in ``selected``, and the base's are the defaults."""
-        m1, R, r = base.m_rear_wheel, base.R, base.r
-        derived_rear = "I_rear_wheel" not in selected and all(
-            math.isclose(a, b, rel_tol=1e-12, abs_tol=0.0)
-            for a, b in zip(
-                base.I_rear_wheel,
-                ((5 / 8 * r**2 + R**2 / 2) * m1, (3 / 4 * r**2 + R**2) * m1),
-                strict=False,
-            )
-        )
-        derived_front = "I_front_wheel" not in selected and math.isclose(
-            base.I_front_wheel, 2 / 5 * base.m_front_wheel * r**2, rel_tol=1e-12, abs_tol=0.0
-        )
-        return derived_rear, derived_front
-
-    @classmethod
-    def _scaled_fields(cls, base, selected, k) -> dict:
-        """The selected fields of ``base`` scaled by the factors ``k`` (``SAMPLE_LAYOUT``)."""
-        changes, i = {}, 0
-        for name, width in cls.SAMPLE_LAYOUT:
-            f, i = k[i : i + width], i + width
-            if name not in selected:
-                continue
-            v = getattr(base, name)
-            if name in _INERTIA_FIELDS:
-                changes[name] = cls._scale_tensor(v, f)
-            elif name == "I_rear_wheel":
-                changes[name] = cls._scale_wheel(v, f)
-            else:
-                changes[name] = v * float(f[0])
-        return changes
-
-    @staticmethod
-    def _scale_tensor(c, f) -> tuple:
-        """Scale the principal second moments of the tensor ``c`` (six entries) by ``f``
-        (three factors, ascending second moments), keeping the principal axes."""
-        t, s, V = _second_moments(tuple(c))
-        S = (V * (s * np.asarray(f, dtype=float))) @ V.T
-        t2 = np.trace(S) * np.eye(3) - S
-        out = [t2[0, 0], t2[1, 1], t2[2, 2], t2[0, 1], t2[0, 2], t2[1, 2]]
-        tol = 1e-12 * float(np.trace(t))
-        for j in (3, 4, 5):  # a product zero by symmetry stays zero (not rounding noise)
-            if c[j] == 0.0 and abs(out[j]) <= tol:
-                out[j] = 0.0
-        return tuple(float(x) for x in out)
-
-    @staticmethod
-    def _scale_wheel(c, f) -> tuple:
-        """Scale an axisymmetric wheel's (diametral, axial) moments through its second
-        moments in its plane (factor ``f[0]``) and along its axle (``f[1]``)."""
-        diam, axial = c
-        s_plane, s_axle = axial / 2, diam - axial / 2
-        return (f[0] * s_plane + f[1] * s_axle, 2 * f[0] * s_plane)
+        return spread, base, set(fields), as_generator(rng)
 
 
 def as_parameters(params, prefix: str = "params: "):
