@@ -11,7 +11,7 @@ from stable_baselines3.common.running_mean_std import RunningMeanStd
 
 import cpa_gym  # noqa: F401
 from cpa_gym.envs import OBS_NAMES
-from cpa_gym.envs.path import path_obs_names
+from cpa_gym.envs.path_config import path_obs_names
 from cpa_gym_agents.policies.loading import PRETRAINED_DIR, load_policy
 from cpa_gym_agents.policies.mirror import ACTION_SIGNS, MirrorRunningMeanStd, obs_signs
 from cpa_gym_agents.policies.symmetrize import main as symmetrize_main

@@ -13,7 +13,8 @@ from gymnasium.envs.registration import register, registry
 from .bicycle import CPABicycleEnv
 from .bicycles import weave_speed
 from .core import BatchCore
-from .path import CPABicyclePathEnv, CPABicyclePathVectorEnv, PathConfig
+from .path import CPABicyclePathEnv, CPABicyclePathVectorEnv
+from .path_config import PathConfig
 from .spec import FEATURE_NAMES, INFO_KEYS, N_OBS, OBS_NAMES, RESET_OPTION_KEYS, episode_steps
 from .task import TaskConfig
 from .vector import CPABicycleVectorEnv

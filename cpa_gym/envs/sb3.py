@@ -153,7 +153,7 @@ class CPABicyclePathSB3VecEnv(CPABicycleSB3VecEnv):
     """``CPABicyclePath-v0`` as a Stable-Baselines3 ``VecEnv`` (as ``CPABicycleSB3VecEnv``)."""
 
     def _configure(self, task_kwargs):
-        from .path import PathConfig
+        from .path_config import PathConfig
 
         return PathConfig.from_kwargs(**task_kwargs)
 

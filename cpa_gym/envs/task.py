@@ -19,25 +19,14 @@ from gymnasium import spaces
 
 from .. import checks
 from ..checks import real
-from ..integrate import DEFAULT_DT, DEFAULT_METHOD, DEFAULT_SUBSTEPS, METHODS, tableau
-from ..model.bicycle import (
-    ALPHA,
-    ALPHA_DOT,
-    CHI_DOT,
-    N_STATE,
-    PSI,
-    PSI_DOT,
-    SINGULAR_EPS,
-    CPABicycle,
-    constraint_margin_of,
-)
+from ..integrate import tableau
+from ..model.bicycle import SINGULAR_EPS, CPABicycle
 from ..model.linear import CharacteristicSpeeds, characteristic_speeds
-from ..model.speeds import speeds_of
-from ..params import BicycleParameters, as_parameters
+from ..params import as_parameters
+from . import draws
 from .bicycles import EpisodeBicycle
+from .keywords import TaskKeywords, _derived, keyword_rows
 from .spec import (
-    _OPTION_INDEX,
-    BICYCLE_ATTEMPTS,
     HEADING_COMMANDS,
     HEADING_INFO_KEYS,
     HEADING_OPTION_KEYS,
@@ -59,36 +48,15 @@ from .spec import (
     episode_steps,
 )
 
-__all__ = ["TaskConfig", "keyword_rows"]
-
-
-def _doc(text: str, default_doc: str | None = None, type_: str = "float") -> dict:
-    return {"doc": text, "default_doc": default_doc, "type": type_}
-
-
-def keyword_rows(cls, skip=()) -> list[str]:
-    """Markdown table rows (header first) of the keyword fields of the configuration
-    dataclass ``cls`` (fields with ``_doc`` metadata; derived fields and ``skip`` left out)."""
-    rows = ["| Parameter | Type | Default | Description |", "|---|---|---|---|"]
-    for f in dataclasses.fields(cls):
-        if not f.init or f.name in skip:
-            continue
-        m = f.metadata
-        default = m["default_doc"] or repr(f.default)
-        rows.append(f"| `{f.name}` | {m['type']} | {default} | {m['doc']} |")
-    return rows
-
-
-def _derived():
-    """A ``TaskConfig`` attribute that ``__post_init__`` computes from the keywords."""
-    return dataclasses.field(init=False, repr=False)
+__all__ = ["TaskConfig"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class TaskConfig:
+class TaskConfig(TaskKeywords):
     """The task of ``CPABicycle-v0``: every keyword the environments accept, validated on
     construction (``TypeError`` for a wrong type, ``ValueError`` for a wrong value, naming
-    the keyword), and what follows from them.
+    the keyword), and what follows from them. The keywords, their defaults and documentation
+    are the fields of ``TaskKeywords`` (``cpa_gym.envs.keywords``).
 
     Derived attributes: ``params`` (the resolved ``BicycleParameters``), ``bike``
     (``CPABicycle``), ``p`` (its parameter vector), ``speeds`` (its
@@ -97,167 +65,6 @@ class TaskConfig:
     ``speed_bound``, ``obs_low``/``obs_high``, ``obs_noise`` (8 standard deviations),
     ``constants`` (the ``TASK_DTYPE`` record of the compiled step).
     """
-
-    params: Any = dataclasses.field(
-        default=None,
-        metadata=_doc(
-            "physical parameters or a preset name", "thesis bike", "BicycleParameters or str"
-        ),
-    )
-    steer_axis: str = dataclasses.field(
-        default="consistent",
-        metadata=_doc('"consistent" or "appendix" steering-axis pivot', None, "str"),
-    )
-    speed_range: Any = dataclasses.field(
-        default="default",
-        metadata=_doc(
-            'target speeds: (low, high) m/s, "default" (0.6-0.95 x weave speed) or "full" '
-            "(steer-only limit to 0.95 x weave speed)",
-            None,
-            "str or (float, float)",
-        ),
-    )
-    init_roll: float = dataclasses.field(
-        default=math.radians(3.0),
-        metadata=_doc("half-width of the initial roll draw (rad)", "3 deg"),
-    )
-    init_steer: float = dataclasses.field(
-        default=math.radians(3.0),
-        metadata=_doc("half-width of the initial steer draw (rad)", "3 deg"),
-    )
-    init_roll_rate: float = dataclasses.field(
-        default=math.radians(5.0),
-        metadata=_doc("half-width of the initial roll-rate draw (rad/s)", "5 deg/s"),
-    )
-    init_steer_rate: float = dataclasses.field(
-        default=math.radians(5.0),
-        metadata=_doc("half-width of the initial steer-rate draw (rad/s)", "5 deg/s"),
-    )
-    max_steer_torque: float = dataclasses.field(
-        default=1.0, metadata=_doc("steer torque at action +1 (N m)")
-    )
-    max_wheel_torque: float = dataclasses.field(
-        default=0.5, metadata=_doc("rear-wheel torque at action +1 (N m)")
-    )
-    max_roll: float = dataclasses.field(
-        default=math.radians(45.0),
-        metadata=_doc("capsize threshold, in (0, 80 deg] (rad)", "45 deg"),
-    )
-    min_margin: float = dataclasses.field(
-        default=0.25, metadata=_doc("constraint-margin threshold")
-    )
-    dt: float = dataclasses.field(default=DEFAULT_DT, metadata=_doc("control period (s)"))
-    integrator: str = dataclasses.field(
-        default=DEFAULT_METHOD,
-        metadata=_doc(f"fixed-step method, one of {', '.join(METHODS)}", None, "str"),
-    )
-    substeps: int = dataclasses.field(
-        default=DEFAULT_SUBSTEPS, metadata=_doc("integrator steps per control period", None, "int")
-    )
-    obs_noise: Any = dataclasses.field(
-        default=0.0,
-        metadata=_doc(
-            "observation noise standard deviation(s)",
-            None,
-            "float or 8 floats (9 with a heading_command)",
-        ),
-    )
-    time_limit: float = dataclasses.field(
-        default=10.0, metadata=_doc("simulated seconds before truncation")
-    )
-    speed_reward_weight: float = dataclasses.field(
-        default=0.5, metadata=_doc("weight of the speed term of the reward")
-    )
-    speed_tolerance: float = dataclasses.field(
-        default=0.1,
-        metadata=_doc(
-            "relative speed error at which the speed term has lost 1 - 1/e of its weight"
-        ),
-    )
-    roll_cost_weight: float = dataclasses.field(
-        default=0.25, metadata=_doc("weight of (roll / max_roll)^2 in the reward")
-    )
-    ctrl_cost_weight: float = dataclasses.field(
-        default=0.025, metadata=_doc("weight of |action|^2 in the reward")
-    )
-    upright_cost_weight: float = dataclasses.field(
-        default=0.0,
-        metadata=_doc("weight of 1 - exp(-(roll / upright_scale)^2) in the reward (0: off)"),
-    )
-    upright_scale: float = dataclasses.field(
-        default=math.radians(5.0),
-        metadata=_doc(
-            "roll at which the upright term has reached 1 - 1/e of its weight (rad)", "5 deg"
-        ),
-    )
-    upright_speed: float = dataclasses.field(
-        default=0.0,
-        metadata=_doc(
-            "target speed above which upright_scale grows in proportion to the target, so that "
-            "a turn at a given yaw rate, whose lean grows with the speed, costs the same at every "
-            "speed (m/s; 0: off)"
-        ),
-    )
-    target_distribution: str = dataclasses.field(
-        default="uniform",
-        metadata=_doc(
-            'distribution of the target over speed_range: "uniform" or "log-uniform"', None, "str"
-        ),
-    )
-    target_power: float = dataclasses.field(
-        default=1.0,
-        metadata=_doc(
-            "the target's position in speed_range (0 at the low end, 1 at the high end, on the "
-            "log scale if log-uniform) is U ** target_power for U uniform in [0, 1): 1 draws "
-            "as target_distribution says, 2 gives the low end more episodes (a fifth of the "
-            "range, the lowest, gets 45 % instead of 20 %)"
-        ),
-    )
-    param_spread: float = dataclasses.field(
-        default=0.0,
-        metadata=_doc(
-            "ride a new bicycle each episode: `BicycleParameters.sample(rng, param_spread, "
-            "params)` from the episode's seed (0: always `params`)"
-        ),
-    )
-    observe_params: bool = dataclasses.field(
-        default=False,
-        metadata=_doc(
-            "append the episode bicycle's summary (`PARAM_OBS_NAMES`) to the observation",
-            None,
-            "bool",
-        ),
-    )
-    heading_command: Any = dataclasses.field(
-        default=None,
-        metadata=_doc(
-            'commanded heading: None (none, the -v0 tasks), "hold" (the heading at reset, or '
-            'the `target_heading` reset option) or "random" (a new command every '
-            "`heading_interval` s)",
-            None,
-            "str or None",
-        ),
-    )
-    heading_interval: float = dataclasses.field(
-        default=3.0, metadata=_doc('seconds between the commands of heading_command="random"')
-    )
-    heading_range: float = dataclasses.field(
-        default=math.radians(45.0),
-        metadata=_doc(
-            'largest change of a heading_command="random" command, in [0, pi] (rad)', "45 deg"
-        ),
-    )
-    heading_cost_weight: float = dataclasses.field(
-        default=0.0,
-        metadata=_doc("weight of the heading term of the reward (needs a heading_command)"),
-    )
-    heading_scale: float = dataclasses.field(
-        default=math.radians(5.0),
-        metadata=_doc(
-            "width of the narrow well of the heading term (the wide one is 6 times it) (rad)",
-            "5 deg",
-        ),
-    )
 
     # Derived in __post_init__ (not keywords: keyword_table skips them).
     bike: CPABicycle = _derived()
@@ -616,33 +423,7 @@ class TaskConfig:
         speed", and ``info`` reports that speed; never-self-stable draws are about half of
         a +-20 % population, ``python -m cpa_gym.analysis population``), and its speeds fit
         the observation bounds (``SPREAD_SPEED_HEADROOM`` x the nominal's)."""
-        if not self.randomised:
-            return self.nominal
-        named = isinstance(self.speed_range, str) or self.speed_range is None
-        need_limit = self.observe_params or self.speed_range == "full"
-        for _ in range(BICYCLE_ATTEMPTS):
-            params = BicycleParameters.sample(rng, self.param_spread, base=self.params)
-            p = params.numeric_vector(self.steer_axis)
-            w, c, lim = speeds_of(p, 1.0, need_limit)  # rad/s
-            if not math.isfinite(w):
-                continue
-            rim = params.R + params.r
-            s = CharacteristicSpeeds(rim * w, rim * c, rim * lim, w, c, lim, 1.0)
-            weave, limit = s.weave, s.steer_limit
-            if named:
-                lo, hi = SPEED_RANGES[self.speed_range or "default"](s)
-                if not (math.isfinite(lo) and 0.0 < lo < hi):
-                    continue
-            else:
-                lo, hi = self.target_speeds
-            if 2.0 * max(hi, weave if math.isfinite(weave) else 0.0) > self.speed_bound:
-                continue
-            return EpisodeBicycle.of(params, p, weave, limit, (lo, hi))
-        raise RuntimeError(
-            f"param_spread={self.param_spread}: no bicycle the task is defined "
-            f"for in {BICYCLE_ATTEMPTS} draws (self-stable, with a non-empty "
-            f"speed range {self.speed_range!r} inside the observation bounds)"
-        )
+        return draws.draw_bicycle(self, rng)
 
     def draw_episode(self, rng: np.random.Generator, opts: dict):
         """Bicycle (``EpisodeBicycle``), initial state (10,), target speed and the episode's
@@ -651,35 +432,7 @@ class TaskConfig:
         Everything is always drawn in the same order (bicycle, if ``param_spread`` > 0,
         then target, then perturbations, then noise) and options override afterwards, so
         the stream does not depend on the options."""
-        bike = self.draw_bicycle(rng)
-        lo, hi = bike.target_speeds
-        # The position in the range, on the scale the distribution is uniform on. At power 1
-        # this is bit for bit numpy's uniform(lo, hi), which computes lo + (hi - lo) * random().
-        u = float(rng.random()) ** self.target_power
-        if self.target_distribution == "uniform":
-            target = lo + (hi - lo) * u
-        else:
-            target = math.exp(math.log(lo) + (math.log(hi) - math.log(lo)) * u)
-        pert = rng.uniform(-1.0, 1.0, size=4) * np.array(
-            [self.init_roll, self.init_steer, self.init_roll_rate, self.init_steer_rate]
-        )
-        noise = None
-        if self.has_noise:
-            noise = rng.standard_normal((self.max_steps + 1, self.n_base_obs)) * self.obs_noise
-        target = opts.get("target_speed", target)
-        state = np.zeros(N_STATE)
-        state[[ALPHA, PSI, ALPHA_DOT, PSI_DOT]] = pert
-        state[CHI_DOT] = target / (bike.params.R + bike.params.r)
-        for k, i in _OPTION_INDEX.items():
-            if k in opts:
-                state[i] = opts[k]
-        m = constraint_margin_of(state, bike.p)
-        if m < self.min_margin:
-            raise ValueError(
-                f"options: initial roll/steer give constraint margin {m:.3g} below "
-                f"min_margin = {self.min_margin}"
-            )
-        return bike, state, target, noise
+        return draws.draw_episode(self, rng, opts)
 
     def draw_headings(self, rng: np.random.Generator, opts: dict):
         """The commanded heading at reset (the ``target_heading`` option, else the heading at
@@ -688,10 +441,4 @@ class TaskConfig:
         +-``heading_range``, drawn from ``rng`` after everything ``draw_episode`` draws
         (so the rest of the episode does not depend on the commands). None without a
         heading task."""
-        if not self.heading_task:
-            return None, None
-        first = float(opts.get("target_heading", 0.0))
-        if self.heading_changes == 0:
-            return first, None
-        steps = rng.uniform(-self.heading_range, self.heading_range, size=self.heading_changes)
-        return first, np.concatenate([[0.0], np.cumsum(steps)])
+        return draws.draw_headings(self, rng, opts)
