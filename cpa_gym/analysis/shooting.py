@@ -18,6 +18,8 @@ Lagrangian are assembled from 3x10 and 10x10 blocks of one stage, computed by C 
 CasADi generates and ``cc`` compiles once per machine (cached by the hash of the code, in
 ``CPA_GYM_CACHE`` or ``~/.cache/cpa_gym``; without a compiler CasADi's virtual machine
 evaluates the same functions, slower). ``python benchmarks/bench_shooting.py`` times both.
+The stage functions are built in ``shooting_stages``, the decision vector's ``Layout`` and
+the linear rows in ``shooting_layout``; this module assembles and solves the NLP.
 
 Decision vector w = (X (n+1, 5), U (n, 2), Z (n S, 5), a (n S, 3)), each row-major, stage
 row i = k S + s. Constraints g = (linear rows: X_0 = x0, the stage and step equations;
@@ -38,284 +40,24 @@ residuals at its end, and the NLP parameter (theta_0, theta_ref) after (x0, x_re
 
 from __future__ import annotations
 
-import hashlib
 import math
-import os
-import shutil
-import subprocess
-import tempfile
-from pathlib import Path
 
 import numpy as np
 
 from ..model import _kernel_casadi as _k
-from ..model.bicycle import margin_terms_of_trig
+from .shooting_layout import Layout, _assembly, _linear_rows
+from .shooting_stages import (
+    _TRIL,
+    _TRIL_RIDE,
+    N_ACC,
+    N_LOCAL,
+    N_RIDE,
+    N_U,
+    _yaw_rate,
+    stage_functions,
+)
 
-__all__ = ["Layout", "StageFunctions", "stage_functions", "LiftedShooting"]
-
-N_RIDE, N_U, N_ACC = 5, 2, 3
-N_LOCAL = N_RIDE + N_U + N_ACC  # variables of one stage residual: Z, U, a
-_TRIL = [(a, b) for a in range(N_LOCAL) for b in range(a + 1)]
-_TRIL_RIDE = [(a, b) for a in range(N_RIDE) for b in range(a + 1)]
-
-
-def _yaw_rate(z, p, m):
-    """theta_dot of ride state z (5): the heading rate the no-slip constraints imply."""
-    al, ps, ad, pd, cd = (z[i] for i in range(N_RIDE))
-    return _k.dependent(m.sin(al), m.cos(al), m.sin(ps), m.cos(ps), ad, pd, cd, p, m)[0]
-
-
-def _residual(w, p, m):
-    """M(z) a - f(z, u) for w = (z (5 ride states), u (2 torques), a (3 accelerations))."""
-    al, ps, ad, pd, cd = (w[i] for i in range(N_RIDE))
-    Ts, Tr = w[5], w[6]
-    a0, a1, a2 = w[7], w[8], w[9]
-    M00, M01, M02, M11, M12, M22, f0, f1, f2 = _k.mass_forcing(
-        m.sin(al), m.cos(al), m.sin(ps), m.cos(ps), ad, pd, cd, Ts, Tr, p, m
-    )
-    return (
-        M00 * a0 + M01 * a1 + M02 * a2 - f0,
-        M01 * a0 + M11 * a1 + M12 * a2 - f1,
-        M02 * a0 + M12 * a1 + M22 * a2 - f2,
-    )
-
-
-class StageFunctions:
-    """``res`` (w (10,), p) -> r (3,), ``jac`` -> dr/dw (3, 10) dense, ``hess`` (w, mu (3,),
-    p) -> the 55 lower-triangle entries of d2(mu . r)/dw2 in ``_TRIL`` order; ``margin``
-    (alpha, psi, sin lam) -> both margin terms, ``margin_jac`` (2, 2), ``margin_hess``
-    (alpha, psi, mu (2,), sin lam) -> (aa, pa, pp); ``yaw`` (z (5,), p) -> theta_dot,
-    ``yaw_jac`` (1, 5), ``yaw_hess`` (z, mu, p) -> the 15 lower-triangle entries of
-    d2(mu theta_dot)/dz2. ``compiled`` says whether C code runs them."""
-
-    def __init__(self, funcs: dict, compiled: bool):
-        self.__dict__.update(funcs)
-        self.compiled = compiled
-
-
-def _symbolic_functions():
-    import casadi
-
-    w = casadi.SX.sym("w", N_LOCAL)
-    p = casadi.SX.sym("p", len(_k.PARAMETERS))
-    mu = casadi.SX.sym("mu", 3)
-    r = casadi.vertcat(*_residual(w, p, casadi))
-    J = casadi.densify(casadi.jacobian(r, w))
-    H = casadi.hessian(casadi.dot(mu, r), w)[0]
-    h = casadi.vertcat(*[H[a, b] for a, b in _TRIL])
-    q = casadi.SX.sym("q", 2)  # alpha, psi
-    sl = casadi.SX.sym("sl")
-    nu = casadi.SX.sym("nu", 2)
-    m = casadi.vertcat(
-        *margin_terms_of_trig(
-            casadi.sin(q[0]), casadi.cos(q[0]), casadi.sin(q[1]), casadi.cos(q[1]), sl
-        )
-    )
-    Hm = casadi.hessian(casadi.dot(nu, m), q)[0]
-    z, mu1 = casadi.SX.sym("z", N_RIDE), casadi.SX.sym("mu1")
-    y = _yaw_rate(z, p, casadi)
-    Hy = casadi.hessian(mu1 * y, z)[0]
-    F = casadi.Function
-    return {
-        "res": F("cpa_stage_res", [w, p], [r]),
-        "jac": F("cpa_stage_jac", [w, p], [J]),
-        "hess": F("cpa_stage_hess", [w, mu, p], [h]),
-        "margin": F("cpa_margin", [q, sl], [m]),
-        "margin_jac": F("cpa_margin_jac", [q, sl], [casadi.densify(casadi.jacobian(m, q))]),
-        "margin_hess": F(
-            "cpa_margin_hess", [q, nu, sl], [casadi.vertcat(Hm[0, 0], Hm[1, 0], Hm[1, 1])]
-        ),
-        "yaw": F("cpa_yaw", [z, p], [y]),
-        "yaw_jac": F("cpa_yaw_jac", [z, p], [casadi.densify(casadi.jacobian(y, z))]),
-        "yaw_hess": F(
-            "cpa_yaw_hess", [z, mu1, p], [casadi.vertcat(*[Hy[a, b] for a, b in _TRIL_RIDE])]
-        ),
-    }
-
-
-def _cache_dir() -> Path:
-    return Path(os.environ.get("CPA_GYM_CACHE") or Path.home() / ".cache" / "cpa_gym")
-
-
-def _compile(funcs: dict):
-    """The shared library of ``funcs`` (generated C), compiled once per distinct code;
-    None when no C compiler works here."""
-    import casadi
-
-    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
-    if cc is None:
-        return None
-    cg = casadi.CodeGenerator("cpa_stage.c", {"with_header": False})
-    for f in funcs.values():
-        cg.add(f)
-    src = cg.dump()
-    key = hashlib.sha256(src.encode()).hexdigest()[:16]
-    so = _cache_dir() / f"cpa_stage_{key}.so"
-    if not so.exists():
-        so.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory() as d:
-            c, tmp = Path(d) / "cpa_stage.c", Path(d) / "cpa_stage.so"
-            c.write_text(src)
-            done = subprocess.run(
-                [cc, "-O2", "-fPIC", "-shared", str(c), "-o", str(tmp)],
-                capture_output=True,
-                text=True,
-            )
-            if done.returncode != 0:
-                return None
-            os.replace(tmp, so.with_suffix(f".{os.getpid()}.tmp"))
-            os.replace(so.with_suffix(f".{os.getpid()}.tmp"), so)
-    return {name: casadi.external(f.name(), str(so)) for name, f in funcs.items()}
-
-
-_FUNCTIONS: dict = {}
-
-
-def stage_functions(compile: bool = True) -> StageFunctions:
-    """The stage functions, compiled C where ``compile`` and a compiler allow."""
-    key = bool(compile)
-    if key not in _FUNCTIONS:
-        funcs = _symbolic_functions()
-        ext = _compile(funcs) if compile else None
-        _FUNCTIONS[key] = StageFunctions(ext or funcs, ext is not None)
-    return _FUNCTIONS[key]
-
-
-class Layout:
-    """Indices of the decision vector of ``n`` steps of an ``S``-stage method (with the
-    heading nodes and stage yaw rates at the end if ``heading``)."""
-
-    def __init__(self, n: int, S: int, heading: bool = False):
-        self.n, self.S, self.heading = n, S, bool(heading)
-        self.nX, self.nU = N_RIDE * (n + 1), N_U * n
-        self.nZ, self.nA = N_RIDE * n * S, N_ACC * n * S
-        self.base = self.nX + self.nU + self.nZ + self.nA
-        self.nTh, self.nY = ((n + 1), n * S) if self.heading else (0, 0)
-        self.size = self.base + self.nTh + self.nY
-
-    def X(self, k, c):
-        """Index of entry c of node k."""
-        return N_RIDE * np.asarray(k) + c
-
-    def U(self, k, c):
-        """Index of torque c of step k."""
-        return self.nX + N_U * np.asarray(k) + c
-
-    def Z(self, i, c):
-        """Index of entry c of stage state i (= k S + s)."""
-        return self.nX + self.nU + N_RIDE * np.asarray(i) + c
-
-    def A(self, i, c):
-        """Index of acceleration c of stage i."""
-        return self.nX + self.nU + self.nZ + N_ACC * np.asarray(i) + c
-
-    def Th(self, k):
-        """Index of the heading of node k."""
-        return self.base + np.asarray(k)
-
-    def Y(self, i):
-        """Index of the yaw rate of stage i."""
-        return self.base + self.nTh + np.asarray(i)
-
-    def K(self, i, c):
-        """Index of the c-th entry of the stage derivative K_i: the stage's roll and steer
-        rates, then its three accelerations."""
-        return self.Z(i, 2 + c) if c < 2 else self.A(i, c - 2)
-
-    def pack(self, X, U, Z, A, Th=(), Y=()) -> np.ndarray:
-        """The decision vector of nodes, torques, stage states and accelerations (and, with
-        the heading, the node headings ``Th`` and stage yaw rates ``Y``)."""
-        w = np.concatenate(
-            [np.ravel(X), np.ravel(U), np.ravel(Z), np.ravel(A), np.ravel(Th), np.ravel(Y)]
-        )
-        if w.size != self.size:
-            raise ValueError(f"decision vector of {w.size} numbers, expected {self.size}")
-        return w
-
-    def unpack(self, w):
-        """(X, U, Z, a) of a decision vector, as arrays of rows."""
-        w = np.asarray(w, dtype=np.float64).ravel()
-        o1, o2, o3 = self.nX, self.nX + self.nU, self.nX + self.nU + self.nZ
-        return (
-            w[:o1].reshape(-1, N_RIDE),
-            w[o1:o2].reshape(-1, N_U),
-            w[o2:o3].reshape(-1, N_RIDE),
-            w[o3 : self.base].reshape(-1, N_ACC),
-        )
-
-    def unpack_heading(self, w):
-        """(node headings (n + 1,), stage yaw rates (n S,)) of a decision vector."""
-        w = np.asarray(w, dtype=np.float64).ravel()
-        return w[self.base : self.base + self.nTh], w[self.base + self.nTh :]
-
-
-def _linear_rows(L: Layout, A, b, h):
-    """(rows, cols, values, n_rows) of the linear equations: X_0 (= x0), the stage
-    definitions and the step updates (value -1 on the defined entry's right-hand side)."""
-    rows, cols, vals = [], [], []
-    r = 0
-
-    def eq(target, terms):
-        nonlocal r
-        rows.append(r), cols.append(target), vals.append(1.0)
-        for col, v in terms:
-            rows.append(r), cols.append(col), vals.append(-v)
-        r += 1
-
-    n, S = L.n, L.S
-    for c in range(N_RIDE):
-        eq(int(L.X(0, c)), [])
-    for k in range(n):
-        for s in range(S):
-            i = k * S + s
-            for c in range(N_RIDE):
-                eq(
-                    int(L.Z(i, c)),
-                    [(int(L.X(k, c)), 1.0)]
-                    + [
-                        (int(L.K(k * S + j, c)), h * float(A[s][j]))
-                        for j in range(s)
-                        if A[s][j] != 0.0
-                    ],
-                )
-        for c in range(N_RIDE):
-            eq(
-                int(L.X(k + 1, c)),
-                [(int(L.X(k, c)), 1.0)]
-                + [(int(L.K(k * S + s, c)), h * float(b[s])) for s in range(S) if b[s] != 0.0],
-            )
-    if L.heading:  # theta_0 (= theta0), then the heading steps
-        eq(int(L.Th(0)), [])
-        for k in range(n):
-            eq(
-                int(L.Th(k + 1)),
-                [(int(L.Th(k)), 1.0)]
-                + [(int(L.Y(k * S + s)), h * float(b[s])) for s in range(S) if b[s] != 0.0],
-            )
-    return np.array(rows), np.array(cols), np.array(vals), r
-
-
-def _assembly(rows, cols, shape, upper=False):
-    """(casadi Sparsity, DM P): P @ (contribution values) = the CCS nonzeros of the
-    matrix whose contribution j sits at (rows[j], cols[j]); duplicates add up."""
-    import casadi
-    import scipy.sparse as sps
-
-    rows, cols = np.asarray(rows), np.asarray(cols)
-    if upper:  # the upper triangle of a symmetric matrix
-        rows, cols = np.minimum(rows, cols), np.maximum(rows, cols)
-    m = sps.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=shape).tocsc()
-    m.sum_duplicates()
-    m.sort_indices()
-    sp = casadi.Sparsity(shape[0], shape[1], m.indptr.tolist(), m.indices.tolist())
-    # position of each contribution among the CCS nonzeros
-    lin = cols.astype(np.int64) * shape[0] + rows
-    nz_lin = np.repeat(np.arange(shape[1]), np.diff(m.indptr)) * shape[0] + m.indices
-    pos = np.searchsorted(nz_lin, lin)
-    P = sps.csc_matrix((np.ones(len(rows)), (pos, np.arange(len(rows)))), shape=(m.nnz, len(rows)))
-    return sp, casadi.DM(
-        casadi.Sparsity(P.shape[0], P.shape[1], P.indptr.tolist(), P.indices.tolist()), P.data
-    )
+__all__ = ["LiftedShooting"]
 
 
 class LiftedShooting:
@@ -376,17 +118,35 @@ class LiftedShooting:
         self.x0, self.xr = self.P[:N_RIDE], self.P[N_RIDE : 2 * N_RIDE]
         self.g = self._constraints()
         self.f = self._objective(u_weight, x_weight, heading_weight)
+        self.jac_g, self.hess_lag = self._derivative_functions()
+        self.solver = casadi.nlpsol(
+            "lifted",
+            "ipopt",
+            {"x": self.w, "p": self.P, "f": self.f, "g": self.g},
+            self._solver_options(ipopt_options),
+        )
+
+    def _derivative_functions(self):
+        """(jac_g, hess_lag): the constraint Jacobian and the Lagrangian's Hessian as the
+        CasADi functions IPOPT is given."""
+        import casadi
+
         jac, hess, lam_f, lam_g = self._jacobian(), *self._hessian()
         F = casadi.Function
-        self.jac_g = F("nlp_jac_g", [self.w, self.P], [self.g, jac], ["x", "p"], ["g", "jac_g_x"])
-        self.hess_lag = F(
+        jac_g = F("nlp_jac_g", [self.w, self.P], [self.g, jac], ["x", "p"], ["g", "jac_g_x"])
+        hess_lag = F(
             "nlp_hess_l",
             [self.w, self.P, lam_f, lam_g],
             [hess],
             ["x", "p", "lam_f", "lam_g"],
             ["triu_hess_gamma_x_x"],
         )
-        opts = {
+        return jac_g, hess_lag
+
+    def _solver_options(self, ipopt_options) -> dict:
+        """The ``nlpsol`` options: quiet IPOPT, tolerances, the derivative functions, then
+        ``ipopt_options``."""
+        return {
             "ipopt.print_level": 0,
             "print_time": False,
             "ipopt.max_iter": 100,
@@ -403,9 +163,6 @@ class LiftedShooting:
             "calc_g": False,
             **(ipopt_options or {}),
         }
-        self.solver = casadi.nlpsol(
-            "lifted", "ipopt", {"x": self.w, "p": self.P, "f": self.f, "g": self.g}, opts
-        )
 
     def _stage_inputs(self):
         import casadi

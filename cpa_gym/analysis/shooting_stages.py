@@ -1,0 +1,147 @@
+"""The per-stage functions of the lifted shooting NLP (``cpa_gym.analysis.shooting``): the
+stage residual M(z) a - f(z, u), the two constraint-margin terms and the yaw rate of one stage,
+with their dense Jacobians and Hessian lower triangles, built symbolically in CasADi and
+compiled to C once per machine (cached by the hash of the code, in ``CPA_GYM_CACHE`` or
+``~/.cache/cpa_gym``; without a compiler CasADi's virtual machine evaluates the same functions).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+from ..model import _kernel_casadi as _k
+from ..model.bicycle import margin_terms_of_trig
+
+__all__ = ["StageFunctions", "stage_functions", "N_RIDE", "N_U", "N_ACC", "N_LOCAL"]
+
+N_RIDE, N_U, N_ACC = 5, 2, 3
+N_LOCAL = N_RIDE + N_U + N_ACC  # variables of one stage residual: Z, U, a
+_TRIL = [(a, b) for a in range(N_LOCAL) for b in range(a + 1)]
+_TRIL_RIDE = [(a, b) for a in range(N_RIDE) for b in range(a + 1)]
+
+
+def _yaw_rate(z, p, m):
+    """theta_dot of ride state z (5): the heading rate the no-slip constraints imply."""
+    al, ps, ad, pd, cd = (z[i] for i in range(N_RIDE))
+    return _k.dependent(m.sin(al), m.cos(al), m.sin(ps), m.cos(ps), ad, pd, cd, p, m)[0]
+
+
+def _residual(w, p, m):
+    """M(z) a - f(z, u) for w = (z (5 ride states), u (2 torques), a (3 accelerations))."""
+    al, ps, ad, pd, cd = (w[i] for i in range(N_RIDE))
+    Ts, Tr = w[5], w[6]
+    a0, a1, a2 = w[7], w[8], w[9]
+    M00, M01, M02, M11, M12, M22, f0, f1, f2 = _k.mass_forcing(
+        m.sin(al), m.cos(al), m.sin(ps), m.cos(ps), ad, pd, cd, Ts, Tr, p, m
+    )
+    return (
+        M00 * a0 + M01 * a1 + M02 * a2 - f0,
+        M01 * a0 + M11 * a1 + M12 * a2 - f1,
+        M02 * a0 + M12 * a1 + M22 * a2 - f2,
+    )
+
+
+class StageFunctions:
+    """``res`` (w (10,), p) -> r (3,), ``jac`` -> dr/dw (3, 10) dense, ``hess`` (w, mu (3,),
+    p) -> the 55 lower-triangle entries of d2(mu . r)/dw2 in ``_TRIL`` order; ``margin``
+    (alpha, psi, sin lam) -> both margin terms, ``margin_jac`` (2, 2), ``margin_hess``
+    (alpha, psi, mu (2,), sin lam) -> (aa, pa, pp); ``yaw`` (z (5,), p) -> theta_dot,
+    ``yaw_jac`` (1, 5), ``yaw_hess`` (z, mu, p) -> the 15 lower-triangle entries of
+    d2(mu theta_dot)/dz2. ``compiled`` says whether C code runs them."""
+
+    def __init__(self, funcs: dict, compiled: bool):
+        self.__dict__.update(funcs)
+        self.compiled = compiled
+
+
+def _symbolic_functions():
+    import casadi
+
+    w = casadi.SX.sym("w", N_LOCAL)
+    p = casadi.SX.sym("p", len(_k.PARAMETERS))
+    mu = casadi.SX.sym("mu", 3)
+    r = casadi.vertcat(*_residual(w, p, casadi))
+    J = casadi.densify(casadi.jacobian(r, w))
+    H = casadi.hessian(casadi.dot(mu, r), w)[0]
+    h = casadi.vertcat(*[H[a, b] for a, b in _TRIL])
+    q = casadi.SX.sym("q", 2)  # alpha, psi
+    sl = casadi.SX.sym("sl")
+    nu = casadi.SX.sym("nu", 2)
+    m = casadi.vertcat(
+        *margin_terms_of_trig(
+            casadi.sin(q[0]), casadi.cos(q[0]), casadi.sin(q[1]), casadi.cos(q[1]), sl
+        )
+    )
+    Hm = casadi.hessian(casadi.dot(nu, m), q)[0]
+    z, mu1 = casadi.SX.sym("z", N_RIDE), casadi.SX.sym("mu1")
+    y = _yaw_rate(z, p, casadi)
+    Hy = casadi.hessian(mu1 * y, z)[0]
+    F = casadi.Function
+    return {
+        "res": F("cpa_stage_res", [w, p], [r]),
+        "jac": F("cpa_stage_jac", [w, p], [J]),
+        "hess": F("cpa_stage_hess", [w, mu, p], [h]),
+        "margin": F("cpa_margin", [q, sl], [m]),
+        "margin_jac": F("cpa_margin_jac", [q, sl], [casadi.densify(casadi.jacobian(m, q))]),
+        "margin_hess": F(
+            "cpa_margin_hess", [q, nu, sl], [casadi.vertcat(Hm[0, 0], Hm[1, 0], Hm[1, 1])]
+        ),
+        "yaw": F("cpa_yaw", [z, p], [y]),
+        "yaw_jac": F("cpa_yaw_jac", [z, p], [casadi.densify(casadi.jacobian(y, z))]),
+        "yaw_hess": F(
+            "cpa_yaw_hess", [z, mu1, p], [casadi.vertcat(*[Hy[a, b] for a, b in _TRIL_RIDE])]
+        ),
+    }
+
+
+def _cache_dir() -> Path:
+    return Path(os.environ.get("CPA_GYM_CACHE") or Path.home() / ".cache" / "cpa_gym")
+
+
+def _compile(funcs: dict):
+    """The shared library of ``funcs`` (generated C), compiled once per distinct code;
+    None when no C compiler works here."""
+    import casadi
+
+    cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    if cc is None:
+        return None
+    cg = casadi.CodeGenerator("cpa_stage.c", {"with_header": False})
+    for f in funcs.values():
+        cg.add(f)
+    src = cg.dump()
+    key = hashlib.sha256(src.encode()).hexdigest()[:16]
+    so = _cache_dir() / f"cpa_stage_{key}.so"
+    if not so.exists():
+        so.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory() as d:
+            c, tmp = Path(d) / "cpa_stage.c", Path(d) / "cpa_stage.so"
+            c.write_text(src)
+            done = subprocess.run(
+                [cc, "-O2", "-fPIC", "-shared", str(c), "-o", str(tmp)],
+                capture_output=True,
+                text=True,
+            )
+            if done.returncode != 0:
+                return None
+            os.replace(tmp, so.with_suffix(f".{os.getpid()}.tmp"))
+            os.replace(so.with_suffix(f".{os.getpid()}.tmp"), so)
+    return {name: casadi.external(f.name(), str(so)) for name, f in funcs.items()}
+
+
+_FUNCTIONS: dict = {}
+
+
+def stage_functions(compile: bool = True) -> StageFunctions:
+    """The stage functions, compiled C where ``compile`` and a compiler allow."""
+    key = bool(compile)
+    if key not in _FUNCTIONS:
+        funcs = _symbolic_functions()
+        ext = _compile(funcs) if compile else None
+        _FUNCTIONS[key] = StageFunctions(ext or funcs, ext is not None)
+    return _FUNCTIONS[key]
