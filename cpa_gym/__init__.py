@@ -3,9 +3,9 @@
 ``import cpa_gym`` registers ``CPABicycle-v0`` with Gymnasium.
 """
 
-from .integrate import simulate
 from .model.bicycle import STATE_NAMES, CPABicycle
 from .params import BicycleParameters
+from .reference import simulate
 
 __all__ = ["BicycleParameters", "CPABicycle", "STATE_NAMES", "simulate"]
 __version__ = "0.2.0"

@@ -1,6 +1,6 @@
 """Time integration: a compiled fixed-step explicit Runge-Kutta integrator over blocks of
-lanes (what the environments use) and a ``solve_ivp`` reference (``simulate``) with capsize
-and singularity events.
+lanes (what the environments use). The ``solve_ivp`` reference with capsize and singularity
+events (``simulate``) is ``cpa_gym.reference``.
 
 The fixed-step method is chosen by measurement (``benchmarks/bench_integrators.py``): over a
 0.02 s control step with constant torques, Verner's 8th-order "most efficient" method in one
@@ -10,14 +10,11 @@ over 2 s with random torques, where RK4 with 4 substeps (16 evaluations) was ~3e
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from collections.abc import Callable
 
 import numpy as np
 from numba import njit, prange
 from numba.extending import overload
-from scipy.integrate import solve_ivp
 
 from .model._kernel_lanes import accel_lanes, dependent_lanes, derivative_lanes_shared
 from .model.bicycle import (
@@ -31,10 +28,8 @@ from .model.bicycle import (
     PSI_DOT,
     SINGULAR_EPS,
     THETA,
-    CPABicycle,
     Status,
     margin_from_trig,
-    state_derivative_into,
 )
 from .model.bicycle import X as X_
 from .model.bicycle import Y as Y_
@@ -45,8 +40,6 @@ __all__ = [
     "erk_batch",
     "erk_batch_threaded",
     "step_states",
-    "simulate",
-    "SimulationResult",
     "METHODS",
     "DEFAULT_METHOD",
     "DEFAULT_DT",
@@ -386,111 +379,3 @@ def step_states(
     if single:
         return out[0], Status(int(status[0]))
     return out, status
-
-
-# --------------------------------------------------------------------------- reference
-@dataclasses.dataclass
-class SimulationResult:
-    """Output of ``simulate``: times t (n,), ``states`` (n, 10), one row per time, and why
-    the run ended (``"time_limit"``, ``"capsize"`` or ``"singular"``) with the time it did.
-    ``y`` is the same data in ``solve_ivp``'s layout, (10, n)."""
-
-    t: np.ndarray
-    states: np.ndarray
-    reason: str
-    t_end: float
-    solver: object = dataclasses.field(repr=False, default=None)
-
-    @property
-    def y(self) -> np.ndarray:
-        """States in ``scipy.integrate.solve_ivp``'s layout: (10, n), one column per time."""
-        return self.states.T
-
-    @property
-    def alpha(self):
-        """Roll angle per sample (rad)."""
-        return self.states[:, ALPHA]
-
-    @property
-    def psi(self):
-        """Steer angle per sample (rad)."""
-        return self.states[:, PSI]
-
-
-def _torque(v, name):
-    if callable(v):
-        return v
-    v = CPABicycle._as_torque(name, v)
-    return lambda t, s: v
-
-
-def simulate(
-    bike: CPABicycle,
-    state0,
-    t_end: float,
-    steer_torque: float | Callable = 0.0,
-    wheel_torque: float | Callable = 0.0,
-    method: str = "DOP853",
-    rtol: float = 1e-10,
-    atol: float = 1e-10,
-    t_eval=None,
-    capsize_roll: float = math.radians(60.0),
-    min_margin: float = 0.05,
-    max_step: float = np.inf,
-) -> SimulationResult:
-    """Integrate the nonlinear model with ``scipy.integrate.solve_ivp`` (reference solutions).
-
-    Torques are constants or callables ``f(t, state) -> float``. The run stops at a capsize
-    (|alpha| = ``capsize_roll``) or when the constraint margin falls to ``min_margin``.
-    """
-    if not isinstance(bike, CPABicycle):
-        raise TypeError("bike must be a CPABicycle")
-    y0 = bike.check_state(state0).copy()
-    t_end = float(t_end)
-    if not (math.isfinite(t_end) and t_end > 0):
-        raise ValueError(f"t_end must be positive and finite, got {t_end}")
-    if not 0 < capsize_roll < math.pi / 2:
-        raise ValueError(f"capsize_roll must lie in (0, pi/2), got {capsize_roll}")
-    if not SINGULAR_EPS <= min_margin < 1:
-        raise ValueError(f"min_margin must lie in [{SINGULAR_EPS}, 1), got {min_margin}")
-    Ts_f, Tr_f = _torque(steer_torque, "steer_torque"), _torque(wheel_torque, "wheel_torque")
-    p = bike.p
-    buf = np.empty(N_STATE)
-
-    def rhs(t, s):
-        st = state_derivative_into(s, float(Ts_f(t, s)), float(Tr_f(t, s)), p, buf, SINGULAR_EPS)
-        if st != Status.OK:
-            bike.check_state(s)
-            raise FloatingPointError(f"non-finite derivative at t={t}")
-        return buf.copy()
-
-    def capsize(t, s):
-        return capsize_roll - abs(s[ALPHA])
-
-    capsize.terminal = True
-
-    def singular(t, s):
-        return bike.constraint_margin(s) - min_margin
-
-    singular.terminal = True
-
-    sol = solve_ivp(
-        rhs,
-        (0.0, t_end),
-        y0,
-        method=method,
-        rtol=rtol,
-        atol=atol,
-        t_eval=t_eval,
-        events=(capsize, singular),
-        max_step=max_step,
-    )
-    if sol.status == -1:
-        raise RuntimeError(f"solve_ivp failed: {sol.message}")
-    reason, t_stop = "time_limit", t_end
-    if sol.status == 1:
-        if sol.t_events[0].size:
-            reason, t_stop = "capsize", float(sol.t_events[0][0])
-        else:
-            reason, t_stop = "singular", float(sol.t_events[1][0])
-    return SimulationResult(t=sol.t, states=sol.y.T.copy(), reason=reason, t_end=t_stop, solver=sol)

@@ -29,8 +29,8 @@ from cpa_gym.analysis.control import (
     modal_controllability,
     steer_system,
 )
-from cpa_gym.integrate import simulate
 from cpa_gym.model.bicycle import CPABicycle
+from cpa_gym.reference import simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -15,7 +15,8 @@ import scipy.linalg as sl
 
 import cpa_gym
 from cpa_gym.envs import CPABicycleEnv, weave_speed
-from cpa_gym.integrate import simulate, step_states
+from cpa_gym.integrate import step_states
+from cpa_gym.reference import simulate
 
 DEG = math.pi / 180
 

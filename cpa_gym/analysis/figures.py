@@ -248,7 +248,7 @@ def chapter5_runs(
     n_eval: int = 4001,
 ) -> dict:
     """The thesis section 5.1 runs: DOP853 from alpha0 = 10 deg, psi0 = -5 deg at each speed."""
-    from ..integrate import simulate
+    from ..reference import simulate
 
     runs = {}
     for c in speeds:

@@ -81,7 +81,8 @@ class PassiveResult:
                 self.decay_fraction,
                 self.median_capsize_time,
                 self.median_final_amplitude,
-                self.median_growth_rate, strict=False,
+                self.median_growth_rate,
+                strict=False,
             )
         ]
 
@@ -147,23 +148,7 @@ def passive_runs(
                 active = np.flatnonzero(ok)
             roll[k, active] = S[active, ALPHA]
         else:
-            sa = np.ascontiguousarray(S[active])
-            oa = np.empty_like(sa)
-            sta = np.zeros(active.size, dtype=np.int64)
-            erk_batch(
-                sa,
-                T[: active.size],
-                bike.p,
-                tb.A,
-                tb.b,
-                dt,
-                substeps,
-                max_roll,
-                min_margin,
-                oa,
-                sta,
-            )
-            S[active] = oa
+            sta = _step_subset(S, active, T, bike.p, tb, dt, substeps, max_roll, min_margin)
             ok = sta == Status.OK
             bad = active[~ok]
             status[bad] = sta[~ok]
@@ -171,6 +156,17 @@ def passive_runs(
             active = active[ok]
             roll[k, active] = S[active, ALPHA]
     return roll, status, fail_time
+
+
+def _step_subset(S, active, T, p, tb, dt, substeps, max_roll, min_margin):
+    """Advance the rows ``active`` of ``S`` by one control period in place (zero torques
+    ``T``); their statuses."""
+    sa = np.ascontiguousarray(S[active])
+    oa = np.empty_like(sa)
+    sta = np.zeros(active.size, dtype=np.int64)
+    erk_batch(sa, T[: active.size], p, tb.A, tb.b, dt, substeps, max_roll, min_margin, oa, sta)
+    S[active] = oa
+    return sta
 
 
 def _amplitudes(roll, st, nw, dt):
@@ -220,34 +216,14 @@ def passive_monte_carlo(
     numbers), drawn from ``rng`` or ``np.random.default_rng(seed)``.
     """
     chi_dots = np.asarray(chi_dots, dtype=float).ravel()
-    if n_runs < 1:
-        raise ValueError("n_runs must be >= 1")
-    if not (t_end > 2 * window > 0):
-        raise ValueError("need t_end > 2 * window > 0")
+    _check_monte_carlo(n_runs, t_end, window)
     user_rng = rng is not None
     if rng is None:
         rng = np.random.default_rng(seed)
-    a0 = rng.uniform(-roll_amplitude, roll_amplitude, n_runs)
-    p0 = rng.uniform(-steer_amplitude, steer_amplitude, n_runs)
-    ad0 = rng.uniform(-rate_amplitude, rate_amplitude, n_runs)
-    pd0 = rng.uniform(-rate_amplitude, rate_amplitude, n_runs)
-    S_ = chi_dots.size
-    shape = (S_, n_runs)
-    status = np.zeros(shape, dtype=np.int64)
-    fail_time, init_amp, fin_amp, growth = (np.full(shape, np.nan) for _ in range(4))
-    nw = max(1, int(round(window / dt)))
-    it = range(S_)
-    if progress:
-        from tqdm import tqdm
-
-        it = tqdm(it, desc="passive Monte Carlo", unit="speed")
-    for i in it:
-        X0 = np.zeros((n_runs, N_STATE))
-        X0[:, ALPHA], X0[:, PSI], X0[:, ALPHA_DOT], X0[:, PSI_DOT] = a0, p0, ad0, pd0
-        X0[:, CHI_DOT] = chi_dots[i]
-        roll, st, tf = passive_runs(bike, X0, t_end, dt, substeps)
-        status[i], fail_time[i] = st, tf
-        init_amp[i], fin_amp[i], growth[i] = _amplitudes(roll, st, nw, dt)
+    a0, p0, ad0, pd0 = _perturbations(rng, n_runs, roll_amplitude, steer_amplitude, rate_amplitude)
+    status, fail_time, init_amp, fin_amp, growth = _runs_by_speed(
+        bike, chi_dots, n_runs, (a0, p0, ad0, pd0), t_end, dt, substeps, window, progress
+    )
     fell = status != Status.OK
     med_tc, med_fa = _medians(np.where(fell, fail_time, np.nan), fin_amp)
     return PassiveResult(
@@ -266,13 +242,53 @@ def passive_monte_carlo(
         median_final_amplitude=med_fa,
         median_growth_rate=np.median(growth, axis=1),
         max_real_part=np.array([max_real_part(bike, c) for c in chi_dots]),
-        alpha0=np.tile(a0, (S_, 1)),
-        psi0=np.tile(p0, (S_, 1)),
-        alpha_dot0=np.tile(ad0, (S_, 1)),
-        psi_dot0=np.tile(pd0, (S_, 1)),
+        alpha0=np.tile(a0, (chi_dots.size, 1)),
+        psi0=np.tile(p0, (chi_dots.size, 1)),
+        alpha_dot0=np.tile(ad0, (chi_dots.size, 1)),
+        psi_dot0=np.tile(pd0, (chi_dots.size, 1)),
         status=status,
         fail_time=fail_time,
         initial_amplitude=init_amp,
         final_amplitude=fin_amp,
         growth_rate=growth,
     )
+
+
+def _check_monte_carlo(n_runs, t_end, window):
+    if n_runs < 1:
+        raise ValueError("n_runs must be >= 1")
+    if not (t_end > 2 * window > 0):
+        raise ValueError("need t_end > 2 * window > 0")
+
+
+def _perturbations(rng, n_runs, roll_amplitude, steer_amplitude, rate_amplitude):
+    """(alpha0, psi0, alpha_dot0, psi_dot0) of the runs, each (n_runs,), in this order."""
+    a0 = rng.uniform(-roll_amplitude, roll_amplitude, n_runs)
+    p0 = rng.uniform(-steer_amplitude, steer_amplitude, n_runs)
+    ad0 = rng.uniform(-rate_amplitude, rate_amplitude, n_runs)
+    pd0 = rng.uniform(-rate_amplitude, rate_amplitude, n_runs)
+    return a0, p0, ad0, pd0
+
+
+def _runs_by_speed(bike, chi_dots, n_runs, perturbations, t_end, dt, substeps, window, progress):
+    """The runs from ``perturbations`` at every speed: (status, fail time, initial and final
+    amplitude over ``window`` s, growth rate), each (speeds, n_runs)."""
+    a0, p0, ad0, pd0 = perturbations
+    S_ = chi_dots.size
+    nw = max(1, int(round(window / dt)))
+    shape = (S_, n_runs)
+    status = np.zeros(shape, dtype=np.int64)
+    fail_time, init_amp, fin_amp, growth = (np.full(shape, np.nan) for _ in range(4))
+    it = range(S_)
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc="passive Monte Carlo", unit="speed")
+    for i in it:
+        X0 = np.zeros((n_runs, N_STATE))
+        X0[:, ALPHA], X0[:, PSI], X0[:, ALPHA_DOT], X0[:, PSI_DOT] = a0, p0, ad0, pd0
+        X0[:, CHI_DOT] = chi_dots[i]
+        roll, st, tf = passive_runs(bike, X0, t_end, dt, substeps)
+        status[i], fail_time[i] = st, tf
+        init_amp[i], fin_amp[i], growth[i] = _amplitudes(roll, st, nw, dt)
+    return status, fail_time, init_amp, fin_amp, growth

@@ -153,6 +153,20 @@ class PathOptimum:
         }
 
 
+def _check_arguments(cfg, course, speed, intervals, length):
+    """``PathOptimumNLP``'s arguments checked (``ValueError`` names the wrong one)."""
+    if course not in COURSE_NAMES:
+        raise ValueError(f"course must be one of {COURSE_NAMES}, got {course!r}")
+    if not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
+        raise ValueError(f"speed must be a positive number of m/s, got {speed!r}")
+    if not (isinstance(intervals, int) and 1 <= intervals <= 8):
+        raise ValueError(f"intervals must be an integer in [1, 8], got {intervals!r}")
+    if not (isinstance(length, (int, float)) and 0 < length <= COURSE_LENGTH):
+        raise ValueError(f"length must be in (0, {COURSE_LENGTH:g}] m, got {length!r}")
+    if cfg.param_spread:
+        raise ValueError("the NLP is of one bicycle: the task's param_spread must be 0")
+
+
 class PathOptimumNLP:
     """The collocation NLP of one course and speed for a task's ``TaskConfig`` ``cfg``
     (its bicycle and limits; one bicycle, ``param_spread`` 0)."""
@@ -169,16 +183,7 @@ class PathOptimumNLP:
     ):
         import casadi
 
-        if course not in COURSE_NAMES:
-            raise ValueError(f"course must be one of {COURSE_NAMES}, got {course!r}")
-        if not (isinstance(speed, (int, float)) and math.isfinite(speed) and speed > 0):
-            raise ValueError(f"speed must be a positive number of m/s, got {speed!r}")
-        if not (isinstance(intervals, int) and 1 <= intervals <= 8):
-            raise ValueError(f"intervals must be an integer in [1, 8], got {intervals!r}")
-        if not (isinstance(length, (int, float)) and 0 < length <= COURSE_LENGTH):
-            raise ValueError(f"length must be in (0, {COURSE_LENGTH:g}] m, got {length!r}")
-        if cfg.param_spread:
-            raise ValueError("the NLP is of one bicycle: the task's param_spread must be 0")
+        _check_arguments(cfg, course, speed, intervals, length)
         self.cfg, self.course, self.speed = cfg, course, float(speed)
         self.h, self.m = float(cfg.dt), int(intervals)
         self.n = n = int(math.ceil(length / self.speed / self.h - 1e-9))
@@ -219,20 +224,28 @@ class PathOptimumNLP:
         self.solver = casadi.nlpsol(
             "path", "ipopt", {"x": w, "f": J, "g": casadi.vertcat(*parts)}, opts
         )
+        self.lbg, self.ubg = self._constraint_bounds(n, N, speed_tolerance)
+
+    def _constraint_bounds(self, n, N, speed_tolerance):
+        """(lbg, ubg): the collocation equations hold, every margin >= the task's
+        ``min_margin``, each step's speed within ``speed_tolerance`` of the target and the
+        orthogonality residuals (graph courses) vanish."""
+        cfg = self.cfg
         n_eq, n_mg = 2 * N_X * N, 2 * (2 * N + 1)
         v = self.speed
-        self.lbg = np.r_[
+        lbg = np.r_[
             np.zeros(n_eq),
             np.full(n_mg, cfg.min_margin),
             np.full(n, v * (1 - speed_tolerance)),
             np.zeros(n + 1 if self.graph else 0),
         ]
-        self.ubg = np.r_[
+        ubg = np.r_[
             np.zeros(n_eq),
             np.full(n_mg, np.inf),
             np.full(n, v * (1 + speed_tolerance)),
             np.zeros(n + 1 if self.graph else 0),
         ]
+        return lbg, ubg
 
     def _lateral(self, Xs, Xi):
         """(lateral errors of the nodes, orthogonality residuals or None) as MX."""

@@ -245,7 +245,6 @@ def population_figure(result: PopulationResult, path) -> Path:
     plt = _plt()
     nom = result.nominal
     fig, axes = plt.subplots(2, 2, figsize=(10.0, 7.6))
-    stable = result.self_stable
     specs = (
         ("weave", "weave speed", nom.weave, "tab:blue", "never self-stable"),
         (
@@ -258,30 +257,46 @@ def population_figure(result: PopulationResult, path) -> Path:
         ("steer_limit", "steer-only balancing limit", nom.steer_limit, "tab:purple", "undefined"),
     )
     for ax, (name, label, nominal, color, undefined) in zip(axes.ravel()[:3], specs, strict=False):
-        x = getattr(result, name)
-        fin = x[np.isfinite(x)]
-        n_undef = x.size - fin.size
-        if fin.size:
-            ax.hist(fin, bins=max(5, min(40, fin.size // 4)), color=color, alpha=0.75)
-        if math.isfinite(nominal):
-            ax.axvline(nominal, color="k", ls="--", lw=1.2, label=f"nominal {nominal:.2f}")
-        if fin.size:
-            q5, q50, q95 = np.quantile(fin, (0.05, 0.5, 0.95))
-            ax.axvspan(
-                q5,
-                q95,
-                color=color,
-                alpha=0.08,
-                lw=0,
-                label="5-95 %" + (" of the defined" if n_undef else ""),
-            )
-            ax.axvline(q50, color=color, lw=1.2, label=f"median {q50:.2f}")
-        n_inf = int(n_undef)
-        ax.set_title(label + (f"  ({n_inf} {undefined})" if n_inf else ""), fontsize=10)
-        ax.set_xlabel("forward speed (m/s)")
-        ax.set_ylabel("bicycles")
-        ax.legend(fontsize=8)
-    ax = axes[1, 1]
+        _speed_histogram(ax, getattr(result, name), label, nominal, color, undefined)
+    _range_scatter(fig, axes[1, 1], result)
+    fig.suptitle(
+        f"CPA bicycle, {result.n} random bicycles, each field x U[1 - {result.spread:g},"
+        f" 1 + {result.spread:g}] (seed {result.seed}, {result.steer_axis} axis)"
+    )
+    return _save(fig, path)
+
+
+def _speed_histogram(ax, x, label, nominal, color, undefined):
+    """One histogram of ``population_figure``: the finite speeds ``x`` (m/s), the nominal's,
+    the 5-95 % band and the median; the title counts the ``undefined`` ones."""
+    fin = x[np.isfinite(x)]
+    n_undef = x.size - fin.size
+    if fin.size:
+        ax.hist(fin, bins=max(5, min(40, fin.size // 4)), color=color, alpha=0.75)
+    if math.isfinite(nominal):
+        ax.axvline(nominal, color="k", ls="--", lw=1.2, label=f"nominal {nominal:.2f}")
+    if fin.size:
+        q5, q50, q95 = np.quantile(fin, (0.05, 0.5, 0.95))
+        ax.axvspan(
+            q5,
+            q95,
+            color=color,
+            alpha=0.08,
+            lw=0,
+            label="5-95 %" + (" of the defined" if n_undef else ""),
+        )
+        ax.axvline(q50, color=color, lw=1.2, label=f"median {q50:.2f}")
+    n_inf = int(n_undef)
+    ax.set_title(label + (f"  ({n_inf} {undefined})" if n_inf else ""), fontsize=10)
+    ax.set_xlabel("forward speed (m/s)")
+    ax.set_ylabel("bicycles")
+    ax.legend(fontsize=8)
+
+
+def _range_scatter(fig, ax, result):
+    """The weave-capsize scatter of ``population_figure``, coloured by the steer-only limit."""
+    nom = result.nominal
+    stable = result.self_stable
     ok = stable & np.isfinite(result.capsize)
     if np.any(ok):
         lim = result.steer_limit[ok]
@@ -307,8 +322,3 @@ def population_figure(result: PopulationResult, path) -> Path:
     ax.set_ylabel("capsize speed (m/s)")
     ax.set_title(f"self-stable range: {int(np.sum(~stable))} of {result.n} never stable")
     ax.legend(fontsize=8, loc="upper left")
-    fig.suptitle(
-        f"CPA bicycle, {result.n} random bicycles, each field x U[1 - {result.spread:g},"
-        f" 1 + {result.spread:g}] (seed {result.seed}, {result.steer_axis} axis)"
-    )
-    return _save(fig, path)
