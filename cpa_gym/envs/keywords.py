@@ -2,7 +2,7 @@
 ``CPABicycle-v0`` with its default and documentation (the single home of the environment's
 defaults; the keyword table of the environment docstring is generated from these fields by
 ``keyword_rows``). ``cpa_gym.envs.task.TaskConfig`` validates them and derives the rest;
-``cpa_gym.envs.path.PathConfig`` documents its own keywords the same way.
+``cpa_gym.envs.path_config.PathConfig`` documents its own keywords the same way.
 """
 
 from __future__ import annotations
