@@ -37,6 +37,18 @@ def test_ruff_check_is_clean():
     assert r.returncode == 0, r.stdout + r.stderr
 
 
+def test_ruff_format_leaves_every_file_as_it_is():
+    pytest.importorskip("ruff")
+    r = subprocess.run(
+        [sys.executable, "-m", "ruff", "format", "--check", "--no-cache", "."],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
 def test_no_function_is_longer_than_60_lines():
     long = []
     for f in _sources():

@@ -14,12 +14,7 @@ import gymnasium as gym  # noqa: E402
 from scipy.optimize import brentq  # noqa: E402
 
 import cpa_gym  # noqa: E402, F401
-from cpa_gym.analysis.path_optimum import (  # noqa: E402
-    PathOptimumNLP,
-    _graph,
-    lateral_errors,
-    solve_path_optimum,
-)
+from cpa_gym.analysis.path_optimum import PathOptimumNLP, _graph, lateral_errors, solve_path_optimum  # noqa: E402
 from cpa_gym.envs.courses import named_course  # noqa: E402
 from cpa_gym.envs.task import TaskConfig  # noqa: E402
 from cpa_gym.model.bicycle import ALPHA, X, Y, rolling_speed  # noqa: E402

@@ -17,11 +17,7 @@ import numpy as np  # noqa: E402
 from stable_baselines3 import PPO  # noqa: E402
 
 from cpa_gym.envs import OBS_NAMES  # noqa: E402
-from cpa_gym_agents.policies.mirror import (  # noqa: E402
-    ACTION_SIGNS,
-    MirrorActorCriticPolicy,
-    obs_signs,
-)
+from cpa_gym_agents.policies.mirror import ACTION_SIGNS, MirrorActorCriticPolicy, obs_signs  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = "agents/configs/ppo.yaml"

@@ -18,8 +18,11 @@ PUBLIC = ("cpa_gym", "cpa_gym.envs", "cpa_gym.envs.sb3", "cpa_gym_agents")
 
 
 def _unannotated(qualname: str, fn, method: bool) -> list[str]:
-    params = [p for p in inspect.signature(fn).parameters.values()
-              if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
+    params = [
+        p
+        for p in inspect.signature(fn).parameters.values()
+        if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)
+    ]
     if method and params and params[0].name in ("self", "cls"):
         params = params[1:]
     ann = fn.__annotations__
@@ -46,8 +49,12 @@ def _public_callables(module: str):
 
 def test_the_public_api_is_annotated():
     pytest.importorskip("stable_baselines3")
-    missing = [m for module in PUBLIC for q, fn, method in _public_callables(module)
-               for m in _unannotated(q, fn, method)]
+    missing = [
+        m
+        for module in PUBLIC
+        for q, fn, method in _public_callables(module)
+        for m in _unannotated(q, fn, method)
+    ]
     assert not missing, "public callables without type hints:\n" + "\n".join(missing)
 
 
@@ -63,6 +70,11 @@ def test_the_check_sees_a_missing_hint():
 
 def test_mypy_finds_no_error_in_the_public_api():
     pytest.importorskip("mypy")
-    r = subprocess.run([sys.executable, "-m", "mypy", "--no-incremental"], cwd=ROOT,
-                       capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        [sys.executable, "-m", "mypy", "--no-incremental"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]
