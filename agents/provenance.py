@@ -18,8 +18,8 @@ RUN_PACKAGES = ("numpy", "numba", "torch", "stable-baselines3", "gymnasium", "sc
 POLICY_PACKAGES = ("stable-baselines3", "torch", "numpy", "gymnasium")
 
 
-def _dist_versions(dists) -> dict:
-    out = {}
+def _dist_versions(dists) -> dict[str, str | None]:
+    out: dict[str, str | None] = {}
     for dist in dists:
         try:
             out[dist] = version(dist)

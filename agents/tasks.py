@@ -13,7 +13,7 @@ import math
 
 import gymnasium as gym
 
-import cpa_gym  # noqa: F401  (registers the tasks)
+from cpa_gym import CPABicycle  # importing cpa_gym registers the tasks
 from cpa_gym.envs.spec import OBS_NAMES, PARAM_OBS_NAMES
 
 from .cli import one_line
@@ -89,7 +89,7 @@ def make_sb3_env(env_id: str, num_envs: int, seed: int | None, env_kwargs: dict 
 class TaskInfo:
     """What the baselines and the evaluation need to know about a task."""
 
-    bike: object  # cpa_gym.CPABicycle
+    bike: CPABicycle
     dt: float  # control period, s
     max_steps: int  # steps of a full-length episode
     max_steer_torque: float  # N m at action +1

@@ -39,6 +39,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
+from collections.abc import Iterable
 from pathlib import Path
 
 import numpy as np
@@ -302,6 +304,8 @@ class BicycleParameters:
         """Flat float64 array in the order of the generated kernel's parameter vector
         (``KERNEL_PARAMETERS``)."""
         l3, h3 = self.front_frame_offsets(steer_axis)
+        I1 = self.I_rear_wheel
+        assert I1 is not None  # __post_init__ fills the default
         vals = {
             "g": self.gravity,
             "w": self.wheelbase,
@@ -309,8 +313,8 @@ class BicycleParameters:
             "R": self.R,
             "r": self.r,
             "m1": self.m_rear_wheel,
-            "I1x": self.I_rear_wheel[0],
-            "I1y": self.I_rear_wheel[1],
+            "I1x": I1[0],
+            "I1y": I1[1],
             "m2": self.m_rear_frame,
             "phi": self.pitch,
             "l2": self.l2,
@@ -347,12 +351,12 @@ class BicycleParameters:
             raise ValueError(f"unknown parameter field(s): {', '.join(unknown)}")
         return cls(**d)
 
-    def save_json(self, path) -> None:
+    def save_json(self, path: str | os.PathLike) -> None:
         """Write the parameters to ``path`` as JSON (``to_dict``)."""
         Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
 
     @classmethod
-    def load_json(cls, path) -> BicycleParameters:
+    def load_json(cls, path: str | os.PathLike) -> BicycleParameters:
         """The parameters of a JSON file written by ``save_json``."""
         try:
             d = json.loads(Path(path).read_text())
@@ -381,10 +385,10 @@ class BicycleParameters:
     @classmethod
     def sample(
         cls,
-        rng,
+        rng: np.random.Generator | int,
         spread: float = 0.2,
         base: BicycleParameters | None = None,
-        fields=None,
+        fields: Iterable[str] | None = None,
         *,
         max_attempts: int = SAMPLE_ATTEMPTS,
     ) -> BicycleParameters:
@@ -445,7 +449,9 @@ class BicycleParameters:
         return spread, base, set(fields), as_generator(rng)
 
 
-def as_parameters(params, prefix: str = "params: "):
+def as_parameters(
+    params: BicycleParameters | str | None, prefix: str = "params: "
+) -> BicycleParameters:
     """The ``BicycleParameters`` of ``params``: itself, a preset's (by name) or the thesis
     bicycle's (None); an unknown preset's ``ValueError`` starts with ``prefix``."""
     if params is None:

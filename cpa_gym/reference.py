@@ -11,6 +11,7 @@ import math
 from collections.abc import Callable
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.integrate import solve_ivp
 
 from .model.bicycle import (
@@ -93,14 +94,14 @@ def _stop_events(bike, capsize_roll: float, min_margin: float):
 
 def simulate(
     bike: CPABicycle,
-    state0,
+    state0: ArrayLike,
     t_end: float,
     steer_torque: float | Callable = 0.0,
     wheel_torque: float | Callable = 0.0,
     method: str = "DOP853",
     rtol: float = 1e-10,
     atol: float = 1e-10,
-    t_eval=None,
+    t_eval: ArrayLike | None = None,
     capsize_roll: float = math.radians(60.0),
     min_margin: float = 0.05,
     max_step: float = np.inf,

@@ -49,6 +49,7 @@ is read with ``json`` and ``numpy.load(allow_pickle=False)`` only: no pickle, no
 from __future__ import annotations
 
 import json
+import os
 import pickle
 import zipfile
 from pathlib import Path
@@ -171,7 +172,7 @@ def _not_found(e: FileNotFoundError, path) -> FileNotFoundError:
 
 
 def load_policy(
-    path,
+    path: str | os.PathLike,
     algo: str | None = None,
     device: str = "cpu",
     normalize: bool = True,
@@ -193,6 +194,7 @@ def load_policy(
     safe_dir, model_path = _locate(path)
     if safe_dir is not None:
         return _load_safe(safe_dir, algo, device, normalize)
+    assert model_path is not None  # _locate gives one of the two
     if not zipfile.is_zipfile(model_path):
         raise ValueError(f"{model_path} is not an SB3 model file (not a zip archive)")
     if not trust_pickle:
@@ -283,7 +285,7 @@ def _load_pickled(model_path: Path, algo, device, normalize) -> SB3Policy:
             raise ValueError(f"could not read VecNormalize statistics {stats_path}: {e}") from e
         rms = getattr(vn, "obs_rms", None)
         if not hasattr(vn, "normalize_obs") or (
-            getattr(vn, "norm_obs", True) and np.shape(getattr(rms, "mean", None)) != (n_obs,)
+            getattr(vn, "norm_obs", True) and np.shape(getattr(rms, "mean", ())) != (n_obs,)
         ):
             raise ValueError(
                 f"{stats_path} does not hold VecNormalize observation statistics "
@@ -389,7 +391,7 @@ def _observation_of(model, model_path, meta) -> tuple[int, int, dict]:
     # + the bicycle's summary with observe_params.
     base, extra = len(OBS_NAMES[:8]), len(PARAM_OBS_NAMES)
     sizes = {base: False, base + 1: False, base + extra: True, base + extra + 1: True}
-    per = shape[0] // k if len(shape) == 1 and shape[0] % k == 0 else None
+    per = shape[0] // k if len(shape) == 1 and shape[0] % k == 0 else -1
     if per not in sizes or model.action_space.shape != (2,):
         per_frame = " or ".join(map(str, sizes))
         where = "from its meta.json" if meta else "no meta.json beside it, so 1"

@@ -7,9 +7,12 @@ the baselines' heading integrator: the registry sits above both."""
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from ..rundir import META
+from .acting import SB3Predict
 from .baselines import LQRPolicy, PassivePolicy, PathLQRPolicy, nominal_lqr
 from .loading import PRETRAINED_DIR, load_policy
 from .mpc import MPCPolicy
@@ -23,7 +26,8 @@ __all__ = [
     "policy_task",
 ]
 
-_FACTORIES = {
+#: Baseline name -> its factory of an env.
+_FACTORIES: dict[str, Callable[[Any], SB3Predict]] = {
     PassivePolicy.name: lambda env: PassivePolicy(),
     LQRPolicy.name: LQRPolicy.from_env,
     "lqr-nominal": nominal_lqr,
@@ -37,7 +41,7 @@ BASELINES = tuple(_FACTORIES)
 BALANCE_BASELINES = (PassivePolicy.name, LQRPolicy.name, "lqr-nominal")
 
 
-def make_baseline(name: str, env):
+def make_baseline(name: str, env: Any) -> SB3Predict:
     """The baseline ``name`` (one of ``BASELINES``) for the task of ``env``."""
     if not isinstance(name, str):
         raise TypeError(f"baseline name must be a string, got {type(name).__name__}")

@@ -8,16 +8,20 @@ end, a ``BatchCore`` of one row, so it reproduces the vector environments bit fo
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..integrate import DEFAULT_DT
 from ..model.bicycle import CPABicycle, X, Y
 from .compiled import F_SPEED
 from .core import BatchCore, as_actions
 from .task import TaskConfig
+
+if TYPE_CHECKING:
+    from .render import BicycleRenderer
 
 __all__ = ["CPABicycleEnv"]
 
@@ -286,7 +290,7 @@ class CPABicycleEnv(gym.Env):
         self.weave_speed = self.cfg.weave_speed
         self._core = self._make_core(self.cfg)
         self._path: list[tuple[float, float]] = []
-        self._renderer = None
+        self._renderer: BicycleRenderer | None = None
 
     def _configure(self, task_kwargs):
         """The task's configuration from the keywords (a subclass's task overrides it)."""
@@ -296,7 +300,9 @@ class CPABicycleEnv(gym.Env):
         return BatchCore(1, cfg)
 
     # ------------------------------------------------------------------ API
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode (Gymnasium's ``reset``); ``options`` as ``RESET_OPTION_KEYS``."""
         super().reset(seed=seed)
         opts = self.cfg.check_options(options)
@@ -312,7 +318,7 @@ class CPABicycleEnv(gym.Env):
             self.render()
         return core.obs[0].copy(), core.info(0)
 
-    def step(self, action):
+    def step(self, action: ArrayLike) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Advance one control period (Gymnasium's ``step``)."""
         core = self._core
         reward, terminated, truncated, reason = core.step_one(as_actions(action, (2,)))
@@ -325,7 +331,7 @@ class CPABicycleEnv(gym.Env):
                 self.render()
         return core.obs[0].copy(), reward, terminated, truncated, info
 
-    def render(self):
+    def render(self) -> np.ndarray | None:
         """The current frame (``rgb_array``) or draw it in a window (``human``)."""
         if self.render_mode is None:
             gym.logger.warn(
@@ -334,12 +340,12 @@ class CPABicycleEnv(gym.Env):
             )
             return None
         if self._renderer is None:
-            from .render import BicycleRenderer
+            from .render import BicycleRenderer  # pygame: only when something is drawn
 
             self._renderer = BicycleRenderer(self.render_mode, fps=self.metadata["render_fps"])
         return self._renderer.draw(self._render_data())
 
-    def close(self):
+    def close(self) -> None:
         """Close the render window, if any."""
         if self._renderer is not None:
             self._renderer.close()
@@ -379,6 +385,6 @@ class CPABicycleEnv(gym.Env):
         return d
 
 
-CPABicycleEnv.__doc__ = CPABicycleEnv.__doc__.replace(
+CPABicycleEnv.__doc__ = (CPABicycleEnv.__doc__ or "").replace(
     "{keyword_table}", TaskConfig.keyword_table().replace("\n", "\n    ")
 )

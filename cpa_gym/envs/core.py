@@ -10,10 +10,13 @@ therefore reproduces, bitwise, the single environment seeded with s + i.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import Any, cast
 
 import numba
 import numpy as np
 from gymnasium.utils import seeding
+from numpy.typing import ArrayLike
 
 from .. import threads
 from ..checks import count, is_integer
@@ -119,7 +122,8 @@ class BatchCore:
         self.weave = np.full(n, cfg.nominal.weave_speed)
         self.param_rows = np.tile(cfg.nominal.flat, (n, 1))  # info["params"], flattened
         self._param_slices = _param_slices(cfg.nominal.info)
-        self._params_view = None  # info["params"] over rows, until the next reset
+        # info["params"] over rows, until the next reset
+        self._params_view: dict[str, np.ndarray] | None = None
         self.rngs: list[np.random.Generator | None] = [None] * n
         self.seeds: list[int | None] = [None] * n
         self._rows = np.arange(n)
@@ -127,14 +131,16 @@ class BatchCore:
         self.noise = np.zeros((n, cfg.max_steps + 1, cfg.n_base_obs)) if cfg.has_noise else None
 
     # ------------------------------------------------------------------ episodes
-    def reset_env(self, i: int, seed: int | None = None, opts: dict | None = None):
+    def reset_env(self, i: int, seed: int | None = None, opts: dict | None = None) -> None:
         """Start a new episode in row i (a new generator from ``seed`` if given); ``opts``
         must already be validated (``TaskConfig.check_options``)."""
-        if seed is not None or self.rngs[i] is None:
-            self.rngs[i], self.seeds[i] = seeding.np_random(seed)
+        rng = self.rngs[i]
+        if seed is not None or rng is None:
+            rng, self.seeds[i] = seeding.np_random(seed)
+            self.rngs[i] = rng
         cfg = self.cfg
-        bike, state, target, noise = cfg.draw_episode(self.rngs[i], opts or {})
-        first, changes = cfg.draw_headings(self.rngs[i], opts or {})
+        bike, state, target, noise = cfg.draw_episode(rng, opts or {})
+        first, changes = cfg.draw_headings(rng, opts or {})
         if cfg.randomised:
             self.P[i] = bike.p
             self.bikes[i] = bike
@@ -146,9 +152,12 @@ class BatchCore:
         self.steps[i] = 0
         self.status[i] = Status.OK
         self.feat[i, F_REWARD:] = 0.0
-        if noise is not None:
-            self.noise[i] = noise
-        nz = self._zero_noise[i] if noise is None else self.noise[i, 0]
+        block = self.noise  # the noise of every step, drawn at reset (None without noise)
+        if noise is not None and block is not None:
+            block[i] = noise
+            nz = block[i, 0]
+        else:
+            nz = self._zero_noise[i]
         observe(
             self.states[i],
             bike.p,
@@ -161,7 +170,7 @@ class BatchCore:
         )
         if cfg.heading_task:
             self._heading_first[i] = self.headings[i] = first
-            if changes is not None:
+            if changes is not None and self._heading_changes is not None:
                 self._heading_changes[i] = changes
             observe_heading(
                 self.states[i],
@@ -175,15 +184,17 @@ class BatchCore:
             self.obs[i, cfg.n_base_obs :] = cfg.param_observation(bike)
         self._contact_at_reset(i)
 
-    def reset_all(self, seed=None, options=None):
+    def reset_all(
+        self, seed: int | list | None = None, options: dict[str, Any] | None = None
+    ) -> None:
         """Reset every row: ``seed`` an int (row i gets seed + i), None or one per row; ``options``
         a dict or one per row."""
         n = self.n
         if seed is None or is_integer(seed):
-            seeds = [None if seed is None else int(seed) + i for i in range(n)]
+            seeds = [None if seed is None else int(cast(int, seed)) + i for i in range(n)]
         else:
             try:
-                seeds = list(seed)
+                seeds = list(cast(Sequence, seed))
             except TypeError:
                 raise TypeError(
                     f"seed must be an int, None or a sequence of {n} ints/None, "
@@ -198,14 +209,14 @@ class BatchCore:
         for i in range(n):
             self.reset_env(i, seeds[i], per_env[i])
 
-    def split_options(self, options) -> list[dict]:
+    def split_options(self, options: dict[str, Any] | None) -> list[dict]:
         """Validated options for every row: scalar values apply to all, (N,) arrays one per
         row. All rows are checked before any is used, so a bad option changes nothing."""
         if options is None:
             return [{}] * self.n
         if not isinstance(options, dict):
             raise TypeError(f"options must be a dict or None, got {type(options).__name__}")
-        out = [dict() for _ in range(self.n)]
+        out: list[dict] = [{} for _ in range(self.n)]
         for k, v in options.items():
             try:
                 arr = np.asarray(v) if not isinstance(v, (int, float)) else None
@@ -227,7 +238,7 @@ class BatchCore:
         return [self.cfg.check_options(o) for o in out]
 
     # ------------------------------------------------------------------ dynamics
-    def step(self, actions):
+    def step(self, actions: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Advance every row; returns (reward, terminated, truncated) as fresh arrays and
         leaves the observations in ``self.obs`` (status in ``self.status``)."""
         self.advance(as_actions(actions, (self.n, 2)))
@@ -235,7 +246,7 @@ class BatchCore:
         truncated = ~terminated & (self.steps >= self.max_steps)
         return self.feat[:, F_REWARD].copy(), terminated, truncated
 
-    def step_one(self, action) -> tuple[float, bool, bool, str]:
+    def step_one(self, action: np.ndarray) -> tuple[float, bool, bool, str]:
         """``step`` of a one-row core on a checked (2,) action, as Python scalars: (reward,
         terminated, truncated, reason; "" while the episode goes on). The single
         environment's step: the same flags and reason as ``step`` and ``reasons`` give row
@@ -250,7 +261,7 @@ class BatchCore:
             return reward, False, True, TIME_LIMIT
         return reward, False, False, ""
 
-    def advance(self, a):
+    def advance(self, a: np.ndarray) -> None:
         """The compiled step on float (N, 2) actions ``a`` (which counts the step), then the
         state swap (no flags: ``step`` and ``step_one`` compute them)."""
         cfg = self.cfg
@@ -284,8 +295,8 @@ class BatchCore:
             self.feat,
             self.torques,
         ):
-            k = int(np.flatnonzero(self.status == Status.BAD_ACTION)[0])
-            raise ValueError(f"actions must be finite, got {a[k]} for sub-environment {k}")
+            bad = int(np.flatnonzero(self.status == Status.BAD_ACTION)[0])
+            raise ValueError(f"actions must be finite, got {a[bad]} for sub-environment {bad}")
         self.states, self.next = self.next, self.states
         contact_batch(
             self.states, self.torques, self.P, self.cfg.min_margin, self.forces, self.demand
@@ -303,7 +314,7 @@ class BatchCore:
             self.demand[i : i + 1],
         )
 
-    def reasons(self, terminated, truncated) -> np.ndarray:
+    def reasons(self, terminated: np.ndarray, truncated: np.ndarray) -> np.ndarray:
         """The end reason of each row ("" where the episode goes on)."""
         r = np.full(self.n, "", dtype=object)
         for i in np.flatnonzero(terminated):
@@ -341,9 +352,10 @@ class BatchCore:
                 **self._heading_info(row),
             }
         s, f = self.states, self.feat
-        weave = self.weave
-        if not np.all(np.isfinite(weave)):  # never self-stable: no inf reaches info
-            weave = None if not self.cfg.randomised else np.where(np.isfinite(weave), weave, np.nan)
+        weave: np.ndarray | None = self.weave
+        if not np.all(np.isfinite(self.weave)):  # never self-stable: no inf reaches info
+            w = self.weave
+            weave = None if not self.cfg.randomised else np.where(np.isfinite(w), w, np.nan)
         return {
             "state": s.copy(),
             "energy": f[:, F_ENERGY].copy(),
@@ -375,10 +387,10 @@ class BatchCore:
                 "heading_error": _wrap_float(float(self.states[row, THETA]) - cmd),
                 "reward_heading": float(self.feat[row, F_REWARD_HEADING]),
             }
-        cmd = self.headings
+        cmds = self.headings
         return {
-            "target_heading": cmd.copy(),
-            "heading_error": wrap_angle(self.states[:, THETA] - cmd),
+            "target_heading": cmds.copy(),
+            "heading_error": wrap_angle(self.states[:, THETA] - cmds),
             "reward_heading": self.feat[:, F_REWARD_HEADING].copy(),
         }
 

@@ -123,7 +123,9 @@ class PathCore(BatchCore):
     ):
         if not isinstance(cfg, PathConfig):
             raise TypeError(f"cfg must be a PathConfig, got {type(cfg).__name__}")
-        super().__init__(num_envs, cfg, max_episode_steps, num_threads)
+        # PathConfig is not a TaskConfig but has every attribute BatchCore reads (duck-typed).
+        super().__init__(num_envs, cfg, max_episode_steps, num_threads)  # type: ignore[arg-type]
+        self.cfg: PathConfig = cfg  # type: ignore[assignment]
         n = self.n
         self.courses = np.zeros((n, N_POINTS, 4))
         self.course_names = np.full(n, "", dtype=object)
@@ -371,7 +373,7 @@ class CPABicyclePathEnv(CPABicycleEnv):
         return d
 
 
-CPABicyclePathEnv.__doc__ = CPABicyclePathEnv.__doc__.replace(
+CPABicyclePathEnv.__doc__ = (CPABicyclePathEnv.__doc__ or "").replace(
     "{path_keyword_table}", PathConfig.keyword_table().replace("\n", "\n    ")
 )
 

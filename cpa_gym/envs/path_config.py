@@ -238,7 +238,7 @@ class PathConfig:
         """The observation space (balance entries, then the course entries)."""
         return spaces.Box(self.obs_low, self.obs_high, dtype=np.float32)
 
-    def check_options(self, options) -> dict:
+    def check_options(self, options: dict[str, Any] | None) -> dict:
         """Validated ``reset`` options: ``course`` here, the rest by the balance task."""
         if options is None:
             return {}

@@ -53,7 +53,7 @@ class CPABicycleSB3VecEnv(VecEnv):
         self.render_mode = None
         self.dt = cfg.dt
         self.weave_speed = cfg.weave_speed
-        self._actions = None
+        self._actions: np.ndarray | None = None
         super().__init__(self._core.n, cfg.observation_space(), cfg.action_space())
 
     def _configure(self, task_kwargs):
@@ -83,7 +83,7 @@ class CPABicycleSB3VecEnv(VecEnv):
         """Store the actions of the next ``step_wait``."""
         self._actions = actions
 
-    def step_wait(self):
+    def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
         """Advance every sub-environment one control period, resetting the ones that end."""
         core = self._core
         reward, terminated, truncated = core.step(self._actions)
@@ -99,8 +99,8 @@ class CPABicycleSB3VecEnv(VecEnv):
         ended = np.flatnonzero(dones)
         if ended.size:
             reasons = core.reasons(terminated, truncated)
-            for i in ended:
-                i = int(i)
+            for row in ended:
+                i = int(row)
                 infos[i] = core.info(i)  # its contact keys are the ones above
                 infos[i].update(
                     {
@@ -191,9 +191,10 @@ def make_sb3_vec_env(
     cls = CPABicycleSB3VecEnv
     if env_id is not None:
         spec = gym.spec(env_id)
-        cls = _SB3_CLASSES.get(str(spec.vector_entry_point))
-        if cls is None:
+        found = _SB3_CLASSES.get(str(spec.vector_entry_point))
+        if found is None:
             raise ValueError(f"env_id {env_id!r} is not a cpa_gym task")
+        cls = found
         env_kwargs = {**spec.kwargs, **env_kwargs}
     venv = cls(num_envs, **env_kwargs)
     if seed is not None:

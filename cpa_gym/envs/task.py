@@ -333,7 +333,7 @@ class TaskConfig(TaskKeywords):
 
     # ------------------------------------------------------------------ reporting
     @property
-    def weave_speed_info(self):
+    def weave_speed_info(self) -> float | None:
         """The weave speed as ``info`` reports it: m/s, or None for a bicycle that is never
         self-stable (so no inf reaches ``info``)."""
         return self.nominal.weave_speed_info
@@ -344,7 +344,7 @@ class TaskConfig(TaskKeywords):
         return float(self.max_steps)
 
     @classmethod
-    def default(cls, name: str):
+    def default(cls, name: str) -> Any:
         """The default of keyword ``name`` (without building a configuration)."""
         return cls.__dataclass_fields__[name].default
 
@@ -369,7 +369,7 @@ class TaskConfig(TaskKeywords):
         return spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
 
     # ------------------------------------------------------------------ episodes
-    def check_options(self, options) -> dict:
+    def check_options(self, options: dict[str, Any] | None) -> dict:
         """Validated ``reset`` options (a dict, possibly empty)."""
         if options is None:
             return {}
@@ -425,7 +425,9 @@ class TaskConfig(TaskKeywords):
         the observation bounds (``SPREAD_SPEED_HEADROOM`` x the nominal's)."""
         return draws.draw_bicycle(self, rng)
 
-    def draw_episode(self, rng: np.random.Generator, opts: dict):
+    def draw_episode(
+        self, rng: np.random.Generator, opts: dict
+    ) -> tuple[EpisodeBicycle, np.ndarray, float, np.ndarray | None]:
         """Bicycle (``EpisodeBicycle``), initial state (10,), target speed and the episode's
         noise block (or None) from ``rng``.
 
@@ -434,7 +436,9 @@ class TaskConfig(TaskKeywords):
         the stream does not depend on the options."""
         return draws.draw_episode(self, rng, opts)
 
-    def draw_headings(self, rng: np.random.Generator, opts: dict):
+    def draw_headings(
+        self, rng: np.random.Generator, opts: dict
+    ) -> tuple[float | None, np.ndarray | None]:
         """The commanded heading at reset (the ``target_heading`` option, else the heading at
         reset, 0) and, with ``heading_command="random"``, the cumulative changes (rad) that
         take effect at control steps m, 2m, ... (m = ``heading_steps``): each uniform in

@@ -6,11 +6,12 @@ step. Sub-environment i seeded with s + i reproduces, bitwise, the single
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
+from numpy.typing import ArrayLike
 
 from ..checks import is_integer
 from .bicycle import CPABicycleEnv
@@ -87,15 +88,19 @@ class CPABicycleVectorEnv(VectorEnv):
         """The task configuration shared by the sub-environments."""
         return self._core.cfg
 
-    def reset(self, *, seed: int | list | None = None, options: dict[str, Any] | None = None):
+    def reset(
+        self, *, seed: int | list | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         """Reset every sub-environment (Gymnasium's ``VectorEnv.reset``)."""
-        if is_integer(seed):
-            super().reset(seed=int(seed))
+        if is_integer(seed):  # an int or a numpy integer; a list seeds row by row
+            super().reset(seed=int(cast(int, seed)))
         self._core.reset_all(seed, options)
         self._prev_done[:] = False
         return self._core.obs.copy(), self._infos(None, None)
 
-    def step(self, actions):
+    def step(
+        self, actions: ArrayLike
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         """Advance every sub-environment one control period (next-step autoreset)."""
         core = self._core
         reward, terminated, truncated = core.step(actions)
@@ -129,7 +134,7 @@ class CPABicycleVectorEnv(VectorEnv):
             info["_reason"] = ended.copy()
         return info
 
-    def close_extras(self, **kwargs):
+    def close_extras(self, **kwargs: Any) -> None:
         """Nothing to close: no rendering, no subprocesses."""
 
     def __repr__(self):

@@ -16,6 +16,7 @@ import math
 
 import numpy as np
 from numba import njit
+from numpy.typing import ArrayLike
 
 from .. import checks
 from ..params import KERNEL_INDEX, BicycleParameters, as_parameters
@@ -298,7 +299,7 @@ class CPABicycle:
             raise ValueError(f"{name} must be finite, got {v}")
         return v
 
-    def check_state(self, state) -> np.ndarray:
+    def check_state(self, state: ArrayLike) -> np.ndarray:
         """Return the state as float64, or raise ``ValueError`` saying why it is outside the
         model's domain (non-finite, |alpha| >= pi/2, or singular constraints)."""
         s = self._as_state(state)
@@ -329,7 +330,9 @@ class CPABicycle:
         )
 
     # ------------------------------------------------------------------ dynamics
-    def state_derivative(self, state, steer_torque=0.0, wheel_torque=0.0) -> np.ndarray:
+    def state_derivative(
+        self, state: ArrayLike, steer_torque: float = 0.0, wheel_torque: float = 0.0
+    ) -> np.ndarray:
         """d(state)/dt, shape (10,)."""
         s = self.check_state(state)
         Ts = self._as_torque("steer_torque", steer_torque)
@@ -340,7 +343,9 @@ class CPABicycle:
             self._raise_status(st, s)
         return out
 
-    def state_derivative_batch(self, states, steer_torque=0.0, wheel_torque=0.0) -> np.ndarray:
+    def state_derivative_batch(
+        self, states: ArrayLike, steer_torque: ArrayLike = 0.0, wheel_torque: ArrayLike = 0.0
+    ) -> np.ndarray:
         """Batched derivative: states (N, 10), torques scalars or (N,); returns (N, 10)."""
         S = np.ascontiguousarray(states, dtype=np.float64)
         if S.ndim != 2 or S.shape[1] != N_STATE:
@@ -367,7 +372,9 @@ class CPABicycle:
             )
         return out
 
-    def contact_forces(self, state, steer_torque=0.0, wheel_torque=0.0) -> np.ndarray:
+    def contact_forces(
+        self, state: ArrayLike, steer_torque: float = 0.0, wheel_torque: float = 0.0
+    ) -> np.ndarray:
         """Force of the ground on each wheel at its contact point, shape (2, 3): rows rear,
         front wheel; columns inertial x, y, z (N; z up, so the normal forces are the last
         column, positive pressing the wheel up). Evaluated with the torques applied: the
@@ -389,29 +396,29 @@ class CPABicycle:
         return out
 
     # ------------------------------------------------------------------ kinematics, energy
-    def energy(self, state) -> float:
+    def energy(self, state: ArrayLike) -> float:
         """Kinetic plus potential energy (J); potential measured from the ground."""
         return float(_energy(self.check_state(state), self.p))
 
-    def dependent_velocities(self, state) -> np.ndarray:
+    def dependent_velocities(self, state: ArrayLike) -> np.ndarray:
         """(x_dot, y_dot, theta_dot, chi_f_dot) from the no-slip constraints."""
         s = self.check_state(state)
         th_d, chif_d, v_f, v_l = _dependent(s, self.p)
         c, si = math.cos(s[THETA]), math.sin(s[THETA])
         return np.array([v_f * c - v_l * si, v_f * si + v_l * c, th_d, chif_d])
 
-    def forward_speed(self, state) -> float:
+    def forward_speed(self, state: ArrayLike) -> float:
         """Speed of the rear contact along the heading, (R + r cos alpha) chi_dot (m/s)."""
         s = self._as_state(state)
         return float((self.params.R + self.params.r * math.cos(s[ALPHA])) * s[CHI_DOT])
 
-    def front_contact(self, state) -> np.ndarray:
+    def front_contact(self, state: ArrayLike) -> np.ndarray:
         """(x_f, y_f): the front contact point, always a wheelbase ahead along the heading."""
         s = self._as_state(state)
         w = self.params.wheelbase
         return np.array([s[X] + w * math.cos(s[THETA]), s[Y] + w * math.sin(s[THETA])])
 
-    def a_hat(self, state) -> float:
+    def a_hat(self, state: ArrayLike) -> float:
         """a_hat = w (cos alpha cos psi - sin lambda sin alpha sin psi) (thesis, section 3.3.1)."""
         s = self._as_state(state)
         lam = self.params.caster
@@ -423,7 +430,7 @@ class CPABicycle:
             )
         )
 
-    def constraint_margin(self, state) -> float:
+    def constraint_margin(self, state: ArrayLike) -> float:
         """Distance to the constraint singularity: min(a_hat / w, cos^2(front camber)).
         1 upright; the dependent velocities diverge as it goes to 0."""
         s = self._as_state(state)
