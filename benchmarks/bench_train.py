@@ -74,7 +74,8 @@ def _model(recipe: dict, threads: int):
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
     from cpa_gym_agents.policies.algos import MIRROR_POLICY
-    from cpa_gym_agents.tasks import TRAINING_ENV_KWARGS, make_sb3_env
+    from cpa_gym_agents.task_ids import TRAINING_ENV_KWARGS
+    from cpa_gym_agents.tasks import make_sb3_env
     from cpa_gym_agents.training.train import (
         foreach_optimizers,
         mirrored_policy,

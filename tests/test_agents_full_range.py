@@ -10,8 +10,8 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from cpa_gym_agents.policies.baselines import make_baseline  # noqa: E402
 from cpa_gym_agents.policies.loading import load_policy  # noqa: E402
+from cpa_gym_agents.policies.registry import make_baseline  # noqa: E402
 from cpa_gym_agents.rollouts.episodes import evaluate  # noqa: E402
 from cpa_gym_agents.rollouts.metrics import summarize  # noqa: E402
 from cpa_gym_agents.tasks import make_env  # noqa: E402
