@@ -37,6 +37,29 @@ def _run(args, timeout=600):
     return r.stdout + r.stderr
 
 
+def _enjoy(env_id, logs, *packages):
+    """rl_zoo3.enjoy of the first run in ``logs``, deterministic, 200 steps, no window."""
+    return _run(
+        [
+            "rl_zoo3.enjoy",
+            "--algo",
+            "ppo",
+            "--env",
+            env_id,
+            "--gym-packages",
+            *packages,
+            "-f",
+            str(logs),
+            "--exp-id",
+            "1",
+            "-n",
+            "200",
+            "--no-render",
+            "--deterministic",
+        ]
+    )
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "env_id, extra",
@@ -75,25 +98,7 @@ def test_zoo_train_then_enjoy(tmp_path, env_id, extra):
     run = logs / "ppo" / f"{env_id}_1"
     assert (run / f"{env_id}.zip").is_file()
     assert (run / env_id / "vecnormalize.pkl").is_file()
-    out = _run(
-        [
-            "rl_zoo3.enjoy",
-            "--algo",
-            "ppo",
-            "--env",
-            env_id,
-            "--gym-packages",
-            "cpa_gym",
-            "-f",
-            str(logs),
-            "--exp-id",
-            "1",
-            "-n",
-            "200",
-            "--no-render",
-            "--deterministic",
-        ]
-    )
+    out = _enjoy(env_id, logs, "cpa_gym")
     assert "Loading running average" in out  # replays with the saved statistics
 
 
@@ -193,24 +198,5 @@ def test_zoo_trains_and_enjoys_the_symmetric_full_range_recipe(tmp_path):
         ]
     )
     _check_the_saved_model_is_symmetric(logs / "ppo" / f"{env_id}_1", env_id)
-    out = _run(
-        [
-            "rl_zoo3.enjoy",
-            "--algo",
-            "ppo",
-            "--env",
-            env_id,
-            "--gym-packages",
-            "cpa_gym",
-            "cpa_gym_agents",
-            "-f",
-            str(logs),
-            "--exp-id",
-            "1",
-            "-n",
-            "200",
-            "--no-render",
-            "--deterministic",
-        ]
-    )
+    out = _enjoy(env_id, logs, "cpa_gym", "cpa_gym_agents")
     assert "Loading running average" in out
