@@ -145,6 +145,9 @@ def test_batched_envs_with_per_row_bicycles_match_single_envs_bit_for_bit():
 def _walk_finite(x, path="info"):
     if isinstance(x, dict):
         for k, v in x.items():
+            if k == "friction_demand":  # inf, by definition, where a wheel lifts off
+                _check_demand(v, x["contact_forces"], f"{path}[{k!r}]")
+                continue
             _walk_finite(v, f"{path}[{k!r}]")
     elif isinstance(x, (list, tuple, np.ndarray)):
         assert np.all(np.isfinite(np.asarray(x, dtype=np.float64))), path
@@ -152,6 +155,16 @@ def _walk_finite(x, path="info"):
         assert math.isfinite(x), path
     else:
         assert x is None or isinstance(x, str), (path, type(x))
+
+
+def _check_demand(demand, forces, path):
+    """|horizontal| / normal force, finite where the normal force is positive, +inf where it
+    is not (the ground would have to pull the wheel down: no friction coefficient holds it)."""
+    demand, forces = np.asarray(demand, np.float64), np.asarray(forces, np.float64)
+    normal = forces[..., 2]
+    assert np.all(np.isfinite(forces)), path
+    assert np.all(np.isfinite(demand[normal > 0])) and np.all(demand >= 0), path
+    assert np.all(np.isposinf(demand[normal <= 0])), path
 
 
 def test_every_info_value_stays_finite_with_drawn_bicycles():

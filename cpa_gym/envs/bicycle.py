@@ -248,7 +248,8 @@ class CPABicycleEnv(gym.Env):
     (2, 3) array: rows rear, front; columns the inertial x, y, z; N; at the state returned,
     with the step's torques; after `reset` with none) and `friction_demand` (each wheel's
     |horizontal force| / normal force, (2,): the friction coefficient the road must have for
-    the wheel not to slip), and on the final step `reason` in {"capsize", "singular",
+    the wheel not to slip; inf where the normal force is not positive, a wheel the ground
+    would have to hold down), and on the final step `reason` in {"capsize", "singular",
     "time_limit"}. The same keys (as arrays over sub-environments) in the vector
     environments; SB3's VecEnv gives the contact keys in every step's info.
 
