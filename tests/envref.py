@@ -1,6 +1,20 @@
-"""Shared test reference: what NEXT_STEP autoreset over independent single envs produces."""
+"""Shared test references: what NEXT_STEP autoreset over independent single envs produces,
+and what ``info["friction_demand"]`` may hold."""
+
+import numpy as np
 
 from cpa_gym.envs import CPABicycleEnv
+
+
+def check_friction_demand(demand, forces, path="info['friction_demand']"):
+    """|horizontal| / normal force of ``forces`` (..., 2, 3): finite and non-negative where
+    the normal force is positive, +inf where it is not (the ground would have to hold the
+    wheel down: no friction coefficient does), never nan."""
+    demand, forces = np.asarray(demand, np.float64), np.asarray(forces, np.float64)
+    normal = forces[..., 2]
+    assert np.all(np.isfinite(forces)), path
+    assert np.all(np.isfinite(demand[normal > 0])) and np.all(demand >= 0), path
+    assert np.all(np.isposinf(demand[normal <= 0])), path
 
 
 def next_step_reference(kw, seed, row_opts, actions):

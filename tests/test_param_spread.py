@@ -8,6 +8,7 @@ import math
 import gymnasium as gym
 import numpy as np
 import pytest
+from envref import check_friction_demand
 
 import cpa_gym  # noqa: F401
 from cpa_gym import BicycleParameters, CPABicycle
@@ -146,7 +147,7 @@ def _walk_finite(x, path="info"):
     if isinstance(x, dict):
         for k, v in x.items():
             if k == "friction_demand":  # inf, by definition, where a wheel lifts off
-                _check_demand(v, x["contact_forces"], f"{path}[{k!r}]")
+                check_friction_demand(v, x["contact_forces"], f"{path}[{k!r}]")
                 continue
             _walk_finite(v, f"{path}[{k!r}]")
     elif isinstance(x, (list, tuple, np.ndarray)):
@@ -155,16 +156,6 @@ def _walk_finite(x, path="info"):
         assert math.isfinite(x), path
     else:
         assert x is None or isinstance(x, str), (path, type(x))
-
-
-def _check_demand(demand, forces, path):
-    """|horizontal| / normal force, finite where the normal force is positive, +inf where it
-    is not (the ground would have to pull the wheel down: no friction coefficient holds it)."""
-    demand, forces = np.asarray(demand, np.float64), np.asarray(forces, np.float64)
-    normal = forces[..., 2]
-    assert np.all(np.isfinite(forces)), path
-    assert np.all(np.isfinite(demand[normal > 0])) and np.all(demand >= 0), path
-    assert np.all(np.isposinf(demand[normal <= 0])), path
 
 
 def test_every_info_value_stays_finite_with_drawn_bicycles():

@@ -13,6 +13,7 @@ import re
 
 import numpy as np
 import pytest
+from envref import check_friction_demand
 from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
@@ -35,9 +36,13 @@ PITCH_FIELDS = {"caster", "x_rear_frame", "z_rear_frame", "R", "r"}
 
 # --------------------------------------------------------------------------- helpers
 def assert_all_finite(x, path="info"):
-    """Every number in x (dicts, sequences, arrays, scalars; strings skipped) is finite."""
+    """Every number in x (dicts, sequences, arrays, scalars; strings skipped) is finite, but
+    a friction demand where a wheel lifts off (``envref.check_friction_demand``)."""
     if isinstance(x, dict):
         for k, v in x.items():
+            if k == "friction_demand":  # inf, by definition, where a wheel lifts off
+                check_friction_demand(v, x["contact_forces"], f"{path}[{k!r}]")
+                continue
             assert_all_finite(v, f"{path}[{k!r}]")
     elif isinstance(x, (str, bytes)) or x is None:
         return

@@ -14,6 +14,7 @@ import time
 
 import numpy as np
 import pytest
+from envref import check_friction_demand
 
 from cpa_gym import BicycleParameters
 from cpa_gym.envs import CPABicycleVectorEnv
@@ -67,6 +68,9 @@ def check_finite(obs, rew, info, where):
     for k, v in info.items():
         if k == "weave_speed" and v is None:
             continue  # documented: None for a bicycle that is never self-stable
+        if k == "friction_demand":  # documented: inf where a wheel lifts off
+            check_friction_demand(v, info["contact_forces"], f"{where}: info[{k!r}]")
+            continue
         if isinstance(v, np.ndarray) and v.dtype.kind == "f":
             assert np.all(np.isfinite(v)), f"{where}: non-finite info[{k!r}]"
 

@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike
 
 from .. import threads
 from ..checks import count, is_integer
-from ..model.bicycle import N_STATE, THETA, Status
+from ..model.bicycle import N_STATE, SINGULAR_EPS, THETA, Status
 from .compiled import (
     F_ENERGY,
     F_REWARD,
@@ -111,6 +111,8 @@ class BatchCore:
         self.torques = np.zeros((n, 2))
         # The ground's force on each wheel at the state the last step returned (or reset
         # drew, with no torque yet), and each wheel's friction demand: info's contact keys.
+        # Evaluated wherever the model is (SINGULAR_EPS, not the task's min_margin): the step
+        # that ends an episode near the singular set still reports its forces.
         self.forces = np.zeros((n, 2, 3))
         self.demand = np.zeros((n, 2))
         self._no_torque = np.zeros((1, 2))
@@ -299,7 +301,7 @@ class BatchCore:
             raise ValueError(f"actions must be finite, got {a[bad]} for sub-environment {bad}")
         self.states, self.next = self.next, self.states
         contact_batch(
-            self.states, self.torques, self.P, self.cfg.min_margin, self.forces, self.demand
+            self.states, self.torques, self.P, SINGULAR_EPS, self.forces, self.demand
         )
 
     def _contact_at_reset(self, i: int) -> None:
@@ -309,7 +311,7 @@ class BatchCore:
             self.states[i : i + 1],
             self._no_torque,
             P,
-            self.cfg.min_margin,
+            SINGULAR_EPS,
             self.forces[i : i + 1],
             self.demand[i : i + 1],
         )
