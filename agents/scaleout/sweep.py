@@ -60,7 +60,7 @@ from pathlib import Path
 import yaml
 
 from ..policies.algos import check_algo
-from ..rundir import atomic_write
+from ..rundir import atomic_write, latest_checkpoint
 from ..task_ids import SCALEOUT_ENV_ID
 from ..tasks import check_env_id
 from .ray_cluster import init_ray
@@ -256,7 +256,7 @@ def run_trial(config: dict) -> None:
         ckpt = None
         if (run / "checkpoints").is_dir():
             try:
-                ckpt = train.rundir.latest_checkpoint(run)
+                ckpt = latest_checkpoint(run)
             except FileNotFoundError:
                 ckpt = None
         argv += ["--resume", str(ckpt)] if ckpt is not None else ["--overwrite"]
