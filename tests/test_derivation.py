@@ -6,7 +6,7 @@ import pytest
 
 sympy = pytest.importorskip("sympy")
 
-from cpa_gym.model import derive, symbols  # noqa: E402
+from cpa_gym.model import codegen, derive, symbols  # noqa: E402
 
 
 def _numeric(expr, vals):
@@ -61,7 +61,7 @@ def test_committed_kernel_matches_derivation():
     kernels and the CasADi form, byte for byte (takes a few minutes: one full symbolic
     derivation)."""
     sources = derive.generate_sources()
-    assert set(sources) == {derive.KERNEL_PATH, derive.LANES_PATH, derive.CASADI_PATH}
+    assert set(sources) == {codegen.KERNEL_PATH, codegen.LANES_PATH, codegen.CASADI_PATH}
     for path, src in sources.items():
         assert path.read_text() == src, (
             f"cpa_gym/model/{path.name} is stale: run `python -m cpa_gym.model.derive`"
