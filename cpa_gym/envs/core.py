@@ -300,9 +300,7 @@ class BatchCore:
             bad = int(np.flatnonzero(self.status == Status.BAD_ACTION)[0])
             raise ValueError(f"actions must be finite, got {a[bad]} for sub-environment {bad}")
         self.states, self.next = self.next, self.states
-        contact_batch(
-            self.states, self.torques, self.P, SINGULAR_EPS, self.forces, self.demand
-        )
+        contact_batch(self.states, self.torques, self.P, SINGULAR_EPS, self.forces, self.demand)
 
     def _contact_at_reset(self, i: int) -> None:
         """Row i's contact forces at its drawn state, before any torque acts."""
