@@ -12,24 +12,14 @@ import math
 import numpy as np
 from numba import njit
 
-from ..integrate import _erk, erk_batch_threaded, integrator_parameters
+from ..integrate import _erk, _stage_inputs, erk_batch_threaded, integrator_parameters
 from ..model._kernel_lanes import (
     accel_lanes,
     accel_lanes_shared,
     contact_forces_lanes,
     contact_forces_lanes_shared,
 )
-from ..model.bicycle import (
-    ALPHA,
-    ALPHA_DOT,
-    CHI_DOT,
-    PSI,
-    PSI_DOT,
-    THETA,
-    Status,
-    margin_from_trig,
-    observables,
-)
+from ..model.bicycle import ALPHA, ALPHA_DOT, PSI, PSI_DOT, THETA, Status, observables
 from ..params import KERNEL_INDEX
 from .spec import FEATURE_NAMES, HEADING_ERROR, N_BALANCE_OBS
 
@@ -341,10 +331,13 @@ def contact_batch(states, torques, p, min_margin, forces, demand):
     n = states.shape[0]
     P = np.atleast_2d(p)
     per_row = P.shape[0] > 1
-    X = np.empty((12, n))
-    ok = np.empty(n, np.bool_)
+    Z = np.ascontiguousarray(states.T)  # the integrator's layout: one column per row
+    slam = np.empty(n)
+    code = np.zeros(n, np.int64)  # Status.OK
     for i in range(n):
-        ok[i] = _contact_inputs(states[i], torques[i], P[i] if per_row else P[0], min_margin, X, i)
+        slam[i] = math.sin(P[i, _LAM] if per_row else P[0, _LAM])
+    X = np.empty((12, n))
+    _stage_inputs(Z, torques, 0, slam, min_margin, code, X)  # the integrator's own checks
     acc = np.empty((3, n))
     F = np.empty((6, n))
     if per_row:
@@ -357,7 +350,7 @@ def contact_batch(states, torques, p, min_margin, forces, demand):
         X[9:12] = acc
         contact_forces_lanes_shared(X, P[0], F)
     for i in range(n):
-        good = ok[i]
+        good = code[i] == Status.OK
         for k in range(6):
             good = good and math.isfinite(F[k, i])
         for k in range(3):
@@ -374,28 +367,3 @@ def contact_batch(states, torques, p, min_margin, forces, demand):
             forces[i, w, 2] = fz
             h = math.hypot(forces[i, w, 0], forces[i, w, 1])
             demand[i, w] = h / fz if fz > 0.0 else np.inf
-
-
-@njit(cache=True)
-def _contact_inputs(state, torque, p, min_margin, X, i):
-    """Column i of the lane kernels' input (sin/cos of roll and steer, the rates, the
-    torques); False (and a harmless column) where ``state_derivative_into`` would refuse the
-    state: not finite, capsized past the model's domain, or too near the singular set."""
-    good = math.isfinite(torque[0]) and math.isfinite(torque[1])
-    for k in range(state.shape[0]):
-        good = good and math.isfinite(state[k])
-    if good:
-        al, ps = state[ALPHA], state[PSI]
-        good = abs(al) < 0.5 * math.pi
-    if good:
-        sa, ca, sp, cp = math.sin(al), math.cos(al), math.sin(ps), math.cos(ps)
-        good = margin_from_trig(sa, ca, sp, cp, math.sin(p[_LAM])) >= min_margin
-    if not good:
-        sa, ca, sp, cp = 0.0, 1.0, 0.0, 1.0
-    X[0, i], X[1, i], X[2, i], X[3, i] = sa, ca, sp, cp
-    if good:
-        X[4, i], X[5, i], X[6, i] = state[ALPHA_DOT], state[PSI_DOT], state[CHI_DOT]
-        X[7, i], X[8, i] = torque[0], torque[1]
-    else:
-        X[4, i], X[5, i], X[6, i], X[7, i], X[8, i] = 0.0, 0.0, 0.0, 0.0, 0.0
-    return good
