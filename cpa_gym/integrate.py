@@ -16,6 +16,7 @@ import numpy as np
 from numba import njit, prange
 from numba.extending import overload
 
+from .friction import _stage_grip, friction_limit
 from .model._kernel_lanes import accel_lanes, dependent_lanes, derivative_lanes_shared
 from .model.bicycle import (
     ALPHA,
@@ -263,17 +264,21 @@ def _store_block(Y, code, i0, nb, out, status):
 
 
 @njit(cache=True, error_model="numpy")
-def _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0, i1):
+def _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, mu, out, status, i0, i1):
     """Rows i0..i1-1 of ``erk_batch``, as one structure-of-arrays block of lanes. P is one
     vector (N_PARAMS,) for every row or (N, N_PARAMS), row i riding the bicycle P[i]; numba
-    compiles the block once for each."""
+    compiles the block once for each. With a finite friction coefficient ``mu`` the ground
+    forces are checked at every stage and at every accepted state (``_stage_grip``); with
+    mu = inf nothing of that runs, so the arithmetic is the frictionless one bit for bit."""
     nb = i1 - i0
     st = A.shape[0]
+    grip = mu < math.inf
     Y = np.empty((N_STATE, nb))  # accepted state, one column per lane
     Z = np.empty((N_STATE, nb))  # stage state
     K = np.empty((st, N_STATE, nb))  # stage derivatives
-    X = np.empty((9, nb))  # lane-kernel inputs (LANE_INPUTS)
+    X = np.empty((12, nb))  # lane-kernel inputs (LANE_INPUTS, then the accelerations)
     D = np.empty((7, nb))  # lane-kernel outputs (LANE_DERIVATIVE)
+    F = np.empty((6, nb))  # ground forces (LANE_CONTACT), with a friction limit only
     code = np.empty(nb, dtype=np.int64)
     PB, DA, DB, slam = _block_parameters(P, i0, nb)
     _load_block(S, T, i0, nb, Y, code)
@@ -282,30 +287,65 @@ def _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0
             _combine(Y, K, A[s], s, h, Z)  # stage state
             _stage_inputs(Z, T, i0, slam, min_margin, code, X)
             _stage_derivative(X, Z, P, PB, DA, DB, D, K, s, code)
+            if grip:
+                _stage_grip(X, D, P, PB, F, mu, code)
         _combine(Y, K, b, st, h, Z)  # new state, accepted lane by lane below
         _accept(Y, Z, slam, max_roll, min_margin, code)
+        if grip:
+            # The accepted state with the same torques (what the environment's info
+            # reports): one more derivative, into K[0], which the next substep overwrites
+            # before reading it.
+            _stage_inputs(Y, T, i0, slam, min_margin, code, X)
+            _stage_derivative(X, Y, P, PB, DA, DB, D, K, 0, code)
+            _stage_grip(X, D, P, PB, F, mu, code)
     _store_block(Y, code, i0, nb, out, status)
 
 
 @njit(cache=True)
-def _erk(S, T, P, A, b, dt, substeps, max_roll, min_margin, out, status):
+def _erk(S, T, P, A, b, dt, substeps, max_roll, min_margin, mu, out, status):
     n = S.shape[0]
     h = dt / substeps
     for i0 in range(0, n, BLOCK):
         _erk_block(
-            S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0, min(i0 + BLOCK, n)
+            S,
+            T,
+            P,
+            A,
+            b,
+            h,
+            substeps,
+            max_roll,
+            min_margin,
+            mu,
+            out,
+            status,
+            i0,
+            min(i0 + BLOCK, n),
         )
 
 
 @njit(cache=True, parallel=True)
-def _erk_threaded(S, T, P, A, b, dt, substeps, max_roll, min_margin, out, status):
+def _erk_threaded(S, T, P, A, b, dt, substeps, max_roll, min_margin, mu, out, status):
     n = S.shape[0]
     h = dt / substeps
     nblocks = (n + BLOCK - 1) // BLOCK
     for k in prange(nblocks):
         i0 = k * BLOCK
         _erk_block(
-            S, T, P, A, b, h, substeps, max_roll, min_margin, out, status, i0, min(i0 + BLOCK, n)
+            S,
+            T,
+            P,
+            A,
+            b,
+            h,
+            substeps,
+            max_roll,
+            min_margin,
+            mu,
+            out,
+            status,
+            i0,
+            min(i0 + BLOCK, n),
         )
 
 
@@ -315,7 +355,7 @@ def integrator_parameters(p):
     return p[0] if p.ndim == 2 and p.shape[0] == 1 else p
 
 
-def erk_batch(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status):
+def erk_batch(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status, friction=None):
     """One control step of ``dt`` for every row: ``substeps`` explicit Runge-Kutta steps of
     the tableau (A, b) with the torques held constant.
 
@@ -326,15 +366,25 @@ def erk_batch(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status):
     substep, or the first substep state past ``max_roll`` / below ``min_margin``) and status
     says why (``Status``). Rows are independent: any N, any split into blocks, gives each
     row the same bits, and a row with its own parameter vector gets the bits of a one-row
-    call with that vector shared."""
-    _erk(S, T, integrator_parameters(p), A, b, dt, substeps, max_roll, min_margin, out, status)
+    call with that vector shared.
+
+    ``friction`` (μ, default None: no limit) bounds what the ground can supply: at every
+    stage of every substep, and at every accepted state with the same torques, a wheel whose
+    normal force is not positive stops its row with ``Status.LIFT_OFF``, one whose horizontal
+    force exceeds μ times its normal force with ``Status.SLIP`` (at a stage: out holds the
+    start of that substep; at an accepted state: that state)."""
+    mu = friction_limit(friction)
+    _erk(S, T, integrator_parameters(p), A, b, dt, substeps, max_roll, min_margin, mu, out, status)
 
 
-def erk_batch_threaded(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status):
+def erk_batch_threaded(
+    S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status, friction=None
+):
     """``erk_batch`` with its blocks spread over numba's threads (``cpa_gym.threads``);
     bitwise the same result."""
+    mu = friction_limit(friction)
     _erk_threaded(
-        S, T, integrator_parameters(p), A, b, dt, substeps, max_roll, min_margin, out, status
+        S, T, integrator_parameters(p), A, b, dt, substeps, max_roll, min_margin, mu, out, status
     )
 
 
@@ -348,9 +398,11 @@ def step_states(
     substeps: int = DEFAULT_SUBSTEPS,
     max_roll: float = 0.5 * math.pi,
     min_margin: float = SINGULAR_EPS,
+    friction: float | None = None,
 ):
     """One control step of ``erk_batch`` from Python: states (10,) or (N, 10), torques scalars
-    or (N,); returns (new states, ``Status`` codes) of the same leading shape."""
+    or (N,), ``friction`` as ``erk_batch`` takes it; returns (new states, ``Status`` codes) of
+    the same leading shape."""
     S = np.ascontiguousarray(states, dtype=np.float64)
     single = S.ndim == 1
     S = np.atleast_2d(S)
@@ -375,6 +427,7 @@ def step_states(
         float(min_margin),
         out,
         status,
+        friction,
     )
     if single:
         return out[0], Status(int(status[0]))

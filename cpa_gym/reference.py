@@ -1,6 +1,7 @@
 """Reference solutions of the nonlinear model: ``simulate`` integrates it with
-``scipy.integrate.solve_ivp`` (adaptive, tight tolerances) until a time limit, a capsize or
-the constraint singularity, and returns a ``SimulationResult``. The environments' fixed-step
+``scipy.integrate.solve_ivp`` (adaptive, tight tolerances) until a time limit, a capsize,
+the constraint singularity or (given a friction coefficient) a wheel slipping or lifting
+off, and returns a ``SimulationResult``. The environments' fixed-step
 integrator is ``cpa_gym.integrate``; tests compare the two.
 """
 
@@ -14,6 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.integrate import solve_ivp
 
+from .friction import friction_limit
 from .model.bicycle import (
     ALPHA,
     N_STATE,
@@ -26,11 +28,15 @@ from .model.bicycle import (
 
 __all__ = ["simulate", "SimulationResult"]
 
+#: ``SimulationResult.reason`` of each terminal event, in the order ``simulate`` passes them.
+_EVENT_REASONS = ("capsize", "singular", "slip", "lift_off")
+
 
 @dataclasses.dataclass
 class SimulationResult:
     """Output of ``simulate``: times t (n,), ``states`` (n, 10), one row per time, and why
-    the run ended (``"time_limit"``, ``"capsize"`` or ``"singular"``) with the time it did.
+    the run ended (``"time_limit"``, ``"capsize"``, ``"singular"``, ``"slip"`` or
+    ``"lift_off"``) with the time it did.
     ``y`` is the same data in ``solve_ivp``'s layout, (10, n)."""
 
     t: np.ndarray
@@ -92,6 +98,35 @@ def _stop_events(bike, capsize_roll: float, min_margin: float):
     return capsize, singular
 
 
+def _grip_events(bike, Ts_f, Tr_f, mu: float):
+    """The terminal events of a friction limit ``mu``, from the scalar kernel's contact
+    forces (``CPABicycle.contact_forces``): (slip: min over the wheels of mu * normal -
+    |horizontal|; lift-off: the smaller normal force)."""
+
+    def forces(t, s):
+        return bike.contact_forces(s, float(Ts_f(t, s)), float(Tr_f(t, s)))
+
+    def slip(t, s):
+        F = forces(t, s)
+        return float(np.min(mu * F[:, 2] - np.hypot(F[:, 0], F[:, 1])))
+
+    def lift_off(t, s):
+        return float(np.min(forces(t, s)[:, 2]))
+
+    slip.terminal = lift_off.terminal = True
+    return slip, lift_off
+
+
+def _exceeded_at_start(grip, y0) -> str | None:
+    """The reason of a grip limit already exceeded at the start (lift-off first, as the
+    integrator checks), else None: solve_ivp finds sign changes only, so a limit the
+    torques exceed as soon as they act must be caught before it."""
+    for name, event in reversed(list(zip(_EVENT_REASONS[2:], grip, strict=True))):
+        if not event(0.0, y0) > 0.0:
+            return name
+    return None
+
+
 def simulate(
     bike: CPABicycle,
     state0: ArrayLike,
@@ -105,13 +140,17 @@ def simulate(
     capsize_roll: float = math.radians(60.0),
     min_margin: float = 0.05,
     max_step: float = np.inf,
+    friction: float | None = None,
 ) -> SimulationResult:
     """Integrate the nonlinear model with ``scipy.integrate.solve_ivp`` (reference solutions).
 
     Torques are constants or callables ``f(t, state) -> float``. The run stops at a capsize
-    (|alpha| = ``capsize_roll``) or when the constraint margin falls to ``min_margin``.
+    (|alpha| = ``capsize_roll``), where the constraint margin falls to ``min_margin``, and
+    with a ``friction`` coefficient where a wheel's horizontal ground force reaches
+    ``friction`` times its normal force ("slip") or a normal force reaches 0 ("lift_off").
     """
     y0, t_end = _checked_run(bike, state0, t_end, capsize_roll, min_margin)
+    mu = friction_limit(friction)
     Ts_f, Tr_f = _torque(steer_torque, "steer_torque"), _torque(wheel_torque, "wheel_torque")
     p = bike.p
     buf = np.empty(N_STATE)
@@ -123,24 +162,21 @@ def simulate(
             raise FloatingPointError(f"non-finite derivative at t={t}")
         return buf.copy()
 
-    capsize, singular = _stop_events(bike, capsize_roll, min_margin)
-    sol = solve_ivp(
-        rhs,
-        (0.0, t_end),
-        y0,
-        method=method,
-        rtol=rtol,
-        atol=atol,
-        t_eval=t_eval,
-        events=(capsize, singular),
-        max_step=max_step,
-    )
+    events = _stop_events(bike, capsize_roll, min_margin)
+    if mu < math.inf:
+        grip = _grip_events(bike, Ts_f, Tr_f, mu)
+        at_once = _exceeded_at_start(grip, y0)
+        if at_once is not None:
+            return SimulationResult(np.zeros(1), y0[None, :].copy(), at_once, 0.0)
+        events += grip
+    opts = dict(rtol=rtol, atol=atol, t_eval=t_eval, events=events, max_step=max_step)
+    sol = solve_ivp(rhs, (0.0, t_end), y0, method=method, **opts)
     if sol.status == -1:
         raise RuntimeError(f"solve_ivp failed: {sol.message}")
     reason, t_stop = "time_limit", t_end
     if sol.status == 1:
-        if sol.t_events[0].size:
-            reason, t_stop = "capsize", float(sol.t_events[0][0])
-        else:
-            reason, t_stop = "singular", float(sol.t_events[1][0])
+        for name, te in zip(_EVENT_REASONS, sol.t_events, strict=False):
+            if te.size:
+                reason, t_stop = name, float(te[0])
+                break
     return SimulationResult(t=sol.t, states=sol.y.T.copy(), reason=reason, t_end=t_stop, solver=sol)

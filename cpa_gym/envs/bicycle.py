@@ -213,7 +213,13 @@ class CPABicycleEnv(gym.Env):
        75 degrees of steer when upright). The no-slip constraints are singular at 0 and the
        yaw and front-sphere rates grow like 1 / margin; no bicycle rides there. (A
        non-finite integration result, not seen on the domain, is reported the same way.)
-    3. Truncation (`reason = "time_limit"`): `time_limit` simulated seconds (default 10 s,
+    3. Termination (`reason = "slip"` or `"lift_off"`), only with a `friction` coefficient
+       mu (default None: the road holds any force): a wheel's horizontal ground force
+       exceeds mu times its normal force, or a normal force is not positive (lift-off is
+       checked first). Checked at every stage of the integrator and at the step's end with
+       its torques, so a limit crossed inside a step ends the episode in that step; the
+       state returned is the step's start where a stage crossed it, else the step's end.
+    4. Truncation (`reason = "time_limit"`): `time_limit` simulated seconds (default 10 s,
        500 steps of `dt`). The environment truncates itself; it is registered without a
        `max_episode_steps`, so that the episode length has one home.
 
@@ -250,7 +256,7 @@ class CPABicycleEnv(gym.Env):
     |horizontal force| / normal force, (2,): the friction coefficient the road must have for
     the wheel not to slip; inf where the normal force is not positive, a wheel the ground
     would have to hold down), and on the final step `reason` in {"capsize", "singular",
-    "time_limit"}. The same keys (as arrays over sub-environments) in the vector
+    "slip", "lift_off", "time_limit"}. The same keys (as arrays over sub-environments) in the vector
     environments; SB3's VecEnv gives the contact keys in every step's info.
 
     ## Vectorized environment

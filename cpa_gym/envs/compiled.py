@@ -217,7 +217,20 @@ def _step(
     if not _prepare(actions, task, status, torques):
         return False
     k = task[0]
-    _erk(states, torques, q, A, b, k.dt, int(k.substeps), k.max_roll, k.min_margin, out, status)
+    _erk(
+        states,
+        torques,
+        q,
+        A,
+        b,
+        k.dt,
+        int(k.substeps),
+        k.max_roll,
+        k.min_margin,
+        k.friction_limit,
+        out,
+        status,
+    )
     _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, steps, obs, feat)
     return True
 
@@ -313,9 +326,14 @@ def step_batch_threaded(
         float(k["min_margin"]),
         out,
         status,
+        _friction_keyword(float(k["friction_limit"])),
     )
     _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, steps, obs, feat)
     return True
+
+
+def _friction_keyword(mu: float) -> float | None:
+    return None if mu == math.inf else mu
 
 
 @njit(cache=True)

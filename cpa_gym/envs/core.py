@@ -45,8 +45,10 @@ __all__ = ["BatchCore", "as_actions", "REASONS", "TIME_LIMIT"]
 REASONS = {
     Status.CAPSIZE: "capsize",
     Status.SINGULAR: "singular",
-    Status.NONFINITE: "singular",
-}  # non-finite: not seen on the domain; as singular
+    Status.NONFINITE: "singular",  # not seen on the domain; as singular
+    Status.SLIP: "slip",
+    Status.LIFT_OFF: "lift_off",
+}
 TIME_LIMIT = "time_limit"
 
 

@@ -203,3 +203,14 @@ class TaskKeywords:
             "5 deg",
         ),
     )
+    friction: Any = dataclasses.field(
+        default=None,
+        metadata=_doc(
+            "tyre-road friction coefficient mu of both wheels: None (infinite: the wheels "
+            'never slip) or > 0; the episode ends ("slip") where a wheel\'s horizontal '
+            'ground force exceeds mu times its normal force, and ("lift_off") where a normal '
+            "force is not positive, checked at every integrator stage",
+            None,
+            "float or None",
+        ),
+    )

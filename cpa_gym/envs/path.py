@@ -317,7 +317,8 @@ class CPABicyclePathEnv(CPABicycleEnv):
 
     ## Episode End
 
-    1. Termination, `reason = "capsize"` or `"singular"`: as `CPABicycle-v0`.
+    1. Termination, `reason = "capsize"` or `"singular"` (and, with a `friction`
+       coefficient, `"slip"` or `"lift_off"`): as `CPABicycle-v0`.
     2. Termination, `reason = "off_course"`: |lateral error| > `off_course` (2 m).
     3. Truncation, `reason = "finished"`: progress reached the course's end (40 m).
     4. Truncation, `reason = "time_limit"`: 40 m / target speed + `time_margin` (10 s)

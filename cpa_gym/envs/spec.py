@@ -163,6 +163,7 @@ TASK_DTYPE = np.dtype(
             "heading_task",
             "heading_cost_weight",
             "heading_scale",
+            "friction_limit",
         )
     ]
 )

@@ -19,6 +19,7 @@ from gymnasium import spaces
 
 from .. import checks
 from ..checks import real
+from ..friction import friction_limit
 from ..integrate import tableau
 from ..model.bicycle import SINGULAR_EPS, CPABicycle
 from ..model.linear import CharacteristicSpeeds, characteristic_speeds
@@ -89,6 +90,7 @@ class TaskConfig(TaskKeywords):
     obs_low64: np.ndarray = _derived()
     obs_high64: np.ndarray = _derived()
     has_noise: bool = _derived()
+    friction_limit: float = _derived()
     nominal: EpisodeBicycle = _derived()
     constants: np.ndarray = _derived()
 
@@ -151,6 +153,9 @@ class TaskConfig(TaskKeywords):
             "max_roll", real("max_roll", self.max_roll, 0.0, math.radians(80.0), lo_open=True)
         )
         self._set("min_margin", real("min_margin", self.min_margin, SINGULAR_EPS, 0.9))
+        self._set("friction_limit", friction_limit(self.friction))
+        if self.friction is not None:
+            self._set("friction", self.friction_limit)
 
     def _check_integration(self):
         self._set("dt", real("dt", self.dt, 0.0, 0.1, lo_open=True))

@@ -72,6 +72,8 @@ class Status(enum.IntEnum):
     SINGULAR = 2  # constraint margin below the limit: theta_dot / chi_f_dot blow up
     NONFINITE = 3  # a non-finite number appeared in the state, torques or result
     BAD_ACTION = 4  # an environment step was given a non-finite action (nothing moved)
+    SLIP = 5  # a wheel needed more horizontal force than friction * its normal force
+    LIFT_OFF = 6  # a wheel's normal force was not positive (it would leave the ground)
 
 
 def margin_terms_of_trig(sa, ca, sp, cp, slam):
