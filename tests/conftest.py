@@ -15,3 +15,16 @@ os.environ.setdefault("SB3_LOGDIR", _SB3_LOGDIR)
 
 def pytest_sessionfinish(session, exitstatus):
     shutil.rmtree(_SB3_LOGDIR, ignore_errors=True)
+
+
+def _minutes(item) -> float:
+    """The run time a slow test states (``@pytest.mark.slow(minutes=...)``; 1 if it does
+    not say, 0 for a test not marked slow)."""
+    mark = item.get_closest_marker("slow")
+    return 0.0 if mark is None else float(mark.kwargs.get("minutes", 1.0))
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """The longest tests first, then the rest in their order: with several workers
+    (pytest-xdist) a long test started last would run on alone."""
+    items.sort(key=lambda item: -_minutes(item))

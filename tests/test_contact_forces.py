@@ -179,6 +179,7 @@ def _newton_euler(bike, s, Ts, Tr):
     return F.sum(axis=0), rhs_F, mom, dH, f_scale, m_scale
 
 
+@pytest.mark.slow(minutes=2)
 def test_force_and_moment_balance_of_the_whole_bicycle():
     """Sum F = M a_G - M g and sum (P_i - G) x F_i = dH_G/dt on random states and torques, both
     steering axes, drawn bicycles with steer damping, to 1e-9 of the terms' scale."""

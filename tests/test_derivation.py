@@ -55,7 +55,7 @@ def test_rear_constraints_do_not_involve_yaw_or_front_spin_and_vertical_slip_van
             assert _numeric(comp, on) == pytest.approx(0, abs=1e-12)
 
 
-@pytest.mark.slow
+@pytest.mark.slow(minutes=10)
 def test_committed_kernel_matches_derivation():
     """Regenerating from first principles gives the committed files, the scalar kernel, the lane
     kernels and the CasADi form, byte for byte (takes a few minutes: one full symbolic

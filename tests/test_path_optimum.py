@@ -139,7 +139,7 @@ def test_the_published_optimum_is_what_the_paths_page_says(name, cells):
         assert cell in page, cell
 
 
-@pytest.mark.slow
+@pytest.mark.slow(minutes=1.5)
 def test_the_published_slalom_optimum_at_3_5_m_s_is_reproduced():
     row = next(r for r in _published()["rows"] if (r["course"], r["speed"]) == ("slalom", 3.5))
     opt = _solve("slalom", 3.5, 1, 40.0)[2]
