@@ -18,6 +18,7 @@ COMMANDS = {
     "evaluate": ("evaluation.evaluate", "evaluate and compare policies on a task"),
     "path-eval": ("evaluation.paths", "the path task's tables and figure"),
     "video": ("evaluation.video", "record a video of a policy"),
+    "friction": ("evaluation.friction", "what the road must supply, and rates on real roads"),
     "export": ("policies.export", "convert an SB3 model into the safe policy format"),
     "symmetrize": ("policies.symmetrize", "a left-right symmetric copy of a safe policy"),
     "ceiling": ("ceilings.roll", "the largest recoverable initial roll against a policy's"),

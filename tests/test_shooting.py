@@ -17,7 +17,7 @@ from cpa_gym.model.bicycle import ALPHA, ALPHA_DOT, CHI_DOT, PSI, PSI_DOT, THETA
 RIDE = [ALPHA, PSI, ALPHA_DOT, PSI_DOT, CHI_DOT]
 
 
-def _nlp(draw, n=3, compile=False, heading=False):
+def _nlp(draw, n=3, compile=False, heading=False, friction=None):
     rng = np.random.default_rng(draw)
     params = BicycleParameters.thesis() if draw == 0 else BicycleParameters.sample(rng, 0.2)
     bike = CPABicycle(params)
@@ -34,6 +34,7 @@ def _nlp(draw, n=3, compile=False, heading=False):
         compile=compile,
         heading=heading,
         heading_weight=3.0,
+        friction=friction,
     )
     return nlp, bike, rng
 
@@ -42,9 +43,12 @@ def _parameter(nlp, x0, ref, theta0=0.4, theta_ref=-0.3):
     return np.r_[x0, ref, [theta0, theta_ref] if nlp.layout.heading else []]
 
 
-@pytest.mark.parametrize("draw, heading", [(0, False), (1, False), (0, True), (1, True)])
-def test_assembled_derivatives_equal_casadi_autodiff(draw, heading):
-    nlp, _, rng = _nlp(draw, heading=heading)
+@pytest.mark.parametrize(
+    "draw, heading, friction",
+    [(0, False, None), (1, False, None), (0, True, None), (1, True, None), (1, False, 0.6)],
+)
+def test_assembled_derivatives_equal_casadi_autodiff(draw, heading, friction):
+    nlp, _, rng = _nlp(draw, heading=heading, friction=friction)
     L = nlp.layout
     auto_jac = casadi.Function("aj", [nlp.w, nlp.P], [casadi.jacobian(nlp.g, nlp.w)])
     lam_f, lam_g = casadi.MX.sym("lf"), casadi.MX.sym("lg", nlp.n_g)
@@ -83,6 +87,53 @@ def test_compiled_stage_functions_equal_the_symbolic_ones():
             ("yaw", (w[:5], p)),
             ("yaw_jac", (w[:5], p)),
             ("yaw_hess", (w[:5], mu[0], p)),
+        ):
+            a = np.array(getattr(compiled, name)(*args))
+            b = np.array(getattr(symbolic, name)(*args))
+            assert np.array_equal(a, b), name
+
+
+def test_the_friction_block_is_the_cone_of_the_model_s_contact_forces():
+    """At a stage whose accelerations are the model's, the friction rows are each wheel's
+    (mu^2 N^2 - H^2) / W^2 and N / W of ``CPABicycle.contact_forces`` (the numba scalar
+    kernel: another printing of the derivation than CasADi's)."""
+    from cpa_gym.model.casadi_model import accelerations
+
+    bike, rng, mu = CPABicycle(), np.random.default_rng(3), 0.7
+    nlp = _nlp(0, n=1, friction=mu)[0]
+    c = nlp._grip_constants()
+    weight = bike.params.total_mass * bike.params.gravity
+    assert float(c[1]) == pytest.approx(1.0 / weight, rel=1e-13)
+    for _ in range(10):
+        z = np.r_[rng.uniform(-0.5, 0.5, 2), rng.normal(size=2), rng.uniform(10, 60)]
+        u = rng.uniform(-1, 1, 2)
+        tr = [np.sin(z[0]), np.cos(z[0]), np.sin(z[1]), np.cos(z[1])]
+        a = np.array(accelerations(*tr, *z[2:], *u, bike.p), dtype=float)
+        state = np.zeros(10)
+        state[RIDE] = z
+        state[THETA] = rng.uniform(-3, 3)
+        F = bike.contact_forces(state, *u)
+        want = np.r_[
+            (mu**2 * F[:, 2] ** 2 - F[:, 0] ** 2 - F[:, 1] ** 2) / weight**2, F[:, 2] / weight
+        ]
+        got = np.array(nlp.fg.grip(np.r_[z, u, a], bike.p, c)).ravel()
+        np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.slow(minutes=3)
+def test_compiled_friction_functions_equal_the_symbolic_ones():
+    """Compiling them takes ~3 min once per machine (the library is cached)."""
+    compiled, symbolic = shooting.grip_functions(True), shooting.grip_functions(False)
+    if not compiled.compiled:
+        pytest.skip("no C compiler here")
+    p = CPABicycle().p
+    rng = np.random.default_rng(6)
+    for _ in range(20):
+        w, nu, c = rng.normal(size=10), rng.normal(size=4), np.array([0.49, 0.1])
+        for name, args in (
+            ("grip", (w, p, c)),
+            ("grip_jac", (w, p, c)),
+            ("grip_hess", (w, nu, p, c)),
         ):
             a = np.array(getattr(compiled, name)(*args))
             b = np.array(getattr(symbolic, name)(*args))

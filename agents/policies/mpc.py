@@ -20,6 +20,9 @@ the episode's start (the heading at reset is held, as ``lqr`` does). The first t
 applied; the next solve starts from the previous solution shifted by one step. If IPOPT
 fails, the first torque of its last iterate is applied (it is within the limits; the count
 is in ``failures``). ``heading=False`` drops the heading from the prediction and the cost.
+On a task with a ``friction`` coefficient (``from_env`` reads it), every predicted stage's
+ground forces also stay inside both wheels' friction cones with positive normal forces
+(``LiftedShooting(friction=...)``, the recoverability NLP's constraint).
 """
 
 from __future__ import annotations
@@ -79,6 +82,7 @@ class MPCPolicy(SB3Predict):
         heading: bool = True,
         observes_heading: bool = False,
         heading_scale: float = HEADING_SCALE,
+        friction: float | None = None,
     ):
 
         self.max_t = np.array([max_steer_torque, max_wheel_torque], dtype=np.float64)
@@ -107,6 +111,7 @@ class MPCPolicy(SB3Predict):
             },
             heading=self.heading,
             heading_weight=1.0 / heading_scale**2,
+            friction=friction,
         )
         steer = steer_limit(math.sin(bike.p[_LAM]), max_roll, min_margin)
         self.lbx, self.ubx = self.sh.variable_bounds(max_roll, steer, self.max_t)
@@ -116,10 +121,11 @@ class MPCPolicy(SB3Predict):
 
     @classmethod
     def from_env(cls, env, **kw) -> MPCPolicy:
-        """For the bicycle, limits and control period of a (single or vector) env."""
+        """For the bicycle, limits, road and control period of a (single or vector) env."""
         t = task_info(env)
         cfg = getattr(env, "unwrapped", env).cfg
         kw.setdefault("observes_heading", t.heading_task)
+        kw.setdefault("friction", getattr(getattr(cfg, "task", cfg), "friction", None))
         return cls(
             t.bike,
             t.max_steer_torque,

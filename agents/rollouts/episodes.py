@@ -163,6 +163,7 @@ def _run_batch(policy, jobs, env_id, env_kwargs, options, bar) -> list[dict]:
     commanded = "heading_error" in info
     heading0 = np.asarray(info["heading"], np.float64).copy()
     actions = np.zeros((n, cap, 2), np.float32)
+    demand = np.zeros((n, cap, 2))
     steps = np.zeros(n, dtype=np.int64)
     reasons = [""] * n
     alive = np.ones(n, bool)
@@ -183,6 +184,7 @@ def _run_batch(policy, jobs, env_id, env_kwargs, options, bar) -> list[dict]:
             else wrap_angle(info["heading"][alive] - heading0[alive])
         )
         actions[alive, t] = act[alive]
+        demand[alive, t] = info["friction_demand"][alive]
         t += 1
         if "_reason" in info:
             ended = np.asarray(info["_reason"], bool) & alive
@@ -203,6 +205,7 @@ def _run_batch(policy, jobs, env_id, env_kwargs, options, bar) -> list[dict]:
             reasons[i],
             task,
             heading[i, : steps[i]],
+            demand[i, : steps[i]],
         )
         for i, (s, _) in enumerate(jobs)
     ]

@@ -60,13 +60,24 @@ BALANCE_MAX_RMS_HEADING_DEG = 5.0  # degrees, RMS heading error over that window
 
 
 def episode_result(
-    seed: int, target: float, roll, speed, actions, reason: str, task: TaskInfo, heading_error=None
+    seed: int,
+    target: float,
+    roll,
+    speed,
+    actions,
+    reason: str,
+    task: TaskInfo,
+    heading_error=None,
+    friction_demand=None,
 ) -> dict:
     """The measures of one episode from its per-step roll (rad), speed (m/s), actions
     (steps x 2, as sent) and heading error (rad, wrapped to (-pi, pi]: against the commanded
     heading, or the heading at reset), all of the steps the episode ran. Without
     ``heading_error`` (None) the heading criterion is not applied and ``heading_rms_deg`` is
-    nan."""
+    nan. With ``friction_demand`` (steps x 2, ``info["friction_demand"]``: rear, front) the
+    result also has each wheel's largest and 99th-percentile demand over the episode (the
+    step at that rank, ``numpy.percentile(method="higher")``),
+    ``max_friction_demand`` and ``p99_friction_demand`` ([rear, front]; nan if no step)."""
     roll, speed = np.asarray(roll, np.float64), np.asarray(speed, np.float64)
     n = roll.shape[0]
     w = min(n, max(1, int(round(BALANCE_WINDOW / task.dt))))
@@ -93,7 +104,7 @@ def episode_result(
     def rms(x):
         return math.sqrt(float(np.mean(x**2))) if n else math.nan
 
-    return dict(
+    out = dict(
         seed=int(seed),
         target_speed=float(target),
         success=balanced,
@@ -111,6 +122,13 @@ def episode_result(
         rms_wheel_torque=rms(a[:, 1]) * task.max_wheel_torque,
         weave_speed=task.weave_speed,
     )
+    if friction_demand is not None:
+        d = np.asarray(friction_demand, np.float64).reshape(n, 2)
+        out["max_friction_demand"] = d.max(axis=0).tolist() if n else [math.nan] * 2
+        # "higher": a demand of the steps (inf where a wheel left the ground), not a mean of two
+        p99 = np.percentile(d, 99, axis=0, method="higher") if n else [math.nan] * 2
+        out["p99_friction_demand"] = list(map(float, p99))
+    return out
 
 
 def summarize(results: list[dict]) -> dict:

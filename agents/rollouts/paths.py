@@ -37,6 +37,10 @@ class PathResult:
     rms_heading: np.ndarray
     time: np.ndarray
     traces: list | None = None
+    #: (episodes, 2): each wheel's (rear, front) largest and 99th-percentile friction
+    #: demand over the episode (``evaluate_paths(demand=True)``; else None).
+    max_friction_demand: np.ndarray | None = None
+    p99_friction_demand: np.ndarray | None = None
 
     @property
     def episodes(self) -> int:
@@ -73,12 +77,13 @@ def evaluate_path(
     env_kwargs: dict | None = None,
     trace: bool = False,
     options: dict | None = None,
+    demand: bool = False,
 ) -> PathResult:
     """``episodes`` episodes of ``policy`` on ``course`` at target ``speed`` (m/s), episode
     j seeded ``seed + j``; the errors are averaged over each whole episode."""
-    return evaluate_paths(policy, [course], [speed], episodes, seed, env_kwargs, trace, options)[
-        (course, float(speed))
-    ]
+    return evaluate_paths(
+        policy, [course], [speed], episodes, seed, env_kwargs, trace, options, demand
+    )[(course, float(speed))]
 
 
 def evaluate_paths(
@@ -90,11 +95,13 @@ def evaluate_paths(
     env_kwargs: dict | None = None,
     trace: bool = False,
     options: dict | None = None,
+    demand: bool = False,
 ) -> dict:
     """``evaluate_path`` for every course and speed, as one batch in one vector env (one
     compiled call and one policy call per step for all of them): {(course, speed):
     PathResult}. Episode j of every cell is seeded ``seed + j``. The environment gets the
-    keywords the policy's observation needs (``policy_env_kwargs``: a longer ``preview``)."""
+    keywords the policy's observation needs (``policy_env_kwargs``: a longer ``preview``).
+    ``demand``: also each episode's friction demand (``PathResult.max_friction_demand``)."""
     env_kwargs = policy_env_kwargs(policy, env_kwargs)
 
     cells = [(c, float(v)) for c in courses for v in speeds]
@@ -109,10 +116,10 @@ def evaluate_paths(
                 seed=seeds,
                 options={**(options or {}), "target_speed": row_speed, "course": row_course},
             )
-            out = _ride_batch(policy, env, obs, n, trace)
+            out = _ride_batch(policy, env, obs, n, trace, demand)
     finally:
         env.close()
-    reasons, rms_lat, max_lat, rms_head, t_end, paths = out
+    reasons, rms_lat, max_lat, rms_head, t_end, paths, dem = out
     results = {}
     for k, (c, v) in enumerate(cells):
         sl = slice(k * episodes, (k + 1) * episodes)
@@ -125,13 +132,15 @@ def evaluate_paths(
             rms_head[sl],
             t_end[sl],
             paths[sl] if trace else None,
+            *((dem[0][sl], dem[1][sl]) if demand else ()),
         )
     return results
 
 
-def _ride_batch(policy, env, obs, n, trace):
+def _ride_batch(policy, env, obs, n, trace, demand=False):
     """Step every row until its episode ends; per row the end reason, RMS and max lateral
-    error, RMS heading error, end time and (with ``trace``) the path."""
+    error, RMS heading error, end time, (with ``trace``) the path and (with ``demand``) each
+    wheel's largest and 99th-percentile friction demand."""
     policy.reset(n)
     live = np.ones(n, bool)
     start = np.ones(n, bool)
@@ -140,6 +149,7 @@ def _ride_batch(policy, env, obs, n, trace):
     reasons = [""] * n
     t_end = np.zeros(n)
     paths = [[(0.0, 0.0)] for _ in range(n)] if trace else None
+    steps_demand: list = []  # (n, 2) per step, with nan for rows whose episode had ended
     while live.any():
         act = policy.act(obs, episode_start=start)
         start[:] = False
@@ -153,6 +163,8 @@ def _ride_batch(policy, env, obs, n, trace):
         if trace:
             for i in idx:
                 paths[i].append(tuple(info["position"][i]))
+        if demand:
+            steps_demand.append(np.where(live[:, None], info["friction_demand"], np.nan))
         ended = live & (term | trunc)
         for i in np.flatnonzero(ended):
             reasons[i] = str(info["reason"][i])
@@ -165,4 +177,11 @@ def _ride_batch(policy, env, obs, n, trace):
         np.sqrt(sum_head2 / steps),
         t_end,
         [np.array(p) for p in paths] if trace else None,
+        _demand_stats(steps_demand) if demand else None,
     )
+
+
+def _demand_stats(steps_demand: list) -> tuple:
+    """(largest, 99th percentile) per row and wheel of the per-step demands (nan: ended)."""
+    d = np.stack(steps_demand, axis=1)  # (n, steps, 2)
+    return np.nanmax(d, axis=1), np.nanpercentile(d, 99, axis=1, method="higher")

@@ -186,6 +186,13 @@ def _recoverable_arguments(p: argparse.ArgumentParser):
         default=0.5,
         help="bisection tolerance on the initial roll, deg (default %(default)s)",
     )
+    g.add_argument(
+        "--friction",
+        type=_positive(float),
+        metavar="MU",
+        help="the road's friction coefficient: the ground forces of every integrator stage "
+        "within both friction cones, normal forces positive (default: infinite)",
+    )
     g.add_argument("--json", metavar="OUT", help="JSON report (default OUT/recoverable.json)")
 
 

@@ -457,6 +457,7 @@ def cmd_recoverable(bike, out: Path, args) -> dict:
         "params": bike.params.to_dict(),
         "steer_axis": bike.steer_axis,
         "roll_tolerance_deg": args.roll_tol,
+        "friction": args.friction,
         "max_initial_roll_deg": [],
         "bracket_deg": [],
         "mirror_agrees": [],
@@ -464,7 +465,12 @@ def cmd_recoverable(bike, out: Path, args) -> dict:
     }
     for v in args.speeds:
         res = max_recoverable_roll(
-            bike.params, bike.steer_axis, v, args.horizon, math.radians(args.roll_tol)
+            bike.params,
+            bike.steer_axis,
+            v,
+            args.horizon,
+            math.radians(args.roll_tol),
+            friction=args.friction,
         )
         report["speeds"].append(v)
         report["max_initial_roll_deg"].append(math.degrees(res["alpha_star"]))

@@ -13,8 +13,10 @@ is the same step as one CasADi expression, equal to ``cpa_gym.integrate.step_sta
 1e-8, tests/test_recoverable.py). Every integrator
 stage state and every accepted state keeps |roll| <= ``max_roll`` and both constraint-margin
 terms >= ``min_margin`` (the environment checks |roll| < pi/2 only at the stages, so this is
-on the safe side). At the horizon the state must lie in ``UPRIGHT_BOX`` and the forward
-speed within ``SPEED_TOLERANCE`` of the target.
+on the safe side), and, on a road with a friction coefficient (``friction``), every stage's
+ground forces inside both wheels' friction cones with positive normal forces, as the
+environment's ``friction`` checks them. At the horizon the state must lie in
+``UPRIGHT_BOX`` and the forward speed within ``SPEED_TOLERANCE`` of the target.
 
 Only roll, steer, their rates and the rear-wheel rate enter the dynamics of those five (the
 position, heading and wheel angles are cyclic), so the NLP carries those five.
@@ -60,6 +62,10 @@ _LAM = KERNEL_INDEX["lam"]
 # difference of integrators cannot make a confirmed ride miss the real limits.
 BOX_FRACTION = 0.98
 PATH_BACKOFF = 1e-6
+# With a friction limit the NLP's coefficient is this fraction lower and its normal forces
+# at least this fraction of the weight: the environment also checks the step's end, which
+# the NLP's last stage (c = 1) matches to the method's accuracy, not to round-off.
+GRIP_BACKOFF = 1e-4
 
 
 def steer_limit(sin_lam: float, max_roll: float, min_margin: float) -> float:
@@ -199,13 +205,23 @@ class _NLP:
         rim,
         ipopt_options=None,
         compile=True,
+        friction=None,
     ):
         from .shooting import LiftedShooting
 
         self.n = n = int(round(horizon / limits.dt))
-        self.limits, self.speed = limits, speed
+        self.limits, self.speed, self.friction = limits, speed, friction
         self.shooting = LiftedShooting(
-            p, limits.dt, A, b, n, (0.0, 0.0), rim=rim, ipopt_options=ipopt_options, compile=compile
+            p,
+            limits.dt,
+            A,
+            b,
+            n,
+            (0.0, 0.0),
+            rim=rim,
+            ipopt_options=ipopt_options,
+            compile=compile,
+            friction=None if friction is None else friction * (1.0 - GRIP_BACKOFF),
         )
         self.solver = self.shooting.solver
         self._bounds()
@@ -222,7 +238,9 @@ class _NLP:
             self.lbx[idx], self.ubx[idx] = -box[c], box[c]
         tol = SPEED_TOLERANCE * BOX_FRACTION
         self.lbg, self.ubg = sh.constraint_bounds(
-            lim.min_margin + PATH_BACKOFF, (self.speed * (1 - tol), self.speed * (1 + tol))
+            lim.min_margin + PATH_BACKOFF,
+            (self.speed * (1 - tol), self.speed * (1 + tol)),
+            min_normal=GRIP_BACKOFF,
         )
 
     def solve(self, x0, X, U):
@@ -308,12 +326,13 @@ def ride_in_env(env_kwargs: dict, roll: float, speed: float, torques) -> dict:
     }
 
 
-def build_nlp(params, steer_axis: str, speed: float, horizon: float) -> tuple:
+def build_nlp(params, steer_axis: str, speed: float, horizon: float, friction=None) -> tuple:
     """(NLP, env keywords, (R, r)) for the default task (``TaskConfig``'s limits and integrator) on
-    ``params``, at ``speed`` (m/s) over ``horizon`` (s)."""
+    ``params``, at ``speed`` (m/s) over ``horizon`` (s), on a road of ``friction`` (None:
+    infinite)."""
     from ..envs.task import TaskConfig
 
-    env_kwargs = {"params": params, "steer_axis": steer_axis}
+    env_kwargs = {"params": params, "steer_axis": steer_axis, "friction": friction}
     cfg = TaskConfig(**env_kwargs)
     return nlp_for_config(cfg, speed, horizon), env_kwargs, (cfg.params.R, cfg.params.r)
 
@@ -326,7 +345,8 @@ def nlp_for_config(cfg, speed: float, horizon: float) -> _NLP:
     if cfg.param_spread:
         raise ValueError("the NLP is of one bicycle: the task's param_spread must be 0")
     rim = (cfg.params.R, cfg.params.r)
-    return _NLP(cfg.p, Limits.of(cfg), cfg.tableau.A, cfg.tableau.b, speed, horizon, rim)
+    A, b = cfg.tableau.A, cfg.tableau.b
+    return _NLP(cfg.p, Limits.of(cfg), A, b, speed, horizon, rim, friction=cfg.friction)
 
 
 def _verdict(nlp, env_kwargs, rim, speed, roll, warm, log) -> tuple[dict, Recovery]:
@@ -348,14 +368,21 @@ def _verdict(nlp, env_kwargs, rim, speed, roll, warm, log) -> tuple[dict, Recove
 
 
 def max_recoverable_roll(
-    params, steer_axis: str, speed: float, horizon: float, tol: float = math.radians(0.5), log=print
+    params,
+    steer_axis: str,
+    speed: float,
+    horizon: float,
+    tol: float = math.radians(0.5),
+    log=print,
+    friction=None,
 ) -> dict:
     """The largest initial roll alpha* (rad; steer and rates zero) from which
     ``solve_recovery`` finds a recovery that the env ride confirms: bisection on
     [0, max_roll] to ``tol`` for positive roll, then both ends of the final bracket decided
     again with negative roll (the mirror image; a symmetric bicycle must give the same
-    verdicts). Returns alpha*, the bracket, whether the mirror agreed, and every verdict."""
-    nlp, env_kwargs, rim = build_nlp(params, steer_axis, speed, horizon)
+    verdicts). Returns alpha*, the bracket, whether the mirror agreed, and every verdict.
+    ``friction``: the road's friction coefficient (None: infinite), in the NLP and the ride."""
+    nlp, env_kwargs, rim = build_nlp(params, steer_axis, speed, horizon, friction)
     lo, hi, warm, verdicts = 0.0, nlp.limits.max_roll, None, []
     while hi - lo > tol:
         mid = 0.5 * (lo + hi)

@@ -36,6 +36,12 @@ it, so only its nodes are needed) and the yaw rate of every stage is a variable 
 (theta_dot from the no-slip constraints, ``_kernel_casadi.dependent``; these are the
 environment's own heading steps). w gains (Theta (n+1), y (n S)) at its end, g the yaw
 residuals at its end, and the NLP parameter (theta_0, theta_ref) after (x0, x_ref).
+
+With a ``friction`` coefficient mu the ground must supply every stage's forces: g gains, at
+its very end, each stage's friction block (``shooting_stages._grip``: both wheels' friction
+cones mu^2 N^2 - H^2 >= 0 and normal forces N > 0, over the weight), functions of the
+stage's own 10 variables like its residual. The stages are where the environment checks its
+``friction`` too (its last stage, c = 1, is the step's end to the method's accuracy).
 """
 
 from __future__ import annotations
@@ -50,10 +56,12 @@ from .shooting_stages import (
     _TRIL,
     _TRIL_RIDE,
     N_ACC,
+    N_GRIP,
     N_LOCAL,
     N_RIDE,
     N_U,
     _yaw_rate,
+    grip_functions,
     stage_functions,
 )
 
@@ -72,7 +80,9 @@ class LiftedShooting:
     are merged into its options.
     ``heading``: also the heading (module docstring); the parameter is then (x0, x_ref,
     theta_0, theta_ref), 12 numbers, and ``heading_weight`` weighs (Theta_k - theta_ref)^2
-    of nodes 1..n in f."""
+    of nodes 1..n in f.
+    ``friction``: the friction coefficient of the stages' friction blocks (module
+    docstring; None: none)."""
 
     def __init__(
         self,
@@ -88,6 +98,7 @@ class LiftedShooting:
         compile=True,
         heading=False,
         heading_weight=0.0,
+        friction=None,
     ):
         import casadi
 
@@ -109,7 +120,10 @@ class LiftedShooting:
         self.R0, self.M0 = n_lin, n_lin + 3 * nS
         self.iS = self.M0 + 2 * nS  # the terminal speed's row
         self.Y0 = self.iS + 1  # the first yaw residual's row
-        self.n_g = self.Y0 + L.nY
+        self.G0 = self.Y0 + L.nY  # the first friction row
+        self.friction = None if friction is None else float(friction)
+        self.n_g = self.G0 + (N_GRIP * nS if self.friction is not None else 0)
+        self.fg = grip_functions(compile) if self.friction is not None else None
         self.iN = (int(L.X(self.n, 0)), int(L.X(self.n, 4)))
         self.w = casadi.MX.sym("w", L.size)
         # the NLP's parameter: the initial ride state, then the reference of the nodes (then
@@ -173,6 +187,14 @@ class LiftedShooting:
         sl = math.sin(float(self.p[_k.PARAMETERS.index("lam")]))
         return W, Q, casadi.DM(self.p), sl
 
+    def _grip_constants(self):
+        """(mu^2, 1 / weight) of the friction block; the weight is the normal forces' sum
+        standing upright at rest."""
+        import casadi
+
+        F = _k.contact_forces(0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self.p, math)
+        return casadi.DM([self.friction**2, 1.0 / (F[2] + F[5])])
+
     def _constraints(self):
         import casadi
 
@@ -203,6 +225,8 @@ class LiftedShooting:
                 w[L.Y(np.arange(nS)).tolist()]
                 - casadi.vec(self.fn.yaw.map(nS)(self._ride_inputs(), pv))
             )
+        if self.friction is not None:
+            g.append(casadi.vec(self.fg.grip.map(nS)(W, pv, self._grip_constants())))
         return casadi.vertcat(*g)
 
     def _ride_inputs(self):
@@ -274,6 +298,14 @@ class LiftedShooting:
                 casadi.DM.ones(nS),
                 -casadi.vec(self.fn.yaw_jac.map(nS)(self._ride_inputs(), pv)),
             ]
+        if self.friction is not None:  # the friction blocks: dense (4, 10) per stage
+            rows.append(
+                self.G0
+                + N_GRIP * np.repeat(i, N_GRIP * N_LOCAL)
+                + np.tile(np.arange(N_GRIP), N_LOCAL * nS)
+            )
+            cols.append(np.repeat(self.loc.ravel(), N_GRIP))
+            vals.append(casadi.vec(self.fg.grip_jac.map(nS)(W, pv, self._grip_constants())))
         sp, P = _assembly(np.concatenate(rows), np.concatenate(cols), (self.n_g, self.layout.size))
         return casadi.MX(sp, casadi.mtimes(P, casadi.vertcat(*vals)))
 
@@ -316,6 +348,11 @@ class LiftedShooting:
             cols.append(self.loc[:, tri5[:, 1]].ravel())
             MY = casadi.reshape(-lam_g[self.Y0 : self.n_g], 1, nS)
             vals.append(casadi.vec(self.fn.yaw_hess.map(nS)(self._ride_inputs(), MY, pv)))
+        if self.friction is not None:
+            rows.append(self.loc[:, tri[:, 0]].ravel())
+            cols.append(self.loc[:, tri[:, 1]].ravel())
+            NG = casadi.reshape(lam_g[self.G0 : self.n_g], N_GRIP, nS)
+            vals.append(casadi.vec(self.fg.grip_hess.map(nS)(W, NG, pv, self._grip_constants())))
         sp, P = _assembly(np.concatenate(rows), np.concatenate(cols), (L.size, L.size), upper=True)
         return casadi.MX(sp, casadi.mtimes(P, casadi.vertcat(*vals))), lam_f, lam_g
 
@@ -332,13 +369,19 @@ class LiftedShooting:
             lbx[idx], ubx[idx] = -max_torques[c], max_torques[c]
         return lbx, ubx
 
-    def constraint_bounds(self, min_margin, speed=(-np.inf, np.inf)) -> tuple:
+    def constraint_bounds(self, min_margin, speed=(-np.inf, np.inf), min_normal=0.0) -> tuple:
         """(lbg, ubg): the equations hold, both margin terms >= ``min_margin`` at every
-        stage, the terminal forward speed within ``speed`` (low, high)."""
+        stage, the terminal forward speed within ``speed`` (low, high); with a friction
+        coefficient, both cones >= 0 and both normal forces >= ``min_normal`` (a fraction
+        of the weight) at every stage."""
         nS, nY = self.n * self.S, self.layout.nY
-        return (
-            np.r_[np.zeros(self.M0), np.full(2 * nS, min_margin), speed[0], np.zeros(nY)],
-            np.r_[np.zeros(self.M0), np.full(2 * nS, np.inf), speed[1], np.zeros(nY)],
+        lo = [np.zeros(self.M0), np.full(2 * nS, min_margin), speed[0], np.zeros(nY)]
+        hi = [np.zeros(self.M0), np.full(2 * nS, np.inf), speed[1], np.zeros(nY)]
+        if self.friction is not None:
+            lo.append(np.tile([0.0, 0.0, min_normal, min_normal], nS))
+            hi.append(np.full(N_GRIP * nS, np.inf))
+        return np.concatenate([np.atleast_1d(x) for x in lo]), np.concatenate(
+            [np.atleast_1d(x) for x in hi]
         )
 
     def stage_values(self, X, U):

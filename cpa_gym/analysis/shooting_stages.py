@@ -17,7 +17,16 @@ from pathlib import Path
 from ..model import _kernel_casadi as _k
 from ..model.bicycle import margin_terms_of_trig
 
-__all__ = ["StageFunctions", "stage_functions", "N_RIDE", "N_U", "N_ACC", "N_LOCAL"]
+__all__ = [
+    "StageFunctions",
+    "stage_functions",
+    "grip_functions",
+    "N_RIDE",
+    "N_U",
+    "N_ACC",
+    "N_LOCAL",
+    "N_GRIP",
+]
 
 N_RIDE, N_U, N_ACC = 5, 2, 3
 N_LOCAL = N_RIDE + N_U + N_ACC  # variables of one stage residual: Z, U, a
@@ -46,13 +55,34 @@ def _residual(w, p, m):
     )
 
 
+#: Rows of one stage's friction block: the rear and front cones, then both normal forces.
+N_GRIP = 4
+
+
+def _grip(w, p, c, m):
+    """The friction block of one stage for w = (z, u, a) and c = (mu^2, 1 / weight): each
+    wheel's cone (mu^2 N^2 - H^2) / weight^2 (>= 0 where the wheel does not slip), then
+    each normal force N / weight (> 0 where it stays on the ground); H the horizontal
+    force, from the derivation's contact forces at the stage's rates and accelerations."""
+    al, ps, ad, pd, cd = (w[i] for i in range(N_RIDE))
+    a0, a1, a2 = w[7], w[8], w[9]
+    F = _k.contact_forces(m.sin(al), m.cos(al), m.sin(ps), m.cos(ps), ad, pd, cd, a0, a1, a2, p, m)
+    mu2, iw = c[0], c[1]
+    cones = [
+        (mu2 * F[3 * k + 2] ** 2 - F[3 * k] ** 2 - F[3 * k + 1] ** 2) * iw * iw for k in (0, 1)
+    ]
+    return (*cones, F[2] * iw, F[5] * iw)
+
+
 class StageFunctions:
     """``res`` (w (10,), p) -> r (3,), ``jac`` -> dr/dw (3, 10) dense, ``hess`` (w, mu (3,),
     p) -> the 55 lower-triangle entries of d2(mu . r)/dw2 in ``_TRIL`` order; ``margin``
     (alpha, psi, sin lam) -> both margin terms, ``margin_jac`` (2, 2), ``margin_hess``
     (alpha, psi, mu (2,), sin lam) -> (aa, pa, pp); ``yaw`` (z (5,), p) -> theta_dot,
     ``yaw_jac`` (1, 5), ``yaw_hess`` (z, mu, p) -> the 15 lower-triangle entries of
-    d2(mu theta_dot)/dz2. ``compiled`` says whether C code runs them."""
+    d2(mu theta_dot)/dz2. ``grip_functions``' are ``grip`` (w, p, c (2,)) -> the N_GRIP
+    rows of ``_grip``, ``grip_jac`` (4, 10), ``grip_hess`` (w, nu (4,), p, c) -> the 55
+    lower-triangle entries. ``compiled`` says whether C code runs them."""
 
     def __init__(self, funcs: dict, compiled: bool):
         self.__dict__.update(funcs)
@@ -99,11 +129,29 @@ def _symbolic_functions():
     }
 
 
+def _grip_symbolic_functions():
+    import casadi
+
+    w = casadi.SX.sym("w", N_LOCAL)
+    p = casadi.SX.sym("p", len(_k.PARAMETERS))
+    c, nu = casadi.SX.sym("c", 2), casadi.SX.sym("nu", N_GRIP)
+    gr = casadi.vertcat(*_grip(w, p, c, casadi))
+    Hg = casadi.hessian(casadi.dot(nu, gr), w)[0]
+    F = casadi.Function
+    return {
+        "grip": F("cpa_grip", [w, p, c], [gr]),
+        "grip_jac": F("cpa_grip_jac", [w, p, c], [casadi.densify(casadi.jacobian(gr, w))]),
+        "grip_hess": F(
+            "cpa_grip_hess", [w, nu, p, c], [casadi.vertcat(*[Hg[a, b] for a, b in _TRIL])]
+        ),
+    }
+
+
 def _cache_dir() -> Path:
     return Path(os.environ.get("CPA_GYM_CACHE") or Path.home() / ".cache" / "cpa_gym")
 
 
-def _compile(funcs: dict):
+def _compile(funcs: dict, stem: str = "cpa_stage"):
     """The shared library of ``funcs`` (generated C), compiled once per distinct code;
     None when no C compiler works here."""
     import casadi
@@ -111,16 +159,16 @@ def _compile(funcs: dict):
     cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
     if cc is None:
         return None
-    cg = casadi.CodeGenerator("cpa_stage.c", {"with_header": False})
+    cg = casadi.CodeGenerator(f"{stem}.c", {"with_header": False})
     for f in funcs.values():
         cg.add(f)
     src = cg.dump()
     key = hashlib.sha256(src.encode()).hexdigest()[:16]
-    so = _cache_dir() / f"cpa_stage_{key}.so"
+    so = _cache_dir() / f"{stem}_{key}.so"
     if not so.exists():
         so.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory() as d:
-            c, tmp = Path(d) / "cpa_stage.c", Path(d) / "cpa_stage.so"
+            c, tmp = Path(d) / f"{stem}.c", Path(d) / f"{stem}.so"
             c.write_text(src)
             done = subprocess.run(
                 [cc, "-O2", "-fPIC", "-shared", str(c), "-o", str(tmp)],
@@ -139,9 +187,20 @@ _FUNCTIONS: dict = {}
 
 def stage_functions(compile: bool = True) -> StageFunctions:
     """The stage functions, compiled C where ``compile`` and a compiler allow."""
-    key = bool(compile)
+    key = ("stage", bool(compile))
     if key not in _FUNCTIONS:
         funcs = _symbolic_functions()
         ext = _compile(funcs) if compile else None
+        _FUNCTIONS[key] = StageFunctions(ext or funcs, ext is not None)
+    return _FUNCTIONS[key]
+
+
+def grip_functions(compile: bool = True) -> StageFunctions:
+    """The friction block's functions (``grip``, ``grip_jac``, ``grip_hess``), in a library
+    of their own: only an NLP with a friction limit compiles them."""
+    key = ("grip", bool(compile))
+    if key not in _FUNCTIONS:
+        funcs = _grip_symbolic_functions()
+        ext = _compile(funcs, "cpa_grip") if compile else None
         _FUNCTIONS[key] = StageFunctions(ext or funcs, ext is not None)
     return _FUNCTIONS[key]

@@ -1,0 +1,85 @@
+"""``python -m cpa_gym_agents friction``: each controller's friction demand and its rates on
+real roads. The demand it reports is the envs' ``info["friction_demand"]`` (whose forces
+tests/test_contact_forces.py checks against Newton-Euler), and a road with friction ends
+exactly the episodes whose demand on the grippy road exceeded it (same starts, same
+torques until then)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from cpa_gym_agents.evaluation import friction  # noqa: E402
+from cpa_gym_agents.policies.registry import make_policy  # noqa: E402
+from cpa_gym_agents.rollouts.episodes import evaluate  # noqa: E402
+from cpa_gym_agents.tasks import make_env  # noqa: E402
+
+ENV = "CPABicycleFullRange-v1"
+
+
+def test_episode_demand_is_the_largest_of_the_steps_info():
+    env = make_env(ENV)
+    lqr = make_policy("lqr", env)
+    kw = {"init_roll": math.radians(20.0)}
+    res = evaluate(lqr, 3, 123, kw, [0.56], env_id=ENV)
+    one = make_env(ENV, kw)
+    for r in res:
+        obs, _ = one.reset(seed=r["seed"], options={"target_speed": 0.56})
+        lqr.reset(1)
+        demand, start = [], True
+        while True:
+            a = lqr.act(obs[None, :], episode_start=np.array([start]))[0]
+            start = False
+            obs, _, term, trunc, info = one.step(a)
+            demand.append(info["friction_demand"])
+            if term or trunc:
+                break
+        d = np.array(demand)
+        assert r["max_friction_demand"] == d.max(axis=0).tolist()
+        p99 = np.percentile(d, 99, axis=0, method="higher")
+        np.testing.assert_array_equal(r["p99_friction_demand"], p99)
+
+
+def test_a_road_ends_the_episodes_that_needed_more_grip():
+    """An episode whose demand on the grippy road stayed well below mu rides the same on that
+    road; one that survived it with a demand well above mu ends with "slip" or "lift_off"
+    ("well": the road checks every integrator stage, info reports the steps' ends)."""
+    env = make_env(ENV)
+    lqr = make_policy("lqr", env)
+    kw = {"init_roll": math.radians(20.0)}
+    free = evaluate(lqr, 8, 321, kw, [0.56], env_id=ENV)
+    peak = np.array([max(r["max_friction_demand"]) for r in free])
+    mu = float(np.median(peak))  # half of them need more than this road has
+    road = evaluate(lqr, 8, 321, {**kw, "friction": mu}, [0.56], env_id=ENV)
+    for f, r, p in zip(free, road, peak, strict=True):
+        if p <= 0.9 * mu:
+            assert r["reason"] == f["reason"] and r["success"] == f["success"]
+        elif p > 1.1 * mu and f["reason"] == "time_limit":
+            assert r["reason"] in ("slip", "lift_off")
+
+
+def test_the_command_writes_its_report(tmp_path, capsys):
+    out = tmp_path / "friction.json"
+    argv = ["--policies", "lqr", "--episodes", "2", "--speeds", "0.56", "--no-path"]
+    assert friction.main([*argv, "--frictions", "0.5", "--json", str(out)]) == 0
+    rep = json.loads(out.read_text())
+    cells = rep["policies"]["lqr"]["starts"]
+    assert set(cells) == set(friction.START_SETS)
+    for rows in cells.values():
+        (row,) = rows
+        assert row["episodes"] == 2 and set(row["balanced"]) == {"inf", "0.5"}
+        assert row["demand"]["max_max"] >= row["demand"]["max_median"] >= 0
+    assert "lqr" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "argv", [["--frictions", "0"], ["--episodes", "0"], ["--policies", "nope"]]
+)
+def test_bad_arguments_are_refused(argv):
+    with pytest.raises(SystemExit):
+        friction.main(argv)
