@@ -19,6 +19,7 @@ nav:
   - The model and its validation: model.md
   - Integration: integration.md
   - Self-stability and analysis: analysis.md
+  - Roads with friction: friction.md
   - Agents and results: agents.md
   - Following a path: paths.md
   - Agents on the -v0 tasks: agents-v0.md

@@ -51,7 +51,7 @@ def _reference_loop(policy, jobs, env_kwargs):
     ]
     obs = np.stack([o for o, _ in first])
     n, task = len(jobs), task_info(envs[0])
-    rec = [dict(roll=[], speed=[], act=[], heading=[], reason=None) for _ in jobs]
+    rec = [dict(roll=[], speed=[], act=[], heading=[], demand=[], reason=None) for _ in jobs]
     alive = np.ones(n, bool)
     policy.reset(n)
     t = 0
@@ -63,6 +63,7 @@ def _reference_loop(policy, jobs, env_kwargs):
             rec[i]["roll"].append(info["state"][4])
             rec[i]["speed"].append(info["speed"])
             rec[i]["act"].append(act[i])
+            rec[i]["demand"].append(info["friction_demand"])
             # -v0: judged against the heading at reset, wrapped to (-pi, pi]
             d = info["heading"] - first[i][1]["heading"]
             rec[i]["heading"].append(
@@ -83,6 +84,7 @@ def _reference_loop(policy, jobs, env_kwargs):
             r["reason"],
             task,
             r["heading"],
+            r["demand"],
         )
         for (s, _), (_, info), r in zip(jobs, first, rec, strict=False)
     ]

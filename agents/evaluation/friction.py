@@ -1,7 +1,9 @@
 """What the road must supply: each controller's friction demand, and its rates on real roads.
 
     python -m cpa_gym_agents friction [--policies SPEC ...] [--episodes N] [--seed S]
-        [--speeds V ...] [--frictions MU ...] [--json OUT] [--figure PNG]
+        [--speeds V ...] [--frictions MU ...] [--starts SET ...] [--json OUT]
+        [--markdown OUT] [--figure PNG]
+    python -m cpa_gym_agents friction --from-json REPORT [--markdown OUT]
 
 For every policy (a shipped policy's folder or a baseline name: ``lqr``, ``mpc``, ...), on
 the task it was trained on (baselines: ``CPABicycleFullRange-v1``), from each start set of
@@ -32,6 +34,7 @@ from cpa_gym.envs import PATH_ENV_ID
 
 from ..ceilings.states import FULL_RANGE_SPEEDS
 from ..cli import prog
+from ..policies.loading import PRETRAINED_DIR
 from ..policies.registry import BASELINES, make_policy, policy_name, policy_task
 from ..rollouts.episodes import evaluate, policy_env_kwargs
 from ..rollouts.paths import evaluate_paths
@@ -52,10 +55,7 @@ START_SETS = {
     ),
 }
 #: The policies of the default report: the shipped balance policies and the baselines.
-DEFAULT_POLICIES = (
-    "agents/pretrained/full-range",
-    "agents/pretrained/robust",
-    "agents/pretrained/ppo",
+DEFAULT_POLICIES = tuple(str(PRETRAINED_DIR / n) for n in ("full-range", "robust", "ppo")) + (
     "lqr",
 )
 PATH_COURSES = ("straight", "circle", "lane-change", "slalom")
@@ -104,8 +104,9 @@ def _cell(policy, task_id, kw, options, speed, episodes, seed, frictions) -> dic
     return row
 
 
-def friction_report(specs, episodes, seed, speeds, frictions, log=print) -> dict:
-    """The report of ``main`` for the balance policies ``specs``."""
+def friction_report(specs, episodes, seed, speeds, frictions, starts=None, log=print) -> dict:
+    """The report of ``main`` for the balance policies ``specs`` (on the ``START_SETS``
+    named in ``starts``, default all)."""
     out: dict = {"seed": seed, "episodes": episodes, "frictions": list(frictions), "policies": {}}
     taken: set = set()
     for spec in specs:
@@ -164,6 +165,53 @@ def path_report(spec, episodes, seed, frictions, log=print) -> dict:
             + " / ".join(f"{k} {100 * f:.0f} %" for k, f in c["finished"].items())
         )
     return {"policy": spec, "episodes": episodes, "cells": list(cells.values())}
+
+
+def _fmt(x: float) -> str:
+    return "∞" if x == math.inf else f"{x:.2f}"
+
+
+def markdown_tables(report: dict) -> str:
+    """The report as Markdown: one table per policy (start set x speed: the demand and the
+    balanced rate per road), then the path policy's (course x speed)."""
+    roads = ["inf", *(f"{mu:g}" for mu in report["frictions"])]
+    head = " / ".join("∞" if r == "inf" else f"μ = {r}" for r in roads)
+    lines = []
+    for name, pol in report["policies"].items():
+        lines += [
+            f"**{name}** on `{pol['task']}` ({report['episodes']} episodes per cell):",
+            "",
+            f"| starts | speed (m/s) | demand: max, median (worst) | p99, median | "
+            f"balanced {head} |",
+            "|---|---|---|---|---|",
+        ]
+        for start, rows in pol["starts"].items():
+            for r in rows:
+                d = r["demand"]
+                rates = " / ".join(f"{100 * r['balanced'][k]:.0f} %" for k in roads)
+                lines.append(
+                    f"| {start} | {r['speed']:g} | {_fmt(d['max_median'])} "
+                    f"({_fmt(d['max_max'])}) | {_fmt(d['p99_median'])} | {rates} |"
+                )
+        lines.append("")
+    path = report.get("path")
+    if path:
+        lines += [
+            f"**path** on `{PATH_ENV_ID}` ({path['episodes']} episodes per cell):",
+            "",
+            f"| course | speed (m/s) | demand: max, median (worst) | p99, median | "
+            f"finished {head} |",
+            "|---|---|---|---|---|",
+        ]
+        for c in path["cells"]:
+            d = c["demand"]
+            rates = " / ".join(f"{100 * c['finished'][k]:.0f} %" for k in roads)
+            lines.append(
+                f"| {c['course']} | {c['speed']:g} | {_fmt(d['max_median'])} "
+                f"({_fmt(d['max_max'])}) | {_fmt(d['p99_median'])} | {rates} |"
+            )
+        lines.append("")
+    return "\n".join(lines)
 
 
 def _ride(policy, env, options, seed) -> tuple:
@@ -236,14 +284,21 @@ def demand_figure(balance_spec, path_spec, png: Path, seed: int) -> Path:
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog=prog("friction"), description=__doc__.splitlines()[0])
     ap.add_argument("--policies", nargs="+", default=list(DEFAULT_POLICIES), metavar="SPEC")
-    ap.add_argument("--path", default="agents/pretrained/path", metavar="SPEC")
+    ap.add_argument("--path", default=str(PRETRAINED_DIR / "path"), metavar="SPEC")
     ap.add_argument("--no-path", action="store_true", help="leave the path policy out")
     ap.add_argument("--episodes", type=int, default=50, help="per cell (default %(default)s)")
     ap.add_argument("--path-episodes", type=int, default=10)
     ap.add_argument("--seed", type=int, default=7_000_000)
     ap.add_argument("--speeds", type=float, nargs="+", default=list(FULL_RANGE_SPEEDS))
     ap.add_argument("--frictions", type=float, nargs="*", default=list(DEFAULT_FRICTIONS))
+    ap.add_argument(
+        "--starts", nargs="+", choices=list(START_SETS), help="start sets (default: all)"
+    )
     ap.add_argument("--json", metavar="OUT", help="write the report as JSON")
+    ap.add_argument("--markdown", metavar="OUT", help="write its tables as Markdown")
+    ap.add_argument(
+        "--from-json", metavar="REPORT", help="run nothing: the tables of an earlier --json"
+    )
     ap.add_argument("--figure", metavar="PNG", help="the demand over time of two rides")
     return ap
 
@@ -257,12 +312,22 @@ def main(argv=None) -> int:
     for mu in a.frictions:
         if not (math.isfinite(mu) and mu > 0):
             ap.error(f"--frictions must be positive numbers, got {mu}")
+    if a.from_json:
+        report = json.loads(Path(a.from_json).read_text())
+        text = markdown_tables(report)
+        if a.markdown:
+            atomic_write(Path(a.markdown), lambda tmp: tmp.write_text(text))
+        print(text)
+        return 0
     unknown = [s for s in a.policies if s not in BASELINES and not Path(s).exists()]
     if unknown:
         ap.error(f"no such policy: {', '.join(unknown)}")
-    report = friction_report(a.policies, a.episodes, a.seed, a.speeds, a.frictions)
+    report = friction_report(a.policies, a.episodes, a.seed, a.speeds, a.frictions, a.starts)
     if not a.no_path:
         report["path"] = path_report(a.path, a.path_episodes, a.seed, a.frictions)
+    if a.markdown:
+        md = markdown_tables(report)
+        atomic_write(Path(a.markdown), lambda tmp: tmp.write_text(md))
     if a.json:
         text = json.dumps(report, indent=1)
         atomic_write(Path(a.json), lambda tmp: tmp.write_text(text))

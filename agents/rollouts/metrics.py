@@ -72,12 +72,10 @@ def episode_result(
 ) -> dict:
     """The measures of one episode from its per-step roll (rad), speed (m/s), actions
     (steps x 2, as sent) and heading error (rad, wrapped to (-pi, pi]: against the commanded
-    heading, or the heading at reset), all of the steps the episode ran. Without
-    ``heading_error`` (None) the heading criterion is not applied and ``heading_rms_deg`` is
-    nan. With ``friction_demand`` (steps x 2, ``info["friction_demand"]``: rear, front) the
-    result also has each wheel's largest and 99th-percentile demand over the episode (the
-    step at that rank, ``numpy.percentile(method="higher")``),
-    ``max_friction_demand`` and ``p99_friction_demand`` ([rear, front]; nan if no step)."""
+    heading, or the heading at reset; None: no heading criterion, ``heading_rms_deg`` nan).
+    With ``friction_demand`` (steps x 2, ``info["friction_demand"]``) also each wheel's
+    ``max_friction_demand`` and ``p99_friction_demand`` ([rear, front]; the step at that
+    rank; nan if no step)."""
     roll, speed = np.asarray(roll, np.float64), np.asarray(speed, np.float64)
     n = roll.shape[0]
     w = min(n, max(1, int(round(BALANCE_WINDOW / task.dt))))
@@ -85,14 +83,7 @@ def episode_result(
     survived = reason == "time_limit"
     final_rms = math.degrees(math.sqrt(float(np.mean(roll[n - w :] ** 2)))) if n else math.nan
     final_v = float(np.mean(speed[n - w :])) if n else math.nan
-    heading_rms = math.nan
-    if heading_error is not None:
-        he = np.asarray(heading_error, np.float64)
-        if he.shape != (n,):
-            raise ValueError(
-                f"heading_error must have one value per step ({n}), got shape {he.shape}"
-            )
-        heading_rms = math.degrees(math.sqrt(float(np.mean(he[n - w :] ** 2)))) if n else math.nan
+    heading_rms = _heading_rms(heading_error, n, w)
     heading_ok = heading_error is None or heading_rms <= BALANCE_MAX_RMS_HEADING_DEG
     upright = bool(
         survived
@@ -123,12 +114,28 @@ def episode_result(
         weave_speed=task.weave_speed,
     )
     if friction_demand is not None:
-        d = np.asarray(friction_demand, np.float64).reshape(n, 2)
-        out["max_friction_demand"] = d.max(axis=0).tolist() if n else [math.nan] * 2
-        # "higher": a demand of the steps (inf where a wheel left the ground), not a mean of two
-        p99 = np.percentile(d, 99, axis=0, method="higher") if n else [math.nan] * 2
-        out["p99_friction_demand"] = list(map(float, p99))
+        out.update(_demand_measures(friction_demand, n))
     return out
+
+
+def _heading_rms(heading_error, n: int, w: int) -> float:
+    """RMS heading error (deg) over the last ``w`` of ``n`` steps (nan without one)."""
+    if heading_error is None:
+        return math.nan
+    he = np.asarray(heading_error, np.float64)
+    if he.shape != (n,):
+        raise ValueError(f"heading_error must have one value per step ({n}), got shape {he.shape}")
+    return math.degrees(math.sqrt(float(np.mean(he[n - w :] ** 2)))) if n else math.nan
+
+
+def _demand_measures(friction_demand, n: int) -> dict:
+    """Each wheel's largest and 99th-percentile friction demand over the ``n`` steps."""
+    if not n:
+        return {"max_friction_demand": [math.nan] * 2, "p99_friction_demand": [math.nan] * 2}
+    d = np.asarray(friction_demand, np.float64).reshape(n, 2)
+    # "higher": a demand of the steps (inf where a wheel left the ground), not a mean of two
+    p99 = np.percentile(d, 99, axis=0, method="higher")
+    return {"max_friction_demand": d.max(axis=0).tolist(), "p99_friction_demand": p99.tolist()}
 
 
 def summarize(results: list[dict]) -> dict:
