@@ -75,6 +75,9 @@ def test_the_command_writes_its_report(tmp_path, capsys):
         assert row["episodes"] == 2 and set(row["balanced"]) == {"inf", "0.5"}
         assert row["demand"]["max_max"] >= row["demand"]["max_median"] >= 0
     assert "lqr" in capsys.readouterr().out
+    argv += ["--frictions", "--starts", "+-20 deg", "--json", str(out)]
+    assert friction.main(argv) == 0
+    assert list(json.loads(out.read_text())["policies"]["lqr"]["starts"]) == ["+-20 deg"]
 
 
 @pytest.mark.parametrize(

@@ -113,11 +113,15 @@ def friction_report(specs, episodes, seed, speeds, frictions, starts=None, log=p
         task_id = policy_task([spec]) or CEILING_ENV_ID
         policy = make_policy(spec, make_env(task_id))
         name = policy_name(spec, policy, taken)
+        if spec not in BASELINES and name == getattr(policy, "name", None):
+            name = str(spec)  # a run of one's own: by its folder, not its algorithm
         taken.add(name)
         lo, hi = task_info(make_env(task_id)).target_speeds
         grid = [v for v in speeds if lo - 1e-9 <= v <= hi + 1e-9]
         rows: dict = {}
         for start, (kw, options) in START_SETS.items():
+            if starts is not None and start not in starts:
+                continue
             if (
                 "target_heading" in (options[0] or {})
                 and not task_info(make_env(task_id)).heading_task
