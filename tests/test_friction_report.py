@@ -86,3 +86,16 @@ def test_the_command_writes_its_report(tmp_path, capsys):
 def test_bad_arguments_are_refused(argv):
     with pytest.raises(SystemExit):
         friction.main(argv)
+
+
+def test_the_mpc_on_a_road_constrains_every_stage_to_its_friction():
+    pytest.importorskip("casadi")
+    from cpa_gym.analysis.shooting_stages import N_GRIP
+    from cpa_gym_agents.policies.mpc import MPCPolicy
+
+    free = MPCPolicy.from_env(make_env(ENV), horizon_steps=4)
+    road = MPCPolicy.from_env(make_env(ENV, {"friction": 0.6}), horizon_steps=4)
+    assert free.sh.friction is None and road.sh.friction == 0.6
+    stages = road.sh.n * road.sh.S
+    assert road.sh.n_g == free.sh.n_g + N_GRIP * stages
+    assert np.all(road.lbg[free.sh.n_g :] == 0.0) and np.all(road.ubg[free.sh.n_g :] == np.inf)

@@ -45,7 +45,14 @@ def _parameter(nlp, x0, ref, theta0=0.4, theta_ref=-0.3):
 
 @pytest.mark.parametrize(
     "draw, heading, friction",
-    [(0, False, None), (1, False, None), (0, True, None), (1, True, None), (1, False, 0.6)],
+    [
+        (0, False, None),
+        (1, False, None),
+        (0, True, None),
+        (1, True, None),
+        (1, False, 0.6),
+        (0, True, 0.6),
+    ],
 )
 def test_assembled_derivatives_equal_casadi_autodiff(draw, heading, friction):
     nlp, _, rng = _nlp(draw, heading=heading, friction=friction)

@@ -346,7 +346,7 @@ class LiftedShooting:
             tri5 = np.array(_TRIL_RIDE)
             rows.append(self.loc[:, tri5[:, 0]].ravel())
             cols.append(self.loc[:, tri5[:, 1]].ravel())
-            MY = casadi.reshape(-lam_g[self.Y0 : self.n_g], 1, nS)
+            MY = casadi.reshape(-lam_g[self.Y0 : self.G0], 1, nS)
             vals.append(casadi.vec(self.fn.yaw_hess.map(nS)(self._ride_inputs(), MY, pv)))
         if self.friction is not None:
             rows.append(self.loc[:, tri[:, 0]].ravel())
