@@ -222,7 +222,12 @@ sys.addaudithook(_audit)
 def test_no_shipped_policy_is_a_pickle_and_loading_one_unpickles_nothing(monkeypatch):
     import cloudpickle
 
-    shipped = {**{f"v0/{k}": v for k, v in shipped_policies("v0").items()}, **shipped_policies()}
+    shipped = {
+        **{f"v0/{k}": v for k, v in shipped_policies("v0").items()},
+        **{f"road/{k}": v for k, v in shipped_policies("road").items()},
+        **shipped_policies(),
+    }
+    assert "road/full-range" in shipped
     for d in shipped.values():
         assert sorted(p.name for p in d.iterdir()) == sorted((*rundir.SAFE_FILES, rundir.META))
         for f in (rundir.POLICY_WEIGHTS, rundir.NORMALIZE):

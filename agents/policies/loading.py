@@ -74,13 +74,20 @@ class PickleRefusedError(ValueError):
     """A policy file that is a pickle, not loaded because ``trust_pickle`` is false."""
 
 
+#: The subfolders of ``PRETRAINED_DIR`` that ``shipped_policies`` lists on request.
+SHIPPED_GROUPS = ("v0", "road")
+
+
 def shipped_policies(version: str | None = None) -> dict[str, Path]:
     """The policies shipped in ``PRETRAINED_DIR``, by folder name: those of the current
-    tasks (-v1), or with ``version="v0"`` those of the -v0 tasks (``PRETRAINED_DIR/v0``,
-    kept unchanged so that their numbers stay reproducible)."""
+    tasks (-v1), with ``version="v0"`` those of the -v0 tasks (``PRETRAINED_DIR/v0``, kept
+    unchanged so that their numbers stay reproducible), with ``version="road"`` the variants
+    trained on a road with friction (``PRETRAINED_DIR/road``)."""
+    if version is not None and version not in SHIPPED_GROUPS:
+        raise ValueError(
+            f"no shipped policies of version {version!r} (known: {', '.join(SHIPPED_GROUPS)})"
+        )
     root = PRETRAINED_DIR if version is None else PRETRAINED_DIR / version
-    if version is not None and (not isinstance(version, str) or not root.is_dir()):
-        raise ValueError(f"no shipped policies of version {version!r} (known: v0)")
     return {
         d.name: d
         for d in sorted(root.iterdir())
