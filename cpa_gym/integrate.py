@@ -306,22 +306,8 @@ def _erk(S, T, P, A, b, dt, substeps, max_roll, min_margin, mu, out, status):
     n = S.shape[0]
     h = dt / substeps
     for i0 in range(0, n, BLOCK):
-        _erk_block(
-            S,
-            T,
-            P,
-            A,
-            b,
-            h,
-            substeps,
-            max_roll,
-            min_margin,
-            mu,
-            out,
-            status,
-            i0,
-            min(i0 + BLOCK, n),
-        )
+        i1 = min(i0 + BLOCK, n)
+        _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, mu, out, status, i0, i1)
 
 
 @njit(cache=True, parallel=True)
@@ -331,22 +317,8 @@ def _erk_threaded(S, T, P, A, b, dt, substeps, max_roll, min_margin, mu, out, st
     nblocks = (n + BLOCK - 1) // BLOCK
     for k in prange(nblocks):
         i0 = k * BLOCK
-        _erk_block(
-            S,
-            T,
-            P,
-            A,
-            b,
-            h,
-            substeps,
-            max_roll,
-            min_margin,
-            mu,
-            out,
-            status,
-            i0,
-            min(i0 + BLOCK, n),
-        )
+        i1 = min(i0 + BLOCK, n)
+        _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, mu, out, status, i0, i1)
 
 
 def integrator_parameters(p):

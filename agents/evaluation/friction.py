@@ -175,6 +175,15 @@ def _fmt(x: float) -> str:
     return "∞" if x == math.inf else f"{x:.2f}"
 
 
+def _row(label, speed, d, rates, roads) -> str:
+    """One table row: the demand, then the rate on each road."""
+    r = " / ".join(f"{100 * rates[k]:.0f} %" for k in roads)
+    return (
+        f"| {label} | {speed:g} | {_fmt(d['max_median'])} ({_fmt(d['max_max'])}) | "
+        f"{_fmt(d['p99_median'])} | {r} |"
+    )
+
+
 def markdown_tables(report: dict) -> str:
     """The report as Markdown: one table per policy (start set x speed: the demand and the
     balanced rate per road), then the path policy's (course x speed)."""
@@ -190,13 +199,7 @@ def markdown_tables(report: dict) -> str:
             "|---|---|---|---|---|",
         ]
         for start, rows in pol["starts"].items():
-            for r in rows:
-                d = r["demand"]
-                rates = " / ".join(f"{100 * r['balanced'][k]:.0f} %" for k in roads)
-                lines.append(
-                    f"| {start} | {r['speed']:g} | {_fmt(d['max_median'])} "
-                    f"({_fmt(d['max_max'])}) | {_fmt(d['p99_median'])} | {rates} |"
-                )
+            lines += [_row(start, r["speed"], r["demand"], r["balanced"], roads) for r in rows]
         lines.append("")
     path = report.get("path")
     if path:
@@ -207,13 +210,9 @@ def markdown_tables(report: dict) -> str:
             f"finished {head} |",
             "|---|---|---|---|---|",
         ]
-        for c in path["cells"]:
-            d = c["demand"]
-            rates = " / ".join(f"{100 * c['finished'][k]:.0f} %" for k in roads)
-            lines.append(
-                f"| {c['course']} | {c['speed']:g} | {_fmt(d['max_median'])} "
-                f"({_fmt(d['max_max'])}) | {_fmt(d['p99_median'])} | {rates} |"
-            )
+        lines += [
+            _row(c["course"], c["speed"], c["demand"], c["finished"], roads) for c in path["cells"]
+        ]
         lines.append("")
     return "\n".join(lines)
 
