@@ -99,3 +99,13 @@ def test_the_mpc_on_a_road_constrains_every_stage_to_its_friction():
     stages = road.sh.n * road.sh.S
     assert road.sh.n_g == free.sh.n_g + N_GRIP * stages
     assert np.all(road.lbg[free.sh.n_g :] == 0.0) and np.all(road.ubg[free.sh.n_g :] == np.inf)
+
+
+@pytest.mark.parametrize("stem", ["friction", "friction_road"])
+def test_the_docs_tables_are_those_of_their_report(stem):
+    """docs/friction.md includes tables that ``--from-json`` makes from the JSON beside them."""
+    from pathlib import Path
+
+    data = Path(__file__).resolve().parents[1] / "docs" / "data"
+    report = json.loads((data / f"{stem}.json").read_text())
+    assert (data / f"{stem}_tables.md").read_text() == friction.markdown_tables(report)
