@@ -76,15 +76,26 @@ def test_assembled_derivatives_equal_casadi_autodiff(draw, heading, friction):
         assert float(casadi.norm_inf(H - H_ref)) <= 1e-12 * float(casadi.norm_inf(H_ref))
 
 
-def test_compiled_stage_functions_equal_the_symbolic_ones():
-    compiled, symbolic = shooting.stage_functions(True), shooting.stage_functions(False)
+def _compiled_equals_symbolic(functions, calls, seed):
+    """Each compiled function of ``functions(compile)`` gives the bits of its symbolic
+    original on 20 random points; ``calls(rng)`` names them with their arguments."""
+    compiled, symbolic = functions(True), functions(False)
     if not compiled.compiled:
         pytest.skip("no C compiler here")
-    p = CPABicycle().p
-    rng = np.random.default_rng(5)
+    rng = np.random.default_rng(seed)
     for _ in range(20):
+        for name, args in calls(rng):
+            a = np.array(getattr(compiled, name)(*args))
+            b = np.array(getattr(symbolic, name)(*args))
+            assert np.array_equal(a, b), name
+
+
+def test_compiled_stage_functions_equal_the_symbolic_ones():
+    p = CPABicycle().p
+
+    def calls(rng):
         w, mu = rng.normal(size=10), rng.normal(size=3)
-        for name, args in (
+        return (
             ("res", (w, p)),
             ("jac", (w, p)),
             ("hess", (w, mu, p)),
@@ -94,10 +105,9 @@ def test_compiled_stage_functions_equal_the_symbolic_ones():
             ("yaw", (w[:5], p)),
             ("yaw_jac", (w[:5], p)),
             ("yaw_hess", (w[:5], mu[0], p)),
-        ):
-            a = np.array(getattr(compiled, name)(*args))
-            b = np.array(getattr(symbolic, name)(*args))
-            assert np.array_equal(a, b), name
+        )
+
+    _compiled_equals_symbolic(shooting.stage_functions, calls, 5)
 
 
 def test_the_friction_block_is_the_cone_of_the_model_s_contact_forces():
@@ -130,21 +140,13 @@ def test_the_friction_block_is_the_cone_of_the_model_s_contact_forces():
 @pytest.mark.slow(minutes=3)
 def test_compiled_friction_functions_equal_the_symbolic_ones():
     """Compiling them takes ~3 min once per machine (the library is cached)."""
-    compiled, symbolic = shooting.grip_functions(True), shooting.grip_functions(False)
-    if not compiled.compiled:
-        pytest.skip("no C compiler here")
     p = CPABicycle().p
-    rng = np.random.default_rng(6)
-    for _ in range(20):
+
+    def calls(rng):
         w, nu, c = rng.normal(size=10), rng.normal(size=4), np.array([0.49, 0.1])
-        for name, args in (
-            ("grip", (w, p, c)),
-            ("grip_jac", (w, p, c)),
-            ("grip_hess", (w, nu, p, c)),
-        ):
-            a = np.array(getattr(compiled, name)(*args))
-            b = np.array(getattr(symbolic, name)(*args))
-            assert np.array_equal(a, b), name
+        return (("grip", (w, p, c)), ("grip_jac", (w, p, c)), ("grip_hess", (w, nu, p, c)))
+
+    _compiled_equals_symbolic(shooting.grip_functions, calls, 6)
 
 
 @pytest.mark.parametrize("draw, heading", [(0, False), (2, False), (0, True), (2, True)])
