@@ -121,9 +121,11 @@ def _exceeded_at_start(grip, y0) -> str | None:
     """The reason of a grip limit already exceeded at the start (lift-off first, as the
     integrator checks), else None: solve_ivp finds sign changes only, so a limit the
     torques exceed as soon as they act must be caught before it."""
-    for name, event in reversed(list(zip(_EVENT_REASONS[2:], grip, strict=True))):
-        if not event(0.0, y0) > 0.0:
-            return name
+    slip, lift_off = grip
+    if not lift_off(0.0, y0) > 0.0:
+        return "lift_off"
+    if not slip(0.0, y0) > 0.0:
+        return "slip"
     return None
 
 

@@ -170,3 +170,20 @@ def test_every_task_takes_the_limit_and_the_vector_envs_end_rows_as_the_single_e
     assert "slip" in ended
     path = gym.make("CPABicyclePath-v0", friction=mu)
     assert path.unwrapped.cfg.task.friction_limit == mu
+
+
+def test_the_threaded_step_ends_the_same_rows_with_the_same_bits():
+    kw = dict(friction=0.3, vectorization_mode="vector_entry_point")
+    one = gym.make_vec("CPABicycleFullRange-v1", num_envs=128, num_threads=1, **kw)
+    two = gym.make_vec("CPABicycleFullRange-v1", num_envs=128, num_threads=2, **kw)
+    one.reset(seed=40)
+    two.reset(seed=40)
+    rng, slips = np.random.default_rng(2), 0
+    for _ in range(60):
+        a = rng.uniform(-1, 1, (128, 2)).astype(np.float32)
+        o1, r1, t1, _, i1 = one.step(a)
+        o2, r2, t2, _, i2 = two.step(a)
+        np.testing.assert_array_equal(i1["state"], i2["state"])
+        np.testing.assert_array_equal(t1, t2)
+        slips += int(np.sum(t1 & (i1["reason"] == "slip")))
+    assert slips > 0

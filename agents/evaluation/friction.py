@@ -26,6 +26,7 @@ import argparse
 import json
 import math
 import sys
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -94,10 +95,7 @@ def _cell(policy, task_id, kw, options, speed, episodes, seed, frictions) -> dic
             )
         key = "inf" if mu is None else f"{mu:g}"
         row["balanced"][key] = float(np.mean([r["success"] for r in results]))
-        reasons: dict = {}
-        for r in results:
-            reasons[r["reason"]] = reasons.get(r["reason"], 0) + 1
-        row["reasons"][key] = reasons
+        row["reasons"][key] = dict(Counter(r["reason"] for r in results))
         if mu is None:
             row["episodes"] = len(results)
             row["demand"] = _demand_summary(results)
@@ -111,21 +109,19 @@ def friction_report(specs, episodes, seed, speeds, frictions, starts=None, log=p
     taken: set = set()
     for spec in specs:
         task_id = policy_task([spec]) or CEILING_ENV_ID
-        policy = make_policy(spec, make_env(task_id))
+        env = make_env(task_id)
+        task, policy = task_info(env), make_policy(spec, env)
         name = policy_name(spec, policy, taken)
         if spec not in BASELINES and name == getattr(policy, "name", None):
             name = str(spec)  # a run of one's own: by its folder, not its algorithm
         taken.add(name)
-        lo, hi = task_info(make_env(task_id)).target_speeds
+        lo, hi = task.target_speeds
         grid = [v for v in speeds if lo - 1e-9 <= v <= hi + 1e-9]
         rows: dict = {}
         for start, (kw, options) in START_SETS.items():
             if starts is not None and start not in starts:
                 continue
-            if (
-                "target_heading" in (options[0] or {})
-                and not task_info(make_env(task_id)).heading_task
-            ):
+            if "target_heading" in (options[0] or {}) and not task.heading_task:
                 continue
             rows[start] = []
             for v in grid:

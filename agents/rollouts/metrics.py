@@ -50,6 +50,7 @@ __all__ = [
     "BALANCE_SPEED_TOL",
     "BALANCE_MAX_RMS_HEADING_DEG",
     "episode_result",
+    "demand_measures",
     "summarize",
 ]
 
@@ -114,7 +115,7 @@ def episode_result(
         weave_speed=task.weave_speed,
     )
     if friction_demand is not None:
-        out.update(_demand_measures(friction_demand, n))
+        out.update(demand_measures(friction_demand, n))
     return out
 
 
@@ -128,7 +129,7 @@ def _heading_rms(heading_error, n: int, w: int) -> float:
     return math.degrees(math.sqrt(float(np.mean(he[n - w :] ** 2)))) if n else math.nan
 
 
-def _demand_measures(friction_demand, n: int) -> dict:
+def demand_measures(friction_demand, n: int) -> dict:
     """Each wheel's largest and 99th-percentile friction demand over the ``n`` steps."""
     if not n:
         return {"max_friction_demand": [math.nan] * 2, "p99_friction_demand": [math.nan] * 2}

@@ -19,6 +19,7 @@ from cpa_gym.envs.path import FINISHED
 from ..policies.acting import one_torch_thread
 from ..tasks import make_vec_env
 from .episodes import policy_env_kwargs
+from .metrics import demand_measures
 
 __all__ = ["PathResult", "evaluate_path", "evaluate_paths"]
 
@@ -149,7 +150,7 @@ def _ride_batch(policy, env, obs, n, trace, demand=False):
     reasons = [""] * n
     t_end = np.zeros(n)
     paths = [[(0.0, 0.0)] for _ in range(n)] if trace else None
-    steps_demand: list = []  # (n, 2) per step, with nan for rows whose episode had ended
+    steps_demand: list = []  # (n, 2) per step; row i's first steps[i] are its episode
     while live.any():
         act = policy.act(obs, episode_start=start)
         start[:] = False
@@ -164,7 +165,7 @@ def _ride_batch(policy, env, obs, n, trace, demand=False):
             for i in idx:
                 paths[i].append(tuple(info["position"][i]))
         if demand:
-            steps_demand.append(np.where(live[:, None], info["friction_demand"], np.nan))
+            steps_demand.append(info["friction_demand"].copy())
         ended = live & (term | trunc)
         for i in np.flatnonzero(ended):
             reasons[i] = str(info["reason"][i])
@@ -177,11 +178,16 @@ def _ride_batch(policy, env, obs, n, trace, demand=False):
         np.sqrt(sum_head2 / steps),
         t_end,
         [np.array(p) for p in paths] if trace else None,
-        _demand_stats(steps_demand) if demand else None,
+        _demand_stats(steps_demand, steps) if demand else None,
     )
 
 
-def _demand_stats(steps_demand: list) -> tuple:
-    """(largest, 99th percentile) per row and wheel of the per-step demands (nan: ended)."""
+def _demand_stats(steps_demand: list, steps) -> tuple:
+    """(largest, 99th percentile) per row and wheel (``metrics.demand_measures``) of the
+    per-step demands, each row's first ``steps[i]`` of them."""
     d = np.stack(steps_demand, axis=1)  # (n, steps, 2)
-    return np.nanmax(d, axis=1), np.nanpercentile(d, 99, axis=1, method="higher")
+    per_row = [demand_measures(d[i, : int(k)], int(k)) for i, k in enumerate(steps)]
+    return (
+        np.array([m["max_friction_demand"] for m in per_row]),
+        np.array([m["p99_friction_demand"] for m in per_row]),
+    )

@@ -124,6 +124,7 @@ class LiftedShooting:
         self.friction = None if friction is None else float(friction)
         self.n_g = self.G0 + (N_GRIP * nS if self.friction is not None else 0)
         self.fg = grip_functions(compile) if self.friction is not None else None
+        self.grip_c = self._grip_constants() if self.friction is not None else None
         self.iN = (int(L.X(self.n, 0)), int(L.X(self.n, 4)))
         self.w = casadi.MX.sym("w", L.size)
         # the NLP's parameter: the initial ride state, then the reference of the nodes (then
@@ -226,7 +227,7 @@ class LiftedShooting:
                 - casadi.vec(self.fn.yaw.map(nS)(self._ride_inputs(), pv))
             )
         if self.friction is not None:
-            g.append(casadi.vec(self.fg.grip.map(nS)(W, pv, self._grip_constants())))
+            g.append(casadi.vec(self.fg.grip.map(nS)(W, pv, self.grip_c)))
         return casadi.vertcat(*g)
 
     def _ride_inputs(self):
@@ -305,7 +306,7 @@ class LiftedShooting:
                 + np.tile(np.arange(N_GRIP), N_LOCAL * nS)
             )
             cols.append(np.repeat(self.loc.ravel(), N_GRIP))
-            vals.append(casadi.vec(self.fg.grip_jac.map(nS)(W, pv, self._grip_constants())))
+            vals.append(casadi.vec(self.fg.grip_jac.map(nS)(W, pv, self.grip_c)))
         sp, P = _assembly(np.concatenate(rows), np.concatenate(cols), (self.n_g, self.layout.size))
         return casadi.MX(sp, casadi.mtimes(P, casadi.vertcat(*vals)))
 
@@ -352,7 +353,7 @@ class LiftedShooting:
             rows.append(self.loc[:, tri[:, 0]].ravel())
             cols.append(self.loc[:, tri[:, 1]].ravel())
             NG = casadi.reshape(lam_g[self.G0 : self.n_g], N_GRIP, nS)
-            vals.append(casadi.vec(self.fg.grip_hess.map(nS)(W, NG, pv, self._grip_constants())))
+            vals.append(casadi.vec(self.fg.grip_hess.map(nS)(W, NG, pv, self.grip_c)))
         sp, P = _assembly(np.concatenate(rows), np.concatenate(cols), (L.size, L.size), upper=True)
         return casadi.MX(sp, casadi.mtimes(P, casadi.vertcat(*vals))), lam_f, lam_g
 

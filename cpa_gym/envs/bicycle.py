@@ -256,8 +256,8 @@ class CPABicycleEnv(gym.Env):
     |horizontal force| / normal force, (2,): the friction coefficient the road must have for
     the wheel not to slip; inf where the normal force is not positive, a wheel the ground
     would have to hold down), and on the final step `reason` in {"capsize", "singular",
-    "slip", "lift_off", "time_limit"}. The same keys (as arrays over sub-environments) in the vector
-    environments; SB3's VecEnv gives the contact keys in every step's info.
+    "slip", "lift_off", "time_limit"}. The same keys (as arrays over sub-environments) in
+    the vector environments; SB3's VecEnv gives the contact keys in every step's info.
 
     ## Vectorized environment
 

@@ -326,14 +326,10 @@ def step_batch_threaded(
         float(k["min_margin"]),
         out,
         status,
-        _friction_keyword(float(k["friction_limit"])),
+        float(k["friction_limit"]),  # inf: no limit, as erk_batch_threaded takes it
     )
     _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, steps, obs, feat)
     return True
-
-
-def _friction_keyword(mu: float) -> float | None:
-    return None if mu == math.inf else mu
 
 
 @njit(cache=True)
