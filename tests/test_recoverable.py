@@ -83,3 +83,100 @@ def test_the_steer_bound_cuts_no_admissible_state(lam):
     admissible = m >= min_margin
     assert admissible.sum() > 1000
     assert np.abs(s[admissible]).max() <= bound
+
+
+def test_every_guess_starts_at_the_state_and_ends_as_named():
+    x0 = np.array([0.3, 0.1, -0.2, 0.4, 5.0])
+    up, tol = np.array([0.0, 0.0, 0.0, 0.0, 5.0]), 0.9 * rc.SPEED_TOLERANCE
+    ends = {"line": up, "hold": x0, "upright": up, "fast": up, "late": up}
+    ends |= {"brake": up * [1, 1, 1, 1, 1 - tol], "drive": up * [1, 1, 1, 1, 1 + tol]}
+    assert set(ends) == set(rc.GUESSES)
+    for kind in rc.GUESSES:
+        X, U = rc._guess(kind, x0, 30, 0.5)
+        assert X.shape == (31, 5) and U.shape == (30, 2) and not U[:, 0].any()
+        assert np.array_equal(X[0], x0) and np.allclose(X[-1], ends[kind]), kind
+        rear = {"brake": -0.5, "drive": 0.5}.get(kind, 0.0)
+        assert np.all(U[:, 1] == rear), kind
+    # "fast" is upright from a third of the horizon on, "late" still at x0 until then
+    assert np.allclose(rc._guess("fast", x0, 30)[0][10:], up)
+    assert np.allclose(rc._guess("late", x0, 30)[0][:11], x0)
+
+
+class _Recorder:
+    """An NLP stand-in that solves every problem it is given, returning its guess, and
+    records the initial states and guesses it saw (a failure at roll ``fail_above``)."""
+
+    n = 4
+    limits = rc.Limits(0.02, 1.0, 0.5, 0.7, 0.25)
+
+    def __init__(self, fail_above=np.inf):
+        self.seen, self.fail_above = [], fail_above
+
+    def solve(self, x0, X, U):
+        self.seen.append((np.array(x0), np.array(X), np.array(U)))
+        ok = x0[0] <= self.fail_above
+        return ok, "Solve_Succeeded" if ok else "Infeasible", X + 1.0, U + 1.0
+
+
+def test_continuation_walks_equal_steps_each_from_the_last_solution():
+    x0 = np.array([0.4, 0.0, 0.0, 0.0, 5.0])
+    warm = (np.zeros((5, 5)), np.zeros((4, 2)))
+    warm[0][:, 4] = 5.0
+    nlp = _Recorder(fail_above=0.0)  # nothing above upright solves: every attempt is made
+    r = rc.solve_recovery(nlp, x0, warm, steps=4)
+    assert r.attempts[:2] == ["warm", "continuation 1/4"] and not r.recoverable
+    assert r.attempts[2:] == list(rc.GUESSES) and len(r.statuses) == len(r.attempts)
+    nlp = _Recorder(fail_above=np.inf)
+    nlp.solve = _fail_first(nlp.solve)
+    r = rc.solve_recovery(nlp, x0, warm, steps=4)
+    assert r.recoverable and r.attempts == ["warm"] + [f"continuation {k}/4" for k in range(1, 5)]
+    rolls = [s[0][0] for s in nlp.seen[1:]]
+    assert np.allclose(rolls, [0.1, 0.2, 0.3, 0.4])
+    for k in range(2, 5):  # each step starts from the previous step's solution
+        prev_X = nlp.seen[k - 1][1] + 1.0
+        assert np.array_equal(nlp.seen[k][1][1:], prev_X[1:])
+        assert np.array_equal(nlp.seen[k][1][0], nlp.seen[k][0])
+
+
+def _fail_first(solve):
+    calls = []
+
+    def wrapped(x0, X, U):
+        calls.append(1)
+        ok, status, Xs, Us = solve(x0, X, U)
+        return (
+            (False, "Maximum_Iterations_Exceeded", Xs, Us)
+            if len(calls) == 1
+            else (ok, status, Xs, Us)
+        )
+
+    return wrapped
+
+
+def test_the_search_climbs_the_ladder_then_bisects_its_last_step(monkeypatch):
+    """With a stand-in verdict that recovers every |roll| <= 15.3 deg, the search brackets
+    15.3 deg to the tolerance, from the ladder's steps of LADDER_STEP, and the mirror
+    decides -lo and -hi from upright running."""
+    edge, nlp = math.radians(15.3), _Recorder()
+    nlp.speed, nlp.shooting = 1.0, type("S", (), {"rim": (0.3, 0.02)})()
+    monkeypatch.setattr(rc, "build_nlp", lambda *a, **k: (nlp, {}, (0.3, 0.02)))
+    calls = []
+
+    def verdict(nlp_, env_kwargs, rim, speed, roll, warm, log):
+        calls.append((roll, warm))
+        ok = abs(roll) <= edge
+        r = rc.Recovery(ok, np.full((4, 2), roll), np.full((5, 5), roll), [], 0.0)
+        return {"roll_deg": math.degrees(roll), "recoverable": ok}, r
+
+    monkeypatch.setattr(rc, "_verdict", verdict)
+    res = rc.max_recoverable_roll(None, "consistent", 1.0, 0.08, math.radians(0.5))
+    lo, hi = res["bracket"]
+    assert lo <= edge < hi and hi - lo <= math.radians(0.5) and res["alpha_star"] == lo
+    rolls = [c[0] for c in calls]
+    assert np.allclose(rolls[:8], rc.LADDER_STEP * np.arange(1, 9))  # 2, 4, ..., 16 deg
+    assert rolls[-2:] == [-lo, -hi] and res["mirror_agrees"]
+    found = 0.0  # each positive verdict starts from the last recovery (upright running first)
+    for roll, warm in calls[:-2]:
+        assert warm[0][0, 0] == found
+        found = roll if roll <= edge else found
+    assert not calls[-1][1][0][:, 0].any()  # the mirror starts from upright running

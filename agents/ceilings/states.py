@@ -9,9 +9,10 @@ reset options: the state at reset of episode seed + k). Each is decided in two w
    ``full-range``) ridden from it in the environment is in the box at the horizon with no
    termination before. That ride is a torque history within the limits that recovers the
    state, so it is recoverable; no optimisation is needed;
-2. **the optimiser**: ``solve_recovery`` (IPOPT on the stage-lifted shooting NLP, the
-   guesses of ``recoverable.GUESSES``); a "recoverable" verdict counts only when its
-   torques, ridden in the environment from the same state, end in the box.
+2. **the optimiser**: ``solve_recovery`` (IPOPT on the stage-lifted shooting NLP:
+   continuation from upright running, then the guesses of ``recoverable.GUESSES``); a
+   "recoverable" verdict counts only when its torques, ridden in the environment from the
+   same state, end in the box.
 
 The fraction recoverable is then an upper bound on every controller's rate of reaching the box
 within the horizon from these states. The balanced and upright rates judge the end of a 10 s episode
@@ -40,6 +41,7 @@ from cpa_gym.analysis.recoverable import (
     in_recovery_box,
     nlp_for_config,
     solve_recovery,
+    upright_recovery,
 )
 
 from ..cli import json_object
@@ -151,9 +153,10 @@ def state_ceiling(
         if not len(todo):
             continue
         nlp = _nlp_for(env_id, env_kwargs, v, horizon)
+        upright = upright_recovery(nlp)
         for i in todo:
             x0 = states[i, list(RIDE_STATES)]
-            r = solve_recovery(nlp, x0)
+            r = solve_recovery(nlp, x0, upright)
             seconds[i], statuses[i] = r.seconds, r.statuses
             ridden = r.recoverable and ride_torques(
                 env_id, seeds[i], v, r.torques, env_kwargs, options

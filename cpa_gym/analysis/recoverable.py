@@ -22,7 +22,10 @@ Only roll, steer, their rates and the rear-wheel rate enter the dynamics of thos
 position, heading and wheel angles are cyclic), so the NLP carries those five.
 
 A verdict "recoverable" is confirmed by riding the optimal torques in ``CPABicycleEnv``;
-"not recoverable" is given only after every initial guess of ``GUESSES`` failed.
+"not recoverable" only after every attempt failed: the previous recovery as it is, then by
+continuation (the initial state reached in ``CONTINUATION_STEPS`` equal steps from that
+recovery's, each solution starting the next), then every initial guess of ``GUESSES``. Each
+verdict lists the attempts it made and IPOPT's status of each.
 """
 
 from __future__ import annotations
@@ -44,6 +47,10 @@ __all__ = [
     "nlp_for_config",
     "Recovery",
     "solve_recovery",
+    "upright_recovery",
+    "GUESSES",
+    "CONTINUATION_STEPS",
+    "LADDER_STEP",
     "ride_in_env",
     "in_recovery_box",
     "steer_limit",
@@ -57,10 +64,12 @@ UPRIGHT_BOX = (math.radians(1.0), math.radians(5.0), math.radians(2.0), math.rad
 #: Largest relative error of the forward speed at the horizon.
 SPEED_TOLERANCE = 0.05
 _LAM = KERNEL_INDEX["lam"]
-# The NLP's box is this fraction of UPRIGHT_BOX / SPEED_TOLERANCE and its path limits are
-# backed off by PATH_BACKOFF, so that IPOPT's 1e-8 constraint tolerance and the 1e-8
-# difference of integrators cannot make a confirmed ride miss the real limits.
-BOX_FRACTION = 0.98
+# The NLP's box is this fraction of UPRIGHT_BOX / SPEED_TOLERANCE (the documented box to
+# five digits) and its path limits are backed off by PATH_BACKOFF, so that IPOPT's 1e-9
+# constraint tolerance and the round-off difference of the two integrators cannot make a
+# confirmed ride miss the real limits. (A ride that ends within that margin of the box's edge
+# still has to end inside the box itself to count.)
+BOX_FRACTION = 1.0 - 1e-5
 PATH_BACKOFF = 1e-6
 # With a friction limit the NLP's coefficient is this fraction lower and its normal forces
 # at least this fraction of the weight: the environment also checks the step's end, which
@@ -159,31 +168,58 @@ def step_function(p, dt: float, A, b, full: bool = False):
 @dataclasses.dataclass
 class Recovery:
     """One decision: ``recoverable`` (IPOPT found a feasible torque history), the torques
-    (N, 2) N m and ride states (N + 1, 5) it found (None if not), IPOPT's return status of
-    every guess tried, and the seconds spent."""
+    (N, 2) N m and ride states (N + 1, 5) it found (None if not), the attempts made (names,
+    in order: "warm", "continuation k/n", or a guess of ``GUESSES``), IPOPT's return status
+    of each, and the seconds spent."""
 
     recoverable: bool
     torques: np.ndarray | None
     states: np.ndarray | None
     statuses: list
     seconds: float
+    attempts: list = dataclasses.field(default_factory=list)
 
 
-#: The initial guesses tried before "not recoverable", in this order: "line" (states on the
-#: straight line from the initial to the upright target state, zero torques), "hold" (every
-#: node at the initial state) and "upright" (every node upright at the target speed).
-GUESSES = ("line", "hold", "upright")
+#: The initial guesses tried before "not recoverable", in this order: "line" (nodes on the
+#: straight line from the initial to the upright target state), "hold" (every node at the
+#: initial state), "upright" (every node upright at the target speed), "fast" (the line
+#: within the first third of the horizon, then upright) and "late" (the initial state held
+#: for the first third, then the line), each with zero torques; "brake" and "drive" (the
+#: line to upright at 0.9 of the speed band below or above the target, with the rear
+#: torque at its limit), for recoveries that end near an edge of the band.
+GUESSES = ("line", "hold", "upright", "fast", "late", "brake", "drive")
+#: Equal steps of the continuation from a previous recovery to the state being decided.
+CONTINUATION_STEPS = 4
+#: The first roll step (rad) of ``max_recoverable_roll``'s ladder.
+LADDER_STEP = math.radians(2.0)
 
 
-def _guess(kind, x0, x_goal, n):
-    w = (
-        np.linspace(0.0, 1.0, n + 1)[:, None]
-        if kind == "line"
-        else (np.zeros((n + 1, 1)) if kind == "hold" else np.ones((n + 1, 1)))
-    )
-    X = (1 - w) * x0[None, :] + w * x_goal[None, :]
+def _guess(kind, x0, n, max_wheel_torque=0.0):
+    """(X, U) of guess ``kind`` (``GUESSES``) from ride state x0 over n steps."""
+    t = np.linspace(0.0, 1.0, n + 1)[:, None]
+    w = {
+        "line": t,
+        "hold": np.zeros_like(t),
+        "upright": np.ones_like(t),
+        "fast": np.minimum(3.0 * t, 1.0),
+        "late": np.clip(1.5 * t - 0.5, 0.0, 1.0),
+        "brake": t,
+        "drive": t,
+    }[kind]
+    sign = {"brake": -1.0, "drive": 1.0}.get(kind, 0.0)
+    goal = np.array([0.0, 0.0, 0.0, 0.0, x0[4] * (1.0 + sign * 0.9 * SPEED_TOLERANCE)])
+    X = (1 - w) * x0[None, :] + w * goal[None, :]
     X[0] = x0
-    return X, np.zeros((n, 2))
+    U = np.zeros((n, 2))
+    U[:, 1] = sign * max_wheel_torque
+    return X, U
+
+
+def upright_recovery(nlp) -> tuple:
+    """(X, U): upright straight running at the NLP's speed with zero torques, the exact
+    recovery of the upright initial state (a start for continuation)."""
+    x = initial_state(0.0, nlp.speed, nlp.shooting.rim)
+    return np.repeat(x[None, :], nlp.n + 1, axis=0), np.zeros((nlp.n, 2))
 
 
 class _NLP:
@@ -272,23 +308,54 @@ def initial_state(roll: float, speed: float, rim) -> np.ndarray:
     return np.array([roll, 0.0, 0.0, 0.0, speed / (rim[0] + rim[1])])
 
 
-def solve_recovery(nlp: _NLP, x0, warm=None) -> Recovery:
-    """Decide one initial ride state with ``nlp``: the guesses of ``GUESSES`` (after
-    ``warm`` = (X, U), a previous solution, if given) until one solves."""
+def _continuation(nlp, x0, warm, steps, log_attempt):
+    """Reach x0 from the recovery ``warm`` = (X, U) of another initial state X[0] in
+    ``steps`` equal steps, each solution the next one's guess: (X, U) at x0 or None."""
+    X, U = (np.array(a, dtype=np.float64) for a in warm)
+    start = X[0].copy()
+    for k in range(1, steps + 1):
+        xk = start + (x0 - start) * (k / steps)
+        X[0] = xk
+        ok, status, X, U = nlp.solve(xk, X, U)
+        log_attempt(f"continuation {k}/{steps}", status)
+        if not ok:
+            return None
+    return X, U
+
+
+def solve_recovery(nlp: _NLP, x0, warm=None, steps=CONTINUATION_STEPS) -> Recovery:
+    """Decide one initial ride state with ``nlp``, until an attempt solves: with ``warm`` =
+    (X, U), a recovery of another initial state X[0], first that recovery as the guess
+    ("warm"), then continuation from it in ``steps`` steps (if ``steps`` > 1); then the
+    guesses of ``GUESSES``."""
     import time
 
     t = time.perf_counter()
-    goal = np.array([0.0, 0.0, 0.0, 0.0, x0[4]])
-    guesses = ([warm] if warm is not None else []) + [_guess(k, x0, goal, nlp.n) for k in GUESSES]
-    statuses = []
-    for X, U in guesses:
+    x0 = np.asarray(x0, dtype=np.float64)
+    attempts, statuses = [], []
+
+    def log_attempt(name, status):
+        attempts.append(name)
+        statuses.append(status)
+
+    def done(sol):
+        X, U = sol
+        return Recovery(True, U, X, statuses, time.perf_counter() - t, attempts)
+
+    tries = [("warm", warm)] if warm is not None else []
+    tries += [(k, _guess(k, x0, nlp.n, nlp.limits.max_wheel_torque)) for k in GUESSES]
+    for i, (name, (X, U)) in enumerate(tries):
         X = np.array(X, dtype=np.float64)
         X[0] = x0
         ok, status, Xs, Us = nlp.solve(x0, X, U)
-        statuses.append(status)
+        log_attempt(name, status)
         if ok:
-            return Recovery(True, Us, Xs, statuses, time.perf_counter() - t)
-    return Recovery(False, None, None, statuses, time.perf_counter() - t)
+            return done((Xs, Us))
+        if i == 0 and warm is not None and steps > 1:
+            sol = _continuation(nlp, x0, warm, steps, log_attempt)
+            if sol is not None:
+                return done(sol)
+    return Recovery(False, None, None, statuses, time.perf_counter() - t, attempts)
 
 
 def ride_in_env(env_kwargs: dict, roll: float, speed: float, torques) -> dict:
@@ -353,17 +420,20 @@ def _verdict(nlp, env_kwargs, rim, speed, roll, warm, log) -> tuple[dict, Recove
     r = solve_recovery(nlp, initial_state(roll, speed, rim), warm)
     ride = ride_in_env(env_kwargs, roll, speed, r.torques) if r.recoverable else None
     ok = bool(ride and ride["upright"])
+    tried = [f"{a}: {s}" for a, s in zip(r.attempts, r.statuses, strict=True)]
     log(
         f"  v = {speed:g} m/s, roll {math.degrees(roll):+7.3f} deg: "
         f"{'recoverable (ride confirms)' if ok else 'not recoverable'} "
-        f"[{', '.join(r.statuses)}; {r.seconds:.0f} s]"
+        f"[{'; '.join(tried)}; {r.seconds:.0f} s]"
     )
     return {
         "roll_deg": math.degrees(roll),
         "recoverable": ok,
+        "attempts": r.attempts,
         "ipopt": r.statuses,
         "seconds": r.seconds,
         "ride_ended": ride["ended"] if ride else None,
+        "final_speed_error": (ride["speed"] / speed - 1.0) if ride else None,
     }, r
 
 
@@ -377,26 +447,31 @@ def max_recoverable_roll(
     friction=None,
 ) -> dict:
     """The largest initial roll alpha* (rad; steer and rates zero) from which
-    ``solve_recovery`` finds a recovery that the env ride confirms: bisection on
-    [0, max_roll] to ``tol`` for positive roll, then both ends of the final bracket decided
-    again with negative roll (the mirror image; a symmetric bicycle must give the same
-    verdicts). Returns alpha*, the bracket, whether the mirror agreed, and every verdict.
+    ``solve_recovery`` finds a recovery that the env ride confirms, for positive roll: a
+    ladder up from upright in steps of ``LADDER_STEP`` until a verdict fails (or max_roll),
+    then bisection of the last step to ``tol``, each verdict starting from the last recovery
+    found (continuation; the first from upright running). Then both ends of the final bracket
+    are decided again with negative roll by continuation from upright running (the mirror
+    image by another path; a symmetric bicycle must give the same verdicts). Returns alpha*,
+    the bracket, whether the mirror agreed, and every verdict.
     ``friction``: the road's friction coefficient (None: infinite), in the NLP and the ride."""
     nlp, env_kwargs, rim = build_nlp(params, steer_axis, speed, horizon, friction)
-    lo, hi, warm, verdicts = 0.0, nlp.limits.max_roll, None, []
+    upright = upright_recovery(nlp)
+    lo, hi, warm, verdicts = 0.0, nlp.limits.max_roll, upright, []
+    ladder = True
     while hi - lo > tol:
-        mid = 0.5 * (lo + hi)
+        mid = lo + LADDER_STEP if ladder and lo + LADDER_STEP < hi else 0.5 * (lo + hi)
         v, r = _verdict(nlp, env_kwargs, rim, speed, mid, warm, log)
         verdicts.append(v)
         if v["recoverable"]:
             lo, warm = mid, (r.states, r.torques)
         else:
-            hi = mid
+            hi, ladder = mid, False
     mirror = []
     for roll, expect in ((-lo, True), (-hi, False)):
         if roll == 0.0 or abs(roll) >= nlp.limits.max_roll:
             continue  # upright is recoverable and max_roll ends the episode: no solve
-        v, _ = _verdict(nlp, env_kwargs, rim, speed, roll, None, log)
+        v, _ = _verdict(nlp, env_kwargs, rim, speed, roll, upright, log)
         verdicts.append(v)
         mirror.append(v["recoverable"] == expect)
     return {
