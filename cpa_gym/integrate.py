@@ -16,6 +16,7 @@ import numpy as np
 from numba import njit, prange
 from numba.extending import overload
 
+from .actuation import actuator_constants, actuator_torques
 from .friction import _stage_grip, friction_limit
 from .model._kernel_lanes import accel_lanes, dependent_lanes, derivative_lanes_shared
 from .model.bicycle import (
@@ -264,15 +265,26 @@ def _store_block(Y, code, i0, nb, out, status):
 
 
 @njit(cache=True, error_model="numpy")
-def _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, mu, out, status, i0, i1):
+def _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, mu, T0, act, out, status, i0, i1):
     """Rows i0..i1-1 of ``erk_batch``, as one structure-of-arrays block of lanes. P is one
     vector (N_PARAMS,) for every row or (N, N_PARAMS), row i riding the bicycle P[i]; numba
     compiles the block once for each. With a finite friction coefficient ``mu`` the ground
     forces are checked at every stage and at every accepted state (``_stage_grip``); with
-    mu = inf nothing of that runs, so the arithmetic is the frictionless one bit for bit."""
+    mu = inf nothing of that runs, so the arithmetic is the frictionless one bit for bit.
+    ``act`` = (tau_steer, tau_wheel, rate_steer, rate_wheel) of the actuators
+    (``cpa_gym.actuation``): with a lag or a rate limit, T is the command and the torque at
+    each stage time is the actuators' exact response from T0 (the torques at the step's
+    start); with neither (0, 0, inf, inf), T acts as it is and T0 is not read."""
     nb = i1 - i0
     st = A.shape[0]
     grip = mu < math.inf
+    lagged = act[0] > 0.0 or act[1] > 0.0 or act[2] < math.inf or act[3] < math.inf
+    TS = np.empty((nb, 2))  # the stage's torques, with actuators
+    cs = np.empty(st)  # the stage times, as fractions of the substep
+    for s in range(st):
+        cs[s] = 0.0
+        for j in range(s):
+            cs[s] += A[s, j]
     Y = np.empty((N_STATE, nb))  # accepted state, one column per lane
     Z = np.empty((N_STATE, nb))  # stage state
     K = np.empty((st, N_STATE, nb))  # stage derivatives
@@ -282,43 +294,55 @@ def _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, mu, out, status
     code = np.empty(nb, dtype=np.int64)
     PB, DA, DB, slam = _block_parameters(P, i0, nb)
     _load_block(S, T, i0, nb, Y, code)
-    for _ in range(substeps):
+    for j in range(substeps):
         for s in range(st):
             _combine(Y, K, A[s], s, h, Z)  # stage state
-            _stage_inputs(Z, T, i0, slam, min_margin, code, X)
+            if lagged:
+                actuator_torques(T0, T, i0, nb, (j + cs[s]) * h, act[:2], act[2:], TS)
+                _stage_inputs(Z, TS, 0, slam, min_margin, code, X)
+            else:
+                _stage_inputs(Z, T, i0, slam, min_margin, code, X)
             _stage_derivative(X, Z, P, PB, DA, DB, D, K, s, code)
             if grip:
                 _stage_grip(X, D, P, PB, F, mu, code)
         _combine(Y, K, b, st, h, Z)  # new state, accepted lane by lane below
         _accept(Y, Z, slam, max_roll, min_margin, code)
         if grip:
-            # The accepted state with the same torques (what the environment's info
-            # reports): one more derivative, into K[0], which the next substep overwrites
-            # before reading it.
-            _stage_inputs(Y, T, i0, slam, min_margin, code, X)
+            # The accepted state with the torques acting there (what the environment's
+            # info reports): one more derivative, into K[0], which the next substep
+            # overwrites before reading it.
+            if lagged:
+                actuator_torques(T0, T, i0, nb, (j + 1) * h, act[:2], act[2:], TS)
+                _stage_inputs(Y, TS, 0, slam, min_margin, code, X)
+            else:
+                _stage_inputs(Y, T, i0, slam, min_margin, code, X)
             _stage_derivative(X, Y, P, PB, DA, DB, D, K, 0, code)
             _stage_grip(X, D, P, PB, F, mu, code)
     _store_block(Y, code, i0, nb, out, status)
 
 
 @njit(cache=True)
-def _erk(S, T, P, A, b, dt, substeps, max_roll, min_margin, mu, out, status):
+def _erk(S, T, P, A, b, dt, substeps, max_roll, min_margin, mu, T0, act, out, status):
     n = S.shape[0]
     h = dt / substeps
     for i0 in range(0, n, BLOCK):
         i1 = min(i0 + BLOCK, n)
-        _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, mu, out, status, i0, i1)
+        _erk_block(
+            S, T, P, A, b, h, substeps, max_roll, min_margin, mu, T0, act, out, status, i0, i1
+        )
 
 
 @njit(cache=True, parallel=True)
-def _erk_threaded(S, T, P, A, b, dt, substeps, max_roll, min_margin, mu, out, status):
+def _erk_threaded(S, T, P, A, b, dt, substeps, max_roll, min_margin, mu, T0, act, out, status):
     n = S.shape[0]
     h = dt / substeps
     nblocks = (n + BLOCK - 1) // BLOCK
     for k in prange(nblocks):
         i0 = k * BLOCK
         i1 = min(i0 + BLOCK, n)
-        _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, mu, out, status, i0, i1)
+        _erk_block(
+            S, T, P, A, b, h, substeps, max_roll, min_margin, mu, T0, act, out, status, i0, i1
+        )
 
 
 def integrator_parameters(p):
@@ -327,7 +351,37 @@ def integrator_parameters(p):
     return p[0] if p.ndim == 2 and p.shape[0] == 1 else p
 
 
-def erk_batch(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status, friction=None):
+def _actuators(T, start_torques, actuator_tau, torque_rate_limit):
+    """(T0, act) for the compiled block: the actuators' constants and the torques at the
+    step's start (zeros if not given; T itself, unread, without actuators)."""
+    act = actuator_constants(actuator_tau, torque_rate_limit)
+    if start_torques is None:
+        return (
+            T if act[0] == act[1] == 0.0 and np.all(np.isinf(act[2:])) else np.zeros_like(T)
+        ), act
+    T0 = np.ascontiguousarray(start_torques, dtype=np.float64)
+    if T0.shape != T.shape or not np.all(np.isfinite(T0)):
+        raise ValueError(f"start_torques must be finite of shape {T.shape}, got {T0.shape}")
+    return T0, act
+
+
+def erk_batch(
+    S,
+    T,
+    p,
+    A,
+    b,
+    dt,
+    substeps,
+    max_roll,
+    min_margin,
+    out,
+    status,
+    friction=None,
+    start_torques=None,
+    actuator_tau=None,
+    torque_rate_limit=None,
+):
     """One control step of ``dt`` for every row: ``substeps`` explicit Runge-Kutta steps of
     the tableau (A, b) with the torques held constant.
 
@@ -344,20 +398,41 @@ def erk_batch(S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status, fr
     stage of every substep, and at every accepted state with the same torques, a wheel whose
     normal force is not positive stops its row with ``Status.LIFT_OFF``, one whose horizontal
     force exceeds μ times its normal force with ``Status.SLIP`` (at a stage: out holds the
-    start of that substep; at an accepted state: that state)."""
+    start of that substep; at an accepted state: that state).
+
+    ``actuator_tau`` (s) and ``torque_rate_limit`` (N m/s), each None, one number or a
+    (steer, wheel) pair, put actuators between T and the bicycle (``cpa_gym.actuation``):
+    T is then the command, ``start_torques`` (N, 2; default zeros) the torques acting at the
+    step's start, and every stage sees the actuators' exact torque at its time."""
     mu = friction_limit(friction)
-    _erk(S, T, integrator_parameters(p), A, b, dt, substeps, max_roll, min_margin, mu, out, status)
+    T0, act = _actuators(T, start_torques, actuator_tau, torque_rate_limit)
+    P = integrator_parameters(p)
+    _erk(S, T, P, A, b, dt, substeps, max_roll, min_margin, mu, T0, act, out, status)
 
 
 def erk_batch_threaded(
-    S, T, p, A, b, dt, substeps, max_roll, min_margin, out, status, friction=None
+    S,
+    T,
+    p,
+    A,
+    b,
+    dt,
+    substeps,
+    max_roll,
+    min_margin,
+    out,
+    status,
+    friction=None,
+    start_torques=None,
+    actuator_tau=None,
+    torque_rate_limit=None,
 ):
     """``erk_batch`` with its blocks spread over numba's threads (``cpa_gym.threads``);
     bitwise the same result."""
     mu = friction_limit(friction)
-    _erk_threaded(
-        S, T, integrator_parameters(p), A, b, dt, substeps, max_roll, min_margin, mu, out, status
-    )
+    T0, act = _actuators(T, start_torques, actuator_tau, torque_rate_limit)
+    P = integrator_parameters(p)
+    _erk_threaded(S, T, P, A, b, dt, substeps, max_roll, min_margin, mu, T0, act, out, status)
 
 
 def step_states(
@@ -371,10 +446,14 @@ def step_states(
     max_roll: float = 0.5 * math.pi,
     min_margin: float = SINGULAR_EPS,
     friction: float | None = None,
+    start_torques=None,
+    actuator_tau=None,
+    torque_rate_limit=None,
 ):
     """One control step of ``erk_batch`` from Python: states (10,) or (N, 10), torques scalars
-    or (N,), ``friction`` as ``erk_batch`` takes it; returns (new states, ``Status`` codes) of
-    the same leading shape."""
+    or (N,) (the commands, with actuators), ``friction``, ``actuator_tau`` and
+    ``torque_rate_limit`` as ``erk_batch`` takes them, ``start_torques`` (steer, wheel) or
+    (N, 2); returns (new states, ``Status`` codes) of the same leading shape."""
     S = np.ascontiguousarray(states, dtype=np.float64)
     single = S.ndim == 1
     S = np.atleast_2d(S)
@@ -400,6 +479,9 @@ def step_states(
         out,
         status,
         friction,
+        None if start_torques is None else np.broadcast_to(start_torques, (n, 2)),
+        actuator_tau,
+        torque_rate_limit,
     )
     if single:
         return out[0], Status(int(status[0]))

@@ -255,9 +255,12 @@ class CPABicycleEnv(gym.Env):
     with the step's torques; after `reset` with none) and `friction_demand` (each wheel's
     |horizontal force| / normal force, (2,): the friction coefficient the road must have for
     the wheel not to slip; inf where the normal force is not positive, a wheel the ground
-    would have to hold down), and on the final step `reason` in {"capsize", "singular",
-    "slip", "lift_off", "time_limit"}. The same keys (as arrays over sub-environments) in
-    the vector environments; SB3's VecEnv gives the contact keys in every step's info.
+    would have to hold down), `torques` (the steer and rear-wheel torques acting at the
+    state returned, N m: the command of `action_delay` steps ago through the actuators'
+    lag and rate limit; zero after `reset`), and on the final step `reason` in {"capsize",
+    "singular", "slip", "lift_off", "time_limit"}. The same keys (as arrays over
+    sub-environments) in the vector environments; SB3's VecEnv gives the contact keys and
+    `torques` in every step's info.
 
     ## Vectorized environment
 

@@ -12,6 +12,7 @@ import math
 import numpy as np
 from numba import njit
 
+from ..actuation import torque_at
 from ..integrate import _erk, _stage_inputs, erk_batch_threaded, integrator_parameters
 from ..model._kernel_lanes import (
     accel_lanes,
@@ -160,6 +161,44 @@ def _prepare(actions, task, status, torques):
 
 
 @njit(cache=True)
+def _actuator_constants(task):
+    """(tau_steer, tau_wheel, rate_steer, rate_wheel) of the task's actuators."""
+    k = task[0]
+    act = np.empty(4)
+    act[0], act[1] = k.actuator_tau_steer, k.actuator_tau_wheel
+    act[2], act[3] = k.torque_rate_steer, k.torque_rate_wheel
+    return act
+
+
+@njit(cache=True)
+def _delay(torques, pending):
+    """The commands that act this step: each row's command of ``pending.shape[1]`` steps ago
+    (zero until the first arrives), swapped with this step's, which joins the queue."""
+    d = pending.shape[1]
+    if d == 0:
+        return
+    for i in range(torques.shape[0]):
+        for c in range(2):
+            now = pending[i, 0, c]
+            for j in range(d - 1):
+                pending[i, j, c] = pending[i, j + 1, c]
+            pending[i, d - 1, c] = torques[i, c]
+            torques[i, c] = now
+
+
+@njit(cache=True)
+def _actuate(torques, applied, act, dt):
+    """After the step: each row's actuator torques at its end (``applied``, the next step's
+    start), which ``torques`` then holds too (what acts at the returned state)."""
+    if act[0] == 0.0 and act[1] == 0.0 and act[2] == math.inf and act[3] == math.inf:
+        return
+    for i in range(torques.shape[0]):
+        for c in range(2):
+            applied[i, c] = torque_at(applied[i, c], torques[i, c], dt, act[c], act[2 + c])
+            torques[i, c] = applied[i, c]
+
+
+@njit(cache=True)
 def _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, steps, obs, feat):
     """Observe and score every row after the integration, and count its step."""
     k = task[0]
@@ -213,10 +252,14 @@ def _step(
     obs,
     feat,
     torques,
+    applied,
+    pending,
 ):
     if not _prepare(actions, task, status, torques):
         return False
     k = task[0]
+    act = _actuator_constants(task)
+    _delay(torques, pending)
     _erk(
         states,
         torques,
@@ -228,9 +271,12 @@ def _step(
         k.max_roll,
         k.min_margin,
         k.friction_limit,
+        applied,
+        act,
         out,
         status,
     )
+    _actuate(torques, applied, act, k.dt)
     _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, steps, obs, feat)
     return True
 
@@ -253,6 +299,8 @@ def step_batch(
     obs,
     feat,
     torques,
+    applied,
+    pending,
 ):
     """Advance every row by one control step: one compiled call, for one bicycle or for one
     per row (the integrator is compiled separately for each, ``cpa_gym.integrate``).
@@ -264,6 +312,9 @@ def step_batch(
     observation bounds; obs (N, n_obs) float32; feat (N, n_features); torques (N, 2) scratch; status
     (N,) gets a ``Status`` per row; steps (N,) int64, the step counts, each one more (counted here:
     an in-place numpy add costs a single environment's step more than its observation and reward).
+    The task's actuators: pending (N, action_delay, 2) the commanded torques still on their way
+    (oldest first), applied (N, 2) the actuators' torques at the step's start (both updated);
+    torques ends holding the torques that act at the returned state.
     Returns False, with ``Status.BAD_ACTION`` on the offending rows and nothing else touched, if any
     action is not finite."""
     return _step(
@@ -285,6 +336,8 @@ def step_batch(
         obs,
         feat,
         torques,
+        applied,
+        pending,
     )
 
 
@@ -306,6 +359,8 @@ def step_batch_threaded(
     obs,
     feat,
     torques,
+    applied,
+    pending,
 ):
     """``step_batch`` with the integration spread over numba's threads: the same bits.
     The parallel integrator is entered through its own dispatcher, never from compiled
@@ -314,6 +369,8 @@ def step_batch_threaded(
     if not _prepare(actions, task, status, torques):
         return False
     k = task[0]
+    act = _actuator_constants(task)
+    _delay(torques, pending)
     erk_batch_threaded(
         states,
         torques,
@@ -327,7 +384,11 @@ def step_batch_threaded(
         out,
         status,
         float(k["friction_limit"]),  # inf: no limit, as erk_batch_threaded takes it
+        applied,
+        act[:2],
+        act[2:],
     )
+    _actuate(torques, applied, act, float(k["dt"]))
     _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, steps, obs, feat)
     return True
 

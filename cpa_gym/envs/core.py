@@ -111,6 +111,10 @@ class BatchCore:
         )
         self.steps = np.zeros(n, dtype=np.int64)
         self.torques = np.zeros((n, 2))
+        # The actuators: the commands on their way (action_delay steps, oldest first) and the
+        # torques acting at the start of the next step (with a lag or a rate limit).
+        self.pending = np.zeros((n, cfg.action_delay, 2))
+        self.applied = np.zeros((n, 2))
         # The ground's force on each wheel at the state the last step returned (or reset
         # drew, with no torque yet), and each wheel's friction demand: info's contact keys.
         # Evaluated wherever the model is (SINGULAR_EPS, not the task's min_margin): the step
@@ -153,6 +157,9 @@ class BatchCore:
             self._params_view = None
         self.states[i] = state
         self.targets[i] = target
+        self.pending[i] = 0.0
+        self.applied[i] = 0.0
+        self.torques[i] = 0.0
         self.steps[i] = 0
         self.status[i] = Status.OK
         self.feat[i, F_REWARD:] = 0.0
@@ -298,6 +305,8 @@ class BatchCore:
             self.obs,
             self.feat,
             self.torques,
+            self.applied,
+            self.pending,
         ):
             bad = int(np.flatnonzero(self.status == Status.BAD_ACTION)[0])
             raise ValueError(f"actions must be finite, got {a[bad]} for sub-environment {bad}")
@@ -351,6 +360,7 @@ class BatchCore:
                 "params": dict(bike.info),  # floats and tuples: a shallow copy is one
                 "contact_forces": self.forces[row].copy(),
                 "friction_demand": self.demand[row].copy(),
+                "torques": self.torques[row].copy(),
                 **self._heading_info(row),
             }
         s, f = self.states, self.feat
@@ -374,6 +384,7 @@ class BatchCore:
             "params": self._params_info(),
             "contact_forces": self.forces.copy(),
             "friction_demand": self.demand.copy(),
+            "torques": self.torques.copy(),
             **self._heading_info(None),
         }
 

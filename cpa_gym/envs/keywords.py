@@ -214,3 +214,29 @@ class TaskKeywords:
             "float or None",
         ),
     )
+    action_delay: int = dataclasses.field(
+        default=0,
+        metadata=_doc(
+            "whole control steps between a command and its torque acting (zero torque until "
+            "the first command arrives)",
+            None,
+            "int",
+        ),
+    )
+    actuator_tau: Any = dataclasses.field(
+        default=None,
+        metadata=_doc(
+            "time constant of each torque's first-order lag toward its command, solved exactly "
+            "within the step: None (none), s for both or (steer, wheel)",
+            None,
+            "float, (float, float) or None",
+        ),
+    )
+    torque_rate_limit: Any = dataclasses.field(
+        default=None,
+        metadata=_doc(
+            "largest rate of change of each torque: None (none), N m/s for both or (steer, wheel)",
+            None,
+            "float, (float, float) or None",
+        ),
+    )

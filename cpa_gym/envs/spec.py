@@ -119,6 +119,7 @@ INFO_KEYS = (
     "params",
     "contact_forces",
     "friction_demand",
+    "torques",
 )
 #: More keys of ``info`` where the task has a commanded heading.
 HEADING_INFO_KEYS = ("target_heading", "heading_error", "reward_heading")
@@ -164,6 +165,10 @@ TASK_DTYPE = np.dtype(
             "heading_cost_weight",
             "heading_scale",
             "friction_limit",
+            "actuator_tau_steer",
+            "actuator_tau_wheel",
+            "torque_rate_steer",
+            "torque_rate_wheel",
         )
     ]
 )

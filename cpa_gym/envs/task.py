@@ -18,6 +18,7 @@ import numpy as np
 from gymnasium import spaces
 
 from .. import checks
+from ..actuation import actuator_constants
 from ..checks import real
 from ..friction import friction_limit
 from ..integrate import tableau
@@ -91,6 +92,11 @@ class TaskConfig(TaskKeywords):
     obs_high64: np.ndarray = _derived()
     has_noise: bool = _derived()
     friction_limit: float = _derived()
+    actuator_tau_steer: float = _derived()
+    actuator_tau_wheel: float = _derived()
+    torque_rate_steer: float = _derived()
+    torque_rate_wheel: float = _derived()
+    has_actuators: bool = _derived()
     nominal: EpisodeBicycle = _derived()
     constants: np.ndarray = _derived()
 
@@ -156,6 +162,40 @@ class TaskConfig(TaskKeywords):
         self._set("friction_limit", friction_limit(self.friction))
         if self.friction is not None:
             self._set("friction", self.friction_limit)
+        self._check_actuators()
+
+    def _check_actuators(self):
+        d = self.action_delay
+        if not checks.is_integer(d) or isinstance(d, bool):
+            raise TypeError(f"action_delay must be a whole number of steps, got {d!r}")
+        if not 0 <= d <= 100:
+            raise ValueError(f"action_delay must lie in [0, 100] steps, got {d}")
+        self._set("action_delay", int(d))
+        for name in ("actuator_tau", "torque_rate_limit"):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            if isinstance(v, bool) or not (
+                isinstance(v, (int, float, np.floating, np.integer)) or np.shape(v) == (2,)
+            ):
+                raise TypeError(
+                    f"{name} must be None, a number or a (steer, wheel) pair, got {v!r}"
+                )
+            try:
+                a = np.asarray(v, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise TypeError(
+                    f"{name} must be None, a number or a (steer, wheel) pair, got {v!r}"
+                ) from None
+            self._set(name, float(a) if a.ndim == 0 else (float(a[0]), float(a[1])))
+        act = actuator_constants(self.actuator_tau, self.torque_rate_limit)
+        for name, x in zip(
+            ("actuator_tau_steer", "actuator_tau_wheel", "torque_rate_steer", "torque_rate_wheel"),
+            act,
+            strict=True,
+        ):
+            self._set(name, float(x))
+        self._set("has_actuators", bool(act[0] > 0 or act[1] > 0 or np.isfinite(act[2:]).any()))
 
     def _check_integration(self):
         self._set("dt", real("dt", self.dt, 0.0, 0.1, lo_open=True))

@@ -1,0 +1,159 @@
+"""The actuators (task keywords ``action_delay``, ``actuator_tau``, ``torque_rate_limit``;
+``cpa_gym.actuation``): a delay of k steps is the undelayed task fed the actions k steps
+late; the lag's and the rate limit's closed form is the solution of their ODE; a lagged
+step is the model integrated by ``solve_ivp`` with that torque history; ``info["torques"]``
+is the torque that acts; every front end gives the same bits; bad values fail loudly."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+import cpa_gym  # noqa: F401
+from cpa_gym import CPABicycle
+from cpa_gym.actuation import torque_at
+from cpa_gym.envs.task import TaskConfig
+from cpa_gym.integrate import DEFAULT_DT, step_states
+from cpa_gym.model.bicycle import CHI_DOT
+from cpa_gym.reference import simulate
+
+DT = DEFAULT_DT
+
+
+def _episode(kwargs, actions, seed=3):
+    """(states (K, 10), info torques (K, 2), rewards) of the steps of ``actions``."""
+    env = gym.make("CPABicycle-v0", **kwargs).unwrapped
+    env.reset(seed=seed)
+    S, T, R = [], [], []
+    for a in actions:
+        _, r, term, trunc, info = env.step(a)
+        S.append(info["state"])
+        T.append(info["torques"])
+        R.append(r)
+        assert not (term or trunc)
+    return np.array(S), np.array(T), np.array(R)
+
+
+def _actions(n, seed=0):
+    return np.random.default_rng(seed).uniform(-0.6, 0.6, (n, 2))
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_a_delay_of_k_steps_is_the_undelayed_task_fed_the_actions_k_steps_late(k):
+    a = _actions(40)
+    late = np.vstack([np.zeros((k, 2)), a[:-k]])
+    S, T, _ = _episode({"action_delay": k}, a)
+    S0, T0, _ = _episode({}, late)
+    assert np.array_equal(S, S0) and np.array_equal(T, T0)
+    assert not T[:k].any()  # nothing acts before the first command arrives
+
+
+def _clip_ode(T0, c, tau, rate, t):
+    """dT/dt = clip((c - T) / tau, -rate, rate) by solve_ivp (the reference of torque_at)."""
+
+    def f(_, y):
+        return [np.clip((c - y[0]) / tau, -rate, rate)]
+
+    return solve_ivp(f, (0.0, t), [T0], method="DOP853", rtol=1e-12, atol=1e-13).y[0, -1]
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_closed_form_is_the_solution_of_the_actuator_ode(seed):
+    rng = np.random.default_rng(seed)
+    T0, c = rng.uniform(-1, 1, 2)
+    tau, rate = rng.uniform(0.005, 0.05), rng.uniform(2.0, 60.0)
+    for t in (0.003, 0.01, 0.02, 0.05):
+        assert abs(torque_at(T0, c, t, tau, rate) - _clip_ode(T0, c, tau, rate, t)) <= 1e-9
+        assert abs(torque_at(T0, c, t, tau, math.inf) - _clip_ode(T0, c, tau, 1e12, t)) <= 1e-9
+    # tau = 0: a ramp at the rate limit that stops at the command
+    assert torque_at(0.0, 0.5, 0.01, 0.0, 20.0) == pytest.approx(0.2, abs=1e-15)
+    assert torque_at(0.0, 0.5, 0.05, 0.0, 20.0) == 0.5
+
+
+def test_a_lagged_step_is_the_model_integrated_with_the_lagged_torque():
+    """Ten steps with a 30 ms lag (a smooth torque history): Verner 8 against DOP853 at
+    1e-12 with the closed-form torque of each step, to 1e-9."""
+    bike = CPABicycle()
+    s = np.zeros(10)
+    s[[4, 7, CHI_DOT]] = 0.05, 0.1, 1.0 / (bike.params.R + bike.params.r)
+    T0, tau = np.zeros(2), (0.03, 0.05)
+    for c in _actions(10, 1) * [1.0, 0.5]:
+        got, _ = step_states(bike.p, s, c[0], c[1], start_torques=T0, actuator_tau=tau)
+        ref = simulate(
+            bike,
+            s,
+            DT,
+            lambda t, _, k=0, c=c, T0=T0: torque_at(T0[k], c[k], t, tau[k], math.inf),
+            lambda t, _, k=1, c=c, T0=T0: torque_at(T0[k], c[k], t, tau[k], math.inf),
+            rtol=1e-12,
+            atol=1e-12,
+        ).states[-1]
+        assert np.all(np.abs(got - ref) <= 1e-9 * np.maximum(1.0, np.abs(ref)))
+        s, T0 = got, np.array([torque_at(T0[k], c[k], DT, tau[k], math.inf) for k in range(2)])
+
+
+def test_info_torques_follow_the_lag_and_the_rate_limit():
+    a = np.tile([0.5, -0.4], (6, 1))  # 0.5 N m steer, -0.2 N m rear
+    _, T, _ = _episode({"actuator_tau": 0.03}, a)
+    t = DT * np.arange(1, 7)
+    assert np.allclose(T[:, 0], 0.5 * (1 - np.exp(-t / 0.03)), rtol=0, atol=1e-15)
+    _, T, _ = _episode({"torque_rate_limit": (10.0, 4.0)}, a)
+    assert np.allclose(T[:, 0], np.minimum(10.0 * t, 0.5), atol=1e-15)
+    assert np.allclose(T[:, 1], np.maximum(-4.0 * t, -0.2), atol=1e-15)
+    _, T, _ = _episode({}, a)
+    assert np.all(T == [0.5, -0.2])
+
+
+def test_the_vector_envs_and_threads_give_the_single_env_bits_with_actuators():
+    kw = {"action_delay": 2, "actuator_tau": (0.02, 0.04), "torque_rate_limit": 15.0}
+    a = _actions(30, 2)
+    n = 3
+    single = [_episode(kw, a, seed=10 + i)[0] for i in range(n)]
+    for threads in (1, 2):
+        venv = gym.make_vec(
+            "CPABicycle-v0",
+            num_envs=n,
+            vectorization_mode="vector_entry_point",
+            **kw,
+            num_threads=threads,
+        )
+        venv.reset(seed=10)
+        for k in range(30):
+            _, _, _, _, info = venv.step(np.tile(a[k], (n, 1)))
+            for i in range(n):
+                assert np.array_equal(info["state"][i], single[i][k]), (threads, k, i)
+        venv.close()
+
+
+def test_defaults_are_no_actuators():
+    cfg = TaskConfig()
+    assert cfg.action_delay == 0 and not cfg.has_actuators
+    assert TaskConfig(actuator_tau=0.0, torque_rate_limit=math.inf).has_actuators is False
+
+
+@pytest.mark.parametrize(
+    "kw, err",
+    [
+        ({"action_delay": -1}, ValueError),
+        ({"action_delay": 1.5}, TypeError),
+        ({"action_delay": True}, TypeError),
+        ({"action_delay": "2"}, TypeError),
+        ({"action_delay": 101}, ValueError),
+        ({"actuator_tau": -0.01}, ValueError),
+        ({"actuator_tau": math.nan}, ValueError),
+        ({"actuator_tau": math.inf}, ValueError),
+        ({"actuator_tau": (0.01, 0.02, 0.03)}, TypeError),
+        ({"actuator_tau": "fast"}, TypeError),
+        ({"torque_rate_limit": 0.0}, ValueError),
+        ({"torque_rate_limit": -5.0}, ValueError),
+        ({"torque_rate_limit": math.nan}, ValueError),
+        ({"torque_rate_limit": (1.0,)}, TypeError),
+    ],
+)
+def test_bad_actuator_keywords_fail_naming_the_keyword(kw, err):
+    with pytest.raises(err, match=next(iter(kw))):
+        gym.make("CPABicycle-v0", **kw)
