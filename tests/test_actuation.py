@@ -157,3 +157,60 @@ def test_defaults_are_no_actuators():
 def test_bad_actuator_keywords_fail_naming_the_keyword(kw, err):
     with pytest.raises(err, match=next(iter(kw))):
         gym.make("CPABicycle-v0", **kw)
+
+
+def _observations(env_id, kwargs, actions, seed=5):
+    env = gym.make(env_id, **kwargs).unwrapped
+    obs = [env.reset(seed=seed)[0]]
+    for a in actions:
+        obs.append(env.step(a)[0])
+    return np.array(obs)
+
+
+@pytest.mark.parametrize("env_id", ["CPABicycle-v1", "CPABicyclePath-v0"])
+@pytest.mark.parametrize("d", [1, 4])
+def test_an_observation_delay_of_d_steps_shows_the_observation_of_d_steps_ago(env_id, d):
+    a = _actions(30, 3) * 0.3
+    late = _observations(env_id, {"obs_delay": d}, a)
+    now = _observations(env_id, {}, a)
+    assert np.array_equal(late[d:], now[:-d])
+    assert np.all(late[:d] == now[0])  # the observation at reset until the first arrives
+
+
+def test_a_bias_is_one_offset_per_episode_of_the_given_spread():
+    sd = np.array([0.01, 0.02, 0.03, 0.04, 0.0, 0.0, 0.05, 0.06])
+    env = gym.make("CPABicycle-v0", obs_bias=sd).unwrapped
+    clean = gym.make("CPABicycle-v0").unwrapped
+    a = _actions(5, 4) * 0.2
+    offsets = []
+    for ep in range(400):
+        o, o0 = [env.reset(seed=ep)[0]], [clean.reset(seed=ep)[0]]
+        for x in a:
+            o.append(env.step(x)[0])
+            o0.append(clean.step(x)[0])
+        off = np.array(o, dtype=np.float64) - np.array(o0, dtype=np.float64)
+        assert np.allclose(off, off[0], atol=1e-6)  # the same offset all episode (float32)
+        offsets.append(off[0])
+    spread = np.std(offsets, axis=0)
+    on = sd > 0
+    # the sample standard deviation of 400 normal draws: within 4 standard errors
+    assert np.all(np.abs(spread[on] / sd[on] - 1.0) < 4.0 / math.sqrt(2 * 400))
+    assert np.all(spread[~on] == 0.0)
+    # the bias leaves the dynamics alone
+    s1 = env.reset(seed=1)[1]["state"]
+    assert np.array_equal(s1, clean.reset(seed=1)[1]["state"])
+
+
+@pytest.mark.parametrize(
+    "kw, err",
+    [
+        ({"obs_bias": -0.1}, ValueError),
+        ({"obs_bias": [0.1, 0.2]}, ValueError),
+        ({"obs_bias": "x"}, TypeError),
+        ({"obs_delay": -1}, ValueError),
+        ({"obs_delay": 0.5}, TypeError),
+    ],
+)
+def test_bad_sensor_keywords_fail_naming_the_keyword(kw, err):
+    with pytest.raises(err, match=next(iter(kw))):
+        gym.make("CPABicycle-v0", **kw)

@@ -115,6 +115,9 @@ class BatchCore:
         # torques acting at the start of the next step (with a lag or a rate limit).
         self.pending = np.zeros((n, cfg.action_delay, 2))
         self.applied = np.zeros((n, 2))
+        # The observations not yet seen (obs_delay steps, oldest first; None without delay).
+        d = cfg.obs_delay
+        self.obs_queue = np.zeros((n, d, cfg.n_obs), dtype=np.float32) if d else None
         # The ground's force on each wheel at the state the last step returned (or reset
         # drew, with no torque yet), and each wheel's friction demand: info's contact keys.
         # Evaluated wherever the model is (SINGULAR_EPS, not the task's min_margin): the step
@@ -193,7 +196,14 @@ class BatchCore:
             )
         if cfg.observe_params:
             self.obs[i, cfg.n_base_obs :] = cfg.param_observation(bike)
+        self._start_queue(i)
         self._contact_at_reset(i)
+
+    def _start_queue(self, i: int) -> None:
+        """With ``obs_delay``: row i sees its observation at reset until the first step's
+        arrives."""
+        if self.obs_queue is not None:
+            self.obs_queue[i] = self.obs[i]
 
     def reset_all(
         self, seed: int | list | None = None, options: dict[str, Any] | None = None
@@ -312,6 +322,17 @@ class BatchCore:
             raise ValueError(f"actions must be finite, got {a[bad]} for sub-environment {bad}")
         self.states, self.next = self.next, self.states
         contact_batch(self.states, self.torques, self.P, SINGULAR_EPS, self.forces, self.demand)
+        self._observed()
+        q = self.obs_queue
+        if q is not None:  # the policy sees the observation of obs_delay steps ago
+            fresh = self.obs.copy()
+            self.obs[:] = q[:, 0]
+            q[:, :-1] = q[:, 1:]
+            q[:, -1] = fresh
+
+    def _observed(self) -> None:
+        """After the step's state and observation, before ``obs_delay`` holds the observation
+        back: where a task adds to the observation (the path task's tracking)."""
 
     def _contact_at_reset(self, i: int) -> None:
         """Row i's contact forces at its drawn state, before any torque acts."""

@@ -107,6 +107,24 @@ class TaskKeywords:
             "float or 8 floats (9 with a heading_command)",
         ),
     )
+    obs_bias: Any = dataclasses.field(
+        default=0.0,
+        metadata=_doc(
+            "standard deviation(s) of a constant offset of each observed quantity, drawn per "
+            "episode (a sensor's bias)",
+            None,
+            "float or 8 floats (9 with a heading_command)",
+        ),
+    )
+    obs_delay: int = dataclasses.field(
+        default=0,
+        metadata=_doc(
+            "whole control steps by which the observation lags the state (the observation "
+            "at reset until then)",
+            None,
+            "int",
+        ),
+    )
     time_limit: float = dataclasses.field(
         default=10.0, metadata=_doc("simulated seconds before truncation")
     )

@@ -145,6 +145,7 @@ class PathCore(BatchCore):
         self.limits[i] = min(self.max_steps, self.cfg.episode_limit(float(self.targets[i])))
         self.seg[i] = self._first_seg
         self._track(slice(i, i + 1), True)
+        self._start_queue(i)  # with the course's observation too
 
     def _track(self, rows, first):
         cfg = self.cfg
@@ -168,8 +169,7 @@ class PathCore(BatchCore):
         """Advance and track every row; (reward, terminated, truncated)."""
         from .core import as_actions
 
-        self.advance(as_actions(actions, (self.n, 2)))
-        self._track_all()
+        self.advance(as_actions(actions, (self.n, 2)))  # which tracks (``_observed``)
         return self.flags()
 
     def step_one(self, action):
@@ -182,9 +182,9 @@ class PathCore(BatchCore):
     def advance_tracked(self, a):
         """``advance`` and the course tracking: what the single environment calls."""
         self.advance(a)
-        self._track_all()
 
-    def _track_all(self):
+    def _observed(self):
+        """The course tracking of every row after the step (``BatchCore.advance``)."""
         cfg = self.cfg
         reward = self.feat[:, F_REWARD].copy()
         track_batch(

@@ -351,30 +351,42 @@ class TaskConfig(TaskKeywords):
         self._set("obs_high64", high.astype(np.float64))
         self._set("obs_low64", low.astype(np.float64))
 
-    def _set_noise(self):
-        v, n = self.obs_noise, self.n_base_obs
+    def _deviations(self, name):
+        """Keyword ``name`` as one standard deviation per observed quantity (n_base_obs)."""
+        v, n = getattr(self, name), self.n_base_obs
         try:
-            noise = np.asarray(v, dtype=np.float64) if not isinstance(v, bool) else np.array(np.nan)
+            sd = np.asarray(v, dtype=np.float64) if not isinstance(v, bool) else np.array(np.nan)
         except (TypeError, ValueError):
             raise TypeError(
-                f"obs_noise must be a non-negative finite scalar or a sequence of "
+                f"{name} must be a non-negative finite scalar or a sequence of "
                 f"{n} standard deviations, got {v!r}"
             ) from None
-        if noise.ndim == 0:
-            noise = np.full(n, float(noise))
-        if noise.shape != (n,) or not np.all(np.isfinite(noise)) or np.any(noise < 0):
+        if sd.ndim == 0:
+            sd = np.full(n, float(sd))
+        if sd.shape != (n,) or not np.all(np.isfinite(sd)) or np.any(sd < 0):
             raise ValueError(
-                f"obs_noise must be a non-negative finite scalar or a sequence of "
+                f"{name} must be a non-negative finite scalar or a sequence of "
                 f"{n} standard deviations (order {OBS_NAMES[:n]}), got {v!r}"
             )
+        return sd
+
+    def _set_noise(self):
+        noise, bias = self._deviations("obs_noise"), self._deviations("obs_bias")
         self._set("obs_noise", noise)
-        self._set("has_noise", bool(np.any(noise > 0)))
+        self._set("obs_bias", bias)
+        self._set("has_noise", bool(np.any(noise > 0) or np.any(bias > 0)))
         if self.has_noise and self.max_steps > MAX_NOISE_STEPS:
             raise ValueError(
-                f"time_limit: with obs_noise the whole episode's noise is drawn at "
-                f"reset, so time_limit / dt = {self.max_steps} steps must be <= "
+                f"time_limit: with obs_noise or obs_bias the whole episode's noise is drawn "
+                f"at reset, so time_limit / dt = {self.max_steps} steps must be <= "
                 f"{MAX_NOISE_STEPS}"
             )
+        d = self.obs_delay
+        if not checks.is_integer(d) or isinstance(d, bool):
+            raise TypeError(f"obs_delay must be a whole number of steps, got {d!r}")
+        if not 0 <= d <= 100:
+            raise ValueError(f"obs_delay must lie in [0, 100] steps, got {d}")
+        self._set("obs_delay", int(d))
 
     # ------------------------------------------------------------------ reporting
     @property
