@@ -1,0 +1,81 @@
+"""Step rates of CPABicycleFullRange-v1 with the actuator and sensor keywords on against the
+same task without them, measured side by side in one process (single env and the native
+vector env).
+
+    python benchmarks/bench_disturbances.py [--seconds 1] [--rounds 5] [--num-envs 256]
+
+The disturbances: ``action_delay=1``, ``actuator_tau=0.03``, ``torque_rate_limit=30``,
+``obs_noise=0.01``, ``obs_bias=0.01``, ``obs_delay=1``. Rounds alternate between the two
+configurations and each keeps its best round, so a burst of load from elsewhere does not
+land on one side only; the ratio (with / without) is what to compare across machines.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+
+import gymnasium as gym
+import numpy as np
+
+import cpa_gym  # noqa: F401
+
+ENV_ID = "CPABicycleFullRange-v1"
+DISTURBANCES = {
+    "action_delay": 1,
+    "actuator_tau": 0.03,
+    "torque_rate_limit": 30.0,
+    "obs_noise": 0.01,
+    "obs_bias": 0.01,
+    "obs_delay": 1,
+}
+
+
+def _rate(env, actions, seconds, vector):
+    env.reset(seed=0)
+    n, t0, k = 0, time.perf_counter(), 0
+    while time.perf_counter() - t0 < seconds:
+        for _ in range(256):
+            _, _, term, trunc, _ = env.step(actions[k % len(actions)])
+            k += 1
+            if not vector and (term or trunc):
+                env.reset()
+        n += 256
+    return n * (actions.shape[1] if vector else 1) / (time.perf_counter() - t0)
+
+
+def main(argv=None):
+    """Print the rates with and without the disturbances, and their ratio."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=1.0)
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--num-envs", type=int, default=256)
+    a = ap.parse_args(argv)
+    rng = np.random.default_rng(0)
+    print(f"{platform.processor() or platform.machine()}; {ENV_ID}; best of {a.rounds} rounds")
+    for vector in (False, True):
+        if vector:
+            make = lambda **kw: gym.make_vec(  # noqa: E731
+                ENV_ID, num_envs=a.num_envs, vectorization_mode="vector_entry_point", **kw
+            )
+            actions = rng.uniform(-1, 1, (64, a.num_envs, 2))
+        else:
+            make = lambda **kw: gym.make(ENV_ID, **kw)  # noqa: E731
+            actions = rng.uniform(-1, 1, (4096, 2))
+        envs = {"without": make(), "with": make(**DISTURBANCES)}
+        best = dict.fromkeys(envs, 0.0)
+        for env in envs.values():  # compile and warm up
+            _rate(env, actions, 0.2, vector)
+        for _ in range(a.rounds):
+            for name, env in envs.items():
+                best[name] = max(best[name], _rate(env, actions, a.seconds, vector))
+        kind = f"vector env, {a.num_envs} envs" if vector else "single env"
+        print(
+            f"{kind}: {best['without']:,.0f} steps/s without, {best['with']:,.0f} with: "
+            f"ratio {best['with'] / best['without']:.2f}"
+        )
+
+
+if __name__ == "__main__":
+    main()
