@@ -19,6 +19,7 @@ COMMANDS = {
     "path-eval": ("evaluation.paths", "the path task's tables and figure"),
     "video": ("evaluation.video", "record a video of a policy"),
     "friction": ("evaluation.friction", "what the road must supply, and rates on real roads"),
+    "robustness": ("evaluation.robustness", "balanced rates under delay, lag, noise, bias"),
     "export": ("policies.export", "convert an SB3 model into the safe policy format"),
     "symmetrize": ("policies.symmetrize", "a left-right symmetric copy of a safe policy"),
     "ceiling": ("ceilings.roll", "the largest recoverable initial roll against a policy's"),

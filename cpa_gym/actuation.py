@@ -19,7 +19,9 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["torque_at", "actuator_torques", "actuator_constants"]
+from .checks import is_integer
+
+__all__ = ["torque_at", "actuator_torques", "actuator_constants", "actuator_keywords"]
 
 
 @njit(cache=True)
@@ -66,3 +68,27 @@ def actuator_constants(tau, rate) -> np.ndarray:
             raise ValueError(f"{name} must be None or > 0 (N m/s; inf for none), got {value!r}")
         out[2 * j : 2 * j + 2] = v
     return out
+
+
+def actuator_keywords(action_delay, actuator_tau, torque_rate_limit) -> tuple:
+    """The task keywords of the actuators, validated (``TypeError``/``ValueError`` naming
+    the keyword): (delay as an int, tau and the rate limit as None, a float or a pair of
+    floats, ``actuator_constants``)."""
+    d = action_delay
+    if not is_integer(d) or isinstance(d, bool):
+        raise TypeError(f"action_delay must be a whole number of steps, got {d!r}")
+    if not 0 <= d <= 100:
+        raise ValueError(f"action_delay must lie in [0, 100] steps, got {d}")
+    out = [int(d)]
+    for name, v in (("actuator_tau", actuator_tau), ("torque_rate_limit", torque_rate_limit)):
+        msg = f"{name} must be None, a number or a (steer, wheel) pair, got {v!r}"
+        if v is not None:
+            if isinstance(v, (bool, str, bytes)) or np.shape(v) not in ((), (2,)):
+                raise TypeError(msg)
+            try:
+                a = np.asarray(v, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise TypeError(msg) from None
+            v = float(a) if a.ndim == 0 else (float(a[0]), float(a[1]))
+        out.append(v)
+    return (*out, actuator_constants(out[1], out[2]))

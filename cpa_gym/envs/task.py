@@ -18,7 +18,7 @@ import numpy as np
 from gymnasium import spaces
 
 from .. import checks
-from ..actuation import actuator_constants
+from ..actuation import actuator_keywords
 from ..checks import real
 from ..friction import friction_limit
 from ..integrate import tableau
@@ -165,30 +165,12 @@ class TaskConfig(TaskKeywords):
         self._check_actuators()
 
     def _check_actuators(self):
-        d = self.action_delay
-        if not checks.is_integer(d) or isinstance(d, bool):
-            raise TypeError(f"action_delay must be a whole number of steps, got {d!r}")
-        if not 0 <= d <= 100:
-            raise ValueError(f"action_delay must lie in [0, 100] steps, got {d}")
-        self._set("action_delay", int(d))
-        for name in ("actuator_tau", "torque_rate_limit"):
-            v = getattr(self, name)
-            if v is None:
-                continue
-            if isinstance(v, bool) or not (
-                isinstance(v, (int, float, np.floating, np.integer)) or np.shape(v) == (2,)
-            ):
-                raise TypeError(
-                    f"{name} must be None, a number or a (steer, wheel) pair, got {v!r}"
-                )
-            try:
-                a = np.asarray(v, dtype=np.float64)
-            except (TypeError, ValueError):
-                raise TypeError(
-                    f"{name} must be None, a number or a (steer, wheel) pair, got {v!r}"
-                ) from None
-            self._set(name, float(a) if a.ndim == 0 else (float(a[0]), float(a[1])))
-        act = actuator_constants(self.actuator_tau, self.torque_rate_limit)
+        delay, tau, rate, act = actuator_keywords(
+            self.action_delay, self.actuator_tau, self.torque_rate_limit
+        )
+        self._set("action_delay", delay)
+        self._set("actuator_tau", tau)
+        self._set("torque_rate_limit", rate)
         for name, x in zip(
             ("actuator_tau_steer", "actuator_tau_wheel", "torque_rate_steer", "torque_rate_wheel"),
             act,
