@@ -20,6 +20,7 @@ nav:
   - Integration: integration.md
   - Self-stability and analysis: analysis.md
   - Roads with friction: friction.md
+  - Actuators, sensors and robustness: robustness.md
   - Agents and results: agents.md
   - Following a path: paths.md
   - Agents on the -v0 tasks: agents-v0.md

@@ -44,3 +44,13 @@ def test_the_command_line_rejects_a_missing_policy():
 
     with pytest.raises(SystemExit):
         rb.main(["--policies", "no/such/policy", "--episodes", "1"])
+
+
+def test_the_docs_tables_are_those_of_the_docs_json():
+    import json
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "docs" / "data"
+    report = json.loads((root / "robustness.json").read_text())
+    assert (root / "robustness_tables.md").read_text() == rb.markdown_tables(report)
+    assert set(report["rows"]) == set(rb.ROWS)
