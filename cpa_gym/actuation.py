@@ -47,9 +47,17 @@ def torque_at(T0, c, t, tau, rate):
 def actuator_torques(T0, C, i0, nb, t, tau, rate, out):
     """out[lane, k] = ``torque_at`` of rows i0 .. i0 + nb - 1 of T0 and C (N, 2) at time t,
     with (steer, wheel) time constants ``tau`` (2,) and rate limits ``rate`` (2,)."""
-    for lane in range(nb):
-        for k in range(2):
-            out[lane, k] = torque_at(T0[i0 + lane, k], C[i0 + lane, k], t, tau[k], rate[k])
+    for k in range(2):
+        # the lag's decay at t, once for the block: the lanes within the rate limit (every
+        # lane without one) need nothing else, and get torque_at's bits
+        dec = math.exp(-t / tau[k]) if tau[k] > 0.0 else 0.0
+        knee = rate[k] * tau[k]
+        for lane in range(nb):
+            T, c = T0[i0 + lane, k], C[i0 + lane, k]
+            if tau[k] > 0.0 and abs(c - T) <= knee:
+                out[lane, k] = c - (c - T) * dec
+            else:
+                out[lane, k] = torque_at(T, c, t, tau[k], rate[k])
 
 
 def actuator_constants(tau, rate) -> np.ndarray:

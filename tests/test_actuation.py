@@ -214,3 +214,19 @@ def test_a_bias_is_one_offset_per_episode_of_the_given_spread():
 def test_bad_sensor_keywords_fail_naming_the_keyword(kw, err):
     with pytest.raises(err, match=next(iter(kw))):
         gym.make("CPABicycle-v0", **kw)
+
+
+def test_the_block_s_torques_are_torque_at_s_bits():
+    from cpa_gym.actuation import actuator_torques
+
+    rng = np.random.default_rng(7)
+    T0, C = rng.uniform(-1, 1, (50, 2)), rng.uniform(-1, 1, (50, 2))
+    for tau, rate in (((0.03, 0.0), (np.inf, 8.0)), ((0.02, 0.05), (20.0, 3.0))):
+        tau, rate = np.array(tau), np.array(rate)
+        out = np.empty((50, 2))
+        actuator_torques(T0, C, 0, 50, 0.013, tau, rate, out)
+        want = [
+            [torque_at(T0[i, k], C[i, k], 0.013, tau[k], rate[k]) for k in range(2)]
+            for i in range(50)
+        ]
+        assert np.array_equal(out, want)
