@@ -21,7 +21,16 @@ from numba import njit
 
 from .checks import is_integer
 
-__all__ = ["torque_at", "actuator_torques", "actuator_constants", "actuator_keywords"]
+__all__ = [
+    "torque_at",
+    "actuator_torques",
+    "any_lag",
+    "actuator_constants",
+    "actuator_keywords",
+    "actuator_ranges",
+    "draw_actuators",
+    "actuator_settings",
+]
 
 
 @njit(cache=True)
@@ -44,24 +53,39 @@ def torque_at(T0, c, t, tau, rate):
 
 
 @njit(cache=True)
-def actuator_torques(T0, C, i0, nb, t, tau, rate, out):
-    """out[lane, k] = ``torque_at`` of rows i0 .. i0 + nb - 1 of T0 and C (N, 2) at time t,
-    with (steer, wheel) time constants ``tau`` (2,) and rate limits ``rate`` (2,)."""
+def actuator_torques(T0, C, i0, nb, t, act, out):
+    """out[lane, k] = ``torque_at`` of rows i0 .. i0 + nb - 1 of T0 and C (N, 2) at time t;
+    ``act`` the actuators' (tau_steer, tau_wheel, rate_steer, rate_wheel), (1, 4) for every
+    row or (N, 4) one row each."""
+    shared = act.shape[0] == 1
     for k in range(2):
-        # the lag's decay at t, once for the block: the lanes within the rate limit (every
-        # lane without one) need nothing else, and get torque_at's bits
-        dec = math.exp(-t / tau[k]) if tau[k] > 0.0 else 0.0
-        knee = rate[k] * tau[k]
+        # one bicycle's actuators: the lag's decay at t once for the block (the lanes within
+        # the rate limit, every lane without one, need nothing else, and get torque_at's bits)
+        dec = math.exp(-t / act[0, k]) if shared and act[0, k] > 0.0 else 0.0
         for lane in range(nb):
+            r = 0 if shared else i0 + lane
+            tau, rate = act[r, k], act[r, 2 + k]
             T, c = T0[i0 + lane, k], C[i0 + lane, k]
-            if tau[k] > 0.0 and abs(c - T) <= knee:
-                out[lane, k] = c - (c - T) * dec
+            if tau > 0.0 and abs(c - T) <= rate * tau:
+                out[lane, k] = c - (c - T) * (dec if shared else math.exp(-t / tau))
             else:
-                out[lane, k] = torque_at(T, c, t, tau[k], rate[k])
+                out[lane, k] = torque_at(T, c, t, tau, rate)
+
+
+@njit(cache=True)
+def any_lag(act, i0, nb):
+    """Whether any of rows i0 .. i0 + nb - 1 has a lag or a rate limit (``act`` as
+    ``actuator_torques`` takes it)."""
+    for lane in range(nb if act.shape[0] > 1 else 1):
+        r = 0 if act.shape[0] == 1 else i0 + lane
+        if act[r, 0] > 0.0 or act[r, 1] > 0.0 or act[r, 2] < math.inf or act[r, 3] < math.inf:
+            return True
+    return False
 
 
 def actuator_constants(tau, rate) -> np.ndarray:
-    """(tau_steer, tau_wheel, rate_steer, rate_wheel) as the compiled step takes them, from a
+    """(tau_steer, tau_wheel, rate_steer, rate_wheel) (4,), as the compiled step takes them
+    (one row of ``act``), from a
     time constant and a rate limit that are each None (none), a number for both torques or a
     (steer, wheel) pair; ``ValueError`` for a negative time constant or a rate limit that is
     not positive."""
@@ -100,3 +124,81 @@ def actuator_keywords(action_delay, actuator_tau, torque_rate_limit) -> tuple:
             v = float(a) if a.ndim == 0 else (float(a[0]), float(a[1]))
         out.append(v)
     return (*out, actuator_constants(out[1], out[2]))
+
+
+def _range(name, v, lo_ok, integer=False):
+    """A validated (low, high) range of keyword ``name`` (None stays None)."""
+    if v is None:
+        return None
+    msg = f"{name} must be None or a (low, high) pair with {lo_ok[1]} <= low <= high, got {v!r}"
+    if isinstance(v, (str, bytes)) or np.shape(v) != (2,):
+        raise TypeError(msg)
+    if integer:
+        if not all(is_integer(x) and not isinstance(x, bool) for x in v):
+            raise TypeError(msg)
+        lo, hi = int(v[0]), int(v[1])
+    else:
+        try:
+            lo, hi = float(v[0]), float(v[1])
+        except (TypeError, ValueError):
+            raise TypeError(msg) from None
+    if not (lo_ok[0](lo) and lo <= hi and math.isfinite(hi)):
+        raise ValueError(msg)
+    return lo, hi
+
+
+def actuator_ranges(delay_range, tau_range, rate_range, delay, tau, rate) -> tuple:
+    """The per-episode ranges of the actuators, validated: (delay (ints, 0..100), tau (s,
+    >= 0), rate limit (N m/s, > 0)), each None or (low, high); a range and its fixed keyword
+    both given is a ``ValueError``."""
+    out = (
+        _range("action_delay_range", delay_range, (lambda x: 0 <= x, "0"), integer=True),
+        _range("actuator_tau_range", tau_range, (lambda x: x >= 0.0, "0")),
+        _range("torque_rate_limit_range", rate_range, (lambda x: x > 0.0, "0 <")),
+    )
+    if out[0] is not None and out[0][1] > 100:
+        raise ValueError(f"action_delay_range must lie in [0, 100] steps, got {delay_range!r}")
+    for name, r, fixed, none in (
+        ("action_delay", out[0], delay, 0),
+        ("actuator_tau", out[1], tau, None),
+        ("torque_rate_limit", out[2], rate, None),
+    ):
+        if r is not None and fixed != none:
+            raise ValueError(f"{name} and {name}_range are both given: give one")
+    return out
+
+
+def draw_actuators(rng, ranges, fixed) -> tuple:
+    """One episode's (delay, act row (4,)): each ranged level drawn uniformly from ``rng``
+    (the delay an integer of its range, tau and the rate limit per torque), the others
+    ``fixed`` = (delay, act row)."""
+    delay_r, tau_r, rate_r = ranges
+    delay, act = fixed[0], np.array(fixed[1], dtype=np.float64)
+    if delay_r is not None:
+        delay = int(rng.integers(delay_r[0], delay_r[1] + 1))
+    if tau_r is not None:
+        act[:2] = rng.uniform(tau_r[0], tau_r[1], 2)
+    if rate_r is not None:
+        act[2:] = rng.uniform(rate_r[0], rate_r[1], 2)
+    return delay, act
+
+
+def actuator_settings(delay, tau, rate, delay_range, tau_range, rate_range) -> dict:
+    """The actuator keywords of a task, validated, and what follows from them: the
+    ``TaskConfig`` attributes of the same names."""
+    delay, tau, rate, act = actuator_keywords(delay, tau, rate)
+    ranges = actuator_ranges(delay_range, tau_range, rate_range, delay, tau, rate)
+    ranged = any(r is not None for r in ranges)
+    return {
+        "action_delay": delay,
+        "actuator_tau": tau,
+        "torque_rate_limit": rate,
+        "actuator_tau_steer": float(act[0]),
+        "actuator_tau_wheel": float(act[1]),
+        "torque_rate_steer": float(act[2]),
+        "torque_rate_wheel": float(act[3]),
+        "has_actuators": bool(act[0] > 0 or act[1] > 0 or np.isfinite(act[2:]).any()),
+        "actuator_ranges": ranges if ranged else None,
+        "actuator_fixed": (delay, tuple(float(x) for x in act)),
+        "max_action_delay": delay if ranges[0] is None else ranges[0][1],
+    }

@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit, prange
 from numba.extending import overload
 
-from .actuation import actuator_constants, actuator_torques
+from .actuation import actuator_constants, actuator_torques, any_lag
 from .friction import _stage_grip, friction_limit
 from .model._kernel_lanes import accel_lanes, dependent_lanes, derivative_lanes_shared
 from .model.bicycle import (
@@ -271,14 +271,15 @@ def _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, mu, T0, act, ou
     compiles the block once for each. With a finite friction coefficient ``mu`` the ground
     forces are checked at every stage and at every accepted state (``_stage_grip``); with
     mu = inf nothing of that runs, so the arithmetic is the frictionless one bit for bit.
-    ``act`` = (tau_steer, tau_wheel, rate_steer, rate_wheel) of the actuators
-    (``cpa_gym.actuation``): with a lag or a rate limit, T is the command and the torque at
-    each stage time is the actuators' exact response from T0 (the torques at the step's
-    start); with neither (0, 0, inf, inf), T acts as it is and T0 is not read."""
+    ``act``: the actuators' (tau_steer, tau_wheel, rate_steer, rate_wheel), (1, 4) for every
+    row or (N, 4) one row each (``cpa_gym.actuation``): with a lag or a rate limit in the
+    block, T is the command and the torque at each stage time is the actuators' exact
+    response from T0 (the torques at the step's start); with neither (0, 0, inf, inf), T acts
+    as it is and T0 is not read."""
     nb = i1 - i0
     st = A.shape[0]
     grip = mu < math.inf
-    lagged = act[0] > 0.0 or act[1] > 0.0 or act[2] < math.inf or act[3] < math.inf
+    lagged = any_lag(act, i0, nb)
     TS = np.empty((nb, 2))  # the stage's torques, with actuators
     cs = np.empty(st)  # the stage times, as fractions of the substep
     for s in range(st):
@@ -298,7 +299,7 @@ def _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, mu, T0, act, ou
         for s in range(st):
             _combine(Y, K, A[s], s, h, Z)  # stage state
             if lagged:
-                actuator_torques(T0, T, i0, nb, (j + cs[s]) * h, act[:2], act[2:], TS)
+                actuator_torques(T0, T, i0, nb, (j + cs[s]) * h, act, TS)
                 _stage_inputs(Z, TS, 0, slam, min_margin, code, X)
             else:
                 _stage_inputs(Z, T, i0, slam, min_margin, code, X)
@@ -312,7 +313,7 @@ def _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, mu, T0, act, ou
             # info reports): one more derivative, into K[0], which the next substep
             # overwrites before reading it.
             if lagged:
-                actuator_torques(T0, T, i0, nb, (j + 1) * h, act[:2], act[2:], TS)
+                actuator_torques(T0, T, i0, nb, (j + 1) * h, act, TS)
                 _stage_inputs(Y, TS, 0, slam, min_margin, code, X)
             else:
                 _stage_inputs(Y, T, i0, slam, min_margin, code, X)
@@ -354,10 +355,12 @@ def integrator_parameters(p):
 def _actuators(T, start_torques, actuator_tau, torque_rate_limit):
     """(T0, act) for the compiled block: the actuators' constants and the torques at the
     step's start (zeros if not given; T itself, unread, without actuators)."""
-    act = actuator_constants(actuator_tau, torque_rate_limit)
+    act = actuator_constants(actuator_tau, torque_rate_limit).reshape(1, 4)
     if start_torques is None:
         return (
-            T if act[0] == act[1] == 0.0 and np.all(np.isinf(act[2:])) else np.zeros_like(T)
+            T
+            if act[0, 0] == act[0, 1] == 0.0 and np.all(np.isinf(act[0, 2:]))
+            else np.zeros_like(T)
         ), act
     T0 = np.ascontiguousarray(start_torques, dtype=np.float64)
     if T0.shape != T.shape or not np.all(np.isfinite(T0)):

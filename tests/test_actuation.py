@@ -221,12 +221,87 @@ def test_the_block_s_torques_are_torque_at_s_bits():
 
     rng = np.random.default_rng(7)
     T0, C = rng.uniform(-1, 1, (50, 2)), rng.uniform(-1, 1, (50, 2))
-    for tau, rate in (((0.03, 0.0), (np.inf, 8.0)), ((0.02, 0.05), (20.0, 3.0))):
-        tau, rate = np.array(tau), np.array(rate)
+    per_row = np.column_stack([rng.uniform(0, 0.05, (50, 2)), rng.uniform(1, 40, (50, 2))])
+    for act in (np.array([[0.03, 0.0, np.inf, 8.0]]), np.array([[0.02, 0.05, 20.0, 3.0]]), per_row):
         out = np.empty((50, 2))
-        actuator_torques(T0, C, 0, 50, 0.013, tau, rate, out)
+        actuator_torques(T0, C, 0, 50, 0.013, act, out)
+        r = (lambda i: 0) if act.shape[0] == 1 else (lambda i: i)
         want = [
-            [torque_at(T0[i, k], C[i, k], 0.013, tau[k], rate[k]) for k in range(2)]
+            [torque_at(T0[i, k], C[i, k], 0.013, act[r(i), k], act[r(i), 2 + k]) for k in range(2)]
             for i in range(50)
         ]
         assert np.array_equal(out, want)
+
+
+RANGES = {
+    "action_delay_range": (0, 3),
+    "actuator_tau_range": (0.01, 0.05),
+    "torque_rate_limit_range": (5.0, 40.0),
+}
+
+
+def test_ranged_levels_are_drawn_per_episode_within_their_ranges():
+    env = gym.make("CPABicycleFullRange-v1", **RANGES).unwrapped
+    seen = []
+    for ep in range(40):
+        env.reset(seed=ep)
+        core = env._core
+        seen.append((int(core.delays[0]), *core.act[0]))
+    seen = np.array(seen)
+    assert set(seen[:, 0]) == {0, 1, 2, 3}
+    assert np.all((0.01 <= seen[:, 1:3]) & (seen[:, 1:3] <= 0.05))
+    assert np.all((5.0 <= seen[:, 3:]) & (seen[:, 3:] <= 40.0))
+    assert len(set(seen[:, 1])) == 40  # a new draw each episode
+    # an episode with a drawn level is the fixed-level task with that level, bit for bit
+    env.reset(seed=11)
+    d, act = int(env._core.delays[0]), env._core.act[0].copy()
+    fixed = {"action_delay": d, "actuator_tau": tuple(act[:2]), "torque_rate_limit": tuple(act[2:])}
+    a = _actions(25, 5)
+    S, T = [], []
+    for x in a:
+        _, _, _, _, info = env.step(x)
+        S.append(info["state"])
+        T.append(info["torques"])
+    ref = gym.make("CPABicycleFullRange-v1", **fixed).unwrapped
+    ref.reset(seed=11)
+    for k, x in enumerate(a):
+        _, _, _, _, info = ref.step(x)
+        assert np.array_equal(info["state"], S[k]) and np.array_equal(info["torques"], T[k])
+
+
+def test_the_vector_env_draws_each_row_s_levels_as_the_single_env():
+    n, a = 4, _actions(20, 6)
+    venv = gym.make_vec(
+        "CPABicycleFullRange-v1", num_envs=n, vectorization_mode="vector_entry_point", **RANGES
+    )
+    venv.reset(seed=20)
+    states = []
+    for k in range(20):
+        states.append(venv.step(np.tile(a[k], (n, 1)))[4]["state"])
+    for i in range(n):
+        env = gym.make("CPABicycleFullRange-v1", **RANGES).unwrapped
+        env.reset(seed=20 + i)
+        for k in range(20):
+            info = env.step(a[k])[4]
+            assert np.array_equal(info["state"], states[k][i]), (i, k)
+
+
+@pytest.mark.parametrize(
+    "kw, err",
+    [
+        ({"action_delay_range": (2, 1)}, ValueError),
+        ({"action_delay_range": (-1, 2)}, ValueError),
+        ({"action_delay_range": (0.5, 2)}, TypeError),
+        ({"action_delay_range": (0, 101)}, ValueError),
+        ({"actuator_tau_range": (0.05, 0.01)}, ValueError),
+        ({"actuator_tau_range": (-0.01, 0.01)}, ValueError),
+        ({"actuator_tau_range": 0.02}, TypeError),
+        ({"torque_rate_limit_range": (0.0, 5.0)}, ValueError),
+        ({"torque_rate_limit_range": (1.0, math.inf)}, ValueError),
+        ({"action_delay_range": (0, 2), "action_delay": 1}, ValueError),
+        ({"actuator_tau_range": (0.01, 0.02), "actuator_tau": 0.01}, ValueError),
+    ],
+)
+def test_bad_ranges_fail_naming_the_keyword(kw, err):
+    with pytest.raises(err, match="_range"):
+        gym.make("CPABicycle-v0", **kw)

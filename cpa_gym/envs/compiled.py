@@ -3,6 +3,11 @@
 One call advances N sub-environments: it checks and clips the actions, integrates, observes
 and scores every row. Rows are independent, so row i of an N-row call is bitwise the same
 as a 1-row call on row i alone; that is what makes the front ends agree.
+
+The actuators between the clipped actions and the bicycle (``cpa_gym.actuation``): delays
+(1,) or (N,) int64, the steps a command takes; pending (N, largest delay, 2), the commands
+still on their way (oldest first); applied (N, 2), the actuators' torques at the step's start;
+act (1, 4) or (N, 4), the lags and rate limits (pending and applied are updated).
 """
 
 from __future__ import annotations
@@ -12,8 +17,8 @@ import math
 import numpy as np
 from numba import njit
 
-from ..actuation import torque_at
-from ..integrate import _erk, _stage_inputs, erk_batch_threaded, integrator_parameters
+from ..actuation import any_lag, torque_at
+from ..integrate import _erk, _erk_threaded, _stage_inputs, integrator_parameters
 from ..model._kernel_lanes import (
     accel_lanes,
     accel_lanes_shared,
@@ -161,40 +166,36 @@ def _prepare(actions, task, status, torques):
 
 
 @njit(cache=True)
-def _actuator_constants(task):
-    """(tau_steer, tau_wheel, rate_steer, rate_wheel) of the task's actuators."""
-    k = task[0]
-    act = np.empty(4)
-    act[0], act[1] = k.actuator_tau_steer, k.actuator_tau_wheel
-    act[2], act[3] = k.torque_rate_steer, k.torque_rate_wheel
-    return act
-
-
-@njit(cache=True)
-def _delay(torques, pending):
-    """The commands that act this step: each row's command of ``pending.shape[1]`` steps ago
-    (zero until the first arrives), swapped with this step's, which joins the queue."""
-    d = pending.shape[1]
-    if d == 0:
+def _delay(torques, pending, delays):
+    """The commands that act this step: each row's command of ``delays`` (1,) or (N,) steps
+    ago (zero until the first arrives), the queue ``pending`` (N, max delay, 2, oldest
+    first) taking this step's."""
+    D = pending.shape[1]
+    if D == 0:
         return
+    shared = delays.shape[0] == 1
     for i in range(torques.shape[0]):
+        d = delays[0] if shared else delays[i]
         for c in range(2):
-            now = pending[i, 0, c]
-            for j in range(d - 1):
+            now = pending[i, D - d, c] if d > 0 else torques[i, c]
+            for j in range(D - 1):
                 pending[i, j, c] = pending[i, j + 1, c]
-            pending[i, d - 1, c] = torques[i, c]
+            pending[i, D - 1, c] = torques[i, c]
             torques[i, c] = now
 
 
 @njit(cache=True)
 def _actuate(torques, applied, act, dt):
     """After the step: each row's actuator torques at its end (``applied``, the next step's
-    start), which ``torques`` then holds too (what acts at the returned state)."""
-    if act[0] == 0.0 and act[1] == 0.0 and act[2] == math.inf and act[3] == math.inf:
+    start), which ``torques`` then holds too (what acts at the returned state); ``act``
+    (1, 4) or (N, 4) as ``cpa_gym.actuation.actuator_torques`` takes it."""
+    if not any_lag(act, 0, torques.shape[0]):
         return
+    shared = act.shape[0] == 1
     for i in range(torques.shape[0]):
+        r = 0 if shared else i
         for c in range(2):
-            applied[i, c] = torque_at(applied[i, c], torques[i, c], dt, act[c], act[2 + c])
+            applied[i, c] = torque_at(applied[i, c], torques[i, c], dt, act[r, c], act[r, 2 + c])
             torques[i, c] = applied[i, c]
 
 
@@ -254,12 +255,13 @@ def _step(
     torques,
     applied,
     pending,
+    delays,
+    act,
 ):
     if not _prepare(actions, task, status, torques):
         return False
     k = task[0]
-    act = _actuator_constants(task)
-    _delay(torques, pending)
+    _delay(torques, pending, delays)
     _erk(
         states,
         torques,
@@ -301,6 +303,8 @@ def step_batch(
     torques,
     applied,
     pending,
+    delays,
+    act,
 ):
     """Advance every row by one control step: one compiled call, for one bicycle or for one
     per row (the integrator is compiled separately for each, ``cpa_gym.integrate``).
@@ -309,12 +313,10 @@ def step_batch(
     (N_PARAMS,) or (1, N_PARAMS) for one bicycle, (N, N_PARAMS) for one per row; (A, b) the
     integrator's Butcher tableau; task: a ``TASK_DTYPE`` record array of shape (1,); targets (N,);
     headings (N,) the commanded headings (read only by a heading task); noise (N, 8 or 9); lo, hi:
-    observation bounds; obs (N, n_obs) float32; feat (N, n_features); torques (N, 2) scratch; status
-    (N,) gets a ``Status`` per row; steps (N,) int64, the step counts, each one more (counted here:
-    an in-place numpy add costs a single environment's step more than its observation and reward).
-    The task's actuators: pending (N, action_delay, 2) the commanded torques still on their way
-    (oldest first), applied (N, 2) the actuators' torques at the step's start (both updated);
-    torques ends holding the torques that act at the returned state.
+    observation bounds; obs (N, n_obs) float32; feat (N, n_features); torques (N, 2): ends holding
+    the torques that act at the returned state; status (N,) gets a ``Status`` per row; steps (N,)
+    int64, each one more (counted here: an in-place numpy add costs a single environment's step
+    more than its observation and reward); the actuators as the module docstring says.
     Returns False, with ``Status.BAD_ACTION`` on the offending rows and nothing else touched, if any
     action is not finite."""
     return _step(
@@ -338,6 +340,8 @@ def step_batch(
         torques,
         applied,
         pending,
+        delays,
+        act,
     )
 
 
@@ -361,6 +365,8 @@ def step_batch_threaded(
     torques,
     applied,
     pending,
+    delays,
+    act,
 ):
     """``step_batch`` with the integration spread over numba's threads: the same bits.
     The parallel integrator is entered through its own dispatcher, never from compiled
@@ -369,24 +375,22 @@ def step_batch_threaded(
     if not _prepare(actions, task, status, torques):
         return False
     k = task[0]
-    act = _actuator_constants(task)
-    _delay(torques, pending)
-    erk_batch_threaded(
+    _delay(torques, pending, delays)
+    _erk_threaded(
         states,
         torques,
-        p,
+        integrator_parameters(p),
         A,
         b,
         float(k["dt"]),
         int(k["substeps"]),
         float(k["max_roll"]),
         float(k["min_margin"]),
+        float(k["friction_limit"]),  # inf: no limit
+        applied,
+        act,
         out,
         status,
-        float(k["friction_limit"]),  # inf: no limit, as erk_batch_threaded takes it
-        applied,
-        act[:2],
-        act[2:],
     )
     _actuate(torques, applied, act, float(k["dt"]))
     _finish(out, actions, p, task, targets, headings, noise, lo, hi, status, steps, obs, feat)

@@ -111,10 +111,7 @@ class BatchCore:
         )
         self.steps = np.zeros(n, dtype=np.int64)
         self.torques = np.zeros((n, 2))
-        # The actuators: the commands on their way (action_delay steps, oldest first) and the
-        # torques acting at the start of the next step (with a lag or a rate limit).
-        self.pending = np.zeros((n, cfg.action_delay, 2))
-        self.applied = np.zeros((n, 2))
+        self._init_actuators(cfg, n)
         # The observations not yet seen (obs_delay steps, oldest first; None without delay).
         d = cfg.obs_delay
         self.obs_queue = np.zeros((n, d, cfg.n_obs), dtype=np.float32) if d else None
@@ -141,6 +138,18 @@ class BatchCore:
         self._zero_noise = np.zeros((n, cfg.n_base_obs))
         self.noise = np.zeros((n, cfg.max_steps + 1, cfg.n_base_obs)) if cfg.has_noise else None
 
+    def _init_actuators(self, cfg, n: int) -> None:
+        """The actuators' state: the commands on their way (up to the largest delay, oldest
+        first), the torques acting at the start of the next step (with a lag or a rate
+        limit), and the delay and lags: the task's, or each row's own with ``*_range``
+        keywords (drawn at reset)."""
+        self.pending = np.zeros((n, cfg.max_action_delay, 2))
+        self.applied = np.zeros((n, 2))
+        act = np.array([cfg.actuator_fixed[1]])
+        ranged = cfg.actuator_ranges is not None
+        self.act = np.tile(act, (n, 1)) if ranged else act
+        self.delays = np.full(n if ranged else 1, cfg.action_delay, dtype=np.int64)
+
     # ------------------------------------------------------------------ episodes
     def reset_env(self, i: int, seed: int | None = None, opts: dict | None = None) -> None:
         """Start a new episode in row i (a new generator from ``seed`` if given); ``opts``
@@ -152,6 +161,8 @@ class BatchCore:
         cfg = self.cfg
         bike, state, target, noise = cfg.draw_episode(rng, opts or {})
         first, changes = cfg.draw_headings(rng, opts or {})
+        if cfg.actuator_ranges is not None:
+            self.delays[i], self.act[i] = cfg.draw_actuators(rng)
         if cfg.randomised:
             self.P[i] = bike.p
             self.bikes[i] = bike
@@ -317,6 +328,8 @@ class BatchCore:
             self.torques,
             self.applied,
             self.pending,
+            self.delays,
+            self.act,
         ):
             bad = int(np.flatnonzero(self.status == Status.BAD_ACTION)[0])
             raise ValueError(f"actions must be finite, got {a[bad]} for sub-environment {bad}")

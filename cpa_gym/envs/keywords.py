@@ -258,3 +258,27 @@ class TaskKeywords:
             "float, (float, float) or None",
         ),
     )
+    action_delay_range: Any = dataclasses.field(
+        default=None,
+        metadata=_doc(
+            "draw action_delay per episode, uniformly from the integers of (low, high)",
+            None,
+            "(int, int) or None",
+        ),
+    )
+    actuator_tau_range: Any = dataclasses.field(
+        default=None,
+        metadata=_doc(
+            "draw each torque's actuator_tau per episode, uniformly in (low, high) s",
+            None,
+            "(float, float) or None",
+        ),
+    )
+    torque_rate_limit_range: Any = dataclasses.field(
+        default=None,
+        metadata=_doc(
+            "draw each torque's torque_rate_limit per episode, uniformly in (low, high) N m/s",
+            None,
+            "(float, float) or None",
+        ),
+    )

@@ -18,7 +18,7 @@ import numpy as np
 from gymnasium import spaces
 
 from .. import checks
-from ..actuation import actuator_keywords
+from ..actuation import actuator_settings, draw_actuators
 from ..checks import real
 from ..friction import friction_limit
 from ..integrate import tableau
@@ -97,6 +97,9 @@ class TaskConfig(TaskKeywords):
     torque_rate_steer: float = _derived()
     torque_rate_wheel: float = _derived()
     has_actuators: bool = _derived()
+    actuator_ranges: tuple = _derived()
+    actuator_fixed: tuple = _derived()
+    max_action_delay: int = _derived()
     nominal: EpisodeBicycle = _derived()
     constants: np.ndarray = _derived()
 
@@ -165,19 +168,15 @@ class TaskConfig(TaskKeywords):
         self._check_actuators()
 
     def _check_actuators(self):
-        delay, tau, rate, act = actuator_keywords(
-            self.action_delay, self.actuator_tau, self.torque_rate_limit
-        )
-        self._set("action_delay", delay)
-        self._set("actuator_tau", tau)
-        self._set("torque_rate_limit", rate)
-        for name, x in zip(
-            ("actuator_tau_steer", "actuator_tau_wheel", "torque_rate_steer", "torque_rate_wheel"),
-            act,
-            strict=True,
-        ):
-            self._set(name, float(x))
-        self._set("has_actuators", bool(act[0] > 0 or act[1] > 0 or np.isfinite(act[2:]).any()))
+        for name, value in actuator_settings(
+            self.action_delay,
+            self.actuator_tau,
+            self.torque_rate_limit,
+            self.action_delay_range,
+            self.actuator_tau_range,
+            self.torque_rate_limit_range,
+        ).items():
+            self._set(name, value)
 
     def _check_integration(self):
         self._set("dt", real("dt", self.dt, 0.0, 0.1, lo_open=True))
@@ -474,6 +473,11 @@ class TaskConfig(TaskKeywords):
         then target, then perturbations, then noise) and options override afterwards, so
         the stream does not depend on the options."""
         return draws.draw_episode(self, rng, opts)
+
+    def draw_actuators(self, rng: np.random.Generator) -> tuple:
+        """With ``*_range`` keywords: the episode's (action delay, actuator constants (4,)),
+        drawn from ``rng`` after everything else of the episode (``cpa_gym.actuation``)."""
+        return draw_actuators(rng, self.actuator_ranges, self.actuator_fixed)
 
     def draw_headings(
         self, rng: np.random.Generator, opts: dict
