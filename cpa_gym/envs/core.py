@@ -137,6 +137,8 @@ class BatchCore:
         self._rows = np.arange(n)
         self._zero_noise = np.zeros((n, cfg.n_base_obs))
         self.noise = np.zeros((n, cfg.max_steps + 1, cfg.n_base_obs)) if cfg.has_noise else None
+        # each row's observation offsets for its episode (obs_bias), added to the noise
+        self.bias = np.zeros((n, cfg.n_base_obs)) if cfg.has_bias else None
 
     def _init_actuators(self, cfg, n: int) -> None:
         """The actuators' state: the commands on their way (up to the largest delay, oldest
@@ -160,9 +162,7 @@ class BatchCore:
             self.rngs[i] = rng
         cfg = self.cfg
         bike, state, target, noise = cfg.draw_episode(rng, opts or {})
-        first, changes = cfg.draw_headings(rng, opts or {})
-        if cfg.actuator_ranges is not None:
-            self.delays[i], self.act[i] = cfg.draw_actuators(rng)
+        first, changes = self._draw_row(i, rng, opts or {})
         if cfg.randomised:
             self.P[i] = bike.p
             self.bikes[i] = bike
@@ -183,6 +183,8 @@ class BatchCore:
             nz = block[i, 0]
         else:
             nz = self._zero_noise[i]
+        if self.bias is not None:
+            nz = nz + self.bias[i]
         observe(
             self.states[i],
             bike.p,
@@ -209,6 +211,17 @@ class BatchCore:
             self.obs[i, cfg.n_base_obs :] = cfg.param_observation(bike)
         self._start_queue(i)
         self._contact_at_reset(i)
+
+    def _draw_row(self, i: int, rng, opts: dict) -> tuple:
+        """Row i's draws after ``draw_episode``, in this order: the observation offsets
+        (obs_bias), the commanded headings (returned), the actuators (``*_range``)."""
+        cfg = self.cfg
+        if self.bias is not None:
+            self.bias[i] = cfg.draw_bias(rng)
+        first, changes = cfg.draw_headings(rng, opts)
+        if cfg.actuator_ranges is not None:
+            self.delays[i], self.act[i] = cfg.draw_actuators(rng)
+        return first, changes
 
     def _start_queue(self, i: int) -> None:
         """With ``obs_delay``: row i sees its observation at reset until the first step's
@@ -301,6 +314,8 @@ class BatchCore:
             noise = self._zero_noise
         else:
             noise = self.noise[self._rows, np.minimum(self.steps + 1, cfg.max_steps)]
+        if self.bias is not None:
+            noise = noise + self.bias
         if self._heading_changes is not None:  # the command of the step's end
             k = np.minimum(self.steps + 1, cfg.max_steps) // cfg.heading_steps
             self.headings = self._heading_first + self._heading_changes[self._rows, k]

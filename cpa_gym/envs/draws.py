@@ -53,8 +53,8 @@ def draw_bicycle(task, rng: np.random.Generator) -> EpisodeBicycle:
 
 
 def draw_episode(task, rng: np.random.Generator, opts: dict):
-    """Bicycle, initial state, target speed and noise block (white noise plus the episode's
-    bias) of an episode of ``task``: ``TaskConfig.draw_episode``."""
+    """Bicycle, initial state, target speed and noise block of an episode of ``task``:
+    ``TaskConfig.draw_episode``."""
     bike = task.draw_bicycle(rng)
     lo, hi = bike.target_speeds
     # The position in the range, on the scale the distribution is uniform on. At power 1
@@ -70,8 +70,6 @@ def draw_episode(task, rng: np.random.Generator, opts: dict):
     noise = None
     if task.has_noise:
         noise = rng.standard_normal((task.max_steps + 1, task.n_base_obs)) * task.obs_noise
-        if np.any(task.obs_bias > 0):  # one offset for the episode, drawn after its noise
-            noise += rng.standard_normal(task.n_base_obs) * task.obs_bias
     target = opts.get("target_speed", target)
     state = np.zeros(N_STATE)
     state[[ALPHA, PSI, ALPHA_DOT, PSI_DOT]] = pert

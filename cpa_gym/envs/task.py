@@ -91,6 +91,7 @@ class TaskConfig(TaskKeywords):
     obs_low64: np.ndarray = _derived()
     obs_high64: np.ndarray = _derived()
     has_noise: bool = _derived()
+    has_bias: bool = _derived()
     friction_limit: float = _derived()
     actuator_tau_steer: float = _derived()
     actuator_tau_wheel: float = _derived()
@@ -355,10 +356,11 @@ class TaskConfig(TaskKeywords):
         noise, bias = self._deviations("obs_noise"), self._deviations("obs_bias")
         self._set("obs_noise", noise)
         self._set("obs_bias", bias)
-        self._set("has_noise", bool(np.any(noise > 0) or np.any(bias > 0)))
+        self._set("has_noise", bool(np.any(noise > 0)))
+        self._set("has_bias", bool(np.any(bias > 0)))
         if self.has_noise and self.max_steps > MAX_NOISE_STEPS:
             raise ValueError(
-                f"time_limit: with obs_noise or obs_bias the whole episode's noise is drawn "
+                f"time_limit: with obs_noise the whole episode's noise is drawn "
                 f"at reset, so time_limit / dt = {self.max_steps} steps must be <= "
                 f"{MAX_NOISE_STEPS}"
             )
@@ -473,6 +475,11 @@ class TaskConfig(TaskKeywords):
         then target, then perturbations, then noise) and options override afterwards, so
         the stream does not depend on the options."""
         return draws.draw_episode(self, rng, opts)
+
+    def draw_bias(self, rng: np.random.Generator) -> np.ndarray:
+        """The episode's observation offsets (n_base_obs,), drawn from ``rng`` right after
+        ``draw_episode`` (with ``obs_bias``; no draw without)."""
+        return rng.standard_normal(self.n_base_obs) * self.obs_bias
 
     def draw_actuators(self, rng: np.random.Generator) -> tuple:
         """With ``*_range`` keywords: the episode's (action delay, actuator constants (4,)),
