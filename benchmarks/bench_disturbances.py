@@ -2,12 +2,13 @@
 same task without them, measured side by side in one process (single env and the native
 vector env).
 
-    python benchmarks/bench_disturbances.py [--seconds 1] [--rounds 5] [--num-envs 256]
+    python benchmarks/bench_disturbances.py [--seconds 1] [--rounds 5] [--num-envs 256] [--each]
 
 The disturbances: ``action_delay=1``, ``actuator_tau=0.03``, ``torque_rate_limit=30``,
 ``obs_noise=0.01``, ``obs_bias=0.01``, ``obs_delay=1``. Rounds alternate between the two
 configurations and each keeps its best round, so a burst of load from elsewhere does not
 land on one side only; the ratio (with / without) is what to compare across machines.
+``--each``: also every disturbance alone against none (native vector env).
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ def main(argv=None):
     ap.add_argument("--seconds", type=float, default=1.0)
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--num-envs", type=int, default=256)
+    ap.add_argument("--each", action="store_true", help="also each disturbance alone")
     a = ap.parse_args(argv)
     rng = np.random.default_rng(0)
     print(f"{platform.processor() or platform.machine()}; {ENV_ID}; best of {a.rounds} rounds")
@@ -75,6 +77,26 @@ def main(argv=None):
             f"{kind}: {best['without']:,.0f} steps/s without, {best['with']:,.0f} with: "
             f"ratio {best['with'] / best['without']:.2f}"
         )
+    if a.each:
+        each(a, rng)
+
+
+def each(a, rng):
+    """Every disturbance alone against none, native vector env, alternating rounds."""
+    actions = rng.uniform(-1, 1, (64, a.num_envs, 2))
+    cfgs = {"none": {}, **{k: {k: v} for k, v in DISTURBANCES.items()}}
+    envs = {
+        k: gym.make_vec(ENV_ID, num_envs=a.num_envs, vectorization_mode="vector_entry_point", **kw)
+        for k, kw in cfgs.items()
+    }
+    for env in envs.values():
+        _rate(env, actions, 0.2, True)
+    best = dict.fromkeys(envs, 0.0)
+    for _ in range(a.rounds):
+        for k, env in envs.items():
+            best[k] = max(best[k], _rate(env, actions, a.seconds, True))
+    for k, r in best.items():
+        print(f"  {k:<18} {r:12,.0f} steps/s  {r / best['none']:.2f} x none")
 
 
 if __name__ == "__main__":

@@ -88,8 +88,14 @@ def _fit(kw: dict, n_obs: int) -> dict:
     return {k: (v[:n_obs] if isinstance(v, tuple) else v) for k, v in kw.items()}
 
 
+def _rates(results, grid, key) -> list:
+    """The share of ``results`` with ``key`` true, per grid speed."""
+    return [float(np.mean([x[key] for x in results if x["target_speed"] == v])) for v in grid]
+
+
 def robustness_report(specs, episodes, seed, speeds, starts, rows, log=print) -> dict:
-    """The report of ``main``: per controller, row and grid speed, the balanced rate."""
+    """The report of ``main``: per controller, row and grid speed, the balanced rate and the
+    upright rate (the balanced measure without its heading criterion)."""
     kw0, options = START_SETS[starts]
     if len(options) != 1:
         raise ValueError(f"--starts {starts!r}: the matrix takes a start set of one option")
@@ -111,16 +117,18 @@ def robustness_report(specs, episodes, seed, speeds, starts, rows, log=print) ->
         taken.add(name)
         lo, hi = task.target_speeds
         grid = [v for v in speeds if lo - 1e-9 <= v <= hi + 1e-9]
-        cells = {}
+        cells, upright = {}, {}
         for r in rows:
             kw = {**kw0, **_fit(ROWS[r], 9 if task.heading_task else 8)}
             res = evaluate(policy, episodes, seed, kw, grid, env_id=task_id, options=options[0])
-            rates = [
-                float(np.mean([x["success"] for x in res if x["target_speed"] == v])) for v in grid
-            ]
-            cells[r] = rates
-            log(f"{name:<12} {r:<22} " + " ".join(f"{100 * x:5.1f}" for x in rates))
-        out["policies"][name] = {"task": task_id, "speeds": grid, "balanced": cells}
+            cells[r], upright[r] = _rates(res, grid, "success"), _rates(res, grid, "upright")
+            log(f"{name:<12} {r:<22} " + " ".join(f"{100 * x:5.1f}" for x in cells[r]))
+        out["policies"][name] = {
+            "task": task_id,
+            "speeds": grid,
+            "balanced": cells,
+            "upright": upright,
+        }
     return out
 
 

@@ -46,11 +46,11 @@ __all__ = ["MPCPolicy", "HORIZON_STEPS", "HEADING_SCALE"]
 
 _I = {n: i for i, n in enumerate(OBS_NAMES)}
 _LAM = KERNEL_INDEX["lam"]
-# : Prediction horizon in control steps (0.02 s each): 1.2 s. ``python -m cpa_gym_agents mpc-tuning
-# : --max-roll 20`` at 0.56 m/s (2-core AMD EPYC, 2026-12-17, three other jobs running): from an
-# initial roll : alone, 20 steps recover nothing into the box at 3 s, 40 steps 15.94 deg, 60 steps
-# 16.56 deg : (the optimum alpha* lies in [16.52, 16.88]), at 86 / 182 / 231 ms per solve; measured
-# before : the heading was predicted.
+#: Prediction horizon in control steps (0.02 s each): 1.2 s. ``python -m cpa_gym_agents
+#: mpc-tuning --max-roll 20`` at 0.56 m/s (2-core AMD EPYC, 2026-12-17, three other jobs
+#: running), from an initial roll alone: 20 steps recover nothing into the box at 3 s, 40 steps
+#: 15.94 deg, 60 steps 16.56 deg (the optimum alpha* lies in [16.50, 16.75], docs/analysis.md),
+#: at 86 / 182 / 231 ms per solve; measured before the heading was predicted.
 HORIZON_STEPS = 60
 #: Bryson scales: roll, steer (rad), their rates (rad/s), speed error (m/s); torques (N m).
 STATE_SCALE = (math.radians(5.0), math.radians(10.0), 1.0, 2.0, 0.1)
