@@ -305,3 +305,26 @@ def test_the_vector_env_draws_each_row_s_levels_as_the_single_env():
 def test_bad_ranges_fail_naming_the_keyword(kw, err):
     with pytest.raises(err, match="_range"):
         gym.make("CPABicycle-v0", **kw)
+
+
+def test_one_step_of_observation_delay_is_one_step_of_action_delay_for_a_memoryless_policy():
+    """pi(obs of a step ago) acting now is pi(obs) arriving a step late: with zero torque at
+    the first step of both (the delayed command has not arrived; the delayed observer is
+    fed 0), the two tasks ride the same states, bit for bit."""
+    K = np.array([[8.0, -1.0, 1.5, -0.2, 0, 0, 0, 0, 0], [0, 0, 0, 0, -2.0, 0, -2.0, 0, 0]])
+
+    def pi(obs):
+        return np.clip(K[:, : obs.shape[0]] @ obs.astype(np.float64), -1, 1)
+
+    runs = []
+    for kw in ({"action_delay": 1}, {"obs_delay": 1}):
+        env = gym.make("CPABicycle-v1", **kw).unwrapped
+        obs, info = env.reset(seed=4)
+        states = []
+        for k in range(60):
+            a = pi(obs) if (k > 0 or "action_delay" in kw) else np.zeros(2)
+            obs, _, term, trunc, info = env.step(a)
+            states.append(info["state"])
+            assert not (term or trunc)
+        runs.append(np.array(states))
+    assert np.array_equal(runs[0], runs[1])
