@@ -165,10 +165,6 @@ TASK_DTYPE = np.dtype(
             "heading_cost_weight",
             "heading_scale",
             "friction_limit",
-            "actuator_tau_steer",
-            "actuator_tau_wheel",
-            "torque_rate_steer",
-            "torque_rate_wheel",
         )
     ]
 )
