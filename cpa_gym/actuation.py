@@ -198,3 +198,19 @@ def actuator_settings(delay, tau, rate, delay_range, tau_range, rate_range) -> d
         "actuator_fixed": (delay, tuple(float(x) for x in act)),
         "max_action_delay": delay if ranges[0] is None else ranges[0][1],
     }
+
+
+def step_actuators(T, start_torques, actuator_tau, torque_rate_limit):
+    """(T0, act) for the compiled block: the actuators' constants and the torques at the
+    step's start (zeros if not given; T itself, unread, without actuators)."""
+    act = actuator_constants(actuator_tau, torque_rate_limit).reshape(1, 4)
+    if start_torques is None:
+        return (
+            T
+            if act[0, 0] == act[0, 1] == 0.0 and np.all(np.isinf(act[0, 2:]))
+            else np.zeros_like(T)
+        ), act
+    T0 = np.ascontiguousarray(start_torques, dtype=np.float64)
+    if T0.shape != T.shape or not np.all(np.isfinite(T0)):
+        raise ValueError(f"start_torques must be finite of shape {T.shape}, got {T0.shape}")
+    return T0, act

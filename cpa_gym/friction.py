@@ -61,27 +61,40 @@ def _fill_accelerations(X, D):
         X[9, lane], X[10, lane], X[11, lane] = D[0, lane], D[1, lane], D[2, lane]
 
 
-def _stage_grip(X, D, P, PB, F, mu, code):
-    """The ground forces at the stage whose inputs are X and accelerations D[0:3], checked
-    against the friction coefficient ``mu`` (``_grip_check``). Compiled only (an overload,
-    like ``_stage_derivative``: one contact kernel per specialisation)."""
+@njit(cache=True, error_model="numpy")
+def _add_push(F, PF):
+    """The ground forces F plus a push's own share PF of them (``cpa_gym.pushing``)."""
+    for k in range(6):
+        for lane in range(F.shape[1]):
+            F[k, lane] += PF[k, lane]
+
+
+def _stage_grip(X, D, P, PB, F, mu, code, PF, pushed):
+    """The ground forces at the stage whose inputs are X and accelerations D[0:3] (plus the
+    push's share PF where ``pushed``), checked against the friction coefficient ``mu``
+    (``_grip_check``). Compiled only (an overload, like ``_stage_derivative``: one contact
+    kernel per specialisation)."""
     raise NotImplementedError("compiled code only")
 
 
 @overload(_stage_grip, jit_options={"error_model": "numpy"})
-def _stage_grip_impl(X, D, P, PB, F, mu, code):
+def _stage_grip_impl(X, D, P, PB, F, mu, code, PF, pushed):
     if P.ndim == 1:
 
-        def shared(X, D, P, PB, F, mu, code):
+        def shared(X, D, P, PB, F, mu, code, PF, pushed):
             _fill_accelerations(X, D)
             contact_forces_lanes_shared(X, P, F)
+            if pushed:
+                _add_push(F, PF)
             _grip_check(F, mu, code)
 
         return shared
 
-    def lanes(X, D, P, PB, F, mu, code):
+    def lanes(X, D, P, PB, F, mu, code, PF, pushed):
         _fill_accelerations(X, D)
         contact_forces_lanes(X, PB, F)
+        if pushed:
+            _add_push(F, PF)
         _grip_check(F, mu, code)
 
     return lanes

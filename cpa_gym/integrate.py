@@ -16,7 +16,7 @@ import numpy as np
 from numba import njit, prange
 from numba.extending import overload
 
-from .actuation import actuator_constants, actuator_torques, any_lag
+from .actuation import actuator_torques, any_lag, step_actuators
 from .friction import _stage_grip, friction_limit
 from .model._kernel_lanes import accel_lanes, dependent_lanes, derivative_lanes_shared
 from .model.bicycle import (
@@ -36,6 +36,7 @@ from .model.bicycle import (
 from .model.bicycle import X as X_
 from .model.bicycle import Y as Y_
 from .params import KERNEL_INDEX
+from .pushing import any_push, push_forces_of, stage_push
 from .tableaux import TABLEAUX, Tableau
 
 __all__ = [
@@ -264,8 +265,20 @@ def _store_block(Y, code, i0, nb, out, status):
         status[i0 + lane] = code[lane]
 
 
+@njit(cache=True)
+def _stage_times(A):
+    """The stage times of tableau A, as fractions of the step (the row sums, in order)."""
+    cs = np.zeros(A.shape[0])
+    for s in range(A.shape[0]):
+        for j in range(s):
+            cs[s] += A[s, j]
+    return cs
+
+
 @njit(cache=True, error_model="numpy")
-def _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, mu, T0, act, out, status, i0, i1):
+def _erk_block(
+    S, T, P, A, b, h, substeps, max_roll, min_margin, mu, T0, act, FP, out, status, i0, i1
+):
     """Rows i0..i1-1 of ``erk_batch``, as one structure-of-arrays block of lanes. P is one
     vector (N_PARAMS,) for every row or (N, N_PARAMS), row i riding the bicycle P[i]; numba
     compiles the block once for each. With a finite friction coefficient ``mu`` the ground
@@ -275,17 +288,15 @@ def _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, mu, T0, act, ou
     row or (N, 4) one row each (``cpa_gym.actuation``): with a lag or a rate limit in the
     block, T is the command and the torque at each stage time is the actuators' exact
     response from T0 (the torques at the step's start); with neither (0, 0, inf, inf), T acts
-    as it is and T0 is not read."""
+    as it is and T0 is not read. ``FP`` (N,) or empty: each row's push (``cpa_gym.pushing``)."""
     nb = i1 - i0
     st = A.shape[0]
     grip = mu < math.inf
     lagged = any_lag(act, i0, nb)
+    pushed = any_push(FP, i0, nb)
+    PF = np.zeros((6, nb))  # a push's own share of the ground forces
     TS = np.empty((nb, 2))  # the stage's torques, with actuators
-    cs = np.empty(st)  # the stage times, as fractions of the substep
-    for s in range(st):
-        cs[s] = 0.0
-        for j in range(s):
-            cs[s] += A[s, j]
+    cs = _stage_times(A)
     Y = np.empty((N_STATE, nb))  # accepted state, one column per lane
     Z = np.empty((N_STATE, nb))  # stage state
     K = np.empty((st, N_STATE, nb))  # stage derivatives
@@ -304,8 +315,10 @@ def _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, mu, T0, act, ou
             else:
                 _stage_inputs(Z, T, i0, slam, min_margin, code, X)
             _stage_derivative(X, Z, P, PB, DA, DB, D, K, s, code)
+            if pushed:
+                stage_push(X, P, PB, FP, i0, D, K, s, code, PF)
             if grip:
-                _stage_grip(X, D, P, PB, F, mu, code)
+                _stage_grip(X, D, P, PB, F, mu, code, PF, pushed)
         _combine(Y, K, b, st, h, Z)  # new state, accepted lane by lane below
         _accept(Y, Z, slam, max_roll, min_margin, code)
         if grip:
@@ -318,23 +331,25 @@ def _erk_block(S, T, P, A, b, h, substeps, max_roll, min_margin, mu, T0, act, ou
             else:
                 _stage_inputs(Y, T, i0, slam, min_margin, code, X)
             _stage_derivative(X, Y, P, PB, DA, DB, D, K, 0, code)
-            _stage_grip(X, D, P, PB, F, mu, code)
+            if pushed:
+                stage_push(X, P, PB, FP, i0, D, K, 0, code, PF)
+            _stage_grip(X, D, P, PB, F, mu, code, PF, pushed)
     _store_block(Y, code, i0, nb, out, status)
 
 
 @njit(cache=True)
-def _erk(S, T, P, A, b, dt, substeps, max_roll, min_margin, mu, T0, act, out, status):
+def _erk(S, T, P, A, b, dt, substeps, max_roll, min_margin, mu, T0, act, FP, out, status):
     n = S.shape[0]
     h = dt / substeps
     for i0 in range(0, n, BLOCK):
         i1 = min(i0 + BLOCK, n)
         _erk_block(
-            S, T, P, A, b, h, substeps, max_roll, min_margin, mu, T0, act, out, status, i0, i1
+            S, T, P, A, b, h, substeps, max_roll, min_margin, mu, T0, act, FP, out, status, i0, i1
         )
 
 
 @njit(cache=True, parallel=True)
-def _erk_threaded(S, T, P, A, b, dt, substeps, max_roll, min_margin, mu, T0, act, out, status):
+def _erk_threaded(S, T, P, A, b, dt, substeps, max_roll, min_margin, mu, T0, act, FP, out, status):
     n = S.shape[0]
     h = dt / substeps
     nblocks = (n + BLOCK - 1) // BLOCK
@@ -342,7 +357,7 @@ def _erk_threaded(S, T, P, A, b, dt, substeps, max_roll, min_margin, mu, T0, act
         i0 = k * BLOCK
         i1 = min(i0 + BLOCK, n)
         _erk_block(
-            S, T, P, A, b, h, substeps, max_roll, min_margin, mu, T0, act, out, status, i0, i1
+            S, T, P, A, b, h, substeps, max_roll, min_margin, mu, T0, act, FP, out, status, i0, i1
         )
 
 
@@ -350,22 +365,6 @@ def integrator_parameters(p):
     """``p`` as the compiled integrator takes it: one vector (N_PARAMS,) when it is one
     bicycle for every row ((N_PARAMS,) or (1, N_PARAMS)), else (N, N_PARAMS) unchanged."""
     return p[0] if p.ndim == 2 and p.shape[0] == 1 else p
-
-
-def _actuators(T, start_torques, actuator_tau, torque_rate_limit):
-    """(T0, act) for the compiled block: the actuators' constants and the torques at the
-    step's start (zeros if not given; T itself, unread, without actuators)."""
-    act = actuator_constants(actuator_tau, torque_rate_limit).reshape(1, 4)
-    if start_torques is None:
-        return (
-            T
-            if act[0, 0] == act[0, 1] == 0.0 and np.all(np.isinf(act[0, 2:]))
-            else np.zeros_like(T)
-        ), act
-    T0 = np.ascontiguousarray(start_torques, dtype=np.float64)
-    if T0.shape != T.shape or not np.all(np.isfinite(T0)):
-        raise ValueError(f"start_torques must be finite of shape {T.shape}, got {T0.shape}")
-    return T0, act
 
 
 def erk_batch(
@@ -384,6 +383,7 @@ def erk_batch(
     start_torques=None,
     actuator_tau=None,
     torque_rate_limit=None,
+    push=None,
 ):
     """One control step of ``dt`` for every row: ``substeps`` explicit Runge-Kutta steps of
     the tableau (A, b) with the torques held constant.
@@ -406,11 +406,16 @@ def erk_batch(
     ``actuator_tau`` (s) and ``torque_rate_limit`` (N m/s), each None, one number or a
     (steer, wheel) pair, put actuators between T and the bicycle (``cpa_gym.actuation``):
     T is then the command, ``start_torques`` (N, 2; default zeros) the torques acting at the
-    step's start, and every stage sees the actuators' exact torque at its time."""
+    step's start, and every stage sees the actuators' exact torque at its time.
+
+    ``push`` (N,) or one number (N; default None: none): a horizontal force on the rear
+    frame at its mass centre, perpendicular to the heading, positive to the left, constant
+    over the step (``cpa_gym.pushing``); it enters the friction check too."""
     mu = friction_limit(friction)
-    T0, act = _actuators(T, start_torques, actuator_tau, torque_rate_limit)
+    T0, act = step_actuators(T, start_torques, actuator_tau, torque_rate_limit)
     P = integrator_parameters(p)
-    _erk(S, T, P, A, b, dt, substeps, max_roll, min_margin, mu, T0, act, out, status)
+    FP = push_forces_of(push, S.shape[0])
+    _erk(S, T, P, A, b, dt, substeps, max_roll, min_margin, mu, T0, act, FP, out, status)
 
 
 def erk_batch_threaded(
@@ -429,13 +434,15 @@ def erk_batch_threaded(
     start_torques=None,
     actuator_tau=None,
     torque_rate_limit=None,
+    push=None,
 ):
     """``erk_batch`` with its blocks spread over numba's threads (``cpa_gym.threads``);
     bitwise the same result."""
     mu = friction_limit(friction)
-    T0, act = _actuators(T, start_torques, actuator_tau, torque_rate_limit)
+    T0, act = step_actuators(T, start_torques, actuator_tau, torque_rate_limit)
     P = integrator_parameters(p)
-    _erk_threaded(S, T, P, A, b, dt, substeps, max_roll, min_margin, mu, T0, act, out, status)
+    FP = push_forces_of(push, S.shape[0])
+    _erk_threaded(S, T, P, A, b, dt, substeps, max_roll, min_margin, mu, T0, act, FP, out, status)
 
 
 def step_states(
@@ -452,11 +459,12 @@ def step_states(
     start_torques=None,
     actuator_tau=None,
     torque_rate_limit=None,
+    push=None,
 ):
     """One control step of ``erk_batch`` from Python: states (10,) or (N, 10), torques scalars
     or (N,) (the commands, with actuators), ``friction``, ``actuator_tau`` and
-    ``torque_rate_limit`` as ``erk_batch`` takes them, ``start_torques`` (steer, wheel) or
-    (N, 2); returns (new states, ``Status`` codes) of the same leading shape."""
+    ``torque_rate_limit`` and ``push`` as ``erk_batch`` takes them, ``start_torques``
+    (steer, wheel) or (N, 2); returns (new states, ``Status`` codes) of the same leading shape."""
     S = np.ascontiguousarray(states, dtype=np.float64)
     single = S.ndim == 1
     S = np.atleast_2d(S)
@@ -485,6 +493,7 @@ def step_states(
         None if start_torques is None else np.broadcast_to(start_torques, (n, 2)),
         actuator_tau,
         torque_rate_limit,
+        push,
     )
     if single:
         return out[0], Status(int(status[0]))

@@ -106,6 +106,7 @@ def _reference():
         return sympy.lambdify((qs, qd, list(p.values())), e, modules="numpy", cse=True)
 
     Hw = Wr * bodies[0][3] * Wr.T * bodies[0][4]
+    G2 = bodies[1][1]  # the rear frame's mass centre, where a push acts
     return (
         lam(G),
         lam(vG),
@@ -113,6 +114,7 @@ def _reference():
         lam(E - p["r"] * Z),
         lam(sympy.Matrix.vstack(Hw, A[:, 1], Bh)),
         lam(sympy.Matrix.vstack(p["I4"] * w_sph, jD, E)),
+        lam(sympy.Matrix.vstack(G2, G2.diff(t))),
     )
 
 
@@ -123,16 +125,16 @@ def _rate(fn, q, qd, qdd, pv, h=1e-30):
     return z.imag / h
 
 
-def _qddot(bike, s, Ts, Tr, h=2e-3):
+def _qddot(bike, s, Ts, Tr, h=2e-3, push=0.0):
     """(qdot, qddot) along the exact motion: the dependent velocities' rates by an eighth-order
     central difference of the state derivative along itself."""
-    f = bike.state_derivative(s, Ts, Tr)
+    f = bike.state_derivative(s, Ts, Tr, push)
     c = (4 / 5, -1 / 5, 4 / 105, -1 / 280)
     d = np.zeros(10)
     for k, ck in enumerate(c, start=1):
         d += ck * (
-            bike.state_derivative(s + k * h * f, Ts, Tr)
-            - bike.state_derivative(s - k * h * f, Ts, Tr)
+            bike.state_derivative(s + k * h * f, Ts, Tr, push)
+            - bike.state_derivative(s - k * h * f, Ts, Tr, push)
         )
     d /= h
     qdd = np.concatenate([d[:4], f[7:10]])
@@ -157,11 +159,12 @@ def _random_state(rng, bike):
             return s
 
 
-def _newton_euler(bike, s, Ts, Tr):
-    """(sum F, M a_G - M g, sum (P_i - G) x F_i, dH_G/dt, force scale, moment scale)."""
+def _newton_euler(bike, s, Ts, Tr, push=0.0):
+    """(sum F, M a_G - M g, sum (P_i - G) x F_i, dH_G/dt, force scale, moment scale); the
+    external forces F include a lateral ``push`` (N) at the rear frame's mass centre."""
     fG, fvG, fH, fPf = _reference()[:4]
-    F = bike.contact_forces(s, Ts, Tr)
-    qd, qdd = _qddot(bike, s, Ts, Tr)
+    F = bike.contact_forces(s, Ts, Tr, push)
+    qd, qdd = _qddot(bike, s, Ts, Tr, push=push)
     pv = list(bike.p)
     q = s[:7]
     G = np.asarray(fG(q, qd, pv), float).ravel()
@@ -176,7 +179,15 @@ def _newton_euler(bike, s, Ts, Tr):
     m_scale = np.linalg.norm(Pr - G) * np.linalg.norm(F[0]) + np.linalg.norm(
         Pf - G
     ) * np.linalg.norm(F[1])
-    return F.sum(axis=0), rhs_F, mom, dH, f_scale, m_scale
+    total = F.sum(axis=0)
+    if push != 0.0:  # perpendicular to the heading, to its left, at the rear frame's centre
+        Fp = push * np.array([-math.sin(s[2]), math.cos(s[2]), 0.0])
+        G2 = np.asarray(_reference()[6](q, qd, pv), float).ravel()[:3]
+        total = total + Fp
+        mom = mom + np.cross(G2 - G, Fp)
+        m_scale += np.linalg.norm(G2 - G) * abs(push)
+        f_scale += abs(push)
+    return total, rhs_F, mom, dH, f_scale, m_scale
 
 
 @pytest.mark.slow(minutes=2)

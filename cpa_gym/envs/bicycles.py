@@ -66,3 +66,13 @@ class EpisodeBicycle:
     def weave_speed_info(self):
         """The weave speed as ``info`` reports it: m/s, or None if never self-stable."""
         return self.weave_speed if math.isfinite(self.weave_speed) else None
+
+
+def param_slices(d: dict) -> dict:
+    """Key -> (first column, width; 0 for a scalar) of the flattened ``to_dict`` values."""
+    out, a = {}, 0
+    for k, v in d.items():
+        w = len(v) if isinstance(v, tuple) else 0
+        out[k] = (a, w)
+        a += max(w, 1)
+    return out

@@ -7,7 +7,8 @@ as a 1-row call on row i alone; that is what makes the front ends agree.
 The actuators between the clipped actions and the bicycle (``cpa_gym.actuation``): delays
 (1,) or (N,) int64, the steps a command takes; pending (N, largest delay, 2), the commands
 still on their way (oldest first); applied (N, 2), the actuators' torques at the step's start;
-act (1, 4) or (N, 4), the lags and rate limits (pending and applied are updated).
+act (1, 4) or (N, 4), the lags and rate limits (pending and applied are updated). And push
+(N,) or empty: the lateral push on each row over the step (``cpa_gym.pushing``).
 """
 
 from __future__ import annotations
@@ -19,13 +20,23 @@ from numba import njit
 
 from ..actuation import any_lag, torque_at
 from ..integrate import _erk, _erk_threaded, _stage_inputs, integrator_parameters
+from ..model import _kernel
 from ..model._kernel_lanes import (
     accel_lanes,
     accel_lanes_shared,
     contact_forces_lanes,
     contact_forces_lanes_shared,
 )
-from ..model.bicycle import ALPHA, ALPHA_DOT, PSI, PSI_DOT, THETA, Status, observables
+from ..model.bicycle import (
+    ALPHA,
+    ALPHA_DOT,
+    PSI,
+    PSI_DOT,
+    THETA,
+    Status,
+    observables,
+    pushed_accelerations,
+)
 from ..params import KERNEL_INDEX
 from .spec import FEATURE_NAMES, HEADING_ERROR, N_BALANCE_OBS
 
@@ -257,6 +268,7 @@ def _step(
     pending,
     delays,
     act,
+    push,
 ):
     if not _prepare(actions, task, status, torques):
         return False
@@ -275,6 +287,7 @@ def _step(
         k.friction_limit,
         applied,
         act,
+        push,
         out,
         status,
     )
@@ -283,31 +296,11 @@ def _step(
     return True
 
 
-def step_batch(
-    states,
-    actions,
-    p,
-    A,
-    b,
-    task,
-    targets,
-    headings,
-    noise,
-    lo,
-    hi,
-    out,
-    status,
-    steps,
-    obs,
-    feat,
-    torques,
-    applied,
-    pending,
-    delays,
-    act,
-):
+def step_batch(states, actions, p, *rest):
     """Advance every row by one control step: one compiled call, for one bicycle or for one
-    per row (the integrator is compiled separately for each, ``cpa_gym.integrate``).
+    per row (the integrator is compiled separately for each, ``cpa_gym.integrate``). ``rest``:
+    A, b, task, targets, headings, noise, lo, hi, out, status, steps, obs, feat, torques,
+    applied, pending, delays, act, push.
 
     states (N, 10) -> out (N, 10); actions (N, 2) in [-1, 1] (clipped); p the parameters,
     (N_PARAMS,) or (1, N_PARAMS) for one bicycle, (N, N_PARAMS) for one per row; (A, b) the
@@ -316,33 +309,10 @@ def step_batch(
     observation bounds; obs (N, n_obs) float32; feat (N, n_features); torques (N, 2): ends holding
     the torques that act at the returned state; status (N,) gets a ``Status`` per row; steps (N,)
     int64, each one more (counted here: an in-place numpy add costs a single environment's step
-    more than its observation and reward); the actuators as the module docstring says.
+    more than its observation and reward); the actuators and push as the module docstring says.
     Returns False, with ``Status.BAD_ACTION`` on the offending rows and nothing else touched, if any
     action is not finite."""
-    return _step(
-        states,
-        actions,
-        p,
-        integrator_parameters(p),
-        A,
-        b,
-        task,
-        targets,
-        headings,
-        noise,
-        lo,
-        hi,
-        out,
-        status,
-        steps,
-        obs,
-        feat,
-        torques,
-        applied,
-        pending,
-        delays,
-        act,
-    )
+    return _step(states, actions, p, integrator_parameters(p), *rest)
 
 
 def step_batch_threaded(
@@ -367,6 +337,7 @@ def step_batch_threaded(
     pending,
     delays,
     act,
+    push,
 ):
     """``step_batch`` with the integration spread over numba's threads: the same bits.
     The parallel integrator is entered through its own dispatcher, never from compiled
@@ -389,6 +360,7 @@ def step_batch_threaded(
         float(k["friction_limit"]),  # inf: no limit
         applied,
         act,
+        push,
         out,
         status,
     )
@@ -398,7 +370,24 @@ def step_batch_threaded(
 
 
 @njit(cache=True)
-def contact_batch(states, torques, p, min_margin, forces, demand):
+def _push_contact(X, P, per_row, push, code, acc, F):
+    """The accelerations and ground forces of the pushed rows of ``contact_batch``."""
+    for i in range(X.shape[1]):
+        f = push[i]
+        if f == 0.0 or code[i] != Status.OK:
+            continue
+        p = P[i] if per_row else P[0]
+        x = X[:, i]
+        a = pushed_accelerations(x[0], x[1], x[2], x[3], x[4], x[5], x[6], x[7], x[8], f, p)
+        acc[0, i], acc[1, i], acc[2, i] = a
+        c = _kernel.contact_forces(x[0], x[1], x[2], x[3], x[4], x[5], x[6], a[0], a[1], a[2], p)
+        _, _, _, frx, fry, frz, ffx, ffy, ffz = _kernel.push_forces(x[0], x[1], x[2], x[3], p)
+        F[0, i], F[1, i], F[2, i] = c[0] + f * frx, c[1] + f * fry, c[2] + f * frz
+        F[3, i], F[4, i], F[5, i] = c[3] + f * ffx, c[4] + f * ffy, c[5] + f * ffz
+
+
+@njit(cache=True)
+def contact_batch(states, torques, p, min_margin, forces, demand, push):
     """The ground's force on each wheel of every row (``forces`` (N, 2, 3): rows rear, front;
     columns inertial x, y, z; N) at its state with its torques (the forces depend on the
     accelerations the torques cause), and each wheel's friction demand, |horizontal force| /
@@ -406,7 +395,9 @@ def contact_batch(states, torques, p, min_margin, forces, demand):
     state the model refuses (``state_derivative_into``'s checks) gets nan in both.
 
     Through the lane kernels (accelerations, then forces, vectorised across rows): the same
-    bits as ``bicycle.contact_forces_into`` row by row, at a fraction of its cost."""
+    bits as ``bicycle.contact_forces_into`` row by row, at a fraction of its cost. ``push``
+    (N,) or empty: the lateral push acting on each row (those rows again lane by lane with
+    ``cpa_gym.pushing``, as the integrator does)."""
     n = states.shape[0]
     P = np.atleast_2d(p)
     per_row = P.shape[0] > 1
@@ -428,6 +419,8 @@ def contact_batch(states, torques, p, min_margin, forces, demand):
         accel_lanes_shared(X, P[0], acc)
         X[9:12] = acc
         contact_forces_lanes_shared(X, P[0], F)
+    if push.shape[0] > 0:
+        _push_contact(X, P, per_row, push, code, acc, F)
     for i in range(n):
         good = code[i] == Status.OK
         for k in range(6):

@@ -9,7 +9,6 @@ therefore reproduces, bitwise, the single environment seeded with s + i.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from typing import Any, cast
 
@@ -21,6 +20,7 @@ from numpy.typing import ArrayLike
 from .. import threads
 from ..checks import count, is_integer
 from ..model.bicycle import N_STATE, SINGULAR_EPS, THETA, Status
+from .bicycles import param_slices
 from .compiled import (
     F_ENERGY,
     F_REWARD,
@@ -36,7 +36,8 @@ from .compiled import (
     step_batch,
     step_batch_threaded,
 )
-from .spec import FEATURE_NAMES, HEADING_ERROR, wrap_angle
+from .pushes import PushTable
+from .spec import FEATURE_NAMES, HEADING_ERROR, wrap_angle, wrap_float
 from .task import TaskConfig
 
 __all__ = ["BatchCore", "as_actions", "REASONS", "TIME_LIMIT"]
@@ -122,6 +123,7 @@ class BatchCore:
         self.forces = np.zeros((n, 2, 3))
         self.demand = np.zeros((n, 2))
         self._no_torque = np.zeros((1, 2))
+        self._no_push = np.zeros(0)
         self.task = cfg.constants.reshape(1)
         # Parameters: one shared row for a fixed bicycle, one row per sub-environment when
         # each episode draws its own (the compiled step takes either).
@@ -129,7 +131,7 @@ class BatchCore:
         self.bikes = [cfg.nominal] * n
         self.weave = np.full(n, cfg.nominal.weave_speed)
         self.param_rows = np.tile(cfg.nominal.flat, (n, 1))  # info["params"], flattened
-        self._param_slices = _param_slices(cfg.nominal.info)
+        self._param_slices = param_slices(cfg.nominal.info)
         # info["params"] over rows, until the next reset
         self._params_view: dict[str, np.ndarray] | None = None
         self.rngs: list[np.random.Generator | None] = [None] * n
@@ -144,13 +146,16 @@ class BatchCore:
         """The actuators' state: the commands on their way (up to the largest delay, oldest
         first), the torques acting at the start of the next step (with a lag or a rate
         limit), and the delay and lags: the task's, or each row's own with ``*_range``
-        keywords (drawn at reset)."""
+        keywords (drawn at reset); and the pushes."""
         self.pending = np.zeros((n, cfg.max_action_delay, 2))
         self.applied = np.zeros((n, 2))
         act = np.array([cfg.actuator_fixed[1]])
         ranged = cfg.actuator_ranges is not None
         self.act = np.tile(act, (n, 1)) if ranged else act
         self.delays = np.full(n if ranged else 1, cfg.action_delay, dtype=np.int64)
+        # each step's lateral push (N) of each row's episode, drawn at reset (None: none yet)
+        self.pushes = PushTable(n, cfg.max_steps) if cfg.has_pushes else None
+        self.push = np.zeros(n)  # the push of the step just taken: info["push"]
 
     # ------------------------------------------------------------------ episodes
     def reset_env(self, i: int, seed: int | None = None, opts: dict | None = None) -> None:
@@ -214,13 +219,20 @@ class BatchCore:
 
     def _draw_row(self, i: int, rng, opts: dict) -> tuple:
         """Row i's draws after ``draw_episode``, in this order: the observation offsets
-        (obs_bias), the commanded headings (returned), the actuators (``*_range``)."""
+        (obs_bias), the commanded headings (returned), the actuators (``*_range``), the
+        pushes (``cpa_gym.envs.pushes``)."""
         cfg = self.cfg
         if self.bias is not None:
             self.bias[i] = cfg.draw_bias(rng)
         first, changes = cfg.draw_headings(rng, opts)
         if cfg.actuator_ranges is not None:
             self.delays[i], self.act[i] = cfg.draw_actuators(rng)
+        scripted = opts.get("push")
+        if self.pushes is None and scripted is not None:
+            self.pushes = PushTable(self.n, cfg.max_steps)
+        if self.pushes is not None:
+            self.pushes.reset(i, rng, cfg, scripted)
+        self.push[i] = 0.0
         return first, changes
 
     def _start_queue(self, i: int) -> None:
@@ -319,6 +331,7 @@ class BatchCore:
         if self._heading_changes is not None:  # the command of the step's end
             k = np.minimum(self.steps + 1, cfg.max_steps) // cfg.heading_steps
             self.headings = self._heading_first + self._heading_changes[self._rows, k]
+        push = self._no_push if self.pushes is None else self.pushes.at(self.steps)
         step = step_batch
         if self.num_threads > 1:
             numba.set_num_threads(self.num_threads)  # per calling thread (numba's rule)
@@ -345,11 +358,16 @@ class BatchCore:
             self.pending,
             self.delays,
             self.act,
+            push,
         ):
             bad = int(np.flatnonzero(self.status == Status.BAD_ACTION)[0])
             raise ValueError(f"actions must be finite, got {a[bad]} for sub-environment {bad}")
         self.states, self.next = self.next, self.states
-        contact_batch(self.states, self.torques, self.P, SINGULAR_EPS, self.forces, self.demand)
+        contact_batch(
+            self.states, self.torques, self.P, SINGULAR_EPS, self.forces, self.demand, push
+        )
+        if push is not self._no_push:
+            self.push[:] = push
         self._observed()
         q = self.obs_queue
         if q is not None:  # the policy sees the observation of obs_delay steps ago
@@ -372,6 +390,7 @@ class BatchCore:
             SINGULAR_EPS,
             self.forces[i : i + 1],
             self.demand[i : i + 1],
+            self._no_push,
         )
 
     def reasons(self, terminated: np.ndarray, truncated: np.ndarray) -> np.ndarray:
@@ -410,6 +429,7 @@ class BatchCore:
                 "contact_forces": self.forces[row].copy(),
                 "friction_demand": self.demand[row].copy(),
                 "torques": self.torques[row].copy(),
+                "push": float(self.push[row]),
                 **self._heading_info(row),
             }
         s, f = self.states, self.feat
@@ -434,6 +454,7 @@ class BatchCore:
             "contact_forces": self.forces.copy(),
             "friction_demand": self.demand.copy(),
             "torques": self.torques.copy(),
+            "push": self.push.copy(),
             **self._heading_info(None),
         }
 
@@ -446,7 +467,7 @@ class BatchCore:
             cmd = float(self.headings[row])
             return {
                 "target_heading": cmd,
-                "heading_error": _wrap_float(float(self.states[row, THETA]) - cmd),
+                "heading_error": wrap_float(float(self.states[row, THETA]) - cmd),
                 "reward_heading": float(self.feat[row, F_REWARD_HEADING]),
             }
         cmds = self.headings
@@ -470,24 +491,3 @@ class BatchCore:
                 view[k] = arr
             self._params_view = view
         return dict(self._params_view)
-
-
-def _wrap_float(x: float) -> float:
-    """``float(wrap_angle(x))`` for a Python float, bit for bit, without numpy's per-call
-    cost on scalars: the same operations in the same order on Python floats. math.ceil's
-    integer is exact as a float; copysign restores the -0.0 that np.ceil gives in (-1, 0)
-    (it decides the sign of a zero result). Non-finite x (math.ceil raises) goes to numpy."""
-    if not math.isfinite(x):
-        return float(wrap_angle(x))
-    q = (x - math.pi) / (2.0 * math.pi)
-    return x - 2.0 * math.pi * math.copysign(math.ceil(q), q)
-
-
-def _param_slices(d: dict) -> dict:
-    """Key -> (first column, width; 0 for a scalar) of the flattened ``to_dict`` values."""
-    out, a = {}, 0
-    for k, v in d.items():
-        w = len(v) if isinstance(v, tuple) else 0
-        out[k] = (a, w)
-        a += max(w, 1)
-    return out

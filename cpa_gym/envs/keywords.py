@@ -282,3 +282,22 @@ class TaskKeywords:
             "(float, float) or None",
         ),
     )
+    push_force: float = dataclasses.field(
+        default=0.0,
+        metadata=_doc(
+            "largest magnitude of the random pushes, N (0: none): pulses of a horizontal force "
+            "on the rear frame at its mass centre, perpendicular to the heading, each of a "
+            "magnitude uniform in (0, push_force] and a random sign; info['push'] the force "
+            "acting (positive to the left)"
+        ),
+    )
+    push_duration: float = dataclasses.field(
+        default=0.1, metadata=_doc("duration of each push, s (a whole number of control steps)")
+    )
+    push_interval: float = dataclasses.field(
+        default=2.0,
+        metadata=_doc(
+            "mean of the exponential gaps between pushes (a pulse's end to the next's start), "
+            "s, rounded to whole control steps (at least one)"
+        ),
+    )

@@ -89,11 +89,18 @@ class CPABicycleSB3VecEnv(VecEnv):
         reward, terminated, truncated = core.step(self._actions)
         dones = terminated | truncated
         obs = core.obs.copy()
-        # Every step's info holds the contact keys and the torques (views of one copy:
-        # cheap); the rest of info, as SB3's own VecEnvs give it, on the step an episode ends.
+        # Every step's info holds the contact keys, the torques and the push (views of one
+        # copy: cheap); the rest of info, as SB3's own VecEnvs give it, on the step an
+        # episode ends.
         forces, demand, torques = core.forces.copy(), core.demand.copy(), core.torques.copy()
+        push = core.push.tolist()
         infos: list[dict[str, Any]] = [
-            {"contact_forces": forces[i], "friction_demand": demand[i], "torques": torques[i]}
+            {
+                "contact_forces": forces[i],
+                "friction_demand": demand[i],
+                "torques": torques[i],
+                "push": push[i],
+            }
             for i in range(self.num_envs)
         ]
         ended = np.flatnonzero(dones)

@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 
+from ..checks import real
 from ..model.bicycle import ALPHA, ALPHA_DOT, CHI_DOT, PSI, PSI_DOT
 
 __all__ = [
@@ -26,6 +27,7 @@ __all__ = [
     "INFO_KEYS",
     "HEADING_INFO_KEYS",
     "SPEED_RANGES",
+    "resolve_speed_range",
     "ROLL_BOUND",
     "STEER_BOUND",
     "ROLL_RATE_BOUND",
@@ -35,6 +37,7 @@ __all__ = [
     "TASK_DTYPE",
     "TARGET_DISTRIBUTIONS",
     "wrap_angle",
+    "wrap_float",
     "episode_steps",
 ]
 
@@ -76,7 +79,7 @@ BICYCLE_ATTEMPTS = 100
 SPREAD_SPEED_HEADROOM = 2.0
 
 #: Keys ``reset(options=...)`` accepts.
-RESET_OPTION_KEYS = ("alpha", "psi", "alpha_dot", "psi_dot", "chi_dot", "target_speed")
+RESET_OPTION_KEYS = ("alpha", "psi", "alpha_dot", "psi_dot", "chi_dot", "target_speed", "push")
 #: More keys ``reset(options=...)`` accepts where the task has a commanded heading.
 HEADING_OPTION_KEYS = ("target_heading",)
 _OPTION_INDEX = {
@@ -120,6 +123,7 @@ INFO_KEYS = (
     "contact_forces",
     "friction_demand",
     "torques",
+    "push",
 )
 #: More keys of ``info`` where the task has a commanded heading.
 HEADING_INFO_KEYS = ("target_heading", "heading_error", "reward_heading")
@@ -193,3 +197,54 @@ def episode_steps(time_limit: float, dt: float) -> int:
     if not n_steps < 2.0**62:
         raise ValueError(f"time_limit: time_limit / dt = {n_steps:.3g} steps is too many")
     return max(1, int(math.ceil(n_steps - 1e-9)))
+
+
+def resolve_speed_range(speed_range, speeds) -> tuple[float, float]:
+    """``speed_range`` (a pair in m/s or a name of ``SPEED_RANGES``; None: "default") as the
+    (low, high) target speeds of the bicycle whose characteristic speeds are ``speeds``."""
+    sr = speed_range
+    if sr is None:
+        sr = "default"
+    if isinstance(sr, str):
+        if sr not in SPEED_RANGES:
+            raise ValueError(
+                f"speed_range must be a pair (low, high) in m/s or one of "
+                f"{sorted(SPEED_RANGES)}, got {sr!r}"
+            )
+        if not math.isfinite(speeds.weave):
+            raise ValueError(
+                f"speed_range: these parameters have no self-stable speed, "
+                f"so {sr!r} (relative to the weave speed) is undefined; pass "
+                "(low, high) in m/s"
+            )
+        lo, hi = SPEED_RANGES[sr](speeds)
+        if not (math.isfinite(lo) and 0 < lo <= hi):
+            raise ValueError(
+                f"speed_range {sr!r} is empty for these parameters (weave "
+                f"speed {speeds.weave:.4g} m/s, steer-only limit "
+                f"{speeds.steer_limit:.4g} m/s); pass (low, high) in m/s"
+            )
+        return float(lo), float(hi)
+    try:
+        lo, hi = sr
+    except (TypeError, ValueError):
+        raise TypeError(
+            f"speed_range must be a pair (low, high) in m/s or one of "
+            f"{sorted(SPEED_RANGES)}, got {sr!r}"
+        ) from None
+    lo = real("speed_range[0]", lo, 0.0, lo_open=True)
+    hi = real("speed_range[1]", hi, 0.0, lo_open=True)
+    if hi < lo:
+        raise ValueError(f"speed_range must have low <= high, got ({lo}, {hi})")
+    return lo, hi
+
+
+def wrap_float(x: float) -> float:
+    """``float(wrap_angle(x))`` for a Python float, bit for bit, without numpy's per-call
+    cost on scalars: the same operations in the same order on Python floats. math.ceil's
+    integer is exact as a float; copysign restores the -0.0 that np.ceil gives in (-1, 0)
+    (it decides the sign of a zero result). Non-finite x (math.ceil raises) goes to numpy."""
+    if not math.isfinite(x):
+        return float(wrap_angle(x))
+    q = (x - math.pi) / (2.0 * math.pi)
+    return x - 2.0 * math.pi * math.copysign(math.ceil(q), q)

@@ -28,6 +28,7 @@ from ..params import as_parameters
 from . import draws
 from .bicycles import EpisodeBicycle
 from .keywords import TaskKeywords, _derived, keyword_rows
+from .pushes import check_push_option, push_settings
 from .spec import (
     HEADING_COMMANDS,
     HEADING_INFO_KEYS,
@@ -40,7 +41,6 @@ from .spec import (
     RESET_OPTION_KEYS,
     ROLL_BOUND,
     ROLL_RATE_BOUND,
-    SPEED_RANGES,
     SPREAD_SPEED_HEADROOM,
     STEER_BOUND,
     STEER_RATE_BOUND,
@@ -48,6 +48,7 @@ from .spec import (
     TASK_DTYPE,
     YAW_RATE_BOUND,
     episode_steps,
+    resolve_speed_range,
 )
 
 __all__ = ["TaskConfig"]
@@ -97,6 +98,8 @@ class TaskConfig(TaskKeywords):
     actuator_ranges: tuple = _derived()
     actuator_fixed: tuple = _derived()
     max_action_delay: int = _derived()
+    push_steps: int = _derived()
+    has_pushes: bool = _derived()
     nominal: EpisodeBicycle = _derived()
     constants: np.ndarray = _derived()
 
@@ -105,6 +108,10 @@ class TaskConfig(TaskKeywords):
         self._set_bicycle()
         self._check_limits()
         self._check_integration()
+        for name, value in push_settings(
+            self.push_force, self.push_duration, self.push_interval, self.dt
+        ).items():
+            self._set(name, value)
         self._check_reward()
         self._check_randomisation()
         self._set_heading()
@@ -141,7 +148,7 @@ class TaskConfig(TaskKeywords):
         speeds = characteristic_speeds(params, self.steer_axis, 1.0)
         self._set("speeds", speeds)
         self._set("weave_speed", speeds.weave)
-        self._set("target_speeds", self._resolve_speed_range(speeds))
+        self._set("target_speeds", resolve_speed_range(self.speed_range, speeds))
 
     def _check_limits(self):
         for name, hi in (
@@ -260,43 +267,6 @@ class TaskConfig(TaskKeywords):
         m = max(1, int(round(self.heading_interval / self.dt)))
         self._set("heading_steps", m)
         self._set("heading_changes", self.max_steps // m if hc == "random" else 0)
-
-    def _resolve_speed_range(self, speeds) -> tuple[float, float]:
-        sr = self.speed_range
-        if sr is None:
-            sr = "default"
-        if isinstance(sr, str):
-            if sr not in SPEED_RANGES:
-                raise ValueError(
-                    f"speed_range must be a pair (low, high) in m/s or one of "
-                    f"{sorted(SPEED_RANGES)}, got {sr!r}"
-                )
-            if not math.isfinite(speeds.weave):
-                raise ValueError(
-                    f"speed_range: these parameters have no self-stable speed, "
-                    f"so {sr!r} (relative to the weave speed) is undefined; pass "
-                    "(low, high) in m/s"
-                )
-            lo, hi = SPEED_RANGES[sr](speeds)
-            if not (math.isfinite(lo) and 0 < lo <= hi):
-                raise ValueError(
-                    f"speed_range {sr!r} is empty for these parameters (weave "
-                    f"speed {speeds.weave:.4g} m/s, steer-only limit "
-                    f"{speeds.steer_limit:.4g} m/s); pass (low, high) in m/s"
-                )
-            return float(lo), float(hi)
-        try:
-            lo, hi = sr
-        except (TypeError, ValueError):
-            raise TypeError(
-                f"speed_range must be a pair (low, high) in m/s or one of "
-                f"{sorted(SPEED_RANGES)}, got {sr!r}"
-            ) from None
-        lo = real("speed_range[0]", lo, 0.0, lo_open=True)
-        hi = real("speed_range[1]", hi, 0.0, lo_open=True)
-        if hi < lo:
-            raise ValueError(f"speed_range must have low <= high, got ({lo}, {hi})")
-        return lo, hi
 
     def _set_observation_bounds(self):
         hi = self.target_speeds[1]
@@ -430,6 +400,9 @@ class TaskConfig(TaskKeywords):
         }
         out = {}
         for k, v in options.items():
+            if k == "push":  # one scripted pulse (cpa_gym.envs.pushes)
+                out[k] = check_push_option(v, self.dt, self.max_steps)
+                continue
             if k == "target_heading":  # absolute, in the frame of info["heading"]
                 out[k] = real(f"options[{k!r}]", v)
                 continue

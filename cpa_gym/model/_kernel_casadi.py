@@ -1938,3 +1938,66 @@ def contact_forces(sa, ca, sp, cp, ad, pd, cd, add, pdd, cdd, p, m):
     Ffy = x608
     Ffz = x653
     return Frx, Fry, Frz, Ffx, Ffy, Ffz
+
+
+def push_forces(sa, ca, sp, cp, p, m):
+    """Per newton of lateral push: Qa, Qp, Qc on M udot = f; PFrx..PFfz on the contacts."""
+    w = p[1]
+    lam = p[2]
+    R = p[3]
+    r = p[4]
+    phi = p[9]
+    l2 = p[10]
+    x0 = R*ca
+    x1 = -r - x0
+    x2 = sa**2
+    x3 = ca**2 + x2
+    x4 = -x1*x3
+    x5 = m.cos(lam)
+    x6 = ca*cp
+    x7 = m.sin(lam)
+    x8 = sa*sp
+    x9 = x6 - x7*x8
+    x10 = ca*x5
+    x11 = cp*sa
+    x12 = ca*sp
+    x13 = -x11 - x12*x7
+    x14 = sa*x13*x5 - x10*x9
+    x15 = x6*x7 - x8
+    x16 = sa*x5
+    x17 = x11*x7 + x12
+    x18 = -x17
+    x19 = -x10*x18 - x15*x16
+    x20 = sp*x5
+    x21 = -x13*x17 + x15*x9
+    x22 = -cp*x14*x5 + x19*x20 + x21*x7
+    x23 = x14*x17 + x16*x21 + x19*x9
+    x24 = -x20*x22 - x23*x9
+    x25 = 1/(1 - x13**2)
+    x26 = x25*x9
+    x27 = r**2
+    x28 = x20*x27
+    x29 = x20*x25
+    x30 = -cp*x15*x5 + x10*x7 + x13*x20
+    x31 = x5**2
+    x32 = ca*sa*x31 + x13*x9 + x15*x17
+    x33 = -x20*x30 - x32*x9
+    x34 = r*x9
+    x35 = l2*m.cos(phi)/(x28*(x26*x33 + x32) + x34*(r*(-x29*x33 - x30) + w))
+    x36 = -x10*x13 - x16*x9 - x20*x7
+    x37 = cp**2*x31 + x15**2 - x17*x18
+    x38 = x20*x36 + x37*x7
+    x39 = x16*x37 + x36*x9
+    x40 = -x20*x38 - x39*x9
+    x41 = r*x20*x35
+    x42 = x34*x35
+    Qa = ca*l2*m.sin(phi) + x35*(r*x9*(-r*(-x22 - x24*x29) + x0 - x4) - x28*(x23 + x24*x26)) + x4
+    Qp = x35*(-x27*x9*(-x29*x40 - x38) - x28*(x26*x40 + x39))
+    Qc = -x41*(-R*x2*x3 + ca*x1*x3)
+    PFrx = -x41
+    PFry = x42 - 1
+    PFrz = 0.0
+    PFfx = x41
+    PFfy = -x42
+    PFfz = 0.0
+    return Qa, Qp, Qc, PFrx, PFry, PFrz, PFfx, PFfy, PFfz

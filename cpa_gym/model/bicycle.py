@@ -153,8 +153,23 @@ def accelerations(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p):
 
 
 @njit(cache=True)
-def state_derivative_into(state, Ts, Tr, p, out, min_margin):
-    """Write d(state)/dt into ``out``; return a ``Status`` code (out is untouched on failure)."""
+def pushed_accelerations(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, push, p):
+    """(alpha_ddot, psi_ddot, chi_ddot) with a lateral push of ``push`` N on the rear frame's
+    mass centre (perpendicular to the heading, positive to the left): ``accelerations`` with
+    f + push * Q, Q the push's generalised force per newton (``_kernel.push_forces``)."""
+    M00, M01, M02, M11, M12, M22, f0, f1, f2 = _kernel.mass_forcing(
+        sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p
+    )
+    q = _kernel.push_forces(sa, ca, sp, cp, p)
+    return _solve3(
+        M00, M01, M02, M11, M12, M22, f0 + push * q[0], f1 + push * q[1], f2 + push * q[2]
+    )
+
+
+@njit(cache=True)
+def state_derivative_into(state, Ts, Tr, p, out, min_margin, push=0.0):
+    """Write d(state)/dt into ``out`` (with a lateral ``push``, N, if not 0); return a
+    ``Status`` code (out is untouched on failure)."""
     for i in range(N_STATE):
         if not math.isfinite(state[i]):
             return Status.NONFINITE
@@ -167,7 +182,10 @@ def state_derivative_into(state, Ts, Tr, p, out, min_margin):
     if margin_from_trig(sa, ca, sp, cp, math.sin(p[_LAM])) < min_margin:
         return Status.SINGULAR
     ad, pd, cd = state[ALPHA_DOT], state[PSI_DOT], state[CHI_DOT]
-    add, pdd, cdd = accelerations(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p)
+    if push == 0.0:
+        add, pdd, cdd = accelerations(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p)
+    else:
+        add, pdd, cdd = pushed_accelerations(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, push, p)
     th_d, chif_d, v_f, v_l = _kernel.dependent(sa, ca, sp, cp, ad, pd, cd, p)
     st, ct = math.sin(state[THETA]), math.cos(state[THETA])
     out[X] = v_f * ct - v_l * st
@@ -187,12 +205,13 @@ def state_derivative_into(state, Ts, Tr, p, out, min_margin):
 
 
 @njit(cache=True)
-def contact_forces_into(state, Ts, Tr, p, out, min_margin):
+def contact_forces_into(state, Ts, Tr, p, out, min_margin, push=0.0):
     """Write the ground's force on each wheel at its contact into ``out`` (2, 3): rows rear,
-    front; columns inertial x, y, z (N), at the state with the torques applied (the forces
-    depend on the accelerations). Return a ``Status`` code (out is untouched on failure)."""
+    front; columns inertial x, y, z (N), at the state with the torques (and a lateral
+    ``push``, N) applied (the forces depend on the accelerations). Return a ``Status`` code
+    (out is untouched on failure)."""
     d = np.empty(N_STATE)
-    st = state_derivative_into(state, Ts, Tr, p, d, min_margin)
+    st = state_derivative_into(state, Ts, Tr, p, d, min_margin, push)
     if st != Status.OK:
         return st
     sa, ca = math.sin(state[ALPHA]), math.cos(state[ALPHA])
@@ -210,12 +229,17 @@ def contact_forces_into(state, Ts, Tr, p, out, min_margin):
         d[CHI_DOT],
         p,
     )
+    Fv = np.array(F)
+    if push != 0.0:  # the push's own share of the ground forces
+        q = _kernel.push_forces(sa, ca, sp, cp, p)
+        for k in range(6):
+            Fv[k] += push * q[3 + k]
     for k in range(6):
-        if not math.isfinite(F[k]):
+        if not math.isfinite(Fv[k]):
             return Status.NONFINITE
     st_, ct = math.sin(state[THETA]), math.cos(state[THETA])
     for w in range(2):  # heading frame (forward, left, up) to the inertial frame
-        fx, fy, fz = F[3 * w], F[3 * w + 1], F[3 * w + 2]
+        fx, fy, fz = Fv[3 * w], Fv[3 * w + 1], Fv[3 * w + 2]
         out[w, 0] = fx * ct - fy * st_
         out[w, 1] = fx * st_ + fy * ct
         out[w, 2] = fz
@@ -333,14 +357,20 @@ class CPABicycle:
 
     # ------------------------------------------------------------------ dynamics
     def state_derivative(
-        self, state: ArrayLike, steer_torque: float = 0.0, wheel_torque: float = 0.0
+        self,
+        state: ArrayLike,
+        steer_torque: float = 0.0,
+        wheel_torque: float = 0.0,
+        push: float = 0.0,
     ) -> np.ndarray:
-        """d(state)/dt, shape (10,)."""
+        """d(state)/dt, shape (10,); ``push`` (N): a horizontal force on the rear frame at its
+        mass centre, perpendicular to the heading, positive to the left."""
         s = self.check_state(state)
         Ts = self._as_torque("steer_torque", steer_torque)
         Tr = self._as_torque("wheel_torque", wheel_torque)
+        Fp = self._as_torque("push", push)
         out = np.empty(N_STATE)
-        st = state_derivative_into(s, Ts, Tr, self.p, out, SINGULAR_EPS)
+        st = state_derivative_into(s, Ts, Tr, self.p, out, SINGULAR_EPS, Fp)
         if st != Status.OK:
             self._raise_status(st, s)
         return out
@@ -375,13 +405,18 @@ class CPABicycle:
         return out
 
     def contact_forces(
-        self, state: ArrayLike, steer_torque: float = 0.0, wheel_torque: float = 0.0
+        self,
+        state: ArrayLike,
+        steer_torque: float = 0.0,
+        wheel_torque: float = 0.0,
+        push: float = 0.0,
     ) -> np.ndarray:
         """Force of the ground on each wheel at its contact point, shape (2, 3): rows rear,
         front wheel; columns inertial x, y, z (N; z up, so the normal forces are the last
         column, positive pressing the wheel up). Evaluated with the torques applied: the
         forces depend on the accelerations they cause. The tangential components are what
-        rolling without slipping demands (the model has no friction limit).
+        rolling without slipping demands (the model has no friction limit). ``push`` (N) as
+        ``state_derivative`` takes it.
 
         >>> b = CPABicycle()
         >>> F = b.contact_forces(np.zeros(10))
@@ -391,8 +426,9 @@ class CPABicycle:
         s = self.check_state(state)
         Ts = self._as_torque("steer_torque", steer_torque)
         Tr = self._as_torque("wheel_torque", wheel_torque)
+        Fp = self._as_torque("push", push)
         out = np.empty((2, 3))
-        st = contact_forces_into(s, Ts, Tr, self.p, out, SINGULAR_EPS)
+        st = contact_forces_into(s, Ts, Tr, self.p, out, SINGULAR_EPS, Fp)
         if st != Status.OK:
             self._raise_status(st, s)
         return out

@@ -27,6 +27,7 @@ Inputs: sa, ca, sp, cp = sin/cos of roll alpha and steer psi; ad, pd, cd = alpha
 psi_dot, chi_dot; Ts, Tr = steer and rear-wheel torques; p = parameter vector (PARAMETERS).
 contact_forces takes the accelerations add, pdd, cdd = alpha_ddot, psi_ddot, chi_ddot
 (mass_forcing solved) instead of the torques, which act between the bicycle's own bodies.
+push_forces takes the shape only: a lateral push's generalised force and contact share.
 The linearisation about upright running (linear_upright) is not generated: it is taken
 exactly from ``mass_forcing`` by complex-step differentiation in cpa_gym/analysis/linear.py.
 """
@@ -51,6 +52,11 @@ def _used_parameters(exprs, repl):
     return [(i, n) for i, n in enumerate(PARAMETERS) if P[n] in used]
 
 
+def _float_if_number(e):
+    """A constant output as a float (a numba tuple of floats must not hold an int 0)."""
+    return sp.Float(e) if e.is_Number else e
+
+
 def _emit(name, args, exprs, outputs, cse=None):
     repl, red = cse if cse is not None else _cse(exprs)
     printer = PythonCodePrinter({"standard": "python3"})
@@ -60,7 +66,7 @@ def _emit(name, args, exprs, outputs, cse=None):
     for s, e in repl:
         lines.append(f"    {s} = {printer.doprint(e)}")
     for o, e in zip(outputs, red, strict=False):
-        lines.append(f"    {o} = {printer.doprint(e)}")
+        lines.append(f"    {o} = {printer.doprint(_float_if_number(e))}")
     lines.append(f"    return {', '.join(outputs)}" + ("," if len(outputs) == 1 else ""))
     return "\n".join(lines) + "\n"
 
@@ -107,6 +113,10 @@ CONTACT_ARGS = ("ad", "pd", "cd", "add", "pdd", "cdd")
 #: (accel_lanes' output), so one X serves both; the torque rows 7, 8 are not read.
 LANE_CONTACT_INPUTS = LANE_INPUTS + ("add", "pdd", "cdd")
 LANE_CONTACT = CONTACT
+#: Outputs of ``push_forces`` (shape only), per newton of lateral push: its generalised force
+#: on M udot = f, then its own share of the contact forces (CONTACT order). No lane form:
+#: the integrator evaluates it lane by lane only where a push acts.
+PUSH = ("Qa", "Qp", "Qc") + tuple(f"P{c}" for c in CONTACT)
 
 # The symmetric 3x3 cofactor solve of bicycle.state_derivative_into, operation for operation.
 _SOLVE = """\
@@ -397,7 +407,7 @@ def _emit_namespace(name, args, doc, outputs, cse):
     for s, e in repl:
         lines.append(f"    {s} = {printer.doprint(e)}")
     for o, e in zip(outputs, red, strict=False):
-        lines.append(f"    {o} = {printer.doprint(e)}")
+        lines.append(f"    {o} = {printer.doprint(_float_if_number(e))}")
     lines.append(f"    return {', '.join(outputs)}" + ("," if len(outputs) == 1 else ""))
     return "\n".join(lines) + "\n"
 
@@ -422,9 +432,12 @@ PARAMETERS = {parameters!r}
 '''
 
 
-def _casadi_source(mf, dep, en, contact):
+_PUSH_DOC = "Per newton of lateral push: Qa, Qp, Qc on M udot = f; PFrx..PFfz on the contacts."
+
+
+def _casadi_source(mf, dep, en, contact, push):
     """The source of _kernel_casadi.py from the cse output ``(repl, red)`` of the scalar
-    kernel's four functions."""
+    kernel's five functions."""
     assert NAMESPACE_ARG not in PARAMETERS
     trig = ["sa", "ca", "sp", "cp"]
     src = CASADI_HEADER.format(sympy_version=sp.__version__, parameters=PARAMETERS)
@@ -448,6 +461,7 @@ def _casadi_source(mf, dep, en, contact):
     src += "\n\n" + _emit_namespace(
         "contact_forces", trig + list(CONTACT_ARGS), _CONTACT_DOC, list(CONTACT), contact
     )
+    src += "\n\n" + _emit_namespace("push_forces", trig, _PUSH_DOC, list(PUSH), push)
     return src
 
 
@@ -462,7 +476,8 @@ def generate_sources(exprs: dict) -> dict:
     dep = R(exprs["dependent"])
     en = R(exprs["energy"])
     contact = R(exprs["contact"])
-    mf, dep, en, contact = ((e, _cse(e)) for e in (mf, dep, en, contact))
+    push = R(exprs["push"])
+    mf, dep, en, contact, push = ((e, _cse(e)) for e in (mf, dep, en, contact, push))
     trig = ["sa", "ca", "sp", "cp"]
     src = HEADER.format(sympy_version=sp.__version__, parameters=PARAMETERS)
     src += "\n" + _emit(
@@ -475,8 +490,9 @@ def generate_sources(exprs: dict) -> dict:
     src += "\n\n" + _emit(
         "contact_forces", trig + list(CONTACT_ARGS), contact[0], list(CONTACT), contact[1]
     )
+    src += "\n\n" + _emit("push_forces", trig, push[0], list(PUSH), push[1])
     return {
         KERNEL_PATH: src,
         LANES_PATH: _lanes_source(mf[1], dep[1], en[1], contact[1]),
-        CASADI_PATH: _casadi_source(mf[1], dep[1], en[1], contact[1]),
+        CASADI_PATH: _casadi_source(mf[1], dep[1], en[1], contact[1], push[1]),
     }

@@ -355,6 +355,37 @@ def _normal_forces(eq):
     return fz_sum - fz_f, fz_f
 
 
+# --------------------------------------------------------------------------- pushes
+
+
+def push_expressions(eq=None):
+    """A horizontal force on the rear frame at its mass centre G, perpendicular to the
+    heading (the heading frame's y axis, positive to the left), per newton: its generalised
+    force on the three equations of motion and its own share of the contact forces, as
+    functions of the shape (alpha, psi) alone.
+
+    Its generalised force on the body velocities nu is Q_nu = d(v_G . Y)/d nu (v_G in the body
+    velocities, before the constraints), so the equations M udot = f gain S^T Q_nu (the
+    partial velocities of G in the free speeds u: power F Y . v_G). The Euler-Lagrange
+    residuals of nu become resid - F Q_nu = A^T lambda, so the tangential multipliers gain
+    F times the solution of A^T lambda = -Q_nu (``_tangential_forces``' two triangular 2x2
+    solves). The normal forces gain nothing: the push is horizontal, so it does no work in
+    the lift z (partial velocity Z) nor in the pitch beta about Y (partial velocity
+    Y x rho_G, perpendicular to Y). Returns [Q_alpha, Q_psi, Q_chi, and the contact share
+    Frx, Fry, Frz, Ffx, Ffy, Ffz per newton]."""
+    eq = eq or equations()
+    v_G = _point_velocity(eq["K"]["G"])
+    Q_nu = sp.Matrix([sp.diff(v_G[1], v) for v in NU])
+    assert all(not (e.free_symbols & set(NU)) for e in Q_nu), "Q_nu depends on velocities"
+    Q_u = eq["S"].T * Q_nu
+    A = constraints(eq["K"])[1]["A"]
+    lam_f = _cramer2(A[2:, 2:].T, -Q_nu[2:4, 0])
+    b_r = -Q_nu[0:2, 0] - A[2:, :2].T * sp.Matrix(lam_f)
+    lam_r = _cramer2(A[:2, :2].T, b_r)
+    zero = sp.Integer(0)
+    return [*Q_u, lam_r[0], lam_r[1], zero, lam_f[0], lam_f[1], zero]
+
+
 # --------------------------------------------------------------------------- code generation
 
 
@@ -375,6 +406,8 @@ def kernel_expressions(eq=None):
         "energy": [t(eq["T"] + eq["V"])],
         # Ground force on the rear and front wheel at its contact, heading-frame components.
         "contact": [t(e) for e in contact_force_expressions(eq)],
+        # A lateral push on the rear frame at its mass centre, per newton (push_expressions).
+        "push": [t(e) for e in push_expressions(eq)],
     }
 
 
