@@ -46,4 +46,19 @@ TRAINING_ENV_KWARGS = {
         "heading_interval": 5.0,
         "heading_range": 0.785398,
     },
+    # and for the realistic task the levels drawn per episode around the task's own (0-2
+    # steps of delay, 10-50 ms of lag, 10-40 N m/s), pushes up to 30 N, 10 deg starts
+    "CPABicycleRealistic-v1": {
+        "init_roll": 0.174533,
+        "heading_command": "random",
+        "heading_interval": 5.0,
+        "heading_range": 0.785398,
+        "action_delay": 0,
+        "actuator_tau": None,
+        "torque_rate_limit": None,
+        "action_delay_range": [0, 2],
+        "actuator_tau_range": [0.01, 0.05],
+        "torque_rate_limit_range": [10.0, 40.0],
+        "push_force": 30.0,
+    },
 }

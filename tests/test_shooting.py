@@ -17,7 +17,7 @@ from cpa_gym.model.bicycle import ALPHA, ALPHA_DOT, CHI_DOT, PSI, PSI_DOT, THETA
 RIDE = [ALPHA, PSI, ALPHA_DOT, PSI_DOT, CHI_DOT]
 
 
-def _nlp(draw, n=3, compile=False, heading=False, friction=None):
+def _nlp(draw, n=3, compile=False, heading=False, friction=None, push_steps=0):
     rng = np.random.default_rng(draw)
     params = BicycleParameters.thesis() if draw == 0 else BicycleParameters.sample(rng, 0.2)
     bike = CPABicycle(params)
@@ -35,27 +35,32 @@ def _nlp(draw, n=3, compile=False, heading=False, friction=None):
         heading=heading,
         heading_weight=3.0,
         friction=friction,
+        push_steps=push_steps,
     )
     return nlp, bike, rng
 
 
-def _parameter(nlp, x0, ref, theta0=0.4, theta_ref=-0.3):
-    return np.r_[x0, ref, [theta0, theta_ref] if nlp.layout.heading else []]
+def _parameter(nlp, x0, ref, theta0=0.4, theta_ref=-0.3, push=37.0):
+    return np.r_[
+        x0, ref, [theta0, theta_ref] if nlp.layout.heading else [], [push] if nlp.push_steps else []
+    ]
 
 
 @pytest.mark.parametrize(
-    "draw, heading, friction",
+    "draw, heading, friction, push_steps",
     [
-        (0, False, None),
-        (1, False, None),
-        (0, True, None),
-        (1, True, None),
-        (1, False, 0.6),
-        (0, True, 0.6),
+        (0, False, None, 0),
+        (1, False, None, 0),
+        (0, True, None, 0),
+        (1, True, None, 0),
+        (1, False, 0.6, 0),
+        (0, True, 0.6, 0),
+        (0, False, None, 2),
+        (1, False, 0.6, 3),
     ],
 )
-def test_assembled_derivatives_equal_casadi_autodiff(draw, heading, friction):
-    nlp, _, rng = _nlp(draw, heading=heading, friction=friction)
+def test_assembled_derivatives_equal_casadi_autodiff(draw, heading, friction, push_steps):
+    nlp, _, rng = _nlp(draw, heading=heading, friction=friction, push_steps=push_steps)
     L = nlp.layout
     auto_jac = casadi.Function("aj", [nlp.w, nlp.P], [casadi.jacobian(nlp.g, nlp.w)])
     lam_f, lam_g = casadi.MX.sym("lf"), casadi.MX.sym("lg", nlp.n_g)
@@ -149,31 +154,37 @@ def test_compiled_friction_functions_equal_the_symbolic_ones():
     _compiled_equals_symbolic(shooting.grip_functions, calls, 6)
 
 
-@pytest.mark.parametrize("draw, heading", [(0, False), (2, False), (0, True), (2, True)])
-def test_environment_steps_satisfy_the_lifted_equations(draw, heading):
+@pytest.mark.parametrize(
+    "draw, heading, push",
+    [(0, False, 0), (2, False, 0), (0, True, 0), (2, True, 0), (2, False, 25.0)],
+)
+def test_environment_steps_satisfy_the_lifted_equations(draw, heading, push):
     """Nodes from the environment's own integrator (step_states), stage values from one
     explicit step per node: every equality row (X_0, stages, steps, residuals; the heading
     steps and yaw residuals too) vanishes to round-off, so a solution of the NLP is a
     sequence of environment steps, and its headings are the environment's."""
     n = 4
-    nlp, bike, rng = _nlp(draw, n, heading=heading)
+    nlp, bike, rng = _nlp(draw, n, heading=heading, push_steps=2 if push else 0)
     s = bike.upright_state(25.0, alpha=0.3, psi=-0.1, alpha_dot=0.4, psi_dot=-0.2)
     s[THETA] = 2.5
     U = rng.uniform(-1, 1, (n, 2))
     X, theta = [s[RIDE]], [s[THETA]]
     for k in range(n):
-        s, status = step_states(bike.p, s, U[k, 0], U[k, 1])
+        s, status = step_states(bike.p, s, U[k, 0], U[k, 1], push=push if k < 2 else None)
         assert status == 0
         X.append(s[RIDE])
         theta.append(s[THETA])
     X = np.array(X)
-    Z, A = nlp.stage_values(X, U)
+    Z, A = nlp.stage_values(X, U, push)
     extra = ()
     if heading:
         extra = nlp.heading_values(Z, theta[0])
         assert np.abs(extra[0] - theta).max() <= 1e-13 * abs(theta[0])
     w = nlp.layout.pack(X, U, Z, A, *extra)
-    g = np.array(nlp.jac_g(w, _parameter(nlp, X[0], np.zeros(5), theta[0]))[0]).ravel()
+    g = np.array(nlp.jac_g(w, _parameter(nlp, X[0], np.zeros(5), theta[0], push=push))[0]).ravel()
     scale = np.abs(X).max()
     assert np.abs(g[: nlp.M0]).max() <= 1e-10 * scale
     assert np.abs(g[nlp.Y0 :]).max(initial=0.0) <= 1e-12 * scale
+    if push:  # the same steps are not a solution for another push
+        g0 = np.array(nlp.jac_g(w, _parameter(nlp, X[0], np.zeros(5), theta[0], push=0.0))[0])
+        assert np.abs(g0.ravel()[: nlp.M0]).max() > 1e-3

@@ -75,6 +75,26 @@ CPABicycleFullRange-v1:
   max_grad_norm: 0.5
   policy_kwargs: {net_arch: [64, 64], log_std_init: -1.5}
 
+# CPABicycleRealistic-v1: the full-range recipe with half its learning rate and four times its
+# budget, meant to start from a trained full-range policy (--init-from): the actuators, the
+# sensors and the pushes are drawn per episode (TRAINING_ENV_KWARGS).
+CPABicycleRealistic-v1:
+  n_envs: 64
+  n_timesteps: 4000000
+  policy: cpa_gym_agents.policies.mirror.MirrorMlpPolicy
+  callback: cpa_gym_agents.policies.mirror.MirrorCallback
+  normalize: {norm_obs: true, norm_reward: true, clip_obs: 10.0}
+  n_steps: 16
+  batch_size: 128
+  n_epochs: 3
+  gamma: 0.99
+  gae_lambda: 0.95
+  learning_rate: lin_1.0e-3
+  clip_range: 0.2
+  ent_coef: 0.0
+  max_grad_norm: 0.5
+  policy_kwargs: {net_arch: [64, 64], log_std_init: -1.5}
+
 # The path task: the full-range recipe, started from the shipped full-range policy
 # (train.py --init-from agents/pretrained/base/full-range; agents/pretrained/path/meta.json),
 # with gamma 0.995: at 0.8 m/s getting back onto a course takes seconds, longer than the

@@ -37,6 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cpa_gym.envs.realistic import SENSOR_BIAS, SENSOR_NOISE
+
 from ..ceilings.states import FULL_RANGE_SPEEDS
 from ..cli import prog
 from ..policies.loading import PRETRAINED_DIR
@@ -48,13 +50,6 @@ from ..tasks import make_env, task_info
 from .friction import START_SETS
 
 __all__ = ["ROWS", "SENSOR_NOISE", "SENSOR_BIAS", "robustness_report", "main"]
-
-_D = math.radians
-#: White-noise standard deviations of the observation (roll, steer, roll rate, steer rate,
-#: speed, target speed, speed error, yaw rate, heading error): rad, rad/s, m/s.
-SENSOR_NOISE = (_D(0.3), _D(0.1), _D(0.5), _D(1.0), 0.02, 0.0, 0.02, _D(0.5), _D(0.5))
-#: Standard deviations of the per-episode offsets, in the same order.
-SENSOR_BIAS = (_D(1.0), _D(0.5), _D(0.5), _D(0.5), 0.01, 0.0, 0.01, _D(0.5), _D(1.0))
 
 
 def _times(v, k):

@@ -1,10 +1,12 @@
 """Command line of the analyses: ``python -m cpa_gym.analysis COMMAND``, one of stability,
-turns, passive, figures, population, recoverable.
+turns, passive, figures, population, recoverable, pushes.
 
-Prints tables and writes CSV, JSON (and PNG for ``figures``, ``stability``, ``population``
-and ``recoverable``) into ``--out`` (``recoverable``: beside ``--json`` if given).
+Prints tables and writes CSV, JSON (and PNG for ``figures``, ``stability``, ``population``,
+``recoverable`` and ``pushes``) into ``--out`` (``recoverable``, ``pushes``: beside
+``--json`` if given).
 
-This module is the parser and ``main``; the subcommands are ``cpa_gym.analysis.commands``.
+This module is the parser and ``main``; the subcommands are ``cpa_gym.analysis.commands``
+(``pushes``: ``cpa_gym.analysis.pushes``).
 """
 
 from __future__ import annotations
@@ -13,7 +15,17 @@ import argparse
 import sys
 from pathlib import Path
 
-from .commands import COMMANDS, UsageError
+from .commands import COMMANDS as _COMMANDS
+from .commands import UsageError
+
+
+def _pushes(bike, out, args):
+    from .pushes import cmd_pushes
+
+    return cmd_pushes(bike, out, args)
+
+
+COMMANDS = {**_COMMANDS, "pushes": _pushes}
 
 
 def _range(s):
@@ -75,7 +87,8 @@ def build_parser() -> argparse.ArgumentParser:
         "figures: all of them plus the chapter-5 runs, as PNG; "
         "population: weave, capsize and steer-only speeds of random "
         "bicycles; recoverable: largest initial roll from which IPOPT "
-        "finds a recovery within the env's limits (needs casadi)",
+        "finds a recovery within the env's limits (needs casadi); pushes: largest "
+        "lateral push from upright running that some torque history survives",
     )
     p.add_argument("--params", metavar="FILE", help="BicycleParameters JSON (default: thesis)")
     p.add_argument("--steer-axis", choices=("consistent", "appendix"), default="consistent")
@@ -193,7 +206,22 @@ def _recoverable_arguments(p: argparse.ArgumentParser):
         help="the road's friction coefficient: the ground forces of every integrator stage "
         "within both friction cones, normal forces positive (default: infinite)",
     )
-    g.add_argument("--json", metavar="OUT", help="JSON report (default OUT/recoverable.json)")
+    g.add_argument(
+        "--json", metavar="OUT", help="JSON report (default OUT/recoverable.json, OUT/pushes.json)"
+    )
+    g = p.add_argument_group("pushes (also --speeds, --horizon, --friction, --json)")
+    g.add_argument(
+        "--duration",
+        type=_positive(float),
+        default=0.1,
+        help="the push's duration, s, a whole number of control steps (default %(default)s)",
+    )
+    g.add_argument(
+        "--force-tol",
+        type=_positive(float),
+        default=1.0,
+        help="bisection tolerance on the force, N (default %(default)s)",
+    )
 
 
 def main(argv=None) -> int:

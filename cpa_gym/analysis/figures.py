@@ -351,3 +351,37 @@ def recoverable_figure(reports, path, controllers=None) -> Path:
     ax.legend(fontsize=8, loc="lower right")
     ax.set_title("Recoverable within the torque limits (IPOPT, multiple shooting)", fontsize=10)
     return _save(fig, path)
+
+
+def push_figure(report, path) -> Path:
+    """The push ceiling over target speed: the largest survivable push of the ``pushes``
+    report (N, for its duration), the bisection's last bracket shaded, every verdict marked
+    (dot: survivable and confirmed by the ride; cross: no attempt solved), both sides."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    v = np.asarray(report["speeds"], dtype=np.float64)
+    lo, hi = np.asarray(report["bracket_N"], dtype=np.float64).reshape(-1, 2).T
+    ax.fill_between(v, 0.0, lo, color="tab:blue", alpha=0.08, lw=0)
+    ax.fill_between(v, lo, hi, color="tab:blue", alpha=0.35, lw=0)
+    ax.plot(v, lo, "-", color="tab:blue", lw=1.6, label=f"largest push, {report['duration_s']:g} s")
+    for s, verdicts in zip(v, report.get("verdicts", []), strict=False):
+        for d in verdicts:
+            ok = d["survivable"]
+            ax.plot(
+                s,
+                abs(d["force_N"]),
+                "o" if ok else "x",
+                ms=4,
+                color="tab:blue",
+                mfc="tab:blue" if ok else "none",
+                alpha=0.7,
+            )
+    ax.set_xlabel("target speed (m/s)")
+    ax.set_ylabel("lateral push on the rear frame (N)")
+    ax.set_ylim(0, None)
+    ax.legend(fontsize=8, loc="upper left")
+    ax.set_title(
+        f"Survivable pushes within the torque limits ({report['horizon_s']:g} s to upright)",
+        fontsize=10,
+    )
+    return _save(fig, path)

@@ -242,6 +242,7 @@ class _NLP:
         ipopt_options=None,
         compile=True,
         friction=None,
+        push_steps=0,
     ):
         from .shooting import LiftedShooting
 
@@ -258,7 +259,9 @@ class _NLP:
             ipopt_options=ipopt_options,
             compile=compile,
             friction=None if friction is None else friction * (1.0 - GRIP_BACKOFF),
+            push_steps=push_steps,
         )
+        self.push = 0.0  # N, on the first push_steps steps (analysis.pushes)
         self.solver = self.shooting.solver
         self._bounds()
 
@@ -283,11 +286,10 @@ class _NLP:
         """(success, IPOPT status, ride states (n + 1, 5), torques (n, 2)) from guess X, U
         (the stage values of the guess are those of one explicit step from each node)."""
         sh = self.shooting
-        Z, Acc = sh.stage_values(X, U)
+        Z, Acc = sh.stage_values(X, U, self.push)
         z0 = sh.layout.pack(X, U, Z, Acc)
-        sol = self.solver(
-            x0=z0, p=np.r_[x0, np.zeros(5)], lbg=self.lbg, ubg=self.ubg, lbx=self.lbx, ubx=self.ubx
-        )
+        par = np.r_[x0, np.zeros(5), [self.push] if sh.push_steps else []]
+        sol = self.solver(x0=z0, p=par, lbg=self.lbg, ubg=self.ubg, lbx=self.lbx, ubx=self.ubx)
         status = self.solver.stats()["return_status"]
         Xs, Us, _, _ = sh.layout.unpack(np.array(sol["x"]).ravel())
         ok = status in ("Solve_Succeeded", "Solved_To_Acceptable_Level")
@@ -358,10 +360,11 @@ def solve_recovery(nlp: _NLP, x0, warm=None, steps=CONTINUATION_STEPS) -> Recove
     return Recovery(False, None, None, statuses, time.perf_counter() - t, attempts)
 
 
-def ride_in_env(env_kwargs: dict, roll: float, speed: float, torques) -> dict:
+def ride_in_env(env_kwargs: dict, roll: float, speed: float, torques, push=None) -> dict:
     """Ride ``torques`` (N, 2) N m from the reset state of ``initial_state`` in
-    ``CPABicycleEnv(**env_kwargs)``: whether it ended early, and the final ride state and
-    whether it lies in the upright box at the target speed."""
+    ``CPABicycleEnv(**env_kwargs)`` (with ``push``, the reset option of one pulse): whether it
+    ended early, and the final ride state and whether it lies in the upright box at the
+    target speed."""
     from ..envs.bicycle import CPABicycleEnv
 
     env = CPABicycleEnv(**env_kwargs)
@@ -375,6 +378,7 @@ def ride_in_env(env_kwargs: dict, roll: float, speed: float, torques) -> dict:
             "psi_dot": 0.0,
             "chi_dot": speed / rim,
             "target_speed": speed,
+            **({"push": push} if push is not None else {}),
         },
     )
     scale = np.array([env.cfg.max_steer_torque, env.cfg.max_wheel_torque])

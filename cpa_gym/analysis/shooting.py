@@ -62,6 +62,7 @@ from .shooting_stages import (
     N_U,
     _yaw_rate,
     grip_functions,
+    push_functions,
     stage_functions,
 )
 
@@ -99,6 +100,7 @@ class LiftedShooting:
         heading=False,
         heading_weight=0.0,
         friction=None,
+        push_steps=0,
     ):
         import casadi
 
@@ -127,9 +129,17 @@ class LiftedShooting:
         self.grip_c = self._grip_constants() if self.friction is not None else None
         self.iN = (int(L.X(self.n, 0)), int(L.X(self.n, 4)))
         self.w = casadi.MX.sym("w", L.size)
+        # a lateral push on the first push_steps steps, of the force the parameter's last
+        # entry gives (N): its stages are the first m = push_steps S
+        self.push_steps = int(push_steps)
+        if not 0 <= self.push_steps <= self.n:
+            raise ValueError(f"push_steps must be in [0, {self.n}], got {push_steps}")
+        self.fp = push_functions() if self.push_steps else None
         # the NLP's parameter: the initial ride state, then the reference of the nodes (then
-        # the initial heading and its reference)
-        self.P = casadi.MX.sym("p", 2 * N_RIDE + (2 if L.heading else 0))
+        # the initial heading and its reference; then the push)
+        self.P = casadi.MX.sym(
+            "p", 2 * N_RIDE + (2 if L.heading else 0) + (1 if self.push_steps else 0)
+        )
         self.x0, self.xr = self.P[:N_RIDE], self.P[N_RIDE : 2 * N_RIDE]
         self.g = self._constraints()
         self.f = self._objective(u_weight, x_weight, heading_weight)
@@ -215,9 +225,12 @@ class LiftedShooting:
             rhs = casadi.vertcat(self.x0, casadi.DM.zeros(n_lin - N_RIDE))
         W, Q, pv, sl = self._stage_inputs()
         (ia, ic), (R_t, r_c) = self.iN, self.rim
+        res = casadi.vec(self.fn.res.map(nS)(W, pv))
+        if self.push_steps:
+            res = res - self._push_residual(Q, pv)
         g = [
             casadi.mtimes(Lmat, w) - rhs,
-            casadi.vec(self.fn.res.map(nS)(W, pv)),
+            res,
             casadi.vec(self.fn.margin.map(nS)(Q, sl)),
             (R_t + r_c * casadi.cos(w[ia])) * w[ic],
         ]
@@ -229,6 +242,36 @@ class LiftedShooting:
         if self.friction is not None:
             g.append(casadi.vec(self.fg.grip.map(nS)(W, pv, self.grip_c)))
         return casadi.vertcat(*g)
+
+    def _push_residual(self, Q, pv):
+        """The push's share F Q(z) of the stage residuals (3 n S)."""
+        import casadi
+
+        nS, m = self.n * self.S, self.push_steps * self.S
+        Qs = casadi.vec(self.fp.push.map(m)(Q[:, :m], pv))
+        return casadi.vertcat(self.P[-1] * Qs, casadi.DM.zeros(3 * (nS - m)))
+
+    def _push_jacobian(self, Q, pv) -> tuple:
+        """(rows, cols, values) of -F dQ/d(alpha, psi) in the pushed stages' residuals."""
+        import casadi
+
+        m = self.push_steps * self.S
+        ip = np.arange(m)
+        rows = self.R0 + 3 * np.repeat(ip, 6) + np.tile(np.arange(3), 2 * m)
+        cols = np.repeat(self.qloc[ip].ravel(), 3)
+        vals = -self.P[-1] * casadi.vec(self.fp.push_jac.map(m)(Q[:, :m], pv))
+        return rows, cols, vals
+
+    def _push_hessian(self, Q, MU, pv) -> tuple:
+        """(rows, cols, values) of -F d2(mu . Q)/d(alpha, psi)2 of the pushed stages."""
+        import casadi
+
+        m, L = self.push_steps * self.S, self.layout
+        ip = np.arange(m)
+        rows = np.column_stack([L.Z(ip, 0), L.Z(ip, 1), L.Z(ip, 1)]).ravel()
+        cols = np.column_stack([L.Z(ip, 0), L.Z(ip, 0), L.Z(ip, 1)]).ravel()
+        vals = -self.P[-1] * casadi.vec(self.fp.push_hess.map(m)(Q[:, :m], MU[:, :m], pv))
+        return rows, cols, vals
 
     def _ride_inputs(self):
         """The ride states of every stage, (5, n S)."""
@@ -307,6 +350,9 @@ class LiftedShooting:
             )
             cols.append(np.repeat(self.loc.ravel(), N_GRIP))
             vals.append(casadi.vec(self.fg.grip_jac.map(nS)(W, pv, self.grip_c)))
+        if self.push_steps:
+            for part, x in zip((rows, cols, vals), self._push_jacobian(Q, pv), strict=True):
+                part.append(x)
         sp, P = _assembly(np.concatenate(rows), np.concatenate(cols), (self.n_g, self.layout.size))
         return casadi.MX(sp, casadi.mtimes(P, casadi.vertcat(*vals)))
 
@@ -354,6 +400,9 @@ class LiftedShooting:
             cols.append(self.loc[:, tri[:, 1]].ravel())
             NG = casadi.reshape(lam_g[self.G0 : self.n_g], N_GRIP, nS)
             vals.append(casadi.vec(self.fg.grip_hess.map(nS)(W, NG, pv, self.grip_c)))
+        if self.push_steps:
+            for part, x in zip((rows, cols, vals), self._push_hessian(Q, MU, pv), strict=True):
+                part.append(x)
         sp, P = _assembly(np.concatenate(rows), np.concatenate(cols), (L.size, L.size), upper=True)
         return casadi.MX(sp, casadi.mtimes(P, casadi.vertcat(*vals))), lam_f, lam_g
 
@@ -385,9 +434,10 @@ class LiftedShooting:
             [np.atleast_1d(x) for x in hi]
         )
 
-    def stage_values(self, X, U):
+    def stage_values(self, X, U, push=0.0):
         """(Z (n S, 5), a (n S, 3)): the stages of one explicit step from each node X_k with
-        U_k; with X the explicit steps' own nodes every equation holds."""
+        U_k (and ``push`` N on the first ``push_steps`` steps); with X the explicit steps'
+        own nodes every equation holds."""
         from ..model.casadi_model import accelerations
 
         n, S, h = self.n, self.S, self.h
@@ -412,6 +462,7 @@ class LiftedShooting:
                         U[k, 0],
                         U[k, 1],
                         self.p,
+                        push=float(push) if k < self.push_steps else 0.0,
                     )
                 )
                 Z[k * S + s], Acc[k * S + s] = z, a

@@ -21,6 +21,7 @@ __all__ = [
     "StageFunctions",
     "stage_functions",
     "grip_functions",
+    "push_functions",
     "N_RIDE",
     "N_U",
     "N_ACC",
@@ -145,6 +146,33 @@ def _grip_symbolic_functions():
             "cpa_grip_hess", [w, nu, p, c], [casadi.vertcat(*[Hg[a, b] for a, b in _TRIL])]
         ),
     }
+
+
+def push_functions():
+    """The lateral push's generalised force per newton as stage functions (CasADi's virtual
+    machine: few stages carry a push): ``push`` (q = (alpha, psi), p) -> Q (3,), ``push_jac``
+    (3, 2) dense, ``push_hess`` (q, mu (3,), p) -> (aa, pa, pp) of d2(mu . Q)/dq2."""
+    import casadi
+
+    q, p = casadi.SX.sym("q", 2), casadi.SX.sym("p", len(_k.PARAMETERS))
+    mu = casadi.SX.sym("mu", 3)
+    Q = casadi.vertcat(
+        *_k.push_forces(
+            casadi.sin(q[0]), casadi.cos(q[0]), casadi.sin(q[1]), casadi.cos(q[1]), p, casadi
+        )[:3]
+    )
+    H = casadi.hessian(casadi.dot(mu, Q), q)[0]
+    F = casadi.Function
+    return StageFunctions(
+        {
+            "push": F("cpa_push", [q, p], [Q]),
+            "push_jac": F("cpa_push_jac", [q, p], [casadi.densify(casadi.jacobian(Q, q))]),
+            "push_hess": F(
+                "cpa_push_hess", [q, mu, p], [casadi.vertcat(H[0, 0], H[1, 0], H[1, 1])]
+            ),
+        },
+        compiled=False,
+    )
 
 
 def _cache_dir() -> Path:

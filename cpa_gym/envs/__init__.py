@@ -15,6 +15,7 @@ from .bicycles import weave_speed
 from .core import BatchCore
 from .path import CPABicyclePathEnv, CPABicyclePathVectorEnv
 from .path_config import PathConfig
+from .realistic import REALISTIC
 from .spec import FEATURE_NAMES, INFO_KEYS, N_OBS, OBS_NAMES, RESET_OPTION_KEYS, episode_steps
 from .task import TaskConfig
 from .vector import CPABicycleVectorEnv
@@ -34,6 +35,7 @@ __all__ = [
     "FULL_RANGE_ENV_ID",
     "HEADING_ENV_ID",
     "FULL_RANGE_HEADING_ENV_ID",
+    "REALISTIC_ENV_ID",
     "ENV_IDS",
     "TASKS",
     "PATH_ENV_ID",
@@ -47,6 +49,7 @@ FULL_RANGE_ENV_ID = "CPABicycleFullRange-v0"
 HEADING_ENV_ID = "CPABicycle-v1"
 FULL_RANGE_HEADING_ENV_ID = "CPABicycleFullRange-v1"
 PATH_ENV_ID = "CPABicyclePath-v0"
+REALISTIC_ENV_ID = "CPABicycleRealistic-v1"
 
 _FULL_RANGE = {
     "speed_range": "full",
@@ -64,6 +67,8 @@ TASKS = {
     FULL_RANGE_ENV_ID: dict(_FULL_RANGE),
     HEADING_ENV_ID: dict(_HEADING),
     FULL_RANGE_HEADING_ENV_ID: {**_FULL_RANGE, **_HEADING},
+    # the full range with a real bicycle's actuators, sensors and pushes (envs.realistic)
+    REALISTIC_ENV_ID: {**_FULL_RANGE, **_HEADING, **REALISTIC},
 }
 ENV_IDS = tuple(TASKS) + (PATH_ENV_ID,)
 

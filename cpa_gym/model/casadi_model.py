@@ -56,10 +56,15 @@ N_TORQUES = 2
 _LAM = KERNEL_INDEX["lam"]
 
 
-def accelerations(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p, m=math):
+def accelerations(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p, m=math, push=0.0):
     """(alpha_ddot, psi_ddot, chi_ddot): M udot = f solved by the cofactors of
-    ``bicycle.accelerations`` (the same operations in the same order)."""
-    return solve_symmetric3(*_k.mass_forcing(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p, m))
+    ``bicycle.accelerations`` (the same operations in the same order); with a lateral
+    ``push`` (N; a number) f + push Q, as ``bicycle.pushed_accelerations``."""
+    M = _k.mass_forcing(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p, m)
+    if isinstance(push, (int, float)) and push == 0.0:
+        return solve_symmetric3(*M)
+    q = _k.push_forces(sa, ca, sp, cp, p, m)
+    return solve_symmetric3(*M[:6], M[6] + push * q[0], M[7] + push * q[1], M[8] + push * q[2])
 
 
 def state_derivative(state, Ts, Tr, p, m=math) -> list:

@@ -1,0 +1,119 @@
+"""cpa_gym.analysis.pushes: the push ceiling's attempts (warm start, continuation in the force,
+then the guesses), its ladder-then-bisection search with the mirror, and one real verdict each
+way confirmed (or not) by riding the torques in the environment with the same pulse."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("casadi")
+
+from cpa_gym.analysis import pushes as pu  # noqa: E402
+from cpa_gym.analysis import recoverable as rc  # noqa: E402
+
+
+class _Recorder:
+    """An NLP stand-in: solves while its ``push`` is at most ``fail_above`` N, returning its
+    guess plus one, and records (push, x0, X) of every solve."""
+
+    n = 6
+    limits = rc.Limits(0.02, 1.0, 0.5, 0.7, 0.25)
+
+    def __init__(self, fail_above=np.inf):
+        self.seen, self.fail_above, self.push = [], fail_above, 0.0
+        self.shooting = type("S", (), {"rim": (0.3, 0.02), "push_steps": 2, "p": None})()
+
+    def solve(self, x0, X, U):
+        self.seen.append((self.push, np.array(x0), np.array(X)))
+        ok = self.push <= self.fail_above
+        return ok, "Solve_Succeeded" if ok else "Infeasible", X + 1.0, U + 1.0
+
+
+def test_continuation_walks_the_force_in_equal_steps_each_from_the_last_solution(monkeypatch):
+    monkeypatch.setattr(pu, "_passive_guess", lambda nlp, x0, f: rc._guess("hold", x0, nlp.n))
+    x0 = np.array([0.0, 0.0, 0.0, 0.0, 5.0])
+    warm = (np.zeros((7, 5)), np.zeros((6, 2)))
+    nlp = _Recorder(fail_above=-1.0)  # nothing solves: every attempt is made
+    r = pu.decide_push(nlp, x0, 20.0, warm, warm_force=12.0)
+    assert not r["survivable"]
+    assert r["attempts"] == ["warm", "continuation 1/4"] + list(pu.PUSH_GUESSES)
+    assert len(r["ipopt"]) == len(r["attempts"])
+    nlp = _Recorder(fail_above=np.inf)
+    first = []
+
+    def fail_first(x0_, X, U, solve=nlp.solve):
+        first.append(1)
+        ok, st, Xs, Us = solve(x0_, X, U)
+        return (False, "Infeasible", Xs, Us) if len(first) == 1 else (ok, st, Xs, Us)
+
+    nlp.solve = fail_first
+    r = pu.decide_push(nlp, x0, 20.0, warm, warm_force=12.0)
+    assert r["survivable"]
+    assert r["attempts"] == ["warm"] + [f"continuation {k}/4" for k in range(1, 5)]
+    assert np.allclose([s[0] for s in nlp.seen[1:]], [14.0, 16.0, 18.0, 20.0])
+    for k in range(2, 5):  # each step starts from the last solution, at the same x0
+        assert np.array_equal(nlp.seen[k][2][1:], nlp.seen[k - 1][2][1:] + 1.0)
+        assert np.array_equal(nlp.seen[k][2][0], x0)
+    assert nlp.push == 20.0
+
+
+def test_the_search_climbs_the_ladder_then_bisects_and_checks_the_other_side(monkeypatch):
+    edge, calls = 23.4, []
+    monkeypatch.setattr(pu, "push_nlp", lambda *a, **k: _Recorder())
+
+    def verdict(nlp, env_kwargs, speed, duration, force, warm, warm_force, log):
+        calls.append((force, warm_force, warm))
+        ok = abs(force) <= edge
+        return {"force_N": force, "survivable": ok}, (
+            (np.full((7, 5), force), None) if ok else None
+        )
+
+    monkeypatch.setattr(pu, "_verdict", verdict)
+    monkeypatch.setattr(pu, "upright_recovery", lambda nlp: (np.zeros((7, 5)), np.zeros((6, 2))))
+    cfg = type("C", (), {"params": None, "steer_axis": "consistent", "friction": None})()
+    res = pu.max_push_force(cfg, 1.0, 0.12, 0.04, tol=0.5)
+    lo, hi = res["bracket"]
+    assert lo <= edge < hi and hi - lo <= 0.5 and res["force"] == lo
+    forces = [c[0] for c in calls]
+    assert forces[:5] == [5.0, 10.0, 15.0, 20.0, 25.0]
+    assert forces[-2:] == [-lo, -hi] and res["mirror_agrees"]
+    last = 0.0  # every positive verdict continues from the last survived force and solution
+    for force, warm_force, warm in calls[:-2]:
+        assert warm_force == last and warm[0][0, 0] == last
+        last = force if force <= edge else last
+    assert calls[-1][1] == 0.0 and not calls[-1][2][0].any()
+
+
+def test_bad_durations_fail_clearly():
+    from cpa_gym.envs.task import TaskConfig
+
+    cfg = TaskConfig()
+    with pytest.raises(ValueError, match="whole number of control steps"):
+        pu.push_nlp(cfg, 1.2, 1.0, 0.03)
+    with pytest.raises(ValueError, match="before the horizon"):
+        pu.push_nlp(cfg, 1.2, 0.1, 0.1)
+
+
+def test_command_line_parses():
+    from cpa_gym.analysis.__main__ import COMMANDS, build_parser
+
+    a = build_parser().parse_args(
+        ["pushes", "--speeds", "0.8", "--duration", "0.2", "--force-tol", "2", "--json", "p.json"]
+    )
+    assert a.command == "pushes" and a.duration == 0.2 and a.force_tol == 2.0
+    assert "pushes" in COMMANDS
+
+
+@pytest.mark.slow(minutes=3)
+def test_a_small_push_is_survived_and_a_huge_one_is_not():
+    """At 2.45 m/s: 5 N for 0.1 s is survived (IPOPT's torques ridden in CPABicycleEnv with
+    the same pulse end upright at the target speed); 400 N is not."""
+    from cpa_gym.envs.task import TaskConfig
+
+    nlp = pu.push_nlp(TaskConfig(), 2.45, 1.5, 0.1)
+    kw = {"params": None, "steer_axis": "consistent", "friction": None}
+    up = rc.upright_recovery(nlp)
+    v, sol = pu._verdict(nlp, kw, 2.45, 0.1, 5.0, up, 0.0, print)
+    assert v["survivable"] and sol is not None, v
+    assert np.all(np.abs(sol[1]) <= [1.0 + 1e-9, 0.5 + 1e-9])
+    v, sol = pu._verdict(nlp, kw, 2.45, 0.1, 400.0, up, 0.0, print)
+    assert not v["survivable"] and sol is None
