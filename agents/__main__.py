@@ -20,6 +20,7 @@ COMMANDS = {
     "video": ("evaluation.video", "record a video of a policy"),
     "friction": ("evaluation.friction", "what the road must supply, and rates on real roads"),
     "robustness": ("evaluation.robustness", "balanced rates under delay, lag, noise, bias"),
+    "single-pushes": ("evaluation.single_pushes", "the largest single push each survives"),
     "export": ("policies.export", "convert an SB3 model into the safe policy format"),
     "symmetrize": ("policies.symmetrize", "a left-right symmetric copy of a safe policy"),
     "ceiling": ("ceilings.roll", "the largest recoverable initial roll against a policy's"),

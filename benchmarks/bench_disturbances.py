@@ -5,7 +5,8 @@ vector env).
     python benchmarks/bench_disturbances.py [--seconds 1] [--rounds 5] [--num-envs 256] [--each]
 
 The disturbances: ``action_delay=1``, ``actuator_tau=0.03``, ``torque_rate_limit=30``,
-``obs_noise=0.01``, ``obs_bias=0.01``, ``obs_delay=1``. Rounds alternate between the two
+``obs_noise=0.01``, ``obs_bias=0.01``, ``obs_delay=1``, ``push_force=20`` (0.1 s pulses every
+2 s on average: about 5 % of the steps pushed). Rounds alternate between the two
 configurations and each keeps its best round, so a burst of load from elsewhere does not
 land on one side only; the ratio (with / without) is what to compare across machines.
 ``--each``: also every disturbance alone against none (native vector env).
@@ -30,6 +31,7 @@ DISTURBANCES = {
     "obs_noise": 0.01,
     "obs_bias": 0.01,
     "obs_delay": 1,
+    "push_force": 20.0,
 }
 
 

@@ -154,7 +154,9 @@ torch.set_num_threads(1)    # the thread count changes the last bits of a matrix
 from cpa_gym_agents import PRETRAINED_DIR, load_policy, shipped_policies
 for m in (cpa_gym, cpa_gym_agents):
     assert m.__file__.startswith({str(site)!r}), m.__file__
-assert sorted(shipped_policies()) == ["full-range", "path", "ppo", "robust"], shipped_policies()
+assert sorted(shipped_policies()) == ["full-range", "path", "ppo", "realistic", "robust"], (
+    shipped_policies()
+)
 assert sorted(shipped_policies("v0")) == ["full-range", "ppo", "robust"]
 obs = np.array({obs.tolist()!r}, dtype=np.float32)
 out = {{}}

@@ -295,3 +295,33 @@ def test_bad_push_options_fail_clearly_and_change_nothing(push, match):
         env.reset(seed=1, options={"push": push})
     o2, *_ = env.step(np.zeros(2, dtype=np.float32))  # the episode goes on
     assert o2.shape == obs.shape
+
+
+def test_the_realistic_task_has_its_levels_and_rides_as_the_vector_env():
+    """CPABicycleRealistic-v1: the full range with the levels of cpa_gym.envs.realistic, and
+    its native vector env's rows are, bit for bit, single environments with the same seeds
+    (every disturbance on: delay, lag, rate limit, noise, bias, pushes, friction)."""
+    from cpa_gym.envs import REALISTIC_ENV_ID
+    from cpa_gym.envs.realistic import REALISTIC
+
+    env = gym.make(REALISTIC_ENV_ID)
+    cfg = env.unwrapped.cfg
+    assert cfg.push_force == REALISTIC["push_force"] and cfg.action_delay == 1
+    assert cfg.friction == 0.8 and cfg.heading_task and cfg.has_bias and cfg.has_pushes
+    venv = gym.make_vec(REALISTIC_ENV_ID, num_envs=2, vectorization_mode="vector_entry_point")
+    obs, _ = venv.reset(seed=3)
+    singles = [gym.make(REALISTIC_ENV_ID) for _ in range(2)]
+    for i, e in enumerate(singles):
+        o, _ = e.reset(seed=3 + i)
+        assert o.tobytes() == obs[i].tobytes()
+    rng = np.random.default_rng(1)
+    pushed = 0
+    for _ in range(150):
+        a = rng.uniform(-0.2, 0.2, (2, 2)).astype(np.float32)
+        obs, _, term, trunc, info = venv.step(a)
+        for i, e in enumerate(singles):
+            o, _, t1, t2, inf = e.step(a[i])
+            assert o.tobytes() == obs[i].tobytes() and inf["push"] == info["push"][i]
+            pushed += inf["push"] != 0.0
+        if np.any(term | trunc):  # up to the first end: the vector env resets next step
+            break

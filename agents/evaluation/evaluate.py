@@ -26,7 +26,7 @@ import math
 import sys
 from pathlib import Path
 
-from cpa_gym.envs import PATH_ENV_ID
+from cpa_gym.envs import PATH_ENV_ID, REALISTIC_ENV_ID
 
 from ..ceilings.states import print_ceiling
 from ..cli import json_object, one_line
@@ -222,9 +222,11 @@ def _policy_specs(a, kw) -> list[str]:
         from ..policies.registry import BALANCE_BASELINES
 
         # lqr-nominal is lqr on the nominal bicycle: listed only for another bicycle. The
-        # atlas is of the balance tasks: the path policy is not in it.
+        # atlas is of the balance tasks without disturbances: the path and realistic
+        # policies are not in it.
+        other = (PATH_ENV_ID, REALISTIC_ENV_ID)
         specs = [
-            str(p) for p in shipped_policies().values() if policy_task([str(p)]) != PATH_ENV_ID
+            str(p) for p in shipped_policies().values() if policy_task([str(p)]) not in other
         ] + [b for b in BALANCE_BASELINES if b != "lqr-nominal" or "params" in kw]
     return specs
 

@@ -18,9 +18,13 @@ instrumented bicycle has, the second a poor one:
   estimate's 0.3 deg, an encoder's 0.1 deg of steer, 2 cm/s of wheel speed) and 5 times it;
 - ``obs_bias``: ``SENSOR_BIAS`` (an attitude estimate's 1 deg and a gyro's 0.5 deg/s of
   offset, 0.5 deg of steer zero, 1 % of speed) per episode, and 3 times it;
-- ``obs_delay`` 1 and 3 steps.
+- ``obs_delay`` 1 and 3 steps;
+- pushes (``push_force``) of up to 10 and 20 N for 0.1 s, every 2 s on average (the push
+  ceiling, ``python -m cpa_gym.analysis pushes``, says what any controller could survive);
+- ``realistic``: every level of ``CPABicycleRealistic-v1`` at once (``cpa_gym.envs.realistic``).
 
-Each controller rides on the task it was trained on (baselines: ``CPABicycleFullRange-v1``)
+Each controller rides on the task it was trained on (baselines and the ``realistic`` policy,
+whose own task is the ``realistic`` row: ``CPABicycleFullRange-v1``)
 from the start set ``--starts`` of ``friction.START_SETS`` (default +-3 deg, where the LQR
 balances every start without disturbances) at each grid speed its task's range holds;
 episode k of a cell is seeded ``seed + k`` plus the speed's offset (``rollouts.episodes``),
@@ -36,7 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cpa_gym.envs.realistic import SENSOR_BIAS, SENSOR_NOISE
+from cpa_gym.envs import REALISTIC_ENV_ID
+from cpa_gym.envs.realistic import REALISTIC, SENSOR_BIAS, SENSOR_NOISE
 
 from ..ceilings.states import FULL_RANGE_SPEEDS
 from ..cli import prog
@@ -70,10 +75,14 @@ ROWS = {
     "obs_bias x3": {"obs_bias": _times(SENSOR_BIAS, 3)},
     "obs_delay 1": {"obs_delay": 1},
     "obs_delay 3": {"obs_delay": 3},
+    "push 10 N": {"push_force": 10.0, "push_duration": 0.1, "push_interval": 2.0},
+    "push 20 N": {"push_force": 20.0, "push_duration": 0.1, "push_interval": 2.0},
+    # every level of CPABicycleRealistic-v1 at once (its starts are the --starts set's)
+    "realistic": {k: v for k, v in REALISTIC.items() if k != "init_roll"},
 }
 #: The controllers of the default report: passive, the LQR and the shipped balance policies.
 DEFAULT_POLICIES = ("passive", "lqr") + tuple(
-    str(PRETRAINED_DIR / n) for n in ("full-range", "robust", "ppo")
+    str(PRETRAINED_DIR / n) for n in ("full-range", "robust", "ppo", "realistic")
 )
 
 
@@ -105,6 +114,8 @@ def robustness_report(specs, episodes, seed, speeds, starts, rows, log=print) ->
     taken: set = set()
     for spec in specs:
         task_id = policy_task([spec]) or CEILING_ENV_ID
+        if task_id == REALISTIC_ENV_ID:  # its task is the "realistic" row: the rows on top of
+            task_id = CEILING_ENV_ID  # the same task without them, as the baselines ride
         env = make_env(task_id)
         task, policy = task_info(env), make_policy(spec, env)
         name = policy_name(spec, policy, taken)

@@ -24,6 +24,7 @@ with the opposite sign, by continuation from upright running.
 
 from __future__ import annotations
 
+import functools
 import time
 
 import numpy as np
@@ -220,8 +221,9 @@ def cmd_pushes(bike, out, args) -> dict:
         "mirror_agrees": [],
         "verdicts": [],
     }
+    log = functools.partial(print, flush=True)
     for v in args.speeds:
-        res = max_push_force(cfg, v, args.horizon, args.duration, args.force_tol)
+        res = max_push_force(cfg, v, args.horizon, args.duration, args.force_tol, log)
         report["speeds"].append(v)
         report["max_push_force_N"].append(res["force"])
         report["bracket_N"].append(list(res["bracket"]))

@@ -129,12 +129,7 @@ class LiftedShooting:
         self.grip_c = self._grip_constants() if self.friction is not None else None
         self.iN = (int(L.X(self.n, 0)), int(L.X(self.n, 4)))
         self.w = casadi.MX.sym("w", L.size)
-        # a lateral push on the first push_steps steps, of the force the parameter's last
-        # entry gives (N): its stages are the first m = push_steps S
-        self.push_steps = int(push_steps)
-        if not 0 <= self.push_steps <= self.n:
-            raise ValueError(f"push_steps must be in [0, {self.n}], got {push_steps}")
-        self.fp = push_functions() if self.push_steps else None
+        self._set_push(push_steps)
         # the NLP's parameter: the initial ride state, then the reference of the nodes (then
         # the initial heading and its reference; then the push)
         self.P = casadi.MX.sym(
@@ -150,6 +145,14 @@ class LiftedShooting:
             {"x": self.w, "p": self.P, "f": self.f, "g": self.g},
             self._solver_options(ipopt_options),
         )
+
+    def _set_push(self, push_steps):
+        """A lateral push on the first ``push_steps`` steps, of the force the parameter's last
+        entry gives (N): its stages are the first push_steps S."""
+        self.push_steps = int(push_steps)
+        if not 0 <= self.push_steps <= self.n:
+            raise ValueError(f"push_steps must be in [0, {self.n}], got {push_steps}")
+        self.fp = push_functions() if self.push_steps else None
 
     def _derivative_functions(self):
         """(jac_g, hess_lag): the constraint Jacobian and the Lagrangian's Hessian as the

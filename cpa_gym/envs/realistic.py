@@ -11,6 +11,7 @@ bicycle: 9.5 kg, 1 N m of steer torque) lives with, on top of ``CPABicycleFullRa
   wheel speed;
 - pushes: up to 20 N (about a fifth of the bicycle's weight, a firm shove or a gust on a
   bicycle of this size) for 0.1 s, about every 3 s, either side;
+- a dry road, ``friction`` 0.8 (an episode ends where a wheel would slip or lift);
 - starts within +-3 deg of upright (the -v1 tasks' default): here the disturbances are the
   challenge; catching +-20 deg falls is ``CPABicycleFullRange-v1``'s.
 
@@ -42,4 +43,5 @@ REALISTIC = {
     "push_force": 20.0,
     "push_duration": 0.1,
     "push_interval": 3.0,
+    "friction": 0.8,
 }
