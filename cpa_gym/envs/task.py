@@ -398,7 +398,7 @@ class TaskConfig(TaskKeywords):
             "chi_dot": (0.0, self.speed_bound / self.rim),
             "target_speed": (0.0, self.speed_bound),
         }
-        out = {}
+        out: dict[str, Any] = {}
         for k, v in options.items():
             if k == "push":  # one scripted pulse (cpa_gym.envs.pushes)
                 out[k] = check_push_option(v, self.dt, self.max_steps)
