@@ -157,7 +157,7 @@ def test_unpushed_rows_keep_their_bits_and_rows_stay_independent():
     pushed, st = _batch(S, T, bike.p, push)
     keep = push == 0.0
     assert pushed[keep].tobytes() == free[keep].tobytes()
-    assert np.all(pushed[~keep] != free[~keep]) or np.any(pushed[~keep] != free[~keep])
+    assert all(np.any(pushed[i] != free[i]) for i in np.flatnonzero(~keep))  # the push acts
     for i in np.flatnonzero(~keep):
         one, _ = _batch(S[i : i + 1].copy(), T[i : i + 1].copy(), bike.p, push[i : i + 1])
         assert one.tobytes() == pushed[i : i + 1].tobytes()
@@ -309,10 +309,11 @@ def test_the_realistic_task_has_its_levels_and_rides_as_the_vector_env():
     assert cfg.push_force == REALISTIC["push_force"] and cfg.action_delay == 1
     assert cfg.friction == 0.8 and cfg.heading_task and cfg.has_bias and cfg.has_pushes
     venv = gym.make_vec(REALISTIC_ENV_ID, num_envs=2, vectorization_mode="vector_entry_point")
-    obs, _ = venv.reset(seed=3)
+    opts = {"push": {"time": 0.1, "force": 8.0, "duration": 0.1}}  # one push for certain
+    obs, _ = venv.reset(seed=3, options=opts)
     singles = [gym.make(REALISTIC_ENV_ID) for _ in range(2)]
     for i, e in enumerate(singles):
-        o, _ = e.reset(seed=3 + i)
+        o, _ = e.reset(seed=3 + i, options=opts)
         assert o.tobytes() == obs[i].tobytes()
     rng = np.random.default_rng(1)
     pushed = 0
@@ -325,3 +326,4 @@ def test_the_realistic_task_has_its_levels_and_rides_as_the_vector_env():
             pushed += inf["push"] != 0.0
         if np.any(term | trunc):  # up to the first end: the vector env resets next step
             break
+    assert pushed >= 10  # both rows rode the scripted pulse (5 steps each) at least

@@ -50,7 +50,9 @@ def _json_default(o):
     raise TypeError(type(o))
 
 
-def _write_json(path: Path, data: dict):
+def write_json(path: Path, data: dict):
+    """``data`` as JSON at ``path`` (numpy values by ``_json_default``; inf, nan as strings)."""
+
     def clean(x):
         if isinstance(x, float) and not math.isfinite(x):
             return str(x)
@@ -122,7 +124,7 @@ def cmd_stability(bike, out: Path, args) -> dict:
         "torque_bound": args.torque_bound,
         "lqr_gains": gains,
     }
-    _write_json(out / "stability.json", data)
+    write_json(out / "stability.json", data)
     eigenvalue_figure(bike, out / "eigenvalues.png", chi_max=min(args.chi_max, 150.0), band=band)
     controllability_figure(
         bike, sw, limit, out / "controllability.png", torque_bound=args.torque_bound, band=band
@@ -228,7 +230,7 @@ def cmd_turns(bike, out: Path, args) -> dict:
             "stable": L.stable,
         },
     }
-    _write_json(out / "steady_turns.json", data)
+    write_json(out / "steady_turns.json", data)
     turns_figure(
         bike,
         branch,
@@ -347,7 +349,7 @@ def cmd_passive(bike, out: Path, args) -> dict:
         )
     data = res.as_dict()
     data["steer_axis"] = bike.steer_axis
-    _write_json(out / "passive.json", data)
+    write_json(out / "passive.json", data)
     passive_figure(bike, res, out / "passive_survival.png", band=_band_or_none(bike))
     return data
 
@@ -432,7 +434,7 @@ def cmd_population(bike, out: Path, args) -> dict:
     summary["seconds"] = elapsed
     rows = res.rows()
     _write_csv(out / "population.csv", rows)
-    _write_json(
+    write_json(
         out / "population.json",
         {
             **summary,
@@ -483,7 +485,7 @@ def cmd_recoverable(bike, out: Path, args) -> dict:
             f"negative roll {'agrees' if res['mirror_agrees'] else 'DISAGREES'})",
             flush=True,
         )
-        _write_json(path, report)  # after every speed: a stopped run keeps what it had
+        write_json(path, report)  # after every speed: a stopped run keeps what it had
     print(f"figure: {recoverable_figure([report], path.with_suffix('.png'))}")
     return report
 

@@ -26,12 +26,20 @@ from __future__ import annotations
 
 import functools
 import time
+from pathlib import Path
 
 import numpy as np
 
+from ..envs.pushes import whole_steps
+from ..envs.task import TaskConfig
+from ..integrate import step_states
+from ..model.bicycle import N_STATE
+from .commands import write_json
+from .figures import push_figure
 from .recoverable import (
     _NLP,
     CONTINUATION_STEPS,
+    RIDE_STATES,
     Limits,
     _guess,
     initial_state,
@@ -52,11 +60,9 @@ PUSH_GUESSES = ("passive", "upright", "brake", "drive")
 def push_nlp(cfg, speed: float, horizon: float, duration: float) -> _NLP:
     """The recovery NLP of a task's ``TaskConfig`` at ``speed`` over ``horizon`` with a push
     on the first ``duration`` / dt steps (its force: the NLP's ``push`` attribute, N)."""
-    from ..envs.pushes import _steps
-
     if cfg.substeps != 1:
         raise ValueError("the NLP takes one integrator step per control step")
-    steps = _steps("duration", duration, cfg.dt)
+    steps = whole_steps("duration", duration, cfg.dt)
     rim = (cfg.params.R, cfg.params.r)
     nlp = _NLP(
         cfg.p,
@@ -77,10 +83,6 @@ def push_nlp(cfg, speed: float, horizon: float, duration: float) -> _NLP:
 def _passive_guess(nlp, x0, force: float):
     """(X, U): the bicycle ridden with zero torque through the pulse (the environment's own
     steps), then the straight line to upright at the target speed."""
-    from ..integrate import step_states
-    from ..model.bicycle import N_STATE
-    from .recoverable import RIDE_STATES
-
     s = np.zeros(N_STATE)
     s[list(RIDE_STATES)] = x0
     m = nlp.shooting.push_steps
@@ -200,12 +202,6 @@ def max_push_force(
 
 def cmd_pushes(bike, out, args) -> dict:
     """The push ceiling per speed (``pushes``), as JSON (and its figure beside it)."""
-    from pathlib import Path
-
-    from ..envs.task import TaskConfig
-    from .commands import _write_json
-    from .figures import push_figure
-
     path = Path(args.json) if args.json else Path(out) / "pushes.json"
     cfg = TaskConfig(params=bike.params, steer_axis=bike.steer_axis, friction=args.friction)
     report = {
@@ -235,6 +231,6 @@ def cmd_pushes(bike, out, args) -> dict:
             f"the other side {'agrees' if res['mirror_agrees'] else 'DISAGREES'})",
             flush=True,
         )
-        _write_json(path, report)  # after every speed: a stopped run keeps what it had
+        write_json(path, report)  # after every speed: a stopped run keeps what it had
     print(f"figure: {push_figure(report, path.with_suffix('.png'))}")
     return report

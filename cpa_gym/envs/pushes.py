@@ -17,13 +17,13 @@ import numpy as np
 
 from ..checks import real
 
-__all__ = ["push_settings", "check_push_option", "PushTable", "PUSH_OPTION_KEYS"]
+__all__ = ["push_settings", "check_push_option", "whole_steps", "PushTable", "PUSH_OPTION_KEYS"]
 
 #: The keys of the ``push`` reset option: s, N (positive to the left), s.
 PUSH_OPTION_KEYS = ("time", "force", "duration")
 
 
-def _steps(name: str, seconds: float, dt: float, allow_zero: bool = False) -> int:
+def whole_steps(name: str, seconds: float, dt: float, allow_zero: bool = False) -> int:
     """``seconds`` as a whole number of control steps of ``dt`` (ValueError otherwise)."""
     k = seconds / dt
     n = round(k)
@@ -46,7 +46,7 @@ def push_settings(force, duration, interval, dt: float) -> dict:
         "push_force": force,
         "push_duration": duration,
         "push_interval": interval,
-        "push_steps": _steps("push_duration", duration, dt),
+        "push_steps": whole_steps("push_duration", duration, dt),
         "has_pushes": force > 0.0,
     }
 
@@ -70,8 +70,8 @@ def check_push_option(value, dt: float, max_steps: int) -> dict:
     f = real("options['push']['force']", value["force"], -1e4, 1e4)
     d = real("options['push']['duration']", value["duration"], 0.0, 10.0, lo_open=True)
     return {
-        "start": _steps("options['push']['time']", t, dt, allow_zero=True),
-        "steps": _steps("options['push']['duration']", d, dt),
+        "start": whole_steps("options['push']['time']", t, dt, allow_zero=True),
+        "steps": whole_steps("options['push']['duration']", d, dt),
         "force": f,
     }
 
