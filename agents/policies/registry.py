@@ -16,6 +16,7 @@ from .acting import SB3Predict
 from .baselines import LQRPolicy, PassivePolicy, PathLQRPolicy, nominal_lqr
 from .loading import PRETRAINED_DIR, load_policy
 from .mpc import MPCPolicy
+from .mpc_rt import RealTimeMPC
 
 __all__ = [
     "BASELINES",
@@ -33,6 +34,7 @@ _FACTORIES: dict[str, Callable[[Any], SB3Predict]] = {
     "lqr-nominal": nominal_lqr,
     PathLQRPolicy.name: PathLQRPolicy.from_env,
     "mpc": MPCPolicy.from_env,
+    "mpc-rt": RealTimeMPC.from_env,
 }
 
 #: The baseline controllers, by the name the CLIs and reports use.

@@ -1,0 +1,372 @@
+"""``mpc-rt``: the ``mpc`` problem solved in real time, one Gauss-Newton SQP step per control step.
+
+The real-time iteration of Diehl, Bock and Schloeder (2005) on single shooting. At every
+control step, for each bicycle of the batch:
+
+1. the previous torque plan, shifted by one prediction step, is simulated from the observed
+   ride state with RK4 (``PREDICTION_STEPS`` steps of ``PREDICTION_DT``), heading included
+   (its rate from the no-slip constraints), giving the nominal trajectory X(U) and its
+   sensitivities dX/dU, condensed from the steps' Jacobians (generated C, compiled once);
+2. one quadratic program in the torque changes dU, dense and small (2 N variables), is
+   solved by qpOASES: the ``mpc`` cost with the nodes linearised in dU (the Gauss-Newton
+   Hessian; the cost is a sum of squares), the torque limits as bounds, and the roll limit
+   and both constraint-margin terms at every node as linear constraints, each softened by a
+   slack with an exact (L1) penalty so that the QP is always feasible;
+3. the first torque of U + dU is applied, and U + dU is the plan the next step shifts.
+
+Nothing else is iterated: the nonlinearity is met by simulating afresh at every step (the
+QP's linearisation point is the simulated trajectory, so the prediction is always a
+feasible trajectory of the model). At an episode's start the plan is zero torque and up to
+``START_ITERATIONS`` steps are taken on the same state (the cold start: one control step of
+the episode, reported in the timing as any other).
+
+The weights are ``mpc``'s (Bryson scales of ``mpc.STATE_SCALE``, ``TORQUE_SCALE``,
+``HEADING_SCALE``). It differs from ``mpc`` in: the coarser prediction (RK4 steps of
+``PREDICTION_DT`` with torques held over each), the state constraints at the nodes only
+(``mpc`` also bounds the stage states) and softened, one SQP step instead of IPOPT to
+convergence, and no friction model (a task with a ``friction`` is refused). ``seconds``,
+``solves`` and ``step_times`` record the time spent per control step (simulation,
+condensing and QP together).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from cpa_gym.analysis.recoverable import steer_limit
+from cpa_gym.analysis.shooting_stages import stage_functions
+from cpa_gym.envs import OBS_NAMES
+from cpa_gym.params import KERNEL_INDEX
+
+from ..tasks import task_info
+from .acting import SB3Predict
+from .baselines import YawIntegral
+from .mpc import HEADING_SCALE, STATE_SCALE, TORQUE_SCALE, MPCPolicy
+
+__all__ = ["RealTimeMPC", "rk4_steps", "PREDICTION_STEPS", "PREDICTION_DT", "START_ITERATIONS"]
+
+_I = {n: i for i, n in enumerate(OBS_NAMES)}
+_LAM = KERNEL_INDEX["lam"]
+#: Prediction steps and their length (s): 1.2 s, ``mpc``'s horizon.
+PREDICTION_STEPS = 30
+PREDICTION_DT = 0.04
+#: IPOPT iterations of the cold start on an episode's first state.
+START_ITERATIONS = 50
+#: L1 penalty per unit of violation of a softened constraint (rad of roll, margin units), in
+#: the cost's units; large enough to be exact (above every multiplier the hard constraint
+#: would have).
+SLACK_PENALTY = 1e4
+_NX, _NU = 6, 2  # roll, steer, roll rate, steer rate, rear-wheel rate, heading; Ts, Tr
+
+
+def rk4_steps(X, U, p, h, fn=None):
+    """(ends (N, 6), Jacobians d end / d(x, u) (N, 6, 8)) of one RK4 step of ``h`` s from
+    each node ``X`` (N, 6: roll, steer, their rates, rear-wheel rate, heading) with its
+    torques ``U`` (N, 2) held, for the parameter vector ``p``.
+
+    Built on the recovery NLP's compiled stage functions (``shooting_stages``), so nothing
+    new is compiled: the residual M(z) a - f(z, u) is linear in the accelerations a, so
+    a = -M^-1 r(z, u, 0) with M's columns r(z, u, e_j) - r(z, u, 0), and da/d(z, u) =
+    -M^-1 dr/d(z, u) at (z, u, a) (the implicit function theorem); the yaw rate and its
+    gradient from ``yaw`` and ``yaw_jac``. The step's Jacobian is the chain rule through
+    the four stages."""
+    fn = fn or stage_functions()
+    X, U = np.asarray(X, np.float64), np.asarray(U, np.float64)
+    N = X.shape[0]
+    res, jac, yaw, yaw_jac = _mapped(fn, N)
+    eye = np.zeros((N, _NX, _NX + _NU))
+    eye[:, np.arange(_NX), np.arange(_NX)] = 1.0
+    unit = np.vstack([np.zeros(3), np.eye(3)])  # a = 0, then the unit accelerations
+
+    def f(z):
+        """(z_dot (N, 6), d z_dot / d(z, u) (N, 6, 8))."""
+        w = np.column_stack([z[:, :5], U, np.zeros((N, 3))])
+        w4 = np.repeat(w[None], 4, axis=0)
+        w4[:, :, 7:] = unit[:, None, :]
+        r = np.asarray(res(w4.reshape(4 * N, 10).T, p)).T.reshape(4, N, 3)
+        M = (r[1:] - r[0]).transpose(1, 2, 0)  # (N, 3, 3): column j is r(e_j) - r(0)
+        acc = np.linalg.solve(M, -r[0][:, :, None])[:, :, 0]
+        w[:, 7:] = acc  # dr/d(z, u) at the accelerations: M depends on z
+        J = np.asarray(jac(w.T, p)).reshape(3, N, 10).transpose(1, 0, 2)
+        dacc = -np.linalg.solve(M, J[:, :, :7])  # (N, 3, 7) in (ride z, u)
+        zd = np.column_stack([z[:, 2], z[:, 3], acc, np.asarray(yaw(z[:, :5].T, p)).ravel()])
+        D = np.zeros((N, _NX, _NX + _NU))
+        D[:, 0, 2] = D[:, 1, 3] = 1.0
+        D[:, 2:5, :5], D[:, 2:5, 6:] = dacc[:, :, :5], dacc[:, :, 5:]
+        D[:, 5, :5] = np.asarray(yaw_jac(z[:, :5].T, p)).reshape(N, 5)
+        return zd, D
+
+    def chain(D, dz):
+        """The derivative of z_dot in (x, u) from its derivative in (z, u) and dz / d(x, u)."""
+        out = D[:, :, :_NX] @ dz
+        out[:, :, _NX:] += D[:, :, _NX:]
+        return out
+
+    k1, D1 = f(X)
+    dk1 = chain(D1, eye)
+    k2, D2 = f(X + 0.5 * h * k1)
+    dk2 = chain(D2, eye + 0.5 * h * dk1)
+    k3, D3 = f(X + 0.5 * h * k2)
+    dk3 = chain(D3, eye + 0.5 * h * dk2)
+    k4, D4 = f(X + h * k3)
+    dk4 = chain(D4, eye + h * dk3)
+    end = X + h / 6.0 * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    return end, eye + h / 6.0 * (dk1 + 2.0 * dk2 + 2.0 * dk3 + dk4)
+
+
+_MAPS: dict = {}
+
+
+def _mapped(fn, N):
+    """(res over 4 N, jac, yaw, yaw_jac over N) of ``fn``: CasADi's maps, built once."""
+    key = (id(fn), N)
+    if key not in _MAPS:
+        _MAPS[key] = (fn.res.map(4 * N), fn.jac.map(N), fn.yaw.map(N), fn.yaw_jac.map(N))
+    return _MAPS[key]
+
+
+class RealTimeMPC(SB3Predict):
+    """Real-time-iteration MPC (see the module docstring). ``step_times`` holds the seconds of
+    every control step's computation (all rows of a batch together, one entry per row)."""
+
+    name = "mpc-rt"
+
+    def __init__(
+        self,
+        bike,
+        max_steer_torque,
+        max_wheel_torque,
+        dt,
+        max_roll,
+        min_margin,
+        horizon_steps: int = PREDICTION_STEPS,
+        prediction_dt: float = PREDICTION_DT,
+        heading: bool = True,
+        observes_heading: bool = False,
+        heading_scale: float = HEADING_SCALE,
+        start_iterations: int = START_ITERATIONS,
+    ):
+        if int(horizon_steps) < 1 or not prediction_dt > 0.0:
+            raise ValueError(
+                f"horizon_steps must be >= 1 and prediction_dt > 0, got {horizon_steps}, "
+                f"{prediction_dt}"
+            )
+        self.N, self.h = int(horizon_steps), float(prediction_dt)
+        self.dt = float(dt)
+        self.p = np.asarray(bike.p, np.float64)
+        self.rim = (bike.params.R, bike.params.r)
+        self.max_t = np.array([max_steer_torque, max_wheel_torque], dtype=np.float64)
+        self.max_roll, self.min_margin = float(max_roll), float(min_margin)
+        self.steer_max = steer_limit(math.sin(self.p[_LAM]), max_roll, min_margin)
+        self.sin_lam = math.sin(float(self.p[_LAM]))
+        R, r = self.rim
+        xw = [1.0 / s**2 for s in STATE_SCALE]
+        xw[4] = 1.0 / (STATE_SCALE[4] / (R + r)) ** 2  # speed error in chi_dot units
+        self.heading, self.observes_heading = bool(heading), bool(observes_heading)
+        xw.append(1.0 / heading_scale**2 if self.heading else 0.0)
+        self.q = np.tile(np.asarray(xw), self.N)  # node weights, nodes 1..N stacked
+        self.r = np.tile([1.0 / s**2 for s in TORQUE_SCALE], self.N)
+        self.start_iterations = int(start_iterations)
+        self.starter = MPCPolicy(
+            bike,
+            max_steer_torque,
+            max_wheel_torque,
+            self.h,
+            max_roll,
+            min_margin,
+            horizon_steps=self.N,
+            max_iter=self.start_iterations,
+            heading=self.heading,
+            heading_scale=heading_scale,
+        )
+        self._starter_failures = 0
+        self.fn = stage_functions()
+        self.margin, self.margin_jac = self.fn.margin.map(self.N), self.fn.margin_jac.map(self.N)
+        nv, nc = 2 * self.N, 3 * self.N  # torques; roll, two margin terms per node
+        self.nv, self.nc = nv, nc
+        self.qp = self._new_qp()
+        self.yaw_integral = YawIntegral(dt)
+        self.plans: list = []
+        self.seconds, self.solves, self.failures = 0.0, 0, 0
+        self.step_times: list[float] = []
+
+    def _new_qp(self):
+        """A qpOASES solver of the dense QP; a new one after a failure: CasADi's interface
+        hot-starts every solve from the previous one, and fails every solve after a failed
+        one."""
+        import casadi
+
+        n = self.nv + self.nc
+        return casadi.conic(
+            "mpc_rt",
+            "qpoases",
+            {"h": casadi.Sparsity.dense(n, n), "a": casadi.Sparsity.dense(4 * self.N, n)},
+            {"printLevel": "none", "error_on_fail": False},
+        )
+
+    @classmethod
+    def from_env(cls, env, **kw) -> RealTimeMPC:
+        """For the bicycle, limits and control period of a (single or vector) env."""
+        t = task_info(env)
+        cfg = getattr(env, "unwrapped", env).cfg
+        if getattr(getattr(cfg, "task", cfg), "friction", None) is not None:
+            raise ValueError(
+                "mpc-rt has no friction model; on a task with a friction limit use 'mpc'"
+            )
+        kw.setdefault("observes_heading", t.heading_task)
+        return cls(
+            t.bike,
+            t.max_steer_torque,
+            t.max_wheel_torque,
+            t.dt,
+            float(cfg.max_roll),
+            float(cfg.min_margin),
+            **kw,
+        )
+
+    def reset(self, n_envs: int) -> None:
+        """Forget the plans and heading integrals of ``n_envs`` episodes."""
+        self.plans = [None] * n_envs
+        self.yaw_integral.reset(n_envs)
+
+    def linearise(self, x0, X, U):
+        """(Xc (N, 6), G (6 N, 2 N)): the nodes 1..N that the steps of plan (``X`` (N + 1, 6)
+        nodes, ``U`` (N, 2) torques) predict to first order from ``x0`` with the torques
+        unchanged, and their derivatives in the torques, condensed from the steps'
+        Jacobians: dX_k+1 = A_k dX_k + B_k dU_k + (F_k - X_k+1), dX_0 = x0 - X_0."""
+        N = self.N
+        F, J = rk4_steps(X[:-1], U, self.p, self.h, self.fn)
+        Xc = np.empty((N, _NX))
+        G = np.zeros((N, _NX, 2 * N))
+        c = np.asarray(x0, np.float64) - X[0]
+        for k in range(N):
+            Ak, Bk = J[k, :, :_NX], J[k, :, _NX:]
+            c = F[k] + Ak @ c - X[k + 1]
+            Xc[k] = X[k + 1] + c
+            if k:
+                G[k, :, : 2 * k] = Ak @ G[k - 1, :, : 2 * k]
+            G[k, :, 2 * k : 2 * k + 2] = Bk
+        return Xc, G.reshape(N * _NX, 2 * N)
+
+    def _qp_step(self, x0, X, U, x_ref):
+        """One SQP step from plan (X, U): (the new plan's nodes (N + 1, 6), torques (N, 2),
+        whether the QP solved)."""
+        N, nv, nc = self.N, self.nv, self.nc
+        Xc, G = self.linearise(x0, X, U)
+        if not (np.all(np.isfinite(Xc)) and np.all(np.isfinite(G))):
+            return X, U, False
+        e = (Xc - x_ref).ravel()
+        H = np.zeros((nv + nc, nv + nc))
+        H[:nv, :nv] = 2.0 * (G.T @ (self.q[:, None] * G) + np.diag(self.r))
+        H[nv:, nv:] = np.eye(nc) * 2.0 * SLACK_PENALTY  # and a quadratic one: H > 0
+        g = np.concatenate(
+            [2.0 * (G.T @ (self.q * e) + self.r * U.ravel()), np.full(nc, SLACK_PENALTY)]
+        )
+        # rows: roll_k + s_k >= -max_roll, roll_k - s_k <= max_roll, then each margin term
+        # of node k + its slack >= min_margin
+        Gr = G.reshape(N, _NX, nv)
+        A = np.zeros((4 * N, nv + nc))
+        lba, uba = np.empty(4 * N), np.empty(4 * N)
+        eye = np.eye(N)
+        A[:N, :nv], A[:N, nv : nv + N] = Gr[:, 0], eye
+        lba[:N], uba[:N] = -self.max_roll - Xc[:, 0], np.inf
+        A[N : 2 * N, :nv], A[N : 2 * N, nv : nv + N] = Gr[:, 0], -eye
+        lba[N : 2 * N], uba[N : 2 * N] = -np.inf, self.max_roll - Xc[:, 0]
+        Q = np.vstack([Xc[:, 0], Xc[:, 1]])
+        m = np.asarray(self.margin(Q, self.sin_lam))  # (2, N)
+        mj = np.asarray(self.margin_jac(Q, self.sin_lam))  # (2, 2 N)
+        for t in range(2):
+            rows = slice((2 + t) * N, (3 + t) * N)
+            A[rows, :nv] = mj[t, 0::2][:, None] * Gr[:, 0] + mj[t, 1::2][:, None] * Gr[:, 1]
+            A[rows, nv + (1 + t) * N : nv + (2 + t) * N] = eye
+            lba[rows], uba[rows] = self.min_margin - m[t], np.inf
+        lbx = np.concatenate([(-self.max_t[None] - U).ravel(), np.zeros(nc)])
+        ubx = np.concatenate([(self.max_t[None] - U).ravel(), np.full(nc, np.inf)])
+        sol = self.qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
+        if not self.qp.stats()["success"]:
+            self.qp = self._new_qp()
+            return X, U, False
+        dU = np.asarray(sol["x"]).ravel()[:nv]
+        Xn = np.vstack([x0, Xc + (G @ dU).reshape(N, _NX)])
+        return Xn, np.clip(U + dU.reshape(N, 2), -self.max_t, self.max_t), True
+
+    def plan(self, x0, x_ref, plan=None):
+        """The plan (nodes (N + 1, 6), torques (N, 2)) after one SQP step from ``plan`` (None:
+        a cold start, ``start_iterations`` steps from every node at ``x0`` with zero
+        torque) for the ride state and heading error ``x0`` (6,)."""
+        if plan is None:
+            return self.cold_start(x0, x_ref)
+        X, U, ok = self._qp_step(x0, *plan, x_ref)
+        if not ok:  # start afresh from this state
+            self.failures += 1
+            return self.cold_start(x0, x_ref)
+        return X, U
+
+    def cold_start(self, x0, x_ref):
+        """The plan of ``mpc``'s NLP on the same prediction steps, solved by IPOPT (at most
+        ``start_iterations`` iterations) from every node at ``x0``."""
+        T, w = self.starter.solve(x0[:5], x_ref[4], None, x0[5])
+        L = self.starter.sh.layout
+        X, U = L.unpack(w)[:2]
+        Th = L.unpack_heading(w)[0] if L.heading else np.zeros(self.N + 1)
+        self.failures += self.starter.failures - self._starter_failures
+        self._starter_failures = self.starter.failures
+        return np.column_stack([X, Th]), np.clip(U, -self.max_t, self.max_t)
+
+    def shifted(self, plan):
+        """``plan`` one control step on: its nodes and torques sampled (linearly between
+        steps) at the new prediction times, the last step held."""
+        s = min(self.dt / self.h, 1.0)
+        X, U = plan
+        return (
+            (1.0 - s) * X + s * np.vstack([X[1:], X[-1:]]),
+            (1.0 - s) * U + s * np.vstack([U[1:], U[-1:]]),
+        )
+
+    def act(self, obs, episode_start=None, deterministic=True):
+        """Actions in [-1, 1] for a batch of observations (one SQP step per row)."""
+        obs = np.atleast_2d(np.asarray(obs, dtype=np.float64))
+        n = obs.shape[0]
+        if len(self.plans) != n:
+            self.reset(n)
+        start = (
+            np.zeros(n, bool)
+            if episode_start is None
+            else np.asarray(episode_start, bool).reshape(n)
+        )
+        R, r = self.rim
+        e_h = np.zeros(n)
+        if self.heading:
+            e_h = (
+                obs[:, _I["heading_error"]]
+                if self.observes_heading
+                else self.yaw_integral(obs, start)
+            )
+        out = np.zeros((n, 2))
+        for i in range(n):
+            t0 = time.perf_counter()
+            if start[i]:
+                self.plans[i] = None
+            roll = obs[i, _I["roll"]]
+            x0 = np.array(
+                [
+                    roll,
+                    obs[i, _I["steer"]],
+                    obs[i, _I["roll_rate"]],
+                    obs[i, _I["steer_rate"]],
+                    obs[i, _I["speed"]] / (R + r * math.cos(roll)),
+                    float(e_h[i]) if self.heading else 0.0,
+                ]
+            )
+            x_ref = np.array([0.0, 0.0, 0.0, 0.0, obs[i, _I["target_speed"]] / (R + r), 0.0])
+            plan = self.plans[i]
+            self.plans[i] = self.plan(x0, x_ref, None if plan is None else self.shifted(plan))
+            out[i] = self.plans[i][1][0] / self.max_t
+            dt = time.perf_counter() - t0
+            self.seconds += dt
+            self.solves += 1
+            self.step_times.append(dt)
+        return np.clip(out, -1.0, 1.0).astype(np.float32)

@@ -1,0 +1,145 @@
+"""``mpc-rt``, the real-time-iteration MPC: its prediction against the numba model, its
+condensed sensitivities against finite differences, the NLP optimum as its fixed point, its
+rides, and its refusals. Its time per step is a benchmark (benchmarks/bench_mpc_rt.py), not
+a test."""
+
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("casadi")
+
+from cpa_gym import CPABicycle  # noqa: E402
+from cpa_gym_agents.policies.mpc_rt import RealTimeMPC, rk4_steps  # noqa: E402
+from cpa_gym_agents.policies.registry import BASELINES, make_baseline  # noqa: E402
+from cpa_gym_agents.tasks import make_env  # noqa: E402
+
+BIKE = CPABicycle()
+
+
+def _policy(**kw):
+    return RealTimeMPC(BIKE, 1.0, 0.5, 0.02, math.radians(45.0), 0.25, **kw)
+
+
+def _ride(x):
+    """The full state (10,) of ride state x (6: roll, steer, rates, chi_dot, heading)."""
+    s = BIKE.upright_state(x[4], alpha=x[0], psi=x[1], alpha_dot=x[2])
+    s[8], s[2] = x[3], x[5]
+    return s
+
+
+def _rk4_numba(x, u, h):
+    """One RK4 step of the ride state and heading with the numba model's state derivative."""
+
+    def f(z):
+        d = BIKE.state_derivative(_ride(z), u[0], u[1])
+        return np.array([d[4], d[5], d[7], d[8], d[9], d[2]])
+
+    k1 = f(x)
+    k2 = f(x + 0.5 * h * k1)
+    k3 = f(x + 0.5 * h * k2)
+    k4 = f(x + h * k3)
+    return x + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def test_prediction_steps_are_rk4_steps_of_the_numba_model():
+    """The compiled CasADi step (accelerations and yaw rate of the generated kernels) equals
+    an RK4 step built on ``CPABicycle.state_derivative``, heading included."""
+    rng = np.random.default_rng(0)
+    N, h = 5, 0.04
+    X = np.column_stack(
+        [
+            rng.uniform(-0.4, 0.4, N),
+            rng.uniform(-0.5, 0.5, N),
+            rng.uniform(-1, 1, N),
+            rng.uniform(-2, 2, N),
+            rng.uniform(8, 60, N),
+            rng.uniform(-1, 1, N),
+        ]
+    )
+    U = np.column_stack([rng.uniform(-1, 1, N), rng.uniform(-0.5, 0.5, N)])
+    F, _ = rk4_steps(X, U, BIKE.p, h)
+    for k in range(N):
+        ref = _rk4_numba(X[k], U[k], h)
+        assert np.allclose(F[k], ref, rtol=1e-11, atol=1e-11), (k, F[k] - ref)
+
+
+def test_condensed_sensitivities_are_the_derivatives_of_the_prediction():
+    """Nodes on a simulated trajectory have no defects: the linearised prediction is the
+    trajectory itself, and G is its derivative in the torques (central differences)."""
+    pol = _policy(horizon_steps=8)
+    R, r = pol.rim
+    x0 = np.array([0.15, 0.05, 0.2, -0.1, 1.2 / (R + r), 0.1])
+    U = np.random.default_rng(1).uniform(-0.2, 0.2, (8, 2))
+
+    def simulate(U):
+        X = [x0]
+        for k in range(8):
+            X.append(_rk4_numba(X[-1], U[k], pol.h))
+        return np.array(X)
+
+    X = simulate(U)
+    Xc, G = pol.linearise(x0, X, U)
+    assert np.allclose(Xc, X[1:], rtol=1e-11, atol=1e-11)
+    eps = 1e-6
+    fd = np.zeros_like(G)
+    for j in range(16):
+        d = np.zeros(16)
+        d[j] = eps
+        up, dn = simulate(U + d.reshape(8, 2)), simulate(U - d.reshape(8, 2))
+        fd[:, j] = ((up[1:] - dn[1:]) / (2 * eps)).ravel()
+    assert np.abs(G - fd).max() < 1e-6 * max(1.0, np.abs(fd).max())
+    assert np.abs(G).max() > 1e-2  # the torques do move the nodes
+
+
+def test_the_nlp_optimum_is_a_fixed_point_of_the_sqp_step():
+    """From IPOPT's solution of the same prediction (no constraint active), one more SQP
+    step changes the plan by less than IPOPT's tolerance allows: the QP's stationarity at
+    dU = 0 is the NLP's."""
+    pol = _policy(start_iterations=200)
+    R, r = pol.rim
+    x0 = np.array([math.radians(3.0), 0.0, 0.0, 0.0, 1.2 / (R + r), 0.02])
+    x_ref = np.array([0.0, 0.0, 0.0, 0.0, 1.2 / (R + r), 0.0])
+    X, U = pol.cold_start(x0, x_ref)
+    assert pol.failures == 0
+    X2, U2, ok = pol._qp_step(x0, X, U, x_ref)
+    assert ok
+    assert np.abs(U2 - U).max() < 1e-4, np.abs(U2 - U).max()
+    # and a plan near the optimum moves towards it (Gauss-Newton: linearly)
+    X3, U3, ok = pol._qp_step(x0, X, U + 0.01, x_ref)
+    assert ok and np.abs(U3 - U).max() < 0.5 * 0.01
+
+
+@pytest.mark.slow
+def test_mpc_rt_catches_a_lean_and_turns_to_its_heading():
+    """From 12 deg at 0.8 m/s with the heading commanded 20 deg away, on the registered
+    full-range task: upright, at speed and on the heading over the last 2 s of 10 s."""
+    env = make_env("CPABicycleFullRange-v1", {})
+    pol = make_baseline("mpc-rt", env)
+    opts = {"alpha": math.radians(12.0), "psi": 0.0, "alpha_dot": 0.0, "psi_dot": 0.0}
+    opts["target_speed"] = 0.8
+    _, info = env.reset(seed=5, options=opts)
+    obs, info = env.reset(
+        seed=5, options={**opts, "target_heading": info["heading"] + math.radians(20.0)}
+    )
+    rolls, errors = [], []
+    for t in range(500):
+        a, _ = pol.predict(obs, episode_start=np.array([t == 0]))
+        obs, _, term, trunc, info = env.step(a)
+        assert not term, info.get("reason")
+        rolls.append(info["state"][4])
+        errors.append(info["heading_error"])
+    assert math.degrees(np.sqrt(np.mean(np.square(rolls[-100:])))) < 2.0
+    assert math.degrees(np.sqrt(np.mean(np.square(errors[-100:])))) < 5.0
+    assert pol.solves == 500 and len(pol.step_times) == 500 and pol.failures == 0
+
+
+def test_mpc_rt_is_a_baseline_and_refuses_what_it_cannot_model():
+    assert "mpc-rt" in BASELINES
+    with pytest.raises(ValueError, match="friction"):
+        make_baseline("mpc-rt", make_env("CPABicycleFullRange-v1", {"friction": 0.8}))
+    with pytest.raises(ValueError, match="horizon_steps"):
+        _policy(horizon_steps=0)
+    with pytest.raises(ValueError, match="prediction_dt"):
+        _policy(prediction_dt=-0.1)
