@@ -15,9 +15,11 @@ __all__ = ["COMMANDS", "main"]
 #: Command name -> (module, one-line summary), grouped by room.
 COMMANDS = {
     "train": ("training.main", "train a policy with SB3 (the main job: python train.py)"),
+    "distill": ("training.distill", "behaviour cloning and DAgger from a teacher (mpc-rt)"),
     "evaluate": ("evaluation.evaluate", "evaluate and compare policies on a task"),
     "path-eval": ("evaluation.paths", "the path task's tables and figure"),
     "video": ("evaluation.video", "record a video of a policy"),
+    "dataset": ("rollouts.dataset", "a teacher's episodes as a Minari dataset"),
     "friction": ("evaluation.friction", "what the road must supply, and rates on real roads"),
     "robustness": ("evaluation.robustness", "balanced rates under delay, lag, noise, bias"),
     "single-pushes": ("evaluation.single_pushes", "the largest single push each survives"),

@@ -55,6 +55,8 @@ PREDICTION_STEPS = 30
 PREDICTION_DT = 0.04
 #: IPOPT iterations of the cold start on an episode's first state.
 START_ITERATIONS = 50
+#: Failed QPs in a row after which the plan is dropped for a cold start.
+MAX_FAILED = 3
 #: L1 penalty per unit of violation of a softened constraint (rad of roll, margin units), in
 #: the cost's units; large enough to be exact (above every multiplier the hard constraint
 #: would have).
@@ -238,7 +240,10 @@ class RealTimeMPC(SB3Predict):
         unchanged, and their derivatives in the torques, condensed from the steps'
         Jacobians: dX_k+1 = A_k dX_k + B_k dU_k + (F_k - X_k+1), dX_0 = x0 - X_0."""
         N = self.N
-        F, J = rk4_steps(X[:-1], U, self.p, self.h, self.fn)
+        try:
+            F, J = rk4_steps(X[:-1], U, self.p, self.h, self.fn)
+        except np.linalg.LinAlgError:  # a node where the mass matrix is singular
+            return np.full((N, _NX), np.nan), np.full((N * _NX, 2 * N), np.nan)
         Xc = np.empty((N, _NX))
         G = np.zeros((N, _NX, 2 * N))
         c = np.asarray(x0, np.float64) - X[0]
@@ -255,9 +260,10 @@ class RealTimeMPC(SB3Predict):
         """One SQP step from plan (X, U): (the new plan's nodes (N + 1, 6), torques (N, 2),
         whether the QP solved)."""
         N, nv, nc = self.N, self.nv, self.nc
-        Xc, G = self.linearise(x0, X, U)
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverging plan: checked below
+            Xc, G = self.linearise(x0, X, U)
         if not (np.all(np.isfinite(Xc)) and np.all(np.isfinite(G))):
-            return X, U, False
+            return np.full_like(X, np.nan), U, False
         e = (Xc - x_ref).ravel()
         H = np.zeros((nv + nc, nv + nc))
         H[:nv, :nv] = 2.0 * (G.T @ (self.q[:, None] * G) + np.diag(self.r))
@@ -293,17 +299,19 @@ class RealTimeMPC(SB3Predict):
         Xn = np.vstack([x0, Xc + (G @ dU).reshape(N, _NX)])
         return Xn, np.clip(U + dU.reshape(N, 2), -self.max_t, self.max_t), True
 
-    def plan(self, x0, x_ref, plan=None):
-        """The plan (nodes (N + 1, 6), torques (N, 2)) after one SQP step from ``plan`` (None:
-        a cold start, ``start_iterations`` steps from every node at ``x0`` with zero
-        torque) for the ride state and heading error ``x0`` (6,)."""
-        if plan is None:
-            return self.cold_start(x0, x_ref)
-        X, U, ok = self._qp_step(x0, *plan, x_ref)
-        if not ok:  # start afresh from this state
+    def plan(self, x0, x_ref, plan=None, failed=0):
+        """(nodes (N + 1, 6), torques (N, 2), failed QPs in a row) after one SQP step from
+        ``plan`` for the ride state and heading error ``x0`` (6,). A QP that fails keeps
+        ``plan`` (shifted already); ``MAX_FAILED`` failures in a row, a plan whose
+        prediction is not finite, or no plan (None) start afresh: ``cold_start``."""
+        if plan is not None:
+            X, U, ok = self._qp_step(x0, *plan, x_ref)
+            if ok:
+                return X, U, 0
             self.failures += 1
-            return self.cold_start(x0, x_ref)
-        return X, U
+            if np.all(np.isfinite(X)) and failed + 1 < MAX_FAILED:
+                return np.vstack([x0, plan[0][1:]]), plan[1], failed + 1
+        return (*self.cold_start(x0, x_ref), 0)
 
     def cold_start(self, x0, x_ref):
         """The plan of ``mpc``'s NLP on the same prediction steps, solved by IPOPT (at most
@@ -362,8 +370,11 @@ class RealTimeMPC(SB3Predict):
                 ]
             )
             x_ref = np.array([0.0, 0.0, 0.0, 0.0, obs[i, _I["target_speed"]] / (R + r), 0.0])
-            plan = self.plans[i]
-            self.plans[i] = self.plan(x0, x_ref, None if plan is None else self.shifted(plan))
+            last = self.plans[i]
+            if last is None:
+                self.plans[i] = self.plan(x0, x_ref)
+            else:
+                self.plans[i] = self.plan(x0, x_ref, self.shifted(last[:2]), last[2])
             out[i] = self.plans[i][1][0] / self.max_t
             dt = time.perf_counter() - t0
             self.seconds += dt

@@ -1,0 +1,191 @@
+"""``python -m cpa_gym_agents distill``: behaviour cloning and DAgger from a teacher (default
+``mpc-rt``) into the network of a trained policy, written in the safe format.
+
+Round 0 rides the teacher itself (behaviour cloning); every later round rides the student,
+the teacher acting instead with probability ``--beta`` ** round per episode (DAgger, Ross et
+al. 2011), and the teacher labels every observation the student visits. The teacher
+shadows each episode: it sees the episode's observations in order, so its warm-started plan
+follows the ridden trajectory (``mpc-rt``'s labels then cost one SQP step each). After each
+round the student's action mean (the network's deterministic action before clipping) is
+fitted to all labels so far by mean squared error (Adam, ``--epochs`` passes, batches of
+``--batch``); the observations go through the student's own VecNormalize statistics,
+unchanged. Episode i of round r starts from seed ``--seed`` + 1000 r + i, at a target speed
+drawn from ``--speeds`` (default: the task's own draw) and an initial roll uniform in
++-``--max-roll`` degrees.
+
+    python -m cpa_gym_agents distill --init agents/pretrained/full-range --out DIR
+        [--teacher mpc-rt] [--rounds 6] [--episodes 10] [--speeds 0.56 0.8 ...]
+        [--max-roll 20] [--beta 0.5] [--epochs 20] [--batch 256] [--lr 1e-4] [--seed S]
+
+``DIR`` gets ``policy.json`` and ``normalize.npz`` of ``--init``, the fitted weights
+(``policy.npz``) and a ``meta.json`` with a ``distilled`` record (command, teacher,
+rounds, labels, loss per round, seconds); ``load_policy(DIR)`` loads it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shlex
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .. import rundir
+from ..cli import prog
+
+__all__ = ["ride_and_label", "fit", "distill", "main"]
+
+
+def ride_and_label(env, student, teacher, episodes, seed, speeds, beta, rng):
+    """(observations (n, obs), teacher actions (n, 2), episodes the student ended upright):
+    ``episodes`` episodes, each ridden by the teacher with probability ``beta``, else by
+    ``student`` (None: always the teacher), every observation labelled by the teacher."""
+    obs_all, act_all, upright = [], [], 0
+    for i in range(episodes):
+        opts = {} if not speeds else {"target_speed": float(rng.choice(speeds))}
+        obs, _ = env.reset(seed=seed + i, options=opts)
+        by_teacher = student is None or rng.random() < beta
+        term = trunc = False
+        t = 0
+        while not (term or trunc):
+            start = np.array([t == 0])
+            label = teacher.act(obs[None], episode_start=start)[0]
+            a = label if by_teacher else student.act(obs[None], episode_start=start)[0]
+            obs_all.append(obs)
+            act_all.append(label)
+            obs, _, term, trunc, _ = env.step(a)
+            t += 1
+        upright += not by_teacher and not term
+    return np.array(obs_all, np.float32), np.array(act_all, np.float32), upright
+
+
+def fit(student, obs, labels, epochs, batch, lr, seed) -> float:
+    """Fit the network's action mean at the normalised ``obs`` to ``labels`` (MSE); the
+    last epoch's mean loss."""
+    import torch as th
+
+    th.manual_seed(seed)
+    net = student.model
+    x = th.as_tensor(np.asarray(student.normalize(obs), np.float32))
+    y = th.as_tensor(labels)
+    opt = th.optim.Adam(net.parameters(), lr=lr)
+    net.set_training_mode(True)
+    loss_sum = 0.0
+    for _ in range(epochs):
+        perm, loss_sum = th.randperm(len(x)), 0.0
+        for j in range(0, len(x), batch):
+            idx = perm[j : j + batch]
+            mean = net.get_distribution(x[idx]).distribution.mean
+            loss = th.mean((mean - y[idx]) ** 2)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            loss_sum += loss.item() * len(idx)
+    net.set_training_mode(False)
+    return loss_sum / len(x)
+
+
+def _write(init: Path, out: Path, student, record: dict) -> None:
+    """The safe format of the fitted student in ``out`` (the spec and statistics of
+    ``init``; its meta with the ``distilled`` record)."""
+    out.mkdir(parents=True, exist_ok=True)
+    spec = json.loads((init / rundir.POLICY_JSON).read_text())
+    spec.pop("source", None)  # not exported from a model.zip
+    spec.pop("check", None)
+    weights = {k: v.detach().cpu().numpy() for k, v in student.model.state_dict().items()}
+    with open(out / rundir.POLICY_WEIGHTS, "wb") as f:
+        np.savez(f, **weights)
+    shutil.copyfile(init / rundir.NORMALIZE, out / rundir.NORMALIZE)
+    meta = json.loads((init / rundir.META).read_text())
+    meta["distilled"] = record
+    (out / rundir.META).write_text(json.dumps(meta, indent=2) + "\n")
+    (out / rundir.POLICY_JSON).write_text(json.dumps(spec, indent=2) + "\n")
+
+
+def distill(a, log=print) -> dict:
+    """The rounds of the module docstring for parsed arguments ``a``; returns the record."""
+    from ..policies.loading import load_policy
+    from ..policies.registry import make_policy
+    from ..tasks import make_env
+
+    init = Path(a.init)
+    env = make_env(a.env, {"init_roll": math.radians(a.max_roll)})
+    student = load_policy(init)
+    teacher = make_policy(a.teacher, env)
+    rng = np.random.default_rng(a.seed)
+    X, Y, rounds, t0 = [], [], [], time.perf_counter()
+    for r in range(a.rounds + 1):
+        x, y, up = ride_and_label(
+            env,
+            None if r == 0 else student,
+            teacher,
+            a.episodes,
+            a.seed + 1000 * r,
+            a.speeds,
+            a.beta**r,
+            rng,
+        )
+        X.append(x)
+        Y.append(y)
+        loss = fit(student, np.concatenate(X), np.concatenate(Y), a.epochs, a.batch, a.lr, a.seed)
+        rounds.append({"round": r, "labels": len(x), "student_upright": int(up), "loss": loss})
+        log(
+            f"round {r}: {len(x)} labels ({sum(len(v) for v in X)} in all), student upright "
+            f"in {up} of its episodes, loss {loss:.4g}, {time.perf_counter() - t0:.0f} s"
+        )
+    record = {
+        "command": " ".join(
+            ["python -m cpa_gym_agents distill"] + [shlex.quote(v) for v in a.argv]
+        ),
+        "teacher": a.teacher,
+        "init": str(init),
+        "rounds": rounds,
+        "seconds": round(time.perf_counter() - t0, 1),
+    }
+    _write(init, Path(a.out), student, record)
+    return record
+
+
+def main(argv=None) -> int:
+    """The command line (module docstring)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    ap = argparse.ArgumentParser(prog=prog("distill"), description=__doc__.split("\n")[0])
+    ap.add_argument("--init", required=True, help="the student: a policy in the safe format")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--teacher", default="mpc-rt", help="baseline name or policy path")
+    ap.add_argument("--env", default="CPABicycleFullRange-v1")
+    ap.add_argument("--rounds", type=int, default=6)
+    ap.add_argument("--episodes", type=int, default=10, help="episodes per round")
+    ap.add_argument("--speeds", type=float, nargs="*", default=None)
+    ap.add_argument("--max-roll", type=float, default=20.0, metavar="DEG")
+    ap.add_argument("--beta", type=float, default=0.5)
+    ap.add_argument("--epochs", type=int, default=20)
+    ap.add_argument("--batch", type=int, default=256)
+    ap.add_argument("--lr", type=float, default=1e-4)
+    ap.add_argument("--seed", type=int, default=9200000)
+    a = ap.parse_args(argv)
+    a.argv = argv
+    for name, ok in (
+        ("--rounds", a.rounds >= 0),
+        ("--episodes", a.episodes >= 1),
+        ("--epochs", a.epochs >= 1),
+        ("--batch", a.batch >= 1),
+        ("--beta", 0.0 <= a.beta <= 1.0),
+        ("--lr", a.lr > 0.0),
+        ("--max-roll", math.isfinite(a.max_roll) and 0.0 <= a.max_roll < 90.0),
+    ):
+        if not ok:
+            ap.error(f"{name} is out of range: {getattr(a, name[2:].replace('-', '_'))}")
+    if not (Path(a.init) / rundir.POLICY_JSON).is_file():
+        ap.error(f"--init {a.init} has no {rundir.POLICY_JSON}: give a safe-format policy")
+    record = distill(a)
+    print(
+        f"wrote {a.out} ({sum(r['labels'] for r in record['rounds'])} labels, "
+        f"{record['seconds']:.0f} s)"
+    )
+    return 0
