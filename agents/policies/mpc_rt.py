@@ -1,32 +1,34 @@
 """``mpc-rt``: the ``mpc`` problem solved in real time, one Gauss-Newton SQP step per control step.
 
-The real-time iteration of Diehl, Bock and Schloeder (2005) on single shooting. At every
+The real-time iteration of Diehl, Bock and Schloeder (2005) on multiple shooting. A plan is
+``PREDICTION_STEPS`` RK4 steps of ``PREDICTION_DT`` s: nodes X_0..X_N (ride state and heading,
+its rate from the no-slip constraints) and torques U_0..U_N-1 held over each step. At every
 control step, for each bicycle of the batch:
 
-1. the previous torque plan, shifted by one prediction step, is simulated from the observed
-   ride state with RK4 (``PREDICTION_STEPS`` steps of ``PREDICTION_DT``), heading included
-   (its rate from the no-slip constraints), giving the nominal trajectory X(U) and its
-   sensitivities dX/dU, condensed from the steps' Jacobians (generated C, compiled once);
-2. one quadratic program in the torque changes dU, dense and small (2 N variables), is
-   solved by qpOASES: the ``mpc`` cost with the nodes linearised in dU (the Gauss-Newton
-   Hessian; the cost is a sum of squares), the torque limits as bounds, and the roll limit
-   and both constraint-margin terms at every node as linear constraints, each softened by a
-   slack with an exact (L1) penalty so that the QP is always feasible;
-3. the first torque of U + dU is applied, and U + dU is the plan the next step shifts.
+1. the last plan, shifted by one control step (``shifted``), is linearised: every step's end
+   and Jacobian from its own node (``rk4_steps``, on the recovery NLP's compiled stage
+   functions), condensed onto the torques from the observed state: the nodes to first order
+   in dU, defects included (``linearise``);
+2. one quadratic program in dU, dense and small, is solved by qpOASES: the ``mpc`` cost with
+   the nodes linearised (the Gauss-Newton Hessian: the cost is a sum of squares), the torque
+   limits as bounds, and the roll limit and both constraint-margin terms at every node as
+   linear constraints, each softened by a slack with an L1 and a quadratic penalty so that
+   the QP is always feasible;
+3. the first torque of U + dU is applied; U + dU and the nodes it predicts are the plan.
 
-Nothing else is iterated: the nonlinearity is met by simulating afresh at every step (the
-QP's linearisation point is the simulated trajectory, so the prediction is always a
-feasible trajectory of the model). At an episode's start the plan is zero torque and up to
-``START_ITERATIONS`` steps are taken on the same state (the cold start: one control step of
-the episode, reported in the timing as any other).
+Nothing else is iterated. An episode's first plan is ``mpc``'s NLP on the same prediction
+solved by IPOPT (at most ``START_ITERATIONS`` iterations: the cold start, one control step
+of the episode, timed like any other). A failed QP keeps the shifted plan; ``MAX_FAILED`` in
+a row, or a prediction that is not finite, start afresh the same way.
 
 The weights are ``mpc``'s (Bryson scales of ``mpc.STATE_SCALE``, ``TORQUE_SCALE``,
 ``HEADING_SCALE``). It differs from ``mpc`` in: the coarser prediction (RK4 steps of
 ``PREDICTION_DT`` with torques held over each), the state constraints at the nodes only
 (``mpc`` also bounds the stage states) and softened, one SQP step instead of IPOPT to
 convergence, and no friction model (a task with a ``friction`` is refused). ``seconds``,
-``solves`` and ``step_times`` record the time spent per control step (simulation,
-condensing and QP together).
+``solves`` and ``step_times`` record the time spent per control step (linearisation,
+condensing and QP together); ``failures`` counts failed QPs and cold starts that IPOPT
+did not finish.
 """
 
 from __future__ import annotations
@@ -57,9 +59,9 @@ PREDICTION_DT = 0.04
 START_ITERATIONS = 50
 #: Failed QPs in a row after which the plan is dropped for a cold start.
 MAX_FAILED = 3
-#: L1 penalty per unit of violation of a softened constraint (rad of roll, margin units), in
-#: the cost's units; large enough to be exact (above every multiplier the hard constraint
-#: would have).
+#: Penalty per unit of violation of a softened constraint (rad of roll, margin units; L1,
+#: and as a quadratic weight), in the cost's units: a violation of 0.01 rad costs as much as
+#: 50 deg of roll error at one node (roll weight 1 / (5 deg)^2). Not tuned.
 SLACK_PENALTY = 1e4
 _NX, _NU = 6, 2  # roll, steer, roll rate, steer rate, rear-wheel rate, heading; Ts, Tr
 
