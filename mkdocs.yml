@@ -22,6 +22,7 @@ nav:
   - Roads with friction: friction.md
   - Actuators, sensors and robustness: robustness.md
   - Agents and results: agents.md
+  - Reaching the ceiling: optimum.md
   - Following a path: paths.md
   - Agents on the -v0 tasks: agents-v0.md
   - How the shipped policies were chosen: selection.md

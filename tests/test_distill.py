@@ -74,3 +74,22 @@ def test_an_init_without_a_safe_policy_is_refused(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["distill", "--init", str(tmp_path), "--out", str(tmp_path / "x")])
     assert "policy.json" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_the_distilled_policy_beats_full_range_at_the_slow_end_on_test_only_seeds():
+    """From +-20 deg at 0.56 m/s, on seeds no training, selection or docs table used."""
+    from cpa_gym_agents.rollouts.episodes import evaluate
+
+    rates = {}
+    for name in ("distilled/full-range", "full-range"):
+        res = evaluate(
+            load_policy(PRETRAINED_DIR / name),
+            100,
+            seed=9800000,
+            env_kwargs={"init_roll": np.radians(20.0)},
+            speeds=[0.56],
+            env_id="CPABicycleFullRange-v1",
+        )
+        rates[name] = np.mean([r["success"] for r in res])
+    assert rates["distilled/full-range"] > rates["full-range"] + 0.1, rates

@@ -102,6 +102,7 @@ def _write(init: Path, out: Path, student, record: dict) -> None:
         np.savez(f, **weights)
     shutil.copyfile(init / rundir.NORMALIZE, out / rundir.NORMALIZE)
     meta = json.loads((init / rundir.META).read_text())
+    meta["name"] = "distilled"
     meta["distilled"] = record
     (out / rundir.META).write_text(json.dumps(meta, indent=2) + "\n")
     (out / rundir.POLICY_JSON).write_text(json.dumps(spec, indent=2) + "\n")
