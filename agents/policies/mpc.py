@@ -42,7 +42,14 @@ from ..tasks import task_info
 from .acting import SB3Predict
 from .baselines import YawIntegral
 
-__all__ = ["MPCPolicy", "HORIZON_STEPS", "HEADING_SCALE"]
+__all__ = [
+    "MPCPolicy",
+    "HORIZON_STEPS",
+    "HEADING_SCALE",
+    "mpc_arguments",
+    "ride_states",
+    "batch_inputs",
+]
 
 _I = {n: i for i, n in enumerate(OBS_NAMES)}
 _LAM = KERNEL_INDEX["lam"]
@@ -60,6 +67,63 @@ STATE_SCALE = (math.radians(5.0), math.radians(10.0), 1.0, 2.0, 0.1)
 #: its last 2 s.
 HEADING_SCALE = math.radians(5.0)
 TORQUE_SCALE = (1.0, 0.5)
+
+
+def mpc_arguments(env) -> tuple[tuple, bool, float | None]:
+    """(the positional arguments of an MPC for a (single or vector) env: its bicycle, torque
+    limits, control period, roll limit and constraint margin; whether the task commands a
+    heading; its friction coefficient, None for none)."""
+    t = task_info(env)
+    cfg = getattr(env, "unwrapped", env).cfg
+    args = (
+        t.bike,
+        t.max_steer_torque,
+        t.max_wheel_torque,
+        t.dt,
+        float(cfg.max_roll),
+        float(cfg.min_margin),
+    )
+    return args, t.heading_task, getattr(getattr(cfg, "task", cfg), "friction", None)
+
+
+def ride_states(obs, rim) -> tuple[np.ndarray, np.ndarray]:
+    """(ride states (n, 5): roll, steer, their rates and the rear-wheel rate from the
+    observed speed, which is (R + r cos roll) chi_dot; target rear-wheel rates (n,)) of a
+    batch of observations, for ``rim`` = (R, r)."""
+    R, r = rim
+    roll = obs[:, _I["roll"]]
+    x = np.column_stack(
+        [
+            roll,
+            obs[:, _I["steer"]],
+            obs[:, _I["roll_rate"]],
+            obs[:, _I["steer_rate"]],
+            obs[:, _I["speed"]] / (R + r * np.cos(roll)),
+        ]
+    )
+    return x, obs[:, _I["target_speed"]] / (R + r)
+
+
+def batch_inputs(policy, obs, episode_start, rows) -> tuple:
+    """(n, episode-start flags (n,), ride states (n, 5), target rear-wheel rates (n,),
+    heading errors (n,): zero without the heading) of a batch of observations for an MPC
+    ``policy`` (its ``rim``, ``heading``, ``observes_heading``, ``yaw_integral``), which is
+    reset when ``rows`` (its per-row memory) is not one per observation."""
+    obs = np.atleast_2d(np.asarray(obs, dtype=np.float64))
+    n = obs.shape[0]
+    if len(rows) != n:
+        policy.reset(n)
+    start = np.zeros(n, bool) if episode_start is None else np.asarray(episode_start, bool)
+    start = start.reshape(n)
+    x, chi_ref = ride_states(obs, policy.rim)
+    e_h = np.zeros(n)
+    if policy.heading:
+        e_h = (
+            obs[:, _I["heading_error"]]
+            if policy.observes_heading
+            else policy.yaw_integral(obs, start)
+        )
+    return n, start, x, chi_ref, e_h
 
 
 class MPCPolicy(SB3Predict):
@@ -122,19 +186,10 @@ class MPCPolicy(SB3Predict):
     @classmethod
     def from_env(cls, env, **kw) -> MPCPolicy:
         """For the bicycle, limits, road and control period of a (single or vector) env."""
-        t = task_info(env)
-        cfg = getattr(env, "unwrapped", env).cfg
-        kw.setdefault("observes_heading", t.heading_task)
-        kw.setdefault("friction", getattr(getattr(cfg, "task", cfg), "friction", None))
-        return cls(
-            t.bike,
-            t.max_steer_torque,
-            t.max_wheel_torque,
-            t.dt,
-            float(cfg.max_roll),
-            float(cfg.min_margin),
-            **kw,
-        )
+        args, heading_task, friction = mpc_arguments(env)
+        kw.setdefault("observes_heading", heading_task)
+        kw.setdefault("friction", friction)
+        return cls(*args, **kw)
 
     def reset(self, n_envs: int) -> None:
         """Forget the warm starts and heading integrals of ``n_envs`` episodes."""
@@ -182,33 +237,11 @@ class MPCPolicy(SB3Predict):
 
     def act(self, obs, episode_start=None, deterministic=True):
         """Actions in [-1, 1] for a batch of observations (one IPOPT solve per row)."""
-        obs = np.atleast_2d(np.asarray(obs, dtype=np.float64))
-        n = obs.shape[0]
-        if len(self.warm) != n:
-            self.reset(n)
-        start = (
-            np.zeros(n, bool)
-            if episode_start is None
-            else np.asarray(episode_start, bool).reshape(n)
-        )
-        R, r = self.rim
+        n, start, x, chi_ref, e_h = batch_inputs(self, obs, episode_start, self.warm)
         out = np.zeros((n, 2))
-        e_h = np.zeros(n)
-        if self.heading:
-            e_h = (
-                obs[:, _I["heading_error"]]
-                if self.observes_heading
-                else self.yaw_integral(obs, start)
-            )
         for i in range(n):
             if start[i]:
                 self.warm[i] = None
-            roll = obs[i, _I["roll"]]
-            chi = obs[i, _I["speed"]] / (R + r * math.cos(roll))
-            x = np.array(
-                [roll, obs[i, _I["steer"]], obs[i, _I["roll_rate"]], obs[i, _I["steer_rate"]], chi]
-            )
-            chi_ref = obs[i, _I["target_speed"]] / (R + r)
-            T, self.warm[i] = self.solve(x, chi_ref, self.warm[i], float(e_h[i]))
+            T, self.warm[i] = self.solve(x[i], chi_ref[i], self.warm[i], float(e_h[i]))
             out[i] = T / self.max_t
         return np.clip(out, -1.0, 1.0).astype(np.float32)

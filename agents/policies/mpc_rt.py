@@ -40,17 +40,14 @@ import numpy as np
 
 from cpa_gym.analysis.recoverable import steer_limit
 from cpa_gym.analysis.shooting_stages import stage_functions
-from cpa_gym.envs import OBS_NAMES
 from cpa_gym.params import KERNEL_INDEX
 
-from ..tasks import task_info
 from .acting import SB3Predict
 from .baselines import YawIntegral
-from .mpc import HEADING_SCALE, STATE_SCALE, TORQUE_SCALE, MPCPolicy
+from .mpc import HEADING_SCALE, STATE_SCALE, TORQUE_SCALE, MPCPolicy, batch_inputs, mpc_arguments
 
 __all__ = ["RealTimeMPC", "rk4_steps", "PREDICTION_STEPS", "PREDICTION_DT", "START_ITERATIONS"]
 
-_I = {n: i for i, n in enumerate(OBS_NAMES)}
 _LAM = KERNEL_INDEX["lam"]
 #: Prediction steps and their length (s): 1.2 s, ``mpc``'s horizon.
 PREDICTION_STEPS = 30
@@ -214,22 +211,13 @@ class RealTimeMPC(SB3Predict):
     @classmethod
     def from_env(cls, env, **kw) -> RealTimeMPC:
         """For the bicycle, limits and control period of a (single or vector) env."""
-        t = task_info(env)
-        cfg = getattr(env, "unwrapped", env).cfg
-        if getattr(getattr(cfg, "task", cfg), "friction", None) is not None:
+        args, heading_task, friction = mpc_arguments(env)
+        if friction is not None:
             raise ValueError(
                 "mpc-rt has no friction model; on a task with a friction limit use 'mpc'"
             )
-        kw.setdefault("observes_heading", t.heading_task)
-        return cls(
-            t.bike,
-            t.max_steer_torque,
-            t.max_wheel_torque,
-            t.dt,
-            float(cfg.max_roll),
-            float(cfg.min_margin),
-            **kw,
-        )
+        kw.setdefault("observes_heading", heading_task)
+        return cls(*args, **kw)
 
     def reset(self, n_envs: int) -> None:
         """Forget the plans and heading integrals of ``n_envs`` episodes."""
@@ -338,40 +326,14 @@ class RealTimeMPC(SB3Predict):
 
     def act(self, obs, episode_start=None, deterministic=True):
         """Actions in [-1, 1] for a batch of observations (one SQP step per row)."""
-        obs = np.atleast_2d(np.asarray(obs, dtype=np.float64))
-        n = obs.shape[0]
-        if len(self.plans) != n:
-            self.reset(n)
-        start = (
-            np.zeros(n, bool)
-            if episode_start is None
-            else np.asarray(episode_start, bool).reshape(n)
-        )
-        R, r = self.rim
-        e_h = np.zeros(n)
-        if self.heading:
-            e_h = (
-                obs[:, _I["heading_error"]]
-                if self.observes_heading
-                else self.yaw_integral(obs, start)
-            )
+        n, start, x, chi_ref, e_h = batch_inputs(self, obs, episode_start, self.plans)
         out = np.zeros((n, 2))
         for i in range(n):
             t0 = time.perf_counter()
             if start[i]:
                 self.plans[i] = None
-            roll = obs[i, _I["roll"]]
-            x0 = np.array(
-                [
-                    roll,
-                    obs[i, _I["steer"]],
-                    obs[i, _I["roll_rate"]],
-                    obs[i, _I["steer_rate"]],
-                    obs[i, _I["speed"]] / (R + r * math.cos(roll)),
-                    float(e_h[i]) if self.heading else 0.0,
-                ]
-            )
-            x_ref = np.array([0.0, 0.0, 0.0, 0.0, obs[i, _I["target_speed"]] / (R + r), 0.0])
+            x0 = np.r_[x[i], e_h[i] if self.heading else 0.0]
+            x_ref = np.array([0.0, 0.0, 0.0, 0.0, chi_ref[i], 0.0])
             last = self.plans[i]
             if last is None:
                 self.plans[i] = self.plan(x0, x_ref)
