@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import platform
 import time
 
 import casadi
@@ -42,15 +41,11 @@ def nested(cfg, n):
 
 
 def cpu() -> str:
-    """The CPU as /proc/cpuinfo names it (model name, family, model), else the platform's."""
-    try:
-        info = dict(line.split(":", 1) for line in open("/proc/cpuinfo") if ":" in line)
-        return (
-            f"{info['model name'].strip()} (family {info['cpu family'].strip()}, model "
-            f"{info['model'].strip()}), {os.cpu_count()} cores"
-        )
-    except (OSError, KeyError):
-        return platform.processor() or platform.machine()
+    """The CPU as ``cpa_gym_agents.provenance.cpu_model`` names it (model name, family and
+    model, AVX-512 or not)."""
+    from cpa_gym_agents.provenance import cpu_model
+
+    return f"{cpu_model()}, {os.cpu_count()} cores"
 
 
 def best(f, args, rounds):
