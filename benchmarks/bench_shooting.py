@@ -24,6 +24,7 @@ import numpy as np
 from cpa_gym.analysis import recoverable as rc
 from cpa_gym.analysis.shooting import LiftedShooting
 from cpa_gym.envs.task import TaskConfig
+from cpa_gym_agents.provenance import cpu_model
 
 
 def nested(cfg, n):
@@ -43,8 +44,6 @@ def nested(cfg, n):
 def cpu() -> str:
     """The CPU as ``cpa_gym_agents.provenance.cpu_model`` names it (model name, family and
     model, AVX-512 or not)."""
-    from cpa_gym_agents.provenance import cpu_model
-
     return f"{cpu_model()}, {os.cpu_count()} cores"
 
 

@@ -30,8 +30,8 @@ def test_the_shipped_dataset_loads_with_its_spaces_and_episodes(dataset):
         assert np.all(np.abs(e.actions) <= 1.0)
         assert e.terminations[-1] or e.truncations[-1]
     # the expert: most episodes from +-20 deg end by the time limit, not a fall
-    ended_upright = np.mean([not e.terminations[-1] for e in eps])
-    assert ended_upright >= 0.7
+    survived = np.mean([not e.terminations[-1] for e in eps])
+    assert survived >= 0.7
 
 
 def test_its_transitions_replay_in_the_env(dataset):

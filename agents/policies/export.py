@@ -60,6 +60,8 @@ from .safe_format import (
 
 __all__ = [
     "export_policy",
+    "write_npz",
+    "write_json",
     "policy_spec",
     "check_observations",
     "max_action_difference",
@@ -196,7 +198,9 @@ def max_action_difference(
     return worst
 
 
-def _write_npz(path: Path, arrays: dict) -> None:
+def write_npz(path: Path, arrays: dict) -> None:
+    """Write (atomically) ``arrays`` as an uncompressed .npz at ``path``."""
+
     def write(tmp):
         with open(tmp, "wb") as f:  # a file object: numpy adds no ".npz" to the name
             np.savez(f, **arrays)
@@ -204,7 +208,8 @@ def _write_npz(path: Path, arrays: dict) -> None:
     rundir.atomic_write(path, write)
 
 
-def _write_json(path: Path, data: dict) -> None:
+def write_json(path: Path, data: dict) -> None:
+    """Write (atomically) ``data`` as indented JSON (no NaN) at ``path``."""
     text = json.dumps(data, indent=2, allow_nan=False) + "\n"
     rundir.atomic_write(path, lambda p: p.write_text(text))
 
@@ -246,7 +251,7 @@ def export_policy(
             "max_abs_difference": diff,
             "tolerance": TOLERANCE,
         }
-        _write_json(spec_path, spec)
+        write_json(spec_path, spec)
     files = [spec_path, out / rundir.POLICY_WEIGHTS] + ([out / rundir.NORMALIZE] if norm else [])
     if (out / rundir.META).is_file():
         files.append(out / rundir.META)
@@ -285,15 +290,15 @@ def _write_export(out: Path, model_path: Path, spec: dict, weights: dict, norm) 
     spec_path = out / rundir.POLICY_JSON
     if spec_path.exists():
         spec_path.unlink()  # until the new export is complete and checked, none is there
-    _write_npz(out / rundir.POLICY_WEIGHTS, weights)
+    write_npz(out / rundir.POLICY_WEIGHTS, weights)
     if norm is not None:
-        _write_npz(out / rundir.NORMALIZE, norm)
+        write_npz(out / rundir.NORMALIZE, norm)
     elif (out / rundir.NORMALIZE).exists():
         (out / rundir.NORMALIZE).unlink()  # an earlier export's: not this policy's
     run_meta = rundir.run_dir_of(model_path) / rundir.META
     if run_meta.is_file() and run_meta.resolve() != (out / rundir.META).resolve():
         rundir.atomic_write(out / rundir.META, lambda p: shutil.copyfile(run_meta, p))
-    _write_json(spec_path, spec)
+    write_json(spec_path, spec)
     return spec_path
 
 

@@ -98,7 +98,7 @@ def ride_states(obs, rim) -> tuple[np.ndarray, np.ndarray]:
             obs[:, _I["steer"]],
             obs[:, _I["roll_rate"]],
             obs[:, _I["steer_rate"]],
-            obs[:, _I["speed"]] / (R + r * np.cos(roll)),
+            obs[:, _I["speed"]] / (R + r * np.array([math.cos(v) for v in roll])),
         ]
     )
     return x, obs[:, _I["target_speed"]] / (R + r)

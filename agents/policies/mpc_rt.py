@@ -38,7 +38,6 @@ import time
 
 import numpy as np
 
-from cpa_gym.analysis.recoverable import steer_limit
 from cpa_gym.analysis.shooting_stages import stage_functions
 from cpa_gym.params import KERNEL_INDEX
 
@@ -131,7 +130,7 @@ def _mapped(fn, N):
 
 class RealTimeMPC(SB3Predict):
     """Real-time-iteration MPC (see the module docstring). ``step_times`` holds the seconds of
-    every control step's computation (all rows of a batch together, one entry per row)."""
+    every row's computation at every control step (one entry per row and step)."""
 
     name = "mpc-rt"
 
@@ -161,7 +160,6 @@ class RealTimeMPC(SB3Predict):
         self.rim = (bike.params.R, bike.params.r)
         self.max_t = np.array([max_steer_torque, max_wheel_torque], dtype=np.float64)
         self.max_roll, self.min_margin = float(max_roll), float(min_margin)
-        self.steer_max = steer_limit(math.sin(self.p[_LAM]), max_roll, min_margin)
         self.sin_lam = math.sin(float(self.p[_LAM]))
         R, r = self.rim
         xw = [1.0 / s**2 for s in STATE_SCALE]
@@ -183,7 +181,6 @@ class RealTimeMPC(SB3Predict):
             heading=self.heading,
             heading_scale=heading_scale,
         )
-        self._starter_failures = 0
         self.fn = stage_functions()
         self.margin, self.margin_jac = self.fn.margin.map(self.N), self.fn.margin_jac.map(self.N)
         nv, nc = 2 * self.N, 3 * self.N  # torques; roll, two margin terms per node
@@ -306,12 +303,12 @@ class RealTimeMPC(SB3Predict):
     def cold_start(self, x0, x_ref):
         """The plan of ``mpc``'s NLP on the same prediction steps, solved by IPOPT (at most
         ``start_iterations`` iterations) from every node at ``x0``."""
-        T, w = self.starter.solve(x0[:5], x_ref[4], None, x0[5])
+        before = self.starter.failures
+        _, w = self.starter.solve(x0[:5], x_ref[4], None, x0[5])
+        self.failures += self.starter.failures - before
         L = self.starter.sh.layout
         X, U = L.unpack(w)[:2]
         Th = L.unpack_heading(w)[0] if L.heading else np.zeros(self.N + 1)
-        self.failures += self.starter.failures - self._starter_failures
-        self._starter_failures = self.starter.failures
         return np.column_stack([X, Th]), np.clip(U, -self.max_t, self.max_t)
 
     def shifted(self, plan):
@@ -332,7 +329,7 @@ class RealTimeMPC(SB3Predict):
             t0 = time.perf_counter()
             if start[i]:
                 self.plans[i] = None
-            x0 = np.r_[x[i], e_h[i] if self.heading else 0.0]
+            x0 = np.r_[x[i], e_h[i]]  # e_h is zero without the heading
             x_ref = np.array([0.0, 0.0, 0.0, 0.0, chi_ref[i], 0.0])
             last = self.plans[i]
             if last is None:

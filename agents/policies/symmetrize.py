@@ -40,7 +40,7 @@ from .. import rundir
 from ..provenance import policy_versions
 from ..tasks import make_env, obs_names_of
 from .algos import MIRROR_POLICY
-from .export import _write_json, _write_npz, check_observations
+from .export import check_observations, write_json, write_npz
 from .loading import load_policy
 from .mirror import ACTION_SIGNS, obs_signs
 from .safe_format import FORMAT, POLICY_CLASS, sha256_of
@@ -204,10 +204,10 @@ def symmetrize(source, out, *, check: int = 2000, seed: int = 0) -> dict:
     spec_path = out / rundir.POLICY_JSON
     if spec_path.exists():
         spec_path.unlink()
-    _write_npz(out / rundir.POLICY_WEIGHTS, weights)
-    _write_npz(out / rundir.NORMALIZE, new_norm)
-    _write_json(out / rundir.META, new_meta)
-    _write_json(spec_path, new_spec)
+    write_npz(out / rundir.POLICY_WEIGHTS, weights)
+    write_npz(out / rundir.NORMALIZE, new_norm)
+    write_json(out / rundir.META, new_meta)
+    write_json(spec_path, new_spec)
     try:
         diff, asym = _differences(source, out, new_norm, signs, check, seed)
     except Exception:
@@ -227,7 +227,7 @@ def symmetrize(source, out, *, check: int = 2000, seed: int = 0) -> dict:
         "max_asymmetry": asym,
         "tolerance": TOLERANCE,
     }
-    _write_json(spec_path, new_spec)
+    write_json(spec_path, new_spec)
     return {"out": out, "observations": check, "max_abs_difference": diff, "max_asymmetry": asym}
 
 

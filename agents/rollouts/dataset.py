@@ -4,9 +4,8 @@ and behaviour cloning with an optimal-control expert.
 The teacher (default ``mpc-rt``, the real-time MPC; any baseline name or policy path) rides
 ``--episodes`` episodes of the task (default ``CPABicycleFullRange-v1`` from +-20 deg, with
 ``TURNS``: every target speed, commanded turns and either sign of lean), episode i from seed
-``--seed`` + i,
-through Minari's ``DataCollector``; the dataset is written under ``--out`` (Minari's
-``MINARI_DATASETS_PATH``) as ``--dataset-id``. Observations, actions, rewards and the
+``--seed`` + i, through Minari's ``DataCollector``; the dataset is written under ``--out``
+(Minari's ``MINARI_DATASETS_PATH``) as ``--dataset-id``. Observations, actions, rewards and the
 termination flags are the env's own (``record_infos`` off: the info dicts hold arrays of
 varying shape). Every episode replays in the env from its seed: the env is deterministic
 given the seed and the actions (tests/test_dataset.py replays the shipped one).
@@ -29,6 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from ..cli import prog
+from ..policies.registry import make_policy
+from ..tasks import make_env
 
 __all__ = ["DATASET_ID", "DATASETS_DIR", "TURNS", "collect", "main"]
 
@@ -43,12 +44,8 @@ DATASETS_DIR = Path(__file__).resolve().parent.parent / "datasets"
 def collect(teacher, env_id, episodes, seed, max_roll_deg, dataset_id, out, log=print):
     """Ride ``episodes`` episodes of ``env_id`` with ``teacher`` (a baseline name or policy
     path) and write them as Minari dataset ``dataset_id`` under ``out``; returns it."""
-    import minari
+    import minari  # the optional extra: imported only when a dataset is written
 
-    from ..policies.registry import make_policy
-    from ..tasks import make_env
-
-    os.environ["MINARI_DATASETS_PATH"] = str(Path(out).resolve())
     env = make_env(env_id, {**TURNS, "init_roll": math.radians(max_roll_deg)})
     policy = make_policy(teacher, env)
     collector = minari.DataCollector(env, record_infos=False)
@@ -65,6 +62,19 @@ def collect(teacher, env_id, episodes, seed, max_roll_deg, dataset_id, out, log=
             f"{'terminated: ' + str(info.get('reason')) if term else 'time limit'}"
         )
     log(f"{episodes} episodes in {time.perf_counter() - t0:.0f} s")
+    before = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(Path(out).resolve())  # where Minari writes
+    try:
+        return _create(collector, env, teacher, env_id, episodes, seed, max_roll_deg, dataset_id)
+    finally:
+        if before is None:
+            os.environ.pop("MINARI_DATASETS_PATH")
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = before
+
+
+def _create(collector, env, teacher, env_id, episodes, seed, max_roll_deg, dataset_id):
+    """The collected episodes written as Minari dataset ``dataset_id``, with its metadata."""
     return collector.create_dataset(
         dataset_id=dataset_id,
         eval_env=env.spec,

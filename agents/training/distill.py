@@ -37,15 +37,20 @@ import numpy as np
 
 from .. import rundir
 from ..cli import prog
+from ..policies.export import write_json, write_npz
+from ..policies.loading import load_policy
+from ..policies.registry import make_policy
+from ..tasks import make_env
 
 __all__ = ["ride_and_label", "fit", "distill", "main"]
 
 
 def ride_and_label(env, student, teacher, episodes, seed, speeds, beta, rng):
-    """(observations (n, obs), teacher actions (n, 2), episodes the student ended upright):
+    """(observations (n, obs), teacher actions (n, 2), episodes the student rode to the time
+    limit without falling):
     ``episodes`` episodes, each ridden by the teacher with probability ``beta``, else by
     ``student`` (None: always the teacher), every observation labelled by the teacher."""
-    obs_all, act_all, upright = [], [], 0
+    obs_all, act_all, survived = [], [], 0
     for i in range(episodes):
         opts = {} if not speeds else {"target_speed": float(rng.choice(speeds))}
         obs, _ = env.reset(seed=seed + i, options=opts)
@@ -60,8 +65,8 @@ def ride_and_label(env, student, teacher, episodes, seed, speeds, beta, rng):
             act_all.append(label)
             obs, _, term, trunc, _ = env.step(a)
             t += 1
-        upright += not by_teacher and not term
-    return np.array(obs_all, np.float32), np.array(act_all, np.float32), upright
+        survived += not by_teacher and not term
+    return np.array(obs_all, np.float32), np.array(act_all, np.float32), survived
 
 
 def fit(student, obs, labels, epochs, batch, lr, seed) -> float:
@@ -98,22 +103,17 @@ def _write(init: Path, out: Path, student, record: dict) -> None:
     spec.pop("source", None)  # not exported from a model.zip
     spec.pop("check", None)
     weights = {k: v.detach().cpu().numpy() for k, v in student.model.state_dict().items()}
-    with open(out / rundir.POLICY_WEIGHTS, "wb") as f:
-        np.savez(f, **weights)
+    write_npz(out / rundir.POLICY_WEIGHTS, weights)
     shutil.copyfile(init / rundir.NORMALIZE, out / rundir.NORMALIZE)
     meta = json.loads((init / rundir.META).read_text())
     meta["name"] = "distilled"
     meta["distilled"] = record
-    (out / rundir.META).write_text(json.dumps(meta, indent=2) + "\n")
-    (out / rundir.POLICY_JSON).write_text(json.dumps(spec, indent=2) + "\n")
+    write_json(out / rundir.META, meta)
+    write_json(out / rundir.POLICY_JSON, spec)
 
 
 def distill(a, log=print) -> dict:
     """The rounds of the module docstring for parsed arguments ``a``; returns the record."""
-    from ..policies.loading import load_policy
-    from ..policies.registry import make_policy
-    from ..tasks import make_env
-
     init = Path(a.init)
     env = make_env(a.env, {"init_roll": math.radians(a.max_roll)})
     student = load_policy(init)
@@ -121,7 +121,7 @@ def distill(a, log=print) -> dict:
     rng = np.random.default_rng(a.seed)
     X, Y, rounds, t0 = [], [], [], time.perf_counter()
     for r in range(a.rounds + 1):
-        x, y, up = ride_and_label(
+        x, y, kept = ride_and_label(
             env,
             None if r == 0 else student,
             teacher,
@@ -134,10 +134,10 @@ def distill(a, log=print) -> dict:
         X.append(x)
         Y.append(y)
         loss = fit(student, np.concatenate(X), np.concatenate(Y), a.epochs, a.batch, a.lr, a.seed)
-        rounds.append({"round": r, "labels": len(x), "student_upright": int(up), "loss": loss})
+        rounds.append({"round": r, "labels": len(x), "student_survived": int(kept), "loss": loss})
         log(
-            f"round {r}: {len(x)} labels ({sum(len(v) for v in X)} in all), student upright "
-            f"in {up} of its episodes, loss {loss:.4g}, {time.perf_counter() - t0:.0f} s"
+            f"round {r}: {len(x)} labels ({sum(len(v) for v in X)} in all), student survived "
+            f"{kept} of its episodes, loss {loss:.4g}, {time.perf_counter() - t0:.0f} s"
         )
     record = {
         "command": " ".join(
