@@ -39,7 +39,7 @@ import numpy as np
 from cpa_gym.checks import is_integer
 
 from .. import rundir
-from ..policies.export import _write_json, _write_npz
+from ..policies.export import write_json, write_npz
 from ..policies.loading import load_policy
 from ..policies.safe_format import FORMAT, sha256_of
 from ..provenance import policy_versions
@@ -145,7 +145,7 @@ def weight_average(run, out, steps) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     if (out / rundir.POLICY_JSON).exists():
         (out / rundir.POLICY_JSON).unlink()  # nothing loadable until the rest is written
-    _write_npz(out / rundir.POLICY_WEIGHTS, avg)
+    write_npz(out / rundir.POLICY_WEIGHTS, avg)
     rundir.atomic_write(out / rundir.NORMALIZE, lambda p: shutil.copyfile(end[2], p))
     meta = json.loads(end[3].read_text())
     meta["weight_average"] = {
@@ -165,12 +165,12 @@ def weight_average(run, out, steps) -> dict:
         "files": [{"file": n, "sha256": sha256_of(Path(n))} for n in files],
         "statistics": {"file": str(end[2]), "sha256": sha256_of(end[2])},
     }
-    _write_json(out / rundir.META, meta)
+    write_json(out / rundir.META, meta)
     # The end's export check compared it with the end's SB3 model, not this policy.
     spec.pop("check", None)
     spec["source"] = {"weight_average": meta["weight_average"]}
     spec["versions"] = policy_versions()
-    _write_json(out / rundir.POLICY_JSON, spec)
+    write_json(out / rundir.POLICY_JSON, spec)
     try:
         load_policy(out)  # it loads, or the error says why and nothing loadable is left
     except Exception:
