@@ -23,7 +23,7 @@ import numpy as np
 
 from cpa_gym.analysis.recoverable import in_recovery_box
 
-from ..policies.registry import make_policy
+from ..policies.registry import make_policy, policy_name
 from ..task_ids import CEILING_ENV_ID
 from ..tasks import make_vec_env, task_info
 
@@ -218,7 +218,10 @@ def main(argv=None) -> int:
     with open(a.report) as f:
         report = json.load(f)
     probe = make_vec_env(a.env, 1, {})
-    policies = {spec.rstrip("/").split("/")[-1]: make_policy(spec, probe) for spec in a.policy}
+    policies = {}
+    for spec in a.policy:  # two shipped folders may end alike (full-range, distilled/full-range)
+        pol = make_policy(spec, probe)
+        policies[policy_name(spec, pol, policies)] = pol
     probe.close()
     rows = ceiling_rows(report, policies, a.step, a.bisect)
     print(

@@ -12,8 +12,8 @@ control step, for each bicycle of the batch:
 2. one quadratic program in dU, dense and small, is solved by qpOASES: the ``mpc`` cost with
    the nodes linearised (the Gauss-Newton Hessian: the cost is a sum of squares), the torque
    limits as bounds, and the roll limit and both constraint-margin terms at every node as
-   linear constraints, each softened by a slack with an L1 and a quadratic penalty so that
-   the QP is always feasible;
+   linear constraints, softened by one slack per node with an L1 and a quadratic penalty so
+   that the QP is always feasible;
 3. the first torque of U + dU is applied; U + dU and the nodes it predicts are the plan.
 
 Nothing else is iterated. An episode's first plan is ``mpc``'s NLP on the same prediction
@@ -183,7 +183,9 @@ class RealTimeMPC(SB3Predict):
         )
         self.fn = stage_functions()
         self.margin, self.margin_jac = self.fn.margin.map(self.N), self.fn.margin_jac.map(self.N)
-        nv, nc = 2 * self.N, 3 * self.N  # torques; roll, two margin terms per node
+        # torques; one slack per node, shared by its roll and both margin rows (a slack per
+        # row would make the QP 150 variables instead of 90, and qpOASES 3-4 times slower)
+        nv, nc = 2 * self.N, self.N
         self.nv, self.nc = nv, nc
         self.qp = self._new_qp()
         self.yaw_integral = YawIntegral(dt)
@@ -259,14 +261,14 @@ class RealTimeMPC(SB3Predict):
             [2.0 * (G.T @ (self.q * e) + self.r * U.ravel()), np.full(nc, SLACK_PENALTY)]
         )
         # rows: roll_k + s_k >= -max_roll, roll_k - s_k <= max_roll, then each margin term
-        # of node k + its slack >= min_margin
+        # of node k + s_k >= min_margin
         Gr = G.reshape(N, _NX, nv)
         A = np.zeros((4 * N, nv + nc))
         lba, uba = np.empty(4 * N), np.empty(4 * N)
         eye = np.eye(N)
-        A[:N, :nv], A[:N, nv : nv + N] = Gr[:, 0], eye
+        A[:N, :nv], A[:N, nv:] = Gr[:, 0], eye
         lba[:N], uba[:N] = -self.max_roll - Xc[:, 0], np.inf
-        A[N : 2 * N, :nv], A[N : 2 * N, nv : nv + N] = Gr[:, 0], -eye
+        A[N : 2 * N, :nv], A[N : 2 * N, nv:] = Gr[:, 0], -eye
         lba[N : 2 * N], uba[N : 2 * N] = -np.inf, self.max_roll - Xc[:, 0]
         Q = np.vstack([Xc[:, 0], Xc[:, 1]])
         m = np.asarray(self.margin(Q, self.sin_lam))  # (2, N)
@@ -274,7 +276,7 @@ class RealTimeMPC(SB3Predict):
         for t in range(2):
             rows = slice((2 + t) * N, (3 + t) * N)
             A[rows, :nv] = mj[t, 0::2][:, None] * Gr[:, 0] + mj[t, 1::2][:, None] * Gr[:, 1]
-            A[rows, nv + (1 + t) * N : nv + (2 + t) * N] = eye
+            A[rows, nv:] = eye
             lba[rows], uba[rows] = self.min_margin - m[t], np.inf
         lbx = np.concatenate([(-self.max_t[None] - U).ravel(), np.zeros(nc)])
         ubx = np.concatenate([(self.max_t[None] - U).ravel(), np.full(nc, np.inf)])

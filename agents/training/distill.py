@@ -11,11 +11,16 @@ fitted to all labels so far by mean squared error (Adam, ``--epochs`` passes, ba
 ``--batch``); the observations go through the student's own VecNormalize statistics,
 unchanged. Episode i of round r starts from seed ``--seed`` + 1000 r + i, at a target speed
 drawn from ``--speeds`` (default: the task's own draw) and an initial roll uniform in
-+-``--max-roll`` degrees.
++-``--max-roll`` degrees. With ``--leans REPORT`` (a ``python -m cpa_gym.analysis
+recoverable`` JSON) a share ``--lean-share`` of the episodes instead starts from a lean alone
+(steer and rates zero, at the target speed: the starts of ``python -m cpa_gym_agents
+ceiling``), uniform in magnitude up to the report's alpha*(v) at that speed, either sign, and
+lasts ``--lean-seconds``: the leans beyond +-``--max-roll`` that the fast end can recover.
 
     python -m cpa_gym_agents distill --init agents/pretrained/full-range --out DIR
         [--teacher mpc-rt] [--rounds 6] [--episodes 10] [--speeds 0.56 0.8 ...]
         [--max-roll 20] [--beta 0.5] [--epochs 20] [--batch 256] [--lr 1e-4] [--seed S]
+        [--leans REPORT.json [--lean-share 0.5] [--lean-seconds 4]]
 
 ``DIR`` gets ``policy.json`` and ``normalize.npz`` of ``--init``, the fitted weights
 (``policy.npz``) and a ``meta.json`` with a ``distilled`` record (command, teacher,
@@ -31,6 +36,7 @@ import shlex
 import shutil
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -40,24 +46,63 @@ from ..cli import prog
 from ..policies.export import write_json, write_npz
 from ..policies.loading import load_policy
 from ..policies.registry import make_policy
-from ..tasks import make_env
+from ..tasks import make_env, task_info
 
-__all__ = ["ride_and_label", "fit", "distill", "main"]
+__all__ = ["LeanStarts", "ride_and_label", "fit", "distill", "main"]
 
 
-def ride_and_label(env, student, teacher, episodes, seed, speeds, beta, rng):
-    """(observations (n, obs), teacher actions (n, 2), episodes the student rode to the time
-    limit without falling):
+@dataclass(frozen=True)
+class LeanStarts:
+    """Episodes from a lean alone: with probability ``share``, a lean uniform in magnitude
+    up to alpha*(v) (``alpha_star_deg`` at ``speeds``, interpolated, clipped at the ends),
+    steer and rates zero, for ``steps`` control steps."""
+
+    speeds: tuple
+    alpha_star_deg: tuple
+    share: float
+    steps: int
+
+    @classmethod
+    def from_report(cls, path, share: float, seconds: float, dt: float) -> LeanStarts:
+        """From a ``recoverable`` report (its ``speeds`` and ``bracket_deg`` lower ends)."""
+        rep = json.loads(Path(path).read_text())
+        lows = tuple(float(lo) for lo, _ in rep["bracket_deg"])
+        if not lows or len(lows) != len(rep["speeds"]) or not all(map(math.isfinite, lows)):
+            raise ValueError(f"{path}: needs finite bracket_deg for each of its speeds")
+        return cls(tuple(map(float, rep["speeds"])), lows, share, max(1, round(seconds / dt)))
+
+    def options(self, speed: float, rim: float, rng) -> dict:
+        """Reset options of one lean start at target ``speed``."""
+        top = math.radians(float(np.interp(speed, self.speeds, self.alpha_star_deg)))
+        alpha = float(rng.choice([-1.0, 1.0]) * rng.uniform(0.0, top))
+        return {
+            "alpha": alpha,
+            "psi": 0.0,
+            "alpha_dot": 0.0,
+            "psi_dot": 0.0,
+            "chi_dot": speed / rim,
+            "target_speed": speed,
+        }
+
+
+def ride_and_label(env, student, teacher, episodes, seed, speeds, beta, rng, leans=None):
+    """(observations (n, obs), teacher actions (n, 2), episodes the student rode to their
+    end without falling):
     ``episodes`` episodes, each ridden by the teacher with probability ``beta``, else by
-    ``student`` (None: always the teacher), every observation labelled by the teacher."""
+    ``student`` (None: always the teacher), every observation labelled by the teacher; with
+    ``leans`` (``LeanStarts``, needs ``speeds``) some start from a lean alone."""
     obs_all, act_all, survived = [], [], 0
     for i in range(episodes):
         opts = {} if not speeds else {"target_speed": float(rng.choice(speeds))}
+        steps = None
+        if leans is not None and rng.random() < leans.share:
+            opts = leans.options(opts["target_speed"], task_info(env).rim, rng)
+            steps = leans.steps
         obs, _ = env.reset(seed=seed + i, options=opts)
         by_teacher = student is None or rng.random() < beta
         term = trunc = False
         t = 0
-        while not (term or trunc):
+        while not (term or trunc or t == steps):
             start = np.array([t == 0])
             label = teacher.act(obs[None], episode_start=start)[0]
             a = label if by_teacher else student.act(obs[None], episode_start=start)[0]
@@ -119,6 +164,9 @@ def distill(a, log=print) -> dict:
     student = load_policy(init)
     teacher = make_policy(a.teacher, env)
     rng = np.random.default_rng(a.seed)
+    leans = None
+    if a.leans:
+        leans = LeanStarts.from_report(a.leans, a.lean_share, a.lean_seconds, task_info(env).dt)
     X, Y, rounds, t0 = [], [], [], time.perf_counter()
     for r in range(a.rounds + 1):
         x, y, kept = ride_and_label(
@@ -130,6 +178,7 @@ def distill(a, log=print) -> dict:
             a.speeds,
             a.beta**r,
             rng,
+            leans,
         )
         X.append(x)
         Y.append(y)
@@ -169,6 +218,9 @@ def main(argv=None) -> int:
     ap.add_argument("--batch", type=int, default=256)
     ap.add_argument("--lr", type=float, default=1e-4)
     ap.add_argument("--seed", type=int, default=9200000)
+    ap.add_argument("--leans", help="a recoverable report: some episodes from a lean alone")
+    ap.add_argument("--lean-share", type=float, default=0.5)
+    ap.add_argument("--lean-seconds", type=float, default=4.0)
     a = ap.parse_args(argv)
     a.argv = argv
     for name, ok in (
@@ -179,11 +231,20 @@ def main(argv=None) -> int:
         ("--beta", 0.0 <= a.beta <= 1.0),
         ("--lr", a.lr > 0.0),
         ("--max-roll", math.isfinite(a.max_roll) and 0.0 <= a.max_roll < 90.0),
+        ("--lean-share", 0.0 <= a.lean_share <= 1.0),
+        ("--lean-seconds", math.isfinite(a.lean_seconds) and a.lean_seconds > 0.0),
     ):
         if not ok:
             ap.error(f"{name} is out of range: {getattr(a, name[2:].replace('-', '_'))}")
     if not (Path(a.init) / rundir.POLICY_JSON).is_file():
         ap.error(f"--init {a.init} has no {rundir.POLICY_JSON}: give a safe-format policy")
+    if a.leans:
+        if not a.speeds:
+            ap.error("--leans needs --speeds (a lean's size depends on its speed)")
+        try:
+            LeanStarts.from_report(a.leans, a.lean_share, a.lean_seconds, 1.0)  # the file
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            ap.error(f"--leans {a.leans}: {e}")
     record = distill(a)
     print(
         f"wrote {a.out} ({sum(r['labels'] for r in record['rounds'])} labels, "
