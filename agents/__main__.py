@@ -31,6 +31,7 @@ COMMANDS = {
     "mpc-tuning": ("ceilings.mpc_tuning", "tune the MPC's weights"),
     "path-tuning": ("ceilings.path_tuning", "tune the path LQR's lookahead"),
     "seeds": ("selection.seeds", "train recipes over seeds and report their time to solve"),
+    "distill-report": ("selection.distill_report", "distilled policies against the ceiling"),
     "search": ("selection.search", "Optuna search over a recipe's hyperparameters"),
     "heldout": ("selection.heldout", "ride policies on the held-out bicycles"),
     "checkpoints": ("selection.checkpoints", "keep the best of a run's late checkpoints"),
