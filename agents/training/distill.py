@@ -24,7 +24,9 @@ lasts ``--lean-seconds``: the leans beyond +-``--max-roll`` that the fast end ca
 
 ``DIR`` gets ``policy.json`` and ``normalize.npz`` of ``--init``, the fitted weights
 (``policy.npz``) and a ``meta.json`` with a ``distilled`` record (command, teacher,
-rounds, labels, loss per round, seconds); ``load_policy(DIR)`` loads it.
+rounds, labels, loss per round, seconds); ``load_policy(DIR)`` loads it. ``labels.npz``
+beside them holds every labelled observation (``observations``, teacher ``actions``,
+``round``).
 """
 
 from __future__ import annotations
@@ -48,7 +50,10 @@ from ..policies.loading import load_policy
 from ..policies.registry import make_policy
 from ..tasks import make_env, task_info
 
-__all__ = ["LeanStarts", "ride_and_label", "fit", "distill", "main"]
+__all__ = ["LeanStarts", "ride_and_label", "fit", "distill", "main", "LABELS"]
+
+#: The labelled observations of a run, beside its policy files (not part of the policy).
+LABELS = "labels.npz"
 
 
 @dataclass(frozen=True)
@@ -140,10 +145,14 @@ def fit(student, obs, labels, epochs, batch, lr, seed) -> float:
     return loss_sum / len(x)
 
 
-def _write(init: Path, out: Path, student, record: dict) -> None:
+def _write(init: Path, out: Path, student, record: dict, X: list, Y: list) -> None:
     """The safe format of the fitted student in ``out`` (the spec and statistics of
-    ``init``; its meta with the ``distilled`` record)."""
+    ``init``; its meta with the ``distilled`` record), and ``LABELS``: every round's
+    observations and teacher actions, to fit again without riding the teacher again."""
     out.mkdir(parents=True, exist_ok=True)
+    rounds = np.concatenate([np.full(len(x), r, np.int32) for r, x in enumerate(X)])
+    labels = {"observations": np.concatenate(X), "actions": np.concatenate(Y), "round": rounds}
+    write_npz(out / LABELS, labels)
     spec = json.loads((init / rundir.POLICY_JSON).read_text())
     spec.pop("source", None)  # not exported from a model.zip
     spec.pop("check", None)
@@ -197,7 +206,7 @@ def distill(a, log=print) -> dict:
         "rounds": rounds,
         "seconds": round(time.perf_counter() - t0, 1),
     }
-    _write(init, Path(a.out), student, record)
+    _write(init, Path(a.out), student, record, X, Y)
     return record
 
 
