@@ -9,7 +9,8 @@ follows the ridden trajectory (``mpc-rt``'s labels then cost one SQP step each).
 round the student's action mean (the network's deterministic action before clipping) is
 fitted to all labels so far by mean squared error (Adam, ``--epochs`` passes, batches of
 ``--batch``); the observations go through the student's own VecNormalize statistics,
-unchanged. Episode i of round r starts from seed ``--seed`` + 1000 r + i, at a target speed
+unchanged, clipped at ``--clip-obs`` standard deviations if given (the shipped policies
+clip at 10, 27.5 deg of roll: larger leans all look alike to them). Episode i of round r starts from seed ``--seed`` + 1000 r + i, at a target speed
 drawn from ``--speeds`` (default: the task's own draw) and an initial roll uniform in
 +-``--max-roll`` degrees. With ``--leans REPORT`` (a ``python -m cpa_gym.analysis
 recoverable`` JSON) a share ``--lean-share`` of the episodes instead starts from a lean alone
@@ -20,7 +21,7 @@ lasts ``--lean-seconds``: the leans beyond +-``--max-roll`` that the fast end ca
     python -m cpa_gym_agents distill --init agents/pretrained/full-range --out DIR
         [--teacher mpc-rt] [--rounds 6] [--episodes 10] [--speeds 0.56 0.8 ...]
         [--max-roll 20] [--beta 0.5] [--epochs 20] [--batch 256] [--lr 1e-4] [--seed S]
-        [--leans REPORT.json [--lean-share 0.5] [--lean-seconds 4]]
+        [--leans REPORT.json [--lean-share 0.5] [--lean-seconds 4]] [--clip-obs C]
 
 ``DIR`` gets ``policy.json`` and ``normalize.npz`` of ``--init``, the fitted weights
 (``policy.npz``) and a ``meta.json`` with a ``distilled`` record (command, teacher,
@@ -48,6 +49,7 @@ from ..cli import prog
 from ..policies.export import write_json, write_npz
 from ..policies.loading import load_policy
 from ..policies.registry import make_policy
+from ..policies.safe_format import normalize_arrays
 from ..tasks import make_env, task_info
 
 __all__ = ["LeanStarts", "ride_and_label", "fit", "distill", "main", "LABELS"]
@@ -158,7 +160,10 @@ def _write(init: Path, out: Path, student, record: dict, X: list, Y: list) -> No
     spec.pop("check", None)
     weights = {k: v.detach().cpu().numpy() for k, v in student.model.state_dict().items()}
     write_npz(out / rundir.POLICY_WEIGHTS, weights)
-    shutil.copyfile(init / rundir.NORMALIZE, out / rundir.NORMALIZE)
+    if record.get("clip_obs") is None:
+        shutil.copyfile(init / rundir.NORMALIZE, out / rundir.NORMALIZE)
+    else:  # the init's statistics with the wider clip the student was fitted with
+        write_npz(out / rundir.NORMALIZE, normalize_arrays(student.vec_normalize))
     meta = json.loads((init / rundir.META).read_text())
     meta["name"] = "distilled"
     meta["distilled"] = record
@@ -171,6 +176,12 @@ def distill(a, log=print) -> dict:
     init = Path(a.init)
     env = make_env(a.env, {"init_roll": math.radians(a.max_roll)})
     student = load_policy(init)
+    if a.clip_obs is not None:
+        # the init's VecNormalize clips at its own clip_obs standard deviations (10 for the
+        # shipped policies: 27.5 deg of roll), where the leans the fast end recovers reach 45
+        if student.vec_normalize is None:
+            raise SystemExit(f"distill: --clip-obs: {init} has no observation statistics")
+        student.vec_normalize.clip_obs = float(a.clip_obs)
     teacher = make_policy(a.teacher, env)
     rng = np.random.default_rng(a.seed)
     leans = None
@@ -203,6 +214,7 @@ def distill(a, log=print) -> dict:
         ),
         "teacher": a.teacher,
         "init": str(init),
+        "clip_obs": a.clip_obs,
         "rounds": rounds,
         "seconds": round(time.perf_counter() - t0, 1),
     }
@@ -230,6 +242,9 @@ def main(argv=None) -> int:
     ap.add_argument("--leans", help="a recoverable report: some episodes from a lean alone")
     ap.add_argument("--lean-share", type=float, default=0.5)
     ap.add_argument("--lean-seconds", type=float, default=4.0)
+    ap.add_argument(
+        "--clip-obs", type=float, help="the student's VecNormalize clip (default: --init's)"
+    )
     a = ap.parse_args(argv)
     a.argv = argv
     for name, ok in (
@@ -242,6 +257,7 @@ def main(argv=None) -> int:
         ("--max-roll", math.isfinite(a.max_roll) and 0.0 <= a.max_roll < 90.0),
         ("--lean-share", 0.0 <= a.lean_share <= 1.0),
         ("--lean-seconds", math.isfinite(a.lean_seconds) and a.lean_seconds > 0.0),
+        ("--clip-obs", a.clip_obs is None or (math.isfinite(a.clip_obs) and a.clip_obs > 0.0)),
     ):
         if not ok:
             ap.error(f"{name} is out of range: {getattr(a, name[2:].replace('-', '_'))}")
