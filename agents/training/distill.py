@@ -10,7 +10,8 @@ round the student's action mean (the network's deterministic action before clipp
 fitted to all labels so far by mean squared error (Adam, ``--epochs`` passes, batches of
 ``--batch``); the observations go through the student's own VecNormalize statistics,
 unchanged, clipped at ``--clip-obs`` standard deviations if given (the shipped policies
-clip at 10, 27.5 deg of roll: larger leans all look alike to them). Episode i of round r starts from seed ``--seed`` + 1000 r + i, at a target speed
+clip at 10, 27.5 deg of roll: larger leans all look alike to them). Episode i of round r
+starts from seed ``--seed`` + 1000 r + i (of ``--env`` with ``--env-kwargs``), at a target speed
 drawn from ``--speeds`` (default: the task's own draw) and an initial roll uniform in
 +-``--max-roll`` degrees. With ``--leans REPORT`` (a ``python -m cpa_gym.analysis
 recoverable`` JSON) a share ``--lean-share`` of the episodes instead starts from a lean alone
@@ -22,6 +23,7 @@ lasts ``--lean-seconds``: the leans beyond +-``--max-roll`` that the fast end ca
         [--teacher mpc-rt] [--rounds 6] [--episodes 10] [--speeds 0.56 0.8 ...]
         [--max-roll 20] [--beta 0.5] [--epochs 20] [--batch 256] [--lr 1e-4] [--seed S]
         [--leans REPORT.json [--lean-share 0.5] [--lean-seconds 4]] [--clip-obs C]
+        [--env ID] [--env-kwargs JSON]
 
 ``DIR`` gets ``policy.json`` and ``normalize.npz`` of ``--init``, the fitted weights
 (``policy.npz``) and a ``meta.json`` with a ``distilled`` record (command, teacher,
@@ -45,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import rundir
-from ..cli import prog
+from ..cli import json_object, one_line, prog
 from ..policies.export import write_json, write_npz
 from ..policies.loading import load_policy
 from ..policies.registry import make_policy
@@ -174,7 +176,7 @@ def _write(init: Path, out: Path, student, record: dict, X: list, Y: list) -> No
 def distill(a, log=print) -> dict:
     """The rounds of the module docstring for parsed arguments ``a``; returns the record."""
     init = Path(a.init)
-    env = make_env(a.env, {"init_roll": math.radians(a.max_roll)})
+    env = make_env(a.env, {**a.env_kwargs, "init_roll": math.radians(a.max_roll)})
     student = load_policy(init)
     if a.clip_obs is not None:
         # the init's VecNormalize clips at its own clip_obs standard deviations (10 for the
@@ -230,6 +232,12 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True)
     ap.add_argument("--teacher", default="mpc-rt", help="baseline name or policy path")
     ap.add_argument("--env", default="CPABicycleFullRange-v1")
+    ap.add_argument(
+        "--env-kwargs",
+        type=json_object,
+        default={},
+        help="task keywords of the episodes (JSON), e.g. heading commands",
+    )
     ap.add_argument("--rounds", type=int, default=6)
     ap.add_argument("--episodes", type=int, default=10, help="episodes per round")
     ap.add_argument("--speeds", type=float, nargs="*", default=None)
@@ -261,6 +269,12 @@ def main(argv=None) -> int:
     ):
         if not ok:
             ap.error(f"{name} is out of range: {getattr(a, name[2:].replace('-', '_'))}")
+    if "init_roll" in a.env_kwargs:
+        ap.error("--env-kwargs: give the initial roll as --max-roll")
+    try:
+        make_env(a.env, {**a.env_kwargs, "init_roll": math.radians(a.max_roll)}).close()
+    except (TypeError, ValueError) as e:
+        ap.error(f"--env / --env-kwargs: {one_line(e)}")
     if not (Path(a.init) / rundir.POLICY_JSON).is_file():
         ap.error(f"--init {a.init} has no {rundir.POLICY_JSON}: give a safe-format policy")
     if a.leans:
