@@ -93,3 +93,69 @@ def test_the_distilled_policy_beats_full_range_at_the_slow_end_on_test_only_seed
         )
         rates[name] = np.mean([r["success"] for r in res])
     assert rates["distilled/full-range"] > rates["full-range"] + 0.1, rates
+
+
+def test_lean_starts_are_a_lean_alone_within_alpha_star(tmp_path):
+    from cpa_gym_agents.tasks import task_info
+    from cpa_gym_agents.training.distill import LeanStarts, ride_and_label
+
+    report = PRETRAINED_DIR.parents[1] / "docs" / "data" / "recoverable_3s.json"
+    rec = json.loads(report.read_text())
+    leans = LeanStarts.from_report(report, share=1.0, seconds=0.5, dt=0.02)
+    assert leans.steps == 25
+    env = make_env("CPABicycleFullRange-v1", {"init_roll": np.radians(20.0)})
+    rim = task_info(env).rim
+    rng = np.random.default_rng(0)
+    for v, (lo, _) in zip(rec["speeds"], rec["bracket_deg"], strict=True):
+        opts = [leans.options(v, rim, rng) for _ in range(200)]
+        alphas = np.degrees([o["alpha"] for o in opts])
+        assert np.all(np.abs(alphas) <= lo) and np.abs(alphas).max() > 0.9 * lo
+        assert (alphas > 0).any() and (alphas < 0).any()
+        assert all(o["psi"] == o["alpha_dot"] == o["psi_dot"] == 0.0 for o in opts)
+        assert all(o["chi_dot"] == pytest.approx(v / rim) and o["target_speed"] == v for o in opts)
+    # ridden: every episode starts from such a state and lasts the lean's steps
+    lqr = make_baseline("lqr", env)
+    obs, act, _ = ride_and_label(env, None, lqr, 3, 5, [2.45], 1.0, rng, leans)
+    assert obs.shape == (75, 9) and act.shape == (75, 2)
+    first = obs[::25]
+    assert np.all(first[:, 1:4] == 0.0) and np.all(np.abs(first[:, 0]) <= np.radians(44.5))
+
+
+def test_clip_env_kwargs_and_labels_are_written(tmp_path):
+    out = tmp_path / "student"
+    turns = {"heading_command": "random", "heading_interval": 1.0, "heading_range": 0.5}
+    args = ["distill", "--init", str(INIT), "--out", str(out), "--teacher", "lqr"]
+    args += ["--rounds", "1", "--episodes", "1", "--epochs", "1", "--speeds", "1.2"]
+    assert main([*args, "--clip-obs", "20", "--env-kwargs", json.dumps(turns)]) == 0
+    norm = np.load(out / "normalize.npz")
+    init = np.load(INIT / "normalize.npz")
+    assert float(norm["clip_obs"]) == 20.0 and float(init["clip_obs"]) == 10.0
+    for k in ("obs_mean", "obs_var"):
+        np.testing.assert_array_equal(norm[k], init[k])
+    assert load_policy(out).vec_normalize.clip_obs == 20.0
+    labels = np.load(out / "labels.npz")
+    rec = json.loads((out / "meta.json").read_text())["distilled"]
+    assert np.bincount(labels["round"]).tolist() == [r["labels"] for r in rec["rounds"]]
+    # the episodes had heading commands: the observed heading error jumps within them
+    jumps = np.abs(np.diff(labels["observations"][: rec["rounds"][0]["labels"], 8]))
+    assert jumps.max() > 0.1
+    # the first label is the teacher's action at the first observation (the LQR has memory)
+    lqr = make_baseline("lqr", make_env("CPABicycleFullRange-v1", turns))
+    first = lqr.act(labels["observations"][:1], episode_start=np.array([True]))
+    np.testing.assert_allclose(labels["actions"][:1], first, atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        (["--leans", "docs/data/recoverable_3s.json"], "--leans needs --speeds"),
+        (["--clip-obs", "0"], "--clip-obs"),
+        (["--lean-share", "1.5"], "--lean-share"),
+        (["--env-kwargs", '{"init_roll": 0.1}'], "--max-roll"),
+        (["--env-kwargs", '{"heading_command": "x"}'], "heading_command"),
+    ],
+)
+def test_bad_distill_options_are_refused(tmp_path, capsys, bad, message):
+    with pytest.raises(SystemExit):
+        main(["distill", "--init", str(INIT), "--out", str(tmp_path / "x"), *bad])
+    assert message in capsys.readouterr().err
