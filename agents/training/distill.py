@@ -224,9 +224,7 @@ def distill(a, log=print) -> dict:
     return record
 
 
-def main(argv=None) -> int:
-    """The command line (module docstring)."""
-    argv = sys.argv[1:] if argv is None else list(argv)
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog=prog("distill"), description=__doc__.split("\n")[0])
     ap.add_argument("--init", required=True, help="the student: a policy in the safe format")
     ap.add_argument("--out", required=True)
@@ -253,8 +251,11 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--clip-obs", type=float, help="the student's VecNormalize clip (default: --init's)"
     )
-    a = ap.parse_args(argv)
-    a.argv = argv
+    return ap
+
+
+def _check(ap, a) -> None:
+    """``ap.error`` on the first argument out of range, unreadable or not matching."""
     for name, ok in (
         ("--rounds", a.rounds >= 0),
         ("--episodes", a.episodes >= 1),
@@ -284,6 +285,15 @@ def main(argv=None) -> int:
             LeanStarts.from_report(a.leans, a.lean_share, a.lean_seconds, 1.0)  # the file
         except (OSError, ValueError, KeyError, TypeError) as e:
             ap.error(f"--leans {a.leans}: {e}")
+
+
+def main(argv=None) -> int:
+    """The command line (module docstring)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    ap = _parser()
+    a = ap.parse_args(argv)
+    a.argv = argv
+    _check(ap, a)
     record = distill(a)
     print(
         f"wrote {a.out} ({sum(r['labels'] for r in record['rounds'])} labels, "
