@@ -37,7 +37,8 @@ def test_report_rides_the_ceilings_starts_and_judges_its_targets(tmp_path):
     (run,) = json.loads(out.read_text())["runs"]
     # the same starts ridden by evaluate directly, and the share counted from the states
     pol = load_policy(POLICY)
-    res = evaluate(pol, 10, 8_000_000, {"init_roll": 0.3490658503988659}, [0.56])
+    cut = json.loads(ceil.read_text())
+    res = evaluate(pol, 10, cut["seed"], cut["env_kwargs"], [0.56], env_id=cut["env_id"])
     assert [r["seed"] for r in res] == [s["seed"] for s in states]
     (large,) = run["large"]
     assert large["balanced"] == pytest.approx(sum(r["success"] for r in res) / 10)

@@ -16,12 +16,12 @@ training or selection used:
   recovery box at the report's horizon) against alpha*(v) of the ``recoverable`` report
   ``--recoverable``; the target is >= alpha* - ``--roll-margin`` deg at every speed;
 - **+-3 deg** and **turns** (a new commanded heading within 45 deg every 5 s on average, from
-  +-3 deg): the balanced and upright rates per speed, ``--episodes`` each from ``--seed``; the
-  target is upright in every episode.
+  +-3 deg): the balanced and upright rates per speed, ``--episodes`` each from ``--seed``
+  (the turns from ``--seed`` + 100000); the target is upright in every episode.
 
 The report gives each seed's cost (labels and seconds of its ``distilled`` record), its
-lowest gap to the ceiling over the speeds, and which targets it meets; over seeds, how many
-meet each, and the interquartile mean of the lowest +-20 deg gap with its 95 % bootstrap
+largest gap to the ceiling over the speeds, and which targets it meets; over seeds, how many
+meet each, and the interquartile mean of the largest +-20 deg gap with its 95 % bootstrap
 interval (``cpa_gym_agents.selection.seeds.iqm_interval``, the statistics of the seeds
 report).
 """
@@ -157,13 +157,16 @@ def format_report(runs: list[dict], tolerance: float, roll_margin: float) -> str
 
 
 def main(argv=None) -> int:
-    """The command line (module docstring)."""
+    """The command line (module docstring); exit status 1 if a run ends upright from a start
+    the ceiling report calls unrecoverable."""
     ap = argparse.ArgumentParser(prog=prog("distill-report"), description=__doc__.split("\n")[0])
     ap.add_argument("runs", nargs="+", help="distill --out directories (safe-format policies)")
     ap.add_argument("--ceiling", required=True, help="a state-ceiling report (the +-20 starts)")
     ap.add_argument("--recoverable", required=True, help="a recoverable report (alpha*)")
     ap.add_argument("--episodes", type=int, default=100, help="per speed, +-3 deg and turns")
-    ap.add_argument("--seed", type=int, default=9_700_000, help="of the +-3 deg episodes")
+    ap.add_argument(
+        "--seed", type=int, default=9_700_000, help="of the +-3 deg episodes (turns: + 100000)"
+    )
     ap.add_argument("--tolerance", type=float, default=3.0, help="points below the ceiling")
     ap.add_argument("--roll-margin", type=float, default=2.0, help="deg below alpha*")
     ap.add_argument("--json", type=Path)
@@ -193,7 +196,13 @@ def main(argv=None) -> int:
             "summary": summary(runs, a.tolerance, a.roll_margin),
         }
         a.json.write_text(json.dumps(out, indent=1))
-    return 0
+    above = [r["run"] for r in runs if r["above_the_ceiling"]]
+    for run in above:  # a ride the ceiling report calls impossible: the report is wrong
+        print(
+            f"ABOVE THE CEILING: {run} ends upright from a start {a.ceiling} calls unrecoverable",
+            file=sys.stderr,
+        )
+    return 1 if above else 0
 
 
 if __name__ == "__main__":

@@ -25,7 +25,8 @@ lasts ``--lean-seconds``: the leans beyond +-``--max-roll`` that the fast end ca
         [--leans REPORT.json [--lean-share 0.5] [--lean-seconds 4]] [--clip-obs C]
         [--env ID] [--env-kwargs JSON]
 
-``DIR`` gets ``policy.json`` and ``normalize.npz`` of ``--init``, the fitted weights
+``DIR`` gets ``policy.json`` and ``normalize.npz`` of ``--init`` (the latter with the clip
+of ``--clip-obs`` if given), the fitted weights
 (``policy.npz``) and a ``meta.json`` with a ``distilled`` record (command, teacher,
 rounds, labels, loss per round, seconds); ``load_policy(DIR)`` loads it. ``labels.npz``
 beside them holds every labelled observation (``observations``, teacher ``actions``,
