@@ -11,7 +11,7 @@ import pytest
 pytest.importorskip("casadi")
 
 from cpa_gym import CPABicycle  # noqa: E402
-from cpa_gym_agents.policies.mpc_rt import RealTimeMPC, rk4_steps  # noqa: E402
+from cpa_gym_agents.policies.mpc_rt import MARGIN_BACKOFF, RealTimeMPC, rk4_steps  # noqa: E402
 from cpa_gym_agents.policies.registry import BASELINES, make_baseline  # noqa: E402
 from cpa_gym_agents.tasks import make_env  # noqa: E402
 
@@ -143,3 +143,28 @@ def test_mpc_rt_is_a_baseline_and_refuses_what_it_cannot_model():
         _policy(horizon_steps=0)
     with pytest.raises(ValueError, match="prediction_dt"):
         _policy(prediction_dt=-0.1)
+    for bad in (-0.01, 1.0, float("nan")):
+        with pytest.raises(ValueError, match="margin_backoff"):
+            _policy(margin_backoff=bad)
+
+
+@pytest.mark.slow
+def test_mpc_rt_keeps_clear_of_the_margin_where_the_ceiling_recovers():
+    """A start of the ceiling report that its optimiser recovers (0.56 m/s, 16.8 deg of
+    lean): without the margin back-off the plan rides the constraint margin and the ride
+    ends "singular" within 0.4 s; with it the bicycle is upright at the end."""
+    env = make_env("CPABicycleFullRange-v1", {"init_roll": math.radians(20.0)})
+    ends = {}
+    for backoff in (0.0, MARGIN_BACKOFF):
+        pol = make_baseline("mpc-rt", env)
+        pol.margin_backoff = backoff
+        obs, _ = env.reset(seed=8000022, options={"target_speed": 0.56})
+        for t in range(500):
+            a, _ = pol.predict(obs, episode_start=np.array([t == 0]))
+            obs, _, term, trunc, info = env.step(a)
+            if term or trunc:
+                break
+        ends[backoff] = (info.get("reason"), t, abs(info["state"][4]))
+    assert ends[0.0][0] == "singular" and ends[0.0][1] < 20, ends
+    reason, t, roll = ends[MARGIN_BACKOFF]
+    assert reason == "time_limit" and roll < math.radians(1.0), ends

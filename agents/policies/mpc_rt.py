@@ -12,8 +12,8 @@ control step, for each bicycle of the batch:
 2. one quadratic program in dU, dense and small, is solved by qpOASES: the ``mpc`` cost with
    the nodes linearised (the Gauss-Newton Hessian: the cost is a sum of squares), the torque
    limits as bounds, and the roll limit and both constraint-margin terms at every node as
-   linear constraints, softened by one slack per node with an L1 and a quadratic penalty so
-   that the QP is always feasible;
+   linear constraints (the margin ``MARGIN_BACKOFF`` above the task's), softened by one
+   slack per node with an L1 and a quadratic penalty so that the QP is always feasible;
 3. the first torque of U + dU is applied; U + dU and the nodes it predicts are the plan.
 
 Nothing else is iterated. An episode's first plan is ``mpc``'s NLP on the same prediction
@@ -45,7 +45,14 @@ from .acting import SB3Predict
 from .baselines import YawIntegral
 from .mpc import HEADING_SCALE, STATE_SCALE, TORQUE_SCALE, MPCPolicy, batch_inputs, mpc_arguments
 
-__all__ = ["RealTimeMPC", "rk4_steps", "PREDICTION_STEPS", "PREDICTION_DT", "START_ITERATIONS"]
+__all__ = [
+    "RealTimeMPC",
+    "rk4_steps",
+    "PREDICTION_STEPS",
+    "PREDICTION_DT",
+    "START_ITERATIONS",
+    "MARGIN_BACKOFF",
+]
 
 _LAM = KERNEL_INDEX["lam"]
 #: Prediction steps and their length (s): 1.2 s, ``mpc``'s horizon.
@@ -59,6 +66,13 @@ MAX_FAILED = 3
 #: and as a quadratic weight), in the cost's units: a violation of 0.01 rad costs as much as
 #: 50 deg of roll error at one node (roll weight 1 / (5 deg)^2). Not tuned.
 SLACK_PENALTY = 1e4
+#: Back-off of the QP's constraint-margin rows above the task's ``min_margin``. One
+#: Gauss-Newton step leaves a plan that rides the margin exactly (as a recovery at the slow
+#: end does) with no room for the next linearisation: two of the ceiling's recoverable
+#: 0.56 m/s starts (seeds 8000022 and 8000038) ended "singular" after 0.3 s when a QP
+#: that could no longer keep a node at 0.25 took 0.002 of slack. 0.01 is about 0.6 deg of
+#: steer at 75 deg; what it costs and buys is measured in docs/optimum.md.
+MARGIN_BACKOFF = 0.01
 _NX, _NU = 6, 2  # roll, steer, roll rate, steer rate, rear-wheel rate, heading; Ts, Tr
 
 
@@ -148,13 +162,17 @@ class RealTimeMPC(SB3Predict):
         observes_heading: bool = False,
         heading_scale: float = HEADING_SCALE,
         start_iterations: int = START_ITERATIONS,
+        margin_backoff: float = MARGIN_BACKOFF,
     ):
         if int(horizon_steps) < 1 or not prediction_dt > 0.0:
             raise ValueError(
                 f"horizon_steps must be >= 1 and prediction_dt > 0, got {horizon_steps}, "
                 f"{prediction_dt}"
             )
+        if not 0.0 <= float(margin_backoff) < 1.0:
+            raise ValueError(f"margin_backoff must be in [0, 1), got {margin_backoff!r}")
         self.N, self.h = int(horizon_steps), float(prediction_dt)
+        self.margin_backoff = float(margin_backoff)
         self.dt = float(dt)
         self.p = np.asarray(bike.p, np.float64)
         self.rim = (bike.params.R, bike.params.r)
@@ -277,7 +295,7 @@ class RealTimeMPC(SB3Predict):
             rows = slice((2 + t) * N, (3 + t) * N)
             A[rows, :nv] = mj[t, 0::2][:, None] * Gr[:, 0] + mj[t, 1::2][:, None] * Gr[:, 1]
             A[rows, nv:] = eye
-            lba[rows], uba[rows] = self.min_margin - m[t], np.inf
+            lba[rows], uba[rows] = self.min_margin + self.margin_backoff - m[t], np.inf
         lbx = np.concatenate([(-self.max_t[None] - U).ravel(), np.zeros(nc)])
         ubx = np.concatenate([(self.max_t[None] - U).ravel(), np.full(nc, np.inf)])
         sol = self.qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
