@@ -2,6 +2,7 @@
 the ceiling's own starts."""
 
 import json
+import math
 
 import pytest
 
@@ -54,6 +55,18 @@ def test_report_rides_the_ceilings_starts_and_judges_its_targets(tmp_path):
     short = roll["alpha_star"] - roll["largest"]
     assert summary([run], 3.0, short + 0.01)["meet"]["largest_roll"] == 1
     assert summary([run], 3.0, short - 0.01)["meet"]["largest_roll"] == 0
+    # the turns: the README's 45 deg turns, half each way, on their own seeds
+    small_kw = dict(cut["env_kwargs"], init_roll=math.radians(3.0))
+    turns = []
+    for j, sign in enumerate((1.0, -1.0)):
+        opt = {"target_heading": sign * math.radians(45.0)}
+        turns += evaluate(
+            pol, 2, 9_800_000 + j * 100_000, small_kw, [0.56], env_id=cut["env_id"], options=opt
+        )
+    (turn,) = run["turns"]
+    assert turn["balanced"] == pytest.approx(sum(r["success"] for r in turns) / 4)
+    assert summary([run], 3.0, 2.0)["meet"]["turns"] == int(turn["balanced"] == 1.0)
+    assert set(run["commands"][0]) == {"speed", "balanced", "upright"}
     met = summary([run], 3.0, 2.0)["meet"]["large"]
     assert f"within 3 points: {met}/1 runs" in format_report([run], 3.0, 2.0)
 

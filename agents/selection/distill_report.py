@@ -15,9 +15,12 @@ training or selection used:
   alone, steer and rates zero, every smaller lean on the 0.25 deg grid recovered too, in the
   recovery box at the report's horizon) against alpha*(v) of the ``recoverable`` report
   ``--recoverable``; the target is >= alpha* - ``--roll-margin`` deg at every speed;
-- **+-3 deg** and **turns** (a new commanded heading within 45 deg every 5 s on average, from
-  +-3 deg): the balanced and upright rates per speed, ``--episodes`` each from ``--seed``
-  (the turns from ``--seed`` + 100000); the target is upright in every episode.
+- **+-3 deg** and **turns** (the README's 45 deg turns: from +-3 deg with the heading
+  commanded 45 deg away at reset, half the episodes either way): the balanced rate per speed,
+  ``--episodes`` each from ``--seed`` (the turns from ``--seed`` + 100000 and + 200000); the
+  target is balanced in every episode, as ``full-range`` is. Also measured, no target:
+  **commands**, a new commanded heading within 45 deg every 5 s on average (from ``--seed``
+  + 300000), balanced and upright.
 
 The report gives each seed's cost (labels and seconds of its ``distilled`` record), its
 largest gap to the ceiling over the speeds, and which targets it meets; over seeds, how many
@@ -45,16 +48,30 @@ from .seeds import iqm_interval
 
 __all__ = ["judge_run", "summary", "format_report", "main"]
 
-#: The +-3 deg starts and the turns: a new commanded heading within 45 deg every 5 s.
+#: The +-3 deg starts; the turns' commanded heading at reset (either way); the commands: a
+#: new commanded heading within 45 deg every 5 s.
 SMALL_ROLL_DEG = 3.0
-TURNS = {"heading_command": "random", "heading_interval": 5.0, "heading_range": math.radians(45)}
+TURN_DEG = 45.0
+COMMANDS = {"heading_command": "random", "heading_interval": 5.0, "heading_range": math.radians(45)}
 
 
-def _rates(policy, env_id, kw, episodes, seed, speeds) -> list[dict]:
-    s = summarize(evaluate(policy, episodes, seed, kw, speeds, env_id=env_id))
+def _rates(policy, env_id, kw, episodes, seed, speeds, turn=False) -> list[dict]:
+    """Balanced and upright rates per speed; ``turn``: half the episodes (the larger half)
+    with the heading commanded ``TURN_DEG`` to the left at reset, the rest to the right."""
+    if turn:
+        n = (episodes + 1) // 2
+        results = []
+        for j, (k, sign) in enumerate([(n, 1.0), (episodes - n, -1.0)]):
+            opt = {"target_heading": sign * math.radians(TURN_DEG)}
+            if k:
+                results += evaluate(
+                    policy, k, seed + j * 100_000, kw, speeds, env_id=env_id, options=opt
+                )
+    else:
+        results = evaluate(policy, episodes, seed, kw, speeds, env_id=env_id)
     return [
         {"speed": float(v), "balanced": r["success"], "upright": r["upright"]}
-        for v, r in s["by_speed"].items()
+        for v, r in summarize(results)["by_speed"].items()
     ]
 
 
@@ -94,7 +111,10 @@ def judge_run(path, ceiling: dict, recoverable: dict, episodes: int, seed: int) 
         "above_the_ceiling": len(above),
         "largest_roll": rolls,
         "small": _rates(pol, env_id, small_kw, episodes, seed, speeds),
-        "turns": _rates(pol, env_id, dict(small_kw, **TURNS), episodes, seed + 100_000, speeds),
+        "turns": _rates(pol, env_id, small_kw, episodes, seed + 100_000, speeds, turn=True),
+        "commands": _rates(
+            pol, env_id, dict(small_kw, **COMMANDS), episodes, seed + 300_000, speeds
+        ),
     }
 
 
@@ -104,8 +124,8 @@ def _verdicts(run: dict, tolerance: float, roll_margin: float) -> dict:
         "largest_roll": all(
             r["largest"] >= r["alpha_star"] - roll_margin - 1e-9 for r in run["largest_roll"]
         ),
-        "small": all(r["upright"] == 1.0 for r in run["small"]),
-        "turns": all(r["upright"] == 1.0 for r in run["turns"]),
+        "small": all(r["balanced"] == 1.0 for r in run["small"]),
+        "turns": all(r["balanced"] == 1.0 for r in run["turns"]),
     }
 
 
@@ -130,18 +150,19 @@ def format_report(runs: list[dict], tolerance: float, roll_margin: float) -> str
     head = (
         "| run | labels | s | "
         + " | ".join(f"{v:g} m/s +-20: bal. (gap)" for v in speeds)
-        + " | largest roll - alpha* (deg) | +-3 / turns upright |"
+        + " | largest roll - alpha* (deg) | +-3 / turns balanced | commands upright |"
     )
-    lines = [head, "|" + "---|" * (5 + len(speeds))]
+    lines = [head, "|" + "---|" * (6 + len(speeds))]
     for r in runs:
         cells = [f"{x['balanced']:.1%} ({100 * x['gap']:+.1f})" for x in r["large"]]
         rolls = ", ".join(f"{x['largest'] - x['alpha_star']:+.2f}" for x in r["largest_roll"])
-        small = min(x["upright"] for x in r["small"])
-        turns = min(x["upright"] for x in r["turns"])
+        small = min(x["balanced"] for x in r["small"])
+        turns = min(x["balanced"] for x in r["turns"])
+        commands = min(x["upright"] for x in r["commands"])
         lines.append(
             f"| {r['run']} | {r['labels'] or '-'} | {r['seconds'] or '-'} | "
             + " | ".join(cells)
-            + f" | {rolls} | {small:.0%} / {turns:.0%} |"
+            + f" | {rolls} | {small:.0%} / {turns:.0%} | {commands:.0%} |"
         )
     s = summary(runs, tolerance, roll_margin)
     m = s["meet"]
@@ -149,7 +170,7 @@ def format_report(runs: list[dict], tolerance: float, roll_margin: float) -> str
     lines.append(
         f"\nceiling share at every speed within {tolerance:g} points: {m['large']}/{s['runs']} "
         f"runs; largest roll within {roll_margin:g} deg of alpha*: {m['largest_roll']}/"
-        f"{s['runs']}; upright from +-3 deg: {m['small']}/{s['runs']}, with turns: "
+        f"{s['runs']}; balanced from +-3 deg: {m['small']}/{s['runs']}, in the turns: "
         f"{m['turns']}/{s['runs']}. Largest gap to the ceiling (points), IQM over runs: "
         f"{iqm:+.1f} [{lo:+.1f}, {hi:+.1f}] 95 % CI"
     )
@@ -165,7 +186,10 @@ def main(argv=None) -> int:
     ap.add_argument("--recoverable", required=True, help="a recoverable report (alpha*)")
     ap.add_argument("--episodes", type=int, default=100, help="per speed, +-3 deg and turns")
     ap.add_argument(
-        "--seed", type=int, default=9_700_000, help="of the +-3 deg episodes (turns: + 100000)"
+        "--seed",
+        type=int,
+        default=9_700_000,
+        help="of the +-3 deg episodes (turns: + 100000 and + 200000, commands: + 300000)",
     )
     ap.add_argument("--tolerance", type=float, default=3.0, help="points below the ceiling")
     ap.add_argument("--roll-margin", type=float, default=2.0, help="deg below alpha*")
