@@ -121,6 +121,26 @@ def test_lean_starts_are_a_lean_alone_within_alpha_star(tmp_path):
     assert np.all(first[:, 1:4] == 0.0) and np.all(np.abs(first[:, 0]) <= np.radians(44.5))
 
 
+def test_turns_start_within_3_deg_with_the_heading_45_deg_away():
+    from cpa_gym_agents.training.distill import ride_and_label, turn_options
+
+    rng = np.random.default_rng(1)
+    opts = [turn_options({"target_speed": 0.8}, rng) for _ in range(200)]
+    alphas = np.degrees([o["alpha"] for o in opts])
+    assert np.all(np.abs(alphas) <= 3.0) and np.abs(alphas).max() > 2.7
+    assert sorted({round(np.degrees(o["target_heading"]), 9) for o in opts}) == [-45.0, 45.0]
+    assert all(o["target_speed"] == 0.8 for o in opts)
+    # ridden with every episode a turn: the first observed heading error is 45 deg (the
+    # observation's last column, bounded at pi), the roll within 3 deg
+    env = make_env("CPABicycleFullRange-v1", {"init_roll": np.radians(20.0)})
+    lqr = make_baseline("lqr", env)
+    obs, _, _ = ride_and_label(env, None, lqr, 2, 5, [0.8], 1.0, rng, turn_share=1.0)
+    assert obs.shape == (1000, 9)
+    first = obs[::500]
+    np.testing.assert_allclose(np.abs(first[:, 8]), np.radians(45.0), atol=1e-6)
+    assert np.all(np.abs(first[:, 0]) <= np.radians(3.0))
+
+
 def test_clip_env_kwargs_and_labels_are_written(tmp_path):
     out = tmp_path / "student"
     turns = {"heading_command": "random", "heading_interval": 1.0, "heading_range": 0.5}
@@ -151,6 +171,8 @@ def test_clip_env_kwargs_and_labels_are_written(tmp_path):
         (["--leans", "docs/data/recoverable_3s.json"], "--leans needs --speeds"),
         (["--clip-obs", "0"], "--clip-obs"),
         (["--lean-share", "1.5"], "--lean-share"),
+        (["--turn-share", "-0.1"], "--turn-share"),
+        (["--turn-share", "0.5", "--env", "CPABicycle-v0"], "--turn-share"),
         (["--env-kwargs", '{"init_roll": 0.1}'], "--max-roll"),
         (["--env-kwargs", '{"heading_command": "x"}'], "heading_command"),
     ],

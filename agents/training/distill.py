@@ -18,11 +18,15 @@ recoverable`` JSON) a share ``--lean-share`` of the episodes instead starts from
 (steer and rates zero, at the target speed: the starts of ``python -m cpa_gym_agents
 ceiling``), uniform in magnitude up to the report's alpha*(v) at that speed, either sign, and
 lasts ``--lean-seconds``: the leans beyond +-``--max-roll`` that the fast end can recover.
+With ``--turn-share S`` a share S of the other episodes are the README's turns: from
++-``TURN_ROLL_DEG`` of roll with the heading commanded ``TURN_DEG`` either way at reset
+(the manoeuvre a balance policy is judged on that a +-20 deg start never asks for).
 
     python -m cpa_gym_agents distill --init agents/pretrained/full-range --out DIR
         [--teacher mpc-rt] [--rounds 6] [--episodes 10] [--speeds 0.56 0.8 ...]
         [--max-roll 20] [--beta 0.5] [--epochs 20] [--batch 256] [--lr 1e-4] [--seed S]
-        [--leans REPORT.json [--lean-share 0.5] [--lean-seconds 4]] [--clip-obs C]
+        [--leans REPORT.json [--lean-share 0.5] [--lean-seconds 4]] [--turn-share S]
+        [--clip-obs C]
         [--env ID] [--env-kwargs JSON]
 
 ``DIR`` gets ``policy.json`` and ``normalize.npz`` of ``--init`` (the latter with the clip
@@ -55,10 +59,20 @@ from ..policies.registry import make_policy
 from ..policies.safe_format import normalize_arrays
 from ..tasks import make_env, task_info
 
-__all__ = ["LeanStarts", "ride_and_label", "fit", "distill", "main", "LABELS"]
+__all__ = ["LeanStarts", "turn_options", "ride_and_label", "fit", "distill", "main", "LABELS"]
 
 #: The labelled observations of a run, beside its policy files (not part of the policy).
 LABELS = "labels.npz"
+#: The turns of ``--turn-share``: the initial roll range and the heading commanded at reset.
+TURN_ROLL_DEG, TURN_DEG = 3.0, 45.0
+
+
+def turn_options(opts: dict, rng) -> dict:
+    """``opts`` with one turn's start: roll uniform in +-``TURN_ROLL_DEG`` (the other
+    perturbations the task's own), the heading commanded ``TURN_DEG`` to either side."""
+    sign = float(rng.choice([-1.0, 1.0]))
+    alpha = float(rng.uniform(-1.0, 1.0)) * math.radians(TURN_ROLL_DEG)
+    return {**opts, "alpha": alpha, "target_heading": sign * math.radians(TURN_DEG)}
 
 
 @dataclass(frozen=True)
@@ -95,12 +109,15 @@ class LeanStarts:
         }
 
 
-def ride_and_label(env, student, teacher, episodes, seed, speeds, beta, rng, leans=None):
+def ride_and_label(
+    env, student, teacher, episodes, seed, speeds, beta, rng, leans=None, turn_share=0.0
+):
     """(observations (n, obs), teacher actions (n, 2), episodes the student rode to their
     end without falling):
     ``episodes`` episodes, each ridden by the teacher with probability ``beta``, else by
     ``student`` (None: always the teacher), every observation labelled by the teacher; with
-    ``leans`` (``LeanStarts``, needs ``speeds``) some start from a lean alone."""
+    ``leans`` (``LeanStarts``, needs ``speeds``) some start from a lean alone, and a share
+    ``turn_share`` of the others are turns (``turn_options``)."""
     obs_all, act_all, survived = [], [], 0
     for i in range(episodes):
         opts = {} if not speeds else {"target_speed": float(rng.choice(speeds))}
@@ -108,6 +125,8 @@ def ride_and_label(env, student, teacher, episodes, seed, speeds, beta, rng, lea
         if leans is not None and rng.random() < leans.share:
             opts = leans.options(opts["target_speed"], task_info(env).rim, rng)
             steps = leans.steps
+        elif turn_share > 0.0 and rng.random() < turn_share:  # no draw without turns
+            opts = turn_options(opts, rng)
         obs, _ = env.reset(seed=seed + i, options=opts)
         by_teacher = student is None or rng.random() < beta
         term = trunc = False
@@ -202,6 +221,7 @@ def distill(a, log=print) -> dict:
             a.beta**r,
             rng,
             leans,
+            a.turn_share,
         )
         X.append(x)
         Y.append(y)
@@ -218,6 +238,7 @@ def distill(a, log=print) -> dict:
         "teacher": a.teacher,
         "init": str(init),
         "clip_obs": a.clip_obs,
+        "turn_share": a.turn_share,
         "rounds": rounds,
         "seconds": round(time.perf_counter() - t0, 1),
     }
@@ -250,6 +271,9 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--lean-share", type=float, default=0.5)
     ap.add_argument("--lean-seconds", type=float, default=4.0)
     ap.add_argument(
+        "--turn-share", type=float, default=0.0, help="of the other episodes: 45 deg turns"
+    )
+    ap.add_argument(
         "--clip-obs", type=float, help="the student's VecNormalize clip (default: --init's)"
     )
     return ap
@@ -267,6 +291,7 @@ def _check(ap, a) -> None:
         ("--max-roll", math.isfinite(a.max_roll) and 0.0 <= a.max_roll < 90.0),
         ("--lean-share", 0.0 <= a.lean_share <= 1.0),
         ("--lean-seconds", math.isfinite(a.lean_seconds) and a.lean_seconds > 0.0),
+        ("--turn-share", 0.0 <= a.turn_share <= 1.0),
         ("--clip-obs", a.clip_obs is None or (math.isfinite(a.clip_obs) and a.clip_obs > 0.0)),
     ):
         if not ok:
@@ -277,6 +302,14 @@ def _check(ap, a) -> None:
         make_env(a.env, {**a.env_kwargs, "init_roll": math.radians(a.max_roll)}).close()
     except (TypeError, ValueError) as e:
         ap.error(f"--env / --env-kwargs: {one_line(e)}")
+    if a.turn_share > 0.0:
+        probe = make_env(a.env, {**a.env_kwargs, "init_roll": math.radians(a.max_roll)})
+        try:
+            probe.reset(seed=0, options=turn_options({}, np.random.default_rng(0)))
+        except (TypeError, ValueError) as e:
+            ap.error(f"--turn-share: the task takes no turn ({one_line(e)})")
+        finally:
+            probe.close()
     if not (Path(a.init) / rundir.POLICY_JSON).is_file():
         ap.error(f"--init {a.init} has no {rundir.POLICY_JSON}: give a safe-format policy")
     if a.leans:
