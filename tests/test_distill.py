@@ -172,6 +172,8 @@ def test_clip_env_kwargs_and_labels_are_written(tmp_path):
         (["--clip-obs", "0"], "--clip-obs"),
         (["--lean-share", "1.5"], "--lean-share"),
         (["--turn-share", "-0.1"], "--turn-share"),
+        (["--teacher", "lqr", "--teacher-kwargs", '{"nope": 1}'], "--teacher-kwargs"),
+        (["--teacher", str(INIT), "--teacher-kwargs", '{"a": 1}'], "only a baseline"),
         (["--turn-share", "0.5", "--env", "CPABicycle-v0"], "--turn-share"),
         (["--env-kwargs", '{"init_roll": 0.1}'], "--max-roll"),
         (["--env-kwargs", '{"heading_command": "x"}'], "heading_command"),

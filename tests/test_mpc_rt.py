@@ -146,6 +146,12 @@ def test_mpc_rt_is_a_baseline_and_refuses_what_it_cannot_model():
     for bad in (-0.01, 1.0, float("nan")):
         with pytest.raises(ValueError, match="margin_backoff"):
             _policy(margin_backoff=bad)
+    env = make_env("CPABicycleFullRange-v1", {})
+    assert make_baseline("mpc-rt", env, margin_backoff=0.03).margin_backoff == 0.03
+    with pytest.raises(TypeError, match="takes no keywords"):
+        make_baseline("passive", env, margin_backoff=0.03)
+    with pytest.raises(TypeError, match="mpc-rt"):
+        make_baseline("mpc-rt", env, nope=1)
 
 
 @pytest.mark.slow

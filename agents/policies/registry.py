@@ -43,13 +43,22 @@ BASELINES = tuple(_FACTORIES)
 BALANCE_BASELINES = (PassivePolicy.name, LQRPolicy.name, "lqr-nominal")
 
 
-def make_baseline(name: str, env: Any) -> SB3Predict:
-    """The baseline ``name`` (one of ``BASELINES``) for the task of ``env``."""
+def make_baseline(name: str, env: Any, **kw) -> SB3Predict:
+    """The baseline ``name`` (one of ``BASELINES``) for the task of ``env``; ``kw``: keywords
+    of its constructor (e.g. ``margin_backoff`` of ``mpc-rt``), for ``mpc``, ``mpc-rt`` and
+    ``lqr``."""
     if not isinstance(name, str):
         raise TypeError(f"baseline name must be a string, got {type(name).__name__}")
     if name not in _FACTORIES:
         raise ValueError(f"unknown baseline {name!r}; known: {', '.join(BASELINES)}")
-    return _FACTORIES[name](env)
+    if not kw:
+        return _FACTORIES[name](env)
+    if name not in ("mpc", "mpc-rt", "lqr"):
+        raise TypeError(f"baseline {name!r} takes no keywords, got {sorted(kw)}")
+    try:
+        return _FACTORIES[name](env, **kw)
+    except TypeError as e:
+        raise TypeError(f"baseline {name!r}: {e}") from None
 
 
 def make_policy(spec: str, env, trust_pickle: bool = False):

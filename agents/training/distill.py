@@ -23,7 +23,8 @@ With ``--turn-share S`` a share S of the other episodes are the README's turns: 
 (the manoeuvre a balance policy is judged on that a +-20 deg start never asks for).
 
     python -m cpa_gym_agents distill --init agents/pretrained/full-range --out DIR
-        [--teacher mpc-rt] [--rounds 6] [--episodes 10] [--speeds 0.56 0.8 ...]
+        [--teacher mpc-rt [--teacher-kwargs JSON]] [--rounds 6] [--episodes 10]
+        [--speeds 0.56 0.8 ...]
         [--max-roll 20] [--beta 0.5] [--epochs 20] [--batch 256] [--lr 1e-4] [--seed S]
         [--leans REPORT.json [--lean-share 0.5] [--lean-seconds 4]] [--turn-share S]
         [--clip-obs C]
@@ -55,7 +56,7 @@ from .. import rundir
 from ..cli import json_object, one_line, prog
 from ..policies.export import write_json, write_npz
 from ..policies.loading import load_policy
-from ..policies.registry import make_policy
+from ..policies.registry import BASELINES, make_baseline, make_policy
 from ..policies.safe_format import normalize_arrays
 from ..tasks import make_env, task_info
 
@@ -204,7 +205,10 @@ def distill(a, log=print) -> dict:
         if student.vec_normalize is None:
             raise SystemExit(f"distill: --clip-obs: {init} has no observation statistics")
         student.vec_normalize.clip_obs = float(a.clip_obs)
-    teacher = make_policy(a.teacher, env)
+    if a.teacher_kwargs:
+        teacher = make_baseline(a.teacher, env, **a.teacher_kwargs)
+    else:
+        teacher = make_policy(a.teacher, env)
     rng = np.random.default_rng(a.seed)
     leans = None
     if a.leans:
@@ -236,6 +240,7 @@ def distill(a, log=print) -> dict:
             ["python -m cpa_gym_agents distill"] + [shlex.quote(v) for v in a.argv]
         ),
         "teacher": a.teacher,
+        "teacher_kwargs": a.teacher_kwargs,
         "init": str(init),
         "clip_obs": a.clip_obs,
         "turn_share": a.turn_share,
@@ -251,6 +256,12 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--init", required=True, help="the student: a policy in the safe format")
     ap.add_argument("--out", required=True)
     ap.add_argument("--teacher", default="mpc-rt", help="baseline name or policy path")
+    ap.add_argument(
+        "--teacher-kwargs",
+        type=json_object,
+        default={},
+        help="a baseline teacher's keywords (JSON), e.g. '{\"margin_backoff\": 0.03}'",
+    )
     ap.add_argument("--env", default="CPABicycleFullRange-v1")
     ap.add_argument(
         "--env-kwargs",
@@ -308,6 +319,16 @@ def _check(ap, a) -> None:
             probe.reset(seed=0, options=turn_options({}, np.random.default_rng(0)))
         except (TypeError, ValueError) as e:
             ap.error(f"--turn-share: the task takes no turn ({one_line(e)})")
+        finally:
+            probe.close()
+    if a.teacher_kwargs:
+        if a.teacher not in BASELINES:
+            ap.error(f"--teacher-kwargs: only a baseline teacher takes keywords, not {a.teacher}")
+        probe = make_env(a.env, {**a.env_kwargs, "init_roll": math.radians(a.max_roll)})
+        try:
+            make_baseline(a.teacher, probe, **a.teacher_kwargs)
+        except (TypeError, ValueError) as e:
+            ap.error(f"--teacher-kwargs: {one_line(e)}")
         finally:
             probe.close()
     if not (Path(a.init) / rundir.POLICY_JSON).is_file():
