@@ -142,6 +142,17 @@ def _mapped(fn, N):
     return _MAPS[key]
 
 
+def _check_arguments(horizon_steps, prediction_dt, margin_backoff) -> None:
+    """ValueError naming the first of ``RealTimeMPC``'s own arguments out of range."""
+    if int(horizon_steps) < 1 or not prediction_dt > 0.0:
+        raise ValueError(
+            f"horizon_steps must be >= 1 and prediction_dt > 0, got {horizon_steps}, "
+            f"{prediction_dt}"
+        )
+    if not 0.0 <= float(margin_backoff) < 1.0:
+        raise ValueError(f"margin_backoff must be in [0, 1), got {margin_backoff!r}")
+
+
 class RealTimeMPC(SB3Predict):
     """Real-time-iteration MPC (see the module docstring). ``step_times`` holds the seconds of
     every row's computation at every control step (one entry per row and step)."""
@@ -164,13 +175,7 @@ class RealTimeMPC(SB3Predict):
         start_iterations: int = START_ITERATIONS,
         margin_backoff: float = MARGIN_BACKOFF,
     ):
-        if int(horizon_steps) < 1 or not prediction_dt > 0.0:
-            raise ValueError(
-                f"horizon_steps must be >= 1 and prediction_dt > 0, got {horizon_steps}, "
-                f"{prediction_dt}"
-            )
-        if not 0.0 <= float(margin_backoff) < 1.0:
-            raise ValueError(f"margin_backoff must be in [0, 1), got {margin_backoff!r}")
+        _check_arguments(horizon_steps, prediction_dt, margin_backoff)
         self.N, self.h = int(horizon_steps), float(prediction_dt)
         self.margin_backoff = float(margin_backoff)
         self.dt = float(dt)
