@@ -162,8 +162,7 @@ def test_mpc_rt_keeps_clear_of_the_margin_where_the_ceiling_recovers():
     env = make_env("CPABicycleFullRange-v1", {"init_roll": math.radians(20.0)})
     ends = {}
     for backoff in (0.0, MARGIN_BACKOFF):
-        pol = make_baseline("mpc-rt", env)
-        pol.margin_backoff = backoff
+        pol = make_baseline("mpc-rt", env, margin_backoff=backoff)
         obs, _ = env.reset(seed=8000022, options={"target_speed": 0.56})
         for t in range(500):
             a, _ = pol.predict(obs, episode_start=np.array([t == 0]))

@@ -290,6 +290,22 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _check_probe(ap, a, probe) -> None:
+    """``ap.error`` where the task ``probe`` takes no turn or the teacher not its keywords."""
+    if a.turn_share > 0.0:
+        try:
+            probe.reset(seed=0, options=turn_options({}, np.random.default_rng(0)))
+        except (TypeError, ValueError) as e:
+            ap.error(f"--turn-share: the task takes no turn ({one_line(e)})")
+    if a.teacher_kwargs:
+        if a.teacher not in BASELINES:
+            ap.error(f"--teacher-kwargs: only a baseline teacher takes keywords, not {a.teacher}")
+        try:
+            make_baseline(a.teacher, probe, **a.teacher_kwargs)
+        except (TypeError, ValueError) as e:
+            ap.error(f"--teacher-kwargs: {one_line(e)}")
+
+
 def _check(ap, a) -> None:
     """``ap.error`` on the first argument out of range, unreadable or not matching."""
     for name, ok in (
@@ -310,27 +326,13 @@ def _check(ap, a) -> None:
     if "init_roll" in a.env_kwargs:
         ap.error("--env-kwargs: give the initial roll as --max-roll")
     try:
-        make_env(a.env, {**a.env_kwargs, "init_roll": math.radians(a.max_roll)}).close()
+        probe = make_env(a.env, {**a.env_kwargs, "init_roll": math.radians(a.max_roll)})
     except (TypeError, ValueError) as e:
         ap.error(f"--env / --env-kwargs: {one_line(e)}")
-    if a.turn_share > 0.0:
-        probe = make_env(a.env, {**a.env_kwargs, "init_roll": math.radians(a.max_roll)})
-        try:
-            probe.reset(seed=0, options=turn_options({}, np.random.default_rng(0)))
-        except (TypeError, ValueError) as e:
-            ap.error(f"--turn-share: the task takes no turn ({one_line(e)})")
-        finally:
-            probe.close()
-    if a.teacher_kwargs:
-        if a.teacher not in BASELINES:
-            ap.error(f"--teacher-kwargs: only a baseline teacher takes keywords, not {a.teacher}")
-        probe = make_env(a.env, {**a.env_kwargs, "init_roll": math.radians(a.max_roll)})
-        try:
-            make_baseline(a.teacher, probe, **a.teacher_kwargs)
-        except (TypeError, ValueError) as e:
-            ap.error(f"--teacher-kwargs: {one_line(e)}")
-        finally:
-            probe.close()
+    try:
+        _check_probe(ap, a, probe)
+    finally:
+        probe.close()
     if not (Path(a.init) / rundir.POLICY_JSON).is_file():
         ap.error(f"--init {a.init} has no {rundir.POLICY_JSON}: give a safe-format policy")
     if a.leans:
