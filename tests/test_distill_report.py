@@ -45,6 +45,14 @@ def test_report_rides_the_ceilings_starts_and_judges_its_targets(tmp_path):
     assert large["balanced"] == pytest.approx(sum(r["success"] for r in res) / 10)
     assert large["recoverable"] == pytest.approx(sum(s["recoverable"] for s in states) / 10)
     assert large["gap"] == pytest.approx(large["recoverable"] - large["balanced"])
+    # the gap start by start: the recoverable starts it did not balance, and how they ended
+    recoverable = {s["seed"] for s in states if s["recoverable"]}
+    lost = [r for r in res if r["seed"] in recoverable and not r["success"]]
+    assert lost, "full-range balances fewer of these starts than are recoverable"
+    assert large["missed"] == [{"seed": r["seed"], "reason": r["reason"]} for r in lost]
+    assert len(lost) == round(10 * large["gap"]) + sum(
+        r["success"] for r in res if r["seed"] not in recoverable
+    )
     (roll,) = run["largest_roll"]
     assert roll["alpha_star"] == rec["bracket_deg"][0][0]
     assert roll["largest"] == largest_recovered_roll(pol, 0.56, rec["horizon_s"])[0]

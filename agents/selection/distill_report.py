@@ -10,7 +10,8 @@ training or selection used:
 - **+-20 deg**: the balanced rate per speed on the starts of the ``state-ceiling`` report
   ``--ceiling`` (its task, seeds, speeds and initial roll range), beside the share of those
   starts that some torque history recovers; the target is balanced >= share - ``--tolerance``
-  points at every speed;
+  points at every speed. The JSON lists the recoverable starts it missed (``missed``: seed
+  and how the episode ended);
 - **largest recovered roll**: ``python -m cpa_gym_agents ceiling``'s measure (from a lean
   alone, steer and rates zero, every smaller lean on the 0.25 deg grid recovered too, in the
   recovery box at the report's horizon) against alpha*(v) of the ``recoverable`` report
@@ -39,7 +40,7 @@ from pathlib import Path
 
 from .. import rundir
 from ..ceilings.roll import ceiling_rows as roll_rows
-from ..ceilings.states import ceiling_rows, load_reports
+from ..ceilings.states import ceiling_by_seed, ceiling_rows, load_reports
 from ..cli import one_line, prog
 from ..policies.loading import load_policy
 from ..rollouts.episodes import evaluate
@@ -75,6 +76,18 @@ def _rates(policy, env_id, kw, episodes, seed, speeds, turn=False) -> list[dict]
     ]
 
 
+def _missed(ceiling: dict, results: list[dict]) -> dict:
+    """{speed: [{"seed", "reason"}, ...]}: the starts the ceiling report calls recoverable
+    that the policy did not balance, with how each episode ended (the gap, start by start)."""
+    verdict = ceiling_by_seed(ceiling)
+    out: dict = {}
+    for r in results:
+        key = (int(r["seed"]), round(float(r["target_speed"]), 6))
+        if verdict.get(key) and not r["success"]:
+            out.setdefault(key[1], []).append({"seed": key[0], "reason": str(r["reason"])})
+    return out
+
+
 def judge_run(path, ceiling: dict, recoverable: dict, episodes: int, seed: int) -> dict:
     """One run's measures (the module docstring) against the ``state-ceiling`` report
     ``ceiling`` and the ``recoverable`` report ``recoverable``."""
@@ -84,6 +97,7 @@ def judge_run(path, ceiling: dict, recoverable: dict, episodes: int, seed: int) 
     kw = dict(ceiling["env_kwargs"])
     res = evaluate(pol, ceiling["episodes_per_speed"], ceiling["seed"], kw, speeds, env_id=env_id)
     rows, above = ceiling_rows(ceiling, {"policy": res})
+    missed = _missed(ceiling, res)
     large = [
         {
             "speed": r["speed"],
@@ -91,6 +105,7 @@ def judge_run(path, ceiling: dict, recoverable: dict, episodes: int, seed: int) 
             "recoverable": r["ceiling"],
             "balanced": r["policy"]["balanced"],
             "gap": r["ceiling"] - r["policy"]["balanced"],
+            "missed": missed.get(r["speed"], []),
         }
         for r in rows
     ]
