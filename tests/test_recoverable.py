@@ -180,3 +180,30 @@ def test_the_search_climbs_the_ladder_then_bisects_its_last_step(monkeypatch):
         assert warm[0][0, 0] == found
         found = roll if roll <= edge else found
     assert not calls[-1][1][0][:, 0].any()  # the mirror starts from upright running
+
+
+def test_the_published_ceilings_shrink_with_the_friction_and_stay_below_atan_mu():
+    """The shipped alpha* reports against two laws no solver enters: a friction limit only
+    removes torque histories, so a start recovered on a road of friction mu is recovered on
+    every grippier road (each recovered lean below the first unrecovered lean of any larger
+    mu); and a lean beyond atan mu needs more sideways force than the ground holds."""
+    import json
+    from pathlib import Path
+
+    data = Path(__file__).resolve().parents[1] / "docs" / "data"
+    by_mu: dict = {}
+    for name in ("3s", "mu0.8", "mu0.8_fast", "mu0.5", "mu0.3"):
+        rep = json.loads((data / f"recoverable_{name}.json").read_text())
+        mu = rep.get("friction") or math.inf
+        for v, (lo, hi) in zip(rep["speeds"], rep["bracket_deg"], strict=True):
+            by_mu.setdefault(v, {})[mu] = (lo, hi)
+    compared = 0
+    for v, rows in by_mu.items():
+        for mu, (lo, hi) in rows.items():
+            assert lo < hi
+            assert lo < math.degrees(math.atan(mu)), (v, mu)
+            for grippier, (_, hi_g) in rows.items():
+                if grippier > mu:
+                    assert lo < hi_g, (v, mu, grippier)
+                    compared += 1
+    assert compared >= 10
