@@ -2,7 +2,9 @@
 1e-8 of max(1, |entry|) per entry; measured 1.2e-12), a verdict "recoverable" holds when the
 optimal torques are ridden in the environment, and the command line parses."""
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -183,13 +185,11 @@ def test_the_search_climbs_the_ladder_then_bisects_its_last_step(monkeypatch):
 
 
 def test_the_published_ceilings_shrink_with_the_friction_and_stay_below_atan_mu():
-    """The shipped alpha* reports against two laws no solver enters: a friction limit only
+    """The shipped alpha* reports against two bounds no solver enters: a friction limit only
     removes torque histories, so a start recovered on a road of friction mu is recovered on
     every grippier road (each recovered lean below the first unrecovered lean of any larger
-    mu); and a lean beyond atan mu needs more sideways force than the ground holds."""
-    import json
-    from pathlib import Path
-
+    mu); and the point-mass bound of docs/friction.md, no lean beyond atan mu caught (to stop
+    a lean alpha the ground must push sideways with tan alpha times the weight)."""
     data = Path(__file__).resolve().parents[1] / "docs" / "data"
     by_mu: dict = {}
     for name in ("3s", "mu0.8", "mu0.8_fast", "mu0.5", "mu0.3"):
