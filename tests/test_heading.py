@@ -202,7 +202,10 @@ def test_heading_term_is_the_documented_cost():
 V0_BEFORE_V1 = Path(__file__).with_name("data") / "v0_episodes_before_v1.npz"
 
 
-@pytest.mark.parametrize("case", list(v0_episodes.CASES))
+NOISY = "CPABicycle-v0 obs_noise"  # recorded with the noise stream before cpa_gym.envs.streams
+
+
+@pytest.mark.parametrize("case", [c for c in v0_episodes.CASES if c != NOISY])
 def test_v0_episodes_are_those_recorded_before_v1(case):
     """-v0 behaves as before the -v1 tasks were added: the same single- and vector-env
     episodes (observations, states, energy, reward terms, ends) as recorded by the commit
@@ -221,6 +224,37 @@ def test_v0_episodes_are_those_recorded_before_v1(case):
             np.testing.assert_array_equal(v, want, err_msg=k)
         else:
             np.testing.assert_allclose(v, want, rtol=1e-9, atol=1e-12, err_msg=k)
+
+
+def _first_episode(flags):
+    """How many steps the first episode of a (steps, 2) flags column lasted."""
+    ends = np.flatnonzero(flags.any(axis=1))
+    return int(ends[0]) + 1 if ends.size else flags.shape[0]
+
+
+def test_v0_with_noise_differs_from_its_recording_only_in_the_noise():
+    """The noisy -v0 case was recorded when an episode drew its noise as one block at reset;
+    it is now drawn step by step from a counter-based stream, which changes the noise and,
+    as the stream's key takes fewer draws, the later episodes. Every first episode (the
+    single env's, each vector row's) keeps its recorded states, energy, reward terms and
+    end; its observations differ from the recorded ones by the difference of two
+    independent noises (standard deviation sqrt(2) x 0.01, some 300 numbers)."""
+    ref = np.load(V0_BEFORE_V1)
+    got = v0_episodes.episodes("CPABicycle-v0", v0_episodes.CASES[NOISY])
+    n_obs = got["vector_first"].shape[1] - 11
+    k = _first_episode(ref[f"{NOISY}/single_flags"])
+    np.testing.assert_array_equal(got["single_flags"][:k], ref[f"{NOISY}/single_flags"][:k])
+    single, want = got["single"][: k + 1], ref[f"{NOISY}/single"][: k + 1]
+    np.testing.assert_allclose(single[:, n_obs:], want[:, n_obs:], rtol=1e-9, atol=1e-12)
+    diffs = [single[1:, :5] - want[1:, :5]]
+    vec, vwant = got["vector"], ref[f"{NOISY}/vector"]
+    for row in range(vec.shape[1]):
+        k = _first_episode(ref[f"{NOISY}/vector_flags"][:, row])
+        np.testing.assert_allclose(vec[:k, row, n_obs:], vwant[:k, row, n_obs:], rtol=1e-9)
+        diffs.append(vec[:k, row, :5] - vwant[:k, row, :5])
+    d = np.concatenate([x.ravel() for x in diffs])
+    assert d.size > 300 and np.all(d != 0.0)
+    assert np.std(d) == pytest.approx(math.sqrt(2.0) * 0.01, rel=0.15)
 
 
 # --------------------------------------------------------------------------- the measure

@@ -471,7 +471,7 @@ keyword_value = st.one_of(
     st.dictionaries(st.sampled_from(KEYWORDS), keyword_value, min_size=1, max_size=3),
     st.lists(st.lists(st.floats(-1, 1), min_size=2, max_size=2), max_size=5),
 )
-@example({"time_limit": 1e300, "obs_noise": 0.01}, [])  # noise block would not fit
+@example({"time_limit": 1e300, "obs_noise": 0.01}, [])  # noise is drawn step by step
 @example({"time_limit": 1e308, "dt": 1e-300}, [])  # time_limit / dt overflows
 @example({"obs_noise": "abc"}, [])
 @example({"obs_noise": [1, [2, 3]]}, [])

@@ -216,7 +216,7 @@ def test_random_pushes_follow_the_keywords():
     runs, mags, gaps = [], [], []
     for seed in range(40):
         env.reset(seed=seed)
-        row = core.pushes.table[0]
+        row = core.pushes.forces(0, core.max_steps, core.cfg)
         on = np.flatnonzero(row != 0.0)
         assert on.size
         starts = [on[0]] + [b for a, b in zip(on[:-1], on[1:], strict=False) if b != a + 1]

@@ -36,8 +36,9 @@ from .compiled import (
     step_batch,
     step_batch_threaded,
 )
-from .pushes import PushTable
+from .pushes import PushSchedule
 from .spec import FEATURE_NAMES, HEADING_ERROR, wrap_angle, wrap_float
+from .streams import ObservationNoise
 from .task import TaskConfig
 
 __all__ = ["BatchCore", "as_actions", "REASONS", "TIME_LIMIT"]
@@ -137,10 +138,7 @@ class BatchCore:
         self.rngs: list[np.random.Generator | None] = [None] * n
         self.seeds: list[int | None] = [None] * n
         self._rows = np.arange(n)
-        self._zero_noise = np.zeros((n, cfg.n_base_obs))
-        self.noise = np.zeros((n, cfg.max_steps + 1, cfg.n_base_obs)) if cfg.has_noise else None
-        # each row's observation offsets for its episode (obs_bias), added to the noise
-        self.bias = np.zeros((n, cfg.n_base_obs)) if cfg.has_bias else None
+        self.noise = ObservationNoise(n, cfg)  # each row's noise stream and offsets
 
     def _init_actuators(self, cfg, n: int) -> None:
         """The actuators' state: the commands on their way (up to the largest delay, oldest
@@ -153,8 +151,8 @@ class BatchCore:
         ranged = cfg.actuator_ranges is not None
         self.act = np.tile(act, (n, 1)) if ranged else act
         self.delays = np.full(n if ranged else 1, cfg.action_delay, dtype=np.int64)
-        # each step's lateral push (N) of each row's episode, drawn at reset (None: none yet)
-        self.pushes = PushTable(n, cfg.max_steps) if cfg.has_pushes else None
+        # each row's episode's lateral pushes (N; None: none yet)
+        self.pushes = PushSchedule(n) if cfg.has_pushes else None
         self.push = np.zeros(n)  # the push of the step just taken: info["push"]
 
     # ------------------------------------------------------------------ episodes
@@ -166,7 +164,7 @@ class BatchCore:
             rng, self.seeds[i] = seeding.np_random(seed)
             self.rngs[i] = rng
         cfg = self.cfg
-        bike, state, target, noise = cfg.draw_episode(rng, opts or {})
+        bike, state, target, noise_key = cfg.draw_episode(rng, opts or {})
         first, changes = self._draw_row(i, rng, opts or {})
         if cfg.randomised:
             self.P[i] = bike.p
@@ -182,14 +180,9 @@ class BatchCore:
         self.steps[i] = 0
         self.status[i] = Status.OK
         self.feat[i, F_REWARD:] = 0.0
-        block = self.noise  # the noise of every step, drawn at reset (None without noise)
-        if noise is not None and block is not None:
-            block[i] = noise
-            nz = block[i, 0]
-        else:
-            nz = self._zero_noise[i]
-        if self.bias is not None:
-            nz = nz + self.bias[i]
+        if noise_key is not None and self.noise.keys is not None:
+            self.noise.keys[i] = noise_key
+        nz = self.noise.at(self.steps, 0, slice(i, i + 1))[0]
         observe(
             self.states[i],
             bike.p,
@@ -222,14 +215,14 @@ class BatchCore:
         (obs_bias), the commanded headings (returned), the actuators (``*_range``), the
         pushes (``cpa_gym.envs.pushes``)."""
         cfg = self.cfg
-        if self.bias is not None:
-            self.bias[i] = cfg.draw_bias(rng)
+        if self.noise.bias is not None:
+            self.noise.bias[i] = cfg.draw_bias(rng)
         first, changes = cfg.draw_headings(rng, opts)
         if cfg.actuator_ranges is not None:
             self.delays[i], self.act[i] = cfg.draw_actuators(rng)
         scripted = opts.get("push")
         if self.pushes is None and scripted is not None:
-            self.pushes = PushTable(self.n, cfg.max_steps)
+            self.pushes = PushSchedule(self.n)
         if self.pushes is not None:
             self.pushes.reset(i, rng, cfg, scripted)
         self.push[i] = 0.0
@@ -322,16 +315,11 @@ class BatchCore:
         """The compiled step on float (N, 2) actions ``a`` (which counts the step), then the
         state swap (no flags: ``step`` and ``step_one`` compute them)."""
         cfg = self.cfg
-        if self.noise is None:
-            noise = self._zero_noise
-        else:
-            noise = self.noise[self._rows, np.minimum(self.steps + 1, cfg.max_steps)]
-        if self.bias is not None:
-            noise = noise + self.bias
+        noise = self.noise.at(self.steps, 1)  # the noise of the step's end, with the offsets
         if self._heading_changes is not None:  # the command of the step's end
             k = np.minimum(self.steps + 1, cfg.max_steps) // cfg.heading_steps
             self.headings = self._heading_first + self._heading_changes[self._rows, k]
-        push = self._no_push if self.pushes is None else self.pushes.at(self.steps)
+        push = self._no_push if self.pushes is None else self.pushes.at(self.steps, cfg)
         step = step_batch
         if self.num_threads > 1:
             numba.set_num_threads(self.num_threads)  # per calling thread (numba's rule)

@@ -1,5 +1,6 @@
 """The per-episode random draws of a task: the episode's bicycle (when ``param_spread`` > 0),
-its target speed, initial perturbations and observation noise, and the commanded headings.
+its target speed, initial perturbations and the key of its observation noise
+(``cpa_gym.envs.streams``), and the commanded headings.
 
 ``TaskConfig.draw_bicycle``, ``draw_episode`` and ``draw_headings`` call these (their
 docstrings say what is drawn, in which order); ``task`` is the ``TaskConfig``.
@@ -17,6 +18,7 @@ from ..model.speeds import speeds_of
 from ..params import BicycleParameters
 from .bicycles import EpisodeBicycle
 from .spec import _OPTION_INDEX, BICYCLE_ATTEMPTS, SPEED_RANGES
+from .streams import draw_key
 
 __all__ = ["draw_bicycle", "draw_episode", "draw_headings"]
 
@@ -53,7 +55,7 @@ def draw_bicycle(task, rng: np.random.Generator) -> EpisodeBicycle:
 
 
 def draw_episode(task, rng: np.random.Generator, opts: dict):
-    """Bicycle, initial state, target speed and noise block of an episode of ``task``:
+    """Bicycle, initial state, target speed and noise key of an episode of ``task``:
     ``TaskConfig.draw_episode``."""
     bike = task.draw_bicycle(rng)
     lo, hi = bike.target_speeds
@@ -67,9 +69,7 @@ def draw_episode(task, rng: np.random.Generator, opts: dict):
     pert = rng.uniform(-1.0, 1.0, size=4) * np.array(
         [task.init_roll, task.init_steer, task.init_roll_rate, task.init_steer_rate]
     )
-    noise = None
-    if task.has_noise:
-        noise = rng.standard_normal((task.max_steps + 1, task.n_base_obs)) * task.obs_noise
+    noise_key = draw_key(rng) if task.has_noise else None  # its noise stream's
     target = opts.get("target_speed", target)
     state = np.zeros(N_STATE)
     state[[ALPHA, PSI, ALPHA_DOT, PSI_DOT]] = pert
@@ -83,7 +83,7 @@ def draw_episode(task, rng: np.random.Generator, opts: dict):
             f"options: initial roll/steer give constraint margin {m:.3g} below "
             f"min_margin = {task.min_margin}"
         )
-    return bike, state, target, noise
+    return bike, state, target, noise_key
 
 
 def draw_headings(task, rng: np.random.Generator, opts: dict):

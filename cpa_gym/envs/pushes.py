@@ -6,18 +6,21 @@ and ``push_interval`` (s, the mean of the exponential gaps between pulses) give 
 pulses; the reset option ``{"push": {"time": t, "force": F, "duration": d}}`` adds one
 scripted pulse. A pulse's edges lie on the control steps (its force is constant over each
 step it acts in, which the integrator's order needs), so its time and duration must be whole
-numbers of steps. The whole episode's pulses are drawn at reset, after everything else the
-episode draws, into a table of the force of each step; the compiled step takes a table's
-column (``cpa_gym.pushing`` puts it in the equations of motion and the ground forces).
+numbers of steps. At reset, after everything else the episode draws, the episode draws the
+key of its pulses' stream; each pulse is drawn from it when the last one has ended
+(``PushSchedule``), and the compiled step takes each step's force (``cpa_gym.pushing`` puts
+it in the equations of motion and the ground forces).
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from ..checks import real
+from .streams import draw_key, pulse
 
-__all__ = ["push_settings", "check_push_option", "whole_steps", "PushTable", "PUSH_OPTION_KEYS"]
+__all__ = ["push_settings", "check_push_option", "whole_steps", "PushSchedule", "PUSH_OPTION_KEYS"]
 
 #: The keys of the ``push`` reset option: s, N (positive to the left), s.
 PUSH_OPTION_KEYS = ("time", "force", "duration")
@@ -76,35 +79,78 @@ def check_push_option(value, dt: float, max_steps: int) -> dict:
     }
 
 
-class PushTable:
-    """The lateral force of every step of each row's episode (N), (n, max_steps)."""
+class PushSchedule:
+    """The lateral force of each row's episode, step by step (N): its random pulses, drawn
+    as the episode reaches them from a stream keyed at reset (``cpa_gym.envs.streams``),
+    plus its scripted pulse."""
 
-    def __init__(self, n: int, max_steps: int):
-        self.table = np.zeros((n, max_steps))
-        self._rows = np.arange(n)
-        self._last = max_steps - 1
+    def __init__(self, n: int):
+        self.keys = np.zeros(n, dtype=np.uint64)
+        self.count = np.zeros(n, dtype=np.int64)  # random pulses drawn so far
+        self.start = np.zeros(n, dtype=np.int64)  # the last one's steps: start..end-1
+        self.end = np.zeros(n, dtype=np.int64)
+        self.value = np.zeros(n)  # and its force
+        self.scripted = np.zeros((n, 3))  # start step, end step, force (0 0 0: none)
+        self.random = np.zeros(n, dtype=bool)
+        self._out = np.zeros(n)
 
     def reset(self, i: int, rng, cfg, scripted: dict | None) -> None:
-        """Row i's pulses for a new episode: random ones (``cfg.has_pushes``), drawn from
-        ``rng``, then the ``scripted`` one (``check_push_option``'s dict) added."""
-        row = self.table[i]
-        row[:] = 0.0
-        n = row.shape[0]
+        """Row i's pulses for a new episode: random ones (``cfg.has_pushes``; one draw from
+        ``rng``, the stream's key), then the ``scripted`` one (``check_push_option``'s dict)."""
+        self.random[i] = cfg.has_pushes
         if cfg.has_pushes:
-            k = 0
-            while True:
-                gap = max(1, round(rng.exponential(cfg.push_interval) / cfg.dt))
-                start = k + gap
-                if start >= n:
-                    break
-                magnitude = cfg.push_force * (1.0 - rng.random())  # in (0, push_force]
-                sign = 1.0 if rng.random() < 0.5 else -1.0
-                row[start : start + cfg.push_steps] = sign * magnitude
-                k = start + cfg.push_steps
-        if scripted is not None:
-            a = scripted["start"]
-            row[a : a + scripted["steps"]] += scripted["force"]
+            self.keys[i] = draw_key(rng)
+        self.count[i] = self.start[i] = self.end[i] = 0
+        self.value[i] = 0.0
+        s = scripted
+        self.scripted[i] = (
+            (0, 0, 0.0) if s is None else (s["start"], s["start"] + s["steps"], s["force"])
+        )
 
-    def at(self, steps: np.ndarray) -> np.ndarray:
+    def at(self, steps: np.ndarray, cfg) -> np.ndarray:
         """The force of each row's next step (steps taken so far: ``steps``)."""
-        return self.table[self._rows, np.minimum(steps, self._last)]
+        pushes_at(
+            self.keys,
+            self.count,
+            self.start,
+            self.end,
+            self.value,
+            self.random,
+            self.scripted,
+            steps,
+            cfg.push_interval / cfg.dt,
+            cfg.push_steps,
+            cfg.push_force,
+            self._out,
+        )
+        return self._out
+
+    def forces(self, i: int, n_steps: int, cfg) -> np.ndarray:
+        """Row i's force over its episode's first ``n_steps`` steps, from its key and
+        scripted pulse alone (the schedule's state is left as it is)."""
+        one = PushSchedule(1)
+        one.keys[0], one.random[0], one.scripted[0] = self.keys[i], self.random[i], self.scripted[i]
+        return np.array([one.at(np.array([k]), cfg)[0] for k in range(n_steps)])
+
+
+@njit(cache=True)
+def pushes_at(
+    keys, count, start, end, value, random, scripted, steps, interval, length, force, out
+):
+    """``PushSchedule.at`` compiled: the random pulses advanced to each row's step
+    (``streams.pulse``), the scripted pulse added."""
+    for i in range(keys.shape[0]):
+        k = steps[i]
+        f = 0.0
+        if random[i]:
+            while k >= end[i]:
+                gap, v = pulse(keys[i], count[i], interval, force)
+                count[i] += 1
+                start[i] = end[i] + gap
+                end[i] = start[i] + length
+                value[i] = v
+            if k >= start[i]:
+                f = value[i]
+        if scripted[i, 0] <= k < scripted[i, 1]:
+            f += scripted[i, 2]
+        out[i] = f

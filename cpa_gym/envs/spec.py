@@ -33,7 +33,6 @@ __all__ = [
     "ROLL_RATE_BOUND",
     "STEER_RATE_BOUND",
     "YAW_RATE_BOUND",
-    "MAX_NOISE_STEPS",
     "TASK_DTYPE",
     "TARGET_DISTRIBUTIONS",
     "wrap_angle",
@@ -142,9 +141,6 @@ STEER_BOUND = 0.5 * math.pi  # margin >= min_margin keeps |psi| below ~pi/2
 ROLL_RATE_BOUND = 20.0
 STEER_RATE_BOUND = 50.0
 YAW_RATE_BOUND = 20.0
-
-#: Longest episode (steps) with observation noise, which is drawn for the whole episode at reset.
-MAX_NOISE_STEPS = 10**6
 
 #: The constants of the compiled step, as one record (a numpy structured scalar: named
 #: fields, and cheap to pass to compiled code).

@@ -34,7 +34,6 @@ from .spec import (
     HEADING_INFO_KEYS,
     HEADING_OPTION_KEYS,
     INFO_KEYS,
-    MAX_NOISE_STEPS,
     N_BALANCE_OBS,
     OBS_NAMES,
     PARAM_OBS_NAMES,
@@ -324,12 +323,6 @@ class TaskConfig(TaskKeywords):
         self._set("obs_bias", bias)
         self._set("has_noise", bool(np.any(noise > 0)))
         self._set("has_bias", bool(np.any(bias > 0)))
-        if self.has_noise and self.max_steps > MAX_NOISE_STEPS:
-            raise ValueError(
-                f"time_limit: with obs_noise the whole episode's noise is drawn "
-                f"at reset, so time_limit / dt = {self.max_steps} steps must be <= "
-                f"{MAX_NOISE_STEPS}"
-            )
         d = self.obs_delay
         if not checks.is_integer(d) or isinstance(d, bool):
             raise TypeError(f"obs_delay must be a whole number of steps, got {d!r}")
@@ -438,7 +431,7 @@ class TaskConfig(TaskKeywords):
         self, rng: np.random.Generator, opts: dict
     ) -> tuple[EpisodeBicycle, np.ndarray, float, np.ndarray | None]:
         """Bicycle (``EpisodeBicycle``), initial state (10,), target speed and the episode's
-        noise block (or None) from ``rng``.
+        key of its noise stream (or None without noise) from ``rng``.
 
         Everything is always drawn in the same order (bicycle, if ``param_spread`` > 0,
         then target, then perturbations, then noise) and options override afterwards, so
