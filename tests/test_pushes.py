@@ -105,6 +105,31 @@ def test_push_forces_kernels_agree():
             assert a[5] == 0.0 and a[8] == 0.0
 
 
+def test_the_pushed_accelerations_solve_the_pushed_equations():
+    """pushed_accelerations (the unpushed solution plus push times M^-1 Q, M from the
+    generated mass_matrix, its own cse) against numpy's solve of M udot = f + push Q with M
+    and f from mass_forcing, on random states, torques and pushes of drawn bicycles; and
+    mass_matrix against mass_forcing's M."""
+    from cpa_gym.model.bicycle import pushed_accelerations
+
+    rng = np.random.default_rng(29)
+    for params, axis in _bicycles():
+        p = CPABicycle(params, axis).p
+        for _ in range(5):
+            al, ps = rng.uniform(-0.9, 0.9, 2)
+            t = (math.sin(al), math.cos(al), math.sin(ps), math.cos(ps))
+            ad, pd, cd, Ts, Tr = rng.uniform(-3, 3, 5)
+            push = float(rng.uniform(-150, 150))
+            mf = _kernel.mass_forcing(*t, ad, pd, cd, Ts, Tr, p)
+            np.testing.assert_allclose(_kernel.mass_matrix(*t, p), mf[:6], rtol=1e-13)
+            M00, M01, M02, M11, M12, M22 = mf[:6]
+            M = np.array([[M00, M01, M02], [M01, M11, M12], [M02, M12, M22]])
+            Q = np.array(_kernel.push_forces(*t, p)[:3])
+            want = np.linalg.solve(M, np.array(mf[6:]) + push * Q)
+            got = pushed_accelerations(*t, ad, pd, cd, Ts, Tr, push, p)
+            np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-10 * np.abs(want).max())
+
+
 def test_the_integrator_with_a_push_matches_a_fine_reference():
     """Ten control steps with a constant push against DOP853 at rtol 1e-12 on the model's own
     derivative with the push."""

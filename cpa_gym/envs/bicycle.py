@@ -105,8 +105,9 @@ class CPABicycleEnv(gym.Env):
     that with `param_spread > 0`.
     Observations are clipped into these bounds, so they always lie in the space. With
     `obs_noise`, independent Gaussian noise (standard deviation per component, or one
-    scalar for all) from `self.np_random` is added before clipping; the whole episode's
-    noise is drawn at `reset` (so vector and single environments agree).
+    scalar for all) is added before clipping: each step's from a stream whose key the
+    episode draws from `self.np_random` at `reset` (`cpa_gym.envs.streams`), so vector and
+    single environments agree and nothing later depends on the episode's length.
 
     ## Rewards
 

@@ -146,24 +146,26 @@ _solve3 = njit(cache=True)(solve_symmetric3)
 
 @njit(cache=True)
 def accelerations(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p):
-    """(alpha_ddot, psi_ddot, chi_ddot): the generated M udot = f solved by cofactors (M is
-    symmetric positive definite on the domain). The lane kernels inline the same arithmetic
-    (tests/test_kernel_lanes.py checks the bits)."""
+    """(alpha_ddot, psi_ddot, chi_ddot): the generated M udot = f (M symmetric positive definite
+    on the domain) solved by cofactors, as the lane kernels do (tests/test_kernel_lanes.py)."""
     return _solve3(*_kernel.mass_forcing(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p))
+
+
+@njit(cache=True)
+def push_response(sa, ca, sp, cp, Qa, Qp, Qc, p):
+    """M^-1 Q, the accelerations per newton of lateral push (Q: ``_kernel.push_forces``), which
+    M udot = f + push Q adds to the unpushed ones; M alone is a quarter of mass_forcing's work."""
+    return _solve3(*_kernel.mass_matrix(sa, ca, sp, cp, p), Qa, Qp, Qc)
 
 
 @njit(cache=True)
 def pushed_accelerations(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, push, p):
     """(alpha_ddot, psi_ddot, chi_ddot) with a lateral push of ``push`` N on the rear frame's
-    mass centre (perpendicular to the heading, positive to the left): ``accelerations`` with
-    f + push * Q, Q the push's generalised force per newton (``_kernel.push_forces``)."""
-    M00, M01, M02, M11, M12, M22, f0, f1, f2 = _kernel.mass_forcing(
-        sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p
-    )
+    mass centre (to the left of the heading): ``accelerations`` + push ``push_response``."""
+    a0, a1, a2 = accelerations(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p)
     q = _kernel.push_forces(sa, ca, sp, cp, p)
-    return _solve3(
-        M00, M01, M02, M11, M12, M22, f0 + push * q[0], f1 + push * q[1], f2 + push * q[2]
-    )
+    r0, r1, r2 = push_response(sa, ca, sp, cp, q[0], q[1], q[2], p)
+    return a0 + push * r0, a1 + push * r1, a2 + push * r2
 
 
 @njit(cache=True)

@@ -59,7 +59,8 @@ _LAM = KERNEL_INDEX["lam"]
 def accelerations(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p, m=math, push=0.0):
     """(alpha_ddot, psi_ddot, chi_ddot): M udot = f solved by the cofactors of
     ``bicycle.accelerations`` (the same operations in the same order); with a lateral
-    ``push`` (N; a number) f + push Q, as ``bicycle.pushed_accelerations``."""
+    ``push`` (N; a number) f + push Q, the equations of ``bicycle.pushed_accelerations``
+    (which adds push M^-1 Q to the unpushed solution)."""
     M = _k.mass_forcing(sa, ca, sp, cp, ad, pd, cd, Ts, Tr, p, m)
     if isinstance(push, (int, float)) and push == 0.0:
         return solve_symmetric3(*M)

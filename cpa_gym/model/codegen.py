@@ -27,7 +27,7 @@ Inputs: sa, ca, sp, cp = sin/cos of roll alpha and steer psi; ad, pd, cd = alpha
 psi_dot, chi_dot; Ts, Tr = steer and rear-wheel torques; p = parameter vector (PARAMETERS).
 contact_forces takes the accelerations add, pdd, cdd = alpha_ddot, psi_ddot, chi_ddot
 (mass_forcing solved) instead of the torques, which act between the bicycle's own bodies.
-push_forces takes the shape only: a lateral push's generalised force and contact share.
+push_forces (a lateral push's generalised force and contact share) and mass_matrix: the shape.
 The linearisation about upright running (linear_upright) is not generated: it is taken
 exactly from ``mass_forcing`` by complex-step differentiation in cpa_gym/analysis/linear.py.
 """
@@ -491,6 +491,8 @@ def generate_sources(exprs: dict) -> dict:
         "contact_forces", trig + list(CONTACT_ARGS), contact[0], list(CONTACT), contact[1]
     )
     src += "\n\n" + _emit("push_forces", trig, push[0], list(PUSH), push[1])
+    # M alone, for a push's M^-1 Q (bicycle.push_response): a quarter of mass_forcing's work
+    src += "\n\n" + _emit("mass_matrix", trig, R(exprs["mass"]), list(_MASS[:6]))
     return {
         KERNEL_PATH: src,
         LANES_PATH: _lanes_source(mf[1], dep[1], en[1], contact[1]),
