@@ -69,7 +69,9 @@ def test_the_search_climbs_the_ladder_then_bisects_and_checks_the_other_side(mon
 
     monkeypatch.setattr(pu, "_verdict", verdict)
     monkeypatch.setattr(pu, "upright_recovery", lambda nlp: (np.zeros((7, 5)), np.zeros((6, 2))))
-    cfg = type("C", (), {"params": None, "steer_axis": "consistent", "friction": None})()
+    cfg = type(
+        "C", (), {"params": None, "steer_axis": "consistent", "friction": None, "action_delay": 0}
+    )()
     res = pu.max_push_force(cfg, 1.0, 0.12, 0.04, tol=0.5)
     lo, hi = res["bracket"]
     assert lo <= edge < hi and hi - lo <= 0.5 and res["force"] == lo
@@ -117,3 +119,32 @@ def test_a_small_push_is_survived_and_a_huge_one_is_not():
     assert np.all(np.abs(sol[1]) <= [1.0 + 1e-9, 0.5 + 1e-9])
     v, sol = pu._verdict(nlp, kw, 2.45, 0.1, 400.0, up, 0.0, print)
     assert not v["survivable"] and sol is None
+
+
+def test_a_delayed_ceiling_holds_the_first_torques_and_rides_them_commanded_early():
+    """With action_delay=2 the NLP's first two torques are zero, and its solution, commanded
+    two steps early in CPABicycleEnv(action_delay=2) with the same pulse, ends where the NLP
+    says (its steps are the environment's) and upright; commanded on time it does not."""
+    from cpa_gym.envs.task import TaskConfig
+
+    nlp = pu.push_nlp(TaskConfig(action_delay=2), 2.45, 1.5, 0.1)
+    kw = {"params": None, "steer_axis": "consistent", "friction": None, "action_delay": 2}
+    v, sol = pu._verdict(nlp, kw, 2.45, 0.1, 20.0, rc.upright_recovery(nlp), 0.0, print)
+    assert v["survivable"] and sol is not None, v
+    X, U = sol
+    assert np.all(U[:2] == 0.0) and np.any(U[2:] != 0.0)
+    pulse = {"time": 0.0, "force": 20.0, "duration": 0.1}
+    early = rc.ride_in_env(kw, 0.0, 2.45, np.vstack([U[2:], np.zeros((2, 2))]), push=pulse)
+    np.testing.assert_allclose(early["final"], X[-1], rtol=1e-6, atol=1e-6)
+    on_time = rc.ride_in_env(kw, 0.0, 2.45, U, push=pulse)
+    assert np.max(np.abs(on_time["final"] - X[-1])) > 1e-3
+
+
+def test_the_push_nlp_refuses_what_it_does_not_model():
+    from cpa_gym.envs.task import TaskConfig
+
+    for kw in ({"actuator_tau": 0.03}, {"torque_rate_limit": 20.0}, {"action_delay_range": (0, 2)}):
+        with pytest.raises(ValueError, match="action_delay only"):
+            pu.push_nlp(TaskConfig(**kw), 2.45, 1.5, 0.1)
+    with pytest.raises(ValueError, match="shorter than the horizon"):
+        pu.push_nlp(TaskConfig(action_delay=75), 2.45, 1.5, 0.1)

@@ -51,6 +51,16 @@ def _positive(typ):
     return f
 
 
+def _non_negative_int(s):
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {s!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be zero or positive, got {s!r}")
+    return v
+
+
 def _spread(s):
     try:
         v = float(s)
@@ -221,6 +231,14 @@ def _recoverable_arguments(p: argparse.ArgumentParser):
         type=_positive(float),
         default=1.0,
         help="bisection tolerance on the force, N (default %(default)s)",
+    )
+    g.add_argument(
+        "--action-delay",
+        type=_non_negative_int,
+        default=0,
+        metavar="K",
+        help="whole control steps between a command and its torque (the task keyword): the "
+        "first K steps act with zero torque (default %(default)s)",
     )
 
 

@@ -20,6 +20,10 @@ torque through the pulse, then the line back to upright), "upright", "brake" and
 (``recoverable.GUESSES``). The search is a ladder of ``FORCE_STEP`` up from 0 N until a
 verdict fails, then bisection to the tolerance; the mirror decides both ends of the bracket
 with the opposite sign, by continuation from upright running.
+
+With ``--action-delay K`` (the task's ``action_delay``) the torques of the first K steps are
+zero and the ride commands each torque K steps before it acts: the ceiling of a controller
+whose commands arrive late.
 """
 
 from __future__ import annotations
@@ -59,9 +63,18 @@ PUSH_GUESSES = ("passive", "upright", "brake", "drive")
 
 def push_nlp(cfg, speed: float, horizon: float, duration: float) -> _NLP:
     """The recovery NLP of a task's ``TaskConfig`` at ``speed`` over ``horizon`` with a push
-    on the first ``duration`` / dt steps (its force: the NLP's ``push`` attribute, N)."""
+    on the first ``duration`` / dt steps (its force: the NLP's ``push`` attribute, N). With
+    the task's ``action_delay`` k the torques of the first k steps are zero (a command made
+    at t = 0 acts from step k on; any later applied torque can be commanded k steps before).
+    An actuator lag or rate limit is refused: they shape the torque within a step, which the
+    NLP holds constant (the ceiling without them bounds every controller with them)."""
     if cfg.substeps != 1:
         raise ValueError("the NLP takes one integrator step per control step")
+    if cfg.actuator_ranges is not None or cfg.has_actuators:
+        raise ValueError(
+            "the push NLP models action_delay only: actuator_tau, torque_rate_limit and the "
+            "*_range keywords are not in it"
+        )
     steps = whole_steps("duration", duration, cfg.dt)
     rim = (cfg.params.R, cfg.params.r)
     nlp = _NLP(
@@ -74,9 +87,15 @@ def push_nlp(cfg, speed: float, horizon: float, duration: float) -> _NLP:
         rim,
         friction=cfg.friction,
         push_steps=steps,
+        held_steps=cfg.action_delay,
     )
     if steps >= nlp.n:
         raise ValueError(f"the push ({duration} s) must end before the horizon ({horizon} s)")
+    if cfg.action_delay >= nlp.n:
+        raise ValueError(
+            f"action_delay ({cfg.action_delay} steps) must be shorter than the horizon "
+            f"({nlp.n} steps)"
+        )
     return nlp
 
 
@@ -150,7 +169,10 @@ def _verdict(nlp, env_kwargs, speed, duration, force, warm, warm_force, log) -> 
     ride = None
     if r["survivable"]:
         pulse = {"time": 0.0, "force": force, "duration": duration}
-        ride = ride_in_env(env_kwargs, 0.0, speed, r["torques"], push=pulse)
+        # with a delay of k steps the torque of step j is commanded at step j - k
+        k = nlp.held_steps
+        commands = np.vstack([r["torques"][k:], np.zeros((k, 2))])
+        ride = ride_in_env(env_kwargs, 0.0, speed, commands, push=pulse)
     ok = bool(ride and ride["upright"])
     tried = [f"{a}: {s}" for a, s in zip(r["attempts"], r["ipopt"], strict=True)]
     log(
@@ -179,7 +201,12 @@ def max_push_force(
     the opposite sign. Returns the force, the bracket, whether the mirror agreed, and every
     verdict. ``cfg``: the task's ``TaskConfig`` (its bicycle, limits, road)."""
     nlp = push_nlp(cfg, speed, horizon, duration)
-    env_kwargs = {"params": cfg.params, "steer_axis": cfg.steer_axis, "friction": cfg.friction}
+    env_kwargs = {
+        "params": cfg.params,
+        "steer_axis": cfg.steer_axis,
+        "friction": cfg.friction,
+        "action_delay": cfg.action_delay,
+    }
     upright = upright_recovery(nlp)
     lo, hi, warm, verdicts, ladder = 0.0, MAX_FORCE, upright, [], True
     while hi - lo > tol:
@@ -203,7 +230,12 @@ def max_push_force(
 def cmd_pushes(bike, out, args) -> dict:
     """The push ceiling per speed (``pushes``), as JSON (and its figure beside it)."""
     path = Path(args.json) if args.json else Path(out) / "pushes.json"
-    cfg = TaskConfig(params=bike.params, steer_axis=bike.steer_axis, friction=args.friction)
+    cfg = TaskConfig(
+        params=bike.params,
+        steer_axis=bike.steer_axis,
+        friction=args.friction,
+        action_delay=args.action_delay,
+    )
     report = {
         "speeds": [],
         "max_push_force_N": [],
@@ -212,6 +244,7 @@ def cmd_pushes(bike, out, args) -> dict:
         "params": bike.params.to_dict(),
         "steer_axis": bike.steer_axis,
         "friction": args.friction,
+        "action_delay": args.action_delay,
         "force_tolerance_N": args.force_tol,
         "bracket_N": [],
         "mirror_agrees": [],

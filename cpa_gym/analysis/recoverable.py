@@ -243,6 +243,7 @@ class _NLP:
         compile=True,
         friction=None,
         push_steps=0,
+        held_steps=0,
     ):
         from .shooting import LiftedShooting
 
@@ -262,6 +263,8 @@ class _NLP:
             push_steps=push_steps,
         )
         self.push = 0.0  # N, on the first push_steps steps (analysis.pushes)
+        # torques held at zero on the first steps: a command's action_delay (analysis.pushes)
+        self.held_steps = int(held_steps)
         self.solver = self.shooting.solver
         self._bounds()
 
@@ -271,6 +274,9 @@ class _NLP:
         self.lbx, self.ubx = sh.variable_bounds(
             lim.max_roll - PATH_BACKOFF, steer, (lim.max_steer_torque, lim.max_wheel_torque)
         )
+        for c in range(2):
+            idx = sh.layout.U(np.arange(self.held_steps), c)
+            self.lbx[idx], self.ubx[idx] = 0.0, 0.0
         box = np.array(UPRIGHT_BOX) * BOX_FRACTION
         for c in range(4):
             idx = sh.layout.X(self.n, c)
