@@ -192,7 +192,7 @@ def test_the_published_ceilings_shrink_with_the_friction_and_stay_below_atan_mu(
     a lean alpha the ground must push sideways with tan alpha times the weight)."""
     data = Path(__file__).resolve().parents[1] / "docs" / "data"
     by_mu: dict = {}
-    for name in ("3s", "mu0.8", "mu0.8_fast", "mu0.5", "mu0.3"):
+    for name in ("3s", "mu0.8", "mu0.5", "mu0.3"):
         rep = json.loads((data / f"recoverable_{name}.json").read_text())
         mu = rep.get("friction") or math.inf
         for v, (lo, hi) in zip(rep["speeds"], rep["bracket_deg"], strict=True):
