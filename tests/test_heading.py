@@ -202,7 +202,7 @@ def test_heading_term_is_the_documented_cost():
 V0_BEFORE_V1 = Path(__file__).with_name("data") / "v0_episodes_before_v1.npz"
 
 
-NOISY = "CPABicycle-v0 obs_noise"  # recorded with the noise stream before cpa_gym.envs.streams
+NOISY = "CPABicycle-v0 obs_noise"  # its recording drew the noise as one block at reset
 
 
 @pytest.mark.parametrize("case", [c for c in v0_episodes.CASES if c != NOISY])
@@ -233,9 +233,9 @@ def _first_episode(flags):
 
 
 def test_v0_with_noise_differs_from_its_recording_only_in_the_noise():
-    """The noisy -v0 case was recorded when an episode drew its noise as one block at reset;
-    it is now drawn step by step from a counter-based stream, which changes the noise and,
-    as the stream's key takes fewer draws, the later episodes. Every first episode (the
+    """The noisy -v0 case's recording drew each episode's noise as one block at reset; the
+    env draws it step by step from a counter-based stream (cpa_gym.envs.streams), other noise
+    and, as the stream's key takes fewer draws, other later episodes. Every first episode (the
     single env's, each vector row's) keeps its recorded states, energy, reward terms and
     end; its observations differ from the recorded ones by the difference of two
     independent noises (standard deviation sqrt(2) x 0.01, some 300 numbers)."""
