@@ -234,7 +234,7 @@ def test_a_scripted_push_rides_as_the_integrator_with_the_push():
 
 
 def test_random_pushes_follow_the_keywords():
-    """Pulses of push_duration, magnitudes in (0, push_force], both signs, gaps of about
+    """Pulses of push_duration, magnitudes in (0, push_force), both signs, gaps of about
     push_interval on average (over many episodes)."""
     env = CPABicycleEnv(push_force=20.0, push_duration=0.1, push_interval=0.5)
     core = env.unwrapped._core

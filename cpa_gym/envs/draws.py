@@ -69,7 +69,7 @@ def draw_episode(task, rng: np.random.Generator, opts: dict):
     pert = rng.uniform(-1.0, 1.0, size=4) * np.array(
         [task.init_roll, task.init_steer, task.init_roll_rate, task.init_steer_rate]
     )
-    noise_key = draw_key(rng) if task.has_noise else None  # its noise stream's
+    noise_key = draw_key(rng) if task.has_noise else None  # the key of its noise stream
     target = opts.get("target_speed", target)
     state = np.zeros(N_STATE)
     state[[ALPHA, PSI, ALPHA_DOT, PSI_DOT]] = pert

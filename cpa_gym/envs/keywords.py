@@ -287,7 +287,7 @@ class TaskKeywords:
         metadata=_doc(
             "largest magnitude of the random pushes, N (0: none): pulses of a horizontal force "
             "on the rear frame at its mass centre, perpendicular to the heading, each of a "
-            "magnitude uniform in (0, push_force] and a random sign; info['push'] the force "
+            "magnitude uniform in (0, push_force) and a random sign; info['push'] the force "
             "acting (positive to the left)"
         ),
     )

@@ -91,13 +91,11 @@ class PushSchedule:
         self.end = np.zeros(n, dtype=np.int64)
         self.value = np.zeros(n)  # and its force
         self.scripted = np.zeros((n, 3))  # start step, end step, force (0 0 0: none)
-        self.random = np.zeros(n, dtype=bool)
         self._out = np.zeros(n)
 
     def reset(self, i: int, rng, cfg, scripted: dict | None) -> None:
         """Row i's pulses for a new episode: random ones (``cfg.has_pushes``; one draw from
         ``rng``, the stream's key), then the ``scripted`` one (``check_push_option``'s dict)."""
-        self.random[i] = cfg.has_pushes
         if cfg.has_pushes:
             self.keys[i] = draw_key(rng)
         self.count[i] = self.start[i] = self.end[i] = 0
@@ -115,7 +113,7 @@ class PushSchedule:
             self.start,
             self.end,
             self.value,
-            self.random,
+            cfg.has_pushes,
             self.scripted,
             steps,
             cfg.push_interval / cfg.dt,
@@ -129,7 +127,7 @@ class PushSchedule:
         """Row i's force over its episode's first ``n_steps`` steps, from its key and
         scripted pulse alone (the schedule's state is left as it is)."""
         one = PushSchedule(1)
-        one.keys[0], one.random[0], one.scripted[0] = self.keys[i], self.random[i], self.scripted[i]
+        one.keys[0], one.scripted[0] = self.keys[i], self.scripted[i]
         return np.array([one.at(np.array([k]), cfg)[0] for k in range(n_steps)])
 
 
@@ -137,12 +135,12 @@ class PushSchedule:
 def pushes_at(
     keys, count, start, end, value, random, scripted, steps, interval, length, force, out
 ):
-    """``PushSchedule.at`` compiled: the random pulses advanced to each row's step
-    (``streams.pulse``), the scripted pulse added."""
+    """``PushSchedule.at`` compiled: the random pulses (with ``random``, the task's
+    ``has_pushes``) advanced to each row's step (``streams.pulse``), the scripted pulse added."""
     for i in range(keys.shape[0]):
         k = steps[i]
         f = 0.0
-        if random[i]:
+        if random:
             while k >= end[i]:
                 gap, v = pulse(keys[i], count[i], interval, force)
                 count[i] += 1

@@ -82,7 +82,7 @@ def noise_rows(keys, steps, offset, cap, sigma, bias, out):
 def pulse(key, m, interval_steps, force):
     """Pulse m of a stream (m = 0, 1, ...): (gap in whole steps >= 1 after the previous
     pulse's end, lateral force). The gap is an exponential of mean ``interval_steps``
-    rounded to the step, the magnitude uniform in (0, ``force``], the sign even odds."""
+    rounded to the step, the magnitude uniform in (0, ``force``), the sign even odds."""
     c = np.uint64(3) * np.uint64(m)
     gap = max(1, int(np.rint(-interval_steps * math.log(uniform(key, c)))))
     magnitude = force * uniform(key, c + _ONE)
