@@ -3,6 +3,7 @@
 ``import cpa_gym`` registers ``CPABicycle-v0`` with Gymnasium.
 """
 
+from . import jit_cache  # noqa: F401  (first: numba picks a kernel's cache stamp when it is decorated)
 from .model.bicycle import STATE_NAMES, CPABicycle
 from .params import BicycleParameters
 from .reference import simulate

@@ -13,8 +13,10 @@ from cpa_gym.analysis.recoverable import RIDE_STATES, in_recovery_box
 from cpa_gym_agents.ceilings.states import (
     ceiling_rows,
     certified,
+    certifiers,
     format_ceiling_table,
     initial_states,
+    report_for,
     ride_torques,
     state_ceiling,
 )
@@ -67,6 +69,38 @@ def test_a_certificate_is_a_ride_that_ends_in_the_box():
             ended |= term or trunc
         assert ok[k] == (not ended and bool(in_recovery_box(info["state"], info["speed"], 0.8)))
     assert ok.any()
+
+
+def test_two_shipped_policies_of_one_folder_name_certify_under_their_own_names():
+    venv = make_vec_env(ENV, 1, KW)
+    pols = certifiers(
+        ["lqr", "agents/pretrained/full-range", "agents/pretrained/road/full-range"], venv
+    )
+    venv.close()
+    assert list(pols) == ["lqr", "full-range", "road/full-range"]
+    assert pols["full-range"] is not pols["road/full-range"]
+
+
+def test_reports_of_one_task_and_road_at_other_speeds_merge_into_one_ceiling():
+    venv = make_vec_env(ENV, 1, {})
+    lqr = {"lqr": make_baseline("lqr", venv)}
+    venv.close()
+    kw3, quiet = {"init_roll": math.radians(3.0)}, {"log": lambda *_: None}
+    slow = dict(state_ceiling(ENV, 2, 40, [0.8], 3.0, lqr, kw3, **quiet), path="slow")
+    fast = dict(state_ceiling(ENV, 2, 40, [2.45], 3.0, lqr, kw3, **quiet), path="fast")
+    dry = dict(
+        state_ceiling(ENV, 2, 40, [0.8], 3.0, lqr, {**kw3, "friction": 0.8}, **quiet), path="dry"
+    )
+    merged = report_for([fast, dry, slow], ENV, kw3["init_roll"])
+    assert list(merged["by_speed"]) == ["0.8", "2.45"]
+    assert merged["states"] == fast["states"] + slow["states"]
+    assert merged["path"] == "fast, slow"
+    assert report_for([fast, dry, slow], ENV, kw3["init_roll"], 0.8)["path"] == "dry"
+    assert report_for([fast, slow], ENV, kw3["init_roll"], 0.5) is None
+    with pytest.raises(ValueError, match="two reports decide the states at 0.8 m/s"):
+        report_for([slow, dict(slow, path="again")], ENV, kw3["init_roll"])
+    with pytest.raises(ValueError, match="differ in horizon_s"):
+        report_for([slow, dict(fast, horizon_s=5.0)], ENV, kw3["init_roll"])
 
 
 def test_zero_torques_from_a_lean_do_not_recover():

@@ -45,7 +45,7 @@ from cpa_gym.analysis.recoverable import (
 )
 
 from ..cli import json_object
-from ..policies.registry import make_policy
+from ..policies.registry import make_policy, policy_name
 from ..rollouts.episodes import episode_jobs, policy_env_kwargs
 from ..task_ids import CEILING_ENV_ID
 from ..tasks import make_vec_env, task_info
@@ -53,6 +53,7 @@ from .roll import in_box_at_horizon
 
 __all__ = [
     "initial_states",
+    "certifiers",
     "certified",
     "state_ceiling",
     "ride_torques",
@@ -61,6 +62,7 @@ __all__ = [
     "format_ceiling_table",
     "load_reports",
     "report_for",
+    "merge_reports",
     "print_ceiling",
 ]
 
@@ -118,6 +120,16 @@ def ride_torques(env_id, seed, target, torques, env_kwargs=None, options=None) -
     ok = bool(in_recovery_box(info["state"][0], info["speed"][0], target))
     venv.close()
     return ok
+
+
+def certifiers(specs, env) -> dict:
+    """``{name: policy}`` for the ``--certify`` specs, named as the evaluation's reports name
+    them (``road/full-range`` beside ``full-range``)."""
+    pols = {}
+    for spec in specs:
+        pol = make_policy(spec, env)
+        pols[policy_name(spec, pol, pols)] = pol
+    return pols
 
 
 def _nlp_for(env_id, env_kwargs, speed, horizon):
@@ -323,25 +335,65 @@ def load_reports(paths) -> list[dict]:
     return out
 
 
-def report_for(reports, env_id: str, init_roll: float):
+def report_for(reports, env_id: str, init_roll: float, friction=None):
     """The report of ``reports`` on task ``env_id`` with initial roll range ``init_roll``
-    (rad), or None: the same seeds give other states under another range."""
+    (rad) and road ``friction`` (None: infinite), or None: the same seeds give other states
+    under another range, and other verdicts on another road. Reports of the same states at
+    other speeds (one run per speed group) are merged into one."""
+    match = [
+        rep
+        for rep in reports
+        if rep["env_id"] == env_id
+        and rep["env_kwargs"].get("init_roll") is not None
+        and math.isclose(rep["env_kwargs"]["init_roll"], init_roll, rel_tol=1e-12)
+        and rep["env_kwargs"].get("friction") == friction
+    ]
+    return merge_reports(match) if match else None
+
+
+def merge_reports(reports) -> dict:
+    """One report from ``state_ceiling`` reports of the same task, seeds and horizon at
+    disjoint speeds; a ValueError says what differs."""
+    first = reports[0]
+    for rep in reports[1:]:
+        for key in ("env_id", "seed", "horizon_s", "env_kwargs", "options", "episodes_per_speed"):
+            if rep.get(key) != first.get(key):
+                raise ValueError(
+                    f"{rep.get('path')} and {first.get('path')} differ in {key} "
+                    f"({rep.get(key)!r} against {first.get(key)!r}): not one ceiling"
+                )
+    by_speed = {}
     for rep in reports:
-        r = rep["env_kwargs"].get("init_roll")
-        if rep["env_id"] == env_id and r is not None and math.isclose(r, init_roll, rel_tol=1e-12):
-            return rep
-    return None
+        for v, row in rep["by_speed"].items():
+            if v in by_speed:
+                raise ValueError(f"two reports decide the states at {v} m/s: not one ceiling")
+            by_speed[v] = row
+    if len(reports) == 1:
+        return first
+    return dict(
+        first,
+        path=", ".join(str(rep.get("path")) for rep in reports),
+        certifiers=list(dict.fromkeys(c for rep in reports for c in rep["certifiers"])),
+        by_speed=dict(sorted(by_speed.items(), key=lambda kv: float(kv[0]))),
+        states=[st for rep in reports for st in rep["states"]],
+        seconds=sum(rep.get("seconds", 0.0) for rep in reports),
+    )
 
 
-def print_ceiling(paths, results: dict, env_id: str, init_roll: float) -> int:
-    """Print the table of ``results`` against the report of ``paths`` for this task and
-    initial roll range; 1 if there is none, or a policy ends upright from a state the report
+def print_ceiling(paths, results: dict, env_id: str, init_roll: float, friction=None) -> int:
+    """Print the table of ``results`` against the report of ``paths`` for this task, initial
+    roll range and road; 1 if there is none, or a policy ends upright from a state the report
     calls unrecoverable."""
-    report = report_for(load_reports(paths), env_id, init_roll)
+    try:
+        report = report_for(load_reports(paths), env_id, init_roll, friction)
+    except ValueError as e:
+        print(f"ceiling: {e}", file=sys.stderr)
+        return 1
     if report is None:
+        road = "infinite friction" if friction is None else f"friction {friction:g}"
         print(
             f"ceiling: no report among {', '.join(map(str, paths))} is of {env_id} with "
-            f"initial roll +-{math.degrees(init_roll):g} deg",
+            f"initial roll +-{math.degrees(init_roll):g} deg and {road}",
             file=sys.stderr,
         )
         return 1
@@ -396,7 +448,7 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     kw = dict(a.env_kwargs, init_roll=math.radians(a.max_roll))
     probe = make_vec_env(a.env, 1, kw)
-    pols = {spec.rstrip("/").split("/")[-1]: make_policy(spec, probe) for spec in a.certify}
+    pols = certifiers(a.certify, probe)
     probe.close()
     t = time.perf_counter()
     rep = state_ceiling(a.env, a.episodes, a.seed, a.speeds, a.horizon, pols, kw)

@@ -70,7 +70,9 @@ def atlas(
     finally:
         bar.close()
     if ceilings:
-        out["ceiling"] = _ceiling_cells(ceilings, env_id, speeds, rolls_deg, results, episodes)
+        out["ceiling"] = _ceiling_cells(
+            ceilings, env_id, speeds, rolls_deg, results, episodes, kw.get("friction")
+        )
     return out
 
 
@@ -97,14 +99,14 @@ def _policy_rows(policy, episodes, seed, speeds, rolls_deg, env_id, kw, bar, opt
     return rows, by_roll
 
 
-def _ceiling_cells(reports, env_id, speeds, rolls_deg, results, episodes) -> dict:
+def _ceiling_cells(reports, env_id, speeds, rolls_deg, results, episodes, friction=None) -> dict:
     """{"recoverable": per roll row, per speed, the fraction (None unless the report decided
     every state of the cell), "reports":
     the report of each row (None), "above": (policy, seed, speed, roll) upright where not
     recoverable}."""
     out = {"recoverable": [], "reports": [], "above": []}
     for roll in rolls_deg:
-        rep = report_for(reports, env_id, math.radians(roll))
+        rep = report_for(reports, env_id, math.radians(roll), friction)
         row = [None] * len(speeds)
         if rep is not None:
             cells, bad = ceiling_rows(rep, results[roll])

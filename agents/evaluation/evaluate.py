@@ -189,14 +189,14 @@ def _compare(ap, a) -> int:
                 sources=contexts,
             ),
         )
-    return _ceiling(a, reports, ctx.get("env_id"), (ctx.get("env_kwargs") or {}).get("init_roll"))
+    return _ceiling(a, reports, ctx.get("env_id"), ctx.get("env_kwargs") or {})
 
 
-def _ceiling(a, reports, env_id=None, init_roll=None) -> int:
+def _ceiling(a, reports, env_id=None, env_kwargs=None) -> int:
     if not a.ceiling:
         return 0
-
-    return print_ceiling(a.ceiling, reports, env_id, init_roll)
+    kw = env_kwargs or {}
+    return print_ceiling(a.ceiling, reports, env_id, kw.get("init_roll"), kw.get("friction"))
 
 
 def _env_kwargs(ap, a) -> dict:
@@ -391,7 +391,7 @@ def _run_evaluation(a, policies, kw, options, task, progress) -> int:
         success_plot(reports, a.plot, task.weave_speed, title=a.env)
     if a.strip:
         episode_strip(next(iter(policies.values())), a.strip, a.seed, kw, env_id=a.env)
-    return _ceiling(a, reports, a.env, init_roll)
+    return _ceiling(a, reports, a.env, {**kw, "init_roll": init_roll})
 
 
 def _init_roll(env_id, kw) -> float:
