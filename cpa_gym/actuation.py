@@ -41,8 +41,8 @@ def torque_at(T0, c, t, tau, rate):
     e0 = c - T0
     s = 1.0 if e0 >= 0.0 else -1.0
     a0 = abs(e0)
-    if tau == 0.0:  # a pure rate limit: a ramp that stops at the command
-        return c if rate * t >= a0 else T0 + s * rate * t
+    if tau == 0.0:  # a pure rate limit (or none: rate inf, where inf * 0 would be NaN)
+        return c if rate == math.inf or rate * t >= a0 else T0 + s * rate * t
     knee = rate * tau  # the largest |c - T| at which the lag's rate is within the limit
     if a0 <= knee:
         return c - e0 * math.exp(-t / tau)

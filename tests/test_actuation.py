@@ -108,6 +108,17 @@ def test_info_torques_follow_the_lag_and_the_rate_limit():
     assert np.all(T == [0.5, -0.2])
 
 
+def test_a_lag_on_one_torque_alone_leaves_the_other_as_commanded():
+    """actuator_tau = (tau, 0) without a rate limit: the steer torque lags, the rear torque
+    is the command from the step's first stage (t = 0) on."""
+    assert torque_at(0.0, 0.7, 0.0, 0.0, math.inf) == 0.7
+    a = np.tile([0.5, -0.4], (6, 1))
+    S, T, _ = _episode({"actuator_tau": (0.03, 0.0)}, a)
+    t = DT * np.arange(1, 7)
+    assert np.allclose(T[:, 0], 0.5 * (1 - np.exp(-t / 0.03)), rtol=0, atol=1e-15)
+    assert np.all(T[:, 1] == -0.2) and np.all(np.isfinite(S))
+
+
 def test_the_vector_envs_and_threads_give_the_single_env_bits_with_actuators():
     kw = {"action_delay": 2, "actuator_tau": (0.02, 0.04), "torque_rate_limit": 15.0}
     a = _actions(30, 2)

@@ -17,7 +17,7 @@ from cpa_gym.model.bicycle import ALPHA, ALPHA_DOT, CHI_DOT, PSI, PSI_DOT, THETA
 RIDE = [ALPHA, PSI, ALPHA_DOT, PSI_DOT, CHI_DOT]
 
 
-def _nlp(draw, n=3, compile=False, heading=False, friction=None, push_steps=0):
+def _nlp(draw, n=3, compile=False, heading=False, friction=None, push_steps=0, tau=None):
     rng = np.random.default_rng(draw)
     params = BicycleParameters.thesis() if draw == 0 else BicycleParameters.sample(rng, 0.2)
     bike = CPABicycle(params)
@@ -36,6 +36,7 @@ def _nlp(draw, n=3, compile=False, heading=False, friction=None, push_steps=0):
         heading_weight=3.0,
         friction=friction,
         push_steps=push_steps,
+        actuator_tau=tau,
     )
     return nlp, bike, rng
 
@@ -47,20 +48,22 @@ def _parameter(nlp, x0, ref, theta0=0.4, theta_ref=-0.3, push=37.0):
 
 
 @pytest.mark.parametrize(
-    "draw, heading, friction, push_steps",
+    "draw, heading, friction, push_steps, tau",
     [
-        (0, False, None, 0),
-        (1, False, None, 0),
-        (0, True, None, 0),
-        (1, True, None, 0),
-        (1, False, 0.6, 0),
-        (0, True, 0.6, 0),
-        (0, False, None, 2),
-        (1, False, 0.6, 3),
+        (0, False, None, 0, None),
+        (1, False, None, 0, None),
+        (0, True, None, 0, None),
+        (1, True, None, 0, None),
+        (1, False, 0.6, 0, None),
+        (0, True, 0.6, 0, None),
+        (0, False, None, 2, None),
+        (1, False, 0.6, 3, None),
+        (1, False, 0.6, 2, (0.03, 0.05)),
+        (0, True, None, 0, (0.02, 0.0)),
     ],
 )
-def test_assembled_derivatives_equal_casadi_autodiff(draw, heading, friction, push_steps):
-    nlp, _, rng = _nlp(draw, heading=heading, friction=friction, push_steps=push_steps)
+def test_assembled_derivatives_equal_casadi_autodiff(draw, heading, friction, push_steps, tau):
+    nlp, _, rng = _nlp(draw, heading=heading, friction=friction, push_steps=push_steps, tau=tau)
     L = nlp.layout
     auto_jac = casadi.Function("aj", [nlp.w, nlp.P], [casadi.jacobian(nlp.g, nlp.w)])
     lam_f, lam_g = casadi.MX.sym("lf"), casadi.MX.sym("lg", nlp.n_g)
@@ -155,32 +158,49 @@ def test_compiled_friction_functions_equal_the_symbolic_ones():
 
 
 @pytest.mark.parametrize(
-    "draw, heading, push",
-    [(0, False, 0), (2, False, 0), (0, True, 0), (2, True, 0), (2, False, 25.0)],
+    "draw, heading, push, tau",
+    [
+        (0, False, 0, None),
+        (2, False, 0, None),
+        (0, True, 0, None),
+        (2, True, 0, None),
+        (2, False, 25.0, None),
+        (0, False, 0, (0.03, 0.05)),
+        (2, True, 25.0, (0.04, 0.0)),
+    ],
 )
-def test_environment_steps_satisfy_the_lifted_equations(draw, heading, push):
+def test_environment_steps_satisfy_the_lifted_equations(draw, heading, push, tau):
     """Nodes from the environment's own integrator (step_states), stage values from one
     explicit step per node: every equality row (X_0, stages, steps, residuals; the heading
-    steps and yaw residuals too) vanishes to round-off, so a solution of the NLP is a
-    sequence of environment steps, and its headings are the environment's."""
+    steps and yaw residuals too; with a lag, its rows, the commands U and the torques it
+    applies from zero) vanishes to round-off, so a solution of the NLP is a sequence of
+    environment steps, and its headings are the environment's."""
+    from cpa_gym.actuation import torque_at
+
     n = 4
-    nlp, bike, rng = _nlp(draw, n, heading=heading, push_steps=2 if push else 0)
+    nlp, bike, rng = _nlp(draw, n, heading=heading, push_steps=2 if push else 0, tau=tau)
     s = bike.upright_state(25.0, alpha=0.3, psi=-0.1, alpha_dot=0.4, psi_dot=-0.2)
     s[THETA] = 2.5
     U = rng.uniform(-1, 1, (n, 2))
-    X, theta = [s[RIDE]], [s[THETA]]
+    X, theta, T = [s[RIDE]], [s[THETA]], [np.zeros(2)]
     for k in range(n):
-        s, status = step_states(bike.p, s, U[k, 0], U[k, 1], push=push if k < 2 else None)
+        lag = {} if tau is None else {"start_torques": T[-1], "actuator_tau": tau}
+        s, status = step_states(bike.p, s, U[k, 0], U[k, 1], push=push if k < 2 else None, **lag)
         assert status == 0
         X.append(s[RIDE])
         theta.append(s[THETA])
+        if tau is not None:  # the actuator's own closed form over the step
+            T.append([torque_at(T[-1][c], U[k, c], 0.02, tau[c], np.inf) for c in range(2)])
     X = np.array(X)
     Z, A = nlp.stage_values(X, U, push)
     extra = ()
     if heading:
         extra = nlp.heading_values(Z, theta[0])
         assert np.abs(extra[0] - theta).max() <= 1e-13 * abs(theta[0])
-    w = nlp.layout.pack(X, U, Z, A, *extra)
+    lag = nlp.lag_values(U)
+    if tau is not None:
+        assert np.abs(lag[0] - np.array(T)).max() <= 1e-15
+    w = nlp.layout.pack(X, U, Z, A, *extra, lag=lag)
     g = np.array(nlp.jac_g(w, _parameter(nlp, X[0], np.zeros(5), theta[0], push=push))[0]).ravel()
     scale = np.abs(X).max()
     assert np.abs(g[: nlp.M0]).max() <= 1e-10 * scale

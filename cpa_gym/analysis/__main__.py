@@ -240,6 +240,21 @@ def _recoverable_arguments(p: argparse.ArgumentParser):
         help="whole control steps between a command and its torque (the task keyword): the "
         "first K steps act with zero torque (default %(default)s)",
     )
+    g.add_argument(
+        "--actuator-tau",
+        type=_positive(float),
+        default=None,
+        metavar="S",
+        help="the torques' first-order lag, s (the task keyword; default none)",
+    )
+    g.add_argument(
+        "--torque-rate-limit",
+        type=_positive(float),
+        default=None,
+        metavar="R",
+        help="N m/s, with --actuator-tau: kept from acting, so the force found is a lower "
+        "bound on the ceiling with it (default none)",
+    )
 
 
 def main(argv=None) -> int:

@@ -23,7 +23,12 @@ with the opposite sign, by continuation from upright running.
 
 With ``--action-delay K`` (the task's ``action_delay``) the torques of the first K steps are
 zero and the ride commands each torque K steps before it acts: the ceiling of a controller
-whose commands arrive late.
+whose commands arrive late. With ``--actuator-tau`` the NLP's torques are commands through
+the task's first-order lag, solved exactly at every stage (``shooting_layout``), and the ride
+commands them in an environment with the same lag. A ``--torque-rate-limit`` R is kept from
+acting (every step starts within R tau of its command, where the lag's rate is largest), so
+a "survivable" verdict is a command history of the actuator as it is, and the force found is
+a lower bound on the ceiling with the rate limit (histories that ramp at R are not searched).
 """
 
 from __future__ import annotations
@@ -34,11 +39,12 @@ from pathlib import Path
 
 import numpy as np
 
+from ..actuation import actuator_constants
 from ..envs.pushes import whole_steps
 from ..envs.task import TaskConfig
 from ..integrate import step_states
 from ..model.bicycle import N_STATE
-from .commands import write_json
+from .commands import UsageError, write_json
 from .figures import push_figure
 from .recoverable import (
     _NLP,
@@ -66,15 +72,21 @@ def push_nlp(cfg, speed: float, horizon: float, duration: float) -> _NLP:
     on the first ``duration`` / dt steps (its force: the NLP's ``push`` attribute, N). With
     the task's ``action_delay`` k the torques of the first k steps are zero (a command made
     at t = 0 acts from step k on; any later applied torque can be commanded k steps before).
-    An actuator lag or rate limit is refused: they shape the torque within a step, which the
-    NLP holds constant (the ceiling without them bounds every controller with them)."""
+    With the task's ``actuator_tau`` the torques are commands through that lag, and a
+    ``torque_rate_limit`` R bounds |command - applied torque| by R tau at every step's start
+    (module docstring); a rate limit without a lag, and randomised actuators, are refused."""
     if cfg.substeps != 1:
         raise ValueError("the NLP takes one integrator step per control step")
-    if cfg.actuator_ranges is not None or cfg.has_actuators:
+    if cfg.actuator_ranges is not None:
+        raise ValueError("the push NLP takes fixed actuators, not the *_range keywords")
+    act = actuator_constants(cfg.actuator_tau, cfg.torque_rate_limit)
+    tau, rate = act[:2], act[2:]
+    if np.any((tau == 0.0) & np.isfinite(rate)):
         raise ValueError(
-            "the push NLP models action_delay only: actuator_tau, torque_rate_limit and the "
-            "*_range keywords are not in it"
+            "the push NLP takes a torque_rate_limit only beside an actuator_tau of the same "
+            "torque (a pure rate limit is not in it)"
         )
+    actuator = (tau, rate * tau) if np.any(tau > 0.0) else None
     steps = whole_steps("duration", duration, cfg.dt)
     rim = (cfg.params.R, cfg.params.r)
     nlp = _NLP(
@@ -88,6 +100,7 @@ def push_nlp(cfg, speed: float, horizon: float, duration: float) -> _NLP:
         friction=cfg.friction,
         push_steps=steps,
         held_steps=cfg.action_delay,
+        actuator=actuator,
     )
     if steps >= nlp.n:
         raise ValueError(f"the push ({duration} s) must end before the horizon ({horizon} s)")
@@ -206,6 +219,8 @@ def max_push_force(
         "steer_axis": cfg.steer_axis,
         "friction": cfg.friction,
         "action_delay": cfg.action_delay,
+        "actuator_tau": cfg.actuator_tau,
+        "torque_rate_limit": cfg.torque_rate_limit,
     }
     upright = upright_recovery(nlp)
     lo, hi, warm, verdicts, ladder = 0.0, MAX_FORCE, upright, [], True
@@ -230,12 +245,18 @@ def max_push_force(
 def cmd_pushes(bike, out, args) -> dict:
     """The push ceiling per speed (``pushes``), as JSON (and its figure beside it)."""
     path = Path(args.json) if args.json else Path(out) / "pushes.json"
-    cfg = TaskConfig(
-        params=bike.params,
-        steer_axis=bike.steer_axis,
-        friction=args.friction,
-        action_delay=args.action_delay,
-    )
+    try:
+        cfg = TaskConfig(
+            params=bike.params,
+            steer_axis=bike.steer_axis,
+            friction=args.friction,
+            action_delay=args.action_delay,
+            actuator_tau=args.actuator_tau,
+            torque_rate_limit=args.torque_rate_limit,
+        )
+        push_nlp(cfg, args.speeds[0], args.horizon, args.duration)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     report = {
         "speeds": [],
         "max_push_force_N": [],
@@ -245,6 +266,8 @@ def cmd_pushes(bike, out, args) -> dict:
         "steer_axis": bike.steer_axis,
         "friction": args.friction,
         "action_delay": args.action_delay,
+        "actuator_tau": args.actuator_tau,
+        "torque_rate_limit": args.torque_rate_limit,
         "force_tolerance_N": args.force_tol,
         "bracket_N": [],
         "mirror_agrees": [],

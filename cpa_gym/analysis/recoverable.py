@@ -244,6 +244,7 @@ class _NLP:
         friction=None,
         push_steps=0,
         held_steps=0,
+        actuator=None,
     ):
         from .shooting import LiftedShooting
 
@@ -261,7 +262,9 @@ class _NLP:
             compile=compile,
             friction=None if friction is None else friction * (1.0 - GRIP_BACKOFF),
             push_steps=push_steps,
+            actuator_tau=None if actuator is None else actuator[0],
         )
+        self.max_gap = None if actuator is None else actuator[1]  # R tau (analysis.pushes)
         self.push = 0.0  # N, on the first push_steps steps (analysis.pushes)
         # torques held at zero on the first steps: a command's action_delay (analysis.pushes)
         self.held_steps = int(held_steps)
@@ -272,7 +275,10 @@ class _NLP:
         sh, lim = self.shooting, self.limits
         steer = steer_limit(math.sin(float(sh.p[_LAM])), lim.max_roll, lim.min_margin)
         self.lbx, self.ubx = sh.variable_bounds(
-            lim.max_roll - PATH_BACKOFF, steer, (lim.max_steer_torque, lim.max_wheel_torque)
+            lim.max_roll - PATH_BACKOFF,
+            steer,
+            (lim.max_steer_torque, lim.max_wheel_torque),
+            self.max_gap,
         )
         for c in range(2):
             idx = sh.layout.U(np.arange(self.held_steps), c)
@@ -293,7 +299,7 @@ class _NLP:
         (the stage values of the guess are those of one explicit step from each node)."""
         sh = self.shooting
         Z, Acc = sh.stage_values(X, U, self.push)
-        z0 = sh.layout.pack(X, U, Z, Acc)
+        z0 = sh.layout.pack(X, U, Z, Acc, lag=sh.lag_values(U))
         par = np.r_[x0, np.zeros(5), [self.push] if sh.push_steps else []]
         sol = self.solver(x0=z0, p=par, lbg=self.lbg, ubg=self.ubg, lbx=self.lbx, ubx=self.ubx)
         status = self.solver.stats()["return_status"]

@@ -51,7 +51,7 @@ import math
 import numpy as np
 
 from ..model import _kernel_casadi as _k
-from .shooting_layout import Layout, _assembly, _linear_rows
+from .shooting_layout import Layout, _assembly, _linear_rows, lag_values
 from .shooting_stages import (
     _TRIL,
     _TRIL_RIDE,
@@ -83,7 +83,8 @@ class LiftedShooting:
     theta_0, theta_ref), 12 numbers, and ``heading_weight`` weighs (Theta_k - theta_ref)^2
     of nodes 1..n in f.
     ``friction``: the friction coefficient of the stages' friction blocks (module
-    docstring; None: none)."""
+    docstring; None: none). ``actuator_tau`` (2,) s: the torques are commands through a lag
+    (``shooting_layout``; None: they act as commanded)."""
 
     def __init__(
         self,
@@ -101,21 +102,23 @@ class LiftedShooting:
         heading_weight=0.0,
         friction=None,
         push_steps=0,
+        actuator_tau=None,
     ):
         import casadi
 
         self.p, self.h, self.n, self.S = np.asarray(p, np.float64), float(h), int(n), len(b)
         self.A, self.b, self.rim = A, b, (float(rim[0]), float(rim[1]))
-        L = self.layout = Layout(self.n, self.S, heading)
+        self.tau = None if actuator_tau is None else np.asarray(actuator_tau, np.float64)
+        L = self.layout = Layout(self.n, self.S, heading, lag=self.tau is not None)
         self.fn = stage_functions(compile)
         nS = self.n * self.S
-        self.lin = _linear_rows(L, A, b, self.h)
+        self.lin = _linear_rows(L, A, b, self.h, self.tau)
         self.n_lin = n_lin = self.lin[3]
         i = np.arange(nS)
         # the local variables of every stage residual (nS, 10) and its roll and steer (nS, 2)
         self.loc = np.column_stack(
             [L.Z(i, c) for c in range(N_RIDE)]
-            + [L.U(i // self.S, c) for c in range(N_U)]
+            + [L.stage_torque(i, c) for c in range(N_U)]
             + [L.A(i, c) for c in range(N_ACC)]
         )
         self.qloc = np.column_stack([L.Z(i, 0), L.Z(i, 1)])
@@ -409,9 +412,10 @@ class LiftedShooting:
         sp, P = _assembly(np.concatenate(rows), np.concatenate(cols), (L.size, L.size), upper=True)
         return casadi.MX(sp, casadi.mtimes(P, casadi.vertcat(*vals))), lam_f, lam_g
 
-    def variable_bounds(self, max_roll, steer_limit, max_torques) -> tuple:
+    def variable_bounds(self, max_roll, steer_limit, max_torques, max_gap=None) -> tuple:
         """(lbx, ubx): |roll| <= ``max_roll`` and |steer| <= ``steer_limit`` at every node
-        and stage state, |T_c| <= ``max_torques[c]``; every other variable free."""
+        and stage state, |T_c| <= ``max_torques[c]``, with the lag |D_c| <= ``max_gap[c]``
+        (R tau: a rate limit never acts; None: free); every other variable free."""
         L, nodes, stages = self.layout, np.arange(self.n + 1), np.arange(self.n * self.S)
         lbx, ubx = np.full(L.size, -np.inf), np.full(L.size, np.inf)
         for c, bound in ((0, max_roll), (1, steer_limit)):
@@ -420,6 +424,9 @@ class LiftedShooting:
         for c in range(N_U):
             idx = L.U(np.arange(self.n), c)
             lbx[idx], ubx[idx] = -max_torques[c], max_torques[c]
+            if max_gap is not None and L.lag:
+                idx = L.D(np.arange(self.n), c)
+                lbx[idx], ubx[idx] = -max_gap[c], max_gap[c]
         return lbx, ubx
 
     def constraint_bounds(self, min_margin, speed=(-np.inf, np.inf), min_normal=0.0) -> tuple:
@@ -446,6 +453,7 @@ class LiftedShooting:
         n, S, h = self.n, self.S, self.h
         X, U = np.asarray(X, np.float64), np.asarray(U, np.float64)
         Z, Acc = np.zeros((n * S, N_RIDE)), np.zeros((n * S, N_ACC))
+        Ts = self.lag_values(U)[1] if self.tau is not None else np.repeat(U, S, axis=0)
         for k in range(n):
             Ks = []
             for s in range(S):
@@ -462,8 +470,8 @@ class LiftedShooting:
                         z[2],
                         z[3],
                         z[4],
-                        U[k, 0],
-                        U[k, 1],
+                        Ts[k * S + s, 0],
+                        Ts[k * S + s, 1],
                         self.p,
                         push=float(push) if k < self.push_steps else 0.0,
                     )
@@ -471,6 +479,10 @@ class LiftedShooting:
                 Z[k * S + s], Acc[k * S + s] = z, a
                 Ks.append(np.concatenate([z[2:4], a]))
         return Z, Acc
+
+    def lag_values(self, U) -> tuple:
+        """(T, V, D) of commands ``U`` (``shooting_layout.lag_values``); () without a lag."""
+        return () if self.tau is None else lag_values(U, self.tau, self.A, self.h)
 
     def heading_values(self, Z, theta0=0.0):
         """(node headings (n + 1,), stage yaw rates (n S,)) of stage states ``Z`` (n S, 5)

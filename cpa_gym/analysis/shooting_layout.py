@@ -2,28 +2,42 @@
 linear parts: ``Layout`` (where each node, torque, stage state, acceleration, heading and yaw
 rate sits in w), the rows of the linear equations (initial state, stage definitions, step
 updates) and the assembly of block contributions into CasADi's sparse (CCS) matrices.
+
+With an actuator lag (time constants tau, ``cpa_gym.actuation``) the torques U are the
+commands and the torque that acts is a state: w gains the applied torques T_k at the nodes,
+V_ks at the stages and the gaps D_k = U_k - T_k, with the lag's exact solution as linear rows
+
+    T_0 = 0,   T_k+1 = e T_k + (1 - e) U_k,   V_ks = d_s T_k + (1 - d_s) U_k,
+
+e = exp(-h / tau) and d_s = exp(-c_s h / tau) at the stage times c_s h (``lag_factors``). The
+lag's rate is largest at a step's start, |U_k - T_k| / tau, so bounds |D_k| <= R tau keep a
+rate limit R from ever acting: those torque histories are the actuator's exactly.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
 from .shooting_stages import N_ACC, N_RIDE, N_U
 
-__all__ = ["Layout"]
+__all__ = ["Layout", "lag_factors", "lag_values"]
 
 
 class Layout:
     """Indices of the decision vector of ``n`` steps of an ``S``-stage method (with the
     heading nodes and stage yaw rates at the end if ``heading``)."""
 
-    def __init__(self, n: int, S: int, heading: bool = False):
-        self.n, self.S, self.heading = n, S, bool(heading)
+    def __init__(self, n: int, S: int, heading: bool = False, lag: bool = False):
+        self.n, self.S, self.heading, self.lag = n, S, bool(heading), bool(lag)
         self.nX, self.nU = N_RIDE * (n + 1), N_U * n
         self.nZ, self.nA = N_RIDE * n * S, N_ACC * n * S
         self.base = self.nX + self.nU + self.nZ + self.nA
         self.nTh, self.nY = ((n + 1), n * S) if self.heading else (0, 0)
-        self.size = self.base + self.nTh + self.nY
+        self.lag0 = self.base + self.nTh + self.nY  # T (n+1, 2), V (n S, 2), D (n, 2)
+        self.nLag = N_U * ((n + 1) + n * S + n) if self.lag else 0
+        self.size = self.lag0 + self.nLag
 
     def X(self, k, c):
         """Index of entry c of node k."""
@@ -49,16 +63,34 @@ class Layout:
         """Index of the yaw rate of stage i."""
         return self.base + self.nTh + np.asarray(i)
 
+    def T(self, k, c):
+        """Index of applied torque c at node k (with the lag)."""
+        return self.lag0 + N_U * np.asarray(k) + c
+
+    def V(self, i, c):
+        """Index of applied torque c at stage i (with the lag)."""
+        return self.lag0 + N_U * (self.n + 1) + N_U * np.asarray(i) + c
+
+    def D(self, k, c):
+        """Index of the gap command - applied torque c at the start of step k (with the lag)."""
+        return self.lag0 + N_U * (self.n + 1 + self.n * self.S) + N_U * np.asarray(k) + c
+
+    def stage_torque(self, i, c):
+        """Index of the torque that acts at stage i: V with the lag, else the step's U."""
+        return self.V(i, c) if self.lag else self.U(np.asarray(i) // self.S, c)
+
     def K(self, i, c):
         """Index of the c-th entry of the stage derivative K_i: the stage's roll and steer
         rates, then its three accelerations."""
         return self.Z(i, 2 + c) if c < 2 else self.A(i, c - 2)
 
-    def pack(self, X, U, Z, A, Th=(), Y=()) -> np.ndarray:
+    def pack(self, X, U, Z, A, Th=(), Y=(), lag=()) -> np.ndarray:
         """The decision vector of nodes, torques, stage states and accelerations (and, with
-        the heading, the node headings ``Th`` and stage yaw rates ``Y``)."""
+        the heading, the node headings ``Th`` and stage yaw rates ``Y``; with the lag,
+        ``lag`` = (T, V, D))."""
         w = np.concatenate(
             [np.ravel(X), np.ravel(U), np.ravel(Z), np.ravel(A), np.ravel(Th), np.ravel(Y)]
+            + [np.ravel(x) for x in lag]
         )
         if w.size != self.size:
             raise ValueError(f"decision vector of {w.size} numbers, expected {self.size}")
@@ -81,9 +113,46 @@ class Layout:
         return w[self.base : self.base + self.nTh], w[self.base + self.nTh :]
 
 
-def _linear_rows(L: Layout, A, b, h):
+def lag_factors(tau, A, h) -> tuple:
+    """(e (2,), d (S, 2)): the lag's decay over a step and to each stage time c_s h
+    (c_s = sum_j A[s][j]) for time constants ``tau`` (2,) s; 0 where tau is 0."""
+    c = np.array([sum(float(a) for a in row) for row in A])
+    e, d = np.zeros(N_U), np.zeros((len(c), N_U))
+    for j, t in enumerate(np.asarray(tau, np.float64)):
+        if t > 0.0:
+            e[j], d[:, j] = math.exp(-h / t), np.exp(-c * h / t)
+    return e, d
+
+
+def lag_values(U, tau, A, h) -> tuple:
+    """(T (n+1, 2), V (n S, 2), D (n, 2)) of commands ``U`` (n, 2) from zero torque: the
+    module docstring's rows solved forward."""
+    U = np.asarray(U, np.float64)
+    e, d = lag_factors(tau, A, h)
+    T = np.zeros((len(U) + 1, 2))
+    for k, u in enumerate(U):
+        T[k + 1] = e * T[k] + (1.0 - e) * u
+    V = (d[None, :, :] * T[:-1, None, :] + (1.0 - d[None, :, :]) * U[:, None, :]).reshape(-1, 2)
+    return T, V, U - T[:-1]
+
+
+def _lag_rows(L: Layout, e, d, eq):
+    """The lag's rows (module docstring), through ``eq``."""
+    for c in range(N_U):
+        eq(int(L.T(0, c)), [])
+    for k in range(L.n):
+        for c in range(N_U):
+            u, t = int(L.U(k, c)), int(L.T(k, c))
+            eq(int(L.T(k + 1, c)), [(t, float(e[c])), (u, 1.0 - float(e[c]))])
+            for s in range(L.S):
+                eq(int(L.V(k * L.S + s, c)), [(t, float(d[s, c])), (u, 1.0 - float(d[s, c]))])
+            eq(int(L.D(k, c)), [(u, 1.0), (t, -1.0)])
+
+
+def _linear_rows(L: Layout, A, b, h, tau=None):
     """(rows, cols, values, n_rows) of the linear equations: X_0 (= x0), the stage
-    definitions and the step updates (value -1 on the defined entry's right-hand side)."""
+    definitions and the step updates (value -1 on the defined entry's right-hand side);
+    with the lag (time constants ``tau``), its rows before the heading's."""
     rows, cols, vals = [], [], []
     r = 0
 
@@ -116,6 +185,8 @@ def _linear_rows(L: Layout, A, b, h):
                 [(int(L.X(k, c)), 1.0)]
                 + [(int(L.K(k * S + s, c)), h * float(b[s])) for s in range(S) if b[s] != 0.0],
             )
+    if L.lag:
+        _lag_rows(L, *lag_factors(tau, A, h), eq)
     if L.heading:  # theta_0 (= theta0), then the heading steps
         eq(int(L.Th(0)), [])
         for k in range(n):
