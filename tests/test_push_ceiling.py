@@ -103,6 +103,19 @@ def test_command_line_parses():
     )
     assert a.command == "pushes" and a.duration == 0.2 and a.force_tol == 2.0
     assert "pushes" in COMMANDS
+    a = build_parser().parse_args(["pushes", "--actuator-tau", "0.03", "--torque-rate-limit", "20"])
+    assert a.actuator_tau == 0.03 and a.torque_rate_limit == 20.0
+
+
+def test_a_rate_limit_without_a_lag_is_a_usage_error(tmp_path, capsys):
+    from cpa_gym.analysis.__main__ import main
+
+    argv = ["pushes", "--speeds", "0.8", "--torque-rate-limit", "20", "--out", str(tmp_path)]
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    assert "a pure rate limit is not in it" in capsys.readouterr().err
+    assert not (tmp_path / "pushes.json").exists()
 
 
 @pytest.mark.slow(minutes=3)
@@ -140,11 +153,39 @@ def test_a_delayed_ceiling_holds_the_first_torques_and_rides_them_commanded_earl
     assert np.max(np.abs(on_time["final"] - X[-1])) > 1e-3
 
 
+def test_a_lagged_ceiling_rides_its_commands_through_the_same_lag_and_rate_limit():
+    """With actuator_tau and a torque_rate_limit the NLP's torques are commands: ridden in
+    CPABicycleEnv with the same actuators and pulse they end where the NLP says and upright,
+    every step starting within R tau of its command (so the rate limit never acted); ridden
+    without the lag the same commands end elsewhere."""
+    from cpa_gym.analysis.shooting_layout import lag_values
+    from cpa_gym.envs.task import TaskConfig
+
+    act = {"actuator_tau": (0.03, 0.05), "torque_rate_limit": (20.0, 10.0)}
+    nlp = pu.push_nlp(TaskConfig(**act), 2.45, 1.5, 0.1)
+    kw = {"params": None, "steer_axis": "consistent", "friction": None, **act}
+    v, sol = pu._verdict(nlp, kw, 2.45, 0.1, 20.0, rc.upright_recovery(nlp), 0.0, print)
+    assert v["survivable"] and sol is not None, v
+    X, U = sol
+    sh = nlp.shooting
+    _, _, D = lag_values(U, (0.03, 0.05), sh.A, sh.h)
+    assert np.all(np.abs(D) <= np.array([0.6, 0.5]) * (1.0 + 1e-6))
+    pulse = {"time": 0.0, "force": 20.0, "duration": 0.1}
+    lagged = rc.ride_in_env(kw, 0.0, 2.45, U, push=pulse)
+    np.testing.assert_allclose(lagged["final"], X[-1], rtol=1e-6, atol=1e-6)
+    plain = {k: kw[k] for k in ("params", "steer_axis", "friction")}
+    direct = rc.ride_in_env(plain, 0.0, 2.45, U, push=pulse)
+    assert np.max(np.abs(direct["final"] - X[-1])) > 1e-3
+
+
 def test_the_push_nlp_refuses_what_it_does_not_model():
     from cpa_gym.envs.task import TaskConfig
 
-    for kw in ({"actuator_tau": 0.03}, {"torque_rate_limit": 20.0}, {"action_delay_range": (0, 2)}):
-        with pytest.raises(ValueError, match="action_delay only"):
-            pu.push_nlp(TaskConfig(**kw), 2.45, 1.5, 0.1)
+    with pytest.raises(ValueError, match="a pure rate limit is not in it"):
+        pu.push_nlp(TaskConfig(torque_rate_limit=20.0), 2.45, 1.5, 0.1)
+    with pytest.raises(ValueError, match="a pure rate limit is not in it"):
+        pu.push_nlp(TaskConfig(actuator_tau=(0.03, 0.0), torque_rate_limit=20.0), 2.45, 1.5, 0.1)
+    with pytest.raises(ValueError, match="not the \\*_range keywords"):
+        pu.push_nlp(TaskConfig(action_delay_range=(0, 2)), 2.45, 1.5, 0.1)
     with pytest.raises(ValueError, match="shorter than the horizon"):
         pu.push_nlp(TaskConfig(action_delay=75), 2.45, 1.5, 0.1)
