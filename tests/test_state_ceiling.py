@@ -69,6 +69,9 @@ def test_a_certificate_is_a_ride_that_ends_in_the_box():
             ended |= term or trunc
         assert ok[k] == (not ended and bool(in_recovery_box(info["state"], info["speed"], 0.8)))
     assert ok.any()
+    todo = np.array([True, False, True, True])  # a ride of some of them: the same verdicts
+    part = certified(lqr, ENV, 4, 77, [0.8], 3.0, KW, todo=todo)
+    assert np.array_equal(part[todo], ok[todo]) and not part[~todo].any()
 
 
 def test_two_shipped_policies_of_one_folder_name_certify_under_their_own_names():

@@ -93,15 +93,22 @@ def initial_states(env_id, episodes, seed, speeds, env_kwargs=None, options=None
 
 
 def certified(
-    policy, env_id, episodes, seed, speeds, horizon, env_kwargs=None, options=None
+    policy, env_id, episodes, seed, speeds, horizon, env_kwargs=None, options=None, todo=None
 ) -> np.ndarray:
     """For each of those episodes, whether ``policy`` ridden from its reset is in the
-    recovery box at ``horizon`` s with no termination before."""
+    recovery box at ``horizon`` s with no termination before; ``todo`` (bool per episode):
+    ride only those (the others False; the rows of a vector env are independent)."""
     jobs = episode_jobs(episodes, seed, speeds)
-    venv, obs, info = _reset(env_id, jobs, policy_env_kwargs(policy, env_kwargs), options)
+    idx = np.arange(len(jobs)) if todo is None else np.flatnonzero(todo)
+    ok = np.zeros(len(jobs), dtype=bool)
+    if not len(idx):
+        return ok
+    venv, obs, info = _reset(
+        env_id, [jobs[i] for i in idx], policy_env_kwargs(policy, env_kwargs), options
+    )
     target = np.asarray(info["target_speed"], np.float64).copy()
     steps = int(round(horizon / task_info(venv).dt))
-    ok = in_box_at_horizon(policy, venv, obs, steps, target)
+    ok[idx] = in_box_at_horizon(policy, venv, obs, steps, target)
     venv.close()
     return ok
 
@@ -154,10 +161,11 @@ def state_ceiling(
     ``certifiers``: ``{name: policy}`` ridden first."""
     seeds, targets, states = initial_states(env_id, episodes, seed, speeds, env_kwargs, options)
     how = np.full(len(seeds), "", dtype=object)
-    for name, pol in (certifiers or {}).items():
-        ok = certified(pol, env_id, episodes, seed, speeds, horizon, env_kwargs, options)
-        how[(how == "") & ok] = name
-        log(f"{name}: certifies {int(ok.sum())} of {len(ok)} states")
+    for name, pol in (certifiers or {}).items():  # each rides the states still undecided
+        left = how == ""
+        ok = certified(pol, env_id, episodes, seed, speeds, horizon, env_kwargs, options, left)
+        how[ok] = name
+        log(f"{name}: certifies {int(ok.sum())} of the {int(left.sum())} states left")
     seconds = np.zeros(len(seeds))
     statuses = [[] for _ in seeds]
     for v in sorted(set(targets.tolist())):
