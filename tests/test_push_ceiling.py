@@ -69,9 +69,8 @@ def test_the_search_climbs_the_ladder_then_bisects_and_checks_the_other_side(mon
 
     monkeypatch.setattr(pu, "_verdict", verdict)
     monkeypatch.setattr(pu, "upright_recovery", lambda nlp: (np.zeros((7, 5)), np.zeros((6, 2))))
-    cfg = type(
-        "C", (), {"params": None, "steer_axis": "consistent", "friction": None, "action_delay": 0}
-    )()
+    keys = ("params", "friction", "action_delay", "actuator_tau", "torque_rate_limit")
+    cfg = type("C", (), {"steer_axis": "consistent", **dict.fromkeys(keys)})()
     res = pu.max_push_force(cfg, 1.0, 0.12, 0.04, tol=0.5)
     lo, hi = res["bracket"]
     assert lo <= edge < hi and hi - lo <= 0.5 and res["force"] == lo

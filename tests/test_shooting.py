@@ -121,7 +121,7 @@ def test_compiled_stage_functions_equal_the_symbolic_ones():
 def test_the_friction_block_is_the_cone_of_the_model_s_contact_forces():
     """At a stage whose accelerations are the model's, the friction rows are each wheel's
     (mu^2 N^2 - H^2) / W^2 and N / W of ``CPABicycle.contact_forces`` (the numba scalar
-    kernel: another printing of the derivation than CasADi's)."""
+    kernel: another printing of the derivation than CasADi's), on a pushed stage too."""
     from cpa_gym.model.casadi_model import accelerations
 
     bike, rng, mu = CPABicycle(), np.random.default_rng(3), 0.7
@@ -143,6 +143,16 @@ def test_the_friction_block_is_the_cone_of_the_model_s_contact_forces():
         ]
         got = np.array(nlp.fg.grip(np.r_[z, u, a], bike.p, c)).ravel()
         np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-12)
+        # a pushed stage: the accelerations and the ground forces with the push's share
+        f = rng.uniform(-60.0, 60.0)
+        ap = bike.state_derivative(state, *u, push=f)[[ALPHA_DOT, PSI_DOT, CHI_DOT]]
+        Fp = bike.contact_forces(state, *u, push=f)
+        want = np.r_[
+            (mu**2 * Fp[:, 2] ** 2 - Fp[:, 0] ** 2 - Fp[:, 1] ** 2) / weight**2, Fp[:, 2] / weight
+        ]
+        got = np.array(shooting.grip_push_functions().grip(np.r_[z, u, ap], f, bike.p, c))
+        np.testing.assert_allclose(got.ravel(), want, rtol=1e-9, atol=1e-12)
+        assert np.abs(Fp[:, 1] - F[:, 1]).max() > 1e-3  # the push does change them
 
 
 @pytest.mark.slow(minutes=3)

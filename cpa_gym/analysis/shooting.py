@@ -51,7 +51,7 @@ import math
 import numpy as np
 
 from ..model import _kernel_casadi as _k
-from .shooting_layout import Layout, _assembly, _linear_rows, lag_values
+from .shooting_layout import Layout, _assembly, _linear_rows, explicit_stages, lag_values
 from .shooting_stages import (
     _TRIL,
     _TRIL_RIDE,
@@ -62,6 +62,7 @@ from .shooting_stages import (
     N_U,
     _yaw_rate,
     grip_functions,
+    grip_push_functions,
     push_functions,
     stage_functions,
 )
@@ -156,6 +157,7 @@ class LiftedShooting:
         if not 0 <= self.push_steps <= self.n:
             raise ValueError(f"push_steps must be in [0, {self.n}], got {push_steps}")
         self.fp = push_functions() if self.push_steps else None
+        self.fg_push = grip_push_functions() if self.push_steps else None
 
     def _derivative_functions(self):
         """(jac_g, hess_lag): the constraint Jacobian and the Lagrangian's Hessian as the
@@ -246,8 +248,22 @@ class LiftedShooting:
                 - casadi.vec(self.fn.yaw.map(nS)(self._ride_inputs(), pv))
             )
         if self.friction is not None:
-            g.append(casadi.vec(self.fg.grip.map(nS)(W, pv, self.grip_c)))
+            g.append(self._grip_map("grip", (W,), pv, self.grip_c))
         return casadi.vertcat(*g)
+
+    def _grip_map(self, name, cols, *rest):
+        """The friction block function ``name`` over every stage (per-stage inputs ``cols``),
+        the pushed stages' with the push's share of the ground forces, as one column."""
+        import casadi
+
+        nS, m = self.n * self.S, self.push_steps * self.S
+        parts = []
+        if m:
+            f = getattr(self.fg_push, name).map(m)
+            parts.append(f(*[x[:, :m] for x in cols], self.P[-1], *rest))
+        if m < nS:
+            parts.append(getattr(self.fg, name).map(nS - m)(*[x[:, m:] for x in cols], *rest))
+        return casadi.vertcat(*[casadi.vec(x) for x in parts])
 
     def _push_residual(self, Q, pv):
         """The push's share F Q(z) of the stage residuals (3 n S)."""
@@ -355,7 +371,7 @@ class LiftedShooting:
                 + np.tile(np.arange(N_GRIP), N_LOCAL * nS)
             )
             cols.append(np.repeat(self.loc.ravel(), N_GRIP))
-            vals.append(casadi.vec(self.fg.grip_jac.map(nS)(W, pv, self.grip_c)))
+            vals.append(self._grip_map("grip_jac", (W,), pv, self.grip_c))
         if self.push_steps:
             for part, x in zip((rows, cols, vals), self._push_jacobian(Q, pv), strict=True):
                 part.append(x)
@@ -405,7 +421,7 @@ class LiftedShooting:
             rows.append(self.loc[:, tri[:, 0]].ravel())
             cols.append(self.loc[:, tri[:, 1]].ravel())
             NG = casadi.reshape(lam_g[self.G0 : self.n_g], N_GRIP, nS)
-            vals.append(casadi.vec(self.fg.grip_hess.map(nS)(W, NG, pv, self.grip_c)))
+            vals.append(self._grip_map("grip_hess", (W, NG), pv, self.grip_c))
         if self.push_steps:
             for part, x in zip((rows, cols, vals), self._push_hessian(Q, MU, pv), strict=True):
                 part.append(x)
@@ -447,38 +463,8 @@ class LiftedShooting:
     def stage_values(self, X, U, push=0.0):
         """(Z (n S, 5), a (n S, 3)): the stages of one explicit step from each node X_k with
         U_k (and ``push`` N on the first ``push_steps`` steps); with X the explicit steps'
-        own nodes every equation holds."""
-        from ..model.casadi_model import accelerations
-
-        n, S, h = self.n, self.S, self.h
-        X, U = np.asarray(X, np.float64), np.asarray(U, np.float64)
-        Z, Acc = np.zeros((n * S, N_RIDE)), np.zeros((n * S, N_ACC))
-        Ts = self.lag_values(U)[1] if self.tau is not None else np.repeat(U, S, axis=0)
-        for k in range(n):
-            Ks = []
-            for s in range(S):
-                z = X[k].copy()
-                for j in range(s):
-                    if self.A[s][j] != 0.0:
-                        z = z + h * float(self.A[s][j]) * Ks[j]
-                a = np.array(
-                    accelerations(
-                        math.sin(z[0]),
-                        math.cos(z[0]),
-                        math.sin(z[1]),
-                        math.cos(z[1]),
-                        z[2],
-                        z[3],
-                        z[4],
-                        Ts[k * S + s, 0],
-                        Ts[k * S + s, 1],
-                        self.p,
-                        push=float(push) if k < self.push_steps else 0.0,
-                    )
-                )
-                Z[k * S + s], Acc[k * S + s] = z, a
-                Ks.append(np.concatenate([z[2:4], a]))
-        return Z, Acc
+        own nodes every equation holds (``shooting_layout.explicit_stages``)."""
+        return explicit_stages(self, X, U, push)
 
     def lag_values(self, U) -> tuple:
         """(T, V, D) of commands ``U`` (``shooting_layout.lag_values``); () without a lag."""

@@ -22,7 +22,7 @@ import numpy as np
 
 from .shooting_stages import N_ACC, N_RIDE, N_U
 
-__all__ = ["Layout", "lag_factors", "lag_values"]
+__all__ = ["Layout", "lag_factors", "lag_values", "explicit_stages"]
 
 
 class Layout:
@@ -219,3 +219,28 @@ def _assembly(rows, cols, shape, upper=False):
     return sp, casadi.DM(
         casadi.Sparsity(P.shape[0], P.shape[1], P.indptr.tolist(), P.indices.tolist()), P.data
     )
+
+
+def explicit_stages(sh, X, U, push=0.0) -> tuple:
+    """(Z (n S, 5), a (n S, 3)) of ``LiftedShooting`` ``sh``: the stages of one explicit
+    step from each node X_k with U_k (through the lag, if ``sh`` has one; with ``push`` N on
+    the first ``sh.push_steps`` steps): the values of an initial guess."""
+    from ..model.casadi_model import accelerations
+
+    n, S, h = sh.n, sh.S, sh.h
+    X, U = np.asarray(X, np.float64), np.asarray(U, np.float64)
+    Z, Acc = np.zeros((n * S, N_RIDE)), np.zeros((n * S, N_ACC))
+    Ts = sh.lag_values(U)[1] if sh.tau is not None else np.repeat(U, S, axis=0)
+    for k in range(n):
+        Ks = []
+        for s in range(S):
+            z = X[k].copy()
+            for j in range(s):
+                if sh.A[s][j] != 0.0:
+                    z = z + h * float(sh.A[s][j]) * Ks[j]
+            sc = (math.sin(z[0]), math.cos(z[0]), math.sin(z[1]), math.cos(z[1]))
+            f = float(push) if k < sh.push_steps else 0.0
+            a = np.array(accelerations(*sc, *z[2:5], *Ts[k * S + s], sh.p, push=f))
+            Z[k * S + s], Acc[k * S + s] = z, a
+            Ks.append(np.concatenate([z[2:4], a]))
+    return Z, Acc

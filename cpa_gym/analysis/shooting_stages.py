@@ -21,6 +21,7 @@ __all__ = [
     "StageFunctions",
     "stage_functions",
     "grip_functions",
+    "grip_push_functions",
     "push_functions",
     "N_RIDE",
     "N_U",
@@ -60,14 +61,19 @@ def _residual(w, p, m):
 N_GRIP = 4
 
 
-def _grip(w, p, c, m):
+def _grip(w, p, c, m, push=None):
     """The friction block of one stage for w = (z, u, a) and c = (mu^2, 1 / weight): each
     wheel's cone (mu^2 N^2 - H^2) / weight^2 (>= 0 where the wheel does not slip), then
     each normal force N / weight (> 0 where it stays on the ground); H the horizontal
-    force, from the derivation's contact forces at the stage's rates and accelerations."""
+    force, from the derivation's contact forces at the stage's rates and accelerations,
+    plus, on a stage with a lateral ``push`` (N), the push's own share of them."""
     al, ps, ad, pd, cd = (w[i] for i in range(N_RIDE))
     a0, a1, a2 = w[7], w[8], w[9]
-    F = _k.contact_forces(m.sin(al), m.cos(al), m.sin(ps), m.cos(ps), ad, pd, cd, a0, a1, a2, p, m)
+    sa, ca, sp, cp = m.sin(al), m.cos(al), m.sin(ps), m.cos(ps)
+    F = list(_k.contact_forces(sa, ca, sp, cp, ad, pd, cd, a0, a1, a2, p, m))
+    if push is not None:
+        share = _k.push_forces(sa, ca, sp, cp, p, m)[3:]
+        F = [F[k] + push * share[k] for k in range(6)]
     mu2, iw = c[0], c[1]
     cones = [
         (mu2 * F[3 * k + 2] ** 2 - F[3 * k] ** 2 - F[3 * k + 1] ** 2) * iw * iw for k in (0, 1)
@@ -130,20 +136,27 @@ def _symbolic_functions():
     }
 
 
-def _grip_symbolic_functions():
+def _grip_symbolic_functions(pushed=False):
+    """``grip`` (w, p, c), ``grip_jac``, ``grip_hess`` (w, nu, p, c); ``pushed``: the same
+    with the push (N) after w (and nu): (w, f, p, c), (w, nu, f, p, c)."""
     import casadi
 
     w = casadi.SX.sym("w", N_LOCAL)
     p = casadi.SX.sym("p", len(_k.PARAMETERS))
     c, nu = casadi.SX.sym("c", 2), casadi.SX.sym("nu", N_GRIP)
-    gr = casadi.vertcat(*_grip(w, p, c, casadi))
+    f = [casadi.SX.sym("f")] if pushed else []
+    gr = casadi.vertcat(*_grip(w, p, c, casadi, *f))
     Hg = casadi.hessian(casadi.dot(nu, gr), w)[0]
-    F = casadi.Function
+    F, tag = casadi.Function, "_push" if pushed else ""
     return {
-        "grip": F("cpa_grip", [w, p, c], [gr]),
-        "grip_jac": F("cpa_grip_jac", [w, p, c], [casadi.densify(casadi.jacobian(gr, w))]),
+        "grip": F(f"cpa_grip{tag}", [w, *f, p, c], [gr]),
+        "grip_jac": F(
+            f"cpa_grip{tag}_jac", [w, *f, p, c], [casadi.densify(casadi.jacobian(gr, w))]
+        ),
         "grip_hess": F(
-            "cpa_grip_hess", [w, nu, p, c], [casadi.vertcat(*[Hg[a, b] for a, b in _TRIL])]
+            f"cpa_grip{tag}_hess",
+            [w, nu, *f, p, c],
+            [casadi.vertcat(*[Hg[a, b] for a, b in _TRIL])],
         ),
     }
 
@@ -221,6 +234,14 @@ def stage_functions(compile: bool = True) -> StageFunctions:
         ext = _compile(funcs) if compile else None
         _FUNCTIONS[key] = StageFunctions(ext or funcs, ext is not None)
     return _FUNCTIONS[key]
+
+
+def grip_push_functions() -> StageFunctions:
+    """The friction block of a pushed stage (``_grip_symbolic_functions(pushed=True)``), on
+    CasADi's virtual machine: few stages carry a push."""
+    if "grip_push" not in _FUNCTIONS:
+        _FUNCTIONS["grip_push"] = StageFunctions(_grip_symbolic_functions(True), False)
+    return _FUNCTIONS["grip_push"]
 
 
 def grip_functions(compile: bool = True) -> StageFunctions:
