@@ -188,3 +188,42 @@ def test_the_push_nlp_refuses_what_it_does_not_model():
         pu.push_nlp(TaskConfig(action_delay_range=(0, 2)), 2.45, 1.5, 0.1)
     with pytest.raises(ValueError, match="shorter than the horizon"):
         pu.push_nlp(TaskConfig(action_delay=75), 2.45, 1.5, 0.1)
+
+
+def test_on_a_road_a_push_past_mu_over_its_share_slips_before_a_delayed_torque_acts():
+    """From upright running with zero torque, the rear wheel's friction demand is the push
+    times a constant (0.0182 / N for the thesis bicycle, the same at every speed), so a torque
+    that starts at zero (one step of action delay) cannot keep a push above mu / k from slipping
+    at its onset: the ceiling of ``CPABicycleRealistic-v1``'s actuators on its road is mu / k
+    (43.97 N), the bracket of the search with them (docs/robustness.md)."""
+    import gymnasium as gym
+
+    from cpa_gym import CPABicycle
+
+    bike, mu = CPABicycle(), 0.8
+    s = np.zeros(10)
+    k = []
+    for v in (0.8, 2.45):
+        s[9] = v / (bike.params.R + bike.params.r)
+        F = bike.contact_forces(s, 0.0, 0.0, push=10.0)
+        k.append(np.hypot(F[0, 0], F[0, 1]) / F[0, 2] / 10.0)
+        assert np.hypot(*bike.contact_forces(s, 0.0, 0.0)[0, :2]) < 1e-9
+    assert k[0] == pytest.approx(k[1], rel=1e-9)
+    edge = mu / k[0]
+    assert edge == pytest.approx(43.97, abs=0.01)
+    env = gym.make("CPABicycleFullRange-v1", action_delay=1, friction=mu).unwrapped
+    for force, slips in ((1.01 * edge, True), (0.99 * edge, False)):
+        for action in ([1.0, 1.0], [-1.0, -1.0]):
+            env.reset(
+                seed=0,
+                options={
+                    "alpha": 0.0,
+                    "psi": 0.0,
+                    "alpha_dot": 0.0,
+                    "psi_dot": 0.0,
+                    "target_speed": 0.8,
+                    "push": {"time": 0.0, "force": force, "duration": 0.1},
+                },
+            )
+            _, _, term, _, info = env.step(np.array(action, dtype=np.float32))
+            assert bool(term and info["reason"] == "slip") == slips, (force, action)
