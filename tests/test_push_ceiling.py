@@ -2,6 +2,9 @@
 then the guesses), its ladder-then-bisection search with the mirror, and one real verdict each
 way confirmed (or not) by riding the torques in the environment with the same pulse."""
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -211,6 +214,11 @@ def test_on_a_road_a_push_past_mu_over_its_share_slips_before_a_delayed_torque_a
     assert k[0] == pytest.approx(k[1], rel=1e-9)
     edge = mu / k[0]
     assert edge == pytest.approx(43.97, abs=0.01)
+    # the published search with those actuators on that road brackets it at both speeds
+    rep = json.loads((Path(__file__).parents[1] / "docs/data/pushes_realistic.json").read_text())
+    assert rep["friction"] == mu and rep["action_delay"] == 1
+    for lo, hi in rep["bracket_N"]:
+        assert lo <= edge < hi
     env = gym.make("CPABicycleFullRange-v1", action_delay=1, friction=mu).unwrapped
     for force, slips in ((1.01 * edge, True), (0.99 * edge, False)):
         for action in ([1.0, 1.0], [-1.0, -1.0]):
