@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cpa_gym.analysis.recoverable import RIDE_STATES, in_recovery_box
+from cpa_gym.analysis.recoverable import GUESSES, RIDE_STATES, in_recovery_box
 from cpa_gym_agents.ceilings.states import (
     ceiling_rows,
     certified,
@@ -27,6 +27,11 @@ from cpa_gym_agents.tasks import make_env, make_vec_env
 
 ROOT = Path(__file__).resolve().parents[1]
 REPORT = ROOT / "docs" / "data" / "ceiling_states_20deg.json"
+#: The dry road's report, by the search with continuation and every guess of GUESSES.
+DRY_REPORT = ROOT / "docs" / "data" / "ceiling_states_20deg_mu0.8.json"
+#: Each report's fewest IPOPT attempts behind a "not recoverable": the three guesses of its
+#: day; the warm start, at least one continuation step and every guess.
+MIN_ATTEMPTS = {REPORT: 3, DRY_REPORT: 2 + len(GUESSES)}
 ENV = "CPABicycleFullRange-v1"
 KW = {"init_roll": math.radians(20.0)}
 
@@ -144,14 +149,15 @@ def test_ceiling_rows_match_seeds_and_flag_a_controller_above_the_ceiling():
         ceiling_rows(report, {"old": [{"seed": 1, "target_speed": 0.5, "success": True}]})
 
 
-def _report():
-    if not REPORT.exists():
-        pytest.skip(f"{REPORT} not computed here")
-    return json.loads(REPORT.read_text())
+def _report(path=REPORT):
+    if not path.exists():
+        pytest.skip(f"{path} not computed here")
+    return json.loads(path.read_text())
 
 
-def test_the_committed_report_covers_the_evaluation_states():
-    rep = _report()
+@pytest.mark.parametrize("path", [REPORT, DRY_REPORT], ids=["grippy", "dry"])
+def test_the_committed_report_covers_the_evaluation_states(path):
+    rep = _report(path)
     seeds, targets, states = initial_states(
         rep["env_id"],
         rep["episodes_per_speed"],
@@ -166,20 +172,31 @@ def test_the_committed_report_covers_the_evaluation_states():
         if s["decided_by"] in ("optimiser", "not recoverable"):
             assert s["ipopt_statuses"], s
         if s["decided_by"] == "not recoverable":  # every guess was tried
-            assert len(s["ipopt_statuses"]) == 3, s
+            assert len(s["ipopt_statuses"]) >= MIN_ATTEMPTS[path], s
 
 
 @pytest.mark.slow
-def test_no_controller_ends_upright_where_the_report_says_unrecoverable():
+@pytest.mark.parametrize(
+    "path, names",
+    [
+        (REPORT, ("lqr", "passive", "agents/pretrained/full-range")),
+        (
+            DRY_REPORT,
+            ("lqr", "passive", "agents/pretrained/full-range", "agents/pretrained/road/full-range"),
+        ),
+    ],
+    ids=["grippy", "dry"],
+)
+def test_no_controller_ends_upright_where_the_report_says_unrecoverable(path, names):
     """The ceiling is at least every controller's upright rate on the same states: a
     controller that ends upright from a state the optimiser gave up on means a false
     verdict (or a recovery slower than the horizon)."""
     from cpa_gym_agents.policies.registry import make_policy
 
-    rep = _report()
+    rep = _report(path)
     speeds = [float(v) for v in rep["by_speed"]]
     probe = make_vec_env(rep["env_id"], 1, rep["env_kwargs"])
-    pols = {n: make_policy(n, probe) for n in ("lqr", "passive", "agents/pretrained/full-range")}
+    pols = {n: make_policy(n, probe) for n in names}
     probe.close()
     results = {
         n: evaluate(

@@ -346,8 +346,9 @@ def load_reports(paths) -> list[dict]:
 def report_for(reports, env_id: str, init_roll: float, friction=None):
     """The report of ``reports`` on task ``env_id`` with initial roll range ``init_roll``
     (rad) and road ``friction`` (None: infinite), or None: the same seeds give other states
-    under another range, and other verdicts on another road. Reports of the same states at
-    other speeds (one run per speed group) are merged into one."""
+    under another range, and other verdicts on another road. Reports of other speeds (one
+    run per speed group) are merged into one: ``ceiling_rows`` matches episodes by seed and
+    speed, so each group's evaluation must use its run's ``--speeds`` and ``--seed``."""
     match = [
         rep
         for rep in reports
