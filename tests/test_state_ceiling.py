@@ -155,16 +155,22 @@ def _report(path=REPORT):
     return json.loads(path.read_text())
 
 
+def _runs(rep):
+    """The speed lists of a report's runs (a merged report lists them; each run's seeds are
+    those of its own list)."""
+    return [r["speeds"] for r in rep.get("runs", [{"speeds": [float(v) for v in rep["by_speed"]]}])]
+
+
 @pytest.mark.parametrize("path", [REPORT, DRY_REPORT], ids=["grippy", "dry"])
 def test_the_committed_report_covers_the_evaluation_states(path):
     rep = _report(path)
-    seeds, targets, states = initial_states(
-        rep["env_id"],
-        rep["episodes_per_speed"],
-        rep["seed"],
-        [float(v) for v in rep["by_speed"]],
-        rep["env_kwargs"],
-    )
+    parts = [
+        initial_states(
+            rep["env_id"], rep["episodes_per_speed"], rep["seed"], speeds, rep["env_kwargs"]
+        )
+        for speeds in _runs(rep)
+    ]
+    seeds, states = (np.concatenate([p[i] for p in parts]) for i in (0, 2))
     assert [s["seed"] for s in rep["states"]] == seeds.tolist()
     ride = np.array([s["ride_state"] for s in rep["states"]])
     assert np.array_equal(ride, states[:, list(RIDE_STATES)])
@@ -199,14 +205,18 @@ def test_no_controller_ends_upright_where_the_report_says_unrecoverable(path, na
     pols = {n: make_policy(n, probe) for n in names}
     probe.close()
     results = {
-        n: evaluate(
-            p,
-            rep["episodes_per_speed"],
-            rep["seed"],
-            rep["env_kwargs"],
-            speeds,
-            env_id=rep["env_id"],
-        )
+        n: [
+            r
+            for run in _runs(rep)
+            for r in evaluate(
+                p,
+                rep["episodes_per_speed"],
+                rep["seed"],
+                rep["env_kwargs"],
+                run,
+                env_id=rep["env_id"],
+            )
+        ]
         for n, p in pols.items()
     }
     rows, bad = ceiling_rows(rep, results)
