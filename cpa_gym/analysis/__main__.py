@@ -109,6 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
     _passive_arguments(p)
     _population_arguments(p)
     _recoverable_arguments(p)
+    _push_arguments(p)
     return p
 
 
@@ -219,6 +220,9 @@ def _recoverable_arguments(p: argparse.ArgumentParser):
     g.add_argument(
         "--json", metavar="OUT", help="JSON report (default OUT/recoverable.json, OUT/pushes.json)"
     )
+
+
+def _push_arguments(p: argparse.ArgumentParser):
     g = p.add_argument_group("pushes (also --speeds, --horizon, --friction, --json)")
     g.add_argument(
         "--duration",

@@ -129,26 +129,21 @@ class LiftedShooting:
         self.G0 = self.Y0 + L.nY  # the first friction row
         self.friction = None if friction is None else float(friction)
         self.n_g = self.G0 + (N_GRIP * nS if self.friction is not None else 0)
-        self.fg = grip_functions(compile) if self.friction is not None else None
-        self.grip_c = self._grip_constants() if self.friction is not None else None
+        self.fg, self.grip_c = None, None
+        if self.friction is not None:
+            self.fg, self.grip_c = grip_functions(compile), self._grip_constants()
         self.iN = (int(L.X(self.n, 0)), int(L.X(self.n, 4)))
         self.w = casadi.MX.sym("w", L.size)
         self._set_push(push_steps)
         # the NLP's parameter: the initial ride state, then the reference of the nodes (then
         # the initial heading and its reference; then the push)
-        self.P = casadi.MX.sym(
-            "p", 2 * N_RIDE + (2 if L.heading else 0) + (1 if self.push_steps else 0)
-        )
+        self.P = casadi.MX.sym("p", 2 * N_RIDE + 2 * L.heading + (self.push_steps > 0))
         self.x0, self.xr = self.P[:N_RIDE], self.P[N_RIDE : 2 * N_RIDE]
         self.g = self._constraints()
         self.f = self._objective(u_weight, x_weight, heading_weight)
         self.jac_g, self.hess_lag = self._derivative_functions()
-        self.solver = casadi.nlpsol(
-            "lifted",
-            "ipopt",
-            {"x": self.w, "p": self.P, "f": self.f, "g": self.g},
-            self._solver_options(ipopt_options),
-        )
+        nlp = {"x": self.w, "p": self.P, "f": self.f, "g": self.g}
+        self.solver = casadi.nlpsol("lifted", "ipopt", nlp, self._solver_options(ipopt_options))
 
     def _set_push(self, push_steps):
         """A lateral push on the first ``push_steps`` steps, of the force the parameter's last
