@@ -64,7 +64,7 @@ class PackageCacheLocator(caching._CacheLocator):
         if not _inside(py_file, cls.root):
             return None
         for other in caching.CacheImpl._locator_classes:
-            if other is cls:
+            if issubclass(other, PackageCacheLocator):  # numba's own, not another wrapper
                 continue
             inner = other.from_function(py_func, py_file)
             if inner is not None:

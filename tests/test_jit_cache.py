@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import importlib
 import os
+import pkgutil
 import subprocess
 import sys
 import textwrap
@@ -88,9 +90,6 @@ def test_the_stamp_follows_content_paths_and_new_files(tmp_path):
 
 
 def _cached_kernels():
-    import importlib
-    import pkgutil
-
     for info in pkgutil.walk_packages(cpa_gym.__path__, "cpa_gym."):
         module = importlib.import_module(info.name)
         for obj in vars(module).values():

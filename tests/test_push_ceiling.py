@@ -180,6 +180,26 @@ def test_a_lagged_ceiling_rides_its_commands_through_the_same_lag_and_rate_limit
     assert np.max(np.abs(direct["final"] - X[-1])) > 1e-3
 
 
+def test_a_lag_on_one_torque_alone_bounds_no_gap_and_leaves_the_other_torque_free():
+    """actuator_tau = (tau, 0) without a rate limit: no gap bound on either torque (no NaN
+    from inf x 0), and the rear torque's lag rows make it act as commanded."""
+    from cpa_gym.analysis.shooting_layout import lag_values
+    from cpa_gym.envs.task import TaskConfig
+
+    nlp = pu.push_nlp(TaskConfig(actuator_tau=(0.03, 0.0)), 2.45, 0.2, 0.1)
+    assert not np.isnan(nlp.lbx).any() and not np.isnan(nlp.ubx).any()
+    assert np.all(np.isinf(nlp.max_gap))
+    rate = pu.push_nlp(
+        TaskConfig(actuator_tau=0.03, torque_rate_limit=(20.0, 10.0)), 2.45, 0.2, 0.1
+    )
+    np.testing.assert_allclose(rate.max_gap, [0.6, 0.3], rtol=1e-15)
+    U = np.random.default_rng(0).uniform(-1, 1, (nlp.n, 2))
+    T, V, _ = lag_values(U, (0.03, 0.0), nlp.shooting.A, nlp.shooting.h)
+    assert np.array_equal(T[1:, 1], U[:, 1]) and np.array_equal(
+        V[:, 1], np.repeat(U[:, 1], nlp.shooting.S)
+    )
+
+
 def test_the_push_nlp_refuses_what_it_does_not_model():
     from cpa_gym.envs.task import TaskConfig
 

@@ -16,6 +16,8 @@ from cpa_gym_agents.ceilings.states import (
     certifiers,
     format_ceiling_table,
     initial_states,
+    load_reports,
+    merge_reports,
     report_for,
     ride_torques,
     state_ceiling,
@@ -28,7 +30,12 @@ from cpa_gym_agents.tasks import make_env, make_vec_env
 ROOT = Path(__file__).resolve().parents[1]
 REPORT = ROOT / "docs" / "data" / "ceiling_states_20deg.json"
 #: The dry road's report, by the search with continuation and every guess of GUESSES.
-DRY_REPORT = ROOT / "docs" / "data" / "ceiling_states_20deg_mu0.8.json"
+#: The dry road's reports (one run per group of speeds), by the search with continuation and
+#: every guess of GUESSES.
+DRY_REPORT = tuple(
+    ROOT / "docs" / "data" / f"ceiling_states_20deg_mu0.8_{part}.json"
+    for part in ("at0.8", "from1.2")
+)
 #: Each report's fewest IPOPT attempts behind a "not recoverable": the three guesses of its
 #: day; the warm start, at least one continuation step and every guess.
 MIN_ATTEMPTS = {REPORT: 3, DRY_REPORT: 2 + len(GUESSES)}
@@ -95,14 +102,26 @@ def test_reports_of_one_task_and_road_at_other_speeds_merge_into_one_ceiling():
     venv.close()
     kw3, quiet = {"init_roll": math.radians(3.0)}, {"log": lambda *_: None}
     slow = dict(state_ceiling(ENV, 2, 40, [0.8], 3.0, lqr, kw3, **quiet), path="slow")
-    fast = dict(state_ceiling(ENV, 2, 40, [2.45], 3.0, lqr, kw3, **quiet), path="fast")
+    # the fast group with the seeds a whole-grid run [0.8, 2.45] gives it: 40 + 2 x 1
+    fast = dict(state_ceiling(ENV, 2, 42, [2.45], 3.0, lqr, kw3, **quiet), path="fast")
     dry = dict(
         state_ceiling(ENV, 2, 40, [0.8], 3.0, lqr, {**kw3, "friction": 0.8}, **quiet), path="dry"
     )
     merged = report_for([fast, dry, slow], ENV, kw3["init_roll"])
     assert list(merged["by_speed"]) == ["0.8", "2.45"]
     assert merged["states"] == fast["states"] + slow["states"]
-    assert merged["path"] == "fast, slow"
+    assert merged["path"] == "fast, slow" and merged["seed"] is None
+    assert merged["runs"] == [
+        {"path": "fast", "speeds": [2.45], "seed": 42},
+        {"path": "slow", "speeds": [0.8], "seed": 40},
+    ]
+    whole = state_ceiling(ENV, 2, 40, [0.8, 2.45], 3.0, lqr, kw3, **quiet)
+
+    def states(rep):  # the states and verdicts, not the solver's timings
+        keys = ("seed", "target_speed", "ride_state", "recoverable")
+        return sorted(tuple(str(st[k]) for k in keys) for st in rep["states"])
+
+    assert states(merged) == states(whole)
     assert report_for([fast, dry, slow], ENV, kw3["init_roll"], 0.8)["path"] == "dry"
     assert report_for([fast, slow], ENV, kw3["init_roll"], 0.5) is None
     with pytest.raises(ValueError, match="two reports decide the states at 0.8 m/s"):
@@ -150,25 +169,27 @@ def test_ceiling_rows_match_seeds_and_flag_a_controller_above_the_ceiling():
 
 
 def _report(path=REPORT):
-    if not path.exists():
-        pytest.skip(f"{path} not computed here")
-    return json.loads(path.read_text())
+    """The committed report at ``path``, or the reports at a tuple of paths read as one."""
+    paths = path if isinstance(path, tuple) else (path,)
+    for p in paths:
+        if not p.exists():
+            pytest.skip(f"{p} not computed here")
+    return merge_reports(load_reports(paths))
 
 
 def _runs(rep):
-    """The speed lists of a report's runs (a merged report lists them; each run's seeds are
-    those of its own list)."""
-    return [r["speeds"] for r in rep.get("runs", [{"speeds": [float(v) for v in rep["by_speed"]]}])]
+    """(speeds, seed) of a report's runs: a merged report lists them, and each run's
+    episodes have the seeds of its own speed list."""
+    whole = {"speeds": [float(v) for v in rep["by_speed"]], "seed": rep["seed"]}
+    return [(r["speeds"], r["seed"]) for r in rep.get("runs", [whole])]
 
 
 @pytest.mark.parametrize("path", [REPORT, DRY_REPORT], ids=["grippy", "dry"])
 def test_the_committed_report_covers_the_evaluation_states(path):
     rep = _report(path)
     parts = [
-        initial_states(
-            rep["env_id"], rep["episodes_per_speed"], rep["seed"], speeds, rep["env_kwargs"]
-        )
-        for speeds in _runs(rep)
+        initial_states(rep["env_id"], rep["episodes_per_speed"], seed, speeds, rep["env_kwargs"])
+        for speeds, seed in _runs(rep)
     ]
     seeds, states = (np.concatenate([p[i] for p in parts]) for i in (0, 2))
     assert [s["seed"] for s in rep["states"]] == seeds.tolist()
@@ -207,14 +228,9 @@ def test_no_controller_ends_upright_where_the_report_says_unrecoverable(path, na
     results = {
         n: [
             r
-            for run in _runs(rep)
+            for run, seed in _runs(rep)
             for r in evaluate(
-                p,
-                rep["episodes_per_speed"],
-                rep["seed"],
-                rep["env_kwargs"],
-                run,
-                env_id=rep["env_id"],
+                p, rep["episodes_per_speed"], seed, rep["env_kwargs"], run, env_id=rep["env_id"]
             )
         ]
         for n, p in pols.items()

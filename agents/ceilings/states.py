@@ -361,11 +361,12 @@ def report_for(reports, env_id: str, init_roll: float, friction=None):
 
 
 def merge_reports(reports) -> dict:
-    """One report from ``state_ceiling`` reports of the same task, seeds and horizon at
-    disjoint speeds; a ValueError says what differs."""
+    """One report from ``state_ceiling`` reports of the same task and horizon at disjoint
+    speeds, with ``runs``: each report's path, speeds and seed (its episodes' seeds are those
+    of its own speed list); a ValueError says what differs."""
     first = reports[0]
     for rep in reports[1:]:
-        for key in ("env_id", "seed", "horizon_s", "env_kwargs", "options", "episodes_per_speed"):
+        for key in ("env_id", "horizon_s", "env_kwargs", "options", "episodes_per_speed"):
             if rep.get(key) != first.get(key):
                 raise ValueError(
                     f"{rep.get('path')} and {first.get('path')} differ in {key} "
@@ -386,6 +387,11 @@ def merge_reports(reports) -> dict:
         by_speed=dict(sorted(by_speed.items(), key=lambda kv: float(kv[0]))),
         states=[st for rep in reports for st in rep["states"]],
         seconds=sum(rep.get("seconds", 0.0) for rep in reports),
+        seed=first["seed"] if all(r["seed"] == first["seed"] for r in reports) else None,
+        runs=[
+            {"path": r.get("path"), "speeds": [float(v) for v in r["by_speed"]], "seed": r["seed"]}
+            for r in reports
+        ],
     )
 
 

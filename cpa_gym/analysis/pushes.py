@@ -86,7 +86,10 @@ def push_nlp(cfg, speed: float, horizon: float, duration: float) -> _NLP:
             "the push NLP takes a torque_rate_limit only beside an actuator_tau of the same "
             "torque (a pure rate limit is not in it)"
         )
-    actuator = (tau, rate * tau) if np.any(tau > 0.0) else None
+    # the largest |command - torque| at a step's start that keeps the rate limit from acting
+    gap, limited = np.full(2, np.inf), np.isfinite(rate)
+    gap[limited] = rate[limited] * tau[limited]
+    actuator = (tau, gap) if np.any(tau > 0.0) else None
     steps = whole_steps("duration", duration, cfg.dt)
     rim = (cfg.params.R, cfg.params.r)
     nlp = _NLP(

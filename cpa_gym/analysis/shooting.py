@@ -152,7 +152,8 @@ class LiftedShooting:
         if not 0 <= self.push_steps <= self.n:
             raise ValueError(f"push_steps must be in [0, {self.n}], got {push_steps}")
         self.fp = push_functions() if self.push_steps else None
-        self.fg_push = grip_push_functions() if self.push_steps else None
+        pushed_grip = self.push_steps and self.friction is not None
+        self.fg_push = grip_push_functions() if pushed_grip else None
 
     def _derivative_functions(self):
         """(jac_g, hess_lag): the constraint Jacobian and the Lagrangian's Hessian as the

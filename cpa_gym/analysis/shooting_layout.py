@@ -20,6 +20,7 @@ import math
 
 import numpy as np
 
+from ..integrate import _stage_times
 from .shooting_stages import N_ACC, N_RIDE, N_U
 
 __all__ = ["Layout", "lag_factors", "lag_values", "explicit_stages"]
@@ -116,7 +117,7 @@ class Layout:
 def lag_factors(tau, A, h) -> tuple:
     """(e (2,), d (S, 2)): the lag's decay over a step and to each stage time c_s h
     (c_s = sum_j A[s][j]) for time constants ``tau`` (2,) s; 0 where tau is 0."""
-    c = np.array([sum(float(a) for a in row) for row in A])
+    c = _stage_times(np.asarray(A, np.float64))  # the integrator's own stage times
     e, d = np.zeros(N_U), np.zeros((len(c), N_U))
     for j, t in enumerate(np.asarray(tau, np.float64)):
         if t > 0.0:
