@@ -112,8 +112,8 @@ def test_reports_of_one_task_and_road_at_other_speeds_merge_into_one_ceiling():
     assert merged["states"] == fast["states"] + slow["states"]
     assert merged["path"] == "fast, slow" and merged["seed"] is None
     assert merged["runs"] == [
-        {"path": "fast", "speeds": [2.45], "seed": 42},
-        {"path": "slow", "speeds": [0.8], "seed": 40},
+        {"path": "fast", "speeds": [2.45], "seed": 42, "episodes": 2},
+        {"path": "slow", "speeds": [0.8], "seed": 40, "episodes": 2},
     ]
     whole = state_ceiling(ENV, 2, 40, [0.8, 2.45], 3.0, lqr, kw3, **quiet)
 
@@ -124,10 +124,29 @@ def test_reports_of_one_task_and_road_at_other_speeds_merge_into_one_ceiling():
     assert states(merged) == states(whole)
     assert report_for([fast, dry, slow], ENV, kw3["init_roll"], 0.8)["path"] == "dry"
     assert report_for([fast, slow], ENV, kw3["init_roll"], 0.5) is None
-    with pytest.raises(ValueError, match="two reports decide the states at 0.8 m/s"):
+    with pytest.raises(ValueError, match="two reports decide the state of seed 40 at 0.8 m/s"):
         report_for([slow, dict(slow, path="again")], ENV, kw3["init_roll"])
     with pytest.raises(ValueError, match="differ in horizon_s"):
         report_for([slow, dict(fast, horizon_s=5.0)], ENV, kw3["init_roll"])
+
+
+def test_runs_over_other_seeds_of_one_speed_merge_into_that_speeds_ceiling():
+    """A long speed split into runs of seeds S.. and S+n..: the merged row is the whole
+    run's, counted from the states."""
+    venv = make_vec_env(ENV, 1, {})
+    pols = {"passive": make_baseline("passive", venv), "lqr": make_baseline("lqr", venv)}
+    venv.close()
+    kw, quiet = {"init_roll": math.radians(3.0)}, {"log": lambda *_: None}
+    whole = state_ceiling(ENV, 4, 60, [1.8], 3.0, pols, kw, **quiet)
+    halves = [
+        dict(state_ceiling(ENV, 2, seed, [1.8], 3.0, pols, kw, **quiet), path=str(seed))
+        for seed in (60, 62)
+    ]
+    merged = report_for(halves, ENV, kw["init_roll"])
+    assert merged["by_speed"] == whole["by_speed"]
+    assert merged["episodes_per_speed"] == 4
+    assert [st["seed"] for st in merged["states"]] == [60, 61, 62, 63]
+    assert [r["seed"] for r in merged["runs"]] == [60, 62]
 
 
 def test_zero_torques_from_a_lean_do_not_recover():
@@ -180,16 +199,20 @@ def _report(path=REPORT):
 def _runs(rep):
     """(speeds, seed) of a report's runs: a merged report lists them, and each run's
     episodes have the seeds of its own speed list."""
-    whole = {"speeds": [float(v) for v in rep["by_speed"]], "seed": rep["seed"]}
-    return [(r["speeds"], r["seed"]) for r in rep.get("runs", [whole])]
+    whole = {
+        "speeds": [float(v) for v in rep["by_speed"]],
+        "seed": rep["seed"],
+        "episodes": rep["episodes_per_speed"],
+    }
+    return [(r["speeds"], r["seed"], r["episodes"]) for r in rep.get("runs", [whole])]
 
 
 @pytest.mark.parametrize("path", [REPORT, DRY_REPORT], ids=["grippy", "dry"])
 def test_the_committed_report_covers_the_evaluation_states(path):
     rep = _report(path)
     parts = [
-        initial_states(rep["env_id"], rep["episodes_per_speed"], seed, speeds, rep["env_kwargs"])
-        for speeds, seed in _runs(rep)
+        initial_states(rep["env_id"], episodes, seed, speeds, rep["env_kwargs"])
+        for speeds, seed, episodes in _runs(rep)
     ]
     seeds, states = (np.concatenate([p[i] for p in parts]) for i in (0, 2))
     assert [s["seed"] for s in rep["states"]] == seeds.tolist()
@@ -228,10 +251,8 @@ def test_no_controller_ends_upright_where_the_report_says_unrecoverable(path, na
     results = {
         n: [
             r
-            for run, seed in _runs(rep)
-            for r in evaluate(
-                p, rep["episodes_per_speed"], seed, rep["env_kwargs"], run, env_id=rep["env_id"]
-            )
+            for run, seed, episodes in _runs(rep)
+            for r in evaluate(p, episodes, seed, rep["env_kwargs"], run, env_id=rep["env_id"])
         ]
         for n, p in pols.items()
     }

@@ -361,38 +361,67 @@ def report_for(reports, env_id: str, init_roll: float, friction=None):
 
 
 def merge_reports(reports) -> dict:
-    """One report from ``state_ceiling`` reports of the same task and horizon at disjoint
-    speeds, with ``runs``: each report's path, speeds and seed (its episodes' seeds are those
-    of its own speed list); a ValueError says what differs."""
+    """One report from ``state_ceiling`` reports of the same task, road and horizon on
+    disjoint episodes (other speeds, or other seeds of a speed: a long speed split into runs
+    of ``--seed S --episodes n`` and ``--seed S+n``), with ``runs``: each report's path,
+    speeds, seed and episodes per speed (its episodes' seeds are those of its own run); a
+    ValueError says what differs or which state two reports decide."""
     first = reports[0]
     for rep in reports[1:]:
-        for key in ("env_id", "horizon_s", "env_kwargs", "options", "episodes_per_speed"):
+        for key in ("env_id", "horizon_s", "env_kwargs", "options"):
             if rep.get(key) != first.get(key):
                 raise ValueError(
                     f"{rep.get('path')} and {first.get('path')} differ in {key} "
                     f"({rep.get(key)!r} against {first.get(key)!r}): not one ceiling"
                 )
-    by_speed = {}
+    seen = set()
     for rep in reports:
-        for v, row in rep["by_speed"].items():
-            if v in by_speed:
-                raise ValueError(f"two reports decide the states at {v} m/s: not one ceiling")
-            by_speed[v] = row
+        for st in rep["states"]:
+            key = (int(st["seed"]), round(float(st["target_speed"]), 6))
+            if key in seen:
+                raise ValueError(
+                    f"two reports decide the state of seed {key[0]} at {key[1]:g} m/s: "
+                    "not one ceiling"
+                )
+            seen.add(key)
     if len(reports) == 1:
         return first
+    by_speed = _merged_rows(reports)
+    counts = {row["episodes"] for row in by_speed.values()}
     return dict(
         first,
         path=", ".join(str(rep.get("path")) for rep in reports),
         certifiers=list(dict.fromkeys(c for rep in reports for c in rep["certifiers"])),
-        by_speed=dict(sorted(by_speed.items(), key=lambda kv: float(kv[0]))),
+        by_speed=by_speed,
+        episodes_per_speed=counts.pop() if len(counts) == 1 else None,
         states=[st for rep in reports for st in rep["states"]],
         seconds=sum(rep.get("seconds", 0.0) for rep in reports),
         seed=first["seed"] if all(r["seed"] == first["seed"] for r in reports) else None,
         runs=[
-            {"path": r.get("path"), "speeds": [float(v) for v in r["by_speed"]], "seed": r["seed"]}
+            {
+                "path": r.get("path"),
+                "speeds": [float(v) for v in r["by_speed"]],
+                "seed": r["seed"],
+                "episodes": r["episodes_per_speed"],
+            }
             for r in reports
         ],
     )
+
+
+def _merged_rows(reports) -> dict:
+    """Per speed, the rows of ``_report`` recounted from the reports' states."""
+    states = [st for rep in reports for st in rep["states"]]
+    rows = {}
+    for v in sorted({float(st["target_speed"]) for st in states}):
+        at = [st for st in states if float(st["target_speed"]) == v]
+        how = [st["decided_by"] for st in at]
+        rows[f"{v:g}"] = {
+            "episodes": len(at),
+            "recoverable": float(np.mean([bool(st["recoverable"]) for st in at])),
+            "decided_by": {k: how.count(k) for k in sorted(set(how))},
+        }
+    return rows
 
 
 def print_ceiling(paths, results: dict, env_id: str, init_roll: float, friction=None) -> int:
