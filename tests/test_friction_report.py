@@ -81,11 +81,32 @@ def test_the_command_writes_its_report(tmp_path, capsys):
 
 
 @pytest.mark.parametrize(
-    "argv", [["--frictions", "0"], ["--episodes", "0"], ["--policies", "nope"]]
+    "argv, why",
+    [
+        (["--frictions", "0"], "--frictions must be positive"),
+        (["--episodes", "0"], "must be >= 1"),
+        (["--policies", "nope"], "no such policy: nope"),
+        (["--policies", "--no-path"], "nothing to ride"),
+        (["--policies", "--figure", "f.png"], "--figure draws a recovery"),
+    ],
 )
-def test_bad_arguments_are_refused(argv):
+def test_bad_arguments_are_refused(argv, why, capsys):
     with pytest.raises(SystemExit):
         friction.main(argv)
+    assert why in capsys.readouterr().err
+
+
+def test_the_path_policy_alone_is_named_by_its_shipped_folder(tmp_path):
+    """``--policies`` with none rides the path policy alone; its table names it by its
+    folder under ``pretrained`` on any checkout, another run by its spec."""
+    out = tmp_path / "path.json"
+    argv = ["--policies", "--path-episodes", "1", "--frictions", "--json", str(out)]
+    assert friction.main(argv) == 0
+    rep = json.loads(out.read_text())
+    assert rep["policies"] == {} and len(rep["path"]["cells"]) == 16
+    assert friction.markdown_tables(rep).startswith("**path** on `CPABicyclePath-v0`")
+    assert friction._shipped_name("/elsewhere/agents/pretrained/road/path") == "road/path"
+    assert friction._shipped_name("runs/path-seed1/export") == "runs/path-seed1/export"
 
 
 def test_the_mpc_on_a_road_constrains_every_stage_to_its_friction():

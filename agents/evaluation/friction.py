@@ -180,6 +180,15 @@ def _row(label, speed, d, rates, roads) -> str:
     )
 
 
+def _shipped_name(spec: str) -> str:
+    """A shipped policy by its folder under ``pretrained`` (``path``, ``road/path``), on any
+    checkout; any other spec as given."""
+    parts = Path(spec).parts
+    if PRETRAINED_DIR.name in parts:
+        return "/".join(parts[len(parts) - parts[::-1].index(PRETRAINED_DIR.name) :])
+    return spec
+
+
 def markdown_tables(report: dict) -> str:
     """The report as Markdown: one table per policy (start set x speed: the demand and the
     balanced rate per road), then the path policy's (course x speed)."""
@@ -199,8 +208,9 @@ def markdown_tables(report: dict) -> str:
         lines.append("")
     path = report.get("path")
     if path:
+        name = _shipped_name(path["policy"])
         lines += [
-            f"**path** on `{PATH_ENV_ID}` ({path['episodes']} episodes per cell):",
+            f"**{name}** on `{PATH_ENV_ID}` ({path['episodes']} episodes per cell):",
             "",
             f"| course | speed (m/s) | demand: max, median (worst) | p99, median | "
             f"finished {head} |",
@@ -282,7 +292,13 @@ def demand_figure(balance_spec, path_spec, png: Path, seed: int) -> Path:
 
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog=prog("friction"), description=__doc__.splitlines()[0])
-    ap.add_argument("--policies", nargs="+", default=list(DEFAULT_POLICIES), metavar="SPEC")
+    ap.add_argument(
+        "--policies",
+        nargs="*",
+        default=list(DEFAULT_POLICIES),
+        metavar="SPEC",
+        help="balance policies (none: the path policy alone)",
+    )
     ap.add_argument("--path", default=str(PRETRAINED_DIR / "path"), metavar="SPEC")
     ap.add_argument("--no-path", action="store_true", help="leave the path policy out")
     ap.add_argument("--episodes", type=int, default=50, help="per cell (default %(default)s)")
@@ -318,6 +334,10 @@ def main(argv=None) -> int:
             atomic_write(Path(a.markdown), lambda tmp: tmp.write_text(text))
         print(text)
         return 0
+    if a.figure and not a.policies:
+        ap.error("--figure draws a recovery of the first of --policies: give one")
+    if not a.policies and a.no_path:
+        ap.error("nothing to ride: no --policies and --no-path")
     unknown = [s for s in a.policies if s not in BASELINES and not Path(s).exists()]
     if unknown:
         ap.error(f"no such policy: {', '.join(unknown)}")
