@@ -410,6 +410,30 @@ def test_evaluate_cli_runs_the_path_evaluation(capsys, tmp_path):
     assert rows[0]["completion"] == 1.0
 
 
+def test_the_path_evaluation_rides_on_the_task_keywords_it_is_given(capsys, tmp_path):
+    """``--env-kwargs`` reaches the episodes: the circle at 2.5 m/s needs a quarter of the
+    load sideways (v^2 / (g R)), which a road of friction 0.1 does not hold."""
+    import json
+
+    from cpa_gym_agents.evaluation.evaluate import main
+
+    argv = ["--env", ENV_ID, "--policy", "path-lqr", "--course", "circle", "--speeds", "2.5"]
+    finished = {}
+    for mu in (None, 0.1):
+        out = tmp_path / f"{mu}.json"
+        kw = ["--env-kwargs", json.dumps({"friction": mu})]
+        assert main([*argv, "--episodes", "2", *kw, "--json", str(out)]) == 0
+        rep = json.loads(out.read_text())
+        assert rep["env_kwargs"] == {"friction": mu}
+        finished[mu] = rep["summaries"]["path-lqr"][0]["completion"]
+    assert finished == {None: 1.0, 0.1: 0.0}
+    assert 'task keywords {"friction": 0.1}' in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main([*argv, "--env-kwargs", '{"friction": -1}'])
+    err = capsys.readouterr().err
+    assert "--env-kwargs: " in err and "friction" in err
+
+
 def test_path_evaluations_give_a_policy_the_preview_it_observes():
     """A policy trained with a longer preview is ridden in an environment that shows it,
     by the table (``evaluate_paths``) and by the optimum's rides alike."""

@@ -16,6 +16,7 @@ from pathlib import Path
 from cpa_gym.envs import PATH_ENV_ID
 from cpa_gym.envs.courses import COURSE_NAMES, named_course
 
+from ..cli import json_object, one_line
 from ..policies.loading import PRETRAINED_DIR
 from ..policies.registry import make_policy, policy_name
 from ..provenance import cpu_model
@@ -138,6 +139,13 @@ def _parser():
         help="top view of the courses with the first episode's trace of each "
         "policy at 0.8 and 2.5 m/s",
     )
+    ap.add_argument(
+        "--env-kwargs",
+        type=json_object,
+        default={},
+        metavar="JSON",
+        help="task keywords, e.g. '{\"friction\": 0.8}' (a dry road)",
+    )
     ap.add_argument("--json", type=Path, help="write the summaries here")
     ap.add_argument(
         "--trust-pickle", action="store_true", help="allow loading pickled (.zip/.pkl) policies"
@@ -149,7 +157,10 @@ def _policies(ap, a) -> dict:
     """The policies of ``--policy`` by report name, after checking the speeds."""
     if a.episodes < 1:
         ap.error(f"--episodes must be >= 1, got {a.episodes}")
-    probe = make_env(PATH_ENV_ID)
+    try:
+        probe = make_env(PATH_ENV_ID, a.env_kwargs)
+    except (TypeError, ValueError) as e:
+        ap.error(f"--env-kwargs: {one_line(e)}")
     lo, hi = probe.unwrapped.cfg.target_speeds
     for v in a.speeds:
         if not 0.0 < v:
@@ -204,7 +215,8 @@ def main(argv=None) -> int:
         f"task {PATH_ENV_ID}; courses {', '.join(a.course)}; {a.episodes} episodes per "
         f"course and speed from +-3 deg starts, seeds {a.seed}..{a.seed + a.episodes - 1}; "
         f"errors averaged over each whole episode; finished = reached 40 m; "
-        f"{cpu_model()}",
+        + (f"task keywords {json.dumps(a.env_kwargs)}; " if a.env_kwargs else "")
+        + cpu_model(),
         flush=True,
     )
     t0 = time.time()
@@ -212,7 +224,7 @@ def main(argv=None) -> int:
     traces = {}
     for name, pol in policies.items():
         res = evaluate_paths(
-            pol, a.course, a.speeds, a.episodes, a.seed, trace=a.figure is not None
+            pol, a.course, a.speeds, a.episodes, a.seed, a.env_kwargs, trace=a.figure is not None
         )
         for (course, v), r in res.items():
             rows[name].append(r.summary())
@@ -227,7 +239,13 @@ def main(argv=None) -> int:
     if a.json is not None:
         a.json.write_text(
             json.dumps(
-                {"env_id": PATH_ENV_ID, "seed": a.seed, "episodes": a.episodes, "summaries": rows},
+                {
+                    "env_id": PATH_ENV_ID,
+                    "env_kwargs": a.env_kwargs,
+                    "seed": a.seed,
+                    "episodes": a.episodes,
+                    "summaries": rows,
+                },
                 indent=2,
             )
         )
