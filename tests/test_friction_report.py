@@ -122,7 +122,16 @@ def test_the_mpc_on_a_road_constrains_every_stage_to_its_friction():
     assert np.all(road.lbg[free.sh.n_g :] == 0.0) and np.all(road.ubg[free.sh.n_g :] == np.inf)
 
 
-@pytest.mark.parametrize("stem", ["friction", "friction_road"])
+@pytest.mark.parametrize(
+    "stem",
+    [
+        "friction",
+        "friction_road",
+        "friction_road_path",
+        "friction_road_robust",
+        "friction_distilled",
+    ],
+)
 def test_the_docs_tables_are_those_of_their_report(stem):
     """docs/friction.md includes tables that ``--from-json`` makes from the JSON beside them."""
     from pathlib import Path

@@ -158,6 +158,7 @@ assert sorted(shipped_policies()) == ["full-range", "path", "ppo", "realistic", 
     shipped_policies()
 )
 assert sorted(shipped_policies("v0")) == ["full-range", "ppo", "robust"]
+assert sorted(shipped_policies("road")) == ["full-range", "path", "robust"]
 obs = np.array({obs.tolist()!r}, dtype=np.float32)
 out = {{}}
 for name in ("ppo", "full-range", "robust"):
