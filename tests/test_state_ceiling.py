@@ -29,12 +29,11 @@ from cpa_gym_agents.tasks import make_env, make_vec_env
 
 ROOT = Path(__file__).resolve().parents[1]
 REPORT = ROOT / "docs" / "data" / "ceiling_states_20deg.json"
-#: The dry road's report, by the search with continuation and every guess of GUESSES.
-#: The dry road's reports (one run per group of speeds), by the search with continuation and
-#: every guess of GUESSES.
+#: The dry road's reports (one run per group of speeds, 0.56 m/s in two runs of 25 seeds), by
+#: the search with continuation and every guess of GUESSES.
 DRY_REPORT = tuple(
     ROOT / "docs" / "data" / f"ceiling_states_20deg_mu0.8_{part}.json"
-    for part in ("at0.8", "from1.2")
+    for part in ("at0.56_seeds0-24", "at0.56_seeds25-49", "at0.8", "from1.2")
 )
 #: Each report's fewest IPOPT attempts behind a "not recoverable": the three guesses of its
 #: day; the warm start, at least one continuation step and every guess.
@@ -223,6 +222,24 @@ def test_the_committed_report_covers_the_evaluation_states(path):
             assert s["ipopt_statuses"], s
         if s["decided_by"] == "not recoverable":  # every guess was tried
             assert len(s["ipopt_statuses"]) >= MIN_ATTEMPTS[path], s
+
+
+def test_a_start_recoverable_on_the_dry_road_is_recoverable_on_the_grippy_one():
+    """Every torque history that holds on a road of friction 0.8 also holds where the ground
+    supplies any force: on the starts both committed reports decided (the same seeds, the
+    same states), the dry road's recoverable ones are a subset of the grippy road's."""
+    dry, grippy = _report(DRY_REPORT), _report(REPORT)
+
+    def by_key(rep):
+        return {(st["seed"], round(st["target_speed"], 6)): st for st in rep["states"]}
+
+    d, g = by_key(dry), by_key(grippy)
+    both = sorted(set(d) & set(g))
+    assert len(both) >= 50
+    for k in both:
+        assert d[k]["ride_state"] == g[k]["ride_state"], k
+        assert g[k]["recoverable"] or not d[k]["recoverable"], k
+    assert sum(not d[k]["recoverable"] for k in both) > sum(not g[k]["recoverable"] for k in both)
 
 
 @pytest.mark.slow
