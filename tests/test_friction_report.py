@@ -130,6 +130,7 @@ def test_the_mpc_on_a_road_constrains_every_stage_to_its_friction():
         "friction_road_path",
         "friction_road_robust",
         "friction_distilled",
+        "friction_realistic",
     ],
 )
 def test_the_docs_tables_are_those_of_their_report(stem):

@@ -196,8 +196,8 @@ def _report(path=REPORT):
 
 
 def _runs(rep):
-    """(speeds, seed) of a report's runs: a merged report lists them, and each run's
-    episodes have the seeds of its own speed list."""
+    """(speeds, seed, episodes per speed) of a report's runs: a merged report lists them,
+    and each run's episodes have the seeds of its own speed list."""
     whole = {
         "speeds": [float(v) for v in rep["by_speed"]],
         "seed": rep["seed"],
