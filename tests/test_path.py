@@ -411,8 +411,9 @@ def test_evaluate_cli_runs_the_path_evaluation(capsys, tmp_path):
 
 
 def test_the_path_evaluation_rides_on_the_task_keywords_it_is_given(capsys, tmp_path):
-    """``--env-kwargs`` reaches the episodes: the circle at 2.5 m/s needs a quarter of the
-    load sideways (v^2 / (g R)), which a road of friction 0.1 does not hold."""
+    """``--env-kwargs`` reaches the episodes: the 6 m circle at 2.5 m/s needs 0.11 of the
+    load sideways in its steady turn alone (v^2 / (g R)), which a road of friction 0.1 does
+    not hold."""
     import json
 
     from cpa_gym_agents.evaluation.evaluate import main

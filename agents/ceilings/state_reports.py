@@ -27,9 +27,10 @@ def load_reports(paths) -> list[dict]:
 def report_for(reports, env_id: str, init_roll: float, friction=None):
     """The report of ``reports`` on task ``env_id`` with initial roll range ``init_roll``
     (rad) and road ``friction`` (None: infinite), or None: the same seeds give other states
-    under another range, and other verdicts on another road. Reports of other speeds (one
-    run per speed group) are merged into one: ``ceiling_rows`` matches episodes by seed and
-    speed, so each group's evaluation must use its run's ``--speeds`` and ``--seed``."""
+    under another range, and other verdicts on another road. Reports of other episodes (one
+    run per speed group, or per range of seeds of a speed) are merged into one:
+    ``ceiling_rows`` matches episodes by seed and speed, so each run's evaluation must use its
+    ``--speeds``, ``--episodes`` and ``--seed``."""
     match = [
         rep
         for rep in reports
@@ -91,7 +92,7 @@ def merge_reports(reports) -> dict:
 
 
 def _merged_rows(reports) -> dict:
-    """Per speed, the rows of ``_report`` recounted from the reports' states."""
+    """Per speed, the ``by_speed`` row a single run writes, recounted from the states."""
     states = [st for rep in reports for st in rep["states"]]
     rows = {}
     for v in sorted({float(st["target_speed"]) for st in states}):
