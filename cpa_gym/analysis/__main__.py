@@ -1,12 +1,12 @@
 """Command line of the analyses: ``python -m cpa_gym.analysis COMMAND``, one of stability,
-turns, passive, figures, population, recoverable, pushes.
+turns, passive, figures, population, recoverable, pushes, balance.
 
 Prints tables and writes CSV, JSON (and PNG for ``figures``, ``stability``, ``population``,
 ``recoverable`` and ``pushes``) into ``--out`` (``recoverable``, ``pushes``: beside
 ``--json`` if given).
 
 This module is the parser and ``main``; the subcommands are ``cpa_gym.analysis.commands``
-(``pushes``: ``cpa_gym.analysis.pushes``).
+(``pushes``: ``cpa_gym.analysis.pushes``; ``balance``: ``cpa_gym.analysis.balance``).
 """
 
 from __future__ import annotations
@@ -25,7 +25,13 @@ def _pushes(bike, out, args):
     return cmd_pushes(bike, out, args)
 
 
-COMMANDS = {**_COMMANDS, "pushes": _pushes}
+def _balance(bike, out, args):
+    from .balance import cmd_balance
+
+    return cmd_balance(bike, out, args)
+
+
+COMMANDS = {**_COMMANDS, "pushes": _pushes, "balance": _balance}
 
 
 def _range(s):
@@ -98,7 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
         "population: weave, capsize and steer-only speeds of random "
         "bicycles; recoverable: largest initial roll from which IPOPT "
         "finds a recovery within the env's limits (needs casadi); pushes: largest "
-        "lateral push from upright running that some torque history survives",
+        "lateral push from upright running that some torque history survives; balance: "
+        "which episodes of a pushed task any controller could end balanced",
     )
     p.add_argument("--params", metavar="FILE", help="BicycleParameters JSON (default: thesis)")
     p.add_argument("--steer-axis", choices=("consistent", "appendix"), default="consistent")
@@ -110,6 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
     _population_arguments(p)
     _recoverable_arguments(p)
     _push_arguments(p)
+    _balance_arguments(p)
     return p
 
 
@@ -258,6 +266,31 @@ def _push_arguments(p: argparse.ArgumentParser):
         metavar="R",
         help="N m/s, with --actuator-tau: kept from acting, so the force found is a lower "
         "bound on the ceiling with it (default none)",
+    )
+
+
+def _balance_arguments(p: argparse.ArgumentParser):
+    g = p.add_argument_group("balance (also --speeds, --seed, --json)")
+    g.add_argument(
+        "--env",
+        default="CPABicycleRealistic-v1",
+        metavar="ID",
+        help="the pushed task whose episodes are decided (default %(default)s)",
+    )
+    g.add_argument(
+        "--episodes",
+        type=_positive(int),
+        default=100,
+        help="episodes per speed, seeds as cpa_gym_agents evaluate --seed S runs them "
+        "(default %(default)s)",
+    )
+    g.add_argument(
+        "--span",
+        type=_positive(float),
+        default=5.0,
+        metavar="S",
+        help="the pushes of the last S seconds are decided, earlier ones taken as absorbed "
+        "(default %(default)s)",
     )
 
 
