@@ -44,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..actuation import actuator_constants
+from ..actuation import actuator_constants, torque_at
 from ..integrate import step_states
 from ..model.bicycle import (
     ALPHA,
@@ -251,7 +251,10 @@ def _solve(
             }
         raise RuntimeError(f"IPOPT did not solve the window program: {status}") from None
     Zs = np.asarray(sol.value(Z)).reshape(nz, n + 1)
-    Us = np.asarray(sol.value(U)).reshape(2, n)
+    # IPOPT's iterates meet bounds to its tolerance (1e-8): the commands as the task takes them
+    limit = np.array([[cfg.max_steer_torque], [cfg.max_wheel_torque]])
+    Us = np.clip(np.asarray(sol.value(U)).reshape(2, n), -limit, limit)
+    Us[:, : min(held_steps, n)] = 0.0
 
     def rms(row):
         return math.degrees(math.sqrt(float(np.sum(Zs[row, w0:] ** 2)) / window_steps))
@@ -396,23 +399,35 @@ def tracking_gains(A, B) -> np.ndarray:
     return K
 
 
-def ride_program(cfg, smap: StepMap, program: dict, forces, actuators: str, maps=None) -> dict:
+def ride_program(
+    cfg,
+    smap: StepMap,
+    program: dict,
+    forces,
+    actuators: str,
+    maps=None,
+    feedback: bool = True,
+    rate_limit: bool = False,
+) -> dict:
     """Ride a window program's trajectory in the nonlinear model (the environment's own step,
     ``integrate.step_states``, with the pushes ``forces`` and, with ``actuators`` "task", the
     task's delay and lag): each command is the program's plus ``tracking_gains`` times the
     predicted deviation from the program's state at the step it acts in (a command is
     decided ``action_delay`` steps before it acts, from the state then, as a controller of
     the task decides it; predicted on the step maps ``maps`` = (A, B) of the trajectory,
-    else ``smap``'s), clipped to the limits. Returns the roll and heading (rad) after each
+    else ``smap``'s), clipped to the limits (``feedback`` False: the program's commands
+    alone; ``rate_limit``: with the task's ``torque_rate_limit`` too, which the programs
+    leave out). Returns the roll and heading (rad) after each
     step and how the ride ended ("" if it did not)."""
     F = np.asarray(forces, np.float64)
     C, Zp = program["commands"], program["states"]
     n, nz, ns = F.size, smap.Phi.shape[0], len(MAP_STATES)
     A, B = maps if maps is not None else (np.tile(smap.Phi, (n, 1, 1)), np.tile(smap.Gu, (n, 1, 1)))
     d = cfg.action_delay if actuators == "task" else 0
-    tau = actuator_constants(cfg.actuator_tau, None)[:2] if smap.lag else None
-    decay = None if tau is None else np.exp(-cfg.dt / np.where(tau > 0.0, tau, np.inf))
-    K, limit = tracking_gains(A, B), np.array([cfg.max_steer_torque, cfg.max_wheel_torque])
+    act = actuator_constants(cfg.actuator_tau, cfg.torque_rate_limit if rate_limit else None)
+    tau, rate = (act[:2], act[2:]) if smap.lag else (None, None)
+    K = tracking_gains(A, B) if feedback else np.zeros((n, 2, nz))
+    limit = np.array([cfg.max_steer_torque, cfg.max_wheel_torque])
     s0 = _upright(cfg, smap.speed)
     s, z, T = s0.copy(), np.zeros(nz), np.zeros(2)
     acting = np.zeros((n + d, 2))  # the command acting at each step (zero before the first)
@@ -424,7 +439,10 @@ def ride_program(cfg, smap: StepMap, program: dict, forces, actuators: str, maps
             for i in range(j, j + d):
                 dz = A[i] @ dz + B[i] @ (acting[i] - C[i])
             acting[j + d] = np.clip(C[j + d] - K[j + d] @ dz, -limit, limit)
-        kw = {"start_torques": T, "actuator_tau": tuple(tau)} if tau is not None else {}
+        kw = {}
+        if tau is not None:
+            kw = {"start_torques": T, "actuator_tau": tuple(tau)}
+            kw["torque_rate_limit"] = tuple(rate) if rate_limit else None
         s, status = step_states(
             cfg.p,
             s,
@@ -439,7 +457,7 @@ def ride_program(cfg, smap: StepMap, program: dict, forces, actuators: str, maps
             **kw,
         )
         if tau is not None:
-            T = acting[j] + (T - acting[j]) * decay
+            T = np.array([torque_at(T[c], acting[j, c], cfg.dt, tau[c], rate[c]) for c in range(2)])
         roll.append(s[ALPHA])
         heading.append(s[THETA])
         if status != 0 or not np.all(np.isfinite(s)):
@@ -469,16 +487,25 @@ def window_rms_deg(x, window_steps: int) -> float:
 
 
 def _ridden(cfg, smap, program, forces, name, window_steps, maps=None) -> dict:
-    ride = ride_program(cfg, smap, program, forces, name, maps)
-    rms = {k: window_rms_deg(ride[k], window_steps) for k in ("roll", "heading")}
-    return {
-        "ended": ride["ended"],
-        "heading_rms_deg": rms["heading"],
-        "roll_rms_deg": rms["roll"],
-        "balanced": not ride["ended"]
-        and rms["heading"] <= MAX_HEADING_RMS_DEG
-        and rms["roll"] <= MAX_ROLL_RMS_DEG,
-    }
+    """The ride of a program's trajectory and its window measures; with the task's
+    actuators also the same ride with its rate limit ("rate_limited")."""
+
+    def measure(ride):
+        rms = {k: window_rms_deg(ride[k], window_steps) for k in ("roll", "heading")}
+        return {
+            "ended": ride["ended"],
+            "heading_rms_deg": rms["heading"],
+            "roll_rms_deg": rms["roll"],
+            "balanced": not ride["ended"]
+            and rms["heading"] <= MAX_HEADING_RMS_DEG
+            and rms["roll"] <= MAX_ROLL_RMS_DEG,
+        }
+
+    out = measure(ride_program(cfg, smap, program, forces, name, maps))
+    if smap.lag and cfg.torque_rate_limit is not None:
+        ride = ride_program(cfg, smap, program, forces, name, maps, rate_limit=True)
+        out["rate_limited"] = measure(ride)
+    return out
 
 
 def _decide_model(cfg, smap, name, f, window_steps) -> dict:
@@ -493,6 +520,7 @@ def _decide_model(cfg, smap, name, f, window_steps) -> dict:
         out["linear"]["ride"] = _ridden(cfg, smap, margin, f, name, window_steps)
         if out["linear"]["ride"]["balanced"]:
             out["verdict"] = "ridden"
+            out["rate_limited"] = out["linear"]["ride"].get("rate_limited", {}).get("balanced")
             return out
     start = lin if lin["commands"] is not None else margin
     ref = refine(cfg, smap, f, window_steps, held, start)
@@ -512,6 +540,7 @@ def _decide_model(cfg, smap, name, f, window_steps) -> dict:
             out["refined"]["ride"] = ride
             if ride["balanced"]:
                 out["verdict"] = "ridden"
+                out["rate_limited"] = ride.get("rate_limited", {}).get("balanced")
     return out
 
 
@@ -573,6 +602,7 @@ def balance_ceiling(
         "actuators": list(ACTUATORS),
         "ceiling": {name: [] for name in ACTUATORS},
         "ridden": {name: [] for name in ACTUATORS},
+        "ridden_rate_limited": [],
         "seconds": [],
         "rows": [],
     }
@@ -592,6 +622,17 @@ def balance_ceiling(
                 ("ridden", ("no push", "ridden")),
             ):
                 report[key][name].append(float(np.mean([x in ok for x in verdicts])))
+        if cfg.torque_rate_limit is not None:
+            report["ridden_rate_limited"].append(
+                float(
+                    np.mean(
+                        [
+                            r["task"].get("rate_limited", r["task"]["verdict"] == "no push")
+                            for r in rows
+                        ]
+                    )
+                )
+            )
         report["seconds"].append(time.perf_counter() - t)
         if checkpoint is not None:
             checkpoint(report)
@@ -601,6 +642,11 @@ def balance_ceiling(
                 f"{name} {100 * report['ceiling'][name][-1]:.0f} % "
                 f"(ridden {100 * report['ridden'][name][-1]:.0f} %)"
                 for name in ACTUATORS
+            )
+            + (
+                f", ridden with the rate limit {100 * report['ridden_rate_limited'][-1]:.0f} %"
+                if report["ridden_rate_limited"]
+                else ""
             )
             + f" of {episodes} episodes ({time.perf_counter() - t:.0f} s)"
         )
