@@ -1,7 +1,7 @@
-"""cpa_gym.analysis.balance: the balanced ceiling under pushes. Its step map against the
-model's own linearisation stepped exactly, its episodes' pushes against what the episodes
-apply, its programs against their constraints and a feedback controller, its refinement
-against the nonlinear step, its rides against the environment, and its bad inputs."""
+"""cpa_gym.analysis.balance and window_programs: the balanced ceiling under pushes. The step
+map against the model's own linearisation stepped exactly, an episode's pushes against what
+its steps apply, the programs against their constraints and a feedback controller, the
+refinement against the nonlinear step, the rides against the environment, bad inputs."""
 
 import json
 import math
@@ -15,6 +15,7 @@ pytest.importorskip("casadi")
 
 import cpa_gym  # noqa: E402,F401
 from cpa_gym.analysis import balance as ba  # noqa: E402
+from cpa_gym.analysis import window_programs as wp  # noqa: E402
 from cpa_gym.analysis.__main__ import main  # noqa: E402
 from cpa_gym.envs import REALISTIC_ENV_ID  # noqa: E402
 from cpa_gym.envs.bicycle import CPABicycleEnv  # noqa: E402
@@ -39,9 +40,9 @@ def _pulse(n, force=20.0, steps=5):
 
 def test_the_criteria_are_the_evaluation_s():
     metrics = pytest.importorskip("cpa_gym_agents.rollouts.metrics")
-    assert ba.WINDOW == metrics.BALANCE_WINDOW
-    assert ba.MAX_ROLL_RMS_DEG == metrics.BALANCE_MAX_RMS_ROLL_DEG
-    assert ba.MAX_HEADING_RMS_DEG == metrics.BALANCE_MAX_RMS_HEADING_DEG
+    assert wp.WINDOW == metrics.BALANCE_WINDOW
+    assert wp.MAX_ROLL_RMS_DEG == metrics.BALANCE_MAX_RMS_ROLL_DEG
+    assert wp.MAX_HEADING_RMS_DEG == metrics.BALANCE_MAX_RMS_HEADING_DEG
 
 
 @pytest.mark.parametrize("speed", [0.56, 2.45])
@@ -49,7 +50,7 @@ def test_the_step_map_is_the_linear_model_stepped_exactly(cfg, speed):
     """Central differences of one Verner-8 step equal the matrix exponential of the model's
     complex-step linearisation with the kinematic yaw row (roll, steer, rates, heading;
     inputs held over the step), and upright running is an equilibrium at every speed."""
-    sm = ba.step_map(cfg, speed, "instant")
+    sm = wp.step_map(cfg, speed, "instant")
     chi = speed / cfg.rim
     A4, B4 = linearize(cfg.bike, chi)
     M = np.zeros((7, 7))
@@ -63,12 +64,12 @@ def test_the_step_map_is_the_linear_model_stepped_exactly(cfg, speed):
 
 
 def test_the_task_map_carries_the_exact_lag_and_a_push_enters_linearly(cfg):
-    sm = ba.step_map(cfg, 0.8, "task")
+    sm = wp.step_map(cfg, 0.8, "task")
     decay = math.exp(-cfg.dt / cfg.actuator_tau)
     assert sm.lag and sm.Phi.shape == (8, 8)
     np.testing.assert_allclose(sm.Phi[6:, 6:], decay * np.eye(2), atol=1e-9)
     np.testing.assert_allclose(sm.Gu[6:], (1.0 - decay) * np.eye(2), atol=1e-9)
-    f = ba._model(cfg, sm)
+    f = wp._model(cfg, sm)
     z = np.zeros((1, 8))
     step = (f(z, np.zeros((1, 2)), np.array([2.0])) - f(z, np.zeros((1, 2)), np.zeros(1)))[0]
     np.testing.assert_allclose(step, 2.0 * sm.Gp, rtol=1e-5, atol=1e-5)
@@ -101,24 +102,24 @@ def test_the_program_meets_its_constraints_and_beats_a_feedback_controller(cfg):
     """The verdict's program: its states follow the map, its commands the limits (zero on
     the delayed first step), its window roll the bound; and no torque history with the roll
     within bound has a smaller heading error: here that of an LQR on the same map."""
-    sm = ba.step_map(cfg, 2.45, "task")
+    sm = wp.step_map(cfg, 2.45, "task")
     f = _pulse(75, 15.0)
-    r = ba.window_program(sm, f, cfg, WINDOW, held_steps=1)
+    r = wp.window_program(sm, f, cfg, WINDOW, held_steps=1)
     Z, C = r["states"], r["commands"]
     pred = Z[:-1] @ sm.Phi.T + C @ sm.Gu.T + np.outer(f, sm.Gp)
     np.testing.assert_allclose(Z[1:], pred, atol=1e-7)  # IPOPT's tolerance, the clip
     assert np.all(np.abs(C[:, 0]) <= cfg.max_steer_torque)
     assert np.all(C[0] == 0.0)
-    assert r["roll_rms_deg"] <= ba.MAX_ROLL_RMS_DEG + 1e-6 and r["balanceable"]
-    K = ba.tracking_gains(np.tile(sm.Phi, (75, 1, 1)), np.tile(sm.Gu, (75, 1, 1)))
+    assert r["roll_rms_deg"] <= wp.MAX_ROLL_RMS_DEG + 1e-6 and r["balanceable"]
+    K = wp.tracking_gains(np.tile(sm.Phi, (75, 1, 1)), np.tile(sm.Gu, (75, 1, 1)))
     z, roll, head = np.zeros(8), [], []
     for k in range(75):
         c = np.zeros(2) if k == 0 else np.clip(-K[k] @ z, -1.0, 1.0) * [1.0, 0.5]
         z = sm.Phi @ z + sm.Gu @ c + sm.Gp * f[k]
         roll.append(z[0])
         head.append(z[4])
-    lqr_roll, lqr_head = ba.window_rms_deg(roll, WINDOW), ba.window_rms_deg(head, WINDOW)
-    assert lqr_roll <= ba.MAX_ROLL_RMS_DEG  # a competitor within the bound ...
+    lqr_roll, lqr_head = wp.window_rms_deg(roll, WINDOW), wp.window_rms_deg(head, WINDOW)
+    assert lqr_roll <= wp.MAX_ROLL_RMS_DEG  # a competitor within the bound ...
     assert r["heading_rms_deg"] <= lqr_head  # ... is not better than the optimum
     assert r["heading_rms_deg"] < 0.9 * lqr_head
 
@@ -126,11 +127,11 @@ def test_the_program_meets_its_constraints_and_beats_a_feedback_controller(cfg):
 def test_without_feedback_a_ride_is_the_environment_fed_the_same_commands(cfg):
     """``ride_program``'s own loop (delay, lag, pushes, termination) against
     ``CPABicycleEnv`` with the task's delay and lag, one scripted pulse, the same commands."""
-    sm = ba.step_map(cfg, 1.2, "task")
+    sm = wp.step_map(cfg, 1.2, "task")
     n = 60
     f = _pulse(n, 18.0)
-    r = ba.window_program(sm, f, cfg, WINDOW, held_steps=1)
-    ride = ba.ride_program(cfg, sm, r, f, "task", feedback=False)
+    r = wp.window_program(sm, f, cfg, WINDOW, held_steps=1)
+    ride = wp.ride_program(cfg, sm, r, f, "task", feedback=False)
     env = CPABicycleEnv(action_delay=cfg.action_delay, actuator_tau=cfg.actuator_tau)
     opts = {"alpha": 0.0, "psi": 0.0, "alpha_dot": 0.0, "psi_dot": 0.0}
     opts.update(chi_dot=1.2 / cfg.rim, target_speed=1.2)
@@ -151,13 +152,13 @@ def test_without_feedback_a_ride_is_the_environment_fed_the_same_commands(cfg):
 def test_a_ride_with_feedback_follows_the_program_where_the_model_is_linear(cfg):
     """At 2.45 m/s a 20 N push leaves roll and steer small: the ridden nonlinear bicycle
     ends within 2 % of the program's window measures."""
-    sm = ba.step_map(cfg, 2.45, "task")
+    sm = wp.step_map(cfg, 2.45, "task")
     f = _pulse(60)
-    r = ba.window_program(sm, f, cfg, WINDOW, 1, objective="margin")
-    ride = ba.ride_program(cfg, sm, r, f, "task")
+    r = wp.window_program(sm, f, cfg, WINDOW, 1, objective="margin")
+    ride = wp.ride_program(cfg, sm, r, f, "task")
     assert ride["ended"] == ""
     for k in ("roll", "heading"):
-        got = ba.window_rms_deg(ride[k], WINDOW)
+        got = wp.window_rms_deg(ride[k], WINDOW)
         want = r[f"{k}_rms_deg"]
         assert abs(got - want) <= 0.02 * want + 1e-3, (k, got, want)
 
@@ -171,13 +172,13 @@ def test_a_refined_trajectory_is_one_of_the_nonlinear_step_and_rides_balanced(cf
     forces = ba.episode_pushes(REALISTIC_ENV_ID, seed, speed)
     k0 = ba._first_onset(forces, cfg.max_steps - 250)
     f = forces[k0:]
-    sm = ba.step_map(cfg, speed, "task")
-    lin = ba.window_program(sm, f, cfg, WINDOW, 1)
-    ref = ba.refine(cfg, sm, f, WINDOW, 1, lin)
-    assert ref["converged"] and ref["defect"] < ba.REFINE_DEFECT
+    sm = wp.step_map(cfg, speed, "task")
+    lin = wp.window_program(sm, f, cfg, WINDOW, 1)
+    ref = wp.refine(cfg, sm, f, WINDOW, 1, lin)
+    assert ref["converged"] and ref["defect"] < wp.REFINE_DEFECT
     assert math.degrees(np.abs(ref["states"][:, 1]).max()) > 30.0
     assert not lin["balanceable"] and ref["balanceable"]
-    open_loop = ba.ride_program(cfg, sm, ref, f, "task", feedback=False)
+    open_loop = wp.ride_program(cfg, sm, ref, f, "task", feedback=False)
     np.testing.assert_allclose(open_loop["roll"][:40], ref["states"][1:41, 0], atol=1e-4)
     row = ba._decide_model(cfg, sm, "task", f, WINDOW)
     assert row["verdict"] == "ridden" and row["refined"]["ride"]["balanced"]
@@ -185,12 +186,12 @@ def test_a_refined_trajectory_is_one_of_the_nonlinear_step_and_rides_balanced(cf
 
 def test_bad_inputs_fail_with_what_was_wrong(cfg, tmp_path):
     with pytest.raises(ValueError, match="actuators must be one of"):
-        ba.step_map(cfg, 1.0, "slow")
-    sm = ba.step_map(cfg, 1.0)
+        wp.step_map(cfg, 1.0, "slow")
+    sm = wp.step_map(cfg, 1.0)
     with pytest.raises(ValueError, match="objective must be"):
-        ba.window_program(sm, _pulse(10), cfg, WINDOW, objective="roll")
+        wp.window_program(sm, _pulse(10), cfg, WINDOW, objective="roll")
     with pytest.raises(ValueError, match="one number per step"):
-        ba.window_program(sm, [], cfg, WINDOW)
+        wp.window_program(sm, [], cfg, WINDOW)
     with pytest.raises(ValueError, match="no random pushes"):
         ba.balance_ceiling("CPABicycleFullRange-v1", [1.0], 1, 0)
     with pytest.raises(ValueError, match="holds the heading"):
@@ -211,7 +212,7 @@ def test_the_command_writes_every_episode_s_verdict(tmp_path):
     rows = r["rows"][0]
     assert [x["seed"] for x in rows] == [7300400, 7300401, 7300402]
     verdicts = {"no push", "ridden", "undecided", "not balanceable"}
-    for name in ba.ACTUATORS:
+    for name in wp.ACTUATORS:
         assert all(x[name]["verdict"] in verdicts for x in rows)
         ridden = np.mean([x[name]["verdict"] in ("no push", "ridden") for x in rows])
         assert r["ridden"][name] == [ridden] and r["ceiling"][name][0] >= ridden
