@@ -216,3 +216,49 @@ def test_the_command_writes_every_episode_s_verdict(tmp_path):
         assert all(x[name]["verdict"] in verdicts for x in rows)
         ridden = np.mean([x[name]["verdict"] in ("no push", "ridden") for x in rows])
         assert r["ridden"][name] == [ridden] and r["ceiling"][name][0] >= ridden
+
+
+def test_within_the_gap_the_rate_limit_never_acts(cfg):
+    """The rate-limited model's commands stay within R tau of the torque acting at each
+    step's start, so its trajectory rides the same with the task's rate limit on or off."""
+    sm = wp.step_map(cfg, 0.8, "rate-limited")
+    gap = ba._gap(cfg)
+    np.testing.assert_allclose(gap, [cfg.torque_rate_limit * cfg.actuator_tau] * 2)
+    f = _pulse(60)
+    r = wp.window_program(sm, f, cfg, WINDOW, 1, objective="margin", gap=gap)
+    T = r["states"][:-1, len(wp.MAP_STATES) :]
+    assert np.all(np.abs(r["commands"] - T) <= gap + 1e-7)
+    free = wp.ride_program(cfg, sm, r, f, "rate-limited", feedback=False)
+    limited = wp.ride_program(cfg, sm, r, f, "rate-limited", feedback=False, rate_limit=True)
+    np.testing.assert_allclose(limited["roll"], free["roll"], rtol=0, atol=1e-9)
+    unlimited = wp.window_program(sm, f, cfg, WINDOW, 1, objective="margin")
+    T = unlimited["states"][:-1, len(wp.MAP_STATES) :]
+    assert np.max(np.abs(unlimited["commands"] - T)) > gap[0]  # without it the gap is used
+
+
+def test_no_controller_balances_an_episode_the_ceiling_calls_not_balanceable():
+    """The published report against the published evaluation of the same episodes: every
+    share is its rows' count, and no evaluated controller ends balanced where the ceiling
+    says that no torque history could."""
+    from pathlib import Path
+
+    data = Path(__file__).resolve().parents[1] / "docs" / "data"
+    report = json.loads((data / "balance.json").read_text())
+    evaluation = json.loads((data / "realistic_eval.json").read_text())
+    assert report["env_id"] == evaluation["env_id"] == REALISTIC_ENV_ID
+    assert report["seed"] == evaluation["seed"] and report["speeds"] == evaluation["speeds"]
+    checked = 0
+    for i, v in enumerate(report["speeds"]):
+        rows = {r["seed"]: r for r in report["rows"][i]}
+        assert len(rows) == report["episodes"] == evaluation["episodes_per_speed"]
+        for name in wp.ACTUATORS:
+            verdicts = [r[name]["verdict"] for r in rows.values()]
+            ridden = np.mean([x in ("no push", "ridden") for x in verdicts])
+            assert report["ridden"][name][i] == pytest.approx(ridden)
+            assert report["ceiling"][name][i] >= report["ridden"][name][i]
+        for policy in evaluation["policies"].values():
+            for e in policy["episodes"]:
+                if e["target_speed"] == v and e["success"]:
+                    assert rows[e["seed"]]["task"]["verdict"] != "not balanceable", e["seed"]
+                    checked += 1
+    assert checked > 300
