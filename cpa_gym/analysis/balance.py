@@ -172,36 +172,9 @@ def _decide_episode(cfg, maps, forces, span_steps, window_steps) -> dict:
     return row
 
 
-def balance_ceiling(
-    env_id: str,
-    speeds,
-    episodes: int,
-    seed: int,
-    span: float = 5.0,
-    env_kwargs=None,
-    log=print,
-    checkpoint=None,
-) -> dict:
-    """The balanced ceiling of task ``env_id`` (module docstring) over the episodes that
-    ``cpa_gym_agents evaluate --episodes E --seed S --speeds ...`` runs (seed S + k + i E for
-    episode k at the i-th speed): per speed and actuator model, the share of balanceable
-    episodes, and every episode's verdicts."""
-    import gymnasium as gym
-
-    env = gym.make(env_id, **(env_kwargs or {}))
-    cfg = env.unwrapped.cfg
-    env.close()
-    if not cfg.has_pushes:
-        raise ValueError(f"{env_id} has no random pushes (push_force 0): every episode balances")
-    if cfg.heading_command != "hold":
-        raise ValueError(
-            f"the program holds the heading; {env_id} commands {cfg.heading_command!r}"
-        )
-    window_steps = max(1, int(round(WINDOW / cfg.dt)))
-    span_steps = int(round(span / cfg.dt))
-    if span_steps < window_steps or span_steps > cfg.max_steps:
-        raise ValueError(f"span must lie in [{WINDOW}, {cfg.time_limit}] s, got {span}")
-    report = {
+def _report(env_id, env_kwargs, cfg, speeds, episodes, seed, span) -> dict:
+    """The report of ``balance_ceiling`` before its first speed."""
+    return {
         "env_id": env_id,
         "env_kwargs": {k: x for k, x in (env_kwargs or {}).items() if k != "params"},
         "params": cfg.params.to_dict(),
@@ -218,6 +191,50 @@ def balance_ceiling(
         "seconds": [],
         "rows": [],
     }
+
+
+def _summarise(report, rows):
+    """Append one speed's shares (``ceiling``, ``ridden``) of its ``rows`` to ``report``."""
+    for name in ACTUATORS:
+        verdicts = [r[name]["verdict"] for r in rows]
+        for key, ok in (
+            ("ceiling", ("no push", "ridden", "undecided")),
+            ("ridden", ("no push", "ridden")),
+        ):
+            report[key][name].append(float(np.mean([x in ok for x in verdicts])))
+
+
+def balance_ceiling(
+    env_id: str,
+    speeds,
+    episodes: int,
+    seed: int,
+    span: float = 5.0,
+    env_kwargs=None,
+    log=print,
+    checkpoint=None,
+) -> dict:
+    """The balanced ceiling of task ``env_id`` (module docstring) over the episodes that
+    ``cpa_gym_agents evaluate --episodes E --seed S --speeds ...`` runs (seed S + k + i E for
+    episode k at the i-th speed): per speed and actuator model, the share of balanceable
+    episodes, and every episode's verdicts (``checkpoint(report)`` after each speed, if
+    given: a stopped run keeps what it had)."""
+    import gymnasium as gym
+
+    env = gym.make(env_id, **(env_kwargs or {}))
+    cfg = env.unwrapped.cfg
+    env.close()
+    if not cfg.has_pushes:
+        raise ValueError(f"{env_id} has no random pushes (push_force 0): every episode balances")
+    if cfg.heading_command != "hold":
+        raise ValueError(
+            f"the program holds the heading; {env_id} commands {cfg.heading_command!r}"
+        )
+    window_steps = max(1, int(round(WINDOW / cfg.dt)))
+    span_steps = int(round(span / cfg.dt))
+    if span_steps < window_steps or span_steps > cfg.max_steps:
+        raise ValueError(f"span must lie in [{WINDOW}, {cfg.time_limit}] s, got {span}")
+    report = _report(env_id, env_kwargs, cfg, speeds, episodes, seed, span)
     for i, v in enumerate(report["speeds"]):
         t = time.perf_counter()
         maps = {name: step_map(cfg, v, name) for name in ACTUATORS}
@@ -227,13 +244,7 @@ def balance_ceiling(
             forces = episode_pushes(env_id, s, v, env_kwargs)
             rows.append({"seed": s, **_decide_episode(cfg, maps, forces, span_steps, window_steps)})
         report["rows"].append(rows)
-        for name in ACTUATORS:
-            verdicts = [r[name]["verdict"] for r in rows]
-            for key, ok in (
-                ("ceiling", ("no push", "ridden", "undecided")),
-                ("ridden", ("no push", "ridden")),
-            ):
-                report[key][name].append(float(np.mean([x in ok for x in verdicts])))
+        _summarise(report, rows)
         report["seconds"].append(time.perf_counter() - t)
         if checkpoint is not None:
             checkpoint(report)

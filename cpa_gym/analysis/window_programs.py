@@ -215,6 +215,31 @@ def _solve(
             q = Z[[_ROLL, _STEER], k + 1]
             opti.subject_to(casadi.DM(m[k]) + casadi.DM(G[k]) @ q >= cfg.min_margin)
     w0 = max(1, n + 1 - window_steps)
+    _objective(opti, Z, U, w0, window_steps, objective)
+    opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "tol": 1e-10, "max_iter": 3000})
+    try:
+        sol = opti.solve()
+    except RuntimeError:
+        status = opti.stats()["return_status"]
+        if status == "Infeasible_Problem_Detected":  # no history keeps the roll within bound
+            return {
+                "heading_rms_deg": math.inf,
+                "roll_rms_deg": math.inf,
+                "balanceable": False,
+                "commands": None,
+                "states": None,
+                "status": status,
+            }
+        raise RuntimeError(f"IPOPT did not solve the window program: {status}") from None
+    return _result(cfg, sol.value(Z), sol.value(U), held_steps, w0, window_steps)
+
+
+def _objective(opti, Z, U, w0, window_steps, objective):
+    """The objective (and for "heading" the roll bound) of ``_solve``: the window's mean
+    squares of roll and heading over their bounds' squares."""
+    import casadi
+
+    n = U.shape[1]
     roll_sq = casadi.sumsqr(Z[_ROLL, w0:]) / (window_steps * math.radians(MAX_ROLL_RMS_DEG) ** 2)
     heading_sq = casadi.sumsqr(Z[_HEADING, w0:]) / (
         window_steps * math.radians(MAX_HEADING_RMS_DEG) ** 2
@@ -233,25 +258,15 @@ def _solve(
         opti.minimize(roll_sq + heading_sq + MARGIN_SPAN_WEIGHT * span + effort)
     else:
         raise ValueError(f"objective must be 'heading' or 'margin', got {objective!r}")
-    opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "tol": 1e-10, "max_iter": 3000})
-    try:
-        sol = opti.solve()
-    except RuntimeError:
-        status = opti.stats()["return_status"]
-        if status == "Infeasible_Problem_Detected":  # no history keeps the roll within bound
-            return {
-                "heading_rms_deg": math.inf,
-                "roll_rms_deg": math.inf,
-                "balanceable": False,
-                "commands": None,
-                "states": None,
-                "status": status,
-            }
-        raise RuntimeError(f"IPOPT did not solve the window program: {status}") from None
-    Zs = np.asarray(sol.value(Z)).reshape(nz, n + 1)
+
+
+def _result(cfg, Z, U, held_steps, w0, window_steps) -> dict:
+    """``_solve``'s solution as ``window_program`` returns it."""
+    n = np.asarray(U).size // 2
+    Zs = np.asarray(Z).reshape(-1, n + 1)
     # IPOPT's iterates meet bounds to its tolerance (1e-8): the commands as the task takes them
     limit = np.array([[cfg.max_steer_torque], [cfg.max_wheel_torque]])
-    Us = np.clip(np.asarray(sol.value(U)).reshape(2, n), -limit, limit)
+    Us = np.clip(np.asarray(U).reshape(2, n), -limit, limit)
     Us[:, : min(held_steps, n)] = 0.0
 
     def rms(row):
@@ -381,6 +396,30 @@ def tracking_gains(A, B) -> np.ndarray:
     return K
 
 
+def _ride_step(cfg, s, command, T, tau, rate, push, rate_limit):
+    """One step of ``ride_program``: (state, status, torques at its end)."""
+    kw = {}
+    if tau is not None:
+        kw = {"start_torques": T, "actuator_tau": tuple(tau)}
+        kw["torque_rate_limit"] = tuple(rate) if rate_limit else None
+    s, status = step_states(
+        cfg.p,
+        s,
+        command[0],
+        command[1],
+        dt=cfg.dt,
+        method=cfg.integrator,
+        substeps=cfg.substeps,
+        max_roll=cfg.max_roll,
+        min_margin=cfg.min_margin,
+        push=push,
+        **kw,
+    )
+    if tau is not None:
+        T = np.array([torque_at(T[c], command[c], cfg.dt, tau[c], rate[c]) for c in range(2)])
+    return s, status, T
+
+
 def ride_program(
     cfg,
     smap: StepMap,
@@ -421,25 +460,7 @@ def ride_program(
             for i in range(j, j + d):
                 dz = A[i] @ dz + B[i] @ (acting[i] - C[i])
             acting[j + d] = np.clip(C[j + d] - K[j + d] @ dz, -limit, limit)
-        kw = {}
-        if tau is not None:
-            kw = {"start_torques": T, "actuator_tau": tuple(tau)}
-            kw["torque_rate_limit"] = tuple(rate) if rate_limit else None
-        s, status = step_states(
-            cfg.p,
-            s,
-            acting[j, 0],
-            acting[j, 1],
-            dt=cfg.dt,
-            method=cfg.integrator,
-            substeps=cfg.substeps,
-            max_roll=cfg.max_roll,
-            min_margin=cfg.min_margin,
-            push=F[j],
-            **kw,
-        )
-        if tau is not None:
-            T = np.array([torque_at(T[c], acting[j, c], cfg.dt, tau[c], rate[c]) for c in range(2)])
+        s, status, T = _ride_step(cfg, s, acting[j], T, tau, rate, F[j], rate_limit)
         roll.append(s[ALPHA])
         heading.append(s[THETA])
         if status != 0 or not np.all(np.isfinite(s)):
