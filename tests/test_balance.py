@@ -69,7 +69,7 @@ def test_the_task_map_carries_the_exact_lag_and_a_push_enters_linearly(cfg):
     assert sm.lag and sm.Phi.shape == (8, 8)
     np.testing.assert_allclose(sm.Phi[6:, 6:], decay * np.eye(2), atol=1e-9)
     np.testing.assert_allclose(sm.Gu[6:], (1.0 - decay) * np.eye(2), atol=1e-9)
-    f = wp._model(cfg, sm)
+    f = wp._model(cfg, sm.speed, sm.lag)
     z = np.zeros((1, 8))
     step = (f(z, np.zeros((1, 2)), np.array([2.0])) - f(z, np.zeros((1, 2)), np.zeros(1)))[0]
     np.testing.assert_allclose(step, 2.0 * sm.Gp, rtol=1e-5, atol=1e-5)
@@ -231,6 +231,9 @@ def test_within_the_gap_the_rate_limit_never_acts(cfg):
     free = wp.ride_program(cfg, sm, r, f, "rate-limited", feedback=False)
     limited = wp.ride_program(cfg, sm, r, f, "rate-limited", feedback=False, rate_limit=True)
     np.testing.assert_allclose(limited["roll"], free["roll"], rtol=0, atol=1e-9)
+    refined = wp.refine(cfg, sm, f, WINDOW, 1, r, objective="margin", gap=gap)
+    T = refined["states"][:-1, len(wp.MAP_STATES) :]
+    assert refined["converged"] and np.all(np.abs(refined["commands"] - T) <= gap + 1e-7)
     unlimited = wp.window_program(sm, f, cfg, WINDOW, 1, objective="margin")
     T = unlimited["states"][:-1, len(wp.MAP_STATES) :]
     assert np.max(np.abs(unlimited["commands"] - T)) > gap[0]  # without it the gap is used

@@ -103,35 +103,12 @@ def step_map(cfg, speed: float, actuators: str = "instant") -> StepMap:
         raise ValueError(f"actuators must be one of {ACTUATORS}, got {actuators!r}")
     tau = actuator_constants(cfg.actuator_tau, None)[:2]
     lag = actuators != "instant" and bool(np.any(tau > 0.0))
-    s0, ns = _upright(cfg, speed), len(MAP_STATES)
-    nz = ns + 2 * lag
-    decay = np.where(tau > 0.0, np.exp(-cfg.dt / np.where(tau > 0.0, tau, 1.0)), 0.0)
-    kw = dict(dt=cfg.dt, method=cfg.integrator, substeps=cfg.substeps, max_roll=math.pi)
-
-    def f(z, c, push):
-        s = s0.copy()
-        s[list(MAP_STATES)] += z[:ns]
-        if lag:
-            out, _ = step_states(
-                cfg.p, s, c[0], c[1], start_torques=z[ns:], actuator_tau=tuple(tau), push=push, **kw
-            )
-        else:
-            out, _ = step_states(cfg.p, s, c[0], c[1], push=push, **kw)
-        zn = np.empty(nz)
-        zn[:ns] = out[list(MAP_STATES)] - s0[list(MAP_STATES)]
-        if lag:
-            zn[ns:] = c + (z[ns:] - c) * decay
-        return zn
-
-    def diff(g, n):
-        e = np.eye(n) * _FD_STEP
-        return np.column_stack([(g(e[i]) - g(-e[i])) / (2.0 * _FD_STEP) for i in range(n)])
-
-    z0, c0 = np.zeros(nz), np.zeros(2)
-    Phi = diff(lambda d: f(z0 + d, c0, 0.0), nz)
-    Gu = diff(lambda d: f(z0, c0 + d, 0.0), 2)
-    Gp = diff(lambda d: f(z0, c0, float(d[0])), 1)[:, 0]
-    return StepMap(Phi, Gu, Gp, float(speed), lag)
+    f = _model(cfg, speed, lag)
+    nz = len(MAP_STATES) + 2 * lag
+    A, B, _ = _linearise(f, np.zeros((2, nz)), np.zeros((1, 2)), np.zeros(1))
+    out = f(np.zeros((2, nz)), np.zeros((2, 2)), np.array([_FD_STEP, -_FD_STEP]))
+    Gp = (out[0] - out[1]) / (2.0 * _FD_STEP)
+    return StepMap(A[0], B[0], Gp, float(speed), lag)
 
 
 def window_program(
@@ -283,12 +260,12 @@ def _result(cfg, Z, U, held_steps, w0, window_steps) -> dict:
     }
 
 
-def _model(cfg, smap: StepMap):
+def _model(cfg, speed: float, lag: bool):
     """f(Z (m, nz), C (m, 2), F (m,)) -> (m, nz): the nonlinear step in the map's coordinates
     (deviations from upright running; with a lag, the torques at the step's start), rows
     batched through ``integrate.step_states``."""
     ns = len(MAP_STATES)
-    s0 = _upright(cfg, smap.speed)
+    s0 = _upright(cfg, speed)
     idx = list(MAP_STATES)
     tau = actuator_constants(cfg.actuator_tau, None)[:2]
     decay = np.exp(-cfg.dt / np.where(tau > 0.0, tau, np.inf))
@@ -297,11 +274,11 @@ def _model(cfg, smap: StepMap):
     def f(Z, C, F):
         S = np.tile(s0, (Z.shape[0], 1))
         S[:, idx] += Z[:, :ns]
-        lag = {"start_torques": Z[:, ns:], "actuator_tau": tuple(tau)} if smap.lag else {}
-        out, _ = step_states(cfg.p, S, C[:, 0], C[:, 1], push=F, **lag, **kw)
+        act = {"start_torques": Z[:, ns:], "actuator_tau": tuple(tau)} if lag else {}
+        out, _ = step_states(cfg.p, S, C[:, 0], C[:, 1], push=F, **act, **kw)
         Zn = np.empty_like(Z)
         Zn[:, :ns] = out[:, idx] - s0[idx]
-        if smap.lag:
+        if lag:
             Zn[:, ns:] = C + (Z[:, ns:] - C) * decay
         return Zn
 
@@ -312,7 +289,11 @@ def trajectory_maps(cfg, smap: StepMap, Z, C, F) -> tuple:
     """(A (n, nz, nz), B (n, nz, 2), f (n, nz)): the nonlinear step linearised at every node
     (Z_k, C_k) of a trajectory (n + 1 states, n commands, the pushes F), by central
     differences in one batch, and its value there."""
-    f = _model(cfg, smap)
+    return _linearise(_model(cfg, smap.speed, smap.lag), Z, C, F)
+
+
+def _linearise(f, Z, C, F) -> tuple:
+    """``trajectory_maps`` of the batched step ``f`` (``_model``)."""
     Z, C, F = (np.asarray(a, np.float64) for a in (Z, C, F))
     n, nz = C.shape[0], Z.shape[1]
     m = 1 + 2 * (nz + 2)
@@ -356,17 +337,19 @@ def refine(
     linearise at every node of the last solution (``trajectory_maps``, and the constraint
     margin, ``margin_rows``, which the task ends an episode at), solve the program again with
     the commands within a trust region of the last ones (shrinking by ``REFINE_SHRINK`` per
-    program), until the solution is a trajectory of the nonlinear step
-    (largest defect below ``REFINE_DEFECT``). Returns the last program's result with
-    "defect", "iterations" and "converged" (its verdict is the nonlinear model's only then)."""
+    program; with ``gap``, as ``window_program`` takes it), until the solution is a trajectory
+    of the nonlinear step (largest defect below ``REFINE_DEFECT``). Returns the last program's
+    result with "defect", "iterations" and "converged" (its verdict is the nonlinear model's
+    only then)."""
     F = np.asarray(forces, np.float64)
     Z, C = program["states"], program["commands"]
-    trust, f = REFINE_TRUST, _model(cfg, smap)
+    trust, f = REFINE_TRUST, _model(cfg, smap.speed, smap.lag)
     r = dict(program)
     for it in range(1, REFINE_ITERATIONS + 1):
         A, B, fz = trajectory_maps(cfg, smap, Z, C, F)
         d = fz - np.einsum("kij,kj->ki", A, Z[:-1]) - np.einsum("kij,kj->ki", B, C)
-        r = _solve(A, B, d, cfg, window_steps, held_steps, objective, C, trust, margin_rows(cfg, Z))
+        margin = margin_rows(cfg, Z)
+        r = _solve(A, B, d, cfg, window_steps, held_steps, objective, C, trust, margin, gap)
         if r["commands"] is None:
             break
         Z, C = r["states"], r["commands"]
