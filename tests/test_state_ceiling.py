@@ -307,6 +307,36 @@ def test_the_atlas_gains_the_ceiling_and_flags_a_controller_above_it(tmp_path):
     assert data["ceiling"]["above"] == [("lqr", 5, 0.8, 3.0)]
 
 
+def test_an_atlas_of_fewer_episodes_rides_the_first_starts_of_a_ceiling_report(tmp_path):
+    from cpa_gym_agents.ceilings.states import load_reports, state_ceiling
+    from cpa_gym_agents.evaluation.atlas import atlas
+    from cpa_gym_agents.rollouts.episodes import episode_jobs
+
+    venv = make_vec_env(ENV, 1, {})
+    lqr = make_baseline("lqr", venv)
+    venv.close()
+    kw3 = {"init_roll": math.radians(3.0)}
+    rep = state_ceiling(ENV, 2, 5, [0.8, 2.45], 3.0, {"lqr": lqr}, kw3, log=lambda *_: None)
+    path = tmp_path / "c3.json"
+    path.write_text(json.dumps(rep))
+    reports = load_reports([path])
+    # One episode per cell: without a stride the second speed rides seed 6, which the report
+    # rode at 0.8 m/s, not at 2.45 m/s; with the report's stride it rides its first start there.
+    plain = atlas({"lqr": lqr}, 1, 5, [0.8, 2.45], [3.0], ENV, ceilings=reports)
+    strided = atlas({"lqr": lqr}, 1, 5, [0.8, 2.45], [3.0], ENV, ceilings=reports, seed_stride=2)
+    assert plain["ceiling"]["recoverable"] == [[1.0, None]]
+    assert strided["ceiling"]["recoverable"] == [[1.0, 1.0]] and strided["seed_stride"] == 2
+    assert "seed_stride" not in plain
+    first = {(s["target_speed"], s["seed"]) for s in rep["states"]}
+    assert {(v, s) for s, v in episode_jobs(1, 5, [0.8, 2.45], 2)} <= first
+    with pytest.raises(ValueError, match="seed_stride must be >= episodes"):
+        episode_jobs(3, 5, [0.8, 2.45], 2)
+    with pytest.raises(TypeError, match="seed_stride must be an int"):
+        episode_jobs(1, 5, [0.8], 2.5)
+    with pytest.raises(SystemExit):
+        evaluate_main(["--policy", "lqr", "--episodes", "2", "--seed-stride", "4"])
+
+
 def _evaluate_lqr(speeds, seed, max_roll, *more):
     """``evaluate --policy lqr`` on ENV, two episodes per speed, without a progress bar."""
     argv = ["--policy", "lqr", "--env", ENV, "--speeds", speeds, "--episodes", "2"]

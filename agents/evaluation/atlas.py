@@ -34,11 +34,14 @@ def atlas(
     progress=False,
     options: dict | None = None,
     ceilings=(),
+    seed_stride: int | None = None,
 ) -> dict:
     """Balanced, upright and survival rate of each policy (``{name: policy}``) per initial
     roll (``init_roll``, degrees) and target speed; the same seeds in every cell row.
     ``ceilings``: ``cpa_gym_agents.ceilings.states`` reports; a row whose states one of them decided
-    gains the fraction recoverable per speed (``"ceiling"``; None where none did)."""
+    gains the fraction recoverable per speed (``"ceiling"``; None where none did).
+    ``seed_stride``: as ``evaluate``'s, e.g. the ceiling reports' episodes per speed, so that a
+    cell of fewer episodes rides the first of the reports' starts."""
     speeds = [float(v) for v in speeds]
     rolls_deg = [float(r) for r in rolls_deg]
     kw = dict(env_kwargs or {})
@@ -52,6 +55,7 @@ def atlas(
         env_kwargs=kw,
         options=dict(options or {}),
         seed=seed,
+        **({} if seed_stride is None else {"seed_stride": seed_stride}),
         episodes_per_cell=episodes,
         speeds=speeds,
         rolls_deg=rolls_deg,
@@ -63,7 +67,7 @@ def atlas(
     try:
         for name, policy in policies.items():
             out["policies"][name], by_roll = _policy_rows(
-                policy, episodes, seed, speeds, rolls_deg, env_id, kw, bar, options
+                policy, (episodes, seed, seed_stride), speeds, rolls_deg, env_id, kw, bar, options
             )
             for roll, res in by_roll.items():
                 results.setdefault(roll, {})[name] = res
@@ -76,9 +80,10 @@ def atlas(
     return out
 
 
-def _policy_rows(policy, episodes, seed, speeds, rolls_deg, env_id, kw, bar, options):
+def _policy_rows(policy, seeds, speeds, rolls_deg, env_id, kw, bar, options):
     """One policy's rates per initial roll (rows) and speed (columns), and its evaluation
-    results per roll."""
+    results per roll; ``seeds``: (episodes, seed, seed_stride) of each row."""
+    episodes, seed, seed_stride = seeds
     rows, by_roll = {"success": [], "upright": [], "survival": []}, {}
     for roll in rolls_deg:
         res = evaluate(
@@ -90,6 +95,7 @@ def _policy_rows(policy, episodes, seed, speeds, rolls_deg, env_id, kw, bar, opt
             env_id=env_id,
             progress=bar.bar,
             options=options,
+            seed_stride=seed_stride,
         )
         by_roll[roll] = res
         by = summarize(res)["by_speed"]

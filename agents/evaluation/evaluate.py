@@ -95,6 +95,14 @@ def _add_episode_options(ap) -> None:
         help="episodes (per target speed; per atlas cell); default 100, atlas 40",
     )
     ap.add_argument("--seed", type=int, default=10_000, help="episode k uses seed + k")
+    ap.add_argument(
+        "--seed-stride",
+        type=int,
+        metavar="N",
+        help="atlas: seeds between the first episodes of consecutive speeds (default "
+        "--episodes), e.g. a ceiling report's episodes per speed, so that fewer episodes per "
+        "cell ride its first starts",
+    )
     ap.add_argument("--speeds", type=float, nargs="+", metavar="V", help="target speeds, m/s")
     ap.add_argument(
         "--max-roll", type=float, metavar="DEG", help="largest initial roll perturbation, degrees"
@@ -311,6 +319,7 @@ def _run_atlas(a, policies, kw, options, progress) -> int:
         progress=progress,
         options=options,
         ceilings=ceilings,
+        seed_stride=a.seed_stride,
     )
     a.atlas.parent.mkdir(parents=True, exist_ok=True)
     atlas_plot(data, a.atlas)
@@ -431,6 +440,10 @@ def main(argv=None) -> int:
         ap.error(f"--episodes must be >= 1, got {a.episodes}")
     if a.atlas is None and not a.policy:
         ap.error("--policy is required (or use --atlas or --compare)")
+    if a.seed_stride is not None and a.atlas is None:
+        ap.error("--seed-stride is an option of --atlas")
+    if a.seed_stride is not None and a.seed_stride < (a.episodes or 40):
+        ap.error(f"--seed-stride must be >= the episodes per cell, got {a.seed_stride}")
     kw = _env_kwargs(ap, a)
     specs = _policy_specs(a, kw)
     if a.env is None:

@@ -2,10 +2,10 @@
 
 Evaluation runs on the task's native vector env (``gymnasium.make_vec(...,
 vectorization_mode="vector_entry_point")``), ``batch`` episodes at a time with one batched
-policy call per step; episode k is reset with seed ``seed + k`` (``seed + k + i * episodes``
-for the i-th of ``speeds``), so the results are bitwise those of single envs stepped in a
-Python loop with the same batched policy calls. The measures of each episode are those of
-``cpa_gym_agents.rollouts.metrics``.
+policy call per step; episode k is reset with seed ``seed + k`` (``seed + k + i * stride``
+for the i-th of ``speeds``, the stride ``episodes`` unless given), so the results are bitwise
+those of single envs stepped in a Python loop with the same batched policy calls. The
+measures of each episode are those of ``cpa_gym_agents.rollouts.metrics``.
 """
 
 from __future__ import annotations
@@ -51,8 +51,10 @@ def policy_env_kwargs(policy, env_kwargs: dict | None) -> dict:
     return kw
 
 
-def episode_jobs(episodes, seed, speeds) -> list[tuple[int, float | None]]:
-    """(seed, target speed or None) of every episode of an evaluation, checked."""
+def episode_jobs(episodes, seed, speeds, seed_stride=None) -> list[tuple[int, float | None]]:
+    """(seed, target speed or None) of every episode of an evaluation, checked. The i-th
+    speed's episodes start at ``seed + i * seed_stride`` (``seed_stride`` None: ``episodes``),
+    so that fewer episodes per speed can ride the first starts of a larger evaluation."""
     if not is_integer(episodes):
         raise TypeError(f"episodes must be an int, got {type(episodes).__name__}")
     if episodes < 1:
@@ -65,7 +67,13 @@ def episode_jobs(episodes, seed, speeds) -> list[tuple[int, float | None]]:
     for v in speeds:
         if not (math.isfinite(v) and v > 0):
             raise ValueError(f"speeds must be positive and finite (m/s), got {v}")
-    return [(seed + k + i * episodes, v) for i, v in enumerate(speeds) for k in range(episodes)]
+    stride = episodes if seed_stride is None else seed_stride
+    if not is_integer(stride):
+        raise TypeError(f"seed_stride must be an int or None, got {type(stride).__name__}")
+    if stride < episodes:
+        # a smaller stride would ride some starts at two speeds
+        raise ValueError(f"seed_stride must be >= episodes ({episodes}), got {stride}")
+    return [(seed + k + i * stride, v) for i, v in enumerate(speeds) for k in range(episodes)]
 
 
 class StepProgress:
@@ -114,6 +122,7 @@ def evaluate(
     batch: int = DEFAULT_BATCH,
     progress=False,
     desc: str | None = None,
+    seed_stride: int | None = None,
 ) -> list[dict]:
     """Run ``episodes`` episodes (per target speed when ``speeds`` is given) of ``policy`` on
     ``env_id`` with ``env_kwargs``; one result dict per episode (see ``episode_result``).
@@ -121,8 +130,9 @@ def evaluate(
     ``env_id`` None: the task the policy was trained on (``policy.env_id``), else
     ``EVALUATE_ENV_ID``. ``options``: reset options (scalars) for every episode, e.g.
     ``{"alpha": 0.2}``.
-    ``progress``: True for a progress bar, or a tqdm bar to advance (in env steps)."""
-    jobs = episode_jobs(episodes, seed, speeds)
+    ``progress``: True for a progress bar, or a tqdm bar to advance (in env steps).
+    ``seed_stride``: seeds between the first episodes of consecutive speeds (``episode_jobs``)."""
+    jobs = episode_jobs(episodes, seed, speeds, seed_stride)
     env_id = env_id or getattr(policy, "env_id", None) or EVALUATE_ENV_ID
     env_kwargs = policy_env_kwargs(policy, env_kwargs)
     if options is not None and not isinstance(options, dict):
