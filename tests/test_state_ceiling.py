@@ -281,18 +281,27 @@ def test_no_controller_ends_upright_where_the_report_says_unrecoverable(path, na
             assert r[n]["upright"] <= r["ceiling"]
 
 
-def test_the_atlas_gains_the_ceiling_and_flags_a_controller_above_it(tmp_path):
-    from cpa_gym_agents.ceilings.states import load_reports, state_ceiling
-    from cpa_gym_agents.evaluation.atlas import atlas, atlas_plot
+def _lqr_ceiling_report(tmp_path):
+    """The LQR and the +-3 deg state ceiling it certifies: two starts at 0.8 and two at
+    2.45 m/s from seed 5, and the report's path."""
+    from cpa_gym_agents.ceilings.states import state_ceiling
 
     venv = make_vec_env(ENV, 1, {})
     lqr = make_baseline("lqr", venv)
     venv.close()
     kw3 = {"init_roll": math.radians(3.0)}
     rep = state_ceiling(ENV, 2, 5, [0.8, 2.45], 3.0, {"lqr": lqr}, kw3, log=lambda *_: None)
-    assert rep["by_speed"]["0.8"]["decided_by"] == {"lqr": 2}
     path = tmp_path / "c3.json"
     path.write_text(json.dumps(rep))
+    return lqr, rep, path
+
+
+def test_the_atlas_gains_the_ceiling_and_flags_a_controller_above_it(tmp_path):
+    from cpa_gym_agents.ceilings.states import load_reports
+    from cpa_gym_agents.evaluation.atlas import atlas, atlas_plot
+
+    lqr, rep, path = _lqr_ceiling_report(tmp_path)
+    assert rep["by_speed"]["0.8"]["decided_by"] == {"lqr": 2}
     data = atlas({"lqr": lqr}, 2, 5, [0.8, 2.45], [3.0, 10.0], ENV, ceilings=load_reports([path]))
     assert data["ceiling"]["recoverable"] == [[1.0, 1.0], [None, None]]
     assert data["ceiling"]["above"] == []
@@ -308,17 +317,11 @@ def test_the_atlas_gains_the_ceiling_and_flags_a_controller_above_it(tmp_path):
 
 
 def test_an_atlas_of_fewer_episodes_rides_the_first_starts_of_a_ceiling_report(tmp_path):
-    from cpa_gym_agents.ceilings.states import load_reports, state_ceiling
+    from cpa_gym_agents.ceilings.states import load_reports
     from cpa_gym_agents.evaluation.atlas import atlas
     from cpa_gym_agents.rollouts.episodes import episode_jobs
 
-    venv = make_vec_env(ENV, 1, {})
-    lqr = make_baseline("lqr", venv)
-    venv.close()
-    kw3 = {"init_roll": math.radians(3.0)}
-    rep = state_ceiling(ENV, 2, 5, [0.8, 2.45], 3.0, {"lqr": lqr}, kw3, log=lambda *_: None)
-    path = tmp_path / "c3.json"
-    path.write_text(json.dumps(rep))
+    lqr, rep, path = _lqr_ceiling_report(tmp_path)
     reports = load_reports([path])
     # One episode per cell: without a stride the second speed rides seed 6, which the report
     # rode at 0.8 m/s, not at 2.45 m/s; with the report's stride it rides its first start there.
