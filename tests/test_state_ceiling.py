@@ -395,3 +395,20 @@ def test_the_committed_mpc_runs_end_upright_exactly_where_the_ceiling_says():
     for e in runs["mpc"]:
         assert e["upright"] == verdict[(e["seed"], e["target_speed"])], e["seed"]
     assert {round(r["speed"], 2) for r in rows} == {0.56, 0.8, 1.2, 1.8, 2.45, 3.0, 3.5, 3.88}
+
+
+@pytest.mark.parametrize("name", ["atlas_v1", "atlas_optimum"])
+def test_no_published_atlas_has_a_controller_above_its_ceiling(name):
+    docs = Path(__file__).parents[1] / "docs"
+    d = json.loads((docs / "figures" / f"{name}.json").read_text())
+    ceiling = d["ceiling"]
+    assert ceiling["above"] == []
+    for rows in d["policies"].values():
+        for c_row, u_row in zip(ceiling["recoverable"], rows["upright"], strict=True):
+            for c, u in zip(c_row, u_row, strict=True):
+                assert c is not None and u <= c + 1e-12
+    # Its cells are the first starts of the reports the ceiling row comes from.
+    for report in ceiling["reports"]:
+        rep = json.loads((Path(__file__).parents[1] / report).read_text())
+        assert d.get("seed_stride", d["episodes_per_cell"]) == rep["episodes_per_speed"]
+        assert d["seed"] == rep["seed"]

@@ -251,9 +251,10 @@ def atlas_plot(data: dict, png) -> None:
     axes[-1, 0].set_xlabel("target speed (m/s)")
     axes[-1, 0].set_xticks(speeds, [f"{v:g}" for v in speeds])
     fig.colorbar(mesh, ax=axes[:, 0].tolist(), label="rate", shrink=0.8)
+    stride = data.get("seed_stride")
+    seeds = f"seeds from {data['seed']}" + (f", {stride} apart per speed" if stride else "")
     fig.suptitle(
-        f"{data['env_id']}: rates, {data['episodes_per_cell']} episodes per "
-        f"cell (seeds from {data['seed']})"
+        f"{data['env_id']}: rates, {data['episodes_per_cell']} episodes per cell ({seeds})"
     )
     fig.savefig(png, dpi=120)
     plt.close(fig)
