@@ -336,6 +336,8 @@ def test_an_atlas_of_fewer_episodes_rides_the_first_starts_of_a_ceiling_report(t
         episode_jobs(3, 5, [0.8, 2.45], 2)
     with pytest.raises(TypeError, match="seed_stride must be an int"):
         episode_jobs(1, 5, [0.8], 2.5)
+    with pytest.raises(ValueError, match="it needs speeds"):
+        episode_jobs(1, 5, None, 2)
     with pytest.raises(SystemExit):
         evaluate_main(["--policy", "lqr", "--episodes", "2", "--seed-stride", "4"])
 

@@ -62,6 +62,8 @@ def episode_jobs(episodes, seed, speeds, seed_stride=None) -> list[tuple[int, fl
     if not is_integer(seed):
         raise TypeError(f"seed must be an int, got {type(seed).__name__}")
     if speeds is None:
+        if seed_stride is not None:
+            raise ValueError("seed_stride spaces the speeds' seeds: it needs speeds")
         return [(seed + k, None) for k in range(episodes)]
     speeds = [float(v) for v in np.atleast_1d(np.asarray(speeds, dtype=np.float64))]
     for v in speeds:
