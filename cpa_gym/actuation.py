@@ -26,6 +26,7 @@ __all__ = [
     "actuator_torques",
     "any_lag",
     "actuator_constants",
+    "rate_limit_gap",
     "actuator_keywords",
     "actuator_ranges",
     "draw_actuators",
@@ -100,6 +101,14 @@ def actuator_constants(tau, rate) -> np.ndarray:
             raise ValueError(f"{name} must be None or > 0 (N m/s; inf for none), got {value!r}")
         out[2 * j : 2 * j + 2] = v
     return out
+
+
+def rate_limit_gap(act) -> np.ndarray:
+    """R tau of each torque, from ``actuator_constants``' (4,): the largest |command - torque|
+    at a step's start at which the rate limit R never acts within the step (under the lag the
+    torque's rate |c - T| / tau only falls), inf where a torque has no lag or no limit."""
+    tau, rate = np.asarray(act[:2]), np.asarray(act[2:])
+    return np.where((tau > 0.0) & np.isfinite(rate), rate * tau, np.inf)
 
 
 def actuator_keywords(action_delay, actuator_tau, torque_rate_limit) -> tuple:

@@ -14,6 +14,7 @@ import scipy.linalg as sla
 pytest.importorskip("casadi")
 
 import cpa_gym  # noqa: E402,F401
+from cpa_gym.actuation import actuator_constants, rate_limit_gap  # noqa: E402
 from cpa_gym.analysis import balance as ba  # noqa: E402
 from cpa_gym.analysis import window_programs as wp  # noqa: E402
 from cpa_gym.analysis.__main__ import main  # noqa: E402
@@ -36,13 +37,6 @@ def _pulse(n, force=20.0, steps=5):
     f = np.zeros(n)
     f[:steps] = force
     return f
-
-
-def test_the_criteria_are_the_evaluation_s():
-    metrics = pytest.importorskip("cpa_gym_agents.rollouts.metrics")
-    assert wp.WINDOW == metrics.BALANCE_WINDOW
-    assert wp.MAX_ROLL_RMS_DEG == metrics.BALANCE_MAX_RMS_ROLL_DEG
-    assert wp.MAX_HEADING_RMS_DEG == metrics.BALANCE_MAX_RMS_HEADING_DEG
 
 
 @pytest.mark.parametrize("speed", [0.56, 2.45])
@@ -222,8 +216,10 @@ def test_within_the_gap_the_rate_limit_never_acts(cfg):
     """The rate-limited model's commands stay within R tau of the torque acting at each
     step's start, so its trajectory rides the same with the task's rate limit on or off."""
     sm = wp.step_map(cfg, 0.8, "rate-limited")
-    gap = ba._gap(cfg)
+    gap = rate_limit_gap(actuator_constants(cfg.actuator_tau, cfg.torque_rate_limit))
     np.testing.assert_allclose(gap, [cfg.torque_rate_limit * cfg.actuator_tau] * 2)
+    assert np.all(np.isinf(rate_limit_gap(actuator_constants(cfg.actuator_tau, None))))
+    assert np.all(np.isinf(rate_limit_gap(actuator_constants(None, cfg.torque_rate_limit))))
     f = _pulse(60)
     r = wp.window_program(sm, f, cfg, WINDOW, 1, objective="margin", gap=gap)
     T = r["states"][:-1, len(wp.MAP_STATES) :]

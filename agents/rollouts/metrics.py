@@ -42,6 +42,13 @@ import math
 
 import numpy as np
 
+from cpa_gym.envs.spec import (
+    BALANCE_MAX_RMS_HEADING_DEG,
+    BALANCE_MAX_RMS_ROLL_DEG,
+    BALANCE_SPEED_TOL,
+    BALANCE_WINDOW,
+)
+
 from ..tasks import TaskInfo
 
 __all__ = [
@@ -53,11 +60,6 @@ __all__ = [
     "demand_measures",
     "summarize",
 ]
-
-BALANCE_WINDOW = 2.0  # s, the end of the episode that is judged
-BALANCE_MAX_RMS_ROLL_DEG = 2.0  # degrees, RMS roll over that window
-BALANCE_SPEED_TOL = 0.05  # relative error of the mean speed over that window
-BALANCE_MAX_RMS_HEADING_DEG = 5.0  # degrees, RMS heading error over that window
 
 
 def episode_result(

@@ -50,9 +50,10 @@ import functools
 import time
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 
-from ..actuation import actuator_constants
+from ..actuation import actuator_constants, rate_limit_gap
 from .commands import UsageError, write_json
 from .window_programs import (
     ACTUATORS,
@@ -75,8 +76,6 @@ def episode_pushes(env_id: str, seed: int, speed: float, env_kwargs=None) -> np.
     task ``env_id``, from its push stream (``PushSchedule.forces``): what the episode's steps
     apply whatever the controller does (tests/test_balance.py checks it against
     ``info["push"]`` of a ride)."""
-    import gymnasium as gym
-
     env = gym.make(env_id, **(env_kwargs or {}))
     try:
         env.reset(seed=int(seed), options={"target_speed": float(speed)})
@@ -114,20 +113,13 @@ def _ridden(cfg, smap, program, forces, name, window_steps, maps=None) -> dict:
     }
 
 
-def _gap(cfg) -> np.ndarray:
-    """R tau of each torque: the largest |command - torque| at a step's start at which the
-    task's rate limit never acts (inf where a torque has no lag or no limit)."""
-    act = actuator_constants(cfg.actuator_tau, cfg.torque_rate_limit)
-    tau, rate = act[:2], act[2:]
-    return np.where((tau > 0.0) & np.isfinite(rate), rate * tau, np.inf)
-
-
 def _decide_model(cfg, smap, name, f, window_steps) -> dict:
     """One episode's end with one actuator model (module docstring): the program about
     upright running, its "margin" trajectory ridden; where that ride is not balanced, both
     programs refined on the nonlinear step (``refine``) and the refined trajectory ridden."""
     held = 0 if name == "instant" else cfg.action_delay
-    gap = _gap(cfg) if name == "rate-limited" else None
+    act = actuator_constants(cfg.actuator_tau, cfg.torque_rate_limit)
+    gap = rate_limit_gap(act) if name == "rate-limited" else None
     lin = window_program(smap, f, cfg, window_steps, held, gap=gap)
     out = {"linear": {k: lin[k] for k in ("balanceable", "heading_rms_deg", "roll_rms_deg")}}
     margin = window_program(smap, f, cfg, window_steps, held, objective="margin", gap=gap)
@@ -219,8 +211,6 @@ def balance_ceiling(
     episode k at the i-th speed): per speed and actuator model, the share of balanceable
     episodes, and every episode's verdicts (``checkpoint(report)`` after each speed, if
     given: a stopped run keeps what it had)."""
-    import gymnasium as gym
-
     env = gym.make(env_id, **(env_kwargs or {}))
     cfg = env.unwrapped.cfg
     env.close()

@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..actuation import actuator_constants
+from ..actuation import actuator_constants, rate_limit_gap
 from ..envs.pushes import whole_steps
 from ..envs.task import TaskConfig
 from ..integrate import step_states
@@ -86,9 +86,7 @@ def push_nlp(cfg, speed: float, horizon: float, duration: float) -> _NLP:
             "the push NLP takes a torque_rate_limit only beside an actuator_tau of the same "
             "torque (a pure rate limit is not in it)"
         )
-    # the largest |command - torque| at a step's start that keeps the rate limit from acting
-    gap, limited = np.full(2, np.inf), np.isfinite(rate)
-    gap[limited] = rate[limited] * tau[limited]
+    gap = rate_limit_gap(act)  # keeps the rate limit from acting
     actuator = (tau, gap) if np.any(tau > 0.0) else None
     steps = whole_steps("duration", duration, cfg.dt)
     rim = (cfg.params.R, cfg.params.r)

@@ -7,7 +7,7 @@ tracking feedback (``ride_program``).
 The step map is central differences of ``integrate.step_states`` (the environment's own
 step, its method and substeps): no derivation of its own, and tests/test_balance.py checks
 it against the matrix exponential of ``model.linear``'s complex-step linearisation. The
-measures are those of ``cpa_gym_agents.rollouts.metrics`` (the constants below are its).
+measures are the tasks' balanced measure (``envs.spec``), as the evaluation takes it.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import math
 import numpy as np
 
 from ..actuation import actuator_constants, torque_at
+from ..envs.spec import BALANCE_MAX_RMS_HEADING_DEG, BALANCE_MAX_RMS_ROLL_DEG, BALANCE_WINDOW
 from ..integrate import step_states
 from ..model.bicycle import (
     ALPHA,
@@ -49,11 +50,11 @@ __all__ = [
 ]
 
 #: s, the end of an episode that the balanced measure judges.
-WINDOW = 2.0
+WINDOW = BALANCE_WINDOW
 #: degrees, the largest RMS roll over that window.
-MAX_ROLL_RMS_DEG = 2.0
+MAX_ROLL_RMS_DEG = BALANCE_MAX_RMS_ROLL_DEG
 #: degrees, the largest RMS heading error over that window.
-MAX_HEADING_RMS_DEG = 5.0
+MAX_HEADING_RMS_DEG = BALANCE_MAX_RMS_HEADING_DEG
 #: The actuator models of the program (module docstring).
 ACTUATORS = ("instant", "task", "rate-limited")
 #: The states of the step map: roll, steer, their rates, heading, rear-wheel rate.

@@ -12,6 +12,10 @@ from ..checks import real
 from ..model.bicycle import ALPHA, ALPHA_DOT, CHI_DOT, PSI, PSI_DOT
 
 __all__ = [
+    "BALANCE_WINDOW",
+    "BALANCE_MAX_RMS_ROLL_DEG",
+    "BALANCE_SPEED_TOL",
+    "BALANCE_MAX_RMS_HEADING_DEG",
     "OBS_NAMES",
     "N_OBS",
     "BALANCE_OBS_NAMES",
@@ -39,6 +43,15 @@ __all__ = [
     "wrap_float",
     "episode_steps",
 ]
+
+#: The balanced measure of every task's evaluation (``cpa_gym_agents.rollouts.metrics``) and
+#: of the balanced ceiling (``cpa_gym.analysis.balance``): over the last ``BALANCE_WINDOW``
+#: seconds of an episode that ran to its end, the RMS roll and the RMS heading error within
+#: their bounds and the mean speed within ``BALANCE_SPEED_TOL`` of the target.
+BALANCE_WINDOW = 2.0  # s, the end of the episode that is judged
+BALANCE_MAX_RMS_ROLL_DEG = 2.0  # degrees, RMS roll over that window
+BALANCE_SPEED_TOL = 0.05  # relative error of the mean speed over that window
+BALANCE_MAX_RMS_HEADING_DEG = 5.0  # degrees, RMS heading error over that window
 
 #: Observation components, in order. The ``-v0`` tasks observe the first eight
 #: (``BALANCE_OBS_NAMES``); tasks with a commanded heading (``heading_command`` set, the
