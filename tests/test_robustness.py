@@ -54,3 +54,17 @@ def test_the_docs_tables_are_those_of_the_docs_json():
     report = json.loads((root / "robustness.json").read_text())
     assert (root / "robustness_tables.md").read_text() == rb.markdown_tables(report)
     assert set(report["rows"]) == set(rb.ROWS)
+
+
+def test_a_baseline_is_designed_for_the_row_it_rides():
+    """``lqi`` designs its gains for the task's actuators: in a row with a delay its cell is
+    the evaluation of the ``lqi`` built on that row's task, not on the task without it."""
+    rows = ["action_delay 3"]
+    rep = rb.robustness_report(["lqi"], 3, 321, [1.8], "+-3 deg", rows, log=lambda *_: None)
+    env_id = rep["policies"]["lqi"]["task"]
+    kw = {"init_roll": np.radians(3.0), "action_delay": 3}
+    designed = make_policy("lqi", make_env(env_id, kw))
+    assert designed.delay == 3 and make_policy("lqi", make_env(env_id)).delay == 0
+    res = evaluate(designed, 3, 321, kw, [1.8], env_id=env_id)
+    want = np.mean([r["success"] for r in res])
+    assert rep["policies"]["lqi"]["balanced"]["action_delay 3"] == [want]

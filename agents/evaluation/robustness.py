@@ -80,8 +80,9 @@ ROWS = {
     # every level of CPABicycleRealistic-v1 at once (its starts are the --starts set's)
     "realistic": {k: v for k, v in REALISTIC.items() if k != "init_roll"},
 }
-#: The controllers of the default report: passive, the LQR and the shipped balance policies.
-DEFAULT_POLICIES = ("passive", "lqr") + tuple(
+#: The controllers of the default report: passive, the two LQRs and the shipped balance
+#: policies.
+DEFAULT_POLICIES = ("passive", "lqr", "lqi") + tuple(
     str(PRETRAINED_DIR / n) for n in ("full-range", "robust", "ppo", "realistic")
 )
 
@@ -125,7 +126,9 @@ def robustness_report(specs, episodes, seed, speeds, starts, rows, log=print) ->
         cells, upright = {}, {}
         for r in rows:
             kw = {**kw0, **_fit(ROWS[r], 9 if task.heading_task else 8)}
-            res = evaluate(policy, episodes, seed, kw, grid, env_id=task_id, options=options[0])
+            # a baseline is designed for the task it rides (``lqi`` for the row's actuators)
+            row_policy = make_policy(spec, make_env(task_id, kw)) if spec in BASELINES else policy
+            res = evaluate(row_policy, episodes, seed, kw, grid, env_id=task_id, options=options[0])
             cells[r], upright[r] = _rates(res, grid, "success"), _rates(res, grid, "upright")
             log(f"{name:<12} {r:<22} " + " ".join(f"{100 * x:5.1f}" for x in cells[r]))
         out["policies"][name] = {

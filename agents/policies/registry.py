@@ -15,6 +15,7 @@ from ..rundir import META
 from .acting import SB3Predict
 from .baselines import LQRPolicy, PassivePolicy, PathLQRPolicy, nominal_lqr
 from .loading import PRETRAINED_DIR, load_policy
+from .lqi import LQIPolicy
 from .mpc import MPCPolicy
 from .mpc_rt import RealTimeMPC
 
@@ -32,6 +33,7 @@ _FACTORIES: dict[str, Callable[[Any], SB3Predict]] = {
     PassivePolicy.name: lambda env: PassivePolicy(),
     LQRPolicy.name: LQRPolicy.from_env,
     "lqr-nominal": nominal_lqr,
+    LQIPolicy.name: LQIPolicy.from_env,
     PathLQRPolicy.name: PathLQRPolicy.from_env,
     "mpc": MPCPolicy.from_env,
     "mpc-rt": RealTimeMPC.from_env,
@@ -53,7 +55,7 @@ def make_baseline(name: str, env: Any, **kw) -> SB3Predict:
         raise ValueError(f"unknown baseline {name!r}; known: {', '.join(BASELINES)}")
     if not kw:
         return _FACTORIES[name](env)
-    if name not in ("mpc", "mpc-rt", "lqr"):
+    if name not in ("mpc", "mpc-rt", "lqr", "lqi"):
         raise TypeError(f"baseline {name!r} takes no keywords, got {sorted(kw)}")
     try:
         return _FACTORIES[name](env, **kw)
