@@ -27,9 +27,11 @@ What a policy observes comes with it. A step is 8 numbers (``OBS_NAMES[:8]``), 9
 commanded heading (its heading error appended); a policy trained with ``observe_params=True`` also
 sees the bicycle's summary (``PARAM_OBS_NAMES``), 13 or 14 numbers, and its ``env_kwargs`` say so
 (``{"observe_params": True}``): ``cpa_gym_agents.evaluation.evaluate`` builds its environments with
-them. A policy trained with ``frame_stack`` k > 1 (the rl-baselines3-zoo key, SB3's
-``VecFrameStack`` over ``VecNormalize``) sees its last k normalised observations, oldest first,
-zeros before the episode's first; ``predict`` keeps that history itself (per row, cleared where
+them; so does one trained with the controller's memory in its observation (``observe_actions``,
+``observe_integrals``: ``cpa_gym.envs.memory``), which its meta.json's ``env_kwargs`` say.
+A policy trained with ``frame_stack`` k > 1 (the rl-baselines3-zoo key, SB3's ``VecFrameStack``
+over ``VecNormalize``) sees its last k normalised observations, oldest first, zeros before the
+episode's first; ``predict`` keeps that history itself (per row, cleared where
 ``episode_start`` is true), exactly as ``VecFrameStack`` did in training. The frame stack is read
 from the run's ``meta.json`` (and so is ``policy.env_id``, the task it was trained on, None without
 one); the width of a step from the network, checked against meta.json's ``env_kwargs``.
@@ -58,6 +60,7 @@ import gymnasium as gym
 import numpy as np
 
 from cpa_gym.checks import is_integer
+from cpa_gym.envs.memory import memory_names
 from cpa_gym.envs.spec import OBS_NAMES, PARAM_OBS_NAMES
 
 from .. import rundir
@@ -395,9 +398,22 @@ def _observation_of(model, model_path, meta) -> tuple[int, int, dict]:
             )
         return k, per, kw
     # The 8 balance numbers, + 1 on tasks with a commanded heading (heading_error), each
-    # + the bicycle's summary with observe_params.
+    # + the bicycle's summary with observe_params, + the memory that meta.json says
+    # (observe_actions, observe_integrals: cpa_gym.envs.memory).
+    said = meta.get("env_kwargs") or {}
+    memory = {key: said[key] for key in ("observe_actions", "observe_integrals") if said.get(key)}
     base, extra = len(OBS_NAMES[:8]), len(PARAM_OBS_NAMES)
-    sizes = {base: False, base + 1: False, base + extra: True, base + extra + 1: True}
+    sizes = {}
+    for heading in (False, True):
+        n_mem = len(
+            memory_names(
+                int(memory.get("observe_actions", 0)),
+                bool(memory.get("observe_integrals", False)),
+                heading,
+            )
+        )
+        for observe in (False, True):
+            sizes[base + heading + extra * observe + n_mem] = observe
     per = shape[0] // k if len(shape) == 1 and shape[0] % k == 0 else -1
     if per not in sizes or model.action_space.shape != (2,):
         per_frame = " or ".join(map(str, sizes))
@@ -408,10 +424,10 @@ def _observation_of(model, model_path, meta) -> tuple[int, int, dict]:
             f"(frame_stack {k}: {where})"
         )
     observe = sizes[per]
-    said = (meta.get("env_kwargs") or {}).get("observe_params", False)
-    if meta and bool(said) != observe:  # without a meta.json the shape alone decides
+    if meta and bool(said.get("observe_params", False)) != observe:
+        # without a meta.json the shape alone decides
         raise ValueError(
             f"{model_path} observes {per} numbers a step, but its meta.json says "
-            f"observe_params={said!r}"
+            f"observe_params={said.get('observe_params', False)!r}"
         )
-    return k, per, ({"observe_params": True} if observe else {})
+    return k, per, ({"observe_params": True} if observe else {}) | memory

@@ -61,6 +61,7 @@ ODD_OBS = frozenset(
         "heading_error",
         "course_heading_error",
         "lateral_error",
+        "heading_error_integral",
     }
 )
 #: Observations the mirror leaves alone.
@@ -75,6 +76,7 @@ EVEN_OBS = frozenset(
         "wheelbase",
         "trail",
         "total_mass",
+        "speed_error_integral",
     }
 )
 #: The actions' signs in the mirror image: (steer torque, wheel torque).
@@ -86,15 +88,15 @@ def obs_signs(names, frame_stack: int = 1) -> list[float]:
     stack of ``frame_stack`` observations; ValueError for a name it does not know."""
     out = []
     for n in names:
-        if n in ODD_OBS or n.startswith("curvature"):
+        if n in ODD_OBS or n.startswith(("curvature", "action_steer_")):
             out.append(-1.0)
-        elif n in EVEN_OBS:
+        elif n in EVEN_OBS or n.startswith("action_wheel_"):
             out.append(1.0)
         else:
             raise ValueError(
                 f"observation {n!r}: its mirror image is not known (odd: "
-                f"{', '.join(sorted(ODD_OBS))}, curvature*; even: "
-                f"{', '.join(sorted(EVEN_OBS))})"
+                f"{', '.join(sorted(ODD_OBS))}, curvature*, action_steer_*; even: "
+                f"{', '.join(sorted(EVEN_OBS))}, action_wheel_*)"
             )
     return out * int(frame_stack)
 

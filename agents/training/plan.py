@@ -59,8 +59,7 @@ FINAL_EVAL_SEED = 2_000_000
 #: torch threads of the update. benchmarks/bench_train.py on 2 cores, shipped recipe: 2
 #: threads are 1.4x faster idle and 2.3x slower on a loaded machine; 1 is never much slower.
 DEFAULT_TORCH_THREADS = 1
-# : Env steps between the checks of the targets on TRAIN_ENV_ID by default
-# (cpa_gym_agents.training.solved): : the recipe report's (agents/configs/recipes/full_range.yaml).
+#: Env steps between checks of TRAIN_ENV_ID's targets (training.solved, recipes/full_range.yaml).
 SOLVE_EVERY = 100_000
 #: Keywords of a run's env_kwargs that say which bicycle it rides and what it senses: the
 #: final evaluation keeps them. The others (episode length, starts, heading commands, reward
@@ -70,6 +69,8 @@ EVAL_KEEP_KEYS = (
     "steer_axis",
     "param_spread",
     "observe_params",
+    "observe_actions",
+    "observe_integrals",
     "obs_noise",
     "max_steer_torque",
     "max_wheel_torque",
@@ -80,8 +81,7 @@ EVAL_KEEP_KEYS = (
     "max_roll",
     "min_margin",
 )
-#: ... and the path task's preview, which sets how many numbers a policy observes: kept
-#: wherever a run's policy is ridden or read again.
+#: ... and the path task's preview (how many numbers its policy observes): kept wherever ridden.
 POLICY_KEEP_KEYS = EVAL_KEEP_KEYS + ("preview",)
 
 

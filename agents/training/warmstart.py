@@ -131,8 +131,9 @@ def _mapped_state(model, weights: dict, source: Path, cols, n_source: int):
 
 def _copy_statistics(venv, norm, cols, same_task: bool) -> str:
     """The source's observation statistics into ``venv`` by ``cols`` (new observations at
-    mean 0, variance 1), at ``WARM_COUNT``; if ``same_task``, at the source's own count, and
-    its return statistics too. Returns "copied" or "fresh" (the return statistics).
+    mean 0, variance 1), at ``WARM_COUNT``; if ``same_task``, at the source's own count (unless
+    there are new observations), and its return statistics too. Returns "copied" or "fresh"
+    (the return statistics).
 
     A fine-tune keeps the source's count because the statistics are the policy's input
     scaling: restarted at ``WARM_COUNT`` they follow the fine-tune's first few hundred
@@ -143,7 +144,10 @@ def _copy_statistics(venv, norm, cols, same_task: bool) -> str:
     for j, i in enumerate(cols):
         if i is not None:
             mean[j], var[j] = norm["obs_mean"][i], norm["obs_var"][i]
-    count = float(norm["obs_count"]) if same_task else WARM_COUNT
+    # A fine-tune that adds observations (the controller's memory, envs.memory) restarts the
+    # count too: at the source's count the new ones' statistics would stay at (0, 1).
+    grown = any(i is None for i in cols)
+    count = float(norm["obs_count"]) if same_task and not grown else WARM_COUNT
     venv.obs_rms.mean, venv.obs_rms.var, venv.obs_rms.count = mean, var, count
     if not (same_task and bool(norm["norm_reward"]) and venv.norm_reward):
         return "fresh"

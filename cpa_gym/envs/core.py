@@ -36,6 +36,7 @@ from .compiled import (
     step_batch,
     step_batch_threaded,
 )
+from .memory import ObservationMemory
 from .pushes import PushSchedule
 from .spec import FEATURE_NAMES, HEADING_ERROR, wrap_angle, wrap_float
 from .streams import ObservationNoise
@@ -117,6 +118,16 @@ class BatchCore:
         # The observations not yet seen (obs_delay steps, oldest first; None without delay).
         d = cfg.obs_delay
         self.obs_queue = np.zeros((n, d, cfg.n_obs), dtype=np.float32) if d else None
+        self.memory = None  # the controller's memory in the observation (envs.memory)
+        if getattr(cfg, "observe_actions", 0) or getattr(cfg, "observe_integrals", False):
+            self.memory = ObservationMemory(
+                n,
+                cfg.n_memory_first,
+                cfg.observe_actions,
+                cfg.observe_integrals,
+                cfg.heading_task,
+                cfg.dt,
+            )
         # The ground's force on each wheel at the state the last step returned (or reset
         # drew, with no torque yet), and each wheel's friction demand: info's contact keys.
         # Evaluated wherever the model is (SINGULAR_EPS, not the task's min_margin): the step
@@ -207,6 +218,8 @@ class BatchCore:
             )
         if cfg.observe_params:
             self.obs[i, cfg.n_base_obs :] = cfg.param_observation(bike)
+        if self.memory is not None:
+            self.memory.reset(i, self.obs)
         self._start_queue(i)
         self._contact_at_reset(i)
 
@@ -363,6 +376,8 @@ class BatchCore:
             self.obs[:] = q[:, 0]
             q[:, :-1] = q[:, 1:]
             q[:, -1] = fresh
+        if self.memory is not None:  # of what the policy sees, after the delay
+            self.memory.after_step(self.obs, a)
 
     def _observed(self) -> None:
         """After the step's state and observation, before ``obs_delay`` holds the observation

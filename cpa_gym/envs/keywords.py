@@ -191,6 +191,23 @@ class TaskKeywords:
             "bool",
         ),
     )
+    observe_actions: int = dataclasses.field(
+        default=0,
+        metadata=_doc(
+            "append the actions of the last k steps, newest first (`cpa_gym.envs.memory`)",
+            None,
+            "int",
+        ),
+    )
+    observe_integrals: bool = dataclasses.field(
+        default=False,
+        metadata=_doc(
+            "append the observed speed and heading errors integrated since reset "
+            "(`cpa_gym.envs.memory`)",
+            None,
+            "bool",
+        ),
+    )
     heading_command: Any = dataclasses.field(
         default=None,
         metadata=_doc(

@@ -46,6 +46,8 @@ _REFUSED = {
     "heading_range": "the course commands the heading",
     "heading_cost_weight": "use course_heading_cost_weight",
     "observe_params": "not supported by the path task",
+    "observe_actions": "not supported by the path task",
+    "observe_integrals": "not supported by the path task",
 }
 
 

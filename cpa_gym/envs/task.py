@@ -28,6 +28,7 @@ from ..params import as_parameters
 from . import draws
 from .bicycles import EpisodeBicycle
 from .keywords import TaskKeywords, _derived, keyword_rows
+from .memory import memory_bounds, memory_names
 from .pushes import check_push_option, push_settings
 from .spec import (
     HEADING_COMMANDS,
@@ -83,6 +84,8 @@ class TaskConfig(TaskKeywords):
     heading_changes: int = _derived()
     n_base_obs: int = _derived()
     n_obs: int = _derived()
+    n_memory_first: int = _derived()
+    obs_names: tuple = _derived()
     option_keys: tuple = _derived()
     info_keys: tuple = _derived()
     speed_bound: float = _derived()
@@ -115,7 +118,12 @@ class TaskConfig(TaskKeywords):
         self._check_randomisation()
         self._set_heading()
         self._set("n_base_obs", N_BALANCE_OBS + (1 if self.heading_task else 0))
-        self._set("n_obs", self.n_base_obs + (len(PARAM_OBS_NAMES) if self.observe_params else 0))
+        self._check_memory()
+        names = OBS_NAMES[: self.n_base_obs] + (PARAM_OBS_NAMES if self.observe_params else ())
+        self._set("n_memory_first", len(names))
+        names += memory_names(self.observe_actions, self.observe_integrals, self.heading_task)
+        self._set("obs_names", names)
+        self._set("n_obs", len(names))
         self._set(
             "option_keys", RESET_OPTION_KEYS + (HEADING_OPTION_KEYS if self.heading_task else ())
         )
@@ -238,6 +246,19 @@ class TaskConfig(TaskKeywords):
             raise TypeError(f"observe_params must be True or False, got {self.observe_params!r}")
         self._set("observe_params", bool(self.observe_params))
 
+    def _check_memory(self):
+        k = self.observe_actions
+        if not checks.is_integer(k) or isinstance(k, bool):
+            raise TypeError(f"observe_actions must be a whole number of steps, got {k!r}")
+        if not 0 <= k <= 100:
+            raise ValueError(f"observe_actions must lie in [0, 100] steps, got {k}")
+        self._set("observe_actions", int(k))
+        if not isinstance(self.observe_integrals, (bool, np.bool_)):
+            raise TypeError(
+                f"observe_integrals must be True or False, got {self.observe_integrals!r}"
+            )
+        self._set("observe_integrals", bool(self.observe_integrals))
+
     def _set_heading(self):
         hc = self.heading_command
         if hc is not None and not isinstance(hc, str):
@@ -290,8 +311,11 @@ class TaskConfig(TaskKeywords):
             p = self.params
             high += [vmax, vmax, 4.0 * p.wheelbase, 4.0 * abs(p.trail), 4.0 * p.total_mass]
             low += [0.0, 0.0, 0.0, -4.0 * abs(p.trail), 0.0]
-        high = np.array(high, dtype=np.float32)
-        low = np.array(low, dtype=np.float32)
+        lo_m, hi_m = memory_bounds(
+            self.observe_actions, self.observe_integrals, self.heading_task, vmax, self.time_limit
+        )
+        high = np.array(high + hi_m, dtype=np.float32)
+        low = np.array(low + lo_m, dtype=np.float32)
         self._set("speed_bound", vmax)
         self._set("obs_high", high)
         self._set("obs_low", low)
@@ -407,7 +431,8 @@ class TaskConfig(TaskKeywords):
         """The ``PARAM_OBS_NAMES`` values of ``bike`` as observed: clipped into the bounds
         (an infinite weave speed, never self-stable, shows as the upper bound; an undefined
         steer-only limit as 0)."""
-        lo, hi = self.obs_low64[self.n_base_obs :], self.obs_high64[self.n_base_obs :]
+        span = slice(self.n_base_obs, self.n_memory_first)
+        lo, hi = self.obs_low64[span], self.obs_high64[span]
         s = np.where(np.isnan(bike.summary), 0.0, bike.summary)
         return np.clip(s, lo, hi)
 
