@@ -118,16 +118,7 @@ class BatchCore:
         # The observations not yet seen (obs_delay steps, oldest first; None without delay).
         d = cfg.obs_delay
         self.obs_queue = np.zeros((n, d, cfg.n_obs), dtype=np.float32) if d else None
-        self.memory = None  # the controller's memory in the observation (envs.memory)
-        if getattr(cfg, "observe_actions", 0) or getattr(cfg, "observe_integrals", False):
-            self.memory = ObservationMemory(
-                n,
-                cfg.n_memory_first,
-                cfg.observe_actions,
-                cfg.observe_integrals,
-                cfg.heading_task,
-                cfg.dt,
-            )
+        self.memory = ObservationMemory.of(cfg, n)  # the controller's, in the observation
         # The ground's force on each wheel at the state the last step returned (or reset
         # drew, with no torque yet), and each wheel's friction demand: info's contact keys.
         # Evaluated wherever the model is (SINGULAR_EPS, not the task's min_margin): the step

@@ -68,6 +68,14 @@ class ObservationMemory:
         self.errors = [_SPEED_ERROR] + ([_HEADING_ERROR] if heading else [])
         self.integrals = np.zeros((n, len(self.errors) if integrals else 0))
 
+    @classmethod
+    def of(cls, cfg, n: int) -> ObservationMemory | None:
+        """The memory of ``n`` rows of a task configuration, None if it has none."""
+        k, integrals = getattr(cfg, "observe_actions", 0), getattr(cfg, "observe_integrals", False)
+        if not (k or integrals):
+            return None
+        return cls(n, cfg.n_memory_first, k, integrals, cfg.heading_task, cfg.dt)
+
     def reset(self, i: int, obs: np.ndarray) -> None:
         """Row i starts an episode: everything zero."""
         self.actions[i] = 0.0
