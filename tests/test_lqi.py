@@ -106,9 +106,7 @@ def test_the_integrals_take_out_the_sensor_offsets():
     window = int(round(2.0 / env.unwrapped.cfg.dt))
 
     def ride(integrals):
-        policy = LQIPolicy(env.unwrapped.cfg)
-        if not integrals:
-            policy.gains[:, :, -2:] = 0.0
+        policy = LQIPolicy(env.unwrapped.cfg, forget=() if integrals else ("integrals",))
         rows = _ride(env, policy, seed=11, speed=speed)
         assert rows[-1][1]["time"] == pytest.approx(10.0)
         return policy, rows[-window:]
@@ -184,5 +182,7 @@ def test_bad_weights_are_refused():
         make_baseline("lqi", env, weights={"roll": math.nan})
     with pytest.raises(TypeError, match="weights must be a dict"):
         make_baseline("lqi", env, weights=[1.0])
+    with pytest.raises(ValueError, match="forget: unknown"):
+        make_baseline("lqi", env, forget=("memory",))
     with pytest.raises(TypeError, match="not a cpa_gym environment"):
         LQIPolicy.from_env(gym.make("CartPole-v1"))

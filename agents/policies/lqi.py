@@ -74,6 +74,8 @@ WEIGHTS = {
 STEER_TORQUE_SCHEDULE = ((0.56, 0.1), (0.8, 0.3), (1.2, 0.5), (1.8, 0.7))
 #: Speeds (m/s) of the gain schedule, spanning every task's target speeds.
 SPEED_GRID = np.linspace(0.4, 4.2, 39)
+#: What ``forget`` can drop: the torques acting and in flight, the integrals.
+FORGETTABLE = ("actuators", "integrals")
 _NS = len(MAP_STATES)  # roll, steer, their rates, heading, rear-wheel rate
 _HEADING, _CHI = 4, 5
 
@@ -143,6 +145,8 @@ def dlqr(A, B, Q, R) -> np.ndarray:
 
 class LQIPolicy(SB3Predict):
     """Discrete LQR with integral action on the task's step, delay and lag (module docstring).
+    ``forget``: names of ``FORGETTABLE``, whose columns of the gains are dropped (the
+    controller without that memory, for comparison).
 
     ``act`` keeps, per episode: the torques acting (its copy of the actuators), the commands in
     flight, the integrals, and (with an ``obs_delay``) the commands that acted since the
@@ -150,8 +154,12 @@ class LQIPolicy(SB3Predict):
 
     name = "lqi"
 
-    def __init__(self, cfg, speeds=None, weights=None):
+    def __init__(self, cfg, speeds=None, weights=None, forget=()):
         check_weights(weights)
+        forget = tuple(forget)
+        unknown = [f for f in forget if f not in FORGETTABLE]
+        if unknown:
+            raise ValueError(f"forget: unknown {unknown}; known: {', '.join(FORGETTABLE)}")
         t = task_info_of_cfg(cfg)
         self.dt, self.rim = t["dt"], t["rim"]
         self.limit = np.array([t["max_steer_torque"], t["max_wheel_torque"]])
@@ -174,6 +182,12 @@ class LQIPolicy(SB3Predict):
             ]
         )
         self.nz = nz
+        # The same gains without some of the controller's memory (their columns dropped):
+        # what the law loses without it.
+        if "actuators" in forget:
+            self.gains[:, :, _NS : nz + 2 * self.delay] = 0.0
+        if "integrals" in forget:
+            self.gains[:, :, -2:] = 0.0
         self.yaw_integral = YawIntegral(self.dt)
         self.reset(0)
 
