@@ -184,5 +184,7 @@ def test_bad_weights_are_refused():
         make_baseline("lqi", env, weights=[1.0])
     with pytest.raises(ValueError, match="forget: unknown"):
         make_baseline("lqi", env, forget=("memory",))
+    with pytest.raises(ValueError, match="on the path task use 'path-lqr'"):
+        make_baseline("lqi", gym.make("CPABicyclePath-v0"))
     with pytest.raises(TypeError, match="not a cpa_gym environment"):
         LQIPolicy.from_env(gym.make("CartPole-v1"))

@@ -195,7 +195,10 @@ class LQIPolicy(SB3Predict):
     def from_env(cls, env, **kw) -> LQIPolicy:
         """For the configuration of a (single or vector) env of cpa_gym."""
         task_info(env)  # a clear error for an env that is not cpa_gym's
-        return cls(env.unwrapped.cfg, **kw)
+        cfg = env.unwrapped.cfg
+        if "course_heading_error" in getattr(cfg, "obs_names", ()):
+            raise ValueError("lqi is for the balance tasks; on the path task use 'path-lqr'")
+        return cls(cfg, **kw)
 
     def reset(self, n_envs: int) -> None:
         """Zero every episode's actuators, commands in flight, integrals and history."""
