@@ -67,7 +67,7 @@ WEIGHTS = {
 #: linear in between and constant beyond. A pulse of the task's largest push asks the
 #: linear loop of any weight for more than 1 N m below about 1 m/s (and 60 deg of steer at
 #: 0.56 m/s), where the saturated loop with its step of delay swings into a growing
-#: oscillation; a dearer torque keeps it out of saturation at the cost of a slower catch.
+#: oscillation; a dearer torque saturates less, at the cost of a slower catch.
 #: Each value is the best balanced share of the ladder 0.05, 0.07, 0.1, 0.15, 0.2, 0.3,
 #: 0.5, 0.7, 1, 2 N m at its speed on CPABicycleRealistic-v1's selection seeds
 #: (100 episodes per speed from seed 7,600,000, which no published table uses).
