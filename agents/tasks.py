@@ -14,7 +14,6 @@ import math
 import gymnasium as gym
 
 from cpa_gym import CPABicycle  # importing cpa_gym registers the tasks
-from cpa_gym.envs.spec import OBS_NAMES, PARAM_OBS_NAMES
 
 from .cli import one_line
 from .task_ids import EVALUATE_ENV_ID
@@ -130,11 +129,7 @@ def steer_only_limit(info: TaskInfo) -> float:
 
 def obs_names_of(cfg) -> tuple[str, ...]:
     """The observation names of a task configuration (``TaskConfig`` or ``PathConfig``)."""
-    names = getattr(cfg, "obs_names", None)
-    if names is not None:
-        return tuple(names)
-
-    return OBS_NAMES[: cfg.n_base_obs] + (PARAM_OBS_NAMES if cfg.observe_params else ())
+    return tuple(cfg.obs_names)
 
 
 def check_task(ap, env_id, env_kwargs, flag="--env-kwargs"):

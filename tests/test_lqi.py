@@ -15,7 +15,7 @@ import cpa_gym  # noqa: F401  (registers the tasks)
 from cpa_gym.analysis.window_programs import step_map
 from cpa_gym.envs.realistic import SENSOR_BIAS
 from cpa_gym.model.bicycle import ALPHA, ALPHA_DOT, PSI, PSI_DOT, THETA
-from cpa_gym_agents.policies.lqi import LQIPolicy, augmented, dlqr, weight_matrices
+from cpa_gym_agents.policies.lqi import LQIPolicy, augmented, weight_matrices
 from cpa_gym_agents.policies.registry import make_baseline
 
 QUIET = {"obs_noise": 0.0, "obs_bias": 0.0, "push_force": 0.0, "friction": None}
@@ -137,10 +137,15 @@ def test_its_loop_is_stable_at_every_speed_of_its_schedule(env_id):
     for v, Phi, Gu, K in zip(policy.speeds, policy.Phi, policy.Gu, policy.gains, strict=True):
         A, B = augmented(Phi, Gu, policy.delay, cfg.dt, cfg.rim)
         assert np.max(np.abs(np.linalg.eigvals(A - B @ K))) < 1.0 - 1e-6, v
-    # and the gain is the Riccati solution's
+    # and the gain is the infinite-horizon optimum: the limit of the finite-horizon Riccati
+    # recursion (dynamic programming, no algebraic Riccati solver)
     A, B = augmented(policy.Phi[10], policy.Gu[10], policy.delay, cfg.dt, cfg.rim)
     Q, R = weight_matrices(policy.Phi.shape[1], policy.delay, cfg.rim, policy.speeds[10])
-    np.testing.assert_allclose(policy.gains[10], dlqr(A, B, Q, R), rtol=1e-12)
+    P = Q.copy()
+    for _ in range(5000):
+        K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        P = Q + A.T @ P @ (A - B @ K)
+    np.testing.assert_allclose(policy.gains[10], K, rtol=1e-6, atol=1e-9 * np.abs(K).max())
 
 
 def test_with_an_observation_delay_it_predicts_the_state_now():

@@ -16,8 +16,8 @@ its integrator and the lag's exact solution), augmented with
   heading offset); with the integrals the equilibrium has the observed heading error at zero,
   and only the heading sensor's own offset is left.
 
-The controller keeps its own copy of the actuators (``cpa_gym.actuation.torque_at``, the
-environment's closed form, lag and rate limit): the torques acting now are known exactly
+The controller keeps its own copy of the actuators (``cpa_gym.actuation.actuator_torques``,
+the environment's closed form, lag and rate limit): the torques acting now are known exactly
 from the commands it sent, as a motor driver's current loop would report them. With an
 ``obs_delay`` the observation is predicted forward over its age on the step map with the
 commands that acted since. Gains by the discrete Riccati equation (scipy), interpolated
@@ -35,7 +35,7 @@ import math
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from cpa_gym.actuation import actuator_constants, torque_at
+from cpa_gym.actuation import actuator_constants, actuator_torques
 from cpa_gym.analysis.window_programs import MAP_STATES, step_map
 from cpa_gym.envs import OBS_NAMES
 
@@ -160,10 +160,9 @@ class LQIPolicy(SB3Predict):
         unknown = [f for f in forget if f not in FORGETTABLE]
         if unknown:
             raise ValueError(f"forget: unknown {unknown}; known: {', '.join(FORGETTABLE)}")
-        t = task_info_of_cfg(cfg)
-        self.dt, self.rim = t["dt"], t["rim"]
-        self.limit = np.array([t["max_steer_torque"], t["max_wheel_torque"]])
-        self.heading_task = t["heading_task"]
+        self.dt, self.rim = float(cfg.dt), float(cfg.rim)
+        self.limit = np.array([cfg.max_steer_torque, cfg.max_wheel_torque], np.float64)
+        self.heading_task = bool(cfg.heading_task)
         self.delay, self.obs_delay = int(cfg.action_delay), int(cfg.obs_delay)
         self.act_consts = actuator_constants(cfg.actuator_tau, cfg.torque_rate_limit)
         self.speeds = SPEED_GRID if speeds is None else np.asarray(speeds, np.float64)
@@ -278,20 +277,7 @@ class LQIPolicy(SB3Predict):
             self.history[:, :-1] = self.history[:, 1:]
             self.history[:, -1, 0] = self.torques
             self.history[:, -1, 1] = acting
-        tau, rate = self.act_consts[:2], self.act_consts[2:]
-        for i in range(acting.shape[0]):
-            for c in range(2):
-                self.torques[i, c] = torque_at(
-                    self.torques[i, c], acting[i, c], self.dt, tau[c], rate[c]
-                )
-
-
-def task_info_of_cfg(cfg) -> dict:
-    """The few numbers of a ``TaskConfig`` the controller needs."""
-    return {
-        "dt": float(cfg.dt),
-        "rim": float(cfg.rim),
-        "max_steer_torque": float(cfg.max_steer_torque),
-        "max_wheel_torque": float(cfg.max_wheel_torque),
-        "heading_task": bool(cfg.heading_task),
-    }
+        n = acting.shape[0]
+        out = np.empty((n, 2))
+        actuator_torques(self.torques, acting, 0, n, self.dt, self.act_consts[None, :], out)
+        self.torques = out

@@ -242,22 +242,26 @@ class TaskConfig(TaskKeywords):
             raise ValueError(f"param_spread must lie in [0, 1), got {spread}")
         self._set("param_spread", float(spread))
         self._set("randomised", self.param_spread > 0.0)
-        if not isinstance(self.observe_params, (bool, np.bool_)):
-            raise TypeError(f"observe_params must be True or False, got {self.observe_params!r}")
-        self._set("observe_params", bool(self.observe_params))
+        self._set_flag("observe_params")
 
     def _check_memory(self):
-        k = self.observe_actions
-        if not checks.is_integer(k) or isinstance(k, bool):
-            raise TypeError(f"observe_actions must be a whole number of steps, got {k!r}")
-        if not 0 <= k <= 100:
-            raise ValueError(f"observe_actions must lie in [0, 100] steps, got {k}")
-        self._set("observe_actions", int(k))
-        if not isinstance(self.observe_integrals, (bool, np.bool_)):
-            raise TypeError(
-                f"observe_integrals must be True or False, got {self.observe_integrals!r}"
-            )
-        self._set("observe_integrals", bool(self.observe_integrals))
+        self._set_steps("observe_actions")
+        self._set_flag("observe_integrals")
+
+    def _set_flag(self, name: str) -> None:
+        v = getattr(self, name)
+        if not isinstance(v, (bool, np.bool_)):
+            raise TypeError(f"{name} must be True or False, got {v!r}")
+        self._set(name, bool(v))
+
+    def _set_steps(self, name: str) -> None:
+        """Keyword ``name``: a whole number of control steps in [0, 100]."""
+        v = getattr(self, name)
+        if not checks.is_integer(v) or isinstance(v, bool):
+            raise TypeError(f"{name} must be a whole number of steps, got {v!r}")
+        if not 0 <= v <= 100:
+            raise ValueError(f"{name} must lie in [0, 100] steps, got {v}")
+        self._set(name, int(v))
 
     def _set_heading(self):
         hc = self.heading_command
@@ -347,12 +351,7 @@ class TaskConfig(TaskKeywords):
         self._set("obs_bias", bias)
         self._set("has_noise", bool(np.any(noise > 0)))
         self._set("has_bias", bool(np.any(bias > 0)))
-        d = self.obs_delay
-        if not checks.is_integer(d) or isinstance(d, bool):
-            raise TypeError(f"obs_delay must be a whole number of steps, got {d!r}")
-        if not 0 <= d <= 100:
-            raise ValueError(f"obs_delay must lie in [0, 100] steps, got {d}")
-        self._set("obs_delay", int(d))
+        self._set_steps("obs_delay")
 
     # ------------------------------------------------------------------ reporting
     @property
