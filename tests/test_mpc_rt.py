@@ -135,10 +135,79 @@ def test_mpc_rt_catches_a_lean_and_turns_to_its_heading():
     assert pol.solves == 500 and len(pol.step_times) == 500 and pol.failures == 0
 
 
+def test_friction_rows_are_the_numba_contact_forces_and_their_derivatives():
+    """On a simulated trajectory (no defects) the QP's friction block at stage k is each
+    wheel's cone (mu^2 N^2 - H^2) / W^2 and normal force N / W of ``CPABicycle.contact_forces``
+    at node k with torques k (the numba kernel, not CasADi's), mu the road's less the
+    back-off; its derivatives in the torques are those of the same numbers along the
+    simulated trajectory (central differences)."""
+    pol = _policy(horizon_steps=6, friction=0.8)
+    R, r = pol.rim
+    x0 = np.array([0.25, 0.1, -0.4, 0.3, 0.8 / (R + r), 0.1])
+    U = np.random.default_rng(2).uniform(-0.6, 0.6, (6, 2))
+    W = BIKE.params.total_mass * BIKE.params.gravity
+    mu = 0.8 - pol.friction_backoff
+
+    def simulate(U):
+        X = [x0]
+        for k in range(6):
+            X.append(_rk4_numba(X[-1], U[k], pol.h))
+        return np.array(X)
+
+    def block(U):
+        X = simulate(U)
+        out = np.empty((4, 6))
+        for k in range(6):
+            F = BIKE.contact_forces(_ride(X[k]), U[k, 0], U[k, 1])
+            out[:2, k] = (mu**2 * F[:, 2] ** 2 - F[:, 0] ** 2 - F[:, 1] ** 2) / W**2
+            out[2:, k] = F[:, 2] / W
+        return out
+
+    X = simulate(U)
+    Xc, G = pol.linearise(x0, X, U)
+    g, D = pol.grip_rows(x0, Xc, G.reshape(6, 6, 12), U)
+    ref = block(U)
+    assert np.allclose(g, ref, rtol=1e-9, atol=1e-11), g - ref
+    eps = 1e-6
+    for j in range(12):
+        d = np.zeros(12)
+        d[j] = eps
+        fd = (block(U + d.reshape(6, 2)) - block(U - d.reshape(6, 2))) / (2 * eps)
+        assert np.abs(D[:, :, j].T - fd).max() < 1e-6 * max(1.0, np.abs(fd).max()), j
+    assert np.abs(D).max() > 1e-2  # the torques do move the forces
+
+
+@pytest.mark.slow
+def test_mpc_rt_keeps_to_the_road_where_it_slips_without_its_friction_rows():
+    """A +-20 deg start at 1.2 m/s on the dry road (mu = 0.8): with the friction block the
+    ride ends upright, every step's demand within the road's coefficient; the same QP
+    without it slips."""
+    env = make_env("CPABicycleFullRange-v1", {"init_roll": math.radians(20.0), "friction": 0.8})
+    ends = {}
+    for friction in (None, 0.8):
+        pol = make_baseline("mpc-rt", env, friction=friction)
+        obs, _ = env.reset(seed=8000103, options={"target_speed": 1.2})
+        demand = 0.0
+        for t in range(500):
+            a, _ = pol.predict(obs, episode_start=np.array([t == 0]))
+            obs, _, term, trunc, info = env.step(a)
+            demand = max(demand, float(np.max(info["friction_demand"])))
+            if term or trunc:
+                break
+        ends[friction] = (info.get("reason"), abs(info["state"][4]), demand)
+    assert ends[None][0] == "slip", ends
+    reason, roll, demand = ends[0.8]
+    assert reason == "time_limit" and roll < math.radians(1.0) and demand < 0.8, ends
+
+
 def test_mpc_rt_is_a_baseline_and_refuses_what_it_cannot_model():
     assert "mpc-rt" in BASELINES
-    with pytest.raises(ValueError, match="friction"):
-        make_baseline("mpc-rt", make_env("CPABicycleFullRange-v1", {"friction": 0.8}))
+    dry = make_baseline("mpc-rt", make_env("CPABicycleFullRange-v1", {"friction": 0.8}))
+    assert dry.friction == 0.8 and dry.starter.sh.friction == 0.8  # its cold start too
+    assert make_baseline("mpc-rt", make_env("CPABicycleFullRange-v1", {})).friction is None
+    for bad in ({"friction": float("inf")}, {"friction": 0.04}, {"friction_backoff": -0.1}):
+        with pytest.raises(ValueError, match="friction"):
+            _policy(**{"friction": 0.8, **bad})
     with pytest.raises(ValueError, match="horizon_steps"):
         _policy(horizon_steps=0)
     with pytest.raises(ValueError, match="prediction_dt"):

@@ -25,7 +25,10 @@ The weights are ``mpc``'s (Bryson scales of ``mpc.STATE_SCALE``, ``TORQUE_SCALE`
 ``HEADING_SCALE``). It differs from ``mpc`` in: the coarser prediction (RK4 steps of
 ``PREDICTION_DT`` with torques held over each), the state constraints at the nodes only
 (``mpc`` also bounds the stage states) and softened, one SQP step instead of IPOPT to
-convergence, and no friction model (a task with a ``friction`` is refused). ``seconds``,
+convergence. On a road with a ``friction`` coefficient (``from_env`` reads it) the QP also
+keeps both wheels' friction cones and normal forces at the stages (node k, torques k) to
+first order (``grip_rows``), with the coefficient ``friction_backoff`` below the road's:
+``mpc``'s friction block, at the nodes instead of every stage. ``seconds``,
 ``solves`` and ``step_times`` record the time spent per control step (linearisation,
 condensing and QP together); ``failures`` counts failed QPs and cold starts that IPOPT
 did not finish.
@@ -38,7 +41,7 @@ import time
 
 import numpy as np
 
-from cpa_gym.analysis.shooting_stages import stage_functions
+from cpa_gym.analysis.shooting_stages import N_GRIP, grip_constants, grip_functions, stage_functions
 from cpa_gym.params import KERNEL_INDEX
 
 from .acting import SB3Predict
@@ -52,6 +55,8 @@ __all__ = [
     "PREDICTION_DT",
     "START_ITERATIONS",
     "MARGIN_BACKOFF",
+    "FRICTION_BACKOFF",
+    "MIN_NORMAL",
 ]
 
 _LAM = KERNEL_INDEX["lam"]
@@ -73,6 +78,13 @@ SLACK_PENALTY = 1e4
 #: that could no longer keep a node at 0.25 took 0.002 of slack. 0.01 is about 0.6 deg of
 #: steer at 75 deg; what it costs and buys is measured in docs/optimum.md.
 MARGIN_BACKOFF = 0.01
+#: How far below the road's friction coefficient the QP keeps the cones. The plan keeps them
+#: at its nodes (every ``PREDICTION_DT``) and to first order in the step; the road holds
+#: them at every integrator stage of the actual motion. What it costs and buys is measured
+#: in docs/friction.md.
+FRICTION_BACKOFF = 0.05
+#: The smallest normal force per wheel that the QP keeps, as a share of the weight.
+MIN_NORMAL = 0.02
 _NX, _NU = 6, 2  # roll, steer, roll rate, steer rate, rear-wheel rate, heading; Ts, Tr
 
 
@@ -93,19 +105,10 @@ def rk4_steps(X, U, p, h, fn=None):
     res, jac, yaw, yaw_jac = _mapped(fn, N)
     eye = np.zeros((N, _NX, _NX + _NU))
     eye[:, np.arange(_NX), np.arange(_NX)] = 1.0
-    unit = np.vstack([np.zeros(3), np.eye(3)])  # a = 0, then the unit accelerations
 
     def f(z):
         """(z_dot (N, 6), d z_dot / d(z, u) (N, 6, 8))."""
-        w = np.column_stack([z[:, :5], U, np.zeros((N, 3))])
-        w4 = np.repeat(w[None], 4, axis=0)
-        w4[:, :, 7:] = unit[:, None, :]
-        r = np.asarray(res(w4.reshape(4 * N, 10).T, p)).T.reshape(4, N, 3)
-        M = (r[1:] - r[0]).transpose(1, 2, 0)  # (N, 3, 3): column j is r(e_j) - r(0)
-        acc = np.linalg.solve(M, -r[0][:, :, None])[:, :, 0]
-        w[:, 7:] = acc  # dr/d(z, u) at the accelerations: M depends on z
-        J = np.asarray(jac(w.T, p)).reshape(3, N, 10).transpose(1, 0, 2)
-        dacc = -np.linalg.solve(M, J[:, :, :7])  # (N, 3, 7) in (ride z, u)
+        acc, dacc = _accelerations(res, jac, z, U, p)
         zd = np.column_stack([z[:, 2], z[:, 3], acc, np.asarray(yaw(z[:, :5].T, p)).ravel()])
         D = np.zeros((N, _NX, _NX + _NU))
         D[:, 0, 2] = D[:, 1, 3] = 1.0
@@ -131,6 +134,22 @@ def rk4_steps(X, U, p, h, fn=None):
     return end, eye + h / 6.0 * (dk1 + 2.0 * dk2 + 2.0 * dk3 + dk4)
 
 
+def _accelerations(res, jac, z, U, p):
+    """(accelerations (N, 3), their derivatives in (ride z, u) (N, 3, 7)) at ride states
+    ``z`` (N, >= 5) with torques ``U`` (N, 2), by ``res`` and ``jac`` mapped over 4 N and N
+    (the implicit function theorem on the residual, as ``rk4_steps`` says)."""
+    N = z.shape[0]
+    w = np.column_stack([z[:, :5], U, np.zeros((N, 3))])
+    w4 = np.repeat(w[None], 4, axis=0)
+    w4[1:, :, 7:] = np.eye(3)[:, None, :]  # a = 0, then the unit accelerations
+    r = np.asarray(res(w4.reshape(4 * N, 10).T, p)).T.reshape(4, N, 3)
+    M = (r[1:] - r[0]).transpose(1, 2, 0)  # (N, 3, 3): column j is r(e_j) - r(0)
+    acc = np.linalg.solve(M, -r[0][:, :, None])[:, :, 0]
+    w[:, 7:] = acc  # dr/d(z, u) at the accelerations: M depends on z
+    J = np.asarray(jac(w.T, p)).reshape(3, N, 10).transpose(1, 0, 2)
+    return acc, -np.linalg.solve(M, J[:, :, :7])
+
+
 _MAPS: dict = {}
 
 
@@ -142,7 +161,7 @@ def _mapped(fn, N):
     return _MAPS[key]
 
 
-def _check_arguments(horizon_steps, prediction_dt, margin_backoff) -> None:
+def _check_arguments(horizon_steps, prediction_dt, margin_backoff, friction, backoff) -> None:
     """ValueError naming the first of ``RealTimeMPC``'s own arguments out of range."""
     if int(horizon_steps) < 1 or not prediction_dt > 0.0:
         raise ValueError(
@@ -151,6 +170,13 @@ def _check_arguments(horizon_steps, prediction_dt, margin_backoff) -> None:
         )
     if not 0.0 <= float(margin_backoff) < 1.0:
         raise ValueError(f"margin_backoff must be in [0, 1), got {margin_backoff!r}")
+    if friction is not None and not (
+        math.isfinite(float(friction)) and 0.0 <= float(backoff) < float(friction)
+    ):
+        raise ValueError(
+            "friction must be a finite coefficient above friction_backoff >= 0, got "
+            f"friction={friction!r}, friction_backoff={backoff!r}"
+        )
 
 
 class RealTimeMPC(SB3Predict):
@@ -174,8 +200,10 @@ class RealTimeMPC(SB3Predict):
         heading_scale: float = HEADING_SCALE,
         start_iterations: int = START_ITERATIONS,
         margin_backoff: float = MARGIN_BACKOFF,
+        friction: float | None = None,
+        friction_backoff: float = FRICTION_BACKOFF,
     ):
-        _check_arguments(horizon_steps, prediction_dt, margin_backoff)
+        _check_arguments(horizon_steps, prediction_dt, margin_backoff, friction, friction_backoff)
         self.N, self.h = int(horizon_steps), float(prediction_dt)
         self.margin_backoff = float(margin_backoff)
         self.dt = float(dt)
@@ -203,6 +231,7 @@ class RealTimeMPC(SB3Predict):
             max_iter=self.start_iterations,
             heading=self.heading,
             heading_scale=heading_scale,
+            friction=friction,
         )
         self.fn = stage_functions()
         self.margin, self.margin_jac = self.fn.margin.map(self.N), self.fn.margin_jac.map(self.N)
@@ -210,6 +239,14 @@ class RealTimeMPC(SB3Predict):
         # row would make the QP 150 variables instead of 90, and qpOASES 3-4 times slower)
         nv, nc = 2 * self.N, self.N
         self.nv, self.nc = nv, nc
+        self.friction = None if friction is None else float(friction)
+        self.friction_backoff = float(friction_backoff)
+        self.n_rows = 4 * self.N
+        if self.friction is not None:
+            fg = grip_functions()
+            self.grip, self.grip_jac = fg.grip.map(self.N), fg.grip_jac.map(self.N)
+            self.grip_c = grip_constants(self.p, self.friction - float(friction_backoff))
+            self.n_rows += N_GRIP * self.N
         self.qp = self._new_qp()
         self.yaw_integral = YawIntegral(dt)
         self.plans: list = []
@@ -226,7 +263,7 @@ class RealTimeMPC(SB3Predict):
         return casadi.conic(
             "mpc_rt",
             "qpoases",
-            {"h": casadi.Sparsity.dense(n, n), "a": casadi.Sparsity.dense(4 * self.N, n)},
+            {"h": casadi.Sparsity.dense(n, n), "a": casadi.Sparsity.dense(self.n_rows, n)},
             {"printLevel": "none", "error_on_fail": False},
         )
 
@@ -234,11 +271,8 @@ class RealTimeMPC(SB3Predict):
     def from_env(cls, env, **kw) -> RealTimeMPC:
         """For the bicycle, limits and control period of a (single or vector) env."""
         args, heading_task, friction = mpc_arguments(env)
-        if friction is not None:
-            raise ValueError(
-                "mpc-rt has no friction model; on a task with a friction limit use 'mpc'"
-            )
         kw.setdefault("observes_heading", heading_task)
+        kw.setdefault("friction", friction)
         return cls(*args, **kw)
 
     def reset(self, n_envs: int) -> None:
@@ -286,8 +320,8 @@ class RealTimeMPC(SB3Predict):
         # rows: roll_k + s_k >= -max_roll, roll_k - s_k <= max_roll, then each margin term
         # of node k + s_k >= min_margin
         Gr = G.reshape(N, _NX, nv)
-        A = np.zeros((4 * N, nv + nc))
-        lba, uba = np.empty(4 * N), np.empty(4 * N)
+        A = np.zeros((self.n_rows, nv + nc))
+        lba, uba = np.empty(self.n_rows), np.full(self.n_rows, np.inf)
         eye = np.eye(N)
         A[:N, :nv], A[:N, nv:] = Gr[:, 0], eye
         lba[:N], uba[:N] = -self.max_roll - Xc[:, 0], np.inf
@@ -301,6 +335,15 @@ class RealTimeMPC(SB3Predict):
             A[rows, :nv] = mj[t, 0::2][:, None] * Gr[:, 0] + mj[t, 1::2][:, None] * Gr[:, 1]
             A[rows, nv:] = eye
             lba[rows], uba[rows] = self.min_margin + self.margin_backoff - m[t], np.inf
+        if self.friction is not None:
+            try:
+                grip, D = self.grip_rows(x0, Xc, Gr, U)
+            except np.linalg.LinAlgError:  # a predicted node where the mass matrix is singular
+                return np.full_like(X, np.nan), U, False
+            for j in range(N_GRIP):
+                rows = slice((4 + j) * N, (5 + j) * N)
+                A[rows, :nv], A[rows, nv:] = D[:, j], eye
+                lba[rows] = (MIN_NORMAL if j >= 2 else 0.0) - grip[j]
         lbx = np.concatenate([(-self.max_t[None] - U).ravel(), np.zeros(nc)])
         ubx = np.concatenate([(self.max_t[None] - U).ravel(), np.full(nc, np.inf)])
         sol = self.qp(h=H, g=g, a=A, lba=lba, uba=uba, lbx=lbx, ubx=ubx)
@@ -310,6 +353,28 @@ class RealTimeMPC(SB3Predict):
         dU = np.asarray(sol["x"]).ravel()[:nv]
         Xn = np.vstack([x0, Xc + (G @ dU).reshape(N, _NX)])
         return Xn, np.clip(U + dU.reshape(N, 2), -self.max_t, self.max_t), True
+
+    def grip_rows(self, x0, Xc, Gr, U):
+        """(the friction block ``shooting_stages._grip`` at the stages (x_k, U_k), k = 0..N-1,
+        x_0 = ``x0`` and x_k = ``Xc[k - 1]`` (N_GRIP, N), its derivatives in the torques
+        (N, N_GRIP, 2 N)): each wheel's cone (mu^2 N^2 - H^2) / weight^2 with mu the road's
+        coefficient less the back-off, then each normal force / weight; ``Gr`` (N, 6, 2 N) the
+        nodes' derivatives in the torques, the accelerations' by ``_accelerations``."""
+        N = self.N
+        res, jac = _mapped(self.fn, N)[:2]
+        S = np.vstack([x0, Xc[:-1]])
+        acc, dacc = _accelerations(res, jac, S, U, self.p)
+        W = np.column_stack([S[:, :5], U, acc]).T
+        g = np.asarray(self.grip(W, self.p, self.grip_c))
+        J = np.asarray(self.grip_jac(W, self.p, self.grip_c)).reshape(N_GRIP, N, 10)
+        J = J.transpose(1, 0, 2)  # (N, N_GRIP, 10) in (ride z, u, a)
+        dz = J[:, :, :5] + J[:, :, 7:] @ dacc[:, :, :5]
+        du = J[:, :, 5:7] + J[:, :, 7:] @ dacc[:, :, 5:]
+        D = np.zeros((N, N_GRIP, self.nv))
+        D[1:] = dz[1:] @ Gr[:-1, :5]  # stage 0 is the observed state
+        for k in range(N):
+            D[k, :, 2 * k : 2 * k + 2] += du[k]
+        return g, D
 
     def plan(self, x0, x_ref, plan=None, failed=0):
         """(nodes (N + 1, 6), torques (N, 2), failed QPs in a row) after one SQP step from

@@ -61,6 +61,7 @@ from .shooting_stages import (
     N_RIDE,
     N_U,
     _yaw_rate,
+    grip_constants,
     grip_functions,
     grip_push_functions,
     push_functions,
@@ -203,12 +204,10 @@ class LiftedShooting:
         return W, Q, casadi.DM(self.p), sl
 
     def _grip_constants(self):
-        """(mu^2, 1 / weight) of the friction block; the weight is the normal forces' sum
-        standing upright at rest."""
+        """(mu^2, 1 / weight) of the friction block (``shooting_stages.grip_constants``)."""
         import casadi
 
-        F = _k.contact_forces(0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self.p, math)
-        return casadi.DM([self.friction**2, 1.0 / (F[2] + F[5])])
+        return casadi.DM(grip_constants(self.p, self.friction))
 
     def _constraints(self):
         import casadi

@@ -8,6 +8,7 @@ compiled to C once per machine (cached by the hash of the code, in ``CPA_GYM_CAC
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import shutil
 import subprocess
@@ -22,6 +23,7 @@ __all__ = [
     "stage_functions",
     "grip_functions",
     "grip_push_functions",
+    "grip_constants",
     "push_functions",
     "N_RIDE",
     "N_U",
@@ -79,6 +81,14 @@ def _grip(w, p, c, m, push=None):
         (mu2 * F[3 * k + 2] ** 2 - F[3 * k] ** 2 - F[3 * k + 1] ** 2) * iw * iw for k in (0, 1)
     ]
     return (*cones, F[2] * iw, F[5] * iw)
+
+
+def grip_constants(p, friction: float) -> list[float]:
+    """(mu^2, 1 / weight): the constants ``c`` of the friction block for the parameter vector
+    ``p`` and coefficient ``friction``; the weight is the normal forces' sum standing upright
+    at rest."""
+    F = _k.contact_forces(0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, p, math)
+    return [float(friction) ** 2, 1.0 / float(F[2] + F[5])]
 
 
 class StageFunctions:
