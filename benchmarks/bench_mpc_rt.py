@@ -8,7 +8,10 @@ counted like any other. Prints median, 99th percentile and largest time per step
 and the ratio of the medians.
 
     python benchmarks/bench_mpc_rt.py [--speed 0.56] [--episodes 2] [--seed 8000000]
-        [--steps 500] [--skip-mpc]
+        [--steps 500] [--skip-mpc] [--friction MU]
+
+With ``--friction`` both ride a road of that coefficient and keep its friction cones (``mpc``
+at every stage, ``mpc-rt`` at its nodes); the time per step then includes them.
 """
 
 from __future__ import annotations
@@ -28,9 +31,12 @@ from cpa_gym_agents.provenance import cpu_model  # noqa: E402
 from cpa_gym_agents.tasks import make_env  # noqa: E402
 
 
-def ride(name, speed, episodes, seed, steps):
+def ride(name, speed, episodes, seed, steps, friction=None):
     """(per-step times (s), episodes balanced-or-alive at the end) of baseline ``name``."""
-    env = make_env("CPABicycleFullRange-v1", {"init_roll": np.radians(20.0)})
+    kw = {"init_roll": np.radians(20.0)}
+    if friction is not None:
+        kw["friction"] = friction
+    env = make_env("CPABicycleFullRange-v1", kw)
     pol = make_baseline(name, env)
     alive = 0
     times = []
@@ -55,14 +61,15 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=8000000)
     ap.add_argument("--steps", type=int, default=500)
     ap.add_argument("--skip-mpc", action="store_true", help="time mpc-rt only")
+    ap.add_argument("--friction", type=float, help="the road's friction coefficient")
     a = ap.parse_args(argv)
     print(
         f"CPU: {cpu_model()}; one thread; {a.episodes} episodes of <= {a.steps} steps "
-        f"at {a.speed} m/s"
+        f"at {a.speed} m/s" + ("" if a.friction is None else f", friction {a.friction}")
     )
     med = {}
     for name in ("mpc-rt",) + (() if a.skip_mpc else ("mpc",)):
-        t, alive = ride(name, a.speed, a.episodes, a.seed, a.steps)
+        t, alive = ride(name, a.speed, a.episodes, a.seed, a.steps, a.friction)
         med[name] = np.median(t)
         print(
             f"{name:7s} {len(t):5d} steps: median {1e3 * med[name]:6.1f} ms, 99th percentile "

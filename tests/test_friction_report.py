@@ -122,6 +122,20 @@ def test_the_mpc_on_a_road_constrains_every_stage_to_its_friction():
     assert np.all(road.lbg[free.sh.n_g :] == 0.0) and np.all(road.ubg[free.sh.n_g :] == np.inf)
 
 
+def test_the_report_rides_each_road_with_a_baseline_built_for_it():
+    """A baseline that models the road (``mpc``, ``mpc-rt``) rides each road of the report
+    with that road's friction cones; a trained policy is the same network on every road."""
+    pytest.importorskip("casadi")
+    env = make_env(ENV)
+    rt = make_policy("mpc-rt", env)
+    roads = friction._road_policies("mpc-rt", ENV, rt, (0.8, 0.5))
+    assert roads[None] is rt and rt.friction is None
+    assert roads[0.8].friction == 0.8 and roads[0.5].friction == 0.5
+    trained = object()
+    same = friction._road_policies("agents/pretrained/full-range", ENV, trained, (0.8,))
+    assert same == {None: trained, 0.8: trained}
+
+
 @pytest.mark.parametrize(
     "stem",
     [

@@ -77,10 +77,24 @@ def _demand_summary(results: list[dict]) -> dict:
     }
 
 
-def _cell(policy, task_id, kw, options, speed, episodes, seed, frictions) -> dict:
-    """One (policy, start set, speed): demand on the grippy road, balanced rate per road."""
+def _road_policies(spec, task_id, policy, frictions) -> dict:
+    """{mu: the controller that rides the road of coefficient mu (None: the grippy one)}: a
+    baseline built for each road's task (``mpc`` and ``mpc-rt`` keep its friction cones), a
+    trained policy as it is."""
+    if spec not in BASELINES:
+        return dict.fromkeys((None, *frictions), policy)
+    out = {None: policy}
+    for mu in frictions:
+        out[mu] = make_policy(spec, make_env(task_id, {"friction": mu}))
+    return out
+
+
+def _cell(policies, task_id, kw, options, speed, episodes, seed, frictions) -> dict:
+    """One (policy per road, start set, speed): demand on the grippy road, balanced rate per
+    road."""
     row: dict = {"speed": speed, "episodes": 0, "balanced": {}, "reasons": {}}
     for mu in (None, *frictions):
+        policy = policies[mu]
         results = []
         for j, opt in enumerate(options):
             n = episodes // len(options) + (1 if j < episodes % len(options) else 0)
@@ -111,6 +125,7 @@ def friction_report(specs, episodes, seed, speeds, frictions, starts=None, log=p
         task_id = policy_task([spec]) or CEILING_ENV_ID
         env = make_env(task_id)
         task, policy = task_info(env), make_policy(spec, env)
+        road_policies = _road_policies(spec, task_id, policy, frictions)
         name = policy_name(spec, policy, taken)
         if spec not in BASELINES and name == getattr(policy, "name", None):
             name = str(spec)  # a run of one's own: by its folder, not its algorithm
@@ -125,7 +140,7 @@ def friction_report(specs, episodes, seed, speeds, frictions, starts=None, log=p
                 continue
             rows[start] = []
             for v in grid:
-                c = _cell(policy, task_id, kw, options, v, episodes, seed, frictions)
+                c = _cell(road_policies, task_id, kw, options, v, episodes, seed, frictions)
                 rows[start].append(c)
                 d = c["demand"]
                 log(
