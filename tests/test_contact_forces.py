@@ -115,6 +115,7 @@ def _reference():
         lam(sympy.Matrix.vstack(Hw, A[:, 1], Bh)),
         lam(sympy.Matrix.vstack(p["I4"] * w_sph, jD, E)),
         lam(sympy.Matrix.vstack(G2, G2.diff(t))),
+        lam(sympy.Matrix.vstack(A[:, 0], A[:, 1], A[:, 2], bodies[1][4])),
     )
 
 

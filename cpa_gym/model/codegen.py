@@ -28,6 +28,7 @@ psi_dot, chi_dot; Ts, Tr = steer and rear-wheel torques; p = parameter vector (P
 contact_forces takes the accelerations add, pdd, cdd = alpha_ddot, psi_ddot, chi_ddot
 (mass_forcing solved) instead of the torques, which act between the bicycle's own bodies.
 push_forces (a lateral push's generalised force and contact share) and mass_matrix: the shape.
+imu (an IMU on the rear frame at its mass centre: gyro, accelerometer) as contact_forces.
 The linearisation about upright running (linear_upright) is not generated: it is taken
 exactly from ``mass_forcing`` by complex-step differentiation in cpa_gym/analysis/linear.py.
 """
@@ -117,6 +118,9 @@ LANE_CONTACT = CONTACT
 #: on M udot = f, then its own share of the contact forces (CONTACT order). No lane form:
 #: the integrator evaluates it lane by lane only where a push acts.
 PUSH = ("Qa", "Qp", "Qc") + tuple(f"P{c}" for c in CONTACT)
+#: Outputs of ``imu`` (inputs those of ``contact_forces``): an IMU on the rear frame at its
+#: mass centre, axes of the rear wheel's plane: angular velocity (rad/s), specific force (m/s^2).
+IMU = ("wx", "wy", "wz", "fx", "fy", "fz")
 
 # The symmetric 3x3 cofactor solve of bicycle.state_derivative_into, operation for operation.
 _SOLVE = """\
@@ -433,9 +437,10 @@ PARAMETERS = {parameters!r}
 
 
 _PUSH_DOC = "Per newton of lateral push: Qa, Qp, Qc on M udot = f; PFrx..PFfz on the contacts."
+_IMU_DOC = "wx, wy, wz (rad/s), fx, fy, fz (m/s^2): an IMU on the rear frame at its mass centre."
 
 
-def _casadi_source(mf, dep, en, contact, push):
+def _casadi_source(mf, dep, en, contact, push, imu):
     """The source of _kernel_casadi.py from the cse output ``(repl, red)`` of the scalar
     kernel's five functions."""
     assert NAMESPACE_ARG not in PARAMETERS
@@ -462,6 +467,7 @@ def _casadi_source(mf, dep, en, contact, push):
         "contact_forces", trig + list(CONTACT_ARGS), _CONTACT_DOC, list(CONTACT), contact
     )
     src += "\n\n" + _emit_namespace("push_forces", trig, _PUSH_DOC, list(PUSH), push)
+    src += "\n\n" + _emit_namespace("imu", trig + list(CONTACT_ARGS), _IMU_DOC, list(IMU), imu)
     return src
 
 
@@ -475,26 +481,24 @@ def generate_sources(exprs: dict) -> dict:
     mf = R(exprs["mass"] + exprs["forcing"])
     dep = R(exprs["dependent"])
     en = R(exprs["energy"])
-    contact = R(exprs["contact"])
-    push = R(exprs["push"])
-    mf, dep, en, contact, push = ((e, _cse(e)) for e in (mf, dep, en, contact, push))
+    contact, push, imu = R(exprs["contact"]), R(exprs["push"]), R(exprs["imu"])
+    mf, dep, en, contact, push, imu = ((e, _cse(e)) for e in (mf, dep, en, contact, push, imu))
     trig = ["sa", "ca", "sp", "cp"]
     src = HEADER.format(sympy_version=sp.__version__, parameters=PARAMETERS)
-    src += "\n" + _emit(
-        "mass_forcing", trig + ["ad", "pd", "cd", "Ts", "Tr"], mf[0], list(_MASS), mf[1]
-    )
-    src += "\n\n" + _emit(
-        "dependent", trig + ["ad", "pd", "cd"], dep[0], list(LANE_DEPENDENT), dep[1]
-    )
-    src += "\n\n" + _emit("energy", trig + ["ad", "pd", "cd"], en[0], ["E"], en[1])
-    src += "\n\n" + _emit(
-        "contact_forces", trig + list(CONTACT_ARGS), contact[0], list(CONTACT), contact[1]
-    )
-    src += "\n\n" + _emit("push_forces", trig, push[0], list(PUSH), push[1])
+    rates, acc = trig + ["ad", "pd", "cd"], trig + list(CONTACT_ARGS)
+    for name, args, outs, (ex, cse) in (
+        ("mass_forcing", rates + ["Ts", "Tr"], _MASS, mf),
+        ("dependent", rates, LANE_DEPENDENT, dep),
+        ("energy", rates, ["E"], en),
+        ("contact_forces", acc, CONTACT, contact),
+        ("push_forces", trig, PUSH, push),
+        ("imu", acc, IMU, imu),
+    ):
+        src += ("\n" if name == "mass_forcing" else "\n\n") + _emit(name, args, ex, list(outs), cse)
     # M alone, for a push's M^-1 Q (bicycle.push_response): a quarter of mass_forcing's work
     src += "\n\n" + _emit("mass_matrix", trig, R(exprs["mass"]), list(_MASS[:6]))
     return {
         KERNEL_PATH: src,
         LANES_PATH: _lanes_source(mf[1], dep[1], en[1], contact[1]),
-        CASADI_PATH: _casadi_source(mf[1], dep[1], en[1], contact[1], push[1]),
+        CASADI_PATH: _casadi_source(mf[1], dep[1], en[1], contact[1], push[1], imu[1]),
     }

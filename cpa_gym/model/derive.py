@@ -386,6 +386,29 @@ def push_expressions(eq=None):
     return [*Q_u, lam_r[0], lam_r[1], zero, lam_f[0], lam_f[1], zero]
 
 
+# --------------------------------------------------------------------------- sensors
+
+
+def imu_expressions(eq=None):
+    """What an inertial measurement unit fixed to the rear frame at its mass centre G reads,
+    in the axes of the rear wheel's plane (x forward, horizontal when upright; y to the left
+    along the axle; z up in the plane; a level mounting on the frame, which is that plane
+    pitched by the constant phi): the rear frame's angular velocity (gyro, rad/s) and the
+    specific force a_G - g, g = (0, 0, -g) (accelerometer, m/s^2), as functions of
+    (alpha, psi, u, ACC). a_G is G's acceleration in the heading frame, which turns at
+    theta_d: dv/dt of its components plus theta_d Z x v, as ``_normal_forces`` takes it.
+    Rows of R_A are the plane's axes in heading-frame components, so R_A w are the gyro's
+    components. Returns [wx, wy, wz, fx, fy, fz]."""
+    eq = eq or equations()
+    K, sol = eq["K"], eq["sol"]
+    on_c = lambda e: e.xreplace(sol)  # noqa: E731
+    v = on_c(_point_velocity(K["G"]))
+    a = v.applyfunc(_rate_with_acc) + (eq["nu_c"][2] * Zhat).cross(v)
+    gyro = K["R_A"] * on_c(K["w_rf"])
+    accel = K["R_A"] * (a + P["g"] * Zhat)
+    return [*gyro, *accel]
+
+
 # --------------------------------------------------------------------------- code generation
 
 
@@ -408,6 +431,8 @@ def kernel_expressions(eq=None):
         "contact": [t(e) for e in contact_force_expressions(eq)],
         # A lateral push on the rear frame at its mass centre, per newton (push_expressions).
         "push": [t(e) for e in push_expressions(eq)],
+        # An IMU on the rear frame at its mass centre (imu_expressions).
+        "imu": [t(e) for e in imu_expressions(eq)],
     }
 
 
