@@ -11,7 +11,8 @@ and the ratio of the medians.
         [--steps 500] [--skip-mpc] [--friction MU]
 
 With ``--friction`` both ride a road of that coefficient and keep its friction cones (``mpc``
-at every stage, ``mpc-rt`` at its nodes); the time per step then includes them.
+at every stage, ``mpc-rt`` at its nodes), and ``mpc-rt`` rides the grippy road too, so that the
+cost of its friction rows is a ratio taken in the same run.
 """
 
 from __future__ import annotations
@@ -68,16 +69,26 @@ def main(argv=None):
         f"at {a.speed} m/s" + ("" if a.friction is None else f", friction {a.friction}")
     )
     med = {}
-    for name in ("mpc-rt",) + (() if a.skip_mpc else ("mpc",)):
-        t, alive = ride(name, a.speed, a.episodes, a.seed, a.steps, a.friction)
-        med[name] = np.median(t)
+    runs = [("mpc-rt", a.friction)] + ([] if a.skip_mpc else [("mpc", a.friction)])
+    if a.friction is not None:
+        runs.append(("mpc-rt", None))
+    for name, mu in runs:
+        t, alive = ride(name, a.speed, a.episodes, a.seed, a.steps, mu)
+        key = name + ("" if mu is None else f" (friction {mu:g})")
+        med[key] = np.median(t)
         print(
-            f"{name:7s} {len(t):5d} steps: median {1e3 * med[name]:6.1f} ms, 99th percentile "
+            f"{key:22s} {len(t):5d} steps: median {1e3 * med[key]:6.1f} ms, 99th percentile "
             f"{1e3 * np.percentile(t, 99):6.1f} ms, largest {1e3 * t.max():6.1f} ms "
             f"({alive}/{a.episodes} episodes not terminated)"
         )
-    if "mpc" in med:
-        print(f"median time per step, mpc / mpc-rt: {med['mpc'] / med['mpc-rt']:.1f}x")
+    rt, road = "mpc-rt", f" (friction {a.friction:g})" if a.friction is not None else ""
+    if not a.skip_mpc:
+        print(f"median time per step, mpc / mpc-rt: {med['mpc' + road] / med[rt + road]:.1f}x")
+    if road:
+        print(
+            f"median time per step, mpc-rt with / without friction rows: "
+            f"{med[rt + road] / med[rt]:.2f}x"
+        )
 
 
 if __name__ == "__main__":
