@@ -145,6 +145,7 @@ def test_the_report_rides_each_road_with_a_baseline_built_for_it():
         "friction_road_robust",
         "friction_distilled",
         "friction_realistic",
+        "friction_mpc_rt",
     ],
 )
 def test_the_docs_tables_are_those_of_their_report(stem):
