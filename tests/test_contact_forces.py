@@ -160,6 +160,17 @@ def _random_state(rng, bike):
             return s
 
 
+def _random_cases(rng, per_bicycle, max_push=0.0):
+    """(bicycle, state, Ts, Tr, push): ``per_bicycle`` random states and torques on each of
+    ``_bicycles`` with a random steer damping, pushes uniform in +-``max_push`` N."""
+    for params, axis in _bicycles():
+        bike = CPABicycle(params.replace(steer_damping=float(rng.uniform(0, 0.3))), axis)
+        for _ in range(per_bicycle):
+            s = _random_state(rng, bike)
+            Ts, Tr = rng.uniform(-3, 3, 2)
+            yield bike, s, Ts, Tr, float(rng.uniform(-max_push, max_push))
+
+
 def _newton_euler(bike, s, Ts, Tr, push=0.0):
     """(sum F, M a_G - M g, sum (P_i - G) x F_i, dH_G/dt, force scale, moment scale); the
     external forces F include a lateral ``push`` (N) at the rear frame's mass centre."""

@@ -15,7 +15,7 @@ from cpa_gym.model import _kernel, _kernel_casadi
 from cpa_gym.model.imu import IMU_NAMES, imu_reading
 
 pytest.importorskip("sympy")
-from test_contact_forces import _bicycles, _qddot, _random_state, _rate, _reference  # noqa: E402
+from test_contact_forces import _qddot, _random_cases, _rate, _reference  # noqa: E402
 
 
 def _reference_reading(bike, s, Ts, Tr, push=0.0):
@@ -35,16 +35,12 @@ def test_the_imu_reads_the_frames_rates_and_specific_force():
     damping: gyro and accelerometer equal the reference to 1e-9 of their scale."""
     rng = np.random.default_rng(17)
     worst_w = worst_f = 0.0
-    for params, axis in _bicycles():
-        bike = CPABicycle(params.replace(steer_damping=float(rng.uniform(0, 0.3))), axis)
-        for k in range(3):
-            s = _random_state(rng, bike)
-            Ts, Tr = rng.uniform(-3, 3, 2)
-            push = 0.0 if k == 0 else float(rng.uniform(-80, 80))
-            r = imu_reading(bike, s, Ts, Tr, push)
-            w, f = _reference_reading(bike, s, Ts, Tr, push)
-            worst_w = max(worst_w, np.max(np.abs(r[:3] - w)) / np.linalg.norm(w))
-            worst_f = max(worst_f, np.max(np.abs(r[3:] - f)) / np.linalg.norm(f))
+    for i, (bike, s, Ts, Tr, push) in enumerate(_random_cases(rng, 3, 80.0)):
+        push = push if i % 3 else 0.0  # each bicycle once without a push
+        r = imu_reading(bike, s, Ts, Tr, push)
+        w, f = _reference_reading(bike, s, Ts, Tr, push)
+        worst_w = max(worst_w, np.max(np.abs(r[:3] - w)) / np.linalg.norm(w))
+        worst_f = max(worst_f, np.max(np.abs(r[3:] - f)) / np.linalg.norm(f))
     print(f"worst relative error: gyro {worst_w:.2e}, accelerometer {worst_f:.2e}")
     assert worst_w < 1e-9 and worst_f < 1e-9
 

@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
-from test_contact_forces import _bicycles, _newton_euler, _random_state, _reference
+from test_contact_forces import _bicycles, _newton_euler, _random_cases, _random_state, _reference
 
 import cpa_gym  # noqa: F401  (registers the ids)
 from cpa_gym import CPABicycle
@@ -31,15 +31,10 @@ def test_newton_euler_with_a_push():
     random states, torques and pushes, both steering axes, drawn bicycles, to 1e-9."""
     rng = np.random.default_rng(17)
     worst_f = worst_m = 0.0
-    for params, axis in _bicycles():
-        bike = CPABicycle(params.replace(steer_damping=float(rng.uniform(0, 0.3))), axis)
-        for _ in range(3):
-            s = _random_state(rng, bike)
-            Ts, Tr = rng.uniform(-3, 3, 2)
-            push = float(rng.uniform(-150, 150))
-            sF, rF, mom, dH, fs, ms = _newton_euler(bike, s, Ts, Tr, push)
-            worst_f = max(worst_f, np.max(np.abs(sF - rF)) / fs)
-            worst_m = max(worst_m, np.max(np.abs(mom - dH)) / ms)
+    for bike, s, Ts, Tr, push in _random_cases(rng, 3, 150.0):
+        sF, rF, mom, dH, fs, ms = _newton_euler(bike, s, Ts, Tr, push)
+        worst_f = max(worst_f, np.max(np.abs(sF - rF)) / fs)
+        worst_m = max(worst_m, np.max(np.abs(mom - dH)) / ms)
     print(f"worst relative residual with a push: force {worst_f:.2e}, moment {worst_m:.2e}")
     assert worst_f < 1e-9
     assert worst_m < 1e-9

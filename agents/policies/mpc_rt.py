@@ -239,19 +239,24 @@ class RealTimeMPC(SB3Predict):
         # row would make the QP 150 variables instead of 90, and qpOASES 3-4 times slower)
         nv, nc = 2 * self.N, self.N
         self.nv, self.nc = nv, nc
-        self.friction = None if friction is None else float(friction)
-        self.friction_backoff = float(friction_backoff)
-        self.n_rows = 4 * self.N
-        if self.friction is not None:
-            fg = grip_functions()
-            self.grip, self.grip_jac = fg.grip.map(self.N), fg.grip_jac.map(self.N)
-            self.grip_c = grip_constants(self.p, self.friction - float(friction_backoff))
-            self.n_rows += N_GRIP * self.N
+        self._set_friction(friction, friction_backoff)
         self.qp = self._new_qp()
         self.yaw_integral = YawIntegral(dt)
         self.plans: list = []
         self.seconds, self.solves, self.failures = 0.0, 0, 0
         self.step_times: list[float] = []
+
+    def _set_friction(self, friction, backoff) -> None:
+        """The QP's rows (4 N: roll twice, both margin terms; with a ``friction``, N_GRIP N
+        more) and the friction block's mapped functions and constants."""
+        self.friction = None if friction is None else float(friction)
+        self.friction_backoff = float(backoff)
+        self.n_rows = 4 * self.N
+        if self.friction is not None:
+            fg = grip_functions()
+            self.grip, self.grip_jac = fg.grip.map(self.N), fg.grip_jac.map(self.N)
+            self.grip_c = grip_constants(self.p, self.friction - self.friction_backoff)
+            self.n_rows += N_GRIP * self.N
 
     def _new_qp(self):
         """A qpOASES solver of the dense QP; a new one after a failure: CasADi's interface
