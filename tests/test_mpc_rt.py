@@ -136,11 +136,11 @@ def test_mpc_rt_catches_a_lean_and_turns_to_its_heading():
 
 
 def test_friction_rows_are_the_numba_contact_forces_and_their_derivatives():
-    """On a simulated trajectory (no defects) the QP's friction block at stage k is each
-    wheel's cone (mu^2 N^2 - H^2) / W^2 and normal force N / W of ``CPABicycle.contact_forces``
-    at node k with torques k (the numba kernel, not CasADi's), mu the road's less the
-    back-off; its derivatives in the torques are those of the same numbers along the
-    simulated trajectory (central differences)."""
+    """On a simulated trajectory (no defects) the QP's friction block at both ends of step k
+    with its torques k is each wheel's cone (mu^2 N^2 - H^2) / W^2 and normal force N / W of
+    ``CPABicycle.contact_forces`` at nodes k and k + 1 (the numba kernel, not CasADi's), mu
+    the road's less the back-off; its derivatives in the torques are those of the same
+    numbers along the simulated trajectory (central differences)."""
     pol = _policy(horizon_steps=6, friction=0.8)
     R, r = pol.rim
     x0 = np.array([0.25, 0.1, -0.4, 0.3, 0.8 / (R + r), 0.1])
@@ -156,9 +156,9 @@ def test_friction_rows_are_the_numba_contact_forces_and_their_derivatives():
 
     def block(U):
         X = simulate(U)
-        out = np.empty((4, 6))
-        for k in range(6):
-            F = BIKE.contact_forces(_ride(X[k]), U[k, 0], U[k, 1])
+        out = np.empty((4, 12))
+        for k in range(12):  # the steps' starts, then their ends
+            F = BIKE.contact_forces(_ride(X[k % 6 + k // 6]), U[k % 6, 0], U[k % 6, 1])
             out[:2, k] = (mu**2 * F[:, 2] ** 2 - F[:, 0] ** 2 - F[:, 1] ** 2) / W**2
             out[2:, k] = F[:, 2] / W
         return out

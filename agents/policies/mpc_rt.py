@@ -26,9 +26,10 @@ The weights are ``mpc``'s (Bryson scales of ``mpc.STATE_SCALE``, ``TORQUE_SCALE`
 ``PREDICTION_DT`` with torques held over each), the state constraints at the nodes only
 (``mpc`` also bounds the stage states) and softened, one SQP step instead of IPOPT to
 convergence. On a road with a ``friction`` coefficient (``from_env`` reads it) the QP also
-keeps both wheels' friction cones and normal forces at the stages (node k, torques k) to
-first order (``grip_rows``), with the coefficient ``friction_backoff`` below the road's:
-``mpc``'s friction block, at the nodes instead of every stage. ``seconds``,
+keeps both wheels' friction cones and normal forces at both ends of every prediction step
+with the step's torques, to first order (``grip_rows``), with the coefficient
+``friction_backoff`` below the road's: ``mpc``'s friction block, at the nodes instead of
+every stage. ``seconds``,
 ``solves`` and ``step_times`` record the time spent per control step (linearisation,
 condensing and QP together); ``failures`` counts failed QPs and cold starts that IPOPT
 did not finish.
@@ -247,8 +248,8 @@ class RealTimeMPC(SB3Predict):
         self.step_times: list[float] = []
 
     def _set_friction(self, friction, backoff) -> None:
-        """The QP's rows (4 N: roll twice, both margin terms; with a ``friction``, N_GRIP N
-        more) and the friction block's mapped functions and constants."""
+        """The QP's rows (4 N: roll twice, both margin terms; with a ``friction``, 2 N_GRIP N
+        more: ``grip_rows``) and the friction block's mapped functions and constants."""
         self.friction = None if friction is None else float(friction)
         self.friction_backoff = float(backoff)
         self.n_rows = 4 * self.N
@@ -256,7 +257,7 @@ class RealTimeMPC(SB3Predict):
             fg = grip_functions()
             self.grip, self.grip_jac = fg.grip.map(self.N), fg.grip_jac.map(self.N)
             self.grip_c = grip_constants(self.p, self.friction - self.friction_backoff)
-            self.n_rows += N_GRIP * self.N
+            self.n_rows += 2 * N_GRIP * self.N
 
     def _new_qp(self):
         """A qpOASES solver of the dense QP; a new one after a failure: CasADi's interface
@@ -345,9 +346,9 @@ class RealTimeMPC(SB3Predict):
                 grip, D = self.grip_rows(x0, Xc, Gr, U)
             except np.linalg.LinAlgError:  # a predicted node where the mass matrix is singular
                 return np.full_like(X, np.nan), U, False
-            for j in range(N_GRIP):
-                rows = slice((4 + j) * N, (5 + j) * N)
-                A[rows, :nv], A[rows, nv:] = D[:, j], eye
+            for j in range(N_GRIP):  # step k's rows (both ends) share node k + 1's slack
+                rows = slice((4 + 2 * j) * N, (6 + 2 * j) * N)
+                A[rows, :nv], A[rows, nv:] = D[:, j], np.vstack([eye, eye])
                 lba[rows] = (MIN_NORMAL if j >= 2 else 0.0) - grip[j]
         lbx = np.concatenate([(-self.max_t[None] - U).ravel(), np.zeros(nc)])
         ubx = np.concatenate([(self.max_t[None] - U).ravel(), np.full(nc, np.inf)])
@@ -360,26 +361,30 @@ class RealTimeMPC(SB3Predict):
         return Xn, np.clip(U + dU.reshape(N, 2), -self.max_t, self.max_t), True
 
     def grip_rows(self, x0, Xc, Gr, U):
-        """(the friction block ``shooting_stages._grip`` at the stages (x_k, U_k), k = 0..N-1,
-        x_0 = ``x0`` and x_k = ``Xc[k - 1]`` (N_GRIP, N), its derivatives in the torques
-        (N, N_GRIP, 2 N)): each wheel's cone (mu^2 N^2 - H^2) / weight^2 with mu the road's
-        coefficient less the back-off, then each normal force / weight; ``Gr`` (N, 6, 2 N) the
-        nodes' derivatives in the torques, the accelerations' by ``_accelerations``."""
+        """(the friction block ``shooting_stages._grip`` at both ends of every prediction step
+        with the step's torques, (x_k, U_k) then (x_k+1, U_k), k = 0..N-1, x_0 = ``x0`` and
+        x_k = ``Xc[k - 1]`` (N_GRIP, 2 N: the steps' starts, then their ends), its derivatives
+        in the torques (2 N, N_GRIP, 2 N)): each wheel's cone (mu^2 N^2 - H^2) / weight^2 with
+        mu the road's coefficient less the back-off, then each normal force / weight; ``Gr``
+        (N, 6, 2 N) the nodes' derivatives in the torques, the accelerations' by
+        ``_accelerations``. A step holds its torques while its state moves: both ends."""
         N = self.N
         res, jac = _mapped(self.fn, N)[:2]
-        S = np.vstack([x0, Xc[:-1]])
-        acc, dacc = _accelerations(res, jac, S, U, self.p)
-        W = np.column_stack([S[:, :5], U, acc]).T
-        g = np.asarray(self.grip(W, self.p, self.grip_c))
-        J = np.asarray(self.grip_jac(W, self.p, self.grip_c)).reshape(N_GRIP, N, 10)
-        J = J.transpose(1, 0, 2)  # (N, N_GRIP, 10) in (ride z, u, a)
-        dz = J[:, :, :5] + J[:, :, 7:] @ dacc[:, :, :5]
-        du = J[:, :, 5:7] + J[:, :, 7:] @ dacc[:, :, 5:]
-        D = np.zeros((N, N_GRIP, self.nv))
-        D[1:] = dz[1:] @ Gr[:-1, :5]  # stage 0 is the observed state
-        for k in range(N):
-            D[k, :, 2 * k : 2 * k + 2] += du[k]
-        return g, D
+        starts = np.zeros_like(Gr)
+        starts[1:] = Gr[:-1]  # the first step starts at the observed state
+        g, D = [], []
+        for S, dS in ((np.vstack([x0, Xc[:-1]]), starts), (Xc, Gr)):
+            acc, dacc = _accelerations(res, jac, S, U, self.p)
+            W = np.column_stack([S[:, :5], U, acc]).T
+            g.append(np.asarray(self.grip(W, self.p, self.grip_c)))
+            J = np.asarray(self.grip_jac(W, self.p, self.grip_c)).reshape(N_GRIP, N, 10)
+            J = J.transpose(1, 0, 2)  # (N, N_GRIP, 10) in (ride z, u, a)
+            Dk = (J[:, :, :5] + J[:, :, 7:] @ dacc[:, :, :5]) @ dS[:, :5]
+            du = J[:, :, 5:7] + J[:, :, 7:] @ dacc[:, :, 5:]
+            for k in range(N):
+                Dk[k, :, 2 * k : 2 * k + 2] += du[k]
+            D.append(Dk)
+        return np.hstack(g), np.concatenate(D)
 
     def plan(self, x0, x_ref, plan=None, failed=0):
         """(nodes (N + 1, 6), torques (N, 2), failed QPs in a row) after one SQP step from
