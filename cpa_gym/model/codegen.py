@@ -118,8 +118,7 @@ LANE_CONTACT = CONTACT
 #: on M udot = f, then its own share of the contact forces (CONTACT order). No lane form:
 #: the integrator evaluates it lane by lane only where a push acts.
 PUSH = ("Qa", "Qp", "Qc") + tuple(f"P{c}" for c in CONTACT)
-#: Outputs of ``imu`` (inputs those of ``contact_forces``): an IMU on the rear frame at its
-#: mass centre, axes of the rear wheel's plane: angular velocity (rad/s), specific force (m/s^2).
+#: Outputs of ``imu`` (inputs as ``contact_forces``'): gyro (rad/s), accelerometer (m/s^2).
 IMU = ("wx", "wy", "wz", "fx", "fy", "fz")
 
 # The symmetric 3x3 cofactor solve of bicycle.state_derivative_into, operation for operation.
@@ -442,32 +441,31 @@ _IMU_DOC = "wx, wy, wz (rad/s), fx, fy, fz (m/s^2): an IMU on the rear frame at 
 
 def _casadi_source(mf, dep, en, contact, push, imu):
     """The source of _kernel_casadi.py from the cse output ``(repl, red)`` of the scalar
-    kernel's five functions."""
+    kernel's six functions."""
     assert NAMESPACE_ARG not in PARAMETERS
     trig = ["sa", "ca", "sp", "cp"]
+    rates, acc = trig + ["ad", "pd", "cd"], trig + list(CONTACT_ARGS)
     src = CASADI_HEADER.format(sympy_version=sp.__version__, parameters=PARAMETERS)
-    src += "\n" + _emit_namespace(
-        "mass_forcing",
-        trig + ["ad", "pd", "cd", "Ts", "Tr"],
-        "M00, M01, M02, M11, M12, M22 (the symmetric mass matrix) and f0, f1, f2: M udot = f.",
-        list(_MASS),
-        mf,
+    mass_doc = (
+        "M00, M01, M02, M11, M12, M22 (the symmetric mass matrix) and f0, f1, f2: M udot = f."
     )
-    src += "\n\n" + _emit_namespace(
-        "dependent",
-        trig + ["ad", "pd", "cd"],
-        "theta_d, chi_f_d, v_fwd, v_lat: the dependent velocities.",
-        list(LANE_DEPENDENT),
-        dep,
-    )
-    src += "\n\n" + _emit_namespace(
-        "energy", trig + ["ad", "pd", "cd"], "(E,): kinetic plus potential energy.", ["E"], en
-    )
-    src += "\n\n" + _emit_namespace(
-        "contact_forces", trig + list(CONTACT_ARGS), _CONTACT_DOC, list(CONTACT), contact
-    )
-    src += "\n\n" + _emit_namespace("push_forces", trig, _PUSH_DOC, list(PUSH), push)
-    src += "\n\n" + _emit_namespace("imu", trig + list(CONTACT_ARGS), _IMU_DOC, list(IMU), imu)
+    for i, (name, args, doc, outs, cse) in enumerate(
+        (
+            ("mass_forcing", rates + ["Ts", "Tr"], mass_doc, _MASS, mf),
+            (
+                "dependent",
+                rates,
+                "theta_d, chi_f_d, v_fwd, v_lat: the dependent velocities.",
+                LANE_DEPENDENT,
+                dep,
+            ),
+            ("energy", rates, "(E,): kinetic plus potential energy.", ["E"], en),
+            ("contact_forces", acc, _CONTACT_DOC, CONTACT, contact),
+            ("push_forces", trig, _PUSH_DOC, PUSH, push),
+            ("imu", acc, _IMU_DOC, IMU, imu),
+        )
+    ):
+        src += ("\n" if i == 0 else "\n\n") + _emit_namespace(name, args, doc, list(outs), cse)
     return src
 
 
@@ -478,9 +476,7 @@ def generate_sources(exprs: dict) -> dict:
     rename = {ald: sp.Symbol("ad"), psd: sp.Symbol("pd"), chid: sp.Symbol("cd")}
     R = lambda es: [sp.sympify(e).xreplace(rename) for e in es]  # noqa: E731
     rename.update({a: sp.Symbol(n) for a, n in zip(ACC, ("add", "pdd", "cdd"), strict=False)})
-    mf = R(exprs["mass"] + exprs["forcing"])
-    dep = R(exprs["dependent"])
-    en = R(exprs["energy"])
+    mf, dep, en = R(exprs["mass"] + exprs["forcing"]), R(exprs["dependent"]), R(exprs["energy"])
     contact, push, imu = R(exprs["contact"]), R(exprs["push"]), R(exprs["imu"])
     mf, dep, en, contact, push, imu = ((e, _cse(e)) for e in (mf, dep, en, contact, push, imu))
     trig = ["sa", "ca", "sp", "cp"]
