@@ -10,12 +10,13 @@ import math
 import numpy as np
 import pytest
 
-from cpa_gym import BicycleParameters, CPABicycle
-from cpa_gym.model import _kernel, _kernel_casadi
-from cpa_gym.model.imu import IMU_NAMES, imu_reading
-
 pytest.importorskip("sympy")
+
 from test_contact_forces import _qddot, _random_cases, _rate, _reference  # noqa: E402
+
+from cpa_gym import BicycleParameters, CPABicycle  # noqa: E402
+from cpa_gym.model import _kernel, _kernel_casadi, codegen  # noqa: E402
+from cpa_gym.model.imu import IMU_NAMES, imu_reading  # noqa: E402
 
 
 def _reference_reading(bike, s, Ts, Tr, push=0.0):
@@ -69,7 +70,7 @@ def test_a_steady_roll_rate_reads_on_the_gyros_x_axis():
     d = bike.state_derivative(s)
     args = (0.0, 1.0, 0.0, 1.0, *s[7:10], *d[7:10])
     assert np.allclose(_kernel_casadi.imu(*args, bike.p, math), _kernel.imu(*args, bike.p))
-    assert len(IMU_NAMES) == 6
+    assert len(IMU_NAMES) == len(codegen.IMU) == len(_kernel.imu(*args, bike.p))
 
 
 def test_a_bad_state_is_refused():

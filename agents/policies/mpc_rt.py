@@ -81,8 +81,7 @@ SLACK_PENALTY = 1e4
 MARGIN_BACKOFF = 0.01
 #: How far below the road's friction coefficient the QP keeps the cones. The plan keeps them
 #: at its nodes (every ``PREDICTION_DT``) and to first order in the torques; the road holds
-#: them at every integrator stage of the actual motion. Not tuned: 0.10 and 0.15 saved no
-#: more starts (docs/friction.md).
+#: them at every integrator stage of the actual motion. Not tuned.
 FRICTION_BACKOFF = 0.05
 #: The smallest normal force per wheel that the QP keeps, as a share of the weight.
 MIN_NORMAL = 0.02

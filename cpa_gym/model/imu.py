@@ -23,14 +23,12 @@ import math
 import numpy as np
 
 from . import _kernel
-from .codegen import IMU
 
 __all__ = ["IMU_NAMES", "imu_reading"]
 
-#: The six readings, in order: gyro about x, y, z (rad/s), then accelerometer along x, y,
-#: z (m/s^2), in the rear wheel plane's axes.
+#: The six readings, in order (the generated kernel's ``codegen.IMU``): gyro about x, y, z
+#: (rad/s), then accelerometer along x, y, z (m/s^2), in the rear wheel plane's axes.
 IMU_NAMES = tuple(f"gyro_{c}" for c in "xyz") + tuple(f"accel_{c}" for c in "xyz")
-assert len(IMU) == len(IMU_NAMES)
 
 
 def imu_reading(bike, state, steer_torque=0.0, wheel_torque=0.0, push=0.0) -> np.ndarray:
