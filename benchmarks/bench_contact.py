@@ -135,6 +135,7 @@ def _env_share(rounds):
             a = np.full((n, 2), 0.1, np.float32)
             step = lambda: env.step(a)  # noqa: E731
         args = (core.states, core.torques, core.P, core.cfg.min_margin, core.forces, core.demand)
+        args += (np.zeros(0), np.zeros((0, 3)))  # no push; no accelerations out
         reps = 2000 if n == 1 else 50
         t_step = _time(step, reps, rounds)
         t_contact = _time(lambda args=args: contact_batch(*args), reps, rounds)

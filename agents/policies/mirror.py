@@ -62,6 +62,9 @@ ODD_OBS = frozenset(
         "course_heading_error",
         "lateral_error",
         "heading_error_integral",
+        "gyro_x",
+        "gyro_z",
+        "accel_y",
     }
 )
 #: Observations the mirror leaves alone.
@@ -77,6 +80,9 @@ EVEN_OBS = frozenset(
         "trail",
         "total_mass",
         "speed_error_integral",
+        "gyro_y",
+        "accel_x",
+        "accel_z",
     }
 )
 #: The actions' signs in the mirror image: (steer torque, wheel torque).

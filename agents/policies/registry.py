@@ -53,6 +53,13 @@ def make_baseline(name: str, env: Any, **kw) -> SB3Predict:
         raise TypeError(f"baseline name must be a string, got {type(name).__name__}")
     if name not in _FACTORIES:
         raise ValueError(f"unknown baseline {name!r}; known: {', '.join(BASELINES)}")
+    cfg = getattr(getattr(env, "unwrapped", env), "cfg", None)
+    if name != PassivePolicy.name and getattr(cfg, "observation", "state") != "state":
+        raise ValueError(
+            f"baseline {name!r} reads the state (roll, roll rate, yaw rate), which a task "
+            f"with observation={cfg.observation!r} does not observe: ride it on the same "
+            "task with observation='state'"
+        )
     if not kw:
         return _FACTORIES[name](env)
     if name not in ("mpc", "mpc-rt", "lqr", "lqi"):

@@ -101,6 +101,13 @@ class CPABicycleEnv(gym.Env):
     | 12  | its trail                                     | m     | -4 x nominal    | 4 x nominal  |
     | 13  | its total mass                                | kg    | 0               | 4 x nominal  |
 
+    With `observation="imu"` the roll, roll rate and yaw rate give way to an inertial unit
+    on the rear frame at its mass centre (`cpa_gym.envs.observation`), in the rear wheel
+    plane's axes (x forward, y left along the axle, z up in the plane): Num 0-2 the gyro
+    (the frame's angular velocity, rad/s; bounds 20), 3-5 the accelerometer (the specific
+    force, m/s^2; bounds 4 g), then steer, steer rate, speed, target speed, speed error and
+    the heading error as above: `(12,)`, `(11,)` without a commanded heading.
+
     `v_max = 2 * max(weave speed, speed_range[1])` (8.16 m/s for the thesis bike), twice
     that with `param_spread > 0`.
     Observations are clipped into these bounds, so they always lie in the space. With

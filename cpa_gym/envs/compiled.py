@@ -387,7 +387,7 @@ def _push_contact(X, P, per_row, push, code, acc, F):
 
 
 @njit(cache=True)
-def contact_batch(states, torques, p, min_margin, forces, demand, push):
+def contact_batch(states, torques, p, min_margin, forces, demand, push, acc_out):
     """The ground's force on each wheel of every row (``forces`` (N, 2, 3): rows rear, front;
     columns inertial x, y, z; N) at its state with its torques (the forces depend on the
     accelerations the torques cause), and each wheel's friction demand, |horizontal force| /
@@ -397,7 +397,9 @@ def contact_batch(states, torques, p, min_margin, forces, demand, push):
     Through the lane kernels (accelerations, then forces, vectorised across rows): the same
     bits as ``bicycle.contact_forces_into`` row by row, at a fraction of its cost. ``push``
     (N,) or empty: the lateral push acting on each row (those rows again lane by lane with
-    ``cpa_gym.pushing``, as the integrator does)."""
+    ``cpa_gym.pushing``, as the integrator does). ``acc_out`` (N, 3) or (0, 3): gets each
+    row's accelerations (roll, steer, wheel; nan where the forces are), which the IMU
+    observation reads."""
     n = states.shape[0]
     P = np.atleast_2d(p)
     per_row = P.shape[0] > 1
@@ -427,6 +429,9 @@ def contact_batch(states, torques, p, min_margin, forces, demand, push):
             good = good and math.isfinite(F[k, i])
         for k in range(3):
             good = good and math.isfinite(acc[k, i])
+        if acc_out.shape[0] > 0:
+            for k in range(3):
+                acc_out[i, k] = acc[k, i] if good else np.nan
         st, ct = math.sin(states[i, THETA]), math.cos(states[i, THETA])
         for w in range(2):
             if not good:

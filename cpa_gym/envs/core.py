@@ -37,6 +37,7 @@ from .compiled import (
     step_batch_threaded,
 )
 from .memory import ObservationMemory
+from .observation import ImuObservation
 from .pushes import PushSchedule
 from .spec import FEATURE_NAMES, HEADING_ERROR, wrap_angle, wrap_float
 from .streams import ObservationNoise
@@ -119,6 +120,7 @@ class BatchCore:
         d = cfg.obs_delay
         self.obs_queue = np.zeros((n, d, cfg.n_obs), dtype=np.float32) if d else None
         self.memory = ObservationMemory.of(cfg, n)  # the controller's, in the observation
+        self.imu = ImuObservation.of(cfg, n)  # observation="imu": its buffers, else None
         # The ground's force on each wheel at the state the last step returned (or reset
         # drew, with no torque yet), and each wheel's friction demand: info's contact keys.
         # Evaluated wherever the model is (SINGULAR_EPS, not the task's min_margin): the step
@@ -127,6 +129,7 @@ class BatchCore:
         self.demand = np.zeros((n, 2))
         self._no_torque = np.zeros((1, 2))
         self._no_push = np.zeros(0)
+        self._no_acc = np.zeros((0, 3))
         self.task = cfg.constants.reshape(1)
         # Parameters: one shared row for a fixed bicycle, one row per sub-environment when
         # each episode draws its own (the compiled step takes either).
@@ -184,35 +187,26 @@ class BatchCore:
         self.feat[i, F_REWARD:] = 0.0
         if noise_key is not None and self.noise.keys is not None:
             self.noise.keys[i] = noise_key
-        nz = self.noise.at(self.steps, 0, slice(i, i + 1))[0]
-        observe(
-            self.states[i],
-            bike.p,
-            target,
-            nz,
-            cfg.obs_low64,
-            cfg.obs_high64,
-            self.obs[i],
-            self.feat[i],
-        )
+        nz = self.noise.at(self.steps, 0, slice(i, i + 1))
+        obs, lo, hi = self._state_entries()
+        if self.imu is not None:
+            nz, imu_noise = self.imu.state_noise(nz, slice(i, i + 1)), nz
+        observe(self.states[i], bike.p, target, nz[0], lo, hi, obs[i], self.feat[i])
         if cfg.heading_task:
             self._heading_first[i] = self.headings[i] = first
             if changes is not None and self._heading_changes is not None:
                 self._heading_changes[i] = changes
-            observe_heading(
-                self.states[i],
-                first,
-                nz[HEADING_ERROR],
-                cfg.obs_low64[HEADING_ERROR],
-                cfg.obs_high64[HEADING_ERROR],
-                self.obs[i],
-            )
+            h = HEADING_ERROR
+            observe_heading(self.states[i], first, nz[0, h], lo[h], hi[h], obs[i])
+        self._contact_at_reset(i)
+        if self.imu is not None:
+            lo, hi = cfg.obs_low64, cfg.obs_high64
+            self.imu.write(self.states, self.P, imu_noise, lo, hi, self.obs, slice(i, i + 1))
         if cfg.observe_params:
             self.obs[i, cfg.n_base_obs :] = cfg.param_observation(bike)
         if self.memory is not None:
             self.memory.reset(i, self.obs)
         self._start_queue(i)
-        self._contact_at_reset(i)
 
     def _draw_row(self, i: int, rng, opts: dict) -> tuple:
         """Row i's draws after ``draw_episode``, in this order: the observation offsets
@@ -320,6 +314,9 @@ class BatchCore:
         state swap (no flags: ``step`` and ``step_one`` compute them)."""
         cfg = self.cfg
         noise = self.noise.at(self.steps, 1)  # the noise of the step's end, with the offsets
+        obs, lo, hi = self._state_entries()
+        if self.imu is not None:
+            noise, imu_noise = self.imu.state_noise(noise), noise
         if self._heading_changes is not None:  # the command of the step's end
             k = np.minimum(self.steps + 1, cfg.max_steps) // cfg.heading_steps
             self.headings = self._heading_first + self._heading_changes[self._rows, k]
@@ -338,12 +335,12 @@ class BatchCore:
             self.targets,
             self.headings,
             noise,
-            cfg.obs_low64,
-            cfg.obs_high64,
+            lo,
+            hi,
             self.next,
             self.status,
             self.steps,
-            self.obs,
+            obs,
             self.feat,
             self.torques,
             self.applied,
@@ -355,9 +352,12 @@ class BatchCore:
             bad = int(np.flatnonzero(self.status == Status.BAD_ACTION)[0])
             raise ValueError(f"actions must be finite, got {a[bad]} for sub-environment {bad}")
         self.states, self.next = self.next, self.states
+        acc = self._no_acc if self.imu is None else self.imu.acc
         contact_batch(
-            self.states, self.torques, self.P, SINGULAR_EPS, self.forces, self.demand, push
+            self.states, self.torques, self.P, SINGULAR_EPS, self.forces, self.demand, push, acc
         )
+        if self.imu is not None:
+            self.imu.write(self.states, self.P, imu_noise, cfg.obs_low64, cfg.obs_high64, self.obs)
         if push is not self._no_push:
             self.push[:] = push
         self._observed()
@@ -385,7 +385,15 @@ class BatchCore:
             self.forces[i : i + 1],
             self.demand[i : i + 1],
             self._no_push,
+            self._no_acc if self.imu is None else self.imu.acc[i : i + 1],
         )
+
+    def _state_entries(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Where the compiled step writes the state's entries, and their bounds: the
+        observation itself, or with ``observation="imu"`` its buffer of them."""
+        if self.imu is None:
+            return self.obs, self.cfg.obs_low64, self.cfg.obs_high64
+        return self.imu.state, self.imu.low, self.imu.high
 
     def reasons(self, terminated: np.ndarray, truncated: np.ndarray) -> np.ndarray:
         """The end reason of each row ("" where the episode goes on)."""

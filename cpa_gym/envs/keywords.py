@@ -99,12 +99,22 @@ class TaskKeywords:
     substeps: int = dataclasses.field(
         default=DEFAULT_SUBSTEPS, metadata=_doc("integrator steps per control period", None, "int")
     )
+    observation: str = dataclasses.field(
+        default="state",
+        metadata=_doc(
+            '"state" (roll, steer, their rates, speed, target speed, speed error, yaw rate) or '
+            '"imu" (a gyro and an accelerometer on the rear frame in place of the roll, roll '
+            "rate and yaw rate: `cpa_gym.envs.observation`)",
+            None,
+            "str",
+        ),
+    )
     obs_noise: Any = dataclasses.field(
         default=0.0,
         metadata=_doc(
             "observation noise standard deviation(s)",
             None,
-            "float or 8 floats (9 with a heading_command)",
+            "float or 8 floats (9 with a heading_command; 11 or 12 with observation='imu')",
         ),
     )
     obs_bias: Any = dataclasses.field(
@@ -113,7 +123,7 @@ class TaskKeywords:
             "standard deviation(s) of a constant offset of each observed quantity, drawn per "
             "episode (a sensor's bias)",
             None,
-            "float or 8 floats (9 with a heading_command)",
+            "float or 8 floats (9 with a heading_command; 11 or 12 with observation='imu')",
         ),
     )
     obs_delay: int = dataclasses.field(

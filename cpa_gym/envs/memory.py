@@ -25,12 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .spec import OBS_NAMES
-
 __all__ = ["memory_names", "memory_bounds", "ObservationMemory"]
-
-_SPEED_ERROR = OBS_NAMES.index("speed_error")
-_HEADING_ERROR = OBS_NAMES.index("heading_error")
 
 
 def memory_names(actions: int, integrals: bool, heading: bool) -> tuple[str, ...]:
@@ -62,10 +57,11 @@ class ObservationMemory:
     """The memory entries of ``n`` rows, written into columns ``first`` onwards of the
     observation array."""
 
-    def __init__(self, n: int, first: int, actions: int, integrals: bool, heading: bool, dt):
+    def __init__(self, n: int, first: int, actions: int, integrals: bool, names: tuple, dt):
         self.first, self.k, self.dt = int(first), int(actions), float(dt)
         self.actions = np.zeros((n, 2 * self.k))
-        self.errors = [_SPEED_ERROR] + ([_HEADING_ERROR] if heading else [])
+        errors = ("speed_error", "heading_error")  # heading_error on a heading task only
+        self.errors = [names.index(e) for e in errors if e in names]
         self.integrals = np.zeros((n, len(self.errors) if integrals else 0))
 
     @classmethod
@@ -74,7 +70,7 @@ class ObservationMemory:
         k, integrals = getattr(cfg, "observe_actions", 0), getattr(cfg, "observe_integrals", False)
         if not (k or integrals):
             return None
-        return cls(n, cfg.n_memory_first, k, integrals, cfg.heading_task, cfg.dt)
+        return cls(n, cfg.n_memory_first, k, integrals, cfg.obs_names[: cfg.n_base_obs], cfg.dt)
 
     def reset(self, i: int, obs: np.ndarray) -> None:
         """Row i starts an episode: everything zero."""

@@ -170,6 +170,11 @@ class PathConfig:
         for k, why in _REFUSED.items():
             if k in base:
                 raise ValueError(f"{k}: {why}")
+        if base.get("observation", "state") != "state":
+            raise ValueError(
+                f"observation={base['observation']!r}: the path task observes the state "
+                "(its course entries build on the roll and heading)"
+            )
         base = {**_BASE_DEFAULTS, **base}
         probe = TaskConfig(**base)
         lo = probe.target_speeds[0]

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["SENSOR_NOISE", "SENSOR_BIAS", "REALISTIC"]
+__all__ = ["SENSOR_NOISE", "SENSOR_BIAS", "IMU_SENSOR_NOISE", "IMU_SENSOR_BIAS", "REALISTIC"]
 
 _D = math.radians
 #: White-noise standard deviations of the observation (roll, steer, roll rate, steer rate,
@@ -31,6 +31,17 @@ _D = math.radians
 SENSOR_NOISE = (_D(0.3), _D(0.1), _D(0.5), _D(1.0), 0.02, 0.0, 0.02, _D(0.5), _D(0.5))
 #: Standard deviations of the per-episode offsets, in the same order.
 SENSOR_BIAS = (_D(1.0), _D(0.5), _D(0.5), _D(0.5), 0.01, 0.0, 0.01, _D(0.5), _D(1.0))
+
+#: The same sensors for ``observation="imu"`` (``IMU_OBS_NAMES`` and the heading error: gyro
+#: x, y, z, accelerometer x, y, z, steer, steer rate, speed, target speed, speed error,
+#: heading error): the gyro as above on each axis; an accelerometer's 0.05 m/s^2 of noise
+#: (a MEMS part's 150 ug/sqrt(Hz) over the loop's 25 Hz is a seventh of it; the rest is
+#: the frame's vibration) and 0.1 m/s^2 of offset (about 10 mg, what is left after a level
+#: calibration); the encoders and the heading as above.
+_KEPT = (1, 3, 4, 5, 6, 8)  # steer, steer rate, speed, target, speed error, heading error
+IMU_SENSOR_NOISE = (_D(0.5),) * 3 + (0.05,) * 3 + tuple(SENSOR_NOISE[j] for j in _KEPT)
+#: Standard deviations of the per-episode offsets, in the same order.
+IMU_SENSOR_BIAS = (_D(0.5),) * 3 + (0.1,) * 3 + tuple(SENSOR_BIAS[j] for j in _KEPT)
 
 #: The task keywords ``CPABicycleRealistic-v1`` adds to ``CPABicycleFullRange-v1``'s.
 REALISTIC = {

@@ -29,24 +29,21 @@ from . import draws
 from .bicycles import EpisodeBicycle
 from .keywords import TaskKeywords, _derived, keyword_rows
 from .memory import memory_bounds, memory_names
+from .observation import base_bounds, base_names, check_observation
 from .pushes import check_push_option, push_settings
 from .spec import (
     HEADING_COMMANDS,
     HEADING_INFO_KEYS,
     HEADING_OPTION_KEYS,
     INFO_KEYS,
-    N_BALANCE_OBS,
-    OBS_NAMES,
     PARAM_OBS_NAMES,
     RESET_OPTION_KEYS,
-    ROLL_BOUND,
     ROLL_RATE_BOUND,
     SPREAD_SPEED_HEADROOM,
     STEER_BOUND,
     STEER_RATE_BOUND,
     TARGET_DISTRIBUTIONS,
     TASK_DTYPE,
-    YAW_RATE_BOUND,
     episode_steps,
     resolve_speed_range,
 )
@@ -117,9 +114,11 @@ class TaskConfig(TaskKeywords):
         self._check_reward()
         self._check_randomisation()
         self._set_heading()
-        self._set("n_base_obs", N_BALANCE_OBS + (1 if self.heading_task else 0))
+        self._set("observation", check_observation(self.observation))
+        names = base_names(self.observation, self.heading_task)
+        self._set("n_base_obs", len(names))
         self._check_memory()
-        names = OBS_NAMES[: self.n_base_obs] + (PARAM_OBS_NAMES if self.observe_params else ())
+        names += PARAM_OBS_NAMES if self.observe_params else ()
         self._set("n_memory_first", len(names))
         names += memory_names(self.observe_actions, self.observe_integrals, self.heading_task)
         self._set("obs_names", names)
@@ -297,18 +296,7 @@ class TaskConfig(TaskKeywords):
         vmax = 2.0 * max(hi, self.weave_speed if math.isfinite(self.weave_speed) else 0.0)
         if self.randomised:
             vmax *= SPREAD_SPEED_HEADROOM
-        high = [
-            ROLL_BOUND,
-            STEER_BOUND,
-            ROLL_RATE_BOUND,
-            STEER_RATE_BOUND,
-            vmax,
-            vmax,
-            vmax,
-            YAW_RATE_BOUND,
-        ] + ([math.pi] if self.heading_task else [])
-        low = [-h for h in high]
-        low[OBS_NAMES.index("target_speed")] = 0.0
+        low, high = base_bounds(self.observation, self.heading_task, vmax)
         if self.observe_params:
             # Each summary value of a drawn bicycle lies within a factor (1 + spread)^2 < 4
             # of the nominal's (speeds: the headroom above); 0 from below.
@@ -341,7 +329,7 @@ class TaskConfig(TaskKeywords):
         if sd.shape != (n,) or not np.all(np.isfinite(sd)) or np.any(sd < 0):
             raise ValueError(
                 f"{name} must be a non-negative finite scalar or a sequence of "
-                f"{n} standard deviations (order {OBS_NAMES[:n]}), got {v!r}"
+                f"{n} standard deviations (order {self.obs_names[:n]}), got {v!r}"
             )
         return sd
 
