@@ -3,13 +3,15 @@ same task without them, measured side by side in one process (single env and the
 vector env).
 
     python benchmarks/bench_disturbances.py [--seconds 1] [--rounds 5] [--num-envs 256] [--each]
+        [--imu]
 
 The disturbances: ``action_delay=1``, ``actuator_tau=0.03``, ``torque_rate_limit=30``,
 ``obs_noise=0.01``, ``obs_bias=0.01``, ``obs_delay=1``, ``push_force=20`` (0.1 s pulses every
 2 s on average: about 5 % of the steps pushed). Rounds alternate between the two
 configurations and each keeps its best round, so a burst of load from elsewhere does not
 land on one side only; the ratio (with / without) is what to compare across machines.
-``--each``: also every disturbance alone against none (native vector env).
+``--each``: also every disturbance alone against none (native vector env). ``--imu``: also
+``observation="imu"`` against the state's observation (single and native vector env).
 """
 
 from __future__ import annotations
@@ -55,9 +57,19 @@ def main(argv=None):
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--num-envs", type=int, default=256)
     ap.add_argument("--each", action="store_true", help="also each disturbance alone")
+    ap.add_argument("--imu", action="store_true", help='also observation="imu" against none')
     a = ap.parse_args(argv)
     rng = np.random.default_rng(0)
     print(f"{platform.processor() or platform.machine()}; {ENV_ID}; best of {a.rounds} rounds")
+    _compare(a, rng, {}, DISTURBANCES)
+    if a.each:
+        each(a, rng)
+    if a.imu:
+        _compare(a, rng, {}, {"observation": "imu"}, ("state", "imu"))
+
+
+def _compare(a, rng, without, with_, names=("without", "with")):
+    """Single and native vector env: the rates of ``without`` and ``with_`` side by side."""
     for vector in (False, True):
         if vector:
             make = lambda **kw: gym.make_vec(  # noqa: E731
@@ -67,7 +79,7 @@ def main(argv=None):
         else:
             make = lambda **kw: gym.make(ENV_ID, **kw)  # noqa: E731
             actions = rng.uniform(-1, 1, (4096, 2))
-        envs = {"without": make(), "with": make(**DISTURBANCES)}
+        envs = {names[0]: make(**without), names[1]: make(**with_)}
         best = dict.fromkeys(envs, 0.0)
         for env in envs.values():  # compile and warm up
             _rate(env, actions, 0.2, vector)
@@ -75,12 +87,8 @@ def main(argv=None):
             for name, env in envs.items():
                 best[name] = max(best[name], _rate(env, actions, a.seconds, vector))
         kind = f"vector env, {a.num_envs} envs" if vector else "single env"
-        print(
-            f"{kind}: {best['without']:,.0f} steps/s without, {best['with']:,.0f} with: "
-            f"ratio {best['with'] / best['without']:.2f}"
-        )
-    if a.each:
-        each(a, rng)
+        b0, b1 = best[names[0]], best[names[1]]
+        print(f"{kind}: {b0:,.0f} steps/s {names[0]}, {b1:,.0f} {names[1]}: ratio {b1 / b0:.2f}")
 
 
 def each(a, rng):

@@ -196,3 +196,27 @@ def test_what_reads_the_state_refuses_the_imu_task():
         with pytest.raises(ValueError, match="reads the state"):
             make_baseline(name, env)
     make_baseline("passive", env)  # reads nothing
+
+
+def test_a_run_on_the_imu_observation_checks_evaluates_and_ships_a_policy_that_rides_it(tmp_path):
+    """train.py on it: its solve checks and final evaluation ride the LQR on the same
+    episodes observing the state, and the exported policy loads with what it observes."""
+    import json
+
+    from cpa_gym_agents.policies.loading import load_policy
+    from cpa_gym_agents.rollouts.episodes import evaluate
+    from cpa_gym_agents.training.main import main as train_main
+
+    out, pol = tmp_path / "run", tmp_path / "policy"
+    argv = ["--out", str(out), "--export", str(pol), "--timesteps", "256", "--n-envs", "4"]
+    argv += ["--hyperparams", '{"n_steps": 64, "batch_size": 64, "n_epochs": 1}']
+    argv += ["--solve-every", "256", "--solve-episodes", "1", "--eval-episodes", "1"]
+    argv += ["--no-progress", "--env-kwargs", '{"observation": "imu"}']
+    assert train_main(argv) == 0
+    report = json.loads((out / "eval.json").read_text())
+    assert {"ppo", "lqr"} <= set(report["policies"])
+    assert report["env_kwargs"] == {"observation": "imu"}
+    policy = load_policy(pol)
+    assert policy.env_kwargs == {"observation": "imu"} and policy.obs_size == 12
+    res = evaluate(policy, 1, 0, speeds=[1.2], env_id=FULL)
+    assert len(res) == 1 and res[0]["target_speed"] == 1.2

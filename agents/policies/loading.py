@@ -28,7 +28,8 @@ commanded heading (its heading error appended); a policy trained with ``observe_
 sees the bicycle's summary (``PARAM_OBS_NAMES``), 13 or 14 numbers, and its ``env_kwargs`` say so
 (``{"observe_params": True}``): ``cpa_gym_agents.evaluation.evaluate`` builds its environments with
 them; so does one trained with the controller's memory in its observation (``observe_actions``,
-``observe_integrals``: ``cpa_gym.envs.memory``), which its meta.json's ``env_kwargs`` say.
+``observe_integrals``: ``cpa_gym.envs.memory``), which its meta.json's ``env_kwargs`` say,
+and one trained on ``observation="imu"`` (11 or 12 numbers a step: ``cpa_gym.envs.observation``).
 A policy trained with ``frame_stack`` k > 1 (the rl-baselines3-zoo key, SB3's ``VecFrameStack``
 over ``VecNormalize``) sees its last k normalised observations, oldest first, zeros before the
 episode's first; ``predict`` keeps that history itself (per row, cleared where
@@ -61,7 +62,8 @@ import numpy as np
 
 from cpa_gym.checks import is_integer
 from cpa_gym.envs.memory import memory_names
-from cpa_gym.envs.spec import OBS_NAMES, PARAM_OBS_NAMES
+from cpa_gym.envs.observation import base_names
+from cpa_gym.envs.spec import PARAM_OBS_NAMES
 
 from .. import rundir
 from .acting import SB3Predict, one_torch_thread
@@ -397,18 +399,20 @@ def _observation_of(model, model_path, meta) -> tuple[int, int, dict]:
                 f"{model.observation_space}, not the path task's ({k} x {per},)"
             )
         return k, per, kw
-    # The 8 balance numbers, + 1 on tasks with a commanded heading (heading_error), each
-    # + the bicycle's summary with observe_params, + the memory that meta.json says
-    # (observe_actions, observe_integrals: cpa_gym.envs.memory).
+    # The 8 balance numbers (11 with observation="imu"), + 1 on tasks with a commanded
+    # heading (heading_error), each + the bicycle's summary with observe_params, + the
+    # memory that meta.json says (observe_actions, observe_integrals: cpa_gym.envs.memory).
     said = meta.get("env_kwargs") or {}
-    memory = {key: said[key] for key in ("observe_actions", "observe_integrals") if said.get(key)}
-    base, extra = len(OBS_NAMES[:8]), len(PARAM_OBS_NAMES)
+    keep = ("observe_actions", "observe_integrals", "observation")
+    own = {key: said[key] for key in keep if said.get(key) not in (None, False, 0, "state")}
+    base = len(base_names(said.get("observation", "state"), False))
+    extra = len(PARAM_OBS_NAMES)
     sizes = {}
     for heading in (False, True):
         n_mem = len(
             memory_names(
-                int(memory.get("observe_actions", 0)),
-                bool(memory.get("observe_integrals", False)),
+                int(own.get("observe_actions", 0)),
+                bool(own.get("observe_integrals", False)),
                 heading,
             )
         )
@@ -430,4 +434,4 @@ def _observation_of(model, model_path, meta) -> tuple[int, int, dict]:
             f"{model_path} observes {per} numbers a step, but its meta.json says "
             f"observe_params={said.get('observe_params', False)!r}"
         )
-    return k, per, ({"observe_params": True} if observe else {}) | memory
+    return k, per, ({"observe_params": True} if observe else {}) | own

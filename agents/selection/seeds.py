@@ -122,15 +122,17 @@ def run_one(cfg: dict, name: str, seed: int, out_root: Path) -> dict:
     out = out_root / f"{name}-seed{seed}"
     plan = parse_args(_train_argv(cfg, cfg["recipes"][name], seed, out))
     turn = cfg["check"].get("turn_deg")
+    # what the recipe's policies sense (observation="imu"), else the registered task's
+    kw = {k: v for k, v in plan.env_kwargs.items() if k == "observation"}
     check = SolveCheck(
-        cfg["env"], episodes=int(cfg["check"]["episodes"]), seed=CHECK_SEED, turn_deg=turn
+        cfg["env"], kw, episodes=int(cfg["check"]["episodes"]), seed=CHECK_SEED, turn_deg=turn
     )
     cb = SolveCallback(
         check, int(cfg["check"]["every"]), run_dir=out, stop=True, frame_stack=plan.frame_stack
     )
     model, _, meta = train(plan, callback=cb)
     confirm = SolveCheck(
-        cfg["env"], episodes=int(cfg["confirm"]["episodes"]), seed=CONFIRM_SEED, turn_deg=turn
+        cfg["env"], kw, episodes=int(cfg["confirm"]["episodes"]), seed=CONFIRM_SEED, turn_deg=turn
     )(live_policy(model, plan.frame_stack))
     solved = cb.solved_at
     res = dict(

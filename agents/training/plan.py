@@ -71,6 +71,7 @@ EVAL_KEEP_KEYS = (
     "observe_params",
     "observe_actions",
     "observe_integrals",
+    "observation",
     "obs_noise",
     "max_steer_torque",
     "max_wheel_torque",

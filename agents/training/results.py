@@ -77,13 +77,16 @@ def final_evaluation(plan: TrainPlan) -> dict:
         for b in BALANCE_BASELINES
         if b != "lqr-nominal" or task.bike.params != BicycleParameters.thesis()
     ]
-    policies.update({b: make_baseline(b, probe) for b in names})
+    # the baselines read the state: on a task observed by an IMU they ride the same episodes
+    # observing the state
+    state = {k: v for k, v in kw.items() if k != "observation"}
+    policies.update({b: make_baseline(b, make_env(plan.env_id, state)) for b in names})
     reports = {
         name: evaluate(
             pol,
             n,
             seed,
-            kw,
+            kw if name == plan.algo else state,
             env_id=plan.env_id,
             progress=plan.progress,
             desc=f"final evaluation: {name}",

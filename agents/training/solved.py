@@ -112,20 +112,29 @@ class SolveCheck:
     def __post_init__(self):
         """Build the probe env and the LQR reference once."""
         self.kw = dict(self.env_kwargs or {})
-        lqr = make_baseline("lqr", make_env(self.env_id, self.kw))
-        self.lqr_large = self.run(lqr, LARGE_ROLL_DEG)
+        # The LQR reads the state: on a task observed by an IMU it rides the same episodes
+        # (what is observed moves nothing) observing the state.
+        state = {k: v for k, v in self.kw.items() if k != "observation"}
+        lqr = make_baseline("lqr", make_env(self.env_id, state))
+        self.lqr_large = self.run(lqr, LARGE_ROLL_DEG, kw=state)
 
     def run(
-        self, policy, roll_deg: float, key: str = "success", turn_deg: float | None = None
+        self,
+        policy,
+        roll_deg: float,
+        key: str = "success",
+        turn_deg: float | None = None,
+        kw: dict | None = None,
     ) -> list[float]:
         """Per target speed, the rate ``key`` of ``policy`` from initial rolls of +-``roll_deg``
-        degrees (with a command ``turn_deg`` left of the heading at reset, if given)."""
+        degrees (with a command ``turn_deg`` left of the heading at reset, if given), on the
+        task with ``kw`` (default: the check's)."""
         opts = None if turn_deg is None else {"target_heading": math.radians(turn_deg)}
         res = evaluate(
             policy,
             self.episodes,
             self.seed,
-            {**self.kw, "init_roll": math.radians(roll_deg)},
+            {**(self.kw if kw is None else kw), "init_roll": math.radians(roll_deg)},
             list(self.speeds),
             env_id=self.env_id,
             options=opts,
