@@ -194,6 +194,29 @@ def test_bad_inputs_fail_with_what_was_wrong(cfg, tmp_path):
         ba.balance_ceiling(REALISTIC_ENV_ID, [1.0], 1, 0, span=1.0)
     with pytest.raises(SystemExit):
         main(["balance", "--env", "CPABicycleFullRange-v1", "--json", str(tmp_path / "x.json")])
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="reaction must be a whole number"):
+            ba.balance_ceiling(REALISTIC_ENV_ID, [1.0], 1, 0, reaction=bad)
+    with pytest.raises(SystemExit):
+        main(["balance", "--reaction", "-1", "--json", str(tmp_path / "x.json")])
+
+
+def test_a_later_reaction_holds_the_first_commands_and_never_helps(cfg):
+    """With ``reaction`` K the program's first (delay + K) commands are upright running's
+    (zero), and its optimum is no better than the one that answers at once: the same
+    program with fewer torque histories to choose from."""
+    sm = wp.step_map(cfg, 0.56, "task")
+    f = _pulse(150, 18.0)
+    best = {}
+    for k in (0, 2, 4):
+        held = cfg.action_delay + k
+        r = wp.window_program(sm, f, cfg, WINDOW, held_steps=held)
+        assert np.all(r["commands"][:held] == 0.0) and np.any(r["commands"][held] != 0.0)
+        best[k] = r["heading_rms_deg"]
+    assert best[0] <= best[2] + 1e-6 <= best[4] + 2e-6
+    assert best[4] > best[0]  # the held steps cost something at the slow end
+    row = ba._decide_model(cfg, sm, "task", f, WINDOW, reaction=4)
+    assert row["linear"]["heading_rms_deg"] == pytest.approx(best[4], rel=1e-6)
 
 
 def test_the_command_writes_every_episode_s_verdict(tmp_path):

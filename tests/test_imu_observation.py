@@ -180,7 +180,7 @@ def test_the_mirror_signs_are_the_model_s():
     [
         ({"observation": "gps"}, ValueError, "observation must be one of"),
         ({"observation": 1}, TypeError, "observation must be one of"),
-        ({"observation": "imu", "obs_noise": (0.01,) * 9}, ValueError, "gyro_x"),
+        ({"observation": "imu", "obs_noise": (0.01,) * 9}, ValueError, "gyro_x.*IMU_SENSOR_NOISE"),
     ],
 )
 def test_bad_values_are_refused(kw, err, text):

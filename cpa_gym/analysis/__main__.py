@@ -292,6 +292,14 @@ def _balance_arguments(p: argparse.ArgumentParser):
         help="the pushes of the last S seconds are decided, earlier ones taken as absorbed "
         "(default %(default)s)",
     )
+    g.add_argument(
+        "--reaction",
+        type=_non_negative_int,
+        default=0,
+        metavar="K",
+        help="control steps after a push's onset before the controller may answer it (a "
+        "controller that must notice the push first; default %(default)s: at once)",
+    )
 
 
 def main(argv=None) -> int:

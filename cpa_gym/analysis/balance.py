@@ -113,11 +113,12 @@ def _ridden(cfg, smap, program, forces, name, window_steps, maps=None) -> dict:
     }
 
 
-def _decide_model(cfg, smap, name, f, window_steps) -> dict:
+def _decide_model(cfg, smap, name, f, window_steps, reaction=0) -> dict:
     """One episode's end with one actuator model (module docstring): the program about
     upright running, its "margin" trajectory ridden; where that ride is not balanced, both
-    programs refined on the nonlinear step (``refine``) and the refined trajectory ridden."""
-    held = 0 if name == "instant" else cfg.action_delay
+    programs refined on the nonlinear step (``refine``) and the refined trajectory ridden.
+    ``reaction``: control steps after the onset before any command may answer the push."""
+    held = (0 if name == "instant" else cfg.action_delay) + reaction
     act = actuator_constants(cfg.actuator_tau, cfg.torque_rate_limit)
     gap = rate_limit_gap(act) if name == "rate-limited" else None
     lin = window_program(smap, f, cfg, window_steps, held, gap=gap)
@@ -149,7 +150,7 @@ def _decide_model(cfg, smap, name, f, window_steps) -> dict:
     return out
 
 
-def _decide_episode(cfg, maps, forces, span_steps, window_steps) -> dict:
+def _decide_episode(cfg, maps, forces, span_steps, window_steps, reaction=0) -> dict:
     n_total = forces.size
     k0 = _first_onset(forces, max(0, n_total - span_steps))
     row = {"onset_s": None, "pulses": 0}
@@ -160,11 +161,11 @@ def _decide_episode(cfg, maps, forces, span_steps, window_steps) -> dict:
     row["onset_s"] = round((n_total - k0) * cfg.dt, 10)  # before the episode's end
     row["pulses"] = int(np.count_nonzero((f != 0.0) & (np.r_[0.0, f[:-1]] == 0.0)))
     for name, smap in maps.items():
-        row[name] = _decide_model(cfg, smap, name, f, window_steps)
+        row[name] = _decide_model(cfg, smap, name, f, window_steps, reaction)
     return row
 
 
-def _report(env_id, env_kwargs, cfg, speeds, episodes, seed, span) -> dict:
+def _report(env_id, env_kwargs, cfg, speeds, episodes, seed, span, reaction) -> dict:
     """The report of ``balance_ceiling`` before its first speed."""
     return {
         "env_id": env_id,
@@ -174,6 +175,7 @@ def _report(env_id, env_kwargs, cfg, speeds, episodes, seed, span) -> dict:
         "episodes": int(episodes),
         "seed": int(seed),
         "span_s": float(span),
+        "reaction_steps": int(reaction),
         "window_s": WINDOW,
         "max_roll_rms_deg": MAX_ROLL_RMS_DEG,
         "max_heading_rms_deg": MAX_HEADING_RMS_DEG,
@@ -205,12 +207,16 @@ def balance_ceiling(
     env_kwargs=None,
     log=print,
     checkpoint=None,
+    reaction: int = 0,
 ) -> dict:
     """The balanced ceiling of task ``env_id`` (module docstring) over the episodes that
     ``cpa_gym_agents evaluate --episodes E --seed S --speeds ...`` runs (seed S + k + i E for
     episode k at the i-th speed): per speed and actuator model, the share of balanceable
     episodes, and every episode's verdicts (``checkpoint(report)`` after each speed, if
-    given: a stopped run keeps what it had)."""
+    given: a stopped run keeps what it had). ``reaction`` (control steps, >= 0): the
+    commands of the first ``reaction`` steps from the first pulse's onset (after the
+    actuators' own delay) stay those of upright running, as for a controller that needs
+    that long to notice the push; 0 (the default) answers it at once."""
     env = gym.make(env_id, **(env_kwargs or {}))
     cfg = env.unwrapped.cfg
     env.close()
@@ -224,7 +230,9 @@ def balance_ceiling(
     span_steps = int(round(span / cfg.dt))
     if span_steps < window_steps or span_steps > cfg.max_steps:
         raise ValueError(f"span must lie in [{WINDOW}, {cfg.time_limit}] s, got {span}")
-    report = _report(env_id, env_kwargs, cfg, speeds, episodes, seed, span)
+    if isinstance(reaction, bool) or not isinstance(reaction, (int, np.integer)) or reaction < 0:
+        raise ValueError(f"reaction must be a whole number of control steps >= 0, got {reaction!r}")
+    report = _report(env_id, env_kwargs, cfg, speeds, episodes, seed, span, reaction)
     for i, v in enumerate(report["speeds"]):
         t = time.perf_counter()
         maps = {name: step_map(cfg, v, name) for name in ACTUATORS}
@@ -232,7 +240,8 @@ def balance_ceiling(
         for k in range(episodes):
             s = seed + k + i * episodes
             forces = episode_pushes(env_id, s, v, env_kwargs)
-            rows.append({"seed": s, **_decide_episode(cfg, maps, forces, span_steps, window_steps)})
+            row = _decide_episode(cfg, maps, forces, span_steps, window_steps, reaction)
+            rows.append({"seed": s, **row})
         report["rows"].append(rows)
         _summarise(report, rows)
         report["seconds"].append(time.perf_counter() - t)
@@ -263,6 +272,7 @@ def cmd_balance(bike, out, args) -> dict:
             {"params": bike.params, "steer_axis": bike.steer_axis},
             log=functools.partial(print, flush=True),
             checkpoint=functools.partial(write_json, path),
+            reaction=args.reaction,
         )
     except ValueError as e:
         raise UsageError(str(e)) from None

@@ -327,9 +327,14 @@ class TaskConfig(TaskKeywords):
         if sd.ndim == 0:
             sd = np.full(n, float(sd))
         if sd.shape != (n,) or not np.all(np.isfinite(sd)) or np.any(sd < 0):
+            hint = ""
+            if self.observation == "imu" and sd.shape != (n,):
+                hint = (
+                    f" (cpa_gym.envs.realistic.IMU_SENSOR_{name[4:].upper()}: the realistic levels)"
+                )
             raise ValueError(
                 f"{name} must be a non-negative finite scalar or a sequence of "
-                f"{n} standard deviations (order {self.obs_names[:n]}), got {v!r}"
+                f"{n} standard deviations (order {self.obs_names[:n]}), got {v!r}{hint}"
             )
         return sd
 
