@@ -54,10 +54,11 @@ def make_baseline(name: str, env: Any, **kw) -> SB3Predict:
     if name not in _FACTORIES:
         raise ValueError(f"unknown baseline {name!r}; known: {', '.join(BASELINES)}")
     cfg = getattr(getattr(env, "unwrapped", env), "cfg", None)
-    if name != PassivePolicy.name and getattr(cfg, "observation", "state") != "state":
+    observation = getattr(cfg, "observation", "state")
+    if name != PassivePolicy.name and observation != "state":
         raise ValueError(
             f"baseline {name!r} reads the state (roll, roll rate, yaw rate), which a task "
-            f"with observation={cfg.observation!r} does not observe: ride it on the same "
+            f"with observation={observation!r} does not observe: ride it on the same "
             "task with observation='state'"
         )
     if not kw:

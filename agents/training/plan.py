@@ -56,14 +56,13 @@ __all__ = [
 # seed + 2e6 + k, so the final evaluation is on episodes no part of training has seen.
 EVAL_CALLBACK_SEED = 1_000_000
 FINAL_EVAL_SEED = 2_000_000
-#: torch threads of the update. benchmarks/bench_train.py on 2 cores, shipped recipe: 2
-#: threads are 1.4x faster idle and 2.3x slower on a loaded machine; 1 is never much slower.
+#: torch threads of the update (benchmarks/bench_train.py, 2 cores: 2 are 1.4x faster idle
+#: and 2.3x slower on a loaded machine; 1 is never much slower).
 DEFAULT_TORCH_THREADS = 1
 #: Env steps between checks of TRAIN_ENV_ID's targets (training.solved, recipes/full_range.yaml).
 SOLVE_EVERY = 100_000
-#: Keywords of a run's env_kwargs that say which bicycle it rides and what it senses: the
-#: final evaluation keeps them. The others (episode length, starts, heading commands, reward
-#: weights) shape training, and the evaluation is on the registered task instead.
+#: Keywords of a run's env_kwargs that say which bicycle it rides and what it senses, kept by
+#: the final evaluation; the others shape training (the evaluation is on the registered task).
 EVAL_KEEP_KEYS = (
     "params",
     "steer_axis",
