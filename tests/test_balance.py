@@ -284,3 +284,23 @@ def test_no_controller_balances_an_episode_the_ceiling_calls_not_balanceable():
                     assert rows[e["seed"]]["task"]["verdict"] != "not balanceable", e["seed"]
                     checked += 1
     assert checked > 300
+
+
+def test_where_ipopt_solves_neither_linear_program_the_verdict_is_undecided(cfg, monkeypatch):
+    """Neither a "not balanceable" (nothing was decided) nor a crash: the share stays an upper
+    bound."""
+    sm = wp.step_map(cfg, 0.56, "task")
+
+    def failed(*args, **kwargs):
+        return {
+            "heading_rms_deg": math.inf,
+            "roll_rms_deg": math.inf,
+            "balanceable": False,
+            "commands": None,
+            "states": None,
+            "status": "Infeasible_Problem_Detected",
+        }
+
+    monkeypatch.setattr(ba, "window_program", failed)
+    row = ba._decide_model(cfg, sm, "task", _pulse(150, 18.0), WINDOW, reaction=2)
+    assert row["verdict"] == "undecided" and "refined" not in row

@@ -22,7 +22,8 @@ again. Each episode and actuator model gets a verdict:
 - "not balanceable": the refined program, a trajectory of the nonlinear step, has no torque
   history within both bounds (or none keeps the roll within bound); like ``recoverable``'s
   verdicts, the search's answer from its start, not a proof;
-- "undecided": neither (the refinement did not converge, or its ride failed);
+- "undecided": neither (the refinement did not converge, or its ride failed, or IPOPT
+  solved neither linear program);
 - "no push": no pulse in the span (upright running stays balanced).
 
 ``ridden`` of the report is the share of "ridden" and "no push", ``ceiling`` that plus
@@ -130,6 +131,12 @@ def _decide_model(cfg, smap, name, f, window_steps, reaction=0) -> dict:
             out["verdict"] = "ridden"
             return out
     start = lin if lin["commands"] is not None else margin
+    if start["commands"] is None:
+        # The margin program has no bound to miss: IPOPT failed on both (an unstable step
+        # map over a long span), so nothing was decided.
+        out["verdict"] = "undecided"
+        out["linear"]["status"] = margin["status"]
+        return out
     ref = refine(cfg, smap, f, window_steps, held, start, gap=gap)
     out["refined"] = {
         k: ref.get(k) for k in ("balanceable", "heading_rms_deg", "roll_rms_deg", "converged")
