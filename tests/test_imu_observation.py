@@ -220,3 +220,12 @@ def test_a_run_on_the_imu_observation_checks_evaluates_and_ships_a_policy_that_r
     assert policy.env_kwargs == {"observation": "imu"} and policy.obs_size == 12
     res = evaluate(policy, 1, 0, speeds=[1.2], env_id=FULL)
     assert len(res) == 1 and res[0]["target_speed"] == 1.2
+
+
+def test_a_baseline_beside_an_imu_policy_rides_the_same_task_observing_the_state():
+    from cpa_gym_agents.training.solved import state_kwargs
+
+    kw = {"observation": "imu", "obs_noise": IMU_SENSOR_NOISE, "obs_bias": 0.01, "dt": 0.02}
+    assert state_kwargs(kw) == {"obs_bias": 0.01, "dt": 0.02}
+    assert state_kwargs({"obs_noise": (0.1,) * 9}) == {"obs_noise": (0.1,) * 9}
+    make_baseline("lqr", gym.make(FULL, **state_kwargs(kw)))  # builds

@@ -23,7 +23,7 @@ from ..rollouts.metrics import summarize
 from ..rollouts.paths import evaluate_path
 from ..tasks import make_env, steer_only_limit, task_info
 from .plan import EVAL_KEEP_KEYS, FINAL_EVAL_SEED, POLICY_KEEP_KEYS, TrainPlan
-from .solved import BEST_DIR, SOLVE_JSON
+from .solved import BEST_DIR, SOLVE_JSON, state_kwargs
 
 __all__ = ["final_evaluation", "final_path_evaluation", "report_solve", "next_steps"]
 
@@ -77,9 +77,7 @@ def final_evaluation(plan: TrainPlan) -> dict:
         for b in BALANCE_BASELINES
         if b != "lqr-nominal" or task.bike.params != BicycleParameters.thesis()
     ]
-    # the baselines read the state: on a task observed by an IMU they ride the same episodes
-    # observing the state
-    state = {k: v for k, v in kw.items() if k != "observation"}
+    state = state_kwargs(kw)  # the baselines read the state
     policies.update({b: make_baseline(b, make_env(plan.env_id, state)) for b in names})
     reports = {
         name: evaluate(

@@ -27,6 +27,8 @@ import math
 import time
 from pathlib import Path
 
+import numpy as np
+
 from ..policies.loading import SB3Policy
 from ..policies.registry import make_baseline
 from ..rollouts.episodes import evaluate
@@ -45,6 +47,7 @@ __all__ = [
     "meets_targets",
     "judged_turns",
     "CHECK_SEED",
+    "state_kwargs",
 ]
 
 FULL_RANGE_GRID = (0.56, 0.8, 1.2, 1.8, 2.45, 3.0, 3.5, 3.88)  # m/s
@@ -112,9 +115,7 @@ class SolveCheck:
     def __post_init__(self):
         """Build the probe env and the LQR reference once."""
         self.kw = dict(self.env_kwargs or {})
-        # The LQR reads the state: on a task observed by an IMU it rides the same episodes
-        # (what is observed moves nothing) observing the state.
-        state = {k: v for k, v in self.kw.items() if k != "observation"}
+        state = state_kwargs(self.kw)
         lqr = make_baseline("lqr", make_env(self.env_id, state))
         self.lqr_large = self.run(lqr, LARGE_ROLL_DEG, kw=state)
 
@@ -169,6 +170,21 @@ class SolveCheck:
             out["turns"] = {f"{d:+g}": r for d, r in turns.items()}
             out["speeds"] = list(self.speeds)
         return out
+
+
+def state_kwargs(kw: dict) -> dict:
+    """The task keywords ``kw`` for a baseline, which reads the state: on a task observed by
+    an IMU the same task observing the state, so that it rides the same episodes (what is
+    observed moves nothing), its sensor levels dropped where they are given per IMU entry.
+    With sensor offsets (``obs_bias``) the episodes' later draws (headings, actuators,
+    pushes) differ all the same: the state has fewer entries to draw an offset for."""
+    if kw.get("observation", "state") == "state":
+        return dict(kw)
+    return {
+        k: v
+        for k, v in kw.items()
+        if k != "observation" and not (k in ("obs_noise", "obs_bias") and np.ndim(v) > 0)
+    }
 
 
 def live_policy(model, frame_stack: int = 1, env_kwargs: dict | None = None):
