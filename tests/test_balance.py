@@ -292,14 +292,7 @@ def test_where_ipopt_solves_neither_linear_program_the_verdict_is_undecided(cfg,
     sm = wp.step_map(cfg, 0.56, "task")
 
     def failed(*args, **kwargs):
-        return {
-            "heading_rms_deg": math.inf,
-            "roll_rms_deg": math.inf,
-            "balanceable": False,
-            "commands": None,
-            "states": None,
-            "status": "Infeasible_Problem_Detected",
-        }
+        return wp.no_solution("Infeasible_Problem_Detected")
 
     monkeypatch.setattr(ba, "window_program", failed)
     row = ba._decide_model(cfg, sm, "task", _pulse(150, 18.0), WINDOW, reaction=2)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from test_memory import _episode as _ride  # one ride: (obs, reward, info) per step
 
 import cpa_gym  # noqa: F401  (registers the tasks)
 from cpa_gym import CPABicycle
@@ -28,17 +29,6 @@ KEPT = ("steer", "steer_rate", "speed", "target_speed", "speed_error", "heading_
 
 def _actions(n, seed=0):
     return np.random.default_rng(seed).uniform(-1.0, 1.0, (n, 2)).astype(np.float32)
-
-
-def _ride(env, actions, seed, options=None):
-    obs, info = env.reset(seed=seed, options=options)
-    rows = [(obs, 0.0, info)]
-    for a in actions:
-        obs, r, term, trunc, info = env.step(a)
-        rows.append((obs, r, info))
-        if term or trunc:
-            break
-    return rows
 
 
 def _actions_of(name, seed, env_id=FULL, options=None, **kw):

@@ -25,8 +25,8 @@ def _actions(n, seed=0):
     return np.random.default_rng(seed).uniform(-1.3, 1.3, (n, 2)).astype(np.float32)
 
 
-def _episode(env, actions, seed):
-    obs, info = env.reset(seed=seed)
+def _episode(env, actions, seed, options=None):
+    obs, info = env.reset(seed=seed, options=options)
     out = [(obs, 0.0, info)]
     for a in actions:
         obs, r, term, trunc, info = env.step(a)

@@ -41,6 +41,7 @@ __all__ = [
     "StepMap",
     "step_map",
     "window_program",
+    "no_solution",
     "trajectory_maps",
     "margin_rows",
     "refine",
@@ -200,16 +201,21 @@ def _solve(
     except RuntimeError:
         status = opti.stats()["return_status"]
         if status == "Infeasible_Problem_Detected":  # no history keeps the roll within bound
-            return {
-                "heading_rms_deg": math.inf,
-                "roll_rms_deg": math.inf,
-                "balanceable": False,
-                "commands": None,
-                "states": None,
-                "status": status,
-            }
+            return no_solution(status)
         raise RuntimeError(f"IPOPT did not solve the window program: {status}") from None
     return _result(cfg, sol.value(Z), sol.value(U), held_steps, w0, window_steps)
+
+
+def no_solution(status: str) -> dict:
+    """A window program's result where IPOPT found no torque history (``status``)."""
+    return {
+        "heading_rms_deg": math.inf,
+        "roll_rms_deg": math.inf,
+        "balanceable": False,
+        "commands": None,
+        "states": None,
+        "status": status,
+    }
 
 
 def _objective(opti, Z, U, w0, window_steps, objective):
