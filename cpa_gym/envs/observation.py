@@ -46,6 +46,7 @@ __all__ = [
     "ACCEL_BOUND",
     "base_names",
     "base_bounds",
+    "imu_levels",
     "ImuObservation",
 ]
 
@@ -55,9 +56,6 @@ OBSERVATIONS = ("state", "imu")
 IMU_OBS_NAMES = IMU_NAMES + ("steer", "steer_rate", "speed", "target_speed", "speed_error")
 #: Full scale of each accelerometer axis (m/s^2): +-4 g (standard gravity).
 ACCEL_BOUND = 4.0 * 9.80665
-#: The state entries that ``observation="imu"`` keeps, in its order after the readings.
-_KEPT = tuple(OBS_NAMES.index(n) for n in IMU_OBS_NAMES[len(IMU_NAMES) :])
-_HEADING = OBS_NAMES.index("heading_error")
 
 
 def check_observation(value) -> str:
@@ -74,6 +72,21 @@ def base_names(observation: str, heading: bool) -> tuple[str, ...]:
     if observation == "imu":
         return IMU_OBS_NAMES + (("heading_error",) if heading else ())
     return OBS_NAMES[: len(OBS_NAMES) - (0 if heading else 1)]
+
+
+def _kept(heading: bool) -> list[int]:
+    """Where the entries that ``observation="imu"`` keeps after its readings sit in the
+    state's observation."""
+    state = base_names("state", heading)
+    return [state.index(n) for n in base_names("imu", heading)[len(IMU_NAMES) :]]
+
+
+def imu_levels(state_levels, gyro: float, accel: float, heading: bool = True) -> tuple:
+    """Per-entry sensor levels (``obs_noise``, ``obs_bias``) in ``observation="imu"``'s order
+    from ``state_levels`` in the state's: ``gyro`` on each gyro axis, ``accel`` on each
+    accelerometer axis, the kept entries' own."""
+    n = len(IMU_NAMES) // 2
+    return (gyro,) * n + (accel,) * n + tuple(state_levels[j] for j in _kept(heading))
 
 
 def state_high(heading: bool, vmax: float) -> list[float]:
@@ -96,8 +109,7 @@ def base_bounds(observation: str, heading: bool, vmax: float) -> tuple[list, lis
     high = state_high(heading, vmax)
     if observation == "imu":
         gyro = [ROLL_RATE_BOUND, YAW_RATE_BOUND, YAW_RATE_BOUND]
-        kept = [high[j] for j in _KEPT] + ([math.pi] if heading else [])
-        high = gyro + [ACCEL_BOUND] * 3 + kept
+        high = gyro + [ACCEL_BOUND] * 3 + [high[j] for j in _kept(heading)]
     low = [-h for h in high]
     low[base_names(observation, heading).index("target_speed")] = 0.0
     return low, high
@@ -109,8 +121,8 @@ class ImuObservation:
     accelerations at the returned state (``acc``), and the map of the noise."""
 
     def __init__(self, n: int, cfg):
-        m = len(OBS_NAMES) - (0 if cfg.heading_task else 1)
-        self.kept = np.array(_KEPT + ((_HEADING,) if cfg.heading_task else ()), np.int64)
+        m = len(base_names("state", cfg.heading_task))
+        self.kept = np.array(_kept(cfg.heading_task), np.int64)
         self.state = np.zeros((n, m), dtype=np.float32)
         self.acc = np.zeros((n, 3))
         self._noise = np.zeros((n, m))

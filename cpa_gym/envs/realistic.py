@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import math
 
+from .observation import imu_levels
+
 __all__ = ["SENSOR_NOISE", "SENSOR_BIAS", "IMU_SENSOR_NOISE", "IMU_SENSOR_BIAS", "REALISTIC"]
 
 _D = math.radians
@@ -38,10 +40,9 @@ SENSOR_BIAS = (_D(1.0), _D(0.5), _D(0.5), _D(0.5), 0.01, 0.0, 0.01, _D(0.5), _D(
 #: (a MEMS part's 150 ug/sqrt(Hz) over the loop's 25 Hz is a seventh of it; the rest is
 #: the frame's vibration) and 0.1 m/s^2 of offset (about 10 mg, what is left after a level
 #: calibration); the encoders and the heading as above.
-_KEPT = (1, 3, 4, 5, 6, 8)  # steer, steer rate, speed, target, speed error, heading error
-IMU_SENSOR_NOISE = (_D(0.5),) * 3 + (0.05,) * 3 + tuple(SENSOR_NOISE[j] for j in _KEPT)
+IMU_SENSOR_NOISE = imu_levels(SENSOR_NOISE, gyro=_D(0.5), accel=0.05)
 #: Standard deviations of the per-episode offsets, in the same order.
-IMU_SENSOR_BIAS = (_D(0.5),) * 3 + (0.1,) * 3 + tuple(SENSOR_BIAS[j] for j in _KEPT)
+IMU_SENSOR_BIAS = imu_levels(SENSOR_BIAS, gyro=_D(0.5), accel=0.1)
 
 #: The task keywords ``CPABicycleRealistic-v1`` adds to ``CPABicycleFullRange-v1``'s.
 REALISTIC = {
